@@ -1,6 +1,9 @@
 """The ``track`` sub-command: JSONL contract of design.md, config handling and user errors."""
 
 import json
+import os
+import stat
+import threading
 
 import cv2
 import numpy as np
@@ -178,3 +181,19 @@ def test_hsv_given_as_a_string_is_named_as_such(tmp_path):
     f.write_text('[markers]\nhsv_low = "green"\nhsv_high = [74, 255, 255]\n')
     with pytest.raises(ConfigError, match="got 'green'"):
         load_config(f)
+
+
+def test_output_onto_a_pipe_is_written_in_place_not_replaced(video, tmp_path):
+    # /dev/null, a FIFO or a terminal must stay what it is: renaming a finished
+    # file over it would turn the device node into a plain file.
+    fifo = tmp_path / "out.pipe"
+    os.mkfifo(fifo)
+    got = []
+    reader = threading.Thread(target=lambda: got.append(fifo.read_bytes()))
+    reader.start()
+    assert run(video, "--jsonl", fifo) == 0
+    reader.join(timeout=30)
+    assert stat.S_ISFIFO(fifo.stat().st_mode)
+    lines = got[0].decode().splitlines()
+    assert lines and json.loads(lines[0])["frame"] == 0
+    assert not list(tmp_path.glob(".*partial*"))

@@ -4,7 +4,9 @@ A command writes each output under a temporary name beside it and moves it
 into place only when it has something to keep, so a run that fails early
 (a bad option, an unwritable second output, a video that will not decode)
 leaves earlier results untouched; and no output may be one of the inputs or
-another output.
+another output. A target that exists but is not a regular file (``/dev/null``,
+a FIFO, a terminal) is written in place: renaming over it would replace the
+device node with a plain file.
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ def check_distinct(inputs: dict[str, Path], outputs: dict[str, Path]) -> None:
 
 
 class PendingOutput:
-    """A file written as ``.NAME.partial.EXT`` beside ``path``; ``commit`` moves it into place.
+    """A file written as ``.NAME.partial-PID.EXT`` beside ``path``; ``commit`` moves it into place.
 
     The extension is kept last because OpenCV picks a video container by it.
     """
@@ -47,13 +49,21 @@ class PendingOutput:
             raise ValueError(f"{self.path} is a directory; give a file name")
         if not self.path.parent.is_dir():
             raise ValueError(f"{self.path}: directory {self.path.parent} does not exist")
-        self.temp = self.path.with_name(f".{self.path.stem}.partial{self.path.suffix}")
+        # A device or pipe cannot be "kept or not": writes go straight to it.
+        self.direct = self.path.exists() and not self.path.is_file()
+        if self.direct:
+            self.temp = self.path
+        else:
+            self.temp = self.path.with_name(
+                f".{self.path.stem}.partial-{os.getpid()}{self.path.suffix}")
 
     def commit(self) -> None:
-        if self.temp.exists():
+        if not self.direct and self.temp.exists():
             os.replace(self.temp, self.path)
 
     def discard(self) -> None:
+        if self.direct:
+            return
         try:
             self.temp.unlink()
         except FileNotFoundError:
