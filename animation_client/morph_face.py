@@ -92,7 +92,7 @@ class MorphFace:
     conformation : Conformation
         Marker positions on the texture (texture pixels).
     cells : int
-        Grid cells per side (80 by default, as in the issue).
+        Grid cells per side (80 by default).
     canvas : float
         Size in pixels of the square the face is drawn into (the texture is scaled to it).
     """

@@ -34,7 +34,7 @@ _EXPR = np.array(EXPRESSION)
 
 @dataclass(frozen=True)
 class FrameResult:
-    """What one frame produced (see HELPERS.md).
+    """What one frame produced (fields in docs/tracker.md).
 
     Attributes
     ----------

@@ -105,7 +105,7 @@ SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
 
 @dataclass(frozen=True)
 class SyntheticFrame:
-    """One rendered frame and its exact ground truth (fields as in HELPERS.md)."""
+    """One rendered frame and its exact ground truth (fields as in docs/synthetic.md)."""
 
     index: int
     t_us: int
