@@ -34,6 +34,18 @@ class Marker(IntEnum):
 
 
 MARKER_NAMES: tuple[str, ...] = tuple(m.name.lower() for m in Marker)
+# What a person calls each bead on their own face. The camera sees the
+# performer as another person does (webcams deliver unmirrored frames), so the
+# image-left beads are on the performer's right. Messages to the user use
+# these; wire, files and code keep the image-side indices above.
+PERFORMER_NAMES: tuple[str, ...] = (
+    "your right forehead", "your left forehead",
+    "your right eyebrow, outer end", "your right eyebrow, middle", "your right eyebrow, inner end",
+    "your left eyebrow, inner end", "your left eyebrow, middle", "your left eyebrow, outer end",
+    "your right cheekbone", "your left cheekbone",
+    "your right mouth corner", "your left mouth corner",
+    "your top lip", "your bottom lip",
+)
 REFERENCE: tuple[int, ...] = (0, 1, 8, 9)
 EXPRESSION: tuple[int, ...] = (2, 3, 4, 5, 6, 7, 10, 11, 12, 13)
 # Reference quad in a consistent winding (forehead L, forehead R, cheek R, cheek L)
@@ -59,6 +71,11 @@ STANDARD_NEUTRAL = np.array([
     [320, 318], [320, 344],                    # top, bottom lip
 ], dtype=float)
 STANDARD_NEUTRAL.setflags(write=False)  # shared: copy before changing it
+
+
+def performer_name(marker: int) -> str:
+    """The bead's name in the performer's own left/right terms, e.g. ``"your right cheekbone"``."""
+    return PERFORMER_NAMES[int(marker)]
 
 
 class DegenerateFace(ValueError):
