@@ -10,6 +10,7 @@ import time
 import pytest
 
 from tests.client_support import PY, ROOT, closed_port, jaw, neutral_params, run_client, write_stream
+from tests.xvfb_support import virtual_display
 
 
 def one_line_error(r, *words):
@@ -157,18 +158,7 @@ def test_overlay_lines_show_state_rate_latency_and_loss():
 
 def test_a_real_window_under_xvfb(stream, tmp_path):
     """The interactive loop (pyglet.app.run, window events) on a virtual X display."""
-    import shutil
-    if shutil.which("Xvfb") is None:
-        pytest.skip("Xvfb is not installed")
-    r_fd, w_fd = os.pipe()
-    xvfb = subprocess.Popen(["Xvfb", "-displayfd", str(w_fd), "-screen", "0", "1280x720x24"],
-                            pass_fds=(w_fd,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    os.close(w_fd)
-    try:
-        with os.fdopen(r_fd) as f:
-            display = f.readline().strip()
-        assert display, "Xvfb did not report a display"
-        env = dict(os.environ, DISPLAY=f":{display}")
+    with virtual_display() as env:
         s, _ = stream
         out = tmp_path / "d.jsonl"
         r = run_client("--stream", s, "--frames", "45", "--dump-jsonl", out, "--size", "128",
@@ -176,9 +166,6 @@ def test_a_real_window_under_xvfb(stream, tmp_path):
         assert r.returncode == 0, r.stderr
         assert "Traceback" not in r.stderr
         assert len(out.read_text().splitlines()) >= 10
-    finally:
-        xvfb.terminate()
-        xvfb.wait(10)
 
 
 def test_fap_file_plays_through_the_client(tmp_path, stream):

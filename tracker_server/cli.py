@@ -19,6 +19,8 @@ COMMANDS = {
     "track": ("tracker_server.track_command", "track a video file offline and write JSONL"),
     "serve": ("tracker_server.serve_command", "run the tracker daemon (TCP session, UDP frames)"),
     "to-fap": ("tracker_server.fap_command", "convert a stream file to an MPEG-4 FAP file"),
+    "preview": ("tracker_server.preview_command",
+                "show what the tracker sees (beads, labels, what it waits for) without serving"),
 }
 
 

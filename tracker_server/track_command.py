@@ -23,13 +23,13 @@ import time
 from pathlib import Path
 
 import cv2
-import numpy as np
 
 from protocol.fap import fap_writer_for
 
 from .cli import UserError
 from .safe_output import PendingOutput, check_distinct
 from .config import ConfigError, TrackerConfig, load_config
+from .tracker_view import draw_tracker_view
 
 log = logging.getLogger(__name__)
 
@@ -78,25 +78,6 @@ def record(result) -> dict:
         "predicted": [bool(b) for b in result.predicted],
         "params": params,
     }
-
-
-def annotate(image, result) -> np.ndarray:
-    """A copy of ``image`` with search regions, markers (predicted ones hollow), labels and status."""
-    out = image.copy()
-    for rect in result.regions:
-        x0, y0, x1, y1 = (int(v) for v in rect)
-        cv2.rectangle(out, (x0, y0), (x1 - 1, y1 - 1), (255, 200, 0), 1)
-    for i, p in enumerate(result.markers):
-        if not np.isfinite(p).all():
-            continue
-        c = (int(round(p[0])), int(round(p[1])))
-        colour = (0, 0, 255) if result.predicted[i] else (0, 255, 255)
-        cv2.circle(out, c, 4, colour, 1 if result.predicted[i] else -1)
-        cv2.putText(out, str(i), (c[0] + 5, c[1] - 3), cv2.FONT_HERSHEY_PLAIN, 0.8, colour, 1)
-    colour = {"tracked": (0, 200, 0), "calibrated": (255, 255, 0)}.get(result.status, (0, 0, 255))
-    text = f"{result.index} {result.status}" + (f": {result.reason}" if result.reason else "")
-    cv2.putText(out, text[:90], (4, 14), cv2.FONT_HERSHEY_PLAIN, 0.9, colour, 1)
-    return out
 
 
 def _open_output(pending, encoding="utf-8"):
@@ -185,7 +166,7 @@ def _track(args, video, cap, config, fps, total, pending) -> int:
                     if not writer.isOpened():
                         raise UserError(f"{args.debug_video}: cannot write a video there "
                                         "(give it an .avi name)")
-                writer.write(annotate(frame, result))
+                writer.write(draw_tracker_view(frame, result, frame_number=True))
             n += 1
             now = time.monotonic()
             if show_progress and now - last_report >= 2.0:
