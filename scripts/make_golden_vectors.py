@@ -3,8 +3,10 @@
 
 Only run this when the wire format changes on purpose (with a version bump);
 the test suite checks that the encoder still produces exactly these bytes.
+``--check`` compares instead of writing (exit 1 when the vectors differ).
 """
 
+import argparse
 import json
 import sys
 from pathlib import Path
@@ -12,10 +14,32 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
-import protocol  # noqa: E402
-from protocol_cases import cases  # noqa: E402
+PATH = ROOT / "tests" / "golden" / "vectors.json"
 
-out = {name: protocol.encode(pkt).hex() for name, pkt in cases().items()}
-path = ROOT / "tests" / "golden" / "vectors.json"
-path.write_text(json.dumps(out, indent=1, sort_keys=True) + "\n")
-print(f"wrote {len(out)} vectors to {path}")
+
+def vectors() -> dict:
+    import protocol
+    from protocol_cases import cases
+    return {name: protocol.encode(pkt).hex() for name, pkt in cases().items()}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--check", action="store_true",
+                    help="only compare the encoder's bytes with the stored vectors")
+    ap.add_argument("--out", default=str(PATH), metavar="FILE.json",
+                    help=f"where to write (default {PATH.relative_to(ROOT)})")
+    args = ap.parse_args(argv)
+    text = json.dumps(vectors(), indent=1, sort_keys=True) + "\n"
+    out = Path(args.out)
+    if args.check:
+        same = out.is_file() and out.read_text() == text
+        print(f"{out}: {'up to date' if same else 'differs from the encoder'}")
+        return 0 if same else 1
+    out.write_text(text)
+    print(f"wrote {len(json.loads(text))} vectors to {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

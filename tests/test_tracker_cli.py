@@ -18,3 +18,20 @@ def test_only_the_chosen_command_is_imported(monkeypatch):
 def test_chosen_command_skips_global_options():
     assert cli._chosen_command(["--log-level", "DEBUG", "serve", "--source", "x"]) == "serve"
     assert cli._chosen_command(["--help"]) is None
+
+
+@pytest.mark.parametrize("argv", [
+    ["--log-level", "WARNING", "to-fap", "a.stream", "b.fap"],
+    ["to-fap", "a.stream", "b.fap", "--log-level", "WARNING"],
+])
+def test_log_level_before_or_after_the_command(argv):
+    assert cli.build_parser(argv).parse_args(argv).log_level == "WARNING"
+
+
+def test_log_level_defaults_to_info_and_refuses_nonsense(capsys):
+    argv = ["to-fap", "a.stream", "b.fap"]
+    assert cli.build_parser(argv).parse_args(argv).log_level == "INFO"
+    with pytest.raises(SystemExit):
+        cli.main(["to-fap", "a.stream", "b.fap", "--log-level", "LOUD"])
+    assert "invalid choice: 'LOUD'" in capsys.readouterr().err
+

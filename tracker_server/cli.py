@@ -24,6 +24,9 @@ COMMANDS = {
 }
 
 
+LOG_LEVELS = ["DEBUG", "INFO", "WARNING", "ERROR"]
+
+
 class UserError(Exception):
     """A problem the user can fix; main() prints it as one line and exits 2."""
 
@@ -44,12 +47,16 @@ def build_parser(argv=()) -> argparse.ArgumentParser:
     command cannot take the others down (and start-up stays quick)."""
     p = argparse.ArgumentParser(prog="tracker-server", description="facecast tracker: the bead-tracking daemon and offline tools.")
     p.add_argument("--version", action="version", version=f"facecast tracker {__version__}")
-    p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    p.add_argument("--log-level", default="INFO", choices=LOG_LEVELS,
+                   help="how much to log on stderr (default INFO); before or after COMMAND")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     chosen = _chosen_command(argv)
     for name, (module, help_) in COMMANDS.items():
         sp = sub.add_parser(name, help=help_, description=help_)
         sp.set_defaults(_module=module)
+        # Also accepted after the command; SUPPRESS keeps an earlier one when absent here.
+        sp.add_argument("--log-level", default=argparse.SUPPRESS, choices=LOG_LEVELS,
+                        help="how much to log on stderr (default INFO)")
         if name == chosen:
             importlib.import_module(module).add_arguments(sp)
     return p
