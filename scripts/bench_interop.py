@@ -19,8 +19,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 
-from animation_client import blendshapes as bs  # noqa: E402
-from animation_client import vmc  # noqa: E402
+from interop import blendshapes as bs  # noqa: E402
+from interop import vmc  # noqa: E402
 from protocol import HeadPose, fap  # noqa: E402
 from tracker_server.expressions import ExpressionScript  # noqa: E402
 

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from animation_client import blendshapes as bs
+from interop import blendshapes as bs
 from protocol import HeadPose
 from tracker_server.expressions import channels_to_params
 

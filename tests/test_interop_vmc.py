@@ -17,8 +17,9 @@ from pythonosc.dispatcher import Dispatcher
 from pythonosc.osc_bundle import OscBundle
 
 import protocol
-from animation_client import blendshapes as bs
+from interop import blendshapes as bs
 from animation_client import vmc
+from interop import vmc as vmc_core
 from interop_support import calibration, frames, rewrite, stream_bytes
 
 # ------------------------------------------------------------------ OSC bytes
@@ -26,9 +27,9 @@ from interop_support import calibration, frames, rewrite, stream_bytes
 
 def test_osc_encoding_matches_the_osc_1_0_specification_examples():
     # OSC 1.0 spec, "Examples": the float message and the mixed-argument message.
-    assert vmc.message("/oscillator/4/frequency", 440.0) == bytes.fromhex(
+    assert vmc_core.message("/oscillator/4/frequency", 440.0) == bytes.fromhex(
         "2f6f7363 696c6c61 746f722f 342f6672 65717565 6e637900 2c660000 43dc0000")
-    assert vmc.message("/foo", 1000, -1, "hello", 1.234, 5.678) == bytes.fromhex(
+    assert vmc_core.message("/foo", 1000, -1, "hello", 1.234, 5.678) == bytes.fromhex(
         "2f666f6f 00000000 2c696973 66660000 000003e8 ffffffff 68656c6c 6f000000 3f9df3b6 40b5b22d")
 
 
@@ -52,16 +53,16 @@ VMC_EXAMPLES = [
 
 @pytest.mark.parametrize("args, expected", VMC_EXAMPLES, ids=[a[0][0] + str(len(a[0])) for a in VMC_EXAMPLES])
 def test_vmc_messages_encode_as_the_specification_defines(args, expected):
-    assert vmc.message(*args) == expected
+    assert vmc_core.message(*args) == expected
 
 
 def test_bone_type_tags_are_string_then_seven_floats():
-    m = vmc.message("/VMC/Ext/Bone/Pos", "Head", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+    m = vmc_core.message("/VMC/Ext/Bone/Pos", "Head", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
     assert m[20:32] == b",sfffffff\0\0\0"
 
 
 def test_frame_bundle_layout():
-    data = vmc.encode_frame({"Joy": 1.0}, ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)), 1.5)
+    data = vmc_core.encode_frame({"Joy": 1.0}, ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)), 1.5)
     assert data[:16] == b"#bundle\0" + b"\0\0\0\0\0\0\0\x01"  # timetag "immediately"
     elements, pos = [], 16
     while pos < len(data):
@@ -69,11 +70,11 @@ def test_frame_bundle_layout():
         elements.append(data[pos + 4:pos + 4 + n])
         pos += 4 + n
     assert pos == len(data)
-    assert elements == [vmc.message("/VMC/Ext/Blend/Val", "Joy", 1.0),
-                        vmc.message("/VMC/Ext/Blend/Apply"),
-                        vmc.message("/VMC/Ext/Bone/Pos", "Head", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0),
-                        vmc.message("/VMC/Ext/OK", 1, 3, 0, 1),
-                        vmc.message("/VMC/Ext/T", 1.5)]
+    assert elements == [vmc_core.message("/VMC/Ext/Blend/Val", "Joy", 1.0),
+                        vmc_core.message("/VMC/Ext/Blend/Apply"),
+                        vmc_core.message("/VMC/Ext/Bone/Pos", "Head", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0),
+                        vmc_core.message("/VMC/Ext/OK", 1, 3, 0, 1),
+                        vmc_core.message("/VMC/Ext/T", 1.5)]
 
 
 def test_template_encoder_gives_python_osc_bytes():
@@ -84,16 +85,16 @@ def test_template_encoder_gives_python_osc_bytes():
         head = None if k % 3 == 0 else (tuple(rng.normal(size=3)), tuple(rng.normal(size=4)))
         kw = dict(calibrated=bool(k % 2), tracking=bool(k % 5))
         t = float(rng.uniform(0, 1e4))
-        assert vmc.encode_frame(w, head, t, **kw) == vmc.encode_frame_python_osc(w, head, t, **kw)
+        assert vmc_core.encode_frame(w, head, t, **kw) == vmc_core.encode_frame_python_osc(w, head, t, **kw)
 
 
 def test_default_frame_fits_one_datagram_and_arkit_only_one_mtu():
     p = np.zeros((14, 2))
     pose = protocol.HeadPose(yaw=3.0)
-    full = vmc.frame_datagram(p, pose, 0.0)
-    assert len(full) < vmc.MAX_DATAGRAM
-    assert len(vmc.frame_datagram(p, pose, 0.0, bs.Mapping(vrm=False))) <= vmc.ETHERNET_PAYLOAD
-    assert len(vmc.frame_datagram(p, pose, 0.0, bs.Mapping(arkit=False))) <= vmc.ETHERNET_PAYLOAD
+    full = vmc_core.frame_datagram(p, pose, 0.0)
+    assert len(full) < vmc_core.MAX_DATAGRAM
+    assert len(vmc_core.frame_datagram(p, pose, 0.0, bs.Mapping(vrm=False))) <= vmc_core.ETHERNET_PAYLOAD
+    assert len(vmc_core.frame_datagram(p, pose, 0.0, bs.Mapping(arkit=False))) <= vmc_core.ETHERNET_PAYLOAD
 
 
 # ------------------------------------------------------------------ a real receiver
@@ -147,7 +148,7 @@ def test_recorded_stream_arrives_one_bundle_per_frame_with_expected_names_and_va
     data = stream_bytes(3.0)   # 2 s neutral hold, then expressions
     sent = frames(data)
     with receiver() as (port, rec):
-        with vmc.VmcSender("127.0.0.1", port) as sender:
+        with vmc_core.VmcSender("127.0.0.1", port) as sender:
             st = vmc.run_vmc_out(io.BytesIO(data), sender, speed=8.0)
         assert st.frames == len(sent) == 90
         assert rec.wait_for(len(sent)) == len(sent)
@@ -193,7 +194,7 @@ def test_sink_takes_the_decoders_applied_frames():
     cal = calibration()
     pk = [p for _, p in frames(stream_bytes(0.2))]
     with receiver() as (port, rec):
-        sink = vmc.VmcSink(vmc.VmcSender("127.0.0.1", port))
+        sink = vmc.VmcSink(vmc_core.VmcSender("127.0.0.1", port))
         for k, p in enumerate(pk[:4]):
             sink(AppliedFrame(p, k, 7_000_000_000 + k * 33_333, 0, 0.0), cal)   # decoder.sinks API
         sink.close()
@@ -208,7 +209,7 @@ def test_sink_on_the_clients_decoder_receives_a_recorded_stream():
     data = stream_bytes(1.0)
     with receiver() as (port, rec):
         dec = decoder_mod.Decoder()
-        sink = vmc.VmcSink(vmc.VmcSender("127.0.0.1", port))
+        sink = vmc.VmcSink(vmc_core.VmcSender("127.0.0.1", port))
         dec.sinks.append(sink)
         for r in protocol.iter_records(io.BytesIO(data)):
             dec.feed(r.data, r.t_us / 1e6)
@@ -235,10 +236,10 @@ def test_sink_time_survives_the_32_bit_timestamp_wrap():
 
 def test_tracking_flag_follows_the_markers():
     lost = np.full((14, 2), np.nan)
-    msgs = contents(vmc.frame_datagram(lost, None, 0.0))
+    msgs = contents(vmc_core.frame_datagram(lost, None, 0.0))
     assert msgs == [("/VMC/Ext/Blend/Apply", []), ("/VMC/Ext/OK", [1, 3, 0, 0]), ("/VMC/Ext/T", [0.0])]
     quiet = bs.Mapping(arkit=False, vrm=False)
-    assert contents(vmc.frame_datagram(np.zeros((14, 2)), None, 0.0, quiet))[1] == ("/VMC/Ext/OK", [1, 3, 0, 1])
+    assert contents(vmc_core.frame_datagram(np.zeros((14, 2)), None, 0.0, quiet))[1] == ("/VMC/Ext/OK", [1, 3, 0, 1])
 
 
 def test_sink_rejects_bad_arguments(tmp_path):
@@ -257,13 +258,13 @@ def test_sink_rejects_bad_arguments(tmp_path):
     ("[::1]:9000", ("::1", 9000)), ("192.168.1.20:39540", ("192.168.1.20", 39540)),
 ])
 def test_host_port(text, expected):
-    assert vmc.parse_host_port(text) == expected
+    assert vmc_core.parse_host_port(text) == expected
 
 
 @pytest.mark.parametrize("text", [":39539", "host:port", "host:0", "[::1]x", "host:70000"])
 def test_bad_host_port(text):
     with pytest.raises(ValueError, match="bad"):
-        vmc.parse_host_port(text)
+        vmc_core.parse_host_port(text)
 
 
 # ------------------------------------------------------------------ pacing
@@ -291,7 +292,7 @@ def sink_socket():
 
 
 def timed_sender(port, clock, **kw):
-    s = vmc.VmcSender("127.0.0.1", port, clock=clock, sleep=clock.sleep, **kw)
+    s = vmc_core.VmcSender("127.0.0.1", port, clock=clock, sleep=clock.sleep, **kw)
     s.times = []
     real = s.send_datagram
 
@@ -347,7 +348,7 @@ def test_replay_follows_record_timestamps_and_recovers_from_a_stall(sink_socket)
 def test_replay_skips_frames_before_any_calibration_and_bad_packets(sink_socket):
     data = stream_bytes(0.5)
     no_cal = rewrite(data, lambda i, r: i != 0)
-    s = vmc.VmcSender("127.0.0.1", sink_socket, min_interval=0)
+    s = vmc_core.VmcSender("127.0.0.1", sink_socket, min_interval=0)
     st = vmc.run_vmc_out(io.BytesIO(no_cal), s, speed=1000)
     assert st.frames == 0 and st.before_calibration == 15
     b = io.BytesIO()
@@ -418,7 +419,7 @@ def test_without_python_osc_the_cli_still_parses_and_says_what_to_install(monkey
     ap = argparse.ArgumentParser()
     vmc.add_vmc_arguments(ap)
     args = ap.parse_args(["--vmc-out", "127.0.0.1:39539"])
-    with pytest.raises(vmc.MissingPythonOsc, match=r"pip install 'facecast\[vmc\]'"):
+    with pytest.raises(vmc_core.MissingPythonOsc, match=r"pip install 'facecast\[vmc\]'"):
         vmc.make_vmc_sink(args)
     assert vmc.main(["--stream", "-", "--vmc-out", "127.0.0.1:39539"]) == 2
     assert "needs python-osc" in capsys.readouterr().err

@@ -70,6 +70,9 @@ class Daemon:
         Pre-shared key: clients must prove it, frames are signed.
     record : binary file or None
         Every packet sent (calibrations and frames) is appended as a stream file.
+    outputs : interop.outputs.OutputSet or None
+        Avatar-app outputs (VMC, iFacialMocap, VTube Studio); each sent frame is
+        offered to them (a non-blocking hand-over to their own threads).
     send_delay_ms : float
         0: send each frame as soon as it is tracked (least latency; the send time
         varies with the tracker's time per frame). > 0: hold each frame until this
@@ -80,7 +83,7 @@ class Daemon:
     def __init__(self, capture: CaptureThread, pipeline, *, session_id: bytes,
                  host: str = "127.0.0.1", port: int = 0, psk: bytes | None = None,
                  limits: Limits = Limits(), record: BinaryIO | None = None,
-                 record_name: str = "", send_delay_ms: float = 0.0):
+                 record_name: str = "", send_delay_ms: float = 0.0, outputs=None):
         if len(session_id) != 8:
             raise ValueError("session_id must be 8 bytes")
         self.capture = capture
@@ -124,6 +127,7 @@ class Daemon:
         self._last_flush = time.monotonic()
         self.state = "starting"
         self.send_log: list | None = None   # benchmarks: (index, capture ns, first ns, last ns)
+        self.outputs = outputs              # interop.outputs.OutputSet: avatar apps (non-blocking)
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -265,6 +269,8 @@ class Daemon:
                 else:
                     self.late_frames += 1
             self._fan_out(frame, result.packet)
+            if self.outputs is not None:   # queues the frame for the avatar-app outputs' threads
+                self.outputs.offer(result.packet, frame.t_us, self.calibration)
 
     def _new_calibration(self, cal: CalibrationPacket) -> None:
         # Tracker thread. The recording gets it before any frame of the new epoch; clients
@@ -439,6 +445,7 @@ class Daemon:
             "session_id": self.session_id.hex(),
             "auth": self.psk is not None,
             "recording": self._record_name,
+            "outputs": self.outputs.status() if self.outputs is not None else {},
             "version": __version__,
         }
 

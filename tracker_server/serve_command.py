@@ -3,6 +3,7 @@
     tracker-server serve --source synthetic:demo
     tracker-server serve --source v4l2:/dev/video0 --config beads.toml --psk-file key
     tracker-server serve --source file:take1.avi --loop --record take1.stream
+    tracker-server serve --source webcam:0 --vmc-out 127.0.0.1:39539 --ifm-out 127.0.0.1 --vts
 """
 
 from __future__ import annotations
@@ -52,6 +53,8 @@ def add_arguments(p) -> None:
                    help="send each frame MS milliseconds after its capture, on the frame clock, "
                         "instead of as soon as it is tracked: steadier sends for a fixed latency "
                         "(default 0: as soon as tracked)")
+    from interop.outputs import add_output_arguments
+    add_output_arguments(p)
 
 
 def parse_listen(text: str) -> tuple[str, int]:
@@ -128,7 +131,6 @@ def _replace(cfg, **kw):
 
 
 def run(args) -> int:
-    from .daemon import Daemon, new_session_id
     host, port = parse_listen(args.listen)
     if not 0 <= args.send_delay <= 1000:
         raise UserError("--send-delay must be between 0 and 1000 milliseconds")
@@ -143,6 +145,26 @@ def run(args) -> int:
         spec = parse_source(args.source)
     except SourceError as e:
         raise UserError(str(e)) from None
+    outputs = build_outputs(args)
+    try:
+        return _run(args, host, port, psk, spec, outputs)
+    finally:
+        if outputs is not None:
+            outputs.close()
+
+
+def build_outputs(args):
+    """The avatar-app outputs asked for on the command line, or None; UserError when one is wrong."""
+    from interop.blendshapes import ConfigError
+    from interop.outputs import outputs_from_args
+    try:
+        return outputs_from_args(args)
+    except (ValueError, ConfigError) as e:
+        raise UserError(str(e)) from None
+
+
+def _run(args, host, port, psk, spec, outputs) -> int:
+    from .daemon import Daemon, new_session_id
     if args.record is not None and spec.kind == "file":
         try:
             check_distinct({"file source": Path(spec.target)}, {"--record": args.record})
@@ -180,22 +202,34 @@ def run(args) -> int:
     daemon = Daemon(capture, pipeline, session_id=session_id, host=host, port=port, psk=psk,
                     limits=Limits(max_clients=args.max_clients,
                                   max_pending=max(64, args.max_clients)), record=record,
-                    record_name=str(args.record or ""), send_delay_ms=args.send_delay)
+                    record_name=str(args.record or ""), send_delay_ms=args.send_delay,
+                    outputs=outputs)
     daemon.record_pending = pending
     # Short GIL slices: the loop thread sends frames while the tracker thread computes.
     sys.setswitchinterval(0.0005)
-    return asyncio.run(serve(daemon))
+    return run_loop(serve(daemon))
+
+
+def run_loop(main, platform: str | None = None):
+    """``asyncio.run`` with a selector event loop everywhere.
+
+    The daemon's UDP socket is drained with ``loop.add_reader``, which Windows'
+    default proactor loop does not implement; its selector loop does (for
+    sockets, which is all the daemon waits on).
+    """
+    platform = platform or sys.platform
+    if platform.startswith("win"):
+        if sys.version_info >= (3, 12):
+            return asyncio.run(main, loop_factory=asyncio.SelectorEventLoop)
+        asyncio.set_event_loop_policy(asyncio.WindowsSelectorEventLoopPolicy())  # Python 3.11
+    return asyncio.run(main)
 
 
 async def serve(daemon, stop: asyncio.Event | None = None) -> int:
     """Run ``daemon`` until SIGINT/SIGTERM, ``stop`` or the end of a finite source."""
     loop = asyncio.get_running_loop()
     stop = stop or asyncio.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        try:
-            loop.add_signal_handler(sig, stop.set)
-        except (NotImplementedError, RuntimeError):  # not the main thread, or not Unix
-            pass
+    restore = install_stop_signals(loop, stop.set)
     pending = getattr(daemon, "record_pending", None)
     try:
         await daemon.start()
@@ -211,6 +245,8 @@ async def serve(daemon, stop: asyncio.Event | None = None) -> int:
         raise UserError(f"cannot listen on {daemon.host}:{daemon.port}: {e.strerror}; {hint}") from None
     if pending is not None:
         pending.commit()  # the open file keeps recording under its real name
+    if getattr(daemon, "outputs", None) is not None:
+        daemon.outputs.start()
     print(f"tracker-server: listening on {daemon.host}:{daemon.port}", file=sys.stderr, flush=True)
     stopped = asyncio.ensure_future(stop.wait())
     ended = asyncio.ensure_future(daemon.wait_ended())
@@ -219,9 +255,45 @@ async def serve(daemon, stop: asyncio.Event | None = None) -> int:
     stopped.cancel()
     ended.cancel()
     await daemon.close(reason)
+    restore()
+    return 0
+
+
+def install_stop_signals(loop, stop) -> "callable":
+    """Call ``stop`` on SIGINT/SIGTERM (Ctrl+C on Windows); returns a function that undoes it.
+
+    Unix loops take signal handlers; Windows loops do not (NotImplementedError),
+    so there ``signal.signal`` is used, handing over to the loop thread-safely.
+    Outside the main thread neither is possible and nothing is installed.
+    """
+    undo = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         try:
-            loop.remove_signal_handler(sig)
-        except (NotImplementedError, RuntimeError):
+            loop.add_signal_handler(sig, stop)
+            undo.append(lambda sig=sig: loop.remove_signal_handler(sig))
+            continue
+        except RuntimeError:   # not the main thread
+            continue
+        except NotImplementedError:
             pass
-    return 0
+        try:
+            old = signal.signal(sig, lambda *_: loop.call_soon_threadsafe(stop))
+            undo.append(lambda sig=sig, old=old: signal.signal(sig, old))
+        except (ValueError, OSError):  # not the main thread / not settable on this platform
+            continue
+        if len(undo) == 1:
+            # Python runs a signal handler only when the main thread gets to run bytecode;
+            # a Windows select() sleeping with no timeout would hold Ctrl+C back, so wake
+            # the loop twice a second.
+            def tick():
+                handle[0] = loop.call_later(0.5, tick)
+            handle = [loop.call_later(0.5, tick)]
+            undo.append(lambda: handle[0].cancel())
+
+    def restore():
+        for u in undo:
+            try:
+                u()
+            except (NotImplementedError, RuntimeError, ValueError):
+                pass
+    return restore

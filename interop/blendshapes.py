@@ -39,6 +39,23 @@ from protocol.frame import HeadPose
 JAW_CORNER_DROP = 0.25
 
 
+# The 52 ARKit face blendshape locations (ARFaceAnchor.BlendShapeLocation) by their
+# conventional camelCase names, the names VMC and iFacialMocap senders use.
+ARKIT_NAMES = (
+    "browDownLeft", "browDownRight", "browInnerUp", "browOuterUpLeft", "browOuterUpRight",
+    "cheekPuff", "cheekSquintLeft", "cheekSquintRight", "eyeBlinkLeft", "eyeBlinkRight",
+    "eyeLookDownLeft", "eyeLookDownRight", "eyeLookInLeft", "eyeLookInRight", "eyeLookOutLeft",
+    "eyeLookOutRight", "eyeLookUpLeft", "eyeLookUpRight", "eyeSquintLeft", "eyeSquintRight",
+    "eyeWideLeft", "eyeWideRight", "jawForward", "jawLeft", "jawOpen", "jawRight", "mouthClose",
+    "mouthDimpleLeft", "mouthDimpleRight", "mouthFrownLeft", "mouthFrownRight", "mouthFunnel",
+    "mouthLeft", "mouthLowerDownLeft", "mouthLowerDownRight", "mouthPressLeft",
+    "mouthPressRight", "mouthPucker", "mouthRight", "mouthRollLower", "mouthRollUpper",
+    "mouthShrugLower", "mouthShrugUpper", "mouthSmileLeft", "mouthSmileRight",
+    "mouthStretchLeft", "mouthStretchRight", "mouthUpperUpLeft", "mouthUpperUpRight",
+    "noseSneerLeft", "noseSneerRight", "tongueOut",
+)
+
+
 class ConfigError(ValueError):
     """A mapping file that cannot be used; the message names the file, the key and the fix."""
 
@@ -205,6 +222,9 @@ class Mapping:
     head: bool = True
     head_gain: tuple[float, float, float] = (1.0, 1.0, 1.0)    # yaw, pitch, roll
     head_position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    ifm_version: int = 1          # iFacialMocap text: 1 = "name-value", 2 = "name&value"
+    ifm_unobserved: bool = True   # iFacialMocap: send the ARKit shapes the beads do not see, as 0
+    vts: tuple | None = None      # VTube Studio parameter table (None: the default table)
 
     def __post_init__(self):
         full = {s.name: Tuning(s.full, s.deadzone, s.enabled, s.name) for s in SHAPES.values()}
@@ -312,12 +332,17 @@ def _check(value, kind, where):
 
 def mapping_from_dict(doc: dict, source: str = "<mapping>") -> Mapping:
     """Validate a parsed TOML document into a :class:`Mapping` (see docs/interop.md for the format)."""
-    known_tables = {"options", "head", "shapes"}
+    known_tables = {"options", "head", "shapes", "ifacialmocap", "vts"}
     for k in doc:
         if k not in known_tables:
             raise ConfigError(f"{source}: unknown table or key [{k}]; expected one of "
                               f"{', '.join(sorted(known_tables))}")
     kw: dict = {}
+    if "ifacialmocap" in doc:
+        kw.update(_ifm_options(doc["ifacialmocap"], source))
+    if "vts" in doc:
+        from .vtube_studio import vts_table_from_dict  # its table format lives with its output
+        kw["vts"] = vts_table_from_dict(doc["vts"], source)
     opts = doc.get("options", {})
     if not isinstance(opts, dict):
         raise ConfigError(f"{source}: 'options' must be a table")
@@ -376,6 +401,25 @@ def mapping_from_dict(doc: dict, source: str = "<mapping>") -> Mapping:
                               f"spaces, got {vals['name']!r}")
         tuning[name] = Tuning(**vals)
     return Mapping(tuning=tuning, **kw)
+
+
+def _ifm_options(table, source) -> dict:
+    if not isinstance(table, dict):
+        raise ConfigError(f"{source}: 'ifacialmocap' must be a table")
+    kw = {}
+    for k, v in table.items():
+        where = f"{source}: ifacialmocap.{k}"
+        if k == "version":
+            if v not in (1, 2) or isinstance(v, bool):
+                raise ConfigError(f"{where} must be 1 (\"name-value\", the default) or 2 "
+                                  f"(\"name&value\"), got {v!r}")
+            kw["ifm_version"] = int(v)
+        elif k == "send_unobserved":
+            kw["ifm_unobserved"] = _check(v, bool, where)
+        else:
+            raise ConfigError(f"{source}: unknown key ifacialmocap.{k}; expected one of "
+                              "version, send_unobserved")
+    return kw
 
 
 def load_mapping(path) -> Mapping:

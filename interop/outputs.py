@@ -1,0 +1,326 @@
+"""Avatar-app outputs the tracker daemon feeds: paced, non-blocking, each in its own thread.
+
+The daemon hands every tracked frame to :meth:`OutputSet.offer` from its
+tracker thread. That call only stores the frame in each output's bounded
+queue (two frames; when full the oldest is dropped and counted) and returns:
+mapping, encoding and sending happen in the output's own thread, so a slow,
+dead or unreachable receiver can never delay the tracker or the facecast
+clients. UDP outputs keep at least ``min_interval`` between datagrams (never
+a burst into a receiver's socket buffer) and send on a non-blocking socket; a
+failed send is counted and reported as one warning line at most every 10 s.
+
+Outputs: :class:`UdpOutput` with :class:`VmcEncoder` (VMC protocol) or
+:class:`interop.ifacialmocap.IfmEncoder` (iFacialMocap), and
+:class:`interop.vtube_studio.VtsOutput` (VTube Studio plugin).
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import math
+import socket
+import threading
+import time
+from dataclasses import dataclass
+import numpy as np
+
+from protocol.frame import TIME_MOD, HeadPose, unwrap
+
+from .blendshapes import DEFAULT_MAPPING, Mapping
+
+log = logging.getLogger("interop.outputs")
+
+QUEUE_FRAMES = 2
+WARN_INTERVAL = 10.0
+
+
+@dataclass(frozen=True)
+class OutputFrame:
+    """One tracked frame as every output sees it.
+
+    Attributes
+    ----------
+    params : np.ndarray, shape (14, 2)
+        design.md parameters ``(h, v)``; NaN rows are missing markers.
+    head_pose : protocol.HeadPose or None
+    t : float
+        Seconds since the first frame handed to the outputs (monotonic).
+    image_size : (width, height) or None
+        Of the calibration.
+    """
+
+    params: np.ndarray
+    head_pose: HeadPose | None
+    t: float
+    image_size: tuple[int, int] | None = None
+
+
+class RateLimitedWarning:
+    """``warn(text)`` logs one line at most every ``interval`` s, saying how many were held back."""
+
+    def __init__(self, logger: logging.Logger, prefix: str, interval: float = WARN_INTERVAL,
+                 clock=time.monotonic):
+        self.logger, self.prefix, self.interval, self.clock = logger, prefix, interval, clock
+        self._last = -math.inf
+        self.suppressed = 0
+        self.count = 0
+
+    def __call__(self, text: str) -> None:
+        self.count += 1
+        now = self.clock()
+        if now - self._last < self.interval:
+            self.suppressed += 1
+            return
+        more = f" ({self.suppressed} more like it since the last report)" if self.suppressed else ""
+        self.logger.warning("%s: %s%s", self.prefix, text, more)
+        self._last, self.suppressed = now, 0
+
+    def reset(self) -> None:
+        """The problem went away: the next one is reported at once."""
+        self._last, self.suppressed = -math.inf, 0
+
+
+class VmcEncoder:
+    """Frames -> VMC bundles (interop.vmc), with the mapping of the output."""
+
+    protocol = "VMC"
+
+    def __init__(self, mapping: Mapping = DEFAULT_MAPPING):
+        from . import vmc
+        vmc._osc()   # python-osc missing is a start-up error, not a per-frame one
+        self.mapping = mapping
+        self._datagram = vmc.frame_datagram
+
+    def encode(self, frame: OutputFrame) -> bytes | None:
+        return self._datagram(frame.params, frame.head_pose, frame.t, self.mapping)
+
+
+class IfmFrameEncoder:
+    """Frames -> iFacialMocap datagrams."""
+
+    protocol = "iFacialMocap"
+
+    def __init__(self, mapping: Mapping = DEFAULT_MAPPING):
+        from .ifacialmocap import IfmEncoder
+        self._enc = IfmEncoder(mapping)
+
+    def encode(self, frame: OutputFrame) -> bytes | None:
+        return self._enc.encode(frame.params, frame.head_pose)
+
+
+@dataclass
+class UdpStats:
+    offered: int = 0
+    sent: int = 0
+    bytes: int = 0
+    largest: int = 0
+    dropped: int = 0        # overwritten in the queue before the thread took them
+    skipped: int = 0        # the encoder had nothing to send (e.g. nothing tracked)
+    send_errors: int = 0
+    encode_errors: int = 0
+
+
+class UdpOutput:
+    """One UDP receiver fed by its own thread from a bounded queue."""
+
+    def __init__(self, host: str, port: int, encoder, *, min_interval: float = 1 / 240,
+                 clock=time.monotonic, sleep=None):
+        try:
+            info = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
+        except socket.gaierror as e:
+            raise ValueError(f"cannot resolve {encoder.protocol} receiver {host!r}: {e.strerror}") from None
+        family, _, _, _, self.address = info[0]
+        self.sock = socket.socket(family, socket.SOCK_DGRAM)
+        self.sock.setblocking(False)
+        self.encoder = encoder
+        self.name = f"{encoder.protocol} {host}:{port}"
+        self.min_interval = min_interval
+        self.clock = clock
+        self.stats = UdpStats()
+        self.warn = RateLimitedWarning(log, self.name)
+        self._queue: collections.deque = collections.deque(maxlen=QUEUE_FRAMES)
+        self._cond = threading.Condition()
+        self._stop = threading.Event()
+        self._sleep = sleep or self._stop.wait
+        self._last = -math.inf
+        self._thread = threading.Thread(target=self._run, name=f"output {self.name}", daemon=True)
+
+    def describe(self) -> str:
+        return self.name
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def offer(self, frame: OutputFrame) -> None:
+        with self._cond:
+            if len(self._queue) == QUEUE_FRAMES:
+                self.stats.dropped += 1
+            self._queue.append(frame)
+            self.stats.offered += 1
+            self._cond.notify()
+
+    def close(self, timeout: float = 2.0) -> None:
+        self._stop.set()
+        with self._cond:
+            self._cond.notify()
+        if self._thread.is_alive():
+            self._thread.join(timeout)
+        self.sock.close()
+
+    def status(self) -> dict:
+        s = self.stats
+        return {"sent": s.sent, "dropped": s.dropped, "skipped": s.skipped,
+                "send_errors": s.send_errors, "largest": s.largest}
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            with self._cond:
+                while not self._queue and not self._stop.is_set():
+                    self._cond.wait(0.5)
+                if self._stop.is_set():
+                    return
+                frame = self._queue.popleft()
+            self.send(frame)
+
+    def send(self, frame: OutputFrame) -> int:
+        """Encode and send one frame now (paced); returns the datagram size, 0 if nothing went."""
+        try:
+            data = self.encoder.encode(frame)
+        except Exception as e:   # an encoder bug costs a frame, not the output
+            self.stats.encode_errors += 1
+            self.warn(f"cannot encode a frame: {type(e).__name__}: {e}")
+            return 0
+        if not data:
+            self.stats.skipped += 1
+            return 0
+        wait = self._last + self.min_interval - self.clock()
+        if wait > 0:
+            self._sleep(wait)
+        self._last = self.clock()
+        try:
+            self.sock.sendto(data, self.address)
+        except OSError as e:
+            # Nobody listening (ICMP port unreachable), buffer full, network down: the
+            # frame is lost, the next one is tried; UDP receivers may start at any time.
+            self.stats.send_errors += 1
+            self.warn(f"send failed: {e.strerror or e} (is the receiver running?)")
+            return 0
+        if self.stats.send_errors:
+            self.warn.reset()
+        s = self.stats
+        s.sent += 1
+        s.bytes += len(data)
+        s.largest = max(s.largest, len(data))
+        return len(data)
+
+
+class OutputSet:
+    """All of the daemon's outputs; the one object its tracker thread talks to."""
+
+    def __init__(self, outputs):
+        self.outputs = list(outputs)
+        self._t0: int | None = None
+        self._last = 0
+        self.image_size: tuple[int, int] | None = None
+
+    def start(self) -> None:
+        for o in self.outputs:
+            o.start()
+            log.info("output: %s", o.describe())
+
+    def offer(self, packet, t_us: int, calibration=None) -> None:
+        """Hand one frame packet (protocol.FramePacket) with its capture time to every output."""
+        if self._t0 is None:
+            self._t0 = self._last = t_us
+        elif t_us < TIME_MOD and self._last >= TIME_MOD:
+            t_us = unwrap(t_us, self._last, TIME_MOD)
+        self._last = t_us
+        if calibration is not None:
+            self.image_size = tuple(calibration.image_size)
+        frame = OutputFrame(packet.params_array(), packet.head_pose, (t_us - self._t0) / 1e6,
+                            self.image_size)
+        for o in self.outputs:
+            o.offer(frame)
+
+    def close(self) -> None:
+        for o in self.outputs:
+            try:
+                o.close()
+            except Exception as e:
+                log.warning("output %s did not close cleanly: %s", o.describe(), e)
+
+    def status(self) -> dict:
+        return {o.describe(): o.status() for o in self.outputs}
+
+    def __len__(self) -> int:
+        return len(self.outputs)
+
+
+# --------------------------------------------------------------------------- command line
+
+def add_output_arguments(parser) -> None:
+    """``--vmc-out``, ``--ifm-out``, ``--vts``, ``--vts-token`` and ``--map`` (one TOML for all)."""
+    from .ifacialmocap import DEFAULT_PORT as IFM_PORT
+    from .vmc import DEFAULT_PORT as VMC_PORT
+    from .vtube_studio import DEFAULT_PORT as VTS_PORT
+    g = parser.add_argument_group(
+        "avatar app outputs (docs/interop.md); each may be given several times")
+    g.add_argument("--vmc-out", action="append", default=[], metavar="HOST[:PORT]",
+                   help=f"send VMC protocol (VSeeFace, VNyan, Warudo, ...) to HOST, port {VMC_PORT} "
+                        "unless given")
+    g.add_argument("--ifm-out", action="append", default=[], metavar="HOST[:PORT]",
+                   help=f"send iFacialMocap frames (VSeeFace, VNyan, Warudo, VMagicMirror, "
+                        f"VRCFaceTracking) to HOST, port {IFM_PORT} unless given")
+    g.add_argument("--vts", action="append", default=[], nargs="?", const=f"127.0.0.1:{VTS_PORT}",
+                   metavar="HOST[:PORT]",
+                   help=f"drive VTube Studio as a plugin over its API (default 127.0.0.1:{VTS_PORT})")
+    g.add_argument("--vts-token", metavar="FILE",
+                   help="where the VTube Studio plugin token is kept (default: facecast's folder in "
+                        "your user configuration folder)")
+    g.add_argument("--map", "--vmc-map", dest="output_map", metavar="FILE.toml",
+                   help="mapping overrides for every output (docs/interop.md)")
+
+
+def outputs_from_args(args) -> OutputSet | None:
+    """The outputs asked for (None when none); ValueError/ConfigError with a one-line message."""
+    from . import ifacialmocap, vtube_studio
+    from . import vmc as vmc_mod
+    from .blendshapes import load_mapping
+    vmc_out = getattr(args, "vmc_out", None) or []
+    ifm_out = getattr(args, "ifm_out", None) or []
+    vts = getattr(args, "vts", None) or []
+    if not (vmc_out or ifm_out or vts):
+        return None
+    path = getattr(args, "output_map", None)
+    mapping = load_mapping(path) if path else DEFAULT_MAPPING
+    seen = set()
+    outs = []
+
+    def target(text, port, flag):
+        try:
+            host, p = vmc_mod.parse_host_port(text, port)
+        except ValueError as e:
+            raise ValueError(f"{flag} {text!r}: {e}") from None
+        if (flag, host, p) in seen:
+            raise ValueError(f"{flag} {host}:{p} is given twice")
+        seen.add((flag, host, p))
+        return host, p
+
+    try:
+        for text in vmc_out:
+            host, port = target(text, vmc_mod.DEFAULT_PORT, "--vmc-out")
+            outs.append(UdpOutput(host, port, VmcEncoder(mapping)))
+        for text in ifm_out:
+            host, port = target(text, ifacialmocap.DEFAULT_PORT, "--ifm-out")
+            outs.append(UdpOutput(host, port, IfmFrameEncoder(mapping)))
+        for text in vts:
+            host, port = target(text, vtube_studio.DEFAULT_PORT, "--vts")
+            outs.append(vtube_studio.VtsOutput(host, port, mapping,
+                                               token_path=getattr(args, "vts_token", None)))
+    except BaseException:
+        for o in outs:
+            if isinstance(o, UdpOutput):
+                o.sock.close()
+        raise
+    return OutputSet(outs)
