@@ -455,6 +455,11 @@ class VtsOutput:
                  min_interval: float = 1 / 240, open_timeout: float = 5.0, warn=None):
         from .blendshapes import DEFAULT_MAPPING
         from .outputs import RateLimitedWarning
+        try:
+            import websockets  # noqa: F401
+        except ImportError:
+            raise ValueError("--vts needs the websockets package: pip install websockets "
+                             "(or reinstall facecast: pip install .)") from None
         self.host, self.port = host, port
         self.url = f"ws://{'[' + host + ']' if ':' in host else host}:{port}"
         self.key = f"{host}:{port}"
