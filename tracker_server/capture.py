@@ -25,7 +25,6 @@ import glob
 import logging
 import os
 import re
-import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -93,13 +92,18 @@ class SourceSpec:
 
 
 def parse_source(text: str) -> SourceSpec:
-    """``v4l2:/dev/video0``, ``webcam:0``, ``file:PATH``, ``synthetic[:SCENARIO]``."""
+    """``v4l2:/dev/video0``, ``webcam:0`` (``webcam:0:msmf``), ``file:PATH``, ``synthetic[:SCENARIO]``."""
     kind, _, rest = text.partition(":")
     if kind == "synthetic":
         return SourceSpec("synthetic", rest or "demo")
     if kind == "v4l2" and rest:
         return SourceSpec("v4l2", rest)
-    if kind == "webcam" and rest.isdigit():
+    if kind == "webcam" and rest.partition(":")[0].isdigit():
+        from .capture_backend import parse_webcam
+        try:
+            parse_webcam(rest)
+        except ValueError as e:
+            raise SourceError(str(e)) from None
         return SourceSpec("webcam", rest)
     if kind == "file" and rest:
         return SourceSpec("file", rest)
@@ -110,21 +114,14 @@ def parse_source(text: str) -> SourceSpec:
 
 def list_video_devices() -> list[str]:
     """Video devices present, as ``/dev/videoN (name)`` strings, in numeric order."""
-    def num(p):
-        m = re.search(r"(\d+)$", p)
-        return int(m.group(1)) if m else -1
-    out = []
-    for dev in sorted(glob.glob("/dev/video*"), key=num):
-        name = ""
-        try:
-            name = Path(f"/sys/class/video4linux/{Path(dev).name}/name").read_text().strip()
-        except OSError:
-            pass
-        out.append(f"{dev} ({name})" if name else dev)
-    return out
+    from .capture_backend import linux_nodes
+    return [f"{dev} ({name})" if name else dev for dev, name in linux_nodes()]
 
 
 def _devices_hint() -> str:
+    from . import capture_backend
+    if not capture_backend.current_platform().startswith("linux"):
+        return capture_backend.cameras_hint()
     devs = list_video_devices()
     return ("video devices present: " + ", ".join(devs)) if devs else \
         "no video devices are present (/dev/video* is empty; is the camera plugged in?)"
@@ -177,6 +174,32 @@ class _Pacer:
         return tick
 
 
+def _open_device(cv2, spec: SourceSpec):
+    """Open a ``v4l2:`` or ``webcam:`` spec with the platform's backend (capture_backend)."""
+    from . import capture_backend as cb
+    if spec.kind == "v4l2":
+        path = spec.target
+        if not os.path.exists(path):
+            raise SourceError(f"video device {path} does not exist; {_devices_hint()}")
+        cap = cv2.VideoCapture(path, cv2.CAP_V4L2)
+        if cap.isOpened():
+            return cap, path
+        cap.release()
+        tried = "V4L2"
+    else:
+        index, api = cb.parse_webcam(spec.target)
+        node = cb.device_path(index)
+        if node is not None and api in (None, "v4l2") and not os.path.exists(node):
+            raise SourceError(f"video device {node} does not exist; {_devices_hint()}")
+        path = node or f"camera {index}"
+        cap, opened = cb.open_camera(cv2, index, api)
+        if cap is not None:
+            return cap, path if node else f"{path}, {cb.LABELS[opened]}"
+        tried = ", ".join(opened)
+    raise SourceError(f"could not open video device {path}: it is busy (another program is "
+                      f"using it) or not a capture device (tried {tried}); {_devices_hint()}")
+
+
 class DeviceSource(Source):
     """A camera through ``cv2.VideoCapture``: V4L2 device path or webcam index."""
 
@@ -184,24 +207,8 @@ class DeviceSource(Source):
                  fps: float | None = 30.0, mjpg: bool = True, first_frame_timeout: float = 5.0):
         import cv2
         self.spec = spec
-        if spec.kind == "v4l2":
-            target: str | int = spec.target
-            path = spec.target
-        else:
-            target = int(spec.target)
-            path = f"/dev/video{target}"
+        cap, path = _open_device(cv2, spec)
         self.description = f"{spec} ({path})" if spec.kind == "webcam" else str(spec)
-        if sys.platform.startswith("linux"):
-            if not os.path.exists(path):
-                raise SourceError(f"video device {path} does not exist; {_devices_hint()}")
-            api = cv2.CAP_V4L2
-        else:
-            api = cv2.CAP_ANY
-        cap = cv2.VideoCapture(target, api)
-        if not cap.isOpened():
-            cap.release()
-            raise SourceError(f"could not open video device {path}: it is busy (another program "
-                              f"is using it) or not a capture device; {_devices_hint()}")
         if mjpg:
             cap.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter_fourcc(*"MJPG"))
         if size:

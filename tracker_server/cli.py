@@ -19,6 +19,7 @@ COMMANDS = {
     "track": ("tracker_server.track_command", "track a video file offline and write JSONL"),
     "serve": ("tracker_server.serve_command", "run the tracker daemon (TCP session, UDP frames)"),
     "to-fap": ("tracker_server.fap_command", "convert a stream file to an MPEG-4 FAP file"),
+    "cameras": ("tracker_server.cameras_command", "list the cameras and the --source that opens each"),
 }
 
 

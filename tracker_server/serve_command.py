@@ -23,6 +23,8 @@ from .session_server import Limits
 log = logging.getLogger("tracker_server.serve")
 
 DEFAULT_PORT = 7370
+# Works in bash, cmd and PowerShell alike.
+KEYGEN_HINT = 'python -c "import secrets; print(secrets.token_urlsafe(32))" > KEYFILE'
 
 
 def add_arguments(p) -> None:
@@ -89,11 +91,11 @@ def read_psk(path: Path) -> bytes:
         data = path.read_bytes()
     except OSError as e:
         raise UserError(f"--psk-file {path}: cannot read it ({e.strerror}); create it with "
-                        "e.g. `head -c 32 /dev/urandom | base64 > KEYFILE`") from None
+                        f"e.g. `{KEYGEN_HINT}`") from None
     key = data.rstrip(b"\r\n")
     if not key.strip():
         raise UserError(f"--psk-file {path} is empty: put the shared key in it "
-                        "(e.g. `head -c 32 /dev/urandom | base64 > KEYFILE`)")
+                        f"(e.g. `{KEYGEN_HINT}`)")
     return key
 
 
@@ -219,9 +221,8 @@ def run_loop(main, platform: str | None = None):
     """
     platform = platform or sys.platform
     if platform.startswith("win"):
-        if sys.version_info >= (3, 12):
-            return asyncio.run(main, loop_factory=asyncio.SelectorEventLoop)
-        asyncio.set_event_loop_policy(asyncio.WindowsSelectorEventLoopPolicy())  # Python 3.11
+        with asyncio.Runner(loop_factory=asyncio.SelectorEventLoop) as runner:
+            return runner.run(main)
     return asyncio.run(main)
 
 
@@ -272,10 +273,10 @@ def install_stop_signals(loop, stop) -> "callable":
             loop.add_signal_handler(sig, stop)
             undo.append(lambda sig=sig: loop.remove_signal_handler(sig))
             continue
+        except NotImplementedError:   # (a RuntimeError subclass, so first) Windows loops
+            pass
         except RuntimeError:   # not the main thread
             continue
-        except NotImplementedError:
-            pass
         try:
             old = signal.signal(sig, lambda *_: loop.call_soon_threadsafe(stop))
             undo.append(lambda sig=sig, old=old: signal.signal(sig, old))
