@@ -6,7 +6,10 @@
 Figures: mapping (params -> weights), VMC bundle encoding through python-osc's
 builders for every message (the baseline) and with python-osc-built message
 templates (what VmcSender uses; identical bytes), FAP conversion and FAP text
-size; datagram sizes.
+size; datagram sizes. The daemon's outputs: iFacialMocap text and VTube Studio
+injection JSON per frame (mapping included), and what the tracker thread pays
+to hand a frame to three outputs, each against the VMC path (mapping +
+template bundle) measured in the same run.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 
 from interop import blendshapes as bs  # noqa: E402
-from interop import vmc  # noqa: E402
+from interop import ifacialmocap, outputs, vmc, vtube_studio  # noqa: E402
 from protocol import HeadPose, fap  # noqa: E402
 from tracker_server.expressions import ExpressionScript  # noqa: E402
 
@@ -51,6 +54,22 @@ def main(argv=None) -> int:
     t_parse0 = time.perf_counter()
     fap.fap_to_frames(text)
     t_parse = (time.perf_counter() - t_parse0) / a.frames
+    # Daemon outputs, each per frame including its own mapping call.
+    t_vmc_full, _ = timed(lambda p: vmc.frame_datagram(p, pose, 0.0, m), [(p,) for p in params])
+    enc = ifacialmocap.IfmEncoder(m)
+    t_ifm, ifm_dg = timed(lambda p: enc.encode(p, pose), [(p,) for p in params])
+    import json
+    t_vts, vts_msgs = timed(lambda p: json.dumps(vtube_studio.inject_request(
+        vtube_studio.parameter_values(p, pose, m, (640, 480)), True, 1)), [(p,) for p in params])
+
+    class Null:
+        def offer(self, frame):
+            pass
+    outs = outputs.OutputSet([Null(), Null(), Null()])
+    import protocol
+    packets = [protocol.FramePacket.from_params(i, i * 33_333, 0, p, head_pose=pose)
+               for i, p in enumerate(params)]
+    t_offer, _ = timed(lambda k: outs.offer(k, k.t_us), [(k,) for k in packets])
     print(f"frames                         {a.frames}")
     print(f"mapping params -> weights      {t_map * 1e6:8.1f} us/frame")
     print(f"VMC bundle, all python-osc     {t_osc * 1e6:8.1f} us/frame  (baseline)")
@@ -62,6 +81,13 @@ def main(argv=None) -> int:
           f"Ethernet payload {vmc.ETHERNET_PAYLOAD})")
     print(f"VMC at 30 fps                  {len(dg[0]) * 30 / 1024:.1f} KiB/s, "
           f"{(t_map + t_tpl) * 30 * 100:.2f} % of one core")
+    print(f"VMC frame, mapping + bundle    {t_vmc_full * 1e6:8.1f} us/frame  (baseline for the outputs)")
+    print(f"iFacialMocap frame + mapping   {t_ifm * 1e6:8.1f} us/frame  "
+          f"({t_ifm / t_vmc_full:.2f}x VMC), {len(ifm_dg[0])} bytes")
+    print(f"VTube Studio injection + map   {t_vts * 1e6:8.1f} us/frame  "
+          f"({t_vts / t_vmc_full:.2f}x VMC), {len(vts_msgs[0])} bytes of JSON")
+    print(f"hand-over to 3 outputs         {t_offer * 1e6:8.1f} us/frame  "
+          f"({t_offer / t_vmc_full:.2f}x VMC; what the tracker thread pays)")
     print(f"FAP frame conversion           {t_fap * 1e6:8.1f} us/frame")
     print(f"FAP parse + back to params     {t_parse * 1e6:8.1f} us/frame")
     print(f"FAP text                       {len(text) / a.frames:.0f} bytes/frame "
