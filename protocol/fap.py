@@ -275,7 +275,7 @@ def _parse_frame(ml, mask, vl, vals) -> FapFrame:
 
 @dataclass(frozen=True)
 class _Face:
-    """Marker roles for one camera orientation (see animation_client.blendshapes.sides)."""
+    """Marker roles for one camera orientation (see interop.blendshapes.sides)."""
 
     r_corner: int
     l_corner: int

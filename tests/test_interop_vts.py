@@ -377,3 +377,47 @@ def test_token_file_is_private_replaced_whole_and_not_a_device(tmp_path):
 def test_token_folder_follows_the_platform(platform, env, expect):
     assert str(vts.config_dir(platform, env)).replace("\\", "/") == expect.replace("\\", "/")
     assert vts.config_dir("darwin", {}).parts[-3:] == ("Library", "Application Support", "facecast")
+
+
+# ------------------------------------------------------------------ hostile or broken peers and files
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+json_values = st.recursive(st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False)
+                           | st.text(max_size=20),
+                           lambda inner: st.lists(inner, max_size=4)
+                           | st.dictionaries(st.text(max_size=12), inner, max_size=4), max_leaves=12)
+message_types = st.sampled_from(["AuthenticationTokenResponse", "AuthenticationResponse", "APIError",
+                                 "InjectParameterDataResponse", "APIStateResponse", "Other"])
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.one_of(st.text(max_size=200), st.binary(max_size=200), json_values.map(json.dumps),
+                 st.builds(lambda k, d, r: json.dumps({"messageType": k, "data": d, "requestID": r}),
+                           message_types, json_values, json_values)),
+       st.sampled_from([None, "tok"]))
+def test_fuzz_anything_vts_sends_is_handled_without_raising(text, token):
+    s = vts.VtsSession(token)
+    s.opened()
+    for _ in range(2):
+        out = s.received(text)
+        assert isinstance(out, list)
+        for m in out:
+            check_request(m)
+    assert s.state in ("authenticating", "requesting token", "ready", "denied", "closed")
+    assert all(isinstance(k, str) and isinstance(d, str) for k, d in s.events)
+    assert s.in_flight >= 0
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.dictionaries(st.sampled_from(["vts", "ifacialmocap", "options", "head", "shapes", "x"]),
+                       json_values, max_size=3))
+def test_fuzz_mapping_documents_give_a_mapping_or_a_config_error(doc):
+    try:
+        m = bs.mapping_from_dict(doc, "fuzz.toml")
+    except bs.ConfigError as e:
+        assert str(e).startswith("fuzz.toml") and "\n" not in str(e)
+        return
+    vals = vts.parameter_values(np.zeros((14, 2)), HeadPose(), m)
+    assert all(-1e6 <= v["value"] <= 1e6 for v in vals)
