@@ -38,9 +38,6 @@ from protocol.layout import EXPRESSION
 from .blendshapes import ARKIT_NAMES, ARKIT_SHAPES, DEFAULT_MAPPING, Mapping, performer_angles, weights
 
 DEFAULT_PORT = 49983
-# What a receiver sends to an iPhone running iFacialMocap to start the stream (documented so
-# users can recognise it in their firewall logs; facecast sends unasked, to the address given).
-START_REQUEST = "iFacialMocap_sahuasouryya9218sauhuiayeta91555dy3719"
 
 _WHOLE = {"mouthLeft", "mouthRight", "jawLeft", "jawRight"}
 _OBSERVED = tuple(s.name for s in ARKIT_SHAPES)
