@@ -24,11 +24,9 @@ from __future__ import annotations
 import glob
 import logging
 import os
-import re
 import threading
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Callable
 
 import numpy as np
