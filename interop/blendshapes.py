@@ -320,6 +320,13 @@ _OPTION_KEYS = {"mirror": bool, "arkit": bool, "vrm": bool, "pascal_case": bool}
 _HEAD_KEYS = {"enabled": bool, "yaw": float, "pitch": float, "roll": float, "position": list}
 
 
+def shown(key) -> str:
+    """A user's key as it appears in a one-line error: as typed, or quoted if it holds odd characters."""
+    k = str(key)
+    return k if k and k.isprintable() and not any(c.isspace() for c in k) and len(k) <= 64 \
+        else repr(k[:64])
+
+
 def _check(value, kind, where):
     if kind is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
@@ -335,7 +342,7 @@ def mapping_from_dict(doc: dict, source: str = "<mapping>") -> Mapping:
     known_tables = {"options", "head", "shapes", "ifacialmocap", "vts"}
     for k in doc:
         if k not in known_tables:
-            raise ConfigError(f"{source}: unknown table or key [{k}]; expected one of "
+            raise ConfigError(f"{source}: unknown table or key [{shown(k)}]; expected one of "
                               f"{', '.join(sorted(known_tables))}")
     kw: dict = {}
     if "ifacialmocap" in doc:
@@ -348,7 +355,7 @@ def mapping_from_dict(doc: dict, source: str = "<mapping>") -> Mapping:
         raise ConfigError(f"{source}: 'options' must be a table")
     for k, v in opts.items():
         if k not in _OPTION_KEYS:
-            raise ConfigError(f"{source}: unknown key options.{k}; expected one of "
+            raise ConfigError(f"{source}: unknown key options.{shown(k)}; expected one of "
                               f"{', '.join(_OPTION_KEYS)}")
         kw[k] = _check(v, _OPTION_KEYS[k], f"{source}: options.{k}")
     head = doc.get("head", {})
@@ -357,7 +364,7 @@ def mapping_from_dict(doc: dict, source: str = "<mapping>") -> Mapping:
     gains = list(DEFAULT_MAPPING.head_gain)
     for k, v in head.items():
         if k not in _HEAD_KEYS:
-            raise ConfigError(f"{source}: unknown key head.{k}; expected one of {', '.join(_HEAD_KEYS)}")
+            raise ConfigError(f"{source}: unknown key head.{shown(k)}; expected one of {', '.join(_HEAD_KEYS)}")
         where = f"{source}: head.{k}"
         if k == "enabled":
             kw["head"] = _check(v, bool, where)
@@ -381,7 +388,7 @@ def mapping_from_dict(doc: dict, source: str = "<mapping>") -> Mapping:
         if name not in SHAPES:
             hint = f" (did you mean {lower[name.lower()]}? names are case-sensitive)" \
                 if name.lower() in lower else ""
-            raise ConfigError(f"{source}: unknown shape [shapes.{name}]{hint}; known shapes: "
+            raise ConfigError(f"{source}: unknown shape [shapes.{shown(name)}]{hint}; known shapes: "
                               f"{', '.join(SHAPES)}")
         if not isinstance(table, dict):
             raise ConfigError(f"{source}: shapes.{name} must be a table with keys "
@@ -390,7 +397,7 @@ def mapping_from_dict(doc: dict, source: str = "<mapping>") -> Mapping:
         vals = {"full": d.full, "deadzone": d.deadzone, "enabled": d.enabled, "name": d.name}
         for k, v in table.items():
             if k not in _SHAPE_KEYS:
-                raise ConfigError(f"{source}: unknown key shapes.{name}.{k}; expected one of "
+                raise ConfigError(f"{source}: unknown key shapes.{name}.{shown(k)}; expected one of "
                                   f"{', '.join(_SHAPE_KEYS)}")
             vals[k] = _check(v, _SHAPE_KEYS[k], f"{source}: shapes.{name}.{k}")
         if not 0.0 <= vals["deadzone"] < vals["full"]:
@@ -417,7 +424,7 @@ def _ifm_options(table, source) -> dict:
         elif k == "send_unobserved":
             kw["ifm_unobserved"] = _check(v, bool, where)
         else:
-            raise ConfigError(f"{source}: unknown key ifacialmocap.{k}; expected one of "
+            raise ConfigError(f"{source}: unknown key ifacialmocap.{shown(k)}; expected one of "
                               "version, send_unobserved")
     return kw
 

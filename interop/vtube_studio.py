@@ -52,7 +52,7 @@ import numpy as np
 
 from protocol.layout import EXPRESSION
 
-from .blendshapes import SHAPES, ConfigError, Mapping, performer_angles, weights
+from .blendshapes import SHAPES, ConfigError, Mapping, performer_angles, shown, weights
 
 log = logging.getLogger("interop.vts")
 
@@ -150,14 +150,14 @@ def vts_table_from_dict(doc, source: str = "<mapping>") -> tuple[VtsParam, ...]:
         raise ConfigError(f"{source}: 'vts' must be a table with [vts.parameters.ID] tables")
     for k in doc:
         if k != "parameters":
-            raise ConfigError(f"{source}: unknown key vts.{k}; expected [vts.parameters.ID] tables")
+            raise ConfigError(f"{source}: unknown key vts.{shown(k)}; expected [vts.parameters.ID] tables")
     table = {p.id: p for p in DEFAULT_TABLE}
     params = doc.get("parameters", {})
     if not isinstance(params, dict):
         raise ConfigError(f"{source}: vts.parameters must be a table of [vts.parameters.ID] tables")
     lower = {n.lower(): n for n in VTS_DEFAULT_PARAMETERS}
     for pid, t in params.items():
-        where = f"{source}: vts.parameters.{pid}"
+        where = f"{source}: vts.parameters.{shown(pid)}"
         if pid not in VTS_DEFAULT_PARAMETERS:
             hint = f" (did you mean {lower[pid.lower()]}?)" if pid.lower() in lower else ""
             raise ConfigError(f"{where}: not a VTube Studio default input parameter{hint}; known: "
@@ -168,7 +168,7 @@ def vts_table_from_dict(doc, source: str = "<mapping>") -> tuple[VtsParam, ...]:
         vals = {k: getattr(base, k) for k in _PARAM_KEYS}
         for k, v in t.items():
             if k not in _PARAM_KEYS:
-                raise ConfigError(f"{where}: unknown key {k}; expected one of {', '.join(_PARAM_KEYS)}")
+                raise ConfigError(f"{where}: unknown key {shown(k)}; expected one of {', '.join(_PARAM_KEYS)}")
             kind = _PARAM_KEYS[k]
             if kind is float:
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
