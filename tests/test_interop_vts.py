@@ -421,3 +421,37 @@ def test_fuzz_mapping_documents_give_a_mapping_or_a_config_error(doc):
         return
     vals = vts.parameter_values(np.zeros((14, 2)), HeadPose(), m)
     assert all(-1e6 <= v["value"] <= 1e6 for v in vals)
+
+
+def test_serve_drives_vtube_studio_with_the_tracked_performer(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+    root = Path(__file__).resolve().parent.parent
+    sim = StandInVts()
+    token_file = tmp_path / "token.json"
+    with ServerThread(sim) as srv:
+        p = subprocess.Popen([sys.executable, "-m", "tracker_server", "serve", "--source", "synthetic:demo",
+                              "--listen", "127.0.0.1:0", "--vts", f"127.0.0.1:{srv.port}",
+                              "--vts-token", str(token_file)],
+                             env=dict(os.environ, PYTHONPATH=str(root)), stderr=subprocess.PIPE,
+                             text=True, cwd=root)
+        try:
+            assert wait_for(lambda: len(sim.injections) >= 30, timeout=60)
+        finally:
+            p.send_signal(signal.SIGINT)
+            try:
+                rc = p.wait(20)
+            finally:
+                if p.poll() is None:
+                    p.kill()
+    err = p.stderr.read()
+    assert rc == 0 and "Traceback" not in err
+    assert "click 'Allow'" in err and "authenticated; injecting parameters" in err
+    assert sim.errors == [] and json.loads(token_file.read_text())
+    angles = {round(v["value"], 2) for _, d in sim.injections for v in d["parameterValues"]
+              if v["id"] == "FaceAngleX"}
+    assert len(angles) > 3      # the tracked head turns the model
+    gaps = np.diff([t for t, _ in sim.injections[:30]])
+    assert np.median(gaps) > 0.015   # at the 30 fps frame rate, not in bursts
