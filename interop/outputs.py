@@ -25,7 +25,7 @@ import time
 from dataclasses import dataclass
 import numpy as np
 
-from protocol.frame import TIME_MOD, HeadPose, unwrap
+from protocol.frame import HeadPose
 
 from .blendshapes import DEFAULT_MAPPING, Mapping
 
@@ -221,7 +221,6 @@ class OutputSet:
     def __init__(self, outputs):
         self.outputs = list(outputs)
         self._t0: int | None = None
-        self._last = 0
         self.image_size: tuple[int, int] | None = None
 
     def start(self) -> None:
@@ -230,12 +229,13 @@ class OutputSet:
             log.info("output: %s", o.describe())
 
     def offer(self, packet, t_us: int, calibration=None) -> None:
-        """Hand one frame packet (protocol.FramePacket) with its capture time to every output."""
+        """Hand one frame packet (protocol.FramePacket) to every output; never blocks.
+
+        ``t_us`` is the frame's capture time on the daemon's 64-bit clock (not the
+        packet's wrapping 32-bit field); outputs see seconds since the first frame.
+        """
         if self._t0 is None:
-            self._t0 = self._last = t_us
-        elif t_us < TIME_MOD and self._last >= TIME_MOD:
-            t_us = unwrap(t_us, self._last, TIME_MOD)
-        self._last = t_us
+            self._t0 = t_us
         if calibration is not None:
             self.image_size = tuple(calibration.image_size)
         frame = OutputFrame(packet.params_array(), packet.head_pose, (t_us - self._t0) / 1e6,

@@ -554,7 +554,8 @@ class VtsOutput:
         self.stats.state = "connecting"
         try:
             ws = await connect(self.url, open_timeout=self.open_timeout, compression=None,
-                               max_size=1 << 20, ping_interval=10, ping_timeout=10)
+                               max_size=1 << 20, ping_interval=10, ping_timeout=10,
+                               close_timeout=1)
         except (OSError, asyncio.TimeoutError, WebSocketException) as e:
             self.stats.errors += 1
             self.stats.state = "waiting for VTube Studio"
