@@ -104,11 +104,15 @@ def test_a_named_backend_is_the_only_one_tried(on):
     assert cv2.opened == [(1, FakeCv2.CAP_MSMF)]
 
 
-def test_macos_uses_avfoundation(on):
+def test_macos_uses_avfoundation_and_names_the_camera_permission(on):
     cv2 = FakeCv2(works={(0, FakeCv2.CAP_AVFOUNDATION)})
     on("darwin", cv2)
     capture.DeviceSource(parse_source("webcam:0")).close()
     assert cv2.opened == [(0, FakeCv2.CAP_AVFOUNDATION)]
+    cv2.works = set()
+    with pytest.raises(SourceError, match=r"tried AVFoundation; macOS asks once per app for camera "
+                                          r"access.*Privacy & Security > Camera"):
+        capture.DeviceSource(parse_source("webcam:0"))
 
 
 def test_a_camera_that_opens_nowhere_names_the_backends_tried_and_the_cameras_present(on):
@@ -118,7 +122,7 @@ def test_a_camera_that_opens_nowhere_names_the_backends_tried_and_the_cameras_pr
         capture.DeviceSource(parse_source("webcam:3"))
     msg = str(e.value)
     assert "could not open video device camera 3: it is busy" in msg
-    assert "(tried DirectShow, Media Foundation)" in msg
+    assert "(tried DirectShow, Media Foundation; on Windows check Settings > Privacy" in msg
     assert "webcam:0 (Integrated Camera), webcam:1 (USB Video)" in msg
     assert "/dev/video" not in msg and "\n" not in msg
 

@@ -193,7 +193,7 @@ def _open_device(cv2, spec: SourceSpec):
         cap, opened = cb.open_camera(cv2, index, api)
         if cap is not None:
             return cap, path if node else f"{path}, {cb.LABELS[opened]}"
-        tried = ", ".join(opened)
+        tried = ", ".join(opened) + cb.permission_hint()
     raise SourceError(f"could not open video device {path}: it is busy (another program is "
                       f"using it) or not a capture device (tried {tried}); {_devices_hint()}")
 

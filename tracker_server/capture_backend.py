@@ -158,6 +158,18 @@ def linux_nodes() -> list[tuple[str, str]]:
     return out
 
 
+def permission_hint(platform: str | None = None) -> str:
+    """What else keeps a camera from opening on this platform ('' if nothing to add)."""
+    platform = platform or current_platform()
+    if platform == "darwin":
+        return ("; macOS asks once per app for camera access: allow this terminal in System "
+                "Settings > Privacy & Security > Camera, then start again")
+    if platform.startswith("win"):
+        return ("; on Windows check Settings > Privacy & security > Camera (let desktop apps "
+                "use the camera) and close other programs using it")
+    return ""
+
+
 def cameras_hint(platform: str | None = None, **kw) -> str:
     """One clause for error messages: the cameras present, or that there are none."""
     cams = list_cameras(platform, **kw)
