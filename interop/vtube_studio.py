@@ -569,7 +569,8 @@ class VtsOutput:
         try:
             for m in self.session.opened():
                 await ws.send(json.dumps(m))
-            outcome = await self._serve(ws)
+            # e.g. "click Allow": said now, while VTS shows its pop-up, not after the answer
+            outcome = self._handle_events() or await self._serve(ws)
         except (OSError, WebSocketException) as e:
             self.stats.errors += 1
             self.warn(f"connection lost ({_why(e)}); reconnecting")
@@ -654,7 +655,7 @@ class VtsOutput:
             elif kind == "close":
                 self.stats.errors += 1
                 self.warn(detail)
-                outcome = outcome or "served"
+                outcome = outcome or "failed"   # VTS refused something: back off, do not hammer
         return outcome
 
 

@@ -455,3 +455,23 @@ def test_serve_drives_vtube_studio_with_the_tracked_performer(tmp_path):
     assert len(angles) > 3      # the tracked head turns the model
     gaps = np.diff([t for t, _ in sim.injections[:30]])
     assert np.median(gaps) > 0.015   # at the 30 fps frame rate, not in bursts
+
+
+def test_the_user_is_told_to_click_allow_while_the_pop_up_shows(tmp_path, caplog):
+    class SlowUser(StandInVts):
+        async def handler(self, ws):
+            self.connections += 1
+            await ws.recv()            # the token request; the user has not clicked yet
+            await asyncio.sleep(5)
+
+    sim = SlowUser()
+    with ServerThread(sim) as srv:
+        out = vts.VtsOutput("127.0.0.1", srv.port, token_path=tmp_path / "t.json")
+        with caplog.at_level(logging.WARNING, "interop.vts"):
+            out.start()
+            try:
+                assert wait_for(lambda: any("click 'Allow'" in r.getMessage() for r in caplog.records),
+                                timeout=3)
+                assert out.status()["state"] == "requesting token"
+            finally:
+                out.close()
