@@ -462,7 +462,7 @@ def test_the_user_is_told_to_click_allow_while_the_pop_up_shows(tmp_path, caplog
         async def handler(self, ws):
             self.connections += 1
             await ws.recv()            # the token request; the user has not clicked yet
-            await asyncio.sleep(5)
+            await ws.wait_closed()     # until the plugin goes
 
     sim = SlowUser()
     with ServerThread(sim) as srv:
