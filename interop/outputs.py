@@ -19,6 +19,7 @@ from __future__ import annotations
 import collections
 import logging
 import math
+import os
 import socket
 import threading
 import time
@@ -314,6 +315,10 @@ def outputs_from_args(args) -> OutputSet | None:
         for text in ifm_out:
             host, port = target(text, ifacialmocap.DEFAULT_PORT, "--ifm-out")
             outs.append(UdpOutput(host, port, IfmFrameEncoder(mapping)))
+        token = getattr(args, "vts_token", None)
+        if vts and token and os.path.exists(token) and not os.path.isfile(token):
+            raise ValueError(f"--vts-token {token}: not a regular file; give the path of a file "
+                             "facecast may create (it keeps the VTube Studio token there)")
         for text in vts:
             host, port = target(text, vtube_studio.DEFAULT_PORT, "--vts")
             outs.append(vtube_studio.VtsOutput(host, port, mapping,

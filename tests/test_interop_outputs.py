@@ -268,7 +268,8 @@ def test_output_command_line_errors_are_one_line(tmp_path):
                       (["--vmc-out", "a.invalid"], "cannot resolve"),
                       (["--ifm-out", "127.0.0.1", "--ifm-out", "127.0.0.1:49983"], "given twice"),
                       (["--vts", "127.0.0.1:x"], "bad port"),
-                      (["--vmc-out", "127.0.0.1", "--map", str(tmp_path / "none.toml")], "cannot read")]:
+                      (["--vmc-out", "127.0.0.1", "--map", str(tmp_path / "none.toml")], "cannot read"),
+                      (["--vts", "--vts-token", str(tmp_path)], "not a regular file")]:
         with pytest.raises(ValueError, match=msg) as e:
             outputs_from_args(p.parse_args(argv))
         assert "\n" not in str(e.value)
