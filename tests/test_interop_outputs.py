@@ -256,8 +256,15 @@ def test_rate_limited_warning_reports_once_per_interval_with_the_count(caplog):
                     "X: down (19 more like it since the last report)"]
 
 
-def test_output_command_line_errors_are_one_line(tmp_path):
+def test_output_command_line_errors_are_one_line(tmp_path, monkeypatch):
     import argparse
+    real = socket.getaddrinfo
+
+    def resolve(host, *a, **k):   # no DNS in the tests: "a.invalid" fails as a resolver would
+        if host == "a.invalid":
+            raise socket.gaierror(socket.EAI_NONAME, "Name or service not known")
+        return real(host, *a, **k)
+    monkeypatch.setattr(socket, "getaddrinfo", resolve)
 
     from interop.outputs import add_output_arguments, outputs_from_args
     p = argparse.ArgumentParser()
