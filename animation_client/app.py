@@ -65,15 +65,11 @@ def build_sinks(args) -> list:
 
     Each gets every applied frame; ``close()`` is called on those that have it at exit.
     """
-    from .vmc import make_vmc_sink
-    sinks = []
+    from .vmc import make_output_sinks
     try:
-        vmc = make_vmc_sink(args)
+        return make_output_sinks(args)
     except (ValueError, OSError) as e:
-        raise UserError(f"--vmc-out: {e}") from None
-    if vmc is not None:
-        sinks.append(vmc)
-    return sinks
+        raise UserError(f"{e}" if str(e).startswith("--") else f"--vmc-out: {e}") from None
 
 
 def load_morph(args):

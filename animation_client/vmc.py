@@ -21,7 +21,8 @@ from protocol.frame import TIME_MOD, unwrap
 
 log = logging.getLogger(__name__)
 
-__all__ = ["VmcSink", "add_vmc_arguments", "make_vmc_sink", "run_vmc_out", "main", "ConfigError"]
+__all__ = ["VmcSink", "OutputSetSink", "add_vmc_arguments", "make_vmc_sink", "make_output_sinks",
+           "run_vmc_out", "main", "ConfigError"]
 
 
 class VmcSink:
@@ -56,14 +57,69 @@ class VmcSink:
 
 
 def add_vmc_arguments(parser: argparse.ArgumentParser, *, standalone: bool = False) -> None:
-    """Add ``--vmc-out HOST:PORT`` and ``--vmc-map FILE.toml`` to a parser."""
-    g = parser.add_argument_group("VMC protocol output (VSeeFace, VNyan, Warudo, ...)")
+    """Add ``--vmc-out HOST:PORT`` and ``--vmc-map FILE.toml`` (and, for the client,
+    ``--ifm-out``, ``--vts``, ``--vts-token``) to a parser."""
+    g = parser.add_argument_group("avatar app outputs (VSeeFace, VNyan, Warudo, VMagicMirror, "
+                                  "VTube Studio, ...; docs/interop.md)")
     g.add_argument("--vmc-out", metavar="HOST:PORT", required=standalone,
                    help=f"send expression weights and head rotation to a VMC receiver "
                         f"(default port {DEFAULT_PORT})")
     names = ("--vmc-map", "--map") if standalone else ("--vmc-map",)
     g.add_argument(*names, dest="vmc_map", metavar="FILE.toml",
-                   help="blendshape mapping overrides (docs/interop.md)")
+                   help="blendshape mapping overrides for every output (docs/interop.md)")
+    if standalone:
+        return
+    from interop.ifacialmocap import DEFAULT_PORT as IFM_PORT
+    from interop.vtube_studio import DEFAULT_PORT as VTS_PORT
+    g.add_argument("--ifm-out", action="append", default=[], metavar="HOST[:PORT]",
+                   help=f"also send iFacialMocap frames (VSeeFace, VMagicMirror, VRCFaceTracking, ...) "
+                        f"to HOST, port {IFM_PORT} unless given; may be repeated")
+    g.add_argument("--vts", action="append", default=[], nargs="?", const=f"127.0.0.1:{VTS_PORT}",
+                   metavar="HOST[:PORT]", help=f"also drive VTube Studio as a plugin (default "
+                                               f"127.0.0.1:{VTS_PORT})")
+    g.add_argument("--vts-token", metavar="FILE", help="where the VTube Studio token is kept")
+
+
+class OutputSetSink:
+    """Decoder sink feeding the daemon's output threads (interop.outputs) from the client.
+
+    Called as the decoder calls its sinks, ``sink(frame, calibration)`` with an
+    ``AppliedFrame``; hands the frame over without blocking the client.
+    """
+
+    def __init__(self, outputs):
+        self.outputs = outputs
+        outputs.start()
+
+    def __call__(self, frame, calibration) -> None:
+        self.outputs.offer(frame.packet, frame.t_us, calibration)
+
+    def close(self) -> None:
+        self.outputs.close()
+
+
+def make_output_sinks(args) -> list:
+    """Sinks for ``--vmc-out``, ``--ifm-out`` and ``--vts``; ValueError/ConfigError for bad input."""
+    import types
+
+    from interop.outputs import outputs_from_args
+    sinks = []
+    vmc = make_vmc_sink(args)
+    if vmc is not None:
+        sinks.append(vmc)
+    rest = types.SimpleNamespace(ifm_out=getattr(args, "ifm_out", None) or [],
+                                 vts=getattr(args, "vts", None) or [],
+                                 vts_token=getattr(args, "vts_token", None),
+                                 output_map=getattr(args, "vmc_map", None))
+    try:
+        outs = outputs_from_args(rest)
+    except BaseException:
+        for k in sinks:
+            k.close()
+        raise
+    if outs is not None:
+        sinks.append(OutputSetSink(outs))
+    return sinks
 
 
 def make_vmc_sink(args) -> VmcSink | None:

@@ -17,6 +17,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -355,3 +356,30 @@ def test_fuzz_every_frame_encodes_to_a_receivable_datagram_or_nothing(params, po
     shapes, head = read_ifm(data.decode("ascii"))
     assert all(math.isfinite(v) for v in head)
     assert len(data) < 1472        # one Ethernet MTU
+
+
+def test_the_client_feeds_the_same_outputs_from_a_stream(tmp_path):
+    from client_support import run_client
+    from interop_support import stream_bytes
+    s = tmp_path / "take.fcs"
+    s.write_bytes(stream_bytes(seconds=1.5))
+    rx = udp_receiver()
+    box = {}
+    t = threading.Thread(target=lambda: box.update(r=run_client(
+        "--stream", s, "--no-window", "--ifm-out", f"127.0.0.1:{rx.getsockname()[1]}")))
+    t.start()
+    got = []
+    end = time.monotonic() + 60
+    while t.is_alive() and time.monotonic() < end:
+        try:
+            got.append(rx.recv(65536))
+        except socket.timeout:
+            pass
+    t.join(5)
+    rx.close()
+    assert box["r"].returncode == 0, box["r"].stderr
+    assert len(got) >= 30                       # ~45 frames played at their recorded pace
+    heads = {tuple(read_ifm(d.decode())[1]) for d in got}
+    assert len(heads) > 3
+    bad = run_client("--stream", s, "--no-window", "--ifm-out", "127.0.0.1:99999")
+    assert bad.returncode == 2 and "--ifm-out" in bad.stderr and "Traceback" not in bad.stderr
