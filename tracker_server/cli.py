@@ -21,6 +21,7 @@ COMMANDS = {
     "to-fap": ("tracker_server.fap_command", "convert a stream file to an MPEG-4 FAP file"),
     "preview": ("tracker_server.preview_command",
                 "show what the tracker sees (beads, labels, what it waits for) without serving"),
+    "cameras": ("tracker_server.cameras_command", "list the cameras and the --source that opens each"),
 }
 
 

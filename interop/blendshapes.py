@@ -39,6 +39,23 @@ from protocol.frame import HeadPose
 JAW_CORNER_DROP = 0.25
 
 
+# The 52 ARKit face blendshape locations (ARFaceAnchor.BlendShapeLocation) by their
+# conventional camelCase names, the names VMC and iFacialMocap senders use.
+ARKIT_NAMES = (
+    "browDownLeft", "browDownRight", "browInnerUp", "browOuterUpLeft", "browOuterUpRight",
+    "cheekPuff", "cheekSquintLeft", "cheekSquintRight", "eyeBlinkLeft", "eyeBlinkRight",
+    "eyeLookDownLeft", "eyeLookDownRight", "eyeLookInLeft", "eyeLookInRight", "eyeLookOutLeft",
+    "eyeLookOutRight", "eyeLookUpLeft", "eyeLookUpRight", "eyeSquintLeft", "eyeSquintRight",
+    "eyeWideLeft", "eyeWideRight", "jawForward", "jawLeft", "jawOpen", "jawRight", "mouthClose",
+    "mouthDimpleLeft", "mouthDimpleRight", "mouthFrownLeft", "mouthFrownRight", "mouthFunnel",
+    "mouthLeft", "mouthLowerDownLeft", "mouthLowerDownRight", "mouthPressLeft",
+    "mouthPressRight", "mouthPucker", "mouthRight", "mouthRollLower", "mouthRollUpper",
+    "mouthShrugLower", "mouthShrugUpper", "mouthSmileLeft", "mouthSmileRight",
+    "mouthStretchLeft", "mouthStretchRight", "mouthUpperUpLeft", "mouthUpperUpRight",
+    "noseSneerLeft", "noseSneerRight", "tongueOut",
+)
+
+
 class ConfigError(ValueError):
     """A mapping file that cannot be used; the message names the file, the key and the fix."""
 
@@ -205,6 +222,9 @@ class Mapping:
     head: bool = True
     head_gain: tuple[float, float, float] = (1.0, 1.0, 1.0)    # yaw, pitch, roll
     head_position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    ifm_version: int = 1          # iFacialMocap text: 1 = "name-value", 2 = "name&value"
+    ifm_unobserved: bool = True   # iFacialMocap: send the ARKit shapes the beads do not see, as 0
+    vts: tuple | None = None      # VTube Studio parameter table (None: the default table)
 
     def __post_init__(self):
         full = {s.name: Tuning(s.full, s.deadzone, s.enabled, s.name) for s in SHAPES.values()}
@@ -300,6 +320,13 @@ _OPTION_KEYS = {"mirror": bool, "arkit": bool, "vrm": bool, "pascal_case": bool}
 _HEAD_KEYS = {"enabled": bool, "yaw": float, "pitch": float, "roll": float, "position": list}
 
 
+def shown(key) -> str:
+    """A user's key as it appears in a one-line error: as typed, or quoted if it holds odd characters."""
+    k = str(key)
+    return k if k and k.isprintable() and not any(c.isspace() for c in k) and len(k) <= 64 \
+        else repr(k[:64])
+
+
 def _check(value, kind, where):
     if kind is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
@@ -312,18 +339,23 @@ def _check(value, kind, where):
 
 def mapping_from_dict(doc: dict, source: str = "<mapping>") -> Mapping:
     """Validate a parsed TOML document into a :class:`Mapping` (see docs/interop.md for the format)."""
-    known_tables = {"options", "head", "shapes"}
+    known_tables = {"options", "head", "shapes", "ifacialmocap", "vts"}
     for k in doc:
         if k not in known_tables:
-            raise ConfigError(f"{source}: unknown table or key [{k}]; expected one of "
+            raise ConfigError(f"{source}: unknown table or key [{shown(k)}]; expected one of "
                               f"{', '.join(sorted(known_tables))}")
     kw: dict = {}
+    if "ifacialmocap" in doc:
+        kw.update(_ifm_options(doc["ifacialmocap"], source))
+    if "vts" in doc:
+        from .vtube_studio import vts_table_from_dict  # its table format lives with its output
+        kw["vts"] = vts_table_from_dict(doc["vts"], source)
     opts = doc.get("options", {})
     if not isinstance(opts, dict):
         raise ConfigError(f"{source}: 'options' must be a table")
     for k, v in opts.items():
         if k not in _OPTION_KEYS:
-            raise ConfigError(f"{source}: unknown key options.{k}; expected one of "
+            raise ConfigError(f"{source}: unknown key options.{shown(k)}; expected one of "
                               f"{', '.join(_OPTION_KEYS)}")
         kw[k] = _check(v, _OPTION_KEYS[k], f"{source}: options.{k}")
     head = doc.get("head", {})
@@ -332,7 +364,7 @@ def mapping_from_dict(doc: dict, source: str = "<mapping>") -> Mapping:
     gains = list(DEFAULT_MAPPING.head_gain)
     for k, v in head.items():
         if k not in _HEAD_KEYS:
-            raise ConfigError(f"{source}: unknown key head.{k}; expected one of {', '.join(_HEAD_KEYS)}")
+            raise ConfigError(f"{source}: unknown key head.{shown(k)}; expected one of {', '.join(_HEAD_KEYS)}")
         where = f"{source}: head.{k}"
         if k == "enabled":
             kw["head"] = _check(v, bool, where)
@@ -356,7 +388,7 @@ def mapping_from_dict(doc: dict, source: str = "<mapping>") -> Mapping:
         if name not in SHAPES:
             hint = f" (did you mean {lower[name.lower()]}? names are case-sensitive)" \
                 if name.lower() in lower else ""
-            raise ConfigError(f"{source}: unknown shape [shapes.{name}]{hint}; known shapes: "
+            raise ConfigError(f"{source}: unknown shape [shapes.{shown(name)}]{hint}; known shapes: "
                               f"{', '.join(SHAPES)}")
         if not isinstance(table, dict):
             raise ConfigError(f"{source}: shapes.{name} must be a table with keys "
@@ -365,7 +397,7 @@ def mapping_from_dict(doc: dict, source: str = "<mapping>") -> Mapping:
         vals = {"full": d.full, "deadzone": d.deadzone, "enabled": d.enabled, "name": d.name}
         for k, v in table.items():
             if k not in _SHAPE_KEYS:
-                raise ConfigError(f"{source}: unknown key shapes.{name}.{k}; expected one of "
+                raise ConfigError(f"{source}: unknown key shapes.{name}.{shown(k)}; expected one of "
                                   f"{', '.join(_SHAPE_KEYS)}")
             vals[k] = _check(v, _SHAPE_KEYS[k], f"{source}: shapes.{name}.{k}")
         if not 0.0 <= vals["deadzone"] < vals["full"]:
@@ -376,6 +408,25 @@ def mapping_from_dict(doc: dict, source: str = "<mapping>") -> Mapping:
                               f"spaces, got {vals['name']!r}")
         tuning[name] = Tuning(**vals)
     return Mapping(tuning=tuning, **kw)
+
+
+def _ifm_options(table, source) -> dict:
+    if not isinstance(table, dict):
+        raise ConfigError(f"{source}: 'ifacialmocap' must be a table")
+    kw = {}
+    for k, v in table.items():
+        where = f"{source}: ifacialmocap.{k}"
+        if k == "version":
+            if v not in (1, 2) or isinstance(v, bool):
+                raise ConfigError(f"{where} must be 1 (\"name-value\", the default) or 2 "
+                                  f"(\"name&value\"), got {v!r}")
+            kw["ifm_version"] = int(v)
+        elif k == "send_unobserved":
+            kw["ifm_unobserved"] = _check(v, bool, where)
+        else:
+            raise ConfigError(f"{source}: unknown key ifacialmocap.{shown(k)}; expected one of "
+                              "version, send_unobserved")
+    return kw
 
 
 def load_mapping(path) -> Mapping:
