@@ -40,6 +40,8 @@ def info(text: str) -> None:
 
 def summary(player) -> str:
     """One line of counters for the log at exit: applied, lost and rejected (by reason)."""
+    if hasattr(player, "summary_line"):  # a room of several performers
+        return player.summary_line()
     d = player.decoder
     rejected = ", ".join(f"{k} {v}" for k, v in sorted(d.dropped.items())) or "none"
     return (f"applied {d.applied} frames, lost {d.receiver.lost}, "
@@ -132,6 +134,10 @@ def make_source(args, psk):
         return StreamSource(args.stream, speed=args.speed, block=args.fast)
     if args.fast:
         raise UserError("--fast steps the clock, which only makes sense with --stream or --fap")
+    from protocol.rooms import RoomUrl
+    if isinstance(args.connect, RoomUrl):
+        from .room_input import open_room
+        return open_room(args, psk)
     from .net_input import NetSource
     host, port = args.connect
     return NetSource(host, port, psk=psk, wait=args.wait)
@@ -197,8 +203,13 @@ def run(args) -> int:
                                            ease_s=args.ease_s))
         source = make_source(args, psk)
         stack.callback(source.close)
-        player = Player(source, decoder, playback, warn=warn, info=info,
-                        head_pose=not args.no_head_pose)
+        if hasattr(source, "make_stage"):  # a whole room: a player per performer
+            player = source.make_stage(args, psk, dump, warn, info)
+        else:
+            if hasattr(source, "bind"):  # a room performer: its receiver starts mid-show
+                source.bind(decoder)
+            player = Player(source, decoder, playback, warn=warn, info=info,
+                            head_pose=not args.no_head_pose)
         stop = _Stop()
         if args.no_window:
             stop.install()
@@ -206,11 +217,15 @@ def run(args) -> int:
         else:
             views = []
             rng = np.random.default_rng(args.seed)
-            if want_cartoon:
-                views.append(("cartoon", CartoonFace(preset(args.cartoon_shape), rng=rng)))
-            if want_morph:
-                texture, conf = morph_assets
-                views.append(("morph", (MorphFace(conf, cells=args.grid, canvas=CANVAS), texture)))
+            places = getattr(player, "players", None)  # a room: faces for every place
+            for place in range(len(places)) if places else (None,):
+                if want_cartoon:
+                    views.append(("cartoon", CartoonFace(preset(args.cartoon_shape), rng=rng),
+                                  place))
+                if want_morph:
+                    texture, conf = morph_assets
+                    views.append(("morph", (MorphFace(conf, cells=args.grid, canvas=CANVAS),
+                                            texture), place))
             if args.headless:
                 stop.install()
                 status = _loop_headless(args, player, views, stop)
@@ -225,12 +240,16 @@ def run(args) -> int:
 def _make_views(views):
     from .view import CartoonView, MorphView
     out = []
-    for kind, obj in views:
+    for kind, obj, place in views:
         if kind == "cartoon":
-            out.append(CartoonView(obj))
+            v = CartoonView(obj)
         else:
             face, texture = obj
-            out.append(MorphView(face, texture, CANVAS))
+            v = MorphView(face, texture, CANVAS)
+        if place is not None:
+            from .room_stage import PlaceView
+            v = PlaceView(v, place)
+        out.append(v)
     return out
 
 

@@ -32,6 +32,17 @@ def host_port(text: str) -> tuple[str, int]:
     return host.strip("[]"), p
 
 
+def connect_target(text: str):
+    """HOST:PORT of a daemon, or a room URL (protocol.rooms.RoomUrl)."""
+    if "://" in text:
+        from protocol.rooms import RoomError, parse_room_url
+        try:
+            return parse_room_url(text)
+        except RoomError as e:
+            raise argparse.ArgumentTypeError(str(e)) from None
+    return host_port(text)
+
+
 def positive_int(text: str) -> int:
     try:
         v = int(text)
@@ -68,8 +79,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Play a facecast stream on a cartoon face and a Beier-Neely morphed face.")
     p.add_argument("--version", action="version", version=f"facecast animation client {__version__}")
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--connect", type=host_port, metavar="HOST:PORT",
-                     help="connect to a tracker-server daemon")
+    src.add_argument("--connect", type=connect_target, metavar="HOST:PORT",
+                     help="connect to a tracker-server daemon, or to a room through a NATS "
+                          "broker: nats://HOST:4222/ROOM[/PERFORMER]")
     src.add_argument("--stream", metavar="FILE", help="play a stream file; - reads a pipe on stdin")
     src.add_argument("--fap", metavar="FILE", help="play an MPEG-4 FAP text file (docs/interop.md)")
     p.add_argument("--psk-file", metavar="FILE", help="pre-shared key (the file's bytes) for "
@@ -122,6 +134,8 @@ def build_parser() -> argparse.ArgumentParser:
     ov.add_argument("--no-overlay", dest="overlay", action="store_false")
     from .vmc import add_vmc_arguments
     add_vmc_arguments(p)
+    from .room_input import add_room_arguments
+    add_room_arguments(p)
     return p
 
 

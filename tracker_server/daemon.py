@@ -124,6 +124,7 @@ class Daemon:
         self._last_flush = time.monotonic()
         self.state = "starting"
         self.send_log: list | None = None   # benchmarks: (index, capture ns, first ns, last ns)
+        self.room = None   # a RoomPublisher (serve --publish): gets every frame and calibration
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -274,6 +275,8 @@ class Daemon:
         log.info("calibrated: epoch %d, image %dx%d", cal.epoch, *cal.image_size)
         if self._recorder is not None:
             self._recorder.write(protocol.encode(cal), self.clock.now_us())
+        if self.room is not None:
+            self.room.publish_calibration(cal)
         try:
             self._loop.call_soon_threadsafe(self._push_calibration, cal)
         except RuntimeError:  # loop closed: shutting down
@@ -316,11 +319,15 @@ class Daemon:
             self._first_latency.append(first - frame.mono_ns)
         if self.send_log is not None:
             self.send_log.append((index, frame.mono_ns, first or done, done))
-        if self._recorder is not None:
+        if self._recorder is not None or self.room is not None:
+            # The recording and the room get the frame as signed with sequence base 0.
             if self._frame_key is None:
                 data = unsigned
             else:
                 data = encoded.get(0) or sign_frame(self._frame_key, index, packet)
+            if self.room is not None:
+                self.room.publish_frame(index, data)
+        if self._recorder is not None:
             try:
                 self._recorder.write(data, self.clock.now_us())
                 if time.monotonic() - self._last_flush > 1.0:
@@ -439,6 +446,7 @@ class Daemon:
             "session_id": self.session_id.hex(),
             "auth": self.psk is not None,
             "recording": self._record_name,
+            **({"room": self.room.status()} if self.room is not None else {}),
             "version": __version__,
         }
 

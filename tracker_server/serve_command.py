@@ -52,6 +52,8 @@ def add_arguments(p) -> None:
                    help="send each frame MS milliseconds after its capture, on the frame clock, "
                         "instead of as soon as it is tracked: steadier sends for a fixed latency "
                         "(default 0: as soon as tracked)")
+    from .room_publisher import add_room_arguments
+    add_room_arguments(p)
 
 
 def parse_listen(text: str) -> tuple[str, int]:
@@ -139,6 +141,8 @@ def run(args) -> int:
     if args.seed is not None and args.seed < 0:
         raise UserError(f"--seed must be a non-negative whole number, got {args.seed}")
     psk = read_psk(args.psk_file) if args.psk_file else None
+    from .room_publisher import room_from_args
+    room = room_from_args(args)  # checked before anything is opened
     try:
         spec = parse_source(args.source)
     except SourceError as e:
@@ -182,6 +186,8 @@ def run(args) -> int:
                                   max_pending=max(64, args.max_clients)), record=record,
                     record_name=str(args.record or ""), send_delay_ms=args.send_delay)
     daemon.record_pending = pending
+    if room is not None:
+        daemon.room = room(session_id, psk)
     # Short GIL slices: the loop thread sends frames while the tracker thread computes.
     sys.setswitchinterval(0.0005)
     return asyncio.run(serve(daemon))
@@ -197,12 +203,24 @@ async def serve(daemon, stop: asyncio.Event | None = None) -> int:
         except (NotImplementedError, RuntimeError):  # not the main thread, or not Unix
             pass
     pending = getattr(daemon, "record_pending", None)
+    room = getattr(daemon, "room", None)
+    if room is not None:  # connect first: a broker that cannot be used is a start-up error
+        from .room_publisher import PublishError
+        try:
+            await asyncio.to_thread(room.start)
+        except PublishError as e:
+            daemon.capture.slot.close()
+            if pending is not None:
+                pending.discard()
+            raise UserError(str(e)) from None
     try:
         await daemon.start()
     except OSError as e:
         daemon.capture.slot.close()
         if pending is not None:
             pending.discard()
+        if room is not None:
+            room.close()
         import errno
         hint = ("is another daemon running? choose another --listen port"
                 if e.errno == errno.EADDRINUSE else
@@ -219,6 +237,8 @@ async def serve(daemon, stop: asyncio.Event | None = None) -> int:
     stopped.cancel()
     ended.cancel()
     await daemon.close(reason)
+    if room is not None:
+        await asyncio.to_thread(room.close)
     for sig in (signal.SIGINT, signal.SIGTERM):
         try:
             loop.remove_signal_handler(sig)

@@ -1,0 +1,321 @@
+"""Rooms: facecast streams fanned out through a NATS broker, the sans-I/O part.
+
+A *room* is a NATS subject space that any number of performers (tracker
+daemons) publish into and any number of viewers subscribe to. The frame
+packets travel unchanged: the payload of a frame message is exactly the packet
+the daemon records (signed, with a key, over the 64-bit index with sequence
+base 0), so a viewer with the key verifies every frame end to end and the
+broker, which does not hold the key, cannot forge, alter or replay one.
+
+Subjects (``ROOM`` and ``PERFORMER`` are names of 1..64 characters from
+``[A-Za-z0-9_-]``)::
+
+    facecast.ROOM.f.PERFORMER   frame packets, one per message
+    facecast.ROOM.c.PERFORMER   calibration pushes, on every (re-)calibration
+    facecast.ROOM.q.PERFORMER   calibration requests (request-reply): the current one, now
+    facecast.ROOM.who           roll call: every performer in the room replies its name
+
+Calibration request (a late joiner, a reconnect): the payload is a 16-byte
+nonce (empty without a key). The reply's payload is the CALIBRATION packet
+(empty when the daemon is not calibrated yet) with headers
+
+    Facecast-Index   decimal: the index of the next frame the performer will publish
+    Facecast-Proof   hex: calibration_proof(frame key, nonce, index, packet) (with a key)
+
+Pushes carry the same headers, with an empty nonce. The proof binds the
+calibration and the current index to the session's frame key, so a viewer
+knows both are the performer's; the nonce makes a reply fresh, so a broker
+cannot answer with a calibration of an earlier show. The index lets a viewer
+that joins after the 16-bit sequence number wrapped extend it correctly
+(:class:`RoomReceiver`), and frames older than it are rejected as replays.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import re
+from dataclasses import dataclass
+from urllib.parse import unquote, urlsplit
+
+from .auth import INDEX
+from .receiver import FrameReceiver
+
+PREFIX = "facecast"
+NONCE_SIZE = 16
+PROOF_LABEL = b"facecast v1 room calibration\0"
+HDR_INDEX = "Facecast-Index"
+HDR_PROOF = "Facecast-Proof"
+NAME_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
+SCHEMES = ("nats", "tls")
+DEFAULT_PORT = 4222
+
+
+class RoomError(ValueError):
+    """A room URL, name or credential that cannot be used; the message says what to give."""
+
+
+def check_name(kind: str, name: str) -> str:
+    if not isinstance(name, str) or not NAME_RE.fullmatch(name):
+        raise RoomError(f"{kind} name {name!r}: use 1 to 64 letters, digits, '-' or '_' "
+                        "(it becomes part of a NATS subject)")
+    return name
+
+
+def frame_subject(room: str, performer: str) -> str:
+    return f"{PREFIX}.{room}.f.{performer}"
+
+
+def push_subject(room: str, performer: str) -> str:
+    return f"{PREFIX}.{room}.c.{performer}"
+
+
+def request_subject(room: str, performer: str) -> str:
+    return f"{PREFIX}.{room}.q.{performer}"
+
+
+def roll_subject(room: str) -> str:
+    return f"{PREFIX}.{room}.who"
+
+
+def performer_of(subject: str) -> str | None:
+    """The performer named by a frame or push subject (``facecast.ROOM.f.NAME``), else None."""
+    parts = subject.split(".")
+    if len(parts) == 4 and parts[0] == PREFIX and parts[2] in ("f", "c") and NAME_RE.fullmatch(parts[3]):
+        return parts[3]
+    return None
+
+
+def calibration_proof(frame_key: bytes, nonce: bytes, index: int, packet: bytes) -> bytes:
+    """HMAC-SHA256 over the label, the nonce (length-prefixed), the 64-bit index and the packet."""
+    if len(nonce) > 255:
+        raise ValueError("nonce longer than 255 bytes")
+    msg = PROOF_LABEL + bytes([len(nonce)]) + nonce + INDEX.pack(index) + packet
+    return hmac.new(frame_key, msg, hashlib.sha256).digest()
+
+
+def calibration_headers(frame_key: bytes | None, nonce: bytes, index: int, packet: bytes) -> dict:
+    h = {HDR_INDEX: str(index)}
+    if frame_key is not None and packet:
+        h[HDR_PROOF] = calibration_proof(frame_key, nonce, index, packet).hex()
+    return h
+
+
+class BadProof(RoomError):
+    pass
+
+
+def read_index(headers: dict | None) -> int:
+    """The ``Facecast-Index`` header, checked (a broker or a bug could send anything)."""
+    text = (headers or {}).get(HDR_INDEX, "")
+    if not text.isdigit() or len(text) > 20 or int(text) >= 1 << 64:
+        raise BadProof(f"calibration message without a valid {HDR_INDEX} header ({text[:24]!r})")
+    return int(text)
+
+
+def check_proof(frame_key: bytes, nonce: bytes, index: int, packet: bytes, headers: dict | None) -> None:
+    """Raise :class:`BadProof` unless the message's proof is right (constant-time compare)."""
+    got = (headers or {}).get(HDR_PROOF, "")
+    try:
+        got_b = bytes.fromhex(got)
+    except ValueError:
+        got_b = b""
+    want = calibration_proof(frame_key, nonce, index, packet)
+    if not hmac.compare_digest(want, got_b):
+        raise BadProof("calibration proof is missing or wrong: the message was not signed with "
+                       "this key (wrong --psk-file, or altered on the way)")
+
+
+class RoomReceiver(FrameReceiver):
+    """A FrameReceiver that can start a session at a known index instead of at zero.
+
+    A viewer joining a room mid-show learns the performer's next frame index
+    from the (proved) calibration reply. ``expect(session_id, index)`` arms
+    that start: the next ``set_session`` of that session begins its sequence
+    space there, so 16-bit sequence numbers extend to the daemon's 64-bit
+    indices (the tags verify after any number of wraps), and any frame older
+    than ``index`` is rejected as a replay.
+    """
+
+    def __init__(self, psk: bytes | None = None):
+        super().__init__(psk)
+        self._expected: tuple[bytes, int] | None = None
+
+    def expect(self, session_id: bytes, index: int) -> None:
+        self._expected = (session_id, index)
+
+    def set_session(self, session_id: bytes) -> None:
+        super().set_session(session_id)
+        exp = self._expected
+        if exp is not None and exp[0] == session_id and exp[1] > 0:
+            self._ext.commit(exp[1] - 1)
+            self._window.accept(exp[1] - 1)
+
+
+@dataclass(frozen=True)
+class RoomUrl:
+    """``nats://[USER[:PASSWORD]@]HOST[:PORT]/ROOM[/PERFORMER]`` (``tls://`` for TLS).
+
+    ``performer`` is None for the whole room. ``server`` is the broker URL
+    without the path and without credentials (safe to print).
+    """
+
+    scheme: str
+    host: str
+    port: int
+    room: str
+    performer: str | None = None
+    user: str | None = None
+    password: str | None = None
+
+    @property
+    def server(self) -> str:
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        return f"{self.scheme}://{host}:{self.port}"
+
+    def __str__(self) -> str:
+        tail = f"/{self.performer}" if self.performer else ""
+        return f"{self.server}/{self.room}{tail}"
+
+
+def parse_server_url(text: str, what: str = "--publish") -> RoomUrl:
+    """A broker URL with no path (or a room path, for the subscriber side)."""
+    return _parse(text, what, need_room=False)
+
+
+def parse_room_url(text: str, what: str = "--connect") -> RoomUrl:
+    return _parse(text, what, need_room=True)
+
+
+def _parse(text: str, what: str, need_room: bool) -> RoomUrl:
+    example = ("nats://HOST:4222/ROOM[/PERFORMER]" if need_room else "nats://HOST:4222")
+    try:
+        u = urlsplit(text)
+        port = u.port
+    except ValueError as e:
+        raise RoomError(f"{what} {_safe(text)!r}: not a NATS URL ({e}); give {example}") from None
+    if u.scheme not in SCHEMES:
+        raise RoomError(f"{what} {_safe(text)!r}: the scheme must be nats:// (or tls://); "
+                        f"give {example}")
+    if not u.hostname:
+        raise RoomError(f"{what} {_safe(text)!r}: no host; give {example}")
+    if port == 0:
+        raise RoomError(f"{what} {_safe(text)!r}: port 0 is not a broker's port")
+    if u.query or u.fragment:
+        raise RoomError(f"{what} {_safe(text)!r}: no ?query or #fragment please; give {example}")
+    parts = [p for p in u.path.split("/") if p]
+    if need_room:
+        if not 1 <= len(parts) <= 2:
+            raise RoomError(f"{what} {_safe(text)!r}: name the room (and optionally the "
+                            f"performer) in the path: {example}")
+        room = check_name("room", parts[0])
+        performer = check_name("performer", parts[1]) if len(parts) == 2 else None
+    else:
+        if parts:
+            raise RoomError(f"{what} {_safe(text)!r}: the broker URL has no path; give the "
+                            f"room with --room NAME: {example}")
+        room, performer = "", None
+    user = unquote(u.username) if u.username else None
+    password = unquote(u.password) if u.password else None
+    return RoomUrl(u.scheme, u.hostname, port or DEFAULT_PORT, room, performer, user, password)
+
+
+def _safe(text: str) -> str:
+    """The URL as typed, with any password replaced (it may end up in a log)."""
+    try:
+        u = urlsplit(text)
+        if u.password:
+            return text.replace(":" + u.password + "@", ":***@", 1)
+    except ValueError:
+        pass
+    return text[:200]
+
+
+# ---------------------------------------------------------------------------- broker credentials
+# Shared by both command lines. Secrets come from files (never from the command line,
+# where every local user can read them in the process list), or from the URL's
+# user:password part for quick tests.
+
+def add_nats_arguments(parser) -> None:
+    g = parser.add_argument_group("NATS broker credentials (docs/security.md)")
+    g.add_argument("--nats-user", metavar="USER", help="broker user name (password from "
+                   "--nats-password-file)")
+    g.add_argument("--nats-password-file", metavar="FILE", help="file holding the broker password")
+    g.add_argument("--nats-token-file", metavar="FILE", help="file holding a broker token")
+    g.add_argument("--nats-creds", metavar="FILE", help="NATS credentials file (user JWT and nkey "
+                   "seed, as written by nsc)")
+    g.add_argument("--nats-nkey", metavar="FILE", help="file holding a user nkey seed (SU...)")
+
+
+def _read_secret(option: str, path: str) -> str:
+    try:
+        with open(path, "rb") as f:
+            data = f.read(65537)
+    except OSError as e:
+        raise RoomError(f"{option} {path}: cannot read it ({e.strerror})") from None
+    try:
+        text = data.decode("utf-8").strip()
+    except UnicodeDecodeError:
+        raise RoomError(f"{option} {path}: not a text file") from None
+    if not text or len(data) > 65536:
+        raise RoomError(f"{option} {path}: {'empty' if not text else 'too large'}; put the secret "
+                        "in it on one line")
+    return text
+
+
+def connect_options(url: RoomUrl, args) -> dict:
+    """``nats.connect`` keyword arguments for the credentials given (checked, files read)."""
+    opts: dict = {}
+    user = getattr(args, "nats_user", None)
+    pw_file = getattr(args, "nats_password_file", None)
+    token_file = getattr(args, "nats_token_file", None)
+    creds = getattr(args, "nats_creds", None)
+    nkey = getattr(args, "nats_nkey", None)
+    given = [n for n, v in (("--nats-user", user or pw_file), ("--nats-token-file", token_file),
+                            ("--nats-creds", creds), ("--nats-nkey", nkey)) if v]
+    if url.user and given:
+        raise RoomError(f"the URL names a user and {given[0]} was given too: use one of them")
+    if len(given) > 1:
+        raise RoomError(f"{given[0]} and {given[1]} exclude each other: give one kind of "
+                        "broker credential")
+    if url.user is not None:
+        if url.password is not None:
+            opts["user"], opts["password"] = url.user, url.password
+        else:
+            opts["token"] = url.user  # nats://TOKEN@host, as the NATS tools read it
+    elif user or pw_file:
+        if not (user and pw_file):
+            raise RoomError("--nats-user and --nats-password-file go together")
+        opts["user"], opts["password"] = user, _read_secret("--nats-password-file", pw_file)
+    elif token_file:
+        opts["token"] = _read_secret("--nats-token-file", token_file)
+    elif creds:
+        text = _read_secret("--nats-creds", creds)
+        if "BEGIN NATS USER JWT" not in text or "BEGIN USER NKEY SEED" not in text:
+            raise RoomError(f"--nats-creds {creds}: not a NATS credentials file (it needs the "
+                            "user JWT and the nkey seed blocks nsc writes)")
+        opts["user_credentials"] = creds
+    elif nkey:
+        seed = _read_secret("--nats-nkey", nkey)
+        if not seed.startswith("SU"):
+            raise RoomError(f"--nats-nkey {nkey}: not a user nkey seed (it starts with SU)")
+        opts["nkeys_seed_str"] = seed
+    return opts
+
+
+def describe_connect_error(e: BaseException) -> str:
+    """A short reason for a failed broker connection (nats-py errors without importing it)."""
+    name = type(e).__name__
+    text = str(e).strip().strip("'\"")
+    low = text.lower()
+    if "authorization" in low or "authentication" in low or "permissions" in low:
+        return f"the broker refused the credentials ({text})"
+    if name == "NoServersError" or "no servers" in low:
+        return "no broker answered (connection refused or timed out)"
+    if isinstance(e, ConnectionRefusedError):
+        return "connection refused"
+    if isinstance(e, TimeoutError) or name in ("TimeoutError", "CancelledError"):
+        return "timed out"
+    if isinstance(e, OSError) and e.strerror:
+        return e.strerror
+    return text or name
