@@ -134,6 +134,7 @@ class RoomSource:
         self._stopping: asyncio.Event | None = None
         self.frames = 0
         self.reconnects = 0
+        self._last_error: BaseException | None = None
         self._thread = threading.Thread(target=self._run, name="room-input", daemon=True)
         self._thread.start()
 
@@ -227,14 +228,20 @@ class RoomSource:
         while not self._stopping.is_set():
             self._room(State(f"connecting to {where}"))
             try:
+                # Two attempts first (nats-py would retry a refused login for ever), then
+                # reconnect for ever once the show is on.
+                self._last_error = None
                 self._nc = await nats.connect(
                     servers=[self.url.server], name=f"facecast viewer {self.url.room}",
                     connect_timeout=self.connect_timeout, allow_reconnect=True,
-                    max_reconnect_attempts=-1, reconnect_time_wait=self.reconnect_wait,
+                    max_reconnect_attempts=1, reconnect_time_wait=self.reconnect_wait,
                     error_cb=self._on_error, disconnected_cb=self._on_disconnect,
                     reconnected_cb=self._on_reconnect, **self.options)
+                self._nc.options["max_reconnect_attempts"] = -1
                 break
             except Exception as e:
+                if isinstance(e, nerr.NoServersError) and self._last_error is not None:
+                    e = self._last_error  # what the attempts met, not "no servers"
                 detail = rooms.describe_connect_error(e)
                 refused = isinstance(e, (nerr.AuthorizationError,)) or "credentials" in detail
                 if refused:
@@ -273,6 +280,10 @@ class RoomSource:
             self._room(Fatal(f"cannot subscribe to room {room} on {self.url.server}: "
                              f"{rooms.describe_connect_error(e)}"))
         finally:
+            asking = [p.asking for p in self._perf.values() if p.asking and not p.asking.done()]
+            for t in asking:
+                t.cancel()
+            await asyncio.gather(*asking, return_exceptions=True)
             nc, self._nc = self._nc, None
             try:
                 await asyncio.wait_for(nc.close(), 2.0)
@@ -281,7 +292,11 @@ class RoomSource:
 
     async def _on_error(self, e) -> None:
         text = rooms.describe_connect_error(e)
-        if "credentials" in text:
+        # A refused login is the news, not the connection reset that follows it.
+        if self._last_error is None or "credentials" not in rooms.describe_connect_error(
+                self._last_error):
+            self._last_error = e
+        if "credentials" in text and self._connected.is_set():
             self._room(Warning(f"broker {self.url.server}: {text}"))
 
     async def _on_disconnect(self) -> None:

@@ -306,7 +306,10 @@ def connect_options(url: RoomUrl, args) -> dict:
 def describe_connect_error(e: BaseException) -> str:
     """A short reason for a failed broker connection (nats-py errors without importing it)."""
     name = type(e).__name__
-    text = str(e).strip().strip("'\"")
+    text = str(e).strip()
+    if text.startswith("nats: "):
+        text = text[6:]
+    text = text.strip("'\" ")
     low = text.lower()
     if "authorization" in low or "authentication" in low or "permissions" in low:
         return f"the broker refused the credentials ({text})"

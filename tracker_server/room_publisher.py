@@ -80,6 +80,7 @@ class RoomPublisher:
         self.reconnects = 0
         self.connected = False
         self._closing = False
+        self._last_error: BaseException | None = None
 
     # ------------------------------------------------------------------ lifecycle (caller's thread)
 
@@ -156,6 +157,12 @@ class RoomPublisher:
         import nats
 
         async def on_error(e):
+            # A refused login is the news, not the connection reset that follows it.
+            last = self._last_error
+            if last is None or "credentials" not in rooms.describe_connect_error(last):
+                self._last_error = e
+            if not self.connected and self._nc is None:
+                return  # the first attempt: start() reports it
             log.warning("broker %s: %s", self.url.server, rooms.describe_connect_error(e))
 
         async def on_disconnect():
@@ -170,13 +177,19 @@ class RoomPublisher:
             self.reconnects += 1
             log.info("broker %s is back: publishing again", self.url.server)
 
-        self._nc = await nats.connect(
-            servers=[self.url.server], name=f"facecast {self.room}/{self.performer}",
-            connect_timeout=self.connect_timeout, allow_reconnect=True,
-            max_reconnect_attempts=-1, reconnect_time_wait=self.reconnect_wait,
-            error_cb=on_error, disconnected_cb=on_disconnect, reconnected_cb=on_reconnect,
-            # A frame that cannot go now is dropped, not buffered behind the outage.
-            pending_size=256 * 1024, **self.options)
+        # Two attempts first (nats-py would retry a refused login for ever), then reconnect
+        # for ever once the show is on.
+        try:
+            self._nc = await nats.connect(
+                servers=[self.url.server], name=f"facecast {self.room}/{self.performer}",
+                connect_timeout=self.connect_timeout, allow_reconnect=True,
+                max_reconnect_attempts=1, reconnect_time_wait=self.reconnect_wait,
+                error_cb=on_error, disconnected_cb=on_disconnect, reconnected_cb=on_reconnect,
+                # A frame that cannot go now is dropped, not buffered behind the outage.
+                pending_size=256 * 1024, **self.options)
+        except nats.errors.NoServersError:
+            raise self._last_error or ConnectionRefusedError("no broker answered") from None
+        self._nc.options["max_reconnect_attempts"] = -1
         self.connected = True
         await self._nc.subscribe(self.request_subject, cb=self._on_request)
         await self._nc.subscribe(self.roll_subject, cb=self._on_roll_call)

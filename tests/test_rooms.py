@@ -1,0 +1,247 @@
+"""Rooms over a real NATS broker (nats-server on loopback ports it picks): publish, play,
+late join past a sequence wrap, several performers through a three-node cluster, a broker
+restart mid-show, a broker that alters bytes, and the credentials."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+
+import nats
+import pytest
+
+import protocol
+from protocol import rooms
+from protocol.frame import SEQ_MOD
+
+from daemon_support import TestClient
+from nats_support import NatsServer, TamperingRelay, start_cluster
+from room_support import Viewer, in_order, publishing_daemon, stop_daemon
+
+pytestmark = pytest.mark.asyncio
+KEY = b"the show's pre-shared key"
+
+
+@pytest.fixture
+def broker():
+    s = NatsServer().start()
+    yield s
+    s.close()
+
+
+async def test_a_keyed_viewer_plays_every_frame_with_the_bytes_the_daemon_records(broker, tmp_path):
+    rec = open(tmp_path / "show.stream", "wb")
+    d = await publishing_daemon(broker.url, psk=KEY, record=rec)
+    raw = await nats.connect(broker.url)
+    payloads = []
+
+    async def collect(msg):
+        payloads.append(msg.data)
+    await raw.subscribe(rooms.frame_subject("show", "alice"), cb=collect)
+    v = Viewer(broker.url + "/show/alice", KEY)
+    try:
+        await v.frames("alice", 40)
+    finally:
+        v.close()
+        await raw.close()
+        await stop_daemon(d)
+    frames = v.applied["alice"]
+    dec = v.decoders()["alice"]
+    assert dec.dropped == {} and dec.receiver.lost == 0
+    assert in_order(frames)
+    assert [f.index for f in frames] == list(range(frames[0].index, frames[0].index + len(frames)))
+    assert all(f.packet.tag is not None for f in frames)  # signed, and verified by the receiver
+    # The broker carried the recorded packets byte for byte (same tags).
+    recorded = [p for p in protocol.iter_stream(open(tmp_path / "show.stream", "rb"))
+                if p[2] == protocol.PacketType.FRAME]
+    assert len(payloads) >= 40
+    start = recorded.index(payloads[0])
+    assert recorded[start:start + len(payloads)] == payloads
+    assert any("connected to nats://" in line for line in v.info)
+
+
+async def test_a_late_joiner_after_the_sequence_number_wrapped_verifies_every_tag(broker):
+    d = await publishing_daemon(broker.url, psk=KEY, first_index=3 * SEQ_MOD + 65500)
+    v = Viewer(broker.url + "/show/alice", KEY)
+    try:
+        await v.frames("alice", 60)  # crosses the next 16-bit wrap
+    finally:
+        v.close()
+        await stop_daemon(d)
+    frames = v.applied["alice"]
+    assert frames[0].index >= 3 * SEQ_MOD + 65500
+    assert frames[-1].index >= 4 * SEQ_MOD
+    assert in_order(frames) and v.decoders()["alice"].dropped == {}
+
+
+async def test_a_viewer_with_another_key_plays_nothing_and_says_why(broker):
+    d = await publishing_daemon(broker.url, psk=KEY)
+    v = Viewer(broker.url + "/show/alice", b"not the key")
+    try:
+        await v.run_until(lambda: any("calibration refused" in w for w in v.warnings), 5,
+                          "a refusal")
+        for _ in range(30):
+            v.tick()
+            await asyncio.sleep(0.01)
+    finally:
+        v.close()
+        await stop_daemon(d)
+    assert v.applied["alice"] == []
+    assert any("wrong --psk-file" in w for w in v.warnings)
+
+
+async def test_a_three_node_cluster_carries_two_performers_to_viewers_on_the_other_nodes():
+    nodes = start_cluster(3)
+    try:
+        a = await publishing_daemon(nodes[0].url, performer="alice", psk=KEY)
+        b = await publishing_daemon(nodes[0].url, performer="bob", psk=KEY)
+        room = Viewer(nodes[1].url + "/show", KEY)          # the whole room, node 2
+        solo = Viewer(nodes[2].url + "/show/bob", KEY)      # one performer, node 3
+        try:
+            await room.run_until(lambda: all(len(room.applied.get(n, [])) >= 30
+                                             for n in ("alice", "bob")), 8, "both performers")
+            await solo.frames("bob", 30)
+        finally:
+            room.close()
+            solo.close()
+            await stop_daemon(a)
+            await stop_daemon(b)
+        assert sorted(n for n in room.player.names if n) == ["alice", "bob"]
+        sample = room.tick()
+        assert len(sample.samples) == 4  # places: alice, bob, two empty
+        for viewer in (room, solo):
+            for name, dec in viewer.decoders().items():
+                assert dec.dropped == {} and dec.receiver.lost == 0, (name, dec.dropped)
+                assert in_order(viewer.applied[name])
+        # Each performer's own session: the frames of one never verify as the other's.
+        decs = room.decoders()
+        assert decs["alice"].receiver.session_id == a.session_id
+        assert decs["bob"].receiver.session_id == b.session_id
+    finally:
+        for s in nodes:
+            s.close()
+
+
+async def test_a_broker_restart_mid_show_loses_only_the_gap_and_nothing_plays_out_of_order(broker):
+    d = await publishing_daemon(broker.url, psk=KEY)
+    direct = await TestClient(KEY).connect(d.tcp_address)
+    await direct.handshake()
+    await direct.expect(protocol.CalibrationPacket)
+    await direct.subscribe()
+    v = Viewer(broker.url + "/show/alice", KEY)
+    try:
+        await v.frames("alice", 30)
+        broker.stop()
+        await asyncio.sleep(0.5)  # the outage
+        broker.start()
+        n = len(v.applied["alice"])
+        await v.frames("alice", n + 40, timeout=10)
+    finally:
+        v.close()
+        await direct.close()
+        await stop_daemon(d)
+    frames = v.applied["alice"]
+    idx = [f.index for f in frames]
+    assert in_order(frames), "a frame was played out of order"
+    gaps = [(a, b) for a, b in zip(idx, idx[1:]) if b != a + 1]
+    assert len(gaps) == 1, gaps              # one hole, around the outage
+    hole = gaps[0][1] - gaps[0][0] - 1
+    assert 0 < hole < 60 * 4, hole           # the outage at 60 fps, plus reconnects
+    dec = v.decoders()["alice"]
+    assert dec.receiver.lost == hole and dec.dropped == {}
+    assert d.room.reconnects >= 1 and d.room.dropped_disconnected > 0
+    assert any("lost" in line for line in v.info) and any("again" in line for line in v.info)
+    # The direct TCP/UDP service went on as if nothing happened.
+    assert direct.receiver.lost == 0 and direct.rejected_from(d.udp_address) == []
+
+
+async def test_a_byte_flipped_in_the_broker_is_rejected_by_a_keyed_viewer(broker):
+    d = await publishing_daemon(broker.url, psk=KEY)
+    relay = TamperingRelay(broker.port, marker=".f.", offset=14)  # an expression byte
+    honest = Viewer(broker.url + "/show/alice", KEY)
+    fooled = Viewer(relay.url + "/show/alice", KEY)
+    try:
+        await honest.frames("alice", 30)
+        await fooled.run_until(lambda: fooled.decoders()["alice"].dropped.get("bad_tag", 0) >= 30,
+                               5, "30 rejected frames")
+    finally:
+        honest.close()
+        fooled.close()
+        relay.close()
+        await stop_daemon(d)
+    assert relay.altered >= 30
+    assert fooled.applied["alice"] == []
+    assert set(fooled.decoders()["alice"].dropped) == {"bad_tag"}
+    assert honest.decoders()["alice"].dropped == {}
+
+
+async def test_a_calibration_altered_in_the_broker_is_refused(broker):
+    d = await publishing_daemon(broker.url, psk=KEY)
+    relay = TamperingRelay(broker.port, marker="_INBOX", offset=40)  # inside the msgpack map
+    v = Viewer(relay.url + "/show/alice", KEY)
+    try:
+        await v.run_until(lambda: any("calibration refused" in w for w in v.warnings), 5,
+                          "a refused calibration")
+    finally:
+        v.close()
+        relay.close()
+        await stop_daemon(d)
+    assert relay.altered >= 1 and v.applied["alice"] == []
+
+
+AUTH_CONF = {
+    "user": 'authorization { users: [ { user: "viewer", password: "s3cret" } ] }',
+    "token": 'authorization { token: "t0ken" }',
+    "nkey": None,  # made with a fresh key pair below
+}
+
+
+@pytest.mark.parametrize("kind", sorted(AUTH_CONF))
+async def test_broker_credentials_are_used_and_wrong_ones_are_refused_in_one_line(kind, tmp_path):
+    import nkeys
+    conf = AUTH_CONF[kind]
+    good, bad = argparse_ns(), argparse_ns()
+    if kind == "user":
+        (tmp_path / "pw").write_text("s3cret\n")
+        (tmp_path / "bad").write_text("guess\n")
+        good.nats_user = bad.nats_user = "viewer"
+        good.nats_password_file, bad.nats_password_file = str(tmp_path / "pw"), str(tmp_path / "bad")
+    elif kind == "token":
+        (tmp_path / "tok").write_text("t0ken\n")
+        (tmp_path / "bad").write_text("nope\n")
+        good.nats_token_file, bad.nats_token_file = str(tmp_path / "tok"), str(tmp_path / "bad")
+    else:
+        def pair():
+            seed = nkeys.encode_seed(os.urandom(32), nkeys.PREFIX_BYTE_USER)
+            return seed, nkeys.from_seed(bytearray(seed)).public_key.decode()
+        seed, public = pair()
+        other, _ = pair()
+        conf = f'authorization {{ users: [ {{ nkey: "{public}" }} ] }}'
+        (tmp_path / "seed").write_bytes(seed + b"\n")
+        (tmp_path / "bad").write_bytes(other + b"\n")
+        good.nats_nkey, bad.nats_nkey = str(tmp_path / "seed"), str(tmp_path / "bad")
+    with NatsServer(conf=conf).start() as srv:
+        url = rooms.parse_server_url(srv.url)
+        d = await publishing_daemon(srv.url, options=rooms.connect_options(url, good), psk=KEY)
+        v = Viewer(srv.url + "/show/alice", KEY, options=rooms.connect_options(url, good))
+        w = Viewer(srv.url + "/show/alice", KEY, options=rooms.connect_options(url, bad))
+        try:
+            await v.frames("alice", 10)
+            for _ in range(300):
+                w.tick()
+                if w.player.fatal:
+                    break
+                await asyncio.sleep(0.01)
+        finally:
+            v.close()
+            w.close()
+            await stop_daemon(d)
+    assert w.player.fatal and "refused the credentials" in w.player.fatal, (w.player.fatal, w.info, w.warnings)
+    assert "\n" not in w.player.fatal
+    assert not w.applied.get("alice")
+
+
+def argparse_ns():
+    import argparse
+    return argparse.Namespace(nats_user=None, nats_password_file=None, nats_token_file=None,
+                              nats_creds=None, nats_nkey=None)
