@@ -335,6 +335,8 @@ class RoomSource:
 
     def _ask(self, name: str) -> None:
         p = self._state(name)
+        if self._loop.is_closed():  # shut down: nobody to ask
+            return
         if p.asking is None or p.asking.done():
             p.asking = self._loop.create_task(self._request(p))
 

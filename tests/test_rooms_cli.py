@@ -1,0 +1,271 @@
+"""Rooms from the command lines (one-line errors, a room of two performers on screen) and the
+sans-I/O room rules: URLs, credentials, calibration proofs, the late-join receiver, and
+hostile calibration messages (fuzzed)."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import protocol
+from protocol import rooms
+from protocol.auth import derive_frame_key, sign_frame
+from protocol.frame import SEQ_MOD
+
+from client_support import calibration, jaw
+from nats_support import NatsServer
+from room_support import publishing_daemon, stop_daemon
+
+BIN = Path(sys.executable).parent
+KEY = b"room key"
+
+
+def closed_port() -> int:
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def run(*argv, timeout=30):
+    return subprocess.run([str(BIN / argv[0]), *argv[1:]], capture_output=True, text=True,
+                          timeout=timeout, stdin=subprocess.DEVNULL)
+
+
+def one_line_error(r, *words):
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    assert "Traceback" not in r.stderr
+    last = r.stderr.strip().splitlines()[-1]
+    for w in words:
+        assert w in last, (w, r.stderr)
+    return last
+
+
+# ---------------------------------------------------------------------------- command lines
+
+def test_an_unreachable_broker_is_one_line_for_the_viewer_and_the_daemon(tmp_path):
+    port = closed_port()
+    r = run("animation-client", "--connect", f"nats://127.0.0.1:{port}/show", "--no-window")
+    one_line_error(r, f"cannot connect to nats://127.0.0.1:{port}/show", "connection refused",
+                   "--wait")
+    r = run("tracker-server", "serve", "--listen", "127.0.0.1:0", "--publish",
+            f"nats://127.0.0.1:{port}", "--room", "show", "--record", str(tmp_path / "x.stream"))
+    one_line_error(r, f"cannot publish to nats://127.0.0.1:{port}", "connection refused")
+    assert not (tmp_path / "x.stream").exists()  # nothing started, nothing written
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--room", "show"], ["--room needs --publish"]),
+    (["--publish", "nats://127.0.0.1:4222"], ["--publish needs --room NAME"]),
+    (["--publish", "http://127.0.0.1:4222", "--room", "show"], ["scheme must be nats://"]),
+    (["--publish", "nats://127.0.0.1:4222/show", "--room", "show"], ["has no path"]),
+    (["--publish", "nats://127.0.0.1:4222", "--room", "a.b"], ["room name 'a.b'"]),
+    (["--publish", "nats://127.0.0.1:4222", "--room", "s", "--performer", "*"],
+     ["performer name '*'"]),
+    (["--publish", "nats://127.0.0.1:4222", "--room", "s", "--nats-token-file", "/nonexistent"],
+     ["--nats-token-file /nonexistent: cannot read it"]),
+    (["--publish", "nats://u:p@127.0.0.1:4222", "--room", "s", "--nats-nkey", "/etc/hostname"],
+     ["the URL names a user and --nats-nkey"]),
+])
+def test_bad_publish_options_are_one_line_errors(argv, words):
+    one_line_error(run("tracker-server", "serve", "--listen", "127.0.0.1:0", *argv), *words)
+
+
+@pytest.mark.parametrize("url, words", [
+    ("nats://127.0.0.1:4222", ["name the room"]),
+    ("nats://127.0.0.1:4222/a/b/c", ["name the room"]),
+    ("nats://127.0.0.1:99999/show", ["not a NATS URL"]),
+    ("ws://127.0.0.1/show", ["scheme must be nats://"]),
+    ("nats://127.0.0.1/sh ow", ["room name"]),
+])
+def test_bad_room_urls_are_refused_by_the_viewer(url, words):
+    r = run("animation-client", "--connect", url, "--no-window")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    for w in words:
+        assert w in r.stderr.strip().splitlines()[-1], r.stderr
+
+
+def test_wrong_broker_credentials_are_one_line_for_the_viewer_and_the_daemon(tmp_path):
+    (tmp_path / "pw").write_text("wrong\n")
+    with NatsServer(conf='authorization { users: [ { user: "u", password: "right" } ] }').start() as s:
+        r = run("animation-client", "--connect", f"{s.url}/show/alice", "--no-window",
+                "--nats-user", "u", "--nats-password-file", str(tmp_path / "pw"))
+        one_line_error(r, "refused the credentials", "Authorization Violation")
+        r = run("tracker-server", "serve", "--listen", "127.0.0.1:0", "--publish", s.url,
+                "--room", "show", "--nats-user", "u", "--nats-password-file", str(tmp_path / "pw"))
+        one_line_error(r, "cannot publish", "refused the credentials")
+
+
+@pytest.mark.asyncio
+async def test_a_room_of_two_performers_plays_side_by_side_in_the_client(tmp_path):
+    with NatsServer().start() as srv:
+        a = await publishing_daemon(srv.url, performer="alice", psk=KEY)
+        b = await publishing_daemon(srv.url, performer="bob", psk=KEY)
+        (tmp_path / "key").write_bytes(KEY)
+        try:
+            proc = await asyncio.create_subprocess_exec(
+                str(BIN / "animation-client"), "--connect", f"{srv.url}/show", "--psk-file",
+                str(tmp_path / "key"), "--headless", "--size", "96", "--grid", "10",
+                "--frames", "45", "--screenshot-dir", str(tmp_path / "shots"),
+                "--screenshot-every", "44", "--dump-jsonl", str(tmp_path / "dump.jsonl"),
+                stdin=subprocess.DEVNULL, stderr=subprocess.PIPE)
+            _, err = await asyncio.wait_for(proc.communicate(), 60)
+        finally:
+            await stop_daemon(a)
+            await stop_daemon(b)
+    err = err.decode()
+    assert proc.returncode == 0, err
+    assert "performer alice in place 1" in err and "performer bob in place 2" in err
+    shot = cv2.imread(str(tmp_path / "shots" / "frame_00044.png"))
+    assert shot.shape[:2] == (96, 96 * 4)   # cartoon + morph for each of the two performers
+    lines = [json.loads(x) for x in (tmp_path / "dump.jsonl").read_text().splitlines()]
+    by = {n: [x["seq"] for x in lines if x["performer"] == n] for n in ("alice", "bob")}
+    assert all(len(v) >= 10 and v == sorted(v) for v in by.values()), {k: len(v) for k, v in by.items()}
+    assert "alice: applied" in err and "bob: applied" in err and "rejected 0" in err
+
+
+def test_vmc_output_from_a_whole_room_asks_for_a_performer():
+    r = run("animation-client", "--connect", "nats://127.0.0.1:4222/show", "--no-window",
+            "--vmc-out", "127.0.0.1:39539")
+    one_line_error(r, "--vmc-out drives one avatar", "/show/PERFORMER")
+
+
+# ---------------------------------------------------------------------------- sans-I/O rules
+
+def test_room_urls_parse_to_broker_room_and_performer():
+    u = rooms.parse_room_url("nats://viewer:pa%40ss@10.0.0.5:4333/show/alice")
+    assert (u.host, u.port, u.room, u.performer, u.user, u.password) == \
+        ("10.0.0.5", 4333, "show", "alice", "viewer", "pa@ss")
+    assert u.server == "nats://10.0.0.5:4333" and "pa@ss" not in str(u)
+    assert rooms.parse_room_url("tls://broker/show").port == 4222
+    assert rooms.parse_room_url("nats://[::1]:5000/r").server == "nats://[::1]:5000"
+    with pytest.raises(rooms.RoomError, match=r"\*\*\*"):  # a password is never echoed
+        rooms.parse_room_url("ftp://u:topsecret@h/show")
+
+
+def test_subjects_name_the_room_and_performer():
+    assert rooms.frame_subject("show", "alice") == "facecast.show.f.alice"
+    assert rooms.performer_of("facecast.show.f.alice") == "alice"
+    assert rooms.performer_of("facecast.show.c.bob") == "bob"
+    for bad in ("facecast.show.q.alice", "facecast.show.f", "x.show.f.alice", "facecast.s.f.a.b"):
+        assert rooms.performer_of(bad) is None
+
+
+def ns(**kw):
+    base = dict(nats_user=None, nats_password_file=None, nats_token_file=None, nats_creds=None,
+                nats_nkey=None)
+    base.update(kw)
+    return argparse.Namespace(**base)
+
+
+def test_credentials_come_from_files_and_one_kind_at_a_time(tmp_path):
+    url = rooms.parse_server_url("nats://127.0.0.1:4222")
+    (tmp_path / "pw").write_text("s3cret\n")
+    (tmp_path / "tok").write_text("abc\n")
+    (tmp_path / "empty").write_text("\n")
+    (tmp_path / "seed").write_text("SUAGMJH5XLGZKQQWAWKRZJIGMOU4HPFUYLXJMXOO5NLFEO2OOQJ5LPRDPM\n")
+    (tmp_path / "creds").write_text("-----BEGIN NATS USER JWT-----\nx\n------END NATS USER JWT------\n"
+                                    "-----BEGIN USER NKEY SEED-----\ny\n------END USER NKEY SEED------\n")
+    assert rooms.connect_options(url, ns()) == {}
+    assert rooms.connect_options(url, ns(nats_user="v", nats_password_file=str(tmp_path / "pw"))) \
+        == {"user": "v", "password": "s3cret"}
+    assert rooms.connect_options(url, ns(nats_token_file=str(tmp_path / "tok"))) == {"token": "abc"}
+    assert rooms.connect_options(url, ns(nats_nkey=str(tmp_path / "seed")))["nkeys_seed_str"] \
+        .startswith("SU")
+    assert rooms.connect_options(url, ns(nats_creds=str(tmp_path / "creds"))) == \
+        {"user_credentials": str(tmp_path / "creds")}
+    assert rooms.connect_options(rooms.parse_server_url("nats://tok@h"), ns()) == {"token": "tok"}
+    for kw, msg in [(dict(nats_user="v"), "go together"),
+                    (dict(nats_token_file=str(tmp_path / "empty")), "empty"),
+                    (dict(nats_token_file=str(tmp_path / "tok"), nats_nkey=str(tmp_path / "seed")),
+                     "exclude each other"),
+                    (dict(nats_nkey=str(tmp_path / "tok")), "not a user nkey seed"),
+                    (dict(nats_creds=str(tmp_path / "tok")), "not a NATS credentials file"),
+                    (dict(nats_creds=str(tmp_path)), "cannot read it")]:
+        with pytest.raises(rooms.RoomError, match=msg):
+            rooms.connect_options(url, ns(**kw))
+
+
+def test_a_calibration_proof_binds_the_key_nonce_index_and_packet():
+    cal = protocol.encode(calibration(sid=b"sessionA"))
+    key = derive_frame_key(KEY, b"sessionA")
+    nonce = os.urandom(16)
+    h = rooms.calibration_headers(key, nonce, 70000, cal)
+    rooms.check_proof(key, nonce, rooms.read_index(h), cal, h)
+    for args in [(derive_frame_key(b"other", b"sessionA"), nonce, 70000, cal),  # key
+                 (key, os.urandom(16), 70000, cal),                            # a stale reply
+                 (key, nonce, 70001, cal),                                     # the index
+                 (key, nonce, 70000, cal[:-1] + bytes([cal[-1] ^ 1]))]:        # the packet
+        with pytest.raises(rooms.BadProof):
+            rooms.check_proof(*args, h)
+    with pytest.raises(rooms.BadProof):
+        rooms.read_index({rooms.HDR_INDEX: "-1"})
+
+
+def test_the_room_receiver_starts_at_the_announced_index_and_refuses_older_frames():
+    sid = b"sessionB"
+    key = derive_frame_key(KEY, sid)
+    start = 5 * SEQ_MOD + 123
+    r = rooms.RoomReceiver(KEY)
+    r.expect(sid, start)
+    r.set_calibration(calibration(sid=sid))
+    pkt = protocol.FramePacket.from_params(0, 1_000_000, 0, jaw(0.3))
+    acc = r.receive(sign_frame(key, start, pkt))
+    assert acc.index == start and acc.lost == 0
+    for older in (start - 1, start - 300):  # replayed by a broker from earlier in the show
+        with pytest.raises(protocol.ProtocolError):
+            r.receive(sign_frame(key, older, pkt))
+    # A plain FrameReceiver would have taken the 16-bit number for the whole index.
+    with pytest.raises(protocol.BadTag):
+        plain = protocol.FrameReceiver(KEY)
+        plain.set_calibration(calibration(sid=sid))
+        plain.receive(sign_frame(key, start + 1, pkt))
+
+
+@pytest.fixture(scope="module")
+def dead_room():
+    """A RoomSource whose broker is not there: its message handlers can still be driven."""
+    from animation_client.room_input import RoomSource
+    src = RoomSource(rooms.parse_room_url(f"nats://127.0.0.1:{closed_port()}/show/alice"), KEY)
+    src._thread.join(5)
+    yield src
+    src.close()
+
+
+@settings(max_examples=300, deadline=None)
+@given(data=st.binary(max_size=300), index=st.text(max_size=24), proof=st.text(max_size=70),
+       nonce=st.sampled_from([b"", os.urandom(16)]))
+def test_hostile_calibration_messages_are_refused_without_an_exception(dead_room, data, index,
+                                                                      proof, nonce):
+    from animation_client.room_input import _Performer
+    p = _Performer("alice")
+    ok = dead_room._accept(p, data, {rooms.HDR_INDEX: index, rooms.HDR_PROOF: proof}, nonce)
+    assert ok is False and not p.ready
+
+
+def test_a_proved_calibration_with_junk_around_it_is_still_checked(dead_room):
+    from animation_client.room_input import _Performer
+    cal = protocol.encode(calibration(sid=b"sessionC"))
+    key = derive_frame_key(KEY, b"sessionC")
+    nonce = os.urandom(16)
+    good = rooms.calibration_headers(key, nonce, 42, cal)
+    p = _Performer("alice")
+    assert dead_room._accept(p, cal, dict(good, **{rooms.HDR_INDEX: "43"}), nonce) is False
+    assert dead_room._accept(p, cal + b"\0", good, nonce) is False
+    assert dead_room._accept(p, cal, good, nonce) is True and p.ready and p.index_seen == 42
+    # A push (no nonce) of another session is never taken on its own word.
+    other = protocol.encode(calibration(sid=b"sessionD"))
+    h = rooms.calibration_headers(derive_frame_key(KEY, b"sessionD"), b"", 50, other)
+    assert dead_room._accept(p, other, h, b"") is False and p.session_id == b"sessionC"
