@@ -366,9 +366,16 @@ class RoomSource:
         if name is None:
             return
         p = self._state(name)
-        if self.psk is not None and not p.ready:
-            self._ask(name)  # only a fresh, proved reply starts a keyed session
-            return
+        if self.psk is not None:
+            try:
+                sid = protocol.decode(msg.data).session_id
+            except (protocol.ProtocolError, AttributeError):
+                sid = None
+            if not p.ready or sid != p.session_id:
+                # A new session (the daemon was restarted), or we hold none: only a fresh,
+                # proved reply starts a keyed session, never a push on its own word.
+                self._ask(name)
+                return
         self._accept(p, msg.data, msg.headers, b"")
 
     def _accept(self, p: _Performer, data: bytes, headers, nonce: bytes) -> bool:

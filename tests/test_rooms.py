@@ -245,3 +245,24 @@ def argparse_ns():
     import argparse
     return argparse.Namespace(nats_user=None, nats_password_file=None, nats_token_file=None,
                               nats_creds=None, nats_nkey=None)
+
+
+async def test_a_performer_whose_daemon_restarts_is_followed_into_its_new_session(broker):
+    a = await publishing_daemon(broker.url, psk=KEY)
+    v = Viewer(broker.url + "/show", KEY)
+    try:
+        await v.frames("alice", 20)
+        await stop_daemon(a)
+        b = await publishing_daemon(broker.url, psk=KEY)  # same performer, new run
+        try:
+            await v.run_until(lambda: v.decoders()["alice"].receiver.session_id == b.session_id
+                              and v.decoders()["alice"].applied >= 40, 8, "the new session")
+        finally:
+            await stop_daemon(b)
+    finally:
+        v.close()
+    frames = v.applied["alice"]
+    assert v.player.names.count("alice") == 1           # the same place, not a second one
+    assert not any("refused" in w for w in v.warnings)  # a restart is not an attack
+    assert set(v.decoders()["alice"].dropped) <= {"bad_tag"}  # old-key frames in flight at most
+    assert len(frames) >= 40
