@@ -7,23 +7,25 @@
 For every (topology, fps, subscriptions) a fresh publisher runs as a subprocess:
 the daemon with the tests' stand-in tracker (8x8 frames, so the tracker's cost
 does not mix in), signing frames with a key and publishing them with
-``--publish``-equivalent settings into a real ``nats-server`` on loopback. The
-subscriptions are spread over ``--procs`` subscriber processes (each one NATS
-connection holding its share of subscriptions to the performer's frame
-subject, every subscription getting every frame). In the same run, this
+``--publish``-equivalent settings into a real ``nats-server`` on loopback. One
+subscription is a viewer process of its own; the rest are spread over
+``--procs`` subscriber processes (each one NATS connection holding its share
+of subscriptions to the performer's frame subject, every subscription getting
+every frame). In the same run, this
 process holds a direct session with the same daemon and receives its UDP
 datagrams: the baseline.
 
 Reported per run: capture -> received latency p50/p99 (the frame's capture
 timestamp against the receiving process's clock when the message is handed
 to the subscription; same machine, same clock) through the broker, over all
-subscriptions and for the first subscription of each process (what a viewer,
-which holds one, sees: the later subscriptions of a process also wait for
-the Python callbacks of the ones before them), and over direct UDP; frames per subscription; frames lost (gaps in the sequence within
+subscriptions and for the one viewer that is a process of its own holding a
+single subscription, as a real viewer does (the others share 4 processes, so
+each also waits for the Python callbacks of its neighbours), and over direct
+UDP; frames per subscription; frames lost (gaps in the sequence within
 each subscription's window, summed over all); publisher drops. Topology
 ``single`` is one server; ``cluster`` is three servers joined by routes, the
 publisher on node 1 and the subscriber processes alternating between nodes 2
-and 3, so every frame crosses a route.
+and 3 (the one-subscription viewer on node 3), so every frame crosses a route.
 """
 
 from __future__ import annotations
@@ -103,13 +105,12 @@ async def subscriber(url: str, subject: str, n: int) -> None:
             else:
                 lost += d - 1
         lat.extend(v for _, v in rec)
-    first = [v / 1e3 for _, v in recs[0]] if recs else []   # one viewer: its only subscription
     a = np.asarray(lat, float) / 1e3 if lat else np.zeros(1)
     # Percentiles of a sample of at most 100k (enough for p99 and cheap to send).
     if len(a) > 100_000:
         a = np.random.default_rng(0).choice(a, 100_000, replace=False)
     print(json.dumps({"counts": counts, "lost": lost, "disorder": disorder,
-                      "lat_ms": np.round(a, 3).tolist(), "first_ms": first}), flush=True)
+                      "lat_ms": np.round(a, 3).tolist()}), flush=True)
 
 
 # ---------------------------------------------------------------------------- the direct baseline
@@ -191,14 +192,18 @@ async def run_one(servers, fps: float, subs: int, procs: int, seconds: float) ->
     pub_url = servers[0].url
     sub_urls = [s.url for s in servers[1:]] or [pub_url]
     pub, port = start_publisher(pub_url, fps)
-    procs = max(1, min(procs, subs))
-    share = [subs // procs + (1 if i < subs % procs else 0) for i in range(procs)]
+    # One subscription is a viewer of its own (a process holding only it, on the last node);
+    # the others are the load, spread over ``procs`` processes.
+    load = subs - 1
+    procs = max(1, min(procs, load)) if load else 0
+    share = [load // procs + (1 if i < load % procs else 0) for i in range(procs)] + [1]
     children = []
     direct = DirectClient()
     try:
         for i, n in enumerate(share):
             c = await asyncio.create_subprocess_exec(
-                sys.executable, __file__, "--role", "sub", "--url", sub_urls[i % len(sub_urls)],
+                sys.executable, __file__, "--role", "sub",
+                "--url", sub_urls[-1] if i == len(share) - 1 else sub_urls[i % len(sub_urls)],
                 "--subject", "facecast.bench.f.p1", "--n", str(n),
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, limit=1 << 26)
             children.append(c)
@@ -234,7 +239,7 @@ async def run_one(servers, fps: float, subs: int, procs: int, seconds: float) ->
     dseq = [s for s, _ in direct.rec]
     dlost = sum(((b - a) % 65536) - 1 for a, b in zip(dseq, dseq[1:]))
     return {"fps": fps, "subs": subs, "procs": procs,
-            "broker": pcts(lat), "first": pcts(np.concatenate([r["first_ms"] for r in results])),
+            "broker": pcts(lat), "viewer": pcts(results[-1]["lat_ms"]),
             "direct": pcts([v / 1e3 for _, v in direct.rec]),
             "frames_min": min(counts), "frames_max": max(counts),
             "direct_frames": len(direct.rec), "lost": sum(r["lost"] for r in results),
@@ -245,8 +250,8 @@ async def main_async(args) -> None:
     from nats_support import NatsServer, start_cluster
     print(f"bench_nats: {args.seconds:g} s per run, subscriptions over up to {args.procs} "
           f"processes, signed 40-byte frames, {os.cpu_count()} cores", flush=True)
-    print("| topology | fps | subscriptions | processes | broker, all subscriptions p50 / p99 (ms) "
-          "| broker, first subscription per process p50 / p99 (ms) | direct UDP p50 / p99 (ms) "
+    print("| topology | fps | subscriptions | load processes | broker, all subscriptions p50 / p99 "
+          "(ms) | broker, the one-subscription viewer p50 / p99 (ms) | direct UDP p50 / p99 (ms) "
           "| frames per subscription | lost (broker / direct) | out of order |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for topo in args.topology:
@@ -255,7 +260,7 @@ async def main_async(args) -> None:
             for fps in args.fps:
                 for subs in args.subs:
                     r = await run_one(servers, fps, subs, args.procs, args.seconds)
-                    b, f, d = r["broker"], r["first"], r["direct"]
+                    b, f, d = r["broker"], r["viewer"], r["direct"]
                     print(f"| {topo} | {fps:g} | {subs} | {r['procs']} | {b[0]:.2f} / {b[1]:.2f} "
                           f"| {f[0]:.2f} / {f[1]:.2f} | {d[0]:.2f} / {d[1]:.2f} | {r['frames_min']}-{r['frames_max']} "
                           f"(direct {r['direct_frames']}) | {r['lost']} / {r['direct_lost']} "
