@@ -98,6 +98,8 @@ class _Performer:
         self.index_seen = 0          # the latest index a proved calibration message named
         self.asking: asyncio.Task | None = None
         self.early = 0               # frames dropped before the calibration reply
+        self.asked_at = 0.0          # loop time of the last request
+        self.said = ""               # the last state line given for this performer
         self.refused = 0             # calibration messages rejected (bad proof, malformed)
 
 
@@ -205,6 +207,12 @@ class RoomSource:
         self._room_q.put(ev)
 
     def _to(self, name: str, ev) -> None:
+        if isinstance(ev, State):  # say a performer's state once, not at every retry
+            p = self._perf.get(name)
+            if p is not None:
+                if p.said == ev.text:
+                    return
+                p.said = ev.text
         self.feed(name).put(ev)
 
     def _shutdown(self) -> None:
@@ -327,7 +335,8 @@ class RoomSource:
         p = self._state(name)
         if not p.ready:
             p.early += 1
-            if p.asking is None:
+            # Frames but no session: ask (again, once a second, if the push never came).
+            if p.asking is None or self._loop.time() - p.asked_at > 1.0:
                 self._ask(name)
             return
         self.frames += 1
@@ -338,6 +347,7 @@ class RoomSource:
         if self._loop.is_closed():  # shut down: nobody to ask
             return
         if p.asking is None or p.asking.done():
+            p.asked_at = self._loop.time()
             p.asking = self._loop.create_task(self._request(p))
 
     async def _request(self, p: _Performer) -> None:
@@ -402,7 +412,7 @@ class RoomSource:
             feed.receiver.expect(cal.session_id, index)
             p.session_id, p.epoch = cal.session_id, -1
             feed.put(Session(cal.session_id))
-            feed.put(State(f"performer {p.name}: session {cal.session_id.hex()}"))
+            self._to(p.name, State(f"performer {p.name}: session {cal.session_id.hex()}"))
         elif cal.epoch < p.epoch:
             return True  # an old calibration of this session: ours is newer
         p.index_seen = max(p.index_seen, index)

@@ -53,12 +53,21 @@ class RoomSample:
 class PlaceView:
     """A face view showing the performer of one place."""
 
+    _OWN = ("view", "place", "name")
+
     def __init__(self, view, place: int):
-        self.view, self.place = view, place
-        self.name = view.name
+        object.__setattr__(self, "view", view)
+        object.__setattr__(self, "place", place)
+        object.__setattr__(self, "name", view.name)
 
     def __getattr__(self, item):  # canvas, face, edit, editor... of the wrapped view
         return getattr(self.view, item)
+
+    def __setattr__(self, item, value):  # edit mode, a rebuilt face: the wrapped view's
+        if item in self._OWN:
+            object.__setattr__(self, item, value)
+        else:
+            setattr(self.view, item, value)
 
     def update(self, params, now: float, pose=None) -> None:
         if isinstance(params, list):
