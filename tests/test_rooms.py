@@ -266,3 +266,36 @@ async def test_a_performer_whose_daemon_restarts_is_followed_into_its_new_sessio
     assert not any("refused" in w for w in v.warnings)  # a restart is not an attack
     assert set(v.decoders()["alice"].dropped) <= {"bad_tag"}  # old-key frames in flight at most
     assert len(frames) >= 40
+
+
+PERMISSIONS = '''authorization { users: [
+  { user: "alice", password: "pa", permissions: {
+      publish: ["facecast.show.f.alice", "facecast.show.c.alice"],
+      subscribe: ["facecast.show.q.alice", "facecast.show.who"], allow_responses: true } },
+  { user: "viewer", password: "pv", permissions: {
+      publish: ["facecast.show.q.*", "facecast.show.who"],
+      subscribe: ["facecast.show.f.*", "facecast.show.c.*", "_INBOX.>"] } } ] }'''
+
+
+async def test_the_permissions_of_docs_security_let_viewers_watch_but_not_publish_frames():
+    with NatsServer(conf=PERMISSIONS).start() as srv:
+        d = await publishing_daemon(srv.url, psk=KEY, options={"user": "alice", "password": "pa"})
+        v = Viewer(srv.url + "/show", KEY, options={"user": "viewer", "password": "pv"})
+        rogue_errors = []
+
+        async def on_error(e):
+            rogue_errors.append(str(e))
+        rogue = await nats.connect(srv.url, user="viewer", password="pv", error_cb=on_error)
+        try:
+            await v.frames("alice", 10)
+            for _ in range(20):  # a viewer trying to inject frames into the room
+                await rogue.publish(rooms.frame_subject("show", "alice"), b"\xfc\x01\x01" + bytes(37))
+            await rogue.flush()
+            n = len(v.applied["alice"])
+            await v.frames("alice", n + 20)
+        finally:
+            await rogue.close()
+            v.close()
+            await stop_daemon(d)
+    assert any("permissions violation" in e.lower() for e in rogue_errors), rogue_errors
+    assert v.decoders()["alice"].dropped == {}  # nothing injected even reached the viewer
