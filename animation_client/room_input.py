@@ -183,7 +183,7 @@ class RoomSource:
 
     def make_stage(self, args, psk, dump, warn, info):
         """A RoomStage for every performer of the room (called by the app with its options)."""
-        from .decoder import Decoder, JsonlDump
+        from .decoder import Decoder
         from .player import Player
         from .playback import Playback, PlaybackConfig
         from .room_stage import MAX_PLACES, RoomStage
@@ -450,7 +450,7 @@ def add_room_arguments(p) -> None:
     g = p.add_argument_group("rooms (--connect nats://HOST:4222/ROOM[/PERFORMER])")
     g.add_argument("--performers", type=int, metavar="N",
                    help="a whole room: places for N performers side by side (default: as many "
-                        f"as are in the room at start, at least 1, at most 8)")
+                        "as are in the room at start, at least 1, at most 8)")
     rooms.add_nats_arguments(p)
 
 

@@ -8,7 +8,6 @@ so parallel runs never collide; a restarted server reuses the port it had.
 
 from __future__ import annotations
 
-import os
 import re
 import shutil
 import subprocess
@@ -148,13 +147,6 @@ def wait_routes(nodes: list[NatsServer], timeout: float = 10.0) -> None:
         if time.monotonic() > deadline:
             raise RuntimeError("the cluster did not form:\n" + "\n".join(nodes[-1].log_lines[-20:]))
         time.sleep(0.05)
-
-
-def free_environment() -> dict:
-    """The environment for child processes (the venv first on PATH)."""
-    env = dict(os.environ)
-    env["PATH"] = str(Path(sys.executable).parent) + os.pathsep + env.get("PATH", "")
-    return env
 
 
 class TamperingRelay:
