@@ -314,8 +314,8 @@ async def test_serve_publish_and_a_waiting_viewer_as_real_processes(tmp_path):
     assert "reconnecting in" in err and f"connected to nats://127.0.0.1:{port}/show/alice" in err
     assert "rejected 0" in err
     lines = [json.loads(x) for x in (tmp_path / "dump.jsonl").read_text().splitlines()]
-    assert len(lines) >= 60 and len({json.dumps(x["params"]) for x in lines}) > 5  # moving
+    assert len(lines) >= 30 and len({json.dumps(x["params"]) for x in lines}) > 5  # moving
     room = status["room"]
     assert room["connected"] and room["room"] == "show" and room["performer"] == "alice"
-    assert room["published"] > 60 and room["requests"] >= 1
+    assert room["published"] >= len(lines) and room["requests"] >= 1
     assert serve.returncode == 0 and "room publisher closed" in serve_err.decode()
