@@ -276,46 +276,55 @@ async def test_serve_publish_and_a_waiting_viewer_as_real_processes(tmp_path):
     """The real tracker on the synthetic performer publishes; a viewer started before the
     broker existed (--wait) finds it, plays signed frames, and the daemon's status says so."""
     import signal
+    import time
     from daemon_support import TestClient
     (tmp_path / "key").write_text("show key\n")
+    dump = tmp_path / "dump.jsonl"
     port = closed_port()
     viewer = await asyncio.create_subprocess_exec(
         str(BIN / "animation-client"), "--connect", f"nats://127.0.0.1:{port}/show/alice",
-        "--psk-file", str(tmp_path / "key"), "--wait", "--no-window", "--frames", "300",
-        "--dump-jsonl", str(tmp_path / "dump.jsonl"), stdin=subprocess.DEVNULL,
-        stderr=subprocess.PIPE)
-    await asyncio.sleep(1.5)  # the viewer is retrying
-    with NatsServer(port=port).start():
-        serve = await asyncio.create_subprocess_exec(
-            str(BIN / "tracker-server"), "serve", "--source", "synthetic:calm", "--listen",
-            "127.0.0.1:0", "--psk-file", str(tmp_path / "key"), "--publish",
-            f"nats://127.0.0.1:{port}", "--room", "show", "--performer", "alice",
-            stdin=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        try:
+        "--psk-file", str(tmp_path / "key"), "--wait", "--no-window", "--dump-jsonl", str(dump),
+        stdin=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    said = []
+    serve = None
+    try:
+        while not any("reconnecting in" in x for x in said):  # no broker yet: it retries
+            said.append((await asyncio.wait_for(viewer.stderr.readline(), 30)).decode())
+            assert said[-1], "the viewer ended: " + "".join(said)
+        with NatsServer(port=port).start():
+            serve = await asyncio.create_subprocess_exec(
+                str(BIN / "tracker-server"), "serve", "--source", "synthetic:calm", "--listen",
+                "127.0.0.1:0", "--psk-file", str(tmp_path / "key"), "--publish",
+                f"nats://127.0.0.1:{port}", "--room", "show", "--performer", "alice",
+                stdin=subprocess.DEVNULL, stderr=subprocess.PIPE)
             while True:
                 line = (await asyncio.wait_for(serve.stderr.readline(), 60)).decode()
                 assert line, "serve ended before listening"
                 if "listening on" in line:
                     tcp_port = int(line.rsplit(":", 1)[1])
                     break
-            _, err = await asyncio.wait_for(viewer.communicate(), 60)
+            deadline = time.monotonic() + 60
+            while not dump.exists() or len(dump.read_text().splitlines()) < 30:
+                assert time.monotonic() < deadline, "the viewer played fewer than 30 frames"
+                await asyncio.sleep(0.1)
             c = await TestClient(b"show key").connect(("127.0.0.1", tcp_port))
             await c.handshake()
             status = await c.request_status()
             await c.close()
+            viewer.send_signal(signal.SIGINT)
+            _, err = await asyncio.wait_for(viewer.communicate(), 20)
             serve.send_signal(signal.SIGTERM)
             _, serve_err = await asyncio.wait_for(serve.communicate(), 20)
-        finally:
-            for p in (viewer, serve):
-                if p.returncode is None:
-                    p.kill()
-    err = err.decode()
+    finally:
+        for p in (viewer, serve):
+            if p is not None and p.returncode is None:
+                p.kill()
+    err = "".join(said) + err.decode()
     assert viewer.returncode == 0, err
-    assert "reconnecting in" in err and f"connected to nats://127.0.0.1:{port}/show/alice" in err
-    assert "rejected 0" in err
-    lines = [json.loads(x) for x in (tmp_path / "dump.jsonl").read_text().splitlines()]
-    assert len(lines) >= 30 and len({json.dumps(x["params"]) for x in lines}) > 5  # moving
+    assert f"connected to nats://127.0.0.1:{port}/show/alice" in err and "rejected 0" in err
+    lines = [json.loads(x) for x in dump.read_text().splitlines()]
+    assert len({json.dumps(x["params"]) for x in lines}) > 5  # the performer moves
     room = status["room"]
     assert room["connected"] and room["room"] == "show" and room["performer"] == "alice"
-    assert room["published"] >= len(lines) and room["requests"] >= 1
+    assert room["published"] >= 30 and room["requests"] >= 1
     assert serve.returncode == 0 and "room publisher closed" in serve_err.decode()
