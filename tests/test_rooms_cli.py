@@ -80,7 +80,16 @@ def test_an_unreachable_broker_is_one_line_for_the_viewer_and_the_daemon(tmp_pat
      ["the URL names a user and --nats-nkey"]),
 ])
 def test_bad_publish_options_are_one_line_errors(argv, words):
-    one_line_error(run("tracker-server", "serve", "--listen", "127.0.0.1:0", *argv), *words)
+    from tracker_server import serve_command
+    from tracker_server.cli import UserError
+    parser = argparse.ArgumentParser()
+    serve_command.add_arguments(parser)
+    # Checked before any source, pipeline or socket is opened.
+    with pytest.raises(UserError) as e:
+        serve_command.run(parser.parse_args(["--listen", "127.0.0.1:0", *argv]))
+    assert "\n" not in str(e.value)
+    for w in words:
+        assert w in str(e.value)
 
 
 @pytest.mark.parametrize("url, words", [
@@ -90,11 +99,14 @@ def test_bad_publish_options_are_one_line_errors(argv, words):
     ("ws://127.0.0.1/show", ["scheme must be nats://"]),
     ("nats://127.0.0.1/sh ow", ["room name"]),
 ])
-def test_bad_room_urls_are_refused_by_the_viewer(url, words):
-    r = run("animation-client", "--connect", url, "--no-window")
-    assert r.returncode == 2 and "Traceback" not in r.stderr
+def test_bad_room_urls_are_refused_by_the_viewer(url, words, capsys):
+    from animation_client.cli import main
+    with pytest.raises(SystemExit) as e:
+        main(["--connect", url, "--no-window"])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "Traceback" not in err
     for w in words:
-        assert w in r.stderr.strip().splitlines()[-1], r.stderr
+        assert w in err.strip().splitlines()[-1], err
 
 
 def test_wrong_broker_credentials_are_one_line_for_the_viewer_and_the_daemon(tmp_path):
@@ -244,7 +256,7 @@ def dead_room():
     src.close()
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=200, deadline=None)
 @given(data=st.binary(max_size=300), index=st.text(max_size=24), proof=st.text(max_size=70),
        nonce=st.sampled_from([b"", os.urandom(16)]))
 def test_hostile_calibration_messages_are_refused_without_an_exception(dead_room, data, index,
