@@ -275,7 +275,8 @@ def room_from_args(args):
     creds = [o for o in ("nats_user", "nats_password_file", "nats_token_file", "nats_creds",
                          "nats_nkey") if getattr(args, o, None)]
     if publish is None:
-        for opt, val in (("--room", args.room), ("--performer", args.performer)):
+        for opt, val in (("--room", getattr(args, "room", None)),
+                         ("--performer", getattr(args, "performer", None))):
             if val is not None:
                 raise UserError(f"{opt} needs --publish nats://HOST:4222 (the broker to publish to)")
         if creds:
