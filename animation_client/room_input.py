@@ -316,7 +316,11 @@ class RoomSource:
 
     async def _on_reconnect(self) -> None:
         self.reconnects += 1
-        self._room(State(f"connected to {self.url} again"))
+        # Perhaps another node of the cluster than the one named (servers advertise their peers).
+        at = self._nc.connected_url if self._nc is not None else None
+        where = f"{self.url.scheme}://{at.netloc.rsplit('@', 1)[-1]}" if at else self.url.server
+        tail = f"/{self.url.performer}" if self.url.performer else ""
+        self._room(State(f"connected to {where}/{self.url.room}{tail} again"))
         for name in list(self._perf):
             self._ask(name)
 

@@ -299,3 +299,29 @@ async def test_the_permissions_of_docs_security_let_viewers_watch_but_not_publis
             await stop_daemon(d)
     assert any("permissions violation" in e.lower() for e in rogue_errors), rogue_errors
     assert v.decoders()["alice"].dropped == {}  # nothing injected even reached the viewer
+
+
+async def test_when_cluster_nodes_fail_the_viewer_and_the_publisher_move_to_another_node():
+    nodes = start_cluster(3)
+    try:
+        d = await publishing_daemon(nodes[0].url, psk=KEY)
+        v = Viewer(nodes[1].url + "/show/alice", KEY)   # knows only node 2's URL
+        try:
+            await v.frames("alice", 20)
+            nodes[1].stop()                             # the viewer's node fails for good
+            n = len(v.applied["alice"])
+            await v.frames("alice", n + 30, timeout=10)
+            nodes[0].stop()                             # then the publisher's
+            n = len(v.applied["alice"])
+            await v.frames("alice", n + 30, timeout=10)
+        finally:
+            v.close()
+            await stop_daemon(d)
+        frames = v.applied["alice"]
+        assert in_order(frames) and v.decoders()["alice"].dropped == {}
+        # Both learnt the other nodes from the cluster and went on through the last one.
+        assert any(f"127.0.0.1:{nodes[2].port}/show/alice again" in line for line in v.info), v.info
+        assert d.room.reconnects >= 1
+    finally:
+        for s in nodes:
+            s.close()

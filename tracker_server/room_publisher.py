@@ -175,7 +175,9 @@ class RoomPublisher:
         async def on_reconnect():
             self.connected = True
             self.reconnects += 1
-            log.info("broker %s is back: publishing again", self.url.server)
+            at = self._nc.connected_url if self._nc is not None else None
+            log.info("broker %s is back: publishing again", at.netloc.rsplit("@", 1)[-1]
+                     if at else self.url.server)
 
         # Two attempts first (nats-py would retry a refused login for ever), then reconnect
         # for ever once the show is on.
