@@ -100,6 +100,7 @@ class _Performer:
         self.early = 0               # frames dropped before the calibration reply
         self.asked_at = 0.0          # loop time of the last request
         self.said = ""               # the last state line given for this performer
+        self.announced = False       # given to the stage (after its first accepted calibration)
         self.refused = 0             # calibration messages rejected (bad proof, malformed)
 
 
@@ -207,12 +208,15 @@ class RoomSource:
         self._room_q.put(ev)
 
     def _to(self, name: str, ev) -> None:
-        if isinstance(ev, State):  # say a performer's state once, not at every retry
-            p = self._perf.get(name)
-            if p is not None:
-                if p.said == ev.text:
-                    return
-                p.said = ev.text
+        p = self._perf.get(name)
+        if isinstance(ev, State) and p is not None:  # say a state once, not at every retry
+            if p.said == ev.text:
+                return
+            p.said = ev.text
+        if (isinstance(ev, (State, Warning)) and self.url.performer is None
+                and (p is None or not p.announced)):
+            self._room(ev)  # no place (yet) to show it: the room's console line
+            return
         self.feed(name).put(ev)
 
     def _shutdown(self) -> None:
@@ -328,8 +332,6 @@ class RoomSource:
         p = self._perf.get(name)
         if p is None:
             p = self._perf[name] = _Performer(name)
-            if self.url.performer is None:
-                self.new_performers.put(name)
         return p
 
     async def _on_frame(self, msg) -> None:
@@ -424,6 +426,12 @@ class RoomSource:
             p.epoch = cal.epoch
             feed.put(Packet(data))
         p.ready = True
+        if not p.announced:
+            # Only a performer whose calibration was accepted (proved, with a key) gets a
+            # place: anyone can publish on a room's subjects if the broker lets them.
+            p.announced = True
+            if self.url.performer is None:
+                self.new_performers.put(p.name)
         return True
 
     async def _roll_call(self, timeout: float) -> list[str]:

@@ -89,7 +89,8 @@ class RoomStage:
         A player wired to ``room.feed(name)`` with its own decoder and playback.
     places : int
     names : list of str
-        Performers known at start (the roll call), placed first in this order.
+        Performers known at start (the roll call): their places are kept for them, in this
+        order, until their calibration is accepted (the roll call itself proves nothing).
     """
 
     live = True
@@ -107,15 +108,20 @@ class RoomStage:
         self.fatal: str | None = None
         self.ended = False
         self._connected_once = False
-        for name in names:
-            self._place(name)
+        for i, name in enumerate(list(names)[:places]):
+            self.names[i] = name
 
     def _place(self, name: str) -> None:
-        if name in self.names or name in self.refused:
+        """A performer whose session started: its kept place, or the next free one."""
+        if name in self.refused:
             return
-        try:
+        if name in self.names:
+            i = self.names.index(name)
+            if self.players[i] is not None:
+                return
+        elif None in self.names:
             i = self.names.index(None)
-        except ValueError:
+        else:
             self.refused.add(name)
             self.warn(f"performer {name} joined the room but all {len(self.names)} places are "
                       f"taken (--performers N makes more)")

@@ -325,3 +325,31 @@ async def test_when_cluster_nodes_fail_the_viewer_and_the_publisher_move_to_anot
     finally:
         for s in nodes:
             s.close()
+
+
+async def test_an_intruder_without_the_key_gets_no_place_in_a_keyed_room(broker):
+    from client_support import calibration, jaw
+    d = await publishing_daemon(broker.url, psk=KEY)
+    intruder = await nats.connect(broker.url)
+    forged = protocol.encode(calibration(sid=b"mallory!"))
+
+    async def answer(msg):  # a calibration without a proof (it cannot make one)
+        await intruder.publish(msg.reply, forged, headers={rooms.HDR_INDEX: "0"})
+    await intruder.subscribe(rooms.request_subject("show", "mallory"), cb=answer)
+    v = Viewer(broker.url + "/show", KEY)
+    try:
+        await v.frames("alice", 10)
+        for i in range(30):
+            pkt = protocol.FramePacket.from_params(i, 1_000_000 + i, 0, jaw(0.5))
+            await intruder.publish(rooms.frame_subject("show", "mallory"), protocol.encode(pkt))
+        await intruder.flush()
+        await v.run_until(lambda: any("mallory" in w and "refused" in w for w in v.warnings), 5,
+                          "the forged calibration refused")
+        n = len(v.applied["alice"])
+        await v.frames("alice", n + 10)
+    finally:
+        await intruder.close()
+        v.close()
+        await stop_daemon(d)
+    assert [n for n in v.player.names if n] == ["alice"]
+    assert "mallory" not in v.applied
