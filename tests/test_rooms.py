@@ -353,3 +353,16 @@ async def test_an_intruder_without_the_key_gets_no_place_in_a_keyed_room(broker)
         await stop_daemon(d)
     assert [n for n in v.player.names if n] == ["alice"]
     assert "mallory" not in v.applied
+
+
+async def test_without_a_key_a_late_viewer_still_gets_the_performers_indices(broker):
+    d = await publishing_daemon(broker.url, first_index=SEQ_MOD + 100)
+    v = Viewer(broker.url + "/show", None)
+    try:
+        await v.frames("alice", 20)
+    finally:
+        v.close()
+        await stop_daemon(d)
+    frames = v.applied["alice"]
+    assert frames[0].index >= SEQ_MOD + 100 and frames[0].packet.tag is None
+    assert in_order(frames) and v.decoders()["alice"].dropped == {}
