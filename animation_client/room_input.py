@@ -31,6 +31,7 @@ from .events import Fatal, Packet, Session, State, Warning
 
 REQUEST_TIMEOUT = 2.0
 REPRIME_GAP = 1 << 15   # a longer gap than this cannot be bridged by 16-bit sequence numbers
+MAX_WINDOW = 16384      # pixels: the widest OpenGL surface to ask for (Mesa's limit)
 
 
 class PerformerFeed:
@@ -129,6 +130,7 @@ class RoomSource:
         self._lock = threading.Lock()
         self._feeds: dict[str, PerformerFeed] = {}
         self.new_performers: queue.SimpleQueue = queue.SimpleQueue()
+        self.ignored: set[str] = set()      # performers with no place: their frames are not kept
         self._perf: dict[str, _Performer] = {}
         self._loop = asyncio.new_event_loop()
         self._nc = None
@@ -191,6 +193,12 @@ class RoomSource:
         cfg = PlaybackConfig(delay_s=args.jitter_ms / 1000, hold_s=args.hold_s, ease_s=args.ease_s)
         names = self.discover(0.5)
         places = args.performers or min(MAX_PLACES, max(1, len(names)))
+        faces = 1 if args.face != "both" else 2
+        if not args.no_window and places * faces * args.size > MAX_WINDOW:
+            from .cli import UserError
+            raise UserError(f"{places} performers x {faces} faces x {args.size} px is wider than "
+                            f"{MAX_WINDOW} px: give a smaller --size, --face cartoon or morph, "
+                            "or fewer --performers")
 
         def make_player(name):
             decoder = Decoder(psk)
@@ -337,6 +345,8 @@ class RoomSource:
     async def _on_frame(self, msg) -> None:
         name = rooms.performer_of(msg.subject)
         if name is None:
+            return
+        if name in self.ignored:
             return
         p = self._state(name)
         if not p.ready:

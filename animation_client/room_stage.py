@@ -123,6 +123,7 @@ class RoomStage:
             i = self.names.index(None)
         else:
             self.refused.add(name)
+            self.room.ignored.add(name)  # nobody shows it: do not queue its frames
             self.warn(f"performer {name} joined the room but all {len(self.names)} places are "
                       f"taken (--performers N makes more)")
             return

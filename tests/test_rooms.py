@@ -366,3 +366,22 @@ async def test_without_a_key_a_late_viewer_still_gets_the_performers_indices(bro
     frames = v.applied["alice"]
     assert frames[0].index >= SEQ_MOD + 100 and frames[0].packet.tag is None
     assert in_order(frames) and v.decoders()["alice"].dropped == {}
+
+
+async def test_a_performer_beyond_the_places_is_named_and_its_frames_are_not_kept(broker):
+    a = await publishing_daemon(broker.url, performer="alice", psk=KEY)
+    v = Viewer(broker.url + "/show", KEY, places=1)
+    b = None
+    try:
+        await v.frames("alice", 10)
+        b = await publishing_daemon(broker.url, performer="bob", psk=KEY)
+        await v.run_until(lambda: any("bob joined" in w for w in v.warnings), 5, "bob refused")
+        n = len(v.applied["alice"])
+        await v.frames("alice", n + 20)
+    finally:
+        v.close()
+        await stop_daemon(a)
+        if b is not None:
+            await stop_daemon(b)
+    assert v.player.names == ["alice"] and "bob" in v.src.ignored
+    assert v.src.feed("bob")._q.qsize() <= 3  # its session start at most, no stream of frames

@@ -340,3 +340,10 @@ async def test_serve_publish_and_a_waiting_viewer_as_real_processes(tmp_path):
     assert room["connected"] and room["room"] == "show" and room["performer"] == "alice"
     assert room["published"] >= 30 and room["requests"] >= 1
     assert serve.returncode == 0 and "room publisher closed" in serve_err.decode()
+
+
+def test_a_room_too_wide_to_render_is_refused_before_a_window_opens():
+    with NatsServer().start() as srv:
+        r = run("animation-client", "--connect", f"{srv.url}/show", "--headless",
+                "--performers", "40", "--size", "512")
+    one_line_error(r, "40 performers x 2 faces x 512 px", "--size")
