@@ -153,7 +153,7 @@ def run(args) -> int:
         raise UserError(str(e)) from None
     outputs = build_outputs(args)
     try:
-        return _run(args, host, port, psk, spec, outputs)
+        return _run(args, host, port, psk, spec, outputs, room)
     finally:
         if outputs is not None:
             outputs.close()
@@ -169,7 +169,7 @@ def build_outputs(args):
         raise UserError(str(e)) from None
 
 
-def _run(args, host, port, psk, spec, outputs) -> int:
+def _run(args, host, port, psk, spec, outputs, room) -> int:
     from .daemon import Daemon, new_session_id
     if args.record is not None and spec.kind == "file":
         try:
