@@ -147,7 +147,7 @@ def overlay_lines(player: Player, sample, display_fps: float, jitter_ms: float) 
         lat,
         f"packet loss: {100 * s.loss:.1f}%   buffered {sample.buffered if sample else 0}",
         f"display: {display_fps:.0f} fps",
-        "keys: O overlay  E edit points  S save points  Tab next point  Esc quit",
+        "keys: O overlay  E edit points  S save  Tab next point  Esc quit",
     ]
 
 
@@ -210,7 +210,8 @@ def run(args) -> int:
                 views.append(("cartoon", CartoonFace(preset(args.cartoon_shape), rng=rng)))
             if want_morph:
                 texture, conf = morph_assets
-                views.append(("morph", (MorphFace(conf, cells=args.grid, canvas=CANVAS), texture)))
+                views.append(("morph", (MorphFace(conf, cells=args.grid, canvas=CANVAS,
+                                                  head_motion=not args.no_head_pose), texture)))
             if args.headless:
                 stop.install()
                 status = _loop_headless(args, player, views, stop)
@@ -222,15 +223,15 @@ def run(args) -> int:
         return status
 
 
-def _make_views(views):
+def _make_views(views, head_motion: bool = True):
     from .view import CartoonView, MorphView
     out = []
     for kind, obj in views:
         if kind == "cartoon":
-            out.append(CartoonView(obj))
+            out.append(CartoonView(obj, head_motion))
         else:
             face, texture = obj
-            out.append(MorphView(face, texture, CANVAS))
+            out.append(MorphView(face, texture, CANVAS, head_motion))
     return out
 
 
@@ -241,7 +242,7 @@ def _window(args, views, headless):
     except NoDisplay as e:
         raise UserError(str(e)) from None
     overlay = args.overlay if args.overlay is not None else not headless
-    return FaceWindow(win, _make_views(views), args.size, overlay)
+    return FaceWindow(win, _make_views(views, not args.no_head_pose), args.size, overlay)
 
 
 def _loop_no_window(args, player: Player, stop: _Stop) -> int:
@@ -337,7 +338,8 @@ def _loop_interactive(args, player: Player, views, stop: _Stop) -> int:
             return
         info(f"saved conformation points to {path}")
         # Rebuild the morph with the new points (the texture stays).
-        morph_view.face = MorphFace(conf, cells=args.grid, canvas=CANVAS)
+        morph_view.face = MorphFace(conf, cells=args.grid, canvas=CANVAS,
+                                    head_motion=not args.no_head_pose)
 
     @win.event
     def on_key_press(symbol, modifiers):

@@ -7,8 +7,14 @@ as ``neutral + params * maxima * gain`` (``protocol.layout.denormalise``), so on
 stream drives a narrow and a wide cartoon alike, each moving in proportion.
 
 Every part is computed from those marker positions each frame and returned as
-triangles, drawn back to front: face, jaw and chin, nose, mouth interior and
-teeth, lips, eyes (whites, pupils, lids), eyebrows. The bottom lip going down
+triangles, drawn back to front: hair behind the head, ears, face, jaw and
+chin, cheeks, hair in front (volume over the crown, a fringe, no brim), nose,
+mouth interior with teeth and tongue, lips, eyes (whites, pupils, lids),
+eyebrows (tapered, thickest over the middle). :meth:`CartoonFace.frame` adds
+the body (shoulders and a neck, which stay while the head moves: the neck's
+top follows the head, its base does not) and places the head on the panel
+moved by the head pose (head.py: roll, scale, shift, and a 2.5-D turn in which
+the nose, standing out of the face, moves furthest). The bottom lip going down
 moves the lip, the chin and the jaw; the mouth opens and shuts when the lips
 part past a threshold (with hysteresis); the eyes blink at random.
 
@@ -23,10 +29,20 @@ import numpy as np
 
 from protocol.layout import FaceMetrics, denormalise
 
+from .head import HeadGeometry, Pose
+
 # Exact colours (RGBA) so screenshots can be measured by colour.
 SKIN = (240, 196, 150, 255)
 SKIN_SHADE = (226, 178, 132, 255)
 HAIR = (90, 52, 30, 255)
+HAIR_SHADE = (66, 38, 22, 255)      # the hair behind the head, and its parting
+HAIR_SHINE = (124, 78, 46, 255)
+EAR = (232, 184, 140, 255)
+NECK = (214, 166, 124, 255)
+SHIRT = (60, 96, 140, 255)
+COLLAR = (238, 238, 232, 255)
+TONGUE = (200, 84, 96, 255)
+CHEEK = (244, 170, 150, 255)
 NOSE = (222, 170, 126, 255)
 MOUTH_INTERIOR = (96, 18, 36, 255)
 TEETH = (252, 250, 236, 255)
@@ -183,6 +199,26 @@ class MouthLatch:
         return self.open
 
 
+def smooth_curve(points, n: int = 24) -> np.ndarray:
+    """A smooth curve through control points (Catmull-Rom), shape (n, 2), ends included."""
+    P = np.asarray(points, float)
+    P = np.vstack([2 * P[0] - P[1], P, 2 * P[-1] - P[-2]])
+    seg = len(P) - 3
+    t = np.linspace(0, seg, n)
+    k = np.minimum(t.astype(int), seg - 1)
+    u = (t - k)[:, None]
+    p0, p1, p2, p3 = P[k], P[k + 1], P[k + 2], P[k + 3]
+    return 0.5 * ((2 * p1) + (-p0 + p2) * u + (2 * p0 - 5 * p1 + 4 * p2 - p3) * u * u
+                  + (-p0 + 3 * p1 - 3 * p2 + p3) * u ** 3)
+
+
+# Depth above the head's dome per part (head.py), in dome heights: the nose stands out,
+# so a turn moves it furthest; the ears and the hair behind sit back.
+DEPTH = {"nose": 0.3, "nostril": 0.3, "hair_back": -0.1, "ear": -0.05}
+# Parts that do not move with the head at all, and the part whose top follows it.
+BODY = ("shoulders", "collar", "neck")
+
+
 class CartoonFace:
     """A cartoon with its own conformation; ``parts(params, now)`` gives the layers to draw.
 
@@ -202,12 +238,85 @@ class CartoonFace:
         self.blinker = Blinker(rng if rng is not None else np.random.default_rng())
         self.mouth = MouthLatch()
         self.lip_separation = 0.0
+        # On the panel the head is drawn at LAYOUT scale below a small margin, leaving room
+        # under the chin for the neck and shoulders.
+        self.chin_y = c.eye_y + c.head_height * 0.62
+        top = self.chin_y - c.head_height * 1.1            # hair volume above the head
+        self.layout_scale = k = min(1.0, 0.70 * c.size / (1.1 * c.head_height))
+        self.layout_offset = np.array([c.size / 2 * (1 - k), 0.04 * c.size - top * k])
+        head_cy = self.chin_y - c.head_height / 2
+        # Roll and scale pivot under the jaw, where the head sits on the neck.
+        pivot = (c.size / 2, self.chin_y - 0.12 * c.head_height)
+        self.head = HeadGeometry((c.size / 2, head_cy), (c.head_width / 2, c.head_height / 2),
+                                 pivot, self.metrics.face_width).scaled(k, k)
+        self.head = HeadGeometry(tuple(np.add(self.head.centre, self.layout_offset)),
+                                 self.head.radii, tuple(np.add(self.head.pivot, self.layout_offset)),
+                                 self.head.face_width, self.head.depth)
+
+    def place(self, points) -> np.ndarray:
+        """Conformation coordinates to panel coordinates (the layout, no head motion)."""
+        return np.asarray(points, float) * self.layout_scale + self.layout_offset
 
     def positions(self, params) -> np.ndarray:
         """Marker positions on this cartoon for parameters (14, 2): its own retargeting."""
         return denormalise(params, self.neutral, self.maxima)
 
+    def frame(self, params, now: float, pose: Pose | None = None) -> list[Part]:
+        """Everything to draw on the panel, back to front: the body, then the head's parts
+        placed by the layout and moved by the head pose (head.py)."""
+        pose = pose if pose is not None else Pose()
+        head = self.parts(params, now)
+        out = []
+        for part in self.body(pose):
+            out.append(part)
+        for p in head:
+            tri = self.place(p.triangles)
+            tri = self.head.apply(tri, pose, DEPTH.get(p.name, 0.0))
+            out.append(Part(p.name, p.colour, tri))
+        return out
+
+    def body(self, pose: Pose) -> list[Part]:
+        """Shoulders (fixed) and the neck, whose top follows the head (panel coordinates)."""
+        c = self.conformation
+        size = float(c.size)
+        cx = size / 2
+        chin = self.place([[cx, self.chin_y]])[0]
+        k = self.layout_scale
+        jw = c.jaw_width / 2 * k
+        neck_w = 0.36 * jw
+        shoulder_y = chin[1] + 0.55 * (size - chin[1])
+        parts = []
+        sh = np.concatenate([
+            smooth_curve([(cx - size * 0.62, size + 4), (cx - size * 0.40, shoulder_y + 26),
+                          (cx - neck_w * 1.9, shoulder_y), (cx, shoulder_y - 6),
+                          (cx + neck_w * 1.9, shoulder_y), (cx + size * 0.40, shoulder_y + 26),
+                          (cx + size * 0.62, size + 4)], 40)])
+        base = np.stack([sh[:, 0], np.full(len(sh), size + 4)], 1)
+        parts.append(Part("shoulders", SHIRT, strip(sh, base)))
+        # The neck: its top (hidden behind the jaw) moves with the head, its base stays.
+        top_y = chin[1] - 0.30 * (chin[1] - self.place([[cx, c.mouth_y]])[0][1])
+        top = np.array([[cx - neck_w, top_y], [cx + neck_w, top_y]])
+        top = self.head.rigid(top, pose)
+        bot = np.array([[cx - neck_w * 1.12, shoulder_y + 4], [cx + neck_w * 1.12, shoulder_y + 4]])
+        n = 8
+        t = np.linspace(0, 1, n)[:, None]
+        left = top[0] + t * (bot[0] - top[0])
+        right = top[1] + t * (bot[1] - top[1])
+        # A slight inward curve at mid height.
+        bend = np.sin(np.pi * t) * neck_w * 0.08
+        left[:, 0] += bend[:, 0]
+        right[:, 0] -= bend[:, 0]
+        parts.append(Part("neck", NECK, strip(left, right)))
+        collar = np.concatenate([
+            [[bot[0, 0] - neck_w * 0.25, shoulder_y + 2]],
+            [[cx, shoulder_y + neck_w * 0.9]],
+            [[bot[1, 0] + neck_w * 0.25, shoulder_y + 2]],
+            [[cx, shoulder_y + neck_w * 0.55]]])
+        parts.append(Part("collar", COLLAR, fan(collar)))
+        return parts
+
     def parts(self, params, now: float) -> list[Part]:
+        """The head's layers in conformation coordinates, back to front."""
         c = self.conformation
         n = self.neutral
         p = self.positions(params)
@@ -219,19 +328,26 @@ class CartoonFace:
         is_open = self.mouth.update(sep)
         drop = p[13] - n[13]                 # the bottom lip pulls the chin and jaw
         drop[1] = max(drop[1], -0.5 * t)     # the chin barely rises above neutral
-        chin_y = c.eye_y + (c.head_height * 0.62)
+        chin_y = self.chin_y
+        hw, hh = c.head_width / 2, c.head_height / 2
+        head_cy = chin_y - hh
         parts: list[Part] = []
 
-        # Face: the head above the jaw line, with hair on top.
-        head_cy = chin_y - c.head_height / 2
-        head = ellipse(cx, head_cy, c.head_width / 2, c.head_height / 2, 48)
+        # Hair behind the head: volume above the crown and down the sides to the ears.
+        back = ellipse(cx, head_cy - 0.06 * hh, hw * 1.13, hh * 1.02, 48)
+        back[:, 1] = np.minimum(back[:, 1], c.eye_y + 0.25 * (c.mouth_y - c.eye_y))
+        parts.append(Part("hair_back", HAIR_SHADE, fan(back)))
+        # Ears, level with the eyes and the nose.
+        ear_y = c.eye_y + 0.30 * (c.mouth_y - c.eye_y)
+        ear_h = 0.42 * (c.mouth_y - c.eye_y)
+        for sx in (-1, 1):
+            parts.append(Part("ear", EAR, fan(ellipse(cx + sx * hw * 0.98, ear_y, hw * 0.13, ear_h / 2, 20))))
+
+        # Face: the head above the jaw line.
+        head = ellipse(cx, head_cy, hw, hh, 48)
         jaw_top = c.mouth_y - 30
         head[:, 1] = np.minimum(head[:, 1], jaw_top + 40)
         parts.append(Part("face", SKIN, fan(head)))
-        hair = ellipse(cx, head_cy - c.head_height * 0.08, c.head_width * 0.52, c.head_height * 0.45, 48)
-        # Hair down to the top of the forehead, leaving room for the brows to rise.
-        hair[:, 1] = np.minimum(hair[:, 1], c.eye_y - c.brow_gap - 55)
-        parts.append(Part("hair", HAIR, fan(hair)))
 
         # Jaw and chin: the lower face; vertices move with the bottom lip, more towards the chin.
         jw = c.jaw_width / 2
@@ -243,11 +359,42 @@ class CartoonFace:
         parts.append(Part("jaw", SKIN, fan(jaw)))
         chin = ellipse(cx, chin_y - 22, c.jaw_width * 0.12, 9, 20) + drop
         parts.append(Part("chin", SKIN_SHADE, fan(chin)))
+        # Cheeks: a soft blush that rises with a smile.
+        for corner, sx in ((10, -1), (11, 1)):
+            lift = min(0.0, p[corner, 1] - n[corner, 1]) * 0.5
+            parts.append(Part("cheek", CHEEK, fan(ellipse(
+                cx + sx * (c.mouth_width / 2 + 0.12 * c.head_width), c.mouth_y - 38 + lift,
+                0.09 * c.head_width, 0.035 * c.head_height, 20))))
 
-        # Nose (static: no marker moves it).
-        nose = np.array([[cx, c.eye_y + 10], [cx + 16, c.eye_y + 78], [cx, c.eye_y + 86],
-                         [cx - 16, c.eye_y + 78]])
+        # Hair in front: volume over the crown to the temples, its lower edge a fringe
+        # swept from a parting; the forehead stays clear for the brows to rise.
+        fringe_y = c.eye_y - c.brow_gap - 52
+        temple_y = c.eye_y - 0.9 * c.brow_gap
+        m = 33
+        a = np.linspace(np.pi + 0.20, -0.20, m)
+        outer = np.stack([cx + hw * 1.07 * np.cos(a), head_cy - 0.02 * hh - hh * 1.06 * np.sin(a)], 1)
+        outer[:, 1] = np.minimum(outer[:, 1], temple_y)
+        inner = smooth_curve([(cx - hw * 1.02, temple_y + 2), (cx - hw * 0.86, fringe_y + 8),
+                              (cx - hw * 0.45, fringe_y + 2), (cx - hw * 0.12, fringe_y - 16),
+                              (cx + hw * 0.30, fringe_y + 4), (cx + hw * 0.80, fringe_y + 2),
+                              (cx + hw * 1.02, temple_y + 2)], m)
+        parts.append(Part("hair", HAIR, strip(outer, inner)))
+        # A lighter sweep over the crown gives the hair its volume, and a parting.
+        sa = np.linspace(np.pi * 0.72, np.pi * 0.45, 12)
+        shine = np.stack([cx + hw * 0.78 * np.cos(sa), head_cy - hh * 0.93 * np.sin(sa)], 1)
+        width = (0.05 * hh * np.sin(np.linspace(0, np.pi, 12)))[:, None]
+        parts.append(Part("hair_shine", HAIR_SHINE, strip(shine - (0, 1) * width, shine + (0, 1) * width)))
+        part_line = smooth_curve([(cx - hw * 0.12, fringe_y - 16), (cx - hw * 0.16, fringe_y - 44),
+                                  (cx - hw * 0.18, head_cy - hh * 0.92)], 10)
+        parts.append(Part("hair_parting", HAIR_SHADE, strip(part_line - (1.2, 0), part_line + (1.2, 0))))
+
+        # Nose: a rounded wedge with nostrils (no marker moves it).
+        nose = smooth_curve([(cx - 3, c.eye_y + 8), (cx - 10, c.eye_y + 50), (cx - 20, c.eye_y + 78),
+                             (cx - 8, c.eye_y + 88), (cx + 8, c.eye_y + 88), (cx + 20, c.eye_y + 78),
+                             (cx + 10, c.eye_y + 50), (cx + 3, c.eye_y + 8)], 28)
         parts.append(Part("nose", NOSE, fan(nose)))
+        for sx in (-1, 1):
+            parts.append(Part("nostril", LIP_LINE, fan(ellipse(cx + sx * 8, c.eye_y + 82, 4, 2.5, 12))))
 
         # Mouth: corners, lips (each bead at its lip's centre), interior when open.
         L, R = p[10], p[11]
@@ -263,6 +410,11 @@ class CartoonFace:
             teeth_h = np.minimum(bot_inner[:, 1] - top_inner[:, 1], c.lip_thickness * 0.7)
             teeth_bot = top_inner + np.stack([np.zeros_like(teeth_h), teeth_h], 1)
             inset = slice(2, -2)
+            # The tongue: the lower part of the opening, away from the corners.
+            depth = bot_inner[:, 1] - top_inner[:, 1]
+            tongue_top = bot_inner - np.stack([np.zeros_like(depth), 0.45 * depth], 1)
+            tongue_top = np.maximum(tongue_top, teeth_bot)
+            parts.append(Part("tongue", TONGUE, strip(tongue_top[3:-3], bot_inner[3:-3])))
             parts.append(Part("teeth", TEETH, strip(top_inner[inset], teeth_bot[inset])))
         else:
             meet = through(L, (p[12] + p[13]) / 2, R)
@@ -294,12 +446,14 @@ class CartoonFace:
                 lid[:, 1] = np.minimum(lid[:, 1], c.eye_y - ry - 1.5 + closure * (2 * ry + 3))
                 parts.append(Part("lid", SKIN_SHADE, fan(lid)))
 
-        # Eyebrows: bands through the three brow markers, thicker in the middle.
+        # Eyebrows: through the three brow markers, thickest over the middle and
+        # tapering to the outer end.
         bt = c.brow_thickness
-        for a, b, d in ((2, 3, 4), (5, 6, 7)):
-            top = through(p[a] + (0, -bt * 0.3), p[b] + (0, -bt * 0.5), p[d] + (0, -bt * 0.4))
-            bot = through(p[a] + (0, bt * 0.3), p[b] + (0, bt * 0.5), p[d] + (0, bt * 0.4))
-            parts.append(Part("brow", BROW, strip(top, bot)))
+        for a, b, d in ((2, 3, 4), (7, 6, 5)):          # outer, middle, inner
+            mid = through(p[a], p[b], p[d], 16)
+            w = bt * (0.25 + 0.75 * np.sin(np.linspace(0.35, 2.2, 16)))[:, None]
+            parts.append(Part("brow", BROW, strip(mid + np.hstack([0 * w, -0.55 * w]),
+                                                  mid + np.hstack([0 * w, 0.45 * w]))))
         return parts
 
 

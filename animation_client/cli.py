@@ -91,8 +91,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--size", type=bounded_int(16, 4096), default=512, metavar="PX",
                    help="pixels per face (default 512)")
     g.add_argument("--seed", type=int, default=None, help="seed for the random blinks")
-    g.add_argument("--no-head-pose", action="store_true",
-                   help="ignore the stream's head pose (roll, shift, scale move the faces otherwise)")
+    g.add_argument("--no-head-motion", "--no-head-pose", dest="no_head_pose", action="store_true",
+                   help="keep the faces' heads still: ignore the stream's head pose (otherwise "
+                        "roll, tilt, turn, shift and scale move both heads)")
     g.add_argument("--edit-points", action="store_true",
                    help="start in point edit mode (click a point and drag it; S saves)")
     pb = p.add_argument_group("playback")

@@ -42,19 +42,22 @@ def neutral_params() -> np.ndarray:
     return p
 
 
-# Internally a frame is 16 rows: the 14 markers, then the head pose as
-# (roll degrees, scale - 1) and (x, y) shift in face widths, so the pose is
-# interpolated, held and eased to neutral (zero) exactly like the expression.
-_POSE = slice(N_MARKERS, N_MARKERS + 2)
+# Internally a frame is 17 rows: the 14 markers, then the head pose as
+# (roll degrees, scale - 1), (x, y) shift in face widths and (yaw, pitch)
+# degrees, so the pose is interpolated, held and eased to neutral (zero)
+# exactly like the expression.
+N_POSE_ROWS = 3
+_POSE = slice(N_MARKERS, N_MARKERS + N_POSE_ROWS)
 
 
 def _neutral_state() -> np.ndarray:
-    return np.vstack([neutral_params(), np.zeros((2, 2))])
+    return np.vstack([neutral_params(), np.zeros((N_POSE_ROWS, 2))])
 
 
-def pose_rows(roll_deg: float, scale: float, dx_fw: float, dy_fw: float) -> np.ndarray:
-    """Head pose as playback carries it, shape (2, 2)."""
-    return np.array([[roll_deg, scale - 1.0], [dx_fw, dy_fw]])
+def pose_rows(roll_deg: float, scale: float, dx_fw: float, dy_fw: float,
+              yaw_deg: float = 0.0, pitch_deg: float = 0.0) -> np.ndarray:
+    """Head pose as playback carries it, shape (3, 2)."""
+    return np.array([[roll_deg, scale - 1.0], [dx_fw, dy_fw], [yaw_deg, pitch_deg]])
 
 
 @dataclass(frozen=True)
@@ -80,7 +83,7 @@ class PlaybackSample:
     capture_us: float | None    # capture time being shown (interpolated), microseconds
     buffered: int               # frames in the buffer ahead of the play point
     neutral_weight: float = 0.0 # 0 = the stream's expression, 1 = fully eased to neutral
-    pose: np.ndarray | None = None  # (2, 2): (roll deg, scale - 1), (x, y) in face widths
+    pose: np.ndarray | None = None  # (3, 2): (roll, scale - 1), (x, y) face widths, (yaw, pitch)
 
 
 @dataclass
@@ -123,7 +126,7 @@ class Playback:
             Decoded parameters; NaN rows are missing markers, which keep their
             last known value.
         pose : array_like, shape (2, 2), optional
-            Head pose from :func:`pose_rows`; None keeps the last one.
+            Head pose from :func:`pose_rows` (shape (3, 2)); None keeps the last one.
         """
         cfg = self.config
         t = t_us / 1e6
@@ -174,7 +177,7 @@ class Playback:
         if not self._frames:
             self._shown = _neutral_state()
             return PlaybackSample(neutral_params(), "waiting", None, None, 0,
-                                  pose=np.zeros((2, 2)))
+                                  pose=np.zeros((N_POSE_ROWS, 2)))
         if self._last_sample is not None and now > self._last_sample:
             step = cfg.slew * (now - self._last_sample)
             self._play_offset += min(max(self._offset - self._play_offset, -step), step)

@@ -67,7 +67,7 @@ class Player:
         if self.head_pose and hp is not None and calibration is not None:
             # Shifts in the performer's face widths, so each face moves in proportion.
             fw = calibration.metrics.face_width
-            pose = pose_rows(hp.roll, hp.scale, hp.x / fw, hp.y / fw)
+            pose = pose_rows(hp.roll, hp.scale, hp.x / fw, hp.y / fw, hp.yaw, hp.pitch)
         self.playback.push(frame.index, frame.t_us, frame.params_array(), frame.arrival, pose)
         self._arrivals.append(frame.arrival)
         # Capture times of a recording are in the past: no meaningful latency then.

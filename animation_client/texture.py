@@ -18,9 +18,13 @@ from .points import ASSETS, Conformation, save_points
 
 SIZE = 512
 DEFAULT_TEXTURE = ASSETS / "default_face.png"
+# The face is painted on a DESIGN x DESIGN canvas, the head at OFFSET, then scaled to
+# SIZE: room around the head for it to move in, a neck and shoulders below it.
+DESIGN = 656
+OFFSET = np.array([72.0, 24.0])
 
-# Marker positions on the painted face, texture pixels (x, y), marker order.
-POINTS = np.array([
+# Marker positions on the painted face, design pixels (x, y) before OFFSET, marker order.
+_DESIGN_POINTS = np.array([
     [208, 142], [304, 142],                   # forehead L, R
     [142, 212], [182, 197], [224, 207],       # left brow outer, middle, inner
     [288, 207], [330, 197], [370, 212],       # right brow inner, middle, outer
@@ -28,12 +32,14 @@ POINTS = np.array([
     [212, 388], [300, 388],                   # mouth corners
     [256, 377], [256, 403],                   # top lip centre, bottom lip centre
 ], dtype=float)
+POINTS = (_DESIGN_POINTS + OFFSET) * (SIZE / DESIGN)   # texture pixels
+SHIRT = (44, 58, 78)
 
 SKIN = (222, 184, 160)    # RGB
 BROW = (70, 45, 30)
 LIP = (178, 70, 78)
 BACKDROP = (86, 110, 140)
-HAIR = (60, 40, 28)
+HAIR = (96, 62, 38)
 
 
 def _poly(img, pts, colour, aa=True):
@@ -56,69 +62,97 @@ def paint_face(size: int = SIZE) -> np.ndarray:
     ndarray, shape (size, size, 4), uint8
         RGBA, row 0 at the top; alpha 0 only in the mouth slit.
     """
-    s = size / SIZE
-    yy, xx = np.mgrid[0:SIZE, 0:SIZE].astype(float)
-    img = np.empty((SIZE, SIZE, 3), float)
-    # Backdrop: a soft vertical gradient.
-    g = (yy / SIZE)[..., None]
-    img[:] = np.array(BACKDROP) * (1.1 - 0.3 * g)
+    D = DESIGN
+    ox, oy = OFFSET
+    P = _DESIGN_POINTS + OFFSET
+
+    def o(*xy):
+        return (xy[0] + ox, xy[1] + oy)
+
+    def oi(x, y):
+        return (int(round(x + ox)), int(round(y + oy)))
+
+    yy, xx = np.mgrid[0:D, 0:D].astype(float)
+    img = np.empty((D, D, 3), float)
+    # Backdrop: a soft vertical gradient with a light halo behind the head.
+    g = (yy / D)[..., None]
+    halo = np.exp(-(((xx - 256 - ox) / 330) ** 2 + ((yy - 282 - oy) / 330) ** 2))[..., None]
+    img[:] = np.array(BACKDROP) * (1.1 - 0.3 * g) * (0.9 + 0.2 * halo)
+    out = np.clip(img, 0, 255).astype(np.uint8)
+    # Shoulders and a shirt below the head, then the neck (shaded under the jaw).
+    shoulders = np.concatenate([_curve(o(-72, D), o(-40, 560), o(110, 540)),
+                                _curve(o(110, 540), o(256, 500), o(402, 540)),
+                                _curve(o(402, 540), o(552, 560), o(584, D)),
+                                [o(584, D + 10), o(-72, D + 10)]])
+    _poly(out, shoulders, SHIRT)
+    neck = np.concatenate([_curve(o(196, 400), o(200, 500), o(184, 556)),
+                           _curve(o(184, 556), o(256, 590), o(328, 556)),
+                           _curve(o(328, 556), o(312, 500), o(316, 400))])
+    _poly(out, neck, tuple(int(c * 0.86) for c in SKIN))
+    yy_ = yy - oy
+    xx_ = xx - ox
+    # Hair behind the head, down to the ears: no backdrop shows between head and hair.
+    back = (((xx_ - 256) / 166) ** 2 + ((yy_ - 205) / 165) ** 2 < 1) & (yy_ < 300)
+    out[back] = tuple(int(c * 0.8) for c in HAIR)
     # Head: an egg shape with shading towards the rim.
     cx, cy = 256.0, 282.0
-    rx = np.where(yy < cy, 158.0, 158.0 - 40.0 * ((yy - cy) / 205.0) ** 2)
-    r = np.sqrt(((xx - cx) / rx) ** 2 + ((yy - cy) / 205.0) ** 2)
+    rx = np.where(yy_ < cy, 158.0, 158.0 - 40.0 * ((yy_ - cy) / 205.0) ** 2)
+    r = np.sqrt(((xx_ - cx) / rx) ** 2 + ((yy_ - cy) / 205.0) ** 2)
     head = r < 1.0
-    shade = np.clip(1.06 - 0.28 * r ** 3 - 0.05 * (xx - cx) / 160.0, 0.6, 1.1)[..., None]
-    img = np.where(head[..., None], np.array(SKIN) * shade, img)
-    out = np.clip(img, 0, 255).astype(np.uint8)
-    # Hair cap over the top of the head.
-    hair = np.concatenate([_curve((96, 230), (100, 40), (256, 62)),
-                           _curve((256, 62), (412, 40), (416, 230)),
-                           _curve((416, 230), (392, 120), (300, 112)),
-                           _curve((300, 112), (256, 96), (212, 112)),
-                           _curve((212, 112), (120, 120), (96, 230))])
+    shade = np.clip(1.06 - 0.28 * r ** 3 - 0.05 * (xx_ - cx) / 160.0, 0.6, 1.1)[..., None]
+    out = np.where(head[..., None], np.clip(np.array(SKIN) * shade, 0, 255), out).astype(np.uint8)
+    # Hair over the top of the head, with volume above it and at the temples.
+    hair = np.concatenate([_curve(o(92, 240), o(80, 30), o(256, 44)),
+                           _curve(o(256, 44), o(432, 30), o(420, 240)),
+                           _curve(o(420, 240), o(400, 120), o(300, 112)),
+                           _curve(o(300, 112), o(256, 96), o(212, 112)),
+                           _curve(o(212, 112), o(112, 120), o(92, 240))])
     _poly(out, hair, HAIR)
     # Ears.
     for sx in (-1, 1):
-        cv2.ellipse(out, (int(256 + sx * 160), 292), (16, 34), 0, 0, 360,
+        cv2.ellipse(out, oi(256 + sx * 160, 292), (16, 34), 0, 0, 360,
                     tuple(int(c * 0.92) for c in SKIN), -1, cv2.LINE_AA)
     # Eyes: whites, iris, pupil, upper lid line.
     for ex in (186, 326):
-        cv2.ellipse(out, (ex, 250), (27, 13), 0, 0, 360, (245, 245, 240), -1, cv2.LINE_AA)
-        cv2.circle(out, (ex, 250), 10, (80, 110, 70), -1, cv2.LINE_AA)
-        cv2.circle(out, (ex, 250), 4, (20, 20, 20), -1, cv2.LINE_AA)
-        cv2.ellipse(out, (ex, 250), (28, 14), 0, 180, 360, (90, 60, 50), 2, cv2.LINE_AA)
+        cv2.ellipse(out, oi(ex, 250), (27, 13), 0, 0, 360, (245, 245, 240), -1, cv2.LINE_AA)
+        cv2.circle(out, oi(ex, 250), 10, (80, 110, 70), -1, cv2.LINE_AA)
+        cv2.circle(out, oi(ex, 250), 4, (20, 20, 20), -1, cv2.LINE_AA)
+        cv2.ellipse(out, oi(ex, 250), (28, 14), 0, 180, 360, (90, 60, 50), 2, cv2.LINE_AA)
     # Brows: thick tapered strokes through the brow points.
     for a, b, c in ((2, 3, 4), (7, 6, 5)):
-        top = _curve(POINTS[a] + (0, -3), POINTS[b] + (0, -9), POINTS[c] + (0, -6))
-        bot = _curve(POINTS[c] + (0, 6), POINTS[b] + (0, 5), POINTS[a] + (0, 2))
+        top = _curve(P[a] + (0, -3), P[b] + (0, -9), P[c] + (0, -6))
+        bot = _curve(P[c] + (0, 6), P[b] + (0, 5), P[a] + (0, 2))
         _poly(out, np.concatenate([top, bot]), BROW)
     # Nose: shading and nostrils.
-    nose = np.concatenate([_curve((244, 250), (238, 320), (226, 338)),
-                           _curve((226, 338), (256, 352), (286, 338)),
-                           _curve((286, 338), (274, 320), (268, 250))])
+    nose = np.concatenate([_curve(o(244, 250), o(238, 320), o(226, 338)),
+                           _curve(o(226, 338), o(256, 352), o(286, 338)),
+                           _curve(o(286, 338), o(274, 320), o(268, 250))])
     _poly(out, nose, tuple(int(c * 0.9) for c in SKIN))
     for nx in (242, 270):
-        cv2.ellipse(out, (nx, 340), (7, 4), 0, 0, 360, (120, 80, 70), -1, cv2.LINE_AA)
+        cv2.ellipse(out, oi(nx, 340), (7, 4), 0, 0, 360, (120, 80, 70), -1, cv2.LINE_AA)
     # Lips: upper with a cupid's bow, lower fuller; a slit between them.
-    L, R = POINTS[10], POINTS[11]
-    slit_y = (POINTS[12, 1] + POINTS[13, 1]) / 2
-    upper = np.concatenate([_curve(L, (228, 374), (246, 371)), _curve((246, 371), (256, 375), (266, 371)),
-                            _curve((266, 371), (284, 374), R),
-                            _curve(R, (256, slit_y + 2), L)])
-    lower = np.concatenate([_curve(L, (256, slit_y - 2), R), _curve(R, (284, 410), (256, 411)),
-                            _curve((256, 411), (228, 410), L)])
+    L, R = P[10], P[11]
+    slit_y = (P[12, 1] + P[13, 1]) / 2
+    upper = np.concatenate([_curve(L, o(228, 374), o(246, 371)), _curve(o(246, 371), o(256, 375), o(266, 371)),
+                            _curve(o(266, 371), o(284, 374), R),
+                            _curve(R, (256 + ox, slit_y + 2), L)])
+    lower = np.concatenate([_curve(L, (256 + ox, slit_y - 2), R), _curve(R, o(284, 410), o(256, 411)),
+                            _curve(o(256, 411), o(228, 410), L)])
     _poly(out, upper, LIP)
     _poly(out, lower, tuple(int(c * 1.08) for c in LIP))
-    alpha = np.full((SIZE, SIZE), 255, np.uint8)
-    # Symmetric about the mouth line (morph.mouth_line), 8 px tall at the centre.
-    c_y = 2 * slit_y - L[1]
-    slit = np.concatenate([_curve(L + (3, 0), (256, c_y - 8), R - (3, 0)),
-                           _curve(R - (3, 0), (256, c_y + 8), L + (3, 0))])
-    _poly(alpha, slit, 0)
     # A darker line where the lips meet, so the closed mouth reads as closed.
-    cv2.polylines(out, [np.round(_curve(L, (256, c_y), R)).astype(np.int32)], False,
+    c_y = 2 * slit_y - L[1]
+    cv2.polylines(out, [np.round(_curve(L, (256 + ox, c_y), R)).astype(np.int32)], False,
                   (110, 40, 45), 2, cv2.LINE_AA)
-    rgba = np.dstack([out, alpha])
+    rgba = cv2.resize(np.dstack([out, np.full((D, D), 255, np.uint8)]), (SIZE, SIZE),
+                      interpolation=cv2.INTER_AREA)
+    # The slit is cut at the final size, as the morph face expects it (morph_face.py).
+    from .morph_face import mouth_slit_edges
+    top, bot = mouth_slit_edges(POINTS, 33)
+    slit = np.concatenate([top, bot[::-1]])
+    alpha = np.ascontiguousarray(rgba[..., 3])
+    _poly(alpha, slit, 0)
+    rgba[..., 3] = alpha
     if size != SIZE:
         rgba = cv2.resize(rgba, (size, size), interpolation=cv2.INTER_AREA)
     return rgba

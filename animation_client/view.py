@@ -9,11 +9,13 @@ from __future__ import annotations
 import numpy as np
 
 from .cartoon import BACKGROUND, CartoonFace, Part, ellipse, fan
+from .head import HeadMotion
 from .morph_face import MorphFace
 
 HOLD_COLOUR = (255, 170, 0, 255)
 EASE_COLOUR = (150, 150, 150, 255)
 POINT_COLOUR = (0, 255, 80, 255)
+OVERLAY_BACKING = (10, 12, 16, 170)   # translucent, behind the overlay text
 SELECTED_COLOUR = (255, 40, 200, 255)
 
 
@@ -49,44 +51,20 @@ def open_window(width: int, height: int, headless: bool, caption: str = "facecas
                         f"(offscreen), or run under Xvfb with DISPLAY set") from None
 
 
-def pose_transform(pose, centre, face_width):
-    """Apply a head pose to canvas points: ``f(points (..., 2)) -> points``.
-
-    Parameters
-    ----------
-    pose : ndarray, shape (2, 2) or None
-        ``(roll degrees, scale - 1), (x, y)`` shift in face widths (playback's rows).
-    centre : (float, float)
-        The face's centre of rotation, canvas pixels.
-    face_width : float
-        This face's width in canvas pixels.
-    """
-    if pose is None or not np.any(pose):
-        return lambda pts: pts
-    roll, ds = float(pose[0, 0]), float(pose[0, 1])
-    shift = np.asarray(pose[1], float) * face_width
-    a = np.radians(roll)
-    R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]) * (1.0 + ds)
-    c = np.asarray(centre, float)
-    return lambda pts: (pts - c) @ R.T + c + shift
-
-
 class CartoonView:
     name = "cartoon"
 
-    def __init__(self, face: CartoonFace):
+    def __init__(self, face: CartoonFace, head_motion: bool = True):
         self.face = face
         self.canvas = float(face.conformation.size)
         self.parts: list[Part] = []
+        self.motion = HeadMotion(enabled=head_motion)
         c = self.canvas
         self.background = Part("background", BACKGROUND, np.array(
             [[[0, 0], [c, 0], [c, c]], [[0, 0], [c, c], [0, c]]], float))
 
     def update(self, params, now: float, pose=None) -> None:
-        parts = self.face.parts(params, now)
-        n = self.face.neutral
-        f = pose_transform(pose, n[[0, 1, 8, 9]].mean(axis=0), self.face.metrics.face_width)
-        self.parts = [Part(p.name, p.colour, f(p.triangles)) for p in parts]
+        self.parts = self.face.frame(params, now, self.motion.update(pose, now))
 
     def draw(self, r) -> None:
         r.flat.draw([self.background] + self.parts, (self.canvas, self.canvas))
@@ -95,31 +73,23 @@ class CartoonView:
 class MorphView:
     name = "morph"
 
-    def __init__(self, face: MorphFace, texture: np.ndarray, canvas: float):
+    def __init__(self, face: MorphFace, texture: np.ndarray, canvas: float, head_motion: bool = True):
         self.face = face
         self.texture = texture
         self.canvas = canvas
         self.grid = None
         self.edit = False
-        # When the head pose moves the face, the viewport edges show this: the
-        # mean colour of the texture's border (its backdrop).
-        border = np.concatenate([texture[0], texture[-1], texture[:, 0], texture[:, -1]])
-        colour = tuple(int(v) for v in border[:, :3].mean(axis=0)) + (255,)
-        self.backdrop = Part("backdrop", colour, np.array(
-            [[[0, 0], [canvas, 0], [canvas, canvas]], [[0, 0], [canvas, canvas], [0, canvas]]], float))
+        self.motion = HeadMotion(enabled=head_motion)
         from .points import PointEditor
         self.editor = PointEditor(face.conformation, pick_radius=12.0 / face.scale[0])
 
     def update(self, params, now: float, pose=None) -> None:
         if not self.edit:
-            self.face.update(params)
-            f = self.face
-            self.transform = pose_transform(pose, f.neutral[[0, 1, 8, 9]].mean(axis=0) * f.scale,
-                                            f.metrics.face_width * f.scale[0])
+            self.face.update(params, self.motion.update(pose, now))
 
     def draw(self, r) -> None:
         from .render import GridLayer
-        if self.grid is None:
+        if self.grid is None or self.grid.n_indices != self.face.triangles.size:
             self.grid = GridLayer(self.texture, self.face.texcoords, self.face.triangles)
         c = (self.canvas, self.canvas)
         if self.edit:
@@ -130,10 +100,10 @@ class MorphView:
                 dots.append(Part("point", colour, fan(ellipse(x, y, 4, 4, 12))))
             r.flat.draw(dots, c)
             return
-        t = getattr(self, "transform", lambda pts: pts)
-        r.flat.draw([self.backdrop] + [Part(p.name, p.colour, t(p.triangles))
-                                       for p in self.face.mouth_parts()], c)
-        self.grid.draw(t(self.face.positions), c)
+        # The mouth interior behind the grid; the grid (background and border fixed,
+        # the face moved by the head pose) over it.
+        r.flat.draw(self.face.mouth_parts(), c)
+        self.grid.draw(self.face.positions, c)
 
 
 class Renderer:
@@ -145,7 +115,15 @@ class Renderer:
 
 
 class FaceWindow:
-    """Faces side by side, each in a ``size`` square; overlay and stream-state indicator on top."""
+    """Faces side by side, each in a ``size`` square; overlay and stream-state indicator on top.
+
+    The overlay is one label per line (nothing wraps) on a translucent backing,
+    in the bottom left corner of the window, over the shoulders below the faces'
+    chins (:meth:`overlay_box`); the stream-state caption sits in the top left
+    corner, outside the hair, on a backing of its own.
+    """
+
+    FONT_SIZE = 10
 
     def __init__(self, window, views, size: int, overlay: bool):
         from pyglet import text
@@ -154,13 +132,44 @@ class FaceWindow:
         self.size = size
         self.overlay = overlay
         self.renderer = Renderer()
-        self.label = text.Label("", x=8, y=size - 8, anchor_y="top", multiline=True,
-                                width=max(200, size - 16), font_size=11, color=(255, 255, 255, 255))
-        self.state_label = text.Label("", x=0, y=0, font_size=12, color=HOLD_COLOUR)
+        self._text = text
+        self.labels: list = []
+        self.state_label = text.Label("", x=8, y=size - 8, anchor_y="top", font_size=11,
+                                      color=HOLD_COLOUR)
 
     def update(self, params, now: float, pose=None) -> None:
         for v in self.views:
             v.update(params, now, pose)
+
+    def _set_lines(self, lines: list[str]) -> None:
+        while len(self.labels) < len(lines):
+            self.labels.append(self._text.Label("", font_size=self.FONT_SIZE, anchor_y="bottom",
+                                                color=(255, 255, 255, 255)))
+        del self.labels[len(lines):]
+        for lab, line in zip(self.labels, lines):
+            if lab.text != line:
+                lab.text = line
+
+    def overlay_box(self, lines: list[str]) -> tuple[float, float, float, float]:
+        """Where the overlay goes, window pixels (pyglet: y up): ``(x, y, w, h)`` of the backing.
+
+        Bottom left, as tall as the lines: at the default size that is the band
+        below the chins, over the neck and shoulders.
+        """
+        self._set_lines(lines)
+        pad, lead = 6, int(self.FONT_SIZE * 1.6)
+        width = max((lab.content_width for lab in self.labels), default=0) + 2 * pad
+        height = lead * len(self.labels) + 2 * pad - (lead - self.FONT_SIZE * 1.3)
+        return 4.0, 4.0, float(width), float(height)
+
+    def _backing(self, box) -> None:
+        x, y, w, h = box
+        fb_w, fb_h = self.window.get_framebuffer_size()
+        ww, wh = self.window.width, self.window.height
+        # Window coordinates (y up) to a canvas of the window's size (y down).
+        rect = np.array([[[x, wh - y - h], [x + w, wh - y - h], [x + w, wh - y]],
+                         [[x, wh - y - h], [x + w, wh - y], [x, wh - y]]], float)
+        self.renderer.flat.draw([Part("backing", OVERLAY_BACKING, rect)], (float(ww), float(wh)))
 
     def draw(self, sample, stats, overlay_lines: list[str]) -> None:
         from pyglet import gl
@@ -183,12 +192,17 @@ class FaceWindow:
                                      "easing": "stream stopped: easing to neutral",
                                      "neutral": "no stream: neutral",
                                      "waiting": "waiting for the stream"}[sample.state]
-            self.state_label.x = 8
-            self.state_label.y = 8
+            self.state_label.x, self.state_label.y = 10, self.size - 8
+            w, h = self.state_label.content_width, self.state_label.content_height
+            self._backing((4, self.size - 8 - h - 2, w + 12, h + 4))
             self.state_label.draw()
-        if self.overlay:
-            self.label.text = "\n".join(overlay_lines)
-            self.label.draw()
+        if self.overlay and overlay_lines:
+            x, y, w, h = self.overlay_box(overlay_lines)
+            self._backing((x, y, w, h))
+            lead = int(self.FONT_SIZE * 1.6)
+            for j, lab in enumerate(reversed(self.labels)):
+                lab.x, lab.y = x + 6, y + 6 + j * lead
+                lab.draw()
 
     def view_at(self, x: float, y: float):
         """The view under window point (x, y) (pyglet: y up), with canvas coordinates (y down)."""

@@ -116,7 +116,8 @@ def test_lids_cover_the_eyes_during_a_blink():
 
 def test_morph_mouth_interior_grows_when_the_jaw_opens():
     conf = load_points(None)
-    m = MorphFace(conf, cells=20)
+    # The interior's edges are the slit's edges as the grid draws them: on the default grid.
+    m = MorphFace(conf, cells=80)
     m.update(neutral_params())
     closed = m.mouth_parts()
     m.update(jaw(0.9))
@@ -127,7 +128,11 @@ def test_morph_mouth_interior_grows_when_the_jaw_opens():
         a, b, c = t[:, 0], t[:, 1], t[:, 2]
         u, v = b - a, c - a
         return np.abs(u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]).sum() / 2
-    assert area(opened) > 3 * area(closed)
+    # The opening is the lips' separation beyond neutral (canvas = texture pixels here).
+    parted = (m.destination(jaw(0.9))[13, 1] - m.destination(jaw(0.9))[12, 1]) - (
+        conf.points[13, 1] - conf.points[12, 1])
+    grown = area(opened) - area(closed)
+    assert grown > 0.3 * parted * (conf.points[11, 0] - conf.points[10, 0])
     teeth = [p for p in opened if p.name == "teeth"][0].vertices()
     # Teeth keep their own height: not stretched with the opening.
     assert np.ptp(teeth[:, 1]) < 0.5 * np.ptp([p for p in opened if p.name == "mouth"][0].vertices()[:, 1])

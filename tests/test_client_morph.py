@@ -175,7 +175,10 @@ def test_degenerate_line_is_reported(src):
 
 def test_draw_triangles_cover_the_grid_and_merge_only_static_cells(src):
     from animation_client.morph_face import MorphFace
-    face = MorphFace(load_points(None), cells=40)
+    # Without head motion the cells no line reaches never move; with it, the head's
+    # band reaches the border and only the border itself stays.
+    assert len(MorphFace(load_points(None), cells=40).triangles) == 2 * 40 * 40
+    face = MorphFace(load_points(None), cells=40, head_motion=False)
     tris = face.triangles
     full = morph.grid_triangles(40)
     assert len(tris) < len(full)

@@ -118,10 +118,11 @@ def test_morph_mouth_interior_shows_when_the_jaw_opens(morph):
 def test_morph_brows_rise(morph):
     def brow_y(img):
         h, w = img.shape[:2]
-        window = img[int(0.3 * h):int(0.5 * h), int(0.25 * w):int(0.75 * w)]  # below the hair
-        return mean_y(window, TEX_BROW, 12)
-    # 0.9 of the brow maximum (forehead height / 3) is about 8 px at this size.
-    assert brow_y(morph(BROW_F)) < brow_y(morph(NEUTRAL_F)) - 4
+        window = img[int(0.2 * h):int(0.45 * h), int(0.28 * w):int(0.72 * w)]  # below the hair
+        ys, _ = np.nonzero(colour_mask(window, TEX_BROW, 12))
+        return np.median(ys)      # the brows, not the odd anti-aliased hair edge pixel
+    # 0.9 of the brow maximum (forehead height / 3) is about 6 px at this size.
+    assert brow_y(morph(BROW_F)) < brow_y(morph(NEUTRAL_F)) - 3
 
 
 def test_stopped_stream_shows_the_hold_indicator_then_eases_to_neutral(tmp_path):

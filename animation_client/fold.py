@@ -1,0 +1,199 @@
+"""No folds in a warped grid: limit each node's displacement where a triangle would flip or collapse.
+
+A grid warped by morph lines folds where the lines ask for more than a sheet
+can do: lips pressed past each other, a mouth corner pulled through the cheek
+line, a jaw shifted sideways against pinned jaw sides. A folded triangle shows
+the texture mirrored, and its neighbours tear. The guard here keeps every
+triangle's signed area at least ``min_ratio`` times its rest area:
+
+1. Start from a configuration known to be good, ``start`` (the rest grid, or
+   the rest grid moved by the head pose alone), and the wanted one,
+   ``target``. Along ``start + t (target - start)`` each triangle's area is a
+   quadratic in ``t``; where the target is bad, the triangle's largest safe
+   ``t`` is the first root of ``area(t) = min_ratio * rest area``.
+2. Each node takes the smallest safe ``t`` of its triangles, and that
+   reduction is spread over a few nodes around (dilated, then blurred on the
+   grid) so the limited region blends into the free warp instead of creasing.
+3. Nodes move to ``start + s (target - start)``; triangles still bad (their
+   nodes were limited by different amounts) are limited again, a few rounds.
+   ``s = 0`` everywhere is ``start`` itself, so the loop always ends good.
+
+Where no triangle is bad, the target is returned unchanged (the usual case:
+one area check per frame), so the warp keeps its accuracy everywhere the grid
+does not fold.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+_CROSS = np.array([[0, 0.25, 0], [0.25, 0, 0.25], [0, 0.25, 0]])
+
+
+def signed_areas(positions: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """Signed areas of triangles (T, 3) over positions (N, 2); positive for the grid's own
+    orientation (x right, y down, vertices a -> b -> c clockwise on screen)."""
+    p = positions[triangles]
+    e1 = p[:, 1] - p[:, 0]
+    e2 = p[:, 2] - p[:, 0]
+    return 0.5 * (e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+
+
+def grid_areas(positions: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """:func:`signed_areas` of a row-major grid's triangles in :func:`morph.grid_triangles` order
+    (all (a, b, d) halves of the cells, then all (a, d, c)), by slicing instead of gathering."""
+    g = positions.reshape(shape[0], shape[1], 2)
+    x, y = g[..., 0], g[..., 1]
+    ax, ay = x[:-1, :-1], y[:-1, :-1]
+    bx, by = x[:-1, 1:] - ax, y[:-1, 1:] - ay
+    cx, cy = x[1:, :-1] - ax, y[1:, :-1] - ay
+    dx, dy = x[1:, 1:] - ax, y[1:, 1:] - ay
+    return 0.5 * np.concatenate([(bx * dy - by * dx).ravel(), (dx * cy - dy * cx).ravel()])
+
+
+def safe_fraction(start: np.ndarray, target: np.ndarray, triangles: np.ndarray,
+                  floor: np.ndarray) -> np.ndarray:
+    """Per triangle, the largest t in [0, 1] with area(start + s (target - start)) >= floor
+    for every s <= t (0 when start itself is below the floor)."""
+    p0 = start[triangles]
+    d = target[triangles] - p0
+    e1, e2 = p0[:, 1] - p0[:, 0], p0[:, 2] - p0[:, 0]
+    f1, f2 = d[:, 1] - d[:, 0], d[:, 2] - d[:, 0]
+
+    def cross(u, v):
+        return u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
+
+    a = 0.5 * cross(e1, e2) - floor
+    b = 0.5 * (cross(e1, f2) + cross(f1, e2))
+    c = 0.5 * cross(f1, f2)
+    t = np.ones(len(triangles))
+    # First root in (0, 1] of a + b t + c t^2 = 0 (a > 0 at the start).
+    with np.errstate(divide="ignore", invalid="ignore"):
+        disc = b * b - 4 * a * c
+        sq = np.sqrt(np.maximum(disc, 0.0))
+        r1 = np.where(np.abs(c) > 1e-12, (-b - sq) / (2 * c), -a / b)
+        r2 = np.where(np.abs(c) > 1e-12, (-b + sq) / (2 * c), np.inf)
+    roots = np.stack([r1, r2], 1)
+    roots = np.where((roots > 0) & np.isfinite(roots) & (disc[:, None] >= 0), roots, np.inf)
+    first = roots.min(axis=1)
+    t = np.minimum(t, first)
+    t[a <= 0] = 0.0
+    return np.clip(t, 0.0, 1.0)
+
+
+class FoldGuard:
+    """Keeps a warped ``(ny + 1) x (nx + 1)`` grid free of flipped and collapsed triangles.
+
+    Parameters
+    ----------
+    rest : ndarray, shape (N, 2)
+        Node positions of the undeformed grid, row-major.
+    triangles : ndarray, shape (T, 3)
+        The grid's triangles (all of them, two per cell).
+    shape : (int, int)
+        Nodes per column and per row, ``(ny + 1, nx + 1)``.
+    min_ratio : float
+        Smallest allowed area as a fraction of the rest area.
+    spread : int
+        Nodes around the folded triangles that are relaxed too (more each round).
+    rounds, iterations : int
+        Rounds of relaxation (each over a wider region), smoothing steps per round.
+    """
+
+    def __init__(self, rest: np.ndarray, triangles: np.ndarray, shape: tuple[int, int],
+                 min_ratio: float = 0.1, spread: int = 2, rounds: int = 4, iterations: int = 12):
+        self.triangles = np.asarray(triangles, np.int64)
+        self.shape = shape
+        rest = np.asarray(rest, float)
+        self.rest_area = signed_areas(rest, self.triangles)
+        # The grid's own triangles (two per cell, in grid_triangles order) are measured by
+        # slicing, ten times faster than gathering vertices.
+        self._sliced = (len(self.triangles) == 2 * (shape[0] - 1) * (shape[1] - 1)
+                        and np.allclose(grid_areas(rest, shape), self.rest_area))
+        if not (self.rest_area > 0).all():
+            raise ValueError("rest grid triangles must all have positive area")
+        self.min_ratio = min_ratio
+        self.floor = min_ratio * self.rest_area
+        self.spread = spread
+        self.rounds = rounds
+        self.iterations = iterations
+        self.limited = 0          # nodes limited in the last call (for figures and tests)
+
+    def bad(self, positions: np.ndarray) -> np.ndarray:
+        """Indices of triangles flipped or below ``min_ratio`` of their rest area."""
+        return np.flatnonzero(self.areas(positions) < self.floor)
+
+    def areas(self, positions: np.ndarray) -> np.ndarray:
+        """Signed area of every triangle, shape (T,)."""
+        if self._sliced:
+            return grid_areas(positions, self.shape)
+        return signed_areas(positions, self.triangles)
+
+    def _dilate(self, mask: np.ndarray, n: int) -> np.ndarray:
+        """Nodes within ``n`` grid steps (Chebyshev) of a node in ``mask``."""
+        k = np.ones((2 * n + 1, 2 * n + 1), np.uint8)
+        return cv2.dilate(mask.reshape(self.shape).view(np.uint8), k).ravel().view(bool)
+
+    def _relax(self, d: np.ndarray, region: np.ndarray, iterations: int) -> np.ndarray:
+        """Jacobi smoothing of the displacement over the nodes in ``region`` (the rest fixed),
+        on the region's bounding box only. Edge nodes of the grid see themselves beyond the
+        edge (no pull outwards)."""
+        ny, nx = self.shape
+        g = d.reshape(ny, nx, 2).copy()
+        m = region.reshape(ny, nx)
+        rows, cols = np.flatnonzero(m.any(axis=1)), np.flatnonzero(m.any(axis=0))
+        y0, y1 = max(rows[0] - 1, 0), min(rows[-1] + 2, ny)
+        x0, x1 = max(cols[0] - 1, 0), min(cols[-1] + 2, nx)
+        ms = m[y0:y1, x0:x1]
+        sub = np.ascontiguousarray(g[y0:y1, x0:x1])
+        for _ in range(iterations):
+            avg = cv2.filter2D(sub, -1, _CROSS, borderType=cv2.BORDER_REPLICATE)
+            sub[ms] = avg[ms]
+        g[y0:y1, x0:x1] = sub
+        return g.reshape(-1, 2)
+
+    def _nodes_of(self, bad: np.ndarray) -> np.ndarray:
+        mask = np.zeros(self.shape[0] * self.shape[1], bool)
+        mask[self.triangles[bad].ravel()] = True
+        return mask
+
+    def limit(self, start: np.ndarray, target: np.ndarray) -> np.ndarray:
+        """``target`` with the displacement from ``start`` smoothed or limited where it would
+        fold. ``start`` must itself be good (no bad triangle); the result is good.
+        """
+        bad = self.bad(target)
+        if bad.size == 0:
+            self.limited = 0
+            return target
+        d = target - start
+        region = np.zeros(len(target), bool)
+        current = target
+        # 1. Relax the displacement where the grid creases: each round over the nodes of
+        #    the bad triangles and a few around them, growing while folds remain.
+        for r in range(self.rounds):
+            region |= self._dilate(self._nodes_of(bad), self.spread * (r + 1))
+            d = self._relax(d, region, self.iterations)
+            current = start + d
+            bad = self.bad(current)
+            if bad.size == 0:
+                self.limited = int(region.sum())
+                return current
+        # 2. Still folded (a twisted boundary): scale the displacement down towards the
+        #    start, triangle by triangle, then pin what remains. Each pass pins at least one
+        #    more node, and a triangle with all its nodes pinned is the start's: good.
+        s = np.ones(len(target))
+        for _ in range(4):
+            tris = self.triangles[bad]
+            t = safe_fraction(start, current, tris, self.floor[bad])
+            np.minimum.at(s, tris.ravel(), ((0.97 * t)[:, None] * s[tris]).ravel())
+            current = start + s[:, None] * d
+            bad = self.bad(current)
+            if bad.size == 0:
+                break
+        while bad.size:
+            s[self.triangles[bad].ravel()] = 0.0
+            current = start + s[:, None] * d
+            bad = self.bad(current)
+        self.limited = int((region | (s < 1.0)).sum())
+        return current
