@@ -15,8 +15,9 @@ The dome makes a yaw a 2.5-D turn: the middle of the face (deep) moves
 furthest towards the turn, the outline (no depth) stays, so the far side
 narrows and the near side widens; pitch does the same vertically; ``sway``
 moves the whole head a little with the turn, as a head turning about the neck
-does. With ``depth`` <= 0.85 and the angles limited below, the map's Jacobian keeps a
-positive determinant (no fold) everywhere. Roll is clockwise on screen for a
+does. The map's Jacobian determinant over the head is ``1 - 2 depth (sin(yaw) a
++ sin(pitch) b)``; a turn and a tilt together are scaled back so that it stays
+above ``MIN_DET`` (no fold, the far side narrowed at most to a quarter). Roll is clockwise on screen for a
 positive angle, yaw turns the nose towards +x, pitch tilts the chin down
 (facecast's conventions, docs/interop.md).
 
@@ -129,6 +130,9 @@ class HeadMotion:
         return self.pose
 
 
+MIN_DET = 0.25   # the turn never squeezes the head's far side below this (area ratio)
+
+
 @dataclass(frozen=True)
 class HeadGeometry:
     """Where a face's head is on its canvas, for :meth:`apply`.
@@ -180,9 +184,15 @@ class HeadGeometry:
             return pts
         out = pts.copy()
         if pose.yaw or pose.pitch:
+            sy, sp = math.sin(math.radians(pose.yaw)), math.sin(math.radians(pose.pitch))
+            # The dome map's Jacobian determinant is 1 - 2 depth (sy a + sp b) >= 1 - 2 depth
+            # |(sy, sp)| over the head: a turn and a tilt together are kept to MIN_DET.
+            n = 2.0 * self.depth * math.hypot(sy, sp)
+            if n > 1.0 - MIN_DET:
+                sy, sp = sy * (1.0 - MIN_DET) / n, sp * (1.0 - MIN_DET) / n
             h = (self.dome(pts) + extra_depth) * self.depth + self.sway
-            out[..., 0] += self.radii[0] * math.sin(math.radians(pose.yaw)) * h
-            out[..., 1] += self.radii[1] * math.sin(math.radians(pose.pitch)) * h
+            out[..., 0] += self.radii[0] * sy * h
+            out[..., 1] += self.radii[1] * sp * h
         a = math.radians(pose.roll)
         ca, sa = math.cos(a) * pose.scale, math.sin(a) * pose.scale
         px, py = self.pivot

@@ -4,17 +4,20 @@
     scripts/bench_client.py [--frames 300] [--size 512] [--grid 80]
 
 1. Morph update: Beier-Neely warp of the (grid+1)^2 nodes for the default
-   lines (about 20), as the client does per frame (precomputed weights), against
+   lines (about 20), as the client does per frame (precomputed weights), with
+   the head moving (turn, tilt, roll, shift, scale) and the fold guard, against
    a baseline measured in the same run: the same warp evaluated directly,
    recomputing u, v and the weights every frame. Aim: <= 2 ms.
-2. Rendering: both faces side by side, offscreen in the OpenGL the machine has
-   (llvmpipe software rendering in CI), glFinish per frame, against a baseline
-   of frames that only clear the window. Aim: >= 60 frames/s.
+2. Rendering: both faces side by side with the head moving, offscreen in the
+   OpenGL the machine has (llvmpipe software rendering in CI), glFinish per
+   frame, against a baseline of frames that only clear the window.
+   Aim: >= 60 frames/s.
 """
 
 from __future__ import annotations
 
 import argparse
+import inspect
 import sys
 import time
 from pathlib import Path
@@ -52,6 +55,14 @@ def direct_warp(X, src, dst, lines, scale, prm):
     return X + num / den[:, None]
 
 
+def head_rows(t: float) -> np.ndarray:
+    """A performer's head moving: playback's pose rows at time t seconds (turns up to 20
+    degrees, tilts, rolls, shifts of a fifth of a face width, 6 % scale)."""
+    return np.array([[8 * np.sin(0.9 * t + 2), 0.06 * np.sin(0.5 * t)],
+                     [0.2 * np.sin(0.7 * t), 0.1 * np.sin(0.6 * t + 1)],
+                     [20 * np.sin(1.1 * t), 10 * np.sin(0.8 * t + 1)]])
+
+
 def timeit(fn, n):
     fn(0)
     t = time.perf_counter()
@@ -65,7 +76,13 @@ def bench_morph(grid: int, n: int):
     face = MorphFace(conf, cells=grid)
     script = ExpressionScript(seed=1, neutral_hold=0.0, duration=60)
     params = [script.params(i / 30) for i in range(n)]
-    ours = timeit(lambda i: face.update(params[i]), n)
+    if "pose" in inspect.signature(face.update).parameters:
+        from animation_client.head import HeadMotion
+        motion = HeadMotion()
+        poses = [motion.update(head_rows(i / 30), i / 30) for i in range(n)]
+        ours = timeit(lambda i: face.update(params[i], poses[i]), n)
+    else:                     # a client without head motion on the grid
+        ours = timeit(lambda i: face.update(params[i]), n)
     nodes, prm = face.nodes, morph.WarpParams()
     fw = face.metrics.face_width
 
@@ -98,7 +115,7 @@ def bench_render(size: int, grid: int, n: int):
     params = [script.params(i / 60) for i in range(n)]
 
     def frame(i):
-        fw.update(params[i], i / 60)
+        fw.update(params[i], i / 60, head_rows(i / 60))
         fw.draw(PlaybackSample(params[i], "playing", i, 0.0, 1), None, [])
         gl.glFinish()
         win.flip()

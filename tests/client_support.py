@@ -53,15 +53,18 @@ def brows(amount):
 
 
 def write_stream(path, segments, fps=30.0, t0=1_000_000, epoch=0, sid=b"testsid1"):
-    """A stream file: calibration, then for each (seconds, params) segment that many frames."""
+    """A stream file: calibration, then for each (seconds, params[, HeadPose]) segment that
+    many frames."""
     with open(path, "wb") as f:
         w = protocol.StreamWriter(f, flush_each=False)
         w.write(protocol.encode(calibration(epoch, sid, t0)), t0)
         i = 0
-        for seconds, params in segments:
+        for seconds, params, *pose in segments:
             for _ in range(int(round(seconds * fps))):
                 t = t0 + round(i / fps * 1e6)
-                w.write(protocol.encode(protocol.FramePacket.from_params(i, t, epoch, params)), t)
+                pkt = protocol.FramePacket.from_params(i, t, epoch, params,
+                                                       head_pose=pose[0] if pose else None)
+                w.write(protocol.encode(pkt), t)
                 i += 1
     return i
 

@@ -152,7 +152,7 @@ def test_overlay_lines_show_state_rate_latency_and_loss():
     assert "connected to 127.0.0.1:7370" in text
     assert "frames: 5/s" in text and "applied 5" in text
     assert "latency from capture: 33 ms (+33 ms buffer)" in text   # 9.2 s - 9.166665 s
-    assert "packet loss: 16.7%" in text and "display: 60 fps" in text
+    assert "loss 16.7%" in text and "display: 60 fps" in text
 
 
 def test_a_real_window_under_xvfb(stream, tmp_path):
