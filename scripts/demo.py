@@ -289,13 +289,55 @@ def _performer_image(i: int) -> np.ndarray:
     return _PERFORMER.frame(i).image
 
 
+def recorded_poses(stream: Path) -> dict[int, np.ndarray]:
+    """Head pose per sequence number (extended) from the daemon's recording, as playback
+    carries it (rows of :func:`animation_client.playback.pose_rows`, shifts in the
+    performer's face widths from the calibration); empty without a recording."""
+    import protocol
+    from animation_client.playback import pose_rows
+    from protocol.frame import SEQ_MOD, unwrap
+    out: dict[int, np.ndarray] = {}
+    if not stream.exists():
+        return out
+    fw, last = None, None
+    with open(stream, "rb") as f:
+        try:
+            for rec in protocol.iter_records(f):
+                try:
+                    pkt = protocol.decode(rec.data)
+                except protocol.ProtocolError:
+                    continue
+                if isinstance(pkt, protocol.CalibrationPacket):
+                    fw = pkt.metrics.face_width
+                elif isinstance(pkt, protocol.FramePacket) and fw:
+                    last = pkt.seq if last is None else unwrap(pkt.seq, last, SEQ_MOD)
+                    hp = pkt.head_pose
+                    if hp is not None:
+                        out[last] = pose_rows(hp.roll, hp.scale, hp.x / fw, hp.y / fw, hp.yaw,
+                                              hp.pitch)
+        except protocol.StreamTruncated:
+            pass
+    return out
+
+
+def activity(params: np.ndarray, pose) -> float:
+    """How far a frame is from the neutral face: expression plus head motion."""
+    a = float(np.nanmean(np.abs(params))) if np.isfinite(params).any() else 0.0
+    if pose is not None:
+        a += abs(pose[2, 0]) / 60 + abs(pose[2, 1]) / 60 + abs(pose[0, 0]) / 30 + np.abs(pose[1]).sum()
+    return a
+
+
 def render_session(a, rows) -> int:
     """Every applied frame: performer | cartoon | morph, to a video and a contact sheet.
 
     The faces are drawn by the client's own view classes on an offscreen
     (EGL) surface from the parameters the client applied, in the order it
-    applied them; the performer panel is the synthetic performer's frame that
-    the daemon tracked to produce them.
+    applied them, with the head pose the daemon sent with each frame (from
+    its recording); the performer panel is the synthetic performer's frame
+    that the daemon tracked to produce them. The contact sheet samples the
+    expressive part of the session (after the opening neutral hold, the
+    liveliest frame of each twelfth).
     """
     import pyglet
     pyglet.options["headless"] = True
@@ -322,7 +364,11 @@ def render_session(a, rows) -> int:
         perf = SyntheticPerformer(a.scenario, seed=a.seed)
     fps = perf.fps if perf is not None else 30.0
     video = demo_media.VideoOut(a.out / "demo.avi", fps)
-    sheet_at = set(demo_media.pick_evenly(len(rows), 12))
+    poses = recorded_poses(a.out / "session.stream")
+    params_of = [np.array([[np.nan, np.nan] if v is None else v for v in r["params"]], float)
+                 for r in rows]
+    sheet_at = set(demo_media.pick_expressive(
+        [activity(p, poses.get(r["seq"])) for p, r in zip(params_of, rows)], 12))
     sheet, captions = [], []
     t0 = rows[0]["t_us"]
     # Rendering the performer is the slow part: a worker process draws the frames
@@ -338,9 +384,9 @@ def render_session(a, rows) -> int:
     wall0 = time.monotonic()
     try:
         for j, r in enumerate(rows):
-            params = np.array([[np.nan, np.nan] if v is None else v for v in r["params"]], float)
+            params = params_of[j]
             now = (r["t_us"] - t0) / 1e6
-            fw.update(params, now)
+            fw.update(params, now, poses.get(r["seq"]))
             fw.draw(None, None, [])
             faces = fw.read()
             win.flip()

@@ -48,9 +48,20 @@ def label(image: np.ndarray, text: str, corner: str = "top") -> np.ndarray:
     return out
 
 
+STRIP = 22   # height of a title or caption strip, pixels
+
+
+def strip(text: str, width: int) -> np.ndarray:
+    """A dark strip ``STRIP`` pixels tall with ``text`` on it (for titles and captions)."""
+    out = np.full((STRIP, width, 3), 30, np.uint8)
+    cv2.putText(out, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+    return out
+
+
 def side_by_side(panels: list[np.ndarray], titles: list[str], height: int = 360,
                  gap: int = 4) -> np.ndarray:
-    """Panels scaled to one height, titled, joined left to right with a dark gap."""
+    """Panels scaled to one height, joined left to right with a dark gap, each with its title
+    in a strip above it (not over the picture), shape (STRIP + height, ..., 3)."""
     if not panels:
         raise ValueError("side_by_side needs at least one panel")
     parts = []
@@ -59,15 +70,46 @@ def side_by_side(panels: list[np.ndarray], titles: list[str], height: int = 360,
             p = cv2.cvtColor(p, cv2.COLOR_GRAY2BGR)
         elif p.shape[2] == 4:
             p = cv2.cvtColor(p, cv2.COLOR_BGRA2BGR)
-        parts.append(label(fit(p, height), t))
+        p = fit(p, height)
+        parts.append(np.vstack([strip(t, p.shape[1]), p]))
         if i < len(panels) - 1:
-            parts.append(np.full((height, gap, 3), 30, np.uint8))
+            parts.append(np.full((height + STRIP, gap, 3), 30, np.uint8))
     return np.hstack(parts)
+
+
+def pick_expressive(activity, k: int, rest: float = 0.3) -> list[int]:
+    """``k`` frames worth looking at: the session after its opening neutral hold (up to
+    the first frame whose activity exceeds ``rest`` times the session's 95th percentile:
+    tracking noise is not an expression) cut into ``k`` equal stretches, and in each the
+    frame with the most activity (expression and head motion) in its middle half.
+
+    Parameters
+    ----------
+    activity : array_like, shape (n,)
+        How far each frame is from neutral (any non-negative measure).
+    """
+    a = np.nan_to_num(np.asarray(activity, float))
+    n = len(a)
+    if n <= k:
+        return list(range(n))
+    moving = np.flatnonzero(a > rest * np.percentile(a, 95))
+    start = int(moving[0]) if moving.size else 0
+    if n - start < k:
+        start = n - k
+    edges = np.linspace(start, n, k + 1)
+    picks = []
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        # The middle half of each stretch: picks stay apart, never two neighbours.
+        a0 = int(round(lo + (hi - lo) / 4))
+        a1 = max(int(round(hi - (hi - lo) / 4)), a0 + 1)
+        picks.append(int(a0 + np.argmax(a[a0:a1])))
+    return picks
 
 
 def contact_sheet(frames: list[np.ndarray], captions: list[str], columns: int = 3,
                   width: int = 1200) -> np.ndarray:
-    """A grid of frames (each scaled to ``width / columns``), captioned along the bottom."""
+    """A grid of frames (each scaled to ``width / columns``), each captioned in a strip
+    below it (not over the picture)."""
     if not frames:
         raise ValueError("contact_sheet needs at least one frame")
     cell_w = width // columns
@@ -75,7 +117,7 @@ def contact_sheet(frames: list[np.ndarray], captions: list[str], columns: int = 
     for f, c in zip(frames, captions):
         h, w = f.shape[:2]
         cell = cv2.resize(f, (cell_w, max(1, round(h * cell_w / w))), interpolation=cv2.INTER_AREA)
-        cells.append(label(cell, c, "bottom"))
+        cells.append(np.vstack([cell, strip(c, cell_w)]))
     cell_h = max(c.shape[0] for c in cells)
     rows = []
     for r in range(0, len(cells), columns):

@@ -17,19 +17,35 @@ def test_side_by_side_scales_panels_to_one_height_in_order():
     a = np.full((480, 640, 3), 200, np.uint8)
     b = np.full((100, 100, 3), 50, np.uint8)
     row = demo_media.side_by_side([a, b], ["a", "b"], height=240, gap=4)
-    assert row.shape == (240, 320 + 4 + 240, 3)
-    assert row[120, 100, 0] == 200 and row[120, 320 + 4 + 100, 0] == 50
-    assert row[120, 321, 0] == 30   # the gap
+    top = demo_media.STRIP          # titles sit in a strip above the pictures
+    assert row.shape == (top + 240, 320 + 4 + 240, 3)
+    assert row[top + 120, 100, 0] == 200 and row[top + 120, 320 + 4 + 100, 0] == 50
+    assert row[top + 120, 321, 0] == 30   # the gap
+    assert (row[top:top + 3, :320] == 200).all()   # the picture starts below its title
 
 
 def test_contact_sheet_grid_and_even_picks():
     frames = [np.full((90, 160, 3), 10 * i, np.uint8) for i in range(12)]
     sheet = demo_media.contact_sheet(frames, [str(i) for i in range(12)], columns=3, width=480)
-    assert sheet.shape == (4 * 90 + 4, 480 + 4, 3)
-    assert sheet[2 + 90 * 3 + 10, 2 + 160 * 2 + 10, 0] == 110   # frame 11, bottom right
+    cell = 90 + demo_media.STRIP    # captions in a strip below each frame
+    assert sheet.shape == (4 * cell + 4, 480 + 4, 3)
+    assert sheet[2 + cell * 3 + 10, 2 + 160 * 2 + 10, 0] == 110   # frame 11, bottom right
+    assert (sheet[2 + cell * 3 + 85:2 + cell * 3 + 90, 2 + 160 * 2 + 10, 0] == 110).all()
     assert demo_media.pick_evenly(100, 12)[0] == 0 and demo_media.pick_evenly(100, 12)[-1] == 99
     assert len(set(demo_media.pick_evenly(100, 12))) == 12
     assert demo_media.pick_evenly(5, 12) == [0, 1, 2, 3, 4]
+
+
+def test_expressive_picks_skip_the_neutral_hold_and_take_the_peaks():
+    activity = np.zeros(400)
+    activity[100:] = 0.2
+    peaks = [110, 160, 187, 260, 385]        # in the middle halves of their stretches
+    activity[peaks] = 1.0
+    picks = demo_media.pick_expressive(activity, 12)
+    assert len(picks) == 12 and min(picks) >= 100 and picks == sorted(picks)
+    assert set(peaks) <= set(picks)
+    assert demo_media.pick_expressive(np.zeros(5), 12) == [0, 1, 2, 3, 4]
+    assert len(set(demo_media.pick_expressive(np.zeros(50), 12))) == 12
 
 
 def test_display_detection(tmp_path):
