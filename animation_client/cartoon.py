@@ -249,6 +249,7 @@ class CartoonFace:
         pivot = (c.size / 2, self.chin_y - 0.12 * c.head_height)
         self.head = HeadGeometry((c.size / 2, head_cy), (c.head_width / 2, c.head_height / 2),
                                  pivot, self.metrics.face_width).scaled(k, k)
+        self._back, self._front = self._static_parts()
         self.head = HeadGeometry(tuple(np.add(self.head.centre, self.layout_offset)),
                                  self.head.radii, tuple(np.add(self.head.pivot, self.layout_offset)),
                                  self.head.face_width, self.head.depth)
@@ -266,14 +267,14 @@ class CartoonFace:
         placed by the layout and moved by the head pose (head.py)."""
         pose = pose if pose is not None else Pose()
         head = self.parts(params, now)
-        out = []
-        for part in self.body(pose):
-            out.append(part)
-        for p in head:
-            tri = self.place(p.triangles)
-            tri = self.head.apply(tri, pose, DEPTH.get(p.name, 0.0))
-            out.append(Part(p.name, p.colour, tri))
-        return out
+        # One pass over all the head's vertices (each part with its own depth).
+        tris = np.concatenate([p.triangles for p in head])
+        depth = np.concatenate([np.full(p.triangles.shape[:2], DEPTH.get(p.name, 0.0))
+                                for p in head])
+        moved = self.head.apply(self.place(tris), pose, depth)
+        ends = np.cumsum([len(p.triangles) for p in head])[:-1]
+        return self.body(pose) + [Part(p.name, p.colour, t)
+                                  for p, t in zip(head, np.split(moved, ends))]
 
     def body(self, pose: Pose) -> list[Part]:
         """Shoulders (fixed) and the neck, whose top follows the head (panel coordinates)."""
@@ -315,24 +316,15 @@ class CartoonFace:
         parts.append(Part("collar", COLLAR, fan(collar)))
         return parts
 
-    def parts(self, params, now: float) -> list[Part]:
-        """The head's layers in conformation coordinates, back to front."""
+    def _static_parts(self) -> tuple[list[Part], list[Part]]:
+        """The parts no parameter moves, made once: behind the jaw (hair behind the head,
+        ears, face) and in front of it (hair, nose)."""
         c = self.conformation
-        n = self.neutral
-        p = self.positions(params)
         cx = c.size / 2
-        t = c.lip_thickness / 2
-        # Lip separation beyond neutral, in units of the bottom lip's vertical maximum.
-        sep = ((p[13, 1] - p[12, 1]) - (n[13, 1] - n[12, 1])) / self.maxima[13, 1]
-        self.lip_separation = float(sep)
-        is_open = self.mouth.update(sep)
-        drop = p[13] - n[13]                 # the bottom lip pulls the chin and jaw
-        drop[1] = max(drop[1], -0.5 * t)     # the chin barely rises above neutral
         chin_y = self.chin_y
         hw, hh = c.head_width / 2, c.head_height / 2
         head_cy = chin_y - hh
         parts: list[Part] = []
-
         # Hair behind the head: volume above the crown and down the sides to the ears.
         back = ellipse(cx, head_cy - 0.06 * hh, hw * 1.13, hh * 1.02, 48)
         back[:, 1] = np.minimum(back[:, 1], c.eye_y + 0.25 * (c.mouth_y - c.eye_y))
@@ -349,23 +341,7 @@ class CartoonFace:
         head[:, 1] = np.minimum(head[:, 1], jaw_top + 40)
         parts.append(Part("face", SKIN, fan(head)))
 
-        # Jaw and chin: the lower face; vertices move with the bottom lip, more towards the chin.
-        jw = c.jaw_width / 2
-        ang = np.linspace(np.pi, 0, 25)
-        jaw = np.stack([cx + jw * np.cos(ang), jaw_top + (chin_y - jaw_top) * np.sin(ang)], 1)
-        k = np.sin(ang)[:, None] ** 2         # 0 at the jaw hinges, 1 at the chin
-        jaw = jaw + k * drop
-        jaw = np.concatenate([[[cx - jw, jaw_top - 40]], jaw, [[cx + jw, jaw_top - 40]]])
-        parts.append(Part("jaw", SKIN, fan(jaw)))
-        chin = ellipse(cx, chin_y - 22, c.jaw_width * 0.12, 9, 20) + drop
-        parts.append(Part("chin", SKIN_SHADE, fan(chin)))
-        # Cheeks: a soft blush that rises with a smile.
-        for corner, sx in ((10, -1), (11, 1)):
-            lift = min(0.0, p[corner, 1] - n[corner, 1]) * 0.5
-            parts.append(Part("cheek", CHEEK, fan(ellipse(
-                cx + sx * (c.mouth_width / 2 + 0.12 * c.head_width), c.mouth_y - 38 + lift,
-                0.09 * c.head_width, 0.035 * c.head_height, 20))))
-
+        back, parts = parts, []
         # Hair in front: volume over the crown to the temples, its lower edge a fringe
         # swept from a parting; the forehead stays clear for the brows to rise.
         fringe_y = c.eye_y - c.brow_gap - 52
@@ -395,6 +371,44 @@ class CartoonFace:
         parts.append(Part("nose", NOSE, fan(nose)))
         for sx in (-1, 1):
             parts.append(Part("nostril", LIP_LINE, fan(ellipse(cx + sx * 8, c.eye_y + 82, 4, 2.5, 12))))
+
+        return back, parts
+
+    def parts(self, params, now: float) -> list[Part]:
+        """The head's layers in conformation coordinates, back to front."""
+        c = self.conformation
+        n = self.neutral
+        p = self.positions(params)
+        cx = c.size / 2
+        t = c.lip_thickness / 2
+        # Lip separation beyond neutral, in units of the bottom lip's vertical maximum.
+        sep = ((p[13, 1] - p[12, 1]) - (n[13, 1] - n[12, 1])) / self.maxima[13, 1]
+        self.lip_separation = float(sep)
+        is_open = self.mouth.update(sep)
+        drop = p[13] - n[13]                 # the bottom lip pulls the chin and jaw
+        drop[1] = max(drop[1], -0.5 * t)     # the chin barely rises above neutral
+        chin_y = self.chin_y
+        parts: list[Part] = list(self._back)
+        jaw_top = c.mouth_y - 30
+
+        # Jaw and chin: the lower face; vertices move with the bottom lip, more towards the chin.
+        jw = c.jaw_width / 2
+        ang = np.linspace(np.pi, 0, 25)
+        jaw = np.stack([cx + jw * np.cos(ang), jaw_top + (chin_y - jaw_top) * np.sin(ang)], 1)
+        k = np.sin(ang)[:, None] ** 2         # 0 at the jaw hinges, 1 at the chin
+        jaw = jaw + k * drop
+        jaw = np.concatenate([[[cx - jw, jaw_top - 40]], jaw, [[cx + jw, jaw_top - 40]]])
+        parts.append(Part("jaw", SKIN, fan(jaw)))
+        chin = ellipse(cx, chin_y - 22, c.jaw_width * 0.12, 9, 20) + drop
+        parts.append(Part("chin", SKIN_SHADE, fan(chin)))
+        # Cheeks: a soft blush that rises with a smile.
+        for corner, sx in ((10, -1), (11, 1)):
+            lift = min(0.0, p[corner, 1] - n[corner, 1]) * 0.5
+            parts.append(Part("cheek", CHEEK, fan(ellipse(
+                cx + sx * (c.mouth_width / 2 + 0.12 * c.head_width), c.mouth_y - 38 + lift,
+                0.09 * c.head_width, 0.035 * c.head_height, 20))))
+
+        parts += self._front
 
         # Mouth: corners, lips (each bead at its lip's centre), interior when open.
         L, R = p[10], p[11]

@@ -153,6 +153,23 @@ class FoldGuard:
         g[y0:y1, x0:x1] = sub
         return g.reshape(-1, 2)
 
+    def _bad_near(self, positions: np.ndarray, region: np.ndarray) -> np.ndarray:
+        """:meth:`bad` for the triangles of the cells touching ``region`` (only those moved)."""
+        if not self._sliced:
+            return self.bad(positions)
+        ny, nx = self.shape
+        m = region.reshape(ny, nx)
+        rows, cols = np.flatnonzero(m.any(axis=1)), np.flatnonzero(m.any(axis=0))
+        y0, y1 = max(rows[0] - 1, 0), min(rows[-1] + 1, ny - 1)     # cells y0..y1-1
+        x0, x1 = max(cols[0] - 1, 0), min(cols[-1] + 1, nx - 1)
+        sub = positions.reshape(ny, nx, 2)[y0:y1 + 1, x0:x1 + 1].reshape(-1, 2)
+        h, w = y1 - y0, x1 - x0
+        areas = grid_areas(sub, (h + 1, w + 1))
+        r, c = np.divmod(np.arange(h * w), w)
+        cell = (r + y0) * (nx - 1) + (c + x0)
+        ids = np.concatenate([cell, cell + (ny - 1) * (nx - 1)])
+        return ids[areas < self.floor[ids]]
+
     def _nodes_of(self, bad: np.ndarray) -> np.ndarray:
         mask = np.zeros(self.shape[0] * self.shape[1], bool)
         mask[self.triangles[bad].ravel()] = True
@@ -175,7 +192,7 @@ class FoldGuard:
             region |= self._dilate(self._nodes_of(bad), self.spread * (r + 1))
             d = self._relax(d, region, self.iterations)
             current = start + d
-            bad = self.bad(current)
+            bad = self._bad_near(current, region)
             if bad.size == 0:
                 self.limited = int(region.sum())
                 return current
