@@ -142,8 +142,10 @@ def overlay_lines(player: Player, sample, display_fps: float, jitter_ms: float) 
     lat = ("latency from capture: n/a (recorded capture times)" if s.latency_ms is None
            else f"latency from capture: {s.latency_ms:.0f} ms (+{jitter_ms:.0f} ms buffer)")
     # Four short lines: the overlay sits in the band below the faces' chins.
+    state = s.source_state if len(s.source_state) <= 44 else (
+        s.source_state[:20] + "..." + s.source_state[-21:])
     return [
-        f"stream: {s.source_state}   playback: {sample.state if sample else '-'}",
+        f"stream: {state}   playback: {sample.state if sample else '-'}",
         f"frames: {s.frame_rate:.0f}/s   applied {s.received}   dropped {s.dropped}   "
         f"loss {100 * s.loss:.1f}%   buffered {sample.buffered if sample else 0}",
         f"{lat}   display: {display_fps:.0f} fps",

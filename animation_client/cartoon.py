@@ -35,7 +35,7 @@ from .head import HeadGeometry, Pose
 SKIN = (240, 196, 150, 255)
 SKIN_SHADE = (226, 178, 132, 255)
 HAIR = (90, 52, 30, 255)
-HAIR_SHADE = (66, 38, 22, 255)      # the hair behind the head, and its parting
+HAIR_SHADE = (66, 38, 22, 255)      # the hair behind the head
 HAIR_SHINE = (124, 78, 46, 255)
 EAR = (232, 184, 140, 255)
 NECK = (214, 166, 124, 255)
@@ -355,14 +355,11 @@ class CartoonFace:
                               (cx + hw * 0.30, fringe_y + 4), (cx + hw * 0.80, fringe_y + 2),
                               (cx + hw * 1.02, temple_y + 2)], m)
         parts.append(Part("hair", HAIR, strip(outer, inner)))
-        # A lighter sweep over the crown gives the hair its volume, and a parting.
+        # A lighter sweep over the crown gives the hair its volume.
         sa = np.linspace(np.pi * 0.72, np.pi * 0.45, 12)
         shine = np.stack([cx + hw * 0.78 * np.cos(sa), head_cy - hh * 0.93 * np.sin(sa)], 1)
         width = (0.05 * hh * np.sin(np.linspace(0, np.pi, 12)))[:, None]
         parts.append(Part("hair_shine", HAIR_SHINE, strip(shine - (0, 1) * width, shine + (0, 1) * width)))
-        part_line = smooth_curve([(cx - hw * 0.12, fringe_y - 16), (cx - hw * 0.16, fringe_y - 44),
-                                  (cx - hw * 0.18, head_cy - hh * 0.92)], 10)
-        parts.append(Part("hair_parting", HAIR_SHADE, strip(part_line - (1.2, 0), part_line + (1.2, 0))))
 
         # Nose: a rounded wedge with nostrils (no marker moves it).
         nose = smooth_curve([(cx - 3, c.eye_y + 8), (cx - 10, c.eye_y + 50), (cx - 20, c.eye_y + 78),
