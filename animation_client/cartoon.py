@@ -242,7 +242,8 @@ class CartoonFace:
         # under the chin for the neck and shoulders.
         self.chin_y = c.eye_y + c.head_height * 0.62
         top = self.chin_y - c.head_height * 1.1            # hair volume above the head
-        self.layout_scale = k = min(1.0, 0.70 * c.size / (1.1 * c.head_height))
+        self.layout_scale = k = min(1.0, 0.70 * c.size / (1.1 * c.head_height),
+                                    0.80 * c.size / (1.15 * c.head_width))
         self.layout_offset = np.array([c.size / 2 * (1 - k), 0.04 * c.size - top * k])
         head_cy = self.chin_y - c.head_height / 2
         # Roll and scale pivot under the jaw, where the head sits on the neck.
