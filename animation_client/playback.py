@@ -125,8 +125,8 @@ class Playback:
         params : array_like, shape (14, 2)
             Decoded parameters; NaN rows are missing markers, which keep their
             last known value.
-        pose : array_like, shape (2, 2), optional
-            Head pose from :func:`pose_rows` (shape (3, 2)); None keeps the last one.
+        pose : array_like, shape (3, 2), optional
+            Head pose from :func:`pose_rows`; None keeps the last one.
         """
         cfg = self.config
         t = t_us / 1e6

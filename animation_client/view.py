@@ -78,6 +78,7 @@ class MorphView:
         self.texture = texture
         self.canvas = canvas
         self.grid = None
+        self._grid_face = None
         self.edit = False
         self.motion = HeadMotion(enabled=head_motion)
         from .points import PointEditor
@@ -89,8 +90,10 @@ class MorphView:
 
     def draw(self, r) -> None:
         from .render import GridLayer
-        if self.grid is None or self.grid.n_indices != self.face.triangles.size:
+        if self.grid is None or self._grid_face is not self.face:
+            # (Re)built for this face: saving edited points makes a new one.
             self.grid = GridLayer(self.texture, self.face.texcoords, self.face.triangles)
+            self._grid_face = self.face
         c = (self.canvas, self.canvas)
         if self.edit:
             self.grid.draw(self.face.nodes * self.face.scale, c)
