@@ -81,12 +81,13 @@ def expressions(n_random: int = 300, seed: int = 0):
 
 
 def sweep(n_random: int = 300, seed: int = 0, poses=POSES, pairs_poses=("none", "mixed")):
-    """(expression name, params, pose name, pose rows) cases: every expression with no pose
-    and the mixed pose, the single parameters and extremes with every pose, the random
-    combinations each with one pose in turn."""
+    """(expression name, params, pose name, pose rows) cases: the single parameters and the
+    extremes with every pose; each pair with ``pairs_poses`` (None: one pose each, in
+    turn through all of them); the random combinations each with one pose in turn."""
     names = list(poses)
     for i, (en, p) in enumerate(expressions(n_random, seed)):
-        if en.startswith("random"):
+        if en.startswith("random") or (" " in en and not en.startswith("all")
+                                       and pairs_poses is None):
             chosen = [names[i % len(names)]]
         elif " " in en and not en.startswith("all"):
             chosen = list(pairs_poses)           # pairs: 760 of them

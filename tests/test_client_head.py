@@ -113,7 +113,7 @@ def test_the_faces_ordering_is_kept_whatever_the_parameters():
 def test_no_grid_triangle_flips_or_collapses_over_the_parameter_range_with_head_motion():
     counter = fold_check.Counter(80, 0.1)
     assert counter.takes_pose
-    cases = list(fold_check.sweep(n_random=60))
+    cases = list(fold_check.sweep(n_random=60, pairs_poses=None))
     # It enumerates the range: every parameter at -1 and +1 with every pose, all pairs.
     assert len({c[0] for c in cases}) == 1 + 40 + 760 + 2 + 60
     assert {c[2] for c in cases} == set(fold_check.POSES)
