@@ -145,11 +145,12 @@ class FoldGuard:
         rows, cols = np.flatnonzero(m.any(axis=1)), np.flatnonzero(m.any(axis=0))
         y0, y1 = max(rows[0] - 1, 0), min(rows[-1] + 2, ny)
         x0, x1 = max(cols[0] - 1, 0), min(cols[-1] + 2, nx)
-        ms = m[y0:y1, x0:x1]
+        ms = np.repeat(m[y0:y1, x0:x1, None], 2, axis=2)
         sub = np.ascontiguousarray(g[y0:y1, x0:x1])
+        avg = np.empty_like(sub)
         for _ in range(iterations):
-            avg = cv2.filter2D(sub, -1, _CROSS, borderType=cv2.BORDER_REPLICATE)
-            sub[ms] = avg[ms]
+            cv2.filter2D(sub, -1, _CROSS, dst=avg, borderType=cv2.BORDER_REPLICATE)
+            np.copyto(sub, avg, where=ms)
         g[y0:y1, x0:x1] = sub
         return g.reshape(-1, 2)
 
