@@ -37,7 +37,7 @@ N_MOUTH = 17
 def mouth_slit_edges(points: np.ndarray, n: int = N_MOUTH) -> tuple[np.ndarray, np.ndarray]:
     """Upper and lower edges of the transparent slit where the lips meet, shape (n, 2) each.
 
-    About a grid cell tall in the middle (1 px + 6% of the mouth width each
+    About a grid cell tall in the middle (1 px + 4.5% of the mouth width each
     side of the mouth line), 1 px at the corners: where the lips part, the
     grid cells across the mouth line stretch, and the slit shows them as the
     opening instead of stretched lips. The default face is painted with this
@@ -46,7 +46,7 @@ def mouth_slit_edges(points: np.ndarray, n: int = N_MOUTH) -> tuple[np.ndarray, 
     line = mouth_line(points, n)
     width = float(np.hypot(*(points[11] - points[10])))
     u = np.linspace(0.0, 1.0, n)
-    half = (1.0 + 0.06 * width * 4 * u * (1 - u))[:, None]
+    half = (1.0 + 0.045 * width * 4 * u * (1 - u))[:, None]
     return line - half * (0, 1), line + half * (0, 1)
 
 
