@@ -178,7 +178,8 @@ class FoldGuard:
 
     def limit(self, start: np.ndarray, target: np.ndarray) -> np.ndarray:
         """``target`` with the displacement from ``start`` smoothed or limited where it would
-        fold. ``start`` must itself be good (no bad triangle); the result is good.
+        fold. ``start`` must itself be good (no bad triangle); the result is good. (From a
+        bad start it is as good as the start allows, and it always returns.)
         """
         bad = self.bad(target)
         if bad.size == 0:
@@ -210,7 +211,10 @@ class FoldGuard:
             if bad.size == 0:
                 break
         while bad.size:
-            s[self.triangles[bad].ravel()] = 0.0
+            nodes = self.triangles[bad].ravel()
+            if not s[nodes].any():
+                break     # only triangles bad at the start itself are left (a bad start)
+            s[nodes] = 0.0
             current = start + s[:, None] * d
             bad = self.bad(current)
         self.limited = int((region | (s < 1.0)).sum())

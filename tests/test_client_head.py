@@ -89,6 +89,9 @@ def test_fold_guard_leaves_good_grids_alone_and_unfolds_bad_ones():
     assert 0 < guard.limited < len(nodes) / 4         # only around the crease
     far = np.hypot(nodes[:, 0] - 50, nodes[:, 1] - 50) > 45
     np.testing.assert_allclose(fixed[far], bad[far])
+    # A bad start cannot be made good, but the guard still returns (no endless pinning).
+    out = guard.limit(bad, bad + np.sin(nodes / 7))
+    assert guard.bad(out).size <= guard.bad(bad).size
 
 
 def test_the_faces_ordering_is_kept_whatever_the_parameters():
