@@ -143,13 +143,15 @@ def overlay_lines(player: Player, sample, display_fps: float, jitter_ms: float) 
     s = player.stats
     lat = ("latency from capture: n/a (recorded capture times)" if s.latency_ms is None
            else f"latency from capture: {s.latency_ms:.0f} ms (+{jitter_ms:.0f} ms buffer)")
+    # Four short lines: the overlay sits in the band below the faces' chins.
+    state = s.source_state if len(s.source_state) <= 44 else (
+        s.source_state[:20] + "..." + s.source_state[-21:])
     return [
-        f"stream: {s.source_state}   playback: {sample.state if sample else '-'}",
-        f"frames: {s.frame_rate:.0f}/s   applied {s.received}   dropped {s.dropped}",
-        lat,
-        f"packet loss: {100 * s.loss:.1f}%   buffered {sample.buffered if sample else 0}",
-        f"display: {display_fps:.0f} fps",
-        "keys: O overlay  E edit points  S save points  Tab next point  Esc quit",
+        f"stream: {state}   playback: {sample.state if sample else '-'}",
+        f"frames: {s.frame_rate:.0f}/s   applied {s.received}   dropped {s.dropped}   "
+        f"loss {100 * s.loss:.1f}%   buffered {sample.buffered if sample else 0}",
+        f"{lat}   display: {display_fps:.0f} fps",
+        "keys: O overlay  E edit points  S save  Tab next point  Esc quit",
     ]
 
 
@@ -220,7 +222,8 @@ def run(args) -> int:
                                   place))
                 if want_morph:
                     texture, conf = morph_assets
-                    views.append(("morph", (MorphFace(conf, cells=args.grid, canvas=CANVAS),
+                    views.append(("morph", (MorphFace(conf, cells=args.grid, canvas=CANVAS,
+                                                      head_motion=not args.no_head_pose),
                                             texture), place))
             if args.headless:
                 stop.install()
@@ -233,15 +236,15 @@ def run(args) -> int:
         return status
 
 
-def _make_views(views):
+def _make_views(views, head_motion: bool = True):
     from .view import CartoonView, MorphView
     out = []
     for kind, obj, place in views:
         if kind == "cartoon":
-            v = CartoonView(obj)
+            v = CartoonView(obj, head_motion)
         else:
             face, texture = obj
-            v = MorphView(face, texture, CANVAS)
+            v = MorphView(face, texture, CANVAS, head_motion)
         if place is not None:
             from .room_stage import PlaceView
             v = PlaceView(v, place)
@@ -256,7 +259,7 @@ def _window(args, views, headless):
     except NoDisplay as e:
         raise UserError(str(e)) from None
     overlay = args.overlay if args.overlay is not None else not headless
-    return FaceWindow(win, _make_views(views), args.size, overlay)
+    return FaceWindow(win, _make_views(views, not args.no_head_pose), args.size, overlay)
 
 
 def _loop_no_window(args, player: Player, stop: _Stop) -> int:
@@ -352,7 +355,8 @@ def _loop_interactive(args, player: Player, views, stop: _Stop) -> int:
             return
         info(f"saved conformation points to {path}")
         # Rebuild the morph with the new points (the texture stays).
-        morph_view.face = MorphFace(conf, cells=args.grid, canvas=CANVAS)
+        morph_view.face = MorphFace(conf, cells=args.grid, canvas=CANVAS,
+                                    head_motion=not args.no_head_pose)
 
     @win.event
     def on_key_press(symbol, modifiers):
