@@ -41,9 +41,12 @@ def info(text: str) -> None:
 def summary(player) -> str:
     """One line of counters for the log at exit: applied, lost and rejected (by reason)."""
     d = player.decoder
-    rejected = ", ".join(f"{k} {v}" for k, v in sorted(d.dropped.items())) or "none"
+    dropped = dict(d.dropped)
+    if getattr(player.source, "foreign", 0):  # datagrams not from the daemon's address/port
+        dropped["foreign_source"] = player.source.foreign
+    rejected = ", ".join(f"{k} {v}" for k, v in sorted(dropped.items())) or "none"
     return (f"applied {d.applied} frames, lost {d.receiver.lost}, "
-            f"rejected {sum(d.dropped.values())} ({rejected})")
+            f"rejected {sum(dropped.values())} ({rejected})")
 
 
 def read_psk(path: str | None) -> bytes | None:

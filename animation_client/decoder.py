@@ -68,9 +68,10 @@ class Decoder:
     def _drop(self, reason: str, n: int = 1) -> None:
         self.dropped[reason] = self.dropped.get(reason, 0) + n
 
-    def start_session(self, session_id: bytes) -> None:
+    def start_session(self, session_id: bytes, frame_key: bytes | None = None,
+                      first_index: int | None = None) -> None:
         """A new session (e.g. after a reconnect): new sequence space and frame key."""
-        self.receiver.set_session(session_id)
+        self.receiver.set_session(session_id, key=frame_key, first_index=first_index)
         if self.receiver.calibration is not None and self.receiver.calibration.session_id != session_id:
             self.receiver.calibration = None
         self._pending.clear()

@@ -17,6 +17,8 @@ class Session:
     """A session started (welcome received): frames from now on belong to it."""
 
     session_id: bytes
+    frame_key: bytes | None = None   # with a key: this connection's frame key
+    first_index: int | None = None   # the daemon's frame counter at WELCOME
 
 
 @dataclass(frozen=True, slots=True)

@@ -23,7 +23,7 @@ import protocol
 from protocol import auth
 from protocol.session import (AuthOk, Bye, Error, ErrorCode, Hello, MessageReader, Status,
                               StatusRequest, Subscribe, Welcome, frame_message)
-from protocol.wire import SUPPORTED_VERSIONS, PacketType
+from protocol.wire import SESSION_VERSIONS, PacketType
 
 from .events import Fatal, Packet, Session, State, Warning
 
@@ -44,14 +44,20 @@ class SessionFatal(Exception):
     """Retrying would not help: report and stop."""
 
 
+def _same_ip(a: str, b: str) -> bool:
+    # An IPv4 peer seen through a dual-stack socket is ::ffff:a.b.c.d.
+    return a == b or a.removeprefix("::ffff:") == b.removeprefix("::ffff:")
+
+
 class _Udp(asyncio.DatagramProtocol):
-    def __init__(self, put, peer_ip: str):
-        self.put, self.peer_ip = put, peer_ip
-        self.foreign = 0
+    """Frames only from the daemon's address and UDP port learned in the handshake."""
+
+    def __init__(self, put, peer_ip: str, peer_port: int, owner):
+        self.put, self.peer_ip, self.peer_port, self.owner = put, peer_ip, peer_port, owner
 
     def datagram_received(self, data, addr):
-        if addr[0] != self.peer_ip:
-            self.foreign += 1  # not from the daemon we are subscribed to
+        if addr[1] != self.peer_port or not _same_ip(addr[0], self.peer_ip):
+            self.owner.foreign += 1  # not from the daemon we are subscribed to
             return
         self.put(Packet(data))
 
@@ -83,6 +89,7 @@ class NetSource:
         self._writer: asyncio.StreamWriter | None = None
         self._stopping: asyncio.Event | None = None
         self.sessions = 0
+        self.foreign = 0   # datagrams dropped because they came from elsewhere than the daemon
         self.last_status: dict | None = None
         self._thread = threading.Thread(target=self._run, name="net-input", daemon=True)
         self._thread.start()
@@ -197,32 +204,39 @@ class NetSource:
         udp = None
         try:
             nonce = os.urandom(protocol.session.NONCE_SIZE)
-            self._send(Hello(SUPPORTED_VERSIONS, nonce, self.peer))
+            self._send(Hello(SESSION_VERSIONS, nonce, self.peer))
             t = self.connect_timeout
             msg = await recv(t)
             if isinstance(msg, Error):
                 raise self._fatal_error(msg)
             if not isinstance(msg, Welcome):
                 raise SessionFatal(f"the daemon answered HELLO with {type(msg).__name__}, not WELCOME")
-            protocol.negotiate(SUPPORTED_VERSIONS, (msg.version,))
+            try:
+                protocol.negotiate(SESSION_VERSIONS, (msg.version,))
+            except protocol.VersionMismatch as e:
+                raise SessionFatal(f"the daemon chose protocol version {msg.version}: {e}") from None
             sid = msg.session_id
+            frame_key = None
             if msg.auth:
                 if self.psk is None:
                     raise SessionFatal("the daemon requires authentication: pass --psk-file FILE "
                                        "with its pre-shared key")
-                self._send(protocol.Auth(auth.handshake_proof(self.psk, "client", nonce, msg.nonce, sid)))
+                extra = dict(first_index=msg.first_index, udp_port=msg.udp_port)
+                self._send(protocol.Auth(auth.handshake_proof(self.psk, "client", nonce, msg.nonce,
+                                                              sid, **extra)))
                 ok = await recv(t)
                 if isinstance(ok, Error):
                     raise self._fatal_error(ok)
-                want = auth.handshake_proof(self.psk, "server", nonce, msg.nonce, sid)
+                want = auth.handshake_proof(self.psk, "server", nonce, msg.nonce, sid, **extra)
                 if not isinstance(ok, AuthOk) or not auth.verify_proof(want, ok.proof):
                     raise SessionFatal("the daemon's proof of the key is wrong: it does not hold "
                                        "this pre-shared key (wrong --psk-file, or not our daemon)")
+                frame_key = auth.derive_connection_key(self.psk, sid, nonce, msg.nonce)
             elif self.psk is not None:
                 raise SessionFatal("--psk-file was given but the daemon does not authenticate: "
                                    "enable authentication on the daemon or drop --psk-file")
             self.sessions += 1
-            self._put(Session(sid))
+            self._put(Session(sid, frame_key, msg.first_index))
             peer_ip = writer.get_extra_info("peername")[0]
             local_ip = writer.get_extra_info("sockname")[0]
             sock = socket.socket(socket.AF_INET6 if ":" in local_ip else socket.AF_INET, socket.SOCK_DGRAM)
@@ -230,7 +244,7 @@ class NetSource:
             sock.bind((local_ip, 0))
             sock.setblocking(False)
             udp, proto = await asyncio.get_running_loop().create_datagram_endpoint(
-                lambda: _Udp(self._put, peer_ip), sock=sock)
+                lambda: _Udp(self._put, peer_ip, msg.udp_port, self), sock=sock)
             self._send(Subscribe(sock.getsockname()[1]))
             self._put(State(f"connected to {self.host}:{self.port}, session {sid.hex()}"))
             while True:

@@ -79,7 +79,7 @@ class Player:
             if isinstance(ev, Packet):
                 self.decoder.feed(ev.data, now)
             elif isinstance(ev, Session):
-                self.decoder.start_session(ev.session_id)
+                self.decoder.start_session(ev.session_id, ev.frame_key, ev.first_index)
             elif isinstance(ev, State):
                 self.stats.source_state = ev.text
                 # Connection changes go to the console, except the first attempt's

@@ -1,14 +1,25 @@
 """Optional pre-shared-key authentication.
 
 Handshake: both sides prove knowledge of the key over both nonces and the
-session id (``handshake_proof``); nothing secret crosses the wire.
+session id (``handshake_proof``); nothing secret crosses the wire. In v2 the
+proofs also cover the two values WELCOME carries for the frame path (the
+daemon's frame counter and UDP port), so a client knows they came from the
+key holder.
 
-Frames: the tag is the first 8 bytes of HMAC-SHA256 under a per-session frame
-key, computed over the 64-bit extended sequence index followed by the packet
-bytes up to the tag (with the AUTH flag set). Binding the session id into the
-key means a frame recorded in one session never verifies in another; binding
-the extended index means a replayed frame from before a 16-bit wrap does not
-verify either. Receivers reject any index already accepted (``ReplayWindow``).
+Frames: the tag is the first 8 bytes of HMAC-SHA256 under a frame key,
+computed over the 64-bit frame index followed by the packet bytes up to the
+tag (with the AUTH flag set).
+
+- v2 (live sessions): the key is per connection, derived from the key, the
+  session id and *both handshake nonces* (``derive_connection_key``), and the
+  index is the daemon's frame counter, which never restarts within a session
+  id. No frame sent to one connection, or recorded, verifies for another, and
+  no index repeats under one key.
+- Stream files are signed under a key of their own (``derive_stream_key``),
+  so a recording cannot be replayed into a live session.
+- v1 (old recordings only): one key per session id, ``derive_frame_key``.
+
+Receivers reject any index already accepted (``ReplayWindow``).
 """
 
 from __future__ import annotations
@@ -23,14 +34,40 @@ from .frame import SEQ_MOD, TAG_SIZE, FramePacket, encode_frame
 INDEX = struct.Struct(">Q")
 
 
+PORT = struct.Struct(">H")
+
+
 def derive_frame_key(psk: bytes, session_id: bytes) -> bytes:
+    """v1 frame key (one per session id): only for verifying old v1 recordings."""
     return hmac.new(psk, b"facecast v1 frame key\0" + session_id, hashlib.sha256).digest()
 
 
+def derive_connection_key(psk: bytes, session_id: bytes, client_nonce: bytes,
+                          server_nonce: bytes) -> bytes:
+    """v2 frame key of one connection: fresh nonces on both sides make it unique to it."""
+    return hmac.new(psk, b"facecast v2 frame key\0" + session_id + client_nonce + server_nonce,
+                    hashlib.sha256).digest()
+
+
+def derive_stream_key(psk: bytes, session_id: bytes, version: int = 2) -> bytes:
+    """Key of the frames in a stream file recorded in session ``session_id``."""
+    if version < 2:
+        return derive_frame_key(psk, session_id)
+    return hmac.new(psk, b"facecast v2 stream key\0" + session_id, hashlib.sha256).digest()
+
+
 def handshake_proof(psk: bytes, role: str, client_nonce: bytes, server_nonce: bytes,
-                    session_id: bytes) -> bytes:
-    """Proof of the key for ``role`` ("client" or "server"); roles differ so proofs can't be reflected."""
-    msg = b"facecast v1 " + role.encode() + b"\0" + client_nonce + server_nonce + session_id
+                    session_id: bytes, *, version: int = 2, first_index: int = 0,
+                    udp_port: int = 0) -> bytes:
+    """Proof of the key for ``role`` ("client" or "server"); roles differ so proofs can't be reflected.
+
+    v2 proofs also cover WELCOME's ``first_index`` and ``udp_port``.
+    """
+    if version < 2:
+        msg = b"facecast v1 " + role.encode() + b"\0" + client_nonce + server_nonce + session_id
+    else:
+        msg = (b"facecast v2 " + role.encode() + b"\0" + client_nonce + server_nonce + session_id
+               + INDEX.pack(first_index) + PORT.pack(udp_port))
     return hmac.new(psk, msg, hashlib.sha256).digest()
 
 
@@ -59,6 +96,23 @@ def verify_frame(key: bytes, index: int, data: bytes, packet: FramePacket) -> No
         raise BadTag(index)
 
 
+class FrameSigner:
+    """Signs frames under one key with the HMAC state of the key precomputed (the per-frame
+    cost of a connection-keyed fan-out is one copy and one update per subscriber)."""
+
+    __slots__ = ("_mac",)
+
+    def __init__(self, key: bytes):
+        self._mac = hmac.new(key, digestmod=hashlib.sha256)
+
+    def sign(self, index: int, unsigned: bytes) -> bytes:
+        """``unsigned`` is ``encode_frame(packet, with_tag=False)`` with seq = index mod 2**16."""
+        m = self._mac.copy()
+        m.update(INDEX.pack(index))
+        m.update(unsigned)
+        return unsigned + m.digest()[:TAG_SIZE]
+
+
 class SequenceExtender:
     """Extend 16-bit sequence numbers to a 64-bit index (RFC 3711 section 3.3.1 style).
 
@@ -67,8 +121,8 @@ class SequenceExtender:
     move the estimate.
     """
 
-    def __init__(self):
-        self.highest: int | None = None
+    def __init__(self, highest: int | None = None):
+        self.highest = highest
 
     def estimate(self, seq: int) -> int:
         if self.highest is None:
@@ -93,6 +147,13 @@ class ReplayWindow:
         self.size = size
         self.highest = -1
         self._bits = 0  # bit i set: index highest - i accepted
+
+    def seen(self, index: int) -> bool:
+        """True if ``index`` was accepted (and is still inside the window)."""
+        if self.highest < 0 or index > self.highest:
+            return False
+        age = self.highest - index
+        return age < self.size and bool(self._bits >> age & 1)
 
     def check(self, index: int) -> None:
         if self.highest < 0 or index > self.highest:

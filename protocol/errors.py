@@ -7,6 +7,30 @@ by reason and tests can assert the message.
 
 from __future__ import annotations
 
+SHORT = 80  # characters of a peer- or file-supplied value quoted in any message
+
+
+def shorten(value: object, limit: int = SHORT) -> str:
+    """A one-line, printable, bounded ``repr`` of ``value`` for messages and logs.
+
+    Peers and files choose these values: quoting them whole would let one hostile
+    message write kilobytes into a log (or a newline that forges a log line).
+    """
+    size = ""
+    if isinstance(value, (bytes, bytearray, memoryview)) and len(value) > limit:
+        size, value = f" ({len(value)} bytes)", bytes(value[:limit])
+    elif isinstance(value, str) and len(value) > limit:
+        size, value = f" ({len(value)} characters)", value[:limit]
+    try:
+        text = repr(value)
+    except Exception:  # e.g. an int too long to print
+        text = f"<{type(value).__name__}>"
+    text = "".join(c if c.isprintable() else "?" for c in text)
+    if len(text) > limit:
+        size = size or f" ({len(text)} characters)"
+        text = text[:limit - 3] + "..."
+    return text + size
+
 
 class ProtocolError(ValueError):
     """Root of every protocol failure. ``reason`` is a short stable key for counters."""
@@ -19,7 +43,7 @@ class BadMagic(ProtocolError):
 
     def __init__(self, value: bytes, expected: bytes):
         self.value = value
-        super().__init__(f"bad magic {value!r}: expected {expected!r} (not a facecast packet)")
+        super().__init__(f"bad magic {shorten(value)}: expected {expected!r} (not a facecast packet)")
 
 
 class UnsupportedVersion(ProtocolError):
@@ -63,7 +87,7 @@ class FieldOutOfRange(ProtocolError):
 
     def __init__(self, field: str, value: object, allowed: str):
         self.field, self.value, self.allowed = field, value, allowed
-        super().__init__(f"field {field} = {value!r} out of range: {allowed}")
+        super().__init__(f"field {field} = {shorten(value)} out of range: {allowed}")
 
 
 class MalformedBody(ProtocolError):
@@ -71,7 +95,7 @@ class MalformedBody(ProtocolError):
 
     def __init__(self, what: str, detail: str):
         self.what, self.detail = what, detail
-        super().__init__(f"malformed {what}: {detail}")
+        super().__init__(f"malformed {what}: {shorten(detail, 200)[1:-1]}")
 
 
 class MessageTooLarge(ProtocolError):

@@ -37,4 +37,4 @@ def decode(data: bytes):
         return decode_frame(data, version)
     if ptype == _CALIBRATION:
         return decode_calibration(data, version)
-    return decode_session(data, ptype)
+    return decode_session(data, ptype, version)

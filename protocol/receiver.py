@@ -6,17 +6,29 @@ frames older than the newest accepted (so playback never goes backwards),
 unwraps the 32-bit capture time, and says whether the frame belongs to the
 calibration the receiver holds. Every rejection is a ProtocolError subclass
 with a ``reason``, so callers count them.
+
+**Plausible gaps.** No single frame may move the sequence window far: a frame
+more than ``max_gap`` indices past the newest accepted one is held, not
+accepted, until ``confirm`` further frames arrive that follow it closely
+(each within ``confirm_gap`` of the previous). Genuine frames after a long
+outage confirm themselves within a few frames; one forged or replayed frame
+(or a few scattered ones) never confirms, so it cannot make the receiver drop
+every genuine frame as old. The rule is the same with and without a key.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .auth import ReplayWindow, SequenceExtender, derive_frame_key, verify_frame
+from .auth import ReplayWindow, SequenceExtender, derive_stream_key, verify_frame
 from .calibration import CalibrationPacket
-from .errors import ProtocolError
+from .errors import ProtocolError, Replay
 from .frame import EPOCH_MOD, TIME_MOD, FramePacket, unwrap
 from .packets import decode
+
+MAX_GAP = 64          # frames a single frame may move the window (2 s at 30 fps)
+CONFIRM = 2           # further frames that must follow a larger jump
+CONFIRM_GAP = 4       # how closely they must follow (loss allowed in between)
 
 
 class StaleFrame(ProtocolError):
@@ -35,6 +47,17 @@ class NotAFrame(ProtocolError):
         super().__init__(f"expected a frame packet, got {kind}")
 
 
+class ImplausibleJump(ProtocolError):
+    """A frame far ahead of the newest accepted one, not (yet) confirmed by the frames after it."""
+
+    reason = "jump"
+
+    def __init__(self, index: int, newest: int):
+        self.value, self.newest = index, newest
+        super().__init__(f"frame {index} is {index - newest} frames past the newest accepted "
+                         f"frame {newest}: held until the frames after it confirm the jump")
+
+
 @dataclass(frozen=True, slots=True)
 class AcceptedFrame:
     packet: FramePacket
@@ -45,31 +68,61 @@ class AcceptedFrame:
 
 
 class FrameReceiver:
-    def __init__(self, psk: bytes | None = None):
+    """Frame acceptance for one receiver.
+
+    Parameters
+    ----------
+    psk : bytes or None
+        Pre-shared key. With a key every frame must carry a valid tag. The frame key of a
+        live session is given to :meth:`set_session` (it depends on the handshake); a
+        stream file's key is derived from the key and the calibration's session id.
+    max_gap, confirm, confirm_gap : int
+        The plausible-gap rule (module docstring).
+    """
+
+    def __init__(self, psk: bytes | None = None, *, max_gap: int = MAX_GAP,
+                 confirm: int = CONFIRM, confirm_gap: int = CONFIRM_GAP):
         self.psk = psk
+        self.max_gap, self.confirm, self.confirm_gap = max_gap, confirm, confirm_gap
         self._key: bytes | None = None
         self.session_id: bytes | None = None
         self.calibration: CalibrationPacket | None = None
+        self._floor: int | None = None   # first index of the session, when known (WELCOME)
         self._ext = SequenceExtender()
         self._window = ReplayWindow()
+        self._jump: tuple[int, int] | None = None   # (last index, frames seen) of a held jump
         self._last_t: int | None = None
         self.accepted = 0
         self.lost = 0
         self.rejected: dict[str, int] = {}
 
-    def set_session(self, session_id: bytes) -> None:
-        """Start a new session (new sequence space and, with a key, a new frame key)."""
+    def set_session(self, session_id: bytes, *, key: bytes | None = None,
+                    first_index: int | None = None, version: int = 2) -> None:
+        """Start a new session: new sequence space and, with a key, a new frame key.
+
+        ``key`` is the frame key of a live connection (``derive_connection_key``); without
+        it, a receiver with a psk uses the stream-file key of ``session_id``.
+        ``first_index`` is the daemon's frame counter from WELCOME: frames before it are
+        stale, and the 16-bit sequence numbers are extended from it.
+        """
         self.session_id = session_id
-        self._key = derive_frame_key(self.psk, session_id) if self.psk is not None else None
-        self._ext = SequenceExtender()
+        if self.psk is None:
+            self._key = None
+        else:
+            self._key = key if key is not None else derive_stream_key(self.psk, session_id, version)
+        self._floor = first_index
+        self._ext = SequenceExtender(first_index - 1 if first_index else None)
         self._window = ReplayWindow()
-        self._last_t = None
+        self._jump = None
+        cal = self.calibration
+        self._last_t = (cal.time_base_us if cal is not None and cal.session_id == session_id
+                        else None)
 
     def set_calibration(self, cal: CalibrationPacket) -> None:
         # A calibration of the session already started keeps its sequence state
         # (frames may have been accepted before the calibration push arrived).
         if cal.session_id != self.session_id:
-            self.set_session(cal.session_id)
+            self.set_session(cal.session_id, version=cal.version)
         self.calibration = cal
         if cal.time_base_us is not None and self._last_t is None:
             self._last_t = cal.time_base_us
@@ -81,6 +134,21 @@ class FrameReceiver:
             self.rejected[e.reason] = self.rejected.get(e.reason, 0) + 1
             raise
 
+    def _plausible(self, index: int, newest: int) -> bool:
+        """Apply the plausible-gap rule to a verified frame past the newest accepted one."""
+        ref = newest if newest >= 0 else (None if self._floor is None else self._floor - 1)
+        if ref is None or index - ref <= self.max_gap:
+            return True
+        held = self._jump
+        if held is not None and 0 < index - held[0] <= self.confirm_gap:
+            if held[1] >= self.confirm:
+                self._jump = None
+                return True
+            self._jump = (index, held[1] + 1)
+        else:
+            self._jump = (index, 1)
+        return False
+
     def _receive(self, data: bytes) -> AcceptedFrame:
         packet = decode(data)
         if not isinstance(packet, FramePacket):
@@ -91,10 +159,15 @@ class FrameReceiver:
                 raise NotAFrame("an authenticated frame before any calibration")
             verify_frame(self._key, index, data, packet)
         newest = self._window.highest
-        self._window.check(index)  # raises Replay for an index already accepted
-        if index < newest:
-            # Already-accepted ones are replays; other late ones are merely stale.
-            raise StaleFrame(index, newest)
+        if newest >= 0 and index <= newest:
+            if self._window.seen(index):
+                raise Replay(index)          # a copy of a frame already accepted
+            raise StaleFrame(index, newest)  # late (playback never goes backwards)
+        floor = self._floor
+        if floor is not None and index < floor:
+            raise StaleFrame(index, floor - 1)
+        if not self._plausible(index, newest):
+            raise ImplausibleJump(index, newest if newest >= 0 else floor - 1)
         self._window.accept(index)
         self._ext.commit(index)
         lost = index - newest - 1 if newest >= 0 else 0

@@ -8,7 +8,7 @@ A session runs::
 
     client                          server
     HELLO {versions, nonce, peer} ->
-                                 <- WELCOME {version, sid, nonce, auth, peer}
+                                 <- WELCOME {version, sid, nonce, auth, peer, index, udp}
                                     (or ERROR version_mismatch)
     AUTH {proof}                  ->            (only when auth is true)
                                  <- AUTH_OK {proof}   (or ERROR auth_failed)
@@ -19,7 +19,10 @@ A session runs::
     BYE {reason}                 <->
 
 HELLO's layout is frozen for every version so peers of any version negotiate:
-the highest version both list is chosen.
+the highest version both list is chosen. v2 WELCOME adds ``index`` (the
+daemon's 64-bit frame counter: the index of the next frame it sends) and
+``udp`` (the port frames come from), so a receiver knows the full index of its
+first frame and where frames may come from.
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ from enum import IntEnum
 
 from .body import Fields, pack_body, unpack_body
 from .errors import FieldOutOfRange, MessageTooLarge, VersionMismatch
-from .wire import CURRENT_VERSION, SUPPORTED_VERSIONS, PacketType, pack_header
+from .wire import CURRENT_VERSION, SESSION_VERSIONS, PacketType, pack_header
 
 MAX_MESSAGE_SIZE = 64 * 1024
 LENGTH = struct.Struct(">I")
@@ -52,7 +55,7 @@ class ErrorCode(IntEnum):
 
 @dataclass(frozen=True, slots=True)
 class Hello:
-    versions: tuple[int, ...] = SUPPORTED_VERSIONS
+    versions: tuple[int, ...] = SESSION_VERSIONS
     nonce: bytes = b"\0" * NONCE_SIZE
     peer: str = ""
 
@@ -64,6 +67,8 @@ class Welcome:
     nonce: bytes
     auth: bool = False
     peer: str = ""
+    first_index: int = 0     # v2: index of the next frame the daemon sends (0..2**63-1)
+    udp_port: int = 0        # v2: the daemon's UDP source port (0 in v1: unknown)
 
 
 @dataclass(frozen=True, slots=True)
@@ -131,8 +136,15 @@ def _body_of(m) -> dict:
         case Hello():
             return {"versions": list(m.versions), "nonce": m.nonce, "peer": m.peer}
         case Welcome():
-            return {"version": m.version, "sid": m.session_id, "nonce": m.nonce, "auth": m.auth,
+            body = {"version": m.version, "sid": m.session_id, "nonce": m.nonce, "auth": m.auth,
                     "peer": m.peer}
+            if m.version >= 2:
+                if not 0 <= m.first_index < 2 ** 63:
+                    raise FieldOutOfRange("index", m.first_index, "[0, 2**63 - 1]")
+                if not 1 <= m.udp_port <= 65535:
+                    raise FieldOutOfRange("udp", m.udp_port, "[1, 65535]")
+                body["index"], body["udp"] = m.first_index, m.udp_port
+            return body
         case Auth() | AuthOk():
             return {"proof": m.proof}
         case Subscribe():
@@ -156,7 +168,7 @@ def encode_session(m) -> bytes:
     return pack_header(ptype, version) + pack_body(_body_of(m))
 
 
-def decode_session(data: bytes, ptype: int):
+def decode_session(data: bytes, ptype: int, version: int = CURRENT_VERSION):
     what = PacketType(ptype).name.lower() + " message"
     f = Fields(unpack_body(data[3:], what), what)
     match ptype:
@@ -167,8 +179,13 @@ def decode_session(data: bytes, ptype: int):
                 raise FieldOutOfRange("versions", vs, "1 to 64 versions in [1, 255]")
             return Hello(tuple(vs), f.bytes("nonce", NONCE_SIZE), f.str("peer", optional=True))
         case PacketType.WELCOME:
-            return Welcome(f.int("version", 1, 255), f.bytes("sid", 8), f.bytes("nonce", NONCE_SIZE),
-                           f.bool("auth"), f.str("peer", optional=True))
+            v = f.int("version", 1, 255)
+            w = Welcome(v, f.bytes("sid", 8), f.bytes("nonce", NONCE_SIZE), f.bool("auth"),
+                        f.str("peer", optional=True))
+            if v >= 2:
+                w = Welcome(w.version, w.session_id, w.nonce, w.auth, w.peer,
+                            f.int("index", 0, 2 ** 63 - 1), f.int("udp", 1, 65535))
+            return w
         case PacketType.AUTH:
             return Auth(f.bytes("proof", PROOF_SIZE))
         case PacketType.AUTH_OK:

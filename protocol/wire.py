@@ -24,10 +24,18 @@ MAGIC_BYTES = bytes([MAGIC])
 
 class Version(IntEnum):
     V1 = 1
+    # v2: per-connection frame keys from both handshake nonces, frame tags over the
+    # daemon's full 64-bit frame counter, carried (with the daemon's UDP port) in WELCOME.
+    V2 = 2
 
 
+# Packets of every listed version decode (old stream files stay playable: frame and
+# calibration layouts are the same in v1 and v2).
 SUPPORTED_VERSIONS: tuple[int, ...] = tuple(int(v) for v in Version)
 CURRENT_VERSION = max(SUPPORTED_VERSIONS)
+# Versions a live session may negotiate. v1's frame key depended on the key and session
+# id only, so frames recorded or seen by one client verified for every later one (replay).
+SESSION_VERSIONS: tuple[int, ...] = (int(Version.V2),)
 
 
 class PacketType(IntEnum):

@@ -91,8 +91,10 @@ class FakeDaemon:
     """
 
     def __init__(self, frames, calibrations=None, psk=None, interval=0.004,
-                 close_after_frames=False):
+                 close_after_frames=False, first_index=0):
         self.frames = frames
+        self.first_index = first_index   # WELCOME's frame counter; signed index = it + seq
+        self.udp_ports: list[int] = []   # the UDP port each session's frames come from
         self.calibrations = calibrations or (lambda session, sid: [calibration(0, sid)])
         self.psk = psk
         self.interval = interval
@@ -138,16 +140,21 @@ class FakeDaemon:
             hello = await recv()
             assert isinstance(hello, Hello)
             nonce = os.urandom(16)
-            send(Welcome(1, sid, nonce, auth=self.psk is not None, peer="fake"))
+            udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            udp.bind(("127.0.0.1", 0))
+            self.udp_ports.append(udp.getsockname()[1])
+            extra = dict(first_index=self.first_index, udp_port=udp.getsockname()[1])
+            send(Welcome(2, sid, nonce, auth=self.psk is not None, peer="fake", **extra))
             if self.psk is not None:
                 a = await recv()
-                want = auth.handshake_proof(self.psk, "client", hello.nonce, nonce, sid)
+                want = auth.handshake_proof(self.psk, "client", hello.nonce, nonce, sid, **extra)
                 if not isinstance(a, Auth) or not auth.verify_proof(want, a.proof):
                     send(Error(int(ErrorCode.AUTH_FAILED), "bad proof"))
                     await writer.drain()
                     writer.close()
                     return
-                send(AuthOk(auth.handshake_proof(self.psk, "server", hello.nonce, nonce, sid)))
+                send(AuthOk(auth.handshake_proof(self.psk, "server", hello.nonce, nonce, sid,
+                                                 **extra)))
             for cal in self.calibrations(session, sid):
                 send(cal)
             await writer.drain()
@@ -155,15 +162,16 @@ class FakeDaemon:
                 m = await recv()
                 if isinstance(m, Subscribe):
                     break
-            udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            key = auth.derive_frame_key(self.psk, sid) if self.psk is not None else None
+            key = (auth.derive_connection_key(self.psk, sid, hello.nonce, nonce)
+                   if self.psk is not None else None)
             for item in self.frames(session, sid):
                 if isinstance(item, protocol.CalibrationPacket):
                     send(item)
                     await writer.drain()
                     continue
                 data = item if isinstance(item, bytes) else (
-                    auth.sign_frame(key, item.seq, item) if key else protocol.encode(item))
+                    auth.sign_frame(key, self.first_index + item.seq, item) if key
+                    else protocol.encode(item))
                 udp.sendto(data, ("127.0.0.1", m.udp_port))
                 self.sent += 1
                 await asyncio.sleep(self.interval)

@@ -19,7 +19,7 @@ import numpy as np
 import protocol
 from protocol import (Auth, CalibrationPacket, FrameReceiver, Hello, MessageReader, ProtocolError,
                       Subscribe, frame_message)
-from protocol.auth import handshake_proof
+from protocol.auth import derive_connection_key, handshake_proof
 from protocol.layout import STANDARD_NEUTRAL
 from tracker_server.capture import CaptureThread, FrameClock, Source, SourceError, _Pacer
 from tracker_server.daemon import Daemon
@@ -189,18 +189,25 @@ class TestClient:
         self.send(protocol.StatusRequest())
         return (await self.expect(protocol.Status, timeout)).fields
 
-    async def handshake(self, versions=protocol.SUPPORTED_VERSIONS):
+    async def handshake(self, versions=protocol.SESSION_VERSIONS):
         cn = os.urandom(16)
         self.send(Hello(tuple(versions), cn, "test-client"))
         w = self.welcome = await self.expect((protocol.Welcome, protocol.Error))
         if isinstance(w, protocol.Error):
             return w
+        key = None
         if w.auth:
-            self.send(Auth(handshake_proof(self.psk or b"", "client", cn, w.nonce, w.session_id)))
+            extra = dict(first_index=w.first_index, udp_port=w.udp_port)
+            self.send(Auth(handshake_proof(self.psk or b"", "client", cn, w.nonce, w.session_id,
+                                           **extra)))
             ok = await self.expect((protocol.AuthOk, protocol.Error))
             if isinstance(ok, protocol.Error):
                 return ok
-            assert ok.proof == handshake_proof(self.psk, "server", cn, w.nonce, w.session_id)
+            assert ok.proof == handshake_proof(self.psk, "server", cn, w.nonce, w.session_id,
+                                               **extra)
+            key = derive_connection_key(self.psk, w.session_id, cn, w.nonce)
+        self.frame_key = key
+        self.receiver.set_session(w.session_id, key=key, first_index=w.first_index)
         return w
 
     async def subscribe(self, rcvbuf=1 << 20):

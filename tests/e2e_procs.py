@@ -72,7 +72,8 @@ class Session:
         welcome = await s.expect(Welcome)
         if welcome.auth:
             s.send(Auth(handshake_proof(psk or b"", "client", nonce, welcome.nonce,
-                                        welcome.session_id)))
+                                        welcome.session_id, first_index=welcome.first_index,
+                                        udp_port=welcome.udp_port)))
             await s.expect(AuthOk)
         return s
 

@@ -18,6 +18,7 @@ Both bind to 127.0.0.1 on port 0 only.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import os
 import random
 import signal
@@ -95,6 +96,7 @@ class UdpImpairmentRelay(asyncio.DatagramProtocol):
         self.out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.out.bind((LOOPBACK, 0))
         self.out.setblocking(False)
+        self.send_port = self.out.getsockname()[1]   # where forwarded frames come from
         return self
 
     def close(self) -> None:
@@ -141,7 +143,9 @@ class TcpRelay:
     """Forward TCP connections from ``port`` to ``target``; cut them on demand.
 
     With ``udp_relay`` set, a client's SUBSCRIBE {udp_port} is rewritten to the
-    UDP relay's port and the UDP relay's target becomes the client's real port.
+    UDP relay's port and the UDP relay's target becomes the client's real port, and
+    the daemon's WELCOME {udp} names the UDP relay's port (clients take frames only
+    from the port WELCOME names; unkeyed sessions only: with a key the proofs cover it).
     """
 
     def __init__(self, target: tuple[str, int], udp_relay: UdpImpairmentRelay | None = None):
@@ -244,6 +248,10 @@ class TcpRelay:
         # The daemon's stream is well-formed; re-frame it to see (and maybe drop) calibrations.
         out = bytearray()
         for pkt in msgs.feed(data):
+            if self.udp_relay is not None and len(pkt) >= 3 and \
+                    pkt[2] == int(protocol.PacketType.WELCOME):
+                w = protocol.decode(pkt)
+                pkt = protocol.encode(dataclasses.replace(w, udp_port=self.udp_relay.send_port))
             if len(pkt) >= 3 and pkt[2] == int(protocol.PacketType.CALIBRATION):
                 if self.drop_calibrations:
                     self.calibrations_dropped += 1

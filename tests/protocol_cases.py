@@ -36,8 +36,9 @@ def cases() -> dict[str, object]:
         "calibration": p.CalibrationPacket.from_neutral(
             SID, 4, (640, 480), NEUTRAL, tracker="facecast-tracker", tracker_version="0.1.0",
             time_base_us=1_700_000_000_000_000),
-        "hello": p.Hello((1,), NONCE_C, "animation-client 0.1.0"),
-        "welcome": p.Welcome(1, SID, NONCE_S, True, "tracker-server 0.1.0"),
+        "hello": p.Hello((2,), NONCE_C, "animation-client 0.1.0"),
+        "welcome": p.Welcome(2, SID, NONCE_S, True, "tracker-server 0.1.0",
+                             first_index=3 * 65536 + 17, udp_port=40123),
         "auth": p.Auth(bytes(range(32))),
         "auth_ok": p.AuthOk(bytes(range(32, 64))),
         "subscribe": p.Subscribe(40404),

@@ -169,3 +169,29 @@ def test_poll_never_blocks():
     finally:
         player.close()
         d.close()
+
+
+def test_datagrams_from_another_port_are_ignored_and_one_far_ahead_does_not_freeze():
+    """Unkeyed: a forged datagram from another local port is dropped unread; one that seems
+    to come from the daemon's own port (spoofed) but jumps 30,000 ahead is held, not applied."""
+    import socket
+
+    def script(session, sid):
+        good = frames(range(40))
+        jump = protocol.encode(frames([30_010])[0])
+        return good[:10] + [jump] + good[10:]
+
+    d = FakeDaemon(script, interval=0.01)
+    player, got = make_player(d.port)
+    try:
+        run_until(player, lambda: len(got) >= 5)
+        port = next(m.udp_port for m in d.received if isinstance(m, protocol.Subscribe))
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.sendto(protocol.encode(frames([30_000])[0]), ("127.0.0.1", port))
+        run_until(player, lambda: got and got[-1] == 39)
+        assert got == list(range(40))
+        assert player.decoder.dropped == {"jump": 1}
+        assert player.source.foreign == 1
+    finally:
+        player.close()
+        d.close()

@@ -73,7 +73,7 @@ async def test_version_mismatch_gets_an_error_naming_both_versions(daemon):
     c = await TestClient().connect(daemon.tcp_address)
     err = await c.handshake(versions=(7, 9))
     assert isinstance(err, protocol.Error) and err.code == ErrorCode.VERSION_MISMATCH
-    assert "[1]" in err.reason and "[7, 9]" in err.reason
+    assert "[2]" in err.reason and "[7, 9]" in err.reason
     await asyncio.wait_for(c.closed.wait(), 3)
     assert daemon.counters["version_mismatch"] == 1
     assert daemon.connections == set()
@@ -427,7 +427,7 @@ async def test_hundreds_of_connections_neither_stall_frames_nor_lock_out_for_lon
 async def test_a_client_that_stops_reading_is_dropped_not_buffered_for():
     from tracker_server.session_server import Limits
     d = make_daemon(limits=Limits(handshake_timeout=1.0, message_timeout=1.0, close_grace=0.5,
-                                  write_buffer_limit=8192))
+                                  write_buffer_limit=8192, max_messages_per_second=10_000))
     await d.start()
     try:
         good = await subscribed(d)

@@ -31,19 +31,31 @@ def closes(actions):
 
 def test_handshake_without_a_key_establishes_at_once():
     s = ServerSession(SID, SN, peer="tracker")
-    acts = s.feed(wire(protocol.Hello((1,), CN, "client")))
+    acts = s.feed(wire(protocol.Hello((2,), CN, "client")))
     (w,) = sent(acts)
-    assert w == protocol.Welcome(1, SID, SN, auth=False, peer="tracker")
-    assert Established(1) in acts and s.established and s.client_software == "client"
+    assert w == protocol.Welcome(2, SID, SN, auth=False, peer="tracker", first_index=0, udp_port=1)
+    assert Established(2) in acts and s.established and s.client_software == "client"
 
 
 def test_handshake_with_a_key_needs_the_client_proof_and_returns_the_server_proof():
-    s = ServerSession(SID, SN, psk=PSK)
-    acts = s.feed(wire(protocol.Hello((1,), CN)))
-    assert sent(acts)[0].auth is True and not s.established
-    acts = s.feed(wire(protocol.Auth(handshake_proof(PSK, "client", CN, SN, SID))))
-    assert sent(acts) == [protocol.AuthOk(handshake_proof(PSK, "server", CN, SN, SID))]
-    assert Established(1) in acts
+    s = ServerSession(SID, SN, psk=PSK, frame_index=lambda: 123_456_789, udp_port=4321)
+    acts = s.feed(wire(protocol.Hello((2,), CN)))
+    (w,) = sent(acts)
+    assert w.auth is True and not s.established
+    assert (w.first_index, w.udp_port) == (123_456_789, 4321)
+    extra = dict(first_index=123_456_789, udp_port=4321)
+    acts = s.feed(wire(protocol.Auth(handshake_proof(PSK, "client", CN, SN, SID, **extra))))
+    assert sent(acts) == [protocol.AuthOk(handshake_proof(PSK, "server", CN, SN, SID, **extra))]
+    assert Established(2, protocol.derive_connection_key(PSK, SID, CN, SN)) in acts
+
+
+def test_a_proof_over_other_welcome_values_fails():
+    """The v2 proofs cover WELCOME's frame counter and UDP port."""
+    s = ServerSession(SID, SN, psk=PSK, frame_index=lambda: 5, udp_port=4321)
+    s.feed(wire(protocol.Hello((2,), CN)))
+    acts = s.feed(wire(protocol.Auth(handshake_proof(PSK, "client", CN, SN, SID, first_index=6,
+                                                     udp_port=4321))))
+    assert closes(acts) == ["auth_failed"]
 
 
 @pytest.mark.parametrize("proof", [handshake_proof(b"other", "client", CN, SN, SID),
@@ -51,7 +63,7 @@ def test_handshake_with_a_key_needs_the_client_proof_and_returns_the_server_proo
                                    b"\0" * 32])
 def test_a_wrong_proof_fails_and_closes(proof):
     s = ServerSession(SID, SN, psk=PSK)
-    s.feed(wire(protocol.Hello((1,), CN)))
+    s.feed(wire(protocol.Hello((2,), CN)))
     acts = s.feed(wire(protocol.Auth(proof)))
     (err,) = sent(acts)
     assert err.code == ErrorCode.AUTH_FAILED and closes(acts) == ["auth_failed"]
@@ -60,7 +72,7 @@ def test_a_wrong_proof_fails_and_closes(proof):
 
 def test_requests_after_the_handshake_become_actions():
     s = ServerSession(SID, SN)
-    s.feed(wire(protocol.Hello((1,), CN)))
+    s.feed(wire(protocol.Hello((2,), CN)))
     acts = s.feed(wire(protocol.Subscribe(5000), protocol.StatusRequest(), protocol.Recalibrate(),
                        protocol.Unsubscribe()))
     assert acts == [SubscribeTo(5000), StatusRequested(), RecalibrationRequested(),
@@ -69,7 +81,7 @@ def test_requests_after_the_handshake_become_actions():
 
 def test_messages_split_anywhere_are_reassembled():
     s = ServerSession(SID, SN)
-    data = wire(protocol.Hello((1,), CN), protocol.Subscribe(7000))
+    data = wire(protocol.Hello((2,), CN), protocol.Subscribe(7000))
     acts = []
     for i in range(len(data)):
         acts += s.feed(data[i:i + 1])
@@ -80,9 +92,9 @@ def test_version_negotiation_picks_the_common_version_or_names_both_sides():
     s = ServerSession(SID, SN, versions=(1, 2))
     assert sent(s.feed(wire(protocol.Hello((1, 3), CN))))[0].version == 1
     s = ServerSession(SID, SN)
-    acts = s.feed(wire(protocol.Hello((2, 3), CN)))
+    acts = s.feed(wire(protocol.Hello((1, 3), CN)))
     (err,) = sent(acts)
-    assert err.code == ErrorCode.VERSION_MISMATCH and "[1]" in err.reason and "[2, 3]" in err.reason
+    assert err.code == ErrorCode.VERSION_MISMATCH and "[2]" in err.reason and "[1, 3]" in err.reason
     assert closes(acts) == ["version_mismatch"]
 
 
@@ -99,18 +111,18 @@ def test_bad_input_before_the_handshake(data, counter):
 
 def test_server_messages_from_a_client_are_unexpected():
     s = ServerSession(SID, SN)
-    s.feed(wire(protocol.Hello((1,), CN)))
+    s.feed(wire(protocol.Hello((2,), CN)))
     acts = s.feed(wire(protocol.Status({"x": 1})))
     assert sent(acts)[0].code == ErrorCode.UNEXPECTED and closes(acts) == ["unexpected"]
 
 
 def test_bye_timeout_and_shutdown():
     s = ServerSession(SID, SN)
-    s.feed(wire(protocol.Hello((1,), CN)))
+    s.feed(wire(protocol.Hello((2,), CN)))
     assert closes(s.feed(wire(protocol.Bye("done")))) == ["bye"]
     t = ServerSession(SID, SN)
     acts = t.timed_out("handshake")
     assert sent(acts)[0].code == ErrorCode.TIMEOUT and closes(acts) == ["handshake_timeout"]
     u = ServerSession(SID, SN)
-    u.feed(wire(protocol.Hello((1,), CN)))
+    u.feed(wire(protocol.Hello((2,), CN)))
     assert sent(u.shutdown("bye now")) == [protocol.Bye("bye now")] and u.shutdown("x") == []

@@ -4,7 +4,8 @@
 daemon's UDP socket, and TCP connections to the daemon each carrying a
 malformed or out-of-order message. The session is authenticated (PSK), so
 mutations of real frames are as hostile as it gets: they decode, but their tag
-cannot verify. Nothing may crash, the valid client must receive every frame,
+cannot verify (and, coming from another port than the daemon's, the client
+drops them before decoding: ``foreign_source``). Nothing may crash, the valid client must receive every frame,
 and the counters must account for every input.
 """
 

@@ -29,7 +29,29 @@ def test_golden_vector_encodes_and_decodes(name):
     data = bytes.fromhex(VECTORS[name])
     assert p.encode(CASES[name]) == data
     assert p.decode(data) == CASES[name]
-    assert data[0] == 0xFC and data[1] == 1
+    assert data[0] == 0xFC and data[1] == 2
+
+
+V1_VECTORS = json.loads((Path(__file__).parent / "golden" / "vectors_v1.json").read_text())
+
+
+@pytest.mark.parametrize("name", ["frame_minimal", "frame_auth", "frame_head_pose", "calibration"])
+def test_v1_frames_and_calibrations_still_decode(name):
+    """v1 recordings stay playable: frame and calibration layouts did not change in v2."""
+    old = p.decode(bytes.fromhex(V1_VECTORS[name]))
+    assert old.version == 1
+    if isinstance(old, p.FramePacket):
+        assert old._replace(version=2) == CASES[name]
+
+
+def test_v2_welcome_requires_the_frame_counter_and_udp_port():
+    body = msgpack.unpackb(bytes.fromhex(VECTORS["welcome"])[3:])
+    for key in ("index", "udp"):
+        partial = {k: v for k, v in body.items() if k != key}
+        with pytest.raises(p.MalformedBody, match=f"missing required field '{key}'"):
+            p.decode(bytes.fromhex("fc0211") + msgpack.packb(partial))
+    with pytest.raises(p.FieldOutOfRange, match="field index"):
+        p.decode(bytes.fromhex("fc0211") + msgpack.packb({**body, "index": -1}))
 
 
 @pytest.mark.parametrize("name", sorted(VECTORS))
@@ -71,8 +93,8 @@ def test_hello_of_any_version_is_readable_so_peers_can_negotiate():
     data = p.encode(future)
     assert data[1] == 7
     assert p.decode(data) == future
-    with pytest.raises(p.VersionMismatch, match=r"we speak \[1\], the peer speaks \[2, 7\]"):
-        p.negotiate(p.SUPPORTED_VERSIONS, future.versions)
+    with pytest.raises(p.VersionMismatch, match=r"we speak \[2\], the peer speaks \[1, 7\]"):
+        p.negotiate(p.SESSION_VERSIONS, (1, 7))
     assert p.negotiate((1, 2, 3), (2, 3, 4)) == 3
 
 
@@ -161,7 +183,7 @@ def test_calibration_ignores_unknown_appended_fields():
     (lambda b: b["metrics"].update(mouth_width=-3.0), "metrics.mouth_width = -3.0"),
     (lambda b: b["maxima"].__setitem__(0, [1.0, 1.0]), r"maxima\[0\] = \[1.0, 1.0\]"),
     (lambda b: b.update(ref=[0, 1, 2, 3]), r"field ref = \[0, 1, 2, 3\]"),
-    (lambda b: b.update(v=2), "field v = 2"),
+    (lambda b: b.update(v=1), "field v = 1"),
     (lambda b: b.update(sid=b"short"), "field sid"),
     (lambda b: b["neutral"].__setitem__(3, [float("nan"), 1.0]), r"neutral\[3\]\[0\] = nan"),
     (lambda b: b.update(size=[0, 480]), r"size\[0\] = 0"),

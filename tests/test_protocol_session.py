@@ -131,7 +131,7 @@ def test_receiver_unwraps_time_and_checks_epoch():
 
 def test_receiver_with_key_rejects_unsigned_and_forged():
     r = _receiver(b"psk")
-    key = p.derive_frame_key(b"psk", SID)
+    key = p.derive_stream_key(b"psk", SID)  # a stream file's frames (no live session)
     assert r.receive(p.sign_frame(key, 0, _frame(0))).index == 0
     with pytest.raises(p.MissingTag):
         r.receive(p.encode(_frame(1)))
@@ -213,14 +213,103 @@ def test_auth_values_follow_the_documented_formulas():
     import struct
 
     psk, cn, sn = b"pre-shared", bytes(range(16)), bytes(range(16, 32))
+    first, port = 5 * 65536 + 11, 40001
     for role in ("client", "server"):
-        want = hmac.new(psk, b"facecast v1 " + role.encode() + b"\0" + cn + sn + SID,
-                        hashlib.sha256).digest()
-        assert p.handshake_proof(psk, role, cn, sn, SID) == want
-    key = hmac.new(psk, b"facecast v1 frame key\0" + SID, hashlib.sha256).digest()
-    assert p.derive_frame_key(psk, SID) == key
+        want = hmac.new(psk, b"facecast v2 " + role.encode() + b"\0" + cn + sn + SID
+                        + struct.pack(">QH", first, port), hashlib.sha256).digest()
+        assert p.handshake_proof(psk, role, cn, sn, SID, first_index=first, udp_port=port) == want
+        v1 = hmac.new(psk, b"facecast v1 " + role.encode() + b"\0" + cn + sn + SID,
+                      hashlib.sha256).digest()
+        assert p.handshake_proof(psk, role, cn, sn, SID, version=1) == v1
+    key = hmac.new(psk, b"facecast v2 frame key\0" + SID + cn + sn, hashlib.sha256).digest()
+    assert p.derive_connection_key(psk, SID, cn, sn) == key
+    stream_key = hmac.new(psk, b"facecast v2 stream key\0" + SID, hashlib.sha256).digest()
+    assert p.derive_stream_key(psk, SID) == stream_key
+    v1_key = hmac.new(psk, b"facecast v1 frame key\0" + SID, hashlib.sha256).digest()
+    assert p.derive_frame_key(psk, SID) == v1_key == p.derive_stream_key(psk, SID, version=1)
+    signed = p.sign_frame(key, 7, _frame(7))
+    assert p.FrameSigner(key).sign(7, signed[:32]) == signed
     index = 3 * 65536 + 7
     data = p.sign_frame(key, index, _frame(7))
     assert data[3] & 0x2 and len(data) == 40  # AUTH flag set in the bytes the tag covers
     tag = hmac.new(key, struct.pack(">Q", index) + data[:32], hashlib.sha256).digest()[:8]
     assert data[32:] == tag
+
+
+# --- sequence rules: plausible gaps, stale vs replay, the WELCOME counter -----------------
+
+@pytest.mark.parametrize("psk", [None, b"psk"])
+def test_one_frame_far_ahead_is_held_and_the_genuine_stream_goes_on(psk):
+    r = _receiver(psk)
+    key = p.derive_stream_key(psk, SID) if psk else None
+
+    def wire(i):
+        return p.sign_frame(key, i, _frame(i)) if key else p.encode(_frame(i))
+
+    for i in range(5):
+        r.receive(wire(i))
+    with pytest.raises(p.ImplausibleJump, match="frame 30004 is 30000 frames past"):
+        r.receive(wire(30_004))
+    assert [r.receive(wire(i)).index for i in range(5, 40)] == list(range(5, 40))
+    assert r.rejected == {"jump": 1} and r.lost == 0
+
+
+@pytest.mark.parametrize("psk", [None, b"psk"])
+def test_a_genuine_long_gap_is_accepted_once_the_next_frames_confirm_it(psk):
+    r = _receiver(psk)
+    key = p.derive_stream_key(psk, SID) if psk else None
+
+    def wire(i):
+        return p.sign_frame(key, i, _frame(i)) if key else p.encode(_frame(i))
+
+    r.receive(wire(0))
+    got = []
+    for i in (900, 901, 903, 904, 905):   # a 30 s outage, then frames again (one lost)
+        try:
+            got.append(r.receive(wire(i)).index)
+        except p.ImplausibleJump:
+            pass
+    assert got == [903, 904, 905]
+    # Scattered far-ahead frames never confirm each other.
+    r2 = _receiver(psk)
+    r2.receive(wire(0))
+    for i in (20_000, 20_100, 25_000, 40_000):
+        with pytest.raises(p.ImplausibleJump):
+            r2.receive(wire(i))
+    assert r2.receive(wire(1)).index == 1
+
+
+def test_late_genuine_frames_are_stale_and_only_copies_are_replays():
+    r = _receiver()
+    for i in range(300):
+        if i != 297:
+            r.receive(p.encode(_frame(i)))
+    with pytest.raises(p.StaleFrame):
+        r.receive(p.encode(_frame(10)))       # older than the 256-frame window: late, not replayed
+    with pytest.raises(p.StaleFrame):
+        r.receive(p.encode(_frame(297)))      # never arrived before; late now
+    with pytest.raises(p.Replay):
+        r.receive(p.encode(_frame(299)))      # a copy of an accepted frame
+    assert r.rejected == {"stale": 2, "replay": 1}
+
+
+def test_the_welcome_counter_gives_the_full_index_and_a_floor():
+    first = 5 * SEQ + 100
+    key = p.derive_connection_key(b"psk", SID, bytes(16), bytes(range(16)))
+    r = p.FrameReceiver(b"psk")
+    r.set_session(SID, key=key, first_index=first)
+    assert r.receive(p.sign_frame(key, first + 2, _frame(0))).index == first + 2
+    with pytest.raises(p.StaleFrame):
+        r.receive(p.sign_frame(key, first + 1, _frame(0)))
+    # A frame signed under the same key at the same seq in an earlier 2**16 cycle fails.
+    with pytest.raises(p.BadTag):
+        r.receive(p.sign_frame(key, first + 3 - SEQ, _frame(0)))
+    # Unkeyed: the first frame far past WELCOME's counter must be confirmed too.
+    u = p.FrameReceiver()
+    u.set_session(SID, first_index=first)
+    with pytest.raises(p.ImplausibleJump):
+        u.receive(p.encode(_frame((first + 30_000) % SEQ)))
+    assert u.receive(p.encode(_frame(first % SEQ))).index == first
+
+
+SEQ = 1 << 16

@@ -32,17 +32,20 @@ import numpy as np
 
 import protocol
 from protocol import CalibrationPacket, ErrorCode, FramePacket
-from protocol.auth import derive_frame_key, sign_frame
+from protocol.auth import FrameSigner, derive_stream_key
+from protocol.errors import shorten
 from protocol.frame import SEQ_MOD, encode_frame
 
 from . import TRACKER_NAME, __version__
 from .capture import CaptureThread, FrameClock
-from .session_server import ClientConnection, Limits
+from .session_server import ClientConnection, Limits, PeerLog
 from .udp_sender import FrameSocket
 
 log = logging.getLogger("tracker_server.daemon")
 
 WINDOW = 1024   # frames kept for the latency/jitter percentiles in the status
+STATUS_CACHE_S = 0.25   # STATUS answers computed at most this often (requests are cheap)
+RECALIBRATE_INTERVAL_S = 2.0   # re-calibrations honoured at most this often, from anyone
 
 
 def _percentiles_ms(values, qs=(50, 99)) -> dict:
@@ -93,7 +96,14 @@ class Daemon:
         self.clock: FrameClock = capture.clock
         self.send_delay_ns = round(send_delay_ms * 1e6)
         self.late_frames = 0
-        self._frame_key = derive_frame_key(psk, session_id) if psk is not None else None
+        # Live frames are signed per connection (each connection's signer); the recording
+        # under a key of its own, so no recorded frame verifies in a live session.
+        self._record_signer = FrameSigner(derive_stream_key(psk, session_id)) if psk else None
+        self.peer_log = PeerLog(logging.getLogger("tracker_server.session"),
+                                limits.log_lines_per_peer, limits.log_window,
+                                clock=time.monotonic)
+        self._status_cache: tuple[float, bytes] | None = None
+        self._last_recal = -RECALIBRATE_INTERVAL_S
         self._record_file = record
         self._record_name = record_name
         self._recorder = protocol.StreamWriter(record, flush_each=False) if record else None
@@ -133,8 +143,8 @@ class Daemon:
         self._udp = FrameSocket(self.host)
         self._udp.start(self._loop)
         self._server = await self._loop.create_server(
-            lambda: ClientConnection(self), self.host, self.port, backlog=128,
-            reuse_address=True)
+            lambda: ClientConnection(self), sock=_listen_socket(self.host, self.port),
+            backlog=128)
         self.port = self._server.sockets[0].getsockname()[1]
         self.capture.on_state = self._capture_state_threadsafe
         self.state = self.capture.state
@@ -289,24 +299,22 @@ class Daemon:
         self.next_index += 1
         self.sent_frames += 1
         seq = index % SEQ_MOD
-        # Signed frames: each session has a sequence base, the multiple of 2**16 below the
-        # index at its handshake, so that its first frame's index equals the 16-bit seq a
-        # fresh receiver assumes. Sessions sharing a base share one encoding.
-        encoded: dict[int, bytes] = {}
-        if self._frame_key is None:
-            unsigned = encode_frame(packet._replace(seq=seq, tag=None))
+        # Signed frames: every connection has its own key (from both handshake nonces) and
+        # every tag covers the full 64-bit index of a counter that never restarts in this
+        # session id, so no tag is ever valid twice, for anyone. The bytes before the tag
+        # are encoded once; each subscriber costs one HMAC update.
+        keyed = self.psk is not None
+        body = encode_frame(packet._replace(seq=seq, tag=None), with_tag=not keyed)
         udp = self._udp
         first = None
         for conn, addr in self._fanout:
-            if self._frame_key is None:
-                data = unsigned
+            if keyed:
+                signer = conn.signer
+                if signer is None:
+                    continue
+                data = signer.sign(index, body)
             else:
-                if conn.seq_base is None:  # first frame for this session: fix its base now
-                    conn.seq_base = index - seq
-                data = encoded.get(conn.seq_base)
-                if data is None:
-                    data = encoded[conn.seq_base] = sign_frame(self._frame_key,
-                                                               index - conn.seq_base, packet)
+                data = body
             udp.sendto(data, addr)
             if first is None:
                 first = time.monotonic_ns()
@@ -317,10 +325,7 @@ class Daemon:
         if self.send_log is not None:
             self.send_log.append((index, frame.mono_ns, first or done, done))
         if self._recorder is not None:
-            if self._frame_key is None:
-                data = unsigned
-            else:
-                data = encoded.get(0) or sign_frame(self._frame_key, index, packet)
+            data = self._record_signer.sign(index, body) if keyed else body
             try:
                 self._recorder.write(data, self.clock.now_us())
                 if time.monotonic() - self._last_flush > 1.0:
@@ -350,8 +355,9 @@ class Daemon:
         return True
 
     def established(self, conn: ClientConnection) -> None:
-        log.info("client %s:%d connected (%s, protocol v%d)", *conn.peer,
-                 conn.session.client_software or "unknown software", conn.session.version)
+        conn.log(logging.INFO, "client %s:%d connected (%s, protocol v%d)", *conn.peer,
+                 shorten(conn.session.client_software or "unknown software", 64),
+                 conn.session.version)
         if self.calibration is not None:
             conn.send(self.calibration)
 
@@ -360,7 +366,8 @@ class Daemon:
             return
         addr = (conn.peer[0], udp_port)
         if self._targets.get(conn) != addr:
-            log.info("client %s:%d subscribed: frames to udp %s:%d", *conn.peer, *addr)
+            conn.log(logging.INFO, "client %s:%d subscribed: frames to udp %s:%d", *conn.peer,
+                     *addr)
         conn.subscribed_port = udp_port
         self._targets[conn] = addr
         self._fanout = tuple(self._targets.items())
@@ -369,7 +376,7 @@ class Daemon:
     def unsubscribe(self, conn: ClientConnection) -> None:
         if self._targets.pop(conn, None) is not None:
             self._fanout = tuple(self._targets.items())
-            log.info("client %s:%d unsubscribed", *conn.peer)
+            conn.log(logging.INFO, "client %s:%d unsubscribed", *conn.peer)
         conn.subscribed_port = None
 
     def remove(self, conn: ClientConnection) -> None:
@@ -377,13 +384,31 @@ class Daemon:
         if conn in self.connections:
             self.connections.discard(conn)
             if conn.session.established:
-                log.info("client %s:%d gone (%s)", *conn.peer, conn.close_reason)
+                conn.log(logging.INFO, "client %s:%d gone (%s)", *conn.peer,
+                         shorten(conn.close_reason, 200))
 
     def request_recalibration(self, conn: ClientConnection) -> None:
-        log.info("client %s:%d asked for re-calibration", *conn.peer)
+        """Any established client may ask (with a key: only those who proved it); honoured
+        at most every RECALIBRATE_INTERVAL_S, so no client can keep the face re-calibrating."""
+        now = time.monotonic()
+        if now - self._last_recal < RECALIBRATE_INTERVAL_S:
+            self.count("recalibrate_ignored")
+            return
+        self._last_recal = now
+        conn.log(logging.INFO, "client %s:%d asked for re-calibration", *conn.peer)
         self._recal.set()
 
+    def status_message(self) -> bytes:
+        """The framed STATUS answer, computed at most every STATUS_CACHE_S."""
+        now = time.monotonic()
+        cached = self._status_cache
+        if cached is None or now - cached[0] >= STATUS_CACHE_S:
+            cached = self._status_cache = (
+                now, protocol.frame_message(protocol.encode(protocol.Status(self.status()))))
+        return cached[1]
+
     def push_status(self) -> None:
+        self._status_cache = None
         fields = self.status()
         for c in list(self.connections):
             if c.session.established and not c.closing:
@@ -445,3 +470,23 @@ class Daemon:
 
 def new_session_id() -> bytes:
     return os.urandom(8)
+
+
+def _listen_socket(host: str, port: int):
+    """The TCP listening socket. ``::`` (or any IPv6 address given as "any") listens
+    dual-stack, IPv4 clients included; asyncio alone would make it IPv6-only."""
+    import socket
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    if host == "localhost":
+        host, family = "127.0.0.1", socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        if family == socket.AF_INET6:
+            sock.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_V6ONLY, 0 if host == "::" else 1)
+        sock.bind((host, port))
+        sock.setblocking(False)
+    except BaseException:
+        sock.close()
+        raise
+    return sock

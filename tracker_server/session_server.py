@@ -9,8 +9,10 @@ The connection owns the socket-level defences; the protocol logic lives in
   is noticed without asking clients for heartbeats;
 - a write-buffer limit: a peer that stops reading is dropped instead of
   making the daemon buffer for it;
-- a message-rate limit;
-- every close is counted by reason (the daemon's ``rejected`` status field).
+- a message-rate limit (counted in messages, in session_state, and in reads here);
+- every close is counted by reason (the daemon's ``rejected`` status field);
+- log lines about a peer quote its values shortened and are rate-limited per
+  peer address (``PeerLog``), so no peer can fill the disk through the log.
 
 Nothing here blocks: writes go to the transport buffer, and pushes to many
 clients (calibration, status, bye) never wait for any one of them.
@@ -26,6 +28,7 @@ from dataclasses import dataclass
 
 import protocol
 from protocol import frame_message
+from protocol.errors import shorten
 
 from .session_state import (Close, Established, RecalibrationRequested, Send, ServerSession,
                             StatusRequested, SubscribeTo, UnsubscribeAll)
@@ -41,7 +44,44 @@ class Limits:
     message_timeout: float = 10.0    # seconds to finish a message once its first byte arrived
     write_buffer_limit: int = 256 * 1024   # bytes queued for a peer that is not reading
     max_messages_per_second: int = 100
+    max_reads_per_second: int = 1000  # reads carrying no whole message cost too
     close_grace: float = 2.0         # seconds a closing connection may take to flush
+    log_lines_per_peer: int = 10     # log lines about one peer address per log_window
+    log_window: float = 60.0
+
+
+class PeerLog:
+    """Rate-limited log lines per peer address: a hostile peer cannot flood the log.
+
+    At most ``limit`` lines per ``window`` seconds per address; the lines beyond
+    are counted and summarised in one line when the next window opens.
+    """
+
+    MAX_PEERS = 4096
+
+    def __init__(self, logger: logging.Logger, limit: int, window: float, clock=None):
+        self.logger, self.limit, self.window = logger, limit, window
+        self.clock = clock or (lambda: asyncio.get_running_loop().time())
+        self._peers: dict[str, list] = {}   # address -> [window start, lines, suppressed]
+
+    def log(self, address: str, level: int, fmt: str, *args) -> bool:
+        if not self.logger.isEnabledFor(level):
+            return False
+        now = self.clock()
+        st = self._peers.get(address)
+        if st is None or now - st[0] >= self.window:
+            if st is not None and st[2]:
+                self.logger.warning("%d more log lines about %s suppressed in the last %.0f s",
+                                    st[2], address, self.window)
+            if st is None and len(self._peers) >= self.MAX_PEERS:
+                self._peers.pop(next(iter(self._peers)))
+            st = self._peers[address] = [now, 0, 0]
+        if st[1] >= self.limit:
+            st[2] += 1
+            return False
+        st[1] += 1
+        self.logger.log(level, fmt, *args)
+        return True
 
 
 def _tune_socket(sock: socket.socket) -> None:
@@ -67,9 +107,12 @@ class ClientConnection(asyncio.Protocol):
         self.transport: asyncio.Transport | None = None
         self.peer: tuple[str, int] = ("?", 0)
         self.session = ServerSession(hub.session_id, os.urandom(protocol.session.NONCE_SIZE),
-                                     psk=hub.psk, peer=hub.software)
+                                     psk=hub.psk, peer=hub.software,
+                                     frame_index=lambda: hub.next_index,
+                                     udp_port=hub.udp_address[1],
+                                     max_messages_per_second=self.limits.max_messages_per_second)
         self.subscribed_port: int | None = None
-        self.seq_base: int | None = None   # set by the first frame sent (daemon._fan_out)
+        self.signer: protocol.FrameSigner | None = None   # with a key: this connection's
         self.closing = False
         self.close_reason = ""
         self._timers: dict[str, asyncio.TimerHandle] = {}
@@ -96,13 +139,13 @@ class ClientConnection(asyncio.Protocol):
         now = self._loop.time()
         if now - self._window_start >= 1.0:
             self._window_start, self._window_count = now, 0
-        self._window_count += 1  # reads, not messages: cheap and bounds the work per second
-        if self._window_count > self.limits.max_messages_per_second:
+        self._window_count += 1  # reads; session_state counts the messages in them
+        if self._window_count > self.limits.max_reads_per_second:
             self._apply(self.session._fail(protocol.ErrorCode.BAD_MESSAGE,
-                                           "too many messages per second; slow down",
+                                           "too many writes per second; slow down",
                                            "flooding"))
             return
-        self._apply(self.session.feed(data))
+        self._apply(self.session.feed(data, now))
         if not self.closing:
             if self.session.buffered:
                 if "message" not in self._timers:
@@ -140,8 +183,10 @@ class ClientConnection(asyncio.Protocol):
             match a:
                 case Send(message=m):
                     self.send(m)
-                case Established():
+                case Established(frame_key=key):
                     self._disarm("handshake")
+                    if key is not None:
+                        self.signer = protocol.FrameSigner(key)
                     self.hub.established(self)
                 case SubscribeTo(udp_port=port):
                     self.hub.subscribe(self, port)
@@ -150,24 +195,33 @@ class ClientConnection(asyncio.Protocol):
                 case RecalibrationRequested():
                     self.hub.request_recalibration(self)
                 case StatusRequested():
-                    self.send(protocol.Status(self.hub.status()))
+                    self.send_framed(self.hub.status_message())
                 case Close(reason=r, detail=d):
                     if r not in ("bye", "shutdown"):
-                        log.info("client %s:%d closed: %s (%s)", *self.peer, r, d)
+                        self.log(logging.INFO, "client %s:%d closed: %s (%s)", *self.peer, r,
+                                 shorten(d, 200))
                     self.hub.count(r)
                     self._begin_close(r)
 
+    def log(self, level: int, fmt: str, *args) -> None:
+        """A log line about this peer, rate-limited per peer address."""
+        self.hub.peer_log.log(self.peer[0], level, fmt, *args)
+
     def send(self, message) -> None:
         """Queue one message (session message or calibration) unless the peer is too far behind."""
+        self.send_framed(frame_message(protocol.encode(message)))
+
+    def send_framed(self, data: bytes) -> None:
+        """Queue one length-prefixed message unless the peer is too far behind."""
         if self.transport is None or self.transport.is_closing():
             return
         if self.transport.get_write_buffer_size() > self.limits.write_buffer_limit:
             self.hub.count("slow_reader")
-            log.info("client %s:%d dropped: not reading (more than %d bytes queued)", *self.peer,
-                     self.limits.write_buffer_limit)
+            self.log(logging.INFO, "client %s:%d dropped: not reading (more than %d bytes queued)",
+                     *self.peer, self.limits.write_buffer_limit)
             self._begin_close("slow_reader", abort=True)
             return
-        self.transport.write(frame_message(protocol.encode(message)))
+        self.transport.write(data)
 
     def shutdown(self, reason: str) -> None:
         self._apply(self.session.shutdown(reason))
@@ -213,7 +267,7 @@ class ClientConnection(asyncio.Protocol):
             return
         if name == "write":
             self.hub.count("slow_reader")
-            log.info("client %s:%d dropped: stopped reading", *self.peer)
+            self.log(logging.INFO, "client %s:%d dropped: stopped reading", *self.peer)
             self._begin_close("slow_reader", abort=True)
             return
         self._apply(self.session.timed_out(name))

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import protocol
 from protocol import (Auth, Bye, Error, ErrorCode, Hello, MessageReader, ProtocolError,
                       Recalibrate, StatusRequest, Subscribe, Unsubscribe, Welcome)
-from protocol.auth import handshake_proof, verify_proof
+from protocol.auth import derive_connection_key, handshake_proof, verify_proof
 from protocol.errors import MessageTooLarge, VersionMismatch
 
 # --------------------------------------------------------------------------- actions
@@ -40,6 +40,7 @@ class Close:
 @dataclass(frozen=True, slots=True)
 class Established:
     version: int             # the handshake completed: send the calibration if there is one
+    frame_key: bytes | None = None   # with a key: this connection's frame key (v2)
 
 
 @dataclass(frozen=True, slots=True)
@@ -80,11 +81,25 @@ class ServerSession:
         Protocol versions the daemon speaks.
     peer : str
         Software name sent in WELCOME.
+    frame_index : callable () -> int
+        The daemon's frame counter (index of the next frame it sends), put in WELCOME.
+    udp_port : int
+        The daemon's UDP port, put in WELCOME (frames come only from it).
+    max_messages_per_second : int
+        Messages (not reads: one read may carry thousands) a client may send per
+        second; more ends the session as ``flooding`` before they are handled.
     """
 
     def __init__(self, session_id: bytes, server_nonce: bytes, *, psk: bytes | None = None,
-                 versions=protocol.SUPPORTED_VERSIONS, peer: str = ""):
+                 versions=protocol.SESSION_VERSIONS, peer: str = "", frame_index=lambda: 0,
+                 udp_port: int = 1, max_messages_per_second: int = 100):
         self.session_id = session_id
+        self.frame_index = frame_index
+        self.udp_port = udp_port
+        self.max_rate = max_messages_per_second
+        self._rate_start: float | None = None
+        self._rate_count = 0
+        self.first_index = 0
         self.server_nonce = server_nonce
         self.psk = psk
         self.versions = tuple(versions)
@@ -111,8 +126,11 @@ class ServerSession:
 
     # ------------------------------------------------------------------ input
 
-    def feed(self, data: bytes) -> list:
-        """Consume bytes from the client; return the actions they cause, in order."""
+    def feed(self, data: bytes, now: float = 0.0) -> list:
+        """Consume bytes from the client; return the actions they cause, in order.
+
+        ``now`` (seconds, any monotonic clock) drives the message-rate limit.
+        """
         if self.phase == CLOSED:
             return []
         try:
@@ -123,6 +141,15 @@ class ServerSession:
         except ProtocolError as e:
             return self._fail(ErrorCode.BAD_MESSAGE, str(e), "bad_message")
         out: list = []
+        if self._rate_start is None or now - self._rate_start >= 1.0:
+            self._rate_start, self._rate_count = now, 0
+        self._rate_count += len(chunks)
+        if self._rate_count > self.max_rate:
+            # Checked before any of them is handled: a batch of thousands in one write
+            # costs the daemon one decision, not thousands of replies.
+            return self._fail(ErrorCode.BAD_MESSAGE,
+                              f"more than {self.max_rate} messages in a second; slow down",
+                              "flooding")
         for chunk in chunks:
             try:
                 msg = protocol.decode(chunk)
@@ -187,29 +214,34 @@ class ServerSession:
             return self._fail(ErrorCode.VERSION_MISMATCH, str(e), "version_mismatch")
         self.client_nonce = msg.nonce
         self.client_software = msg.peer
+        self.first_index = self.frame_index()
         welcome = Welcome(self.version, self.session_id, self.server_nonce,
-                          auth=self.psk is not None, peer=self.peer_software)
+                          auth=self.psk is not None, peer=self.peer_software,
+                          first_index=self.first_index, udp_port=self.udp_port)
         if self.psk is None:
             self.phase = READY
             return [Send(welcome), Established(self.version)]
         self.phase = AUTH
         return [Send(welcome)]
 
+    def _proof(self, role: str) -> bytes:
+        return handshake_proof(self.psk, role, self.client_nonce, self.server_nonce,
+                               self.session_id, version=self.version,
+                               first_index=self.first_index, udp_port=self.udp_port)
+
     def _on_auth(self, msg) -> list:
         if not isinstance(msg, Auth):
             return self._fail(ErrorCode.AUTH_REQUIRED,
                               "this daemon requires the pre-shared key: send an auth message "
                               "after welcome (animation client: --psk-file)", "auth_required")
-        want = handshake_proof(self.psk, "client", self.client_nonce, self.server_nonce,
-                               self.session_id)
-        if not verify_proof(want, msg.proof):
+        if not verify_proof(self._proof("client"), msg.proof):
             return self._fail(ErrorCode.AUTH_FAILED,
                               "wrong pre-shared key: the proof does not verify; use the same "
                               "key file on both machines", "auth_failed")
         self.phase = READY
-        ours = handshake_proof(self.psk, "server", self.client_nonce, self.server_nonce,
-                               self.session_id)
-        return [Send(protocol.AuthOk(ours)), Established(self.version)]
+        key = derive_connection_key(self.psk, self.session_id, self.client_nonce,
+                                    self.server_nonce)
+        return [Send(protocol.AuthOk(self._proof("server"))), Established(self.version, key)]
 
     def _fail(self, code: ErrorCode, reason: str, counter: str) -> list:
         self.phase = CLOSED
