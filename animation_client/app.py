@@ -191,7 +191,7 @@ def run(args) -> int:
                 raise UserError(f"cannot create {args.screenshot_dir}: {e.strerror}") from None
         decoder = Decoder(psk)
         if dump is not None:
-            decoder.sinks.append(JsonlDump(dump))
+            decoder.sinks.append(JsonlDump(dump, f"--dump-jsonl {args.dump_jsonl}"))
         for sink in build_sinks(args):
             decoder.sinks.append(sink)
             if hasattr(sink, "close"):

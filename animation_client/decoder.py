@@ -60,6 +60,7 @@ class Decoder:
         self.applied = 0
         self.calibrations = 0
         self.dropped: dict[str, int] = {}
+        self.fatal: str | None = None   # a sink that cannot go on (e.g. a full disk)
 
     @property
     def calibration(self) -> CalibrationPacket | None:
@@ -118,8 +119,12 @@ class Decoder:
         f = AppliedFrame(acc.packet, acc.index, acc.t_us, acc.lost, arrival)
         self.applied += 1
         cal = self.receiver.calibration
-        for sink in self.sinks:
-            sink(f, cal)
+        for sink in list(self.sinks):
+            try:
+                sink(f, cal)
+            except SinkFailed as e:
+                self.sinks.remove(sink)
+                self.fatal = self.fatal or str(e)
         return f
 
     @property
@@ -132,15 +137,28 @@ class Decoder:
         return r.lost / total if total else 0.0
 
 
+class SinkFailed(Exception):
+    """A sink cannot go on; the message is one line for the user (the client exits 2)."""
+
+
 class JsonlDump:
     """Sink writing ``{"seq", "t_us", "params"}`` per applied frame, flushed line by line."""
 
-    def __init__(self, f):
+    def __init__(self, f, name: str = "--dump-jsonl"):
         self.f = f
+        self.name = name
         self.lines = 0
 
     def __call__(self, frame: AppliedFrame, calibration) -> None:
-        self.f.write(json.dumps({"seq": frame.index, "t_us": frame.t_us, "params": frame.params},
-                                separators=(",", ":")) + "\n")
-        self.f.flush()
+        try:
+            self.f.write(json.dumps({"seq": frame.index, "t_us": frame.t_us,
+                                     "params": frame.params}, separators=(",", ":")) + "\n")
+            self.f.flush()
+        except OSError as e:
+            try:
+                self.f.close()  # closes the file even though the flush inside fails again
+            except OSError:
+                pass
+            raise SinkFailed(f"cannot write {self.name}: {e.strerror or e} "
+                             f"(after {self.lines} lines)") from None
         self.lines += 1

@@ -95,8 +95,10 @@ class Player:
             elif isinstance(ev, End):
                 self.ended = True
                 self.stats.source_state = ev.text
-        # Frames of an epoch we lack: the daemon pushes calibrations, but ask once a second.
         d = self.decoder
+        if d.fatal is not None and self.fatal is None:
+            self.fatal = d.fatal   # a sink failed (e.g. --dump-jsonl on a full disk)
+        # Frames of an epoch we lack: the daemon pushes calibrations, but ask once a second.
         if d.waiting_since is not None and now - d.waiting_since > 0.5:
             if self._status_requested_at is None or now - self._status_requested_at > 1.0:
                 request = getattr(self.source, "request_status", None)

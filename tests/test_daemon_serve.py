@@ -114,6 +114,7 @@ async def test_serve_end_to_end_on_the_synthetic_performer_with_a_key(tmp_path):
     finally:
         if p.poll() is None:
             p.kill()
+    assert os.stat(rec).st_mode & 0o777 == 0o600   # signed frames of a person: owner only
     with open(rec, "rb") as f:
         packets = list(protocol.iter_stream(f))
     r = protocol.FrameReceiver(b"a shared secret")

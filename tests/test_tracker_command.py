@@ -178,3 +178,21 @@ def test_hsv_given_as_a_string_is_named_as_such(tmp_path):
     f.write_text('[markers]\nhsv_low = "green"\nhsv_high = [74, 255, 255]\n')
     with pytest.raises(ConfigError, match="got 'green'"):
         load_config(f)
+
+
+def test_outputs_to_a_device_stay_devices_and_a_full_disk_is_one_line(video, tmp_path, capsys):
+    import os
+    import stat
+    dev = tmp_path / "null"
+    try:
+        os.mknod(dev, stat.S_IFCHR | 0o666, os.makedev(1, 3))   # a private /dev/null
+    except OSError as e:
+        pytest.skip(f"cannot make a device node here: {e}")
+    assert run(video, "--jsonl", dev, "--fap", dev) == 0
+    assert stat.S_ISCHR(os.stat(dev).st_mode) and os.listdir(tmp_path) == ["null"]
+    if os.path.exists("/dev/full"):
+        capsys.readouterr()
+        assert run(video, "--jsonl", "/dev/full") == 2
+        err = capsys.readouterr().err
+        errors = [x for x in err.splitlines() if "error:" in x]
+        assert "Traceback" not in err and len(errors) == 1 and "No space left" in errors[0]

@@ -190,10 +190,13 @@ class Daemon:
             if c.transport is not None:
                 c.transport.abort()
         if self._recorder is not None:
-            self._recorder.flush()
-            self._record_file.close()
-            log.info("recording %s closed: %d packets", self._record_name or "stream",
-                     self._recorder.records)
+            try:
+                self._recorder.flush()
+                self._record_file.close()
+                log.info("recording %s closed: %d packets", self._record_name or "stream",
+                         self._recorder.records)
+            except OSError as e:
+                self._recording_failed(e)
         if self._udp is not None:
             self._udp.close()
         self.state = "closed"
@@ -283,7 +286,10 @@ class Daemon:
         self.calibration = cal
         log.info("calibrated: epoch %d, image %dx%d", cal.epoch, *cal.image_size)
         if self._recorder is not None:
-            self._recorder.write(protocol.encode(cal), self.clock.now_us())
+            try:
+                self._recorder.write(protocol.encode(cal), self.clock.now_us())
+            except OSError as e:  # a full disk stops the recording, not the daemon
+                self._recording_failed(e)
         try:
             self._loop.call_soon_threadsafe(self._push_calibration, cal)
         except RuntimeError:  # loop closed: shutting down
@@ -332,8 +338,15 @@ class Daemon:
                     self._last_flush = time.monotonic()
                     self._recorder.flush()
             except OSError as e:  # a full disk stops the recording, not the daemon
-                log.error("recording %s failed, stopped: %s", self._record_name, e)
-                self._recorder = None
+                self._recording_failed(e)
+
+    def _recording_failed(self, e: OSError) -> None:
+        log.error("recording %s failed, stopped: %s", self._record_name, e.strerror or e)
+        self._recorder = None
+        try:
+            self._record_file.close()
+        except OSError:
+            pass
 
     # ------------------------------------------------------------------ hub interface (connections)
 

@@ -170,8 +170,8 @@ def run(args) -> int:
         # Written under a temporary name until the daemon is listening, so a start that
         # fails (busy port, bad address) leaves an earlier recording of that name intact.
         try:
-            pending = PendingOutput(args.record)
-            record = open(pending.temp, "wb")
+            pending = PendingOutput(args.record, private=True)
+            record = pending.open("wb")
         except (ValueError, OSError) as e:
             source.close()
             raise UserError(f"--record {args.record}: cannot write it "

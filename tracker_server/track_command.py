@@ -101,7 +101,7 @@ def annotate(image, result) -> np.ndarray:
 
 def _open_output(pending, encoding="utf-8"):
     try:
-        return open(pending.temp, "w", encoding=encoding)
+        return pending.open("w", encoding=encoding)
     except OSError as e:
         raise UserError(f"{pending.path}: cannot write output ({e.strerror})") from None
 
@@ -135,6 +135,11 @@ def run(args) -> int:
     total = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
     try:
         return _track(args, video, cap, config, fps, total, pending)
+    except OSError as e:  # a full disk or a vanished directory while writing
+        for p in pending.values():
+            p.discard()
+        raise UserError(f"cannot write the output ({e.strerror or e}); nothing was replaced, "
+                        "free some space or choose another place") from None
     except BaseException:
         for p in pending.values():
             p.discard()
