@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from protocol.errors import shorten
 from protocol.layout import MARKER_NAMES, N_MARKERS, DegenerateFace, FaceMetrics
 
 FORMAT = "facecast-points"
@@ -51,25 +52,36 @@ class Conformation:
         return FaceMetrics.from_neutral(self.points)
 
 
+MAX_SIZE = 65535          # texture pixels per side a points file may name
+MAX_FILE_BYTES = 1 << 20  # a points file is about a kilobyte
+
+
+def _is_number(c) -> bool:
+    # Compared as-is: a 400-digit integer is a number too, just out of range (and
+    # float() of it would overflow).
+    return (isinstance(c, (int, float, np.integer, np.floating)) and not isinstance(c, bool)
+            and -1e9 <= c <= 1e9)
+
+
 def validate(points, image_size, where: str = "points") -> Conformation:
     """Check shape, finiteness, bounds and face metrics; raise PointsError naming the problem."""
-    try:
-        w, h = (int(image_size[0]), int(image_size[1]))
-    except (TypeError, ValueError, IndexError):
-        raise PointsError(f"{where}: image_size must be [width, height], got {image_size!r}") from None
-    if w <= 0 or h <= 0:
-        raise PointsError(f"{where}: image_size must be positive, got {[w, h]}")
+    if not (isinstance(image_size, (list, tuple, np.ndarray)) and len(image_size) == 2
+            and all(_is_number(v) and float(v).is_integer() for v in image_size)):
+        raise PointsError(f"{where}: image_size must be [width, height] in whole pixels, got "
+                          f"{shorten(image_size, 60)}")
+    w, h = int(image_size[0]), int(image_size[1])
+    if not (0 < w <= MAX_SIZE and 0 < h <= MAX_SIZE):
+        raise PointsError(f"{where}: image_size must be in [1, {MAX_SIZE}] pixels, got {[w, h]}")
     if not isinstance(points, (list, tuple, np.ndarray)) or len(points) != N_MARKERS:
-        n = len(points) if hasattr(points, "__len__") else "no"
+        n = len(points) if isinstance(points, (list, tuple, np.ndarray, dict, str)) else "no"
         raise PointsError(f"{where}: needs exactly {N_MARKERS} points (one per marker), got {n}")
     out = np.empty((N_MARKERS, 2))
     for i, p in enumerate(points):
         ok = (isinstance(p, (list, tuple, np.ndarray)) and len(p) == 2
-              and all(isinstance(c, (int, float, np.number)) and not isinstance(c, bool)
-                      and math.isfinite(c) for c in p))
+              and all(_is_number(c) and math.isfinite(c) for c in p))
         if not ok:
             raise PointsError(f"{where}: point {i} ({MARKER_NAMES[i]}) must be [x, y] numbers, "
-                              f"got {p!r}")
+                              f"got {shorten(p, 60)}")
         x, y = float(p[0]), float(p[1])
         if not (0 <= x <= w and 0 <= y <= h):
             raise PointsError(f"{where}: point {i} ({MARKER_NAMES[i]}) = [{x:g}, {y:g}] lies "
@@ -86,29 +98,41 @@ def load_points(path: str | Path | None) -> Conformation:
     """Read a points file (None: the default face's)."""
     p = Path(path) if path is not None else DEFAULT_POINTS
     try:
-        text = p.read_text(encoding="utf-8")
+        if p.is_dir():
+            raise PointsError(f"points file {p} is a directory")
+        with open(p, "rb") as f:
+            data = f.read(MAX_FILE_BYTES + 1)
+        if len(data) > MAX_FILE_BYTES:
+            raise PointsError(f"points file {p} is larger than {MAX_FILE_BYTES} bytes: not a "
+                              "points file")
+        text = data.decode("utf-8")
     except FileNotFoundError:
         raise PointsError(f"points file {p} does not exist") from None
     except (OSError, UnicodeDecodeError) as e:
-        raise PointsError(f"cannot read points file {p}: {e}") from None
+        raise PointsError(f"cannot read points file {p}: {shorten(str(e), 120)[1:-1]}") from None
     try:
         doc = json.loads(text)
     except json.JSONDecodeError as e:
         raise PointsError(f"points file {p} is not valid JSON: {e.msg} at line {e.lineno} "
                           f"column {e.colno}") from None
+    except (RecursionError, ValueError):  # nesting too deep; an integer too long to read
+        raise PointsError(f"points file {p}: JSON nested too deeply or with a number too long "
+                          "to read; see the format in docs/client.md") from None
     if not isinstance(doc, dict):
         raise PointsError(f"points file {p}: expected a JSON object with \"points\" and "
                           f"\"image_size\"")
     if doc.get("format", FORMAT) != FORMAT:
-        raise PointsError(f"points file {p}: format is {doc.get('format')!r}, expected {FORMAT!r}")
-    if doc.get("version", VERSION) != VERSION:
-        raise PointsError(f"points file {p}: version {doc.get('version')!r} is not supported "
+        raise PointsError(f"points file {p}: format is {shorten(doc.get('format'), 60)}, "
+                          f"expected {FORMAT!r}")
+    version = doc.get("version", VERSION)
+    if isinstance(version, bool) or version != VERSION:
+        raise PointsError(f"points file {p}: version {shorten(version, 40)} is not supported "
                           f"(this client reads version {VERSION})")
     for key in ("points", "image_size"):
         if key not in doc:
             raise PointsError(f"points file {p} lacks the key {key!r}")
     names = doc.get("names")
-    if names is not None and list(names) != list(MARKER_NAMES):
+    if names is not None and (not isinstance(names, list) or names != list(MARKER_NAMES)):
         raise PointsError(f"points file {p}: names must list the markers in order "
                           f"{list(MARKER_NAMES)}")
     return validate(doc["points"], doc["image_size"], f"points file {p}")

@@ -2,10 +2,15 @@
 
 The thread does all the blocking reads (a pipe that stalls never stalls a
 display frame). The loop calls :meth:`StreamSource.poll` with its clock; a
-record is released when the clock has advanced as far past the first
-record's release as its timestamp is past the first record's, so playback
+record is released when the clock has advanced as far past the previous
+record's release as its timestamp is past the previous record's, so playback
 follows the recorded pacing whatever clock the loop runs (wall time, or the
 stepped clock of a deterministic headless run).
+
+Record times come from a file, so playback never waits on them unchecked: a
+gap longer than :data:`MAX_GAP_S` (a pause in the recording, or a corrupt
+time) is shortened to it, and a time that goes backwards releases the record
+at once; both are reported once as a warning.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ import protocol
 from .events import End, Fatal, Packet, State, Warning
 
 _EOF = object()
+MAX_GAP_S = 5.0   # the longest wait between two records, in recorded seconds
 
 
 class StreamOpenError(Exception):
@@ -68,8 +74,9 @@ class StreamSource:
         self.speed = speed
         self._q: queue.Queue = queue.Queue(maxsize=prefetch)
         self._head = None
-        self._t0_rec: int | None = None
-        self._t0_clock: float | None = None
+        self._t0_rec: int | None = None     # time of the previous record released
+        self._t0_clock: float | None = None  # clock time it was due
+        self._gap_warned = False
         self.finished = False
         self.records = 0
         self._stop = threading.Event()
@@ -135,9 +142,18 @@ class StreamSource:
                 self._t0_rec, self._t0_clock = item.t_us, now
                 name = "standard input" if self.path == "-" else self.path
                 out.append(State(f"playing {name}" + (f" at {self.speed:g}x" if self.speed != 1 else "")))
-            due = self._t0_clock + (item.t_us - self._t0_rec) / 1e6 / self.speed
+            gap = (item.t_us - self._t0_rec) / 1e6
+            if not 0 <= gap <= MAX_GAP_S and not self._gap_warned:
+                self._gap_warned = True
+                name = "standard input" if self.path == "-" else self.path
+                out.append(Warning(
+                    f"stream {name}: record {self.records} is {gap:+.3g} s from the one before "
+                    f"it; played {'at once' if gap < 0 else f'{MAX_GAP_S:g} s later'} "
+                    "(recorded times are never waited on beyond that)"))
+            due = self._t0_clock + min(max(gap, 0.0), MAX_GAP_S) / self.speed
             if due > now + 1e-9:
                 break
+            self._t0_rec, self._t0_clock = item.t_us, due
             self._head = None
             self.records += 1
             out.append(Packet(item.data))

@@ -35,6 +35,10 @@ from .layout import EXPRESSION, LAYOUT_ID, METRIC_NAMES, N_MARKERS, REFERENCE, F
 from .wire import CURRENT_VERSION, PacketType, pack_header
 
 SESSION_ID_SIZE = 8
+# Plausible ranges (pixels): a face a few pixels wide is no face, and the head-pose
+# and normalisation arithmetic divides by these, so 5e-324 would make everything inf.
+METRIC_RANGE = (1.0, 1e5)
+MAXIMUM_RANGE = (1e-3, 1e5)
 
 
 @dataclass(frozen=True, slots=True)
@@ -108,7 +112,8 @@ def decode_calibration(data: bytes, version: int) -> CalibrationPacket:
     neutral = tuple(check_point(f"neutral[{i}]", xy) for i, xy in enumerate(f.list("neutral", N_MARKERS)))
     mm = f.map("metrics")
     try:
-        metrics = FaceMetrics(**{k: check_float(f"metrics.{k}", mm[k], positive=True) for k in METRIC_NAMES})
+        metrics = FaceMetrics(**{k: check_float(f"metrics.{k}", mm[k], *METRIC_RANGE)
+                                 for k in METRIC_NAMES})
     except KeyError as e:
         raise MalformedBody(what, f"metrics lacks {e.args[0]!r}") from None
     ref = tuple(f.list("ref"))
@@ -126,7 +131,7 @@ def decode_calibration(data: bytes, version: int) -> CalibrationPacket:
         else:
             if not isinstance(m, list) or len(m) != 2:
                 raise FieldOutOfRange(f"maxima[{i}]", m, "an [h, v] pair")
-            maxima.append(tuple(check_float(f"maxima[{i}]", x, positive=True) for x in m))
+            maxima.append(tuple(check_float(f"maxima[{i}]", x, *MAXIMUM_RANGE) for x in m))
     t0 = f.int("t0", 0, 2 ** 63 - 1, optional=True)
     known = {"v", "sid", "epoch", "layout", "size", "neutral", "metrics", "maxima", "ref",
              "expr", "tracker", "tver", "t0"}

@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .errors import shorten
 from .frame import HeadPose
 from .layout import N_MARKERS, STANDARD_NEUTRAL, FaceMetrics
 
@@ -181,13 +182,16 @@ def format_fap(f: FapFile) -> str:
     return "\n".join(lines) + "\n"
 
 
+MIN_FPS, MAX_FPS = 0.1, 1000.0   # frame rates a FAP file may declare
+
+
 def _number(tok: str, line: int, what: str) -> float:
     try:
         x = float(tok)
     except ValueError:
-        raise FapFormatError(line, f"{what} {tok!r} is not a number") from None
+        raise FapFormatError(line, f"{what} {shorten(tok, 40)} is not a number") from None
     if not math.isfinite(x):
-        raise FapFormatError(line, f"{what} {tok!r} is not a finite number")
+        raise FapFormatError(line, f"{what} {shorten(tok, 40)} is not a finite number")
     return x
 
 
@@ -201,6 +205,9 @@ def parse_fap(text: str) -> FapFile:
         68 zeros and ones, a values line whose count does not match its mask,
         a number that is not finite, a mask line with no values line).
     """
+    if "\0" in text[:65536]:
+        raise FapFormatError(0, "binary data: it is not MPEG-4 FAP text (docs/interop.md "
+                                "describes the format)")
     rows = []
     for i, raw in enumerate(text.splitlines(), 1):
         s = raw.strip()
@@ -213,15 +220,16 @@ def parse_fap(text: str) -> FapFile:
         raise FapFormatError(ln, "the file starts with a mask line: the header "
                                  "'VERSION NAME FPS FRAMES' is missing")
     if len(head) < 3:
-        raise FapFormatError(ln, f"header {' '.join(head)!r} needs 'VERSION NAME FPS FRAMES'")
+        raise FapFormatError(ln, f"header {shorten(' '.join(head), 60)} needs 'VERSION NAME FPS FRAMES'")
     _number(head[0], ln, "header version")
     fps = _number(head[-2], ln, "header frame rate")
-    if fps <= 0:
-        raise FapFormatError(ln, f"header frame rate {head[-2]} must be positive")
+    if not MIN_FPS <= fps <= MAX_FPS:
+        raise FapFormatError(ln, f"header frame rate {shorten(head[-2], 40)[1:-1]} must be in "
+                                 f"[{MIN_FPS:g}, {MAX_FPS:g}] frames per second")
     try:
         declared = int(head[-1])
     except ValueError:
-        raise FapFormatError(ln, f"header frame count {head[-1]!r} is not an integer") from None
+        raise FapFormatError(ln, f"header frame count {shorten(head[-1], 40)} is not an integer") from None
     if declared < 0:
         raise FapFormatError(ln, f"header frame count {declared} is negative")
     out = FapFile(version=head[0], name=" ".join(head[1:-2]), fps=fps, declared_frames=declared)
@@ -239,12 +247,12 @@ def _parse_frame(ml, mask, vl, vals) -> FapFrame:
         raise FapFormatError(ml, f"mask has {len(mask)} entries, expected {N_FAPS} zeros and ones")
     bad = [t for t in mask if t not in ("0", "1")]
     if bad:
-        raise FapFormatError(ml, f"mask entry {bad[0]!r} is not 0 or 1")
+        raise FapFormatError(ml, f"mask entry {shorten(bad[0], 20)} is not 0 or 1")
     on = [i + 1 for i, t in enumerate(mask) if t == "1"]  # FAP numbers (69: Greta's spare slot)
     try:
         number = int(vals[0])
     except ValueError:
-        raise FapFormatError(vl, f"frame number {vals[0]!r} is not an integer "
+        raise FapFormatError(vl, f"frame number {shorten(vals[0], 40)} is not an integer "
                                  f"(is a mask line missing?)") from None
     nums = vals[1:]
     low = [n for n in on if n > 2]

@@ -26,6 +26,9 @@ STREAM_VERSION = 1
 STREAM_HEADER = struct.Struct(">8sHH")
 RECORD = struct.Struct(">QI")
 MAX_RECORD = 65536
+# Record times are microseconds on the sender's clock (Unix time): 2**53 us is the year
+# 2255, and exact as a float. A corrupt time beyond it is refused where it is read.
+MAX_TIME_US = 1 << 53
 
 
 @dataclass(frozen=True, slots=True)
@@ -48,6 +51,8 @@ class StreamWriter:
     def write(self, data: bytes, t_us: int) -> None:
         if not 0 < len(data) <= MAX_RECORD:
             raise FieldOutOfRange("record length", len(data), f"[1, {MAX_RECORD}]")
+        if not 0 <= t_us < MAX_TIME_US:
+            raise FieldOutOfRange("record time", t_us, "[0, 2**53) microseconds")
         self.f.write(RECORD.pack(t_us, len(data)) + data)
         self.records += 1
         if self.flush_each:
@@ -88,6 +93,9 @@ def iter_records(f: BinaryIO) -> Iterator[StreamRecord]:
         t_us, n = RECORD.unpack(rec)
         if not 0 < n <= MAX_RECORD:
             raise FieldOutOfRange(f"record length at byte {offset}", n, f"[1, {MAX_RECORD}]")
+        if t_us >= MAX_TIME_US:
+            raise FieldOutOfRange(f"send time of record {count} at byte {offset}", t_us,
+                                  f"[0, 2**53) microseconds")
         data = _read_exact(f, n)
         if len(data) < n:
             raise StreamTruncated(offset, RECORD.size + n, RECORD.size + len(data), count)

@@ -237,7 +237,7 @@ def test_comments_blank_lines_and_high_level_fields():
     ("0 " * 68 + "\n0\n", r"line 1: the file starts with a mask line: the header .* is missing"),
     ("2.1 x\n", r"line 1: header '2.1 x' needs 'VERSION NAME FPS FRAMES'"),
     ("2.1 x zero 1\n", r"line 1: header frame rate 'zero' is not a number"),
-    ("2.1 x 0 1\n", r"line 1: header frame rate 0 must be positive"),
+    ("2.1 x 0 1\n", r"line 1: header frame rate 0 must be in \[0.1, 1000\]"),
     ("2.1 x 25 one\n", r"line 1: header frame count 'one' is not an integer"),
     ("2.1 x 25 1\n" + "0 " * 67 + "\n0\n", r"line 2: mask has 67 entries, expected 68"),
     ("2.1 x 25 1\n" + "0 " * 67 + "2\n0\n", r"line 2: mask entry '2' is not 0 or 1"),

@@ -24,6 +24,13 @@ from pathlib import Path
 DEFAULT_HSV_LOW = (50, 120, 70)
 DEFAULT_HSV_HIGH = (74, 255, 255)
 SMOOTHERS = ("none", "half_gaussian", "one_euro")
+MAX_DROPPED = 10_000
+MAX_CONFIG_BYTES = 1 << 20   # a tracker config is a few hundred bytes
+
+
+def _short(v) -> str:
+    from protocol.errors import shorten
+    return shorten(v, 60)
 
 
 class ConfigError(ValueError):
@@ -72,14 +79,17 @@ class TrackerConfig:
         self.hsv_low = _check_hsv("hsv_low", self.hsv_low)
         self.hsv_high = _check_hsv("hsv_high", self.hsv_high)
         if self.smoothing not in SMOOTHERS:
-            raise ConfigError(f"smoothing = {self.smoothing!r} is not one of {', '.join(SMOOTHERS)}")
-        if not isinstance(self.max_dropped, int) or self.max_dropped < 0:
-            raise ConfigError(f"max_dropped = {self.max_dropped!r} must be an integer >= 0")
+            raise ConfigError(f"smoothing = {_short(self.smoothing)} is not one of {', '.join(SMOOTHERS)}")
+        if isinstance(self.max_dropped, bool) or not isinstance(self.max_dropped, int) \
+                or not 0 <= self.max_dropped <= MAX_DROPPED:
+            # (booleans are ints in Python: `max_dropped = true` must not mean 1)
+            raise ConfigError(f"max_dropped = {_short(self.max_dropped)} must be an integer in "
+                              f"[0, {MAX_DROPPED}]")
         for name, lo, hi in (("one_euro_min_cutoff", 0.01, 1000.0), ("one_euro_beta", 0.0, 1e6),
                              ("half_gaussian_sigma", 0.01, 100.0), ("min_quality", 0.0, 1.0)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
-                raise ConfigError(f"{name} = {v!r} must be a number in [{lo:g}, {hi:g}]")
+                raise ConfigError(f"{name} = {_short(v)} must be a number in [{lo:g}, {hi:g}]")
         for s, lo, hi in zip(("S", "V"), self.hsv_low[1:], self.hsv_high[1:]):
             if lo > hi:
                 raise ConfigError(f"hsv_low {s} = {lo} is above hsv_high {s} = {hi}; swap them "
@@ -91,16 +101,16 @@ class TrackerConfig:
 
 def _check_hsv(name, value):
     if isinstance(value, str):
-        raise ConfigError(f"{name} must be a list of three integers [H, S, V], got {value!r}")
+        raise ConfigError(f"{name} must be a list of three integers [H, S, V], got {_short(value)}")
     try:
         vals = tuple(value)
     except TypeError:
-        raise ConfigError(f"{name} must be a list of three integers [H, S, V], got {value!r}") from None
+        raise ConfigError(f"{name} must be a list of three integers [H, S, V], got {_short(value)}") from None
     if len(vals) != 3 or not all(isinstance(v, int) and not isinstance(v, bool) for v in vals):
-        raise ConfigError(f"{name} must be a list of three integers [H, S, V], got {list(vals)!r}")
+        raise ConfigError(f"{name} must be a list of three integers [H, S, V], got {_short(list(vals))}")
     h, s, v = vals
     if not (0 <= h <= 179 and 0 <= s <= 255 and 0 <= v <= 255):
-        raise ConfigError(f"{name} = {list(vals)} is out of range: OpenCV HSV has H in 0..179, "
+        raise ConfigError(f"{name} = {_short(list(vals))} is out of range: OpenCV HSV has H in 0..179, "
                           "S and V in 0..255")
     return vals
 
@@ -120,7 +130,14 @@ def load_config(path) -> TrackerConfig:
     """
     p = Path(path)
     try:
-        text = p.read_bytes().decode("utf-8")
+        if p.is_dir():
+            raise ConfigError(f"{p}: is a directory; give the path of a TOML config file")
+        with open(p, "rb") as f:
+            data = f.read(MAX_CONFIG_BYTES + 1)
+        if len(data) > MAX_CONFIG_BYTES:
+            raise ConfigError(f"{p}: more than {MAX_CONFIG_BYTES} bytes; a tracker config is a "
+                              "few lines of TOML (see docs/tracker.md)")
+        text = data.decode("utf-8")
     except FileNotFoundError:
         raise ConfigError(f"{p}: config file not found; give the path of a TOML file "
                           "with a [markers] section") from None
@@ -129,7 +146,11 @@ def load_config(path) -> TrackerConfig:
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{p}: not valid TOML ({e}); see docs/tracker.md for an example") from None
+        raise ConfigError(f"{p}: not valid TOML ({_short(str(e))[1:-1]}); see docs/tracker.md "
+                          "for an example") from None
+    except (RecursionError, MemoryError, ValueError):
+        raise ConfigError(f"{p}: TOML nested too deeply or too large to read; a tracker config "
+                          "is two flat tables, [markers] and [tracker]") from None
     kw = {}
     for section, keys in (("markers", _MARKER_KEYS), ("tracker", _TRACKER_KEYS)):
         table = doc.pop(section, {})
@@ -137,20 +158,22 @@ def load_config(path) -> TrackerConfig:
             raise ConfigError(f"{p}: [{section}] must be a table")
         for key, value in table.items():
             if key not in keys:
-                raise ConfigError(f"{p}: unknown key {section}.{key}; known keys: "
+                raise ConfigError(f"{p}: unknown key {section}.{_short(key)[1:-1]}; known keys: "
                                   f"{', '.join(sorted(keys))}")
             kw[key] = value
     if doc:
-        raise ConfigError(f"{p}: unknown section(s) {', '.join(sorted(doc))}; "
+        raise ConfigError(f"{p}: unknown section(s) {_short(', '.join(sorted(doc)))[1:-1]}; "
                           "expected [markers] and [tracker]")
     for key in ("auto_colour", "auto_reinit"):
         if key in kw and not isinstance(kw[key], bool):
-            raise ConfigError(f"{p}: {key} must be true or false, got {kw[key]!r}")
+            raise ConfigError(f"{p}: {key} must be true or false, got {_short(kw[key])}")
     for key in ("one_euro_min_cutoff", "one_euro_beta", "half_gaussian_sigma", "min_quality"):
         if key in kw:
-            if not isinstance(kw[key], (int, float)) or isinstance(kw[key], bool) or kw[key] < 0:
-                raise ConfigError(f"{p}: {key} must be a number >= 0, got {kw[key]!r}")
-            kw[key] = float(kw[key])
+            v = kw[key]
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or v < 0 or \
+                    (isinstance(v, int) and v > 1e6):  # float() of a 400-digit int overflows
+                raise ConfigError(f"{p}: {key} must be a number >= 0, got {_short(v)}")
+            kw[key] = float(v)
     try:
         return TrackerConfig(**kw)
     except ConfigError as e:
