@@ -10,10 +10,13 @@ of the window by setting ``glViewport``.
 from __future__ import annotations
 
 import ctypes
+import sys
 
 import numpy as np
 from pyglet import gl
 from pyglet.graphics.shader import Shader, ShaderProgram
+
+from .texture import fit_texture
 
 FLAT_VS = """#version 330 core
 layout(location = 0) in vec2 position;
@@ -112,6 +115,13 @@ class GridLayer:
 
     def __init__(self, texture: np.ndarray, texcoords: np.ndarray, triangles: np.ndarray):
         self.program = ShaderProgram(Shader(GRID_VS, "vertex"), Shader(GRID_FS, "fragment"))
+        # A texture larger than the GPU takes is refused by glTexImage2D: scale it to fit
+        # (texture coordinates are normalised, so the mapping is unchanged).
+        limit = gl.GLint()
+        gl.glGetIntegerv(gl.GL_MAX_TEXTURE_SIZE, ctypes.byref(limit))
+        texture, note = fit_texture(texture, limit.value)
+        if note:
+            print(f"animation-client: warning: {note}", file=sys.stderr, flush=True)
         h, w = texture.shape[:2]
         tex = np.ascontiguousarray(texture, dtype=np.uint8)
         self.tex = gl.GLuint()

@@ -163,6 +163,32 @@ def load_texture(path: str | Path | None) -> np.ndarray:
     return cv2.cvtColor(img, cv2.COLOR_BGRA2RGBA)
 
 
+def fit_texture(texture: np.ndarray, max_side: int) -> tuple[np.ndarray, str | None]:
+    """Scale ``texture`` down (aspect kept) so neither side exceeds ``max_side`` pixels.
+
+    Parameters
+    ----------
+    texture : ndarray, shape (h, w, 4), uint8
+    max_side : int
+        The GPU's limit (GL_MAX_TEXTURE_SIZE of the context that will hold it).
+
+    Returns
+    -------
+    texture : ndarray, shape (h', w', 4)
+        The input itself when it fits.
+    note : str or None
+        What was done, for a warning; None when nothing was.
+    """
+    h, w = texture.shape[:2]
+    if max_side <= 0 or (w <= max_side and h <= max_side):
+        return texture, None
+    f = max_side / max(w, h)
+    nw, nh = max(1, min(max_side, int(w * f))), max(1, min(max_side, int(h * f)))
+    small = cv2.resize(texture, (nw, nh), interpolation=cv2.INTER_AREA)
+    return small, (f"texture {w}x{h} exceeds this GPU's limit of {max_side} pixels per side; "
+                   f"drawn scaled down to {nw}x{nh}")
+
+
 if __name__ == "__main__":
     for f in write_assets():
         print(f, f.stat().st_size, "bytes")
