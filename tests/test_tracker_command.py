@@ -196,3 +196,17 @@ def test_outputs_to_a_device_stay_devices_and_a_full_disk_is_one_line(video, tmp
         err = capsys.readouterr().err
         errors = [x for x in err.splitlines() if "error:" in x]
         assert "Traceback" not in err and len(errors) == 1 and "No space left" in errors[0]
+
+
+def test_videos_with_frames_beyond_the_documented_size_are_refused(tmp_path, capsys):
+    from tracker_server.capture import MAX_FRAME_SIDE, FileSource, SourceError
+    path = tmp_path / "huge.avi"
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"FFV1"), 30.0, (MAX_FRAME_SIDE + 8, 8))
+    for _ in range(2):
+        w.write(np.zeros((8, MAX_FRAME_SIDE + 8, 3), np.uint8))
+    w.release()
+    assert run(path, "--jsonl", tmp_path / "o.jsonl") == 2
+    err = capsys.readouterr().err
+    assert f"at most {MAX_FRAME_SIDE} pixels per side" in err and len(err.splitlines()) == 1
+    with pytest.raises(SourceError, match="pixels per side"):
+        FileSource(str(path))

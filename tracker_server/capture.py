@@ -37,6 +37,20 @@ import numpy as np
 log = logging.getLogger("tracker_server.capture")
 
 
+# The largest frame the daemon and `track` accept (pixels per side). Tracking needs a
+# face a few hundred pixels wide; a 10000x10000 video would cost ~1.2 GB of frame
+# buffers for nothing. Larger sources are refused when opened.
+MAX_FRAME_SIDE = 4096
+
+
+def check_frame_size(w: int, h: int, what: str) -> None:
+    """Raise SourceError when a ``w`` x ``h`` frame is larger than :data:`MAX_FRAME_SIDE`."""
+    if w > MAX_FRAME_SIDE or h > MAX_FRAME_SIDE:
+        raise SourceError(f"{what} has {w}x{h} frames; the tracker takes at most "
+                          f"{MAX_FRAME_SIDE} pixels per side: scale the video down first "
+                          f"(e.g. ffmpeg -i IN -vf scale=1280:-2 OUT)")
+
+
 class SourceError(Exception):
     """The source cannot deliver frames; the message names it and says what to do."""
 
@@ -211,6 +225,11 @@ class DeviceSource(Source):
             cap.set(cv2.CAP_PROP_FPS, fps)
         got_w = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH))
         got_h = int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+        try:
+            check_frame_size(got_w, got_h, f"video device {path}")
+        except SourceError:
+            cap.release()
+            raise
         got_fps = cap.get(cv2.CAP_PROP_FPS)
         fcc = int(cap.get(cv2.CAP_PROP_FOURCC))
         fourcc = "".join(chr((fcc >> (8 * i)) & 0xFF) for i in range(4)).strip("\0") or "?"
@@ -260,6 +279,12 @@ class FileSource(Source):
         cap = cv2.VideoCapture(path)
         if not cap.isOpened():
             raise SourceError(f"could not open video file {path}: not a video OpenCV can decode")
+        try:
+            check_frame_size(int(cap.get(cv2.CAP_PROP_FRAME_WIDTH) or 0),
+                             int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT) or 0), f"video file {path}")
+        except SourceError:
+            cap.release()
+            raise
         fps = cap.get(cv2.CAP_PROP_FPS)
         if not fps or fps <= 0 or fps > 1000:
             log.warning("video file %s has no usable frame rate (%r); pacing at 30 fps", path, fps)
@@ -282,6 +307,8 @@ class FileSource(Source):
             ok, img = self._cap.read()
             if not ok or img is None:
                 raise SourceError(f"video file {self.path} could not be read again for --loop")
+        if img.shape[0] > MAX_FRAME_SIDE or img.shape[1] > MAX_FRAME_SIDE:  # the header lied
+            check_frame_size(img.shape[1], img.shape[0], f"video file {self.path}")
         self._delivered += 1
         tick = self._pacer.wait() if self._pacer else time.monotonic_ns()
         return img, tick

@@ -14,7 +14,8 @@ import signal
 import sys
 from pathlib import Path
 
-from .capture import CaptureThread, FrameClock, SourceError, open_source, parse_source
+from .capture import (MAX_FRAME_SIDE, CaptureThread, FrameClock, SourceError, open_source,
+                      parse_source)
 from .cli import UserError
 from .safe_output import PendingOutput, check_distinct
 from .session_server import Limits
@@ -73,11 +74,12 @@ def parse_listen(text: str) -> tuple[str, int]:
 def parse_size(text: str) -> tuple[int, int]:
     try:
         w, h = (int(v) for v in text.lower().split("x"))
-        if w > 0 and h > 0:
+        if 0 < w <= MAX_FRAME_SIDE and 0 < h <= MAX_FRAME_SIDE:
             return w, h
     except ValueError:
         pass
-    raise UserError(f"--size {text!r}: give WIDTHxHEIGHT, e.g. 640x480")
+    raise UserError(f"--size {text[:40]!r}: give WIDTHxHEIGHT up to {MAX_FRAME_SIDE} pixels per "
+                    "side, e.g. 640x480")
 
 
 def read_psk(path: Path) -> bytes:

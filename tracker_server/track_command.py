@@ -28,6 +28,7 @@ import numpy as np
 from protocol.fap import fap_writer_for
 
 from .cli import UserError
+from .capture import MAX_FRAME_SIDE, SourceError, check_frame_size
 from .safe_output import PendingOutput, check_distinct
 from .config import ConfigError, TrackerConfig, load_config
 
@@ -130,6 +131,12 @@ def run(args) -> int:
     cap = cv2.VideoCapture(str(video))
     if not cap.isOpened():
         raise UserError(f"{video}: cannot open as a video (unknown format or codec)")
+    try:
+        check_frame_size(int(cap.get(cv2.CAP_PROP_FRAME_WIDTH) or 0),
+                         int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT) or 0), str(video))
+    except SourceError as e:
+        cap.release()
+        raise UserError(str(e)) from None
     fps = cap.get(cv2.CAP_PROP_FPS)
     fps = fps if fps and 1.0 <= fps <= 1000.0 else 30.0
     total = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
@@ -168,6 +175,9 @@ def _track(args, video, cap, config, fps, total, pending) -> int:
                 break
             if n == 0 and (frame is None or frame.ndim != 3):
                 raise UserError(f"{video}: frames are not 3-channel colour images")
+            if frame.shape[0] > MAX_FRAME_SIDE or frame.shape[1] > MAX_FRAME_SIDE:
+                raise UserError(f"{video}: frame {n} is {frame.shape[1]}x{frame.shape[0]}, more "
+                                f"than {MAX_FRAME_SIDE} pixels per side")
             t_us = round(n * 1e6 / fps)
             result = pipeline.process(frame, t_us)
             if out is not None:
