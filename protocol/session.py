@@ -233,20 +233,28 @@ class MessageReader:
         self.max_size = max_size
         self._buf = bytearray()
 
-    def feed(self, data: bytes) -> list[bytes]:
-        self._buf += data
+    def feed(self, data: bytes, max_messages: int | None = None) -> list[bytes]:
+        """Whole messages completed by ``data``, at most ``max_messages`` of them (the rest
+        stay buffered, so a caller with a budget does no work beyond it)."""
+        buf = self._buf
+        buf += data
         out = []
-        while len(self._buf) >= LENGTH.size:
-            (n,) = LENGTH.unpack_from(self._buf)
+        pos, end = 0, len(buf)
+        while end - pos >= LENGTH.size:
+            if max_messages is not None and len(out) >= max_messages:
+                break
+            (n,) = LENGTH.unpack_from(buf, pos)
             if n > self.max_size or n == 0:
-                self._buf.clear()
+                buf.clear()
                 if n == 0:
                     raise FieldOutOfRange("message length", 0, f"[1, {self.max_size}]")
                 raise MessageTooLarge(n, self.max_size)
-            if len(self._buf) < LENGTH.size + n:
+            if end - pos < LENGTH.size + n:
                 break
-            out.append(bytes(self._buf[LENGTH.size:LENGTH.size + n]))
-            del self._buf[:LENGTH.size + n]
+            out.append(bytes(buf[pos + LENGTH.size:pos + LENGTH.size + n]))
+            pos += LENGTH.size + n
+        if pos:
+            del buf[:pos]  # once per feed: a batch of thousands costs one move, not thousands
         return out
 
     @property

@@ -133,16 +133,18 @@ class ServerSession:
         """
         if self.phase == CLOSED:
             return []
+        if self._rate_start is None or now - self._rate_start >= 1.0:
+            self._rate_start, self._rate_count = now, 0
+        budget = self.max_rate - self._rate_count
         try:
-            chunks = self._reader.feed(data)
+            # One more than the budget: enough to know it is exceeded, and no more work.
+            chunks = self._reader.feed(data, max(budget, 0) + 1)
         except MessageTooLarge as e:
             return self._fail(ErrorCode.BAD_MESSAGE, f"{e}; the daemon accepts messages up to "
                               f"{self._reader.max_size} bytes", "too_large")
         except ProtocolError as e:
             return self._fail(ErrorCode.BAD_MESSAGE, str(e), "bad_message")
         out: list = []
-        if self._rate_start is None or now - self._rate_start >= 1.0:
-            self._rate_start, self._rate_count = now, 0
         self._rate_count += len(chunks)
         if self._rate_count > self.max_rate:
             # Checked before any of them is handled: a batch of thousands in one write
