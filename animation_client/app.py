@@ -44,6 +44,8 @@ def summary(player) -> str:
     dropped = dict(d.dropped)
     if getattr(player.source, "foreign", 0):  # datagrams not from the daemon's address/port
         dropped["foreign_source"] = player.source.foreign
+    if getattr(player.source, "overflow", 0):  # datagrams beyond the bounded queue
+        dropped["queue_overflow"] = player.source.overflow
     rejected = ", ".join(f"{k} {v}" for k, v in sorted(dropped.items())) or "none"
     return (f"applied {d.applied} frames, lost {d.receiver.lost}, "
             f"rejected {sum(dropped.values())} ({rejected})")
@@ -104,6 +106,9 @@ def load_morph(args):
     return ensure_mouth_slit(texture, conf), conf
 
 
+MAX_FAP_BYTES = 512 << 20
+
+
 def fap_source(args) -> StreamSource:
     """A FAP file played as a stream: converted in memory, then paced like a recording."""
     import io
@@ -111,6 +116,9 @@ def fap_source(args) -> StreamSource:
     from protocol.fap import FapFormatError, fap_to_stream
 
     try:
+        if Path(args.fap).stat().st_size > MAX_FAP_BYTES:
+            raise UserError(f"FAP file {args.fap} is larger than {MAX_FAP_BYTES >> 20} MiB "
+                            "(hours of animation); split it")
         text = Path(args.fap).read_text(encoding="latin-1")
         data = fap_to_stream(text)
     except OSError as e:

@@ -61,6 +61,7 @@ class Decoder:
         self.calibrations = 0
         self.dropped: dict[str, int] = {}
         self.fatal: str | None = None   # a sink that cannot go on (e.g. a full disk)
+        self.live_session: bytes | None = None   # session id of a live (network) session
 
     @property
     def calibration(self) -> CalibrationPacket | None:
@@ -73,18 +74,30 @@ class Decoder:
                       first_index: int | None = None) -> None:
         """A new session (e.g. after a reconnect): new sequence space and frame key."""
         self.receiver.set_session(session_id, key=frame_key, first_index=first_index)
+        self.live_session = session_id
         if self.receiver.calibration is not None and self.receiver.calibration.session_id != session_id:
             self.receiver.calibration = None
         self._pending.clear()
         self.waiting_since = None
 
-    def feed(self, data: bytes, now: float) -> list[AppliedFrame]:
-        """Process one packet's bytes; returns the frames applied because of it."""
+    def feed(self, data: bytes, now: float, datagram: bool = False) -> list[AppliedFrame]:
+        """Process one packet's bytes; returns the frames applied because of it.
+
+        ``datagram``: it came over UDP. The daemon sends calibrations over TCP only,
+        and calibrations carry no tag, so one arriving as a datagram is refused.
+        """
         if len(data) >= 3 and data[0] == 0xFC and data[2] == _CALIBRATION:
+            if datagram:
+                self._drop("calibration_over_udp")
+                return []
             try:
                 cal = protocol.decode(data)
             except protocol.ProtocolError as e:
                 self._drop(e.reason)
+                return []
+            if self.live_session is not None and cal.session_id != self.live_session:
+                # A live session's calibrations are of its own session id (WELCOME's).
+                self._drop("foreign_calibration")
                 return []
             return self.set_calibration(cal, now)
         try:

@@ -10,6 +10,7 @@ class Packet:
     """A packet's bytes (calibration or frame)."""
 
     data: bytes
+    datagram: bool = False   # arrived over UDP (where only frames may come from)
 
 
 @dataclass(frozen=True, slots=True)

@@ -28,6 +28,7 @@ from protocol.wire import SESSION_VERSIONS, PacketType
 from .events import Fatal, Packet, Session, State, Warning
 
 _CALIBRATION = int(PacketType.CALIBRATION)
+MAX_QUEUED = 4096   # events waiting for the display thread (~2 s of frames at 30 fps, x60)
 
 
 def _describe(e: BaseException) -> str:
@@ -56,10 +57,15 @@ class _Udp(asyncio.DatagramProtocol):
         self.put, self.peer_ip, self.peer_port, self.owner = put, peer_ip, peer_port, owner
 
     def datagram_received(self, data, addr):
+        owner = self.owner
         if addr[1] != self.peer_port or not _same_ip(addr[0], self.peer_ip):
-            self.owner.foreign += 1  # not from the daemon we are subscribed to
+            owner.foreign += 1  # not from the daemon we are subscribed to
             return
-        self.put(Packet(data))
+        if owner._q.qsize() > MAX_QUEUED:
+            # The display thread is not keeping up (a flood): drop rather than grow.
+            owner.overflow += 1
+            return
+        self.put(Packet(data, datagram=True))
 
 
 class NetSource:
@@ -90,6 +96,7 @@ class NetSource:
         self._stopping: asyncio.Event | None = None
         self.sessions = 0
         self.foreign = 0   # datagrams dropped because they came from elsewhere than the daemon
+        self.overflow = 0  # datagrams dropped because the display thread fell that far behind
         self.last_status: dict | None = None
         self._thread = threading.Thread(target=self._run, name="net-input", daemon=True)
         self._thread.start()

@@ -77,7 +77,7 @@ class Player:
     def tick(self, now: float) -> PlaybackSample:
         for ev in self.source.poll(now):
             if isinstance(ev, Packet):
-                self.decoder.feed(ev.data, now)
+                self.decoder.feed(ev.data, now, datagram=ev.datagram)
             elif isinstance(ev, Session):
                 self.decoder.start_session(ev.session_id, ev.frame_key, ev.first_index)
             elif isinstance(ev, State):

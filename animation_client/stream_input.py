@@ -26,6 +26,7 @@ from .events import End, Fatal, Packet, State, Warning
 
 _EOF = object()
 MAX_GAP_S = 5.0   # the longest wait between two records, in recorded seconds
+MAX_PREFETCH_BYTES = 8 << 20   # records (up to 64 KiB each) read ahead of playback
 
 
 class StreamOpenError(Exception):
@@ -73,6 +74,8 @@ class StreamSource:
         self.path = path
         self.speed = speed
         self._q: queue.Queue = queue.Queue(maxsize=prefetch)
+        # Bytes of records read ahead = read - released; each counter has one writer thread.
+        self._bytes_read = self._bytes_released = 0
         self._head = None
         self._t0_rec: int | None = None     # time of the previous record released
         self._t0_clock: float | None = None  # clock time it was due
@@ -84,6 +87,10 @@ class StreamSource:
         self._thread.start()
 
     def _put(self, item) -> bool:
+        size = len(getattr(item, "data", b""))
+        while self._bytes_read - self._bytes_released + size > MAX_PREFETCH_BYTES                 and not self._stop.is_set():
+            self._stop.wait(0.01)   # a file of large records must not fill the memory
+        self._bytes_read += size
         while not self._stop.is_set():
             try:
                 self._q.put(item, timeout=0.1)
@@ -155,6 +162,7 @@ class StreamSource:
                 break
             self._t0_rec, self._t0_clock = item.t_us, due
             self._head = None
+            self._bytes_released += len(item.data)
             self.records += 1
             out.append(Packet(item.data))
         return out

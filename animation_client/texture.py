@@ -138,6 +138,35 @@ class TextureError(ValueError):
     """A texture image that cannot be used."""
 
 
+MAX_TEXTURE_PIXELS = 64 * 1024 * 1024   # 256 MiB as RGBA; a face texture needs far less
+MAX_TEXTURE_BYTES = 256 << 20
+
+
+def image_header_size(head: bytes) -> tuple[int, int] | None:
+    """``(w, h)`` from a PNG or JPEG header, or None when the format is another one.
+
+    Read before decoding, so an image that declares 50000x50000 pixels is refused
+    without allocating gigabytes.
+    """
+    if head[:8] == b"\x89PNG\r\n\x1a\n" and len(head) >= 24 and head[12:16] == b"IHDR":
+        return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+    if head[:2] == b"\xff\xd8":
+        i = 2
+        while i + 9 < len(head):
+            if head[i] != 0xFF:
+                return None
+            marker = head[i + 1]
+            if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
+                i += 2
+                continue
+            seg = int.from_bytes(head[i + 2:i + 4], "big")
+            if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+                return (int.from_bytes(head[i + 7:i + 9], "big"),
+                        int.from_bytes(head[i + 5:i + 7], "big"))
+            i += 2 + seg
+    return None
+
+
 def load_texture(path: str | Path | None) -> np.ndarray:
     """RGBA texture, shape (h, w, 4) uint8, row 0 at the top (None: the default face).
 
@@ -151,6 +180,19 @@ def load_texture(path: str | Path | None) -> np.ndarray:
     p = Path(path)
     if not p.is_file():
         raise TextureError(f"texture image {p} does not exist")
+    try:
+        size = p.stat().st_size
+        with open(p, "rb") as f:
+            head = f.read(1 << 16)
+    except OSError as e:
+        raise TextureError(f"cannot read texture image {p}: {e.strerror}") from None
+    if size > MAX_TEXTURE_BYTES:
+        raise TextureError(f"texture image {p} is {size >> 20} MiB; use an image under "
+                           f"{MAX_TEXTURE_BYTES >> 20} MiB")
+    dims = image_header_size(head)
+    if dims is not None and dims[0] * dims[1] > MAX_TEXTURE_PIXELS:
+        raise TextureError(f"texture image {p} is {dims[0]}x{dims[1]} pixels; use one of at "
+                           f"most {MAX_TEXTURE_PIXELS >> 20} megapixels (a face needs ~1)")
     img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise TextureError(f"texture image {p} is not an image OpenCV can read (use PNG or JPEG)")

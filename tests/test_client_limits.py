@@ -34,3 +34,42 @@ def test_a_texture_larger_than_the_gpu_takes_is_drawn_scaled_with_a_warning(tmp_
                    "--points", tmp_path / "big.json", "--size", 96, timeout=120)
     assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
     assert "exceeds this GPU's limit" in r.stderr
+
+
+def test_a_texture_declaring_gigapixels_is_refused_before_decoding(tmp_path):
+    import struct
+    import zlib
+
+    import pytest
+
+    from animation_client.texture import TextureError, image_header_size, load_texture
+    ihdr = struct.pack(">IIBBBBB", 50_000, 50_000, 8, 6, 0, 0, 0)
+    png = (b"\x89PNG\r\n\x1a\n" + struct.pack(">I", 13) + b"IHDR" + ihdr
+           + struct.pack(">I", zlib.crc32(b"IHDR" + ihdr)) + b"\0" * 64)
+    f = tmp_path / "bomb.png"
+    f.write_bytes(png)
+    with pytest.raises(TextureError, match="50000x50000 pixels"):
+        load_texture(f)
+    ok, jpg = cv2.imencode(".jpg", np.zeros((37, 91, 3), np.uint8))
+    assert image_header_size(jpg.tobytes()) == (91, 37)
+    ok, small = cv2.imencode(".png", np.zeros((5, 7, 3), np.uint8))
+    assert image_header_size(small.tobytes()) == (7, 5)
+
+
+def test_stream_read_ahead_is_bounded_in_bytes():
+    import io
+    import time
+
+    import protocol
+    from animation_client.stream_input import MAX_PREFETCH_BYTES, StreamSource
+    buf = io.BytesIO()
+    w = protocol.StreamWriter(buf, flush_each=False)
+    for i in range(400):   # 400 records of 60 KB: 24 MB
+        w.write(b"\xfc\x02\x18" + bytes(60_000), 1000 + i)
+    src = StreamSource("big.stream", fileobj=io.BytesIO(buf.getvalue()))
+    try:
+        time.sleep(0.5)
+        assert src._bytes_read <= MAX_PREFETCH_BYTES
+        assert src._bytes_read >= MAX_PREFETCH_BYTES // 2   # it did read ahead
+    finally:
+        src.close()

@@ -195,3 +195,42 @@ def test_datagrams_from_another_port_are_ignored_and_one_far_ahead_does_not_free
     finally:
         player.close()
         d.close()
+
+
+def test_calibrations_come_only_over_tcp_and_only_of_the_session():
+    """Calibrations carry no tag: one arriving as a datagram (spoofed from the daemon's
+    port) or one of another session id is refused, and the session's frames go on."""
+    def script(session, sid):
+        good = frames(range(30))
+        spoofed = protocol.encode(calibration(0, sid))          # right session, but over UDP
+        return good[:10] + [spoofed] + good[10:]
+
+    other = calibration(0, b"intruder")
+    d = FakeDaemon(script, calibrations=lambda session, sid: [calibration(0, sid), other],
+                   interval=0.01)
+    player, got = make_player(d.port)
+    try:
+        run_until(player, lambda: got and got[-1] == 29)
+        assert got == list(range(30))
+        assert player.decoder.dropped == {"calibration_over_udp": 1, "foreign_calibration": 1}
+        assert player.decoder.calibration.session_id != b"intruder"
+    finally:
+        player.close()
+        d.close()
+
+
+def test_a_datagram_flood_beyond_what_the_display_takes_is_dropped_not_queued():
+    import queue
+    from animation_client import net_input
+
+    class Owner:
+        foreign = overflow = 0
+        _q = queue.SimpleQueue()
+
+    owner = Owner()
+    udp = net_input._Udp(owner._q.put, "127.0.0.1", 4000, owner)
+    for _ in range(net_input.MAX_QUEUED + 500):
+        udp.datagram_received(b"\xfc\x02\x01" + bytes(29), ("127.0.0.1", 4000))
+    assert owner._q.qsize() == net_input.MAX_QUEUED + 1 and owner.overflow == 499
+    udp.datagram_received(b"x", ("127.0.0.1", 4001))
+    assert owner.foreign == 1

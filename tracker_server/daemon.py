@@ -384,7 +384,7 @@ class Daemon:
         conn.subscribed_port = udp_port
         self._targets[conn] = addr
         self._fanout = tuple(self._targets.items())
-        conn.send(protocol.Status(self.status()))
+        conn.send_framed(self.status_message())
 
     def unsubscribe(self, conn: ClientConnection) -> None:
         if self._targets.pop(conn, None) is not None:
