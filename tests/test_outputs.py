@@ -49,11 +49,13 @@ def test_a_fifo_with_a_reader_is_written_in_place(tmp_path):
     fifo = tmp_path / "live.stream"
     os.mkfifo(fifo)
     got = []
-    reader = threading.Thread(target=lambda: got.append(open(fifo, "rb").read()))
+    reader = threading.Thread(target=lambda: got.append(open(fifo, "rb").read()), daemon=True)
     reader.start()
     p = PendingOutput(fifo, private=True)
     _write(p, b"FCSTREAM records")
     reader.join(5)
+    if reader.is_alive():   # nothing was written into the pipe: release the reader
+        os.close(os.open(fifo, os.O_WRONLY | os.O_NONBLOCK))
     assert got == [b"FCSTREAM records"]
     assert stat.S_ISFIFO(os.stat(fifo).st_mode)
 
