@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from protocol import auth
+
 from .cartoon import CartoonFace, preset
 from .cli import UserError
 from .decoder import Decoder, JsonlDump
@@ -55,7 +57,9 @@ def read_psk(path: str | None) -> bytes | None:
     if path is None:
         return None
     try:
-        key = Path(path).read_bytes().rstrip(b"\r\n")
+        key = auth.read_key_file(path).rstrip(b"\r\n")
+    except auth.KeyFileTooLarge as e:
+        raise UserError(f"PSK file {e}") from None
     except FileNotFoundError:
         raise UserError(f"PSK file {path} does not exist") from None
     except OSError as e:

@@ -35,6 +35,23 @@ INDEX = struct.Struct(">Q")
 
 
 PORT = struct.Struct(">H")
+MAX_KEY_FILE = 4096   # a pre-shared key is a few dozen bytes
+
+
+class KeyFileTooLarge(ValueError):
+    pass
+
+
+def read_key_file(path) -> bytes:
+    """A key file's bytes, read with a bound (``/dev/zero`` or a video given by mistake
+    must not hang the program or fill its memory). OSError as from ``open``."""
+    with open(path, "rb") as f:
+        data = f.read(MAX_KEY_FILE + 1)
+    if len(data) > MAX_KEY_FILE:
+        raise KeyFileTooLarge(f"{path} is larger than {MAX_KEY_FILE} bytes: not a key file "
+                              "(a key is a few dozen bytes, e.g. `head -c 32 /dev/urandom | "
+                              "base64 > KEYFILE`)")
+    return data
 
 
 def derive_frame_key(psk: bytes, session_id: bytes) -> bytes:

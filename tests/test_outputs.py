@@ -101,3 +101,19 @@ def test_dump_onto_a_full_disk_is_a_one_line_error(tmp_path):
     assert "Traceback" not in r.stderr and len(errors) == 1, r.stderr
     assert errors[0].startswith("animation-client: error:")
     assert "/dev/full" in errors[0] and "No space left" in errors[0]
+
+
+def test_a_key_file_that_never_ends_is_refused_not_read_forever(tmp_path):
+
+    from tracker_server import serve_command
+    from tracker_server.cli import UserError
+    big = tmp_path / "video.avi"
+    big.write_bytes(b"\0" * 100_000)
+    with pytest.raises(UserError, match="not a key file"):
+        serve_command.read_psk(big)
+    if os.path.exists("/dev/zero"):
+        with pytest.raises(UserError, match="not a key file"):
+            serve_command.read_psk(__import__("pathlib").Path("/dev/zero"))
+    r = run_client("--connect", "127.0.0.1:9", "--psk-file", "/dev/zero", "--no-window",
+                   timeout=60)
+    assert r.returncode == 2 and "not a key file" in r.stderr and "Traceback" not in r.stderr

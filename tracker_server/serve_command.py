@@ -84,8 +84,11 @@ def parse_size(text: str) -> tuple[int, int]:
 
 def read_psk(path: Path) -> bytes:
     """The key file's bytes (a trailing newline is not part of the key)."""
+    from protocol.auth import KeyFileTooLarge, read_key_file
     try:
-        data = path.read_bytes()
+        data = read_key_file(path)
+    except KeyFileTooLarge as e:
+        raise UserError(f"--psk-file {e}") from None
     except OSError as e:
         raise UserError(f"--psk-file {path}: cannot read it ({e.strerror}); create it with "
                         "e.g. `head -c 32 /dev/urandom | base64 > KEYFILE`") from None
