@@ -51,7 +51,7 @@ def main(argv=None) -> int:
     pose = HeadPose(5.5, -2.0, 1.25, 12.3, -4.5, 1.02)
     frame = p.FramePacket.from_params(1234, 987_654_321, 3, params)
     framep = p.FramePacket.from_params(1234, 987_654_321, 3, params, head_pose=pose)
-    key = p.derive_frame_key(b"pre-shared key", b"\x01" * 8)
+    key = p.derive_connection_key(b"pre-shared key", b"\x01" * 8, bytes(16), bytes(16))
     signed = p.sign_frame(key, 1234, frame)
 
     # The same information, the way a quick implementation would send it.
@@ -62,10 +62,10 @@ def main(argv=None) -> int:
     as_msgpack = msgpack.packb(as_dict)
 
     print("frame packet size (bytes)")
-    print(f"  facecast v1                   {len(p.encode(frame)):5d}")
-    print(f"  facecast v1 + head pose       {len(p.encode(framep)):5d}")
-    print(f"  facecast v1 + auth tag        {len(signed):5d}")
-    print(f"  facecast v1 + pose + auth     {len(p.sign_frame(key, 1, framep)):5d}")
+    print(f"  facecast v2                   {len(p.encode(frame)):5d}")
+    print(f"  facecast v2 + head pose       {len(p.encode(framep)):5d}")
+    print(f"  facecast v2 + auth tag        {len(signed):5d}")
+    print(f"  facecast v2 + pose + auth     {len(p.sign_frame(key, 1, framep)):5d}")
     print(f"  json (same fields)            {len(as_json):5d}")
     print(f"  msgpack (same fields)         {len(as_msgpack):5d}")
 
@@ -78,9 +78,9 @@ def main(argv=None) -> int:
     sign = rate(lambda: p.sign_frame(key, 1234, frame), a.seconds)
 
     print("\nencode+decode round trips per second (one core, median of 5)")
-    print(f"  facecast v1                   {ours:10,.0f}")
-    print(f"  facecast v1 + head pose       {ours_pose:10,.0f}")
-    print(f"  facecast v1 + floats (.params){ours_full:10,.0f}")
+    print(f"  facecast v2                   {ours:10,.0f}")
+    print(f"  facecast v2 + head pose       {ours_pose:10,.0f}")
+    print(f"  facecast v2 + floats (.params){ours_full:10,.0f}")
     print(f"  json                          {j:10,.0f}   facecast is {ours / j:5.1f}x faster")
     print(f"  msgpack                       {m:10,.0f}   facecast is {ours / m:5.1f}x faster")
     print(f"  HMAC-SHA256 sign (per frame)  {sign:10,.0f}")
