@@ -313,3 +313,15 @@ def test_the_welcome_counter_gives_the_full_index_and_a_floor():
 
 
 SEQ = 1 << 16
+
+
+def test_a_signed_v1_recording_still_verifies_with_its_key():
+    cal = p.CalibrationPacket.from_neutral(SID, 0, (640, 480), NEUTRAL, version=1)
+    key = p.derive_frame_key(b"psk", SID)
+    r = p.FrameReceiver(b"psk")
+    r.set_calibration(p.decode(p.encode(cal)))
+    for i in range(3):
+        frame = _frame(i)._replace(version=1)
+        assert r.receive(p.sign_frame(key, i, frame)).index == i
+    with pytest.raises(p.BadTag):   # v2 stream key frames are not v1 ones
+        r.receive(p.sign_frame(p.derive_stream_key(b"psk", SID), 3, _frame(3)._replace(version=1)))
