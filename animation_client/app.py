@@ -48,6 +48,8 @@ def summary(player) -> str:
         dropped["foreign_source"] = player.source.foreign
     if getattr(player.source, "overflow", 0):  # datagrams beyond the bounded queue
         dropped["queue_overflow"] = player.source.overflow
+    if getattr(player.source, "malformed", 0):  # session messages that did not decode
+        dropped["malformed_message"] = player.source.malformed
     rejected = ", ".join(f"{k} {v}" for k, v in sorted(dropped.items())) or "none"
     return (f"applied {d.applied} frames, lost {d.receiver.lost}, "
             f"rejected {sum(dropped.values())} ({rejected})")

@@ -21,6 +21,7 @@ import threading
 
 import protocol
 from protocol import auth
+from protocol.errors import shorten
 from protocol.session import (AuthOk, Bye, Error, ErrorCode, Hello, MessageReader, Status,
                               StatusRequest, Subscribe, Welcome, frame_message)
 from protocol.wire import SESSION_VERSIONS, PacketType
@@ -28,7 +29,13 @@ from protocol.wire import SESSION_VERSIONS, PacketType
 from .events import Fatal, Packet, Session, State, Warning
 
 _CALIBRATION = int(PacketType.CALIBRATION)
+WARN_MALFORMED = 5  # malformed messages and daemon errors printed per client run
 MAX_QUEUED = 4096   # events waiting for the display thread (~2 s of frames at 30 fps, x60)
+
+
+def _said(text: str) -> str:
+    """What the daemon said, for the console: one printable line of bounded length."""
+    return shorten(text, 200)[1:-1] if text else ""
 
 
 def _describe(e: BaseException) -> str:
@@ -97,6 +104,8 @@ class NetSource:
         self.sessions = 0
         self.foreign = 0   # datagrams dropped because they came from elsewhere than the daemon
         self.overflow = 0  # datagrams dropped because the display thread fell that far behind
+        self.malformed = 0      # session messages from the daemon that did not decode
+        self.daemon_errors = 0  # ERROR messages from the daemon in established sessions
         self.last_status: dict | None = None
         self._thread = threading.Thread(target=self._run, name="net-input", daemon=True)
         self._thread.start()
@@ -265,15 +274,24 @@ class NetSource:
                 try:
                     msg = protocol.decode(data)
                 except protocol.ProtocolError as e:
-                    self._put(Warning(f"ignored a malformed message from the daemon: {e}"))
+                    # Counted; only the first few are printed, so a broken or hostile
+                    # daemon cannot flood the console.
+                    self.malformed += 1
+                    if self.malformed <= WARN_MALFORMED:
+                        more = " (further ones are only counted)" \
+                            if self.malformed == WARN_MALFORMED else ""
+                        self._put(Warning(f"ignored a malformed message from the daemon: "
+                                          f"{shorten(str(e), 200)[1:-1]}{more}"))
                     continue
                 if isinstance(msg, Status):
                     self.last_status = msg.fields
                 elif isinstance(msg, Bye):
-                    self._put(State(f"daemon said bye: {msg.reason or 'no reason given'}"))
+                    self._put(State(f"daemon said bye: {_said(msg.reason) or 'no reason given'}"))
                     return True
                 elif isinstance(msg, Error):
-                    self._put(Warning(f"daemon error {msg.code}: {msg.reason}"))
+                    self.daemon_errors += 1
+                    if self.daemon_errors <= WARN_MALFORMED:
+                        self._put(Warning(f"daemon error {msg.code}: {_said(msg.reason)}"))
         finally:
             if udp is not None:
                 udp.close()
@@ -287,11 +305,11 @@ class NetSource:
     def _fatal_error(self, msg: Error) -> Exception:
         code = msg.code
         if code == ErrorCode.VERSION_MISMATCH:
-            return SessionFatal(f"the daemon speaks another protocol version: {msg.reason}")
+            return SessionFatal(f"the daemon speaks another protocol version: {_said(msg.reason)}")
         if code == ErrorCode.AUTH_FAILED:
             return SessionFatal("authentication failed: the --psk-file key does not match the daemon's")
         if code == ErrorCode.AUTH_REQUIRED:
             return SessionFatal("the daemon requires authentication: pass --psk-file FILE")
         # Busy, timeouts, internal errors: worth retrying.
-        return ConnectionRefusedError(0, f"daemon error {code}: {msg.reason}")
+        return ConnectionRefusedError(0, f"daemon error {code}: {_said(msg.reason)}")
 

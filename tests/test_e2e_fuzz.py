@@ -145,10 +145,11 @@ async def test_client_ignores_and_counts_malformed_messages_on_its_session(tmp_p
     assert relay.connections == 1, "the client dropped its session over the junk"
     seqs = [r["seq"] for r in read_dump(dump)]
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
-    # ...and every junk message was rejected and counted: a warning each for session
-    # messages, the decoder's counters for calibration-typed ones.
+    # ...and every junk message was rejected and counted (malformed session messages by
+    # the network input, calibration-typed ones by the decoder), but only the first few
+    # printed: a hostile daemon cannot flood the console.
     warned = log.count("ignored a malformed message from the daemon")
     applied, lost, rejected = _summary(log)
-    assert warned + rejected == N_CLIENT_TCP, (warned, rejected, n_cal)
-    assert rejected == n_cal
+    assert rejected == N_CLIENT_TCP, (rejected, n_cal)
+    assert 1 <= warned <= 5
     assert "Traceback" not in log
