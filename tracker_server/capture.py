@@ -259,6 +259,8 @@ class DeviceSource(Source):
         ok, img = self._cap.read()
         if not ok or img is None:
             raise SourceError(f"video device {self._path} stopped delivering frames (unplugged?)")
+        if img.shape[0] > MAX_FRAME_SIDE or img.shape[1] > MAX_FRAME_SIDE:  # it changed mode
+            check_frame_size(img.shape[1], img.shape[0], f"video device {self._path}")
         return img, time.monotonic_ns()
 
     def close(self):
