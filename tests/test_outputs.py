@@ -65,7 +65,9 @@ def test_a_symlink_stays_a_link_and_its_target_gets_the_output(tmp_path):
     real.write_text("old")
     link = tmp_path / "link.jsonl"
     link.symlink_to(real)
-    _write(PendingOutput(link), b"new")
+    p = PendingOutput(link)
+    assert "symbolic link" in p.note and str(real) in p.note
+    _write(p, b"new")
     assert link.is_symlink() and real.read_bytes() == b"new"
     dangling = tmp_path / "dangling.jsonl"
     dangling.symlink_to(tmp_path / "made.jsonl")

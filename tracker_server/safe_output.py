@@ -59,6 +59,9 @@ class PendingOutput:
         self.private = private
         target = Path(os.path.realpath(self.path)) if self.path.is_symlink() else self.path
         self.target = target
+        # Said, not silent: the user may not know the name is a link.
+        self.note = (f"{self.path} is a symbolic link; writing its target {target}"
+                     if target != self.path else None)
         if target.is_dir():
             raise ValueError(f"{self.path} is a directory; give a file name")
         if not target.parent.is_dir():

@@ -177,6 +177,8 @@ def run(args) -> int:
         try:
             pending = PendingOutput(args.record, private=True)
             record = pending.open("wb")
+            if pending.note:
+                log.info("--record: %s", pending.note)
         except (ValueError, OSError) as e:
             source.close()
             raise UserError(f"--record {args.record}: cannot write it "

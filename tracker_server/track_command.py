@@ -128,6 +128,9 @@ def run(args) -> int:
         pending = {k: PendingOutput(v) for k, v in named.items() if v}
     except ValueError as e:
         raise UserError(str(e)) from None
+    for p in pending.values():
+        if p.note:
+            print(f"track: {p.note}", file=sys.stderr)
     cap = cv2.VideoCapture(str(video))
     if not cap.isOpened():
         raise UserError(f"{video}: cannot open as a video (unknown format or codec)")
