@@ -92,17 +92,27 @@ def test_several_outputs_may_share_a_device_but_not_a_file(tmp_path):
         check_distinct({}, {"--jsonl": tmp_path / "a", "--fap": tmp_path / "a"})
 
 
+def full_device(tmp_path):
+    """A private /dev/full (writes fail with ENOSPC): tests never write to the machine's."""
+    dev = tmp_path / "full"
+    try:
+        os.mknod(dev, stat.S_IFCHR | 0o666, os.makedev(1, 7))
+    except OSError as e:
+        pytest.skip(f"cannot make a device node here: {e}")
+    return dev
+
+
 def test_dump_onto_a_full_disk_is_a_one_line_error(tmp_path):
-    if not os.path.exists("/dev/full"):
-        pytest.skip("no /dev/full")
+    full = full_device(tmp_path)
     s = tmp_path / "s.fcs"
     write_stream(s, [(0.3, neutral_params()), (0.3, jaw(0.5))])
-    r = run_client("--stream", s, "--no-window", "--fast", "--dump-jsonl", "/dev/full")
+    r = run_client("--stream", s, "--no-window", "--fast", "--dump-jsonl", full)
     assert r.returncode == 2, r.stderr
     errors = [x for x in r.stderr.splitlines() if "error" in x]
     assert "Traceback" not in r.stderr and len(errors) == 1, r.stderr
     assert errors[0].startswith("animation-client: error:")
-    assert "/dev/full" in errors[0] and "No space left" in errors[0]
+    assert str(full) in errors[0] and "No space left" in errors[0]
+    assert stat.S_ISCHR(os.stat(full).st_mode)
 
 
 def test_a_key_file_that_never_ends_is_refused_not_read_forever(tmp_path):

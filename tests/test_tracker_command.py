@@ -190,12 +190,14 @@ def test_outputs_to_a_device_stay_devices_and_a_full_disk_is_one_line(video, tmp
         pytest.skip(f"cannot make a device node here: {e}")
     assert run(video, "--jsonl", dev, "--fap", dev) == 0
     assert stat.S_ISCHR(os.stat(dev).st_mode) and os.listdir(tmp_path) == ["null"]
-    if os.path.exists("/dev/full"):
-        capsys.readouterr()
-        assert run(video, "--jsonl", "/dev/full") == 2
-        err = capsys.readouterr().err
-        errors = [x for x in err.splitlines() if "error:" in x]
-        assert "Traceback" not in err and len(errors) == 1 and "No space left" in errors[0]
+    full = tmp_path / "full"   # a private /dev/full: writes fail with ENOSPC
+    os.mknod(full, stat.S_IFCHR | 0o666, os.makedev(1, 7))
+    capsys.readouterr()
+    assert run(video, "--jsonl", full) == 2
+    err = capsys.readouterr().err
+    errors = [x for x in err.splitlines() if "error:" in x]
+    assert "Traceback" not in err and len(errors) == 1 and "No space left" in errors[0]
+    assert stat.S_ISCHR(os.stat(full).st_mode)
 
 
 def test_videos_with_frames_beyond_the_documented_size_are_refused(tmp_path, capsys):
