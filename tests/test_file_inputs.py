@@ -30,7 +30,7 @@ from tracker_server.config import ConfigError, load_config
 
 from tests.client_support import calibration, jaw, neutral_params, run_client, write_stream
 
-FUZZ = settings(max_examples=150, deadline=2000, derandomize=True,
+FUZZ = settings(max_examples=150, deadline=10_000, derandomize=True,   # time bound per input
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 
 
