@@ -126,3 +126,15 @@ def test_bye_timeout_and_shutdown():
     u = ServerSession(SID, SN)
     u.feed(wire(protocol.Hello((2,), CN)))
     assert sent(u.shutdown("bye now")) == [protocol.Bye("bye now")] and u.shutdown("x") == []
+
+
+def test_messages_beyond_the_rate_are_refused_before_any_is_handled():
+    s = ServerSession(SID, SN, max_messages_per_second=10)
+    s.feed(wire(protocol.Hello((2,), CN)), now=0.0)
+    acts = s.feed(wire(*[protocol.StatusRequest()] * 50), now=0.1)
+    assert closes(acts) == ["flooding"] and StatusRequested() not in acts
+    t = ServerSession(SID, SN, max_messages_per_second=10)
+    t.feed(wire(protocol.Hello((2,), CN)), now=0.0)
+    for k in range(5):   # 9 a second, for 5 seconds: within the limit
+        acts = t.feed(wire(*[protocol.StatusRequest()] * 9), now=1.0 + k)
+        assert acts.count(StatusRequested()) == 9

@@ -126,19 +126,23 @@ class ServerSession:
 
     # ------------------------------------------------------------------ input
 
-    def feed(self, data: bytes, now: float = 0.0) -> list:
+    def feed(self, data: bytes, now: float | None = None) -> list:
         """Consume bytes from the client; return the actions they cause, in order.
 
-        ``now`` (seconds, any monotonic clock) drives the message-rate limit.
+        ``now`` (seconds, any monotonic clock) drives the message-rate limit; without
+        it there is no limit (the I/O layer always passes its clock).
         """
         if self.phase == CLOSED:
             return []
-        if self._rate_start is None or now - self._rate_start >= 1.0:
-            self._rate_start, self._rate_count = now, 0
-        budget = self.max_rate - self._rate_count
+        if now is None:
+            budget = None
+        else:
+            if self._rate_start is None or now - self._rate_start >= 1.0:
+                self._rate_start, self._rate_count = now, 0
+            budget = max(self.max_rate - self._rate_count, 0) + 1
         try:
             # One more than the budget: enough to know it is exceeded, and no more work.
-            chunks = self._reader.feed(data, max(budget, 0) + 1)
+            chunks = self._reader.feed(data, budget)
         except MessageTooLarge as e:
             return self._fail(ErrorCode.BAD_MESSAGE, f"{e}; the daemon accepts messages up to "
                               f"{self._reader.max_size} bytes", "too_large")
@@ -146,7 +150,7 @@ class ServerSession:
             return self._fail(ErrorCode.BAD_MESSAGE, str(e), "bad_message")
         out: list = []
         self._rate_count += len(chunks)
-        if self._rate_count > self.max_rate:
+        if budget is not None and self._rate_count > self.max_rate:
             # Checked before any of them is handled: a batch of thousands in one write
             # costs the daemon one decision, not thousands of replies.
             return self._fail(ErrorCode.BAD_MESSAGE,
