@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from protocol import auth
+
 from .cartoon import CartoonFace, preset
 from .cli import UserError
 from .decoder import Decoder, JsonlDump
@@ -43,16 +45,25 @@ def summary(player) -> str:
     if hasattr(player, "summary_line"):  # a room of several performers
         return player.summary_line()
     d = player.decoder
-    rejected = ", ".join(f"{k} {v}" for k, v in sorted(d.dropped.items())) or "none"
+    dropped = dict(d.dropped)
+    if getattr(player.source, "foreign", 0):  # datagrams not from the daemon's address/port
+        dropped["foreign_source"] = player.source.foreign
+    if getattr(player.source, "overflow", 0):  # datagrams beyond the bounded queue
+        dropped["queue_overflow"] = player.source.overflow
+    if getattr(player.source, "malformed", 0):  # session messages that did not decode
+        dropped["malformed_message"] = player.source.malformed
+    rejected = ", ".join(f"{k} {v}" for k, v in sorted(dropped.items())) or "none"
     return (f"applied {d.applied} frames, lost {d.receiver.lost}, "
-            f"rejected {sum(d.dropped.values())} ({rejected})")
+            f"rejected {sum(dropped.values())} ({rejected})")
 
 
 def read_psk(path: str | None) -> bytes | None:
     if path is None:
         return None
     try:
-        key = Path(path).read_bytes().rstrip(b"\r\n")
+        key = auth.read_key_file(path).rstrip(b"\r\n")
+    except auth.KeyFileTooLarge as e:
+        raise UserError(f"PSK file {e}") from None
     except FileNotFoundError:
         raise UserError(f"PSK file {path} does not exist") from None
     except OSError as e:
@@ -99,6 +110,9 @@ def load_morph(args):
     return ensure_mouth_slit(texture, conf), conf
 
 
+MAX_FAP_BYTES = 512 << 20
+
+
 def fap_source(args) -> StreamSource:
     """A FAP file played as a stream: converted in memory, then paced like a recording."""
     import io
@@ -106,6 +120,9 @@ def fap_source(args) -> StreamSource:
     from protocol.fap import FapFormatError, fap_to_stream
 
     try:
+        if Path(args.fap).stat().st_size > MAX_FAP_BYTES:
+            raise UserError(f"FAP file {args.fap} is larger than {MAX_FAP_BYTES >> 20} MiB "
+                            "(hours of animation); split it")
         text = Path(args.fap).read_text(encoding="latin-1")
         data = fap_to_stream(text)
     except OSError as e:
@@ -192,7 +209,7 @@ def run(args) -> int:
                 raise UserError(f"cannot create {args.screenshot_dir}: {e.strerror}") from None
         decoder = Decoder(psk)
         if dump is not None:
-            decoder.sinks.append(JsonlDump(dump))
+            decoder.sinks.append(JsonlDump(dump, f"--dump-jsonl {args.dump_jsonl}"))
         for sink in build_sinks(args):
             decoder.sinks.append(sink)
             if hasattr(sink, "close"):

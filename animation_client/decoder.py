@@ -60,6 +60,8 @@ class Decoder:
         self.applied = 0
         self.calibrations = 0
         self.dropped: dict[str, int] = {}
+        self.fatal: str | None = None   # a sink that cannot go on (e.g. a full disk)
+        self.live_session: bytes | None = None   # session id of a live (network) session
 
     @property
     def calibration(self) -> CalibrationPacket | None:
@@ -68,21 +70,34 @@ class Decoder:
     def _drop(self, reason: str, n: int = 1) -> None:
         self.dropped[reason] = self.dropped.get(reason, 0) + n
 
-    def start_session(self, session_id: bytes) -> None:
+    def start_session(self, session_id: bytes, frame_key: bytes | None = None,
+                      first_index: int | None = None) -> None:
         """A new session (e.g. after a reconnect): new sequence space and frame key."""
-        self.receiver.set_session(session_id)
+        self.receiver.set_session(session_id, key=frame_key, first_index=first_index)
+        self.live_session = session_id
         if self.receiver.calibration is not None and self.receiver.calibration.session_id != session_id:
             self.receiver.calibration = None
         self._pending.clear()
         self.waiting_since = None
 
-    def feed(self, data: bytes, now: float) -> list[AppliedFrame]:
-        """Process one packet's bytes; returns the frames applied because of it."""
+    def feed(self, data: bytes, now: float, datagram: bool = False) -> list[AppliedFrame]:
+        """Process one packet's bytes; returns the frames applied because of it.
+
+        ``datagram``: it came over UDP. The daemon sends calibrations over TCP only,
+        and calibrations carry no tag, so one arriving as a datagram is refused.
+        """
         if len(data) >= 3 and data[0] == 0xFC and data[2] == _CALIBRATION:
+            if datagram:
+                self._drop("calibration_over_udp")
+                return []
             try:
                 cal = protocol.decode(data)
             except protocol.ProtocolError as e:
                 self._drop(e.reason)
+                return []
+            if self.live_session is not None and cal.session_id != self.live_session:
+                # A live session's calibrations are of its own session id (WELCOME's).
+                self._drop("foreign_calibration")
                 return []
             return self.set_calibration(cal, now)
         try:
@@ -117,8 +132,12 @@ class Decoder:
         f = AppliedFrame(acc.packet, acc.index, acc.t_us, acc.lost, arrival)
         self.applied += 1
         cal = self.receiver.calibration
-        for sink in self.sinks:
-            sink(f, cal)
+        for sink in list(self.sinks):
+            try:
+                sink(f, cal)
+            except SinkFailed as e:
+                self.sinks.remove(sink)
+                self.fatal = self.fatal or str(e)
         return f
 
     @property
@@ -131,15 +150,28 @@ class Decoder:
         return r.lost / total if total else 0.0
 
 
+class SinkFailed(Exception):
+    """A sink cannot go on; the message is one line for the user (the client exits 2)."""
+
+
 class JsonlDump:
     """Sink writing ``{"seq", "t_us", "params"}`` per applied frame, flushed line by line."""
 
-    def __init__(self, f):
+    def __init__(self, f, name: str = "--dump-jsonl"):
         self.f = f
+        self.name = name
         self.lines = 0
 
     def __call__(self, frame: AppliedFrame, calibration) -> None:
-        self.f.write(json.dumps({"seq": frame.index, "t_us": frame.t_us, "params": frame.params},
-                                separators=(",", ":")) + "\n")
-        self.f.flush()
+        try:
+            self.f.write(json.dumps({"seq": frame.index, "t_us": frame.t_us,
+                                     "params": frame.params}, separators=(",", ":")) + "\n")
+            self.f.flush()
+        except OSError as e:
+            try:
+                self.f.close()  # closes the file even though the flush inside fails again
+            except OSError:
+                pass
+            raise SinkFailed(f"cannot write {self.name}: {e.strerror or e} "
+                             f"(after {self.lines} lines)") from None
         self.lines += 1

@@ -21,13 +21,21 @@ import threading
 
 import protocol
 from protocol import auth
+from protocol.errors import shorten
 from protocol.session import (AuthOk, Bye, Error, ErrorCode, Hello, MessageReader, Status,
                               StatusRequest, Subscribe, Welcome, frame_message)
-from protocol.wire import SUPPORTED_VERSIONS, PacketType
+from protocol.wire import SESSION_VERSIONS, PacketType
 
 from .events import Fatal, Packet, Session, State, Warning
 
 _CALIBRATION = int(PacketType.CALIBRATION)
+WARN_MALFORMED = 5  # malformed messages and daemon errors printed per client run
+MAX_QUEUED = 4096   # events waiting for the display thread (~2 s of frames at 30 fps, x60)
+
+
+def _said(text: str) -> str:
+    """What the daemon said, for the console: one printable line of bounded length."""
+    return shorten(text, 200)[1:-1] if text else ""
 
 
 def _describe(e: BaseException) -> str:
@@ -44,16 +52,27 @@ class SessionFatal(Exception):
     """Retrying would not help: report and stop."""
 
 
+def _same_ip(a: str, b: str) -> bool:
+    # An IPv4 peer seen through a dual-stack socket is ::ffff:a.b.c.d.
+    return a == b or a.removeprefix("::ffff:") == b.removeprefix("::ffff:")
+
+
 class _Udp(asyncio.DatagramProtocol):
-    def __init__(self, put, peer_ip: str):
-        self.put, self.peer_ip = put, peer_ip
-        self.foreign = 0
+    """Frames only from the daemon's address and UDP port learned in the handshake."""
+
+    def __init__(self, put, peer_ip: str, peer_port: int, owner):
+        self.put, self.peer_ip, self.peer_port, self.owner = put, peer_ip, peer_port, owner
 
     def datagram_received(self, data, addr):
-        if addr[0] != self.peer_ip:
-            self.foreign += 1  # not from the daemon we are subscribed to
+        owner = self.owner
+        if addr[1] != self.peer_port or not _same_ip(addr[0], self.peer_ip):
+            owner.foreign += 1  # not from the daemon we are subscribed to
             return
-        self.put(Packet(data))
+        if owner._q.qsize() > MAX_QUEUED:
+            # The display thread is not keeping up (a flood): drop rather than grow.
+            owner.overflow += 1
+            return
+        self.put(Packet(data, datagram=True))
 
 
 class NetSource:
@@ -83,6 +102,10 @@ class NetSource:
         self._writer: asyncio.StreamWriter | None = None
         self._stopping: asyncio.Event | None = None
         self.sessions = 0
+        self.foreign = 0   # datagrams dropped because they came from elsewhere than the daemon
+        self.overflow = 0  # datagrams dropped because the display thread fell that far behind
+        self.malformed = 0      # session messages from the daemon that did not decode
+        self.daemon_errors = 0  # ERROR messages from the daemon in established sessions
         self.last_status: dict | None = None
         self._thread = threading.Thread(target=self._run, name="net-input", daemon=True)
         self._thread.start()
@@ -197,32 +220,39 @@ class NetSource:
         udp = None
         try:
             nonce = os.urandom(protocol.session.NONCE_SIZE)
-            self._send(Hello(SUPPORTED_VERSIONS, nonce, self.peer))
+            self._send(Hello(SESSION_VERSIONS, nonce, self.peer))
             t = self.connect_timeout
             msg = await recv(t)
             if isinstance(msg, Error):
                 raise self._fatal_error(msg)
             if not isinstance(msg, Welcome):
                 raise SessionFatal(f"the daemon answered HELLO with {type(msg).__name__}, not WELCOME")
-            protocol.negotiate(SUPPORTED_VERSIONS, (msg.version,))
+            try:
+                protocol.negotiate(SESSION_VERSIONS, (msg.version,))
+            except protocol.VersionMismatch as e:
+                raise SessionFatal(f"the daemon chose protocol version {msg.version}: {e}") from None
             sid = msg.session_id
+            frame_key = None
             if msg.auth:
                 if self.psk is None:
                     raise SessionFatal("the daemon requires authentication: pass --psk-file FILE "
                                        "with its pre-shared key")
-                self._send(protocol.Auth(auth.handshake_proof(self.psk, "client", nonce, msg.nonce, sid)))
+                extra = dict(first_index=msg.first_index, udp_port=msg.udp_port)
+                self._send(protocol.Auth(auth.handshake_proof(self.psk, "client", nonce, msg.nonce,
+                                                              sid, **extra)))
                 ok = await recv(t)
                 if isinstance(ok, Error):
                     raise self._fatal_error(ok)
-                want = auth.handshake_proof(self.psk, "server", nonce, msg.nonce, sid)
+                want = auth.handshake_proof(self.psk, "server", nonce, msg.nonce, sid, **extra)
                 if not isinstance(ok, AuthOk) or not auth.verify_proof(want, ok.proof):
                     raise SessionFatal("the daemon's proof of the key is wrong: it does not hold "
                                        "this pre-shared key (wrong --psk-file, or not our daemon)")
+                frame_key = auth.derive_connection_key(self.psk, sid, nonce, msg.nonce)
             elif self.psk is not None:
                 raise SessionFatal("--psk-file was given but the daemon does not authenticate: "
                                    "enable authentication on the daemon or drop --psk-file")
             self.sessions += 1
-            self._put(Session(sid))
+            self._put(Session(sid, frame_key, msg.first_index))
             peer_ip = writer.get_extra_info("peername")[0]
             local_ip = writer.get_extra_info("sockname")[0]
             sock = socket.socket(socket.AF_INET6 if ":" in local_ip else socket.AF_INET, socket.SOCK_DGRAM)
@@ -230,7 +260,7 @@ class NetSource:
             sock.bind((local_ip, 0))
             sock.setblocking(False)
             udp, proto = await asyncio.get_running_loop().create_datagram_endpoint(
-                lambda: _Udp(self._put, peer_ip), sock=sock)
+                lambda: _Udp(self._put, peer_ip, msg.udp_port, self), sock=sock)
             self._send(Subscribe(sock.getsockname()[1]))
             self._put(State(f"connected to {self.host}:{self.port}, session {sid.hex()}"))
             while True:
@@ -244,15 +274,24 @@ class NetSource:
                 try:
                     msg = protocol.decode(data)
                 except protocol.ProtocolError as e:
-                    self._put(Warning(f"ignored a malformed message from the daemon: {e}"))
+                    # Counted; only the first few are printed, so a broken or hostile
+                    # daemon cannot flood the console.
+                    self.malformed += 1
+                    if self.malformed <= WARN_MALFORMED:
+                        more = " (further ones are only counted)" \
+                            if self.malformed == WARN_MALFORMED else ""
+                        self._put(Warning(f"ignored a malformed message from the daemon: "
+                                          f"{shorten(str(e), 200)[1:-1]}{more}"))
                     continue
                 if isinstance(msg, Status):
                     self.last_status = msg.fields
                 elif isinstance(msg, Bye):
-                    self._put(State(f"daemon said bye: {msg.reason or 'no reason given'}"))
+                    self._put(State(f"daemon said bye: {_said(msg.reason) or 'no reason given'}"))
                     return True
                 elif isinstance(msg, Error):
-                    self._put(Warning(f"daemon error {msg.code}: {msg.reason}"))
+                    self.daemon_errors += 1
+                    if self.daemon_errors <= WARN_MALFORMED:
+                        self._put(Warning(f"daemon error {msg.code}: {_said(msg.reason)}"))
         finally:
             if udp is not None:
                 udp.close()
@@ -266,11 +305,11 @@ class NetSource:
     def _fatal_error(self, msg: Error) -> Exception:
         code = msg.code
         if code == ErrorCode.VERSION_MISMATCH:
-            return SessionFatal(f"the daemon speaks another protocol version: {msg.reason}")
+            return SessionFatal(f"the daemon speaks another protocol version: {_said(msg.reason)}")
         if code == ErrorCode.AUTH_FAILED:
             return SessionFatal("authentication failed: the --psk-file key does not match the daemon's")
         if code == ErrorCode.AUTH_REQUIRED:
             return SessionFatal("the daemon requires authentication: pass --psk-file FILE")
         # Busy, timeouts, internal errors: worth retrying.
-        return ConnectionRefusedError(0, f"daemon error {code}: {msg.reason}")
+        return ConnectionRefusedError(0, f"daemon error {code}: {_said(msg.reason)}")
 

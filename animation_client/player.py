@@ -77,9 +77,9 @@ class Player:
     def tick(self, now: float) -> PlaybackSample:
         for ev in self.source.poll(now):
             if isinstance(ev, Packet):
-                self.decoder.feed(ev.data, now)
+                self.decoder.feed(ev.data, now, datagram=ev.datagram)
             elif isinstance(ev, Session):
-                self.decoder.start_session(ev.session_id)
+                self.decoder.start_session(ev.session_id, ev.frame_key, ev.first_index)
             elif isinstance(ev, State):
                 self.stats.source_state = ev.text
                 # Connection changes go to the console, except the first attempt's
@@ -95,8 +95,10 @@ class Player:
             elif isinstance(ev, End):
                 self.ended = True
                 self.stats.source_state = ev.text
-        # Frames of an epoch we lack: the daemon pushes calibrations, but ask once a second.
         d = self.decoder
+        if d.fatal is not None and self.fatal is None:
+            self.fatal = d.fatal   # a sink failed (e.g. --dump-jsonl on a full disk)
+        # Frames of an epoch we lack: the daemon pushes calibrations, but ask once a second.
         if d.waiting_since is not None and now - d.waiting_since > 0.5:
             if self._status_requested_at is None or now - self._status_requested_at > 1.0:
                 request = getattr(self.source, "request_status", None)

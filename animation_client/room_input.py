@@ -25,7 +25,7 @@ import time
 
 import protocol
 from protocol import rooms
-from protocol.auth import derive_frame_key
+from protocol.auth import derive_stream_key
 
 from .events import Fatal, Packet, Session, State, Warning
 
@@ -414,7 +414,7 @@ class RoomSource:
             if self.psk is not None:
                 if not nonce and cal.session_id != p.session_id:
                     raise rooms.BadProof("a pushed calibration of another session")
-                rooms.check_proof(derive_frame_key(self.psk, cal.session_id), nonce, index,
+                rooms.check_proof(derive_stream_key(self.psk, cal.session_id), nonce, index,
                                   data, headers)
         except (protocol.ProtocolError, rooms.RoomError) as e:
             p.refused += 1

@@ -144,12 +144,12 @@ class RoomReceiver(FrameReceiver):
     def expect(self, session_id: bytes, index: int) -> None:
         self._expected = (session_id, index)
 
-    def set_session(self, session_id: bytes) -> None:
-        super().set_session(session_id)
+    def set_session(self, session_id: bytes, *, key: bytes | None = None,
+                    first_index: int | None = None, version: int = 2) -> None:
         exp = self._expected
-        if exp is not None and exp[0] == session_id and exp[1] > 0:
-            self._ext.commit(exp[1] - 1)
-            self._window.accept(exp[1] - 1)
+        if first_index is None and exp is not None and exp[0] == session_id and exp[1] > 0:
+            first_index = exp[1]
+        super().set_session(session_id, key=key, first_index=first_index, version=version)
 
 
 @dataclass(frozen=True)

@@ -169,3 +169,68 @@ def test_poll_never_blocks():
     finally:
         player.close()
         d.close()
+
+
+def test_datagrams_from_another_port_are_ignored_and_one_far_ahead_does_not_freeze():
+    """Unkeyed: a forged datagram from another local port is dropped unread; one that seems
+    to come from the daemon's own port (spoofed) but jumps 30,000 ahead is held, not applied."""
+    import socket
+
+    def script(session, sid):
+        good = frames(range(40))
+        jump = protocol.encode(frames([30_010])[0])
+        return good[:10] + [jump] + good[10:]
+
+    d = FakeDaemon(script, interval=0.01)
+    player, got = make_player(d.port)
+    try:
+        run_until(player, lambda: len(got) >= 5)
+        port = next(m.udp_port for m in d.received if isinstance(m, protocol.Subscribe))
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.sendto(protocol.encode(frames([30_000])[0]), ("127.0.0.1", port))
+        run_until(player, lambda: got and got[-1] == 39)
+        assert got == list(range(40))
+        assert player.decoder.dropped == {"jump": 1}
+        assert player.source.foreign == 1
+    finally:
+        player.close()
+        d.close()
+
+
+def test_calibrations_come_only_over_tcp_and_only_of_the_session():
+    """Calibrations carry no tag: one arriving as a datagram (spoofed from the daemon's
+    port) or one of another session id is refused, and the session's frames go on."""
+    def script(session, sid):
+        good = frames(range(30))
+        spoofed = protocol.encode(calibration(0, sid))          # right session, but over UDP
+        return good[:10] + [spoofed] + good[10:]
+
+    other = calibration(0, b"intruder")
+    d = FakeDaemon(script, calibrations=lambda session, sid: [calibration(0, sid), other],
+                   interval=0.01)
+    player, got = make_player(d.port)
+    try:
+        run_until(player, lambda: got and got[-1] == 29)
+        assert got == list(range(30))
+        assert player.decoder.dropped == {"calibration_over_udp": 1, "foreign_calibration": 1}
+        assert player.decoder.calibration.session_id != b"intruder"
+    finally:
+        player.close()
+        d.close()
+
+
+def test_a_datagram_flood_beyond_what_the_display_takes_is_dropped_not_queued():
+    import queue
+    from animation_client import net_input
+
+    class Owner:
+        foreign = overflow = 0
+        _q = queue.SimpleQueue()
+
+    owner = Owner()
+    udp = net_input._Udp(owner._q.put, "127.0.0.1", 4000, owner)
+    for _ in range(net_input.MAX_QUEUED + 500):
+        udp.datagram_received(b"\xfc\x02\x01" + bytes(29), ("127.0.0.1", 4000))
+    assert owner._q.qsize() == net_input.MAX_QUEUED + 1 and owner.overflow == 499
+    udp.datagram_received(b"x", ("127.0.0.1", 4001))
+    assert owner.foreign == 1

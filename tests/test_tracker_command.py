@@ -197,3 +197,36 @@ def test_output_onto_a_pipe_is_written_in_place_not_replaced(video, tmp_path):
     lines = got[0].decode().splitlines()
     assert lines and json.loads(lines[0])["frame"] == 0
     assert not list(tmp_path.glob(".*partial*"))
+
+def test_outputs_to_a_device_stay_devices_and_a_full_disk_is_one_line(video, tmp_path, capsys):
+    import os
+    import stat
+    dev = tmp_path / "null"
+    try:
+        os.mknod(dev, stat.S_IFCHR | 0o666, os.makedev(1, 3))   # a private /dev/null
+    except OSError as e:
+        pytest.skip(f"cannot make a device node here: {e}")
+    assert run(video, "--jsonl", dev, "--fap", dev) == 0
+    assert stat.S_ISCHR(os.stat(dev).st_mode) and os.listdir(tmp_path) == ["null"]
+    full = tmp_path / "full"   # a private /dev/full: writes fail with ENOSPC
+    os.mknod(full, stat.S_IFCHR | 0o666, os.makedev(1, 7))
+    capsys.readouterr()
+    assert run(video, "--jsonl", full) == 2
+    err = capsys.readouterr().err
+    errors = [x for x in err.splitlines() if "error:" in x]
+    assert "Traceback" not in err and len(errors) == 1 and "No space left" in errors[0]
+    assert stat.S_ISCHR(os.stat(full).st_mode)
+
+
+def test_videos_with_frames_beyond_the_documented_size_are_refused(tmp_path, capsys):
+    from tracker_server.capture import MAX_FRAME_SIDE, FileSource, SourceError
+    path = tmp_path / "huge.avi"
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"FFV1"), 30.0, (MAX_FRAME_SIDE + 8, 8))
+    for _ in range(2):
+        w.write(np.zeros((8, MAX_FRAME_SIDE + 8, 3), np.uint8))
+    w.release()
+    assert run(path, "--jsonl", tmp_path / "o.jsonl") == 2
+    err = capsys.readouterr().err
+    assert f"at most {MAX_FRAME_SIDE} pixels per side" in err and len(err.splitlines()) == 1
+    with pytest.raises(SourceError, match="pixels per side"):
+        FileSource(str(path))

@@ -23,7 +23,7 @@ import threading
 
 import protocol
 from protocol import rooms
-from protocol.auth import derive_frame_key
+from protocol.auth import derive_stream_key
 
 log = logging.getLogger("tracker_server.room")
 
@@ -60,7 +60,7 @@ class RoomPublisher:
                  connect_timeout: float = 5.0, reconnect_wait: float = 0.5):
         self.url, self.room, self.performer = url, room, performer
         self.session_id = session_id
-        self.frame_key = derive_frame_key(psk, session_id) if psk is not None else None
+        self.frame_key = derive_stream_key(psk, session_id) if psk is not None else None
         self.options = dict(connect_options or {})
         self.connect_timeout, self.reconnect_wait = connect_timeout, reconnect_wait
         self.frame_subject = rooms.frame_subject(room, performer)

@@ -15,7 +15,8 @@ import signal
 import sys
 from pathlib import Path
 
-from .capture import CaptureThread, FrameClock, SourceError, open_source, parse_source
+from .capture import (MAX_FRAME_SIDE, CaptureThread, FrameClock, SourceError, open_source,
+                      parse_source)
 from .cli import UserError
 from .safe_output import PendingOutput, check_distinct
 from .session_server import Limits
@@ -80,17 +81,21 @@ def parse_listen(text: str) -> tuple[str, int]:
 def parse_size(text: str) -> tuple[int, int]:
     try:
         w, h = (int(v) for v in text.lower().split("x"))
-        if w > 0 and h > 0:
+        if 0 < w <= MAX_FRAME_SIDE and 0 < h <= MAX_FRAME_SIDE:
             return w, h
     except ValueError:
         pass
-    raise UserError(f"--size {text!r}: give WIDTHxHEIGHT, e.g. 640x480")
+    raise UserError(f"--size {text[:40]!r}: give WIDTHxHEIGHT up to {MAX_FRAME_SIDE} pixels per "
+                    "side, e.g. 640x480")
 
 
 def read_psk(path: Path) -> bytes:
     """The key file's bytes (a trailing newline is not part of the key)."""
+    from protocol.auth import KeyFileTooLarge, read_key_file
     try:
-        data = path.read_bytes()
+        data = read_key_file(path)
+    except KeyFileTooLarge as e:
+        raise UserError(f"--psk-file {e}") from None
     except OSError as e:
         raise UserError(f"--psk-file {path}: cannot read it ({e.strerror}); create it with "
                         f"e.g. `{KEYGEN_HINT}`") from None
@@ -198,8 +203,10 @@ def _run(args, host, port, psk, spec, outputs, room) -> int:
         # Written under a temporary name until the daemon is listening, so a start that
         # fails (busy port, bad address) leaves an earlier recording of that name intact.
         try:
-            pending = PendingOutput(args.record)
-            record = open(pending.temp, "wb")
+            pending = PendingOutput(args.record, private=True)
+            record = pending.open("wb")
+            if pending.note:
+                log.info("--record: %s", pending.note)
         except (ValueError, OSError) as e:
             source.close()
             raise UserError(f"--record {args.record}: cannot write it "

@@ -27,6 +27,7 @@ import cv2
 from protocol.fap import fap_writer_for
 
 from .cli import UserError
+from .capture import MAX_FRAME_SIDE, SourceError, check_frame_size
 from .safe_output import PendingOutput, check_distinct
 from .config import ConfigError, TrackerConfig, load_config
 from .tracker_view import draw_tracker_view
@@ -82,7 +83,7 @@ def record(result) -> dict:
 
 def _open_output(pending, encoding="utf-8"):
     try:
-        return open(pending.temp, "w", encoding=encoding)
+        return pending.open("w", encoding=encoding)
     except OSError as e:
         raise UserError(f"{pending.path}: cannot write output ({e.strerror})") from None
 
@@ -108,14 +109,28 @@ def run(args) -> int:
         pending = {k: PendingOutput(v) for k, v in named.items() if v}
     except ValueError as e:
         raise UserError(str(e)) from None
+    for p in pending.values():
+        if p.note:
+            print(f"track: {p.note}", file=sys.stderr)
     cap = cv2.VideoCapture(str(video))
     if not cap.isOpened():
         raise UserError(f"{video}: cannot open as a video (unknown format or codec)")
+    try:
+        check_frame_size(int(cap.get(cv2.CAP_PROP_FRAME_WIDTH) or 0),
+                         int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT) or 0), str(video))
+    except SourceError as e:
+        cap.release()
+        raise UserError(str(e)) from None
     fps = cap.get(cv2.CAP_PROP_FPS)
     fps = fps if fps and 1.0 <= fps <= 1000.0 else 30.0
     total = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
     try:
         return _track(args, video, cap, config, fps, total, pending)
+    except OSError as e:  # a full disk or a vanished directory while writing
+        for p in pending.values():
+            p.discard()
+        raise UserError(f"cannot write the output ({e.strerror or e}); nothing was replaced, "
+                        "free some space or choose another place") from None
     except BaseException:
         for p in pending.values():
             p.discard()
@@ -144,6 +159,9 @@ def _track(args, video, cap, config, fps, total, pending) -> int:
                 break
             if n == 0 and (frame is None or frame.ndim != 3):
                 raise UserError(f"{video}: frames are not 3-channel colour images")
+            if frame.shape[0] > MAX_FRAME_SIDE or frame.shape[1] > MAX_FRAME_SIDE:
+                raise UserError(f"{video}: frame {n} is {frame.shape[1]}x{frame.shape[0]}, more "
+                                f"than {MAX_FRAME_SIDE} pixels per side")
             t_us = round(n * 1e6 / fps)
             result = pipeline.process(frame, t_us)
             if out is not None:
