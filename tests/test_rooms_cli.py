@@ -20,7 +20,7 @@ from hypothesis import strategies as st
 
 import protocol
 from protocol import rooms
-from protocol.auth import derive_frame_key, sign_frame
+from protocol.auth import derive_stream_key, sign_frame
 from protocol.frame import SEQ_MOD
 
 from client_support import calibration, jaw
@@ -212,11 +212,11 @@ def test_credentials_come_from_files_and_one_kind_at_a_time(tmp_path):
 
 def test_a_calibration_proof_binds_the_key_nonce_index_and_packet():
     cal = protocol.encode(calibration(sid=b"sessionA"))
-    key = derive_frame_key(KEY, b"sessionA")
+    key = derive_stream_key(KEY, b"sessionA")
     nonce = os.urandom(16)
     h = rooms.calibration_headers(key, nonce, 70000, cal)
     rooms.check_proof(key, nonce, rooms.read_index(h), cal, h)
-    for args in [(derive_frame_key(b"other", b"sessionA"), nonce, 70000, cal),  # key
+    for args in [(derive_stream_key(b"other", b"sessionA"), nonce, 70000, cal),  # key
                  (key, os.urandom(16), 70000, cal),                            # a stale reply
                  (key, nonce, 70001, cal),                                     # the index
                  (key, nonce, 70000, cal[:-1] + bytes([cal[-1] ^ 1]))]:        # the packet
@@ -228,7 +228,7 @@ def test_a_calibration_proof_binds_the_key_nonce_index_and_packet():
 
 def test_the_room_receiver_starts_at_the_announced_index_and_refuses_older_frames():
     sid = b"sessionB"
-    key = derive_frame_key(KEY, sid)
+    key = derive_stream_key(KEY, sid)
     start = 5 * SEQ_MOD + 123
     r = rooms.RoomReceiver(KEY)
     r.expect(sid, start)
@@ -270,7 +270,7 @@ def test_hostile_calibration_messages_are_refused_without_an_exception(dead_room
 def test_a_proved_calibration_with_junk_around_it_is_still_checked(dead_room):
     from animation_client.room_input import _Performer
     cal = protocol.encode(calibration(sid=b"sessionC"))
-    key = derive_frame_key(KEY, b"sessionC")
+    key = derive_stream_key(KEY, b"sessionC")
     nonce = os.urandom(16)
     good = rooms.calibration_headers(key, nonce, 42, cal)
     p = _Performer("alice")
@@ -279,7 +279,7 @@ def test_a_proved_calibration_with_junk_around_it_is_still_checked(dead_room):
     assert dead_room._accept(p, cal, good, nonce) is True and p.ready and p.index_seen == 42
     # A push (no nonce) of another session is never taken on its own word.
     other = protocol.encode(calibration(sid=b"sessionD"))
-    h = rooms.calibration_headers(derive_frame_key(KEY, b"sessionD"), b"", 50, other)
+    h = rooms.calibration_headers(derive_stream_key(KEY, b"sessionD"), b"", 50, other)
     assert dead_room._accept(p, other, h, b"") is False and p.session_id == b"sessionC"
 
 
