@@ -1,15 +1,23 @@
-"""Jitter buffer, interpolation, hold and ease to neutral: stream frames in, display-rate parameters out.
+"""Jitter buffer, interpolation, extrapolation, hold and ease to neutral: stream frames in,
+display-rate parameters out.
 
 Pure: the caller passes the local time (seconds, any monotonic origin) into
 every call, so tests drive it with exact clocks.
 
-Frames are placed on the local clock by an offset ``local - capture`` equal to
-the smallest transit seen (the least delayed frame), adapting slowly upwards
-in case the path got slower. A display tick at local time ``now`` shows the
-stream as it was at capture time ``now - offset - delay``: with ``delay`` about
-one frame interval, the next frame has normally arrived before it is needed,
-and the parameters are interpolated linearly between the frames on either
-side, so a 30 Hz stream moves smoothly at 60 Hz.
+Frames are placed on the local clock by their transit ``local - capture``
+(:mod:`animation_client.jitter`): the least delayed frame of the last seconds
+gives the *base*, and the playout delay covers the jitter above it, adapting
+to the network (close to zero on loopback, growing under jitter and shrinking
+back), or fixed with ``delay_s`` (the client's ``--jitter-ms``). A display tick
+at local time ``now`` shows the stream as it was at capture time
+``now - (base + delay)``: between two frames the parameters are interpolated;
+past the newest frame (a late or lost frame, or a buffer shorter than a frame
+interval) they are extrapolated along the last frames' velocity, which decays
+(time constant ``extrapolate_tau_s``) and stops after ``extrapolate_s``, so a
+guess is brief and bounded. When the frame that was guessed arrives, the
+difference between what was shown and what the frames now say is carried as a
+correction that fades out (``correct_tau_s``), so the face never jumps. The
+play clock follows changes of base and delay at most ``slew`` fast or slow.
 
 When frames stop arriving the last expression is held (state ``holding``, for
 an indicator), then eased to neutral (``easing``, then ``neutral``). When they
@@ -20,11 +28,13 @@ from __future__ import annotations
 
 import math
 from bisect import bisect_right
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from protocol.layout import EXPRESSION, N_MARKERS, REFERENCE
+
+from .jitter import PlayoutDelay
 
 _EXPR = list(EXPRESSION)
 
@@ -57,16 +67,36 @@ def pose_rows(roll_deg: float, scale: float, dx_fw: float, dy_fw: float) -> np.n
     return np.array([[roll_deg, scale - 1.0], [dx_fw, dy_fw]])
 
 
+def guess_reach(ahead: float, cfg: "PlaybackConfig") -> float:
+    """How far (seconds of the last velocity) the guess ``ahead`` s past the newest frame goes.
+
+    The velocity decays with ``extrapolate_tau_s``, so the guess moves less every
+    tick and never more than ``tau`` seconds' worth; after ``extrapolate_s`` it
+    is withdrawn to the newest frame over as long again (a gap that long is a
+    loss or a stall, not jitter, and is held, not guessed).
+    """
+    tau, span = cfg.extrapolate_tau_s, cfg.extrapolate_s
+    reach = tau * (1.0 - math.exp(-min(ahead, span) / tau))
+    if ahead > span:
+        reach *= 1.0 - ease((ahead - span) / span)
+    return reach
+
+
 @dataclass(frozen=True)
 class PlaybackConfig:
-    delay_s: float = 1 / 30        # jitter buffer: about one frame at 30 Hz
+    delay_s: float | None = None   # None: adaptive jitter buffer; seconds: a fixed one
     stall_s: float = 0.25          # no frame for this long: the stream is held
     hold_s: float = 1.5            # then the last expression is held this long
     ease_s: float = 1.0            # then it eases to neutral over this
     resume_s: float = 0.15         # blend back into the stream when frames return
     resync_s: float = 2.0          # a capture-time jump larger than this restarts the buffer
-    adapt: float = 0.02            # how fast the clock offset estimate follows slower transit
-    slew: float = 0.1              # the play clock runs at most 10% fast or slow to follow it
+    slew: float = 0.1              # the play clock runs at most 10% fast or slow to follow
+    window_s: float = 2.0          # transits of this long decide the adaptive delay
+    quantile: float = 0.95         # share of frames the adaptive delay waits for
+    max_delay_s: float = 0.25      # upper bound of the adaptive delay
+    extrapolate_s: float = 0.1     # longest guess past the newest frame
+    extrapolate_tau_s: float = 0.04  # the guessed velocity decays with this time constant
+    correct_tau_s: float = 0.05    # a guess's error fades out with this time constant
     max_frames: int = 64
 
 
@@ -81,13 +111,14 @@ class PlaybackSample:
     buffered: int               # frames in the buffer ahead of the play point
     neutral_weight: float = 0.0 # 0 = the stream's expression, 1 = fully eased to neutral
     pose: np.ndarray | None = None  # (2, 2): (roll deg, scale - 1), (x, y) in face widths
+    extrapolated: bool = False  # shown past the newest frame (a guess)
 
 
 @dataclass
 class _Frame:
     t: float                   # capture time, seconds
     index: int
-    params: np.ndarray         # (14, 2), expression rows filled, reference NaN
+    params: np.ndarray         # (16, 2), expression and pose rows filled, reference NaN
 
 
 class Playback:
@@ -95,18 +126,23 @@ class Playback:
 
     def __init__(self, config: PlaybackConfig = PlaybackConfig()):
         self.config = config
+        self.estimator = PlayoutDelay(config.window_s, config.quantile,
+                                      max_delay_s=config.max_delay_s, fixed_s=config.delay_s)
         self._frames: list[_Frame] = []
         self._times: list[float] = []
-        self._offset: float | None = None
-        self._play_offset: float | None = None     # slews towards _offset: no jumps
+        self._play_offset: float | None = None     # slews towards base + delay: no jumps
         self._last_sample: float | None = None
         self._last_arrival: float | None = None
         self._known = _neutral_state()            # last known value per marker and pose
         self._shown = _neutral_state()
+        self._corr = np.zeros_like(self._known)   # fading correction of a guess
+        self._guess: tuple[float, np.ndarray] | None = None  # (target, raw) of a guessed tick
         self._resume: tuple[float, np.ndarray] | None = None
         self._stalled = False
         self.pushed = 0
         self.resyncs = 0
+        self.extrapolated = 0    # display ticks shown past the newest frame
+        self.late = 0            # frames that arrived after their capture time was shown
 
     # -- input ---------------------------------------------------------------
     def push(self, index: int, t_us: int, params, now: float, pose=None) -> None:
@@ -143,32 +179,73 @@ class Playback:
                 self._restart()
                 self.resyncs += 1
         transit = now - t
-        if self._offset is None or transit < self._offset:
-            self._offset = transit
-        else:
-            self._offset += (transit - self._offset) * cfg.adapt
         if self._stalled:
             self._resume = (now, self._shown.copy())
             self._stalled = False
             # The held frames are history now: start from this frame.
             self._frames.clear()
             self._times.clear()
-            self._offset = self._play_offset = transit
+            self._play_offset = None
+            self._corr[:] = 0.0
+            self._guess = None
+        self.estimator.update(transit, now)
         if self._play_offset is None:
-            self._play_offset = self._offset
+            self._play_offset = self._target_offset()
         self._frames.append(_Frame(t, index, p))
         self._times.append(t)
         if len(self._frames) > cfg.max_frames:
             del self._frames[0], self._times[0]
+        if self._guess is not None:
+            # The last tick showed a guess past the frames then known. Carry the difference
+            # to what the frames say now as a correction that fades: continuous, no jump.
+            target, raw = self._guess
+            if t <= target:
+                self.late += 1
+            now_raw = self._raw(target)[0]
+            self._corr += np.nan_to_num(raw - now_raw)
+            self._guess = None
         self._last_arrival = now
         self.pushed += 1
+
+    def _target_offset(self) -> float:
+        e = self.estimator
+        return e.base + e.delay
 
     def _restart(self) -> None:
         self._frames.clear()
         self._times.clear()
-        self._offset = self._play_offset = None
+        self._play_offset = None
+        self.estimator.reset()
+        self._corr[:] = 0.0
+        self._guess = None
 
     # -- output --------------------------------------------------------------
+    def _raw(self, target: float):
+        """Parameters (16, 2) at capture time ``target`` from the buffered frames alone:
+        ``(params, index, shown_t, k, guessed)``, ``k`` the frames at or before ``target``."""
+        cfg = self.config
+        times = self._times
+        k = bisect_right(times, target)
+        if k == 0:
+            f = self._frames[0]
+            return f.params, f.index, f.t, k, False
+        if k < len(times):
+            a, b = self._frames[k - 1], self._frames[k]
+            w = (target - a.t) / (b.t - a.t)
+            return a.params + w * (b.params - a.params), a.index, target, k, False
+        f = self._frames[-1]
+        ahead = target - f.t
+        if len(times) < 2 or ahead <= 0.0 or cfg.extrapolate_s <= 0.0:
+            return f.params, f.index, f.t, k, False
+        e = self._frames[-2]
+        dt = f.t - e.t
+        if dt <= 0.0 or dt > cfg.stall_s:
+            return f.params, f.index, f.t, k, False   # no velocity across a gap
+        reach = guess_reach(ahead, cfg)
+        if reach <= 0.0:
+            return f.params, f.index, f.t, k, False
+        return f.params + (f.params - e.params) * (reach / dt), f.index, f.t, k, True
+
     def sample(self, now: float) -> PlaybackSample:
         cfg = self.config
         if not self._frames:
@@ -176,27 +253,26 @@ class Playback:
             return PlaybackSample(neutral_params(), "waiting", None, None, 0,
                                   pose=np.zeros((2, 2)))
         if self._last_sample is not None and now > self._last_sample:
-            step = cfg.slew * (now - self._last_sample)
-            self._play_offset += min(max(self._offset - self._play_offset, -step), step)
+            elapsed = now - self._last_sample
+            step = cfg.slew * elapsed
+            want = self._target_offset()
+            self._play_offset += min(max(want - self._play_offset, -step), step)
+            if cfg.correct_tau_s > 0:
+                self._corr *= math.exp(-elapsed / cfg.correct_tau_s)
+            else:
+                self._corr[:] = 0.0
         self._last_sample = now
-        target = now - self._play_offset - cfg.delay_s
-        times = self._times
-        k = bisect_right(times, target)
-        ahead = len(times) - k
-        if k == 0:
-            f = self._frames[0]
-            params, shown_t, index = f.params, f.t, f.index
-        elif k == len(times):
-            f = self._frames[-1]
-            params, shown_t, index = f.params, f.t, f.index
-        else:
-            a, b = self._frames[k - 1], self._frames[k]
-            w = (target - a.t) / (b.t - a.t)
-            params = a.params + w * (b.params - a.params)
-            shown_t, index = target, a.index
-            # Frames before a are no longer needed.
-            if k > 1:
-                del self._frames[:k - 1], self._times[:k - 1]
+        target = now - self._play_offset
+        raw, index, shown_t, k, guessed = self._raw(target)
+        ahead = len(self._times) - k
+        # Frames before the pair in use are no longer needed (two kept for the velocity).
+        drop = min(k - 1, len(self._times) - 2)
+        if drop > 0:
+            del self._frames[:drop], self._times[:drop]
+        self._guess = (target, raw) if guessed else None
+        if guessed:
+            self.extrapolated += 1
+        params = raw + self._corr
         state, nw = "playing", 0.0
         quiet = now - self._last_arrival
         if quiet > cfg.stall_s:
@@ -217,9 +293,19 @@ class Playback:
                 params = start + ease(r) * (params - start)
         self._shown = np.array(params, dtype=float)
         return PlaybackSample(self._shown[:N_MARKERS].copy(), state, index, shown_t * 1e6, ahead, nw,
-                              pose=self._shown[_POSE].copy())
+                              pose=self._shown[_POSE].copy(), extrapolated=guessed)
 
     @property
     def offset(self) -> float | None:
-        """Local time minus capture time of the least delayed frame, seconds."""
-        return self._offset
+        """Local time minus capture time of the least delayed recent frame, seconds."""
+        return self.estimator.base
+
+    @property
+    def delay(self) -> float:
+        """The playout delay in force (adaptive or fixed), seconds."""
+        return self.estimator.delay
+
+    @property
+    def jitter(self) -> float:
+        """RFC 3550 interarrival jitter of the stream, seconds."""
+        return self.estimator.jitter.value

@@ -57,12 +57,19 @@ def test_60hz_output_from_30hz_input_is_smooth(jitter, delay):
     assert steps[5:].min() >= 0.8 / 120
 
 
-def test_without_a_buffer_jitter_shows_as_holds_and_jumps():
-    pb = Playback(PlaybackConfig(delay_s=0.0))
-    arr = feed_30hz(pb, 60, 0.012, np.random.default_rng(4))
-    out = play(pb, arr, arr[-1][0] - 0.05, t_from=arr[0][0])
-    steps = np.diff([s.params[13, 1] for _, s in out])
+def test_without_a_buffer_a_guess_bridges_the_jitter_where_holding_jumps():
+    # No buffer: every tick is past the newest frame. Holding it shows as holds and
+    # catch-up jumps; extrapolating (with its error fading out) keeps the ramp moving.
+    arr = feed_30hz(None, 60, 0.012, np.random.default_rng(4))
+    held = Playback(PlaybackConfig(delay_s=0.0, extrapolate_s=0.0))
+    steps = np.diff([s.params[13, 1] for _, s in play(held, arr, arr[-1][0] - 0.05)])
     assert steps.max() > 1.5 / 120 and steps[5:].min() < 0.5 / 120
+    guessed = Playback(PlaybackConfig(delay_s=0.0))
+    out = play(guessed, arr, arr[-1][0] - 0.05)
+    steps = np.diff([s.params[13, 1] for _, s in out])
+    assert (steps >= -1e-12).all()
+    assert 0.3 / 120 < steps[5:].min() and steps[5:].max() < 1.5 / 120
+    assert any(s.extrapolated for _, s in out)
 
 
 def test_hold_with_indicator_then_ease_to_neutral():

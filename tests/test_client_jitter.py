@@ -1,0 +1,176 @@
+"""Adaptive jitter buffer: RFC 3550 jitter, playout delay from arrival patterns, bounded
+and decaying extrapolation of late frames, correction without a jump."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from animation_client.jitter import InterarrivalJitter, PlayoutDelay
+from animation_client.playback import Playback, PlaybackConfig, guess_reach
+from tests.client_support import jaw
+
+GOLDEN = Path(__file__).parent / "golden"
+
+
+def arrivals(n, fps=30.0, base=0.004, jitter=lambda rng, i: 0.0, seed=0):
+    """(capture s, arrival s) of n frames; transit = base + jitter(rng, i)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / fps + 10.0
+    a = t + base + np.array([jitter(rng, i) for i in range(n)])
+    return t, a
+
+
+def recorded(name):
+    """(capture s, arrival s) recorded by scripts/bench_e2e.py --record-arrivals."""
+    rows = np.loadtxt(GOLDEN / name, delimiter=",", skiprows=1)
+    return rows[:, 0] / 1e6, rows[:, 1]
+
+
+def run_estimator(t, a, **kw):
+    est = PlayoutDelay(**kw)
+    delays = []
+    for tc, ta in zip(t, a):
+        est.update(ta - tc, ta)
+        delays.append(est.delay)
+    return est, np.array(delays)
+
+
+def test_rfc3550_jitter_known_answer():
+    # J(i) = J(i-1) + (|D(i-1, i)| - J(i-1)) / 16, D the change in transit.
+    j = InterarrivalJitter()
+    for transit in (0.010, 0.026, 0.010, 0.010):
+        j.update(transit)
+    j1 = 0.016 / 16
+    j2 = j1 + (0.016 - j1) / 16
+    j3 = j2 + (0.0 - j2) / 16
+    assert j.value == pytest.approx(j3)
+
+
+def test_rfc3550_jitter_of_uniform_delay_is_its_mean_difference():
+    # Transits uniform over 0..50 ms: |D| is triangular with mean 50/3 ms.
+    t, a = arrivals(3000, jitter=lambda rng, i: rng.uniform(0, 0.050))
+    est, _ = run_estimator(t, a)
+    assert est.jitter.value == pytest.approx(0.050 / 3, rel=0.2)
+
+
+def test_loopback_needs_almost_no_buffer():
+    t, a = arrivals(300, jitter=lambda rng, i: abs(rng.normal(0, 0.0004)))
+    est, d = run_estimator(t, a)
+    assert d.max() < 0.003
+    assert est.base == pytest.approx(0.004, abs=1e-4)
+
+
+def test_delay_grows_under_jitter_and_shrinks_back():
+    # 3 s quiet, 4 s of 0-50 ms jitter, 4 s quiet again.
+    def jit(rng, i):
+        return rng.uniform(0, 0.050) if 90 <= i < 210 else 0.0
+    t, a = arrivals(330, jitter=jit)
+    est, d = run_estimator(t, a, window_s=2.0, quantile=0.95)
+    assert d[80] < 0.002
+    assert d[100] > 0.020, "grows within a third of a second of the jitter starting"
+    assert 0.040 < d[200] < 0.052, "covers most of 0..50 ms, no more"
+    assert d[-1] < 0.002, "back to nothing two seconds after the jitter stopped"
+
+
+def test_slower_path_moves_the_base_not_the_delay():
+    # The path gets 30 ms slower at frame 100 (a route change): after a window the base
+    # follows and the buffer is small again.
+    t, a = arrivals(250, jitter=lambda rng, i: 0.030 if i >= 100 else 0.0)
+    est, d = run_estimator(t, a, window_s=2.0)
+    assert est.base == pytest.approx(0.034)
+    assert d[-1] < 0.002
+
+
+def test_fixed_delay_overrides():
+    t, a = arrivals(100, jitter=lambda rng, i: rng.uniform(0, 0.050))
+    _, d = run_estimator(t, a, fixed_s=0.033)
+    assert (d == 0.033).all()
+
+
+@pytest.mark.parametrize("name, most", [("arrivals_loopback.csv", 0.008),
+                                        ("arrivals_impaired.csv", 0.060)])
+def test_recorded_arrival_patterns(name, most):
+    # Arrivals recorded at the client of a real daemon over loopback, direct and through
+    # the impairment relay (20 % loss, 0-50 ms jitter).
+    t, a = recorded(name)
+    est, d = run_estimator(t, a)
+    transit = a - t
+    excess = transit - transit.min()
+    assert d[60:].max() < most
+    # the delay in force covers the quantile it was asked for (bar the first arrivals)
+    covered = np.mean([transit[i] - np.min(transit[max(0, i - 60):i + 1]) <= d[i] + 1e-9
+                       for i in range(60, len(t))])
+    assert covered >= 0.9
+    assert excess.max() > 0  # a real pattern, not a constant
+
+
+def ramp_playback(cfg, n=20, fps=30.0, slope=0.5, t0=1.0, transit=0.005):
+    """Frames of a ramp (bottom lip, ``slope`` per second) pushed as they arrive."""
+    pb = Playback(cfg)
+    for i in range(n):
+        t = t0 + i / fps
+        pb.push(i, round(t * 1e6), jaw(slope * (t - t0)), t + transit)
+    return pb, t0 + (n - 1) / fps + transit
+
+
+def test_extrapolation_is_bounded_and_decaying():
+    cfg = PlaybackConfig(delay_s=0.0)
+    pb, last = ramp_playback(cfg)
+    ts = last + np.arange(0, 0.3, 1 / 240)
+    v = np.array([pb.sample(t).params[13, 1] for t in ts])
+    newest = 0.5 * 19 / 30
+    guess = v - newest
+    rise = np.diff(guess)
+    k_span = int(cfg.extrapolate_s * 240)
+    # moves on while the frame is late, less every tick ...
+    assert guess[1] > 0 and (rise[:k_span - 1] > 0).all()
+    assert (np.diff(rise[:k_span - 1]) < 0).all()
+    # ... never more than tau seconds of the last velocity ...
+    assert guess.max() <= 0.5 * cfg.extrapolate_tau_s + 1e-9
+    assert guess.max() == pytest.approx(0.5 * guess_reach(cfg.extrapolate_s, cfg), rel=0.05)
+    # ... and is withdrawn to the newest frame after the extrapolation span (a loss, held)
+    assert guess[int(2 * cfg.extrapolate_s * 240) + 1:] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_a_late_frame_is_corrected_without_a_jump():
+    # The ramp reverses while its frame is late: the guess overshoots; when the frame
+    # arrives the face turns back smoothly instead of jumping to it.
+    def steps(correct_tau):
+        cfg = PlaybackConfig(delay_s=0.0, correct_tau_s=correct_tau)
+        pb, last = ramp_playback(cfg, slope=3.0)
+        out = []
+        t = last
+        for _ in range(12):                       # 50 ms of 240 Hz ticks with the frame late
+            out.append(pb.sample(t).params[13, 1])
+            t += 1 / 240
+        back = 3.0 * 19 / 30 - 0.1                  # where the performer really went
+        pb.push(20, round((1.0 + 20 / 30) * 1e6), jaw(back), t)
+        for _ in range(48):
+            out.append(pb.sample(t).params[13, 1])
+            t += 1 / 240
+        return np.abs(np.diff(out)), out[-1], back
+    smooth, end, back = steps(0.05)
+    jumpy, _, _ = steps(0.0)
+    assert jumpy.max() > 0.1                     # showing the frame at once jumps
+    assert smooth.max() < 0.35 * jumpy.max()
+    assert end == pytest.approx(back, abs=0.02)  # and the correction has faded out
+
+
+def test_adaptive_buffer_on_loopback_shows_the_newest_frame():
+    # 30 Hz frames arriving 4 ms (+/- 0.4 ms) after capture, 60 Hz display: every tick
+    # shows the newest frame that has arrived, never an older one.
+    rng = np.random.default_rng(1)
+    pb = Playback()
+    frames = [(10 + i / 30, 10 + i / 30 + 0.004 + abs(rng.normal(0, 0.0004))) for i in range(120)]
+    k, newest, behind = 0, -1, []
+    for tick in np.arange(10.0, 14.0, 1 / 60):
+        while k < len(frames) and frames[k][1] <= tick:
+            pb.push(k, round(frames[k][0] * 1e6), jaw(0.3), frames[k][1])
+            newest = k
+            k += 1
+        s = pb.sample(tick)
+        if newest >= 30:
+            behind.append(newest - s.index)
+    assert pb.delay < 0.003
+    assert max(behind) == 0
