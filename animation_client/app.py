@@ -137,10 +137,13 @@ def make_source(args, psk):
     return NetSource(host, port, psk=psk, wait=args.wait)
 
 
-def overlay_lines(player: Player, sample, display_fps: float, jitter_ms: float) -> list[str]:
+def overlay_lines(player: Player, sample, display_fps: float, jitter_ms: float | None = None) -> list[str]:
     s = player.stats
+    pb = player.playback
+    buf = (f"+{1000 * pb.delay:.0f} ms {'fixed ' if jitter_ms is not None else ''}buffer, "
+           f"jitter {1000 * pb.jitter:.1f} ms")
     lat = ("latency from capture: n/a (recorded capture times)" if s.latency_ms is None
-           else f"latency from capture: {s.latency_ms:.0f} ms (+{jitter_ms:.0f} ms buffer)")
+           else f"latency from capture: {s.latency_ms:.0f} ms ({buf})")
     return [
         f"stream: {s.source_state}   playback: {sample.state if sample else '-'}",
         f"frames: {s.frame_rate:.0f}/s   applied {s.received}   dropped {s.dropped}",
@@ -149,6 +152,33 @@ def overlay_lines(player: Player, sample, display_fps: float, jitter_ms: float) 
         f"display: {display_fps:.0f} fps",
         "keys: O overlay  E edit points  S save points  Tab next point  Esc quit",
     ]
+
+
+def realtime_heap() -> None:
+    """Keep the garbage collector out of the display frames.
+
+    Everything built before the loop starts (faces, GL objects, pyglet, numpy)
+    lives for the whole run: collect once and freeze it, so later collections
+    only look at what the loop allocates and take microseconds instead of a
+    full pass over the heap in the middle of a frame.
+    """
+    import gc
+    gc.collect()
+    gc.freeze()
+
+
+class RenderLead:
+    """How long a display frame takes from sampling to being drawn (seconds, smoothed).
+
+    The loops sample the playback at ``now + lead``, the moment the frame will
+    be seen, rather than at the moment rendering starts.
+    """
+
+    def __init__(self, initial: float = 0.005, gain: float = 0.1, most: float = 0.05):
+        self.lead, self.gain, self.most = initial, gain, most
+
+    def rendered(self, seconds: float) -> None:
+        self.lead += (min(seconds, self.most) - self.lead) * self.gain
 
 
 class _Stop:
@@ -193,8 +223,8 @@ def run(args) -> int:
             decoder.sinks.append(sink)
             if hasattr(sink, "close"):
                 stack.callback(sink.close)
-        playback = Playback(PlaybackConfig(delay_s=args.jitter_ms / 1000, hold_s=args.hold_s,
-                                           ease_s=args.ease_s))
+        delay = None if args.jitter_ms is None else args.jitter_ms / 1000
+        playback = Playback(PlaybackConfig(delay_s=delay, hold_s=args.hold_s, ease_s=args.ease_s))
         source = make_source(args, psk)
         stack.callback(source.close)
         player = Player(source, decoder, playback, warn=warn, info=info,
@@ -245,6 +275,7 @@ def _window(args, views, headless):
 
 
 def _loop_no_window(args, player: Player, stop: _Stop) -> int:
+    realtime_heap()
     dt = 1.0 / args.fps
     t0 = time.monotonic()
     i = 0
@@ -274,17 +305,22 @@ def _loop_headless(args, player: Player, views, stop: _Stop) -> int:
     shots = Path(args.screenshot_dir) if args.screenshot_dir else None
     fps_est = float(args.fps)
     last = time.monotonic()
+    lead = RenderLead()
+    realtime_heap()
     try:
         while not stop.flag and player.fatal is None:
             if args.frames is not None and i >= args.frames:
                 break
             now = i * dt if args.fast else time.monotonic() - t0
-            sample = player.tick(now)
+            r0 = time.perf_counter()
+            sample = player.tick(now, None if args.fast else now + lead.lead)
             fw.update(sample.params, now, sample.pose)
-            fw.draw(sample, player.stats, overlay_lines(player, sample, fps_est, args.jitter_ms))
+            fw.draw(sample, player.stats,
+                    overlay_lines(player, sample, fps_est, args.jitter_ms) if fw.overlay else [])
             if shots is not None and i % args.screenshot_every == 0:
                 _save_png(shots / f"frame_{i:05d}.png", fw.read())
             fw.window.flip()
+            lead.rendered(time.perf_counter() - r0)
             fw.window.dispatch_events()
             i += 1
             t = time.monotonic()
@@ -308,23 +344,28 @@ def _loop_interactive(args, player: Player, views, stop: _Stop) -> int:
     if morph_view is not None and args.edit_points:
         morph_view.edit = True
 
-    def tick(dt):
+    # One clock: the display's. Each frame takes the input that has arrived and samples
+    # the playback at the moment it is drawn, so it shows the newest state; input never
+    # blocks it (the network thread only fills a queue).
+    lead = RenderLead()
+
+    def on_draw():
+        r0 = time.perf_counter()
         now = time.monotonic() - t0
-        state["sample"] = player.tick(now)
-        fw.update(state["sample"].params, now, state["sample"].pose)
+        state["sample"] = sample = player.tick(now, now + lead.lead)
+        fw.update(sample.params, now, sample.pose)
+        state["fps"] += (1.0 / max(now + t0 - state["last"], 1e-6) - state["fps"]) * 0.05
+        state["last"] = now + t0
+        fw.draw(sample, player.stats,
+                overlay_lines(player, sample, state["fps"], args.jitter_ms) if fw.overlay else [])
+        lead.rendered(time.perf_counter() - r0)
         if player.fatal or stop.flag:
             pyglet.app.exit()
         state["frames"] += 1
         if args.frames is not None and state["frames"] >= args.frames:
             pyglet.app.exit()
 
-    @win.event
-    def on_draw():
-        t = time.monotonic()
-        state["fps"] += (1.0 / max(t - state["last"], 1e-6) - state["fps"]) * 0.05
-        state["last"] = t
-        fw.draw(state["sample"], player.stats,
-                overlay_lines(player, state["sample"], state["fps"], args.jitter_ms))
+    win.event(on_draw)
 
     def save_points_now():
         if morph_view is None:
@@ -366,7 +407,7 @@ def _loop_interactive(args, player: Player, views, stop: _Stop) -> int:
             v.editor.drag(c / v.face.scale)
 
     signal.signal(signal.SIGTERM, lambda *a: setattr(stop, "flag", True))
-    pyglet.clock.schedule_interval(tick, 1.0 / args.fps)
+    realtime_heap()
     pyglet.app.run(1.0 / args.fps)
     win.close()
     return 0

@@ -96,8 +96,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--edit-points", action="store_true",
                    help="start in point edit mode (click a point and drag it; S saves)")
     pb = p.add_argument_group("playback")
-    pb.add_argument("--jitter-ms", type=non_negative_float, default=1000 / 30,
-                    help="jitter buffer delay in ms (default: one 30 Hz frame)")
+    pb.add_argument("--jitter-ms", type=non_negative_float, default=None,
+                    help="fixed jitter buffer delay in ms (default: adaptive, as much as the "
+                         "network's jitter needs: close to zero on loopback and a quiet LAN)")
     pb.add_argument("--hold-s", type=non_negative_float, default=1.5,
                     help="seconds to hold the last expression when frames stop")
     pb.add_argument("--ease-s", type=non_negative_float, default=1.0,

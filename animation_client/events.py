@@ -7,9 +7,14 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True, slots=True)
 class Packet:
-    """A packet's bytes (calibration or frame)."""
+    """A packet's bytes (calibration or frame).
+
+    ``received_ns`` is ``time.monotonic_ns()`` when the bytes came off the socket, so
+    the playback sees when a frame really arrived, not when the display loop polled.
+    """
 
     data: bytes
+    received_ns: int | None = None
 
 
 @dataclass(frozen=True, slots=True)

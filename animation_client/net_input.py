@@ -18,6 +18,7 @@ import os
 import queue
 import socket
 import threading
+import time
 
 import protocol
 from protocol import auth
@@ -53,7 +54,7 @@ class _Udp(asyncio.DatagramProtocol):
         if addr[0] != self.peer_ip:
             self.foreign += 1  # not from the daemon we are subscribed to
             return
-        self.put(Packet(data))
+        self.put(Packet(data, time.monotonic_ns()))
 
 
 class NetSource:

@@ -48,10 +48,11 @@ class Player:
     """
 
     def __init__(self, source, decoder: Decoder, playback: Playback, warn=print,
-                 wall=time.time, info=None, head_pose: bool = True):
+                 wall=time.time, info=None, head_pose: bool = True, mono_ns=time.monotonic_ns):
         self.head_pose = head_pose
         self.source, self.decoder, self.playback = source, decoder, playback
         self.warn, self.wall, self.info = warn, wall, info
+        self.mono_ns = mono_ns
         self._connected_once = False
         self.stats = Stats()
         self.fatal: str | None = None
@@ -74,10 +75,23 @@ class Player:
         if getattr(self.source, "live", True):
             self.stats.latency_ms = (self.wall() - frame.t_us / 1e6) * 1e3
 
-    def tick(self, now: float) -> PlaybackSample:
+    def tick(self, now: float, display_at: float | None = None) -> PlaybackSample:
+        """Take the input due at ``now`` and sample the playback for the display.
+
+        ``display_at`` is when the frame being drawn will be seen (``now`` plus the
+        time it takes to render): the face shows the stream as it will be then.
+        """
+        mono = None
         for ev in self.source.poll(now):
             if isinstance(ev, Packet):
-                self.decoder.feed(ev.data, now)
+                arrival = now
+                if ev.received_ns is not None:
+                    # When it really arrived, on the loop's clock (which runs at wall rate
+                    # for live sources): the playback measures network jitter, not polling.
+                    if mono is None:
+                        mono = self.mono_ns()
+                    arrival = now - max(0, mono - ev.received_ns) / 1e9
+                self.decoder.feed(ev.data, arrival)
             elif isinstance(ev, Session):
                 self.decoder.start_session(ev.session_id)
             elif isinstance(ev, State):
@@ -110,7 +124,7 @@ class Player:
         s.loss = d.loss_ratio()
         s.received = d.applied
         s.dropped = sum(d.dropped.values())
-        self.last_sample = self.playback.sample(now)
+        self.last_sample = self.playback.sample(now if display_at is None else max(now, display_at))
         return self.last_sample
 
     def close(self) -> None:

@@ -146,12 +146,15 @@ def test_overlay_lines_show_state_rate_latency_and_loss():
         def close(self):
             pass
 
-    player = Player(Source(), Decoder(), Playback(), warn=lambda m: None, wall=lambda: 9.2)
+    from animation_client.playback import PlaybackConfig
+    player = Player(Source(), Decoder(), Playback(PlaybackConfig(delay_s=0.0333)),
+                    warn=lambda m: None, wall=lambda: 9.2)
     sample = player.tick(0.0)
     text = "\n".join(overlay_lines(player, sample, 59.6, 33.3))
     assert "connected to 127.0.0.1:7370" in text
     assert "frames: 5/s" in text and "applied 5" in text
-    assert "latency from capture: 33 ms (+33 ms buffer)" in text   # 9.2 s - 9.166665 s
+    # 9.2 s - 9.166665 s; all five arrived at once, so no jitter
+    assert "latency from capture: 33 ms (+33 ms fixed buffer, jitter 0.0 ms)" in text
     assert "packet loss: 16.7%" in text and "display: 60 fps" in text
 
 

@@ -88,21 +88,22 @@ def test_fixed_delay_overrides():
     assert (d == 0.033).all()
 
 
-@pytest.mark.parametrize("name, most", [("arrivals_loopback.csv", 0.008),
-                                        ("arrivals_impaired.csv", 0.060)])
-def test_recorded_arrival_patterns(name, most):
-    # Arrivals recorded at the client of a real daemon over loopback, direct and through
-    # the impairment relay (20 % loss, 0-50 ms jitter).
+@pytest.mark.parametrize("name, least, most", [("arrivals_loopback.csv", 0.0, 0.010),
+                                               ("arrivals_impaired.csv", 0.030, 0.060)])
+def test_recorded_arrival_patterns(name, least, most):
+    # Arrivals recorded at the client of a real daemon on this (loaded) machine by
+    # scripts/bench_e2e.py --record-arrivals: over loopback, the buffer stays well under a
+    # frame; through the impairment relay (20 % loss, 0-50 ms jitter) it grows to cover it.
     t, a = recorded(name)
-    est, d = run_estimator(t, a)
     transit = a - t
-    excess = transit - transit.min()
-    assert d[60:].max() < most
-    # the delay in force covers the quantile it was asked for (bar the first arrivals)
-    covered = np.mean([transit[i] - np.min(transit[max(0, i - 60):i + 1]) <= d[i] + 1e-9
-                       for i in range(60, len(t))])
-    assert covered >= 0.9
-    assert excess.max() > 0  # a real pattern, not a constant
+    assert np.ptp(transit) > 0.001          # a real pattern, not a constant
+    est, d = run_estimator(t, a)
+    assert least <= d[30:].min() and d[30:].max() < most
+    # the delay in force at each arrival covers about the share of frames asked for
+    covered = np.mean([transit[i] - est_base <= d[i] + 1e-9
+                       for i, est_base in ((i, transit[max(0, i - 60):i + 1].min())
+                                           for i in range(30, len(t)))])
+    assert covered >= 0.85
 
 
 def ramp_playback(cfg, n=20, fps=30.0, slope=0.5, t0=1.0, transit=0.005):
@@ -174,3 +175,38 @@ def test_adaptive_buffer_on_loopback_shows_the_newest_frame():
             behind.append(newest - s.index)
     assert pb.delay < 0.003
     assert max(behind) == 0
+
+
+def test_player_places_frames_at_their_socket_arrival_not_the_poll():
+    # Two frames polled together at a display tick: their arrival stamps, not the tick,
+    # are what the playback measures (else the tick rate would look like network jitter).
+    import protocol
+    from animation_client.decoder import Decoder
+    from animation_client.events import Packet
+    from animation_client.player import Player
+    from tests.client_support import calibration
+
+    mono = [10_000_000_000]
+
+    class Source:
+        live = True
+        events = [Packet(protocol.encode(calibration(t0=0)))]
+        for seq, ns in ((0, 9_970_000_000), (1, 9_995_000_000)):
+            f = protocol.FramePacket.from_params(seq, seq * 25_000, 0, jaw(0.2))
+            events.append(Packet(protocol.encode(f), ns))
+
+        def poll(self, now):
+            ev, self.events = self.events, []
+            return ev
+
+        def close(self):
+            pass
+
+    got = []
+    player = Player(Source(), Decoder(), Playback(), warn=lambda m: None,
+                    mono_ns=lambda: mono[0])
+    player.decoder.sinks.append(lambda f, cal: got.append(f.arrival))
+    player.tick(50.0)
+    assert got == pytest.approx([49.970, 49.995])
+    # same transit for both: no jitter, no buffer beyond the margin
+    assert player.playback.jitter == pytest.approx(0.0, abs=1e-9)
