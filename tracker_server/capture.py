@@ -6,6 +6,11 @@ A *source* yields ``(image_bgr, t_us)`` pairs, one per captured frame:
   Linux), asking for a size, frame rate and MJPG and logging what it got.
 - :class:`FileSource`: a video file, paced at its frame rate (or as fast as
   possible), optionally looping.
+
+Cameras and Motion-JPEG files deliver their frames undecoded (``encoded``,
+the default): the Motion JPEG bytes or raw YUYV as a frame object of
+:mod:`tracker_server.frames`, which the pipeline decodes only where the
+tracker looks. Other files and the synthetic performer deliver BGR images.
 - :class:`SyntheticSource`: the synthetic performer, paced at its frame rate.
 
 :class:`CaptureThread` reads a source off the event loop and publishes each
@@ -67,8 +72,8 @@ class CapturedFrame:
     ----------
     index : int
         Capture count since the daemon started (gaps are frames dropped at capture).
-    image : np.ndarray, shape (h, w, 3), uint8
-        BGR image.
+    image : np.ndarray, shape (h, w, 3), uint8, or a frame of tracker_server.frames
+        BGR image, or the camera's undecoded frame (Motion JPEG, YUYV).
     mono_ns : int
         ``time.monotonic_ns()`` at capture (the frame clock tick, for paced sources).
     t_us : int
@@ -181,7 +186,8 @@ class DeviceSource(Source):
     """A camera through ``cv2.VideoCapture``: V4L2 device path or webcam index."""
 
     def __init__(self, spec: SourceSpec, *, size: tuple[int, int] | None = (640, 480),
-                 fps: float | None = 30.0, mjpg: bool = True, first_frame_timeout: float = 5.0):
+                 fps: float | None = 30.0, mjpg: bool = True, first_frame_timeout: float = 5.0,
+                 encoded: bool = True):
         import cv2
         self.spec = spec
         if spec.kind == "v4l2":
@@ -218,20 +224,33 @@ class DeviceSource(Source):
                  got_fps, fourcc, f"{size[0]}x{size[1]}" if size else "default",
                  fps or "default", " MJPG" if mjpg else "")
         self.fps = got_fps or fps
+        self.fourcc = fourcc
         self._cap = cap
         self._path = path
+        # The camera's own bytes (MJPG or YUYV), decoded later only where the tracker looks.
+        self.encoded = bool(encoded and fourcc in ("MJPG", "YUYV")
+                            and cap.set(cv2.CAP_PROP_CONVERT_RGB, 0))
         # A device that opens but never delivers (wrong node, e.g. a metadata node) is an error now.
         deadline = time.monotonic() + first_frame_timeout
         while True:
             ok, img = cap.read()
             if ok and img is not None:
-                self._first = img
+                self._first = self._wrap(img)
                 break
             if time.monotonic() > deadline:
                 cap.release()
                 raise SourceError(f"video device {path} opened but yields no frames "
                                   f"(is it a metadata node?); {_devices_hint()}")
             time.sleep(0.05)
+
+    def _wrap(self, img):
+        if not self.encoded:
+            return img
+        from .frames import FrameError, from_capture
+        try:
+            return from_capture(img)
+        except FrameError as e:
+            raise SourceError(f"video device {self._path}: {e}") from None
 
     def read(self):
         if self._first is not None:
@@ -240,30 +259,47 @@ class DeviceSource(Source):
         ok, img = self._cap.read()
         if not ok or img is None:
             raise SourceError(f"video device {self._path} stopped delivering frames (unplugged?)")
-        return img, time.monotonic_ns()
+        return self._wrap(img), time.monotonic_ns()
 
     def close(self):
         self._cap.release()
+
+
+def _open_raw_jpeg(cv2, path: str):
+    """A capture of ``path`` returning its packets undecoded, if they are JPEG frames."""
+    cap = cv2.VideoCapture(path, cv2.CAP_FFMPEG)
+    if not cap.isOpened():
+        return None
+    if int(cap.get(cv2.CAP_PROP_FOURCC)) != cv2.VideoWriter_fourcc(*"MJPG") \
+            or not cap.set(cv2.CAP_PROP_FORMAT, -1):
+        cap.release()
+        return None
+    return cap
 
 
 class FileSource(Source):
     """A video file, paced at its own frame rate unless ``fast``; ``loop`` restarts it."""
 
     def __init__(self, path: str, *, fast: bool = False, loop: bool = False,
-                 stop: threading.Event | None = None):
+                 stop: threading.Event | None = None, encoded: bool = True):
         import cv2
         self._cv2 = cv2
         self.path = path
         self.description = f"file:{path}"
         if not os.path.exists(path):
             raise SourceError(f"video file {path} does not exist; check the path after file:")
-        cap = cv2.VideoCapture(path)
+        cap = _open_raw_jpeg(cv2, path) if encoded else None
+        self.encoded = cap is not None
+        if cap is None:
+            cap = cv2.VideoCapture(path)
         if not cap.isOpened():
             raise SourceError(f"could not open video file {path}: not a video OpenCV can decode")
         fps = cap.get(cv2.CAP_PROP_FPS)
         if not fps or fps <= 0 or fps > 1000:
             log.warning("video file %s has no usable frame rate (%r); pacing at 30 fps", path, fps)
             fps = 30.0
+        log.info("video file %s: %.3g fps%s", path, fps,
+                 ", Motion JPEG decoded where tracked" if self.encoded else "")
         self.fps = fps
         self.fast, self.loop = fast, loop
         self._cap = cap
@@ -278,10 +314,17 @@ class FileSource(Source):
             if not self.loop:
                 raise EndOfSource(f"end of video file {self.path}")
             self._cap.release()
-            self._cap = self._cv2.VideoCapture(self.path)
-            ok, img = self._cap.read()
+            self._cap = (_open_raw_jpeg(self._cv2, self.path) if self.encoded
+                         else self._cv2.VideoCapture(self.path))
+            ok, img = (False, None) if self._cap is None else self._cap.read()
             if not ok or img is None:
                 raise SourceError(f"video file {self.path} could not be read again for --loop")
+        if self.encoded:
+            from .frames import FrameError, JpegFrame
+            try:
+                img = JpegFrame(img)
+            except FrameError as e:
+                raise SourceError(f"video file {self.path}: frame {self._delivered}: {e}") from None
         self._delivered += 1
         tick = self._pacer.wait() if self._pacer else time.monotonic_ns()
         return img, tick

@@ -22,6 +22,7 @@ from protocol.layout import EXPRESSION, N_MARKERS, REFERENCE, normalise
 from . import TRACKER_NAME, __version__, colour_calibration, head_pose
 from .calibration import Calibration, CalibrationFailed, calibrate
 from .config import TrackerConfig
+from .frames import RegionDecoder
 from .reacquisition import reacquire
 from .segmentation import ColourBounds
 from .smoothing import make_smoother
@@ -99,6 +100,7 @@ class Pipeline:
         self.searching = False
         self._recalibrate = False
         self.smoother = self._new_smoother()
+        self.regions = RegionDecoder()   # camera frames: decode around the search regions only
 
     def _new_smoother(self):
         c = self.config
@@ -116,10 +118,21 @@ class Pipeline:
 
         Parameters
         ----------
-        image_bgr : ndarray, shape (h, w, 3), uint8
+        image_bgr : ndarray, shape (h, w, 3), uint8, or a camera frame
+            A frame of :mod:`tracker_server.frames` is decoded only as far as
+            needed: whole to calibrate or search, only around the search
+            regions while tracking.
         t_us : int
             Capture time, microseconds.
         """
+        if not isinstance(image_bgr, np.ndarray):
+            size = image_bgr.size
+            if (self.cal is None or self._recalibrate or self.searching or size is None
+                    or tuple(self.calibration.image_size) != tuple(size)):
+                return self.process(image_bgr.full(), t_us)
+            i = self.index
+            self.index += 1
+            return self._track(image_bgr, t_us, i)
         img = np.ascontiguousarray(image_bgr)
         if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
             raise ValueError(f"expected an (h, w, 3) uint8 BGR image, got {img.shape} {img.dtype}")
@@ -218,7 +231,7 @@ class Pipeline:
         return self._track(img, t_us, i)
 
     def _track(self, img, t_us, i):
-        r = self.tracker.track(img)
+        r = self.tracker.track(img) if isinstance(img, np.ndarray) else self.regions.track(self.tracker, img)
         if r.status == "dropped":
             if self.tracker.drops > self.config.max_dropped:
                 if self.config.auto_reinit:

@@ -120,6 +120,7 @@ class MarkerTracker:
         self._feature_diameter = np.array([ext[list(ms)].max() for _, ms in FEATURES[4:]])
         self._areas = np.array([cal.area[m] for m in REFERENCE]
                                + [float(np.median(cal.area[list(ms)])) for _, ms in FEATURES[4:]])
+        self.searched: list = []   # every rectangle searched in the last frame (partial decoding)
         self.reset(cal.neutral)
 
     def reset(self, positions, H=None, predicted=None):
@@ -165,6 +166,7 @@ class MarkerTracker:
         q : ndarray (n,)
             Quality of match, distance to the expected position included.
         """
+        self.searched.extend(rects)
         n = len(rects)
         exp_pts = expected
         areas = np.asarray(areas, float)
@@ -280,6 +282,7 @@ class MarkerTracker:
         return rects, expected, sigmas, ahead
 
     def track(self, image) -> TrackResult:
+        self.searched = []
         slack = 1.0 + self.drops
         last = self.last
         # 1. head motion predicted from the reference markers' own motion

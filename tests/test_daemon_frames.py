@@ -1,0 +1,225 @@
+"""Camera frames decoded only where the tracker looks: partial JPEG decoding through restart
+intervals, YUYV conversion in part, and the tracker's results unchanged by either."""
+
+import cv2
+import numpy as np
+import pytest
+
+from tracker_server import frames
+from tracker_server.capture import FileSource, SourceError
+from tracker_server.config import TrackerConfig
+from tracker_server.frames import FrameError, JpegFrame, YuyvFrame, decode_jpeg
+from tracker_server.pipeline import Pipeline
+from tracker_server.synthetic import SyntheticPerformer
+
+
+def encode(img, rst=0, sampling=cv2.IMWRITE_JPEG_SAMPLING_FACTOR_420, quality=85):
+    p = [cv2.IMWRITE_JPEG_QUALITY, quality, cv2.IMWRITE_JPEG_SAMPLING_FACTOR, sampling]
+    if rst:
+        p += [cv2.IMWRITE_JPEG_RST_INTERVAL, rst]
+    return cv2.imencode(".jpg", img, p)[1].tobytes()
+
+
+@pytest.fixture(scope="module")
+def performer():
+    perf = SyntheticPerformer("calm", size=(640, 480), n_frames=16)
+    return perf, [f.image for f in perf]
+
+
+def contains(valid, rect, size):
+    x0, y0, x1, y1 = max(0, rect[0]), max(0, rect[1]), min(size[0], rect[2]), min(size[1], rect[3])
+    return any(v[0] <= x0 and v[1] <= y0 and x1 <= v[2] and y1 <= v[3] for v in valid)
+
+
+@pytest.mark.parametrize("sampling", [cv2.IMWRITE_JPEG_SAMPLING_FACTOR_420,
+                                      cv2.IMWRITE_JPEG_SAMPLING_FACTOR_422,
+                                      cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444])
+@pytest.mark.parametrize("rst", [1, 4, 40, 80])   # MCUs: one, a few, a 4:2:0 row, two rows
+def test_partial_decoding_equals_full_decoding_on_the_regions(performer, sampling, rst):
+    _, images = performer
+    rng = np.random.default_rng(rst)
+    # a noisy frame too: smooth synthetic skin would hide an upsampling difference at a cut
+    noisy = (images[3].astype(int) + rng.integers(-40, 41, images[3].shape)).clip(0, 255)
+    for img in (images[3], noisy.astype(np.uint8)):
+        data = encode(img, rst, sampling)
+        full = decode_jpeg(data)
+        assert JpegFrame(data).layout.restart == rst
+        for _ in range(8):
+            rects = []
+            for _ in range(rng.integers(1, 5)):
+                x, y = rng.integers(-20, 640), rng.integers(-20, 480)
+                rects.append((x, y, x + rng.integers(1, 90), y + rng.integers(1, 90)))
+            out, valid = JpegFrame(data).partial(rects, np.zeros_like(full))
+            for r in rects:
+                assert contains(valid, r, (640, 480)), (r, valid)
+            for x0, y0, x1, y1 in valid:
+                np.testing.assert_array_equal(out[y0:y1, x0:x1], full[y0:y1, x0:x1])
+
+
+def test_a_small_region_decodes_a_small_part(performer):
+    _, images = performer
+    data = encode(images[0], rst=4)
+    out, valid = JpegFrame(data).partial([(300, 200, 330, 230)])
+    (x0, y0, x1, y1), = valid
+    assert (x1 - x0) * (y1 - y0) < 0.05 * 640 * 480
+
+
+def test_without_restart_markers_the_frame_is_decoded_whole(performer):
+    _, images = performer
+    data = encode(images[0])
+    f = JpegFrame(data)
+    assert f.layout.restart == 0 and not f.layout.splittable
+    out, valid = f.partial([(10, 10, 20, 20)])
+    assert valid == [(0, 0, 640, 480)]
+    np.testing.assert_array_equal(out, cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR))
+
+
+def test_reduced_decoding_is_dct_scaled(performer):
+    _, images = performer
+    f = JpegFrame(encode(images[0], rst=40))
+    for k in (2, 4, 8):
+        small = f.reduced(k)
+        assert small.shape == (480 // k, 640 // k, 3)
+        ref = cv2.resize(images[0], (640 // k, 480 // k), interpolation=cv2.INTER_AREA)
+        assert np.abs(small.astype(int) - ref).mean() < 6
+
+
+def test_without_simplejpeg_opencv_decodes_the_same(performer, monkeypatch):
+    _, images = performer
+    data = encode(images[1], rst=4)
+    with_sj = JpegFrame(data).partial([(100, 100, 200, 200)])
+    monkeypatch.setattr(frames, "simplejpeg", None)
+    full = decode_jpeg(data)
+    np.testing.assert_array_equal(full, cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR))
+    out, valid = JpegFrame(data).partial([(100, 100, 200, 200)])
+    assert valid == with_sj[1]
+    for x0, y0, x1, y1 in valid:
+        np.testing.assert_array_equal(out[y0:y1, x0:x1], full[y0:y1, x0:x1])
+    assert JpegFrame(data).reduced(2).shape == (240, 320, 3)
+
+
+def test_yuyv_converted_in_part_equals_converted_whole(performer):
+    _, images = performer
+    yuyv = cv2.cvtColor(images[2], cv2.COLOR_BGR2YUV_YUYV if hasattr(cv2, "COLOR_BGR2YUV_YUYV")
+                        else cv2.COLOR_BGR2YUV)
+    if yuyv.ndim == 3 and yuyv.shape[2] == 3:   # no direct encoder: build 4:2:2 by hand
+        y = yuyv[:, :, 0]
+        uv = np.empty_like(y)
+        uv[:, 0::2], uv[:, 1::2] = yuyv[:, 0::2, 1], yuyv[:, 0::2, 2]
+        yuyv = np.dstack([y, uv])
+    f = YuyvFrame(yuyv)
+    full = cv2.cvtColor(yuyv, cv2.COLOR_YUV2BGR_YUYV)
+    out, valid = f.partial([(101, 50, 203, 120), (0, 300, 33, 480)])
+    assert contains(valid, (101, 50, 203, 120), (640, 480))
+    for x0, y0, x1, y1 in valid:
+        np.testing.assert_array_equal(out[y0:y1, x0:x1], full[y0:y1, x0:x1])
+    np.testing.assert_array_equal(f.full(), full)
+    assert f.reduced(2).shape == (240, 320, 3)
+
+
+def test_capture_buffers_are_recognised():
+    jpeg = np.frombuffer(encode(np.zeros((16, 16, 3), np.uint8)), np.uint8)
+    assert isinstance(frames.from_capture(jpeg.reshape(1, -1)), JpegFrame)
+    assert isinstance(frames.from_capture(np.zeros((4, 6, 2), np.uint8)), YuyvFrame)
+    bgr = np.zeros((4, 6, 3), np.uint8)
+    assert frames.from_capture(bgr) is bgr
+    with pytest.raises(FrameError, match="neither JPEG bytes, YUYV nor BGR"):
+        frames.from_capture(np.zeros((4, 6), np.float32))
+    with pytest.raises(FrameError):
+        JpegFrame(b"not a jpeg at all")
+
+
+def test_damaged_jpegs_give_a_frame_error_or_an_image_never_a_crash(performer):
+    _, images = performer
+    data = bytearray(encode(images[0][:128, :128], rst=2))
+    rng = np.random.default_rng(7)
+    for k in range(300):
+        d = bytearray(data)
+        if k % 3 == 0:
+            d = d[:rng.integers(2, len(d))]
+        else:
+            for _ in range(rng.integers(1, 8)):
+                d[rng.integers(0, len(d))] = rng.integers(0, 256)
+        try:
+            f = JpegFrame(bytes(d))
+            out, valid = f.partial([(10, 10, 40, 40)])
+            assert out.dtype == np.uint8 and out.ndim == 3
+        except FrameError:
+            pass
+
+
+def track_all(images_or_frames, cfg):
+    pipe = Pipeline(cfg, session_id=b"framestx")
+    out = [pipe.process(f, i * 33_333) for i, f in enumerate(images_or_frames)]
+    return pipe, out
+
+
+@pytest.mark.parametrize("rst", [4, 40])
+def test_the_tracker_gives_the_same_markers_from_partial_decoding(performer, rst):
+    perf, images = performer
+    cfg = TrackerConfig(hsv_low=perf.hsv_low, hsv_high=perf.hsv_high)
+    data = [encode(im, rst) for im in images]
+    ref_pipe, ref = track_all([decode_jpeg(d) for d in data], cfg)
+    pipe, got = track_all([JpegFrame(d) for d in data], cfg)
+    assert pipe.regions.partial >= len(data) - 3          # all but the first after calibrating
+    for a, b in zip(ref, got):
+        assert a.status == b.status
+        np.testing.assert_array_equal(a.markers, b.markers)
+        assert a.packet == b.packet
+
+
+def test_a_search_outside_the_decoded_area_is_tracked_again_on_the_whole_frame(performer):
+    perf, images = performer
+    cfg = TrackerConfig(hsv_low=perf.hsv_low, hsv_high=perf.hsv_high)
+    data = [encode(im, 4) for im in images]
+    pipe, _ = track_all([JpegFrame(d) for d in data[:4]], cfg)
+    tracker = pipe.tracker
+    before = dict(tracker.__dict__)
+    real_track = type(tracker).track
+    seen = []
+
+    def track(self, image):
+        # the first attempt claims to have searched a corner the area does not cover
+        result = real_track(self, image)
+        seen.append(image)
+        if len(seen) == 1:
+            self.searched = list(self.searched) + [[0, 0, 8, 8]]
+            self.drops = 99               # state the retry must undo
+        return result
+    tracker.track = track.__get__(tracker)
+    r = pipe.regions.track(tracker, JpegFrame(data[4]))
+    assert pipe.regions.retried == 1 and len(seen) == 2
+    np.testing.assert_array_equal(seen[1], decode_jpeg(data[4]))
+    assert tracker.drops == 0 and r.status == "tracked"
+    assert before["last"] is not tracker.last     # it did track (state moved on once)
+
+
+def test_a_motion_jpeg_file_is_served_undecoded(tmp_path, performer):
+    _, images = performer
+    path = tmp_path / "clip.avi"
+    w = cv2.VideoWriter(str(path), cv2.CAP_FFMPEG, cv2.VideoWriter_fourcc(*"MJPG"), 60,
+                        (640, 480), [cv2.VIDEOWRITER_PROP_RAW_VIDEO, 1])
+    assert w.isOpened()
+    data = [encode(im, 40) for im in images[:3]]
+    for d in data:
+        w.write(np.frombuffer(d, np.uint8).reshape(1, -1))
+    w.release()
+    src = FileSource(str(path), fast=True, loop=True)
+    assert src.encoded and src.fps == 60
+    got = [src.read()[0] for _ in range(5)]
+    assert all(isinstance(f, JpegFrame) and f.size == (640, 480) for f in got)
+    assert got[0].data == data[0] and got[3].data == data[0]          # looped
+    np.testing.assert_array_equal(got[1].full(), decode_jpeg(data[1]))
+    plain = FileSource(str(path), fast=True, encoded=False)
+    assert not plain.encoded and plain.read()[0].shape == (480, 640, 3)
+
+
+def test_a_damaged_frame_in_a_motion_jpeg_file_is_a_source_error(tmp_path):
+    path = tmp_path / "bad.avi"
+    w = cv2.VideoWriter(str(path), cv2.CAP_FFMPEG, cv2.VideoWriter_fourcc(*"MJPG"), 30,
+                        (32, 32), [cv2.VIDEOWRITER_PROP_RAW_VIDEO, 1])
+    w.write(np.frombuffer(b"\x00\x01junk, not a jpeg" * 4, np.uint8).reshape(1, -1))
+    w.release()
+    src = FileSource(str(path), fast=True)
+    with pytest.raises(SourceError, match="bad.avi: frame 0"):
+        src.read()
