@@ -26,6 +26,7 @@ both monotonic and comparable with other machines' wall clocks.
 
 from __future__ import annotations
 
+import collections
 import glob
 import logging
 import os
@@ -442,7 +443,17 @@ class CaptureThread:
         self._skipped_closed = 0   # frames a closed source's pacer skipped
         self.description = source.description if source is not None else "source"
         self.detail = self.description if source is not None else ""
+        self._ticks: collections.deque[int] = collections.deque(maxlen=256)
+        self._rate_logged = False
         self._thread = threading.Thread(target=self._run, name="capture", daemon=True)
+
+    @property
+    def rate(self) -> float:
+        """Frames per second the source delivered over its last (up to 256) frames."""
+        t = self._ticks.copy()
+        if len(t) < 3 or t[-1] <= t[0]:
+            return 0.0
+        return (len(t) - 1) * 1e9 / (t[-1] - t[0])
 
     @property
     def dropped(self) -> int:
@@ -503,6 +514,13 @@ class CaptureThread:
             self._set_state("running", self.description)
             self.slot.put(CapturedFrame(self.captured, img, mono, self.clock.us_of(mono)))
             self.captured += 1
+            self._ticks.append(mono)
+            if not self._rate_logged and mono - self._ticks[0] >= 2e9:
+                # what the camera really gives, which may not be what it was asked for
+                self._rate_logged = True
+                nominal = getattr(self._source, "fps", None)
+                log.info("source %s delivers %.1f frames/s%s", self.description, self.rate,
+                         f" (it reports {nominal:.4g})" if nominal else "")
         self._close_source()
 
     def _close_source(self) -> None:
