@@ -95,8 +95,8 @@ class PlaybackConfig:
     quantile: float = 0.9          # share of frames the adaptive delay waits for
     max_delay_s: float = 0.25      # upper bound of the adaptive delay
     extrapolate_s: float = 0.1     # longest guess past the newest frame
-    extrapolate_tau_s: float = 0.04  # the guessed velocity decays with this time constant
-    correct_tau_s: float = 0.05    # a guess's error fades out with this time constant
+    extrapolate_tau_s: float = 0.06  # the guessed velocity decays with this time constant
+    correct_tau_s: float = 0.08    # a guess's error fades out with this time constant
     max_frames: int = 64
 
 

@@ -6,7 +6,8 @@
     python scripts/bench_e2e.py --fps 30        # one camera rate only
 
 What runs: the synthetic performer is rendered once per camera rate (30 and
-60 fps) to a lossless FFV1 video and served from a Motion-JPEG copy by
+60 fps) to a lossless FFV1 video and served from a Motion-JPEG copy (with a
+restart interval per MCU row, as webcams commonly write them) by
 ``tracker-server serve --source file:VIDEO --loop`` (a separate process); this
 process is the client, built from animation_client's own classes (network
 input, decoder, jitter buffer, cartoon and morph faces on an offscreen EGL
@@ -25,8 +26,9 @@ impairment relay (tests/e2e_support.py, in a process of its own: 20 % loss,
   client's network thread), received -> applied (waiting for the display
   tick), applied -> drawn (buffer and rendering), time to render one display
   frame, and the garbage collector's pauses in the measured seconds;
-* smoothness: the largest change of any parameter (expression, head pose)
-  between consecutive display frames, and its 99th percentile.
+* smoothness: the largest change of any expression parameter (normalised
+  units, full range -1..1) between consecutive display frames, and its 99th
+  percentile; the performer's own motion is in it too, so compare the buffers.
 
 Bytes on the wire come from the daemon's own recording of what it sent, next
 to the same performer video encoded by OpenCV in this run and the cited
@@ -74,12 +76,16 @@ def make_video(out: Path, n: int, scenario: str, fps: float = 30.0) -> tuple[Pat
 
 
 def mjpg_copy(frames, fps: float, path: Path) -> Path:
+    """A Motion-JPEG AVI as a webcam sends it: quality 90, a restart interval per MCU row."""
     import cv2
     if not path.exists():
         h, w = frames[0].shape[:2]
-        vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, (w, h))
+        vw = cv2.VideoWriter(str(path), cv2.CAP_FFMPEG, cv2.VideoWriter_fourcc(*"MJPG"), fps,
+                             (w, h), [cv2.VIDEOWRITER_PROP_RAW_VIDEO, 1])
         for f in frames:
-            vw.write(f)
+            data = cv2.imencode(".jpg", f, [cv2.IMWRITE_JPEG_QUALITY, 90,
+                                            cv2.IMWRITE_JPEG_RST_INTERVAL, -(-w // 16)])[1]
+            vw.write(data.reshape(1, -1))
         vw.release()
     return path
 
@@ -147,7 +153,7 @@ class Timings:
         return np.array([(b[i] - a[i]) * 1e3 for i in sorted(b) if i in a])
 
     def jumps(self) -> np.ndarray:
-        """Largest change of any parameter between consecutive display frames."""
+        """Largest change of any expression parameter between consecutive display frames."""
         if len(self.shown) < 2:
             return np.zeros(0)
         d = np.abs(np.diff(np.array(self.shown), axis=0))
@@ -247,7 +253,7 @@ def run_client(port: int, seconds: float, *, draw: bool, warmup: float = 1.0, fp
                 if measuring:
                     timings.render_ms.append((time.perf_counter() - r0) * 1e3)
                     timings.drew(sample.index, time.time())
-                    timings.shown.append(np.concatenate([sample.params.ravel(), sample.pose.ravel()]))
+                    timings.shown.append(sample.params.ravel().copy())
                     display_frames += 1
             i += 1
             time.sleep(max(0.0, t0 + i * dt - time.monotonic()) if draw else 0.0005)
@@ -465,7 +471,7 @@ def main(argv=None) -> int:
     add("| camera fps | network | buffer | capture -> drawn p50 / p99 ms | capture -> applied "
         "p50 / p99 | stages p50 / p99: capture -> received / -> applied / -> drawn | render ms "
         "p50 / p99 | gc runs, max ms | delay / RFC 3550 jitter at the end, ms | largest "
-        "parameter jump between display frames, max / p99 | frames drawn |")
+        "expression parameter jump between display frames, max / p99 | frames drawn |")
     add("|---|---|---|---|---|---|---|---|---|---|---|")
     lines += table
     add("")
