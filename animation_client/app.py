@@ -154,17 +154,20 @@ def overlay_lines(player: Player, sample, display_fps: float, jitter_ms: float |
     ]
 
 
-def realtime_heap() -> None:
-    """Keep the garbage collector out of the display frames.
+def prepare_realtime() -> None:
+    """Keep the garbage collector and the network thread's hand-off out of the display frames.
 
     Everything built before the loop starts (faces, GL objects, pyglet, numpy)
     lives for the whole run: collect once and freeze it, so later collections
     only look at what the loop allocates and take microseconds instead of a
-    full pass over the heap in the middle of a frame.
+    full pass over the heap in the middle of a frame. And let the network
+    thread take the interpreter within a millisecond of a datagram (the
+    default switch interval is 5 ms) while the display thread renders.
     """
     import gc
     gc.collect()
     gc.freeze()
+    sys.setswitchinterval(0.001)
 
 
 class RenderLead:
@@ -275,7 +278,7 @@ def _window(args, views, headless):
 
 
 def _loop_no_window(args, player: Player, stop: _Stop) -> int:
-    realtime_heap()
+    prepare_realtime()
     dt = 1.0 / args.fps
     t0 = time.monotonic()
     i = 0
@@ -306,7 +309,7 @@ def _loop_headless(args, player: Player, views, stop: _Stop) -> int:
     fps_est = float(args.fps)
     last = time.monotonic()
     lead = RenderLead()
-    realtime_heap()
+    prepare_realtime()
     try:
         while not stop.flag and player.fatal is None:
             if args.frames is not None and i >= args.frames:
@@ -407,7 +410,7 @@ def _loop_interactive(args, player: Player, views, stop: _Stop) -> int:
             v.editor.drag(c / v.face.scale)
 
     signal.signal(signal.SIGTERM, lambda *a: setattr(stop, "flag", True))
-    realtime_heap()
+    prepare_realtime()
     pyglet.app.run(1.0 / args.fps)
     win.close()
     return 0

@@ -188,7 +188,7 @@ def run_client(port: int, seconds: float, *, draw: bool, warmup: float = 1.0, fp
     """
     import gc
 
-    from animation_client.app import RenderLead, realtime_heap
+    from animation_client.app import RenderLead, prepare_realtime
     from animation_client.decoder import Decoder
     from animation_client.net_input import NetSource
     from animation_client.playback import Playback, PlaybackConfig
@@ -218,7 +218,7 @@ def run_client(port: int, seconds: float, *, draw: bool, warmup: float = 1.0, fp
         win = open_window(512 * 2, 512, headless=True)
         fw = FaceWindow(win, views, 512, overlay=False)
     lead = RenderLead()
-    realtime_heap()
+    prepare_realtime()
     gc_timer = _GcTimer(timings.gc_ms)
     started = None
     measuring = False

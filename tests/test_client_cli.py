@@ -153,8 +153,9 @@ def test_overlay_lines_show_state_rate_latency_and_loss():
     text = "\n".join(overlay_lines(player, sample, 59.6, 33.3))
     assert "connected to 127.0.0.1:7370" in text
     assert "frames: 5/s" in text and "applied 5" in text
-    # 9.2 s - 9.166665 s; all five arrived at once, so no jitter
-    assert "latency from capture: 33 ms (+33 ms fixed buffer, jitter 0.0 ms)" in text
+    # 9.2 s - 9.166665 s; frames captured 33, 33, 67 and 33 ms apart but arriving at once:
+    # RFC 3550 jitter J += (|D| - J) / 16 over those four differences is 9.5 ms
+    assert "latency from capture: 33 ms (+33 ms fixed buffer, jitter 9.5 ms)" in text
     assert "packet loss: 16.7%" in text and "display: 60 fps" in text
 
 
