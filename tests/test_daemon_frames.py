@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from tracker_server import frames
-from tracker_server.capture import FileSource, SourceError
+from tracker_server.capture import EndOfSource, FileSource, SourceError
 from tracker_server.config import TrackerConfig
 from tracker_server.frames import FrameError, JpegFrame, YuyvFrame, decode_jpeg
 from tracker_server.pipeline import Pipeline
@@ -214,12 +214,65 @@ def test_a_motion_jpeg_file_is_served_undecoded(tmp_path, performer):
     assert not plain.encoded and plain.read()[0].shape == (480, 640, 3)
 
 
-def test_a_damaged_frame_in_a_motion_jpeg_file_is_a_source_error(tmp_path):
+def test_damaged_frames_in_a_motion_jpeg_file_are_skipped_and_logged(tmp_path, performer, caplog):
+    _, images = performer
     path = tmp_path / "bad.avi"
     w = cv2.VideoWriter(str(path), cv2.CAP_FFMPEG, cv2.VideoWriter_fourcc(*"MJPG"), 30,
-                        (32, 32), [cv2.VIDEOWRITER_PROP_RAW_VIDEO, 1])
-    w.write(np.frombuffer(b"\x00\x01junk, not a jpeg" * 4, np.uint8).reshape(1, -1))
+                        (640, 480), [cv2.VIDEOWRITER_PROP_RAW_VIDEO, 1])
+    good = encode(images[0], 40)
+    for data in (good, b"\x00\x01junk, not a jpeg" * 4, good):
+        w.write(np.frombuffer(data, np.uint8).reshape(1, -1))
     w.release()
+    caplog.set_level("WARNING", logger="tracker_server.capture")
     src = FileSource(str(path), fast=True)
-    with pytest.raises(SourceError, match="bad.avi: frame 0"):
+    assert src.read()[0].data == good and src.read()[0].data == good
+    assert src.damaged == 1 and "bad.avi: damaged frame skipped (1 so far)" in caplog.text
+    with pytest.raises(EndOfSource):
+        src.read()
+
+
+def test_a_file_of_nothing_but_damaged_frames_is_a_source_error(tmp_path):
+    path = tmp_path / "junk.avi"
+    w = cv2.VideoWriter(str(path), cv2.CAP_FFMPEG, cv2.VideoWriter_fourcc(*"MJPG"), 30,
+                        (32, 32), [cv2.VIDEOWRITER_PROP_RAW_VIDEO, 1])
+    for _ in range(3):
+        w.write(np.frombuffer(b"\x00\x01junk, not a jpeg" * 4, np.uint8).reshape(1, -1))
+    w.release()
+    with pytest.raises(SourceError, match="junk.avi yields no frames"):
+        FileSource(str(path), fast=True).read()
+
+
+def test_a_camera_sending_damaged_frames_skips_them_then_gives_up(monkeypatch):
+    from tracker_server import capture
+
+    good = np.frombuffer(encode(np.zeros((16, 16, 3), np.uint8)), np.uint8).reshape(1, -1)
+    junk = np.frombuffer(b"\x00junk" * 8, np.uint8).reshape(1, -1)
+
+    class Camera:
+        def __init__(self, target, api):
+            self.frames = [good, junk, good] + [junk] * 40
+
+        def isOpened(self):
+            return True
+
+        def set(self, prop, value):
+            return True
+
+        def get(self, prop):
+            return {cv2.CAP_PROP_FRAME_WIDTH: 16, cv2.CAP_PROP_FRAME_HEIGHT: 16,
+                    cv2.CAP_PROP_FPS: 60.0,
+                    cv2.CAP_PROP_FOURCC: cv2.VideoWriter_fourcc(*"MJPG")}.get(prop, 0)
+
+        def read(self):
+            return True, self.frames.pop(0)
+
+        def release(self):
+            pass
+    monkeypatch.setattr(cv2, "VideoCapture", Camera)
+    monkeypatch.setattr(capture.os.path, "exists", lambda p: True)
+    src = capture.DeviceSource(capture.parse_source("webcam:0"))
+    assert src.encoded and src.fps == 60.0
+    assert isinstance(src.read()[0], JpegFrame)          # the first, read while opening
+    assert isinstance(src.read()[0], JpegFrame) and src.damaged == 1
+    with pytest.raises(SourceError, match="only damaged frames"):
         src.read()

@@ -138,6 +138,9 @@ def _devices_hint() -> str:
 
 # --------------------------------------------------------------------------- sources
 
+MAX_DAMAGED_IN_A_ROW = 30   # undecodable frames skipped before the source counts as failed
+
+
 class Source:
     """Interface: ``read()`` blocks until the next frame and returns ``(image, mono_ns)``.
 
@@ -226,6 +229,8 @@ class DeviceSource(Source):
                  fps or "default", " MJPG" if mjpg else "")
         self.fps = got_fps or fps
         self.fourcc = fourcc
+        self.damaged = 0
+        self._first = None
         self._cap = cap
         self._path = path
         # The camera's own bytes (MJPG or YUYV), decoded later only where the tracker looks.
@@ -237,6 +242,7 @@ class DeviceSource(Source):
             ok, img = cap.read()
             if ok and img is not None:
                 self._first = self._wrap(img)
+            if self._first is not None:
                 break
             if time.monotonic() > deadline:
                 cap.release()
@@ -245,22 +251,32 @@ class DeviceSource(Source):
             time.sleep(0.05)
 
     def _wrap(self, img):
+        """The camera's buffer as a frame, or None if it is damaged (skipped, counted)."""
         if not self.encoded:
             return img
         from .frames import FrameError, from_capture
         try:
             return from_capture(img)
         except FrameError as e:
-            raise SourceError(f"video device {self._path}: {e}") from None
+            self.damaged += 1
+            if self.damaged == 1 or self.damaged % 100 == 0:
+                log.warning("video device %s: damaged frame skipped (%d so far): %s",
+                            self._path, self.damaged, e)
+            return None
 
     def read(self):
         if self._first is not None:
             img, self._first = self._first, None
             return img, time.monotonic_ns()
-        ok, img = self._cap.read()
-        if not ok or img is None:
-            raise SourceError(f"video device {self._path} stopped delivering frames (unplugged?)")
-        return self._wrap(img), time.monotonic_ns()
+        for _ in range(MAX_DAMAGED_IN_A_ROW):
+            ok, img = self._cap.read()
+            if not ok or img is None:
+                raise SourceError(f"video device {self._path} stopped delivering frames (unplugged?)")
+            frame = self._wrap(img)
+            if frame is not None:
+                return frame, time.monotonic_ns()
+        raise SourceError(f"video device {self._path} delivers only damaged frames "
+                          f"({MAX_DAMAGED_IN_A_ROW} in a row); try --no-mjpg or another --size")
 
     def close(self):
         self._cap.release()
@@ -306,6 +322,8 @@ class FileSource(Source):
         self._cap = cap
         self._pacer = None if fast else _Pacer(fps, stop)
         self._delivered = 0
+        self.damaged = 0
+        self._damaged_run = 0
 
     def read(self):
         ok, img = self._cap.read()
@@ -325,7 +343,16 @@ class FileSource(Source):
             try:
                 img = JpegFrame(img)
             except FrameError as e:
-                raise SourceError(f"video file {self.path}: frame {self._delivered}: {e}") from None
+                self.damaged += 1
+                if self.damaged == 1 or self.damaged % 100 == 0:
+                    log.warning("video file %s: damaged frame skipped (%d so far): %s",
+                                self.path, self.damaged, e)
+                self._damaged_run += 1
+                if self._damaged_run >= MAX_DAMAGED_IN_A_ROW:
+                    raise SourceError(f"video file {self.path}: {self._damaged_run} frames in a "
+                                      f"row cannot be decoded ({e})") from None
+                return self.read()
+            self._damaged_run = 0
         self._delivered += 1
         tick = self._pacer.wait() if self._pacer else time.monotonic_ns()
         return img, tick

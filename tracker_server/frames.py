@@ -486,7 +486,11 @@ class RegionDecoder:
         if areas and not isinstance(frame, BgrFrame):
             if self._canvas is None or self._canvas.shape[:2] != (size[1], size[0]):
                 self._canvas = np.zeros((size[1], size[0], 3), np.uint8)
-            img, valid = frame.partial(areas, self._canvas)
+            try:
+                img, valid = frame.partial(areas, self._canvas)
+            except FrameError:  # a damaged scan: what a whole decode makes of it is the answer
+                self.whole += 1
+                return tracker.track(frame.full())
             if valid == [(0, 0) + tuple(size)]:
                 self.whole += 1
                 return tracker.track(img)
