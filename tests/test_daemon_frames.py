@@ -276,3 +276,29 @@ def test_a_camera_sending_damaged_frames_skips_them_then_gives_up(monkeypatch):
     assert isinstance(src.read()[0], JpegFrame) and src.damaged == 1
     with pytest.raises(SourceError, match="only damaged frames"):
         src.read()
+
+
+def test_an_unpaced_source_is_read_as_fast_as_frames_are_taken_not_faster():
+    # Undecoded frames are read in microseconds: a capture thread spinning on them would
+    # only overwrite frames and starve the tracker. Unpaced, every frame is taken.
+    from tracker_server.capture import CaptureThread, FrameClock
+
+    class Fast:
+        description, fps, paced = "fast", 30.0, False
+
+        def __init__(self):
+            self.i = 0
+
+        def read(self):
+            self.i += 1
+            return np.zeros((2, 2, 3), np.uint8), self.i
+
+        def close(self):
+            pass
+    cap = CaptureThread(Fast(), Fast, clock=FrameClock())
+    cap.start()
+    try:
+        got = [cap.slot.take(timeout=1).index for _ in range(50)]
+    finally:
+        cap.stop()
+    assert got == list(range(50)) and cap.slot.dropped == 0

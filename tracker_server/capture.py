@@ -150,6 +150,7 @@ class Source:
 
     description = "source"
     fps: float | None = None
+    paced = True       # frames come at the source's own rate (False: as fast as they are read)
 
     def read(self) -> tuple[np.ndarray, int]:
         raise NotImplementedError
@@ -319,6 +320,7 @@ class FileSource(Source):
                  ", Motion JPEG decoded where tracked" if self.encoded else "")
         self.fps = fps
         self.fast, self.loop = fast, loop
+        self.paced = not fast
         self._cap = cap
         self._pacer = None if fast else _Pacer(fps, stop)
         self._delivered = 0
@@ -373,6 +375,7 @@ class SyntheticSource(Source):
         self.performer = synthetic.SyntheticPerformer(scenario, seed=seed, fps=fps)
         self.description = f"synthetic:{scenario}"
         self.fps = fps
+        self.paced = not fast
         self._pacer = None if fast else _Pacer(fps, stop)
         self._i = 0
         self._n = self.performer.n_frames
@@ -433,7 +436,16 @@ class NewestFrameSlot:
             if self._frame is None and not self._closed:
                 self._cond.wait(timeout)
             f, self._frame = self._frame, None
+            if f is not None:
+                self._cond.notify_all()   # a producer may be waiting for the slot to empty
             return f
+
+    def wait_taken(self, timeout: float) -> bool:
+        """Wait until the frame put last has been taken (or the slot closed); False on timeout."""
+        with self._cond:
+            if self._frame is not None and not self._closed:
+                self._cond.wait(timeout)
+            return self._frame is None or self._closed
 
     def close(self) -> None:
         with self._cond:
@@ -541,6 +553,11 @@ class CaptureThread:
             self._set_state("running", self.description)
             self.slot.put(CapturedFrame(self.captured, img, mono, self.clock.us_of(mono)))
             self.captured += 1
+            if not getattr(self._source, "paced", True):
+                # Unpaced (a file as fast as possible): as fast as the tracker takes frames,
+                # not faster; reading undecoded frames in a spin would only starve it. (A
+                # consumer that takes nothing for 50 ms gets the newest frame as usual.)
+                self.slot.wait_taken(0.05)
             self._ticks.append(mono)
             if not self._rate_logged and mono - self._ticks[0] >= 2e9:
                 # what the camera really gives, which may not be what it was asked for
