@@ -13,7 +13,8 @@ at local time ``now`` shows the stream as it was at capture time
 ``now - (base + delay)``: between two frames the parameters are interpolated;
 past the newest frame (a late or lost frame, or a buffer shorter than a frame
 interval) they are extrapolated along the last frames' velocity, which decays
-(time constant ``extrapolate_tau_s``) and stops after ``extrapolate_s``, so a
+(time constant ``extrapolate_tau_s``), never further than the last frame's own
+change and within the wire's range, and stops after ``extrapolate_s``, so a
 guess is brief and bounded. When the frame that was guessed arrives, the
 difference between what was shown and what the frames now say is carried as a
 correction that fades out (``correct_tau_s``), so the face never jumps. The
@@ -241,10 +242,13 @@ class Playback:
         dt = f.t - e.t
         if dt <= 0.0 or dt > cfg.stall_s:
             return f.params, f.index, f.t, k, False   # no velocity across a gap
-        reach = guess_reach(ahead, cfg)
+        # never further than the last frame's own change: a glitch must not be amplified
+        reach = min(guess_reach(ahead, cfg), dt)
         if reach <= 0.0:
             return f.params, f.index, f.t, k, False
-        return f.params + (f.params - e.params) * (reach / dt), f.index, f.t, k, True
+        guess = f.params + (f.params - e.params) * (reach / dt)
+        np.clip(guess[:N_MARKERS], -1.0, 1.0, out=guess[:N_MARKERS])   # the wire's range
+        return guess, f.index, f.t, k, True
 
     def sample(self, now: float) -> PlaybackSample:
         cfg = self.config

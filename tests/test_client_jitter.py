@@ -125,11 +125,12 @@ def test_extrapolation_is_bounded_and_decaying():
     rise = np.diff(guess)
     k_span = int(cfg.extrapolate_s * 240)
     # moves on while the frame is late, less every tick ...
-    assert guess[1] > 0 and (rise[:k_span - 1] > 0).all()
-    assert (np.diff(rise[:k_span - 1]) < 0).all()
-    # ... never more than tau seconds of the last velocity ...
-    assert guess.max() <= 0.5 * cfg.extrapolate_tau_s + 1e-9
-    assert guess.max() == pytest.approx(0.5 * guess_reach(cfg.extrapolate_s, cfg), rel=0.05)
+    assert guess[1] > 0 and (rise[:k_span - 1] >= 0).all()
+    assert (np.diff(rise[:k_span - 1]) <= 1e-12).all() and rise[0] > 1.2 * rise[5] > 0
+    # ... never more than tau seconds of the last velocity, nor the last frame's own step ...
+    assert guess.max() <= 0.5 * min(cfg.extrapolate_tau_s, 1 / 30) + 1e-9
+    assert guess.max() == pytest.approx(0.5 * min(guess_reach(cfg.extrapolate_s, cfg), 1 / 30),
+                                        rel=0.05)
     # ... and is withdrawn to the newest frame after the extrapolation span (a loss, held)
     assert guess[int(2 * cfg.extrapolate_s * 240) + 1:] == pytest.approx(0.0, abs=1e-12)
 
@@ -139,13 +140,13 @@ def test_a_late_frame_is_corrected_without_a_jump():
     # arrives the face turns back smoothly instead of jumping to it.
     def steps(correct_tau):
         cfg = PlaybackConfig(delay_s=0.0, correct_tau_s=correct_tau)
-        pb, last = ramp_playback(cfg, slope=3.0)
+        pb, last = ramp_playback(cfg, slope=1.2)
         out = []
         t = last
         for _ in range(12):                       # 50 ms of 240 Hz ticks with the frame late
             out.append(pb.sample(t).params[13, 1])
             t += 1 / 240
-        back = 3.0 * 19 / 30 - 0.1                  # where the performer really went
+        back = 1.2 * 19 / 30 - 0.1                  # where the performer really went
         pb.push(20, round((1.0 + 20 / 30) * 1e6), jaw(back), t)
         for _ in range(48):
             out.append(pb.sample(t).params[13, 1])
