@@ -465,7 +465,7 @@ class RegionDecoder:
         speed = 0.0
         if tracker.prev_ref is not None:
             speed = float(np.abs(tracker.last[[0, 1, 8, 9]] - tracker.prev_ref).max())
-        m = self.reach(tracker) + 8 + 3 * speed
+        m = self.reach(tracker) + 2 + 2 * speed
         return [_clip((x0 - m, y0 - m, x1 + m, y1 + m), *size) for x0, y0, x1, y1 in rects]
 
     def covered(self, tracker, valid: list[Rect], size) -> bool:
