@@ -2,7 +2,7 @@
 """End-to-end figures over loopback: latency, smoothness, bytes on the wire, unpaced frame rate.
 
     python scripts/bench_e2e.py                 # a few minutes; prints Markdown tables
-    python scripts/bench_e2e.py --seconds 10    # longer runs, steadier percentiles
+    python scripts/bench_e2e.py --seconds 12    # longer runs, steadier percentiles
     python scripts/bench_e2e.py --fps 30        # one camera rate only
 
 What runs: the synthetic performer is rendered once per camera rate (30 and
@@ -12,8 +12,8 @@ restart interval per MCU row, as webcams commonly write them) by
 process is the client, built from animation_client's own classes (network
 input, decoder, jitter buffer, cartoon and morph faces on an offscreen EGL
 surface, drawn at 60 Hz) with timing hooks. Each camera rate is played twice
-in the same run: with the adaptive jitter buffer and, as the baseline, with a
-fixed 33 ms buffer (``--jitter-ms 33``); then both again through the
+in the same run, in alternating short runs: with the adaptive jitter buffer
+and, as the baseline, with a fixed 33 ms buffer (``--jitter-ms 33``); then both again through the
 impairment relay (tests/e2e_support.py, in a process of its own: 20 % loss,
 0-50 ms uniform jitter, so frames also overtake each other).
 
@@ -383,25 +383,46 @@ def paced_runs(a, fps: float, rec: Path | None) -> tuple[list[str], dict | None,
             if network == "impaired":
                 relay = Relay(port, logs / f"relay_{fps:g}.log", loss=0.20, jitter=0.050, seed=1)
                 port = relay.port
-            for buffer, delay in (("fixed 33 ms", 0.033), ("adaptive", None)):
-                t, info = run_client(port, a.seconds, draw=True, delay_s=delay)
+            modes = (("fixed 33 ms", 0.033), ("adaptive", None))
+            runs = {buffer: [] for buffer, _ in modes}
+            # The buffers take turns in short runs, so that a busy spell of the shared
+            # machine falls on both alike.
+            for _ in range(a.rounds):
+                for buffer, delay in modes:
+                    runs[buffer].append(run_client(port, a.seconds / a.rounds, draw=True,
+                                                   delay_s=delay))
+            for buffer, _ in modes:
+                ts = [t for t, _ in runs[buffer]]
+                infos = [i for _, i in runs[buffer]]
                 if a.record_arrivals is not None:
                     a.record_arrivals.mkdir(parents=True, exist_ok=True)
-                    t.write_arrivals(a.record_arrivals /
-                                     f"arrivals_{fps:g}fps_{network}_{buffer.split()[0]}.csv")
-                drawn = t.latencies_ms(t.drawn)
-                jumps = t.jumps()
-                gc_ms = t.gc_ms
+                    ts[0].write_arrivals(a.record_arrivals /
+                                         f"arrivals_{fps:g}fps_{network}_{buffer.split()[0]}.csv")
+                cat = lambda f: np.concatenate([f(t) for t in ts])  # noqa: E731
+                drawn = cat(lambda t: t.latencies_ms(t.drawn))
+                jumps = cat(lambda t: t.jumps())
+                gc_ms = [g for t in ts for g in t.gc_ms]
+                stages = " / ".join(pct(cat(f)) for f in (
+                    lambda t: t.latencies_ms(t.received),
+                    lambda t: t.between_ms(t.received, t.applied),
+                    lambda t: t.between_ms(t.applied, t.drawn)))
                 rows.append(
-                    f"| {fps:g} | {network} | {buffer} | **{pct(drawn)}** | {pct(t.latencies_ms(t.applied))} | "
-                    f"{stage_line(t)} | {pct(np.array(t.render_ms))} | "
+                    f"| {fps:g} | {network} | {buffer} | **{pct(drawn)}** | "
+                    f"{pct(cat(lambda t: t.latencies_ms(t.applied)))} | {stages} | "
+                    f"{pct(cat(lambda t: np.array(t.render_ms)))} | "
                     f"{len(gc_ms)}, max {max(gc_ms, default=0):.1f} | "
-                    f"{info['delay_ms']:.1f} / {info['jitter_ms']:.1f} | "
+                    f"{np.mean([i['delay_ms'] for i in infos]):.1f} / "
+                    f"{np.mean([i['jitter_ms'] for i in infos]):.1f} | "
                     f"{np.max(jumps) if len(jumps) else float('nan'):.3f} / "
                     f"{np.percentile(jumps, 99) if len(jumps) else float('nan'):.3f} | "
-                    f"{len(drawn)} ({info['extrapolated']} guessed ticks, {info['late']} late) |")
-                if info["dropped"]:
-                    say(f"client dropped (by reason) at {fps:g} fps {network} {buffer}: {info['dropped']}")
+                    f"{len(drawn)} ({sum(i['extrapolated'] for i in infos)} guessed ticks, "
+                    f"{sum(i['late'] for i in infos)} late) |")
+                dropped = {}
+                for i in infos:
+                    for k, v in i["dropped"].items():
+                        dropped[k] = dropped.get(k, 0) + v
+                if dropped:
+                    say(f"client dropped (by reason) at {fps:g} fps {network} {buffer}: {dropped}")
         finally:
             if relay is not None:
                 relay.stop()
@@ -413,7 +434,10 @@ def paced_runs(a, fps: float, rec: Path | None) -> tuple[list[str], dict | None,
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=5.0, help="measured seconds per run")
+    ap.add_argument("--seconds", type=float, default=6.0,
+                    help="measured seconds per buffer and network (default 6)")
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="the buffers take turns in this many runs each (default 3)")
     ap.add_argument("--frames", type=int, default=150, help="performer video length at 30 fps, frames")
     ap.add_argument("--fps", default="30,60", help="camera rates to serve, comma-separated")
     ap.add_argument("--scenario", default="demo")
@@ -466,11 +490,11 @@ def main(argv=None) -> int:
     add = lines.append
     add(f"Machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at the end; "
         f"performer {size[0]}x{size[1]} served from Motion JPEG, display 60 Hz, "
-        f"{a.seconds:g} s measured per run.")
+        f"{a.seconds:g} s measured per row in {a.rounds} alternating runs.")
     add("")
     add("| camera fps | network | buffer | capture -> drawn p50 / p99 ms | capture -> applied "
         "p50 / p99 | stages p50 / p99: capture -> received / -> applied / -> drawn | render ms "
-        "p50 / p99 | gc runs, max ms | delay / RFC 3550 jitter at the end, ms | largest "
+        "p50 / p99 | gc runs, max ms | delay / RFC 3550 jitter at the end (mean of the runs), ms | largest "
         "expression parameter jump between display frames, max / p99 | frames drawn |")
     add("|---|---|---|---|---|---|---|---|---|---|---|")
     lines += table
