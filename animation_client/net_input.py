@@ -18,6 +18,7 @@ import os
 import queue
 import socket
 import threading
+import time
 
 import protocol
 from protocol import auth
@@ -72,7 +73,7 @@ class _Udp(asyncio.DatagramProtocol):
             # The display thread is not keeping up (a flood): drop rather than grow.
             owner.overflow += 1
             return
-        self.put(Packet(data, datagram=True))
+        self.put(Packet(data, datagram=True, received_ns=time.monotonic_ns()))
 
 
 class NetSource:

@@ -6,6 +6,11 @@ A *source* yields ``(image_bgr, t_us)`` pairs, one per captured frame:
   Linux), asking for a size, frame rate and MJPG and logging what it got.
 - :class:`FileSource`: a video file, paced at its frame rate (or as fast as
   possible), optionally looping.
+
+Cameras and Motion-JPEG files deliver their frames undecoded (``encoded``,
+the default): the Motion JPEG bytes or raw YUYV as a frame object of
+:mod:`tracker_server.frames`, which the pipeline decodes only where the
+tracker looks. Other files and the synthetic performer deliver BGR images.
 - :class:`SyntheticSource`: the synthetic performer, paced at its frame rate.
 
 :class:`CaptureThread` reads a source off the event loop and publishes each
@@ -21,6 +26,7 @@ both monotonic and comparable with other machines' wall clocks.
 
 from __future__ import annotations
 
+import collections
 import glob
 import logging
 import os
@@ -46,6 +52,17 @@ def check_frame_size(w: int, h: int, what: str) -> None:
         raise SourceError(f"{what} has {w}x{h} frames; the tracker takes at most "
                           f"{MAX_FRAME_SIDE} pixels per side: scale the video down first "
                           f"(e.g. ffmpeg -i IN -vf scale=1280:-2 OUT)")
+
+
+def check_delivered_size(frame, what: str) -> None:
+    """:func:`check_frame_size` on a delivered frame: an image array or an undecoded frame."""
+    if isinstance(frame, np.ndarray):
+        if frame.ndim >= 2:
+            check_frame_size(frame.shape[1], frame.shape[0], what)
+        return
+    size = getattr(frame, "size", None)
+    if size:
+        check_frame_size(int(size[0]), int(size[1]), what)
 
 
 class SourceError(Exception):
@@ -78,8 +95,8 @@ class CapturedFrame:
     ----------
     index : int
         Capture count since the daemon started (gaps are frames dropped at capture).
-    image : np.ndarray, shape (h, w, 3), uint8
-        BGR image.
+    image : np.ndarray, shape (h, w, 3), uint8, or a frame of tracker_server.frames
+        BGR image, or the camera's undecoded frame (Motion JPEG, YUYV).
     mono_ns : int
         ``time.monotonic_ns()`` at capture (the frame clock tick, for paced sources).
     t_us : int
@@ -141,6 +158,9 @@ def _devices_hint() -> str:
 
 # --------------------------------------------------------------------------- sources
 
+MAX_DAMAGED_IN_A_ROW = 30   # undecodable frames skipped before the source counts as failed
+
+
 class Source:
     """Interface: ``read()`` blocks until the next frame and returns ``(image, mono_ns)``.
 
@@ -150,6 +170,7 @@ class Source:
 
     description = "source"
     fps: float | None = None
+    paced = True       # frames come at the source's own rate (False: as fast as they are read)
 
     def read(self) -> tuple[np.ndarray, int]:
         raise NotImplementedError
@@ -216,7 +237,8 @@ class DeviceSource(Source):
     """A camera through ``cv2.VideoCapture``: V4L2 device path or webcam index."""
 
     def __init__(self, spec: SourceSpec, *, size: tuple[int, int] | None = (640, 480),
-                 fps: float | None = 30.0, mjpg: bool = True, first_frame_timeout: float = 5.0):
+                 fps: float | None = 30.0, mjpg: bool = True, first_frame_timeout: float = 5.0,
+                 encoded: bool = True):
         import cv2
         self.spec = spec
         cap, path = _open_device(cv2, spec)
@@ -242,14 +264,21 @@ class DeviceSource(Source):
                  got_fps, fourcc, f"{size[0]}x{size[1]}" if size else "default",
                  fps or "default", " MJPG" if mjpg else "")
         self.fps = got_fps or fps
+        self.fourcc = fourcc
+        self.damaged = 0
+        self._first = None
         self._cap = cap
         self._path = path
+        # The camera's own bytes (MJPG or YUYV), decoded later only where the tracker looks.
+        self.encoded = bool(encoded and fourcc in ("MJPG", "YUYV")
+                            and cap.set(cv2.CAP_PROP_CONVERT_RGB, 0))
         # A device that opens but never delivers (wrong node, e.g. a metadata node) is an error now.
         deadline = time.monotonic() + first_frame_timeout
         while True:
             ok, img = cap.read()
             if ok and img is not None:
-                self._first = img
+                self._first = self._wrap(img)
+            if self._first is not None:
                 break
             if time.monotonic() > deadline:
                 cap.release()
@@ -257,33 +286,67 @@ class DeviceSource(Source):
                                   f"(is it a metadata node?); {_devices_hint()}")
             time.sleep(0.05)
 
+    def _wrap(self, img):
+        """The camera's buffer as a frame, or None if it is damaged (skipped, counted)."""
+        if not self.encoded:
+            return img
+        from .frames import FrameError, from_capture
+        try:
+            return from_capture(img)
+        except FrameError as e:
+            self.damaged += 1
+            if self.damaged == 1 or self.damaged % 100 == 0:
+                log.warning("video device %s: damaged frame skipped (%d so far): %s",
+                            self._path, self.damaged, e)
+            return None
+
     def read(self):
         if self._first is not None:
             img, self._first = self._first, None
             return img, time.monotonic_ns()
-        ok, img = self._cap.read()
-        if not ok or img is None:
-            raise SourceError(f"video device {self._path} stopped delivering frames (unplugged?)")
-        if img.shape[0] > MAX_FRAME_SIDE or img.shape[1] > MAX_FRAME_SIDE:  # it changed mode
-            check_frame_size(img.shape[1], img.shape[0], f"video device {self._path}")
-        return img, time.monotonic_ns()
+        for _ in range(MAX_DAMAGED_IN_A_ROW):
+            ok, img = self._cap.read()
+            if not ok or img is None:
+                raise SourceError(f"video device {self._path} stopped delivering frames (unplugged?)")
+            frame = self._wrap(img)
+            if frame is not None:
+                # A camera may change mode mid-session: the size is checked on every frame.
+                check_delivered_size(frame, f"video device {self._path}")
+                return frame, time.monotonic_ns()
+        raise SourceError(f"video device {self._path} delivers only damaged frames "
+                          f"({MAX_DAMAGED_IN_A_ROW} in a row); try --no-mjpg or another --size")
 
     def close(self):
         self._cap.release()
+
+
+def _open_raw_jpeg(cv2, path: str):
+    """A capture of ``path`` returning its packets undecoded, if they are JPEG frames."""
+    cap = cv2.VideoCapture(path, cv2.CAP_FFMPEG)
+    if not cap.isOpened():
+        return None
+    if int(cap.get(cv2.CAP_PROP_FOURCC)) != cv2.VideoWriter_fourcc(*"MJPG") \
+            or not cap.set(cv2.CAP_PROP_FORMAT, -1):
+        cap.release()
+        return None
+    return cap
 
 
 class FileSource(Source):
     """A video file, paced at its own frame rate unless ``fast``; ``loop`` restarts it."""
 
     def __init__(self, path: str, *, fast: bool = False, loop: bool = False,
-                 stop: threading.Event | None = None):
+                 stop: threading.Event | None = None, encoded: bool = True):
         import cv2
         self._cv2 = cv2
         self.path = path
         self.description = f"file:{path}"
         if not os.path.exists(path):
             raise SourceError(f"video file {path} does not exist; check the path after file:")
-        cap = cv2.VideoCapture(path)
+        cap = _open_raw_jpeg(cv2, path) if encoded else None
+        self.encoded = cap is not None
+        if cap is None:
+            cap = cv2.VideoCapture(path)
         if not cap.isOpened():
             raise SourceError(f"could not open video file {path}: not a video OpenCV can decode")
         try:
@@ -296,11 +359,16 @@ class FileSource(Source):
         if not fps or fps <= 0 or fps > 1000:
             log.warning("video file %s has no usable frame rate (%r); pacing at 30 fps", path, fps)
             fps = 30.0
+        log.info("video file %s: %.3g fps%s", path, fps,
+                 ", Motion JPEG decoded where tracked" if self.encoded else "")
         self.fps = fps
         self.fast, self.loop = fast, loop
+        self.paced = not fast
         self._cap = cap
         self._pacer = None if fast else _Pacer(fps, stop)
         self._delivered = 0
+        self.damaged = 0
+        self._damaged_run = 0
 
     def read(self):
         ok, img = self._cap.read()
@@ -310,12 +378,27 @@ class FileSource(Source):
             if not self.loop:
                 raise EndOfSource(f"end of video file {self.path}")
             self._cap.release()
-            self._cap = self._cv2.VideoCapture(self.path)
-            ok, img = self._cap.read()
+            self._cap = (_open_raw_jpeg(self._cv2, self.path) if self.encoded
+                         else self._cv2.VideoCapture(self.path))
+            ok, img = (False, None) if self._cap is None else self._cap.read()
             if not ok or img is None:
                 raise SourceError(f"video file {self.path} could not be read again for --loop")
-        if img.shape[0] > MAX_FRAME_SIDE or img.shape[1] > MAX_FRAME_SIDE:  # the header lied
-            check_frame_size(img.shape[1], img.shape[0], f"video file {self.path}")
+        if self.encoded:
+            from .frames import FrameError, JpegFrame
+            try:
+                img = JpegFrame(img)
+            except FrameError as e:
+                self.damaged += 1
+                if self.damaged == 1 or self.damaged % 100 == 0:
+                    log.warning("video file %s: damaged frame skipped (%d so far): %s",
+                                self.path, self.damaged, e)
+                self._damaged_run += 1
+                if self._damaged_run >= MAX_DAMAGED_IN_A_ROW:
+                    raise SourceError(f"video file {self.path}: {self._damaged_run} frames in a "
+                                      f"row cannot be decoded ({e})") from None
+                return self.read()
+            self._damaged_run = 0
+        check_delivered_size(img, f"video file {self.path}")   # the header may lie
         self._delivered += 1
         tick = self._pacer.wait() if self._pacer else time.monotonic_ns()
         return img, tick
@@ -336,6 +419,7 @@ class SyntheticSource(Source):
         self.performer = synthetic.SyntheticPerformer(scenario, seed=seed, fps=fps)
         self.description = f"synthetic:{scenario}"
         self.fps = fps
+        self.paced = not fast
         self._pacer = None if fast else _Pacer(fps, stop)
         self._i = 0
         self._n = self.performer.n_frames
@@ -396,7 +480,16 @@ class NewestFrameSlot:
             if self._frame is None and not self._closed:
                 self._cond.wait(timeout)
             f, self._frame = self._frame, None
+            if f is not None:
+                self._cond.notify_all()   # a producer may be waiting for the slot to empty
             return f
+
+    def wait_taken(self, timeout: float) -> bool:
+        """Wait until the frame put last has been taken (or the slot closed); False on timeout."""
+        with self._cond:
+            if self._frame is not None and not self._closed:
+                self._cond.wait(timeout)
+            return self._frame is None or self._closed
 
     def close(self) -> None:
         with self._cond:
@@ -433,7 +526,17 @@ class CaptureThread:
         self._skipped_closed = 0   # frames a closed source's pacer skipped
         self.description = source.description if source is not None else "source"
         self.detail = self.description if source is not None else ""
+        self._ticks: collections.deque[int] = collections.deque(maxlen=256)
+        self._rate_logged = False
         self._thread = threading.Thread(target=self._run, name="capture", daemon=True)
+
+    @property
+    def rate(self) -> float:
+        """Frames per second the source delivered over its last (up to 256) frames."""
+        t = self._ticks.copy()
+        if len(t) < 3 or t[-1] <= t[0]:
+            return 0.0
+        return (len(t) - 1) * 1e9 / (t[-1] - t[0])
 
     @property
     def dropped(self) -> int:
@@ -494,6 +597,18 @@ class CaptureThread:
             self._set_state("running", self.description)
             self.slot.put(CapturedFrame(self.captured, img, mono, self.clock.us_of(mono)))
             self.captured += 1
+            if not getattr(self._source, "paced", True):
+                # Unpaced (a file as fast as possible): as fast as the tracker takes frames,
+                # not faster; reading undecoded frames in a spin would only starve it. (A
+                # consumer that takes nothing for 50 ms gets the newest frame as usual.)
+                self.slot.wait_taken(0.05)
+            self._ticks.append(mono)
+            if not self._rate_logged and mono - self._ticks[0] >= 2e9:
+                # what the camera really gives, which may not be what it was asked for
+                self._rate_logged = True
+                nominal = getattr(self._source, "fps", None)
+                log.info("source %s delivers %.1f frames/s%s", self.description, self.rate,
+                         f" (it reports {nominal:.4g})" if nominal else "")
         self._close_source()
 
     def _close_source(self) -> None:
