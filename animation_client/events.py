@@ -14,8 +14,8 @@ class Packet:
     """
 
     data: bytes
-    datagram: bool = False   # arrived over UDP (where only frames may come from)
     received_ns: int | None = None
+    datagram: bool = False   # arrived over UDP (where only frames may come from)
 
 
 @dataclass(frozen=True, slots=True)

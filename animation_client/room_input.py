@@ -356,7 +356,7 @@ class RoomSource:
                 self._ask(name)
             return
         self.frames += 1
-        self._to(name, Packet(msg.data))
+        self._to(name, Packet(msg.data, time.monotonic_ns()))  # stamped on arrival
 
     def _ask(self, name: str) -> None:
         p = self._state(name)

@@ -23,6 +23,7 @@ from daemon_support import make_daemon
 class FakeCv2(types.ModuleType):
     CAP_ANY, CAP_V4L2, CAP_DSHOW, CAP_AVFOUNDATION, CAP_MSMF = 0, 200, 700, 1200, 1400
     CAP_PROP_FRAME_WIDTH, CAP_PROP_FRAME_HEIGHT, CAP_PROP_FPS, CAP_PROP_FOURCC = 3, 4, 5, 6
+    CAP_PROP_CONVERT_RGB = 16
 
     def __init__(self, works=(), cameras=()):
         super().__init__("cv2")
