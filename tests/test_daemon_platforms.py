@@ -14,6 +14,7 @@ import types
 import numpy as np
 import pytest
 
+import tracker_server.frames  # noqa: F401 - binds the real OpenCV before a stand-in replaces it
 from tracker_server import capture, capture_backend, cameras_command, serve_command
 from tracker_server.capture import SourceError, parse_source
 
