@@ -19,6 +19,7 @@ from scipy.optimize import linear_sum_assignment
 
 from protocol.layout import N_MARKERS, STANDARD_NEUTRAL, DegenerateFace, FaceMetrics
 
+from .labelling import label_face
 from .segmentation import Blobs, ColourBounds, dedupe, grow, quality, sample_pass
 
 TEMPLATE = STANDARD_NEUTRAL  # only its proportions matter
@@ -32,6 +33,8 @@ NAMES = ("left forehead", "right forehead", "left brow outer", "left brow middle
          "left cheekbone", "right cheekbone", "left mouth corner", "right mouth corner",
          "top lip", "bottom lip")
 HYPOTHESIS_PAIRS = ((2, 7), (0, 1), (8, 9), (10, 11), (3, 6))
+# Beads on one face differ in area by far less than this (reference beads may be larger).
+BEAD_AREA_RATIO = 6.0
 
 
 class CalibrationFailed(Exception):
@@ -230,27 +233,48 @@ def search_image(image, bounds: ColourBounds, rect=None, *, strides=(8, 4, 2, 1)
     return found
 
 
-def calibrate(image, bounds: ColourBounds, *, template=TEMPLATE) -> Calibration:
-    """Find and label the 14 markers of a neutral frontal face.
+def calibrate(image, bounds: ColourBounds, *, model=None) -> Calibration:
+    """Find the 14 beads of a face in the whole image and label them, or refuse.
+
+    The labelling is a fit of the adult population's shape model
+    (:func:`tracker_server.labelling.label_face`): any adult face, turned up to
+    20 degrees, rolled up to 30, with a relaxed or mildly expressive face. It
+    never returns a labelling it is not sure of. A candidate far smaller or
+    larger than the other labelled beads is not a bead: it is set aside and the
+    rest labelled again.
 
     Raises
     ------
     CalibrationFailed
-        With a message naming what is missing, e.g. ``"found 12 of 14 markers;
-        none near the mouth corners"``.
+        With a message naming what is missing or ambiguous, e.g. ``"found 12 of
+        14 markers; none near the mouth corners"``.
     """
     cands = search_image(image, bounds)
     if len(cands) < 3:
         raise CalibrationFailed(
             f"found {len(cands)} of {N_MARKERS} markers; check the bead colour bounds "
             f"(hsv_low {list(bounds.low)}, hsv_high {list(bounds.high)}) and the lighting")
-    lab = label_layout(cands.centre, template)
-    if not lab.complete:
-        err = CalibrationFailed(lab.describe_missing())
-        ok = lab.index >= 0
-        err.partial = (cands.centre[lab.index[ok]], cands.size()[lab.index[ok]].astype(float))
+    keep = np.arange(len(cands))
+    lab = label_face(cands.centre, model=model)
+    for _ in range(3):
+        idx = lab.index if lab.confident else lab.partial
+        ok = idx >= 0
+        if ok.sum() < 4:
+            break
+        area = cands.area[keep[idx[ok]]].astype(float)
+        med = float(np.median(area))
+        odd = (area < med / BEAD_AREA_RATIO) | (area > med * BEAD_AREA_RATIO)
+        if not odd.any():
+            break
+        keep = np.delete(keep, idx[ok][odd])
+        lab = label_face(cands.centre[keep], model=model)
+    if not lab.confident:
+        err = CalibrationFailed(lab.reason)
+        ok = lab.partial >= 0
+        rows = keep[lab.partial[ok]]
+        err.partial = (cands.centre[rows], cands.size()[rows].astype(float))
         raise err
-    chosen = cands.take(lab.index)
+    chosen = cands.take(keep[lab.index])
     try:
         metrics = FaceMetrics.from_neutral(chosen.centre)
     except DegenerateFace as e:

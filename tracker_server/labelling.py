@@ -1,0 +1,424 @@
+"""Labelling bead candidates as the 14 markers of a human face, or refusing to.
+
+A point-distribution shape model of the adult population: the mean shape
+``mu`` (14, 2) and the covariance of what is left after an affine alignment
+(proportions, depth parallax under yaw and pitch, a mildly expressive neutral,
+beads stuck on off their sites), learned from faces drawn by
+:mod:`tracker_server.anthropometry`. Labelling is a constrained fit of this
+model to the candidates:
+
+1. **Hypotheses.** Every ordered pair of candidates proposes a similarity for
+   one of six symmetric marker pairs (brow tails, brow heads, brow middles,
+   foreheads, cheekbones, mouth corners); the pair's left member must lie on
+   the image left (roll within +/-``max_roll``). Under each, every marker has a
+   population gate (the 99.9 % spread of that marker when faces are aligned on
+   that pair); hypotheses are ranked by how many markers find a candidate.
+2. **Fit.** The best few are refined: one-to-one assignment (Hungarian) on the
+   markers' Mahalanobis distances, an affine fit of the model to the assigned
+   candidates, again, until the labelling is stable.
+3. **Confidence.** A complete labelling is accepted only if the affine keeps
+   handedness (a positive determinant: a mirrored face is not a face), its
+   rotation and anisotropy are within the population's, left-right and
+   top-bottom order hold (left brow outer, middle, inner, then right inner,
+   middle, outer; foreheads above brows above cheekbones above the mouth; top
+   lip above bottom lip), and the whole shape's Mahalanobis distance is within
+   the population's range. And it must be unambiguous: every other complete
+   labelling (other hypotheses, and every labelling that gives one marker a
+   different candidate) must fit worse by at least ``MARGIN``. Otherwise the
+   answer is a refusal that says what is missing or what is ambiguous.
+
+Coordinates are image ``(x, y)`` px; the model lives in units of the brow-outer
+width with y down.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from protocol.layout import N_MARKERS
+
+from . import anthropometry
+
+ANCHORS = ((2, 7), (4, 5), (3, 6), (0, 1), (8, 9), (10, 11))
+MODEL_SEED = 20011
+MODEL_FACES = 6000
+MARGIN = 8.0            # d^2 by which the best labelling must beat any other (likelihood ratio e^4)
+GATE = 16.0             # per-marker Mahalanobis^2 for assignment (chi^2, 2 dof: p = 3e-4)
+MEASUREMENT_PX = 0.6    # centroid noise of a detected bead, px
+N_REFINE = 8            # hypotheses refined
+GROUPS = (
+    ((0, 1), "forehead markers"), ((2, 3, 4), "left eyebrow"), ((5, 6, 7), "right eyebrow"),
+    ((8, 9), "cheekbones"), ((10, 11), "mouth corners"), ((12, 13), "lips"),
+)
+NAMES = ("left forehead", "right forehead", "left brow outer", "left brow middle",
+         "left brow inner", "right brow inner", "right brow middle", "right brow outer",
+         "left cheekbone", "right cheekbone", "left mouth corner", "right mouth corner",
+         "top lip", "bottom lip")
+# (a, b): marker a lies left of marker b / above marker b, in the aligned model frame.
+LEFT_OF = ((2, 3), (3, 4), (4, 5), (5, 6), (6, 7), (0, 1), (8, 9), (10, 12), (12, 11), (10, 13),
+           (13, 11), (8, 10), (11, 9))
+ABOVE = ((0, 3), (1, 6), (0, 8), (1, 9), (2, 8), (7, 9), (4, 12), (5, 12), (8, 10), (9, 11),
+         (12, 13), (3, 12), (6, 12))
+
+
+def _affine_fit(src, dst, w=None):
+    """Least-squares affine (2, 3) with dst ~ A @ [src, 1]; src, dst (..., k, 2)."""
+    M = np.concatenate([src, np.ones(src.shape[:-1] + (1,))], -1)
+    if w is not None:
+        M = M * w[..., None]
+        dst = dst * w[..., None]
+    MtM = np.swapaxes(M, -1, -2) @ M
+    Mty = np.swapaxes(M, -1, -2) @ dst
+    return np.swapaxes(np.linalg.solve(MtM, Mty), -1, -2)
+
+
+def _apply(A, p):
+    return p @ A[..., :2].swapaxes(-1, -2) + A[..., None, :, 2]
+
+
+@dataclass(frozen=True)
+class ShapeModel:
+    """The population's mean shape and spread (see the module docstring).
+
+    Attributes
+    ----------
+    mean : ndarray, shape (14, 2)
+    cov : ndarray, shape (28, 28)
+        Covariance of the affine-aligned residual (x0, y0, x1, ...).
+    d2_max : float
+        Largest accepted whole-shape Mahalanobis distance.
+    anisotropy_max : float
+        Largest accepted log ratio of the alignment's singular values.
+    gates : dict
+        Per anchor pair: per-marker gate radius (14,), model units.
+    """
+
+    mean: np.ndarray
+    cov: np.ndarray
+    d2_max: float
+    anisotropy_max: float
+    gates: dict = field(repr=False)
+
+    @classmethod
+    def learn(cls, faces_2d: np.ndarray) -> "ShapeModel":
+        """Learn from projected faces (n, 14, 2) (any scale, roll and position)."""
+        X = np.asarray(faces_2d, float)
+        mu = X[0] - X[0].mean(0)
+        for _ in range(4):  # generalised affine Procrustes
+            A = _affine_fit(X, np.broadcast_to(mu, X.shape))
+            Y = _apply(A, X)
+            mu = Y.mean(0)
+            # keep the mean in brow-outer units: tails at (-0.5, 0) and (0.5, 0)
+            S = _similarity_to(mu[[2, 7]], np.array([[-0.5, 0.0], [0.5, 0.0]]))
+            mu = _apply(S, mu)
+        A = _affine_fit(X, np.broadcast_to(mu, X.shape))
+        R = (_apply(A, X) - mu).reshape(len(X), -1)
+        cov = np.cov(R, rowvar=False)
+        icov = np.linalg.inv(cov + np.eye(2 * N_MARKERS) * 1e-5)
+        d2 = np.einsum("ni,ij,nj->n", R, icov, R)
+        sv = np.linalg.svd(A[:, :, :2], compute_uv=False)
+        aniso = np.log(sv[:, 0] / sv[:, 1])
+        gates = {}
+        for a, b in ANCHORS:
+            S = _similarity_batch(X[:, [a, b]], mu[[a, b]])
+            d = np.linalg.norm(_apply(S, X) - mu, axis=-1)
+            gates[(a, b)] = np.quantile(d, 0.999, axis=0) * 1.25 + 0.02
+        return cls(mu, cov, float(np.quantile(d2, 0.999) * 1.6), float(aniso.max() * 1.4), gates)
+
+    def icov(self, noise: float) -> np.ndarray:
+        """Inverse covariance with isotropic measurement ``noise`` (model units) added."""
+        return np.linalg.inv(self.cov + np.eye(2 * N_MARKERS) * (1e-5 + noise * noise))
+
+
+def _similarity_to(src2, dst2):
+    """Similarity (2, 3) mapping the two points src2 onto dst2."""
+    return _similarity_batch(src2[None], dst2)[0]
+
+
+def _similarity_batch(src2, dst2):
+    """Similarities (n, 2, 3) mapping src2 (n, 2, 2) onto the two points dst2 (2, 2)."""
+    zs = src2[..., 0] + 1j * src2[..., 1]
+    zd = dst2[..., 0] + 1j * dst2[..., 1]
+    a = (zd[..., 1] - zd[..., 0]) / (zs[:, 1] - zs[:, 0])
+    b = zd[..., 0] - a * zs[:, 0]
+    A = np.empty((len(a), 2, 3))
+    A[:, 0, 0], A[:, 0, 1], A[:, 0, 2] = a.real, -a.imag, b.real
+    A[:, 1, 0], A[:, 1, 1], A[:, 1, 2] = a.imag, a.real, b.imag
+    return A
+
+
+@lru_cache(maxsize=1)
+def population_model() -> ShapeModel:
+    """The shape model of adult faces (learned once, deterministically)."""
+    rng = np.random.default_rng(MODEL_SEED)
+    faces = anthropometry.sample(rng, MODEL_FACES, anthropometry.PoseRange(22.0, 22.0, 0.0))
+    return ShapeModel.learn(anthropometry.project(faces))
+
+
+@dataclass(frozen=True)
+class FaceLabelling:
+    """The answer of :func:`label_face`.
+
+    Attributes
+    ----------
+    index : ndarray, shape (14,), int
+        Candidate row per marker, -1 where none; all -1 when refused as ambiguous
+        or implausible.
+    n_candidates : int
+    confident : bool
+        True only for a complete labelling that passed every test.
+    reason : str
+        Why not confident ("" when confident).
+    d2 : float
+        Whole-shape Mahalanobis distance of the labelling (inf when incomplete).
+    margin : float
+        d^2 of the best other complete labelling minus ``d2`` (inf when none).
+    partial : ndarray, shape (14,), int
+        Best partial labelling (for messages and colour learning), -1 where none.
+    """
+
+    index: np.ndarray
+    n_candidates: int
+    confident: bool
+    reason: str
+    d2: float = np.inf
+    margin: float = np.inf
+    partial: np.ndarray | None = None
+
+    @property
+    def complete(self) -> bool:
+        return self.confident
+
+
+def describe_missing(index, n_candidates) -> str:
+    """``"found 11 of 14 markers; none near the mouth corners"`` for a partial labelling."""
+    missing = set(np.flatnonzero(np.asarray(index) < 0).tolist())
+    found = N_MARKERS - len(missing)
+    parts = []
+    for members, name in GROUPS:
+        gone = [m for m in members if m in missing]
+        if len(gone) == len(members):
+            parts.append(f"none near the {name}")
+        elif gone:
+            parts.append("no " + " or ".join(NAMES[m] for m in gone))
+    extra = n_candidates - found
+    msg = f"found {found} of {N_MARKERS} markers"
+    if parts:
+        msg += "; " + ", ".join(parts)
+    if extra > 0:
+        msg += f" ({extra} other bead-coloured blob{'s' if extra > 1 else ''} ignored)"
+    return msg
+
+
+class _Fit:
+    """One refined hypothesis."""
+
+    __slots__ = ("index", "A", "d2", "cost")
+
+    def __init__(self, index, A, d2, cost):
+        self.index, self.A, self.d2, self.cost = index, A, d2, cost
+
+
+def label_face(points, *, model: ShapeModel | None = None, max_roll_deg: float = 40.0,
+               min_face_px: float = 20.0, measurement_px: float = MEASUREMENT_PX) -> FaceLabelling:
+    """Label candidate bead centres as the 14 markers of an adult face, or refuse.
+
+    Parameters
+    ----------
+    points : ndarray, shape (n, 2)
+        Candidate centres ``(x, y)``, px.
+    model : ShapeModel, optional
+        Default: :func:`population_model`.
+    max_roll_deg : float
+        Largest in-plane rotation of the face considered.
+    min_face_px : float
+        Smallest brow-outer width considered, px.
+    measurement_px : float
+        Centroid noise of the candidates, px.
+
+    Returns
+    -------
+    FaceLabelling
+        ``confident`` only when complete, plausible and unambiguous.
+    """
+    m = model or population_model()
+    p = np.asarray(points, float).reshape(-1, 2)
+    n = len(p)
+    empty = np.full(N_MARKERS, -1)
+    if n < 2 or not np.isfinite(p).all():
+        return FaceLabelling(empty, n, False, describe_missing(empty, n), partial=empty)
+    hyps = _hypotheses(p, m, max_roll_deg, min_face_px)
+    fits = []
+    seen = set()
+    for A0, gate in hyps:
+        f = _refine(p, m, A0, gate, measurement_px)
+        key = tuple(f.index.tolist())
+        if key in seen:
+            continue
+        seen.add(key)
+        fits.append(f)
+    if not fits:
+        return FaceLabelling(empty, n, False, describe_missing(empty, n), partial=empty)
+    complete = [f for f in fits if (f.index >= 0).all()]
+    partial = max(fits, key=lambda f: ((f.index >= 0).sum(), -f.cost)).index
+    if not complete:
+        return FaceLabelling(empty, n, False, describe_missing(partial, n), partial=partial)
+    best = min(complete, key=lambda f: f.d2)
+    why = _implausible(p, m, best, max_roll_deg)
+    if why:
+        return FaceLabelling(empty, n, False, why, d2=best.d2, partial=best.index)
+    # Ambiguity: other hypotheses' complete labellings, and one-marker alternatives.
+    others = [f.d2 for f in complete if f is not best and not _implausible(p, m, f, max_roll_deg)]
+    for alt in _alternatives(p, m, best, measurement_px):
+        if not _implausible(p, m, alt, max_roll_deg):
+            others.append(alt.d2)
+    margin = min(others) - best.d2 if others else np.inf
+    if margin < MARGIN:
+        return FaceLabelling(empty, n, False,
+                             "ambiguous: more than one way to label the beads fits a face "
+                             f"({n - N_MARKERS} bead-coloured blob{'s' if n - N_MARKERS != 1 else ''} "
+                             "besides the 14 beads); move bead-coloured things out of view",
+                             d2=best.d2, margin=margin, partial=best.index)
+    return FaceLabelling(best.index.copy(), n, True, "", d2=best.d2, margin=margin, partial=best.index)
+
+
+def _hypotheses(p, m: ShapeModel, max_roll_deg, min_face_px):
+    """Initial similarities (model -> image) with their gates, best first."""
+    n = len(p)
+    ii, jj = np.nonzero(~np.eye(n, dtype=bool))
+    out = []
+    mu = m.mean
+    for a, b in ANCHORS:
+        d_model = mu[b] - mu[a]
+        v = p[jj] - p[ii]
+        # roll: the pair's direction against the model's
+        ang = np.degrees(np.arctan2(v[:, 1], v[:, 0]) - np.arctan2(d_model[1], d_model[0]))
+        ang = (ang + 180) % 360 - 180
+        scale = np.hypot(v[:, 0], v[:, 1]) / np.hypot(*d_model)
+        ok = (np.abs(ang) <= max_roll_deg + 10) & (scale >= min_face_px)
+        if not ok.any():
+            continue
+        S = _similarity_batch(np.stack([p[ii[ok]], p[jj[ok]]], 1), mu[[a, b]])   # image -> model
+        q = _apply(S, p[None])                                                   # (h, n, 2)
+        d = np.linalg.norm(q[:, None, :, :] - mu[None, :, None, :], axis=-1)      # (h, 14, n)
+        g = m.gates[(a, b)]
+        r = d / g[None, :, None]
+        rmin = r.min(axis=2)
+        inl = rmin < 1
+        score = inl.sum(1) - 0.5 * np.where(inl, rmin, 1).sum(1)
+        for k in np.argsort(-score)[:N_REFINE]:
+            out.append((score[k], S[k], g))
+    out.sort(key=lambda t: -t[0])
+    return [(S, g) for _, S, g in out[:N_REFINE * 2]]
+
+
+def _assign(cost, gate):
+    c = np.where(cost < gate, cost, 1e6)
+    r, k = linear_sum_assignment(c)
+    idx = np.full(N_MARKERS, -1)
+    keep = c[r, k] < 1e6
+    idx[r[keep]] = k[keep]
+    return idx, float(c[r[keep], k[keep]].sum())
+
+
+def _marginals(m: ShapeModel, noise):
+    C = m.cov + np.eye(2 * N_MARKERS) * (1e-5 + noise * noise)
+    blocks = np.stack([C[2 * k:2 * k + 2, 2 * k:2 * k + 2] for k in range(N_MARKERS)])
+    return np.linalg.inv(blocks)
+
+
+def _refine(p, m: ShapeModel, S, gate, measurement_px) -> _Fit:
+    """Assign and fit from an initial image -> model similarity ``S``."""
+    mu = m.mean
+    q = _apply(S, p)
+    d = np.linalg.norm(q[None] - mu[:, None], axis=-1) / gate[:, None]
+    idx, cost = _assign(d, 1.0)
+    A = S
+    prev = None
+    for _ in range(4):
+        ok = idx >= 0
+        if ok.sum() < 4:
+            break
+        A = _affine_fit(p[idx[ok]], mu[ok])                         # image -> model
+        scale = np.sqrt(abs(np.linalg.det(A[:, :2])))
+        noise = measurement_px * scale
+        Minv = _marginals(m, noise)
+        r = _apply(A, p)[None] - mu[:, None]                        # (14, n, 2)
+        d2 = np.einsum("kni,kij,knj->kn", r, Minv, r)
+        idx, cost = _assign(d2, GATE)
+        key = tuple(idx.tolist())
+        if key == prev:
+            break
+        prev = key
+    return _Fit(idx, A, _shape_d2(p, m, idx, measurement_px), cost)
+
+
+def _shape_d2(p, m: ShapeModel, idx, measurement_px):
+    if (idx < 0).any():
+        return np.inf
+    A = _affine_fit(p[idx], m.mean)
+    scale = np.sqrt(abs(np.linalg.det(A[:, :2])))
+    r = (_apply(A, p[idx]) - m.mean).ravel()
+    return float(r @ _icov_cached(m, round(measurement_px * scale, 4)) @ r)
+
+
+_ICOV: dict = {}
+
+
+def _icov_cached(m: ShapeModel, noise):
+    key = (id(m), noise)
+    v = _ICOV.get(key)
+    if v is None:
+        if len(_ICOV) > 256:
+            _ICOV.clear()
+        v = _ICOV[key] = m.icov(noise)
+    return v
+
+
+def _implausible(p, m: ShapeModel, f: _Fit, max_roll_deg) -> str:
+    """Why a complete labelling is not a face ("" if it is)."""
+    idx = f.index
+    if not np.isfinite(f.d2) or f.d2 > m.d2_max:
+        return ("the beads do not form a face (the 14 found fit no adult face's proportions); "
+                "face the camera with a relaxed face")
+    A = _affine_fit(m.mean, p[idx])   # model -> image
+    L = A[:, :2]
+    if np.linalg.det(L) <= 0:
+        return "the beads form a mirrored face"
+    u, s, vt = np.linalg.svd(L)
+    if np.log(s[0] / s[1]) > m.anisotropy_max:
+        return "the face is turned too far from the camera; face the camera"
+    R = u @ vt
+    roll = np.degrees(np.arctan2(R[1, 0], R[0, 0]))
+    if abs(roll) > max_roll_deg:
+        return f"the head is tilted {abs(roll):.0f} degrees; hold it upright"
+    q = _apply(_affine_fit(p[idx], m.mean), p[idx])
+    for a, b in LEFT_OF:
+        if q[a, 0] >= q[b, 0]:
+            return f"the beads are not in a face's order ({NAMES[a]} is not left of {NAMES[b]})"
+    for a, b in ABOVE:
+        if q[a, 1] >= q[b, 1]:
+            return f"the beads are not in a face's order ({NAMES[a]} is not above {NAMES[b]})"
+    return ""
+
+
+def _alternatives(p, m: ShapeModel, best: _Fit, measurement_px):
+    """Complete labellings that give one marker another candidate (the best such per marker)."""
+    mu = m.mean
+    A = best.A
+    scale = np.sqrt(abs(np.linalg.det(A[:, :2])))
+    Minv = _marginals(m, measurement_px * scale)
+    r = _apply(A, p)[None] - mu[:, None]
+    d2 = np.einsum("kni,kij,knj->kn", r, Minv, r)
+    out = []
+    for k in range(N_MARKERS):
+        c = d2.copy()
+        c[k, best.index[k]] = np.inf
+        idx, _ = _assign(c, GATE)
+        if (idx >= 0).all():
+            out.append(_Fit(idx, A, _shape_d2(p, m, idx, measurement_px), 0.0))
+    return out
