@@ -36,7 +36,7 @@ PROPORTIONS = {
     "brow_middle_f": (0.52, 0.07),      # middle bead's place from head (0) to tail (1)
     "brow_middle_y": (-0.10, 0.03),     # the arch
     "forehead_x": (0.29, 0.045),
-    "forehead_y": (-0.30, 0.055),       # forehead beads 20-40 mm above the brows
+    "forehead_gap": (0.22, 0.035),      # forehead beads 13-31 mm above the brow middles
     "cheek_x": (0.46, 0.04),
     "cheek_y": (0.32, 0.08),            # cheekbones 0.12-0.52 W below the brows
     "mouth_x": (0.245, 0.03),           # half the mouth width (ch-ch 42-62 mm)
@@ -106,7 +106,7 @@ def sample(rng: np.random.Generator, n: int, poses: PoseRange = PoseRange(),
     gi = np.clip(P["brow_inner_x"], 0.05, 0.3)
     gm = gi + np.clip(P["brow_middle_f"], 0.25, 0.8) * (0.5 - gi)
     x[:, [0, 1]] = np.stack([-P["forehead_x"], P["forehead_x"]], 1)
-    y[:, [0, 1]] = P["forehead_y"][:, None]
+    y[:, [0, 1]] = (P["brow_middle_y"] - P["forehead_gap"])[:, None]
     x[:, [2, 3, 4, 5, 6, 7]] = np.stack([-0.5 + 0 * gi, -gm, -gi, gi, gm, 0.5 + 0 * gi], 1)
     y[:, [3, 6]] = P["brow_middle_y"][:, None]
     y[:, [4, 5]] = P["brow_inner_y"][:, None]

@@ -33,6 +33,7 @@ width with y down.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -47,9 +48,10 @@ ANCHORS = ((2, 7), (4, 5), (3, 6), (0, 1), (8, 9), (10, 11))
 MODEL_SEED = 20011
 MODEL_FACES = 6000
 MARGIN = 8.0            # d^2 by which the best labelling must beat any other (likelihood ratio e^4)
+GATE_WIDE = 60.0       # the same, for completing a labelling that misses a few markers
 GATE = 16.0             # per-marker Mahalanobis^2 for assignment (chi^2, 2 dof: p = 3e-4)
 MEASUREMENT_PX = 0.6    # centroid noise of a detected bead, px
-N_REFINE = 8            # hypotheses refined
+N_REFINE = 12           # distinct hypotheses refined
 GROUPS = (
     ((0, 1), "forehead markers"), ((2, 3, 4), "left eyebrow"), ((5, 6, 7), "right eyebrow"),
     ((8, 9), "cheekbones"), ((10, 11), "mouth corners"), ((12, 13), "lips"),
@@ -60,7 +62,7 @@ NAMES = ("left forehead", "right forehead", "left brow outer", "left brow middle
          "top lip", "bottom lip")
 # (a, b): marker a lies left of marker b / above marker b, in the aligned model frame.
 LEFT_OF = ((2, 3), (3, 4), (4, 5), (5, 6), (6, 7), (0, 1), (8, 9), (10, 12), (12, 11), (10, 13),
-           (13, 11), (8, 10), (11, 9))
+           (13, 11))
 ABOVE = ((0, 3), (1, 6), (0, 8), (1, 9), (2, 8), (7, 9), (4, 12), (5, 12), (8, 10), (9, 11),
          (12, 13), (3, 12), (6, 12))
 
@@ -93,6 +95,8 @@ class ShapeModel:
         Largest accepted whole-shape Mahalanobis distance.
     anisotropy_max : float
         Largest accepted log ratio of the alignment's singular values.
+    loo_max : ndarray, shape (14,)
+        Largest accepted leave-one-out distance per marker (see :func:`_leave_one_out`).
     gates : dict
         Per anchor pair: per-marker gate radius (14,), model units.
     """
@@ -101,6 +105,7 @@ class ShapeModel:
     cov: np.ndarray
     d2_max: float
     anisotropy_max: float
+    loo_max: np.ndarray
     gates: dict = field(repr=False)
 
     @classmethod
@@ -122,16 +127,35 @@ class ShapeModel:
         d2 = np.einsum("ni,ij,nj->n", R, icov, R)
         sv = np.linalg.svd(A[:, :, :2], compute_uv=False)
         aniso = np.log(sv[:, 0] / sv[:, 1])
+        # leave-one-out: each marker against where the other 13 say it should be
+        lam = np.linalg.inv(cov + np.eye(2 * N_MARKERS) * (1e-5 + 0.006 ** 2))
+        loo = _leave_one_out(R, lam)
         gates = {}
         for a, b in ANCHORS:
             S = _similarity_batch(X[:, [a, b]], mu[[a, b]])
             d = np.linalg.norm(_apply(S, X) - mu, axis=-1)
             gates[(a, b)] = np.quantile(d, 0.999, axis=0) * 1.25 + 0.02
-        return cls(mu, cov, float(np.quantile(d2, 0.999) * 1.6), float(aniso.max() * 1.4), gates)
+        return cls(mu, cov, float(np.quantile(d2, 0.999) * 1.25), float(aniso.max() * 1.4),
+                   np.quantile(loo, 0.9995, axis=0) * 1.3, gates)
 
     def icov(self, noise: float) -> np.ndarray:
         """Inverse covariance with isotropic measurement ``noise`` (model units) added."""
         return np.linalg.inv(self.cov + np.eye(2 * N_MARKERS) * (1e-5 + noise * noise))
+
+
+def _leave_one_out(r, lam):
+    """Each marker's squared Mahalanobis distance from its conditional mean given the others.
+
+    For a Gaussian residual with precision ``lam`` the conditional of block k given the rest
+    has precision ``lam_kk`` and its residual is ``lam_kk^-1 (lam r)_k``, so the distance is
+    ``(lam r)_k^T lam_kk^-1 (lam r)_k``. One wrong marker among right ones stands out here
+    far more than in the whole-shape distance.
+
+    r : (..., 28) residuals; returns (..., 14).
+    """
+    u = (r @ lam).reshape(r.shape[:-1] + (N_MARKERS, 2))
+    blocks = np.stack([lam[2 * k:2 * k + 2, 2 * k:2 * k + 2] for k in range(N_MARKERS)])
+    return np.einsum("...ki,kij,...kj->...k", u, np.linalg.inv(blocks), u)
 
 
 def _similarity_to(src2, dst2):
@@ -254,7 +278,16 @@ def label_face(points, *, model: ShapeModel | None = None, max_roll_deg: float =
     hyps = _hypotheses(p, m, max_roll_deg, min_face_px)
     fits = []
     seen = set()
+    starts = set()
     for A0, gate in hyps:
+        q = _apply(A0, p)
+        start, _ = _assign(np.linalg.norm(q[None] - m.mean[:, None], axis=-1) / gate[:, None], 1.0)
+        skey = tuple(start.tolist())
+        if skey in starts:
+            continue
+        starts.add(skey)
+        if len(starts) > N_REFINE:
+            break
         f = _refine(p, m, A0, gate, measurement_px)
         key = tuple(f.index.tolist())
         if key in seen:
@@ -271,12 +304,14 @@ def label_face(points, *, model: ShapeModel | None = None, max_roll_deg: float =
     why = _implausible(p, m, best, max_roll_deg)
     if why:
         return FaceLabelling(empty, n, False, why, d2=best.d2, partial=best.index)
-    # Ambiguity: other hypotheses' complete labellings, and one-marker alternatives.
-    others = [f.d2 for f in complete if f is not best and not _implausible(p, m, f, max_roll_deg)]
-    for alt in _alternatives(p, m, best, measurement_px):
-        if not _implausible(p, m, alt, max_roll_deg):
-            others.append(alt.d2)
-    margin = min(others) - best.d2 if others else np.inf
+    # Ambiguity: other hypotheses' complete labellings, and every labelling one swap or one
+    # substitution away (the search also moves to any of them that fits better).
+    best, rival = _local_search(p, m, best, measurement_px, max_roll_deg)
+    key = tuple(best.index.tolist())
+    others = [f.d2 for f in complete if tuple(f.index.tolist()) != key
+              and not _implausible(p, m, f, max_roll_deg)]
+    others.append(rival)
+    margin = min(others) - best.d2
     if margin < MARGIN:
         return FaceLabelling(empty, n, False,
                              "ambiguous: more than one way to label the beads fits a face "
@@ -310,10 +345,9 @@ def _hypotheses(p, m: ShapeModel, max_roll_deg, min_face_px):
         rmin = r.min(axis=2)
         inl = rmin < 1
         score = inl.sum(1) - 0.5 * np.where(inl, rmin, 1).sum(1)
-        for k in np.argsort(-score)[:N_REFINE]:
-            out.append((score[k], S[k], g))
-    out.sort(key=lambda t: -t[0])
-    return [(S, g) for _, S, g in out[:N_REFINE * 2]]
+        out.append([(S[k], g) for k in np.argsort(-score)[:N_REFINE]])
+    # round-robin over the anchor pairs: each pair's best hypotheses get refined
+    return [h for rank in itertools.zip_longest(*out) for h in rank if h is not None]
 
 
 def _assign(cost, gate):
@@ -326,6 +360,16 @@ def _assign(cost, gate):
 
 
 def _marginals(m: ShapeModel, noise):
+    key = ("marginal", id(m), round(noise, 4))
+    v = _ICOV.get(key)
+    if v is None:
+        if len(_ICOV) > 256:
+            _ICOV.clear()
+        v = _ICOV[key] = _marginals_of(m, round(noise, 4))
+    return v
+
+
+def _marginals_of(m: ShapeModel, noise):
     C = m.cov + np.eye(2 * N_MARKERS) * (1e-5 + noise * noise)
     blocks = np.stack([C[2 * k:2 * k + 2, 2 * k:2 * k + 2] for k in range(N_MARKERS)])
     return np.linalg.inv(blocks)
@@ -352,6 +396,12 @@ def _refine(p, m: ShapeModel, S, gate, measurement_px) -> _Fit:
         idx, cost = _assign(d2, GATE)
         key = tuple(idx.tolist())
         if key == prev:
+            if not (idx >= 0).all():
+                # an unusual face: let the missing markers look further (the whole-shape
+                # test and the ambiguity margin still decide)
+                wide, wcost = _assign(d2, GATE_WIDE)
+                if (wide >= 0).all():
+                    idx, cost = wide, wcost
             break
         prev = key
     return _Fit(idx, A, _shape_d2(p, m, idx, measurement_px), cost)
@@ -385,6 +435,14 @@ def _implausible(p, m: ShapeModel, f: _Fit, max_roll_deg) -> str:
     if not np.isfinite(f.d2) or f.d2 > m.d2_max:
         return ("the beads do not form a face (the 14 found fit no adult face's proportions); "
                 "face the camera with a relaxed face")
+    Af = _affine_fit(p[idx], m.mean)
+    noise = MEASUREMENT_PX * np.sqrt(abs(np.linalg.det(Af[:, :2])))
+    r = (_apply(Af, p[idx]) - m.mean).ravel()
+    loo = _leave_one_out(r, _icov_cached(m, round(noise, 4)))
+    worst = int(np.argmax(loo / m.loo_max))
+    if loo[worst] > m.loo_max[worst]:
+        return (f"the {NAMES[worst]} is not where the other beads put it; is that bead "
+                "missing and something bead-coloured near it?")
     A = _affine_fit(m.mean, p[idx])   # model -> image
     L = A[:, :2]
     if np.linalg.det(L) <= 0:
@@ -406,19 +464,54 @@ def _implausible(p, m: ShapeModel, f: _Fit, max_roll_deg) -> str:
     return ""
 
 
-def _alternatives(p, m: ShapeModel, best: _Fit, measurement_px):
-    """Complete labellings that give one marker another candidate (the best such per marker)."""
-    mu = m.mean
-    A = best.A
-    scale = np.sqrt(abs(np.linalg.det(A[:, :2])))
-    Minv = _marginals(m, measurement_px * scale)
-    r = _apply(A, p)[None] - mu[:, None]
-    d2 = np.einsum("kni,kij,knj->kn", r, Minv, r)
+def _neighbours(idx, n):
+    """Labellings (k, 14) one step from ``idx``: two markers swapped, or one marker given
+    another candidate (one not used by ``idx``)."""
     out = []
-    for k in range(N_MARKERS):
-        c = d2.copy()
-        c[k, best.index[k]] = np.inf
-        idx, _ = _assign(c, GATE)
-        if (idx >= 0).all():
-            out.append(_Fit(idx, A, _shape_d2(p, m, idx, measurement_px), 0.0))
-    return out
+    for a in range(N_MARKERS):
+        for b in range(a + 1, N_MARKERS):
+            j = idx.copy()
+            j[a], j[b] = idx[b], idx[a]
+            out.append(j)
+    free = np.setdiff1d(np.arange(n), idx)
+    for a in range(N_MARKERS):
+        for c in free:
+            j = idx.copy()
+            j[a] = c
+            out.append(j)
+    return np.array(out)
+
+
+def _batch_d2(p, m: ShapeModel, idx, icov):
+    src = p[idx]                                                   # (k, 14, 2)
+    A = _affine_fit(src, np.broadcast_to(m.mean, src.shape))
+    r = (_apply(A, src) - m.mean).reshape(len(idx), -1)
+    return np.einsum("ki,ij,kj->k", r, icov, r)
+
+
+def _local_search(p, m: ShapeModel, best: _Fit, measurement_px, max_roll_deg):
+    """Improve ``best`` by single swaps and substitutions while the fit gets better; return
+    the final fit and the d^2 of its best plausible neighbour (inf if none)."""
+    n = len(p)
+    A = _affine_fit(p[best.index], m.mean)
+    icov = _icov_cached(m, round(measurement_px * np.sqrt(abs(np.linalg.det(A[:, :2]))), 4))
+    for _ in range(6):
+        nb = _neighbours(best.index, n)
+        d2 = _batch_d2(p, m, nb, icov)
+        improved = False
+        rival = np.inf
+        for k in np.argsort(d2):
+            if d2[k] >= best.d2 + MARGIN:
+                break
+            f = _Fit(nb[k], best.A, float(d2[k]), 0.0)
+            if _implausible(p, m, f, max_roll_deg):
+                continue
+            if d2[k] < best.d2:
+                best = _Fit(nb[k], _affine_fit(p[nb[k]], m.mean), _shape_d2(p, m, nb[k], measurement_px), 0.0)
+                improved = True
+            else:
+                rival = float(d2[k])
+            break
+        if not improved:
+            return best, rival
+    return best, rival
