@@ -41,8 +41,8 @@ PROPORTIONS = {
     "cheek_y": (0.32, 0.08),            # cheekbones 0.12-0.52 W below the brows
     "mouth_x": (0.245, 0.03),           # half the mouth width (ch-ch 42-62 mm)
     "mouth_y": (0.77, 0.075),           # brow line to mouth corners (n-sto + brow height)
-    "lip_top": (0.06, 0.02),            # top lip bead above the corners' line
-    "lip_bottom": (0.085, 0.025),       # bottom lip bead below it
+    "lip_top": (0.065, 0.016),          # top lip bead above the corners' line
+    "lip_bottom": (0.09, 0.02),         # bottom lip bead below it
 }
 # Protrusion towards the camera (units of W) of each site against the brow tails.
 DEPTH = np.array([0.10, 0.10, 0.0, 0.06, 0.12, 0.12, 0.06, 0.0, 0.08, 0.08, 0.10, 0.10, 0.24, 0.22])

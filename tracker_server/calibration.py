@@ -249,13 +249,16 @@ def calibrate(image, bounds: ColourBounds, *, model=None) -> Calibration:
         With a message naming what is missing or ambiguous, e.g. ``"found 12 of
         14 markers; none near the mouth corners"``.
     """
-    cands = search_image(image, bounds)
+    # Every pass, down to stride 1: stopping at the first pass with 14 blobs would let
+    # bead-coloured things found early crowd out beads found later.
+    cands = search_image(image, bounds, want=10 * N_MARKERS)
     if len(cands) < 3:
         raise CalibrationFailed(
             f"found {len(cands)} of {N_MARKERS} markers; check the bead colour bounds "
             f"(hsv_low {list(bounds.low)}, hsv_high {list(bounds.high)}) and the lighting")
     keep = np.arange(len(cands))
-    lab = label_face(cands.centre, model=model)
+    radii = np.sqrt(cands.area / np.pi)
+    lab = label_face(cands.centre, radii, model=model)
     for _ in range(3):
         idx = lab.index if lab.confident else lab.partial
         ok = idx >= 0
@@ -267,7 +270,7 @@ def calibrate(image, bounds: ColourBounds, *, model=None) -> Calibration:
         if not odd.any():
             break
         keep = np.delete(keep, idx[ok][odd])
-        lab = label_face(cands.centre[keep], model=model)
+        lab = label_face(cands.centre[keep], radii[keep], model=model)
     if not lab.confident:
         err = CalibrationFailed(lab.reason)
         ok = lab.partial >= 0

@@ -39,6 +39,7 @@ from functools import lru_cache
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
+from scipy.spatial import cKDTree
 
 from protocol.layout import N_MARKERS
 
@@ -48,6 +49,10 @@ ANCHORS = ((2, 7), (4, 5), (3, 6), (0, 1), (8, 9), (10, 11))
 MODEL_SEED = 20011
 MODEL_FACES = 6000
 MARGIN = 8.0            # d^2 by which the best labelling must beat any other (likelihood ratio e^4)
+# Beads of a symmetric pair differ in radius by less than this; the brow-outer width is
+# this many bead radii (population 17-40; blur and small beads widen it).
+PAIR_SIZE_RATIO = 1.8
+FACE_IN_RADII = (10.0, 80.0)
 GATE_WIDE = 60.0       # the same, for completing a labelling that misses a few markers
 GATE = 16.0             # per-marker Mahalanobis^2 for assignment (chi^2, 2 dof: p = 3e-4)
 MEASUREMENT_PX = 0.6    # centroid noise of a detected bead, px
@@ -164,11 +169,13 @@ def _similarity_to(src2, dst2):
 
 
 def _similarity_batch(src2, dst2):
-    """Similarities (n, 2, 3) mapping src2 (n, 2, 2) onto the two points dst2 (2, 2)."""
+    """Similarities (n, 2, 3) mapping point pairs src2 onto dst2, each (n, 2, 2) or (2, 2)."""
+    src2, dst2 = np.asarray(src2, float), np.asarray(dst2, float)
     zs = src2[..., 0] + 1j * src2[..., 1]
     zd = dst2[..., 0] + 1j * dst2[..., 1]
-    a = (zd[..., 1] - zd[..., 0]) / (zs[:, 1] - zs[:, 0])
-    b = zd[..., 0] - a * zs[:, 0]
+    a = (zd[..., 1] - zd[..., 0]) / (zs[..., 1] - zs[..., 0])
+    b = zd[..., 0] - a * zs[..., 0]
+    a, b = np.broadcast_arrays(np.atleast_1d(a), np.atleast_1d(b))
     A = np.empty((len(a), 2, 3))
     A[:, 0, 0], A[:, 0, 1], A[:, 0, 2] = a.real, -a.imag, b.real
     A[:, 1, 0], A[:, 1, 1], A[:, 1, 2] = a.imag, a.real, b.imag
@@ -247,7 +254,7 @@ class _Fit:
         self.index, self.A, self.d2, self.cost = index, A, d2, cost
 
 
-def label_face(points, *, model: ShapeModel | None = None, max_roll_deg: float = 40.0,
+def label_face(points, radii=None, *, model: ShapeModel | None = None, max_roll_deg: float = 40.0,
                min_face_px: float = 20.0, measurement_px: float = MEASUREMENT_PX) -> FaceLabelling:
     """Label candidate bead centres as the 14 markers of an adult face, or refuse.
 
@@ -255,6 +262,9 @@ def label_face(points, *, model: ShapeModel | None = None, max_roll_deg: float =
     ----------
     points : ndarray, shape (n, 2)
         Candidate centres ``(x, y)``, px.
+    radii : ndarray, shape (n,), optional
+        Candidate radii, px. When given, a pair of candidates anchors a hypothesis only if
+        the two are of a size and the face they imply is 10-80 bead radii wide.
     model : ShapeModel, optional
         Default: :func:`population_model`.
     max_roll_deg : float
@@ -275,7 +285,8 @@ def label_face(points, *, model: ShapeModel | None = None, max_roll_deg: float =
     empty = np.full(N_MARKERS, -1)
     if n < 2 or not np.isfinite(p).all():
         return FaceLabelling(empty, n, False, describe_missing(empty, n), partial=empty)
-    hyps = _hypotheses(p, m, max_roll_deg, min_face_px)
+    rad = None if radii is None else np.asarray(radii, float).reshape(-1)
+    hyps = _hypotheses(p, m, max_roll_deg, min_face_px, rad)
     fits = []
     seen = set()
     starts = set()
@@ -321,12 +332,13 @@ def label_face(points, *, model: ShapeModel | None = None, max_roll_deg: float =
     return FaceLabelling(best.index.copy(), n, True, "", d2=best.d2, margin=margin, partial=best.index)
 
 
-def _hypotheses(p, m: ShapeModel, max_roll_deg, min_face_px):
+def _hypotheses(p, m: ShapeModel, max_roll_deg, min_face_px, radii=None):
     """Initial similarities (model -> image) with their gates, best first."""
     n = len(p)
     ii, jj = np.nonzero(~np.eye(n, dtype=bool))
     out = []
     mu = m.mean
+    tree = cKDTree(p)
     for a, b in ANCHORS:
         d_model = mu[b] - mu[a]
         v = p[jj] - p[ii]
@@ -335,17 +347,24 @@ def _hypotheses(p, m: ShapeModel, max_roll_deg, min_face_px):
         ang = (ang + 180) % 360 - 180
         scale = np.hypot(v[:, 0], v[:, 1]) / np.hypot(*d_model)
         ok = (np.abs(ang) <= max_roll_deg + 10) & (scale >= min_face_px)
+        if radii is not None:
+            ri, rj = radii[ii], radii[jj]
+            rm = 0.5 * (ri + rj)
+            ok &= (np.maximum(ri, rj) <= PAIR_SIZE_RATIO * np.minimum(ri, rj)) & \
+                  (scale >= FACE_IN_RADII[0] * rm) & (scale <= FACE_IN_RADII[1] * rm)
         if not ok.any():
             continue
-        S = _similarity_batch(np.stack([p[ii[ok]], p[jj[ok]]], 1), mu[[a, b]])   # image -> model
-        q = _apply(S, p[None])                                                   # (h, n, 2)
-        d = np.linalg.norm(q[:, None, :, :] - mu[None, :, None, :], axis=-1)      # (h, 14, n)
+        pair = np.stack([p[ii[ok]], p[jj[ok]]], 1)
+        T = _similarity_batch(mu[[a, b]], pair)                                  # model -> image
+        pred = _apply(T, mu[None])                                               # (h, 14, 2)
+        dist, _ = tree.query(pred.reshape(-1, 2))                                # nearest candidate, px
         g = m.gates[(a, b)]
-        r = d / g[None, :, None]
-        rmin = r.min(axis=2)
+        rmin = dist.reshape(len(pair), N_MARKERS) / scale[ok][:, None] / g[None, :]
         inl = rmin < 1
         score = inl.sum(1) - 0.5 * np.where(inl, rmin, 1).sum(1)
-        out.append([(S[k], g) for k in np.argsort(-score)[:N_REFINE]])
+        top = np.argsort(-score)[:N_REFINE]
+        S = _similarity_batch(pair[top], mu[[a, b]])                             # image -> model
+        out.append([(S[k], g) for k in range(len(top))])
     # round-robin over the anchor pairs: each pair's best hypotheses get refined
     return [h for rank in itertools.zip_longest(*out) for h in rank if h is not None]
 
