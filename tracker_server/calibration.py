@@ -19,6 +19,7 @@ from scipy.optimize import linear_sum_assignment
 
 from protocol.layout import N_MARKERS, STANDARD_NEUTRAL, DegenerateFace, FaceMetrics
 
+from .face_presence import face_present
 from .labelling import label_face
 from .segmentation import Blobs, ColourBounds, dedupe, grow, quality, sample_pass
 
@@ -35,6 +36,7 @@ NAMES = ("left forehead", "right forehead", "left brow outer", "left brow middle
 HYPOTHESIS_PAIRS = ((2, 7), (0, 1), (8, 9), (10, 11), (3, 6))
 # Beads on one face differ in area by far less than this (reference beads may be larger).
 BEAD_AREA_RATIO = 6.0
+MAX_CANDIDATES = 48
 
 
 class CalibrationFailed(Exception):
@@ -233,7 +235,7 @@ def search_image(image, bounds: ColourBounds, rect=None, *, strides=(8, 4, 2, 1)
     return found
 
 
-def calibrate(image, bounds: ColourBounds, *, model=None) -> Calibration:
+def calibrate(image, bounds: ColourBounds, *, model=None, require_face: bool = True) -> Calibration:
     """Find the 14 beads of a face in the whole image and label them, or refuse.
 
     The labelling is a fit of the adult population's shape model
@@ -241,7 +243,10 @@ def calibrate(image, bounds: ColourBounds, *, model=None) -> Calibration:
     20 degrees, rolled up to 30, with a relaxed or mildly expressive face. It
     never returns a labelling it is not sure of. A candidate far smaller or
     larger than the other labelled beads is not a bead: it is set aside and the
-    rest labelled again.
+    rest labelled again. With ``require_face`` the labelled beads must lie on a
+    face (:func:`tracker_server.face_presence.face_present`: skin between
+    them, or a face the Haar cascade finds): no calibration on a cartoon, a
+    poster or an empty room.
 
     Raises
     ------
@@ -256,6 +261,9 @@ def calibrate(image, bounds: ColourBounds, *, model=None) -> Calibration:
         raise CalibrationFailed(
             f"found {len(cands)} of {N_MARKERS} markers; check the bead colour bounds "
             f"(hsv_low {list(bounds.low)}, hsv_high {list(bounds.high)}) and the lighting")
+    if len(cands) > MAX_CANDIDATES:
+        # a crowded scene (a bead-coloured pattern): label the roundest, fullest blobs
+        cands = cands.take(np.sort(np.argsort(-quality(cands))[:MAX_CANDIDATES]))
     keep = np.arange(len(cands))
     radii = np.sqrt(cands.area / np.pi)
     lab = label_face(cands.centre, radii, model=model)
@@ -278,6 +286,10 @@ def calibrate(image, bounds: ColourBounds, *, model=None) -> Calibration:
         err.partial = (cands.centre[rows], cands.size()[rows].astype(float))
         raise err
     chosen = cands.take(keep[lab.index])
+    if require_face:
+        present, why = face_present(image, chosen.centre)
+        if not present:
+            raise CalibrationFailed(why)
     try:
         metrics = FaceMetrics.from_neutral(chosen.centre)
     except DegenerateFace as e:

@@ -39,6 +39,7 @@ from . import TRACKER_NAME, __version__
 from .capture import CaptureThread, FrameClock
 from .session_server import ClientConnection, Limits
 from .udp_sender import FrameSocket
+from .waiting import Notice
 
 log = logging.getLogger("tracker_server.daemon")
 
@@ -109,6 +110,7 @@ class Daemon:
         self.pipeline_errors = 0
         self.tracking = "none"
         self.tracking_reason = ""
+        self._waiting = Notice()            # rate-limits "looking for beads: ..." on stderr
         self._latency = collections.deque(maxlen=WINDOW)       # ns, capture -> last client sent
         self._first_latency = collections.deque(maxlen=WINDOW)  # ns, capture -> first client sent
         self._process_ns = collections.deque(maxlen=WINDOW)
@@ -255,6 +257,10 @@ class Daemon:
                      f" ({result.reason})" if result.reason else "")
             self.tracking = result.status
         self.tracking_reason = result.reason
+        if result.status == "searching" and result.reason.startswith("looking for"):
+            line = self._waiting.update(result.reason, time.monotonic())
+            if line:
+                log.warning("%s", line)
         if result.new_calibration is not None:
             self._new_calibration(result.new_calibration)
         if result.packet is not None and self.calibration is not None:

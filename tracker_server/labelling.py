@@ -254,7 +254,7 @@ class _Fit:
         self.index, self.A, self.d2, self.cost = index, A, d2, cost
 
 
-def label_face(points, radii=None, *, model: ShapeModel | None = None, max_roll_deg: float = 40.0,
+def label_face(points, radii=None, *, model: ShapeModel | None = None, max_roll_deg: float = 45.0,
                min_face_px: float = 20.0, measurement_px: float = MEASUREMENT_PX) -> FaceLabelling:
     """Label candidate bead centres as the 14 markers of an adult face, or refuse.
 

@@ -26,6 +26,7 @@ from .reacquisition import reacquire
 from .segmentation import ColourBounds
 from .smoothing import make_smoother
 from .tracking import MarkerTracker
+from .waiting import waiting_message
 
 log = logging.getLogger(__name__)
 EXPR = list(EXPRESSION)
@@ -146,7 +147,7 @@ class Pipeline:
         try:
             cal, bounds = self._find_calibration(img)
         except CalibrationFailed as e:
-            return self._result(i, "searching", reason=f"calibration: {e}")
+            return self._result(i, "searching", reason=waiting_message(str(e)))
         self._recalibrate = False
         self.cal, self.bounds = cal, bounds
         self.epoch += 1

@@ -29,6 +29,7 @@ from protocol.fap import fap_writer_for
 
 from .cli import UserError
 from .safe_output import PendingOutput, check_distinct
+from .waiting import Notice
 from .config import ConfigError, TrackerConfig, load_config
 
 log = logging.getLogger(__name__)
@@ -156,6 +157,7 @@ def _track(args, video, cap, config, fps, total, pending) -> int:
     t_start = last_report = time.monotonic()
     n = 0
     learned_reported = False
+    waiting = Notice()
     try:
         while args.max_frames is None or n < args.max_frames:
             ok, frame = cap.read()
@@ -177,6 +179,11 @@ def _track(args, video, cap, config, fps, total, pending) -> int:
                 learned_reported = True
             if result.status == "calibrated":
                 log.info("frame %d: calibrated (epoch %d)", result.index, pipeline.epoch)
+                waiting.reset()
+            elif result.status == "searching" and result.reason.startswith("looking for"):
+                line = waiting.update(result.reason, n / fps)   # video time: same lines every run
+                if line:
+                    print(f"track: frame {n}: {line}", file=sys.stderr)
             if args.debug_video:
                 if writer is None:
                     h, w = frame.shape[:2]
