@@ -256,7 +256,11 @@ def calibrate(image, bounds: ColourBounds, *, model=None, require_face: bool = T
     """
     # Every pass, down to stride 1: stopping at the first pass with 14 blobs would let
     # bead-coloured things found early crowd out beads found later.
-    cands = search_image(image, bounds, want=10 * N_MARKERS)
+    # Growing windows of 12 % of the image's shorter side: a face that fills a small frame
+    # has beads of a sixth of the window's area and more.
+    h, w = image.shape[:2]
+    window = int(max(15, round(min(w, h) * 0.12))) | 1
+    cands = search_image(image, bounds, want=10 * N_MARKERS, window=window)
     if len(cands) < 3:
         raise CalibrationFailed(
             f"found {len(cands)} of {N_MARKERS} markers; check the bead colour bounds "
