@@ -37,6 +37,7 @@ import itertools
 from dataclasses import dataclass, field
 from functools import lru_cache
 
+import cv2
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
@@ -47,7 +48,12 @@ from . import anthropometry
 
 ANCHORS = ((2, 7), (4, 5), (3, 6), (0, 1), (8, 9), (10, 11))
 MODEL_SEED = 20011
-MODEL_FACES = 6000
+MODEL_FACES = 10000
+D2_QUANTILE = 0.999       # accepted whole-shape distance: this quantile of the population
+D2_SLACK = 1.1
+OUTLIER_QUANTILE = 0.995   # faces of the population that pass the leave-one/two-out tests
+OUTLIER_SLACK = 1.0
+MAX_INSIDE = 2          # other blobs allowed among a face's beads
 MARGIN = 8.0            # d^2 by which the best labelling must beat any other (likelihood ratio e^4)
 # Beads of a symmetric pair differ in radius by less than this; the brow-outer width is
 # this many bead radii (population 17-40; blur and small beads widen it).
@@ -102,6 +108,10 @@ class ShapeModel:
         Largest accepted log ratio of the alignment's singular values.
     loo_max : ndarray, shape (14,)
         Largest accepted leave-one-out distance per marker (see :func:`_leave_one_out`).
+    l2o_max : ndarray, shape (91,)
+        The same per pair of markers (:func:`_leave_two_out`).
+    structure : ndarray, shape (2, k, 2)
+        Lower and upper bounds of :func:`_structure` for the ``TRIPLES``.
     gates : dict
         Per anchor pair: per-marker gate radius (14,), model units.
     """
@@ -111,6 +121,8 @@ class ShapeModel:
     d2_max: float
     anisotropy_max: float
     loo_max: np.ndarray
+    l2o_max: np.ndarray
+    structure: np.ndarray
     gates: dict = field(repr=False)
 
     @classmethod
@@ -128,20 +140,29 @@ class ShapeModel:
         A = _affine_fit(X, np.broadcast_to(mu, X.shape))
         R = (_apply(A, X) - mu).reshape(len(X), -1)
         cov = np.cov(R, rowvar=False)
-        icov = np.linalg.inv(cov + np.eye(2 * N_MARKERS) * 1e-5)
+        # thresholds at the measurement noise of a 100 px face (as label_face adds it)
+        icov = np.linalg.inv(cov + np.eye(2 * N_MARKERS) * (1e-5 + 0.006 ** 2))
         d2 = np.einsum("ni,ij,nj->n", R, icov, R)
         sv = np.linalg.svd(A[:, :, :2], compute_uv=False)
         aniso = np.log(sv[:, 0] / sv[:, 1])
         # leave-one-out: each marker against where the other 13 say it should be
-        lam = np.linalg.inv(cov + np.eye(2 * N_MARKERS) * (1e-5 + 0.006 ** 2))
-        loo = _leave_one_out(R, lam)
+        loo = _leave_one_out(R, icov)
+        l2o = _leave_two_out(R, icov)
         gates = {}
         for a, b in ANCHORS:
             S = _similarity_batch(X[:, [a, b]], mu[[a, b]])
             d = np.linalg.norm(_apply(S, X) - mu, axis=-1)
             gates[(a, b)] = np.quantile(d, 0.999, axis=0) * 1.25 + 0.02
-        return cls(mu, cov, float(np.quantile(d2, 0.999) * 1.25), float(aniso.max() * 1.4),
-                   np.quantile(loo, 0.9995, axis=0) * 1.3, gates)
+        st = _structure(X)
+        lo, hi = st.min(0), st.max(0)
+        structure = np.stack([lo - 0.15 * (hi - lo), hi + 0.15 * (hi - lo)])
+        # One family of outlier tests: each marker's and pair's distance in units of its own
+        # 99 % quantile, the largest of them allowed what 99.8 % of faces need.
+        q1, q2 = np.quantile(loo, 0.99, axis=0), np.quantile(l2o, 0.99, axis=0)
+        z = np.maximum((loo / q1).max(1), (l2o / q2).max(1))
+        zmax = float(np.quantile(z, OUTLIER_QUANTILE)) * OUTLIER_SLACK
+        return cls(mu, cov, float(np.quantile(d2, D2_QUANTILE) * D2_SLACK), float(aniso.max() * 1.1),
+                   q1 * zmax, q2 * zmax, structure, gates)
 
     def icov(self, noise: float) -> np.ndarray:
         """Inverse covariance with isotropic measurement ``noise`` (model units) added."""
@@ -161,6 +182,40 @@ def _leave_one_out(r, lam):
     u = (r @ lam).reshape(r.shape[:-1] + (N_MARKERS, 2))
     blocks = np.stack([lam[2 * k:2 * k + 2, 2 * k:2 * k + 2] for k in range(N_MARKERS)])
     return np.einsum("...ki,kij,...kj->...k", u, np.linalg.inv(blocks), u)
+
+
+# Local structure: marker c in the frame of the segment a -> b (along, across), each within
+# the population's range. Similarity-invariant, so no fit can hide a bead in the wrong place.
+TRIPLES = ((2, 4, 3), (7, 5, 6), (10, 11, 12), (10, 11, 13), (2, 3, 0), (7, 6, 1), (2, 10, 8),
+           (7, 11, 9), (8, 9, 10), (8, 9, 11), (4, 5, 12), (12, 13, 10), (12, 13, 11), (3, 6, 0),
+           (3, 6, 1))
+_TA, _TB, _TC = (np.array(t) for t in zip(*TRIPLES))
+
+
+def _structure(x):
+    """(along, across) of each triple's c on a -> b, for shapes (..., 14, 2) -> (..., k, 2)."""
+    a, b, c = x[..., _TA, :], x[..., _TB, :], x[..., _TC, :]
+    ab, ac = b - a, c - a
+    n2 = (ab ** 2).sum(-1)
+    along = (ab * ac).sum(-1) / n2
+    across = (ab[..., 0] * ac[..., 1] - ab[..., 1] * ac[..., 0]) / n2
+    return np.stack([along, across], -1)
+
+
+_PAIRS = np.array([(a, b) for a in range(N_MARKERS) for b in range(a + 1, N_MARKERS)])
+_PAIR_DIMS = np.stack([2 * _PAIRS[:, 0], 2 * _PAIRS[:, 0] + 1, 2 * _PAIRS[:, 1], 2 * _PAIRS[:, 1] + 1], 1)
+
+
+def _leave_two_out(r, lam):
+    """As :func:`_leave_one_out` for every pair of markers (two wrong markers that shift
+    together, e.g. a stray blob taking one label and pushing a bead to its neighbour's).
+
+    r : (..., 28); returns (..., 91) in the order of ``_PAIRS``.
+    """
+    u = r @ lam
+    uu = u[..., _PAIR_DIMS]                                            # (..., 91, 4)
+    blocks = lam[_PAIR_DIMS[:, :, None], _PAIR_DIMS[:, None, :]]        # (91, 4, 4)
+    return np.einsum("...pi,pij,...pj->...p", uu, np.linalg.inv(blocks), uu)
 
 
 def _similarity_to(src2, dst2):
@@ -186,7 +241,7 @@ def _similarity_batch(src2, dst2):
 def population_model() -> ShapeModel:
     """The shape model of adult faces (learned once, deterministically)."""
     rng = np.random.default_rng(MODEL_SEED)
-    faces = anthropometry.sample(rng, MODEL_FACES, anthropometry.PoseRange(22.0, 22.0, 0.0))
+    faces = anthropometry.sample(rng, MODEL_FACES, anthropometry.PoseRange(22.0, 22.0, 30.0))
     return ShapeModel.learn(anthropometry.project(faces))
 
 
@@ -312,7 +367,7 @@ def label_face(points, radii=None, *, model: ShapeModel | None = None, max_roll_
     if not complete:
         return FaceLabelling(empty, n, False, describe_missing(partial, n), partial=partial)
     best = min(complete, key=lambda f: f.d2)
-    why = _implausible(p, m, best, max_roll_deg)
+    why = _implausible(p, m, best, max_roll_deg) or _crowded(p, best.index)
     if why:
         return FaceLabelling(empty, n, False, why, d2=best.d2, partial=best.index)
     # Ambiguity: other hypotheses' complete labellings, and every labelling one swap or one
@@ -462,6 +517,18 @@ def _implausible(p, m: ShapeModel, f: _Fit, max_roll_deg) -> str:
     if loo[worst] > m.loo_max[worst]:
         return (f"the {NAMES[worst]} is not where the other beads put it; is that bead "
                 "missing and something bead-coloured near it?")
+    l2o = _leave_two_out(r, _icov_cached(m, round(noise, 4)))
+    worst = int(np.argmax(l2o / m.l2o_max))
+    if l2o[worst] > m.l2o_max[worst]:
+        a, b = _PAIRS[worst]
+        return (f"the {NAMES[a]} and the {NAMES[b]} are not where the other beads put them; "
+                "is a bead missing and something bead-coloured near it?")
+    st = _structure(p[idx])
+    bad = np.flatnonzero(((st < m.structure[0]) | (st > m.structure[1])).any(-1))
+    if len(bad):
+        a, b, c = TRIPLES[bad[0]]
+        return (f"the beads are not in a face's order ({NAMES[c]} is out of place against "
+                f"the {NAMES[a]} and {NAMES[b]})")
     A = _affine_fit(m.mean, p[idx])   # model -> image
     L = A[:, :2]
     if np.linalg.det(L) <= 0:
@@ -480,6 +547,20 @@ def _implausible(p, m: ShapeModel, f: _Fit, max_roll_deg) -> str:
     for a, b in ABOVE:
         if q[a, 1] >= q[b, 1]:
             return f"the beads are not in a face's order ({NAMES[a]} is not above {NAMES[b]})"
+    return ""
+
+
+def _crowded(p, idx) -> str:
+    """A face has no more than ``MAX_INSIDE`` other bead-coloured blobs between its beads; a
+    labelling picked out of a crowd of blobs (a dotted pattern) is a guess."""
+    others = np.setdiff1d(np.arange(len(p)), idx)
+    if len(others) <= MAX_INSIDE:
+        return ""
+    hull = cv2.convexHull(p[idx].astype(np.float32))
+    inside = sum(cv2.pointPolygonTest(hull, (float(x), float(y)), False) >= 0 for x, y in p[others])
+    if inside > MAX_INSIDE:
+        return (f"{inside} other bead-coloured blobs lie among the beads; the beads cannot be told "
+                "apart from them (move bead-coloured things away from the face)")
     return ""
 
 
