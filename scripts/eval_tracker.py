@@ -3,6 +3,7 @@
 
     scripts/eval_tracker.py [--frames N] [--scenarios calm,turns,hard,colour] [--smoothing-study]
         [--one-euro MIN_CUTOFF,BETA] [--half-gaussian SIGMA] [--fixed-colour | --auto-colour]
+        [--population N [--population-seed S] [--population-size WxH]] [--realface DIR]
 
 For each scenario the frames go through one Pipeline (the scenario's bead colour
 bounds, or --auto-colour) and are compared with SyntheticFrame ground truth:
@@ -16,6 +17,17 @@ bounds, or --auto-colour) and are compared with SyntheticFrame ground truth:
   ground truth, next to the floor: the same rectification, normalisation and
   quantisation applied to the true marker positions (a homography given perfect
   markers), and their ratio.
+
+--population N calibrates N faces of the synthetic population
+(tracker_server/synthetic_population.py) twice: the labeller alone on the true
+bead centres (with centroid noise) and the bead-coloured distractors, and the
+whole calibration on the rendered frame; a labelling is right when every marker
+is its own bead, wrong otherwise, and anything else is a refusal (with the
+reasons counted). --realface DIR tracks every clip of a real-face folder
+(NAME.avi, NAME.toml, NAME.truth.json, and DIR/score.py to score them) with
+its colour config, and reports the folder's scores plus whether the calibration
+frame's labels are all right. Either alone skips the synthetic scenarios unless
+--scenarios is given.
 
 --smoothing-study runs every causal smoother on the same frames and prints
 jitter (RMS frame-to-frame change of parameters whose truth is constant), lag
@@ -144,6 +156,129 @@ def smoothing_figures(out, ref):
     return jitter, best[1], rms
 
 
+def population_report(n, seed, size_text):
+    """Calibration over ``n`` population faces: labeller alone, and rendered frames."""
+    from collections import Counter
+
+    from tracker_server.calibration import CalibrationFailed, calibrate
+    from tracker_server.labelling import label_face, population_model
+    from tracker_server.segmentation import ColourBounds
+    from tracker_server.synthetic_population import face
+
+    w, h = (int(v) for v in size_text.lower().split("x"))
+    population_model()  # learned once, not timed
+    rows = {"labeller (true centres + distractors)": Counter(), f"rendered {w}x{h}": Counter()}
+    reasons = {k: Counter() for k in rows}
+    times = []
+    lab_key, img_key = list(rows)
+    for i in range(n):
+        f = face(i, seed, (w, h))
+        pts, truth = f.points()
+        lab = label_face(pts)
+        if lab.confident:
+            rows[lab_key]["right" if np.array_equal(lab.index, truth) else "wrong"] += 1
+        else:
+            rows[lab_key]["refused"] += 1
+            reasons[lab_key][_reason_kind(lab.reason)] += 1
+        img = f.render()
+        t0 = time.process_time()
+        try:
+            cal = calibrate(img, ColourBounds(f.hsv_low, f.hsv_high))
+            err = np.linalg.norm(cal.neutral - f.markers, axis=1)
+            spacing = np.linalg.norm(f.markers[:, None] - f.markers[None], axis=2) + np.eye(14) * 1e9
+            rows[img_key]["right" if (err < 0.5 * spacing.min(1)).all() else "wrong"] += 1
+        except CalibrationFailed as e:
+            rows[img_key]["refused"] += 1
+            reasons[img_key][_reason_kind(str(e))] += 1
+        times.append(time.process_time() - t0)
+    print(f"population: {n} faces, seed {seed} (proportions, pose +/-20 yaw/pitch +/-30 roll, "
+          "off-site beads, expressive neutral, skin tones, distractors, second faces)")
+    print("| calibration | faces | right | wrong | refused | refusals |")
+    print("|---|---|---|---|---|---|")
+    for k, c in rows.items():
+        why = ", ".join(f"{r} {v}" for r, v in reasons[k].most_common()) or "-"
+        print(f"| {k} | {n} | {c['right']} ({100 * c['right'] / n:.1f} %) | {c['wrong']} | "
+              f"{c['refused']} | {why} |")
+    t = np.array(times) * 1e3
+    print(f"calibration CPU ms per rendered frame: median {np.median(t):.1f}, p95 "
+          f"{np.percentile(t, 95):.1f}, max {t.max():.1f}")
+    print()
+
+
+def _reason_kind(reason):
+    for key, name in (("found", "beads missing"), ("ambiguous", "ambiguous"), ("not where", "outlier"),
+                      ("order", "order"), ("not on a face", "no face"), ("among the beads", "crowded"),
+                      ("proportions", "shape"), ("tilted", "roll"), ("turned", "turned")):
+        if key in reason:
+            return name
+    return "other"
+
+
+def realface_report(folder: Path):
+    """Track and score every clip of a real-face folder with its own scorer."""
+    import importlib.util
+    import json
+    import tempfile
+
+    import cv2
+
+    from tracker_server.config import load_config
+    from tracker_server.track_command import record
+
+    spec = importlib.util.spec_from_file_location("realface_score", folder / "score.py")
+    scorer = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(scorer)
+    clips = sorted(folder.glob("*.avi")) + sorted(folder.glob("*/*.avi"))
+    print(f"real faces: {folder}")
+    print("| clip | frames | first face | first calibrated | labels at calibration | tracked "
+          "| marker err mean px | p95 px | swaps | phantom frames | calibration CPU ms |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    never = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for clip in clips:
+            truth_path = clip.with_suffix(".truth.json")
+            truth = json.loads(truth_path.read_text())
+            frames = truth["frames"]
+            first_face = next((i for i, f in enumerate(frames) if any(f["visible"])), None)
+            pipe = Pipeline(load_config(clip.with_suffix(".toml")), session_id=b"realface")
+            out = Path(tmp) / (clip.stem + ".jsonl")
+            cap = cv2.VideoCapture(str(clip))
+            labels, cal_ms, i, last_reason = "-", float("nan"), 0, ""
+            with open(out, "w") as fh:
+                while True:
+                    ok, img = cap.read()
+                    if not ok:
+                        break
+                    t0 = time.process_time()
+                    r = pipe.process(img, round(i * 1e6 / 30))
+                    dt = time.process_time() - t0
+                    if r.status == "calibrated":
+                        cal_ms = dt * 1e3
+                        gt = np.array(frames[i]["markers"], float)
+                        sp = np.linalg.norm(gt[:, None] - gt[None], axis=2) + np.eye(14) * 1e9
+                        err = np.linalg.norm(r.markers - gt, axis=1)
+                        ok_all = bool(all(frames[i]["visible"]) and (err < 0.5 * sp.min(1)).all())
+                        labels = "all right" if ok_all else f"WRONG ({int((err >= 0.5 * sp.min(1)).sum())})"
+                    if r.status == "searching" and pipe.calibration is None:
+                        last_reason = r.reason
+                    fh.write(json.dumps(record(r), separators=(",", ":")) + "\n")
+                    i += 1
+            cap.release()
+            with np.errstate(invalid="ignore"):
+                s = scorer.score(out, truth_path)
+            name = str(clip.relative_to(folder))
+            if s["first_calibrated_frame"] is None:
+                never.append(f"- {name}: {last_reason}")
+            print(f"| {name} | {s['frames']} | {first_face} | {s['first_calibrated_frame']} | {labels} "
+                  f"| {100 * s['tracked_frac']:.1f} % | {s['marker_err_mean_px']:.2f} | "
+                  f"{s['marker_err_p95_px']:.2f} | {s['label_swaps']} | {s['phantom_frames']} | {cal_ms:.1f} |",
+                  flush=True)
+    if never:
+        print("\nnever calibrated (the last thing the tracker said it was waiting for):")
+        print("\n".join(never))
+    print()
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=None, help="frames per scenario (default: the scenario's)")
@@ -158,7 +293,19 @@ def main(argv=None):
     ap.add_argument("--one-euro", default=None, metavar="MIN_CUTOFF,BETA",
                     help="One Euro parameters (Hz, per face width per second)")
     ap.add_argument("--half-gaussian", type=float, default=None, metavar="SIGMA", help="frames")
+    ap.add_argument("--population", type=int, default=0, metavar="N", help="calibrate N population faces")
+    ap.add_argument("--population-seed", type=int, default=1)
+    ap.add_argument("--population-size", default="640x480", metavar="WxH")
+    ap.add_argument("--realface", metavar="DIR", help="track and score every clip of a real-face folder")
     a = ap.parse_args(argv)
+    explicit = any(x == "--scenarios" or x.startswith("--scenarios=") for x in (argv or sys.argv[1:]))
+    if a.population or a.realface:
+        if a.population:
+            population_report(a.population, a.population_seed, a.population_size)
+        if a.realface:
+            realface_report(Path(a.realface))
+        if not explicit:
+            return 0
     print("| scenario | tracked | marker err mean px | p95 px | label swaps | frames to recover "
           "| params RMS | floor RMS | ratio | pose RMS yaw/pitch/roll deg | ms/frame |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
