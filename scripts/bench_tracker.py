@@ -2,6 +2,7 @@
 """Tracker speed on one core, against a full-frame OpenCV baseline on the same decoded frames.
 
     scripts/bench_tracker.py [--frames N] [--sizes 640x480,1280x720,1920x1080] [--repeat R]
+        [--centres colour,threshold]
 
 Frames of the synthetic performer ("calm") are rendered and held in memory
 (decode excluded). For each size it reports the median cost per frame of
@@ -14,6 +15,9 @@ a shared machine). Frames are fed forwards then backwards (R times) so the
 motion stays continuous, in alternating blocks of tracking and baseline for each
 size, repeated, so that load hits them all and neither flushes the other's caches.
 Medians, because the machine is shared; the ratios are measured in the same run.
+Each centre estimator of ``--centres`` (config key ``centres``) tracks the same
+frames in its own pipeline, in alternating blocks too, so their costs compare
+within one run.
 """
 
 from __future__ import annotations
@@ -32,7 +36,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from tracker_server.calibration import calibrate  # noqa: E402
-from tracker_server.config import TrackerConfig  # noqa: E402
+from tracker_server.config import CENTRES, TrackerConfig  # noqa: E402
 from tracker_server.pipeline import Pipeline  # noqa: E402
 from tracker_server.segmentation import ColourBounds  # noqa: E402
 from tracker_server.synthetic import SyntheticPerformer  # noqa: E402
@@ -47,18 +51,19 @@ def baseline(image, low, high):
 class Size:
     """One image size: its frames, a calibrated pipeline, and the timings so far."""
 
-    def __init__(self, size, n):
+    def __init__(self, size, n, centres="colour", frames=None):
         perf = SyntheticPerformer("calm", size=size, n_frames=n)
         self.size, self.low, self.high = size, perf.hsv_low, perf.hsv_high
-        self.frames = [f.image for f in perf]
+        self.centres = centres
+        self.frames = frames if frames is not None else [f.image for f in perf]
         bounds = ColourBounds(perf.hsv_low, perf.hsv_high)
         self.cal = []
         for _ in range(7):
             t0 = time.perf_counter()
             calibrate(self.frames[0], bounds)
             self.cal.append(time.perf_counter() - t0)
-        self.pipeline = Pipeline(TrackerConfig(hsv_low=perf.hsv_low, hsv_high=perf.hsv_high),
-                                 session_id=b"benchmrk")
+        self.pipeline = Pipeline(TrackerConfig(hsv_low=perf.hsv_low, hsv_high=perf.hsv_high,
+                                               centres=centres), session_id=b"benchmrk")
         r = self.pipeline.process(self.frames[0], 0)
         assert r.status == "calibrated", r.reason
         self.wall, self.cpu, self.base, self.base_cpu = [], [], [], []
@@ -93,10 +98,20 @@ def main(argv=None):
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--sizes", default="640x480,1280x720,1920x1080")
+    ap.add_argument("--centres", default=",".join(CENTRES),
+                    help=f"centre estimators to time, comma-separated ({', '.join(CENTRES)})")
     a = ap.parse_args(argv)
     cv2.setNumThreads(1)
     sizes = [tuple(int(v) for v in s.split("x")) for s in a.sizes.split(",")]
-    runs = {size: Size(size, a.frames) for size in sizes}
+    modes = a.centres.split(",")
+    if not modes or any(m not in CENTRES for m in modes):
+        ap.error(f"--centres: choose from {', '.join(CENTRES)}")
+    runs = {}
+    for size in sizes:
+        frames = None
+        for m in modes:
+            runs[size, m] = Size(size, a.frames, m, frames)
+            frames = runs[size, m].frames
     order = list(range(1, a.frames)) + list(range(a.frames - 2, 0, -1))
     # alternate blocks (one pass over the frames each) of tracking and baseline, size after
     # size, repeated: a busy spell of the shared machine hits all of them, and neither
@@ -109,16 +124,23 @@ def main(argv=None):
         for r in runs.values():
             r.track_block(order)
             r.baseline_block(order)
-    print("| size | tracking median ms (wall) | tracking median ms (CPU) | baseline median ms (wall) "
+    print("| size | centres | tracking median ms (wall) | tracking median ms (CPU) | baseline median ms (wall) "
           "| baseline median ms (CPU) | baseline / tracking (CPU) | calibration median ms | frames |")
-    print("|---|---|---|---|---|---|---|---|")
-    for size, r in runs.items():
-        print(f"| {size[0]}x{size[1]} | {ms(r.wall):.3f} | {ms(r.cpu):.3f} | {ms(r.base):.3f} "
+    print("|---|---|---|---|---|---|---|---|---|")
+    for (size, m), r in runs.items():
+        print(f"| {size[0]}x{size[1]} | {m} | {ms(r.wall):.3f} | {ms(r.cpu):.3f} | {ms(r.base):.3f} "
               f"| {ms(r.base_cpu):.3f} | {ms(r.base_cpu) / ms(r.cpu):.1f}x | {ms(r.cal):.1f} | {r.statuses} |")
-    if (640, 480) in runs and (1920, 1080) in runs:
-        lo, hi = runs[(640, 480)], runs[(1920, 1080)]
-        print(f"\ngrowth 640x480 -> 1920x1080: tracking {ms(hi.cpu) / ms(lo.cpu):.2f}x (CPU), "
-              f"{ms(hi.wall) / ms(lo.wall):.2f}x (wall); baseline {ms(hi.base_cpu) / ms(lo.base_cpu):.2f}x")
+    print()
+    for m in modes:
+        if ((640, 480), m) in runs and ((1920, 1080), m) in runs:
+            lo, hi = runs[(640, 480), m], runs[(1920, 1080), m]
+            print(f"growth 640x480 -> 1920x1080 ({m}): tracking {ms(hi.cpu) / ms(lo.cpu):.2f}x (CPU), "
+                  f"{ms(hi.wall) / ms(lo.wall):.2f}x (wall); baseline {ms(hi.base_cpu) / ms(lo.base_cpu):.2f}x")
+    if len(modes) > 1:
+        for size in sizes:
+            a0, b0 = runs[size, modes[0]], runs[size, modes[1]]
+            print(f"{size[0]}x{size[1]}: {modes[0]} / {modes[1]} tracking cost {ms(a0.cpu) / ms(b0.cpu):.2f}x (CPU), "
+                  f"{ms(a0.wall) / ms(b0.wall):.2f}x (wall)")
     return 0
 
 

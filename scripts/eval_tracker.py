@@ -1,8 +1,9 @@
 #!/usr/bin/env python3
 """Accuracy of the tracker on the synthetic performer, against its exact ground truth.
 
-    scripts/eval_tracker.py [--frames N] [--scenarios calm,turns,hard,colour] [--smoothing-study]
-        [--one-euro MIN_CUTOFF,BETA] [--half-gaussian SIGMA] [--fixed-colour | --auto-colour]
+    scripts/eval_tracker.py [--frames N] [--scenarios calm,turns,hard,colour,brows,hard_brows]
+        [--seed S] [--smoothing-study] [--one-euro MIN_CUTOFF,BETA] [--half-gaussian SIGMA]
+        [--fixed-colour | --auto-colour]
 
 For each scenario the frames go through one Pipeline (the scenario's bead colour
 bounds, or --auto-colour) and are compared with SyntheticFrame ground truth:
@@ -12,10 +13,16 @@ bounds, or --auto-colour) and are compared with SyntheticFrame ground truth:
 - marker error: mean distance (px) of measured (not predicted) visible markers;
 - label swaps: measured markers nearer another marker's true position than their own;
 - recovery: frames from the hand leaving until tracking is back;
+- bias: per marker, the mean signed error (x, y) in px of its measured positions
+  (a centre estimator pulled by what lies behind the bead shows here, e.g. brow
+  beads pulled down towards the brow);
 - params RMS: decoded parameters of measured expression markers against the
   ground truth, next to the floor: the same rectification, normalisation and
   quantisation applied to the true marker positions (a homography given perfect
   markers), and their ratio.
+
+The held-out scenarios (brows, hard_brows: beads on the upper edge of darker
+brows) run with seed S + 101, a seed the tracker was never tuned on.
 
 --smoothing-study runs every causal smoother on the same frames and prints
 jitter (RMS frame-to-frame change of parameters whose truth is constant), lag
@@ -42,6 +49,8 @@ from tracker_server.synthetic import SyntheticPerformer  # noqa: E402
 
 EXPR = list(EXPRESSION)
 REF = list(REFERENCE)
+HELD_OUT = {"brows", "hard_brows"}
+HELD_OUT_SEED = 101
 
 
 def floor_params(frame, neutral, maxima):
@@ -69,6 +78,8 @@ class Score:
         self._hand_left = None
         self._was_occluded = False
         self.times = []
+        self.bias_sum = np.zeros((14, 2))
+        self.bias_n = np.zeros(14)
 
     def add(self, f, r, floor, dt):
         self.times.append(dt)
@@ -89,7 +100,10 @@ class Score:
             return
         meas = f.visible & ~r.predicted
         if meas.any():
-            d = np.linalg.norm(r.markers[meas] - f.markers[meas], axis=1)
+            signed = r.markers[meas] - f.markers[meas]
+            d = np.linalg.norm(signed, axis=1)
+            self.bias_sum[meas] += signed
+            self.bias_n[meas] += 1
             self.err.extend(d.tolist())
             # a swap: a measured marker nearer another true marker than its own
             allm = np.linalg.norm(r.markers[meas][:, None, :] - f.markers[None, :, :], axis=2)
@@ -112,6 +126,12 @@ class Score:
                 f"({self.tracked}/{self.trackable}) | {np.mean(self.err):.3f} | {np.percentile(self.err, 95):.3f} "
                 f"| {self.swaps} | {rec} | {rms:.4f} | {rmsf:.4f} | {rms / rmsf:.2f} "
                 f"| {pe[0]:.1f}/{pe[1]:.1f}/{pe[2]:.1f} | {1e3 * np.median(self.times):.2f} |")
+
+
+    def bias(self):
+        """(14, 2) mean signed error (x, y) px per marker, NaN where never measured."""
+        with np.errstate(invalid="ignore"):
+            return self.bias_sum / self.bias_n[:, None]
 
 
 def smoothing_figures(out, ref):
@@ -147,7 +167,7 @@ def smoothing_figures(out, ref):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=None, help="frames per scenario (default: the scenario's)")
-    ap.add_argument("--scenarios", default="calm,turns,hard,colour")
+    ap.add_argument("--scenarios", default="calm,turns,hard,colour,brows,hard_brows")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--auto-colour", action="store_true", help="start from the default green bounds "
                     "and learn the bead colour, instead of giving the scenario's bounds")
@@ -163,8 +183,10 @@ def main(argv=None):
           "| params RMS | floor RMS | ratio | pose RMS yaw/pitch/roll deg | ms/frame |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     study = {}
+    biases = {}
     for name in a.scenarios.split(","):
-        perf = SyntheticPerformer(name, seed=a.seed, n_frames=a.frames)
+        seed = a.seed + HELD_OUT_SEED if name in HELD_OUT else a.seed
+        perf = SyntheticPerformer(name, seed=seed, n_frames=a.frames)
         base = TrackerConfig(hsv_low=perf.hsv_low, hsv_high=perf.hsv_high, auto_colour=not a.fixed_colour)
         if a.auto_colour:
             base = TrackerConfig(auto_colour=True)
@@ -187,8 +209,18 @@ def main(argv=None):
                 r = pipes[s].process(f.image, f.t_us)
                 scores[s].add(f, r, floor, time.perf_counter() - t0)
         print(scores[base.smoothing].row(name), flush=True)
+        biases[name] = scores[base.smoothing].bias()
         if a.smoothing_study:
             study[name] = {s: smoothing_figures(scores[s].out, scores[s].truth) for s in names}
+    print()
+    print("Bias: mean signed error x/y px per marker (brow beads m2-m7)")
+    print()
+    print("| scenario | " + " | ".join(f"m{k}" for k in range(14)) + " | brows max abs x / y |")
+    print("|---|" + "---|" * 15)
+    for name, b in biases.items():
+        brow = np.abs(b[2:8])
+        print(f"| {name} | " + " | ".join(f"{x:+.2f}/{y:+.2f}" for x, y in b)
+              + f" | {np.nanmax(brow[:, 0]):.3f} / {np.nanmax(brow[:, 1]):.3f} |")
     if study:
         print()
         print("| scenario | smoother | jitter vs floor | lag frames | params RMS vs floor |")

@@ -13,7 +13,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from .segmentation import ColourBounds
+from .segmentation import ColourBounds, bead_radii, colour_axis
 
 
 def guess_bounds(image, n=4) -> list[ColourBounds]:
@@ -83,3 +83,44 @@ def learn_bounds(image, centres, extents, margin=(8, 15, 20)) -> ColourBounds:
     low = (lo_h, int(max(0, slo)), int(max(0, vlo)))
     high = (hi_h, 255, 255)
     return ColourBounds(low, high)
+
+
+def sample_colours(image, centres, radii) -> tuple[np.ndarray, np.ndarray]:
+    """Median BGR colour inside the beads and in a ring just around them.
+
+    Parameters
+    ----------
+    image : ndarray, shape (h, w, 3), uint8 BGR
+    centres : ndarray, shape (n, 2)
+        Bead centres ``(x, y)``.
+    radii : ndarray, shape (n,)
+        Bead radii, px.
+
+    Returns
+    -------
+    bead, around : ndarray, shape (3,)
+        Inside: within 0.6 radius; around: 2 to 4 px beyond the rim (skin, brows, lips).
+    """
+    h, w = image.shape[:2]
+    inner, ring = [], []
+    for (x, y), r in zip(np.asarray(centres, float), np.asarray(radii, float)):
+        R = int(np.ceil(r + 4))
+        xi, yi = int(round(x)), int(round(y))
+        x0, x1, y0, y1 = max(0, xi - R), min(w, xi + R + 1), max(0, yi - R), min(h, yi + R + 1)
+        if x1 <= x0 or y1 <= y0:
+            continue
+        yy, xx = np.mgrid[y0:y1, x0:x1]
+        d = np.hypot(xx - x, yy - y)
+        patch = image[y0:y1, x0:x1]
+        inner.append(patch[d <= 0.6 * r])
+        ring.append(patch[(d >= r + 2) & (d <= r + 4)])
+    if not inner or not sum(len(p) for p in inner) or not sum(len(p) for p in ring):
+        return np.zeros(3), np.zeros(3)
+    return np.median(np.concatenate(inner), axis=0), np.median(np.concatenate(ring), axis=0)
+
+
+def centre_axis(image, centres, extent) -> tuple[np.ndarray, float]:
+    """The colour axis (3,) for :func:`segmentation.refine_centres` and its contrast, learned
+    from the labelled beads of a calibration frame and what surrounds them."""
+    bead, around = sample_colours(image, centres, bead_radii(extent))
+    return colour_axis(bead, around)

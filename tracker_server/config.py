@@ -24,6 +24,7 @@ from pathlib import Path
 DEFAULT_HSV_LOW = (50, 120, 70)
 DEFAULT_HSV_HIGH = (74, 255, 255)
 SMOOTHERS = ("none", "half_gaussian", "one_euro")
+CENTRES = ("colour", "threshold")
 
 
 class ConfigError(ValueError):
@@ -55,6 +56,11 @@ class TrackerConfig:
         Width in frames of the causal half-Gaussian window.
     min_quality : float
         Lowest quality of match (0..1) a blob needs to count as a marker.
+    centres : str
+        How a bead's sub-pixel centre is measured, one of :data:`CENTRES`:
+        ``"colour"`` weights each pixel by the bead's share of its colour (not
+        pulled by a dark brow or lips under the rim), ``"threshold"`` is the
+        centroid of the thresholded region.
     """
 
     hsv_low: tuple[int, int, int] = DEFAULT_HSV_LOW
@@ -67,12 +73,15 @@ class TrackerConfig:
     one_euro_beta: float = 30.0
     half_gaussian_sigma: float = 1.0
     min_quality: float = 0.25
+    centres: str = "colour"
 
     def __post_init__(self):
         self.hsv_low = _check_hsv("hsv_low", self.hsv_low)
         self.hsv_high = _check_hsv("hsv_high", self.hsv_high)
         if self.smoothing not in SMOOTHERS:
             raise ConfigError(f"smoothing = {self.smoothing!r} is not one of {', '.join(SMOOTHERS)}")
+        if self.centres not in CENTRES:
+            raise ConfigError(f"centres = {self.centres!r} is not one of {', '.join(CENTRES)}")
         if not isinstance(self.max_dropped, int) or self.max_dropped < 0:
             raise ConfigError(f"max_dropped = {self.max_dropped!r} must be an integer >= 0")
         for name, lo, hi in (("one_euro_min_cutoff", 0.01, 1000.0), ("one_euro_beta", 0.0, 1e6),

@@ -11,25 +11,28 @@ from __future__ import annotations
 
 import logging
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 import protocol
 from protocol.frame import FramePacket, HeadPose
-from protocol.layout import EXPRESSION, N_MARKERS, REFERENCE, normalise
+from protocol.layout import EXPRESSION, N_MARKERS, REFERENCE, DegenerateFace, FaceMetrics, normalise
 
 from . import TRACKER_NAME, __version__, colour_calibration, head_pose
 from .calibration import Calibration, CalibrationFailed, calibrate
 from .config import TrackerConfig
 from .reacquisition import reacquire
-from .segmentation import ColourBounds
+from .segmentation import ColourBounds, bead_radii, refine_centres
 from .smoothing import make_smoother
 from .tracking import MarkerTracker
 
 log = logging.getLogger(__name__)
 EXPR = list(EXPRESSION)
 _EXPR = np.array(EXPRESSION)
+# Bead-minus-surroundings contrast (grey levels along the colour axis) below which pixels
+# are not weighed by colour for sub-pixel centres (the threshold centroid is kept).
+MIN_CENTRE_CONTRAST = 20.0
 
 
 @dataclass(frozen=True)
@@ -148,12 +151,23 @@ class Pipeline:
         except CalibrationFailed as e:
             return self._result(i, "searching", reason=f"calibration: {e}")
         self._recalibrate = False
+        axis, contrast = None, 0.0
+        if self.config.centres == "colour":
+            axis, contrast = colour_calibration.centre_axis(img, cal.neutral, cal.extent)
+            if contrast < MIN_CENTRE_CONTRAST:
+                axis = None   # too faint to weigh pixels by: keep the threshold centroids
+            else:
+                neutral = refine_centres(img, cal.neutral, bead_radii(cal.extent), axis)
+                try:
+                    cal = replace(cal, neutral=neutral, metrics=FaceMetrics.from_neutral(neutral))
+                except DegenerateFace:
+                    axis = None
         self.cal, self.bounds = cal, bounds
         self.epoch += 1
         self.calibration = protocol.CalibrationPacket.from_neutral(
             self.session_id, self.epoch, (w, h), cal.neutral, tracker=TRACKER_NAME,
             tracker_version=__version__, time_base_us=int(t_us))
-        self.tracker = MarkerTracker(cal, bounds, (w, h), self.config.min_quality)
+        self.tracker = MarkerTracker(cal, bounds, (w, h), self.config.min_quality, axis=axis)
         self._maxima = self.calibration.maxima_array()
         self.searching = False
         self.smoother = self._new_smoother()

@@ -13,6 +13,7 @@ not connected to the window border) are filled before the centroid is taken.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -184,6 +185,8 @@ def sample_pass(image, bounds: ColourBounds, rects, stride: int, first: bool):
 
 
 _KERNEL = np.ones((3, 3), np.uint8)
+_KERNEL5 = np.ones((5, 5), np.uint8)
+_REP = cv2.BORDER_REPLICATE   # morphology at window edges: replicate (cheaper than the default)
 
 
 def grow(image, bounds: ColourBounds, seeds: np.ndarray, window: int, step: int = 1) -> tuple[Blobs, np.ndarray]:
@@ -230,7 +233,7 @@ def grow(image, bounds: ColourBounds, seeds: np.ndarray, window: int, step: int 
     # close one-pixel gaps in a bead's rim (noise, a highlight reaching the edge) so the
     # hole it encloses is filled; closing leaves a disc's outline as it was. The
     # separators (still holding image pixels) are blanked afterwards.
-    cv2.morphologyEx(mos, cv2.MORPH_CLOSE, _KERNEL, dst=mos)
+    cv2.morphologyEx(mos, cv2.MORPH_CLOSE, _KERNEL, dst=mos, borderType=cv2.BORDER_REPLICATE)
     m3[:, 0] = 0
     m3[:, -1] = 0
     m3[:, :, -1] = 0
@@ -319,3 +322,159 @@ def dedupe(blobs: Blobs) -> Blobs:
     bigger = (a[None, :] > a[:, None]) | ((a[None, :] == a[:, None]) & (np.arange(len(a))[None, :] < np.arange(len(a))[:, None]))
     drop = (inside & bigger).any(axis=1)
     return blobs.take(~drop)
+
+
+# -- sub-pixel centres from the bead's own colour ------------------------------------------
+
+_GREY = np.full(3, 1 / np.sqrt(3.0), np.float32)
+
+
+def bead_radii(extent) -> np.ndarray:
+    """Bead radii (n,) px from thresholded box sizes (n, 2) (a box spans about 2 r + 1)."""
+    return np.maximum(0.5 * np.asarray(extent, float).mean(axis=1) - 0.25, 1.0)
+
+
+def colour_axis(bead_bgr, background_bgr) -> tuple[np.ndarray, float]:
+    """The BGR direction in which a bead differs from anything grey or skin-toned.
+
+    A pixel on a bead's rim is a mix ``a * bead + (1 - a) * behind`` (anti-aliasing,
+    blur). What lies behind is skin, a dark brow, hair, lips: colours near the plane
+    spanned by grey and the skin's colour (a brow is dark skin-toned hair). Along
+    the normal of that plane all of them project to about zero whatever their
+    brightness, so a pixel's projection is ``a`` times the bead's, and a weighted
+    centroid over it does not lean towards a dark or a light neighbour. When the bead's
+    colour lies in that plane too (orange beads have the skin's hue), the axis falls
+    back to the bead's chroma minus the background's.
+
+    Parameters
+    ----------
+    bead_bgr, background_bgr : array_like, shape (3,)
+        Typical bead and surrounding colours (BGR, 0..255).
+
+    Returns
+    -------
+    axis : ndarray, shape (3,), float32
+        Unit BGR direction.
+    contrast : float
+        Bead minus background projected on ``axis`` (grey levels; small means the
+        bead is hard to tell from what is around it).
+    """
+    b = np.asarray(bead_bgr, np.float64)
+    g = np.asarray(background_bgr, np.float64)
+    grey = _GREY.astype(np.float64)
+    gp = g - (g @ grey) * grey
+    bc = b - (b @ grey) * grey                     # the bead's chroma
+    n = bc.copy()
+    if np.linalg.norm(gp) > 1e-6:
+        e2 = gp / np.linalg.norm(gp)
+        n = bc - (bc @ e2) * e2
+    if np.linalg.norm(n) < 0.35 * max(np.linalg.norm(bc), 1e-6):
+        n = bc - gp                                # in the skin plane: chroma difference
+    norm = np.linalg.norm(n)
+    if norm < 1e-6:
+        return np.zeros(3, np.float32), 0.0
+    n = n / norm
+    return n.astype(np.float32), float((b - g) @ n)
+
+
+def colour_share(pix, axis, n) -> np.ndarray:
+    """The bead's share of each pixel of ``n`` stacked windows, uint8 0..200.
+
+    ``pix`` (n * rows, cols, 3) BGR windows stacked vertically. A pixel's colour
+    projected on ``axis``, less the projection of what lies just outside (its 5x5
+    minimum: skin, brow or lips, whatever their brightness), over the bead's own
+    projection nearby (its 3x3 maximum, so a shaded side weighs as much as a lit
+    one, but never less than half the window's brightest, so the background next to
+    a rim does not normalise itself to 1); shares 0.15..0.85 map to 0..200.
+    """
+    m = np.empty((1, 4), np.float32)    # projection halved and offset to fit uint8 (|axis| = 1)
+    m[0, :3] = axis
+    m[0, :3] *= 0.5
+    m[0, 3] = 128.0
+    c = cv2.transform(pix, m)                         # (n rows, cols) uint8
+    top = cv2.dilate(c, _KERNEL, borderType=_REP)
+    low = cv2.erode(c, _KERNEL5, borderType=_REP)
+    rows, cols = c.shape
+    peak = top.reshape(n, -1).max(axis=1)
+    half = ((peak.astype(np.int32) + 128) // 2).astype(np.uint8)
+    den = np.maximum(top.reshape(n, -1), half[:, None]).reshape(rows, cols)
+    den = cv2.max(cv2.subtract(den, low), 1.0)        # low <= c <= top: no wrap-around
+    # 0.15 -> 0 and 0.85 -> 200
+    share = cv2.subtract(cv2.divide(cv2.subtract(c, low), den, scale=200.0 / 0.7), 43)
+    return cv2.min(share, 200)
+
+
+def refine_centres(image, centres, radii, axis) -> np.ndarray:
+    """Sub-pixel bead centres from the bead's own colour, not from a threshold.
+
+    Each pixel within ``radius + 2`` of the first estimate is weighted by the
+    bead's share of it (:func:`colour_share`: its colour along ``axis`` against
+    what lies just outside and the bead's own shading nearby); pixels well inside
+    the bead weigh 1 (a specular highlight there is no hole). A dark brow under
+    the bead's rim does not pull the centre as a threshold's mask does.
+
+    The weighted centroid is exact in one step whatever the first estimate's
+    error, as long as the forced interior (``radius - 1.25``) lies inside the
+    bead and the support holds all of it: within about 0.75 px.
+
+    Parameters
+    ----------
+    image : ndarray, shape (h, w, 3), uint8 BGR, C-contiguous
+    centres : ndarray, shape (n, 2)
+        First estimates ``(x, y)``.
+    radii : ndarray, shape (n,)
+        Bead radii, px.
+    axis : ndarray, shape (3,)
+        Unit BGR colour direction.
+
+    Returns
+    -------
+    ndarray, shape (n, 2)
+        Refined ``(x, y)``; a bead whose weights vanish, or one at the image border,
+        keeps its first estimate.
+    """
+    c0 = np.asarray(centres, np.float64)
+    n = len(c0)
+    if n == 0:
+        return c0.copy()
+    h, w = image.shape[:2]
+    rad = np.asarray(radii, np.float32)
+    if rad.ndim == 0:
+        rad = np.full(n, rad, np.float32)
+    R = int(math.ceil(float(rad.max()) + 2.5))
+    K = 2 * R + 1
+    if K + 1 >= min(h, w):
+        return c0.copy()
+    ci = np.rint(c0).astype(int)
+    o = ci - R                                        # window origins (x, y)
+    inside = ((o >= 0) & (o + K <= (w, h))).all(axis=1)
+    if not inside.all():
+        o = np.minimum(np.maximum(o, 0), (w - K, h - K))
+    img = image if image.flags.c_contiguous else np.ascontiguousarray(image)
+    s0, s1, s2 = img.strides
+    view = np.ndarray((h - K + 1, w - K + 1, K, K, 3), np.uint8, img, 0, (s0, s1, s0, s1, s2))
+    win = view[o[:, 1], o[:, 0]].reshape(n * K, K, 3)              # windows stacked
+    share = colour_share(win, axis, n).reshape(n, K, K)
+    j = np.arange(-R, R + 1, dtype=np.float32)
+    d = (o + R - c0).astype(np.float32)               # window centre - estimate
+    dx = j + d[:, 0, None]                            # (n, K): x - estimate
+    dy = j + d[:, 1, None]
+    d2 = dy[:, :, None] ** 2 + dx[:, None, :] ** 2
+    # weights: 1 well inside (highlights), the share in the rim, 0 outside the support
+    inner = np.maximum(rad - 1.25, 0.0)
+    inner *= inner
+    outer = rad + 2.0
+    outer *= outer
+    wgt = np.where(d2 <= inner[:, None, None], np.uint8(200), share)
+    wgt[d2 > outer[:, None, None]] = 0
+    sx = wgt.sum(axis=1, dtype=np.float32)            # (n, K) column sums
+    sy = wgt.sum(axis=2, dtype=np.float32)
+    s = sx.sum(axis=1)
+    ok = inside & (s > 200.0)
+    out = c0.copy()
+    s = np.maximum(s, 1.0)
+    out[:, 0] += np.where(ok, np.clip((sx * dx).sum(axis=1) / s, -1.5, 1.5), 0.0)
+    out[:, 1] += np.where(ok, np.clip((sy * dy).sum(axis=1) / s, -1.5, 1.5), 0.0)
+    return out
+
+

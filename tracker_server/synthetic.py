@@ -82,6 +82,8 @@ class Scenario:
     expression_kinds: tuple[str, ...] = SEGMENTS
     expression_intensity: float = 1.0
     loop: float | None = None            # demo: seconds after which script and motion repeat
+    brow_offset: float = 0.0             # mm the brows lie below the brow beads (0: centred under them)
+    brow_tone: float = 1.0               # brow colour scale (below 1: darker hair)
 
 
 SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
@@ -97,6 +99,14 @@ SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
              hand=(150, 12)),
     Scenario("colour", "like calm with red beads; the hue range wraps through 0",
              bead_hsv=(176, 215, 230), hsv_low=(168, 140, 70), hsv_high=(8, 255, 255)),
+    # Held out: evaluated with seeds the tracker was not tuned on (scripts/eval_tracker.py);
+    # beads on the brows' upper edge, over darker hair, as beads are stuck on real brows.
+    Scenario("brows", "like calm with the brow beads on the upper edge of darker brows",
+             brow_offset=2.4, brow_tone=0.6),
+    Scenario("hard_brows", "like hard with the brow beads on the upper edge of darker brows",
+             size=(320, 240), yaw=14.0, pitch=8.0, roll=8.0, shift=(22.0, 14.0), scale=0.08,
+             light=0.2, motion_hz=(0.3, 0.6), noise=9.0, blur=1.0, jpeg=55, distractor=True,
+             hand=(150, 12), brow_offset=2.4, brow_tone=0.6),
     Scenario("demo", "endless live source: moderate motion and expressions, looping",
              n_frames=None, yaw=12.0, pitch=8.0, roll=6.0, shift=(40.0, 25.0), scale=0.08,
              light=0.1, noise=2.5, loop=120.0),
@@ -305,7 +315,7 @@ class SyntheticPerformer:
             c, r = self._distractor(t)
             sr.draw_sphere(img, c, r, self._bead_bgr)
         dist, box = sr.render_head(img, self.model, sc.pose)
-        sr.draw_features(img, self.model, sc.pose, sc.skin_xy)
+        sr.draw_features(img, self.model, sc.pose, sc.skin_xy, spec.brow_offset, spec.brow_tone)
         visible = sr.draw_spheres(img, sc.markers, sc.radii, self._bead_bgr) & sc.facing
         occluded = False
         cover = self._hand_cover(i, sc)

@@ -218,12 +218,17 @@ def _poly(img, pts_px, colour):
     cv2.fillPoly(img, [np.round(pts_px * 16).astype(np.int32)], colour, cv2.LINE_AA, 4)
 
 
-def draw_features(img, model: sf.FaceModel, pose: sf.Pose, skin_xy):
-    """Brows and lips, which follow the (displaced) beads' skin points ``skin_xy`` (14, 2) mm."""
+def draw_features(img, model: sf.FaceModel, pose: sf.Pose, skin_xy, brow_offset=0.0, brow_tone=1.0):
+    """Brows and lips, which follow the (displaced) beads' skin points ``skin_xy`` (14, 2) mm.
+
+    ``brow_offset`` (mm) draws the brows that much below the brow beads (beads stuck
+    on a brow's upper edge, half over skin and half over hair); ``brow_tone``
+    scales the brows' colour (below 1: darker hair).
+    """
     xy = np.asarray(skin_xy, float)
     polys = []
     for idx in ((2, 3, 4), (7, 6, 5)):
-        o, m, i = xy[list(idx)]
+        o, m, i = xy[list(idx)] + [0.0, brow_offset]
         tail = o + (o - m) * 0.45 + np.array([0, 2.0])
         head = i + (i - m) * 0.35
         arc = _curve(o, m, i, 7)
@@ -244,8 +249,8 @@ def draw_features(img, model: sf.FaceModel, pose: sf.Pose, skin_xy):
     px = np.split(np.round(px * 16).astype(np.int32), np.cumsum(sizes)[:-1])
     n = sf.surface_normal(sf.skin_points(xy[[3, 6, 12]])) @ pose.R.T
     k = _shade(n)
-    cv2.fillPoly(img, [px[0]], tuple(float(c * k[0]) for c in BROW_BGR), cv2.LINE_AA, 4)
-    cv2.fillPoly(img, [px[1]], tuple(float(c * k[1]) for c in BROW_BGR), cv2.LINE_AA, 4)
+    cv2.fillPoly(img, [px[0]], tuple(float(c * k[0] * brow_tone) for c in BROW_BGR), cv2.LINE_AA, 4)
+    cv2.fillPoly(img, [px[1]], tuple(float(c * k[1] * brow_tone) for c in BROW_BGR), cv2.LINE_AA, 4)
     cv2.fillPoly(img, [px[2]], tuple(float(c * k[2]) for c in LIP_BGR), cv2.LINE_AA, 4)
     if is_open:
         cv2.fillPoly(img, [px[3]], MOUTH_BGR, cv2.LINE_AA, 4)

@@ -26,7 +26,7 @@ from . import rectification
 from .calibration import NAMES, Calibration
 from .rectification import DegenerateQuad
 from .search_regions import FEATURES, separate
-from .segmentation import Blobs, ColourBounds, grow, quality, sample_pass
+from .segmentation import Blobs, ColourBounds, bead_radii, grow, quality, refine_centres, sample_pass
 
 REF = np.array(REFERENCE)
 _BROW = [False] * 4 + [True, True, False]  # search-region order of FEATURES
@@ -98,10 +98,15 @@ class MarkerTracker:
     bounds : ColourBounds
     size : (w, h)
     min_quality : float
+    axis : ndarray (3,), optional
+        Colour axis of the beads (:func:`segmentation.colour_axis`): measured
+        centres are refined from the beads' own colour. None: threshold centroids.
     """
 
-    def __init__(self, cal: Calibration, bounds: ColourBounds, size, min_quality=0.25):
+    def __init__(self, cal: Calibration, bounds: ColourBounds, size, min_quality=0.25, axis=None):
         self.cal = cal
+        self.axis = None if axis is None else np.asarray(axis, np.float32)
+        self.radii = bead_radii(cal.extent).astype(np.float32)    # px
         self.bounds = bounds
         self.size = tuple(size)
         self.min_quality = min_quality
@@ -356,6 +361,15 @@ class MarkerTracker:
             keep = cost[r, c] < 1e6
             markers[_EXPR[r[keep]]] = cand[c[keep]]
         missing = np.flatnonzero(np.isnan(markers[:, 0]))
+        if self.axis is not None:
+            # sub-pixel centres from the beads' own colour, then the head motion again
+            meas = np.flatnonzero(~np.isnan(markers[:, 0]))
+            markers[meas] = refine_centres(image, markers[meas], self.radii[meas], self.axis)
+            try:
+                H = rectification.homography(markers, self.cal.neutral)
+                Hinv = rectification.invert(H)
+            except DegenerateQuad:
+                pass
         if len(missing):
             # a lost expression marker: its calibration position, moved by the head motion
             markers[missing] = rectification.apply(Hinv, self.cal.neutral[missing])
