@@ -184,10 +184,10 @@ class Pipeline:
         beads found (or, if none fit, from the frame's saturated hues) and keep the learned
         bounds when they calibrate too."""
         if not self.config.auto_colour:
-            return calibrate(img, self.bounds), self.bounds
+            return self._label(img, self.bounds), self.bounds
         first = None
         try:
-            cal = calibrate(img, self.bounds)
+            cal = self._label(img, self.bounds)
             sources = [(cal.neutral, cal.extent)]
         except CalibrationFailed as e:
             first, cal = e, None
@@ -195,22 +195,26 @@ class Pipeline:
         for centres, extents in sources:
             learned = colour_calibration.learn_bounds(img, centres, extents)
             try:
-                return calibrate(img, learned), self._learned(learned)
+                return self._label(img, learned), self._learned(learned)
             except CalibrationFailed:
                 pass
         if cal is not None:
             return cal, self.bounds
         for guess in colour_calibration.guess_bounds(img):
             try:
-                cal = calibrate(img, guess)
+                cal = self._label(img, guess)
             except CalibrationFailed:
                 continue
             learned = colour_calibration.learn_bounds(img, cal.neutral, cal.extent)
             try:
-                return calibrate(img, learned), self._learned(learned)
+                return self._label(img, learned), self._learned(learned)
             except CalibrationFailed:
                 return cal, self._learned(guess)
         raise first
+
+    def _label(self, img, bounds) -> Calibration:
+        """Find and label the 14 beads under ``bounds`` (raises CalibrationFailed)."""
+        return calibrate(img, bounds)
 
     def _learned(self, bounds):
         self.learned_bounds = bounds
