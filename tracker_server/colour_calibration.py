@@ -124,3 +124,96 @@ def centre_axis(image, centres, extent) -> tuple[np.ndarray, float]:
     from the labelled beads of a calibration frame and what surrounds them."""
     bead, around = sample_colours(image, centres, bead_radii(extent))
     return colour_axis(bead, around)
+
+
+# A colour is told from skin when bounds exist that keep most of the beads' own
+# pixels and almost none of the skin, brows and lips around them.
+MAX_SKIN_PASS = 0.005      # fraction of the surroundings a bead colour may also cover
+MIN_BEAD_KEEP = 0.6        # fraction of the beads' pixels the tight bounds must keep
+
+
+class IndistinctColour(ValueError):
+    """The bead colour cannot be told from the skin or lips around the beads; ``str()``
+    is the message for the user (it recommends green or blue beads)."""
+
+
+def _pixels(image, centres, radii):
+    """HSV of the beads' inner pixels (n, 3) and of their surroundings (m, 3), int."""
+    h, w = image.shape[:2]
+    c = np.asarray(centres, float)
+    r = np.asarray(radii, float)
+    R = int(np.ceil(3 * r.max() + 7))
+    inner, ring = [], []
+    for (x, y), rk in zip(c, r):
+        xi, yi = int(round(x)), int(round(y))
+        x0, x1, y0, y1 = max(0, xi - R), min(w, xi + R + 1), max(0, yi - R), min(h, yi + R + 1)
+        if x1 <= x0 or y1 <= y0:
+            continue
+        yy, xx = np.mgrid[y0:y1, x0:x1]
+        d = np.hypot(xx - x, yy - y)
+        far = np.ones(d.shape, bool)
+        for (x2, y2), r2 in zip(c, r):   # no pixel of any bead (or its rim) in the surroundings
+            far &= np.hypot(xx - x2, yy - y2) > r2 + 3
+        patch = image[y0:y1, x0:x1]
+        inner.append(patch[d <= 0.6 * rk])
+        ring.append(patch[far & (d <= 3 * rk + 6)])
+    conv = lambda px: cv2.cvtColor(np.concatenate(px).reshape(1, -1, 3), cv2.COLOR_BGR2HSV)[0].astype(int)
+    return conv(inner), conv(ring)
+
+
+def tighten(image, centres, radii, bounds: ColourBounds) -> ColourBounds:
+    """Bounds as tight as the labelled beads allow, so that skin and lips fail them.
+
+    The hue range becomes the beads' own (2-98 % of their inner pixels, +/-2), the
+    value lower bound 0.6 of the beads' dullest (5 %), and the saturation lower bound rises to the lowest value at which at most
+    :data:`MAX_SKIN_PASS` of the skin, brows and lips around the beads still pass,
+    never below the given bound. Red and orange beads sit a few hue steps from
+    skin and lips; what tells them apart is that they are far more saturated.
+
+    Parameters
+    ----------
+    image : ndarray, shape (h, w, 3), uint8 BGR
+    centres : ndarray, shape (n, 2)
+        Labelled bead centres ``(x, y)``.
+    radii : ndarray, shape (n,)
+    bounds : ColourBounds
+        The bounds the beads were found with.
+
+    Raises
+    ------
+    IndistinctColour
+        No bounds keep :data:`MIN_BEAD_KEEP` of the beads' pixels while passing at
+        most :data:`MAX_SKIN_PASS` of the surroundings.
+    """
+    r = np.asarray(radii, float)
+    bead, ring = _pixels(image, centres, np.full(len(r), float(np.median(r))))   # one size: a
+    bead = bead[bead[:, 1] >= 40]                  # bead merged with lips must not widen it
+    if len(bead) < 20 or len(ring) < 20:
+        return bounds
+    ang = bead[:, 0] * (np.pi / 90)
+    mean = int(round(np.angle(np.exp(1j * ang).mean()) * 90 / np.pi)) % 180
+    rb = (bead[:, 0] - mean + 90) % 180 - 90
+    rg = (ring[:, 0] - mean + 90) % 180 - 90
+    lo = int(np.floor(np.percentile(rb, 2))) - 2
+    hi = int(np.ceil(np.percentile(rb, 98))) + 2
+    # dark red shadows (a mouth corner, a nostril) pass a red bead's hue and saturation:
+    # the value may not drop below 0.6 of the dullest beads' (shading, motion)
+    vlo = int(max(bounds.low[2], 0.6 * np.percentile(bead[:, 2], 5)))
+    in_b = (rb >= lo) & (rb <= hi) & (bead[:, 2] >= vlo)
+    in_g = (rg >= lo) & (rg <= hi) & (ring[:, 2] >= vlo)
+    s_b = np.sort(bead[in_b, 1])
+    s_g = np.sort(ring[in_g, 1])
+    levels = np.arange(bounds.low[1], 256)
+    keep = (len(s_b) - np.searchsorted(s_b, levels)) / len(bead)
+    skin = (len(s_g) - np.searchsorted(s_g, levels)) / len(ring)
+    ok = np.flatnonzero(skin <= MAX_SKIN_PASS)
+    s_lo = int(levels[ok[0]]) if len(ok) else 256
+    if s_lo > 255 or keep[min(s_lo, 255) - levels[0]] < MIN_BEAD_KEEP:
+        at = int(np.flatnonzero(keep >= MIN_BEAD_KEEP)[-1]) if (keep >= MIN_BEAD_KEEP).any() else 0
+        worth = skin[at] * len(ring) / max(1.0, len(bead) / max(1, len(centres)))
+        raise IndistinctColour(
+            f"bead colour: hue {mean} cannot be told from the skin or lips around the beads "
+            f"(any bounds that keep most of each bead also pass about {worth:.1f} beads' worth "
+            f"of skin); use green or blue beads")
+    return ColourBounds(((mean + lo) % 180, s_lo, vlo), ((mean + hi) % 180, bounds.high[1], bounds.high[2]),
+                        grow_v=1.0)

@@ -101,6 +101,7 @@ class Pipeline:
         self.epoch = -1
         self.searching = False
         self._recalibrate = False
+        self._colour_warning = None
         self.smoother = self._new_smoother()
 
     def _new_smoother(self):
@@ -180,11 +181,51 @@ class Pipeline:
                           pose, new_calibration=self.calibration)
 
     def _find_calibration(self, img):
-        """Calibrate with the configured colour; with auto_colour, learn the colour from the
-        beads found (or, if none fit, from the frame's saturated hues) and keep the learned
-        bounds when they calibrate too."""
+        """Calibrate, then tighten the colour to the labelled beads' own (so that skin and
+        lips fail it) and label again with it; refuse a colour that cannot be told from
+        the skin or lips around the beads."""
+        cal, bounds = self._find_labelled(img)
+        try:
+            tight = colour_calibration.tighten(img, cal.neutral, bead_radii(cal.extent), bounds)
+        except colour_calibration.IndistinctColour as e:
+            self._warn_colour(str(e))
+            raise CalibrationFailed(str(e)) from None
+        if tight == bounds:
+            return cal, bounds
+        try:
+            return self._label(img, tight), self._learned(tight)
+        except CalibrationFailed:
+            return cal, bounds
+
+    def _warn_colour(self, message):
+        if message != self._colour_warning:
+            log.warning("%s", message)
+            self._colour_warning = message
+
+    def _find_labelled(self, img):
+        """Calibrate with the configured colour (narrowed to the beads labelled if the lips
+        or skin hide some); with auto_colour, learn the colour from the beads found (or, if
+        none fit, from the frame's saturated hues) and keep the learned bounds when they
+        calibrate too."""
         if not self.config.auto_colour:
-            return self._label(img, self.bounds), self.bounds
+            bounds, err = self.bounds, None
+            for _ in range(3):   # each narrowing may uncover beads the skin or lips hid
+                try:
+                    return self._label(img, bounds), bounds
+                except CalibrationFailed as e:
+                    err = err or e
+                    if e.partial is None or len(e.partial[0]) < 8:
+                        raise err from None
+                    try:
+                        tight = colour_calibration.tighten(img, e.partial[0], bead_radii(e.partial[1]),
+                                                           bounds)
+                    except colour_calibration.IndistinctColour as ic:
+                        self._warn_colour(str(ic))
+                        raise CalibrationFailed(str(ic)) from None
+                    if tight == bounds:
+                        raise err from None
+                    bounds = tight
+            raise err
         first = None
         try:
             cal = self._label(img, self.bounds)

@@ -28,10 +28,16 @@ GROW_SLACK = (0, 1.0, 0.7)
 
 @dataclass(frozen=True)
 class ColourBounds:
-    """Lower and upper OpenCV HSV bounds; ``low[0] > high[0]`` wraps the hue (red)."""
+    """Lower and upper OpenCV HSV bounds; ``low[0] > high[0]`` wraps the hue (red).
+
+    ``grow_v`` is how far region growing lowers the V bound (a factor; 1: not at all,
+    for bounds learned tightly from the beads, whose dark rims must not reach dark red
+    shadows and lips).
+    """
 
     low: tuple[int, int, int]
     high: tuple[int, int, int]
+    grow_v: float = GROW_SLACK[2]
 
     @property
     def wraps(self) -> bool:
@@ -61,8 +67,8 @@ class ColourBounds:
             h0, h1 = 0, 179
         else:
             h0, h1 = (lo[0] - dh) % 180, (hi[0] + dh) % 180
-        return ColourBounds((h0, int(lo[1] * GROW_SLACK[1]), min(lo[2], max(40, int(lo[2] * GROW_SLACK[2])))),
-                            (h1, hi[1], hi[2]))
+        return ColourBounds((h0, int(lo[1] * GROW_SLACK[1]), min(lo[2], max(40, int(lo[2] * self.grow_v)))),
+                            (h1, hi[1], hi[2]), 1.0)
 
 
 @dataclass
