@@ -29,6 +29,26 @@ from .search_regions import FEATURES, separate
 from .segmentation import Blobs, ColourBounds, bead_radii, grow, quality, refine_centres, sample_pass
 
 REF = np.array(REFERENCE)
+# Largest misfit of a reference marker to a similarity of the calibration's four, as a
+# fraction of the forehead width (a +/-25 degree turn gives up to 0.1)
+MAX_REF_RESIDUAL = 0.2
+# (a, b, axis, margin): in the calibration frame, b - a along axis stays above margin
+# times its neutral value: brows left to right, mouth corners outside the lips, the top
+# lip above the bottom lip
+_ORDER_PAIRS = ((2, 3, 0, 0.35), (3, 4, 0, 0.35), (5, 6, 0, 0.35), (6, 7, 0, 0.35),
+                (10, 12, 0, 0.2), (12, 11, 0, 0.2), (10, 13, 0, 0.2), (13, 11, 0, 0.2),
+                (12, 13, 1, 0.4))
+
+
+def layout_residual(neutral, current) -> np.ndarray:
+    """Misfit of each point (k,) to the least-squares similarity from ``neutral`` (k, 2)
+    to ``current`` (k, 2), in units of the mapped distance between the first two points."""
+    zs = neutral[:, 0] + 1j * neutral[:, 1]
+    zd = current[:, 0] + 1j * current[:, 1]
+    ms, md = zs.mean(), zd.mean()
+    a = np.vdot(zs - ms, zd - md) / np.vdot(zs - ms, zs - ms)
+    scale = abs(a) * abs(zs[0] - zs[1])
+    return np.abs(a * (zs - ms) + md - zd) / max(scale, 1e-9)
 _BROW = [False] * 4 + [True, True, False]  # search-region order of FEATURES
 _NEED = [len(ms) for _, ms in FEATURES]
 _K4 = np.arange(4)
@@ -314,6 +334,11 @@ class MarkerTracker:
             return self._drop(markers, predicted, rects,
                               "lost reference marker" + ("s " if len(lost) > 1 else " ")
                               + ", ".join(f"m{m} ({NAMES[m]})" for m in lost))
+        off = layout_residual(self.cal.neutral[REF], markers[REF])
+        if off.max() > MAX_REF_RESIDUAL:
+            k = int(REF[off.argmax()])
+            return self._drop(markers, predicted, rects, f"reference marker m{k} ({NAMES[k]}) is "
+                              "out of the face's layout (a hand, a distractor or another bead?)")
         try:
             H = rectification.homography(markers, self.cal.neutral)
         except DegenerateQuad as e:
@@ -370,6 +395,12 @@ class MarkerTracker:
                 Hinv = rectification.invert(H)
             except DegenerateQuad:
                 pass
+        wrong = self._implausible(rectification.apply(H, markers))
+        if len(wrong):
+            # a bead where this marker cannot be, or out of order with its neighbours:
+            # another bead, the lips or a distractor; lost rather than wrong
+            markers[wrong] = np.nan
+            missing = np.flatnonzero(np.isnan(markers[:, 0]))
         if len(missing):
             # a lost expression marker: its calibration position, moved by the head motion
             markers[missing] = rectification.apply(Hinv, self.cal.neutral[missing])
@@ -387,6 +418,34 @@ class MarkerTracker:
         self.last_pred = predicted
         self.drops = 0
         return TrackResult("tracked", markers, predicted, rectified, H, "", rects)
+
+    def _implausible(self, rect) -> np.ndarray:
+        """Measured expression markers (indices) that the face's layout rules out.
+
+        ``rect`` (14, 2): positions in the calibration frame (NaN: not measured). A
+        marker is ruled out when it lies beyond 1.5 times its range of expression
+        (plus 2 px) from its neutral position, or when it breaks the order of its
+        feature (brow beads left to right, mouth corners outside the lips, top lip
+        above the bottom lip) by more than the neutral layout allows, a lost
+        neighbour counting at its neutral place; of an out-of-order measured pair,
+        the one that moved more since the last frame goes.
+        """
+        n = self.cal.neutral
+        d = np.abs(rect[_EXPR] - n[_EXPR])
+        far = (d > 1.5 * self.maxima[_EXPR] + 2.0).any(axis=1)
+        bad = set(_EXPR[far].tolist())
+        meas = ~np.isnan(rect[:, 0])
+        at = np.where(meas[:, None], rect, n)       # a lost marker stands at its neutral place
+        for a, b, ax, margin in _ORDER_PAIRS:
+            if a in bad or b in bad or not (meas[a] or meas[b]):
+                continue
+            if at[b, ax] - at[a, ax] < margin * (n[b, ax] - n[a, ax]):
+                if meas[a] and meas[b]:
+                    moved = np.abs(rect[[a, b]] - self.last_rect[[a, b]]).sum(axis=1)
+                    bad.add((a, b)[int(moved.argmax())])
+                else:
+                    bad.add(a if meas[a] else b)
+        return np.array(sorted(bad), int)
 
     def _drop(self, markers, predicted, rects, reason):
         self.drops += 1
