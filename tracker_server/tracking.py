@@ -38,17 +38,24 @@ MAX_REF_RESIDUAL = 0.2
 _ORDER_PAIRS = ((2, 3, 0, 0.35), (3, 4, 0, 0.35), (5, 6, 0, 0.35), (6, 7, 0, 0.35),
                 (10, 12, 0, 0.2), (12, 11, 0, 0.2), (10, 13, 0, 0.2), (13, 11, 0, 0.2),
                 (12, 13, 1, 0.4))
+_PA, _PB, _PX = (np.array([p[i] for p in _ORDER_PAIRS]) for i in range(3))
+_PM = np.array([p[3] for p in _ORDER_PAIRS])
+_NONE = np.zeros(0, int)
 
 
 def layout_residual(neutral, current) -> np.ndarray:
     """Misfit of each point (k,) to the least-squares similarity from ``neutral`` (k, 2)
     to ``current`` (k, 2), in units of the mapped distance between the first two points."""
-    zs = neutral[:, 0] + 1j * neutral[:, 1]
-    zd = current[:, 0] + 1j * current[:, 1]
-    ms, md = zs.mean(), zd.mean()
-    a = np.vdot(zs - ms, zd - md) / np.vdot(zs - ms, zs - ms)
-    scale = abs(a) * abs(zs[0] - zs[1])
-    return np.abs(a * (zs - ms) + md - zd) / max(scale, 1e-9)
+    zs = [complex(x, y) for x, y in neutral.tolist()]   # a handful of points: plain Python
+    zd = [complex(x, y) for x, y in current.tolist()]
+    k = len(zs)
+    ms, md = sum(zs) / k, sum(zd) / k
+    num = sum((s - ms).conjugate() * (d - md) for s, d in zip(zs, zd))
+    den = sum(abs(s - ms) ** 2 for s in zs)
+    a = num / den if den > 0 else 0j
+    scale = max(abs(a) * abs(zs[0] - zs[1]), 1e-9)
+    return np.array([abs(a * (s - ms) + md - d) / scale for s, d in zip(zs, zd)])
+
 _BROW = [False] * 4 + [True, True, False]  # search-region order of FEATURES
 _NEED = [len(ms) for _, ms in FEATURES]
 _K4 = np.arange(4)
@@ -433,18 +440,22 @@ class MarkerTracker:
         n = self.cal.neutral
         d = np.abs(rect[_EXPR] - n[_EXPR])
         far = (d > 1.5 * self.maxima[_EXPR] + 2.0).any(axis=1)
-        bad = set(_EXPR[far].tolist())
         meas = ~np.isnan(rect[:, 0])
         at = np.where(meas[:, None], rect, n)       # a lost marker stands at its neutral place
-        for a, b, ax, margin in _ORDER_PAIRS:
-            if a in bad or b in bad or not (meas[a] or meas[b]):
+        gap = at[_PB, _PX] - at[_PA, _PX]
+        broken = (gap < _PM * (n[_PB, _PX] - n[_PA, _PX])) & (meas[_PA] | meas[_PB])
+        if not far.any() and not broken.any():
+            return _NONE
+        bad = set(_EXPR[far].tolist())
+        for i in np.flatnonzero(broken).tolist():
+            a, b = int(_PA[i]), int(_PB[i])
+            if a in bad or b in bad:
                 continue
-            if at[b, ax] - at[a, ax] < margin * (n[b, ax] - n[a, ax]):
-                if meas[a] and meas[b]:
-                    moved = np.abs(rect[[a, b]] - self.last_rect[[a, b]]).sum(axis=1)
-                    bad.add((a, b)[int(moved.argmax())])
-                else:
-                    bad.add(a if meas[a] else b)
+            if meas[a] and meas[b]:
+                moved = np.abs(rect[[a, b]] - self.last_rect[[a, b]]).sum(axis=1)
+                bad.add((a, b)[int(moved.argmax())])
+            else:
+                bad.add(a if meas[a] else b)
         return np.array(sorted(bad), int)
 
     def _drop(self, markers, predicted, rects, reason):
