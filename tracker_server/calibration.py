@@ -19,7 +19,7 @@ from scipy.optimize import linear_sum_assignment
 
 from protocol.layout import N_MARKERS, STANDARD_NEUTRAL, DegenerateFace, FaceMetrics
 
-from .segmentation import Blobs, ColourBounds, dedupe, grow, quality, sample_pass
+from .segmentation import Blobs, ColourBounds, consistent_sizes, dedupe, grow, quality, sample_pass
 
 TEMPLATE = STANDARD_NEUTRAL  # only its proportions matter
 
@@ -196,7 +196,9 @@ def search_image(image, bounds: ColourBounds, rect=None, *, strides=(8, 4, 2, 1)
     Returns
     -------
     Blobs
-        Good candidates (quality > 0.25), duplicates removed.
+        Good candidates (quality > 0.25: round, filled, not too small or large),
+        duplicates removed, and none far larger or smaller than the others (a patch
+        of skin or lips in the bead colour, a speck of noise).
     """
     h, w = image.shape[:2]
     if rect is None:
@@ -227,7 +229,7 @@ def search_image(image, bounds: ColourBounds, rect=None, *, strides=(8, 4, 2, 1)
         found = found.take(q > 0.25)
         if len(found) >= want:
             break
-    return found
+    return found.take(consistent_sizes(found))
 
 
 def calibrate(image, bounds: ColourBounds, *, template=TEMPLATE) -> Calibration:

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import cached_property, lru_cache
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -318,6 +318,19 @@ def quality(blobs: Blobs, expected_area=None, expected_at=None, sigma=None,
     return q
 
 
+def consistent_sizes(blobs: Blobs, factor: float = 4.0) -> np.ndarray:
+    """bool (n,): blobs whose area is within ``factor`` of the median blob's.
+
+    The beads of one face differ in apparent size by less than that (the reference
+    beads are 1.6 times as wide); regions of skin or lips that pass the colour, or
+    specks of noise, are far larger or smaller. Fewer than 4 blobs: all kept.
+    """
+    if len(blobs) < 4:
+        return np.ones(len(blobs), bool)
+    med = float(np.median(blobs.area))
+    return (blobs.area >= med / factor) & (blobs.area <= med * factor)
+
+
 def dedupe(blobs: Blobs) -> Blobs:
     """Drop blobs whose centre lies inside another, larger blob's box (same bead grown twice)."""
     if len(blobs) <= 1:
@@ -413,19 +426,19 @@ def colour_share(pix, axis, n) -> np.ndarray:
 def refine_centres(image, centres, radii, axis) -> np.ndarray:
     """Sub-pixel bead centres from the bead's own colour, not from a threshold.
 
-    Each pixel within ``radius + 2`` of the first estimate (rounded) is weighted by
-    the bead's share of it (:func:`colour_share`: its colour along ``axis`` against
-    what lies just outside and the bead's own shading nearby); pixels within
-    ``radius - 1.75`` weigh 1 (a specular highlight there is no hole). A dark brow
-    under the bead's rim does not pull the centre as a threshold's mask does.
+    Each pixel within ``radius + 2`` of the first estimate is weighted by the
+    bead's share of it (:func:`colour_share`: its colour along ``axis`` against
+    what lies just outside and the bead's own shading nearby); pixels well inside
+    the bead weigh 1 (a specular highlight there is no hole). A dark brow under
+    the bead's rim does not pull the centre as a threshold's mask does.
 
-    The weighted centroid is exact in one step, whatever the first estimate's
-    error, as long as that forced interior lies inside the bead and the support
-    holds all of it: for first estimates within about 0.75 px.
+    The weighted centroid is exact in one step whatever the first estimate's
+    error, as long as the forced interior (``radius - 1.25``) lies inside the
+    bead and the support holds all of it: within about 0.75 px.
 
     Parameters
     ----------
-    image : ndarray, shape (h, w, 3), uint8 BGR
+    image : ndarray, shape (h, w, 3), uint8 BGR, C-contiguous
     centres : ndarray, shape (n, 2)
         First estimates ``(x, y)``.
     radii : ndarray, shape (n,)
@@ -444,7 +457,9 @@ def refine_centres(image, centres, radii, axis) -> np.ndarray:
     if n == 0:
         return c0.copy()
     h, w = image.shape[:2]
-    rad = np.broadcast_to(np.asarray(radii, np.float32), (n,))
+    rad = np.asarray(radii, np.float32)
+    if rad.ndim == 0:
+        rad = np.full(n, rad, np.float32)
     R = int(math.ceil(float(rad.max()) + 2.5))
     K = 2 * R + 1
     if K + 1 >= min(h, w):
@@ -457,34 +472,28 @@ def refine_centres(image, centres, radii, axis) -> np.ndarray:
     img = image if image.flags.c_contiguous else np.ascontiguousarray(image)
     s0, s1, s2 = img.strides
     view = np.ndarray((h - K + 1, w - K + 1, K, K, 3), np.uint8, img, 0, (s0, s1, s0, s1, s2))
-    share = colour_share(view[o[:, 1], o[:, 0]].reshape(n * K, K, 3), axis, n)
-    inner, outer = _disc_masks(K, tuple(np.round(rad, 2).tolist()))
-    wgt = cv2.min(cv2.max(share, inner), outer)       # 1 inside, 0 outside the support
-    mom = wgt.reshape(n, K * K).astype(np.float32) @ _moment_basis(K)          # (n, 3)
-    ok = inside & (mom[:, 0] > 200.0)
+    win = view[o[:, 1], o[:, 0]].reshape(n * K, K, 3)              # windows stacked
+    share = colour_share(win, axis, n).reshape(n, K, K)
+    j = np.arange(-R, R + 1, dtype=np.float32)
+    d = (o + R - c0).astype(np.float32)               # window centre - estimate
+    dx = j + d[:, 0, None]                            # (n, K): x - estimate
+    dy = j + d[:, 1, None]
+    d2 = dy[:, :, None] ** 2 + dx[:, None, :] ** 2
+    # weights: 1 well inside (highlights), the share in the rim, 0 outside the support
+    inner = np.maximum(rad - 1.25, 0.0)
+    inner *= inner
+    outer = rad + 2.0
+    outer *= outer
+    wgt = np.where(d2 <= inner[:, None, None], np.uint8(200), share)
+    wgt[d2 > outer[:, None, None]] = 0
+    sx = wgt.sum(axis=1, dtype=np.float32)            # (n, K) column sums
+    sy = wgt.sum(axis=2, dtype=np.float32)
+    s = sx.sum(axis=1)
+    ok = inside & (s > 200.0)
     out = c0.copy()
-    s = np.maximum(mom[:, 0], 1.0)
-    out[ok] = (o + R)[ok] + mom[ok, 1:] / s[ok, None]
-    # never wander off the bead
-    return np.where(np.abs(out - c0) <= 1.5, out, c0 + np.clip(out - c0, -1.5, 1.5))
-
-
-@lru_cache(maxsize=32)
-def _disc_masks(K, radii):
-    """uint8 (n K, K) masks around each window's centre pixel: 200 within ``r - 1.75``
-    (inner) and within ``r + 2`` (outer), else 0."""
-    j = np.arange(K) - K // 2
-    d2 = (j[:, None] ** 2 + j[None, :] ** 2)[None]
-    r = np.asarray(radii, float)[:, None, None]
-    inner = np.where(d2 <= np.maximum(r - 1.75, 0.0) ** 2, 200, 0).astype(np.uint8)
-    outer = np.where(d2 <= (r + 2.0) ** 2, 200, 0).astype(np.uint8)
-    return inner.reshape(-1, K), outer.reshape(-1, K)
-
-
-@lru_cache(maxsize=8)
-def _moment_basis(K):
-    """(K * K, 3) float32: 1, x and y offsets of each pixel of a K x K window from its centre."""
-    y, x = np.mgrid[:K, :K] - K // 2
-    return np.stack([np.ones(K * K), x.ravel(), y.ravel()], axis=1).astype(np.float32)
+    s = np.maximum(s, 1.0)
+    out[:, 0] += np.where(ok, np.clip((sx * dx).sum(axis=1) / s, -1.5, 1.5), 0.0)
+    out[:, 1] += np.where(ok, np.clip((sy * dy).sum(axis=1) / s, -1.5, 1.5), 0.0)
+    return out
 
 
