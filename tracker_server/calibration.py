@@ -21,7 +21,7 @@ from protocol.layout import N_MARKERS, STANDARD_NEUTRAL, DegenerateFace, FaceMet
 
 from .face_presence import face_present
 from .labelling import label_face
-from .segmentation import Blobs, ColourBounds, dedupe, grow, quality, sample_pass
+from .segmentation import Blobs, ColourBounds, consistent_sizes, dedupe, grow, quality, sample_pass
 
 TEMPLATE = STANDARD_NEUTRAL  # only its proportions matter
 
@@ -201,7 +201,9 @@ def search_image(image, bounds: ColourBounds, rect=None, *, strides=(8, 4, 2, 1)
     Returns
     -------
     Blobs
-        Good candidates (quality > 0.25), duplicates removed.
+        Good candidates (quality > 0.25: round, filled, not too small or large),
+        duplicates removed, and none far larger or smaller than the others (a patch
+        of skin or lips in the bead colour, a speck of noise).
     """
     h, w = image.shape[:2]
     if rect is None:
@@ -232,7 +234,7 @@ def search_image(image, bounds: ColourBounds, rect=None, *, strides=(8, 4, 2, 1)
         found = found.take(q > 0.25)
         if len(found) >= want:
             break
-    return found
+    return found.take(consistent_sizes(found))
 
 
 def calibrate(image, bounds: ColourBounds, *, model=None, require_face: bool = True) -> Calibration:

@@ -26,9 +26,36 @@ from . import rectification
 from .calibration import NAMES, Calibration
 from .rectification import DegenerateQuad
 from .search_regions import FEATURES, separate
-from .segmentation import Blobs, ColourBounds, grow, quality, sample_pass
+from .segmentation import Blobs, ColourBounds, bead_radii, grow, quality, refine_centres, sample_pass
 
 REF = np.array(REFERENCE)
+# Largest misfit of a reference marker to a similarity of the calibration's four, as a
+# fraction of the forehead width (a +/-25 degree turn gives up to 0.1)
+MAX_REF_RESIDUAL = 0.2
+# (a, b, axis, margin): in the calibration frame, b - a along axis stays above margin
+# times its neutral value: brows left to right, mouth corners outside the lips, the top
+# lip above the bottom lip
+_ORDER_PAIRS = ((2, 3, 0, 0.35), (3, 4, 0, 0.35), (5, 6, 0, 0.35), (6, 7, 0, 0.35),
+                (10, 12, 0, 0.2), (12, 11, 0, 0.2), (10, 13, 0, 0.2), (13, 11, 0, 0.2),
+                (12, 13, 1, 0.4))
+_PA, _PB, _PX = (np.array([p[i] for p in _ORDER_PAIRS]) for i in range(3))
+_PM = np.array([p[3] for p in _ORDER_PAIRS])
+_NONE = np.zeros(0, int)
+
+
+def layout_residual(neutral, current) -> np.ndarray:
+    """Misfit of each point (k,) to the least-squares similarity from ``neutral`` (k, 2)
+    to ``current`` (k, 2), in units of the mapped distance between the first two points."""
+    zs = [complex(x, y) for x, y in neutral.tolist()]   # a handful of points: plain Python
+    zd = [complex(x, y) for x, y in current.tolist()]
+    k = len(zs)
+    ms, md = sum(zs) / k, sum(zd) / k
+    num = sum((s - ms).conjugate() * (d - md) for s, d in zip(zs, zd))
+    den = sum(abs(s - ms) ** 2 for s in zs)
+    a = num / den if den > 0 else 0j
+    scale = max(abs(a) * abs(zs[0] - zs[1]), 1e-9)
+    return np.array([abs(a * (s - ms) + md - d) / scale for s, d in zip(zs, zd)])
+
 _BROW = [False] * 4 + [True, True, False]  # search-region order of FEATURES
 _NEED = [len(ms) for _, ms in FEATURES]
 _K4 = np.arange(4)
@@ -98,10 +125,15 @@ class MarkerTracker:
     bounds : ColourBounds
     size : (w, h)
     min_quality : float
+    axis : ndarray (3,), optional
+        Colour axis of the beads (:func:`segmentation.colour_axis`): measured
+        centres are refined from the beads' own colour. None: threshold centroids.
     """
 
-    def __init__(self, cal: Calibration, bounds: ColourBounds, size, min_quality=0.25):
+    def __init__(self, cal: Calibration, bounds: ColourBounds, size, min_quality=0.25, axis=None):
         self.cal = cal
+        self.axis = None if axis is None else np.asarray(axis, np.float32)
+        self.radii = bead_radii(cal.extent).astype(np.float32)    # px
         self.bounds = bounds
         self.size = tuple(size)
         self.min_quality = min_quality
@@ -309,6 +341,11 @@ class MarkerTracker:
             return self._drop(markers, predicted, rects,
                               "lost reference marker" + ("s " if len(lost) > 1 else " ")
                               + ", ".join(f"m{m} ({NAMES[m]})" for m in lost))
+        off = layout_residual(self.cal.neutral[REF], markers[REF])
+        if off.max() > MAX_REF_RESIDUAL:
+            k = int(REF[off.argmax()])
+            return self._drop(markers, predicted, rects, f"reference marker m{k} ({NAMES[k]}) is "
+                              "out of the face's layout (a hand, a distractor or another bead?)")
         try:
             H = rectification.homography(markers, self.cal.neutral)
         except DegenerateQuad as e:
@@ -356,6 +393,21 @@ class MarkerTracker:
             keep = cost[r, c] < 1e6
             markers[_EXPR[r[keep]]] = cand[c[keep]]
         missing = np.flatnonzero(np.isnan(markers[:, 0]))
+        if self.axis is not None:
+            # sub-pixel centres from the beads' own colour, then the head motion again
+            meas = np.flatnonzero(~np.isnan(markers[:, 0]))
+            markers[meas] = refine_centres(image, markers[meas], self.radii[meas], self.axis)
+            try:
+                H = rectification.homography(markers, self.cal.neutral)
+                Hinv = rectification.invert(H)
+            except DegenerateQuad:
+                pass
+        wrong = self._implausible(rectification.apply(H, markers))
+        if len(wrong):
+            # a bead where this marker cannot be, or out of order with its neighbours:
+            # another bead, the lips or a distractor; lost rather than wrong
+            markers[wrong] = np.nan
+            missing = np.flatnonzero(np.isnan(markers[:, 0]))
         if len(missing):
             # a lost expression marker: its calibration position, moved by the head motion
             markers[missing] = rectification.apply(Hinv, self.cal.neutral[missing])
@@ -373,6 +425,38 @@ class MarkerTracker:
         self.last_pred = predicted
         self.drops = 0
         return TrackResult("tracked", markers, predicted, rectified, H, "", rects)
+
+    def _implausible(self, rect) -> np.ndarray:
+        """Measured expression markers (indices) that the face's layout rules out.
+
+        ``rect`` (14, 2): positions in the calibration frame (NaN: not measured). A
+        marker is ruled out when it lies beyond 1.5 times its range of expression
+        (plus 2 px) from its neutral position, or when it breaks the order of its
+        feature (brow beads left to right, mouth corners outside the lips, top lip
+        above the bottom lip) by more than the neutral layout allows, a lost
+        neighbour counting at its neutral place; of an out-of-order measured pair,
+        the one that moved more since the last frame goes.
+        """
+        n = self.cal.neutral
+        d = np.abs(rect[_EXPR] - n[_EXPR])
+        far = (d > 1.5 * self.maxima[_EXPR] + 2.0).any(axis=1)
+        meas = ~np.isnan(rect[:, 0])
+        at = np.where(meas[:, None], rect, n)       # a lost marker stands at its neutral place
+        gap = at[_PB, _PX] - at[_PA, _PX]
+        broken = (gap < _PM * (n[_PB, _PX] - n[_PA, _PX])) & (meas[_PA] | meas[_PB])
+        if not far.any() and not broken.any():
+            return _NONE
+        bad = set(_EXPR[far].tolist())
+        for i in np.flatnonzero(broken).tolist():
+            a, b = int(_PA[i]), int(_PB[i])
+            if a in bad or b in bad:
+                continue
+            if meas[a] and meas[b]:
+                moved = np.abs(rect[[a, b]] - self.last_rect[[a, b]]).sum(axis=1)
+                bad.add((a, b)[int(moved.argmax())])
+            else:
+                bad.add(a if meas[a] else b)
+        return np.array(sorted(bad), int)
 
     def _drop(self, markers, predicted, rects, reason):
         self.drops += 1

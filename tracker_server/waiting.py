@@ -18,7 +18,7 @@ RELAX_HINT = "face the camera with a relaxed face"
 def waiting_message(reason: str) -> str:
     """The user-facing text for a calibration refusal ``reason``."""
     r = reason.strip()
-    if r.startswith("found 0 of"):
+    if r.startswith("found 0 of") or r.startswith("bead colour"):
         return "looking for beads: " + r
     if r.startswith("found "):
         return f"looking for beads: {r}; {RELAX_HINT}"
