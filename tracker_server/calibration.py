@@ -1,13 +1,14 @@
-"""Calibration: find the 14 beads in the whole image and label them by the layout.
+"""Calibration: find the 14 beads in the whole image and label them, or refuse.
 
-Labelling fits the layout template to the bead candidates: every ordered pair
-of candidates proposes a similarity transform for a pair of template markers
-(brow outers, foreheads, cheekbones, mouth corners); the hypothesis under which
-most template markers land near a candidate wins, and is refined by affine fits
-and one-to-one assignment. A similarity cannot mirror, and rotations are limited
-to +/-40 degrees, so left and right never swap; a stray bead-coloured object
-lies near no template marker and is ignored. When markers are missing the
-labeller says which ones instead of guessing.
+:func:`calibrate` searches the whole image (every pass of the sampled search),
+sets aside blobs far from the beads' size, labels the candidates with the
+adult population's shape model (:mod:`tracker_server.labelling`: any adult
+face, turned and rolled, off-site beads, a mildly expressive neutral; never a
+labelling it is not sure of), and checks that the beads lie on a face
+(:mod:`tracker_server.face_presence`). When it cannot, it says what is missing.
+
+:func:`label_layout` labels against one template (the performer's own neutral
+face): re-acquisition uses it, where the face is already known.
 """
 
 from __future__ import annotations
@@ -193,7 +194,7 @@ class Calibration:
 
 
 def search_image(image, bounds: ColourBounds, rect=None, *, strides=(8, 4, 2, 1), window=None,
-                 want=N_MARKERS, min_area=2.0, step=1):
+                 want=N_MARKERS, min_area=2.0, step=1, consistent=True):
     """Sampled search of a rectangle (whole image by default) for bead-like blobs.
 
     Passes get denser until ``want`` good blobs are found (the pass is finished).
@@ -234,7 +235,31 @@ def search_image(image, bounds: ColourBounds, rect=None, *, strides=(8, 4, 2, 1)
         found = found.take(q > 0.25)
         if len(found) >= want:
             break
-    return found.take(consistent_sizes(found))
+    return found.take(consistent_sizes(found)) if consistent else found
+
+
+def _label_candidates(cands, model):
+    """Label blobs; a labelled blob far from the labelled beads' median size is set aside and
+    the rest labelled again. Returns (labelling, rows of ``cands`` labelled, cands)."""
+    if len(cands) > MAX_CANDIDATES:
+        # a crowded scene (a bead-coloured pattern): label the roundest, fullest blobs
+        cands = cands.take(np.sort(np.argsort(-quality(cands))[:MAX_CANDIDATES]))
+    keep = np.arange(len(cands))
+    radii = np.sqrt(cands.area / np.pi)
+    lab = label_face(cands.centre, radii, model=model)
+    for _ in range(3):
+        idx = lab.index if lab.confident else lab.partial
+        ok = idx >= 0
+        if ok.sum() < 4:
+            break
+        area = cands.area[keep[idx[ok]]].astype(float)
+        med = float(np.median(area))
+        odd = (area < med / BEAD_AREA_RATIO) | (area > med * BEAD_AREA_RATIO)
+        if not odd.any():
+            break
+        keep = np.delete(keep, idx[ok][odd])
+        lab = label_face(cands.centre[keep], radii[keep], model=model)
+    return lab, keep, cands
 
 
 def calibrate(image, bounds: ColourBounds, *, model=None, require_face: bool = True) -> Calibration:
@@ -262,29 +287,20 @@ def calibrate(image, bounds: ColourBounds, *, model=None, require_face: bool = T
     # has beads of a sixth of the window's area and more.
     h, w = image.shape[:2]
     window = int(max(15, round(min(w, h) * 0.12))) | 1
-    cands = search_image(image, bounds, want=10 * N_MARKERS, window=window)
-    if len(cands) < 3:
+    found = search_image(image, bounds, want=10 * N_MARKERS, window=window, consistent=False)
+    if len(found) < 3:
         raise CalibrationFailed(
-            f"found {len(cands)} of {N_MARKERS} markers; check the bead colour bounds "
+            f"found {len(found)} of {N_MARKERS} markers; check the bead colour bounds "
             f"(hsv_low {list(bounds.low)}, hsv_high {list(bounds.high)}) and the lighting")
-    if len(cands) > MAX_CANDIDATES:
-        # a crowded scene (a bead-coloured pattern): label the roundest, fullest blobs
-        cands = cands.take(np.sort(np.argsort(-quality(cands))[:MAX_CANDIDATES]))
-    keep = np.arange(len(cands))
-    radii = np.sqrt(cands.area / np.pi)
-    lab = label_face(cands.centre, radii, model=model)
-    for _ in range(3):
-        idx = lab.index if lab.confident else lab.partial
-        ok = idx >= 0
-        if ok.sum() < 4:
+    # First without blobs far from the median blob's size (patches of skin or lips, specks);
+    # if that fails, with all: a bead-coloured shirt's fragments can outnumber the beads
+    # and move the median, and the labelled beads' own sizes are checked below anyway.
+    consistent = found.take(consistent_sizes(found))
+    tries = [consistent, found] if len(consistent) < len(found) else [found]
+    for cands in tries:
+        lab, keep, cands = _label_candidates(cands, model)
+        if lab.confident:
             break
-        area = cands.area[keep[idx[ok]]].astype(float)
-        med = float(np.median(area))
-        odd = (area < med / BEAD_AREA_RATIO) | (area > med * BEAD_AREA_RATIO)
-        if not odd.any():
-            break
-        keep = np.delete(keep, idx[ok][odd])
-        lab = label_face(cands.centre[keep], radii[keep], model=model)
     if not lab.confident:
         err = CalibrationFailed(lab.reason)
         ok = lab.partial >= 0
