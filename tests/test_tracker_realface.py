@@ -121,3 +121,20 @@ def test_a_missing_bead_is_named_not_replaced():
     img[y - 5:y + 6, x - 5:x + 6] = cv2.resize(patch, (11, 11))
     with pytest.raises(CalibrationFailed, match="found 13 of 14 markers; no right mouth corner"):
         calibrate(img, bounds(config))
+
+
+def test_track_says_what_it_waits_for_and_outputs_nothing_before_the_face(tmp_path):
+    import subprocess
+    import sys
+
+    out = tmp_path / "out.jsonl"
+    p = subprocess.run([sys.executable, "-m", "tracker_server", "track", str(DATA / "blue_appears.avi"),
+                        "--config", str(DATA / "blue_appears.toml"), "--jsonl", str(out)],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    waiting = [ln for ln in p.stderr.splitlines() if ln.startswith("track: frame 0: looking for")]
+    assert len(waiting) == 1, p.stderr
+    rows = [json.loads(ln) for ln in out.read_text().splitlines()]
+    assert rows[0]["status"] == "searching" and rows[0]["params"] is None
+    assert all(m is None for m in rows[0]["markers"])
+    assert rows[1]["status"] == "calibrated"
