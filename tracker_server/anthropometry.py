@@ -53,6 +53,7 @@ SMILE = (0.05, 0.05)        # corners out, up (W) at full smile
 OPEN = (0.07, 0.16, 0.03)   # top lip up, bottom lip down, corners in (W) at fully open
 RAISE = 0.05                # brows up (W) at full raise, forehead a third of it
 
+MIN_GAP = 0.075             # beads (about 0.06 W across) never touch
 PLACEMENT = 0.027           # beads up to 2 % of the face's full width (1.35 W) off their sites
 
 
@@ -132,11 +133,27 @@ def sample(rng: np.random.Generator, n: int, poses: PoseRange = PoseRange(),
     y[:, [0, 1]] -= (RAISE / 3 * raised)[:, None]
     z = DEPTH[None, :] + rng.normal(0, DEPTH_SD, (n, N_MARKERS))
     z[:, [2, 7]] = rng.normal(0, 0.01, (n, 2))
-    # Beads stuck on by hand: off their sites by up to `placement` W, uniform in a disc.
-    r = placement * np.sqrt(rng.uniform(0, 1, (n, N_MARKERS)))
-    a = rng.uniform(0, 2 * np.pi, (n, N_MARKERS))
-    x += r * np.cos(a)
-    y += r * np.sin(a)
+    # Beads stuck on by hand: off their sites by up to `placement` W, uniform in a disc; a
+    # bead is solid, so no two centres closer than MIN_GAP (placements drawn again).
+    ox, oy = np.zeros((n, N_MARKERS)), np.zeros((n, N_MARKERS))
+    todo = np.ones((n, N_MARKERS), bool)
+    rows = np.arange(n)
+    eye = np.eye(N_MARKERS, dtype=bool)
+    for _ in range(20):
+        k = int(todo.sum())
+        if not k:
+            break
+        r = placement * np.sqrt(rng.uniform(0, 1, k))
+        a = rng.uniform(0, 2 * np.pi, k)
+        ox[todo], oy[todo] = r * np.cos(a), r * np.sin(a)
+        rows = rows[todo[rows].any(1)]              # only faces with a bead drawn again
+        px, py = x[rows] + ox[rows], y[rows] + oy[rows]
+        d = np.hypot(px[:, :, None] - px[:, None, :], py[:, :, None] - py[:, None, :])
+        d[:, eye] = np.inf
+        todo[:] = False
+        todo[rows] = d.min(axis=2) < MIN_GAP
+    x += ox
+    y += oy
     pose = np.stack([rng.uniform(-poses.yaw, poses.yaw, n), rng.uniform(-poses.pitch, poses.pitch, n),
                      rng.uniform(-poses.roll, poses.roll, n)], 1)
     return Faces(np.stack([x, y, z], -1), pose, np.stack([smile, opened, raised], 1))

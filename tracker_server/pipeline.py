@@ -21,6 +21,7 @@ from protocol.layout import EXPRESSION, N_MARKERS, REFERENCE, DegenerateFace, Fa
 
 from . import TRACKER_NAME, __version__, colour_calibration, head_pose
 from .calibration import Calibration, CalibrationFailed, calibrate
+from .labelling import population_model
 from .config import TrackerConfig
 from .reacquisition import reacquire
 from .segmentation import ColourBounds, bead_radii, refine_centres
@@ -104,6 +105,7 @@ class Pipeline:
         self._recalibrate = False
         self._colour_warning = None
         self.smoother = self._new_smoother()
+        population_model()  # learned once per process, here rather than on the first frame
 
     def _new_smoother(self):
         c = self.config
