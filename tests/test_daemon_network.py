@@ -457,3 +457,22 @@ async def test_a_client_that_stops_reading_is_dropped_not_buffered_for():
         await good.close()
     finally:
         await d.close()
+
+
+async def test_while_calibration_waits_the_daemon_says_why_on_stderr_and_in_status_without_flooding(caplog):
+    import logging
+
+    import numpy as np
+
+    from daemon_support import FakeResult
+
+    d = make_daemon()
+    why = "looking for beads: found 11 of 14 markers; none near the mouth corners; face the camera"
+    r = FakeResult(0, "searching", np.full((14, 2), np.nan), np.zeros(14, bool), None, None, None, why)
+    with caplog.at_level(logging.WARNING, logger="tracker_server.daemon"):
+        for _ in range(30):                      # a second of frames that all wait
+            d._on_result(None, r, None, 1000)
+    said = [rec.getMessage() for rec in caplog.records if "looking for beads" in rec.getMessage()]
+    assert said == [why]                         # once, not every frame
+    st = d.status()
+    assert st["tracking"] == "searching" and st["tracking_reason"] == why and not st["calibrated"]
