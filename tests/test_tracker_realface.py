@@ -138,3 +138,16 @@ def test_track_says_what_it_waits_for_and_outputs_nothing_before_the_face(tmp_pa
     assert rows[0]["status"] == "searching" and rows[0]["params"] is None
     assert all(m is None for m in rows[0]["markers"])
     assert rows[1]["status"] == "calibrated"
+
+
+@pytest.mark.parametrize("name", ["green_smile", "surprise"])
+@pytest.mark.parametrize("roll", [-30.0, 30.0])
+def test_a_real_face_rolled_30_degrees_calibrates_with_every_label_right(name, roll):
+    frames, truth, config = load(name)
+    img, gt = frames[0], np.array(truth[0]["markers"], float)
+    c = gt.mean(axis=0)
+    M = cv2.getRotationMatrix2D((float(c[0]), float(c[1])), roll, 1.0)
+    rolled = cv2.warpAffine(img, M, (img.shape[1], img.shape[0]), flags=cv2.INTER_LINEAR,
+                            borderMode=cv2.BORDER_REPLICATE)
+    cal = calibrate(rolled, bounds(config))
+    assert_labels_right(cal.neutral, np.hstack([gt, np.ones((14, 1))]) @ M.T)
