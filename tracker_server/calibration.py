@@ -1,13 +1,14 @@
-"""Calibration: find the 14 beads in the whole image and label them by the layout.
+"""Calibration: find the 14 beads in the whole image and label them, or refuse.
 
-Labelling fits the layout template to the bead candidates: every ordered pair
-of candidates proposes a similarity transform for a pair of template markers
-(brow outers, foreheads, cheekbones, mouth corners); the hypothesis under which
-most template markers land near a candidate wins, and is refined by affine fits
-and one-to-one assignment. A similarity cannot mirror, and rotations are limited
-to +/-40 degrees, so left and right never swap; a stray bead-coloured object
-lies near no template marker and is ignored. When markers are missing the
-labeller says which ones instead of guessing.
+:func:`calibrate` searches the whole image (every pass of the sampled search),
+sets aside blobs far from the beads' size, labels the candidates with the
+adult population's shape model (:mod:`tracker_server.labelling`: any adult
+face, turned and rolled, off-site beads, a mildly expressive neutral; never a
+labelling it is not sure of), and checks that the beads lie on a face
+(:mod:`tracker_server.face_presence`). When it cannot, it says what is missing.
+
+:func:`label_layout` labels against one template (the performer's own neutral
+face): re-acquisition uses it, where the face is already known.
 """
 
 from __future__ import annotations
@@ -19,7 +20,9 @@ from scipy.optimize import linear_sum_assignment
 
 from protocol.layout import N_MARKERS, STANDARD_NEUTRAL, DegenerateFace, FaceMetrics
 
-from .segmentation import Blobs, ColourBounds, dedupe, grow, quality, sample_pass
+from .face_presence import face_present
+from .labelling import label_face
+from .segmentation import Blobs, ColourBounds, consistent_sizes, dedupe, grow, quality, sample_pass
 
 TEMPLATE = STANDARD_NEUTRAL  # only its proportions matter
 
@@ -32,6 +35,9 @@ NAMES = ("left forehead", "right forehead", "left brow outer", "left brow middle
          "left cheekbone", "right cheekbone", "left mouth corner", "right mouth corner",
          "top lip", "bottom lip")
 HYPOTHESIS_PAIRS = ((2, 7), (0, 1), (8, 9), (10, 11), (3, 6))
+# Beads on one face differ in area by far less than this (reference beads may be larger).
+BEAD_AREA_RATIO = 6.0
+MAX_CANDIDATES = 48
 
 
 class CalibrationFailed(Exception):
@@ -188,7 +194,7 @@ class Calibration:
 
 
 def search_image(image, bounds: ColourBounds, rect=None, *, strides=(8, 4, 2, 1), window=None,
-                 want=N_MARKERS, min_area=2.0, step=1):
+                 want=N_MARKERS, min_area=2.0, step=1, consistent=True):
     """Sampled search of a rectangle (whole image by default) for bead-like blobs.
 
     Passes get denser until ``want`` good blobs are found (the pass is finished).
@@ -196,7 +202,9 @@ def search_image(image, bounds: ColourBounds, rect=None, *, strides=(8, 4, 2, 1)
     Returns
     -------
     Blobs
-        Good candidates (quality > 0.25), duplicates removed.
+        Good candidates (quality > 0.25: round, filled, not too small or large),
+        duplicates removed, and none far larger or smaller than the others (a patch
+        of skin or lips in the bead colour, a speck of noise).
     """
     h, w = image.shape[:2]
     if rect is None:
@@ -227,30 +235,83 @@ def search_image(image, bounds: ColourBounds, rect=None, *, strides=(8, 4, 2, 1)
         found = found.take(q > 0.25)
         if len(found) >= want:
             break
-    return found
+    return found.take(consistent_sizes(found)) if consistent else found
 
 
-def calibrate(image, bounds: ColourBounds, *, template=TEMPLATE) -> Calibration:
-    """Find and label the 14 markers of a neutral frontal face.
+def _label_candidates(cands, model):
+    """Label blobs; a labelled blob far from the labelled beads' median size is set aside and
+    the rest labelled again. Returns (labelling, rows of ``cands`` labelled, cands)."""
+    if len(cands) > MAX_CANDIDATES:
+        # a crowded scene (a bead-coloured pattern): label the roundest, fullest blobs
+        cands = cands.take(np.sort(np.argsort(-quality(cands))[:MAX_CANDIDATES]))
+    keep = np.arange(len(cands))
+    radii = np.sqrt(cands.area / np.pi)
+    lab = label_face(cands.centre, radii, model=model)
+    for _ in range(3):
+        idx = lab.index if lab.confident else lab.partial
+        ok = idx >= 0
+        if ok.sum() < 4:
+            break
+        area = cands.area[keep[idx[ok]]].astype(float)
+        med = float(np.median(area))
+        odd = (area < med / BEAD_AREA_RATIO) | (area > med * BEAD_AREA_RATIO)
+        if not odd.any():
+            break
+        keep = np.delete(keep, idx[ok][odd])
+        lab = label_face(cands.centre[keep], radii[keep], model=model)
+    return lab, keep, cands
+
+
+def calibrate(image, bounds: ColourBounds, *, model=None, require_face: bool = True) -> Calibration:
+    """Find the 14 beads of a face in the whole image and label them, or refuse.
+
+    The labelling is a fit of the adult population's shape model
+    (:func:`tracker_server.labelling.label_face`): any adult face, turned up to
+    20 degrees, rolled up to 30, with a relaxed or mildly expressive face. It
+    never returns a labelling it is not sure of. A candidate far smaller or
+    larger than the other labelled beads is not a bead: it is set aside and the
+    rest labelled again. With ``require_face`` the labelled beads must lie on a
+    face (:func:`tracker_server.face_presence.face_present`: skin between
+    them, or a face the Haar cascade finds): no calibration on a cartoon, a
+    poster or an empty room.
 
     Raises
     ------
     CalibrationFailed
-        With a message naming what is missing, e.g. ``"found 12 of 14 markers;
-        none near the mouth corners"``.
+        With a message naming what is missing or ambiguous, e.g. ``"found 12 of
+        14 markers; none near the mouth corners"``.
     """
-    cands = search_image(image, bounds)
-    if len(cands) < 3:
+    # Every pass, down to stride 1: stopping at the first pass with 14 blobs would let
+    # bead-coloured things found early crowd out beads found later.
+    # Growing windows of 12 % of the image's shorter side: a face that fills a small frame
+    # has beads of a sixth of the window's area and more.
+    h, w = image.shape[:2]
+    window = int(max(15, round(min(w, h) * 0.12))) | 1
+    found = search_image(image, bounds, want=10 * N_MARKERS, window=window, consistent=False)
+    if len(found) < 3:
         raise CalibrationFailed(
-            f"found {len(cands)} of {N_MARKERS} markers; check the bead colour bounds "
+            f"found {len(found)} of {N_MARKERS} markers; check the bead colour bounds "
             f"(hsv_low {list(bounds.low)}, hsv_high {list(bounds.high)}) and the lighting")
-    lab = label_layout(cands.centre, template)
-    if not lab.complete:
-        err = CalibrationFailed(lab.describe_missing())
-        ok = lab.index >= 0
-        err.partial = (cands.centre[lab.index[ok]], cands.size()[lab.index[ok]].astype(float))
+    # First without blobs far from the median blob's size (patches of skin or lips, specks);
+    # if that fails, with all: a bead-coloured shirt's fragments can outnumber the beads
+    # and move the median, and the labelled beads' own sizes are checked below anyway.
+    consistent = found.take(consistent_sizes(found))
+    tries = [consistent, found] if len(consistent) < len(found) else [found]
+    for cands in tries:
+        lab, keep, cands = _label_candidates(cands, model)
+        if lab.confident:
+            break
+    if not lab.confident:
+        err = CalibrationFailed(lab.reason)
+        ok = lab.partial >= 0
+        rows = keep[lab.partial[ok]]
+        err.partial = (cands.centre[rows], cands.size()[rows].astype(float))
         raise err
-    chosen = cands.take(lab.index)
+    chosen = cands.take(keep[lab.index])
+    if require_face:
+        present, why = face_present(image, chosen.centre)
+        if not present:
+            raise CalibrationFailed(why)
     try:
         metrics = FaceMetrics.from_neutral(chosen.centre)
     except DegenerateFace as e:

@@ -31,6 +31,7 @@ MAX_CONFIG_BYTES = 1 << 20   # a tracker config is a few hundred bytes
 def _short(v) -> str:
     from protocol.errors import shorten
     return shorten(v, 60)
+CENTRES = ("colour", "threshold")
 
 
 class ConfigError(ValueError):
@@ -62,6 +63,11 @@ class TrackerConfig:
         Width in frames of the causal half-Gaussian window.
     min_quality : float
         Lowest quality of match (0..1) a blob needs to count as a marker.
+    centres : str
+        How a bead's sub-pixel centre is measured, one of :data:`CENTRES`:
+        ``"colour"`` weights each pixel by the bead's share of its colour (not
+        pulled by a dark brow or lips under the rim), ``"threshold"`` is the
+        centroid of the thresholded region.
     """
 
     hsv_low: tuple[int, int, int] = DEFAULT_HSV_LOW
@@ -74,12 +80,15 @@ class TrackerConfig:
     one_euro_beta: float = 30.0
     half_gaussian_sigma: float = 1.0
     min_quality: float = 0.25
+    centres: str = "colour"
 
     def __post_init__(self):
         self.hsv_low = _check_hsv("hsv_low", self.hsv_low)
         self.hsv_high = _check_hsv("hsv_high", self.hsv_high)
         if self.smoothing not in SMOOTHERS:
             raise ConfigError(f"smoothing = {_short(self.smoothing)} is not one of {', '.join(SMOOTHERS)}")
+        if self.centres not in CENTRES:
+            raise ConfigError(f"centres = {_short(self.centres)} is not one of {', '.join(CENTRES)}")
         if isinstance(self.max_dropped, bool) or not isinstance(self.max_dropped, int) \
                 or not 0 <= self.max_dropped <= MAX_DROPPED:
             # (booleans are ints in Python: `max_dropped = true` must not mean 1)

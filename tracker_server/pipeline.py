@@ -11,26 +11,31 @@ from __future__ import annotations
 
 import logging
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 import protocol
 from protocol.frame import FramePacket, HeadPose
-from protocol.layout import EXPRESSION, N_MARKERS, REFERENCE, normalise
+from protocol.layout import EXPRESSION, N_MARKERS, REFERENCE, DegenerateFace, FaceMetrics, normalise
 
 from . import TRACKER_NAME, __version__, colour_calibration, head_pose
 from .calibration import Calibration, CalibrationFailed, calibrate
+from .labelling import population_model
 from .config import TrackerConfig
 from .frames import RegionDecoder
 from .reacquisition import reacquire
-from .segmentation import ColourBounds
+from .segmentation import ColourBounds, bead_radii, refine_centres
 from .smoothing import make_smoother
 from .tracking import MarkerTracker
+from .waiting import waiting_message
 
 log = logging.getLogger(__name__)
 EXPR = list(EXPRESSION)
 _EXPR = np.array(EXPRESSION)
+# Bead-minus-surroundings contrast (grey levels along the colour axis) below which pixels
+# are not weighed by colour for sub-pixel centres (the threshold centroid is kept).
+MIN_CENTRE_CONTRAST = 20.0
 
 
 @dataclass(frozen=True)
@@ -99,8 +104,10 @@ class Pipeline:
         self.epoch = -1
         self.searching = False
         self._recalibrate = False
+        self._colour_warning = None
         self.smoother = self._new_smoother()
         self.regions = RegionDecoder()   # camera frames: decode around the search regions only
+        population_model()  # learned once per process, here rather than on the first frame
 
     def _new_smoother(self):
         c = self.config
@@ -159,14 +166,25 @@ class Pipeline:
         try:
             cal, bounds = self._find_calibration(img)
         except CalibrationFailed as e:
-            return self._result(i, "searching", reason=f"calibration: {e}")
+            return self._result(i, "searching", reason=waiting_message(str(e)))
         self._recalibrate = False
+        axis, contrast = None, 0.0
+        if self.config.centres == "colour":
+            axis, contrast = colour_calibration.centre_axis(img, cal.neutral, cal.extent)
+            if contrast < MIN_CENTRE_CONTRAST:
+                axis = None   # too faint to weigh pixels by: keep the threshold centroids
+            else:
+                neutral = refine_centres(img, cal.neutral, bead_radii(cal.extent), axis)
+                try:
+                    cal = replace(cal, neutral=neutral, metrics=FaceMetrics.from_neutral(neutral))
+                except DegenerateFace:
+                    axis = None
         self.cal, self.bounds = cal, bounds
         self.epoch += 1
         self.calibration = protocol.CalibrationPacket.from_neutral(
             self.session_id, self.epoch, (w, h), cal.neutral, tracker=TRACKER_NAME,
             tracker_version=__version__, time_base_us=int(t_us))
-        self.tracker = MarkerTracker(cal, bounds, (w, h), self.config.min_quality)
+        self.tracker = MarkerTracker(cal, bounds, (w, h), self.config.min_quality, axis=axis)
         self._maxima = self.calibration.maxima_array()
         self.searching = False
         self.smoother = self._new_smoother()
@@ -179,14 +197,54 @@ class Pipeline:
                           pose, new_calibration=self.calibration)
 
     def _find_calibration(self, img):
-        """Calibrate with the configured colour; with auto_colour, learn the colour from the
-        beads found (or, if none fit, from the frame's saturated hues) and keep the learned
-        bounds when they calibrate too."""
+        """Calibrate, then tighten the colour to the labelled beads' own (so that skin and
+        lips fail it) and label again with it; refuse a colour that cannot be told from
+        the skin or lips around the beads."""
+        cal, bounds = self._find_labelled(img)
+        try:
+            tight = colour_calibration.tighten(img, cal.neutral, bead_radii(cal.extent), bounds)
+        except colour_calibration.IndistinctColour as e:
+            self._warn_colour(str(e))
+            raise CalibrationFailed(str(e)) from None
+        if tight == bounds:
+            return cal, bounds
+        try:
+            return self._label(img, tight), self._learned(tight)
+        except CalibrationFailed:
+            return cal, bounds
+
+    def _warn_colour(self, message):
+        if message != self._colour_warning:
+            log.warning("%s", message)
+            self._colour_warning = message
+
+    def _find_labelled(self, img):
+        """Calibrate with the configured colour (narrowed to the beads labelled if the lips
+        or skin hide some); with auto_colour, learn the colour from the beads found (or, if
+        none fit, from the frame's saturated hues) and keep the learned bounds when they
+        calibrate too."""
         if not self.config.auto_colour:
-            return calibrate(img, self.bounds), self.bounds
+            bounds, err = self.bounds, None
+            for _ in range(3):   # each narrowing may uncover beads the skin or lips hid
+                try:
+                    return self._label(img, bounds), bounds
+                except CalibrationFailed as e:
+                    err = err or e
+                    if e.partial is None or len(e.partial[0]) < 8:
+                        raise err from None
+                    try:
+                        tight = colour_calibration.tighten(img, e.partial[0], bead_radii(e.partial[1]),
+                                                           bounds)
+                    except colour_calibration.IndistinctColour as ic:
+                        self._warn_colour(str(ic))
+                        raise CalibrationFailed(str(ic)) from None
+                    if tight == bounds:
+                        raise err from None
+                    bounds = tight
+            raise err
         first = None
         try:
-            cal = calibrate(img, self.bounds)
+            cal = self._label(img, self.bounds)
             sources = [(cal.neutral, cal.extent)]
         except CalibrationFailed as e:
             first, cal = e, None
@@ -194,22 +252,26 @@ class Pipeline:
         for centres, extents in sources:
             learned = colour_calibration.learn_bounds(img, centres, extents)
             try:
-                return calibrate(img, learned), self._learned(learned)
+                return self._label(img, learned), self._learned(learned)
             except CalibrationFailed:
                 pass
         if cal is not None:
             return cal, self.bounds
         for guess in colour_calibration.guess_bounds(img):
             try:
-                cal = calibrate(img, guess)
+                cal = self._label(img, guess)
             except CalibrationFailed:
                 continue
             learned = colour_calibration.learn_bounds(img, cal.neutral, cal.extent)
             try:
-                return calibrate(img, learned), self._learned(learned)
+                return self._label(img, learned), self._learned(learned)
             except CalibrationFailed:
                 return cal, self._learned(guess)
         raise first
+
+    def _label(self, img, bounds) -> Calibration:
+        """Find and label the 14 beads under ``bounds`` (raises CalibrationFailed)."""
+        return calibrate(img, bounds)
 
     def _learned(self, bounds):
         self.learned_bounds = bounds
