@@ -99,12 +99,14 @@ def sample_colours(image, centres, radii) -> tuple[np.ndarray, np.ndarray]:
     Returns
     -------
     bead, around : ndarray, shape (3,)
-        Inside: within 0.6 radius; around: 2 to 4 px beyond the rim (skin, brows, lips).
+        Inside: within 0.6 radius; around: 2 to 6 px beyond the rim (skin, brows, lips).
+    pixels : ndarray, shape (m, 3)
+        The pixels around, BGR.
     """
     h, w = image.shape[:2]
     inner, ring = [], []
     for (x, y), r in zip(np.asarray(centres, float), np.asarray(radii, float)):
-        R = int(np.ceil(r + 4))
+        R = int(np.ceil(r + 6))
         xi, yi = int(round(x)), int(round(y))
         x0, x1, y0, y1 = max(0, xi - R), min(w, xi + R + 1), max(0, yi - R), min(h, yi + R + 1)
         if x1 <= x0 or y1 <= y0:
@@ -113,17 +115,18 @@ def sample_colours(image, centres, radii) -> tuple[np.ndarray, np.ndarray]:
         d = np.hypot(xx - x, yy - y)
         patch = image[y0:y1, x0:x1]
         inner.append(patch[d <= 0.6 * r])
-        ring.append(patch[(d >= r + 2) & (d <= r + 4)])
+        ring.append(patch[(d >= r + 2) & (d <= r + 6)])
     if not inner or not sum(len(p) for p in inner) or not sum(len(p) for p in ring):
-        return np.zeros(3), np.zeros(3)
-    return np.median(np.concatenate(inner), axis=0), np.median(np.concatenate(ring), axis=0)
+        return np.zeros(3), np.zeros(3), np.zeros((0, 3))
+    around = np.concatenate(ring)
+    return np.median(np.concatenate(inner), axis=0), np.median(around, axis=0), around
 
 
 def centre_axis(image, centres, extent) -> tuple[np.ndarray, float]:
     """The colour axis (3,) for :func:`segmentation.refine_centres` and its contrast, learned
     from the labelled beads of a calibration frame and what surrounds them."""
-    bead, around = sample_colours(image, centres, bead_radii(extent))
-    return colour_axis(bead, around)
+    bead, around, pixels = sample_colours(image, centres, bead_radii(extent))
+    return colour_axis(bead, around, pixels)
 
 
 # A colour is told from skin when bounds exist that keep most of the beads' own

@@ -192,6 +192,7 @@ def sample_pass(image, bounds: ColourBounds, rects, stride: int, first: bool):
 
 _KERNEL = np.ones((3, 3), np.uint8)
 _KERNEL5 = np.ones((5, 5), np.uint8)
+MIN_STRENGTH = 12   # grey levels along the colour axis: less is no bead to weigh by
 _REP = cv2.BORDER_REPLICATE   # morphology at window edges: replicate (cheaper than the default)
 
 
@@ -353,8 +354,15 @@ def bead_radii(extent) -> np.ndarray:
     return np.maximum(0.5 * np.asarray(extent, float).mean(axis=1) - 0.25, 1.0)
 
 
-def colour_axis(bead_bgr, background_bgr) -> tuple[np.ndarray, float]:
-    """The BGR direction in which a bead differs from anything grey or skin-toned.
+def colour_axis(bead_bgr, background_bgr, around=None) -> tuple[np.ndarray, float]:
+    """The BGR direction in which a bead differs from what surrounds it.
+
+    Given the surrounding pixels ``around``, the direction that best separates the
+    bead's colour from their mean relative to how much they vary along it (Fisher's
+    discriminant, ``(C + lambda I)^-1 (bead - mean)``): skin, dark brows and lips
+    differ from each other mostly in brightness and redness, and along the axis they
+    all project alike, so none of them pulls the centre of a bead on its border.
+    Without them:
 
     A pixel on a bead's rim is a mix ``a * bead + (1 - a) * behind`` (anti-aliasing,
     blur). What lies behind is skin, a dark brow, hair, lips: colours near the plane
@@ -369,6 +377,8 @@ def colour_axis(bead_bgr, background_bgr) -> tuple[np.ndarray, float]:
     ----------
     bead_bgr, background_bgr : array_like, shape (3,)
         Typical bead and surrounding colours (BGR, 0..255).
+    around : ndarray, shape (m, 3), optional
+        Pixels around the beads (BGR).
 
     Returns
     -------
@@ -380,6 +390,15 @@ def colour_axis(bead_bgr, background_bgr) -> tuple[np.ndarray, float]:
     """
     b = np.asarray(bead_bgr, np.float64)
     g = np.asarray(background_bgr, np.float64)
+    if around is not None and len(around) >= 20:
+        px = np.asarray(around, np.float64).reshape(-1, 3)
+        mean = px.mean(axis=0)
+        cov = np.cov(px.T)
+        n = np.linalg.solve(cov + (4.0 + 1e-3 * np.trace(cov)) * np.eye(3), b - mean)
+        norm = np.linalg.norm(n)
+        if norm > 1e-12:
+            n = n / norm
+            return n.astype(np.float32), float((b - mean) @ n)
     grey = _GREY.astype(np.float64)
     gp = g - (g @ grey) * grey
     bc = b - (b @ grey) * grey                     # the bead's chroma
@@ -396,15 +415,17 @@ def colour_axis(bead_bgr, background_bgr) -> tuple[np.ndarray, float]:
     return n.astype(np.float32), float((b - g) @ n)
 
 
-def colour_share(pix, axis, n) -> np.ndarray:
-    """The bead's share of each pixel of ``n`` stacked windows, uint8 0..200.
+def colour_share(pix, axis, n):
+    """The bead's share of each pixel of ``n`` stacked windows, uint8 0..200, and each
+    window's contrast (n,): its brightest projection less its faintest surroundings.
 
     ``pix`` (n * rows, cols, 3) BGR windows stacked vertically. A pixel's colour
-    projected on ``axis``, less the projection of what lies just outside (its 5x5
-    minimum: skin, brow or lips, whatever their brightness), over the bead's own
-    projection nearby (its 3x3 maximum, so a shaded side weighs as much as a lit
-    one, but never less than half the window's brightest, so the background next to
-    a rim does not normalise itself to 1); shares 0.15..0.85 map to 0..200.
+    projected on ``axis``, less the projection of what lies just outside (the 5x5
+    minimum of the 3x3 mean: skin, brow or lips, whatever their brightness), over
+    the bead's own projection nearby less the same (its 3x3 maximum, so a shaded
+    side weighs as much as a lit one; never less than half the window's brightest
+    less the same, so the background next to a rim does not normalise itself to 1);
+    shares 0.15..0.85 map to 0..200.
     """
     m = np.empty((1, 4), np.float32)    # projection halved and offset to fit uint8 (|axis| = 1)
     m[0, :3] = axis
@@ -412,15 +433,15 @@ def colour_share(pix, axis, n) -> np.ndarray:
     m[0, 3] = 128.0
     c = cv2.transform(pix, m)                         # (n rows, cols) uint8
     top = cv2.dilate(c, _KERNEL, borderType=_REP)
-    low = cv2.erode(c, _KERNEL5, borderType=_REP)
+    low = cv2.erode(cv2.blur(c, (3, 3), borderType=_REP), _KERNEL5, borderType=_REP)
     rows, cols = c.shape
     peak = top.reshape(n, -1).max(axis=1)
-    half = ((peak.astype(np.int32) + 128) // 2).astype(np.uint8)
-    den = np.maximum(top.reshape(n, -1), half[:, None]).reshape(rows, cols)
-    den = cv2.max(cv2.subtract(den, low), 1.0)        # low <= c <= top: no wrap-around
+    # over half the bead's contrast against this pixel's surroundings at least
+    floor = ((peak[:, None] - low.reshape(n, -1)) >> 1).reshape(rows, cols)   # peak >= low
+    den = cv2.max(cv2.max(cv2.subtract(top, low), floor), 1.0)
     # 0.15 -> 0 and 0.85 -> 200
     share = cv2.subtract(cv2.divide(cv2.subtract(c, low), den, scale=200.0 / 0.7), 43)
-    return cv2.min(share, 200)
+    return cv2.min(share, 200), 2 * (peak.astype(np.int32) - low.reshape(n, -1).min(axis=1))
 
 
 def refine_centres(image, centres, radii, axis) -> np.ndarray:
@@ -449,8 +470,8 @@ def refine_centres(image, centres, radii, axis) -> np.ndarray:
     Returns
     -------
     ndarray, shape (n, 2)
-        Refined ``(x, y)``; a bead whose weights vanish, or one at the image border,
-        keeps its first estimate.
+        Refined ``(x, y)``; a bead whose weights vanish or whose colour barely stands
+        out (:data:`MIN_STRENGTH`), or one at the image border, keeps its first estimate.
     """
     c0 = np.asarray(centres, np.float64)
     n = len(c0)
@@ -473,7 +494,8 @@ def refine_centres(image, centres, radii, axis) -> np.ndarray:
     s0, s1, s2 = img.strides
     view = np.ndarray((h - K + 1, w - K + 1, K, K, 3), np.uint8, img, 0, (s0, s1, s0, s1, s2))
     win = view[o[:, 1], o[:, 0]].reshape(n * K, K, 3)              # windows stacked
-    share = colour_share(win, axis, n).reshape(n, K, K)
+    share, strength = colour_share(win, axis, n)
+    share = share.reshape(n, K, K)
     j = np.arange(-R, R + 1, dtype=np.float32)
     d = (o + R - c0).astype(np.float32)               # window centre - estimate
     dx = j + d[:, 0, None]                            # (n, K): x - estimate
@@ -489,7 +511,7 @@ def refine_centres(image, centres, radii, axis) -> np.ndarray:
     sx = wgt.sum(axis=1, dtype=np.float32)            # (n, K) column sums
     sy = wgt.sum(axis=2, dtype=np.float32)
     s = sx.sum(axis=1)
-    ok = inside & (s > 200.0)
+    ok = inside & (s > 200.0) & (strength >= MIN_STRENGTH)
     out = c0.copy()
     s = np.maximum(s, 1.0)
     out[:, 0] += np.where(ok, np.clip((sx * dx).sum(axis=1) / s, -1.5, 1.5), 0.0)
