@@ -131,7 +131,7 @@ def centre_axis(image, centres, extent) -> tuple[np.ndarray, float]:
 
 # A colour is told from skin when bounds exist that keep most of the beads' own
 # pixels and almost none of the skin, brows and lips around them.
-MAX_SKIN_PASS = 0.005      # fraction of the surroundings a bead colour may also cover
+MAX_SKIN_PASS = 0.002      # fraction of the surroundings a bead colour may also cover
 MIN_BEAD_KEEP = 0.6        # fraction of the beads' pixels the tight bounds must keep
 
 
@@ -164,7 +164,7 @@ def _pixels(image, centres, radii):
     return conv(inner), conv(ring)
 
 
-def tighten(image, centres, radii, bounds: ColourBounds) -> ColourBounds:
+def tighten(image, centres, radii, bounds: ColourBounds, missing: int = 0) -> ColourBounds:
     """Bounds as tight as the labelled beads allow, so that skin and lips fail them.
 
     The hue range becomes the beads' own (2-98 % of their inner pixels, +/-2), the
@@ -181,6 +181,10 @@ def tighten(image, centres, radii, bounds: ColourBounds) -> ColourBounds:
     radii : ndarray, shape (n,)
     bounds : ColourBounds
         The bounds the beads were found with.
+    missing : int
+        Beads not labelled yet (hidden in the lips or skin): their pixels may lie
+        around the labelled ones, so that many beads' area more of the surroundings
+        may pass.
 
     Raises
     ------
@@ -209,8 +213,13 @@ def tighten(image, centres, radii, bounds: ColourBounds) -> ColourBounds:
     levels = np.arange(bounds.low[1], 256)
     keep = (len(s_b) - np.searchsorted(s_b, levels)) / len(bead)
     skin = (len(s_g) - np.searchsorted(s_g, levels)) / len(ring)
-    ok = np.flatnonzero(skin <= MAX_SKIN_PASS)
+    allowed = MAX_SKIN_PASS + missing * 0.25 * np.pi * float(np.median(r)) ** 2 / len(ring)
+    ok = np.flatnonzero(skin <= allowed)
     s_lo = int(levels[ok[0]]) if len(ok) else 256
+    if s_lo <= 255 and s_lo > bounds.low[1]:
+        # a margin above the skin's and lips' tail (noise, other frames' lighting), a
+        # quarter of the way to the beads' typical saturation
+        s_lo = int(min(s_lo + 0.25 * max(0.0, np.median(bead[in_b, 1]) - s_lo), 255))
     if s_lo > 255 or keep[min(s_lo, 255) - levels[0]] < MIN_BEAD_KEEP:
         at = int(np.flatnonzero(keep >= MIN_BEAD_KEEP)[-1]) if (keep >= MIN_BEAD_KEEP).any() else 0
         worth = skin[at] * len(ring) / max(1.0, len(bead) / max(1, len(centres)))

@@ -211,14 +211,15 @@ class Pipeline:
             bounds, err = self.bounds, None
             for _ in range(3):   # each narrowing may uncover beads the skin or lips hid
                 try:
-                    return self._label(img, bounds), bounds
+                    cal = self._label(img, bounds)
+                    return cal, (bounds if bounds == self.bounds else self._learned(bounds))
                 except CalibrationFailed as e:
                     err = err or e
                     if e.partial is None or len(e.partial[0]) < 8:
                         raise err from None
                     try:
                         tight = colour_calibration.tighten(img, e.partial[0], bead_radii(e.partial[1]),
-                                                           bounds)
+                                                           bounds, missing=N_MARKERS - len(e.partial[0]))
                     except colour_calibration.IndistinctColour as ic:
                         self._warn_colour(str(ic))
                         raise CalibrationFailed(str(ic)) from None
