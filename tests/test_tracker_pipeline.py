@@ -234,3 +234,33 @@ def test_a_new_image_size_recalibrates():
 def test_bad_images_are_refused_with_a_clear_error():
     with pytest.raises(ValueError, match=r"\(h, w, 3\) uint8 BGR"):
         pipeline().process(np.zeros((10, 10), np.uint8), 0)
+
+
+def test_a_bead_out_of_order_with_the_face_is_lost_rather_than_taken():
+    # the top lip bead is hidden and a bead-coloured speck sits just above the bottom lip,
+    # within the top lip's range but below where the layout lets the top lip go
+    size = (640, 480)
+    n0 = face_points(size)
+    pl = pipeline()
+    pl.process(draw(n0, size, noise=1.5), 0)
+    vis = np.ones(14, bool)
+    vis[12] = False
+    x, y = n0[13] - 0.3 * (n0[13] - n0[12])
+    img = draw(n0, size, visible=vis, noise=1.5, seed=1, extra=[(x, y, 1.5, (40, 200, 40))])
+    r = pl.process(img, 33333)
+    assert r.status == "tracked"
+    assert r.predicted[12]                              # lost, not placed on the speck
+    assert not r.predicted[13] and np.linalg.norm(r.markers[13] - n0[13]) < 0.5
+
+
+def test_a_reference_marker_off_the_face_layout_drops_the_frame():
+    pl = pipeline()
+    pl.process(frame(N0), 0)
+    pts = N0.copy()
+    vis = np.ones(14, bool)
+    vis[9] = False                                  # right cheekbone hidden ...
+    extra = [(N0[9, 0] + 9, N0[9, 1] + 9, 3.4, (40, 200, 40))]   # ... a bead-coloured blob near it
+    img = draw(pts, SIZE, visible=vis, noise=1.5, seed=2, extra=extra)
+    r = pl.process(img, 33333)
+    assert r.status == "dropped" and r.packet is None
+    assert tracking.layout_residual(N0[list(REFERENCE)], N0[list(REFERENCE)] * 1.2 + 5).max() < 1e-9

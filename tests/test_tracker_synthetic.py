@@ -39,3 +39,26 @@ def test_tracks_synthetic_sequences_accurately(scenario, n, max_err):
 def test_red_beads_with_the_default_config_are_learned():
     frac, err, swaps, _ = track("colour", 12, auto_colour=True)
     assert frac >= 0.99 and err <= 0.3 and swaps == 0
+
+
+def test_held_out_hard_sequence_has_no_label_swaps():
+    """320x240, blur, strong noise, JPEG, a bead-coloured ball and a hand over the face, beads
+    on the upper edge of dark brows, and a seed the tracker was never tuned on: through the
+    hand and after it, no marker takes another's bead (a bead it is unsure of is lost)."""
+    perf = SyntheticPerformer("hard_brows", seed=101, n_frames=175)
+    pl = Pipeline(TrackerConfig(hsv_low=perf.hsv_low, hsv_high=perf.hsv_high, auto_colour=True))
+    trackable = tracked = swaps = 0
+    for f in perf:
+        r = pl.process(f.image, f.t_us)
+        ok = r.status in ("tracked", "calibrated")
+        if f.visible[[0, 1, 8, 9]].all() and not f.occluded:
+            trackable += 1
+            tracked += ok
+        if not ok:
+            continue
+        meas = f.visible & ~r.predicted
+        d = np.linalg.norm(r.markers[meas][:, None] - f.markers[None], axis=2)
+        d[:, ~f.visible] = np.inf
+        swaps += int((d.argmin(axis=1) != np.flatnonzero(meas)).sum())
+    assert swaps == 0
+    assert tracked >= 0.95 * trackable

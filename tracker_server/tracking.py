@@ -30,8 +30,9 @@ from .segmentation import Blobs, ColourBounds, bead_radii, grow, quality, refine
 
 REF = np.array(REFERENCE)
 # Largest misfit of a reference marker to a similarity of the calibration's four, as a
-# fraction of the forehead width (a +/-25 degree turn gives up to 0.1)
-MAX_REF_RESIDUAL = 0.2
+# fraction of the forehead width, each fitted to the other three (a +/-25 degree turn
+# gives up to 0.2)
+MAX_REF_RESIDUAL = 0.3
 # (a, b, axis, margin): in the calibration frame, b - a along axis stays above margin
 # times its neutral value: brows left to right, mouth corners outside the lips, the top
 # lip above the bottom lip
@@ -44,17 +45,22 @@ _NONE = np.zeros(0, int)
 
 
 def layout_residual(neutral, current) -> np.ndarray:
-    """Misfit of each point (k,) to the least-squares similarity from ``neutral`` (k, 2)
-    to ``current`` (k, 2), in units of the mapped distance between the first two points."""
+    """Misfit of each point (k,) to the least-squares similarity from ``neutral`` (k, 2) to
+    ``current`` (k, 2) fitted to the other points (so one wrong point cannot hide by pulling
+    the fit), in units of the mapped distance between the first two points."""
     zs = [complex(x, y) for x, y in neutral.tolist()]   # a handful of points: plain Python
     zd = [complex(x, y) for x, y in current.tolist()]
     k = len(zs)
-    ms, md = sum(zs) / k, sum(zd) / k
-    num = sum((s - ms).conjugate() * (d - md) for s, d in zip(zs, zd))
-    den = sum(abs(s - ms) ** 2 for s in zs)
-    a = num / den if den > 0 else 0j
-    scale = max(abs(a) * abs(zs[0] - zs[1]), 1e-9)
-    return np.array([abs(a * (s - ms) + md - d) / scale for s, d in zip(zs, zd)])
+    out = []
+    for i in range(k):
+        s_, d_ = zs[:i] + zs[i + 1:], zd[:i] + zd[i + 1:]
+        ms, md = sum(s_) / (k - 1), sum(d_) / (k - 1)
+        num = sum((s - ms).conjugate() * (d - md) for s, d in zip(s_, d_))
+        den = sum(abs(s - ms) ** 2 for s in s_)
+        a = num / den if den > 0 else 0j
+        scale = max(abs(a) * abs(zs[0] - zs[1]), 1e-9)
+        out.append(abs(a * (zs[i] - ms) + md - zd[i]) / scale)
+    return np.array(out)
 
 _BROW = [False] * 4 + [True, True, False]  # search-region order of FEATURES
 _NEED = [len(ms) for _, ms in FEATURES]
