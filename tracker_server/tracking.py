@@ -144,6 +144,7 @@ class MarkerTracker:
         self.size = tuple(size)
         self.min_quality = min_quality
         ext = cal.extent.max(axis=1)
+        self._ref_jump = 0.5 * float(ext[REF].min())    # px off the predicted motion: check the layout
         self.diameter = ext                              # (14,) bead size, px
         dmax = float(ext.max())
         self.step = max(1, int(math.ceil(dmax / 20.0)))
@@ -347,17 +348,20 @@ class MarkerTracker:
             return self._drop(markers, predicted, rects,
                               "lost reference marker" + ("s " if len(lost) > 1 else " ")
                               + ", ".join(f"m{m} ({NAMES[m]})" for m in lost))
-        off = layout_residual(self.cal.neutral[REF], markers[REF])
-        if off.max() > MAX_REF_RESIDUAL:
-            k = int(REF[off.argmax()])
-            return self._drop(markers, predicted, rects, f"reference marker m{k} ({NAMES[k]}) is "
-                              "out of the face's layout (a hand, a distractor or another bead?)")
+        dev = np.abs(markers[REF] - (last[REF] + shift)).max()
+        if dev > self._ref_jump or self.prev_ref is None:
+            # a reference bead not where the head's motion puts it: is it still the face's?
+            off = layout_residual(self.cal.neutral[REF], markers[REF])
+            if off.max() > MAX_REF_RESIDUAL:
+                k = int(REF[off.argmax()])
+                return self._drop(markers, predicted, rects, f"reference marker m{k} ({NAMES[k]}) is "
+                                  "out of the face's layout (a hand, a distractor or another bead?)")
         try:
             H = rectification.homography(markers, self.cal.neutral)
         except DegenerateQuad as e:
             return self._drop(markers, predicted, rects, str(e))
         Hinv = rectification.invert(H)
-        if np.abs(markers[REF] - (last[REF] + shift)).max() > 0.3 * (0.5 * self._feature_diameter.min() + 3):
+        if dev > 0.3 * (0.5 * self._feature_diameter.min() + 3):
             # the head did not move as predicted: search the features again where the
             # measured head motion puts them (the reference regions stay as searched)
             rx, expected, sx, ahead = self._plan(lambda p: rectification.apply(Hinv, p),
