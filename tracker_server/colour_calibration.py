@@ -193,8 +193,9 @@ def tighten(image, centres, radii, bounds: ColourBounds, missing: int = 0) -> Co
         most :data:`MAX_SKIN_PASS` of the surroundings.
     """
     r = np.asarray(radii, float)
-    bead, ring = _pixels(image, centres, np.full(len(r), float(np.median(r))))   # one size: a
-    bead = bead[bead[:, 1] >= 40]                  # bead merged with lips must not widen it
+    # a bead merged with lips must not widen the sample: no radius over twice the median
+    bead, ring = _pixels(image, centres, np.minimum(r, 2 * float(np.median(r))))
+    bead = bead[bead[:, 1] >= 40]                  # highlights have no reliable hue
     if len(bead) < 20 or len(ring) < 20:
         return bounds
     ang = bead[:, 0] * (np.pi / 90)
