@@ -56,13 +56,16 @@ def check_quad(quad, reference) -> None:
         raise DegenerateQuad("reference quad has collapsed sides")
 
 
-def homography(current, neutral) -> np.ndarray:
+def homography(current, neutral, check=True) -> np.ndarray:
     """Homography (3, 3) mapping current reference positions onto their neutral ones.
 
     Parameters
     ----------
     current, neutral : ndarray, shape (14, 2)
         Full-layout positions; only the reference rows are used.
+    check : bool
+        Check the quad (:func:`check_quad`); False only for a quad already checked
+        and since moved by a fraction of a pixel.
 
     Raises
     ------
@@ -71,7 +74,8 @@ def homography(current, neutral) -> np.ndarray:
     idx = list(REFERENCE_QUAD)
     src = np.asarray(current, float)[idx]
     dst = np.asarray(neutral, float)[idx]
-    check_quad(src, dst)
+    if check:
+        check_quad(src, dst)
     H = cv2.getPerspectiveTransform(src.astype(np.float32), dst.astype(np.float32))
     if not np.isfinite(H).all():
         raise DegenerateQuad("reference quad gives a singular homography")

@@ -444,7 +444,7 @@ def colour_share(pix, axis, n):
     return cv2.min(share, 200), 2 * (peak.astype(np.int32) - low.reshape(n, -1).min(axis=1))
 
 
-def refine_centres(image, centres, radii, axis) -> np.ndarray:
+def refine_centres(image, centres, radii, axis, step: int = 1) -> np.ndarray:
     """Sub-pixel bead centres from the bead's own colour, not from a threshold.
 
     Each pixel within ``radius + 2`` of the first estimate is weighted by the
@@ -466,6 +466,9 @@ def refine_centres(image, centres, radii, axis) -> np.ndarray:
         Bead radii, px.
     axis : ndarray, shape (3,)
         Unit BGR colour direction.
+    step : int
+        Work on every ``step``-th pixel (large beads in large images, so the cost
+        does not grow with resolution).
 
     Returns
     -------
@@ -473,6 +476,10 @@ def refine_centres(image, centres, radii, axis) -> np.ndarray:
         Refined ``(x, y)``; a bead whose weights vanish or whose colour barely stands
         out (:data:`MIN_STRENGTH`), or one at the image border, keeps its first estimate.
     """
+    if step > 1:
+        out = refine_centres(image[::step, ::step], np.asarray(centres, np.float64) / step,
+                             np.asarray(radii, np.float32) / step, axis)
+        return out * step
     c0 = np.asarray(centres, np.float64)
     n = len(c0)
     if n == 0:
@@ -490,9 +497,12 @@ def refine_centres(image, centres, radii, axis) -> np.ndarray:
     inside = ((o >= 0) & (o + K <= (w, h))).all(axis=1)
     if not inside.all():
         o = np.minimum(np.maximum(o, 0), (w - K, h - K))
-    img = image if image.flags.c_contiguous else np.ascontiguousarray(image)
-    s0, s1, s2 = img.strides
-    view = np.ndarray((h - K + 1, w - K + 1, K, K, 3), np.uint8, img, 0, (s0, s1, s0, s1, s2))
+    s0, s1, s2 = image.strides
+    shape = (h - K + 1, w - K + 1, K, K, 3)
+    if image.flags.c_contiguous:   # the cheap way to make the same view
+        view = np.ndarray(shape, np.uint8, image, 0, (s0, s1, s0, s1, s2))
+    else:
+        view = np.lib.stride_tricks.as_strided(image, shape, (s0, s1, s0, s1, s2), writeable=False)
     win = view[o[:, 1], o[:, 0]].reshape(n * K, K, 3)              # windows stacked
     share, strength = colour_share(win, axis, n)
     share = share.reshape(n, K, K)

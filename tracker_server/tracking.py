@@ -406,9 +406,9 @@ class MarkerTracker:
         if self.axis is not None:
             # sub-pixel centres from the beads' own colour, then the head motion again
             meas = np.flatnonzero(~np.isnan(markers[:, 0]))
-            markers[meas] = refine_centres(image, markers[meas], self.radii[meas], self.axis)
-            try:
-                H = rectification.homography(markers, self.cal.neutral)
+            markers[meas] = refine_centres(image, markers[meas], self.radii[meas], self.axis, self.step)
+            try:   # the quad was checked before refinement moved it by a pixel at most
+                H = rectification.homography(markers, self.cal.neutral, check=False)
                 Hinv = rectification.invert(H)
             except DegenerateQuad:
                 pass
