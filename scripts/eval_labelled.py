@@ -120,11 +120,13 @@ def main(argv=None):
             print(f"| {clip.stem} | scorer failed: {res.stderr.strip().splitlines()[-1:]} |")
             continue
         s = json.loads(res.stdout)
-        errs.append(s["marker_err_mean_px"])
+        if s["tracked_frac"] > 0:
+            errs.append(s["marker_err_mean_px"])
         print(f"| {clip.stem} | {100 * s[keys[0]]:.1f} % | {s[keys[1]]:.3f} | {s[keys[2]]:.3f} | {s[keys[3]]} "
               f"| {s[keys[4]]} |", flush=True)
     if errs:
-        print(f"\nmean of the clips' mean marker errors: {np.mean(errs):.3f} px")
+        print(f"\nmean of the tracked clips' mean marker errors: {np.mean(errs):.3f} px "
+              f"({len(errs)} of {len(a.clips)} clips tracked)")
     if tmp is not None:
         tmp.cleanup()
     return 0

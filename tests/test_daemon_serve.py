@@ -96,7 +96,8 @@ async def test_serve_end_to_end_on_the_synthetic_performer_with_a_key(tmp_path):
         cal = await c.expect(protocol.CalibrationPacket, timeout=20)
         assert cal.session_id == w.session_id and cal.image_size == (640, 480)
         await c.subscribe()
-        await c.wait_frames(45, timeout=20)
+        # past the performer's 2 s neutral start (whose parameters are exactly zero)
+        await c.wait_frames(100, timeout=30)
         assert all(f.packet.tag is not None and f.calibrated for f in c.frames)
         assert c.receiver.lost <= 2  # the real tracker may drop a frame; the network does not
         moving = {tuple(f.packet.q) for f in c.frames}
