@@ -24,7 +24,8 @@ FLUSHED = RED_BEAD               # blotches of skin as saturated and red as the 
 
 def red_face(skin=WARM_SKIN, lips=RED_LIPS, noise=1.5, seed=0, extra=(), flushed=False):
     """A warm face with red beads and red lips around the mouth beads; ``flushed``: thin
-    streaks of bead-red skin around every bead (no bead's shape, but its colour)."""
+    streaks of bead-red skin around the forehead and cheek beads (no bead's shape, but
+    its colour)."""
     w, h = SIZE
     img = np.full((h, w, 3), (90, 90, 90), np.uint8)
     p = N0
@@ -40,10 +41,10 @@ def red_face(skin=WARM_SKIN, lips=RED_LIPS, noise=1.5, seed=0, extra=(), flushed
         r = 2.6 * (1.3 if i in (0, 1, 8, 9) else 1.0)
         cv2.circle(img, (int(round(x * 16)), int(round(y * 16))), int(round(r * 16)), RED_BEAD, -1,
                    cv2.LINE_AA, 4)
-    if flushed:
-        for x, y in p:
-            for dx, dy in ((-11, -6), (10, 7), (-6, 11)):
-                cv2.ellipse(img, (int(x + dx), int(y + dy)), (4, 1), 30, 0, 360, FLUSHED, -1)
+    if flushed:   # flushed cheeks and forehead
+        for x, y in p[[0, 1, 8, 9]]:
+            for dx, dy in ((-12, -7), (12, 7)):
+                cv2.ellipse(img, (int(x + dx), int(y + dy)), (6, 1), 0, 0, 360, FLUSHED, -1)
     for x, y, rx, ry in extra:
         cv2.ellipse(img, (int(x), int(y)), (rx, ry), 0, 0, 360, RED_BEAD, -1, cv2.LINE_AA)
     rng = np.random.default_rng(seed)
@@ -79,7 +80,7 @@ def test_pipeline_calibrates_red_beads_next_to_red_lips_and_reports_the_learned_
 
 
 def test_a_colour_that_cannot_be_told_from_skin_is_refused_with_one_message(caplog):
-    img = red_face(flushed=True)
+    img = red_face(lips=WARM_SKIN, flushed=True)
     with pytest.raises(colour_calibration.IndistinctColour, match="use green or blue beads"):
         colour_calibration.tighten(img, N0, np.full(14, 2.6), LOOSE_RED)
     pl = Pipeline(TrackerConfig(hsv_low=LOOSE_RED.low, hsv_high=LOOSE_RED.high))

@@ -85,6 +85,7 @@ def test_wrong_colour_config_never_calibrates_but_still_writes_every_frame(video
     ("[markers]\nhsv_lo = [50, 120, 70]\n", "unknown key markers.hsv_lo"),
     ("[markers\n", "not valid TOML"),
     ("[tracker]\nsmoothing = \"kalman\"\n", "smoothing = 'kalman' is not one of"),
+    ("[tracker]\ncentres = \"disc\"\n", "centres = 'disc' is not one of colour, threshold"),
     ("[colours]\n", "unknown section"),
     ("[markers]\nhsv_low = [50, 200, 70]\nhsv_high = [74, 100, 255]\n", "swap them"),
 ])
@@ -171,6 +172,14 @@ def test_config_values_out_of_range_are_refused(tmp_path, line, message):
     f.write_text(f"[tracker]\n{line}\n")
     with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]")):
         load_config(f)
+
+
+def test_centre_estimator_is_chosen_in_the_config(tmp_path):
+    f = tmp_path / "c.toml"
+    f.write_text('[tracker]\ncentres = "threshold"\n')
+    assert load_config(f).centres == "threshold"
+    f.write_text("[tracker]\n")
+    assert load_config(f).centres == "colour"
 
 
 def test_hsv_given_as_a_string_is_named_as_such(tmp_path):

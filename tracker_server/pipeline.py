@@ -220,9 +220,10 @@ class Pipeline:
                     try:
                         tight = colour_calibration.tighten(img, e.partial[0], bead_radii(e.partial[1]),
                                                            bounds, missing=N_MARKERS - len(e.partial[0]))
-                    except colour_calibration.IndistinctColour as ic:
-                        self._warn_colour(str(ic))
-                        raise CalibrationFailed(str(ic)) from None
+                    except colour_calibration.IndistinctColour:
+                        # a partial labelling may hold wrong beads: only a complete one
+                        # may say the colour cannot be told from skin
+                        raise err from None
                     if tight == bounds:
                         raise err from None
                     bounds = tight
