@@ -124,7 +124,7 @@ class Score:
         rec = ",".join(str(x) for x in self.recovery) or "-"
         return (f"| {name} | {100 * self.tracked / max(1, self.trackable):.1f} % "
                 f"({self.tracked}/{self.trackable}) | {np.mean(self.err):.3f} | {np.percentile(self.err, 95):.3f} "
-                f"| {self.swaps} | {rec} | {rms:.4f} | {rmsf:.4f} | {rms / rmsf:.2f} "
+                f"| {self.swaps} | {rec} | {rms:.4f} | {rmsf:.4f} | {rms / rmsf if rmsf > 0 else float('nan'):.2f} "
                 f"| {pe[0]:.1f}/{pe[1]:.1f}/{pe[2]:.1f} | {1e3 * np.median(self.times):.2f} |")
 
 
