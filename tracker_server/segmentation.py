@@ -517,15 +517,17 @@ def refine_centres(image, centres, radii, axis, step: int = 1) -> np.ndarray:
     outer = rad + 2.0
     outer *= outer
     wgt = np.where(d2 <= inner[:, None, None], np.uint8(200), share)
-    wgt[d2 > outer[:, None, None]] = 0
+    np.multiply(wgt, d2 <= outer[:, None, None], out=wgt)
     sx = wgt.sum(axis=1, dtype=np.float32)            # (n, K) column sums
     sy = wgt.sum(axis=2, dtype=np.float32)
     s = sx.sum(axis=1)
     ok = inside & (s > 200.0) & (strength >= MIN_STRENGTH)
-    out = c0.copy()
-    s = np.maximum(s, 1.0)
-    out[:, 0] += np.where(ok, np.clip((sx * dx).sum(axis=1) / s, -1.5, 1.5), 0.0)
-    out[:, 1] += np.where(ok, np.clip((sy * dy).sum(axis=1) / s, -1.5, 1.5), 0.0)
-    return out
+    step = np.empty((n, 2))
+    step[:, 0] = np.einsum("ij,ij->i", sx, dx)
+    step[:, 1] = np.einsum("ij,ij->i", sy, dy)
+    step /= np.maximum(s, 1.0)[:, None]
+    np.clip(step, -1.5, 1.5, out=step)
+    step[~ok] = 0.0
+    return c0 + step
 
 
