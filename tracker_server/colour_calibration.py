@@ -99,12 +99,14 @@ def sample_colours(image, centres, radii) -> tuple[np.ndarray, np.ndarray]:
     Returns
     -------
     bead, around : ndarray, shape (3,)
-        Inside: within 0.6 radius; around: 2 to 4 px beyond the rim (skin, brows, lips).
+        Inside: within 0.6 radius; around: 2 to 6 px beyond the rim (skin, brows, lips).
+    pixels : ndarray, shape (m, 3)
+        The pixels around, BGR.
     """
     h, w = image.shape[:2]
     inner, ring = [], []
     for (x, y), r in zip(np.asarray(centres, float), np.asarray(radii, float)):
-        R = int(np.ceil(r + 4))
+        R = int(np.ceil(r + 6))
         xi, yi = int(round(x)), int(round(y))
         x0, x1, y0, y1 = max(0, xi - R), min(w, xi + R + 1), max(0, yi - R), min(h, yi + R + 1)
         if x1 <= x0 or y1 <= y0:
@@ -113,22 +115,23 @@ def sample_colours(image, centres, radii) -> tuple[np.ndarray, np.ndarray]:
         d = np.hypot(xx - x, yy - y)
         patch = image[y0:y1, x0:x1]
         inner.append(patch[d <= 0.6 * r])
-        ring.append(patch[(d >= r + 2) & (d <= r + 4)])
+        ring.append(patch[(d >= r + 2) & (d <= r + 6)])
     if not inner or not sum(len(p) for p in inner) or not sum(len(p) for p in ring):
-        return np.zeros(3), np.zeros(3)
-    return np.median(np.concatenate(inner), axis=0), np.median(np.concatenate(ring), axis=0)
+        return np.zeros(3), np.zeros(3), np.zeros((0, 3))
+    around = np.concatenate(ring)
+    return np.median(np.concatenate(inner), axis=0), np.median(around, axis=0), around
 
 
 def centre_axis(image, centres, extent) -> tuple[np.ndarray, float]:
     """The colour axis (3,) for :func:`segmentation.refine_centres` and its contrast, learned
     from the labelled beads of a calibration frame and what surrounds them."""
-    bead, around = sample_colours(image, centres, bead_radii(extent))
-    return colour_axis(bead, around)
+    bead, around, pixels = sample_colours(image, centres, bead_radii(extent))
+    return colour_axis(bead, around, pixels)
 
 
 # A colour is told from skin when bounds exist that keep most of the beads' own
 # pixels and almost none of the skin, brows and lips around them.
-MAX_SKIN_PASS = 0.005      # fraction of the surroundings a bead colour may also cover
+MAX_SKIN_PASS = 0.002      # fraction of the surroundings a bead colour may also cover
 MIN_BEAD_KEEP = 0.6        # fraction of the beads' pixels the tight bounds must keep
 
 
@@ -161,7 +164,7 @@ def _pixels(image, centres, radii):
     return conv(inner), conv(ring)
 
 
-def tighten(image, centres, radii, bounds: ColourBounds) -> ColourBounds:
+def tighten(image, centres, radii, bounds: ColourBounds, missing: int = 0) -> ColourBounds:
     """Bounds as tight as the labelled beads allow, so that skin and lips fail them.
 
     The hue range becomes the beads' own (2-98 % of their inner pixels, +/-2), the
@@ -178,6 +181,10 @@ def tighten(image, centres, radii, bounds: ColourBounds) -> ColourBounds:
     radii : ndarray, shape (n,)
     bounds : ColourBounds
         The bounds the beads were found with.
+    missing : int
+        Beads not labelled yet (hidden in the lips or skin): their pixels may lie
+        around the labelled ones, so that many beads' area more of the surroundings
+        may pass.
 
     Raises
     ------
@@ -186,8 +193,9 @@ def tighten(image, centres, radii, bounds: ColourBounds) -> ColourBounds:
         most :data:`MAX_SKIN_PASS` of the surroundings.
     """
     r = np.asarray(radii, float)
-    bead, ring = _pixels(image, centres, np.full(len(r), float(np.median(r))))   # one size: a
-    bead = bead[bead[:, 1] >= 40]                  # bead merged with lips must not widen it
+    # a bead merged with lips must not widen the sample: no radius over twice the median
+    bead, ring = _pixels(image, centres, np.minimum(r, 2 * float(np.median(r))))
+    bead = bead[bead[:, 1] >= 40]                  # highlights have no reliable hue
     if len(bead) < 20 or len(ring) < 20:
         return bounds
     ang = bead[:, 0] * (np.pi / 90)
@@ -206,8 +214,13 @@ def tighten(image, centres, radii, bounds: ColourBounds) -> ColourBounds:
     levels = np.arange(bounds.low[1], 256)
     keep = (len(s_b) - np.searchsorted(s_b, levels)) / len(bead)
     skin = (len(s_g) - np.searchsorted(s_g, levels)) / len(ring)
-    ok = np.flatnonzero(skin <= MAX_SKIN_PASS)
+    allowed = MAX_SKIN_PASS + missing * 0.25 * np.pi * float(np.median(r)) ** 2 / len(ring)
+    ok = np.flatnonzero(skin <= allowed)
     s_lo = int(levels[ok[0]]) if len(ok) else 256
+    if s_lo <= 255 and s_lo > bounds.low[1]:
+        # a margin above the skin's and lips' tail (noise, other frames' lighting), a
+        # quarter of the way to the beads' typical saturation
+        s_lo = int(min(s_lo + 0.25 * max(0.0, np.median(bead[in_b, 1]) - s_lo), 255))
     if s_lo > 255 or keep[min(s_lo, 255) - levels[0]] < MIN_BEAD_KEEP:
         at = int(np.flatnonzero(keep >= MIN_BEAD_KEEP)[-1]) if (keep >= MIN_BEAD_KEEP).any() else 0
         worth = skin[at] * len(ring) / max(1.0, len(bead) / max(1, len(centres)))

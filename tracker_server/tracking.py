@@ -30,8 +30,9 @@ from .segmentation import Blobs, ColourBounds, bead_radii, grow, quality, refine
 
 REF = np.array(REFERENCE)
 # Largest misfit of a reference marker to a similarity of the calibration's four, as a
-# fraction of the forehead width (a +/-25 degree turn gives up to 0.1)
-MAX_REF_RESIDUAL = 0.2
+# fraction of the forehead width, each fitted to the other three (a +/-25 degree turn
+# gives up to 0.2)
+MAX_REF_RESIDUAL = 0.3
 # (a, b, axis, margin): in the calibration frame, b - a along axis stays above margin
 # times its neutral value: brows left to right, mouth corners outside the lips, the top
 # lip above the bottom lip
@@ -44,17 +45,22 @@ _NONE = np.zeros(0, int)
 
 
 def layout_residual(neutral, current) -> np.ndarray:
-    """Misfit of each point (k,) to the least-squares similarity from ``neutral`` (k, 2)
-    to ``current`` (k, 2), in units of the mapped distance between the first two points."""
+    """Misfit of each point (k,) to the least-squares similarity from ``neutral`` (k, 2) to
+    ``current`` (k, 2) fitted to the other points (so one wrong point cannot hide by pulling
+    the fit), in units of the mapped distance between the first two points."""
     zs = [complex(x, y) for x, y in neutral.tolist()]   # a handful of points: plain Python
     zd = [complex(x, y) for x, y in current.tolist()]
     k = len(zs)
-    ms, md = sum(zs) / k, sum(zd) / k
-    num = sum((s - ms).conjugate() * (d - md) for s, d in zip(zs, zd))
-    den = sum(abs(s - ms) ** 2 for s in zs)
-    a = num / den if den > 0 else 0j
-    scale = max(abs(a) * abs(zs[0] - zs[1]), 1e-9)
-    return np.array([abs(a * (s - ms) + md - d) / scale for s, d in zip(zs, zd)])
+    out = []
+    for i in range(k):
+        s_, d_ = zs[:i] + zs[i + 1:], zd[:i] + zd[i + 1:]
+        ms, md = sum(s_) / (k - 1), sum(d_) / (k - 1)
+        num = sum((s - ms).conjugate() * (d - md) for s, d in zip(s_, d_))
+        den = sum(abs(s - ms) ** 2 for s in s_)
+        a = num / den if den > 0 else 0j
+        scale = max(abs(a) * abs(zs[0] - zs[1]), 1e-9)
+        out.append(abs(a * (zs[i] - ms) + md - zd[i]) / scale)
+    return np.array(out)
 
 _BROW = [False] * 4 + [True, True, False]  # search-region order of FEATURES
 _NEED = [len(ms) for _, ms in FEATURES]
@@ -138,6 +144,7 @@ class MarkerTracker:
         self.size = tuple(size)
         self.min_quality = min_quality
         ext = cal.extent.max(axis=1)
+        self._ref_jump = 0.5 * float(ext[REF].min())    # px off the predicted motion: check the layout
         self.diameter = ext                              # (14,) bead size, px
         dmax = float(ext.max())
         self.step = max(1, int(math.ceil(dmax / 20.0)))
@@ -344,17 +351,20 @@ class MarkerTracker:
             return self._drop(markers, predicted, rects,
                               "lost reference marker" + ("s " if len(lost) > 1 else " ")
                               + ", ".join(f"m{m} ({NAMES[m]})" for m in lost))
-        off = layout_residual(self.cal.neutral[REF], markers[REF])
-        if off.max() > MAX_REF_RESIDUAL:
-            k = int(REF[off.argmax()])
-            return self._drop(markers, predicted, rects, f"reference marker m{k} ({NAMES[k]}) is "
-                              "out of the face's layout (a hand, a distractor or another bead?)")
+        dev = np.abs(markers[REF] - (last[REF] + shift)).max()
+        if dev > self._ref_jump or self.prev_ref is None:
+            # a reference bead not where the head's motion puts it: is it still the face's?
+            off = layout_residual(self.cal.neutral[REF], markers[REF])
+            if off.max() > MAX_REF_RESIDUAL:
+                k = int(REF[off.argmax()])
+                return self._drop(markers, predicted, rects, f"reference marker m{k} ({NAMES[k]}) is "
+                                  "out of the face's layout (a hand, a distractor or another bead?)")
         try:
             H = rectification.homography(markers, self.cal.neutral)
         except DegenerateQuad as e:
             return self._drop(markers, predicted, rects, str(e))
         Hinv = rectification.invert(H)
-        if np.abs(markers[REF] - (last[REF] + shift)).max() > 0.3 * (0.5 * self._feature_diameter.min() + 3):
+        if dev > 0.3 * (0.5 * self._feature_diameter.min() + 3):
             # the head did not move as predicted: search the features again where the
             # measured head motion puts them (the reference regions stay as searched)
             rx, expected, sx, ahead = self._plan(lambda p: rectification.apply(Hinv, p),
@@ -399,9 +409,9 @@ class MarkerTracker:
         if self.axis is not None:
             # sub-pixel centres from the beads' own colour, then the head motion again
             meas = np.flatnonzero(~np.isnan(markers[:, 0]))
-            markers[meas] = refine_centres(image, markers[meas], self.radii[meas], self.axis)
-            try:
-                H = rectification.homography(markers, self.cal.neutral)
+            markers[meas] = refine_centres(image, markers[meas], self.radii[meas], self.axis, self.step)
+            try:   # the quad was checked before refinement moved it by a pixel at most
+                H = rectification.homography(markers, self.cal.neutral, check=False)
                 Hinv = rectification.invert(H)
             except DegenerateQuad:
                 pass
