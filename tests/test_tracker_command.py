@@ -26,7 +26,7 @@ def video(tmp_path_factory):
     for i in range(12):
         vis = np.ones(14, bool)
         if 5 <= i <= 6:
-            vis[9] = False          # two frames without the right cheekbone: dropped
+            vis[9] = False          # two frames without the right cheekbone: predicted
         w.write(draw(posed(n0, shift=(i * 0.7, 0)), SIZE, visible=vis, noise=1.0, seed=i))
     w.release()
     return path
@@ -41,9 +41,10 @@ def test_jsonl_has_one_object_per_frame_in_the_contract_schema(video, tmp_path):
     assert run(video, "--jsonl", out) == 0
     rows = [json.loads(line) for line in out.read_text().splitlines()]
     assert [r["frame"] for r in rows] == list(range(12))
-    assert [r["status"] for r in rows] == ["calibrated"] + ["tracked"] * 4 + ["dropped"] * 2 + ["tracked"] * 5
+    assert [r["status"] for r in rows] == ["calibrated"] + ["tracked"] * 11
     for r in rows:
-        assert set(r) == {"frame", "status", "markers", "predicted", "params"}
+        assert set(r) == {"frame", "status", "markers", "predicted", "params", "head_pose"}
+        assert set(r["head_pose"]) == {"yaw", "pitch", "roll", "x", "y", "scale"}
         assert len(r["markers"]) == 14 and len(r["predicted"]) == 14
         assert all(isinstance(b, bool) for b in r["predicted"])
         if r["status"] == "dropped":
@@ -57,8 +58,16 @@ def test_jsonl_has_one_object_per_frame_in_the_contract_schema(video, tmp_path):
             else:
                 assert len(p) == 2 and all(-1 <= v <= 1 and abs(v * 127 - round(v * 127)) < 1e-9 for v in p)
     assert rows[0]["params"][2] == [0.0, 0.0]
-    dropped = rows[5]
-    assert dropped["markers"][9] is None and dropped["markers"][0] is not None
+    assert rows[0]["head_pose"] == {"yaw": 0.0, "pitch": 0.0, "roll": 0.0, "x": 0.0, "y": 0.0, "scale": 1.0}
+    # the lost cheekbone is placed by the head model from the other three reference beads
+    lost = rows[5]
+    assert lost["predicted"][9] and not lost["predicted"][8]
+    # the head only slides right 0.7 px a frame: the pose says so, with no turn
+    for r in rows[1:]:
+        hp = r["head_pose"]
+        # (the pose filter starts at rest and has caught up with the slide after a few frames)
+        assert hp["x"] == pytest.approx(0.7 * r["frame"], abs=0.5 if r["frame"] < 5 else 0.25)
+        assert abs(hp["yaw"]) < 1.5 and abs(hp["pitch"]) < 1.5 and abs(hp["roll"]) < 0.5
 
 
 def test_config_file_and_debug_video(video, tmp_path):

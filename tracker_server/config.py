@@ -11,12 +11,23 @@ A config file looks like::
     smoothing = "one_euro"       # none | half_gaussian | one_euro
     max_dropped = 4              # re-initialise after more than this many dropped frames
     auto_reinit = true           # find the face and re-label by itself after a loss
+    rectification = "model"      # model (3-D head model) | homography (reference quad)
+    refine_model = true          # learn the bead depths from the first seconds of motion
+
+    [camera]                     # optional: a calibrated camera (default: focal = width)
+    fx = 800.0                   # px, at image_size
+    fy = 800.0
+    cx = 319.5
+    cy = 239.5
+    distortion = [0.0, 0.0, 0.0, 0.0, 0.0]   # OpenCV k1 k2 p1 p2 k3 (optional)
+    image_size = [640, 480]      # the size these were measured at; scaled to others
 
 Every key is optional; unknown keys are errors (a typo must not be silently ignored).
 """
 
 from __future__ import annotations
 
+import math
 import tomllib
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
@@ -24,6 +35,8 @@ from pathlib import Path
 DEFAULT_HSV_LOW = (50, 120, 70)
 DEFAULT_HSV_HIGH = (74, 255, 255)
 SMOOTHERS = ("none", "half_gaussian", "one_euro")
+RECTIFICATIONS = ("model", "homography")
+_CAMERA_KEYS = ("fx", "fy", "cx", "cy", "distortion", "image_size")
 
 
 class ConfigError(ValueError):
@@ -55,6 +68,15 @@ class TrackerConfig:
         Width in frames of the causal half-Gaussian window.
     min_quality : float
         Lowest quality of match (0..1) a blob needs to count as a marker.
+    rectification : str
+        ``"model"``: remove the head motion in 3-D with the head model and pose;
+        ``"homography"``: map the reference quad onto its calibration position.
+    refine_model : bool
+        Refine the head model's depths from the first seconds of head motion.
+    camera : dict or None
+        Calibrated intrinsics ``fx, fy, cx, cy`` px, optional ``distortion``
+        (OpenCV coefficients) and ``image_size`` (w, h) they were measured at;
+        None: focal length = image width, principal point at the centre.
     """
 
     hsv_low: tuple[int, int, int] = DEFAULT_HSV_LOW
@@ -67,6 +89,9 @@ class TrackerConfig:
     one_euro_beta: float = 30.0
     half_gaussian_sigma: float = 1.0
     min_quality: float = 0.25
+    rectification: str = "model"
+    refine_model: bool = True
+    camera: dict | None = None
 
     def __post_init__(self):
         self.hsv_low = _check_hsv("hsv_low", self.hsv_low)
@@ -80,6 +105,11 @@ class TrackerConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
                 raise ConfigError(f"{name} = {v!r} must be a number in [{lo:g}, {hi:g}]")
+        if self.rectification not in RECTIFICATIONS:
+            raise ConfigError(f"rectification = {self.rectification!r} is not one of "
+                              f"{', '.join(RECTIFICATIONS)}")
+        if self.camera is not None:
+            self.camera = _check_camera(self.camera)
         for s, lo, hi in zip(("S", "V"), self.hsv_low[1:], self.hsv_high[1:]):
             if lo > hi:
                 raise ConfigError(f"hsv_low {s} = {lo} is above hsv_high {s} = {hi}; swap them "
@@ -105,8 +135,43 @@ def _check_hsv(name, value):
     return vals
 
 
+def _check_camera(cam):
+    if not isinstance(cam, dict):
+        raise ConfigError("[camera] must be a table with fx, fy, cx, cy")
+    unknown = set(cam) - set(_CAMERA_KEYS)
+    if unknown:
+        raise ConfigError(f"unknown key camera.{sorted(unknown)[0]}; known keys: {', '.join(_CAMERA_KEYS)}")
+    missing = [k for k in ("fx", "fy", "cx", "cy") if k not in cam]
+    if missing:
+        raise ConfigError(f"[camera] needs fx, fy, cx and cy (px); missing {', '.join(missing)}")
+    out = {}
+    for k in ("fx", "fy", "cx", "cy"):
+        v = cam[k]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ConfigError(f"camera.{k} must be a number (px), got {v!r}")
+        if k in ("fx", "fy") and not 1.0 <= v <= 1e6:
+            raise ConfigError(f"camera.{k} = {v!r} must be a focal length in px in [1, 1e6]")
+        out[k] = float(v)
+    dist = cam.get("distortion", [])
+    if (isinstance(dist, (str, bytes)) or not isinstance(dist, (list, tuple))
+            or len(dist) not in (0, 4, 5, 8)
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                       and abs(v) < 1e3 for v in dist)):
+        raise ConfigError(f"camera.distortion must be 4, 5 or 8 OpenCV coefficients "
+                          f"[k1, k2, p1, p2, k3...], got {dist!r}")
+    out["distortion"] = tuple(float(v) for v in dist)
+    size = cam.get("image_size")
+    if size is not None:
+        if (isinstance(size, (str, bytes)) or not isinstance(size, (list, tuple)) or len(size) != 2
+                or not all(isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 100000
+                           for v in size)):
+            raise ConfigError(f"camera.image_size must be [width, height] in px, got {size!r}")
+        out["image_size"] = (int(size[0]), int(size[1]))
+    return out
+
+
 _MARKER_KEYS = {"hsv_low", "hsv_high", "auto_colour"}
-_TRACKER_KEYS = {f.name for f in fields(TrackerConfig)} - _MARKER_KEYS
+_TRACKER_KEYS = {f.name for f in fields(TrackerConfig)} - _MARKER_KEYS - {"camera"}
 
 
 def load_config(path) -> TrackerConfig:
@@ -131,6 +196,15 @@ def load_config(path) -> TrackerConfig:
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{p}: not valid TOML ({e}); see docs/tracker.md for an example") from None
     kw = {}
+    if "tracking" in doc:  # another name for [tracker]
+        if "tracker" in doc:
+            raise ConfigError(f"{p}: give [tracker] or [tracking], not both (they are the same section)")
+        doc["tracker"] = doc.pop("tracking")
+    if "camera" in doc:
+        try:
+            kw["camera"] = _check_camera(doc.pop("camera"))
+        except ConfigError as e:
+            raise ConfigError(f"{p}: {e}") from None
     for section, keys in (("markers", _MARKER_KEYS), ("tracker", _TRACKER_KEYS)):
         table = doc.pop(section, {})
         if not isinstance(table, dict):
@@ -142,8 +216,8 @@ def load_config(path) -> TrackerConfig:
             kw[key] = value
     if doc:
         raise ConfigError(f"{p}: unknown section(s) {', '.join(sorted(doc))}; "
-                          "expected [markers] and [tracker]")
-    for key in ("auto_colour", "auto_reinit"):
+                          "expected [markers], [tracker] and [camera]")
+    for key in ("auto_colour", "auto_reinit", "refine_model"):
         if key in kw and not isinstance(kw[key], bool):
             raise ConfigError(f"{p}: {key} must be true or false, got {kw[key]!r}")
     for key in ("one_euro_min_cutoff", "one_euro_beta", "half_gaussian_sigma", "min_quality"):

@@ -1,8 +1,9 @@
 """The tracker pipeline: BGR frames in, frame and calibration packets out.
 
-    calibrate (whole image, label by layout) -> track (search regions, reference
-    markers first) -> rectify (homography onto the calibration quad) -> smooth
-    (causal) -> normalise (design.md) -> quantise -> protocol.FramePacket
+    calibrate (whole image, label by layout; fit the head model) -> track (search
+    regions, reference markers first) -> head pose (head model) -> rectify (in 3-D
+    with the pose, or the homography onto the calibration quad) -> smooth (causal)
+    -> normalise (design.md) -> quantise -> protocol.FramePacket
 
 Pure: no clocks, sockets or windows; the caller passes each frame's timestamp.
 """
@@ -19,9 +20,12 @@ import protocol
 from protocol.frame import FramePacket, HeadPose
 from protocol.layout import EXPRESSION, N_MARKERS, REFERENCE, normalise
 
-from . import TRACKER_NAME, __version__, colour_calibration, head_pose
+from . import TRACKER_NAME, __version__, colour_calibration, rectification
 from .calibration import Calibration, CalibrationFailed, calibrate
 from .config import TrackerConfig
+from .head_model import Camera, fit_average
+from .head_pose import ModelPose, PoseSmoother
+from .model_refinement import Refiner, _rodrigues as _rodrigues_k
 from .reacquisition import reacquire
 from .segmentation import ColourBounds
 from .smoothing import make_smoother
@@ -30,6 +34,7 @@ from .tracking import MarkerTracker
 log = logging.getLogger(__name__)
 EXPR = list(EXPRESSION)
 _EXPR = np.array(EXPRESSION)
+_REF = list(REFERENCE)
 
 
 @dataclass(frozen=True)
@@ -99,6 +104,18 @@ class Pipeline:
         self.searching = False
         self._recalibrate = False
         self.smoother = self._new_smoother()
+        self.model = None        # HeadModel of the current calibration
+        self.pose = None         # head_pose.ModelPose
+        self.refiner = None
+        self.pose_smoother = PoseSmoother()
+
+    def camera(self, size) -> Camera:
+        """The camera intrinsics for frames of ``size`` (w, h): the config's, or the default."""
+        c = self.config.camera
+        if not c:
+            return Camera.default(size)
+        cam = Camera(c["fx"], c["fy"], c["cx"], c["cy"], tuple(c.get("distortion", ())))
+        return cam.for_size(size, c.get("image_size"))
 
     def _new_smoother(self):
         c = self.config
@@ -154,6 +171,11 @@ class Pipeline:
             self.session_id, self.epoch, (w, h), cal.neutral, tracker=TRACKER_NAME,
             tracker_version=__version__, time_base_us=int(t_us))
         self.tracker = MarkerTracker(cal, bounds, (w, h), self.config.min_quality)
+        self.model = fit_average(cal.neutral, self.camera((w, h)))
+        self.pose = ModelPose(self.model)
+        self.refiner = Refiner(self.model, self.fps) if self.config.refine_model else None
+        self.pose_smoother.reset()
+        self.tracker.predict_reference = self._predict_reference
         self._maxima = self.calibration.maxima_array()
         self.searching = False
         self.smoother = self._new_smoother()
@@ -215,11 +237,14 @@ class Pipeline:
         self.tracker.reset(pos, H, miss)
         self.searching = False
         self.smoother.reset()
+        self.pose.lost_track()
+        self.pose_smoother.reset()
         return self._track(img, t_us, i)
 
     def _track(self, img, t_us, i):
         r = self.tracker.track(img)
         if r.status == "dropped":
+            self.pose.lost()
             if self.tracker.drops > self.config.max_dropped:
                 if self.config.auto_reinit:
                     self.searching = True
@@ -227,12 +252,41 @@ class Pipeline:
                     self._recalibrate = True
                 return self._result(i, "searching", r.markers, reason=r.reason, regions=tuple(r.regions))
             return self._result(i, "dropped", r.markers, reason=r.reason, regions=tuple(r.regions))
-        rect = self._smooth(r.rectified, r.predicted)
+        cam = self.model.camera
+        und = cam.undistort(r.markers)
+        R, t, _ = self.pose.estimate(und[_REF], ~r.predicted[_REF])
+        rectified = r.rectified
+        if self.config.rectification == "model":
+            rectified = rectification.model_rectify(self.model, R, t, r.markers)
+            keep = r.predicted.copy()
+            keep[_REF] = True
+            rectified[keep] = self.cal.neutral[keep]
+        if self.refiner is not None and not self.refiner.done:
+            refined = self.refiner.add(und, r.predicted, self.pose.rvec, self.pose.tvec)
+            if refined is not None:
+                self.model = refined
+                self.pose.set_model(refined)
+        rect = self._smooth(rectified, r.predicted)
         params = normalise(rect, self.cal.neutral, self._maxima)
-        pose = (head_pose.estimate(r.markers, self.cal.neutral, self.tracker.last_Hinv)
-                if self.with_head_pose else None)
+        pose = self.pose_smoother(self.pose.head_pose(R, t)) if self.with_head_pose else None
         return self._emit(i, "tracked", r.markers, r.predicted, params, t_us, pose,
                           regions=tuple(r.regions))
+
+    def _predict_reference(self, markers, k):
+        """Where the lost reference bead ``k`` is, from the other three and the head model;
+        None when the three do not give a pose close to the last one (the frame is dropped)."""
+        m = np.array([j != k for j in _REF])
+        und = self.model.camera.undistort(markers[_REF])
+        try:
+            R, t, _ = self.pose.estimate(np.nan_to_num(und), m, commit=False)
+        except ValueError:
+            return None
+        R0 = _rodrigues_k(np.asarray(self.pose.rvec, float)[None])[0]
+        turn = np.degrees(np.arccos(np.clip((np.trace(R0.T @ R) - 1) / 2, -1, 1)))
+        if not np.isfinite(turn) or turn > 10.0:
+            return None
+        X = (self.model.points[[k]] - self.pose.C) @ R.T + self.pose.C + t
+        return rectification._project(self.model.camera, X)[0]
 
     def _smooth(self, rectified, predicted):
         """Smooth the expression markers' rectified positions (face-width units); predicted

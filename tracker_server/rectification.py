@@ -88,3 +88,49 @@ def apply(H, points) -> np.ndarray:
     """Map points (n, 2) through the homography H (3, 3); NaN rows stay NaN."""
     h = np.asarray(points, float) @ H[:, :2].T + H[:, 2]
     return h[:, :2] / h[:, 2:]
+
+
+def model_rectify(model, R, t, points) -> np.ndarray:
+    """Rectification in 3-D: where each bead would be seen from the calibration view.
+
+    The ray through the bead's (undistorted) image position is cut with the plane
+    the bead slides in (through its model point, perpendicular to its skin
+    normal, both moved by the head pose), and the cut is moved back by the
+    inverse pose and projected with the calibration camera. A frontal, unmoved
+    head maps every point onto itself.
+
+    Parameters
+    ----------
+    model : tracker_server.head_model.HeadModel
+    R : ndarray, shape (3, 3)
+    t : ndarray, shape (3,)
+        Pose since calibration: ``X_now = R (X - C) + C + t``, ``C = model.centre``.
+    points : ndarray, shape (n, 2) with n = 14
+        Image positions (x, y) px, layout order; NaN rows stay NaN.
+
+    Returns
+    -------
+    ndarray, shape (14, 2)
+    """
+    cam = model.camera
+    C = model.centre
+    d = cam.rays(cam.undistort(points))
+    X = (model.points - C) @ R.T + (C + t)
+    n = model.normals @ R.T
+    with np.errstate(invalid="ignore", divide="ignore"):
+        lam = (n * X).sum(axis=1) / (n * d).sum(axis=1)
+    Y = d * lam[:, None]
+    back = (Y - (C + t)) @ R + C
+    return _project(cam, back)
+
+
+def _project(cam, X):
+    """Image points (n, 2) of camera-frame points X (n, 3), through the camera's distortion."""
+    if not cam.distortion:
+        return cam.project(X)
+    ok = np.isfinite(X).all(axis=1)
+    out = np.full((len(X), 2), np.nan)
+    if ok.any():
+        img, _ = cv2.projectPoints(X[ok], np.zeros(3), np.zeros(3), cam.K, np.array(cam.distortion))
+        out[ok] = img.reshape(-1, 2)
+    return out

@@ -71,12 +71,16 @@ def record(result) -> dict:
     params = None
     if result.packet is not None:
         params = result.packet.params
+    pose = result.head_pose if result.status in ("calibrated", "tracked") else None
     return {
         "frame": int(result.index),
         "status": result.status,
         "markers": [_point(p) for p in result.markers],
         "predicted": [bool(b) for b in result.predicted],
         "params": params,
+        "head_pose": None if pose is None else {
+            "yaw": round(pose.yaw, 3), "pitch": round(pose.pitch, 3), "roll": round(pose.roll, 3),
+            "x": round(pose.x, 2), "y": round(pose.y, 2), "scale": round(pose.scale, 5)},
     }
 
 

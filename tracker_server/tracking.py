@@ -120,6 +120,9 @@ class MarkerTracker:
         self._feature_diameter = np.array([ext[list(ms)].max() for _, ms in FEATURES[4:]])
         self._areas = np.array([cal.area[m] for m in REFERENCE]
                                + [float(np.median(cal.area[list(ms)])) for _, ms in FEATURES[4:]])
+        # optional ``f(markers (14, 2), k) -> (x, y) or None``: where lost reference bead k is
+        # (the head model's prediction from the other three); None drops such frames
+        self.predict_reference = None
         self.reset(cal.neutral)
 
     def reset(self, positions, H=None, predicted=None):
@@ -305,6 +308,13 @@ class MarkerTracker:
         lost = REF[~found].tolist()
         ref_boxes = blobs.box[j].tolist() if len(q) else []
         predicted = np.zeros(N_MARKERS, bool)
+        if len(lost) == 1 and self.predict_reference is not None:
+            # one reference bead lost: the head model may place it from the other three
+            guess = self.predict_reference(markers, lost[0])
+            if guess is not None:
+                markers[lost[0]] = guess
+                predicted[lost[0]] = True
+                lost = []
         if lost:
             return self._drop(markers, predicted, rects,
                               "lost reference marker" + ("s " if len(lost) > 1 else " ")
