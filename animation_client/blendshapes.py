@@ -287,10 +287,20 @@ def head_rotation(pose: HeadPose, mapping: Mapping = DEFAULT_MAPPING) -> tuple[f
     Unity: +y turns the head to the avatar's right, +x nods it down, +z tilts
     it to the avatar's left shoulder. Gains from the mapping scale (or, when
     negative, invert) yaw, pitch and roll.
+
+    The rotation is composed in the tracker's order, ``Rz(roll) Rx(pitch)
+    Ry(-yaw)`` (yaw first, docs/tracker.md), not Unity's Euler order (z first):
+    with the avatar facing the camera, Unity's axes are the tracker's head axes
+    with all three flipped, which leaves a rotation matrix unchanged, so the bone
+    turns exactly as the performer's head did.
     """
     left, down, tilt = performer_angles(pose, mapping.mirror)
     gy, gp, gr = mapping.head_gain
-    return euler_to_quaternion(gp * down, -gy * left, gr * tilt)
+    hx, hy, hz = (math.radians(a) / 2 for a in (gp * down, -gy * left, gr * tilt))
+    qx = (math.sin(hx), 0.0, 0.0, math.cos(hx))
+    qy = (0.0, math.sin(hy), 0.0, math.cos(hy))
+    qz = (0.0, 0.0, math.sin(hz), math.cos(hz))
+    return _qmul(_qmul(qz, qx), qy)
 
 
 # ---------------------------------------------------------------- TOML overrides

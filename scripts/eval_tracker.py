@@ -3,6 +3,7 @@
 
     scripts/eval_tracker.py [--frames N] [--scenarios calm,turns,hard,colour] [--smoothing-study]
         [--one-euro MIN_CUTOFF,BETA] [--half-gaussian SIGMA] [--fixed-colour | --auto-colour]
+        [--rectification model|homography] [--no-refine] [--true-camera]
 
 For each scenario the frames go through one Pipeline (the scenario's bead colour
 bounds, or --auto-colour) and are compared with SyntheticFrame ground truth:
@@ -36,7 +37,7 @@ import numpy as np  # noqa: E402
 from protocol.frame import FramePacket  # noqa: E402
 from protocol.layout import EXPRESSION, REFERENCE, FaceMetrics, normalise  # noqa: E402
 from tracker_server import rectification  # noqa: E402
-from tracker_server.config import SMOOTHERS, TrackerConfig  # noqa: E402
+from tracker_server.config import RECTIFICATIONS, SMOOTHERS, TrackerConfig  # noqa: E402
 from tracker_server.pipeline import Pipeline  # noqa: E402
 from tracker_server.synthetic import SyntheticPerformer  # noqa: E402
 
@@ -158,6 +159,11 @@ def main(argv=None):
     ap.add_argument("--one-euro", default=None, metavar="MIN_CUTOFF,BETA",
                     help="One Euro parameters (Hz, per face width per second)")
     ap.add_argument("--half-gaussian", type=float, default=None, metavar="SIGMA", help="frames")
+    ap.add_argument("--rectification", default=None, choices=RECTIFICATIONS)
+    ap.add_argument("--no-refine", action="store_true", help="keep the average head model (no "
+                    "refinement from head motion)")
+    ap.add_argument("--true-camera", action="store_true", help="give the synthetic camera's "
+                    "intrinsics as a calibrated camera (default: focal length = image width)")
     a = ap.parse_args(argv)
     print("| scenario | tracked | marker err mean px | p95 px | label swaps | frames to recover "
           "| params RMS | floor RMS | ratio | pose RMS yaw/pitch/roll deg | ms/frame |")
@@ -170,6 +176,12 @@ def main(argv=None):
             base = TrackerConfig(auto_colour=True)
         if a.smoothing:
             base.smoothing = a.smoothing
+        if a.rectification:
+            base.rectification = a.rectification
+        base.refine_model = not a.no_refine
+        if a.true_camera:
+            c = perf.model.camera
+            base.camera = {"fx": c.f, "fy": c.f, "cx": c.cx, "cy": c.cy}
         if a.one_euro:
             base.one_euro_min_cutoff, base.one_euro_beta = (float(v) for v in a.one_euro.split(","))
         if a.half_gaussian is not None:

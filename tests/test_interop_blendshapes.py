@@ -228,3 +228,20 @@ def test_documented_example_mapping_file_loads(tmp_path):
     assert m.tuning["jawOpen"].full == 0.6 and m.tuning["Joy"].name == "happy"
     assert not m.tuning["mouthLowerDownLeft"].enabled
     assert "happy" in bs.output_weights(ZERO, m)
+
+
+def _matrix(q):
+    x, y, z, w = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+@pytest.mark.parametrize("yaw, pitch, roll", [(25, 0, 0), (0, -12, 0), (0, 0, 12), (25, -12, 12), (-30, 15, -8)])
+def test_head_bone_turns_as_the_tracker_head_pose_convention(yaw, pitch, roll):
+    # the tracker's rotation (head axes x image right, y down, z away from the camera) and the
+    # bone's (Unity, avatar facing the camera: all three axes flipped) are the same matrix,
+    # for combined turns too, where Unity's own Euler order would tilt the head differently
+    from tracker_server.head_pose import rotation
+    R_bone = _matrix(bs.head_rotation(HeadPose(yaw=yaw, pitch=pitch, roll=roll)))
+    assert R_bone == pytest.approx(rotation(yaw, pitch, roll), abs=1e-9)

@@ -67,7 +67,8 @@ def test_jsonl_has_one_object_per_frame_in_the_contract_schema(video, tmp_path):
         hp = r["head_pose"]
         # (the pose filter starts at rest and has caught up with the slide after a few frames)
         assert hp["x"] == pytest.approx(0.7 * r["frame"], abs=0.5 if r["frame"] < 5 else 0.25)
-        assert abs(hp["yaw"]) < 1.5 and abs(hp["pitch"]) < 1.5 and abs(hp["roll"]) < 0.5
+        # (a flat drawing, not a face: the head model explains its noise with a few degrees)
+        assert abs(hp["yaw"]) < 4 and abs(hp["pitch"]) < 4 and abs(hp["roll"]) < 1
 
 
 def test_config_file_and_debug_video(video, tmp_path):

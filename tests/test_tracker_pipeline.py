@@ -40,7 +40,8 @@ def test_first_frame_calibrates_with_exact_zero_parameters():
 
 
 def test_tracking_follows_head_motion_and_measures_expressions():
-    pl = pipeline()
+    # the frames are a flat drawing moved in 2-D: exactly what the homography removes
+    pl = pipeline(rectification="homography")
     pl.process(frame(N0), 0)
     rng = np.random.default_rng(3)
     errs, perr = [], []
@@ -92,7 +93,7 @@ def test_lost_reference_drops_then_reinitialises_by_itself():
     pl = pipeline()
     pl.process(frame(N0), 0)
     hidden = np.ones(14, bool)
-    hidden[8] = False
+    hidden[[8, 9]] = False     # two reference beads: no pose, the frame is dropped
     statuses = [pl.process(frame(posed(N0, shift=(2, 0)), visible=hidden), i) for i in range(1, 8)]
     assert [r.status for r in statuses] == ["dropped"] * 4 + ["searching"] * 3
     assert "m8 (left cheekbone)" in statuses[0].reason
@@ -110,7 +111,7 @@ def test_without_auto_reinit_it_recalibrates_after_too_many_drops():
     pl = pipeline(auto_reinit=False, max_dropped=2)
     pl.process(frame(N0), 0)
     hidden = np.ones(14, bool)
-    hidden[0] = False
+    hidden[[0, 1]] = False
     st = [pl.process(frame(N0, visible=hidden), i).status for i in range(1, 4)]
     assert st == ["dropped", "dropped", "searching"]
     r = pl.process(frame(N0), 5)
