@@ -34,9 +34,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import numpy as np  # noqa: E402
 
-from protocol.frame import FramePacket  # noqa: E402
+from protocol.frame import FramePacket, HeadPose  # noqa: E402
 from protocol.layout import EXPRESSION, REFERENCE, FaceMetrics, normalise  # noqa: E402
-from tracker_server import rectification  # noqa: E402
+from tracker_server import head_pose, rectification  # noqa: E402
 from tracker_server.config import RECTIFICATIONS, SMOOTHERS, TrackerConfig  # noqa: E402
 from tracker_server.pipeline import Pipeline  # noqa: E402
 from tracker_server.synthetic import SyntheticPerformer  # noqa: E402
@@ -58,8 +58,16 @@ def floor_params(frame, neutral, maxima):
     return FramePacket.from_params(0, 0, 0, p).params_array()
 
 
+def relative_pose(pose, cal):
+    """Ground-truth pose relative to the calibration frame's (both relative to frame 0)."""
+    R = head_pose.rotation(pose.yaw, pose.pitch, pose.roll) @ head_pose.rotation(cal.yaw, cal.pitch, cal.roll).T
+    yaw, pitch, roll = head_pose.angles(R)
+    return HeadPose(yaw, pitch, roll, pose.x - cal.x, pose.y - cal.y, pose.scale / cal.scale)
+
+
 class Score:
     def __init__(self):
+        self.cal_pose = HeadPose()
         self.trackable = self.tracked = 0
         self.err = []
         self.swaps = 0
@@ -100,8 +108,11 @@ class Score:
         if floor is not None and e and r.params is not None:
             self.sq.extend(((r.params[e] - f.params[e]) ** 2).ravel().tolist())
             self.sq_floor.extend(((floor[e] - f.params[e]) ** 2).ravel().tolist())
+        if r.status == "calibrated":
+            self.cal_pose = f.head_pose
         if r.head_pose is not None and r.status == "tracked":
-            hp, gt = r.head_pose, f.head_pose
+            # the tracker's pose is relative to its calibration frame, the truth to frame 0
+            hp, gt = r.head_pose, relative_pose(f.head_pose, self.cal_pose)
             self.pose_err.append([hp.yaw - gt.yaw, hp.pitch - gt.pitch, hp.roll - gt.roll])
 
     def row(self, name):

@@ -207,6 +207,8 @@ class HeadModel:
     mm_per_px: float
     refined: bool = False
     average_depth: np.ndarray = field(default=None)
+    image_points: np.ndarray = field(default=None)
+    calibrated_camera: bool = False
 
     @property
     def depth(self) -> np.ndarray:
@@ -221,8 +223,16 @@ class HeadModel:
         d = np.asarray(depth, float)
         return replace(self, points=self.rays * d[:, None], refined=refined)
 
+    def with_focal_scale(self, s) -> "HeadModel":
+        """The same beads seen by a camera whose focal length is ``s`` times this one's: the
+        rays change, and the depths scale by ``s`` (the face keeps its size in mm)."""
+        cam = replace(self.camera, fx=self.camera.fx * s, fy=self.camera.fy * s)
+        rays = cam.rays(self.image_points)
+        return replace(self, camera=cam, rays=rays, points=rays * (self.depth * s)[:, None],
+                       mm_per_px=self.mm_per_px, average_depth=self.average_depth * s)
 
-def fit_average(neutral, camera: Camera) -> HeadModel:
+
+def fit_average(neutral, camera: Camera, calibrated: bool = False) -> HeadModel:
     """Fit the average head to the calibration frame.
 
     Parameters
@@ -230,6 +240,8 @@ def fit_average(neutral, camera: Camera) -> HeadModel:
     neutral : ndarray, shape (14, 2)
         Calibration bead positions, image px (x, y).
     camera : Camera
+    calibrated : bool
+        The intrinsics were measured (the refinement leaves the focal length alone).
 
     Returns
     -------
@@ -265,4 +277,5 @@ def fit_average(neutral, camera: Camera) -> HeadModel:
     dist = f * mm_per_px
     depth = dist + (dz - dz[REF].mean())
     rays = camera.rays(p)
-    return HeadModel(camera, rays * depth[:, None], n, rays, mm_per_px, False, depth.copy())
+    return HeadModel(camera, rays * depth[:, None], n, rays, mm_per_px, False, depth.copy(), p.copy(),
+                     calibrated)

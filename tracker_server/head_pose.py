@@ -122,7 +122,10 @@ class ModelPose:
 
     def set_model(self, model):
         """Use ``model`` from now on (a refined one), keeping the current motion."""
-        t = self.tvec - self.C if getattr(self, "model", None) is not None else None
+        t = None
+        if getattr(self, "model", None) is not None:
+            # the same motion; a new focal length scales the scene, and its motion with it
+            t = (self.tvec - self.C) * (model.centre[2] / self.C[2])
         self.model = model
         self.K = model.camera.K
         self.C = model.centre
@@ -215,12 +218,17 @@ class ModelPose:
         X = (self.model.points[which] - self.C) @ R.T + self.C + t
         return self.model.camera.project(X)
 
-    def head_pose(self, R, t) -> HeadPose:
+    def head_pose(self, R, t, ref_px=None, measured=None) -> HeadPose:
         """The :class:`protocol.HeadPose` of a pose: angles as :func:`angles`, ``x, y`` the
-        image shift (px) of the reference beads' centroid, ``scale`` the calibration depth of
-        the face centre over its current depth."""
+        image shift (px) of the reference beads' centroid (the measured beads ``ref_px``
+        (4, 2), undistorted, where ``measured``; the model's prediction for the others),
+        ``scale`` the calibration depth of the face centre over its current depth."""
         yaw, pitch, roll = angles(R)
-        now = self.predict(R, t, list(REFERENCE)).mean(axis=0)
+        pts = self.predict(R, t, list(REFERENCE))
+        if ref_px is not None:
+            m = np.ones(4, bool) if measured is None else np.asarray(measured, bool)
+            pts = np.where(m[:, None], ref_px, pts)
+        now = pts.mean(axis=0)
         cal = self._cal
         scale = self.C[2] / (self.C[2] + t[2])
         return HeadPose(yaw, pitch, roll, float(now[0] - cal[0]), float(now[1] - cal[1]), float(scale))

@@ -20,7 +20,7 @@ stays nearest its neutral position across the key frames (a robust fit:
 expressions come and go, head motion is unrelated to them, and a wrong depth
 shows as a drift that follows the head's rotation).
 
-Solving is repeated, each time on more key frames, at 8, 14, 24 and 40 key
+Solving is repeated, each time on more key frames, at 6, 10, 16, 24 and 40 key
 frames (and never after :attr:`Refiner.max_seconds`): a few milliseconds each,
 on a handful of frames.
 """
@@ -60,25 +60,36 @@ class Refiner:
     fps : float
     spacing : float
         Degrees between key frames.
+    min_turn : float
+        Degrees from the calibration pose before a frame can be a key frame.
     prior_mm : float
         Spread of the depth prior around the average head.
     max_seconds : float
         Stop learning this long after calibration.
     """
 
-    STAGES = (8, 14, 24, 40)
+    STAGES = (4, 8, 14, 24, 40)
+    FOCAL_SPAN = 12.0
+    FOCAL_SIGMA = 0.03      # largest standard deviation of log focal scale accepted
 
-    def __init__(self, model: HeadModel, fps=30.0, *, spacing=1.5, prior_mm=20.0, max_seconds=30.0):
+    def __init__(self, model: HeadModel, fps=30.0, *, spacing=0.75, min_turn=1.0, prior_mm=20.0,
+                 max_seconds=30.0):
         self.base = model
         self.model = model
         self.fps = fps
         self.spacing = np.radians(spacing)
+        self.min_turn = np.radians(min_turn)
+        self.noise_px = 0.5
+        self._recent: list = []
+        self._flips = 0
+        self._jitter2 = np.radians(1.0) ** 2   # start wary; it settles within a second or two
         self.prior_mm = prior_mm
         self.max_frames = int(max_seconds * fps)
         self.frames = 0
         self.keys: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
         self.solves = 0
         self.done = False
+        self.focal_scale = 1.0
 
     def add(self, markers, predicted, rvec, tvec):
         """Offer one tracked frame: undistorted ``markers`` (14, 2), ``predicted`` (14,),
@@ -91,20 +102,31 @@ class Refiner:
             self.done = True
             return None
         if predicted[REF].any() or not np.isfinite(markers[REF]).all():
+            self._recent = []
             return None
         rv = np.asarray(rvec, float)
+        # the pose's frame-to-frame trembling (second differences; a turning head hardly
+        # accelerates in a frame): key frames must stand out from it
+        self._recent = (self._recent + [rv])[-3:]
+        if len(self._recent) == 3:
+            d2 = self._recent[2] - 2 * self._recent[1] + self._recent[0]
+            self._jitter2 = 0.95 * self._jitter2 + 0.05 * float(d2 @ d2) / 18.0
+        jitter = np.sqrt(self._jitter2)
+        spacing = max(self.spacing, 2 * jitter)
+        min_turn = max(self.min_turn, 3 * jitter)
         if self.keys:
             R = _rodrigues(rv[None])[0]
             Rk = _rodrigues(np.array([k[2] for k in self.keys]))
             # angle between rotations: acos((trace(R^T Rk) - 1) / 2)
             tr = np.einsum("ij,kij->k", R, Rk)
             ang = np.arccos(np.clip((tr - 1) / 2, -1, 1))
-            if ang.min() < self.spacing:
+            if ang.min() < spacing:
                 return None
-        elif np.linalg.norm(rv) < self.spacing:
-            return None
-        self.keys.append((np.array(markers, float), np.array(predicted, bool), rv.copy(),
-                          np.array(tvec, float)))
+        if np.linalg.norm(rv) < min_turn:
+            return None     # near the calibration pose: mostly measurement noise
+        R = _rodrigues(rv[None])[0]
+        T = np.asarray(tvec, float) - R @ self.model.centre     # X_now = R X + T
+        self.keys.append((np.array(markers, float), np.array(predicted, bool), rv.copy(), T))
         n = len(self.keys)
         if n in self.STAGES:
             self.model = self.solve()
@@ -117,86 +139,102 @@ class Refiner:
 
     def solve(self) -> HeadModel:
         """Bundle adjustment over the key frames; the refined model."""
-        from scipy.optimize import least_squares
-        from scipy.sparse import lil_matrix
-
         base = self.base
-        cam = base.camera
-        rays = base.rays[REF]                         # (4, 3)
+        px = base.image_points[REF]                   # calibration positions (4, 2)
         d0 = base.average_depth[REF]                  # prior depths
         obs = np.array([k[0][REF] for k in self.keys])        # (K, 4, 2)
-        K = len(self.keys)
-        x0 = self._start(rays, d0, obs)
-        sigma_px = 0.5
-        w_prior = sigma_px / self.prior_mm
-        mean0 = d0.mean()
-
-        def residuals(x):
-            d = x[:4]
-            P = rays * d[:, None]                     # (4, 3)
-            poses = x[4:].reshape(K, 6)
-            R = _rodrigues(poses[:, :3])
-            X = np.einsum("kij,nj->kni", R, P) + poses[:, None, 3:]
-            u = cam.fx * X[..., 0] / X[..., 2] + cam.cx
-            v = cam.fy * X[..., 1] / X[..., 2] + cam.cy
-            r = np.stack([u, v], axis=-1) - obs
-            return np.concatenate([r.ravel(), w_prior * (d - d0), [100.0 * (d.mean() - mean0)]])
-
-        n_res = K * 8 + 5
-        S = lil_matrix((n_res, 4 + 6 * K), dtype=int)
-        for k in range(K):
-            S[k * 8:(k + 1) * 8, :4] = 1
-            S[k * 8:(k + 1) * 8, 4 + 6 * k: 10 + 6 * k] = 1
-        S[K * 8:, :4] = 1
-        sol = least_squares(residuals, x0, jac_sparsity=S, method="trf", x_scale="jac",
-                            loss="soft_l1", f_scale=2.0, max_nfev=30)
-        d = sol.x[:4]
-        poses = sol.x[4:].reshape(K, 6)
-        depth = base.average_depth.copy()
-        depth[REF] = d
-        model = base.with_depths(depth)
-        depth[EXPR] = self._expression_depths(model, poses)
+        # the focal length shows only in how turns foreshorten the face: learn it (when the
+        # camera is not calibrated) once the key frames span a turn of FOCAL_SPAN degrees
+        span = np.degrees(max(np.linalg.norm(k[2]) for k in self.keys))
+        free_f = not base.calibrated_camera and span >= self.FOCAL_SPAN
+        s0 = self.focal_scale
+        d, R, T = self._start(base.rays[REF], d0, obs, s0)
+        g = np.concatenate([[np.log(s0)], d])
+        if free_f:
+            # how well would the key frames pin the focal length down (linearised at the
+            # start)? If not well, keep the one we had
+            sig = adjust(base.camera, px, obs, g, R, T, d0, prior_mm=self.prior_mm, focal_sigma=0.4,
+                         sigma_px=self.noise_px, iterations=0, return_sigma=True)[3]
+            free_f = sig <= self.FOCAL_SIGMA
+        g, R, T = adjust(base.camera, px, obs, g, R, T, d0, prior_mm=self.prior_mm,
+                         focal_sigma=0.4 if free_f else 0.0, sigma_px=self.noise_px)
+        self._solved = (R, T)
+        s = float(np.exp(g[0]))
+        scaled = base.with_focal_scale(s) if free_f else base
+        depth = scaled.average_depth.copy()
+        depth[REF] = g[1:]
+        model = scaled.with_depths(depth)
+        depth[EXPR] = self._expression_depths(model, R, T)
         self.solves += 1
-        return base.with_depths(depth)
+        self.focal_scale = s
+        return scaled.with_depths(depth)
 
-    def _start(self, rays, d0, obs):
-        """Starting point of the adjustment: depths and key-frame poses (camera-origin form,
-        ``X_now = R X + T``) of the best of several depth hypotheses.
+    def _start(self, rays, d0, obs, s):
+        """Starting depths (4,) and key-frame poses (R (K, 3, 3), T (K, 3); ``X_now = R X + T``).
 
         The forehead beads' depth relative to the cheekbones' decides the sign of the
         parallax a turn causes, and faces differ in it by centimetres; started on the wrong
         side, the adjustment stays there. So forehead-to-cheekbone offsets from -30 to +30 mm
-        around the average (and the current model) are each tried with a global
-        four-point pose per key frame (SQPnP), and the lowest reprojection error wins.
+        around the average are each tried with a global four-point pose per key frame
+        (SQPnP), next to the current model with its poses, and the lowest reprojection error
+        wins, counted in units of the measurement noise plus the prior.
         """
         import cv2
         cam = self.base.camera
-        Kc = cam.K
-        cands = [d0 + np.array([-0.5, -0.5, 0.5, 0.5]) * off for off in np.arange(-30.0, 31.0, 7.5)]
-        cands.append(self.model.depth[REF])
-        best = None
+        Kc = cam.K.copy()
+        Kc[0, 0] *= s
+        Kc[1, 1] *= s
+        r = rays.copy()
+        r[:, :2] /= s
+        fits = []
+        if self.solves:
+            # the current model: the last solve's poses for its key frames, and the tracked
+            # poses (made with the current model) for the key frames since
+            Rs = [_rodrigues(k[2][None])[0] for k in self.keys]
+            Ts = [k[3] for k in self.keys]
+            n = len(self._solved[0])
+            Rs[:n], Ts[:n] = list(self._solved[0]), list(self._solved[1])
+            d = self.model.depth[REF]
+            P = r * d[:, None]
+            Y = np.einsum("kij,nj->kni", np.array(Rs), P) + np.array(Ts)[:, None, :]
+            img = np.stack([Kc[0, 0] * Y[..., 0] / Y[..., 2] + Kc[0, 2],
+                            Kc[1, 1] * Y[..., 1] / Y[..., 2] + Kc[1, 2]], -1)
+            e = ((img - obs) ** 2).sum(axis=(1, 2))
+            fits.append((float(e.sum()), float(np.median(e)), d, Rs, Ts))
+            offsets = (-30.0, 30.0)
+        else:
+            offsets = np.arange(-30.0, 31.0, 7.5)
+        cands = [d0 * s + np.array([-0.5, -0.5, 0.5, 0.5]) * off for off in offsets]
         for d in cands:
-            P = rays * d[:, None]
-            poses, err = [], 0.0
+            P = r * d[:, None]
+            Rs, Ts, errs = [], [], []
             for o in obs:
                 ok, rv, tv = cv2.solvePnP(P, o.reshape(-1, 1, 2), Kc, None, flags=cv2.SOLVEPNP_SQPNP)
                 if not ok:
-                    err = np.inf
                     break
-                img, _ = cv2.projectPoints(P, rv, tv, Kc, None)
-                err += float(((img.reshape(-1, 2) - o) ** 2).sum())
-                poses.append(np.concatenate([rv.ravel(), tv.ravel()]))
-            err += ((d - d0) / self.prior_mm).__pow__(2).sum() * 0.25
-            if best is None or err < best[0]:
-                best = (err, d, poses)
-        return np.concatenate([best[1]] + best[2])
+                Rs.append(cv2.Rodrigues(rv)[0])
+                Ts.append(tv.ravel())
+            if len(Rs) == len(obs):
+                Y = np.einsum("kij,nj->kni", np.array(Rs), P) + np.array(Ts)[:, None, :]
+                img = np.stack([Kc[0, 0] * Y[..., 0] / Y[..., 2] + Kc[0, 2],
+                                Kc[1, 1] * Y[..., 1] / Y[..., 2] + Kc[1, 2]], -1)
+                e = ((img - obs) ** 2).sum(axis=(1, 2))
+                fits.append((float(e.sum()), float(np.median(e)), d, Rs, Ts))
+        # in units of the measurement noise (each key frame leaves 2 of its 8 residuals to the
+        # shape): a hypothesis far from the average must explain the key frames clearly
+        # better, not just fit their noise
+        noise2 = max(min(f[1] for f in fits) / 2, 0.3 ** 2)
+        self.noise_px = float(np.sqrt(noise2))
+        best = min(fits, key=lambda f: f[0] / noise2 + float(
+            ((((f[2] - f[2].mean()) - (d0 - d0.mean())) / self.prior_mm) ** 2).sum()))
+        if best is not fits[0] and self.solves:
+            self._flips += 1
+        return best[2], np.array(best[3]), np.array(best[4])
 
-    def _expression_depths(self, model, poses):
+    def _expression_depths(self, model, R, T):
         """Depth of each expression bead (along its calibration ray) that keeps it, rectified,
         nearest its neutral position over the key frames (robust: Cauchy weights)."""
         cam = model.camera
-        R = _rodrigues(poses[:, :3])                  # (K, 3, 3)
-        T = poses[:, 3:]                              # (K, 3)
         obs = np.array([k[0][EXPR] for k in self.keys])       # (K, 10, 2)
         pred = np.array([k[1][EXPR] for k in self.keys])
         rays = model.rays[EXPR]                       # (10, 3)
@@ -233,3 +271,193 @@ class Refiner:
         den2 = c0 - 2 * c1 + c2_
         frac = np.where(den2 > 1e-12, 0.5 * (c0 - c2_) / np.where(den2 > 1e-12, den2, 1), 0.0)
         return base + offsets[jj] + np.clip(frac, -1, 1)
+
+
+def _skew(v):
+    """Cross-product matrices (..., 3, 3) of vectors (..., 3)."""
+    z = np.zeros(v.shape[:-1])
+    return np.stack([np.stack([z, -v[..., 2], v[..., 1]], -1),
+                     np.stack([v[..., 2], z, -v[..., 0]], -1),
+                     np.stack([-v[..., 1], v[..., 0], z], -1)], -2)
+
+
+def adjust(cam, px, obs, g, R, T, d0, *, prior_mm=20.0, focal_sigma=0.4, sigma_px=0.5,
+           iterations=30, huber_px=2.0, return_sigma=False, sym_mm=3.0):
+    """Bundle adjustment of four beads on their calibration rays and K rigid motions.
+
+    Levenberg-Marquardt with the key frames' poses eliminated (Schur complement:
+    each pose touches only its own frame's residuals), Huber-weighted
+    reprojection errors, and priors: the beads' depths relative to each other
+    near the average head (``prior_mm``), left and right beads at nearly the same
+    depth (``sym_mm``), their mean depth fixed (in mm of a face of average size),
+    the focal length's log-scale near the starting
+    intrinsics' (``focal_sigma``; 0 holds it fixed).
+
+    A longer focal length with the face proportionally further away looks the
+    same until the head turns (a dolly zoom), so internally depths and the
+    translations' z are divided by the focal scale ``s``: in those units a change of
+    ``s`` alone leaves a frontal face's image unchanged and the solver is not
+    left crawling along that valley. Rotation increments turn about the face
+    centre, which a turn leaves in place.
+
+    Parameters
+    ----------
+    cam : Camera
+        The starting intrinsics (focal length scaled by ``exp(g[0])``).
+    px : ndarray (4, 2)
+        Calibration image positions (undistorted).
+    obs : ndarray (K, 4, 2)
+        Key-frame image positions.
+    g : ndarray (5,)
+        ``[log focal scale, depth of m0, m1, m8, m9]`` (mm, at that focal scale).
+    R, T : ndarray (K, 3, 3), (K, 3)
+        Key-frame poses, ``X_now = R X + T``.
+    d0 : ndarray (4,)
+        The average head's depths (at focal scale 1).
+
+    Returns
+    -------
+    g, R, T
+    """
+    K = len(obs)
+    fx, fy = cam.fx, cam.fy
+    rx = (px[:, 0] - cam.cx) / fx
+    ry = (px[:, 1] - cam.cy) / fy
+    shape0 = d0 - d0.mean()
+    mean0 = d0.mean()
+    w_shape = sigma_px / prior_mm
+    w_mean = 100.0
+    free_f = focal_sigma > 0
+    w_focal = sigma_px / focal_sigma if free_f else 0.0
+    C = np.eye(4) - 0.25
+    # faces are nearly mirror-symmetric: the left and right beads of a pair sit at about the
+    # same depth (as in the average head), a prior that keeps noise from tilting the face
+    Dsym = np.array([[1.0, -1.0, 0.0, 0.0], [0.0, 0.0, 1.0, -1.0]])
+    sym0 = Dsym @ d0
+    w_sym = sigma_px / sym_mm
+    s_in = np.exp(g[0])
+    # internal unknowns: q = [log s, m (4)] with depth d = s m; T~ = (Tx, Ty, Tz / s)
+    q = np.concatenate([[g[0]], g[1:] / s_in])
+    Tt = T * np.array([1.0, 1.0, 1.0 / s_in])
+
+    def evaluate(q, R, Tt):
+        s = np.exp(q[0])
+        m = q[1:]
+        P = np.stack([rx * m, ry * m, s * m], axis=1)                # (4, 3)
+        RP = np.einsum("kij,nj->kni", R, P)                           # (K, 4, 3)
+        Y = RP + (Tt * (1.0, 1.0, s))[:, None, :]
+        u = s * fx * Y[..., 0] / Y[..., 2] + cam.cx
+        v = s * fy * Y[..., 1] / Y[..., 2] + cam.cy
+        r = np.stack([u, v], -1) - obs                                 # (K, 4, 2)
+        prior = np.concatenate([w_shape * (C @ m - shape0), [w_mean * (m.mean() - mean0),
+                                                             w_focal * q[0]],
+                                w_sym * (Dsym @ m - sym0)])
+        return s, m, P, RP, Y, r, prior
+
+    def cost(r, prior):
+        a = np.abs(r)
+        rho = np.where(a <= huber_px, 0.5 * a * a, huber_px * (a - 0.5 * huber_px))
+        return float(rho.sum() + 0.5 * (prior ** 2).sum())
+
+    s, m, P, RP, Y, r, prior = evaluate(q, R, Tt)
+    c = cost(r, prior)
+    lam = 1e-3
+    for _ in range(max(iterations, 1)):
+        iz = 1.0 / Y[..., 2]
+        Jy = np.zeros(Y.shape[:2] + (2, 3))                           # d(u, v) / dY
+        Jy[..., 0, 0] = s * fx * iz
+        Jy[..., 0, 2] = -s * fx * Y[..., 0] * iz * iz
+        Jy[..., 1, 1] = s * fy * iz
+        Jy[..., 1, 2] = -s * fy * Y[..., 1] * iz * iz
+        centre = P.mean(axis=0)
+        c_rel = RP - (R @ centre)[:, None, :]
+        Jt = Jy.copy()
+        Jt[..., 2] *= s                                               # dY / dTz~ = s
+        Jp = np.concatenate([-Jy @ _skew(c_rel), Jt], axis=-1)        # (K, 4, 2, 6)
+        Jg = np.zeros(Y.shape[:2] + (2, 5))
+        # log s: through P's z and T's z, and the explicit focal factor
+        dY_ds = (np.stack([np.zeros(4), np.zeros(4), s * m], 1) @ R.transpose(0, 2, 1)
+                 + np.stack([np.zeros(K), np.zeros(K), s * Tt[:, 2]], 1)[:, None, :])
+        Jg[..., 0] = (Jy @ dY_ds[..., None])[..., 0]
+        Jg[..., 0, 0] += s * fx * Y[..., 0] * iz
+        Jg[..., 1, 0] += s * fy * Y[..., 1] * iz
+        dP_dm = np.stack([rx, ry, np.full(4, s)], axis=1)             # dP_n / dm_n
+        Jd = (Jy @ (dP_dm @ R.transpose(0, 2, 1))[..., None])[..., 0]  # (K, 4, 2)
+        for n in range(4):
+            Jg[:, n, :, 1 + n] = Jd[:, n]
+        a = np.abs(r)
+        w = np.where(a <= huber_px, 1.0, huber_px / np.maximum(a, 1e-12))
+        Jp2 = Jp.reshape(K, 8, 6)
+        Jg2 = Jg.reshape(K, 8, 5)
+        r2 = r.reshape(K, 8)
+        w2 = w.reshape(K, 8)
+        Jpw = Jp2.transpose(0, 2, 1) * w2[:, None, :]                 # (K, 6, 8)
+        Jgw = Jg2.transpose(0, 2, 1) * w2[:, None, :]
+        Hpp = Jpw @ Jp2
+        Hpg = Jpw @ Jg2
+        Hgg = (Jgw @ Jg2).sum(axis=0)
+        bp = (Jpw @ r2[..., None])[..., 0]
+        bg = (Jgw @ r2[..., None])[..., 0].sum(axis=0)
+        Jpr = np.zeros((8, 5))
+        Jpr[:4, 1:] = w_shape * C
+        Jpr[4, 1:] = w_mean / 4
+        Jpr[5, 0] = w_focal
+        Jpr[6:, 1:] = w_sym * Dsym
+        if not free_f:                  # the focal length held: its row and column drop out
+            Jg2 = Jg2.copy()
+            Jg2[..., 0] = 0.0
+            Hpg[..., 0] = 0.0
+        Hgg = Hgg + Jpr.T @ Jpr
+        bg = bg + Jpr.T @ prior
+        if not free_f:
+            Hgg[0, :] = Hgg[:, 0] = 0.0
+            Hgg[0, 0] = 1.0
+            bg[0] = 0.0
+        info = (Hgg, Hpg, Hpp, float((w2 * r2 * r2).sum()), r2.size)
+        if iterations == 0:
+            break
+        while True:
+            Hpp_l = Hpp + lam * (np.einsum("kaa->ka", Hpp)[..., None] * np.eye(6) + 1e-9 * np.eye(6))
+            Hgg_l = Hgg + lam * (np.diag(np.diag(Hgg)) + 1e-9 * np.eye(5))
+            inv = np.linalg.inv(Hpp_l)                                # (K, 6, 6)
+            HgpI = Hpg.transpose(0, 2, 1) @ inv                       # (K, 5, 6)
+            S = Hgg_l - (HgpI @ Hpg).sum(axis=0)
+            rhs = -bg + (HgpI @ bp[..., None])[..., 0].sum(axis=0)
+            dg = np.linalg.solve(S, rhs)
+            dp = -(inv @ (bp + Hpg @ dg)[..., None])[..., 0]
+            q_n = q + dg
+            dR = _rodrigues(dp[:, :3])
+            Rc = R @ centre
+            R_n = dR @ R
+            # the centre stays put under the turn; the shift is in T~ units (z divided by s)
+            Tt_n = Tt + dp[:, 3:] + (Rc - (dR @ Rc[..., None])[..., 0]) / (1.0, 1.0, s)
+            ev = evaluate(q_n, R_n, Tt_n)
+            c_n = cost(ev[5], ev[6])
+            if np.isfinite(c_n) and c_n <= c:
+                break
+            lam *= 10.0
+            if lam > 1e8:
+                ev = None
+                break
+        if ev is None:
+            break
+        q, R, Tt = q_n, R_n, Tt_n
+        s, m, P, RP, Y, r, prior = ev
+        done = c - c_n < 1e-6 * max(c, 1.0)
+        c = c_n
+        lam = max(lam / 10.0, 1e-7)
+        if done:
+            break
+    s = np.exp(q[0])
+    if return_sigma:
+        # standard deviation of the log focal scale: the Schur complement's inverse, times
+        # the residuals' variance
+        Hgg, Hpg, Hpp, rss, n = info
+        S = Hgg - (Hpg.transpose(0, 2, 1) @ np.linalg.inv(Hpp + 1e-9 * np.eye(6)) @ Hpg).sum(axis=0)
+        var = rss / max(1, n - 6 * K - 5)
+        try:
+            sig = float(np.sqrt(max(np.linalg.inv(S)[0, 0] * var, 0.0))) if free_f else 0.0
+        except np.linalg.LinAlgError:
+            sig = np.inf
+        return np.concatenate([[q[0]], q[1:] * s]), R, Tt * (1.0, 1.0, s), sig
+    return np.concatenate([[q[0]], q[1:] * s]), R, Tt * (1.0, 1.0, s)

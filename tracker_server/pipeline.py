@@ -171,7 +171,7 @@ class Pipeline:
             self.session_id, self.epoch, (w, h), cal.neutral, tracker=TRACKER_NAME,
             tracker_version=__version__, time_base_us=int(t_us))
         self.tracker = MarkerTracker(cal, bounds, (w, h), self.config.min_quality)
-        self.model = fit_average(cal.neutral, self.camera((w, h)))
+        self.model = fit_average(cal.neutral, self.camera((w, h)), bool(self.config.camera))
         self.pose = ModelPose(self.model)
         self.refiner = Refiner(self.model, self.fps) if self.config.refine_model else None
         self.pose_smoother.reset()
@@ -268,7 +268,8 @@ class Pipeline:
                 self.pose.set_model(refined)
         rect = self._smooth(rectified, r.predicted)
         params = normalise(rect, self.cal.neutral, self._maxima)
-        pose = self.pose_smoother(self.pose.head_pose(R, t)) if self.with_head_pose else None
+        pose = (self.pose_smoother(self.pose.head_pose(R, t, und[_REF], ~r.predicted[_REF]))
+                if self.with_head_pose else None)
         return self._emit(i, "tracked", r.markers, r.predicted, params, t_us, pose,
                           regions=tuple(r.regions))
 
