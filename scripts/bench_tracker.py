@@ -2,6 +2,7 @@
 """Tracker speed on one core, against a full-frame OpenCV baseline on the same decoded frames.
 
     scripts/bench_tracker.py [--frames N] [--sizes 640x480,1280x720,1920x1080] [--repeat R]
+        [--first F]
 
 Frames of the synthetic performer ("calm") are rendered and held in memory
 (decode excluded). For each size it reports the median cost per frame of
@@ -14,6 +15,11 @@ a shared machine). Frames are fed forwards then backwards (R times) so the
 motion stays continuous, in alternating blocks of tracking and baseline for each
 size, repeated, so that load hits them all and neither flushes the other's caches.
 Medians, because the machine is shared; the ratios are measured in the same run.
+
+The head model's share (6-DoF pose, 3-D rectification, key-frame bookkeeping) is
+measured in the same run against a pipeline without it (homography
+rectification, no head pose): both process every frame, one after the other.
+``--first`` starts the frames later in the script (90: the head is moving).
 """
 
 from __future__ import annotations
@@ -47,10 +53,10 @@ def baseline(image, low, high):
 class Size:
     """One image size: its frames, a calibrated pipeline, and the timings so far."""
 
-    def __init__(self, size, n):
-        perf = SyntheticPerformer("calm", size=size, n_frames=n)
+    def __init__(self, size, n, first=0):
+        perf = SyntheticPerformer("calm", size=size, n_frames=first + n)
         self.size, self.low, self.high = size, perf.hsv_low, perf.hsv_high
-        self.frames = [f.image for f in perf]
+        self.frames = [perf.frame(0).image] + [perf.frame(i).image for i in range(first + 1, first + n)]
         bounds = ColourBounds(perf.hsv_low, perf.hsv_high)
         self.cal = []
         for _ in range(7):
@@ -61,7 +67,12 @@ class Size:
                                  session_id=b"benchmrk")
         r = self.pipeline.process(self.frames[0], 0)
         assert r.status == "calibrated", r.reason
+        self.plain = Pipeline(TrackerConfig(hsv_low=perf.hsv_low, hsv_high=perf.hsv_high,
+                                            rectification="homography"),
+                              session_id=b"benchmrk", head_pose=False)
+        self.plain.process(self.frames[0], 0)
         self.wall, self.cpu, self.base, self.base_cpu = [], [], [], []
+        self.plain_cpu = []
         self.statuses: dict[str, int] = {}
         self.t_us = 0
 
@@ -74,6 +85,9 @@ class Size:
             self.wall.append(t1 - t0)
             self.cpu.append(c1 - c0)
             self.statuses[res.status] = self.statuses.get(res.status, 0) + 1
+            c0 = time.process_time()
+            self.plain.process(self.frames[i], self.t_us)
+            self.plain_cpu.append(time.process_time() - c0)
 
     def baseline_block(self, order):
         for i in order:
@@ -93,10 +107,12 @@ def main(argv=None):
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--sizes", default="640x480,1280x720,1920x1080")
+    ap.add_argument("--first", type=int, default=0, help="first tracked frame of the script "
+                    "(0: the neutral start; 90: the head moving)")
     a = ap.parse_args(argv)
     cv2.setNumThreads(1)
     sizes = [tuple(int(v) for v in s.split("x")) for s in a.sizes.split(",")]
-    runs = {size: Size(size, a.frames) for size in sizes}
+    runs = {size: Size(size, a.frames, a.first) for size in sizes}
     order = list(range(1, a.frames)) + list(range(a.frames - 2, 0, -1))
     # alternate blocks (one pass over the frames each) of tracking and baseline, size after
     # size, repeated: a busy spell of the shared machine hits all of them, and neither
@@ -104,7 +120,7 @@ def main(argv=None):
     for r in runs.values():  # one untimed pass each: steady state, not first-call costs
         r.track_block(order)
         r.baseline_block(order)
-        r.wall, r.cpu, r.base, r.base_cpu, r.statuses = [], [], [], [], {}
+        r.wall, r.cpu, r.base, r.base_cpu, r.statuses, r.plain_cpu = [], [], [], [], {}, []
     for _ in range(a.repeat):
         for r in runs.values():
             r.track_block(order)
@@ -115,6 +131,11 @@ def main(argv=None):
     for size, r in runs.items():
         print(f"| {size[0]}x{size[1]} | {ms(r.wall):.3f} | {ms(r.cpu):.3f} | {ms(r.base):.3f} "
               f"| {ms(r.base_cpu):.3f} | {ms(r.base_cpu) / ms(r.cpu):.1f}x | {ms(r.cal):.1f} | {r.statuses} |")
+    print("\n| size | tracking median ms (CPU) | without head model median ms (CPU) | head model ms |")
+    print("|---|---|---|---|")
+    for size, r in runs.items():
+        print(f"| {size[0]}x{size[1]} | {ms(r.cpu):.3f} | {ms(r.plain_cpu):.3f} "
+              f"| {ms(r.cpu) - ms(r.plain_cpu):+.3f} |")
     if (640, 480) in runs and (1920, 1080) in runs:
         lo, hi = runs[(640, 480)], runs[(1920, 1080)]
         print(f"\ngrowth 640x480 -> 1920x1080: tracking {ms(hi.cpu) / ms(lo.cpu):.2f}x (CPU), "

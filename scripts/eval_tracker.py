@@ -3,7 +3,7 @@
 
     scripts/eval_tracker.py [--frames N] [--scenarios calm,turns,hard,colour] [--smoothing-study]
         [--one-euro MIN_CUTOFF,BETA] [--half-gaussian SIGMA] [--fixed-colour | --auto-colour]
-        [--rectification model|homography] [--no-refine] [--true-camera]
+        [--rectification model|homography] [--no-refine] [--true-camera] [--pose-study]
 
 For each scenario the frames go through one Pipeline (the scenario's bead colour
 bounds, or --auto-colour) and are compared with SyntheticFrame ground truth:
@@ -74,6 +74,7 @@ class Score:
         self.sq, self.sq_floor = [], []
         self.out, self.truth = [], []
         self.pose_err = []
+        self.pose_out, self.pose_truth = [], []
         self.recovery = []
         self._hand_left = None
         self._was_occluded = False
@@ -114,6 +115,11 @@ class Score:
             # the tracker's pose is relative to its calibration frame, the truth to frame 0
             hp, gt = r.head_pose, relative_pose(f.head_pose, self.cal_pose)
             self.pose_err.append([hp.yaw - gt.yaw, hp.pitch - gt.pitch, hp.roll - gt.roll])
+            self.pose_out.append([hp.yaw, hp.pitch, hp.roll])
+            self.pose_truth.append([gt.yaw, gt.pitch, gt.roll])
+        else:
+            self.pose_out.append([np.nan] * 3)
+            self.pose_truth.append([np.nan] * 3)
 
     def row(self, name):
         rms = float(np.sqrt(np.mean(self.sq))) if self.sq else float("nan")
@@ -124,6 +130,22 @@ class Score:
                 f"({self.tracked}/{self.trackable}) | {np.mean(self.err):.3f} | {np.percentile(self.err, 95):.3f} "
                 f"| {self.swaps} | {rec} | {rms:.4f} | {rmsf:.4f} | {rms / rmsf:.2f} "
                 f"| {pe[0]:.1f}/{pe[1]:.1f}/{pe[2]:.1f} | {1e3 * np.median(self.times):.2f} |")
+
+
+def pose_figures(out, truth):
+    """Head pose RMS error (3,), jitter (3,) (RMS frame-to-frame change of the error, /sqrt 2)
+    and the sub-frame delay (frames) that best aligns the output with the truth."""
+    O, T = np.array(out, float), np.array(truth, float)
+    rms = np.sqrt(np.nanmean((O - T) ** 2, axis=0))
+    jitter = np.sqrt(np.nanmean(np.diff(O - T, axis=0) ** 2, axis=0) / 2)
+    best = (np.inf, 0.0)
+    for lag in np.arange(0.0, 3.01, 0.1):
+        k, w = int(lag), lag - int(lag)
+        b = (1 - w) * T[1: len(T) - k] + w * T[: len(T) - k - 1]
+        e = float(np.sqrt(np.nanmean((O[k + 1:] - b) ** 2)))
+        if e < best[0]:
+            best = (e, float(lag))
+    return rms, jitter, best[1]
 
 
 def smoothing_figures(out, ref):
@@ -171,6 +193,8 @@ def main(argv=None):
                     help="One Euro parameters (Hz, per face width per second)")
     ap.add_argument("--half-gaussian", type=float, default=None, metavar="SIGMA", help="frames")
     ap.add_argument("--rectification", default=None, choices=RECTIFICATIONS)
+    ap.add_argument("--pose-study", action="store_true", help="head pose with and without its "
+                    "temporal filter: RMS error, jitter and lag")
     ap.add_argument("--no-refine", action="store_true", help="keep the average head model (no "
                     "refinement from head motion)")
     ap.add_argument("--true-camera", action="store_true", help="give the synthetic camera's "
@@ -179,7 +203,7 @@ def main(argv=None):
     print("| scenario | tracked | marker err mean px | p95 px | label swaps | frames to recover "
           "| params RMS | floor RMS | ratio | pose RMS yaw/pitch/roll deg | ms/frame |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
-    study = {}
+    study, pose_study = {}, {}
     for name in a.scenarios.split(","):
         perf = SyntheticPerformer(name, seed=a.seed, n_frames=a.frames)
         base = TrackerConfig(hsv_low=perf.hsv_low, hsv_high=perf.hsv_high, auto_colour=not a.fixed_colour)
@@ -200,6 +224,10 @@ def main(argv=None):
         names = list(SMOOTHERS) if a.smoothing_study else [base.smoothing]
         pipes = {s: Pipeline(TrackerConfig(**{**base.__dict__, "smoothing": s}), fps=perf.fps)
                  for s in names}
+        if a.pose_study:
+            names.append("raw pose")
+            pipes["raw pose"] = Pipeline(base, fps=perf.fps)
+            pipes["raw pose"].pose_smoother = head_pose.PoseSmoother(alpha=1.0, beta=0.0)
         scores = {s: Score() for s in names}
         neutral = perf.neutral
         maxima = FaceMetrics.from_neutral(neutral).maxima()
@@ -211,7 +239,20 @@ def main(argv=None):
                 scores[s].add(f, r, floor, time.perf_counter() - t0)
         print(scores[base.smoothing].row(name), flush=True)
         if a.smoothing_study:
-            study[name] = {s: smoothing_figures(scores[s].out, scores[s].truth) for s in names}
+            study[name] = {s: smoothing_figures(scores[s].out, scores[s].truth) for s in names
+                           if s in SMOOTHERS}
+        if a.pose_study:
+            pose_study[name] = {k: pose_figures(scores[k].pose_out, scores[k].pose_truth)
+                                for k in ("raw pose", base.smoothing)}
+    if pose_study:
+        print()
+        print("| scenario | head pose | RMS yaw/pitch/roll deg | jitter yaw/pitch/roll deg | lag frames |")
+        print("|---|---|---|---|---|")
+        for name, figs in pose_study.items():
+            for k, (rms, jit, lag) in figs.items():
+                label = "unfiltered" if k == "raw pose" else "filtered (default)"
+                print(f"| {name} | {label} | {'/'.join(f'{v:.2f}' for v in rms)} "
+                      f"| {'/'.join(f'{v:.3f}' for v in jit)} | {lag:.1f} |")
     if study:
         print()
         print("| scenario | smoother | jitter vs floor | lag frames | params RMS vs floor |")

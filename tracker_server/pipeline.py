@@ -82,7 +82,9 @@ class Pipeline:
     session_id : bytes, optional
         8 bytes for the calibration packets (random by default).
     head_pose : bool
-        Attach the head pose block to frame packets.
+        Attach the head pose block to frame packets. Without it and with the
+        homography rectification the head model is skipped altogether (and a
+        lost reference bead drops the frame instead of being predicted).
     fps : float
         Nominal frame rate (the smoother's time constant).
     """
@@ -175,7 +177,9 @@ class Pipeline:
         self.pose = ModelPose(self.model)
         self.refiner = Refiner(self.model, self.fps) if self.config.refine_model else None
         self.pose_smoother.reset()
-        self.tracker.predict_reference = self._predict_reference
+        self._use_model = self.with_head_pose or self.config.rectification == "model"
+        # one lost reference bead is placed by the head model (which needs the pose every frame)
+        self.tracker.predict_reference = self._predict_reference if self._use_model else None
         self._maxima = self.calibration.maxima_array()
         self.searching = False
         self.smoother = self._new_smoother()
@@ -252,10 +256,16 @@ class Pipeline:
                     self._recalibrate = True
                 return self._result(i, "searching", r.markers, reason=r.reason, regions=tuple(r.regions))
             return self._result(i, "dropped", r.markers, reason=r.reason, regions=tuple(r.regions))
+        rectified = r.rectified
+        if not self._use_model:
+            # no head pose wanted and the homography rectifies: the head model is not needed
+            rect = self._smooth(rectified, r.predicted)
+            params = normalise(rect, self.cal.neutral, self._maxima)
+            return self._emit(i, "tracked", r.markers, r.predicted, params, t_us, None,
+                              regions=tuple(r.regions))
         cam = self.model.camera
         und = cam.undistort(r.markers)
         R, t, _ = self.pose.estimate(und[_REF], ~r.predicted[_REF])
-        rectified = r.rectified
         if self.config.rectification == "model":
             rectified = rectification.model_rectify(self.model, R, t, r.markers)
             keep = r.predicted.copy()
