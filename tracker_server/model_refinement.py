@@ -68,7 +68,7 @@ class Refiner:
         Stop learning this long after calibration.
     """
 
-    STAGES = (4, 8, 14, 24, 40)
+    STAGES = (4, 6, 8, 10, 13, 16, 20, 24, 32, 40)
     FOCAL_SPAN = 12.0
     FOCAL_SIGMA = 0.03      # largest standard deviation of log focal scale accepted
 
@@ -82,7 +82,8 @@ class Refiner:
         self.noise_px = 0.5
         self._recent: list = []
         self._flips = 0
-        self._jitter2 = np.radians(1.0) ** 2   # start wary; it settles within a second or two
+        self._width = float(np.linalg.norm(model.image_points[8] - model.image_points[9]))
+        self._jitter2 = 0.5 ** 2       # px^2: start wary; it settles within a second or two
         self.prior_mm = prior_mm
         self.max_frames = int(max_seconds * fps)
         self.frames = 0
@@ -105,13 +106,15 @@ class Refiner:
             self._recent = []
             return None
         rv = np.asarray(rvec, float)
-        # the pose's frame-to-frame trembling (second differences; a turning head hardly
-        # accelerates in a frame): key frames must stand out from it
-        self._recent = (self._recent + [rv])[-3:]
+        # the measurement's trembling, from the reference beads' second differences (a moving
+        # head hardly accelerates in a frame), as the turn it would fake: key frames must stand
+        # out from it. A turn moves the beads by about a fifth of the face width per radian
+        # (their depths differ by about that fraction of it).
+        self._recent = (self._recent + [np.asarray(markers, float)[REF]])[-3:]
         if len(self._recent) == 3:
             d2 = self._recent[2] - 2 * self._recent[1] + self._recent[0]
-            self._jitter2 = 0.95 * self._jitter2 + 0.05 * float(d2 @ d2) / 18.0
-        jitter = np.sqrt(self._jitter2)
+            self._jitter2 = 0.95 * self._jitter2 + 0.05 * float((d2 * d2).mean()) / 6.0
+        jitter = np.sqrt(self._jitter2) / (0.2 * self._width)
         spacing = max(self.spacing, 2 * jitter)
         min_turn = max(self.min_turn, 3 * jitter)
         if self.keys:
@@ -156,8 +159,11 @@ class Refiner:
             sig = adjust(base.camera, px, obs, g, R, T, d0, prior_mm=self.prior_mm, focal_sigma=0.4,
                          sigma_px=self.noise_px, iterations=0, return_sigma=True)[3]
             free_f = sig <= self.FOCAL_SIGMA
+        # later stages start from the last solution: fewer steps keep each stage short (the
+        # focal length, along its shallow valley, needs more)
         g, R, T = adjust(base.camera, px, obs, g, R, T, d0, prior_mm=self.prior_mm,
-                         focal_sigma=0.4 if free_f else 0.0, sigma_px=self.noise_px)
+                         focal_sigma=0.4 if free_f else 0.0, sigma_px=self.noise_px,
+                         iterations=30 if self.solves == 0 or free_f else 12)
         self._solved = (R, T)
         s = float(np.exp(g[0]))
         scaled = base.with_focal_scale(s) if free_f else base
