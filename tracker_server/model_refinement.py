@@ -247,7 +247,7 @@ class Refiner:
         nrm = model.normals[EXPR]
         neutral = cam.project(model.points[EXPR])     # (10, 2)
         base = model.average_depth[EXPR]
-        offsets = np.arange(-40.0, 40.5, 1.0)         # mm along the ray
+        offsets = np.arange(-30.0, 30.5, 1.0)         # mm along the ray
         d = base[None, :] + offsets[:, None]          # (m, 10)
         X = rays[None] * d[..., None]                 # (m, 10, 3)
         # current rays of the observations
@@ -263,12 +263,20 @@ class Refiner:
         Y = o[:, None, None, :] + s[..., None] * qd[:, None, :, :]           # (K, m, 10, 3)
         img = np.stack([cam.fx * Y[..., 0] / Y[..., 2] + cam.cx,
                         cam.fy * Y[..., 1] / Y[..., 2] + cam.cy], axis=-1)
-        e2 = ((img - neutral[None, None]) ** 2).sum(-1)                     # (K, m, 10)
-        e2 = np.where(pred[:, None, :], np.nan, e2)
+        e = np.where(pred[:, None, :, None], np.nan, img - neutral[None, None])  # (K, m, 10, 2)
+        # an expression held through the key frames is not parallax: only how the rectified
+        # position varies with the head's turn speaks for a depth (the key frames of the first
+        # seconds may well all turn one way)
+        e = e - np.nanmedian(e, axis=0, keepdims=True)
+        e2 = (e ** 2).sum(-1)                                               # (K, m, 10)
         # robust cost: Cauchy with a scale of a third of the bead's typical motion (px)
         c2 = np.nanmedian(e2[:, len(offsets) // 2], axis=0) + 1.0            # (10,)
         cost = np.nansum(np.log1p(e2 / c2[None, None]), axis=0)            # (m, 10)
         cost += (offsets[:, None] / self.prior_mm) ** 2 * 0.5
+        # mirror pairs (brows, mouth corners) share one correction of the average depth: a
+        # face is nearly symmetric, and the pair's evidence is twice a bead's
+        for a, b in _PAIRS:
+            cost[:, a] = cost[:, b] = cost[:, a] + cost[:, b]
         j = np.argmin(cost, axis=0)
         # parabola through the best grid point and its neighbours
         jj = np.clip(j, 1, len(offsets) - 2)
@@ -277,6 +285,11 @@ class Refiner:
         den2 = c0 - 2 * c1 + c2_
         frac = np.where(den2 > 1e-12, 0.5 * (c0 - c2_) / np.where(den2 > 1e-12, den2, 1), 0.0)
         return base + offsets[jj] + np.clip(frac, -1, 1)
+
+
+# mirror pairs among the expression beads, as indices into EXPRESSION (m2-m7, m3-m6, m4-m5,
+# m10-m11)
+_PAIRS = [(EXPR.index(a), EXPR.index(b)) for a, b in ((2, 7), (3, 6), (4, 5), (10, 11))]
 
 
 def _skew(v):
