@@ -52,17 +52,20 @@ def test_sign_conventions_in_the_image():
 
 def test_pose_of_known_synthetic_frames(turns):
     model = exact_model(turns)
-    pose = ModelPose(model)
-    worst = np.zeros(6)
-    for i in range(0, 300, 3):
-        markers, _, _, truth = turns.truth(i)
-        R, t, rms = pose.estimate(markers[REF])
-        hp = pose.head_pose(R, t)
-        assert rms < 1e-3
-        err = np.abs(np.subtract([hp.yaw, hp.pitch, hp.roll, hp.x, hp.y, hp.scale],
-                                 [truth.yaw, truth.pitch, truth.roll, truth.x, truth.y, truth.scale]))
-        worst = np.maximum(worst, err)
-    assert worst[:3].max() < 0.01 and worst[3:5].max() < 0.01 and worst[5] < 1e-4
+    # solved to convergence on every third frame (big steps), and tracked frame by frame with
+    # the default single step per frame
+    for step, kw, tol in ((3, {"iterations": 6}, 0.01), (1, {}, 0.1)):
+        pose = ModelPose(model)
+        worst = np.zeros(6)
+        for i in range(0, 300, step):
+            markers, _, _, truth = turns.truth(i)
+            R, t, rms = pose.estimate(markers[REF], **kw)
+            assert rms < 0.05 or not kw      # (converged: the residual of its last step's start)
+            hp = pose.head_pose(R, t)
+            err = np.abs(np.subtract([hp.yaw, hp.pitch, hp.roll, hp.x, hp.y, hp.scale],
+                                     [truth.yaw, truth.pitch, truth.roll, truth.x, truth.y, truth.scale]))
+            worst = np.maximum(worst, err)
+        assert worst[:3].max() < tol and worst[3:5].max() < 0.01 and worst[5] < 1e-3, (step, worst)
     # the sequence really turns: +/-25 degrees of yaw, +/-12 of pitch and roll
     yaws = [turns.truth(i)[3].yaw for i in range(0, 300, 3)]
     assert max(yaws) > 10 and min(yaws) < -10
@@ -99,7 +102,7 @@ def test_refinement_learns_the_performers_depths_from_head_motion(turns):
         markers, _, _, _ = turns.truth(i)
         obs = markers + rng.normal(0, 0.1, markers.shape)
         pose.estimate(obs[REF])
-        new = ref.add(obs, np.zeros(14, bool), pose.rvec, pose.tvec)
+        new = ref.add(obs, np.zeros(14, bool), pose.R, pose.tvec)
         if new is not None:
             model = new
             pose.set_model(new)

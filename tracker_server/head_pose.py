@@ -72,7 +72,9 @@ def estimate(current, neutral, H_cal_to_cur=None) -> HeadPose:
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-_REF = np.array(REFERENCE_QUAD)[[0, 1, 3, 2]]  # layout order m0 m1 m8 m9
+_W2_ALL = np.array([400.0, 400.0, 400.0, 0.04, 0.04, 0.04]) * 1e-3
+_W2_THREE = np.array([400.0, 400.0, 400.0, 0.04, 0.04, 0.04])
+_DIAG6 = np.diag_indices(6)
 
 
 def rotation(yaw: float, pitch: float, roll: float) -> np.ndarray:
@@ -106,15 +108,21 @@ class ModelPose:
 
     The pose is ``X_now = R (X - C) + C + t`` for a model point ``X`` (head
     frame), ``C`` the face centre. Each frame starts from the previous pose moved
-    by its last change (constant velocity) and takes a few damped Gauss-Newton
-    steps on the reprojection error of the measured reference beads (Jacobians
-    from ``cv2.projectPoints``); a weak prior towards that start keeps the
-    solution unique when only three beads are measured.
+    by its last change (constant velocity) and takes damped Gauss-Newton steps
+    (analytic Jacobians; a turn is an increment about the face centre) on the
+    reprojection error of the measured reference beads: one per frame while
+    four beads are tracked (each frame goes on from the last, so the pose
+    converges over frames as it moves), up to three otherwise. A weak prior
+    towards the start keeps the solution unique when only three beads are
+    measured.
 
     Parameters
     ----------
     model : HeadModel
     """
+
+    extrapolate = True      # start from the last pose moved by its last change
+    steps = 0               # Gauss-Newton steps taken so far (for the figures)
 
     def __init__(self, model):
         self.set_model(model)
@@ -128,21 +136,25 @@ class ModelPose:
             t = (self.tvec - self.C) * (model.centre[2] / self.C[2])
         self.model = model
         self.K = model.camera.K
+        cam = model.camera
+        self._fc = (cam.fx, cam.fy, cam.cx, cam.cy)
         self.C = model.centre
         self.obj = model.points[list(REFERENCE)] - self.C
         self._cal = model.camera.project(model.points[list(REFERENCE)]).mean(axis=0)
         if t is not None:
             self.tvec = self.C + t
             self.prev = None
+            self._vel = None
 
     def reset(self):
         """Back to the calibration pose (identity)."""
-        self.rvec = np.zeros(3)
+        self.R = np.eye(3)
         self.tvec = self.C.copy()
         self.prev = None
+        self._vel = None
         self.fresh = False
 
-    def estimate(self, ref_px, measured=None, iterations=3, commit=True):
+    def estimate(self, ref_px, measured=None, iterations=None, commit=True):
         """Pose from the reference beads' image positions.
 
         Parameters
@@ -151,6 +163,10 @@ class ModelPose:
             m0, m1, m8, m9 (undistorted) image positions.
         measured : ndarray of bool, shape (4,), optional
             False for a predicted bead (not used); at least three must be measured.
+        iterations : int, optional
+            Gauss-Newton steps at most; default one while four beads are tracked from
+            frame to frame (the start is within a fraction of a degree and the next frame
+            goes on from here), three otherwise.
         commit : bool
             Keep the result as the current pose (False: only look).
 
@@ -162,55 +178,103 @@ class ModelPose:
         rms : float
             Reprojection RMS of the measured beads, px.
         """
-        m = np.ones(4, bool) if measured is None else np.asarray(measured, bool)
-        if m.sum() < 3:
-            raise ValueError("head pose needs at least three measured reference beads")
-        if self.prev is None and self.fresh and m.all():
-            # no recent pose (start, after a loss): a global solution to start from
-            ok, rv, tv = cv2.solvePnP(self.obj, np.asarray(ref_px, float).reshape(-1, 1, 2),
-                                      self.K, None, flags=cv2.SOLVEPNP_SQPNP)
-            if ok:
-                self.rvec, self.tvec = rv.ravel(), tv.ravel()
-        if self.prev is not None:
-            r0 = self.rvec + (self.rvec - self.prev[0])
-            t0 = self.tvec + (self.tvec - self.prev[1])
+        if measured is None or measured.all():
+            m, every = None, True
+            obs = np.asarray(ref_px, float)
+            obj = self.obj
         else:
-            r0, t0 = self.rvec.copy(), self.tvec.copy()
-        obj = self.obj[m]
-        obs = np.asarray(ref_px, float)[m].reshape(-1)
-        x = np.concatenate([r0, t0])
-        start = x.copy()
+            m = np.asarray(measured, bool)
+            if m.sum() < 3:
+                raise ValueError("head pose needs at least three measured reference beads")
+            every = False
+            obs = np.asarray(ref_px, float)[m]
+            obj = self.obj[m]
+        if self.prev is None and self.fresh and every:
+            # no recent pose (start, after a loss): a global solution to start from
+            ok, rv, tv = cv2.solvePnP(self.obj, obs.reshape(-1, 1, 2), self.K, None,
+                                      flags=cv2.SOLVEPNP_SQPNP)
+            if ok:
+                self.R, self.tvec = cv2.Rodrigues(rv)[0], tv.ravel()
+        if iterations is None:
+            iterations = 1 if every and self.prev is not None else 3
+        if self.prev is not None and self.extrapolate:
+            # the last change, averaged with the one before: with a face model that is not
+            # quite the performer's, Gauss-Newton overshoots along the face's flat direction
+            # (a nod against a vertical shift) and a plain last-change extrapolation would
+            # swing ever wider
+            w = cv2.Rodrigues(self.R @ self.prev[0].T)[0].ravel()
+            v = self.tvec - self.prev[1]
+            if self._vel is not None:
+                w, v = 0.5 * (w + self._vel[0]), 0.5 * (v + self._vel[1])
+            vel = (w, v)
+            R = cv2.Rodrigues(w)[0] @ self.R
+            T = self.tvec + v
+        else:
+            R, T = self.R, self.tvec
+            vel = None
+        fx, fy, cx, cy = self._fc
+        n = len(obj)
+        J = np.empty((2 * n, 6))
+        acc = np.zeros(6)
         # prior towards the constant-velocity start, as squared px per unit: 3 degrees or
         # 5 mm cost a pixel with three beads (6 equations for 6 unknowns: the prior picks the
         # solution near the last one); with four only a trace of it, as damping
-        W2 = np.array([400.0, 400.0, 400.0, 0.04, 0.04, 0.04]) * (1e-3 if m.all() else 1.0)
+        W2 = _W2_ALL if every else _W2_THREE
         for _ in range(iterations):
-            img, J = cv2.projectPoints(obj, x[:3], x[3:], self.K, None)
-            r = img.reshape(-1) - obs
-            J = J[:, :6]
+            P = obj @ R.T                         # turned about the face centre
+            Y = P + T
+            iz = 1.0 / Y[:, 2]
+            a = fx * iz
+            b = -a * Y[:, 0] * iz
+            c = fy * iz
+            d = -c * Y[:, 1] * iz
+            r = np.concatenate([a * Y[:, 0] + cx - obs[:, 0], c * Y[:, 1] + cy - obs[:, 1]])
+            px, py, pz = P[:, 0], P[:, 1], P[:, 2]
+            # d(u, v) / d(turn, shift): a turn dw moves P by dw x P
+            J[:n, 0] = b * py
+            J[:n, 1] = a * pz - b * px
+            J[:n, 2] = -a * py
+            J[:n, 3] = a
+            J[:n, 4] = 0.0
+            J[:n, 5] = b
+            J[n:, 0] = -c * pz + d * py
+            J[n:, 1] = -d * px
+            J[n:, 2] = c * px
+            J[n:, 3] = 0.0
+            J[n:, 4] = c
+            J[n:, 5] = d
             A = J.T @ J
-            A[np.diag_indices(6)] += W2
-            g = J.T @ r + W2 * (x - start)
-            dx = np.linalg.solve(A, -g)
-            x = x + dx
-            if np.abs(dx[:3]).max() < 1e-6:
+            A[_DIAG6] += W2
+            ok, dx = cv2.solve(A, -(J.T @ r + W2 * acc)[:, None], flags=cv2.DECOMP_CHOLESKY)
+            dx = dx.ravel()
+            acc += dx
+            R = cv2.Rodrigues(dx[:3])[0] @ R
+            T = T + dx[3:]
+            self.steps += 1
+            if abs(dx[0]) + abs(dx[1]) + abs(dx[2]) < 1e-5 and abs(dx[3]) + abs(dx[4]) + abs(dx[5]) < 1e-3:
                 break
-        img, _ = cv2.projectPoints(obj, x[:3], x[3:], self.K, None)
-        rms = float(np.sqrt(np.mean((img.reshape(-1) - obs) ** 2)))
-        R, _ = cv2.Rodrigues(x[:3])
+        rms = math.sqrt(float(r @ r) / len(r))   # of the last step's start: converged by then
         if commit:
-            self.prev = (self.rvec, self.tvec)
-            self.rvec, self.tvec = x[:3], x[3:]
+            self.prev = (self.R, self.tvec)
+            self.R, self.tvec = R, T
+            self._vel = vel
             self.fresh = False
-        return R, x[3:] - self.C, rms
+        return R, T - self.C, rms
+
+    @property
+    def rvec(self) -> np.ndarray:
+        """The current rotation as a rotation vector (3,)."""
+        return cv2.Rodrigues(self.R)[0].ravel()
 
     def lost(self):
         """A frame without a pose: no velocity across the gap."""
         self.prev = None
+        self._vel = None
 
     def lost_track(self):
         """Tracking was lost: the next pose is solved afresh."""
         self.prev = None
+        self._vel = None
         self.fresh = True
 
     def predict(self, R, t, which):
@@ -224,11 +288,13 @@ class ModelPose:
         (4, 2), undistorted, where ``measured``; the model's prediction for the others),
         ``scale`` the calibration depth of the face centre over its current depth."""
         yaw, pitch, roll = angles(R)
-        pts = self.predict(R, t, list(REFERENCE))
-        if ref_px is not None:
-            m = np.ones(4, bool) if measured is None else np.asarray(measured, bool)
-            pts = np.where(m[:, None], ref_px, pts)
-        now = pts.mean(axis=0)
+        if ref_px is not None and (measured is None or measured.all()):
+            now = np.asarray(ref_px, float).mean(axis=0)
+        else:
+            pts = self.predict(R, t, list(REFERENCE))
+            if ref_px is not None:
+                pts = np.where(np.asarray(measured, bool)[:, None], ref_px, pts)
+            now = pts.mean(axis=0)
         cal = self._cal
         scale = self.C[2] / (self.C[2] + t[2])
         return HeadPose(yaw, pitch, roll, float(now[0] - cal[0]), float(now[1] - cal[1]), float(scale))

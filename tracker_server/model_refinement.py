@@ -72,7 +72,7 @@ class Refiner:
     FOCAL_SPAN = 12.0
     FOCAL_SIGMA = 0.03      # largest standard deviation of log focal scale accepted
 
-    def __init__(self, model: HeadModel, fps=30.0, *, spacing=0.75, min_turn=1.0, prior_mm=20.0,
+    def __init__(self, model: HeadModel, fps=30.0, *, spacing=0.5, min_turn=0.5, prior_mm=20.0,
                  max_seconds=30.0):
         self.base = model
         self.model = model
@@ -82,6 +82,7 @@ class Refiner:
         self.noise_px = 0.5
         self._recent: list = []
         self._flips = 0
+        self._Rk = np.empty((self.STAGES[-1], 3, 3))
         self._width = float(np.linalg.norm(model.image_points[8] - model.image_points[9]))
         self._jitter2 = 0.5 ** 2       # px^2: start wary; it settles within a second or two
         self.prior_mm = prior_mm
@@ -92,10 +93,10 @@ class Refiner:
         self.done = False
         self.focal_scale = 1.0
 
-    def add(self, markers, predicted, rvec, tvec):
+    def add(self, markers, predicted, R, tvec):
         """Offer one tracked frame: undistorted ``markers`` (14, 2), ``predicted`` (14,),
-        its pose (rotation vector, translation as in ModelPose). Returns a refined model when
-        this frame completed a stage, else None."""
+        its pose (rotation matrix and translation as in ModelPose). Returns a refined model
+        when this frame completed a stage, else None."""
         if self.done:
             return None
         self.frames += 1
@@ -105,31 +106,29 @@ class Refiner:
         if predicted[REF].any() or not np.isfinite(markers[REF]).all():
             self._recent = []
             return None
-        rv = np.asarray(rvec, float)
         # the measurement's trembling, from the reference beads' second differences (a moving
         # head hardly accelerates in a frame), as the turn it would fake: key frames must stand
         # out from it. A turn moves the beads by about a fifth of the face width per radian
         # (their depths differ by about that fraction of it).
-        self._recent = (self._recent + [np.asarray(markers, float)[REF]])[-3:]
+        self._recent = (self._recent + [markers[REF]])[-3:]
         if len(self._recent) == 3:
             d2 = self._recent[2] - 2 * self._recent[1] + self._recent[0]
             self._jitter2 = 0.95 * self._jitter2 + 0.05 * float((d2 * d2).mean()) / 6.0
         jitter = np.sqrt(self._jitter2) / (0.2 * self._width)
-        spacing = max(self.spacing, 2 * jitter)
+        # (the first key frames close together for an early model, later ones wider apart)
+        spacing = max(self.spacing * (1 + len(self.keys) / 10), 2 * jitter)
         min_turn = max(self.min_turn, 3 * jitter)
-        if self.keys:
-            R = _rodrigues(rv[None])[0]
-            Rk = _rodrigues(np.array([k[2] for k in self.keys]))
-            # angle between rotations: acos((trace(R^T Rk) - 1) / 2)
-            tr = np.einsum("ij,kij->k", R, Rk)
-            ang = np.arccos(np.clip((tr - 1) / 2, -1, 1))
-            if ang.min() < spacing:
-                return None
-        if np.linalg.norm(rv) < min_turn:
+        # angles between rotations: acos((trace(R^T Rk) - 1) / 2)
+        turn = np.arccos(min(1.0, max(-1.0, (R[0, 0] + R[1, 1] + R[2, 2] - 1) / 2)))
+        if turn < min_turn:
             return None     # near the calibration pose: mostly measurement noise
-        R = _rodrigues(rv[None])[0]
+        if self.keys:
+            tr = (self._Rk[:len(self.keys)] * R).sum(axis=(1, 2))
+            if (tr.max() - 1) / 2 > np.cos(spacing):      # nearer a key frame than the spacing
+                return None
         T = np.asarray(tvec, float) - R @ self.model.centre     # X_now = R X + T
-        self.keys.append((np.array(markers, float), np.array(predicted, bool), rv.copy(), T))
+        self._Rk[len(self.keys)] = R
+        self.keys.append((np.array(markers, float), np.array(predicted, bool), R.copy(), T, turn))
         n = len(self.keys)
         if n in self.STAGES:
             self.model = self.solve()
@@ -148,7 +147,7 @@ class Refiner:
         obs = np.array([k[0][REF] for k in self.keys])        # (K, 4, 2)
         # the focal length shows only in how turns foreshorten the face: learn it (when the
         # camera is not calibrated) once the key frames span a turn of FOCAL_SPAN degrees
-        span = np.degrees(max(np.linalg.norm(k[2]) for k in self.keys))
+        span = np.degrees(max(k[4] for k in self.keys))
         free_f = not base.calibrated_camera and span >= self.FOCAL_SPAN
         s0 = self.focal_scale
         d, R, T = self._start(base.rays[REF], d0, obs, s0)
@@ -196,7 +195,7 @@ class Refiner:
         if self.solves:
             # the current model: the last solve's poses for its key frames, and the tracked
             # poses (made with the current model) for the key frames since
-            Rs = [_rodrigues(k[2][None])[0] for k in self.keys]
+            Rs = [k[2] for k in self.keys]
             Ts = [k[3] for k in self.keys]
             n = len(self._solved[0])
             Rs[:n], Ts[:n] = list(self._solved[0]), list(self._solved[1])
@@ -272,7 +271,7 @@ class Refiner:
         # robust cost: Cauchy with a scale of a third of the bead's typical motion (px)
         c2 = np.nanmedian(e2[:, len(offsets) // 2], axis=0) + 1.0            # (10,)
         cost = np.nansum(np.log1p(e2 / c2[None, None]), axis=0)            # (m, 10)
-        cost += (offsets[:, None] / self.prior_mm) ** 2 * 0.5
+        cost += (offsets[:, None] / 10.0) ** 2 * 0.5      # expression beads: within ~10 mm
         # mirror pairs (brows, mouth corners) share one correction of the average depth: a
         # face is nearly symmetric, and the pair's evidence is twice a bead's
         for a, b in _PAIRS:

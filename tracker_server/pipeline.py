@@ -25,7 +25,7 @@ from .calibration import Calibration, CalibrationFailed, calibrate
 from .config import TrackerConfig
 from .head_model import Camera, fit_average
 from .head_pose import ModelPose, PoseSmoother
-from .model_refinement import Refiner, _rodrigues as _rodrigues_k
+from .model_refinement import Refiner
 from .reacquisition import reacquire
 from .segmentation import ColourBounds
 from .smoothing import make_smoother
@@ -272,7 +272,7 @@ class Pipeline:
             keep[_REF] = True
             rectified[keep] = self.cal.neutral[keep]
         if self.refiner is not None and not self.refiner.done:
-            refined = self.refiner.add(und, r.predicted, self.pose.rvec, self.pose.tvec)
+            refined = self.refiner.add(und, r.predicted, self.pose.R, self.pose.tvec)
             if refined is not None:
                 self.model = refined
                 self.pose.set_model(refined)
@@ -292,8 +292,7 @@ class Pipeline:
             R, t, _ = self.pose.estimate(np.nan_to_num(und), m, commit=False)
         except ValueError:
             return None
-        R0 = _rodrigues_k(np.asarray(self.pose.rvec, float)[None])[0]
-        turn = np.degrees(np.arccos(np.clip((np.trace(R0.T @ R) - 1) / 2, -1, 1)))
+        turn = np.degrees(np.arccos(np.clip((np.trace(self.pose.R.T @ R) - 1) / 2, -1, 1)))
         if not np.isfinite(turn) or turn > 10.0:
             return None
         X = (self.model.points[[k]] - self.pose.C) @ R.T + self.pose.C + t
