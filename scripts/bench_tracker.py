@@ -16,10 +16,13 @@ motion stays continuous, in alternating blocks of tracking and baseline for each
 size, repeated, so that load hits them all and neither flushes the other's caches.
 Medians, because the machine is shared; the ratios are measured in the same run.
 
-The head model's share (6-DoF pose, 3-D rectification, key-frame bookkeeping) is
-measured in the same run against a pipeline without it (homography
-rectification, no head pose): both process every frame, one after the other.
-``--first`` starts the frames later in the script (90: the head is moving).
+The head model's share (6-DoF pose, 3-D rectification, key-frame bookkeeping,
+pose filter) is measured in the same run against the pipeline as it was
+before it: a pipeline without the head model (homography rectification, no
+head pose) plus, on its results, what that pipeline paid for its
+weak-perspective head pose (``head_pose.estimate`` and the pose block of the
+packet). Both process every frame, one after the other. ``--first`` starts the
+frames later in the script (90: the head is moving).
 """
 
 from __future__ import annotations
@@ -39,7 +42,9 @@ import numpy as np  # noqa: E402
 
 from tracker_server.calibration import calibrate  # noqa: E402
 from tracker_server.config import TrackerConfig  # noqa: E402
-from tracker_server.pipeline import Pipeline  # noqa: E402
+from protocol.frame import FramePacket  # noqa: E402
+from tracker_server import head_pose  # noqa: E402
+from tracker_server.pipeline import Pipeline, _clamp_pose  # noqa: E402
 from tracker_server.segmentation import ColourBounds  # noqa: E402
 from tracker_server.synthetic import SyntheticPerformer  # noqa: E402
 
@@ -86,8 +91,16 @@ class Size:
             self.cpu.append(c1 - c0)
             self.statuses[res.status] = self.statuses.get(res.status, 0) + 1
             c0 = time.process_time()
-            self.plain.process(self.frames[i], self.t_us)
-            self.plain_cpu.append(time.process_time() - c0)
+            plain = self.plain.process(self.frames[i], self.t_us)
+            c1 = time.process_time()
+            # what the weak-perspective head pose cost on top
+            pose = _clamp_pose(head_pose.estimate(plain.markers, self.plain.cal.neutral,
+                                                  self.plain.tracker.last_Hinv))
+            FramePacket.from_params(0, self.t_us, 0, plain.params, plain.predicted, pose)
+            c2 = time.process_time()
+            FramePacket.from_params(0, self.t_us, 0, plain.params, plain.predicted, None)
+            c3 = time.process_time()
+            self.plain_cpu.append((c1 - c0) + (c2 - c1) - (c3 - c2))
 
     def baseline_block(self, order):
         for i in order:
@@ -131,7 +144,7 @@ def main(argv=None):
     for size, r in runs.items():
         print(f"| {size[0]}x{size[1]} | {ms(r.wall):.3f} | {ms(r.cpu):.3f} | {ms(r.base):.3f} "
               f"| {ms(r.base_cpu):.3f} | {ms(r.base_cpu) / ms(r.cpu):.1f}x | {ms(r.cal):.1f} | {r.statuses} |")
-    print("\n| size | tracking median ms (CPU) | without head model median ms (CPU) | head model ms |")
+    print("\n| size | tracking median ms (CPU) | before the head model median ms (CPU) | head model ms |")
     print("|---|---|---|---|")
     for size, r in runs.items():
         print(f"| {size[0]}x{size[1]} | {ms(r.cpu):.3f} | {ms(r.plain_cpu):.3f} "

@@ -188,6 +188,8 @@ class HeadModel:
     Attributes
     ----------
     camera : Camera
+    centre : ndarray, shape (3,)
+        The face centre: centroid of the four reference beads (derived).
     points : ndarray, shape (14, 3)
         Bead positions at calibration; each lies on its calibration ray.
     normals : ndarray, shape (14, 3)
@@ -214,10 +216,11 @@ class HeadModel:
     def depth(self) -> np.ndarray:
         return self.points[:, 2]
 
-    @property
-    def centre(self) -> np.ndarray:
-        """The face centre (3,): centroid of the four reference beads."""
-        return self.points[REF].mean(axis=0)
+    def __post_init__(self):
+        # the face centre (centroid of the four reference beads) and the beads relative to
+        # it, with the normals below them: what every frame's rectification turns
+        self.centre = self.points[REF].mean(axis=0)
+        self.turned = np.concatenate([self.points - self.centre, self.normals])
 
     def with_depths(self, depth, refined=True) -> "HeadModel":
         d = np.asarray(depth, float)

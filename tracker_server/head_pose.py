@@ -74,7 +74,8 @@ import numpy as np  # noqa: E402
 
 _W2_ALL = np.array([400.0, 400.0, 400.0, 0.04, 0.04, 0.04]) * 1e-3
 _W2_THREE = np.array([400.0, 400.0, 400.0, 0.04, 0.04, 0.04])
-_DIAG6 = np.diag_indices(6)
+_W2D_ALL = np.diag(_W2_ALL)
+_W2D_THREE = np.diag(_W2_THREE)
 
 
 def rotation(yaw: float, pitch: float, roll: float) -> np.ndarray:
@@ -140,7 +141,8 @@ class ModelPose:
         self._fc = (cam.fx, cam.fy, cam.cx, cam.cy)
         self.C = model.centre
         self.obj = model.points[list(REFERENCE)] - self.C
-        self._cal = model.camera.project(model.points[list(REFERENCE)]).mean(axis=0)
+        self._cal = tuple(model.camera.project(model.points[list(REFERENCE)]).mean(axis=0).tolist())
+        self._cz = float(self.C[2])
         if t is not None:
             self.tvec = self.C + t
             self.prev = None
@@ -202,8 +204,7 @@ class ModelPose:
             # quite the performer's, Gauss-Newton overshoots along the face's flat direction
             # (a nod against a vertical shift) and a plain last-change extrapolation would
             # swing ever wider
-            w = cv2.Rodrigues(self.R @ self.prev[0].T)[0].ravel()
-            v = self.tvec - self.prev[1]
+            w, v = self.prev                       # the last frame's change
             if self._vel is not None:
                 w, v = 0.5 * (w + self._vel[0]), 0.5 * (v + self._vel[1])
             vel = (w, v)
@@ -214,12 +215,14 @@ class ModelPose:
             vel = None
         fx, fy, cx, cy = self._fc
         n = len(obj)
-        J = np.empty((2 * n, 6))
+        J = np.zeros((2 * n, 6))                  # (columns 4 of the u rows, 3 of the v rows: 0)
+        ox, oy = obs[:, 0] - cx, obs[:, 1] - cy
         acc = np.zeros(6)
         # prior towards the constant-velocity start, as squared px per unit: 3 degrees or
         # 5 mm cost a pixel with three beads (6 equations for 6 unknowns: the prior picks the
         # solution near the last one); with four only a trace of it, as damping
         W2 = _W2_ALL if every else _W2_THREE
+        W2d = _W2D_ALL if every else _W2D_THREE
         for _ in range(iterations):
             P = obj @ R.T                         # turned about the face centre
             Y = P + T
@@ -228,23 +231,20 @@ class ModelPose:
             b = -a * Y[:, 0] * iz
             c = fy * iz
             d = -c * Y[:, 1] * iz
-            r = np.concatenate([a * Y[:, 0] + cx - obs[:, 0], c * Y[:, 1] + cy - obs[:, 1]])
+            r = np.concatenate((a * Y[:, 0] - ox, c * Y[:, 1] - oy))
             px, py, pz = P[:, 0], P[:, 1], P[:, 2]
             # d(u, v) / d(turn, shift): a turn dw moves P by dw x P
             J[:n, 0] = b * py
             J[:n, 1] = a * pz - b * px
             J[:n, 2] = -a * py
             J[:n, 3] = a
-            J[:n, 4] = 0.0
             J[:n, 5] = b
             J[n:, 0] = -c * pz + d * py
             J[n:, 1] = -d * px
             J[n:, 2] = c * px
-            J[n:, 3] = 0.0
             J[n:, 4] = c
             J[n:, 5] = d
-            A = J.T @ J
-            A[_DIAG6] += W2
+            A = J.T @ J + W2d
             ok, dx = cv2.solve(A, -(J.T @ r + W2 * acc)[:, None], flags=cv2.DECOMP_CHOLESKY)
             dx = dx.ravel()
             acc += dx
@@ -255,7 +255,8 @@ class ModelPose:
                 break
         rms = math.sqrt(float(r @ r) / len(r))   # of the last step's start: converged by then
         if commit:
-            self.prev = (self.R, self.tvec)
+            # this frame's change (small turns add up as rotation vectors)
+            self.prev = (acc[:3], acc[3:]) if vel is None else (vel[0] + acc[:3], vel[1] + acc[3:])
             self.R, self.tvec = R, T
             self._vel = vel
             self.fresh = False
@@ -289,15 +290,17 @@ class ModelPose:
         ``scale`` the calibration depth of the face centre over its current depth."""
         yaw, pitch, roll = angles(R)
         if ref_px is not None and (measured is None or measured.all()):
-            now = np.asarray(ref_px, float).mean(axis=0)
+            (x0, y0), (x1, y1), (x2, y2), (x3, y3) = ref_px.tolist()
+            now = ((x0 + x1 + x2 + x3) / 4, (y0 + y1 + y2 + y3) / 4)
         else:
             pts = self.predict(R, t, list(REFERENCE))
             if ref_px is not None:
                 pts = np.where(np.asarray(measured, bool)[:, None], ref_px, pts)
             now = pts.mean(axis=0)
         cal = self._cal
-        scale = self.C[2] / (self.C[2] + t[2])
-        return HeadPose(yaw, pitch, roll, float(now[0] - cal[0]), float(now[1] - cal[1]), float(scale))
+        cz = self._cz
+        scale = cz / (cz + float(t[2]))
+        return HeadPose(yaw, pitch, roll, float(now[0] - cal[0]), float(now[1] - cal[1]), scale)
 
 
 class PoseSmoother:
@@ -317,12 +320,16 @@ class PoseSmoother:
         self.v = None
 
     def __call__(self, pose: HeadPose) -> HeadPose:
-        z = np.array([pose.yaw, pose.pitch, pose.roll, pose.x, pose.y, pose.scale])
+        z = (pose.yaw, pose.pitch, pose.roll, pose.x, pose.y, pose.scale)
         if self.x is None:
-            self.x, self.v = z, np.zeros(6)
+            self.x, self.v = z, (0.0,) * 6
             return pose
-        pred = self.x + self.v
-        r = z - pred
-        self.x = pred + self.alpha * r
-        self.v = self.v + self.beta * r
-        return HeadPose(*map(float, self.x))
+        a, b = self.alpha, self.beta
+        x, v = [], []
+        for zi, xi, vi in zip(z, self.x, self.v):   # six numbers: plain floats are quickest
+            pred = xi + vi
+            r = zi - pred
+            x.append(pred + a * r)
+            v.append(vi + b * r)
+        self.x, self.v = x, v
+        return HeadPose(*x)

@@ -27,6 +27,8 @@ on a handful of frames.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from protocol.layout import EXPRESSION, REFERENCE
@@ -83,6 +85,7 @@ class Refiner:
         self._recent: list = []
         self._flips = 0
         self._Rk = np.empty((self.STAGES[-1], 3, 3))
+        self._Rk9 = self._Rk.reshape(-1, 9)
         self._width = float(np.linalg.norm(model.image_points[8] - model.image_points[9]))
         self._jitter2 = 0.5 ** 2       # px^2: start wary; it settles within a second or two
         self.prior_mm = prior_mm
@@ -103,28 +106,32 @@ class Refiner:
         if self.frames > self.max_frames:
             self.done = True
             return None
-        if predicted[REF].any() or not np.isfinite(markers[REF]).all():
+        ref = markers[REF]
+        if predicted[REF].any():
             self._recent = []
             return None
         # the measurement's trembling, from the reference beads' second differences (a moving
         # head hardly accelerates in a frame), as the turn it would fake: key frames must stand
         # out from it. A turn moves the beads by about a fifth of the face width per radian
         # (their depths differ by about that fraction of it).
-        self._recent = (self._recent + [markers[REF]])[-3:]
-        if len(self._recent) == 3:
-            d2 = self._recent[2] - 2 * self._recent[1] + self._recent[0]
-            self._jitter2 = 0.95 * self._jitter2 + 0.05 * float((d2 * d2).mean()) / 6.0
-        jitter = np.sqrt(self._jitter2) / (0.2 * self._width)
+        rec = self._recent
+        rec.append(ref.ravel())
+        if len(rec) > 3:
+            del rec[0]
+        if len(rec) == 3:
+            d2 = rec[2] - 2 * rec[1] + rec[0]
+            self._jitter2 = 0.95 * self._jitter2 + 0.05 * float(d2 @ d2) / 48.0
+        jitter = math.sqrt(self._jitter2) / (0.2 * self._width)
         # (the first key frames close together for an early model, later ones wider apart)
         spacing = max(self.spacing * (1 + len(self.keys) / 10), 2 * jitter)
         min_turn = max(self.min_turn, 3 * jitter)
         # angles between rotations: acos((trace(R^T Rk) - 1) / 2)
-        turn = np.arccos(min(1.0, max(-1.0, (R[0, 0] + R[1, 1] + R[2, 2] - 1) / 2)))
+        turn = math.acos(min(1.0, max(-1.0, (float(R.trace()) - 1) / 2)))
         if turn < min_turn:
             return None     # near the calibration pose: mostly measurement noise
         if self.keys:
-            tr = (self._Rk[:len(self.keys)] * R).sum(axis=(1, 2))
-            if (tr.max() - 1) / 2 > np.cos(spacing):      # nearer a key frame than the spacing
+            tr = self._Rk9[:len(self.keys)] @ R.ravel()
+            if (tr.max() - 1) / 2 > math.cos(spacing):    # nearer a key frame than the spacing
                 return None
         T = np.asarray(tvec, float) - R @ self.model.centre     # X_now = R X + T
         self._Rk[len(self.keys)] = R

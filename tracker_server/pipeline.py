@@ -35,6 +35,8 @@ log = logging.getLogger(__name__)
 EXPR = list(EXPRESSION)
 _EXPR = np.array(EXPRESSION)
 _REF = list(REFERENCE)
+_REF_A = np.array(REFERENCE)
+_IS_REF = np.isin(np.arange(N_MARKERS), REFERENCE)
 
 
 @dataclass(frozen=True)
@@ -264,12 +266,13 @@ class Pipeline:
             return self._emit(i, "tracked", r.markers, r.predicted, params, t_us, None,
                               regions=tuple(r.regions))
         cam = self.model.camera
-        und = cam.undistort(r.markers)
-        R, t, _ = self.pose.estimate(und[_REF], ~r.predicted[_REF])
+        und = cam.undistort(r.markers) if cam.distortion else r.markers
+        ref = und[_REF_A]
+        measured = ~r.predicted[_REF_A]
+        R, t, _ = self.pose.estimate(ref, measured)
         if self.config.rectification == "model":
             rectified = rectification.model_rectify(self.model, R, t, r.markers)
-            keep = r.predicted.copy()
-            keep[_REF] = True
+            keep = r.predicted | _IS_REF
             rectified[keep] = self.cal.neutral[keep]
         if self.refiner is not None and not self.refiner.done:
             refined = self.refiner.add(und, r.predicted, self.pose.R, self.pose.tvec)
@@ -278,7 +281,7 @@ class Pipeline:
                 self.pose.set_model(refined)
         rect = self._smooth(rectified, r.predicted)
         params = normalise(rect, self.cal.neutral, self._maxima)
-        pose = (self.pose_smoother(self.pose.head_pose(R, t, und[_REF], ~r.predicted[_REF]))
+        pose = (self.pose_smoother(self.pose.head_pose(R, t, ref, measured))
                 if self.with_head_pose else None)
         return self._emit(i, "tracked", r.markers, r.predicted, params, t_us, pose,
                           regions=tuple(r.regions))

@@ -14,7 +14,7 @@ import math
 import cv2
 import numpy as np
 
-from protocol.layout import REFERENCE_QUAD
+from protocol.layout import N_MARKERS, REFERENCE_QUAD
 
 
 class DegenerateQuad(ValueError):
@@ -114,14 +114,22 @@ def model_rectify(model, R, t, points) -> np.ndarray:
     """
     cam = model.camera
     C = model.centre
-    d = cam.rays(cam.undistort(points))
-    X = (model.points - C) @ R.T + (C + t)
-    n = model.normals @ R.T
+    Ct = C + t
+    p = cam.undistort(points) if cam.distortion else points
+    # rays (x, y, 1) through the image points
+    rx = (p[:, 0] - cam.cx) / cam.fx
+    ry = (p[:, 1] - cam.cy) / cam.fy
+    Xn = model.turned @ R.T                      # beads (about C) and normals, turned
+    n = Xn[N_MARKERS:]
+    X = Xn[:N_MARKERS] + Ct
     with np.errstate(invalid="ignore", divide="ignore"):
-        lam = (n * X).sum(axis=1) / (n * d).sum(axis=1)
-    Y = d * lam[:, None]
-    back = (Y - (C + t)) @ R + C
-    return _project(cam, back)
+        lam = (n * X).sum(axis=1) / (n[:, 0] * rx + n[:, 1] * ry + n[:, 2])
+    Y = np.stack([rx * lam, ry * lam, lam], axis=1)
+    back = (Y - Ct) @ R + C
+    if cam.distortion:
+        return _project(cam, back)
+    iz = 1.0 / back[:, 2]
+    return np.stack([cam.fx * back[:, 0] * iz + cam.cx, cam.fy * back[:, 1] * iz + cam.cy], axis=1)
 
 
 def _project(cam, X):
