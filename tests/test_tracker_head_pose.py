@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from protocol.layout import EXPRESSION, REFERENCE, normalise
 from tracker_server import rectification
@@ -159,3 +161,22 @@ def test_camera_intrinsics_default_and_config(tmp_path):
             load_config(cfg)
     with pytest.raises(ConfigError):
         TrackerConfig(rectification="affine")
+
+
+_VALUES = st.one_of(st.none(), st.booleans(), st.integers(-10**7, 10**7), st.floats(allow_nan=True),
+                    st.text(max_size=5), st.lists(st.floats(allow_nan=True), max_size=9),
+                    st.lists(st.integers(-5, 10**6), max_size=3))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.dictionaries(st.sampled_from(["fx", "fy", "cx", "cy", "distortion", "image_size", "lens"]),
+                       _VALUES, max_size=7))
+def test_camera_config_fuzz_is_valid_or_a_config_error(table):
+    try:
+        c = TrackerConfig(camera=table)
+    except ConfigError as e:
+        assert "camera" in str(e)
+        return
+    from tracker_server.pipeline import Pipeline
+    cam = Pipeline(c).camera((640, 480))
+    assert np.isfinite([cam.fx, cam.fy, cam.cx, cam.cy]).all() and cam.fx > 0

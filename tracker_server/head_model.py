@@ -91,20 +91,44 @@ AVERAGE_SITES.setflags(write=False)
 
 
 class _Surface:
-    """Depth of the average face at (x, y) mm: a thin-plate spline through AVERAGE_FACE."""
+    """Depth of the average face at (x, y) mm: a thin-plate spline through AVERAGE_FACE.
 
-    _interp = None
+    ``z(p) = sum_i w_i U(|p - p_i|) + a0 + a1 x + a2 y`` with ``U(r) = r^2 log r``, the
+    weights solved once (with a little smoothing, 1 mm^2) from the surface points.
+    """
+
+    _fit = None
+
+    @staticmethod
+    def _kernel(d2):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(d2 > 0, 0.5 * d2 * np.log(d2), 0.0)
+
+    @classmethod
+    def _weights(cls):
+        if cls._fit is None:
+            P = AVERAGE_FACE[:, :2]
+            n = len(P)
+            K = cls._kernel(((P[:, None] - P[None]) ** 2).sum(-1)) + 1.0 * np.eye(n)
+            Q = np.concatenate([np.ones((n, 1)), P], axis=1)
+            A = np.block([[K, Q], [Q.T, np.zeros((3, 3))]])
+            b = np.concatenate([AVERAGE_FACE[:, 2], np.zeros(3)])
+            cls._fit = (P, np.linalg.solve(A, b))
+        return cls._fit
+
+    @classmethod
+    def depth(cls, xy):
+        P, w = cls._weights()
+        xy = np.asarray(xy, float)
+        U = cls._kernel(((xy[:, None] - P[None]) ** 2).sum(-1))
+        return U @ w[:-3] + w[-3] + xy @ w[-2:]
 
     @classmethod
     def depth_and_normal(cls, xy):
-        if cls._interp is None:
-            from scipy.interpolate import RBFInterpolator
-            cls._interp = RBFInterpolator(AVERAGE_FACE[:, :2], AVERAGE_FACE[:, 2],
-                                          kernel="thin_plate_spline", smoothing=1.0)
         xy = np.asarray(xy, float)
         h = 2.0
         q = np.concatenate([xy, xy + (h, 0), xy - (h, 0), xy + (0, h), xy - (0, h)])
-        z = cls._interp(q).reshape(5, len(xy))
+        z = cls.depth(q).reshape(5, len(xy))
         dzdx = (z[1] - z[2]) / (2 * h)
         dzdy = (z[3] - z[4]) / (2 * h)
         # the surface depth - z(x, y) = 0 has gradient (-dz/dx, -dz/dy, 1); outwards is -z

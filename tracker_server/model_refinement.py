@@ -3,26 +3,28 @@
 The average head (:mod:`tracker_server.head_model`) gets the layout right but
 not this performer's depths, and a depth error of 10 mm moves a bead's
 rectified position by several pixels once the head turns 25 degrees. So while
-the performer moves their head naturally after calibration, key frames are
-kept (all four reference beads measured, a rotation at least
-:attr:`Refiner.spacing` degrees from every key frame so far), and a small
-bundle adjustment (``scipy.optimize.least_squares``) solves for the four
-reference beads' depths along their calibration rays and every key frame's
-rigid motion, minimising reprojection error plus a weak prior pulling the
-depths towards the average head (it settles what small motions cannot: a
-nod of a few degrees hardly tells a deep face from a shallow one). The mean
-reference depth is held fixed: scaling a whole scene and its motions looks
-the same to a camera, so only the face's shape is learned, not its distance.
+the performer moves their head after calibration, key frames are kept (all
+four reference beads measured, turned at least ``min_turn`` from the
+calibration pose and ``spacing`` from every key frame so far, both raised with
+the measured trembling of the reference beads so that noise makes no key
+frames), and a small bundle adjustment (:func:`adjust`) solves for the four
+reference beads' depths along their calibration rays, the focal length (when
+the camera is not calibrated and the turns pin it down) and every key frame's
+rigid motion, minimising reprojection error plus weak priors: depths near the
+average head (a nod of a few degrees hardly tells a deep face from a shallow
+one), left and right beads at about the same depth. The mean reference depth
+is held fixed: scaling a whole scene and its motions looks the same to a
+camera, so only the face's shape is learned, not its distance.
 
 With the key frames' poses, each expression bead's depth along its
 calibration ray is then chosen so that, rectified with that depth, the bead
-stays nearest its neutral position across the key frames (a robust fit:
+stays nearest its own typical position across the key frames (a robust fit:
 expressions come and go, head motion is unrelated to them, and a wrong depth
-shows as a drift that follows the head's rotation).
+shows as a drift that follows the head's turn). Mirror pairs share one
+correction.
 
-Solving is repeated, each time on more key frames, at 6, 10, 16, 24 and 40 key
-frames (and never after :attr:`Refiner.max_seconds`): a few milliseconds each,
-on a handful of frames.
+Solving is repeated, each time on more key frames, at :attr:`Refiner.STAGES`
+key frames (and never after ``max_seconds``): 1-80 ms each.
 """
 
 from __future__ import annotations
@@ -61,7 +63,8 @@ class Refiner:
         The average head fitted to the calibration frame.
     fps : float
     spacing : float
-        Degrees between key frames.
+        Degrees between the first key frames (a tenth more with every key frame, so the
+        later ones spread over the wider turns).
     min_turn : float
         Degrees from the calibration pose before a frame can be a key frame.
     prior_mm : float
@@ -83,7 +86,6 @@ class Refiner:
         self.min_turn = np.radians(min_turn)
         self.noise_px = 0.5
         self._recent: list = []
-        self._flips = 0
         self._Rk = np.empty((self.STAGES[-1], 3, 3))
         self._Rk9 = self._Rk.reshape(-1, 9)
         self._width = float(np.linalg.norm(model.image_points[8] - model.image_points[9]))
@@ -239,8 +241,6 @@ class Refiner:
         self.noise_px = float(np.sqrt(noise2))
         best = min(fits, key=lambda f: f[0] / noise2 + float(
             ((((f[2] - f[2].mean()) - (d0 - d0.mean())) / self.prior_mm) ** 2).sum()))
-        if best is not fits[0] and self.solves:
-            self._flips += 1
         return best[2], np.array(best[3]), np.array(best[4])
 
     def _expression_depths(self, model, R, T):
