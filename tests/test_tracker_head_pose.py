@@ -180,3 +180,14 @@ def test_camera_config_fuzz_is_valid_or_a_config_error(table):
     from tracker_server.pipeline import Pipeline
     cam = Pipeline(c).camera((640, 480))
     assert np.isfinite([cam.fx, cam.fy, cam.cx, cam.cy]).all() and cam.fx > 0
+
+
+def test_a_distorted_camera_still_maps_the_calibration_frame_onto_itself(turns):
+    cam = Camera(800.0, 800.0, 319.5, 239.5, (0.1, -0.05, 0.001, 0.0005, 0.0))
+    model = fit_average(turns.neutral, cam)
+    assert np.allclose(rectification.model_rectify(model, np.eye(3), np.zeros(3), turns.neutral),
+                       turns.neutral, atol=1e-3)
+    # and the pose of the calibration view itself is the identity
+    pose = ModelPose(model)
+    R, t, _ = pose.estimate(cam.undistort(turns.neutral)[REF], iterations=3)
+    assert np.allclose(R, np.eye(3), atol=1e-6) and np.abs(t).max() < 1e-3
