@@ -109,7 +109,7 @@ class ModelPose:
 
     The pose is ``X_now = R (X - C) + C + t`` for a model point ``X`` (head
     frame), ``C`` the face centre. Each frame starts from the previous pose moved
-    by its last change (constant velocity) and takes damped Gauss-Newton steps
+    by its last change (averaged with the one before) and takes Gauss-Newton steps
     (analytic Jacobians; a turn is an increment about the face centre) on the
     reprojection error of the measured reference beads: one per frame while
     four beads are tracked (each frame goes on from the last, so the pose
