@@ -2,7 +2,7 @@
 """Tracker speed on one core, against a full-frame OpenCV baseline on the same decoded frames.
 
     scripts/bench_tracker.py [--frames N] [--sizes 640x480,1280x720,1920x1080] [--repeat R]
-        [--centres colour,threshold]
+        [--centres colour,threshold] [--first F]
 
 Frames of the synthetic performer ("calm") are rendered and held in memory
 (decode excluded). For each size it reports the median cost per frame of
@@ -18,6 +18,14 @@ Medians, because the machine is shared; the ratios are measured in the same run.
 Each centre estimator of ``--centres`` (config key ``centres``) tracks the same
 frames in its own pipeline, in alternating blocks too, so their costs compare
 within one run.
+
+The head model's share (6-DoF pose, 3-D rectification, key-frame bookkeeping,
+pose filter) is measured in the same run against the pipeline as it was
+before it: a pipeline without the head model (homography rectification, no
+head pose) plus, on its results, what that pipeline paid for its
+weak-perspective head pose (``head_pose.estimate`` and the pose block of the
+packet). Both process every frame, one after the other. ``--first`` starts the
+frames later in the script (90: the head is moving).
 """
 
 from __future__ import annotations
@@ -36,8 +44,10 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from tracker_server.calibration import calibrate  # noqa: E402
+from protocol.frame import FramePacket  # noqa: E402
+from tracker_server import head_pose  # noqa: E402
 from tracker_server.config import CENTRES, TrackerConfig  # noqa: E402
-from tracker_server.pipeline import Pipeline  # noqa: E402
+from tracker_server.pipeline import Pipeline, _clamp_pose  # noqa: E402
 from tracker_server.segmentation import ColourBounds  # noqa: E402
 from tracker_server.synthetic import SyntheticPerformer  # noqa: E402
 
@@ -51,11 +61,12 @@ def baseline(image, low, high):
 class Size:
     """One image size: its frames, a calibrated pipeline, and the timings so far."""
 
-    def __init__(self, size, n, centres="colour", frames=None):
-        perf = SyntheticPerformer("calm", size=size, n_frames=n)
+    def __init__(self, size, n, centres="colour", frames=None, first=0):
+        perf = SyntheticPerformer("calm", size=size, n_frames=first + n)
         self.size, self.low, self.high = size, perf.hsv_low, perf.hsv_high
         self.centres = centres
-        self.frames = frames if frames is not None else [f.image for f in perf]
+        self.frames = frames if frames is not None else (
+            [perf.frame(0).image] + [perf.frame(i).image for i in range(first + 1, first + n)])
         bounds = ColourBounds(perf.hsv_low, perf.hsv_high)
         self.cal = []
         for _ in range(7):
@@ -66,6 +77,11 @@ class Size:
                                                centres=centres), session_id=b"benchmrk")
         r = self.pipeline.process(self.frames[0], 0)
         assert r.status == "calibrated", r.reason
+        self.plain = Pipeline(TrackerConfig(hsv_low=perf.hsv_low, hsv_high=perf.hsv_high,
+                                            centres=centres, rectification="homography"),
+                              session_id=b"benchmrk", head_pose=False)
+        self.plain.process(self.frames[0], 0)
+        self.plain_cpu = []
         self.wall, self.cpu, self.base, self.base_cpu = [], [], [], []
         self.statuses: dict[str, int] = {}
         self.t_us = 0
@@ -79,6 +95,17 @@ class Size:
             self.wall.append(t1 - t0)
             self.cpu.append(c1 - c0)
             self.statuses[res.status] = self.statuses.get(res.status, 0) + 1
+            c0 = time.process_time()
+            plain = self.plain.process(self.frames[i], self.t_us)
+            c1 = time.process_time()
+            # what the weak-perspective head pose cost on top
+            pose = _clamp_pose(head_pose.estimate(plain.markers, self.plain.cal.neutral,
+                                                  self.plain.tracker.last_Hinv))
+            FramePacket.from_params(0, self.t_us, 0, plain.params, plain.predicted, pose)
+            c2 = time.process_time()
+            FramePacket.from_params(0, self.t_us, 0, plain.params, plain.predicted, None)
+            c3 = time.process_time()
+            self.plain_cpu.append((c1 - c0) + (c2 - c1) - (c3 - c2))
 
     def baseline_block(self, order):
         for i in order:
@@ -100,6 +127,8 @@ def main(argv=None):
     ap.add_argument("--sizes", default="640x480,1280x720,1920x1080")
     ap.add_argument("--centres", default=",".join(CENTRES),
                     help=f"centre estimators to time, comma-separated ({', '.join(CENTRES)})")
+    ap.add_argument("--first", type=int, default=0, help="first tracked frame of the script "
+                    "(0: the neutral start; 90: the head moving)")
     a = ap.parse_args(argv)
     cv2.setNumThreads(1)
     sizes = [tuple(int(v) for v in s.split("x")) for s in a.sizes.split(",")]
@@ -110,7 +139,7 @@ def main(argv=None):
     for size in sizes:
         frames = None
         for m in modes:
-            runs[size, m] = Size(size, a.frames, m, frames)
+            runs[size, m] = Size(size, a.frames, m, frames, a.first)
             frames = runs[size, m].frames
     order = list(range(1, a.frames)) + list(range(a.frames - 2, 0, -1))
     # alternate blocks (one pass over the frames each) of tracking and baseline, size after
@@ -119,7 +148,7 @@ def main(argv=None):
     for r in runs.values():  # one untimed pass each: steady state, not first-call costs
         r.track_block(order)
         r.baseline_block(order)
-        r.wall, r.cpu, r.base, r.base_cpu, r.statuses = [], [], [], [], {}
+        r.wall, r.cpu, r.base, r.base_cpu, r.statuses, r.plain_cpu = [], [], [], [], {}, []
     for _ in range(a.repeat):
         for r in runs.values():
             r.track_block(order)
@@ -130,6 +159,12 @@ def main(argv=None):
     for (size, m), r in runs.items():
         print(f"| {size[0]}x{size[1]} | {m} | {ms(r.wall):.3f} | {ms(r.cpu):.3f} | {ms(r.base):.3f} "
               f"| {ms(r.base_cpu):.3f} | {ms(r.base_cpu) / ms(r.cpu):.1f}x | {ms(r.cal):.1f} | {r.statuses} |")
+    print("\n| size | centres | tracking median ms (CPU) | before the head model median ms (CPU) "
+          "| head model ms |")
+    print("|---|---|---|---|---|")
+    for (size, m), r in runs.items():
+        print(f"| {size[0]}x{size[1]} | {m} | {ms(r.cpu):.3f} | {ms(r.plain_cpu):.3f} "
+              f"| {ms(r.cpu) - ms(r.plain_cpu):+.3f} |")
     print()
     for m in modes:
         if ((640, 480), m) in runs and ((1920, 1080), m) in runs:

@@ -5,6 +5,7 @@
         [--seed S] [--smoothing-study] [--one-euro MIN_CUTOFF,BETA] [--half-gaussian SIGMA]
         [--fixed-colour | --auto-colour]
         [--population N [--population-seed S] [--population-size WxH]] [--realface DIR]
+        [--rectification model|homography] [--no-refine] [--true-camera] [--pose-study]
 
 For each scenario the frames go through one Pipeline (the scenario's bead colour
 bounds, or --auto-colour) and are compared with SyntheticFrame ground truth:
@@ -52,10 +53,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import numpy as np  # noqa: E402
 
-from protocol.frame import FramePacket  # noqa: E402
+from protocol.frame import FramePacket, HeadPose  # noqa: E402
 from protocol.layout import EXPRESSION, REFERENCE, FaceMetrics, normalise  # noqa: E402
-from tracker_server import rectification  # noqa: E402
-from tracker_server.config import SMOOTHERS, TrackerConfig  # noqa: E402
+from tracker_server import head_pose, rectification  # noqa: E402
+from tracker_server.config import RECTIFICATIONS, SMOOTHERS, TrackerConfig  # noqa: E402
 from tracker_server.pipeline import Pipeline  # noqa: E402
 from tracker_server.synthetic import SyntheticPerformer  # noqa: E402
 
@@ -78,14 +79,23 @@ def floor_params(frame, neutral, maxima):
     return FramePacket.from_params(0, 0, 0, p).params_array()
 
 
+def relative_pose(pose, cal):
+    """Ground-truth pose relative to the calibration frame's (both relative to frame 0)."""
+    R = head_pose.rotation(pose.yaw, pose.pitch, pose.roll) @ head_pose.rotation(cal.yaw, cal.pitch, cal.roll).T
+    yaw, pitch, roll = head_pose.angles(R)
+    return HeadPose(yaw, pitch, roll, pose.x - cal.x, pose.y - cal.y, pose.scale / cal.scale)
+
+
 class Score:
     def __init__(self):
+        self.cal_pose = HeadPose()
         self.trackable = self.tracked = 0
         self.err = []
         self.swaps = 0
         self.sq, self.sq_floor = [], []
         self.out, self.truth = [], []
         self.pose_err = []
+        self.pose_out, self.pose_truth = [], []
         self.recovery = []
         self._hand_left = None
         self._was_occluded = False
@@ -125,9 +135,17 @@ class Score:
         if floor is not None and e and r.params is not None:
             self.sq.extend(((r.params[e] - f.params[e]) ** 2).ravel().tolist())
             self.sq_floor.extend(((floor[e] - f.params[e]) ** 2).ravel().tolist())
+        if r.status == "calibrated":
+            self.cal_pose = f.head_pose
         if r.head_pose is not None and r.status == "tracked":
-            hp, gt = r.head_pose, f.head_pose
+            # the tracker's pose is relative to its calibration frame, the truth to frame 0
+            hp, gt = r.head_pose, relative_pose(f.head_pose, self.cal_pose)
             self.pose_err.append([hp.yaw - gt.yaw, hp.pitch - gt.pitch, hp.roll - gt.roll])
+            self.pose_out.append([hp.yaw, hp.pitch, hp.roll])
+            self.pose_truth.append([gt.yaw, gt.pitch, gt.roll])
+        else:
+            self.pose_out.append([np.nan] * 3)
+            self.pose_truth.append([np.nan] * 3)
 
     def row(self, name):
         rms = float(np.sqrt(np.mean(self.sq))) if self.sq else float("nan")
@@ -144,6 +162,20 @@ class Score:
         """(14, 2) mean signed error (x, y) px per marker, NaN where never measured."""
         with np.errstate(invalid="ignore"):
             return self.bias_sum / self.bias_n[:, None]
+def pose_figures(out, truth):
+    """Head pose RMS error (3,), jitter (3,) (RMS frame-to-frame change of the error, /sqrt 2)
+    and the sub-frame delay (frames) that best aligns the output with the truth."""
+    O, T = np.array(out, float), np.array(truth, float)
+    rms = np.sqrt(np.nanmean((O - T) ** 2, axis=0))
+    jitter = np.sqrt(np.nanmean(np.diff(O - T, axis=0) ** 2, axis=0) / 2)
+    best = (np.inf, 0.0)
+    for lag in np.arange(0.0, 3.01, 0.1):
+        k, w = int(lag), lag - int(lag)
+        b = (1 - w) * T[1: len(T) - k] + w * T[: len(T) - k - 1]
+        e = float(np.sqrt(np.nanmean((O[k + 1:] - b) ** 2)))
+        if e < best[0]:
+            best = (e, float(lag))
+    return rms, jitter, best[1]
 
 
 def smoothing_figures(out, ref):
@@ -317,6 +349,13 @@ def main(argv=None):
     ap.add_argument("--population-seed", type=int, default=1)
     ap.add_argument("--population-size", default="640x480", metavar="WxH")
     ap.add_argument("--realface", metavar="DIR", help="track and score every clip of a real-face folder")
+    ap.add_argument("--rectification", default=None, choices=RECTIFICATIONS)
+    ap.add_argument("--pose-study", action="store_true", help="head pose with and without its "
+                    "temporal filter: RMS error, jitter and lag")
+    ap.add_argument("--no-refine", action="store_true", help="keep the average head model (no "
+                    "refinement from head motion)")
+    ap.add_argument("--true-camera", action="store_true", help="give the synthetic camera's "
+                    "intrinsics as a calibrated camera (default: focal length = image width)")
     a = ap.parse_args(argv)
     explicit = any(x == "--scenarios" or x.startswith("--scenarios=") for x in (argv or sys.argv[1:]))
     if a.population or a.realface:
@@ -329,7 +368,7 @@ def main(argv=None):
     print("| scenario | tracked | marker err mean px | p95 px | label swaps | frames to recover "
           "| params RMS | floor RMS | ratio | pose RMS yaw/pitch/roll deg | ms/frame |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
-    study = {}
+    study, pose_study = {}, {}
     biases = {}
     for name in a.scenarios.split(","):
         seed = a.seed + HELD_OUT_SEED if name in HELD_OUT else a.seed
@@ -339,6 +378,12 @@ def main(argv=None):
             base = TrackerConfig(auto_colour=True)
         if a.smoothing:
             base.smoothing = a.smoothing
+        if a.rectification:
+            base.rectification = a.rectification
+        base.refine_model = not a.no_refine
+        if a.true_camera:
+            c = perf.model.camera
+            base.camera = {"fx": c.f, "fy": c.f, "cx": c.cx, "cy": c.cy}
         if a.one_euro:
             base.one_euro_min_cutoff, base.one_euro_beta = (float(v) for v in a.one_euro.split(","))
         if a.half_gaussian is not None:
@@ -346,6 +391,10 @@ def main(argv=None):
         names = list(SMOOTHERS) if a.smoothing_study else [base.smoothing]
         pipes = {s: Pipeline(TrackerConfig(**{**base.__dict__, "smoothing": s}), fps=perf.fps)
                  for s in names}
+        if a.pose_study:
+            names.append("raw pose")
+            pipes["raw pose"] = Pipeline(base, fps=perf.fps)
+            pipes["raw pose"].pose_smoother = head_pose.PoseSmoother(alpha=1.0, beta=0.0)
         scores = {s: Score() for s in names}
         neutral = perf.neutral
         maxima = FaceMetrics.from_neutral(neutral).maxima()
@@ -358,7 +407,11 @@ def main(argv=None):
         print(scores[base.smoothing].row(name), flush=True)
         biases[name] = scores[base.smoothing].bias()
         if a.smoothing_study:
-            study[name] = {s: smoothing_figures(scores[s].out, scores[s].truth) for s in names}
+            study[name] = {s: smoothing_figures(scores[s].out, scores[s].truth) for s in names
+                           if s in SMOOTHERS}
+        if a.pose_study:
+            pose_study[name] = {k: pose_figures(scores[k].pose_out, scores[k].pose_truth)
+                                for k in ("raw pose", base.smoothing)}
     print()
     print("Bias: mean signed error x/y px per marker (brow beads m2-m7)")
     print()
@@ -368,6 +421,15 @@ def main(argv=None):
         brow = np.abs(b[2:8])
         print(f"| {name} | " + " | ".join(f"{x:+.2f}/{y:+.2f}" for x, y in b)
               + f" | {np.nanmax(brow[:, 0]):.3f} / {np.nanmax(brow[:, 1]):.3f} |")
+    if pose_study:
+        print()
+        print("| scenario | head pose | RMS yaw/pitch/roll deg | jitter yaw/pitch/roll deg | lag frames |")
+        print("|---|---|---|---|---|")
+        for name, figs in pose_study.items():
+            for k, (rms, jit, lag) in figs.items():
+                label = "unfiltered" if k == "raw pose" else "filtered (default)"
+                print(f"| {name} | {label} | {'/'.join(f'{v:.2f}' for v in rms)} "
+                      f"| {'/'.join(f'{v:.3f}' for v in jit)} | {lag:.1f} |")
     if study:
         print()
         print("| scenario | smoother | jitter vs floor | lag frames | params RMS vs floor |")

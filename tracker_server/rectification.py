@@ -14,7 +14,7 @@ import math
 import cv2
 import numpy as np
 
-from protocol.layout import REFERENCE_QUAD
+from protocol.layout import N_MARKERS, REFERENCE_QUAD
 
 
 class DegenerateQuad(ValueError):
@@ -92,3 +92,57 @@ def apply(H, points) -> np.ndarray:
     """Map points (n, 2) through the homography H (3, 3); NaN rows stay NaN."""
     h = np.asarray(points, float) @ H[:, :2].T + H[:, 2]
     return h[:, :2] / h[:, 2:]
+
+
+def model_rectify(model, R, t, points) -> np.ndarray:
+    """Rectification in 3-D: where each bead would be seen from the calibration view.
+
+    The ray through the bead's (undistorted) image position is cut with the plane
+    the bead slides in (through its model point, perpendicular to its skin
+    normal, both moved by the head pose), and the cut is moved back by the
+    inverse pose and projected with the calibration camera. A frontal, unmoved
+    head maps every point onto itself.
+
+    Parameters
+    ----------
+    model : tracker_server.head_model.HeadModel
+    R : ndarray, shape (3, 3)
+    t : ndarray, shape (3,)
+        Pose since calibration: ``X_now = R (X - C) + C + t``, ``C = model.centre``.
+    points : ndarray, shape (n, 2) with n = 14
+        Image positions (x, y) px, layout order; NaN rows stay NaN.
+
+    Returns
+    -------
+    ndarray, shape (14, 2)
+    """
+    cam = model.camera
+    C = model.centre
+    Ct = C + t
+    p = cam.undistort(points) if cam.distortion else points
+    # rays (x, y, 1) through the image points
+    rx = (p[:, 0] - cam.cx) / cam.fx
+    ry = (p[:, 1] - cam.cy) / cam.fy
+    Xn = model.turned @ R.T                      # beads (about C) and normals, turned
+    n = Xn[N_MARKERS:]
+    X = Xn[:N_MARKERS] + Ct
+    with np.errstate(invalid="ignore", divide="ignore"):
+        lam = (n * X).sum(axis=1) / (n[:, 0] * rx + n[:, 1] * ry + n[:, 2])
+    Y = np.stack([rx * lam, ry * lam, lam], axis=1)
+    back = (Y - Ct) @ R + C
+    if cam.distortion:
+        return _project(cam, back)
+    iz = 1.0 / back[:, 2]
+    return np.stack([cam.fx * back[:, 0] * iz + cam.cx, cam.fy * back[:, 1] * iz + cam.cy], axis=1)
+
+
+def _project(cam, X):
+    """Image points (n, 2) of camera-frame points X (n, 3), through the camera's distortion."""
+    if not cam.distortion:
+        return cam.project(X)
+    ok = np.isfinite(X).all(axis=1)
+    out = np.full((len(X), 2), np.nan)
+    if ok.any():
+        img, _ = cv2.projectPoints(X[ok], np.zeros(3), np.zeros(3), cam.K, np.array(cam.distortion))
+        out[ok] = img.reshape(-1, 2)
+    return out
