@@ -281,6 +281,20 @@ def euler_to_quaternion(x_deg: float, y_deg: float, z_deg: float) -> tuple[float
     return _qmul(_qmul(qy, qx), qz)
 
 
+def quaternion_to_euler(q) -> tuple[float, float, float]:
+    """The Unity Euler angles ``(x, y, z)`` degrees with ``euler_to_quaternion(x, y, z) == q``.
+
+    Unity's ``Quaternion.Euler`` is ``Ry Rx Rz``; of that matrix ``M[1][2] = -sin x``,
+    ``M[1][0] / M[1][1] = tan z`` and ``M[0][2] / M[2][2] = tan y``.
+    """
+    x, y, z, w = q
+    m12 = 2 * (y * z - x * w)
+    m10, m11 = 2 * (x * y + z * w), 1 - 2 * (x * x + z * z)
+    m02, m22 = 2 * (x * z + y * w), 1 - 2 * (x * x + y * y)
+    ax = math.asin(max(-1.0, min(1.0, -m12)))
+    return math.degrees(ax), math.degrees(math.atan2(m02, m22)), math.degrees(math.atan2(m10, m11))
+
+
 def _qmul(a, b):
     ax, ay, az, aw = a
     bx, by, bz, bw = b

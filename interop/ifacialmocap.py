@@ -35,7 +35,8 @@ import numpy as np
 from protocol.frame import HeadPose
 from protocol.layout import EXPRESSION
 
-from .blendshapes import ARKIT_NAMES, ARKIT_SHAPES, DEFAULT_MAPPING, Mapping, performer_angles, weights
+from .blendshapes import (ARKIT_NAMES, ARKIT_SHAPES, DEFAULT_MAPPING, Mapping, head_rotation,
+                          quaternion_to_euler, weights)
 
 DEFAULT_PORT = 49983
 
@@ -63,9 +64,9 @@ def head_euler(pose: HeadPose, mapping: Mapping = DEFAULT_MAPPING) -> tuple[floa
     RZ > 0 tilts it to the avatar's left shoulder (Unity, left-handed, y up);
     the ``[head]`` gains of the mapping scale or invert each axis.
     """
-    left, down, tilt = performer_angles(pose, mapping.mirror)
-    gy, gp, gr = mapping.head_gain
-    return gp * down, -gy * left, gr * tilt
+    # The VMC bone's rotation (composed in the tracker's order), said as the Euler
+    # angles a receiver's Quaternion.Euler turns back into that same rotation.
+    return quaternion_to_euler(head_rotation(pose, mapping))
 
 
 def _num(x: float) -> str:

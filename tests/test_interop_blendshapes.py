@@ -245,3 +245,16 @@ def test_head_bone_turns_as_the_tracker_head_pose_convention(yaw, pitch, roll):
     from tracker_server.head_pose import rotation
     R_bone = _matrix(bs.head_rotation(HeadPose(yaw=yaw, pitch=pitch, roll=roll)))
     assert R_bone == pytest.approx(rotation(yaw, pitch, roll), abs=1e-9)
+
+
+@pytest.mark.parametrize("angles", [(0.0, 0.0, 0.0), (10.0, -25.0, 5.0), (-30.0, 40.0, -20.0),
+                                    (5.0, 170.0, 60.0)])
+def test_unity_euler_angles_turn_back_into_the_same_rotation(angles):
+    # iFacialMocap receivers apply Quaternion.Euler to =head#: the angles sent must give the
+    # VMC bone's exact rotation, whatever order that rotation was composed in.
+    q = bs.euler_to_quaternion(*angles)
+    assert np.allclose(bs.quaternion_to_euler(q), angles, atol=1e-9)
+    pose = HeadPose(yaw=18.0, pitch=-7.0, roll=9.0)
+    q = bs.head_rotation(pose)
+    back = bs.euler_to_quaternion(*bs.quaternion_to_euler(q))
+    assert np.allclose(back, q, atol=1e-12) or np.allclose(back, -np.array(q), atol=1e-12)
