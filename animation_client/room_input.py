@@ -190,7 +190,8 @@ class RoomSource:
         from .player import Player
         from .playback import Playback, PlaybackConfig
         from .room_stage import MAX_PLACES, RoomStage
-        cfg = PlaybackConfig(delay_s=args.jitter_ms / 1000, hold_s=args.hold_s, ease_s=args.ease_s)
+        delay = None if args.jitter_ms is None else args.jitter_ms / 1000   # None: adaptive
+        cfg = PlaybackConfig(delay_s=delay, hold_s=args.hold_s, ease_s=args.ease_s)
         names = self.discover(0.5)
         places = args.performers or min(MAX_PLACES, max(1, len(names)))
         faces = 1 if args.face != "both" else 2

@@ -132,7 +132,8 @@ class RoomStage:
         if self.info is not None:
             self.info(f"performer {name} in place {i + 1}")
 
-    def tick(self, now: float) -> RoomSample:
+    def tick(self, now: float, display_at: float | None = None) -> RoomSample:
+        """Take every place's input due at ``now``; sample each for ``display_at`` (Player.tick)."""
         for ev in self.room.poll_room():
             if isinstance(ev, State):
                 self.stats.source_state = ev.text
@@ -150,9 +151,9 @@ class RoomStage:
         samples = []
         for i, p in enumerate(self.players):
             if p is None:
-                samples.append(self._empty[i].sample(now))
+                samples.append(self._empty[i].sample(now if display_at is None else display_at))
             else:
-                samples.append(p.tick(now))
+                samples.append(p.tick(now, display_at))
                 if p.fatal and self.fatal is None:
                     self.fatal = p.fatal
         self._sum_stats()

@@ -316,8 +316,9 @@ async def test_serve_publish_and_a_waiting_viewer_as_real_processes(tmp_path):
                     tcp_port = int(line.rsplit(":", 1)[1])
                     break
             deadline = time.monotonic() + 60
-            while not dump.exists() or len(dump.read_text().splitlines()) < 30:
-                assert time.monotonic() < deadline, "the viewer played fewer than 30 frames"
+            # past the performer's 2 s neutral start, whose parameters are exactly zero
+            while not dump.exists() or len(dump.read_text().splitlines()) < 100:
+                assert time.monotonic() < deadline, "the viewer played fewer than 100 frames"
                 await asyncio.sleep(0.1)
             c = await TestClient(b"show key").connect(("127.0.0.1", tcp_port))
             await c.handshake()
