@@ -89,6 +89,26 @@ def test_lost_expression_marker_is_predicted_and_flagged():
     assert protocol.decode(protocol.encode(r.packet)).predicted_flags()[12]
 
 
+def test_a_lost_expression_marker_keeps_the_expression_it_last_showed():
+    # A mouth corner lost in the middle of a broad smile is far more likely still smiling
+    # than back at neutral: it keeps its last rectified position, moved with the head.
+    pl = pipeline(rectification="homography")
+    pl.process(frame(N0), 0)
+    smile = zero_params()
+    smile[11] = (0.3, -0.2)
+    r = pl.process(frame(posed(N0, smile), seed=1), 33333)
+    assert r.status == "tracked" and not r.predicted[11]
+    shown = r.params[11].copy()
+    assert np.abs(shown - (0.3, -0.2)).max() < 0.08
+    vis = np.ones(14, bool)
+    vis[11] = False
+    moved = posed(N0, smile, shift=(5, 3))
+    r = pl.process(frame(moved, visible=vis, seed=2), 66666)
+    assert r.status == "tracked" and r.predicted[11]
+    assert np.abs(r.params[11] - shown).max() < 0.02          # not [0, 0]
+    assert np.linalg.norm(r.markers[11] - moved[11]) < 1.0    # where the smiling corner is
+
+
 def test_lost_reference_drops_then_reinitialises_by_itself():
     pl = pipeline()
     pl.process(frame(N0), 0)

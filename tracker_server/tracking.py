@@ -9,7 +9,8 @@ coordinates) moved by the current head pose. Each region is sampled in passes
 of increasing density that never revisit a pixel, until enough good matches are
 found (finishing the pass). Markers are labelled within a feature by minimum
 cost assignment against their expected positions; a lost expression marker is
-predicted as its calibration position moved by the current head motion.
+predicted at its last rectified position (the expression it last showed) moved
+by the current head motion.
 """
 
 from __future__ import annotations
@@ -432,11 +433,13 @@ class MarkerTracker:
             markers[wrong] = np.nan
             missing = np.flatnonzero(np.isnan(markers[:, 0]))
         if len(missing):
-            # a lost expression marker: its calibration position, moved by the head motion
-            markers[missing] = rectification.apply(Hinv, self.cal.neutral[missing])
+            # a lost expression marker keeps its last rectified position (the expression it
+            # last showed; a short loss is far more often a held smile than a return to
+            # neutral), moved by the current head motion
+            markers[missing] = rectification.apply(Hinv, self.last_rect[missing])
             predicted[missing] = True
         rectified = rectification.apply(H, markers)
-        rectified[missing] = self.cal.neutral[missing]
+        rectified[missing] = self.last_rect[missing]
         rectified[REF] = self.cal.neutral[REF]
         self.prev_ref = last[REF]
         self.prev_rect = self.last_rect
