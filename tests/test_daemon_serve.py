@@ -188,3 +188,45 @@ def test_serve_option_errors_are_one_line(tmp_path, argv, message):
     assert q.returncode == 2 and "Traceback" not in q.stderr
     assert message in q.stderr.strip().splitlines()[-1]
     assert clip.read_bytes() == b"not really a video"
+
+
+def test_serve_learns_the_bead_colour_and_keeps_it_with_write_config(tmp_path):
+    # A real face with no config: serve learns the colour at calibration as track does, says
+    # so once, and --write-config keeps it in a TOML that calibrates the same face next time.
+    import cv2
+    from tracker_server.config import load_config
+    from tracker_server.pipeline import Pipeline
+    clip = ROOT / "tests" / "data" / "green_smile.avi"
+    out = tmp_path / "mine.toml"
+    p, _, lines = start_serve("--source", f"file:{clip}", "--loop", "--listen", "127.0.0.1:0",
+                              "--write-config", str(out))
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not any("written to" in x for x in lines):
+            line = p.stderr.readline()
+            if not line:
+                break
+            lines.append(line)
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    err = "".join(lines) + err
+    assert p.returncode == 0, err
+    assert err.count("learned bead colour") == 1 and "written to" in err
+    config = load_config(out)
+    assert not config.auto_colour and config.hsv_low != (50, 120, 70)
+    ok, image = cv2.VideoCapture(str(clip)).read()
+    assert ok
+    assert Pipeline(config).process(image, 0).status == "calibrated"
+
+
+def test_write_config_may_not_overwrite_the_config_or_go_nowhere(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[markers]\nhsv_low = [50, 120, 70]\nhsv_high = [74, 255, 255]\n")
+    with pytest.raises(UserError, match="is the --config itself"):
+        serve_command.run(args_for("--config", str(cfg), "--write-config", str(cfg)))
+    with pytest.raises(UserError, match="does not exist"):
+        serve_command.run(args_for("--write-config", str(tmp_path / "no" / "x.toml")))
+    assert cfg.read_text().startswith("[markers]")

@@ -261,3 +261,56 @@ def load_config(path) -> TrackerConfig:
         return TrackerConfig(**kw)
     except ConfigError as e:
         raise ConfigError(f"{p}: {e}") from None
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (tuple, list)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, float):
+        return repr(float(v))
+    return str(int(v))
+
+
+def config_to_toml(config: TrackerConfig, bounds=None, note: str = "") -> str:
+    """The TOML text of ``config``, which :func:`load_config` reads back to the same config.
+
+    ``bounds`` (a ``segmentation.ColourBounds``, e.g. the colour learned at
+    calibration) replaces the config's HSV bounds and turns ``auto_colour`` off,
+    so the file starts the next session with the colour this one learned.
+    """
+    low, high, auto = config.hsv_low, config.hsv_high, config.auto_colour
+    if bounds is not None:
+        low, high, auto = tuple(bounds.low), tuple(bounds.high), False
+    lines = [f"# {line}" for line in note.splitlines()] + [
+        "[markers]",
+        f"hsv_low = {_toml_value(low)}      # OpenCV HSV: H 0..179, S and V 0..255",
+        f"hsv_high = {_toml_value(high)}",
+        f"auto_colour = {_toml_value(auto)}",
+        "",
+        "[tracker]",
+    ]
+    for f in fields(TrackerConfig):
+        if f.name in _TRACKER_KEYS:
+            lines.append(f"{f.name} = {_toml_value(getattr(config, f.name))}")
+    if config.camera:
+        lines += ["", "[camera]"]
+        lines += [f"{k} = {_toml_value(v)}" for k, v in config.camera.items()]
+    return "\n".join(lines) + "\n"
+
+
+def save_config(path, config: TrackerConfig, bounds=None, note: str = "") -> None:
+    """Write :func:`config_to_toml` to ``path`` whole or not at all (an earlier file survives
+    a failed write); OSError when it cannot be written."""
+    from .safe_output import PendingOutput
+    out = PendingOutput(path)
+    try:
+        with open(out.temp, "w", encoding="utf-8") as f:
+            f.write(config_to_toml(config, bounds, note))
+    except OSError:
+        out.discard()
+        raise
+    out.commit()

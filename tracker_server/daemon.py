@@ -139,6 +139,7 @@ class Daemon:
         self._last_flush = time.monotonic()
         self.state = "starting"
         self.send_log: list | None = None   # benchmarks: (index, capture ns, first ns, last ns)
+        self.write_config = None            # serve --write-config: path of the TOML to keep
         self.outputs = outputs              # interop.outputs.OutputSet: avatar apps (non-blocking)
         self.room = None   # a RoomPublisher (serve --publish): gets every frame and calibration
 
@@ -292,12 +293,29 @@ class Daemon:
             if self.outputs is not None:   # queues the frame for the avatar-app outputs' threads
                 self.outputs.offer(result.packet, frame.t_us, self.calibration)
 
+    def _write_config(self) -> None:
+        """Keep the settings and the bead colour this calibration used (serve --write-config)."""
+        from .config import TrackerConfig, save_config
+        config = getattr(self.pipeline, "config", None)
+        if not isinstance(config, TrackerConfig):
+            return
+        try:
+            save_config(self.write_config, config, getattr(self.pipeline, "bounds", None),
+                        note=f"written by tracker-server serve at calibration (epoch "
+                             f"{self.calibration.epoch}); use it with --config")
+        except OSError as e:  # the daemon goes on; the user learns why the file is missing
+            log.warning("--write-config %s: cannot write it (%s)", self.write_config, e.strerror)
+            return
+        log.info("bead colour and settings written to %s (use it with --config)", self.write_config)
+
     def _new_calibration(self, cal: CalibrationPacket) -> None:
         # Tracker thread. The recording gets it before any frame of the new epoch; clients
         # get it over TCP from the loop (frames that overtake it are flagged uncalibrated
         # by their receiver until it arrives).
         self.calibration = cal
         log.info("calibrated: epoch %d, image %dx%d", cal.epoch, *cal.image_size)
+        if self.write_config is not None:
+            self._write_config()
         if self._recorder is not None:
             try:
                 self._recorder.write(protocol.encode(cal), self.clock.now_us())

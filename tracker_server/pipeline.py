@@ -189,6 +189,10 @@ class Pipeline:
         except CalibrationFailed as e:
             return self._result(i, "searching", reason=waiting_message(str(e)))
         self._recalibrate = False
+        if bounds is self.learned_bounds and bounds != self.bounds:
+            log.info("learned bead colour: hsv_low = %s, hsv_high = %s (keep these in the "
+                     "[markers] section of a config, or use serve --write-config FILE)",
+                     list(bounds.low), list(bounds.high))
         axis, contrast = None, 0.0
         if self.config.centres == "colour":
             axis, contrast = colour_calibration.centre_axis(img, cal.neutral, cal.extent)
@@ -304,9 +308,9 @@ class Pipeline:
         return calibrate(img, bounds)
 
     def _learned(self, bounds):
+        # Noted, and said once the calibration it belongs to has passed (a first guess and
+        # its tightening are one learned colour to the user, not two).
         self.learned_bounds = bounds
-        log.info("learned bead colour: hsv_low = %s, hsv_high = %s (keep these in the "
-                 "[markers] section of the config)", list(bounds.low), list(bounds.high))
         return bounds
 
     def _search(self, img, t_us, i):

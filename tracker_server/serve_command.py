@@ -40,6 +40,9 @@ def add_arguments(p) -> None:
                    help="file holding the pre-shared key: clients must prove it, frames are signed")
     p.add_argument("--record", type=Path, metavar="FILE.stream",
                    help="write every packet sent to this stream file")
+    p.add_argument("--write-config", type=Path, metavar="FILE.toml",
+                   help="at every calibration, save the bead colour learned and the other "
+                        "tracker settings to this TOML file (use it later with --config)")
     p.add_argument("--max-clients", type=int, default=32, metavar="N",
                    help="most clients served at once (default %(default)s)")
     p.add_argument("--as-fast-as-possible", action="store_true",
@@ -119,6 +122,9 @@ def build_pipeline(args, session_id: bytes, fps: float = 30.0):
             raise UserError(f"--config {args.config}: cannot read it ({e.strerror})") from None
     elif args.source.startswith("synthetic"):
         config = _synthetic_config(args)
+    else:  # a real performer and no config: learn the bead colour at calibration, as track does
+        from .config import TrackerConfig
+        config = TrackerConfig(auto_colour=True)
     return Pipeline(config, session_id=session_id, head_pose=not args.no_head_pose, fps=fps)
 
 
@@ -176,11 +182,17 @@ def build_outputs(args):
 
 def _run(args, host, port, psk, spec, outputs, room) -> int:
     from .daemon import Daemon, new_session_id
-    if args.record is not None and spec.kind == "file":
-        try:
-            check_distinct({"file source": Path(spec.target)}, {"--record": args.record})
-        except ValueError as e:
-            raise UserError(str(e)) from None
+    outputs_named = {k: v for k, v in (("--record", args.record),
+                                       ("--write-config", args.write_config)) if v is not None}
+    inputs = {"file source": Path(spec.target)} if spec.kind == "file" else {}
+    if args.config is not None:
+        inputs["--config"] = Path(args.config)
+    try:
+        check_distinct(inputs, outputs_named)
+        if args.write_config is not None:
+            PendingOutput(args.write_config)   # a directory, or one that does not exist: now
+    except ValueError as e:
+        raise UserError(str(e)) from None
     session_id = new_session_id()
     clock = FrameClock()
     size = parse_size(args.size)
@@ -218,6 +230,7 @@ def _run(args, host, port, psk, spec, outputs, room) -> int:
                     record_name=str(args.record or ""), send_delay_ms=args.send_delay,
                     outputs=outputs)
     daemon.record_pending = pending
+    daemon.write_config = args.write_config
     if room is not None:
         daemon.room = room(session_id, psk)
     # Short GIL slices: the loop thread sends frames while the tracker thread computes.
