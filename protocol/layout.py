@@ -73,6 +73,13 @@ STANDARD_NEUTRAL = np.array([
 STANDARD_NEUTRAL.setflags(write=False)  # shared: copy before changing it
 
 
+# The bead groups as the performer names them, for "none near your mouth corners".
+PERFORMER_GROUPS: tuple[tuple[tuple[int, ...], str], ...] = (
+    ((0, 1), "your forehead"), ((2, 3, 4), "your right eyebrow"), ((5, 6, 7), "your left eyebrow"),
+    ((8, 9), "your cheekbones"), ((10, 11), "your mouth corners"), ((12, 13), "your lips"),
+)
+
+
 def performer_name(marker: int) -> str:
     """The bead's name in the performer's own left/right terms, e.g. ``"your right cheekbone"``."""
     return PERFORMER_NAMES[int(marker)]

@@ -24,8 +24,8 @@ import numpy as np  # noqa: E402
 from session_log import Session, read_session  # noqa: E402
 
 GROUPS = (
-    ("left brow", (2, 3, 4), ("outer m2", "middle m3", "inner m4")),
-    ("right brow", (5, 6, 7), ("inner m5", "middle m6", "outer m7")),
+    ("image-left brow (your right)", (2, 3, 4), ("outer m2", "middle m3", "inner m4")),
+    ("image-right brow (your left)", (5, 6, 7), ("inner m5", "middle m6", "outer m7")),
     ("mouth corners", (10, 11), ("left m10", "right m11")),
     ("lips", (12, 13), ("top m12", "bottom m13")),
 )

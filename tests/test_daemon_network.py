@@ -467,7 +467,7 @@ async def test_while_calibration_waits_the_daemon_says_why_on_stderr_and_in_stat
     from daemon_support import FakeResult
 
     d = make_daemon()
-    why = "looking for beads: found 11 of 14 markers; none near the mouth corners; face the camera"
+    why = "looking for beads: found 11 of 14 markers; none near your mouth corners; face the camera"
     r = FakeResult(0, "searching", np.full((14, 2), np.nan), np.zeros(14, bool), None, None, None, why)
     with caplog.at_level(logging.WARNING, logger="tracker_server.daemon"):
         for _ in range(30):                      # a second of frames that all wait

@@ -28,7 +28,7 @@ def test_missing_mouth_corners_are_named_instead_of_guessed():
     vis[[10, 11]] = False
     with pytest.raises(CalibrationFailed) as e:
         calibrate(draw(p, SIZE, visible=vis), GREEN)
-    assert str(e.value) == "found 12 of 14 markers; none near the mouth corners"
+    assert str(e.value) == "found 12 of 14 markers; none near your mouth corners"
 
 
 def test_one_missing_marker_and_a_stray_blob_are_both_reported():
@@ -38,7 +38,7 @@ def test_one_missing_marker_and_a_stray_blob_are_both_reported():
     img = draw(p, SIZE, visible=vis, extra=[(20, 20, 3.0, (40, 200, 40))])
     with pytest.raises(CalibrationFailed) as e:
         calibrate(img, GREEN)
-    assert str(e.value) == ("found 13 of 14 markers; no left brow middle "
+    assert str(e.value) == ("found 13 of 14 markers; no bead at your right eyebrow, middle "
                             "(1 other bead-coloured blob ignored)")
 
 

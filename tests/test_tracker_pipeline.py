@@ -116,7 +116,7 @@ def test_lost_reference_drops_then_reinitialises_by_itself():
     hidden[[8, 9]] = False     # two reference beads: no pose, the frame is dropped
     statuses = [pl.process(frame(posed(N0, shift=(2, 0)), visible=hidden), i) for i in range(1, 8)]
     assert [r.status for r in statuses] == ["dropped"] * 4 + ["searching"] * 3
-    assert "m8 (left cheekbone)" in statuses[0].reason
+    assert "m8 (your right cheekbone)" in statuses[0].reason
     assert all(r.packet is None and r.params is None for r in statuses)
     # the face comes back elsewhere: re-acquired against the stored calibration, no new epoch
     back = posed(N0, shift=(25, -10))

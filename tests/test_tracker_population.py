@@ -106,8 +106,8 @@ def test_a_mirror_image_never_swaps_left_and_right():
 
 
 def test_waiting_messages_say_what_is_missing_and_what_to_do():
-    assert waiting_message("found 11 of 14 markers; none near the mouth corners") == (
-        "looking for beads: found 11 of 14 markers; none near the mouth corners; "
+    assert waiting_message("found 11 of 14 markers; none near your mouth corners") == (
+        "looking for beads: found 11 of 14 markers; none near your mouth corners; "
         "face the camera with a relaxed face")
     m = waiting_message("the beads are not on a face (skin under 1 of 5 sample points and no face "
                         "found); face the camera")

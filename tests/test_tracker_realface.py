@@ -119,7 +119,7 @@ def test_a_missing_bead_is_named_not_replaced():
     x, y = np.round(gt[11]).astype(int)
     patch = img[y - 14:y - 4, x - 10:x]   # skin next to the bead
     img[y - 5:y + 6, x - 5:x + 6] = cv2.resize(patch, (11, 11))
-    with pytest.raises(CalibrationFailed, match="found 13 of 14 markers; no right mouth corner"):
+    with pytest.raises(CalibrationFailed, match="found 13 of 14 markers; no bead at your left mouth corner"):
         calibrate(img, bounds(config))
 
 

@@ -21,19 +21,11 @@ from scipy.optimize import linear_sum_assignment
 from protocol.layout import N_MARKERS, STANDARD_NEUTRAL, DegenerateFace, FaceMetrics
 
 from .face_presence import face_present
-from .labelling import label_face
+from .labelling import describe_missing, label_face
 from .segmentation import Blobs, ColourBounds, consistent_sizes, dedupe, grow, quality, sample_pass
 
 TEMPLATE = STANDARD_NEUTRAL  # only its proportions matter
 
-GROUPS = (
-    ((0, 1), "forehead markers"), ((2, 3, 4), "left eyebrow"), ((5, 6, 7), "right eyebrow"),
-    ((8, 9), "cheekbones"), ((10, 11), "mouth corners"), ((12, 13), "lips"),
-)
-NAMES = ("left forehead", "right forehead", "left brow outer", "left brow middle",
-         "left brow inner", "right brow inner", "right brow middle", "right brow outer",
-         "left cheekbone", "right cheekbone", "left mouth corner", "right mouth corner",
-         "top lip", "bottom lip")
 HYPOTHESIS_PAIRS = ((2, 7), (0, 1), (8, 9), (10, 11), (3, 6))
 # Beads on one face differ in area by far less than this (reference beads may be larger).
 BEAD_AREA_RATIO = 6.0
@@ -69,22 +61,7 @@ class Labelling:
         return bool((self.index >= 0).all())
 
     def describe_missing(self) -> str:
-        missing = set(np.flatnonzero(self.index < 0).tolist())
-        found = N_MARKERS - len(missing)
-        parts = []
-        for members, name in GROUPS:
-            gone = [m for m in members if m in missing]
-            if len(gone) == len(members):
-                parts.append(f"none near the {name}")
-            elif gone:
-                parts.append("no " + " or ".join(NAMES[m] for m in gone))
-        extra = self.n_candidates - found
-        msg = f"found {found} of {N_MARKERS} markers"
-        if parts:
-            msg += "; " + ", ".join(parts)
-        if extra > 0:
-            msg += f" ({extra} other bead-coloured blob{'s' if extra > 1 else ''} ignored)"
-        return msg
+        return describe_missing(self.index, self.n_candidates)
 
 
 def _similarities(src_a, src_b, dst_a, dst_b):
@@ -279,7 +256,7 @@ def calibrate(image, bounds: ColourBounds, *, model=None, require_face: bool = T
     ------
     CalibrationFailed
         With a message naming what is missing or ambiguous, e.g. ``"found 12 of
-        14 markers; none near the mouth corners"``.
+        14 markers; none near your mouth corners"``.
     """
     # Every pass, down to stride 1: stopping at the first pass with 14 blobs would let
     # bead-coloured things found early crowd out beads found later.

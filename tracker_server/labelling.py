@@ -42,7 +42,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
-from protocol.layout import N_MARKERS
+from protocol.layout import N_MARKERS, PERFORMER_GROUPS, PERFORMER_NAMES
 
 from . import anthropometry
 
@@ -63,14 +63,8 @@ GATE_WIDE = 60.0       # the same, for completing a labelling that misses a few 
 GATE = 16.0             # per-marker Mahalanobis^2 for assignment (chi^2, 2 dof: p = 3e-4)
 MEASUREMENT_PX = 0.6    # centroid noise of a detected bead, px
 N_REFINE = 12           # distinct hypotheses refined
-GROUPS = (
-    ((0, 1), "forehead markers"), ((2, 3, 4), "left eyebrow"), ((5, 6, 7), "right eyebrow"),
-    ((8, 9), "cheekbones"), ((10, 11), "mouth corners"), ((12, 13), "lips"),
-)
-NAMES = ("left forehead", "right forehead", "left brow outer", "left brow middle",
-         "left brow inner", "right brow inner", "right brow middle", "right brow outer",
-         "left cheekbone", "right cheekbone", "left mouth corner", "right mouth corner",
-         "top lip", "bottom lip")
+# What messages call each bead: the performer's own left and right (protocol.layout).
+NAMES = tuple(f"bead at {name}" for name in PERFORMER_NAMES)
 # (a, b): marker a lies left of marker b / above marker b, in the aligned model frame.
 LEFT_OF = ((2, 3), (3, 4), (4, 5), (5, 6), (6, 7), (0, 1), (8, 9), (10, 12), (12, 11), (10, 13),
            (13, 11))
@@ -281,16 +275,16 @@ class FaceLabelling:
 
 
 def describe_missing(index, n_candidates) -> str:
-    """``"found 11 of 14 markers; none near the mouth corners"`` for a partial labelling."""
+    """``"found 11 of 14 markers; none near your mouth corners"`` for a partial labelling."""
     missing = set(np.flatnonzero(np.asarray(index) < 0).tolist())
     found = N_MARKERS - len(missing)
     parts = []
-    for members, name in GROUPS:
+    for members, name in PERFORMER_GROUPS:
         gone = [m for m in members if m in missing]
         if len(gone) == len(members):
-            parts.append(f"none near the {name}")
+            parts.append(f"none near {name}")
         elif gone:
-            parts.append("no " + " or ".join(NAMES[m] for m in gone))
+            parts.append("no bead at " + " or ".join(PERFORMER_NAMES[m] for m in gone))
     extra = n_candidates - found
     msg = f"found {found} of {N_MARKERS} markers"
     if parts:
@@ -527,8 +521,8 @@ def _implausible(p, m: ShapeModel, f: _Fit, max_roll_deg) -> str:
     bad = np.flatnonzero(((st < m.structure[0]) | (st > m.structure[1])).any(-1))
     if len(bad):
         a, b, c = TRIPLES[bad[0]]
-        return (f"the beads are not in a face's order ({NAMES[c]} is out of place against "
-                f"the {NAMES[a]} and {NAMES[b]})")
+        return (f"the beads are not in a face's order (the {NAMES[c]} is out of place against "
+                f"the {NAMES[a]} and the {NAMES[b]})")
     A = _affine_fit(m.mean, p[idx])   # model -> image
     L = A[:, :2]
     if np.linalg.det(L) <= 0:
@@ -543,10 +537,10 @@ def _implausible(p, m: ShapeModel, f: _Fit, max_roll_deg) -> str:
     q = _apply(_affine_fit(p[idx], m.mean), p[idx])
     for a, b in LEFT_OF:
         if q[a, 0] >= q[b, 0]:
-            return f"the beads are not in a face's order ({NAMES[a]} is not left of {NAMES[b]})"
+            return f"the beads are not in a face's order (the {NAMES[a]} is not image-left of the {NAMES[b]})"
     for a, b in ABOVE:
         if q[a, 1] >= q[b, 1]:
-            return f"the beads are not in a face's order ({NAMES[a]} is not above {NAMES[b]})"
+            return f"the beads are not in a face's order (the {NAMES[a]} is not above the {NAMES[b]})"
     return ""
 
 

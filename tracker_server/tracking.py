@@ -22,9 +22,10 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from protocol.layout import N_MARKERS, REFERENCE
+from protocol.layout import PERFORMER_NAMES as NAMES
 
 from . import rectification
-from .calibration import NAMES, Calibration
+from .calibration import Calibration
 from .rectification import DegenerateQuad
 from .search_regions import FEATURES, separate
 from .segmentation import Blobs, ColourBounds, bead_radii, grow, quality, refine_centres, sample_pass
