@@ -161,7 +161,9 @@ def overlay_lines(player: Player, sample, display_fps: float, jitter_ms: float |
     pb = player.playback
     buf = (f"+{1000 * pb.delay:.0f} ms {'fixed ' if jitter_ms is not None else ''}buffer, "
            f"jitter {1000 * pb.jitter:.1f} ms")
-    lat = ("latency from capture: n/a (recorded capture times)" if s.latency_ms is None
+    why = ("recorded capture times" if not getattr(player.source, "live", True)
+           else "no calibrated frame yet")
+    lat = (f"latency from capture: n/a ({why})" if s.latency_ms is None
            else f"latency from capture: {s.latency_ms:.0f} ms ({buf})")
     # Four short lines: the overlay sits in the band below the faces' chins.
     state = s.source_state if len(s.source_state) <= 44 else (

@@ -30,6 +30,9 @@ class Stats:
     dropped: int = 0
 
 
+MAX_PLAUSIBLE_LATENCY_MS = 60_000.0   # beyond this the capture time is not on the wall clock
+
+
 class Player:
     """Wires an input source to a decoder and a playback buffer.
 
@@ -71,9 +74,12 @@ class Player:
             pose = pose_rows(hp.roll, hp.scale, hp.x / fw, hp.y / fw, hp.yaw, hp.pitch)
         self.playback.push(frame.index, frame.t_us, frame.params_array(), frame.arrival, pose)
         self._arrivals.append(frame.arrival)
-        # Capture times of a recording are in the past: no meaningful latency then.
-        if getattr(self.source, "live", True):
-            self.stats.latency_ms = (self.wall() - frame.t_us / 1e6) * 1e3
+        # Capture times of a recording are in the past: no meaningful latency then. Nor
+        # before a calibration ties the capture clock to the wall clock, or from a capture
+        # time that is not on it at all (the line would read "1797302079474 ms").
+        if getattr(self.source, "live", True) and calibration is not None:
+            lat = (self.wall() - frame.t_us / 1e6) * 1e3
+            self.stats.latency_ms = lat if -1e3 < lat < MAX_PLAUSIBLE_LATENCY_MS else None
 
     def tick(self, now: float, display_at: float | None = None) -> PlaybackSample:
         """Take the input due at ``now`` and sample the playback for the display.

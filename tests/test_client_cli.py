@@ -160,6 +160,42 @@ def test_overlay_lines_show_state_rate_latency_and_loss():
     assert "loss 16.7%" in text and "display: 60 fps" in text
 
 
+@pytest.mark.parametrize("with_calibration", [False, True])
+def test_the_latency_line_is_never_a_capture_time_off_the_wall_clock(with_calibration):
+    # Frames whose capture times are not on the wall clock (before any calibration, or a
+    # daemon whose clock is elsewhere): "n/a", not "1797302079474 ms".
+    import protocol
+    from animation_client.app import overlay_lines
+    from animation_client.decoder import Decoder
+    from animation_client.events import Packet
+    from animation_client.playback import Playback
+    from animation_client.player import Player
+    from tests.client_support import calibration
+
+    class Source:
+        live = True
+
+        def __init__(self):
+            self.events = [Packet(protocol.encode(calibration(t0=0)))] if with_calibration else []
+            for seq in range(3):
+                f = protocol.FramePacket.from_params(seq, 1000 + seq * 33_333, 0, jaw(0.2))
+                self.events.append(Packet(protocol.encode(f)))
+
+        def poll(self, now):
+            ev, self.events = self.events, []
+            return ev
+
+        def close(self):
+            pass
+
+    player = Player(Source(), Decoder(), Playback(), warn=lambda m: None,
+                    wall=lambda: 1_797_302_079.5)
+    sample = player.tick(0.0)
+    assert player.stats.latency_ms is None
+    text = "\n".join(overlay_lines(player, sample, 60.0))
+    assert "latency from capture: n/a (no calibrated frame yet)" in text
+
+
 def test_a_real_window_under_xvfb(stream, tmp_path):
     """The interactive loop (pyglet.app.run, window events) on a virtual X display."""
     with virtual_display() as env:
