@@ -35,3 +35,16 @@ def test_log_level_defaults_to_info_and_refuses_nonsense(capsys):
         cli.main(["to-fap", "a.stream", "b.fap", "--log-level", "LOUD"])
     assert "invalid choice: 'LOUD'" in capsys.readouterr().err
 
+
+
+def test_every_option_has_help_and_says_what_it_takes():
+    for name in cli.COMMANDS:
+        parser = cli.build_parser([name])
+        sub = next(a for a in parser._actions if a.dest == "command").choices[name]
+        for action in sub._actions:
+            if action.dest in ("help",):
+                continue
+            assert action.help, f"{name} {action.option_strings or action.dest} has no help"
+            if action.option_strings and action.nargs != 0:
+                assert action.metavar or action.choices, (
+                    f"{name} {action.option_strings[0]} has no metavar saying what it takes")

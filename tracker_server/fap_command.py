@@ -15,8 +15,8 @@ from .safe_output import check_distinct
 def add_arguments(p) -> None:
     p.add_argument("stream", help="stream file (scripts/synthetic_stream.py, a recording) or - for stdin")
     p.add_argument("out", type=Path, help="FAP file to write (text, MPEG-4 FAP 2.1 format)")
-    p.add_argument("--name", help="name in the FAP header (default: the output file's stem)")
-    p.add_argument("--fps", type=float, help="FAP frame rate (default: the stream's frame rate)")
+    p.add_argument("--name", metavar="TEXT", help="name in the FAP header (default: the output file's stem)")
+    p.add_argument("--fps", type=float, metavar="FPS", help="FAP frame rate (default: the stream's frame rate)")
     p.add_argument("--mirror", action="store_true",
                    help="the camera mirrors its image (image left is the performer's left)")
 

@@ -29,14 +29,18 @@ KEYGEN_HINT = 'python -c "import secrets; print(secrets.token_urlsafe(32))" > KE
 
 
 def add_arguments(p) -> None:
-    p.add_argument("--source", default="synthetic",
-                   help="v4l2:/dev/videoN, webcam:N, file:PATH or synthetic[:SCENARIO] "
-                        "(default: synthetic, the synthetic performer)")
+    from .synthetic import SCENARIOS
+    p.add_argument("--source", default="synthetic", metavar="SOURCE",
+                   help="v4l2:/dev/videoN, webcam:N (tracker-server cameras lists them), "
+                        "file:PATH or synthetic[:SCENARIO], SCENARIO one of "
+                        f"{', '.join(SCENARIOS)} (default: synthetic, the synthetic performer)")
     p.add_argument("--listen", default=f"127.0.0.1:{DEFAULT_PORT}", metavar="HOST:PORT",
                    help="TCP address to listen on (default %(default)s; another "
                         "address only when given here)")
-    p.add_argument("--config", type=Path, help="tracker config (TOML: marker colours, options)")
-    p.add_argument("--psk-file", type=Path,
+    p.add_argument("--config", type=Path, metavar="FILE.toml",
+                   help="tracker config (TOML: marker colours, options); without one a real "
+                        "camera's bead colour is learned at calibration")
+    p.add_argument("--psk-file", type=Path, metavar="KEYFILE",
                    help="file holding the pre-shared key: clients must prove it, frames are signed")
     p.add_argument("--record", type=Path, metavar="FILE.stream",
                    help="write every packet sent to this stream file")
@@ -50,10 +54,10 @@ def add_arguments(p) -> None:
     p.add_argument("--loop", action="store_true", help="file source: start again at the end")
     p.add_argument("--size", default="640x480", metavar="WxH",
                    help="camera resolution to ask for (default %(default)s)")
-    p.add_argument("--fps", type=float, default=30.0,
+    p.add_argument("--fps", type=float, default=30.0, metavar="FPS",
                    help="camera frame rate to ask for; synthetic frame rate (default 30)")
     p.add_argument("--no-mjpg", action="store_true", help="do not ask the camera for MJPG")
-    p.add_argument("--seed", type=int, default=0, help="synthetic performer seed")
+    p.add_argument("--seed", type=int, default=0, metavar="N", help="synthetic performer seed")
     p.add_argument("--no-head-pose", action="store_true", help="do not send head pose")
     p.add_argument("--send-delay", type=float, default=0.0, metavar="MS",
                    help="send each frame MS milliseconds after its capture, on the frame clock, "
