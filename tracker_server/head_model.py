@@ -14,8 +14,9 @@ The average head
 frontal, in image axes (x to the image right, y down) with depth positive away
 from the camera. The numbers are read off the canonical face mesh of Google's
 MediaPipe face geometry module (a mean face, published with its landmark
-positions in centimetres), rounded to 0.1 mm, left half only (the face is
-taken as symmetric). :data:`AVERAGE_SITES` are the 14 bead sites of the layout
+positions in centimetres; MediaPipe is under the Apache License 2.0), rounded
+to 0.1 mm, left half only (the face is taken as symmetric): measurements of an
+average face used as data, not code. :data:`AVERAGE_SITES` are the 14 bead sites of the layout
 on that face (design.md: forehead above each brow, three points along each
 brow, the cheekbones, the mouth corners, the top and bottom lip).
 
