@@ -156,6 +156,21 @@ def make_source(args, psk):
     return NetSource(host, port, psk=psk, wait=args.wait)
 
 
+def recalibrate(player, info) -> bool:
+    """Key R: ask the daemon to calibrate again (a live session only); True if asked."""
+    ask = getattr(player.source, "request_recalibration", None)
+    if ask is None:
+        info("recalibration needs a live session with the daemon (--connect)")
+        return False
+    ask()
+    info("asked the daemon to recalibrate: hold a relaxed face, looking at the camera")
+    return True
+
+
+def _fit(text: str, n: int) -> str:
+    return text if len(text) <= n else text[:n - 3] + "..."
+
+
 def overlay_lines(player: Player, sample, display_fps: float, jitter_ms: float | None = None) -> list[str]:
     s = player.stats
     pb = player.playback
@@ -170,10 +185,11 @@ def overlay_lines(player: Player, sample, display_fps: float, jitter_ms: float |
         s.source_state[:20] + "..." + s.source_state[-21:])
     return [
         f"stream: {state}   playback: {sample.state if sample else '-'}",
+        *([f"tracker: {_fit(s.tracker_state, 60)}"] if s.tracker_state else []),
         f"frames: {s.frame_rate:.0f}/s   applied {s.received}   dropped {s.dropped}   "
         f"loss {100 * s.loss:.1f}%   buffered {sample.buffered if sample else 0}",
         f"{lat}   display: {display_fps:.0f} fps",
-        "keys: O overlay  E edit points  S save  Tab next point  Esc quit",
+        "keys: O overlay  R recalibrate  E edit points  S save  Tab next  Esc quit",
     ]
 
 
@@ -431,6 +447,8 @@ def _loop_interactive(args, player: Player, views, stop: _Stop) -> int:
             save_points_now()
         elif symbol == key.TAB and morph_view is not None and morph_view.edit:
             morph_view.editor.next()
+        elif symbol == key.R:
+            recalibrate(player, info)
         elif symbol == key.ESCAPE:
             pyglet.app.exit()
             return pyglet.event.EVENT_HANDLED

@@ -76,7 +76,10 @@ def non_negative_float(text: str) -> float:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="animation-client",
-        description="Play a facecast stream on a cartoon face and a Beier-Neely morphed face.")
+        description="Play a facecast stream on a cartoon face and a Beier-Neely morphed face.",
+        epilog="keys in the window: O overlay on/off, R ask the daemon to recalibrate (a live "
+               "--connect session; it counts down 3, 2, 1 first), E edit the morph's points, "
+               "S save them, Tab next point, Esc quit")
     p.add_argument("--version", action="version", version=f"facecast animation client {__version__}")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--connect", type=connect_target, metavar="HOST:PORT",

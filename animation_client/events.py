@@ -35,6 +35,14 @@ class State:
 
 
 @dataclass(frozen=True, slots=True)
+class TrackerState:
+    """What the daemon's tracker is doing (from its STATUS): state and why, for the overlay."""
+
+    state: str          # none | calibrated | tracked | dropped | searching
+    reason: str = ""    # what it waits for, a recalibration countdown, why a frame dropped
+
+
+@dataclass(frozen=True, slots=True)
 class Warning:
     text: str
 

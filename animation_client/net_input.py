@@ -23,11 +23,11 @@ import time
 import protocol
 from protocol import auth
 from protocol.errors import shorten
-from protocol.session import (AuthOk, Bye, Error, ErrorCode, Hello, MessageReader, Status,
-                              StatusRequest, Subscribe, Welcome, frame_message)
+from protocol.session import (AuthOk, Bye, Error, ErrorCode, Hello, MessageReader, Recalibrate,
+                              Status, StatusRequest, Subscribe, Welcome, frame_message)
 from protocol.wire import SESSION_VERSIONS, PacketType
 
-from .events import Fatal, Packet, Session, State, Warning
+from .events import Fatal, Packet, Session, State, TrackerState, Warning
 
 _CALIBRATION = int(PacketType.CALIBRATION)
 WARN_MALFORMED = 5  # malformed messages and daemon errors printed per client run
@@ -122,6 +122,10 @@ class NetSource:
 
     def request_status(self) -> None:
         self._loop.call_soon_threadsafe(self._send, StatusRequest())
+
+    def request_recalibration(self) -> None:
+        """Ask the daemon to calibrate again (it counts down first, then a new epoch)."""
+        self._loop.call_soon_threadsafe(self._send, Recalibrate())
 
     def close(self) -> None:
         if self._thread.is_alive():
@@ -286,6 +290,8 @@ class NetSource:
                     continue
                 if isinstance(msg, Status):
                     self.last_status = msg.fields
+                    self._put(TrackerState(_said(str(msg.fields.get("tracking", ""))),
+                                           _said(str(msg.fields.get("tracking_reason", "")))))
                 elif isinstance(msg, Bye):
                     self._put(State(f"daemon said bye: {_said(msg.reason) or 'no reason given'}"))
                     return True

@@ -14,7 +14,7 @@ from collections import deque
 from dataclasses import dataclass
 
 from .decoder import AppliedFrame, Decoder
-from .events import End, Fatal, Packet, Session, State, Warning
+from .events import End, Fatal, Packet, Session, State, TrackerState, Warning
 from .playback import Playback, PlaybackSample, pose_rows
 
 
@@ -23,6 +23,7 @@ class Stats:
     """Figures for the overlay."""
 
     source_state: str = "starting"
+    tracker_state: str = ""          # the daemon's "tracked", "searching: looking for beads ..."
     frame_rate: float = 0.0
     latency_ms: float | None = None
     loss: float = 0.0
@@ -108,6 +109,11 @@ class Player:
                 if self.info is not None and (self._connected_once
                                               or not ev.text.startswith("connecting")):
                     self.info(ev.text)
+            elif isinstance(ev, TrackerState):
+                text = ev.state + (f": {ev.reason}" if ev.reason else "")
+                if text != self.stats.tracker_state and ev.state == "searching" and self.info:
+                    self.info(f"tracker: {text}")   # what the performer must do, in the log too
+                self.stats.tracker_state = text
             elif isinstance(ev, Warning):
                 self.warn(ev.text)
             elif isinstance(ev, Fatal):
@@ -118,13 +124,13 @@ class Player:
         d = self.decoder
         if d.fatal is not None and self.fatal is None:
             self.fatal = d.fatal   # a sink failed (e.g. --dump-jsonl on a full disk)
-        # Frames of an epoch we lack: the daemon pushes calibrations, but ask once a second.
-        if d.waiting_since is not None and now - d.waiting_since > 0.5:
-            if self._status_requested_at is None or now - self._status_requested_at > 1.0:
-                request = getattr(self.source, "request_status", None)
-                if request is not None:
-                    request()
-                self._status_requested_at = now
+        # The daemon's state for the overlay, and a calibration for frames of an epoch we
+        # lack (the daemon pushes them, but ask): one STATUS request a second.
+        if self._status_requested_at is None or now - self._status_requested_at > 1.0:
+            request = getattr(self.source, "request_status", None)
+            if request is not None:
+                request()
+            self._status_requested_at = now
         while self._arrivals and self._arrivals[0] < now - 1.0:
             self._arrivals.popleft()
         s = self.stats

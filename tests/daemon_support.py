@@ -97,7 +97,8 @@ class FakePipeline:
 
 
 def make_daemon(*, psk=None, fps=60.0, max_clients=32, broken=None, limits=None, record=None,
-                backoff=(0.05, 0.2), send_delay_ms=0.0, pipeline_delay=0.0) -> Daemon:
+                backoff=(0.05, 0.2), send_delay_ms=0.0, pipeline_delay=0.0,
+                recalibrate_countdown_s=0.0) -> Daemon:
     sid = os.urandom(8)
     broken = broken or threading.Event()
     clock = FrameClock()
@@ -113,7 +114,7 @@ def make_daemon(*, psk=None, fps=60.0, max_clients=32, broken=None, limits=None,
                            close_grace=0.5)
     return Daemon(cap, FakePipeline(sid, delay=pipeline_delay), session_id=sid, psk=psk,
                   limits=lim, record=record, record_name="test.stream" if record else "",
-                  send_delay_ms=send_delay_ms)
+                  send_delay_ms=send_delay_ms, recalibrate_countdown_s=recalibrate_countdown_s)
 
 
 class _Datagrams(asyncio.DatagramProtocol):

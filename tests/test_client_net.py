@@ -46,7 +46,8 @@ def test_frames_flow_in_order_and_bad_ones_are_dropped():
         assert sum(player.decoder.dropped.values()) == 3
         assert player.decoder.receiver.lost == 1
         assert "connected" in player.stats.source_state
-        assert player.stats.latency_ms is not None
+        # the stand-in daemon stamps capture times from 1 s after 1970, not the wall clock
+        assert player.stats.latency_ms is None
     finally:
         player.close()
         d.close()

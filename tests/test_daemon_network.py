@@ -476,3 +476,25 @@ async def test_while_calibration_waits_the_daemon_says_why_on_stderr_and_in_stat
     assert said == [why]                         # once, not every frame
     st = d.status()
     assert st["tracking"] == "searching" and st["tracking_reason"] == why and not st["calibrated"]
+
+
+
+async def test_recalibration_counts_down_in_the_status_then_makes_a_new_epoch():
+    # The performer asked (key R in the client): every client's STATUS says what to do
+    # ("hold a relaxed face ...: 3, 2, 1"), then comes a calibration with the next epoch.
+    d = make_daemon(recalibrate_countdown_s=0.8)
+    await d.start()
+    try:
+        a, b = await subscribed(d), await subscribed(d)
+        a.send(protocol.Recalibrate())
+        st = await b.request_status()
+        assert st["tracking_reason"].startswith("hold a relaxed face, looking at the camera: ")
+        assert [k.epoch for k in b.calibrations] == [0]     # not yet: the countdown runs
+        cal = await b.expect(protocol.CalibrationPacket, timeout=10)
+        while cal.epoch == 0:
+            cal = await b.expect(protocol.CalibrationPacket, timeout=10)
+        assert cal.epoch == 1
+        await b.wait_frames(len(b.frames) + 3)
+        assert not (await b.request_status())["tracking_reason"].startswith("hold")
+    finally:
+        await d.close()

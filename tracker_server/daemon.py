@@ -38,6 +38,7 @@ from protocol.frame import SEQ_MOD, encode_frame
 
 from . import TRACKER_NAME, __version__
 from .capture import CaptureThread, FrameClock
+from .recalibration import Countdown
 from .session_server import ClientConnection, Limits, PeerLog
 from .udp_sender import FrameSocket
 from .waiting import Notice
@@ -87,7 +88,8 @@ class Daemon:
     def __init__(self, capture: CaptureThread, pipeline, *, session_id: bytes,
                  host: str = "127.0.0.1", port: int = 0, psk: bytes | None = None,
                  limits: Limits = Limits(), record: BinaryIO | None = None,
-                 record_name: str = "", send_delay_ms: float = 0.0, outputs=None):
+                 record_name: str = "", send_delay_ms: float = 0.0, outputs=None,
+                 recalibrate_countdown_s: float = 0.0):
         if len(session_id) != 8:
             raise ValueError("session_id must be 8 bytes")
         self.capture = capture
@@ -108,6 +110,9 @@ class Daemon:
                                 clock=time.monotonic)
         self._status_cache: tuple[float, bytes] | None = None
         self._last_recal = -RECALIBRATE_INTERVAL_S
+        # RECALIBRATE: "hold a relaxed face: 3, 2, 1" first (0: calibrate on the next frame)
+        self._countdown = (Countdown(recalibrate_countdown_s) if recalibrate_countdown_s > 0
+                           else None)
         self._record_file = record
         self._record_name = record_name
         self._recorder = protocol.StreamWriter(record, flush_each=False) if record else None
@@ -232,6 +237,11 @@ class Daemon:
                 continue
             if self._recal.is_set():
                 self._recal.clear()
+                if self._countdown is None:
+                    self.pipeline.request_recalibration()
+                else:
+                    self._countdown.start(time.monotonic())
+            if self._countdown is not None and self._countdown.poll(time.monotonic()):
                 self.pipeline.request_recalibration()
             t0 = time.perf_counter_ns()
             try:
@@ -276,6 +286,9 @@ class Daemon:
                      f" ({result.reason})" if result.reason else "")
             self.tracking = result.status
         self.tracking_reason = result.reason
+        if self._countdown is not None and self._countdown.running:
+            # what the performer should do now, for every client's overlay (STATUS)
+            self.tracking_reason = self._countdown.text(time.monotonic())
         if result.status == "searching" and result.reason.startswith("looking for"):
             line = self._waiting.update(result.reason, time.monotonic())
             if line:

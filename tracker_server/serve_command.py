@@ -44,6 +44,9 @@ def add_arguments(p) -> None:
                    help="file holding the pre-shared key: clients must prove it, frames are signed")
     p.add_argument("--record", type=Path, metavar="FILE.stream",
                    help="write every packet sent to this stream file")
+    p.add_argument("--recalibrate-countdown", type=float, default=3.0, metavar="SECONDS",
+                   help="when a client asks for re-calibration, count down this long (\"hold a "
+                        "relaxed face: 3, 2, 1\") before calibrating (default 3; 0: at once)")
     p.add_argument("--write-config", type=Path, metavar="FILE.toml",
                    help="at every calibration, save the bead colour learned and the other "
                         "tracker settings to this TOML file (use it later with --config)")
@@ -155,6 +158,8 @@ def run(args) -> int:
         raise UserError("--send-delay must be between 0 and 1000 milliseconds")
     if args.max_clients < 1:
         raise UserError("--max-clients must be at least 1")
+    if not 0 <= args.recalibrate_countdown <= 60:  # also rejects NaN
+        raise UserError("--recalibrate-countdown must be between 0 and 60 seconds")
     if not 0 < args.fps <= 1000:  # also rejects NaN
         raise UserError(f"--fps must be a frame rate in (0, 1000], got {args.fps}")
     if args.seed is not None and args.seed < 0:
@@ -232,7 +237,7 @@ def _run(args, host, port, psk, spec, outputs, room) -> int:
                     limits=Limits(max_clients=args.max_clients,
                                   max_pending=max(64, args.max_clients)), record=record,
                     record_name=str(args.record or ""), send_delay_ms=args.send_delay,
-                    outputs=outputs)
+                    outputs=outputs, recalibrate_countdown_s=args.recalibrate_countdown)
     daemon.record_pending = pending
     daemon.write_config = args.write_config
     if room is not None:
