@@ -124,6 +124,22 @@ def test_a_window_without_a_display_says_use_headless(stream):
     one_line_error(run_client("--stream", s, "--frames", "1", env=env), "--headless")
 
 
+class LiveSource:
+    """A live source that hands over the given events on its first poll."""
+
+    live = True
+
+    def __init__(self, events):
+        self.events = list(events)
+
+    def poll(self, now):
+        ev, self.events = self.events, []
+        return ev
+
+    def close(self):
+        pass
+
+
 def test_overlay_lines_show_state_rate_latency_and_loss():
     import protocol
     from animation_client.app import overlay_lines
@@ -133,22 +149,14 @@ def test_overlay_lines_show_state_rate_latency_and_loss():
     from animation_client.player import Player
     from tests.client_support import calibration
 
-    class Source:
-        live = True
-        def __init__(self):
-            self.events = [State("connected to 127.0.0.1:7370, session 00"),
-                           Packet(protocol.encode(calibration(t0=0)))]
-            for seq in (0, 1, 2, 4, 5):   # one lost
-                f = protocol.FramePacket.from_params(seq, 9_000_000 + seq * 33_333, 0, jaw(0.2))
-                self.events.append(Packet(protocol.encode(f)))
-        def poll(self, now):
-            ev, self.events = self.events, []
-            return ev
-        def close(self):
-            pass
+    events = [State("connected to 127.0.0.1:7370, session 00"),
+              Packet(protocol.encode(calibration(t0=0)))]
+    for seq in (0, 1, 2, 4, 5):   # one lost
+        f = protocol.FramePacket.from_params(seq, 9_000_000 + seq * 33_333, 0, jaw(0.2))
+        events.append(Packet(protocol.encode(f)))
 
     from animation_client.playback import PlaybackConfig
-    player = Player(Source(), Decoder(), Playback(PlaybackConfig(delay_s=0.0333)),
+    player = Player(LiveSource(events), Decoder(), Playback(PlaybackConfig(delay_s=0.0333)),
                     warn=lambda m: None, wall=lambda: 9.2)
     sample = player.tick(0.0)
     text = "\n".join(overlay_lines(player, sample, 59.6, 33.3))
@@ -172,23 +180,11 @@ def test_the_latency_line_is_never_a_capture_time_off_the_wall_clock(with_calibr
     from animation_client.player import Player
     from tests.client_support import calibration
 
-    class Source:
-        live = True
-
-        def __init__(self):
-            self.events = [Packet(protocol.encode(calibration(t0=0)))] if with_calibration else []
-            for seq in range(3):
-                f = protocol.FramePacket.from_params(seq, 1000 + seq * 33_333, 0, jaw(0.2))
-                self.events.append(Packet(protocol.encode(f)))
-
-        def poll(self, now):
-            ev, self.events = self.events, []
-            return ev
-
-        def close(self):
-            pass
-
-    player = Player(Source(), Decoder(), Playback(), warn=lambda m: None,
+    events = [Packet(protocol.encode(calibration(t0=0)))] if with_calibration else []
+    for seq in range(3):
+        f = protocol.FramePacket.from_params(seq, 1000 + seq * 33_333, 0, jaw(0.2))
+        events.append(Packet(protocol.encode(f)))
+    player = Player(LiveSource(events), Decoder(), Playback(), warn=lambda m: None,
                     wall=lambda: 1_797_302_079.5)
     sample = player.tick(0.0)
     assert player.stats.latency_ms is None
