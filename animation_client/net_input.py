@@ -101,6 +101,7 @@ class NetSource:
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._loop = asyncio.new_event_loop()
         self._writer: asyncio.StreamWriter | None = None
+        self._established = False   # handshake done: requests may be sent
         self._stopping: asyncio.Event | None = None
         self.sessions = 0
         self.foreign = 0   # datagrams dropped because they came from elsewhere than the daemon
@@ -121,11 +122,11 @@ class NetSource:
                 return out
 
     def request_status(self) -> None:
-        self._loop.call_soon_threadsafe(self._send, StatusRequest())
+        self._loop.call_soon_threadsafe(self._request, StatusRequest())
 
     def request_recalibration(self) -> None:
         """Ask the daemon to calibrate again (it counts down first, then a new epoch)."""
-        self._loop.call_soon_threadsafe(self._send, Recalibrate())
+        self._loop.call_soon_threadsafe(self._request, Recalibrate())
 
     def close(self) -> None:
         if self._thread.is_alive():
@@ -135,6 +136,12 @@ class NetSource:
     # -- network thread -------------------------------------------------------
     def _put(self, ev) -> None:
         self._q.put(ev)
+
+    def _request(self, message) -> None:
+        # Only in an established session: a request in the middle of the handshake
+        # (before AUTH) would be refused by the daemon as unauthenticated.
+        if self._established:
+            self._send(message)
 
     def _send(self, message) -> None:
         w = self._writer
@@ -208,6 +215,7 @@ class NetSource:
         reader, writer = await asyncio.wait_for(asyncio.open_connection(self.host, self.port),
                                                 timeout=self.connect_timeout)
         self._writer = writer
+        self._established = False
         mr = MessageReader()
         pending: list[bytes] = []
 
@@ -267,6 +275,7 @@ class NetSource:
             udp, proto = await asyncio.get_running_loop().create_datagram_endpoint(
                 lambda: _Udp(self._put, peer_ip, msg.udp_port, self), sock=sock)
             self._send(Subscribe(sock.getsockname()[1]))
+            self._established = True
             self._put(State(f"connected to {self.host}:{self.port}, session {sid.hex()}"))
             while True:
                 try:
@@ -303,6 +312,7 @@ class NetSource:
             if udp is not None:
                 udp.close()
             self._writer = None
+            self._established = False
             writer.close()
             try:
                 await writer.wait_closed()

@@ -235,3 +235,20 @@ def test_a_datagram_flood_beyond_what_the_display_takes_is_dropped_not_queued():
     assert owner._q.qsize() == net_input.MAX_QUEUED + 1 and owner.overflow == 499
     udp.datagram_received(b"x", ("127.0.0.1", 4001))
     assert owner.foreign == 1
+
+
+def test_requests_before_the_handshake_is_done_wait_for_it():
+    # The overlay asks for the daemon's state from the first display frame; a request sent
+    # between HELLO and AUTH would be refused as unauthenticated and end the session.
+    psk = b"correct horse"
+    d = FakeDaemon(lambda session, sid: frames(range(6)), psk=psk)
+    player, got = make_player(d.port, psk=psk)
+    try:
+        for _ in range(200):
+            player.source.request_status()
+            player.source.request_recalibration()
+        run_until(player, lambda: got and got[-1] == 5)
+        assert player.fatal is None and got == list(range(6))
+    finally:
+        player.close()
+        d.close()

@@ -8,6 +8,7 @@ import os
 import socket
 import struct
 import threading
+import time
 
 import pytest
 
@@ -482,13 +483,16 @@ async def test_while_calibration_waits_the_daemon_says_why_on_stderr_and_in_stat
 async def test_recalibration_counts_down_in_the_status_then_makes_a_new_epoch():
     # The performer asked (key R in the client): every client's STATUS says what to do
     # ("hold a relaxed face ...: 3, 2, 1"), then comes a calibration with the next epoch.
-    d = make_daemon(recalibrate_countdown_s=0.8)
+    d = make_daemon(recalibrate_countdown_s=2.0)
     await d.start()
     try:
         a, b = await subscribed(d), await subscribed(d)
         a.send(protocol.Recalibrate())
-        st = await b.request_status()
-        assert st["tracking_reason"].startswith("hold a relaxed face, looking at the camera: ")
+        reason, t0 = "", time.monotonic()
+        while not reason.startswith("hold") and time.monotonic() - t0 < 1.5:
+            await asyncio.sleep(0.1)   # STATUS is recomputed every 0.25 s at most
+            reason = (await b.request_status())["tracking_reason"]
+        assert reason.startswith("hold a relaxed face, looking at the camera: ")
         assert [k.epoch for k in b.calibrations] == [0]     # not yet: the countdown runs
         cal = await b.expect(protocol.CalibrationPacket, timeout=10)
         while cal.epoch == 0:
