@@ -122,11 +122,17 @@ class NetSource:
                 return out
 
     def request_status(self) -> None:
-        self._loop.call_soon_threadsafe(self._request, StatusRequest())
+        self._ask(StatusRequest())
 
     def request_recalibration(self) -> None:
         """Ask the daemon to calibrate again (it counts down first, then a new epoch)."""
-        self._loop.call_soon_threadsafe(self._request, Recalibrate())
+        self._ask(Recalibrate())
+
+    def _ask(self, message) -> None:
+        try:
+            self._loop.call_soon_threadsafe(self._request, message)
+        except RuntimeError:   # the network thread has ended (a fatal error, or closing)
+            pass
 
     def close(self) -> None:
         if self._thread.is_alive():
