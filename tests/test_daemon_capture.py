@@ -32,9 +32,9 @@ def test_source_specs(text, spec):
     assert parse_source(text) == spec
 
 
-@pytest.mark.parametrize("text", ["camera", "webcam:front", "v4l2:", "file:", "/dev/video0"])
+@pytest.mark.parametrize("text", ["camera", "v4l2:", "file:", "/dev/video0", "webcam:"])
 def test_bad_source_spec_names_the_accepted_forms(text):
-    with pytest.raises(SourceError, match="v4l2:/dev/videoN, webcam:N, file:PATH"):
+    with pytest.raises(SourceError, match="v4l2:/dev/videoN, webcam:N, webcam:NAME, file:PATH"):
         parse_source(text)
 
 

@@ -216,3 +216,29 @@ def test_the_key_file_hint_works_without_bash(tmp_path):
     with pytest.raises(UserError) as e:
         serve_command.read_psk(tmp_path / "missing")
     assert "/dev/urandom" not in str(e.value) and "secrets.token_urlsafe" in str(e.value)
+
+
+CAMS = [{"index": 0, "name": "Integrated Camera", "api": "DirectShow", "source": "webcam:0"},
+        {"index": 1, "name": "USB Video", "api": "DirectShow", "source": "webcam:1"},
+        {"index": 2, "name": "USB Video HD", "api": "Media Foundation", "source": "webcam:2:msmf"}]
+
+
+def test_a_camera_is_found_by_its_name():
+    assert capture_backend.find_camera("integrated", CAMS) == "webcam:0"
+    assert capture_backend.find_camera("usb video", CAMS) == "webcam:1"      # the exact name wins
+    assert capture_backend.find_camera("HD", CAMS) == "webcam:2:msmf"
+    with pytest.raises(ValueError, match="no camera has that name .*webcam:1 USB Video"):
+        capture_backend.find_camera("Logitech", CAMS)
+    with pytest.raises(ValueError, match="2 cameras match"):
+        capture_backend.find_camera("usb", CAMS)
+    with pytest.raises(ValueError, match="none found"):
+        capture_backend.find_camera("any", [])
+
+
+def test_webcam_name_sources_resolve_through_the_camera_list(monkeypatch):
+    monkeypatch.setattr(capture_backend, "list_cameras", lambda *a, **k: CAMS)
+    assert parse_source("webcam:Integrated Camera") == capture.SourceSpec("webcam", "0")
+    assert parse_source("webcam:USB Video HD") == capture.SourceSpec("webcam", "2:msmf")
+    with pytest.raises(SourceError, match="no camera has that name"):
+        parse_source("webcam:Logitech")
+    assert parse_source("webcam:1") == capture.SourceSpec("webcam", "1")   # numbers as before

@@ -121,7 +121,8 @@ class SourceSpec:
 
 
 def parse_source(text: str) -> SourceSpec:
-    """``v4l2:/dev/video0``, ``webcam:0`` (``webcam:0:msmf``), ``file:PATH``, ``synthetic[:SCENARIO]``."""
+    """``v4l2:/dev/video0``, ``webcam:0`` (``webcam:0:msmf``), ``webcam:NAME``, ``file:PATH``,
+    ``synthetic[:SCENARIO]``."""
     kind, _, rest = text.partition(":")
     if kind == "synthetic":
         return SourceSpec("synthetic", rest or "demo")
@@ -136,8 +137,14 @@ def parse_source(text: str) -> SourceSpec:
         return SourceSpec("webcam", rest)
     if kind == "file" and rest:
         return SourceSpec("file", rest)
+    if kind == "webcam" and rest.strip():   # a camera by its name, as tracker-server cameras says it
+        from .capture_backend import find_camera
+        try:
+            return parse_source(find_camera(rest))
+        except ValueError as e:
+            raise SourceError(str(e)) from None
     raise SourceError(
-        f"unknown source {text!r}: use v4l2:/dev/videoN, webcam:N, file:PATH or "
+        f"unknown source {text!r}: use v4l2:/dev/videoN, webcam:N, webcam:NAME, file:PATH or "
         "synthetic[:SCENARIO]")
 
 

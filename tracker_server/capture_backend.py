@@ -143,6 +143,28 @@ def list_cameras(platform: str | None = None, cv2=None, enumerate_cameras=None) 
     return out
 
 
+def find_camera(name: str, cameras: list[dict] | None = None) -> str:
+    """The ``--source`` of the camera called ``name`` (``webcam:NAME``).
+
+    A camera whose name is ``name`` (case-insensitive) wins; otherwise the one
+    whose name contains it. ValueError says what there is when none or several
+    match. ``cameras`` is :func:`list_cameras`'s answer (asked for when None).
+    """
+    cams = list_cameras() if cameras is None else cameras
+    want = name.strip().lower()
+    hits = [c for c in cams if c["name"].lower() == want] or \
+        [c for c in cams if want and want in c["name"].lower()]
+    sources = list(dict.fromkeys(c["source"] for c in hits))
+    if len(sources) == 1:
+        return sources[0]
+    listed = "; ".join(f"{c['source']} {c['name']}" for c in cams) or "none found"
+    if not sources:
+        raise ValueError(f"webcam:{name}: no camera has that name (cameras: {listed}); use "
+                         "webcam:N or webcam:NAME as tracker-server cameras lists them")
+    raise ValueError(f"webcam:{name}: {len(sources)} cameras match ({listed}); give more of "
+                     "the name, or webcam:N")
+
+
 def linux_nodes() -> list[tuple[str, str]]:
     def num(p):
         m = re.search(r"(\d+)$", p)
