@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import json
 import os
 import re
 import signal
@@ -230,3 +231,36 @@ def test_write_config_may_not_overwrite_the_config_or_go_nowhere(tmp_path):
     with pytest.raises(UserError, match="does not exist"):
         serve_command.run(args_for("--write-config", str(tmp_path / "no" / "x.toml")))
     assert cfg.read_text().startswith("[markers]")
+
+
+def test_record_video_keeps_the_frames_for_tracking_again(tmp_path):
+    # The take is kept as a video that `track` calibrates and tracks offline; the file is
+    # the performer's face, so it is readable by its owner only.
+    import cv2
+    import stat
+    video = tmp_path / "take.avi"
+    p, _, lines = start_serve("--source", "synthetic:calm", "--listen", "127.0.0.1:0",
+                              "--record-video", str(video))
+    try:
+        time.sleep(2.5)
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 0, "".join(lines) + err
+    assert "video recording" in err and stat.S_IMODE(video.stat().st_mode) == 0o600
+    cap = cv2.VideoCapture(str(video))
+    n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    ok, first = cap.read()
+    assert ok and first.shape == (480, 640, 3) and n >= 20
+    out = tmp_path / "again.jsonl"
+    from tracker_server import cli
+    assert cli.main(["track", str(video), "--jsonl", str(out)]) == 0
+    statuses = [json.loads(x)["status"] for x in out.read_text().splitlines()]
+    assert statuses[0] == "calibrated" and statuses.count("tracked") >= n - 5
+
+
+def test_record_video_into_a_missing_folder_is_one_line(tmp_path):
+    with pytest.raises(UserError, match="does not exist"):
+        serve_command.run(args_for("--record-video", str(tmp_path / "no" / "take.avi")))

@@ -145,6 +145,7 @@ class Daemon:
         self.state = "starting"
         self.send_log: list | None = None   # benchmarks: (index, capture ns, first ns, last ns)
         self.write_config = None            # serve --write-config: path of the TOML to keep
+        self.video_recorder = None          # serve --record-video: video_recorder.VideoRecorder
         self.outputs = outputs              # interop.outputs.OutputSet: avatar apps (non-blocking)
         self.room = None   # a RoomPublisher (serve --publish): gets every frame and calibration
 
@@ -202,6 +203,8 @@ class Daemon:
         for c in list(self.connections):
             if c.transport is not None:
                 c.transport.abort()
+        if self.video_recorder is not None:
+            await asyncio.to_thread(self.video_recorder.close)
         if self._recorder is not None:
             try:
                 self._recorder.flush()
@@ -252,6 +255,8 @@ class Daemon:
             dt = time.perf_counter_ns() - t0
             if self._stop.is_set():
                 break
+            if self.video_recorder is not None:
+                self.video_recorder.put(frame.image)   # never waits: a slow disk drops frames
             self._on_result(frame, result, err, dt)
 
     # ------------------------------------------------------------------ loop side
@@ -528,6 +533,8 @@ class Daemon:
             "session_id": self.session_id.hex(),
             "auth": self.psk is not None,
             "recording": self._record_name,
+            **({"recording_video": self.video_recorder.status()}
+               if self.video_recorder is not None else {}),
             "outputs": self.outputs.status() if self.outputs is not None else {},
             **({"room": self.room.status()} if self.room is not None else {}),
             "version": __version__,

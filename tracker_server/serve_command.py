@@ -47,6 +47,9 @@ def add_arguments(p) -> None:
     p.add_argument("--recalibrate-countdown", type=float, default=3.0, metavar="SECONDS",
                    help="when a client asks for re-calibration, count down this long (\"hold a "
                         "relaxed face: 3, 2, 1\") before calibrating (default 3; 0: at once)")
+    p.add_argument("--record-video", type=Path, metavar="FILE.avi",
+                   help="also keep the camera's frames (Motion JPEG in AVI), to track the take "
+                        "again with other settings (tracker-server track) or share a clip")
     p.add_argument("--write-config", type=Path, metavar="FILE.toml",
                    help="at every calibration, save the bead colour learned and the other "
                         "tracker settings to this TOML file (use it later with --config)")
@@ -192,14 +195,16 @@ def build_outputs(args):
 def _run(args, host, port, psk, spec, outputs, room) -> int:
     from .daemon import Daemon, new_session_id
     outputs_named = {k: v for k, v in (("--record", args.record),
+                                       ("--record-video", args.record_video),
                                        ("--write-config", args.write_config)) if v is not None}
     inputs = {"file source": Path(spec.target)} if spec.kind == "file" else {}
     if args.config is not None:
         inputs["--config"] = Path(args.config)
     try:
         check_distinct(inputs, outputs_named)
-        if args.write_config is not None:
-            PendingOutput(args.write_config)   # a directory, or one that does not exist: now
+        for out in (args.write_config, args.record_video):
+            if out is not None:
+                PendingOutput(out)   # a directory, or one that does not exist: said now
     except ValueError as e:
         raise UserError(str(e)) from None
     session_id = new_session_id()
@@ -240,6 +245,14 @@ def _run(args, host, port, psk, spec, outputs, room) -> int:
                     outputs=outputs, recalibrate_countdown_s=args.recalibrate_countdown)
     daemon.record_pending = pending
     daemon.write_config = args.write_config
+    if args.record_video is not None:
+        from .video_recorder import VideoRecorder
+        try:
+            daemon.video_recorder = VideoRecorder(args.record_video, source.fps or args.fps)
+        except (ValueError, OSError) as e:
+            source.close()
+            raise UserError(f"--record-video {args.record_video}: cannot write it "
+                            f"({getattr(e, 'strerror', None) or e})") from None
     if room is not None:
         daemon.room = room(session_id, psk)
     # Short GIL slices: the loop thread sends frames while the tracker thread computes.
