@@ -29,11 +29,9 @@ from __future__ import annotations
 import argparse
 import asyncio
 import os
-import re
 import socket
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -43,6 +41,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 import protocol  # noqa: E402
+from processes import wait_listening  # noqa: E402
 from protocol import FrameReceiver, MessageReader, ProtocolError, frame_message  # noqa: E402
 
 FAKE_DAEMON = r"""
@@ -70,15 +69,9 @@ def start_daemon(args) -> tuple[subprocess.Popen, int]:
                "--listen", "127.0.0.1:0", "--max-clients", "256",
                "--send-delay", str(args.send_delay)]
     p = subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        line = p.stderr.readline()
-        if not line:
-            break
-        m = re.search(r"listening on [\d.]+:(\d+)", line)
-        if m:
-            threading.Thread(target=lambda: [None for _ in p.stderr], daemon=True).start()
-            return p, int(m.group(1))
+    port = wait_listening(p, 60)
+    if port is not None:
+        return p, port
     p.kill()
     raise SystemExit(f"daemon did not start: {' '.join(cmd)}")
 

@@ -34,12 +34,10 @@ import argparse
 import asyncio
 import json
 import os
-import re
 import socket
 import struct
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -47,6 +45,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
+from processes import wait_listening  # noqa: E402
 
 FRAME = struct.Struct("<3xBHI")   # flags/epoch, seq, capture time (protocol.md, frame offsets 3..9)
 KEY = b"bench key"
@@ -170,15 +169,9 @@ class DirectClient(asyncio.DatagramProtocol):
 def start_publisher(url: str, fps: float) -> tuple[subprocess.Popen, int]:
     code = PUBLISHER.format(root=str(ROOT), tests=str(ROOT / "tests"), fps=fps, key=KEY, url=url)
     p = subprocess.Popen([sys.executable, "-c", code], stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 30
-    while time.monotonic() < deadline:
-        line = p.stderr.readline()
-        if not line:
-            break
-        m = re.search(r"listening on [\d.]+:(\d+)", line)
-        if m:
-            threading.Thread(target=lambda: [None for _ in p.stderr], daemon=True).start()
-            return p, int(m.group(1))
+    port = wait_listening(p, 30)
+    if port is not None:
+        return p, port
     p.kill()
     raise SystemExit("the publisher did not start")
 

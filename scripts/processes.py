@@ -83,6 +83,24 @@ def start_daemon(args: list[str], log_path: Path, timeout: float = 60.0,
     raise StartError(f"the daemon reported no listening port within {timeout:g} s; see {log_path}")
 
 
+def wait_listening(p: subprocess.Popen, timeout: float) -> int | None:
+    """The TCP port a ``serve`` child prints ("listening on HOST:PORT") on its text stderr,
+    or None if it ends or the time runs out first. The rest of stderr is then drained in
+    a thread, so a chatty child never blocks on a full pipe."""
+    import re
+    import threading
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        line = p.stderr.readline()
+        if not line:
+            return None
+        m = re.search(r"listening on [\d.]+:(\d+)", line)
+        if m:
+            threading.Thread(target=lambda: [None for _ in p.stderr], daemon=True).start()
+            return int(m.group(1))
+    return None
+
+
 def read_dump(path: Path) -> list[dict]:
     """The rows of a client's ``--dump-jsonl`` so far (a line being written is left out)."""
     import json
