@@ -149,6 +149,15 @@ def wait_routes(nodes: list[NatsServer], timeout: float = 10.0) -> None:
         time.sleep(0.05)
 
 
+def _shut_both(*socks) -> None:
+    """End both directions of a relayed connection (either side may be gone already)."""
+    for s in socks:
+        try:
+            s.shutdown(2)
+        except OSError:
+            pass
+
+
 class TamperingRelay:
     """A stand-in broker hop: a TCP relay between NATS clients and a server that flips one
     byte of the payload of every message whose subject contains ``marker``, as a
@@ -192,11 +201,7 @@ class TamperingRelay:
         except OSError:
             pass
         finally:
-            for s in (src, dst):
-                try:
-                    s.shutdown(2)
-                except OSError:
-                    pass
+            _shut_both(src, dst)
 
     def _down(self, src, dst) -> None:
         """Server -> client: parse MSG/HMSG frames and alter the chosen payloads."""
@@ -231,11 +236,7 @@ class TamperingRelay:
         except OSError:
             pass
         finally:
-            for s in (src, dst):
-                try:
-                    s.shutdown(2)
-                except OSError:
-                    pass
+            _shut_both(src, dst)
 
     def close(self) -> None:
         self._stop.set()

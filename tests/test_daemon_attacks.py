@@ -104,24 +104,28 @@ async def test_one_forged_datagram_far_ahead_does_not_freeze_an_unkeyed_client()
         await d.close()
 
 
-async def test_a_batch_of_thousands_of_requests_in_one_write_is_refused_cheaply():
-    d = make_daemon()
-    calls = 0
+def counting_status_calls(d):
+    """``d`` with its status computation counted: returns (d, [calls so far])."""
+    calls = [0]
     status = d.status
 
     def counting_status():
-        nonlocal calls
-        calls += 1
+        calls[0] += 1
         return status()
 
     d.status = counting_status
+    return d, calls
+
+
+async def test_a_batch_of_thousands_of_requests_in_one_write_is_refused_cheaply():
+    d, calls = counting_status_calls(make_daemon())
     await d.start()
     try:
         r, w = await asyncio.open_connection(*d.tcp_address)
         hello = protocol.frame_message(protocol.encode(protocol.Hello(nonce=os.urandom(16))))
         ask = protocol.frame_message(protocol.encode(protocol.StatusRequest()))
         w.write(hello + ask * 8191)              # one 64 KiB write
-        calls_before = calls
+        calls_before = calls[0]
         fresh = await TestClient().connect(d.tcp_address)
         assert isinstance(await asyncio.wait_for(fresh.handshake(), 2.0), protocol.Welcome)
         data = await asyncio.wait_for(r.read(1 << 20), 3.0)
@@ -131,7 +135,7 @@ async def test_a_batch_of_thousands_of_requests_in_one_write_is_refused_cheaply(
         assert [type(m).__name__ for m in replies] == ["Error"]
         assert "messages in a second" in replies[0].reason
         assert d.counters["flooding"] == 1
-        assert calls - calls_before <= 1
+        assert calls[0] - calls_before <= 1
         w.close()
         await fresh.close()
     finally:
@@ -139,23 +143,14 @@ async def test_a_batch_of_thousands_of_requests_in_one_write_is_refused_cheaply(
 
 
 async def test_status_is_computed_at_most_every_quarter_second():
-    d = make_daemon()
-    calls = 0
-    status = d.status
-
-    def counting_status():
-        nonlocal calls
-        calls += 1
-        return status()
-
-    d.status = counting_status
+    d, calls = counting_status_calls(make_daemon())
     await d.start()
     try:
         c = await subscribed(d)
-        before = calls
+        before = calls[0]
         for _ in range(20):
             await c.request_status()
-        assert calls - before <= 3
+        assert calls[0] - before <= 3
         await c.close()
     finally:
         await d.close()
