@@ -1,3 +1,3 @@
-from .cli import main
+from animation_client.cli import main
 
 raise SystemExit(main())

@@ -1,6 +1,6 @@
 """Wiring: arguments -> faces, input source, decoder, playback, sinks -> a loop.
 
-Three loops share :class:`animation_client.player.Player`:
+Three loops share :class:`animation_client.playback.player.Player`:
 
 * interactive: a pyglet window and ``pyglet.app.run`` (needs a display);
 * headless: an offscreen EGL surface, stepped by hand, writing screenshots;
@@ -19,15 +19,15 @@ import numpy as np
 
 from protocol import auth
 
-from .cartoon import CartoonFace, preset
-from .cli import UserError
-from .decoder import Decoder, JsonlDump
-from .morph_face import MorphFace, ensure_mouth_slit
-from .player import Player
-from .playback import Playback, PlaybackConfig
-from .points import Conformation, PointsError, load_points
-from .stream_input import StreamOpenError, StreamSource, check_stream_file
-from .texture import TextureError, load_texture
+from animation_client.faces.cartoon import CartoonFace, preset
+from animation_client.cli import UserError
+from animation_client.playback.decoder import Decoder, JsonlDump
+from animation_client.faces.morph_face import MorphFace, ensure_mouth_slit
+from animation_client.playback.player import Player
+from animation_client.playback.timeline import Playback, PlaybackConfig
+from animation_client.faces.points import Conformation, PointsError, load_points
+from animation_client.input.stream import StreamOpenError, StreamSource, check_stream_file
+from animation_client.faces.texture import TextureError, load_texture
 
 CANVAS = 512
 
@@ -78,7 +78,7 @@ def build_sinks(args) -> list:
 
     Each gets every applied frame; ``close()`` is called on those that have it at exit.
     """
-    from .vmc import make_output_sinks
+    from animation_client.output.vmc import make_output_sinks
     try:
         return make_output_sinks(args)
     except (ValueError, OSError) as e:
@@ -149,9 +149,9 @@ def make_source(args, psk):
         raise UserError("--fast steps the clock, which only makes sense with --stream or --fap")
     from protocol.rooms import RoomUrl
     if isinstance(args.connect, RoomUrl):
-        from .room_input import open_room
+        from animation_client.input.room import open_room
         return open_room(args, psk)
-    from .net_input import NetSource
+    from animation_client.input.network import NetSource
     host, port = args.connect
     return NetSource(host, port, psk=psk, wait=args.wait)
 
@@ -305,7 +305,7 @@ def run(args) -> int:
 
 
 def _make_views(views, head_motion: bool = True):
-    from .view import CartoonView, MorphView
+    from animation_client.gl.view import CartoonView, MorphView
     out = []
     for kind, obj, place in views:
         if kind == "cartoon":
@@ -314,14 +314,14 @@ def _make_views(views, head_motion: bool = True):
             face, texture = obj
             v = MorphView(face, texture, CANVAS, head_motion)
         if place is not None:
-            from .room_stage import PlaceView
+            from animation_client.playback.stage import PlaceView
             v = PlaceView(v, place)
         out.append(v)
     return out
 
 
 def _window(args, views, headless):
-    from .view import FaceWindow, NoDisplay, open_window
+    from animation_client.gl.view import FaceWindow, NoDisplay, open_window
     try:
         win = open_window(args.size * len(views), args.size, headless)
     except NoDisplay as e:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import __version__
+from animation_client import __version__
 
 
 class UserError(Exception):
@@ -137,9 +137,9 @@ def build_parser() -> argparse.ArgumentParser:
     ov.add_argument("--overlay", dest="overlay", action="store_true", default=None,
                     help="show the stream overlay (key O toggles it)")
     ov.add_argument("--no-overlay", dest="overlay", action="store_false")
-    from .vmc import add_vmc_arguments
+    from animation_client.output.vmc import add_vmc_arguments
     add_vmc_arguments(p)
-    from .room_input import add_room_arguments
+    from animation_client.input.room import add_room_arguments
     add_room_arguments(p)
     return p
 
@@ -153,7 +153,7 @@ def main(argv=None) -> int:
         parser.error("--headless and --no-window exclude each other")
     if args.speed <= 0:
         parser.error("--speed must be positive")
-    from .app import run
+    from animation_client.app import run
     try:
         return run(args)
     except UserError as e:

@@ -12,7 +12,7 @@ thread), in alternating blocks so that the machine's other load hits them all:
 
 * baseline: ``cv2.imdecode`` of the whole frame, then ``Pipeline.process``
   (what the daemon did before frames were decoded where tracked);
-* the daemon now: ``Pipeline.process`` on a :mod:`tracker_server.frames` frame,
+* the daemon now: ``Pipeline.process`` on a :mod:`tracker_server.capture.frames` frame,
   which decodes only around the search regions where the JPEG's restart
   markers allow it (the whole frame otherwise, with simplejpeg when installed);
 * tracking alone on frames decoded beforehand (the floor: decode excluded).
@@ -39,10 +39,10 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from protocol.frame import encode_frame  # noqa: E402
-from tracker_server import frames  # noqa: E402
+from tracker_server.capture import frames# noqa: E402
 from tracker_server.config import TrackerConfig  # noqa: E402
 from tracker_server.pipeline import Pipeline  # noqa: E402
-from tracker_server.synthetic import SyntheticPerformer  # noqa: E402
+from tracker_server.synthetic.performer import SyntheticPerformer  # noqa: E402
 
 QUALITY = 90
 

@@ -26,10 +26,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import numpy as np  # noqa: E402
 
-from animation_client import morph  # noqa: E402
-from animation_client.morph_face import MorphFace  # noqa: E402
-from animation_client.points import load_points  # noqa: E402
-from tracker_server.expressions import ExpressionScript  # noqa: E402
+from animation_client.faces import morph# noqa: E402
+from animation_client.faces.morph_face import MorphFace  # noqa: E402
+from animation_client.faces.points import load_points  # noqa: E402
+from tracker_server.synthetic.expressions import ExpressionScript  # noqa: E402
 
 
 def direct_warp(X, src, dst, lines, scale, prm):
@@ -77,7 +77,7 @@ def bench_morph(grid: int, n: int):
     script = ExpressionScript(seed=1, neutral_hold=0.0, duration=60)
     params = [script.params(i / 30) for i in range(n)]
     if "pose" in inspect.signature(face.update).parameters:
-        from animation_client.head import HeadMotion
+        from animation_client.faces.head import HeadMotion
         motion = HeadMotion()
         poses = [motion.update(head_rows(i / 30), i / 30) for i in range(n)]
         ours = timeit(lambda i: face.update(params[i], poses[i]), n)
@@ -101,11 +101,11 @@ def bench_render(size: int, grid: int, n: int):
     import pyglet
     pyglet.options["headless"] = True
     from pyglet import gl
-    from animation_client.cartoon import CartoonFace, PRESETS
-    from animation_client.texture import load_texture
-    from animation_client.view import CartoonView, FaceWindow, MorphView, open_window
-    from animation_client.morph_face import ensure_mouth_slit
-    from animation_client.playback import PlaybackSample
+    from animation_client.faces.cartoon import CartoonFace, PRESETS
+    from animation_client.faces.texture import load_texture
+    from animation_client.gl.view import CartoonView, FaceWindow, MorphView, open_window
+    from animation_client.faces.morph_face import ensure_mouth_slit
+    from animation_client.playback.timeline import PlaybackSample
     conf = load_points(None)
     win = open_window(2 * size, size, headless=True)
     views = [CartoonView(CartoonFace(PRESETS["standard"], rng=np.random.default_rng(0))),

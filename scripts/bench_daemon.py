@@ -49,8 +49,8 @@ import asyncio, sys
 sys.path[:0] = [{root!r}, {tests!r}]
 sys.setswitchinterval(0.0005)
 from daemon_support import make_daemon
-from tracker_server.serve_command import serve
-from tracker_server.session_server import Limits
+from tracker_server.cli.serve import serve
+from tracker_server.daemon.session_server import Limits
 d = make_daemon(fps=30.0, limits=Limits(max_clients=256, max_pending=256),
                 send_delay_ms={delay!r})
 asyncio.run(serve(d))
@@ -204,7 +204,7 @@ def timer_floor(seconds: float, fps: float = 30.0) -> tuple[float, float]:
 
 def render_cost(scenario: str, n: int = 60) -> float:
     """CPU ms per frame of rendering the synthetic performer (part of the daemon's CPU)."""
-    from tracker_server.synthetic import SyntheticPerformer
+    from tracker_server.synthetic.performer import SyntheticPerformer
     perf = SyntheticPerformer(scenario, fps=30.0)
     perf.frame(0)
     t0 = time.process_time()

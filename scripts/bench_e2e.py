@@ -66,7 +66,7 @@ def say(msg: str) -> None:
 # --------------------------------------------------------------------------- performer video
 
 def make_video(out: Path, n: int, scenario: str, fps: float = 30.0) -> tuple[Path, float, tuple[int, int]]:
-    from tracker_server.synthetic import SyntheticPerformer, write_video
+    from tracker_server.synthetic.performer import SyntheticPerformer, write_video
     perf = SyntheticPerformer(scenario, seed=0, fps=fps)
     path = out / f"performer_{scenario}_{n}_{fps:g}fps.avi"
     if not path.exists():
@@ -189,10 +189,10 @@ def run_client(port: int, seconds: float, *, draw: bool, warmup: float = 1.0, fp
     import gc
 
     from animation_client.app import RenderLead, prepare_realtime
-    from animation_client.decoder import Decoder
-    from animation_client.net_input import NetSource
-    from animation_client.playback import Playback, PlaybackConfig
-    from animation_client.player import Player
+    from animation_client.playback.decoder import Decoder
+    from animation_client.input.network import NetSource
+    from animation_client.playback.timeline import Playback, PlaybackConfig
+    from animation_client.playback.player import Player
 
     source = NetSource("127.0.0.1", port, wait=True, backoff=(0.1, 0.5), rcvbuf=1 << 22)
     decoder = Decoder()
@@ -205,9 +205,9 @@ def run_client(port: int, seconds: float, *, draw: bool, warmup: float = 1.0, fp
         import pyglet
         pyglet.options["headless"] = True
         from animation_client.app import CANVAS, load_morph
-        from animation_client.cartoon import CartoonFace, preset
-        from animation_client.morph_face import MorphFace
-        from animation_client.view import CartoonView, FaceWindow, MorphView, open_window
+        from animation_client.faces.cartoon import CartoonFace, preset
+        from animation_client.faces.morph_face import MorphFace
+        from animation_client.gl.view import CartoonView, FaceWindow, MorphView, open_window
 
         class _A:
             texture = points = None
@@ -340,7 +340,7 @@ def tracker_only_fps(frames, fps: float) -> float:
     """Frames per second of Pipeline.process alone on decoded frames (no I/O)."""
     from tracker_server.config import TrackerConfig
     from tracker_server.pipeline import Pipeline
-    from tracker_server.synthetic import SyntheticPerformer
+    from tracker_server.synthetic.performer import SyntheticPerformer
     perf = SyntheticPerformer("demo")
     pipe = Pipeline(TrackerConfig(hsv_low=perf.hsv_low, hsv_high=perf.hsv_high))
     t = time.perf_counter()

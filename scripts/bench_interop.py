@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from interop import blendshapes as bs  # noqa: E402
 from interop import ifacialmocap, outputs, vmc, vtube_studio  # noqa: E402
 from protocol import HeadPose, fap  # noqa: E402
-from tracker_server.expressions import ExpressionScript  # noqa: E402
+from tracker_server.synthetic.expressions import ExpressionScript  # noqa: E402
 
 
 def timed(fn, items):

@@ -56,9 +56,9 @@ sys.path[:0] = [{root!r}, {tests!r}]
 sys.setswitchinterval(0.0005)
 from daemon_support import make_daemon
 from protocol import rooms
-from tracker_server.room_publisher import RoomPublisher
-from tracker_server.serve_command import serve
-from tracker_server.session_server import Limits
+from tracker_server.daemon.room_publisher import RoomPublisher
+from tracker_server.cli.serve import serve
+from tracker_server.daemon.session_server import Limits
 d = make_daemon(fps={fps!r}, psk={key!r}, limits=Limits(max_clients=8, max_pending=8))
 d.room = RoomPublisher(rooms.parse_server_url({url!r}), "bench", "p1", session_id=d.session_id,
                        psk={key!r})

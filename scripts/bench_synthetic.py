@@ -21,7 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-from tracker_server.synthetic import SCENARIOS, SyntheticPerformer  # noqa: E402
+from tracker_server.synthetic.performer import SCENARIOS, SyntheticPerformer  # noqa: E402
 
 
 def _measure(fn, n):

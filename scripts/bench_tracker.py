@@ -43,13 +43,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-from tracker_server.calibration import calibrate  # noqa: E402
+from tracker_server.vision.calibration import calibrate  # noqa: E402
 from protocol.frame import FramePacket  # noqa: E402
-from tracker_server import head_pose  # noqa: E402
+from tracker_server.vision import head_pose# noqa: E402
 from tracker_server.config import CENTRES, TrackerConfig  # noqa: E402
 from tracker_server.pipeline import Pipeline, _clamp_pose  # noqa: E402
-from tracker_server.segmentation import ColourBounds  # noqa: E402
-from tracker_server.synthetic import SyntheticPerformer  # noqa: E402
+from tracker_server.vision.segmentation import ColourBounds  # noqa: E402
+from tracker_server.synthetic.performer import SyntheticPerformer  # noqa: E402
 
 
 def baseline(image, low, high):

@@ -57,7 +57,7 @@ def run_tracker_only(a) -> int:
     """
     from tracker_server.config import TrackerConfig
     from tracker_server.pipeline import Pipeline
-    from tracker_server.synthetic import SyntheticPerformer
+    from tracker_server.synthetic.performer import SyntheticPerformer
 
     perf = SyntheticPerformer(a.scenario, seed=a.seed)
     pipe = Pipeline(TrackerConfig(hsv_low=perf.hsv_low, hsv_high=perf.hsv_high))
@@ -281,7 +281,7 @@ _PERFORMER = None
 
 def _init_performer(scenario: str, seed: int) -> None:
     global _PERFORMER
-    from tracker_server.synthetic import SyntheticPerformer
+    from tracker_server.synthetic.performer import SyntheticPerformer
     _PERFORMER = SyntheticPerformer(scenario, seed=seed)
 
 
@@ -291,10 +291,10 @@ def _performer_image(i: int) -> np.ndarray:
 
 def recorded_poses(stream: Path) -> dict[int, np.ndarray]:
     """Head pose per sequence number (extended) from the daemon's recording, as playback
-    carries it (rows of :func:`animation_client.playback.pose_rows`, shifts in the
+    carries it (rows of :func:`animation_client.playback.timeline.pose_rows`, shifts in the
     performer's face widths from the calibration); empty without a recording."""
     import protocol
-    from animation_client.playback import pose_rows
+    from animation_client.playback.timeline import pose_rows
     from protocol.frame import SEQ_MOD, unwrap
     out: dict[int, np.ndarray] = {}
     if not stream.exists():
@@ -342,9 +342,9 @@ def render_session(a, rows) -> int:
     import pyglet
     pyglet.options["headless"] = True
     from animation_client.app import CANVAS, load_morph
-    from animation_client.cartoon import CartoonFace, preset
-    from animation_client.morph_face import MorphFace
-    from animation_client.view import CartoonView, FaceWindow, MorphView, NoDisplay, open_window
+    from animation_client.faces.cartoon import CartoonFace, preset
+    from animation_client.faces.morph_face import MorphFace
+    from animation_client.gl.view import CartoonView, FaceWindow, MorphView, NoDisplay, open_window
 
     class _Args:
         texture = points = None
@@ -360,7 +360,7 @@ def render_session(a, rows) -> int:
     fw = FaceWindow(win, views, size, overlay=False)
     perf = None
     if not a.webcam:
-        from tracker_server.synthetic import SyntheticPerformer
+        from tracker_server.synthetic.performer import SyntheticPerformer
         perf = SyntheticPerformer(a.scenario, seed=a.seed)
     fps = perf.fps if perf is not None else 30.0
     video = demo_media.VideoOut(a.out / "demo.avi", fps)
@@ -457,8 +457,8 @@ def main(argv=None) -> int:
     if a.seconds is not None and a.seconds <= 0:
         ap.error("--seconds must be positive")
     try:
-        if a.tracker_only or not (have("tracker_server.serve_command")
-                                  and have("animation_client.net_input")):
+        if a.tracker_only or not (have("tracker_server.cli.serve")
+                                  and have("animation_client.input.network")):
             return run_tracker_only(a)
         return run_live(a)
     except DemoError as e:

@@ -21,7 +21,7 @@ _PERFORMER = None
 
 def _init(scenario: str, seed: int) -> None:
     global _PERFORMER
-    from tracker_server.synthetic import SyntheticPerformer
+    from tracker_server.synthetic.performer import SyntheticPerformer
     _PERFORMER = SyntheticPerformer(scenario, seed=seed)
 
 

@@ -30,10 +30,10 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from protocol.layout import DegenerateFace, FaceMetrics  # noqa: E402
-from tracker_server.calibration import Calibration, CalibrationFailed, search_image  # noqa: E402
+from tracker_server.vision.calibration import Calibration, CalibrationFailed, search_image  # noqa: E402
 from tracker_server.config import CENTRES, TrackerConfig, load_config  # noqa: E402
 from tracker_server.pipeline import Pipeline  # noqa: E402
-from tracker_server.track_command import record  # noqa: E402
+from tracker_server.cli.track import record  # noqa: E402
 
 
 class LabelledPipeline(Pipeline):

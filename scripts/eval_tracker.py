@@ -24,7 +24,7 @@ bounds, or --auto-colour) and are compared with SyntheticFrame ground truth:
   markers), and their ratio.
 
 --population N calibrates N faces of the synthetic population
-(tracker_server/synthetic_population.py) twice: the labeller alone on the true
+(tracker_server/synthetic/population.py) twice: the labeller alone on the true
 bead centres (with centroid noise) and the bead-coloured distractors, and the
 whole calibration on the rendered frame; a labelling is right when every marker
 is its own bead, wrong otherwise, and anything else is a refusal (with the
@@ -55,10 +55,11 @@ import numpy as np  # noqa: E402
 
 from protocol.frame import FramePacket, HeadPose  # noqa: E402
 from protocol.layout import EXPRESSION, REFERENCE, FaceMetrics, normalise  # noqa: E402
-from tracker_server import head_pose, rectification  # noqa: E402
+from tracker_server.vision import head_pose
+from tracker_server.vision import rectification# noqa: E402
 from tracker_server.config import RECTIFICATIONS, SMOOTHERS, TrackerConfig  # noqa: E402
 from tracker_server.pipeline import Pipeline  # noqa: E402
-from tracker_server.synthetic import SyntheticPerformer  # noqa: E402
+from tracker_server.synthetic.performer import SyntheticPerformer  # noqa: E402
 
 EXPR = list(EXPRESSION)
 REF = list(REFERENCE)
@@ -212,10 +213,10 @@ def population_report(n, seed, size_text):
     """Calibration over ``n`` population faces: labeller alone, and rendered frames."""
     from collections import Counter
 
-    from tracker_server.calibration import CalibrationFailed, calibrate
-    from tracker_server.labelling import label_face, population_model
-    from tracker_server.segmentation import ColourBounds
-    from tracker_server.synthetic_population import face
+    from tracker_server.vision.calibration import CalibrationFailed, calibrate
+    from tracker_server.vision.labelling import label_face, population_model
+    from tracker_server.vision.segmentation import ColourBounds
+    from tracker_server.synthetic.population import face
 
     w, h = (int(v) for v in size_text.lower().split("x"))
     population_model()  # learned once, not timed
@@ -275,7 +276,7 @@ def realface_report(folder: Path):
     import cv2
 
     from tracker_server.config import load_config
-    from tracker_server.track_command import record
+    from tracker_server.cli.track import record
 
     spec = importlib.util.spec_from_file_location("realface_score", folder / "score.py")
     scorer = importlib.util.module_from_spec(spec)

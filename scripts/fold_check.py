@@ -101,10 +101,10 @@ class Counter:
     """Flips and collapses of a morph face's full grid over cases."""
 
     def __init__(self, grid: int, min_area: float):
-        from animation_client import morph
-        from animation_client.fold import signed_areas
-        from animation_client.morph_face import MorphFace
-        from animation_client.points import load_points
+        from animation_client.faces import morph
+        from animation_client.faces.fold import signed_areas
+        from animation_client.faces.morph_face import MorphFace
+        from animation_client.faces.points import load_points
         self.face = MorphFace(load_points(None), cells=grid)
         self.tris = morph.grid_triangles(grid).astype(np.int64)
         self.area = lambda pos: signed_areas(pos, self.tris)
@@ -112,7 +112,7 @@ class Counter:
         self.min_area = min_area
         self.takes_pose = "pose" in inspect.signature(self.face.update).parameters
         if self.takes_pose:
-            from animation_client.head import HeadMotion
+            from animation_client.faces.head import HeadMotion
             self.motion = HeadMotion()
         self.flipped = self.collapsed = self.cases = self.bad_cases = 0
         self.min_ratio = np.inf

@@ -27,9 +27,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import numpy as np  # noqa: E402
 
 from protocol.layout import REFERENCE  # noqa: E402
-from tracker_server.head_model import Camera, fit_average  # noqa: E402
-from tracker_server.head_pose import ModelPose  # noqa: E402
-from tracker_server.model_refinement import Refiner  # noqa: E402
+from tracker_server.vision.head_model import Camera, fit_average  # noqa: E402
+from tracker_server.vision.head_pose import ModelPose  # noqa: E402
+from tracker_server.vision.model_refinement import Refiner  # noqa: E402
 
 REF = list(REFERENCE)
 

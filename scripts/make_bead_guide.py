@@ -26,8 +26,8 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from protocol.layout import REFERENCE, performer_name  # noqa: E402
-from tracker_server import synthetic_face as sf  # noqa: E402
-from tracker_server.synthetic import SCENARIOS, SyntheticPerformer  # noqa: E402
+from tracker_server.synthetic import face as sf  # noqa: E402
+from tracker_server.synthetic.performer import SCENARIOS, SyntheticPerformer  # noqa: E402
 
 MARGIN = 300          # px of label column on each side of the face
 LABEL_BGR = (40, 40, 40)

@@ -22,7 +22,7 @@ import numpy as np  # noqa: E402
 import protocol  # noqa: E402
 from protocol.frame import HeadPose  # noqa: E402
 from protocol.layout import STANDARD_NEUTRAL  # noqa: E402
-from tracker_server.expressions import ExpressionScript  # noqa: E402
+from tracker_server.synthetic.expressions import ExpressionScript  # noqa: E402
 
 NEUTRAL = STANDARD_NEUTRAL
 

@@ -21,10 +21,10 @@ from protocol import (Auth, CalibrationPacket, FrameReceiver, Hello, MessageRead
                       Subscribe, frame_message)
 from protocol.auth import derive_connection_key, handshake_proof
 from protocol.layout import STANDARD_NEUTRAL
-from tracker_server.capture import CaptureThread, FrameClock, Source, SourceError, _Pacer
-from tracker_server.daemon import Daemon
-from tracker_server.expressions import ExpressionScript
-from tracker_server.session_server import Limits
+from tracker_server.capture.sources import CaptureThread, FrameClock, Source, SourceError, _Pacer
+from tracker_server.daemon.service import Daemon
+from tracker_server.synthetic.expressions import ExpressionScript
+from tracker_server.daemon.session_server import Limits
 NEUTRAL = STANDARD_NEUTRAL
 
 

@@ -5,13 +5,13 @@ from __future__ import annotations
 import asyncio
 import time
 
-from animation_client.decoder import Decoder
-from animation_client.player import Player
-from animation_client.playback import Playback
-from animation_client.room_input import RoomSource
-from animation_client.room_stage import RoomStage
+from animation_client.playback.decoder import Decoder
+from animation_client.playback.player import Player
+from animation_client.playback.timeline import Playback
+from animation_client.input.room import RoomSource
+from animation_client.playback.stage import RoomStage
 from protocol import rooms
-from tracker_server.room_publisher import RoomPublisher
+from tracker_server.daemon.room_publisher import RoomPublisher
 
 from daemon_support import make_daemon
 

@@ -33,7 +33,7 @@ def test_guide_rings_every_bead_and_labels_it():
                       240 + 2 * make_bead_guide.MARGIN)
     ring = np.all(img == make_bead_guide.RING_BGR, axis=2)
     # Every bead has ring pixels around it, and the label columns hold text.
-    from tracker_server.synthetic import SyntheticPerformer
+    from tracker_server.synthetic.performer import SyntheticPerformer
     markers = SyntheticPerformer("calm", size=(240, 240), n_frames=1).frame(0).markers
     for x, y in markers + (make_bead_guide.MARGIN, make_bead_guide.HEADER):
         box = ring[int(y) - 12:int(y) + 13, int(x) - 12:int(x) + 13]

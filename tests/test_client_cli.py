@@ -143,10 +143,10 @@ class LiveSource:
 def test_overlay_lines_show_state_rate_latency_and_loss():
     import protocol
     from animation_client.app import overlay_lines
-    from animation_client.decoder import Decoder
-    from animation_client.events import Packet, State
-    from animation_client.playback import Playback
-    from animation_client.player import Player
+    from animation_client.playback.decoder import Decoder
+    from animation_client.input.events import Packet, State
+    from animation_client.playback.timeline import Playback
+    from animation_client.playback.player import Player
     from tests.client_support import calibration
 
     events = [State("connected to 127.0.0.1:7370, session 00"),
@@ -155,7 +155,7 @@ def test_overlay_lines_show_state_rate_latency_and_loss():
         f = protocol.FramePacket.from_params(seq, 9_000_000 + seq * 33_333, 0, jaw(0.2))
         events.append(Packet(protocol.encode(f)))
 
-    from animation_client.playback import PlaybackConfig
+    from animation_client.playback.timeline import PlaybackConfig
     player = Player(LiveSource(events), Decoder(), Playback(PlaybackConfig(delay_s=0.0333)),
                     warn=lambda m: None, wall=lambda: 9.2)
     sample = player.tick(0.0)
@@ -174,10 +174,10 @@ def test_the_latency_line_is_never_a_capture_time_off_the_wall_clock(with_calibr
     # daemon whose clock is elsewhere): "n/a", not "1797302079474 ms".
     import protocol
     from animation_client.app import overlay_lines
-    from animation_client.decoder import Decoder
-    from animation_client.events import Packet
-    from animation_client.playback import Playback
-    from animation_client.player import Player
+    from animation_client.playback.decoder import Decoder
+    from animation_client.input.events import Packet
+    from animation_client.playback.timeline import Playback
+    from animation_client.playback.player import Player
     from tests.client_support import calibration
 
     events = [Packet(protocol.encode(calibration(t0=0)))] if with_calibration else []

@@ -6,10 +6,10 @@ import json
 import numpy as np
 import pytest
 
-from animation_client import texture
-from animation_client.cartoon import Blinker, CartoonFace, MouthLatch, PRESETS
-from animation_client.morph_face import MorphFace, ensure_mouth_slit
-from animation_client.points import Conformation, PointsError, load_points, save_points
+from animation_client.faces import texture
+from animation_client.faces.cartoon import Blinker, CartoonFace, MouthLatch, PRESETS
+from animation_client.faces.morph_face import MorphFace, ensure_mouth_slit
+from animation_client.faces.points import DEFAULT_POINTS, Conformation, PointsError, load_points, save_points
 from tests.client_support import brows, jaw, neutral_params
 
 
@@ -149,7 +149,7 @@ def test_a_texture_without_transparency_gets_a_mouth_slit():
 
 def test_shipped_default_face_matches_its_generator(tmp_path):
     png, js = texture.write_assets(tmp_path)
-    assert json.loads(js.read_text()) == json.loads(__import__("animation_client.points").points.DEFAULT_POINTS.read_text())
+    assert json.loads(js.read_text()) == json.loads(DEFAULT_POINTS.read_text())
     shipped = texture.load_texture(None)
     assert shipped.shape == (512, 512, 4)
     # Anti-aliased drawing may differ by a grey level between OpenCV versions.
@@ -196,7 +196,7 @@ def test_points_outside_the_texture_or_degenerate(tmp_path):
 
 
 def test_point_editor_selects_places_drags_and_saves(tmp_path):
-    from animation_client.points import PointEditor
+    from animation_client.faces.points import PointEditor
     conf = load_points(None)
     ed = PointEditor(conf)
     ed.click(conf.points[12] + (3, -2))          # near the top lip point: select it

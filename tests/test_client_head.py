@@ -13,12 +13,13 @@ import sys
 import numpy as np
 import pytest
 
-from animation_client import cartoon, morph
-from animation_client.fold import FoldGuard, grid_areas, signed_areas
-from animation_client.head import HeadGeometry, HeadMotion, Limits, Pose
-from animation_client.morph_face import MorphFace, plausible
-from animation_client.playback import pose_rows
-from animation_client.points import load_points
+from animation_client.faces import cartoon
+from animation_client.faces import morph
+from animation_client.faces.fold import FoldGuard, grid_areas, signed_areas
+from animation_client.faces.head import HeadGeometry, HeadMotion, Limits, Pose
+from animation_client.faces.morph_face import MorphFace, plausible
+from animation_client.playback.timeline import pose_rows
+from animation_client.faces.points import load_points
 from protocol.frame import HeadPose
 from tests.client_support import ROOT, colour_mask, jaw, load_png, neutral_params, run_client, write_stream
 from tests.test_client_morph import bilinear, reference_warp

@@ -7,8 +7,8 @@ import json
 import cv2
 import numpy as np
 
-from animation_client.points import load_points
-from animation_client.texture import fit_texture
+from animation_client.faces.points import load_points
+from animation_client.faces.texture import fit_texture
 
 from tests.client_support import jaw, neutral_params, run_client, write_stream
 
@@ -42,7 +42,7 @@ def test_a_texture_declaring_gigapixels_is_refused_before_decoding(tmp_path):
 
     import pytest
 
-    from animation_client.texture import TextureError, image_header_size, load_texture
+    from animation_client.faces.texture import TextureError, image_header_size, load_texture
     ihdr = struct.pack(">IIBBBBB", 50_000, 50_000, 8, 6, 0, 0, 0)
     png = (b"\x89PNG\r\n\x1a\n" + struct.pack(">I", 13) + b"IHDR" + ihdr
            + struct.pack(">I", zlib.crc32(b"IHDR" + ihdr)) + b"\0" * 64)
@@ -61,7 +61,7 @@ def test_stream_read_ahead_is_bounded_in_bytes():
     import time
 
     import protocol
-    from animation_client.stream_input import MAX_PREFETCH_BYTES, StreamSource
+    from animation_client.input.stream import MAX_PREFETCH_BYTES, StreamSource
     buf = io.BytesIO()
     w = protocol.StreamWriter(buf, flush_each=False)
     for i in range(400):   # 400 records of 60 KB: 24 MB

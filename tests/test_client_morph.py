@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from animation_client import morph
-from animation_client.morph import BeierNeelyWarp, DegenerateLine, WarpParams, grid_nodes
-from animation_client.points import load_points
+from animation_client.faces import morph
+from animation_client.faces.morph import BeierNeelyWarp, DegenerateLine, WarpParams, grid_nodes
+from animation_client.faces.points import load_points
 from protocol.layout import FaceMetrics, denormalise
 
 SIZE = 512
@@ -174,7 +174,7 @@ def test_degenerate_line_is_reported(src):
 
 
 def test_draw_triangles_cover_the_grid_and_merge_only_static_cells(src):
-    from animation_client.morph_face import MorphFace
+    from animation_client.faces.morph_face import MorphFace
     # Without head motion the cells no line reaches never move; with it, the head's
     # band reaches the border and only the border itself stays.
     assert len(MorphFace(load_points(None), cells=40).triangles) == 2 * 40 * 40

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 import protocol
-from animation_client.decoder import Decoder
-from animation_client.events import Fatal
-from animation_client.net_input import NetSource
-from animation_client.playback import Playback
-from animation_client.player import Player
+from animation_client.playback.decoder import Decoder
+from animation_client.input.events import Fatal
+from animation_client.input.network import NetSource
+from animation_client.playback.timeline import Playback
+from animation_client.playback.player import Player
 from tests.client_support import FakeDaemon, calibration, closed_port, jaw
 
 
@@ -222,7 +222,7 @@ def test_calibrations_come_only_over_tcp_and_only_of_the_session():
 
 def test_a_datagram_flood_beyond_what_the_display_takes_is_dropped_not_queued():
     import queue
-    from animation_client import net_input
+    from animation_client.input import network as net_input
 
     class Owner:
         foreign = overflow = 0

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 import protocol
-from animation_client.decoder import Decoder, JsonlDump
-from animation_client.playback import Playback, PlaybackConfig
+from animation_client.playback.decoder import Decoder, JsonlDump
+from animation_client.playback.timeline import Playback, PlaybackConfig
 from tests.client_support import calibration, jaw, neutral_params
 
 
@@ -178,7 +178,7 @@ def test_jsonl_dump_lines(tmp_path):
 
 
 def test_head_pose_is_interpolated_and_eased_with_the_expression():
-    from animation_client.playback import pose_rows
+    from animation_client.playback.timeline import pose_rows
     pb = Playback(PlaybackConfig(delay_s=0.0, stall_s=0.25, hold_s=0.5, ease_s=0.5))
     pb.push(0, 0, neutral_params(), 0.0, pose_rows(0.0, 1.0, 0.0, 0.0))
     pb.push(1, 100_000, neutral_params(), 0.0, pose_rows(10.0, 1.1, 0.2, -0.1, 20.0, -8.0))
@@ -190,7 +190,7 @@ def test_head_pose_is_interpolated_and_eased_with_the_expression():
 
 
 def test_head_pose_rolls_shifts_and_scales_about_the_pivot():
-    from animation_client.head import HeadGeometry, Pose
+    from animation_client.faces.head import HeadGeometry, Pose
     geo = HeadGeometry((100, 100), (50, 60), (100, 100), 40)
     f = Pose.from_rows(np.array([[90.0, 0.0], [0.5, 0.0], [0.0, 0.0]]))
     np.testing.assert_allclose(geo.apply(np.array([[110.0, 100.0]]), f), [[120.0, 110.0]], atol=1e-9)

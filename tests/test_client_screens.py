@@ -8,8 +8,8 @@ the stream at k/60 s (minus the one-frame jitter buffer).
 import numpy as np
 import pytest
 
-from animation_client import cartoon
-from animation_client.texture import BROW as TEX_BROW
+from animation_client.faces import cartoon
+from animation_client.faces.texture import BROW as TEX_BROW
 from tests.client_support import brows, colour_mask, jaw, load_png, neutral_params, run_client, write_stream
 
 EVERY = 3
@@ -126,7 +126,7 @@ def test_morph_brows_rise(morph):
 
 
 def test_stopped_stream_shows_the_hold_indicator_then_eases_to_neutral(tmp_path):
-    from animation_client.view import EASE_COLOUR, HOLD_COLOUR
+    from animation_client.gl.view import EASE_COLOUR, HOLD_COLOUR
     write_stream(tmp_path / "script.fcs", [(0.5, jaw(0.9))])
     shot = headless(tmp_path, "hold", 231, "--face", "cartoon", "--size", 128,
                     "--hold-s", "1.0", "--ease-s", "1.0")

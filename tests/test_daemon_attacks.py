@@ -15,7 +15,7 @@ import pytest
 import protocol
 from protocol.frame import SEQ_MOD
 from protocol.wire import pack_header
-from tracker_server.session_server import Limits
+from tracker_server.daemon.session_server import Limits
 
 from daemon_support import TestClient, make_daemon
 

@@ -9,8 +9,8 @@ import cv2
 import numpy as np
 import pytest
 
-from tracker_server import capture
-from tracker_server.capture import (CapturedFrame, CaptureThread, EndOfSource, FileSource,
+from tracker_server.capture import sources as capture
+from tracker_server.capture.sources import (CapturedFrame, CaptureThread, EndOfSource, FileSource,
                                     FrameClock, NewestFrameSlot, SourceError, SourceSpec,
                                     open_source, parse_source)
 
@@ -175,7 +175,7 @@ def test_a_finished_file_ends_the_capture_thread(video):
 
 
 def test_the_synthetic_source_publishes_performer_frames_on_its_clock():
-    from tracker_server import synthetic
+    from tracker_server.synthetic import performer as synthetic
     src = open_source(parse_source("synthetic:calm"), fps=30)
     imgs, ticks = zip(*(src.read() for _ in range(4)))
     perf = synthetic.SyntheticPerformer("calm", fps=30)
@@ -229,7 +229,7 @@ def fake_device(monkeypatch, **kw):
 def test_a_camera_is_asked_for_size_rate_and_mjpg_and_what_it_gave_is_logged(monkeypatch,
                                                                             caplog):
     made = fake_device(monkeypatch, frames=2)
-    caplog.set_level("INFO", logger="tracker_server.capture")
+    caplog.set_level("INFO", logger="tracker_server.capture.sources")
     src = open_source(parse_source("webcam:0"), size=(1280, 720), fps=60)
     cap = made[0]
     assert cap.target == 0 and cap.api == cv2.CAP_V4L2

@@ -5,12 +5,12 @@ import cv2
 import numpy as np
 import pytest
 
-from tracker_server import frames
-from tracker_server.capture import EndOfSource, FileSource, SourceError
+from tracker_server.capture import frames
+from tracker_server.capture.sources import EndOfSource, FileSource, SourceError
 from tracker_server.config import TrackerConfig
-from tracker_server.frames import FrameError, JpegFrame, YuyvFrame, decode_jpeg
+from tracker_server.capture.frames import FrameError, JpegFrame, YuyvFrame, decode_jpeg
 from tracker_server.pipeline import Pipeline
-from tracker_server.synthetic import SyntheticPerformer
+from tracker_server.synthetic.performer import SyntheticPerformer
 
 
 def encode(img, rst=0, sampling=cv2.IMWRITE_JPEG_SAMPLING_FACTOR_420, quality=85):
@@ -223,7 +223,7 @@ def test_damaged_frames_in_a_motion_jpeg_file_are_skipped_and_logged(tmp_path, p
     for data in (good, b"\x00\x01junk, not a jpeg" * 4, good):
         w.write(np.frombuffer(data, np.uint8).reshape(1, -1))
     w.release()
-    caplog.set_level("WARNING", logger="tracker_server.capture")
+    caplog.set_level("WARNING", logger="tracker_server.capture.sources")
     src = FileSource(str(path), fast=True)
     assert src.read()[0].data == good and src.read()[0].data == good
     assert src.damaged == 1 and "bad.avi: damaged frame skipped (1 so far)" in caplog.text
@@ -243,7 +243,7 @@ def test_a_file_of_nothing_but_damaged_frames_is_a_source_error(tmp_path):
 
 
 def test_a_camera_sending_damaged_frames_skips_them_then_gives_up(monkeypatch):
-    from tracker_server import capture
+    from tracker_server.capture import sources as capture
 
     good = np.frombuffer(encode(np.zeros((16, 16, 3), np.uint8)), np.uint8).reshape(1, -1)
     junk = np.frombuffer(b"\x00junk" * 8, np.uint8).reshape(1, -1)
@@ -281,7 +281,7 @@ def test_a_camera_sending_damaged_frames_skips_them_then_gives_up(monkeypatch):
 def test_an_unpaced_source_is_read_as_fast_as_frames_are_taken_not_faster():
     # Undecoded frames are read in microseconds: a capture thread spinning on them would
     # only overwrite frames and starve the tracker. Unpaced, every frame is taken.
-    from tracker_server.capture import CaptureThread, FrameClock
+    from tracker_server.capture.sources import CaptureThread, FrameClock
 
     class Fast:
         description, fps, paced = "fast", 30.0, False

@@ -426,7 +426,7 @@ async def test_hundreds_of_connections_neither_stall_frames_nor_lock_out_for_lon
 
 
 async def test_a_client_that_stops_reading_is_dropped_not_buffered_for():
-    from tracker_server.session_server import Limits
+    from tracker_server.daemon.session_server import Limits
     d = make_daemon(limits=Limits(handshake_timeout=1.0, message_timeout=1.0, close_grace=0.5,
                                   write_buffer_limit=8192, max_messages_per_second=10_000))
     await d.start()
@@ -470,7 +470,7 @@ async def test_while_calibration_waits_the_daemon_says_why_on_stderr_and_in_stat
     d = make_daemon()
     why = "looking for beads: found 11 of 14 markers; none near your mouth corners; face the camera"
     r = FakeResult(0, "searching", np.full((14, 2), np.nan), np.zeros(14, bool), None, None, None, why)
-    with caplog.at_level(logging.WARNING, logger="tracker_server.daemon"):
+    with caplog.at_level(logging.WARNING, logger="tracker_server.daemon.service"):
         for _ in range(30):                      # a second of frames that all wait
             d._on_result(None, r, None, 1000)
     said = [rec.getMessage() for rec in caplog.records if "looking for beads" in rec.getMessage()]

@@ -14,9 +14,12 @@ import types
 import numpy as np
 import pytest
 
-import tracker_server.frames  # noqa: F401 - binds the real OpenCV before a stand-in replaces it
-from tracker_server import capture, capture_backend, cameras_command, serve_command
-from tracker_server.capture import SourceError, parse_source
+import tracker_server.capture.frames  # noqa: F401 - binds the real OpenCV before a stand-in replaces it
+from tracker_server.capture import sources as capture
+from tracker_server.capture import backend as capture_backend
+from tracker_server.cli import cameras as cameras_command
+from tracker_server.cli import serve as serve_command
+from tracker_server.capture.sources import SourceError, parse_source
 
 from daemon_support import make_daemon
 

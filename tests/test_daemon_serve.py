@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 import protocol
-from tracker_server import serve_command
+from tracker_server.cli import serve as serve_command
 from tracker_server.cli import UserError
 
 from daemon_support import TestClient

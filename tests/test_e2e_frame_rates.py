@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from tests.e2e_procs import read_dump, start_client, start_daemon, wait_rows
-from tracker_server.synthetic import SyntheticPerformer
+from tracker_server.synthetic.performer import SyntheticPerformer
 
 
 def motion_jpeg_file(path, fps, n=24):

@@ -20,10 +20,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import protocol
-from animation_client.decoder import Decoder
-from animation_client.events import End, Fatal, Packet, Warning
-from animation_client.points import PointsError, load_points
-from animation_client.stream_input import MAX_GAP_S, StreamSource
+from animation_client.playback.decoder import Decoder
+from animation_client.input.events import End, Fatal, Packet, Warning
+from animation_client.faces.points import PointsError, load_points
+from animation_client.input.stream import MAX_GAP_S, StreamSource
 from protocol.fap import FapFormatError, fap_to_stream, parse_fap
 from protocol_cases import cases
 from tracker_server.config import ConfigError, load_config

@@ -9,7 +9,7 @@ import pytest
 
 from interop import blendshapes as bs
 from protocol import HeadPose
-from tracker_server.expressions import channels_to_params
+from tracker_server.synthetic.expressions import channels_to_params
 
 ZERO = channels_to_params({})
 
@@ -242,7 +242,7 @@ def test_head_bone_turns_as_the_tracker_head_pose_convention(yaw, pitch, roll):
     # the tracker's rotation (head axes x image right, y down, z away from the camera) and the
     # bone's (Unity, avatar facing the camera: all three axes flipped) are the same matrix,
     # for combined turns too, where Unity's own Euler order would tilt the head differently
-    from tracker_server.head_pose import rotation
+    from tracker_server.vision.head_pose import rotation
     R_bone = _matrix(bs.head_rotation(HeadPose(yaw=yaw, pitch=pitch, roll=roll)))
     assert R_bone == pytest.approx(rotation(yaw, pitch, roll), abs=1e-9)
 

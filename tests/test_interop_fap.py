@@ -12,9 +12,9 @@ import pytest
 import protocol
 from protocol import fap
 from interop_support import NEUTRAL, calibration, frames, rewrite, stream_bytes
-from tracker_server import fap_command
+from tracker_server.cli import fap as fap_command
 from tracker_server.cli import UserError
-from tracker_server.expressions import channels_to_params
+from tracker_server.synthetic.expressions import channels_to_params
 
 # Components the FAPs carry: every v, plus h of the mouth corners, the inner brows
 # and the bottom lip (stretch, squeeze, shift_jaw). The brow middles/outers and
@@ -309,7 +309,7 @@ def test_to_fap_keeps_the_complete_frames_of_a_truncated_stream(tmp_path, capsys
 
 def test_to_fap_through_the_tracker_server_cli(tmp_path, monkeypatch, capsys):
     from tracker_server import cli
-    assert cli.COMMANDS["to-fap"][0] == "tracker_server.fap_command"
+    assert cli.COMMANDS["to-fap"][0] == "tracker_server.cli.fap"
     # only our command: the other sub-commands' modules belong to other parts of the tree
     monkeypatch.setattr(cli, "COMMANDS", {"to-fap": cli.COMMANDS["to-fap"]})
     src = tmp_path / "s.fcs"
@@ -324,7 +324,8 @@ def test_to_fap_through_the_tracker_server_cli(tmp_path, monkeypatch, capsys):
 
 def test_track_wiring_recipe_with_the_real_pipeline():
     """What `tracker-server track VIDEO --fap OUT.fap` does: one FAP frame per video frame."""
-    from tracker_server import config, pipeline, synthetic
+    from tracker_server import config, pipeline
+    from tracker_server.synthetic import performer as synthetic
     perf = synthetic.SyntheticPerformer("calm", seed=1, n_frames=16)
     pipe = pipeline.Pipeline(config.TrackerConfig(hsv_low=perf.hsv_low, hsv_high=perf.hsv_high))
     out = io.StringIO()

@@ -34,7 +34,7 @@ from interop.outputs import (IfmFrameEncoder, OutputFrame, OutputSet, RateLimite
                              VmcEncoder)
 from protocol import HeadPose
 from protocol.layout import EXPRESSION
-from tracker_server.expressions import ExpressionScript
+from tracker_server.synthetic.expressions import ExpressionScript
 
 from daemon_support import make_daemon
 

@@ -18,7 +18,7 @@ from pythonosc.osc_bundle import OscBundle
 
 import protocol
 from interop import blendshapes as bs
-from animation_client import vmc
+from animation_client.output import vmc
 from interop import vmc as vmc_core
 from interop_support import calibration, frames, rewrite, stream_bytes
 
@@ -190,7 +190,7 @@ def test_sink_for_the_client_cli():
 
 
 def test_sink_takes_the_decoders_applied_frames():
-    from animation_client.decoder import AppliedFrame
+    from animation_client.playback.decoder import AppliedFrame
     cal = calibration()
     pk = [p for _, p in frames(stream_bytes(0.2))]
     with receiver() as (port, rec):
@@ -205,7 +205,7 @@ def test_sink_takes_the_decoders_applied_frames():
 
 
 def test_sink_on_the_clients_decoder_receives_a_recorded_stream():
-    import animation_client.decoder as decoder_mod
+    import animation_client.playback.decoder as decoder_mod
     data = stream_bytes(1.0)
     with receiver() as (port, rec):
         dec = decoder_mod.Decoder()

@@ -25,7 +25,7 @@ from interop import blendshapes as bs
 from interop import vtube_studio as vts
 from interop.outputs import OutputFrame
 from protocol import HeadPose
-from tracker_server.expressions import ExpressionScript
+from tracker_server.synthetic.expressions import ExpressionScript
 
 KNOWN_PARAMETERS = {"FacePositionX", "FacePositionY", "FacePositionZ", "FaceAngleX", "FaceAngleY",
                     "FaceAngleZ", "MouthSmile", "MouthOpen", "Brows", "TongueOut", "EyeOpenLeft",

@@ -116,7 +116,7 @@ def test_dump_onto_a_full_disk_is_a_one_line_error(tmp_path):
 
 
 def test_a_key_file_that_never_ends_is_refused_not_read_forever(tmp_path):
-    from tracker_server import serve_command
+    from tracker_server.cli import serve as serve_command
     from tracker_server.cli import UserError
     big = tmp_path / "video.avi"
     big.write_bytes(b"\0" * 100_000)

@@ -60,7 +60,7 @@ def test_the_wheel_and_sdist_hold_every_package_the_assets_and_the_commands(buil
     names = zipfile.ZipFile(wheel).namelist()
     for pkg in PACKAGES:
         assert f"{pkg}/__init__.py" in names
-    assert "interop/vtube_studio.py" in names and "tracker_server/capture_backend.py" in names
+    assert "interop/vtube_studio.py" in names and "tracker_server/capture/backend.py" in names
     assert "animation_client/assets/default_face.png" in names
     [ep] = [n for n in names if n.endswith("entry_points.txt")]
     entry = zipfile.ZipFile(wheel).read(ep).decode()

@@ -80,7 +80,7 @@ def test_an_unreachable_broker_is_one_line_for_the_viewer_and_the_daemon(tmp_pat
      ["the URL names a user and --nats-nkey"]),
 ])
 def test_bad_publish_options_are_one_line_errors(argv, words):
-    from tracker_server import serve_command
+    from tracker_server.cli import serve as serve_command
     from tracker_server.cli import UserError
     parser = argparse.ArgumentParser()
     serve_command.add_arguments(parser)
@@ -249,7 +249,7 @@ def test_the_room_receiver_starts_at_the_announced_index_and_refuses_older_frame
 @pytest.fixture(scope="module")
 def dead_room():
     """A RoomSource whose broker is not there: its message handlers can still be driven."""
-    from animation_client.room_input import RoomSource
+    from animation_client.input.room import RoomSource
     src = RoomSource(rooms.parse_room_url(f"nats://127.0.0.1:{closed_port()}/show/alice"), KEY)
     src._thread.join(5)
     yield src
@@ -261,14 +261,14 @@ def dead_room():
        nonce=st.sampled_from([b"", os.urandom(16)]))
 def test_hostile_calibration_messages_are_refused_without_an_exception(dead_room, data, index,
                                                                       proof, nonce):
-    from animation_client.room_input import _Performer
+    from animation_client.input.room import _Performer
     p = _Performer("alice")
     ok = dead_room._accept(p, data, {rooms.HDR_INDEX: index, rooms.HDR_PROOF: proof}, nonce)
     assert ok is False and not p.ready
 
 
 def test_a_proved_calibration_with_junk_around_it_is_still_checked(dead_room):
-    from animation_client.room_input import _Performer
+    from animation_client.input.room import _Performer
     cal = protocol.encode(calibration(sid=b"sessionC"))
     key = derive_stream_key(KEY, b"sessionC")
     nonce = os.urandom(16)

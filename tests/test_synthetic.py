@@ -10,8 +10,8 @@ import pytest
 
 from protocol.frame import HeadPose
 from protocol.layout import EXPRESSION, REFERENCE, FaceMetrics
-from tracker_server import synthetic_face as sf
-from tracker_server.synthetic import (
+from tracker_server.synthetic import face as sf
+from tracker_server.synthetic.performer import (
     SCENARIOS,
     SyntheticFrame,
     SyntheticPerformer,

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from tracker_server.calibration import CalibrationFailed, calibrate, label_layout, TEMPLATE
-from tracker_server.segmentation import ColourBounds
+from tracker_server.vision.calibration import CalibrationFailed, calibrate, label_layout, TEMPLATE
+from tracker_server.vision.segmentation import ColourBounds
 
 from tracker_support import draw, face_points
 

@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
-from tracker_server.segmentation import ColourBounds, colour_axis, grow, refine_centres
+from tracker_server.vision.segmentation import ColourBounds, colour_axis, grow, refine_centres
 
 SKIN = (120, 150, 200)        # BGR
 BROW = (40, 45, 60)           # dark hair

@@ -5,11 +5,11 @@ import cv2
 import numpy as np
 import pytest
 
-from tracker_server import colour_calibration
-from tracker_server.calibration import search_image
+from tracker_server.vision import colour_calibration
+from tracker_server.vision.calibration import search_image
 from tracker_server.config import TrackerConfig
 from tracker_server.pipeline import Pipeline
-from tracker_server.segmentation import ColourBounds
+from tracker_server.vision.segmentation import ColourBounds
 
 from tracker_support import face_points
 

@@ -238,7 +238,7 @@ def test_outputs_to_a_device_stay_devices_and_a_full_disk_is_one_line(video, tmp
 
 
 def test_videos_with_frames_beyond_the_documented_size_are_refused(tmp_path, capsys):
-    from tracker_server.capture import MAX_FRAME_SIDE, FileSource, SourceError
+    from tracker_server.capture.sources import MAX_FRAME_SIDE, FileSource, SourceError
     path = tmp_path / "huge.avi"
     w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"FFV1"), 30.0, (MAX_FRAME_SIDE + 8, 8))
     for _ in range(2):

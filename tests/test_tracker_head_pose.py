@@ -6,13 +6,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from protocol.layout import EXPRESSION, REFERENCE, normalise
-from tracker_server import rectification
-from tracker_server import synthetic_face as sf
+from tracker_server.vision import rectification
+from tracker_server.synthetic import face as sf
 from tracker_server.config import ConfigError, TrackerConfig, load_config
-from tracker_server.head_model import Camera, HeadModel, fit_average
-from tracker_server.head_pose import ModelPose, angles, rotation
-from tracker_server.model_refinement import Refiner
-from tracker_server.synthetic import SyntheticPerformer
+from tracker_server.vision.head_model import Camera, HeadModel, fit_average
+from tracker_server.vision.head_pose import ModelPose, angles, rotation
+from tracker_server.vision.model_refinement import Refiner
+from tracker_server.synthetic.performer import SyntheticPerformer
 
 REF = list(REFERENCE)
 EXPR = list(EXPRESSION)

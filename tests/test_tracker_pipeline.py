@@ -5,7 +5,8 @@ import pytest
 
 import protocol
 from protocol.layout import REFERENCE
-from tracker_server import rectification, tracking
+from tracker_server.vision import rectification
+from tracker_server.vision import tracking
 from tracker_server.config import TrackerConfig
 from tracker_server.pipeline import Pipeline
 

@@ -4,11 +4,12 @@ import numpy as np
 import pytest
 
 from protocol.layout import N_MARKERS
-from tracker_server import anthropometry, labelling
-from tracker_server.calibration import CalibrationFailed, calibrate
-from tracker_server.segmentation import ColourBounds
-from tracker_server.synthetic_population import face, population
-from tracker_server.waiting import Notice, waiting_message
+from tracker_server.vision import anthropometry
+from tracker_server.vision import labelling
+from tracker_server.vision.calibration import CalibrationFailed, calibrate
+from tracker_server.vision.segmentation import ColourBounds
+from tracker_server.synthetic.population import face, population
+from tracker_server.vision.waiting import Notice, waiting_message
 
 SEED = 11
 

@@ -10,10 +10,10 @@ from tests.xvfb_support import virtual_display
 from tracker_server import cli
 from tracker_server.config import TrackerConfig
 from tracker_server.pipeline import Pipeline
-from tracker_server.preview_command import PreviewState
-from tracker_server.recalibration import Countdown
-from tracker_server.synthetic import SyntheticPerformer
-from tracker_server.tracker_view import FOUND_BGR, draw_tracker_view
+from tracker_server.cli.preview import PreviewState
+from tracker_server.daemon.recalibration import Countdown
+from tracker_server.synthetic.performer import SyntheticPerformer
+from tracker_server.cli.tracker_view import FOUND_BGR, draw_tracker_view
 
 
 def test_countdown_counts_three_two_one_then_fires_once():

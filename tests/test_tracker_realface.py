@@ -7,10 +7,10 @@ import cv2
 import numpy as np
 import pytest
 
-from tracker_server.calibration import CalibrationFailed, calibrate
+from tracker_server.vision.calibration import CalibrationFailed, calibrate
 from tracker_server.config import load_config
 from tracker_server.pipeline import Pipeline
-from tracker_server.segmentation import ColourBounds
+from tracker_server.vision.segmentation import ColourBounds
 
 DATA = Path(__file__).parent / "data"
 CLIPS = ("green_smile", "blue_appears", "multi_face", "surprise")

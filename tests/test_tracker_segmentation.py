@@ -4,9 +4,9 @@ import cv2
 import numpy as np
 import pytest
 
-from tracker_server.calibration import search_image
-from tracker_server.segmentation import Blobs, ColourBounds, grow, quality, sample_pass
-from tracker_server.tracking import pass_strides
+from tracker_server.vision.calibration import search_image
+from tracker_server.vision.segmentation import Blobs, ColourBounds, grow, quality, sample_pass
+from tracker_server.vision.tracking import pass_strides
 
 GREEN = ColourBounds((50, 120, 70), (74, 255, 255))
 RED = ColourBounds((168, 140, 70), (8, 255, 255))

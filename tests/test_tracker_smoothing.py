@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from tracker_server.smoothing import HalfGaussian, NoSmoothing, OneEuro, make_smoother
+from tracker_server.vision.smoothing import HalfGaussian, NoSmoothing, OneEuro, make_smoother
 
 
 @pytest.mark.parametrize("name", ["none", "half_gaussian", "one_euro"])

@@ -6,7 +6,7 @@ import pytest
 from protocol.layout import EXPRESSION
 from tracker_server.config import TrackerConfig
 from tracker_server.pipeline import Pipeline
-from tracker_server.synthetic import SyntheticPerformer
+from tracker_server.synthetic.performer import SyntheticPerformer
 
 
 def track(scenario, n, size=(320, 240), **kw):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from tracker_server.calibration import TEMPLATE
+from tracker_server.vision.calibration import TEMPLATE
 
 GREEN_BGR = (40, 200, 40)      # H ~60 in OpenCV HSV: inside the default bounds
 SKIN_BGR = (120, 150, 200)

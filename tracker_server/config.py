@@ -305,7 +305,7 @@ def config_to_toml(config: TrackerConfig, bounds=None, note: str = "") -> str:
 def save_config(path, config: TrackerConfig, bounds=None, note: str = "") -> None:
     """Write :func:`config_to_toml` to ``path`` whole or not at all (an earlier file survives
     a failed write); OSError when it cannot be written."""
-    from .safe_output import PendingOutput
+    from tracker_server.safe_output import PendingOutput
     out = PendingOutput(path)
     try:
         with open(out.temp, "w", encoding="utf-8") as f:

@@ -20,19 +20,21 @@ import protocol
 from protocol.frame import FramePacket, HeadPose
 from protocol.layout import EXPRESSION, N_MARKERS, REFERENCE, DegenerateFace, FaceMetrics, normalise
 
-from . import TRACKER_NAME, __version__, colour_calibration, rectification
-from .calibration import Calibration, CalibrationFailed, calibrate
-from .labelling import population_model
-from .config import TrackerConfig
-from .frames import RegionDecoder
-from .head_model import Camera, fit_average
-from .head_pose import ModelPose, PoseSmoother
-from .model_refinement import Refiner
-from .reacquisition import reacquire
-from .segmentation import ColourBounds, bead_radii, refine_centres
-from .smoothing import make_smoother
-from .tracking import MarkerTracker
-from .waiting import waiting_message
+from tracker_server import TRACKER_NAME, __version__
+from tracker_server.vision import colour_calibration
+from tracker_server.vision import rectification
+from tracker_server.vision.calibration import Calibration, CalibrationFailed, calibrate
+from tracker_server.vision.labelling import population_model
+from tracker_server.config import TrackerConfig
+from tracker_server.capture.frames import RegionDecoder
+from tracker_server.vision.head_model import Camera, fit_average
+from tracker_server.vision.head_pose import ModelPose, PoseSmoother
+from tracker_server.vision.model_refinement import Refiner
+from tracker_server.vision.reacquisition import reacquire
+from tracker_server.vision.segmentation import ColourBounds, bead_radii, refine_centres
+from tracker_server.vision.smoothing import make_smoother
+from tracker_server.vision.tracking import MarkerTracker
+from tracker_server.vision.waiting import waiting_message
 
 log = logging.getLogger(__name__)
 EXPR = list(EXPRESSION)
@@ -147,7 +149,7 @@ class Pipeline:
         Parameters
         ----------
         image_bgr : ndarray, shape (h, w, 3), uint8, or a camera frame
-            A frame of :mod:`tracker_server.frames` is decoded only as far as
+            A frame of :mod:`tracker_server.capture.frames` is decoded only as far as
             needed: whole to calibrate or search, only around the search
             regions while tracking.
         t_us : int
@@ -317,7 +319,7 @@ class Pipeline:
         pos, reason = reacquire(img, self.bounds, self.cal, self.tracker.search_window, self.tracker.step)
         if pos is None:
             return self._result(i, "searching", reason=reason)
-        from . import rectification
+        from tracker_server.vision import rectification
         H = rectification.homography(np.nan_to_num(pos), self.cal.neutral)
         miss = ~np.isfinite(pos[:, 0])
         pos[miss] = rectification.apply(np.linalg.inv(H), self.cal.neutral[miss])

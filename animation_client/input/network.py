@@ -1,0 +1,338 @@
+"""Network input: the TCP session and UDP frames, in an asyncio loop on a background thread.
+
+The display loop never waits on the network: this thread only moves bytes and
+session events into a queue that :meth:`NetSource.poll` drains without
+blocking. Frame ordering, replay protection and tag checks happen in the
+decoder on the display thread (``protocol.FrameReceiver``).
+
+Session (protocol/session.py): HELLO -> WELCOME -> [AUTH -> AUTH_OK, both
+proofs checked] -> calibration pushes -> SUBSCRIBE(udp_port) -> frames over UDP.
+A lost connection is retried with exponential back-off; the first connection
+failing, a version mismatch or a key mismatch are fatal (they need the user).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import queue
+import socket
+import threading
+import time
+
+import protocol
+from protocol import auth
+from protocol.errors import shorten
+from protocol.session import (AuthOk, Bye, Error, ErrorCode, Hello, MessageReader, Recalibrate,
+                              Status, StatusRequest, Subscribe, Welcome, frame_message)
+from protocol.wire import SESSION_VERSIONS, PacketType
+
+from animation_client.input.events import Fatal, Packet, Session, State, TrackerState, Warning
+
+_CALIBRATION = int(PacketType.CALIBRATION)
+WARN_MALFORMED = 5  # malformed messages and daemon errors printed per client run
+MAX_QUEUED = 4096   # events waiting for the display thread (~2 s of frames at 30 fps, x60)
+
+
+def _said(text: str) -> str:
+    """What the daemon said, for the console: one printable line of bounded length."""
+    return shorten(text, 200)[1:-1] if text else ""
+
+
+def _describe(e: BaseException) -> str:
+    if isinstance(e, ConnectionRefusedError) and (e.errno or 0) != 0:
+        return "connection refused"
+    if isinstance(e, asyncio.TimeoutError):
+        return "timed out"
+    if isinstance(e, OSError) and e.strerror:
+        return e.strerror
+    return str(e) or type(e).__name__
+
+
+class SessionFatal(Exception):
+    """Retrying would not help: report and stop."""
+
+
+def _same_ip(a: str, b: str) -> bool:
+    # An IPv4 peer seen through a dual-stack socket is ::ffff:a.b.c.d.
+    return a == b or a.removeprefix("::ffff:") == b.removeprefix("::ffff:")
+
+
+class _Udp(asyncio.DatagramProtocol):
+    """Frames only from the daemon's address and UDP port learned in the handshake."""
+
+    def __init__(self, put, peer_ip: str, peer_port: int, owner):
+        self.put, self.peer_ip, self.peer_port, self.owner = put, peer_ip, peer_port, owner
+
+    def datagram_received(self, data, addr):
+        owner = self.owner
+        if addr[1] != self.peer_port or not _same_ip(addr[0], self.peer_ip):
+            owner.foreign += 1  # not from the daemon we are subscribed to
+            return
+        if owner._q.qsize() > MAX_QUEUED:
+            # The display thread is not keeping up (a flood): drop rather than grow.
+            owner.overflow += 1
+            return
+        self.put(Packet(data, datagram=True, received_ns=time.monotonic_ns()))
+
+
+class NetSource:
+    """Events from a tracker daemon at ``host:port``.
+
+    Parameters
+    ----------
+    psk : bytes, optional
+        Pre-shared key; required when the daemon authenticates, refused when it does not.
+    wait : bool
+        Retry the first connection too, instead of reporting it as fatal.
+    backoff : (float, float)
+        First and largest retry delay, seconds (doubling in between).
+    rcvbuf : int
+        UDP receive buffer to ask for (bursts after a stall must not overrun it).
+    """
+
+    live = True
+
+    def __init__(self, host: str, port: int, psk: bytes | None = None, wait: bool = False,
+                 backoff: tuple[float, float] = (0.5, 8.0), connect_timeout: float = 5.0,
+                 rcvbuf: int = 1 << 20, peer: str = "facecast-animation-client"):
+        self.host, self.port, self.psk, self.wait = host, port, psk, wait
+        self.backoff, self.connect_timeout, self.rcvbuf, self.peer = backoff, connect_timeout, rcvbuf, peer
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._loop = asyncio.new_event_loop()
+        self._writer: asyncio.StreamWriter | None = None
+        self._established = False   # handshake done: requests may be sent
+        self._stopping: asyncio.Event | None = None
+        self.sessions = 0
+        self.foreign = 0   # datagrams dropped because they came from elsewhere than the daemon
+        self.overflow = 0  # datagrams dropped because the display thread fell that far behind
+        self.malformed = 0      # session messages from the daemon that did not decode
+        self.daemon_errors = 0  # ERROR messages from the daemon in established sessions
+        self.last_status: dict | None = None
+        self._thread = threading.Thread(target=self._run, name="net-input", daemon=True)
+        self._thread.start()
+
+    # -- display-thread side --------------------------------------------------
+    def poll(self, now: float) -> list:
+        out = []
+        while True:
+            try:
+                out.append(self._q.get_nowait())
+            except queue.Empty:
+                return out
+
+    def request_status(self) -> None:
+        self._ask(StatusRequest())
+
+    def request_recalibration(self) -> None:
+        """Ask the daemon to calibrate again (it counts down first, then a new epoch)."""
+        self._ask(Recalibrate())
+
+    def _ask(self, message) -> None:
+        try:
+            self._loop.call_soon_threadsafe(self._request, message)
+        except RuntimeError:   # the network thread has ended (a fatal error, or closing)
+            pass
+
+    def close(self) -> None:
+        if self._thread.is_alive():
+            self._loop.call_soon_threadsafe(self._shutdown)
+            self._thread.join(timeout=3.0)
+
+    # -- network thread -------------------------------------------------------
+    def _put(self, ev) -> None:
+        self._q.put(ev)
+
+    def _request(self, message) -> None:
+        # Only in an established session: a request in the middle of the handshake
+        # (before AUTH) would be refused by the daemon as unauthenticated.
+        if self._established:
+            self._send(message)
+
+    def _send(self, message) -> None:
+        w = self._writer
+        if w is not None and not w.is_closing():
+            w.write(frame_message(protocol.encode(message)))
+
+    def _shutdown(self) -> None:
+        if self._writer is not None and not self._writer.is_closing():
+            self._send(Bye("client closing"))
+        if self._stopping is not None:
+            self._stopping.set()
+
+    def _run(self) -> None:
+        asyncio.set_event_loop(self._loop)
+        try:
+            self._loop.run_until_complete(self._main())
+        finally:
+            self._loop.close()
+
+    async def _main(self) -> None:
+        self._stopping = asyncio.Event()
+        stop_task = asyncio.ensure_future(self._stopping.wait())
+        try:
+            await self._connect_loop(stop_task)
+        finally:
+            stop_task.cancel()
+            try:
+                await stop_task
+            except asyncio.CancelledError:
+                pass
+
+    async def _connect_loop(self, stop_task) -> None:
+        attempt = 0
+        where = f"{self.host}:{self.port}"
+        while not self._stopping.is_set():
+            self._put(State(f"connecting to {where}"))
+            session = asyncio.ensure_future(self._session())
+            await asyncio.wait({session, stop_task}, return_when=asyncio.FIRST_COMPLETED)
+            if self._stopping.is_set():
+                session.cancel()
+                try:
+                    await session
+                except (asyncio.CancelledError, Exception):
+                    pass
+                return
+            try:
+                handshaken = session.result()
+                if handshaken:
+                    attempt = 0
+                reason = "connection closed by the daemon"
+            except SessionFatal as e:
+                self._put(Fatal(str(e)))
+                return
+            except (OSError, asyncio.TimeoutError, asyncio.IncompleteReadError, protocol.ProtocolError) as e:
+                detail = _describe(e)
+                if self.sessions == 0 and not self.wait:
+                    self._put(Fatal(f"cannot connect to {where}: {detail}; is `tracker-server serve` "
+                                    f"running there? (--wait keeps retrying)"))
+                    return
+                reason = detail
+            delay = min(self.backoff[1], self.backoff[0] * 2 ** attempt)
+            attempt += 1
+            self._put(State(f"{reason}; reconnecting in {delay:.1f} s"))
+            try:
+                await asyncio.wait_for(self._stopping.wait(), timeout=delay)
+            except asyncio.TimeoutError:
+                pass
+
+    async def _session(self) -> bool:
+        """One connection; returns True if the handshake completed before it ended."""
+        reader, writer = await asyncio.wait_for(asyncio.open_connection(self.host, self.port),
+                                                timeout=self.connect_timeout)
+        self._writer = writer
+        self._established = False
+        mr = MessageReader()
+        pending: list[bytes] = []
+
+        async def recv_raw(timeout=None) -> bytes:
+            while not pending:
+                chunk = await asyncio.wait_for(reader.read(65536), timeout)
+                if not chunk:
+                    raise ConnectionResetError(0, "the daemon closed the connection")
+                pending.extend(mr.feed(chunk))
+            return pending.pop(0)
+
+        async def recv(timeout=None):
+            return protocol.decode(await recv_raw(timeout))
+
+        udp = None
+        try:
+            nonce = os.urandom(protocol.session.NONCE_SIZE)
+            self._send(Hello(SESSION_VERSIONS, nonce, self.peer))
+            t = self.connect_timeout
+            msg = await recv(t)
+            if isinstance(msg, Error):
+                raise self._fatal_error(msg)
+            if not isinstance(msg, Welcome):
+                raise SessionFatal(f"the daemon answered HELLO with {type(msg).__name__}, not WELCOME")
+            try:
+                protocol.negotiate(SESSION_VERSIONS, (msg.version,))
+            except protocol.VersionMismatch as e:
+                raise SessionFatal(f"the daemon chose protocol version {msg.version}: {e}") from None
+            sid = msg.session_id
+            frame_key = None
+            if msg.auth:
+                if self.psk is None:
+                    raise SessionFatal("the daemon requires authentication: pass --psk-file FILE "
+                                       "with its pre-shared key")
+                extra = dict(first_index=msg.first_index, udp_port=msg.udp_port)
+                self._send(protocol.Auth(auth.handshake_proof(self.psk, "client", nonce, msg.nonce,
+                                                              sid, **extra)))
+                ok = await recv(t)
+                if isinstance(ok, Error):
+                    raise self._fatal_error(ok)
+                want = auth.handshake_proof(self.psk, "server", nonce, msg.nonce, sid, **extra)
+                if not isinstance(ok, AuthOk) or not auth.verify_proof(want, ok.proof):
+                    raise SessionFatal("the daemon's proof of the key is wrong: it does not hold "
+                                       "this pre-shared key (wrong --psk-file, or not our daemon)")
+                frame_key = auth.derive_connection_key(self.psk, sid, nonce, msg.nonce)
+            elif self.psk is not None:
+                raise SessionFatal("--psk-file was given but the daemon does not authenticate: "
+                                   "enable authentication on the daemon or drop --psk-file")
+            self.sessions += 1
+            self._put(Session(sid, frame_key, msg.first_index))
+            peer_ip = writer.get_extra_info("peername")[0]
+            local_ip = writer.get_extra_info("sockname")[0]
+            sock = socket.socket(socket.AF_INET6 if ":" in local_ip else socket.AF_INET, socket.SOCK_DGRAM)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self.rcvbuf)
+            sock.bind((local_ip, 0))
+            sock.setblocking(False)
+            udp, proto = await asyncio.get_running_loop().create_datagram_endpoint(
+                lambda: _Udp(self._put, peer_ip, msg.udp_port, self), sock=sock)
+            self._send(Subscribe(sock.getsockname()[1]))
+            self._established = True
+            self._put(State(f"connected to {self.host}:{self.port}, session {sid.hex()}"))
+            while True:
+                try:
+                    data = await recv_raw()
+                except (ConnectionError, asyncio.IncompleteReadError):
+                    return True
+                if len(data) >= 3 and data[2] == _CALIBRATION:
+                    self._put(Packet(data))
+                    continue
+                try:
+                    msg = protocol.decode(data)
+                except protocol.ProtocolError as e:
+                    # Counted; only the first few are printed, so a broken or hostile
+                    # daemon cannot flood the console.
+                    self.malformed += 1
+                    if self.malformed <= WARN_MALFORMED:
+                        more = " (further ones are only counted)" \
+                            if self.malformed == WARN_MALFORMED else ""
+                        self._put(Warning(f"ignored a malformed message from the daemon: "
+                                          f"{shorten(str(e), 200)[1:-1]}{more}"))
+                    continue
+                if isinstance(msg, Status):
+                    self.last_status = msg.fields
+                    self._put(TrackerState(_said(str(msg.fields.get("tracking", ""))),
+                                           _said(str(msg.fields.get("tracking_reason", "")))))
+                elif isinstance(msg, Bye):
+                    self._put(State(f"daemon said bye: {_said(msg.reason) or 'no reason given'}"))
+                    return True
+                elif isinstance(msg, Error):
+                    self.daemon_errors += 1
+                    if self.daemon_errors <= WARN_MALFORMED:
+                        self._put(Warning(f"daemon error {msg.code}: {_said(msg.reason)}"))
+        finally:
+            if udp is not None:
+                udp.close()
+            self._writer = None
+            self._established = False
+            writer.close()
+            try:
+                await writer.wait_closed()
+            except Exception:
+                pass
+
+    def _fatal_error(self, msg: Error) -> Exception:
+        code = msg.code
+        if code == ErrorCode.VERSION_MISMATCH:
+            return SessionFatal(f"the daemon speaks another protocol version: {_said(msg.reason)}")
+        if code == ErrorCode.AUTH_FAILED:
+            return SessionFatal("authentication failed: the --psk-file key does not match the daemon's")
+        if code == ErrorCode.AUTH_REQUIRED:
+            return SessionFatal("the daemon requires authentication: pass --psk-file FILE")
+        # Busy, timeouts, internal errors: worth retrying.
+        return ConnectionRefusedError(0, f"daemon error {code}: {_said(msg.reason)}")
+

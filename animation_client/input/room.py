@@ -1,0 +1,513 @@
+"""Room input: ``--connect nats://HOST:4222/ROOM[/PERFORMER]``, frames through a NATS broker.
+
+One nats-py connection in an asyncio loop on a background thread, as the
+direct session's (net_input.py), moving bytes into queues that the display
+thread drains without blocking. Each performer gets a :class:`PerformerFeed`,
+an input source with the same events as a direct session (Session, Packet,
+State, Warning, Fatal), so its frames go through the same Decoder,
+FrameReceiver (with tags verified), jitter buffer and faces.
+
+Per performer: a calibration request with a fresh nonce when the performer is
+first seen (a frame, a push, or named in the URL), after every reconnect, and
+when its frames stop verifying; frames are dropped (counted) until the
+proved reply arrived; pushes of the same session move the epoch forward.
+Broker loss and reconnects are nats-py's, reported as State lines like the
+direct session's. Subjects and proofs: protocol/rooms.py.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import queue
+import threading
+import time
+
+import protocol
+from protocol import rooms
+from protocol.auth import derive_stream_key
+
+from animation_client.input.events import Fatal, Packet, Session, State, Warning
+
+REQUEST_TIMEOUT = 2.0
+REPRIME_GAP = 1 << 15   # a longer gap than this cannot be bridged by 16-bit sequence numbers
+MAX_WINDOW = 16384      # pixels: the widest OpenGL surface to ask for (Mesa's limit)
+
+
+class PerformerFeed:
+    """One performer's events: the input-source surface the Player polls."""
+
+    live = True
+
+    def __init__(self, room: "RoomSource", name: str, with_room_events: bool):
+        self.room, self.name = room, name
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._with_room = with_room_events
+        # Made now, not in bind(): the network thread may arm it before the decoder exists.
+        self.receiver = rooms.RoomReceiver(room.psk)
+        self._bad_seen = 0
+        self._accepted_seen = 0
+        self._asked_at = 0.0
+        self.owner = with_room_events   # closing this feed closes the connection
+
+    def bind(self, decoder) -> None:
+        """Give the decoder a receiver that can start at the performer's current index."""
+        decoder.receiver = self.receiver
+
+    def put(self, ev) -> None:
+        self._q.put(ev)
+
+    def poll(self, now: float) -> list:
+        out = self.room.poll_room() if self._with_room else []
+        while True:
+            try:
+                out.append(self._q.get_nowait())
+            except queue.Empty:
+                break
+        self._watch_tags()
+        return out
+
+    def _watch_tags(self) -> None:
+        # Frames that keep failing their tag with nothing accepted: the performer started a
+        # new session whose calibration we missed. Ask again (at most once a second).
+        r = self.receiver
+        bad = r.rejected.get("bad_tag", 0)
+        if r.accepted != self._accepted_seen:
+            self._accepted_seen, self._bad_seen = r.accepted, bad
+        elif bad - self._bad_seen >= 15 and time.monotonic() - self._asked_at > 1.0:
+            self._bad_seen = bad
+            self.request_status()
+
+    def request_status(self) -> None:
+        """Frames wait for a calibration we lack: ask the performer for its current one."""
+        self._asked_at = time.monotonic()
+        self.room.request_calibration(self.name)
+
+    def close(self) -> None:
+        if self.owner:
+            self.room.close()
+
+
+class _Performer:
+    """Network-thread state of one performer."""
+
+    def __init__(self, name: str):
+        self.name = name
+        self.session_id: bytes | None = None
+        self.epoch = -1
+        self.ready = False
+        self.index_seen = 0          # the latest index a proved calibration message named
+        self.asking: asyncio.Task | None = None
+        self.early = 0               # frames dropped before the calibration reply
+        self.asked_at = 0.0          # loop time of the last request
+        self.said = ""               # the last state line given for this performer
+        self.announced = False       # given to the stage (after its first accepted calibration)
+        self.refused = 0             # calibration messages rejected (bad proof, malformed)
+
+
+class RoomSource:
+    """A NATS connection to one room, for one performer or all of them.
+
+    Parameters
+    ----------
+    url : protocol.rooms.RoomUrl
+    psk : bytes, optional
+        The performers' pre-shared key: frames and calibrations must verify under it.
+    options : dict
+        Extra ``nats.connect`` arguments (credentials, from protocol.rooms.connect_options).
+    wait : bool
+        Keep retrying the first connection instead of reporting it as fatal.
+    """
+
+    live = True
+
+    def __init__(self, url, psk: bytes | None = None, options: dict | None = None,
+                 wait: bool = False, connect_timeout: float = 5.0, reconnect_wait: float = 0.5):
+        self.url, self.psk, self.wait = url, psk, wait
+        self.options = dict(options or {})
+        self.connect_timeout, self.reconnect_wait = connect_timeout, reconnect_wait
+        self._room_q: queue.SimpleQueue = queue.SimpleQueue()
+        self._lock = threading.Lock()
+        self._feeds: dict[str, PerformerFeed] = {}
+        self.new_performers: queue.SimpleQueue = queue.SimpleQueue()
+        self.ignored: set[str] = set()      # performers with no place: their frames are not kept
+        self._perf: dict[str, _Performer] = {}
+        self._loop = asyncio.new_event_loop()
+        self._nc = None
+        self._connected = threading.Event()
+        self._settled = threading.Event()   # connected, or given up
+        self._stopping: asyncio.Event | None = None
+        self.frames = 0
+        self.reconnects = 0
+        self._last_error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="room-input", daemon=True)
+        self._thread.start()
+
+    # -- display-thread side --------------------------------------------------
+    def feed(self, name: str, with_room_events: bool = False) -> PerformerFeed:
+        with self._lock:
+            f = self._feeds.get(name)
+            if f is None:
+                f = self._feeds[name] = PerformerFeed(self, name, with_room_events)
+            return f
+
+    def poll_room(self) -> list:
+        out = []
+        while True:
+            try:
+                out.append(self._room_q.get_nowait())
+            except queue.Empty:
+                return out
+
+    def discover(self, timeout: float = 0.5) -> list[str]:
+        """Performers in the room now (a roll call), sorted; [] if the broker is not reachable."""
+        self._settled.wait(self.connect_timeout + 0.5)
+        if not self._connected.is_set():
+            return []
+        fut = asyncio.run_coroutine_threadsafe(self._roll_call(timeout), self._loop)
+        try:
+            return fut.result(timeout + 2.0)
+        except Exception:
+            return []
+
+    def request_calibration(self, name: str) -> None:
+        try:
+            self._loop.call_soon_threadsafe(self._ask, name)
+        except RuntimeError:  # loop closed
+            pass
+
+    def close(self) -> None:
+        if self._thread.is_alive():
+            try:
+                self._loop.call_soon_threadsafe(self._shutdown)
+            except RuntimeError:
+                pass
+            self._thread.join(timeout=3.0)
+
+    def make_stage(self, args, psk, dump, warn, info):
+        """A RoomStage for every performer of the room (called by the app with its options)."""
+        from animation_client.playback.decoder import Decoder
+        from animation_client.playback.player import Player
+        from animation_client.playback.timeline import Playback, PlaybackConfig
+        from animation_client.playback.stage import MAX_PLACES, RoomStage
+        delay = None if args.jitter_ms is None else args.jitter_ms / 1000   # None: adaptive
+        cfg = PlaybackConfig(delay_s=delay, hold_s=args.hold_s, ease_s=args.ease_s)
+        names = self.discover(0.5)
+        places = args.performers or min(MAX_PLACES, max(1, len(names)))
+        faces = 1 if args.face != "both" else 2
+        if not args.no_window and places * faces * args.size > MAX_WINDOW:
+            from animation_client.cli import UserError
+            raise UserError(f"{places} performers x {faces} faces x {args.size} px is wider than "
+                            f"{MAX_WINDOW} px: give a smaller --size, --face cartoon or morph, "
+                            "or fewer --performers")
+
+        def make_player(name):
+            decoder = Decoder(psk)
+            if dump is not None:
+                decoder.sinks.append(_PerformerDump(dump, name))
+            feed = self.feed(name)
+            feed.bind(decoder)
+            return Player(feed, decoder, Playback(cfg), warn=warn,
+                          info=(lambda text: info(text)) if info else None,
+                          head_pose=not args.no_head_pose)
+        return RoomStage(self, make_player, places, names, warn=warn, info=info, playback_config=cfg)
+
+    # -- network thread -------------------------------------------------------
+    def _room(self, ev) -> None:
+        self._room_q.put(ev)
+
+    def _to(self, name: str, ev) -> None:
+        p = self._perf.get(name)
+        if isinstance(ev, State) and p is not None:  # say a state once, not at every retry
+            if p.said == ev.text:
+                return
+            p.said = ev.text
+        if (isinstance(ev, (State, Warning)) and self.url.performer is None
+                and (p is None or not p.announced)):
+            self._room(ev)  # no place (yet) to show it: the room's console line
+            return
+        self.feed(name).put(ev)
+
+    def _shutdown(self) -> None:
+        if self._stopping is not None:
+            self._stopping.set()
+
+    def _run(self) -> None:
+        asyncio.set_event_loop(self._loop)
+        try:
+            self._loop.run_until_complete(self._main())
+        finally:
+            self._settled.set()
+            self._loop.close()
+
+    async def _main(self) -> None:
+        import nats
+        from nats import errors as nerr
+        self._stopping = asyncio.Event()
+        where = str(self.url)
+        attempt = 0
+        while not self._stopping.is_set():
+            self._room(State(f"connecting to {where}"))
+            try:
+                # Two attempts first (nats-py would retry a refused login for ever), then
+                # reconnect for ever once the show is on.
+                self._last_error = None
+                self._nc = await nats.connect(
+                    servers=[self.url.server], name=f"facecast viewer {self.url.room}",
+                    connect_timeout=self.connect_timeout, allow_reconnect=True,
+                    max_reconnect_attempts=1, reconnect_time_wait=self.reconnect_wait,
+                    error_cb=self._on_error, disconnected_cb=self._on_disconnect,
+                    reconnected_cb=self._on_reconnect, **self.options)
+                self._nc.options["max_reconnect_attempts"] = -1
+                break
+            except Exception as e:
+                if isinstance(e, nerr.NoServersError) and self._last_error is not None:
+                    e = self._last_error  # what the attempts met, not "no servers"
+                detail = rooms.describe_connect_error(e)
+                refused = isinstance(e, (nerr.AuthorizationError,)) or "credentials" in detail
+                if refused:
+                    self._room(Fatal(f"cannot join {where}: {detail}; check --nats-user/"
+                                     "--nats-password-file, --nats-token-file, --nats-creds "
+                                     "or --nats-nkey"))
+                    return
+                if not self.wait:
+                    self._room(Fatal(f"cannot connect to {where}: {detail}; is a NATS server "
+                                     "running there? (--wait keeps retrying)"))
+                    return
+                delay = min(8.0, 0.5 * 2 ** attempt)
+                attempt += 1
+                self._room(State(f"{detail}; reconnecting in {delay:.1f} s"))
+                try:
+                    await asyncio.wait_for(self._stopping.wait(), delay)
+                except asyncio.TimeoutError:
+                    pass
+        if self._nc is None:
+            return
+        try:
+            room, perf = self.url.room, self.url.performer
+            await self._nc.subscribe(rooms.frame_subject(room, perf or "*"), cb=self._on_frame)
+            await self._nc.subscribe(rooms.push_subject(room, perf or "*"), cb=self._on_push)
+            await self._nc.flush(self.connect_timeout)
+            self._connected.set()
+            self._settled.set()
+            self._room(State(f"connected to {where}"))
+            if perf is not None:
+                self._ask(perf)
+            else:
+                for name in await self._roll_call(0.3):
+                    self._ask(name)
+            await self._stopping.wait()
+        except Exception as e:  # subscribing failed: permissions, or the broker went away
+            self._room(Fatal(f"cannot subscribe to room {room} on {self.url.server}: "
+                             f"{rooms.describe_connect_error(e)}"))
+        finally:
+            asking = [p.asking for p in self._perf.values() if p.asking and not p.asking.done()]
+            for t in asking:
+                t.cancel()
+            await asyncio.gather(*asking, return_exceptions=True)
+            nc, self._nc = self._nc, None
+            try:
+                await asyncio.wait_for(nc.close(), 2.0)
+            except Exception:
+                pass
+
+    async def _on_error(self, e) -> None:
+        text = rooms.describe_connect_error(e)
+        # A refused login is the news, not the connection reset that follows it.
+        if self._last_error is None or "credentials" not in rooms.describe_connect_error(
+                self._last_error):
+            self._last_error = e
+        if "credentials" in text and self._connected.is_set():
+            self._room(Warning(f"broker {self.url.server}: {text}"))
+
+    async def _on_disconnect(self) -> None:
+        if self._stopping is not None and not self._stopping.is_set():
+            for p in self._perf.values():
+                p.ready = False
+            self._room(State(f"connection to the broker {self.url.server} lost; reconnecting "
+                             f"every {self.reconnect_wait:.1f} s"))
+
+    async def _on_reconnect(self) -> None:
+        self.reconnects += 1
+        # Perhaps another node of the cluster than the one named (servers advertise their peers).
+        at = self._nc.connected_url if self._nc is not None else None
+        where = f"{self.url.scheme}://{at.netloc.rsplit('@', 1)[-1]}" if at else self.url.server
+        tail = f"/{self.url.performer}" if self.url.performer else ""
+        self._room(State(f"connected to {where}/{self.url.room}{tail} again"))
+        for name in list(self._perf):
+            self._ask(name)
+
+    def _state(self, name: str) -> _Performer:
+        p = self._perf.get(name)
+        if p is None:
+            p = self._perf[name] = _Performer(name)
+        return p
+
+    async def _on_frame(self, msg) -> None:
+        name = rooms.performer_of(msg.subject)
+        if name is None:
+            return
+        if name in self.ignored:
+            return
+        p = self._state(name)
+        if not p.ready:
+            p.early += 1
+            # Frames but no session: ask (again, once a second, if the push never came).
+            if p.asking is None or self._loop.time() - p.asked_at > 1.0:
+                self._ask(name)
+            return
+        self.frames += 1
+        self._to(name, Packet(msg.data, time.monotonic_ns()))  # stamped on arrival
+
+    def _ask(self, name: str) -> None:
+        p = self._state(name)
+        if self._loop.is_closed():  # shut down: nobody to ask
+            return
+        if p.asking is None or p.asking.done():
+            p.asked_at = self._loop.time()
+            p.asking = self._loop.create_task(self._request(p))
+
+    async def _request(self, p: _Performer) -> None:
+        from nats import errors as nerr
+        subject = rooms.request_subject(self.url.room, p.name)
+        delay = 0.25
+        while self._nc is not None and not self._stopping.is_set():
+            nonce = os.urandom(rooms.NONCE_SIZE) if self.psk is not None else b""
+            try:
+                reply = await self._nc.request(subject, nonce, timeout=REQUEST_TIMEOUT)
+            except (nerr.NoRespondersError, nerr.TimeoutError, asyncio.TimeoutError):
+                self._to(p.name, State(f"waiting for performer {p.name} in room {self.url.room}"))
+            except Exception:  # reconnecting: the reconnect asks again
+                return
+            else:
+                if not reply.data:
+                    self._to(p.name, State(f"performer {p.name} is not calibrated yet"))
+                    return  # its push will come
+                if self._accept(p, reply.data, reply.headers, nonce):
+                    return
+            await asyncio.sleep(delay)
+            delay = min(2.0, delay * 2)
+
+    async def _on_push(self, msg) -> None:
+        name = rooms.performer_of(msg.subject)
+        if name is None:
+            return
+        p = self._state(name)
+        if self.psk is not None:
+            try:
+                sid = protocol.decode(msg.data).session_id
+            except (protocol.ProtocolError, AttributeError):
+                sid = None
+            if not p.ready or sid != p.session_id:
+                # A new session (the daemon was restarted), or we hold none: only a fresh,
+                # proved reply starts a keyed session, never a push on its own word.
+                self._ask(name)
+                return
+        self._accept(p, msg.data, msg.headers, b"")
+
+    def _accept(self, p: _Performer, data: bytes, headers, nonce: bytes) -> bool:
+        """A calibration message: check it, then start or continue the performer's session."""
+        try:
+            cal = protocol.decode(data)
+            if not isinstance(cal, protocol.CalibrationPacket):
+                raise rooms.RoomError(f"expected a calibration, got {type(cal).__name__}")
+            index = rooms.read_index(headers)
+            if self.psk is not None:
+                if not nonce and cal.session_id != p.session_id:
+                    raise rooms.BadProof("a pushed calibration of another session")
+                rooms.check_proof(derive_stream_key(self.psk, cal.session_id), nonce, index,
+                                  data, headers)
+        except (protocol.ProtocolError, rooms.RoomError) as e:
+            p.refused += 1
+            if nonce or self.psk is None or p.refused == 1:
+                self._to(p.name, Warning(f"performer {p.name}: calibration refused: {e}"))
+            if not nonce and self.psk is not None:
+                self._ask(p.name)  # ask the performer itself, with a nonce
+            return False
+        feed = self.feed(p.name)
+        if cal.session_id != p.session_id or index > p.index_seen + REPRIME_GAP:
+            feed.receiver.expect(cal.session_id, index)
+            p.session_id, p.epoch = cal.session_id, -1
+            feed.put(Session(cal.session_id))
+            self._to(p.name, State(f"performer {p.name}: session {cal.session_id.hex()}"))
+        elif cal.epoch < p.epoch:
+            return True  # an old calibration of this session: ours is newer
+        p.index_seen = max(p.index_seen, index)
+        if cal.epoch != p.epoch:
+            p.epoch = cal.epoch
+            feed.put(Packet(data))
+        p.ready = True
+        if not p.announced:
+            # Only a performer whose calibration was accepted (proved, with a key) gets a
+            # place: anyone can publish on a room's subjects if the broker lets them.
+            p.announced = True
+            if self.url.performer is None:
+                self.new_performers.put(p.name)
+        return True
+
+    async def _roll_call(self, timeout: float) -> list[str]:
+        nc = self._nc
+        if nc is None:
+            return []
+        inbox = nc.new_inbox()
+        names: set[str] = set()
+
+        async def on_reply(msg):
+            try:
+                names.add(rooms.check_name("performer", msg.data.decode()))
+            except (UnicodeDecodeError, rooms.RoomError):
+                pass
+
+        sub = await nc.subscribe(inbox, cb=on_reply)
+        try:
+            await nc.publish(rooms.roll_subject(self.url.room), b"", reply=inbox)
+            await asyncio.sleep(timeout)
+        finally:
+            await sub.unsubscribe()
+        return sorted(names)
+
+
+# ---------------------------------------------------------------------------- command line
+
+def add_room_arguments(p) -> None:
+    g = p.add_argument_group("rooms (--connect nats://HOST:4222/ROOM[/PERFORMER])")
+    g.add_argument("--performers", type=int, metavar="N",
+                   help="a whole room: places for N performers side by side (default: as many "
+                        "as are in the room at start, at least 1, at most 8)")
+    rooms.add_nats_arguments(p)
+
+
+def open_room(args, psk):
+    """The input for a room URL: a PerformerFeed (one performer) or the RoomSource (all)."""
+    from animation_client.cli import UserError
+    url = args.connect
+    try:
+        options = rooms.connect_options(url, args)
+    except rooms.RoomError as e:
+        raise UserError(str(e)) from None
+    n = getattr(args, "performers", None)
+    if n is not None and not 1 <= n <= 64:
+        raise UserError(f"--performers {n}: give 1..64 places")
+    if url.performer is None and getattr(args, "vmc_out", None):
+        raise UserError("--vmc-out drives one avatar: name the performer in the URL "
+                        f"({url.server}/{url.room}/PERFORMER)")
+    room = RoomSource(url, psk, options, wait=args.wait)
+    if url.performer is not None:
+        feed = room.feed(url.performer, with_room_events=True)
+        return feed
+    return room
+
+
+
+class _PerformerDump:
+    """``--dump-jsonl`` for a room: every line names its performer."""
+
+    def __init__(self, f, name: str):
+        import json
+        self.f, self.name, self._json = f, name, json
+
+    def __call__(self, frame, calibration) -> None:
+        self.f.write(self._json.dumps({"performer": self.name, "seq": frame.index,
+                                       "t_us": frame.t_us, "params": frame.params},
+                                      separators=(",", ":")) + "\n")
+        self.f.flush()

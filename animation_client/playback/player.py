@@ -1,0 +1,145 @@
+"""The playback core of the client, without any window: source -> decoder -> playback and sinks.
+
+One :meth:`Player.tick` per display frame: it takes the events due from the
+input source, feeds packets to the decoder (which applies frames to its sinks:
+the playback buffer, a JSONL dump, a VMC sender...) and samples the playback
+buffer for the faces. Time is passed in, so the same core runs under a window,
+offscreen, or with no window at all.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass
+
+from animation_client.playback.decoder import AppliedFrame, Decoder
+from animation_client.input.events import End, Fatal, Packet, Session, State, TrackerState, Warning
+from animation_client.playback.timeline import Playback, PlaybackSample, pose_rows
+
+
+@dataclass
+class Stats:
+    """Figures for the overlay."""
+
+    source_state: str = "starting"
+    tracker_state: str = ""          # the daemon's "tracked", "searching: looking for beads ..."
+    frame_rate: float = 0.0
+    latency_ms: float | None = None
+    loss: float = 0.0
+    received: int = 0
+    dropped: int = 0
+
+
+MAX_PLAUSIBLE_LATENCY_MS = 60_000.0   # beyond this the capture time is not on the wall clock
+
+
+class Player:
+    """Wires an input source to a decoder and a playback buffer.
+
+    Parameters
+    ----------
+    source : object with ``poll(now) -> list of events`` and ``close()``
+    decoder : Decoder
+    playback : Playback
+    warn : callable(str)
+        Where warnings go (stderr in the CLI).
+    info : callable(str), optional
+        Where connection state changes are reported.
+    wall : callable() -> float
+        Wall-clock seconds, to measure latency from capture (capture times
+        are wall-clock microseconds at the tracker).
+    """
+
+    def __init__(self, source, decoder: Decoder, playback: Playback, warn=print,
+                 wall=time.time, info=None, head_pose: bool = True, mono_ns=time.monotonic_ns):
+        self.head_pose = head_pose
+        self.source, self.decoder, self.playback = source, decoder, playback
+        self.warn, self.wall, self.info = warn, wall, info
+        self.mono_ns = mono_ns
+        self._connected_once = False
+        self.stats = Stats()
+        self.fatal: str | None = None
+        self.ended = False
+        self._arrivals: deque[float] = deque()
+        self._status_requested_at: float | None = None
+        self.last_sample: PlaybackSample | None = None
+        decoder.sinks.insert(0, self._to_playback)
+
+    def _to_playback(self, frame: AppliedFrame, calibration) -> None:
+        pose = None
+        hp = frame.packet.head_pose
+        if self.head_pose and hp is not None and calibration is not None:
+            # Shifts in the performer's face widths, so each face moves in proportion.
+            fw = calibration.metrics.face_width
+            pose = pose_rows(hp.roll, hp.scale, hp.x / fw, hp.y / fw, hp.yaw, hp.pitch)
+        self.playback.push(frame.index, frame.t_us, frame.params_array(), frame.arrival, pose)
+        self._arrivals.append(frame.arrival)
+        # Capture times of a recording are in the past: no meaningful latency then. Nor
+        # before a calibration ties the capture clock to the wall clock, or from a capture
+        # time that is not on it at all (the line would read "1797302079474 ms").
+        if getattr(self.source, "live", True) and calibration is not None:
+            lat = (self.wall() - frame.t_us / 1e6) * 1e3
+            self.stats.latency_ms = lat if -1e3 < lat < MAX_PLAUSIBLE_LATENCY_MS else None
+
+    def tick(self, now: float, display_at: float | None = None) -> PlaybackSample:
+        """Take the input due at ``now`` and sample the playback for the display.
+
+        ``display_at`` is when the frame being drawn will be seen (``now`` plus the
+        time it takes to render): the face shows the stream as it will be then.
+        """
+        mono = None
+        for ev in self.source.poll(now):
+            if isinstance(ev, Packet):
+                arrival = now
+                if ev.received_ns is not None:
+                    # When it really arrived, on the loop's clock (which runs at wall rate
+                    # for live sources): the playback measures network jitter, not polling.
+                    if mono is None:
+                        mono = self.mono_ns()
+                    arrival = now - max(0, mono - ev.received_ns) / 1e9
+                self.decoder.feed(ev.data, arrival, datagram=ev.datagram)
+            elif isinstance(ev, Session):
+                self.decoder.start_session(ev.session_id, ev.frame_key, ev.first_index)
+            elif isinstance(ev, State):
+                self.stats.source_state = ev.text
+                # Connection changes go to the console, except the first attempt's
+                # "connecting" (a failure there is one error line of its own).
+                self._connected_once |= ev.text.startswith("connected")
+                if self.info is not None and (self._connected_once
+                                              or not ev.text.startswith("connecting")):
+                    self.info(ev.text)
+            elif isinstance(ev, TrackerState):
+                text = ev.state + (f": {ev.reason}" if ev.reason else "")
+                if text != self.stats.tracker_state and ev.state == "searching" and self.info:
+                    self.info(f"tracker: {text}")   # what the performer must do, in the log too
+                self.stats.tracker_state = text
+            elif isinstance(ev, Warning):
+                self.warn(ev.text)
+            elif isinstance(ev, Fatal):
+                self.fatal = ev.text
+            elif isinstance(ev, End):
+                self.ended = True
+                self.stats.source_state = ev.text
+        d = self.decoder
+        if d.fatal is not None and self.fatal is None:
+            self.fatal = d.fatal   # a sink failed (e.g. --dump-jsonl on a full disk)
+        # The daemon's state for the overlay, and a calibration for frames of an epoch we
+        # lack (the daemon pushes them, but ask): one STATUS request a second.
+        if self._status_requested_at is None or now - self._status_requested_at > 1.0:
+            request = getattr(self.source, "request_status", None)
+            if request is not None:
+                request()
+            self._status_requested_at = now
+        while self._arrivals and self._arrivals[0] < now - 1.0:
+            self._arrivals.popleft()
+        s = self.stats
+        s.frame_rate = float(len(self._arrivals))
+        s.loss = d.loss_ratio()
+        s.received = d.applied
+        s.dropped = sum(d.dropped.values())
+        self.last_sample = self.playback.sample(now if display_at is None else max(now, display_at))
+        return self.last_sample
+
+    def close(self) -> None:
+        self.source.close()

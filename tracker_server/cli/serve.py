@@ -1,0 +1,362 @@
+"""``tracker-server serve``: run the tracker daemon until SIGINT or SIGTERM.
+
+    tracker-server serve --source synthetic:demo
+    tracker-server serve --source v4l2:/dev/video0 --config beads.toml --psk-file key
+    tracker-server serve --source file:take1.avi --loop --record take1.stream
+    tracker-server serve --source webcam:0 --vmc-out 127.0.0.1:39539 --ifm-out 127.0.0.1 --vts
+"""
+
+from __future__ import annotations
+
+import asyncio
+import ipaddress
+import logging
+import signal
+import sys
+from pathlib import Path
+
+from tracker_server.capture.sources import (MAX_FRAME_SIDE, CaptureThread, FrameClock, SourceError, open_source,
+                      parse_source)
+from tracker_server.cli import UserError
+from tracker_server.safe_output import PendingOutput, check_distinct
+from tracker_server.daemon.session_server import Limits
+
+log = logging.getLogger("tracker_server.serve")
+
+DEFAULT_PORT = 7370
+# Works in bash, cmd and PowerShell alike.
+KEYGEN_HINT = 'python -c "import secrets; print(secrets.token_urlsafe(32))" > KEYFILE'
+
+
+def add_arguments(p) -> None:
+    from tracker_server.synthetic.performer import SCENARIOS
+    p.add_argument("--source", default="synthetic", metavar="SOURCE",
+                   help="v4l2:/dev/videoN, webcam:N (tracker-server cameras lists them), "
+                        "file:PATH or synthetic[:SCENARIO], SCENARIO one of "
+                        f"{', '.join(SCENARIOS)} (default: synthetic, the synthetic performer)")
+    p.add_argument("--listen", default=f"127.0.0.1:{DEFAULT_PORT}", metavar="HOST:PORT",
+                   help="TCP address to listen on (default %(default)s; another "
+                        "address only when given here)")
+    p.add_argument("--config", type=Path, metavar="FILE.toml",
+                   help="tracker config (TOML: marker colours, options); without one a real "
+                        "camera's bead colour is learned at calibration")
+    p.add_argument("--psk-file", type=Path, metavar="KEYFILE",
+                   help="file holding the pre-shared key: clients must prove it, frames are signed")
+    p.add_argument("--record", type=Path, metavar="FILE.stream",
+                   help="write every packet sent to this stream file")
+    p.add_argument("--recalibrate-countdown", type=float, default=3.0, metavar="SECONDS",
+                   help="when a client asks for re-calibration, count down this long (\"hold a "
+                        "relaxed face: 3, 2, 1\") before calibrating (default 3; 0: at once)")
+    p.add_argument("--record-video", type=Path, metavar="FILE.avi",
+                   help="also keep the camera's frames (Motion JPEG in AVI), to track the take "
+                        "again with other settings (tracker-server track) or share a clip")
+    p.add_argument("--write-config", type=Path, metavar="FILE.toml",
+                   help="at every calibration, save the bead colour learned and the other "
+                        "tracker settings to this TOML file (use it later with --config)")
+    p.add_argument("--max-clients", type=int, default=32, metavar="N",
+                   help="most clients served at once (default %(default)s)")
+    p.add_argument("--as-fast-as-possible", action="store_true",
+                   help="file/synthetic sources: do not pace at the frame rate")
+    p.add_argument("--loop", action="store_true", help="file source: start again at the end")
+    p.add_argument("--size", default="640x480", metavar="WxH",
+                   help="camera resolution to ask for (default %(default)s)")
+    p.add_argument("--fps", type=float, default=30.0, metavar="FPS",
+                   help="camera frame rate to ask for; synthetic frame rate (default 30)")
+    p.add_argument("--no-mjpg", action="store_true", help="do not ask the camera for MJPG")
+    p.add_argument("--seed", type=int, default=0, metavar="N", help="synthetic performer seed")
+    p.add_argument("--no-head-pose", action="store_true", help="do not send head pose")
+    p.add_argument("--send-delay", type=float, default=0.0, metavar="MS",
+                   help="send each frame MS milliseconds after its capture, on the frame clock, "
+                        "instead of as soon as it is tracked: steadier sends for a fixed latency "
+                        "(default 0: as soon as tracked)")
+    from interop.outputs import add_output_arguments
+    add_output_arguments(p)
+    from tracker_server.daemon.room_publisher import add_room_arguments
+    add_room_arguments(p)
+
+
+def parse_listen(text: str) -> tuple[str, int]:
+    host, sep, port = text.rpartition(":")
+    if not sep:
+        host, port = text, str(DEFAULT_PORT)
+    host = host.strip("[]")
+    try:
+        ipaddress.ip_address(host)
+    except ValueError:
+        if host != "localhost":
+            raise UserError(f"--listen {text!r}: {host!r} is not an IP address; give HOST:PORT "
+                            "such as 127.0.0.1:7370 or 0.0.0.0:7370") from None
+    if not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise UserError(f"--listen {text!r}: port must be a number in 0..65535")
+    return host, int(port)
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+        if 0 < w <= MAX_FRAME_SIDE and 0 < h <= MAX_FRAME_SIDE:
+            return w, h
+    except ValueError:
+        pass
+    raise UserError(f"--size {text[:40]!r}: give WIDTHxHEIGHT up to {MAX_FRAME_SIDE} pixels per "
+                    "side, e.g. 640x480")
+
+
+def read_psk(path: Path) -> bytes:
+    """The key file's bytes (a trailing newline is not part of the key)."""
+    from protocol.auth import KeyFileTooLarge, read_key_file
+    try:
+        data = read_key_file(path)
+    except KeyFileTooLarge as e:
+        raise UserError(f"--psk-file {e}") from None
+    except OSError as e:
+        raise UserError(f"--psk-file {path}: cannot read it ({e.strerror}); create it with "
+                        f"e.g. `{KEYGEN_HINT}`") from None
+    key = data.rstrip(b"\r\n")
+    if not key.strip():
+        raise UserError(f"--psk-file {path} is empty: put the shared key in it "
+                        f"(e.g. `{KEYGEN_HINT}`)")
+    return key
+
+
+def build_pipeline(args, session_id: bytes, fps: float = 30.0):
+    from tracker_server.config import load_config
+    from tracker_server.pipeline import Pipeline
+    config = None
+    if args.config is not None:
+        try:
+            config = load_config(args.config)
+        except ValueError as e:  # ConfigError names file, key and fix
+            raise UserError(str(e)) from None
+        except OSError as e:
+            raise UserError(f"--config {args.config}: cannot read it ({e.strerror})") from None
+    elif args.source.startswith("synthetic"):
+        config = _synthetic_config(args)
+    else:  # a real performer and no config: learn the bead colour at calibration, as track does
+        from tracker_server.config import TrackerConfig
+        config = TrackerConfig(auto_colour=True)
+    return Pipeline(config, session_id=session_id, head_pose=not args.no_head_pose, fps=fps)
+
+
+def _synthetic_config(args):
+    """Marker colours of the synthetic scenario, so ``serve`` with no options just works."""
+    from tracker_server.synthetic import performer as synthetic
+    from tracker_server.config import TrackerConfig
+    scenario = parse_source(args.source).target
+    if scenario not in synthetic.SCENARIOS:
+        return None  # open_source reports the unknown scenario
+    perf = synthetic.SyntheticPerformer(scenario, seed=args.seed, fps=args.fps)
+    base = TrackerConfig()
+    return _replace(base, hsv_low=tuple(perf.hsv_low), hsv_high=tuple(perf.hsv_high))
+
+
+def _replace(cfg, **kw):
+    import dataclasses
+    return dataclasses.replace(cfg, **kw)
+
+
+def run(args) -> int:
+    host, port = parse_listen(args.listen)
+    if not 0 <= args.send_delay <= 1000:
+        raise UserError("--send-delay must be between 0 and 1000 milliseconds")
+    if args.max_clients < 1:
+        raise UserError("--max-clients must be at least 1")
+    if not 0 <= args.recalibrate_countdown <= 60:  # also rejects NaN
+        raise UserError("--recalibrate-countdown must be between 0 and 60 seconds")
+    if not 0 < args.fps <= 1000:  # also rejects NaN
+        raise UserError(f"--fps must be a frame rate in (0, 1000], got {args.fps}")
+    if args.seed is not None and args.seed < 0:
+        raise UserError(f"--seed must be a non-negative whole number, got {args.seed}")
+    psk = read_psk(args.psk_file) if args.psk_file else None
+    from tracker_server.daemon.room_publisher import room_from_args
+    room = room_from_args(args)  # checked before anything is opened
+    try:
+        spec = parse_source(args.source)
+    except SourceError as e:
+        raise UserError(str(e)) from None
+    outputs = build_outputs(args)
+    try:
+        return _run(args, host, port, psk, spec, outputs, room)
+    finally:
+        if outputs is not None:
+            outputs.close()
+
+
+def build_outputs(args):
+    """The avatar-app outputs asked for on the command line, or None; UserError when one is wrong."""
+    from interop.blendshapes import ConfigError
+    from interop.outputs import outputs_from_args
+    try:
+        return outputs_from_args(args)
+    except (ValueError, ConfigError) as e:
+        raise UserError(str(e)) from None
+
+
+def _run(args, host, port, psk, spec, outputs, room) -> int:
+    from tracker_server.daemon.service import Daemon, new_session_id
+    outputs_named = {k: v for k, v in (("--record", args.record),
+                                       ("--record-video", args.record_video),
+                                       ("--write-config", args.write_config)) if v is not None}
+    inputs = {"file source": Path(spec.target)} if spec.kind == "file" else {}
+    if args.config is not None:
+        inputs["--config"] = Path(args.config)
+    try:
+        check_distinct(inputs, outputs_named)
+        for out in (args.write_config, args.record_video):
+            if out is not None:
+                PendingOutput(out)   # a directory, or one that does not exist: said now
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    session_id = new_session_id()
+    clock = FrameClock()
+    size = parse_size(args.size)
+
+    def opener():
+        return open_source(spec, size=size, fps=args.fps, mjpg=not args.no_mjpg,
+                           fast=args.as_fast_as_possible, loop=args.loop, seed=args.seed)
+
+    try:
+        source = opener()
+    except SourceError as e:
+        raise UserError(str(e)) from None
+    try:
+        pipeline = build_pipeline(args, session_id, source.fps or args.fps)
+    except BaseException:
+        source.close()
+        raise
+    record = pending = None
+    if args.record is not None:
+        # Written under a temporary name until the daemon is listening, so a start that
+        # fails (busy port, bad address) leaves an earlier recording of that name intact.
+        try:
+            pending = PendingOutput(args.record, private=True)
+            record = pending.open("wb")
+            if pending.note:
+                log.info("--record: %s", pending.note)
+        except (ValueError, OSError) as e:
+            source.close()
+            raise UserError(f"--record {args.record}: cannot write it "
+                            f"({getattr(e, 'strerror', None) or e})") from None
+    capture = CaptureThread(source, opener, clock=clock)
+    daemon = Daemon(capture, pipeline, session_id=session_id, host=host, port=port, psk=psk,
+                    limits=Limits(max_clients=args.max_clients,
+                                  max_pending=max(64, args.max_clients)), record=record,
+                    record_name=str(args.record or ""), send_delay_ms=args.send_delay,
+                    outputs=outputs, recalibrate_countdown_s=args.recalibrate_countdown)
+    daemon.record_pending = pending
+    daemon.write_config = args.write_config
+    if args.record_video is not None:
+        from tracker_server.capture.recorder import VideoRecorder
+        try:
+            daemon.video_recorder = VideoRecorder(args.record_video, source.fps or args.fps)
+        except (ValueError, OSError) as e:
+            source.close()
+            raise UserError(f"--record-video {args.record_video}: cannot write it "
+                            f"({getattr(e, 'strerror', None) or e})") from None
+    if room is not None:
+        daemon.room = room(session_id, psk)
+    # Short GIL slices: the loop thread sends frames while the tracker thread computes.
+    sys.setswitchinterval(0.0005)
+    return run_loop(serve(daemon))
+
+
+def run_loop(main, platform: str | None = None):
+    """``asyncio.run`` with a selector event loop everywhere.
+
+    The daemon's UDP socket is drained with ``loop.add_reader``, which Windows'
+    default proactor loop does not implement; its selector loop does (for
+    sockets, which is all the daemon waits on).
+    """
+    platform = platform or sys.platform
+    if platform.startswith("win"):
+        with asyncio.Runner(loop_factory=asyncio.SelectorEventLoop) as runner:
+            return runner.run(main)
+    return asyncio.run(main)
+
+
+async def serve(daemon, stop: asyncio.Event | None = None) -> int:
+    """Run ``daemon`` until SIGINT/SIGTERM, ``stop`` or the end of a finite source."""
+    loop = asyncio.get_running_loop()
+    stop = stop or asyncio.Event()
+    restore = install_stop_signals(loop, stop.set)
+    pending = getattr(daemon, "record_pending", None)
+    room = getattr(daemon, "room", None)
+    if room is not None:  # connect first: a broker that cannot be used is a start-up error
+        from tracker_server.daemon.room_publisher import PublishError
+        try:
+            await asyncio.to_thread(room.start)
+        except PublishError as e:
+            daemon.capture.slot.close()
+            if pending is not None:
+                pending.discard()
+            raise UserError(str(e)) from None
+    try:
+        await daemon.start()
+    except OSError as e:
+        daemon.capture.slot.close()
+        if pending is not None:
+            pending.discard()
+        if room is not None:
+            room.close()
+        import errno
+        hint = ("is another daemon running? choose another --listen port"
+                if e.errno == errno.EADDRINUSE else
+                "that address is not one of this machine's; give one it has (ip addr shows them)"
+                if e.errno == errno.EADDRNOTAVAIL else "check the --listen address")
+        raise UserError(f"cannot listen on {daemon.host}:{daemon.port}: {e.strerror}; {hint}") from None
+    if pending is not None:
+        pending.commit()  # the open file keeps recording under its real name
+    if getattr(daemon, "outputs", None) is not None:
+        daemon.outputs.start()
+    print(f"tracker-server: listening on {daemon.host}:{daemon.port}", file=sys.stderr, flush=True)
+    stopped = asyncio.ensure_future(stop.wait())
+    ended = asyncio.ensure_future(daemon.wait_ended())
+    done, _ = await asyncio.wait({stopped, ended}, return_when=asyncio.FIRST_COMPLETED)
+    reason = "end of source" if ended in done else "daemon shutting down"
+    stopped.cancel()
+    ended.cancel()
+    await daemon.close(reason)
+    if room is not None:
+        await asyncio.to_thread(room.close)
+    restore()
+    return 0
+
+
+def install_stop_signals(loop, stop) -> "callable":
+    """Call ``stop`` on SIGINT/SIGTERM (Ctrl+C on Windows); returns a function that undoes it.
+
+    Unix loops take signal handlers; Windows loops do not (NotImplementedError),
+    so there ``signal.signal`` is used, handing over to the loop thread-safely.
+    Outside the main thread neither is possible and nothing is installed.
+    """
+    undo = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            loop.add_signal_handler(sig, stop)
+            undo.append(lambda sig=sig: loop.remove_signal_handler(sig))
+            continue
+        except NotImplementedError:   # (a RuntimeError subclass, so first) Windows loops
+            pass
+        except RuntimeError:   # not the main thread
+            continue
+        try:
+            old = signal.signal(sig, lambda *_: loop.call_soon_threadsafe(stop))
+            undo.append(lambda sig=sig, old=old: signal.signal(sig, old))
+        except (ValueError, OSError):  # not the main thread / not settable on this platform
+            continue
+        if len(undo) == 1:
+            # Python runs a signal handler only when the main thread gets to run bytecode;
+            # a Windows select() sleeping with no timeout would hold Ctrl+C back, so wake
+            # the loop twice a second.
+            def tick():
+                handle[0] = loop.call_later(0.5, tick)
+            handle = [loop.call_later(0.5, tick)]
+            undo.append(lambda: handle[0].cancel())
+
+    def restore():
+        for u in undo:
+            try:
+                u()
+            except (NotImplementedError, RuntimeError, ValueError):
+                pass
+    return restore

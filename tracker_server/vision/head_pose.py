@@ -1,0 +1,335 @@
+"""Head pose relative to calibration from the four reference markers.
+
+Weak perspective: the reference quad is treated as a plane facing the camera
+at calibration. The least-squares affine map from the neutral quad (centred) to
+the current one is ``scale * (top two rows of a rotation)``; its largest
+singular value is the scale (the axis of the face that is not foreshortened),
+its rotation part the roll, and the foreshortening of the face's horizontal and
+vertical axes gives the magnitude of yaw and pitch. Weak perspective cannot
+tell a left turn from a right one; the sign comes from the perspective terms of
+the full homography (the side that turned towards the camera looks larger).
+"""
+
+from __future__ import annotations
+
+import math
+
+
+from protocol.frame import HeadPose
+from protocol.layout import REFERENCE, REFERENCE_QUAD
+
+
+def estimate(current, neutral, H_cal_to_cur=None) -> HeadPose:
+    """Head pose of ``current`` against ``neutral`` (both (14, 2); reference rows used).
+
+    ``x, y`` are the shift of the reference markers' centre, ``scale`` the ratio
+    of the face's (unforeshortened) size to the calibration's. ``H_cal_to_cur``
+    (3, 3), the calibration -> current homography, gives the signs of yaw and pitch.
+    """
+    idx = REFERENCE_QUAD
+    c = [(float(neutral[i][0]), float(neutral[i][1])) for i in idx]
+    p = [(float(current[i][0]), float(current[i][1])) for i in idx]
+    cmx, cmy = sum(v[0] for v in c) / 4, sum(v[1] for v in c) / 4
+    pmx, pmy = sum(v[0] for v in p) / 4, sum(v[1] for v in p) / 4
+    # least squares 2x2 affine A with P = A C (centred): A = (P C^T)(C C^T)^-1
+    sxx = sxy = syy = 0.0
+    pxx = pxy = pyx = pyy = 0.0
+    for (cx, cy), (px, py) in zip(c, p):
+        cx -= cmx; cy -= cmy; px -= pmx; py -= pmy  # noqa: E702
+        sxx += cx * cx; sxy += cx * cy; syy += cy * cy  # noqa: E702
+        pxx += px * cx; pxy += px * cy; pyx += py * cx; pyy += py * cy  # noqa: E702
+    det = sxx * syy - sxy * sxy
+    if det <= 1e-12:
+        return HeadPose(x=pmx - cmx, y=pmy - cmy)
+    i00, i01, i11 = syy / det, -sxy / det, sxx / det
+    a00, a01 = pxx * i00 + pxy * i01, pxx * i01 + pxy * i11
+    a10, a11 = pyx * i00 + pyy * i01, pyx * i01 + pyy * i11
+    roll = math.atan2(a10 - a01, a00 + a11)
+    cr, sr = math.cos(roll), math.sin(roll)
+    b00 = cr * a00 + sr * a10            # roll removed: R(-roll) @ A
+    b11 = -sr * a01 + cr * a11
+    # largest singular value of A: the scale of the axis that is not foreshortened
+    e = (a00 * a00 + a01 * a01 + a10 * a10 + a11 * a11) / 2
+    dd = a00 * a11 - a01 * a10
+    s = math.sqrt(e + math.sqrt(max(0.0, e * e - dd * dd)))
+    yaw = math.degrees(math.acos(min(1.0, abs(b00) / s)))
+    pitch = math.degrees(math.acos(min(1.0, abs(b11) / s)))
+    if H_cal_to_cur is not None:
+        # perspective terms of the cal -> current map, in the roll-free frame
+        G = H_cal_to_cur
+        gx0, gy0 = G[2, 0] / G[2, 2], G[2, 1] / G[2, 2]
+        gx = cr * gx0 + sr * gy0
+        gy = -sr * gx0 + cr * gy0
+        yaw = math.copysign(yaw, gx)
+        pitch = math.copysign(pitch, gy)
+    return HeadPose(yaw=yaw, pitch=pitch, roll=math.degrees(roll), x=pmx - cmx, y=pmy - cmy, scale=s)
+
+
+# ----------------------------------------------------------------------------------
+# 6-DoF pose from the head model (tracker_server.vision.head_model)
+# ----------------------------------------------------------------------------------
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+_W2_ALL = np.array([400.0, 400.0, 400.0, 0.04, 0.04, 0.04]) * 1e-3
+_W2_THREE = np.array([400.0, 400.0, 400.0, 0.04, 0.04, 0.04])
+_W2D_ALL = np.diag(_W2_ALL)
+_W2D_THREE = np.diag(_W2_THREE)
+
+
+def rotation(yaw: float, pitch: float, roll: float) -> np.ndarray:
+    """Rotation (3, 3) of the head since calibration, in the head frame (x image right, y
+    down, z away from the camera; right-handed), angles in degrees:
+    ``R = Rz(roll) @ Rx(pitch) @ Ry(-yaw)``.
+
+    Positive yaw turns the nose towards the image right, positive pitch tilts the
+    nose (chin) down, positive roll turns the face clockwise in the image.
+    """
+    y, p, r = (math.radians(v) for v in (yaw, pitch, roll))
+    cy, sy = math.cos(y), math.sin(y)
+    cp, sp = math.cos(p), math.sin(p)
+    cr, sr = math.cos(r), math.sin(r)
+    ry = np.array([[cy, 0, -sy], [0, 1, 0], [sy, 0, cy]])
+    rx = np.array([[1, 0, 0], [0, cp, -sp], [0, sp, cp]])
+    rz = np.array([[cr, -sr, 0], [sr, cr, 0], [0, 0, 1]])
+    return rz @ rx @ ry
+
+
+def angles(R) -> tuple[float, float, float]:
+    """``(yaw, pitch, roll)`` degrees of a rotation made by :func:`rotation`."""
+    pitch = math.asin(max(-1.0, min(1.0, float(R[2, 1]))))
+    yaw = math.atan2(float(R[2, 0]), float(R[2, 2]))
+    roll = math.atan2(-float(R[0, 1]), float(R[1, 1]))
+    return math.degrees(yaw), math.degrees(pitch), math.degrees(roll)
+
+
+class ModelPose:
+    """Head pose since calibration from the reference beads and a head model.
+
+    The pose is ``X_now = R (X - C) + C + t`` for a model point ``X`` (head
+    frame), ``C`` the face centre. Each frame starts from the previous pose moved
+    by its last change (averaged with the one before) and takes Gauss-Newton steps
+    (analytic Jacobians; a turn is an increment about the face centre) on the
+    reprojection error of the measured reference beads: one per frame while
+    four beads are tracked (each frame goes on from the last, so the pose
+    converges over frames as it moves), up to three otherwise. A weak prior
+    towards the start keeps the solution unique when only three beads are
+    measured.
+
+    Parameters
+    ----------
+    model : HeadModel
+    """
+
+    extrapolate = True      # start from the last pose moved by its last change
+    steps = 0               # Gauss-Newton steps taken so far (for the figures)
+
+    def __init__(self, model):
+        self.set_model(model)
+        self.reset()
+
+    def set_model(self, model):
+        """Use ``model`` from now on (a refined one), keeping the current motion."""
+        t = None
+        if getattr(self, "model", None) is not None:
+            # the same motion; a new focal length scales the scene, and its motion with it
+            t = (self.tvec - self.C) * (model.centre[2] / self.C[2])
+        self.model = model
+        self.K = model.camera.K
+        cam = model.camera
+        self._fc = (cam.fx, cam.fy, cam.cx, cam.cy)
+        self.C = model.centre
+        self.obj = model.points[list(REFERENCE)] - self.C
+        self._cal = tuple(model.camera.project(model.points[list(REFERENCE)]).mean(axis=0).tolist())
+        self._cz = float(self.C[2])
+        if t is not None:
+            self.tvec = self.C + t
+            self.prev = None
+            self._vel = None
+
+    def reset(self):
+        """Back to the calibration pose (identity)."""
+        self.R = np.eye(3)
+        self.tvec = self.C.copy()
+        self.prev = None
+        self._vel = None
+        self.fresh = False
+
+    def estimate(self, ref_px, measured=None, iterations=None, commit=True):
+        """Pose from the reference beads' image positions.
+
+        Parameters
+        ----------
+        ref_px : ndarray, shape (4, 2)
+            m0, m1, m8, m9 (undistorted) image positions.
+        measured : ndarray of bool, shape (4,), optional
+            False for a predicted bead (not used); at least three must be measured.
+        iterations : int, optional
+            Gauss-Newton steps at most; default one while four beads are tracked from
+            frame to frame (the start is within a fraction of a degree and the next frame
+            goes on from here), three otherwise.
+        commit : bool
+            Keep the result as the current pose (False: only look).
+
+        Returns
+        -------
+        R : ndarray (3, 3)
+        t : ndarray (3,)
+            Motion of the face centre since calibration, mm.
+        rms : float
+            Reprojection RMS of the measured beads, px.
+        """
+        if measured is None or measured.all():
+            m, every = None, True
+            obs = np.asarray(ref_px, float)
+            obj = self.obj
+        else:
+            m = np.asarray(measured, bool)
+            if m.sum() < 3:
+                raise ValueError("head pose needs at least three measured reference beads")
+            every = False
+            obs = np.asarray(ref_px, float)[m]
+            obj = self.obj[m]
+        if self.prev is None and self.fresh and every:
+            # no recent pose (start, after a loss): a global solution to start from
+            ok, rv, tv = cv2.solvePnP(self.obj, obs.reshape(-1, 1, 2), self.K, None,
+                                      flags=cv2.SOLVEPNP_SQPNP)
+            if ok:
+                self.R, self.tvec = cv2.Rodrigues(rv)[0], tv.ravel()
+        if iterations is None:
+            iterations = 1 if every and self.prev is not None else 3
+        if self.prev is not None and self.extrapolate:
+            # the last change, averaged with the one before: with a face model that is not
+            # quite the performer's, Gauss-Newton overshoots along the face's flat direction
+            # (a nod against a vertical shift) and a plain last-change extrapolation would
+            # swing ever wider
+            w, v = self.prev                       # the last frame's change
+            if self._vel is not None:
+                w, v = 0.5 * (w + self._vel[0]), 0.5 * (v + self._vel[1])
+            vel = (w, v)
+            R = cv2.Rodrigues(w)[0] @ self.R
+            T = self.tvec + v
+        else:
+            R, T = self.R, self.tvec
+            vel = None
+        fx, fy, cx, cy = self._fc
+        n = len(obj)
+        J = np.zeros((2 * n, 6))                  # (columns 4 of the u rows, 3 of the v rows: 0)
+        ox, oy = obs[:, 0] - cx, obs[:, 1] - cy
+        acc = np.zeros(6)
+        # prior towards the constant-velocity start, as squared px per unit: 3 degrees or
+        # 5 mm cost a pixel with three beads (6 equations for 6 unknowns: the prior picks the
+        # solution near the last one); with four only a trace of it, as damping
+        W2 = _W2_ALL if every else _W2_THREE
+        W2d = _W2D_ALL if every else _W2D_THREE
+        for _ in range(iterations):
+            P = obj @ R.T                         # turned about the face centre
+            Y = P + T
+            iz = 1.0 / Y[:, 2]
+            a = fx * iz
+            b = -a * Y[:, 0] * iz
+            c = fy * iz
+            d = -c * Y[:, 1] * iz
+            r = np.concatenate((a * Y[:, 0] - ox, c * Y[:, 1] - oy))
+            px, py, pz = P[:, 0], P[:, 1], P[:, 2]
+            # d(u, v) / d(turn, shift): a turn dw moves P by dw x P
+            J[:n, 0] = b * py
+            J[:n, 1] = a * pz - b * px
+            J[:n, 2] = -a * py
+            J[:n, 3] = a
+            J[:n, 5] = b
+            J[n:, 0] = -c * pz + d * py
+            J[n:, 1] = -d * px
+            J[n:, 2] = c * px
+            J[n:, 4] = c
+            J[n:, 5] = d
+            A = J.T @ J + W2d
+            ok, dx = cv2.solve(A, -(J.T @ r + W2 * acc)[:, None], flags=cv2.DECOMP_CHOLESKY)
+            dx = dx.ravel()
+            acc += dx
+            R = cv2.Rodrigues(dx[:3])[0] @ R
+            T = T + dx[3:]
+            self.steps += 1
+            if abs(dx[0]) + abs(dx[1]) + abs(dx[2]) < 1e-5 and abs(dx[3]) + abs(dx[4]) + abs(dx[5]) < 1e-3:
+                break
+        rms = math.sqrt(float(r @ r) / len(r))   # of the last step's start: converged by then
+        if commit:
+            # this frame's change (small turns add up as rotation vectors)
+            self.prev = (acc[:3], acc[3:]) if vel is None else (vel[0] + acc[:3], vel[1] + acc[3:])
+            self.R, self.tvec = R, T
+            self._vel = vel
+            self.fresh = False
+        return R, T - self.C, rms
+
+    @property
+    def rvec(self) -> np.ndarray:
+        """The current rotation as a rotation vector (3,)."""
+        return cv2.Rodrigues(self.R)[0].ravel()
+
+    def lost(self):
+        """A frame without a pose: no velocity across the gap."""
+        self.prev = None
+        self._vel = None
+
+    def lost_track(self):
+        """Tracking was lost: the next pose is solved afresh."""
+        self.prev = None
+        self._vel = None
+        self.fresh = True
+
+    def predict(self, R, t, which):
+        """Image positions (k, 2) of model beads ``which`` under the pose (R, t)."""
+        X = (self.model.points[which] - self.C) @ R.T + self.C + t
+        return self.model.camera.project(X)
+
+    def head_pose(self, R, t, ref_px=None, measured=None) -> HeadPose:
+        """The :class:`protocol.HeadPose` of a pose: angles as :func:`angles`, ``x, y`` the
+        image shift (px) of the reference beads' centroid (the measured beads ``ref_px``
+        (4, 2), undistorted, where ``measured``; the model's prediction for the others),
+        ``scale`` the calibration depth of the face centre over its current depth."""
+        yaw, pitch, roll = angles(R)
+        if ref_px is not None and (measured is None or measured.all()):
+            (x0, y0), (x1, y1), (x2, y2), (x3, y3) = ref_px.tolist()
+            now = ((x0 + x1 + x2 + x3) / 4, (y0 + y1 + y2 + y3) / 4)
+        else:
+            pts = self.predict(R, t, list(REFERENCE))
+            if ref_px is not None:
+                pts = np.where(np.asarray(measured, bool)[:, None], ref_px, pts)
+            now = pts.mean(axis=0)
+        cal = self._cal
+        cz = self._cz
+        scale = cz / (cz + float(t[2]))
+        return HeadPose(yaw, pitch, roll, float(now[0] - cal[0]), float(now[1] - cal[1]), scale)
+
+
+class PoseSmoother:
+    """Causal smoothing of the head pose without lag on steady motion.
+
+    An alpha-beta (constant-velocity) filter per component: it follows a
+    steadily turning head with no delay and only smooths the frame-to-frame
+    trembling; ``alpha`` near 1 smooths little. A reset starts afresh.
+    """
+
+    def __init__(self, alpha=0.6, beta=0.2):
+        self.alpha, self.beta = alpha, beta
+        self.reset()
+
+    def reset(self):
+        self.x = None
+        self.v = None
+
+    def __call__(self, pose: HeadPose) -> HeadPose:
+        z = (pose.yaw, pose.pitch, pose.roll, pose.x, pose.y, pose.scale)
+        if self.x is None:
+            self.x, self.v = z, (0.0,) * 6
+            return pose
+        a, b = self.alpha, self.beta
+        x, v = [], []
+        for zi, xi, vi in zip(z, self.x, self.v):   # six numbers: plain floats are quickest
+            pred = xi + vi
+            r = zi - pred
+            x.append(pred + a * r)
+            v.append(vi + b * r)
+        self.x, self.v = x, v
+        return HeadPose(*x)

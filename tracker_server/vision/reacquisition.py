@@ -1,0 +1,82 @@
+"""Re-initialisation without the performer's help.
+
+After a run of dropped frames (a hand over the face, a turn out of view) the
+tracker finds the face with an OpenCV Haar cascade (shipped with OpenCV, no
+download), searches for beads in and around it, and labels them against the
+stored calibration (the same layout fit as calibration, with the performer's
+own neutral face as the template). No face found means searching the whole
+image. Tracking resumes once the reference markers and most of the others are
+labelled; the rest start as predicted.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from protocol.layout import N_MARKERS, REFERENCE
+
+from tracker_server.vision.calibration import Calibration, label_layout, search_image
+from tracker_server.vision.segmentation import ColourBounds
+
+_CASCADE = None
+
+
+def face_cascade():
+    global _CASCADE
+    if _CASCADE is None:
+        path = cv2.data.haarcascades + "haarcascade_frontalface_default.xml"
+        c = cv2.CascadeClassifier(path)
+        _CASCADE = c if not c.empty() else False
+    return _CASCADE or None
+
+
+def find_face(image) -> tuple[int, int, int, int] | None:
+    """Largest frontal face (x0, y0, x1, y1), or None (detected on a <= 320 px wide copy)."""
+    cascade = face_cascade()
+    if cascade is None:
+        return None
+    h, w = image.shape[:2]
+    k = max(1, int(np.ceil(w / 320)))
+    gray = cv2.cvtColor(image[::k, ::k], cv2.COLOR_BGR2GRAY)
+    faces = cascade.detectMultiScale(gray, 1.15, 4, minSize=(24, 24))
+    if len(faces) == 0:
+        return None
+    x, y, fw, fh = max(faces, key=lambda f: f[2] * f[3])
+    return int(x * k), int(y * k), int((x + fw) * k), int((y + fh) * k)
+
+
+def reacquire(image, bounds: ColourBounds, cal: Calibration, window: int, step: int = 1,
+              min_labelled=10):
+    """Find and label the markers again.
+
+    Returns
+    -------
+    positions : ndarray, shape (14, 2) or None
+        Labelled image positions (NaN where not found), None on failure.
+    reason : str
+        Why it failed ("" on success).
+    """
+    h, w = image.shape[:2]
+    rects = []
+    face = find_face(image)
+    if face is not None:
+        x0, y0, x1, y1 = face
+        mx, my = (x1 - x0) // 2, (y1 - y0) // 2
+        rects.append((max(0, x0 - mx), max(0, y0 - my), min(w, x1 + mx), min(h, y1 + my)))
+    rects.append(None)
+    reason = "no beads found"
+    for rect in rects:
+        cands = search_image(image, bounds, rect, window=window, step=step, want=N_MARKERS + 2)
+        if len(cands) < 4:
+            reason = f"searching: {len(cands)} bead-like blobs in view"
+            continue
+        lab = label_layout(cands.centre, cal.neutral, scale_range=(0.5, 2.0), tol=0.15)
+        idx = lab.index
+        n_ok = int((idx >= 0).sum())
+        if (idx[list(REFERENCE)] >= 0).all() and n_ok >= min_labelled:
+            pos = np.full((N_MARKERS, 2), np.nan)
+            pos[idx >= 0] = cands.centre[idx[idx >= 0]]
+            return pos, ""
+        reason = "searching: " + lab.describe_missing()
+    return None, reason
