@@ -13,10 +13,11 @@ import argparse
 import sys
 
 from animation_client import __version__
+from facecast_common.errors import UserError
+
+__all__ = ["UserError", "main"]
 
 
-class UserError(Exception):
-    """A problem the user can fix; main() prints it as one line and exits 2."""
 
 
 def host_port(text: str) -> tuple[str, int]:

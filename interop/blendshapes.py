@@ -31,6 +31,7 @@ from typing import Callable
 
 import numpy as np
 
+from facecast_common.errors import ConfigError
 from protocol.frame import HeadPose
 
 # How much the mouth corners drop per unit of bottom-lip drop when the jaw opens
@@ -56,8 +57,6 @@ ARKIT_NAMES = (
 )
 
 
-class ConfigError(ValueError):
-    """A mapping file that cannot be used; the message names the file, the key and the fix."""
 
 
 @dataclass(frozen=True)

@@ -27,7 +27,7 @@ import pytest
 from tracker_support import draw, face_points, posed
 
 ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = ("protocol", "interop", "tracker_server", "animation_client")
+PACKAGES = ("protocol", "facecast_common", "interop", "tracker_server", "animation_client")
 
 pytestmark = pytest.mark.slow
 

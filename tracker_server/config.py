@@ -32,6 +32,8 @@ import tomllib
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
+from facecast_common.errors import ConfigError
+
 DEFAULT_HSV_LOW = (50, 120, 70)
 DEFAULT_HSV_HIGH = (74, 255, 255)
 SMOOTHERS = ("none", "half_gaussian", "one_euro")
@@ -47,8 +49,6 @@ def _short(v) -> str:
     return shorten(v, 60)
 
 
-class ConfigError(ValueError):
-    """A config file that cannot be used; the message names file, key and the fix."""
 
 
 @dataclass

@@ -12,7 +12,10 @@ import importlib
 import logging
 import sys
 
+from facecast_common.errors import UserError
 from tracker_server import __version__
+
+__all__ = ["COMMANDS", "UserError", "main"]
 
 # name -> (module, help). Modules are imported only when their command runs.
 COMMANDS = {
@@ -28,8 +31,6 @@ COMMANDS = {
 LOG_LEVELS = ["DEBUG", "INFO", "WARNING", "ERROR"]
 
 
-class UserError(Exception):
-    """A problem the user can fix; main() prints it as one line and exits 2."""
 
 
 def _chosen_command(argv) -> str | None:
