@@ -32,6 +32,8 @@ from typing import Callable
 import numpy as np
 
 from facecast_common.errors import ConfigError
+from facecast_common.files import UserFile
+from facecast_common.tables import check_table, check_value, require_table, shown
 from protocol.frame import HeadPose
 
 # How much the mouth corners drop per unit of bottom-lip drop when the jaw opens
@@ -340,24 +342,7 @@ def head_rotation(pose: HeadPose, mapping: Mapping = DEFAULT_MAPPING) -> tuple[f
 
 _SHAPE_KEYS = {"full": float, "deadzone": float, "enabled": bool, "name": str}
 _OPTION_KEYS = {"mirror": bool, "arkit": bool, "vrm": bool, "pascal_case": bool}
-_HEAD_KEYS = {"enabled": bool, "yaw": float, "pitch": float, "roll": float, "position": list}
-
-
-def shown(key) -> str:
-    """A user's key as it appears in a one-line error: as typed, or quoted if it holds odd characters."""
-    k = str(key)
-    return k if k and k.isprintable() and not any(c.isspace() for c in k) and len(k) <= 64 \
-        else repr(k[:64])
-
-
-def _check(value, kind, where):
-    if kind is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise ConfigError(f"{where} must be a number, got {value!r}")
-        return float(value)
-    if not isinstance(value, kind):
-        raise ConfigError(f"{where} must be a {kind.__name__}, got {value!r}")
-    return value
+_HEAD_KEYS = {"enabled": bool, "yaw": float, "pitch": float, "roll": float, "position": object}
 
 
 def mapping_from_dict(doc: dict, source: str = "<mapping>") -> Mapping:
@@ -373,38 +358,25 @@ def mapping_from_dict(doc: dict, source: str = "<mapping>") -> Mapping:
     if "vts" in doc:
         from .vtube_studio import vts_table_from_dict  # its table format lives with its output
         kw["vts"] = vts_table_from_dict(doc["vts"], source)
-    opts = doc.get("options", {})
-    if not isinstance(opts, dict):
-        raise ConfigError(f"{source}: 'options' must be a table")
-    for k, v in opts.items():
-        if k not in _OPTION_KEYS:
-            raise ConfigError(f"{source}: unknown key options.{shown(k)}; expected one of "
-                              f"{', '.join(_OPTION_KEYS)}")
-        kw[k] = _check(v, _OPTION_KEYS[k], f"{source}: options.{k}")
-    head = doc.get("head", {})
-    if not isinstance(head, dict):
-        raise ConfigError(f"{source}: 'head' must be a table")
+    kw.update(check_table(doc.get("options", {}), _OPTION_KEYS, source, "options"))
+    head = check_table(doc.get("head", {}), _HEAD_KEYS, source, "head")
     gains = list(DEFAULT_MAPPING.head_gain)
     for k, v in head.items():
-        if k not in _HEAD_KEYS:
-            raise ConfigError(f"{source}: unknown key head.{shown(k)}; expected one of {', '.join(_HEAD_KEYS)}")
         where = f"{source}: head.{k}"
         if k == "enabled":
-            kw["head"] = _check(v, bool, where)
+            kw["head"] = v
         elif k == "position":
             if not isinstance(v, list) or len(v) != 3:
                 raise ConfigError(f"{where} must be [x, y, z] in metres, got {v!r}")
-            pos = tuple(_check(x, float, where) for x in v)
+            pos = tuple(check_value(x, float, where) for x in v)
             if any(abs(x) > 100 for x in pos):
                 raise ConfigError(f"{where} is in metres: expected a neck-to-head offset "
                                   f"like [0, 0.1, 0], got {v!r}")
             kw["head_position"] = pos
         else:
-            gains[("yaw", "pitch", "roll").index(k)] = _check(v, float, where)
+            gains[("yaw", "pitch", "roll").index(k)] = v
     kw["head_gain"] = tuple(gains)
-    shapes = doc.get("shapes", {})
-    if not isinstance(shapes, dict):
-        raise ConfigError(f"{source}: 'shapes' must be a table of [shapes.NAME] tables")
+    shapes = require_table(doc.get("shapes", {}), source, "shapes", "of [shapes.NAME] tables")
     tuning = {}
     lower = {n.lower(): n for n in SHAPES}
     for name, table in shapes.items():
@@ -413,16 +385,9 @@ def mapping_from_dict(doc: dict, source: str = "<mapping>") -> Mapping:
                 if name.lower() in lower else ""
             raise ConfigError(f"{source}: unknown shape [shapes.{shown(name)}]{hint}; known shapes: "
                               f"{', '.join(SHAPES)}")
-        if not isinstance(table, dict):
-            raise ConfigError(f"{source}: shapes.{name} must be a table with keys "
-                              f"{', '.join(_SHAPE_KEYS)}")
         d = SHAPES[name]
         vals = {"full": d.full, "deadzone": d.deadzone, "enabled": d.enabled, "name": d.name}
-        for k, v in table.items():
-            if k not in _SHAPE_KEYS:
-                raise ConfigError(f"{source}: unknown key shapes.{name}.{shown(k)}; expected one of "
-                                  f"{', '.join(_SHAPE_KEYS)}")
-            vals[k] = _check(v, _SHAPE_KEYS[k], f"{source}: shapes.{name}.{k}")
+        vals.update(check_table(table, _SHAPE_KEYS, source, f"shapes.{name}"))
         if not 0.0 <= vals["deadzone"] < vals["full"]:
             raise ConfigError(f"{source}: shapes.{name} needs 0 <= deadzone < full, got deadzone "
                               f"{vals['deadzone']} and full {vals['full']}")
@@ -434,35 +399,31 @@ def mapping_from_dict(doc: dict, source: str = "<mapping>") -> Mapping:
 
 
 def _ifm_options(table, source) -> dict:
-    if not isinstance(table, dict):
-        raise ConfigError(f"{source}: 'ifacialmocap' must be a table")
+    t = check_table(table, {"version": object, "send_unobserved": bool}, source, "ifacialmocap")
     kw = {}
-    for k, v in table.items():
-        where = f"{source}: ifacialmocap.{k}"
-        if k == "version":
-            if v not in (1, 2) or isinstance(v, bool):
-                raise ConfigError(f"{where} must be 1 (\"name-value\", the default) or 2 "
-                                  f"(\"name&value\"), got {v!r}")
-            kw["ifm_version"] = int(v)
-        elif k == "send_unobserved":
-            kw["ifm_unobserved"] = _check(v, bool, where)
-        else:
-            raise ConfigError(f"{source}: unknown key ifacialmocap.{shown(k)}; expected one of "
-                              "version, send_unobserved")
+    if "version" in t:
+        if isinstance(t["version"], bool) or t["version"] not in (1, 2):
+            raise ConfigError(f"{source}: ifacialmocap.version must be 1 (\"name-value\", the "
+                              f"default) or 2 (\"name&value\"), got {t['version']!r}")
+        kw["ifm_version"] = int(t["version"])
+    if "send_unobserved" in t:
+        kw["ifm_unobserved"] = t["send_unobserved"]
     return kw
+
+
+MAPPING_FILE = UserFile("mapping file", 1 << 20, "give a TOML mapping file (docs/interop.md)",
+                        ConfigError)
 
 
 def load_mapping(path) -> Mapping:
     """Read a TOML mapping file; every problem is a :class:`ConfigError` naming the file and key."""
     p = Path(path)
+    text = MAPPING_FILE.read_text(p)
     try:
-        data = p.read_bytes()
-    except OSError as e:
-        raise ConfigError(f"cannot read mapping file {p}: {e.strerror or e}") from None
-    try:
-        doc = tomllib.loads(data.decode("utf-8"))
-    except UnicodeDecodeError:
-        raise ConfigError(f"{p}: not UTF-8 text; save the mapping file as UTF-8") from None
+        doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{p}: invalid TOML: {e}") from None
+    except (RecursionError, MemoryError, ValueError):
+        raise ConfigError(f"{p}: TOML nested too deeply or too large to read; a mapping file "
+                          "is a few flat tables (docs/interop.md)") from None
     return mapping_from_dict(doc, str(p))

@@ -50,9 +50,10 @@ from typing import Callable
 
 import numpy as np
 
+from facecast_common.tables import check_keys, check_table, require_table, shown
 from protocol.layout import EXPRESSION
 
-from .blendshapes import SHAPES, ConfigError, Mapping, performer_angles, shown, weights
+from .blendshapes import SHAPES, ConfigError, Mapping, performer_angles, weights
 
 log = logging.getLogger("interop.vts")
 
@@ -146,15 +147,11 @@ _PARAM_KEYS = {"source": str, "gain": float, "offset": float, "min": float, "max
 
 def vts_table_from_dict(doc, source: str = "<mapping>") -> tuple[VtsParam, ...]:
     """``[vts.parameters.ID]`` tables over :data:`DEFAULT_TABLE`; :class:`ConfigError` names a bad key."""
-    if not isinstance(doc, dict):
-        raise ConfigError(f"{source}: 'vts' must be a table with [vts.parameters.ID] tables")
-    for k in doc:
-        if k != "parameters":
-            raise ConfigError(f"{source}: unknown key vts.{shown(k)}; expected [vts.parameters.ID] tables")
+    doc = require_table(doc, source, "vts", "with [vts.parameters.ID] tables")
+    check_keys(doc, ("parameters",), source, "vts", expected="expected [vts.parameters.ID] tables")
     table = {p.id: p for p in DEFAULT_TABLE}
-    params = doc.get("parameters", {})
-    if not isinstance(params, dict):
-        raise ConfigError(f"{source}: vts.parameters must be a table of [vts.parameters.ID] tables")
+    params = require_table(doc.get("parameters", {}), source, "vts.parameters",
+                           "of [vts.parameters.ID] tables")
     lower = {n.lower(): n for n in VTS_DEFAULT_PARAMETERS}
     for pid, t in params.items():
         where = f"{source}: vts.parameters.{shown(pid)}"
@@ -162,22 +159,13 @@ def vts_table_from_dict(doc, source: str = "<mapping>") -> tuple[VtsParam, ...]:
             hint = f" (did you mean {lower[pid.lower()]}?)" if pid.lower() in lower else ""
             raise ConfigError(f"{where}: not a VTube Studio default input parameter{hint}; known: "
                               + ", ".join(VTS_DEFAULT_PARAMETERS))
-        if not isinstance(t, dict):
-            raise ConfigError(f"{where} must be a table with keys {', '.join(_PARAM_KEYS)}")
         base = table.get(pid) or VtsParam(pid, "", enabled=True)
         vals = {k: getattr(base, k) for k in _PARAM_KEYS}
-        for k, v in t.items():
-            if k not in _PARAM_KEYS:
-                raise ConfigError(f"{where}: unknown key {shown(k)}; expected one of {', '.join(_PARAM_KEYS)}")
-            kind = _PARAM_KEYS[k]
-            if kind is float:
-                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
-                        or abs(v) > VALUE_LIMIT:
-                    raise ConfigError(f"{where}.{k} must be a number within ±{VALUE_LIMIT}, got {v!r}")
-                v = float(v)
-            elif not isinstance(v, kind):
-                raise ConfigError(f"{where}.{k} must be a {kind.__name__}, got {v!r}")
-            vals[k] = v
+        given = check_table(t, _PARAM_KEYS, source, f"vts.parameters.{pid}")
+        for k, v in given.items():
+            if _PARAM_KEYS[k] is float and abs(v) > VALUE_LIMIT:
+                raise ConfigError(f"{where}.{k} must be a number within ±{VALUE_LIMIT}, got {v!r}")
+        vals.update(given)
         if vals["source"] not in SOURCES:
             raise ConfigError(f"{where}.source {vals['source']!r} is not a facecast quantity; choose "
                               "one of " + ", ".join(SOURCES))

@@ -342,7 +342,7 @@ def test_parameter_table_defaults_signs_and_toml_tuning(tmp_path):
     ('[vts.parameters.MouthOpen]\nmin = 2\nmax = 1\n', "needs min < max"),
     ('[vts.parameters.MouthOpen]\ngain = "big"\n', "must be a number"),
     ('[vts.parameters.MouthOpen]\ngain = inf\n', "must be a number"),
-    ('[vts.parameters.MouthOpen]\nweight = 1\n', "unknown key weight"),
+    ('[vts.parameters.MouthOpen]\nweight = 1\n', r"unknown key vts\.parameters\.MouthOpen\.weight; expected one of source"),
     ('[vts]\nport = 8001\n', "unknown key vts.port"),
     ('vts = 3\n', "'vts' must be a table"),
 ])
