@@ -115,7 +115,8 @@ def test_missing_video_and_missing_config_are_user_errors(tmp_path, capsys, vide
     assert run(tmp_path / "nope.avi", "--jsonl", tmp_path / "o.jsonl") == 2
     assert "nope.avi: no such video file" in capsys.readouterr().err
     assert run(video, "--config", tmp_path / "nope.toml", "--jsonl", tmp_path / "o.jsonl") == 2
-    assert "config file not found" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "cannot read config file" in err and "nope.toml: it does not exist" in err
     junk = tmp_path / "junk.avi"
     junk.write_bytes(b"not a video at all")
     assert run(junk, "--jsonl", tmp_path / "o.jsonl") == 2

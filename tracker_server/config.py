@@ -33,12 +33,17 @@ from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 from facecast_common.errors import ConfigError
+from facecast_common.files import UserFile
+from facecast_common.tables import check_keys, check_table
 
 DEFAULT_HSV_LOW = (50, 120, 70)
 DEFAULT_HSV_HIGH = (74, 255, 255)
 SMOOTHERS = ("none", "half_gaussian", "one_euro")
 MAX_DROPPED = 10_000
 MAX_CONFIG_BYTES = 1 << 20   # a tracker config is a few hundred bytes
+CONFIG_FILE = UserFile("config file", MAX_CONFIG_BYTES,
+                       "give the path of a TOML file with a [markers] section (docs/tracker.md)",
+                       ConfigError)
 CENTRES = ("colour", "threshold")
 RECTIFICATIONS = ("model", "homography")
 _CAMERA_KEYS = ("fx", "fy", "cx", "cy", "distortion", "image_size")
@@ -157,9 +162,7 @@ def _check_hsv(name, value):
 def _check_camera(cam):
     if not isinstance(cam, dict):
         raise ConfigError("[camera] must be a table with fx, fy, cx, cy")
-    unknown = set(cam) - set(_CAMERA_KEYS)
-    if unknown:
-        raise ConfigError(f"unknown key camera.{sorted(unknown)[0]}; known keys: {', '.join(_CAMERA_KEYS)}")
+    check_keys(cam, _CAMERA_KEYS, None, "camera")
     missing = [k for k in ("fx", "fy", "cx", "cy") if k not in cam]
     if missing:
         raise ConfigError(f"[camera] needs fx, fy, cx and cy (px); missing {', '.join(missing)}")
@@ -189,8 +192,14 @@ def _check_camera(cam):
     return out
 
 
-_MARKER_KEYS = {"hsv_low", "hsv_high", "auto_colour"}
-_TRACKER_KEYS = {f.name for f in fields(TrackerConfig)} - _MARKER_KEYS - {"camera"}
+# The kinds TOML must give; ranges and meanings are TrackerConfig's to check ("object":
+# the value is checked there, with a message that says what the setting wants).
+_MARKER_KEYS: dict[str, type] = {"hsv_low": object, "hsv_high": object, "auto_colour": bool}
+_TRACKER_KEYS: dict[str, type] = {
+    "smoothing": object, "max_dropped": object, "auto_reinit": bool,
+    "one_euro_min_cutoff": object, "one_euro_beta": object, "half_gaussian_sigma": object,
+    "min_quality": object, "centres": object, "rectification": object, "refine_model": bool}
+assert set(_MARKER_KEYS) | set(_TRACKER_KEYS) | {"camera"} == {f.name for f in fields(TrackerConfig)}
 
 
 def load_config(path) -> TrackerConfig:
@@ -203,20 +212,7 @@ def load_config(path) -> TrackerConfig:
         of the wrong type or range; the message names the file and the key.
     """
     p = Path(path)
-    try:
-        if p.is_dir():
-            raise ConfigError(f"{p}: is a directory; give the path of a TOML config file")
-        with open(p, "rb") as f:
-            data = f.read(MAX_CONFIG_BYTES + 1)
-        if len(data) > MAX_CONFIG_BYTES:
-            raise ConfigError(f"{p}: more than {MAX_CONFIG_BYTES} bytes; a tracker config is a "
-                              "few lines of TOML (see docs/tracker.md)")
-        text = data.decode("utf-8")
-    except FileNotFoundError:
-        raise ConfigError(f"{p}: config file not found; give the path of a TOML file "
-                          "with a [markers] section") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ConfigError(f"{p}: cannot read config file ({e})") from None
+    text = CONFIG_FILE.read_text(p)
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
@@ -235,28 +231,18 @@ def load_config(path) -> TrackerConfig:
             kw["camera"] = _check_camera(doc.pop("camera"))
         except ConfigError as e:
             raise ConfigError(f"{p}: {e}") from None
-    for section, keys in (("markers", _MARKER_KEYS), ("tracker", _TRACKER_KEYS)):
-        table = doc.pop(section, {})
-        if not isinstance(table, dict):
-            raise ConfigError(f"{p}: [{section}] must be a table")
-        for key, value in table.items():
-            if key not in keys:
-                raise ConfigError(f"{p}: unknown key {section}.{_short(key)[1:-1]}; known keys: "
-                                  f"{', '.join(sorted(keys))}")
-            kw[key] = value
+    for section, schema in (("markers", _MARKER_KEYS), ("tracker", _TRACKER_KEYS)):
+        kw.update(check_table(doc.pop(section, {}), schema, str(p), section))
     if doc:
         raise ConfigError(f"{p}: unknown section(s) {_short(', '.join(sorted(doc)))[1:-1]}; "
                           "expected [markers], [tracker] and [camera]")
-    for key in ("auto_colour", "auto_reinit", "refine_model"):
-        if key in kw and not isinstance(kw[key], bool):
-            raise ConfigError(f"{p}: {key} must be true or false, got {_short(kw[key])}")
     for key in ("one_euro_min_cutoff", "one_euro_beta", "half_gaussian_sigma", "min_quality"):
         if key in kw:
             v = kw[key]
             if not isinstance(v, (int, float)) or isinstance(v, bool) or v < 0 or \
                     (isinstance(v, int) and v > 1e6):  # float() of a 400-digit int overflows
-                raise ConfigError(f"{p}: {key} must be a number >= 0, got {_short(v)}")
-            kw[key] = float(v)
+                raise ConfigError(f"{p}: tracker.{key} must be a number >= 0, got {_short(v)}")
+            kw[key] = float(v)  # NaN and infinity: TrackerConfig names the range
     try:
         return TrackerConfig(**kw)
     except ConfigError as e:

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from facecast_common.files import UserFile
 from protocol.errors import shorten
 from protocol.layout import MARKER_NAMES, N_MARKERS, DegenerateFace, FaceMetrics
 
@@ -54,6 +55,9 @@ class Conformation:
 
 MAX_SIZE = 65535          # texture pixels per side a points file may name
 MAX_FILE_BYTES = 1 << 20  # a points file is about a kilobyte
+POINTS_FILE = UserFile("points file", MAX_FILE_BYTES,
+                       "give a JSON points file (docs/client.md), e.g. one saved by the edit mode",
+                       PointsError)
 
 
 def _is_number(c) -> bool:
@@ -97,19 +101,7 @@ def validate(points, image_size, where: str = "points") -> Conformation:
 def load_points(path: str | Path | None) -> Conformation:
     """Read a points file (None: the default face's)."""
     p = Path(path) if path is not None else DEFAULT_POINTS
-    try:
-        if p.is_dir():
-            raise PointsError(f"points file {p} is a directory")
-        with open(p, "rb") as f:
-            data = f.read(MAX_FILE_BYTES + 1)
-        if len(data) > MAX_FILE_BYTES:
-            raise PointsError(f"points file {p} is larger than {MAX_FILE_BYTES} bytes: not a "
-                              "points file")
-        text = data.decode("utf-8")
-    except FileNotFoundError:
-        raise PointsError(f"points file {p} does not exist") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise PointsError(f"cannot read points file {p}: {shorten(str(e), 120)[1:-1]}") from None
+    text = POINTS_FILE.read_text(p)
     try:
         doc = json.loads(text)
     except json.JSONDecodeError as e:
