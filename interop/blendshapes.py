@@ -27,7 +27,7 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -386,7 +386,7 @@ def mapping_from_dict(doc: dict, source: str = "<mapping>") -> Mapping:
             raise ConfigError(f"{source}: unknown shape [shapes.{shown(name)}]{hint}; known shapes: "
                               f"{', '.join(SHAPES)}")
         d = SHAPES[name]
-        vals = {"full": d.full, "deadzone": d.deadzone, "enabled": d.enabled, "name": d.name}
+        vals: dict[str, Any] = {"full": d.full, "deadzone": d.deadzone, "enabled": d.enabled, "name": d.name}
         vals.update(check_table(table, _SHAPE_KEYS, source, f"shapes.{name}"))
         if not 0.0 <= vals["deadzone"] < vals["full"]:
             raise ConfigError(f"{source}: shapes.{name} needs 0 <= deadzone < full, got deadzone "

@@ -46,7 +46,10 @@ import sys
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Any, Callable
+
+if TYPE_CHECKING:
+    import asyncio
 
 import numpy as np
 
@@ -210,7 +213,7 @@ def parameter_values(params, head_pose, mapping: Mapping, image_size=None) -> li
 
 def request(message_type: str, data: dict | None = None, request_id: str | None = None) -> dict:
     """One API request envelope."""
-    msg = {"apiName": API_NAME, "apiVersion": API_VERSION,
+    msg: dict[str, Any] = {"apiName": API_NAME, "apiVersion": API_VERSION,
            "requestID": request_id or message_type[:64], "messageType": message_type}
     if data is not None:
         msg["data"] = data
@@ -461,8 +464,8 @@ class VtsOutput:
         self.session = VtsSession(load_token(self.token_path, self.key))
         self._frame = None
         self._lock = threading.Lock()
-        self._loop = None
-        self._wake = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._wake: asyncio.Event | None = None
         self._stop = threading.Event()
         self._ready = threading.Event()
         self._thread = threading.Thread(target=self._run, name="vts-output", daemon=True)
@@ -571,8 +574,10 @@ class VtsOutput:
 
     async def _serve(self, ws) -> str:
         import asyncio
+        woken = self._wake
+        assert woken is not None, "_main sets the event before it serves"
         recv = asyncio.ensure_future(ws.recv())
-        wake = asyncio.ensure_future(self._wake.wait())
+        wake = asyncio.ensure_future(woken.wait())
         last_sent = -math.inf
         try:
             while not self._stop.is_set():
@@ -585,8 +590,8 @@ class VtsOutput:
                         return outcome
                     recv = asyncio.ensure_future(ws.recv())
                 if wake in done:
-                    self._wake.clear()
-                    wake = asyncio.ensure_future(self._wake.wait())
+                    woken.clear()
+                    wake = asyncio.ensure_future(woken.wait())
                     with self._lock:
                         frame, self._frame = self._frame, None
                     if frame is None:

@@ -31,6 +31,7 @@ import math
 import tomllib
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
+from typing import cast
 
 from facecast_common.errors import ConfigError
 from facecast_common.files import UserFile
@@ -140,7 +141,10 @@ class TrackerConfig:
                                   "(only the hue range may wrap)")
 
     def with_colour(self, low, high) -> "TrackerConfig":
-        return replace(self, hsv_low=tuple(int(v) for v in low), hsv_high=tuple(int(v) for v in high))
+        """This config with the bead colour bounds ``low`` and ``high`` (HSV, checked)."""
+        # Three of each, or __post_init__ says what is wrong.
+        return replace(self, hsv_low=cast("tuple[int, int, int]", tuple(int(v) for v in low)),
+                       hsv_high=cast("tuple[int, int, int]", tuple(int(v) for v in high)))
 
 
 def _check_hsv(name, value):

@@ -63,8 +63,8 @@ POINTS_FILE = UserFile("points file", MAX_FILE_BYTES,
 def _is_number(c) -> bool:
     # Compared as-is: a 400-digit integer is a number too, just out of range (and
     # float() of it would overflow).
-    return (isinstance(c, (int, float, np.integer, np.floating)) and not isinstance(c, bool)
-            and -1e9 <= c <= 1e9)
+    return bool(isinstance(c, (int, float, np.integer, np.floating)) and not isinstance(c, bool)
+                and -1e9 <= c <= 1e9)
 
 
 def validate(points, image_size, where: str = "points") -> Conformation:
