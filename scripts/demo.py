@@ -428,8 +428,8 @@ def finish(a, sheet, captions, video, wall) -> int:
     if stream.exists():
         log(f"recording:     {stream} (replay: animation-client --stream {stream})")
         if have("matplotlib"):
-            import plot_session
-            import session_log
+            from animation_client.playback import session_log
+            from animation_client.playback import session_plot as plot_session
             try:
                 plot = plot_session.plot(session_log.read_session(stream), a.out / "session.png",
                                          "demo: what the daemon sent")

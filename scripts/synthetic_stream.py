@@ -10,54 +10,10 @@ takes them (the player paces by timestamp), with --realtime they are paced.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
-import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-import numpy as np  # noqa: E402
-
-import protocol  # noqa: E402
-from protocol.frame import HeadPose  # noqa: E402
-from protocol.layout import STANDARD_NEUTRAL  # noqa: E402
-from tracker_server.synthetic.expressions import ExpressionScript  # noqa: E402
-
-NEUTRAL = STANDARD_NEUTRAL
-
-
-def generate(out, seconds: float, fps: float, seed: int, realtime: bool, head_pose: bool,
-             start_us: int | None = None, session_id: bytes | None = None):
-    script = ExpressionScript(seed=seed, duration=seconds)
-    sid = session_id or os.urandom(8)
-    t0 = start_us if start_us is not None else time.time_ns() // 1000
-    cal = protocol.CalibrationPacket.from_neutral(
-        sid, 0, (640, 480), NEUTRAL, tracker="synthetic-stream", tracker_version="1",
-        time_base_us=t0)
-    writer = protocol.StreamWriter(out, flush_each=realtime)
-    writer.write(protocol.encode(cal), t0)
-    n = int(seconds * fps)
-    wall0 = time.monotonic()
-    rng = np.random.default_rng(seed + 1)
-    for i in range(n):
-        t = i / fps
-        t_us = t0 + round(t * 1e6)
-        params = script.params(t)
-        pose = None
-        if head_pose:
-            pose = HeadPose(yaw=6 * np.sin(0.4 * t), pitch=3 * np.sin(0.27 * t + 1),
-                            roll=2 * np.sin(0.31 * t + 2), x=10 * np.sin(0.2 * t), y=0.0,
-                            scale=1.0 + 0.03 * np.sin(0.15 * t))
-        predicted = rng.random(14) < 0.01
-        pkt = protocol.FramePacket.from_params(i, t_us, 0, params, predicted, pose)
-        if realtime:
-            delay = wall0 + t - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-        writer.write(protocol.encode(pkt), t_us)
-    writer.flush()
-    return n
+from tracker_server.synthetic.stream import generate
 
 
 def main(argv=None) -> int:

@@ -1,18 +1,13 @@
-"""Shared helpers for the interop tests: short synthetic streams made by scripts/synthetic_stream.py."""
+"""Shared helpers for the interop tests: short synthetic streams (tracker_server.synthetic.stream)."""
 
 from __future__ import annotations
 
 import io
-import sys
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "scripts"))
-
-from synthetic_stream import NEUTRAL, generate  # noqa: E402
-
-import protocol  # noqa: E402
+import protocol
+from tracker_server.synthetic.stream import NEUTRAL, generate
 
 SESSION = b"interop1"
 T0 = 1_700_000_000_000_000

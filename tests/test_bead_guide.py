@@ -2,16 +2,13 @@
 
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from protocol.layout import LEFT_BROW, MARKER_NAMES, N_MARKERS, PERFORMER_NAMES, performer_name
-
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "scripts"))
-import make_bead_guide  # noqa: E402
+from tests.e2e_support import ROOT, python_env
+from tracker_server.synthetic import bead_guide as make_bead_guide
 
 
 def test_performer_names_swap_the_image_sides():
@@ -46,10 +43,12 @@ def test_guide_rings_every_bead_and_labels_it():
 def test_guide_script_writes_a_png_and_refuses_bad_options(tmp_path):
     out = tmp_path / "beads.png"
     done = subprocess.run([sys.executable, str(ROOT / "scripts" / "make_bead_guide.py"),
-                           "--out", str(out), "--size", "240"], capture_output=True, text=True)
+                           "--out", str(out), "--size", "240"], capture_output=True, text=True,
+                          env=python_env())
     assert done.returncode == 0 and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     bad = subprocess.run([sys.executable, str(ROOT / "scripts" / "make_bead_guide.py"),
-                          "--out", str(tmp_path / "no" / "x.png")], capture_output=True, text=True)
+                          "--out", str(tmp_path / "no" / "x.png")], capture_output=True, text=True,
+                         env=python_env())
     assert bad.returncode == 2 and "does not exist" in bad.stderr and "Traceback" not in bad.stderr
     with pytest.raises(ValueError, match="too small"):
         make_bead_guide.render_guide(100)

@@ -1,4 +1,5 @@
-"""scripts/plot_session.py: a recorded session becomes a PNG, losses and predictions counted."""
+"""Recorded sessions read back and plotted (scripts/plot_session.py): a PNG, losses and
+predictions counted."""
 
 from __future__ import annotations
 
@@ -11,12 +12,10 @@ import numpy as np
 import pytest
 
 import protocol
+from animation_client.playback import session_log
+from animation_client.playback import session_plot as plot_session
+from protocol.layout import STANDARD_NEUTRAL
 from tests.e2e_support import ROOT, python_env
-
-sys.path.insert(0, str(ROOT / "scripts"))
-import plot_session  # noqa: E402
-import session_log  # noqa: E402
-from protocol.layout import STANDARD_NEUTRAL  # noqa: E402
 
 
 def _stream(path, n=90, skip=(), predicted_at=()):

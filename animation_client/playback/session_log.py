@@ -31,6 +31,8 @@ STATUSES = ("calibrated", "tracked", "searching", "dropped")
 
 @dataclass
 class Session:
+    """One recorded session as parallel per-frame lists (see the module docstring)."""
+
     source: str
     kind: str                                   # "stream" | "track-jsonl" | "client-jsonl"
     t_s: list[float] = field(default_factory=list)        # seconds from the first frame
@@ -69,6 +71,7 @@ def _pred_from_json(p) -> np.ndarray:
 
 
 def read_stream(path: Path) -> Session:
+    """A stream file's frames; undecodable records and a cut-off end become notes."""
     s = Session(str(path), "stream")
     t0_capture = None
     last_t = None
@@ -84,7 +87,7 @@ def read_stream(path: Path) -> Session:
                 if isinstance(pkt, protocol.CalibrationPacket):
                     if pkt.time_base_us is not None and last_t is None:
                         last_t = pkt.time_base_us
-                    s.calibrations.append(math.nan if t0_capture is None
+                    s.calibrations.append(math.nan if t0_capture is None or last_t is None
                                           else (last_t - t0_capture) / 1e6)
                     continue
                 if not isinstance(pkt, protocol.FramePacket):
@@ -122,6 +125,8 @@ _CLIENT_TIMES = (("capture to apply", "apply_us"), ("capture to draw", "draw_us"
 
 
 def read_jsonl(path: Path) -> Session:
+    """The tracker's ``track --jsonl`` or the client's ``--dump-jsonl``; ValueError naming
+    the line when it is not such a log."""
     rows = []
     with open(path) as f:
         for n, line in enumerate(f, 1):
@@ -178,7 +183,11 @@ def read_jsonl(path: Path) -> Session:
     return s
 
 
-def read_session(path) -> Session:
+def read_session(path: str | Path) -> Session:
+    """Whatever form ``path`` is in (a stream file by its header, else JSONL).
+
+    Raises FileNotFoundError, OSError or ValueError with a one-line reason.
+    """
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such file")
