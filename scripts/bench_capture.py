@@ -29,20 +29,18 @@ import argparse
 import os
 import sys
 import time
-from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
+import cv2
+import numpy as np
 
-from protocol.frame import encode_frame  # noqa: E402
-from tracker_server.capture import frames# noqa: E402
-from tracker_server.config import TrackerConfig  # noqa: E402
-from tracker_server.pipeline import Pipeline  # noqa: E402
-from tracker_server.synthetic.performer import SyntheticPerformer  # noqa: E402
+from protocol.frame import encode_frame
+from tracker_server.capture import frames
+from tracker_server.config import TrackerConfig
+from tracker_server.pipeline import Pipeline
+from tracker_server.synthetic.performer import SyntheticPerformer
 
 QUALITY = 90
 

@@ -18,18 +18,14 @@ from __future__ import annotations
 
 import argparse
 import inspect
-import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-from animation_client.faces import morph# noqa: E402
-from animation_client.faces.morph_face import MorphFace  # noqa: E402
-from animation_client.faces.points import load_points  # noqa: E402
-from tracker_server.synthetic.expressions import ExpressionScript  # noqa: E402
+from animation_client.faces import morph
+from animation_client.faces.morph_face import MorphFace
+from animation_client.faces.points import load_points
+from tracker_server.synthetic.expressions import ExpressionScript
 
 
 def direct_warp(X, src, dst, lines, scale, prm):

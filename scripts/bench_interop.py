@@ -15,17 +15,12 @@ template bundle) measured in the same run.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-
-from interop import blendshapes as bs  # noqa: E402
-from interop import ifacialmocap, outputs, vmc, vtube_studio  # noqa: E402
-from protocol import HeadPose, fap  # noqa: E402
-from tracker_server.synthetic.expressions import ExpressionScript  # noqa: E402
+from interop import blendshapes as bs
+from interop import ifacialmocap, outputs, vmc, vtube_studio
+from protocol import HeadPose, fap
+from tracker_server.synthetic.expressions import ExpressionScript
 
 
 def timed(fn, items):

@@ -11,17 +11,13 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+import msgpack
+import numpy as np
 
-import msgpack  # noqa: E402
-import numpy as np  # noqa: E402
-
-import protocol as p  # noqa: E402
-from protocol.frame import HeadPose  # noqa: E402
+import protocol as p
+from protocol.frame import HeadPose
 
 
 def rate(fn, seconds: float, repeats: int = 5) -> float:

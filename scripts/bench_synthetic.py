@@ -12,16 +12,12 @@ figures from loaded machines can be compared.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+import cv2
+import numpy as np
 
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
-
-from tracker_server.synthetic.performer import SCENARIOS, SyntheticPerformer  # noqa: E402
+from tracker_server.synthetic.performer import SCENARIOS, SyntheticPerformer
 
 
 def _measure(fn, n):

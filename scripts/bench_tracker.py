@@ -32,24 +32,21 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
-from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
+import cv2
+import numpy as np
 
-from tracker_server.vision.calibration import calibrate  # noqa: E402
-from protocol.frame import FramePacket  # noqa: E402
-from tracker_server.vision import head_pose# noqa: E402
-from tracker_server.config import CENTRES, TrackerConfig  # noqa: E402
-from tracker_server.pipeline import Pipeline, _clamp_pose  # noqa: E402
-from tracker_server.vision.segmentation import ColourBounds  # noqa: E402
-from tracker_server.synthetic.performer import SyntheticPerformer  # noqa: E402
+from tracker_server.vision.calibration import calibrate
+from protocol.frame import FramePacket
+from tracker_server.vision import head_pose
+from tracker_server.config import CENTRES, TrackerConfig
+from tracker_server.pipeline import Pipeline, _clamp_pose
+from tracker_server.vision.segmentation import ColourBounds
+from tracker_server.synthetic.performer import SyntheticPerformer
 
 
 def baseline(image, low, high):

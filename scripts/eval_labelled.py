@@ -24,16 +24,14 @@ import sys
 import tempfile
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+import cv2
+import numpy as np
 
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
-
-from protocol.layout import DegenerateFace, FaceMetrics  # noqa: E402
-from tracker_server.vision.calibration import Calibration, CalibrationFailed, search_image  # noqa: E402
-from tracker_server.config import CENTRES, TrackerConfig, load_config  # noqa: E402
-from tracker_server.pipeline import Pipeline  # noqa: E402
-from tracker_server.cli.track import record  # noqa: E402
+from protocol.layout import DegenerateFace, FaceMetrics
+from tracker_server.vision.calibration import Calibration, CalibrationFailed, search_image
+from tracker_server.config import CENTRES, TrackerConfig, load_config
+from tracker_server.pipeline import Pipeline
+from tracker_server.cli.track import record
 
 
 class LabelledPipeline(Pipeline):

@@ -49,17 +49,15 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-from protocol.frame import FramePacket, HeadPose  # noqa: E402
-from protocol.layout import EXPRESSION, REFERENCE, FaceMetrics, normalise  # noqa: E402
+from protocol.frame import FramePacket, HeadPose
+from protocol.layout import EXPRESSION, REFERENCE, FaceMetrics, normalise
 from tracker_server.vision import head_pose
-from tracker_server.vision import rectification# noqa: E402
-from tracker_server.config import RECTIFICATIONS, SMOOTHERS, TrackerConfig  # noqa: E402
-from tracker_server.pipeline import Pipeline  # noqa: E402
-from tracker_server.synthetic.performer import SyntheticPerformer  # noqa: E402
+from tracker_server.vision import rectification
+from tracker_server.config import RECTIFICATIONS, SMOOTHERS, TrackerConfig
+from tracker_server.pipeline import Pipeline
+from tracker_server.synthetic.performer import SyntheticPerformer
 
 EXPR = list(EXPRESSION)
 REF = list(REFERENCE)

@@ -23,15 +23,11 @@ from __future__ import annotations
 import argparse
 import inspect
 import itertools
-import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-from protocol.layout import EXPRESSION  # noqa: E402
+from protocol.layout import EXPRESSION
 
 AXES = [(m, ax) for m in EXPRESSION for ax in (0, 1)]     # the 20 expression parameters
 

@@ -22,14 +22,12 @@ import json
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-from protocol.layout import REFERENCE  # noqa: E402
-from tracker_server.vision.head_model import Camera, fit_average  # noqa: E402
-from tracker_server.vision.head_pose import ModelPose  # noqa: E402
-from tracker_server.vision.model_refinement import Refiner  # noqa: E402
+from protocol.layout import REFERENCE
+from tracker_server.vision.head_model import Camera, fit_average
+from tracker_server.vision.head_pose import ModelPose
+from tracker_server.vision.model_refinement import Refiner
 
 REF = list(REFERENCE)
 

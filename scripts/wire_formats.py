@@ -26,12 +26,8 @@ Cited (not measured; the numbers are the sources'):
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from interop.blendshapes import ARKIT_NAMES as ARKIT_BLENDSHAPES  # noqa: E402
+from interop.blendshapes import ARKIT_NAMES as ARKIT_BLENDSHAPES
 
 assert len(ARKIT_BLENDSHAPES) == 52
 
