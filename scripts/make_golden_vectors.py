@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Regenerate tests/golden/vectors.json from tests/protocol_cases.py.
+"""Regenerate tests/golden/vectors.json from protocol/vectors.py.
 
 Only run this when the wire format changes on purpose (with a version bump);
 the test suite checks that the encoder still produces exactly these bytes.
@@ -11,15 +11,16 @@ import json
 import sys
 from pathlib import Path
 
+import protocol
+from protocol.vectors import cases
+
 ROOT = Path(__file__).resolve().parent.parent
-sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
 PATH = ROOT / "tests" / "golden" / "vectors.json"
 
 
 def vectors() -> dict:
-    import protocol
-    from protocol_cases import cases
+    """Each case's name and its encoding in hex."""
     return {name: protocol.encode(pkt).hex() for name, pkt in cases().items()}
 
 

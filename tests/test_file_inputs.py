@@ -25,7 +25,7 @@ from animation_client.input.events import End, Fatal, Packet, Warning
 from animation_client.faces.points import PointsError, load_points
 from animation_client.input.stream import MAX_GAP_S, StreamSource
 from protocol.fap import FapFormatError, fap_to_stream, parse_fap
-from protocol_cases import cases
+from protocol.vectors import cases
 from tracker_server.config import ConfigError, load_config
 
 from tests.client_support import calibration, jaw, neutral_params, run_client, write_stream

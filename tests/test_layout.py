@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from protocol.layout import DegenerateFace, FaceMetrics, denormalise, normalise
-from protocol_cases import NEUTRAL
+from protocol.vectors import NEUTRAL
 
 
 def test_normalise_divides_by_maxima_and_clamps():

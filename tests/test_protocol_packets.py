@@ -11,7 +11,7 @@ import pytest
 import protocol as p
 from protocol import errors
 from protocol.frame import HeadPose, pack_states, unpack_states
-from protocol_cases import NEUTRAL, SID, cases
+from protocol.vectors import NEUTRAL, SID, cases
 
 VECTORS = json.loads((Path(__file__).parent / "golden" / "vectors.json").read_text())
 CASES = cases()

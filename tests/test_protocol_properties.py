@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 import protocol as p
 from protocol.frame import HeadPose
 from protocol.quantise import STEP, dequantise, quantise, quantise_array, dequantise_array
-from protocol_cases import NEUTRAL
+from protocol.vectors import NEUTRAL
 
 VECTORS = [bytes.fromhex(h) for h in
            json.loads((Path(__file__).parent / "golden" / "vectors.json").read_text()).values()]

@@ -9,7 +9,7 @@ import pytest
 
 import protocol as p
 from protocol.auth import ReplayWindow, SequenceExtender, frame_tag
-from protocol_cases import NEUTRAL, SID, cases
+from protocol.vectors import NEUTRAL, SID, cases
 
 
 def _frame(seq, t_us=0, epoch=0):

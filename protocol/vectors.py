@@ -1,4 +1,9 @@
-"""Canonical packets of every type: the golden vectors are their frozen encodings."""
+"""Canonical packets of every message type; the golden vectors are their frozen encodings.
+
+tests/golden/vectors.json holds ``encode(packet).hex()`` of each case (written by
+``scripts/make_golden_vectors.py``); the suite checks that the encoder still produces
+exactly those bytes, and another implementation can check its decoder against them.
+"""
 
 from __future__ import annotations
 
@@ -7,13 +12,14 @@ import numpy as np
 import protocol as p
 from protocol.frame import HeadPose
 from protocol.layout import STANDARD_NEUTRAL
+
 NEUTRAL = STANDARD_NEUTRAL
 SID = bytes.fromhex("0123456789abcdef")
 NONCE_C = bytes(range(16))
 NONCE_S = bytes(range(16, 32))
 
 
-def _params():
+def _params() -> np.ndarray:
     params = np.full((14, 2), np.nan)
     vals = np.linspace(-1.0, 1.0, 20).reshape(10, 2)
     params[list(p.EXPRESSION)] = vals
@@ -21,6 +27,7 @@ def _params():
 
 
 def cases() -> dict[str, object]:
+    """Every case by name (``frame_minimal``, ``hello``, ...): one or more per message type."""
     params = _params()
     predicted = np.zeros(14, bool)
     predicted[[4, 12]] = True
