@@ -20,16 +20,13 @@ import asyncio
 import os
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent
-sys.path[:0] = [str(ROOT.parent), str(ROOT)]
+import protocol
+from bench_daemon import start_daemon  # scripts/bench_daemon.py, beside this script
+from protocol import MessageReader, frame_message
 
-import protocol  # noqa: E402
-from bench_daemon import start_daemon  # noqa: E402
-from protocol import MessageReader, frame_message  # noqa: E402
 
 HELLO = frame_message(protocol.encode(protocol.Hello(nonce=bytes(16), peer="bench")))
 ASK = frame_message(protocol.encode(protocol.StatusRequest()))

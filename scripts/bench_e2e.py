@@ -45,16 +45,14 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
+import protocol
+import wire_formats  # scripts/wire_formats.py, beside this script
+from demo_media import read_frames  # scripts/demo_media.py, beside this script
+from facecast_common import processes
+
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "scripts"))
-
-import numpy as np  # noqa: E402
-
-import processes  # noqa: E402
-from demo_media import read_frames  # noqa: E402
-import protocol  # noqa: E402
-import wire_formats  # noqa: E402
 
 OUT = ROOT / "out" / "bench_e2e"
 
@@ -276,8 +274,7 @@ def run_client(port: int, seconds: float, *, draw: bool, warmup: float = 1.0, fp
 def serve_relay(target_port: int, loss: float, jitter: float, seed: int) -> int:
     """Run the impairment relay in front of ``127.0.0.1:target_port`` until stdin closes."""
     import asyncio
-    sys.path.insert(0, str(ROOT / "tests"))
-    from e2e_support import Impairment, TcpRelay, UdpImpairmentRelay
+    from protocol.impairment import Impairment, TcpRelay, UdpImpairmentRelay
 
     async def main():
         udp = await UdpImpairmentRelay(Impairment(loss=loss, duplicate=0.0, reorder=0.0,

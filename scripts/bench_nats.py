@@ -45,7 +45,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
-from processes import wait_listening  # noqa: E402
+from facecast_common.processes import wait_listening  # noqa: E402
 
 FRAME = struct.Struct("<3xBHI")   # flags/epoch, seq, capture time (protocol.md, frame offsets 3..9)
 KEY = b"bench key"

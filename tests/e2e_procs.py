@@ -18,12 +18,9 @@ from protocol.auth import handshake_proof
 from protocol.session import Auth, AuthOk, Bye, Hello, MessageReader, Recalibrate, Status, StatusRequest, Welcome, \
     frame_message
 
+from facecast_common import processes
+from facecast_common.processes import Proc, read_dump  # noqa: F401  (read_dump: for the tests)
 from tests.e2e_support import ROOT
-
-sys.path.insert(0, str(ROOT / "scripts"))
-import processes  # noqa: E402
-from processes import read_dump  # noqa: E402,F401  (re-exported for the tests)
-from processes import Proc  # noqa: E402,F401
 
 
 def start_daemon(tmp_path: Path, *args: str, name: str = "daemon",
