@@ -14,7 +14,7 @@ input, decoder, jitter buffer, cartoon and morph faces on an offscreen EGL
 surface, drawn at 60 Hz) with timing hooks. Each camera rate is played twice
 in the same run, in alternating short runs: with the adaptive jitter buffer
 and, as the baseline, with a fixed 33 ms buffer (``--jitter-ms 33``); then both again through the
-impairment relay (tests/e2e_support.py, in a process of its own: 20 % loss,
+impairment relay (protocol/impairment.py, in a process of its own: 20 % loss,
 0-50 ms uniform jitter, so frames also overtake each other).
 
 * capture -> applied: the client's wall clock when the decoder hands a frame to
