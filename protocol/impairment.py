@@ -45,6 +45,8 @@ class Impairment:
 
 @dataclass
 class RelayStats:
+    """What the UDP relay did so far: datagrams received, dropped, duplicated, held back, sent."""
+
     received: int = 0
     dropped: int = 0
     duplicated: int = 0
@@ -80,7 +82,7 @@ class UdpImpairmentRelay(asyncio.DatagramProtocol):
         self.port = 0
         self.enabled = True   # False: forward everything untouched (for a clean phase)
 
-    async def start(self) -> "UdpImpairmentRelay":
+    async def start(self) -> UdpImpairmentRelay:
         """Bind to 127.0.0.1 on a free port (:attr:`port`) and start relaying."""
         loop = asyncio.get_running_loop()
         self.transport, _ = await loop.create_datagram_endpoint(
@@ -159,7 +161,7 @@ class TcpRelay:
         self._writers: set[asyncio.StreamWriter] = set()
         self._client_writers: set[asyncio.StreamWriter] = set()
 
-    async def start(self) -> "TcpRelay":
+    async def start(self) -> TcpRelay:
         """Listen on 127.0.0.1 on a free port (:attr:`port`)."""
         self.server = await asyncio.start_server(self._handle, LOOPBACK, 0)
         self.port = self.server.sockets[0].getsockname()[1]

@@ -21,7 +21,6 @@ from protocol.layout import REFERENCE, performer_name
 from tracker_server.synthetic import face as sf
 from tracker_server.synthetic.performer import SCENARIOS, SyntheticPerformer
 
-
 MARGIN = 300          # px of label column on each side of the face
 LABEL_BGR = (40, 40, 40)
 RING_BGR = (30, 30, 200)
