@@ -1,5 +1,4 @@
-"""The daemon and the client as child processes, with logs: for the demo, the benchmarks
-and the end-to-end tests.
+"""Child processes for the demo and the benchmark: the daemon and the client, with logs.
 
 Each child's stdout and stderr go to a log file; stopping sends SIGINT (both
 programs shut down cleanly on it) and kills only if that does not work.
@@ -14,8 +13,6 @@ import sys
 import time
 from pathlib import Path
 
-# The folder holding the packages: children run there with it first on PYTHONPATH, so
-# they import the same code as the program that starts them.
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -37,18 +34,15 @@ class Proc:
                                   start_new_session=True)  # Ctrl-C reaches us; we stop it
 
     def alive(self) -> bool:
-        """Whether the child is still running."""
         return self.p.poll() is None
 
     def log_text(self) -> str:
-        """Everything the child has written so far ("" if the log cannot be read)."""
         try:
             return self.log_path.read_text(errors="replace")
         except OSError:
             return ""
 
     def last_line(self) -> str:
-        """The last non-blank line of the log, to say why a child stopped."""
         lines = [ln for ln in self.log_text().splitlines() if ln.strip()]
         return lines[-1] if lines else "(no output)"
 
@@ -60,7 +54,6 @@ class Proc:
         return self.p.returncode
 
     def stop(self, timeout: float = 5.0) -> int | None:
-        """SIGINT, then SIGKILL after ``timeout`` s; closes the log and returns the exit status."""
         if self.alive():
             self.p.send_signal(signal.SIGINT)
             try:
@@ -96,17 +89,14 @@ def wait_listening(p: subprocess.Popen, timeout: float) -> int | None:
     a thread, so a chatty child never blocks on a full pipe."""
     import re
     import threading
-    err = p.stderr
-    if err is None:
-        raise ValueError("wait_listening needs the child's stderr as a text pipe")
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        line = err.readline()
+        line = p.stderr.readline()
         if not line:
             return None
         m = re.search(r"listening on [\d.]+:(\d+)", line)
         if m:
-            threading.Thread(target=lambda: [None for _ in err], daemon=True).start()
+            threading.Thread(target=lambda: [None for _ in p.stderr], daemon=True).start()
             return int(m.group(1))
     return None
 

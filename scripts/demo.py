@@ -26,8 +26,8 @@ sys.path.insert(0, str(ROOT / "scripts"))
 import numpy as np  # noqa: E402
 
 import demo_media  # noqa: E402
-from facecast_common import processes  # noqa: E402
-from facecast_common.processes import Proc, read_dump  # noqa: E402
+import processes  # noqa: E402
+from processes import Proc, read_dump  # noqa: E402
 
 OUT = ROOT / "out" / "demo"
 

@@ -23,11 +23,15 @@ from __future__ import annotations
 import argparse
 import inspect
 import itertools
+import sys
 import time
+from pathlib import Path
 
-import numpy as np
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from protocol.layout import EXPRESSION
+import numpy as np  # noqa: E402
+
+from protocol.layout import EXPRESSION  # noqa: E402
 
 AXES = [(m, ax) for m in EXPRESSION for ax in (0, 1)]     # the 20 expression parameters
 
