@@ -41,7 +41,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 import protocol  # noqa: E402
-from facecast_common.processes import wait_listening  # noqa: E402
+from processes import wait_listening  # noqa: E402
 from protocol import FrameReceiver, MessageReader, ProtocolError, frame_message  # noqa: E402
 
 FAKE_DAEMON = r"""
