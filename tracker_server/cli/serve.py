@@ -14,12 +14,16 @@ import logging
 import signal
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, Callable
 
 from tracker_server.capture.sources import (MAX_FRAME_SIDE, CaptureThread, FrameClock, SourceError, open_source,
                       parse_source)
 from tracker_server.cli import UserError
 from tracker_server.safe_output import PendingOutput, check_distinct
 from tracker_server.daemon.session_server import Limits
+
+if TYPE_CHECKING:
+    from tracker_server.daemon.service import Daemon
 
 log = logging.getLogger("tracker_server.serve")
 
@@ -237,24 +241,27 @@ def _run(args, host, port, psk, spec, outputs, room) -> int:
             source.close()
             raise UserError(f"--record {args.record}: cannot write it "
                             f"({getattr(e, 'strerror', None) or e})") from None
+    video = None
+    if args.record_video is not None:
+        from tracker_server.capture.recorder import VideoRecorder
+        try:
+            video = VideoRecorder(args.record_video, source.fps or args.fps)
+        except (ValueError, OSError) as e:
+            source.close()
+            if record is not None and pending is not None:  # no half-made recording left
+                record.close()
+                pending.discard()
+            raise UserError(f"--record-video {args.record_video}: cannot write it "
+                            f"({getattr(e, 'strerror', None) or e})") from None
     capture = CaptureThread(source, opener, clock=clock)
     daemon = Daemon(capture, pipeline, session_id=session_id, host=host, port=port, psk=psk,
                     limits=Limits(max_clients=args.max_clients,
                                   max_pending=max(64, args.max_clients)), record=record,
-                    record_name=str(args.record or ""), send_delay_ms=args.send_delay,
-                    outputs=outputs, recalibrate_countdown_s=args.recalibrate_countdown)
-    daemon.record_pending = pending
-    daemon.write_config = args.write_config
-    if args.record_video is not None:
-        from tracker_server.capture.recorder import VideoRecorder
-        try:
-            daemon.video_recorder = VideoRecorder(args.record_video, source.fps or args.fps)
-        except (ValueError, OSError) as e:
-            source.close()
-            raise UserError(f"--record-video {args.record_video}: cannot write it "
-                            f"({getattr(e, 'strerror', None) or e})") from None
-    if room is not None:
-        daemon.room = room(session_id, psk)
+                    record_name=str(args.record or ""), record_pending=pending,
+                    send_delay_ms=args.send_delay, outputs=outputs,
+                    recalibrate_countdown_s=args.recalibrate_countdown,
+                    write_config=args.write_config, video_recorder=video,
+                    room=room(session_id, psk) if room is not None else None)
     # Short GIL slices: the loop thread sends frames while the tracker thread computes.
     sys.setswitchinterval(0.0005)
     return run_loop(serve(daemon))
@@ -274,28 +281,29 @@ def run_loop(main, platform: str | None = None):
     return asyncio.run(main)
 
 
-async def serve(daemon, stop: asyncio.Event | None = None) -> int:
-    """Run ``daemon`` until SIGINT/SIGTERM, ``stop`` or the end of a finite source."""
+async def serve(daemon: Daemon, stop: asyncio.Event | None = None) -> int:
+    """Run ``daemon`` until SIGINT/SIGTERM, ``stop`` or the end of a finite source.
+
+    The room (if any) is connected first and the outputs started once the daemon
+    listens; the recording keeps its real name only then.
+    """
     loop = asyncio.get_running_loop()
     stop = stop or asyncio.Event()
     restore = install_stop_signals(loop, stop.set)
-    pending = getattr(daemon, "record_pending", None)
-    room = getattr(daemon, "room", None)
+    room = daemon.room
     if room is not None:  # connect first: a broker that cannot be used is a start-up error
         from tracker_server.daemon.room_publisher import PublishError
         try:
             await asyncio.to_thread(room.start)
         except PublishError as e:
-            daemon.capture.slot.close()
-            if pending is not None:
-                pending.discard()
+            daemon.source.capture.slot.close()
+            daemon.recorder.discard()
             raise UserError(str(e)) from None
     try:
         await daemon.start()
     except OSError as e:
-        daemon.capture.slot.close()
-        if pending is not None:
-            pending.discard()
+        daemon.source.capture.slot.close()
+        daemon.recorder.discard()
         if room is not None:
             room.close()
         import errno
@@ -304,9 +312,8 @@ async def serve(daemon, stop: asyncio.Event | None = None) -> int:
                 "that address is not one of this machine's; give one it has (ip addr shows them)"
                 if e.errno == errno.EADDRNOTAVAIL else "check the --listen address")
         raise UserError(f"cannot listen on {daemon.host}:{daemon.port}: {e.strerror}; {hint}") from None
-    if pending is not None:
-        pending.commit()  # the open file keeps recording under its real name
-    if getattr(daemon, "outputs", None) is not None:
+    daemon.recorder.commit()  # the open file keeps recording under its real name
+    if daemon.outputs is not None:
         daemon.outputs.start()
     print(f"tracker-server: listening on {daemon.host}:{daemon.port}", file=sys.stderr, flush=True)
     stopped = asyncio.ensure_future(stop.wait())
@@ -322,18 +329,26 @@ async def serve(daemon, stop: asyncio.Event | None = None) -> int:
     return 0
 
 
-def install_stop_signals(loop, stop) -> "callable":
+def install_stop_signals(loop: asyncio.AbstractEventLoop,
+                         stop: Callable[[], object]) -> Callable[[], None]:
     """Call ``stop`` on SIGINT/SIGTERM (Ctrl+C on Windows); returns a function that undoes it.
 
     Unix loops take signal handlers; Windows loops do not (NotImplementedError),
     so there ``signal.signal`` is used, handing over to the loop thread-safely.
     Outside the main thread neither is possible and nothing is installed.
     """
-    undo = []
+    undo: list[Callable[[], object]] = []
+
+    def forget(sig: signal.Signals) -> Callable[[], object]:
+        return lambda: loop.remove_signal_handler(sig)
+
+    def put_back(sig: signal.Signals, old: Any) -> Callable[[], object]:
+        return lambda: signal.signal(sig, old)
+
     for sig in (signal.SIGINT, signal.SIGTERM):
         try:
             loop.add_signal_handler(sig, stop)
-            undo.append(lambda sig=sig: loop.remove_signal_handler(sig))
+            undo.append(forget(sig))
             continue
         except NotImplementedError:   # (a RuntimeError subclass, so first) Windows loops
             pass
@@ -341,19 +356,19 @@ def install_stop_signals(loop, stop) -> "callable":
             continue
         try:
             old = signal.signal(sig, lambda *_: loop.call_soon_threadsafe(stop))
-            undo.append(lambda sig=sig, old=old: signal.signal(sig, old))
+            undo.append(put_back(sig, old))
         except (ValueError, OSError):  # not the main thread / not settable on this platform
             continue
         if len(undo) == 1:
             # Python runs a signal handler only when the main thread gets to run bytecode;
             # a Windows select() sleeping with no timeout would hold Ctrl+C back, so wake
             # the loop twice a second.
-            def tick():
+            def tick() -> None:
                 handle[0] = loop.call_later(0.5, tick)
             handle = [loop.call_later(0.5, tick)]
             undo.append(lambda: handle[0].cancel())
 
-    def restore():
+    def restore() -> None:
         for u in undo:
             try:
                 u()

@@ -20,10 +20,14 @@ import asyncio
 import logging
 import socket
 import threading
+from typing import TYPE_CHECKING
 
 import protocol
 from protocol import rooms
 from protocol.auth import derive_stream_key
+
+if TYPE_CHECKING:
+    from nats.aio.client import Client
 
 log = logging.getLogger("tracker_server.room")
 
@@ -68,7 +72,7 @@ class RoomPublisher:
         self.request_subject = rooms.request_subject(room, performer)
         self.roll_subject = rooms.roll_subject(room)
         self._loop = asyncio.new_event_loop()
-        self._nc = None
+        self._nc: Client | None = None
         self._thread: threading.Thread | None = None
         self._calibration: bytes = b""
         self._next_index = 0          # loop side: the index of the next frame handed to nats-py
@@ -182,7 +186,7 @@ class RoomPublisher:
         # Two attempts first (nats-py would retry a refused login for ever), then reconnect
         # for ever once the show is on.
         try:
-            self._nc = await nats.connect(
+            nc = self._nc = await nats.connect(
                 servers=[self.url.server], name=f"facecast {self.room}/{self.performer}",
                 connect_timeout=self.connect_timeout, allow_reconnect=True,
                 max_reconnect_attempts=1, reconnect_time_wait=self.reconnect_wait,
@@ -191,11 +195,12 @@ class RoomPublisher:
                 pending_size=256 * 1024, **self.options)
         except nats.errors.NoServersError:
             raise self._last_error or ConnectionRefusedError("no broker answered") from None
-        self._nc.options["max_reconnect_attempts"] = -1
+        nc.options["max_reconnect_attempts"] = -1
         self.connected = True
-        await self._nc.subscribe(self.request_subject, cb=self._on_request)
-        await self._nc.subscribe(self.roll_subject, cb=self._on_roll_call)
-        await self._nc.flush(timeout=self.connect_timeout)
+        await nc.subscribe(self.request_subject, cb=self._on_request)
+        await nc.subscribe(self.roll_subject, cb=self._on_roll_call)
+        # nats-py annotates the time-out as int but waits with asyncio.wait_for: seconds, any float
+        await nc.flush(timeout=self.connect_timeout)  # type: ignore[arg-type]
 
     async def _close(self) -> None:
         self._closing = True
@@ -238,22 +243,24 @@ class RoomPublisher:
                             self.publish_errors, rooms.describe_connect_error(task.exception()))
 
     async def _on_request(self, msg) -> None:
-        if not msg.reply:
+        nc = self._nc
+        if not msg.reply or nc is None:
             return
         nonce = msg.data if len(msg.data) == rooms.NONCE_SIZE else b""
         data = self._calibration
         headers = rooms.calibration_headers(self.frame_key, nonce, self._next_index, data)
         self.requests_answered += 1
         try:
-            await self._nc.publish(msg.reply, data, headers=headers)
+            await nc.publish(msg.reply, data, headers=headers)
         except Exception as e:
             self.publish_errors += 1
             log.debug("calibration reply failed: %s", e)
 
     async def _on_roll_call(self, msg) -> None:
-        if msg.reply:
+        nc = self._nc
+        if msg.reply and nc is not None:
             try:
-                await self._nc.publish(msg.reply, self.performer.encode())
+                await nc.publish(msg.reply, self.performer.encode())
             except Exception:
                 pass
 

@@ -25,6 +25,7 @@ import logging
 import os
 import socket
 from dataclasses import dataclass
+from typing import Protocol
 
 import protocol
 from protocol import frame_message
@@ -98,10 +99,53 @@ def _tune_socket(sock: socket.socket) -> None:
         log.debug("could not tune a client socket: %s", e)
 
 
-class ClientConnection(asyncio.Protocol):
-    """One TCP client. ``hub`` is the daemon (see ``daemon.Daemon`` for the methods used)."""
+class Hub(Protocol):
+    """What a :class:`ClientConnection` uses of the daemon (``service.Daemon``), on the loop."""
 
-    def __init__(self, hub):
+    @property
+    def limits(self) -> Limits:
+        """The connection limits and deadlines."""
+    @property
+    def session_id(self) -> bytes:
+        """The daemon run's session id (WELCOME)."""
+    @property
+    def psk(self) -> bytes | None:
+        """The pre-shared key clients must prove, if any."""
+    @property
+    def software(self) -> str:
+        """The daemon's software name and version (WELCOME)."""
+    @property
+    def next_index(self) -> int:
+        """Index of the next frame sent (WELCOME's first_index)."""
+    @property
+    def udp_address(self) -> tuple[str, int]:
+        """Where frames come from (WELCOME's udp_port)."""
+    @property
+    def peer_log(self) -> PeerLog:
+        """The rate-limited log about peers."""
+
+    def count(self, reason: str) -> None:
+        """Count a close or refusal by reason."""
+    def admit(self, conn: ClientConnection) -> bool:
+        """Take a new connection, or refuse it (``conn.reject``) and return False."""
+    def established(self, conn: ClientConnection) -> None:
+        """The handshake completed."""
+    def subscribe(self, conn: ClientConnection, udp_port: int) -> None:
+        """Send frames to the peer's ``udp_port``."""
+    def unsubscribe(self, conn: ClientConnection) -> None:
+        """Stop sending frames to ``conn``."""
+    def remove(self, conn: ClientConnection) -> None:
+        """The connection is gone."""
+    def request_recalibration(self, conn: ClientConnection) -> None:
+        """The client asked for a new calibration."""
+    def status_message(self) -> bytes:
+        """The framed STATUS answer."""
+
+
+class ClientConnection(asyncio.Protocol):
+    """One TCP client, served for ``hub`` (the daemon)."""
+
+    def __init__(self, hub: Hub):
         self.hub = hub
         self.limits: Limits = hub.limits
         self.transport: asyncio.Transport | None = None
@@ -111,7 +155,6 @@ class ClientConnection(asyncio.Protocol):
                                      frame_index=lambda: hub.next_index,
                                      udp_port=hub.udp_address[1],
                                      max_messages_per_second=self.limits.max_messages_per_second)
-        self.subscribed_port: int | None = None
         self.signer: protocol.FrameSigner | None = None   # with a key: this connection's
         self.closing = False
         self.close_reason = ""
