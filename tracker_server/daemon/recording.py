@@ -63,7 +63,8 @@ class Recorder:
         self.write_config = write_config
         self._file = record
         self._pending = pending
-        self._writer = protocol.StreamWriter(record, flush_each=False) if record else None
+        self._writer = (protocol.StreamWriter(record, flush_each=False) if record is not None
+                        else None)
         self._last_flush = time.monotonic()
         self._closed = False
 

@@ -1,8 +1,9 @@
 """The daemon's UDP socket: sends frame datagrams, never answers one.
 
-Frames are sent from the tracker thread straight after the tracker is done
-(one thread wake-up fewer than handing each frame to the event loop, which
-measurably cuts send jitter on a loaded machine: see docs/daemon.md). The
+Frames are sent from the tracker thread straight after the tracker is done,
+one ``sendto`` per subscriber by ``fan_out.FanOut`` (one thread wake-up fewer
+than handing each frame to the event loop, which measurably cuts send jitter
+on a loaded machine: see docs/daemon.md). The
 event loop only drains inbound datagrams: each is read, counted and dropped,
 so nothing a spoofed sender puts on this socket can make the daemon send
 traffic anywhere. Destinations come only from TCP sessions (session_server).
