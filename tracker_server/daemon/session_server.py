@@ -105,39 +105,52 @@ class Hub(Protocol):
     @property
     def limits(self) -> Limits:
         """The connection limits and deadlines."""
+
     @property
     def session_id(self) -> bytes:
         """The daemon run's session id (WELCOME)."""
+
     @property
     def psk(self) -> bytes | None:
         """The pre-shared key clients must prove, if any."""
+
     @property
     def software(self) -> str:
         """The daemon's software name and version (WELCOME)."""
+
     @property
     def next_index(self) -> int:
         """Index of the next frame sent (WELCOME's first_index)."""
+
     @property
     def udp_address(self) -> tuple[str, int]:
         """Where frames come from (WELCOME's udp_port)."""
+
     @property
     def peer_log(self) -> PeerLog:
         """The rate-limited log about peers."""
 
     def count(self, reason: str) -> None:
         """Count a close or refusal by reason."""
+
     def admit(self, conn: ClientConnection) -> bool:
         """Take a new connection, or refuse it (``conn.reject``) and return False."""
+
     def established(self, conn: ClientConnection) -> None:
         """The handshake completed."""
+
     def subscribe(self, conn: ClientConnection, udp_port: int) -> None:
         """Send frames to the peer's ``udp_port``."""
+
     def unsubscribe(self, conn: ClientConnection) -> None:
         """Stop sending frames to ``conn``."""
+
     def remove(self, conn: ClientConnection) -> None:
         """The connection is gone."""
+
     def request_recalibration(self, conn: ClientConnection) -> None:
         """The client asked for a new calibration."""
+
     def status_message(self) -> bytes:
         """The framed STATUS answer."""
 

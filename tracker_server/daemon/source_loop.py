@@ -61,8 +61,10 @@ class TrackedSink(Protocol):
 
     def on_image(self, frame: CapturedFrame) -> None:
         """A captured frame the tracker took (before tracking)."""
+
     def on_calibration(self, cal: CalibrationPacket) -> None:
         """A new calibration (epoch); frames of it follow."""
+
     def on_frame(self, frame: CapturedFrame, packet: FramePacket, cal: CalibrationPacket) -> None:
         """A tracked frame's packet, due to be sent now."""
 
