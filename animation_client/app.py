@@ -1,9 +1,11 @@
-"""Wiring: arguments -> faces, input source, decoder, playback, sinks -> a loop.
+"""Wiring: options -> faces, input source, decoder, playback, sinks -> a loop.
 
 Three loops share :class:`animation_client.playback.player.Player`:
 
-* interactive: a pyglet window and ``pyglet.app.run`` (needs a display);
-* headless: an offscreen EGL surface, stepped by hand, writing screenshots;
+* interactive: a :class:`animation_client.gl.window.ClientWindow` under
+  ``pyglet.app`` (needs a display);
+* headless: the same window on an offscreen EGL surface, stepped by hand,
+  writing screenshots;
 * no window: decoding, dumping and sinks only.
 """
 
@@ -14,36 +16,43 @@ import sys
 import time
 from contextlib import ExitStack
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from animation_client.faces.cartoon import CartoonFace, preset
+from animation_client.faces.morph_face import MorphFace, ensure_mouth_slit
+from animation_client.faces.points import Conformation, PointsError, load_points
+from animation_client.faces.texture import TextureError, load_texture
+from animation_client.input.stream import StreamOpenError, StreamSource, check_stream_file
+from animation_client.options import ClientOptions, DisplayOptions, OutputOptions, SourceOptions
+from animation_client.playback.decoder import Decoder, JsonlDump
+from animation_client.playback.overlay import overlay_lines
+from animation_client.playback.pacing import RenderLead
+from animation_client.playback.player import Player
+from animation_client.playback.timeline import Playback
+from facecast_common.errors import UserError
 from protocol import auth
 
-from animation_client.faces.cartoon import CartoonFace, preset
-from animation_client.cli import UserError
-from animation_client.playback.decoder import Decoder, JsonlDump
-from animation_client.faces.morph_face import MorphFace, ensure_mouth_slit
-from animation_client.playback.player import Player
-from animation_client.playback.timeline import Playback, PlaybackConfig
-from animation_client.faces.points import Conformation, PointsError, load_points
-from animation_client.input.stream import StreamOpenError, StreamSource, check_stream_file
-from animation_client.faces.texture import TextureError, load_texture
+__all__ = ["CANVAS", "RenderLead", "load_morph", "overlay_lines", "prepare_realtime", "run"]
 
 CANVAS = 512
 
 
 def warn(text: str) -> None:
+    """A warning line on stderr."""
     print(f"animation-client: warning: {text}", file=sys.stderr, flush=True)
 
 
 def info(text: str) -> None:
+    """An information line on stderr."""
     print(f"animation-client: {text}", file=sys.stderr, flush=True)
 
 
-def summary(player) -> str:
+def summary(player: Any) -> str:
     """One line of counters for the log at exit: applied, lost and rejected (by reason)."""
     if hasattr(player, "summary_line"):  # a room of several performers
-        return player.summary_line()
+        return str(player.summary_line())
     d = player.decoder
     dropped = dict(d.dropped)
     if getattr(player.source, "foreign", 0):  # datagrams not from the daemon's address/port
@@ -58,6 +67,7 @@ def summary(player) -> str:
 
 
 def read_psk(path: str | None) -> bytes | None:
+    """The pre-shared key in ``path`` (None without one); UserError for a file that cannot serve."""
     if path is None:
         return None
     try:
@@ -73,39 +83,45 @@ def read_psk(path: str | None) -> bytes | None:
     return key
 
 
-def build_sinks(args) -> list:
-    """Extra frame sinks from the command line: callables ``sink(frame, calibration)``.
+def build_sinks(outputs: OutputOptions) -> list[Any]:
+    """Extra frame sinks for the avatar-app outputs: callables ``sink(frame, calibration)``.
 
     Each gets every applied frame; ``close()`` is called on those that have it at exit.
     """
     from animation_client.output.vmc import make_output_sinks
     try:
-        return make_output_sinks(args)
+        return list(make_output_sinks(outputs))
     except (ValueError, OSError) as e:
         raise UserError(f"{e}" if str(e).startswith("--") else f"--vmc-out: {e}") from None
 
 
-def load_morph(args):
-    """The morph face's texture and conformation points, checked (UserError on any problem)."""
-    if args.texture and not args.points:
-        raise UserError(f"--texture {args.texture} needs --points FILE: the conformation points "
+def load_morph(texture_path: str | None = None, points_path: str | None = None,
+               edit_points: bool = False) -> tuple[np.ndarray, Conformation]:
+    """The morph face's texture and conformation points, checked (UserError on any problem).
+
+    Without a texture, the painted face shipped with facecast and its points;
+    ``edit_points`` with a points file that does not exist yet starts from the
+    shipped points scaled to the texture.
+    """
+    if texture_path and not points_path:
+        raise UserError(f"--texture {texture_path} needs --points FILE: the conformation points "
                         f"of that image (create them with --edit-points --points FILE)")
     try:
-        texture = load_texture(args.texture)
+        texture = load_texture(texture_path)
     except TextureError as e:
         raise UserError(str(e)) from None
     h, w = texture.shape[:2]
     try:
-        if args.points and args.edit_points and not Path(args.points).exists():
+        if points_path and edit_points and not Path(points_path).exists():
             base = load_points(None)
             pts = base.points * (w / base.image_size[0], h / base.image_size[1])
             conf = Conformation(pts, (w, h))
         else:
-            conf = load_points(args.points if args.texture or args.points else None)
+            conf = load_points(points_path if texture_path or points_path else None)
     except PointsError as e:
         raise UserError(str(e)) from None
     if tuple(conf.image_size) != (w, h):
-        raise UserError(f"points file {args.points} is for a {conf.image_size[0]}x"
+        raise UserError(f"points file {points_path} is for a {conf.image_size[0]}x"
                         f"{conf.image_size[1]} image but the texture is {w}x{h}")
     return ensure_mouth_slit(texture, conf), conf
 
@@ -113,84 +129,53 @@ def load_morph(args):
 MAX_FAP_BYTES = 512 << 20
 
 
-def fap_source(args) -> StreamSource:
+def fap_source(source: SourceOptions) -> StreamSource:
     """A FAP file played as a stream: converted in memory, then paced like a recording."""
     import io
 
     from protocol.fap import FapFormatError, fap_to_stream
 
+    path = source.fap
+    assert path is not None
     try:
-        if Path(args.fap).stat().st_size > MAX_FAP_BYTES:
-            raise UserError(f"FAP file {args.fap} is larger than {MAX_FAP_BYTES >> 20} MiB "
+        if Path(path).stat().st_size > MAX_FAP_BYTES:
+            raise UserError(f"FAP file {path} is larger than {MAX_FAP_BYTES >> 20} MiB "
                             "(hours of animation); split it")
-        text = Path(args.fap).read_text(encoding="latin-1")
+        text = Path(path).read_text(encoding="latin-1")
         data = fap_to_stream(text)
     except OSError as e:
-        raise UserError(f"cannot read FAP file {args.fap}: {e.strerror}") from None
+        raise UserError(f"cannot read FAP file {path}: {e.strerror}") from None
     except (FapFormatError, ValueError) as e:
         why = str(e)
         if not why.isprintable() or len(why) > 200:  # binary junk would flood the terminal
             why = "it is not MPEG-4 FAP text (docs/interop.md describes the format)"
-        raise UserError(f"{args.fap} is not a playable FAP file: {why}") from None
-    return StreamSource(args.fap, speed=args.speed, block=args.fast, fileobj=io.BytesIO(data))
+        raise UserError(f"{path} is not a playable FAP file: {why}") from None
+    return StreamSource(path, speed=source.speed, block=source.fast, fileobj=io.BytesIO(data))
 
 
-def make_source(args, psk):
-    if getattr(args, "fap", None) is not None:
-        return fap_source(args)
-    if args.stream is not None:
-        if args.stream != "-":
+def make_source(options: ClientOptions, psk: bytes | None) -> Any:
+    """The input asked for: a FAP file, a stream file or pipe, a daemon or a room."""
+    src = options.source
+    if src.fap is not None:
+        return fap_source(src)
+    if src.stream is not None:
+        if src.stream != "-":
             try:
-                check_stream_file(args.stream)
+                check_stream_file(src.stream)
             except StreamOpenError as e:
                 raise UserError(str(e)) from None
-        return StreamSource(args.stream, speed=args.speed, block=args.fast)
-    if args.fast:
+        return StreamSource(src.stream, speed=src.speed, block=src.fast)
+    if src.fast:
         raise UserError("--fast steps the clock, which only makes sense with --stream or --fap")
     from protocol.rooms import RoomUrl
-    if isinstance(args.connect, RoomUrl):
+    if isinstance(src.connect, RoomUrl):
         from animation_client.input.room import open_room
-        return open_room(args, psk)
+        return open_room(src.connect, psk, options.room, wait=src.wait,
+                         vmc_out=options.outputs.vmc_out)
     from animation_client.input.network import NetSource
-    host, port = args.connect
-    return NetSource(host, port, psk=psk, wait=args.wait)
-
-
-def recalibrate(player, info) -> bool:
-    """Key R: ask the daemon to calibrate again (a live session only); True if asked."""
-    ask = getattr(player.source, "request_recalibration", None)
-    if ask is None:
-        info("recalibration needs a live session with the daemon (--connect)")
-        return False
-    ask()
-    info("asked the daemon to recalibrate: hold a relaxed face, looking at the camera")
-    return True
-
-
-def _fit(text: str, n: int) -> str:
-    return text if len(text) <= n else text[:n - 3] + "..."
-
-
-def overlay_lines(player: Player, sample, display_fps: float, jitter_ms: float | None = None) -> list[str]:
-    s = player.stats
-    pb = player.playback
-    buf = (f"+{1000 * pb.delay:.0f} ms {'fixed ' if jitter_ms is not None else ''}buffer, "
-           f"jitter {1000 * pb.jitter:.1f} ms")
-    why = ("recorded capture times" if not getattr(player.source, "live", True)
-           else "no calibrated frame yet")
-    lat = (f"latency from capture: n/a ({why})" if s.latency_ms is None
-           else f"latency from capture: {s.latency_ms:.0f} ms ({buf})")
-    # Four short lines: the overlay sits in the band below the faces' chins.
-    state = s.source_state if len(s.source_state) <= 44 else (
-        s.source_state[:20] + "..." + s.source_state[-21:])
-    return [
-        f"stream: {state}   playback: {sample.state if sample else '-'}",
-        *([f"tracker: {_fit(s.tracker_state, 60)}"] if s.tracker_state else []),
-        f"frames: {s.frame_rate:.0f}/s   applied {s.received}   dropped {s.dropped}   "
-        f"loss {100 * s.loss:.1f}%   buffered {sample.buffered if sample else 0}",
-        f"{lat}   display: {display_fps:.0f} fps",
-        "keys: O overlay  R recalibrate  E edit points  S save  Tab next  Esc quit",
-    ]
+    assert src.connect is not None
+    host, port = src.connect
+    return NetSource(host, port, psk=psk, wait=src.wait)
 
 
 def prepare_realtime() -> None:
@@ -209,105 +194,107 @@ def prepare_realtime() -> None:
     sys.setswitchinterval(0.001)
 
 
-class RenderLead:
-    """How long a display frame takes from sampling to being drawn (seconds, smoothed).
-
-    The loops sample the playback at ``now + lead``, the moment the frame will
-    be seen, rather than at the moment rendering starts.
-    """
-
-    def __init__(self, initial: float = 0.005, gain: float = 0.1, most: float = 0.05):
-        self.lead, self.gain, self.most = initial, gain, most
-
-    def rendered(self, seconds: float) -> None:
-        self.lead += (min(seconds, self.most) - self.lead) * self.gain
-
-
 class _Stop:
     """Set by SIGINT/SIGTERM so loops end cleanly (files closed, exit status 0)."""
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.flag = False
 
-    def install(self) -> None:
-        for sig in (signal.SIGINT, signal.SIGTERM):
+    def install(self, signals: tuple[signal.Signals, ...] = (signal.SIGINT, signal.SIGTERM)) -> None:
+        for sig in signals:
             signal.signal(sig, self._handle)
 
-    def _handle(self, signum, frame) -> None:
+    def _handle(self, signum: int, frame: object) -> None:
         self.flag = True
 
+    def __call__(self) -> bool:
+        return self.flag
 
-def run(args) -> int:
-    psk = read_psk(args.psk_file)
-    want_cartoon = args.face in ("cartoon", "both")
-    want_morph = args.face in ("morph", "both")
-    morph_assets = load_morph(args) if want_morph and not args.no_window else None
+
+def _open_dump(display: DisplayOptions, source: SourceOptions, stack: ExitStack) -> Any:
+    """The --dump-jsonl file, opened (None without one); never the file being played."""
+    path = display.dump_jsonl
+    if not path:
+        return None
+    if any(Path(path).resolve() == Path(x).resolve() for x in source.files):
+        raise UserError(f"--dump-jsonl {path} is the file being played: writing "
+                        "it would destroy it; choose another dump file")
+    try:
+        return stack.enter_context(open(path, "w", encoding="utf-8"))
+    except OSError as e:
+        raise UserError(f"cannot write {path}: {e.strerror}") from None
+
+
+def run(options: ClientOptions) -> int:
+    """Play what ``options`` ask for until the input ends, --frames, a signal or the window closes."""
+    psk = read_psk(options.source.psk_file)
+    faces, display = options.faces, options.display
+    morph_assets = (load_morph(faces.texture, faces.points, faces.edit_points)
+                    if faces.morph and not display.no_window else None)
     with ExitStack() as stack:
-        dump = None
-        if args.dump_jsonl:
-            inputs = [x for x in (args.stream, getattr(args, "fap", None)) if x and x != "-"]
-            if any(Path(args.dump_jsonl).resolve() == Path(x).resolve() for x in inputs):
-                raise UserError(f"--dump-jsonl {args.dump_jsonl} is the file being played: writing "
-                                "it would destroy it; choose another dump file")
+        dump = _open_dump(display, options.source, stack)
+        if display.screenshot_dir:
             try:
-                dump = stack.enter_context(open(args.dump_jsonl, "w", encoding="utf-8"))
+                Path(display.screenshot_dir).mkdir(parents=True, exist_ok=True)
             except OSError as e:
-                raise UserError(f"cannot write {args.dump_jsonl}: {e.strerror}") from None
-        if args.screenshot_dir:
-            try:
-                Path(args.screenshot_dir).mkdir(parents=True, exist_ok=True)
-            except OSError as e:
-                raise UserError(f"cannot create {args.screenshot_dir}: {e.strerror}") from None
+                raise UserError(f"cannot create {display.screenshot_dir}: {e.strerror}") from None
         decoder = Decoder(psk)
         if dump is not None:
-            decoder.sinks.append(JsonlDump(dump, f"--dump-jsonl {args.dump_jsonl}"))
-        for sink in build_sinks(args):
+            decoder.sinks.append(JsonlDump(dump, f"--dump-jsonl {display.dump_jsonl}"))
+        for sink in build_sinks(options.outputs):
             decoder.sinks.append(sink)
             if hasattr(sink, "close"):
                 stack.callback(sink.close)
-        delay = None if args.jitter_ms is None else args.jitter_ms / 1000
-        playback = Playback(PlaybackConfig(delay_s=delay, hold_s=args.hold_s, ease_s=args.ease_s))
-        source = make_source(args, psk)
+        source = make_source(options, psk)
         stack.callback(source.close)
+        player: Any
         if hasattr(source, "make_stage"):  # a whole room: a player per performer
-            player = source.make_stage(args, psk, dump, warn, info)
+            player = source.make_stage(options, psk, dump, warn, info)
         else:
             if hasattr(source, "bind"):  # a room performer: its receiver starts mid-show
                 source.bind(decoder)
-            player = Player(source, decoder, playback, warn=warn, info=info,
-                            head_pose=not args.no_head_pose)
+            player = Player(source, decoder, Playback(options.playback.config()), warn=warn,
+                            info=info, head_pose=faces.head_motion)
         stop = _Stop()
-        if args.no_window:
+        if display.no_window:
             stop.install()
-            status = _loop_no_window(args, player, stop)
+            status = _loop_no_window(options, player, stop)
         else:
-            views = []
-            rng = np.random.default_rng(args.seed)
-            places = getattr(player, "players", None)  # a room: faces for every place
-            for place in range(len(places)) if places else (None,):
-                if want_cartoon:
-                    views.append(("cartoon", CartoonFace(preset(args.cartoon_shape), rng=rng),
-                                  place))
-                if want_morph:
-                    texture, conf = morph_assets
-                    views.append(("morph", (MorphFace(conf, cells=args.grid, canvas=CANVAS,
-                                                      head_motion=not args.no_head_pose),
-                                            texture), place))
-            if args.headless:
+            views = _face_specs(options, player, morph_assets)
+            if display.headless:
                 stop.install()
-                status = _loop_headless(args, player, views, stop)
             else:
-                status = _loop_interactive(args, player, views, stop)
+                stop.install((signal.SIGTERM,))   # Ctrl-C: KeyboardInterrupt, status 130
+            status = _loop_window(options, player, views, stop)
         if player.fatal:
             raise UserError(player.fatal)
         info(summary(player))
         return status
 
 
-def _make_views(views, head_motion: bool = True):
+def _face_specs(options: ClientOptions, player: Any,
+                morph_assets: tuple[np.ndarray, Conformation] | None) -> list[tuple[str, Any, Any]]:
+    """``(kind, face, place)`` for every face to show: one set, or one per room place."""
+    faces = options.faces
+    specs: list[tuple[str, Any, Any]] = []
+    rng = np.random.default_rng(faces.seed)
+    places = getattr(player, "players", None)  # a room: faces for every place
+    for place in range(len(places)) if places else (None,):
+        if faces.cartoon:
+            specs.append(("cartoon", CartoonFace(preset(faces.cartoon_shape), rng=rng), place))
+        if faces.morph:
+            assert morph_assets is not None
+            texture, conf = morph_assets
+            specs.append(("morph", (MorphFace(conf, cells=faces.grid, canvas=CANVAS,
+                                              head_motion=faces.head_motion), texture), place))
+    return specs
+
+
+def _make_views(specs: list[tuple[str, Any, Any]], head_motion: bool = True) -> list[Any]:
     from animation_client.gl.view import CartoonView, MorphView
-    out = []
-    for kind, obj, place in views:
+    out: list[Any] = []
+    for kind, obj, place in specs:
+        v: Any
         if kind == "cartoon":
             v = CartoonView(obj, head_motion)
         else:
@@ -320,153 +307,46 @@ def _make_views(views, head_motion: bool = True):
     return out
 
 
-def _window(args, views, headless):
-    from animation_client.gl.view import FaceWindow, NoDisplay, open_window
+def _client_window_class() -> type:
+    from animation_client.gl.window import ClientWindow
+    return ClientWindow
+
+
+def _loop_window(options: ClientOptions, player: Any, specs: list[tuple[str, Any, Any]],
+                 stop: _Stop) -> int:
+    """The faces in a window (interactive) or on an offscreen surface (--headless)."""
+    from animation_client.gl.view import NoDisplay, open_window
+    headless = options.display.headless
+    size = options.faces.size
     try:
-        win = open_window(args.size * len(views), args.size, headless)
+        win = open_window(size * len(specs), size, headless, window_class=_client_window_class,
+                          player=player, views=_make_views(specs, options.faces.head_motion),
+                          options=options, should_stop=stop, warn=warn, info=info,
+                          canvas=CANVAS)
     except NoDisplay as e:
         raise UserError(str(e)) from None
-    overlay = args.overlay if args.overlay is not None else not headless
-    return FaceWindow(win, _make_views(views, not args.no_head_pose), args.size, overlay)
-
-
-def _loop_no_window(args, player: Player, stop: _Stop) -> int:
     prepare_realtime()
-    dt = 1.0 / args.fps
+    if headless:
+        win.run_stepped()
+    else:
+        win.run_interactive()
+    return 0
+
+
+def _loop_no_window(options: ClientOptions, player: Any, stop: _Stop) -> int:
+    prepare_realtime()
+    dt = 1.0 / options.playback.fps
+    fast, frames = options.source.fast, options.display.frames
     t0 = time.monotonic()
     i = 0
     while not stop.flag and player.fatal is None:
-        now = i * dt if args.fast else time.monotonic() - t0
+        now = i * dt if fast else time.monotonic() - t0
         player.tick(now)
         i += 1
-        if args.frames is not None and i >= args.frames:
+        if frames is not None and i >= frames:
             break
-        if player.ended and args.frames is None:
+        if player.ended and frames is None:
             break
-        if not args.fast:
+        if not fast:
             time.sleep(max(0.0, t0 + i * dt - time.monotonic()))
-    return 0
-
-
-def _save_png(path: Path, rgba: np.ndarray) -> None:
-    import cv2
-    cv2.imwrite(str(path), cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGR))
-
-
-def _loop_headless(args, player: Player, views, stop: _Stop) -> int:
-    fw = _window(args, views, headless=True)
-    dt = 1.0 / args.fps
-    t0 = time.monotonic()
-    i = 0
-    shots = Path(args.screenshot_dir) if args.screenshot_dir else None
-    fps_est = float(args.fps)
-    last = time.monotonic()
-    lead = RenderLead()
-    prepare_realtime()
-    try:
-        while not stop.flag and player.fatal is None:
-            if args.frames is not None and i >= args.frames:
-                break
-            now = i * dt if args.fast else time.monotonic() - t0
-            r0 = time.perf_counter()
-            sample = player.tick(now, None if args.fast else now + lead.lead)
-            fw.update(sample.params, now, sample.pose)
-            fw.draw(sample, player.stats,
-                    overlay_lines(player, sample, fps_est, args.jitter_ms) if fw.overlay else [])
-            if shots is not None and i % args.screenshot_every == 0:
-                _save_png(shots / f"frame_{i:05d}.png", fw.read())
-            fw.window.flip()
-            lead.rendered(time.perf_counter() - r0)
-            fw.window.dispatch_events()
-            i += 1
-            t = time.monotonic()
-            fps_est += (1.0 / max(t - last, 1e-6) - fps_est) * 0.05
-            last = t
-            if not args.fast:
-                time.sleep(max(0.0, t0 + i * dt - time.monotonic()))
-    finally:
-        fw.window.close()
-    return 0
-
-
-def _loop_interactive(args, player: Player, views, stop: _Stop) -> int:
-    fw = _window(args, views, headless=False)
-    import pyglet
-    from pyglet.window import key, mouse
-    win = fw.window
-    t0 = time.monotonic()
-    state = {"sample": None, "fps": float(args.fps), "last": t0, "frames": 0}
-    morph_view = next((v for v in fw.views if v.name == "morph"), None)
-    if morph_view is not None and args.edit_points:
-        morph_view.edit = True
-
-    # One clock: the display's. Each frame takes the input that has arrived and samples
-    # the playback at the moment it is drawn, so it shows the newest state; input never
-    # blocks it (the network thread only fills a queue).
-    lead = RenderLead()
-
-    def on_draw():
-        r0 = time.perf_counter()
-        now = time.monotonic() - t0
-        state["sample"] = sample = player.tick(now, now + lead.lead)
-        fw.update(sample.params, now, sample.pose)
-        state["fps"] += (1.0 / max(now + t0 - state["last"], 1e-6) - state["fps"]) * 0.05
-        state["last"] = now + t0
-        fw.draw(sample, player.stats,
-                overlay_lines(player, sample, state["fps"], args.jitter_ms) if fw.overlay else [])
-        lead.rendered(time.perf_counter() - r0)
-        if player.fatal or stop.flag:
-            pyglet.app.exit()
-        state["frames"] += 1
-        if args.frames is not None and state["frames"] >= args.frames:
-            pyglet.app.exit()
-
-    win.event(on_draw)
-
-    def save_points_now():
-        if morph_view is None:
-            return
-        path = args.points or "face_points.json"
-        try:
-            conf = morph_view.editor.save(path)
-        except (PointsError, OSError) as e:
-            warn(f"points not saved: {e}")
-            return
-        info(f"saved conformation points to {path}")
-        # Rebuild the morph with the new points (the texture stays).
-        morph_view.face = MorphFace(conf, cells=args.grid, canvas=CANVAS,
-                                    head_motion=not args.no_head_pose)
-
-    @win.event
-    def on_key_press(symbol, modifiers):
-        if symbol == key.O:
-            fw.overlay = not fw.overlay
-        elif symbol == key.E and morph_view is not None:
-            morph_view.edit = not morph_view.edit
-        elif symbol == key.S and morph_view is not None and morph_view.edit:
-            save_points_now()
-        elif symbol == key.TAB and morph_view is not None and morph_view.edit:
-            morph_view.editor.next()
-        elif symbol == key.R:
-            recalibrate(player, info)
-        elif symbol == key.ESCAPE:
-            pyglet.app.exit()
-            return pyglet.event.EVENT_HANDLED
-
-    @win.event
-    def on_mouse_press(x, y, button, modifiers):
-        v, c = fw.view_at(x, y)
-        if v is morph_view and v is not None and v.edit and button == mouse.LEFT:
-            v.editor.click(c / v.face.scale)
-
-    @win.event
-    def on_mouse_drag(x, y, dx, dy, buttons, modifiers):
-        v, c = fw.view_at(x, y)
-        if v is morph_view and v is not None and v.edit:
-            v.editor.drag(c / v.face.scale)
-
-    signal.signal(signal.SIGTERM, lambda *a: setattr(stop, "flag", True))
-    prepare_realtime()
-    pyglet.app.run(1.0 / args.fps)
-    win.close()
     return 0

@@ -13,68 +13,15 @@ import argparse
 import sys
 
 from animation_client import __version__
+from animation_client.options import (ClientOptions, UsageError, bounded_int, connect_target,
+                                      non_negative_float, positive_int)
 from facecast_common.errors import UserError
 
-__all__ = ["UserError", "main"]
-
-
-
-
-def host_port(text: str) -> tuple[str, int]:
-    host, sep, port = text.rpartition(":")
-    if not sep or not host:
-        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
-    try:
-        p = int(port)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"port {port!r} is not a number") from None
-    if not 1 <= p <= 65535:
-        raise argparse.ArgumentTypeError(f"port {p} is not in 1..65535")
-    return host.strip("[]"), p
-
-
-def connect_target(text: str):
-    """HOST:PORT of a daemon, or a room URL (protocol.rooms.RoomUrl)."""
-    if "://" in text:
-        from protocol.rooms import RoomError, parse_room_url
-        try:
-            return parse_room_url(text)
-        except RoomError as e:
-            raise argparse.ArgumentTypeError(str(e)) from None
-    return host_port(text)
-
-
-def positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if v <= 0:
-        raise argparse.ArgumentTypeError(f"{v} must be positive")
-    return v
-
-
-def bounded_int(lo: int, hi: int):
-    """An argparse type for whole numbers in [lo, hi] (grids and windows beyond it cannot render)."""
-    def parse(text: str) -> int:
-        v = positive_int(text)
-        if not lo <= v <= hi:
-            raise argparse.ArgumentTypeError(f"{v} is not in {lo}..{hi}")
-        return v
-    return parse
-
-
-def non_negative_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not v >= 0 or v != v or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"{text} must be a finite number, not negative")
-    return v
+__all__ = ["UserError", "build_parser", "main", "parse_options"]
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``animation-client`` argument parser (its options become a :class:`ClientOptions`)."""
     p = argparse.ArgumentParser(
         prog="animation-client",
         description="Play a facecast stream on a cartoon face and a Beier-Neely morphed face.",
@@ -145,18 +92,21 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv=None) -> int:
+def parse_options(argv: list[str] | None = None) -> ClientOptions:
+    """The command line parsed and checked (argparse exits with status 2 on a usage error)."""
     parser = build_parser()
-    args = parser.parse_args(argv)
-    if args.screenshot_dir and not args.headless:
-        parser.error("--screenshot-dir needs --headless")
-    if args.headless and args.no_window:
-        parser.error("--headless and --no-window exclude each other")
-    if args.speed <= 0:
-        parser.error("--speed must be positive")
+    try:
+        return ClientOptions.from_namespace(parser.parse_args(argv))
+    except UsageError as e:
+        parser.error(str(e))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``animation-client``: run the client; exit status 2 for an error the user can fix."""
+    options = parse_options(argv)
     from animation_client.app import run
     try:
-        return run(args)
+        return run(options)
     except UserError as e:
         print(f"animation-client: error: {e}", file=sys.stderr)
         return 2

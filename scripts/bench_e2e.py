@@ -208,11 +208,7 @@ def run_client(port: int, seconds: float, *, draw: bool, warmup: float = 1.0, fp
         from animation_client.faces.cartoon import CartoonFace, preset
         from animation_client.faces.morph_face import MorphFace
         from animation_client.gl.view import CartoonView, FaceWindow, MorphView, open_window
-
-        class _A:
-            texture = points = None
-            edit_points = False
-        texture, conf = load_morph(_A)
+        texture, conf = load_morph()
         views = [CartoonView(CartoonFace(preset("standard"), rng=np.random.default_rng(0))),
                  MorphView(MorphFace(conf, cells=80, canvas=CANVAS), texture, CANVAS)]
         win = open_window(512 * 2, 512, headless=True)

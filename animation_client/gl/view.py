@@ -6,6 +6,9 @@ must be set before ``pyglet.window`` is first imported (see :func:`open_window`)
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import numpy as np
 
 from animation_client.faces.cartoon import BACKGROUND, CartoonFace, Part, ellipse, fan
@@ -23,7 +26,14 @@ class NoDisplay(Exception):
     """No display to open a window on."""
 
 
-def open_window(width: int, height: int, headless: bool, caption: str = "facecast"):
+def open_window(width: int, height: int, headless: bool, caption: str = "facecast",
+                window_class: Callable[..., Any] | None = None, **extra: Any) -> Any:
+    """A pyglet window (offscreen when ``headless``) with an 8-bit RGBA, GL 3.3 context.
+
+    ``window_class`` is called (after the headless choice is made, so it may import
+    ``pyglet.window``) to give the ``pyglet.window.Window`` subclass to make, with
+    ``extra`` passed to it; NoDisplay (one line saying what to do) when none can open.
+    """
     import os
     import sys
     import pyglet
@@ -37,11 +47,12 @@ def open_window(width: int, height: int, headless: bool, caption: str = "facecas
         import pyglet.window
     except Exception as e:  # the shadow window needs a display
         raise NoDisplay(f"cannot open a window ({e}); use --headless to render offscreen") from None
-    config = gl.Config(major_version=3, minor_version=3, forward_compatible=True, red_size=8,
-                       green_size=8, blue_size=8, alpha_size=8, double_buffer=True)
+    config = gl.Config(major_version=3, minor_version=3, forward_compatible=True,  # type: ignore[abstract]
+                       red_size=8, green_size=8, blue_size=8, alpha_size=8, double_buffer=True)
     try:
-        return pyglet.window.Window(width, height, caption=caption, config=config,
-                                    visible=not headless, resizable=False, vsync=not headless)
+        cls = pyglet.window.Window if window_class is None else window_class()
+        return cls(width=width, height=height, caption=caption, config=config,
+                   visible=not headless, resizable=False, vsync=not headless, **extra)
     except pyglet.window.NoSuchConfigException as e:
         raise NoDisplay(f"no OpenGL 3.3 configuration with 8-bit RGBA available: {e}") from None
     except Exception as e:  # pyglet raises several kinds when there is no X display
@@ -77,8 +88,8 @@ class MorphView:
         self.face = face
         self.texture = texture
         self.canvas = canvas
-        self.grid = None
-        self._grid_face = None
+        self.grid: Any = None                  # the GL grid, built on first draw
+        self._grid_face: MorphFace | None = None
         self.edit = False
         self.motion = HeadMotion(enabled=head_motion)
         from animation_client.faces.points import PointEditor
@@ -135,10 +146,15 @@ class FaceWindow:
         self.size = size
         self.overlay = overlay
         self.renderer = Renderer()
+        from pyglet import graphics
         self._text = text
-        self.labels: list = []
+        # Two batches, drawn in order over their own backings: the stream-state caption,
+        # then the overlay lines.
+        self.state_batch = graphics.Batch()
+        self.overlay_batch = graphics.Batch()
+        self.labels: list[Any] = []
         self.state_label = text.Label("", x=8, y=size - 8, anchor_y="top", font_size=11,
-                                      color=HOLD_COLOUR)
+                                      color=HOLD_COLOUR, batch=self.state_batch)
 
     def update(self, params, now: float, pose=None) -> None:
         for v in self.views:
@@ -147,7 +163,10 @@ class FaceWindow:
     def _set_lines(self, lines: list[str]) -> None:
         while len(self.labels) < len(lines):
             self.labels.append(self._text.Label("", font_size=self.FONT_SIZE, anchor_y="bottom",
-                                                color=(255, 255, 255, 255)))
+                                                color=(255, 255, 255, 255),
+                                                batch=self.overlay_batch))
+        for lab in self.labels[len(lines):]:
+            lab.delete()
         del self.labels[len(lines):]
         for lab, line in zip(self.labels, lines):
             if lab.text != line:
@@ -198,14 +217,14 @@ class FaceWindow:
             self.state_label.x, self.state_label.y = 10, self.size - 8
             w, h = self.state_label.content_width, self.state_label.content_height
             self._backing((4, self.size - 8 - h - 2, w + 12, h + 4))
-            self.state_label.draw()
+            self.state_batch.draw()
         if self.overlay and overlay_lines:
-            x, y, w, h = self.overlay_box(overlay_lines)
-            self._backing((x, y, w, h))
+            ox, oy, ow, oh = self.overlay_box(overlay_lines)
+            self._backing((ox, oy, ow, oh))
             lead = int(self.FONT_SIZE * 1.6)
             for j, lab in enumerate(reversed(self.labels)):
-                lab.x, lab.y = x + 6, y + 6 + j * lead
-                lab.draw()
+                lab.x, lab.y = ox + 6, oy + 6 + j * lead
+            self.overlay_batch.draw()
 
     def view_at(self, x: float, y: float):
         """The view under window point (x, y) (pyglet: y up), with canvas coordinates (y down)."""

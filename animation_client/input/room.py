@@ -184,20 +184,20 @@ class RoomSource:
                 pass
             self._thread.join(timeout=3.0)
 
-    def make_stage(self, args, psk, dump, warn, info):
-        """A RoomStage for every performer of the room (called by the app with its options)."""
+    def make_stage(self, options, psk, dump, warn, info):
+        """A RoomStage for every performer of the room (``options``: the app's ClientOptions)."""
         from animation_client.playback.decoder import Decoder
         from animation_client.playback.player import Player
-        from animation_client.playback.timeline import Playback, PlaybackConfig
+        from animation_client.playback.timeline import Playback
         from animation_client.playback.stage import MAX_PLACES, RoomStage
-        delay = None if args.jitter_ms is None else args.jitter_ms / 1000   # None: adaptive
-        cfg = PlaybackConfig(delay_s=delay, hold_s=args.hold_s, ease_s=args.ease_s)
+        cfg = options.playback.config()   # jitter delay None: adaptive
         names = self.discover(0.5)
-        places = args.performers or min(MAX_PLACES, max(1, len(names)))
-        faces = 1 if args.face != "both" else 2
-        if not args.no_window and places * faces * args.size > MAX_WINDOW:
-            from animation_client.cli import UserError
-            raise UserError(f"{places} performers x {faces} faces x {args.size} px is wider than "
+        places = options.room.performers or min(MAX_PLACES, max(1, len(names)))
+        faces = 1 if options.faces.face != "both" else 2
+        size = options.faces.size
+        if not options.display.no_window and places * faces * size > MAX_WINDOW:
+            from facecast_common.errors import UserError
+            raise UserError(f"{places} performers x {faces} faces x {size} px is wider than "
                             f"{MAX_WINDOW} px: give a smaller --size, --face cartoon or morph, "
                             "or fewer --performers")
 
@@ -209,7 +209,7 @@ class RoomSource:
             feed.bind(decoder)
             return Player(feed, decoder, Playback(cfg), warn=warn,
                           info=(lambda text: info(text)) if info else None,
-                          head_pose=not args.no_head_pose)
+                          head_pose=options.faces.head_motion)
         return RoomStage(self, make_player, places, names, warn=warn, info=info, playback_config=cfg)
 
     # -- network thread -------------------------------------------------------
@@ -477,25 +477,27 @@ def add_room_arguments(p) -> None:
     rooms.add_nats_arguments(p)
 
 
-def open_room(args, psk):
-    """The input for a room URL: a PerformerFeed (one performer) or the RoomSource (all)."""
-    from animation_client.cli import UserError
-    url = args.connect
+def open_room(url, psk, room, *, wait=False, vmc_out=None):
+    """The input for a room URL: a PerformerFeed (one performer) or the RoomSource (all).
+
+    ``room`` holds the places and broker credentials (the app's RoomOptions);
+    ``wait`` keeps retrying the first connection; ``vmc_out`` is the --vmc-out target if any.
+    """
+    from facecast_common.errors import UserError
     try:
-        options = rooms.connect_options(url, args)
+        options = rooms.connect_options(url, room)
     except rooms.RoomError as e:
         raise UserError(str(e)) from None
-    n = getattr(args, "performers", None)
+    n = room.performers
     if n is not None and not 1 <= n <= 64:
         raise UserError(f"--performers {n}: give 1..64 places")
-    if url.performer is None and getattr(args, "vmc_out", None):
+    if url.performer is None and vmc_out:
         raise UserError("--vmc-out drives one avatar: name the performer in the URL "
                         f"({url.server}/{url.room}/PERFORMER)")
-    room = RoomSource(url, psk, options, wait=args.wait)
+    source = RoomSource(url, psk, options, wait=wait)
     if url.performer is not None:
-        feed = room.feed(url.performer, with_room_events=True)
-        return feed
-    return room
+        return source.feed(url.performer, with_room_events=True)
+    return source
 
 
 

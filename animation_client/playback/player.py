@@ -10,10 +10,10 @@ offscreen, or with no window at all.
 from __future__ import annotations
 
 import time
-from collections import deque
 from dataclasses import dataclass
 
 from animation_client.playback.decoder import AppliedFrame, Decoder
+from animation_client.playback.pacing import FrameRateMeter
 from animation_client.input.events import End, Fatal, Packet, Session, State, TrackerState, Warning
 from animation_client.playback.timeline import Playback, PlaybackSample, pose_rows
 
@@ -61,7 +61,7 @@ class Player:
         self.stats = Stats()
         self.fatal: str | None = None
         self.ended = False
-        self._arrivals: deque[float] = deque()
+        self._arrivals = FrameRateMeter()   # frames applied in the last second
         self._status_requested_at: float | None = None
         self.last_sample: PlaybackSample | None = None
         decoder.sinks.insert(0, self._to_playback)
@@ -74,7 +74,7 @@ class Player:
             fw = calibration.metrics.face_width
             pose = pose_rows(hp.roll, hp.scale, hp.x / fw, hp.y / fw, hp.yaw, hp.pitch)
         self.playback.push(frame.index, frame.t_us, frame.params_array(), frame.arrival, pose)
-        self._arrivals.append(frame.arrival)
+        self._arrivals.add(frame.arrival)
         # Capture times of a recording are in the past: no meaningful latency then. Nor
         # before a calibration ties the capture clock to the wall clock, or from a capture
         # time that is not on it at all (the line would read "1797302079474 ms").
@@ -131,10 +131,8 @@ class Player:
             if request is not None:
                 request()
             self._status_requested_at = now
-        while self._arrivals and self._arrivals[0] < now - 1.0:
-            self._arrivals.popleft()
         s = self.stats
-        s.frame_rate = float(len(self._arrivals))
+        s.frame_rate = self._arrivals.rate(now)
         s.loss = d.loss_ratio()
         s.received = d.applied
         s.dropped = sum(d.dropped.values())
