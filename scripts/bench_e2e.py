@@ -52,7 +52,7 @@ sys.path.insert(0, str(ROOT / "scripts"))
 import numpy as np  # noqa: E402
 
 import processes  # noqa: E402
-from demo_media import read_frames  # noqa: E402
+from animation_client.demo.media import read_frames  # noqa: E402
 import protocol  # noqa: E402
 import wire_formats  # noqa: E402
 

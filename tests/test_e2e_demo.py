@@ -8,10 +8,8 @@ import sys
 import cv2
 import numpy as np
 
+from animation_client.demo.media import read_frames
 from tests.e2e_support import ROOT, python_env
-
-sys.path.insert(0, str(ROOT / "scripts"))
-from demo_media import read_frames  # noqa: E402
 
 
 def test_headless_demo_writes_video_and_contact_sheet(tmp_path):

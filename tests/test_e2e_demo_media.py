@@ -3,14 +3,10 @@
 from __future__ import annotations
 
 import socket
-import sys
 
 import numpy as np
 
-from tests.e2e_support import ROOT
-
-sys.path.insert(0, str(ROOT / "scripts"))
-import demo_media  # noqa: E402
+from animation_client.demo import media as demo_media
 
 
 def test_side_by_side_scales_panels_to_one_height_in_order():
@@ -95,7 +91,7 @@ def _row(seq, frame, t_frame):
 
 
 def test_performer_indices_follow_drops_and_stalls():
-    import demo
+    from animation_client.demo import performer as demo
     rows = [_row(s, s + 3, s + 3) for s in range(0, 10)]           # 3 frames before calibration
     rows += [_row(10, 15, 15)]                                     # frames 13, 14 captured, not sent
     rows += [_row(11, 16, 19)]                                     # the source stalled 3 frames

@@ -147,7 +147,7 @@ class VideoOut:
         if self._w is None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             h, w = frame.shape[:2]
-            self._w = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"MJPG"), self.fps,
+            self._w = cv2.VideoWriter(str(self.path), cv2.VideoWriter.fourcc(*"MJPG"), self.fps,
                                       (w - w % 2, h - h % 2))
             if not self._w.isOpened():
                 raise OSError(f"OpenCV cannot write {self.path} (MJPG/AVI)")

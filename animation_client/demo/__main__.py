@@ -1,0 +1,3 @@
+from animation_client.demo.cli import main
+
+raise SystemExit(main())
