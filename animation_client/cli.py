@@ -13,8 +13,14 @@ import argparse
 import sys
 
 from animation_client import __version__
-from animation_client.options import (ClientOptions, UsageError, bounded_int, connect_target,
-                                      non_negative_float, positive_int)
+from animation_client.options import (
+    ClientOptions,
+    UsageError,
+    bounded_int,
+    connect_target,
+    non_negative_float,
+    positive_int,
+)
 from facecast_common.errors import UserError
 
 __all__ = ["UserError", "build_parser", "main", "parse_options"]

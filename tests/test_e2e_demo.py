@@ -69,6 +69,7 @@ def test_ctrl_c_stops_demo_and_both_processes(tmp_path):
 
 def test_webcam_without_a_camera_is_one_line(tmp_path):
     import glob
+
     import pytest
     if glob.glob("/dev/video*"):
         pytest.skip("this machine has a camera")
@@ -84,6 +85,7 @@ def test_demo_with_a_display_opens_the_client_window_and_the_performer_window(tm
     import os
     import shutil
     import time
+
     import pytest
     if shutil.which("Xvfb") is None:
         pytest.skip("Xvfb is not installed")

@@ -18,10 +18,15 @@ import numpy as np
 
 from animation_client.demo import processes
 from animation_client.demo.media import VideoOut, display_available, pick_expressive, side_by_side
-from animation_client.demo.performer import (activity, init_worker, performer_indices,
-                                             recorded_poses, worker_image)
-from animation_client.demo.processes import Proc, read_dump
 from animation_client.demo.options import DemoOptions
+from animation_client.demo.performer import (
+    activity,
+    init_worker,
+    performer_indices,
+    recorded_poses,
+    worker_image,
+)
+from animation_client.demo.processes import Proc, read_dump
 from animation_client.demo.report import DemoError, finish, log
 
 __all__ = ["count_lines", "lost_frames", "render_session", "run_live", "start_daemon"]

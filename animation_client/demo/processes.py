@@ -107,10 +107,14 @@ def wait_listening(p: subprocess.Popen[Any], timeout: float) -> int | None:
             return None
         m = re.search(r"listening on [\d.]+:(\d+)", line)
         if m:
-            stderr = p.stderr
-            threading.Thread(target=lambda: [None for _ in stderr], daemon=True).start()
+            threading.Thread(target=_drain, args=(p.stderr,), daemon=True).start()
             return int(m.group(1))
     return None
+
+
+def _drain(stream: Any) -> None:
+    for _ in stream:
+        pass
 
 
 def read_dump(path: Path) -> list[dict[str, Any]]:

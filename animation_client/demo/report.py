@@ -5,6 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 from pathlib import Path
+
 import numpy as np
 
 from animation_client.demo.media import VideoOut, contact_sheet

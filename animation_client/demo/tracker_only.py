@@ -25,7 +25,8 @@ def run_tracker_only(a: DemoOptions) -> int:
     from tracker_server.synthetic.performer import SyntheticPerformer
 
     perf = SyntheticPerformer(a.scenario, seed=a.seed)
-    pipe = Pipeline(TrackerConfig(hsv_low=perf.hsv_low, hsv_high=perf.hsv_high))
+    lo, hi = perf.hsv_low, perf.hsv_high     # the bead colour the performer was painted with
+    pipe = Pipeline(TrackerConfig(hsv_low=(lo[0], lo[1], lo[2]), hsv_high=(hi[0], hi[1], hi[2])))
     n = int((a.seconds or 10.0) * perf.fps)
     log(f"tracking {n} frames of the synthetic performer ({a.scenario!r}) in-process "
         "(daemon or client not installed)")
@@ -83,6 +84,7 @@ def param_bars(params: np.ndarray | None, truth: np.ndarray | None,
                size: tuple[int, int] = (360, 360)) -> np.ndarray:
     """The 10 expression markers' (h, v) as bars (tracked) with ticks (ground truth)."""
     import cv2
+
     import protocol
     h, w = size
     img = np.full((h, w, 3), 245, np.uint8)

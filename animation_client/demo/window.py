@@ -13,16 +13,16 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor
 from pathlib import Path
-
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import pyglet
 
 from animation_client.demo.performer import init_worker, worker_frame, worker_offset
+
 
 class DumpTail:
     """New rows of a growing JSONL file, without re-reading it."""
@@ -48,7 +48,7 @@ class DumpTail:
         return new
 
 
-class PerformerWindow(pyglet.window.Window):  # type: ignore[misc]
+class PerformerWindow(pyglet.window.Window):
     """The newest performer frame rendered, with its number; ``update`` fetches and submits.
 
     ``pool`` is a one-worker ProcessPoolExecutor initialised with

@@ -36,6 +36,7 @@ def open_window(width: int, height: int, headless: bool, caption: str = "facecas
     """
     import os
     import sys
+
     import pyglet
     if headless:
         pyglet.options["headless"] = True
@@ -195,6 +196,7 @@ class FaceWindow:
 
     def draw(self, sample, stats, overlay_lines: list[str]) -> None:
         from pyglet import gl
+
         from animation_client.gl.render import begin_frame
         self.window.switch_to()
         begin_frame()

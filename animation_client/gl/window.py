@@ -53,7 +53,7 @@ def _save_png(path: Path, rgba: np.ndarray) -> None:
     cv2.imwrite(str(path), cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGR))
 
 
-class ClientWindow(pyglet.window.Window):  # type: ignore[misc]
+class ClientWindow(pyglet.window.Window):
     """The faces of ``views`` side by side, following ``player``.
 
     Parameters

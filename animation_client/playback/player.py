@@ -12,9 +12,9 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
+from animation_client.input.events import End, Fatal, Packet, Session, State, TrackerState, Warning
 from animation_client.playback.decoder import AppliedFrame, Decoder
 from animation_client.playback.pacing import FrameRateMeter
-from animation_client.input.events import End, Fatal, Packet, Session, State, TrackerState, Warning
 from animation_client.playback.timeline import Playback, PlaybackSample, pose_rows
 
 
