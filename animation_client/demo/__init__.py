@@ -15,7 +15,7 @@ Modules: :mod:`~animation_client.demo.cli` (the command line),
 faces rendered offscreen), :mod:`~animation_client.demo.tracker_only` (the
 in-process fallback), :mod:`~animation_client.demo.performer` (lining rows up
 with the performer's frames), :mod:`~animation_client.demo.window` (the
-performer window), :mod:`~animation_client.demo.media` (pictures and video),
-:mod:`~animation_client.demo.processes` (child processes with logs) and
-:mod:`~animation_client.demo.report` (what a run leaves behind).
+performer window), :mod:`~animation_client.demo.media` (pictures and video) and
+:mod:`~animation_client.demo.report` (what a run leaves behind); the daemon
+and client run as children through :mod:`facecast_common.processes`.
 """

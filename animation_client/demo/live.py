@@ -16,7 +16,6 @@ from typing import Any
 
 import numpy as np
 
-from animation_client.demo import processes
 from animation_client.demo.media import VideoOut, display_available, pick_expressive, side_by_side
 from animation_client.demo.options import DemoOptions
 from animation_client.demo.performer import (
@@ -26,8 +25,9 @@ from animation_client.demo.performer import (
     recorded_poses,
     worker_image,
 )
-from animation_client.demo.processes import Proc, read_dump
 from animation_client.demo.report import DemoError, finish, log
+from facecast_common import processes
+from facecast_common.processes import Proc, read_dump
 
 __all__ = ["count_lines", "lost_frames", "render_session", "run_live", "start_daemon"]
 

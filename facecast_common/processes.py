@@ -1,5 +1,4 @@
-"""Child processes for the demo, the benchmarks and the end-to-end tests: the daemon and the
-client, with logs.
+"""Child processes for the demo and the benchmark: the daemon and the client, with logs.
 
 Each child's stdout and stderr go to a log file; stopping sends SIGINT (both
 programs shut down cleanly on it) and kills only if that does not work.
@@ -13,16 +12,11 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any
 
-from facecast_common.errors import UserError
-
-ROOT = Path(__file__).resolve().parents[2]   # the checkout: children import from it first
-
-__all__ = ["Proc", "ROOT", "StartError", "read_dump", "start_daemon", "wait_listening"]
+ROOT = Path(__file__).resolve().parent.parent
 
 
-class StartError(UserError):
+class StartError(Exception):
     """A child did not start; the message says why (its last log line)."""
 
 
@@ -40,18 +34,15 @@ class Proc:
                                   start_new_session=True)  # Ctrl-C reaches us; we stop it
 
     def alive(self) -> bool:
-        """True while the child runs."""
         return self.p.poll() is None
 
     def log_text(self) -> str:
-        """Everything the child has written so far."""
         try:
             return self.log_path.read_text(errors="replace")
         except OSError:
             return ""
 
     def last_line(self) -> str:
-        """The child's last non-blank line of output (what it said before stopping)."""
         lines = [ln for ln in self.log_text().splitlines() if ln.strip()]
         return lines[-1] if lines else "(no output)"
 
@@ -63,7 +54,6 @@ class Proc:
         return self.p.returncode
 
     def stop(self, timeout: float = 5.0) -> int | None:
-        """SIGINT (a clean shutdown), SIGKILL if that takes longer than ``timeout``; its status."""
         if self.alive():
             self.p.send_signal(signal.SIGINT)
             try:
@@ -93,7 +83,7 @@ def start_daemon(args: list[str], log_path: Path, timeout: float = 60.0,
     raise StartError(f"the daemon reported no listening port within {timeout:g} s; see {log_path}")
 
 
-def wait_listening(p: subprocess.Popen[Any], timeout: float) -> int | None:
+def wait_listening(p: subprocess.Popen, timeout: float) -> int | None:
     """The TCP port a ``serve`` child prints ("listening on HOST:PORT") on its text stderr,
     or None if it ends or the time runs out first. The rest of stderr is then drained in
     a thread, so a chatty child never blocks on a full pipe."""
@@ -101,27 +91,21 @@ def wait_listening(p: subprocess.Popen[Any], timeout: float) -> int | None:
     import threading
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        assert p.stderr is not None
         line = p.stderr.readline()
         if not line:
             return None
         m = re.search(r"listening on [\d.]+:(\d+)", line)
         if m:
-            threading.Thread(target=_drain, args=(p.stderr,), daemon=True).start()
+            threading.Thread(target=lambda: [None for _ in p.stderr], daemon=True).start()
             return int(m.group(1))
     return None
 
 
-def _drain(stream: Any) -> None:
-    for _ in stream:
-        pass
-
-
-def read_dump(path: Path) -> list[dict[str, Any]]:
+def read_dump(path: Path) -> list[dict]:
     """The rows of a client's ``--dump-jsonl`` so far (a line being written is left out)."""
     import json
 
-    rows: list[dict[str, Any]] = []
+    rows = []
     try:
         with open(path) as f:
             for line in f:
