@@ -8,12 +8,12 @@ keeps them level, and the overlay covers no face.
 """
 
 import math
-import sys
 
 import numpy as np
 import pytest
 
 from animation_client.faces import cartoon
+from animation_client.faces import fold_sweep as fold_check
 from animation_client.faces import morph
 from animation_client.faces.fold import FoldGuard, grid_areas, signed_areas
 from animation_client.faces.head import HeadGeometry, HeadMotion, Limits, Pose
@@ -21,11 +21,8 @@ from animation_client.faces.morph_face import MorphFace, plausible
 from animation_client.playback.timeline import pose_rows
 from animation_client.faces.points import load_points
 from protocol.frame import HeadPose
-from tests.client_support import ROOT, colour_mask, jaw, load_png, neutral_params, run_client, write_stream
+from tests.client_support import colour_mask, jaw, load_png, neutral_params, run_client, write_stream
 from tests.test_client_morph import bilinear, reference_warp
-
-sys.path.insert(0, str(ROOT / "scripts"))
-import fold_check  # noqa: E402
 
 IRIS = (80, 110, 70)      # the default face's irises (texture.py)
 
