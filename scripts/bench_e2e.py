@@ -184,7 +184,7 @@ def run_client(port: int, seconds: float, *, draw: bool, warmup: float = 1.0, fp
                delay_s: float | None = None) -> tuple[Timings, dict]:
     """Connect, play for ``warmup + seconds``, return timings of the last ``seconds``.
 
-    The loop is the client's headless loop (animation_client.app) with timing hooks.
+    The loop is the client's headless loop (animation_client.gl.window) with timing hooks.
     """
     import gc
 

@@ -186,6 +186,9 @@ class ClientWindow(pyglet.window.Window):
     # -- loops -------------------------------------------------------------------
 
     def _step(self, dt: float) -> None:
+        if self.has_exit or self.context is None:   # closed by the user: nothing to draw on
+            pyglet.app.exit()
+            return
         self.update(dt)
         self.draw(dt)
         if self.finished():
@@ -203,6 +206,18 @@ class ClientWindow(pyglet.window.Window):
             pyglet.clock.unschedule(self._step)
             self.close()
 
+    def render_frame(self, dt: float) -> None:
+        """Draw, time and screenshot one frame, then flip: :meth:`draw` for a window stepped by hand.
+
+        Outside ``pyglet.app`` a window queues the events it dispatches until
+        ``dispatch_events``, which would run the drawing after the flip; here the
+        handlers are called in order.
+        """
+        self.switch_to()
+        self.on_draw()
+        self.on_refresh(dt)
+        self.flip()
+
     def run_stepped(self) -> None:
         """Offscreen: step the loop by hand at the display rate (--fast: as fast as it renders)."""
         dt = 1.0 / self.options.playback.fps
@@ -214,7 +229,7 @@ class ClientWindow(pyglet.window.Window):
                 if fast:
                     self._fast_now = i * dt
                 self.update(dt)
-                self.draw(dt)
+                self.render_frame(dt)
                 self.dispatch_events()
                 i += 1
                 if not fast:

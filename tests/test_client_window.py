@@ -1,0 +1,81 @@
+"""The client window's handlers: the keys and the point editor, on an offscreen window.
+
+The window runs in a child process: pyglet's headless choice is made once per
+process, before its window module is imported.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+from tests.client_support import ROOT, jaw, neutral_params, write_stream
+
+CHILD = r"""
+import json, sys
+import pyglet
+pyglet.options["headless"] = True
+from pyglet.window import key, mouse
+
+from animation_client import app
+from animation_client.cli import parse_options
+from animation_client.playback.decoder import Decoder
+from animation_client.playback.player import Player
+from animation_client.playback.timeline import Playback
+
+stream, points = sys.argv[1], sys.argv[2]
+options = parse_options(["--stream", stream, "--headless", "--fast", "--size", "96",
+                         "--points", points, "--edit-points"])
+said = []
+texture, conf = app.load_morph(None, points, True)
+player = Player(app.make_source(options, None), Decoder(), Playback(options.playback.config()),
+                warn=said.append, info=said.append)
+specs = app._face_specs(options, player, (texture, conf))
+from animation_client.gl.view import open_window
+win = open_window(96 * len(specs), 96, True, window_class=app._client_window_class,
+                  player=player, views=app._make_views(specs), options=options,
+                  should_stop=lambda: False, warn=said.append, info=said.append, canvas=app.CANVAS)
+out = {"overlay0": win.faces.overlay}
+win.update(1 / 60)
+win.render_frame(1 / 60)
+win.on_key_press(key.O, 0)
+out["overlay1"] = win.faces.overlay
+mv = win.morph_view
+out["edit0"] = mv.edit
+win.on_key_press(key.E, 0)
+out["edit1"] = mv.edit
+sel = mv.editor.selected
+win.on_key_press(key.TAB, 0)
+out["tab_moved"] = mv.editor.selected != sel
+x, y = mv.editor.points[0] * mv.face.scale * 96 / mv.canvas
+win.on_mouse_press(96 + x, 96 - y, mouse.LEFT, 0)
+out["clicked"] = mv.editor.selected
+old_face = mv.face
+win.on_key_press(key.S, 0)
+out["rebuilt"] = mv.face is not old_face
+win.on_key_press(key.R, 0)
+out["said"] = said
+out["frames"] = win.frames
+win.close()
+print(json.dumps(out))
+"""
+
+
+def test_keys_and_point_editor(tmp_path):
+    stream = tmp_path / "s.fcs"
+    write_stream(stream, [(0.2, neutral_params()), (0.2, jaw(0.5))])
+    points = tmp_path / "points.json"
+    r = subprocess.run([sys.executable, "-c", CHILD, str(stream), str(points)], cwd=ROOT,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out["overlay0"] is False and out["overlay1"] is True        # O, headless: off, then on
+    assert out["edit0"] is False and out["edit1"] is True              # E enters edit mode
+    assert out["tab_moved"]                                            # Tab: the next point
+    assert out["clicked"] == 0                                         # a click picks a point
+    assert out["rebuilt"] and points.exists()                          # S saves and re-morphs
+    assert json.loads(points.read_text())                              # a points file, not junk
+    assert f"saved conformation points to {points}" in out["said"]
+    assert any("recalibration needs a live session" in s for s in out["said"])   # R, no daemon
+    assert out["frames"] == 1
