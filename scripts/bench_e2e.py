@@ -52,7 +52,7 @@ sys.path.insert(0, str(ROOT / "scripts"))
 import numpy as np  # noqa: E402
 
 import processes  # noqa: E402
-from demo_media import read_frames  # noqa: E402
+from animation_client.demo.media import read_frames  # noqa: E402
 import protocol  # noqa: E402
 import wire_formats  # noqa: E402
 
@@ -184,7 +184,7 @@ def run_client(port: int, seconds: float, *, draw: bool, warmup: float = 1.0, fp
                delay_s: float | None = None) -> tuple[Timings, dict]:
     """Connect, play for ``warmup + seconds``, return timings of the last ``seconds``.
 
-    The loop is the client's headless loop (animation_client.app) with timing hooks.
+    The loop is the client's headless loop (animation_client.gl.window) with timing hooks.
     """
     import gc
 
@@ -208,11 +208,7 @@ def run_client(port: int, seconds: float, *, draw: bool, warmup: float = 1.0, fp
         from animation_client.faces.cartoon import CartoonFace, preset
         from animation_client.faces.morph_face import MorphFace
         from animation_client.gl.view import CartoonView, FaceWindow, MorphView, open_window
-
-        class _A:
-            texture = points = None
-            edit_points = False
-        texture, conf = load_morph(_A)
+        texture, conf = load_morph()
         views = [CartoonView(CartoonFace(preset("standard"), rng=np.random.default_rng(0))),
                  MorphView(MorphFace(conf, cells=80, canvas=CANVAS), texture, CANVAS)]
         win = open_window(512 * 2, 512, headless=True)
