@@ -1,12 +1,8 @@
 #!/usr/bin/env python3
 """Draw the bead guide picture: where the 14 beads go, named in the performer's terms.
 
-The face is the synthetic performer's neutral, frontal frame (the same head,
-bead sites and bead sizes the tracker is tested on), rendered large, with each
-bead circled and labelled. The camera sees the performer as another person
-does, so beads on the performer's *right* appear on the *left* of the image:
-the labels say "your right ..." there. Reference beads (forehead, cheekbones)
-are drawn with a double ring: they are the larger ones.
+The picture itself (the synthetic performer's neutral face, each bead ringed and
+named) is drawn by tracker_server.synthetic.bead_guide; this is its command line.
 
     python scripts/make_bead_guide.py [--out docs/beads.png] [--size 560]
 """
