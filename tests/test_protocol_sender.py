@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 import pytest
-from protocol_cases import NONCE_C, NONCE_S, SID, cases
+from protocol.vectors import NONCE_C, NONCE_S, SID, cases
 
 import protocol
 from protocol.auth import FrameSigner, derive_connection_key, sign_frame
