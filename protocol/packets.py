@@ -5,7 +5,7 @@ from __future__ import annotations
 from .calibration import CalibrationPacket, decode_calibration, encode_calibration
 from .errors import FieldOutOfRange
 from .frame import FramePacket, decode_frame, encode_frame
-from .session import _TYPE_OF, decode_session, encode_session
+from .session import SessionMessage, decode_session, encode_session
 from .wire import SUPPORTED_VERSIONS, PacketType, parse_header
 
 _FRAME = int(PacketType.FRAME)
@@ -17,7 +17,7 @@ def encode(packet) -> bytes:
         return encode_frame(packet)
     if type(packet) is CalibrationPacket:
         return encode_calibration(packet)
-    if type(packet) in _TYPE_OF:
+    if isinstance(packet, SessionMessage):
         return encode_session(packet)
     raise TypeError(f"not a facecast packet: {type(packet).__name__}")
 
