@@ -339,7 +339,7 @@ class MessageReader:
         stay buffered, so a caller with a budget does no work beyond it)."""
         buf = self._buf
         buf += data
-        out = []
+        out: list[bytes] = []
         pos, end = 0, len(buf)
         while end - pos >= LENGTH.size:
             if max_messages is not None and len(out) >= max_messages:

@@ -9,7 +9,7 @@ import pytest
 import protocol
 from protocol import ErrorCode, frame_message
 from protocol.auth import handshake_proof
-from tracker_server.daemon.session_state import (Close, Established, RecalibrationRequested, Send,
+from protocol.connection import (Close, Established, RecalibrationRequested, Send,
                                           ServerSession, StatusRequested, SubscribeTo,
                                           UnsubscribeAll)
 

@@ -1,7 +1,7 @@
-"""asyncio TCP endpoint: one :class:`ClientConnection` per client, thin over session_state.
+"""asyncio TCP endpoint: one :class:`ClientConnection` per client, thin over protocol.connection.
 
 The connection owns the socket-level defences; the protocol logic lives in
-:class:`~tracker_server.daemon.session_state.ServerSession`:
+:class:`~protocol.connection.ServerSession`:
 
 - a handshake deadline, and a deadline for finishing any message once begun,
   so a slow or idle peer cannot hold a slot;
@@ -9,7 +9,7 @@ The connection owns the socket-level defences; the protocol logic lives in
   is noticed without asking clients for heartbeats;
 - a write-buffer limit: a peer that stops reading is dropped instead of
   making the daemon buffer for it;
-- a message-rate limit (counted in messages, in session_state, and in reads here);
+- a message-rate limit (counted in messages, in ServerSession, and in reads here);
 - every close is counted by reason (the daemon's ``rejected`` status field);
 - log lines about a peer quote its values shortened and are rate-limited per
   peer address (``PeerLog``), so no peer can fill the disk through the log.
@@ -30,7 +30,7 @@ import protocol
 from protocol import frame_message
 from protocol.errors import shorten
 
-from tracker_server.daemon.session_state import (Close, Established, RecalibrationRequested, Send, ServerSession,
+from protocol.connection import (Close, Established, RecalibrationRequested, Send, ServerSession,
                             StatusRequested, SubscribeTo, UnsubscribeAll)
 
 log = logging.getLogger("tracker_server.session")
@@ -139,7 +139,7 @@ class ClientConnection(asyncio.Protocol):
         now = self._loop.time()
         if now - self._window_start >= 1.0:
             self._window_start, self._window_count = now, 0
-        self._window_count += 1  # reads; session_state counts the messages in them
+        self._window_count += 1  # reads; ServerSession counts the messages in them
         if self._window_count > self.limits.max_reads_per_second:
             self._apply(self.session._fail(protocol.ErrorCode.BAD_MESSAGE,
                                            "too many writes per second; slow down",
