@@ -29,7 +29,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from typing import Any, Union
+from typing import Any
 
 from .auth import derive_connection_key, handshake_proof, verify_proof
 from .calibration import CalibrationPacket
@@ -94,8 +94,8 @@ class StatusRequested:
     """The client asked for the daemon's status."""
 
 
-Action = Union[Send, Close, Established, SubscribeTo, UnsubscribeAll, RecalibrationRequested,
-               StatusRequested]
+Action = (Send | Close | Established | SubscribeTo | UnsubscribeAll | RecalibrationRequested
+          | StatusRequested)
 
 HELLO, AUTH, READY, CLOSED = "hello", "auth", "ready", "closed"
 
@@ -406,8 +406,8 @@ class Failed:
     error: Error | None = None
 
 
-Event = Union[Ready, CalibrationReceived, StatusReceived, ErrorReceived, Malformed, Ignored,
-              ByeReceived, Failed]
+Event = (Ready | CalibrationReceived | StatusReceived | ErrorReceived | Malformed | Ignored
+         | ByeReceived | Failed)
 
 
 def said(text: str) -> str:
@@ -545,9 +545,9 @@ class ClientSession:
         try:
             chunks = self._reader.feed(data)
         except MessageTooLarge as e:
-            return [self._fail("too_large", f"the daemon sent {e}", True)]
+            return [self._fail("too_large", str(e), True)]
         except ProtocolError as e:
-            return [self._fail("bad_message", f"the daemon's stream is broken: {e}", True)]
+            return [self._fail("bad_message", str(e), True)]
         out: list[Event] = []
         for chunk in chunks:
             out += self._receive_packet(chunk)
@@ -563,7 +563,7 @@ class ClientSession:
         except ProtocolError as e:
             if self.phase == READY:
                 return [Malformed(said(str(e)))]
-            return [self._fail("bad_message", f"the daemon's handshake is malformed: {e}", True)]
+            return [self._fail("bad_message", str(e), True)]
         return self.receive(msg)
 
     def receive(self, msg: object) -> list[Event]:

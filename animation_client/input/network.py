@@ -5,8 +5,10 @@ session events into a queue that :meth:`NetSource.poll` drains without
 blocking. Frame ordering, replay protection and tag checks happen in the
 decoder on the display thread (``protocol.FrameReceiver``).
 
-Session (protocol/session.py): HELLO -> WELCOME -> [AUTH -> AUTH_OK, both
-proofs checked] -> calibration pushes -> SUBSCRIBE(udp_port) -> frames over UDP.
+The session itself (HELLO -> WELCOME -> [AUTH -> AUTH_OK, both proofs
+checked] -> calibration pushes -> SUBSCRIBE(udp_port) -> frames over UDP) is
+``protocol.connection.ClientSession``; this module only moves its bytes and
+turns its events into the display thread's.
 A lost connection is retried with exponential back-off; the first connection
 failing, a version mismatch or a key mismatch are fatal (they need the user).
 """
@@ -21,22 +23,13 @@ import threading
 import time
 
 import protocol
-from protocol import auth
-from protocol.errors import shorten
-from protocol.session import (AuthOk, Bye, Error, ErrorCode, Hello, MessageReader, Recalibrate,
-                              Status, StatusRequest, Subscribe, Welcome, frame_message)
-from protocol.wire import SESSION_VERSIONS, PacketType
+from protocol.connection import (ByeReceived, CalibrationReceived, ClientSession, ErrorReceived,
+                                 Failed, Malformed, Ready, StatusReceived, said)
 
 from animation_client.input.events import Fatal, Packet, Session, State, TrackerState, Warning
 
-_CALIBRATION = int(PacketType.CALIBRATION)
 WARN_MALFORMED = 5  # malformed messages and daemon errors printed per client run
 MAX_QUEUED = 4096   # events waiting for the display thread (~2 s of frames at 30 fps, x60)
-
-
-def _said(text: str) -> str:
-    """What the daemon said, for the console: one printable line of bounded length."""
-    return shorten(text, 200)[1:-1] if text else ""
 
 
 def _describe(e: BaseException) -> str:
@@ -101,7 +94,7 @@ class NetSource:
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._loop = asyncio.new_event_loop()
         self._writer: asyncio.StreamWriter | None = None
-        self._established = False   # handshake done: requests may be sent
+        self._client: ClientSession | None = None   # the current connection's session
         self._stopping: asyncio.Event | None = None
         self.sessions = 0
         self.foreign = 0   # datagrams dropped because they came from elsewhere than the daemon
@@ -122,15 +115,16 @@ class NetSource:
                 return out
 
     def request_status(self) -> None:
-        self._ask(StatusRequest())
+        """Ask the daemon for its status (answered by a TrackerState event)."""
+        self._ask(ClientSession.request_status)
 
     def request_recalibration(self) -> None:
         """Ask the daemon to calibrate again (it counts down first, then a new epoch)."""
-        self._ask(Recalibrate())
+        self._ask(ClientSession.recalibrate)
 
-    def _ask(self, message) -> None:
+    def _ask(self, ask) -> None:
         try:
-            self._loop.call_soon_threadsafe(self._request, message)
+            self._loop.call_soon_threadsafe(self._request, ask)
         except RuntimeError:   # the network thread has ended (a fatal error, or closing)
             pass
 
@@ -143,20 +137,27 @@ class NetSource:
     def _put(self, ev) -> None:
         self._q.put(ev)
 
-    def _request(self, message) -> None:
-        # Only in an established session: a request in the middle of the handshake
-        # (before AUTH) would be refused by the daemon as unauthenticated.
-        if self._established:
-            self._send(message)
+    def _request(self, ask) -> None:
+        # ClientSession sends requests only in an established session: one in the middle
+        # of the handshake (before AUTH) would be refused by the daemon as unauthenticated.
+        if self._client is not None:
+            ask(self._client)
+            self._flush()
 
-    def _send(self, message) -> None:
-        w = self._writer
-        if w is not None and not w.is_closing():
-            w.write(frame_message(protocol.encode(message)))
+    def _flush(self) -> None:
+        """Write what the session queued for the daemon."""
+        w, c = self._writer, self._client
+        if c is None:
+            return
+        data = c.data_to_send()
+        if data and w is not None and not w.is_closing():
+            w.write(data)
 
     def _shutdown(self) -> None:
-        if self._writer is not None and not self._writer.is_closing():
-            self._send(Bye("client closing"))
+        if self._client is not None and self._writer is not None \
+                and not self._writer.is_closing():
+            self._client.close("client closing")
+            self._flush()
         if self._stopping is not None:
             self._stopping.set()
 
@@ -182,11 +183,13 @@ class NetSource:
     async def _connect_loop(self, stop_task) -> None:
         attempt = 0
         where = f"{self.host}:{self.port}"
-        while not self._stopping.is_set():
+        stopping = self._stopping
+        assert stopping is not None
+        while not stopping.is_set():
             self._put(State(f"connecting to {where}"))
             session = asyncio.ensure_future(self._session())
             await asyncio.wait({session, stop_task}, return_when=asyncio.FIRST_COMPLETED)
-            if self._stopping.is_set():
+            if stopping.is_set():
                 session.cancel()
                 try:
                     await session
@@ -212,7 +215,7 @@ class NetSource:
             attempt += 1
             self._put(State(f"{reason}; reconnecting in {delay:.1f} s"))
             try:
-                await asyncio.wait_for(self._stopping.wait(), timeout=delay)
+                await asyncio.wait_for(stopping.wait(), timeout=delay)
             except asyncio.TimeoutError:
                 pass
 
@@ -220,119 +223,89 @@ class NetSource:
         """One connection; returns True if the handshake completed before it ended."""
         reader, writer = await asyncio.wait_for(asyncio.open_connection(self.host, self.port),
                                                 timeout=self.connect_timeout)
-        self._writer = writer
-        self._established = False
-        mr = MessageReader()
-        pending: list[bytes] = []
-
-        async def recv_raw(timeout=None) -> bytes:
-            while not pending:
-                chunk = await asyncio.wait_for(reader.read(65536), timeout)
-                if not chunk:
-                    raise ConnectionResetError(0, "the daemon closed the connection")
-                pending.extend(mr.feed(chunk))
-            return pending.pop(0)
-
-        async def recv(timeout=None):
-            return protocol.decode(await recv_raw(timeout))
-
+        loop = asyncio.get_running_loop()
+        session = ClientSession(os.urandom(protocol.session.NONCE_SIZE), psk=self.psk,
+                                peer=self.peer, handshake_timeout=self.connect_timeout)
+        self._writer, self._client = writer, session
         udp = None
         try:
-            nonce = os.urandom(protocol.session.NONCE_SIZE)
-            self._send(Hello(SESSION_VERSIONS, nonce, self.peer))
-            t = self.connect_timeout
-            msg = await recv(t)
-            if isinstance(msg, Error):
-                raise self._fatal_error(msg)
-            if not isinstance(msg, Welcome):
-                raise SessionFatal(f"the daemon answered HELLO with {type(msg).__name__}, not WELCOME")
-            try:
-                protocol.negotiate(SESSION_VERSIONS, (msg.version,))
-            except protocol.VersionMismatch as e:
-                raise SessionFatal(f"the daemon chose protocol version {msg.version}: {e}") from None
-            sid = msg.session_id
-            frame_key = None
-            if msg.auth:
-                if self.psk is None:
-                    raise SessionFatal("the daemon requires authentication: pass --psk-file FILE "
-                                       "with its pre-shared key")
-                extra = dict(first_index=msg.first_index, udp_port=msg.udp_port)
-                self._send(protocol.Auth(auth.handshake_proof(self.psk, "client", nonce, msg.nonce,
-                                                              sid, **extra)))
-                ok = await recv(t)
-                if isinstance(ok, Error):
-                    raise self._fatal_error(ok)
-                want = auth.handshake_proof(self.psk, "server", nonce, msg.nonce, sid, **extra)
-                if not isinstance(ok, AuthOk) or not auth.verify_proof(want, ok.proof):
-                    raise SessionFatal("the daemon's proof of the key is wrong: it does not hold "
-                                       "this pre-shared key (wrong --psk-file, or not our daemon)")
-                frame_key = auth.derive_connection_key(self.psk, sid, nonce, msg.nonce)
-            elif self.psk is not None:
-                raise SessionFatal("--psk-file was given but the daemon does not authenticate: "
-                                   "enable authentication on the daemon or drop --psk-file")
-            self.sessions += 1
-            self._put(Session(sid, frame_key, msg.first_index))
-            peer_ip = writer.get_extra_info("peername")[0]
-            local_ip = writer.get_extra_info("sockname")[0]
-            sock = socket.socket(socket.AF_INET6 if ":" in local_ip else socket.AF_INET, socket.SOCK_DGRAM)
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self.rcvbuf)
-            sock.bind((local_ip, 0))
-            sock.setblocking(False)
-            udp, proto = await asyncio.get_running_loop().create_datagram_endpoint(
-                lambda: _Udp(self._put, peer_ip, msg.udp_port, self), sock=sock)
-            self._send(Subscribe(sock.getsockname()[1]))
-            self._established = True
-            self._put(State(f"connected to {self.host}:{self.port}, session {sid.hex()}"))
+            session.start(loop.time())
+            self._flush()
             while True:
+                timeout = None
+                if not session.established and session.deadline is not None:
+                    timeout = max(session.deadline - loop.time(), 0.0)
                 try:
-                    data = await recv_raw()
-                except (ConnectionError, asyncio.IncompleteReadError):
-                    return True
-                if len(data) >= 3 and data[2] == _CALIBRATION:
-                    self._put(Packet(data))
-                    continue
-                try:
-                    msg = protocol.decode(data)
-                except protocol.ProtocolError as e:
-                    # Counted; only the first few are printed, so a broken or hostile
-                    # daemon cannot flood the console.
-                    self.malformed += 1
-                    if self.malformed <= WARN_MALFORMED:
-                        more = " (further ones are only counted)" \
-                            if self.malformed == WARN_MALFORMED else ""
-                        self._put(Warning(f"ignored a malformed message from the daemon: "
-                                          f"{shorten(str(e), 200)[1:-1]}{more}"))
-                    continue
-                if isinstance(msg, Status):
-                    self.last_status = msg.fields
-                    self._put(TrackerState(_said(str(msg.fields.get("tracking", ""))),
-                                           _said(str(msg.fields.get("tracking_reason", "")))))
-                elif isinstance(msg, Bye):
-                    self._put(State(f"daemon said bye: {_said(msg.reason) or 'no reason given'}"))
-                    return True
-                elif isinstance(msg, Error):
-                    self.daemon_errors += 1
-                    if self.daemon_errors <= WARN_MALFORMED:
-                        self._put(Warning(f"daemon error {msg.code}: {_said(msg.reason)}"))
+                    chunk = await asyncio.wait_for(reader.read(65536), timeout)
+                except TimeoutError:
+                    events = session.check_timeout(loop.time())
+                else:
+                    if not chunk:
+                        if session.established:
+                            return True
+                        raise ConnectionResetError(0, "the daemon closed the connection")
+                    events = session.receive_data(chunk, loop.time())
+                self._flush()
+                for ev in events:
+                    if isinstance(ev, Ready):
+                        udp = await self._established_session(ev, writer)
+                    elif self._on_event(ev):
+                        return True
         finally:
             if udp is not None:
                 udp.close()
-            self._writer = None
-            self._established = False
+            self._writer = self._client = None
             writer.close()
             try:
                 await writer.wait_closed()
             except Exception:
                 pass
 
-    def _fatal_error(self, msg: Error) -> Exception:
-        code = msg.code
-        if code == ErrorCode.VERSION_MISMATCH:
-            return SessionFatal(f"the daemon speaks another protocol version: {_said(msg.reason)}")
-        if code == ErrorCode.AUTH_FAILED:
-            return SessionFatal("authentication failed: the --psk-file key does not match the daemon's")
-        if code == ErrorCode.AUTH_REQUIRED:
-            return SessionFatal("the daemon requires authentication: pass --psk-file FILE")
-        # Busy, timeouts, internal errors: worth retrying.
-        return ConnectionRefusedError(0, f"daemon error {code}: {_said(msg.reason)}")
+    async def _established_session(self, ev: Ready, writer: asyncio.StreamWriter):
+        """The handshake completed: report the session, open the UDP socket, subscribe."""
+        self.sessions += 1
+        self._put(Session(ev.session_id, ev.frame_key, ev.first_index))
+        peer_ip = writer.get_extra_info("peername")[0]
+        local_ip = writer.get_extra_info("sockname")[0]
+        sock = socket.socket(socket.AF_INET6 if ":" in local_ip else socket.AF_INET, socket.SOCK_DGRAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self.rcvbuf)
+        sock.bind((local_ip, 0))
+        sock.setblocking(False)
+        udp, _ = await asyncio.get_running_loop().create_datagram_endpoint(
+            lambda: _Udp(self._put, peer_ip, ev.udp_port, self), sock=sock)
+        if self._client is not None:
+            self._client.subscribe(sock.getsockname()[1])
+            self._flush()
+        self._put(State(f"connected to {self.host}:{self.port}, session {ev.session_id.hex()}"))
+        return udp
 
+    def _on_event(self, ev) -> bool:
+        """Carry out one session event; True when the session has ended (the daemon said bye)."""
+        if isinstance(ev, CalibrationReceived):
+            self._put(Packet(ev.data))
+        elif isinstance(ev, StatusReceived):
+            self.last_status = ev.fields
+            self._put(TrackerState(said(str(ev.fields.get("tracking", ""))),
+                                   said(str(ev.fields.get("tracking_reason", "")))))
+        elif isinstance(ev, ByeReceived):
+            self._put(State(f"daemon said bye: {said(ev.reason) or 'no reason given'}"))
+            return True
+        elif isinstance(ev, ErrorReceived):
+            self.daemon_errors += 1
+            if self.daemon_errors <= WARN_MALFORMED:
+                self._put(Warning(f"daemon error {ev.code}: {said(ev.reason)}"))
+        elif isinstance(ev, Malformed):
+            # Counted; only the first few are printed, so a broken or hostile
+            # daemon cannot flood the console.
+            self.malformed += 1
+            if self.malformed <= WARN_MALFORMED:
+                more = " (further ones are only counted)" \
+                    if self.malformed == WARN_MALFORMED else ""
+                self._put(Warning(f"ignored a malformed message from the daemon: "
+                                  f"{ev.detail}{more}"))
+        elif isinstance(ev, Failed):
+            if not ev.retry:
+                raise SessionFatal(ev.message)
+            # Busy, timeouts, a broken stream: worth retrying.
+            raise ConnectionRefusedError(0, ev.message)
+        return False
