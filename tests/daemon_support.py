@@ -17,9 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 
 import protocol
-from protocol import (Auth, CalibrationPacket, FrameReceiver, Hello, MessageReader, ProtocolError,
-                      Subscribe, frame_message)
-from protocol.auth import derive_connection_key, handshake_proof
+from protocol import CalibrationPacket, FrameReceiver, MessageReader, ProtocolError, frame_message
+from protocol.connection import ClientSession, Failed
 from protocol.layout import STANDARD_NEUTRAL
 from tracker_server.capture.sources import CaptureThread, FrameClock, Source, SourceError, _Pacer
 from tracker_server.daemon.service import Daemon
@@ -126,7 +125,9 @@ class _Datagrams(asyncio.DatagramProtocol):
 
 
 class TestClient:
-    """A minimal client: handshake, subscribe, collect frames through protocol.FrameReceiver."""
+    """A minimal client: handshake (ClientSession), subscribe, collect frames through
+    protocol.FrameReceiver. Every message from the daemon is also kept in ``messages`` for
+    the tests to examine, and ``send``/``send_raw`` let a test misbehave on purpose."""
 
     __test__ = False  # not a pytest class
 
@@ -140,6 +141,8 @@ class TestClient:
         self.rejected_data: list = []
         self.sources: set = set()
         self.welcome = None
+        self.session: ClientSession | None = None
+        self.frame_key = None
         self.udp = None
         self.udp_port = None
         self._mr = MessageReader()
@@ -191,24 +194,26 @@ class TestClient:
         return (await self.expect(protocol.Status, timeout)).fields
 
     async def handshake(self, versions=protocol.SESSION_VERSIONS):
-        cn = os.urandom(16)
-        self.send(Hello(tuple(versions), cn, "test-client"))
+        """Run the handshake with ``protocol.connection.ClientSession``; the daemon's WELCOME,
+        or its ERROR when it refused (a wrong daemon proof fails the test)."""
+        session = self.session = ClientSession(os.urandom(16), psk=self.psk, versions=versions,
+                                               peer="test-client")
+        session.start()
+        self.send_raw(session.data_to_send())
         w = self.welcome = await self.expect((protocol.Welcome, protocol.Error))
+        events = session.receive(w)
+        while not isinstance(w, protocol.Error) and not session.established:
+            failed = [e for e in events if isinstance(e, Failed)]
+            assert not failed, failed[0].message
+            self.send_raw(session.data_to_send())
+            reply = await self.expect((protocol.AuthOk, protocol.Error))
+            if isinstance(reply, protocol.Error):
+                return reply
+            events = session.receive(reply)
         if isinstance(w, protocol.Error):
             return w
-        key = None
-        if w.auth:
-            extra = dict(first_index=w.first_index, udp_port=w.udp_port)
-            self.send(Auth(handshake_proof(self.psk or b"", "client", cn, w.nonce, w.session_id,
-                                           **extra)))
-            ok = await self.expect((protocol.AuthOk, protocol.Error))
-            if isinstance(ok, protocol.Error):
-                return ok
-            assert ok.proof == handshake_proof(self.psk, "server", cn, w.nonce, w.session_id,
-                                               **extra)
-            key = derive_connection_key(self.psk, w.session_id, cn, w.nonce)
-        self.frame_key = key
-        self.receiver.set_session(w.session_id, key=key, first_index=w.first_index)
+        self.frame_key = session.frame_key
+        self.receiver.set_session(w.session_id, key=session.frame_key, first_index=w.first_index)
         return w
 
     async def subscribe(self, rcvbuf=1 << 20):
@@ -218,7 +223,8 @@ class TestClient:
         sock.bind(("127.0.0.1", 0))
         self.udp, _ = await loop.create_datagram_endpoint(lambda: _Datagrams(self), sock=sock)
         self.udp_port = sock.getsockname()[1]
-        self.send(Subscribe(self.udp_port))
+        assert self.session is not None and self.session.subscribe(self.udp_port)
+        self.send_raw(self.session.data_to_send())
 
     def _on_datagram(self, data, addr):
         # Loopback is shared with other programs on this machine: a stray datagram from

@@ -13,10 +13,7 @@ import sys
 import time
 from pathlib import Path
 
-import protocol
-from protocol.auth import handshake_proof
-from protocol.session import Auth, AuthOk, Bye, Hello, MessageReader, Recalibrate, Status, StatusRequest, Welcome, \
-    frame_message
+from protocol.connection import CalibrationReceived, ClientSession, Failed, StatusReceived
 
 from tests.e2e_support import ROOT
 
@@ -56,54 +53,57 @@ async def wait_rows(path: Path, n: int, timeout: float, procs=()) -> list[dict]:
 
 
 class Session:
-    """A raw, well-behaved session with the daemon (for status and re-calibration requests)."""
+    """A well-behaved session with the daemon (status and re-calibration requests), run by
+    ``protocol.connection.ClientSession``."""
 
-    def __init__(self, reader, writer):
-        self.reader, self.writer = reader, writer
-        self.mr = MessageReader()
-        self.messages: list = []
+    def __init__(self, reader, writer, session: ClientSession):
+        self.reader, self.writer, self.session = reader, writer, session
+        self.statuses: list[dict] = []
+        self.messages: list = []   # calibrations the daemon pushed
 
     @classmethod
     async def open(cls, port: int, psk: bytes | None = None) -> "Session":
         r, w = await asyncio.open_connection("127.0.0.1", port)
-        s = cls(r, w)
-        nonce = os.urandom(16)
-        s.send(Hello(nonce=nonce, peer="e2e-test"))
-        welcome = await s.expect(Welcome)
-        if welcome.auth:
-            s.send(Auth(handshake_proof(psk or b"", "client", nonce, welcome.nonce,
-                                        welcome.session_id, first_index=welcome.first_index,
-                                        udp_port=welcome.udp_port)))
-            await s.expect(AuthOk)
+        s = cls(r, w, ClientSession(os.urandom(16), psk=psk, peer="e2e-test"))
+        s.session.start()
+        s.flush()
+        await s._until(lambda: s.session.established, 10.0)
         return s
 
-    def send(self, m) -> None:
-        self.writer.write(frame_message(protocol.encode(m)))
+    def flush(self) -> None:
+        self.writer.write(self.session.data_to_send())
 
-    async def expect(self, kind, timeout: float = 10.0):
-        async def get():
-            while True:
-                while self.messages:
-                    m = self.messages.pop(0)
-                    if isinstance(m, kind):
-                        return m
+    async def _until(self, done, timeout: float) -> None:
+        async def run():
+            while not done():
                 data = await self.reader.read(65536)
                 if not data:
                     raise ConnectionError("daemon closed the session")
-                self.messages += [protocol.decode(b) for b in self.mr.feed(data)]
-        return await asyncio.wait_for(get(), timeout)
+                for ev in self.session.receive_data(data):
+                    if isinstance(ev, Failed):
+                        raise ConnectionError(f"session failed: {ev.message}")
+                    if isinstance(ev, StatusReceived):
+                        self.statuses.append(ev.fields)
+                    elif isinstance(ev, CalibrationReceived):
+                        self.messages.append(ev.packet())
+                self.flush()
+        await asyncio.wait_for(run(), timeout)
 
     async def status(self) -> dict:
-        self.messages = [m for m in self.messages if not isinstance(m, Status)]
-        self.send(StatusRequest())
-        return (await self.expect(Status)).fields
+        self.statuses.clear()
+        self.session.request_status()
+        self.flush()
+        await self._until(lambda: bool(self.statuses), 10.0)
+        return self.statuses[0]
 
     def recalibrate(self) -> None:
-        self.send(Recalibrate())
+        self.session.recalibrate()
+        self.flush()
 
     async def close(self) -> None:
         try:
-            self.send(Bye("test done"))
+            self.session.close("test done")
+            self.flush()
             await self.writer.drain()
         except ConnectionError:
             pass
