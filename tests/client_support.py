@@ -17,8 +17,8 @@ import numpy as np
 import protocol
 from protocol import auth
 from protocol.layout import STANDARD_NEUTRAL
-from protocol.session import (Auth, AuthOk, Error, ErrorCode, Hello, MessageReader, Subscribe,
-                              Welcome, frame_message)
+from protocol.connection import Established, Send, ServerSession, SubscribeTo
+from protocol.session import MessageReader, frame_message
 
 ROOT = Path(__file__).resolve().parent.parent
 PY = sys.executable
@@ -85,7 +85,8 @@ def colour_mask(img, rgb, tol=0):
 
 
 class FakeDaemon:
-    """A minimal tracker daemon on 127.0.0.1, port 0, speaking protocol.session.
+    """A minimal tracker daemon on 127.0.0.1, port 0: ``protocol.connection.ServerSession``
+    over asyncio streams.
 
     For each connection: HELLO -> WELCOME (-> AUTH -> AUTH_OK) -> the calibrations
     in ``calibrations`` -> on SUBSCRIBE, sends ``frames(session_index, sid)``
@@ -120,73 +121,63 @@ class FakeDaemon:
         self._loop.run_forever()
 
     async def _handle(self, reader, writer):
-        mr = MessageReader()
-        pending = []
-
-        async def recv():
-            while not pending:
-                chunk = await reader.read(65536)
-                if not chunk:
-                    raise ConnectionError
-                pending.extend(mr.feed(chunk))
-            m = protocol.decode(pending.pop(0))
-            self.received.append(m)
-            return m
-
-        def send(m):
-            writer.write(frame_message(protocol.encode(m)))
-
         session = self.sessions
         self.sessions += 1
         sid = os.urandom(8)
+        udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        udp.bind(("127.0.0.1", 0))
+        self.udp_ports.append(udp.getsockname()[1])
+        server = ServerSession(sid, os.urandom(16), psk=self.psk, peer="fake",
+                               frame_index=lambda: self.first_index,
+                               udp_port=udp.getsockname()[1])
+        mr = MessageReader()
+        state = {"key": None, "port": None}
+
+        def apply(actions):
+            for a in actions:
+                if isinstance(a, Send):
+                    writer.write(frame_message(protocol.encode(a.message)))
+                elif isinstance(a, Established):
+                    state["key"] = a.frame_key
+                    for cal in self.calibrations(session, sid):
+                        writer.write(frame_message(protocol.encode(cal)))
+                elif isinstance(a, SubscribeTo):
+                    state["port"] = a.udp_port
+
+        async def serve_until(done):
+            while not done():
+                chunk = await reader.read(65536)
+                if not chunk:
+                    raise ConnectionError
+                for data in mr.feed(chunk):
+                    m = protocol.decode(data)
+                    self.received.append(m)   # session messages from clients, for the tests
+                    apply(server.receive(m))
+                await writer.drain()
+                if server.closed:
+                    raise ConnectionError
+
         try:
-            hello = await recv()
-            assert isinstance(hello, Hello)
-            nonce = os.urandom(16)
-            udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            udp.bind(("127.0.0.1", 0))
-            self.udp_ports.append(udp.getsockname()[1])
-            extra = dict(first_index=self.first_index, udp_port=udp.getsockname()[1])
-            send(Welcome(2, sid, nonce, auth=self.psk is not None, peer="fake", **extra))
-            if self.psk is not None:
-                a = await recv()
-                want = auth.handshake_proof(self.psk, "client", hello.nonce, nonce, sid, **extra)
-                if not isinstance(a, Auth) or not auth.verify_proof(want, a.proof):
-                    send(Error(int(ErrorCode.AUTH_FAILED), "bad proof"))
-                    await writer.drain()
-                    writer.close()
-                    return
-                send(AuthOk(auth.handshake_proof(self.psk, "server", hello.nonce, nonce, sid,
-                                                 **extra)))
-            for cal in self.calibrations(session, sid):
-                send(cal)
-            await writer.drain()
-            while True:
-                m = await recv()
-                if isinstance(m, Subscribe):
-                    break
-            key = (auth.derive_connection_key(self.psk, sid, hello.nonce, nonce)
-                   if self.psk is not None else None)
+            await serve_until(lambda: state["port"] is not None)
+            key = state["key"]
             for item in self.frames(session, sid):
                 if isinstance(item, protocol.CalibrationPacket):
-                    send(item)
+                    writer.write(frame_message(protocol.encode(item)))
                     await writer.drain()
                     continue
                 data = item if isinstance(item, bytes) else (
                     auth.sign_frame(key, self.first_index + item.seq, item) if key
                     else protocol.encode(item))
-                udp.sendto(data, ("127.0.0.1", m.udp_port))
+                udp.sendto(data, ("127.0.0.1", state["port"]))
                 self.sent += 1
                 await asyncio.sleep(self.interval)
-            udp.close()
             if self.close_after_frames:
-                writer.close()
                 return
-            while True:
-                await recv()
+            await serve_until(lambda: False)
         except (ConnectionError, asyncio.IncompleteReadError):
             pass
         finally:
+            udp.close()
             writer.close()
 
     async def _shutdown(self):
