@@ -40,9 +40,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-import protocol  # noqa: E402
 from processes import wait_listening  # noqa: E402
-from protocol import FrameReceiver, MessageReader, ProtocolError, frame_message  # noqa: E402
+from protocol import FrameReceiver, ProtocolError  # noqa: E402
+from protocol.connection import (CalibrationReceived, ClientSession, ErrorReceived,  # noqa: E402
+                                 Failed, Ready, StatusReceived)
 
 FAKE_DAEMON = r"""
 import asyncio, sys
@@ -98,37 +99,47 @@ class Client(asyncio.DatagramProtocol):
     async def open(self, port):
         loop = asyncio.get_running_loop()
         self.reader, self.writer = await asyncio.open_connection("127.0.0.1", port)
-        self.mr = MessageReader()
-        self.writer.write(frame_message(protocol.encode(protocol.Hello(nonce=os.urandom(16)))))
+        self.session = ClientSession(os.urandom(16), peer="bench-daemon")
+        self.session.start(loop.time())
+        self.writer.write(self.session.data_to_send())
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 256 * 1024)
         sock.bind(("127.0.0.1", 0))
+        self.udp_port = sock.getsockname()[1]
         self.udp, _ = await loop.create_datagram_endpoint(lambda: self, sock=sock)
         self.task = asyncio.create_task(self.read_tcp())
-        self.writer.write(frame_message(protocol.encode(protocol.Subscribe(sock.getsockname()[1]))))
 
     async def read_tcp(self):
+        """Run the session: subscribe once it is established, keep calibrations and statuses."""
         try:
             while True:
                 data = await self.reader.read(65536)
                 if not data:
                     return
-                for chunk in self.mr.feed(data):
-                    m = protocol.decode(chunk)
-                    if isinstance(m, protocol.CalibrationPacket):
-                        self.receiver.set_calibration(m)
-                    elif isinstance(m, protocol.Status):
-                        await self.statuses.put(m.fields)
-                    elif isinstance(m, protocol.Error):
-                        self.error = m
-                        print(f"bench client refused: {m.reason}", file=sys.stderr)
+                for ev in self.session.receive_data(data):
+                    if isinstance(ev, Ready):
+                        self.receiver.set_session(ev.session_id, key=ev.frame_key,
+                                                  first_index=ev.first_index)
+                        self.session.subscribe(self.udp_port)
+                    elif isinstance(ev, CalibrationReceived):
+                        self.receiver.set_calibration(ev.packet())
+                    elif isinstance(ev, StatusReceived):
+                        await self.statuses.put(ev.fields)
+                    elif isinstance(ev, Failed):
+                        self.error = ev
+                        print(f"bench client refused: {ev.message}", file=sys.stderr)
+                    elif isinstance(ev, ErrorReceived):
+                        print(f"bench client: daemon error {ev.code}: {ev.reason}",
+                              file=sys.stderr)
+                self.writer.write(self.session.data_to_send())
         except (ConnectionError, ProtocolError) as e:
             self.error = e
 
     async def status(self):
         while not self.statuses.empty():
             self.statuses.get_nowait()
-        self.writer.write(frame_message(protocol.encode(protocol.StatusRequest())))
+        self.session.request_status()
+        self.writer.write(self.session.data_to_send())
         return await asyncio.wait_for(self.statuses.get(), 5)
 
     def close(self):
