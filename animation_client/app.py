@@ -58,19 +58,8 @@ def summary(player) -> str:
 
 
 def read_psk(path: str | None) -> bytes | None:
-    if path is None:
-        return None
-    try:
-        key = auth.read_key_file(path).rstrip(b"\r\n")
-    except auth.KeyFileTooLarge as e:
-        raise UserError(f"PSK file {e}") from None
-    except FileNotFoundError:
-        raise UserError(f"PSK file {path} does not exist") from None
-    except OSError as e:
-        raise UserError(f"cannot read PSK file {path}: {e.strerror}") from None
-    if not key:
-        raise UserError(f"PSK file {path} is empty: put the shared key in it")
-    return key
+    """The key of ``--psk-file`` (protocol.auth.load_psk: the daemon reads it the same way)."""
+    return None if path is None else auth.load_psk(path)
 
 
 def build_sinks(args) -> list:

@@ -26,7 +26,10 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import os
 import struct
+
+from facecast_common.errors import UserError
 
 from .errors import BadTag, MissingTag, Replay
 from .frame import SEQ_MOD, TAG_SIZE, FramePacket, encode_frame
@@ -36,22 +39,67 @@ INDEX = struct.Struct(">Q")
 
 PORT = struct.Struct(">H")
 MAX_KEY_FILE = 4096   # a pre-shared key is a few dozen bytes
+KEYGEN_HINT = 'python -c "import secrets; print(secrets.token_urlsafe(32))" > KEYFILE'
 
 
-class KeyFileTooLarge(ValueError):
-    pass
+class KeyFileError(UserError, ValueError):
+    """A pre-shared key file that cannot be used; the message names the file and the fix."""
 
 
-def read_key_file(path) -> bytes:
-    """A key file's bytes, read with a bound (``/dev/zero`` or a video given by mistake
-    must not hang the program or fill its memory). OSError as from ``open``."""
+class KeyFileTooLarge(KeyFileError):
+    """A key file larger than :data:`MAX_KEY_FILE` (a video or a device given by mistake)."""
+
+
+def read_key_file(path: str | os.PathLike[str]) -> bytes:
+    """A key file's raw bytes, read with a bound.
+
+    ``/dev/zero`` or a video given by mistake must not hang the program or fill its
+    memory. Raises :class:`KeyFileTooLarge` beyond :data:`MAX_KEY_FILE` bytes, OSError
+    as from ``open``.
+    """
     with open(path, "rb") as f:
         data = f.read(MAX_KEY_FILE + 1)
     if len(data) > MAX_KEY_FILE:
-        raise KeyFileTooLarge(f"{path} is larger than {MAX_KEY_FILE} bytes: not a key file "
-                              "(a key is a few dozen bytes, e.g. `head -c 32 /dev/urandom | "
-                              "base64 > KEYFILE`)")
+        raise KeyFileTooLarge(f"PSK file {path} is larger than {MAX_KEY_FILE} bytes: not a key "
+                              f"file (a key is a few dozen bytes, e.g. `{KEYGEN_HINT}`)")
     return data
+
+
+def load_psk(path: str | os.PathLike[str]) -> bytes:
+    """The pre-shared key in a key file: its bytes without a trailing newline.
+
+    The one loader of every command that takes ``--psk-file`` (daemon, client, room
+    publisher and viewer), so they accept and refuse the same files.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The key file.
+
+    Returns
+    -------
+    bytes
+        The key (never empty, never only whitespace).
+
+    Raises
+    ------
+    KeyFileError
+        A one-line message naming the file and what to do: the file is missing or
+        unreadable, larger than :data:`MAX_KEY_FILE` bytes, empty or only whitespace.
+    """
+    try:
+        data = read_key_file(path)
+    except KeyFileError:
+        raise
+    except OSError as e:
+        raise KeyFileError(f"PSK file {path}: cannot read it ({e.strerror or e}); create it "
+                           f"with e.g. `{KEYGEN_HINT}`") from None
+    key = data.rstrip(b"\r\n")
+    if not key.strip():
+        what = "is empty" if not data else "is empty (only whitespace)"
+        raise KeyFileError(f"PSK file {path} {what}: put the shared key in it "
+                           f"(e.g. `{KEYGEN_HINT}`)")
+    return key
 
 
 def derive_frame_key(psk: bytes, session_id: bytes) -> bytes:

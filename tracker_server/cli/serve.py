@@ -25,7 +25,6 @@ log = logging.getLogger("tracker_server.serve")
 
 DEFAULT_PORT = 7370
 # Works in bash, cmd and PowerShell alike.
-KEYGEN_HINT = 'python -c "import secrets; print(secrets.token_urlsafe(32))" > KEYFILE'
 
 
 def add_arguments(p) -> None:
@@ -103,20 +102,9 @@ def parse_size(text: str) -> tuple[int, int]:
 
 
 def read_psk(path: Path) -> bytes:
-    """The key file's bytes (a trailing newline is not part of the key)."""
-    from protocol.auth import KeyFileTooLarge, read_key_file
-    try:
-        data = read_key_file(path)
-    except KeyFileTooLarge as e:
-        raise UserError(f"--psk-file {e}") from None
-    except OSError as e:
-        raise UserError(f"--psk-file {path}: cannot read it ({e.strerror}); create it with "
-                        f"e.g. `{KEYGEN_HINT}`") from None
-    key = data.rstrip(b"\r\n")
-    if not key.strip():
-        raise UserError(f"--psk-file {path} is empty: put the shared key in it "
-                        f"(e.g. `{KEYGEN_HINT}`)")
-    return key
+    """The key file's key (protocol.auth.load_psk: the client reads key files the same way)."""
+    from protocol.auth import load_psk
+    return load_psk(path)
 
 
 def build_pipeline(args, session_id: bytes, fps: float = 30.0):
