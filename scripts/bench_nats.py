@@ -128,30 +128,25 @@ class DirectClient(asyncio.DatagramProtocol):
             self.rec.append((seq, (now - t) % (1 << 32)))
 
     async def open(self, port: int):
-        import protocol
-        from protocol import auth
-        from protocol.session import MessageReader, frame_message
+        from protocol.connection import ClientSession, Failed
         r, self.w = await asyncio.open_connection("127.0.0.1", port)
-        mr = MessageReader()
-        pending = []
-
-        async def recv():
-            while not pending:
-                pending.extend(mr.feed(await r.read(65536)))
-            return protocol.decode(pending.pop(0))
-
-        cn = os.urandom(16)
-        self.w.write(frame_message(protocol.encode(protocol.Hello(nonce=cn))))
-        wel = await recv()
-        self.w.write(frame_message(protocol.encode(protocol.Auth(
-            auth.handshake_proof(KEY, "client", cn, wel.nonce, wel.session_id)))))
-        await recv()
+        session = ClientSession(os.urandom(16), psk=KEY, peer="bench-nats")
+        session.start()
+        self.w.write(session.data_to_send())
+        while not session.established:
+            data = await asyncio.wait_for(r.read(65536), 10)
+            failed = [e for e in session.receive_data(data) if isinstance(e, Failed)]
+            if failed or not data:
+                raise SystemExit(f"the direct client's session failed: "
+                                 f"{failed[0].message if failed else 'connection closed'}")
+            self.w.write(session.data_to_send())
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         sock.bind(("127.0.0.1", 0))
         self.udp, _ = await asyncio.get_running_loop().create_datagram_endpoint(
             lambda: self, sock=sock)
-        self.w.write(frame_message(protocol.encode(protocol.Subscribe(sock.getsockname()[1]))))
+        session.subscribe(sock.getsockname()[1])
+        self.w.write(session.data_to_send())
         self._drain = asyncio.create_task(self._read(r))
 
     async def _read(self, r):
