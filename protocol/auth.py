@@ -137,10 +137,13 @@ def handshake_proof(psk: bytes, role: str, client_nonce: bytes, server_nonce: by
 
 
 def verify_proof(expected: bytes, got: bytes) -> bool:
+    """True when ``got`` equals ``expected`` (constant-time: no timing leak of the proof)."""
     return hmac.compare_digest(expected, got)
 
 
 def frame_tag(key: bytes, index: int, unsigned: bytes) -> bytes:
+    """The 8-byte tag of a frame: HMAC-SHA256 under ``key`` over the 64-bit ``index`` and
+    ``unsigned`` (the packet up to the tag), truncated."""
     return hmac.new(key, INDEX.pack(index) + unsigned, hashlib.sha256).digest()[:TAG_SIZE]
 
 
@@ -167,7 +170,7 @@ class FrameSigner:
 
     __slots__ = ("_mac",)
 
-    def __init__(self, key: bytes):
+    def __init__(self, key: bytes) -> None:
         self._mac = hmac.new(key, digestmod=hashlib.sha256)
 
     def sign(self, index: int, unsigned: bytes) -> bytes:
@@ -186,10 +189,11 @@ class SequenceExtender:
     move the estimate.
     """
 
-    def __init__(self, highest: int | None = None):
+    def __init__(self, highest: int | None = None) -> None:
         self.highest = highest
 
     def estimate(self, seq: int) -> int:
+        """The full index a 16-bit ``seq`` most likely stands for (the one nearest the highest)."""
         if self.highest is None:
             return seq
         roc, s_l = divmod(self.highest, SEQ_MOD)
@@ -201,6 +205,7 @@ class SequenceExtender:
         return max(v, 0) * SEQ_MOD + seq
 
     def commit(self, index: int) -> None:
+        """Record ``index`` as accepted (only the highest moves the estimate)."""
         if self.highest is None or index > self.highest:
             self.highest = index
 
@@ -208,7 +213,7 @@ class SequenceExtender:
 class ReplayWindow:
     """Remember accepted indices within ``size`` of the highest; reject repeats and older."""
 
-    def __init__(self, size: int = 256):
+    def __init__(self, size: int = 256) -> None:
         self.size = size
         self.highest = -1
         self._bits = 0  # bit i set: index highest - i accepted
@@ -221,6 +226,7 @@ class ReplayWindow:
         return age < self.size and bool(self._bits >> age & 1)
 
     def check(self, index: int) -> None:
+        """Raise :class:`Replay` if ``index`` was accepted already or is older than the window."""
         if self.highest < 0 or index > self.highest:
             return
         age = self.highest - index
@@ -228,6 +234,7 @@ class ReplayWindow:
             raise Replay(index)
 
     def accept(self, index: int) -> None:
+        """:meth:`check` ``index``, then remember it."""
         self.check(index)
         if index > self.highest:
             shift = index - self.highest if self.highest >= 0 else 0
