@@ -26,7 +26,10 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import os
 import struct
+
+from facecast_common.errors import UserError
 
 from .errors import BadTag, MissingTag, Replay
 from .frame import SEQ_MOD, TAG_SIZE, FramePacket, encode_frame
@@ -36,22 +39,67 @@ INDEX = struct.Struct(">Q")
 
 PORT = struct.Struct(">H")
 MAX_KEY_FILE = 4096   # a pre-shared key is a few dozen bytes
+KEYGEN_HINT = 'python -c "import secrets; print(secrets.token_urlsafe(32))" > KEYFILE'
 
 
-class KeyFileTooLarge(ValueError):
-    pass
+class KeyFileError(UserError, ValueError):
+    """A pre-shared key file that cannot be used; the message names the file and the fix."""
 
 
-def read_key_file(path) -> bytes:
-    """A key file's bytes, read with a bound (``/dev/zero`` or a video given by mistake
-    must not hang the program or fill its memory). OSError as from ``open``."""
+class KeyFileTooLarge(KeyFileError):
+    """A key file larger than :data:`MAX_KEY_FILE` (a video or a device given by mistake)."""
+
+
+def read_key_file(path: str | os.PathLike[str]) -> bytes:
+    """A key file's raw bytes, read with a bound.
+
+    ``/dev/zero`` or a video given by mistake must not hang the program or fill its
+    memory. Raises :class:`KeyFileTooLarge` beyond :data:`MAX_KEY_FILE` bytes, OSError
+    as from ``open``.
+    """
     with open(path, "rb") as f:
         data = f.read(MAX_KEY_FILE + 1)
     if len(data) > MAX_KEY_FILE:
-        raise KeyFileTooLarge(f"{path} is larger than {MAX_KEY_FILE} bytes: not a key file "
-                              "(a key is a few dozen bytes, e.g. `head -c 32 /dev/urandom | "
-                              "base64 > KEYFILE`)")
+        raise KeyFileTooLarge(f"PSK file {path} is larger than {MAX_KEY_FILE} bytes: not a key "
+                              f"file (a key is a few dozen bytes, e.g. `{KEYGEN_HINT}`)")
     return data
+
+
+def load_psk(path: str | os.PathLike[str]) -> bytes:
+    """The pre-shared key in a key file: its bytes without a trailing newline.
+
+    The one loader of every command that takes ``--psk-file`` (daemon, client, room
+    publisher and viewer), so they accept and refuse the same files.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The key file.
+
+    Returns
+    -------
+    bytes
+        The key (never empty, never only whitespace).
+
+    Raises
+    ------
+    KeyFileError
+        A one-line message naming the file and what to do: the file is missing or
+        unreadable, larger than :data:`MAX_KEY_FILE` bytes, empty or only whitespace.
+    """
+    try:
+        data = read_key_file(path)
+    except KeyFileError:
+        raise
+    except OSError as e:
+        raise KeyFileError(f"PSK file {path}: cannot read it ({e.strerror or e}); create it "
+                           f"with e.g. `{KEYGEN_HINT}`") from None
+    key = data.rstrip(b"\r\n")
+    if not key.strip():
+        what = "is empty" if not data else "is empty (only whitespace)"
+        raise KeyFileError(f"PSK file {path} {what}: put the shared key in it "
+                           f"(e.g. `{KEYGEN_HINT}`)")
+    return key
 
 
 def derive_frame_key(psk: bytes, session_id: bytes) -> bytes:
@@ -89,10 +137,13 @@ def handshake_proof(psk: bytes, role: str, client_nonce: bytes, server_nonce: by
 
 
 def verify_proof(expected: bytes, got: bytes) -> bool:
+    """True when ``got`` equals ``expected`` (constant-time: no timing leak of the proof)."""
     return hmac.compare_digest(expected, got)
 
 
 def frame_tag(key: bytes, index: int, unsigned: bytes) -> bytes:
+    """The 8-byte tag of a frame: HMAC-SHA256 under ``key`` over the 64-bit ``index`` and
+    ``unsigned`` (the packet up to the tag), truncated."""
     return hmac.new(key, INDEX.pack(index) + unsigned, hashlib.sha256).digest()[:TAG_SIZE]
 
 
@@ -119,7 +170,7 @@ class FrameSigner:
 
     __slots__ = ("_mac",)
 
-    def __init__(self, key: bytes):
+    def __init__(self, key: bytes) -> None:
         self._mac = hmac.new(key, digestmod=hashlib.sha256)
 
     def sign(self, index: int, unsigned: bytes) -> bytes:
@@ -138,10 +189,11 @@ class SequenceExtender:
     move the estimate.
     """
 
-    def __init__(self, highest: int | None = None):
+    def __init__(self, highest: int | None = None) -> None:
         self.highest = highest
 
     def estimate(self, seq: int) -> int:
+        """The full index a 16-bit ``seq`` most likely stands for (the one nearest the highest)."""
         if self.highest is None:
             return seq
         roc, s_l = divmod(self.highest, SEQ_MOD)
@@ -153,6 +205,7 @@ class SequenceExtender:
         return max(v, 0) * SEQ_MOD + seq
 
     def commit(self, index: int) -> None:
+        """Record ``index`` as accepted (only the highest moves the estimate)."""
         if self.highest is None or index > self.highest:
             self.highest = index
 
@@ -160,7 +213,7 @@ class SequenceExtender:
 class ReplayWindow:
     """Remember accepted indices within ``size`` of the highest; reject repeats and older."""
 
-    def __init__(self, size: int = 256):
+    def __init__(self, size: int = 256) -> None:
         self.size = size
         self.highest = -1
         self._bits = 0  # bit i set: index highest - i accepted
@@ -173,6 +226,7 @@ class ReplayWindow:
         return age < self.size and bool(self._bits >> age & 1)
 
     def check(self, index: int) -> None:
+        """Raise :class:`Replay` if ``index`` was accepted already or is older than the window."""
         if self.highest < 0 or index > self.highest:
             return
         age = self.highest - index
@@ -180,6 +234,7 @@ class ReplayWindow:
             raise Replay(index)
 
     def accept(self, index: int) -> None:
+        """:meth:`check` ``index``, then remember it."""
         self.check(index)
         if index > self.highest:
             shift = index - self.highest if self.highest >= 0 else 0
