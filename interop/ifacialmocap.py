@@ -35,8 +35,15 @@ import numpy as np
 from protocol.frame import HeadPose
 from protocol.layout import EXPRESSION
 
-from .blendshapes import (ARKIT_NAMES, ARKIT_SHAPES, DEFAULT_MAPPING, Mapping, head_rotation,
-                          quaternion_to_euler, weights)
+from .blendshapes import (
+    ARKIT_NAMES,
+    ARKIT_SHAPES,
+    DEFAULT_MAPPING,
+    Mapping,
+    head_rotation,
+    quaternion_to_euler,
+    weights,
+)
 
 DEFAULT_PORT = 49983
 

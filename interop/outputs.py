@@ -24,6 +24,7 @@ import socket
 import threading
 import time
 from dataclasses import dataclass
+
 import numpy as np
 
 from protocol.frame import HeadPose

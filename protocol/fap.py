@@ -540,9 +540,9 @@ def stream_to_fap(binary_file, text_out, name: str = "facecast", fps: float | No
     complete records before it are converted.
     """
     from .calibration import CalibrationPacket
+    from .errors import StreamTruncated
     from .frame import FramePacket
     from .packets import decode
-    from .errors import StreamTruncated
     from .stream import iter_records
 
     items = []  # (t_us, packet, calibration at that time)

@@ -29,7 +29,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .errors import FieldOutOfRange, Truncated, TrailingBytes
+from .errors import FieldOutOfRange, TrailingBytes, Truncated
 from .layout import EXPRESSION, N_MARKERS
 from .quantise import SCALE, quantise_array
 from .wire import CURRENT_VERSION, PacketType
@@ -114,7 +114,7 @@ class HeadPose:
         return HEAD_POSE.pack(*vals)
 
     @classmethod
-    def unpack(cls, data: bytes, offset: int) -> "HeadPose":
+    def unpack(cls, data: bytes, offset: int) -> HeadPose:
         yaw, pitch, roll, x, y, scale = HEAD_POSE.unpack_from(data, offset)
         for name, v in (("yaw", yaw), ("pitch", pitch), ("roll", roll)):
             if not -18000 <= v <= 18000:
@@ -153,7 +153,7 @@ class FramePacket(NamedTuple):
 
     @classmethod
     def from_params(cls, seq: int, t_us: int, epoch: int, params, predicted=None,
-                    head_pose: HeadPose | None = None) -> "FramePacket":
+                    head_pose: HeadPose | None = None) -> FramePacket:
         """Build a packet from full-layout parameters.
 
         Parameters

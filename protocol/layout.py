@@ -100,7 +100,7 @@ class FaceMetrics:
     brow_separation: float
 
     @classmethod
-    def from_neutral(cls, neutral) -> "FaceMetrics":
+    def from_neutral(cls, neutral) -> FaceMetrics:
         """Measure the metrics of neutral marker positions.
 
         Parameters

@@ -16,8 +16,9 @@ after every complete record before it has been yielded.
 from __future__ import annotations
 
 import struct
+from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import BinaryIO, Iterator
+from typing import BinaryIO
 
 from .errors import BadMagic, FieldOutOfRange, StreamTruncated, Truncated, UnsupportedVersion
 
@@ -95,7 +96,7 @@ def iter_records(f: BinaryIO) -> Iterator[StreamRecord]:
             raise FieldOutOfRange(f"record length at byte {offset}", n, f"[1, {MAX_RECORD}]")
         if t_us >= MAX_TIME_US:
             raise FieldOutOfRange(f"send time of record {count} at byte {offset}", t_us,
-                                  f"[0, 2**53) microseconds")
+                                  "[0, 2**53) microseconds")
         data = _read_exact(f, n)
         if len(data) < n:
             raise StreamTruncated(offset, RECORD.size + n, RECORD.size + len(data), count)

@@ -19,16 +19,14 @@ import numpy as np
 import protocol
 from protocol.frame import FramePacket, HeadPose
 from protocol.layout import EXPRESSION, N_MARKERS, REFERENCE, DegenerateFace, FaceMetrics, normalise
-
 from tracker_server import TRACKER_NAME, __version__
-from tracker_server.vision import colour_calibration
-from tracker_server.vision import rectification
-from tracker_server.vision.calibration import Calibration, CalibrationFailed, calibrate
-from tracker_server.vision.labelling import population_model
-from tracker_server.config import TrackerConfig
 from tracker_server.capture.frames import RegionDecoder
+from tracker_server.config import TrackerConfig
+from tracker_server.vision import colour_calibration, rectification
+from tracker_server.vision.calibration import Calibration, CalibrationFailed, calibrate
 from tracker_server.vision.head_model import Camera, fit_average
 from tracker_server.vision.head_pose import ModelPose, PoseSmoother
+from tracker_server.vision.labelling import population_model
 from tracker_server.vision.model_refinement import Refiner
 from tracker_server.vision.reacquisition import reacquire
 from tracker_server.vision.segmentation import ColourBounds, bead_radii, refine_centres

@@ -27,9 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from protocol.layout import FaceMetrics, denormalise
-
 from animation_client.faces.head import HeadGeometry, Pose
+from protocol.layout import FaceMetrics, denormalise
 
 # Exact colours (RGBA) so screenshots can be measured by colour.
 SKIN = (240, 196, 150, 255)

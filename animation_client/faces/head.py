@@ -58,7 +58,7 @@ class Pose:
     pitch: float = 0.0
 
     @classmethod
-    def from_rows(cls, rows) -> "Pose":
+    def from_rows(cls, rows) -> Pose:
         """From playback's pose rows ``(roll, scale - 1), (x, y)[, (yaw, pitch)]`` (None: neutral)."""
         if rows is None:
             return cls()
@@ -69,7 +69,7 @@ class Pose:
     def is_neutral(self) -> bool:
         return self == Pose()
 
-    def scaled(self, k: float) -> "Pose":
+    def scaled(self, k: float) -> Pose:
         """The pose ``k`` of the way from neutral (k = 0) to this one (k = 1)."""
         return Pose(self.roll * k, 1.0 + (self.scale - 1.0) * k, self.x * k, self.y * k,
                     self.yaw * k, self.pitch * k)
@@ -161,7 +161,7 @@ class HeadGeometry:
     depth: float = 0.85
     sway: float = 0.15
 
-    def scaled(self, sx: float, sy: float) -> "HeadGeometry":
+    def scaled(self, sx: float, sy: float) -> HeadGeometry:
         """The same geometry on a canvas scaled by (sx, sy)."""
         c, r, v = self.centre, self.radii, self.pivot
         return replace(self, centre=(c[0] * sx, c[1] * sy), radii=(r[0] * sx, r[1] * sy),

@@ -191,8 +191,8 @@ class BeierNeelyWarp:
             raise DegenerateLine("conformation points span no width: cannot scale the morph")
         self.scale = scale
         self.points = X
-        ii = np.array([l[0] for l in self.lines])
-        jj = np.array([l[1] for l in self.lines])
+        ii = np.array([line[0] for line in self.lines])
+        jj = np.array([line[1] for line in self.lines])
         P, Q = src[ii], src[jj]
         d = Q - P
         length = np.hypot(d[:, 0], d[:, 1])
@@ -208,7 +208,7 @@ class BeierNeelyWarp:
         v = np.einsum("lnk,lk->ln", XP, perp(d)) / length[:, None]
         dist = np.where(u < 0, np.linalg.norm(XP, axis=2),
                         np.where(u > 1, np.linalg.norm(X[None] - Q[:, None], axis=2), np.abs(v)))
-        w = line_weights(dist / scale, length / scale, np.array([l[2] for l in self.lines]), params)
+        w = line_weights(dist / scale, length / scale, np.array([line[2] for line in self.lines]), params)
         w *= side_factors(X, src, self.lines, sides)
         total = w.sum(axis=0) + params.w0
         W = (w / total).T                                                     # (N, L)

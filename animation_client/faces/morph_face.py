@@ -23,13 +23,19 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from protocol.layout import denormalise
-
 from animation_client.faces.cartoon import MOUTH_INTERIOR, TEETH, Part, strip
 from animation_client.faces.fold import FoldGuard
 from animation_client.faces.head import HeadGeometry, Pose
-from animation_client.faces.morph import DEFAULT_LINES, BeierNeelyWarp, WarpParams, grid_nodes, grid_triangles, mouth_line
+from animation_client.faces.morph import (
+    DEFAULT_LINES,
+    BeierNeelyWarp,
+    WarpParams,
+    grid_nodes,
+    grid_triangles,
+    mouth_line,
+)
 from animation_client.faces.points import Conformation
+from protocol.layout import denormalise
 
 N_MOUTH = 17
 

@@ -13,8 +13,8 @@ import time
 from collections import deque
 from dataclasses import dataclass
 
-from animation_client.playback.decoder import AppliedFrame, Decoder
 from animation_client.input.events import End, Fatal, Packet, Session, State, TrackerState, Warning
+from animation_client.playback.decoder import AppliedFrame, Decoder
 from animation_client.playback.timeline import Playback, PlaybackSample, pose_rows
 
 

@@ -33,9 +33,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from protocol.layout import EXPRESSION, N_MARKERS, REFERENCE
-
 from animation_client.playback.jitter import PlayoutDelay
+from protocol.layout import EXPRESSION, N_MARKERS, REFERENCE
 
 _EXPR = list(EXPRESSION)
 
@@ -71,7 +70,7 @@ def pose_rows(roll_deg: float, scale: float, dx_fw: float, dy_fw: float,
     return np.array([[roll_deg, scale - 1.0], [dx_fw, dy_fw], [yaw_deg, pitch_deg]])
 
 
-def guess_reach(ahead: float, cfg: "PlaybackConfig") -> float:
+def guess_reach(ahead: float, cfg: PlaybackConfig) -> float:
     """How far (seconds of the last velocity) the guess ``ahead`` s past the newest frame goes.
 
     The velocity decays with ``extrapolate_tau_s``, so the guess moves less every

@@ -27,13 +27,12 @@ both monotonic and comparable with other machines' wall clocks.
 from __future__ import annotations
 
 import collections
-import glob
 import logging
 import os
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 

@@ -20,23 +20,26 @@ CHANNELS = ("jaw", "smile", "frown", "brow_l", "brow_r", "pucker", "shift")
 
 # Parameter offsets per unit channel, rows in layout order, (h, v); image axes
 # (h right, v down). Left-side markers move right when moving towards the face centre.
-_BASIS = {name: np.zeros((N_MARKERS, 2)) for name in CHANNELS}
-_b = _BASIS["jaw"]
-_b[13] = (0.0, 0.95); _b[12] = (0.0, -0.12); _b[10] = (0.12, 0.25); _b[11] = (-0.12, 0.25)
-_b = _BASIS["smile"]
-_b[10] = (-0.55, -0.45); _b[11] = (0.55, -0.45); _b[12] = (0.0, -0.12); _b[13] = (0.0, 0.08)
-_b = _BASIS["frown"]
-_b[10] = (0.12, 0.45); _b[11] = (-0.12, 0.45); _b[4] = (0.35, 0.55); _b[5] = (-0.35, 0.55)
-_b[3] = (0.15, 0.35); _b[6] = (-0.15, 0.35); _b[2] = (0.05, 0.1); _b[7] = (-0.05, 0.1)
-_b = _BASIS["brow_l"]
-_b[2] = (-0.05, -0.7); _b[3] = (0.0, -0.85); _b[4] = (0.05, -0.75)
-_b = _BASIS["brow_r"]
-_b[7] = (0.05, -0.7); _b[6] = (0.0, -0.85); _b[5] = (-0.05, -0.75)
-_b = _BASIS["pucker"]
-_b[10] = (0.6, 0.05); _b[11] = (-0.6, 0.05); _b[12] = (0.0, 0.12); _b[13] = (0.0, -0.15)
-_b = _BASIS["shift"]  # signed: mouth pulled sideways
-_b[10] = (0.4, 0.0); _b[11] = (0.4, 0.0); _b[12] = (0.35, 0.0); _b[13] = (0.3, 0.0)
-del _b
+_OFFSETS: dict[str, dict[int, tuple[float, float]]] = {
+    "jaw": {13: (0.0, 0.95), 12: (0.0, -0.12), 10: (0.12, 0.25), 11: (-0.12, 0.25)},
+    "smile": {10: (-0.55, -0.45), 11: (0.55, -0.45), 12: (0.0, -0.12), 13: (0.0, 0.08)},
+    "frown": {10: (0.12, 0.45), 11: (-0.12, 0.45), 4: (0.35, 0.55), 5: (-0.35, 0.55),
+              3: (0.15, 0.35), 6: (-0.15, 0.35), 2: (0.05, 0.1), 7: (-0.05, 0.1)},
+    "brow_l": {2: (-0.05, -0.7), 3: (0.0, -0.85), 4: (0.05, -0.75)},
+    "brow_r": {7: (0.05, -0.7), 6: (0.0, -0.85), 5: (-0.05, -0.75)},
+    "pucker": {10: (0.6, 0.05), 11: (-0.6, 0.05), 12: (0.0, 0.12), 13: (0.0, -0.15)},
+    "shift": {10: (0.4, 0.0), 11: (0.4, 0.0), 12: (0.35, 0.0), 13: (0.3, 0.0)},  # signed: mouth pulled sideways
+}
+
+
+def _basis_rows(offsets: dict[int, tuple[float, float]]) -> np.ndarray:
+    rows = np.zeros((N_MARKERS, 2))
+    for row, offset in offsets.items():
+        rows[row] = offset
+    return rows
+
+
+_BASIS = {name: _basis_rows(_OFFSETS[name]) for name in CHANNELS}
 
 SEGMENTS = ("talk", "smile", "frown", "brows", "brow_l", "brow_r", "pucker", "smile_talk",
             "surprise", "shift", "neutral")

@@ -44,7 +44,6 @@ import numpy as np
 
 from protocol.frame import HeadPose
 from protocol.layout import N_MARKERS, FaceMetrics
-
 from tracker_server.synthetic import face as sf
 from tracker_server.synthetic import render as sr
 from tracker_server.synthetic.expressions import SEGMENTS, ExpressionScript

@@ -24,9 +24,8 @@ import cv2
 import numpy as np
 
 from protocol.layout import N_MARKERS, REFERENCE
-
-from tracker_server.vision import anthropometry
 from tracker_server.synthetic.render import draw_spheres
+from tracker_server.vision import anthropometry
 
 # (bead HSV, hsv_low, hsv_high) of the colours the population wears.
 BEAD_COLOURS = {

@@ -19,10 +19,17 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from protocol.layout import N_MARKERS, STANDARD_NEUTRAL, DegenerateFace, FaceMetrics
-
 from tracker_server.vision.face_presence import face_present
 from tracker_server.vision.labelling import describe_missing, label_face
-from tracker_server.vision.segmentation import Blobs, ColourBounds, consistent_sizes, dedupe, grow, quality, sample_pass
+from tracker_server.vision.segmentation import (
+    Blobs,
+    ColourBounds,
+    consistent_sizes,
+    dedupe,
+    grow,
+    quality,
+    sample_pass,
+)
 
 TEMPLATE = STANDARD_NEUTRAL  # only its proportions matter
 

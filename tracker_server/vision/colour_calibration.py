@@ -160,8 +160,12 @@ def _pixels(image, centres, radii):
         patch = image[y0:y1, x0:x1]
         inner.append(patch[d <= 0.6 * rk])
         ring.append(patch[far & (d <= 3 * rk + 6)])
-    conv = lambda px: cv2.cvtColor(np.concatenate(px).reshape(1, -1, 3), cv2.COLOR_BGR2HSV)[0].astype(int)
-    return conv(inner), conv(ring)
+    return _to_hsv(inner), _to_hsv(ring)
+
+
+def _to_hsv(patches: list[np.ndarray]) -> np.ndarray:
+    """The BGR pixels of all patches as one (N, 3) int array of (H, S, V)."""
+    return cv2.cvtColor(np.concatenate(patches).reshape(1, -1, 3), cv2.COLOR_BGR2HSV)[0].astype(int)
 
 
 def tighten(image, centres, radii, bounds: ColourBounds, missing: int = 0) -> ColourBounds:

@@ -165,13 +165,13 @@ class Camera:
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
     @classmethod
-    def default(cls, size) -> "Camera":
+    def default(cls, size) -> Camera:
         """A typical webcam for an image of ``size`` (w, h): focal length = image width
         (about 53 degrees horizontal field of view), principal point at the centre."""
         w, h = size
         return cls(float(w), float(w), (w - 1) / 2.0, (h - 1) / 2.0)
 
-    def for_size(self, size, calibrated_size=None) -> "Camera":
+    def for_size(self, size, calibrated_size=None) -> Camera:
         """These intrinsics for an image of ``size``, scaled from ``calibrated_size`` if given."""
         if calibrated_size is None or tuple(calibrated_size) == tuple(size):
             return self
@@ -247,11 +247,11 @@ class HeadModel:
         self.centre = self.points[REF].mean(axis=0)
         self.turned = np.concatenate([self.points - self.centre, self.normals])
 
-    def with_depths(self, depth, refined=True) -> "HeadModel":
+    def with_depths(self, depth, refined=True) -> HeadModel:
         d = np.asarray(depth, float)
         return replace(self, points=self.rays * d[:, None], refined=refined)
 
-    def with_focal_scale(self, s) -> "HeadModel":
+    def with_focal_scale(self, s) -> HeadModel:
         """The same beads seen by a camera whose focal length is ``s`` times this one's: the
         rays change, and the depths scale by ``s`` (the face keeps its size in mm)."""
         cam = replace(self.camera, fx=self.camera.fx * s, fy=self.camera.fy * s)

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import math
 
-
 from protocol.frame import HeadPose
 from protocol.layout import REFERENCE, REFERENCE_QUAD
 

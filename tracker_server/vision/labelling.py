@@ -43,7 +43,6 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
 from protocol.layout import N_MARKERS, PERFORMER_GROUPS, PERFORMER_NAMES
-
 from tracker_server.vision import anthropometry
 
 ANCHORS = ((2, 7), (4, 5), (3, 6), (0, 1), (8, 9), (10, 11))
@@ -120,7 +119,7 @@ class ShapeModel:
     gates: dict = field(repr=False)
 
     @classmethod
-    def learn(cls, faces_2d: np.ndarray) -> "ShapeModel":
+    def learn(cls, faces_2d: np.ndarray) -> ShapeModel:
         """Learn from projected faces (n, 14, 2) (any scale, roll and position)."""
         X = np.asarray(faces_2d, float)
         mu = X[0] - X[0].mean(0)

@@ -34,7 +34,6 @@ import math
 import numpy as np
 
 from protocol.layout import EXPRESSION, REFERENCE
-
 from tracker_server.vision.head_model import HeadModel
 
 REF = list(REFERENCE)
@@ -221,7 +220,7 @@ class Refiner:
         cands = [d0 * s + np.array([-0.5, -0.5, 0.5, 0.5]) * off for off in offsets]
         for d in cands:
             P = r * d[:, None]
-            Rs, Ts, errs = [], [], []
+            Rs, Ts = [], []
             for o in obs:
                 ok, rv, tv = cv2.solvePnP(P, o.reshape(-1, 1, 2), Kc, None, flags=cv2.SOLVEPNP_SQPNP)
                 if not ok:

@@ -15,7 +15,6 @@ import cv2
 import numpy as np
 
 from protocol.layout import N_MARKERS, REFERENCE
-
 from tracker_server.vision.calibration import Calibration, label_layout, search_image
 from tracker_server.vision.segmentation import ColourBounds
 

@@ -20,7 +20,6 @@ from functools import cached_property
 import cv2
 import numpy as np
 
-
 # How much looser region growing is than the seed test: hue +/- 0 (red beads sit some 15 hue
 # steps from skin and red lips, whose saturation is close to theirs), S as it is, V x 0.7.
 GROW_SLACK = (0, 1.0, 0.7)
@@ -57,7 +56,7 @@ class ColourBounds:
         return self.mask_hsv(cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV))
 
     @cached_property
-    def growing(self) -> "ColourBounds":
+    def growing(self) -> ColourBounds:
         """Looser bounds for region growing (hysteresis): seeds must pass the bounds
         themselves, but a bead's blurred, shaded or compressed rim, whose colour is
         washed out by the skin around it, still joins its region."""
@@ -96,14 +95,14 @@ class Blobs:
         return len(self.area)
 
     @classmethod
-    def empty(cls) -> "Blobs":
+    def empty(cls) -> Blobs:
         return cls(np.zeros((0, 2)), np.zeros(0), np.zeros((0, 4), int), np.zeros(0, bool))
 
-    def take(self, idx) -> "Blobs":
+    def take(self, idx) -> Blobs:
         return Blobs(self.centre[idx], self.area[idx], self.box[idx], self.clipped[idx])
 
     @staticmethod
-    def concat(parts) -> "Blobs":
+    def concat(parts) -> Blobs:
         parts = [p for p in parts if len(p)]
         if not parts:
             return Blobs.empty()

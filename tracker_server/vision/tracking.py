@@ -23,12 +23,19 @@ from scipy.optimize import linear_sum_assignment
 
 from protocol.layout import N_MARKERS, REFERENCE
 from protocol.layout import PERFORMER_NAMES as NAMES
-
 from tracker_server.vision import rectification
 from tracker_server.vision.calibration import Calibration
 from tracker_server.vision.rectification import DegenerateQuad
 from tracker_server.vision.search_regions import FEATURES, separate
-from tracker_server.vision.segmentation import Blobs, ColourBounds, bead_radii, grow, quality, refine_centres, sample_pass
+from tracker_server.vision.segmentation import (
+    Blobs,
+    ColourBounds,
+    bead_radii,
+    grow,
+    quality,
+    refine_centres,
+    sample_pass,
+)
 
 REF = np.array(REFERENCE)
 # Largest misfit of a reference marker to a similarity of the calibration's four, as a
