@@ -23,7 +23,9 @@ import os
 import socket
 import threading
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -132,7 +134,8 @@ class UdpOutput:
             info = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
         except socket.gaierror as e:
             raise ValueError(f"cannot resolve {encoder.protocol} receiver {host!r}: {e.strerror}") from None
-        family, _, _, _, self.address = info[0]
+        family, _, _, _, address = info[0]
+        self.address = address
         self.sock = socket.socket(family, socket.SOCK_DGRAM)
         self.sock.setblocking(False)
         self.encoder = encoder
@@ -217,10 +220,21 @@ class UdpOutput:
         return len(data)
 
 
+class Output(Protocol):
+    """One avatar-app output as :class:`OutputSet` drives it (:class:`UdpOutput`, the
+    VTube Studio plugin): ``offer`` never blocks; the sending is the output's own thread's."""
+
+    def describe(self) -> str: ...
+    def start(self) -> None: ...
+    def offer(self, frame: OutputFrame) -> None: ...
+    def close(self) -> None: ...
+    def status(self) -> dict: ...
+
+
 class OutputSet:
     """All of the daemon's outputs; the one object its tracker thread talks to."""
 
-    def __init__(self, outputs):
+    def __init__(self, outputs: Iterable[Output]):
         self.outputs = list(outputs)
         self._t0: int | None = None
         self.image_size: tuple[int, int] | None = None
@@ -297,7 +311,7 @@ def outputs_from_args(args) -> OutputSet | None:
     path = getattr(args, "output_map", None)
     mapping = load_mapping(path) if path else DEFAULT_MAPPING
     seen = set()
-    outs = []
+    outs: list[Output] = []
 
     def target(text, port, flag):
         try:

@@ -232,7 +232,8 @@ class VmcSender:
             info = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
         except socket.gaierror as e:
             raise ValueError(f"cannot resolve VMC receiver {host!r}: {e.strerror}") from None
-        family, _, _, _, self.address = info[0]
+        family, _, _, _, address = info[0]
+        self.address = address
         self.sock = socket.socket(family, socket.SOCK_DGRAM)
         self.mapping = mapping
         self.min_interval = min_interval

@@ -122,7 +122,7 @@ def decode_calibration(data: bytes, version: int) -> CalibrationPacket:
         raise FieldOutOfRange("ref", list(ref), f"{list(REFERENCE)} for layout {LAYOUT_ID}")
     if expr != EXPRESSION:
         raise FieldOutOfRange("expr", list(expr), f"{list(EXPRESSION)} for layout {LAYOUT_ID}")
-    maxima = []
+    maxima: list[tuple[float, float] | None] = []
     for i, m in enumerate(f.list("maxima", N_MARKERS)):
         if i in REFERENCE:
             if m is not None:
@@ -131,7 +131,8 @@ def decode_calibration(data: bytes, version: int) -> CalibrationPacket:
         else:
             if not isinstance(m, list) or len(m) != 2:
                 raise FieldOutOfRange(f"maxima[{i}]", m, "an [h, v] pair")
-            maxima.append(tuple(check_float(f"maxima[{i}]", x, *MAXIMUM_RANGE) for x in m))
+            maxima.append((check_float(f"maxima[{i}]", m[0], *MAXIMUM_RANGE),
+                           check_float(f"maxima[{i}]", m[1], *MAXIMUM_RANGE)))
     t0 = f.int("t0", 0, 2 ** 63 - 1, optional=True)
     known = {"v", "sid", "epoch", "layout", "size", "neutral", "metrics", "maxima", "ref",
              "expr", "tracker", "tver", "t0"}

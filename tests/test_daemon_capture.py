@@ -61,7 +61,7 @@ def test_a_node_that_is_not_a_camera_is_reported_as_busy_or_not_a_capture_device
 
 
 def test_device_listing_reads_dev_video(monkeypatch):
-    monkeypatch.setattr(capture.glob, "glob", lambda pat: ["/dev/video10", "/dev/video2"])
+    monkeypatch.setattr("glob.glob", lambda pat: ["/dev/video10", "/dev/video2"])
     assert capture.list_video_devices() == ["/dev/video2", "/dev/video10"]
 
 

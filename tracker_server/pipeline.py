@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -20,18 +21,18 @@ import protocol
 from protocol.frame import FramePacket, HeadPose
 from protocol.layout import EXPRESSION, N_MARKERS, REFERENCE, DegenerateFace, FaceMetrics, normalise
 from tracker_server import TRACKER_NAME, __version__
-from tracker_server.capture.frames import RegionDecoder
+from tracker_server.capture.frames import CameraFrame, RegionDecoder
 from tracker_server.config import TrackerConfig
 from tracker_server.vision import colour_calibration, rectification
 from tracker_server.vision.calibration import Calibration, CalibrationFailed, calibrate
-from tracker_server.vision.head_model import Camera, fit_average
+from tracker_server.vision.head_model import Camera, HeadModel, fit_average
 from tracker_server.vision.head_pose import ModelPose, PoseSmoother
 from tracker_server.vision.labelling import population_model
 from tracker_server.vision.model_refinement import Refiner
 from tracker_server.vision.reacquisition import reacquire
 from tracker_server.vision.segmentation import ColourBounds, bead_radii, refine_centres
-from tracker_server.vision.smoothing import make_smoother
-from tracker_server.vision.tracking import MarkerTracker
+from tracker_server.vision.smoothing import Smoother, make_smoother
+from tracker_server.vision.tracking import MarkerTracker, TrackResult
 from tracker_server.vision.waiting import waiting_message
 
 log = logging.getLogger(__name__)
@@ -103,7 +104,7 @@ class Pipeline:
         self.session_id = session_id or os.urandom(8)
         self.with_head_pose = head_pose
         self.fps = fps
-        self.bounds = ColourBounds(tuple(self.config.hsv_low), tuple(self.config.hsv_high))
+        self.bounds = ColourBounds(_hsv(self.config.hsv_low), _hsv(self.config.hsv_high))
         self.learned_bounds: ColourBounds | None = None
         self.calibration: protocol.CalibrationPacket | None = None
         self.cal: Calibration | None = None
@@ -113,16 +114,19 @@ class Pipeline:
         self.epoch = -1
         self.searching = False
         self._recalibrate = False
-        self._colour_warning = None
+        self._colour_warning: str | None = None
         self.smoother = self._new_smoother()
         self.regions = RegionDecoder()   # camera frames: decode around the search regions only
         population_model()  # learned once per process, here rather than on the first frame
-        self.model = None        # HeadModel of the current calibration
-        self.pose = None         # head_pose.ModelPose
-        self.refiner = None
+        # set by each calibration: the head model, the pose tracked with it, its refinement
+        self.model: HeadModel | None = None
+        self.pose: ModelPose | None = None
+        self.refiner: Refiner | None = None
+        self._use_model = False
+        self._maxima = np.zeros((N_MARKERS, 2))
         self.pose_smoother = PoseSmoother()
 
-    def camera(self, size) -> Camera:
+    def camera(self, size: tuple[int, int]) -> Camera:
         """The camera intrinsics for frames of ``size`` (w, h): the config's, or the default."""
         c = self.config.camera
         if not c:
@@ -130,7 +134,7 @@ class Pipeline:
         cam = Camera(c["fx"], c["fy"], c["cx"], c["cy"], tuple(c.get("distortion", ())))
         return cam.for_size(size, c.get("image_size"))
 
-    def _new_smoother(self):
+    def _new_smoother(self) -> Smoother:
         c = self.config
         return make_smoother(c.smoothing, self.fps, min_cutoff=c.one_euro_min_cutoff,
                              beta=c.one_euro_beta, sigma=c.half_gaussian_sigma)
@@ -141,7 +145,7 @@ class Pipeline:
 
     # ------------------------------------------------------------------------------
 
-    def process(self, image_bgr: np.ndarray, t_us: int) -> FrameResult:
+    def process(self, image_bgr: np.ndarray | CameraFrame, t_us: int) -> FrameResult:
         """Track one frame.
 
         Parameters
@@ -155,8 +159,8 @@ class Pipeline:
         """
         if not isinstance(image_bgr, np.ndarray):
             size = image_bgr.size
-            if (self.cal is None or self._recalibrate or self.searching or size is None
-                    or tuple(self.calibration.image_size) != tuple(size)):
+            if (self.cal is None or self.calibration is None or self._recalibrate or self.searching
+                    or size is None or tuple(self.calibration.image_size) != tuple(size)):
                 return self.process(image_bgr.full(), t_us)
             i = self.index
             self.index += 1
@@ -174,7 +178,8 @@ class Pipeline:
             return self._search(img, t_us, i)
         return self._track(img, t_us, i)
 
-    def _result(self, i, status, markers=None, predicted=None, reason="", **kw):
+    def _result(self, i: int, status: str, markers: np.ndarray | None = None,
+                predicted: np.ndarray | None = None, reason: str = "", **kw) -> FrameResult:
         m = np.full((N_MARKERS, 2), np.nan) if markers is None else markers
         p = np.zeros(N_MARKERS, bool) if predicted is None else predicted
         kw.setdefault("params", None)
@@ -182,7 +187,7 @@ class Pipeline:
         kw.setdefault("new_calibration", None)
         return FrameResult(i, status, m, p, reason=reason, **kw)
 
-    def _calibrate(self, img, t_us, i):
+    def _calibrate(self, img: np.ndarray, t_us: int, i: int) -> FrameResult:
         h, w = img.shape[:2]
         try:
             cal, bounds = self._find_calibration(img)
@@ -193,7 +198,7 @@ class Pipeline:
             log.info("learned bead colour: hsv_low = %s, hsv_high = %s (keep these in the "
                      "[markers] section of a config, or use serve --write-config FILE)",
                      list(bounds.low), list(bounds.high))
-        axis, contrast = None, 0.0
+        axis: np.ndarray | None = None
         if self.config.centres == "colour":
             axis, contrast = colour_calibration.centre_axis(img, cal.neutral, cal.extent)
             if contrast < MIN_CENTRE_CONTRAST:
@@ -228,7 +233,7 @@ class Pipeline:
         return self._emit(i, "calibrated", cal.neutral.copy(), np.zeros(N_MARKERS, bool), params, t_us,
                           pose, new_calibration=self.calibration)
 
-    def _find_calibration(self, img):
+    def _find_calibration(self, img: np.ndarray) -> tuple[Calibration, ColourBounds]:
         """Calibrate, then tighten the colour to the labelled beads' own (so that skin and
         lips fail it) and label again with it; refuse a colour that cannot be told from
         the skin or lips around the beads."""
@@ -245,25 +250,26 @@ class Pipeline:
         except CalibrationFailed:
             return cal, bounds
 
-    def _warn_colour(self, message):
+    def _warn_colour(self, message: str) -> None:
         if message != self._colour_warning:
             log.warning("%s", message)
             self._colour_warning = message
 
-    def _find_labelled(self, img):
+    def _find_labelled(self, img: np.ndarray) -> tuple[Calibration, ColourBounds]:
         """Calibrate with the configured colour (narrowed to the beads labelled if the lips
         or skin hide some); with auto_colour, learn the colour from the beads found (or, if
         none fit, from the frame's saturated hues) and keep the learned bounds when they
         calibrate too."""
         if not self.config.auto_colour:
-            bounds, err = self.bounds, None
-            for _ in range(3):   # each narrowing may uncover beads the skin or lips hid
+            bounds = self.bounds
+            err: CalibrationFailed | None = None
+            for attempt in range(3):   # each narrowing may uncover beads the skin or lips hid
                 try:
                     cal = self._label(img, bounds)
                     return cal, (bounds if bounds == self.bounds else self._learned(bounds))
                 except CalibrationFailed as e:
                     err = err or e
-                    if e.partial is None or len(e.partial[0]) < 8:
+                    if attempt == 2 or e.partial is None or len(e.partial[0]) < 8:
                         raise err from None
                     try:
                         tight = colour_calibration.tighten(img, e.partial[0], bead_radii(e.partial[1]),
@@ -275,22 +281,26 @@ class Pipeline:
                     if tight == bounds:
                         raise err from None
                     bounds = tight
-            raise err
-        first = None
         try:
             cal = self._label(img, self.bounds)
-            sources = [(cal.neutral, cal.extent)]
         except CalibrationFailed as e:
-            first, cal = e, None
-            sources = [e.partial] if e.partial is not None and len(e.partial[0]) >= 8 else []
-        for centres, extents in sources:
-            learned = colour_calibration.learn_bounds(img, centres, extents)
+            return self._learn_colour(img, e)
+        learned = colour_calibration.learn_bounds(img, cal.neutral, cal.extent)
+        try:
+            return self._label(img, learned), self._learned(learned)
+        except CalibrationFailed:
+            return cal, self.bounds
+
+    def _learn_colour(self, img: np.ndarray, first: CalibrationFailed) -> tuple[Calibration, ColourBounds]:
+        """With auto_colour, when the configured colour does not calibrate: learn the colour
+        from the beads it did label (eight or more), else from the frame's saturated hues;
+        ``first`` is raised when neither calibrates."""
+        if first.partial is not None and len(first.partial[0]) >= 8:
+            learned = colour_calibration.learn_bounds(img, *first.partial)
             try:
                 return self._label(img, learned), self._learned(learned)
             except CalibrationFailed:
                 pass
-        if cal is not None:
-            return cal, self.bounds
         for guess in colour_calibration.guess_bounds(img):
             try:
                 cal = self._label(img, guess)
@@ -303,36 +313,44 @@ class Pipeline:
                 return cal, self._learned(guess)
         raise first
 
-    def _label(self, img, bounds) -> Calibration:
+    def _label(self, img: np.ndarray, bounds: ColourBounds) -> Calibration:
         """Find and label the 14 beads under ``bounds`` (raises CalibrationFailed)."""
         return calibrate(img, bounds)
 
-    def _learned(self, bounds):
+    def _learned(self, bounds: ColourBounds) -> ColourBounds:
         # Noted, and said once the calibration it belongs to has passed (a first guess and
         # its tightening are one learned colour to the user, not two).
         self.learned_bounds = bounds
         return bounds
 
-    def _search(self, img, t_us, i):
-        pos, reason = reacquire(img, self.bounds, self.cal, self.tracker.search_window, self.tracker.step)
+    def _calibrated(self) -> tuple[Calibration, MarkerTracker, HeadModel, ModelPose]:
+        """The current calibration's state (there is one whenever a frame is tracked or searched)."""
+        if self.cal is None or self.tracker is None or self.model is None or self.pose is None:
+            raise RuntimeError("the pipeline tracks only after a calibration")
+        return self.cal, self.tracker, self.model, self.pose
+
+    def _search(self, img: np.ndarray, t_us: int, i: int) -> FrameResult:
+        cal, tracker, _, pose = self._calibrated()
+        pos, reason = reacquire(img, self.bounds, cal, tracker.search_window, tracker.step)
         if pos is None:
             return self._result(i, "searching", reason=reason)
-        from tracker_server.vision import rectification
-        H = rectification.homography(np.nan_to_num(pos), self.cal.neutral)
+        H = rectification.homography(np.nan_to_num(pos), cal.neutral)
         miss = ~np.isfinite(pos[:, 0])
-        pos[miss] = rectification.apply(np.linalg.inv(H), self.cal.neutral[miss])
-        self.tracker.reset(pos, H, miss)
+        pos[miss] = rectification.apply(np.linalg.inv(H), cal.neutral[miss])
+        tracker.reset(pos, H, miss)
         self.searching = False
         self.smoother.reset()
-        self.pose.lost_track()
+        pose.lost_track()
         self.pose_smoother.reset()
         return self._track(img, t_us, i)
 
-    def _track(self, img, t_us, i):
-        r = self.tracker.track(img) if isinstance(img, np.ndarray) else self.regions.track(self.tracker, img)
+    def _track(self, img: np.ndarray | CameraFrame, t_us: int, i: int) -> FrameResult:
+        cal, tracker, model, model_pose = self._calibrated()
+        r: TrackResult = (tracker.track(img) if isinstance(img, np.ndarray)
+                          else self.regions.track(tracker, img))
         if r.status == "dropped":
-            self.pose.lost()
-            if self.tracker.drops > self.config.max_dropped:
+            model_pose.lost()
+            if tracker.drops > self.config.max_dropped:
                 if self.config.auto_reinit:
                     self.searching = True
                 else:
@@ -340,52 +358,56 @@ class Pipeline:
                 return self._result(i, "searching", r.markers, reason=r.reason, regions=tuple(r.regions))
             return self._result(i, "dropped", r.markers, reason=r.reason, regions=tuple(r.regions))
         rectified = r.rectified
+        assert rectified is not None, "a tracked frame has its rectified positions"
         if not self._use_model:
             # no head pose wanted and the homography rectifies: the head model is not needed
             rect = self._smooth(rectified, r.predicted)
-            params = normalise(rect, self.cal.neutral, self._maxima)
+            params = normalise(rect, cal.neutral, self._maxima)
             return self._emit(i, "tracked", r.markers, r.predicted, params, t_us, None,
                               regions=tuple(r.regions))
-        cam = self.model.camera
+        cam = model.camera
         und = cam.undistort(r.markers) if cam.distortion else r.markers
         ref = und[_REF_A]
         measured = ~r.predicted[_REF_A]
-        R, t, _ = self.pose.estimate(ref, measured)
+        R, t, _ = model_pose.estimate(ref, measured)
         if self.config.rectification == "model":
-            rectified = rectification.model_rectify(self.model, R, t, r.markers)
+            rectified = rectification.model_rectify(model, R, t, r.markers)
             keep = r.predicted | _IS_REF
-            rectified[keep] = self.cal.neutral[keep]
+            rectified[keep] = cal.neutral[keep]
         if self.refiner is not None and not self.refiner.done:
-            refined = self.refiner.add(und, r.predicted, self.pose.R, self.pose.tvec)
+            refined = self.refiner.add(und, r.predicted, model_pose.R, model_pose.tvec)
             if refined is not None:
                 self.model = refined
-                self.pose.set_model(refined)
+                model_pose.set_model(refined)
         rect = self._smooth(rectified, r.predicted)
-        params = normalise(rect, self.cal.neutral, self._maxima)
-        pose = (self.pose_smoother(self.pose.head_pose(R, t, ref, measured))
+        params = normalise(rect, cal.neutral, self._maxima)
+        pose = (self.pose_smoother(model_pose.head_pose(R, t, ref, measured))
                 if self.with_head_pose else None)
         return self._emit(i, "tracked", r.markers, r.predicted, params, t_us, pose,
                           regions=tuple(r.regions))
 
-    def _predict_reference(self, markers, k):
-        """Where the lost reference bead ``k`` is, from the other three and the head model;
-        None when the three do not give a pose close to the last one (the frame is dropped)."""
+    def _predict_reference(self, markers: np.ndarray, k: int) -> np.ndarray | None:
+        """Where the lost reference bead ``k`` is, (x, y) image px, from the other three and
+        the head model; None when the three do not give a pose close to the last one (the
+        frame is dropped). ``markers`` is the (14, 2) image positions."""
+        _, _, model, pose = self._calibrated()
         m = np.array([j != k for j in _REF])
-        und = self.model.camera.undistort(markers[_REF])
+        und = model.camera.undistort(markers[_REF])
         try:
-            R, t, _ = self.pose.estimate(np.nan_to_num(und), m, commit=False)
+            R, t, _ = pose.estimate(np.nan_to_num(und), m, commit=False)
         except ValueError:
             return None
-        turn = np.degrees(np.arccos(np.clip((np.trace(self.pose.R.T @ R) - 1) / 2, -1, 1)))
+        turn = np.degrees(np.arccos(np.clip((np.trace(pose.R.T @ R) - 1) / 2, -1, 1)))
         if not np.isfinite(turn) or turn > 10.0:
             return None
-        X = (self.model.points[[k]] - self.pose.C) @ R.T + self.pose.C + t
-        return rectification._project(self.model.camera, X)[0]
+        X = (model.points[[k]] - pose.C) @ R.T + pose.C + t
+        return rectification._project(model.camera, X)[0]
 
-    def _smooth(self, rectified, predicted):
+    def _smooth(self, rectified: np.ndarray, predicted: np.ndarray) -> np.ndarray:
         """Smooth the expression markers' rectified positions (face-width units); predicted
         markers keep their prediction exactly and restart their filter."""
-        fw = self.cal.metrics.face_width
+        cal, _, _, _ = self._calibrated()
+        fw = cal.metrics.face_width
         r = rectified[_EXPR]
         x = r / fw
         pred = predicted[_EXPR]
@@ -396,13 +418,20 @@ class Pipeline:
         out[_EXPR] = np.where(np.isnan(y), r, y * fw)
         return out
 
-    def _emit(self, i, status, markers, predicted, params, t_us, pose, **kw):
+    def _emit(self, i: int, status: str, markers: np.ndarray, predicted: np.ndarray, params: np.ndarray,
+              t_us: int, pose: HeadPose | None, **kw) -> FrameResult:
         if pose is not None:
             pose = _clamp_pose(pose)
         pkt = FramePacket.from_params(self.seq, int(t_us), self.epoch, params, predicted, pose)
         self.seq += 1
         return self._result(i, status, markers, predicted, params=pkt.params_array(), packet=pkt,
                             head_pose=pose, **kw)
+
+
+def _hsv(value: Sequence[int]) -> tuple[int, int, int]:
+    """An OpenCV HSV triple (H, S, V) from the config's list or tuple."""
+    h, s, v = value
+    return (h, s, v)
 
 
 def _clamp_pose(p: HeadPose) -> HeadPose:

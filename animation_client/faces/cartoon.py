@@ -159,19 +159,19 @@ class Blinker:
         self._next: float | None = None
         self.blinks = 0
 
-    def _schedule(self, after: float) -> None:
-        self._next = after + self.min_interval + float(
-            self.rng.exponential(self.mean_interval - self.min_interval))
+    def _after(self, t: float) -> float:
+        """When the next blink starts, drawn for one that may start from ``t`` on."""
+        return t + self.min_interval + float(self.rng.exponential(self.mean_interval - self.min_interval))
 
     def closure(self, now: float) -> float:
-        if self._next is None:
-            self._schedule(now)
-        dt = now - self._next
+        start = self._after(now) if self._next is None else self._next
+        dt = now - start
         total = self.close_s + self.shut_s + self.open_s
         if dt >= total:
             self.blinks += 1
-            self._schedule(self._next + total)
-            dt = now - self._next
+            start = self._after(start + total)
+            dt = now - start
+        self._next = start
         if dt < 0:
             return 0.0
         if dt < self.close_s:
@@ -326,9 +326,9 @@ class CartoonFace:
         head_cy = chin_y - hh
         parts: list[Part] = []
         # Hair behind the head: volume above the crown and down the sides to the ears.
-        back = ellipse(cx, head_cy - 0.06 * hh, hw * 1.13, hh * 1.02, 48)
-        back[:, 1] = np.minimum(back[:, 1], c.eye_y + 0.25 * (c.mouth_y - c.eye_y))
-        parts.append(Part("hair_back", HAIR_SHADE, fan(back)))
+        hair_back = ellipse(cx, head_cy - 0.06 * hh, hw * 1.13, hh * 1.02, 48)
+        hair_back[:, 1] = np.minimum(hair_back[:, 1], c.eye_y + 0.25 * (c.mouth_y - c.eye_y))
+        parts.append(Part("hair_back", HAIR_SHADE, fan(hair_back)))
         # Ears, level with the eyes and the nose.
         ear_y = c.eye_y + 0.30 * (c.mouth_y - c.eye_y)
         ear_h = 0.42 * (c.mouth_y - c.eye_y)

@@ -114,11 +114,12 @@ class HeadMotion:
         L = self.limits
         p = Pose.from_rows(rows)
         target = (p.yaw, p.pitch * L.pitch_gain)
-        if self._angles is None:
+        if self._angles is None or self._last is None:
             angles = target
         elif now > self._last and L.tau_s > 0:
             k = 1.0 - math.exp(-(now - self._last) / L.tau_s)
-            angles = tuple(a + k * (t - a) for a, t in zip(self._angles, target))
+            (yaw, pitch), (to_yaw, to_pitch) = self._angles, target
+            angles = (yaw + k * (to_yaw - yaw), pitch + k * (to_pitch - pitch))
         elif now > self._last:
             angles = target
         else:

@@ -105,14 +105,15 @@ class Decoder:
         except protocol.ProtocolError as e:
             self._drop(e.reason)
             return []
-        if not acc.calibrated:
+        held = self.receiver.calibration
+        if not acc.calibrated or held is None:
             if self._pending.maxlen == len(self._pending):
                 self._drop("pending_overflow")
             self._pending.append((acc, now))
             if self.waiting_since is None:
                 self.waiting_since = now
             return []
-        return [self._apply(acc, now)]
+        return [self._apply(acc, now, held)]
 
     def set_calibration(self, cal: CalibrationPacket, now: float) -> list[AppliedFrame]:
         self.receiver.set_calibration(cal)
@@ -121,17 +122,16 @@ class Decoder:
         epoch = cal.epoch % EPOCH_MOD
         for acc, arrival in self._pending:
             if acc.packet.epoch == epoch:
-                out.append(self._apply(acc, arrival))
+                out.append(self._apply(acc, arrival, cal))
             else:
                 self._drop("epoch")
         self._pending.clear()
         self.waiting_since = None
         return out
 
-    def _apply(self, acc: protocol.AcceptedFrame, arrival: float) -> AppliedFrame:
+    def _apply(self, acc: protocol.AcceptedFrame, arrival: float, cal: CalibrationPacket) -> AppliedFrame:
         f = AppliedFrame(acc.packet, acc.index, acc.t_us, acc.lost, arrival)
         self.applied += 1
-        cal = self.receiver.calibration
         for sink in list(self.sinks):
             try:
                 sink(f, cal)

@@ -211,8 +211,11 @@ class Playback:
         self.pushed += 1
 
     def _target_offset(self) -> float:
+        """Base transit plus the playout delay (called after an arrival: the base is known)."""
         e = self.estimator
-        return e.base + e.delay
+        base = e.base
+        assert base is not None, "the playout offset is asked for only after an arrival"
+        return base + e.delay
 
     def _restart(self) -> None:
         self._frames.clear()
@@ -254,7 +257,8 @@ class Playback:
 
     def sample(self, now: float) -> PlaybackSample:
         cfg = self.config
-        if not self._frames:
+        # (a frame is buffered only once its arrival and the play offset are known)
+        if not self._frames or self._play_offset is None or self._last_arrival is None:
             self._shown = _neutral_state()
             return PlaybackSample(neutral_params(), "waiting", None, None, 0,
                                   pose=np.zeros((N_POSE_ROWS, 2)))

@@ -58,11 +58,11 @@ def platform_apis(platform: str | None = None) -> tuple[str, ...]:
 
 def parse_webcam(target: str) -> tuple[int, str | None]:
     """``"0"`` -> (0, None); ``"1:msmf"`` -> (1, "msmf"); ValueError explains a bad one."""
-    index, _, api = target.partition(":")
+    index, _, api_name = target.partition(":")
     if not index.isdigit():
         raise ValueError(f"webcam:{target}: the camera number must be 0, 1, 2, ... "
                          "(tracker-server cameras lists them)")
-    api = api.lower() or None
+    api = api_name.lower() or None
     if api is not None and api not in APIS:
         raise ValueError(f"webcam:{target}: unknown capture backend {api!r}; use one of "
                          + ", ".join(APIS))

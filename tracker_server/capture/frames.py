@@ -298,6 +298,7 @@ class JpegFrame:
 
     def __init__(self, data):
         self.data = bytes(data)
+        self.size: tuple[int, int] | None    # (w, h); None when only a decode can tell
         try:
             self.layout: JpegLayout | None = jpeg_layout(self.data)
             self.size = (self.layout.width, self.layout.height)
@@ -336,10 +337,11 @@ class JpegFrame:
         """
         rects = _as_rects(rects)
         lay = self.layout
-        whole = [(0, 0) + tuple(self.size)] if self.size else None
         if self._full is not None or lay is None or not lay.splittable:
-            return self.full(), [(0, 0) + self.size]
-        w, h = self.size
+            full = self.full()
+            return full, [(0, 0, full.shape[1], full.shape[0])]
+        w, h = lay.width, lay.height
+        whole = [(0, 0, w, h)]
         mw, mh = lay.mcu
         boxes = []
         for rect in rects:
@@ -421,6 +423,11 @@ class YuyvFrame:
         return out, valid
 
 
+# A camera frame with its conversion put off: each has ``size`` (w, h) (None for a JPEG
+# whose header does not say), ``full()``, ``reduced(factor)`` and ``partial(rects, out)``.
+CameraFrame = BgrFrame | JpegFrame | YuyvFrame
+
+
 def from_capture(buf) -> np.ndarray | JpegFrame | YuyvFrame:
     """Wrap what a capture returned with its conversion off: JPEG bytes (a 1-D or 1-row
     uint8 array), a YUYV (h, w, 2) array; a decoded BGR (h, w, 3) image is returned as is."""
@@ -479,9 +486,12 @@ class RegionDecoder:
                 return False
         return True
 
-    def track(self, tracker, frame):
+    def track(self, tracker, frame: CameraFrame):
         """``tracker.track`` on as little of ``frame`` as gives the same result."""
         size = frame.size
+        if size is None:   # a JPEG whose header does not give its size: nothing to cut
+            self.whole += 1
+            return tracker.track(frame.full())
         areas = self.areas(tracker, size)
         if areas and not isinstance(frame, BgrFrame):
             if self._canvas is None or self._canvas.shape[:2] != (size[1], size[0]):
@@ -491,7 +501,7 @@ class RegionDecoder:
             except FrameError:  # a damaged scan: what a whole decode makes of it is the answer
                 self.whole += 1
                 return tracker.track(frame.full())
-            if valid == [(0, 0) + tuple(size)]:
+            if valid == [(0, 0, size[0], size[1])]:
                 self.whole += 1
                 return tracker.track(img)
             state = dict(tracker.__dict__)

@@ -98,7 +98,7 @@ class VideoRecorder:
                     continue
                 if writer is None:
                     h, w = size = img.shape[:2]
-                    writer = cv2.VideoWriter(str(self.pending.temp), cv2.VideoWriter_fourcc(*"MJPG"),
+                    writer = cv2.VideoWriter(str(self.pending.temp), cv2.VideoWriter.fourcc(*"MJPG"),
                                              self.fps, (w, h))
                     if not writer.isOpened():
                         raise OSError(f"cannot write {self.pending.path}")

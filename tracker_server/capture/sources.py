@@ -44,6 +44,10 @@ log = logging.getLogger("tracker_server.capture.sources")
 # buffers for nothing. Larger sources are refused when opened.
 MAX_FRAME_SIDE = 4096
 
+# OpenCV's FOURCC code of Motion JPEG: the four characters as a little-endian integer
+# (what cv2.VideoWriter.fourcc("M", "J", "P", "G") returns).
+MJPG_FOURCC = int.from_bytes(b"MJPG", "little")
+
 
 def check_frame_size(w: int, h: int, what: str) -> None:
     """Raise SourceError when a ``w`` x ``h`` frame is larger than :data:`MAX_FRAME_SIDE`."""
@@ -250,7 +254,7 @@ class DeviceSource(Source):
         cap, path = _open_device(cv2, spec)
         self.description = f"{spec} ({path})" if spec.kind == "webcam" else str(spec)
         if mjpg:
-            cap.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter_fourcc(*"MJPG"))
+            cap.set(cv2.CAP_PROP_FOURCC, MJPG_FOURCC)
         if size:
             cap.set(cv2.CAP_PROP_FRAME_WIDTH, size[0])
             cap.set(cv2.CAP_PROP_FRAME_HEIGHT, size[1])
@@ -331,7 +335,7 @@ def _open_raw_jpeg(cv2, path: str):
     cap = cv2.VideoCapture(path, cv2.CAP_FFMPEG)
     if not cap.isOpened():
         return None
-    if int(cap.get(cv2.CAP_PROP_FOURCC)) != cv2.VideoWriter_fourcc(*"MJPG") \
+    if int(cap.get(cv2.CAP_PROP_FOURCC)) != MJPG_FOURCC \
             or not cap.set(cv2.CAP_PROP_FORMAT, -1):
         cap.release()
         return None

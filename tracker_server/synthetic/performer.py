@@ -36,7 +36,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -124,7 +124,7 @@ class SyntheticFrame:
     params: np.ndarray       # (14, 2) ground-truth parameters, NaN reference rows
     head_pose: HeadPose      # relative to frame 0
     occluded: bool           # the hand overlaps the face
-    radii: np.ndarray = field(default=None)   # (14,) projected bead radii px
+    radii: np.ndarray | None = None          # (14,) projected bead radii px
 
 
 @dataclass(frozen=True)
@@ -212,12 +212,11 @@ class SyntheticPerformer:
                                        duration=duration,
                                        kinds=spec.expression_kinds,
                                        intensity=spec.expression_intensity)
+        self._loop: float | None = None   # script seconds after the neutral hold that repeat
         if spec.loop:
             # Loop at a segment boundary (envelope zero there) so the repeat is seamless.
             starts = [s.start for s in self.script.segments if s.start >= spec.neutral_hold + spec.loop]
             self._loop = (starts[0] if starts else self.script.segments[-1].start) - spec.neutral_hold
-        else:
-            self._loop = None
         rng = np.random.default_rng([self.seed, 2])
         lo, hi = spec.motion_hz
         # Per degree of freedom: two sinusoids (frequencies, phases) mixed 3:1.
@@ -380,7 +379,7 @@ def write_video(performer: SyntheticPerformer, path, codec="FFV1", n_frames=None
     # FFmpeg stores PNG-in-AVI under the tag MPNG; asking for it directly avoids its warning.
     for fourcc in dict.fromkeys([codec, "FFV1", "MPNG"]):
         fourcc = "MPNG" if fourcc.strip() == "PNG" else fourcc
-        writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc[:4].ljust(4)),
+        writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*fourcc[:4].ljust(4)),
                                  performer.fps, (w, h), True)
         if writer.isOpened():
             break

@@ -113,7 +113,7 @@ class PopulationFace:
 
 
 def _hsv_to_bgr(hsv):
-    return cv2.cvtColor(np.uint8([[list(hsv)]]), cv2.COLOR_HSV2BGR)[0, 0].astype(np.float32)
+    return cv2.cvtColor(np.array([[list(hsv)]], np.uint8), cv2.COLOR_HSV2BGR)[0, 0].astype(np.float32)
 
 
 def _pt(p):
@@ -207,7 +207,7 @@ def face(index: int, seed: int = 0, size=(320, 240), distractors: int | None = N
         sx = 0.12 * w if markers[:, 0].mean() > w / 2 else 0.88 * w
         second = (sx, rng.uniform(0.3, 0.6) * h, rng.uniform(0.5, 0.9) * W)
     nd = int(rng.integers(0, 4)) if distractors is None else distractors
-    extra = []
+    extra: list[tuple[float, float, float]] = []   # distractor beads (x, y, radius)
     tries = 0
     while len(extra) < nd and tries < 200:
         tries += 1

@@ -31,7 +31,7 @@ SHIRT_BGR = (120, 100, 88)
 
 
 def _hsv_to_bgr(hsv) -> np.ndarray:
-    px = np.uint8([[list(hsv)]])
+    px = np.array([[list(hsv)]], np.uint8)
     return cv2.cvtColor(px, cv2.COLOR_HSV2BGR)[0, 0].astype(np.float32)
 
 
@@ -109,7 +109,7 @@ def background(size) -> np.ndarray:
     w, h = size
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
     g = 1.0 - 0.25 * (yy / h) - 0.15 * (((xx - w / 2) / (w / 2)) ** 2)
-    base = np.float32([150, 140, 128])
+    base = np.array([150, 140, 128], np.float32)
     img = base * g[..., None]
     return np.clip(img, 0, 255).astype(np.uint8)
 
@@ -169,7 +169,7 @@ def render_head(img, model: sf.FaceModel, pose: sf.Pose):
     # Upsample exactly: coarse node k sits at pixel x0 + k*GRID, so output pixel
     # m samples the coarse grid at m / GRID (resize's half-pixel convention would
     # shift it). One plane at a time: OpenCV's single-channel paths are the fast ones.
-    M = np.float32([[1.0 / GRID, 0, 0], [0, 1.0 / GRID, 0]])
+    M = np.array([[1.0 / GRID, 0, 0], [0, 1.0 / GRID, 0]], np.float32)
 
     def up(a):
         return cv2.warpAffine(np.ascontiguousarray(a, np.float32), M, (bw, bh),
@@ -187,7 +187,8 @@ def render_head(img, model: sf.FaceModel, pose: sf.Pose):
     face = cv2.multiply(tex, cv2.cvtColor(sh, cv2.COLOR_GRAY2BGR), dtype=cv2.CV_8U)
     roi = img[y0:y1, x0:x1]
     # Interior pixels are copied; only the anti-aliased rim (|dist| < 0.5 px) is blended.
-    cv2.copyTo(face, cv2.compare(dist, 0.5, cv2.CMP_GE), roi)
+    inner = cv2.compare(dist, 0.5, cv2.CMP_GE)  # type: ignore[call-overload]  # a scalar operand, which OpenCV takes and its stubs do not list
+    cv2.copyTo(face, inner, roi)
     rim = cv2.findNonZero(cv2.inRange(dist, -0.5, 0.5))
     if rim is not None:
         rim = rim.reshape(-1, 2)
@@ -276,7 +277,7 @@ def _sphere_patch(dx, dy, r, base_bgr):
     nz = -np.sqrt(np.maximum(0.0, 1.0 - nx * nx - ny * ny))
     L = sf.LIGHT_DIR.astype(np.float32)
     lam = np.maximum(nx * L[0] + ny * L[1] + nz * L[2], 0.0)
-    H = L + np.float32([0, 0, -1])
+    H = L + np.array([0, 0, -1], np.float32)
     H = H / np.linalg.norm(H)
     c = np.maximum(nx * H[0] + ny * H[1] + nz * H[2], 0.0)
     c4 = (c * c) ** 2
@@ -301,8 +302,8 @@ def draw_spheres(img, centres, radii, base_bgr):
     S = 2 * int(np.ceil(r.max() + 1.5)) + 1 if len(r) else 0
     o = np.floor(c).astype(int) - S // 2                   # patch origins (x, y)
     fits = (o[:, 0] >= 0) & (o[:, 1] >= 0) & (o[:, 0] + S <= wid) & (o[:, 1] + S <= hgt)
-    for k in np.nonzero(~fits)[0]:
-        draw_sphere(img, c[k], r[k], base_bgr)
+    for i in np.nonzero(~fits)[0]:
+        draw_sphere(img, c[i], r[i], base_bgr)
     k = np.nonzero(fits)[0]
     if len(k):
         j = np.arange(S)
@@ -385,7 +386,7 @@ def draw_hand(img, cover):
     y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
     c = cover[y0:y1, x0:x1, None]
     g = np.linspace(1.05, 0.8, y1 - y0, dtype=np.float32)[:, None, None]
-    col = np.float32(HAND_BGR) * g
+    col = np.array(HAND_BGR, np.float32) * g
     roi = img[y0:y1, x0:x1].astype(np.float32)
     img[y0:y1, x0:x1] = np.clip(roi + (col - roi) * c, 0, 255).astype(np.uint8)
 

@@ -46,7 +46,7 @@ class CalibrationFailed(Exception):
     were labelled, when some were (colour calibration learns from them).
     """
 
-    partial = None
+    partial: tuple[np.ndarray, np.ndarray] | None = None
 
 
 @dataclass(frozen=True)
@@ -107,7 +107,7 @@ def label_layout(points, template=TEMPLATE, *, max_roll_deg=40.0, scale_range=(0
     t = np.asarray(template, float)
     width = float(np.hypot(*(t[7] - t[2])))
     ii, jj = np.nonzero(~np.eye(n, dtype=bool))
-    best = (-np.inf, None)
+    best: tuple[float, tuple[complex, complex] | None] = (-np.inf, None)
     zt = t[:, 0] + 1j * t[:, 1]
     zp = p[:, 0] + 1j * p[:, 1]
     for ta, tb in HYPOTHESIS_PAIRS:
@@ -232,7 +232,7 @@ def _label_candidates(cands, model):
     radii = np.sqrt(cands.area / np.pi)
     lab = label_face(cands.centre, radii, model=model)
     for _ in range(3):
-        idx = lab.index if lab.confident else lab.partial
+        idx = lab.index if lab.confident or lab.partial is None else lab.partial
         ok = idx >= 0
         if ok.sum() < 4:
             break
@@ -287,9 +287,9 @@ def calibrate(image, bounds: ColourBounds, *, model=None, require_face: bool = T
             break
     if not lab.confident:
         err = CalibrationFailed(lab.reason)
-        ok = lab.partial >= 0
-        rows = keep[lab.partial[ok]]
-        err.partial = (cands.centre[rows], cands.size()[rows].astype(float))
+        if lab.partial is not None:
+            rows = keep[lab.partial[lab.partial >= 0]]
+            err.partial = (cands.centre[rows], cands.size()[rows].astype(float))
         raise err
     chosen = cands.take(keep[lab.index])
     if require_face:

@@ -85,7 +85,7 @@ def learn_bounds(image, centres, extents, margin=(8, 15, 20)) -> ColourBounds:
     return ColourBounds(low, high)
 
 
-def sample_colours(image, centres, radii) -> tuple[np.ndarray, np.ndarray]:
+def sample_colours(image, centres, radii) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Median BGR colour inside the beads and in a ring just around them.
 
     Parameters

@@ -33,7 +33,7 @@ then corrects the depths from head motion.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -225,6 +225,13 @@ class HeadModel:
         Size of a calibration pixel at the face's distance.
     refined : bool
         Whether the reference depths have been refined from head motion.
+    average_depth : ndarray, shape (14,), or None
+        The average head's depths, mm (the refinement's prior); None in a model not
+        made by :func:`fit_average`.
+    image_points : ndarray, shape (14, 2), or None
+        The calibration's undistorted bead positions (x, y), px; None likewise.
+    calibrated_camera : bool
+        The intrinsics were measured (the refinement leaves the focal length alone).
     """
 
     camera: Camera
@@ -233,8 +240,8 @@ class HeadModel:
     rays: np.ndarray
     mm_per_px: float
     refined: bool = False
-    average_depth: np.ndarray = field(default=None)
-    image_points: np.ndarray = field(default=None)
+    average_depth: np.ndarray | None = None
+    image_points: np.ndarray | None = None
     calibrated_camera: bool = False
 
     @property
@@ -251,13 +258,27 @@ class HeadModel:
         d = np.asarray(depth, float)
         return replace(self, points=self.rays * d[:, None], refined=refined)
 
+    def fitted(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(image_points, average_depth)`` of a model made by :func:`fit_average`.
+
+        Raises
+        ------
+        ValueError
+            For a model built without them (refining it needs both).
+        """
+        if self.image_points is None or self.average_depth is None:
+            raise ValueError("this head model has no calibration points and average depths: "
+                             "make it with fit_average to refine it")
+        return self.image_points, self.average_depth
+
     def with_focal_scale(self, s) -> HeadModel:
         """The same beads seen by a camera whose focal length is ``s`` times this one's: the
         rays change, and the depths scale by ``s`` (the face keeps its size in mm)."""
+        image_points, average_depth = self.fitted()
         cam = replace(self.camera, fx=self.camera.fx * s, fy=self.camera.fy * s)
-        rays = cam.rays(self.image_points)
+        rays = cam.rays(image_points)
         return replace(self, camera=cam, rays=rays, points=rays * (self.depth * s)[:, None],
-                       mm_per_px=self.mm_per_px, average_depth=self.average_depth * s)
+                       mm_per_px=self.mm_per_px, average_depth=average_depth * s)
 
 
 def fit_average(neutral, camera: Camera, calibrated: bool = False) -> HeadModel:

@@ -14,8 +14,12 @@ from __future__ import annotations
 
 import math
 
+import cv2
+import numpy as np
+
 from protocol.frame import HeadPose
 from protocol.layout import REFERENCE, REFERENCE_QUAD
+from tracker_server.vision.head_model import HeadModel
 
 
 def estimate(current, neutral, H_cal_to_cur=None) -> HeadPose:
@@ -67,9 +71,6 @@ def estimate(current, neutral, H_cal_to_cur=None) -> HeadPose:
 # ----------------------------------------------------------------------------------
 # 6-DoF pose from the head model (tracker_server.vision.head_model)
 # ----------------------------------------------------------------------------------
-
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
 
 _W2_ALL = np.array([400.0, 400.0, 400.0, 0.04, 0.04, 0.04]) * 1e-3
 _W2_THREE = np.array([400.0, 400.0, 400.0, 0.04, 0.04, 0.04])
@@ -123,8 +124,11 @@ class ModelPose:
 
     extrapolate = True      # start from the last pose moved by its last change
     steps = 0               # Gauss-Newton steps taken so far (for the figures)
+    R: np.ndarray           # (3, 3) the current rotation
+    tvec: np.ndarray        # (3,) where the face centre is now, camera frame, mm
+    C: np.ndarray           # (3,) the face centre at calibration, mm
 
-    def __init__(self, model):
+    def __init__(self, model: HeadModel):
         self.set_model(model)
         self.reset()
 
@@ -315,12 +319,12 @@ class PoseSmoother:
         self.reset()
 
     def reset(self):
-        self.x = None
-        self.v = None
+        self.x: tuple[float, ...] | list[float] | None = None   # yaw, pitch, roll, x, y, scale
+        self.v: tuple[float, ...] | list[float] | None = None   # their change per frame
 
     def __call__(self, pose: HeadPose) -> HeadPose:
         z = (pose.yaw, pose.pitch, pose.roll, pose.x, pose.y, pose.scale)
-        if self.x is None:
+        if self.x is None or self.v is None:
             self.x, self.v = z, (0.0,) * 6
             return pose
         a, b = self.alpha, self.beta

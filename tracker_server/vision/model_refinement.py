@@ -87,12 +87,14 @@ class Refiner:
         self._recent: list = []
         self._Rk = np.empty((self.STAGES[-1], 3, 3))
         self._Rk9 = self._Rk.reshape(-1, 9)
-        self._width = float(np.linalg.norm(model.image_points[8] - model.image_points[9]))
+        image_points, _ = model.fitted()
+        self._width = float(np.linalg.norm(image_points[8] - image_points[9]))
         self._jitter2 = 0.5 ** 2       # px^2: start wary; it settles within a second or two
         self.prior_mm = prior_mm
         self.max_frames = int(max_seconds * fps)
         self.frames = 0
-        self.keys: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        # key frames: markers (14, 2), predicted (14,), R (3, 3), T (3,), turn from calibration (rad)
+        self.keys: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]] = []
         self.solves = 0
         self.done = False
         self.focal_scale = 1.0
@@ -150,8 +152,9 @@ class Refiner:
     def solve(self) -> HeadModel:
         """Bundle adjustment over the key frames; the refined model."""
         base = self.base
-        px = base.image_points[REF]                   # calibration positions (4, 2)
-        d0 = base.average_depth[REF]                  # prior depths
+        image_points, average_depth = base.fitted()
+        px = image_points[REF]                        # calibration positions (4, 2)
+        d0 = average_depth[REF]                       # prior depths
         obs = np.array([k[0][REF] for k in self.keys])        # (K, 4, 2)
         # the focal length shows only in how turns foreshorten the face: learn it (when the
         # camera is not calibrated) once the key frames span a turn of FOCAL_SPAN degrees
@@ -174,7 +177,7 @@ class Refiner:
         self._solved = (R, T)
         s = float(np.exp(g[0]))
         scaled = base.with_focal_scale(s) if free_f else base
-        depth = scaled.average_depth.copy()
+        depth = scaled.fitted()[1].copy()
         depth[REF] = g[1:]
         model = scaled.with_depths(depth)
         depth[EXPR] = self._expression_depths(model, R, T)
@@ -214,7 +217,7 @@ class Refiner:
                             Kc[1, 1] * Y[..., 1] / Y[..., 2] + Kc[1, 2]], -1)
             e = ((img - obs) ** 2).sum(axis=(1, 2))
             fits.append((float(e.sum()), float(np.median(e)), d, Rs, Ts))
-            offsets = (-30.0, 30.0)
+            offsets: tuple[float, ...] | np.ndarray = (-30.0, 30.0)
         else:
             offsets = np.arange(-30.0, 31.0, 7.5)
         cands = [d0 * s + np.array([-0.5, -0.5, 0.5, 0.5]) * off for off in offsets]
@@ -251,7 +254,7 @@ class Refiner:
         rays = model.rays[EXPR]                       # (10, 3)
         nrm = model.normals[EXPR]
         neutral = cam.project(model.points[EXPR])     # (10, 2)
-        base = model.average_depth[EXPR]
+        base = model.fitted()[1][EXPR]
         offsets = np.arange(-30.0, 30.5, 1.0)         # mm along the ray
         d = base[None, :] + offsets[:, None]          # (m, 10)
         X = rays[None] * d[..., None]                 # (m, 10, 3)

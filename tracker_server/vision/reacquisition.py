@@ -24,7 +24,8 @@ _CASCADE = None
 def face_cascade():
     global _CASCADE
     if _CASCADE is None:
-        path = cv2.data.haarcascades + "haarcascade_frontalface_default.xml"
+        # cv2.data is set up by the opencv wheel's own __init__ and missing from its type stubs
+        path = cv2.data.haarcascades + "haarcascade_frontalface_default.xml"  # type: ignore[attr-defined]
         c = cv2.CascadeClassifier(path)
         _CASCADE = c if not c.empty() else False
     return _CASCADE or None
@@ -46,7 +47,7 @@ def find_face(image) -> tuple[int, int, int, int] | None:
 
 
 def reacquire(image, bounds: ColourBounds, cal: Calibration, window: int, step: int = 1,
-              min_labelled=10):
+              min_labelled=10) -> tuple[np.ndarray | None, str]:
     """Find and label the markers again.
 
     Returns
@@ -57,7 +58,7 @@ def reacquire(image, bounds: ColourBounds, cal: Calibration, window: int, step: 
         Why it failed ("" on success).
     """
     h, w = image.shape[:2]
-    rects = []
+    rects: list[tuple[int, int, int, int] | None] = []   # around the face found, then the whole image
     face = find_face(image)
     if face is not None:
         x0, y0, x1, y1 = face

@@ -245,7 +245,7 @@ def grow(image, bounds: ColourBounds, seeds: np.ndarray, window: int, step: int 
     m3[:, :, -1] = 0
     # fill holes (specular highlights): the outside is what a flood from a separator reaches
     cv2.floodFill(mos, None, (0, 0), 128, flags=4)
-    filled = cv2.compare(mos, 128, cv2.CMP_NE)
+    filled = cv2.compare(mos, 128, cv2.CMP_NE)  # type: ignore[call-overload]  # scalar operand: see colour_share
     _, lab, stats, cents = cv2.connectedComponentsWithStats(filled, connectivity=8)
     top = np.arange(n) * rows_per
     sl = lab[top + (sy - oy), sx - ox]
@@ -405,7 +405,7 @@ def colour_axis(bead_bgr, background_bgr, around=None) -> tuple[np.ndarray, floa
     if np.linalg.norm(gp) > 1e-6:
         e2 = gp / np.linalg.norm(gp)
         n = bc - (bc @ e2) * e2
-    if np.linalg.norm(n) < 0.35 * max(np.linalg.norm(bc), 1e-6):
+    if np.linalg.norm(n) < 0.35 * max(float(np.linalg.norm(bc)), 1e-6):
         n = bc - gp                                # in the skin plane: chroma difference
     norm = np.linalg.norm(n)
     if norm < 1e-6:
@@ -439,7 +439,8 @@ def colour_share(pix, axis, n):
     floor = ((peak[:, None] - low.reshape(n, -1)) >> 1).reshape(rows, cols)   # peak >= low
     den = cv2.max(cv2.max(cv2.subtract(top, low), floor), 1.0)
     # 0.15 -> 0 and 0.85 -> 200
-    share = cv2.subtract(cv2.divide(cv2.subtract(c, low), den, scale=200.0 / 0.7), 43)
+    # (a scalar operand, which OpenCV takes and its type stubs do not list)
+    share = cv2.subtract(cv2.divide(cv2.subtract(c, low), den, scale=200.0 / 0.7), 43)  # type: ignore[call-overload]
     return cv2.min(share, 200), 2 * (peak.astype(np.int32) - low.reshape(n, -1).min(axis=1))
 
 
@@ -521,12 +522,12 @@ def refine_centres(image, centres, radii, axis, step: int = 1) -> np.ndarray:
     sy = wgt.sum(axis=2, dtype=np.float32)
     s = sx.sum(axis=1)
     ok = inside & (s > 200.0) & (strength >= MIN_STRENGTH)
-    step = np.empty((n, 2))
-    step[:, 0] = np.einsum("ij,ij->i", sx, dx)
-    step[:, 1] = np.einsum("ij,ij->i", sy, dy)
-    step /= np.maximum(s, 1.0)[:, None]
-    np.clip(step, -1.5, 1.5, out=step)
-    step[~ok] = 0.0
-    return c0 + step
+    shift = np.empty((n, 2))                          # (x, y) centroid - estimate
+    shift[:, 0] = np.einsum("ij,ij->i", sx, dx)
+    shift[:, 1] = np.einsum("ij,ij->i", sy, dy)
+    shift /= np.maximum(s, 1.0)[:, None]
+    np.clip(shift, -1.5, 1.5, out=shift)
+    shift[~ok] = 0.0
+    return c0 + shift
 
 

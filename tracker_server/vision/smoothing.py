@@ -75,15 +75,15 @@ class OneEuro:
 
     def __init__(self, rate=30.0, min_cutoff=3.0, beta=30.0, d_cutoff=1.0):
         self.rate, self.min_cutoff, self.beta, self.d_cutoff = rate, min_cutoff, beta, d_cutoff
-        self.x = None
-        self.dx = None
+        self.x: np.ndarray | None = None      # (n, 2) last output, NaN where restarting
+        self.dx: np.ndarray | None = None     # (n, 2) smoothed speed
 
     def _alpha(self, cutoff):
         tau = 1.0 / (2 * math.pi * cutoff)
         return 1.0 / (1.0 + tau * self.rate)
 
     def reset(self, which=None):
-        if which is None or self.x is None:
+        if which is None or self.x is None or self.dx is None:
             self.x = self.dx = None
         else:
             self.x[which] = np.nan
@@ -91,7 +91,7 @@ class OneEuro:
 
     def __call__(self, x, keep=None):
         x = np.array(x, float)
-        if self.x is None:
+        if self.x is None or self.dx is None:
             self.x, self.dx = x.copy(), np.zeros_like(x)
             return x
         fresh = ~np.isfinite(self.x)
@@ -110,7 +110,13 @@ class OneEuro:
         return np.where(ok, out, np.nan)
 
 
-def make_smoother(name: str, rate=30.0, *, min_cutoff=3.0, beta=30.0, sigma=1.0):
+Smoother = NoSmoothing | HalfGaussian | OneEuro
+
+
+def make_smoother(name: str, rate: float = 30.0, *, min_cutoff: float = 3.0, beta: float = 30.0,
+                  sigma: float = 1.0) -> Smoother:
+    """The smoother called ``name`` (``none``, ``half_gaussian`` or ``one_euro``) at ``rate``
+    frames per second; ValueError for another name."""
     if name == "none":
         return NoSmoothing()
     if name == "half_gaussian":

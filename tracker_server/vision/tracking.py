@@ -16,6 +16,7 @@ by the current head motion.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -171,7 +172,7 @@ class MarkerTracker:
         self.searched: list = []   # every rectangle searched in the last frame (partial decoding)
         # optional ``f(markers (14, 2), k) -> (x, y) or None``: where lost reference bead k is
         # (the head model's prediction from the other three); None drops such frames
-        self.predict_reference = None
+        self.predict_reference: Callable[[np.ndarray, int], np.ndarray | None] | None = None
         self.reset(cal.neutral)
 
     def reset(self, positions, H=None, predicted=None):
@@ -286,9 +287,8 @@ class MarkerTracker:
         head motion assumed; ``ref_at`` (4, 2) is where the reference markers are expected.
         """
         d = self.diameter
-        if self.prev_rect is None:
-            rect_vel = 0.0
-        else:
+        rect_vel: float | np.ndarray = 0.0
+        if self.prev_rect is not None:
             # no velocity from or to a prediction: it is not a measured movement
             rect_vel = np.where((self.last_pred | self.prev_pred)[:, None], 0.0,
                                 self.last_rect - self.prev_rect)
@@ -402,14 +402,14 @@ class MarkerTracker:
         sel = good & (own >= 4)
         if sel.any():
             cand, cown, logq = blobs.centre[sel], own[sel], np.log(q[sel])
-            e = rectification.apply(Hinv, ahead[_EXPR])                    # (10, 2)
-            dist = np.sqrt(((e[:, None, :] - cand[None, :, :]) ** 2).sum(-1))  # (10, n)
+            at = rectification.apply(Hinv, ahead[_EXPR])                   # (10, 2)
+            dist = np.sqrt(((at[:, None, :] - cand[None, :, :]) ** 2).sum(-1))  # (10, n)
             sig = sigmas[_EXPR_FEAT] / 2
             cost = dist / sig[:, None] - logq[None, :]
             mine = _EXPR_FEAT[:, None] == cown[None, :]
             # never take a neighbour's bead: a candidate must be nearer to this marker's
             # expected position than half the distance to the nearest other marker's
-            sp = np.sqrt(((e[:, None, :] - e[None, :, :]) ** 2).sum(-1))
+            sp = np.sqrt(((at[:, None, :] - at[None, :, :]) ** 2).sum(-1))
             sp[~_SAME_FEAT] = np.inf
             gate = np.minimum(3 * sig, 0.5 * sp.min(axis=1))
             ok = mine & (dist <= gate[:, None])
