@@ -12,10 +12,17 @@ MAX_BODY = 65536
 
 
 def pack_body(fields: dict) -> bytes:
+    """The msgpack bytes of a message body (``bytes`` values as msgpack bin)."""
     return msgpack.packb(fields, use_bin_type=True)
 
 
 def unpack_body(data: bytes, what: str) -> dict:
+    """Decode a msgpack body of at most :data:`MAX_BODY` bytes into its map.
+
+    ``what`` names the message in errors. Raises MalformedBody (too large, not
+    msgpack, not a map, or past the size limits on strings, lists and maps) or
+    TrailingBytes.
+    """
     if len(data) > MAX_BODY:
         raise MalformedBody(what, f"body of {len(data)} bytes exceeds {MAX_BODY}")
     try:
@@ -49,6 +56,7 @@ class Fields:
         return self.body[key]
 
     def int(self, key, lo=None, hi=None, optional=False, default=None):
+        """Field ``key`` as an int (not a bool) in ``[lo, hi]``; ``default`` when optional and absent."""
         v = self._get(key, optional)
         if v is None and optional:
             return default
@@ -59,12 +67,14 @@ class Fields:
         return v
 
     def float(self, key, lo=None, hi=None, positive=False, optional=False, default=None):
+        """Field ``key`` as a finite float (see :func:`check_float`); ``default`` when optional and absent."""
         v = self._get(key, optional)
         if v is None and optional:
             return default
         return check_float(key, v, lo, hi, positive)
 
     def str(self, key, max_len=256, optional=False, default=""):
+        """Field ``key`` as a str of at most ``max_len`` characters."""
         v = self._get(key, optional)
         if v is None and optional:
             return default
@@ -73,6 +83,7 @@ class Fields:
         return v
 
     def bytes(self, key, size=None, max_len=1024, optional=False, default=b""):
+        """Field ``key`` as bytes: exactly ``size`` long when given, never over ``max_len``."""
         v = self._get(key, optional)
         if v is None and optional:
             return default
@@ -82,6 +93,7 @@ class Fields:
         return v
 
     def bool(self, key, optional=False, default=False):
+        """Field ``key`` as a bool (0 and 1 are refused)."""
         v = self._get(key, optional)
         if v is None and optional:
             return default
@@ -90,6 +102,7 @@ class Fields:
         return v
 
     def list(self, key, length=None, optional=False):
+        """Field ``key`` as a list, of ``length`` entries when given; None when optional and absent."""
         v = self._get(key, optional)
         if v is None and optional:
             return None
@@ -98,6 +111,7 @@ class Fields:
         return v
 
     def map(self, key, optional=False):
+        """Field ``key`` as a map; None when optional and absent."""
         v = self._get(key, optional)
         if v is None and optional:
             return None
@@ -107,6 +121,8 @@ class Fields:
 
 
 def check_float(key, v, lo=None, hi=None, positive=False) -> float:
+    """``v`` as a float when it is a finite number (not a bool), in ``[lo, hi]`` and ``> 0``
+    if ``positive``; FieldOutOfRange naming ``key`` otherwise."""
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
         raise FieldOutOfRange(key, v, "a finite number")
     if positive and v <= 0:
@@ -117,6 +133,8 @@ def check_float(key, v, lo=None, hi=None, positive=False) -> float:
 
 
 def check_point(key, v) -> tuple[float, float]:
+    """``v``, an ``[x, y]`` list of finite numbers within +/-1e6, as an ``(x, y)`` tuple;
+    FieldOutOfRange naming ``key`` otherwise."""
     if not isinstance(v, list) or len(v) != 2:
         raise FieldOutOfRange(key, v, "an [x, y] pair")
     return (check_float(key + "[0]", v[0], -1e6, 1e6), check_float(key + "[1]", v[1], -1e6, 1e6))

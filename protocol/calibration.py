@@ -72,13 +72,19 @@ class CalibrationPacket:
                    tuple((float(x), float(y)) for x, y in n), metrics, maxima, **kw)
 
     def neutral_array(self) -> np.ndarray:
+        """The neutral bead positions as a (14, 2) float array of (x, y) image px."""
         return np.asarray(self.neutral, dtype=float)
 
     def maxima_array(self) -> np.ndarray:
+        """The normalisation maxima as a (14, 2) float array of (h, v), NaN rows for reference markers."""
         return np.asarray([(math.nan, math.nan) if m is None else m for m in self.maxima], float)
 
 
 def encode_calibration(p: CalibrationPacket) -> bytes:
+    """The calibration packet's bytes: header and msgpack body (layout in docs/protocol.md).
+
+    Raises FieldOutOfRange for a session id that is not 8 bytes or an epoch outside 32 bits.
+    """
     if len(p.session_id) != SESSION_ID_SIZE:
         raise FieldOutOfRange("session_id", p.session_id, f"exactly {SESSION_ID_SIZE} bytes")
     if not 0 <= p.epoch < 2 ** 32:
@@ -97,6 +103,8 @@ def encode_calibration(p: CalibrationPacket) -> bytes:
 
 
 def decode_calibration(data: bytes, version: int) -> CalibrationPacket:
+    """Decode a whole calibration packet (header included) of ``version``, checking every
+    field against the layout; a ProtocolError subclass names what is wrong."""
     what = "calibration packet"
     f = Fields(unpack_body(data[3:], what), what)
     v = f.int("v")

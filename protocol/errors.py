@@ -39,6 +39,8 @@ class ProtocolError(ValueError):
 
 
 class BadMagic(ProtocolError):
+    """A packet's first byte is not 0xFC: not a facecast packet."""
+
     reason = "bad_magic"
 
     def __init__(self, value: bytes, expected: bytes):
@@ -47,6 +49,8 @@ class BadMagic(ProtocolError):
 
 
 class UnsupportedVersion(ProtocolError):
+    """A packet of a protocol version this side does not decode."""
+
     reason = "bad_version"
 
     def __init__(self, value: int, supported: tuple[int, ...]):
@@ -59,6 +63,8 @@ class UnsupportedVersion(ProtocolError):
 
 
 class UnknownPacketType(ProtocolError):
+    """A header's type byte names no packet type."""
+
     reason = "bad_type"
 
     def __init__(self, value: int):
@@ -67,6 +73,8 @@ class UnknownPacketType(ProtocolError):
 
 
 class Truncated(ProtocolError):
+    """Fewer bytes than ``what`` needs (``needed``, ``got``)."""
+
     reason = "truncated"
 
     def __init__(self, what: str, needed: int, got: int):
@@ -75,6 +83,8 @@ class Truncated(ProtocolError):
 
 
 class TrailingBytes(ProtocolError):
+    """``extra`` bytes left after a complete ``what``."""
+
     reason = "trailing"
 
     def __init__(self, what: str, extra: int):
@@ -83,6 +93,8 @@ class TrailingBytes(ProtocolError):
 
 
 class FieldOutOfRange(ProtocolError):
+    """A field's value outside what the layout allows (``field``, ``value``, ``allowed``)."""
+
     reason = "out_of_range"
 
     def __init__(self, field: str, value: object, allowed: str):
@@ -91,6 +103,8 @@ class FieldOutOfRange(ProtocolError):
 
 
 class MalformedBody(ProtocolError):
+    """A msgpack body that does not decode or lacks what ``what`` needs."""
+
     reason = "malformed_body"
 
     def __init__(self, what: str, detail: str):
@@ -99,6 +113,8 @@ class MalformedBody(ProtocolError):
 
 
 class MessageTooLarge(ProtocolError):
+    """A session message longer than the limit (``value`` bytes, ``limit``)."""
+
     reason = "too_large"
 
     def __init__(self, size: int, limit: int):
@@ -107,6 +123,8 @@ class MessageTooLarge(ProtocolError):
 
 
 class VersionMismatch(ProtocolError):
+    """The two peers' session versions have none in common."""
+
     reason = "version_mismatch"
 
     def __init__(self, ours: tuple[int, ...], theirs: tuple[int, ...]):
@@ -118,10 +136,14 @@ class VersionMismatch(ProtocolError):
 
 
 class AuthError(ProtocolError):
+    """Root of the authentication failures (a session key is in force)."""
+
     reason = "auth"
 
 
 class BadTag(AuthError):
+    """A frame's authentication tag does not verify (wrong key or forged)."""
+
     reason = "bad_tag"
 
     def __init__(self, seq: int):
@@ -130,6 +152,8 @@ class BadTag(AuthError):
 
 
 class MissingTag(AuthError):
+    """A frame without an authentication tag on a session that requires one."""
+
     reason = "missing_tag"
 
     def __init__(self, seq: int):
@@ -138,6 +162,8 @@ class MissingTag(AuthError):
 
 
 class Replay(AuthError):
+    """A frame whose sequence index was already accepted."""
+
     reason = "replay"
 
     def __init__(self, index: int):

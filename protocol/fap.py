@@ -149,6 +149,8 @@ class FapFrame:
 
 @dataclass
 class FapFile:
+    """An MPEG-4 FAP file: its header (version, name, frame rate) and its frames."""
+
     version: str = "2.1"
     name: str = "facecast"
     fps: float = 25.0
@@ -440,6 +442,7 @@ class FapWriter:
 
     @property
     def count(self) -> int:
+        """Frames added so far."""
         return len(self.file.frames)
 
     def add(self, packet, calibration=None) -> None:
@@ -452,15 +455,19 @@ class FapWriter:
         self.add_params(packet.params_array(), packet.head_pose)
 
     def add_params(self, params, head_pose=None) -> None:
+        """Append a frame of (14, 2) parameters and an optional head pose as FAP values;
+        ValueError before the first calibration (FAP units need the face metrics)."""
         if self.calibration is None:
             raise ValueError("no calibration yet: FAP values need the face metrics")
         vals = frame_to_faps(params, head_pose, self.calibration.metrics, mirror=self.mirror)
         self.file.frames.append(FapFrame(self.count, vals))
 
     def add_missing(self) -> None:
+        """Append a frame with no values (a dropped or unknown frame keeps the timeline)."""
         self.file.frames.append(FapFrame(self.count, {}))
 
     def text(self) -> str:
+        """The FAP file as text so far."""
         return format_fap(self.file)
 
     def close(self) -> str:

@@ -36,6 +36,8 @@ from .wire import CURRENT_VERSION, PacketType
 
 
 class FrameFlag(IntFlag):
+    """The frame packet's flag bits: a head-pose block follows, an auth tag follows."""
+
     HEAD_POSE = 0x1
     AUTH = 0x2
 
@@ -83,6 +85,7 @@ def pack_states(valid: int, predicted: int) -> int:
 
 
 def unpack_states(code: int) -> tuple[int, int]:
+    """The 10-bit ``(valid, predicted)`` masks of a base-3 state code (inverse of :func:`pack_states`)."""
     hi, lo = divmod(code, 243)
     vl, pl = _DEC[lo]
     vh, ph = _DEC[hi]
@@ -101,6 +104,10 @@ class HeadPose:
     scale: float = 1.0
 
     def pack(self) -> bytes:
+        """The 12-byte head-pose block: angles in 0.01 degree, shift in 0.1 px, scale in 1e-4.
+
+        Raises FieldOutOfRange for a value the block cannot carry.
+        """
         vals = (
             round(self.yaw * 100), round(self.pitch * 100), round(self.roll * 100),
             round(self.x * 10), round(self.y * 10), round(self.scale * 10000),
@@ -115,6 +122,7 @@ class HeadPose:
 
     @classmethod
     def unpack(cls, data: bytes, offset: int) -> HeadPose:
+        """The head pose of the 12-byte block at ``offset`` of ``data``; FieldOutOfRange for impossible angles or a zero scale."""
         yaw, pitch, roll, x, y, scale = HEAD_POSE.unpack_from(data, offset)
         for name, v in (("yaw", yaw), ("pitch", pitch), ("roll", roll)):
             if not -18000 <= v <= 18000:
@@ -200,12 +208,14 @@ class FramePacket(NamedTuple):
         return out
 
     def predicted_flags(self) -> list[bool]:
+        """Per marker, in layout order (14 entries), whether its value is a prediction."""
         out = [False] * N_MARKERS
         for i, m in enumerate(EXPRESSION):
             out[m] = bool(self.predicted >> i & 1)
         return out
 
     def flags(self) -> int:
+        """The flag bits (:class:`FrameFlag`) this packet is encoded with."""
         return (0 if self.head_pose is None else 1) | (0 if self.tag is None else 2)
 
 

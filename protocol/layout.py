@@ -17,6 +17,8 @@ N_MARKERS = 14
 
 
 class Marker(IntEnum):
+    """The 14 bead sites in layout order (the performer's left and right, L and R)."""
+
     FOREHEAD_L = 0
     FOREHEAD_R = 1
     BROW_L_OUTER = 2
@@ -134,6 +136,7 @@ class FaceMetrics:
         return m
 
     def as_dict(self) -> dict[str, float]:
+        """The metrics by name (:data:`METRIC_NAMES`), as the calibration packet carries them."""
         return {n: float(getattr(self, n)) for n in METRIC_NAMES}
 
     def maxima(self) -> np.ndarray:

@@ -13,6 +13,10 @@ _CALIBRATION = int(PacketType.CALIBRATION)
 
 
 def encode(packet) -> bytes:
+    """The bytes of any facecast packet: a frame, a calibration or a session message.
+
+    TypeError for anything else (a programming error, not bad input).
+    """
     if type(packet) is FramePacket:
         return encode_frame(packet)
     if type(packet) is CalibrationPacket:

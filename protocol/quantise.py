@@ -25,6 +25,7 @@ def quantise(v: float) -> int:
 
 
 def dequantise(q: int) -> float:
+    """The parameter in [-1, 1] that quantised byte ``q`` (-127..127) stands for."""
     return q / SCALE
 
 
@@ -35,4 +36,5 @@ def quantise_array(v) -> np.ndarray:
 
 
 def dequantise_array(q) -> np.ndarray:
+    """Vectorised :func:`dequantise`: int8 array -> float array of the same shape."""
     return np.asarray(q, dtype=np.int8).astype(float) / SCALE

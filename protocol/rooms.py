@@ -56,6 +56,7 @@ class RoomError(ValueError):
 
 
 def check_name(kind: str, name: str) -> str:
+    """``name`` when it is a valid room or performer name (``kind`` says which), else RoomError."""
     if not isinstance(name, str) or not NAME_RE.fullmatch(name):
         raise RoomError(f"{kind} name {name!r}: use 1 to 64 letters, digits, '-' or '_' "
                         "(it becomes part of a NATS subject)")
@@ -63,18 +64,22 @@ def check_name(kind: str, name: str) -> str:
 
 
 def frame_subject(room: str, performer: str) -> str:
+    """The NATS subject of ``performer``'s frame packets in ``room``."""
     return f"{PREFIX}.{room}.f.{performer}"
 
 
 def push_subject(room: str, performer: str) -> str:
+    """The NATS subject on which ``performer``'s daemon pushes each new calibration."""
     return f"{PREFIX}.{room}.c.{performer}"
 
 
 def request_subject(room: str, performer: str) -> str:
+    """The NATS subject a viewer asks ``performer``'s daemon for its calibration on."""
     return f"{PREFIX}.{room}.q.{performer}"
 
 
 def roll_subject(room: str) -> str:
+    """The NATS subject a viewer asks on who is performing in ``room``."""
     return f"{PREFIX}.{room}.who"
 
 
@@ -95,6 +100,8 @@ def calibration_proof(frame_key: bytes, nonce: bytes, index: int, packet: bytes)
 
 
 def calibration_headers(frame_key: bytes | None, nonce: bytes, index: int, packet: bytes) -> dict:
+    """The NATS headers of a calibration message: its frame index and, with a key, the
+    proof (:func:`calibration_proof`) of the packet for ``nonce``."""
     h = {HDR_INDEX: str(index)}
     if frame_key is not None and packet:
         h[HDR_PROOF] = calibration_proof(frame_key, nonce, index, packet).hex()
@@ -102,7 +109,7 @@ def calibration_headers(frame_key: bytes | None, nonce: bytes, index: int, packe
 
 
 class BadProof(RoomError):
-    pass
+    """A room calibration message whose index header or proof is missing or wrong."""
 
 
 def read_index(headers: dict | None) -> int:
@@ -142,10 +149,13 @@ class RoomReceiver(FrameReceiver):
         self._expected: tuple[bytes, int] | None = None
 
     def expect(self, session_id: bytes, index: int) -> None:
+        """Start the next set_session of ``session_id`` at frame ``index`` (a calibration's)."""
         self._expected = (session_id, index)
 
     def set_session(self, session_id: bytes, *, key: bytes | None = None,
                     first_index: int | None = None, version: int = 2) -> None:
+        """As FrameReceiver.set_session, starting at the index :meth:`expect` gave for this
+        session when ``first_index`` is not given."""
         exp = self._expected
         if first_index is None and exp is not None and exp[0] == session_id and exp[1] > 0:
             first_index = exp[1]
@@ -170,6 +180,7 @@ class RoomUrl:
 
     @property
     def server(self) -> str:
+        """``SCHEME://HOST:PORT`` of the broker, without credentials (safe to print)."""
         host = f"[{self.host}]" if ":" in self.host else self.host
         return f"{self.scheme}://{host}:{self.port}"
 
@@ -184,6 +195,7 @@ def parse_server_url(text: str, what: str = "--publish") -> RoomUrl:
 
 
 def parse_room_url(text: str, what: str = "--connect") -> RoomUrl:
+    """A room URL (``nats://HOST:PORT/ROOM[/PERFORMER]``); RoomError naming ``what`` otherwise."""
     return _parse(text, what, need_room=True)
 
 
@@ -237,6 +249,7 @@ def _safe(text: str) -> str:
 # user:password part for quick tests.
 
 def add_nats_arguments(parser) -> None:
+    """Add the broker credential options (user, password, token, creds files) to ``parser``."""
     g = parser.add_argument_group("NATS broker credentials (docs/security.md)")
     g.add_argument("--nats-user", metavar="USER", help="broker user name (password from "
                    "--nats-password-file)")

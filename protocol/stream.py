@@ -34,6 +34,9 @@ MAX_TIME_US = 1 << 53
 
 @dataclass(frozen=True, slots=True)
 class StreamRecord:
+    """One record of a stream file: ``data`` (one packet's bytes) received at ``t_us``
+    microseconds on the recorder's clock (Unix time)."""
+
     t_us: int
     data: bytes
 
@@ -50,6 +53,8 @@ class StreamWriter:
             f.flush()
 
     def write(self, data: bytes, t_us: int) -> None:
+        """Append one packet's bytes with its time ``t_us`` (microseconds); FieldOutOfRange
+        for an empty or oversized record or a time outside [0, 2**53)."""
         if not 0 < len(data) <= MAX_RECORD:
             raise FieldOutOfRange("record length", len(data), f"[1, {MAX_RECORD}]")
         if not 0 <= t_us < MAX_TIME_US:
@@ -60,6 +65,7 @@ class StreamWriter:
             self.f.flush()
 
     def flush(self) -> None:
+        """Flush the file (records written with ``flush_each=False`` reach it)."""
         self.f.flush()
 
 
@@ -76,6 +82,11 @@ def _read_exact(f: BinaryIO, n: int) -> bytes:
 
 
 def iter_records(f: BinaryIO) -> Iterator[StreamRecord]:
+    """The records of the stream file ``f``, in order, read as they are needed.
+
+    Raises ProtocolError for a wrong header or a corrupt record, and StreamTruncated
+    (after yielding every complete record) when the file ends inside one.
+    """
     head = _read_exact(f, STREAM_HEADER.size)
     if len(head) < STREAM_HEADER.size:
         raise Truncated("stream header", STREAM_HEADER.size, len(head))

@@ -23,6 +23,7 @@ MAGIC_BYTES = bytes([MAGIC])
 
 
 class Version(IntEnum):
+    """Protocol versions; the header's second byte."""
     V1 = 1
     # v2: per-connection frame keys from both handshake nonces, frame tags over the
     # daemon's full 64-bit frame counter, carried (with the daemon's UDP port) in WELCOME.
@@ -39,6 +40,7 @@ SESSION_VERSIONS: tuple[int, ...] = (int(Version.V2),)
 
 
 class PacketType(IntEnum):
+    """Packet types; the header's third byte (docs/protocol.md has each layout)."""
     FRAME = 0x01
     CALIBRATION = 0x02
     # Session messages (TCP side).
@@ -63,6 +65,7 @@ HEADER = struct.Struct("<BBB")
 
 
 def pack_header(ptype: int, version: int = CURRENT_VERSION) -> bytes:
+    """The 3-byte header: magic 0xFC, ``version``, ``ptype``."""
     return HEADER.pack(MAGIC, version, ptype)
 
 

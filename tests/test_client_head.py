@@ -114,6 +114,7 @@ def test_the_faces_ordering_is_kept_whatever_the_parameters():
 
 # -- the sweep ---------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_no_grid_triangle_flips_or_collapses_over_the_parameter_range_with_head_motion():
     counter = fold_check.Counter(80, 0.1)
     assert counter.takes_pose

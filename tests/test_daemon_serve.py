@@ -84,6 +84,7 @@ def start_serve(*argv):
 
 
 @pytest.mark.asyncio
+@pytest.mark.slow
 async def test_serve_end_to_end_on_the_synthetic_performer_with_a_key(tmp_path):
     key = tmp_path / "key"
     key.write_text("a shared secret\n")
@@ -126,6 +127,7 @@ async def test_serve_end_to_end_on_the_synthetic_performer_with_a_key(tmp_path):
     assert {f.index for f in c.frames} <= {a.index for a in accepted}
 
 
+@pytest.mark.slow
 def test_serve_exits_cleanly_on_sigint_and_reports_a_busy_port(tmp_path):
     p, addr, _ = start_serve("--source", "synthetic:calm", "--listen", "127.0.0.1:0")
     earlier = tmp_path / "earlier.stream"
@@ -150,6 +152,7 @@ def test_serve_exits_cleanly_on_sigint_and_reports_a_busy_port(tmp_path):
 
 
 @pytest.mark.asyncio
+@pytest.mark.slow
 async def test_a_file_source_that_ends_says_bye_and_exits(tmp_path):
     import cv2
     import numpy as np
@@ -233,6 +236,7 @@ def test_write_config_may_not_overwrite_the_config_or_go_nowhere(tmp_path):
     assert cfg.read_text().startswith("[markers]")
 
 
+@pytest.mark.slow
 def test_record_video_keeps_the_frames_for_tracking_again(tmp_path):
     # The take is kept as a video that `track` calibrates and tracks offline; the file is
     # the performer's face, so it is readable by its owner only.

@@ -29,6 +29,7 @@ def motion_jpeg_file(path, fps, n=24):
 
 
 @pytest.mark.parametrize("fps", [60, 120])
+@pytest.mark.slow
 async def test_a_fast_camera_is_tracked_sent_and_played_at_its_rate(tmp_path, fps):
     video = motion_jpeg_file(tmp_path / f"camera_{fps}.avi", fps)
     daemon, port = start_daemon(tmp_path, "--loop", source=f"file:{video}")

@@ -15,6 +15,8 @@ import asyncio
 import random
 import re
 
+import pytest
+
 import protocol
 
 from tests.e2e_procs import Session, read_dump, start_client, start_daemon, wait_rows
@@ -24,6 +26,9 @@ from tests.e2e_support import (fuzz_tcp, fuzz_udp, malformed_datagrams, malforme
 N_CLIENT_UDP = 60_000
 N_DAEMON_UDP = 25_000
 N_DAEMON_TCP = 15_000
+
+# every test here runs the daemon and the client as real processes for seconds
+pytestmark = pytest.mark.slow
 
 
 def _recorded_frames(path) -> list[bytes]:

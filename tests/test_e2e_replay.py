@@ -5,8 +5,13 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
+
 from tests.e2e_procs import read_dump, start_client, start_daemon, wait_rows
 from tests.e2e_support import ROOT, python_env
+
+# every test here runs the daemon and the client as real processes for seconds
+pytestmark = pytest.mark.slow
 
 
 async def test_recorded_session_replays_to_the_same_parameters_as_live(tmp_path):

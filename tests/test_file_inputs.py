@@ -229,6 +229,7 @@ def _values():
 
 @FUZZ
 @given(st.data())
+@pytest.mark.slow
 def test_fuzz_calibration_packets_decode_or_are_refused(data):
     head, body = _cal_body()
     for _ in range(data.draw(st.integers(1, 3))):

@@ -86,6 +86,7 @@ def collect(socks, seconds):
     return got
 
 
+@pytest.mark.slow
 def test_one_serve_drives_a_vmc_and_an_ifacialmocap_receiver_at_once():
     vmc_rx, ifm_rx = udp_receiver(), udp_receiver()
     env = dict(os.environ, PYTHONPATH=str(ROOT))

@@ -55,6 +55,7 @@ def one_line_error(r, *words):
 
 # ---------------------------------------------------------------------------- command lines
 
+@pytest.mark.slow
 def test_an_unreachable_broker_is_one_line_for_the_viewer_and_the_daemon(tmp_path):
     port = closed_port()
     r = run("animation-client", "--connect", f"nats://127.0.0.1:{port}/show", "--no-window")
@@ -109,6 +110,7 @@ def test_bad_room_urls_are_refused_by_the_viewer(url, words, capsys):
         assert w in err.strip().splitlines()[-1], err
 
 
+@pytest.mark.slow
 def test_wrong_broker_credentials_are_one_line_for_the_viewer_and_the_daemon(tmp_path):
     (tmp_path / "pw").write_text("wrong\n")
     with NatsServer(conf='authorization { users: [ { user: "u", password: "right" } ] }').start() as s:
@@ -284,6 +286,7 @@ def test_a_proved_calibration_with_junk_around_it_is_still_checked(dead_room):
 
 
 @pytest.mark.asyncio
+@pytest.mark.slow
 async def test_serve_publish_and_a_waiting_viewer_as_real_processes(tmp_path):
     """The real tracker on the synthetic performer publishes; a viewer started before the
     broker existed (--wait) finds it, plays signed frames, and the daemon's status says so."""

@@ -35,6 +35,7 @@ def test_anthropometric_sites_keep_a_faces_order():
     assert (y[:, 12] < y[:, 13]).all()
 
 
+@pytest.mark.slow
 def test_labeller_on_600_faces_calibrates_99_percent_and_mislabels_none():
     right = refused = 0
     for f in population(600, SEED):
@@ -63,6 +64,7 @@ def test_rendered_faces_calibrate_right_or_refuse():
     assert right >= 0.9 * n
 
 
+@pytest.mark.slow
 def test_random_points_are_never_a_face():
     rng = np.random.default_rng(3)
     for _ in range(200):
@@ -81,6 +83,7 @@ def test_a_bead_coloured_blob_beside_a_bead_is_ambiguous_not_guessed():
     assert not lab.confident and lab.reason.startswith("ambiguous")
 
 
+@pytest.mark.slow
 def test_a_missing_bead_with_a_blob_away_from_its_site_is_refused():
     """A bead missing and a bead-coloured blob 0.3 face widths from its site: the blob is not
     taken for the bead (nearer than about 0.2 W a blob can look like it; see docs/tracker.md)."""

@@ -92,6 +92,7 @@ def test_bad_options_get_one_line(args, message, capsys):
     assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_no_display_is_one_line_not_a_traceback(tmp_path):
     env = {"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}
     done = subprocess.run([sys.executable, "-m", "tracker_server", "preview", "--source",
@@ -100,6 +101,7 @@ def test_no_display_is_one_line_not_a_traceback(tmp_path):
     assert "Traceback" not in done.stderr
 
 
+@pytest.mark.slow
 def test_a_real_preview_window_under_xvfb(tmp_path):
     with virtual_display() as env:
         done = subprocess.run([sys.executable, "-m", "tracker_server", "preview", "--source",

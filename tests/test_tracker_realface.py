@@ -123,6 +123,7 @@ def test_a_missing_bead_is_named_not_replaced():
         calibrate(img, bounds(config))
 
 
+@pytest.mark.slow
 def test_track_says_what_it_waits_for_and_outputs_nothing_before_the_face(tmp_path):
     import subprocess
     import sys

@@ -41,6 +41,7 @@ def test_red_beads_with_the_default_config_are_learned():
     assert frac >= 0.99 and err <= 0.3 and swaps == 0
 
 
+@pytest.mark.slow
 def test_held_out_hard_sequence_has_no_label_swaps():
     """320x240, blur, strong noise, JPEG, a bead-coloured ball and a hand over the face, beads
     on the upper edge of dark brows, and a seed the tracker was never tuned on: through the

@@ -372,6 +372,31 @@ class CartoonFace:
         return back, parts
 
     def parts(self, params, now: float) -> list[Part]:
+        """The head's layers, back to front, for one display frame.
+
+        The static layers (hair behind, ears, face; hair in front, nose) are made
+        once; around them the jaw and chin follow the bottom lip, the cheeks rise
+        with a smile, the mouth is a line or, once the lips part past the
+        :class:`MouthLatch`'s threshold, an opening with teeth and tongue; the eyes
+        open wider with raised brows, narrow with a smile and close with the
+        :class:`Blinker`; the brows pass through their three markers.
+
+        Parameters
+        ----------
+        params : array_like, shape (14, 2)
+            Normalised marker parameters (h, v) in [-1, 1] as the protocol carries
+            them; NaN rows (reference markers, missing ones) count as neutral.
+        now : float
+            Seconds on any monotonic clock (blinks are timed with it).
+
+        Returns
+        -------
+        list of Part
+            Each part's triangles (K, 3, 2) in conformation coordinates: the
+            canvas of ``conformation.size`` px square, (x, y) with y down, before
+            the head pose (:meth:`frame` applies it). Also updates
+            :attr:`lip_separation` and the mouth latch.
+        """
         """The head's layers in conformation coordinates, back to front."""
         c = self.conformation
         n = self.neutral

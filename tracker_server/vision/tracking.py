@@ -333,6 +333,44 @@ class MarkerTracker:
         return rects, expected, sigmas, ahead
 
     def track(self, image) -> TrackResult:
+        """Find the 14 markers in the next frame, from where they were in the last.
+
+        1. The head's motion is predicted from the reference markers' (m0, m1, m8,
+           m9) own motion over the last two frames; each feature's search region is
+           placed where that motion and the marker's own last movement put it.
+        2. One batched, sampled search of all regions finds bead-coloured blobs. The
+           reference markers are decided first (the best blob of each region); with
+           one of them lost, :attr:`predict_reference` may place it from the other
+           three, otherwise the frame is dropped. A reference bead that moved off
+           the predicted motion must still fit the face's layout. Their homography
+           onto the calibration's is the head motion of this frame (the features
+           are searched again with it when the prediction was off).
+        3. The expression markers take their regions' blobs by one assignment
+           against where each should be, never a neighbour's bead, never one its
+           expression cannot reach. With a colour axis the measured centres are
+           refined to sub-pixel from the beads' own colour. A marker the layout
+           rules out (beyond 1.5 times its range, or out of order with its
+           feature's neighbours) is treated as lost: a lost expression marker is
+           predicted at its last rectified position moved by the head motion.
+
+        Parameters
+        ----------
+        image : ndarray, shape (h, w, 3), uint8 BGR
+            The whole frame (only the search regions are read, so a partly decoded
+            frame that is right inside :attr:`searched` gives the same result).
+
+        Returns
+        -------
+        TrackResult
+            ``status`` ``"tracked"``: ``markers`` (14, 2) image positions (x, y) px,
+            ``predicted`` (14,) bool, ``rectified`` (14, 2) positions with the head
+            motion removed (the calibration frame's px; reference markers at their
+            neutral places), ``H`` (3, 3) current -> calibration homography,
+            ``regions`` the search rectangles (x0, y0, x1, y1). ``"dropped"``:
+            ``reason`` says why (a lost or misplaced reference marker, a degenerate
+            reference quad), ``rectified`` and ``H`` are None, :attr:`drops` counts
+            the consecutive drops (the search regions grow with them).
+        """
         self.searched = []
         slack = 1.0 + self.drops
         last = self.last
