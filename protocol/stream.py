@@ -16,8 +16,9 @@ after every complete record before it has been yielded.
 from __future__ import annotations
 
 import struct
+from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import BinaryIO, Iterator
+from typing import BinaryIO
 
 from .errors import BadMagic, FieldOutOfRange, StreamTruncated, Truncated, UnsupportedVersion
 
@@ -33,6 +34,9 @@ MAX_TIME_US = 1 << 53
 
 @dataclass(frozen=True, slots=True)
 class StreamRecord:
+    """One record of a stream file: ``data`` (one packet's bytes) received at ``t_us``
+    microseconds on the recorder's clock (Unix time)."""
+
     t_us: int
     data: bytes
 
@@ -49,6 +53,8 @@ class StreamWriter:
             f.flush()
 
     def write(self, data: bytes, t_us: int) -> None:
+        """Append one packet's bytes with its time ``t_us`` (microseconds); FieldOutOfRange
+        for an empty or oversized record or a time outside [0, 2**53)."""
         if not 0 < len(data) <= MAX_RECORD:
             raise FieldOutOfRange("record length", len(data), f"[1, {MAX_RECORD}]")
         if not 0 <= t_us < MAX_TIME_US:
@@ -59,6 +65,7 @@ class StreamWriter:
             self.f.flush()
 
     def flush(self) -> None:
+        """Flush the file (records written with ``flush_each=False`` reach it)."""
         self.f.flush()
 
 
@@ -75,6 +82,11 @@ def _read_exact(f: BinaryIO, n: int) -> bytes:
 
 
 def iter_records(f: BinaryIO) -> Iterator[StreamRecord]:
+    """The records of the stream file ``f``, in order, read as they are needed.
+
+    Raises ProtocolError for a wrong header or a corrupt record, and StreamTruncated
+    (after yielding every complete record) when the file ends inside one.
+    """
     head = _read_exact(f, STREAM_HEADER.size)
     if len(head) < STREAM_HEADER.size:
         raise Truncated("stream header", STREAM_HEADER.size, len(head))
@@ -95,7 +107,7 @@ def iter_records(f: BinaryIO) -> Iterator[StreamRecord]:
             raise FieldOutOfRange(f"record length at byte {offset}", n, f"[1, {MAX_RECORD}]")
         if t_us >= MAX_TIME_US:
             raise FieldOutOfRange(f"send time of record {count} at byte {offset}", t_us,
-                                  f"[0, 2**53) microseconds")
+                                  "[0, 2**53) microseconds")
         data = _read_exact(f, n)
         if len(data) < n:
             raise StreamTruncated(offset, RECORD.size + n, RECORD.size + len(data), count)

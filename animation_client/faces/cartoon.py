@@ -27,9 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from protocol.layout import FaceMetrics, denormalise
-
 from animation_client.faces.head import HeadGeometry, Pose
+from protocol.layout import FaceMetrics, denormalise
 
 # Exact colours (RGBA) so screenshots can be measured by colour.
 SKIN = (240, 196, 150, 255)
@@ -160,19 +159,19 @@ class Blinker:
         self._next: float | None = None
         self.blinks = 0
 
-    def _schedule(self, after: float) -> None:
-        self._next = after + self.min_interval + float(
-            self.rng.exponential(self.mean_interval - self.min_interval))
+    def _after(self, t: float) -> float:
+        """When the next blink starts, drawn for one that may start from ``t`` on."""
+        return t + self.min_interval + float(self.rng.exponential(self.mean_interval - self.min_interval))
 
     def closure(self, now: float) -> float:
-        if self._next is None:
-            self._schedule(now)
-        dt = now - self._next
+        start = self._after(now) if self._next is None else self._next
+        dt = now - start
         total = self.close_s + self.shut_s + self.open_s
         if dt >= total:
             self.blinks += 1
-            self._schedule(self._next + total)
-            dt = now - self._next
+            start = self._after(start + total)
+            dt = now - start
+        self._next = start
         if dt < 0:
             return 0.0
         if dt < self.close_s:
@@ -327,9 +326,9 @@ class CartoonFace:
         head_cy = chin_y - hh
         parts: list[Part] = []
         # Hair behind the head: volume above the crown and down the sides to the ears.
-        back = ellipse(cx, head_cy - 0.06 * hh, hw * 1.13, hh * 1.02, 48)
-        back[:, 1] = np.minimum(back[:, 1], c.eye_y + 0.25 * (c.mouth_y - c.eye_y))
-        parts.append(Part("hair_back", HAIR_SHADE, fan(back)))
+        hair_back = ellipse(cx, head_cy - 0.06 * hh, hw * 1.13, hh * 1.02, 48)
+        hair_back[:, 1] = np.minimum(hair_back[:, 1], c.eye_y + 0.25 * (c.mouth_y - c.eye_y))
+        parts.append(Part("hair_back", HAIR_SHADE, fan(hair_back)))
         # Ears, level with the eyes and the nose.
         ear_y = c.eye_y + 0.30 * (c.mouth_y - c.eye_y)
         ear_h = 0.42 * (c.mouth_y - c.eye_y)
@@ -373,6 +372,31 @@ class CartoonFace:
         return back, parts
 
     def parts(self, params, now: float) -> list[Part]:
+        """The head's layers, back to front, for one display frame.
+
+        The static layers (hair behind, ears, face; hair in front, nose) are made
+        once; around them the jaw and chin follow the bottom lip, the cheeks rise
+        with a smile, the mouth is a line or, once the lips part past the
+        :class:`MouthLatch`'s threshold, an opening with teeth and tongue; the eyes
+        open wider with raised brows, narrow with a smile and close with the
+        :class:`Blinker`; the brows pass through their three markers.
+
+        Parameters
+        ----------
+        params : array_like, shape (14, 2)
+            Normalised marker parameters (h, v) in [-1, 1] as the protocol carries
+            them; NaN rows (reference markers, missing ones) count as neutral.
+        now : float
+            Seconds on any monotonic clock (blinks are timed with it).
+
+        Returns
+        -------
+        list of Part
+            Each part's triangles (K, 3, 2) in conformation coordinates: the
+            canvas of ``conformation.size`` px square, (x, y) with y down, before
+            the head pose (:meth:`frame` applies it). Also updates
+            :attr:`lip_separation` and the mouth latch.
+        """
         """The head's layers in conformation coordinates, back to front."""
         c = self.conformation
         n = self.neutral

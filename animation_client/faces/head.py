@@ -58,7 +58,7 @@ class Pose:
     pitch: float = 0.0
 
     @classmethod
-    def from_rows(cls, rows) -> "Pose":
+    def from_rows(cls, rows) -> Pose:
         """From playback's pose rows ``(roll, scale - 1), (x, y)[, (yaw, pitch)]`` (None: neutral)."""
         if rows is None:
             return cls()
@@ -69,7 +69,7 @@ class Pose:
     def is_neutral(self) -> bool:
         return self == Pose()
 
-    def scaled(self, k: float) -> "Pose":
+    def scaled(self, k: float) -> Pose:
         """The pose ``k`` of the way from neutral (k = 0) to this one (k = 1)."""
         return Pose(self.roll * k, 1.0 + (self.scale - 1.0) * k, self.x * k, self.y * k,
                     self.yaw * k, self.pitch * k)
@@ -114,11 +114,12 @@ class HeadMotion:
         L = self.limits
         p = Pose.from_rows(rows)
         target = (p.yaw, p.pitch * L.pitch_gain)
-        if self._angles is None:
+        if self._angles is None or self._last is None:
             angles = target
         elif now > self._last and L.tau_s > 0:
             k = 1.0 - math.exp(-(now - self._last) / L.tau_s)
-            angles = tuple(a + k * (t - a) for a, t in zip(self._angles, target))
+            (yaw, pitch), (to_yaw, to_pitch) = self._angles, target
+            angles = (yaw + k * (to_yaw - yaw), pitch + k * (to_pitch - pitch))
         elif now > self._last:
             angles = target
         else:
@@ -161,7 +162,7 @@ class HeadGeometry:
     depth: float = 0.85
     sway: float = 0.15
 
-    def scaled(self, sx: float, sy: float) -> "HeadGeometry":
+    def scaled(self, sx: float, sy: float) -> HeadGeometry:
         """The same geometry on a canvas scaled by (sx, sy)."""
         c, r, v = self.centre, self.radii, self.pivot
         return replace(self, centre=(c[0] * sx, c[1] * sy), radii=(r[0] * sx, r[1] * sy),

@@ -16,6 +16,7 @@ by the current head motion.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -23,12 +24,19 @@ from scipy.optimize import linear_sum_assignment
 
 from protocol.layout import N_MARKERS, REFERENCE
 from protocol.layout import PERFORMER_NAMES as NAMES
-
 from tracker_server.vision import rectification
 from tracker_server.vision.calibration import Calibration
 from tracker_server.vision.rectification import DegenerateQuad
 from tracker_server.vision.search_regions import FEATURES, separate
-from tracker_server.vision.segmentation import Blobs, ColourBounds, bead_radii, grow, quality, refine_centres, sample_pass
+from tracker_server.vision.segmentation import (
+    Blobs,
+    ColourBounds,
+    bead_radii,
+    grow,
+    quality,
+    refine_centres,
+    sample_pass,
+)
 
 REF = np.array(REFERENCE)
 # Largest misfit of a reference marker to a similarity of the calibration's four, as a
@@ -164,7 +172,7 @@ class MarkerTracker:
         self.searched: list = []   # every rectangle searched in the last frame (partial decoding)
         # optional ``f(markers (14, 2), k) -> (x, y) or None``: where lost reference bead k is
         # (the head model's prediction from the other three); None drops such frames
-        self.predict_reference = None
+        self.predict_reference: Callable[[np.ndarray, int], np.ndarray | None] | None = None
         self.reset(cal.neutral)
 
     def reset(self, positions, H=None, predicted=None):
@@ -279,9 +287,8 @@ class MarkerTracker:
         head motion assumed; ``ref_at`` (4, 2) is where the reference markers are expected.
         """
         d = self.diameter
-        if self.prev_rect is None:
-            rect_vel = 0.0
-        else:
+        rect_vel: float | np.ndarray = 0.0
+        if self.prev_rect is not None:
             # no velocity from or to a prediction: it is not a measured movement
             rect_vel = np.where((self.last_pred | self.prev_pred)[:, None], 0.0,
                                 self.last_rect - self.prev_rect)
@@ -326,6 +333,44 @@ class MarkerTracker:
         return rects, expected, sigmas, ahead
 
     def track(self, image) -> TrackResult:
+        """Find the 14 markers in the next frame, from where they were in the last.
+
+        1. The head's motion is predicted from the reference markers' (m0, m1, m8,
+           m9) own motion over the last two frames; each feature's search region is
+           placed where that motion and the marker's own last movement put it.
+        2. One batched, sampled search of all regions finds bead-coloured blobs. The
+           reference markers are decided first (the best blob of each region); with
+           one of them lost, :attr:`predict_reference` may place it from the other
+           three, otherwise the frame is dropped. A reference bead that moved off
+           the predicted motion must still fit the face's layout. Their homography
+           onto the calibration's is the head motion of this frame (the features
+           are searched again with it when the prediction was off).
+        3. The expression markers take their regions' blobs by one assignment
+           against where each should be, never a neighbour's bead, never one its
+           expression cannot reach. With a colour axis the measured centres are
+           refined to sub-pixel from the beads' own colour. A marker the layout
+           rules out (beyond 1.5 times its range, or out of order with its
+           feature's neighbours) is treated as lost: a lost expression marker is
+           predicted at its last rectified position moved by the head motion.
+
+        Parameters
+        ----------
+        image : ndarray, shape (h, w, 3), uint8 BGR
+            The whole frame (only the search regions are read, so a partly decoded
+            frame that is right inside :attr:`searched` gives the same result).
+
+        Returns
+        -------
+        TrackResult
+            ``status`` ``"tracked"``: ``markers`` (14, 2) image positions (x, y) px,
+            ``predicted`` (14,) bool, ``rectified`` (14, 2) positions with the head
+            motion removed (the calibration frame's px; reference markers at their
+            neutral places), ``H`` (3, 3) current -> calibration homography,
+            ``regions`` the search rectangles (x0, y0, x1, y1). ``"dropped"``:
+            ``reason`` says why (a lost or misplaced reference marker, a degenerate
+            reference quad), ``rectified`` and ``H`` are None, :attr:`drops` counts
+            the consecutive drops (the search regions grow with them).
+        """
         self.searched = []
         slack = 1.0 + self.drops
         last = self.last
@@ -395,14 +440,14 @@ class MarkerTracker:
         sel = good & (own >= 4)
         if sel.any():
             cand, cown, logq = blobs.centre[sel], own[sel], np.log(q[sel])
-            e = rectification.apply(Hinv, ahead[_EXPR])                    # (10, 2)
-            dist = np.sqrt(((e[:, None, :] - cand[None, :, :]) ** 2).sum(-1))  # (10, n)
+            at = rectification.apply(Hinv, ahead[_EXPR])                   # (10, 2)
+            dist = np.sqrt(((at[:, None, :] - cand[None, :, :]) ** 2).sum(-1))  # (10, n)
             sig = sigmas[_EXPR_FEAT] / 2
             cost = dist / sig[:, None] - logq[None, :]
             mine = _EXPR_FEAT[:, None] == cown[None, :]
             # never take a neighbour's bead: a candidate must be nearer to this marker's
             # expected position than half the distance to the nearest other marker's
-            sp = np.sqrt(((e[:, None, :] - e[None, :, :]) ** 2).sum(-1))
+            sp = np.sqrt(((at[:, None, :] - at[None, :, :]) ** 2).sum(-1))
             sp[~_SAME_FEAT] = np.inf
             gate = np.minimum(3 * sig, 0.5 * sp.min(axis=1))
             ok = mine & (dist <= gate[:, None])
