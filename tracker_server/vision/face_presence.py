@@ -65,8 +65,6 @@ def skin_patches(image, markers) -> np.ndarray:
 
 def haar_face_near(image, markers) -> bool:
     """True if OpenCV's frontal-face cascade finds a face overlapping the beads' box."""
-    from tracker_server.vision.reacquisition import face_cascade
-
     cascade = face_cascade()
     if cascade is None:
         return False
@@ -97,3 +95,32 @@ def face_present(image, markers) -> tuple[bool, str]:
         return True, ""
     return False, (f"the beads are not on a face (skin under {int(skin.sum())} of {len(skin)} "
                    "sample points and no face found); face the camera")
+
+
+_CASCADE = None
+
+
+def face_cascade():
+    """OpenCV's frontal-face Haar cascade, loaded once; None where the wheel lacks it."""
+    global _CASCADE
+    if _CASCADE is None:
+        # cv2.data is set up by the opencv wheel's own __init__ and missing from its type stubs
+        path = cv2.data.haarcascades + "haarcascade_frontalface_default.xml"  # type: ignore[attr-defined]
+        c = cv2.CascadeClassifier(path)
+        _CASCADE = c if not c.empty() else False
+    return _CASCADE or None
+
+
+def find_face(image) -> tuple[int, int, int, int] | None:
+    """Largest frontal face (x0, y0, x1, y1), or None (detected on a <= 320 px wide copy)."""
+    cascade = face_cascade()
+    if cascade is None:
+        return None
+    h, w = image.shape[:2]
+    k = max(1, int(np.ceil(w / 320)))
+    gray = cv2.cvtColor(image[::k, ::k], cv2.COLOR_BGR2GRAY)
+    faces = cascade.detectMultiScale(gray, 1.15, 4, minSize=(24, 24))
+    if len(faces) == 0:
+        return None
+    x, y, fw, fh = max(faces, key=lambda f: f[2] * f[3])
+    return int(x * k), int(y * k), int((x + fw) * k), int((y + fh) * k)

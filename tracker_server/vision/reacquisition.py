@@ -11,39 +11,12 @@ labelled; the rest start as predicted.
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
 from protocol.layout import N_MARKERS, REFERENCE
 from tracker_server.vision.calibration import Calibration, label_layout, search_image
+from tracker_server.vision.face_presence import find_face
 from tracker_server.vision.segmentation import ColourBounds
-
-_CASCADE = None
-
-
-def face_cascade():
-    global _CASCADE
-    if _CASCADE is None:
-        # cv2.data is set up by the opencv wheel's own __init__ and missing from its type stubs
-        path = cv2.data.haarcascades + "haarcascade_frontalface_default.xml"  # type: ignore[attr-defined]
-        c = cv2.CascadeClassifier(path)
-        _CASCADE = c if not c.empty() else False
-    return _CASCADE or None
-
-
-def find_face(image) -> tuple[int, int, int, int] | None:
-    """Largest frontal face (x0, y0, x1, y1), or None (detected on a <= 320 px wide copy)."""
-    cascade = face_cascade()
-    if cascade is None:
-        return None
-    h, w = image.shape[:2]
-    k = max(1, int(np.ceil(w / 320)))
-    gray = cv2.cvtColor(image[::k, ::k], cv2.COLOR_BGR2GRAY)
-    faces = cascade.detectMultiScale(gray, 1.15, 4, minSize=(24, 24))
-    if len(faces) == 0:
-        return None
-    x, y, fw, fh = max(faces, key=lambda f: f[2] * f[3])
-    return int(x * k), int(y * k), int((x + fw) * k), int((y + fh) * k)
 
 
 def reacquire(image, bounds: ColourBounds, cal: Calibration, window: int, step: int = 1,
