@@ -67,20 +67,8 @@ def summary(player: Any) -> str:
 
 
 def read_psk(path: str | None) -> bytes | None:
-    """The pre-shared key in ``path`` (None without one); UserError for a file that cannot serve."""
-    if path is None:
-        return None
-    try:
-        key = auth.read_key_file(path).rstrip(b"\r\n")
-    except auth.KeyFileTooLarge as e:
-        raise UserError(f"PSK file {e}") from None
-    except FileNotFoundError:
-        raise UserError(f"PSK file {path} does not exist") from None
-    except OSError as e:
-        raise UserError(f"cannot read PSK file {path}: {e.strerror}") from None
-    if not key:
-        raise UserError(f"PSK file {path} is empty: put the shared key in it")
-    return key
+    """The key of ``--psk-file`` (protocol.auth.load_psk: the daemon reads it the same way)."""
+    return None if path is None else auth.load_psk(path)
 
 
 def build_sinks(outputs: OutputOptions) -> list[Any]:
