@@ -89,14 +89,17 @@ def wait_listening(p: subprocess.Popen, timeout: float) -> int | None:
     a thread, so a chatty child never blocks on a full pipe."""
     import re
     import threading
+    err = p.stderr
+    if err is None:
+        raise ValueError("wait_listening needs the child's stderr as a text pipe")
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        line = p.stderr.readline()
+        line = err.readline()
         if not line:
             return None
         m = re.search(r"listening on [\d.]+:(\d+)", line)
         if m:
-            threading.Thread(target=lambda: [None for _ in p.stderr], daemon=True).start()
+            threading.Thread(target=lambda: [None for _ in err], daemon=True).start()
             return int(m.group(1))
     return None
 

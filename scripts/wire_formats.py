@@ -26,7 +26,6 @@ Cited (not measured; the numbers are the sources'):
 
 from __future__ import annotations
 
-
 from interop.blendshapes import ARKIT_NAMES as ARKIT_BLENDSHAPES
 
 assert len(ARKIT_BLENDSHAPES) == 52

@@ -17,7 +17,6 @@ from protocol.connection import CalibrationReceived, ClientSession, Failed, Stat
 
 from facecast_common import processes
 from facecast_common.processes import Proc, read_dump  # noqa: F401  (read_dump: for the tests)
-from tests.e2e_support import ROOT
 
 
 def start_daemon(tmp_path: Path, *args: str, name: str = "daemon",

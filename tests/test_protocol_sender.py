@@ -6,12 +6,12 @@ import json
 from pathlib import Path
 
 import pytest
-from protocol.vectors import NONCE_C, NONCE_S, SID, cases
 
 import protocol
 from protocol.auth import FrameSigner, derive_connection_key, sign_frame
 from protocol.frame import SEQ_MOD, TAG_SIZE, HeadPose
 from protocol.sender import FrameSender
+from protocol.vectors import NONCE_C, NONCE_S, SID, cases
 
 VECTORS = json.loads((Path(__file__).parent / "golden" / "vectors.json").read_text())
 PSK = b"a shared key"

@@ -56,6 +56,7 @@ def render_guide(size: int = 560) -> np.ndarray:
     face = frame.image.copy()
     markers = frame.markers
     radii = frame.radii
+    assert radii is not None, "the synthetic performer renders every bead with its radius"
     h, w = face.shape[:2]
     img = np.full((h + HEADER + FOOTER, w + 2 * MARGIN, 3), PAPER_BGR, np.uint8)
     img[HEADER:HEADER + h, MARGIN:MARGIN + w] = face
