@@ -62,8 +62,9 @@ def summary(player: Any) -> str:
     if getattr(player.source, "malformed", 0):  # session messages that did not decode
         dropped["malformed_message"] = player.source.malformed
     rejected = ", ".join(f"{k} {v}" for k, v in sorted(dropped.items())) or "none"
-    return (f"applied {d.applied} frames, lost {d.receiver.lost}, "
-            f"rejected {sum(dropped.values())} ({rejected})")
+    return (
+        f"applied {d.applied} frames, lost {d.receiver.lost}, rejected {sum(dropped.values())} ({rejected})"
+    )
 
 
 def read_psk(path: str | None) -> bytes | None:
@@ -77,14 +78,16 @@ def build_sinks(outputs: OutputOptions) -> list[Any]:
     Each gets every applied frame; ``close()`` is called on those that have it at exit.
     """
     from animation_client.output.vmc import make_output_sinks
+
     try:
         return list(make_output_sinks(outputs))
     except (ValueError, OSError) as e:
         raise UserError(f"{e}" if str(e).startswith("--") else f"--vmc-out: {e}") from None
 
 
-def load_morph(texture_path: str | None = None, points_path: str | None = None,
-               edit_points: bool = False) -> tuple[np.ndarray, Conformation]:
+def load_morph(
+    texture_path: str | None = None, points_path: str | None = None, edit_points: bool = False
+) -> tuple[np.ndarray, Conformation]:
     """The morph face's texture and conformation points, checked (UserError on any problem).
 
     Without a texture, the painted face shipped with facecast and its points;
@@ -92,8 +95,10 @@ def load_morph(texture_path: str | None = None, points_path: str | None = None,
     shipped points scaled to the texture.
     """
     if texture_path and not points_path:
-        raise UserError(f"--texture {texture_path} needs --points FILE: the conformation points "
-                        f"of that image (create them with --edit-points --points FILE)")
+        raise UserError(
+            f"--texture {texture_path} needs --points FILE: the conformation points "
+            f"of that image (create them with --edit-points --points FILE)"
+        )
     try:
         texture = load_texture(texture_path)
     except TextureError as e:
@@ -109,8 +114,10 @@ def load_morph(texture_path: str | None = None, points_path: str | None = None,
     except PointsError as e:
         raise UserError(str(e)) from None
     if tuple(conf.image_size) != (w, h):
-        raise UserError(f"points file {points_path} is for a {conf.image_size[0]}x"
-                        f"{conf.image_size[1]} image but the texture is {w}x{h}")
+        raise UserError(
+            f"points file {points_path} is for a {conf.image_size[0]}x"
+            f"{conf.image_size[1]} image but the texture is {w}x{h}"
+        )
     return ensure_mouth_slit(texture, conf), conf
 
 
@@ -127,8 +134,9 @@ def fap_source(source: SourceOptions) -> StreamSource:
     assert path is not None
     try:
         if Path(path).stat().st_size > MAX_FAP_BYTES:
-            raise UserError(f"FAP file {path} is larger than {MAX_FAP_BYTES >> 20} MiB "
-                            "(hours of animation); split it")
+            raise UserError(
+                f"FAP file {path} is larger than {MAX_FAP_BYTES >> 20} MiB (hours of animation); split it"
+            )
         text = Path(path).read_text(encoding="latin-1")
         data = fap_to_stream(text)
     except OSError as e:
@@ -156,11 +164,13 @@ def make_source(options: ClientOptions, psk: bytes | None) -> Any:
     if src.fast:
         raise UserError("--fast steps the clock, which only makes sense with --stream or --fap")
     from protocol.rooms import RoomUrl
+
     if isinstance(src.connect, RoomUrl):
         from animation_client.input.room import open_room
-        return open_room(src.connect, psk, options.room, wait=src.wait,
-                         vmc_out=options.outputs.vmc_out)
+
+        return open_room(src.connect, psk, options.room, wait=src.wait, vmc_out=options.outputs.vmc_out)
     from animation_client.input.network import NetSource
+
     assert src.connect is not None
     host, port = src.connect
     return NetSource(host, port, psk=psk, wait=src.wait)
@@ -177,6 +187,7 @@ def prepare_realtime() -> None:
     default switch interval is 5 ms) while the display thread renders.
     """
     import gc
+
     gc.collect()
     gc.freeze()
     sys.setswitchinterval(0.001)
@@ -205,8 +216,10 @@ def _open_dump(display: DisplayOptions, source: SourceOptions, stack: ExitStack)
     if not path:
         return None
     if any(Path(path).resolve() == Path(x).resolve() for x in source.files):
-        raise UserError(f"--dump-jsonl {path} is the file being played: writing "
-                        "it would destroy it; choose another dump file")
+        raise UserError(
+            f"--dump-jsonl {path} is the file being played: writing "
+            "it would destroy it; choose another dump file"
+        )
     try:
         return stack.enter_context(open(path, "w", encoding="utf-8"))
     except OSError as e:
@@ -217,8 +230,11 @@ def run(options: ClientOptions) -> int:
     """Play what ``options`` ask for until the input ends, --frames, a signal or the window closes."""
     psk = read_psk(options.source.psk_file)
     faces, display = options.faces, options.display
-    morph_assets = (load_morph(faces.texture, faces.points, faces.edit_points)
-                    if faces.morph and not display.no_window else None)
+    morph_assets = (
+        load_morph(faces.texture, faces.points, faces.edit_points)
+        if faces.morph and not display.no_window
+        else None
+    )
     with ExitStack() as stack:
         dump = _open_dump(display, options.source, stack)
         if display.screenshot_dir:
@@ -241,8 +257,14 @@ def run(options: ClientOptions) -> int:
         else:
             if hasattr(source, "bind"):  # a room performer: its receiver starts mid-show
                 source.bind(decoder)
-            player = Player(source, decoder, Playback(options.playback.config()), warn=warn,
-                            info=info, head_pose=faces.head_motion)
+            player = Player(
+                source,
+                decoder,
+                Playback(options.playback.config()),
+                warn=warn,
+                info=info,
+                head_pose=faces.head_motion,
+            )
         stop = _Stop()
         if display.no_window:
             stop.install()
@@ -252,7 +274,7 @@ def run(options: ClientOptions) -> int:
             if display.headless:
                 stop.install()
             else:
-                stop.install((signal.SIGTERM,))   # Ctrl-C: KeyboardInterrupt, status 130
+                stop.install((signal.SIGTERM,))  # Ctrl-C: KeyboardInterrupt, status 130
             status = _loop_window(options, player, views, stop)
         if player.fatal:
             raise UserError(player.fatal)
@@ -260,8 +282,9 @@ def run(options: ClientOptions) -> int:
         return status
 
 
-def _face_specs(options: ClientOptions, player: Any,
-                morph_assets: tuple[np.ndarray, Conformation] | None) -> list[tuple[str, Any, Any]]:
+def _face_specs(
+    options: ClientOptions, player: Any, morph_assets: tuple[np.ndarray, Conformation] | None
+) -> list[tuple[str, Any, Any]]:
     """``(kind, face, place)`` for every face to show: one set, or one per room place."""
     faces = options.faces
     specs: list[tuple[str, Any, Any]] = []
@@ -273,13 +296,22 @@ def _face_specs(options: ClientOptions, player: Any,
         if faces.morph:
             assert morph_assets is not None
             texture, conf = morph_assets
-            specs.append(("morph", (MorphFace(conf, cells=faces.grid, canvas=CANVAS,
-                                              head_motion=faces.head_motion), texture), place))
+            specs.append(
+                (
+                    "morph",
+                    (
+                        MorphFace(conf, cells=faces.grid, canvas=CANVAS, head_motion=faces.head_motion),
+                        texture,
+                    ),
+                    place,
+                )
+            )
     return specs
 
 
 def _make_views(specs: list[tuple[str, Any, Any]], head_motion: bool = True) -> list[Any]:
     from animation_client.gl.view import CartoonView, MorphView
+
     out: list[Any] = []
     for kind, obj, place in specs:
         v: Any
@@ -290,6 +322,7 @@ def _make_views(specs: list[tuple[str, Any, Any]], head_motion: bool = True) -> 
             v = MorphView(face, texture, CANVAS, head_motion)
         if place is not None:
             from animation_client.playback.stage import PlaceView
+
             v = PlaceView(v, place)
         out.append(v)
     return out
@@ -297,20 +330,30 @@ def _make_views(specs: list[tuple[str, Any, Any]], head_motion: bool = True) -> 
 
 def _client_window_class() -> type:
     from animation_client.gl.window import ClientWindow
+
     return ClientWindow
 
 
-def _loop_window(options: ClientOptions, player: Any, specs: list[tuple[str, Any, Any]],
-                 stop: _Stop) -> int:
+def _loop_window(options: ClientOptions, player: Any, specs: list[tuple[str, Any, Any]], stop: _Stop) -> int:
     """The faces in a window (interactive) or on an offscreen surface (--headless)."""
     from animation_client.gl.view import NoDisplay, open_window
+
     headless = options.display.headless
     size = options.faces.size
     try:
-        win = open_window(size * len(specs), size, headless, window_class=_client_window_class,
-                          player=player, views=_make_views(specs, options.faces.head_motion),
-                          options=options, should_stop=stop, warn=warn, info=info,
-                          canvas=CANVAS)
+        win = open_window(
+            size * len(specs),
+            size,
+            headless,
+            window_class=_client_window_class,
+            player=player,
+            views=_make_views(specs, options.faces.head_motion),
+            options=options,
+            should_stop=stop,
+            warn=warn,
+            info=info,
+            canvas=CANVAS,
+        )
     except NoDisplay as e:
         raise UserError(str(e)) from None
     prepare_realtime()

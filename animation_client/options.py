@@ -26,9 +26,21 @@ if TYPE_CHECKING:
     from animation_client.playback.timeline import PlaybackConfig
     from protocol.rooms import RoomUrl
 
-__all__ = ["ClientOptions", "DisplayOptions", "FaceOptions", "OutputOptions", "PlaybackOptions",
-           "RoomOptions", "SourceOptions", "UsageError", "bounded_int", "connect_target",
-           "host_port", "non_negative_float", "positive_int"]
+__all__ = [
+    "ClientOptions",
+    "DisplayOptions",
+    "FaceOptions",
+    "OutputOptions",
+    "PlaybackOptions",
+    "RoomOptions",
+    "SourceOptions",
+    "UsageError",
+    "bounded_int",
+    "connect_target",
+    "host_port",
+    "non_negative_float",
+    "positive_int",
+]
 
 FaceChoice = Literal["cartoon", "morph", "both"]
 CartoonShape = Literal["standard", "narrow", "wide"]
@@ -41,6 +53,7 @@ class UsageError(UserError):
 
 
 # --------------------------------------------------------------------------- value parsers
+
 
 def host_port(text: str) -> HostPort:
     """``HOST:PORT`` (``[v6]:PORT`` too) as ``(host, port)``; argparse.ArgumentTypeError if not."""
@@ -60,6 +73,7 @@ def connect_target(text: str) -> ConnectTarget:
     """HOST:PORT of a daemon, or a room URL (protocol.rooms.RoomUrl)."""
     if "://" in text:
         from protocol.rooms import RoomError, parse_room_url
+
         try:
             return parse_room_url(text)
         except RoomError as e:
@@ -80,11 +94,13 @@ def positive_int(text: str) -> int:
 
 def bounded_int(lo: int, hi: int) -> Callable[[str], int]:
     """An argparse type for whole numbers in [lo, hi] (grids and windows beyond it cannot render)."""
+
     def parse(text: str) -> int:
         v = positive_int(text)
         if not lo <= v <= hi:
             raise argparse.ArgumentTypeError(f"{v} is not in {lo}..{hi}")
         return v
+
     return parse
 
 
@@ -101,17 +117,18 @@ def non_negative_float(text: str) -> float:
 
 # --------------------------------------------------------------------------- the options
 
+
 @dataclass(frozen=True)
 class SourceOptions:
     """Where frames come from: exactly one of ``connect``, ``stream`` and ``fap``."""
 
-    connect: ConnectTarget | None = None   # (host, port) of a daemon, or a room URL
-    stream: str | None = None              # a stream file, "-" for a pipe on stdin
-    fap: str | None = None                 # an MPEG-4 FAP text file
+    connect: ConnectTarget | None = None  # (host, port) of a daemon, or a room URL
+    stream: str | None = None  # a stream file, "-" for a pipe on stdin
+    fap: str | None = None  # an MPEG-4 FAP text file
     psk_file: str | None = None
-    wait: bool = False                     # keep retrying the first connection
-    speed: float = 1.0                     # stream file playback speed factor
-    fast: bool = False                     # step the clock 1/fps per frame
+    wait: bool = False  # keep retrying the first connection
+    speed: float = 1.0  # stream file playback speed factor
+    fast: bool = False  # step the clock 1/fps per frame
 
     @property
     def files(self) -> tuple[str, ...]:
@@ -127,11 +144,11 @@ class FaceOptions:
     texture: str | None = None
     points: str | None = None
     cartoon_shape: CartoonShape = "standard"
-    grid: int = 80                 # morph grid cells per side
-    size: int = 512                # pixels per face
-    seed: int | None = None        # random blinks
-    head_motion: bool = True       # follow the stream's head pose
-    edit_points: bool = False      # start in point edit mode
+    grid: int = 80  # morph grid cells per side
+    size: int = 512  # pixels per face
+    seed: int | None = None  # random blinks
+    head_motion: bool = True  # follow the stream's head pose
+    edit_points: bool = False  # start in point edit mode
 
     @property
     def cartoon(self) -> bool:
@@ -148,7 +165,7 @@ class FaceOptions:
 class PlaybackOptions:
     """Jitter buffer, hold and ease, and the display rate."""
 
-    jitter_ms: float | None = None   # None: adaptive
+    jitter_ms: float | None = None  # None: adaptive
     hold_s: float = 1.5
     ease_s: float = 1.0
     fps: int = 60
@@ -156,6 +173,7 @@ class PlaybackOptions:
     def config(self) -> PlaybackConfig:
         """The playback's configuration (seconds)."""
         from animation_client.playback.timeline import PlaybackConfig
+
         delay = None if self.jitter_ms is None else self.jitter_ms / 1000
         return PlaybackConfig(delay_s=delay, hold_s=self.hold_s, ease_s=self.ease_s)
 
@@ -166,11 +184,11 @@ class DisplayOptions:
 
     headless: bool = False
     no_window: bool = False
-    frames: int | None = None            # stop after N display frames
+    frames: int | None = None  # stop after N display frames
     screenshot_dir: str | None = None
     screenshot_every: int = 1
     dump_jsonl: str | None = None
-    overlay: bool | None = None          # None: on in a window, off headless
+    overlay: bool | None = None  # None: on in a window, off headless
 
     def overlay_shown(self) -> bool:
         """Whether the overlay starts shown (key O toggles it)."""
@@ -215,26 +233,51 @@ class ClientOptions:
     def from_namespace(cls, ns: argparse.Namespace) -> ClientOptions:
         """The options of a parsed ``animation-client`` command line; UsageError if they clash."""
         options = cls(
-            source=SourceOptions(connect=ns.connect, stream=ns.stream, fap=ns.fap,
-                                 psk_file=ns.psk_file, wait=ns.wait, speed=ns.speed,
-                                 fast=ns.fast),
-            faces=FaceOptions(face=ns.face, texture=ns.texture, points=ns.points,
-                              cartoon_shape=ns.cartoon_shape, grid=ns.grid, size=ns.size,
-                              seed=ns.seed, head_motion=not ns.no_head_pose,
-                              edit_points=ns.edit_points),
-            playback=PlaybackOptions(jitter_ms=ns.jitter_ms, hold_s=ns.hold_s, ease_s=ns.ease_s,
-                                     fps=ns.fps),
-            display=DisplayOptions(headless=ns.headless, no_window=ns.no_window,
-                                   frames=ns.frames, screenshot_dir=ns.screenshot_dir,
-                                   screenshot_every=ns.screenshot_every,
-                                   dump_jsonl=ns.dump_jsonl, overlay=ns.overlay),
-            outputs=OutputOptions(vmc_out=ns.vmc_out, vmc_map=ns.vmc_map,
-                                  ifm_out=tuple(ns.ifm_out or ()), vts=tuple(ns.vts or ()),
-                                  vts_token=ns.vts_token),
-            room=RoomOptions(performers=ns.performers, nats_user=ns.nats_user,
-                             nats_password_file=ns.nats_password_file,
-                             nats_token_file=ns.nats_token_file, nats_creds=ns.nats_creds,
-                             nats_nkey=ns.nats_nkey),
+            source=SourceOptions(
+                connect=ns.connect,
+                stream=ns.stream,
+                fap=ns.fap,
+                psk_file=ns.psk_file,
+                wait=ns.wait,
+                speed=ns.speed,
+                fast=ns.fast,
+            ),
+            faces=FaceOptions(
+                face=ns.face,
+                texture=ns.texture,
+                points=ns.points,
+                cartoon_shape=ns.cartoon_shape,
+                grid=ns.grid,
+                size=ns.size,
+                seed=ns.seed,
+                head_motion=not ns.no_head_pose,
+                edit_points=ns.edit_points,
+            ),
+            playback=PlaybackOptions(jitter_ms=ns.jitter_ms, hold_s=ns.hold_s, ease_s=ns.ease_s, fps=ns.fps),
+            display=DisplayOptions(
+                headless=ns.headless,
+                no_window=ns.no_window,
+                frames=ns.frames,
+                screenshot_dir=ns.screenshot_dir,
+                screenshot_every=ns.screenshot_every,
+                dump_jsonl=ns.dump_jsonl,
+                overlay=ns.overlay,
+            ),
+            outputs=OutputOptions(
+                vmc_out=ns.vmc_out,
+                vmc_map=ns.vmc_map,
+                ifm_out=tuple(ns.ifm_out or ()),
+                vts=tuple(ns.vts or ()),
+                vts_token=ns.vts_token,
+            ),
+            room=RoomOptions(
+                performers=ns.performers,
+                nats_user=ns.nats_user,
+                nats_password_file=ns.nats_password_file,
+                nats_token_file=ns.nats_token_file,
+                nats_creds=ns.nats_creds,
+                nats_nkey=ns.nats_nkey,
+            ),
         )
         options.check()
         return options

@@ -27,11 +27,20 @@ class Proc:
         self.name, self.cmd, self.log_path = name, cmd, log_path
         log_path.parent.mkdir(parents=True, exist_ok=True)
         self._log = open(log_path, "wb")
-        env = dict(os.environ, PYTHONUNBUFFERED="1",
-                   PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-        self.p = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT,
-                                  stdin=subprocess.DEVNULL, env=env, cwd=str(ROOT),
-                                  start_new_session=True)  # Ctrl-C reaches us; we stop it
+        env = dict(
+            os.environ,
+            PYTHONUNBUFFERED="1",
+            PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+        )
+        self.p = subprocess.Popen(
+            cmd,
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            env=env,
+            cwd=str(ROOT),
+            start_new_session=True,
+        )  # Ctrl-C reaches us; we stop it
 
     def alive(self) -> bool:
         return self.p.poll() is None
@@ -65,11 +74,11 @@ class Proc:
         return self.p.returncode
 
 
-def start_daemon(args: list[str], log_path: Path, timeout: float = 60.0,
-                 listen: str = "127.0.0.1:0") -> tuple[Proc, int]:
+def start_daemon(
+    args: list[str], log_path: Path, timeout: float = 60.0, listen: str = "127.0.0.1:0"
+) -> tuple[Proc, int]:
     """``python -m tracker_server serve ARGS --listen LISTEN``; returns it and its TCP port."""
-    d = Proc("daemon", [sys.executable, "-m", "tracker_server", "serve", *args,
-                        "--listen", listen], log_path)
+    d = Proc("daemon", [sys.executable, "-m", "tracker_server", "serve", *args, "--listen", listen], log_path)
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         for line in d.log_text().splitlines():
@@ -89,6 +98,7 @@ def wait_listening(p: subprocess.Popen, timeout: float) -> int | None:
     a thread, so a chatty child never blocks on a full pipe."""
     import re
     import threading
+
     err = p.stderr
     if err is None:
         raise ValueError("wait_listening needs the child's stderr as a text pipe")

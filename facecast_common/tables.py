@@ -22,15 +22,20 @@ from facecast_common.errors import ConfigError
 
 Schema = Mapping[str, type]
 
-_KIND_NAMES = {bool: "a bool (true or false)", str: "a str (text in quotes)", int: "an integer",
-               float: "a number", list: "a list", dict: "a table"}
+_KIND_NAMES = {
+    bool: "a bool (true or false)",
+    str: "a str (text in quotes)",
+    int: "an integer",
+    float: "a number",
+    list: "a list",
+    dict: "a table",
+}
 
 
 def shown(key: object) -> str:
     """A user's key as it appears in a one-line error: as typed, or quoted if it holds odd characters."""
     k = str(key)
-    return k if k and k.isprintable() and not any(c.isspace() for c in k) and len(k) <= 64 \
-        else repr(k[:64])
+    return k if k and k.isprintable() and not any(c.isspace() for c in k) and len(k) <= 64 else repr(k[:64])
 
 
 def _short(value: object) -> str:
@@ -46,8 +51,12 @@ def check_value(value: object, kind: type, where: str) -> Any:
     """``value`` if it is of ``kind`` (a float kind accepts any finite number and returns a
     float); else :class:`ConfigError` ``"WHERE must be KIND, got VALUE"``."""
     if kind is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) \
-                or (isinstance(value, int) and abs(value) > 1e300) or not math.isfinite(value):
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, (int, float))
+            or (isinstance(value, int) and abs(value) > 1e300)
+            or not math.isfinite(value)
+        ):
             raise ConfigError(f"{where} must be a number, got {_short(value)}")
         return float(value)
     if kind is int:
@@ -55,8 +64,7 @@ def check_value(value: object, kind: type, where: str) -> Any:
     else:
         ok = isinstance(value, kind)
     if not ok:
-        raise ConfigError(f"{where} must be {_KIND_NAMES.get(kind, kind.__name__)}, "
-                          f"got {_short(value)}")
+        raise ConfigError(f"{where} must be {_KIND_NAMES.get(kind, kind.__name__)}, got {_short(value)}")
     return value
 
 
@@ -68,8 +76,13 @@ def require_table(value: object, source: str | None, dotted: str, hint: str = ""
     return value
 
 
-def check_keys(table: Mapping[str, object], known: Iterable[str], source: str | None,
-               dotted: str = "", expected: str = "") -> None:
+def check_keys(
+    table: Mapping[str, object],
+    known: Iterable[str],
+    source: str | None,
+    dotted: str = "",
+    expected: str = "",
+) -> None:
     """:class:`ConfigError` for the first key of ``table`` not in ``known``:
     ``"SOURCE: unknown key DOTTED.KEY; expected one of K1, K2"`` (or ``expected`` instead
     of the list, when a table holds named sub-tables)."""
@@ -77,8 +90,9 @@ def check_keys(table: Mapping[str, object], known: Iterable[str], source: str | 
     for k in table:
         if k not in names:
             key = f"{dotted}.{shown(k)}" if dotted else shown(k)
-            raise ConfigError(f"{_at(source, 'unknown key ' + key)}; "
-                              f"{expected or 'expected one of ' + ', '.join(names)}")
+            raise ConfigError(
+                f"{_at(source, 'unknown key ' + key)}; {expected or 'expected one of ' + ', '.join(names)}"
+            )
 
 
 def check_table(table: object, schema: Schema, source: str | None, dotted: str) -> dict[str, Any]:

@@ -25,9 +25,10 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -45,20 +46,59 @@ JAW_CORNER_DROP = 0.25
 # The 52 ARKit face blendshape locations (ARFaceAnchor.BlendShapeLocation) by their
 # conventional camelCase names, the names VMC and iFacialMocap senders use.
 ARKIT_NAMES = (
-    "browDownLeft", "browDownRight", "browInnerUp", "browOuterUpLeft", "browOuterUpRight",
-    "cheekPuff", "cheekSquintLeft", "cheekSquintRight", "eyeBlinkLeft", "eyeBlinkRight",
-    "eyeLookDownLeft", "eyeLookDownRight", "eyeLookInLeft", "eyeLookInRight", "eyeLookOutLeft",
-    "eyeLookOutRight", "eyeLookUpLeft", "eyeLookUpRight", "eyeSquintLeft", "eyeSquintRight",
-    "eyeWideLeft", "eyeWideRight", "jawForward", "jawLeft", "jawOpen", "jawRight", "mouthClose",
-    "mouthDimpleLeft", "mouthDimpleRight", "mouthFrownLeft", "mouthFrownRight", "mouthFunnel",
-    "mouthLeft", "mouthLowerDownLeft", "mouthLowerDownRight", "mouthPressLeft",
-    "mouthPressRight", "mouthPucker", "mouthRight", "mouthRollLower", "mouthRollUpper",
-    "mouthShrugLower", "mouthShrugUpper", "mouthSmileLeft", "mouthSmileRight",
-    "mouthStretchLeft", "mouthStretchRight", "mouthUpperUpLeft", "mouthUpperUpRight",
-    "noseSneerLeft", "noseSneerRight", "tongueOut",
+    "browDownLeft",
+    "browDownRight",
+    "browInnerUp",
+    "browOuterUpLeft",
+    "browOuterUpRight",
+    "cheekPuff",
+    "cheekSquintLeft",
+    "cheekSquintRight",
+    "eyeBlinkLeft",
+    "eyeBlinkRight",
+    "eyeLookDownLeft",
+    "eyeLookDownRight",
+    "eyeLookInLeft",
+    "eyeLookInRight",
+    "eyeLookOutLeft",
+    "eyeLookOutRight",
+    "eyeLookUpLeft",
+    "eyeLookUpRight",
+    "eyeSquintLeft",
+    "eyeSquintRight",
+    "eyeWideLeft",
+    "eyeWideRight",
+    "jawForward",
+    "jawLeft",
+    "jawOpen",
+    "jawRight",
+    "mouthClose",
+    "mouthDimpleLeft",
+    "mouthDimpleRight",
+    "mouthFrownLeft",
+    "mouthFrownRight",
+    "mouthFunnel",
+    "mouthLeft",
+    "mouthLowerDownLeft",
+    "mouthLowerDownRight",
+    "mouthPressLeft",
+    "mouthPressRight",
+    "mouthPucker",
+    "mouthRight",
+    "mouthRollLower",
+    "mouthRollUpper",
+    "mouthShrugLower",
+    "mouthShrugUpper",
+    "mouthSmileLeft",
+    "mouthSmileRight",
+    "mouthStretchLeft",
+    "mouthStretchRight",
+    "mouthUpperUpLeft",
+    "mouthUpperUpRight",
+    "noseSneerLeft",
+    "noseSneerRight",
+    "tongueOut",
 )
-
-
 
 
 @dataclass(frozen=True)
@@ -74,7 +114,7 @@ class Side:
 
 def sides(mirror: bool = False) -> tuple[Side, Side]:
     """(left, right) sides of the performer for an unmirrored (default) or mirrored camera."""
-    image_left = Side(10, 2, 3, 4, -1.0)   # outward = towards image left
+    image_left = Side(10, 2, 3, 4, -1.0)  # outward = towards image left
     image_right = Side(11, 7, 6, 5, +1.0)
     return (image_left, image_right) if mirror else (image_right, image_left)
 
@@ -119,7 +159,7 @@ class ShapeDef:
     """One output shape: its raw formula (as code and as documentation) and default tuning."""
 
     name: str
-    formula: str                      # human-readable, mirrored in docs/interop.md
+    formula: str  # human-readable, mirrored in docs/interop.md
     raw: Callable[[dict], float]
     full: float
     deadzone: float = 0.0
@@ -131,36 +171,81 @@ def _pos(x: float) -> float:
 
 
 def _side_pair(base, formula, fn, full, deadzone=0.02):
-    return [ShapeDef(base + "Left", formula.replace("S", "L"), lambda f, fn=fn: fn(f, "L"), full, deadzone),
-            ShapeDef(base + "Right", formula.replace("S", "R"), lambda f, fn=fn: fn(f, "R"), full, deadzone)]
+    return [
+        ShapeDef(base + "Left", formula.replace("S", "L"), lambda f, fn=fn: fn(f, "L"), full, deadzone),
+        ShapeDef(base + "Right", formula.replace("S", "R"), lambda f, fn=fn: fn(f, "R"), full, deadzone),
+    ]
 
 
-ARKIT_SHAPES: tuple[ShapeDef, ...] = tuple([
-    ShapeDef("jawOpen", "jaw = v13 (bottom lip down)", lambda f: f["jaw"], 0.8, 0.03),
-    *_side_pair("mouthSmile", "corner_lift_S = -v(corner S) + 0.25 * max(v13, 0)",
-                lambda f, s: f["corner_lift_" + s], 0.4),
-    *_side_pair("mouthFrown", "-corner_lift_S", lambda f, s: -f["corner_lift_" + s], 0.4),
-    *_side_pair("mouthStretch", "corner_out_S - max(corner_lift_S, 0), corner_out_S = outward h(corner S) - (h12 + h13) / 2",
-                lambda f, s: f["corner_out_" + s] - _pos(f["corner_lift_" + s]), 0.4),
-    ShapeDef("mouthPucker", "inward = -(corner_out_L + corner_out_R) / 2", lambda f: f["inward"], 0.5, 0.12),
-    ShapeDef("mouthFunnel", "min(inward, lips_apart), lips_apart = v13 - v12",
-             lambda f: min(f["inward"], f["lips_apart"]), 0.3, 0.12),
-    ShapeDef("mouthLeft", "shift_left = mean h of m10..m13 towards the performer's left",
-             lambda f: f["shift_left"], 0.35, 0.03),
-    ShapeDef("mouthRight", "-shift_left", lambda f: -f["shift_left"], 0.35, 0.03),
-    *_side_pair("mouthUpperUp", "upper_up = -v12 (one centre marker: both sides equal)",
-                lambda f, s: f["upper_up"], 0.35, 0.1),
-    *_side_pair("mouthLowerDown", "jaw at half the rate of jawOpen (jaw and lip are not separable)",
-                lambda f, s: f["jaw"], 1.6, 0.05),
-    *_side_pair("mouthPress", "-lips_apart (lips pushed together)",
-                lambda f, s: -f["lips_apart"], 0.3, 0.05),
-    *_side_pair("cheekSquint", "corner_lift_S (a smile pushes the cheek up)",
-                lambda f, s: f["corner_lift_" + s], 0.6, 0.05),
-    ShapeDef("browInnerUp", "brow_inner_up = -(v(inner L) + v(inner R)) / 2",
-             lambda f: f["brow_inner_up"], 0.6, 0.02),
-    *_side_pair("browDown", "(v(inner S) + v(middle S)) / 2", lambda f, s: f["brow_down_" + s], 0.4),
-    *_side_pair("browOuterUp", "-v(outer S)", lambda f, s: f["brow_outer_up_" + s], 0.6),
-])
+ARKIT_SHAPES: tuple[ShapeDef, ...] = tuple(
+    [
+        ShapeDef("jawOpen", "jaw = v13 (bottom lip down)", lambda f: f["jaw"], 0.8, 0.03),
+        *_side_pair(
+            "mouthSmile",
+            "corner_lift_S = -v(corner S) + 0.25 * max(v13, 0)",
+            lambda f, s: f["corner_lift_" + s],
+            0.4,
+        ),
+        *_side_pair("mouthFrown", "-corner_lift_S", lambda f, s: -f["corner_lift_" + s], 0.4),
+        *_side_pair(
+            "mouthStretch",
+            "corner_out_S - max(corner_lift_S, 0), corner_out_S = outward h(corner S) - (h12 + h13) / 2",
+            lambda f, s: f["corner_out_" + s] - _pos(f["corner_lift_" + s]),
+            0.4,
+        ),
+        ShapeDef(
+            "mouthPucker", "inward = -(corner_out_L + corner_out_R) / 2", lambda f: f["inward"], 0.5, 0.12
+        ),
+        ShapeDef(
+            "mouthFunnel",
+            "min(inward, lips_apart), lips_apart = v13 - v12",
+            lambda f: min(f["inward"], f["lips_apart"]),
+            0.3,
+            0.12,
+        ),
+        ShapeDef(
+            "mouthLeft",
+            "shift_left = mean h of m10..m13 towards the performer's left",
+            lambda f: f["shift_left"],
+            0.35,
+            0.03,
+        ),
+        ShapeDef("mouthRight", "-shift_left", lambda f: -f["shift_left"], 0.35, 0.03),
+        *_side_pair(
+            "mouthUpperUp",
+            "upper_up = -v12 (one centre marker: both sides equal)",
+            lambda f, s: f["upper_up"],
+            0.35,
+            0.1,
+        ),
+        *_side_pair(
+            "mouthLowerDown",
+            "jaw at half the rate of jawOpen (jaw and lip are not separable)",
+            lambda f, s: f["jaw"],
+            1.6,
+            0.05,
+        ),
+        *_side_pair(
+            "mouthPress", "-lips_apart (lips pushed together)", lambda f, s: -f["lips_apart"], 0.3, 0.05
+        ),
+        *_side_pair(
+            "cheekSquint",
+            "corner_lift_S (a smile pushes the cheek up)",
+            lambda f, s: f["corner_lift_" + s],
+            0.6,
+            0.05,
+        ),
+        ShapeDef(
+            "browInnerUp",
+            "brow_inner_up = -(v(inner L) + v(inner R)) / 2",
+            lambda f: f["brow_inner_up"],
+            0.6,
+            0.02,
+        ),
+        *_side_pair("browDown", "(v(inner S) + v(middle S)) / 2", lambda f, s: f["brow_down_" + s], 0.4),
+        *_side_pair("browOuterUp", "-v(outer S)", lambda f, s: f["brow_outer_up_" + s], 0.6),
+    ]
+)
 
 
 def _mean(w, a, b):
@@ -189,8 +274,12 @@ VRM_SHAPES: tuple[ShapeDef, ...] = (
     ShapeDef("Joy", "smile * (0.5 + 0.5 * jawOpen)", lambda w: _smile(w) * (0.5 + 0.5 * w["jawOpen"]), 1.0),
     ShapeDef("Fun", "smile * 0.5 * (1 - jawOpen)", lambda w: _smile(w) * 0.5 * (1 - w["jawOpen"]), 1.0),
     ShapeDef("Angry", "browDown * (1 - smile)", lambda w: _brow_down(w) * (1 - _smile(w)), 1.0),
-    ShapeDef("Sorrow", "frown * (1 - browDown)",
-             lambda w: _mean(w, "mouthFrownLeft", "mouthFrownRight") * (1 - _brow_down(w)), 1.0),
+    ShapeDef(
+        "Sorrow",
+        "frown * (1 - browDown)",
+        lambda w: _mean(w, "mouthFrownLeft", "mouthFrownRight") * (1 - _brow_down(w)),
+        1.0,
+    ),
     # The beads do not see the eyelids; off unless a user wants facecast to hold the eyes open.
     ShapeDef("Blink", "0 (eyelids are not observed)", lambda w: 0.0, 1.0, enabled=False),
 )
@@ -221,11 +310,11 @@ class Mapping:
     vrm: bool = True
     pascal_case: bool = False  # "JawOpen" instead of ARKit's "jawOpen", for avatars named so
     head: bool = True
-    head_gain: tuple[float, float, float] = (1.0, 1.0, 1.0)    # yaw, pitch, roll
+    head_gain: tuple[float, float, float] = (1.0, 1.0, 1.0)  # yaw, pitch, roll
     head_position: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    ifm_version: int = 1          # iFacialMocap text: 1 = "name-value", 2 = "name&value"
-    ifm_unobserved: bool = True   # iFacialMocap: send the ARKit shapes the beads do not see, as 0
-    vts: tuple | None = None      # VTube Studio parameter table (None: the default table)
+    ifm_version: int = 1  # iFacialMocap text: 1 = "name-value", 2 = "name&value"
+    ifm_unobserved: bool = True  # iFacialMocap: send the ARKit shapes the beads do not see, as 0
+    vts: tuple | None = None  # VTube Studio parameter table (None: the default table)
 
     def __post_init__(self):
         full = {s.name: Tuning(s.full, s.deadzone, s.enabled, s.name) for s in SHAPES.values()}
@@ -299,10 +388,12 @@ def quaternion_to_euler(q) -> tuple[float, float, float]:
 def _qmul(a, b):
     ax, ay, az, aw = a
     bx, by, bz, bw = b
-    return (aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz)
+    return (
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    )
 
 
 def performer_angles(pose: HeadPose, mirror: bool = False) -> tuple[float, float, float]:
@@ -350,13 +441,16 @@ def mapping_from_dict(doc: dict, source: str = "<mapping>") -> Mapping:
     known_tables = {"options", "head", "shapes", "ifacialmocap", "vts"}
     for k in doc:
         if k not in known_tables:
-            raise ConfigError(f"{source}: unknown table or key [{shown(k)}]; expected one of "
-                              f"{', '.join(sorted(known_tables))}")
+            raise ConfigError(
+                f"{source}: unknown table or key [{shown(k)}]; expected one of "
+                f"{', '.join(sorted(known_tables))}"
+            )
     kw: dict = {}
     if "ifacialmocap" in doc:
         kw.update(_ifm_options(doc["ifacialmocap"], source))
     if "vts" in doc:
         from .vtube_studio import vts_table_from_dict  # its table format lives with its output
+
         kw["vts"] = vts_table_from_dict(doc["vts"], source)
     kw.update(check_table(doc.get("options", {}), _OPTION_KEYS, source, "options"))
     head = check_table(doc.get("head", {}), _HEAD_KEYS, source, "head")
@@ -370,8 +464,9 @@ def mapping_from_dict(doc: dict, source: str = "<mapping>") -> Mapping:
                 raise ConfigError(f"{where} must be [x, y, z] in metres, got {v!r}")
             pos = tuple(check_value(x, float, where) for x in v)
             if any(abs(x) > 100 for x in pos):
-                raise ConfigError(f"{where} is in metres: expected a neck-to-head offset "
-                                  f"like [0, 0.1, 0], got {v!r}")
+                raise ConfigError(
+                    f"{where} is in metres: expected a neck-to-head offset like [0, 0.1, 0], got {v!r}"
+                )
             kw["head_position"] = pos
         else:
             gains[("yaw", "pitch", "roll").index(k)] = v
@@ -381,19 +476,26 @@ def mapping_from_dict(doc: dict, source: str = "<mapping>") -> Mapping:
     lower = {n.lower(): n for n in SHAPES}
     for name, table in shapes.items():
         if name not in SHAPES:
-            hint = f" (did you mean {lower[name.lower()]}? names are case-sensitive)" \
-                if name.lower() in lower else ""
-            raise ConfigError(f"{source}: unknown shape [shapes.{shown(name)}]{hint}; known shapes: "
-                              f"{', '.join(SHAPES)}")
+            hint = (
+                f" (did you mean {lower[name.lower()]}? names are case-sensitive)"
+                if name.lower() in lower
+                else ""
+            )
+            raise ConfigError(
+                f"{source}: unknown shape [shapes.{shown(name)}]{hint}; known shapes: {', '.join(SHAPES)}"
+            )
         d = SHAPES[name]
         vals: dict[str, Any] = {"full": d.full, "deadzone": d.deadzone, "enabled": d.enabled, "name": d.name}
         vals.update(check_table(table, _SHAPE_KEYS, source, f"shapes.{name}"))
         if not 0.0 <= vals["deadzone"] < vals["full"]:
-            raise ConfigError(f"{source}: shapes.{name} needs 0 <= deadzone < full, got deadzone "
-                              f"{vals['deadzone']} and full {vals['full']}")
+            raise ConfigError(
+                f"{source}: shapes.{name} needs 0 <= deadzone < full, got deadzone "
+                f"{vals['deadzone']} and full {vals['full']}"
+            )
         if not vals["name"] or any(c.isspace() for c in vals["name"]):
-            raise ConfigError(f"{source}: shapes.{name}.name must be a non-empty name without "
-                              f"spaces, got {vals['name']!r}")
+            raise ConfigError(
+                f"{source}: shapes.{name}.name must be a non-empty name without spaces, got {vals['name']!r}"
+            )
         tuning[name] = Tuning(**vals)
     return Mapping(tuning=tuning, **kw)
 
@@ -403,16 +505,17 @@ def _ifm_options(table, source) -> dict:
     kw = {}
     if "version" in t:
         if isinstance(t["version"], bool) or t["version"] not in (1, 2):
-            raise ConfigError(f"{source}: ifacialmocap.version must be 1 (\"name-value\", the "
-                              f"default) or 2 (\"name&value\"), got {t['version']!r}")
+            raise ConfigError(
+                f'{source}: ifacialmocap.version must be 1 ("name-value", the '
+                f'default) or 2 ("name&value"), got {t["version"]!r}'
+            )
         kw["ifm_version"] = int(t["version"])
     if "send_unobserved" in t:
         kw["ifm_unobserved"] = t["send_unobserved"]
     return kw
 
 
-MAPPING_FILE = UserFile("mapping file", 1 << 20, "give a TOML mapping file (docs/interop.md)",
-                        ConfigError)
+MAPPING_FILE = UserFile("mapping file", 1 << 20, "give a TOML mapping file (docs/interop.md)", ConfigError)
 
 
 def load_mapping(path) -> Mapping:
@@ -424,6 +527,8 @@ def load_mapping(path) -> Mapping:
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{p}: invalid TOML: {e}") from None
     except (RecursionError, MemoryError, ValueError):
-        raise ConfigError(f"{p}: TOML nested too deeply or too large to read; a mapping file "
-                          "is a few flat tables (docs/interop.md)") from None
+        raise ConfigError(
+            f"{p}: TOML nested too deeply or too large to read; a mapping file "
+            "is a few flat tables (docs/interop.md)"
+        ) from None
     return mapping_from_dict(doc, str(p))

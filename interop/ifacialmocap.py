@@ -94,8 +94,10 @@ def encode_text(shape_weights: dict[str, float], head: tuple[float, ...], *, ver
         ``-`` or ``&`` between name and value.
     """
     sep = "-" if version == 1 else "&"
-    parts = [f"{IFM_NAMES.get(n) or ifm_name(n)}{sep}{min(max(int(round(w * 100)), 0), 100)}"
-             for n, w in shape_weights.items()]
+    parts = [
+        f"{IFM_NAMES.get(n) or ifm_name(n)}{sep}{min(max(int(round(w * 100)), 0), 100)}"
+        for n, w in shape_weights.items()
+    ]
     parts.append("=head#" + ",".join(_num(float(v)) for v in head))
     parts.append("rightEye#0,0,0")
     parts.append("leftEye#0,0,0")
@@ -114,10 +116,10 @@ class IfmEncoder:
         m = self.mapping
         w = weights(params, m)
         out = {}
-        for name in (ARKIT_NAMES if m.ifm_unobserved else _OBSERVED):
+        for name in ARKIT_NAMES if m.ifm_unobserved else _OBSERVED:
             tu = m.tuning.get(name)
             if tu is None:
-                out[name] = 0.0        # not observed by the beads
+                out[name] = 0.0  # not observed by the beads
             elif tu.enabled and w[name] == w[name]:
                 out[name] = w[name]
             elif not tu.enabled and m.ifm_unobserved:
@@ -132,8 +134,9 @@ class IfmEncoder:
         m = self.mapping
         if head_pose is not None and m.head:
             self._head = head_euler(head_pose, m) + tuple(m.head_position)
-        return encode_text(self.frame_weights(p) if m.arkit else {}, self._head,
-                           version=m.ifm_version).encode("ascii")
+        return encode_text(
+            self.frame_weights(p) if m.arkit else {}, self._head, version=m.ifm_version
+        ).encode("ascii")
 
 
 def parse_text(text: str) -> tuple[dict[str, int], dict[str, tuple[float, ...]]]:

@@ -63,8 +63,9 @@ class OutputFrame:
 class RateLimitedWarning:
     """``warn(text)`` logs one line at most every ``interval`` s, saying how many were held back."""
 
-    def __init__(self, logger: logging.Logger, prefix: str, interval: float = WARN_INTERVAL,
-                 clock=time.monotonic):
+    def __init__(
+        self, logger: logging.Logger, prefix: str, interval: float = WARN_INTERVAL, clock=time.monotonic
+    ):
         self.logger, self.prefix, self.interval, self.clock = logger, prefix, interval, clock
         self._last = -math.inf
         self.suppressed = 0
@@ -92,7 +93,8 @@ class VmcEncoder:
 
     def __init__(self, mapping: Mapping = DEFAULT_MAPPING):
         from . import vmc
-        vmc._osc()   # python-osc missing is a start-up error, not a per-frame one
+
+        vmc._osc()  # python-osc missing is a start-up error, not a per-frame one
         self.mapping = mapping
         self._datagram = vmc.frame_datagram
 
@@ -107,6 +109,7 @@ class IfmFrameEncoder:
 
     def __init__(self, mapping: Mapping = DEFAULT_MAPPING):
         from .ifacialmocap import IfmEncoder
+
         self._enc = IfmEncoder(mapping)
 
     def encode(self, frame: OutputFrame) -> bytes | None:
@@ -119,8 +122,8 @@ class UdpStats:
     sent: int = 0
     bytes: int = 0
     largest: int = 0
-    dropped: int = 0        # overwritten in the queue before the thread took them
-    skipped: int = 0        # the encoder had nothing to send (e.g. nothing tracked)
+    dropped: int = 0  # overwritten in the queue before the thread took them
+    skipped: int = 0  # the encoder had nothing to send (e.g. nothing tracked)
     send_errors: int = 0
     encode_errors: int = 0
 
@@ -128,8 +131,16 @@ class UdpStats:
 class UdpOutput:
     """One UDP receiver fed by its own thread from a bounded queue."""
 
-    def __init__(self, host: str, port: int, encoder, *, min_interval: float = 1 / 240,
-                 clock=time.monotonic, sleep=None):
+    def __init__(
+        self,
+        host: str,
+        port: int,
+        encoder,
+        *,
+        min_interval: float = 1 / 240,
+        clock=time.monotonic,
+        sleep=None,
+    ):
         try:
             info = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
         except socket.gaierror as e:
@@ -175,8 +186,13 @@ class UdpOutput:
 
     def status(self) -> dict:
         s = self.stats
-        return {"sent": s.sent, "dropped": s.dropped, "skipped": s.skipped,
-                "send_errors": s.send_errors, "largest": s.largest}
+        return {
+            "sent": s.sent,
+            "dropped": s.dropped,
+            "skipped": s.skipped,
+            "send_errors": s.send_errors,
+            "largest": s.largest,
+        }
 
     def _run(self) -> None:
         while not self._stop.is_set():
@@ -192,7 +208,7 @@ class UdpOutput:
         """Encode and send one frame now (paced); returns the datagram size, 0 if nothing went."""
         try:
             data = self.encoder.encode(frame)
-        except Exception as e:   # an encoder bug costs a frame, not the output
+        except Exception as e:  # an encoder bug costs a frame, not the output
             self.stats.encode_errors += 1
             self.warn(f"cannot encode a frame: {type(e).__name__}: {e}")
             return 0
@@ -254,8 +270,7 @@ class OutputSet:
             self._t0 = t_us
         if calibration is not None:
             self.image_size = tuple(calibration.image_size)
-        frame = OutputFrame(packet.params_array(), packet.head_pose, (t_us - self._t0) / 1e6,
-                            self.image_size)
+        frame = OutputFrame(packet.params_array(), packet.head_pose, (t_us - self._t0) / 1e6, self.image_size)
         for o in self.outputs:
             o.offer(frame)
 
@@ -275,27 +290,51 @@ class OutputSet:
 
 # --------------------------------------------------------------------------- command line
 
+
 def add_output_arguments(parser) -> None:
     """``--vmc-out``, ``--ifm-out``, ``--vts``, ``--vts-token`` and ``--map`` (one TOML for all)."""
     from .ifacialmocap import DEFAULT_PORT as IFM_PORT
     from .vmc import DEFAULT_PORT as VMC_PORT
     from .vtube_studio import DEFAULT_PORT as VTS_PORT
-    g = parser.add_argument_group(
-        "avatar app outputs (docs/interop.md); each may be given several times")
-    g.add_argument("--vmc-out", action="append", default=[], metavar="HOST[:PORT]",
-                   help=f"send VMC protocol (VSeeFace, VNyan, Warudo, ...) to HOST, port {VMC_PORT} "
-                        "unless given")
-    g.add_argument("--ifm-out", action="append", default=[], metavar="HOST[:PORT]",
-                   help=f"send iFacialMocap frames (VSeeFace, VNyan, Warudo, VMagicMirror, "
-                        f"VRCFaceTracking) to HOST, port {IFM_PORT} unless given")
-    g.add_argument("--vts", action="append", default=[], nargs="?", const=f"127.0.0.1:{VTS_PORT}",
-                   metavar="HOST[:PORT]",
-                   help=f"drive VTube Studio as a plugin over its API (default 127.0.0.1:{VTS_PORT})")
-    g.add_argument("--vts-token", metavar="FILE",
-                   help="where the VTube Studio plugin token is kept (default: facecast's folder in "
-                        "your user configuration folder)")
-    g.add_argument("--map", "--vmc-map", dest="output_map", metavar="FILE.toml",
-                   help="mapping overrides for every output (docs/interop.md)")
+
+    g = parser.add_argument_group("avatar app outputs (docs/interop.md); each may be given several times")
+    g.add_argument(
+        "--vmc-out",
+        action="append",
+        default=[],
+        metavar="HOST[:PORT]",
+        help=f"send VMC protocol (VSeeFace, VNyan, Warudo, ...) to HOST, port {VMC_PORT} unless given",
+    )
+    g.add_argument(
+        "--ifm-out",
+        action="append",
+        default=[],
+        metavar="HOST[:PORT]",
+        help=f"send iFacialMocap frames (VSeeFace, VNyan, Warudo, VMagicMirror, "
+        f"VRCFaceTracking) to HOST, port {IFM_PORT} unless given",
+    )
+    g.add_argument(
+        "--vts",
+        action="append",
+        default=[],
+        nargs="?",
+        const=f"127.0.0.1:{VTS_PORT}",
+        metavar="HOST[:PORT]",
+        help=f"drive VTube Studio as a plugin over its API (default 127.0.0.1:{VTS_PORT})",
+    )
+    g.add_argument(
+        "--vts-token",
+        metavar="FILE",
+        help="where the VTube Studio plugin token is kept (default: facecast's folder in "
+        "your user configuration folder)",
+    )
+    g.add_argument(
+        "--map",
+        "--vmc-map",
+        dest="output_map",
+        metavar="FILE.toml",
+        help="mapping overrides for every output (docs/interop.md)",
+    )
 
 
 def outputs_from_args(args) -> OutputSet | None:
@@ -303,6 +342,7 @@ def outputs_from_args(args) -> OutputSet | None:
     from . import ifacialmocap, vtube_studio
     from . import vmc as vmc_mod
     from .blendshapes import load_mapping
+
     vmc_out = getattr(args, "vmc_out", None) or []
     ifm_out = getattr(args, "ifm_out", None) or []
     vts = getattr(args, "vts", None) or []
@@ -332,12 +372,15 @@ def outputs_from_args(args) -> OutputSet | None:
             outs.append(UdpOutput(host, port, IfmFrameEncoder(mapping)))
         token = getattr(args, "vts_token", None)
         if vts and token and os.path.exists(token) and not os.path.isfile(token):
-            raise ValueError(f"--vts-token {token}: not a regular file; give the path of a file "
-                             "facecast may create (it keeps the VTube Studio token there)")
+            raise ValueError(
+                f"--vts-token {token}: not a regular file; give the path of a file "
+                "facecast may create (it keeps the VTube Studio token there)"
+            )
         for text in vts:
             host, port = target(text, vtube_studio.DEFAULT_PORT, "--vts")
-            outs.append(vtube_studio.VtsOutput(host, port, mapping,
-                                               token_path=getattr(args, "vts_token", None)))
+            outs.append(
+                vtube_studio.VtsOutput(host, port, mapping, token_path=getattr(args, "vts_token", None))
+            )
     except BaseException:
         for o in outs:
             if isinstance(o, UdpOutput):

@@ -54,9 +54,9 @@ from .blendshapes import DEFAULT_MAPPING, Mapping, head_rotation, output_weights
 log = logging.getLogger(__name__)
 
 DEFAULT_PORT = 39539
-MAX_DATAGRAM = 65507   # largest UDP payload over IPv4
+MAX_DATAGRAM = 65507  # largest UDP payload over IPv4
 ETHERNET_PAYLOAD = 1472  # 1500-byte MTU minus IPv4 and UDP headers
-CALIBRATED = 3           # /VMC/Ext/OK calibration state "Calibrated"
+CALIBRATED = 3  # /VMC/Ext/OK calibration state "Calibrated"
 
 
 def message(address: str, *args) -> bytes:
@@ -74,8 +74,9 @@ def _osc():
     try:
         from pythonosc import osc_bundle_builder, osc_message_builder
     except ImportError:
-        raise MissingPythonOsc("VMC output needs python-osc: pip install 'facecast[vmc]' "
-                               "(or pip install python-osc)") from None
+        raise MissingPythonOsc(
+            "VMC output needs python-osc: pip install 'facecast[vmc]' (or pip install python-osc)"
+        ) from None
     return osc_message_builder.OscMessageBuilder, osc_bundle_builder
 
 
@@ -94,8 +95,9 @@ def _build(address, args):
     return b.build()
 
 
-def encode_frame_python_osc(weights: dict[str, float], head: tuple | None, t: float, *,
-                            calibrated: bool = True, tracking: bool = True) -> bytes:
+def encode_frame_python_osc(
+    weights: dict[str, float], head: tuple | None, t: float, *, calibrated: bool = True, tracking: bool = True
+) -> bytes:
     """The bundle of one frame built entirely with python-osc's builders (the reference encoding)."""
     _, bundles = _osc()
     bb = bundles.OscBundleBuilder(bundles.IMMEDIATELY)
@@ -150,8 +152,9 @@ class _Templates:
 _TEMPLATES: _Templates | None = None
 
 
-def encode_frame(weights: dict[str, float], head: tuple | None, t: float, *,
-                 calibrated: bool = True, tracking: bool = True) -> bytes:
+def encode_frame(
+    weights: dict[str, float], head: tuple | None, t: float, *, calibrated: bool = True, tracking: bool = True
+) -> bytes:
     """The bundle of one frame (sans-I/O).
 
     Parameters
@@ -176,13 +179,21 @@ def encode_frame(weights: dict[str, float], head: tuple | None, t: float, *,
     msgs.append(tp.t + _F32.pack(t))
     data = _BUNDLE_HEAD + b"".join(_SIZE.pack(len(m)) + m for m in msgs)
     if len(data) > MAX_DATAGRAM:
-        raise ValueError(f"VMC frame of {len(data)} bytes does not fit one UDP datagram "
-                         f"({MAX_DATAGRAM}); send fewer shapes")
+        raise ValueError(
+            f"VMC frame of {len(data)} bytes does not fit one UDP datagram "
+            f"({MAX_DATAGRAM}); send fewer shapes"
+        )
     return data
 
 
-def frame_datagram(params, head_pose: HeadPose | None, t: float, mapping: Mapping = DEFAULT_MAPPING,
-                   *, calibrated: bool = True) -> bytes:
+def frame_datagram(
+    params,
+    head_pose: HeadPose | None,
+    t: float,
+    mapping: Mapping = DEFAULT_MAPPING,
+    *,
+    calibrated: bool = True,
+) -> bytes:
     """Parameters (14, 2) and head pose -> the datagram :class:`VmcSender` sends."""
     w = output_weights(params, mapping)
     head = None
@@ -226,8 +237,16 @@ class SendStats:
 class VmcSender:
     """Paced UDP sender of VMC frames: one datagram per :meth:`send_frame`, at most one per ``min_interval``."""
 
-    def __init__(self, host: str, port: int = DEFAULT_PORT, mapping: Mapping = DEFAULT_MAPPING, *,
-                 min_interval: float = 1 / 240, clock=time.monotonic, sleep=time.sleep):
+    def __init__(
+        self,
+        host: str,
+        port: int = DEFAULT_PORT,
+        mapping: Mapping = DEFAULT_MAPPING,
+        *,
+        min_interval: float = 1 / 240,
+        clock=time.monotonic,
+        sleep=time.sleep,
+    ):
         try:
             info = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)
         except socket.gaierror as e:

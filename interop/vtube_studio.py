@@ -44,9 +44,10 @@ import os
 import re
 import sys
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     import asyncio
@@ -63,10 +64,10 @@ log = logging.getLogger("interop.vts")
 API_NAME = "VTubeStudioPublicAPI"
 API_VERSION = "1.0"
 DEFAULT_PORT = 8001
-PLUGIN_NAME = "facecast"                 # 3..32 characters (API)
+PLUGIN_NAME = "facecast"  # 3..32 characters (API)
 PLUGIN_DEVELOPER = "facecast project"
-MAX_IN_FLIGHT = 4                        # injections awaiting an answer before frames are skipped
-VALUE_LIMIT = 1_000_000                  # |value| the API accepts
+MAX_IN_FLIGHT = 4  # injections awaiting an answer before frames are skipped
+VALUE_LIMIT = 1_000_000  # |value| the API accepts
 
 # APIError errorIDs used here (VTS Files/ErrorID.cs).
 ERR_API_ACCESS_DEACTIVATED = 1
@@ -76,14 +77,32 @@ ERR_TOKEN_REQUEST_ONGOING = 51
 
 # VTS default input parameters (VTS manual, "default tracking parameters").
 VTS_DEFAULT_PARAMETERS = (
-    "FacePositionX", "FacePositionY", "FacePositionZ", "FaceAngleX", "FaceAngleY", "FaceAngleZ",
-    "MouthSmile", "MouthOpen", "Brows", "TongueOut", "EyeOpenLeft", "EyeOpenRight", "EyeLeftX",
-    "EyeLeftY", "EyeRightX", "EyeRightY", "CheekPuff", "FaceAngry", "BrowLeftY", "BrowRightY",
+    "FacePositionX",
+    "FacePositionY",
+    "FacePositionZ",
+    "FaceAngleX",
+    "FaceAngleY",
+    "FaceAngleZ",
+    "MouthSmile",
+    "MouthOpen",
+    "Brows",
+    "TongueOut",
+    "EyeOpenLeft",
+    "EyeOpenRight",
+    "EyeLeftX",
+    "EyeLeftY",
+    "EyeRightX",
+    "EyeRightY",
+    "CheekPuff",
+    "FaceAngry",
+    "BrowLeftY",
+    "BrowRightY",
     "MouthX",
 )
 
 
 # --------------------------------------------------------------------------- the table
+
 
 def _brow(w, side):
     return max(w["browOuterUp" + side], w["browInnerUp"]) - w["browDown" + side]
@@ -99,15 +118,19 @@ SOURCES: dict[str, tuple[str, Callable]] = {
     "head_x": ("head shifted to the performer's left, in half image widths", lambda w, a, p: p[0]),
     "head_y": ("head shifted up, in half image heights", lambda w, a, p: p[1]),
     "head_z": ("head closer to the camera: scale - 1", lambda w, a, p: p[2]),
-    "smile_frown": ("mean smile minus mean frown, -1..1",
-                    lambda w, a, p: (w["mouthSmileLeft"] + w["mouthSmileRight"]
-                                     - w["mouthFrownLeft"] - w["mouthFrownRight"]) / 2),
+    "smile_frown": (
+        "mean smile minus mean frown, -1..1",
+        lambda w, a, p: (
+            (w["mouthSmileLeft"] + w["mouthSmileRight"] - w["mouthFrownLeft"] - w["mouthFrownRight"]) / 2
+        ),
+    ),
     "mouth_left": ("mouthLeft - mouthRight, -1..1", lambda w, a, p: w["mouthLeft"] - w["mouthRight"]),
-    "brow_left": ("left brow up (max of outer up, inner up) minus down, -1..1",
-                  lambda w, a, p: _brow(w, "Left")),
+    "brow_left": (
+        "left brow up (max of outer up, inner up) minus down, -1..1",
+        lambda w, a, p: _brow(w, "Left"),
+    ),
     "brow_right": ("right brow up minus down, -1..1", lambda w, a, p: _brow(w, "Right")),
-    "brows": ("mean of brow_left and brow_right",
-              lambda w, a, p: (_brow(w, "Left") + _brow(w, "Right")) / 2),
+    "brows": ("mean of brow_left and brow_right", lambda w, a, p: (_brow(w, "Left") + _brow(w, "Right")) / 2),
 }
 for _name in SHAPES:
     SOURCES.setdefault(_name, (f"the {_name} weight, 0..1", lambda w, a, p, n=_name: w[n]))
@@ -144,8 +167,7 @@ DEFAULT_TABLE: tuple[VtsParam, ...] = (
     VtsParam("BrowRightY", "brow_right", 0.5, 0.5, 0.0, 1.0),
 )
 
-_PARAM_KEYS = {"source": str, "gain": float, "offset": float, "min": float, "max": float,
-               "enabled": bool}
+_PARAM_KEYS = {"source": str, "gain": float, "offset": float, "min": float, "max": float, "enabled": bool}
 
 
 def vts_table_from_dict(doc, source: str = "<mapping>") -> tuple[VtsParam, ...]:
@@ -153,15 +175,18 @@ def vts_table_from_dict(doc, source: str = "<mapping>") -> tuple[VtsParam, ...]:
     doc = require_table(doc, source, "vts", "with [vts.parameters.ID] tables")
     check_keys(doc, ("parameters",), source, "vts", expected="expected [vts.parameters.ID] tables")
     table = {p.id: p for p in DEFAULT_TABLE}
-    params = require_table(doc.get("parameters", {}), source, "vts.parameters",
-                           "of [vts.parameters.ID] tables")
+    params = require_table(
+        doc.get("parameters", {}), source, "vts.parameters", "of [vts.parameters.ID] tables"
+    )
     lower = {n.lower(): n for n in VTS_DEFAULT_PARAMETERS}
     for pid, t in params.items():
         where = f"{source}: vts.parameters.{shown(pid)}"
         if pid not in VTS_DEFAULT_PARAMETERS:
             hint = f" (did you mean {lower[pid.lower()]}?)" if pid.lower() in lower else ""
-            raise ConfigError(f"{where}: not a VTube Studio default input parameter{hint}; known: "
-                              + ", ".join(VTS_DEFAULT_PARAMETERS))
+            raise ConfigError(
+                f"{where}: not a VTube Studio default input parameter{hint}; known: "
+                + ", ".join(VTS_DEFAULT_PARAMETERS)
+            )
         base = table.get(pid) or VtsParam(pid, "", enabled=True)
         vals = {k: getattr(base, k) for k in _PARAM_KEYS}
         given = check_table(t, _PARAM_KEYS, source, f"vts.parameters.{pid}")
@@ -170,8 +195,10 @@ def vts_table_from_dict(doc, source: str = "<mapping>") -> tuple[VtsParam, ...]:
                 raise ConfigError(f"{where}.{k} must be a number within ±{VALUE_LIMIT}, got {v!r}")
         vals.update(given)
         if vals["source"] not in SOURCES:
-            raise ConfigError(f"{where}.source {vals['source']!r} is not a facecast quantity; choose "
-                              "one of " + ", ".join(SOURCES))
+            raise ConfigError(
+                f"{where}.source {vals['source']!r} is not a facecast quantity; choose "
+                "one of " + ", ".join(SOURCES)
+            )
         if not vals["min"] < vals["max"]:
             raise ConfigError(f"{where} needs min < max, got {vals['min']} and {vals['max']}")
         table[pid] = VtsParam(pid, **vals)
@@ -195,7 +222,7 @@ def parameter_values(params, head_pose, mapping: Mapping, image_size=None) -> li
         g = mapping.head_gain
         a = (g[0] * a[0], g[1] * a[1], g[2] * a[2])
         wdt, hgt = image_size or (640, 480)
-        left = -1.0 if mapping.mirror else 1.0   # unmirrored: image right is the performer's left
+        left = -1.0 if mapping.mirror else 1.0  # unmirrored: image right is the performer's left
         pos = (left * head_pose.x / (wdt / 2), -head_pose.y / (hgt / 2), head_pose.scale - 1.0)
     else:
         a = pos = (math.nan,) * 3
@@ -211,10 +238,15 @@ def parameter_values(params, head_pose, mapping: Mapping, image_size=None) -> li
 
 # --------------------------------------------------------------------------- messages
 
+
 def request(message_type: str, data: dict | None = None, request_id: str | None = None) -> dict:
     """One API request envelope."""
-    msg: dict[str, Any] = {"apiName": API_NAME, "apiVersion": API_VERSION,
-           "requestID": request_id or message_type[:64], "messageType": message_type}
+    msg: dict[str, Any] = {
+        "apiName": API_NAME,
+        "apiVersion": API_VERSION,
+        "requestID": request_id or message_type[:64],
+        "messageType": message_type,
+    }
     if data is not None:
         msg["data"] = data
     return msg
@@ -228,15 +260,19 @@ def token_request(icon_b64: str | None = None) -> dict:
 
 
 def authentication_request(token: str) -> dict:
-    return request("AuthenticationRequest", {"pluginName": PLUGIN_NAME,
-                                             "pluginDeveloper": PLUGIN_DEVELOPER,
-                                             "authenticationToken": token}, "facecast-auth")
+    return request(
+        "AuthenticationRequest",
+        {"pluginName": PLUGIN_NAME, "pluginDeveloper": PLUGIN_DEVELOPER, "authenticationToken": token},
+        "facecast-auth",
+    )
 
 
 def inject_request(values: list[dict], face_found: bool, n: int) -> dict:
-    return request("InjectParameterDataRequest",
-                   {"faceFound": bool(face_found), "mode": "set", "parameterValues": values},
-                   f"facecast-{n}")
+    return request(
+        "InjectParameterDataRequest",
+        {"faceFound": bool(face_found), "mode": "set", "parameterValues": values},
+        f"facecast-{n}",
+    )
 
 
 class VtsSession:
@@ -304,20 +340,24 @@ class VtsSession:
                 return []
             self.token = None
             self.events.append(("forget_token", ""))
-            if self._asked_token:   # a token just granted does not work: do not pester the user
-                self.events.append(("close", "VTube Studio refused the token it had just granted: "
-                                             + str(data.get("reason", ""))[:120]))
+            if self._asked_token:  # a token just granted does not work: do not pester the user
+                self.events.append(
+                    (
+                        "close",
+                        "VTube Studio refused the token it had just granted: "
+                        + str(data.get("reason", ""))[:120],
+                    )
+                )
                 return []
             return self._ask_token()
         if kind == "APIError":
             return self._error(data, msg.get("requestID", ""))
-        return []   # answers and events this plugin does not use
+        return []  # answers and events this plugin does not use
 
     def _error(self, data: dict, request_id) -> list[dict]:
         eid = data.get("errorID")
         text = str(data.get("message", ""))[:160]
-        if isinstance(request_id, str) and request_id.startswith("facecast-") and \
-                request_id[9:].isdigit():
+        if isinstance(request_id, str) and request_id.startswith("facecast-") and request_id[9:].isdigit():
             self.in_flight = max(self.in_flight - 1, 0)
         if eid == ERR_TOKEN_REQUEST_DENIED:
             self.state = "denied"
@@ -328,8 +368,13 @@ class VtsSession:
             self.state = "closed"
             self.events.append(("close", "VTube Studio asks to authenticate again"))
         elif eid == ERR_API_ACCESS_DEACTIVATED:
-            self.events.append(("close", "the plugin API is off in VTube Studio: turn on "
-                                         "'Allow Plugin API access' in its settings"))
+            self.events.append(
+                (
+                    "close",
+                    "the plugin API is off in VTube Studio: turn on "
+                    "'Allow Plugin API access' in its settings",
+                )
+            )
         else:
             self.events.append(("error", f"VTube Studio error {eid}: {text}"))
         return []
@@ -347,6 +392,7 @@ class VtsSession:
 
 
 # --------------------------------------------------------------------------- token file
+
 
 def config_dir(platform: str | None = None, env=None) -> Path:
     """Where facecast keeps per-user state: %APPDATA%\\facecast, ~/Library/Application Support/facecast, ~/.config/facecast."""
@@ -371,8 +417,9 @@ def load_token(path: Path, key: str) -> str | None:
     except FileNotFoundError:
         return None
     except (OSError, ValueError, UnicodeDecodeError) as e:
-        log.warning("VTube Studio token file %s is unreadable (%s); asking VTube Studio for a new one",
-                    path, e)
+        log.warning(
+            "VTube Studio token file %s is unreadable (%s); asking VTube Studio for a new one", path, e
+        )
         return None
     tok = doc.get(key) if isinstance(doc, dict) else None
     return tok if isinstance(tok, str) and tok else None
@@ -405,7 +452,7 @@ def save_token(path: Path, key: str, token: str | None) -> None:
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             json.dump(doc, f)
         if os.name == "posix":
-            os.chmod(tmp, 0o600)   # whatever the umask
+            os.chmod(tmp, 0o600)  # whatever the umask
         os.replace(tmp, path)
     except BaseException:
         try:
@@ -416,6 +463,7 @@ def save_token(path: Path, key: str, token: str | None) -> None:
 
 
 # --------------------------------------------------------------------------- the adapter
+
 
 @dataclass
 class VtsStats:
@@ -441,16 +489,29 @@ class VtsOutput:
 
     name = "vts"
 
-    def __init__(self, host: str = "127.0.0.1", port: int = DEFAULT_PORT, mapping: Mapping | None = None,
-                 *, token_path: Path | None = None, retry: float = 1.0, retry_max: float = 10.0,
-                 min_interval: float = 1 / 240, open_timeout: float = 5.0, warn=None):
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = DEFAULT_PORT,
+        mapping: Mapping | None = None,
+        *,
+        token_path: Path | None = None,
+        retry: float = 1.0,
+        retry_max: float = 10.0,
+        min_interval: float = 1 / 240,
+        open_timeout: float = 5.0,
+        warn=None,
+    ):
         from .blendshapes import DEFAULT_MAPPING
         from .outputs import RateLimitedWarning
+
         try:
             import websockets  # noqa: F401
         except ImportError:
-            raise ValueError("--vts needs the websockets package: pip install websockets "
-                             "(or reinstall facecast: pip install .)") from None
+            raise ValueError(
+                "--vts needs the websockets package: pip install websockets "
+                "(or reinstall facecast: pip install .)"
+            ) from None
         self.host, self.port = host, port
         self.url = f"ws://{'[' + host + ']' if ':' in host else host}:{port}"
         self.key = f"{host}:{port}"
@@ -485,7 +546,7 @@ class VtsOutput:
         if loop is not None and wake is not None:
             try:
                 loop.call_soon_threadsafe(wake.set)
-            except RuntimeError:   # loop closed: shutting down
+            except RuntimeError:  # loop closed: shutting down
                 pass
 
     def close(self, timeout: float = 3.0) -> None:
@@ -501,21 +562,28 @@ class VtsOutput:
 
     def status(self) -> dict:
         s, st = self.stats, self.session
-        return {"state": st.state if s.state == "connected" else s.state, "injected": st.sent,
-                "answered": st.answered, "skipped": st.skipped, "connects": s.connects,
-                "errors": s.errors}
+        return {
+            "state": st.state if s.state == "connected" else s.state,
+            "injected": st.sent,
+            "answered": st.answered,
+            "skipped": st.skipped,
+            "connects": s.connects,
+            "errors": s.errors,
+        }
 
     # -- thread
 
     def _run(self) -> None:
         import asyncio
+
         try:
             asyncio.run(self._main())
-        except Exception as e:   # never take the daemon down
+        except Exception as e:  # never take the daemon down
             log.error("VTube Studio output stopped: %s: %s", type(e).__name__, e)
 
     async def _main(self) -> None:
         import asyncio
+
         self._loop = asyncio.get_running_loop()
         self._wake = asyncio.Event()
         self._ready.set()
@@ -528,30 +596,39 @@ class VtsOutput:
                 delay = self.retry
             try:
                 await asyncio.wait_for(self._stopped(), delay)
-            except asyncio.TimeoutError:
+            except TimeoutError:
                 pass
             delay = min(delay * 2, self.retry_max)
 
     async def _stopped(self) -> None:
         import asyncio
+
         while not self._stop.is_set():
             await asyncio.sleep(0.05)
 
     async def _connect_once(self) -> str:
-        import asyncio
 
         from websockets.asyncio.client import connect
         from websockets.exceptions import WebSocketException
+
         self.stats.state = "connecting"
         try:
-            ws = await connect(self.url, open_timeout=self.open_timeout, compression=None,
-                               max_size=1 << 20, ping_interval=10, ping_timeout=10,
-                               close_timeout=1)
-        except (OSError, asyncio.TimeoutError, WebSocketException) as e:
+            ws = await connect(
+                self.url,
+                open_timeout=self.open_timeout,
+                compression=None,
+                max_size=1 << 20,
+                ping_interval=10,
+                ping_timeout=10,
+                close_timeout=1,
+            )
+        except (TimeoutError, OSError, WebSocketException) as e:
             self.stats.errors += 1
             self.stats.state = "waiting for VTube Studio"
-            self.warn(f"cannot connect ({_why(e)}); is VTube Studio running with 'Allow Plugin API "
-                      "access' on and this port? retrying")
+            self.warn(
+                f"cannot connect ({_why(e)}); is VTube Studio running with 'Allow Plugin API "
+                "access' on and this port? retrying"
+            )
             return "failed"
         self.stats.connects += 1
         self.stats.state = "connected"
@@ -574,6 +651,7 @@ class VtsOutput:
 
     async def _serve(self, ws) -> str:
         import asyncio
+
         woken = self._wake
         assert woken is not None, "_main sets the event before it serves"
         recv = asyncio.ensure_future(ws.recv())
@@ -625,21 +703,29 @@ class VtsOutput:
                     save_token(self.token_path, self.key, detail)
                     log.info("VTube Studio: facecast allowed; token kept in %s", self.token_path)
                 except OSError as e:
-                    log.warning("VTube Studio: cannot keep the token in %s (%s); you will be asked "
-                                "again next time (--vts-token FILE)", self.token_path, e)
+                    log.warning(
+                        "VTube Studio: cannot keep the token in %s (%s); you will be asked "
+                        "again next time (--vts-token FILE)",
+                        self.token_path,
+                        e,
+                    )
             elif kind == "forget_token":
                 try:
                     save_token(self.token_path, self.key, None)
                 except OSError:
                     pass
             elif kind == "waiting_for_user":
-                log.warning("VTube Studio: click 'Allow' in VTube Studio's pop-up to let facecast "
-                            "drive the model")
+                log.warning(
+                    "VTube Studio: click 'Allow' in VTube Studio's pop-up to let facecast drive the model"
+                )
             elif kind == "ready":
                 log.info("VTube Studio: authenticated; injecting parameters")
             elif kind == "denied":
-                log.error("VTube Studio: the plugin was denied (%s); facecast stops sending to "
-                          "it; restart with --vts to ask again", detail)
+                log.error(
+                    "VTube Studio: the plugin was denied (%s); facecast stops sending to "
+                    "it; restart with --vts to ask again",
+                    detail,
+                )
                 outcome = "denied"
             elif kind == "error":
                 self.stats.errors += 1
@@ -648,7 +734,7 @@ class VtsOutput:
             elif kind == "close":
                 self.stats.errors += 1
                 self.warn(detail)
-                outcome = outcome or "failed"   # VTS refused something: back off, do not hammer
+                outcome = outcome or "failed"  # VTS refused something: back off, do not hammer
         return outcome
 
 

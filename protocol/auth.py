@@ -38,7 +38,7 @@ INDEX = struct.Struct(">Q")
 
 
 PORT = struct.Struct(">H")
-MAX_KEY_FILE = 4096   # a pre-shared key is a few dozen bytes
+MAX_KEY_FILE = 4096  # a pre-shared key is a few dozen bytes
 KEYGEN_HINT = 'python -c "import secrets; print(secrets.token_urlsafe(32))" > KEYFILE'
 
 
@@ -60,8 +60,10 @@ def read_key_file(path: str | os.PathLike[str]) -> bytes:
     with open(path, "rb") as f:
         data = f.read(MAX_KEY_FILE + 1)
     if len(data) > MAX_KEY_FILE:
-        raise KeyFileTooLarge(f"PSK file {path} is larger than {MAX_KEY_FILE} bytes: not a key "
-                              f"file (a key is a few dozen bytes, e.g. `{KEYGEN_HINT}`)")
+        raise KeyFileTooLarge(
+            f"PSK file {path} is larger than {MAX_KEY_FILE} bytes: not a key "
+            f"file (a key is a few dozen bytes, e.g. `{KEYGEN_HINT}`)"
+        )
     return data
 
 
@@ -92,13 +94,13 @@ def load_psk(path: str | os.PathLike[str]) -> bytes:
     except KeyFileError:
         raise
     except OSError as e:
-        raise KeyFileError(f"PSK file {path}: cannot read it ({e.strerror or e}); create it "
-                           f"with e.g. `{KEYGEN_HINT}`") from None
+        raise KeyFileError(
+            f"PSK file {path}: cannot read it ({e.strerror or e}); create it with e.g. `{KEYGEN_HINT}`"
+        ) from None
     key = data.rstrip(b"\r\n")
     if not key.strip():
         what = "is empty" if not data else "is empty (only whitespace)"
-        raise KeyFileError(f"PSK file {path} {what}: put the shared key in it "
-                           f"(e.g. `{KEYGEN_HINT}`)")
+        raise KeyFileError(f"PSK file {path} {what}: put the shared key in it (e.g. `{KEYGEN_HINT}`)")
     return key
 
 
@@ -107,11 +109,11 @@ def derive_frame_key(psk: bytes, session_id: bytes) -> bytes:
     return hmac.new(psk, b"facecast v1 frame key\0" + session_id, hashlib.sha256).digest()
 
 
-def derive_connection_key(psk: bytes, session_id: bytes, client_nonce: bytes,
-                          server_nonce: bytes) -> bytes:
+def derive_connection_key(psk: bytes, session_id: bytes, client_nonce: bytes, server_nonce: bytes) -> bytes:
     """v2 frame key of one connection: fresh nonces on both sides make it unique to it."""
-    return hmac.new(psk, b"facecast v2 frame key\0" + session_id + client_nonce + server_nonce,
-                    hashlib.sha256).digest()
+    return hmac.new(
+        psk, b"facecast v2 frame key\0" + session_id + client_nonce + server_nonce, hashlib.sha256
+    ).digest()
 
 
 def derive_stream_key(psk: bytes, session_id: bytes, version: int = 2) -> bytes:
@@ -121,9 +123,17 @@ def derive_stream_key(psk: bytes, session_id: bytes, version: int = 2) -> bytes:
     return hmac.new(psk, b"facecast v2 stream key\0" + session_id, hashlib.sha256).digest()
 
 
-def handshake_proof(psk: bytes, role: str, client_nonce: bytes, server_nonce: bytes,
-                    session_id: bytes, *, version: int = 2, first_index: int = 0,
-                    udp_port: int = 0) -> bytes:
+def handshake_proof(
+    psk: bytes,
+    role: str,
+    client_nonce: bytes,
+    server_nonce: bytes,
+    session_id: bytes,
+    *,
+    version: int = 2,
+    first_index: int = 0,
+    udp_port: int = 0,
+) -> bytes:
     """Proof of the key for ``role`` ("client" or "server"); roles differ so proofs can't be reflected.
 
     v2 proofs also cover WELCOME's ``first_index`` and ``udp_port``.
@@ -131,8 +141,16 @@ def handshake_proof(psk: bytes, role: str, client_nonce: bytes, server_nonce: by
     if version < 2:
         msg = b"facecast v1 " + role.encode() + b"\0" + client_nonce + server_nonce + session_id
     else:
-        msg = (b"facecast v2 " + role.encode() + b"\0" + client_nonce + server_nonce + session_id
-               + INDEX.pack(first_index) + PORT.pack(udp_port))
+        msg = (
+            b"facecast v2 "
+            + role.encode()
+            + b"\0"
+            + client_nonce
+            + server_nonce
+            + session_id
+            + INDEX.pack(first_index)
+            + PORT.pack(udp_port)
+        )
     return hmac.new(psk, msg, hashlib.sha256).digest()
 
 

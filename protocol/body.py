@@ -27,9 +27,15 @@ def unpack_body(data: bytes, what: str) -> dict:
         raise MalformedBody(what, f"body of {len(data)} bytes exceeds {MAX_BODY}")
     try:
         body = msgpack.unpackb(
-            data, raw=False, strict_map_key=True, use_list=True,
-            max_str_len=MAX_BODY, max_bin_len=MAX_BODY,
-            max_array_len=4096, max_map_len=256, max_ext_len=0,
+            data,
+            raw=False,
+            strict_map_key=True,
+            use_list=True,
+            max_str_len=MAX_BODY,
+            max_bin_len=MAX_BODY,
+            max_array_len=4096,
+            max_map_len=256,
+            max_ext_len=0,
         )
     except msgpack.ExtraData as e:
         raise TrailingBytes(what, len(e.extra)) from None

@@ -66,10 +66,18 @@ class CalibrationPacket:
         n = np.asarray(neutral, float)
         metrics = FaceMetrics.from_neutral(n)
         mx = metrics.maxima()
-        maxima = tuple(None if i in REFERENCE else (float(mx[i, 0]), float(mx[i, 1]))
-                       for i in range(N_MARKERS))
-        return cls(session_id, epoch, (int(image_size[0]), int(image_size[1])),
-                   tuple((float(x), float(y)) for x, y in n), metrics, maxima, **kw)
+        maxima = tuple(
+            None if i in REFERENCE else (float(mx[i, 0]), float(mx[i, 1])) for i in range(N_MARKERS)
+        )
+        return cls(
+            session_id,
+            epoch,
+            (int(image_size[0]), int(image_size[1])),
+            tuple((float(x), float(y)) for x, y in n),
+            metrics,
+            maxima,
+            **kw,
+        )
 
     def neutral_array(self) -> np.ndarray:
         """The neutral bead positions as a (14, 2) float array of (x, y) image px."""
@@ -87,15 +95,21 @@ def encode_calibration(p: CalibrationPacket) -> bytes:
     """
     if len(p.session_id) != SESSION_ID_SIZE:
         raise FieldOutOfRange("session_id", p.session_id, f"exactly {SESSION_ID_SIZE} bytes")
-    if not 0 <= p.epoch < 2 ** 32:
+    if not 0 <= p.epoch < 2**32:
         raise FieldOutOfRange("epoch", p.epoch, "[0, 2**32 - 1]")
     body = {
-        "v": p.version, "sid": p.session_id, "epoch": p.epoch, "layout": p.layout,
-        "size": list(p.image_size), "neutral": [list(xy) for xy in p.neutral],
+        "v": p.version,
+        "sid": p.session_id,
+        "epoch": p.epoch,
+        "layout": p.layout,
+        "size": list(p.image_size),
+        "neutral": [list(xy) for xy in p.neutral],
         "metrics": p.metrics.as_dict(),
         "maxima": [None if m is None else list(m) for m in p.maxima],
-        "ref": list(p.reference), "expr": list(p.expression),
-        "tracker": p.tracker, "tver": p.tracker_version,
+        "ref": list(p.reference),
+        "expr": list(p.expression),
+        "tracker": p.tracker,
+        "tver": p.tracker_version,
     }
     if p.time_base_us is not None:
         body["t0"] = int(p.time_base_us)
@@ -120,8 +134,7 @@ def decode_calibration(data: bytes, version: int) -> CalibrationPacket:
     neutral = tuple(check_point(f"neutral[{i}]", xy) for i, xy in enumerate(f.list("neutral", N_MARKERS)))
     mm = f.map("metrics")
     try:
-        metrics = FaceMetrics(**{k: check_float(f"metrics.{k}", mm[k], *METRIC_RANGE)
-                                 for k in METRIC_NAMES})
+        metrics = FaceMetrics(**{k: check_float(f"metrics.{k}", mm[k], *METRIC_RANGE) for k in METRIC_NAMES})
     except KeyError as e:
         raise MalformedBody(what, f"metrics lacks {e.args[0]!r}") from None
     ref = tuple(f.list("ref"))
@@ -139,15 +152,41 @@ def decode_calibration(data: bytes, version: int) -> CalibrationPacket:
         else:
             if not isinstance(m, list) or len(m) != 2:
                 raise FieldOutOfRange(f"maxima[{i}]", m, "an [h, v] pair")
-            maxima.append((check_float(f"maxima[{i}]", m[0], *MAXIMUM_RANGE),
-                           check_float(f"maxima[{i}]", m[1], *MAXIMUM_RANGE)))
-    t0 = f.int("t0", 0, 2 ** 63 - 1, optional=True)
-    known = {"v", "sid", "epoch", "layout", "size", "neutral", "metrics", "maxima", "ref",
-             "expr", "tracker", "tver", "t0"}
+            maxima.append(
+                (
+                    check_float(f"maxima[{i}]", m[0], *MAXIMUM_RANGE),
+                    check_float(f"maxima[{i}]", m[1], *MAXIMUM_RANGE),
+                )
+            )
+    t0 = f.int("t0", 0, 2**63 - 1, optional=True)
+    known = {
+        "v",
+        "sid",
+        "epoch",
+        "layout",
+        "size",
+        "neutral",
+        "metrics",
+        "maxima",
+        "ref",
+        "expr",
+        "tracker",
+        "tver",
+        "t0",
+    }
     return CalibrationPacket(
-        session_id=f.bytes("sid", SESSION_ID_SIZE), epoch=f.int("epoch", 0, 2 ** 32 - 1),
-        image_size=(size[0], size[1]), neutral=neutral, metrics=metrics, maxima=tuple(maxima),
-        tracker=f.str("tracker"), tracker_version=f.str("tver"), time_base_us=t0,
-        layout=layout, reference=ref, expression=expr, version=version,
+        session_id=f.bytes("sid", SESSION_ID_SIZE),
+        epoch=f.int("epoch", 0, 2**32 - 1),
+        image_size=(size[0], size[1]),
+        neutral=neutral,
+        metrics=metrics,
+        maxima=tuple(maxima),
+        tracker=f.str("tracker"),
+        tracker_version=f.str("tver"),
+        time_base_us=t0,
+        layout=layout,
+        reference=ref,
+        expression=expr,
+        version=version,
         extra={k: val for k, val in f.body.items() if k not in known},
     )

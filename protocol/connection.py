@@ -35,9 +35,26 @@ from .auth import derive_connection_key, handshake_proof, verify_proof
 from .calibration import CalibrationPacket
 from .errors import MessageTooLarge, ProtocolError, VersionMismatch, shorten
 from .packets import decode, encode
-from .session import (MAX_MESSAGE_SIZE, NONCE_SIZE, Auth, AuthOk, Bye, Error, ErrorCode, Hello,
-                      MessageReader, Recalibrate, SessionMessage, Status, StatusRequest,
-                      Subscribe, Unsubscribe, Welcome, frame_message, negotiate)
+from .session import (
+    MAX_MESSAGE_SIZE,
+    NONCE_SIZE,
+    Auth,
+    AuthOk,
+    Bye,
+    Error,
+    ErrorCode,
+    Hello,
+    MessageReader,
+    Recalibrate,
+    SessionMessage,
+    Status,
+    StatusRequest,
+    Subscribe,
+    Unsubscribe,
+    Welcome,
+    frame_message,
+    negotiate,
+)
 from .wire import SESSION_VERSIONS, PacketType
 
 _CALIBRATION = int(PacketType.CALIBRATION)
@@ -94,8 +111,7 @@ class StatusRequested:
     """The client asked for the daemon's status."""
 
 
-Action = (Send | Close | Established | SubscribeTo | UnsubscribeAll | RecalibrationRequested
-          | StatusRequested)
+Action = Send | Close | Established | SubscribeTo | UnsubscribeAll | RecalibrationRequested | StatusRequested
 
 HELLO, AUTH, READY, CLOSED = "hello", "auth", "ready", "closed"
 
@@ -124,10 +140,18 @@ class ServerSession:
         second; more ends the session as ``flooding`` before they are handled.
     """
 
-    def __init__(self, session_id: bytes, server_nonce: bytes, *, psk: bytes | None = None,
-                 versions: Iterable[int] = SESSION_VERSIONS, peer: str = "",
-                 frame_index: Callable[[], int] = lambda: 0, udp_port: int = 1,
-                 max_messages_per_second: int = 100) -> None:
+    def __init__(
+        self,
+        session_id: bytes,
+        server_nonce: bytes,
+        *,
+        psk: bytes | None = None,
+        versions: Iterable[int] = SESSION_VERSIONS,
+        peer: str = "",
+        frame_index: Callable[[], int] = lambda: 0,
+        udp_port: int = 1,
+        max_messages_per_second: int = 100,
+    ) -> None:
         self.session_id = session_id
         self.frame_index = frame_index
         self.udp_port = udp_port
@@ -182,8 +206,11 @@ class ServerSession:
             # One more than the budget: enough to know it is exceeded, and no more work.
             chunks = self._reader.feed(data, budget)
         except MessageTooLarge as e:
-            return self.fail(ErrorCode.BAD_MESSAGE, f"{e}; the daemon accepts messages up to "
-                             f"{self._reader.max_size} bytes", "too_large")
+            return self.fail(
+                ErrorCode.BAD_MESSAGE,
+                f"{e}; the daemon accepts messages up to {self._reader.max_size} bytes",
+                "too_large",
+            )
         except ProtocolError as e:
             return self.fail(ErrorCode.BAD_MESSAGE, str(e), "bad_message")
         out: list[Action] = []
@@ -191,15 +218,16 @@ class ServerSession:
         if budget is not None and self._rate_count > self.max_rate:
             # Checked before any of them is handled: a batch of thousands in one write
             # costs the daemon one decision, not thousands of replies.
-            return self.fail(ErrorCode.BAD_MESSAGE,
-                             f"more than {self.max_rate} messages in a second; slow down",
-                             "flooding")
+            return self.fail(
+                ErrorCode.BAD_MESSAGE,
+                f"more than {self.max_rate} messages in a second; slow down",
+                "flooding",
+            )
         for chunk in chunks:
             try:
                 msg = decode(chunk)
             except ProtocolError as e:
-                out += self.fail(ErrorCode.BAD_MESSAGE, f"undecodable message: {e}",
-                                 "bad_message")
+                out += self.fail(ErrorCode.BAD_MESSAGE, f"undecodable message: {e}", "bad_message")
                 break
             out += self.receive(msg)
             if self.phase == CLOSED:
@@ -227,17 +255,19 @@ class ServerSession:
                 return [RecalibrationRequested(), StatusRequested()]
             case StatusRequest():
                 return [StatusRequested()]
-        return self.fail(ErrorCode.UNEXPECTED,
-                         f"unexpected {type(msg).__name__} message from a client after the "
-                         "handshake; clients send subscribe, unsubscribe, recalibrate, "
-                         "status_request or bye", "unexpected")
+        return self.fail(
+            ErrorCode.UNEXPECTED,
+            f"unexpected {type(msg).__name__} message from a client after the "
+            "handshake; clients send subscribe, unsubscribe, recalibrate, "
+            "status_request or bye",
+            "unexpected",
+        )
 
     def timed_out(self, what: str) -> list[Action]:
         """The I/O layer's deadline for ``what`` passed (e.g. "handshake")."""
         if self.phase == CLOSED:
             return []
-        return self.fail(ErrorCode.TIMEOUT, f"{what} not completed in time; closing",
-                         f"{what}_timeout")
+        return self.fail(ErrorCode.TIMEOUT, f"{what} not completed in time; closing", f"{what}_timeout")
 
     def shutdown(self, reason: str) -> list[Action]:
         """The daemon is stopping: say bye to the client and close."""
@@ -257,9 +287,9 @@ class ServerSession:
 
     def _on_hello(self, msg: object) -> list[Action]:
         if not isinstance(msg, Hello):
-            return self.fail(ErrorCode.UNEXPECTED,
-                             f"expected a hello message first, got {type(msg).__name__}",
-                             "bad_hello")
+            return self.fail(
+                ErrorCode.UNEXPECTED, f"expected a hello message first, got {type(msg).__name__}", "bad_hello"
+            )
         try:
             self.version = negotiate(self.versions, msg.versions)
         except VersionMismatch as e:
@@ -267,9 +297,15 @@ class ServerSession:
         self.client_nonce = msg.nonce
         self.client_software = msg.peer
         self.first_index = self.frame_index()
-        welcome = Welcome(self.version, self.session_id, self.server_nonce,
-                          auth=self.psk is not None, peer=self.peer_software,
-                          first_index=self.first_index, udp_port=self.udp_port)
+        welcome = Welcome(
+            self.version,
+            self.session_id,
+            self.server_nonce,
+            auth=self.psk is not None,
+            peer=self.peer_software,
+            first_index=self.first_index,
+            udp_port=self.udp_port,
+        )
         if self.psk is None:
             self.phase = READY
             return [Send(welcome), Established(self.version)]
@@ -278,23 +314,34 @@ class ServerSession:
 
     def _proof(self, role: str) -> bytes:
         assert self.psk is not None and self.client_nonce is not None and self.version
-        return handshake_proof(self.psk, role, self.client_nonce, self.server_nonce,
-                               self.session_id, version=self.version,
-                               first_index=self.first_index, udp_port=self.udp_port)
+        return handshake_proof(
+            self.psk,
+            role,
+            self.client_nonce,
+            self.server_nonce,
+            self.session_id,
+            version=self.version,
+            first_index=self.first_index,
+            udp_port=self.udp_port,
+        )
 
     def _on_auth(self, msg: object) -> list[Action]:
         if not isinstance(msg, Auth):
-            return self.fail(ErrorCode.AUTH_REQUIRED,
-                             "this daemon requires the pre-shared key: send an auth message "
-                             "after welcome (animation client: --psk-file)", "auth_required")
+            return self.fail(
+                ErrorCode.AUTH_REQUIRED,
+                "this daemon requires the pre-shared key: send an auth message "
+                "after welcome (animation client: --psk-file)",
+                "auth_required",
+            )
         if not verify_proof(self._proof("client"), msg.proof):
-            return self.fail(ErrorCode.AUTH_FAILED,
-                             "wrong pre-shared key: the proof does not verify; use the same "
-                             "key file on both machines", "auth_failed")
+            return self.fail(
+                ErrorCode.AUTH_FAILED,
+                "wrong pre-shared key: the proof does not verify; use the same key file on both machines",
+                "auth_failed",
+            )
         assert self.psk is not None and self.client_nonce is not None and self.version
         self.phase = READY
-        key = derive_connection_key(self.psk, self.session_id, self.client_nonce,
-                                    self.server_nonce)
+        key = derive_connection_key(self.psk, self.session_id, self.client_nonce, self.server_nonce)
         return [Send(AuthOk(self._proof("server"))), Established(self.version, key)]
 
 
@@ -406,8 +453,9 @@ class Failed:
     error: Error | None = None
 
 
-Event = (Ready | CalibrationReceived | StatusReceived | ErrorReceived | Malformed | Ignored
-         | ByeReceived | Failed)
+Event = (
+    Ready | CalibrationReceived | StatusReceived | ErrorReceived | Malformed | Ignored | ByeReceived | Failed
+)
 
 
 def said(text: str) -> str:
@@ -440,10 +488,16 @@ class ClientSession:
         Largest message accepted from the daemon, bytes.
     """
 
-    def __init__(self, nonce: bytes, *, psk: bytes | None = None,
-                 versions: Iterable[int] = SESSION_VERSIONS, peer: str = "",
-                 handshake_timeout: float | None = None,
-                 max_size: int = MAX_MESSAGE_SIZE) -> None:
+    def __init__(
+        self,
+        nonce: bytes,
+        *,
+        psk: bytes | None = None,
+        versions: Iterable[int] = SESSION_VERSIONS,
+        peer: str = "",
+        handshake_timeout: float | None = None,
+        max_size: int = MAX_MESSAGE_SIZE,
+    ) -> None:
         if len(nonce) != NONCE_SIZE:
             raise ValueError(f"the nonce must be {NONCE_SIZE} bytes")
         self.nonce = nonce
@@ -529,8 +583,7 @@ class ClientSession:
 
     def check_timeout(self, now: float) -> list[Event]:
         """A :class:`Failed` event if the handshake deadline passed at ``now``, else nothing."""
-        if self.phase in (CLIENT_WELCOME, CLIENT_AUTH) and self.deadline is not None \
-                and now >= self.deadline:
+        if self.phase in (CLIENT_WELCOME, CLIENT_AUTH) and self.deadline is not None and now >= self.deadline:
             return [self._fail("timeout", "timed out", True)]
         return []
 
@@ -557,7 +610,7 @@ class ClientSession:
 
     def _receive_packet(self, data: bytes) -> list[Event]:
         if self.phase == READY and len(data) >= 3 and data[2] == _CALIBRATION:
-            return [CalibrationReceived(data)]   # decoded where it is used
+            return [CalibrationReceived(data)]  # decoded where it is used
         try:
             msg = decode(data)
         except ProtocolError as e:
@@ -578,12 +631,13 @@ class ClientSession:
             return self._on_welcome(msg)
         if self.phase == CLIENT_AUTH:
             return self._on_auth_ok(msg)
-        return [self._fail("unexpected", f"the daemon sent {type(msg).__name__} before HELLO "
-                           "was sent", False)]
+        return [
+            self._fail("unexpected", f"the daemon sent {type(msg).__name__} before HELLO was sent", False)
+        ]
 
     def _on_message(self, msg: object) -> list[Event]:
         if isinstance(msg, CalibrationPacket):
-                return [CalibrationReceived(encode(msg))]
+            return [CalibrationReceived(encode(msg))]
         if isinstance(msg, Status):
             return [StatusReceived(msg.fields)]
         if isinstance(msg, Bye):
@@ -596,23 +650,38 @@ class ClientSession:
 
     def _on_welcome(self, msg: object) -> list[Event]:
         if not isinstance(msg, Welcome):
-            return [self._fail("unexpected", f"the daemon answered HELLO with "
-                               f"{type(msg).__name__}, not WELCOME", False)]
+            return [
+                self._fail(
+                    "unexpected", f"the daemon answered HELLO with {type(msg).__name__}, not WELCOME", False
+                )
+            ]
         try:
             negotiate(self.versions, (msg.version,))
         except VersionMismatch as e:
-            return [self._fail("version_mismatch", f"the daemon chose protocol version "
-                               f"{msg.version}: {e}", False)]
+            return [
+                self._fail("version_mismatch", f"the daemon chose protocol version {msg.version}: {e}", False)
+            ]
         self.welcome = msg
         if not msg.auth:
             if self.psk is not None:
-                return [self._fail("auth_unexpected", "--psk-file was given but the daemon does "
-                                   "not authenticate: enable authentication on the daemon or "
-                                   "drop --psk-file", False)]
+                return [
+                    self._fail(
+                        "auth_unexpected",
+                        "--psk-file was given but the daemon does "
+                        "not authenticate: enable authentication on the daemon or "
+                        "drop --psk-file",
+                        False,
+                    )
+                ]
             return [self._established(None)]
         if self.psk is None:
-            return [self._fail("auth_required", "the daemon requires authentication: pass "
-                               "--psk-file FILE with its pre-shared key", False)]
+            return [
+                self._fail(
+                    "auth_required",
+                    "the daemon requires authentication: pass --psk-file FILE with its pre-shared key",
+                    False,
+                )
+            ]
         self._queue(Auth(self._proof("client")))
         self.phase = CLIENT_AUTH
         return []
@@ -621,18 +690,29 @@ class ClientSession:
         w = self.welcome
         assert w is not None and self.psk is not None
         if not isinstance(msg, AuthOk) or not verify_proof(self._proof("server"), msg.proof):
-            return [self._fail("bad_proof", "the daemon's proof of the key is wrong: it does not "
-                               "hold this pre-shared key (wrong --psk-file, or not our daemon)",
-                               False)]
-        return [self._established(derive_connection_key(self.psk, w.session_id, self.nonce,
-                                                        w.nonce))]
+            return [
+                self._fail(
+                    "bad_proof",
+                    "the daemon's proof of the key is wrong: it does not "
+                    "hold this pre-shared key (wrong --psk-file, or not our daemon)",
+                    False,
+                )
+            ]
+        return [self._established(derive_connection_key(self.psk, w.session_id, self.nonce, w.nonce))]
 
     def _proof(self, role: str) -> bytes:
         w = self.welcome
         assert w is not None and self.psk is not None
-        return handshake_proof(self.psk, role, self.nonce, w.nonce, w.session_id,
-                               version=w.version, first_index=w.first_index,
-                               udp_port=w.udp_port)
+        return handshake_proof(
+            self.psk,
+            role,
+            self.nonce,
+            w.nonce,
+            w.session_id,
+            version=w.version,
+            first_index=w.first_index,
+            udp_port=w.udp_port,
+        )
 
     def _established(self, key: bytes | None) -> Ready:
         w = self.welcome
@@ -645,14 +725,23 @@ class ClientSession:
     def _refused(self, msg: Error) -> Failed:
         code = msg.code
         if code == ErrorCode.VERSION_MISMATCH:
-            return self._fail("version_mismatch", "the daemon speaks another protocol version: "
-                              f"{said(msg.reason)}", False, msg)
+            return self._fail(
+                "version_mismatch",
+                f"the daemon speaks another protocol version: {said(msg.reason)}",
+                False,
+                msg,
+            )
         if code == ErrorCode.AUTH_FAILED:
-            return self._fail("auth_failed", "authentication failed: the --psk-file key does "
-                              "not match the daemon's", False, msg)
+            return self._fail(
+                "auth_failed",
+                "authentication failed: the --psk-file key does not match the daemon's",
+                False,
+                msg,
+            )
         if code == ErrorCode.AUTH_REQUIRED:
-            return self._fail("auth_required", "the daemon requires authentication: pass "
-                              "--psk-file FILE", False, msg)
+            return self._fail(
+                "auth_required", "the daemon requires authentication: pass --psk-file FILE", False, msg
+            )
         # Busy, timeouts, internal errors: worth retrying.
         return self._fail("refused", f"daemon error {code}: {said(msg.reason)}", True, msg)
 
@@ -660,4 +749,3 @@ class ClientSession:
         self.phase = CLOSED
         self.failure = Failed(kind, message, retry, error)
         return self.failure
-

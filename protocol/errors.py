@@ -28,7 +28,7 @@ def shorten(value: object, limit: int = SHORT) -> str:
     text = "".join(c if c.isprintable() else "?" for c in text)
     if len(text) > limit:
         size = size or f" ({len(text)} characters)"
-        text = text[:limit - 3] + "..."
+        text = text[: limit - 3] + "..."
     return text + size
 
 

@@ -46,22 +46,74 @@ from .layout import N_MARKERS, STANDARD_NEUTRAL, FaceMetrics
 
 N_FAPS = 68
 FAP_NAMES: tuple[str, ...] = (
-    "viseme", "expression", "open_jaw", "lower_t_midlip", "raise_b_midlip",
-    "stretch_l_cornerlip", "stretch_r_cornerlip", "lower_t_lip_lm", "lower_t_lip_rm",
-    "raise_b_lip_lm", "raise_b_lip_rm", "raise_l_cornerlip", "raise_r_cornerlip",
-    "thrust_jaw", "shift_jaw", "push_b_lip", "push_t_lip", "depress_chin",
-    "close_t_l_eyelid", "close_t_r_eyelid", "close_b_l_eyelid", "close_b_r_eyelid",
-    "yaw_l_eyeball", "yaw_r_eyeball", "pitch_l_eyeball", "pitch_r_eyeball",
-    "thrust_l_eyeball", "thrust_r_eyeball", "dilate_l_pupil", "dilate_r_pupil",
-    "raise_l_i_eyebrow", "raise_r_i_eyebrow", "raise_l_m_eyebrow", "raise_r_m_eyebrow",
-    "raise_l_o_eyebrow", "raise_r_o_eyebrow", "squeeze_l_eyebrow", "squeeze_r_eyebrow",
-    "puff_l_cheek", "puff_r_cheek", "lift_l_cheek", "lift_r_cheek",
-    "shift_tongue_tip", "raise_tongue_tip", "thrust_tongue_tip", "raise_tongue", "tongue_roll",
-    "head_pitch", "head_yaw", "head_roll",
-    "lower_t_midlip_o", "raise_b_midlip_o", "stretch_l_cornerlip_o", "stretch_r_cornerlip_o",
-    "lower_t_lip_lm_o", "lower_t_lip_rm_o", "raise_b_lip_lm_o", "raise_b_lip_rm_o",
-    "raise_l_cornerlip_o", "raise_r_cornerlip_o", "stretch_l_nose", "stretch_r_nose",
-    "raise_nose", "bend_nose", "raise_l_ear", "raise_r_ear", "pull_l_ear", "pull_r_ear",
+    "viseme",
+    "expression",
+    "open_jaw",
+    "lower_t_midlip",
+    "raise_b_midlip",
+    "stretch_l_cornerlip",
+    "stretch_r_cornerlip",
+    "lower_t_lip_lm",
+    "lower_t_lip_rm",
+    "raise_b_lip_lm",
+    "raise_b_lip_rm",
+    "raise_l_cornerlip",
+    "raise_r_cornerlip",
+    "thrust_jaw",
+    "shift_jaw",
+    "push_b_lip",
+    "push_t_lip",
+    "depress_chin",
+    "close_t_l_eyelid",
+    "close_t_r_eyelid",
+    "close_b_l_eyelid",
+    "close_b_r_eyelid",
+    "yaw_l_eyeball",
+    "yaw_r_eyeball",
+    "pitch_l_eyeball",
+    "pitch_r_eyeball",
+    "thrust_l_eyeball",
+    "thrust_r_eyeball",
+    "dilate_l_pupil",
+    "dilate_r_pupil",
+    "raise_l_i_eyebrow",
+    "raise_r_i_eyebrow",
+    "raise_l_m_eyebrow",
+    "raise_r_m_eyebrow",
+    "raise_l_o_eyebrow",
+    "raise_r_o_eyebrow",
+    "squeeze_l_eyebrow",
+    "squeeze_r_eyebrow",
+    "puff_l_cheek",
+    "puff_r_cheek",
+    "lift_l_cheek",
+    "lift_r_cheek",
+    "shift_tongue_tip",
+    "raise_tongue_tip",
+    "thrust_tongue_tip",
+    "raise_tongue",
+    "tongue_roll",
+    "head_pitch",
+    "head_yaw",
+    "head_roll",
+    "lower_t_midlip_o",
+    "raise_b_midlip_o",
+    "stretch_l_cornerlip_o",
+    "stretch_r_cornerlip_o",
+    "lower_t_lip_lm_o",
+    "lower_t_lip_rm_o",
+    "raise_b_lip_lm_o",
+    "raise_b_lip_rm_o",
+    "raise_l_cornerlip_o",
+    "raise_r_cornerlip_o",
+    "stretch_l_nose",
+    "stretch_r_nose",
+    "raise_nose",
+    "bend_nose",
+    "raise_l_ear",
+    "raise_r_ear",
+    "pull_l_ear",
+    "pull_r_ear",
 )
 assert len(FAP_NAMES) == N_FAPS
 FAP_NUMBER = {n: i + 1 for i, n in enumerate(FAP_NAMES)}
@@ -119,8 +171,9 @@ class Fapu:
             return AU
         if u == "-":
             return 1.0
-        return {"MNS": self.mns0, "MW": self.mw0, "ES": self.es0, "ENS": self.ens0,
-                "IRISD": self.irisd0}[u] / 1024.0
+        return {"MNS": self.mns0, "MW": self.mw0, "ES": self.es0, "ENS": self.ens0, "IRISD": self.irisd0}[
+            u
+        ] / 1024.0
 
 
 ENS_RATIO, MNS_RATIO, IRISD_RATIO = 0.55, 0.25, 0.185
@@ -129,11 +182,17 @@ ENS_RATIO, MNS_RATIO, IRISD_RATIO = 0.55, 0.25, 0.185
 def fapu_from_metrics(m: FaceMetrics) -> Fapu:
     """FAPU estimated from facecast face metrics (module docstring has the table)."""
     es0 = (m.face_width + m.brow_separation) / 2
-    return Fapu(irisd0=IRISD_RATIO * es0, es0=es0, ens0=ENS_RATIO * m.face_height,
-                mns0=MNS_RATIO * m.face_height, mw0=m.mouth_width)
+    return Fapu(
+        irisd0=IRISD_RATIO * es0,
+        es0=es0,
+        ens0=ENS_RATIO * m.face_height,
+        mns0=MNS_RATIO * m.face_height,
+        mw0=m.mouth_width,
+    )
 
 
 # ------------------------------------------------------------------- file format
+
 
 @dataclass
 class FapFrame:
@@ -184,7 +243,7 @@ def format_fap(f: FapFile) -> str:
     return "\n".join(lines) + "\n"
 
 
-MIN_FPS, MAX_FPS = 0.1, 1000.0   # frame rates a FAP file may declare
+MIN_FPS, MAX_FPS = 0.1, 1000.0  # frame rates a FAP file may declare
 
 
 def _number(tok: str, line: int, what: str) -> float:
@@ -208,8 +267,9 @@ def parse_fap(text: str) -> FapFile:
         a number that is not finite, a mask line with no values line).
     """
     if "\0" in text[:65536]:
-        raise FapFormatError(0, "binary data: it is not MPEG-4 FAP text (docs/interop.md "
-                                "describes the format)")
+        raise FapFormatError(
+            0, "binary data: it is not MPEG-4 FAP text (docs/interop.md describes the format)"
+        )
     rows = []
     for i, raw in enumerate(text.splitlines(), 1):
         s = raw.strip()
@@ -219,15 +279,19 @@ def parse_fap(text: str) -> FapFile:
         raise FapFormatError(0, "empty FAP file: no header line (expected 'VERSION NAME FPS FRAMES')")
     ln, head = rows[0]
     if len(head) >= N_FAPS and all(t in ("0", "1") for t in head):
-        raise FapFormatError(ln, "the file starts with a mask line: the header "
-                                 "'VERSION NAME FPS FRAMES' is missing")
+        raise FapFormatError(
+            ln, "the file starts with a mask line: the header 'VERSION NAME FPS FRAMES' is missing"
+        )
     if len(head) < 3:
         raise FapFormatError(ln, f"header {shorten(' '.join(head), 60)} needs 'VERSION NAME FPS FRAMES'")
     _number(head[0], ln, "header version")
     fps = _number(head[-2], ln, "header frame rate")
     if not MIN_FPS <= fps <= MAX_FPS:
-        raise FapFormatError(ln, f"header frame rate {shorten(head[-2], 40)[1:-1]} must be in "
-                                 f"[{MIN_FPS:g}, {MAX_FPS:g}] frames per second")
+        raise FapFormatError(
+            ln,
+            f"header frame rate {shorten(head[-2], 40)[1:-1]} must be in "
+            f"[{MIN_FPS:g}, {MAX_FPS:g}] frames per second",
+        )
     try:
         declared = int(head[-1])
     except ValueError:
@@ -254,8 +318,9 @@ def _parse_frame(ml, mask, vl, vals) -> FapFrame:
     try:
         number = int(vals[0])
     except ValueError:
-        raise FapFormatError(vl, f"frame number {shorten(vals[0], 40)} is not an integer "
-                                 f"(is a mask line missing?)") from None
+        raise FapFormatError(
+            vl, f"frame number {shorten(vals[0], 40)} is not an integer (is a mask line missing?)"
+        ) from None
     nums = vals[1:]
     low = [n for n in on if n > 2]
     extra = len(nums) - len(low)
@@ -264,14 +329,17 @@ def _parse_frame(ml, mask, vl, vals) -> FapFrame:
     widths = {(): (0,), (1,): (1, 4), (2,): (1, 6), (1, 2): (2, 10)}[tuple(high)]
     if extra not in widths:
         want = " or ".join(str(len(low) + w) for w in widths)
-        raise FapFormatError(vl, f"mask selects {len(on)} FAPs, so the values line needs {want} "
-                                 f"values after the frame number, found {len(nums)}")
+        raise FapFormatError(
+            vl,
+            f"mask selects {len(on)} FAPs, so the values line needs {want} "
+            f"values after the frame number, found {len(nums)}",
+        )
     fr = FapFrame(number)
     pos = 0
     for n in on:
         if n <= 2:
             w = 1 if extra in (1, 2) else (4 if n == 1 else 6)
-            fr.values[n] = tuple(_number(t, vl, f"FAP {n} value") for t in nums[pos:pos + w])
+            fr.values[n] = tuple(_number(t, vl, f"FAP {n} value") for t in nums[pos : pos + w])
             pos += w
         else:
             x = _number(nums[pos], vl, f"FAP {n} value")
@@ -282,6 +350,7 @@ def _parse_frame(ml, mask, vl, vals) -> FapFrame:
 
 
 # --------------------------------------------------------- facecast <-> FAP values
+
 
 @dataclass(frozen=True)
 class _Face:
@@ -300,8 +369,9 @@ def _face(mirror: bool) -> _Face:
     return _Face(10, 11, (4, 3, 2), (5, 6, 7), +1.0)
 
 
-def frame_to_faps(params, head_pose: HeadPose | None, metrics: FaceMetrics, *,
-                  mirror: bool = False) -> dict[int, float]:
+def frame_to_faps(
+    params, head_pose: HeadPose | None, metrics: FaceMetrics, *, mirror: bool = False
+) -> dict[int, float]:
     """FAP values (rounded to integers) of one facecast frame.
 
     Parameters
@@ -333,13 +403,13 @@ def frame_to_faps(params, head_pose: HeadPose | None, metrics: FaceMetrics, *,
 
     dy13 = d[13, 1]
     if dy13 == dy13:
-        put(3, max(dy13, 0.0))          # open_jaw: unidirectional, down
-        put(5, max(-dy13, 0.0))         # raise_b_midlip: the bottom lip above neutral
-        put(15, -fc.out_l * d[13, 0])   # shift_jaw: towards the performer's right
-    put(4, d[12, 1])                    # lower_t_midlip: down
-    put(6, fc.out_l * d[fc.l_corner, 0])    # stretch_l_cornerlip: outward (to the left)
-    put(7, -fc.out_l * d[fc.r_corner, 0])   # stretch_r_cornerlip: outward (to the right)
-    put(12, -d[fc.l_corner, 1])         # raise_l_cornerlip: up
+        put(3, max(dy13, 0.0))  # open_jaw: unidirectional, down
+        put(5, max(-dy13, 0.0))  # raise_b_midlip: the bottom lip above neutral
+        put(15, -fc.out_l * d[13, 0])  # shift_jaw: towards the performer's right
+    put(4, d[12, 1])  # lower_t_midlip: down
+    put(6, fc.out_l * d[fc.l_corner, 0])  # stretch_l_cornerlip: outward (to the left)
+    put(7, -fc.out_l * d[fc.r_corner, 0])  # stretch_r_cornerlip: outward (to the right)
+    put(12, -d[fc.l_corner, 1])  # raise_l_cornerlip: up
     put(13, -d[fc.r_corner, 1])
     for base, brow in ((31, fc.l_brow), (32, fc.r_brow)):  # raise_*_i/m/o_eyebrow: up
         for k, m in enumerate(brow):
@@ -348,9 +418,9 @@ def frame_to_faps(params, head_pose: HeadPose | None, metrics: FaceMetrics, *,
     put(38, fc.out_l * d[fc.r_brow[0], 0])
     if head_pose is not None:
         s = -1.0 if mirror else 1.0
-        put(48, math.radians(head_pose.pitch))       # head_pitch: down
-        put(49, math.radians(s * head_pose.yaw))      # head_yaw: the performer's left
-        put(50, -math.radians(s * head_pose.roll))    # head_roll: the performer's right
+        put(48, math.radians(head_pose.pitch))  # head_pitch: down
+        put(49, math.radians(s * head_pose.yaw))  # head_yaw: the performer's left
+        put(50, -math.radians(s * head_pose.roll))  # head_roll: the performer's right
     return out
 
 
@@ -423,6 +493,7 @@ def _clamp180(a: float) -> float:
 
 # --------------------------------------------------------------- writers and readers
 
+
 class FapWriter:
     """Collects frames and renders a FAP file; frames before a calibration have an empty mask.
 
@@ -431,8 +502,9 @@ class FapWriter:
     yet); each call is one frame at ``fps``.
     """
 
-    def __init__(self, calibration=None, fps: float = 30.0, name: str = "facecast", *,
-                 mirror: bool = False, out=None):
+    def __init__(
+        self, calibration=None, fps: float = 30.0, name: str = "facecast", *, mirror: bool = False, out=None
+    ):
         if not fps > 0:
             raise ValueError(f"fps must be positive, got {fps}")
         self.calibration = calibration
@@ -500,8 +572,9 @@ def fap_to_frames(text: str, calibration=None, *, mirror: bool = False):
     return [faps_to_frame(fr.values, metrics, mirror=mirror) for fr in parse_fap(text).frames]
 
 
-def fap_to_stream(text: str, calibration=None, *, mirror: bool = False,
-                  session_id: bytes = b"fapfile0", t0_us: int = 0) -> bytes:
+def fap_to_stream(
+    text: str, calibration=None, *, mirror: bool = False, session_id: bytes = b"fapfile0", t0_us: int = 0
+) -> bytes:
     """A facecast stream file (protocol.stream) playing FAP text: a calibration, then frames.
 
     So anything that plays streams (``animation-client --stream``, the VMC
@@ -518,9 +591,15 @@ def fap_to_stream(text: str, calibration=None, *, mirror: bool = False,
 
     f = parse_fap(text)
     if calibration is None:
-        calibration = CalibrationPacket.from_neutral(session_id, 0, (640, 480), STANDARD_NEUTRAL,
-                                                     tracker="fap-file", tracker_version="1",
-                                                     time_base_us=t0_us)
+        calibration = CalibrationPacket.from_neutral(
+            session_id,
+            0,
+            (640, 480),
+            STANDARD_NEUTRAL,
+            tracker="fap-file",
+            tracker_version="1",
+            time_base_us=t0_us,
+        )
     buf = io.BytesIO()
     w = StreamWriter(buf, flush_each=False)
     w.write(encode(calibration), t0_us)
@@ -534,8 +613,15 @@ def fap_to_stream(text: str, calibration=None, *, mirror: bool = False,
     return buf.getvalue()
 
 
-def stream_to_fap(binary_file, text_out, name: str = "facecast", fps: float | None = None, *,
-                  mirror: bool = False, on_truncated=None) -> FapWriter:
+def stream_to_fap(
+    binary_file,
+    text_out,
+    name: str = "facecast",
+    fps: float | None = None,
+    *,
+    mirror: bool = False,
+    on_truncated=None,
+) -> FapWriter:
     """Convert a facecast stream file (protocol.stream) to a FAP file written to ``text_out``.
 
     Frames are placed on the FAP time grid by their record times: slot

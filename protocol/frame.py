@@ -55,7 +55,7 @@ assert FRAME_FIXED.size == 32
 
 _FRAME = int(PacketType.FRAME)
 _new = tuple.__new__
-STATES_LIMIT = 3 ** N_EXPRESSION
+STATES_LIMIT = 3**N_EXPRESSION
 MISSING, MEASURED, PREDICTED = 0, 1, 2
 
 
@@ -109,12 +109,18 @@ class HeadPose:
         Raises FieldOutOfRange for a value the block cannot carry.
         """
         vals = (
-            round(self.yaw * 100), round(self.pitch * 100), round(self.roll * 100),
-            round(self.x * 10), round(self.y * 10), round(self.scale * 10000),
+            round(self.yaw * 100),
+            round(self.pitch * 100),
+            round(self.roll * 100),
+            round(self.x * 10),
+            round(self.y * 10),
+            round(self.scale * 10000),
         )
         for name, v, lo, hi in zip(
-            ("yaw", "pitch", "roll", "x", "y", "scale"), vals,
-            (-18000, -18000, -18000, -32768, -32768, 1), (18000, 18000, 18000, 32767, 32767, 65535),
+            ("yaw", "pitch", "roll", "x", "y", "scale"),
+            vals,
+            (-18000, -18000, -18000, -32768, -32768, 1),
+            (18000, 18000, 18000, 32767, 32767, 65535),
         ):
             if not lo <= v <= hi:
                 raise FieldOutOfRange(f"head_pose.{name}", getattr(self, name), _POSE_RANGES[name])
@@ -133,8 +139,12 @@ class HeadPose:
 
 
 _POSE_RANGES = {
-    "yaw": "[-180, 180] degrees", "pitch": "[-180, 180] degrees", "roll": "[-180, 180] degrees",
-    "x": "[-3276.8, 3276.7] px", "y": "[-3276.8, 3276.7] px", "scale": "(0, 6.5535]",
+    "yaw": "[-180, 180] degrees",
+    "pitch": "[-180, 180] degrees",
+    "roll": "[-180, 180] degrees",
+    "x": "[-3276.8, 3276.7] px",
+    "y": "[-3276.8, 3276.7] px",
+    "scale": "(0, 6.5535]",
 }
 
 
@@ -160,8 +170,9 @@ class FramePacket(NamedTuple):
     version: int = CURRENT_VERSION
 
     @classmethod
-    def from_params(cls, seq: int, t_us: int, epoch: int, params, predicted=None,
-                    head_pose: HeadPose | None = None) -> FramePacket:
+    def from_params(
+        cls, seq: int, t_us: int, epoch: int, params, predicted=None, head_pose: HeadPose | None = None
+    ) -> FramePacket:
         """Build a packet from full-layout parameters.
 
         Parameters
@@ -184,8 +195,7 @@ class FramePacket(NamedTuple):
         if predicted is not None:
             pr = np.asarray(predicted, dtype=bool)[list(EXPRESSION)] & ok
             pred = int(np.dot(pr, 1 << np.arange(N_EXPRESSION)))
-        return cls(seq % SEQ_MOD, t_us % TIME_MOD, epoch % EPOCH_MOD, valid, pred, q.tobytes(),
-                   head_pose)
+        return cls(seq % SEQ_MOD, t_us % TIME_MOD, epoch % EPOCH_MOD, valid, pred, q.tobytes(), head_pose)
 
     @property
     def params(self) -> list[list[float] | None]:
@@ -233,8 +243,9 @@ def encode_frame(p: FramePacket, *, with_tag: bool = True) -> bytes:
         raise FieldOutOfRange("q", p.q, "20 bytes, none equal to -128")
     pose, tag = p.head_pose, p.tag
     flags = (0 if pose is None else 1) | (2 if tag is not None or not with_tag else 0)
-    out = FRAME_FIXED.pack(0xFC, p.version, _FRAME, flags | (p.epoch << 4),
-                           p.seq, p.t_us, pack_states(p.valid, p.predicted), p.q)
+    out = FRAME_FIXED.pack(
+        0xFC, p.version, _FRAME, flags | (p.epoch << 4), p.seq, p.t_us, pack_states(p.valid, p.predicted), p.q
+    )
     if pose is not None:
         out += pose.pack()
     if with_tag and tag is not None:
@@ -272,8 +283,7 @@ def decode_frame(data: bytes, version: int) -> FramePacket:
     hi, lo = divmod(states, 243)
     vl, pl = _DEC[lo]
     vh, ph = _DEC[hi]
-    return _new(FramePacket, (seq, t_us, fe >> 4, vl | (vh << 5), pl | (ph << 5), q, pose, tag,
-                              version))
+    return _new(FramePacket, (seq, t_us, fe >> 4, vl | (vh << 5), pl | (ph << 5), q, pose, tag, version))
 
 
 def unwrap(value: int, reference: int, modulus: int) -> int:
@@ -282,4 +292,3 @@ def unwrap(value: int, reference: int, modulus: int) -> int:
     if d >= modulus // 2:
         d -= modulus
     return reference + d
-

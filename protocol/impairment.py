@@ -36,9 +36,9 @@ class Impairment:
 
     loss: float = 0.20
     duplicate: float = 0.10
-    reorder: float = 0.10          # chance a datagram is held back an extra reorder_delay
+    reorder: float = 0.10  # chance a datagram is held back an extra reorder_delay
     reorder_delay: float = 0.060
-    jitter: float = 0.050          # uniform extra delay in [0, jitter]
+    jitter: float = 0.050  # uniform extra delay in [0, jitter]
     base_delay: float = 0.0
     seed: int = 0
 
@@ -80,20 +80,19 @@ class UdpImpairmentRelay(asyncio.DatagramProtocol):
         self.transport: asyncio.DatagramTransport | None = None
         self.out: socket.socket | None = None
         self.port = 0
-        self.enabled = True   # False: forward everything untouched (for a clean phase)
+        self.enabled = True  # False: forward everything untouched (for a clean phase)
 
     async def start(self) -> UdpImpairmentRelay:
         """Bind to 127.0.0.1 on a free port (:attr:`port`) and start relaying."""
         loop = asyncio.get_running_loop()
-        self.transport, _ = await loop.create_datagram_endpoint(
-            lambda: self, local_addr=(LOOPBACK, 0))
+        self.transport, _ = await loop.create_datagram_endpoint(lambda: self, local_addr=(LOOPBACK, 0))
         self.port = self.transport.get_extra_info("sockname")[1]
         # A separate unconnected socket to send from, so forwarded datagrams come from
         # a loopback address like the daemon's own.
         self.out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.out.bind((LOOPBACK, 0))
         self.out.setblocking(False)
-        self.send_port = self.out.getsockname()[1]   # where forwarded frames come from
+        self.send_port = self.out.getsockname()[1]  # where forwarded frames come from
         return self
 
     def close(self) -> None:
@@ -153,7 +152,7 @@ class TcpRelay:
         self.server: asyncio.base_events.Server | None = None
         self.port = 0
         self.refusing = False
-        self.drop_calibrations = False   # swallow calibration pushes to the client
+        self.drop_calibrations = False  # swallow calibration pushes to the client
         self.calibrations_dropped = 0
         self.calibrations_passed = 0
         self.connections = 0
@@ -224,8 +223,7 @@ class TcpRelay:
                 self._writers.discard(w)
                 w.transport.abort()
 
-    async def _pump(self, reader, writer, rewrite_from: str | None = None,
-                    to_client: bool = False) -> None:
+    async def _pump(self, reader, writer, rewrite_from: str | None = None, to_client: bool = False) -> None:
         msgs = MessageReader() if (rewrite_from and self.udp_relay) or to_client else None
         while True:
             try:
@@ -249,8 +247,7 @@ class TcpRelay:
         # The daemon's stream is well-formed; re-frame it to see (and maybe drop) calibrations.
         out = bytearray()
         for pkt in msgs.feed(data):
-            if self.udp_relay is not None and len(pkt) >= 3 and \
-                    pkt[2] == int(protocol.PacketType.WELCOME):
+            if self.udp_relay is not None and len(pkt) >= 3 and pkt[2] == int(protocol.PacketType.WELCOME):
                 w = protocol.decode(pkt)
                 pkt = protocol.encode(dataclasses.replace(w, udp_port=self.udp_relay.send_port))
             if len(pkt) >= 3 and pkt[2] == int(protocol.PacketType.CALIBRATION):

@@ -41,12 +41,20 @@ MARKER_NAMES: tuple[str, ...] = tuple(m.name.lower() for m in Marker)
 # image-left beads are on the performer's right. Messages to the user use
 # these; wire, files and code keep the image-side indices above.
 PERFORMER_NAMES: tuple[str, ...] = (
-    "your right forehead", "your left forehead",
-    "your right eyebrow, outer end", "your right eyebrow, middle", "your right eyebrow, inner end",
-    "your left eyebrow, inner end", "your left eyebrow, middle", "your left eyebrow, outer end",
-    "your right cheekbone", "your left cheekbone",
-    "your right mouth corner", "your left mouth corner",
-    "your top lip", "your bottom lip",
+    "your right forehead",
+    "your left forehead",
+    "your right eyebrow, outer end",
+    "your right eyebrow, middle",
+    "your right eyebrow, inner end",
+    "your left eyebrow, inner end",
+    "your left eyebrow, middle",
+    "your left eyebrow, outer end",
+    "your right cheekbone",
+    "your left cheekbone",
+    "your right mouth corner",
+    "your left mouth corner",
+    "your top lip",
+    "your bottom lip",
 )
 REFERENCE: tuple[int, ...] = (0, 1, 8, 9)
 EXPRESSION: tuple[int, ...] = (2, 3, 4, 5, 6, 7, 10, 11, 12, 13)
@@ -57,28 +65,47 @@ LEFT_BROW: tuple[int, ...] = (2, 3, 4)
 RIGHT_BROW: tuple[int, ...] = (5, 6, 7)
 MOUTH: tuple[int, ...] = (10, 11, 12, 13)
 METRIC_NAMES: tuple[str, ...] = (
-    "face_width", "face_height", "forehead_height", "mouth_width", "brow_separation",
+    "face_width",
+    "face_height",
+    "forehead_height",
+    "mouth_width",
+    "brow_separation",
 )
 
 
 # A typical neutral frontal face in a 640x480 image, (x, y) in layout order. Its
 # proportions are the labelling template at calibration, the face FAP files
 # without a facecast calibration play on, and the synthetic stream's neutral.
-STANDARD_NEUTRAL = np.array([
-    [285, 150], [355, 150],                    # forehead L, R
-    [250, 195], [278, 186], [304, 192],        # left brow outer, middle, inner
-    [336, 192], [362, 186], [390, 195],        # right brow inner, middle, outer
-    [262, 262], [378, 262],                    # cheekbones
-    [290, 330], [350, 330],                    # mouth corners
-    [320, 318], [320, 344],                    # top, bottom lip
-], dtype=float)
+STANDARD_NEUTRAL = np.array(
+    [
+        [285, 150],
+        [355, 150],  # forehead L, R
+        [250, 195],
+        [278, 186],
+        [304, 192],  # left brow outer, middle, inner
+        [336, 192],
+        [362, 186],
+        [390, 195],  # right brow inner, middle, outer
+        [262, 262],
+        [378, 262],  # cheekbones
+        [290, 330],
+        [350, 330],  # mouth corners
+        [320, 318],
+        [320, 344],  # top, bottom lip
+    ],
+    dtype=float,
+)
 STANDARD_NEUTRAL.setflags(write=False)  # shared: copy before changing it
 
 
 # The bead groups as the performer names them, for "none near your mouth corners".
 PERFORMER_GROUPS: tuple[tuple[tuple[int, ...], str], ...] = (
-    ((0, 1), "your forehead"), ((2, 3, 4), "your right eyebrow"), ((5, 6, 7), "your left eyebrow"),
-    ((8, 9), "your cheekbones"), ((10, 11), "your mouth corners"), ((12, 13), "your lips"),
+    ((0, 1), "your forehead"),
+    ((2, 3, 4), "your right eyebrow"),
+    ((5, 6, 7), "your left eyebrow"),
+    ((8, 9), "your cheekbones"),
+    ((10, 11), "your mouth corners"),
+    ((12, 13), "your lips"),
 )
 
 

@@ -28,8 +28,13 @@ def encode(packet) -> bytes:
 
 def decode(data: bytes):
     """Decode one packet. Raises only :class:`ProtocolError` subclasses, for any input."""
-    if type(data) is bytes and len(data) >= 3 and data[0] == 0xFC and data[2] == _FRAME \
-            and data[1] in SUPPORTED_VERSIONS:
+    if (
+        type(data) is bytes
+        and len(data) >= 3
+        and data[0] == 0xFC
+        and data[2] == _FRAME
+        and data[1] in SUPPORTED_VERSIONS
+    ):
         return decode_frame(data, data[1])  # the hot path: skip the general header checks
     if not isinstance(data, bytes):
         try:

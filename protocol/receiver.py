@@ -26,9 +26,9 @@ from .errors import ProtocolError, Replay
 from .frame import EPOCH_MOD, TIME_MOD, FramePacket, unwrap
 from .packets import decode
 
-MAX_GAP = 64          # frames a single frame may move the window (2 s at 30 fps)
-CONFIRM = 2           # further frames that must follow a larger jump
-CONFIRM_GAP = 4       # how closely they must follow (loss allowed in between)
+MAX_GAP = 64  # frames a single frame may move the window (2 s at 30 fps)
+CONFIRM = 2  # further frames that must follow a larger jump
+CONFIRM_GAP = 4  # how closely they must follow (loss allowed in between)
 
 
 class StaleFrame(ProtocolError):
@@ -54,17 +54,19 @@ class ImplausibleJump(ProtocolError):
 
     def __init__(self, index: int, newest: int):
         self.value, self.newest = index, newest
-        super().__init__(f"frame {index} is {index - newest} frames past the newest accepted "
-                         f"frame {newest}: held until the frames after it confirm the jump")
+        super().__init__(
+            f"frame {index} is {index - newest} frames past the newest accepted "
+            f"frame {newest}: held until the frames after it confirm the jump"
+        )
 
 
 @dataclass(frozen=True, slots=True)
 class AcceptedFrame:
     packet: FramePacket
-    index: int           # extended sequence number
-    t_us: int            # unwrapped capture time, microseconds
-    calibrated: bool     # epoch matches the held calibration
-    lost: int            # frames skipped since the previous accepted one
+    index: int  # extended sequence number
+    t_us: int  # unwrapped capture time, microseconds
+    calibrated: bool  # epoch matches the held calibration
+    lost: int  # frames skipped since the previous accepted one
 
 
 class FrameReceiver:
@@ -80,24 +82,31 @@ class FrameReceiver:
         The plausible-gap rule (module docstring).
     """
 
-    def __init__(self, psk: bytes | None = None, *, max_gap: int = MAX_GAP,
-                 confirm: int = CONFIRM, confirm_gap: int = CONFIRM_GAP):
+    def __init__(
+        self,
+        psk: bytes | None = None,
+        *,
+        max_gap: int = MAX_GAP,
+        confirm: int = CONFIRM,
+        confirm_gap: int = CONFIRM_GAP,
+    ):
         self.psk = psk
         self.max_gap, self.confirm, self.confirm_gap = max_gap, confirm, confirm_gap
         self._key: bytes | None = None
         self.session_id: bytes | None = None
         self.calibration: CalibrationPacket | None = None
-        self._floor: int | None = None   # first index of the session, when known (WELCOME)
+        self._floor: int | None = None  # first index of the session, when known (WELCOME)
         self._ext = SequenceExtender()
         self._window = ReplayWindow()
-        self._jump: tuple[int, int] | None = None   # (last index, frames seen) of a held jump
+        self._jump: tuple[int, int] | None = None  # (last index, frames seen) of a held jump
         self._last_t: int | None = None
         self.accepted = 0
         self.lost = 0
         self.rejected: dict[str, int] = {}
 
-    def set_session(self, session_id: bytes, *, key: bytes | None = None,
-                    first_index: int | None = None, version: int = 2) -> None:
+    def set_session(
+        self, session_id: bytes, *, key: bytes | None = None, first_index: int | None = None, version: int = 2
+    ) -> None:
         """Start a new session: new sequence space and, with a key, a new frame key.
 
         ``key`` is the frame key of a live connection (``derive_connection_key``); without
@@ -115,8 +124,7 @@ class FrameReceiver:
         self._window = ReplayWindow()
         self._jump = None
         cal = self.calibration
-        self._last_t = (cal.time_base_us if cal is not None and cal.session_id == session_id
-                        else None)
+        self._last_t = cal.time_base_us if cal is not None and cal.session_id == session_id else None
 
     def set_calibration(self, cal: CalibrationPacket) -> None:
         # A calibration of the session already started keeps its sequence state
@@ -161,7 +169,7 @@ class FrameReceiver:
         newest = self._window.highest
         if newest >= 0 and index <= newest:
             if self._window.seen(index):
-                raise Replay(index)          # a copy of a frame already accepted
+                raise Replay(index)  # a copy of a frame already accepted
             raise StaleFrame(index, newest)  # late (playback never goes backwards)
         floor = self._floor
         if floor is not None and index < floor:

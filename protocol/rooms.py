@@ -58,8 +58,10 @@ class RoomError(ValueError):
 def check_name(kind: str, name: str) -> str:
     """``name`` when it is a valid room or performer name (``kind`` says which), else RoomError."""
     if not isinstance(name, str) or not NAME_RE.fullmatch(name):
-        raise RoomError(f"{kind} name {name!r}: use 1 to 64 letters, digits, '-' or '_' "
-                        "(it becomes part of a NATS subject)")
+        raise RoomError(
+            f"{kind} name {name!r}: use 1 to 64 letters, digits, '-' or '_' "
+            "(it becomes part of a NATS subject)"
+        )
     return name
 
 
@@ -129,8 +131,10 @@ def check_proof(frame_key: bytes, nonce: bytes, index: int, packet: bytes, heade
         got_b = b""
     want = calibration_proof(frame_key, nonce, index, packet)
     if not hmac.compare_digest(want, got_b):
-        raise BadProof("calibration proof is missing or wrong: the message was not signed with "
-                       "this key (wrong --psk-file, or altered on the way)")
+        raise BadProof(
+            "calibration proof is missing or wrong: the message was not signed with "
+            "this key (wrong --psk-file, or altered on the way)"
+        )
 
 
 class RoomReceiver(FrameReceiver):
@@ -152,8 +156,9 @@ class RoomReceiver(FrameReceiver):
         """Start the next set_session of ``session_id`` at frame ``index`` (a calibration's)."""
         self._expected = (session_id, index)
 
-    def set_session(self, session_id: bytes, *, key: bytes | None = None,
-                    first_index: int | None = None, version: int = 2) -> None:
+    def set_session(
+        self, session_id: bytes, *, key: bytes | None = None, first_index: int | None = None, version: int = 2
+    ) -> None:
         """As FrameReceiver.set_session, starting at the index :meth:`expect` gave for this
         session when ``first_index`` is not given."""
         exp = self._expected
@@ -200,15 +205,14 @@ def parse_room_url(text: str, what: str = "--connect") -> RoomUrl:
 
 
 def _parse(text: str, what: str, need_room: bool) -> RoomUrl:
-    example = ("nats://HOST:4222/ROOM[/PERFORMER]" if need_room else "nats://HOST:4222")
+    example = "nats://HOST:4222/ROOM[/PERFORMER]" if need_room else "nats://HOST:4222"
     try:
         u = urlsplit(text)
         port = u.port
     except ValueError as e:
         raise RoomError(f"{what} {_safe(text)!r}: not a NATS URL ({e}); give {example}") from None
     if u.scheme not in SCHEMES:
-        raise RoomError(f"{what} {_safe(text)!r}: the scheme must be nats:// (or tls://); "
-                        f"give {example}")
+        raise RoomError(f"{what} {_safe(text)!r}: the scheme must be nats:// (or tls://); give {example}")
     if not u.hostname:
         raise RoomError(f"{what} {_safe(text)!r}: no host; give {example}")
     if port == 0:
@@ -218,14 +222,17 @@ def _parse(text: str, what: str, need_room: bool) -> RoomUrl:
     parts = [p for p in u.path.split("/") if p]
     if need_room:
         if not 1 <= len(parts) <= 2:
-            raise RoomError(f"{what} {_safe(text)!r}: name the room (and optionally the "
-                            f"performer) in the path: {example}")
+            raise RoomError(
+                f"{what} {_safe(text)!r}: name the room (and optionally the performer) in the path: {example}"
+            )
         room = check_name("room", parts[0])
         performer = check_name("performer", parts[1]) if len(parts) == 2 else None
     else:
         if parts:
-            raise RoomError(f"{what} {_safe(text)!r}: the broker URL has no path; give the "
-                            f"room with --room NAME: {example}")
+            raise RoomError(
+                f"{what} {_safe(text)!r}: the broker URL has no path; give the "
+                f"room with --room NAME: {example}"
+            )
         room, performer = "", None
     user = unquote(u.username) if u.username else None
     password = unquote(u.password) if u.password else None
@@ -248,15 +255,20 @@ def _safe(text: str) -> str:
 # where every local user can read them in the process list), or from the URL's
 # user:password part for quick tests.
 
+
 def add_nats_arguments(parser) -> None:
     """Add the broker credential options (user, password, token, creds files) to ``parser``."""
     g = parser.add_argument_group("NATS broker credentials (docs/security.md)")
-    g.add_argument("--nats-user", metavar="USER", help="broker user name (password from "
-                   "--nats-password-file)")
+    g.add_argument(
+        "--nats-user", metavar="USER", help="broker user name (password from --nats-password-file)"
+    )
     g.add_argument("--nats-password-file", metavar="FILE", help="file holding the broker password")
     g.add_argument("--nats-token-file", metavar="FILE", help="file holding a broker token")
-    g.add_argument("--nats-creds", metavar="FILE", help="NATS credentials file (user JWT and nkey "
-                   "seed, as written by nsc)")
+    g.add_argument(
+        "--nats-creds",
+        metavar="FILE",
+        help="NATS credentials file (user JWT and nkey seed, as written by nsc)",
+    )
     g.add_argument("--nats-nkey", metavar="FILE", help="file holding a user nkey seed (SU...)")
 
 
@@ -271,8 +283,9 @@ def _read_secret(option: str, path: str) -> str:
     except UnicodeDecodeError:
         raise RoomError(f"{option} {path}: not a text file") from None
     if not text or len(data) > 65536:
-        raise RoomError(f"{option} {path}: {'empty' if not text else 'too large'}; put the secret "
-                        "in it on one line")
+        raise RoomError(
+            f"{option} {path}: {'empty' if not text else 'too large'}; put the secret in it on one line"
+        )
     return text
 
 
@@ -284,13 +297,20 @@ def connect_options(url: RoomUrl, args) -> dict:
     token_file = getattr(args, "nats_token_file", None)
     creds = getattr(args, "nats_creds", None)
     nkey = getattr(args, "nats_nkey", None)
-    given = [n for n, v in (("--nats-user", user or pw_file), ("--nats-token-file", token_file),
-                            ("--nats-creds", creds), ("--nats-nkey", nkey)) if v]
+    given = [
+        n
+        for n, v in (
+            ("--nats-user", user or pw_file),
+            ("--nats-token-file", token_file),
+            ("--nats-creds", creds),
+            ("--nats-nkey", nkey),
+        )
+        if v
+    ]
     if url.user and given:
         raise RoomError(f"the URL names a user and {given[0]} was given too: use one of them")
     if len(given) > 1:
-        raise RoomError(f"{given[0]} and {given[1]} exclude each other: give one kind of "
-                        "broker credential")
+        raise RoomError(f"{given[0]} and {given[1]} exclude each other: give one kind of broker credential")
     if url.user is not None:
         if url.password is not None:
             opts["user"], opts["password"] = url.user, url.password
@@ -305,8 +325,10 @@ def connect_options(url: RoomUrl, args) -> dict:
     elif creds:
         text = _read_secret("--nats-creds", creds)
         if "BEGIN NATS USER JWT" not in text or "BEGIN USER NKEY SEED" not in text:
-            raise RoomError(f"--nats-creds {creds}: not a NATS credentials file (it needs the "
-                            "user JWT and the nkey seed blocks nsc writes)")
+            raise RoomError(
+                f"--nats-creds {creds}: not a NATS credentials file (it needs the "
+                "user JWT and the nkey seed blocks nsc writes)"
+            )
         opts["user_credentials"] = creds
     elif nkey:
         seed = _read_secret("--nats-nkey", nkey)

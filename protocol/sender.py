@@ -64,8 +64,7 @@ class OutgoingFrame:
         data = self._stream
         if data is None:
             signer = self._stream_signer
-            data = self._stream = self.body if signer is None else signer.sign(self.index,
-                                                                                 self.body)
+            data = self._stream = self.body if signer is None else signer.sign(self.index, self.body)
         return data
 
 
@@ -90,10 +89,9 @@ class FrameSender:
             raise ValueError(f"first_index must be >= 0, got {first_index}")
         self.session_id = session_id
         self.psk = psk
-        self._stream_signer = (FrameSigner(derive_stream_key(psk, session_id))
-                               if psk is not None else None)
+        self._stream_signer = FrameSigner(derive_stream_key(psk, session_id)) if psk is not None else None
         self._next = first_index
-        self.sent = 0   # frames numbered by this sender
+        self.sent = 0  # frames numbered by this sender
 
     @property
     def keyed(self) -> bool:
@@ -119,6 +117,7 @@ class FrameSender:
         index = self._next
         self._next = index + 1
         self.sent += 1
-        body = encode_frame(packet._replace(seq=index % SEQ_MOD, tag=None),
-                            with_tag=self._stream_signer is None)
+        body = encode_frame(
+            packet._replace(seq=index % SEQ_MOD, tag=None), with_tag=self._stream_signer is None
+        )
         return OutgoingFrame(index, body, self._stream_signer)

@@ -128,8 +128,11 @@ class Hello(SessionMessage):
     @classmethod
     def from_fields(cls, f: Fields) -> Hello:
         vs = f.list("versions")
-        if not vs or len(vs) > 64 or not all(isinstance(v, int) and not isinstance(v, bool)
-                                             and 0 < v < 256 for v in vs):
+        if (
+            not vs
+            or len(vs) > 64
+            or not all(isinstance(v, int) and not isinstance(v, bool) and 0 < v < 256 for v in vs)
+        ):
             raise FieldOutOfRange("versions", vs, "1 to 64 versions in [1, 255]")
         return cls(tuple(vs), f.bytes("nonce", NONCE_SIZE), f.str("peer", optional=True))
 
@@ -153,10 +156,15 @@ class Welcome(SessionMessage):
     udp_port: int = 0
 
     def body(self) -> dict[str, Any]:
-        body: dict[str, Any] = {"version": self.version, "sid": self.session_id,
-                                "nonce": self.nonce, "auth": self.auth, "peer": self.peer}
+        body: dict[str, Any] = {
+            "version": self.version,
+            "sid": self.session_id,
+            "nonce": self.nonce,
+            "auth": self.auth,
+            "peer": self.peer,
+        }
         if self.version >= 2:
-            if not 0 <= self.first_index < 2 ** 63:
+            if not 0 <= self.first_index < 2**63:
                 raise FieldOutOfRange("index", self.first_index, "[0, 2**63 - 1]")
             _check_port("udp", self.udp_port)
             body["index"], body["udp"] = self.first_index, self.udp_port
@@ -165,11 +173,19 @@ class Welcome(SessionMessage):
     @classmethod
     def from_fields(cls, f: Fields) -> Welcome:
         v = f.int("version", 1, 255)
-        w = cls(v, f.bytes("sid", 8), f.bytes("nonce", NONCE_SIZE), f.bool("auth"),
-                f.str("peer", optional=True))
+        w = cls(
+            v, f.bytes("sid", 8), f.bytes("nonce", NONCE_SIZE), f.bool("auth"), f.str("peer", optional=True)
+        )
         if v >= 2:
-            w = cls(w.version, w.session_id, w.nonce, w.auth, w.peer,
-                    f.int("index", 0, 2 ** 63 - 1), f.int("udp", 1, 65535))
+            w = cls(
+                w.version,
+                w.session_id,
+                w.nonce,
+                w.auth,
+                w.peer,
+                f.int("index", 0, 2**63 - 1),
+                f.int("udp", 1, 65535),
+            )
         return w
 
 
@@ -352,7 +368,7 @@ class MessageReader:
                 raise MessageTooLarge(n, self.max_size)
             if end - pos < LENGTH.size + n:
                 break
-            out.append(bytes(buf[pos + LENGTH.size:pos + LENGTH.size + n]))
+            out.append(bytes(buf[pos + LENGTH.size : pos + LENGTH.size + n]))
             pos += LENGTH.size + n
         if pos:
             del buf[:pos]  # once per feed: a batch of thousands costs one move, not thousands

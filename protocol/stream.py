@@ -106,8 +106,9 @@ def iter_records(f: BinaryIO) -> Iterator[StreamRecord]:
         if not 0 < n <= MAX_RECORD:
             raise FieldOutOfRange(f"record length at byte {offset}", n, f"[1, {MAX_RECORD}]")
         if t_us >= MAX_TIME_US:
-            raise FieldOutOfRange(f"send time of record {count} at byte {offset}", t_us,
-                                  "[0, 2**53) microseconds")
+            raise FieldOutOfRange(
+                f"send time of record {count} at byte {offset}", t_us, "[0, 2**53) microseconds"
+            )
         data = _read_exact(f, n)
         if len(data) < n:
             raise StreamTruncated(offset, RECORD.size + n, RECORD.size + len(data), count)

@@ -38,14 +38,22 @@ def cases() -> dict[str, object]:
         "frame_minimal": frame,
         "frame_predicted_missing": p.FramePacket.from_params(65535, 2**32 - 1, 15, part, predicted),
         "frame_head_pose": p.FramePacket.from_params(
-            7, 1_000_000, 1, params, None, HeadPose(-12.5, 3.25, 0.5, 14.2, -7.1, 1.0625)),
+            7, 1_000_000, 1, params, None, HeadPose(-12.5, 3.25, 0.5, 14.2, -7.1, 1.0625)
+        ),
         "frame_auth": p.FramePacket.from_params(9, 2_000_000, 2, params)._replace(tag=bytes(range(8))),
         "calibration": p.CalibrationPacket.from_neutral(
-            SID, 4, (640, 480), NEUTRAL, tracker="facecast-tracker", tracker_version="0.1.0",
-            time_base_us=1_700_000_000_000_000),
+            SID,
+            4,
+            (640, 480),
+            NEUTRAL,
+            tracker="facecast-tracker",
+            tracker_version="0.1.0",
+            time_base_us=1_700_000_000_000_000,
+        ),
         "hello": p.Hello((2,), NONCE_C, "animation-client 0.1.0"),
-        "welcome": p.Welcome(2, SID, NONCE_S, True, "tracker-server 0.1.0",
-                             first_index=3 * 65536 + 17, udp_port=40123),
+        "welcome": p.Welcome(
+            2, SID, NONCE_S, True, "tracker-server 0.1.0", first_index=3 * 65536 + 17, udp_port=40123
+        ),
         "auth": p.Auth(bytes(range(32))),
         "auth_ok": p.AuthOk(bytes(range(32, 64))),
         "subscribe": p.Subscribe(40404),

@@ -24,6 +24,7 @@ MAGIC_BYTES = bytes([MAGIC])
 
 class Version(IntEnum):
     """Protocol versions; the header's second byte."""
+
     V1 = 1
     # v2: per-connection frame keys from both handshake nonces, frame tags over the
     # daemon's full 64-bit frame counter, carried (with the daemon's UDP port) in WELCOME.
@@ -41,6 +42,7 @@ SESSION_VERSIONS: tuple[int, ...] = (int(Version.V2),)
 
 class PacketType(IntEnum):
     """Packet types; the header's third byte (docs/protocol.md has each layout)."""
+
     FRAME = 0x01
     CALIBRATION = 0x02
     # Session messages (TCP side).

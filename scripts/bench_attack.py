@@ -22,11 +22,10 @@ import sys
 import time
 
 import numpy as np
+from bench_daemon import start_daemon  # scripts/bench_daemon.py, beside this script
 
 import protocol
-from bench_daemon import start_daemon  # scripts/bench_daemon.py, beside this script
 from protocol import MessageReader, frame_message
-
 
 HELLO = frame_message(protocol.encode(protocol.Hello(nonce=bytes(16), peer="bench")))
 ASK = frame_message(protocol.encode(protocol.StatusRequest()))
@@ -37,7 +36,7 @@ async def handshake_ms(port: int) -> float:
     t0 = time.perf_counter()
     try:
         r, w = await asyncio.wait_for(asyncio.open_connection("127.0.0.1", port), 10)
-    except (OSError, asyncio.TimeoutError):
+    except (TimeoutError, OSError):
         return float("inf")
     w.write(frame_message(protocol.encode(protocol.Hello(nonce=os.urandom(16), peer="bench"))))
     mr = MessageReader()
@@ -49,8 +48,8 @@ async def handshake_ms(port: int) -> float:
             for chunk in mr.feed(data):
                 if isinstance(protocol.decode(chunk), protocol.Welcome):
                     return (time.perf_counter() - t0) * 1e3
-    except (OSError, asyncio.TimeoutError):
-        return float("inf")   # no WELCOME within 10 s (counted as over 100 ms)
+    except (TimeoutError, OSError):
+        return float("inf")  # no WELCOME within 10 s (counted as over 100 ms)
     finally:
         w.close()
 
@@ -73,7 +72,7 @@ async def attacker(port: int, stop: asyncio.Event, tally: dict) -> None:
                 if not data:
                     break
                 tally["reply_bytes"] += len(data)
-        except (asyncio.TimeoutError, ConnectionError):
+        except (TimeoutError, ConnectionError):
             pass
         w.close()
 
@@ -88,9 +87,11 @@ async def measure(port: int, n: int) -> list[float]:
 
 def summary(ms: list[float]) -> str:
     a = np.asarray(ms)
-    a = np.where(np.isfinite(a), a, 10_000.0)   # a handshake that never completed: 10 s
-    return (f"p50 {np.percentile(a, 50):7.2f} ms  p99 {np.percentile(a, 99):7.2f} ms  "
-            f"max {a.max():7.2f} ms  over 100 ms: {(a > 100).sum()} of {len(a)}")
+    a = np.where(np.isfinite(a), a, 10_000.0)  # a handshake that never completed: 10 s
+    return (
+        f"p50 {np.percentile(a, 50):7.2f} ms  p99 {np.percentile(a, 99):7.2f} ms  "
+        f"max {a.max():7.2f} ms  over 100 ms: {(a > 100).sum()} of {len(a)}"
+    )
 
 
 async def attack(port: int, n: int, seconds: float) -> None:
@@ -108,9 +109,17 @@ async def run(port: int, args) -> int:
     base = await measure(port, args.handshakes)
     seconds = 1.0 + args.handshakes * 0.15
     proc = await asyncio.create_subprocess_exec(
-        sys.executable, __file__, "--attack-port", str(port), "--attackers", str(args.attackers),
-        "--attack-seconds", str(seconds), stdout=asyncio.subprocess.PIPE)
-    await asyncio.sleep(0.8)   # the attack is under way
+        sys.executable,
+        __file__,
+        "--attack-port",
+        str(port),
+        "--attackers",
+        str(args.attackers),
+        "--attack-seconds",
+        str(seconds),
+        stdout=asyncio.subprocess.PIPE,
+    )
+    await asyncio.sleep(0.8)  # the attack is under way
     t0 = time.monotonic()
     under = await measure(port, args.handshakes)
     took = time.monotonic() - t0
@@ -118,15 +127,19 @@ async def run(port: int, args) -> int:
     if proc.returncode:
         raise SystemExit("the attacker process failed")
     tally = {k: int(v) for k, v in (kv.split("=") for kv in out.decode().split())}
-    print(f"daemon: {'real tracker' if args.real else 'stand-in tracker'}, "
-          f"{args.attackers} attackers, {args.handshakes} fresh handshakes per phase")
+    print(
+        f"daemon: {'real tracker' if args.real else 'stand-in tracker'}, "
+        f"{args.attackers} attackers, {args.handshakes} fresh handshakes per phase"
+    )
     print(f"  baseline (no attack)  {summary(base)}")
     print(f"  under attack          {summary(under)}")
     p99 = [np.percentile(np.where(np.isfinite(x), x, 10_000.0), 99) for x in (under, base)]
     print(f"  ratio p99 attack/baseline: {p99[0] / p99[1]:.2f}")
-    print(f"  attack: {tally['connections']} connections, {tally['requests']:,} STATUS_REQUESTs "
-          f"sent in {seconds:.1f} s (handshakes measured over {took:.1f} s of it), "
-          f"{tally['reply_bytes']:,} bytes of replies received")
+    print(
+        f"  attack: {tally['connections']} connections, {tally['requests']:,} STATUS_REQUESTs "
+        f"sent in {seconds:.1f} s (handshakes measured over {took:.1f} s of it), "
+        f"{tally['reply_bytes']:,} bytes of replies received"
+    )
     return 0
 
 

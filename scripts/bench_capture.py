@@ -66,24 +66,30 @@ class Size:
         images = [f.image for f in perf]
         per_row = -(-size[0] // 16)
         enc = {}
-        for name, rst in (("MJPG", 0), ("MJPG, restart every MCU row", per_row),
-                          ("MJPG, restart every 4 MCUs", 4)):
+        for name, rst in (
+            ("MJPG", 0),
+            ("MJPG, restart every MCU row", per_row),
+            ("MJPG, restart every 4 MCUs", 4),
+        ):
             p = [cv2.IMWRITE_JPEG_QUALITY, QUALITY] + ([cv2.IMWRITE_JPEG_RST_INTERVAL, rst] if rst else [])
             enc[name] = [cv2.imencode(".jpg", im, p)[1].tobytes() for im in images]
         self.jpeg = enc
         self.yuyv = [bgr_to_yuyv(im) for im in images]
-        self.decoded = [cv2.imdecode(np.frombuffer(d, np.uint8), cv2.IMREAD_COLOR)
-                        for d in enc["MJPG"]]
+        self.decoded = [cv2.imdecode(np.frombuffer(d, np.uint8), cv2.IMREAD_COLOR) for d in enc["MJPG"]]
         # (label, frame maker); the frame maker turns frame i into what Pipeline.process takes
         self.methods = [
-            ("baseline: cv2.imdecode + tracker", lambda i: cv2.imdecode(
-                np.frombuffer(self.jpeg["MJPG"][i], np.uint8), cv2.IMREAD_COLOR)),
+            (
+                "baseline: cv2.imdecode + tracker",
+                lambda i: cv2.imdecode(np.frombuffer(self.jpeg["MJPG"][i], np.uint8), cv2.IMREAD_COLOR),
+            ),
         ]
         for name in enc:
-            self.methods.append((f"{name}: decoded where tracked",
-                                 lambda i, name=name: frames.JpegFrame(self.jpeg[name][i])))
-        self.methods.append(("YUYV: converted whole", lambda i: cv2.cvtColor(
-            self.yuyv[i], cv2.COLOR_YUV2BGR_YUYV)))
+            self.methods.append(
+                (f"{name}: decoded where tracked", lambda i, name=name: frames.JpegFrame(self.jpeg[name][i]))
+            )
+        self.methods.append(
+            ("YUYV: converted whole", lambda i: cv2.cvtColor(self.yuyv[i], cv2.COLOR_YUV2BGR_YUYV))
+        )
         self.methods.append(("YUYV: converted where tracked", lambda i: frames.YuyvFrame(self.yuyv[i])))
         self.methods.append(("tracking alone (decoded beforehand)", lambda i: self.decoded[i]))
         self.pipes = {}
@@ -118,8 +124,12 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     cv2.setNumThreads(1)
     sizes = [tuple(int(v) for v in s.split("x")) for s in a.sizes.split(",")]
-    print(f"bench_capture: rendering and encoding {a.frames} frames at "
-          f"{', '.join(f'{w}x{h}' for w, h in sizes)}", file=sys.stderr, flush=True)
+    print(
+        f"bench_capture: rendering and encoding {a.frames} frames at "
+        f"{', '.join(f'{w}x{h}' for w, h in sizes)}",
+        file=sys.stderr,
+        flush=True,
+    )
     runs = [Size(s, a.frames) for s in sizes]
     fwd = list(range(1, a.frames))
     for rep in range(a.repeat):
@@ -128,32 +138,41 @@ def main(argv=None) -> int:
             for label, make in run.methods:
                 run.block(label, make, order)
     load = os.getloadavg()
-    print(f"Machine: {os.cpu_count()} CPUs, load average {load[0]:.1f} / {load[1]:.1f} / "
-          f"{load[2]:.1f} (1/5/15 min) at the end; decoder: "
-          f"{'simplejpeg ' + frames.simplejpeg.__version__ if frames.simplejpeg else 'cv2.imdecode'}; "
-          f"{a.frames - 1} frames x {a.repeat}, median process CPU per frame, OpenCV on one thread.")
+    print(
+        f"Machine: {os.cpu_count()} CPUs, load average {load[0]:.1f} / {load[1]:.1f} / "
+        f"{load[2]:.1f} (1/5/15 min) at the end; decoder: "
+        f"{'simplejpeg ' + frames.simplejpeg.__version__ if frames.simplejpeg else 'cv2.imdecode'}; "
+        f"{a.frames - 1} frames x {a.repeat}, median process CPU per frame, OpenCV on one thread."
+    )
     print()
-    print("| size | path | bytes per frame | CPU ms per frame (median) | x baseline | "
-          "largest marker difference from a whole decode, px | frames decoded in part / whole / again |")
+    print(
+        "| size | path | bytes per frame | CPU ms per frame (median) | x baseline | "
+        "largest marker difference from a whole decode, px | frames decoded in part / whole / again |"
+    )
     print("|---|---|---|---|---|---|---|")
     for run in runs:
         base = float(np.median(run.cpu[run.methods[0][0]]))
         for label, _ in run.methods:
             # the same pixels, decoded whole, are the reference: the JPEG's or the YUYV's
-            ref = run.markers["YUYV: converted whole" if label.startswith("YUYV")
-                              else run.methods[0][0]]
+            ref = run.markers["YUYV: converted whole" if label.startswith("YUYV") else run.methods[0][0]]
             ms = float(np.median(run.cpu[label])) * 1e3
-            diff = max(float(np.nanmax(np.abs(run.markers[label][i] - ref[i]), initial=0.0))
-                       for i in ref)
+            diff = max(float(np.nanmax(np.abs(run.markers[label][i] - ref[i]), initial=0.0)) for i in ref)
             name = label.split(":")[0]
-            nbytes = (f"{np.mean([len(d) for d in run.jpeg[name]]):,.0f}" if name in run.jpeg
-                      else f"{run.size[0] * run.size[1] * 2:,}" if name == "YUYV"
-                      else f"{np.mean([len(d) for d in run.jpeg['MJPG']]):,.0f}" if "baseline" in label
-                      else "-")
+            nbytes = (
+                f"{np.mean([len(d) for d in run.jpeg[name]]):,.0f}"
+                if name in run.jpeg
+                else f"{run.size[0] * run.size[1] * 2:,}"
+                if name == "YUYV"
+                else f"{np.mean([len(d) for d in run.jpeg['MJPG']]):,.0f}"
+                if "baseline" in label
+                else "-"
+            )
             rd = run.pipes[label].regions
             counts = f"{rd.partial} / {rd.whole} / {rd.retried}"
-            print(f"| {run.size[0]}x{run.size[1]} | {label} | {nbytes} | {ms:.2f} | "
-                  f"{ms / (base * 1e3):.2f} | {diff:.3f} | {counts} |")
+            print(
+                f"| {run.size[0]}x{run.size[1]} | {label} | {nbytes} | {ms:.2f} | "
+                f"{ms / (base * 1e3):.2f} | {diff:.3f} | {counts} |"
+            )
         bad = {lab: st for lab, st in run.statuses.items() if set(st) != {"tracked"}}
         if bad:
             print(f"bench_capture: not every frame tracked at {run.size}: {bad}", file=sys.stderr)

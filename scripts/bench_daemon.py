@@ -41,9 +41,16 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from processes import wait_listening  # noqa: E402
+
 from protocol import FrameReceiver, ProtocolError  # noqa: E402
-from protocol.connection import (CalibrationReceived, ClientSession, ErrorReceived,  # noqa: E402
-                                 Failed, Ready, StatusReceived)
+from protocol.connection import (
+    CalibrationReceived,
+    ClientSession,
+    ErrorReceived,  # noqa: E402
+    Failed,
+    Ready,
+    StatusReceived,
+)
 
 FAKE_DAEMON = r"""
 import asyncio, sys
@@ -61,14 +68,27 @@ asyncio.run(serve(d))
 def start_daemon(args) -> tuple[subprocess.Popen, int]:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     if args.network_only:
-        code = FAKE_DAEMON.format(root=str(ROOT), tests=str(ROOT / "tests"),
-                                  delay=args.send_delay)
+        code = FAKE_DAEMON.format(root=str(ROOT), tests=str(ROOT / "tests"), delay=args.send_delay)
         cmd = [sys.executable, "-c", code]
     else:
-        cmd = [sys.executable, "-m", "tracker_server", "--log-level", "WARNING", "serve",
-               "--source", f"synthetic:{args.scenario}", "--fps", "30",
-               "--listen", "127.0.0.1:0", "--max-clients", "256",
-               "--send-delay", str(args.send_delay)]
+        cmd = [
+            sys.executable,
+            "-m",
+            "tracker_server",
+            "--log-level",
+            "WARNING",
+            "serve",
+            "--source",
+            f"synthetic:{args.scenario}",
+            "--fps",
+            "30",
+            "--listen",
+            "127.0.0.1:0",
+            "--max-clients",
+            "256",
+            "--send-delay",
+            str(args.send_delay),
+        ]
     p = subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE, text=True)
     port = wait_listening(p, 60)
     if port is not None:
@@ -118,8 +138,7 @@ class Client(asyncio.DatagramProtocol):
                     return
                 for ev in self.session.receive_data(data):
                     if isinstance(ev, Ready):
-                        self.receiver.set_session(ev.session_id, key=ev.frame_key,
-                                                  first_index=ev.first_index)
+                        self.receiver.set_session(ev.session_id, key=ev.frame_key, first_index=ev.first_index)
                         self.session.subscribe(self.udp_port)
                     elif isinstance(ev, CalibrationReceived):
                         self.receiver.set_calibration(ev.packet())
@@ -129,8 +148,7 @@ class Client(asyncio.DatagramProtocol):
                         self.error = ev
                         print(f"bench client refused: {ev.message}", file=sys.stderr)
                     elif isinstance(ev, ErrorReceived):
-                        print(f"bench client: daemon error {ev.code}: {ev.reason}",
-                              file=sys.stderr)
+                        print(f"bench client: daemon error {ev.code}: {ev.reason}", file=sys.stderr)
                 self.writer.write(self.session.data_to_send())
         except (ConnectionError, ProtocolError) as e:
             self.error = e
@@ -179,13 +197,21 @@ async def run_config(args, n: int) -> dict:
         for c in clients:
             c.close()
         return {
-            "clients": n, "frames": frames, "window": hi - lo + 1, "end": end_idx,
-            "fps": s1["fps"], "jitter": s1["send_jitter_ms"], "latency": s1["send_latency_ms"],
-            "first": s1["fanout_first_ms"], "process": s1["process_ms"],
-            "cpu_ms": cpu * 1e3, "lost_max": max(lost), "lost_total": sum(lost),
+            "clients": n,
+            "frames": frames,
+            "window": hi - lo + 1,
+            "end": end_idx,
+            "fps": s1["fps"],
+            "jitter": s1["send_jitter_ms"],
+            "latency": s1["send_latency_ms"],
+            "first": s1["fanout_first_ms"],
+            "process": s1["process_ms"],
+            "cpu_ms": cpu * 1e3,
+            "lost_max": max(lost),
+            "lost_total": sum(lost),
             "rejected": sum(c.rejected for c in clients),
-            "late": s1["frames"]["late"] - s0["frames"]["late"], "dropped": s1["frames"]["dropped"]
-            - s0["frames"]["dropped"],
+            "late": s1["frames"]["late"] - s0["frames"]["late"],
+            "dropped": s1["frames"]["dropped"] - s0["frames"]["dropped"],
             "rx_jitter": (float(np.percentile(rj, 50)), float(np.percentile(rj, 99))),
             "rx_latency": float(np.median(lat)),
             "floor": floor,
@@ -216,6 +242,7 @@ def timer_floor(seconds: float, fps: float = 30.0) -> tuple[float, float]:
 def render_cost(scenario: str, n: int = 60) -> float:
     """CPU ms per frame of rendering the synthetic performer (part of the daemon's CPU)."""
     from tracker_server.synthetic.performer import SyntheticPerformer
+
     perf = SyntheticPerformer(scenario, fps=30.0)
     perf.frame(0)
     t0 = time.process_time()
@@ -227,50 +254,79 @@ def render_cost(scenario: str, n: int = 60) -> float:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--clients", type=int, nargs="+", default=[1, 10, 100])
-    ap.add_argument("--seconds", type=float, default=36.0,
-                    help="measurement window per client count (>= 34 s fills the daemon's "
-                         "1024-frame jitter window with steady-state frames only)")
+    ap.add_argument(
+        "--seconds",
+        type=float,
+        default=36.0,
+        help="measurement window per client count (>= 34 s fills the daemon's "
+        "1024-frame jitter window with steady-state frames only)",
+    )
     ap.add_argument("--scenario", default="demo")
-    ap.add_argument("--send-delay", type=float, default=0.0, metavar="MS",
-                    help="the daemon's --send-delay (0: send as soon as tracked)")
-    ap.add_argument("--network-only", action="store_true",
-                    help="daemon with the tests' stand-in tracker (8x8 frames): network cost only")
+    ap.add_argument(
+        "--send-delay",
+        type=float,
+        default=0.0,
+        metavar="MS",
+        help="the daemon's --send-delay (0: send as soon as tracked)",
+    )
+    ap.add_argument(
+        "--network-only",
+        action="store_true",
+        help="daemon with the tests' stand-in tracker (8x8 frames): network cost only",
+    )
     args = ap.parse_args(argv)
-    kind = "network only (stand-in tracker)" if args.network_only else \
-        f"real tracker, synthetic:{args.scenario}"
-    print(f"bench_daemon: {kind}, 30 frames/s, loopback, {args.seconds:.0f} s per run, "
-          f"send delay {args.send_delay:g} ms")
-    print("baseline per run: the timer floor, a thread in this process sleeping to a 30 fps "
-          "clock during the same window (the machine's scheduling noise)")
+    kind = (
+        "network only (stand-in tracker)" if args.network_only else f"real tracker, synthetic:{args.scenario}"
+    )
+    print(
+        f"bench_daemon: {kind}, 30 frames/s, loopback, {args.seconds:.0f} s per run, "
+        f"send delay {args.send_delay:g} ms"
+    )
+    print(
+        "baseline per run: the timer floor, a thread in this process sleeping to a 30 fps "
+        "clock during the same window (the machine's scheduling noise)"
+    )
     if not args.network_only:
-        print(f"baseline: rendering a synthetic:{args.scenario} frame costs "
-              f"{render_cost(args.scenario):.2f} ms CPU (this process; the daemon's capture "
-              "thread does the same)")
+        print(
+            f"baseline: rendering a synthetic:{args.scenario} frame costs "
+            f"{render_cost(args.scenario):.2f} ms CPU (this process; the daemon's capture "
+            "thread does the same)"
+        )
     rows = []
     for n in args.clients:
         r = asyncio.run(run_config(args, n))
         rows.append(r)
-        print(f"clients {n:4d}: frames {r['frames']:5d} fps {r['fps']:5.1f} | send jitter p50 "
-              f"{r['jitter']['p50']:.3f} p99 {r['jitter']['p99']:.3f} ms | latency capture->last "
-              f"send p50 {r['latency']['p50']:.2f} p99 {r['latency']['p99']:.2f} ms (first "
-              f"p50 {r['first']['p50']:.2f}) | tracker p50 {r['process']['p50']:.2f} ms | CPU "
-              f"{r['cpu_ms']:.2f} ms/frame | lost per client max {r['lost_max']} (total "
-              f"{r['lost_total']} of {r['window']}x{n}) rejected {r['rejected']} | capture "
-              f"dropped {r['dropped']} late {r['late']} | rx jitter p50 {r['rx_jitter'][0]:.3f} p99 "
-              f"{r['rx_jitter'][1]:.3f} ms | timer floor p50 {r['floor'][0]:.3f} p99 "
-              f"{r['floor'][1]:.3f} ms", flush=True)
+        print(
+            f"clients {n:4d}: frames {r['frames']:5d} fps {r['fps']:5.1f} | send jitter p50 "
+            f"{r['jitter']['p50']:.3f} p99 {r['jitter']['p99']:.3f} ms | latency capture->last "
+            f"send p50 {r['latency']['p50']:.2f} p99 {r['latency']['p99']:.2f} ms (first "
+            f"p50 {r['first']['p50']:.2f}) | tracker p50 {r['process']['p50']:.2f} ms | CPU "
+            f"{r['cpu_ms']:.2f} ms/frame | lost per client max {r['lost_max']} (total "
+            f"{r['lost_total']} of {r['window']}x{n}) rejected {r['rejected']} | capture "
+            f"dropped {r['dropped']} late {r['late']} | rx jitter p50 {r['rx_jitter'][0]:.3f} p99 "
+            f"{r['rx_jitter'][1]:.3f} ms | timer floor p50 {r['floor'][0]:.3f} p99 "
+            f"{r['floor'][1]:.3f} ms",
+            flush=True,
+        )
     base = rows[0]
-    print("ratios against the first run "
-          f"({base['clients']} client{'s' if base['clients'] != 1 else ''}) and the timer floor:")
+    print(
+        "ratios against the first run "
+        f"({base['clients']} client{'s' if base['clients'] != 1 else ''}) and the timer floor:"
+    )
     for r in rows:
-        marginal = ((r["cpu_ms"] - base["cpu_ms"]) / (r["clients"] - base["clients"]) * 1e3
-                    if r["clients"] != base["clients"] else float("nan"))
-        print(f"  clients {r['clients']:4d}: CPU x{r['cpu_ms'] / base['cpu_ms']:.2f} "
-              f"(marginal {marginal:.1f} us per client per frame), send jitter p99 "
-              f"x{r['jitter']['p99'] / max(r['floor'][1], 1e-6):.2f} of the run's timer floor "
-              "p99; "
-              f"aim p99 < 2 ms {'met' if r['jitter']['p99'] < 2 else 'NOT met'}, "
-              f"no loss {'met' if r['lost_total'] == 0 else 'NOT met'}")
+        marginal = (
+            (r["cpu_ms"] - base["cpu_ms"]) / (r["clients"] - base["clients"]) * 1e3
+            if r["clients"] != base["clients"]
+            else float("nan")
+        )
+        print(
+            f"  clients {r['clients']:4d}: CPU x{r['cpu_ms'] / base['cpu_ms']:.2f} "
+            f"(marginal {marginal:.1f} us per client per frame), send jitter p99 "
+            f"x{r['jitter']['p99'] / max(r['floor'][1], 1e-6):.2f} of the run's timer floor "
+            "p99; "
+            f"aim p99 < 2 ms {'met' if r['jitter']['p99'] < 2 else 'NOT met'}, "
+            f"no loss {'met' if r['lost_total'] == 0 else 'NOT met'}"
+        )
     return 0
 
 

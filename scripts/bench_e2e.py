@@ -48,11 +48,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 import numpy as np  # noqa: E402
-
 import processes  # noqa: E402
-from animation_client.demo.media import read_frames  # noqa: E402
-import protocol  # noqa: E402
 import wire_formats  # noqa: E402
+
+import protocol  # noqa: E402
+from animation_client.demo.media import read_frames  # noqa: E402
 
 OUT = ROOT / "out" / "bench_e2e"
 
@@ -63,8 +63,10 @@ def say(msg: str) -> None:
 
 # --------------------------------------------------------------------------- performer video
 
+
 def make_video(out: Path, n: int, scenario: str, fps: float = 30.0) -> tuple[Path, float, tuple[int, int]]:
     from tracker_server.synthetic.performer import SyntheticPerformer, write_video
+
     perf = SyntheticPerformer(scenario, seed=0, fps=fps)
     path = out / f"performer_{scenario}_{n}_{fps:g}fps.avi"
     if not path.exists():
@@ -76,13 +78,21 @@ def make_video(out: Path, n: int, scenario: str, fps: float = 30.0) -> tuple[Pat
 def mjpg_copy(frames, fps: float, path: Path) -> Path:
     """A Motion-JPEG AVI as a webcam sends it: quality 90, a restart interval per MCU row."""
     import cv2
+
     if not path.exists():
         h, w = frames[0].shape[:2]
-        vw = cv2.VideoWriter(str(path), cv2.CAP_FFMPEG, cv2.VideoWriter_fourcc(*"MJPG"), fps,
-                             (w, h), [cv2.VIDEOWRITER_PROP_RAW_VIDEO, 1])
+        vw = cv2.VideoWriter(
+            str(path),
+            cv2.CAP_FFMPEG,
+            cv2.VideoWriter_fourcc(*"MJPG"),
+            fps,
+            (w, h),
+            [cv2.VIDEOWRITER_PROP_RAW_VIDEO, 1],
+        )
         for f in frames:
-            data = cv2.imencode(".jpg", f, [cv2.IMWRITE_JPEG_QUALITY, 90,
-                                            cv2.IMWRITE_JPEG_RST_INTERVAL, -(-w // 16)])[1]
+            data = cv2.imencode(
+                ".jpg", f, [cv2.IMWRITE_JPEG_QUALITY, 90, cv2.IMWRITE_JPEG_RST_INTERVAL, -(-w // 16)]
+            )[1]
             vw.write(data.reshape(1, -1))
         vw.release()
     return path
@@ -91,13 +101,16 @@ def mjpg_copy(frames, fps: float, path: Path) -> Path:
 def video_sizes(frames, fps: float, out: Path, lossless: Path) -> list[tuple[str, float]]:
     """Bytes per frame of the performer video under OpenCV's encoders available here."""
     import cv2
+
     rows = []
     h, w = frames[0].shape[:2]
     rows.append(("raw BGR frames", float(w * h * 3)))
     rows.append(("FFV1 lossless (the tracked file itself)", lossless.stat().st_size / len(frames)))
-    for fourcc, ext, name in (("MJPG", "avi", "Motion JPEG (OpenCV MJPG)"),
-                              ("mp4v", "mp4", "MPEG-4 Part 2 (OpenCV mp4v)"),
-                              ("VP80", "avi", "VP8 (OpenCV VP80)")):
+    for fourcc, ext, name in (
+        ("MJPG", "avi", "Motion JPEG (OpenCV MJPG)"),
+        ("mp4v", "mp4", "MPEG-4 Part 2 (OpenCV mp4v)"),
+        ("VP80", "avi", "VP8 (OpenCV VP80)"),
+    ):
         path = out / f"codec_{fourcc}.{ext}"
         vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), fps, (w, h))
         if not vw.isOpened():
@@ -112,20 +125,21 @@ def video_sizes(frames, fps: float, out: Path, lossless: Path) -> list[tuple[str
 
 # --------------------------------------------------------------------------- client side
 
+
 class Timings:
     """Per-frame timing collected by the in-process client (wall-clock seconds)."""
 
     def __init__(self, loop_now):
-        self.loop_now = loop_now               # the loop's clock, to place arrival stamps
-        self.capture: dict[int, int] = {}      # index -> capture time, us
-        self.received: dict[int, float] = {}   # index -> wall time off the socket
-        self.arrival: dict[int, float] = {}    # index -> loop time off the socket (as played)
-        self.applied: dict[int, float] = {}    # index -> wall time applied
-        self.drawn: dict[int, float] = {}      # index -> wall time first drawn
+        self.loop_now = loop_now  # the loop's clock, to place arrival stamps
+        self.capture: dict[int, int] = {}  # index -> capture time, us
+        self.received: dict[int, float] = {}  # index -> wall time off the socket
+        self.arrival: dict[int, float] = {}  # index -> loop time off the socket (as played)
+        self.applied: dict[int, float] = {}  # index -> wall time applied
+        self.drawn: dict[int, float] = {}  # index -> wall time first drawn
         self.highest_drawn = -1
         self.lost = 0
-        self.render_ms: list[float] = []       # per display frame: update, draw, read back
-        self.shown: list[np.ndarray] = []      # per display frame: the parameters drawn
+        self.render_ms: list[float] = []  # per display frame: update, draw, read back
+        self.shown: list[np.ndarray] = []  # per display frame: the parameters drawn
         self.gc_ms: list[float] = []
 
     def sink(self, frame, calibration) -> None:
@@ -178,8 +192,9 @@ class _GcTimer:
             self.out.append((time.perf_counter() - self.t0) * 1e3)
 
 
-def run_client(port: int, seconds: float, *, draw: bool, warmup: float = 1.0, fps: int = 60,
-               delay_s: float | None = None) -> tuple[Timings, dict]:
+def run_client(
+    port: int, seconds: float, *, draw: bool, warmup: float = 1.0, fps: int = 60, delay_s: float | None = None
+) -> tuple[Timings, dict]:
     """Connect, play for ``warmup + seconds``, return timings of the last ``seconds``.
 
     The loop is the client's headless loop (animation_client.gl.window) with timing hooks.
@@ -187,28 +202,31 @@ def run_client(port: int, seconds: float, *, draw: bool, warmup: float = 1.0, fp
     import gc
 
     from animation_client.app import RenderLead, prepare_realtime
-    from animation_client.playback.decoder import Decoder
     from animation_client.input.network import NetSource
-    from animation_client.playback.timeline import Playback, PlaybackConfig
+    from animation_client.playback.decoder import Decoder
     from animation_client.playback.player import Player
+    from animation_client.playback.timeline import Playback, PlaybackConfig
 
     source = NetSource("127.0.0.1", port, wait=True, backoff=(0.1, 0.5), rcvbuf=1 << 22)
     decoder = Decoder()
     t0 = time.monotonic()
     timings = Timings(lambda: time.monotonic() - t0)
-    player = Player(source, decoder, Playback(PlaybackConfig(delay_s=delay_s)),
-                    warn=lambda t: say(t))
+    player = Player(source, decoder, Playback(PlaybackConfig(delay_s=delay_s)), warn=lambda t: say(t))
     fw = win = None
     if draw:
         import pyglet
+
         pyglet.options["headless"] = True
         from animation_client.app import CANVAS, load_morph
         from animation_client.faces.cartoon import CartoonFace, preset
         from animation_client.faces.morph_face import MorphFace
         from animation_client.gl.view import CartoonView, FaceWindow, MorphView, open_window
+
         texture, conf = load_morph()
-        views = [CartoonView(CartoonFace(preset("standard"), rng=np.random.default_rng(0))),
-                 MorphView(MorphFace(conf, cells=80, canvas=CANVAS), texture, CANVAS)]
+        views = [
+            CartoonView(CartoonFace(preset("standard"), rng=np.random.default_rng(0))),
+            MorphView(MorphFace(conf, cells=80, canvas=CANVAS), texture, CANVAS),
+        ]
         win = open_window(512 * 2, 512, headless=True)
         fw = FaceWindow(win, views, 512, overlay=False)
     lead = RenderLead()
@@ -240,7 +258,7 @@ def run_client(port: int, seconds: float, *, draw: bool, warmup: float = 1.0, fp
             if fw is not None:
                 fw.update(sample.params, now, sample.pose)
                 fw.draw(sample, player.stats, [])
-                fw.read()   # waits for the GPU: the frame is really drawn
+                fw.read()  # waits for the GPU: the frame is really drawn
                 win.flip()
                 win.dispatch_events()
                 lead.rendered(time.perf_counter() - r0)
@@ -258,28 +276,39 @@ def run_client(port: int, seconds: float, *, draw: bool, warmup: float = 1.0, fp
             win.close()
         source.close()
     pb = player.playback
-    info = {"applied": len(timings.applied), "lost": timings.lost,
-            "seconds": now - measure_from, "display_frames": display_frames,
-            "dropped": dict(decoder.dropped), "delay_ms": 1e3 * pb.delay,
-            "jitter_ms": 1e3 * pb.jitter, "extrapolated": pb.extrapolated, "late": pb.late}
+    info = {
+        "applied": len(timings.applied),
+        "lost": timings.lost,
+        "seconds": now - measure_from,
+        "display_frames": display_frames,
+        "dropped": dict(decoder.dropped),
+        "delay_ms": 1e3 * pb.delay,
+        "jitter_ms": 1e3 * pb.jitter,
+        "extrapolated": pb.extrapolated,
+        "late": pb.late,
+    }
     return timings, info
 
 
 # --------------------------------------------------------------------------- impairment relay
 
+
 def serve_relay(target_port: int, loss: float, jitter: float, seed: int) -> int:
     """Run the impairment relay in front of ``127.0.0.1:target_port`` until stdin closes."""
     import asyncio
+
     from protocol.impairment import Impairment, TcpRelay, UdpImpairmentRelay
 
     async def main():
-        udp = await UdpImpairmentRelay(Impairment(loss=loss, duplicate=0.0, reorder=0.0,
-                                                  jitter=jitter, seed=seed)).start()
+        udp = await UdpImpairmentRelay(
+            Impairment(loss=loss, duplicate=0.0, reorder=0.0, jitter=jitter, seed=seed)
+        ).start()
         tcp = await TcpRelay(("127.0.0.1", target_port), udp_relay=udp).start()
         print(f"relay listening on {tcp.port}", flush=True)
         await asyncio.get_running_loop().run_in_executor(None, sys.stdin.read)
         await tcp.close()
         udp.close()
+
     asyncio.run(main())
     return 0
 
@@ -287,13 +316,27 @@ def serve_relay(target_port: int, loss: float, jitter: float, seed: int) -> int:
 class Relay:
     def __init__(self, target_port: int, log: Path, loss=0.20, jitter=0.050, seed=0):
         import subprocess
+
         log.parent.mkdir(parents=True, exist_ok=True)
         self._log = open(log, "w")
-        self.p = subprocess.Popen([sys.executable, __file__, "--serve-relay", str(target_port),
-                                   "--relay-loss", str(loss), "--relay-jitter", str(jitter),
-                                   "--relay-seed", str(seed)],
-                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._log,
-                                  text=True)
+        self.p = subprocess.Popen(
+            [
+                sys.executable,
+                __file__,
+                "--serve-relay",
+                str(target_port),
+                "--relay-loss",
+                str(loss),
+                "--relay-jitter",
+                str(jitter),
+                "--relay-seed",
+                str(seed),
+            ],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=self._log,
+            text=True,
+        )
         line = self.p.stdout.readline()
         if not line.startswith("relay listening on"):
             self.stop()
@@ -312,6 +355,7 @@ class Relay:
 
 # --------------------------------------------------------------------------- wire
 
+
 def wire_from_recording(path: Path) -> dict:
     sizes, times = [], []
     with open(path, "rb") as f:
@@ -325,8 +369,13 @@ def wire_from_recording(path: Path) -> dict:
     if len(sizes) < 2:
         raise RuntimeError(f"{path}: the daemon recorded {len(sizes)} frames")
     rate = (len(times) - 1) / ((times[-1] - times[0]) / 1e6)
-    return {"bytes": float(np.mean(sizes)), "min": min(sizes), "max": max(sizes),
-            "fps": rate, "frames": len(sizes)}
+    return {
+        "bytes": float(np.mean(sizes)),
+        "min": min(sizes),
+        "max": max(sizes),
+        "fps": rate,
+        "frames": len(sizes),
+    }
 
 
 def tracker_only_fps(frames, fps: float) -> float:
@@ -334,6 +383,7 @@ def tracker_only_fps(frames, fps: float) -> float:
     from tracker_server.config import TrackerConfig
     from tracker_server.pipeline import Pipeline
     from tracker_server.synthetic.performer import SyntheticPerformer
+
     perf = SyntheticPerformer("demo")
     pipe = Pipeline(TrackerConfig(hsv_low=perf.hsv_low, hsv_high=perf.hsv_high))
     t = time.perf_counter()
@@ -343,6 +393,7 @@ def tracker_only_fps(frames, fps: float) -> float:
 
 
 # --------------------------------------------------------------------------- main
+
 
 def pct(a: np.ndarray) -> str:
     if len(a) == 0:
@@ -369,8 +420,9 @@ def paced_runs(a, fps: float, rec: Path | None) -> tuple[list[str], dict | None,
     for network in ("loopback", "impaired"):
         extra = ["--record", str(rec)] if rec is not None and network == "loopback" else []
         say(f"paced runs at {fps:g} fps, {network}: daemon on {served.name}, client drawing offscreen")
-        d, port = processes.start_daemon(["--source", f"file:{served}", "--loop", *extra],
-                                         logs / f"daemon_{fps:g}_{network}.log")
+        d, port = processes.start_daemon(
+            ["--source", f"file:{served}", "--loop", *extra], logs / f"daemon_{fps:g}_{network}.log"
+        )
         relay = None
         try:
             if network == "impaired":
@@ -382,23 +434,27 @@ def paced_runs(a, fps: float, rec: Path | None) -> tuple[list[str], dict | None,
             # machine falls on both alike.
             for _ in range(a.rounds):
                 for buffer, delay in modes:
-                    runs[buffer].append(run_client(port, a.seconds / a.rounds, draw=True,
-                                                   delay_s=delay))
+                    runs[buffer].append(run_client(port, a.seconds / a.rounds, draw=True, delay_s=delay))
             for buffer, _ in modes:
                 ts = [t for t, _ in runs[buffer]]
                 infos = [i for _, i in runs[buffer]]
                 if a.record_arrivals is not None:
                     a.record_arrivals.mkdir(parents=True, exist_ok=True)
-                    ts[0].write_arrivals(a.record_arrivals /
-                                         f"arrivals_{fps:g}fps_{network}_{buffer.split()[0]}.csv")
+                    ts[0].write_arrivals(
+                        a.record_arrivals / f"arrivals_{fps:g}fps_{network}_{buffer.split()[0]}.csv"
+                    )
                 cat = lambda f: np.concatenate([f(t) for t in ts])  # noqa: E731
                 drawn = cat(lambda t: t.latencies_ms(t.drawn))
                 jumps = cat(lambda t: t.jumps())
                 gc_ms = [g for t in ts for g in t.gc_ms]
-                stages = " / ".join(pct(cat(f)) for f in (
-                    lambda t: t.latencies_ms(t.received),
-                    lambda t: t.between_ms(t.received, t.applied),
-                    lambda t: t.between_ms(t.applied, t.drawn)))
+                stages = " / ".join(
+                    pct(cat(f))
+                    for f in (
+                        lambda t: t.latencies_ms(t.received),
+                        lambda t: t.between_ms(t.received, t.applied),
+                        lambda t: t.between_ms(t.applied, t.drawn),
+                    )
+                )
                 rows.append(
                     f"| {fps:g} | {network} | {buffer} | **{pct(drawn)}** | "
                     f"{pct(cat(lambda t: t.latencies_ms(t.applied)))} | {stages} | "
@@ -409,7 +465,8 @@ def paced_runs(a, fps: float, rec: Path | None) -> tuple[list[str], dict | None,
                     f"{np.max(jumps) if len(jumps) else float('nan'):.3f} / "
                     f"{np.percentile(jumps, 99) if len(jumps) else float('nan'):.3f} | "
                     f"{len(drawn)} ({sum(i['extrapolated'] for i in infos)} guessed ticks, "
-                    f"{sum(i['late'] for i in infos)} late) |")
+                    f"{sum(i['late'] for i in infos)} late) |"
+                )
                 dropped = {}
                 for i in infos:
                     for k, v in i["dropped"].items():
@@ -427,16 +484,22 @@ def paced_runs(a, fps: float, rec: Path | None) -> tuple[list[str], dict | None,
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=6.0,
-                    help="measured seconds per buffer and network (default 6)")
-    ap.add_argument("--rounds", type=int, default=3,
-                    help="the buffers take turns in this many runs each (default 3)")
+    ap.add_argument(
+        "--seconds", type=float, default=6.0, help="measured seconds per buffer and network (default 6)"
+    )
+    ap.add_argument(
+        "--rounds", type=int, default=3, help="the buffers take turns in this many runs each (default 3)"
+    )
     ap.add_argument("--frames", type=int, default=150, help="performer video length at 30 fps, frames")
     ap.add_argument("--fps", default="30,60", help="camera rates to serve, comma-separated")
     ap.add_argument("--scenario", default="demo")
     ap.add_argument("--out", type=Path, default=OUT)
-    ap.add_argument("--record-arrivals", type=Path, metavar="DIR",
-                    help="write each run's arrival pattern (capture_us, arrival_s) here")
+    ap.add_argument(
+        "--record-arrivals",
+        type=Path,
+        metavar="DIR",
+        help="write each run's arrival pattern (capture_us, arrival_s) here",
+    )
     ap.add_argument("--serve-relay", type=int, metavar="PORT", help=argparse.SUPPRESS)
     ap.add_argument("--relay-loss", type=float, default=0.2, help=argparse.SUPPRESS)
     ap.add_argument("--relay-jitter", type=float, default=0.05, help=argparse.SUPPRESS)
@@ -466,8 +529,9 @@ def main(argv=None) -> int:
     alone = tracker_only_fps(read_frames(served), fps)
 
     say("unpaced run: daemon --as-fast-as-possible, client decoding only")
-    d, port = processes.start_daemon(["--source", f"file:{served}", "--loop",
-                                      "--as-fast-as-possible"], logs / "daemon_unpaced.log")
+    d, port = processes.start_daemon(
+        ["--source", f"file:{served}", "--loop", "--as-fast-as-possible"], logs / "daemon_unpaced.log"
+    )
     try:
         unpaced, unpaced_info = run_client(port, a.seconds, draw=False)
     finally:
@@ -481,14 +545,18 @@ def main(argv=None) -> int:
 
     lines = []
     add = lines.append
-    add(f"Machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at the end; "
+    add(
+        f"Machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at the end; "
         f"performer {size[0]}x{size[1]} served from Motion JPEG, display 60 Hz, "
-        f"{a.seconds:g} s measured per row in {a.rounds} alternating runs.")
+        f"{a.seconds:g} s measured per row in {a.rounds} alternating runs."
+    )
     add("")
-    add("| camera fps | network | buffer | capture -> drawn p50 / p99 ms | capture -> applied "
+    add(
+        "| camera fps | network | buffer | capture -> drawn p50 / p99 ms | capture -> applied "
         "p50 / p99 | stages p50 / p99: capture -> received / -> applied / -> drawn | render ms "
         "p50 / p99 | gc runs, max ms | delay / RFC 3550 jitter at the end (mean of the runs), ms | largest "
-        "expression parameter jump between display frames, max / p99 | frames drawn |")
+        "expression parameter jump between display frames, max / p99 | frames drawn |"
+    )
     add("|---|---|---|---|---|---|---|---|---|---|---|")
     lines += table
     add("")
@@ -497,26 +565,38 @@ def main(argv=None) -> int:
     add(f"| frames sent by the daemon (paced, {fps:g} fps) | {wire['fps']:.1f} /s |")
     add(f"| UDP payload per frame | {per_frame:.1f} B (min {wire['min']}, max {wire['max']}) |")
     add(f"| with IPv4 + UDP headers | {ip:.1f} B |")
-    add(f"| per second at {fps:g} fps, payload / with headers | {per_frame * fps / 1000:.2f} kB/s / "
-        f"{ip * fps / 1000:.2f} kB/s ({ip * fps * 8 / 1000:.1f} kbit/s) |")
-    add(f"| unpaced end-to-end rate (daemon tracking, client applying) | {e2e_fps:.0f} frames/s "
-        f"({lost_pct:.1f} % lost) |")
-    add(f"| baseline: tracker alone in one process | {alone:.0f} frames/s "
-        f"(end to end = {e2e_fps / alone:.2f} x) |")
+    add(
+        f"| per second at {fps:g} fps, payload / with headers | {per_frame * fps / 1000:.2f} kB/s / "
+        f"{ip * fps / 1000:.2f} kB/s ({ip * fps * 8 / 1000:.1f} kbit/s) |"
+    )
+    add(
+        f"| unpaced end-to-end rate (daemon tracking, client applying) | {e2e_fps:.0f} frames/s "
+        f"({lost_pct:.1f} % lost) |"
+    )
+    add(
+        f"| baseline: tracker alone in one process | {alone:.0f} frames/s "
+        f"(end to end = {e2e_fps / alone:.2f} x) |"
+    )
     add("")
     add("| the same performer, per frame | bytes | x facecast payload |")
     add("|---|---|---|")
     add(f"| facecast frame packet (measured above) | {per_frame:.0f} | 1 |")
     for name, b in codecs:
         add(f"| {name}, this run | {b:,.0f} | {b / per_frame:,.0f} |")
-    add(f"| VMC protocol bundle, 52 ARKit blendshapes (built with python-osc, this run) | "
-        f"{vmc:,} | {vmc / per_frame:.0f} |")
-    add(f"| ARKit via Live Link Face UDP packet (cited minimum) | "
+    add(
+        f"| VMC protocol bundle, 52 ARKit blendshapes (built with python-osc, this run) | "
+        f"{vmc:,} | {vmc / per_frame:.0f} |"
+    )
+    add(
+        f"| ARKit via Live Link Face UDP packet (cited minimum) | "
         f"{wire_formats.LIVE_LINK_FACE_MIN_BYTES} | "
-        f"{wire_formats.LIVE_LINK_FACE_MIN_BYTES / per_frame:.1f} |")
-    add(f"| MPEG-4 FAPs with interpolation (cited, about 70 bits) | "
+        f"{wire_formats.LIVE_LINK_FACE_MIN_BYTES / per_frame:.1f} |"
+    )
+    add(
+        f"| MPEG-4 FAPs with interpolation (cited, about 70 bits) | "
         f"{wire_formats.FAP_BITS_PER_FRAME / 8:.1f} | "
-        f"{wire_formats.FAP_BITS_PER_FRAME / 8 / per_frame:.2f} |")
+        f"{wire_formats.FAP_BITS_PER_FRAME / 8 / per_frame:.2f} |"
+    )
     print("\n".join(lines))
     if unpaced_info["dropped"]:
         say(f"client dropped (by reason): unpaced {unpaced_info['dropped']}")

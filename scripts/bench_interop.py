@@ -54,39 +54,61 @@ def main(argv=None) -> int:
     enc = ifacialmocap.IfmEncoder(m)
     t_ifm, ifm_dg = timed(lambda p: enc.encode(p, pose), [(p,) for p in params])
     import json
-    t_vts, vts_msgs = timed(lambda p: json.dumps(vtube_studio.inject_request(
-        vtube_studio.parameter_values(p, pose, m, (640, 480)), True, 1)), [(p,) for p in params])
+
+    t_vts, vts_msgs = timed(
+        lambda p: json.dumps(
+            vtube_studio.inject_request(vtube_studio.parameter_values(p, pose, m, (640, 480)), True, 1)
+        ),
+        [(p,) for p in params],
+    )
 
     class Null:
         def offer(self, frame):
             pass
+
     outs = outputs.OutputSet([Null(), Null(), Null()])
     import protocol
-    packets = [protocol.FramePacket.from_params(i, i * 33_333, 0, p, head_pose=pose)
-               for i, p in enumerate(params)]
+
+    packets = [
+        protocol.FramePacket.from_params(i, i * 33_333, 0, p, head_pose=pose) for i, p in enumerate(params)
+    ]
     t_offer, _ = timed(lambda k: outs.offer(k, k.t_us), [(k,) for k in packets])
     print(f"frames                         {a.frames}")
     print(f"mapping params -> weights      {t_map * 1e6:8.1f} us/frame")
     print(f"VMC bundle, all python-osc     {t_osc * 1e6:8.1f} us/frame  (baseline)")
-    print(f"VMC bundle, python-osc templates {t_tpl * 1e6:6.1f} us/frame  "
-          f"(baseline / templates = {t_osc / t_tpl:.1f}x, identical bytes)")
-    print(f"VMC datagram                   {len(dg[0])} bytes (ARKit only "
-          f"{len(vmc.frame_datagram(params[0], pose, 0, bs.Mapping(vrm=False)))}, VRM only "
-          f"{len(vmc.frame_datagram(params[0], pose, 0, bs.Mapping(arkit=False)))}; "
-          f"Ethernet payload {vmc.ETHERNET_PAYLOAD})")
-    print(f"VMC at 30 fps                  {len(dg[0]) * 30 / 1024:.1f} KiB/s, "
-          f"{(t_map + t_tpl) * 30 * 100:.2f} % of one core")
+    print(
+        f"VMC bundle, python-osc templates {t_tpl * 1e6:6.1f} us/frame  "
+        f"(baseline / templates = {t_osc / t_tpl:.1f}x, identical bytes)"
+    )
+    print(
+        f"VMC datagram                   {len(dg[0])} bytes (ARKit only "
+        f"{len(vmc.frame_datagram(params[0], pose, 0, bs.Mapping(vrm=False)))}, VRM only "
+        f"{len(vmc.frame_datagram(params[0], pose, 0, bs.Mapping(arkit=False)))}; "
+        f"Ethernet payload {vmc.ETHERNET_PAYLOAD})"
+    )
+    print(
+        f"VMC at 30 fps                  {len(dg[0]) * 30 / 1024:.1f} KiB/s, "
+        f"{(t_map + t_tpl) * 30 * 100:.2f} % of one core"
+    )
     print(f"VMC frame, mapping + bundle    {t_vmc_full * 1e6:8.1f} us/frame  (baseline for the outputs)")
-    print(f"iFacialMocap frame + mapping   {t_ifm * 1e6:8.1f} us/frame  "
-          f"({t_ifm / t_vmc_full:.2f}x VMC), {len(ifm_dg[0])} bytes")
-    print(f"VTube Studio injection + map   {t_vts * 1e6:8.1f} us/frame  "
-          f"({t_vts / t_vmc_full:.2f}x VMC), {len(vts_msgs[0])} bytes of JSON")
-    print(f"hand-over to 3 outputs         {t_offer * 1e6:8.1f} us/frame  "
-          f"({t_offer / t_vmc_full:.2f}x VMC; what the tracker thread pays)")
+    print(
+        f"iFacialMocap frame + mapping   {t_ifm * 1e6:8.1f} us/frame  "
+        f"({t_ifm / t_vmc_full:.2f}x VMC), {len(ifm_dg[0])} bytes"
+    )
+    print(
+        f"VTube Studio injection + map   {t_vts * 1e6:8.1f} us/frame  "
+        f"({t_vts / t_vmc_full:.2f}x VMC), {len(vts_msgs[0])} bytes of JSON"
+    )
+    print(
+        f"hand-over to 3 outputs         {t_offer * 1e6:8.1f} us/frame  "
+        f"({t_offer / t_vmc_full:.2f}x VMC; what the tracker thread pays)"
+    )
     print(f"FAP frame conversion           {t_fap * 1e6:8.1f} us/frame")
     print(f"FAP parse + back to params     {t_parse * 1e6:8.1f} us/frame")
-    print(f"FAP text                       {len(text) / a.frames:.0f} bytes/frame "
-          f"(facecast frame packet with head pose: 44 bytes; ratio {len(text) / a.frames / 44:.1f}x)")
+    print(
+        f"FAP text                       {len(text) / a.frames:.0f} bytes/frame "
+        f"(facecast frame packet with head pose: 44 bytes; ratio {len(text) / a.frames / 44:.1f}x)"
+    )
     return 0
 
 

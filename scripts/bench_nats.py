@@ -47,7 +47,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 from facecast_common.processes import wait_listening  # noqa: E402
 
-FRAME = struct.Struct("<3xBHI")   # flags/epoch, seq, capture time (protocol.md, frame offsets 3..9)
+FRAME = struct.Struct("<3xBHI")  # flags/epoch, seq, capture time (protocol.md, frame offsets 3..9)
 KEY = b"bench key"
 
 PUBLISHER = r"""
@@ -68,9 +68,11 @@ asyncio.run(serve(d))
 
 # ---------------------------------------------------------------------------- subscriber process
 
+
 async def subscriber(url: str, subject: str, n: int) -> None:
     """Hold ``n`` subscriptions; 'go' on stdin starts the window, 'stop' ends it; JSON out."""
     import nats
+
     nc = await nats.connect(url, pending_size=1 << 20)
     recs = [[] for _ in range(n)]
     live = [False]
@@ -81,6 +83,7 @@ async def subscriber(url: str, subject: str, n: int) -> None:
                 now = time.time_ns() // 1000
                 _, seq, t = FRAME.unpack_from(msg.data)
                 rec.append((seq, (now - t) % (1 << 32)))
+
         return cb
 
     for rec in recs:
@@ -108,11 +111,14 @@ async def subscriber(url: str, subject: str, n: int) -> None:
     # Percentiles of a sample of at most 100k (enough for p99 and cheap to send).
     if len(a) > 100_000:
         a = np.random.default_rng(0).choice(a, 100_000, replace=False)
-    print(json.dumps({"counts": counts, "lost": lost, "disorder": disorder,
-                      "lat_ms": np.round(a, 3).tolist()}), flush=True)
+    print(
+        json.dumps({"counts": counts, "lost": lost, "disorder": disorder, "lat_ms": np.round(a, 3).tolist()}),
+        flush=True,
+    )
 
 
 # ---------------------------------------------------------------------------- the direct baseline
+
 
 class DirectClient(asyncio.DatagramProtocol):
     """A direct session with the daemon (HELLO, AUTH, SUBSCRIBE) recording UDP arrivals."""
@@ -129,6 +135,7 @@ class DirectClient(asyncio.DatagramProtocol):
 
     async def open(self, port: int):
         from protocol.connection import ClientSession, Failed
+
         r, self.w = await asyncio.open_connection("127.0.0.1", port)
         session = ClientSession(os.urandom(16), psk=KEY, peer="bench-nats")
         session.start()
@@ -137,14 +144,15 @@ class DirectClient(asyncio.DatagramProtocol):
             data = await asyncio.wait_for(r.read(65536), 10)
             failed = [e for e in session.receive_data(data) if isinstance(e, Failed)]
             if failed or not data:
-                raise SystemExit(f"the direct client's session failed: "
-                                 f"{failed[0].message if failed else 'connection closed'}")
+                raise SystemExit(
+                    f"the direct client's session failed: "
+                    f"{failed[0].message if failed else 'connection closed'}"
+                )
             self.w.write(session.data_to_send())
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         sock.bind(("127.0.0.1", 0))
-        self.udp, _ = await asyncio.get_running_loop().create_datagram_endpoint(
-            lambda: self, sock=sock)
+        self.udp, _ = await asyncio.get_running_loop().create_datagram_endpoint(lambda: self, sock=sock)
         session.subscribe(sock.getsockname()[1])
         self.w.write(session.data_to_send())
         self._drain = asyncio.create_task(self._read(r))
@@ -160,6 +168,7 @@ class DirectClient(asyncio.DatagramProtocol):
 
 
 # ---------------------------------------------------------------------------- one run
+
 
 def start_publisher(url: str, fps: float) -> tuple[subprocess.Popen, int]:
     code = PUBLISHER.format(root=str(ROOT), tests=str(ROOT / "tests"), fps=fps, key=KEY, url=url)
@@ -190,10 +199,20 @@ async def run_one(servers, fps: float, subs: int, procs: int, seconds: float) ->
     try:
         for i, n in enumerate(share):
             c = await asyncio.create_subprocess_exec(
-                sys.executable, __file__, "--role", "sub",
-                "--url", sub_urls[-1] if i == len(share) - 1 else sub_urls[i % len(sub_urls)],
-                "--subject", "facecast.bench.f.p1", "--n", str(n),
-                stdin=subprocess.PIPE, stdout=subprocess.PIPE, limit=1 << 26)
+                sys.executable,
+                __file__,
+                "--role",
+                "sub",
+                "--url",
+                sub_urls[-1] if i == len(share) - 1 else sub_urls[i % len(sub_urls)],
+                "--subject",
+                "facecast.bench.f.p1",
+                "--n",
+                str(n),
+                stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE,
+                limit=1 << 26,
+            )
             children.append(c)
         for c in children:
             line = await asyncio.wait_for(c.stdout.readline(), 30)
@@ -208,8 +227,7 @@ async def run_one(servers, fps: float, subs: int, procs: int, seconds: float) ->
         direct.live = False
         for c in children:
             c.stdin.write(b"stop\n")
-        results = [json.loads((await asyncio.wait_for(c.stdout.readline(), 60)).decode())
-                   for c in children]
+        results = [json.loads((await asyncio.wait_for(c.stdout.readline(), 60)).decode()) for c in children]
         for c in children:
             await c.wait()
     finally:
@@ -226,21 +244,35 @@ async def run_one(servers, fps: float, subs: int, procs: int, seconds: float) ->
     lat = np.concatenate([np.asarray(r["lat_ms"]) for r in results])
     dseq = [s for s, _ in direct.rec]
     dlost = sum(((b - a) % 65536) - 1 for a, b in zip(dseq, dseq[1:]))
-    return {"fps": fps, "subs": subs, "procs": procs,
-            "broker": pcts(lat), "viewer": pcts(results[-1]["lat_ms"]),
-            "direct": pcts([v / 1e3 for _, v in direct.rec]),
-            "frames_min": min(counts), "frames_max": max(counts),
-            "direct_frames": len(direct.rec), "lost": sum(r["lost"] for r in results),
-            "disorder": sum(r["disorder"] for r in results), "direct_lost": dlost}
+    return {
+        "fps": fps,
+        "subs": subs,
+        "procs": procs,
+        "broker": pcts(lat),
+        "viewer": pcts(results[-1]["lat_ms"]),
+        "direct": pcts([v / 1e3 for _, v in direct.rec]),
+        "frames_min": min(counts),
+        "frames_max": max(counts),
+        "direct_frames": len(direct.rec),
+        "lost": sum(r["lost"] for r in results),
+        "disorder": sum(r["disorder"] for r in results),
+        "direct_lost": dlost,
+    }
 
 
 async def main_async(args) -> None:
     from nats_support import NatsServer, start_cluster
-    print(f"bench_nats: {args.seconds:g} s per run, subscriptions over up to {args.procs} "
-          f"processes, signed 40-byte frames, {os.cpu_count()} cores", flush=True)
-    print("| topology | fps | subscriptions | load processes | broker, all subscriptions p50 / p99 "
-          "(ms) | broker, the one-subscription viewer p50 / p99 (ms) | direct UDP p50 / p99 (ms) "
-          "| frames per subscription | lost (broker / direct) | out of order |")
+
+    print(
+        f"bench_nats: {args.seconds:g} s per run, subscriptions over up to {args.procs} "
+        f"processes, signed 40-byte frames, {os.cpu_count()} cores",
+        flush=True,
+    )
+    print(
+        "| topology | fps | subscriptions | load processes | broker, all subscriptions p50 / p99 "
+        "(ms) | broker, the one-subscription viewer p50 / p99 (ms) | direct UDP p50 / p99 (ms) "
+        "| frames per subscription | lost (broker / direct) | out of order |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for topo in args.topology:
         servers = [NatsServer().start()] if topo == "single" else start_cluster(3)
@@ -249,10 +281,13 @@ async def main_async(args) -> None:
                 for subs in args.subs:
                     r = await run_one(servers, fps, subs, args.procs, args.seconds)
                     b, f, d = r["broker"], r["viewer"], r["direct"]
-                    print(f"| {topo} | {fps:g} | {subs} | {r['procs']} | {b[0]:.2f} / {b[1]:.2f} "
-                          f"| {f[0]:.2f} / {f[1]:.2f} | {d[0]:.2f} / {d[1]:.2f} | {r['frames_min']}-{r['frames_max']} "
-                          f"(direct {r['direct_frames']}) | {r['lost']} / {r['direct_lost']} "
-                          f"| {r['disorder']} |", flush=True)
+                    print(
+                        f"| {topo} | {fps:g} | {subs} | {r['procs']} | {b[0]:.2f} / {b[1]:.2f} "
+                        f"| {f[0]:.2f} / {f[1]:.2f} | {d[0]:.2f} / {d[1]:.2f} | {r['frames_min']}-{r['frames_max']} "
+                        f"(direct {r['direct_frames']}) | {r['lost']} / {r['direct_lost']} "
+                        f"| {r['disorder']} |",
+                        flush=True,
+                    )
         finally:
             for s in servers:
                 s.close()
@@ -268,8 +303,7 @@ def main() -> None:
     ap.add_argument("--fps", type=float, nargs="+", default=[30.0, 60.0])
     ap.add_argument("--procs", type=int, default=4, help="subscriber processes (default 4)")
     ap.add_argument("--seconds", type=float, default=5.0, help="measurement window per run")
-    ap.add_argument("--topology", nargs="+", default=["single", "cluster"],
-                    choices=("single", "cluster"))
+    ap.add_argument("--topology", nargs="+", default=["single", "cluster"], choices=("single", "cluster"))
     args = ap.parse_args()
     if args.role == "sub":
         asyncio.run(subscriber(args.url, args.subject, args.n))

@@ -51,9 +51,14 @@ def main(argv=None) -> int:
     signed = p.sign_frame(key, 1234, frame)
 
     # The same information, the way a quick implementation would send it.
-    as_dict = {"seq": 1234, "t_us": 987_654_321, "epoch": 3, "valid": frame.valid,
-               "predicted": frame.predicted,
-               "params": [[round(h, 4), round(v, 4)] for h, v in params[list(p.EXPRESSION)]]}
+    as_dict = {
+        "seq": 1234,
+        "t_us": 987_654_321,
+        "epoch": 3,
+        "valid": frame.valid,
+        "predicted": frame.predicted,
+        "params": [[round(h, 4), round(v, 4)] for h, v in params[list(p.EXPRESSION)]],
+    }
     as_json = json.dumps(as_dict).encode()
     as_msgpack = msgpack.packb(as_dict)
 

@@ -47,8 +47,8 @@ def main(argv=None) -> int:
     print(f"{'scenario':8} {'size':>8} {'wall ms':>8} {'cpu ms':>8} {'x base':>7}")
     for name in args.scenarios:
         perf = SyntheticPerformer(name)
-        perf.frame(0)                                # warm caches (texture, background, noise)
-        start = 70                                   # past the neutral hold: everything moving
+        perf.frame(0)  # warm caches (texture, background, noise)
+        start = 70  # past the neutral hold: everything moving
         wall, cpu = _measure(lambda i: perf.frame(start + i), args.frames)
         w, h = perf.size
         print(f"{name:8} {w:>4}x{h:<3} {wall:8.2f} {cpu:8.2f} {wall / b_wall:7.1f}")

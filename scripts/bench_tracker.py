@@ -40,13 +40,13 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import cv2
 import numpy as np
 
-from tracker_server.vision.calibration import calibrate
 from protocol.frame import FramePacket
-from tracker_server.vision import head_pose
 from tracker_server.config import CENTRES, TrackerConfig
 from tracker_server.pipeline import Pipeline, _clamp_pose
-from tracker_server.vision.segmentation import ColourBounds
 from tracker_server.synthetic.performer import SyntheticPerformer
+from tracker_server.vision import head_pose
+from tracker_server.vision.calibration import calibrate
+from tracker_server.vision.segmentation import ColourBounds
 
 
 def baseline(image, low, high):
@@ -62,21 +62,30 @@ class Size:
         perf = SyntheticPerformer("calm", size=size, n_frames=first + n)
         self.size, self.low, self.high = size, perf.hsv_low, perf.hsv_high
         self.centres = centres
-        self.frames = frames if frames is not None else (
-            [perf.frame(0).image] + [perf.frame(i).image for i in range(first + 1, first + n)])
+        self.frames = (
+            frames
+            if frames is not None
+            else ([perf.frame(0).image] + [perf.frame(i).image for i in range(first + 1, first + n)])
+        )
         bounds = ColourBounds(perf.hsv_low, perf.hsv_high)
         self.cal = []
         for _ in range(7):
             t0 = time.perf_counter()
             calibrate(self.frames[0], bounds)
             self.cal.append(time.perf_counter() - t0)
-        self.pipeline = Pipeline(TrackerConfig(hsv_low=perf.hsv_low, hsv_high=perf.hsv_high,
-                                               centres=centres), session_id=b"benchmrk")
+        self.pipeline = Pipeline(
+            TrackerConfig(hsv_low=perf.hsv_low, hsv_high=perf.hsv_high, centres=centres),
+            session_id=b"benchmrk",
+        )
         r = self.pipeline.process(self.frames[0], 0)
         assert r.status == "calibrated", r.reason
-        self.plain = Pipeline(TrackerConfig(hsv_low=perf.hsv_low, hsv_high=perf.hsv_high,
-                                            centres=centres, rectification="homography"),
-                              session_id=b"benchmrk", head_pose=False)
+        self.plain = Pipeline(
+            TrackerConfig(
+                hsv_low=perf.hsv_low, hsv_high=perf.hsv_high, centres=centres, rectification="homography"
+            ),
+            session_id=b"benchmrk",
+            head_pose=False,
+        )
         self.plain.process(self.frames[0], 0)
         self.plain_cpu = []
         self.wall, self.cpu, self.base, self.base_cpu = [], [], [], []
@@ -96,8 +105,9 @@ class Size:
             plain = self.plain.process(self.frames[i], self.t_us)
             c1 = time.process_time()
             # what the weak-perspective head pose cost on top
-            pose = _clamp_pose(head_pose.estimate(plain.markers, self.plain.cal.neutral,
-                                                  self.plain.tracker.last_Hinv))
+            pose = _clamp_pose(
+                head_pose.estimate(plain.markers, self.plain.cal.neutral, self.plain.tracker.last_Hinv)
+            )
             FramePacket.from_params(0, self.t_us, 0, plain.params, plain.predicted, pose)
             c2 = time.process_time()
             FramePacket.from_params(0, self.t_us, 0, plain.params, plain.predicted, None)
@@ -122,10 +132,17 @@ def main(argv=None):
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--sizes", default="640x480,1280x720,1920x1080")
-    ap.add_argument("--centres", default=",".join(CENTRES),
-                    help=f"centre estimators to time, comma-separated ({', '.join(CENTRES)})")
-    ap.add_argument("--first", type=int, default=0, help="first tracked frame of the script "
-                    "(0: the neutral start; 90: the head moving)")
+    ap.add_argument(
+        "--centres",
+        default=",".join(CENTRES),
+        help=f"centre estimators to time, comma-separated ({', '.join(CENTRES)})",
+    )
+    ap.add_argument(
+        "--first",
+        type=int,
+        default=0,
+        help="first tracked frame of the script (0: the neutral start; 90: the head moving)",
+    )
     a = ap.parse_args(argv)
     cv2.setNumThreads(1)
     sizes = [tuple(int(v) for v in s.split("x")) for s in a.sizes.split(",")]
@@ -150,29 +167,41 @@ def main(argv=None):
         for r in runs.values():
             r.track_block(order)
             r.baseline_block(order)
-    print("| size | centres | tracking median ms (wall) | tracking median ms (CPU) | baseline median ms (wall) "
-          "| baseline median ms (CPU) | baseline / tracking (CPU) | calibration median ms | frames |")
+    print(
+        "| size | centres | tracking median ms (wall) | tracking median ms (CPU) | baseline median ms (wall) "
+        "| baseline median ms (CPU) | baseline / tracking (CPU) | calibration median ms | frames |"
+    )
     print("|---|---|---|---|---|---|---|---|---|")
     for (size, m), r in runs.items():
-        print(f"| {size[0]}x{size[1]} | {m} | {ms(r.wall):.3f} | {ms(r.cpu):.3f} | {ms(r.base):.3f} "
-              f"| {ms(r.base_cpu):.3f} | {ms(r.base_cpu) / ms(r.cpu):.1f}x | {ms(r.cal):.1f} | {r.statuses} |")
-    print("\n| size | centres | tracking median ms (CPU) | before the head model median ms (CPU) "
-          "| head model ms |")
+        print(
+            f"| {size[0]}x{size[1]} | {m} | {ms(r.wall):.3f} | {ms(r.cpu):.3f} | {ms(r.base):.3f} "
+            f"| {ms(r.base_cpu):.3f} | {ms(r.base_cpu) / ms(r.cpu):.1f}x | {ms(r.cal):.1f} | {r.statuses} |"
+        )
+    print(
+        "\n| size | centres | tracking median ms (CPU) | before the head model median ms (CPU) "
+        "| head model ms |"
+    )
     print("|---|---|---|---|---|")
     for (size, m), r in runs.items():
-        print(f"| {size[0]}x{size[1]} | {m} | {ms(r.cpu):.3f} | {ms(r.plain_cpu):.3f} "
-              f"| {ms(r.cpu) - ms(r.plain_cpu):+.3f} |")
+        print(
+            f"| {size[0]}x{size[1]} | {m} | {ms(r.cpu):.3f} | {ms(r.plain_cpu):.3f} "
+            f"| {ms(r.cpu) - ms(r.plain_cpu):+.3f} |"
+        )
     print()
     for m in modes:
         if ((640, 480), m) in runs and ((1920, 1080), m) in runs:
             lo, hi = runs[(640, 480), m], runs[(1920, 1080), m]
-            print(f"growth 640x480 -> 1920x1080 ({m}): tracking {ms(hi.cpu) / ms(lo.cpu):.2f}x (CPU), "
-                  f"{ms(hi.wall) / ms(lo.wall):.2f}x (wall); baseline {ms(hi.base_cpu) / ms(lo.base_cpu):.2f}x")
+            print(
+                f"growth 640x480 -> 1920x1080 ({m}): tracking {ms(hi.cpu) / ms(lo.cpu):.2f}x (CPU), "
+                f"{ms(hi.wall) / ms(lo.wall):.2f}x (wall); baseline {ms(hi.base_cpu) / ms(lo.base_cpu):.2f}x"
+            )
     if len(modes) > 1:
         for size in sizes:
             a0, b0 = runs[size, modes[0]], runs[size, modes[1]]
-            print(f"{size[0]}x{size[1]}: {modes[0]} / {modes[1]} tracking cost {ms(a0.cpu) / ms(b0.cpu):.2f}x (CPU), "
-                  f"{ms(a0.wall) / ms(b0.wall):.2f}x (wall)")
+            print(
+                f"{size[0]}x{size[1]}: {modes[0]} / {modes[1]} tracking cost {ms(a0.cpu) / ms(b0.cpu):.2f}x (CPU), "
+                f"{ms(a0.wall) / ms(b0.wall):.2f}x (wall)"
+            )
     return 0
 
 

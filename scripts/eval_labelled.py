@@ -28,10 +28,10 @@ import cv2
 import numpy as np
 
 from protocol.layout import DegenerateFace, FaceMetrics
-from tracker_server.vision.calibration import Calibration, CalibrationFailed, search_image
+from tracker_server.cli.track import record
 from tracker_server.config import CENTRES, TrackerConfig, load_config
 from tracker_server.pipeline import Pipeline
-from tracker_server.cli.track import record
+from tracker_server.vision.calibration import Calibration, CalibrationFailed, search_image
 
 
 class LabelledPipeline(Pipeline):
@@ -44,7 +44,7 @@ class LabelledPipeline(Pipeline):
 
     def process(self, image_bgr, t_us):
         if self.cal is None and self.index < self.first_frame:
-            self.index += 1   # no face yet: nothing to calibrate on
+            self.index += 1  # no face yet: nothing to calibrate on
             return self._result(self.index - 1, "searching", reason="no face in view")
         return super().process(image_bgr, t_us)
 
@@ -112,19 +112,27 @@ def main(argv=None):
     errs = []
     for clip in a.clips:
         jsonl = run_clip(clip, out, a.centres, not a.no_config)
-        res = subprocess.run([sys.executable, str(a.score), str(jsonl), str(clip.with_suffix(".truth.json"))],
-                             capture_output=True, text=True)
+        res = subprocess.run(
+            [sys.executable, str(a.score), str(jsonl), str(clip.with_suffix(".truth.json"))],
+            capture_output=True,
+            text=True,
+        )
         if res.returncode != 0:
             print(f"| {clip.stem} | scorer failed: {res.stderr.strip().splitlines()[-1:]} |")
             continue
         s = json.loads(res.stdout)
         if s["tracked_frac"] > 0:
             errs.append(s["marker_err_mean_px"])
-        print(f"| {clip.stem} | {100 * s[keys[0]]:.1f} % | {s[keys[1]]:.3f} | {s[keys[2]]:.3f} | {s[keys[3]]} "
-              f"| {s[keys[4]]} |", flush=True)
+        print(
+            f"| {clip.stem} | {100 * s[keys[0]]:.1f} % | {s[keys[1]]:.3f} | {s[keys[2]]:.3f} | {s[keys[3]]} "
+            f"| {s[keys[4]]} |",
+            flush=True,
+        )
     if errs:
-        print(f"\nmean of the tracked clips' mean marker errors: {np.mean(errs):.3f} px "
-              f"({len(errs)} of {len(a.clips)} clips tracked)")
+        print(
+            f"\nmean of the tracked clips' mean marker errors: {np.mean(errs):.3f} px "
+            f"({len(errs)} of {len(a.clips)} clips tracked)"
+        )
     if tmp is not None:
         tmp.cleanup()
     return 0

@@ -53,11 +53,10 @@ import numpy as np
 
 from protocol.frame import FramePacket, HeadPose
 from protocol.layout import EXPRESSION, REFERENCE, FaceMetrics, normalise
-from tracker_server.vision import head_pose
-from tracker_server.vision import rectification
 from tracker_server.config import RECTIFICATIONS, SMOOTHERS, TrackerConfig
 from tracker_server.pipeline import Pipeline
 from tracker_server.synthetic.performer import SyntheticPerformer
+from tracker_server.vision import head_pose, rectification
 
 EXPR = list(EXPRESSION)
 REF = list(REFERENCE)
@@ -80,7 +79,10 @@ def floor_params(frame, neutral, maxima):
 
 def relative_pose(pose, cal):
     """Ground-truth pose relative to the calibration frame's (both relative to frame 0)."""
-    R = head_pose.rotation(pose.yaw, pose.pitch, pose.roll) @ head_pose.rotation(cal.yaw, cal.pitch, cal.roll).T
+    R = (
+        head_pose.rotation(pose.yaw, pose.pitch, pose.roll)
+        @ head_pose.rotation(cal.yaw, cal.pitch, cal.roll).T
+    )
     yaw, pitch, roll = head_pose.angles(R)
     return HeadPose(yaw, pitch, roll, pose.x - cal.x, pose.y - cal.y, pose.scale / cal.scale)
 
@@ -151,16 +153,19 @@ class Score:
         rmsf = float(np.sqrt(np.mean(self.sq_floor))) if self.sq_floor else float("nan")
         pe = np.sqrt(np.mean(np.square(self.pose_err), axis=0)) if self.pose_err else [np.nan] * 3
         rec = ",".join(str(x) for x in self.recovery) or "-"
-        return (f"| {name} | {100 * self.tracked / max(1, self.trackable):.1f} % "
-                f"({self.tracked}/{self.trackable}) | {np.mean(self.err):.3f} | {np.percentile(self.err, 95):.3f} "
-                f"| {self.swaps} | {rec} | {rms:.4f} | {rmsf:.4f} | {rms / rmsf if rmsf > 0 else float('nan'):.2f} "
-                f"| {pe[0]:.1f}/{pe[1]:.1f}/{pe[2]:.1f} | {1e3 * np.median(self.times):.2f} |")
-
+        return (
+            f"| {name} | {100 * self.tracked / max(1, self.trackable):.1f} % "
+            f"({self.tracked}/{self.trackable}) | {np.mean(self.err):.3f} | {np.percentile(self.err, 95):.3f} "
+            f"| {self.swaps} | {rec} | {rms:.4f} | {rmsf:.4f} | {rms / rmsf if rmsf > 0 else float('nan'):.2f} "
+            f"| {pe[0]:.1f}/{pe[1]:.1f}/{pe[2]:.1f} | {1e3 * np.median(self.times):.2f} |"
+        )
 
     def bias(self):
         """(14, 2) mean signed error (x, y) px per marker, NaN where never measured."""
         with np.errstate(invalid="ignore"):
             return self.bias_sum / self.bias_n[:, None]
+
+
 def pose_figures(out, truth):
     """Head pose RMS error (3,), jitter (3,) (RMS frame-to-frame change of the error, /sqrt 2)
     and the sub-frame delay (frames) that best aligns the output with the truth."""
@@ -170,8 +175,8 @@ def pose_figures(out, truth):
     best = (np.inf, 0.0)
     for lag in np.arange(0.0, 3.01, 0.1):
         k, w = int(lag), lag - int(lag)
-        b = (1 - w) * T[1: len(T) - k] + w * T[: len(T) - k - 1]
-        e = float(np.sqrt(np.nanmean((O[k + 1:] - b) ** 2)))
+        b = (1 - w) * T[1 : len(T) - k] + w * T[: len(T) - k - 1]
+        e = float(np.sqrt(np.nanmean((O[k + 1 :] - b) ** 2)))
         if e < best[0]:
             best = (e, float(lag))
     return rms, jitter, best[1]
@@ -198,12 +203,12 @@ def smoothing_figures(out, ref):
         if k + 1 >= len(T):
             break
         # output at frame t against reference at t - lag
-        a = O[k + 1:]
-        b = (1 - w) * T[1: len(T) - k] + w * T[: len(T) - k - 1]
+        a = O[k + 1 :]
+        b = (1 - w) * T[1 : len(T) - k] + w * T[: len(T) - k - 1]
         e = float(np.sqrt(np.nanmean((a - b) ** 2)))
         if e < best[0]:
             best = (e, float(lag))
-    rms = float(np.sqrt(np.nanmean(d ** 2)))
+    rms = float(np.sqrt(np.nanmean(d**2)))
     return jitter, best[1], rms
 
 
@@ -211,10 +216,10 @@ def population_report(n, seed, size_text):
     """Calibration over ``n`` population faces: labeller alone, and rendered frames."""
     from collections import Counter
 
+    from tracker_server.synthetic.population import face
     from tracker_server.vision.calibration import CalibrationFailed, calibrate
     from tracker_server.vision.labelling import label_face, population_model
     from tracker_server.vision.segmentation import ColourBounds
-    from tracker_server.synthetic.population import face
 
     w, h = (int(v) for v in size_text.lower().split("x"))
     population_model()  # learned once, not timed
@@ -242,24 +247,38 @@ def population_report(n, seed, size_text):
             rows[img_key]["refused"] += 1
             reasons[img_key][_reason_kind(str(e))] += 1
         times.append(time.process_time() - t0)
-    print(f"population: {n} faces, seed {seed} (proportions, pose +/-20 yaw/pitch +/-30 roll, "
-          "off-site beads, expressive neutral, skin tones, distractors, second faces)")
+    print(
+        f"population: {n} faces, seed {seed} (proportions, pose +/-20 yaw/pitch +/-30 roll, "
+        "off-site beads, expressive neutral, skin tones, distractors, second faces)"
+    )
     print("| calibration | faces | right | wrong | refused | refusals |")
     print("|---|---|---|---|---|---|")
     for k, c in rows.items():
         why = ", ".join(f"{r} {v}" for r, v in reasons[k].most_common()) or "-"
-        print(f"| {k} | {n} | {c['right']} ({100 * c['right'] / n:.1f} %) | {c['wrong']} | "
-              f"{c['refused']} | {why} |")
+        print(
+            f"| {k} | {n} | {c['right']} ({100 * c['right'] / n:.1f} %) | {c['wrong']} | "
+            f"{c['refused']} | {why} |"
+        )
     t = np.array(times) * 1e3
-    print(f"calibration CPU ms per rendered frame: median {np.median(t):.1f}, p95 "
-          f"{np.percentile(t, 95):.1f}, max {t.max():.1f}")
+    print(
+        f"calibration CPU ms per rendered frame: median {np.median(t):.1f}, p95 "
+        f"{np.percentile(t, 95):.1f}, max {t.max():.1f}"
+    )
     print()
 
 
 def _reason_kind(reason):
-    for key, name in (("found", "beads missing"), ("ambiguous", "ambiguous"), ("not where", "outlier"),
-                      ("order", "order"), ("not on a face", "no face"), ("among the beads", "crowded"),
-                      ("proportions", "shape"), ("tilted", "roll"), ("turned", "turned")):
+    for key, name in (
+        ("found", "beads missing"),
+        ("ambiguous", "ambiguous"),
+        ("not where", "outlier"),
+        ("order", "order"),
+        ("not on a face", "no face"),
+        ("among the beads", "crowded"),
+        ("proportions", "shape"),
+        ("tilted", "roll"),
+        ("turned", "turned"),
+    ):
         if key in reason:
             return name
     return "other"
@@ -273,16 +292,18 @@ def realface_report(folder: Path):
 
     import cv2
 
-    from tracker_server.config import load_config
     from tracker_server.cli.track import record
+    from tracker_server.config import load_config
 
     spec = importlib.util.spec_from_file_location("realface_score", folder / "score.py")
     scorer = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(scorer)
     clips = sorted(folder.glob("*.avi")) + sorted(folder.glob("*/*.avi"))
     print(f"real faces: {folder}")
-    print("| clip | frames | first face | first calibrated | labels at calibration | tracked "
-          "| marker err mean px | p95 px | swaps | phantom frames | calibration CPU ms |")
+    print(
+        "| clip | frames | first face | first calibrated | labels at calibration | tracked "
+        "| marker err mean px | p95 px | swaps | phantom frames | calibration CPU ms |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     never = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -320,10 +341,12 @@ def realface_report(folder: Path):
             name = str(clip.relative_to(folder))
             if s["first_calibrated_frame"] is None:
                 never.append(f"- {name}: {last_reason}")
-            print(f"| {name} | {s['frames']} | {first_face} | {s['first_calibrated_frame']} | {labels} "
-                  f"| {100 * s['tracked_frac']:.1f} % | {s['marker_err_mean_px']:.2f} | "
-                  f"{s['marker_err_p95_px']:.2f} | {s['label_swaps']} | {s['phantom_frames']} | {cal_ms:.1f} |",
-                  flush=True)
+            print(
+                f"| {name} | {s['frames']} | {first_face} | {s['first_calibrated_frame']} | {labels} "
+                f"| {100 * s['tracked_frac']:.1f} % | {s['marker_err_mean_px']:.2f} | "
+                f"{s['marker_err_p95_px']:.2f} | {s['label_swaps']} | {s['phantom_frames']} | {cal_ms:.1f} |",
+                flush=True,
+            )
     if never:
         print("\nnever calibrated (the last thing the tracker said it was waiting for):")
         print("\n".join(never))
@@ -335,26 +358,47 @@ def main(argv=None):
     ap.add_argument("--frames", type=int, default=None, help="frames per scenario (default: the scenario's)")
     ap.add_argument("--scenarios", default="calm,turns,hard,colour,brows,hard_brows")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--auto-colour", action="store_true", help="start from the default green bounds "
-                    "and learn the bead colour, instead of giving the scenario's bounds")
-    ap.add_argument("--fixed-colour", action="store_true", help="use the scenario's bounds as they are "
-                    "(no colour calibration)")
+    ap.add_argument(
+        "--auto-colour",
+        action="store_true",
+        help="start from the default green bounds "
+        "and learn the bead colour, instead of giving the scenario's bounds",
+    )
+    ap.add_argument(
+        "--fixed-colour",
+        action="store_true",
+        help="use the scenario's bounds as they are (no colour calibration)",
+    )
     ap.add_argument("--smoothing-study", action="store_true")
     ap.add_argument("--smoothing", default=None, choices=SMOOTHERS)
-    ap.add_argument("--one-euro", default=None, metavar="MIN_CUTOFF,BETA",
-                    help="One Euro parameters (Hz, per face width per second)")
+    ap.add_argument(
+        "--one-euro",
+        default=None,
+        metavar="MIN_CUTOFF,BETA",
+        help="One Euro parameters (Hz, per face width per second)",
+    )
     ap.add_argument("--half-gaussian", type=float, default=None, metavar="SIGMA", help="frames")
     ap.add_argument("--population", type=int, default=0, metavar="N", help="calibrate N population faces")
     ap.add_argument("--population-seed", type=int, default=1)
     ap.add_argument("--population-size", default="640x480", metavar="WxH")
     ap.add_argument("--realface", metavar="DIR", help="track and score every clip of a real-face folder")
     ap.add_argument("--rectification", default=None, choices=RECTIFICATIONS)
-    ap.add_argument("--pose-study", action="store_true", help="head pose with and without its "
-                    "temporal filter: RMS error, jitter and lag")
-    ap.add_argument("--no-refine", action="store_true", help="keep the average head model (no "
-                    "refinement from head motion)")
-    ap.add_argument("--true-camera", action="store_true", help="give the synthetic camera's "
-                    "intrinsics as a calibrated camera (default: focal length = image width)")
+    ap.add_argument(
+        "--pose-study",
+        action="store_true",
+        help="head pose with and without its temporal filter: RMS error, jitter and lag",
+    )
+    ap.add_argument(
+        "--no-refine",
+        action="store_true",
+        help="keep the average head model (no refinement from head motion)",
+    )
+    ap.add_argument(
+        "--true-camera",
+        action="store_true",
+        help="give the synthetic camera's "
+        "intrinsics as a calibrated camera (default: focal length = image width)",
+    )
     a = ap.parse_args(argv)
     explicit = any(x == "--scenarios" or x.startswith("--scenarios=") for x in (argv or sys.argv[1:]))
     if a.population or a.realface:
@@ -364,8 +408,10 @@ def main(argv=None):
             realface_report(Path(a.realface))
         if not explicit:
             return 0
-    print("| scenario | tracked | marker err mean px | p95 px | label swaps | frames to recover "
-          "| params RMS | floor RMS | ratio | pose RMS yaw/pitch/roll deg | ms/frame |")
+    print(
+        "| scenario | tracked | marker err mean px | p95 px | label swaps | frames to recover "
+        "| params RMS | floor RMS | ratio | pose RMS yaw/pitch/roll deg | ms/frame |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     study, pose_study = {}, {}
     biases = {}
@@ -388,8 +434,7 @@ def main(argv=None):
         if a.half_gaussian is not None:
             base.half_gaussian_sigma = a.half_gaussian
         names = list(SMOOTHERS) if a.smoothing_study else [base.smoothing]
-        pipes = {s: Pipeline(TrackerConfig(**{**base.__dict__, "smoothing": s}), fps=perf.fps)
-                 for s in names}
+        pipes = {s: Pipeline(TrackerConfig(**{**base.__dict__, "smoothing": s}), fps=perf.fps) for s in names}
         if a.pose_study:
             names.append("raw pose")
             pipes["raw pose"] = Pipeline(base, fps=perf.fps)
@@ -406,11 +451,14 @@ def main(argv=None):
         print(scores[base.smoothing].row(name), flush=True)
         biases[name] = scores[base.smoothing].bias()
         if a.smoothing_study:
-            study[name] = {s: smoothing_figures(scores[s].out, scores[s].truth) for s in names
-                           if s in SMOOTHERS}
+            study[name] = {
+                s: smoothing_figures(scores[s].out, scores[s].truth) for s in names if s in SMOOTHERS
+            }
         if a.pose_study:
-            pose_study[name] = {k: pose_figures(scores[k].pose_out, scores[k].pose_truth)
-                                for k in ("raw pose", base.smoothing)}
+            pose_study[name] = {
+                k: pose_figures(scores[k].pose_out, scores[k].pose_truth)
+                for k in ("raw pose", base.smoothing)
+            }
     print()
     print("Bias: mean signed error x/y px per marker (brow beads m2-m7)")
     print()
@@ -418,8 +466,11 @@ def main(argv=None):
     print("|---|" + "---|" * 15)
     for name, b in biases.items():
         brow = np.abs(b[2:8])
-        print(f"| {name} | " + " | ".join(f"{x:+.2f}/{y:+.2f}" for x, y in b)
-              + f" | {np.nanmax(brow[:, 0]):.3f} / {np.nanmax(brow[:, 1]):.3f} |")
+        print(
+            f"| {name} | "
+            + " | ".join(f"{x:+.2f}/{y:+.2f}" for x, y in b)
+            + f" | {np.nanmax(brow[:, 0]):.3f} / {np.nanmax(brow[:, 1]):.3f} |"
+        )
     if pose_study:
         print()
         print("| scenario | head pose | RMS yaw/pitch/roll deg | jitter yaw/pitch/roll deg | lag frames |")
@@ -427,8 +478,10 @@ def main(argv=None):
         for name, figs in pose_study.items():
             for k, (rms, jit, lag) in figs.items():
                 label = "unfiltered" if k == "raw pose" else "filtered (default)"
-                print(f"| {name} | {label} | {'/'.join(f'{v:.2f}' for v in rms)} "
-                      f"| {'/'.join(f'{v:.3f}' for v in jit)} | {lag:.1f} |")
+                print(
+                    f"| {name} | {label} | {'/'.join(f'{v:.2f}' for v in rms)} "
+                    f"| {'/'.join(f'{v:.3f}' for v in jit)} | {lag:.1f} |"
+                )
     if study:
         print()
         print("| scenario | smoother | jitter vs floor | lag frames | params RMS vs floor |")

@@ -30,20 +30,25 @@ def main(argv=None) -> int:
     ap.add_argument("--grid", type=int, default=80)
     ap.add_argument("--random", type=int, default=300, help="random -1/0/+1 combinations")
     ap.add_argument("--min-area", type=float, default=0.1)
-    ap.add_argument("--expression-only", action="store_true",
-                    help="no head poses (the sweep a client without head motion gets)")
+    ap.add_argument(
+        "--expression-only",
+        action="store_true",
+        help="no head poses (the sweep a client without head motion gets)",
+    )
     a = ap.parse_args(argv)
     c = Counter(a.grid, a.min_area)
     with_pose = c.takes_pose and not a.expression_only
     poses = POSES if with_pose else {"none": None}
-    for en, p, pn, rows in sweep(a.random, poses=poses,
-                                 pairs_poses=("none", "mixed") if with_pose else ("none",)):
+    for en, p, pn, rows in sweep(
+        a.random, poses=poses, pairs_poses=("none", "mixed") if with_pose else ("none",)
+    ):
         c.add(f"{en} / {pn}", p, rows)
-    print(f"fold check, {a.grid}x{a.grid} grid ({len(c.tris)} triangles), "
-          f"{'with' if with_pose else 'without'} head motion on the grid:")
+    print(
+        f"fold check, {a.grid}x{a.grid} grid ({len(c.tris)} triangles), "
+        f"{'with' if with_pose else 'without'} head motion on the grid:"
+    )
     print(f"  cases: {c.cases}   cases with a bad triangle: {c.bad_cases}")
-    print(f"  flipped triangles: {c.flipped}   collapsed (< {a.min_area:g} of rest area): "
-          f"{c.collapsed}")
+    print(f"  flipped triangles: {c.flipped}   collapsed (< {a.min_area:g} of rest area): {c.collapsed}")
     print(f"  smallest area ratio: {c.min_ratio:.3f} ({c.worst})")
     print(f"  morph update: {c.seconds / c.cases * 1e3:.3f} ms per case (mean over the sweep)")
     return 0

@@ -63,11 +63,13 @@ def main(argv=None):
                     pose.set_model(new)
         ang = np.array(ang)
         d = model.depth[REF] - model.depth[REF].mean()
-        print(f"  {'refined' if refine else 'average'}: reprojection RMS {np.sqrt(np.mean(np.square(rms))):.3f} px; "
-              f"yaw {ang[:, 0].min():.1f}..{ang[:, 0].max():.1f}, pitch {ang[:, 1].min():.1f}..{ang[:, 1].max():.1f}, "
-              f"roll {ang[:, 2].min():.1f}..{ang[:, 2].max():.1f} deg; reference depths m0 m1 m8 m9 "
-              f"{' '.join(f'{v:+.1f}' for v in d)} mm"
-              + (f"; {ref.solves} solves, focal x{ref.focal_scale:.2f}" if ref else ""))
+        print(
+            f"  {'refined' if refine else 'average'}: reprojection RMS {np.sqrt(np.mean(np.square(rms))):.3f} px; "
+            f"yaw {ang[:, 0].min():.1f}..{ang[:, 0].max():.1f}, pitch {ang[:, 1].min():.1f}..{ang[:, 1].max():.1f}, "
+            f"roll {ang[:, 2].min():.1f}..{ang[:, 2].max():.1f} deg; reference depths m0 m1 m8 m9 "
+            f"{' '.join(f'{v:+.1f}' for v in d)} mm"
+            + (f"; {ref.solves} solves, focal x{ref.focal_scale:.2f}" if ref else "")
+        )
     return 0
 
 

@@ -22,10 +22,15 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--out", default=str(ROOT / "docs" / "beads.png"), metavar="FILE.png",
-                    help="where to write the picture (default docs/beads.png)")
-    ap.add_argument("--size", type=int, default=560, metavar="PX",
-                    help="height of the face panel in pixels (default 560)")
+    ap.add_argument(
+        "--out",
+        default=str(ROOT / "docs" / "beads.png"),
+        metavar="FILE.png",
+        help="where to write the picture (default docs/beads.png)",
+    )
+    ap.add_argument(
+        "--size", type=int, default=560, metavar="PX", help="height of the face panel in pixels (default 560)"
+    )
     args = ap.parse_args(argv)
     out = Path(args.out)
     if not out.parent.is_dir():

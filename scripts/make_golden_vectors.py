@@ -26,10 +26,15 @@ def vectors() -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--check", action="store_true",
-                    help="only compare the encoder's bytes with the stored vectors")
-    ap.add_argument("--out", default=str(PATH), metavar="FILE.json",
-                    help=f"where to write (default {PATH.relative_to(ROOT)})")
+    ap.add_argument(
+        "--check", action="store_true", help="only compare the encoder's bytes with the stored vectors"
+    )
+    ap.add_argument(
+        "--out",
+        default=str(PATH),
+        metavar="FILE.json",
+        help=f"where to write (default {PATH.relative_to(ROOT)})",
+    )
     args = ap.parse_args(argv)
     text = json.dumps(vectors(), indent=1, sort_keys=True) + "\n"
     out = Path(args.out)

@@ -8,6 +8,7 @@ whole), written losslessly (FFV1 AVI, checked by decoding), with the bead
 ground truth shifted by the crop and the clip's colour config copied. Only
 needed to remake the fixtures; the tests read tests/data alone.
 """
+
 import json
 import os
 import sys
@@ -18,46 +19,70 @@ import numpy as np
 
 R = sys.argv[1].rstrip("/") + "/" if len(sys.argv) > 1 else sys.exit(__doc__)
 OUT = str(Path(__file__).resolve().parent.parent / "tests" / "data") + "/"
+
+
 def make(src, name, frames, box=None, crop=True):
-    t=json.load(open(R+src+'.truth.json'))
-    cap=cv2.VideoCapture(R+src+'.avi')
-    imgs={}
-    i=0
+    t = json.load(open(R + src + ".truth.json"))
+    cap = cv2.VideoCapture(R + src + ".avi")
+    imgs = {}
+    i = 0
     while True:
-        ok,img=cap.read()
-        if not ok: break
-        if i in frames: imgs[i]=img
-        i+=1
-    H,W=imgs[frames[0]].shape[:2]
+        ok, img = cap.read()
+        if not ok:
+            break
+        if i in frames:
+            imgs[i] = img
+        i += 1
+    H, W = imgs[frames[0]].shape[:2]
     if crop:
-        allm=np.array([t['frames'][k]['markers'] for k in frames if any(t['frames'][k]['visible'])]).reshape(-1,2)
-        allm=allm[(allm>0).all(1)]
-        x0,y0=allm.min(0); x1,y1=allm.max(0); fw=x1-x0
-        bx0=int(max(0,x0-0.3*fw))//8*8; by0=int(max(0,y0-0.35*fw))//8*8
-        bx1=int(min(W,x1+0.3*fw)); by1=int(min(H,y1+0.3*fw))
-        bw=(bx1-bx0)//8*8; bh=(by1-by0)//8*8
+        allm = np.array(
+            [t["frames"][k]["markers"] for k in frames if any(t["frames"][k]["visible"])]
+        ).reshape(-1, 2)
+        allm = allm[(allm > 0).all(1)]
+        x0, y0 = allm.min(0)
+        x1, y1 = allm.max(0)
+        fw = x1 - x0
+        bx0 = int(max(0, x0 - 0.3 * fw)) // 8 * 8
+        by0 = int(max(0, y0 - 0.35 * fw)) // 8 * 8
+        bx1 = int(min(W, x1 + 0.3 * fw))
+        by1 = int(min(H, y1 + 0.3 * fw))
+        bw = (bx1 - bx0) // 8 * 8
+        bh = (by1 - by0) // 8 * 8
     else:
-        bx0=by0=0; bw,bh=W,H
-    path=OUT+name+'.avi'
-    w=cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*'FFV1'), 30, (bw,bh))
-    out_frames=[]
+        bx0 = by0 = 0
+        bw, bh = W, H
+    path = OUT + name + ".avi"
+    w = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"FFV1"), 30, (bw, bh))
+    out_frames = []
     for k in frames:
-        w.write(np.ascontiguousarray(imgs[k][by0:by0+bh, bx0:bx0+bw]))
-        f=t['frames'][k]
-        m=np.array(f['markers'],float); vis=np.array(f['visible'])
-        m[vis]-= [bx0,by0]
-        out_frames.append({"frame": len(out_frames), "source_frame": k, "markers": m.round(3).tolist(), "visible": f['visible'], "face": bool(any(f['visible']))})
+        w.write(np.ascontiguousarray(imgs[k][by0 : by0 + bh, bx0 : bx0 + bw]))
+        f = t["frames"][k]
+        m = np.array(f["markers"], float)
+        vis = np.array(f["visible"])
+        m[vis] -= [bx0, by0]
+        out_frames.append(
+            {
+                "frame": len(out_frames),
+                "source_frame": k,
+                "markers": m.round(3).tolist(),
+                "visible": f["visible"],
+                "face": bool(any(f["visible"])),
+            }
+        )
     w.release()
-    truth={"source": f"{src}.avi frames {frames}", "crop_origin_xy": [bx0,by0], "frames": out_frames}
-    json.dump(truth, open(OUT+name+'.truth.json','w'), separators=(',',':'))
-    cfg=open(R+src+'.toml').read()
-    open(OUT+name+'.toml','w').write(cfg)
+    truth = {"source": f"{src}.avi frames {frames}", "crop_origin_xy": [bx0, by0], "frames": out_frames}
+    json.dump(truth, open(OUT + name + ".truth.json", "w"), separators=(",", ":"))
+    cfg = open(R + src + ".toml").read()
+    open(OUT + name + ".toml", "w").write(cfg)
     # verify lossless
-    cap=cv2.VideoCapture(path)
-    for j,k in enumerate(frames):
-        ok,img=cap.read(); assert ok and (img==imgs[k][by0:by0+bh, bx0:bx0+bw]).all()
-    print(name, (bw,bh), os.path.getsize(path))
-make('man_smile_green','green_smile', [0,100])
-make('man_appears_blue','blue_appears', [95,96])
-make('stills/dev_multi_face_0','multi_face', [0], crop=False)
-make('stills/dev_0-f1-su-ph_0','surprise', [0])
+    cap = cv2.VideoCapture(path)
+    for j, k in enumerate(frames):
+        ok, img = cap.read()
+        assert ok and (img == imgs[k][by0 : by0 + bh, bx0 : bx0 + bw]).all()
+    print(name, (bw, bh), os.path.getsize(path))
+
+
+make("man_smile_green", "green_smile", [0, 100])
+make("man_appears_blue", "blue_appears", [95, 96])
+make("stills/dev_multi_face_0", "multi_face", [0], crop=False)
+make("stills/dev_0-f1-su-ph_0", "surprise", [0])

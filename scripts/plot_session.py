@@ -29,8 +29,11 @@ def main(argv=None) -> int:
     try:
         s = read_session(a.session)
     except UnicodeDecodeError:
-        print(f"plot_session: error: {a.session} is neither a facecast stream file nor a JSONL "
-              "log (a client --dump-jsonl or tracker-server track --jsonl)", file=sys.stderr)
+        print(
+            f"plot_session: error: {a.session} is neither a facecast stream file nor a JSONL "
+            "log (a client --dump-jsonl or tracker-server track --jsonl)",
+            file=sys.stderr,
+        )
         return 2
     except (OSError, ValueError) as e:
         print(f"plot_session: error: {a.session}: {e}", file=sys.stderr)

@@ -30,11 +30,11 @@ from interop.blendshapes import ARKIT_NAMES as ARKIT_BLENDSHAPES
 
 assert len(ARKIT_BLENDSHAPES) == 52
 
-IPV4_UDP_HEADERS = 20 + 8   # IPv4 header without options + UDP header
+IPV4_UDP_HEADERS = 20 + 8  # IPv4 header without options + UDP header
 
-LIVE_LINK_FACE_MIN_BYTES = 264   # cited, see module docstring
+LIVE_LINK_FACE_MIN_BYTES = 264  # cited, see module docstring
 LIVE_LINK_FACE_MAX_BYTES = 774
-FAP_BITS_PER_FRAME = 70          # cited: Lavagetto and Pockaj 2001
+FAP_BITS_PER_FRAME = 70  # cited: Lavagetto and Pockaj 2001
 FAP_FPS = 25
 
 
@@ -58,6 +58,7 @@ def vmc_bundle_bytes(names=ARKIT_BLENDSHAPES, value: float = 0.5) -> int:
 def vmc_messages_bytes(names=ARKIT_BLENDSHAPES) -> tuple[int, int]:
     """(datagrams, total payload bytes) when each message is its own datagram (no bundle)."""
     from pythonosc.osc_message_builder import OscMessageBuilder
+
     total = 0
     for n in names:
         m = OscMessageBuilder("/VMC/Ext/Blend/Val")

@@ -14,8 +14,8 @@ import numpy as np
 
 import protocol
 from protocol import auth
-from protocol.layout import STANDARD_NEUTRAL
 from protocol.connection import Established, Send, ServerSession, SubscribeTo
+from protocol.layout import STANDARD_NEUTRAL
 from protocol.session import MessageReader, frame_message
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -24,9 +24,9 @@ NEUTRAL = STANDARD_NEUTRAL
 
 
 def calibration(epoch=0, sid=b"testsid1", t0=1_000_000):
-    return protocol.CalibrationPacket.from_neutral(sid, epoch, (640, 480), NEUTRAL,
-                                                   tracker="test", tracker_version="1",
-                                                   time_base_us=t0)
+    return protocol.CalibrationPacket.from_neutral(
+        sid, epoch, (640, 480), NEUTRAL, tracker="test", tracker_version="1", time_base_us=t0
+    )
 
 
 def neutral_params():
@@ -60,21 +60,29 @@ def write_stream(path, segments, fps=30.0, t0=1_000_000, epoch=0, sid=b"testsid1
         for seconds, params, *pose in segments:
             for _ in range(int(round(seconds * fps))):
                 t = t0 + round(i / fps * 1e6)
-                pkt = protocol.FramePacket.from_params(i, t, epoch, params,
-                                                       head_pose=pose[0] if pose else None)
+                pkt = protocol.FramePacket.from_params(
+                    i, t, epoch, params, head_pose=pose[0] if pose else None
+                )
                 w.write(protocol.encode(pkt), t)
                 i += 1
     return i
 
 
 def run_client(*args, timeout=120, stdin=None, env=None):
-    return subprocess.run([PY, "-m", "animation_client", *map(str, args)], cwd=ROOT,
-                          capture_output=True, text=True, timeout=timeout, stdin=stdin,
-                          env=env)
+    return subprocess.run(
+        [PY, "-m", "animation_client", *map(str, args)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        stdin=stdin,
+        env=env,
+    )
 
 
 def load_png(path):
     import cv2
+
     return cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB)
 
 
@@ -92,16 +100,17 @@ class FakeDaemon:
     keeps the connection open (or closes it when ``close_after_frames``).
     """
 
-    def __init__(self, frames, calibrations=None, psk=None, interval=0.004,
-                 close_after_frames=False, first_index=0):
+    def __init__(
+        self, frames, calibrations=None, psk=None, interval=0.004, close_after_frames=False, first_index=0
+    ):
         self.frames = frames
-        self.first_index = first_index   # WELCOME's frame counter; signed index = it + seq
-        self.udp_ports: list[int] = []   # the UDP port each session's frames come from
+        self.first_index = first_index  # WELCOME's frame counter; signed index = it + seq
+        self.udp_ports: list[int] = []  # the UDP port each session's frames come from
         self.calibrations = calibrations or (lambda session, sid: [calibration(0, sid)])
         self.psk = psk
         self.interval = interval
         self.close_after_frames = close_after_frames
-        self.received = []          # session messages from clients
+        self.received = []  # session messages from clients
         self.sessions = 0
         self.sent = 0
         self._loop = asyncio.new_event_loop()
@@ -112,8 +121,7 @@ class FakeDaemon:
 
     def _run(self):
         asyncio.set_event_loop(self._loop)
-        self._server = self._loop.run_until_complete(
-            asyncio.start_server(self._handle, "127.0.0.1", 0))
+        self._server = self._loop.run_until_complete(asyncio.start_server(self._handle, "127.0.0.1", 0))
         self.port = self._server.sockets[0].getsockname()[1]
         self._ready.set()
         self._loop.run_forever()
@@ -125,9 +133,14 @@ class FakeDaemon:
         udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         udp.bind(("127.0.0.1", 0))
         self.udp_ports.append(udp.getsockname()[1])
-        server = ServerSession(sid, os.urandom(16), psk=self.psk, peer="fake",
-                               frame_index=lambda: self.first_index,
-                               udp_port=udp.getsockname()[1])
+        server = ServerSession(
+            sid,
+            os.urandom(16),
+            psk=self.psk,
+            peer="fake",
+            frame_index=lambda: self.first_index,
+            udp_port=udp.getsockname()[1],
+        )
         mr = MessageReader()
         state = {"key": None, "port": None}
 
@@ -149,7 +162,7 @@ class FakeDaemon:
                     raise ConnectionError
                 for data in mr.feed(chunk):
                     m = protocol.decode(data)
-                    self.received.append(m)   # session messages from clients, for the tests
+                    self.received.append(m)  # session messages from clients, for the tests
                     apply(server.receive(m))
                 await writer.drain()
                 if server.closed:
@@ -163,9 +176,15 @@ class FakeDaemon:
                     writer.write(frame_message(protocol.encode(item)))
                     await writer.drain()
                     continue
-                data = item if isinstance(item, bytes) else (
-                    auth.sign_frame(key, self.first_index + item.seq, item) if key
-                    else protocol.encode(item))
+                data = (
+                    item
+                    if isinstance(item, bytes)
+                    else (
+                        auth.sign_frame(key, self.first_index + item.seq, item)
+                        if key
+                        else protocol.encode(item)
+                    )
+                )
                 udp.sendto(data, ("127.0.0.1", state["port"]))
                 self.sent += 1
                 await asyncio.sleep(self.interval)

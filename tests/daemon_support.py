@@ -22,8 +22,9 @@ from protocol.connection import ClientSession, Failed
 from protocol.layout import STANDARD_NEUTRAL
 from tracker_server.capture.sources import CaptureThread, FrameClock, Source, SourceError, _Pacer
 from tracker_server.daemon.service import Daemon
-from tracker_server.synthetic.expressions import ExpressionScript
 from tracker_server.daemon.session_server import Limits
+from tracker_server.synthetic.expressions import ExpressionScript
+
 NEUTRAL = STANDARD_NEUTRAL
 
 
@@ -77,6 +78,7 @@ class FakePipeline:
     def process(self, image, t_us):
         if self.delay:
             import time
+
             time.sleep(self.delay)
         i, self._i = self._i, self._i + 1
         new = None
@@ -86,8 +88,14 @@ class FakePipeline:
             self._epoch += 1
             self.t0 = t_us
             new = self.calibration = CalibrationPacket.from_neutral(
-                self.session_id, self._epoch, (image.shape[1], image.shape[0]), NEUTRAL,
-                tracker="fake", tracker_version="1", time_base_us=t_us)
+                self.session_id,
+                self._epoch,
+                (image.shape[1], image.shape[0]),
+                NEUTRAL,
+                tracker="fake",
+                tracker_version="1",
+                time_base_us=t_us,
+            )
             status = "calibrated"
         params = self.script.params((t_us - self.t0) / 1e6)
         pkt = protocol.FramePacket.from_params(self._seq, t_us, self._epoch, params)
@@ -95,9 +103,19 @@ class FakePipeline:
         return FakeResult(i, status, NEUTRAL.copy(), np.zeros(14, bool), params, pkt, new)
 
 
-def make_daemon(*, psk=None, fps=60.0, max_clients=32, broken=None, limits=None, record=None,
-                backoff=(0.05, 0.2), send_delay_ms=0.0, pipeline_delay=0.0,
-                recalibrate_countdown_s=0.0) -> Daemon:
+def make_daemon(
+    *,
+    psk=None,
+    fps=60.0,
+    max_clients=32,
+    broken=None,
+    limits=None,
+    record=None,
+    backoff=(0.05, 0.2),
+    send_delay_ms=0.0,
+    pipeline_delay=0.0,
+    recalibrate_countdown_s=0.0,
+) -> Daemon:
     sid = os.urandom(8)
     broken = broken or threading.Event()
     clock = FrameClock()
@@ -109,11 +127,20 @@ def make_daemon(*, psk=None, fps=60.0, max_clients=32, broken=None, limits=None,
         return FakeSource(fps, broken)
 
     cap = CaptureThread(src, reopen, clock=clock, backoff=backoff)
-    lim = limits or Limits(max_clients=max_clients, handshake_timeout=1.0, message_timeout=1.0,
-                           close_grace=0.5)
-    return Daemon(cap, FakePipeline(sid, delay=pipeline_delay), session_id=sid, psk=psk,
-                  limits=lim, record=record, record_name="test.stream" if record else "",
-                  send_delay_ms=send_delay_ms, recalibrate_countdown_s=recalibrate_countdown_s)
+    lim = limits or Limits(
+        max_clients=max_clients, handshake_timeout=1.0, message_timeout=1.0, close_grace=0.5
+    )
+    return Daemon(
+        cap,
+        FakePipeline(sid, delay=pipeline_delay),
+        session_id=sid,
+        psk=psk,
+        limits=lim,
+        record=record,
+        record_name="test.stream" if record else "",
+        send_delay_ms=send_delay_ms,
+        recalibrate_countdown_s=recalibrate_countdown_s,
+    )
 
 
 class _Datagrams(asyncio.DatagramProtocol):
@@ -136,7 +163,7 @@ class TestClient:
         self.receiver = FrameReceiver(psk)
         self.messages: asyncio.Queue = asyncio.Queue()
         self.calibrations: list[CalibrationPacket] = []
-        self.frames: list = []          # AcceptedFrame
+        self.frames: list = []  # AcceptedFrame
         self.rejected_all: list[tuple[str, tuple]] = []
         self.rejected_data: list = []
         self.sources: set = set()
@@ -179,11 +206,13 @@ class TestClient:
 
     async def expect(self, kind, timeout=3.0):
         """Next message of type ``kind`` (others before it are discarded)."""
+
         async def get():
             while True:
                 m = await self.messages.get()
                 if isinstance(m, kind):
                     return m
+
         return await asyncio.wait_for(get(), timeout)
 
     async def request_status(self, timeout=3.0) -> dict:
@@ -196,8 +225,9 @@ class TestClient:
     async def handshake(self, versions=protocol.SESSION_VERSIONS):
         """Run the handshake with ``protocol.connection.ClientSession``; the daemon's WELCOME,
         or its ERROR when it refused (a wrong daemon proof fails the test)."""
-        session = self.session = ClientSession(os.urandom(16), psk=self.psk, versions=versions,
-                                               peer="test-client")
+        session = self.session = ClientSession(
+            os.urandom(16), psk=self.psk, versions=versions, peer="test-client"
+        )
         session.start()
         self.send_raw(session.data_to_send())
         w = self.welcome = await self.expect((protocol.Welcome, protocol.Error))
@@ -243,6 +273,7 @@ class TestClient:
         async def poll():
             while len(self.frames) < n:
                 await asyncio.sleep(0.01)
+
         await asyncio.wait_for(poll(), timeout)
 
     async def close(self):

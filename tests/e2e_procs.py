@@ -13,22 +13,36 @@ import sys
 import time
 from pathlib import Path
 
-from protocol.connection import CalibrationReceived, ClientSession, Failed, StatusReceived
-
 from facecast_common import processes
 from facecast_common.processes import Proc, read_dump  # noqa: F401  (read_dump: for the tests)
+from protocol.connection import CalibrationReceived, ClientSession, Failed, StatusReceived
 
 
-def start_daemon(tmp_path: Path, *args: str, name: str = "daemon",
-                 source: str = "synthetic:demo", port: int = 0) -> tuple[Proc, int]:
-    return processes.start_daemon(["--source", source, *args], tmp_path / f"{name}.log",
-                                  timeout=90, listen=f"127.0.0.1:{port}")
+def start_daemon(
+    tmp_path: Path, *args: str, name: str = "daemon", source: str = "synthetic:demo", port: int = 0
+) -> tuple[Proc, int]:
+    return processes.start_daemon(
+        ["--source", source, *args], tmp_path / f"{name}.log", timeout=90, listen=f"127.0.0.1:{port}"
+    )
 
 
 def start_client(tmp_path: Path, port: int, *args: str, name: str = "client") -> tuple[Proc, Path]:
     dump = tmp_path / f"{name}.jsonl"
-    p = Proc(name, [sys.executable, "-m", "animation_client", "--connect", f"127.0.0.1:{port}",
-                    "--no-window", "--dump-jsonl", str(dump), *args], tmp_path / f"{name}.log")
+    p = Proc(
+        name,
+        [
+            sys.executable,
+            "-m",
+            "animation_client",
+            "--connect",
+            f"127.0.0.1:{port}",
+            "--no-window",
+            "--dump-jsonl",
+            str(dump),
+            *args,
+        ],
+        tmp_path / f"{name}.log",
+    )
     return p, dump
 
 
@@ -43,8 +57,7 @@ async def wait_rows(path: Path, n: int, timeout: float, procs=()) -> list[dict]:
                 raise AssertionError(f"{p.name} exited ({p.p.returncode}): {p.log_text()[-2000:]}")
         if time.monotonic() > end:
             logs = "\n".join(f"--- {p.name}\n{p.log_text()[-1500:]}" for p in procs)
-            raise AssertionError(f"{path.name}: {len(rows)} frames after {timeout} s, wanted {n}\n"
-                                 f"{logs}")
+            raise AssertionError(f"{path.name}: {len(rows)} frames after {timeout} s, wanted {n}\n{logs}")
         await asyncio.sleep(0.1)
 
 
@@ -55,10 +68,10 @@ class Session:
     def __init__(self, reader, writer, session: ClientSession):
         self.reader, self.writer, self.session = reader, writer, session
         self.statuses: list[dict] = []
-        self.messages: list = []   # calibrations the daemon pushed
+        self.messages: list = []  # calibrations the daemon pushed
 
     @classmethod
-    async def open(cls, port: int, psk: bytes | None = None) -> "Session":
+    async def open(cls, port: int, psk: bytes | None = None) -> Session:
         r, w = await asyncio.open_connection("127.0.0.1", port)
         s = cls(r, w, ClientSession(os.urandom(16), psk=psk, peer="e2e-test"))
         s.session.start()
@@ -83,6 +96,7 @@ class Session:
                     elif isinstance(ev, CalibrationReceived):
                         self.messages.append(ev.packet())
                 self.flush()
+
         await asyncio.wait_for(run(), timeout)
 
     async def status(self) -> dict:

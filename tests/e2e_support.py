@@ -25,6 +25,7 @@ LOOPBACK = "127.0.0.1"
 
 # --- processes -------------------------------------------------------------------------------
 
+
 def python_env() -> dict:
     env = dict(os.environ)
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
@@ -35,8 +36,15 @@ def python_env() -> dict:
 def spawn(args: list[str], log: Path, **kw) -> subprocess.Popen:
     """Start ``python -m ...`` args with the worktree importable; stdout+stderr go to ``log``."""
     f = open(log, "ab")
-    return subprocess.Popen([sys.executable, *args], stdout=f, stderr=subprocess.STDOUT,
-                            stdin=subprocess.DEVNULL, env=python_env(), cwd=str(ROOT), **kw)
+    return subprocess.Popen(
+        [sys.executable, *args],
+        stdout=f,
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+        env=python_env(),
+        cwd=str(ROOT),
+        **kw,
+    )
 
 
 def stop(proc: subprocess.Popen, timeout: float = 5.0) -> int | None:
@@ -75,10 +83,12 @@ def wait_for_port(port: int, timeout: float = 20.0) -> None:
                 return True
         except OSError:
             return False
+
     wait_for(ok, timeout, 0.1, f"a listener on port {port}")
 
 
 # --- hostile input -----------------------------------------------------------------------------
+
 
 def malformed_datagrams(rng: random.Random, valid: list[bytes], n: int, *, signed: bool):
     """``n`` datagrams a receiver holding ``valid`` frames must reject, mostly mutations of them.
@@ -89,40 +99,41 @@ def malformed_datagrams(rng: random.Random, valid: list[bytes], n: int, *, signe
     parameter byte of an unsigned frame makes another valid frame.
     """
     from protocol.session import Hello
+
     hello = protocol.encode(Hello())
     made = 0
     while made < n:
         base = rng.choice(valid)
         kind = rng.randrange(10)
-        if kind <= 2:      # flip 1 to 3 bits
+        if kind <= 2:  # flip 1 to 3 bits
             b = bytearray(base)
             for _ in range(rng.randint(1, 3)):
                 i = rng.randrange(len(b))
                 b[i] ^= 1 << rng.randrange(8)
             d = bytes(b)
-        elif kind == 3:    # truncate
-            d = base[:rng.randrange(len(base))]
-        elif kind == 4:    # trailing garbage
+        elif kind == 3:  # truncate
+            d = base[: rng.randrange(len(base))]
+        elif kind == 4:  # trailing garbage
             d = base + rng.randbytes(rng.randint(1, 40))
-        elif kind == 5:    # random bytes, sometimes with a facecast header
+        elif kind == 5:  # random bytes, sometimes with a facecast header
             d = rng.randbytes(rng.randint(0, 120))
             if d and rng.random() < 0.5:
                 d = bytes([0xFC, rng.choice((1, 1, 2, 0, 255)), rng.choice((1, 2, 0x10, 0x7F))]) + d
-        elif kind == 6:    # wrong version or type in an otherwise intact frame
+        elif kind == 6:  # wrong version or type in an otherwise intact frame
             b = bytearray(base)
             if rng.random() < 0.5:
                 b[1] = rng.choice((0, 2, 3, 200))
             else:
                 b[2] = rng.choice((0, 3, 0x20, 0xFF))
             d = bytes(b)
-        elif kind == 7:    # a session message or calibration-typed junk on the frame port
+        elif kind == 7:  # a session message or calibration-typed junk on the frame port
             d = hello if rng.random() < 0.5 else b"\xfc\x01\x02" + rng.randbytes(rng.randint(0, 60))
-        elif kind == 8:    # overwrite a field (flags, states, a q byte with -128)
+        elif kind == 8:  # overwrite a field (flags, states, a q byte with -128)
             b = bytearray(base)
             i = rng.choice((3, 10, 11, 12 + rng.randrange(20)))
             b[i] = rng.choice((0x80, 0xFF, 0x0F, 0xF0))
             d = bytes(b)
-        else:              # large datagram
+        else:  # large datagram
             d = base + rng.randbytes(rng.randint(200, 1400))
         if d == base:
             continue
@@ -148,20 +159,21 @@ def malformed_messages(rng: random.Random, valid: list[bytes], n: int):
     while made < n:
         base = rng.choice(valid)
         kind = rng.randrange(5)
-        if kind == 0:      # flip bits in a real message
+        if kind == 0:  # flip bits in a real message
             b = bytearray(base)
             for _ in range(rng.randint(1, 6)):
                 i = rng.randrange(len(b))
                 b[i] ^= 1 << rng.randrange(8)
             d = bytes(b)
-        elif kind == 1:    # a real message cut short
-            d = base[:rng.randrange(1, len(base))]
-        elif kind == 2:    # a session or calibration header over a junk body
-            d = bytes([0xFC, 1, rng.choice((0x02, 0x11, 0x18, 0x19, 0x1A))]) + \
-                rng.randbytes(rng.randint(0, 80))
-        elif kind == 3:    # unknown type or version
+        elif kind == 1:  # a real message cut short
+            d = base[: rng.randrange(1, len(base))]
+        elif kind == 2:  # a session or calibration header over a junk body
+            d = bytes([0xFC, 1, rng.choice((0x02, 0x11, 0x18, 0x19, 0x1A))]) + rng.randbytes(
+                rng.randint(0, 80)
+            )
+        elif kind == 3:  # unknown type or version
             d = bytes([0xFC, rng.choice((1, 9)), rng.choice((0x03, 0x40, 0xEE))]) + base[3:]
-        else:              # not facecast at all
+        else:  # not facecast at all
             d = rng.randbytes(rng.randint(1, 80))
         if not d or d == base:
             continue
@@ -175,38 +187,40 @@ def malformed_messages(rng: random.Random, valid: list[bytes], n: int):
 def malformed_tcp_payloads(rng: random.Random, n: int):
     """``n`` byte strings, each what one hostile TCP connection sends before closing its side."""
     from protocol.session import MAX_MESSAGE_SIZE, Hello, StatusRequest, Subscribe, frame_message
+
     hello = protocol.encode(Hello(nonce=bytes(16)))
     for _ in range(n):
         kind = rng.randrange(9)
-        if kind == 0:      # unframed random bytes
+        if kind == 0:  # unframed random bytes
             yield rng.randbytes(rng.randint(1, 64))
-        elif kind == 1:    # a framed random body
+        elif kind == 1:  # a framed random body
             yield frame_message(rng.randbytes(rng.randint(1, 200)))
-        elif kind == 2:    # a mutated HELLO
+        elif kind == 2:  # a mutated HELLO
             b = bytearray(hello)
             for _ in range(rng.randint(1, 4)):
                 i = rng.randrange(len(b))
                 b[i] ^= 1 << rng.randrange(8)
             yield frame_message(bytes(b))
-        elif kind == 3:    # a HELLO offering only versions this daemon lacks
-            yield frame_message(protocol.encode(Hello(versions=(rng.randint(2, 200),),
-                                                      nonce=bytes(16))))
-        elif kind == 4:    # zero or oversized length prefix
-            yield rng.choice((b"\0\0\0\0", (MAX_MESSAGE_SIZE + 1).to_bytes(4, "big"),
-                              b"\xff\xff\xff\xff")) + rng.randbytes(8)
-        elif kind == 5:    # a message cut short, then end of stream
+        elif kind == 3:  # a HELLO offering only versions this daemon lacks
+            yield frame_message(protocol.encode(Hello(versions=(rng.randint(2, 200),), nonce=bytes(16))))
+        elif kind == 4:  # zero or oversized length prefix
+            yield rng.choice(
+                (b"\0\0\0\0", (MAX_MESSAGE_SIZE + 1).to_bytes(4, "big"), b"\xff\xff\xff\xff")
+            ) + rng.randbytes(8)
+        elif kind == 5:  # a message cut short, then end of stream
             m = frame_message(hello)
-            yield m[:rng.randrange(1, len(m))]
-        elif kind == 6:    # a valid message out of order (no HELLO first)
+            yield m[: rng.randrange(1, len(m))]
+        elif kind == 6:  # a valid message out of order (no HELLO first)
             yield frame_message(protocol.encode(rng.choice((Subscribe(9), StatusRequest()))))
-        elif kind == 7:    # nothing at all
+        elif kind == 7:  # nothing at all
             yield b""
-        else:              # HELLO with trailing junk inside the frame
+        else:  # HELLO with trailing junk inside the frame
             yield frame_message(hello + rng.randbytes(rng.randint(1, 30)))
 
 
-async def fuzz_tcp(addr: tuple[str, int], payloads, concurrency: int = 16,
-                   timeout: float = 10.0) -> dict[str, int]:
+async def fuzz_tcp(
+    addr: tuple[str, int], payloads, concurrency: int = 16, timeout: float = 10.0
+) -> dict[str, int]:
     """Send each payload on its own connection, half-close, wait for the peer to close.
 
     Returns how the connections ended: ``closed`` (peer closed after reading),
@@ -225,12 +239,14 @@ async def fuzz_tcp(addr: tuple[str, int], payloads, concurrency: int = 16,
                 writer.write(data)
             writer.write_eof()
             await writer.drain()
+
             async def drain_reader():
                 while await reader.read(65536):
                     pass
+
             await asyncio.wait_for(drain_reader(), timeout)
             return "closed"
-        except asyncio.TimeoutError:
+        except TimeoutError:
             return "timeout"
         except OSError:
             return "reset"
@@ -245,8 +261,9 @@ async def fuzz_tcp(addr: tuple[str, int], payloads, concurrency: int = 16,
     return out
 
 
-async def fuzz_udp(addr: tuple[str, int], datagrams, per_burst: int = 50,
-                   burst_interval: float = 0.01) -> int:
+async def fuzz_udp(
+    addr: tuple[str, int], datagrams, per_burst: int = 50, burst_interval: float = 0.01
+) -> int:
     """Send datagrams in paced bursts (loopback buffers overrun otherwise); returns how many."""
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     n = 0

@@ -17,8 +17,10 @@ import threading
 import time
 from pathlib import Path
 
-LISTEN_RE = re.compile(r"(?:Listening for (client|route) connections|Starting (http) monitor) "
-                       r"on [\d.]+:(\d+)")
+LISTEN_RE = re.compile(
+    r"(?:Listening for (client|route) connections|Starting (http) monitor) "
+    r"on [\d.]+:(\d+)"
+)
 
 
 def server_binary() -> str:
@@ -34,11 +36,18 @@ def server_binary() -> str:
 class NatsServer:
     """One nats-server process. ``conf`` is extra configuration text (auth blocks, ...)."""
 
-    def __init__(self, *, port: int = -1, cluster_port: int | None = None,
-                 routes: list[str] = (), conf: str = "", name: str = "n1"):
+    def __init__(
+        self,
+        *,
+        port: int = -1,
+        cluster_port: int | None = None,
+        routes: list[str] = (),
+        conf: str = "",
+        name: str = "n1",
+    ):
         self.port, self.cluster_port = port, cluster_port
         self.routes, self.conf, self.name = list(routes), conf, name
-        self.http_port = -1       # monitoring (routez), also chosen by the server
+        self.http_port = -1  # monitoring (routez), also chosen by the server
         self.proc: subprocess.Popen | None = None
         self._dir = tempfile.TemporaryDirectory(prefix="facecast-nats-")
         self.log_lines: list[str] = []
@@ -51,17 +60,25 @@ class NatsServer:
     def route_url(self) -> str:
         return f"nats://127.0.0.1:{self.cluster_port}"
 
-    def start(self, timeout: float = 10.0) -> "NatsServer":
-        text = [f'server_name: "{self.name}"', "host: 127.0.0.1", f"port: {self.port}",
-                f"http: 127.0.0.1:{self.http_port}", self.conf]
+    def start(self, timeout: float = 10.0) -> NatsServer:
+        text = [
+            f'server_name: "{self.name}"',
+            "host: 127.0.0.1",
+            f"port: {self.port}",
+            f"http: 127.0.0.1:{self.http_port}",
+            self.conf,
+        ]
         if self.cluster_port is not None:
             routes = ", ".join(f'"{r}"' for r in self.routes)
-            text.append(f'cluster {{ name: "facecast", host: 127.0.0.1, port: {self.cluster_port}, '
-                        f'routes: [{routes}] }}')
+            text.append(
+                f'cluster {{ name: "facecast", host: 127.0.0.1, port: {self.cluster_port}, '
+                f"routes: [{routes}] }}"
+            )
         conf = Path(self._dir.name) / "server.conf"
         conf.write_text("\n".join(text) + "\n")
-        self.proc = subprocess.Popen([server_binary(), "-c", str(conf)], stdout=subprocess.DEVNULL,
-                                     stderr=subprocess.PIPE, text=True)
+        self.proc = subprocess.Popen(
+            [server_binary(), "-c", str(conf)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+        )
         want = {"client", "http"} | ({"route"} if self.cluster_port is not None else set())
         got: dict[str, int] = {}
         ready = threading.Event()
@@ -120,8 +137,9 @@ def start_cluster(n: int = 3, conf: str = "") -> list[NatsServer]:
     nodes = [seed]
     try:
         for i in range(2, n + 1):
-            nodes.append(NatsServer(cluster_port=-1, routes=[seed.route_url], conf=conf,
-                                    name=f"n{i}").start())
+            nodes.append(
+                NatsServer(cluster_port=-1, routes=[seed.route_url], conf=conf, name=f"n{i}").start()
+            )
         wait_routes(nodes)
     except BaseException:
         for s in nodes:
@@ -134,6 +152,7 @@ def wait_routes(nodes: list[NatsServer], timeout: float = 10.0) -> None:
     """Until every node has a route to every other node (from each one's /routez)."""
     import json
     import urllib.request
+
     deadline = time.monotonic() + timeout
     while True:
         done = True
@@ -168,6 +187,7 @@ class TamperingRelay:
 
     def __init__(self, upstream_port: int, marker: str = ".f.", offset: int = 12):
         import socket
+
         self.upstream_port, self.marker, self.offset = upstream_port, marker.encode(), offset
         self.altered = 0
         self._listener = socket.socket()
@@ -184,6 +204,7 @@ class TamperingRelay:
 
     def _accept(self) -> None:
         import socket
+
         while not self._stop.is_set():
             try:
                 client, _ = self._listener.accept()
@@ -222,15 +243,15 @@ class TamperingRelay:
                         end = i + 2 + total + 2
                         if len(buf) < end:
                             break
-                        body = bytearray(buf[i + 2:i + 2 + total])
+                        body = bytearray(buf[i + 2 : i + 2 + total])
                         if self.marker in parts[1] and total - hdr > self.offset:
                             body[hdr + self.offset] ^= 0x01
                             self.altered += 1
                         out += line + b"\r\n" + body + b"\r\n"
                         del buf[:end]
                     else:
-                        out += buf[:i + 2]
-                        del buf[:i + 2]
+                        out += buf[: i + 2]
+                        del buf[: i + 2]
                 if out:
                     dst.sendall(out)
         except OSError:

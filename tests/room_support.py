@@ -5,28 +5,35 @@ from __future__ import annotations
 import asyncio
 import time
 
+from daemon_support import make_daemon
+
+from animation_client.input.room import RoomSource
 from animation_client.playback.decoder import Decoder
 from animation_client.playback.player import Player
-from animation_client.playback.timeline import Playback
-from animation_client.input.room import RoomSource
 from animation_client.playback.stage import RoomStage
+from animation_client.playback.timeline import Playback
 from protocol import rooms
 from tracker_server.daemon.room_publisher import RoomPublisher
 
-from daemon_support import make_daemon
 
-
-async def publishing_daemon(server_url: str, room="show", performer="alice", psk=None,
-                            options=None, first_index=0, **kw):
+async def publishing_daemon(
+    server_url: str, room="show", performer="alice", psk=None, options=None, first_index=0, **kw
+):
     """A test daemon (60 fps stand-in tracker) that also publishes into ``room``.
 
     ``first_index``: the daemon's frame index starts there (a show that has run a while).
     """
     d = make_daemon(psk=psk, **kw)
     d.next_index = first_index
-    d.room = RoomPublisher(rooms.parse_server_url(server_url), room, performer,
-                           session_id=d.session_id, psk=psk, connect_options=options,
-                           reconnect_wait=0.1)
+    d.room = RoomPublisher(
+        rooms.parse_server_url(server_url),
+        room,
+        performer,
+        session_id=d.session_id,
+        psk=psk,
+        connect_options=options,
+        reconnect_wait=0.1,
+    )
     await asyncio.to_thread(d.room.start)
     await d.start()
     return d
@@ -53,9 +60,13 @@ class Viewer:
             feed = self.src.feed(self.url.performer, with_room_events=True)
             self.player = self._player(self.url.performer, feed, psk)
         else:
-            self.player = RoomStage(self.src, lambda name: self._player(name, self.src.feed(name),
-                                                                        psk),
-                                    places, warn=self.warnings.append, info=self.info.append)
+            self.player = RoomStage(
+                self.src,
+                lambda name: self._player(name, self.src.feed(name), psk),
+                places,
+                warn=self.warnings.append,
+                info=self.info.append,
+            )
 
     def _player(self, name, feed, psk):
         decoder = Decoder(psk)
@@ -80,13 +91,13 @@ class Viewer:
             if self.player.fatal:
                 raise AssertionError(f"viewer fatal: {self.player.fatal}")
             if time.monotonic() > deadline:
-                raise AssertionError(f"timed out waiting for {what}; info={self.info[-5:]} "
-                                     f"warnings={self.warnings[-5:]}")
+                raise AssertionError(
+                    f"timed out waiting for {what}; info={self.info[-5:]} warnings={self.warnings[-5:]}"
+                )
             await asyncio.sleep(0.01)
 
     async def frames(self, name, n, timeout=5.0):
-        await self.run_until(lambda: len(self.applied.get(name, [])) >= n, timeout,
-                             f"{n} frames of {name}")
+        await self.run_until(lambda: len(self.applied.get(name, [])) >= n, timeout, f"{n} frames of {name}")
 
     def close(self):
         self.src.close()

@@ -4,7 +4,6 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 
 import pytest
@@ -41,17 +40,24 @@ def test_bad_points_missing_texture_and_psk(tmp_path, stream):
     pts = tmp_path / "p.json"
     pts.write_text("{broken")
     tex = ROOT / "animation_client" / "assets" / "default_face.png"
-    one_line_error(run_client("--stream", s, "--headless", "--frames", "1", "--texture", tex,
-                              "--points", pts), "not valid JSON", str(pts))
-    one_line_error(run_client("--stream", s, "--headless", "--frames", "1", "--texture",
-                              tmp_path / "no.png", "--points", pts), "texture", "does not exist")
+    one_line_error(
+        run_client("--stream", s, "--headless", "--frames", "1", "--texture", tex, "--points", pts),
+        "not valid JSON",
+        str(pts),
+    )
+    one_line_error(
+        run_client(
+            "--stream", s, "--headless", "--frames", "1", "--texture", tmp_path / "no.png", "--points", pts
+        ),
+        "texture",
+        "does not exist",
+    )
     one_line_error(run_client("--stream", s, "--no-window", "--psk-file", tmp_path / "k"), "PSK file")
 
 
 def test_unreachable_daemon(tmp_path):
     port = closed_port()
-    one_line_error(run_client("--connect", f"127.0.0.1:{port}", "--no-window"),
-                   f"127.0.0.1:{port}", "--wait")
+    one_line_error(run_client("--connect", f"127.0.0.1:{port}", "--no-window"), f"127.0.0.1:{port}", "--wait")
 
 
 def test_stream_file_dump_is_every_frame_as_decoded(tmp_path, stream):
@@ -80,9 +86,11 @@ def test_truncated_tail_warns_and_plays_every_complete_packet(tmp_path, stream):
 
 def test_synthetic_pipe_headless(tmp_path):
     shots, out = tmp_path / "shots", tmp_path / "d.jsonl"
-    cmd = (f"{PY} scripts/synthetic_stream.py --seconds 3 | {PY} -m animation_client --stream - "
-           f"--headless --fast --frames 200 --size 128 --screenshot-dir {shots} "
-           f"--screenshot-every 50 --dump-jsonl {out}")
+    cmd = (
+        f"{PY} scripts/synthetic_stream.py --seconds 3 | {PY} -m animation_client --stream - "
+        f"--headless --fast --frames 200 --size 128 --screenshot-dir {shots} "
+        f"--screenshot-every 50 --dump-jsonl {out}"
+    )
     r = subprocess.run(cmd, shell=True, cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert len(out.read_text().splitlines()) == 90
@@ -91,11 +99,29 @@ def test_synthetic_pipe_headless(tmp_path):
 
 def test_sigterm_leaves_a_complete_dump(tmp_path):
     out = tmp_path / "d.jsonl"
-    gen = subprocess.Popen([PY, "scripts/synthetic_stream.py", "--seconds", "30", "--realtime"],
-                           cwd=ROOT, stdout=subprocess.PIPE)
-    cli = subprocess.Popen([PY, "-m", "animation_client", "--stream", "-", "--headless",
-                            "--size", "96", "--face", "cartoon", "--dump-jsonl", str(out)],
-                           cwd=ROOT, stdin=gen.stdout, stderr=subprocess.PIPE, text=True)
+    gen = subprocess.Popen(
+        [PY, "scripts/synthetic_stream.py", "--seconds", "30", "--realtime"], cwd=ROOT, stdout=subprocess.PIPE
+    )
+    cli = subprocess.Popen(
+        [
+            PY,
+            "-m",
+            "animation_client",
+            "--stream",
+            "-",
+            "--headless",
+            "--size",
+            "96",
+            "--face",
+            "cartoon",
+            "--dump-jsonl",
+            str(out),
+        ],
+        cwd=ROOT,
+        stdin=gen.stdout,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     gen.stdout.close()
     try:
         t0 = time.monotonic()
@@ -143,21 +169,26 @@ class LiveSource:
 def test_overlay_lines_show_state_rate_latency_and_loss():
     import protocol
     from animation_client.app import overlay_lines
-    from animation_client.playback.decoder import Decoder
     from animation_client.input.events import Packet, State
-    from animation_client.playback.timeline import Playback
+    from animation_client.playback.decoder import Decoder
     from animation_client.playback.player import Player
+    from animation_client.playback.timeline import Playback
     from tests.client_support import calibration
 
-    events = [State("connected to 127.0.0.1:7370, session 00"),
-              Packet(protocol.encode(calibration(t0=0)))]
-    for seq in (0, 1, 2, 4, 5):   # one lost
+    events = [State("connected to 127.0.0.1:7370, session 00"), Packet(protocol.encode(calibration(t0=0)))]
+    for seq in (0, 1, 2, 4, 5):  # one lost
         f = protocol.FramePacket.from_params(seq, 9_000_000 + seq * 33_333, 0, jaw(0.2))
         events.append(Packet(protocol.encode(f)))
 
     from animation_client.playback.timeline import PlaybackConfig
-    player = Player(LiveSource(events), Decoder(), Playback(PlaybackConfig(delay_s=0.0333)),
-                    warn=lambda m: None, wall=lambda: 9.2)
+
+    player = Player(
+        LiveSource(events),
+        Decoder(),
+        Playback(PlaybackConfig(delay_s=0.0333)),
+        warn=lambda m: None,
+        wall=lambda: 9.2,
+    )
     sample = player.tick(0.0)
     text = "\n".join(overlay_lines(player, sample, 59.6, 33.3))
     assert "connected to 127.0.0.1:7370" in text
@@ -174,18 +205,19 @@ def test_the_latency_line_is_never_a_capture_time_off_the_wall_clock(with_calibr
     # daemon whose clock is elsewhere): "n/a", not "1797302079474 ms".
     import protocol
     from animation_client.app import overlay_lines
-    from animation_client.playback.decoder import Decoder
     from animation_client.input.events import Packet
-    from animation_client.playback.timeline import Playback
+    from animation_client.playback.decoder import Decoder
     from animation_client.playback.player import Player
+    from animation_client.playback.timeline import Playback
     from tests.client_support import calibration
 
     events = [Packet(protocol.encode(calibration(t0=0)))] if with_calibration else []
     for seq in range(3):
         f = protocol.FramePacket.from_params(seq, 1000 + seq * 33_333, 0, jaw(0.2))
         events.append(Packet(protocol.encode(f)))
-    player = Player(LiveSource(events), Decoder(), Playback(), warn=lambda m: None,
-                    wall=lambda: 1_797_302_079.5)
+    player = Player(
+        LiveSource(events), Decoder(), Playback(), warn=lambda m: None, wall=lambda: 1_797_302_079.5
+    )
     sample = player.tick(0.0)
     assert player.stats.latency_ms is None
     text = "\n".join(overlay_lines(player, sample, 60.0))
@@ -197,8 +229,9 @@ def test_a_real_window_under_xvfb(stream, tmp_path):
     with virtual_display() as env:
         s, _ = stream
         out = tmp_path / "d.jsonl"
-        r = run_client("--stream", s, "--frames", "45", "--dump-jsonl", out, "--size", "128",
-                       env=env, timeout=60)
+        r = run_client(
+            "--stream", s, "--frames", "45", "--dump-jsonl", out, "--size", "128", env=env, timeout=60
+        )
         assert r.returncode == 0, r.stderr
         assert "Traceback" not in r.stderr
         assert len(out.read_text().splitlines()) >= 10

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from animation_client.faces import texture
-from animation_client.faces.cartoon import Blinker, CartoonFace, MouthLatch, PRESETS
+from animation_client.faces.cartoon import PRESETS, Blinker, CartoonFace, MouthLatch
 from animation_client.faces.morph_face import MorphFace, ensure_mouth_slit
 from animation_client.faces.points import DEFAULT_POINTS, Conformation, PointsError, load_points, save_points
 from tests.client_support import brows, jaw, neutral_params
@@ -34,8 +34,7 @@ def test_bottom_lip_down_moves_lip_chin_and_jaw(face):
         assert dy > 10, name
     # The top lip and the eyes do not move with the jaw.
     assert part(o, "lip_top").vertices()[:, 1].min() <= part(n, "lip_top").vertices()[:, 1].min() + 1
-    np.testing.assert_allclose(part(o, "eye_white").triangles, part(n, "eye_white").triangles,
-                               atol=1.0)
+    np.testing.assert_allclose(part(o, "eye_white").triangles, part(n, "eye_white").triangles, atol=1.0)
 
 
 def test_mouth_opens_past_threshold_with_hysteresis(face):
@@ -67,6 +66,7 @@ def test_eyes_follow_brows_and_smile(face):
     def eye_height(params):
         v = part(face.parts(params, 0), "eye_white").vertices()[:, 1]
         return np.ptp(v)
+
     rest = eye_height(neutral_params())
     smile = neutral_params()
     smile[[10, 11], 1] = -0.8
@@ -79,7 +79,7 @@ def test_parameters_apply_with_each_cartoons_own_maxima():
     narrow = CartoonFace(PRESETS["narrow"], rng=np.random.default_rng(0))
     wide = CartoonFace(PRESETS["wide"], rng=np.random.default_rng(0))
     p = neutral_params()
-    p[11] = (0.5, 0.0)   # right mouth corner outwards by half its maximum
+    p[11] = (0.5, 0.0)  # right mouth corner outwards by half its maximum
     dn = narrow.positions(p)[11, 0] - narrow.neutral[11, 0]
     dw = wide.positions(p)[11, 0] - wide.neutral[11, 0]
     assert dn == pytest.approx(0.5 * (narrow.metrics.face_width - narrow.metrics.mouth_width) / 2)
@@ -94,10 +94,11 @@ def test_blinks_about_every_seven_seconds_reproducibly():
         c = np.array([b.closure(x) for x in t])
         starts = t[1:][(c[1:] > 0.99) & (c[:-1] <= 0.99)]
         return starts, c
+
     s1, c = blink_times(3)
     s2, _ = blink_times(3)
     np.testing.assert_array_equal(s1, s2)
-    assert 70 <= len(s1) <= 130            # 700 s / 7 s = 100
+    assert 70 <= len(s1) <= 130  # 700 s / 7 s = 100
     assert (np.diff(s1) >= 1.5).all()
     assert c.max() == 1.0 and (c == 0).mean() > 0.9
 
@@ -128,9 +129,11 @@ def test_morph_mouth_interior_grows_when_the_jaw_opens():
         a, b, c = t[:, 0], t[:, 1], t[:, 2]
         u, v = b - a, c - a
         return np.abs(u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]).sum() / 2
+
     # The opening is the lips' separation beyond neutral (canvas = texture pixels here).
     parted = (m.destination(jaw(0.9))[13, 1] - m.destination(jaw(0.9))[12, 1]) - (
-        conf.points[13, 1] - conf.points[12, 1])
+        conf.points[13, 1] - conf.points[12, 1]
+    )
     grown = area(opened) - area(closed)
     assert grown > 0.3 * parted * (conf.points[11, 0] - conf.points[10, 0])
     teeth = [p for p in opened if p.name == "teeth"][0].vertices()
@@ -166,13 +169,16 @@ def test_points_round_trip(tmp_path):
     np.testing.assert_allclose(again.points, conf.points + 1)
 
 
-@pytest.mark.parametrize("doc, match", [
-    ("not json", "not valid JSON"),
-    ('{"points": []}', "lacks the key 'image_size'"),
-    ('{"points": [[1, 2]], "image_size": [512, 512]}', "exactly 14 points"),
-    ('{"points": [[1, 2]] * 14, "image_size": [512, 512]}', "not valid JSON"),
-    ('{"format": "other", "points": [], "image_size": [1, 1]}', "format"),
-])
+@pytest.mark.parametrize(
+    "doc, match",
+    [
+        ("not json", "not valid JSON"),
+        ('{"points": []}', "lacks the key 'image_size'"),
+        ('{"points": [[1, 2]], "image_size": [512, 512]}', "exactly 14 points"),
+        ('{"points": [[1, 2]] * 14, "image_size": [512, 512]}', "not valid JSON"),
+        ('{"format": "other", "points": [], "image_size": [1, 1]}', "format"),
+    ],
+)
 def test_bad_points_files_are_named(tmp_path, doc, match):
     p = tmp_path / "bad.json"
     p.write_text(doc)
@@ -197,11 +203,12 @@ def test_points_outside_the_texture_or_degenerate(tmp_path):
 
 def test_point_editor_selects_places_drags_and_saves(tmp_path):
     from animation_client.faces.points import PointEditor
+
     conf = load_points(None)
     ed = PointEditor(conf)
-    ed.click(conf.points[12] + (3, -2))          # near the top lip point: select it
+    ed.click(conf.points[12] + (3, -2))  # near the top lip point: select it
     assert ed.selected == 12
-    ed.click((256, 360))                         # elsewhere: the selected point goes there
+    ed.click((256, 360))  # elsewhere: the selected point goes there
     np.testing.assert_allclose(ed.points[12], (256, 360))
     ed.drag((258, 362))
     ed.next()

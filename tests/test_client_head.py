@@ -12,22 +12,22 @@ import math
 import numpy as np
 import pytest
 
-from animation_client.faces import cartoon
+from animation_client.faces import cartoon, morph
 from animation_client.faces import fold_sweep as fold_check
-from animation_client.faces import morph
 from animation_client.faces.fold import FoldGuard, grid_areas, signed_areas
 from animation_client.faces.head import HeadGeometry, HeadMotion, Limits, Pose
 from animation_client.faces.morph_face import MorphFace, plausible
-from animation_client.playback.timeline import pose_rows
 from animation_client.faces.points import load_points
+from animation_client.playback.timeline import pose_rows
 from protocol.frame import HeadPose
 from tests.client_support import colour_mask, jaw, load_png, neutral_params, run_client, write_stream
 from tests.test_client_morph import bilinear, reference_warp
 
-IRIS = (80, 110, 70)      # the default face's irises (texture.py)
+IRIS = (80, 110, 70)  # the default face's irises (texture.py)
 
 
 # -- head.py -------------------------------------------------------------------
+
 
 def test_head_motion_limits_softly_and_smooths_the_coarse_angles():
     m = HeadMotion(Limits(tau_s=0.1))
@@ -42,7 +42,8 @@ def test_head_motion_limits_softly_and_smooths_the_coarse_angles():
     m.update(pose_rows(0, 1, 0, 0, 0.0, 0.0), 0.0)
     assert 0 < m.update(pose_rows(0, 1, 0, 0, 20.0, 0.0), 0.05).yaw < 10
     assert m.update(pose_rows(0, 1, 0, 0, 20.0, 0.0), 0.5).yaw == pytest.approx(
-        L.yaw * math.tanh(20 / L.yaw), rel=0.02)
+        L.yaw * math.tanh(20 / L.yaw), rel=0.02
+    )
     assert HeadMotion(enabled=False).update(pose_rows(30, 1.1, 0.2, 0.1, 20, 10), 0.0).is_neutral()
 
 
@@ -52,8 +53,8 @@ def test_a_turn_moves_the_middle_furthest_and_narrows_the_far_side():
     out = geo.apply(pts, Pose(yaw=25.0))
     shift = out[:, 0] - pts[:, 0]
     assert (shift > 0).all() and shift[2] == shift.max()
-    assert out[4, 0] - out[3, 0] < 0.8 * (pts[4, 0] - pts[3, 0])      # far side narrows
-    assert out[1, 0] - out[0, 0] > 1.1 * (pts[1, 0] - pts[0, 0])      # near side widens
+    assert out[4, 0] - out[3, 0] < 0.8 * (pts[4, 0] - pts[3, 0])  # far side narrows
+    assert out[1, 0] - out[0, 0] > 1.1 * (pts[1, 0] - pts[0, 0])  # near side widens
     down = geo.apply(pts, Pose(pitch=15.0))
     assert (down[:, 1] > 0).all()
     # No fold at the limits: the map keeps its orientation on a dense grid.
@@ -68,6 +69,7 @@ def test_a_turn_moves_the_middle_furthest_and_narrows_the_far_side():
 
 
 # -- fold.py ---------------------------------------------------------------------
+
 
 def test_fold_guard_leaves_good_grids_alone_and_unfolds_bad_ones():
     cells = 20
@@ -84,7 +86,7 @@ def test_fold_guard_leaves_good_grids_alone_and_unfolds_bad_ones():
     assert guard.bad(bad).size > 0
     fixed = guard.limit(nodes, bad)
     assert guard.bad(fixed).size == 0
-    assert 0 < guard.limited < len(nodes) / 4         # only around the crease
+    assert 0 < guard.limited < len(nodes) / 4  # only around the crease
     far = np.hypot(nodes[:, 0] - 50, nodes[:, 1] - 50) > 45
     np.testing.assert_allclose(fixed[far], bad[far])
     # A bad start cannot be made good, but the guard still returns (no endless pinning).
@@ -96,8 +98,8 @@ def test_the_faces_ordering_is_kept_whatever_the_parameters():
     conf = load_points(None)
     face = MorphFace(conf, cells=10)
     p = neutral_params()
-    p[13, 1], p[12, 1] = -1.0, 1.0          # bottom lip through the top lip
-    p[4, 0], p[5, 0] = 1.0, -1.0            # inner brows through each other
+    p[13, 1], p[12, 1] = -1.0, 1.0  # bottom lip through the top lip
+    p[4, 0], p[5, 0] = 1.0, -1.0  # inner brows through each other
     dst = face.destination(p)
     n = conf.points
     assert dst[13, 1] - dst[12, 1] >= 0.5 * (n[13, 1] - n[12, 1]) - 1e-9
@@ -105,11 +107,13 @@ def test_the_faces_ordering_is_kept_whatever_the_parameters():
     # In order already: untouched.
     ok = face.destination(jaw(0.5))
     from protocol.layout import denormalise
+
     np.testing.assert_array_equal(ok, denormalise(jaw(0.5), n, face.maxima))
     np.testing.assert_array_equal(plausible(n, n), n)
 
 
 # -- the sweep ---------------------------------------------------------------------
+
 
 @pytest.mark.slow
 def test_no_grid_triangle_flips_or_collapses_over_the_parameter_range_with_head_motion():
@@ -133,13 +137,14 @@ def test_no_grid_triangle_flips_or_collapses_over_the_parameter_range_with_head_
 
 
 @pytest.mark.parametrize("seed,strength", [(2, 0.5), (2, 1.0), (3, 1.0)])
-def test_guarded_warp_within_half_a_pixel_of_the_reference_where_the_grid_does_not_fold(
-        seed, strength):
+def test_guarded_warp_within_half_a_pixel_of_the_reference_where_the_grid_does_not_fold(seed, strength):
     """The unguarded warp folds in places for most random expressions (creases where a
     moving line meets a pinned one); pixels further than 8 cells (0.3 face widths) from
     a cell it folds still agree with the reference: the guard's changes stay local."""
     import cv2
+
     from protocol.layout import FaceMetrics
+
     size, cells, near_cells = 512, 80, 8
     conf = load_points(None)
     src = conf.points
@@ -158,9 +163,14 @@ def test_guarded_warp_within_half_a_pixel_of_the_reference_where_the_grid_does_n
     ys, xs = np.mgrid[0:size, 0:size] + 0.5
     px = np.stack([xs.ravel(), ys.ravel()], 1)
     keep = ~near[(px[:, 1] / size * cells).astype(int), (px[:, 0] / size * cells).astype(int)]
-    ref = reference_warp(px, morph.extend_points(src), morph.extend_points(src, dst),
-                         morph.DEFAULT_LINES, FaceMetrics.from_neutral(src).face_width,
-                         morph.WarpParams())
+    ref = reference_warp(
+        px,
+        morph.extend_points(src),
+        morph.extend_points(src, dst),
+        morph.DEFAULT_LINES,
+        FaceMetrics.from_neutral(src).face_width,
+        morph.WarpParams(),
+    )
     err = np.linalg.norm(bilinear(got_nodes - face.nodes, cells, size, px) - ref, axis=1)
     assert np.linalg.norm(ref, axis=1).max() > 10 * strength
     if bad.size == 0:
@@ -171,6 +181,7 @@ def test_guarded_warp_within_half_a_pixel_of_the_reference_where_the_grid_does_n
 
 
 # -- screenshots -------------------------------------------------------------------
+
 
 def eye_angle(img, rgb, tol):
     """Angle (degrees, clockwise on screen) of the line from the left to the right eye."""
@@ -190,9 +201,24 @@ def rolled(tmp_path_factory):
     out = {}
     for name, extra in (("on", ()), ("off", ("--no-head-motion",))):
         shots = tmp / name
-        r = run_client("--stream", tmp / "roll.fcs", "--headless", "--fast", "--frames", 61,
-                       "--screenshot-dir", shots, "--screenshot-every", 60, "--size", 256,
-                       "--seed", 1, *extra, timeout=120)
+        r = run_client(
+            "--stream",
+            tmp / "roll.fcs",
+            "--headless",
+            "--fast",
+            "--frames",
+            61,
+            "--screenshot-dir",
+            shots,
+            "--screenshot-every",
+            60,
+            "--size",
+            256,
+            "--seed",
+            1,
+            *extra,
+            timeout=120,
+        )
         assert r.returncode == 0, r.stderr
         out[name] = load_png(shots / "frame_00060.png")
     return out
@@ -200,7 +226,7 @@ def rolled(tmp_path_factory):
 
 def test_a_rolled_head_pose_rolls_both_faces_by_that_angle(rolled):
     L = Limits()
-    want = L.roll * math.tanh(20.0 / L.roll)          # what a face shows of a 20 degree roll
+    want = L.roll * math.tanh(20.0 / L.roll)  # what a face shows of a 20 degree roll
     img = rolled["on"]
     cart, morph_img = img[:, :256], img[:, 256:]
     assert eye_angle(cart, cartoon.PUPIL, 0) == pytest.approx(want, abs=2.0)
@@ -217,9 +243,22 @@ def test_the_overlay_is_backed_unwrapped_and_covers_no_face(tmp_path):
     write_stream(tmp_path / "s.fcs", [(1.0, jaw(0.6), HeadPose(roll=10.0, x=8.0, y=6.0))])
     shots = {}
     for name, flag in (("with", "--overlay"), ("without", "--no-overlay")):
-        r = run_client("--stream", tmp_path / "s.fcs", "--headless", "--fast", "--frames", 31,
-                       "--screenshot-dir", tmp_path / name, "--screenshot-every", 30, "--seed", 1,
-                       flag, timeout=120)
+        r = run_client(
+            "--stream",
+            tmp_path / "s.fcs",
+            "--headless",
+            "--fast",
+            "--frames",
+            31,
+            "--screenshot-dir",
+            tmp_path / name,
+            "--screenshot-every",
+            30,
+            "--seed",
+            1,
+            flag,
+            timeout=120,
+        )
         assert r.returncode == 0, r.stderr
         shots[name] = load_png(tmp_path / name / "frame_00030.png").astype(int)
     diff = np.abs(shots["with"] - shots["without"]).max(axis=2) > 0
@@ -229,12 +268,20 @@ def test_the_overlay_is_backed_unwrapped_and_covers_no_face(tmp_path):
     # the block is wider than tall.
     assert ys.min() > 512 * 0.6 and np.ptp(xs) > 2 * np.ptp(ys)
     # Translucent: the backing darkens what is behind it without hiding it.
-    box = shots["without"][ys.min() + 2:ys.min() + 6, xs.min() + 2:xs.min() + 6]
-    seen = shots["with"][ys.min() + 2:ys.min() + 6, xs.min() + 2:xs.min() + 6]
+    box = shots["without"][ys.min() + 2 : ys.min() + 6, xs.min() + 2 : xs.min() + 6]
+    seen = shots["with"][ys.min() + 2 : ys.min() + 6, xs.min() + 2 : xs.min() + 6]
     assert (seen < box).all() and seen.mean() > 0.15 * box.mean()
     # No face under it (it is in the cartoon's panel): none of the head's parts.
-    face_colours = [cartoon.SKIN, cartoon.HAIR, cartoon.LIP, cartoon.EYE_WHITE, cartoon.BROW,
-                    cartoon.SKIN_SHADE, cartoon.EAR, cartoon.HAIR_SHADE]
+    face_colours = [
+        cartoon.SKIN,
+        cartoon.HAIR,
+        cartoon.LIP,
+        cartoon.EYE_WHITE,
+        cartoon.BROW,
+        cartoon.SKIN_SHADE,
+        cartoon.EAR,
+        cartoon.HAIR_SHADE,
+    ]
     head = np.zeros(diff.shape, bool)
     for c in face_colours:
         head |= colour_mask(shots["without"].astype(np.uint8), c)

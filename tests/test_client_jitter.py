@@ -65,6 +65,7 @@ def test_delay_grows_under_jitter_and_shrinks_back():
     # 3 s quiet, 4 s of 0-50 ms jitter, 4 s quiet again.
     def jit(rng, i):
         return rng.uniform(0, 0.050) if 90 <= i < 210 else 0.0
+
     t, a = arrivals(330, jitter=jit)
     est, d = run_estimator(t, a, window_s=2.0, quantile=0.95)
     assert d[80] < 0.002
@@ -88,21 +89,25 @@ def test_fixed_delay_overrides():
     assert (d == 0.033).all()
 
 
-@pytest.mark.parametrize("name, least, most", [("arrivals_loopback.csv", 0.0, 0.010),
-                                               ("arrivals_impaired.csv", 0.030, 0.060)])
+@pytest.mark.parametrize(
+    "name, least, most", [("arrivals_loopback.csv", 0.0, 0.010), ("arrivals_impaired.csv", 0.030, 0.060)]
+)
 def test_recorded_arrival_patterns(name, least, most):
     # Arrivals recorded at the client of a real daemon on this (loaded) machine by
     # scripts/bench_e2e.py --record-arrivals: over loopback, the buffer stays well under a
     # frame; through the impairment relay (20 % loss, 0-50 ms jitter) it grows to cover it.
     t, a = recorded(name)
     transit = a - t
-    assert np.ptp(transit) > 0.001          # a real pattern, not a constant
+    assert np.ptp(transit) > 0.001  # a real pattern, not a constant
     est, d = run_estimator(t, a)
     assert least <= d[30:].min() and d[30:].max() < most
     # the delay in force at each arrival covers about the share of frames asked for
-    covered = np.mean([transit[i] - est_base <= d[i] + 1e-9
-                       for i, est_base in ((i, transit[max(0, i - 60):i + 1].min())
-                                           for i in range(30, len(t)))])
+    covered = np.mean(
+        [
+            transit[i] - est_base <= d[i] + 1e-9
+            for i, est_base in ((i, transit[max(0, i - 60) : i + 1].min()) for i in range(30, len(t)))
+        ]
+    )
     assert covered >= 0.85
 
 
@@ -125,14 +130,13 @@ def test_extrapolation_is_bounded_and_decaying():
     rise = np.diff(guess)
     k_span = int(cfg.extrapolate_s * 240)
     # moves on while the frame is late, less every tick ...
-    assert guess[1] > 0 and (rise[:k_span - 1] >= 0).all()
-    assert (np.diff(rise[:k_span - 1]) <= 1e-12).all() and rise[0] > 1.2 * rise[5] > 0
+    assert guess[1] > 0 and (rise[: k_span - 1] >= 0).all()
+    assert (np.diff(rise[: k_span - 1]) <= 1e-12).all() and rise[0] > 1.2 * rise[5] > 0
     # ... never more than tau seconds of the last velocity, nor the last frame's own step ...
     assert guess.max() <= 0.5 * min(cfg.extrapolate_tau_s, 1 / 30) + 1e-9
-    assert guess.max() == pytest.approx(0.5 * min(guess_reach(cfg.extrapolate_s, cfg), 1 / 30),
-                                        rel=0.05)
+    assert guess.max() == pytest.approx(0.5 * min(guess_reach(cfg.extrapolate_s, cfg), 1 / 30), rel=0.05)
     # ... and is withdrawn to the newest frame after the extrapolation span (a loss, held)
-    assert guess[int(2 * cfg.extrapolate_s * 240) + 1:] == pytest.approx(0.0, abs=1e-12)
+    assert guess[int(2 * cfg.extrapolate_s * 240) + 1 :] == pytest.approx(0.0, abs=1e-12)
 
 
 def test_a_late_frame_is_corrected_without_a_jump():
@@ -143,18 +147,19 @@ def test_a_late_frame_is_corrected_without_a_jump():
         pb, last = ramp_playback(cfg, slope=1.2)
         out = []
         t = last
-        for _ in range(12):                       # 50 ms of 240 Hz ticks with the frame late
+        for _ in range(12):  # 50 ms of 240 Hz ticks with the frame late
             out.append(pb.sample(t).params[13, 1])
             t += 1 / 240
-        back = 1.2 * 19 / 30 - 0.1                  # where the performer really went
+        back = 1.2 * 19 / 30 - 0.1  # where the performer really went
         pb.push(20, round((1.0 + 20 / 30) * 1e6), jaw(back), t)
         for _ in range(48):
             out.append(pb.sample(t).params[13, 1])
             t += 1 / 240
         return np.abs(np.diff(out)), out[-1], back
+
     smooth, end, back = steps(0.05)
     jumpy, _, _ = steps(0.0)
-    assert jumpy.max() > 0.1                     # showing the frame at once jumps
+    assert jumpy.max() > 0.1  # showing the frame at once jumps
     assert smooth.max() < 0.35 * jumpy.max()
     assert end == pytest.approx(back, abs=0.02)  # and the correction has faded out
 
@@ -182,8 +187,8 @@ def test_player_places_frames_at_their_socket_arrival_not_the_poll():
     # Two frames polled together at a display tick: their arrival stamps, not the tick,
     # are what the playback measures (else the tick rate would look like network jitter).
     import protocol
-    from animation_client.playback.decoder import Decoder
     from animation_client.input.events import Packet
+    from animation_client.playback.decoder import Decoder
     from animation_client.playback.player import Player
     from tests.client_support import calibration
 
@@ -204,8 +209,7 @@ def test_player_places_frames_at_their_socket_arrival_not_the_poll():
             pass
 
     got = []
-    player = Player(Source(), Decoder(), Playback(), warn=lambda m: None,
-                    mono_ns=lambda: mono[0])
+    player = Player(Source(), Decoder(), Playback(), warn=lambda m: None, mono_ns=lambda: mono[0])
     player.decoder.sinks.append(lambda f, cal: got.append(f.arrival))
     player.tick(50.0)
     assert got == pytest.approx([49.970, 49.995])

@@ -9,7 +9,6 @@ import numpy as np
 
 from animation_client.faces.points import load_points
 from animation_client.faces.texture import fit_texture
-
 from tests.client_support import jaw, neutral_params, run_client, write_stream
 
 
@@ -22,16 +21,29 @@ def test_fit_texture_scales_down_keeping_the_aspect_and_says_so():
 
 
 def test_a_texture_larger_than_the_gpu_takes_is_drawn_scaled_with_a_warning(tmp_path):
-    w, h = 33_000, 160   # wider than any GPU's GL_MAX_TEXTURE_SIZE (16384 or 32768)
+    w, h = 33_000, 160  # wider than any GPU's GL_MAX_TEXTURE_SIZE (16384 or 32768)
     base = load_points(None)
     pts = base.points * (w / base.image_size[0], h / base.image_size[1])
-    (tmp_path / "big.json").write_text(json.dumps({"image_size": [w, h],
-                                                   "points": pts.round(1).tolist()}))
+    (tmp_path / "big.json").write_text(json.dumps({"image_size": [w, h], "points": pts.round(1).tolist()}))
     cv2.imwrite(str(tmp_path / "big.png"), np.full((h, w, 3), 180, np.uint8))
     write_stream(tmp_path / "s.fcs", [(0.2, neutral_params()), (0.2, jaw(0.5))])
-    r = run_client("--stream", tmp_path / "s.fcs", "--headless", "--fast", "--frames", 5,
-                   "--face", "morph", "--texture", tmp_path / "big.png",
-                   "--points", tmp_path / "big.json", "--size", 96, timeout=120)
+    r = run_client(
+        "--stream",
+        tmp_path / "s.fcs",
+        "--headless",
+        "--fast",
+        "--frames",
+        5,
+        "--face",
+        "morph",
+        "--texture",
+        tmp_path / "big.png",
+        "--points",
+        tmp_path / "big.json",
+        "--size",
+        96,
+        timeout=120,
+    )
     assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
     assert "exceeds this GPU's limit" in r.stderr
 
@@ -43,9 +55,16 @@ def test_a_texture_declaring_gigapixels_is_refused_before_decoding(tmp_path):
     import pytest
 
     from animation_client.faces.texture import TextureError, image_header_size, load_texture
+
     ihdr = struct.pack(">IIBBBBB", 50_000, 50_000, 8, 6, 0, 0, 0)
-    png = (b"\x89PNG\r\n\x1a\n" + struct.pack(">I", 13) + b"IHDR" + ihdr
-           + struct.pack(">I", zlib.crc32(b"IHDR" + ihdr)) + b"\0" * 64)
+    png = (
+        b"\x89PNG\r\n\x1a\n"
+        + struct.pack(">I", 13)
+        + b"IHDR"
+        + ihdr
+        + struct.pack(">I", zlib.crc32(b"IHDR" + ihdr))
+        + b"\0" * 64
+    )
     f = tmp_path / "bomb.png"
     f.write_bytes(png)
     with pytest.raises(TextureError, match="50000x50000 pixels"):
@@ -62,14 +81,15 @@ def test_stream_read_ahead_is_bounded_in_bytes():
 
     import protocol
     from animation_client.input.stream import MAX_PREFETCH_BYTES, StreamSource
+
     buf = io.BytesIO()
     w = protocol.StreamWriter(buf, flush_each=False)
-    for i in range(400):   # 400 records of 60 KB: 24 MB
+    for i in range(400):  # 400 records of 60 KB: 24 MB
         w.write(b"\xfc\x02\x18" + bytes(60_000), 1000 + i)
     src = StreamSource("big.stream", fileobj=io.BytesIO(buf.getvalue()))
     try:
         time.sleep(0.5)
         assert src._bytes_read <= MAX_PREFETCH_BYTES
-        assert src._bytes_read >= MAX_PREFETCH_BYTES // 2   # it did read ahead
+        assert src._bytes_read >= MAX_PREFETCH_BYTES // 2  # it did read ahead
     finally:
         src.close()

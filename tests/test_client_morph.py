@@ -15,7 +15,7 @@ def lip_cut(X, src, side):
     """1 where a lip line may act, 0 on the wrong side of the mouth, fading in from the corners."""
     L, R = src[10], src[11]
     M = (src[12] + src[13]) / 2
-    C = 2 * M - (L + R) / 2          # quadratic through the corners and M
+    C = 2 * M - (L + R) / 2  # quadratic through the corners and M
     # Solve x(t) = X.x for t on the quadratic (monotonic in x), then compare y.
     a = L[0] - 2 * C[0] + R[0]
     b = 2 * (C[0] - L[0])
@@ -80,8 +80,12 @@ def bilinear(field, cells, size, px):
     t = g - i0
     x0, y0 = i0[:, 0], i0[:, 1]
     tx, ty = t[:, :1], t[:, 1:]
-    return ((1 - tx) * (1 - ty) * f[y0, x0] + tx * (1 - ty) * f[y0, x0 + 1]
-            + (1 - tx) * ty * f[y0 + 1, x0] + tx * ty * f[y0 + 1, x0 + 1])
+    return (
+        (1 - tx) * (1 - ty) * f[y0, x0]
+        + tx * (1 - ty) * f[y0, x0 + 1]
+        + (1 - tx) * ty * f[y0 + 1, x0]
+        + tx * ty * f[y0 + 1, x0 + 1]
+    )
 
 
 def expression_points(src, rng, strength):
@@ -103,8 +107,14 @@ def test_nodes_match_the_reference_exactly(src):
     dst = expression_points(src, np.random.default_rng(1), 0.8)
     scale = FaceMetrics.from_neutral(src).face_width
     warp = BeierNeelyWarp(nodes, src, scale=scale)
-    ref = reference_warp(nodes, morph.extend_points(src), morph.extend_points(src, dst),
-                         morph.DEFAULT_LINES, scale, WarpParams())
+    ref = reference_warp(
+        nodes,
+        morph.extend_points(src),
+        morph.extend_points(src, dst),
+        morph.DEFAULT_LINES,
+        scale,
+        WarpParams(),
+    )
     # The quadratic is sampled as a polyline by the client: sub-pixel differences only at the cut.
     err = np.linalg.norm(warp.displacement(dst) - ref, axis=1)
     assert np.median(err) < 1e-9 and (err > 1e-6).mean() < 0.002
@@ -120,8 +130,9 @@ def test_80x80_grid_within_half_a_pixel_of_per_pixel_reference(src, seed):
     # Every pixel centre of the 512x512 texture.
     ys, xs = np.mgrid[0:SIZE, 0:SIZE] + 0.5
     px = np.stack([xs.ravel(), ys.ravel()], 1)
-    ref = reference_warp(px, morph.extend_points(src), morph.extend_points(src, dst),
-                         morph.DEFAULT_LINES, scale, WarpParams())
+    ref = reference_warp(
+        px, morph.extend_points(src), morph.extend_points(src, dst), morph.DEFAULT_LINES, scale, WarpParams()
+    )
     got = bilinear(node_disp, cells, SIZE, px)
     err = np.linalg.norm(got - ref, axis=1)
     moving = np.linalg.norm(ref, axis=1)
@@ -175,6 +186,7 @@ def test_degenerate_line_is_reported(src):
 
 def test_draw_triangles_cover_the_grid_and_merge_only_static_cells(src):
     from animation_client.faces.morph_face import MorphFace
+
     # Without head motion the cells no line reaches never move; with it, the head's
     # band reaches the border and only the border itself stays.
     assert len(MorphFace(load_points(None), cells=40).triangles) == 2 * 40 * 40
@@ -187,7 +199,7 @@ def test_draw_triangles_cover_the_grid_and_merge_only_static_cells(src):
     area = np.abs(u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]).sum() / 2
     assert area == pytest.approx(SIZE * SIZE)
     static = face.warp_grid.static_nodes()
-    big = np.abs(u).max(axis=1) > SIZE / 40 + 1e-6        # merged runs are wider than a cell
+    big = np.abs(u).max(axis=1) > SIZE / 40 + 1e-6  # merged runs are wider than a cell
     assert static[tris[big]].all()
     # Whatever the expression, merged runs keep their texture mapping (their nodes stay put).
     dst = expression_points(face.neutral, np.random.default_rng(5), 1.0)

@@ -2,21 +2,16 @@
 
 import time
 
-import numpy as np
-import pytest
-
 import protocol
-from animation_client.playback.decoder import Decoder
-from animation_client.input.events import Fatal
 from animation_client.input.network import NetSource
-from animation_client.playback.timeline import Playback
+from animation_client.playback.decoder import Decoder
 from animation_client.playback.player import Player
+from animation_client.playback.timeline import Playback
 from tests.client_support import FakeDaemon, calibration, closed_port, jaw
 
 
 def frames(seqs, epoch=0, t0=1_000_000):
-    return [protocol.FramePacket.from_params(s, t0 + s * 33_333, epoch, jaw(min(s, 60) / 60))
-            for s in seqs]
+    return [protocol.FramePacket.from_params(s, t0 + s * 33_333, epoch, jaw(min(s, 60) / 60)) for s in seqs]
 
 
 def run_until(player, cond, timeout=10.0):
@@ -126,8 +121,13 @@ def test_unreachable_daemon_is_fatal_unless_waiting():
 
 def test_new_epoch_frames_wait_for_the_calibration_push():
     def script(session, sid):
-        return frames(range(5)) + frames(range(5, 10), epoch=1) + [calibration(1, sid)] + \
-            frames(range(10, 12), epoch=1)
+        return (
+            frames(range(5))
+            + frames(range(5, 10), epoch=1)
+            + [calibration(1, sid)]
+            + frames(range(10, 12), epoch=1)
+        )
+
     d = FakeDaemon(script)
     player, got = make_player(d.port)
     cals = []
@@ -166,7 +166,7 @@ def test_poll_never_blocks():
             worst = max(worst, time.perf_counter() - a)
             time.sleep(0.002)
         assert len(got) == 200
-        assert worst < 0.25   # a blocking read would stall for as long as the stream does
+        assert worst < 0.25  # a blocking read would stall for as long as the stream does
     finally:
         player.close()
         d.close()
@@ -201,14 +201,14 @@ def test_datagrams_from_another_port_are_ignored_and_one_far_ahead_does_not_free
 def test_calibrations_come_only_over_tcp_and_only_of_the_session():
     """Calibrations carry no tag: one arriving as a datagram (spoofed from the daemon's
     port) or one of another session id is refused, and the session's frames go on."""
+
     def script(session, sid):
         good = frames(range(30))
-        spoofed = protocol.encode(calibration(0, sid))          # right session, but over UDP
+        spoofed = protocol.encode(calibration(0, sid))  # right session, but over UDP
         return good[:10] + [spoofed] + good[10:]
 
     other = calibration(0, b"intruder")
-    d = FakeDaemon(script, calibrations=lambda session, sid: [calibration(0, sid), other],
-                   interval=0.01)
+    d = FakeDaemon(script, calibrations=lambda session, sid: [calibration(0, sid), other], interval=0.01)
     player, got = make_player(d.port)
     try:
         run_until(player, lambda: got and got[-1] == 29)
@@ -222,6 +222,7 @@ def test_calibrations_come_only_over_tcp_and_only_of_the_session():
 
 def test_a_datagram_flood_beyond_what_the_display_takes_is_dropped_not_queued():
     import queue
+
     from animation_client.input import network as net_input
 
     class Owner:

@@ -172,6 +172,7 @@ def test_jsonl_dump_lines(tmp_path):
         d.feed(protocol.encode(calibration()), 0.0)
         d.feed(frame_bytes(0, amount=0.5), 0.0)
         import json
+
         line = json.loads(path.read_text().splitlines()[0])  # flushed already
     assert line["seq"] == 0 and line["t_us"] == 1_000_000
     assert line["params"][13] == [0.0, 64 / 127] and line["params"][0] is None
@@ -179,21 +180,23 @@ def test_jsonl_dump_lines(tmp_path):
 
 def test_head_pose_is_interpolated_and_eased_with_the_expression():
     from animation_client.playback.timeline import pose_rows
+
     pb = Playback(PlaybackConfig(delay_s=0.0, stall_s=0.25, hold_s=0.5, ease_s=0.5))
     pb.push(0, 0, neutral_params(), 0.0, pose_rows(0.0, 1.0, 0.0, 0.0))
     pb.push(1, 100_000, neutral_params(), 0.0, pose_rows(10.0, 1.1, 0.2, -0.1, 20.0, -8.0))
-    s = pb.sample(0.05)   # halfway between the two captures
+    s = pb.sample(0.05)  # halfway between the two captures
     np.testing.assert_allclose(s.pose, [[5.0, 0.05], [0.1, -0.05], [10.0, -4.0]], atol=1e-9)
-    pb.push(2, 133_333, neutral_params(), 0.1)           # no pose: the last one holds
+    pb.push(2, 133_333, neutral_params(), 0.1)  # no pose: the last one holds
     assert pb.sample(0.2).pose[0, 0] == pytest.approx(10.0)
-    assert np.abs(pb.sample(3.0).pose).max() == pytest.approx(0.0)   # eased to no motion
+    assert np.abs(pb.sample(3.0).pose).max() == pytest.approx(0.0)  # eased to no motion
 
 
 def test_head_pose_rolls_shifts_and_scales_about_the_pivot():
     from animation_client.faces.head import HeadGeometry, Pose
+
     geo = HeadGeometry((100, 100), (50, 60), (100, 100), 40)
     f = Pose.from_rows(np.array([[90.0, 0.0], [0.5, 0.0], [0.0, 0.0]]))
     np.testing.assert_allclose(geo.apply(np.array([[110.0, 100.0]]), f), [[120.0, 110.0]], atol=1e-9)
-    g = Pose.from_rows(np.array([[0.0, 1.0], [0.0, 0.0]]))       # two rows: no turn
+    g = Pose.from_rows(np.array([[0.0, 1.0], [0.0, 0.0]]))  # two rows: no turn
     np.testing.assert_allclose(geo.apply(np.array([[110.0, 90.0]]), g), [[120.0, 80.0]])
     assert geo.apply(np.ones((3, 2)), Pose.from_rows(None)).sum() == 6

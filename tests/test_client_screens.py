@@ -17,15 +17,36 @@ NEUTRAL_F, JAW_F, AFTER_F, BROW_F = 30, 96, 156, 216  # 0.5 s, 1.6 s, 2.6 s, 3.6
 
 
 def script(path, tail=16.0):
-    write_stream(path, [(1.0, neutral_params()), (1.0, jaw(0.9)), (1.0, neutral_params()),
-                        (1.0, brows(0.9)), (tail, neutral_params())])
+    write_stream(
+        path,
+        [
+            (1.0, neutral_params()),
+            (1.0, jaw(0.9)),
+            (1.0, neutral_params()),
+            (1.0, brows(0.9)),
+            (tail, neutral_params()),
+        ],
+    )
 
 
 def headless(tmp, name, frames, *extra):
     shots = tmp / name
-    r = run_client("--stream", tmp / "script.fcs", "--headless", "--fast", "--frames", frames,
-                   "--screenshot-dir", shots, "--screenshot-every", EVERY, "--seed", 7, *extra,
-                   timeout=170)
+    r = run_client(
+        "--stream",
+        tmp / "script.fcs",
+        "--headless",
+        "--fast",
+        "--frames",
+        frames,
+        "--screenshot-dir",
+        shots,
+        "--screenshot-every",
+        EVERY,
+        "--seed",
+        7,
+        *extra,
+        timeout=170,
+    )
     assert r.returncode == 0, r.stderr
     return lambda k: load_png(shots / f"frame_{k:05d}.png")
 
@@ -39,8 +60,7 @@ def tmp(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def narrow(tmp):
-    return headless(tmp, "narrow", 1200, "--face", "cartoon", "--cartoon-shape", "narrow",
-                    "--size", 160)
+    return headless(tmp, "narrow", 1200, "--face", "cartoon", "--cartoon-shape", "narrow", "--size", 160)
 
 
 @pytest.fixture(scope="module")
@@ -69,9 +89,11 @@ def test_cartoon_mouth_opens_when_the_jaw_opens(face, request):
     assert count(shot(NEUTRAL_F), cartoon.MOUTH_INTERIOR) == 0
     assert count(shot(JAW_F), cartoon.MOUTH_INTERIOR) > 40
     assert count(shot(AFTER_F), cartoon.MOUTH_INTERIOR) == 0
+
     # The chin goes down with it: the lowest skin row moves.
     def chin(img):
         return np.nonzero(colour_mask(img, cartoon.SKIN).any(axis=1))[0].max()
+
     assert chin(shot(JAW_F)) > chin(shot(NEUTRAL_F)) + 2
 
 
@@ -85,6 +107,7 @@ def test_cartoon_brows_rise_with_the_brow_parameters(face, request):
 def test_narrow_and_wide_conformations_differ_but_follow_one_stream(narrow, wide):
     def width(img):
         return np.ptp(np.nonzero(colour_mask(img, cartoon.SKIN).any(axis=0))[0])
+
     assert width(wide(NEUTRAL_F)) > 1.4 * width(narrow(NEUTRAL_F))
     # Same frames, same expression changes on both (checked above); and the
     # wide mouth opens wider, in proportion to its own maxima.
@@ -104,8 +127,9 @@ def test_a_blink_happens_in_a_long_run(narrow):
 def test_morph_mouth_interior_shows_when_the_jaw_opens(morph):
     def mouth(img):
         h, w = img.shape[:2]
-        m = img[int(0.68 * h):int(0.95 * h), int(0.3 * w):int(0.7 * w)]
+        m = img[int(0.68 * h) : int(0.95 * h), int(0.3 * w) : int(0.7 * w)]
         return count(m, cartoon.MOUTH_INTERIOR, 8), count(m, cartoon.TEETH, 8)
+
     cavity0, teeth0 = mouth(morph(NEUTRAL_F))
     cavity1, teeth1 = mouth(morph(JAW_F))
     # Closed, the lips' meeting line is a thin dark slit and no teeth show;
@@ -118,18 +142,21 @@ def test_morph_mouth_interior_shows_when_the_jaw_opens(morph):
 def test_morph_brows_rise(morph):
     def brow_y(img):
         h, w = img.shape[:2]
-        window = img[int(0.2 * h):int(0.45 * h), int(0.28 * w):int(0.72 * w)]  # below the hair
+        window = img[int(0.2 * h) : int(0.45 * h), int(0.28 * w) : int(0.72 * w)]  # below the hair
         ys, _ = np.nonzero(colour_mask(window, TEX_BROW, 12))
-        return np.median(ys)      # the brows, not the odd anti-aliased hair edge pixel
+        return np.median(ys)  # the brows, not the odd anti-aliased hair edge pixel
+
     # 0.9 of the brow maximum (forehead height / 3) is about 6 px at this size.
     assert brow_y(morph(BROW_F)) < brow_y(morph(NEUTRAL_F)) - 3
 
 
 def test_stopped_stream_shows_the_hold_indicator_then_eases_to_neutral(tmp_path):
     from animation_client.gl.view import EASE_COLOUR, HOLD_COLOUR
+
     write_stream(tmp_path / "script.fcs", [(0.5, jaw(0.9))])
-    shot = headless(tmp_path, "hold", 231, "--face", "cartoon", "--size", 128,
-                    "--hold-s", "1.0", "--ease-s", "1.0")
+    shot = headless(
+        tmp_path, "hold", 231, "--face", "cartoon", "--size", 128, "--hold-s", "1.0", "--ease-s", "1.0"
+    )
     # Playing (0.3 s), held (1.0 s: frames stopped 0.25 s before), easing (2.1 s), neutral (3.6 s).
     playing, held, easing, rest = shot(18), shot(60), shot(126), shot(216)
     assert count(playing, HOLD_COLOUR) == 0 and count(playing, cartoon.MOUTH_INTERIOR) > 0

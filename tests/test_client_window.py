@@ -66,16 +66,21 @@ def test_keys_and_point_editor(tmp_path):
     stream = tmp_path / "s.fcs"
     write_stream(stream, [(0.2, neutral_params()), (0.2, jaw(0.5))])
     points = tmp_path / "points.json"
-    r = subprocess.run([sys.executable, "-c", CHILD, str(stream), str(points)], cwd=ROOT,
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-c", CHILD, str(stream), str(points)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout.strip().splitlines()[-1])
-    assert out["overlay0"] is False and out["overlay1"] is True        # O, headless: off, then on
-    assert out["edit0"] is False and out["edit1"] is True              # E enters edit mode
-    assert out["tab_moved"]                                            # Tab: the next point
-    assert out["clicked"] == 0                                         # a click picks a point
-    assert out["rebuilt"] and points.exists()                          # S saves and re-morphs
-    assert json.loads(points.read_text())                              # a points file, not junk
+    assert out["overlay0"] is False and out["overlay1"] is True  # O, headless: off, then on
+    assert out["edit0"] is False and out["edit1"] is True  # E enters edit mode
+    assert out["tab_moved"]  # Tab: the next point
+    assert out["clicked"] == 0  # a click picks a point
+    assert out["rebuilt"] and points.exists()  # S saves and re-morphs
+    assert json.loads(points.read_text())  # a points file, not junk
     assert f"saved conformation points to {points}" in out["said"]
-    assert any("recalibration needs a live session" in s for s in out["said"])   # R, no daemon
+    assert any("recalibration needs a live session" in s for s in out["said"])  # R, no daemon
     assert out["frames"] == 1

@@ -17,10 +17,12 @@ def test_reader_names_the_file_the_problem_and_the_fix(tmp_path):
     good = tmp_path / "k"
     good.write_bytes(b"0123456789abcdef")
     assert SMALL.read_bytes(good) == b"0123456789abcdef" and SMALL.read_text(good) == "0123456789abcdef"
-    cases = [(tmp_path / "none", "it does not exist; give a file"),
-             (tmp_path, "it is a directory; give a file"),
-             (tmp_path / "big", "larger than 16 bytes, too large for a key file; give"),
-             (tmp_path / "bin", "not UTF-8")]
+    cases = [
+        (tmp_path / "none", "it does not exist; give a file"),
+        (tmp_path, "it is a directory; give a file"),
+        (tmp_path / "big", "larger than 16 bytes, too large for a key file; give"),
+        (tmp_path / "bin", "not UTF-8"),
+    ]
     (tmp_path / "big").write_bytes(b"x" * 17)
     (tmp_path / "bin").write_bytes(b"\xff\xfe")
     for path, why in cases:
@@ -52,16 +54,19 @@ def test_unreadable_file_gives_the_system_reason(tmp_path):
 
 def test_table_checker_names_file_and_dotted_key():
     schema = {"full": float, "enabled": bool, "name": str, "count": int}
-    assert check_table({"full": 1, "enabled": True}, schema, "m.toml", "shapes.jawOpen") == \
-        {"full": 1.0, "enabled": True}
-    for table, msg in [({"gain": 2}, "m.toml: unknown key shapes.jawOpen.gain; expected one of full, "
-                                     "enabled, name, count"),
-                       ({"full": "big"}, "m.toml: shapes.jawOpen.full must be a number, got 'big'"),
-                       ({"full": float("nan")}, "shapes.jawOpen.full must be a number, got nan"),
-                       ({"full": 10 ** 400}, "shapes.jawOpen.full must be a number"),
-                       ({"enabled": 1}, "shapes.jawOpen.enabled must be a bool (true or false), got 1"),
-                       ({"count": True}, "shapes.jawOpen.count must be an integer, got True"),
-                       (3, "m.toml: 'shapes.jawOpen' must be a table with keys full, enabled")]:
+    assert check_table({"full": 1, "enabled": True}, schema, "m.toml", "shapes.jawOpen") == {
+        "full": 1.0,
+        "enabled": True,
+    }
+    for table, msg in [
+        ({"gain": 2}, "m.toml: unknown key shapes.jawOpen.gain; expected one of full, enabled, name, count"),
+        ({"full": "big"}, "m.toml: shapes.jawOpen.full must be a number, got 'big'"),
+        ({"full": float("nan")}, "shapes.jawOpen.full must be a number, got nan"),
+        ({"full": 10**400}, "shapes.jawOpen.full must be a number"),
+        ({"enabled": 1}, "shapes.jawOpen.enabled must be a bool (true or false), got 1"),
+        ({"count": True}, "shapes.jawOpen.count must be an integer, got True"),
+        (3, "m.toml: 'shapes.jawOpen' must be a table with keys full, enabled"),
+    ]:
         with pytest.raises(ConfigError) as e:
             check_table(table, schema, "m.toml", "shapes.jawOpen")
         assert msg in str(e.value) and "\n" not in str(e.value)

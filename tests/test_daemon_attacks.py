@@ -11,13 +11,12 @@ import socket
 
 import msgpack
 import pytest
+from daemon_support import TestClient, make_daemon
 
 import protocol
 from protocol.frame import SEQ_MOD
 from protocol.wire import pack_header
 from tracker_server.daemon.session_server import Limits
-
-from daemon_support import TestClient, make_daemon
 
 pytestmark = pytest.mark.asyncio
 PSK = b"correct horse battery staple"
@@ -34,7 +33,7 @@ async def subscribed(d, psk=None):
 
 async def _advance(d, to: int) -> None:
     """Move the daemon's frame counter on, as if it had run for a long time."""
-    while d.next_index < to:   # the tracker thread increments it concurrently
+    while d.next_index < to:  # the tracker thread increments it concurrently
         d.next_index = to
         await asyncio.sleep(0.05)
 
@@ -57,15 +56,18 @@ async def test_frames_seen_by_one_client_or_recorded_never_verify_for_a_later_cl
         await a.wait_frames(20)
         old = [f for f in a.frames if f.index < 1000][5:15]
         assert old
-        await _advance(d, SEQ_MOD + 30)          # past the wrap, as after ~36 min at 30 fps
+        await _advance(d, SEQ_MOD + 30)  # past the wrap, as after ~36 min at 30 fps
         b = await subscribed(d, PSK)
         await b.wait_frames(5)
-        assert b.frames[0].index >= SEQ_MOD      # full index, known from WELCOME
+        assert b.frames[0].index >= SEQ_MOD  # full index, known from WELCOME
         assert b.welcome.first_index >= SEQ_MOD
         await d.close()
         d = None
-        recorded = [r.data for r in protocol.iter_records(io.BytesIO(rec.getvalue()))
-                    if r.data[2] == protocol.PacketType.FRAME]
+        recorded = [
+            r.data
+            for r in protocol.iter_records(io.BytesIO(rec.getvalue()))
+            if r.data[2] == protocol.PacketType.FRAME
+        ]
         # What A saw and what the recording holds, replayed to B.
         seen_by_a = [protocol.sign_frame(a.frame_key, f.index, f.packet) for f in old]
         n_before = len(b.frames)
@@ -94,10 +96,10 @@ async def test_one_forged_datagram_far_ahead_does_not_freeze_an_unkeyed_client()
         await c.wait_frames(10)
         newest = c.frames[-1]
         forged = protocol.encode(newest.packet._replace(seq=(newest.index + 30_000) % SEQ_MOD))
-        c._on_datagram(forged, tuple(d.udp_address))   # as if spoofed from the daemon itself
+        c._on_datagram(forged, tuple(d.udp_address))  # as if spoofed from the daemon itself
         n = len(c.frames)
         await c.wait_frames(n + 20)
-        assert c.frames[n].index <= newest.index + 10   # the genuine stream carried on
+        assert c.frames[n].index <= newest.index + 10  # the genuine stream carried on
         assert c.rejected_from(d.udp_address).count("jump") == 1
         await c.close()
     finally:
@@ -124,7 +126,7 @@ async def test_a_batch_of_thousands_of_requests_in_one_write_is_refused_cheaply(
         r, w = await asyncio.open_connection(*d.tcp_address)
         hello = protocol.frame_message(protocol.encode(protocol.Hello(nonce=os.urandom(16))))
         ask = protocol.frame_message(protocol.encode(protocol.StatusRequest()))
-        w.write(hello + ask * 8191)              # one 64 KiB write
+        w.write(hello + ask * 8191)  # one 64 KiB write
         calls_before = calls[0]
         fresh = await TestClient().connect(d.tcp_address)
         assert isinstance(await asyncio.wait_for(fresh.handshake(), 2.0), protocol.Welcome)
@@ -158,12 +160,15 @@ async def test_status_is_computed_at_most_every_quarter_second():
 
 async def test_oversized_hello_before_auth_writes_a_short_log_line_and_repeats_are_limited(caplog):
     caplog.set_level(logging.INFO, logger="tracker_server")
-    d = make_daemon(psk=PSK, limits=Limits(handshake_timeout=1.0, message_timeout=1.0,
-                                           close_grace=0.3, log_lines_per_peer=5))
+    d = make_daemon(
+        psk=PSK,
+        limits=Limits(handshake_timeout=1.0, message_timeout=1.0, close_grace=0.3, log_lines_per_peer=5),
+    )
     await d.start()
     try:
-        big = protocol.frame_message(pack_header(protocol.PacketType.HELLO) +
-                                     msgpack.packb({"versions": [2], "nonce": b"x" * 60_000}))
+        big = protocol.frame_message(
+            pack_header(protocol.PacketType.HELLO) + msgpack.packb({"versions": [2], "nonce": b"x" * 60_000})
+        )
         for _ in range(30):
             r, w = await asyncio.open_connection(*d.tcp_address)
             w.write(big)

@@ -8,26 +8,37 @@ import time
 import cv2
 import numpy as np
 import pytest
+from daemon_support import FakeSource
 
 from tracker_server.capture import sources as capture
-from tracker_server.capture.sources import (CapturedFrame, CaptureThread, EndOfSource, FileSource,
-                                    FrameClock, NewestFrameSlot, SourceError, SourceSpec,
-                                    open_source, parse_source)
-
-from daemon_support import FakeSource
+from tracker_server.capture.sources import (
+    CapturedFrame,
+    CaptureThread,
+    EndOfSource,
+    FileSource,
+    FrameClock,
+    NewestFrameSlot,
+    SourceError,
+    SourceSpec,
+    open_source,
+    parse_source,
+)
 
 
 def frame(i):
     return CapturedFrame(i, np.zeros((2, 2, 3), np.uint8), 0, 0)
 
 
-@pytest.mark.parametrize("text, spec", [
-    ("v4l2:/dev/video0", SourceSpec("v4l2", "/dev/video0")),
-    ("webcam:1", SourceSpec("webcam", "1")),
-    ("file:take 1.avi", SourceSpec("file", "take 1.avi")),
-    ("synthetic", SourceSpec("synthetic", "demo")),
-    ("synthetic:hard", SourceSpec("synthetic", "hard")),
-])
+@pytest.mark.parametrize(
+    "text, spec",
+    [
+        ("v4l2:/dev/video0", SourceSpec("v4l2", "/dev/video0")),
+        ("webcam:1", SourceSpec("webcam", "1")),
+        ("file:take 1.avi", SourceSpec("file", "take 1.avi")),
+        ("synthetic", SourceSpec("synthetic", "demo")),
+        ("synthetic:hard", SourceSpec("synthetic", "hard")),
+    ],
+)
 def test_source_specs(text, spec):
     assert parse_source(text) == spec
 
@@ -39,8 +50,7 @@ def test_bad_source_spec_names_the_accepted_forms(text):
 
 
 def test_a_missing_device_is_named_and_the_present_ones_listed(monkeypatch):
-    monkeypatch.setattr(capture, "list_video_devices", lambda: ["/dev/video0 (Fake Cam)",
-                                                                "/dev/video2"])
+    monkeypatch.setattr(capture, "list_video_devices", lambda: ["/dev/video0 (Fake Cam)", "/dev/video2"])
     with pytest.raises(SourceError) as e:
         open_source(parse_source("v4l2:/dev/video7"))
     msg = str(e.value)
@@ -142,8 +152,13 @@ def test_a_failing_source_is_retried_with_backoff_until_it_returns():
             raise SourceError("fake:test is not there")
         return FakeSource(fps=100, broken=broken)
 
-    cap = CaptureThread(FakeSource(fps=100, broken=broken), reopen, clock=FrameClock(),
-                        on_state=lambda s, d: states.append(s), backoff=(0.02, 0.16))
+    cap = CaptureThread(
+        FakeSource(fps=100, broken=broken),
+        reopen,
+        clock=FrameClock(),
+        on_state=lambda s, d: states.append(s),
+        backoff=(0.02, 0.16),
+    )
     cap.start()
     try:
         assert cap.slot.take(timeout=1) is not None
@@ -167,8 +182,12 @@ def test_a_failing_source_is_retried_with_backoff_until_it_returns():
 def test_a_finished_file_ends_the_capture_thread(video):
     states = []
     src = FileSource(str(video), fast=True)
-    cap = CaptureThread(src, lambda: FileSource(str(video), fast=True), clock=FrameClock(),
-                        on_state=lambda s, d: states.append(s))
+    cap = CaptureThread(
+        src,
+        lambda: FileSource(str(video), fast=True),
+        clock=FrameClock(),
+        on_state=lambda s, d: states.append(s),
+    )
     cap.start()
     cap._thread.join(3)
     assert states[-1] == "ended" and cap.captured == 10
@@ -176,6 +195,7 @@ def test_a_finished_file_ends_the_capture_thread(video):
 
 def test_the_synthetic_source_publishes_performer_frames_on_its_clock():
     from tracker_server.synthetic import performer as synthetic
+
     src = open_source(parse_source("synthetic:calm"), fps=30)
     imgs, ticks = zip(*(src.read() for _ in range(4)))
     perf = synthetic.SyntheticPerformer("calm", fps=30)
@@ -202,8 +222,12 @@ class FakeCapture:
 
     def get(self, prop):
         w, h, fps = self.mode
-        return {cv2.CAP_PROP_FRAME_WIDTH: w, cv2.CAP_PROP_FRAME_HEIGHT: h, cv2.CAP_PROP_FPS: fps,
-                cv2.CAP_PROP_FOURCC: cv2.VideoWriter_fourcc(*"YUYV")}.get(prop, 0)
+        return {
+            cv2.CAP_PROP_FRAME_WIDTH: w,
+            cv2.CAP_PROP_FRAME_HEIGHT: h,
+            cv2.CAP_PROP_FPS: fps,
+            cv2.CAP_PROP_FOURCC: cv2.VideoWriter_fourcc(*"YUYV"),
+        }.get(prop, 0)
 
     def read(self):
         if self.frames <= 0:
@@ -221,21 +245,24 @@ def fake_device(monkeypatch, **kw):
     def factory(target, api):
         made.append(FakeCapture(target, api, **kw))
         return made[-1]
+
     monkeypatch.setattr(cv2, "VideoCapture", factory)
     monkeypatch.setattr(capture.os.path, "exists", lambda p: p.startswith("/dev/video"))
     return made
 
 
-def test_a_camera_is_asked_for_size_rate_and_mjpg_and_what_it_gave_is_logged(monkeypatch,
-                                                                            caplog):
+def test_a_camera_is_asked_for_size_rate_and_mjpg_and_what_it_gave_is_logged(monkeypatch, caplog):
     made = fake_device(monkeypatch, frames=2)
     caplog.set_level("INFO", logger="tracker_server.capture.sources")
     src = open_source(parse_source("webcam:0"), size=(1280, 720), fps=60)
     cap = made[0]
     assert cap.target == 0 and cap.api == cv2.CAP_V4L2
     assert cap.asked[cv2.CAP_PROP_FOURCC] == cv2.VideoWriter_fourcc(*"MJPG")
-    assert (cap.asked[cv2.CAP_PROP_FRAME_WIDTH], cap.asked[cv2.CAP_PROP_FRAME_HEIGHT],
-            cap.asked[cv2.CAP_PROP_FPS]) == (1280, 720, 60)
+    assert (
+        cap.asked[cv2.CAP_PROP_FRAME_WIDTH],
+        cap.asked[cv2.CAP_PROP_FRAME_HEIGHT],
+        cap.asked[cv2.CAP_PROP_FPS],
+    ) == (1280, 720, 60)
     assert "gave 320x240 at 15.0 fps YUYV (asked 1280x720 at 60 fps MJPG)" in caplog.text
     assert src.fps == 15.0
     assert src.read()[0].shape == (240, 320, 3)  # the frame read while opening is not lost
@@ -247,6 +274,9 @@ def test_a_camera_is_asked_for_size_rate_and_mjpg_and_what_it_gave_is_logged(mon
 def test_a_device_that_yields_no_frames_is_an_error(monkeypatch):
     fake_device(monkeypatch, frames=0)
     monkeypatch.setattr(capture, "list_video_devices", lambda: ["/dev/video0", "/dev/video1"])
-    with pytest.raises(SourceError, match=r"/dev/video1 opened but yields no frames.*"
-                                          r"/dev/video0, /dev/video1"):
+    with pytest.raises(
+        SourceError,
+        match=r"/dev/video1 opened but yields no frames.*"
+        r"/dev/video0, /dev/video1",
+    ):
         capture.DeviceSource(parse_source("v4l2:/dev/video1"), first_frame_timeout=0.1)

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from tracker_server.capture import frames
+from tracker_server.capture.frames import FrameError, JpegFrame, YuyvFrame, decode_jpeg
 from tracker_server.capture.sources import EndOfSource, FileSource, SourceError
 from tracker_server.config import TrackerConfig
-from tracker_server.capture.frames import FrameError, JpegFrame, YuyvFrame, decode_jpeg
 from tracker_server.pipeline import Pipeline
 from tracker_server.synthetic.performer import SyntheticPerformer
 
@@ -31,10 +31,15 @@ def contains(valid, rect, size):
     return any(v[0] <= x0 and v[1] <= y0 and x1 <= v[2] and y1 <= v[3] for v in valid)
 
 
-@pytest.mark.parametrize("sampling", [cv2.IMWRITE_JPEG_SAMPLING_FACTOR_420,
-                                      cv2.IMWRITE_JPEG_SAMPLING_FACTOR_422,
-                                      cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444])
-@pytest.mark.parametrize("rst", [1, 4, 40, 80])   # MCUs: one, a few, a 4:2:0 row, two rows
+@pytest.mark.parametrize(
+    "sampling",
+    [
+        cv2.IMWRITE_JPEG_SAMPLING_FACTOR_420,
+        cv2.IMWRITE_JPEG_SAMPLING_FACTOR_422,
+        cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444,
+    ],
+)
+@pytest.mark.parametrize("rst", [1, 4, 40, 80])  # MCUs: one, a few, a 4:2:0 row, two rows
 def test_partial_decoding_equals_full_decoding_on_the_regions(performer, sampling, rst):
     _, images = performer
     rng = np.random.default_rng(rst)
@@ -60,7 +65,7 @@ def test_a_small_region_decodes_a_small_part(performer):
     _, images = performer
     data = encode(images[0], rst=4)
     out, valid = JpegFrame(data).partial([(300, 200, 330, 230)])
-    (x0, y0, x1, y1), = valid
+    ((x0, y0, x1, y1),) = valid
     assert (x1 - x0) * (y1 - y0) < 0.05 * 640 * 480
 
 
@@ -100,9 +105,10 @@ def test_without_simplejpeg_opencv_decodes_the_same(performer, monkeypatch):
 
 def test_yuyv_converted_in_part_equals_converted_whole(performer):
     _, images = performer
-    yuyv = cv2.cvtColor(images[2], cv2.COLOR_BGR2YUV_YUYV if hasattr(cv2, "COLOR_BGR2YUV_YUYV")
-                        else cv2.COLOR_BGR2YUV)
-    if yuyv.ndim == 3 and yuyv.shape[2] == 3:   # no direct encoder: build 4:2:2 by hand
+    yuyv = cv2.cvtColor(
+        images[2], cv2.COLOR_BGR2YUV_YUYV if hasattr(cv2, "COLOR_BGR2YUV_YUYV") else cv2.COLOR_BGR2YUV
+    )
+    if yuyv.ndim == 3 and yuyv.shape[2] == 3:  # no direct encoder: build 4:2:2 by hand
         y = yuyv[:, :, 0]
         uv = np.empty_like(y)
         uv[:, 0::2], uv[:, 1::2] = yuyv[:, 0::2, 1], yuyv[:, 0::2, 2]
@@ -136,7 +142,7 @@ def test_damaged_jpegs_give_a_frame_error_or_an_image_never_a_crash(performer):
     for k in range(300):
         d = bytearray(data)
         if k % 3 == 0:
-            d = d[:rng.integers(2, len(d))]
+            d = d[: rng.integers(2, len(d))]
         else:
             for _ in range(rng.integers(1, 8)):
                 d[rng.integers(0, len(d))] = rng.integers(0, 256)
@@ -161,7 +167,7 @@ def test_the_tracker_gives_the_same_markers_from_partial_decoding(performer, rst
     data = [encode(im, rst) for im in images]
     ref_pipe, ref = track_all([decode_jpeg(d) for d in data], cfg)
     pipe, got = track_all([JpegFrame(d) for d in data], cfg)
-    assert pipe.regions.partial >= len(data) - 3          # all but the first after calibrating
+    assert pipe.regions.partial >= len(data) - 3  # all but the first after calibrating
     for a, b in zip(ref, got):
         assert a.status == b.status
         np.testing.assert_array_equal(a.markers, b.markers)
@@ -184,21 +190,28 @@ def test_a_search_outside_the_decoded_area_is_tracked_again_on_the_whole_frame(p
         seen.append(image)
         if len(seen) == 1:
             self.searched = list(self.searched) + [[0, 0, 8, 8]]
-            self.drops = 99               # state the retry must undo
+            self.drops = 99  # state the retry must undo
         return result
+
     tracker.track = track.__get__(tracker)
     r = pipe.regions.track(tracker, JpegFrame(data[4]))
     assert pipe.regions.retried == 1 and len(seen) == 2
     np.testing.assert_array_equal(seen[1], decode_jpeg(data[4]))
     assert tracker.drops == 0 and r.status == "tracked"
-    assert before["last"] is not tracker.last     # it did track (state moved on once)
+    assert before["last"] is not tracker.last  # it did track (state moved on once)
 
 
 def test_a_motion_jpeg_file_is_served_undecoded(tmp_path, performer):
     _, images = performer
     path = tmp_path / "clip.avi"
-    w = cv2.VideoWriter(str(path), cv2.CAP_FFMPEG, cv2.VideoWriter_fourcc(*"MJPG"), 60,
-                        (640, 480), [cv2.VIDEOWRITER_PROP_RAW_VIDEO, 1])
+    w = cv2.VideoWriter(
+        str(path),
+        cv2.CAP_FFMPEG,
+        cv2.VideoWriter_fourcc(*"MJPG"),
+        60,
+        (640, 480),
+        [cv2.VIDEOWRITER_PROP_RAW_VIDEO, 1],
+    )
     assert w.isOpened()
     data = [encode(im, 40) for im in images[:3]]
     for d in data:
@@ -208,7 +221,7 @@ def test_a_motion_jpeg_file_is_served_undecoded(tmp_path, performer):
     assert src.encoded and src.fps == 60
     got = [src.read()[0] for _ in range(5)]
     assert all(isinstance(f, JpegFrame) and f.size == (640, 480) for f in got)
-    assert got[0].data == data[0] and got[3].data == data[0]          # looped
+    assert got[0].data == data[0] and got[3].data == data[0]  # looped
     np.testing.assert_array_equal(got[1].full(), decode_jpeg(data[1]))
     plain = FileSource(str(path), fast=True, encoded=False)
     assert not plain.encoded and plain.read()[0].shape == (480, 640, 3)
@@ -217,8 +230,14 @@ def test_a_motion_jpeg_file_is_served_undecoded(tmp_path, performer):
 def test_damaged_frames_in_a_motion_jpeg_file_are_skipped_and_logged(tmp_path, performer, caplog):
     _, images = performer
     path = tmp_path / "bad.avi"
-    w = cv2.VideoWriter(str(path), cv2.CAP_FFMPEG, cv2.VideoWriter_fourcc(*"MJPG"), 30,
-                        (640, 480), [cv2.VIDEOWRITER_PROP_RAW_VIDEO, 1])
+    w = cv2.VideoWriter(
+        str(path),
+        cv2.CAP_FFMPEG,
+        cv2.VideoWriter_fourcc(*"MJPG"),
+        30,
+        (640, 480),
+        [cv2.VIDEOWRITER_PROP_RAW_VIDEO, 1],
+    )
     good = encode(images[0], 40)
     for data in (good, b"\x00\x01junk, not a jpeg" * 4, good):
         w.write(np.frombuffer(data, np.uint8).reshape(1, -1))
@@ -233,8 +252,14 @@ def test_damaged_frames_in_a_motion_jpeg_file_are_skipped_and_logged(tmp_path, p
 
 def test_a_file_of_nothing_but_damaged_frames_is_a_source_error(tmp_path):
     path = tmp_path / "junk.avi"
-    w = cv2.VideoWriter(str(path), cv2.CAP_FFMPEG, cv2.VideoWriter_fourcc(*"MJPG"), 30,
-                        (32, 32), [cv2.VIDEOWRITER_PROP_RAW_VIDEO, 1])
+    w = cv2.VideoWriter(
+        str(path),
+        cv2.CAP_FFMPEG,
+        cv2.VideoWriter_fourcc(*"MJPG"),
+        30,
+        (32, 32),
+        [cv2.VIDEOWRITER_PROP_RAW_VIDEO, 1],
+    )
     for _ in range(3):
         w.write(np.frombuffer(b"\x00\x01junk, not a jpeg" * 4, np.uint8).reshape(1, -1))
     w.release()
@@ -259,20 +284,24 @@ def test_a_camera_sending_damaged_frames_skips_them_then_gives_up(monkeypatch):
             return True
 
         def get(self, prop):
-            return {cv2.CAP_PROP_FRAME_WIDTH: 16, cv2.CAP_PROP_FRAME_HEIGHT: 16,
-                    cv2.CAP_PROP_FPS: 60.0,
-                    cv2.CAP_PROP_FOURCC: cv2.VideoWriter_fourcc(*"MJPG")}.get(prop, 0)
+            return {
+                cv2.CAP_PROP_FRAME_WIDTH: 16,
+                cv2.CAP_PROP_FRAME_HEIGHT: 16,
+                cv2.CAP_PROP_FPS: 60.0,
+                cv2.CAP_PROP_FOURCC: cv2.VideoWriter_fourcc(*"MJPG"),
+            }.get(prop, 0)
 
         def read(self):
             return True, self.frames.pop(0)
 
         def release(self):
             pass
+
     monkeypatch.setattr(cv2, "VideoCapture", Camera)
     monkeypatch.setattr(capture.os.path, "exists", lambda p: True)
     src = capture.DeviceSource(capture.parse_source("webcam:0"))
     assert src.encoded and src.fps == 60.0
-    assert isinstance(src.read()[0], JpegFrame)          # the first, read while opening
+    assert isinstance(src.read()[0], JpegFrame)  # the first, read while opening
     assert isinstance(src.read()[0], JpegFrame) and src.damaged == 1
     with pytest.raises(SourceError, match="only damaged frames"):
         src.read()
@@ -295,6 +324,7 @@ def test_an_unpaced_source_is_read_as_fast_as_frames_are_taken_not_faster():
 
         def close(self):
             pass
+
     cap = CaptureThread(Fast(), Fast, clock=FrameClock())
     cap.start()
     try:

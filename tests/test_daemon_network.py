@@ -11,12 +11,11 @@ import threading
 import time
 
 import pytest
+from daemon_support import TestClient, make_daemon
 
 import protocol
 from protocol import ErrorCode
 from protocol.frame import SEQ_MOD
-
-from daemon_support import TestClient, make_daemon
 
 pytestmark = pytest.mark.asyncio
 
@@ -80,10 +79,13 @@ async def test_version_mismatch_gets_an_error_naming_both_versions(daemon):
     assert daemon.connections == set()
 
 
-@pytest.mark.parametrize("first, code, counter", [
-    (protocol.StatusRequest(), ErrorCode.UNEXPECTED, "bad_hello"),
-    (protocol.Subscribe(4000), ErrorCode.UNEXPECTED, "bad_hello"),
-])
+@pytest.mark.parametrize(
+    "first, code, counter",
+    [
+        (protocol.StatusRequest(), ErrorCode.UNEXPECTED, "bad_hello"),
+        (protocol.Subscribe(4000), ErrorCode.UNEXPECTED, "bad_hello"),
+    ],
+)
 async def test_a_session_must_start_with_hello(daemon, first, code, counter):
     c = await TestClient().connect(daemon.tcp_address)
     c.send(first)
@@ -94,12 +96,15 @@ async def test_a_session_must_start_with_hello(daemon, first, code, counter):
     assert daemon.status()["clients"]["subscribed"] == 0
 
 
-@pytest.mark.parametrize("raw, counter, words", [
-    (struct.pack(">I", 10) + b"\x00" * 10, "bad_message", "magic"),
-    (struct.pack(">I", 1 << 30), "too_large", "exceeds"),
-    (struct.pack(">I", 0), "bad_message", "length"),
-    (b"GET / HTTP/1.1\r\nHost: x\r\n\r\n", "too_large", "exceeds"),
-])
+@pytest.mark.parametrize(
+    "raw, counter, words",
+    [
+        (struct.pack(">I", 10) + b"\x00" * 10, "bad_message", "magic"),
+        (struct.pack(">I", 1 << 30), "too_large", "exceeds"),
+        (struct.pack(">I", 0), "bad_message", "length"),
+        (b"GET / HTTP/1.1\r\nHost: x\r\n\r\n", "too_large", "exceeds"),
+    ],
+)
 async def test_garbage_hello_gets_a_clear_error_and_a_close(daemon, raw, counter, words):
     c = await TestClient().connect(daemon.tcp_address)
     c.send_raw(raw)
@@ -153,8 +158,7 @@ async def test_a_late_joiner_verifies_signed_frames_after_the_sequence_wrapped()
         c = await subscribed(d, psk)
         await c.wait_frames(60)  # crosses another wrap (65536) on the way
         assert c.rejected_from(d.udp_address) == [] and consecutive(c.frames)
-        assert any(f.packet.seq < 100 for f in c.frames) and any(
-            f.packet.seq > 65000 for f in c.frames)
+        assert any(f.packet.seq < 100 for f in c.frames) and any(f.packet.seq > 65000 for f in c.frames)
         await c.close()
     finally:
         await d.close()
@@ -174,8 +178,7 @@ async def test_a_client_that_vanishes_is_unsubscribed_and_others_keep_going(daem
     n = len(b.frames)
     await b.wait_frames(n + 20)
     assert b.receiver.lost == 0 and b.rejected_from(daemon.udp_address) == []
-    assert daemon.counters["vanished"] + daemon.counters["closed_by_peer"] \
-        + daemon.counters["eof"] >= 1
+    assert daemon.counters["vanished"] + daemon.counters["closed_by_peer"] + daemon.counters["eof"] >= 1
     await b.close()
 
 
@@ -193,6 +196,7 @@ async def test_a_source_that_fails_and_comes_back():
                 s = await c.expect(protocol.Status)
                 if s.fields["state"] == state:
                     return s
+
         s = await asyncio.wait_for(status_with("waiting for frames"), 3)
         assert "unplugged" in s.fields["source_detail"] or "not there" in s.fields["source_detail"]
         await asyncio.sleep(0.5)  # several failed re-opens with back-off
@@ -296,9 +300,12 @@ async def test_garbage_on_both_sockets_while_valid_clients_receive_every_frame()
         for _ in range(20):
             ends.append(await asyncio.open_connection(*d.tcp_address))
         # Connections that send garbage, oversized lengths, or a hello cut in half.
-        for payload in (os.urandom(300), struct.pack(">I", 70000) + b"x" * 100,
-                        protocol.frame_message(protocol.encode(protocol.Hello()))[:9],
-                        b"\xff" * 5000):
+        for payload in (
+            os.urandom(300),
+            struct.pack(">I", 70000) + b"x" * 100,
+            protocol.frame_message(protocol.encode(protocol.Hello()))[:9],
+            b"\xff" * 5000,
+        ):
             r, w = await asyncio.open_connection(*d.tcp_address)
             w.write(payload)
             ends.append((r, w))
@@ -427,8 +434,16 @@ async def test_hundreds_of_connections_neither_stall_frames_nor_lock_out_for_lon
 
 async def test_a_client_that_stops_reading_is_dropped_not_buffered_for():
     from tracker_server.daemon.session_server import Limits
-    d = make_daemon(limits=Limits(handshake_timeout=1.0, message_timeout=1.0, close_grace=0.5,
-                                  write_buffer_limit=8192, max_messages_per_second=10_000))
+
+    d = make_daemon(
+        limits=Limits(
+            handshake_timeout=1.0,
+            message_timeout=1.0,
+            close_grace=0.5,
+            write_buffer_limit=8192,
+            max_messages_per_second=10_000,
+        )
+    )
     await d.start()
     try:
         good = await subscribed(d)
@@ -464,20 +479,18 @@ async def test_while_calibration_waits_the_daemon_says_why_on_stderr_and_in_stat
     import logging
 
     import numpy as np
-
     from daemon_support import FakeResult
 
     d = make_daemon()
     why = "looking for beads: found 11 of 14 markers; none near your mouth corners; face the camera"
     r = FakeResult(0, "searching", np.full((14, 2), np.nan), np.zeros(14, bool), None, None, None, why)
     with caplog.at_level(logging.WARNING, logger="tracker_server.daemon.service"):
-        for _ in range(30):                      # a second of frames that all wait
+        for _ in range(30):  # a second of frames that all wait
             d._on_result(None, r, None, 1000)
     said = [rec.getMessage() for rec in caplog.records if "looking for beads" in rec.getMessage()]
-    assert said == [why]                         # once, not every frame
+    assert said == [why]  # once, not every frame
     st = d.status()
     assert st["tracking"] == "searching" and st["tracking_reason"] == why and not st["calibrated"]
-
 
 
 async def test_recalibration_counts_down_in_the_status_then_makes_a_new_epoch():
@@ -490,10 +503,10 @@ async def test_recalibration_counts_down_in_the_status_then_makes_a_new_epoch():
         a.send(protocol.Recalibrate())
         reason, t0 = "", time.monotonic()
         while not reason.startswith("hold") and time.monotonic() - t0 < 1.5:
-            await asyncio.sleep(0.1)   # STATUS is recomputed every 0.25 s at most
+            await asyncio.sleep(0.1)  # STATUS is recomputed every 0.25 s at most
             reason = (await b.request_status())["tracking_reason"]
         assert reason.startswith("hold a relaxed face, looking at the camera: ")
-        assert [k.epoch for k in b.calibrations] == [0]     # not yet: the countdown runs
+        assert [k.epoch for k in b.calibrations] == [0]  # not yet: the countdown runs
         cal = await b.expect(protocol.CalibrationPacket, timeout=10)
         while cal.epoch == 0:
             cal = await b.expect(protocol.CalibrationPacket, timeout=10)

@@ -24,8 +24,9 @@ from tracker_server.daemon.source_loop import SourceLoop
 
 SID = bytes(range(8))
 PSK = b"parts key"
-CAL = protocol.CalibrationPacket.from_neutral(SID, 0, (8, 8), STANDARD_NEUTRAL, tracker="t",
-                                              tracker_version="1", time_base_us=1_000_000)
+CAL = protocol.CalibrationPacket.from_neutral(
+    SID, 0, (8, 8), STANDARD_NEUTRAL, tracker="t", tracker_version="1", time_base_us=1_000_000
+)
 PACKET = protocol.FramePacket.from_params(0, 1_000_000, 0, np.zeros((14, 2)))
 
 
@@ -54,7 +55,7 @@ class Sink:
 def test_the_source_loop_passes_a_calibration_on_before_its_frames_and_no_frame_before_one():
     sink = Sink()
     loop = SourceLoop(CaptureThread(FakeSource(), FakeSource, clock=FrameClock()), None, sink)
-    loop.on_result(_frame(0), _result(), None, 1000)              # not calibrated yet
+    loop.on_result(_frame(0), _result(), None, 1000)  # not calibrated yet
     loop.on_result(_frame(1), _result(cal=CAL, status="calibrated"), None, 1000)
     loop.on_result(_frame(2), _result(packet=None, status="searching"), None, 1000)
     loop.on_result(_frame(3), None, RuntimeError("tracker bug"), 1000)
@@ -62,7 +63,7 @@ def test_the_source_loop_passes_a_calibration_on_before_its_frames_and_no_frame_
     assert sink.events == [("calibration", 0), ("frame", 1, 0), ("frame", 4, 0)]
     assert (loop.processed, loop.pipeline_errors, loop.tracking) == (5, 1, "tracked")
     assert loop.request_recalibration(100.0) and loop.recalibration.is_set()
-    assert not loop.request_recalibration(101.0)                   # within two seconds
+    assert not loop.request_recalibration(101.0)  # within two seconds
 
 
 class FakeConnection:
@@ -114,14 +115,14 @@ def test_the_fan_out_signs_for_each_subscriber_with_its_key_and_only_for_subscri
         fan.unsubscribe(conns[1])
         fan.send(_frame(1), PACKET, CAL)
         got = [_received(s) for s in socks]
-        assert [len(g) for g in got] == [2, 1, 0]      # B left after one; C never proved the key
+        assert [len(g) for g in got] == [2, 1, 0]  # B left after one; C never proved the key
         for g, k in zip(got, keys):
             rx = protocol.FrameReceiver(PSK)
             rx.set_session(SID, key=k, first_index=0)
             assert [rx.receive(d).index for d in g] == list(range(len(g)))
-        with pytest.raises(protocol.BadTag):              # A's frame is no good to B
+        with pytest.raises(protocol.BadTag):  # A's frame is no good to B
             rx.receive(got[0][1])
-        player = protocol.FrameReceiver(PSK)              # the room's and the recording's bytes
+        player = protocol.FrameReceiver(PSK)  # the room's and the recording's bytes
         player.set_calibration(CAL)
         assert player.receive(out.for_stream()).index == 0
         assert fan.sender.sent == 2 and fan.subscribed_count == 2
@@ -151,7 +152,7 @@ def test_a_full_disk_stops_the_recording_not_the_tracker(tmp_path, caplog):
 
         def write(self, data):
             self.writes += 1
-            if self.writes > 1:      # the stream header goes in; the first record does not
+            if self.writes > 1:  # the stream header goes in; the first record does not
                 raise OSError(28, "No space left on device")
 
         def flush(self):
@@ -167,7 +168,8 @@ def test_a_full_disk_stops_the_recording_not_the_tracker(tmp_path, caplog):
         rec.on_frame(protocol.encode(PACKET))
     assert not rec.recording and f.closed
     assert [r.getMessage() for r in caplog.records] == [
-        "recording take.stream failed, stopped: No space left on device"]
+        "recording take.stream failed, stopped: No space left on device"
+    ]
     rec.close()
 
 
@@ -184,4 +186,5 @@ def test_the_daemon_is_wired_before_it_starts_and_its_frame_counter_never_goes_b
             assert d.next_index >= 500
         finally:
             await d.close()
+
     asyncio.run(run())

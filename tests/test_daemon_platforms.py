@@ -13,15 +13,14 @@ import types
 
 import numpy as np
 import pytest
+from daemon_support import make_daemon
 
 import tracker_server.capture.frames  # noqa: F401 - binds the real OpenCV before a stand-in replaces it
-from tracker_server.capture import sources as capture
 from tracker_server.capture import backend as capture_backend
+from tracker_server.capture import sources as capture
+from tracker_server.capture.sources import SourceError, parse_source
 from tracker_server.cli import cameras as cameras_command
 from tracker_server.cli import serve as serve_command
-from tracker_server.capture.sources import SourceError, parse_source
-
-from daemon_support import make_daemon
 
 
 class FakeCv2(types.ModuleType):
@@ -31,8 +30,8 @@ class FakeCv2(types.ModuleType):
 
     def __init__(self, works=(), cameras=()):
         super().__init__("cv2")
-        self.works = set(works)        # (index, api) pairs that open
-        self.opened = []               # every (target, api) tried
+        self.works = set(works)  # (index, api) pairs that open
+        self.opened = []  # every (target, api) tried
 
         fake = self
 
@@ -67,9 +66,13 @@ class FakeCv2(types.ModuleType):
 
 def fake_enumerator(by_api):
     """cv2_enumerate_cameras.enumerate_cameras stand-in: {api: [(index, name)]}."""
+
     def enumerate_cameras(api):
-        return [types.SimpleNamespace(index=i, name=n, path="", vid=0, pid=0, backend=api)
-                for i, n in by_api.get(api, [])]
+        return [
+            types.SimpleNamespace(index=i, name=n, path="", vid=0, pid=0, backend=api)
+            for i, n in by_api.get(api, [])
+        ]
+
     return enumerate_cameras
 
 
@@ -82,6 +85,7 @@ def on(monkeypatch):
         mod = types.ModuleType("cv2_enumerate_cameras")
         mod.enumerate_cameras = fake_enumerator(cameras or {})
         monkeypatch.setitem(sys.modules, "cv2_enumerate_cameras", mod)
+
     return set_platform
 
 
@@ -99,7 +103,7 @@ def test_windows_tries_directshow_then_media_foundation(on):
     cv2.opened.clear()
     cv2.works = {(0, FakeCv2.CAP_DSHOW)}
     capture.DeviceSource(parse_source("webcam:0")).close()
-    assert cv2.opened == [(0, FakeCv2.CAP_DSHOW)]           # DirectShow first, and enough
+    assert cv2.opened == [(0, FakeCv2.CAP_DSHOW)]  # DirectShow first, and enough
 
 
 def test_a_named_backend_is_the_only_one_tried(on):
@@ -115,8 +119,11 @@ def test_macos_uses_avfoundation_and_names_the_camera_permission(on):
     capture.DeviceSource(parse_source("webcam:0")).close()
     assert cv2.opened == [(0, FakeCv2.CAP_AVFOUNDATION)]
     cv2.works = set()
-    with pytest.raises(SourceError, match=r"tried AVFoundation; macOS asks once per app for camera "
-                                          r"access.*Privacy & Security > Camera"):
+    with pytest.raises(
+        SourceError,
+        match=r"tried AVFoundation; macOS asks once per app for camera "
+        r"access.*Privacy & Security > Camera",
+    ):
         capture.DeviceSource(parse_source("webcam:0"))
 
 
@@ -136,6 +143,7 @@ def test_linux_keeps_v4l2_and_its_device_check(on):
     cv2 = FakeCv2(works={(0, FakeCv2.CAP_V4L2)})
     on("linux", cv2)
     import os
+
     if os.path.exists("/dev/video0"):
         pytest.skip("this machine has a camera")
     with pytest.raises(SourceError, match="/dev/video0 does not exist"):
@@ -143,16 +151,28 @@ def test_linux_keeps_v4l2_and_its_device_check(on):
     assert cv2.opened == []
 
 
-@pytest.mark.parametrize("text, msg", [("webcam:", "unknown source"), ("webcam:x", "webcam:N"),
-                                       ("webcam:0:quicktime", "unknown capture backend")])
+@pytest.mark.parametrize(
+    "text, msg",
+    [
+        ("webcam:", "unknown source"),
+        ("webcam:x", "webcam:N"),
+        ("webcam:0:quicktime", "unknown capture backend"),
+    ],
+)
 def test_bad_webcam_specs_are_one_line_errors(text, msg):
     with pytest.raises(SourceError, match=msg):
         parse_source(text)
 
 
 def test_camera_list_per_platform_and_the_cameras_command(on, capsys):
-    on("win32", FakeCv2(), cameras={FakeCv2.CAP_DSHOW: [(0, "Integrated Camera"), (1, "USB Video")],
-                                    FakeCv2.CAP_MSMF: [(0, "Integrated Camera"), (2, "Depth Cam")]})
+    on(
+        "win32",
+        FakeCv2(),
+        cameras={
+            FakeCv2.CAP_DSHOW: [(0, "Integrated Camera"), (1, "USB Video")],
+            FakeCv2.CAP_MSMF: [(0, "Integrated Camera"), (2, "Depth Cam")],
+        },
+    )
     cams = capture_backend.list_cameras()
     assert [c["source"] for c in cams] == ["webcam:0", "webcam:1", "webcam:2:msmf"]
     assert cameras_command.run(types.SimpleNamespace(json=False)) == 0
@@ -160,8 +180,9 @@ def test_camera_list_per_platform_and_the_cameras_command(on, capsys):
     assert out[0].split() == ["webcam:0", "Integrated", "Camera", "(DirectShow)"]
     assert out[2].startswith("webcam:2:msmf") and "Media Foundation" in out[2]
     on("darwin", FakeCv2(), cameras={FakeCv2.CAP_AVFOUNDATION: [(0, "FaceTime HD Camera")]})
-    assert capture_backend.list_cameras() == [{"index": 0, "name": "FaceTime HD Camera",
-                                               "api": "AVFoundation", "source": "webcam:0"}]
+    assert capture_backend.list_cameras() == [
+        {"index": 0, "name": "FaceTime HD Camera", "api": "AVFoundation", "source": "webcam:0"}
+    ]
     on("win32", FakeCv2(), cameras={})
     assert cameras_command.run(types.SimpleNamespace(json=False)) == 1
     assert "no cameras found through DirectShow, Media Foundation" in capsys.readouterr().err
@@ -178,6 +199,7 @@ def test_windows_event_loop_serves_the_daemon_and_ctrl_c_stops_it(monkeypatch):
     # Windows loops cannot take signal handlers: NotImplementedError, as on Windows.
     def refuse(*a, **k):
         raise NotImplementedError
+
     monkeypatch.setattr(asyncio.SelectorEventLoop, "add_signal_handler", refuse)
     daemon = make_daemon(fps=60.0)
     seen = {}
@@ -192,12 +214,13 @@ def test_windows_event_loop_serves_the_daemon_and_ctrl_c_stops_it(monkeypatch):
     before = signal.getsignal(signal.SIGINT)
     rc = serve_command.run_loop(main(), platform="win32")
     assert rc == 0 and issubclass(seen["loop"], asyncio.SelectorEventLoop)
-    assert daemon.state == "closed" and daemon.processed > 5   # the UDP reader and frames worked
-    assert signal.getsignal(signal.SIGINT) is before           # the handler is put back
+    assert daemon.state == "closed" and daemon.processed > 5  # the UDP reader and frames worked
+    assert signal.getsignal(signal.SIGINT) is before  # the handler is put back
 
 
 def test_stop_signal_fallback_outside_the_main_thread_installs_nothing():
     import threading
+
     out = {}
 
     def run():
@@ -208,6 +231,7 @@ def test_stop_signal_fallback_outside_the_main_thread_installs_nothing():
             out["ok"] = True
         finally:
             loop.close()
+
     t = threading.Thread(target=run)
     t.start()
     t.join(5)
@@ -216,19 +240,22 @@ def test_stop_signal_fallback_outside_the_main_thread_installs_nothing():
 
 def test_the_key_file_hint_works_without_bash(tmp_path):
     from tracker_server.cli import UserError
+
     with pytest.raises(UserError) as e:
         serve_command.read_psk(tmp_path / "missing")
     assert "/dev/urandom" not in str(e.value) and "secrets.token_urlsafe" in str(e.value)
 
 
-CAMS = [{"index": 0, "name": "Integrated Camera", "api": "DirectShow", "source": "webcam:0"},
-        {"index": 1, "name": "USB Video", "api": "DirectShow", "source": "webcam:1"},
-        {"index": 2, "name": "USB Video HD", "api": "Media Foundation", "source": "webcam:2:msmf"}]
+CAMS = [
+    {"index": 0, "name": "Integrated Camera", "api": "DirectShow", "source": "webcam:0"},
+    {"index": 1, "name": "USB Video", "api": "DirectShow", "source": "webcam:1"},
+    {"index": 2, "name": "USB Video HD", "api": "Media Foundation", "source": "webcam:2:msmf"},
+]
 
 
 def test_a_camera_is_found_by_its_name():
     assert capture_backend.find_camera("integrated", CAMS) == "webcam:0"
-    assert capture_backend.find_camera("usb video", CAMS) == "webcam:1"      # the exact name wins
+    assert capture_backend.find_camera("usb video", CAMS) == "webcam:1"  # the exact name wins
     assert capture_backend.find_camera("HD", CAMS) == "webcam:2:msmf"
     with pytest.raises(ValueError, match="no camera has that name .*webcam:1 USB Video"):
         capture_backend.find_camera("Logitech", CAMS)
@@ -244,4 +271,4 @@ def test_webcam_name_sources_resolve_through_the_camera_list(monkeypatch):
     assert parse_source("webcam:USB Video HD") == capture.SourceSpec("webcam", "2:msmf")
     with pytest.raises(SourceError, match="no camera has that name"):
         parse_source("webcam:Logitech")
-    assert parse_source("webcam:1") == capture.SourceSpec("webcam", "1")   # numbers as before
+    assert parse_source("webcam:1") == capture.SourceSpec("webcam", "1")  # numbers as before

@@ -14,12 +14,11 @@ import time
 from pathlib import Path
 
 import pytest
+from daemon_support import TestClient
 
 import protocol
-from tracker_server.cli import serve as serve_command
 from tracker_server.cli import UserError
-
-from daemon_support import TestClient
+from tracker_server.cli import serve as serve_command
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -35,8 +34,9 @@ def test_defaults_are_the_synthetic_source_on_localhost():
     assert a.source == "synthetic" and serve_command.parse_listen(a.listen) == ("127.0.0.1", 7370)
 
 
-@pytest.mark.parametrize("listen, msg", [("example.com:80", "not an IP address"),
-                                         ("127.0.0.1:99999", "port must be")])
+@pytest.mark.parametrize(
+    "listen, msg", [("example.com:80", "not an IP address"), ("127.0.0.1:99999", "port must be")]
+)
 def test_bad_listen_addresses_are_refused(listen, msg):
     with pytest.raises(UserError, match=msg):
         serve_command.parse_listen(listen)
@@ -67,8 +67,13 @@ def test_a_broken_config_is_reported(tmp_path):
 
 def start_serve(*argv):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    p = subprocess.Popen([sys.executable, "-m", "tracker_server", "serve", *argv], env=env,
-                         stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    p = subprocess.Popen(
+        [sys.executable, "-m", "tracker_server", "serve", *argv],
+        env=env,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
     lines = []
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
@@ -89,8 +94,9 @@ async def test_serve_end_to_end_on_the_synthetic_performer_with_a_key(tmp_path):
     key = tmp_path / "key"
     key.write_text("a shared secret\n")
     rec = tmp_path / "run.stream"
-    p, addr, _ = start_serve("--source", "synthetic:calm", "--listen", "127.0.0.1:0",
-                             "--psk-file", str(key), "--record", str(rec))
+    p, addr, _ = start_serve(
+        "--source", "synthetic:calm", "--listen", "127.0.0.1:0", "--psk-file", str(key), "--record", str(rec)
+    )
     try:
         c = await TestClient(b"a shared secret").connect(addr)
         w = await c.handshake()
@@ -117,7 +123,7 @@ async def test_serve_end_to_end_on_the_synthetic_performer_with_a_key(tmp_path):
     finally:
         if p.poll() is None:
             p.kill()
-    assert os.stat(rec).st_mode & 0o777 == 0o600   # signed frames of a person: owner only
+    assert os.stat(rec).st_mode & 0o777 == 0o600  # signed frames of a person: owner only
     with open(rec, "rb") as f:
         packets = list(protocol.iter_stream(f))
     r = protocol.FrameReceiver(b"a shared secret")
@@ -133,11 +139,25 @@ def test_serve_exits_cleanly_on_sigint_and_reports_a_busy_port(tmp_path):
     earlier = tmp_path / "earlier.stream"
     earlier.write_bytes(b"an earlier recording")
     try:
-        q = subprocess.run([sys.executable, "-m", "tracker_server", "serve", "--source",
-                            "synthetic:calm", "--listen", f"{addr[0]}:{addr[1]}",
-                            "--record", str(earlier)],
-                           env=dict(os.environ, PYTHONPATH=str(ROOT)), capture_output=True,
-                           text=True, timeout=60, cwd=ROOT)
+        q = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "tracker_server",
+                "serve",
+                "--source",
+                "synthetic:calm",
+                "--listen",
+                f"{addr[0]}:{addr[1]}",
+                "--record",
+                str(earlier),
+            ],
+            env=dict(os.environ, PYTHONPATH=str(ROOT)),
+            capture_output=True,
+            text=True,
+            timeout=60,
+            cwd=ROOT,
+        )
         assert q.returncode == 2
         err = q.stderr.strip().splitlines()[-1]
         assert "cannot listen on" in err and "Traceback" not in q.stderr
@@ -156,6 +176,7 @@ def test_serve_exits_cleanly_on_sigint_and_reports_a_busy_port(tmp_path):
 async def test_a_file_source_that_ends_says_bye_and_exits(tmp_path):
     import cv2
     import numpy as np
+
     clip = tmp_path / "clip.avi"
     w = cv2.VideoWriter(str(clip), cv2.VideoWriter_fourcc(*"FFV1"), 10, (64, 48))
     for i in range(30):
@@ -166,8 +187,7 @@ async def test_a_file_source_that_ends_says_bye_and_exits(tmp_path):
         c = await TestClient().connect(addr)
         assert isinstance(await c.handshake(), protocol.Welcome)
         st = await c.request_status()
-        assert st["source"] == f"file:{clip}" and st["tracking"] in ("none", "searching",
-                                                                      "dropped")
+        assert st["source"] == f"file:{clip}" and st["tracking"] in ("none", "searching", "dropped")
         bye = await c.expect(protocol.Bye, timeout=15)
         assert bye.reason == "end of source"
         assert await asyncio.to_thread(p.wait, 15) == 0
@@ -177,18 +197,26 @@ async def test_a_file_source_that_ends_says_bye_and_exits(tmp_path):
             p.kill()
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--fps", "0"], "--fps must be a frame rate in (0, 1000], got 0.0"),
-    (["--seed", "-1"], "--seed must be a non-negative whole number, got -1"),
-    (["--source", "file:{clip}", "--record", "{clip}"], "is the file source itself"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--fps", "0"], "--fps must be a frame rate in (0, 1000], got 0.0"),
+        (["--seed", "-1"], "--seed must be a non-negative whole number, got -1"),
+        (["--source", "file:{clip}", "--record", "{clip}"], "is the file source itself"),
+    ],
+)
 def test_serve_option_errors_are_one_line(tmp_path, argv, message):
     clip = tmp_path / "clip.avi"
     clip.write_bytes(b"not really a video")
     argv = [a.format(clip=clip) for a in argv]
-    q = subprocess.run([sys.executable, "-m", "tracker_server", "serve", *argv],
-                       env=dict(os.environ, PYTHONPATH=str(ROOT)), capture_output=True,
-                       text=True, timeout=60, cwd=ROOT)
+    q = subprocess.run(
+        [sys.executable, "-m", "tracker_server", "serve", *argv],
+        env=dict(os.environ, PYTHONPATH=str(ROOT)),
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=ROOT,
+    )
     assert q.returncode == 2 and "Traceback" not in q.stderr
     assert message in q.stderr.strip().splitlines()[-1]
     assert clip.read_bytes() == b"not really a video"
@@ -198,12 +226,15 @@ def test_serve_learns_the_bead_colour_and_keeps_it_with_write_config(tmp_path):
     # A real face with no config: serve learns the colour at calibration as track does, says
     # so once, and --write-config keeps it in a TOML that calibrates the same face next time.
     import cv2
+
     from tracker_server.config import load_config
     from tracker_server.pipeline import Pipeline
+
     clip = ROOT / "tests" / "data" / "green_smile.avi"
     out = tmp_path / "mine.toml"
-    p, _, lines = start_serve("--source", f"file:{clip}", "--loop", "--listen", "127.0.0.1:0",
-                              "--write-config", str(out))
+    p, _, lines = start_serve(
+        "--source", f"file:{clip}", "--loop", "--listen", "127.0.0.1:0", "--write-config", str(out)
+    )
     try:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and not any("written to" in x for x in lines):
@@ -240,11 +271,14 @@ def test_write_config_may_not_overwrite_the_config_or_go_nowhere(tmp_path):
 def test_record_video_keeps_the_frames_for_tracking_again(tmp_path):
     # The take is kept as a video that `track` calibrates and tracks offline; the file is
     # the performer's face, so it is readable by its owner only.
-    import cv2
     import stat
+
+    import cv2
+
     video = tmp_path / "take.avi"
-    p, _, lines = start_serve("--source", "synthetic:calm", "--listen", "127.0.0.1:0",
-                              "--record-video", str(video))
+    p, _, lines = start_serve(
+        "--source", "synthetic:calm", "--listen", "127.0.0.1:0", "--record-video", str(video)
+    )
     try:
         time.sleep(2.5)
         p.send_signal(signal.SIGINT)
@@ -260,6 +294,7 @@ def test_record_video_keeps_the_frames_for_tracking_again(tmp_path):
     assert ok and first.shape == (480, 640, 3) and n >= 20
     out = tmp_path / "again.jsonl"
     from tracker_server import cli
+
     assert cli.main(["track", str(video), "--jsonl", str(out)]) == 0
     statuses = [json.loads(x)["status"] for x in out.read_text().splitlines()]
     assert statuses[0] == "calibrated" and statuses.count("tracked") >= n - 5

@@ -9,9 +9,16 @@ import pytest
 import protocol
 from protocol import ErrorCode, frame_message
 from protocol.auth import handshake_proof
-from protocol.connection import (Close, Established, RecalibrationRequested, Send,
-                                          ServerSession, StatusRequested, SubscribeTo,
-                                          UnsubscribeAll)
+from protocol.connection import (
+    Close,
+    Established,
+    RecalibrationRequested,
+    Send,
+    ServerSession,
+    StatusRequested,
+    SubscribeTo,
+    UnsubscribeAll,
+)
 
 SID, SN, CN = b"S" * 8, b"n" * 16, b"c" * 16
 PSK = b"secret"
@@ -53,14 +60,20 @@ def test_a_proof_over_other_welcome_values_fails():
     """The v2 proofs cover WELCOME's frame counter and UDP port."""
     s = ServerSession(SID, SN, psk=PSK, frame_index=lambda: 5, udp_port=4321)
     s.feed(wire(protocol.Hello((2,), CN)))
-    acts = s.feed(wire(protocol.Auth(handshake_proof(PSK, "client", CN, SN, SID, first_index=6,
-                                                     udp_port=4321))))
+    acts = s.feed(
+        wire(protocol.Auth(handshake_proof(PSK, "client", CN, SN, SID, first_index=6, udp_port=4321)))
+    )
     assert closes(acts) == ["auth_failed"]
 
 
-@pytest.mark.parametrize("proof", [handshake_proof(b"other", "client", CN, SN, SID),
-                                   handshake_proof(PSK, "server", CN, SN, SID),  # reflected
-                                   b"\0" * 32])
+@pytest.mark.parametrize(
+    "proof",
+    [
+        handshake_proof(b"other", "client", CN, SN, SID),
+        handshake_proof(PSK, "server", CN, SN, SID),  # reflected
+        b"\0" * 32,
+    ],
+)
 def test_a_wrong_proof_fails_and_closes(proof):
     s = ServerSession(SID, SN, psk=PSK)
     s.feed(wire(protocol.Hello((2,), CN)))
@@ -73,10 +86,19 @@ def test_a_wrong_proof_fails_and_closes(proof):
 def test_requests_after_the_handshake_become_actions():
     s = ServerSession(SID, SN)
     s.feed(wire(protocol.Hello((2,), CN)))
-    acts = s.feed(wire(protocol.Subscribe(5000), protocol.StatusRequest(), protocol.Recalibrate(),
-                       protocol.Unsubscribe()))
-    assert acts == [SubscribeTo(5000), StatusRequested(), RecalibrationRequested(),
-                    StatusRequested(), UnsubscribeAll(), StatusRequested()]
+    acts = s.feed(
+        wire(
+            protocol.Subscribe(5000), protocol.StatusRequest(), protocol.Recalibrate(), protocol.Unsubscribe()
+        )
+    )
+    assert acts == [
+        SubscribeTo(5000),
+        StatusRequested(),
+        RecalibrationRequested(),
+        StatusRequested(),
+        UnsubscribeAll(),
+        StatusRequested(),
+    ]
 
 
 def test_messages_split_anywhere_are_reassembled():
@@ -84,7 +106,7 @@ def test_messages_split_anywhere_are_reassembled():
     data = wire(protocol.Hello((2,), CN), protocol.Subscribe(7000))
     acts = []
     for i in range(len(data)):
-        acts += s.feed(data[i:i + 1])
+        acts += s.feed(data[i : i + 1])
     assert SubscribeTo(7000) in acts and s.buffered == 0
 
 
@@ -98,12 +120,15 @@ def test_version_negotiation_picks_the_common_version_or_names_both_sides():
     assert closes(acts) == ["version_mismatch"]
 
 
-@pytest.mark.parametrize("data, counter", [
-    (struct.pack(">I", 100_000), "too_large"),
-    (struct.pack(">I", 0), "bad_message"),
-    (struct.pack(">I", 4) + b"junk", "bad_message"),
-    (wire(protocol.Welcome(1, SID, SN)), "bad_hello"),
-])
+@pytest.mark.parametrize(
+    "data, counter",
+    [
+        (struct.pack(">I", 100_000), "too_large"),
+        (struct.pack(">I", 0), "bad_message"),
+        (struct.pack(">I", 4) + b"junk", "bad_message"),
+        (wire(protocol.Welcome(1, SID, SN)), "bad_hello"),
+    ],
+)
 def test_bad_input_before_the_handshake(data, counter):
     acts = ServerSession(SID, SN).feed(data)
     assert isinstance(sent(acts)[0], protocol.Error) and closes(acts) == [counter]
@@ -135,6 +160,6 @@ def test_messages_beyond_the_rate_are_refused_before_any_is_handled():
     assert closes(acts) == ["flooding"] and StatusRequested() not in acts
     t = ServerSession(SID, SN, max_messages_per_second=10)
     t.feed(wire(protocol.Hello((2,), CN)), now=0.0)
-    for k in range(5):   # 9 a second, for 5 seconds: within the limit
+    for k in range(5):  # 9 a second, for 5 seconds: within the limit
         acts = t.feed(wire(*[protocol.StatusRequest()] * 9), now=1.0 + k)
         assert acts.count(StatusRequested()) == 9

@@ -16,9 +16,14 @@ def test_headless_demo_writes_video_and_contact_sheet(tmp_path):
     env = python_env()
     env.pop("DISPLAY", None)
     env.pop("WAYLAND_DISPLAY", None)
-    r = subprocess.run([sys.executable, str(ROOT / "scripts/demo.py"), "--seconds", "2",
-                        "--out", str(tmp_path)], capture_output=True, text=True, env=env,
-                       cwd=str(ROOT), timeout=240)
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "scripts/demo.py"), "--seconds", "2", "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=str(ROOT),
+        timeout=240,
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     out = r.stdout
     assert "daemon: tracker-server serve --source synthetic:demo" in out
@@ -27,7 +32,7 @@ def test_headless_demo_writes_video_and_contact_sheet(tmp_path):
     assert f"contact sheet: {sheet_path}" in out and f"video:         {video_path}" in out
     sheet = cv2.imread(str(sheet_path))
     assert sheet is not None and sheet.shape[1] > 1000 and sheet.shape[0] > 300
-    assert sheet.std() > 20   # pictures, not a blank canvas
+    assert sheet.std() > 20  # pictures, not a blank canvas
     frames = read_frames(video_path)
     assert len(frames) >= 10
     # Three panels side by side (performer | cartoon | morph), and the faces move.
@@ -42,12 +47,18 @@ def test_headless_demo_writes_video_and_contact_sheet(tmp_path):
 def test_ctrl_c_stops_demo_and_both_processes(tmp_path):
     import signal
     import time
+
     env = python_env()
     env.pop("DISPLAY", None)
     env.pop("WAYLAND_DISPLAY", None)
-    p = subprocess.Popen([sys.executable, str(ROOT / "scripts/demo.py"), "--seconds", "120",
-                          "--out", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                         text=True, env=env, cwd=str(ROOT))
+    p = subprocess.Popen(
+        [sys.executable, str(ROOT / "scripts/demo.py"), "--seconds", "120", "--out", str(tmp_path)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=env,
+        cwd=str(ROOT),
+    )
     lines = []
     try:
         for line in p.stdout:
@@ -63,7 +74,7 @@ def test_ctrl_c_stops_demo_and_both_processes(tmp_path):
     assert p.returncode == 130, "".join(lines)
     logs = tmp_path / "logs"
     daemon_log = (logs / "daemon.log").read_text()
-    assert "daemon shutting down" in daemon_log          # stopped, not orphaned
+    assert "daemon shutting down" in daemon_log  # stopped, not orphaned
     assert "applied" in (logs / "client.log").read_text()  # its exit summary
 
 
@@ -71,11 +82,26 @@ def test_webcam_without_a_camera_is_one_line(tmp_path):
     import glob
 
     import pytest
+
     if glob.glob("/dev/video*"):
         pytest.skip("this machine has a camera")
-    r = subprocess.run([sys.executable, str(ROOT / "scripts/demo.py"), "--webcam", "--headless",
-                        "--seconds", "2", "--out", str(tmp_path)], capture_output=True, text=True,
-                       env=python_env(), cwd=str(ROOT), timeout=120)
+    r = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "scripts/demo.py"),
+            "--webcam",
+            "--headless",
+            "--seconds",
+            "2",
+            "--out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        env=python_env(),
+        cwd=str(ROOT),
+        timeout=120,
+    )
     assert r.returncode == 2
     assert r.stderr.count("\n") == 1 and "Traceback" not in r.stderr
     assert "camera" in r.stderr or "video" in r.stderr
@@ -87,13 +113,17 @@ def test_demo_with_a_display_opens_the_client_window_and_the_performer_window(tm
     import time
 
     import pytest
+
     if shutil.which("Xvfb") is None:
         pytest.skip("Xvfb is not installed")
     num = 150 + os.getpid() % 100
-    while os.path.exists(f"/tmp/.X{num}-lock"):   # a display another run is using
+    while os.path.exists(f"/tmp/.X{num}-lock"):  # a display another run is using
         num += 1
-    xvfb = subprocess.Popen(["Xvfb", f":{num}", "-screen", "0", "1600x900x24", "-nolisten", "tcp"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    xvfb = subprocess.Popen(
+        ["Xvfb", f":{num}", "-screen", "0", "1600x900x24", "-nolisten", "tcp"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         for _ in range(100):
             if os.path.exists(f"/tmp/.X11-unix/X{num}"):
@@ -102,15 +132,20 @@ def test_demo_with_a_display_opens_the_client_window_and_the_performer_window(tm
         env = python_env()
         env["DISPLAY"] = f":{num}"
         env.pop("WAYLAND_DISPLAY", None)
-        r = subprocess.run([sys.executable, str(ROOT / "scripts/demo.py"), "--seconds", "4",
-                            "--out", str(tmp_path)], capture_output=True, text=True, env=env,
-                           cwd=str(ROOT), timeout=240)
+        r = subprocess.run(
+            [sys.executable, str(ROOT / "scripts/demo.py"), "--seconds", "4", "--out", str(tmp_path)],
+            capture_output=True,
+            text=True,
+            env=env,
+            cwd=str(ROOT),
+            timeout=240,
+        )
     finally:
         xvfb.terminate()
         xvfb.wait(10)
     assert r.returncode == 0, r.stdout + r.stderr
-    assert "close the face window" in r.stdout                 # the window path was taken
+    assert "close the face window" in r.stdout  # the window path was taken
     assert "--no-window" not in r.stdout
-    assert not (tmp_path / "demo.avi").exists()                # nothing rendered offline
+    assert not (tmp_path / "demo.avi").exists()  # nothing rendered offline
     client_log = (tmp_path / "logs" / "client.log").read_text()
     assert "connected to 127.0.0.1" in client_log and "error" not in client_log.lower()

@@ -17,12 +17,19 @@ def motion_jpeg_file(path, fps, n=24):
     """A Motion-JPEG AVI at ``fps`` of the synthetic performer, with restart markers as a
     webcam writes them (one interval per MCU row), written frame by frame undecoded."""
     perf = SyntheticPerformer("calm", fps=fps, n_frames=n)
-    w = cv2.VideoWriter(str(path), cv2.CAP_FFMPEG, cv2.VideoWriter_fourcc(*"MJPG"), fps,
-                        perf.size, [cv2.VIDEOWRITER_PROP_RAW_VIDEO, 1])
+    w = cv2.VideoWriter(
+        str(path),
+        cv2.CAP_FFMPEG,
+        cv2.VideoWriter_fourcc(*"MJPG"),
+        fps,
+        perf.size,
+        [cv2.VIDEOWRITER_PROP_RAW_VIDEO, 1],
+    )
     assert w.isOpened()
     for f in perf:
-        data = cv2.imencode(".jpg", f.image, [cv2.IMWRITE_JPEG_QUALITY, 90,
-                                              cv2.IMWRITE_JPEG_RST_INTERVAL, perf.size[0] // 16])[1]
+        data = cv2.imencode(
+            ".jpg", f.image, [cv2.IMWRITE_JPEG_QUALITY, 90, cv2.IMWRITE_JPEG_RST_INTERVAL, perf.size[0] // 16]
+        )[1]
         w.write(data.reshape(1, -1))
     w.release()
     return path

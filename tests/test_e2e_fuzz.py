@@ -18,10 +18,14 @@ import re
 import pytest
 
 import protocol
-
 from tests.e2e_procs import Session, read_dump, start_client, start_daemon, wait_rows
-from tests.e2e_support import (fuzz_tcp, fuzz_udp, malformed_datagrams, malformed_tcp_payloads,
-                               udp_kernel_drops)
+from tests.e2e_support import (
+    fuzz_tcp,
+    fuzz_udp,
+    malformed_datagrams,
+    malformed_tcp_payloads,
+    udp_kernel_drops,
+)
 
 N_CLIENT_UDP = 60_000
 N_DAEMON_UDP = 25_000
@@ -57,7 +61,7 @@ async def test_fuzz_both_processes_nothing_crashes_valid_client_gets_every_frame
     client, dump = start_client(tmp_path, port, "--psk-file", str(key))
     try:
         await wait_rows(dump, 10, 90, (daemon, client))
-        await asyncio.sleep(1.2)   # the recording is flushed once a second
+        await asyncio.sleep(1.2)  # the recording is flushed once a second
         log = daemon.log_text()
         client_udp = int(re.search(r"subscribed: frames to udp 127\.0\.0\.1:(\d+)", log).group(1))
         daemon_udp = int(re.search(r"udp=127\.0\.0\.1:(\d+)", log).group(1))
@@ -67,17 +71,25 @@ async def test_fuzz_both_processes_nothing_crashes_valid_client_gets_every_frame
         before = await control.status()
         rng = random.Random(2026)
         results = await asyncio.gather(
-            fuzz_udp(("127.0.0.1", client_udp),
-                     malformed_datagrams(rng, valid, N_CLIENT_UDP, signed=True),
-                     per_burst=30, burst_interval=0.010),
-            fuzz_udp(("127.0.0.1", daemon_udp),
-                     malformed_datagrams(random.Random(7), valid, N_DAEMON_UDP, signed=True),
-                     per_burst=40, burst_interval=0.008),
-            fuzz_tcp(("127.0.0.1", port), malformed_tcp_payloads(random.Random(8), N_DAEMON_TCP),
-                     concurrency=12))
+            fuzz_udp(
+                ("127.0.0.1", client_udp),
+                malformed_datagrams(rng, valid, N_CLIENT_UDP, signed=True),
+                per_burst=30,
+                burst_interval=0.010,
+            ),
+            fuzz_udp(
+                ("127.0.0.1", daemon_udp),
+                malformed_datagrams(random.Random(7), valid, N_DAEMON_UDP, signed=True),
+                per_burst=40,
+                burst_interval=0.008,
+            ),
+            fuzz_tcp(
+                ("127.0.0.1", port), malformed_tcp_payloads(random.Random(8), N_DAEMON_TCP), concurrency=12
+            ),
+        )
         sent_client, sent_daemon_udp, tcp_outcomes = results
         assert sent_client + sent_daemon_udp + sum(tcp_outcomes.values()) >= 100_000
-        await asyncio.sleep(1.0)   # let the last inputs be counted
+        await asyncio.sleep(1.0)  # let the last inputs be counted
         after = await control.status()
         # A datagram that finds the receive buffer full is dropped by the kernel, which
         # counts it per socket; read those counts while the sockets exist.
@@ -92,13 +104,12 @@ async def test_fuzz_both_processes_nothing_crashes_valid_client_gets_every_frame
 
     # Daemon: every TCP connection closed with a counted reason, every datagram counted.
     assert tcp_outcomes["refused"] == 0 and tcp_outcomes["timeout"] == 0, tcp_outcomes
-    rejected = {k: after["rejected"].get(k, 0) - before["rejected"].get(k, 0)
-                for k in after["rejected"]}
+    rejected = {k: after["rejected"].get(k, 0) - before["rejected"].get(k, 0) for k in after["rejected"]}
     assert sum(rejected.values()) == N_DAEMON_TCP, rejected
     counted = after["udp_inbound_dropped"] - before["udp_inbound_dropped"]
     assert counted + (kernel_daemon or 0) == N_DAEMON_UDP, (counted, kernel_daemon)
     assert counted >= 0.9 * N_DAEMON_UDP
-    assert after["clients"]["subscribed"] == 1          # the valid client, still served
+    assert after["clients"]["subscribed"] == 1  # the valid client, still served
     # Client: every frame the daemon sent while it was subscribed, none lost, none forged.
     rows = read_dump(dump)
     seqs = [r["seq"] for r in rows]
@@ -120,7 +131,6 @@ N_CLIENT_TCP = 5_000
 async def test_client_ignores_and_counts_malformed_messages_on_its_session(tmp_path):
     """A hostile or broken daemon side: junk messages injected into a live session."""
     from protocol.session import Status
-
     from tests.e2e_support import TcpRelay, malformed_messages
 
     daemon, port = start_daemon(tmp_path)
@@ -136,8 +146,8 @@ async def test_client_ignores_and_counts_malformed_messages_on_its_session(tmp_p
         # The client routes any message whose type byte says CALIBRATION to its decoder.
         n_cal = sum(1 for j in junk if len(j) >= 3 and j[2] == 0x02)
         n0 = len(rows)
-        for i in range(0, N_CLIENT_TCP, 250):        # in bursts, between the daemon's messages
-            assert relay.inject_to_client(junk[i:i + 250]) == 1
+        for i in range(0, N_CLIENT_TCP, 250):  # in bursts, between the daemon's messages
+            assert relay.inject_to_client(junk[i : i + 250]) == 1
             await asyncio.sleep(0.02)
         rows = await wait_rows(dump, n0 + 30, 60, (daemon, client))
         assert client.alive() and daemon.alive()

@@ -25,12 +25,12 @@ def _gaps(rows, t_from, t_to):
     return max(b - a for a, b in zip(ts, ts[1:])) if len(ts) > 1 else float("inf")
 
 
-async def test_client_through_impaired_network_never_goes_back_keeps_animating_and_recovers(
-        tmp_path):
+async def test_client_through_impaired_network_never_goes_back_keeps_animating_and_recovers(tmp_path):
     # "calm": a frontal performer, so a re-calibration mid-stream finds all 14 beads.
     daemon, port = start_daemon(tmp_path, source="synthetic:calm")
-    udp = await UdpImpairmentRelay(Impairment(loss=0.2, duplicate=0.1, reorder=0.1,
-                                              jitter=0.050, seed=6)).start()
+    udp = await UdpImpairmentRelay(
+        Impairment(loss=0.2, duplicate=0.1, reorder=0.1, jitter=0.050, seed=6)
+    ).start()
     tcp = await TcpRelay(("127.0.0.1", port), udp_relay=udp).start()
     client, dump = start_client(tmp_path, tcp.port, "--wait")
     procs = (daemon, client)
@@ -38,7 +38,7 @@ async def test_client_through_impaired_network_never_goes_back_keeps_animating_a
         rows = await wait_rows(dump, 5, 90, procs)
         t_first = rows[0]["t_us"] / 1e6
         n0, sent0 = len(rows), udp.stats.received
-        await asyncio.sleep(4.0)                      # phase 1: impaired stream
+        await asyncio.sleep(4.0)  # phase 1: impaired stream
         phase1 = read_dump(dump)
         sent1 = udp.stats.received - sent0
         t1 = phase1[-1]["t_us"] / 1e6
@@ -87,6 +87,6 @@ async def test_client_through_impaired_network_never_goes_back_keeps_animating_a
     # Phase 2: after losing the session and missing the re-calibration, it animates again.
     assert len(rows) >= n_cut + 15
     assert tcp.connections >= 2, "the client did not reconnect"
-    assert tcp.calibrations_passed >= 2   # epoch 0 at first, epoch 1 on reconnecting
+    assert tcp.calibrations_passed >= 2  # epoch 0 at first, epoch 1 on reconnecting
     client_log = client.log_text()
     assert "Traceback" not in client_log and "Traceback" not in daemon.log_text()

@@ -3,7 +3,6 @@ predictions counted."""
 
 from __future__ import annotations
 
-import io
 import json
 import subprocess
 import sys
@@ -20,8 +19,7 @@ from tests.e2e_support import ROOT, python_env
 
 def _stream(path, n=90, skip=(), predicted_at=()):
     sid = b"plottest"
-    cal = protocol.CalibrationPacket.from_neutral(sid, 0, (640, 480), STANDARD_NEUTRAL,
-                                                  time_base_us=10**9)
+    cal = protocol.CalibrationPacket.from_neutral(sid, 0, (640, 480), STANDARD_NEUTRAL, time_base_us=10**9)
     with open(path, "wb") as f:
         w = protocol.StreamWriter(f, flush_each=False)
         w.write(protocol.encode(cal), 10**9)
@@ -34,8 +32,7 @@ def _stream(path, n=90, skip=(), predicted_at=()):
             pred = np.zeros(14, bool)
             pred[12] = i in predicted_at
             t = 10**9 + i * 33_333
-            w.write(protocol.encode(protocol.FramePacket.from_params(i, t, 0, params, pred)),
-                    t + 2_000)
+            w.write(protocol.encode(protocol.FramePacket.from_params(i, t, 0, params, pred)), t + 2_000)
         w.flush()
 
 
@@ -56,8 +53,13 @@ def test_plot_script_writes_a_png(tmp_path):
     f = tmp_path / "s.fcs"
     _stream(f, skip={30})
     out = tmp_path / "plot.png"
-    r = subprocess.run([sys.executable, str(ROOT / "scripts/plot_session.py"), str(f), "-o",
-                        str(out)], capture_output=True, text=True, env=python_env(), timeout=60)
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "scripts/plot_session.py"), str(f), "-o", str(out)],
+        capture_output=True,
+        text=True,
+        env=python_env(),
+        timeout=60,
+    )
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == str(out)
     data = out.read_bytes()
@@ -70,8 +72,14 @@ def test_client_jsonl_with_latency_fields(tmp_path):
     for i in range(20):
         p = [None] * 14
         p[10] = [0.1 * (i % 5), 0.0]
-        rows.append({"index": i if i < 10 else i + 2, "t_us": 5_000_000 + 33_333 * i,
-                     "params": p, "apply_us": 5_000_000 + 33_333 * i + 1500})
+        rows.append(
+            {
+                "index": i if i < 10 else i + 2,
+                "t_us": 5_000_000 + 33_333 * i,
+                "params": p,
+                "apply_us": 5_000_000 + 33_333 * i + 1500,
+            }
+        )
     f.write_text("".join(json.dumps(r) + "\n" for r in rows))
     s = session_log.read_session(f)
     assert s.kind == "client-jsonl" and len(s) == 20
@@ -84,13 +92,22 @@ def test_client_jsonl_with_latency_fields(tmp_path):
 def test_bad_input_is_one_line_error(tmp_path):
     f = tmp_path / "junk.jsonl"
     f.write_text("this is not json\n")
-    r = subprocess.run([sys.executable, str(ROOT / "scripts/plot_session.py"), str(f)],
-                       capture_output=True, text=True, env=python_env(), timeout=60)
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "scripts/plot_session.py"), str(f)],
+        capture_output=True,
+        text=True,
+        env=python_env(),
+        timeout=60,
+    )
     assert r.returncode == 2
     assert r.stderr.count("\n") == 1 and "not JSON" in r.stderr and "Traceback" not in r.stderr
-    r = subprocess.run([sys.executable, str(ROOT / "scripts/plot_session.py"),
-                        str(tmp_path / "missing.fcs")], capture_output=True, text=True,
-                       env=python_env(), timeout=60)
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "scripts/plot_session.py"), str(tmp_path / "missing.fcs")],
+        capture_output=True,
+        text=True,
+        env=python_env(),
+        timeout=60,
+    )
     assert r.returncode == 2 and "no such file" in r.stderr
 
 

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import protocol
-from protocol.session import Subscribe, frame_message, MessageReader
+from protocol.session import MessageReader, Subscribe, frame_message
 from tests.e2e_support import Impairment, TcpRelay, UdpImpairmentRelay
 
 N = 600
@@ -63,10 +63,10 @@ async def test_udp_relay_loses_duplicates_and_reorders_at_the_configured_rates()
     assert 0.05 * N < stats.duplicated < 0.15 * N
     seqs = [s for _, s in arrivals]
     assert len(seqs) == stats.forwarded == N - stats.dropped + stats.duplicated
-    assert len(set(seqs)) == N - stats.dropped         # each surviving frame, some twice
+    assert len(set(seqs)) == N - stats.dropped  # each surviving frame, some twice
     assert len(seqs) - len(set(seqs)) == stats.duplicated
     late = sum(1 for a, b in zip(seqs, seqs[1:]) if b < a)
-    assert late > 0.05 * N                              # genuinely out of order
+    assert late > 0.05 * N  # genuinely out of order
     assert stats.reordered() > 0.05 * N
 
 

@@ -22,13 +22,27 @@ async def test_recorded_session_replays_to_the_same_parameters_as_live(tmp_path)
         await wait_rows(dump, 60, 120, (daemon, client))
     finally:
         client.stop()
-        daemon.stop()   # closes the recording cleanly
+        daemon.stop()  # closes the recording cleanly
     live = read_dump(dump)
     replay_dump = tmp_path / "replay.jsonl"
-    r = subprocess.run([sys.executable, "-m", "animation_client", "--stream", str(rec),
-                        "--no-window", "--fast", "--dump-jsonl", str(replay_dump)],
-                       capture_output=True, text=True, env=python_env(), cwd=str(ROOT),
-                       timeout=120)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "animation_client",
+            "--stream",
+            str(rec),
+            "--no-window",
+            "--fast",
+            "--dump-jsonl",
+            str(replay_dump),
+        ],
+        capture_output=True,
+        text=True,
+        env=python_env(),
+        cwd=str(ROOT),
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     replay = {row["seq"]: row for row in read_dump(replay_dump)}
     assert len(live) >= 60
@@ -41,5 +55,6 @@ async def test_recorded_session_replays_to_the_same_parameters_as_live(tmp_path)
         assert replay[row["seq"]]["t_us"] == row["t_us"], row["seq"]
     # And the replay holds the frames sent before this client subscribed as well.
     assert min(replay) <= live[0]["seq"] and max(replay) >= live[-1]["seq"]
-    assert any(any(p is not None and p != [0.0, 0.0] for p in row["params"]) for row in live), \
+    assert any(any(p is not None and p != [0.0, 0.0] for p in row["params"]) for row in live), (
         "the session never moved: the comparison would prove little"
+    )

@@ -55,6 +55,7 @@ async def test_daemon_killed_and_restarted_client_reports_and_reconnects(tmp_pat
     assert "Traceback" not in log
     # The new daemon is a new session (a new id), whose frames play in order.
     import re
+
     sessions = re.findall(r"connected to 127\.0\.0\.1:\d+, session ([0-9a-f]+)", log)
     assert len(set(sessions)) >= 2, sessions
     new = rows[n_before:]
@@ -83,6 +84,5 @@ async def test_client_killed_and_restarted_daemon_reports_and_serves_it_again(tm
     log = daemon.log_text()
     assert "gone" in log, log[-2000:]
     assert log.count("subscribed: frames to udp") >= 2
-    assert sum(st["rejected"].get(k, 0) for k in ("vanished", "eof", "closed_by_peer")) >= 1, \
-        st["rejected"]
+    assert sum(st["rejected"].get(k, 0) for k in ("vanished", "eof", "closed_by_peer")) >= 1, st["rejected"]
     assert "Traceback" not in log

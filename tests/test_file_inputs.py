@@ -20,18 +20,21 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import protocol
-from animation_client.playback.decoder import Decoder
-from animation_client.input.events import End, Fatal, Packet, Warning
 from animation_client.faces.points import PointsError, load_points
+from animation_client.input.events import End, Fatal, Packet, Warning
 from animation_client.input.stream import MAX_GAP_S, StreamSource
-from protocol.fap import FapFormatError, fap_to_stream, parse_fap
+from animation_client.playback.decoder import Decoder
+from protocol.fap import FapFormatError, fap_to_stream
 from protocol.vectors import cases
+from tests.client_support import calibration, jaw, run_client
 from tracker_server.config import ConfigError, load_config
 
-from tests.client_support import calibration, jaw, neutral_params, run_client, write_stream
-
-FUZZ = settings(max_examples=150, deadline=10_000, derandomize=True,   # time bound per input
-                suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+FUZZ = settings(
+    max_examples=150,
+    deadline=10_000,
+    derandomize=True,  # time bound per input
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
 
 
 def _stream_bytes(n=6, t0=1_000_000):
@@ -75,10 +78,11 @@ def play(data: bytes, max_polls=2000):
 
 # --- stream files ---------------------------------------------------------------------
 
+
 def test_a_corrupt_send_time_is_refused_where_it_is_read():
     data = bytearray(_stream_bytes())
     rec = _records(bytes(data))[6]
-    data[rec:rec + 8] = struct.pack(">Q", 2 ** 63)
+    data[rec : rec + 8] = struct.pack(">Q", 2**63)
     got = []
     with pytest.raises(protocol.FieldOutOfRange, match="send time of record 6 at byte"):
         for r in protocol.iter_records(io.BytesIO(bytes(data))):
@@ -89,8 +93,8 @@ def test_a_corrupt_send_time_is_refused_where_it_is_read():
 def test_playback_never_waits_long_on_a_recorded_time(tmp_path):
     data = bytearray(_stream_bytes())
     rec = _records(bytes(data))
-    data[rec[3]:rec[3] + 8] = struct.pack(">Q", 2 ** 52)     # in range, but years ahead
-    data[rec[5]:rec[5] + 8] = struct.pack(">Q", 5)           # and then back before the start
+    data[rec[3] : rec[3] + 8] = struct.pack(">Q", 2**52)  # in range, but years ahead
+    data[rec[5] : rec[5] + 8] = struct.pack(">Q", 5)  # and then back before the start
     events, dec, now = play(bytes(data))
     assert dec.applied == 6 and now <= 2 * MAX_GAP_S + 2
     warnings = [e.text for e in events if isinstance(e, Warning)]
@@ -100,7 +104,7 @@ def test_playback_never_waits_long_on_a_recorded_time(tmp_path):
 def test_the_client_plays_what_precedes_a_corrupt_time_then_says_so_and_exits_2(tmp_path):
     data = bytearray(_stream_bytes())
     rec = _records(bytes(data))[6]
-    data[rec:rec + 8] = struct.pack(">Q", 2 ** 63)
+    data[rec : rec + 8] = struct.pack(">Q", 2**63)
     s = tmp_path / "bad.stream"
     s.write_bytes(bytes(data))
     out = tmp_path / "dump.jsonl"
@@ -125,16 +129,16 @@ def test_fuzz_stream_files_play_or_fail_cleanly(data):
         i = data.draw(st.integers(0, len(base)))
         base[i:i] = data.draw(st.binary(max_size=200))
     elif kind == "truncate":
-        base = base[:data.draw(st.integers(0, len(base)))]
+        base = base[: data.draw(st.integers(0, len(base)))]
     elif kind == "random":
         base = bytearray(b"FCSTREAM\0\x01\0\0" + data.draw(st.binary(max_size=600)))
     else:
         offs = _records(bytes(base))
         o = data.draw(st.sampled_from(offs))
         if kind == "time":
-            base[o:o + 8] = struct.pack(">Q", data.draw(st.integers(0, 2 ** 64 - 1)))
+            base[o : o + 8] = struct.pack(">Q", data.draw(st.integers(0, 2**64 - 1)))
         else:
-            base[o + 8:o + 12] = struct.pack(">I", data.draw(st.integers(0, 2 ** 32 - 1)))
+            base[o + 8 : o + 12] = struct.pack(">I", data.draw(st.integers(0, 2**32 - 1)))
     events, dec, _ = play(bytes(base))
     assert isinstance(events[-1], (End, Fatal)), events[-1:]
     for e in events:
@@ -144,8 +148,17 @@ def test_fuzz_stream_files_play_or_fail_cleanly(data):
 
 # --- FAP files ------------------------------------------------------------------------------
 
-FAP_OK = "2.1 take 25 2\n" + "1 " * 68 + "\n0 " + " ".join(["10"] * 76) + "\n" + \
-    "1 " * 68 + "\n1 " + " ".join(["-20"] * 76) + "\n"
+FAP_OK = (
+    "2.1 take 25 2\n"
+    + "1 " * 68
+    + "\n0 "
+    + " ".join(["10"] * 76)
+    + "\n"
+    + "1 " * 68
+    + "\n1 "
+    + " ".join(["-20"] * 76)
+    + "\n"
+)
 
 
 @pytest.mark.parametrize("rate", ["1e-300", "1e-9", "0", "-5", "1e300", "nan"])
@@ -181,7 +194,7 @@ def test_fuzz_fap_files_convert_or_fail_cleanly(data):
         i = data.draw(st.integers(1, len(lines) - 1))
         toks = lines[i].split()
         j = data.draw(st.integers(0, len(toks) - 1))
-        toks[j] = repr(data.draw(st.one_of(st.floats(), st.integers(-10 ** 400, 10 ** 400))))
+        toks[j] = repr(data.draw(st.one_of(st.floats(), st.integers(-(10**400), 10**400))))
         lines[i] = " ".join(toks)
     else:
         lines = [data.draw(st.text(max_size=400))]
@@ -197,13 +210,15 @@ def test_fuzz_fap_files_convert_or_fail_cleanly(data):
 
 # --- calibration packets --------------------------------------------------------------
 
+
 def _cal_body():
     data = protocol.encode(cases()["calibration"])
     return data[:3], msgpack.unpackb(data[3:])
 
 
-@pytest.mark.parametrize("key, value", [("face_width", 5e-324), ("mouth_width", 1e-300),
-                                        ("face_height", 1e300)])
+@pytest.mark.parametrize(
+    "key, value", [("face_width", 5e-324), ("mouth_width", 1e-300), ("face_height", 1e300)]
+)
 def test_a_calibration_with_an_absurd_face_size_is_refused(key, value):
     head, body = _cal_body()
     body["metrics"][key] = value
@@ -220,11 +235,15 @@ def test_a_calibration_with_an_absurd_maximum_is_refused():
 
 def _values():
     return st.recursive(
-        st.none() | st.booleans() | st.integers(-2 ** 64, 2 ** 64) | st.floats()
-        | st.text(max_size=20) | st.binary(max_size=20),
-        lambda inner: st.lists(inner, max_size=16) | st.dictionaries(st.text(max_size=8), inner,
-                                                                      max_size=8),
-        max_leaves=40)
+        st.none()
+        | st.booleans()
+        | st.integers(-(2**64), 2**64)
+        | st.floats()
+        | st.text(max_size=20)
+        | st.binary(max_size=20),
+        lambda inner: st.lists(inner, max_size=16) | st.dictionaries(st.text(max_size=8), inner, max_size=8),
+        max_leaves=40,
+    )
 
 
 @FUZZ
@@ -266,19 +285,25 @@ GOOD_POINTS = '{"image_size": [512, 512], "points": %s}'
 
 def _good_points_text():
     from protocol.layout import STANDARD_NEUTRAL
+
     pts = (np.asarray(STANDARD_NEUTRAL) * 0.6 + 40).round(1).tolist()
     return GOOD_POINTS % pts
 
 
-@pytest.mark.parametrize("text, words", [
-    (lambda: _good_points_text().replace("512, 512", "1" + "0" * 400 + ", 512"), "image_size"),
-    (lambda: _good_points_text().replace("[512, 512]", '{"w": 5}'), "image_size"),
-    (lambda: '{"image_size": [512, 512], "points": ' + "[" * 100_000 + "]" * 100_000 + "}",
-     "nested too deeply"),
-    (lambda: '{"image_size": [512, 512], "points": 7}', "14 points"),
-    (lambda: '{"image_size": [512, 512], "points": [[1' + "0" * 400 + ', 2]]}', "14 points"),
-    (lambda: '{"image_size": [512, 512], "names": 5, "points": []}', "names"),
-])
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        (lambda: _good_points_text().replace("512, 512", "1" + "0" * 400 + ", 512"), "image_size"),
+        (lambda: _good_points_text().replace("[512, 512]", '{"w": 5}'), "image_size"),
+        (
+            lambda: '{"image_size": [512, 512], "points": ' + "[" * 100_000 + "]" * 100_000 + "}",
+            "nested too deeply",
+        ),
+        (lambda: '{"image_size": [512, 512], "points": 7}', "14 points"),
+        (lambda: '{"image_size": [512, 512], "points": [[1' + "0" * 400 + ", 2]]}", "14 points"),
+        (lambda: '{"image_size": [512, 512], "names": 5, "points": []}', "names"),
+    ],
+)
 def test_points_files_with_absurd_values_are_one_line_errors(tmp_path, text, words):
     f = tmp_path / "p.json"
     f.write_text(text())
@@ -307,6 +332,7 @@ def test_fuzz_points_files_load_or_fail_cleanly(tmp_path, data):
         raw = bytes(b)
     elif kind == "value":
         import json
+
         doc = json.loads(text)
         key = data.draw(st.sampled_from(["image_size", "points", "format", "version", "names"]))
         v = data.draw(_values())
@@ -328,13 +354,17 @@ def test_fuzz_points_files_load_or_fail_cleanly(tmp_path, data):
 
 # --- TOML configs ----------------------------------------------------------------------------
 
-@pytest.mark.parametrize("text, words", [
-    ("[tracker]\nmax_dropped = true\n", "max_dropped = True must be an integer"),
-    ("[tracker]\nmax_dropped = 99999999999999999\n", "max_dropped"),
-    ("[tracker]\nmin_quality = " + "9" * 400 + "\n", "min_quality"),
-    ("x = " + "[" * 50_000 + "]" * 50_000 + "\n", "nested too deeply"),
-    ("[markers]\nhsv_low = [" + "1" * 400 + ", 1, 1]\n", "hsv_low"),
-])
+
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        ("[tracker]\nmax_dropped = true\n", "max_dropped = True must be an integer"),
+        ("[tracker]\nmax_dropped = 99999999999999999\n", "max_dropped"),
+        ("[tracker]\nmin_quality = " + "9" * 400 + "\n", "min_quality"),
+        ("x = " + "[" * 50_000 + "]" * 50_000 + "\n", "nested too deeply"),
+        ("[markers]\nhsv_low = [" + "1" * 400 + ", 1, 1]\n", "hsv_low"),
+    ],
+)
 def test_configs_with_absurd_values_are_one_line_errors(tmp_path, text, words):
     f = tmp_path / "c.toml"
     f.write_text(text)
@@ -346,8 +376,10 @@ def test_configs_with_absurd_values_are_one_line_errors(tmp_path, text, words):
 @FUZZ
 @given(st.data())
 def test_fuzz_configs_load_or_fail_cleanly(tmp_path, data):
-    base = ('[markers]\nhsv_low = [50, 120, 70]\nhsv_high = [74, 255, 255]\nauto_colour = false\n'
-            '[tracker]\nsmoothing = "one_euro"\nmax_dropped = 4\nmin_quality = 0.25\n')
+    base = (
+        "[markers]\nhsv_low = [50, 120, 70]\nhsv_high = [74, 255, 255]\nauto_colour = false\n"
+        '[tracker]\nsmoothing = "one_euro"\nmax_dropped = 4\nmin_quality = 0.25\n'
+    )
     kind = data.draw(st.sampled_from(["flip", "line", "random"]))
     if kind == "flip":
         b = bytearray(base.encode())
@@ -355,10 +387,28 @@ def test_fuzz_configs_load_or_fail_cleanly(tmp_path, data):
             b[data.draw(st.integers(0, len(b) - 1))] = data.draw(st.integers(0, 255))
         raw = bytes(b)
     elif kind == "line":
-        key = data.draw(st.sampled_from(["max_dropped", "min_quality", "hsv_low", "smoothing",
-                                         "auto_colour", "one_euro_beta"]))
-        val = data.draw(st.sampled_from(["true", "1e400", "-1", "nan", "inf", '"x"', "[1,2]",
-                                         "{a=1}", "9" * 400, "[[[[1]]]]", "0x7fffffffffffffff"]))
+        key = data.draw(
+            st.sampled_from(
+                ["max_dropped", "min_quality", "hsv_low", "smoothing", "auto_colour", "one_euro_beta"]
+            )
+        )
+        val = data.draw(
+            st.sampled_from(
+                [
+                    "true",
+                    "1e400",
+                    "-1",
+                    "nan",
+                    "inf",
+                    '"x"',
+                    "[1,2]",
+                    "{a=1}",
+                    "9" * 400,
+                    "[[[[1]]]]",
+                    "0x7fffffffffffffff",
+                ]
+            )
+        )
         section = "markers" if key in ("hsv_low", "auto_colour") else "tracker"
         raw = f"[{section}]\n{key} = {val}\n".encode()
     else:

@@ -25,13 +25,13 @@ def mutate(data: bytes, rng: random.Random) -> bytes:
         for _ in range(rng.randint(1, 12)):
             b[rng.randrange(len(b))] = rng.randrange(256)
     elif kind == "cut":
-        b = b[:rng.randrange(len(b))]
+        b = b[: rng.randrange(len(b))]
     elif kind == "splice":
         i = rng.randrange(len(b))
         b[i:i] = bytes(rng.randrange(256) for _ in range(rng.randint(1, 64)))
-    else:   # an absurd number where a number was
+    else:  # an absurd number where a number was
         i = rng.randrange(len(b))
-        b[i:i] = rng.choice([b"1" * 400, b"1e-300", b"1e309", b"-0", b"[[[[[[[["]) 
+        b[i:i] = rng.choice([b"1" * 400, b"1e-300", b"1e309", b"-0", b"[[[[[[[["])
     return bytes(b)
 
 
@@ -56,17 +56,25 @@ def good(tmp_path_factory):
     d = tmp_path_factory.mktemp("good")
     write_stream(d / "s.stream", [(0.3, neutral_params()), (0.3, jaw(0.6))])
     fap = d / "s.fap"
-    r = subprocess.run([PY, "-m", "tracker_server", "to-fap", str(d / "s.stream"), str(fap)],
-                       cwd=ROOT, capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [PY, "-m", "tracker_server", "to-fap", str(d / "s.stream"), str(fap)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 0, r.stderr
-    (d / "c.toml").write_text('[markers]\nhsv_low = [50, 120, 70]\nhsv_high = [74, 255, 255]\n'
-                              '[tracker]\nsmoothing = "one_euro"\nmax_dropped = 4\n')
+    (d / "c.toml").write_text(
+        "[markers]\nhsv_low = [50, 120, 70]\nhsv_high = [74, 255, 255]\n"
+        '[tracker]\nsmoothing = "one_euro"\nmax_dropped = 4\n'
+    )
     video = d / "v.avi"
     w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"FFV1"), 30.0, (64, 48))
     for _ in range(2):
         w.write(np.zeros((48, 64, 3), np.uint8))
     w.release()
     import shutil
+
     shutil.copy(ROOT / "animation_client" / "assets" / "default_face.json", d / "p.json")
     return d
 
@@ -81,35 +89,83 @@ def test_mutated_stream_files_through_the_client_and_to_fap(good, tmp_path):
     for i, data in enumerate(_cases(good, "s.stream")):
         f = tmp_path / f"m{i}.stream"
         f.write_bytes(data)
-        check(timed(lambda: run_client("--stream", f, "--no-window", "--fast",
-                                       timeout=TIME_BOUND)), "animation-client")
-        check(timed(lambda: subprocess.run(
-            [PY, "-m", "tracker_server", "to-fap", str(f), str(tmp_path / f"m{i}.fap")], cwd=ROOT,
-            capture_output=True, text=True, timeout=TIME_BOUND)), "tracker-server")
+        check(
+            timed(lambda: run_client("--stream", f, "--no-window", "--fast", timeout=TIME_BOUND)),
+            "animation-client",
+        )
+        check(
+            timed(
+                lambda: subprocess.run(
+                    [PY, "-m", "tracker_server", "to-fap", str(f), str(tmp_path / f"m{i}.fap")],
+                    cwd=ROOT,
+                    capture_output=True,
+                    text=True,
+                    timeout=TIME_BOUND,
+                )
+            ),
+            "tracker-server",
+        )
 
 
 def test_mutated_fap_files_through_the_client(good, tmp_path):
     for i, data in enumerate(_cases(good, "s.fap")):
         f = tmp_path / f"m{i}.fap"
         f.write_bytes(data)
-        check(timed(lambda: run_client("--fap", f, "--no-window", "--fast", timeout=TIME_BOUND)),
-              "animation-client")
+        check(
+            timed(lambda: run_client("--fap", f, "--no-window", "--fast", timeout=TIME_BOUND)),
+            "animation-client",
+        )
 
 
 def test_mutated_points_files_through_the_client(good, tmp_path):
     for i, data in enumerate(_cases(good, "p.json")):
         f = tmp_path / f"m{i}.json"
         f.write_bytes(data)
-        check(timed(lambda: run_client("--stream", good / "s.stream", "--headless", "--fast",
-                                       "--frames", 2, "--face", "morph", "--points", f,
-                                       "--size", 64, timeout=TIME_BOUND)), "animation-client")
+        check(
+            timed(
+                lambda: run_client(
+                    "--stream",
+                    good / "s.stream",
+                    "--headless",
+                    "--fast",
+                    "--frames",
+                    2,
+                    "--face",
+                    "morph",
+                    "--points",
+                    f,
+                    "--size",
+                    64,
+                    timeout=TIME_BOUND,
+                )
+            ),
+            "animation-client",
+        )
 
 
 def test_mutated_configs_through_track(good, tmp_path):
     for i, data in enumerate(_cases(good, "c.toml")):
         f = tmp_path / f"m{i}.toml"
         f.write_bytes(data)
-        check(timed(lambda: subprocess.run(
-            [PY, "-m", "tracker_server", "track", str(good / "v.avi"), "--config", str(f),
-             "--jsonl", str(tmp_path / "o.jsonl")], cwd=ROOT, capture_output=True, text=True,
-            timeout=TIME_BOUND)), "tracker-server")
+        check(
+            timed(
+                lambda: subprocess.run(
+                    [
+                        PY,
+                        "-m",
+                        "tracker_server",
+                        "track",
+                        str(good / "v.avi"),
+                        "--config",
+                        str(f),
+                        "--jsonl",
+                        str(tmp_path / "o.jsonl"),
+                    ],
+                    cwd=ROOT,
+                    capture_output=True,
+                    text=True,
+                    timeout=TIME_BOUND,
+                )
+            ),
+            "tracker-server",
+        )

@@ -24,19 +24,28 @@ def test_neutral_face_sends_every_shape_at_zero():
     assert all(v == 0.0 for v in w.values())
 
 
-@pytest.mark.parametrize("channel, expected, absent", [
-    ("jaw", {"jawOpen", "A"}, {"mouthSmileLeft", "mouthFrownLeft", "mouthPucker", "Joy"}),
-    ("smile", {"mouthSmileLeft", "mouthSmileRight", "cheekSquintLeft", "Joy"},
-     {"mouthFrownLeft", "jawOpen", "Angry"}),
-    ("frown", {"mouthFrownLeft", "mouthFrownRight", "browDownLeft", "browDownRight", "Angry"},
-     {"mouthSmileLeft", "Joy", "browInnerUp"}),
-    ("pucker", {"mouthPucker", "U"}, {"jawOpen", "mouthSmileLeft", "A"}),
-    # brow_l moves the image-left brow: the performer's RIGHT brow on an unmirrored camera.
-    ("brow_l", {"browOuterUpRight", "browInnerUp"}, {"browOuterUpLeft", "browDownRight"}),
-    ("brow_r", {"browOuterUpLeft", "browInnerUp"}, {"browOuterUpRight"}),
-    # shift > 0 pulls the mouth to image right = the performer's left.
-    ("shift", {"mouthLeft"}, {"mouthRight", "mouthStretchLeft", "mouthSmileLeft"}),
-])
+@pytest.mark.parametrize(
+    "channel, expected, absent",
+    [
+        ("jaw", {"jawOpen", "A"}, {"mouthSmileLeft", "mouthFrownLeft", "mouthPucker", "Joy"}),
+        (
+            "smile",
+            {"mouthSmileLeft", "mouthSmileRight", "cheekSquintLeft", "Joy"},
+            {"mouthFrownLeft", "jawOpen", "Angry"},
+        ),
+        (
+            "frown",
+            {"mouthFrownLeft", "mouthFrownRight", "browDownLeft", "browDownRight", "Angry"},
+            {"mouthSmileLeft", "Joy", "browInnerUp"},
+        ),
+        ("pucker", {"mouthPucker", "U"}, {"jawOpen", "mouthSmileLeft", "A"}),
+        # brow_l moves the image-left brow: the performer's RIGHT brow on an unmirrored camera.
+        ("brow_l", {"browOuterUpRight", "browInnerUp"}, {"browOuterUpLeft", "browDownRight"}),
+        ("brow_r", {"browOuterUpLeft", "browInnerUp"}, {"browOuterUpRight"}),
+        # shift > 0 pulls the mouth to image right = the performer's left.
+        ("shift", {"mouthLeft"}, {"mouthRight", "mouthStretchLeft", "mouthSmileLeft"}),
+    ],
+)
 def test_each_scripted_expression_drives_its_shapes(channel, expected, absent):
     w = bs.output_weights(channels_to_params({channel: 1.0}))
     assert expected <= on(w)
@@ -53,10 +62,10 @@ def test_mirror_swaps_sides():
 
 def test_formulas_match_the_documented_table():
     p = ZERO.copy()
-    p[13] = (0.0, 0.4)         # bottom lip down
-    p[11] = (0.0, -0.2)        # image-right (performer's left) corner up
+    p[13] = (0.0, 0.4)  # bottom lip down
+    p[11] = (0.0, -0.2)  # image-right (performer's left) corner up
     p[4] = (0.0, -0.3)
-    p[5] = (0.0, -0.1)         # inner brows up
+    p[5] = (0.0, -0.1)  # inner brows up
     w = bs.weights(p)
     assert w["jawOpen"] == pytest.approx((0.4 - 0.03) / (0.8 - 0.03))
     lift_l = 0.2 + bs.JAW_CORNER_DROP * 0.4
@@ -93,6 +102,7 @@ def test_shape_arguments_of_wrong_shape_are_rejected():
 
 # ---------------------------------------------------------------- TOML
 
+
 def write(tmp_path, text, name="map.toml"):
     p = tmp_path / name
     p.write_text(text, encoding="utf-8")
@@ -100,7 +110,10 @@ def write(tmp_path, text, name="map.toml"):
 
 
 def test_toml_overrides_tune_rename_and_disable(tmp_path):
-    m = bs.load_mapping(write(tmp_path, """
+    m = bs.load_mapping(
+        write(
+            tmp_path,
+            """
 [options]
 vrm = false
 
@@ -113,7 +126,9 @@ name = "MouthSmile_L"
 
 [shapes.browInnerUp]
 enabled = false
-"""))
+""",
+        )
+    )
     p = ZERO.copy()
     p[13] = (0.0, 0.2)
     w = bs.output_weights(p, m)
@@ -124,14 +139,18 @@ enabled = false
 
 
 def test_pascal_case_names_for_avatars_named_so():
-    w = bs.output_weights(ZERO, bs.Mapping(pascal_case=True, tuning={
-        "jawOpen": bs.Tuning(0.8, 0.03, True, "MyJaw")}))
+    w = bs.output_weights(
+        ZERO, bs.Mapping(pascal_case=True, tuning={"jawOpen": bs.Tuning(0.8, 0.03, True, "MyJaw")})
+    )
     assert "MouthSmileLeft" in w and "BrowInnerUp" in w and "MyJaw" in w
     assert "mouthSmileLeft" not in w and "Joy" in w and "A" in w
 
 
 def test_toml_head_and_options(tmp_path):
-    m = bs.load_mapping(write(tmp_path, """
+    m = bs.load_mapping(
+        write(
+            tmp_path,
+            """
 [options]
 mirror = true
 arkit = false
@@ -139,26 +158,34 @@ pascal_case = true
 [head]
 yaw = -1.0
 position = [0.0, 0.1, 0.0]
-"""))
+""",
+        )
+    )
     assert m.mirror and not m.arkit and m.pascal_case and m.head_gain == (-1.0, 1.0, 1.0)
     assert m.head_position == (0.0, 0.1, 0.0)
     assert set(bs.output_weights(ZERO, m)) == {"A", "I", "U", "E", "O", "Joy", "Fun", "Angry", "Sorrow"}
 
 
-@pytest.mark.parametrize("text, match", [
-    ("[shapes.jawOpen\nfull = 1", r"map\.toml: invalid TOML"),
-    ("[shapes.jawopen]\nfull = 0.5", r"unknown shape \[shapes\.jawopen\] \(did you mean jawOpen\?"),
-    ("[shapes.eyeBlinkLeft]\nfull = 0.5", r"unknown shape \[shapes\.eyeBlinkLeft\]; known shapes: jawOpen"),
-    ("[shapes.jawOpen]\ngain = 2", r"unknown key shapes\.jawOpen\.gain; expected one of full"),
-    ("[shapes.jawOpen]\nfull = \"big\"", r"shapes\.jawOpen\.full must be a number"),
-    ("[shapes.jawOpen]\nfull = 0.1\ndeadzone = 0.2", r"needs 0 <= deadzone < full"),
-    ("[shapes.Joy]\nname = \"my joy\"", r"shapes\.Joy\.name must be a non-empty name without spaces"),
-    ("[options]\nmirrored = true", r"unknown key options\.mirrored"),
-    ("[options]\nmirror = 1", r"options\.mirror must be a bool"),
-    ("[head]\nposition = [0, 1]", r"head\.position must be \[x, y, z\]"),
-    ("[head]\nposition = [0, 1e40, 0]", r"head\.position is in metres"),
-    ("[blendshapes]\nx = 1", r"unknown table or key \[blendshapes\]"),
-])
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ("[shapes.jawOpen\nfull = 1", r"map\.toml: invalid TOML"),
+        ("[shapes.jawopen]\nfull = 0.5", r"unknown shape \[shapes\.jawopen\] \(did you mean jawOpen\?"),
+        (
+            "[shapes.eyeBlinkLeft]\nfull = 0.5",
+            r"unknown shape \[shapes\.eyeBlinkLeft\]; known shapes: jawOpen",
+        ),
+        ("[shapes.jawOpen]\ngain = 2", r"unknown key shapes\.jawOpen\.gain; expected one of full"),
+        ('[shapes.jawOpen]\nfull = "big"', r"shapes\.jawOpen\.full must be a number"),
+        ("[shapes.jawOpen]\nfull = 0.1\ndeadzone = 0.2", r"needs 0 <= deadzone < full"),
+        ('[shapes.Joy]\nname = "my joy"', r"shapes\.Joy\.name must be a non-empty name without spaces"),
+        ("[options]\nmirrored = true", r"unknown key options\.mirrored"),
+        ("[options]\nmirror = 1", r"options\.mirror must be a bool"),
+        ("[head]\nposition = [0, 1]", r"head\.position must be \[x, y, z\]"),
+        ("[head]\nposition = [0, 1e40, 0]", r"head\.position is in metres"),
+        ("[blendshapes]\nx = 1", r"unknown table or key \[blendshapes\]"),
+    ],
+)
 def test_broken_mapping_files_give_one_clear_error(tmp_path, text, match):
     p = write(tmp_path, text)
     with pytest.raises(bs.ConfigError, match=match) as e:
@@ -177,6 +204,7 @@ def test_missing_and_binary_mapping_files(tmp_path):
 
 # ---------------------------------------------------------------- head
 
+
 def rotate(q, v):
     x, y, z, w = q
     qv = np.array([x, y, z])
@@ -188,7 +216,11 @@ def test_quaternion_matches_unity_euler_order():
     # Unity applies z, then x, then y: check against the composition of single-axis rotations.
     q = bs.euler_to_quaternion(20, 30, 40)
     v = np.array([0.3, -0.5, 0.8])
-    qz, qx, qy = bs.euler_to_quaternion(0, 0, 40), bs.euler_to_quaternion(20, 0, 0), bs.euler_to_quaternion(0, 30, 0)
+    qz, qx, qy = (
+        bs.euler_to_quaternion(0, 0, 40),
+        bs.euler_to_quaternion(20, 0, 0),
+        bs.euler_to_quaternion(0, 30, 0),
+    )
     assert np.allclose(rotate(q, v), rotate(qy, rotate(qx, rotate(qz, v))))
     assert math.isclose(sum(c * c for c in q), 1.0)
 
@@ -211,6 +243,7 @@ def test_head_turn_directions():
 
 def test_documented_table_matches_the_code():
     from pathlib import Path
+
     doc = (Path(__file__).resolve().parent.parent / "docs" / "interop.md").read_text()
     for s in bs.ARKIT_SHAPES + bs.VRM_SHAPES:
         row = [line for line in doc.splitlines() if line.startswith(f"| `{s.name}` |")]
@@ -222,6 +255,7 @@ def test_documented_table_matches_the_code():
 
 def test_documented_example_mapping_file_loads(tmp_path):
     from pathlib import Path
+
     doc = (Path(__file__).resolve().parent.parent / "docs" / "interop.md").read_text()
     block = doc.split("```toml\n", 1)[1].split("```", 1)[0]
     m = bs.load_mapping(write(tmp_path, block))
@@ -232,23 +266,31 @@ def test_documented_example_mapping_file_loads(tmp_path):
 
 def _matrix(q):
     x, y, z, w = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
-@pytest.mark.parametrize("yaw, pitch, roll", [(25, 0, 0), (0, -12, 0), (0, 0, 12), (25, -12, 12), (-30, 15, -8)])
+@pytest.mark.parametrize(
+    "yaw, pitch, roll", [(25, 0, 0), (0, -12, 0), (0, 0, 12), (25, -12, 12), (-30, 15, -8)]
+)
 def test_head_bone_turns_as_the_tracker_head_pose_convention(yaw, pitch, roll):
     # the tracker's rotation (head axes x image right, y down, z away from the camera) and the
     # bone's (Unity, avatar facing the camera: all three axes flipped) are the same matrix,
     # for combined turns too, where Unity's own Euler order would tilt the head differently
     from tracker_server.vision.head_pose import rotation
+
     R_bone = _matrix(bs.head_rotation(HeadPose(yaw=yaw, pitch=pitch, roll=roll)))
     assert R_bone == pytest.approx(rotation(yaw, pitch, roll), abs=1e-9)
 
 
-@pytest.mark.parametrize("angles", [(0.0, 0.0, 0.0), (10.0, -25.0, 5.0), (-30.0, 40.0, -20.0),
-                                    (5.0, 170.0, 60.0)])
+@pytest.mark.parametrize(
+    "angles", [(0.0, 0.0, 0.0), (10.0, -25.0, 5.0), (-30.0, 40.0, -20.0), (5.0, 170.0, 60.0)]
+)
 def test_unity_euler_angles_turn_back_into_the_same_rotation(angles):
     # iFacialMocap receivers apply Quaternion.Euler to =head#: the angles sent must give the
     # VMC bone's exact rotation, whatever order that rotation was composed in.

@@ -8,12 +8,12 @@ import math
 
 import numpy as np
 import pytest
+from interop_support import NEUTRAL, calibration, frames, rewrite, stream_bytes
 
 import protocol
 from protocol import fap
-from interop_support import NEUTRAL, calibration, frames, rewrite, stream_bytes
-from tracker_server.cli import fap as fap_command
 from tracker_server.cli import UserError
+from tracker_server.cli import fap as fap_command
 from tracker_server.synthetic.expressions import channels_to_params
 
 # Components the FAPs carry: every v, plus h of the mouth corners, the inner brows
@@ -37,11 +37,17 @@ def test_names_units_and_numbering():
 
 
 def test_file_round_trip_writer_to_reader():
-    f = fap.FapFile(name="round trip", fps=25, frames=[
-        fap.FapFrame(0, {3: 120.0, 4: -35.0, 48: 1745.0}),
-        fap.FapFrame(1, {}),
-        fap.FapFrame(2, {1: (3.0, 7.0, 40.0, 0.0), 2: (1.0, 50.0, 4.0, 20.0, 0.0, 1.0), 31: 2.5, 68: -1.0}),
-    ])
+    f = fap.FapFile(
+        name="round trip",
+        fps=25,
+        frames=[
+            fap.FapFrame(0, {3: 120.0, 4: -35.0, 48: 1745.0}),
+            fap.FapFrame(1, {}),
+            fap.FapFrame(
+                2, {1: (3.0, 7.0, 40.0, 0.0), 2: (1.0, 50.0, 4.0, 20.0, 0.0, 1.0), 31: 2.5, 68: -1.0}
+            ),
+        ],
+    )
     text = fap.format_fap(f)
     assert text.splitlines()[0] == "2.1 round_trip 25 3"
     g = fap.parse_fap(text)
@@ -55,8 +61,9 @@ def test_frame_conversion_round_trip():
     for mirror in (False, True):
         for _ in range(50):
             p = random_params(rng)
-            pose = protocol.HeadPose(yaw=rng.uniform(-40, 40), pitch=rng.uniform(-30, 30),
-                                     roll=rng.uniform(-20, 20))
+            pose = protocol.HeadPose(
+                yaw=rng.uniform(-40, 40), pitch=rng.uniform(-30, 30), roll=rng.uniform(-20, 20)
+            )
             vals = fap.frame_to_faps(p, pose, m, mirror=mirror)
             assert set(vals) == set(fap.WRITTEN_FAPS)
             assert all(float(v).is_integer() for v in vals.values())
@@ -71,21 +78,21 @@ def test_fap_directions_follow_the_standard():
     m = calibration().metrics
     fv = lambda ch: fap.frame_to_faps(channels_to_params(ch), None, m)  # noqa: E731
     jaw = fv({"jaw": 1.0})
-    assert jaw[3] > 0 and jaw[5] == 0          # open_jaw is unidirectional, positive down
+    assert jaw[3] > 0 and jaw[5] == 0  # open_jaw is unidirectional, positive down
     smile = fv({"smile": 1.0})
-    assert smile[12] > 0 and smile[13] > 0     # raise_l/r_cornerlip positive up
-    assert smile[6] > 0 and smile[7] > 0       # stretch_*_cornerlip positive outward
+    assert smile[12] > 0 and smile[13] > 0  # raise_l/r_cornerlip positive up
+    assert smile[6] > 0 and smile[7] > 0  # stretch_*_cornerlip positive outward
     pucker = fv({"pucker": 1.0})
     assert pucker[6] < 0 and pucker[7] < 0
     frown = fv({"frown": 1.0})
-    assert frown[37] > 0 and frown[38] > 0     # squeeze_*_eyebrow towards the nose
-    assert frown[31] < 0 and frown[32] < 0     # inner brows down
-    brow = fv({"brow_l": 1.0})                 # image-left brow = the performer's right
+    assert frown[37] > 0 and frown[38] > 0  # squeeze_*_eyebrow towards the nose
+    assert frown[31] < 0 and frown[32] < 0  # inner brows down
+    brow = fv({"brow_l": 1.0})  # image-left brow = the performer's right
     assert brow[36] > 0 and brow[35] == 0
     head = fap.frame_to_faps(channels_to_params({}), protocol.HeadPose(yaw=10, pitch=5, roll=3), m)
-    assert head[49] == round(math.radians(10) / 1e-5)    # head_yaw: to the performer's left
-    assert head[48] == round(math.radians(5) / 1e-5)     # head_pitch: down
-    assert head[50] == -round(math.radians(3) / 1e-5)    # head_roll: positive to the right
+    assert head[49] == round(math.radians(10) / 1e-5)  # head_yaw: to the performer's left
+    assert head[48] == round(math.radians(5) / 1e-5)  # head_pitch: down
+    assert head[50] == -round(math.radians(3) / 1e-5)  # head_roll: positive to the right
 
 
 def scaled_neutral(sx, sy):
@@ -130,7 +137,7 @@ def test_stream_to_fap_and_back():
 
 def test_stream_gaps_become_empty_frames():
     data = stream_bytes(1.0)
-    lossy = rewrite(data, lambda i, r: i not in (5, 6, 7))   # lose frames 4..6
+    lossy = rewrite(data, lambda i, r: i not in (5, 6, 7))  # lose frames 4..6
     out = io.StringIO()
     fap.stream_to_fap(io.BytesIO(lossy), out, fps=30)
     f = fap.parse_fap(out.getvalue())
@@ -148,14 +155,14 @@ def test_standard_face_is_the_synthetic_one():
 def test_fap_file_as_a_stream_for_the_players():
     data = stream_bytes(1.0)
     out = io.StringIO()
-    fap.stream_to_fap(io.BytesIO(rewrite(data, lambda i, r: i != 9)), out)   # frame 8 lost
+    fap.stream_to_fap(io.BytesIO(rewrite(data, lambda i, r: i != 9)), out)  # frame 8 lost
     text = out.getvalue()
     stream = fap.fap_to_stream(text)
     recs = list(protocol.iter_records(io.BytesIO(stream)))
     cal = protocol.decode(recs[0].data)
     assert isinstance(cal, protocol.CalibrationPacket) and cal.metrics == fap.STANDARD_METRICS
     pk = [protocol.decode(r.data) for r in recs[1:]]
-    assert len(pk) == 29 and [p.seq for p in pk][7:10] == [7, 9, 10]      # the gap stays a gap
+    assert len(pk) == 29 and [p.seq for p in pk][7:10] == [7, 9, 10]  # the gap stays a gap
     assert [r.t_us for r in recs[1:3]] == [0, 33333]
     want = {p.seq: p for _, p in frames(data)}
     for p in pk:
@@ -167,11 +174,12 @@ def test_writer_for_the_track_command():
     cal = calibration()
     out = io.StringIO()
     w = fap.fap_writer_for(None, 30, "video", out)
-    w.add(None)                                             # searching, no calibration yet
-    pk = protocol.FramePacket.from_params(0, 0, 0, channels_to_params({"jaw": 1.0}),
-                                          head_pose=protocol.HeadPose(yaw=4))
-    w.add(pk, calibration=cal)                              # the calibrating frame
-    w.add(None)                                             # dropped
+    w.add(None)  # searching, no calibration yet
+    pk = protocol.FramePacket.from_params(
+        0, 0, 0, channels_to_params({"jaw": 1.0}), head_pose=protocol.HeadPose(yaw=4)
+    )
+    w.add(pk, calibration=cal)  # the calibrating frame
+    w.add(None)  # dropped
     w.add(pk)
     text = w.close()
     assert out.getvalue() == text
@@ -190,8 +198,10 @@ VALUES_XFACE = "0 " + " ".join(str((-1) ** k * (k * 7 % 50)) for k in range(42))
 def test_reads_xface_style_files():
     # As Xface's exml2fap writes them: a Windows path as the name, trailing spaces,
     # 68-entry masks, one frame per line pair.
-    text = (f"2.1 C:\\Users\\someone\\files\\TempFile 25 2\r\n{MASK_XFACE}\r\n{VALUES_XFACE}\r\n"
-            f"{MASK_XFACE}\r\n1{VALUES_XFACE[1:]}\r\n")
+    text = (
+        f"2.1 C:\\Users\\someone\\files\\TempFile 25 2\r\n{MASK_XFACE}\r\n{VALUES_XFACE}\r\n"
+        f"{MASK_XFACE}\r\n1{VALUES_XFACE[1:]}\r\n"
+    )
     f = fap.parse_fap(text)
     assert f.name == "C:\\Users\\someone\\files\\TempFile" and f.fps == 25 and len(f.frames) == 2
     assert sorted(f.frames[0].values) == [n for n, t in enumerate(MASK_XFACE.split(), 1) if t == "1"]
@@ -206,13 +216,12 @@ def test_reads_greta_style_files():
     mask = ["0"] * 69
     for n in (1, 3, 4, 5, 6, 7, 51, 52, 53, 54):
         mask[n - 1] = "1"
-    text = ("2.1 AU Interpolation_9.fap 25 1\n" + " ".join(mask) + " \n"
-            "0 0 73 -43 -362 52 52 -34 -120 52 52 \n")
+    text = "2.1 AU Interpolation_9.fap 25 1\n" + " ".join(mask) + " \n0 0 73 -43 -362 52 52 -34 -120 52 52 \n"
     f = fap.parse_fap(text)
     assert f.name == "AU Interpolation_9.fap"
     assert f.frames[0].values[1] == (0.0,) and f.frames[0].values[52] == -120.0
-    (params, _), = fap.fap_to_frames(text)
-    assert params[13, 1] > 0   # raise_b_midlip -362: the bottom lip went down
+    ((params, _),) = fap.fap_to_frames(text)
+    assert params[13, 1] > 0  # raise_b_midlip -362: the bottom lip went down
 
 
 def test_outer_lip_faps_stand_in_for_missing_inner_ones():
@@ -225,30 +234,37 @@ def test_outer_lip_faps_stand_in_for_missing_inner_ones():
 def test_comments_blank_lines_and_high_level_fields():
     mask = ["0"] * 68
     mask[0] = mask[1] = mask[2] = "1"
-    text = ("# made by hand\n\n2.1 hand 30 1\n# frame 0\n" + " ".join(mask) + "\n\n"
-            "0 3 7 40 0  1 50 4 20 0 1  250\n")
+    text = (
+        "# made by hand\n\n2.1 hand 30 1\n# frame 0\n" + " ".join(mask) + "\n\n"
+        "0 3 7 40 0  1 50 4 20 0 1  250\n"
+    )
     fr = fap.parse_fap(text).frames[0]
     assert fr.values == {1: (3.0, 7.0, 40.0, 0.0), 2: (1.0, 50.0, 4.0, 20.0, 0.0, 1.0), 3: 250.0}
 
 
-@pytest.mark.parametrize("text, match", [
-    ("", r"empty FAP file"),
-    ("# only a comment\n", r"empty FAP file"),
-    ("0 " * 68 + "\n0\n", r"line 1: the file starts with a mask line: the header .* is missing"),
-    ("2.1 x\n", r"line 1: header '2.1 x' needs 'VERSION NAME FPS FRAMES'"),
-    ("2.1 x zero 1\n", r"line 1: header frame rate 'zero' is not a number"),
-    ("2.1 x 0 1\n", r"line 1: header frame rate 0 must be in \[0.1, 1000\]"),
-    ("2.1 x 25 one\n", r"line 1: header frame count 'one' is not an integer"),
-    ("2.1 x 25 1\n" + "0 " * 67 + "\n0\n", r"line 2: mask has 67 entries, expected 68"),
-    ("2.1 x 25 1\n" + "0 " * 67 + "2\n0\n", r"line 2: mask entry '2' is not 0 or 1"),
-    ("2.1 x 25 1\n0 0 1 1 " + "0 " * 64 + "\n0 5\n",
-     r"line 3: mask selects 2 FAPs, so the values line needs 2 values after the frame number, found 1"),
-    ("2.1 x 25 1\n0 0 1 " + "0 " * 65 + "\n0 big\n", r"line 3: FAP 3 value 'big' is not a number"),
-    ("2.1 x 25 1\n0 0 1 " + "0 " * 65 + "\n0 inf\n", r"line 3: FAP 3 value 'inf' is not a finite"),
-    ("2.1 x 25 2\n" + "0 " * 68 + "\n0\n" + "0 " * 68 + "\n", r"line 4: mask line without a values line"),
-    ("2.1 x 25 1\n" + "0 " * 68 + "\n0.5\n", r"line 3: frame number '0.5' is not an integer"),
-    ("2.1 x 25 1\n1 " + "0 " * 67 + "\n0 1 2\n", r"needs 1 or 4 values after the frame number, found 2"),
-])
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ("", r"empty FAP file"),
+        ("# only a comment\n", r"empty FAP file"),
+        ("0 " * 68 + "\n0\n", r"line 1: the file starts with a mask line: the header .* is missing"),
+        ("2.1 x\n", r"line 1: header '2.1 x' needs 'VERSION NAME FPS FRAMES'"),
+        ("2.1 x zero 1\n", r"line 1: header frame rate 'zero' is not a number"),
+        ("2.1 x 0 1\n", r"line 1: header frame rate 0 must be in \[0.1, 1000\]"),
+        ("2.1 x 25 one\n", r"line 1: header frame count 'one' is not an integer"),
+        ("2.1 x 25 1\n" + "0 " * 67 + "\n0\n", r"line 2: mask has 67 entries, expected 68"),
+        ("2.1 x 25 1\n" + "0 " * 67 + "2\n0\n", r"line 2: mask entry '2' is not 0 or 1"),
+        (
+            "2.1 x 25 1\n0 0 1 1 " + "0 " * 64 + "\n0 5\n",
+            r"line 3: mask selects 2 FAPs, so the values line needs 2 values after the frame number, found 1",
+        ),
+        ("2.1 x 25 1\n0 0 1 " + "0 " * 65 + "\n0 big\n", r"line 3: FAP 3 value 'big' is not a number"),
+        ("2.1 x 25 1\n0 0 1 " + "0 " * 65 + "\n0 inf\n", r"line 3: FAP 3 value 'inf' is not a finite"),
+        ("2.1 x 25 2\n" + "0 " * 68 + "\n0\n" + "0 " * 68 + "\n", r"line 4: mask line without a values line"),
+        ("2.1 x 25 1\n" + "0 " * 68 + "\n0.5\n", r"line 3: frame number '0.5' is not an integer"),
+        ("2.1 x 25 1\n1 " + "0 " * 67 + "\n0 1 2\n", r"needs 1 or 4 values after the frame number, found 2"),
+    ],
+)
 def test_malformed_files_give_clear_errors(text, match):
     with pytest.raises(fap.FapFormatError, match=match):
         fap.parse_fap(text)
@@ -278,8 +294,7 @@ def test_to_fap_command(tmp_path, capsys):
 
 def test_to_fap_command_errors(tmp_path):
     good = stream_bytes(0.5)
-    cases = {"missing": None, "junk": b"not a stream at all",
-             "nocal": rewrite(good, lambda i, r: i != 0)}
+    cases = {"missing": None, "junk": b"not a stream at all", "nocal": rewrite(good, lambda i, r: i != 0)}
     for name, data in cases.items():
         p = tmp_path / name
         if data is not None:
@@ -309,6 +324,7 @@ def test_to_fap_keeps_the_complete_frames_of_a_truncated_stream(tmp_path, capsys
 
 def test_to_fap_through_the_tracker_server_cli(tmp_path, monkeypatch, capsys):
     from tracker_server import cli
+
     assert cli.COMMANDS["to-fap"][0] == "tracker_server.cli.fap"
     # only our command: the other sub-commands' modules belong to other parts of the tree
     monkeypatch.setattr(cli, "COMMANDS", {"to-fap": cli.COMMANDS["to-fap"]})
@@ -326,6 +342,7 @@ def test_track_wiring_recipe_with_the_real_pipeline():
     """What `tracker-server track VIDEO --fap OUT.fap` does: one FAP frame per video frame."""
     from tracker_server import config, pipeline
     from tracker_server.synthetic import performer as synthetic
+
     perf = synthetic.SyntheticPerformer("calm", seed=1, n_frames=16)
     pipe = pipeline.Pipeline(config.TrackerConfig(hsv_low=perf.hsv_low, hsv_high=perf.hsv_high))
     out = io.StringIO()

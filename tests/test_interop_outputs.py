@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from daemon_support import make_daemon
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
@@ -30,13 +31,10 @@ from pythonosc.osc_bundle import OscBundle
 
 from interop import blendshapes as bs
 from interop import ifacialmocap as ifm
-from interop.outputs import (IfmFrameEncoder, OutputFrame, OutputSet, RateLimitedWarning, UdpOutput,
-                             VmcEncoder)
+from interop.outputs import IfmFrameEncoder, OutputFrame, OutputSet, RateLimitedWarning, UdpOutput, VmcEncoder
 from protocol import HeadPose
 from protocol.layout import EXPRESSION
 from tracker_server.synthetic.expressions import ExpressionScript
-
-from daemon_support import make_daemon
 
 ROOT = Path(__file__).resolve().parent.parent
 ARKIT_SIDE = re.compile(r"^[a-z][A-Za-z]+(_L|_R)?$")
@@ -81,7 +79,7 @@ def collect(socks, seconds):
         for s in socks:
             try:
                 got[s].append((time.monotonic(), s.recv(65536)))
-            except socket.timeout:
+            except TimeoutError:
                 pass
     return got
 
@@ -90,11 +88,26 @@ def collect(socks, seconds):
 def test_one_serve_drives_a_vmc_and_an_ifacialmocap_receiver_at_once():
     vmc_rx, ifm_rx = udp_receiver(), udp_receiver()
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    p = subprocess.Popen([sys.executable, "-m", "tracker_server", "serve", "--source", "synthetic:demo",
-                          "--listen", "127.0.0.1:0",
-                          "--vmc-out", f"127.0.0.1:{vmc_rx.getsockname()[1]}",
-                          "--ifm-out", f"127.0.0.1:{ifm_rx.getsockname()[1]}"],
-                         env=env, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "tracker_server",
+            "serve",
+            "--source",
+            "synthetic:demo",
+            "--listen",
+            "127.0.0.1:0",
+            "--vmc-out",
+            f"127.0.0.1:{vmc_rx.getsockname()[1]}",
+            "--ifm-out",
+            f"127.0.0.1:{ifm_rx.getsockname()[1]}",
+        ],
+        env=env,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
     try:
         # Wait for the first datagrams (the tracker calibrates first), then take 2 s.
         first = collect([vmc_rx, ifm_rx], 0.0)
@@ -150,7 +163,7 @@ def test_outputs_never_slow_the_tracker_even_when_a_receiver_hangs():
 
         def encode(self, frame):
             Hanging.calls += 1
-            time.sleep(0.5)       # a receiver (or a bug) that takes half a second per frame
+            time.sleep(0.5)  # a receiver (or a bug) that takes half a second per frame
             return b"x"
 
     daemon = make_daemon(fps=60.0)
@@ -172,7 +185,7 @@ def test_outputs_never_slow_the_tracker_even_when_a_receiver_hangs():
 
     processed, status = asyncio.run(run())
     sink.close()
-    assert processed >= 50                      # ~60 fps while the output managed 2-3 frames
+    assert processed >= 50  # ~60 fps while the output managed 2-3 frames
     assert Hanging.calls <= 4 and slow.stats.dropped >= 40
     assert status["outputs"]["test 127.0.0.1:%d" % slow.address[1]]["dropped"] >= 40
 
@@ -181,7 +194,7 @@ def test_a_dead_receiver_costs_nothing_and_failing_sends_are_reported_once(caplo
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", 0))
     port = s.getsockname()[1]
-    s.close()            # nothing listens there
+    s.close()  # nothing listens there
     out = UdpOutput("127.0.0.1", port, VmcEncoder(), min_interval=0.0)
     frame = OutputFrame(ExpressionScript(seed=2, duration=5).params(1.0), HeadPose(), 0.0)
     out.start()
@@ -190,9 +203,9 @@ def test_a_dead_receiver_costs_nothing_and_failing_sends_are_reported_once(caplo
         out.offer(frame)
     offer_time = time.perf_counter() - t0
     assert wait(lambda: out.stats.sent + out.stats.dropped == 200)
-    assert offer_time < 0.2            # handing over 200 frames, not sending them
+    assert offer_time < 0.2  # handing over 200 frames, not sending them
 
-    class Unreachable:                 # what a pulled cable or a full buffer looks like
+    class Unreachable:  # what a pulled cable or a full buffer looks like
         def sendto(self, data, addr):
             raise OSError(errno.ENETUNREACH, "Network is unreachable")
 
@@ -233,14 +246,15 @@ def test_udp_output_paces_datagrams_and_bounds_its_queue():
         clock.t += dt
 
     rx = udp_receiver()
-    out = UdpOutput("127.0.0.1", rx.getsockname()[1], IfmFrameEncoder(), min_interval=0.01,
-                    clock=clock, sleep=sleep)
+    out = UdpOutput(
+        "127.0.0.1", rx.getsockname()[1], IfmFrameEncoder(), min_interval=0.01, clock=clock, sleep=sleep
+    )
     frame = OutputFrame(ExpressionScript(seed=2, duration=5).params(1.0), HeadPose(yaw=5), 0.0)
-    for _ in range(5):               # frames arriving all at once
+    for _ in range(5):  # frames arriving all at once
         assert out.send(frame) > 0
-    assert sleeps == [pytest.approx(0.01)] * 4    # spaced, never a burst
+    assert sleeps == [pytest.approx(0.01)] * 4  # spaced, never a burst
     for _ in range(10):
-        out.offer(frame)             # not started: the queue keeps the newest two
+        out.offer(frame)  # not started: the queue keeps the newest two
     assert len(out._queue) == 2 and out.stats.dropped == 8
     out.close()
     rx.close()
@@ -251,34 +265,42 @@ def test_rate_limited_warning_reports_once_per_interval_with_the_count(caplog):
     w = RateLimitedWarning(logging.getLogger("t"), "X", interval=10, clock=lambda: t[0])
     with caplog.at_level(logging.WARNING, "t"):
         for i in range(50):
-            t[0] = i * 0.5          # 25 s of failures, twice a second
+            t[0] = i * 0.5  # 25 s of failures, twice a second
             w("down")
     msgs = [r.getMessage() for r in caplog.records]
-    assert msgs == ["X: down", "X: down (19 more like it since the last report)",
-                    "X: down (19 more like it since the last report)"]
+    assert msgs == [
+        "X: down",
+        "X: down (19 more like it since the last report)",
+        "X: down (19 more like it since the last report)",
+    ]
 
 
 def test_output_command_line_errors_are_one_line(tmp_path, monkeypatch):
     import argparse
+
     real = socket.getaddrinfo
 
-    def resolve(host, *a, **k):   # no DNS in the tests: "a.invalid" fails as a resolver would
+    def resolve(host, *a, **k):  # no DNS in the tests: "a.invalid" fails as a resolver would
         if host == "a.invalid":
             raise socket.gaierror(socket.EAI_NONAME, "Name or service not known")
         return real(host, *a, **k)
+
     monkeypatch.setattr(socket, "getaddrinfo", resolve)
 
     from interop.outputs import add_output_arguments, outputs_from_args
+
     p = argparse.ArgumentParser()
     add_output_arguments(p)
     assert outputs_from_args(p.parse_args([])) is None
-    for argv, msg in [(["--vmc-out", "127.0.0.1:0"], "bad port"),
-                      (["--ifm-out", ":49983"], "no host"),
-                      (["--vmc-out", "a.invalid"], "cannot resolve"),
-                      (["--ifm-out", "127.0.0.1", "--ifm-out", "127.0.0.1:49983"], "given twice"),
-                      (["--vts", "127.0.0.1:x"], "bad port"),
-                      (["--vmc-out", "127.0.0.1", "--map", str(tmp_path / "none.toml")], "cannot read"),
-                      (["--vts", "--vts-token", str(tmp_path)], "not a regular file")]:
+    for argv, msg in [
+        (["--vmc-out", "127.0.0.1:0"], "bad port"),
+        (["--ifm-out", ":49983"], "no host"),
+        (["--vmc-out", "a.invalid"], "cannot resolve"),
+        (["--ifm-out", "127.0.0.1", "--ifm-out", "127.0.0.1:49983"], "given twice"),
+        (["--vts", "127.0.0.1:x"], "bad port"),
+        (["--vmc-out", "127.0.0.1", "--map", str(tmp_path / "none.toml")], "cannot read"),
+        (["--vts", "--vts-token", str(tmp_path)], "not a regular file"),
+    ]:
         with pytest.raises(ValueError, match=msg) as e:
             outputs_from_args(p.parse_args(argv))
         assert "\n" not in str(e.value)
@@ -286,7 +308,10 @@ def test_output_command_line_errors_are_one_line(tmp_path, monkeypatch):
     outs = outputs_from_args(a)
     try:
         assert [o.describe() for o in outs.outputs] == [
-            "VMC 127.0.0.1:39539", "iFacialMocap 127.0.0.1:49983", "VTube Studio ws://127.0.0.1:8001"]
+            "VMC 127.0.0.1:39539",
+            "iFacialMocap 127.0.0.1:49983",
+            "VTube Studio ws://127.0.0.1:8001",
+        ]
     finally:
         outs.close()
 
@@ -312,7 +337,7 @@ def test_ifm_frame_weights_head_and_versions():
     w = bs.weights(params)
     assert shapes["jawOpen"] == round(100 * w["jawOpen"])
     assert shapes["mouthSmile_L"] == round(100 * w["mouthSmileLeft"])
-    assert shapes["eyeBlink_L"] == 0 and shapes["tongueOut"] == 0    # not observed: zero
+    assert shapes["eyeBlink_L"] == 0 and shapes["tongueOut"] == 0  # not observed: zero
     # The head Euler angles are the VMC Head bone's rotation, in degrees.
     q = bs.euler_to_quaternion(*head[:3])
     assert np.allclose(q, bs.head_rotation(pose), atol=1e-4)
@@ -330,13 +355,16 @@ def test_ifm_frame_weights_head_and_versions():
     assert ifm.IfmEncoder().encode(np.full((14, 2), np.nan), pose) is None
 
 
-@pytest.mark.parametrize("doc, msg", [
-    ({"ifacialmocap": {"version": 3}}, "must be 1"),
-    ({"ifacialmocap": {"version": True}}, "must be 1"),
-    ({"ifacialmocap": {"separator": "-"}}, "unknown key ifacialmocap.separator"),
-    ({"ifacialmocap": {"send_unobserved": "yes"}}, "must be a bool"),
-    ({"ifacialmocap": 1}, "must be a table"),
-])
+@pytest.mark.parametrize(
+    "doc, msg",
+    [
+        ({"ifacialmocap": {"version": 3}}, "must be 1"),
+        ({"ifacialmocap": {"version": True}}, "must be 1"),
+        ({"ifacialmocap": {"separator": "-"}}, "unknown key ifacialmocap.separator"),
+        ({"ifacialmocap": {"send_unobserved": "yes"}}, "must be a bool"),
+        ({"ifacialmocap": 1}, "must be a table"),
+    ],
+)
 def test_bad_ifacialmocap_tables_are_refused(doc, msg):
     with pytest.raises(bs.ConfigError, match=msg):
         bs.mapping_from_dict(doc, "m.toml")
@@ -346,9 +374,19 @@ finite_or_nan = st.one_of(st.floats(-3, 3), st.just(math.nan))
 
 
 @settings(max_examples=150, deadline=None)
-@given(arrays(np.float64, (14, 2), elements=finite_or_nan),
-       st.none() | st.builds(HeadPose, st.floats(-180, 180), st.floats(-180, 180), st.floats(-180, 180),
-                             st.floats(-3000, 3000), st.floats(-3000, 3000), st.floats(0.01, 6)))
+@given(
+    arrays(np.float64, (14, 2), elements=finite_or_nan),
+    st.none()
+    | st.builds(
+        HeadPose,
+        st.floats(-180, 180),
+        st.floats(-180, 180),
+        st.floats(-180, 180),
+        st.floats(-3000, 3000),
+        st.floats(-3000, 3000),
+        st.floats(0.01, 6),
+    ),
+)
 def test_fuzz_every_frame_encodes_to_a_receivable_datagram_or_nothing(params, pose):
     data = ifm.IfmEncoder().encode(params, pose)
     if data is None:
@@ -356,30 +394,34 @@ def test_fuzz_every_frame_encodes_to_a_receivable_datagram_or_nothing(params, po
         return
     shapes, head = read_ifm(data.decode("ascii"))
     assert all(math.isfinite(v) for v in head)
-    assert len(data) < 1472        # one Ethernet MTU
+    assert len(data) < 1472  # one Ethernet MTU
 
 
 def test_the_client_feeds_the_same_outputs_from_a_stream(tmp_path):
     from client_support import run_client
     from interop_support import stream_bytes
+
     s = tmp_path / "take.fcs"
     s.write_bytes(stream_bytes(seconds=1.5))
     rx = udp_receiver()
     box = {}
-    t = threading.Thread(target=lambda: box.update(r=run_client(
-        "--stream", s, "--no-window", "--ifm-out", f"127.0.0.1:{rx.getsockname()[1]}")))
+    t = threading.Thread(
+        target=lambda: box.update(
+            r=run_client("--stream", s, "--no-window", "--ifm-out", f"127.0.0.1:{rx.getsockname()[1]}")
+        )
+    )
     t.start()
     got = []
     end = time.monotonic() + 60
     while t.is_alive() and time.monotonic() < end:
         try:
             got.append(rx.recv(65536))
-        except socket.timeout:
+        except TimeoutError:
             pass
     t.join(5)
     rx.close()
     assert box["r"].returncode == 0, box["r"].stderr
-    assert len(got) >= 30                       # ~45 frames played at their recorded pace
+    assert len(got) >= 30  # ~45 frames played at their recorded pace
     heads = {tuple(read_ifm(d.decode())[1]) for d in got}
     assert len(heads) > 3
     bad = run_client("--stream", s, "--no-window", "--ifm-out", "127.0.0.1:99999")

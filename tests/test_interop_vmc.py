@@ -12,15 +12,15 @@ from contextlib import contextmanager
 
 import numpy as np
 import pytest
+from interop_support import calibration, frames, rewrite, stream_bytes
 from pythonosc import osc_server
 from pythonosc.dispatcher import Dispatcher
 from pythonosc.osc_bundle import OscBundle
 
 import protocol
-from interop import blendshapes as bs
 from animation_client.output import vmc
+from interop import blendshapes as bs
 from interop import vmc as vmc_core
-from interop_support import calibration, frames, rewrite, stream_bytes
 
 # ------------------------------------------------------------------ OSC bytes
 
@@ -28,26 +28,30 @@ from interop_support import calibration, frames, rewrite, stream_bytes
 def test_osc_encoding_matches_the_osc_1_0_specification_examples():
     # OSC 1.0 spec, "Examples": the float message and the mixed-argument message.
     assert vmc_core.message("/oscillator/4/frequency", 440.0) == bytes.fromhex(
-        "2f6f7363 696c6c61 746f722f 342f6672 65717565 6e637900 2c660000 43dc0000")
+        "2f6f7363 696c6c61 746f722f 342f6672 65717565 6e637900 2c660000 43dc0000"
+    )
     assert vmc_core.message("/foo", 1000, -1, "hello", 1.234, 5.678) == bytes.fromhex(
-        "2f666f6f 00000000 2c696973 66660000 000003e8 ffffffff 68656c6c 6f000000 3f9df3b6 40b5b22d")
+        "2f666f6f 00000000 2c696973 66660000 000003e8 ffffffff 68656c6c 6f000000 3f9df3b6 40b5b22d"
+    )
 
 
 # The VMC specification's messages, encoded by hand by the OSC 1.0 rules: address and
 # strings NUL-terminated and padded to 4 bytes, a ',' type-tag string, big-endian
 # 32-bit ints and IEEE floats.
 VMC_EXAMPLES = [
-    (("/VMC/Ext/Blend/Val", "Joy", 1.0),
-     b"/VMC/Ext/Blend/Val\0\0" b",sf\0" b"Joy\0" b"\x3f\x80\x00\x00"),
-    (("/VMC/Ext/Blend/Val", "mouthSmileLeft", 0.5),
-     b"/VMC/Ext/Blend/Val\0\0" b",sf\0" b"mouthSmileLeft\0\0" b"\x3f\x00\x00\x00"),
-    (("/VMC/Ext/Blend/Apply",), b"/VMC/Ext/Blend/Apply\0\0\0\0" b",\0\0\0"),
-    (("/VMC/Ext/OK", 1), b"/VMC/Ext/OK\0" b",i\0\0" b"\0\0\0\x01"),
-    (("/VMC/Ext/OK", 1, 3, 0, 1),
-     b"/VMC/Ext/OK\0" b",iiii\0\0\0" b"\0\0\0\x01" b"\0\0\0\x03" b"\0\0\0\0" b"\0\0\0\x01"),
-    (("/VMC/Ext/T", 1.5), b"/VMC/Ext/T\0\0" b",f\0\0" b"\x3f\xc0\x00\x00"),
-    (("/VMC/Ext/Bone/Pos", "Head", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0),
-     b"/VMC/Ext/Bone/Pos\0\0\0" + b",sfffffff\0\0\0" + b"Head\0\0\0\0" + b"\0" * 24 + b"\x3f\x80\0\0"),
+    (("/VMC/Ext/Blend/Val", "Joy", 1.0), b"/VMC/Ext/Blend/Val\0\0,sf\0Joy\0\x3f\x80\x00\x00"),
+    (
+        ("/VMC/Ext/Blend/Val", "mouthSmileLeft", 0.5),
+        b"/VMC/Ext/Blend/Val\0\0,sf\0mouthSmileLeft\0\0\x3f\x00\x00\x00",
+    ),
+    (("/VMC/Ext/Blend/Apply",), b"/VMC/Ext/Blend/Apply\0\0\0\0,\0\0\0"),
+    (("/VMC/Ext/OK", 1), b"/VMC/Ext/OK\0,i\0\0\0\0\0\x01"),
+    (("/VMC/Ext/OK", 1, 3, 0, 1), b"/VMC/Ext/OK\0,iiii\0\0\0\0\0\0\x01\0\0\0\x03\0\0\0\0\0\0\0\x01"),
+    (("/VMC/Ext/T", 1.5), b"/VMC/Ext/T\0\0,f\0\0\x3f\xc0\x00\x00"),
+    (
+        ("/VMC/Ext/Bone/Pos", "Head", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0),
+        b"/VMC/Ext/Bone/Pos\0\0\0" + b",sfffffff\0\0\0" + b"Head\0\0\0\0" + b"\0" * 24 + b"\x3f\x80\0\0",
+    ),
 ]
 
 
@@ -67,14 +71,16 @@ def test_frame_bundle_layout():
     elements, pos = [], 16
     while pos < len(data):
         (n,) = struct.unpack_from(">i", data, pos)
-        elements.append(data[pos + 4:pos + 4 + n])
+        elements.append(data[pos + 4 : pos + 4 + n])
         pos += 4 + n
     assert pos == len(data)
-    assert elements == [vmc_core.message("/VMC/Ext/Blend/Val", "Joy", 1.0),
-                        vmc_core.message("/VMC/Ext/Blend/Apply"),
-                        vmc_core.message("/VMC/Ext/Bone/Pos", "Head", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0),
-                        vmc_core.message("/VMC/Ext/OK", 1, 3, 0, 1),
-                        vmc_core.message("/VMC/Ext/T", 1.5)]
+    assert elements == [
+        vmc_core.message("/VMC/Ext/Blend/Val", "Joy", 1.0),
+        vmc_core.message("/VMC/Ext/Blend/Apply"),
+        vmc_core.message("/VMC/Ext/Bone/Pos", "Head", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0),
+        vmc_core.message("/VMC/Ext/OK", 1, 3, 0, 1),
+        vmc_core.message("/VMC/Ext/T", 1.5),
+    ]
 
 
 def test_template_encoder_gives_python_osc_bytes():
@@ -145,7 +151,7 @@ def f32(x):
 
 
 def test_recorded_stream_arrives_one_bundle_per_frame_with_expected_names_and_values():
-    data = stream_bytes(3.0)   # 2 s neutral hold, then expressions
+    data = stream_bytes(3.0)  # 2 s neutral hold, then expressions
     sent = frames(data)
     with receiver() as (port, rec):
         with vmc_core.VmcSender("127.0.0.1", port) as sender:
@@ -158,7 +164,11 @@ def test_recorded_stream_arrives_one_bundle_per_frame_with_expected_names_and_va
         want = bs.output_weights(pkt.params_array())
         n = len(want)
         assert [m[0] for m in msgs] == ["/VMC/Ext/Blend/Val"] * n + [
-            "/VMC/Ext/Blend/Apply", "/VMC/Ext/Bone/Pos", "/VMC/Ext/OK", "/VMC/Ext/T"]
+            "/VMC/Ext/Blend/Apply",
+            "/VMC/Ext/Bone/Pos",
+            "/VMC/Ext/OK",
+            "/VMC/Ext/T",
+        ]
         assert [a[0] for _, a in msgs[:n]] == list(want)
         assert [a[1] for _, a in msgs[:n]] == [f32(v) for v in want.values()]
         bone = msgs[n + 1][1]
@@ -191,21 +201,24 @@ def test_sink_for_the_client_cli():
 
 def test_sink_takes_the_decoders_applied_frames():
     from animation_client.playback.decoder import AppliedFrame
+
     cal = calibration()
     pk = [p for _, p in frames(stream_bytes(0.2))]
     with receiver() as (port, rec):
         sink = vmc.VmcSink(vmc_core.VmcSender("127.0.0.1", port))
         for k, p in enumerate(pk[:4]):
-            sink(AppliedFrame(p, k, 7_000_000_000 + k * 33_333, 0, 0.0), cal)   # decoder.sinks API
+            sink(AppliedFrame(p, k, 7_000_000_000 + k * 33_333, 0, 0.0), cal)  # decoder.sinks API
         sink.close()
         assert rec.wait_for(4) == 4
     assert [contents(d)[-1][1][0] for d in rec.datagrams] == pytest.approx(
-        [0.0, 0.033333, 0.066666, 0.099999], abs=1e-5)
+        [0.0, 0.033333, 0.066666, 0.099999], abs=1e-5
+    )
     assert contents(rec.datagrams[0])[-2] == ("/VMC/Ext/OK", [1, 3, 0, 1])
 
 
 def test_sink_on_the_clients_decoder_receives_a_recorded_stream():
     import animation_client.playback.decoder as decoder_mod
+
     data = stream_bytes(1.0)
     with receiver() as (port, rec):
         dec = decoder_mod.Decoder()
@@ -217,7 +230,7 @@ def test_sink_on_the_clients_decoder_receives_a_recorded_stream():
         assert dec.applied == 30 and rec.wait_for(30) == 30
     first = contents(rec.datagrams[5])
     want = bs.output_weights(frames(data)[5][1].params_array())
-    assert [a[0] for _, a in first[:len(want)]] == list(want)
+    assert [a[0] for _, a in first[: len(want)]] == list(want)
     assert contents(rec.datagrams[-1])[-1][1][0] == pytest.approx(29 / 30, abs=1e-5)
 
 
@@ -227,6 +240,7 @@ def test_sink_time_survives_the_32_bit_timestamp_wrap():
 
         def send_frame(self, params, pose, t, calibrated=True):
             self.times.append(t)
+
     sink = vmc.VmcSink(Recorder())
     pk = protocol.FramePacket.from_params(0, 0, 0, np.zeros((14, 2)))
     for t_us in (2**32 - 20_000, 2**32 - 10_000, 5_000, 15_000):
@@ -239,7 +253,10 @@ def test_tracking_flag_follows_the_markers():
     msgs = contents(vmc_core.frame_datagram(lost, None, 0.0))
     assert msgs == [("/VMC/Ext/Blend/Apply", []), ("/VMC/Ext/OK", [1, 3, 0, 0]), ("/VMC/Ext/T", [0.0])]
     quiet = bs.Mapping(arkit=False, vrm=False)
-    assert contents(vmc_core.frame_datagram(np.zeros((14, 2)), None, 0.0, quiet))[1] == ("/VMC/Ext/OK", [1, 3, 0, 1])
+    assert contents(vmc_core.frame_datagram(np.zeros((14, 2)), None, 0.0, quiet))[1] == (
+        "/VMC/Ext/OK",
+        [1, 3, 0, 1],
+    )
 
 
 def test_sink_rejects_bad_arguments(tmp_path):
@@ -253,10 +270,15 @@ def test_sink_rejects_bad_arguments(tmp_path):
         vmc.make_vmc_sink(ap.parse_args(["--vmc-out", "127.0.0.1:39539", "--vmc-map", str(bad)]))
 
 
-@pytest.mark.parametrize("text, expected", [
-    ("127.0.0.1:39539", ("127.0.0.1", 39539)), ("localhost", ("localhost", 39539)),
-    ("[::1]:9000", ("::1", 9000)), ("192.168.1.20:39540", ("192.168.1.20", 39540)),
-])
+@pytest.mark.parametrize(
+    "text, expected",
+    [
+        ("127.0.0.1:39539", ("127.0.0.1", 39539)),
+        ("localhost", ("localhost", 39539)),
+        ("[::1]:9000", ("::1", 9000)),
+        ("192.168.1.20:39540", ("192.168.1.20", 39540)),
+    ],
+)
 def test_host_port(text, expected):
     assert vmc_core.parse_host_port(text) == expected
 
@@ -300,6 +322,7 @@ def timed_sender(port, clock, **kw):
         n = real(data)
         s.times.append(clock())
         return n
+
     s.send_datagram = send
     return s
 
@@ -307,7 +330,7 @@ def timed_sender(port, clock, **kw):
 def test_sender_never_bursts(sink_socket):
     clock = FakeClock()
     s = timed_sender(sink_socket, clock, min_interval=0.01)
-    for _ in range(10):   # ten frames handed over at the same instant
+    for _ in range(10):  # ten frames handed over at the same instant
         s.send_frame(np.zeros((14, 2)), None, 0.0)
     s.close()
     gaps = np.diff(s.times)
@@ -335,14 +358,13 @@ def test_replay_follows_record_timestamps_and_recovers_from_a_stall(sink_socket)
     at = 12 + sum(12 + len(r.data) for _, r in zip(range(21), recs))  # before frame 20
     clock = FakeClock()
     s = timed_sender(sink_socket, clock)
-    st = vmc.run_vmc_out(StallingReader(data, clock, at, 3.0), s, speed=2.0, clock=clock,
-                         sleep=clock.sleep)
+    st = vmc.run_vmc_out(StallingReader(data, clock, at, 3.0), s, speed=2.0, clock=clock, sleep=clock.sleep)
     s.close()
     assert st.frames == 60 and st.reanchors == 1
     gaps = np.diff(s.times)
-    assert np.allclose(gaps[:19], 1 / 60, atol=1e-6)       # 30 fps at speed 2
-    assert gaps[19] == pytest.approx(3.0, abs=0.02)         # the stall itself
-    assert np.allclose(gaps[20:], 1 / 60, atol=1e-6)       # no catch-up burst after it
+    assert np.allclose(gaps[:19], 1 / 60, atol=1e-6)  # 30 fps at speed 2
+    assert gaps[19] == pytest.approx(3.0, abs=0.02)  # the stall itself
+    assert np.allclose(gaps[20:], 1 / 60, atol=1e-6)  # no catch-up burst after it
 
 
 def test_replay_skips_frames_before_any_calibration_and_bad_packets(sink_socket):
@@ -374,6 +396,7 @@ def test_standalone_command_replays_a_file(tmp_path, capsys):
 
 def test_standalone_command_plays_a_fap_file(tmp_path):
     from protocol.fap import stream_to_fap
+
     out = io.StringIO()
     stream_to_fap(io.BytesIO(stream_bytes(1.0)), out, name="t")
     p = tmp_path / "t.fap"
@@ -385,20 +408,29 @@ def test_standalone_command_plays_a_fap_file(tmp_path):
     assert "/VMC/Ext/Bone/Pos" in names
 
 
-@pytest.mark.parametrize("argv, match", [
-    (["--stream", "{missing}", "--vmc-out", "127.0.0.1:9"], "cannot read .*missing"),
-    (["--stream", "{good}", "--vmc-out", "127.0.0.1:0"], "bad port"),
-    (["--stream", "{good}", "--vmc-out", "no-such-host.invalid:9"], "cannot resolve"),
-    (["--stream", "{good}", "--vmc-out", "127.0.0.1:9", "--map", "{badmap}"], "invalid TOML"),
-    (["--stream", "{cut}", "--vmc-out", "127.0.0.1:9"], r"stream truncated .*sent 14 frames"),
-    (["--stream", "{notstream}", "--vmc-out", "127.0.0.1:9"], "bad magic"),
-    (["--fap", "{badfap}", "--vmc-out", "127.0.0.1:9"], "line 2: mask has 3 entries"),
-])
+@pytest.mark.parametrize(
+    "argv, match",
+    [
+        (["--stream", "{missing}", "--vmc-out", "127.0.0.1:9"], "cannot read .*missing"),
+        (["--stream", "{good}", "--vmc-out", "127.0.0.1:0"], "bad port"),
+        (["--stream", "{good}", "--vmc-out", "no-such-host.invalid:9"], "cannot resolve"),
+        (["--stream", "{good}", "--vmc-out", "127.0.0.1:9", "--map", "{badmap}"], "invalid TOML"),
+        (["--stream", "{cut}", "--vmc-out", "127.0.0.1:9"], r"stream truncated .*sent 14 frames"),
+        (["--stream", "{notstream}", "--vmc-out", "127.0.0.1:9"], "bad magic"),
+        (["--fap", "{badfap}", "--vmc-out", "127.0.0.1:9"], "line 2: mask has 3 entries"),
+    ],
+)
 def test_standalone_command_errors_are_one_line(tmp_path, capsys, argv, match):
     good = tmp_path / "good"
     good.write_bytes(stream_bytes(0.5))
-    files = {"missing": tmp_path / "missing", "good": good, "badmap": tmp_path / "m.toml",
-             "cut": tmp_path / "cut", "notstream": tmp_path / "ns", "badfap": tmp_path / "b.fap"}
+    files = {
+        "missing": tmp_path / "missing",
+        "good": good,
+        "badmap": tmp_path / "m.toml",
+        "cut": tmp_path / "cut",
+        "notstream": tmp_path / "ns",
+        "badfap": tmp_path / "b.fap",
+    }
     files["badmap"].write_text("[shapes\n")
     files["cut"].write_bytes(good.read_bytes()[:-5])
     files["notstream"].write_bytes(b"hello, this is not a stream")
@@ -408,14 +440,16 @@ def test_standalone_command_errors_are_one_line(tmp_path, capsys, argv, match):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "Traceback" not in err
     import re
+
     assert re.search(match, err), err
 
 
 def test_without_python_osc_the_cli_still_parses_and_says_what_to_install(monkeypatch, capsys):
     import sys
+
     for name in [m for m in sys.modules if m == "pythonosc" or m.startswith("pythonosc.")]:
         monkeypatch.delitem(sys.modules, name)
-    monkeypatch.setitem(sys.modules, "pythonosc", None)   # import pythonosc -> ImportError
+    monkeypatch.setitem(sys.modules, "pythonosc", None)  # import pythonosc -> ImportError
     ap = argparse.ArgumentParser()
     vmc.add_vmc_arguments(ap)
     args = ap.parse_args(["--vmc-out", "127.0.0.1:39539"])

@@ -27,10 +27,29 @@ from interop.outputs import OutputFrame
 from protocol import HeadPose
 from tracker_server.synthetic.expressions import ExpressionScript
 
-KNOWN_PARAMETERS = {"FacePositionX", "FacePositionY", "FacePositionZ", "FaceAngleX", "FaceAngleY",
-                    "FaceAngleZ", "MouthSmile", "MouthOpen", "Brows", "TongueOut", "EyeOpenLeft",
-                    "EyeOpenRight", "EyeLeftX", "EyeLeftY", "EyeRightX", "EyeRightY", "CheekPuff",
-                    "FaceAngry", "BrowLeftY", "BrowRightY", "MouthX"}
+KNOWN_PARAMETERS = {
+    "FacePositionX",
+    "FacePositionY",
+    "FacePositionZ",
+    "FaceAngleX",
+    "FaceAngleY",
+    "FaceAngleZ",
+    "MouthSmile",
+    "MouthOpen",
+    "Brows",
+    "TongueOut",
+    "EyeOpenLeft",
+    "EyeOpenRight",
+    "EyeLeftX",
+    "EyeLeftY",
+    "EyeRightX",
+    "EyeRightY",
+    "CheekPuff",
+    "FaceAngry",
+    "BrowLeftY",
+    "BrowRightY",
+    "MouthX",
+}
 
 
 def check_request(msg: dict) -> None:
@@ -63,9 +82,16 @@ def check_request(msg: dict) -> None:
 
 
 def response(req, kind, data=None):
-    return json.dumps({"apiName": "VTubeStudioPublicAPI", "apiVersion": "1.0",
-                       "timestamp": int(time.time() * 1000), "requestID": req["requestID"],
-                       "messageType": kind, "data": data or {}})
+    return json.dumps(
+        {
+            "apiName": "VTubeStudioPublicAPI",
+            "apiVersion": "1.0",
+            "timestamp": int(time.time() * 1000),
+            "requestID": req["requestID"],
+            "messageType": kind,
+            "data": data or {},
+        }
+    )
 
 
 class StandInVts:
@@ -76,10 +102,10 @@ class StandInVts:
         self.revoke_first_token = revoke_first_token
         self.tokens: list[str] = []
         self.connections = 0
-        self.log: list[tuple[int, str]] = []          # (connection, messageType)
+        self.log: list[tuple[int, str]] = []  # (connection, messageType)
         self.injections: list[tuple[float, dict]] = []
         self.errors: list[str] = []
-        self.drop_after: int | None = None           # close the connection after N injections
+        self.drop_after: int | None = None  # close the connection after N injections
         self._ws = set()
 
     async def handler(self, ws):
@@ -98,19 +124,28 @@ class StandInVts:
                 self.log.append((conn, kind))
                 if kind == "AuthenticationTokenRequest":
                     if self.deny:
-                        await ws.send(response(req, "APIError", {
-                            "errorID": 50, "message": "User has denied API access for your plugin."}))
+                        await ws.send(
+                            response(
+                                req,
+                                "APIError",
+                                {"errorID": 50, "message": "User has denied API access for your plugin."},
+                            )
+                        )
                         continue
                     tok = f"token-{len(self.tokens)}"
                     self.tokens.append(tok)
-                    await ws.send(response(req, "AuthenticationTokenResponse",
-                                           {"authenticationToken": tok}))
+                    await ws.send(response(req, "AuthenticationTokenResponse", {"authenticationToken": tok}))
                 elif kind == "AuthenticationRequest":
                     tok = req["data"]["authenticationToken"]
                     ok = tok in self.tokens and not (self.revoke_first_token and tok == "token-0")
                     authed = ok
-                    await ws.send(response(req, "AuthenticationResponse", {
-                        "authenticated": ok, "reason": "Token valid." if ok else "Token invalid."}))
+                    await ws.send(
+                        response(
+                            req,
+                            "AuthenticationResponse",
+                            {"authenticated": ok, "reason": "Token valid." if ok else "Token invalid."},
+                        )
+                    )
                 elif kind == "InjectParameterDataRequest":
                     if not authed:
                         self.errors.append("injection before authentication")
@@ -122,7 +157,7 @@ class StandInVts:
                         self.drop_after = None
                         await ws.close()
                         return
-        except Exception:   # connection closed by the plugin
+        except Exception:  # connection closed by the plugin
             pass
 
 
@@ -158,8 +193,12 @@ def frames(n, fps=30.0):
     script = ExpressionScript(seed=4, duration=n / fps + 3)
     for i in range(n):
         t = 1 + i / fps
-        yield OutputFrame(script.params(t), HeadPose(yaw=10 * np.sin(t), pitch=3.0, roll=-2.0,
-                                                     x=20.0, y=-10.0, scale=1.05), i / fps, (640, 480))
+        yield OutputFrame(
+            script.params(t),
+            HeadPose(yaw=10 * np.sin(t), pitch=3.0, roll=-2.0, x=20.0, y=-10.0, scale=1.05),
+            i / fps,
+            (640, 480),
+        )
 
 
 def feed(out, n, fps=30.0):
@@ -201,14 +240,35 @@ def test_token_request_authentication_injection_at_frame_rate_and_reconnect(tmp_
             assert times[-1] - times[0] > 0.6 * elapsed
             first = sim.injections[0][1]
             ids = [v["id"] for v in first["parameterValues"]]
-            assert {"FaceAngleX", "FaceAngleY", "FaceAngleZ", "MouthOpen", "MouthSmile",
-                    "Brows", "BrowLeftY", "BrowRightY", "MouthX", "FacePositionX"} <= set(ids)
+            assert {
+                "FaceAngleX",
+                "FaceAngleY",
+                "FaceAngleZ",
+                "MouthOpen",
+                "MouthSmile",
+                "Brows",
+                "BrowLeftY",
+                "BrowRightY",
+                "MouthX",
+                "FacePositionX",
+            } <= set(ids)
             assert first["faceFound"] is True
-            opens = {v["id"]: v["value"] for _, d in sim.injections for v in d["parameterValues"]
-                     if v["id"] == "MouthOpen"}
-            assert opens   # and the values move with the performer:
-            assert len({round(d["parameterValues"][ids.index("MouthOpen")]["value"], 3)
-                        for _, d in sim.injections}) > 3
+            opens = {
+                v["id"]: v["value"]
+                for _, d in sim.injections
+                for v in d["parameterValues"]
+                if v["id"] == "MouthOpen"
+            }
+            assert opens  # and the values move with the performer:
+            assert (
+                len(
+                    {
+                        round(d["parameterValues"][ids.index("MouthOpen")]["value"], 3)
+                        for _, d in sim.injections
+                    }
+                )
+                > 3
+            )
             # The server drops the connection: the plugin reconnects and re-authenticates
             # with the stored token, without asking the user again.
             sim.drop_after = len(sim.injections) + 3
@@ -229,7 +289,7 @@ def test_token_request_authentication_injection_at_frame_rate_and_reconnect(tmp_
 
 def test_a_stored_token_is_used_and_a_revoked_one_is_replaced_once(tmp_path):
     sim = StandInVts(revoke_first_token=True)
-    sim.tokens.append("token-0")            # VTS had granted it once; the user revoked it since
+    sim.tokens.append("token-0")  # VTS had granted it once; the user revoked it since
     token_file = tmp_path / "t.json"
     with ServerThread(sim) as srv:
         vts.save_token(token_file, f"127.0.0.1:{srv.port}", "token-0")
@@ -237,8 +297,11 @@ def test_a_stored_token_is_used_and_a_revoked_one_is_replaced_once(tmp_path):
         out.start()
         try:
             assert wait_for(lambda: out.session.state == "ready")
-            assert [k for _, k in sim.log] == ["AuthenticationRequest", "AuthenticationTokenRequest",
-                                               "AuthenticationRequest"]
+            assert [k for _, k in sim.log] == [
+                "AuthenticationRequest",
+                "AuthenticationTokenRequest",
+                "AuthenticationRequest",
+            ]
             assert json.loads(token_file.read_text())[f"127.0.0.1:{srv.port}"] == "token-1"
         finally:
             out.close()
@@ -256,9 +319,9 @@ def test_a_denied_plugin_stops_asking_and_never_blocks_the_caller(tmp_path, capl
             t0 = time.perf_counter()
             for f in frames(50):
                 out.offer(f)
-            assert time.perf_counter() - t0 < 0.5   # a hand-over, not a send
+            assert time.perf_counter() - t0 < 0.5  # a hand-over, not a send
             time.sleep(0.4)
-            assert sim.connections == 1 and sim.injections == []   # no pop-up storm
+            assert sim.connections == 1 and sim.injections == []  # no pop-up storm
             assert any("denied" in r.getMessage() for r in caplog.records)
             assert not (tmp_path / "t.json").exists()
         finally:
@@ -267,10 +330,11 @@ def test_a_denied_plugin_stops_asking_and_never_blocks_the_caller(tmp_path, capl
 
 def test_no_vts_running_is_retried_quietly_and_frames_never_wait(tmp_path, caplog):
     import socket
+
     s = socket.socket()
     s.bind(("127.0.0.1", 0))
     port = s.getsockname()[1]
-    s.close()   # nothing listens there
+    s.close()  # nothing listens there
     out = vts.VtsOutput("127.0.0.1", port, token_path=tmp_path / "t.json", retry=0.02, retry_max=0.05)
     with caplog.at_level(logging.WARNING, "interop.vts"):
         out.start()
@@ -283,7 +347,7 @@ def test_no_vts_running_is_retried_quietly_and_frames_never_wait(tmp_path, caplo
         finally:
             out.close()
     warnings = [r for r in caplog.records if "cannot connect" in r.getMessage()]
-    assert len(warnings) == 1   # rate-limited: one line per 10 s, however often it retries
+    assert len(warnings) == 1  # rate-limited: one line per 10 s, however often it retries
 
 
 # ------------------------------------------------------------------ the pure parts
@@ -299,13 +363,20 @@ def test_session_caps_unanswered_injections_and_reads_errors():
     assert sum(m is not None for m in sent) == vts.MAX_IN_FLIGHT and s.skipped == 3
     s.received(json.dumps({"messageType": "InjectParameterDataResponse", "requestID": "facecast-1"}))
     assert s.inject(vals, True) is not None
-    assert s.inject([], True) is None            # nothing computed: nothing sent
+    assert s.inject([], True) is None  # nothing computed: nothing sent
     for junk in ("not json", "[]", json.dumps({"data": 1}), b"\xff\xfe"):
         assert s.received(junk) == []
     assert all(k == "error" for k, _ in s.events if k != "ready")
     s.events.clear()
-    s.received(json.dumps({"messageType": "APIError", "requestID": "facecast-9",
-                           "data": {"errorID": 453, "message": "Parameter MouthX is controlled by X"}}))
+    s.received(
+        json.dumps(
+            {
+                "messageType": "APIError",
+                "requestID": "facecast-9",
+                "data": {"errorID": 453, "message": "Parameter MouthX is controlled by X"},
+            }
+        )
+    )
     assert s.events == [("error", "VTube Studio error 453: Parameter MouthX is controlled by X")]
 
 
@@ -317,35 +388,44 @@ def test_parameter_table_defaults_signs_and_toml_tuning(tmp_path):
     left, down, tilt = bs.performer_angles(pose)
     assert vals["FaceAngleX"] == pytest.approx(left) and vals["FaceAngleY"] == pytest.approx(-down)
     assert vals["FaceAngleZ"] == pytest.approx(tilt)
-    assert vals["FacePositionX"] == pytest.approx(10 * 32 / 320) and vals["FacePositionY"] == pytest.approx(-1.0)
+    assert vals["FacePositionX"] == pytest.approx(10 * 32 / 320) and vals["FacePositionY"] == pytest.approx(
+        -1.0
+    )
     assert vals["FacePositionZ"] == pytest.approx(1.0)
     assert all(0 <= vals[k] <= 1 for k in ("MouthOpen", "MouthSmile", "Brows", "BrowLeftY", "BrowRightY"))
-    neutral = {v["id"]: v["value"] for v in
-               vts.parameter_values(np.zeros((14, 2)), None, m)}
-    assert "FaceAngleX" not in neutral               # no head pose: not sent, VTS keeps its own
+    neutral = {v["id"]: v["value"] for v in vts.parameter_values(np.zeros((14, 2)), None, m)}
+    assert "FaceAngleX" not in neutral  # no head pose: not sent, VTS keeps its own
     assert neutral["MouthSmile"] == 0.5 and neutral["MouthOpen"] == 0 and neutral["Brows"] == 0.5
     p = tmp_path / "m.toml"
-    p.write_text('[vts.parameters.FaceAngleX]\ngain = -2.0\nmax = 10\n'
-                 '[vts.parameters.MouthX]\nenabled = false\n'
-                 '[vts.parameters.CheekPuff]\nsource = "mouthPucker"\nmin = 0\nmax = 1\n')
+    p.write_text(
+        "[vts.parameters.FaceAngleX]\ngain = -2.0\nmax = 10\n"
+        "[vts.parameters.MouthX]\nenabled = false\n"
+        '[vts.parameters.CheekPuff]\nsource = "mouthPucker"\nmin = 0\nmax = 1\n'
+    )
     tuned = bs.load_mapping(p)
     tv = {v["id"]: v["value"] for v in vts.parameter_values(script.params(2.0), pose, tuned)}
     assert tv["FaceAngleX"] == pytest.approx(min(max(-2 * left, -90), 10))
-    assert tv["FaceAngleY"] == vals["FaceAngleY"]   # untouched parameters keep their defaults
+    assert tv["FaceAngleY"] == vals["FaceAngleY"]  # untouched parameters keep their defaults
     assert "MouthX" not in tv and 0 <= tv["CheekPuff"] <= 1
 
 
-@pytest.mark.parametrize("text, msg", [
-    ('[vts.parameters.FaceAngleQ]\ngain = 1\n', "not a VTube Studio default input parameter"),
-    ('[vts.parameters.faceanglex]\ngain = 1\n', "did you mean FaceAngleX"),
-    ('[vts.parameters.MouthOpen]\nsource = "eyes"\n', "is not a facecast quantity"),
-    ('[vts.parameters.MouthOpen]\nmin = 2\nmax = 1\n', "needs min < max"),
-    ('[vts.parameters.MouthOpen]\ngain = "big"\n', "must be a number"),
-    ('[vts.parameters.MouthOpen]\ngain = inf\n', "must be a number"),
-    ('[vts.parameters.MouthOpen]\nweight = 1\n', r"unknown key vts\.parameters\.MouthOpen\.weight; expected one of source"),
-    ('[vts]\nport = 8001\n', "unknown key vts.port"),
-    ('vts = 3\n', "'vts' must be a table"),
-])
+@pytest.mark.parametrize(
+    "text, msg",
+    [
+        ("[vts.parameters.FaceAngleQ]\ngain = 1\n", "not a VTube Studio default input parameter"),
+        ("[vts.parameters.faceanglex]\ngain = 1\n", "did you mean FaceAngleX"),
+        ('[vts.parameters.MouthOpen]\nsource = "eyes"\n', "is not a facecast quantity"),
+        ("[vts.parameters.MouthOpen]\nmin = 2\nmax = 1\n", "needs min < max"),
+        ('[vts.parameters.MouthOpen]\ngain = "big"\n', "must be a number"),
+        ("[vts.parameters.MouthOpen]\ngain = inf\n", "must be a number"),
+        (
+            "[vts.parameters.MouthOpen]\nweight = 1\n",
+            r"unknown key vts\.parameters\.MouthOpen\.weight; expected one of source",
+        ),
+        ("[vts]\nport = 8001\n", "unknown key vts.port"),
+        ("vts = 3\n", "'vts' must be a table"),
+    ],
+)
 def test_bad_vts_tables_are_one_line_errors_naming_the_key(tmp_path, text, msg):
     p = tmp_path / "m.toml"
     p.write_text(text)
@@ -361,7 +441,7 @@ def test_token_file_is_private_replaced_whole_and_not_a_device(tmp_path):
     assert vts.load_token(p, "a:1") == "x" and vts.load_token(p, "b:2") == "y"
     vts.save_token(p, "a:1", None)
     assert vts.load_token(p, "a:1") is None and vts.load_token(p, "b:2") == "y"
-    assert sorted(x.name for x in p.parent.iterdir()) == ["tokens.json"]   # no temporary left
+    assert sorted(x.name for x in p.parent.iterdir()) == ["tokens.json"]  # no temporary left
     if os.name == "posix":
         assert stat.S_IMODE(p.stat().st_mode) == 0o600
     p.write_text("{broken")
@@ -370,10 +450,13 @@ def test_token_file_is_private_replaced_whole_and_not_a_device(tmp_path):
         vts.save_token(tmp_path, "a:1", "x")
 
 
-@pytest.mark.parametrize("platform, env, expect", [
-    ("win32", {"APPDATA": r"C:\Users\ann\AppData\Roaming"}, r"C:\Users\ann\AppData\Roaming/facecast"),
-    ("linux", {"XDG_CONFIG_HOME": "/home/ann/.cfg"}, "/home/ann/.cfg/facecast"),
-])
+@pytest.mark.parametrize(
+    "platform, env, expect",
+    [
+        ("win32", {"APPDATA": r"C:\Users\ann\AppData\Roaming"}, r"C:\Users\ann\AppData\Roaming/facecast"),
+        ("linux", {"XDG_CONFIG_HOME": "/home/ann/.cfg"}, "/home/ann/.cfg/facecast"),
+    ],
+)
 def test_token_folder_follows_the_platform(platform, env, expect):
     assert str(vts.config_dir(platform, env)).replace("\\", "/") == expect.replace("\\", "/")
     assert vts.config_dir("darwin", {}).parts[-3:] == ("Library", "Application Support", "facecast")
@@ -384,19 +467,38 @@ def test_token_folder_follows_the_platform(platform, env, expect):
 from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-json_values = st.recursive(st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False)
-                           | st.text(max_size=20),
-                           lambda inner: st.lists(inner, max_size=4)
-                           | st.dictionaries(st.text(max_size=12), inner, max_size=4), max_leaves=12)
-message_types = st.sampled_from(["AuthenticationTokenResponse", "AuthenticationResponse", "APIError",
-                                 "InjectParameterDataResponse", "APIStateResponse", "Other"])
+json_values = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False) | st.text(max_size=20),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=12), inner, max_size=4),
+    max_leaves=12,
+)
+message_types = st.sampled_from(
+    [
+        "AuthenticationTokenResponse",
+        "AuthenticationResponse",
+        "APIError",
+        "InjectParameterDataResponse",
+        "APIStateResponse",
+        "Other",
+    ]
+)
 
 
 @settings(max_examples=150, deadline=None)
-@given(st.one_of(st.text(max_size=200), st.binary(max_size=200), json_values.map(json.dumps),
-                 st.builds(lambda k, d, r: json.dumps({"messageType": k, "data": d, "requestID": r}),
-                           message_types, json_values, json_values)),
-       st.sampled_from([None, "tok"]))
+@given(
+    st.one_of(
+        st.text(max_size=200),
+        st.binary(max_size=200),
+        json_values.map(json.dumps),
+        st.builds(
+            lambda k, d, r: json.dumps({"messageType": k, "data": d, "requestID": r}),
+            message_types,
+            json_values,
+            json_values,
+        ),
+    ),
+    st.sampled_from([None, "tok"]),
+)
 def test_fuzz_anything_vts_sends_is_handled_without_raising(text, token):
     s = vts.VtsSession(token)
     s.opened()
@@ -411,8 +513,11 @@ def test_fuzz_anything_vts_sends_is_handled_without_raising(text, token):
 
 
 @settings(max_examples=100, deadline=None)
-@given(st.dictionaries(st.sampled_from(["vts", "ifacialmocap", "options", "head", "shapes", "x"]),
-                       json_values, max_size=3))
+@given(
+    st.dictionaries(
+        st.sampled_from(["vts", "ifacialmocap", "options", "head", "shapes", "x"]), json_values, max_size=3
+    )
+)
 def test_fuzz_mapping_documents_give_a_mapping_or_a_config_error(doc):
     try:
         m = bs.mapping_from_dict(doc, "fuzz.toml")
@@ -428,15 +533,31 @@ def test_serve_drives_vtube_studio_with_the_tracked_performer(tmp_path):
     import subprocess
     import sys
     from pathlib import Path
+
     root = Path(__file__).resolve().parent.parent
     sim = StandInVts()
     token_file = tmp_path / "token.json"
     with ServerThread(sim) as srv:
-        p = subprocess.Popen([sys.executable, "-m", "tracker_server", "serve", "--source", "synthetic:demo",
-                              "--listen", "127.0.0.1:0", "--vts", f"127.0.0.1:{srv.port}",
-                              "--vts-token", str(token_file)],
-                             env=dict(os.environ, PYTHONPATH=str(root)), stderr=subprocess.PIPE,
-                             text=True, cwd=root)
+        p = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "tracker_server",
+                "serve",
+                "--source",
+                "synthetic:demo",
+                "--listen",
+                "127.0.0.1:0",
+                "--vts",
+                f"127.0.0.1:{srv.port}",
+                "--vts-token",
+                str(token_file),
+            ],
+            env=dict(os.environ, PYTHONPATH=str(root)),
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=root,
+        )
         try:
             assert wait_for(lambda: len(sim.injections) >= 30, timeout=60)
         finally:
@@ -450,19 +571,23 @@ def test_serve_drives_vtube_studio_with_the_tracked_performer(tmp_path):
     assert rc == 0 and "Traceback" not in err
     assert "click 'Allow'" in err and "authenticated; injecting parameters" in err
     assert sim.errors == [] and json.loads(token_file.read_text())
-    angles = {round(v["value"], 2) for _, d in sim.injections for v in d["parameterValues"]
-              if v["id"] == "FaceAngleX"}
-    assert len(angles) > 3      # the tracked head turns the model
+    angles = {
+        round(v["value"], 2)
+        for _, d in sim.injections
+        for v in d["parameterValues"]
+        if v["id"] == "FaceAngleX"
+    }
+    assert len(angles) > 3  # the tracked head turns the model
     gaps = np.diff([t for t, _ in sim.injections[:30]])
-    assert np.median(gaps) > 0.015   # at the 30 fps frame rate, not in bursts
+    assert np.median(gaps) > 0.015  # at the 30 fps frame rate, not in bursts
 
 
 def test_the_user_is_told_to_click_allow_while_the_pop_up_shows(tmp_path, caplog):
     class SlowUser(StandInVts):
         async def handler(self, ws):
             self.connections += 1
-            await ws.recv()            # the token request; the user has not clicked yet
-            await ws.wait_closed()     # until the plugin goes
+            await ws.recv()  # the token request; the user has not clicked yet
+            await ws.wait_closed()  # until the plugin goes
 
     sim = SlowUser()
     with ServerThread(sim) as srv:
@@ -470,8 +595,9 @@ def test_the_user_is_told_to_click_allow_while_the_pop_up_shows(tmp_path, caplog
         with caplog.at_level(logging.WARNING, "interop.vts"):
             out.start()
             try:
-                assert wait_for(lambda: any("click 'Allow'" in r.getMessage() for r in caplog.records),
-                                timeout=3)
+                assert wait_for(
+                    lambda: any("click 'Allow'" in r.getMessage() for r in caplog.records), timeout=3
+                )
                 assert out.status()["state"] == "requesting token"
             finally:
                 out.close()

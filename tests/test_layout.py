@@ -9,9 +9,9 @@ def test_normalise_divides_by_maxima_and_clamps():
     m = FaceMetrics.from_neutral(NEUTRAL)
     mx = m.maxima()
     moved = NEUTRAL.copy()
-    moved[13, 1] += mx[13, 1] / 2          # bottom lip half-way down
-    moved[10, 0] -= mx[10, 0] * 3          # left corner far out: clamps
-    moved[4, 1] -= mx[4, 1] * 0.25         # inner brow up
+    moved[13, 1] += mx[13, 1] / 2  # bottom lip half-way down
+    moved[10, 0] -= mx[10, 0] * 3  # left corner far out: clamps
+    moved[4, 1] -= mx[4, 1] * 0.25  # inner brow up
     p = normalise(moved, NEUTRAL, mx)
     assert p[13].tolist() == [0.0, 0.5]
     assert p[10].tolist() == [-1.0, 0.0]

@@ -9,9 +9,8 @@ import threading
 
 import pytest
 
+from tests.client_support import jaw, neutral_params, run_client, write_stream
 from tracker_server.safe_output import PendingOutput, check_distinct
-
-from tests.client_support import run_client, write_stream, jaw, neutral_params
 
 
 def _write(p: PendingOutput, data: bytes) -> None:
@@ -34,7 +33,7 @@ def test_a_regular_file_is_replaced_only_on_commit(tmp_path):
 def test_a_character_device_is_written_in_place_not_replaced(tmp_path):
     dev = tmp_path / "null"
     try:
-        os.mknod(dev, stat.S_IFCHR | 0o666, os.makedev(1, 3))   # a private /dev/null
+        os.mknod(dev, stat.S_IFCHR | 0o666, os.makedev(1, 3))  # a private /dev/null
     except (PermissionError, OSError) as e:
         pytest.skip(f"cannot make a device node here: {e}")
     p = PendingOutput(dev)
@@ -42,7 +41,7 @@ def test_a_character_device_is_written_in_place_not_replaced(tmp_path):
     _write(p, b"x" * 1000)
     p.discard()
     assert stat.S_ISCHR(os.stat(dev).st_mode)
-    assert os.listdir(tmp_path) == ["null"]   # no temporary file left beside it
+    assert os.listdir(tmp_path) == ["null"]  # no temporary file left beside it
 
 
 def test_a_fifo_with_a_reader_is_written_in_place(tmp_path):
@@ -54,7 +53,7 @@ def test_a_fifo_with_a_reader_is_written_in_place(tmp_path):
     p = PendingOutput(fifo, private=True)
     _write(p, b"FCSTREAM records")
     reader.join(5)
-    if reader.is_alive():   # nothing was written into the pipe: release the reader
+    if reader.is_alive():  # nothing was written into the pipe: release the reader
         os.close(os.open(fifo, os.O_WRONLY | os.O_NONBLOCK))
     assert got == [b"FCSTREAM records"]
     assert stat.S_ISFIFO(os.stat(fifo).st_mode)
@@ -116,8 +115,9 @@ def test_dump_onto_a_full_disk_is_a_one_line_error(tmp_path):
 
 
 def test_a_key_file_that_never_ends_is_refused_not_read_forever(tmp_path):
-    from tracker_server.cli import serve as serve_command
     from tracker_server.cli import UserError
+    from tracker_server.cli import serve as serve_command
+
     big = tmp_path / "video.avi"
     big.write_bytes(b"\0" * 100_000)
     with pytest.raises(UserError, match="not a key file"):
@@ -125,6 +125,5 @@ def test_a_key_file_that_never_ends_is_refused_not_read_forever(tmp_path):
     if os.path.exists("/dev/zero"):
         with pytest.raises(UserError, match="not a key file"):
             serve_command.read_psk(__import__("pathlib").Path("/dev/zero"))
-    r = run_client("--connect", "127.0.0.1:9", "--psk-file", "/dev/zero", "--no-window",
-                   timeout=60)
+    r = run_client("--connect", "127.0.0.1:9", "--psk-file", "/dev/zero", "--no-window", timeout=60)
     assert r.returncode == 2 and "not a key file" in r.stderr and "Traceback" not in r.stderr

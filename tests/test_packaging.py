@@ -23,7 +23,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-
 from tracker_support import draw, face_points, posed
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -79,19 +78,40 @@ def test_the_installed_wheel_runs_its_commands_and_tracks_a_video(built, tmp_pat
     venv = tmp_path / "fresh"
     run([sys.executable, "-m", "venv", "--without-pip", venv])
     py = venv / ("Scripts/python.exe" if os.name == "nt" else "bin/python")
-    fresh_site = Path(run([py, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"])
-                      .stdout.strip())
+    fresh_site = Path(
+        run([py, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"]).stdout.strip()
+    )
     # Dependencies only: this environment's site-packages as a plain path.
     (fresh_site / "borrowed_dependencies.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
-    run([sys.executable, "-m", "pip", "--python", py, "install", "--no-deps", "--no-index",
-         "--disable-pip-version-check", "-q", wheel])
+    run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "--python",
+            py,
+            "install",
+            "--no-deps",
+            "--no-index",
+            "--disable-pip-version-check",
+            "-q",
+            wheel,
+        ]
+    )
     work = tmp_path / "elsewhere"
     work.mkdir()
-    where = run([py, "-c", "import json, interop, tracker_server, animation_client, protocol; "
-                 "print(json.dumps([m.__file__ for m in (interop, tracker_server, animation_client, "
-                 "protocol)]))"], cwd=work)
+    where = run(
+        [
+            py,
+            "-c",
+            "import json, interop, tracker_server, animation_client, protocol; "
+            "print(json.dumps([m.__file__ for m in (interop, tracker_server, animation_client, "
+            "protocol)]))",
+        ],
+        cwd=work,
+    )
     for f in json.loads(where.stdout):
-        assert Path(f).is_relative_to(venv), f   # from the wheel, not the source tree
+        assert Path(f).is_relative_to(venv), f  # from the wheel, not the source tree
     bindir = py.parent
     for cmd in ("tracker-server", "animation-client"):
         exe = bindir / (cmd + (".exe" if os.name == "nt" else ""))

@@ -11,10 +11,25 @@ import pytest
 import protocol
 from protocol import ErrorCode, frame_message
 from protocol.auth import derive_connection_key, handshake_proof
-from protocol.connection import (ByeReceived, CalibrationReceived, ClientSession, Close,
-                                 Established, ErrorReceived, Failed, Ignored, Malformed, Ready,
-                                 RecalibrationRequested, Send, ServerSession, StatusReceived,
-                                 StatusRequested, SubscribeTo, UnsubscribeAll)
+from protocol.connection import (
+    ByeReceived,
+    CalibrationReceived,
+    ClientSession,
+    Close,
+    ErrorReceived,
+    Established,
+    Failed,
+    Ignored,
+    Malformed,
+    Ready,
+    RecalibrationRequested,
+    Send,
+    ServerSession,
+    StatusReceived,
+    StatusRequested,
+    SubscribeTo,
+    UnsubscribeAll,
+)
 from protocol.layout import STANDARD_NEUTRAL
 
 SID = b"S" * 8
@@ -28,13 +43,28 @@ def wire(*msgs) -> bytes:
 class Pair:
     """A client and a server session joined by in-memory pipes."""
 
-    def __init__(self, client_psk=None, server_psk=None, *, versions=protocol.SESSION_VERSIONS,
-                 server_versions=protocol.SESSION_VERSIONS, first_index=70_000, udp_port=7371):
-        self.client = ClientSession(os.urandom(16), psk=client_psk, versions=versions,
-                                    peer="test-client", handshake_timeout=5.0)
-        self.server = ServerSession(SID, os.urandom(16), psk=server_psk,
-                                    versions=server_versions, peer="test-daemon",
-                                    frame_index=lambda: first_index, udp_port=udp_port)
+    def __init__(
+        self,
+        client_psk=None,
+        server_psk=None,
+        *,
+        versions=protocol.SESSION_VERSIONS,
+        server_versions=protocol.SESSION_VERSIONS,
+        first_index=70_000,
+        udp_port=7371,
+    ):
+        self.client = ClientSession(
+            os.urandom(16), psk=client_psk, versions=versions, peer="test-client", handshake_timeout=5.0
+        )
+        self.server = ServerSession(
+            SID,
+            os.urandom(16),
+            psk=server_psk,
+            versions=server_versions,
+            peer="test-daemon",
+            frame_index=lambda: first_index,
+            udp_port=udp_port,
+        )
         self.actions: list = []
         self.events: list = []
 
@@ -47,8 +77,7 @@ class Pair:
                 break
             acts = self.server.feed(up, now)
             self.actions += acts
-            down = b"".join(frame_message(protocol.encode(a.message)) for a in acts
-                            if isinstance(a, Send))
+            down = b"".join(frame_message(protocol.encode(a.message)) for a in acts if isinstance(a, Send))
             if down:
                 new += self.client.receive_data(down, now)
         self.events += new
@@ -77,8 +106,13 @@ def test_open_handshake_gives_ready_with_welcomes_values():
     ev = p.handshake()
     assert len(ev) == 1 and isinstance(ev[0], Ready)
     r = ev[0]
-    assert (r.session_id, r.first_index, r.udp_port, r.frame_key, r.peer) == \
-        (SID, 70_000, 7371, None, "test-daemon")
+    assert (r.session_id, r.first_index, r.udp_port, r.frame_key, r.peer) == (
+        SID,
+        70_000,
+        7371,
+        None,
+        "test-daemon",
+    )
     assert p.client.established and p.server.established
     assert any(isinstance(a, Established) and a.frame_key is None for a in p.actions)
     assert p.server.client_software == "test-client"
@@ -111,13 +145,15 @@ def test_requests_before_the_handshake_are_not_sent_then_flow_after():
 def test_established_session_events():
     p = Pair()
     p.handshake()
-    cal = protocol.CalibrationPacket.from_neutral(SID, 0, (640, 480), STANDARD_NEUTRAL,
-                                                  tracker="t", tracker_version="1")
+    cal = protocol.CalibrationPacket.from_neutral(
+        SID, 0, (640, 480), STANDARD_NEUTRAL, tracker="t", tracker_version="1"
+    )
     (c,) = p.serve(cal)
     assert isinstance(c, CalibrationReceived) and c.packet() == cal
     assert p.serve(protocol.Status({"tracking": "ok"})) == [StatusReceived({"tracking": "ok"})]
-    assert p.serve(protocol.Error(ErrorCode.NOT_CALIBRATED, "not yet")) == \
-        [ErrorReceived(ErrorCode.NOT_CALIBRATED, "not yet")]
+    assert p.serve(protocol.Error(ErrorCode.NOT_CALIBRATED, "not yet")) == [
+        ErrorReceived(ErrorCode.NOT_CALIBRATED, "not yet")
+    ]
     assert isinstance(p.serve(protocol.Welcome(2, SID, b"n" * 16, udp_port=1))[0], Ignored)
     bad = protocol.wire.pack_header(protocol.PacketType.STATUS) + b"\xc1"
     (m,) = p.client.receive_data(frame_message(bad))
@@ -135,11 +171,14 @@ def test_client_close_says_bye_and_the_server_closes():
     assert not p.client.request_status()
 
 
-@pytest.mark.parametrize("client_psk, server_psk, kind, retry", [
-    (b"wrong key", PSK, "auth_failed", False),       # the daemon refuses the proof
-    (None, PSK, "auth_required", False),             # no key, the daemon wants one
-    (PSK, None, "auth_unexpected", False),           # a key, the daemon does not authenticate
-])
+@pytest.mark.parametrize(
+    "client_psk, server_psk, kind, retry",
+    [
+        (b"wrong key", PSK, "auth_failed", False),  # the daemon refuses the proof
+        (None, PSK, "auth_required", False),  # no key, the daemon wants one
+        (PSK, None, "auth_unexpected", False),  # a key, the daemon does not authenticate
+    ],
+)
 def test_key_mismatches_are_one_failure(client_psk, server_psk, kind, retry):
     p = Pair(client_psk, server_psk)
     f = only_failure(p.handshake())
@@ -170,11 +209,12 @@ def test_a_daemon_with_a_wrong_proof_is_refused():
     w = protocol.Welcome(2, SID, b"n" * 16, auth=True, first_index=5, udp_port=9)
     assert c.receive_data(wire(w)) == []
     auth = protocol.decode(c.data_to_send()[4:])
-    assert auth.proof == handshake_proof(PSK, "client", c.nonce, w.nonce, SID, first_index=5,
-                                         udp_port=9)
+    assert auth.proof == handshake_proof(PSK, "client", c.nonce, w.nonce, SID, first_index=5, udp_port=9)
     # The client's own proof reflected back, and a proof over another UDP port: both wrong.
-    for proof in (auth.proof, handshake_proof(PSK, "server", c.nonce, w.nonce, SID,
-                                              first_index=5, udp_port=10)):
+    for proof in (
+        auth.proof,
+        handshake_proof(PSK, "server", c.nonce, w.nonce, SID, first_index=5, udp_port=10),
+    ):
         c2 = ClientSession(c.nonce, psk=PSK)
         c2.start()
         c2.receive_data(wire(w))
@@ -182,14 +222,17 @@ def test_a_daemon_with_a_wrong_proof_is_refused():
         assert f.kind == "bad_proof" and c2.frame_key is None
 
 
-@pytest.mark.parametrize("raw, kind", [
-    (struct.pack(">I", 10) + b"\x00" * 10, "bad_message"),          # not a facecast packet
-    (b"HTTP/1.1 400 Bad Request\r\n\r\n", "too_large"),             # not a daemon at all
-    (struct.pack(">I", 1 << 30), "too_large"),                       # oversize
-    (struct.pack(">I", 0), "bad_message"),                           # zero length
-    (wire(protocol.Status({})), "unexpected"),                       # not WELCOME
-    (wire(protocol.Error(ErrorCode.TOO_MANY_CLIENTS, "busy")), "refused"),
-])
+@pytest.mark.parametrize(
+    "raw, kind",
+    [
+        (struct.pack(">I", 10) + b"\x00" * 10, "bad_message"),  # not a facecast packet
+        (b"HTTP/1.1 400 Bad Request\r\n\r\n", "too_large"),  # not a daemon at all
+        (struct.pack(">I", 1 << 30), "too_large"),  # oversize
+        (struct.pack(">I", 0), "bad_message"),  # zero length
+        (wire(protocol.Status({})), "unexpected"),  # not WELCOME
+        (wire(protocol.Error(ErrorCode.TOO_MANY_CLIENTS, "busy")), "refused"),
+    ],
+)
 def test_bad_peers_in_the_handshake_are_one_failure(raw, kind):
     c = ClientSession(os.urandom(16))
     c.start()
@@ -209,7 +252,7 @@ def test_handshake_deadline():
     c = ClientSession(os.urandom(16), handshake_timeout=5.0)
     c.start(100.0)
     assert c.check_timeout(104.9) == []
-    assert c.receive_data(b"\0\0", 104.0) == []          # a partial length: still waiting
+    assert c.receive_data(b"\0\0", 104.0) == []  # a partial length: still waiting
     f = only_failure(c.check_timeout(105.0))
     assert f.kind == "timeout" and f.retry
     assert c.check_timeout(200.0) == []
@@ -217,8 +260,10 @@ def test_handshake_deadline():
 
 def test_random_bytes_never_raise():
     rng = random.Random(1)
-    seeds = [wire(protocol.Welcome(2, SID, b"n" * 16, auth=True, udp_port=9)),
-             wire(protocol.Welcome(2, SID, b"n" * 16, udp_port=9), protocol.Status({"a": 1}))]
+    seeds = [
+        wire(protocol.Welcome(2, SID, b"n" * 16, auth=True, udp_port=9)),
+        wire(protocol.Welcome(2, SID, b"n" * 16, udp_port=9), protocol.Status({"a": 1})),
+    ]
     for i in range(400):
         data = bytearray(rng.choice(seeds))
         for _ in range(rng.randint(1, 6)):
@@ -226,6 +271,6 @@ def test_random_bytes_never_raise():
         c = ClientSession(os.urandom(16), psk=PSK if i % 2 else None)
         c.start()
         events = []
-        for k in range(0, len(data), 7):   # in pieces, as TCP may deliver them
-            events += c.receive_data(bytes(data[k:k + 7]))
+        for k in range(0, len(data), 7):  # in pieces, as TCP may deliver them
+            events += c.receive_data(bytes(data[k : k + 7]))
         assert sum(isinstance(e, Failed) for e in events) <= 1

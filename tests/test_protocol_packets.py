@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 import protocol as p
-from protocol import errors
 from protocol.frame import HeadPose, pack_states, unpack_states
 from protocol.vectors import NEUTRAL, SID, cases
 
@@ -19,8 +18,21 @@ CASES = cases()
 
 def test_every_packet_type_has_a_golden_vector():
     kinds = {type(c).__name__ for c in CASES.values()}
-    assert {"FramePacket", "CalibrationPacket", "Hello", "Welcome", "Auth", "AuthOk", "Subscribe",
-            "Unsubscribe", "Recalibrate", "StatusRequest", "Status", "Bye", "Error"} <= kinds
+    assert {
+        "FramePacket",
+        "CalibrationPacket",
+        "Hello",
+        "Welcome",
+        "Auth",
+        "AuthOk",
+        "Subscribe",
+        "Unsubscribe",
+        "Recalibrate",
+        "StatusRequest",
+        "Status",
+        "Bye",
+        "Error",
+    } <= kinds
     assert set(VECTORS) == set(CASES)
 
 
@@ -99,7 +111,7 @@ def test_hello_of_any_version_is_readable_so_peers_can_negotiate():
 
 
 def _set(data: bytes, offset: int, value: bytes) -> bytes:
-    return data[:offset] + value + data[offset + len(value):]
+    return data[:offset] + value + data[offset + len(value) :]
 
 
 def test_frame_out_of_range_fields():
@@ -177,17 +189,20 @@ def test_calibration_ignores_unknown_appended_fields():
     assert c.extra == {"zz_future": {"anything": [1, 2]}}
 
 
-@pytest.mark.parametrize("mutate, message", [
-    (lambda b: b.update(layout=2), "field layout = 2 out of range"),
-    (lambda b: b.pop("neutral"), "missing required field 'neutral'"),
-    (lambda b: b["metrics"].update(mouth_width=-3.0), "metrics.mouth_width = -3.0"),
-    (lambda b: b["maxima"].__setitem__(0, [1.0, 1.0]), r"maxima\[0\] = \[1.0, 1.0\]"),
-    (lambda b: b.update(ref=[0, 1, 2, 3]), r"field ref = \[0, 1, 2, 3\]"),
-    (lambda b: b.update(v=1), "field v = 1"),
-    (lambda b: b.update(sid=b"short"), "field sid"),
-    (lambda b: b["neutral"].__setitem__(3, [float("nan"), 1.0]), r"neutral\[3\]\[0\] = nan"),
-    (lambda b: b.update(size=[0, 480]), r"size\[0\] = 0"),
-])
+@pytest.mark.parametrize(
+    "mutate, message",
+    [
+        (lambda b: b.update(layout=2), "field layout = 2 out of range"),
+        (lambda b: b.pop("neutral"), "missing required field 'neutral'"),
+        (lambda b: b["metrics"].update(mouth_width=-3.0), "metrics.mouth_width = -3.0"),
+        (lambda b: b["maxima"].__setitem__(0, [1.0, 1.0]), r"maxima\[0\] = \[1.0, 1.0\]"),
+        (lambda b: b.update(ref=[0, 1, 2, 3]), r"field ref = \[0, 1, 2, 3\]"),
+        (lambda b: b.update(v=1), "field v = 1"),
+        (lambda b: b.update(sid=b"short"), "field sid"),
+        (lambda b: b["neutral"].__setitem__(3, [float("nan"), 1.0]), r"neutral\[3\]\[0\] = nan"),
+        (lambda b: b.update(size=[0, 480]), r"size\[0\] = 0"),
+    ],
+)
 def test_calibration_field_errors_are_precise(mutate, message):
     _, body = _calibration_body()
     mutate(body)

@@ -10,11 +10,13 @@ from hypothesis import strategies as st
 
 import protocol as p
 from protocol.frame import HeadPose
-from protocol.quantise import STEP, dequantise, quantise, quantise_array, dequantise_array
+from protocol.quantise import STEP, dequantise, dequantise_array, quantise, quantise_array
 from protocol.vectors import NEUTRAL
 
-VECTORS = [bytes.fromhex(h) for h in
-           json.loads((Path(__file__).parent / "golden" / "vectors.json").read_text()).values()]
+VECTORS = [
+    bytes.fromhex(h)
+    for h in json.loads((Path(__file__).parent / "golden" / "vectors.json").read_text()).values()
+]
 
 unit = st.floats(-1.0, 1.0, allow_nan=False)
 
@@ -39,13 +41,28 @@ def test_zero_is_exact_and_range_is_symmetric():
 
 
 marker = st.one_of(st.none(), st.tuples(unit, unit, st.booleans()))
-pose = st.one_of(st.none(), st.builds(
-    HeadPose, st.floats(-179, 179), st.floats(-179, 179), st.floats(-179, 179),
-    st.floats(-3000, 3000), st.floats(-3000, 3000), st.floats(0.01, 6.5)))
+pose = st.one_of(
+    st.none(),
+    st.builds(
+        HeadPose,
+        st.floats(-179, 179),
+        st.floats(-179, 179),
+        st.floats(-179, 179),
+        st.floats(-3000, 3000),
+        st.floats(-3000, 3000),
+        st.floats(0.01, 6.5),
+    ),
+)
 
 
-@given(st.integers(0, 2**40), st.integers(0, 2**50), st.integers(0, 2**20),
-       st.lists(marker, min_size=10, max_size=10), pose, st.booleans())
+@given(
+    st.integers(0, 2**40),
+    st.integers(0, 2**50),
+    st.integers(0, 2**20),
+    st.lists(marker, min_size=10, max_size=10),
+    pose,
+    st.booleans(),
+)
 @settings(max_examples=300)
 def test_frame_round_trip(seq, t_us, epoch, markers, head_pose, tagged):
     params = np.full((14, 2), np.nan)
@@ -71,8 +88,11 @@ def test_frame_round_trip(seq, t_us, epoch, markers, head_pose, tagged):
     assert len(data) == 32 + (12 if head_pose else 0) + (8 if tagged else 0)
 
 
-@given(st.lists(st.tuples(st.floats(-20, 20), st.floats(-20, 20)), min_size=14, max_size=14),
-       st.integers(0, 2**32 - 1), st.text(max_size=40))
+@given(
+    st.lists(st.tuples(st.floats(-20, 20), st.floats(-20, 20)), min_size=14, max_size=14),
+    st.integers(0, 2**32 - 1),
+    st.text(max_size=40),
+)
 @settings(max_examples=100)
 def test_calibration_round_trip(jitter, epoch, name):
     neutral = NEUTRAL + np.asarray(jitter) * 0.5
@@ -89,13 +109,15 @@ def _mutate(rng: random.Random, data: bytes) -> bytes:
     elif op == 1 and b:
         b[rng.randrange(len(b))] = rng.randrange(256)
     elif op == 2:
-        b[rng.randint(0, len(b)):rng.randint(0, len(b))] = bytes(rng.randrange(256) for _ in range(rng.randint(1, 8)))
+        b[rng.randint(0, len(b)) : rng.randint(0, len(b))] = bytes(
+            rng.randrange(256) for _ in range(rng.randint(1, 8))
+        )
     elif op == 3 and b:
-        del b[rng.randrange(len(b)):][: rng.randint(1, 8)]
+        del b[rng.randrange(len(b)) :][: rng.randint(1, 8)]
     elif op == 4:
         other = rng.choice(VECTORS)
         cut = rng.randint(0, len(b))
-        b = b[:cut] + other[rng.randint(0, len(other)):]
+        b = b[:cut] + other[rng.randint(0, len(other)) :]
     else:
         b = bytearray(rng.randbytes(rng.randint(0, 64)))
         if rng.random() < 0.5 and len(b) >= 3:

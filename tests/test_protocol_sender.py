@@ -35,7 +35,7 @@ def test_unkeyed_frames_are_the_golden_bytes_whatever_seq_the_packet_had(name):
     out = sender.frame(packet._replace(seq=(packet.seq + 1234) % SEQ_MOD))
     assert out.index == packet.seq and not out.keyed
     assert out.for_connection(None).hex() == VECTORS[name]
-    assert out.for_stream() == out.for_connection(FrameSigner(_key()))   # no key: one datagram
+    assert out.for_stream() == out.for_connection(FrameSigner(_key()))  # no key: one datagram
 
 
 def test_signed_frames_are_the_reference_signature_over_the_full_index():
@@ -45,7 +45,7 @@ def test_signed_frames_are_the_reference_signature_over_the_full_index():
     out = sender.frame(packet._replace(tag=None))
     data = out.for_connection(FrameSigner(_key()))
     assert data == sign_frame(_key(), index, packet)
-    assert data[:-TAG_SIZE].hex() == VECTORS["frame_auth"][:-2 * TAG_SIZE]   # AUTH flag, same layout
+    assert data[:-TAG_SIZE].hex() == VECTORS["frame_auth"][: -2 * TAG_SIZE]  # AUTH flag, same layout
 
 
 def test_a_keyed_sender_sends_nothing_to_a_connection_without_a_key():
@@ -56,7 +56,7 @@ def test_a_keyed_sender_sends_nothing_to_a_connection_without_a_key():
 def test_frames_round_trip_to_the_receiver_with_index_time_and_head_pose():
     sender = FrameSender(SID, PSK, first_index=1000)
     key = _key()
-    rx = _live_receiver(key, sender.next_index)          # first_index as WELCOME says it
+    rx = _live_receiver(key, sender.next_index)  # first_index as WELCOME says it
     signer = FrameSigner(key)
     base = CASES["frame_head_pose"]
     for i in range(5):
@@ -88,8 +88,8 @@ def test_each_connection_and_the_recording_have_keys_of_their_own():
     sender = FrameSender(SID, PSK)
     key_a, key_b = _key(bytes(16)), _key(bytes(range(1, 17)))
     rx_a, rx_b = _live_receiver(key_a, 0), _live_receiver(key_b, 0)
-    player = protocol.FrameReceiver(PSK)                  # plays a stream file with the key file
-    player.set_calibration(CASES["calibration"])          # of session SID
+    player = protocol.FrameReceiver(PSK)  # plays a stream file with the key file
+    player.set_calibration(CASES["calibration"])  # of session SID
     out = sender.frame(CASES["frame_minimal"])
     for_a = out.for_connection(FrameSigner(key_a))
     for_b = out.for_connection(FrameSigner(key_b))
@@ -97,9 +97,11 @@ def test_each_connection_and_the_recording_have_keys_of_their_own():
     assert rx_b.receive(for_b).index == 0
     assert player.receive(out.for_stream()).index == 0
     nxt = sender.frame(CASES["frame_minimal"])
-    for rx, data in ((rx_b, nxt.for_connection(FrameSigner(key_a))),   # A's frame to B
-                     (rx_a, nxt.for_stream()),                         # the recording to A
-                     (player, nxt.for_connection(FrameSigner(key_a)))):  # A's frame into a file
+    for rx, data in (
+        (rx_b, nxt.for_connection(FrameSigner(key_a))),  # A's frame to B
+        (rx_a, nxt.for_stream()),  # the recording to A
+        (player, nxt.for_connection(FrameSigner(key_a))),
+    ):  # A's frame into a file
         with pytest.raises(protocol.BadTag):
             rx.receive(data)
 

@@ -20,6 +20,7 @@ def _frame(seq, t_us=0, epoch=0):
 
 # --- TCP framing -----------------------------------------------------------------
 
+
 def test_reader_reassembles_messages_split_anywhere():
     msgs = [p.encode(m) for m in cases().values()]
     stream = b"".join(p.frame_message(m) for m in msgs)
@@ -27,7 +28,7 @@ def test_reader_reassembles_messages_split_anywhere():
         r = p.MessageReader()
         got = []
         for i in range(0, len(stream), chunk):
-            got += r.feed(stream[i:i + chunk])
+            got += r.feed(stream[i : i + chunk])
         assert got == msgs and r.buffered == 0
 
 
@@ -43,6 +44,7 @@ def test_reader_rejects_oversized_length_before_buffering():
 
 
 # --- handshake proofs and frame tags ---------------------------------------------
+
 
 def test_handshake_proofs_differ_by_role_and_key():
     cn, sn = os.urandom(16), os.urandom(16)
@@ -100,10 +102,12 @@ def test_replay_window():
 
 # --- frame receiver ----------------------------------------------------------------
 
+
 def _receiver(psk=None):
     r = p.FrameReceiver(psk)
-    r.set_calibration(p.CalibrationPacket.from_neutral(SID, 17, (640, 480), NEUTRAL,
-                                                       time_base_us=2**32 - 100))
+    r.set_calibration(
+        p.CalibrationPacket.from_neutral(SID, 17, (640, 480), NEUTRAL, time_base_us=2**32 - 100)
+    )
     return r
 
 
@@ -147,6 +151,7 @@ def test_receiver_with_key_rejects_unsigned_and_forged():
 
 # --- stream files ---------------------------------------------------------------------
 
+
 def _stream(n):
     buf = io.BytesIO()
     w = p.StreamWriter(buf)
@@ -163,7 +168,7 @@ def test_stream_round_trip_through_a_pipe():
     def feed():
         with os.fdopen(wfd, "wb", buffering=0) as f:
             for i in range(0, len(data), 777):  # short, unaligned writes
-                f.write(data[i:i + 777])
+                f.write(data[i : i + 777])
 
     t = threading.Thread(target=feed)
     t.start()
@@ -215,11 +220,13 @@ def test_auth_values_follow_the_documented_formulas():
     psk, cn, sn = b"pre-shared", bytes(range(16)), bytes(range(16, 32))
     first, port = 5 * 65536 + 11, 40001
     for role in ("client", "server"):
-        want = hmac.new(psk, b"facecast v2 " + role.encode() + b"\0" + cn + sn + SID
-                        + struct.pack(">QH", first, port), hashlib.sha256).digest()
+        want = hmac.new(
+            psk,
+            b"facecast v2 " + role.encode() + b"\0" + cn + sn + SID + struct.pack(">QH", first, port),
+            hashlib.sha256,
+        ).digest()
         assert p.handshake_proof(psk, role, cn, sn, SID, first_index=first, udp_port=port) == want
-        v1 = hmac.new(psk, b"facecast v1 " + role.encode() + b"\0" + cn + sn + SID,
-                      hashlib.sha256).digest()
+        v1 = hmac.new(psk, b"facecast v1 " + role.encode() + b"\0" + cn + sn + SID, hashlib.sha256).digest()
         assert p.handshake_proof(psk, role, cn, sn, SID, version=1) == v1
     key = hmac.new(psk, b"facecast v2 frame key\0" + SID + cn + sn, hashlib.sha256).digest()
     assert p.derive_connection_key(psk, SID, cn, sn) == key
@@ -237,6 +244,7 @@ def test_auth_values_follow_the_documented_formulas():
 
 
 # --- sequence rules: plausible gaps, stale vs replay, the WELCOME counter -----------------
+
 
 @pytest.mark.parametrize("psk", [None, b"psk"])
 def test_one_frame_far_ahead_is_held_and_the_genuine_stream_goes_on(psk):
@@ -264,7 +272,7 @@ def test_a_genuine_long_gap_is_accepted_once_the_next_frames_confirm_it(psk):
 
     r.receive(wire(0))
     got = []
-    for i in (900, 901, 903, 904, 905):   # a 30 s outage, then frames again (one lost)
+    for i in (900, 901, 903, 904, 905):  # a 30 s outage, then frames again (one lost)
         try:
             got.append(r.receive(wire(i)).index)
         except p.ImplausibleJump:
@@ -285,11 +293,11 @@ def test_late_genuine_frames_are_stale_and_only_copies_are_replays():
         if i != 297:
             r.receive(p.encode(_frame(i)))
     with pytest.raises(p.StaleFrame):
-        r.receive(p.encode(_frame(10)))       # older than the 256-frame window: late, not replayed
+        r.receive(p.encode(_frame(10)))  # older than the 256-frame window: late, not replayed
     with pytest.raises(p.StaleFrame):
-        r.receive(p.encode(_frame(297)))      # never arrived before; late now
+        r.receive(p.encode(_frame(297)))  # never arrived before; late now
     with pytest.raises(p.Replay):
-        r.receive(p.encode(_frame(299)))      # a copy of an accepted frame
+        r.receive(p.encode(_frame(299)))  # a copy of an accepted frame
     assert r.rejected == {"stale": 2, "replay": 1}
 
 
@@ -323,5 +331,5 @@ def test_a_signed_v1_recording_still_verifies_with_its_key():
     for i in range(3):
         frame = _frame(i)._replace(version=1)
         assert r.receive(p.sign_frame(key, i, frame)).index == i
-    with pytest.raises(p.BadTag):   # v2 stream key frames are not v1 ones
+    with pytest.raises(p.BadTag):  # v2 stream key frames are not v1 ones
         r.receive(p.sign_frame(p.derive_stream_key(b"psk", SID), 3, _frame(3)._replace(version=1)))

@@ -9,14 +9,12 @@ import pytest
 
 from facecast_common.errors import UserError
 from protocol.auth import MAX_KEY_FILE, KeyFileError, load_psk
-
 from tests.client_support import ROOT, closed_port
 
 
 def bad_key_files(tmp_path):
     """(name, path, words the error must say) for every kind of unusable key file."""
-    files = {"empty": b"", "newline": b"\n", "whitespace": b" \t \r\n",
-             "large": b"k" * (MAX_KEY_FILE + 1)}
+    files = {"empty": b"", "newline": b"\n", "whitespace": b" \t \r\n", "large": b"k" * (MAX_KEY_FILE + 1)}
     out = []
     for name, data in files.items():
         p = tmp_path / f"{name}.key"
@@ -45,21 +43,31 @@ def test_the_loader_refuses_bad_key_files_naming_the_file(tmp_path):
 
 
 def run(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", *args], cwd=ROOT, capture_output=True,
-                          text=True, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", *args], cwd=ROOT, capture_output=True, text=True, timeout=120
+    )
 
 
 def test_daemon_and_client_refuse_the_same_bad_key_files_in_one_line(tmp_path):
     port = closed_port()
     for name, path, words in bad_key_files(tmp_path):
-        daemon = run("tracker_server", "serve", "--source", "synthetic:calm", "--listen",
-                     "127.0.0.1:0", "--psk-file", str(path))
-        client = run("animation_client", "--connect", f"127.0.0.1:{port}", "--no-window",
-                     "--psk-file", str(path))
+        daemon = run(
+            "tracker_server",
+            "serve",
+            "--source",
+            "synthetic:calm",
+            "--listen",
+            "127.0.0.1:0",
+            "--psk-file",
+            str(path),
+        )
+        client = run(
+            "animation_client", "--connect", f"127.0.0.1:{port}", "--no-window", "--psk-file", str(path)
+        )
         said = []
         for r in (daemon, client):
             lines = r.stderr.strip().splitlines()
             assert r.returncode == 2 and len(lines) == 1, (name, r.returncode, r.stderr)
             assert str(path) in lines[0] and words in lines[0], (name, lines)
             said.append(lines[0].split("error: ", 1)[1])
-        assert said[0] == said[1], said   # the same words from both commands
+        assert said[0] == said[1], said  # the same words from both commands

@@ -9,14 +9,13 @@ import os
 
 import nats
 import pytest
+from daemon_support import TestClient
+from nats_support import NatsServer, TamperingRelay, start_cluster
+from room_support import Viewer, in_order, publishing_daemon, stop_daemon
 
 import protocol
 from protocol import rooms
 from protocol.frame import SEQ_MOD
-
-from daemon_support import TestClient
-from nats_support import NatsServer, TamperingRelay, start_cluster
-from room_support import Viewer, in_order, publishing_daemon, stop_daemon
 
 pytestmark = pytest.mark.asyncio
 KEY = b"the show's pre-shared key"
@@ -37,6 +36,7 @@ async def test_a_keyed_viewer_plays_every_frame_with_the_bytes_the_daemon_record
 
     async def collect(msg):
         payloads.append(msg.data)
+
     await raw.subscribe(rooms.frame_subject("show", "alice"), cb=collect)
     v = Viewer(broker.url + "/show/alice", KEY)
     try:
@@ -52,11 +52,14 @@ async def test_a_keyed_viewer_plays_every_frame_with_the_bytes_the_daemon_record
     assert [f.index for f in frames] == list(range(frames[0].index, frames[0].index + len(frames)))
     assert all(f.packet.tag is not None for f in frames)  # signed, and verified by the receiver
     # The broker carried the recorded packets byte for byte (same tags).
-    recorded = [p for p in protocol.iter_stream(open(tmp_path / "show.stream", "rb"))
-                if p[2] == protocol.PacketType.FRAME]
+    recorded = [
+        p
+        for p in protocol.iter_stream(open(tmp_path / "show.stream", "rb"))
+        if p[2] == protocol.PacketType.FRAME
+    ]
     assert len(payloads) >= 40
     start = recorded.index(payloads[0])
-    assert recorded[start:start + len(payloads)] == payloads
+    assert recorded[start : start + len(payloads)] == payloads
     assert any("connected to nats://" in line for line in v.info)
 
 
@@ -78,8 +81,7 @@ async def test_a_viewer_with_another_key_plays_nothing_and_says_why(broker):
     d = await publishing_daemon(broker.url, psk=KEY)
     v = Viewer(broker.url + "/show/alice", b"not the key")
     try:
-        await v.run_until(lambda: any("calibration refused" in w for w in v.warnings), 5,
-                          "a refusal")
+        await v.run_until(lambda: any("calibration refused" in w for w in v.warnings), 5, "a refusal")
         for _ in range(30):
             v.tick()
             await asyncio.sleep(0.01)
@@ -95,11 +97,14 @@ async def test_a_three_node_cluster_carries_two_performers_to_viewers_on_the_oth
     try:
         a = await publishing_daemon(nodes[0].url, performer="alice", psk=KEY)
         b = await publishing_daemon(nodes[0].url, performer="bob", psk=KEY)
-        room = Viewer(nodes[1].url + "/show", KEY)          # the whole room, node 2
-        solo = Viewer(nodes[2].url + "/show/bob", KEY)      # one performer, node 3
+        room = Viewer(nodes[1].url + "/show", KEY)  # the whole room, node 2
+        solo = Viewer(nodes[2].url + "/show/bob", KEY)  # one performer, node 3
         try:
-            await room.run_until(lambda: all(len(room.applied.get(n, [])) >= 30
-                                             for n in ("alice", "bob")), 8, "both performers")
+            await room.run_until(
+                lambda: all(len(room.applied.get(n, [])) >= 30 for n in ("alice", "bob")),
+                8,
+                "both performers",
+            )
             await solo.frames("bob", 30)
         finally:
             room.close()
@@ -144,9 +149,9 @@ async def test_a_broker_restart_mid_show_loses_only_the_gap_and_nothing_plays_ou
     idx = [f.index for f in frames]
     assert in_order(frames), "a frame was played out of order"
     gaps = [(a, b) for a, b in zip(idx, idx[1:]) if b != a + 1]
-    assert len(gaps) == 1, gaps              # one hole, around the outage
+    assert len(gaps) == 1, gaps  # one hole, around the outage
     hole = gaps[0][1] - gaps[0][0] - 1
-    assert 0 < hole < 60 * 4, hole           # the outage at 60 fps, plus reconnects
+    assert 0 < hole < 60 * 4, hole  # the outage at 60 fps, plus reconnects
     dec = v.decoders()["alice"]
     assert dec.receiver.lost == hole and dec.dropped == {}
     assert d.room.reconnects >= 1 and d.room.dropped_disconnected > 0
@@ -162,8 +167,9 @@ async def test_a_byte_flipped_in_the_broker_is_rejected_by_a_keyed_viewer(broker
     fooled = Viewer(relay.url + "/show/alice", KEY)
     try:
         await honest.frames("alice", 30)
-        await fooled.run_until(lambda: fooled.decoders()["alice"].dropped.get("bad_tag", 0) >= 30,
-                               5, "30 rejected frames")
+        await fooled.run_until(
+            lambda: fooled.decoders()["alice"].dropped.get("bad_tag", 0) >= 30, 5, "30 rejected frames"
+        )
     finally:
         honest.close()
         fooled.close()
@@ -180,8 +186,9 @@ async def test_a_calibration_altered_in_the_broker_is_refused(broker):
     relay = TamperingRelay(broker.port, marker="_INBOX", offset=40)  # inside the msgpack map
     v = Viewer(relay.url + "/show/alice", KEY)
     try:
-        await v.run_until(lambda: any("calibration refused" in w for w in v.warnings), 5,
-                          "a refused calibration")
+        await v.run_until(
+            lambda: any("calibration refused" in w for w in v.warnings), 5, "a refused calibration"
+        )
     finally:
         v.close()
         relay.close()
@@ -199,6 +206,7 @@ AUTH_CONF = {
 @pytest.mark.parametrize("kind", sorted(AUTH_CONF))
 async def test_broker_credentials_are_used_and_wrong_ones_are_refused_in_one_line(kind, tmp_path):
     import nkeys
+
     conf = AUTH_CONF[kind]
     good, bad = argparse_ns(), argparse_ns()
     if kind == "user":
@@ -211,9 +219,11 @@ async def test_broker_credentials_are_used_and_wrong_ones_are_refused_in_one_lin
         (tmp_path / "bad").write_text("nope\n")
         good.nats_token_file, bad.nats_token_file = str(tmp_path / "tok"), str(tmp_path / "bad")
     else:
+
         def pair():
             seed = nkeys.encode_seed(os.urandom(32), nkeys.PREFIX_BYTE_USER)
             return seed, nkeys.from_seed(bytearray(seed)).public_key.decode()
+
         seed, public = pair()
         other, _ = pair()
         conf = f'authorization {{ users: [ {{ nkey: "{public}" }} ] }}'
@@ -236,15 +246,21 @@ async def test_broker_credentials_are_used_and_wrong_ones_are_refused_in_one_lin
             v.close()
             w.close()
             await stop_daemon(d)
-    assert w.player.fatal and "refused the credentials" in w.player.fatal, (w.player.fatal, w.info, w.warnings)
+    assert w.player.fatal and "refused the credentials" in w.player.fatal, (
+        w.player.fatal,
+        w.info,
+        w.warnings,
+    )
     assert "\n" not in w.player.fatal
     assert not w.applied.get("alice")
 
 
 def argparse_ns():
     import argparse
-    return argparse.Namespace(nats_user=None, nats_password_file=None, nats_token_file=None,
-                              nats_creds=None, nats_nkey=None)
+
+    return argparse.Namespace(
+        nats_user=None, nats_password_file=None, nats_token_file=None, nats_creds=None, nats_nkey=None
+    )
 
 
 async def test_a_performer_whose_daemon_restarts_is_followed_into_its_new_session(broker):
@@ -255,26 +271,32 @@ async def test_a_performer_whose_daemon_restarts_is_followed_into_its_new_sessio
         await stop_daemon(a)
         b = await publishing_daemon(broker.url, psk=KEY)  # same performer, new run
         try:
-            await v.run_until(lambda: v.decoders()["alice"].receiver.session_id == b.session_id
-                              and v.decoders()["alice"].applied >= 40, 8, "the new session")
+            await v.run_until(
+                lambda: (
+                    v.decoders()["alice"].receiver.session_id == b.session_id
+                    and v.decoders()["alice"].applied >= 40
+                ),
+                8,
+                "the new session",
+            )
         finally:
             await stop_daemon(b)
     finally:
         v.close()
     frames = v.applied["alice"]
-    assert v.player.names.count("alice") == 1           # the same place, not a second one
+    assert v.player.names.count("alice") == 1  # the same place, not a second one
     assert not any("refused" in w for w in v.warnings)  # a restart is not an attack
     assert set(v.decoders()["alice"].dropped) <= {"bad_tag"}  # old-key frames in flight at most
     assert len(frames) >= 40
 
 
-PERMISSIONS = '''authorization { users: [
+PERMISSIONS = """authorization { users: [
   { user: "alice", password: "pa", permissions: {
       publish: ["facecast.show.f.alice", "facecast.show.c.alice"],
       subscribe: ["facecast.show.q.alice", "facecast.show.who"], allow_responses: true } },
   { user: "viewer", password: "pv", permissions: {
       publish: ["facecast.show.q.*", "facecast.show.who"],
-      subscribe: ["facecast.show.f.*", "facecast.show.c.*", "_INBOX.>"] } } ] }'''
+      subscribe: ["facecast.show.f.*", "facecast.show.c.*", "_INBOX.>"] } } ] }"""
 
 
 async def test_the_permissions_of_docs_security_let_viewers_watch_but_not_publish_frames():
@@ -285,6 +307,7 @@ async def test_the_permissions_of_docs_security_let_viewers_watch_but_not_publis
 
         async def on_error(e):
             rogue_errors.append(str(e))
+
         rogue = await nats.connect(srv.url, user="viewer", password="pv", error_cb=on_error)
         try:
             await v.frames("alice", 10)
@@ -305,13 +328,13 @@ async def test_when_cluster_nodes_fail_the_viewer_and_the_publisher_move_to_anot
     nodes = start_cluster(3)
     try:
         d = await publishing_daemon(nodes[0].url, psk=KEY)
-        v = Viewer(nodes[1].url + "/show/alice", KEY)   # knows only node 2's URL
+        v = Viewer(nodes[1].url + "/show/alice", KEY)  # knows only node 2's URL
         try:
             await v.frames("alice", 20)
-            nodes[1].stop()                             # the viewer's node fails for good
+            nodes[1].stop()  # the viewer's node fails for good
             n = len(v.applied["alice"])
             await v.frames("alice", n + 30, timeout=10)
-            nodes[0].stop()                             # then the publisher's
+            nodes[0].stop()  # then the publisher's
             n = len(v.applied["alice"])
             await v.frames("alice", n + 30, timeout=10)
         finally:
@@ -329,12 +352,14 @@ async def test_when_cluster_nodes_fail_the_viewer_and_the_publisher_move_to_anot
 
 async def test_an_intruder_without_the_key_gets_no_place_in_a_keyed_room(broker):
     from client_support import calibration, jaw
+
     d = await publishing_daemon(broker.url, psk=KEY)
     intruder = await nats.connect(broker.url)
     forged = protocol.encode(calibration(sid=b"mallory!"))
 
     async def answer(msg):  # a calibration without a proof (it cannot make one)
         await intruder.publish(msg.reply, forged, headers={rooms.HDR_INDEX: "0"})
+
     await intruder.subscribe(rooms.request_subject("show", "mallory"), cb=answer)
     v = Viewer(broker.url + "/show", KEY)
     try:
@@ -343,8 +368,11 @@ async def test_an_intruder_without_the_key_gets_no_place_in_a_keyed_room(broker)
             pkt = protocol.FramePacket.from_params(i, 1_000_000 + i, 0, jaw(0.5))
             await intruder.publish(rooms.frame_subject("show", "mallory"), protocol.encode(pkt))
         await intruder.flush()
-        await v.run_until(lambda: any("mallory" in w and "refused" in w for w in v.warnings), 5,
-                          "the forged calibration refused")
+        await v.run_until(
+            lambda: any("mallory" in w and "refused" in w for w in v.warnings),
+            5,
+            "the forged calibration refused",
+        )
         n = len(v.applied["alice"])
         await v.frames("alice", n + 10)
     finally:

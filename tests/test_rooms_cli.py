@@ -15,17 +15,16 @@ from pathlib import Path
 
 import cv2
 import pytest
+from client_support import calibration, jaw
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from nats_support import NatsServer
+from room_support import publishing_daemon, stop_daemon
 
 import protocol
 from protocol import rooms
 from protocol.auth import derive_stream_key, sign_frame
 from protocol.frame import SEQ_MOD
-
-from client_support import calibration, jaw
-from nats_support import NatsServer
-from room_support import publishing_daemon, stop_daemon
 
 BIN = Path(sys.executable).parent
 KEY = b"room key"
@@ -40,8 +39,13 @@ def closed_port() -> int:
 
 
 def run(*argv, timeout=30):
-    return subprocess.run([str(BIN / argv[0]), *argv[1:]], capture_output=True, text=True,
-                          timeout=timeout, stdin=subprocess.DEVNULL)
+    return subprocess.run(
+        [str(BIN / argv[0]), *argv[1:]],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        stdin=subprocess.DEVNULL,
+    )
 
 
 def one_line_error(r, *words):
@@ -55,34 +59,51 @@ def one_line_error(r, *words):
 
 # ---------------------------------------------------------------------------- command lines
 
+
 @pytest.mark.slow
 def test_an_unreachable_broker_is_one_line_for_the_viewer_and_the_daemon(tmp_path):
     port = closed_port()
     r = run("animation-client", "--connect", f"nats://127.0.0.1:{port}/show", "--no-window")
-    one_line_error(r, f"cannot connect to nats://127.0.0.1:{port}/show", "connection refused",
-                   "--wait")
-    r = run("tracker-server", "serve", "--listen", "127.0.0.1:0", "--publish",
-            f"nats://127.0.0.1:{port}", "--room", "show", "--record", str(tmp_path / "x.stream"))
+    one_line_error(r, f"cannot connect to nats://127.0.0.1:{port}/show", "connection refused", "--wait")
+    r = run(
+        "tracker-server",
+        "serve",
+        "--listen",
+        "127.0.0.1:0",
+        "--publish",
+        f"nats://127.0.0.1:{port}",
+        "--room",
+        "show",
+        "--record",
+        str(tmp_path / "x.stream"),
+    )
     one_line_error(r, f"cannot publish to nats://127.0.0.1:{port}", "connection refused")
     assert not (tmp_path / "x.stream").exists()  # nothing started, nothing written
 
 
-@pytest.mark.parametrize("argv, words", [
-    (["--room", "show"], ["--room needs --publish"]),
-    (["--publish", "nats://127.0.0.1:4222"], ["--publish needs --room NAME"]),
-    (["--publish", "http://127.0.0.1:4222", "--room", "show"], ["scheme must be nats://"]),
-    (["--publish", "nats://127.0.0.1:4222/show", "--room", "show"], ["has no path"]),
-    (["--publish", "nats://127.0.0.1:4222", "--room", "a.b"], ["room name 'a.b'"]),
-    (["--publish", "nats://127.0.0.1:4222", "--room", "s", "--performer", "*"],
-     ["performer name '*'"]),
-    (["--publish", "nats://127.0.0.1:4222", "--room", "s", "--nats-token-file", "/nonexistent"],
-     ["--nats-token-file /nonexistent: cannot read it"]),
-    (["--publish", "nats://u:p@127.0.0.1:4222", "--room", "s", "--nats-nkey", "/etc/hostname"],
-     ["the URL names a user and --nats-nkey"]),
-])
+@pytest.mark.parametrize(
+    "argv, words",
+    [
+        (["--room", "show"], ["--room needs --publish"]),
+        (["--publish", "nats://127.0.0.1:4222"], ["--publish needs --room NAME"]),
+        (["--publish", "http://127.0.0.1:4222", "--room", "show"], ["scheme must be nats://"]),
+        (["--publish", "nats://127.0.0.1:4222/show", "--room", "show"], ["has no path"]),
+        (["--publish", "nats://127.0.0.1:4222", "--room", "a.b"], ["room name 'a.b'"]),
+        (["--publish", "nats://127.0.0.1:4222", "--room", "s", "--performer", "*"], ["performer name '*'"]),
+        (
+            ["--publish", "nats://127.0.0.1:4222", "--room", "s", "--nats-token-file", "/nonexistent"],
+            ["--nats-token-file /nonexistent: cannot read it"],
+        ),
+        (
+            ["--publish", "nats://u:p@127.0.0.1:4222", "--room", "s", "--nats-nkey", "/etc/hostname"],
+            ["the URL names a user and --nats-nkey"],
+        ),
+    ],
+)
 def test_bad_publish_options_are_one_line_errors(argv, words):
-    from tracker_server.cli import serve as serve_command
     from tracker_server.cli import UserError
+    from tracker_server.cli import serve as serve_command
+
     parser = argparse.ArgumentParser()
     serve_command.add_arguments(parser)
     # Checked before any source, pipeline or socket is opened.
@@ -93,15 +114,19 @@ def test_bad_publish_options_are_one_line_errors(argv, words):
         assert w in str(e.value)
 
 
-@pytest.mark.parametrize("url, words", [
-    ("nats://127.0.0.1:4222", ["name the room"]),
-    ("nats://127.0.0.1:4222/a/b/c", ["name the room"]),
-    ("nats://127.0.0.1:99999/show", ["not a NATS URL"]),
-    ("ws://127.0.0.1/show", ["scheme must be nats://"]),
-    ("nats://127.0.0.1/sh ow", ["room name"]),
-])
+@pytest.mark.parametrize(
+    "url, words",
+    [
+        ("nats://127.0.0.1:4222", ["name the room"]),
+        ("nats://127.0.0.1:4222/a/b/c", ["name the room"]),
+        ("nats://127.0.0.1:99999/show", ["not a NATS URL"]),
+        ("ws://127.0.0.1/show", ["scheme must be nats://"]),
+        ("nats://127.0.0.1/sh ow", ["room name"]),
+    ],
+)
 def test_bad_room_urls_are_refused_by_the_viewer(url, words, capsys):
     from animation_client.cli import main
+
     with pytest.raises(SystemExit) as e:
         main(["--connect", url, "--no-window"])
     err = capsys.readouterr().err
@@ -114,11 +139,31 @@ def test_bad_room_urls_are_refused_by_the_viewer(url, words, capsys):
 def test_wrong_broker_credentials_are_one_line_for_the_viewer_and_the_daemon(tmp_path):
     (tmp_path / "pw").write_text("wrong\n")
     with NatsServer(conf='authorization { users: [ { user: "u", password: "right" } ] }').start() as s:
-        r = run("animation-client", "--connect", f"{s.url}/show/alice", "--no-window",
-                "--nats-user", "u", "--nats-password-file", str(tmp_path / "pw"))
+        r = run(
+            "animation-client",
+            "--connect",
+            f"{s.url}/show/alice",
+            "--no-window",
+            "--nats-user",
+            "u",
+            "--nats-password-file",
+            str(tmp_path / "pw"),
+        )
         one_line_error(r, "refused the credentials", "Authorization Violation")
-        r = run("tracker-server", "serve", "--listen", "127.0.0.1:0", "--publish", s.url,
-                "--room", "show", "--nats-user", "u", "--nats-password-file", str(tmp_path / "pw"))
+        r = run(
+            "tracker-server",
+            "serve",
+            "--listen",
+            "127.0.0.1:0",
+            "--publish",
+            s.url,
+            "--room",
+            "show",
+            "--nats-user",
+            "u",
+            "--nats-password-file",
+            str(tmp_path / "pw"),
+        )
         one_line_error(r, "cannot publish", "refused the credentials")
 
 
@@ -130,11 +175,27 @@ async def test_a_room_of_two_performers_plays_side_by_side_in_the_client(tmp_pat
         (tmp_path / "key").write_bytes(KEY)
         try:
             proc = await asyncio.create_subprocess_exec(
-                str(BIN / "animation-client"), "--connect", f"{srv.url}/show", "--psk-file",
-                str(tmp_path / "key"), "--headless", "--size", "96", "--grid", "10",
-                "--frames", "45", "--screenshot-dir", str(tmp_path / "shots"),
-                "--screenshot-every", "44", "--dump-jsonl", str(tmp_path / "dump.jsonl"),
-                stdin=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                str(BIN / "animation-client"),
+                "--connect",
+                f"{srv.url}/show",
+                "--psk-file",
+                str(tmp_path / "key"),
+                "--headless",
+                "--size",
+                "96",
+                "--grid",
+                "10",
+                "--frames",
+                "45",
+                "--screenshot-dir",
+                str(tmp_path / "shots"),
+                "--screenshot-every",
+                "44",
+                "--dump-jsonl",
+                str(tmp_path / "dump.jsonl"),
+                stdin=subprocess.DEVNULL,
+                stderr=subprocess.PIPE,
+            )
             _, err = await asyncio.wait_for(proc.communicate(), 60)
         finally:
             await stop_daemon(a)
@@ -143,7 +204,7 @@ async def test_a_room_of_two_performers_plays_side_by_side_in_the_client(tmp_pat
     assert proc.returncode == 0, err
     assert "performer alice in place 1" in err and "performer bob in place 2" in err
     shot = cv2.imread(str(tmp_path / "shots" / "frame_00044.png"))
-    assert shot.shape[:2] == (96, 96 * 4)   # cartoon + morph for each of the two performers
+    assert shot.shape[:2] == (96, 96 * 4)  # cartoon + morph for each of the two performers
     lines = [json.loads(x) for x in (tmp_path / "dump.jsonl").read_text().splitlines()]
     by = {n: [x["seq"] for x in lines if x["performer"] == n] for n in ("alice", "bob")}
     assert all(len(v) >= 10 and v == sorted(v) for v in by.values()), {k: len(v) for k, v in by.items()}
@@ -151,17 +212,30 @@ async def test_a_room_of_two_performers_plays_side_by_side_in_the_client(tmp_pat
 
 
 def test_vmc_output_from_a_whole_room_asks_for_a_performer():
-    r = run("animation-client", "--connect", "nats://127.0.0.1:4222/show", "--no-window",
-            "--vmc-out", "127.0.0.1:39539")
+    r = run(
+        "animation-client",
+        "--connect",
+        "nats://127.0.0.1:4222/show",
+        "--no-window",
+        "--vmc-out",
+        "127.0.0.1:39539",
+    )
     one_line_error(r, "--vmc-out drives one avatar", "/show/PERFORMER")
 
 
 # ---------------------------------------------------------------------------- sans-I/O rules
 
+
 def test_room_urls_parse_to_broker_room_and_performer():
     u = rooms.parse_room_url("nats://viewer:pa%40ss@10.0.0.5:4333/show/alice")
-    assert (u.host, u.port, u.room, u.performer, u.user, u.password) == \
-        ("10.0.0.5", 4333, "show", "alice", "viewer", "pa@ss")
+    assert (u.host, u.port, u.room, u.performer, u.user, u.password) == (
+        "10.0.0.5",
+        4333,
+        "show",
+        "alice",
+        "viewer",
+        "pa@ss",
+    )
     assert u.server == "nats://10.0.0.5:4333" and "pa@ss" not in str(u)
     assert rooms.parse_room_url("tls://broker/show").port == 4222
     assert rooms.parse_room_url("nats://[::1]:5000/r").server == "nats://[::1]:5000"
@@ -178,8 +252,9 @@ def test_subjects_name_the_room_and_performer():
 
 
 def ns(**kw):
-    base = dict(nats_user=None, nats_password_file=None, nats_token_file=None, nats_creds=None,
-                nats_nkey=None)
+    base = dict(
+        nats_user=None, nats_password_file=None, nats_token_file=None, nats_creds=None, nats_nkey=None
+    )
     base.update(kw)
     return argparse.Namespace(**base)
 
@@ -190,24 +265,29 @@ def test_credentials_come_from_files_and_one_kind_at_a_time(tmp_path):
     (tmp_path / "tok").write_text("abc\n")
     (tmp_path / "empty").write_text("\n")
     (tmp_path / "seed").write_text("SUAGMJH5XLGZKQQWAWKRZJIGMOU4HPFUYLXJMXOO5NLFEO2OOQJ5LPRDPM\n")
-    (tmp_path / "creds").write_text("-----BEGIN NATS USER JWT-----\nx\n------END NATS USER JWT------\n"
-                                    "-----BEGIN USER NKEY SEED-----\ny\n------END USER NKEY SEED------\n")
+    (tmp_path / "creds").write_text(
+        "-----BEGIN NATS USER JWT-----\nx\n------END NATS USER JWT------\n"
+        "-----BEGIN USER NKEY SEED-----\ny\n------END USER NKEY SEED------\n"
+    )
     assert rooms.connect_options(url, ns()) == {}
-    assert rooms.connect_options(url, ns(nats_user="v", nats_password_file=str(tmp_path / "pw"))) \
-        == {"user": "v", "password": "s3cret"}
+    assert rooms.connect_options(url, ns(nats_user="v", nats_password_file=str(tmp_path / "pw"))) == {
+        "user": "v",
+        "password": "s3cret",
+    }
     assert rooms.connect_options(url, ns(nats_token_file=str(tmp_path / "tok"))) == {"token": "abc"}
-    assert rooms.connect_options(url, ns(nats_nkey=str(tmp_path / "seed")))["nkeys_seed_str"] \
-        .startswith("SU")
-    assert rooms.connect_options(url, ns(nats_creds=str(tmp_path / "creds"))) == \
-        {"user_credentials": str(tmp_path / "creds")}
+    assert rooms.connect_options(url, ns(nats_nkey=str(tmp_path / "seed")))["nkeys_seed_str"].startswith("SU")
+    assert rooms.connect_options(url, ns(nats_creds=str(tmp_path / "creds"))) == {
+        "user_credentials": str(tmp_path / "creds")
+    }
     assert rooms.connect_options(rooms.parse_server_url("nats://tok@h"), ns()) == {"token": "tok"}
-    for kw, msg in [(dict(nats_user="v"), "go together"),
-                    (dict(nats_token_file=str(tmp_path / "empty")), "empty"),
-                    (dict(nats_token_file=str(tmp_path / "tok"), nats_nkey=str(tmp_path / "seed")),
-                     "exclude each other"),
-                    (dict(nats_nkey=str(tmp_path / "tok")), "not a user nkey seed"),
-                    (dict(nats_creds=str(tmp_path / "tok")), "not a NATS credentials file"),
-                    (dict(nats_creds=str(tmp_path)), "cannot read it")]:
+    for kw, msg in [
+        (dict(nats_user="v"), "go together"),
+        (dict(nats_token_file=str(tmp_path / "empty")), "empty"),
+        (dict(nats_token_file=str(tmp_path / "tok"), nats_nkey=str(tmp_path / "seed")), "exclude each other"),
+        (dict(nats_nkey=str(tmp_path / "tok")), "not a user nkey seed"),
+        (dict(nats_creds=str(tmp_path / "tok")), "not a NATS credentials file"),
+        (dict(nats_creds=str(tmp_path)), "cannot read it"),
+    ]:
         with pytest.raises(rooms.RoomError, match=msg):
             rooms.connect_options(url, ns(**kw))
 
@@ -218,10 +298,12 @@ def test_a_calibration_proof_binds_the_key_nonce_index_and_packet():
     nonce = os.urandom(16)
     h = rooms.calibration_headers(key, nonce, 70000, cal)
     rooms.check_proof(key, nonce, rooms.read_index(h), cal, h)
-    for args in [(derive_stream_key(b"other", b"sessionA"), nonce, 70000, cal),  # key
-                 (key, os.urandom(16), 70000, cal),                            # a stale reply
-                 (key, nonce, 70001, cal),                                     # the index
-                 (key, nonce, 70000, cal[:-1] + bytes([cal[-1] ^ 1]))]:        # the packet
+    for args in [
+        (derive_stream_key(b"other", b"sessionA"), nonce, 70000, cal),  # key
+        (key, os.urandom(16), 70000, cal),  # a stale reply
+        (key, nonce, 70001, cal),  # the index
+        (key, nonce, 70000, cal[:-1] + bytes([cal[-1] ^ 1])),
+    ]:  # the packet
         with pytest.raises(rooms.BadProof):
             rooms.check_proof(*args, h)
     with pytest.raises(rooms.BadProof):
@@ -252,6 +334,7 @@ def test_the_room_receiver_starts_at_the_announced_index_and_refuses_older_frame
 def dead_room():
     """A RoomSource whose broker is not there: its message handlers can still be driven."""
     from animation_client.input.room import RoomSource
+
     src = RoomSource(rooms.parse_room_url(f"nats://127.0.0.1:{closed_port()}/show/alice"), KEY)
     src._thread.join(5)
     yield src
@@ -259,11 +342,15 @@ def dead_room():
 
 
 @settings(max_examples=200, deadline=None)
-@given(data=st.binary(max_size=300), index=st.text(max_size=24), proof=st.text(max_size=70),
-       nonce=st.sampled_from([b"", os.urandom(16)]))
-def test_hostile_calibration_messages_are_refused_without_an_exception(dead_room, data, index,
-                                                                      proof, nonce):
+@given(
+    data=st.binary(max_size=300),
+    index=st.text(max_size=24),
+    proof=st.text(max_size=70),
+    nonce=st.sampled_from([b"", os.urandom(16)]),
+)
+def test_hostile_calibration_messages_are_refused_without_an_exception(dead_room, data, index, proof, nonce):
     from animation_client.input.room import _Performer
+
     p = _Performer("alice")
     ok = dead_room._accept(p, data, {rooms.HDR_INDEX: index, rooms.HDR_PROOF: proof}, nonce)
     assert ok is False and not p.ready
@@ -271,6 +358,7 @@ def test_hostile_calibration_messages_are_refused_without_an_exception(dead_room
 
 def test_a_proved_calibration_with_junk_around_it_is_still_checked(dead_room):
     from animation_client.input.room import _Performer
+
     cal = protocol.encode(calibration(sid=b"sessionC"))
     key = derive_stream_key(KEY, b"sessionC")
     nonce = os.urandom(16)
@@ -292,14 +380,25 @@ async def test_serve_publish_and_a_waiting_viewer_as_real_processes(tmp_path):
     broker existed (--wait) finds it, plays signed frames, and the daemon's status says so."""
     import signal
     import time
+
     from daemon_support import TestClient
+
     (tmp_path / "key").write_text("show key\n")
     dump = tmp_path / "dump.jsonl"
     port = closed_port()
     viewer = await asyncio.create_subprocess_exec(
-        str(BIN / "animation-client"), "--connect", f"nats://127.0.0.1:{port}/show/alice",
-        "--psk-file", str(tmp_path / "key"), "--wait", "--no-window", "--dump-jsonl", str(dump),
-        stdin=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        str(BIN / "animation-client"),
+        "--connect",
+        f"nats://127.0.0.1:{port}/show/alice",
+        "--psk-file",
+        str(tmp_path / "key"),
+        "--wait",
+        "--no-window",
+        "--dump-jsonl",
+        str(dump),
+        stdin=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
     said = []
     serve = None
     try:
@@ -308,10 +407,23 @@ async def test_serve_publish_and_a_waiting_viewer_as_real_processes(tmp_path):
             assert said[-1], "the viewer ended: " + "".join(said)
         with NatsServer(port=port).start():
             serve = await asyncio.create_subprocess_exec(
-                str(BIN / "tracker-server"), "serve", "--source", "synthetic:calm", "--listen",
-                "127.0.0.1:0", "--psk-file", str(tmp_path / "key"), "--publish",
-                f"nats://127.0.0.1:{port}", "--room", "show", "--performer", "alice",
-                stdin=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                str(BIN / "tracker-server"),
+                "serve",
+                "--source",
+                "synthetic:calm",
+                "--listen",
+                "127.0.0.1:0",
+                "--psk-file",
+                str(tmp_path / "key"),
+                "--publish",
+                f"nats://127.0.0.1:{port}",
+                "--room",
+                "show",
+                "--performer",
+                "alice",
+                stdin=subprocess.DEVNULL,
+                stderr=subprocess.PIPE,
+            )
             while True:
                 line = (await asyncio.wait_for(serve.stderr.readline(), 60)).decode()
                 assert line, "serve ended before listening"
@@ -348,6 +460,14 @@ async def test_serve_publish_and_a_waiting_viewer_as_real_processes(tmp_path):
 
 def test_a_room_too_wide_to_render_is_refused_before_a_window_opens():
     with NatsServer().start() as srv:
-        r = run("animation-client", "--connect", f"{srv.url}/show", "--headless",
-                "--performers", "40", "--size", "512")
+        r = run(
+            "animation-client",
+            "--connect",
+            f"{srv.url}/show",
+            "--headless",
+            "--performers",
+            "40",
+            "--size",
+            "512",
+        )
     one_line_error(r, "40 performers x 2 faces x 512 px", "--size")

@@ -35,7 +35,7 @@ def blob_centroid(mask, centre, radius):
     x, y = centre
     r = radius + 3
     y0, x0 = int(y - r), int(x - r)
-    sub = mask[y0:int(y + r) + 1, x0:int(x + r) + 1]
+    sub = mask[y0 : int(y + r) + 1, x0 : int(x + r) + 1]
     ys, xs = np.nonzero(sub)
     return np.array([xs.mean() + x0, ys.mean() + y0]), len(xs)
 
@@ -72,7 +72,7 @@ def test_frame_fields(calm):
     with pytest.raises(dataclasses.FrozenInstanceError):
         f.index = 3
     with pytest.raises(ValueError):
-        f.markers[0, 0] = 1.0            # ground truth is read-only
+        f.markers[0, 0] = 1.0  # ground truth is read-only
 
 
 def test_neutral_frontal_start(calm):
@@ -108,9 +108,9 @@ def test_displacement_identity_in_frame0_pose(calm):
 
 
 def test_face_is_not_flat(calm):
-    z = calm.model.neutral_centres[:, 2]                 # negative = towards the camera
+    z = calm.model.neutral_centres[:, 2]  # negative = towards the camera
     assert z.max() - z.min() > 15.0
-    assert z[8] < z[0] - 10 and z[12] < z[0] - 10       # cheekbone and lip forward of forehead
+    assert z[8] < z[0] - 10 and z[12] < z[0] - 10  # cheekbone and lip forward of forehead
 
 
 def test_head_pose_matches_projection():
@@ -131,22 +131,26 @@ def test_head_pose_matches_projection():
     assert abs(hp.yaw) > 5 and abs(hp.x) > 5
     z0 = model.neutral_pose.to_camera(model.face_centre)[2]
     assert z0 / pose.to_camera(model.face_centre)[2] == pytest.approx(hp.scale, abs=1e-12)
+
     # Signs: positive yaw moves the nose (forward of the face centre) to the image right.
     # (facecast convention, docs/interop.md: yaw > 0 towards image right, pitch > 0
     # chin down, roll > 0 clockwise in the image.)
     def nose_shift(**motion):
         nose = np.array([[0.0, 5.0, float(sf.front_z(0.0, 5.0))]])
-        return (model.project_centres(nose, model.pose(**motion))
-                - model.project_centres(nose, model.neutral_pose))[0]
+        return (
+            model.project_centres(nose, model.pose(**motion))
+            - model.project_centres(nose, model.neutral_pose)
+        )[0]
+
     assert nose_shift(yaw=20)[0] > 5
     assert nose_shift(pitch=20)[1] > 5
     # Chin down brings the forehead closer: the forehead beads look larger.
     up = sf.bead_centres(model.neutral_xy, model.radii)
-    z = (model.pose(pitch=20).to_camera(up)[:, 2] - model.neutral_pose.to_camera(up)[:, 2])
+    z = model.pose(pitch=20).to_camera(up)[:, 2] - model.neutral_pose.to_camera(up)[:, 2]
     assert z[0] < -5 and z[13] > 5
     roll = model.pose(roll=20)
     right = model.project_centres(up, roll)[9] - model.project_centres(up, roll)[8]
-    assert right[1] > 0                      # the cheek line turns clockwise on screen
+    assert right[1] > 0  # the cheek line turns clockwise on screen
 
 
 @pytest.mark.parametrize("name", ["calm", "colour"])
@@ -156,7 +160,7 @@ def test_beads_are_where_markers_say(name):
     for i in (0, 170):
         f = perf.frame(i)
         mask = bead_mask(f.image, perf.hsv_low, perf.hsv_high)
-        for k in (0, 1, 8, 9, 12):        # beads on plain skin (forehead, cheeks, top lip)
+        for k in (0, 1, 8, 9, 12):  # beads on plain skin (forehead, cheeks, top lip)
             c, n = blob_centroid(mask, f.markers[k], f.radii[k])
             assert n > 0.7 * np.pi * f.radii[k] ** 2
             assert np.hypot(*(c - f.markers[k])) < 0.3, (k, c, f.markers[k])
@@ -168,12 +172,12 @@ def test_highlight_is_near_white_and_small():
     f = perf.frame(0)
     x, y = np.round(f.markers[0]).astype(int)
     r = int(np.ceil(f.radii[0]))
-    patch = f.image[y - r:y + r + 1, x - r:x + r + 1]
+    patch = f.image[y - r : y + r + 1, x - r : x + r + 1]
     hsv = cv2.cvtColor(patch, cv2.COLOR_BGR2HSV).reshape(-1, 3)
     brightest = hsv[np.argmax(patch.reshape(-1, 3).sum(1))]
-    assert brightest[1] < 100 and brightest[2] > 200     # desaturated, bright: a highlight
+    assert brightest[1] < 100 and brightest[2] > 200  # desaturated, bright: a highlight
     mask = bead_mask(patch, perf.hsv_low, perf.hsv_high)
-    assert mask.sum() > 0.7 * np.pi * f.radii[0] ** 2    # it does not eat the bead
+    assert mask.sum() > 0.7 * np.pi * f.radii[0] ** 2  # it does not eat the bead
 
 
 def test_reference_beads_larger_and_beads_never_touch():
@@ -209,15 +213,15 @@ def test_hand_occludes_beads_in_hard():
     for k in np.nonzero(~f.visible)[0]:
         x, y = np.round(f.markers[k]).astype(int)
         r = int(np.ceil(f.radii[k]))
-        assert cover[y - r:y + r + 1, x - r:x + r + 1].max() > 0.02
-        if cover[y - 1:y + 2, x - 1:x + 2].min() > 0.99:
-            assert mask[y - 1:y + 2, x - 1:x + 2].sum() <= 2
+        assert cover[y - r : y + r + 1, x - r : x + r + 1].max() > 0.02
+        if cover[y - 1 : y + 2, x - 1 : x + 2].min() > 0.99:
+            assert mask[y - 1 : y + 2, x - 1 : x + 2].sum() <= 2
             centred += 1
     assert centred >= 2
     for k in np.nonzero(f.visible)[0]:
         x, y = f.markers[k]
         r = f.radii[k]
-        assert cover[int(y - r):int(y + r) + 1, int(x - r):int(x + r) + 1].max() < 0.05
+        assert cover[int(y - r) : int(y + r) + 1, int(x - r) : int(x + r) + 1].max() < 0.05
 
 
 def test_hand_is_not_bead_coloured():
@@ -228,10 +232,10 @@ def test_hand_is_not_bead_coloured():
     f = perf.frame(i)
     cover = perf._hand_cover(i, perf._scene(i / perf.fps))
     hand = cover > 0.95
-    assert hand.sum() > 2000                            # a big hand, mostly over the face
+    assert hand.sum() > 2000  # a big hand, mostly over the face
     assert not bead_mask(f.image, perf.hsv_low, perf.hsv_high)[hand].any()
     hue = cv2.cvtColor(f.image, cv2.COLOR_BGR2HSV)[..., 0][hand]
-    assert 5 <= np.median(hue) <= 25                    # skin-toned
+    assert 5 <= np.median(hue) <= 25  # skin-toned
 
 
 def test_hard_has_a_distractor_off_the_face():
@@ -241,14 +245,18 @@ def test_hard_has_a_distractor_off_the_face():
     mask = bead_mask(f.image, perf.hsv_low, perf.hsv_high).astype(np.uint8)
     n, labels, stats, cents = cv2.connectedComponentsWithStats(mask)
     far = [c for c in cents[1:] if np.min(np.hypot(*(f.markers - c).T)) > 20]
-    assert len(far) == 1                                # one bead-coloured object off the face
+    assert len(far) == 1  # one bead-coloured object off the face
     assert n - 1 == 15
 
 
 def test_scenarios_have_their_properties():
     assert {"calm", "turns", "hard", "colour", "demo"} <= set(SCENARIOS)
-    for name, size, frames in (("calm", (640, 480), 300), ("turns", (640, 480), 300),
-                               ("hard", (320, 240), 300), ("colour", (640, 480), 300)):
+    for name, size, frames in (
+        ("calm", (640, 480), 300),
+        ("turns", (640, 480), 300),
+        ("hard", (320, 240), 300),
+        ("colour", (640, 480), 300),
+    ):
         perf = SyntheticPerformer(name)
         assert perf.size == size and perf.n_frames == frames and perf.scenario == name
         assert perf.frame(0).image.shape == (size[1], size[0], 3)
@@ -267,7 +275,7 @@ def test_scenarios_have_their_properties():
     assert max(max(abs(p.yaw), abs(p.pitch), abs(p.roll)) for p in poses) <= 5.0
     assert SyntheticPerformer("calm").hsv_low == (50, 120, 70)
     colour = SyntheticPerformer("colour")
-    assert colour.hsv_low[0] > colour.hsv_high[0]       # wrapping red hue range
+    assert colour.hsv_low[0] > colour.hsv_high[0]  # wrapping red hue range
 
 
 def test_colour_beads_are_not_green():
@@ -369,19 +377,20 @@ def test_noise_levels_match_the_scenarios():
 def test_lighting_drifts_in_turns():
     perf = SyntheticPerformer("turns")
     wall = [perf.frame(i).image[:60, :80].mean() for i in range(60, 300, 12)]
-    assert max(wall) / min(wall) > 1.4          # +/-30 % gain: up to 1.86
+    assert max(wall) / min(wall) > 1.4  # +/-30 % gain: up to 1.86
     assert np.std([perf.frame(i).image[:60, :80].mean() for i in (0, 20, 40)]) < 0.5
 
 
 def test_motion_blur_smears_beads_but_keeps_their_centres():
-    spec = dataclasses.replace(SCENARIOS["hard"], noise=0.0, jpeg=None, distractor=False,
-                               hand=None, size=(640, 480))
+    spec = dataclasses.replace(
+        SCENARIOS["hard"], noise=0.0, jpeg=None, distractor=False, hand=None, size=(640, 480)
+    )
     perf = SyntheticPerformer(spec)
     sharp = SyntheticPerformer(dataclasses.replace(spec, blur=0.0))
     # The fastest of a few frames.
     speed = {i: np.hypot(*(perf.truth(i + 1)[0] - perf.truth(i - 1)[0]).mean(0)) for i in range(70, 300, 10)}
     i = max(speed, key=speed.get)
-    assert speed[i] > 4                           # px per two frames at 640x480
+    assert speed[i] > 4  # px per two frames at 640x480
     f, g = perf.frame(i), sharp.frame(i)
     assert np.array_equal(f.markers, g.markers)
     mask = bead_mask(f.image, perf.hsv_low, perf.hsv_high)

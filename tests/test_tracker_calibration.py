@@ -2,11 +2,10 @@
 
 import numpy as np
 import pytest
-
-from tracker_server.vision.calibration import CalibrationFailed, calibrate, label_layout, TEMPLATE
-from tracker_server.vision.segmentation import ColourBounds
-
 from tracker_support import draw, face_points
+
+from tracker_server.vision.calibration import TEMPLATE, CalibrationFailed, calibrate, label_layout
+from tracker_server.vision.segmentation import ColourBounds
 
 GREEN = ColourBounds((50, 120, 70), (74, 255, 255))
 SIZE = (320, 240)
@@ -18,7 +17,7 @@ def test_labels_follow_the_layout_under_roll_with_a_distractor(roll):
     img = draw(p, SIZE, noise=2, extra=[(300, 30, 4.0, (40, 200, 40))])  # a bead-coloured ball
     cal = calibrate(img, GREEN)
     err = np.linalg.norm(cal.neutral - p, axis=1)
-    assert err.max() < 0.5, err           # every marker labelled as itself
+    assert err.max() < 0.5, err  # every marker labelled as itself
     assert cal.metrics.face_width == pytest.approx(abs(p[2, 0] - p[7, 0]), abs=0.5)
 
 
@@ -38,8 +37,9 @@ def test_one_missing_marker_and_a_stray_blob_are_both_reported():
     img = draw(p, SIZE, visible=vis, extra=[(20, 20, 3.0, (40, 200, 40))])
     with pytest.raises(CalibrationFailed) as e:
         calibrate(img, GREEN)
-    assert str(e.value) == ("found 13 of 14 markers; no bead at your right eyebrow, middle "
-                            "(1 other bead-coloured blob ignored)")
+    assert str(e.value) == (
+        "found 13 of 14 markers; no bead at your right eyebrow, middle (1 other bead-coloured blob ignored)"
+    )
 
 
 def test_wrong_colour_says_to_check_the_bounds():
@@ -51,7 +51,7 @@ def test_wrong_colour_says_to_check_the_bounds():
 def test_labelling_never_mirrors_left_and_right():
     p = face_points(SIZE)
     mirrored = p.copy()
-    mirrored[:, 0] = SIZE[0] - p[:, 0]   # a mirror image is not a rotated face
+    mirrored[:, 0] = SIZE[0] - p[:, 0]  # a mirror image is not a rotated face
     lab = label_layout(mirrored, TEMPLATE)
     # whatever it matches, it never calls a right-side bead a left-side one
     idx = lab.index

@@ -6,28 +6,30 @@ import pytest
 
 from tracker_server.vision.segmentation import ColourBounds, colour_axis, grow, refine_centres
 
-SKIN = (120, 150, 200)        # BGR
-BROW = (40, 45, 60)           # dark hair
+SKIN = (120, 150, 200)  # BGR
+BROW = (40, 45, 60)  # dark hair
 GREEN = (40, 200, 40)
 RED = (50, 30, 215)
 LIPS = (110, 100, 190)
-SS = 8                        # supersampling: exact anti-aliasing by area averaging
+SS = 8  # supersampling: exact anti-aliasing by area averaging
 
 
-def bead_on_edge(centre, radius=4.0, bead=GREEN, below=BROW, edge_dy=1.0, size=(40, 40),
-                 noise=0.0, seed=0):
+def bead_on_edge(centre, radius=4.0, bead=GREEN, below=BROW, edge_dy=1.0, size=(40, 40), noise=0.0, seed=0):
     """A shaded bead with a highlight on skin whose lower part lies over ``below``
     (a brow or lips), the boundary ``edge_dy`` px below the bead's centre."""
     w, h = size
     big = np.empty((h * SS, w * SS, 3), np.float32)
     big[:] = SKIN
-    yy, xx = (np.mgrid[:h * SS, :w * SS] + 0.5) / SS - 0.5     # pixel-centre coordinates
+    yy, xx = (np.mgrid[: h * SS, : w * SS] + 0.5) / SS - 0.5  # pixel-centre coordinates
     big[yy > centre[1] + edge_dy] = below
     d = np.hypot(xx - centre[0], yy - centre[1])
     inside = d <= radius
     # Lambert-like shading from the upper left and a small white highlight
-    shade = 0.7 + 0.3 * np.clip(1 - ((xx - centre[0] + 0.4 * radius) ** 2
-                                     + (yy - centre[1] + 0.4 * radius) ** 2) / (2 * radius) ** 2, 0, 1)
+    shade = 0.7 + 0.3 * np.clip(
+        1 - ((xx - centre[0] + 0.4 * radius) ** 2 + (yy - centre[1] + 0.4 * radius) ** 2) / (2 * radius) ** 2,
+        0,
+        1,
+    )
     col = np.asarray(bead, np.float32) * shade[..., None]
     hl = np.hypot(xx - centre[0] + 0.35 * radius, yy - centre[1] + 0.35 * radius) <= 0.25 * radius
     col[hl] = 250
@@ -43,8 +45,9 @@ def axis_for(bead, below=BROW):
     img = bead_on_edge((20.0, 19.0), bead=bead, below=below)
     yy, xx = np.mgrid[:40, :40]
     d = np.hypot(xx - 20.0, yy - 19.0)
-    return colour_axis(np.median(img[d <= 2.4], axis=0), np.median(img[d >= 6], axis=0),
-                       img[(d >= 6) & (d <= 10)])[0]
+    return colour_axis(
+        np.median(img[d <= 2.4], axis=0), np.median(img[d >= 6], axis=0), img[(d >= 6) & (d <= 10)]
+    )[0]
 
 
 POSITIONS = [(20.0 + dx, 19.0 + dy) for dx in (0.0, 0.3, 0.55, 0.8) for dy in (0.0, 0.25, 0.5, 0.75)]
@@ -60,8 +63,8 @@ def test_a_dark_brow_under_the_rim_pulls_a_threshold_centroid_but_not_the_colour
         thr.append(blobs.centre[sb[0]] - c)
         col.append(refine_centres(img, blobs.centre[sb], [4.0], ax)[0] - c)
     thr, col = np.array(thr), np.array(col)
-    assert thr[:, 1].mean() > 0.1                      # the threshold leans towards the brow
-    assert np.abs(col.mean(axis=0)).max() < 0.1        # the colour centre does not, in x or y
+    assert thr[:, 1].mean() > 0.1  # the threshold leans towards the brow
+    assert np.abs(col.mean(axis=0)).max() < 0.1  # the colour centre does not, in x or y
     assert np.hypot(*col.T).max() < 0.15
 
 
@@ -101,8 +104,9 @@ def test_colour_axis_ignores_brightness_of_skin_toned_surroundings():
 
 def test_colour_axis_from_surroundings_projects_skin_and_lips_alike():
     rng = np.random.default_rng(0)
-    around = np.concatenate([np.asarray(SKIN) + rng.normal(0, 2, (200, 3)),
-                             np.asarray(LIPS) + rng.normal(0, 2, (100, 3))])
+    around = np.concatenate(
+        [np.asarray(SKIN) + rng.normal(0, 2, (200, 3)), np.asarray(LIPS) + rng.normal(0, 2, (100, 3))]
+    )
     ax, contrast = colour_axis(RED, SKIN, around)
     assert contrast > 20
     assert abs(np.dot(SKIN, ax) - np.dot(LIPS, ax)) < 0.1 * contrast

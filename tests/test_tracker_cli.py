@@ -20,10 +20,13 @@ def test_chosen_command_skips_global_options():
     assert cli._chosen_command(["--help"]) is None
 
 
-@pytest.mark.parametrize("argv", [
-    ["--log-level", "WARNING", "to-fap", "a.stream", "b.fap"],
-    ["to-fap", "a.stream", "b.fap", "--log-level", "WARNING"],
-])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--log-level", "WARNING", "to-fap", "a.stream", "b.fap"],
+        ["to-fap", "a.stream", "b.fap", "--log-level", "WARNING"],
+    ],
+)
 def test_log_level_before_or_after_the_command(argv):
     assert cli.build_parser(argv).parse_args(argv).log_level == "WARNING"
 
@@ -36,7 +39,6 @@ def test_log_level_defaults_to_info_and_refuses_nonsense(capsys):
     assert "invalid choice: 'LOUD'" in capsys.readouterr().err
 
 
-
 def test_every_option_has_help_and_says_what_it_takes():
     for name in cli.COMMANDS:
         parser = cli.build_parser([name])
@@ -47,4 +49,5 @@ def test_every_option_has_help_and_says_what_it_takes():
             assert action.help, f"{name} {action.option_strings or action.dest} has no help"
             if action.option_strings and action.nargs != 0:
                 assert action.metavar or action.choices, (
-                    f"{name} {action.option_strings[0]} has no metavar saying what it takes")
+                    f"{name} {action.option_strings[0]} has no metavar saying what it takes"
+                )

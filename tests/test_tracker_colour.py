@@ -4,22 +4,21 @@ colour that cannot be told from skin or lips is refused with one clear message."
 import cv2
 import numpy as np
 import pytest
+from tracker_support import face_points
 
-from tracker_server.vision import colour_calibration
-from tracker_server.vision.calibration import search_image
 from tracker_server.config import TrackerConfig
 from tracker_server.pipeline import Pipeline
+from tracker_server.vision import colour_calibration
+from tracker_server.vision.calibration import search_image
 from tracker_server.vision.segmentation import ColourBounds
-
-from tracker_support import face_points
 
 SIZE = (320, 240)
 N0 = face_points(SIZE)
-LOOSE_RED = ColourBounds((164, 100, 70), (10, 255, 255))   # what a user might write for red beads
-RED_BEAD = (40, 30, 220)         # BGR, S ~ 220
-RED_LIPS = (95, 85, 200)         # S ~ 150: passes the loose bounds, not a tight one
-WARM_SKIN = (140, 160, 210)      # S ~ 85: fails the loose bounds
-FLUSHED = RED_BEAD               # blotches of skin as saturated and red as the beads
+LOOSE_RED = ColourBounds((164, 100, 70), (10, 255, 255))  # what a user might write for red beads
+RED_BEAD = (40, 30, 220)  # BGR, S ~ 220
+RED_LIPS = (95, 85, 200)  # S ~ 150: passes the loose bounds, not a tight one
+WARM_SKIN = (140, 160, 210)  # S ~ 85: fails the loose bounds
+FLUSHED = RED_BEAD  # blotches of skin as saturated and red as the beads
 
 
 def red_face(skin=WARM_SKIN, lips=RED_LIPS, noise=1.5, seed=0, extra=(), flushed=False):
@@ -35,13 +34,23 @@ def red_face(skin=WARM_SKIN, lips=RED_LIPS, noise=1.5, seed=0, extra=(), flushed
     mouth = p[[10, 11, 12, 13]]
     mc = mouth.mean(axis=0)
     # lips from corner to corner, thinner than the lip beads' spacing
-    cv2.ellipse(img, (int(mc[0]), int(mc[1])), (int(0.5 * np.ptp(mouth[:, 0]) + 2),
-                1), 0, 0, 360, lips, -1, cv2.LINE_AA)
+    cv2.ellipse(
+        img,
+        (int(mc[0]), int(mc[1])),
+        (int(0.5 * np.ptp(mouth[:, 0]) + 2), 1),
+        0,
+        0,
+        360,
+        lips,
+        -1,
+        cv2.LINE_AA,
+    )
     for i, (x, y) in enumerate(p):
         r = 2.6 * (1.3 if i in (0, 1, 8, 9) else 1.0)
-        cv2.circle(img, (int(round(x * 16)), int(round(y * 16))), int(round(r * 16)), RED_BEAD, -1,
-                   cv2.LINE_AA, 4)
-    if flushed:   # flushed cheeks and forehead
+        cv2.circle(
+            img, (int(round(x * 16)), int(round(y * 16))), int(round(r * 16)), RED_BEAD, -1, cv2.LINE_AA, 4
+        )
+    if flushed:  # flushed cheeks and forehead
         for x, y in p[[0, 1, 8, 9]]:
             for dx, dy in ((-12, -7), (12, 7)):
                 cv2.ellipse(img, (int(x + dx), int(y + dy)), (6, 1), 0, 0, 360, FLUSHED, -1)
@@ -54,19 +63,19 @@ def red_face(skin=WARM_SKIN, lips=RED_LIPS, noise=1.5, seed=0, extra=(), flushed
 def test_loose_red_bounds_merge_the_mouth_beads_with_the_lips():
     cands = search_image(red_face(), LOOSE_RED)
     d = np.linalg.norm(N0[10:12, None] - cands.centre[None], axis=2).min(axis=1)
-    assert (d > 2).all()     # the mouth corners are lost in the lips under the loose bounds
+    assert (d > 2).all()  # the mouth corners are lost in the lips under the loose bounds
 
 
 def test_tight_colour_from_the_labelled_beads_excludes_skin_and_lips():
     img = red_face()
     tight = colour_calibration.tighten(img, N0, np.full(14, 2.6), LOOSE_RED)
-    assert tight.low[1] > LOOSE_RED.low[1]            # saturation raised above the lips'
+    assert tight.low[1] > LOOSE_RED.low[1]  # saturation raised above the lips'
     hsv = lambda bgr: cv2.cvtColor(np.uint8([[bgr]]), cv2.COLOR_BGR2HSV)
     assert tight.mask_hsv(hsv(RED_BEAD)).all()
     assert not tight.mask_hsv(hsv(RED_LIPS)).any() and not tight.mask_hsv(hsv(WARM_SKIN)).any()
     cands = search_image(img, tight)
     d = np.linalg.norm(N0[:, None] - cands.centre[None], axis=2).min(axis=1)
-    assert d.max() < 0.6                              # every bead found, the mouth ones too
+    assert d.max() < 0.6  # every bead found, the mouth ones too
 
 
 def test_pipeline_calibrates_red_beads_next_to_red_lips_and_reports_the_learned_colour():
@@ -86,10 +95,10 @@ def test_a_colour_that_cannot_be_told_from_skin_is_refused_with_one_message(capl
     pl = Pipeline(TrackerConfig(hsv_low=LOOSE_RED.low, hsv_high=LOOSE_RED.high))
     for i in range(3):
         r = pl.process(img, i * 33333)
-        assert r.status == "searching" and r.packet is None   # no calibration, no output
+        assert r.status == "searching" and r.packet is None  # no calibration, no output
     assert "cannot be told from the skin or lips" in r.reason and "green or blue" in r.reason
     said = [rec.getMessage() for rec in caplog.records if "green or blue" in rec.getMessage()]
-    assert len(said) == 1                                     # said once, not every frame
+    assert len(said) == 1  # said once, not every frame
 
 
 def test_bead_coloured_regions_of_the_wrong_size_or_shape_are_not_candidates():

@@ -8,11 +8,10 @@ import threading
 import cv2
 import numpy as np
 import pytest
+from tracker_support import draw, face_points, posed
 
 from tracker_server import cli
 from tracker_server.config import ConfigError, TrackerConfig, load_config
-
-from tracker_support import draw, face_points, posed
 
 SIZE = (320, 240)
 
@@ -26,7 +25,7 @@ def video(tmp_path_factory):
     for i in range(12):
         vis = np.ones(14, bool)
         if 5 <= i <= 6:
-            vis[9] = False          # two frames without the right cheekbone: predicted
+            vis[9] = False  # two frames without the right cheekbone: predicted
         w.write(draw(posed(n0, shift=(i * 0.7, 0)), SIZE, visible=vis, noise=1.0, seed=i))
     w.release()
     return path
@@ -73,8 +72,9 @@ def test_jsonl_has_one_object_per_frame_in_the_contract_schema(video, tmp_path):
 
 def test_config_file_and_debug_video(video, tmp_path):
     cfg = tmp_path / "c.toml"
-    cfg.write_text("[markers]\nhsv_low = [50, 120, 70]\nhsv_high = [74, 255, 255]\n"
-                   "[tracker]\nsmoothing = \"none\"\n")
+    cfg.write_text(
+        '[markers]\nhsv_low = [50, 120, 70]\nhsv_high = [74, 255, 255]\n[tracker]\nsmoothing = "none"\n'
+    )
     out, dbg = tmp_path / "o.jsonl", tmp_path / "dbg.avi"
     assert run(video, "--config", cfg, "--jsonl", out, "--debug-video", dbg) == 0
     assert len(out.read_text().splitlines()) == 12
@@ -92,16 +92,19 @@ def test_wrong_colour_config_never_calibrates_but_still_writes_every_frame(video
     assert "never calibrated" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("text,needle", [
-    ("[markers]\nhsv_low = [50, 120]\n", "hsv_low must be a list of three integers"),
-    ("[markers]\nhsv_low = [50, 120, 300]\n", "out of range"),
-    ("[markers]\nhsv_lo = [50, 120, 70]\n", "unknown key markers.hsv_lo"),
-    ("[markers\n", "not valid TOML"),
-    ("[tracker]\nsmoothing = \"kalman\"\n", "smoothing = 'kalman' is not one of"),
-    ("[tracker]\ncentres = \"disc\"\n", "centres = 'disc' is not one of colour, threshold"),
-    ("[colours]\n", "unknown section"),
-    ("[markers]\nhsv_low = [50, 200, 70]\nhsv_high = [74, 100, 255]\n", "swap them"),
-])
+@pytest.mark.parametrize(
+    "text,needle",
+    [
+        ("[markers]\nhsv_low = [50, 120]\n", "hsv_low must be a list of three integers"),
+        ("[markers]\nhsv_low = [50, 120, 300]\n", "out of range"),
+        ("[markers]\nhsv_lo = [50, 120, 70]\n", "unknown key markers.hsv_lo"),
+        ("[markers\n", "not valid TOML"),
+        ('[tracker]\nsmoothing = "kalman"\n', "smoothing = 'kalman' is not one of"),
+        ('[tracker]\ncentres = "disc"\n', "centres = 'disc' is not one of colour, threshold"),
+        ("[colours]\n", "unknown section"),
+        ("[markers]\nhsv_low = [50, 200, 70]\nhsv_high = [74, 100, 255]\n", "swap them"),
+    ],
+)
 def test_broken_config_is_one_line_naming_file_and_key(video, tmp_path, capsys, text, needle):
     cfg = tmp_path / "bad.toml"
     cfg.write_text(text)
@@ -125,8 +128,10 @@ def test_missing_video_and_missing_config_are_user_errors(tmp_path, capsys, vide
 
 def test_load_config_defaults_and_values(tmp_path):
     cfg = tmp_path / "c.toml"
-    cfg.write_text("[markers]\nhsv_low = [168, 140, 70]\nhsv_high = [8, 255, 255]\nauto_colour = true\n"
-                   "[tracker]\nmax_dropped = 6\none_euro_beta = 1\n")
+    cfg.write_text(
+        "[markers]\nhsv_low = [168, 140, 70]\nhsv_high = [8, 255, 255]\nauto_colour = true\n"
+        "[tracker]\nmax_dropped = 6\none_euro_beta = 1\n"
+    )
     c = load_config(cfg)
     assert c.hsv_low == (168, 140, 70) and c.hsv_high == (8, 255, 255) and c.auto_colour
     assert c.max_dropped == 6 and c.one_euro_beta == 1.0 and c.smoothing == TrackerConfig().smoothing
@@ -176,11 +181,14 @@ def test_outputs_never_destroy_inputs_or_earlier_results(video, tmp_path, capsys
     assert "must be at least 1" in capsys.readouterr().err and good.read_bytes() == before
 
 
-@pytest.mark.parametrize("line, message", [
-    ("min_quality = 5.0", "min_quality = 5.0 must be a number in [0, 1]"),
-    ("min_quality = nan", "min_quality = nan must be a number in [0, 1]"),
-    ("one_euro_beta = inf", "one_euro_beta = inf must be a number"),
-])
+@pytest.mark.parametrize(
+    "line, message",
+    [
+        ("min_quality = 5.0", "min_quality = 5.0 must be a number in [0, 1]"),
+        ("min_quality = nan", "min_quality = nan must be a number in [0, 1]"),
+        ("one_euro_beta = inf", "one_euro_beta = inf must be a number"),
+    ],
+)
 def test_config_values_out_of_range_are_refused(tmp_path, line, message):
     f = tmp_path / "c.toml"
     f.write_text(f"[tracker]\n{line}\n")
@@ -218,17 +226,19 @@ def test_output_onto_a_pipe_is_written_in_place_not_replaced(video, tmp_path):
     assert lines and json.loads(lines[0])["frame"] == 0
     assert not list(tmp_path.glob(".*partial*"))
 
+
 def test_outputs_to_a_device_stay_devices_and_a_full_disk_is_one_line(video, tmp_path, capsys):
     import os
     import stat
+
     dev = tmp_path / "null"
     try:
-        os.mknod(dev, stat.S_IFCHR | 0o666, os.makedev(1, 3))   # a private /dev/null
+        os.mknod(dev, stat.S_IFCHR | 0o666, os.makedev(1, 3))  # a private /dev/null
     except OSError as e:
         pytest.skip(f"cannot make a device node here: {e}")
     assert run(video, "--jsonl", dev, "--fap", dev) == 0
     assert stat.S_ISCHR(os.stat(dev).st_mode) and os.listdir(tmp_path) == ["null"]
-    full = tmp_path / "full"   # a private /dev/full: writes fail with ENOSPC
+    full = tmp_path / "full"  # a private /dev/full: writes fail with ENOSPC
     os.mknod(full, stat.S_IFCHR | 0o666, os.makedev(1, 7))
     capsys.readouterr()
     assert run(video, "--jsonl", full) == 2
@@ -240,6 +250,7 @@ def test_outputs_to_a_device_stay_devices_and_a_full_disk_is_one_line(video, tmp
 
 def test_videos_with_frames_beyond_the_documented_size_are_refused(tmp_path, capsys):
     from tracker_server.capture.sources import MAX_FRAME_SIDE, FileSource, SourceError
+
     path = tmp_path / "huge.avi"
     w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"FFV1"), 30.0, (MAX_FRAME_SIDE + 8, 8))
     for _ in range(2):

@@ -6,13 +6,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from protocol.layout import EXPRESSION, REFERENCE, normalise
-from tracker_server.vision import rectification
-from tracker_server.synthetic import face as sf
 from tracker_server.config import ConfigError, TrackerConfig, load_config
+from tracker_server.synthetic import face as sf
+from tracker_server.synthetic.performer import SyntheticPerformer
+from tracker_server.vision import rectification
 from tracker_server.vision.head_model import Camera, HeadModel, fit_average
 from tracker_server.vision.head_pose import ModelPose, angles, rotation
 from tracker_server.vision.model_refinement import Refiner
-from tracker_server.synthetic.performer import SyntheticPerformer
 
 REF = list(REFERENCE)
 EXPR = list(EXPRESSION)
@@ -45,11 +45,11 @@ def test_rotation_and_angles_are_inverse_and_match_the_synthetic_convention():
 def test_sign_conventions_in_the_image():
     # positive yaw: the nose (nearest the camera) moves to the image right of the face;
     # positive pitch: it moves down; positive roll: the face turns clockwise on screen
-    nose = np.array([0.0, 0.0, -60.0])       # head frame, in front of the rotation centre
-    right_eye = np.array([30.0, 0.0, 0.0])   # to the image right of it
+    nose = np.array([0.0, 0.0, -60.0])  # head frame, in front of the rotation centre
+    right_eye = np.array([30.0, 0.0, 0.0])  # to the image right of it
     assert (rotation(10, 0, 0) @ nose)[0] > 0
     assert (rotation(0, 10, 0) @ nose)[1] > 0
-    assert (rotation(0, 0, 10) @ right_eye)[1] > 0      # x towards y: clockwise with y down
+    assert (rotation(0, 0, 10) @ right_eye)[1] > 0  # x towards y: clockwise with y down
 
 
 def test_pose_of_known_synthetic_frames(turns):
@@ -62,10 +62,14 @@ def test_pose_of_known_synthetic_frames(turns):
         for i in range(0, 300, step):
             markers, _, _, truth = turns.truth(i)
             R, t, rms = pose.estimate(markers[REF], **kw)
-            assert rms < 0.05 or not kw      # (converged: the residual of its last step's start)
+            assert rms < 0.05 or not kw  # (converged: the residual of its last step's start)
             hp = pose.head_pose(R, t)
-            err = np.abs(np.subtract([hp.yaw, hp.pitch, hp.roll, hp.x, hp.y, hp.scale],
-                                     [truth.yaw, truth.pitch, truth.roll, truth.x, truth.y, truth.scale]))
+            err = np.abs(
+                np.subtract(
+                    [hp.yaw, hp.pitch, hp.roll, hp.x, hp.y, hp.scale],
+                    [truth.yaw, truth.pitch, truth.roll, truth.x, truth.y, truth.scale],
+                )
+            )
             worst = np.maximum(worst, err)
         assert worst[:3].max() < tol and worst[3:5].max() < 0.01 and worst[5] < 1e-3, (step, worst)
     # the sequence really turns: +/-25 degrees of yaw, +/-12 of pitch and roll
@@ -95,8 +99,8 @@ def test_refinement_learns_the_performers_depths_from_head_motion(turns):
     cam = exact_model(turns).camera
     avg = fit_average(turns.neutral, cam)
     truth = exact_model(turns).depth
-    rel = lambda d: d[REF] - d[REF].mean()   # noqa: E731
-    assert np.abs(rel(avg.depth) - rel(truth)).max() > 10      # the average face is not this one
+    rel = lambda d: d[REF] - d[REF].mean()  # noqa: E731
+    assert np.abs(rel(avg.depth) - rel(truth)).max() > 10  # the average face is not this one
     rng = np.random.default_rng(1)
     pose, ref = ModelPose(avg), Refiner(avg, 30.0)
     model = avg
@@ -135,27 +139,33 @@ def test_rectification_in_3d_removes_the_parallax_a_homography_leaves(turns):
     rms_homog = np.sqrt(np.mean(np.square(e_homog)))
     assert rms_model < 0.01 < 0.1 < rms_homog
     # a frontal, unmoved head maps every bead onto itself
-    assert np.allclose(rectification.model_rectify(model, np.eye(3), np.zeros(3), neutral), neutral,
-                       atol=1e-9)
+    assert np.allclose(
+        rectification.model_rectify(model, np.eye(3), np.zeros(3), neutral), neutral, atol=1e-9
+    )
 
 
 def test_camera_intrinsics_default_and_config(tmp_path):
     d = Camera.default((640, 480))
     assert (d.fx, d.fy, d.cx, d.cy) == (640.0, 640.0, 319.5, 239.5)
     cfg = tmp_path / "cam.toml"
-    cfg.write_text("[tracking]\nrectification = \"homography\"\n"
-                   "[camera]\nfx = 800\nfy = 810\ncx = 320\ncy = 240\nimage_size = [640, 480]\n")
+    cfg.write_text(
+        '[tracking]\nrectification = "homography"\n'
+        "[camera]\nfx = 800\nfy = 810\ncx = 320\ncy = 240\nimage_size = [640, 480]\n"
+    )
     c = load_config(cfg)
     assert c.rectification == "homography" and c.camera["fy"] == 810.0
     from tracker_server.pipeline import Pipeline
+
     cam = Pipeline(c).camera((1280, 960))
     assert cam.fx == pytest.approx(1600.0) and cam.cx == pytest.approx(640.5)
-    for text, msg in [("[tracker]\nrectification = \"plane\"\n", "rectification"),
-                      ("[camera]\nfx = 800\n", "needs fx, fy, cx and cy"),
-                      ("[camera]\nfx = 0\nfy = 1\ncx = 1\ncy = 1\n", "camera.fx"),
-                      ("[camera]\nfx = 8\nfy = 8\ncx = 1\ncy = 1\ndistortion = \"none\"\n", "distortion"),
-                      ("[camera]\nfx = 8\nfy = 8\ncx = 1\ncy = 1\nlens = 3\n", "unknown key camera.lens"),
-                      ("[tracker]\n[tracking]\n", "not both")]:
+    for text, msg in [
+        ('[tracker]\nrectification = "plane"\n', "rectification"),
+        ("[camera]\nfx = 800\n", "needs fx, fy, cx and cy"),
+        ("[camera]\nfx = 0\nfy = 1\ncx = 1\ncy = 1\n", "camera.fx"),
+        ('[camera]\nfx = 8\nfy = 8\ncx = 1\ncy = 1\ndistortion = "none"\n', "distortion"),
+        ("[camera]\nfx = 8\nfy = 8\ncx = 1\ncy = 1\nlens = 3\n", "unknown key camera.lens"),
+        ("[tracker]\n[tracking]\n", "not both"),
+    ]:
         cfg.write_text(text)
         with pytest.raises(ConfigError, match=msg):
             load_config(cfg)
@@ -163,14 +173,23 @@ def test_camera_intrinsics_default_and_config(tmp_path):
         TrackerConfig(rectification="affine")
 
 
-_VALUES = st.one_of(st.none(), st.booleans(), st.integers(-10**7, 10**7), st.floats(allow_nan=True),
-                    st.text(max_size=5), st.lists(st.floats(allow_nan=True), max_size=9),
-                    st.lists(st.integers(-5, 10**6), max_size=3))
+_VALUES = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(-(10**7), 10**7),
+    st.floats(allow_nan=True),
+    st.text(max_size=5),
+    st.lists(st.floats(allow_nan=True), max_size=9),
+    st.lists(st.integers(-5, 10**6), max_size=3),
+)
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.dictionaries(st.sampled_from(["fx", "fy", "cx", "cy", "distortion", "image_size", "lens"]),
-                       _VALUES, max_size=7))
+@given(
+    st.dictionaries(
+        st.sampled_from(["fx", "fy", "cx", "cy", "distortion", "image_size", "lens"]), _VALUES, max_size=7
+    )
+)
 def test_camera_config_fuzz_is_valid_or_a_config_error(table):
     try:
         c = TrackerConfig(camera=table)
@@ -178,6 +197,7 @@ def test_camera_config_fuzz_is_valid_or_a_config_error(table):
         assert "camera" in str(e)
         return
     from tracker_server.pipeline import Pipeline
+
     cam = Pipeline(c).camera((640, 480))
     assert np.isfinite([cam.fx, cam.fy, cam.cx, cam.cy]).all() and cam.fx > 0
 
@@ -185,8 +205,9 @@ def test_camera_config_fuzz_is_valid_or_a_config_error(table):
 def test_a_distorted_camera_still_maps_the_calibration_frame_onto_itself(turns):
     cam = Camera(800.0, 800.0, 319.5, 239.5, (0.1, -0.05, 0.001, 0.0005, 0.0))
     model = fit_average(turns.neutral, cam)
-    assert np.allclose(rectification.model_rectify(model, np.eye(3), np.zeros(3), turns.neutral),
-                       turns.neutral, atol=1e-3)
+    assert np.allclose(
+        rectification.model_rectify(model, np.eye(3), np.zeros(3), turns.neutral), turns.neutral, atol=1e-3
+    )
     # and the pose of the calibration view itself is the identity
     pose = ModelPose(model)
     R, t, _ = pose.estimate(cam.undistort(turns.neutral)[REF], iterations=3)

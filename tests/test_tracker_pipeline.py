@@ -2,15 +2,13 @@
 
 import numpy as np
 import pytest
+from tracker_support import draw, face_points, posed, zero_params
 
 import protocol
 from protocol.layout import REFERENCE
-from tracker_server.vision import rectification
-from tracker_server.vision import tracking
 from tracker_server.config import TrackerConfig
 from tracker_server.pipeline import Pipeline
-
-from tracker_support import draw, face_points, posed, zero_params
+from tracker_server.vision import rectification, tracking
 
 SIZE = (320, 240)
 N0 = face_points(SIZE)
@@ -34,7 +32,7 @@ def test_first_frame_calibrates_with_exact_zero_parameters():
     assert cal.image_size == SIZE
     assert np.abs(cal.neutral_array() - N0).max() < 0.5
     e = list(protocol.EXPRESSION)
-    assert (r.params[e] == 0.0).all()            # exactly zero, not 1e-17
+    assert (r.params[e] == 0.0).all()  # exactly zero, not 1e-17
     assert np.isnan(r.params[list(REFERENCE)]).all()
     back = protocol.decode(protocol.encode(r.packet))
     assert back.params_array()[e].tolist() == [[0.0, 0.0]] * 10
@@ -49,8 +47,8 @@ def test_tracking_follows_head_motion_and_measures_expressions():
     for i in range(1, 30):
         par = zero_params()
         par[13, 1] = 0.6 * max(0.0, np.sin(i / 5))  # jaw
-        par[10] = (-0.3 * np.sin(i / 7), -0.2)      # smile corner
-        par[3, 1] = -0.4 * np.sin(i / 4)            # brow
+        par[10] = (-0.3 * np.sin(i / 7), -0.2)  # smile corner
+        par[3, 1] = -0.4 * np.sin(i / 4)  # brow
         truth = posed(N0, par, roll=4 * np.sin(i / 9), shift=(15 * np.sin(i / 8), 6 * np.cos(i / 6)))
         r = pl.process(frame(truth, seed=i), i * 33333)
         assert r.status == "tracked", r.reason
@@ -58,8 +56,8 @@ def test_tracking_follows_head_motion_and_measures_expressions():
         e = list(protocol.EXPRESSION)
         perr.append(np.abs(r.params[e] - par[e]).max())
     assert np.mean(errs) < 0.3
-    assert np.max(perr) < 0.08            # a 2-D roll+shift is removed exactly by the homography
-    assert r.packet.seq == 29             # sequence numbers count emitted packets
+    assert np.max(perr) < 0.08  # a 2-D roll+shift is removed exactly by the homography
+    assert r.packet.seq == 29  # sequence numbers count emitted packets
 
 
 def test_search_regions_never_overlap():
@@ -106,15 +104,15 @@ def test_a_lost_expression_marker_keeps_the_expression_it_last_showed():
     moved = posed(N0, smile, shift=(5, 3))
     r = pl.process(frame(moved, visible=vis, seed=2), 66666)
     assert r.status == "tracked" and r.predicted[11]
-    assert np.abs(r.params[11] - shown).max() < 0.02          # not [0, 0]
-    assert np.linalg.norm(r.markers[11] - moved[11]) < 1.0    # where the smiling corner is
+    assert np.abs(r.params[11] - shown).max() < 0.02  # not [0, 0]
+    assert np.linalg.norm(r.markers[11] - moved[11]) < 1.0  # where the smiling corner is
 
 
 def test_lost_reference_drops_then_reinitialises_by_itself():
     pl = pipeline()
     pl.process(frame(N0), 0)
     hidden = np.ones(14, bool)
-    hidden[[8, 9]] = False     # two reference beads: no pose, the frame is dropped
+    hidden[[8, 9]] = False  # two reference beads: no pose, the frame is dropped
     statuses = [pl.process(frame(posed(N0, shift=(2, 0)), visible=hidden), i) for i in range(1, 8)]
     assert [r.status for r in statuses] == ["dropped"] * 4 + ["searching"] * 3
     assert "m8 (your right cheekbone)" in statuses[0].reason
@@ -156,7 +154,7 @@ def test_degenerate_quad_is_reported_and_the_frame_dropped(monkeypatch):
 
     def folded(current, neutral):
         c = np.array(current, float)
-        c[[0, 1]] = c[[1, 0]]          # forehead markers crossed over
+        c[[0, 1]] = c[[1, 0]]  # forehead markers crossed over
         return real(c, neutral)
 
     monkeypatch.setattr(tracking.rectification, "homography", folded)
@@ -167,13 +165,16 @@ def test_degenerate_quad_is_reported_and_the_frame_dropped(monkeypatch):
     assert pl.process(frame(N0), 2).status == "tracked"
 
 
-@pytest.mark.parametrize("quad,why", [
-    ([[0, 0], [10, 0], [10, 10], [0, 10]], None),
-    ([[10, 0], [0, 0], [10, 10], [0, 10]], "folded"),
-    ([[0, 0], [10, 0], [10, 0.01], [0, 0.01]], "area"),
-    ([[0, 0], [100, 0], [100, 100], [0, 100]], "area"),
-    ([[0, 0], [10, 0], [np.nan, 10], [0, 10]], "unknown"),
-])
+@pytest.mark.parametrize(
+    "quad,why",
+    [
+        ([[0, 0], [10, 0], [10, 10], [0, 10]], None),
+        ([[10, 0], [0, 0], [10, 10], [0, 10]], "folded"),
+        ([[0, 0], [10, 0], [10, 0.01], [0, 0.01]], "area"),
+        ([[0, 0], [100, 0], [100, 100], [0, 100]], "area"),
+        ([[0, 0], [10, 0], [np.nan, 10], [0, 10]], "unknown"),
+    ],
+)
 def test_check_quad(quad, why):
     ref = np.array([[0, 0], [10, 0], [10, 10], [0, 10]], float)
     if why is None:
@@ -193,10 +194,10 @@ def test_normalisation_matches_design_md():
     forehead = (abs(n[0, 1] - n[3, 1]) + abs(n[1, 1] - n[6, 1])) / 2
     mouth = abs(n[10, 0] - n[11, 0])
     moved = N0.copy()
-    moved[13, 1] += 4.0      # bottom lip down: v = 4 / (face height / 3)
-    moved[10, 0] -= 3.0      # left mouth corner out: h = -3 / ((face width - mouth width) / 2)
-    moved[5, 1] -= 2.0       # right inner brow up: v = -2 / (forehead height / 3)
-    moved[12, 0] += 50.0     # far beyond its maximum: clamped to 1... if still found
+    moved[13, 1] += 4.0  # bottom lip down: v = 4 / (face height / 3)
+    moved[10, 0] -= 3.0  # left mouth corner out: h = -3 / ((face width - mouth width) / 2)
+    moved[5, 1] -= 2.0  # right inner brow up: v = -2 / (forehead height / 3)
+    moved[12, 0] += 50.0  # far beyond its maximum: clamped to 1... if still found
     r = pl.process(frame(moved), 1)
     q = lambda v: np.floor(np.clip(v, -1, 1) * 127 + 0.5) / 127  # noqa: E731
     assert r.params[13, 1] == pytest.approx(q(4.0 / (face_height / 3)), abs=1.01 / 127)
@@ -230,7 +231,7 @@ def test_head_pose_block_reports_roll_shift_and_scale():
 
 
 def test_auto_colour_learns_red_beads_and_wrapping_bounds():
-    img = draw(N0, SIZE, colour=(30, 20, 210))      # red beads, hue near 178
+    img = draw(N0, SIZE, colour=(30, 20, 210))  # red beads, hue near 178
     pl = Pipeline(TrackerConfig(auto_colour=True))  # default green bounds to start with
     r = pl.process(img, 0)
     assert r.status == "calibrated", r.reason
@@ -271,7 +272,7 @@ def test_a_bead_out_of_order_with_the_face_is_lost_rather_than_taken():
     img = draw(n0, size, visible=vis, noise=1.5, seed=1, extra=[(x, y, 1.5, (40, 200, 40))])
     r = pl.process(img, 33333)
     assert r.status == "tracked"
-    assert r.predicted[12]                              # lost, not placed on the speck
+    assert r.predicted[12]  # lost, not placed on the speck
     assert not r.predicted[13] and np.linalg.norm(r.markers[13] - n0[13]) < 0.5
 
 
@@ -280,8 +281,8 @@ def test_a_reference_marker_off_the_face_layout_drops_the_frame():
     pl.process(frame(N0), 0)
     pts = N0.copy()
     vis = np.ones(14, bool)
-    vis[9] = False                                  # right cheekbone hidden ...
-    extra = [(N0[9, 0] + 9, N0[9, 1] + 9, 3.4, (40, 200, 40))]   # ... a bead-coloured blob near it
+    vis[9] = False  # right cheekbone hidden ...
+    extra = [(N0[9, 0] + 9, N0[9, 1] + 9, 3.4, (40, 200, 40))]  # ... a bead-coloured blob near it
     img = draw(pts, SIZE, visible=vis, noise=1.5, seed=2, extra=extra)
     r = pl.process(img, 33333)
     assert r.status == "dropped" and r.packet is None

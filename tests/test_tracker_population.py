@@ -4,11 +4,10 @@ import numpy as np
 import pytest
 
 from protocol.layout import N_MARKERS
-from tracker_server.vision import anthropometry
-from tracker_server.vision import labelling
+from tracker_server.synthetic.population import face, population
+from tracker_server.vision import anthropometry, labelling
 from tracker_server.vision.calibration import CalibrationFailed, calibrate
 from tracker_server.vision.segmentation import ColourBounds
-from tracker_server.synthetic.population import face, population
 from tracker_server.vision.waiting import Notice, waiting_message
 
 SEED = 11
@@ -21,7 +20,7 @@ def test_population_is_deterministic_and_varied():
     faces = population(60, SEED)
     fw = np.array([abs(f.markers[7, 0] - f.markers[2, 0]) for f in faces])
     pose = np.array([f.pose for f in faces])
-    assert fw.std() / fw.mean() > 0.1                    # sizes and proportions differ
+    assert fw.std() / fw.mean() > 0.1  # sizes and proportions differ
     assert (np.abs(pose[:, :2]).max(0) > 15).all() and np.abs(pose[:, 2]).max() > 25
     assert len({f.skin for f in faces}) > 20 and len({f.colour for f in faces}) == 2
     assert sum(len(f.distractors) > 0 for f in faces) > 20
@@ -31,7 +30,7 @@ def test_anthropometric_sites_keep_a_faces_order():
     s = anthropometry.sample(np.random.default_rng(0), 2000).sites
     x, y = s[..., 0], s[..., 1]
     assert (x[:, 2] < x[:, 3]).all() and (x[:, 4] < x[:, 5]).all() and (x[:, 6] < x[:, 7]).all()
-    assert (y[:, [0, 1]].max(1) < y[:, 2:8].min(1)).all()      # foreheads above the brows
+    assert (y[:, [0, 1]].max(1) < y[:, 2:8].min(1)).all()  # foreheads above the brows
     assert (y[:, 12] < y[:, 13]).all()
 
 
@@ -78,7 +77,7 @@ def test_a_bead_coloured_blob_beside_a_bead_is_ambiguous_not_guessed():
     pts = f.markers.copy()
     lab = labelling.label_face(pts)
     assert lab.confident and np.array_equal(lab.index, np.arange(N_MARKERS))
-    twin = pts[10] + [0.03 * f.face_width, 0.0]           # a second blob at the mouth corner
+    twin = pts[10] + [0.03 * f.face_width, 0.0]  # a second blob at the mouth corner
     lab = labelling.label_face(np.vstack([pts, twin]))
     assert not lab.confident and lab.reason.startswith("ambiguous")
 
@@ -91,7 +90,7 @@ def test_a_missing_bead_with_a_blob_away_from_its_site_is_refused():
     for f in population(60, SEED + 2):
         for k in (3, 10, 12):
             keep = np.delete(np.arange(N_MARKERS), k)
-            stray = f.markers[k] + np.array([0.24, -0.18]) * f.face_width   # 0.3 W off its site
+            stray = f.markers[k] + np.array([0.24, -0.18]) * f.face_width  # 0.3 W off its site
             lab = labelling.label_face(np.vstack([f.markers[keep], stray]))
             taken += lab.confident
             if not lab.confident:
@@ -105,25 +104,27 @@ def test_a_mirror_image_never_swaps_left_and_right():
         p = f.markers.copy()
         p[:, 0] = -p[:, 0]
         lab = labelling.label_face(p)
-        if lab.confident:     # a mirror image is a face: the image-left bead is the left one
+        if lab.confident:  # a mirror image is a face: the image-left bead is the left one
             assert np.array_equal(lab.index, mirror)
 
 
 def test_waiting_messages_say_what_is_missing_and_what_to_do():
     assert waiting_message("found 11 of 14 markers; none near your mouth corners") == (
         "looking for beads: found 11 of 14 markers; none near your mouth corners; "
-        "face the camera with a relaxed face")
-    m = waiting_message("the beads are not on a face (skin under 1 of 5 sample points and no face "
-                        "found); face the camera")
+        "face the camera with a relaxed face"
+    )
+    m = waiting_message(
+        "the beads are not on a face (skin under 1 of 5 sample points and no face found); face the camera"
+    )
     assert m.startswith("looking for a face: ") and m.count("face the camera") == 1
 
 
 def test_notice_is_rate_limited_and_repeats_only_after_a_while():
     n = Notice(min_interval=2.0, repeat=10.0)
     assert n.update("a", 0.0) == "a"
-    assert n.update("b", 1.0) is None          # too soon, even though new
+    assert n.update("b", 1.0) is None  # too soon, even though new
     assert n.update("b", 2.5) == "b"
-    assert n.update("b", 5.0) is None          # unchanged
-    assert n.update("b", 12.6) == "b"          # said again after a while
+    assert n.update("b", 5.0) is None  # unchanged
+    assert n.update("b", 12.6) == "b"  # said again after a while
     n.reset()
     assert n.update("b", 12.7) == "b"

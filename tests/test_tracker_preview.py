@@ -8,12 +8,12 @@ import pytest
 
 from tests.xvfb_support import virtual_display
 from tracker_server import cli
-from tracker_server.config import TrackerConfig
-from tracker_server.pipeline import Pipeline
 from tracker_server.cli.preview import PreviewState
-from tracker_server.daemon.recalibration import Countdown
-from tracker_server.synthetic.performer import SyntheticPerformer
 from tracker_server.cli.tracker_view import FOUND_BGR, draw_tracker_view
+from tracker_server.config import TrackerConfig
+from tracker_server.daemon.recalibration import Countdown
+from tracker_server.pipeline import Pipeline
+from tracker_server.synthetic.performer import SyntheticPerformer
 
 
 def test_countdown_counts_three_two_one_then_fires_once():
@@ -30,8 +30,9 @@ def test_countdown_counts_three_two_one_then_fires_once():
 
 def test_recalibration_waits_for_the_countdown_then_makes_a_new_epoch():
     perf = SyntheticPerformer("calm", seed=1, n_frames=40)
-    state = PreviewState(Pipeline(TrackerConfig(hsv_low=perf.hsv_low, hsv_high=perf.hsv_high)),
-                         Countdown(0.5))
+    state = PreviewState(
+        Pipeline(TrackerConfig(hsv_low=perf.hsv_low, hsv_high=perf.hsv_high)), Countdown(0.5)
+    )
     epochs, texts = [], []
     for i in range(30):
         f = perf.frame(i)
@@ -56,14 +57,14 @@ def test_view_marks_found_beads_and_says_what_is_missing():
     assert pic.shape == f.image.shape and not np.shares_memory(pic, f.image)
     ring = np.all(pic == FOUND_BGR, axis=2)
     for x, y in found.markers:
-        assert ring[int(y) - 12:int(y) + 13, int(x) - 12:int(x) + 13].any()
+        assert ring[int(y) - 12 : int(y) + 13, int(x) - 12 : int(x) + 13].any()
     # A frame with no beads: nothing is ringed, and the status band says it is looking.
     blank = np.full_like(f.image, 90)
     miss = Pipeline(TrackerConfig(hsv_low=perf.hsv_low, hsv_high=perf.hsv_high)).process(blank, 0)
     assert miss.status == "searching" and "found 0 of 14" in miss.reason
     pic = draw_tracker_view(blank, miss, countdown="hold a relaxed face: 3", keys="R recalibrate")
     assert not np.all(pic == FOUND_BGR, axis=2).any()
-    assert (pic[:20] != 90).any() and (pic[-12:] != 90).any()    # status band and key line
+    assert (pic[:20] != 90).any() and (pic[-12:] != 90).any()  # status band and key line
 
 
 def run(*args):
@@ -71,21 +72,43 @@ def run(*args):
 
 
 def test_headless_preview_writes_pictures_and_recalibrates(tmp_path, capsys):
-    assert run("--source", "synthetic:calm", "--headless", "--frames", 12, "--screenshot-dir",
-               tmp_path, "--screenshot-every", 4, "--recalibrate-at", 2, "--countdown", 0.1) == 0
+    assert (
+        run(
+            "--source",
+            "synthetic:calm",
+            "--headless",
+            "--frames",
+            12,
+            "--screenshot-dir",
+            tmp_path,
+            "--screenshot-every",
+            4,
+            "--recalibrate-at",
+            2,
+            "--countdown",
+            0.1,
+        )
+        == 0
+    )
     assert sorted(p.name for p in tmp_path.iterdir()) == [
-        "preview_00000.png", "preview_00004.png", "preview_00008.png"]
+        "preview_00000.png",
+        "preview_00004.png",
+        "preview_00008.png",
+    ]
     assert "12 frames; last: tracked" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--headless"], "--headless needs --frames N"),
-    (["--frames", 0], "--frames must be at least 1"),
-    (["--screenshot-dir", "/nonexistent-dir", "--headless", "--frames", 1], "no such directory"),
-    (["--source", "camera", "--headless", "--frames", 1], "unknown source"),
-    (["--size", "big", "--source", "synthetic", "--headless", "--frames", 1], "WIDTHxHEIGHT"),
-    (["--countdown", "nan", "--headless", "--frames", 1], "--countdown"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--headless"], "--headless needs --frames N"),
+        (["--frames", 0], "--frames must be at least 1"),
+        (["--screenshot-dir", "/nonexistent-dir", "--headless", "--frames", 1], "no such directory"),
+        (["--source", "camera", "--headless", "--frames", 1], "unknown source"),
+        (["--size", "big", "--source", "synthetic", "--headless", "--frames", 1], "WIDTHxHEIGHT"),
+        (["--countdown", "nan", "--headless", "--frames", 1], "--countdown"),
+    ],
+)
 def test_bad_options_get_one_line(args, message, capsys):
     assert run(*args) == 2
     err = capsys.readouterr().err
@@ -95,8 +118,13 @@ def test_bad_options_get_one_line(args, message, capsys):
 @pytest.mark.slow
 def test_no_display_is_one_line_not_a_traceback(tmp_path):
     env = {"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}
-    done = subprocess.run([sys.executable, "-m", "tracker_server", "preview", "--source",
-                           "synthetic:calm"], capture_output=True, text=True, env=env, timeout=60)
+    done = subprocess.run(
+        [sys.executable, "-m", "tracker_server", "preview", "--source", "synthetic:calm"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=60,
+    )
     assert done.returncode == 2 and "no display" in done.stderr
     assert "Traceback" not in done.stderr
 
@@ -104,8 +132,21 @@ def test_no_display_is_one_line_not_a_traceback(tmp_path):
 @pytest.mark.slow
 def test_a_real_preview_window_under_xvfb(tmp_path):
     with virtual_display() as env:
-        done = subprocess.run([sys.executable, "-m", "tracker_server", "preview", "--source",
-                               "synthetic:calm", "--frames", "20"], capture_output=True,
-                              text=True, env=env, timeout=120)
+        done = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "tracker_server",
+                "preview",
+                "--source",
+                "synthetic:calm",
+                "--frames",
+                "20",
+            ],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=120,
+        )
     assert done.returncode == 0, done.stderr
     assert "20 frames; last: tracked" in done.stderr and "Traceback" not in done.stderr

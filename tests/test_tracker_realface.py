@@ -7,9 +7,9 @@ import cv2
 import numpy as np
 import pytest
 
-from tracker_server.vision.calibration import CalibrationFailed, calibrate
 from tracker_server.config import load_config
 from tracker_server.pipeline import Pipeline
+from tracker_server.vision.calibration import CalibrationFailed, calibrate
 from tracker_server.vision.segmentation import ColourBounds
 
 DATA = Path(__file__).parent / "data"
@@ -66,7 +66,7 @@ def test_no_output_once_the_face_is_gone():
     assert truth[0]["face"] and not truth[1]["face"]
     pipe = Pipeline(config, session_id=b"realface")
     assert pipe.process(frames[0], 0).status == "calibrated"
-    for k in range(8):    # the cartoon, for longer than the drop limit: never a tracked frame
+    for k in range(8):  # the cartoon, for longer than the drop limit: never a tracked frame
         r = pipe.process(frames[1], (k + 1) * 33_333)
         assert r.packet is None and r.status in ("dropped", "searching"), r.status
 
@@ -102,12 +102,12 @@ def test_beads_in_a_face_arrangement_without_a_face_are_refused():
     frames, truth, config = load("surprise")
     img = frames[0]
     gt = np.array(truth[0]["markers"])
-    cal = calibrate(img, bounds(config))          # on the face it calibrates
+    cal = calibrate(img, bounds(config))  # on the face it calibrates
     assert_labels_right(cal.neutral, gt)
     poster = np.full_like(img, 128)
     r = int(np.ceil(np.sqrt(cal.area.max() / np.pi))) + 2
     for x, y in np.round(gt).astype(int):
-        poster[y - r:y + r + 1, x - r:x + r + 1] = img[y - r:y + r + 1, x - r:x + r + 1]
+        poster[y - r : y + r + 1, x - r : x + r + 1] = img[y - r : y + r + 1, x - r : x + r + 1]
     with pytest.raises(CalibrationFailed, match="not on a face"):
         calibrate(poster, bounds(config))
 
@@ -117,8 +117,8 @@ def test_a_missing_bead_is_named_not_replaced():
     img = frames[0].copy()
     gt = np.array(truth[0]["markers"])
     x, y = np.round(gt[11]).astype(int)
-    patch = img[y - 14:y - 4, x - 10:x]   # skin next to the bead
-    img[y - 5:y + 6, x - 5:x + 6] = cv2.resize(patch, (11, 11))
+    patch = img[y - 14 : y - 4, x - 10 : x]  # skin next to the bead
+    img[y - 5 : y + 6, x - 5 : x + 6] = cv2.resize(patch, (11, 11))
     with pytest.raises(CalibrationFailed, match="found 13 of 14 markers; no bead at your left mouth corner"):
         calibrate(img, bounds(config))
 
@@ -129,9 +129,22 @@ def test_track_says_what_it_waits_for_and_outputs_nothing_before_the_face(tmp_pa
     import sys
 
     out = tmp_path / "out.jsonl"
-    p = subprocess.run([sys.executable, "-m", "tracker_server", "track", str(DATA / "blue_appears.avi"),
-                        "--config", str(DATA / "blue_appears.toml"), "--jsonl", str(out)],
-                       capture_output=True, text=True, timeout=120)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "tracker_server",
+            "track",
+            str(DATA / "blue_appears.avi"),
+            "--config",
+            str(DATA / "blue_appears.toml"),
+            "--jsonl",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert p.returncode == 0, p.stderr
     waiting = [ln for ln in p.stderr.splitlines() if ln.startswith("track: frame 0: looking for")]
     assert len(waiting) == 1, p.stderr
@@ -148,7 +161,8 @@ def test_a_real_face_rolled_30_degrees_calibrates_with_every_label_right(name, r
     img, gt = frames[0], np.array(truth[0]["markers"], float)
     c = gt.mean(axis=0)
     M = cv2.getRotationMatrix2D((float(c[0]), float(c[1])), roll, 1.0)
-    rolled = cv2.warpAffine(img, M, (img.shape[1], img.shape[0]), flags=cv2.INTER_LINEAR,
-                            borderMode=cv2.BORDER_REPLICATE)
+    rolled = cv2.warpAffine(
+        img, M, (img.shape[1], img.shape[0]), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+    )
     cal = calibrate(rolled, bounds(config))
     assert_labels_right(cal.neutral, np.hstack([gt, np.ones((14, 1))]) @ M.T)

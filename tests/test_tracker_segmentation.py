@@ -87,7 +87,7 @@ def test_sample_passes_never_revisit_a_pixel_and_cover_the_rectangle():
 
 def test_two_pixel_marker_is_found_at_the_finest_pass_only():
     img = np.full((40, 40, 3), (120, 150, 200), np.uint8)
-    img[21, 17:19] = (40, 200, 40)          # 2 px across, on an odd row and columns 17-18
+    img[21, 17:19] = (40, 200, 40)  # 2 px across, on an odd row and columns 17-18
     assert len(search_image(img, GREEN, strides=(4, 2), window=9, want=1, min_area=1)) == 0
     found = search_image(img, GREEN, strides=(4, 2, 1), window=9, want=1, min_area=1)
     assert len(found) == 1
@@ -96,12 +96,14 @@ def test_two_pixel_marker_is_found_at_the_finest_pass_only():
 
 
 def test_quality_prefers_round_filled_beads_of_the_expected_size_near_where_expected():
-    b = Blobs(centre=np.array([[10.0, 10], [10, 10], [10, 10], [30, 10]]),
-              area=np.array([50.0, 50, 200, 50]),
-              box=np.array([[6, 6, 14, 14], [0, 8, 25, 12], [2, 2, 18, 18], [26, 6, 34, 14]]),
-              clipped=np.zeros(4, bool))
+    b = Blobs(
+        centre=np.array([[10.0, 10], [10, 10], [10, 10], [30, 10]]),
+        area=np.array([50.0, 50, 200, 50]),
+        box=np.array([[6, 6, 14, 14], [0, 8, 25, 12], [2, 2, 18, 18], [26, 6, 34, 14]]),
+        clipped=np.zeros(4, bool),
+    )
     q = quality(b, 50.0, np.array([10.0, 10.0]), 5.0)
     assert q[0] > 0.9
-    assert q[1] < 0.1          # a streak: wrong width/height ratio
-    assert q[2] < q[0] / 2     # four times too large
-    assert q[3] < 0.01         # far from where the marker was
+    assert q[1] < 0.1  # a streak: wrong width/height ratio
+    assert q[2] < q[0] / 2  # four times too large
+    assert q[3] < 0.01  # far from where the marker was

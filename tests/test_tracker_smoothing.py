@@ -21,7 +21,7 @@ def test_noise_is_reduced_and_a_step_is_followed_within_a_few_frames(f):
     out = [f(np.full((1, 2), 0.5) + rng.normal(0, 0.002, (1, 2))) for _ in range(60)]
     assert np.std(np.array(out)[10:]) < 0.8 * 0.002
     steps = [f(np.full((1, 2), 0.6))[0, 0] for _ in range(6)]
-    assert steps[3] > 0.59         # a real movement is not smeared over many frames
+    assert steps[3] > 0.59  # a real movement is not smeared over many frames
 
 
 def test_causal_output_does_not_depend_on_the_future():
@@ -38,5 +38,5 @@ def test_unknown_markers_restart_their_filter():
     y = f(np.array([[np.nan, np.nan], [0.1, 0.1]]))
     assert np.isnan(y[0]).all()
     y = f(np.array([[0.3, 0.3], [0.1, 0.1]]))
-    assert np.allclose(y[0], 0.3)     # no memory of the zeros before the gap
+    assert np.allclose(y[0], 0.3)  # no memory of the zeros before the gap
     assert isinstance(make_smoother("none"), NoSmoothing)

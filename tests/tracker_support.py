@@ -7,9 +7,9 @@ import numpy as np
 
 from tracker_server.vision.calibration import TEMPLATE
 
-GREEN_BGR = (40, 200, 40)      # H ~60 in OpenCV HSV: inside the default bounds
+GREEN_BGR = (40, 200, 40)  # H ~60 in OpenCV HSV: inside the default bounds
 SKIN_BGR = (120, 150, 200)
-SHIFT = 4                       # cv2 drawing with 1/16 px precision
+SHIFT = 4  # cv2 drawing with 1/16 px precision
 
 
 def face_points(size=(320, 240), roll=0.0, shift=(0.0, 0.0), scale=1.0, neutral=None):
@@ -24,8 +24,17 @@ def face_points(size=(320, 240), roll=0.0, shift=(0.0, 0.0), scale=1.0, neutral=
     return (t - c) @ R.T * k + centre + np.asarray(shift)
 
 
-def draw(points, size=(320, 240), radius=None, colour=GREEN_BGR, visible=None, noise=0.0,
-         highlight=False, seed=0, extra=()):
+def draw(
+    points,
+    size=(320, 240),
+    radius=None,
+    colour=GREEN_BGR,
+    visible=None,
+    noise=0.0,
+    highlight=False,
+    seed=0,
+    extra=(),
+):
     """Image (h, w, 3) uint8 with anti-aliased beads at sub-pixel ``points``."""
     w, h = size
     img = np.full((h, w, 3), (90, 90, 90), np.uint8)
@@ -40,14 +49,23 @@ def draw(points, size=(320, 240), radius=None, colour=GREEN_BGR, visible=None, n
         if visible is not None and not visible[i]:
             continue
         r = rad[i] * (1.3 if i in (0, 1, 8, 9) else 1.0)
-        cv2.circle(img, (int(round(x * 16)), int(round(y * 16))), int(round(r * 16)), colour, -1,
-                   cv2.LINE_AA, SHIFT)
+        cv2.circle(
+            img, (int(round(x * 16)), int(round(y * 16))), int(round(r * 16)), colour, -1, cv2.LINE_AA, SHIFT
+        )
         if highlight:
-            cv2.circle(img, (int(round((x + r * 0.3) * 16)), int(round((y - r * 0.3) * 16))),
-                       int(round(r * 0.3 * 16)), (255, 255, 255), -1, cv2.LINE_AA, SHIFT)
-    for (x, y, r, col) in extra:
-        cv2.circle(img, (int(round(x * 16)), int(round(y * 16))), int(round(r * 16)), col, -1,
-                   cv2.LINE_AA, SHIFT)
+            cv2.circle(
+                img,
+                (int(round((x + r * 0.3) * 16)), int(round((y - r * 0.3) * 16))),
+                int(round(r * 0.3 * 16)),
+                (255, 255, 255),
+                -1,
+                cv2.LINE_AA,
+                SHIFT,
+            )
+    for x, y, r, col in extra:
+        cv2.circle(
+            img, (int(round(x * 16)), int(round(y * 16))), int(round(r * 16)), col, -1, cv2.LINE_AA, SHIFT
+        )
     if noise:
         rng = np.random.default_rng(seed)
         img = np.clip(img + rng.normal(0, noise, img.shape), 0, 255).astype(np.uint8)

@@ -16,8 +16,12 @@ def virtual_display(size: str = "1280x720x24"):
     if shutil.which("Xvfb") is None:
         pytest.skip("Xvfb is not installed")
     r_fd, w_fd = os.pipe()
-    xvfb = subprocess.Popen(["Xvfb", "-displayfd", str(w_fd), "-screen", "0", size],
-                            pass_fds=(w_fd,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    xvfb = subprocess.Popen(
+        ["Xvfb", "-displayfd", str(w_fd), "-screen", "0", size],
+        pass_fds=(w_fd,),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     os.close(w_fd)
     try:
         with os.fdopen(r_fd) as f:

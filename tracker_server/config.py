@@ -41,10 +41,13 @@ DEFAULT_HSV_LOW = (50, 120, 70)
 DEFAULT_HSV_HIGH = (74, 255, 255)
 SMOOTHERS = ("none", "half_gaussian", "one_euro")
 MAX_DROPPED = 10_000
-MAX_CONFIG_BYTES = 1 << 20   # a tracker config is a few hundred bytes
-CONFIG_FILE = UserFile("config file", MAX_CONFIG_BYTES,
-                       "give the path of a TOML file with a [markers] section (docs/tracker.md)",
-                       ConfigError)
+MAX_CONFIG_BYTES = 1 << 20  # a tracker config is a few hundred bytes
+CONFIG_FILE = UserFile(
+    "config file",
+    MAX_CONFIG_BYTES,
+    "give the path of a TOML file with a [markers] section (docs/tracker.md)",
+    ConfigError,
+)
 CENTRES = ("colour", "threshold")
 RECTIFICATIONS = ("model", "homography")
 _CAMERA_KEYS = ("fx", "fy", "cx", "cy", "distortion", "image_size")
@@ -52,9 +55,8 @@ _CAMERA_KEYS = ("fx", "fy", "cx", "cy", "distortion", "image_size")
 
 def _short(v) -> str:
     from protocol.errors import shorten
+
     return shorten(v, 60)
-
-
 
 
 @dataclass
@@ -120,31 +122,45 @@ class TrackerConfig:
             raise ConfigError(f"smoothing = {_short(self.smoothing)} is not one of {', '.join(SMOOTHERS)}")
         if self.centres not in CENTRES:
             raise ConfigError(f"centres = {_short(self.centres)} is not one of {', '.join(CENTRES)}")
-        if isinstance(self.max_dropped, bool) or not isinstance(self.max_dropped, int) \
-                or not 0 <= self.max_dropped <= MAX_DROPPED:
+        if (
+            isinstance(self.max_dropped, bool)
+            or not isinstance(self.max_dropped, int)
+            or not 0 <= self.max_dropped <= MAX_DROPPED
+        ):
             # (booleans are ints in Python: `max_dropped = true` must not mean 1)
-            raise ConfigError(f"max_dropped = {_short(self.max_dropped)} must be an integer in "
-                              f"[0, {MAX_DROPPED}]")
-        for name, lo, hi in (("one_euro_min_cutoff", 0.01, 1000.0), ("one_euro_beta", 0.0, 1e6),
-                             ("half_gaussian_sigma", 0.01, 100.0), ("min_quality", 0.0, 1.0)):
+            raise ConfigError(
+                f"max_dropped = {_short(self.max_dropped)} must be an integer in [0, {MAX_DROPPED}]"
+            )
+        for name, lo, hi in (
+            ("one_euro_min_cutoff", 0.01, 1000.0),
+            ("one_euro_beta", 0.0, 1e6),
+            ("half_gaussian_sigma", 0.01, 100.0),
+            ("min_quality", 0.0, 1.0),
+        ):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi:
                 raise ConfigError(f"{name} = {_short(v)} must be a number in [{lo:g}, {hi:g}]")
         if self.rectification not in RECTIFICATIONS:
-            raise ConfigError(f"rectification = {_short(self.rectification)} is not one of "
-                              f"{', '.join(RECTIFICATIONS)}")
+            raise ConfigError(
+                f"rectification = {_short(self.rectification)} is not one of {', '.join(RECTIFICATIONS)}"
+            )
         if self.camera is not None:
             self.camera = _check_camera(self.camera)
         for s, lo, hi in zip(("S", "V"), self.hsv_low[1:], self.hsv_high[1:]):
             if lo > hi:
-                raise ConfigError(f"hsv_low {s} = {lo} is above hsv_high {s} = {hi}; swap them "
-                                  "(only the hue range may wrap)")
+                raise ConfigError(
+                    f"hsv_low {s} = {lo} is above hsv_high {s} = {hi}; swap them "
+                    "(only the hue range may wrap)"
+                )
 
-    def with_colour(self, low, high) -> "TrackerConfig":
+    def with_colour(self, low, high) -> TrackerConfig:
         """This config with the bead colour bounds ``low`` and ``high`` (HSV, checked)."""
         # Three of each, or __post_init__ says what is wrong.
-        return replace(self, hsv_low=cast("tuple[int, int, int]", tuple(int(v) for v in low)),
-                       hsv_high=cast("tuple[int, int, int]", tuple(int(v) for v in high)))
+        return replace(
+            self,
+            hsv_low=cast("tuple[int, int, int]", tuple(int(v) for v in low)),
+            hsv_high=cast("tuple[int, int, int]", tuple(int(v) for v in high)),
+        )
 
 
 def _check_hsv(name, value):
@@ -158,8 +174,9 @@ def _check_hsv(name, value):
         raise ConfigError(f"{name} must be a list of three integers [H, S, V], got {_short(list(vals))}")
     h, s, v = vals
     if not (0 <= h <= 179 and 0 <= s <= 255 and 0 <= v <= 255):
-        raise ConfigError(f"{name} = {_short(list(vals))} is out of range: OpenCV HSV has H in 0..179, "
-                          "S and V in 0..255")
+        raise ConfigError(
+            f"{name} = {_short(list(vals))} is out of range: OpenCV HSV has H in 0..179, S and V in 0..255"
+        )
     return vals
 
 
@@ -179,18 +196,27 @@ def _check_camera(cam):
             raise ConfigError(f"camera.{k} = {v!r} must be a focal length in px in [1, 1e6]")
         out[k] = float(v)
     dist = cam.get("distortion", [])
-    if (isinstance(dist, (str, bytes)) or not isinstance(dist, (list, tuple))
-            or len(dist) not in (0, 4, 5, 8)
-            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-                       and abs(v) < 1e3 for v in dist)):
-        raise ConfigError(f"camera.distortion must be 4, 5 or 8 OpenCV coefficients "
-                          f"[k1, k2, p1, p2, k3...], got {dist!r}")
+    if (
+        isinstance(dist, (str, bytes))
+        or not isinstance(dist, (list, tuple))
+        or len(dist) not in (0, 4, 5, 8)
+        or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and abs(v) < 1e3
+            for v in dist
+        )
+    ):
+        raise ConfigError(
+            f"camera.distortion must be 4, 5 or 8 OpenCV coefficients [k1, k2, p1, p2, k3...], got {dist!r}"
+        )
     out["distortion"] = tuple(float(v) for v in dist)
     size = cam.get("image_size")
     if size is not None:
-        if (isinstance(size, (str, bytes)) or not isinstance(size, (list, tuple)) or len(size) != 2
-                or not all(isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 100000
-                           for v in size)):
+        if (
+            isinstance(size, (str, bytes))
+            or not isinstance(size, (list, tuple))
+            or len(size) != 2
+            or not all(isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 100000 for v in size)
+        ):
             raise ConfigError(f"camera.image_size must be [width, height] in px, got {size!r}")
         out["image_size"] = (int(size[0]), int(size[1]))
     return out
@@ -200,9 +226,17 @@ def _check_camera(cam):
 # the value is checked there, with a message that says what the setting wants).
 _MARKER_KEYS: dict[str, type] = {"hsv_low": object, "hsv_high": object, "auto_colour": bool}
 _TRACKER_KEYS: dict[str, type] = {
-    "smoothing": object, "max_dropped": object, "auto_reinit": bool,
-    "one_euro_min_cutoff": object, "one_euro_beta": object, "half_gaussian_sigma": object,
-    "min_quality": object, "centres": object, "rectification": object, "refine_model": bool}
+    "smoothing": object,
+    "max_dropped": object,
+    "auto_reinit": bool,
+    "one_euro_min_cutoff": object,
+    "one_euro_beta": object,
+    "half_gaussian_sigma": object,
+    "min_quality": object,
+    "centres": object,
+    "rectification": object,
+    "refine_model": bool,
+}
 assert set(_MARKER_KEYS) | set(_TRACKER_KEYS) | {"camera"} == {f.name for f in fields(TrackerConfig)}
 
 
@@ -220,11 +254,14 @@ def load_config(path) -> TrackerConfig:
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{p}: not valid TOML ({_short(str(e))[1:-1]}); see docs/tracker.md "
-                          "for an example") from None
+        raise ConfigError(
+            f"{p}: not valid TOML ({_short(str(e))[1:-1]}); see docs/tracker.md for an example"
+        ) from None
     except (RecursionError, MemoryError, ValueError):
-        raise ConfigError(f"{p}: TOML nested too deeply or too large to read; a tracker config "
-                          "is two flat tables, [markers] and [tracker]") from None
+        raise ConfigError(
+            f"{p}: TOML nested too deeply or too large to read; a tracker config "
+            "is two flat tables, [markers] and [tracker]"
+        ) from None
     kw = {}
     if "tracking" in doc:  # another name for [tracker]
         if "tracker" in doc:
@@ -238,13 +275,19 @@ def load_config(path) -> TrackerConfig:
     for section, schema in (("markers", _MARKER_KEYS), ("tracker", _TRACKER_KEYS)):
         kw.update(check_table(doc.pop(section, {}), schema, str(p), section))
     if doc:
-        raise ConfigError(f"{p}: unknown section(s) {_short(', '.join(sorted(doc)))[1:-1]}; "
-                          "expected [markers], [tracker] and [camera]")
+        raise ConfigError(
+            f"{p}: unknown section(s) {_short(', '.join(sorted(doc)))[1:-1]}; "
+            "expected [markers], [tracker] and [camera]"
+        )
     for key in ("one_euro_min_cutoff", "one_euro_beta", "half_gaussian_sigma", "min_quality"):
         if key in kw:
             v = kw[key]
-            if not isinstance(v, (int, float)) or isinstance(v, bool) or v < 0 or \
-                    (isinstance(v, int) and v > 1e6):  # float() of a 400-digit int overflows
+            if (
+                not isinstance(v, (int, float))
+                or isinstance(v, bool)
+                or v < 0
+                or (isinstance(v, int) and v > 1e6)
+            ):  # float() of a 400-digit int overflows
                 raise ConfigError(f"{p}: tracker.{key} must be a number >= 0, got {_short(v)}")
             kw[key] = float(v)  # NaN and infinity: TrackerConfig names the range
     try:
@@ -296,6 +339,7 @@ def save_config(path, config: TrackerConfig, bounds=None, note: str = "") -> Non
     """Write :func:`config_to_toml` to ``path`` whole or not at all (an earlier file survives
     a failed write); OSError when it cannot be written."""
     from tracker_server.safe_output import PendingOutput
+
     out = PendingOutput(path)
     try:
         with open(out.temp, "w", encoding="utf-8") as f:

@@ -98,8 +98,14 @@ class Pipeline:
         Nominal frame rate (the smoother's time constant).
     """
 
-    def __init__(self, config: TrackerConfig | None = None, *, session_id: bytes | None = None,
-                 head_pose: bool = True, fps: float = 30.0):
+    def __init__(
+        self,
+        config: TrackerConfig | None = None,
+        *,
+        session_id: bytes | None = None,
+        head_pose: bool = True,
+        fps: float = 30.0,
+    ):
         self.config = config or TrackerConfig()
         self.session_id = session_id or os.urandom(8)
         self.with_head_pose = head_pose
@@ -116,7 +122,7 @@ class Pipeline:
         self._recalibrate = False
         self._colour_warning: str | None = None
         self.smoother = self._new_smoother()
-        self.regions = RegionDecoder()   # camera frames: decode around the search regions only
+        self.regions = RegionDecoder()  # camera frames: decode around the search regions only
         population_model()  # learned once per process, here rather than on the first frame
         # set by each calibration: the head model, the pose tracked with it, its refinement
         self.model: HeadModel | None = None
@@ -136,8 +142,13 @@ class Pipeline:
 
     def _new_smoother(self) -> Smoother:
         c = self.config
-        return make_smoother(c.smoothing, self.fps, min_cutoff=c.one_euro_min_cutoff,
-                             beta=c.one_euro_beta, sigma=c.half_gaussian_sigma)
+        return make_smoother(
+            c.smoothing,
+            self.fps,
+            min_cutoff=c.one_euro_min_cutoff,
+            beta=c.one_euro_beta,
+            sigma=c.half_gaussian_sigma,
+        )
 
     def request_recalibration(self) -> None:
         """Re-calibrate on the next frame (the performer is neutral and frontal); epoch + 1."""
@@ -159,8 +170,14 @@ class Pipeline:
         """
         if not isinstance(image_bgr, np.ndarray):
             size = image_bgr.size
-            if (self.cal is None or self.calibration is None or self._recalibrate or self.searching
-                    or size is None or tuple(self.calibration.image_size) != tuple(size)):
+            if (
+                self.cal is None
+                or self.calibration is None
+                or self._recalibrate
+                or self.searching
+                or size is None
+                or tuple(self.calibration.image_size) != tuple(size)
+            ):
                 return self.process(image_bgr.full(), t_us)
             i = self.index
             self.index += 1
@@ -170,7 +187,10 @@ class Pipeline:
             raise ValueError(f"expected an (h, w, 3) uint8 BGR image, got {img.shape} {img.dtype}")
         i = self.index
         self.index += 1
-        if self.calibration is not None and tuple(self.calibration.image_size) != (img.shape[1], img.shape[0]):
+        if self.calibration is not None and tuple(self.calibration.image_size) != (
+            img.shape[1],
+            img.shape[0],
+        ):
             self._recalibrate = True  # another camera or resolution: the old calibration is void
         if self.cal is None or self._recalibrate:
             return self._calibrate(img, t_us, i)
@@ -178,8 +198,15 @@ class Pipeline:
             return self._search(img, t_us, i)
         return self._track(img, t_us, i)
 
-    def _result(self, i: int, status: str, markers: np.ndarray | None = None,
-                predicted: np.ndarray | None = None, reason: str = "", **kw) -> FrameResult:
+    def _result(
+        self,
+        i: int,
+        status: str,
+        markers: np.ndarray | None = None,
+        predicted: np.ndarray | None = None,
+        reason: str = "",
+        **kw,
+    ) -> FrameResult:
         m = np.full((N_MARKERS, 2), np.nan) if markers is None else markers
         p = np.zeros(N_MARKERS, bool) if predicted is None else predicted
         kw.setdefault("params", None)
@@ -195,14 +222,17 @@ class Pipeline:
             return self._result(i, "searching", reason=waiting_message(str(e)))
         self._recalibrate = False
         if bounds is self.learned_bounds and bounds != self.bounds:
-            log.info("learned bead colour: hsv_low = %s, hsv_high = %s (keep these in the "
-                     "[markers] section of a config, or use serve --write-config FILE)",
-                     list(bounds.low), list(bounds.high))
+            log.info(
+                "learned bead colour: hsv_low = %s, hsv_high = %s (keep these in the "
+                "[markers] section of a config, or use serve --write-config FILE)",
+                list(bounds.low),
+                list(bounds.high),
+            )
         axis: np.ndarray | None = None
         if self.config.centres == "colour":
             axis, contrast = colour_calibration.centre_axis(img, cal.neutral, cal.extent)
             if contrast < MIN_CENTRE_CONTRAST:
-                axis = None   # too faint to weigh pixels by: keep the threshold centroids
+                axis = None  # too faint to weigh pixels by: keep the threshold centroids
             else:
                 neutral = refine_centres(img, cal.neutral, bead_radii(cal.extent), axis)
                 try:
@@ -212,8 +242,14 @@ class Pipeline:
         self.cal, self.bounds = cal, bounds
         self.epoch += 1
         self.calibration = protocol.CalibrationPacket.from_neutral(
-            self.session_id, self.epoch, (w, h), cal.neutral, tracker=TRACKER_NAME,
-            tracker_version=__version__, time_base_us=int(t_us))
+            self.session_id,
+            self.epoch,
+            (w, h),
+            cal.neutral,
+            tracker=TRACKER_NAME,
+            tracker_version=__version__,
+            time_base_us=int(t_us),
+        )
         self.tracker = MarkerTracker(cal, bounds, (w, h), self.config.min_quality, axis=axis)
         self.model = fit_average(cal.neutral, self.camera((w, h)), bool(self.config.camera))
         self.pose = ModelPose(self.model)
@@ -230,8 +266,16 @@ class Pipeline:
         params = np.zeros((N_MARKERS, 2))
         params[list(REFERENCE)] = np.nan
         pose = HeadPose() if self.with_head_pose else None
-        return self._emit(i, "calibrated", cal.neutral.copy(), np.zeros(N_MARKERS, bool), params, t_us,
-                          pose, new_calibration=self.calibration)
+        return self._emit(
+            i,
+            "calibrated",
+            cal.neutral.copy(),
+            np.zeros(N_MARKERS, bool),
+            params,
+            t_us,
+            pose,
+            new_calibration=self.calibration,
+        )
 
     def _find_calibration(self, img: np.ndarray) -> tuple[Calibration, ColourBounds]:
         """Calibrate, then tighten the colour to the labelled beads' own (so that skin and
@@ -263,7 +307,7 @@ class Pipeline:
         if not self.config.auto_colour:
             bounds = self.bounds
             err: CalibrationFailed | None = None
-            for attempt in range(3):   # each narrowing may uncover beads the skin or lips hid
+            for attempt in range(3):  # each narrowing may uncover beads the skin or lips hid
                 try:
                     cal = self._label(img, bounds)
                     return cal, (bounds if bounds == self.bounds else self._learned(bounds))
@@ -272,8 +316,13 @@ class Pipeline:
                     if attempt == 2 or e.partial is None or len(e.partial[0]) < 8:
                         raise err from None
                     try:
-                        tight = colour_calibration.tighten(img, e.partial[0], bead_radii(e.partial[1]),
-                                                           bounds, missing=N_MARKERS - len(e.partial[0]))
+                        tight = colour_calibration.tighten(
+                            img,
+                            e.partial[0],
+                            bead_radii(e.partial[1]),
+                            bounds,
+                            missing=N_MARKERS - len(e.partial[0]),
+                        )
                     except colour_calibration.IndistinctColour:
                         # a partial labelling may hold wrong beads: only a complete one
                         # may say the colour cannot be told from skin
@@ -346,8 +395,9 @@ class Pipeline:
 
     def _track(self, img: np.ndarray | CameraFrame, t_us: int, i: int) -> FrameResult:
         cal, tracker, model, model_pose = self._calibrated()
-        r: TrackResult = (tracker.track(img) if isinstance(img, np.ndarray)
-                          else self.regions.track(tracker, img))
+        r: TrackResult = (
+            tracker.track(img) if isinstance(img, np.ndarray) else self.regions.track(tracker, img)
+        )
         if r.status == "dropped":
             model_pose.lost()
             if tracker.drops > self.config.max_dropped:
@@ -363,8 +413,9 @@ class Pipeline:
             # no head pose wanted and the homography rectifies: the head model is not needed
             rect = self._smooth(rectified, r.predicted)
             params = normalise(rect, cal.neutral, self._maxima)
-            return self._emit(i, "tracked", r.markers, r.predicted, params, t_us, None,
-                              regions=tuple(r.regions))
+            return self._emit(
+                i, "tracked", r.markers, r.predicted, params, t_us, None, regions=tuple(r.regions)
+            )
         cam = model.camera
         und = cam.undistort(r.markers) if cam.distortion else r.markers
         ref = und[_REF_A]
@@ -381,10 +432,8 @@ class Pipeline:
                 model_pose.set_model(refined)
         rect = self._smooth(rectified, r.predicted)
         params = normalise(rect, cal.neutral, self._maxima)
-        pose = (self.pose_smoother(model_pose.head_pose(R, t, ref, measured))
-                if self.with_head_pose else None)
-        return self._emit(i, "tracked", r.markers, r.predicted, params, t_us, pose,
-                          regions=tuple(r.regions))
+        pose = self.pose_smoother(model_pose.head_pose(R, t, ref, measured)) if self.with_head_pose else None
+        return self._emit(i, "tracked", r.markers, r.predicted, params, t_us, pose, regions=tuple(r.regions))
 
     def _predict_reference(self, markers: np.ndarray, k: int) -> np.ndarray | None:
         """Where the lost reference bead ``k`` is, (x, y) image px, from the other three and
@@ -418,14 +467,24 @@ class Pipeline:
         out[_EXPR] = np.where(np.isnan(y), r, y * fw)
         return out
 
-    def _emit(self, i: int, status: str, markers: np.ndarray, predicted: np.ndarray, params: np.ndarray,
-              t_us: int, pose: HeadPose | None, **kw) -> FrameResult:
+    def _emit(
+        self,
+        i: int,
+        status: str,
+        markers: np.ndarray,
+        predicted: np.ndarray,
+        params: np.ndarray,
+        t_us: int,
+        pose: HeadPose | None,
+        **kw,
+    ) -> FrameResult:
         if pose is not None:
             pose = _clamp_pose(pose)
         pkt = FramePacket.from_params(self.seq, int(t_us), self.epoch, params, predicted, pose)
         self.seq += 1
-        return self._result(i, status, markers, predicted, params=pkt.params_array(), packet=pkt,
-                            head_pose=pose, **kw)
+        return self._result(
+            i, status, markers, predicted, params=pkt.params_array(), packet=pkt, head_pose=pose, **kw
+        )
 
 
 def _hsv(value: Sequence[int]) -> tuple[int, int, int]:
@@ -436,7 +495,15 @@ def _hsv(value: Sequence[int]) -> tuple[int, int, int]:
 
 def _clamp_pose(p: HeadPose) -> HeadPose:
     """Keep the pose inside the wire ranges (a wild estimate must not kill the frame)."""
+
     def c(v, lo, hi):
         return lo if v < lo else hi if v > hi else float(v)
-    return HeadPose(c(p.yaw, -180, 180), c(p.pitch, -180, 180), c(p.roll, -180, 180),
-                    c(p.x, -3276, 3276), c(p.y, -3276, 3276), c(p.scale, 1e-4, 6.5))
+
+    return HeadPose(
+        c(p.yaw, -180, 180),
+        c(p.pitch, -180, 180),
+        c(p.roll, -180, 180),
+        c(p.x, -3276, 3276),
+        c(p.y, -3276, 3276),
+        c(p.scale, 1e-4, 6.5),
+    )

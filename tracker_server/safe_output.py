@@ -29,13 +29,16 @@ def check_distinct(inputs: dict[str, Path], outputs: dict[str, Path]) -> None:
         resolved = Path(os.path.abspath(path))
         for iname, ipath in inputs.items():
             if resolved == Path(os.path.abspath(ipath)) or same_file(resolved, Path(ipath)):
-                raise ValueError(f"{name} {path} is the {iname} itself: writing it would destroy "
-                                 "the input; choose another output file")
+                raise ValueError(
+                    f"{name} {path} is the {iname} itself: writing it would destroy "
+                    "the input; choose another output file"
+                )
         if resolved.exists() and not resolved.is_file():
             continue  # /dev/null and the like may take several outputs
         if resolved in seen:
-            raise ValueError(f"{name} and {seen[resolved]} are the same file {path}; give each "
-                             "output its own file")
+            raise ValueError(
+                f"{name} and {seen[resolved]} are the same file {path}; give each output its own file"
+            )
         seen[resolved] = name
 
 
@@ -60,8 +63,9 @@ class PendingOutput:
         target = Path(os.path.realpath(self.path)) if self.path.is_symlink() else self.path
         self.target = target
         # Said, not silent: the user may not know the name is a link.
-        self.note = (f"{self.path} is a symbolic link; writing its target {target}"
-                     if target != self.path else None)
+        self.note = (
+            f"{self.path} is a symbolic link; writing its target {target}" if target != self.path else None
+        )
         if target.is_dir():
             raise ValueError(f"{self.path} is a directory; give a file name")
         if not target.parent.is_dir():
@@ -73,15 +77,17 @@ class PendingOutput:
         except OSError as e:
             raise ValueError(f"{self.path}: {e.strerror}") from None
         self.in_place = mode is not None and not stat.S_ISREG(mode)
-        self.temp = target if self.in_place else \
-            target.with_name(f".{target.stem}.partial{target.suffix}")
+        self.temp = target if self.in_place else target.with_name(f".{target.stem}.partial{target.suffix}")
 
     def open(self, mode: str = "wb", encoding: str | None = None):
         """Open the file to write (the temporary name, or the special file itself)."""
         if self.in_place:
             return open(self.temp, mode, encoding=encoding)
-        fd = os.open(self.temp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | getattr(os, "O_CLOEXEC", 0),
-                     0o600 if self.private else 0o666)
+        fd = os.open(
+            self.temp,
+            os.O_WRONLY | os.O_CREAT | os.O_TRUNC | getattr(os, "O_CLOEXEC", 0),
+            0o600 if self.private else 0o666,
+        )
         try:
             if self.private:
                 os.fchmod(fd, 0o600)  # a left-over temporary file keeps its old mode otherwise

@@ -25,17 +25,23 @@ def have(module: str) -> bool:
 def build_parser() -> argparse.ArgumentParser:
     """The demo's argument parser."""
     ap = argparse.ArgumentParser(prog="scripts/demo", description=(DOC or "").splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=None,
-                    help="how long to run (default: 10 headless; with a window, until it is "
-                         "closed)")
+    ap.add_argument(
+        "--seconds",
+        type=float,
+        default=None,
+        help="how long to run (default: 10 headless; with a window, until it is closed)",
+    )
     ap.add_argument("--webcam", action="store_true", help="use the first camera (webcam:0)")
     mode = ap.add_mutually_exclusive_group()
     mode.add_argument("--headless", action="store_true", help="never open a window")
     mode.add_argument("--window", action="store_true", help="open a window (needs a display)")
     ap.add_argument("--scenario", default="demo", help="synthetic performer scenario")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--tracker-only", action="store_true",
-                    help="track the synthetic performer in this process, no daemon or client")
+    ap.add_argument(
+        "--tracker-only",
+        action="store_true",
+        help="track the synthetic performer in this process, no daemon or client",
+    )
     ap.add_argument("--out", type=Path, default=OUT, help=f"output folder (default {OUT})")
     return ap
 
@@ -48,11 +54,14 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         ap.error(str(e))
     try:
-        if options.tracker_only or not (have("tracker_server.cli.serve")
-                                        and have("animation_client.input.network")):
+        if options.tracker_only or not (
+            have("tracker_server.cli.serve") and have("animation_client.input.network")
+        ):
             from animation_client.demo.tracker_only import run_tracker_only
+
             return run_tracker_only(options)
         from animation_client.demo.live import run_live
+
         return run_live(options)
     except DemoError as e:
         print(f"demo: error: {e}", file=sys.stderr)

@@ -36,9 +36,10 @@ def start_daemon(a: DemoOptions, logs: Path) -> tuple[Proc, int]:
     """``tracker-server serve`` on the performer (or the webcam), recording what it sends."""
     source = "webcam:0" if a.webcam else f"synthetic:{a.scenario}"
     try:
-        d, port = processes.start_daemon(["--source", source, "--seed", str(a.seed),
-                                          "--record", str(a.out / "session.stream")],
-                                         logs / "daemon.log")
+        d, port = processes.start_daemon(
+            ["--source", source, "--seed", str(a.seed), "--record", str(a.out / "session.stream")],
+            logs / "daemon.log",
+        )
     except processes.StartError as e:
         raise DemoError(str(e)) from None
     log(f"daemon: tracker-server serve --source {source} on 127.0.0.1:{port} (log {d.log_path})")
@@ -54,13 +55,24 @@ def run_live(a: DemoOptions) -> int:
     daemon, port = start_daemon(a, logs)
     client = None
     try:
-        cmd = [sys.executable, "-m", "animation_client", "--connect", f"127.0.0.1:{port}",
-               "--dump-jsonl", str(dump), "--seed", str(a.seed)]
+        cmd = [
+            sys.executable,
+            "-m",
+            "animation_client",
+            "--connect",
+            f"127.0.0.1:{port}",
+            "--dump-jsonl",
+            str(dump),
+            "--seed",
+            str(a.seed),
+        ]
         if not window:
             cmd.append("--no-window")
         client = Proc("client", cmd, logs / "client.log")
-        log(f"client: animation-client --connect 127.0.0.1:{port}"
-            f"{'' if window else ' --no-window'} (log {client.log_path})")
+        log(
+            f"client: animation-client --connect 127.0.0.1:{port}"
+            f"{'' if window else ' --no-window'} (log {client.log_path})"
+        )
         wait_end = time.monotonic() + 60
         while count_lines(dump) == 0:
             for p in (daemon, client):
@@ -73,8 +85,10 @@ def run_live(a: DemoOptions) -> int:
         started = time.monotonic()
         end = started + seconds if seconds is not None else float("inf")
         if window:
-            log("frames are flowing; close the face window (or Ctrl-C) to stop"
-                + (f", or wait {seconds:g} s" if seconds is not None else ""))
+            log(
+                "frames are flowing; close the face window (or Ctrl-C) to stop"
+                + (f", or wait {seconds:g} s" if seconds is not None else "")
+            )
         else:
             log(f"frames are flowing; running for {seconds:g} s (Ctrl-C stops both)")
 
@@ -87,6 +101,7 @@ def run_live(a: DemoOptions) -> int:
 
         if window and not a.webcam:
             from animation_client.demo import window as performer_window
+
             performer_window.run(dump, a.scenario, a.seed, keep_going)
         last_report = time.monotonic()
         while keep_going():
@@ -105,8 +120,10 @@ def run_live(a: DemoOptions) -> int:
     rows = read_dump(dump)
     if not rows:
         raise DemoError(f"the client applied no frames; see {logs}/daemon.log and client.log")
-    log(f"client applied {len(rows)} frames in {seconds:.1f} s "
-        f"({len(rows) / seconds:.1f}/s), lost {lost_frames(rows)} on the way")
+    log(
+        f"client applied {len(rows)} frames in {seconds:.1f} s "
+        f"({len(rows) / seconds:.1f}/s), lost {lost_frames(rows)} on the way"
+    )
     if window:
         return 0
     return render_session(a, rows)
@@ -139,6 +156,7 @@ def render_session(a: DemoOptions, rows: list[dict[str, Any]]) -> int:
     liveliest frame of each twelfth).
     """
     import pyglet
+
     pyglet.options["headless"] = True
     from animation_client.app import CANVAS, load_morph
     from animation_client.faces.cartoon import CartoonFace, preset
@@ -147,8 +165,10 @@ def render_session(a: DemoOptions, rows: list[dict[str, Any]]) -> int:
 
     texture, conf = load_morph()
     size = 360
-    views = [CartoonView(CartoonFace(preset("standard"), rng=np.random.default_rng(a.seed))),
-             MorphView(MorphFace(conf, cells=80, canvas=CANVAS), texture, CANVAS)]
+    views = [
+        CartoonView(CartoonFace(preset("standard"), rng=np.random.default_rng(a.seed))),
+        MorphView(MorphFace(conf, cells=80, canvas=CANVAS), texture, CANVAS),
+    ]
     try:
         win = open_window(size * 2, size, headless=True)
     except NoDisplay as e:
@@ -157,14 +177,13 @@ def render_session(a: DemoOptions, rows: list[dict[str, Any]]) -> int:
     perf = None
     if not a.webcam:
         from tracker_server.synthetic.performer import SyntheticPerformer
+
         perf = SyntheticPerformer(a.scenario, seed=a.seed)
     fps = perf.fps if perf is not None else 30.0
     video = VideoOut(a.out / "demo.avi", fps)
     poses = recorded_poses(a.out / "session.stream")
-    params_of = [np.array([[np.nan, np.nan] if v is None else v for v in r["params"]], float)
-                 for r in rows]
-    sheet_at = set(pick_expressive(
-        [activity(p, poses.get(r["seq"])) for p, r in zip(params_of, rows)], 12))
+    params_of = [np.array([[np.nan, np.nan] if v is None else v for v in r["params"]], float) for r in rows]
+    sheet_at = set(pick_expressive([activity(p, poses.get(r["seq"])) for p, r in zip(params_of, rows)], 12))
     sheet, captions = [], []
     t0 = rows[0]["t_us"]
     # Rendering the performer is the slow part: a worker process draws the frames
@@ -172,8 +191,8 @@ def render_session(a: DemoOptions, rows: list[dict[str, Any]]) -> int:
     pool = images = None
     if perf is not None:
         from concurrent.futures import ProcessPoolExecutor
-        pool = ProcessPoolExecutor(max_workers=1, initializer=init_worker,
-                                   initargs=(a.scenario, a.seed))
+
+        pool = ProcessPoolExecutor(max_workers=1, initializer=init_worker, initargs=(a.scenario, a.seed))
         indices = performer_indices(perf, rows)
         images = pool.map(worker_image, indices, chunksize=4)
     log(f"rendering {len(rows)} frames (performer | cartoon | morph) offscreen")
@@ -187,6 +206,7 @@ def render_session(a: DemoOptions, rows: list[dict[str, Any]]) -> int:
             faces = fw.read()
             win.flip()
             import cv2
+
             faces = cv2.cvtColor(faces, cv2.COLOR_RGBA2BGR)
             cartoon, morph = faces[:, :size], faces[:, size:]
             panels, titles = [cartoon, morph], ["cartoon", "morph"]

@@ -33,8 +33,11 @@ def fit(image: np.ndarray, height: int) -> np.ndarray:
     h, w = image.shape[:2]
     if h == height:
         return image
-    return cv2.resize(image, (max(1, round(w * height / h)), height),
-                      interpolation=cv2.INTER_AREA if h > height else cv2.INTER_LINEAR)
+    return cv2.resize(
+        image,
+        (max(1, round(w * height / h)), height),
+        interpolation=cv2.INTER_AREA if h > height else cv2.INTER_LINEAR,
+    )
 
 
 def label(image: np.ndarray, text: str, corner: str = "top") -> np.ndarray:
@@ -42,13 +45,12 @@ def label(image: np.ndarray, text: str, corner: str = "top") -> np.ndarray:
     out = image.copy()
     h = out.shape[0]
     y0 = 0 if corner == "top" else h - 22
-    out[y0:y0 + 22] = (out[y0:y0 + 22] * 0.35).astype(np.uint8)
-    cv2.putText(out, text, (6, y0 + 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1,
-                cv2.LINE_AA)
+    out[y0 : y0 + 22] = (out[y0 : y0 + 22] * 0.35).astype(np.uint8)
+    cv2.putText(out, text, (6, y0 + 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
     return out
 
 
-STRIP = 22   # height of a title or caption strip, pixels
+STRIP = 22  # height of a title or caption strip, pixels
 
 
 def strip(text: str, width: int) -> np.ndarray:
@@ -58,8 +60,7 @@ def strip(text: str, width: int) -> np.ndarray:
     return out
 
 
-def side_by_side(panels: list[np.ndarray], titles: list[str], height: int = 360,
-                 gap: int = 4) -> np.ndarray:
+def side_by_side(panels: list[np.ndarray], titles: list[str], height: int = 360, gap: int = 4) -> np.ndarray:
     """Panels scaled to one height, joined left to right with a dark gap, each with its title
     in a strip above it (not over the picture), shape (STRIP + height, ..., 3)."""
     if not panels:
@@ -106,8 +107,9 @@ def pick_expressive(activity, k: int, rest: float = 0.3) -> list[int]:
     return picks
 
 
-def contact_sheet(frames: list[np.ndarray], captions: list[str], columns: int = 3,
-                  width: int = 1200) -> np.ndarray:
+def contact_sheet(
+    frames: list[np.ndarray], captions: list[str], columns: int = 3, width: int = 1200
+) -> np.ndarray:
     """A grid of frames (each scaled to ``width / columns``), each captioned in a strip
     below it (not over the picture)."""
     if not frames:
@@ -121,7 +123,7 @@ def contact_sheet(frames: list[np.ndarray], captions: list[str], columns: int = 
     cell_h = max(c.shape[0] for c in cells)
     rows = []
     for r in range(0, len(cells), columns):
-        row = [np.pad(c, ((0, cell_h - c.shape[0]), (0, 0), (0, 0))) for c in cells[r:r + columns]]
+        row = [np.pad(c, ((0, cell_h - c.shape[0]), (0, 0), (0, 0))) for c in cells[r : r + columns]]
         row += [np.zeros((cell_h, cell_w, 3), np.uint8)] * (columns - len(row))
         rows.append(np.hstack(row))
     sheet = np.vstack(rows)
@@ -147,12 +149,13 @@ class VideoOut:
         if self._w is None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             h, w = frame.shape[:2]
-            self._w = cv2.VideoWriter(str(self.path), cv2.VideoWriter.fourcc(*"MJPG"), self.fps,
-                                      (w - w % 2, h - h % 2))
+            self._w = cv2.VideoWriter(
+                str(self.path), cv2.VideoWriter.fourcc(*"MJPG"), self.fps, (w - w % 2, h - h % 2)
+            )
             if not self._w.isOpened():
                 raise OSError(f"OpenCV cannot write {self.path} (MJPG/AVI)")
             self._size = (w - w % 2, h - h % 2)
-        self._w.write(np.ascontiguousarray(frame[:self._size[1], :self._size[0]]))
+        self._w.write(np.ascontiguousarray(frame[: self._size[1], : self._size[0]]))
         self.frames += 1
 
     def close(self) -> None:

@@ -13,13 +13,13 @@ __all__ = ["DemoOptions"]
 class DemoOptions:
     """What the demo was asked to do."""
 
-    seconds: float | None = None    # None: 10 s headless, until the window closes with one
-    webcam: bool = False            # the first camera instead of the synthetic performer
-    headless: bool = False          # never open a window
-    window: bool = False            # open one (needs a display)
-    scenario: str = "demo"          # the synthetic performer's scenario
+    seconds: float | None = None  # None: 10 s headless, until the window closes with one
+    webcam: bool = False  # the first camera instead of the synthetic performer
+    headless: bool = False  # never open a window
+    window: bool = False  # open one (needs a display)
+    scenario: str = "demo"  # the synthetic performer's scenario
     seed: int = 0
-    tracker_only: bool = False      # track in this process: no daemon, no client
+    tracker_only: bool = False  # track in this process: no daemon, no client
     out: Path = Path("out/demo")
 
     @classmethod
@@ -27,6 +27,13 @@ class DemoOptions:
         """The options of a parsed demo command line; ValueError when they cannot be used."""
         if ns.seconds is not None and ns.seconds <= 0:
             raise ValueError("--seconds must be positive")
-        return cls(seconds=ns.seconds, webcam=ns.webcam, headless=ns.headless, window=ns.window,
-                   scenario=ns.scenario, seed=ns.seed, tracker_only=ns.tracker_only,
-                   out=Path(ns.out))
+        return cls(
+            seconds=ns.seconds,
+            webcam=ns.webcam,
+            headless=ns.headless,
+            window=ns.window,
+            scenario=ns.scenario,
+            seed=ns.seed,
+            tracker_only=ns.tracker_only,
+            out=Path(ns.out),
+        )

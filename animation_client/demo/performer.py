@@ -17,8 +17,16 @@ import numpy as np
 
 from animation_client.demo.media import pick_evenly
 
-__all__ = ["activity", "init_worker", "performer_indices", "performer_offset", "recorded_poses",
-           "worker_frame", "worker_image", "worker_offset"]
+__all__ = [
+    "activity",
+    "init_worker",
+    "performer_indices",
+    "performer_offset",
+    "recorded_poses",
+    "worker_frame",
+    "worker_image",
+    "worker_offset",
+]
 
 
 def _params(row: dict[str, Any]) -> np.ndarray:
@@ -76,6 +84,7 @@ def recorded_poses(stream: Path) -> dict[int, np.ndarray]:
     import protocol
     from animation_client.playback.timeline import pose_rows
     from protocol.frame import SEQ_MOD, unwrap
+
     out: dict[int, np.ndarray] = {}
     if not stream.exists():
         return out
@@ -93,8 +102,7 @@ def recorded_poses(stream: Path) -> dict[int, np.ndarray]:
                     last = pkt.seq if last is None else unwrap(pkt.seq, last, SEQ_MOD)
                     hp = pkt.head_pose
                     if hp is not None:
-                        out[last] = pose_rows(hp.roll, hp.scale, hp.x / fw, hp.y / fw, hp.yaw,
-                                              hp.pitch)
+                        out[last] = pose_rows(hp.roll, hp.scale, hp.x / fw, hp.y / fw, hp.yaw, hp.pitch)
         except protocol.StreamTruncated:
             pass
     return out
@@ -104,8 +112,7 @@ def activity(params: np.ndarray, pose: np.ndarray | None) -> float:
     """How far a frame is from the neutral face: expression plus head motion."""
     a = float(np.nanmean(np.abs(params))) if np.isfinite(params).any() else 0.0
     if pose is not None:
-        a += (abs(pose[2, 0]) / 60 + abs(pose[2, 1]) / 60 + abs(pose[0, 0]) / 30
-              + float(np.abs(pose[1]).sum()))
+        a += abs(pose[2, 0]) / 60 + abs(pose[2, 1]) / 60 + abs(pose[0, 0]) / 30 + float(np.abs(pose[1]).sum())
     return a
 
 
@@ -118,6 +125,7 @@ def init_worker(scenario: str, seed: int) -> None:
     """Worker initialiser: the performer of ``scenario`` (the daemon's, by its seed)."""
     global _PERFORMER
     from tracker_server.synthetic.performer import SyntheticPerformer
+
     _PERFORMER = SyntheticPerformer(scenario, seed=seed)
 
 

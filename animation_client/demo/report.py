@@ -28,10 +28,10 @@ def log(msg: str) -> None:
     print(f"demo: {msg}", flush=True)
 
 
-def finish(a: DemoOptions, sheet: list[np.ndarray], captions: list[str], video: VideoOut,
-           wall: float) -> int:
+def finish(a: DemoOptions, sheet: list[np.ndarray], captions: list[str], video: VideoOut, wall: float) -> int:
     """Write the contact sheet, say where everything is and plot the daemon's recording."""
     import cv2
+
     if not sheet:
         raise DemoError("no frames were rendered; see the messages above")
     a.out.mkdir(parents=True, exist_ok=True)
@@ -52,11 +52,23 @@ def finish(a: DemoOptions, sheet: list[np.ndarray], captions: list[str], video: 
 def _plot(stream: Path, png: Path) -> None:
     """The session plot, by the plotting script's own command line (it needs matplotlib)."""
     from importlib.util import find_spec
+
     if find_spec("matplotlib") is None or not PLOT_SCRIPT.exists():
         return
-    r = subprocess.run([sys.executable, str(PLOT_SCRIPT), str(stream), "-o", str(png),
-                        "--title", "demo: what the daemon sent"],
-                       capture_output=True, text=True, cwd=str(ROOT))
+    r = subprocess.run(
+        [
+            sys.executable,
+            str(PLOT_SCRIPT),
+            str(stream),
+            "-o",
+            str(png),
+            "--title",
+            "demo: what the daemon sent",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=str(ROOT),
+    )
     if r.returncode == 0:
         log(f"session plot:  {r.stdout.strip().splitlines()[-1]}")
     else:

@@ -39,7 +39,7 @@ class DumpTail:
                 f.seek(self.pos)
                 for line in f:
                     if not line.endswith(b"\n"):
-                        break   # half written: read it next time
+                        break  # half written: read it next time
                     self.pos += len(line)
                     new.append(json.loads(line))
         except (OSError, ValueError):
@@ -55,17 +55,19 @@ class PerformerWindow(pyglet.window.Window):
     :func:`animation_client.demo.performer.init_worker`.
     """
 
-    def __init__(self, pool: ProcessPoolExecutor, dump: Path, image_size: tuple[int, int],
-                 **window_args: Any):
+    def __init__(
+        self, pool: ProcessPoolExecutor, dump: Path, image_size: tuple[int, int], **window_args: Any
+    ):
         super().__init__(**window_args)
         self.pool, self.image_size = pool, image_size
         self.batch = pyglet.graphics.Batch()
-        self.label = pyglet.text.Label("waiting for frames", x=8, y=8, font_size=11,
-                                       color=(255, 255, 255, 255), batch=self.batch)
+        self.label = pyglet.text.Label(
+            "waiting for frames", x=8, y=8, font_size=11, color=(255, 255, 255, 255), batch=self.batch
+        )
         self.image: Any = None
         self.closed = False
         self.tail = DumpTail(dump)
-        self.offset = 0                      # performer frame index minus sequence number
+        self.offset = 0  # performer frame index minus sequence number
         self._offset_job: Future[int] | None = None
         self._job: Future[tuple[int, np.ndarray]] | None = None
 
@@ -92,7 +94,7 @@ class PerformerWindow(pyglet.window.Window):
         if self._job is not None and self._job.done():
             i, img = self._job.result()
             h, w = img.shape[:2]
-            rgb = np.ascontiguousarray(img[::-1, :, ::-1])   # BGR, top row first -> RGB up
+            rgb = np.ascontiguousarray(img[::-1, :, ::-1])  # BGR, top row first -> RGB up
             self.image = pyglet.image.ImageData(w, h, "RGB", rgb.tobytes())
             self.label.text = f"performer frame {i}"
             self._job = None
@@ -100,16 +102,27 @@ class PerformerWindow(pyglet.window.Window):
             self._job = pool.submit(worker_frame, tail.rows[-1]["seq"] + self.offset)
 
 
-def run(dump: Path, scenario: str, seed: int, keep_going: Callable[[], bool],
-        size: tuple[int, int] = (480, 360)) -> None:
+def run(
+    dump: Path, scenario: str, seed: int, keep_going: Callable[[], bool], size: tuple[int, int] = (480, 360)
+) -> None:
     """Show performer frames until ``keep_going()`` is false or the window is closed."""
     from pyglet import gl
-    config = gl.Config(major_version=3, minor_version=3, forward_compatible=True,  # type: ignore[abstract]
-                       red_size=8, green_size=8, blue_size=8, alpha_size=8, double_buffer=True)
+
+    config = gl.Config(
+        major_version=3,
+        minor_version=3,
+        forward_compatible=True,  # type: ignore[abstract]
+        red_size=8,
+        green_size=8,
+        blue_size=8,
+        alpha_size=8,
+        double_buffer=True,
+    )
     dt = 1 / 60
     with ProcessPoolExecutor(max_workers=1, initializer=init_worker, initargs=(scenario, seed)) as pool:
-        win = PerformerWindow(pool, dump, size, width=size[0], height=size[1],
-                              caption="facecast demo: performer", config=config)
+        win = PerformerWindow(
+            pool, dump, size, width=size[0], height=size[1], caption="facecast demo: performer", config=config
+        )
         # Beside the client's window (two 512 px faces, at the top left without a window
         # manager), when the screen is wide enough.
         screen_w = win.screen.width if win.screen is not None else 0

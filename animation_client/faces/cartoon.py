@@ -34,7 +34,7 @@ from protocol.layout import FaceMetrics, denormalise
 SKIN = (240, 196, 150, 255)
 SKIN_SHADE = (226, 178, 132, 255)
 HAIR = (90, 52, 30, 255)
-HAIR_SHADE = (66, 38, 22, 255)      # the hair behind the head
+HAIR_SHADE = (66, 38, 22, 255)  # the hair behind the head
 HAIR_SHINE = (124, 78, 46, 255)
 EAR = (232, 184, 140, 255)
 NECK = (214, 166, 124, 255)
@@ -64,14 +64,14 @@ class Conformation:
     eye_width: float = 52.0
     eye_height: float = 30.0
     eye_y: float = 230.0
-    brow_gap: float = 36.0        # brow above eye centre
+    brow_gap: float = 36.0  # brow above eye centre
     brow_length: float = 70.0
     brow_thickness: float = 12.0
     mouth_width: float = 110.0
     mouth_y: float = 370.0
-    lip_thickness: float = 14.0   # each lip, top to bottom
+    lip_thickness: float = 14.0  # each lip, top to bottom
     jaw_width: float = 240.0
-    gain: float = 1.0             # expressiveness: scales the maxima
+    gain: float = 1.0  # expressiveness: scales the maxima
 
     def neutral(self) -> np.ndarray:
         """The cartoon's neutral marker positions, shape (14, 2)."""
@@ -80,25 +80,55 @@ class Conformation:
         el, er = c - self.eye_spacing / 2, c + self.eye_spacing / 2
         bl = self.brow_length / 2
         t = self.lip_thickness / 2
-        p = np.array([
-            [c - self.eye_spacing * 0.4, by - 70], [c + self.eye_spacing * 0.4, by - 70],
-            [el - bl, by + 4], [el, by - 6], [el + bl, by + 2],
-            [er - bl, by + 2], [er, by - 6], [er + bl, by + 4],
-            [el - 8, ey + 60], [er + 8, ey + 60],
-            [c - self.mouth_width / 2, self.mouth_y], [c + self.mouth_width / 2, self.mouth_y],
-            [c, self.mouth_y - t], [c, self.mouth_y + t],
-        ], dtype=float)
+        p = np.array(
+            [
+                [c - self.eye_spacing * 0.4, by - 70],
+                [c + self.eye_spacing * 0.4, by - 70],
+                [el - bl, by + 4],
+                [el, by - 6],
+                [el + bl, by + 2],
+                [er - bl, by + 2],
+                [er, by - 6],
+                [er + bl, by + 4],
+                [el - 8, ey + 60],
+                [er + 8, ey + 60],
+                [c - self.mouth_width / 2, self.mouth_y],
+                [c + self.mouth_width / 2, self.mouth_y],
+                [c, self.mouth_y - t],
+                [c, self.mouth_y + t],
+            ],
+            dtype=float,
+        )
         return p
 
 
 PRESETS = {
     "standard": Conformation(),
-    "narrow": Conformation(head_width=220, head_height=420, eye_spacing=92, eye_width=40,
-                           eye_height=28, brow_length=52, mouth_width=76, jaw_width=170,
-                           mouth_y=385, eye_y=225),
-    "wide": Conformation(head_width=400, head_height=330, eye_spacing=170, eye_width=64,
-                         eye_height=30, brow_length=96, mouth_width=170, jaw_width=360,
-                         mouth_y=360, eye_y=240, brow_thickness=14),
+    "narrow": Conformation(
+        head_width=220,
+        head_height=420,
+        eye_spacing=92,
+        eye_width=40,
+        eye_height=28,
+        brow_length=52,
+        mouth_width=76,
+        jaw_width=170,
+        mouth_y=385,
+        eye_y=225,
+    ),
+    "wide": Conformation(
+        head_width=400,
+        head_height=330,
+        eye_spacing=170,
+        eye_width=64,
+        eye_height=30,
+        brow_length=96,
+        mouth_width=170,
+        jaw_width=360,
+        mouth_y=360,
+        eye_y=240,
+        brow_thickness=14,
+    ),
 }
 
 
@@ -115,6 +145,7 @@ class Part:
 
 
 # -- triangulation helpers (pure numpy) ----------------------------------------
+
 
 def fan(poly: np.ndarray) -> np.ndarray:
     """Triangles of a star-shaped polygon (N, 2) as a fan from its centroid, shape (N, 3, 2)."""
@@ -144,15 +175,22 @@ def through(p0, mid, p2, n=16) -> np.ndarray:
 
 # -- behaviour -----------------------------------------------------------------
 
+
 class Blinker:
     """Random blinks: intervals ``min + Exponential(mean - min)`` seconds, from an injected RNG.
 
     ``closure(now)`` is 0 with the eye open and 1 fully shut; time is passed in.
     """
 
-    def __init__(self, rng: np.random.Generator, mean_interval: float = 7.0,
-                 min_interval: float = 1.5, close_s: float = 0.07, shut_s: float = 0.08,
-                 open_s: float = 0.12):
+    def __init__(
+        self,
+        rng: np.random.Generator,
+        mean_interval: float = 7.0,
+        min_interval: float = 1.5,
+        close_s: float = 0.07,
+        shut_s: float = 0.08,
+        open_s: float = 0.12,
+    ):
         self.rng = rng
         self.mean_interval, self.min_interval = mean_interval, min_interval
         self.close_s, self.shut_s, self.open_s = close_s, shut_s, open_s
@@ -207,8 +245,12 @@ def smooth_curve(points, n: int = 24) -> np.ndarray:
     k = np.minimum(t.astype(int), seg - 1)
     u = (t - k)[:, None]
     p0, p1, p2, p3 = P[k], P[k + 1], P[k + 2], P[k + 3]
-    return 0.5 * ((2 * p1) + (-p0 + p2) * u + (2 * p0 - 5 * p1 + 4 * p2 - p3) * u * u
-                  + (-p0 + 3 * p1 - 3 * p2 + p3) * u ** 3)
+    return 0.5 * (
+        (2 * p1)
+        + (-p0 + p2) * u
+        + (2 * p0 - 5 * p1 + 4 * p2 - p3) * u * u
+        + (-p0 + 3 * p1 - 3 * p2 + p3) * u**3
+    )
 
 
 # Depth above the head's dome per part (head.py), in dome heights: the nose stands out,
@@ -228,11 +270,10 @@ class CartoonFace:
         Drives the blinks (seed it for reproducible runs).
     """
 
-    def __init__(self, conformation: Conformation = Conformation(),
-                 rng: np.random.Generator | None = None):
+    def __init__(self, conformation: Conformation = Conformation(), rng: np.random.Generator | None = None):
         self.conformation = c = conformation
         self.neutral = c.neutral()
-        self.metrics = FaceMetrics.from_neutral(self.neutral)   # raises DegenerateFace
+        self.metrics = FaceMetrics.from_neutral(self.neutral)  # raises DegenerateFace
         self.maxima = self.metrics.maxima() * c.gain
         self.blinker = Blinker(rng if rng is not None else np.random.default_rng())
         self.mouth = MouthLatch()
@@ -240,19 +281,25 @@ class CartoonFace:
         # On the panel the head is drawn at LAYOUT scale below a small margin, leaving room
         # under the chin for the neck and shoulders.
         self.chin_y = c.eye_y + c.head_height * 0.62
-        top = self.chin_y - c.head_height * 1.1            # hair volume above the head
-        self.layout_scale = k = min(1.0, 0.70 * c.size / (1.1 * c.head_height),
-                                    0.80 * c.size / (1.15 * c.head_width))
+        top = self.chin_y - c.head_height * 1.1  # hair volume above the head
+        self.layout_scale = k = min(
+            1.0, 0.70 * c.size / (1.1 * c.head_height), 0.80 * c.size / (1.15 * c.head_width)
+        )
         self.layout_offset = np.array([c.size / 2 * (1 - k), 0.04 * c.size - top * k])
         head_cy = self.chin_y - c.head_height / 2
         # Roll and scale pivot under the jaw, where the head sits on the neck.
         pivot = (c.size / 2, self.chin_y - 0.12 * c.head_height)
-        self.head = HeadGeometry((c.size / 2, head_cy), (c.head_width / 2, c.head_height / 2),
-                                 pivot, self.metrics.face_width).scaled(k, k)
+        self.head = HeadGeometry(
+            (c.size / 2, head_cy), (c.head_width / 2, c.head_height / 2), pivot, self.metrics.face_width
+        ).scaled(k, k)
         self._back, self._front = self._static_parts()
-        self.head = HeadGeometry(tuple(np.add(self.head.centre, self.layout_offset)),
-                                 self.head.radii, tuple(np.add(self.head.pivot, self.layout_offset)),
-                                 self.head.face_width, self.head.depth)
+        self.head = HeadGeometry(
+            tuple(np.add(self.head.centre, self.layout_offset)),
+            self.head.radii,
+            tuple(np.add(self.head.pivot, self.layout_offset)),
+            self.head.face_width,
+            self.head.depth,
+        )
 
     def place(self, points) -> np.ndarray:
         """Conformation coordinates to panel coordinates (the layout, no head motion)."""
@@ -269,12 +316,10 @@ class CartoonFace:
         head = self.parts(params, now)
         # One pass over all the head's vertices (each part with its own depth).
         tris = np.concatenate([p.triangles for p in head])
-        depth = np.concatenate([np.full(p.triangles.shape[:2], DEPTH.get(p.name, 0.0))
-                                for p in head])
+        depth = np.concatenate([np.full(p.triangles.shape[:2], DEPTH.get(p.name, 0.0)) for p in head])
         moved = self.head.apply(self.place(tris), pose, depth)
         ends = np.cumsum([len(p.triangles) for p in head])[:-1]
-        return self.body(pose) + [Part(p.name, p.colour, t)
-                                  for p, t in zip(head, np.split(moved, ends))]
+        return self.body(pose) + [Part(p.name, p.colour, t) for p, t in zip(head, np.split(moved, ends))]
 
     def body(self, pose: Pose) -> list[Part]:
         """Shoulders (fixed) and the neck, whose top follows the head (panel coordinates)."""
@@ -287,11 +332,22 @@ class CartoonFace:
         neck_w = 0.36 * jw
         shoulder_y = chin[1] + 0.55 * (size - chin[1])
         parts = []
-        sh = np.concatenate([
-            smooth_curve([(cx - size * 0.62, size + 4), (cx - size * 0.40, shoulder_y + 26),
-                          (cx - neck_w * 1.9, shoulder_y), (cx, shoulder_y - 6),
-                          (cx + neck_w * 1.9, shoulder_y), (cx + size * 0.40, shoulder_y + 26),
-                          (cx + size * 0.62, size + 4)], 40)])
+        sh = np.concatenate(
+            [
+                smooth_curve(
+                    [
+                        (cx - size * 0.62, size + 4),
+                        (cx - size * 0.40, shoulder_y + 26),
+                        (cx - neck_w * 1.9, shoulder_y),
+                        (cx, shoulder_y - 6),
+                        (cx + neck_w * 1.9, shoulder_y),
+                        (cx + size * 0.40, shoulder_y + 26),
+                        (cx + size * 0.62, size + 4),
+                    ],
+                    40,
+                )
+            ]
+        )
         base = np.stack([sh[:, 0], np.full(len(sh), size + 4)], 1)
         parts.append(Part("shoulders", SHIRT, strip(sh, base)))
         # The neck: its top (hidden behind the jaw) moves with the head, its base stays.
@@ -308,11 +364,14 @@ class CartoonFace:
         left[:, 0] += bend[:, 0]
         right[:, 0] -= bend[:, 0]
         parts.append(Part("neck", NECK, strip(left, right)))
-        collar = np.concatenate([
-            [[bot[0, 0] - neck_w * 0.25, shoulder_y + 2]],
-            [[cx, shoulder_y + neck_w * 0.9]],
-            [[bot[1, 0] + neck_w * 0.25, shoulder_y + 2]],
-            [[cx, shoulder_y + neck_w * 0.55]]])
+        collar = np.concatenate(
+            [
+                [[bot[0, 0] - neck_w * 0.25, shoulder_y + 2]],
+                [[cx, shoulder_y + neck_w * 0.9]],
+                [[bot[1, 0] + neck_w * 0.25, shoulder_y + 2]],
+                [[cx, shoulder_y + neck_w * 0.55]],
+            ]
+        )
         parts.append(Part("collar", COLLAR, fan(collar)))
         return parts
 
@@ -350,10 +409,18 @@ class CartoonFace:
         a = np.linspace(np.pi + 0.20, -0.20, m)
         outer = np.stack([cx + hw * 1.07 * np.cos(a), head_cy - 0.02 * hh - hh * 1.06 * np.sin(a)], 1)
         outer[:, 1] = np.minimum(outer[:, 1], temple_y)
-        inner = smooth_curve([(cx - hw * 1.02, temple_y + 2), (cx - hw * 0.86, fringe_y + 8),
-                              (cx - hw * 0.45, fringe_y + 2), (cx - hw * 0.12, fringe_y - 16),
-                              (cx + hw * 0.30, fringe_y + 4), (cx + hw * 0.80, fringe_y + 2),
-                              (cx + hw * 1.02, temple_y + 2)], m)
+        inner = smooth_curve(
+            [
+                (cx - hw * 1.02, temple_y + 2),
+                (cx - hw * 0.86, fringe_y + 8),
+                (cx - hw * 0.45, fringe_y + 2),
+                (cx - hw * 0.12, fringe_y - 16),
+                (cx + hw * 0.30, fringe_y + 4),
+                (cx + hw * 0.80, fringe_y + 2),
+                (cx + hw * 1.02, temple_y + 2),
+            ],
+            m,
+        )
         parts.append(Part("hair", HAIR, strip(outer, inner)))
         # A lighter sweep over the crown gives the hair its volume.
         sa = np.linspace(np.pi * 0.72, np.pi * 0.45, 12)
@@ -362,9 +429,19 @@ class CartoonFace:
         parts.append(Part("hair_shine", HAIR_SHINE, strip(shine - (0, 1) * width, shine + (0, 1) * width)))
 
         # Nose: a rounded wedge with nostrils (no marker moves it).
-        nose = smooth_curve([(cx - 3, c.eye_y + 8), (cx - 10, c.eye_y + 50), (cx - 20, c.eye_y + 78),
-                             (cx - 8, c.eye_y + 88), (cx + 8, c.eye_y + 88), (cx + 20, c.eye_y + 78),
-                             (cx + 10, c.eye_y + 50), (cx + 3, c.eye_y + 8)], 28)
+        nose = smooth_curve(
+            [
+                (cx - 3, c.eye_y + 8),
+                (cx - 10, c.eye_y + 50),
+                (cx - 20, c.eye_y + 78),
+                (cx - 8, c.eye_y + 88),
+                (cx + 8, c.eye_y + 88),
+                (cx + 20, c.eye_y + 78),
+                (cx + 10, c.eye_y + 50),
+                (cx + 3, c.eye_y + 8),
+            ],
+            28,
+        )
         parts.append(Part("nose", NOSE, fan(nose)))
         for sx in (-1, 1):
             parts.append(Part("nostril", LIP_LINE, fan(ellipse(cx + sx * 8, c.eye_y + 82, 4, 2.5, 12))))
@@ -407,8 +484,8 @@ class CartoonFace:
         sep = ((p[13, 1] - p[12, 1]) - (n[13, 1] - n[12, 1])) / self.maxima[13, 1]
         self.lip_separation = float(sep)
         is_open = self.mouth.update(sep)
-        drop = p[13] - n[13]                 # the bottom lip pulls the chin and jaw
-        drop[1] = max(drop[1], -0.5 * t)     # the chin barely rises above neutral
+        drop = p[13] - n[13]  # the bottom lip pulls the chin and jaw
+        drop[1] = max(drop[1], -0.5 * t)  # the chin barely rises above neutral
         chin_y = self.chin_y
         parts: list[Part] = list(self._back)
         jaw_top = c.mouth_y - 30
@@ -417,7 +494,7 @@ class CartoonFace:
         jw = c.jaw_width / 2
         ang = np.linspace(np.pi, 0, 25)
         jaw = np.stack([cx + jw * np.cos(ang), jaw_top + (chin_y - jaw_top) * np.sin(ang)], 1)
-        k = np.sin(ang)[:, None] ** 2         # 0 at the jaw hinges, 1 at the chin
+        k = np.sin(ang)[:, None] ** 2  # 0 at the jaw hinges, 1 at the chin
         jaw = jaw + k * drop
         jaw = np.concatenate([[[cx - jw, jaw_top - 40]], jaw, [[cx + jw, jaw_top - 40]]])
         parts.append(Part("jaw", SKIN, fan(jaw)))
@@ -426,9 +503,21 @@ class CartoonFace:
         # Cheeks: a soft blush that rises with a smile.
         for corner, sx in ((10, -1), (11, 1)):
             lift = min(0.0, p[corner, 1] - n[corner, 1]) * 0.5
-            parts.append(Part("cheek", CHEEK, fan(ellipse(
-                cx + sx * (c.mouth_width / 2 + 0.12 * c.head_width), c.mouth_y - 38 + lift,
-                0.09 * c.head_width, 0.035 * c.head_height, 20))))
+            parts.append(
+                Part(
+                    "cheek",
+                    CHEEK,
+                    fan(
+                        ellipse(
+                            cx + sx * (c.mouth_width / 2 + 0.12 * c.head_width),
+                            c.mouth_y - 38 + lift,
+                            0.09 * c.head_width,
+                            0.035 * c.head_height,
+                            20,
+                        )
+                    ),
+                )
+            )
 
         parts += self._front
 
@@ -465,8 +554,10 @@ class CartoonFace:
         # (mouth corner up) pushes the lower lid up.
         closure = self.blinker.closure(now)
         q = np.nan_to_num(np.asarray(params, float))
-        for ex, brow, corner in ((cx - c.eye_spacing / 2, (2, 3, 4), 10),
-                                 (cx + c.eye_spacing / 2, (5, 6, 7), 11)):
+        for ex, brow, corner in (
+            (cx - c.eye_spacing / 2, (2, 3, 4), 10),
+            (cx + c.eye_spacing / 2, (5, 6, 7), 11),
+        ):
             rx, ry0 = c.eye_width / 2, c.eye_height / 2
             raise_ = -float(q[list(brow), 1].mean())
             ry = ry0 * float(np.clip(1 + 0.3 * raise_, 0.6, 1.3))
@@ -485,11 +576,16 @@ class CartoonFace:
         # Eyebrows: through the three brow markers, thickest over the middle and
         # tapering to the outer end.
         bt = c.brow_thickness
-        for a, b, d in ((2, 3, 4), (7, 6, 5)):          # outer, middle, inner
+        for a, b, d in ((2, 3, 4), (7, 6, 5)):  # outer, middle, inner
             mid = through(p[a], p[b], p[d], 16)
             w = bt * (0.25 + 0.75 * np.sin(np.linspace(0.35, 2.2, 16)))[:, None]
-            parts.append(Part("brow", BROW, strip(mid + np.hstack([0 * w, -0.55 * w]),
-                                                  mid + np.hstack([0 * w, 0.45 * w]))))
+            parts.append(
+                Part(
+                    "brow",
+                    BROW,
+                    strip(mid + np.hstack([0 * w, -0.55 * w]), mid + np.hstack([0 * w, 0.45 * w])),
+                )
+            )
         return parts
 
 
@@ -498,4 +594,3 @@ def preset(name: str) -> Conformation:
         return PRESETS[name]
     except KeyError:
         raise ValueError(f"unknown cartoon shape {name!r}: choose from {', '.join(PRESETS)}") from None
-

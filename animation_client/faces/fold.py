@@ -52,8 +52,9 @@ def grid_areas(positions: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return 0.5 * np.concatenate([(bx * dy - by * dx).ravel(), (dx * cy - dy * cx).ravel()])
 
 
-def safe_fraction(start: np.ndarray, target: np.ndarray, triangles: np.ndarray,
-                  floor: np.ndarray) -> np.ndarray:
+def safe_fraction(
+    start: np.ndarray, target: np.ndarray, triangles: np.ndarray, floor: np.ndarray
+) -> np.ndarray:
     """Per triangle, the largest t in [0, 1] with area(start + s (target - start)) >= floor
     for every s <= t (0 when start itself is below the floor)."""
     p0 = start[triangles]
@@ -101,16 +102,25 @@ class FoldGuard:
         Rounds of relaxation (each over a wider region), smoothing steps per round.
     """
 
-    def __init__(self, rest: np.ndarray, triangles: np.ndarray, shape: tuple[int, int],
-                 min_ratio: float = 0.1, spread: int = 2, rounds: int = 4, iterations: int = 12):
+    def __init__(
+        self,
+        rest: np.ndarray,
+        triangles: np.ndarray,
+        shape: tuple[int, int],
+        min_ratio: float = 0.1,
+        spread: int = 2,
+        rounds: int = 4,
+        iterations: int = 12,
+    ):
         self.triangles = np.asarray(triangles, np.int64)
         self.shape = shape
         rest = np.asarray(rest, float)
         self.rest_area = signed_areas(rest, self.triangles)
         # The grid's own triangles (two per cell, in grid_triangles order) are measured by
         # slicing, ten times faster than gathering vertices.
-        self._sliced = (len(self.triangles) == 2 * (shape[0] - 1) * (shape[1] - 1)
-                        and np.allclose(grid_areas(rest, shape), self.rest_area))
+        self._sliced = len(self.triangles) == 2 * (shape[0] - 1) * (shape[1] - 1) and np.allclose(
+            grid_areas(rest, shape), self.rest_area
+        )
         if not (self.rest_area > 0).all():
             raise ValueError("rest grid triangles must all have positive area")
         self.min_ratio = min_ratio
@@ -118,7 +128,7 @@ class FoldGuard:
         self.spread = spread
         self.rounds = rounds
         self.iterations = iterations
-        self.limited = 0          # nodes limited in the last call (for figures and tests)
+        self.limited = 0  # nodes limited in the last call (for figures and tests)
 
     def bad(self, positions: np.ndarray) -> np.ndarray:
         """Indices of triangles flipped or below ``min_ratio`` of their rest area."""
@@ -161,9 +171,9 @@ class FoldGuard:
         ny, nx = self.shape
         m = region.reshape(ny, nx)
         rows, cols = np.flatnonzero(m.any(axis=1)), np.flatnonzero(m.any(axis=0))
-        y0, y1 = max(rows[0] - 1, 0), min(rows[-1] + 1, ny - 1)     # cells y0..y1-1
+        y0, y1 = max(rows[0] - 1, 0), min(rows[-1] + 1, ny - 1)  # cells y0..y1-1
         x0, x1 = max(cols[0] - 1, 0), min(cols[-1] + 1, nx - 1)
-        sub = positions.reshape(ny, nx, 2)[y0:y1 + 1, x0:x1 + 1].reshape(-1, 2)
+        sub = positions.reshape(ny, nx, 2)[y0 : y1 + 1, x0 : x1 + 1].reshape(-1, 2)
         h, w = y1 - y0, x1 - x0
         areas = grid_areas(sub, (h + 1, w + 1))
         r, c = np.divmod(np.arange(h * w), w)
@@ -213,7 +223,7 @@ class FoldGuard:
         while bad.size:
             nodes = self.triangles[bad].ravel()
             if not s[nodes].any():
-                break     # only triangles bad at the start itself are left (a bad start)
+                break  # only triangles bad at the start itself are left (a bad start)
             s[nodes] = 0.0
             current = start + s[:, None] * d
             bad = self.bad(current)

@@ -24,7 +24,7 @@ from protocol.layout import EXPRESSION
 
 __all__ = ["AXES", "POSES", "Counter", "expressions", "params_of", "sweep"]
 
-AXES = [(m, ax) for m in EXPRESSION for ax in (0, 1)]     # the 20 expression parameters
+AXES = [(m, ax) for m in EXPRESSION for ax in (0, 1)]  # the 20 expression parameters
 
 # Head poses as playback rows: (roll, scale - 1), (x, y) face widths, (yaw, pitch) degrees.
 POSES = {
@@ -59,10 +59,11 @@ def expressions(n_random: int = 300, seed: int = 0) -> list[tuple[str, np.ndarra
     out = [("neutral", params_of({}))]
     for k, s in itertools.product(AXES, (-1.0, 1.0)):
         out.append((f"m{k[0]}{'hv'[k[1]]}={s:+.0f}", params_of({k: s})))
-    for (a, b) in itertools.combinations(AXES, 2):
+    for a, b in itertools.combinations(AXES, 2):
         for sa, sb in itertools.product((-1.0, 1.0), repeat=2):
-            out.append((f"m{a[0]}{'hv'[a[1]]}={sa:+.0f} m{b[0]}{'hv'[b[1]]}={sb:+.0f}",
-                        params_of({a: sa, b: sb})))
+            out.append(
+                (f"m{a[0]}{'hv'[a[1]]}={sa:+.0f} m{b[0]}{'hv'[b[1]]}={sb:+.0f}", params_of({a: sa, b: sb}))
+            )
     out.append(("all +1", params_of({k: 1.0 for k in AXES})))
     out.append(("all -1", params_of({k: -1.0 for k in AXES})))
     rng = np.random.default_rng(seed)
@@ -72,18 +73,21 @@ def expressions(n_random: int = 300, seed: int = 0) -> list[tuple[str, np.ndarra
     return out
 
 
-def sweep(n_random: int = 300, seed: int = 0, poses: dict[str, Any] = POSES,
-          pairs_poses: tuple[str, ...] | None = ("none", "mixed")) -> Iterator[tuple[str, np.ndarray, str, Any]]:
+def sweep(
+    n_random: int = 300,
+    seed: int = 0,
+    poses: dict[str, Any] = POSES,
+    pairs_poses: tuple[str, ...] | None = ("none", "mixed"),
+) -> Iterator[tuple[str, np.ndarray, str, Any]]:
     """(expression name, params, pose name, pose rows) cases: the single parameters and the
     extremes with every pose; each pair with ``pairs_poses`` (None: one pose each, in
     turn through all of them); the random combinations each with one pose in turn."""
     names = list(poses)
     for i, (en, p) in enumerate(expressions(n_random, seed)):
-        if en.startswith("random") or (" " in en and not en.startswith("all")
-                                       and pairs_poses is None):
+        if en.startswith("random") or (" " in en and not en.startswith("all") and pairs_poses is None):
             chosen = [names[i % len(names)]]
         elif " " in en and not en.startswith("all") and pairs_poses is not None:
-            chosen = list(pairs_poses)           # pairs: 760 of them
+            chosen = list(pairs_poses)  # pairs: 760 of them
         else:
             chosen = names
         for pn in chosen:
@@ -98,6 +102,7 @@ class Counter:
         from animation_client.faces.fold import signed_areas
         from animation_client.faces.morph_face import MorphFace
         from animation_client.faces.points import load_points
+
         self.face = MorphFace(load_points(None), cells=grid)
         self.tris = morph.grid_triangles(grid).astype(np.int64)
         self.area = lambda pos: signed_areas(pos, self.tris)
@@ -106,6 +111,7 @@ class Counter:
         self.takes_pose = "pose" in inspect.signature(self.face.update).parameters
         if self.takes_pose:
             from animation_client.faces.head import HeadMotion
+
             self.motion = HeadMotion()
         self.flipped = self.collapsed = self.cases = self.bad_cases = 0
         self.min_ratio = np.inf
@@ -115,7 +121,7 @@ class Counter:
     def positions(self, params: np.ndarray, rows: Any) -> np.ndarray:
         """The grid's node positions for ``params`` and pose ``rows``, in texture pixels."""
         if self.takes_pose:
-            self.motion._angles = None              # no smoothing between unrelated cases
+            self.motion._angles = None  # no smoothing between unrelated cases
             pose = self.motion.update(None if rows is None else np.asarray(rows, float), 0.0)
             return self.face.update(params, pose) / self.face.scale
         return self.face.update(params) / self.face.scale

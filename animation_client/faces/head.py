@@ -71,22 +71,23 @@ class Pose:
 
     def scaled(self, k: float) -> Pose:
         """The pose ``k`` of the way from neutral (k = 0) to this one (k = 1)."""
-        return Pose(self.roll * k, 1.0 + (self.scale - 1.0) * k, self.x * k, self.y * k,
-                    self.yaw * k, self.pitch * k)
+        return Pose(
+            self.roll * k, 1.0 + (self.scale - 1.0) * k, self.x * k, self.y * k, self.yaw * k, self.pitch * k
+        )
 
 
 @dataclass(frozen=True)
 class Limits:
     """Soft limits of the motion a face shows (``L tanh(v / L)``), and the smoothing."""
 
-    roll: float = 30.0       # degrees
+    roll: float = 30.0  # degrees
     yaw: float = 35.0
     pitch: float = 20.0
-    scale: float = 0.12      # +- this around 1
-    x: float = 0.30          # face widths
+    scale: float = 0.12  # +- this around 1
+    x: float = 0.30  # face widths
     y: float = 0.20
     pitch_gain: float = 0.6  # the tracker's pitch is the coarsest (docs/tracker.md)
-    tau_s: float = 0.12      # low-pass time constant of yaw and pitch, seconds
+    tau_s: float = 0.12  # low-pass time constant of yaw and pitch, seconds
 
 
 def _soft(v: float, limit: float) -> float:
@@ -125,13 +126,18 @@ class HeadMotion:
         else:
             angles = self._angles
         self._angles, self._last = angles, now
-        self.pose = Pose(roll=_soft(p.roll, L.roll), scale=1.0 + _soft(p.scale - 1.0, L.scale),
-                         x=_soft(p.x, L.x), y=_soft(p.y, L.y),
-                         yaw=_soft(angles[0], L.yaw), pitch=_soft(angles[1], L.pitch))
+        self.pose = Pose(
+            roll=_soft(p.roll, L.roll),
+            scale=1.0 + _soft(p.scale - 1.0, L.scale),
+            x=_soft(p.x, L.x),
+            y=_soft(p.y, L.y),
+            yaw=_soft(angles[0], L.yaw),
+            pitch=_soft(angles[1], L.pitch),
+        )
         return self.pose
 
 
-MIN_DET = 0.25   # the turn never squeezes the head's far side below this (area ratio)
+MIN_DET = 0.25  # the turn never squeezes the head's far side below this (area ratio)
 
 
 @dataclass(frozen=True)
@@ -165,8 +171,13 @@ class HeadGeometry:
     def scaled(self, sx: float, sy: float) -> HeadGeometry:
         """The same geometry on a canvas scaled by (sx, sy)."""
         c, r, v = self.centre, self.radii, self.pivot
-        return replace(self, centre=(c[0] * sx, c[1] * sy), radii=(r[0] * sx, r[1] * sy),
-                       pivot=(v[0] * sx, v[1] * sy), face_width=self.face_width * sx)
+        return replace(
+            self,
+            centre=(c[0] * sx, c[1] * sy),
+            radii=(r[0] * sx, r[1] * sy),
+            pivot=(v[0] * sx, v[1] * sy),
+            face_width=self.face_width * sx,
+        )
 
     def dome(self, points: np.ndarray) -> np.ndarray:
         """Depth of the dome at points (..., 2): 1 at the centre, 0 on and outside the ellipse."""

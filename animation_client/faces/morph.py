@@ -48,18 +48,28 @@ import numpy as np
 # of influence in face widths. Reference markers (0, 1, 8, 9) never move, so
 # lines touching them pin the forehead, the sides and the cheeks.
 DEFAULT_LINES: tuple[tuple[int, int, float], ...] = (
-    (2, 3, 0.30), (3, 4, 0.30), (5, 6, 0.30), (6, 7, 0.30),   # brows
-    (4, 5, 0.25),                                              # between the brows
-    (0, 3, 0.30), (1, 6, 0.30),                                # forehead to brows
-    (0, 1, 0.35),                                              # forehead
-    (2, 8, 0.30), (7, 9, 0.30),                                # temples, beside the eyes
-    (8, 9, 0.30),                                              # under the eyes, across the nose
-    (0, 8, 0.35), (1, 9, 0.35),                                # sides of the face
-    (8, 10, 0.25), (9, 11, 0.25),                              # cheeks to mouth corners
-    (10, 12, 0.30), (12, 11, 0.30),                            # top lip
-    (10, 13, 0.30), (13, 11, 0.30),                            # bottom lip
-    (13, 14, 0.40),                                            # lip to chin: the jaw drops
-    (8, 15, 0.20), (9, 16, 0.20),                              # cheeks to jaw sides, pinned
+    (2, 3, 0.30),
+    (3, 4, 0.30),
+    (5, 6, 0.30),
+    (6, 7, 0.30),  # brows
+    (4, 5, 0.25),  # between the brows
+    (0, 3, 0.30),
+    (1, 6, 0.30),  # forehead to brows
+    (0, 1, 0.35),  # forehead
+    (2, 8, 0.30),
+    (7, 9, 0.30),  # temples, beside the eyes
+    (8, 9, 0.30),  # under the eyes, across the nose
+    (0, 8, 0.35),
+    (1, 9, 0.35),  # sides of the face
+    (8, 10, 0.25),
+    (9, 11, 0.25),  # cheeks to mouth corners
+    (10, 12, 0.30),
+    (12, 11, 0.30),  # top lip
+    (10, 13, 0.30),
+    (13, 11, 0.30),  # bottom lip
+    (13, 14, 0.40),  # lip to chin: the jaw drops
+    (8, 15, 0.20),
+    (9, 16, 0.20),  # cheeks to jaw sides, pinned
 )
 N_DERIVED = 3
 
@@ -79,9 +89,11 @@ def extend_points(source: np.ndarray, destination: np.ndarray | None = None) -> 
     jaw_l = (src[10, 0] - 0.3 * fw, src[10, 1] + 0.15 * fw)
     jaw_r = (src[11, 0] + 0.3 * fw, src[11, 1] + 0.15 * fw)
     return np.vstack([dst, chin, jaw_l, jaw_r])
+
+
 # Lines acting on one side of the mouth line only: -1 above it, +1 below it.
 LIP_SIDES: dict[tuple[int, int], int] = {(10, 12): -1, (12, 11): -1, (10, 13): 1, (13, 11): 1}
-CUT_FADE = 0.15   # fraction of the mouth width over which the cut fades in from each corner
+CUT_FADE = 0.15  # fraction of the mouth width over which the cut fades in from each corner
 
 
 def mouth_line(points: np.ndarray, n: int = 33) -> np.ndarray:
@@ -105,7 +117,7 @@ def side_factors(X: np.ndarray, source: np.ndarray, lines, sides=LIP_SIDES) -> n
     left, right = cx[0], cx[-1]
     x, y = X[:, 0], X[:, 1]
     fade = np.clip(np.minimum(x - left, right - x) / (CUT_FADE * (right - left)), 0.0, 1.0)
-    fade = 0.5 - 0.5 * np.cos(np.pi * fade)          # 0 outside and at the corners
+    fade = 0.5 - 0.5 * np.cos(np.pi * fade)  # 0 outside and at the corners
     below = y > np.interp(x, cx, cy)
     for k, side in rows:
         wrong = below if side < 0 else ~below
@@ -121,10 +133,10 @@ class DegenerateLine(ValueError):
 class WarpParams:
     """Beier-Neely weighting constants (lengths in face widths)."""
 
-    a: float = 0.02      # small: lines hold nearby points firmly
-    b: float = 1.5       # how fast the weight falls with distance
-    p: float = 0.5       # longer lines weigh more
-    w0: float = 0.05     # background weight of zero displacement
+    a: float = 0.02  # small: lines hold nearby points firmly
+    b: float = 1.5  # how fast the weight falls with distance
+    p: float = 0.5  # longer lines weigh more
+    w0: float = 0.05  # background weight of zero displacement
 
 
 def perp(d: np.ndarray) -> np.ndarray:
@@ -176,8 +188,15 @@ class BeierNeelyWarp:
         ``{}`` for the plain continuous warp.
     """
 
-    def __init__(self, points, source, lines=DEFAULT_LINES, scale: float | None = None,
-                 params: WarpParams = WarpParams(), sides=LIP_SIDES):
+    def __init__(
+        self,
+        points,
+        source,
+        lines=DEFAULT_LINES,
+        scale: float | None = None,
+        params: WarpParams = WarpParams(),
+        sides=LIP_SIDES,
+    ):
         X = np.asarray(points, float)
         src = np.asarray(source, float)
         self._extend = len(src) == 14
@@ -201,21 +220,25 @@ class BeierNeelyWarp:
             k = int(bad[0])
             raise DegenerateLine(
                 f"morph line {self.lines[k][0]}-{self.lines[k][1]} joins two coincident points "
-                f"{tuple(P[k])}: move one of them")
+                f"{tuple(P[k])}: move one of them"
+            )
         self._ii, self._jj = ii, jj
-        XP = X[None, :, :] - P[:, None, :]                                   # (L, N, 2)
+        XP = X[None, :, :] - P[:, None, :]  # (L, N, 2)
         u = np.einsum("lnk,lk->ln", XP, d) / length[:, None] ** 2
         v = np.einsum("lnk,lk->ln", XP, perp(d)) / length[:, None]
-        dist = np.where(u < 0, np.linalg.norm(XP, axis=2),
-                        np.where(u > 1, np.linalg.norm(X[None] - Q[:, None], axis=2), np.abs(v)))
+        dist = np.where(
+            u < 0,
+            np.linalg.norm(XP, axis=2),
+            np.where(u > 1, np.linalg.norm(X[None] - Q[:, None], axis=2), np.abs(v)),
+        )
         w = line_weights(dist / scale, length / scale, np.array([line[2] for line in self.lines]), params)
         w *= side_factors(X, src, self.lines, sides)
         total = w.sum(axis=0) + params.w0
-        W = (w / total).T                                                     # (N, L)
+        W = (w / total).T  # (N, L)
         # Precomputed products: X' = W @ P' + (W u) @ d' + (W v) @ n' + (1 - sum W) X
         self._W = np.ascontiguousarray(W)
         self._A = np.ascontiguousarray(np.hstack([W, W * u.T, W * v.T]))  # (N, 3L)
-        self._rest = (1.0 - W.sum(axis=1))[:, None] * X                       # w0 share stays put
+        self._rest = (1.0 - W.sum(axis=1))[:, None] * X  # w0 share stays put
         self.source = src
 
     def static_nodes(self) -> np.ndarray:

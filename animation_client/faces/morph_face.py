@@ -114,8 +114,15 @@ def draw_triangles(cells: int, static: np.ndarray) -> np.ndarray:
 # ``fraction`` of its neutral value (brows left to right, the lip centres
 # between the corners, the bottom lip below the top lip).
 ORDER = (
-    (2, 3, 0, 0.3), (3, 4, 0, 0.3), (4, 5, 0, 0.3), (5, 6, 0, 0.3), (6, 7, 0, 0.3),
-    (10, 12, 0, 0.25), (12, 11, 0, 0.25), (10, 13, 0, 0.25), (13, 11, 0, 0.25),
+    (2, 3, 0, 0.3),
+    (3, 4, 0, 0.3),
+    (4, 5, 0, 0.3),
+    (5, 6, 0, 0.3),
+    (6, 7, 0, 0.3),
+    (10, 12, 0, 0.25),
+    (12, 11, 0, 0.25),
+    (10, 13, 0, 0.25),
+    (13, 11, 0, 0.25),
     (12, 13, 1, 0.5),
 )
 
@@ -203,10 +210,9 @@ def barycentric(points: np.ndarray, size: tuple[float, float], cells: int):
     fx, fy = (g - i0).T
     a = i0[:, 1] * n + i0[:, 0]
     b, c, d = a + 1, a + n, a + n + 1
-    upper = fx >= fy                      # triangle (a, b, d), else (a, d, c)
+    upper = fx >= fy  # triangle (a, b, d), else (a, d, c)
     idx = np.where(upper[:, None], np.stack([a, b, d], 1), np.stack([a, d, c], 1))
-    wts = np.where(upper[:, None], np.stack([1 - fx, fx - fy, fy], 1),
-                   np.stack([1 - fy, fx, fy - fx], 1))
+    wts = np.where(upper[:, None], np.stack([1 - fx, fx - fy, fy], 1), np.stack([1 - fy, fx, fy - fx], 1))
     return idx, wts
 
 
@@ -228,9 +234,16 @@ class MorphFace:
         No grid triangle gets smaller than this fraction of its rest area.
     """
 
-    def __init__(self, conformation: Conformation, cells: int = 80, canvas: float = 512.0,
-                 lines=DEFAULT_LINES, params: WarpParams = WarpParams(), head_motion: bool = True,
-                 min_area: float = 0.1):
+    def __init__(
+        self,
+        conformation: Conformation,
+        cells: int = 80,
+        canvas: float = 512.0,
+        lines=DEFAULT_LINES,
+        params: WarpParams = WarpParams(),
+        head_motion: bool = True,
+        min_area: float = 0.1,
+    ):
         self.conformation = conformation
         self.cells = cells
         w, h = conformation.image_size
@@ -242,8 +255,9 @@ class MorphFace:
         self.nodes = grid_nodes((w, h), cells)
         self.texcoords = self.nodes / (w, h)
         self.grid_triangles = grid_triangles(cells)
-        self.warp_grid = BeierNeelyWarp(self.nodes, self.neutral, lines,
-                                        scale=self.metrics.face_width, params=params)
+        self.warp_grid = BeierNeelyWarp(
+            self.nodes, self.neutral, lines, scale=self.metrics.face_width, params=params
+        )
         self.head = head_geometry(conformation)
         self.weight = head_weight(self.nodes, self.head, (w, h))
         static = self.warp_grid.static_nodes()
@@ -267,8 +281,10 @@ class MorphFace:
         """The rest grid moved by the head pose alone (texture pixels), and the fraction of the
         pose it shows: all of it unless the room between head and border cannot take it
         without a fold, then the largest fraction that can (bisection)."""
+
         def moved(p):
             return self.nodes + self.weight[:, None] * (self.head.apply(self.nodes, p) - self.nodes)
+
         y = moved(pose)
         if self.guard.bad(y).size == 0:
             return y, 1.0
@@ -323,6 +339,8 @@ class MorphFace:
         lower = bot - unit * lower_th[:, None]
         inner = slice(2, -2)
         # Drawn a little wider than the gap: the opaque lips cover the margin.
-        return [Part("mouth", MOUTH_INTERIOR, strip(top - 1.5 * unit, bot + 1.5 * unit)),
-                Part("teeth", TEETH, strip(top[inner], upper[inner])),
-                Part("teeth", TEETH, strip(lower[inner], bot[inner]))]
+        return [
+            Part("mouth", MOUTH_INTERIOR, strip(top - 1.5 * unit, bot + 1.5 * unit)),
+            Part("teeth", TEETH, strip(top[inner], upper[inner])),
+            Part("teeth", TEETH, strip(lower[inner], bot[inner])),
+        ]

@@ -53,26 +53,34 @@ class Conformation:
         return FaceMetrics.from_neutral(self.points)
 
 
-MAX_SIZE = 65535          # texture pixels per side a points file may name
+MAX_SIZE = 65535  # texture pixels per side a points file may name
 MAX_FILE_BYTES = 1 << 20  # a points file is about a kilobyte
-POINTS_FILE = UserFile("points file", MAX_FILE_BYTES,
-                       "give a JSON points file (docs/client.md), e.g. one saved by the edit mode",
-                       PointsError)
+POINTS_FILE = UserFile(
+    "points file",
+    MAX_FILE_BYTES,
+    "give a JSON points file (docs/client.md), e.g. one saved by the edit mode",
+    PointsError,
+)
 
 
 def _is_number(c) -> bool:
     # Compared as-is: a 400-digit integer is a number too, just out of range (and
     # float() of it would overflow).
-    return bool(isinstance(c, (int, float, np.integer, np.floating)) and not isinstance(c, bool)
-                and -1e9 <= c <= 1e9)
+    return bool(
+        isinstance(c, (int, float, np.integer, np.floating)) and not isinstance(c, bool) and -1e9 <= c <= 1e9
+    )
 
 
 def validate(points, image_size, where: str = "points") -> Conformation:
     """Check shape, finiteness, bounds and face metrics; raise PointsError naming the problem."""
-    if not (isinstance(image_size, (list, tuple, np.ndarray)) and len(image_size) == 2
-            and all(_is_number(v) and float(v).is_integer() for v in image_size)):
-        raise PointsError(f"{where}: image_size must be [width, height] in whole pixels, got "
-                          f"{shorten(image_size, 60)}")
+    if not (
+        isinstance(image_size, (list, tuple, np.ndarray))
+        and len(image_size) == 2
+        and all(_is_number(v) and float(v).is_integer() for v in image_size)
+    ):
+        raise PointsError(
+            f"{where}: image_size must be [width, height] in whole pixels, got {shorten(image_size, 60)}"
+        )
     w, h = int(image_size[0]), int(image_size[1])
     if not (0 < w <= MAX_SIZE and 0 < h <= MAX_SIZE):
         raise PointsError(f"{where}: image_size must be in [1, {MAX_SIZE}] pixels, got {[w, h]}")
@@ -81,15 +89,20 @@ def validate(points, image_size, where: str = "points") -> Conformation:
         raise PointsError(f"{where}: needs exactly {N_MARKERS} points (one per marker), got {n}")
     out = np.empty((N_MARKERS, 2))
     for i, p in enumerate(points):
-        ok = (isinstance(p, (list, tuple, np.ndarray)) and len(p) == 2
-              and all(_is_number(c) and math.isfinite(c) for c in p))
+        ok = (
+            isinstance(p, (list, tuple, np.ndarray))
+            and len(p) == 2
+            and all(_is_number(c) and math.isfinite(c) for c in p)
+        )
         if not ok:
-            raise PointsError(f"{where}: point {i} ({MARKER_NAMES[i]}) must be [x, y] numbers, "
-                              f"got {shorten(p, 60)}")
+            raise PointsError(
+                f"{where}: point {i} ({MARKER_NAMES[i]}) must be [x, y] numbers, got {shorten(p, 60)}"
+            )
         x, y = float(p[0]), float(p[1])
         if not (0 <= x <= w and 0 <= y <= h):
-            raise PointsError(f"{where}: point {i} ({MARKER_NAMES[i]}) = [{x:g}, {y:g}] lies "
-                              f"outside the {w}x{h} texture")
+            raise PointsError(
+                f"{where}: point {i} ({MARKER_NAMES[i]}) = [{x:g}, {y:g}] lies outside the {w}x{h} texture"
+            )
         out[i] = x, y
     try:
         FaceMetrics.from_neutral(out)
@@ -105,37 +118,43 @@ def load_points(path: str | Path | None) -> Conformation:
     try:
         doc = json.loads(text)
     except json.JSONDecodeError as e:
-        raise PointsError(f"points file {p} is not valid JSON: {e.msg} at line {e.lineno} "
-                          f"column {e.colno}") from None
+        raise PointsError(
+            f"points file {p} is not valid JSON: {e.msg} at line {e.lineno} column {e.colno}"
+        ) from None
     except (RecursionError, ValueError):  # nesting too deep; an integer too long to read
-        raise PointsError(f"points file {p}: JSON nested too deeply or with a number too long "
-                          "to read; see the format in docs/client.md") from None
+        raise PointsError(
+            f"points file {p}: JSON nested too deeply or with a number too long "
+            "to read; see the format in docs/client.md"
+        ) from None
     if not isinstance(doc, dict):
-        raise PointsError(f"points file {p}: expected a JSON object with \"points\" and "
-                          f"\"image_size\"")
+        raise PointsError(f'points file {p}: expected a JSON object with "points" and "image_size"')
     if doc.get("format", FORMAT) != FORMAT:
-        raise PointsError(f"points file {p}: format is {shorten(doc.get('format'), 60)}, "
-                          f"expected {FORMAT!r}")
+        raise PointsError(f"points file {p}: format is {shorten(doc.get('format'), 60)}, expected {FORMAT!r}")
     version = doc.get("version", VERSION)
     if isinstance(version, bool) or version != VERSION:
-        raise PointsError(f"points file {p}: version {shorten(version, 40)} is not supported "
-                          f"(this client reads version {VERSION})")
+        raise PointsError(
+            f"points file {p}: version {shorten(version, 40)} is not supported "
+            f"(this client reads version {VERSION})"
+        )
     for key in ("points", "image_size"):
         if key not in doc:
             raise PointsError(f"points file {p} lacks the key {key!r}")
     names = doc.get("names")
     if names is not None and (not isinstance(names, list) or names != list(MARKER_NAMES)):
-        raise PointsError(f"points file {p}: names must list the markers in order "
-                          f"{list(MARKER_NAMES)}")
+        raise PointsError(f"points file {p}: names must list the markers in order {list(MARKER_NAMES)}")
     return validate(doc["points"], doc["image_size"], f"points file {p}")
 
 
 def save_points(path: str | Path, conformation: Conformation) -> None:
     """Write a points file (atomically: a crash never leaves half a file)."""
     c = validate(np.asarray(conformation.points).tolist(), conformation.image_size, str(path))
-    doc = {"format": FORMAT, "version": VERSION, "image_size": list(c.image_size),
-           "points": [[round(float(x), 2), round(float(y), 2)] for x, y in c.points],
-           "names": list(MARKER_NAMES)}
+    doc = {
+        "format": FORMAT,
+        "version": VERSION,
+        "image_size": list(c.image_size),
+        "points": [[round(float(x), 2), round(float(y), 2)] for x, y in c.points],
+        "names": list(MARKER_NAMES),
+    }
     p = Path(path)
     tmp = p.with_name(p.name + ".tmp")
     tmp.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")

@@ -24,18 +24,29 @@ DESIGN = 656
 OFFSET = np.array([72.0, 24.0])
 
 # Marker positions on the painted face, design pixels (x, y) before OFFSET, marker order.
-_DESIGN_POINTS = np.array([
-    [208, 142], [304, 142],                   # forehead L, R
-    [142, 212], [182, 197], [224, 207],       # left brow outer, middle, inner
-    [288, 207], [330, 197], [370, 212],       # right brow inner, middle, outer
-    [166, 300], [346, 300],                   # cheekbones
-    [212, 388], [300, 388],                   # mouth corners
-    [256, 377], [256, 403],                   # top lip centre, bottom lip centre
-], dtype=float)
-POINTS = (_DESIGN_POINTS + OFFSET) * (SIZE / DESIGN)   # texture pixels
+_DESIGN_POINTS = np.array(
+    [
+        [208, 142],
+        [304, 142],  # forehead L, R
+        [142, 212],
+        [182, 197],
+        [224, 207],  # left brow outer, middle, inner
+        [288, 207],
+        [330, 197],
+        [370, 212],  # right brow inner, middle, outer
+        [166, 300],
+        [346, 300],  # cheekbones
+        [212, 388],
+        [300, 388],  # mouth corners
+        [256, 377],
+        [256, 403],  # top lip centre, bottom lip centre
+    ],
+    dtype=float,
+)
+POINTS = (_DESIGN_POINTS + OFFSET) * (SIZE / DESIGN)  # texture pixels
 SHIRT = (44, 58, 78)
 
-SKIN = (222, 184, 160)    # RGB
+SKIN = (222, 184, 160)  # RGB
 BROW = (70, 45, 30)
 LIP = (178, 70, 78)
 BACKDROP = (86, 110, 140)
@@ -43,8 +54,13 @@ HAIR = (96, 62, 38)
 
 
 def _poly(img, pts, colour, aa=True):
-    cv2.fillPoly(img, [np.round(np.asarray(pts) * 16).astype(np.int32)], colour,
-                 cv2.LINE_AA if aa else cv2.LINE_8, shift=4)
+    cv2.fillPoly(
+        img,
+        [np.round(np.asarray(pts) * 16).astype(np.int32)],
+        colour,
+        cv2.LINE_AA if aa else cv2.LINE_8,
+        shift=4,
+    )
 
 
 def _curve(p0, p1, p2, n=24):
@@ -80,14 +96,22 @@ def paint_face(size: int = SIZE) -> np.ndarray:
     img[:] = np.array(BACKDROP) * (1.1 - 0.3 * g) * (0.9 + 0.2 * halo)
     out = np.clip(img, 0, 255).astype(np.uint8)
     # Shoulders and a shirt below the head, then the neck (shaded under the jaw).
-    shoulders = np.concatenate([_curve(o(-72, D), o(-40, 560), o(110, 540)),
-                                _curve(o(110, 540), o(256, 500), o(402, 540)),
-                                _curve(o(402, 540), o(552, 560), o(584, D)),
-                                [o(584, D + 10), o(-72, D + 10)]])
+    shoulders = np.concatenate(
+        [
+            _curve(o(-72, D), o(-40, 560), o(110, 540)),
+            _curve(o(110, 540), o(256, 500), o(402, 540)),
+            _curve(o(402, 540), o(552, 560), o(584, D)),
+            [o(584, D + 10), o(-72, D + 10)],
+        ]
+    )
     _poly(out, shoulders, SHIRT)
-    neck = np.concatenate([_curve(o(196, 400), o(200, 500), o(184, 556)),
-                           _curve(o(184, 556), o(256, 590), o(328, 556)),
-                           _curve(o(328, 556), o(312, 500), o(316, 400))])
+    neck = np.concatenate(
+        [
+            _curve(o(196, 400), o(200, 500), o(184, 556)),
+            _curve(o(184, 556), o(256, 590), o(328, 556)),
+            _curve(o(328, 556), o(312, 500), o(316, 400)),
+        ]
+    )
     _poly(out, neck, tuple(int(c * 0.86) for c in SKIN))
     yy_ = yy - oy
     xx_ = xx - ox
@@ -99,19 +123,32 @@ def paint_face(size: int = SIZE) -> np.ndarray:
     rx = np.where(yy_ < cy, 158.0, 158.0 - 40.0 * ((yy_ - cy) / 205.0) ** 2)
     r = np.sqrt(((xx_ - cx) / rx) ** 2 + ((yy_ - cy) / 205.0) ** 2)
     head = r < 1.0
-    shade = np.clip(1.06 - 0.28 * r ** 3 - 0.05 * (xx_ - cx) / 160.0, 0.6, 1.1)[..., None]
+    shade = np.clip(1.06 - 0.28 * r**3 - 0.05 * (xx_ - cx) / 160.0, 0.6, 1.1)[..., None]
     out = np.where(head[..., None], np.clip(np.array(SKIN) * shade, 0, 255), out).astype(np.uint8)
     # Hair over the top of the head, with volume above it and at the temples.
-    hair = np.concatenate([_curve(o(92, 240), o(80, 30), o(256, 44)),
-                           _curve(o(256, 44), o(432, 30), o(420, 240)),
-                           _curve(o(420, 240), o(400, 120), o(300, 112)),
-                           _curve(o(300, 112), o(256, 96), o(212, 112)),
-                           _curve(o(212, 112), o(112, 120), o(92, 240))])
+    hair = np.concatenate(
+        [
+            _curve(o(92, 240), o(80, 30), o(256, 44)),
+            _curve(o(256, 44), o(432, 30), o(420, 240)),
+            _curve(o(420, 240), o(400, 120), o(300, 112)),
+            _curve(o(300, 112), o(256, 96), o(212, 112)),
+            _curve(o(212, 112), o(112, 120), o(92, 240)),
+        ]
+    )
     _poly(out, hair, HAIR)
     # Ears.
     for sx in (-1, 1):
-        cv2.ellipse(out, oi(256 + sx * 160, 292), (16, 34), 0, 0, 360,
-                    tuple(int(c * 0.92) for c in SKIN), -1, cv2.LINE_AA)
+        cv2.ellipse(
+            out,
+            oi(256 + sx * 160, 292),
+            (16, 34),
+            0,
+            0,
+            360,
+            tuple(int(c * 0.92) for c in SKIN),
+            -1,
+            cv2.LINE_AA,
+        )
     # Eyes: whites, iris, pupil, upper lid line.
     for ex in (186, 326):
         cv2.ellipse(out, oi(ex, 250), (27, 13), 0, 0, 360, (245, 245, 240), -1, cv2.LINE_AA)
@@ -124,30 +161,47 @@ def paint_face(size: int = SIZE) -> np.ndarray:
         bot = _curve(P[c] + (0, 6), P[b] + (0, 5), P[a] + (0, 2))
         _poly(out, np.concatenate([top, bot]), BROW)
     # Nose: shading and nostrils.
-    nose = np.concatenate([_curve(o(244, 250), o(238, 320), o(226, 338)),
-                           _curve(o(226, 338), o(256, 352), o(286, 338)),
-                           _curve(o(286, 338), o(274, 320), o(268, 250))])
+    nose = np.concatenate(
+        [
+            _curve(o(244, 250), o(238, 320), o(226, 338)),
+            _curve(o(226, 338), o(256, 352), o(286, 338)),
+            _curve(o(286, 338), o(274, 320), o(268, 250)),
+        ]
+    )
     _poly(out, nose, tuple(int(c * 0.9) for c in SKIN))
     for nx in (242, 270):
         cv2.ellipse(out, oi(nx, 340), (7, 4), 0, 0, 360, (120, 80, 70), -1, cv2.LINE_AA)
     # Lips: upper with a cupid's bow, lower fuller; a slit between them.
     L, R = P[10], P[11]
     slit_y = (P[12, 1] + P[13, 1]) / 2
-    upper = np.concatenate([_curve(L, o(228, 374), o(246, 371)), _curve(o(246, 371), o(256, 375), o(266, 371)),
-                            _curve(o(266, 371), o(284, 374), R),
-                            _curve(R, (256 + ox, slit_y + 2), L)])
-    lower = np.concatenate([_curve(L, (256 + ox, slit_y - 2), R), _curve(R, o(284, 410), o(256, 411)),
-                            _curve(o(256, 411), o(228, 410), L)])
+    upper = np.concatenate(
+        [
+            _curve(L, o(228, 374), o(246, 371)),
+            _curve(o(246, 371), o(256, 375), o(266, 371)),
+            _curve(o(266, 371), o(284, 374), R),
+            _curve(R, (256 + ox, slit_y + 2), L),
+        ]
+    )
+    lower = np.concatenate(
+        [
+            _curve(L, (256 + ox, slit_y - 2), R),
+            _curve(R, o(284, 410), o(256, 411)),
+            _curve(o(256, 411), o(228, 410), L),
+        ]
+    )
     _poly(out, upper, LIP)
     _poly(out, lower, tuple(int(c * 1.08) for c in LIP))
     # A darker line where the lips meet, so the closed mouth reads as closed.
     c_y = 2 * slit_y - L[1]
-    cv2.polylines(out, [np.round(_curve(L, (256 + ox, c_y), R)).astype(np.int32)], False,
-                  (110, 40, 45), 2, cv2.LINE_AA)
-    rgba = cv2.resize(np.dstack([out, np.full((D, D), 255, np.uint8)]), (SIZE, SIZE),
-                      interpolation=cv2.INTER_AREA)
+    cv2.polylines(
+        out, [np.round(_curve(L, (256 + ox, c_y), R)).astype(np.int32)], False, (110, 40, 45), 2, cv2.LINE_AA
+    )
+    rgba = cv2.resize(
+        np.dstack([out, np.full((D, D), 255, np.uint8)]), (SIZE, SIZE), interpolation=cv2.INTER_AREA
+    )
     # The slit is cut at the final size, as the morph face expects it (morph_face.py).
     from animation_client.faces.morph_face import mouth_slit_edges
+
     top, bot = mouth_slit_edges(POINTS, 33)
     slit = np.concatenate([top, bot[::-1]])
     alpha = np.ascontiguousarray(rgba[..., 3])
@@ -172,7 +226,7 @@ class TextureError(ValueError):
     """A texture image that cannot be used."""
 
 
-MAX_TEXTURE_PIXELS = 64 * 1024 * 1024   # 256 MiB as RGBA; a face texture needs far less
+MAX_TEXTURE_PIXELS = 64 * 1024 * 1024  # 256 MiB as RGBA; a face texture needs far less
 MAX_TEXTURE_BYTES = 256 << 20
 
 
@@ -193,10 +247,12 @@ def image_header_size(head: bytes) -> tuple[int, int] | None:
             if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
                 i += 2
                 continue
-            seg = int.from_bytes(head[i + 2:i + 4], "big")
+            seg = int.from_bytes(head[i + 2 : i + 4], "big")
             if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
-                return (int.from_bytes(head[i + 7:i + 9], "big"),
-                        int.from_bytes(head[i + 5:i + 7], "big"))
+                return (
+                    int.from_bytes(head[i + 7 : i + 9], "big"),
+                    int.from_bytes(head[i + 5 : i + 7], "big"),
+                )
             i += 2 + seg
     return None
 
@@ -221,12 +277,15 @@ def load_texture(path: str | Path | None) -> np.ndarray:
     except OSError as e:
         raise TextureError(f"cannot read texture image {p}: {e.strerror}") from None
     if size > MAX_TEXTURE_BYTES:
-        raise TextureError(f"texture image {p} is {size >> 20} MiB; use an image under "
-                           f"{MAX_TEXTURE_BYTES >> 20} MiB")
+        raise TextureError(
+            f"texture image {p} is {size >> 20} MiB; use an image under {MAX_TEXTURE_BYTES >> 20} MiB"
+        )
     dims = image_header_size(head)
     if dims is not None and dims[0] * dims[1] > MAX_TEXTURE_PIXELS:
-        raise TextureError(f"texture image {p} is {dims[0]}x{dims[1]} pixels; use one of at "
-                           f"most {MAX_TEXTURE_PIXELS >> 20} megapixels (a face needs ~1)")
+        raise TextureError(
+            f"texture image {p} is {dims[0]}x{dims[1]} pixels; use one of at "
+            f"most {MAX_TEXTURE_PIXELS >> 20} megapixels (a face needs ~1)"
+        )
     img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise TextureError(f"texture image {p} is not an image OpenCV can read (use PNG or JPEG)")
@@ -261,8 +320,10 @@ def fit_texture(texture: np.ndarray, max_side: int) -> tuple[np.ndarray, str | N
     f = max_side / max(w, h)
     nw, nh = max(1, min(max_side, int(w * f))), max(1, min(max_side, int(h * f)))
     small = cv2.resize(texture, (nw, nh), interpolation=cv2.INTER_AREA)
-    return small, (f"texture {w}x{h} exceeds this GPU's limit of {max_side} pixels per side; "
-                   f"drawn scaled down to {nw}x{nh}")
+    return small, (
+        f"texture {w}x{h} exceeds this GPU's limit of {max_side} pixels per side; "
+        f"drawn scaled down to {nw}x{nh}"
+    )
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ from animation_client.faces.morph_face import MorphFace
 HOLD_COLOUR = (255, 170, 0, 255)
 EASE_COLOUR = (150, 150, 150, 255)
 POINT_COLOUR = (0, 255, 80, 255)
-OVERLAY_BACKING = (10, 12, 16, 170)   # translucent, behind the overlay text
+OVERLAY_BACKING = (10, 12, 16, 170)  # translucent, behind the overlay text
 SELECTED_COLOUR = (255, 40, 200, 255)
 
 
@@ -26,8 +26,14 @@ class NoDisplay(Exception):
     """No display to open a window on."""
 
 
-def open_window(width: int, height: int, headless: bool, caption: str = "facecast",
-                window_class: Callable[..., Any] | None = None, **extra: Any) -> Any:
+def open_window(
+    width: int,
+    height: int,
+    headless: bool,
+    caption: str = "facecast",
+    window_class: Callable[..., Any] | None = None,
+    **extra: Any,
+) -> Any:
     """A pyglet window (offscreen when ``headless``) with an 8-bit RGBA, GL 3.3 context.
 
     ``window_class`` is called (after the headless choice is made, so it may import
@@ -38,29 +44,53 @@ def open_window(width: int, height: int, headless: bool, caption: str = "facecas
     import sys
 
     import pyglet
+
     if headless:
         pyglet.options["headless"] = True
-    elif sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-        raise NoDisplay("no display (DISPLAY is not set): use --headless to render offscreen, "
-                        "--no-window to only decode, or run under Xvfb with DISPLAY set")
+    elif sys.platform.startswith("linux") and not (
+        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    ):
+        raise NoDisplay(
+            "no display (DISPLAY is not set): use --headless to render offscreen, "
+            "--no-window to only decode, or run under Xvfb with DISPLAY set"
+        )
     from pyglet import gl
+
     try:
         import pyglet.window
     except Exception as e:  # the shadow window needs a display
         raise NoDisplay(f"cannot open a window ({e}); use --headless to render offscreen") from None
-    config = gl.Config(major_version=3, minor_version=3, forward_compatible=True,  # type: ignore[abstract]
-                       red_size=8, green_size=8, blue_size=8, alpha_size=8, double_buffer=True)
+    config = gl.Config(
+        major_version=3,
+        minor_version=3,
+        forward_compatible=True,  # type: ignore[abstract]
+        red_size=8,
+        green_size=8,
+        blue_size=8,
+        alpha_size=8,
+        double_buffer=True,
+    )
     try:
         cls = pyglet.window.Window if window_class is None else window_class()
-        return cls(width=width, height=height, caption=caption, config=config,
-                   visible=not headless, resizable=False, vsync=not headless, **extra)
+        return cls(
+            width=width,
+            height=height,
+            caption=caption,
+            config=config,
+            visible=not headless,
+            resizable=False,
+            vsync=not headless,
+            **extra,
+        )
     except pyglet.window.NoSuchConfigException as e:
         raise NoDisplay(f"no OpenGL 3.3 configuration with 8-bit RGBA available: {e}") from None
     except Exception as e:  # pyglet raises several kinds when there is no X display
         if headless:
             raise NoDisplay(f"cannot create an offscreen OpenGL (EGL) context: {e}") from None
-        raise NoDisplay(f"cannot open a window ({e}); without a display use --headless "
-                        f"(offscreen), or run under Xvfb with DISPLAY set") from None
+        raise NoDisplay(
+            f"cannot open a window ({e}); without a display use --headless "
+            f"(offscreen), or run under Xvfb with DISPLAY set"
+        ) from None
 
 
 class CartoonView:
@@ -72,8 +102,9 @@ class CartoonView:
         self.parts: list[Part] = []
         self.motion = HeadMotion(enabled=head_motion)
         c = self.canvas
-        self.background = Part("background", BACKGROUND, np.array(
-            [[[0, 0], [c, 0], [c, c]], [[0, 0], [c, c], [0, c]]], float))
+        self.background = Part(
+            "background", BACKGROUND, np.array([[[0, 0], [c, 0], [c, c]], [[0, 0], [c, c], [0, c]]], float)
+        )
 
     def update(self, params, now: float, pose=None) -> None:
         self.parts = self.face.frame(params, now, self.motion.update(pose, now))
@@ -89,11 +120,12 @@ class MorphView:
         self.face = face
         self.texture = texture
         self.canvas = canvas
-        self.grid: Any = None                  # the GL grid, built on first draw
+        self.grid: Any = None  # the GL grid, built on first draw
         self._grid_face: MorphFace | None = None
         self.edit = False
         self.motion = HeadMotion(enabled=head_motion)
         from animation_client.faces.points import PointEditor
+
         self.editor = PointEditor(face.conformation, pick_radius=12.0 / face.scale[0])
 
     def update(self, params, now: float, pose=None) -> None:
@@ -102,6 +134,7 @@ class MorphView:
 
     def draw(self, r) -> None:
         from animation_client.gl.render import GridLayer
+
         if self.grid is None or self._grid_face is not self.face:
             # (Re)built for this face: saving edited points makes a new one.
             self.grid = GridLayer(self.texture, self.face.texcoords, self.face.triangles)
@@ -126,6 +159,7 @@ class Renderer:
 
     def __init__(self):
         from animation_client.gl.render import FlatLayer
+
         self.flat = FlatLayer()
 
 
@@ -142,20 +176,23 @@ class FaceWindow:
 
     def __init__(self, window, views, size: int, overlay: bool):
         from pyglet import text
+
         self.window = window
         self.views = views
         self.size = size
         self.overlay = overlay
         self.renderer = Renderer()
         from pyglet import graphics
+
         self._text = text
         # Two batches, drawn in order over their own backings: the stream-state caption,
         # then the overlay lines.
         self.state_batch = graphics.Batch()
         self.overlay_batch = graphics.Batch()
         self.labels: list[Any] = []
-        self.state_label = text.Label("", x=8, y=size - 8, anchor_y="top", font_size=11,
-                                      color=HOLD_COLOUR, batch=self.state_batch)
+        self.state_label = text.Label(
+            "", x=8, y=size - 8, anchor_y="top", font_size=11, color=HOLD_COLOUR, batch=self.state_batch
+        )
 
     def update(self, params, now: float, pose=None) -> None:
         for v in self.views:
@@ -163,12 +200,18 @@ class FaceWindow:
 
     def _set_lines(self, lines: list[str]) -> None:
         while len(self.labels) < len(lines):
-            self.labels.append(self._text.Label("", font_size=self.FONT_SIZE, anchor_y="bottom",
-                                                color=(255, 255, 255, 255),
-                                                batch=self.overlay_batch))
-        for lab in self.labels[len(lines):]:
+            self.labels.append(
+                self._text.Label(
+                    "",
+                    font_size=self.FONT_SIZE,
+                    anchor_y="bottom",
+                    color=(255, 255, 255, 255),
+                    batch=self.overlay_batch,
+                )
+            )
+        for lab in self.labels[len(lines) :]:
             lab.delete()
-        del self.labels[len(lines):]
+        del self.labels[len(lines) :]
         for lab, line in zip(self.labels, lines):
             if lab.text != line:
                 lab.text = line
@@ -190,14 +233,20 @@ class FaceWindow:
         fb_w, fb_h = self.window.get_framebuffer_size()
         ww, wh = self.window.width, self.window.height
         # Window coordinates (y up) to a canvas of the window's size (y down).
-        rect = np.array([[[x, wh - y - h], [x + w, wh - y - h], [x + w, wh - y]],
-                         [[x, wh - y - h], [x + w, wh - y], [x, wh - y]]], float)
+        rect = np.array(
+            [
+                [[x, wh - y - h], [x + w, wh - y - h], [x + w, wh - y]],
+                [[x, wh - y - h], [x + w, wh - y], [x, wh - y]],
+            ],
+            float,
+        )
         self.renderer.flat.draw([Part("backing", OVERLAY_BACKING, rect)], (float(ww), float(wh)))
 
     def draw(self, sample, stats, overlay_lines: list[str]) -> None:
         from pyglet import gl
 
         from animation_client.gl.render import begin_frame
+
         self.window.switch_to()
         begin_frame()
         fb_w, fb_h = self.window.get_framebuffer_size()
@@ -212,10 +261,12 @@ class FaceWindow:
                 self.renderer.flat.draw([dot], (v.canvas, v.canvas))
         gl.glViewport(0, 0, fb_w, fb_h)
         if sample is not None and sample.state in ("holding", "easing", "neutral", "waiting"):
-            self.state_label.text = {"holding": "stream stopped: holding",
-                                     "easing": "stream stopped: easing to neutral",
-                                     "neutral": "no stream: neutral",
-                                     "waiting": "waiting for the stream"}[sample.state]
+            self.state_label.text = {
+                "holding": "stream stopped: holding",
+                "easing": "stream stopped: easing to neutral",
+                "neutral": "no stream: neutral",
+                "waiting": "waiting for the stream",
+            }[sample.state]
             self.state_label.x, self.state_label.y = 10, self.size - 8
             w, h = self.state_label.content_width, self.state_label.content_height
             self._backing((4, self.size - 8 - h - 2, w + 12, h + 4))
@@ -239,5 +290,6 @@ class FaceWindow:
 
     def read(self) -> np.ndarray:
         from animation_client.gl.render import read_pixels
+
         w, h = self.window.get_framebuffer_size()
         return read_pixels(w, h)

@@ -50,6 +50,7 @@ def recalibrate(player: Any, info: Say) -> bool:
 
 def _save_png(path: Path, rgba: np.ndarray) -> None:
     import cv2
+
     cv2.imwrite(str(path), cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGR))
 
 
@@ -74,9 +75,17 @@ class ClientWindow(pyglet.window.Window):
         For ``pyglet.window.Window`` (size, caption, config, visibility).
     """
 
-    def __init__(self, player: Any, views: list[Any], options: ClientOptions,
-                 should_stop: Callable[[], bool], warn: Say, info: Say, canvas: int,
-                 **window_args: Any):
+    def __init__(
+        self,
+        player: Any,
+        views: list[Any],
+        options: ClientOptions,
+        should_stop: Callable[[], bool],
+        warn: Say,
+        info: Say,
+        canvas: int,
+        **window_args: Any,
+    ):
         super().__init__(**window_args)
         self.player = player
         self.options = options
@@ -84,8 +93,7 @@ class ClientWindow(pyglet.window.Window):
         self.warn, self.info = warn, info
         self.morph_canvas = canvas
         self.faces = FaceWindow(self, views, options.faces.size, options.display.overlay_shown())
-        self.morph_view: MorphView | None = next(
-            (v for v in self.faces.views if v.name == "morph"), None)
+        self.morph_view: MorphView | None = next((v for v in self.faces.views if v.name == "morph"), None)
         self.sample: PlaybackSample | None = None
         self.frames = 0
         self.t0 = time.monotonic()
@@ -93,7 +101,7 @@ class ClientWindow(pyglet.window.Window):
         self.lead = RenderLead()
         shots = options.display.screenshot_dir
         self.shots = Path(shots) if shots else None
-        self._fast_now: float | None = None   # --fast: the stepped clock, else wall time
+        self._fast_now: float | None = None  # --fast: the stepped clock, else wall time
         self._r0 = 0.0
 
     # -- state ------------------------------------------------------------------
@@ -117,16 +125,24 @@ class ClientWindow(pyglet.window.Window):
     def finished(self) -> bool:
         """True when the loop should end: asked to, the input failed, or --frames were shown."""
         frames = self.options.display.frames
-        return (self.should_stop() or self.player.fatal is not None
-                or (frames is not None and self.frames >= frames))
+        return (
+            self.should_stop()
+            or self.player.fatal is not None
+            or (frames is not None and self.frames >= frames)
+        )
 
     # -- events ------------------------------------------------------------------
 
     def on_draw(self) -> None:
         """Draw the faces, the stream-state indicator and (if shown) the overlay."""
         sample = self.sample
-        lines = (overlay_lines(self.player, sample, self.rate.rate(time.monotonic()),
-                               self.options.playback.jitter_ms) if self.faces.overlay else [])
+        lines = (
+            overlay_lines(
+                self.player, sample, self.rate.rate(time.monotonic()), self.options.playback.jitter_ms
+            )
+            if self.faces.overlay
+            else []
+        )
         self.faces.draw(sample, self.player.stats, lines)
 
     def on_refresh(self, dt: float) -> None:
@@ -160,8 +176,7 @@ class ClientWindow(pyglet.window.Window):
         if v is self.morph_view and v is not None and v.edit and button == mouse.LEFT:
             v.editor.click(c / v.face.scale)
 
-    def on_mouse_drag(self, x: int, y: int, dx: int, dy: int, buttons: int,
-                      modifiers: int) -> None:
+    def on_mouse_drag(self, x: int, y: int, dx: int, dy: int, buttons: int, modifiers: int) -> None:
         """Edit mode: move the picked point with the pointer."""
         v, c = self.faces.view_at(x, y)
         if v is self.morph_view and v is not None and v.edit:
@@ -186,7 +201,7 @@ class ClientWindow(pyglet.window.Window):
     # -- loops -------------------------------------------------------------------
 
     def _step(self, dt: float) -> None:
-        if self.has_exit or self.context is None:   # closed by the user: nothing to draw on
+        if self.has_exit or self.context is None:  # closed by the user: nothing to draw on
             pyglet.app.exit()
             return
         self.update(dt)

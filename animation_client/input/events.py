@@ -15,7 +15,7 @@ class Packet:
 
     data: bytes
     received_ns: int | None = None
-    datagram: bool = False   # arrived over UDP (where only frames may come from)
+    datagram: bool = False  # arrived over UDP (where only frames may come from)
 
 
 @dataclass(frozen=True, slots=True)
@@ -23,8 +23,8 @@ class Session:
     """A session started (welcome received): frames from now on belong to it."""
 
     session_id: bytes
-    frame_key: bytes | None = None   # with a key: this connection's frame key
-    first_index: int | None = None   # the daemon's frame counter at WELCOME
+    frame_key: bytes | None = None  # with a key: this connection's frame key
+    first_index: int | None = None  # the daemon's frame counter at WELCOME
 
 
 @dataclass(frozen=True, slots=True)
@@ -38,8 +38,8 @@ class State:
 class TrackerState:
     """What the daemon's tracker is doing (from its STATUS): state and why, for the overlay."""
 
-    state: str          # none | calibrated | tracked | dropped | searching
-    reason: str = ""    # what it waits for, a recalibration countdown, why a frame dropped
+    state: str  # none | calibrated | tracked | dropped | searching
+    reason: str = ""  # what it waits for, a recalibration countdown, why a frame dropped
 
 
 @dataclass(frozen=True, slots=True)

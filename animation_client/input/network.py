@@ -23,13 +23,21 @@ import threading
 import time
 
 import protocol
-from protocol.connection import (ByeReceived, CalibrationReceived, ClientSession, ErrorReceived,
-                                 Failed, Malformed, Ready, StatusReceived, said)
-
 from animation_client.input.events import Fatal, Packet, Session, State, TrackerState, Warning
+from protocol.connection import (
+    ByeReceived,
+    CalibrationReceived,
+    ClientSession,
+    ErrorReceived,
+    Failed,
+    Malformed,
+    Ready,
+    StatusReceived,
+    said,
+)
 
 WARN_MALFORMED = 5  # malformed messages and daemon errors printed per client run
-MAX_QUEUED = 4096   # events waiting for the display thread (~2 s of frames at 30 fps, x60)
+MAX_QUEUED = 4096  # events waiting for the display thread (~2 s of frames at 30 fps, x60)
 
 
 def _describe(e: BaseException) -> str:
@@ -86,20 +94,28 @@ class NetSource:
 
     live = True
 
-    def __init__(self, host: str, port: int, psk: bytes | None = None, wait: bool = False,
-                 backoff: tuple[float, float] = (0.5, 8.0), connect_timeout: float = 5.0,
-                 rcvbuf: int = 1 << 20, peer: str = "facecast-animation-client"):
+    def __init__(
+        self,
+        host: str,
+        port: int,
+        psk: bytes | None = None,
+        wait: bool = False,
+        backoff: tuple[float, float] = (0.5, 8.0),
+        connect_timeout: float = 5.0,
+        rcvbuf: int = 1 << 20,
+        peer: str = "facecast-animation-client",
+    ):
         self.host, self.port, self.psk, self.wait = host, port, psk, wait
         self.backoff, self.connect_timeout, self.rcvbuf, self.peer = backoff, connect_timeout, rcvbuf, peer
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._loop = asyncio.new_event_loop()
         self._writer: asyncio.StreamWriter | None = None
-        self._client: ClientSession | None = None   # the current connection's session
+        self._client: ClientSession | None = None  # the current connection's session
         self._stopping: asyncio.Event | None = None
         self.sessions = 0
-        self.foreign = 0   # datagrams dropped because they came from elsewhere than the daemon
+        self.foreign = 0  # datagrams dropped because they came from elsewhere than the daemon
         self.overflow = 0  # datagrams dropped because the display thread fell that far behind
-        self.malformed = 0      # session messages from the daemon that did not decode
+        self.malformed = 0  # session messages from the daemon that did not decode
         self.daemon_errors = 0  # ERROR messages from the daemon in established sessions
         self.last_status: dict | None = None
         self._thread = threading.Thread(target=self._run, name="net-input", daemon=True)
@@ -125,7 +141,7 @@ class NetSource:
     def _ask(self, ask) -> None:
         try:
             self._loop.call_soon_threadsafe(self._request, ask)
-        except RuntimeError:   # the network thread has ended (a fatal error, or closing)
+        except RuntimeError:  # the network thread has ended (a fatal error, or closing)
             pass
 
     def close(self) -> None:
@@ -154,8 +170,7 @@ class NetSource:
             w.write(data)
 
     def _shutdown(self) -> None:
-        if self._client is not None and self._writer is not None \
-                and not self._writer.is_closing():
+        if self._client is not None and self._writer is not None and not self._writer.is_closing():
             self._client.close("client closing")
             self._flush()
         if self._stopping is not None:
@@ -204,28 +219,37 @@ class NetSource:
             except SessionFatal as e:
                 self._put(Fatal(str(e)))
                 return
-            except (OSError, asyncio.TimeoutError, asyncio.IncompleteReadError, protocol.ProtocolError) as e:
+            except (TimeoutError, OSError, asyncio.IncompleteReadError, protocol.ProtocolError) as e:
                 detail = _describe(e)
                 if self.sessions == 0 and not self.wait:
-                    self._put(Fatal(f"cannot connect to {where}: {detail}; is `tracker-server serve` "
-                                    f"running there? (--wait keeps retrying)"))
+                    self._put(
+                        Fatal(
+                            f"cannot connect to {where}: {detail}; is `tracker-server serve` "
+                            f"running there? (--wait keeps retrying)"
+                        )
+                    )
                     return
                 reason = detail
-            delay = min(self.backoff[1], self.backoff[0] * 2 ** attempt)
+            delay = min(self.backoff[1], self.backoff[0] * 2**attempt)
             attempt += 1
             self._put(State(f"{reason}; reconnecting in {delay:.1f} s"))
             try:
                 await asyncio.wait_for(stopping.wait(), timeout=delay)
-            except asyncio.TimeoutError:
+            except TimeoutError:
                 pass
 
     async def _session(self) -> bool:
         """One connection; returns True if the handshake completed before it ended."""
-        reader, writer = await asyncio.wait_for(asyncio.open_connection(self.host, self.port),
-                                                timeout=self.connect_timeout)
+        reader, writer = await asyncio.wait_for(
+            asyncio.open_connection(self.host, self.port), timeout=self.connect_timeout
+        )
         loop = asyncio.get_running_loop()
-        session = ClientSession(os.urandom(protocol.session.NONCE_SIZE), psk=self.psk,
-                                peer=self.peer, handshake_timeout=self.connect_timeout)
+        session = ClientSession(
+            os.urandom(protocol.session.NONCE_SIZE),
+            psk=self.psk,
+            peer=self.peer,
+            handshake_timeout=self.connect_timeout,
+        )
         self._writer, self._client = writer, session
         udp = None
         try:
@@ -272,7 +296,8 @@ class NetSource:
         sock.bind((local_ip, 0))
         sock.setblocking(False)
         udp, _ = await asyncio.get_running_loop().create_datagram_endpoint(
-            lambda: _Udp(self._put, peer_ip, ev.udp_port, self), sock=sock)
+            lambda: _Udp(self._put, peer_ip, ev.udp_port, self), sock=sock
+        )
         if self._client is not None:
             self._client.subscribe(sock.getsockname()[1])
             self._flush()
@@ -285,8 +310,11 @@ class NetSource:
             self._put(Packet(ev.data))
         elif isinstance(ev, StatusReceived):
             self.last_status = ev.fields
-            self._put(TrackerState(said(str(ev.fields.get("tracking", ""))),
-                                   said(str(ev.fields.get("tracking_reason", "")))))
+            self._put(
+                TrackerState(
+                    said(str(ev.fields.get("tracking", ""))), said(str(ev.fields.get("tracking_reason", "")))
+                )
+            )
         elif isinstance(ev, ByeReceived):
             self._put(State(f"daemon said bye: {said(ev.reason) or 'no reason given'}"))
             return True
@@ -299,10 +327,8 @@ class NetSource:
             # daemon cannot flood the console.
             self.malformed += 1
             if self.malformed <= WARN_MALFORMED:
-                more = " (further ones are only counted)" \
-                    if self.malformed == WARN_MALFORMED else ""
-                self._put(Warning(f"ignored a malformed message from the daemon: "
-                                  f"{ev.detail}{more}"))
+                more = " (further ones are only counted)" if self.malformed == WARN_MALFORMED else ""
+                self._put(Warning(f"ignored a malformed message from the daemon: {ev.detail}{more}"))
         elif isinstance(ev, Failed):
             if not ev.retry:
                 raise SessionFatal(ev.message)

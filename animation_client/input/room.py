@@ -24,14 +24,13 @@ import threading
 import time
 
 import protocol
+from animation_client.input.events import Fatal, Packet, Session, State, Warning
 from protocol import rooms
 from protocol.auth import derive_stream_key
 
-from animation_client.input.events import Fatal, Packet, Session, State, Warning
-
 REQUEST_TIMEOUT = 2.0
-REPRIME_GAP = 1 << 15   # a longer gap than this cannot be bridged by 16-bit sequence numbers
-MAX_WINDOW = 16384      # pixels: the widest OpenGL surface to ask for (Mesa's limit)
+REPRIME_GAP = 1 << 15  # a longer gap than this cannot be bridged by 16-bit sequence numbers
+MAX_WINDOW = 16384  # pixels: the widest OpenGL surface to ask for (Mesa's limit)
 
 
 class PerformerFeed:
@@ -39,7 +38,7 @@ class PerformerFeed:
 
     live = True
 
-    def __init__(self, room: "RoomSource", name: str, with_room_events: bool):
+    def __init__(self, room: RoomSource, name: str, with_room_events: bool):
         self.room, self.name = room, name
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._with_room = with_room_events
@@ -48,7 +47,7 @@ class PerformerFeed:
         self._bad_seen = 0
         self._accepted_seen = 0
         self._asked_at = 0.0
-        self.owner = with_room_events   # closing this feed closes the connection
+        self.owner = with_room_events  # closing this feed closes the connection
 
     def bind(self, decoder) -> None:
         """Give the decoder a receiver that can start at the performer's current index."""
@@ -96,13 +95,13 @@ class _Performer:
         self.session_id: bytes | None = None
         self.epoch = -1
         self.ready = False
-        self.index_seen = 0          # the latest index a proved calibration message named
+        self.index_seen = 0  # the latest index a proved calibration message named
         self.asking: asyncio.Task | None = None
-        self.early = 0               # frames dropped before the calibration reply
-        self.asked_at = 0.0          # loop time of the last request
-        self.said = ""               # the last state line given for this performer
-        self.announced = False       # given to the stage (after its first accepted calibration)
-        self.refused = 0             # calibration messages rejected (bad proof, malformed)
+        self.early = 0  # frames dropped before the calibration reply
+        self.asked_at = 0.0  # loop time of the last request
+        self.said = ""  # the last state line given for this performer
+        self.announced = False  # given to the stage (after its first accepted calibration)
+        self.refused = 0  # calibration messages rejected (bad proof, malformed)
 
 
 class RoomSource:
@@ -121,8 +120,15 @@ class RoomSource:
 
     live = True
 
-    def __init__(self, url, psk: bytes | None = None, options: dict | None = None,
-                 wait: bool = False, connect_timeout: float = 5.0, reconnect_wait: float = 0.5):
+    def __init__(
+        self,
+        url,
+        psk: bytes | None = None,
+        options: dict | None = None,
+        wait: bool = False,
+        connect_timeout: float = 5.0,
+        reconnect_wait: float = 0.5,
+    ):
         self.url, self.psk, self.wait = url, psk, wait
         self.options = dict(options or {})
         self.connect_timeout, self.reconnect_wait = connect_timeout, reconnect_wait
@@ -130,12 +136,12 @@ class RoomSource:
         self._lock = threading.Lock()
         self._feeds: dict[str, PerformerFeed] = {}
         self.new_performers: queue.SimpleQueue = queue.SimpleQueue()
-        self.ignored: set[str] = set()      # performers with no place: their frames are not kept
+        self.ignored: set[str] = set()  # performers with no place: their frames are not kept
         self._perf: dict[str, _Performer] = {}
         self._loop = asyncio.new_event_loop()
         self._nc = None
         self._connected = threading.Event()
-        self._settled = threading.Event()   # connected, or given up
+        self._settled = threading.Event()  # connected, or given up
         self._stopping: asyncio.Event | None = None
         self.frames = 0
         self.reconnects = 0
@@ -188,18 +194,22 @@ class RoomSource:
         """A RoomStage for every performer of the room (``options``: the app's ClientOptions)."""
         from animation_client.playback.decoder import Decoder
         from animation_client.playback.player import Player
-        from animation_client.playback.timeline import Playback
         from animation_client.playback.stage import MAX_PLACES, RoomStage
-        cfg = options.playback.config()   # jitter delay None: adaptive
+        from animation_client.playback.timeline import Playback
+
+        cfg = options.playback.config()  # jitter delay None: adaptive
         names = self.discover(0.5)
         places = options.room.performers or min(MAX_PLACES, max(1, len(names)))
         faces = 1 if options.faces.face != "both" else 2
         size = options.faces.size
         if not options.display.no_window and places * faces * size > MAX_WINDOW:
             from facecast_common.errors import UserError
-            raise UserError(f"{places} performers x {faces} faces x {size} px is wider than "
-                            f"{MAX_WINDOW} px: give a smaller --size, --face cartoon or morph, "
-                            "or fewer --performers")
+
+            raise UserError(
+                f"{places} performers x {faces} faces x {size} px is wider than "
+                f"{MAX_WINDOW} px: give a smaller --size, --face cartoon or morph, "
+                "or fewer --performers"
+            )
 
         def make_player(name):
             decoder = Decoder(psk)
@@ -207,9 +217,15 @@ class RoomSource:
                 decoder.sinks.append(_PerformerDump(dump, name))
             feed = self.feed(name)
             feed.bind(decoder)
-            return Player(feed, decoder, Playback(cfg), warn=warn,
-                          info=(lambda text: info(text)) if info else None,
-                          head_pose=options.faces.head_motion)
+            return Player(
+                feed,
+                decoder,
+                Playback(cfg),
+                warn=warn,
+                info=(lambda text: info(text)) if info else None,
+                head_pose=options.faces.head_motion,
+            )
+
         return RoomStage(self, make_player, places, names, warn=warn, info=info, playback_config=cfg)
 
     # -- network thread -------------------------------------------------------
@@ -222,8 +238,7 @@ class RoomSource:
             if p.said == ev.text:
                 return
             p.said = ev.text
-        if (isinstance(ev, (State, Warning)) and self.url.performer is None
-                and (p is None or not p.announced)):
+        if isinstance(ev, (State, Warning)) and self.url.performer is None and (p is None or not p.announced):
             self._room(ev)  # no place (yet) to show it: the room's console line
             return
         self.feed(name).put(ev)
@@ -243,6 +258,7 @@ class RoomSource:
     async def _main(self) -> None:
         import nats
         from nats import errors as nerr
+
         self._stopping = asyncio.Event()
         where = str(self.url)
         attempt = 0
@@ -253,11 +269,17 @@ class RoomSource:
                 # reconnect for ever once the show is on.
                 self._last_error = None
                 self._nc = await nats.connect(
-                    servers=[self.url.server], name=f"facecast viewer {self.url.room}",
-                    connect_timeout=self.connect_timeout, allow_reconnect=True,
-                    max_reconnect_attempts=1, reconnect_time_wait=self.reconnect_wait,
-                    error_cb=self._on_error, disconnected_cb=self._on_disconnect,
-                    reconnected_cb=self._on_reconnect, **self.options)
+                    servers=[self.url.server],
+                    name=f"facecast viewer {self.url.room}",
+                    connect_timeout=self.connect_timeout,
+                    allow_reconnect=True,
+                    max_reconnect_attempts=1,
+                    reconnect_time_wait=self.reconnect_wait,
+                    error_cb=self._on_error,
+                    disconnected_cb=self._on_disconnect,
+                    reconnected_cb=self._on_reconnect,
+                    **self.options,
+                )
                 self._nc.options["max_reconnect_attempts"] = -1
                 break
             except Exception as e:
@@ -266,20 +288,28 @@ class RoomSource:
                 detail = rooms.describe_connect_error(e)
                 refused = isinstance(e, (nerr.AuthorizationError,)) or "credentials" in detail
                 if refused:
-                    self._room(Fatal(f"cannot join {where}: {detail}; check --nats-user/"
-                                     "--nats-password-file, --nats-token-file, --nats-creds "
-                                     "or --nats-nkey"))
+                    self._room(
+                        Fatal(
+                            f"cannot join {where}: {detail}; check --nats-user/"
+                            "--nats-password-file, --nats-token-file, --nats-creds "
+                            "or --nats-nkey"
+                        )
+                    )
                     return
                 if not self.wait:
-                    self._room(Fatal(f"cannot connect to {where}: {detail}; is a NATS server "
-                                     "running there? (--wait keeps retrying)"))
+                    self._room(
+                        Fatal(
+                            f"cannot connect to {where}: {detail}; is a NATS server "
+                            "running there? (--wait keeps retrying)"
+                        )
+                    )
                     return
-                delay = min(8.0, 0.5 * 2 ** attempt)
+                delay = min(8.0, 0.5 * 2**attempt)
                 attempt += 1
                 self._room(State(f"{detail}; reconnecting in {delay:.1f} s"))
                 try:
                     await asyncio.wait_for(self._stopping.wait(), delay)
-                except asyncio.TimeoutError:
+                except TimeoutError:
                     pass
         if self._nc is None:
             return
@@ -298,8 +328,11 @@ class RoomSource:
                     self._ask(name)
             await self._stopping.wait()
         except Exception as e:  # subscribing failed: permissions, or the broker went away
-            self._room(Fatal(f"cannot subscribe to room {room} on {self.url.server}: "
-                             f"{rooms.describe_connect_error(e)}"))
+            self._room(
+                Fatal(
+                    f"cannot subscribe to room {room} on {self.url.server}: {rooms.describe_connect_error(e)}"
+                )
+            )
         finally:
             asking = [p.asking for p in self._perf.values() if p.asking and not p.asking.done()]
             for t in asking:
@@ -314,8 +347,7 @@ class RoomSource:
     async def _on_error(self, e) -> None:
         text = rooms.describe_connect_error(e)
         # A refused login is the news, not the connection reset that follows it.
-        if self._last_error is None or "credentials" not in rooms.describe_connect_error(
-                self._last_error):
+        if self._last_error is None or "credentials" not in rooms.describe_connect_error(self._last_error):
             self._last_error = e
         if "credentials" in text and self._connected.is_set():
             self._room(Warning(f"broker {self.url.server}: {text}"))
@@ -324,8 +356,12 @@ class RoomSource:
         if self._stopping is not None and not self._stopping.is_set():
             for p in self._perf.values():
                 p.ready = False
-            self._room(State(f"connection to the broker {self.url.server} lost; reconnecting "
-                             f"every {self.reconnect_wait:.1f} s"))
+            self._room(
+                State(
+                    f"connection to the broker {self.url.server} lost; reconnecting "
+                    f"every {self.reconnect_wait:.1f} s"
+                )
+            )
 
     async def _on_reconnect(self) -> None:
         self.reconnects += 1
@@ -369,13 +405,14 @@ class RoomSource:
 
     async def _request(self, p: _Performer) -> None:
         from nats import errors as nerr
+
         subject = rooms.request_subject(self.url.room, p.name)
         delay = 0.25
         while self._nc is not None and not self._stopping.is_set():
             nonce = os.urandom(rooms.NONCE_SIZE) if self.psk is not None else b""
             try:
                 reply = await self._nc.request(subject, nonce, timeout=REQUEST_TIMEOUT)
-            except (nerr.NoRespondersError, nerr.TimeoutError, asyncio.TimeoutError):
+            except (TimeoutError, nerr.NoRespondersError, nerr.TimeoutError):
                 self._to(p.name, State(f"waiting for performer {p.name} in room {self.url.room}"))
             except Exception:  # reconnecting: the reconnect asks again
                 return
@@ -415,8 +452,7 @@ class RoomSource:
             if self.psk is not None:
                 if not nonce and cal.session_id != p.session_id:
                     raise rooms.BadProof("a pushed calibration of another session")
-                rooms.check_proof(derive_stream_key(self.psk, cal.session_id), nonce, index,
-                                  data, headers)
+                rooms.check_proof(derive_stream_key(self.psk, cal.session_id), nonce, index, data, headers)
         except (protocol.ProtocolError, rooms.RoomError) as e:
             p.refused += 1
             if nonce or self.psk is None or p.refused == 1:
@@ -469,11 +505,16 @@ class RoomSource:
 
 # ---------------------------------------------------------------------------- command line
 
+
 def add_room_arguments(p) -> None:
     g = p.add_argument_group("rooms (--connect nats://HOST:4222/ROOM[/PERFORMER])")
-    g.add_argument("--performers", type=int, metavar="N",
-                   help="a whole room: places for N performers side by side (default: as many "
-                        "as are in the room at start, at least 1, at most 8)")
+    g.add_argument(
+        "--performers",
+        type=int,
+        metavar="N",
+        help="a whole room: places for N performers side by side (default: as many "
+        "as are in the room at start, at least 1, at most 8)",
+    )
     rooms.add_nats_arguments(p)
 
 
@@ -484,6 +525,7 @@ def open_room(url, psk, room, *, wait=False, vmc_out=None):
     ``wait`` keeps retrying the first connection; ``vmc_out`` is the --vmc-out target if any.
     """
     from facecast_common.errors import UserError
+
     try:
         options = rooms.connect_options(url, room)
     except rooms.RoomError as e:
@@ -492,13 +534,13 @@ def open_room(url, psk, room, *, wait=False, vmc_out=None):
     if n is not None and not 1 <= n <= 64:
         raise UserError(f"--performers {n}: give 1..64 places")
     if url.performer is None and vmc_out:
-        raise UserError("--vmc-out drives one avatar: name the performer in the URL "
-                        f"({url.server}/{url.room}/PERFORMER)")
+        raise UserError(
+            f"--vmc-out drives one avatar: name the performer in the URL ({url.server}/{url.room}/PERFORMER)"
+        )
     source = RoomSource(url, psk, options, wait=wait)
     if url.performer is not None:
         return source.feed(url.performer, with_room_events=True)
     return source
-
 
 
 class _PerformerDump:
@@ -506,10 +548,15 @@ class _PerformerDump:
 
     def __init__(self, f, name: str):
         import json
+
         self.f, self.name, self._json = f, name, json
 
     def __call__(self, frame, calibration) -> None:
-        self.f.write(self._json.dumps({"performer": self.name, "seq": frame.index,
-                                       "t_us": frame.t_us, "params": frame.params},
-                                      separators=(",", ":")) + "\n")
+        self.f.write(
+            self._json.dumps(
+                {"performer": self.name, "seq": frame.index, "t_us": frame.t_us, "params": frame.params},
+                separators=(",", ":"),
+            )
+            + "\n"
+        )
         self.f.flush()

@@ -21,12 +21,11 @@ import threading
 from pathlib import Path
 
 import protocol
-
 from animation_client.input.events import End, Fatal, Packet, State, Warning
 
 _EOF = object()
-MAX_GAP_S = 5.0   # the longest wait between two records, in recorded seconds
-MAX_PREFETCH_BYTES = 8 << 20   # records (up to 64 KiB each) read ahead of playback
+MAX_GAP_S = 5.0  # the longest wait between two records, in recorded seconds
+MAX_PREFETCH_BYTES = 8 << 20  # records (up to 64 KiB each) read ahead of playback
 
 
 class StreamOpenError(Exception):
@@ -46,8 +45,10 @@ def check_stream_file(path: str) -> None:
     except OSError as e:
         raise StreamOpenError(f"cannot read stream file {p}: {e.strerror}") from None
     if len(head) < 12 or head[:8] != protocol.stream.STREAM_MAGIC:
-        raise StreamOpenError(f"{p} is not a facecast stream file (it does not start with "
-                              f"FCSTREAM); record one with scripts/synthetic_stream.py --out")
+        raise StreamOpenError(
+            f"{p} is not a facecast stream file (it does not start with "
+            f"FCSTREAM); record one with scripts/synthetic_stream.py --out"
+        )
 
 
 class StreamSource:
@@ -67,8 +68,9 @@ class StreamSource:
 
     live = False  # recorded capture times: latency from capture means nothing
 
-    def __init__(self, path: str, speed: float = 1.0, prefetch: int = 4096, block: bool = False,
-                 fileobj=None):
+    def __init__(
+        self, path: str, speed: float = 1.0, prefetch: int = 4096, block: bool = False, fileobj=None
+    ):
         self._fileobj = fileobj  # an open binary stream to read instead of ``path``
         self.block = block
         self.path = path
@@ -77,7 +79,7 @@ class StreamSource:
         # Bytes of records read ahead = read - released; each counter has one writer thread.
         self._bytes_read = self._bytes_released = 0
         self._head = None
-        self._t0_rec: int | None = None     # time of the previous record released
+        self._t0_rec: int | None = None  # time of the previous record released
         self._t0_clock: float | None = None  # clock time it was due
         self._gap_warned = False
         self.finished = False
@@ -88,8 +90,8 @@ class StreamSource:
 
     def _put(self, item) -> bool:
         size = len(getattr(item, "data", b""))
-        while self._bytes_read - self._bytes_released + size > MAX_PREFETCH_BYTES                 and not self._stop.is_set():
-            self._stop.wait(0.01)   # a file of large records must not fill the memory
+        while self._bytes_read - self._bytes_released + size > MAX_PREFETCH_BYTES and not self._stop.is_set():
+            self._stop.wait(0.01)  # a file of large records must not fill the memory
         self._bytes_read += size
         while not self._stop.is_set():
             try:
@@ -104,9 +106,13 @@ class StreamSource:
         try:
             # Raw, unbuffered stdin: a reader blocked in it holds no lock that
             # interpreter shutdown (after SIGTERM) would need.
-            f = (self._fileobj if self._fileobj is not None
-                 else open(sys.stdin.fileno(), "rb", buffering=0, closefd=False) if self.path == "-"
-                 else open(self.path, "rb"))
+            f = (
+                self._fileobj
+                if self._fileobj is not None
+                else open(sys.stdin.fileno(), "rb", buffering=0, closefd=False)
+                if self.path == "-"
+                else open(self.path, "rb")
+            )
         except OSError as e:
             self._put(Fatal(f"cannot open stream {name}: {e.strerror}"))
             return
@@ -153,10 +159,13 @@ class StreamSource:
             if not 0 <= gap <= MAX_GAP_S and not self._gap_warned:
                 self._gap_warned = True
                 name = "standard input" if self.path == "-" else self.path
-                out.append(Warning(
-                    f"stream {name}: record {self.records} is {gap:+.3g} s from the one before "
-                    f"it; played {'at once' if gap < 0 else f'{MAX_GAP_S:g} s later'} "
-                    "(recorded times are never waited on beyond that)"))
+                out.append(
+                    Warning(
+                        f"stream {name}: record {self.records} is {gap:+.3g} s from the one before "
+                        f"it; played {'at once' if gap < 0 else f'{MAX_GAP_S:g} s later'} "
+                        "(recorded times are never waited on beyond that)"
+                    )
+                )
             due = self._t0_clock + min(max(gap, 0.0), MAX_GAP_S) / self.speed
             if due > now + 1e-9:
                 break

@@ -21,8 +21,16 @@ from protocol.frame import TIME_MOD, unwrap
 
 log = logging.getLogger(__name__)
 
-__all__ = ["VmcSink", "OutputSetSink", "add_vmc_arguments", "make_vmc_sink", "make_output_sinks",
-           "run_vmc_out", "main", "ConfigError"]
+__all__ = [
+    "VmcSink",
+    "OutputSetSink",
+    "add_vmc_arguments",
+    "make_vmc_sink",
+    "make_output_sinks",
+    "run_vmc_out",
+    "main",
+    "ConfigError",
+]
 
 
 class VmcSink:
@@ -49,8 +57,12 @@ class VmcSink:
             # A 32-bit wire timestamp wraps every 71 minutes: keep /VMC/Ext/T monotonic.
             t_us = unwrap(t_us, self._last, TIME_MOD)
         self._last = t_us
-        self.sender.send_frame(packet.params_array(), packet.head_pose, (t_us - self._t0) / 1e6,
-                               calibrated=calibration is not None)
+        self.sender.send_frame(
+            packet.params_array(),
+            packet.head_pose,
+            (t_us - self._t0) / 1e6,
+            calibrated=calibration is not None,
+        )
 
     def close(self) -> None:
         self.sender.close()
@@ -59,24 +71,44 @@ class VmcSink:
 def add_vmc_arguments(parser: argparse.ArgumentParser, *, standalone: bool = False) -> None:
     """Add ``--vmc-out HOST:PORT`` and ``--vmc-map FILE.toml`` (and, for the client,
     ``--ifm-out``, ``--vts``, ``--vts-token``) to a parser."""
-    g = parser.add_argument_group("avatar app outputs (VSeeFace, VNyan, Warudo, VMagicMirror, "
-                                  "VTube Studio, ...; docs/interop.md)")
-    g.add_argument("--vmc-out", metavar="HOST:PORT", required=standalone,
-                   help=f"send expression weights and head rotation to a VMC receiver "
-                        f"(default port {DEFAULT_PORT})")
+    g = parser.add_argument_group(
+        "avatar app outputs (VSeeFace, VNyan, Warudo, VMagicMirror, VTube Studio, ...; docs/interop.md)"
+    )
+    g.add_argument(
+        "--vmc-out",
+        metavar="HOST:PORT",
+        required=standalone,
+        help=f"send expression weights and head rotation to a VMC receiver (default port {DEFAULT_PORT})",
+    )
     names = ("--vmc-map", "--map") if standalone else ("--vmc-map",)
-    g.add_argument(*names, dest="vmc_map", metavar="FILE.toml",
-                   help="blendshape mapping overrides for every output (docs/interop.md)")
+    g.add_argument(
+        *names,
+        dest="vmc_map",
+        metavar="FILE.toml",
+        help="blendshape mapping overrides for every output (docs/interop.md)",
+    )
     if standalone:
         return
     from interop.ifacialmocap import DEFAULT_PORT as IFM_PORT
     from interop.vtube_studio import DEFAULT_PORT as VTS_PORT
-    g.add_argument("--ifm-out", action="append", default=[], metavar="HOST[:PORT]",
-                   help=f"also send iFacialMocap frames (VSeeFace, VMagicMirror, VRCFaceTracking, ...) "
-                        f"to HOST, port {IFM_PORT} unless given; may be repeated")
-    g.add_argument("--vts", action="append", default=[], nargs="?", const=f"127.0.0.1:{VTS_PORT}",
-                   metavar="HOST[:PORT]", help=f"also drive VTube Studio as a plugin (default "
-                                               f"127.0.0.1:{VTS_PORT})")
+
+    g.add_argument(
+        "--ifm-out",
+        action="append",
+        default=[],
+        metavar="HOST[:PORT]",
+        help=f"also send iFacialMocap frames (VSeeFace, VMagicMirror, VRCFaceTracking, ...) "
+        f"to HOST, port {IFM_PORT} unless given; may be repeated",
+    )
+    g.add_argument(
+        "--vts",
+        action="append",
+        default=[],
+        nargs="?",
+        const=f"127.0.0.1:{VTS_PORT}",
+        metavar="HOST[:PORT]",
+        help=f"also drive VTube Studio as a plugin (default 127.0.0.1:{VTS_PORT})",
+    )
     g.add_argument("--vts-token", metavar="FILE", help="where the VTube Studio token is kept")
 
 
@@ -103,14 +135,17 @@ def make_output_sinks(args) -> list:
     import types
 
     from interop.outputs import outputs_from_args
+
     sinks = []
     vmc = make_vmc_sink(args)
     if vmc is not None:
         sinks.append(vmc)
-    rest = types.SimpleNamespace(ifm_out=getattr(args, "ifm_out", None) or [],
-                                 vts=getattr(args, "vts", None) or [],
-                                 vts_token=getattr(args, "vts_token", None),
-                                 output_map=getattr(args, "vmc_map", None))
+    rest = types.SimpleNamespace(
+        ifm_out=getattr(args, "ifm_out", None) or [],
+        vts=getattr(args, "vts", None) or [],
+        vts_token=getattr(args, "vts_token", None),
+        output_map=getattr(args, "vmc_map", None),
+    )
     try:
         outs = outputs_from_args(rest)
     except BaseException:
@@ -141,8 +176,9 @@ class ReplayStats:
     errors: list = field(default_factory=list)
 
 
-def run_vmc_out(f, sender: VmcSender, *, speed: float = 1.0, max_lag: float = 0.5,
-                clock=time.monotonic, sleep=time.sleep) -> ReplayStats:
+def run_vmc_out(
+    f, sender: VmcSender, *, speed: float = 1.0, max_lag: float = 0.5, clock=time.monotonic, sleep=time.sleep
+) -> ReplayStats:
     """Replay a stream file (or pipe) to a VMC receiver, paced by the record timestamps.
 
     Raises ``protocol.StreamTruncated`` after sending every complete record of
@@ -179,7 +215,7 @@ def run_vmc_out(f, sender: VmcSender, *, speed: float = 1.0, max_lag: float = 0.
         if target > now:
             sleep(target - now)
         elif now - target > max_lag:
-            wall0 = now - rel / speed   # fell behind (stalled input): resume from here, no burst
+            wall0 = now - rel / speed  # fell behind (stalled input): resume from here, no burst
             st.reanchors += 1
         sender.send_frame(pkt.params_array(), pkt.head_pose, rel)
         st.frames += 1
@@ -188,8 +224,9 @@ def run_vmc_out(f, sender: VmcSender, *, speed: float = 1.0, max_lag: float = 0.
 
 def main(argv=None) -> int:
     """``python -m animation_client.vmc --stream FILE|- --vmc-out HOST:PORT [--map FILE.toml]``."""
-    ap = argparse.ArgumentParser(prog="python -m animation_client.vmc",
-                                 description="Replay a facecast stream file to a VMC receiver.")
+    ap = argparse.ArgumentParser(
+        prog="python -m animation_client.vmc", description="Replay a facecast stream file to a VMC receiver."
+    )
     src = ap.add_mutually_exclusive_group(required=True)
     src.add_argument("--stream", metavar="FILE", help="stream file, or - for stdin")
     src.add_argument("--fap", metavar="FILE.fap", help="play an MPEG-4 FAP file instead")
@@ -208,6 +245,7 @@ def main(argv=None) -> int:
         return 2
     sender = sink.sender
     import protocol
+
     try:
         if a.fap:
             st = _play_fap(a.fap, sender, a.speed)
@@ -219,8 +257,7 @@ def main(argv=None) -> int:
         print(f"{prog}: error: cannot read {a.stream or a.fap}: {e.strerror or e}", file=sys.stderr)
         return 2
     except protocol.ProtocolError as e:
-        print(f"{prog}: error: {a.stream}: {e} (sent {sender.stats.sent} frames before it)",
-              file=sys.stderr)
+        print(f"{prog}: error: {a.stream}: {e} (sent {sender.stats.sent} frames before it)", file=sys.stderr)
         return 2
     except ValueError as e:  # FapFormatError
         print(f"{prog}: error: {a.fap}: {e}", file=sys.stderr)
@@ -230,10 +267,17 @@ def main(argv=None) -> int:
     finally:
         sender.close()
     s = sender.stats
-    print(f"{prog}: sent {s.sent} frames to {a.vmc_out} (largest datagram {s.largest} bytes"
-          + (f"; {st.bad_packets} bad packets skipped" if st.bad_packets else "")
-          + (f"; {st.before_calibration} frames before any calibration skipped"
-             if st.before_calibration else "") + ")", file=sys.stderr)
+    print(
+        f"{prog}: sent {s.sent} frames to {a.vmc_out} (largest datagram {s.largest} bytes"
+        + (f"; {st.bad_packets} bad packets skipped" if st.bad_packets else "")
+        + (
+            f"; {st.before_calibration} frames before any calibration skipped"
+            if st.before_calibration
+            else ""
+        )
+        + ")",
+        file=sys.stderr,
+    )
     return 0
 
 
@@ -241,10 +285,12 @@ def _play_fap(path, sender: VmcSender, speed: float) -> ReplayStats:
     import io
 
     from protocol.fap import fap_to_stream
+
     with open(path, encoding="utf-8", errors="replace") as fh:
         text = fh.read()
-    return run_vmc_out(io.BytesIO(fap_to_stream(text)), sender, speed=speed,
-                       clock=sender.clock, sleep=sender.sleep)
+    return run_vmc_out(
+        io.BytesIO(fap_to_stream(text)), sender, speed=speed, clock=sender.clock, sleep=sender.sleep
+    )
 
 
 if __name__ == "__main__":

@@ -33,10 +33,10 @@ _CALIBRATION = int(PacketType.CALIBRATION)
 @dataclass(frozen=True, slots=True)
 class AppliedFrame:
     packet: FramePacket
-    index: int          # extended sequence number
-    t_us: int           # capture time, microseconds (unwrapped)
-    lost: int           # frames skipped before this one
-    arrival: float      # local time it arrived, seconds
+    index: int  # extended sequence number
+    t_us: int  # capture time, microseconds (unwrapped)
+    lost: int  # frames skipped before this one
+    arrival: float  # local time it arrived, seconds
 
     @property
     def params(self) -> list[list[float] | None]:
@@ -60,8 +60,8 @@ class Decoder:
         self.applied = 0
         self.calibrations = 0
         self.dropped: dict[str, int] = {}
-        self.fatal: str | None = None   # a sink that cannot go on (e.g. a full disk)
-        self.live_session: bytes | None = None   # session id of a live (network) session
+        self.fatal: str | None = None  # a sink that cannot go on (e.g. a full disk)
+        self.live_session: bytes | None = None  # session id of a live (network) session
 
     @property
     def calibration(self) -> CalibrationPacket | None:
@@ -70,8 +70,9 @@ class Decoder:
     def _drop(self, reason: str, n: int = 1) -> None:
         self.dropped[reason] = self.dropped.get(reason, 0) + n
 
-    def start_session(self, session_id: bytes, frame_key: bytes | None = None,
-                      first_index: int | None = None) -> None:
+    def start_session(
+        self, session_id: bytes, frame_key: bytes | None = None, first_index: int | None = None
+    ) -> None:
         """A new session (e.g. after a reconnect): new sequence space and frame key."""
         self.receiver.set_session(session_id, key=frame_key, first_index=first_index)
         self.live_session = session_id
@@ -164,14 +165,19 @@ class JsonlDump:
 
     def __call__(self, frame: AppliedFrame, calibration) -> None:
         try:
-            self.f.write(json.dumps({"seq": frame.index, "t_us": frame.t_us,
-                                     "params": frame.params}, separators=(",", ":")) + "\n")
+            self.f.write(
+                json.dumps(
+                    {"seq": frame.index, "t_us": frame.t_us, "params": frame.params}, separators=(",", ":")
+                )
+                + "\n"
+            )
             self.f.flush()
         except OSError as e:
             try:
                 self.f.close()  # closes the file even though the flush inside fails again
             except OSError:
                 pass
-            raise SinkFailed(f"cannot write {self.name}: {e.strerror or e} "
-                             f"(after {self.lines} lines)") from None
+            raise SinkFailed(
+                f"cannot write {self.name}: {e.strerror or e} (after {self.lines} lines)"
+            ) from None
         self.lines += 1

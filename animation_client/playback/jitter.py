@@ -67,15 +67,21 @@ class PlayoutDelay:
         A fixed delay instead of the adaptive one.
     """
 
-    def __init__(self, window_s: float = 2.0, quantile: float = 0.95, margin_s: float = 0.001,
-                 max_delay_s: float = 0.25, fixed_s: float | None = None):
+    def __init__(
+        self,
+        window_s: float = 2.0,
+        quantile: float = 0.95,
+        margin_s: float = 0.001,
+        max_delay_s: float = 0.25,
+        fixed_s: float | None = None,
+    ):
         if not 0.0 < quantile <= 1.0:
             raise ValueError(f"quantile must be in (0, 1], got {quantile}")
         self.window_s, self.quantile, self.margin_s = window_s, quantile, margin_s
         self.max_delay_s, self.fixed_s = max_delay_s, fixed_s
         self.jitter = InterarrivalJitter()
-        self._recent: deque[tuple[float, float]] = deque()   # (arrival, transit), arrival order
-        self._sorted: list[float] = []                       # the same transits, ascending
+        self._recent: deque[tuple[float, float]] = deque()  # (arrival, transit), arrival order
+        self._sorted: list[float] = []  # the same transits, ascending
 
     def update(self, transit: float, now: float) -> None:
         """One arrival at local time ``now`` with transit ``now - capture``, seconds."""

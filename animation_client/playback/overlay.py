@@ -12,11 +12,12 @@ KEYS_LINE = "keys: O overlay  R recalibrate  E edit points  S save  Tab next  Es
 
 
 def _fit(text: str, n: int) -> str:
-    return text if len(text) <= n else text[:n - 3] + "..."
+    return text if len(text) <= n else text[: n - 3] + "..."
 
 
-def overlay_lines(player: Any, sample: PlaybackSample | None, display_fps: float,
-                  jitter_ms: float | None = None) -> list[str]:
+def overlay_lines(
+    player: Any, sample: PlaybackSample | None, display_fps: float, jitter_ms: float | None = None
+) -> list[str]:
     """The overlay's lines for ``player`` (a Player or a room's stage) at ``sample``.
 
     ``display_fps`` is the display's measured rate; ``jitter_ms`` the fixed
@@ -24,15 +25,20 @@ def overlay_lines(player: Any, sample: PlaybackSample | None, display_fps: float
     """
     s = player.stats
     pb = player.playback
-    buf = (f"+{1000 * pb.delay:.0f} ms {'fixed ' if jitter_ms is not None else ''}buffer, "
-           f"jitter {1000 * pb.jitter:.1f} ms")
-    why = ("recorded capture times" if not getattr(player.source, "live", True)
-           else "no calibrated frame yet")
-    lat = (f"latency from capture: n/a ({why})" if s.latency_ms is None
-           else f"latency from capture: {s.latency_ms:.0f} ms ({buf})")
+    buf = (
+        f"+{1000 * pb.delay:.0f} ms {'fixed ' if jitter_ms is not None else ''}buffer, "
+        f"jitter {1000 * pb.jitter:.1f} ms"
+    )
+    why = "recorded capture times" if not getattr(player.source, "live", True) else "no calibrated frame yet"
+    lat = (
+        f"latency from capture: n/a ({why})"
+        if s.latency_ms is None
+        else f"latency from capture: {s.latency_ms:.0f} ms ({buf})"
+    )
     # Four short lines: the overlay sits in the band below the faces' chins.
-    state = s.source_state if len(s.source_state) <= 44 else (
-        s.source_state[:20] + "..." + s.source_state[-21:])
+    state = (
+        s.source_state if len(s.source_state) <= 44 else (s.source_state[:20] + "..." + s.source_state[-21:])
+    )
     return [
         f"stream: {state}   playback: {sample.state if sample else '-'}",
         *([f"tracker: {_fit(s.tracker_state, 60)}"] if s.tracker_state else []),

@@ -23,7 +23,7 @@ class Stats:
     """Figures for the overlay."""
 
     source_state: str = "starting"
-    tracker_state: str = ""          # the daemon's "tracked", "searching: looking for beads ..."
+    tracker_state: str = ""  # the daemon's "tracked", "searching: looking for beads ..."
     frame_rate: float = 0.0
     latency_ms: float | None = None
     loss: float = 0.0
@@ -31,7 +31,7 @@ class Stats:
     dropped: int = 0
 
 
-MAX_PLAUSIBLE_LATENCY_MS = 60_000.0   # beyond this the capture time is not on the wall clock
+MAX_PLAUSIBLE_LATENCY_MS = 60_000.0  # beyond this the capture time is not on the wall clock
 
 
 class Player:
@@ -51,8 +51,17 @@ class Player:
         are wall-clock microseconds at the tracker).
     """
 
-    def __init__(self, source, decoder: Decoder, playback: Playback, warn=print,
-                 wall=time.time, info=None, head_pose: bool = True, mono_ns=time.monotonic_ns):
+    def __init__(
+        self,
+        source,
+        decoder: Decoder,
+        playback: Playback,
+        warn=print,
+        wall=time.time,
+        info=None,
+        head_pose: bool = True,
+        mono_ns=time.monotonic_ns,
+    ):
         self.head_pose = head_pose
         self.source, self.decoder, self.playback = source, decoder, playback
         self.warn, self.wall, self.info = warn, wall, info
@@ -61,7 +70,7 @@ class Player:
         self.stats = Stats()
         self.fatal: str | None = None
         self.ended = False
-        self._arrivals = FrameRateMeter()   # frames applied in the last second
+        self._arrivals = FrameRateMeter()  # frames applied in the last second
         self._status_requested_at: float | None = None
         self.last_sample: PlaybackSample | None = None
         decoder.sinks.insert(0, self._to_playback)
@@ -106,13 +115,12 @@ class Player:
                 # Connection changes go to the console, except the first attempt's
                 # "connecting" (a failure there is one error line of its own).
                 self._connected_once |= ev.text.startswith("connected")
-                if self.info is not None and (self._connected_once
-                                              or not ev.text.startswith("connecting")):
+                if self.info is not None and (self._connected_once or not ev.text.startswith("connecting")):
                     self.info(ev.text)
             elif isinstance(ev, TrackerState):
                 text = ev.state + (f": {ev.reason}" if ev.reason else "")
                 if text != self.stats.tracker_state and ev.state == "searching" and self.info:
-                    self.info(f"tracker: {text}")   # what the performer must do, in the log too
+                    self.info(f"tracker: {text}")  # what the performer must do, in the log too
                 self.stats.tracker_state = text
             elif isinstance(ev, Warning):
                 self.warn(ev.text)
@@ -123,7 +131,7 @@ class Player:
                 self.stats.source_state = ev.text
         d = self.decoder
         if d.fatal is not None and self.fatal is None:
-            self.fatal = d.fatal   # a sink failed (e.g. --dump-jsonl on a full disk)
+            self.fatal = d.fatal  # a sink failed (e.g. --dump-jsonl on a full disk)
         # The daemon's state for the overlay, and a calibration for frames of an epoch we
         # lack (the daemon pushes them, but ask): one STATUS request a second.
         if self._status_requested_at is None or now - self._status_requested_at > 1.0:

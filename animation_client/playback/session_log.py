@@ -34,12 +34,12 @@ class Session:
     """One recorded session as parallel per-frame lists (see the module docstring)."""
 
     source: str
-    kind: str                                   # "stream" | "track-jsonl" | "client-jsonl"
-    t_s: list[float] = field(default_factory=list)        # seconds from the first frame
+    kind: str  # "stream" | "track-jsonl" | "client-jsonl"
+    t_s: list[float] = field(default_factory=list)  # seconds from the first frame
     params: list[np.ndarray] = field(default_factory=list)  # (14, 2), NaN where missing
     predicted: list[np.ndarray] = field(default_factory=list)  # (14,) bool
     status: list[str] = field(default_factory=list)
-    lost_before: list[int] = field(default_factory=list)   # frames missing before this one
+    lost_before: list[int] = field(default_factory=list)  # frames missing before this one
     latency_ms: dict[str, list[float]] = field(default_factory=dict)  # name -> per frame (NaN)
     calibrations: list[float] = field(default_factory=list)  # times a calibration arrived
     notes: list[str] = field(default_factory=list)
@@ -87,8 +87,9 @@ def read_stream(path: Path) -> Session:
                 if isinstance(pkt, protocol.CalibrationPacket):
                     if pkt.time_base_us is not None and last_t is None:
                         last_t = pkt.time_base_us
-                    s.calibrations.append(math.nan if t0_capture is None or last_t is None
-                                          else (last_t - t0_capture) / 1e6)
+                    s.calibrations.append(
+                        math.nan if t0_capture is None or last_t is None else (last_t - t0_capture) / 1e6
+                    )
                     continue
                 if not isinstance(pkt, protocol.FramePacket):
                     continue
@@ -120,8 +121,11 @@ def read_stream(path: Path) -> Session:
 
 
 # Latency fields a client dump may carry, as (label, key of a time in microseconds).
-_CLIENT_TIMES = (("capture to apply", "apply_us"), ("capture to draw", "draw_us"),
-                 ("capture to receive", "recv_us"))
+_CLIENT_TIMES = (
+    ("capture to apply", "apply_us"),
+    ("capture to draw", "draw_us"),
+    ("capture to receive", "recv_us"),
+)
 
 
 def read_jsonl(path: Path) -> Session:
@@ -136,8 +140,7 @@ def read_jsonl(path: Path) -> Session:
             try:
                 rows.append(json.loads(line))
             except json.JSONDecodeError as e:
-                raise ValueError(f"{path}:{n}: not JSON ({e.msg}); is this a facecast JSONL log?") \
-                    from None
+                raise ValueError(f"{path}:{n}: not JSON ({e.msg}); is this a facecast JSONL log?") from None
     if not rows:
         raise ValueError(f"{path}: no records")
     frames = [r for r in rows if isinstance(r, dict) and ("params" in r)]
@@ -172,7 +175,8 @@ def read_jsonl(path: Path) -> Session:
         for label, key in _CLIENT_TIMES:
             if key in r:
                 s.latency_ms.setdefault(label, []).append(
-                    math.nan if r[key] is None else (r[key] - r["t_us"]) / 1e3)
+                    math.nan if r[key] is None else (r[key] - r["t_us"]) / 1e3
+                )
         for key, v in r.items():
             if key.startswith("latency_") and key.endswith("_ms") and isinstance(v, (int, float)):
                 s.latency_ms.setdefault(key[8:-3].replace("_", " "), []).append(float(v))

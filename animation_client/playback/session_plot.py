@@ -22,18 +22,20 @@ GROUPS = (
     ("mouth corners", (10, 11), ("left m10", "right m11")),
     ("lips", (12, 13), ("top m12", "bottom m13")),
 )
-STATUS_COLOURS = {"calibrated": "#1f77b4", "tracked": "#2ca02c", "searching": "#ff7f0e",
-                  "dropped": "#d62728"}
+STATUS_COLOURS = {"calibrated": "#1f77b4", "tracked": "#2ca02c", "searching": "#ff7f0e", "dropped": "#d62728"}
 
 
 def _pyplot() -> Any:
     try:
         import matplotlib
     except ImportError:
-        raise SystemExit("plot_session: matplotlib is not installed; install the plot extra: "
-                         "pip install 'facecast[plot]' (or pip install matplotlib)") from None
+        raise SystemExit(
+            "plot_session: matplotlib is not installed; install the plot extra: "
+            "pip install 'facecast[plot]' (or pip install matplotlib)"
+        ) from None
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     return plt
 
 
@@ -48,8 +50,13 @@ def plot(s: Session, out: Path, title: str | None = None) -> Path:
     has_lat = bool(s.latency_ms)
     n_rows = len(GROUPS) + 1 + (1 if has_lat else 0)
     ratios = [3] * len(GROUPS) + [1.3] + ([2] if has_lat else [])
-    fig, axes = plt.subplots(n_rows, 1, figsize=(13, 2.0 * sum(ratios) / 2.2 + 1.5), sharex=True,
-                             gridspec_kw={"height_ratios": ratios})
+    fig, axes = plt.subplots(
+        n_rows,
+        1,
+        figsize=(13, 2.0 * sum(ratios) / 2.2 + 1.5),
+        sharex=True,
+        gridspec_kw={"height_ratios": ratios},
+    )
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for ax, (name, markers, labels) in zip(axes, GROUPS):
         for k, (m, label) in enumerate(zip(markers, labels)):
@@ -68,16 +75,19 @@ def plot(s: Session, out: Path, title: str | None = None) -> Path:
     for status, colour in STATUS_COLOURS.items():
         idx = [i for i, st in enumerate(s.status) if st == status]
         if idx:
-            ax.broken_barh([(t[i], dt) for i in idx], (2, 0.8), color=colour,
-                           label=f"{status} ({len(idx)})")
+            ax.broken_barh([(t[i], dt) for i in idx], (2, 0.8), color=colour, label=f"{status} ({len(idx)})")
     pred = np.array([pr.sum() for pr in s.predicted]) if s.predicted else np.zeros(0)
     pi = np.nonzero(pred)[0]
-    ax.vlines(t[pi], 1, 1 + np.minimum(pred[pi], 4) / 5, color="#9467bd",
-              label=f"frames with predicted markers ({len(pi)})")
+    ax.vlines(
+        t[pi],
+        1,
+        1 + np.minimum(pred[pi], 4) / 5,
+        color="#9467bd",
+        label=f"frames with predicted markers ({len(pi)})",
+    )
     lost = np.asarray(s.lost_before)
     li = np.nonzero(lost)[0]
-    ax.vlines(t[li], 0, 0.8, color="#d62728",
-              label=f"lost before frame ({int(lost.sum())} frames)")
+    ax.vlines(t[li], 0, 0.8, color="#d62728", label=f"lost before frame ({int(lost.sum())} frames)")
     ax.set_yticks([0.4, 1.4, 2.4], ["lost", "predicted", "status"])
     ax.set_ylim(-0.1, 3.0)
     ax.legend(loc="upper right", fontsize=7, ncol=4, frameon=False, bbox_to_anchor=(1, 1.35))

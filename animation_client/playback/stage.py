@@ -95,14 +95,12 @@ class RoomStage:
 
     live = True
 
-    def __init__(self, room, make_player, places: int, names=(), warn=print, info=None,
-                 playback_config=None):
+    def __init__(self, room, make_player, places: int, names=(), warn=print, info=None, playback_config=None):
         self.room, self.make_player = room, make_player
         self.warn, self.info = warn, info
         self.players: list[Player | None] = [None] * places
         self.names: list[str | None] = [None] * places
-        self._empty = [Playback(playback_config) if playback_config else Playback()
-                       for _ in range(places)]
+        self._empty = [Playback(playback_config) if playback_config else Playback() for _ in range(places)]
         self.refused: set[str] = set()
         self.stats = Stats()
         self.fatal: str | None = None
@@ -124,8 +122,10 @@ class RoomStage:
         else:
             self.refused.add(name)
             self.room.ignored.add(name)  # nobody shows it: do not queue its frames
-            self.warn(f"performer {name} joined the room but all {len(self.names)} places are "
-                      f"taken (--performers N makes more)")
+            self.warn(
+                f"performer {name} joined the room but all {len(self.names)} places are "
+                f"taken (--performers N makes more)"
+            )
             return
         self.names[i] = name
         self.players[i] = self.make_player(name)
@@ -138,8 +138,7 @@ class RoomStage:
             if isinstance(ev, State):
                 self.stats.source_state = ev.text
                 self._connected_once |= ev.text.startswith("connected")
-                if self.info is not None and (self._connected_once
-                                              or not ev.text.startswith("connecting")):
+                if self.info is not None and (self._connected_once or not ev.text.startswith("connecting")):
                     self.info(ev.text)
             elif isinstance(ev, Warning):
                 self.warn(ev.text)
@@ -178,8 +177,10 @@ class RoomStage:
                 continue
             d = p.decoder
             rejected = ", ".join(f"{k} {v}" for k, v in sorted(d.dropped.items())) or "none"
-            parts.append(f"{name}: applied {d.applied} frames, lost {d.receiver.lost}, "
-                         f"rejected {sum(d.dropped.values())} ({rejected})")
+            parts.append(
+                f"{name}: applied {d.applied} frames, lost {d.receiver.lost}, "
+                f"rejected {sum(d.dropped.values())} ({rejected})"
+            )
         return "; ".join(parts) or "no performer appeared in the room"
 
     def close(self) -> None:

@@ -64,8 +64,9 @@ def _neutral_state() -> np.ndarray:
     return np.vstack([neutral_params(), np.zeros((N_POSE_ROWS, 2))])
 
 
-def pose_rows(roll_deg: float, scale: float, dx_fw: float, dy_fw: float,
-              yaw_deg: float = 0.0, pitch_deg: float = 0.0) -> np.ndarray:
+def pose_rows(
+    roll_deg: float, scale: float, dx_fw: float, dy_fw: float, yaw_deg: float = 0.0, pitch_deg: float = 0.0
+) -> np.ndarray:
     """Head pose as playback carries it, shape (3, 2)."""
     return np.array([[roll_deg, scale - 1.0], [dx_fw, dy_fw], [yaw_deg, pitch_deg]])
 
@@ -87,19 +88,19 @@ def guess_reach(ahead: float, cfg: PlaybackConfig) -> float:
 
 @dataclass(frozen=True)
 class PlaybackConfig:
-    delay_s: float | None = None   # None: adaptive jitter buffer; seconds: a fixed one
-    stall_s: float = 0.25          # no frame for this long: the stream is held
-    hold_s: float = 1.5            # then the last expression is held this long
-    ease_s: float = 1.0            # then it eases to neutral over this
-    resume_s: float = 0.15         # blend back into the stream when frames return
-    resync_s: float = 2.0          # a capture-time jump larger than this restarts the buffer
-    slew: float = 0.1              # the play clock runs at most 10% fast or slow to follow
-    window_s: float = 2.0          # transits of this long decide the adaptive delay
-    quantile: float = 0.9          # share of frames the adaptive delay waits for
-    max_delay_s: float = 0.25      # upper bound of the adaptive delay
-    extrapolate_s: float = 0.1     # longest guess past the newest frame
+    delay_s: float | None = None  # None: adaptive jitter buffer; seconds: a fixed one
+    stall_s: float = 0.25  # no frame for this long: the stream is held
+    hold_s: float = 1.5  # then the last expression is held this long
+    ease_s: float = 1.0  # then it eases to neutral over this
+    resume_s: float = 0.15  # blend back into the stream when frames return
+    resync_s: float = 2.0  # a capture-time jump larger than this restarts the buffer
+    slew: float = 0.1  # the play clock runs at most 10% fast or slow to follow
+    window_s: float = 2.0  # transits of this long decide the adaptive delay
+    quantile: float = 0.9  # share of frames the adaptive delay waits for
+    max_delay_s: float = 0.25  # upper bound of the adaptive delay
+    extrapolate_s: float = 0.1  # longest guess past the newest frame
     extrapolate_tau_s: float = 0.06  # the guessed velocity decays with this time constant
-    correct_tau_s: float = 0.08    # a guess's error fades out with this time constant
+    correct_tau_s: float = 0.08  # a guess's error fades out with this time constant
     max_frames: int = 64
 
 
@@ -107,21 +108,21 @@ class PlaybackConfig:
 class PlaybackSample:
     """What to show at one display tick."""
 
-    params: np.ndarray          # (14, 2), NaN reference rows
-    state: str                  # waiting | playing | holding | easing | neutral
-    index: int | None           # newest frame index used
-    capture_us: float | None    # capture time being shown (interpolated), microseconds
-    buffered: int               # frames in the buffer ahead of the play point
-    neutral_weight: float = 0.0 # 0 = the stream's expression, 1 = fully eased to neutral
+    params: np.ndarray  # (14, 2), NaN reference rows
+    state: str  # waiting | playing | holding | easing | neutral
+    index: int | None  # newest frame index used
+    capture_us: float | None  # capture time being shown (interpolated), microseconds
+    buffered: int  # frames in the buffer ahead of the play point
+    neutral_weight: float = 0.0  # 0 = the stream's expression, 1 = fully eased to neutral
     pose: np.ndarray | None = None  # (3, 2): (roll, scale - 1), (x, y) face widths, (yaw, pitch)
     extrapolated: bool = False  # shown past the newest frame (a guess)
 
 
 @dataclass
 class _Frame:
-    t: float                   # capture time, seconds
+    t: float  # capture time, seconds
     index: int
-    params: np.ndarray         # (16, 2), expression and pose rows filled, reference NaN
+    params: np.ndarray  # (16, 2), expression and pose rows filled, reference NaN
 
 
 class Playback:
@@ -129,23 +130,24 @@ class Playback:
 
     def __init__(self, config: PlaybackConfig = PlaybackConfig()):
         self.config = config
-        self.estimator = PlayoutDelay(config.window_s, config.quantile,
-                                      max_delay_s=config.max_delay_s, fixed_s=config.delay_s)
+        self.estimator = PlayoutDelay(
+            config.window_s, config.quantile, max_delay_s=config.max_delay_s, fixed_s=config.delay_s
+        )
         self._frames: list[_Frame] = []
         self._times: list[float] = []
-        self._play_offset: float | None = None     # slews towards base + delay: no jumps
+        self._play_offset: float | None = None  # slews towards base + delay: no jumps
         self._last_sample: float | None = None
         self._last_arrival: float | None = None
-        self._known = _neutral_state()            # last known value per marker and pose
+        self._known = _neutral_state()  # last known value per marker and pose
         self._shown = _neutral_state()
-        self._corr = np.zeros_like(self._known)   # fading correction of a guess
+        self._corr = np.zeros_like(self._known)  # fading correction of a guess
         self._guess: tuple[float, np.ndarray] | None = None  # (target, raw) of a guessed tick
         self._resume: tuple[float, np.ndarray] | None = None
         self._stalled = False
         self.pushed = 0
         self.resyncs = 0
-        self.extrapolated = 0    # display ticks shown past the newest frame
-        self.late = 0            # frames that arrived after their capture time was shown
+        self.extrapolated = 0  # display ticks shown past the newest frame
+        self.late = 0  # frames that arrived after their capture time was shown
 
     # -- input ---------------------------------------------------------------
     def push(self, index: int, t_us: int, params, now: float, pose=None) -> None:
@@ -166,8 +168,9 @@ class Playback:
         """
         cfg = self.config
         t = t_us / 1e6
-        p = np.vstack([np.asarray(params, dtype=float),
-                       self._known[_POSE] if pose is None else np.asarray(pose, float)])
+        p = np.vstack(
+            [np.asarray(params, dtype=float), self._known[_POSE] if pose is None else np.asarray(pose, float)]
+        )
         missing = np.isnan(p[_EXPR]).any(axis=1)
         ex = p[_EXPR]
         ex[missing] = self._known[_EXPR][missing]
@@ -246,13 +249,13 @@ class Playback:
         e = self._frames[-2]
         dt = f.t - e.t
         if dt <= 0.0 or dt > cfg.stall_s:
-            return f.params, f.index, f.t, k, False   # no velocity across a gap
+            return f.params, f.index, f.t, k, False  # no velocity across a gap
         # never further than the last frame's own change: a glitch must not be amplified
         reach = min(guess_reach(ahead, cfg), dt)
         if reach <= 0.0:
             return f.params, f.index, f.t, k, False
         guess = f.params + (f.params - e.params) * (reach / dt)
-        np.clip(guess[:N_MARKERS], -1.0, 1.0, out=guess[:N_MARKERS])   # the wire's range
+        np.clip(guess[:N_MARKERS], -1.0, 1.0, out=guess[:N_MARKERS])  # the wire's range
         return guess, f.index, f.t, k, True
 
     def sample(self, now: float) -> PlaybackSample:
@@ -260,8 +263,7 @@ class Playback:
         # (a frame is buffered only once its arrival and the play offset are known)
         if not self._frames or self._play_offset is None or self._last_arrival is None:
             self._shown = _neutral_state()
-            return PlaybackSample(neutral_params(), "waiting", None, None, 0,
-                                  pose=np.zeros((N_POSE_ROWS, 2)))
+            return PlaybackSample(neutral_params(), "waiting", None, None, 0, pose=np.zeros((N_POSE_ROWS, 2)))
         if self._last_sample is not None and now > self._last_sample:
             elapsed = now - self._last_sample
             step = cfg.slew * elapsed
@@ -302,8 +304,16 @@ class Playback:
             else:
                 params = start + ease(r) * (params - start)
         self._shown = np.array(params, dtype=float)
-        return PlaybackSample(self._shown[:N_MARKERS].copy(), state, index, shown_t * 1e6, ahead, nw,
-                              pose=self._shown[_POSE].copy(), extrapolated=guessed)
+        return PlaybackSample(
+            self._shown[:N_MARKERS].copy(),
+            state,
+            index,
+            shown_t * 1e6,
+            ahead,
+            nw,
+            pose=self._shown[_POSE].copy(),
+            extrapolated=guessed,
+        )
 
     @property
     def offset(self) -> float | None:

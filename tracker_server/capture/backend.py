@@ -34,10 +34,20 @@ import sys
 from pathlib import Path
 
 # API name -> OpenCV constant name
-APIS = {"v4l2": "CAP_V4L2", "dshow": "CAP_DSHOW", "msmf": "CAP_MSMF",
-        "avfoundation": "CAP_AVFOUNDATION", "any": "CAP_ANY"}
-LABELS = {"v4l2": "V4L2", "dshow": "DirectShow", "msmf": "Media Foundation",
-          "avfoundation": "AVFoundation", "any": "OpenCV's default backend"}
+APIS = {
+    "v4l2": "CAP_V4L2",
+    "dshow": "CAP_DSHOW",
+    "msmf": "CAP_MSMF",
+    "avfoundation": "CAP_AVFOUNDATION",
+    "any": "CAP_ANY",
+}
+LABELS = {
+    "v4l2": "V4L2",
+    "dshow": "DirectShow",
+    "msmf": "Media Foundation",
+    "avfoundation": "AVFoundation",
+    "any": "OpenCV's default backend",
+}
 
 
 def current_platform() -> str:
@@ -60,12 +70,12 @@ def parse_webcam(target: str) -> tuple[int, str | None]:
     """``"0"`` -> (0, None); ``"1:msmf"`` -> (1, "msmf"); ValueError explains a bad one."""
     index, _, api_name = target.partition(":")
     if not index.isdigit():
-        raise ValueError(f"webcam:{target}: the camera number must be 0, 1, 2, ... "
-                         "(tracker-server cameras lists them)")
+        raise ValueError(
+            f"webcam:{target}: the camera number must be 0, 1, 2, ... (tracker-server cameras lists them)"
+        )
     api = api_name.lower() or None
     if api is not None and api not in APIS:
-        raise ValueError(f"webcam:{target}: unknown capture backend {api!r}; use one of "
-                         + ", ".join(APIS))
+        raise ValueError(f"webcam:{target}: unknown capture backend {api!r}; use one of " + ", ".join(APIS))
     return int(index), api
 
 
@@ -84,7 +94,7 @@ def open_camera(cv2, index: int, api: str | None = None, platform: str | None = 
     tried = []
     for name in apis:
         const = getattr(cv2, APIS[name], None)
-        if const is None:     # this OpenCV build lacks the backend
+        if const is None:  # this OpenCV build lacks the backend
             tried.append(f"{LABELS[name]} (not in this OpenCV)")
             continue
         cap = cv2.VideoCapture(index, const)
@@ -106,7 +116,7 @@ def list_cameras(platform: str | None = None, cv2=None, enumerate_cameras=None) 
     if enumerate_cameras is None:
         try:
             from cv2_enumerate_cameras import enumerate_cameras
-        except Exception:   # not installed, or its native part failed to load
+        except Exception:  # not installed, or its native part failed to load
             enumerate_cameras = None
     if cv2 is None:
         try:
@@ -127,19 +137,31 @@ def list_cameras(platform: str | None = None, cv2=None, enumerate_cameras=None) 
                 continue
             for cam in found:
                 idx = int(getattr(cam, "index", -1))
-                if idx >= const and const:   # some versions report OpenCV's index + API id
+                if idx >= const and const:  # some versions report OpenCV's index + API id
                     idx -= const
                 if (idx, getattr(cam, "name", "")) in seen:
                     continue
                 seen.add((idx, getattr(cam, "name", "")))
                 src = f"webcam:{idx}" if name == apis[0] else f"webcam:{idx}:{name}"
-                out.append({"index": idx, "name": getattr(cam, "name", "") or "camera",
-                            "api": LABELS[name], "source": src})
+                out.append(
+                    {
+                        "index": idx,
+                        "name": getattr(cam, "name", "") or "camera",
+                        "api": LABELS[name],
+                        "source": src,
+                    }
+                )
     if not out and platform.startswith("linux"):
         for dev, name in linux_nodes():
             m = re.search(r"(\d+)$", dev)
-            out.append({"index": int(m.group(1)) if m else -1, "name": name or dev, "api": "V4L2",
-                        "source": f"v4l2:{dev}"})
+            out.append(
+                {
+                    "index": int(m.group(1)) if m else -1,
+                    "name": name or dev,
+                    "api": "V4L2",
+                    "source": f"v4l2:{dev}",
+                }
+            )
     return out
 
 
@@ -152,23 +174,28 @@ def find_camera(name: str, cameras: list[dict] | None = None) -> str:
     """
     cams = list_cameras() if cameras is None else cameras
     want = name.strip().lower()
-    hits = [c for c in cams if c["name"].lower() == want] or \
-        [c for c in cams if want and want in c["name"].lower()]
+    hits = [c for c in cams if c["name"].lower() == want] or [
+        c for c in cams if want and want in c["name"].lower()
+    ]
     sources = list(dict.fromkeys(c["source"] for c in hits))
     if len(sources) == 1:
         return sources[0]
     listed = "; ".join(f"{c['source']} {c['name']}" for c in cams) or "none found"
     if not sources:
-        raise ValueError(f"webcam:{name}: no camera has that name (cameras: {listed}); use "
-                         "webcam:N or webcam:NAME as tracker-server cameras lists them")
-    raise ValueError(f"webcam:{name}: {len(sources)} cameras match ({listed}); give more of "
-                     "the name, or webcam:N")
+        raise ValueError(
+            f"webcam:{name}: no camera has that name (cameras: {listed}); use "
+            "webcam:N or webcam:NAME as tracker-server cameras lists them"
+        )
+    raise ValueError(
+        f"webcam:{name}: {len(sources)} cameras match ({listed}); give more of the name, or webcam:N"
+    )
 
 
 def linux_nodes() -> list[tuple[str, str]]:
     def num(p):
         m = re.search(r"(\d+)$", p)
         return int(m.group(1)) if m else -1
+
     out = []
     for dev in sorted(glob.glob("/dev/video*"), key=num):
         name = ""
@@ -184,11 +211,15 @@ def permission_hint(platform: str | None = None) -> str:
     """What else keeps a camera from opening on this platform ('' if nothing to add)."""
     platform = platform or current_platform()
     if platform == "darwin":
-        return ("; macOS asks once per app for camera access: allow this terminal in System "
-                "Settings > Privacy & Security > Camera, then start again")
+        return (
+            "; macOS asks once per app for camera access: allow this terminal in System "
+            "Settings > Privacy & Security > Camera, then start again"
+        )
     if platform.startswith("win"):
-        return ("; on Windows check Settings > Privacy & security > Camera (let desktop apps "
-                "use the camera) and close other programs using it")
+        return (
+            "; on Windows check Settings > Privacy & security > Camera (let desktop apps "
+            "use the camera) and close other programs using it"
+        )
     return ""
 
 

@@ -48,8 +48,7 @@ try:  # optional: the same libjpeg-turbo pixels, a little faster, scaled decodin
 except ImportError:  # pragma: no cover - exercised by the fallback test
     simplejpeg = None
 
-_REDUCED = {2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4,
-            8: cv2.IMREAD_REDUCED_COLOR_8}
+_REDUCED = {2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
 # Pixels next to a cut that may differ from a full decode: chroma upsampling (libjpeg's
 # "fancy" triangle filter) blends each chroma sample with its neighbours, one chroma sample
 # (two pixels at 2x subsampling) either side; the IDCT itself is per 8x8 block, exact.
@@ -62,6 +61,7 @@ class FrameError(ValueError):
 
 
 # --------------------------------------------------------------------------- JPEG structure
+
 
 @dataclass(frozen=True)
 class JpegLayout:
@@ -130,8 +130,9 @@ def jpeg_layout(data: bytes) -> JpegLayout:
             vs = [data[seg + 6 + 3 * c + 1] & 15 for c in range(nc)]
             sof = (w, h, 8 * max(hs) if nc > 1 else 8, 8 * max(vs) if nc > 1 else 8, seg + 1, nc)
         elif 0xC2 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
-            raise FrameError(f"JPEG type SOF{marker - 0xC0} (progressive, lossless or "
-                             "arithmetic) is decoded whole")
+            raise FrameError(
+                f"JPEG type SOF{marker - 0xC0} (progressive, lossless or arithmetic) is decoded whole"
+            )
         elif marker == 0xDD:
             restart = _U16.unpack_from(data, seg)[0]
         elif marker == 0xDA:
@@ -142,8 +143,7 @@ def jpeg_layout(data: bytes) -> JpegLayout:
                 raise FrameError("JPEG with several scans is decoded whole")
             if w == 0 or h == 0:
                 raise FrameError("JPEG with no size (DNL) is decoded whole")
-            return JpegLayout(w, h, (mw, mh), (-(-w // mw), -(-h // mh)), restart, at,
-                              seg + length - 2)
+            return JpegLayout(w, h, (mw, mh), (-(-w // mw), -(-h // mh)), restart, at, seg + length - 2)
         i = seg + length - 2
     raise FrameError("JPEG ends before its scan")
 
@@ -155,8 +155,9 @@ def decode_jpeg(data: bytes, reduce: int = 1) -> np.ndarray:
             if reduce == 1:
                 return simplejpeg.decode_jpeg(data, "BGR", strict=False)
             h, w = simplejpeg.decode_jpeg_header(data)[:2]
-            return simplejpeg.decode_jpeg(data, "BGR", min_height=-(-h // reduce),
-                                          min_width=-(-w // reduce), strict=False)
+            return simplejpeg.decode_jpeg(
+                data, "BGR", min_height=-(-h // reduce), min_width=-(-w // reduce), strict=False
+            )
         except ValueError as e:
             raise FrameError(f"cannot decode the JPEG: {e}") from None
     img = cv2.imdecode(np.frombuffer(data, np.uint8), _REDUCED.get(reduce, cv2.IMREAD_COLOR))
@@ -191,14 +192,15 @@ def interval_box(lay: JpegLayout, cols: tuple[int, int], rows: tuple[int, int]) 
     per_row, r = lay.mcus[0], lay.restart
     c0, c1 = cols
     m0, m1 = rows
-    if r % per_row == 0:                   # an interval is k whole rows
+    if r % per_row == 0:  # an interval is k whole rows
         k = r // per_row
         return 0, per_row, (m0 // k) * k, min(lay.mcus[1], -(-m1 // k) * k)
     return (c0 // r) * r, min(per_row, -(-c1 // r) * r), m0, m1
 
 
-def splice_region(data: bytes, lay: JpegLayout, box: tuple[int, int, int, int],
-                  starts: list[int] | None = None) -> tuple[bytes, tuple[int, int, int, int]]:
+def splice_region(
+    data: bytes, lay: JpegLayout, box: tuple[int, int, int, int], starts: list[int] | None = None
+) -> tuple[bytes, tuple[int, int, int, int]]:
     """A JPEG of the MCUs in ``box`` = ``(c0, c1, m0, m1)`` (from :func:`interval_box`).
 
     Returns the JPEG and where it lies in the image, ``(x, y, w, h)`` in pixels.
@@ -225,7 +227,7 @@ def splice_region(data: bytes, lay: JpegLayout, box: tuple[int, int, int, int],
         pieces.append(data[a:b])
         if j + 1 < len(wanted):
             pieces.append(bytes((0xFF, 0xD0 + (j & 7))))
-    head = bytearray(data[:lay.scan_at])
+    head = bytearray(data[: lay.scan_at])
     _U16.pack_into(head, lay.sof_size_at, h_px)
     _U16.pack_into(head, lay.sof_size_at + 2, w_px)
     return bytes(head) + b"".join(pieces) + b"\xff\xd9", (c0 * lay.mcu[0], m0 * lay.mcu[1], w_px, h_px)
@@ -235,8 +237,10 @@ def merge_boxes(boxes: list[tuple[int, int, int, int]]) -> list[tuple[int, int, 
     """Replace boxes ``(c0, c1, m0, m1)`` by their bounding box where that costs no more MCUs
     than the two apart (overlapping boxes are otherwise decoded twice over the overlap, which
     is cheaper than decoding what lies between them)."""
+
     def area(b):
         return (b[1] - b[0]) * (b[3] - b[2])
+
     out = list(boxes)
     merged = True
     while merged:
@@ -278,8 +282,9 @@ class BgrFrame:
         return self.image
 
     def reduced(self, factor: int) -> np.ndarray:
-        return cv2.resize(self.image, (-(-self.size[0] // factor), -(-self.size[1] // factor)),
-                          interpolation=cv2.INTER_AREA)
+        return cv2.resize(
+            self.image, (-(-self.size[0] // factor), -(-self.size[1] // factor)), interpolation=cv2.INTER_AREA
+        )
 
     def partial(self, rects, out: np.ndarray | None = None) -> tuple[np.ndarray, list[Rect]]:
         return self.image, [(0, 0) + self.size]
@@ -298,7 +303,7 @@ class JpegFrame:
 
     def __init__(self, data):
         self.data = bytes(data)
-        self.size: tuple[int, int] | None    # (w, h); None when only a decode can tell
+        self.size: tuple[int, int] | None  # (w, h); None when only a decode can tell
         try:
             self.layout: JpegLayout | None = jpeg_layout(self.data)
             self.size = (self.layout.width, self.layout.height)
@@ -349,12 +354,18 @@ class JpegFrame:
             if x1 <= x0 or y1 <= y0:
                 continue
             # EDGE pixels of margin where the cut is inside the image: upsampling looks across it
-            boxes.append(interval_box(
-                lay, (max(0, (x0 - EDGE) // mw), min(lay.mcus[0], -(-(x1 + EDGE) // mw))),
-                (max(0, (y0 - EDGE) // mh), min(lay.mcus[1], -(-(y1 + EDGE) // mh)))))
+            boxes.append(
+                interval_box(
+                    lay,
+                    (max(0, (x0 - EDGE) // mw), min(lay.mcus[0], -(-(x1 + EDGE) // mw))),
+                    (max(0, (y0 - EDGE) // mh), min(lay.mcus[1], -(-(y1 + EDGE) // mh))),
+                )
+            )
         boxes = merge_boxes(boxes)
-        if not boxes or sum((c1 - c0) * (m1 - m0) for c0, c1, m0, m1 in boxes) \
-                >= 0.7 * lay.mcus[0] * lay.mcus[1]:
+        if (
+            not boxes
+            or sum((c1 - c0) * (m1 - m0) for c0, c1, m0, m1 in boxes) >= 0.7 * lay.mcus[0] * lay.mcus[1]
+        ):
             return self.full(), whole
         if out is None or out.shape != (h, w, 3):
             out = np.zeros((h, w, 3), np.uint8)
@@ -363,13 +374,18 @@ class JpegFrame:
             piece, (px, py, pw, ph) = splice_region(self.data, lay, box, self._starts)
             part = decode_jpeg(piece)
             if part.shape[:2] != (ph, pw):
-                raise FrameError(f"partial JPEG decoded to {part.shape[1]}x{part.shape[0]}, "
-                                 f"expected {pw}x{ph}")
+                raise FrameError(
+                    f"partial JPEG decoded to {part.shape[1]}x{part.shape[0]}, expected {pw}x{ph}"
+                )
             # exact inside: drop the margin on every side that is not an image edge, and
             # write only that (pieces may overlap, and a margin must not spoil a neighbour)
-            v = (px + (EDGE if px > 0 else 0), py + (EDGE if py > 0 else 0),
-                 px + pw - (EDGE if px + pw < w else 0), py + ph - (EDGE if py + ph < h else 0))
-            out[v[1]:v[3], v[0]:v[2]] = part[v[1] - py:v[3] - py, v[0] - px:v[2] - px]
+            v = (
+                px + (EDGE if px > 0 else 0),
+                py + (EDGE if py > 0 else 0),
+                px + pw - (EDGE if px + pw < w else 0),
+                py + ph - (EDGE if py + ph < h else 0),
+            )
+            out[v[1] : v[3], v[0] : v[2]] = part[v[1] - py : v[3] - py, v[0] - px : v[2] - px]
             valid.append(v)
         return out, valid
 
@@ -388,8 +404,9 @@ class YuyvFrame:
     def __init__(self, raw: np.ndarray):
         raw = np.ascontiguousarray(raw)
         if raw.ndim != 3 or raw.shape[2] != 2 or raw.dtype != np.uint8 or raw.shape[1] % 2:
-            raise FrameError(f"expected an (h, w, 2) uint8 YUYV frame of even width, "
-                             f"got {raw.shape} {raw.dtype}")
+            raise FrameError(
+                f"expected an (h, w, 2) uint8 YUYV frame of even width, got {raw.shape} {raw.dtype}"
+            )
         self.raw = raw
         self.size = (raw.shape[1], raw.shape[0])
         self._full: np.ndarray | None = None
@@ -413,12 +430,13 @@ class YuyvFrame:
         valid = []
         for rect in _as_rects(rects):
             x0, y0, x1, y1 = _clip(rect, w, h)
-            x0 -= x0 % 2                    # a pixel pair shares its chroma
+            x0 -= x0 % 2  # a pixel pair shares its chroma
             x1 += x1 % 2
             if x1 <= x0 or y1 <= y0:
                 continue
-            out[y0:y1, x0:x1] = cv2.cvtColor(np.ascontiguousarray(self.raw[y0:y1, x0:x1]),
-                                             cv2.COLOR_YUV2BGR_YUYV)
+            out[y0:y1, x0:x1] = cv2.cvtColor(
+                np.ascontiguousarray(self.raw[y0:y1, x0:x1]), cv2.COLOR_YUV2BGR_YUYV
+            )
             valid.append((x0, y0, x1, y1))
         return out, valid
 
@@ -438,11 +456,13 @@ def from_capture(buf) -> np.ndarray | JpegFrame | YuyvFrame:
         return YuyvFrame(a)
     if a.dtype == np.uint8 and (a.ndim == 1 or (a.ndim == 2 and a.shape[0] == 1)):
         return JpegFrame(a.tobytes())
-    raise FrameError(f"the camera delivered a {a.shape} {a.dtype} buffer, which is neither "
-                     "JPEG bytes, YUYV nor BGR")
+    raise FrameError(
+        f"the camera delivered a {a.shape} {a.dtype} buffer, which is neither JPEG bytes, YUYV nor BGR"
+    )
 
 
 # --------------------------------------------------------------------------- the tracker's side
+
 
 class RegionDecoder:
     """Decodes for the marker tracker only the area it is about to search.
@@ -458,9 +478,9 @@ class RegionDecoder:
 
     def __init__(self):
         self._canvas: np.ndarray | None = None
-        self.partial = 0       # frames tracked from a partial decode
-        self.whole = 0         # frames tracked from a whole decode (no area known, or no DRI)
-        self.retried = 0       # partial decodes that did not cover the search: tracked again
+        self.partial = 0  # frames tracked from a partial decode
+        self.whole = 0  # frames tracked from a whole decode (no area known, or no DRI)
+        self.retried = 0  # partial decodes that did not cover the search: tracked again
 
     @staticmethod
     def reach(tracker) -> int:
@@ -489,7 +509,7 @@ class RegionDecoder:
     def track(self, tracker, frame: CameraFrame):
         """``tracker.track`` on as little of ``frame`` as gives the same result."""
         size = frame.size
-        if size is None:   # a JPEG whose header does not give its size: nothing to cut
+        if size is None:  # a JPEG whose header does not give its size: nothing to cut
             self.whole += 1
             return tracker.track(frame.full())
         areas = self.areas(tracker, size)

@@ -25,7 +25,7 @@ import numpy as np
 from tracker_server.safe_output import PendingOutput
 
 log = logging.getLogger(__name__)
-QUEUE_FRAMES = 8        # about a quarter of a second at 30 fps
+QUEUE_FRAMES = 8  # about a quarter of a second at 30 fps
 JPEG_QUALITY = 95
 
 
@@ -48,8 +48,8 @@ class VideoRecorder:
     """
 
     def __init__(self, path, fps: float):
-        self.pending = PendingOutput(path, private=True)   # a video of the performer's face
-        self.pending.open("wb").close()   # created owner-only; the encoder writes over it
+        self.pending = PendingOutput(path, private=True)  # a video of the performer's face
+        self.pending.open("wb").close()  # created owner-only; the encoder writes over it
         self.fps = float(fps)
         self.written = 0
         self.dropped = 0
@@ -68,8 +68,12 @@ class VideoRecorder:
             self.dropped += 1
 
     def status(self) -> dict:
-        return {"path": str(self.pending.path), "written": self.written, "dropped": self.dropped,
-                "error": self.error or ""}
+        return {
+            "path": str(self.pending.path),
+            "written": self.written,
+            "dropped": self.dropped,
+            "error": self.error or "",
+        }
 
     def close(self) -> None:
         """Write what is queued, close the file and move it into place."""
@@ -77,13 +81,18 @@ class VideoRecorder:
         self._thread.join(10.0)
         if self.written and self.error is None:
             self.pending.commit()
-            log.info("video recording %s closed: %d frames (%d dropped)", self.pending.path,
-                     self.written, self.dropped)
+            log.info(
+                "video recording %s closed: %d frames (%d dropped)",
+                self.pending.path,
+                self.written,
+                self.dropped,
+            )
         else:
             self.pending.discard()
 
     def _run(self) -> None:
         import cv2
+
         writer, size = None, None
         while True:
             frame = self._q.get()
@@ -94,18 +103,19 @@ class VideoRecorder:
             try:
                 img = _image(frame)
                 if writer is not None and img.shape[:2] != size:
-                    self.dropped += 1    # the camera changed mode: one video has one size
+                    self.dropped += 1  # the camera changed mode: one video has one size
                     continue
                 if writer is None:
                     h, w = size = img.shape[:2]
-                    writer = cv2.VideoWriter(str(self.pending.temp), cv2.VideoWriter.fourcc(*"MJPG"),
-                                             self.fps, (w, h))
+                    writer = cv2.VideoWriter(
+                        str(self.pending.temp), cv2.VideoWriter.fourcc(*"MJPG"), self.fps, (w, h)
+                    )
                     if not writer.isOpened():
                         raise OSError(f"cannot write {self.pending.path}")
                     writer.set(cv2.VIDEOWRITER_PROP_QUALITY, JPEG_QUALITY)
                 writer.write(img)
                 self.written += 1
-            except Exception as e:   # a full disk or a broken frame stops the video, not the daemon
+            except Exception as e:  # a full disk or a broken frame stops the video, not the daemon
                 self.error = f"{type(e).__name__}: {e}"
                 log.warning("--record-video %s stopped: %s", self.pending.path, self.error)
         if writer is not None:

@@ -52,9 +52,11 @@ MJPG_FOURCC = int.from_bytes(b"MJPG", "little")
 def check_frame_size(w: int, h: int, what: str) -> None:
     """Raise SourceError when a ``w`` x ``h`` frame is larger than :data:`MAX_FRAME_SIDE`."""
     if w > MAX_FRAME_SIDE or h > MAX_FRAME_SIDE:
-        raise SourceError(f"{what} has {w}x{h} frames; the tracker takes at most "
-                          f"{MAX_FRAME_SIDE} pixels per side: scale the video down first "
-                          f"(e.g. ffmpeg -i IN -vf scale=1280:-2 OUT)")
+        raise SourceError(
+            f"{what} has {w}x{h} frames; the tracker takes at most "
+            f"{MAX_FRAME_SIDE} pixels per side: scale the video down first "
+            f"(e.g. ffmpeg -i IN -vf scale=1280:-2 OUT)"
+        )
 
 
 def check_delivered_size(frame, what: str) -> None:
@@ -114,10 +116,11 @@ class CapturedFrame:
 
 # --------------------------------------------------------------------------- specs
 
+
 @dataclass(frozen=True)
 class SourceSpec:
-    kind: str          # "v4l2" | "webcam" | "file" | "synthetic"
-    target: str        # device path, index, file path or scenario name
+    kind: str  # "v4l2" | "webcam" | "file" | "synthetic"
+    target: str  # device path, index, file path or scenario name
 
     def __str__(self) -> str:
         return f"{self.kind}:{self.target}"
@@ -133,6 +136,7 @@ def parse_source(text: str) -> SourceSpec:
         return SourceSpec("v4l2", rest)
     if kind == "webcam" and rest.partition(":")[0].isdigit():
         from tracker_server.capture.backend import parse_webcam
+
         try:
             parse_webcam(rest)
         except ValueError as e:
@@ -140,35 +144,42 @@ def parse_source(text: str) -> SourceSpec:
         return SourceSpec("webcam", rest)
     if kind == "file" and rest:
         return SourceSpec("file", rest)
-    if kind == "webcam" and rest.strip():   # a camera by its name, as tracker-server cameras says it
+    if kind == "webcam" and rest.strip():  # a camera by its name, as tracker-server cameras says it
         from tracker_server.capture.backend import find_camera
+
         try:
             return parse_source(find_camera(rest))
         except ValueError as e:
             raise SourceError(str(e)) from None
     raise SourceError(
         f"unknown source {text!r}: use v4l2:/dev/videoN, webcam:N, webcam:NAME, file:PATH or "
-        "synthetic[:SCENARIO]")
+        "synthetic[:SCENARIO]"
+    )
 
 
 def list_video_devices() -> list[str]:
     """Video devices present, as ``/dev/videoN (name)`` strings, in numeric order."""
     from tracker_server.capture.backend import linux_nodes
+
     return [f"{dev} ({name})" if name else dev for dev, name in linux_nodes()]
 
 
 def _devices_hint() -> str:
     from tracker_server.capture import backend as capture_backend
+
     if not capture_backend.current_platform().startswith("linux"):
         return capture_backend.cameras_hint()
     devs = list_video_devices()
-    return ("video devices present: " + ", ".join(devs)) if devs else \
-        "no video devices are present (/dev/video* is empty; is the camera plugged in?)"
+    return (
+        ("video devices present: " + ", ".join(devs))
+        if devs
+        else "no video devices are present (/dev/video* is empty; is the camera plugged in?)"
+    )
 
 
 # --------------------------------------------------------------------------- sources
 
-MAX_DAMAGED_IN_A_ROW = 30   # undecodable frames skipped before the source counts as failed
+MAX_DAMAGED_IN_A_ROW = 30  # undecodable frames skipped before the source counts as failed
 
 
 class Source:
@@ -180,7 +191,7 @@ class Source:
 
     description = "source"
     fps: float | None = None
-    paced = True       # frames come at the source's own rate (False: as fast as they are read)
+    paced = True  # frames come at the source's own rate (False: as fast as they are read)
 
     def read(self) -> tuple[np.ndarray, int]:
         raise NotImplementedError
@@ -220,6 +231,7 @@ class _Pacer:
 def _open_device(cv2, spec: SourceSpec):
     """Open a ``v4l2:`` or ``webcam:`` spec with the platform's backend (capture_backend)."""
     from tracker_server.capture import backend as cb
+
     if spec.kind == "v4l2":
         path = spec.target
         if not os.path.exists(path):
@@ -239,17 +251,27 @@ def _open_device(cv2, spec: SourceSpec):
         if cap is not None:
             return cap, path if node else f"{path}, {cb.LABELS[opened]}"
         tried = ", ".join(opened) + cb.permission_hint()
-    raise SourceError(f"could not open video device {path}: it is busy (another program is "
-                      f"using it) or not a capture device (tried {tried}); {_devices_hint()}")
+    raise SourceError(
+        f"could not open video device {path}: it is busy (another program is "
+        f"using it) or not a capture device (tried {tried}); {_devices_hint()}"
+    )
 
 
 class DeviceSource(Source):
     """A camera through ``cv2.VideoCapture``: V4L2 device path or webcam index."""
 
-    def __init__(self, spec: SourceSpec, *, size: tuple[int, int] | None = (640, 480),
-                 fps: float | None = 30.0, mjpg: bool = True, first_frame_timeout: float = 5.0,
-                 encoded: bool = True):
+    def __init__(
+        self,
+        spec: SourceSpec,
+        *,
+        size: tuple[int, int] | None = (640, 480),
+        fps: float | None = 30.0,
+        mjpg: bool = True,
+        first_frame_timeout: float = 5.0,
+        encoded: bool = True,
+    ):
         import cv2
+
         self.spec = spec
         cap, path = _open_device(cv2, spec)
         self.description = f"{spec} ({path})" if spec.kind == "webcam" else str(spec)
@@ -270,9 +292,17 @@ class DeviceSource(Source):
         got_fps = cap.get(cv2.CAP_PROP_FPS)
         fcc = int(cap.get(cv2.CAP_PROP_FOURCC))
         fourcc = "".join(chr((fcc >> (8 * i)) & 0xFF) for i in range(4)).strip("\0") or "?"
-        log.info("device %s gave %dx%d at %.1f fps %s (asked %s at %s fps%s)", path, got_w, got_h,
-                 got_fps, fourcc, f"{size[0]}x{size[1]}" if size else "default",
-                 fps or "default", " MJPG" if mjpg else "")
+        log.info(
+            "device %s gave %dx%d at %.1f fps %s (asked %s at %s fps%s)",
+            path,
+            got_w,
+            got_h,
+            got_fps,
+            fourcc,
+            f"{size[0]}x{size[1]}" if size else "default",
+            fps or "default",
+            " MJPG" if mjpg else "",
+        )
         self.fps = got_fps or fps
         self.fourcc = fourcc
         self.damaged = 0
@@ -280,8 +310,7 @@ class DeviceSource(Source):
         self._cap = cap
         self._path = path
         # The camera's own bytes (MJPG or YUYV), decoded later only where the tracker looks.
-        self.encoded = bool(encoded and fourcc in ("MJPG", "YUYV")
-                            and cap.set(cv2.CAP_PROP_CONVERT_RGB, 0))
+        self.encoded = bool(encoded and fourcc in ("MJPG", "YUYV") and cap.set(cv2.CAP_PROP_CONVERT_RGB, 0))
         # A device that opens but never delivers (wrong node, e.g. a metadata node) is an error now.
         deadline = time.monotonic() + first_frame_timeout
         while True:
@@ -292,8 +321,10 @@ class DeviceSource(Source):
                 break
             if time.monotonic() > deadline:
                 cap.release()
-                raise SourceError(f"video device {path} opened but yields no frames "
-                                  f"(is it a metadata node?); {_devices_hint()}")
+                raise SourceError(
+                    f"video device {path} opened but yields no frames "
+                    f"(is it a metadata node?); {_devices_hint()}"
+                )
             time.sleep(0.05)
 
     def _wrap(self, img):
@@ -301,13 +332,15 @@ class DeviceSource(Source):
         if not self.encoded:
             return img
         from tracker_server.capture.frames import FrameError, from_capture
+
         try:
             return from_capture(img)
         except FrameError as e:
             self.damaged += 1
             if self.damaged == 1 or self.damaged % 100 == 0:
-                log.warning("video device %s: damaged frame skipped (%d so far): %s",
-                            self._path, self.damaged, e)
+                log.warning(
+                    "video device %s: damaged frame skipped (%d so far): %s", self._path, self.damaged, e
+                )
             return None
 
     def read(self):
@@ -323,8 +356,10 @@ class DeviceSource(Source):
                 # A camera may change mode mid-session: the size is checked on every frame.
                 check_delivered_size(frame, f"video device {self._path}")
                 return frame, time.monotonic_ns()
-        raise SourceError(f"video device {self._path} delivers only damaged frames "
-                          f"({MAX_DAMAGED_IN_A_ROW} in a row); try --no-mjpg or another --size")
+        raise SourceError(
+            f"video device {self._path} delivers only damaged frames "
+            f"({MAX_DAMAGED_IN_A_ROW} in a row); try --no-mjpg or another --size"
+        )
 
     def close(self):
         self._cap.release()
@@ -335,8 +370,7 @@ def _open_raw_jpeg(cv2, path: str):
     cap = cv2.VideoCapture(path, cv2.CAP_FFMPEG)
     if not cap.isOpened():
         return None
-    if int(cap.get(cv2.CAP_PROP_FOURCC)) != MJPG_FOURCC \
-            or not cap.set(cv2.CAP_PROP_FORMAT, -1):
+    if int(cap.get(cv2.CAP_PROP_FOURCC)) != MJPG_FOURCC or not cap.set(cv2.CAP_PROP_FORMAT, -1):
         cap.release()
         return None
     return cap
@@ -345,9 +379,17 @@ def _open_raw_jpeg(cv2, path: str):
 class FileSource(Source):
     """A video file, paced at its own frame rate unless ``fast``; ``loop`` restarts it."""
 
-    def __init__(self, path: str, *, fast: bool = False, loop: bool = False,
-                 stop: threading.Event | None = None, encoded: bool = True):
+    def __init__(
+        self,
+        path: str,
+        *,
+        fast: bool = False,
+        loop: bool = False,
+        stop: threading.Event | None = None,
+        encoded: bool = True,
+    ):
         import cv2
+
         self._cv2 = cv2
         self.path = path
         self.description = f"file:{path}"
@@ -360,8 +402,11 @@ class FileSource(Source):
         if not cap.isOpened():
             raise SourceError(f"could not open video file {path}: not a video OpenCV can decode")
         try:
-            check_frame_size(int(cap.get(cv2.CAP_PROP_FRAME_WIDTH) or 0),
-                             int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT) or 0), f"video file {path}")
+            check_frame_size(
+                int(cap.get(cv2.CAP_PROP_FRAME_WIDTH) or 0),
+                int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT) or 0),
+                f"video file {path}",
+            )
         except SourceError:
             cap.release()
             raise
@@ -369,8 +414,12 @@ class FileSource(Source):
         if not fps or fps <= 0 or fps > 1000:
             log.warning("video file %s has no usable frame rate (%r); pacing at 30 fps", path, fps)
             fps = 30.0
-        log.info("video file %s: %.3g fps%s", path, fps,
-                 ", Motion JPEG decoded where tracked" if self.encoded else "")
+        log.info(
+            "video file %s: %.3g fps%s",
+            path,
+            fps,
+            ", Motion JPEG decoded where tracked" if self.encoded else "",
+        )
         self.fps = fps
         self.fast, self.loop = fast, loop
         self.paced = not fast
@@ -388,27 +437,31 @@ class FileSource(Source):
             if not self.loop:
                 raise EndOfSource(f"end of video file {self.path}")
             self._cap.release()
-            self._cap = (_open_raw_jpeg(self._cv2, self.path) if self.encoded
-                         else self._cv2.VideoCapture(self.path))
+            self._cap = (
+                _open_raw_jpeg(self._cv2, self.path) if self.encoded else self._cv2.VideoCapture(self.path)
+            )
             ok, img = (False, None) if self._cap is None else self._cap.read()
             if not ok or img is None:
                 raise SourceError(f"video file {self.path} could not be read again for --loop")
         if self.encoded:
             from tracker_server.capture.frames import FrameError, JpegFrame
+
             try:
                 img = JpegFrame(img)
             except FrameError as e:
                 self.damaged += 1
                 if self.damaged == 1 or self.damaged % 100 == 0:
-                    log.warning("video file %s: damaged frame skipped (%d so far): %s",
-                                self.path, self.damaged, e)
+                    log.warning(
+                        "video file %s: damaged frame skipped (%d so far): %s", self.path, self.damaged, e
+                    )
                 self._damaged_run += 1
                 if self._damaged_run >= MAX_DAMAGED_IN_A_ROW:
-                    raise SourceError(f"video file {self.path}: {self._damaged_run} frames in a "
-                                      f"row cannot be decoded ({e})") from None
+                    raise SourceError(
+                        f"video file {self.path}: {self._damaged_run} frames in a row cannot be decoded ({e})"
+                    ) from None
                 return self.read()
             self._damaged_run = 0
-        check_delivered_size(img, f"video file {self.path}")   # the header may lie
+        check_delivered_size(img, f"video file {self.path}")  # the header may lie
         self._delivered += 1
         tick = self._pacer.wait() if self._pacer else time.monotonic_ns()
         return img, tick
@@ -420,12 +473,22 @@ class FileSource(Source):
 class SyntheticSource(Source):
     """The synthetic performer, rendered one frame ahead and published on its frame clock."""
 
-    def __init__(self, scenario: str = "demo", *, seed: int = 0, fps: float = 30.0,
-                 stop: threading.Event | None = None, fast: bool = False):
+    def __init__(
+        self,
+        scenario: str = "demo",
+        *,
+        seed: int = 0,
+        fps: float = 30.0,
+        stop: threading.Event | None = None,
+        fast: bool = False,
+    ):
         from tracker_server.synthetic import performer as synthetic
+
         if scenario not in synthetic.SCENARIOS:
-            raise SourceError(f"unknown synthetic scenario {scenario!r}: choose one of "
-                              + ", ".join(sorted(synthetic.SCENARIOS)))
+            raise SourceError(
+                f"unknown synthetic scenario {scenario!r}: choose one of "
+                + ", ".join(sorted(synthetic.SCENARIOS))
+            )
         self.performer = synthetic.SyntheticPerformer(scenario, seed=seed, fps=fps)
         self.description = f"synthetic:{scenario}"
         self.fps = fps
@@ -452,11 +515,21 @@ def _quiet_opencv(cv2) -> None:
         pass
 
 
-def open_source(spec: SourceSpec, *, size=(640, 480), fps: float | None = 30.0, mjpg=True,
-                fast=False, loop=False, seed=0, stop: threading.Event | None = None) -> Source:
+def open_source(
+    spec: SourceSpec,
+    *,
+    size=(640, 480),
+    fps: float | None = 30.0,
+    mjpg=True,
+    fast=False,
+    loop=False,
+    seed=0,
+    stop: threading.Event | None = None,
+) -> Source:
     """Open the source named by ``spec``; :class:`SourceError` says what is wrong."""
     if spec.kind != "synthetic":
         import cv2
+
         _quiet_opencv(cv2)
     if spec.kind in ("v4l2", "webcam"):
         return DeviceSource(spec, size=size, fps=fps, mjpg=mjpg)
@@ -469,6 +542,7 @@ def open_source(spec: SourceSpec, *, size=(640, 480), fps: float | None = 30.0, 
 
 # --------------------------------------------------------------------------- capture thread
 
+
 class NewestFrameSlot:
     """A one-frame mailbox: ``put`` overwrites, ``take`` waits for a frame newer than the last."""
 
@@ -476,7 +550,7 @@ class NewestFrameSlot:
         self._cond = threading.Condition()
         self._frame: CapturedFrame | None = None
         self._closed = False
-        self.dropped = 0   # frames overwritten before anybody took them
+        self.dropped = 0  # frames overwritten before anybody took them
 
     def put(self, frame: CapturedFrame) -> None:
         with self._cond:
@@ -491,7 +565,7 @@ class NewestFrameSlot:
                 self._cond.wait(timeout)
             f, self._frame = self._frame, None
             if f is not None:
-                self._cond.notify_all()   # a producer may be waiting for the slot to empty
+                self._cond.notify_all()  # a producer may be waiting for the slot to empty
             return f
 
     def wait_taken(self, timeout: float) -> bool:
@@ -519,9 +593,16 @@ class CaptureThread:
     "ended" (a finite source is exhausted; the thread stops).
     """
 
-    def __init__(self, source: Source | None, reopen: Callable[[], Source], *,
-                 clock: FrameClock, on_state: Callable[[str, str], None] = lambda s, d: None,
-                 backoff: tuple[float, float] = (0.5, 8.0), stop: threading.Event | None = None):
+    def __init__(
+        self,
+        source: Source | None,
+        reopen: Callable[[], Source],
+        *,
+        clock: FrameClock,
+        on_state: Callable[[str, str], None] = lambda s, d: None,
+        backoff: tuple[float, float] = (0.5, 8.0),
+        stop: threading.Event | None = None,
+    ):
         self.slot = NewestFrameSlot()
         self._source = source
         self._reopen = reopen
@@ -533,7 +614,7 @@ class CaptureThread:
         self.captured = 0
         self.failures = 0
         self.reopen_attempts = 0
-        self._skipped_closed = 0   # frames a closed source's pacer skipped
+        self._skipped_closed = 0  # frames a closed source's pacer skipped
         self.description = source.description if source is not None else "source"
         self.detail = self.description if source is not None else ""
         self._ticks: collections.deque[int] = collections.deque(maxlen=256)
@@ -599,8 +680,9 @@ class CaptureThread:
             except Exception as e:
                 self.failures += 1
                 self._close_source()
-                self._set_state("waiting for frames", str(e) if isinstance(e, SourceError)
-                                else f"{type(e).__name__}: {e}")
+                self._set_state(
+                    "waiting for frames", str(e) if isinstance(e, SourceError) else f"{type(e).__name__}: {e}"
+                )
                 continue
             if self.stop_event.is_set():
                 break
@@ -617,8 +699,12 @@ class CaptureThread:
                 # what the camera really gives, which may not be what it was asked for
                 self._rate_logged = True
                 nominal = getattr(self._source, "fps", None)
-                log.info("source %s delivers %.1f frames/s%s", self.description, self.rate,
-                         f" (it reports {nominal:.4g})" if nominal else "")
+                log.info(
+                    "source %s delivers %.1f frames/s%s",
+                    self.description,
+                    self.rate,
+                    f" (it reports {nominal:.4g})" if nominal else "",
+                )
         self._close_source()
 
     def _close_source(self) -> None:

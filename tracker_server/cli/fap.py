@@ -7,7 +7,6 @@ from pathlib import Path
 
 from protocol.errors import ProtocolError
 from protocol.fap import stream_to_fap
-
 from tracker_server.cli import UserError
 from tracker_server.safe_output import check_distinct
 
@@ -16,9 +15,14 @@ def add_arguments(p) -> None:
     p.add_argument("stream", help="stream file (scripts/synthetic_stream.py, a recording) or - for stdin")
     p.add_argument("out", type=Path, help="FAP file to write (text, MPEG-4 FAP 2.1 format)")
     p.add_argument("--name", metavar="TEXT", help="name in the FAP header (default: the output file's stem)")
-    p.add_argument("--fps", type=float, metavar="FPS", help="FAP frame rate (default: the stream's frame rate)")
-    p.add_argument("--mirror", action="store_true",
-                   help="the camera mirrors its image (image left is the performer's left)")
+    p.add_argument(
+        "--fps", type=float, metavar="FPS", help="FAP frame rate (default: the stream's frame rate)"
+    )
+    p.add_argument(
+        "--mirror",
+        action="store_true",
+        help="the camera mirrors its image (image left is the performer's left)",
+    )
 
 
 def run(args) -> int:
@@ -36,13 +40,18 @@ def run(args) -> int:
         raise UserError(f"cannot open stream {args.stream}: {e.strerror or e}") from None
     try:
         import io
+
         buf = io.StringIO()
-        w = stream_to_fap(src, buf, name=name, fps=args.fps, mirror=args.mirror,
-                          on_truncated=lambda e: print(f"tracker-server to-fap: warning: {e}",
-                                                       file=sys.stderr))
+        w = stream_to_fap(
+            src,
+            buf,
+            name=name,
+            fps=args.fps,
+            mirror=args.mirror,
+            on_truncated=lambda e: print(f"tracker-server to-fap: warning: {e}", file=sys.stderr),
+        )
     except ProtocolError as e:
-        raise UserError(f"{args.stream} is not a readable facecast stream: {e}; "
-                        f"nothing written") from None
+        raise UserError(f"{args.stream} is not a readable facecast stream: {e}; nothing written") from None
     finally:
         if src is not sys.stdin.buffer:
             src.close()

@@ -18,34 +18,62 @@ from pathlib import Path
 import numpy as np
 
 from tracker_server.cli import UserError
+from tracker_server.cli.tracker_view import draw_tracker_view
 from tracker_server.config import ConfigError, TrackerConfig, load_config
 from tracker_server.daemon.recalibration import Countdown
-from tracker_server.cli.tracker_view import draw_tracker_view
 
 log = logging.getLogger(__name__)
 KEYS = "R recalibrate   Q quit"
 
 
 def add_arguments(p) -> None:
-    p.add_argument("--source", default="webcam:0", metavar="SOURCE",
-                   help="v4l2:/dev/videoN, webcam:N, file:PATH or synthetic[:SCENARIO] "
-                        "(default webcam:0)")
-    p.add_argument("--config", metavar="FILE.toml",
-                   help="tracker config (bead colour and tracking settings); without one the "
-                        "bead colour is learned at calibration")
+    p.add_argument(
+        "--source",
+        default="webcam:0",
+        metavar="SOURCE",
+        help="v4l2:/dev/videoN, webcam:N, file:PATH or synthetic[:SCENARIO] (default webcam:0)",
+    )
+    p.add_argument(
+        "--config",
+        metavar="FILE.toml",
+        help="tracker config (bead colour and tracking settings); without one the "
+        "bead colour is learned at calibration",
+    )
     p.add_argument("--size", default="640x480", metavar="WxH", help="camera size to ask for")
-    p.add_argument("--fps", type=float, default=30.0, metavar="FPS",
-                   help="camera frame rate to ask for, and the synthetic source's rate")
-    p.add_argument("--countdown", type=float, default=3.0, metavar="SECONDS",
-                   help="length of the recalibration countdown (default 3)")
-    p.add_argument("--headless", action="store_true",
-                   help="render offscreen (no display needed); use with --frames")
+    p.add_argument(
+        "--fps",
+        type=float,
+        default=30.0,
+        metavar="FPS",
+        help="camera frame rate to ask for, and the synthetic source's rate",
+    )
+    p.add_argument(
+        "--countdown",
+        type=float,
+        default=3.0,
+        metavar="SECONDS",
+        help="length of the recalibration countdown (default 3)",
+    )
+    p.add_argument(
+        "--headless", action="store_true", help="render offscreen (no display needed); use with --frames"
+    )
     p.add_argument("--frames", type=int, metavar="N", help="stop after N camera frames")
     p.add_argument("--screenshot-dir", metavar="DIR", help="write preview PNGs here (headless)")
-    p.add_argument("--screenshot-every", type=int, default=1, metavar="K",
-                   help="with --screenshot-dir: every K-th frame (default 1)")
-    p.add_argument("--recalibrate-at", type=int, action="append", default=[], metavar="FRAME",
-                   help="press R at this frame (headless runs and scripted checks)")
+    p.add_argument(
+        "--screenshot-every",
+        type=int,
+        default=1,
+        metavar="K",
+        help="with --screenshot-dir: every K-th frame (default 1)",
+    )
+    p.add_argument(
+        "--recalibrate-at",
+        type=int,
+        action="append",
+        default=[],
+        metavar="FRAME",
+        help="press R at this frame (headless runs and scripted checks)",
+    )
 
 
 class PreviewState:
@@ -73,8 +101,7 @@ class PreviewState:
             self.pipeline.request_recalibration()
         self.last = self.pipeline.process(image, t_us)
         self.frames += 1
-        self.picture = draw_tracker_view(image, self.last, countdown=self.countdown.text(now),
-                                         keys=KEYS)
+        self.picture = draw_tracker_view(image, self.last, countdown=self.countdown.text(now), keys=KEYS)
         return self.picture
 
 
@@ -108,10 +135,10 @@ def _check(args) -> None:
 
 def _open(args):
     from tracker_server.capture.sources import SourceError, open_source, parse_source
+
     try:
         spec = parse_source(args.source)
-        return open_source(spec, size=_parse_size(args.size), fps=args.fps,
-                           fast=bool(args.headless))
+        return open_source(spec, size=_parse_size(args.size), fps=args.fps, fast=bool(args.headless))
     except SourceError as e:
         raise UserError(str(e)) from None
 
@@ -123,6 +150,7 @@ def run(args) -> int:
     except ConfigError as e:
         raise UserError(str(e)) from None
     from tracker_server.pipeline import Pipeline
+
     source = _open(args)
     state = PreviewState(Pipeline(config, fps=args.fps), Countdown(args.countdown))
     try:
@@ -136,6 +164,7 @@ def run(args) -> int:
 def _read(source):
     """The next frame as (image, t_us), or None at the end of a file."""
     from tracker_server.capture.sources import EndOfSource
+
     try:
         img, mono_ns = source.read()
     except EndOfSource:
@@ -146,6 +175,7 @@ def _read(source):
 def _run_headless(args, source, state: PreviewState) -> int:
     """Offscreen: no window is drawn, the pictures the window would show are written."""
     import cv2
+
     shots = Path(args.screenshot_dir) if args.screenshot_dir else None
     presses = set(args.recalibrate_at)
     dt = 1.0 / args.fps
@@ -153,7 +183,7 @@ def _run_headless(args, source, state: PreviewState) -> int:
         got = _read(source)
         if got is None:
             break
-        now = i * dt           # a stepped clock: the same pictures on every run
+        now = i * dt  # a stepped clock: the same pictures on every run
         if i in presses:
             state.press_recalibrate(now)
         picture = state.step(got[0], got[1], now)
@@ -174,18 +204,24 @@ def _report(state: PreviewState) -> None:
 
 def _run_window(args, source, state: PreviewState) -> int:
     import os
-    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY")
-                                                 or os.environ.get("WAYLAND_DISPLAY")):
-        raise UserError("no display (DISPLAY is not set): use --headless --frames N "
-                        "--screenshot-dir DIR, or run under Xvfb with DISPLAY set")
+
+    if sys.platform.startswith("linux") and not (
+        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    ):
+        raise UserError(
+            "no display (DISPLAY is not set): use --headless --frames N "
+            "--screenshot-dir DIR, or run under Xvfb with DISPLAY set"
+        )
     first = _read(source)
     if first is None:
         raise UserError(f"{args.source}: no frames")
     # Capture runs in its own thread so that a slow camera never holds up drawing.
     from tracker_server.capture.sources import CaptureThread, FrameClock
+
     capture = CaptureThread(source, lambda: _open(args), clock=FrameClock())
     capture.start()
     import pyglet
+
     try:
         window = PreviewWindow(capture, state, first, args)
     except pyglet.window.NoSuchConfigException as e:
@@ -215,7 +251,7 @@ def _window_class():
             self._show(state.step(first[0], first[1], 0.0))
 
         def _show(self, bgr):
-            rgb = np.ascontiguousarray(bgr[::-1, :, ::-1])   # GL rows run bottom-up
+            rgb = np.ascontiguousarray(bgr[::-1, :, ::-1])  # GL rows run bottom-up
             h, w = rgb.shape[:2]
             self.image = pyglet.image.ImageData(w, h, "RGB", rgb.tobytes(), pitch=w * 3)
 
@@ -236,6 +272,7 @@ def _window_class():
 
         def on_key_press(self, symbol, modifiers):
             from pyglet.window import key
+
             if symbol == key.R:
                 self.state.press_recalibrate(time.monotonic() - self.t0)
             elif symbol in (key.Q, key.ESCAPE):

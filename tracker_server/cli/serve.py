@@ -1,9 +1,9 @@
 """``tracker-server serve``: run the tracker daemon until SIGINT or SIGTERM.
 
-    tracker-server serve --source synthetic:demo
-    tracker-server serve --source v4l2:/dev/video0 --config beads.toml --psk-file key
-    tracker-server serve --source file:take1.avi --loop --record take1.stream
-    tracker-server serve --source webcam:0 --vmc-out 127.0.0.1:39539 --ifm-out 127.0.0.1 --vts
+tracker-server serve --source synthetic:demo
+tracker-server serve --source v4l2:/dev/video0 --config beads.toml --psk-file key
+tracker-server serve --source file:take1.avi --loop --record take1.stream
+tracker-server serve --source webcam:0 --vmc-out 127.0.0.1:39539 --ifm-out 127.0.0.1 --vts
 """
 
 from __future__ import annotations
@@ -13,14 +13,21 @@ import ipaddress
 import logging
 import signal
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable
+from typing import TYPE_CHECKING, Any
 
-from tracker_server.capture.sources import (MAX_FRAME_SIDE, CaptureThread, FrameClock, SourceError, open_source,
-                      parse_source)
+from tracker_server.capture.sources import (
+    MAX_FRAME_SIDE,
+    CaptureThread,
+    FrameClock,
+    SourceError,
+    open_source,
+    parse_source,
+)
 from tracker_server.cli import UserError
-from tracker_server.safe_output import PendingOutput, check_distinct
 from tracker_server.daemon.session_server import Limits
+from tracker_server.safe_output import PendingOutput, check_distinct
 
 if TYPE_CHECKING:
     from tracker_server.daemon.service import Daemon
@@ -33,48 +40,99 @@ DEFAULT_PORT = 7370
 
 def add_arguments(p) -> None:
     from tracker_server.synthetic.performer import SCENARIOS
-    p.add_argument("--source", default="synthetic", metavar="SOURCE",
-                   help="v4l2:/dev/videoN, webcam:N (tracker-server cameras lists them), "
-                        "file:PATH or synthetic[:SCENARIO], SCENARIO one of "
-                        f"{', '.join(SCENARIOS)} (default: synthetic, the synthetic performer)")
-    p.add_argument("--listen", default=f"127.0.0.1:{DEFAULT_PORT}", metavar="HOST:PORT",
-                   help="TCP address to listen on (default %(default)s; another "
-                        "address only when given here)")
-    p.add_argument("--config", type=Path, metavar="FILE.toml",
-                   help="tracker config (TOML: marker colours, options); without one a real "
-                        "camera's bead colour is learned at calibration")
-    p.add_argument("--psk-file", type=Path, metavar="KEYFILE",
-                   help="file holding the pre-shared key: clients must prove it, frames are signed")
-    p.add_argument("--record", type=Path, metavar="FILE.stream",
-                   help="write every packet sent to this stream file")
-    p.add_argument("--recalibrate-countdown", type=float, default=3.0, metavar="SECONDS",
-                   help="when a client asks for re-calibration, count down this long (\"hold a "
-                        "relaxed face: 3, 2, 1\") before calibrating (default 3; 0: at once)")
-    p.add_argument("--record-video", type=Path, metavar="FILE.avi",
-                   help="also keep the camera's frames (Motion JPEG in AVI), to track the take "
-                        "again with other settings (tracker-server track) or share a clip")
-    p.add_argument("--write-config", type=Path, metavar="FILE.toml",
-                   help="at every calibration, save the bead colour learned and the other "
-                        "tracker settings to this TOML file (use it later with --config)")
-    p.add_argument("--max-clients", type=int, default=32, metavar="N",
-                   help="most clients served at once (default %(default)s)")
-    p.add_argument("--as-fast-as-possible", action="store_true",
-                   help="file/synthetic sources: do not pace at the frame rate")
+
+    p.add_argument(
+        "--source",
+        default="synthetic",
+        metavar="SOURCE",
+        help="v4l2:/dev/videoN, webcam:N (tracker-server cameras lists them), "
+        "file:PATH or synthetic[:SCENARIO], SCENARIO one of "
+        f"{', '.join(SCENARIOS)} (default: synthetic, the synthetic performer)",
+    )
+    p.add_argument(
+        "--listen",
+        default=f"127.0.0.1:{DEFAULT_PORT}",
+        metavar="HOST:PORT",
+        help="TCP address to listen on (default %(default)s; another address only when given here)",
+    )
+    p.add_argument(
+        "--config",
+        type=Path,
+        metavar="FILE.toml",
+        help="tracker config (TOML: marker colours, options); without one a real "
+        "camera's bead colour is learned at calibration",
+    )
+    p.add_argument(
+        "--psk-file",
+        type=Path,
+        metavar="KEYFILE",
+        help="file holding the pre-shared key: clients must prove it, frames are signed",
+    )
+    p.add_argument(
+        "--record", type=Path, metavar="FILE.stream", help="write every packet sent to this stream file"
+    )
+    p.add_argument(
+        "--recalibrate-countdown",
+        type=float,
+        default=3.0,
+        metavar="SECONDS",
+        help='when a client asks for re-calibration, count down this long ("hold a '
+        'relaxed face: 3, 2, 1") before calibrating (default 3; 0: at once)',
+    )
+    p.add_argument(
+        "--record-video",
+        type=Path,
+        metavar="FILE.avi",
+        help="also keep the camera's frames (Motion JPEG in AVI), to track the take "
+        "again with other settings (tracker-server track) or share a clip",
+    )
+    p.add_argument(
+        "--write-config",
+        type=Path,
+        metavar="FILE.toml",
+        help="at every calibration, save the bead colour learned and the other "
+        "tracker settings to this TOML file (use it later with --config)",
+    )
+    p.add_argument(
+        "--max-clients",
+        type=int,
+        default=32,
+        metavar="N",
+        help="most clients served at once (default %(default)s)",
+    )
+    p.add_argument(
+        "--as-fast-as-possible",
+        action="store_true",
+        help="file/synthetic sources: do not pace at the frame rate",
+    )
     p.add_argument("--loop", action="store_true", help="file source: start again at the end")
-    p.add_argument("--size", default="640x480", metavar="WxH",
-                   help="camera resolution to ask for (default %(default)s)")
-    p.add_argument("--fps", type=float, default=30.0, metavar="FPS",
-                   help="camera frame rate to ask for; synthetic frame rate (default 30)")
+    p.add_argument(
+        "--size", default="640x480", metavar="WxH", help="camera resolution to ask for (default %(default)s)"
+    )
+    p.add_argument(
+        "--fps",
+        type=float,
+        default=30.0,
+        metavar="FPS",
+        help="camera frame rate to ask for; synthetic frame rate (default 30)",
+    )
     p.add_argument("--no-mjpg", action="store_true", help="do not ask the camera for MJPG")
     p.add_argument("--seed", type=int, default=0, metavar="N", help="synthetic performer seed")
     p.add_argument("--no-head-pose", action="store_true", help="do not send head pose")
-    p.add_argument("--send-delay", type=float, default=0.0, metavar="MS",
-                   help="send each frame MS milliseconds after its capture, on the frame clock, "
-                        "instead of as soon as it is tracked: steadier sends for a fixed latency "
-                        "(default 0: as soon as tracked)")
+    p.add_argument(
+        "--send-delay",
+        type=float,
+        default=0.0,
+        metavar="MS",
+        help="send each frame MS milliseconds after its capture, on the frame clock, "
+        "instead of as soon as it is tracked: steadier sends for a fixed latency "
+        "(default 0: as soon as tracked)",
+    )
     from interop.outputs import add_output_arguments
+
     add_output_arguments(p)
     from tracker_server.daemon.room_publisher import add_room_arguments
+
     add_room_arguments(p)
 
 
@@ -87,8 +145,10 @@ def parse_listen(text: str) -> tuple[str, int]:
         ipaddress.ip_address(host)
     except ValueError:
         if host != "localhost":
-            raise UserError(f"--listen {text!r}: {host!r} is not an IP address; give HOST:PORT "
-                            "such as 127.0.0.1:7370 or 0.0.0.0:7370") from None
+            raise UserError(
+                f"--listen {text!r}: {host!r} is not an IP address; give HOST:PORT "
+                "such as 127.0.0.1:7370 or 0.0.0.0:7370"
+            ) from None
     if not port.isdigit() or not 0 <= int(port) <= 65535:
         raise UserError(f"--listen {text!r}: port must be a number in 0..65535")
     return host, int(port)
@@ -101,19 +161,22 @@ def parse_size(text: str) -> tuple[int, int]:
             return w, h
     except ValueError:
         pass
-    raise UserError(f"--size {text[:40]!r}: give WIDTHxHEIGHT up to {MAX_FRAME_SIDE} pixels per "
-                    "side, e.g. 640x480")
+    raise UserError(
+        f"--size {text[:40]!r}: give WIDTHxHEIGHT up to {MAX_FRAME_SIDE} pixels per side, e.g. 640x480"
+    )
 
 
 def read_psk(path: Path) -> bytes:
     """The key file's key (protocol.auth.load_psk: the client reads key files the same way)."""
     from protocol.auth import load_psk
+
     return load_psk(path)
 
 
 def build_pipeline(args, session_id: bytes, fps: float = 30.0):
     from tracker_server.config import load_config
     from tracker_server.pipeline import Pipeline
+
     config = None
     if args.config is not None:
         try:
@@ -126,14 +189,16 @@ def build_pipeline(args, session_id: bytes, fps: float = 30.0):
         config = _synthetic_config(args)
     else:  # a real performer and no config: learn the bead colour at calibration, as track does
         from tracker_server.config import TrackerConfig
+
         config = TrackerConfig(auto_colour=True)
     return Pipeline(config, session_id=session_id, head_pose=not args.no_head_pose, fps=fps)
 
 
 def _synthetic_config(args):
     """Marker colours of the synthetic scenario, so ``serve`` with no options just works."""
-    from tracker_server.synthetic import performer as synthetic
     from tracker_server.config import TrackerConfig
+    from tracker_server.synthetic import performer as synthetic
+
     scenario = parse_source(args.source).target
     if scenario not in synthetic.SCENARIOS:
         return None  # open_source reports the unknown scenario
@@ -144,6 +209,7 @@ def _synthetic_config(args):
 
 def _replace(cfg, **kw):
     import dataclasses
+
     return dataclasses.replace(cfg, **kw)
 
 
@@ -161,6 +227,7 @@ def run(args) -> int:
         raise UserError(f"--seed must be a non-negative whole number, got {args.seed}")
     psk = read_psk(args.psk_file) if args.psk_file else None
     from tracker_server.daemon.room_publisher import room_from_args
+
     room = room_from_args(args)  # checked before anything is opened
     try:
         spec = parse_source(args.source)
@@ -178,6 +245,7 @@ def build_outputs(args):
     """The avatar-app outputs asked for on the command line, or None; UserError when one is wrong."""
     from interop.blendshapes import ConfigError
     from interop.outputs import outputs_from_args
+
     try:
         return outputs_from_args(args)
     except (ValueError, ConfigError) as e:
@@ -186,9 +254,16 @@ def build_outputs(args):
 
 def _run(args, host, port, psk, spec, outputs, room) -> int:
     from tracker_server.daemon.service import Daemon, new_session_id
-    outputs_named = {k: v for k, v in (("--record", args.record),
-                                       ("--record-video", args.record_video),
-                                       ("--write-config", args.write_config)) if v is not None}
+
+    outputs_named = {
+        k: v
+        for k, v in (
+            ("--record", args.record),
+            ("--record-video", args.record_video),
+            ("--write-config", args.write_config),
+        )
+        if v is not None
+    }
     inputs = {"file source": Path(spec.target)} if spec.kind == "file" else {}
     if args.config is not None:
         inputs["--config"] = Path(args.config)
@@ -196,7 +271,7 @@ def _run(args, host, port, psk, spec, outputs, room) -> int:
         check_distinct(inputs, outputs_named)
         for out in (args.write_config, args.record_video):
             if out is not None:
-                PendingOutput(out)   # a directory, or one that does not exist: said now
+                PendingOutput(out)  # a directory, or one that does not exist: said now
     except ValueError as e:
         raise UserError(str(e)) from None
     session_id = new_session_id()
@@ -204,8 +279,15 @@ def _run(args, host, port, psk, spec, outputs, room) -> int:
     size = parse_size(args.size)
 
     def opener():
-        return open_source(spec, size=size, fps=args.fps, mjpg=not args.no_mjpg,
-                           fast=args.as_fast_as_possible, loop=args.loop, seed=args.seed)
+        return open_source(
+            spec,
+            size=size,
+            fps=args.fps,
+            mjpg=not args.no_mjpg,
+            fast=args.as_fast_as_possible,
+            loop=args.loop,
+            seed=args.seed,
+        )
 
     try:
         source = opener()
@@ -227,11 +309,13 @@ def _run(args, host, port, psk, spec, outputs, room) -> int:
                 log.info("--record: %s", pending.note)
         except (ValueError, OSError) as e:
             source.close()
-            raise UserError(f"--record {args.record}: cannot write it "
-                            f"({getattr(e, 'strerror', None) or e})") from None
+            raise UserError(
+                f"--record {args.record}: cannot write it ({getattr(e, 'strerror', None) or e})"
+            ) from None
     video = None
     if args.record_video is not None:
         from tracker_server.capture.recorder import VideoRecorder
+
         try:
             video = VideoRecorder(args.record_video, source.fps or args.fps)
         except (ValueError, OSError) as e:
@@ -239,17 +323,28 @@ def _run(args, host, port, psk, spec, outputs, room) -> int:
             if record is not None and pending is not None:  # no half-made recording left
                 record.close()
                 pending.discard()
-            raise UserError(f"--record-video {args.record_video}: cannot write it "
-                            f"({getattr(e, 'strerror', None) or e})") from None
+            raise UserError(
+                f"--record-video {args.record_video}: cannot write it ({getattr(e, 'strerror', None) or e})"
+            ) from None
     capture = CaptureThread(source, opener, clock=clock)
-    daemon = Daemon(capture, pipeline, session_id=session_id, host=host, port=port, psk=psk,
-                    limits=Limits(max_clients=args.max_clients,
-                                  max_pending=max(64, args.max_clients)), record=record,
-                    record_name=str(args.record or ""), record_pending=pending,
-                    send_delay_ms=args.send_delay, outputs=outputs,
-                    recalibrate_countdown_s=args.recalibrate_countdown,
-                    write_config=args.write_config, video_recorder=video,
-                    room=room(session_id, psk) if room is not None else None)
+    daemon = Daemon(
+        capture,
+        pipeline,
+        session_id=session_id,
+        host=host,
+        port=port,
+        psk=psk,
+        limits=Limits(max_clients=args.max_clients, max_pending=max(64, args.max_clients)),
+        record=record,
+        record_name=str(args.record or ""),
+        record_pending=pending,
+        send_delay_ms=args.send_delay,
+        outputs=outputs,
+        recalibrate_countdown_s=args.recalibrate_countdown,
+        write_config=args.write_config,
+        video_recorder=video,
+        room=room(session_id, psk) if room is not None else None,
+    )
     # Short GIL slices: the loop thread sends frames while the tracker thread computes.
     sys.setswitchinterval(0.0005)
     return run_loop(serve(daemon))
@@ -281,6 +376,7 @@ async def serve(daemon: Daemon, stop: asyncio.Event | None = None) -> int:
     room = daemon.room
     if room is not None:  # connect first: a broker that cannot be used is a start-up error
         from tracker_server.daemon.room_publisher import PublishError
+
         try:
             await asyncio.to_thread(room.start)
         except PublishError as e:
@@ -295,10 +391,14 @@ async def serve(daemon: Daemon, stop: asyncio.Event | None = None) -> int:
         if room is not None:
             room.close()
         import errno
-        hint = ("is another daemon running? choose another --listen port"
-                if e.errno == errno.EADDRINUSE else
-                "that address is not one of this machine's; give one it has (ip addr shows them)"
-                if e.errno == errno.EADDRNOTAVAIL else "check the --listen address")
+
+        hint = (
+            "is another daemon running? choose another --listen port"
+            if e.errno == errno.EADDRINUSE
+            else "that address is not one of this machine's; give one it has (ip addr shows them)"
+            if e.errno == errno.EADDRNOTAVAIL
+            else "check the --listen address"
+        )
         raise UserError(f"cannot listen on {daemon.host}:{daemon.port}: {e.strerror}; {hint}") from None
     daemon.recorder.commit()  # the open file keeps recording under its real name
     if daemon.outputs is not None:
@@ -317,8 +417,7 @@ async def serve(daemon: Daemon, stop: asyncio.Event | None = None) -> int:
     return 0
 
 
-def install_stop_signals(loop: asyncio.AbstractEventLoop,
-                         stop: Callable[[], object]) -> Callable[[], None]:
+def install_stop_signals(loop: asyncio.AbstractEventLoop, stop: Callable[[], object]) -> Callable[[], None]:
     """Call ``stop`` on SIGINT/SIGTERM (Ctrl+C on Windows); returns a function that undoes it.
 
     Unix loops take signal handlers; Windows loops do not (NotImplementedError),
@@ -338,9 +437,9 @@ def install_stop_signals(loop: asyncio.AbstractEventLoop,
             loop.add_signal_handler(sig, stop)
             undo.append(forget(sig))
             continue
-        except NotImplementedError:   # (a RuntimeError subclass, so first) Windows loops
+        except NotImplementedError:  # (a RuntimeError subclass, so first) Windows loops
             pass
-        except RuntimeError:   # not the main thread
+        except RuntimeError:  # not the main thread
             continue
         try:
             old = signal.signal(sig, lambda *_: loop.call_soon_threadsafe(stop))
@@ -353,6 +452,7 @@ def install_stop_signals(loop: asyncio.AbstractEventLoop,
             # the loop twice a second.
             def tick() -> None:
                 handle[0] = loop.call_later(0.5, tick)
+
             handle = [loop.call_later(0.5, tick)]
             undo.append(lambda: handle[0].cancel())
 
@@ -362,4 +462,5 @@ def install_stop_signals(loop: asyncio.AbstractEventLoop,
                 u()
             except (NotImplementedError, RuntimeError, ValueError):
                 pass
+
     return restore

@@ -25,13 +25,12 @@ from pathlib import Path
 import cv2
 
 from protocol.fap import fap_writer_for
-
-from tracker_server.cli import UserError
 from tracker_server.capture.sources import MAX_FRAME_SIDE, SourceError, check_frame_size
+from tracker_server.cli import UserError
+from tracker_server.cli.tracker_view import draw_tracker_view
+from tracker_server.config import ConfigError, TrackerConfig, load_config
 from tracker_server.safe_output import PendingOutput, check_distinct
 from tracker_server.vision.waiting import Notice
-from tracker_server.config import ConfigError, TrackerConfig, load_config
-from tracker_server.cli.tracker_view import draw_tracker_view
 
 log = logging.getLogger(__name__)
 
@@ -39,12 +38,22 @@ log = logging.getLogger(__name__)
 def add_arguments(p) -> None:
     p.add_argument("video", help="video file to track (any format OpenCV reads)")
     p.add_argument("--jsonl", metavar="OUT.jsonl", help="where to write one JSON object per frame")
-    p.add_argument("--fap", metavar="OUT.fap", help="also (or instead) write an MPEG-4 FAP file "
-                   "(docs/interop.md); one FAP frame per video frame")
-    p.add_argument("--config", metavar="FILE.toml", help="bead colour and tracker options (default: "
-                   "green beads, colour learned at calibration if they do not fit)")
-    p.add_argument("--debug-video", metavar="OUT.avi", help="also write an annotated video "
-                   "(search regions, markers, labels, dropped frames)")
+    p.add_argument(
+        "--fap",
+        metavar="OUT.fap",
+        help="also (or instead) write an MPEG-4 FAP file (docs/interop.md); one FAP frame per video frame",
+    )
+    p.add_argument(
+        "--config",
+        metavar="FILE.toml",
+        help="bead colour and tracker options (default: "
+        "green beads, colour learned at calibration if they do not fit)",
+    )
+    p.add_argument(
+        "--debug-video",
+        metavar="OUT.avi",
+        help="also write an annotated video (search regions, markers, labels, dropped frames)",
+    )
     p.add_argument("--progress", action="store_true", help="report progress on stderr even for short videos")
     p.add_argument("--max-frames", type=_positive_int, default=None, metavar="N", help="stop after N frames")
 
@@ -80,9 +89,16 @@ def record(result) -> dict:
         "markers": [_point(p) for p in result.markers],
         "predicted": [bool(b) for b in result.predicted],
         "params": params,
-        "head_pose": None if pose is None else {
-            "yaw": round(pose.yaw, 3), "pitch": round(pose.pitch, 3), "roll": round(pose.roll, 3),
-            "x": round(pose.x, 2), "y": round(pose.y, 2), "scale": round(pose.scale, 5)},
+        "head_pose": None
+        if pose is None
+        else {
+            "yaw": round(pose.yaw, 3),
+            "pitch": round(pose.pitch, 3),
+            "roll": round(pose.roll, 3),
+            "x": round(pose.x, 2),
+            "y": round(pose.y, 2),
+            "scale": round(pose.scale, 5),
+        },
     }
 
 
@@ -121,8 +137,11 @@ def run(args) -> int:
     if not cap.isOpened():
         raise UserError(f"{video}: cannot open as a video (unknown format or codec)")
     try:
-        check_frame_size(int(cap.get(cv2.CAP_PROP_FRAME_WIDTH) or 0),
-                         int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT) or 0), str(video))
+        check_frame_size(
+            int(cap.get(cv2.CAP_PROP_FRAME_WIDTH) or 0),
+            int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT) or 0),
+            str(video),
+        )
     except SourceError as e:
         cap.release()
         raise UserError(str(e)) from None
@@ -134,8 +153,10 @@ def run(args) -> int:
     except OSError as e:  # a full disk or a vanished directory while writing
         for p in pending.values():
             p.discard()
-        raise UserError(f"cannot write the output ({e.strerror or e}); nothing was replaced, "
-                        "free some space or choose another place") from None
+        raise UserError(
+            f"cannot write the output ({e.strerror or e}); nothing was replaced, "
+            "free some space or choose another place"
+        ) from None
     except BaseException:
         for p in pending.values():
             p.discard()
@@ -166,8 +187,10 @@ def _track(args, video, cap, config, fps, total, pending) -> int:
             if n == 0 and (frame is None or frame.ndim != 3):
                 raise UserError(f"{video}: frames are not 3-channel colour images")
             if frame.shape[0] > MAX_FRAME_SIDE or frame.shape[1] > MAX_FRAME_SIDE:
-                raise UserError(f"{video}: frame {n} is {frame.shape[1]}x{frame.shape[0]}, more "
-                                f"than {MAX_FRAME_SIDE} pixels per side")
+                raise UserError(
+                    f"{video}: frame {n} is {frame.shape[1]}x{frame.shape[0]}, more "
+                    f"than {MAX_FRAME_SIDE} pixels per side"
+                )
             t_us = round(n * 1e6 / fps)
             result = pipeline.process(frame, t_us)
             if out is not None:
@@ -177,24 +200,29 @@ def _track(args, video, cap, config, fps, total, pending) -> int:
             counts[result.status] = counts.get(result.status, 0) + 1
             if pipeline.learned_bounds is not None and not learned_reported:
                 b = pipeline.learned_bounds
-                print(f"learned bead colour; keep it in your config:\n  [markers]\n"
-                      f"  hsv_low = {list(b.low)}\n  hsv_high = {list(b.high)}", file=sys.stderr)
+                print(
+                    f"learned bead colour; keep it in your config:\n  [markers]\n"
+                    f"  hsv_low = {list(b.low)}\n  hsv_high = {list(b.high)}",
+                    file=sys.stderr,
+                )
                 learned_reported = True
             if result.status == "calibrated":
                 log.info("frame %d: calibrated (epoch %d)", result.index, pipeline.epoch)
                 waiting.reset()
             elif result.status == "searching" and result.reason.startswith("looking for"):
-                line = waiting.update(result.reason, n / fps)   # video time: same lines every run
+                line = waiting.update(result.reason, n / fps)  # video time: same lines every run
                 if line:
                     print(f"track: frame {n}: {line}", file=sys.stderr)
             if args.debug_video:
                 if writer is None:
                     h, w = frame.shape[:2]
-                    writer = cv2.VideoWriter(str(pending["--debug-video"].temp),
-                                             cv2.VideoWriter_fourcc(*"FFV1"), fps, (w, h))
+                    writer = cv2.VideoWriter(
+                        str(pending["--debug-video"].temp), cv2.VideoWriter_fourcc(*"FFV1"), fps, (w, h)
+                    )
                     if not writer.isOpened():
-                        raise UserError(f"{args.debug_video}: cannot write a video there "
-                                        "(give it an .avi name)")
+                        raise UserError(
+                            f"{args.debug_video}: cannot write a video there (give it an .avi name)"
+                        )
                 writer.write(draw_tracker_view(frame, result, frame_number=True))
             n += 1
             now = time.monotonic()
@@ -218,8 +246,10 @@ def _track(args, video, cap, config, fps, total, pending) -> int:
         p.commit()
     if pipeline.calibration is None:
         last = "never calibrated"
-        print(f"track: warning: {last}; is the bead colour right? (--config, see docs/tracker.md)",
-              file=sys.stderr)
+        print(
+            f"track: warning: {last}; is the bead colour right? (--config, see docs/tracker.md)",
+            file=sys.stderr,
+        )
     summary = ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
     dest = " and ".join(str(d) for d in (args.jsonl, args.fap) if d)
     print(f"track: {n} frames ({summary}) -> {dest}", file=sys.stderr)

@@ -38,14 +38,15 @@ def _panel(img, lines, top: bool, colour, scale: float):
     step = th + base + 4
     band = step * len(lines) + 6
     y0 = 0 if top else h - band
-    roi = img[y0:y0 + band]
+    roi = img[y0 : y0 + band]
     roi[:] = (roi * 0.35).astype(np.uint8)
     for k, line in enumerate(lines):
         cv2.putText(img, line, (6, y0 + 4 + th + k * step), FONT, scale, colour, 1, cv2.LINE_AA)
 
 
-def draw_tracker_view(image, result, *, countdown: str = "", keys: str = "",
-                      frame_number: bool = False) -> np.ndarray:
+def draw_tracker_view(
+    image, result, *, countdown: str = "", keys: str = "", frame_number: bool = False
+) -> np.ndarray:
     """A copy of ``image`` showing what the tracker made of it.
 
     Parameters
@@ -81,13 +82,12 @@ def draw_tracker_view(image, result, *, countdown: str = "", keys: str = "",
         colour = PREDICTED_BGR if pred else FOUND_BGR
         r = ring + (2 if i in REFERENCE else 0)
         cv2.circle(out, c, r, colour, 1 if pred else 2, cv2.LINE_AA)
-        cv2.putText(out, str(i), (c[0] + r + 1, c[1] - r), FONT, scale * 0.8, colour, 1,
-                    cv2.LINE_AA)
+        cv2.putText(out, str(i), (c[0] + r + 1, c[1] - r), FONT, scale * 0.8, colour, 1, cv2.LINE_AA)
     state = STATE_WORDS.get(result.status, result.status)
     head = f"{result.index} " if frame_number else ""
     reason = result.reason
     if reason.startswith("calibration: "):
-        reason = reason[len("calibration: "):]
+        reason = reason[len("calibration: ") :]
     text = f"{head}{state}" + (f": {reason}" if reason else "")
     width_chars = max(30, int(w / (scale * 19)))
     lines = textwrap.wrap(text, width_chars)[:3]

@@ -33,9 +33,9 @@ if TYPE_CHECKING:
     from interop.outputs import OutputSet
     from tracker_server.daemon.room_publisher import RoomPublisher
 
-log = logging.getLogger("tracker_server.daemon.service")   # one log name for the daemon
+log = logging.getLogger("tracker_server.daemon.service")  # one log name for the daemon
 
-WINDOW = 1024   # frames kept for the send latency/jitter percentiles in the status
+WINDOW = 1024  # frames kept for the send latency/jitter percentiles in the status
 
 
 class FanOut:
@@ -55,8 +55,15 @@ class FanOut:
         Gets every calibration and frame (``serve --publish``).
     """
 
-    def __init__(self, session_id: bytes, psk: bytes | None, limits: Limits, *,
-                 outputs: OutputSet | None = None, room: RoomPublisher | None = None):
+    def __init__(
+        self,
+        session_id: bytes,
+        psk: bytes | None,
+        limits: Limits,
+        *,
+        outputs: OutputSet | None = None,
+        room: RoomPublisher | None = None,
+    ):
         self.sender = FrameSender(session_id, psk)
         self.limits = limits
         self.outputs = outputs
@@ -67,7 +74,7 @@ class FanOut:
         self._fanout: tuple[tuple[ClientConnection, tuple[str, int]], ...] = ()
         self._udp: FrameSocket | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
-        self.latency: collections.deque[int] = collections.deque(maxlen=WINDOW)   # ns, to last
+        self.latency: collections.deque[int] = collections.deque(maxlen=WINDOW)  # ns, to last
         self.first_latency: collections.deque[int] = collections.deque(maxlen=WINDOW)  # to first
 
     # ------------------------------------------------------------------ lifecycle (loop)
@@ -113,18 +120,25 @@ class FanOut:
         pending = sum(1 for c in self.connections if not c.session.established)
         established = len(self.connections) - pending
         if established >= self.limits.max_clients or pending >= self.limits.max_pending:
-            conn.reject(ErrorCode.TOO_MANY_CLIENTS,
-                        f"too many clients: the daemon serves at most {self.limits.max_clients} "
-                        "(tracker-server serve --max-clients N)", "too_many_clients")
+            conn.reject(
+                ErrorCode.TOO_MANY_CLIENTS,
+                f"too many clients: the daemon serves at most {self.limits.max_clients} "
+                "(tracker-server serve --max-clients N)",
+                "too_many_clients",
+            )
             return False
         self.connections.add(conn)
         return True
 
     def established(self, conn: ClientConnection, calibration: CalibrationPacket | None) -> None:
         """The handshake completed: log it and give the client the current calibration."""
-        conn.log(logging.INFO, "client %s:%d connected (%s, protocol v%d)", *conn.peer,
-                 shorten(conn.session.client_software or "unknown software", 64),
-                 conn.session.version)
+        conn.log(
+            logging.INFO,
+            "client %s:%d connected (%s, protocol v%d)",
+            *conn.peer,
+            shorten(conn.session.client_software or "unknown software", 64),
+            conn.session.version,
+        )
         if calibration is not None:
             conn.send(calibration)
 
@@ -134,8 +148,7 @@ class FanOut:
             return False
         addr = (conn.peer[0], udp_port)
         if self._targets.get(conn) != addr:
-            conn.log(logging.INFO, "client %s:%d subscribed: frames to udp %s:%d", *conn.peer,
-                     *addr)
+            conn.log(logging.INFO, "client %s:%d subscribed: frames to udp %s:%d", *conn.peer, *addr)
         self._targets[conn] = addr
         self._fanout = tuple(self._targets.items())
         return True
@@ -152,8 +165,7 @@ class FanOut:
         if conn in self.connections:
             self.connections.discard(conn)
             if conn.session.established:
-                conn.log(logging.INFO, "client %s:%d gone (%s)", *conn.peer,
-                         shorten(conn.close_reason, 200))
+                conn.log(logging.INFO, "client %s:%d gone (%s)", *conn.peer, shorten(conn.close_reason, 200))
 
     def push(self, message: Any) -> None:
         """Send one message (calibration, status) to every established client."""
@@ -184,8 +196,9 @@ class FanOut:
         except RuntimeError:  # loop closed: shutting down
             pass
 
-    def send(self, frame: CapturedFrame, packet: FramePacket,
-             calibration: CalibrationPacket) -> OutgoingFrame:
+    def send(
+        self, frame: CapturedFrame, packet: FramePacket, calibration: CalibrationPacket
+    ) -> OutgoingFrame:
         """Number ``packet``, send it to every subscriber, the room and the outputs.
 
         Returns the numbered frame (the recording takes its stream bytes).
@@ -200,7 +213,7 @@ class FanOut:
         if udp is not None:
             for conn, addr in self._fanout:
                 data = out.for_connection(conn.signer)
-                if data is None:   # keyed, and this connection has no key yet
+                if data is None:  # keyed, and this connection has no key yet
                     continue
                 udp.sendto(data, addr)
                 if first is None:
@@ -213,6 +226,6 @@ class FanOut:
             # The recording and the room carry the frame signed with the stream key of
             # this session: any holder of the key verifies it, whoever passed it on.
             self.room.publish_frame(out.index, out.for_stream())
-        if self.outputs is not None:   # queues the frame for the avatar-app outputs' threads
+        if self.outputs is not None:  # queues the frame for the avatar-app outputs' threads
             self.outputs.offer(packet, frame.t_us, calibration)
         return out

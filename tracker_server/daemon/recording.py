@@ -29,9 +29,9 @@ if TYPE_CHECKING:
     from tracker_server.capture.recorder import VideoRecorder
     from tracker_server.safe_output import PendingOutput
 
-log = logging.getLogger("tracker_server.daemon.service")   # one log name for the daemon
+log = logging.getLogger("tracker_server.daemon.service")  # one log name for the daemon
 
-FLUSH_INTERVAL_S = 1.0   # the stream file is flushed about this often
+FLUSH_INTERVAL_S = 1.0  # the stream file is flushed about this often
 
 
 class Recorder:
@@ -53,18 +53,23 @@ class Recorder:
         Where to save the bead colour and settings at each calibration (``serve --write-config``).
     """
 
-    def __init__(self, clock: FrameClock, *, record: BinaryIO | None = None,
-                 record_name: str = "", pending: PendingOutput | None = None,
-                 video: VideoRecorder | None = None,
-                 write_config: str | os.PathLike[str] | None = None):
+    def __init__(
+        self,
+        clock: FrameClock,
+        *,
+        record: BinaryIO | None = None,
+        record_name: str = "",
+        pending: PendingOutput | None = None,
+        video: VideoRecorder | None = None,
+        write_config: str | os.PathLike[str] | None = None,
+    ):
         self.clock = clock
         self.name = record_name
         self.video = video
         self.write_config = write_config
         self._file = record
         self._pending = pending
-        self._writer = (protocol.StreamWriter(record, flush_each=False) if record is not None
-                        else None)
+        self._writer = protocol.StreamWriter(record, flush_each=False) if record is not None else None
         self._last_flush = time.monotonic()
         self._closed = False
 
@@ -118,13 +123,18 @@ class Recorder:
     def _write_config(self, cal: CalibrationPacket, pipeline: object) -> None:
         """Keep the settings and the bead colour this calibration used."""
         from tracker_server.config import TrackerConfig, save_config
+
         config = getattr(pipeline, "config", None)
         if not isinstance(config, TrackerConfig):
             return
         try:
-            save_config(self.write_config, config, getattr(pipeline, "bounds", None),
-                        note=f"written by tracker-server serve at calibration (epoch "
-                             f"{cal.epoch}); use it with --config")
+            save_config(
+                self.write_config,
+                config,
+                getattr(pipeline, "bounds", None),
+                note=f"written by tracker-server serve at calibration (epoch "
+                f"{cal.epoch}); use it with --config",
+            )
         except OSError as e:  # the daemon goes on; the user learns why the file is missing
             log.warning("--write-config %s: cannot write it (%s)", self.write_config, e.strerror)
             return
@@ -152,8 +162,7 @@ class Recorder:
             try:
                 self._writer.flush()
                 self._file.close()
-                log.info("recording %s closed: %d packets", self.name or "stream",
-                         self._writer.records)
+                log.info("recording %s closed: %d packets", self.name or "stream", self._writer.records)
                 self._writer = None
             except OSError as e:
                 self._failed(e)

@@ -59,9 +59,18 @@ class RoomPublisher:
         Extra ``nats.connect`` arguments (credentials).
     """
 
-    def __init__(self, url, room: str, performer: str, *, session_id: bytes,
-                 psk: bytes | None = None, connect_options: dict | None = None,
-                 connect_timeout: float = 5.0, reconnect_wait: float = 0.5):
+    def __init__(
+        self,
+        url,
+        room: str,
+        performer: str,
+        *,
+        session_id: bytes,
+        psk: bytes | None = None,
+        connect_options: dict | None = None,
+        connect_timeout: float = 5.0,
+        reconnect_wait: float = 0.5,
+    ):
         self.url, self.room, self.performer = url, room, performer
         self.session_id = session_id
         self.frame_key = derive_stream_key(psk, session_id) if psk is not None else None
@@ -75,7 +84,7 @@ class RoomPublisher:
         self._nc: Client | None = None
         self._thread: threading.Thread | None = None
         self._calibration: bytes = b""
-        self._next_index = 0          # loop side: the index of the next frame handed to nats-py
+        self._next_index = 0  # loop side: the index of the next frame handed to nats-py
         self.published = 0
         self.dropped_disconnected = 0
         self.publish_errors = 0
@@ -113,11 +122,18 @@ class RoomPublisher:
         ready.wait()
         if failure:
             self._thread.join(1.0)
-            raise PublishError(f"cannot publish to {self.url.server}: "
-                               f"{rooms.describe_connect_error(failure[0])}; is a NATS server "
-                               "running there, and are the credentials right?")
-        log.info("publishing room %s performer %s to %s (subject %s)", self.room, self.performer,
-                 self.url.server, self.frame_subject)
+            raise PublishError(
+                f"cannot publish to {self.url.server}: "
+                f"{rooms.describe_connect_error(failure[0])}; is a NATS server "
+                "running there, and are the credentials right?"
+            )
+        log.info(
+            "publishing room %s performer %s to %s (subject %s)",
+            self.room,
+            self.performer,
+            self.url.server,
+            self.frame_subject,
+        )
 
     def close(self) -> None:
         if self._thread is None or not self._thread.is_alive():
@@ -129,8 +145,11 @@ class RoomPublisher:
             pass
         self._loop.call_soon_threadsafe(self._loop.stop)
         self._thread.join(3.0)
-        log.info("room publisher closed: %d frames published, %d dropped while disconnected",
-                 self.published, self.dropped_disconnected)
+        log.info(
+            "room publisher closed: %d frames published, %d dropped while disconnected",
+            self.published,
+            self.dropped_disconnected,
+        )
 
     # ------------------------------------------------------------------ tracker thread side
 
@@ -149,11 +168,17 @@ class RoomPublisher:
             pass
 
     def status(self) -> dict:
-        return {"server": self.url.server, "room": self.room, "performer": self.performer,
-                "connected": self.connected, "published": self.published,
-                "dropped_disconnected": self.dropped_disconnected,
-                "publish_errors": self.publish_errors, "requests": self.requests_answered,
-                "reconnects": self.reconnects}
+        return {
+            "server": self.url.server,
+            "room": self.room,
+            "performer": self.performer,
+            "connected": self.connected,
+            "published": self.published,
+            "dropped_disconnected": self.dropped_disconnected,
+            "publish_errors": self.publish_errors,
+            "requests": self.requests_answered,
+            "reconnects": self.reconnects,
+        }
 
     # ------------------------------------------------------------------ loop side
 
@@ -172,27 +197,36 @@ class RoomPublisher:
         async def on_disconnect():
             if self.connected and not self._closing:
                 self.disconnects += 1
-                log.warning("lost the broker %s; frames are dropped until it is back "
-                            "(reconnecting)", self.url.server)
+                log.warning(
+                    "lost the broker %s; frames are dropped until it is back (reconnecting)", self.url.server
+                )
             self.connected = False
 
         async def on_reconnect():
             self.connected = True
             self.reconnects += 1
             at = self._nc.connected_url if self._nc is not None else None
-            log.info("broker %s is back: publishing again", at.netloc.rsplit("@", 1)[-1]
-                     if at else self.url.server)
+            log.info(
+                "broker %s is back: publishing again", at.netloc.rsplit("@", 1)[-1] if at else self.url.server
+            )
 
         # Two attempts first (nats-py would retry a refused login for ever), then reconnect
         # for ever once the show is on.
         try:
             nc = self._nc = await nats.connect(
-                servers=[self.url.server], name=f"facecast {self.room}/{self.performer}",
-                connect_timeout=self.connect_timeout, allow_reconnect=True,
-                max_reconnect_attempts=1, reconnect_time_wait=self.reconnect_wait,
-                error_cb=on_error, disconnected_cb=on_disconnect, reconnected_cb=on_reconnect,
+                servers=[self.url.server],
+                name=f"facecast {self.room}/{self.performer}",
+                connect_timeout=self.connect_timeout,
+                allow_reconnect=True,
+                max_reconnect_attempts=1,
+                reconnect_time_wait=self.reconnect_wait,
+                error_cb=on_error,
+                disconnected_cb=on_disconnect,
+                reconnected_cb=on_reconnect,
                 # A frame that cannot go now is dropped, not buffered behind the outage.
-                pending_size=256 * 1024, **self.options)
+                pending_size=256 * 1024,
+                **self.options,
+            )
         except nats.errors.NoServersError:
             raise self._last_error or ConnectionRefusedError("no broker answered") from None
         nc.options["max_reconnect_attempts"] = -1
@@ -239,8 +273,12 @@ class RoomPublisher:
         if not task.cancelled() and task.exception() is not None:
             self.publish_errors += 1
             if self.publish_errors == 1 or self.publish_errors % 1000 == 0:
-                log.warning("publish to %s failed (%d so far): %s", self.url.server,
-                            self.publish_errors, rooms.describe_connect_error(task.exception()))
+                log.warning(
+                    "publish to %s failed (%d so far): %s",
+                    self.url.server,
+                    self.publish_errors,
+                    rooms.describe_connect_error(task.exception()),
+                )
 
     async def _on_request(self, msg) -> None:
         nc = self._nc
@@ -267,25 +305,36 @@ class RoomPublisher:
 
 # ---------------------------------------------------------------------------- command line
 
+
 def add_room_arguments(p) -> None:
     g = p.add_argument_group("rooms: publish through a NATS broker (docs/scale.md)")
-    g.add_argument("--publish", metavar="nats://HOST:4222",
-                   help="also publish every frame and calibration to this NATS broker")
+    g.add_argument(
+        "--publish",
+        metavar="nats://HOST:4222",
+        help="also publish every frame and calibration to this NATS broker",
+    )
     g.add_argument("--room", metavar="NAME", help="room to publish into (with --publish)")
-    g.add_argument("--performer", metavar="NAME",
-                   help="this performer's name in the room (default: this machine's name)")
+    g.add_argument(
+        "--performer", metavar="NAME", help="this performer's name in the room (default: this machine's name)"
+    )
     rooms.add_nats_arguments(p)
 
 
 def room_from_args(args):
     """Check the room options; returns ``make(session_id, psk) -> RoomPublisher`` or None."""
     from tracker_server.cli import UserError
+
     publish = getattr(args, "publish", None)
-    creds = [o for o in ("nats_user", "nats_password_file", "nats_token_file", "nats_creds",
-                         "nats_nkey") if getattr(args, o, None)]
+    creds = [
+        o
+        for o in ("nats_user", "nats_password_file", "nats_token_file", "nats_creds", "nats_nkey")
+        if getattr(args, o, None)
+    ]
     if publish is None:
-        for opt, val in (("--room", getattr(args, "room", None)),
-                         ("--performer", getattr(args, "performer", None))):
+        for opt, val in (
+            ("--room", getattr(args, "room", None)),
+            ("--performer", getattr(args, "performer", None)),
+        ):
             if val is not None:
                 raise UserError(f"{opt} needs --publish nats://HOST:4222 (the broker to publish to)")
         if creds:
@@ -294,8 +343,10 @@ def room_from_args(args):
     try:
         url = rooms.parse_server_url(publish, "--publish")
         if args.room is None:
-            raise rooms.RoomError("--publish needs --room NAME: the room viewers connect to "
-                                  "(animation-client --connect nats://HOST:4222/NAME)")
+            raise rooms.RoomError(
+                "--publish needs --room NAME: the room viewers connect to "
+                "(animation-client --connect nats://HOST:4222/NAME)"
+            )
         room = rooms.check_name("room", args.room)
         performer = rooms.check_name("performer", args.performer or default_performer())
         options = rooms.connect_options(url, args)
@@ -303,6 +354,6 @@ def room_from_args(args):
         raise UserError(str(e)) from None
 
     def make(session_id: bytes, psk: bytes | None) -> RoomPublisher:
-        return RoomPublisher(url, room, performer, session_id=session_id, psk=psk,
-                             connect_options=options)
+        return RoomPublisher(url, room, performer, session_id=session_id, psk=psk, connect_options=options)
+
     return make

@@ -111,14 +111,26 @@ class Daemon:
         the caller.
     """
 
-    def __init__(self, capture: CaptureThread, pipeline: Tracker, *, session_id: bytes,
-                 host: str = "127.0.0.1", port: int = 0, psk: bytes | None = None,
-                 limits: Limits | None = None, record: BinaryIO | None = None,
-                 record_name: str = "", record_pending: PendingOutput | None = None,
-                 send_delay_ms: float = 0.0, outputs: OutputSet | None = None,
-                 recalibrate_countdown_s: float = 0.0,
-                 write_config: str | os.PathLike[str] | None = None,
-                 video_recorder: VideoRecorder | None = None, room: RoomPublisher | None = None):
+    def __init__(
+        self,
+        capture: CaptureThread,
+        pipeline: Tracker,
+        *,
+        session_id: bytes,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        psk: bytes | None = None,
+        limits: Limits | None = None,
+        record: BinaryIO | None = None,
+        record_name: str = "",
+        record_pending: PendingOutput | None = None,
+        send_delay_ms: float = 0.0,
+        outputs: OutputSet | None = None,
+        recalibrate_countdown_s: float = 0.0,
+        write_config: str | os.PathLike[str] | None = None,
+        video_recorder: VideoRecorder | None = None,
+        room: RoomPublisher | None = None,
+    ):
         if len(session_id) != 8:
             raise ValueError("session_id must be 8 bytes")
         self.session_id = session_id
@@ -126,18 +138,32 @@ class Daemon:
         self.psk = psk
         self.limits = limits = limits or Limits()
         self.software = f"{TRACKER_NAME} {__version__}"
-        self.peer_log = PeerLog(logging.getLogger("tracker_server.session"),
-                                limits.log_lines_per_peer, limits.log_window,
-                                clock=time.monotonic)
+        self.peer_log = PeerLog(
+            logging.getLogger("tracker_server.session"),
+            limits.log_lines_per_peer,
+            limits.log_window,
+            clock=time.monotonic,
+        )
         self.state = "starting"
-        self.source = SourceLoop(capture, pipeline, self, send_delay_ms=send_delay_ms,
-                                 recalibrate_countdown_s=recalibrate_countdown_s)
+        self.source = SourceLoop(
+            capture,
+            pipeline,
+            self,
+            send_delay_ms=send_delay_ms,
+            recalibrate_countdown_s=recalibrate_countdown_s,
+        )
         self.fan_out = FanOut(session_id, psk, limits, outputs=outputs, room=room)
-        self.recorder = Recorder(capture.clock, record=record, record_name=record_name,
-                                 pending=record_pending, video=video_recorder,
-                                 write_config=write_config)
-        self._status = DaemonStatus(self.source, self.fan_out, self.recorder,
-                                    session_id=session_id, auth=psk is not None)
+        self.recorder = Recorder(
+            capture.clock,
+            record=record,
+            record_name=record_name,
+            pending=record_pending,
+            video=video_recorder,
+            write_config=write_config,
+        )
+        self._status = DaemonStatus(
+            self.source, self.fan_out, self.recorder, session_id=session_id, auth=psk is not None
+        )
         self._loop: asyncio.AbstractEventLoop | None = None
         self._server: asyncio.Server | None = None
         self._ended: asyncio.Event | None = None
@@ -210,14 +236,21 @@ class Daemon:
         self._ended = asyncio.Event()
         self.fan_out.start(loop, self.host)
         self._server = await loop.create_server(
-            lambda: ClientConnection(self), sock=_listen_socket(self.host, self.port),
-            backlog=128)
+            lambda: ClientConnection(self), sock=_listen_socket(self.host, self.port), backlog=128
+        )
         self.port = self._server.sockets[0].getsockname()[1]
         self.state = self.source.capture.state
         self.source.start(loop, self._on_capture_state)
-        log.info("daemon listening tcp=%s:%d udp=%s:%d source=%s auth=%s session=%s max_clients=%d",
-                 self.host, self.port, *self.fan_out.udp_address, self.source.capture.description,
-                 "psk" if self.psk else "off", self.session_id.hex(), self.limits.max_clients)
+        log.info(
+            "daemon listening tcp=%s:%d udp=%s:%d source=%s auth=%s session=%s max_clients=%d",
+            self.host,
+            self.port,
+            *self.fan_out.udp_address,
+            self.source.capture.description,
+            "psk" if self.psk else "off",
+            self.session_id.hex(),
+            self.limits.max_clients,
+        )
 
     @property
     def tcp_address(self) -> tuple[str, int]:
@@ -288,8 +321,9 @@ class Daemon:
         if self.recorder.recording:
             self.recorder.on_frame(out.for_stream())
 
-    def _on_result(self, frame: CapturedFrame | None, result: TrackResult | None,
-                   err: Exception | None, dt_ns: int) -> None:
+    def _on_result(
+        self, frame: CapturedFrame | None, result: TrackResult | None, err: Exception | None, dt_ns: int
+    ) -> None:
         self.source.on_result(frame, result, err, dt_ns)
 
     # ------------------------------------------------------------------ hub (session_server.Hub)

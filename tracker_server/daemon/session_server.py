@@ -29,25 +29,32 @@ from typing import Protocol
 
 import protocol
 from protocol import frame_message
+from protocol.connection import (
+    Close,
+    Established,
+    RecalibrationRequested,
+    Send,
+    ServerSession,
+    StatusRequested,
+    SubscribeTo,
+    UnsubscribeAll,
+)
 from protocol.errors import shorten
-
-from protocol.connection import (Close, Established, RecalibrationRequested, Send, ServerSession,
-                            StatusRequested, SubscribeTo, UnsubscribeAll)
 
 log = logging.getLogger("tracker_server.session")
 
 
 @dataclass(frozen=True)
 class Limits:
-    max_clients: int = 32            # established sessions
-    max_pending: int = 64            # connections still in their handshake
-    handshake_timeout: float = 5.0   # seconds from accept to a completed handshake
-    message_timeout: float = 10.0    # seconds to finish a message once its first byte arrived
-    write_buffer_limit: int = 256 * 1024   # bytes queued for a peer that is not reading
+    max_clients: int = 32  # established sessions
+    max_pending: int = 64  # connections still in their handshake
+    handshake_timeout: float = 5.0  # seconds from accept to a completed handshake
+    message_timeout: float = 10.0  # seconds to finish a message once its first byte arrived
+    write_buffer_limit: int = 256 * 1024  # bytes queued for a peer that is not reading
     max_messages_per_second: int = 100
     max_reads_per_second: int = 1000  # reads carrying no whole message cost too
-    close_grace: float = 2.0         # seconds a closing connection may take to flush
-    log_lines_per_peer: int = 10     # log lines about one peer address per log_window
+    close_grace: float = 2.0  # seconds a closing connection may take to flush
+    log_lines_per_peer: int = 10  # log lines about one peer address per log_window
     log_window: float = 60.0
 
 
@@ -63,7 +70,7 @@ class PeerLog:
     def __init__(self, logger: logging.Logger, limit: int, window: float, clock=None):
         self.logger, self.limit, self.window = logger, limit, window
         self.clock = clock or (lambda: asyncio.get_running_loop().time())
-        self._peers: dict[str, list] = {}   # address -> [window start, lines, suppressed]
+        self._peers: dict[str, list] = {}  # address -> [window start, lines, suppressed]
 
     def log(self, address: str, level: int, fmt: str, *args) -> bool:
         if not self.logger.isEnabledFor(level):
@@ -72,8 +79,9 @@ class PeerLog:
         st = self._peers.get(address)
         if st is None or now - st[0] >= self.window:
             if st is not None and st[2]:
-                self.logger.warning("%d more log lines about %s suppressed in the last %.0f s",
-                                    st[2], address, self.window)
+                self.logger.warning(
+                    "%d more log lines about %s suppressed in the last %.0f s", st[2], address, self.window
+                )
             if st is None and len(self._peers) >= self.MAX_PEERS:
                 self._peers.pop(next(iter(self._peers)))
             st = self._peers[address] = [now, 0, 0]
@@ -90,8 +98,12 @@ def _tune_socket(sock: socket.socket) -> None:
     try:
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_KEEPALIVE, 1)
-        for name, value in (("TCP_KEEPIDLE", 10), ("TCP_KEEPINTVL", 5), ("TCP_KEEPCNT", 3),
-                            ("TCP_USER_TIMEOUT", 30_000)):
+        for name, value in (
+            ("TCP_KEEPIDLE", 10),
+            ("TCP_KEEPINTVL", 5),
+            ("TCP_KEEPCNT", 3),
+            ("TCP_USER_TIMEOUT", 30_000),
+        ):
             if hasattr(socket, name):
                 sock.setsockopt(socket.IPPROTO_TCP, getattr(socket, name), value)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 64 * 1024)
@@ -163,12 +175,16 @@ class ClientConnection(asyncio.Protocol):
         self.limits: Limits = hub.limits
         self.transport: asyncio.Transport | None = None
         self.peer: tuple[str, int] = ("?", 0)
-        self.session = ServerSession(hub.session_id, os.urandom(protocol.session.NONCE_SIZE),
-                                     psk=hub.psk, peer=hub.software,
-                                     frame_index=lambda: hub.next_index,
-                                     udp_port=hub.udp_address[1],
-                                     max_messages_per_second=self.limits.max_messages_per_second)
-        self.signer: protocol.FrameSigner | None = None   # with a key: this connection's
+        self.session = ServerSession(
+            hub.session_id,
+            os.urandom(protocol.session.NONCE_SIZE),
+            psk=hub.psk,
+            peer=hub.software,
+            frame_index=lambda: hub.next_index,
+            udp_port=hub.udp_address[1],
+            max_messages_per_second=self.limits.max_messages_per_second,
+        )
+        self.signer: protocol.FrameSigner | None = None  # with a key: this connection's
         self.closing = False
         self.close_reason = ""
         self._timers: dict[str, asyncio.TimerHandle] = {}
@@ -197,9 +213,11 @@ class ClientConnection(asyncio.Protocol):
             self._window_start, self._window_count = now, 0
         self._window_count += 1  # reads; ServerSession counts the messages in them
         if self._window_count > self.limits.max_reads_per_second:
-            self._apply(self.session._fail(protocol.ErrorCode.BAD_MESSAGE,
-                                           "too many writes per second; slow down",
-                                           "flooding"))
+            self._apply(
+                self.session._fail(
+                    protocol.ErrorCode.BAD_MESSAGE, "too many writes per second; slow down", "flooding"
+                )
+            )
             return
         self._apply(self.session.feed(data, now))
         if not self.closing:
@@ -254,8 +272,7 @@ class ClientConnection(asyncio.Protocol):
                     self.send_framed(self.hub.status_message())
                 case Close(reason=r, detail=d):
                     if r not in ("bye", "shutdown"):
-                        self.log(logging.INFO, "client %s:%d closed: %s (%s)", *self.peer, r,
-                                 shorten(d, 200))
+                        self.log(logging.INFO, "client %s:%d closed: %s (%s)", *self.peer, r, shorten(d, 200))
                     self.hub.count(r)
                     self._begin_close(r)
 
@@ -273,8 +290,12 @@ class ClientConnection(asyncio.Protocol):
             return
         if self.transport.get_write_buffer_size() > self.limits.write_buffer_limit:
             self.hub.count("slow_reader")
-            self.log(logging.INFO, "client %s:%d dropped: not reading (more than %d bytes queued)",
-                     *self.peer, self.limits.write_buffer_limit)
+            self.log(
+                logging.INFO,
+                "client %s:%d dropped: not reading (more than %d bytes queued)",
+                *self.peer,
+                self.limits.write_buffer_limit,
+            )
             self._begin_close("slow_reader", abort=True)
             return
         self.transport.write(data)

@@ -31,8 +31,8 @@ from tracker_server.vision.waiting import Notice
 
 log = logging.getLogger("tracker_server.daemon.service")
 
-WINDOW = 1024   # frames kept for the per-frame time percentiles in the status
-RECALIBRATE_INTERVAL_S = 2.0   # re-calibrations honoured at most this often, from anyone
+WINDOW = 1024  # frames kept for the per-frame time percentiles in the status
+RECALIBRATE_INTERVAL_S = 2.0  # re-calibrations honoured at most this often, from anyone
 
 
 class TrackResult(Protocol):
@@ -88,15 +88,21 @@ class SourceLoop:
         and the pipeline calibrates after it; 0: on the next frame.
     """
 
-    def __init__(self, capture: CaptureThread, pipeline: Tracker, sink: TrackedSink, *,
-                 send_delay_ms: float = 0.0, recalibrate_countdown_s: float = 0.0):
+    def __init__(
+        self,
+        capture: CaptureThread,
+        pipeline: Tracker,
+        sink: TrackedSink,
+        *,
+        send_delay_ms: float = 0.0,
+        recalibrate_countdown_s: float = 0.0,
+    ):
         self.capture = capture
         self.pipeline = pipeline
         self._sink = sink
         self.send_delay_ns = round(send_delay_ms * 1e6)
-        self._countdown = (Countdown(recalibrate_countdown_s) if recalibrate_countdown_s > 0
-                           else None)
-        self.recalibration = threading.Event()   # set: re-calibrate (or count down) next frame
+        self._countdown = Countdown(recalibrate_countdown_s) if recalibrate_countdown_s > 0 else None
+        self.recalibration = threading.Event()  # set: re-calibrate (or count down) next frame
         self._last_recal = -RECALIBRATE_INTERVAL_S
         self._stop = threading.Event()
         self._worker: threading.Thread | None = None
@@ -106,21 +112,22 @@ class SourceLoop:
         self.late_frames = 0
         self.tracking = "none"
         self.tracking_reason = ""
-        self._waiting = Notice()            # rate-limits "looking for beads: ..." on stderr
+        self._waiting = Notice()  # rate-limits "looking for beads: ..." on stderr
         self.process_ns: collections.deque[int] = collections.deque(maxlen=WINDOW)
         self.processed_at: collections.deque[float] = collections.deque(maxlen=128)  # monotonic s
 
     # ------------------------------------------------------------------ control (event loop)
 
-    def start(self, loop: asyncio.AbstractEventLoop,
-              on_capture_state: Callable[[str, str], None]) -> None:
+    def start(self, loop: asyncio.AbstractEventLoop, on_capture_state: Callable[[str, str], None]) -> None:
         """Start capture and tracking; capture state changes are handed to ``on_capture_state``
         on ``loop`` (never on the capture thread)."""
+
         def relay(state: str, detail: str) -> None:
             try:
                 loop.call_soon_threadsafe(on_capture_state, state, detail)
             except RuntimeError:  # the loop is closed: we are shutting down
                 pass
+
         self.capture.on_state = relay
         self.capture.start()
         self._worker = threading.Thread(target=self._track_loop, name="tracker", daemon=True)
@@ -189,8 +196,9 @@ class SourceLoop:
             self._sink.on_image(frame)
             self.on_result(frame, result, err, dt)
 
-    def on_result(self, frame: CapturedFrame | None, result: TrackResult | None,
-                  err: Exception | None, dt_ns: int) -> None:
+    def on_result(
+        self, frame: CapturedFrame | None, result: TrackResult | None, err: Exception | None, dt_ns: int
+    ) -> None:
         """Count one tracked frame, note the tracking state, pass on its calibration and packet.
 
         ``frame`` may be None only for a result without a packet (nothing to send).
@@ -201,13 +209,21 @@ class SourceLoop:
         if err is not None or result is None:
             self.pipeline_errors += 1
             if self.pipeline_errors == 1 or self.pipeline_errors % 1000 == 0:
-                log.error("tracker failed on frame %d (%d failures so far): %s: %s",
-                          frame.index if frame is not None else -1, self.pipeline_errors,
-                          type(err).__name__, err)
+                log.error(
+                    "tracker failed on frame %d (%d failures so far): %s: %s",
+                    frame.index if frame is not None else -1,
+                    self.pipeline_errors,
+                    type(err).__name__,
+                    err,
+                )
             return
         if result.status != self.tracking:
-            log.info("tracking %s -> %s%s", self.tracking, result.status,
-                     f" ({result.reason})" if result.reason else "")
+            log.info(
+                "tracking %s -> %s%s",
+                self.tracking,
+                result.status,
+                f" ({result.reason})" if result.reason else "",
+            )
             self.tracking = result.status
         self.tracking_reason = result.reason
         if self._countdown is not None and self._countdown.running:

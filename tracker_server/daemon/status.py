@@ -25,7 +25,7 @@ from tracker_server.daemon.fan_out import FanOut
 from tracker_server.daemon.recording import Recorder
 from tracker_server.daemon.source_loop import SourceLoop
 
-STATUS_CACHE_S = 0.25   # STATUS answers computed at most this often (requests are cheap)
+STATUS_CACHE_S = 0.25  # STATUS answers computed at most this often (requests are cheap)
 
 
 def percentiles_ms(values: Collection[float], qs: Sequence[int] = (50, 99)) -> dict[str, float]:
@@ -51,8 +51,9 @@ class DaemonStatus:
         True when clients must prove the pre-shared key.
     """
 
-    def __init__(self, source: SourceLoop, fan_out: FanOut, recorder: Recorder, *,
-                 session_id: bytes, auth: bool):
+    def __init__(
+        self, source: SourceLoop, fan_out: FanOut, recorder: Recorder, *, session_id: bytes, auth: bool
+    ):
         self._source, self._fan_out, self._recorder = source, fan_out, recorder
         self._session_id = session_id
         self._auth = auth
@@ -73,8 +74,7 @@ class DaemonStatus:
         now = time.monotonic()
         cached = self._cache
         if cached is None or now - cached[0] >= STATUS_CACHE_S:
-            cached = self._cache = (
-                now, protocol.frame_message(protocol.encode(protocol.Status(fields()))))
+            cached = self._cache = (now, protocol.frame_message(protocol.encode(protocol.Status(fields()))))
         return cached[1]
 
     def fields(self, state: str) -> dict[str, Any]:

@@ -17,7 +17,7 @@ import socket
 
 log = logging.getLogger("tracker_server.udp")
 
-SEND_BUFFER = 1 << 20     # 100 clients x 30 fps x ~60 B is tiny; room for a burst of late frames
+SEND_BUFFER = 1 << 20  # 100 clients x 30 fps x ~60 B is tiny; room for a burst of late frames
 RECEIVE_BUFFER = 1 << 16  # inbound traffic is only ever dropped
 
 
@@ -33,14 +33,17 @@ class FrameSocket:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)
         sock.bind((host, 0))
         sock.setblocking(False)
-        log.debug("udp socket %s: SO_SNDBUF=%d SO_RCVBUF=%d", sock.getsockname(),
-                  sock.getsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF),
-                  sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF))
+        log.debug(
+            "udp socket %s: SO_SNDBUF=%d SO_RCVBUF=%d",
+            sock.getsockname(),
+            sock.getsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF),
+            sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF),
+        )
         self.sock = sock
         self.address: tuple[str, int] = sock.getsockname()[:2]
-        self.inbound = 0            # datagrams received (all dropped)
+        self.inbound = 0  # datagrams received (all dropped)
         self.inbound_bytes = 0
-        self.send_errors = 0        # kernel refused a datagram (buffer full, unreachable)
+        self.send_errors = 0  # kernel refused a datagram (buffer full, unreachable)
         self.sent = 0
         self._loop: asyncio.AbstractEventLoop | None = None
 
@@ -56,7 +59,7 @@ class FrameSocket:
                 data = self.sock.recv(2048)
             except (BlockingIOError, InterruptedError):
                 return
-            except OSError:   # e.g. an ICMP error queued on the socket
+            except OSError:  # e.g. an ICMP error queued on the socket
                 self.send_errors += 1
                 continue
             self.inbound += 1

@@ -23,12 +23,25 @@ CHANNELS = ("jaw", "smile", "frown", "brow_l", "brow_r", "pucker", "shift")
 _OFFSETS: dict[str, dict[int, tuple[float, float]]] = {
     "jaw": {13: (0.0, 0.95), 12: (0.0, -0.12), 10: (0.12, 0.25), 11: (-0.12, 0.25)},
     "smile": {10: (-0.55, -0.45), 11: (0.55, -0.45), 12: (0.0, -0.12), 13: (0.0, 0.08)},
-    "frown": {10: (0.12, 0.45), 11: (-0.12, 0.45), 4: (0.35, 0.55), 5: (-0.35, 0.55),
-              3: (0.15, 0.35), 6: (-0.15, 0.35), 2: (0.05, 0.1), 7: (-0.05, 0.1)},
+    "frown": {
+        10: (0.12, 0.45),
+        11: (-0.12, 0.45),
+        4: (0.35, 0.55),
+        5: (-0.35, 0.55),
+        3: (0.15, 0.35),
+        6: (-0.15, 0.35),
+        2: (0.05, 0.1),
+        7: (-0.05, 0.1),
+    },
     "brow_l": {2: (-0.05, -0.7), 3: (0.0, -0.85), 4: (0.05, -0.75)},
     "brow_r": {7: (0.05, -0.7), 6: (0.0, -0.85), 5: (-0.05, -0.75)},
     "pucker": {10: (0.6, 0.05), 11: (-0.6, 0.05), 12: (0.0, 0.12), 13: (0.0, -0.15)},
-    "shift": {10: (0.4, 0.0), 11: (0.4, 0.0), 12: (0.35, 0.0), 13: (0.3, 0.0)},  # signed: mouth pulled sideways
+    "shift": {
+        10: (0.4, 0.0),
+        11: (0.4, 0.0),
+        12: (0.35, 0.0),
+        13: (0.3, 0.0),
+    },  # signed: mouth pulled sideways
 }
 
 
@@ -41,8 +54,19 @@ def _basis_rows(offsets: dict[int, tuple[float, float]]) -> np.ndarray:
 
 _BASIS = {name: _basis_rows(_OFFSETS[name]) for name in CHANNELS}
 
-SEGMENTS = ("talk", "smile", "frown", "brows", "brow_l", "brow_r", "pucker", "smile_talk",
-            "surprise", "shift", "neutral")
+SEGMENTS = (
+    "talk",
+    "smile",
+    "frown",
+    "brows",
+    "brow_l",
+    "brow_r",
+    "pucker",
+    "smile_talk",
+    "surprise",
+    "shift",
+    "neutral",
+)
 
 
 def channels_to_params(ch: dict[str, float]) -> np.ndarray:
@@ -86,8 +110,14 @@ class ExpressionScript:
         Segment kinds to draw from (default :data:`SEGMENTS`).
     """
 
-    def __init__(self, seed: int = 0, neutral_hold: float = 2.0, duration: float = 180.0,
-                 kinds=SEGMENTS, intensity: float = 1.0):
+    def __init__(
+        self,
+        seed: int = 0,
+        neutral_hold: float = 2.0,
+        duration: float = 180.0,
+        kinds=SEGMENTS,
+        intensity: float = 1.0,
+    ):
         rng = np.random.default_rng(seed)
         self.neutral_hold, self.duration = neutral_hold, duration
         self.segments: list[Segment] = []
@@ -95,8 +125,16 @@ class ExpressionScript:
         while t < duration:
             kind = str(rng.choice(list(kinds)))
             d = float(rng.uniform(1.5, 4.0))
-            self.segments.append(Segment(kind, t, d, float(rng.uniform(0.6, 1.0)) * intensity,
-                                         float(rng.uniform(3.0, 5.5)), float(rng.uniform(0, 6.28))))
+            self.segments.append(
+                Segment(
+                    kind,
+                    t,
+                    d,
+                    float(rng.uniform(0.6, 1.0)) * intensity,
+                    float(rng.uniform(3.0, 5.5)),
+                    float(rng.uniform(0, 6.28)),
+                )
+            )
             t += d
         self._starts = np.array([s.start for s in self.segments] or [math.inf])
 
@@ -109,7 +147,7 @@ class ExpressionScript:
         u = (t - seg.start) / seg.duration
         env = _ease(u / 0.2) * _ease((1.0 - u) / 0.2) * seg.strength
         talk = max(0.0, math.sin(2 * math.pi * seg.rate * (t - seg.start) + seg.phase))
-        talk = 0.25 + 0.75 * talk ** 1.5
+        talk = 0.25 + 0.75 * talk**1.5
         k = seg.kind
         if k in ("talk", "smile_talk"):
             ch["jaw"] = env * 0.8 * talk

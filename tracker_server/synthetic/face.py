@@ -33,29 +33,41 @@ HEAD_A, HEAD_B, HEAD_C = 80.0, 105.0, 95.0
 
 # Bumps of beta: (x0, y0, sigma_x, sigma_y, amplitude). Amplitude 0.1 moves the
 # front surface forward by roughly c * 0.1 / 2 = 5 mm where the face faces the camera.
-_BUMPS = np.array([
-    (0.0, 4.0, 7.0, 17.0, 0.30),      # nose
-    (0.0, 22.0, 9.0, 5.0, 0.10),      # nose tip / nostril wings
-    (-44.0, 8.0, 15.0, 12.0, 0.16),   # left cheekbone
-    (44.0, 8.0, 15.0, 12.0, 0.16),    # right cheekbone
-    (0.0, 50.0, 24.0, 14.0, 0.14),    # mouth / muzzle
-    (-28.0, -32.0, 18.0, 6.0, 0.05),  # left brow ridge
-    (28.0, -32.0, 18.0, 6.0, 0.05),   # right brow ridge
-    (0.0, 78.0, 16.0, 9.0, 0.06),     # chin
-])
+_BUMPS = np.array(
+    [
+        (0.0, 4.0, 7.0, 17.0, 0.30),  # nose
+        (0.0, 22.0, 9.0, 5.0, 0.10),  # nose tip / nostril wings
+        (-44.0, 8.0, 15.0, 12.0, 0.16),  # left cheekbone
+        (44.0, 8.0, 15.0, 12.0, 0.16),  # right cheekbone
+        (0.0, 50.0, 24.0, 14.0, 0.14),  # mouth / muzzle
+        (-28.0, -32.0, 18.0, 6.0, 0.05),  # left brow ridge
+        (28.0, -32.0, 18.0, 6.0, 0.05),  # right brow ridge
+        (0.0, 78.0, 16.0, 9.0, 0.06),  # chin
+    ]
+)
 
 # Neutral skin points of the 14 beads (x, y) in mm, layout order (design.md).
-BEAD_SKIN_XY = np.array([
-    [-28.0, -64.0], [28.0, -64.0],                    # m0 m1 forehead
-    [-48.0, -33.0], [-32.0, -37.0], [-16.0, -33.0],   # m2 m3 m4 left brow outer..inner
-    [16.0, -33.0], [32.0, -37.0], [48.0, -33.0],      # m5 m6 m7 right brow inner..outer
-    [-46.0, 10.0], [46.0, 10.0],                      # m8 m9 cheekbones
-    [-25.0, 50.0], [25.0, 50.0],                      # m10 m11 mouth corners
-    [0.0, 42.0], [0.0, 58.0],                         # m12 m13 top, bottom lip
-])
+BEAD_SKIN_XY = np.array(
+    [
+        [-28.0, -64.0],
+        [28.0, -64.0],  # m0 m1 forehead
+        [-48.0, -33.0],
+        [-32.0, -37.0],
+        [-16.0, -33.0],  # m2 m3 m4 left brow outer..inner
+        [16.0, -33.0],
+        [32.0, -37.0],
+        [48.0, -33.0],  # m5 m6 m7 right brow inner..outer
+        [-46.0, 10.0],
+        [46.0, 10.0],  # m8 m9 cheekbones
+        [-25.0, 50.0],
+        [25.0, 50.0],  # m10 m11 mouth corners
+        [0.0, 42.0],
+        [0.0, 58.0],  # m12 m13 top, bottom lip
+    ]
+)
 
-EXPRESSION_BEAD_RADIUS = 3.0   # mm
-REFERENCE_BEAD_RADIUS = 4.8    # mm (1.6x): the reference beads are larger
+EXPRESSION_BEAD_RADIUS = 3.0  # mm
+REFERENCE_BEAD_RADIUS = 4.8  # mm (1.6x): the reference beads are larger
 BEAD_RADII = np.full(N_MARKERS, EXPRESSION_BEAD_RADIUS)
 BEAD_RADII[list(REFERENCE)] = REFERENCE_BEAD_RADIUS
 
@@ -95,7 +107,7 @@ def surface_normal(p):
     p = np.asarray(p, float)
     x, y, z = p[..., 0], p[..., 1], p[..., 2]
     _, bx, by = beta_and_grad(x, y)
-    g = np.stack([2 * x / HEAD_A ** 2 - bx, 2 * y / HEAD_B ** 2 - by, 2 * z / HEAD_C ** 2], axis=-1)
+    g = np.stack([2 * x / HEAD_A**2 - bx, 2 * y / HEAD_B**2 - by, 2 * z / HEAD_C**2], axis=-1)
     return g / np.linalg.norm(g, axis=-1, keepdims=True)
 
 
@@ -112,7 +124,7 @@ def bead_centres(xy, radii):
     bt, bx, by = beta_and_grad(x, y)
     with np.errstate(invalid="ignore"):
         z = -HEAD_C * np.sqrt(1.0 + bt - (x / HEAD_A) ** 2 - (y / HEAD_B) ** 2)
-    g = np.stack([2 * x / HEAD_A ** 2 - bx, 2 * y / HEAD_B ** 2 - by, 2 * z / HEAD_C ** 2], axis=-1)
+    g = np.stack([2 * x / HEAD_A**2 - bx, 2 * y / HEAD_B**2 - by, 2 * z / HEAD_C**2], axis=-1)
     g /= np.linalg.norm(g, axis=-1, keepdims=True)
     return np.stack([x, y, z], axis=-1) + np.asarray(radii, float)[..., None] * g
 
@@ -148,8 +160,9 @@ class Camera:
     def project(self, p_cam):
         """Image ``(x, y)`` of camera-frame points, shape (..., 3) -> (..., 2)."""
         p = np.asarray(p_cam, float)
-        return np.stack([self.f * p[..., 0] / p[..., 2] + self.cx,
-                         self.f * p[..., 1] / p[..., 2] + self.cy], axis=-1)
+        return np.stack(
+            [self.f * p[..., 0] / p[..., 2] + self.cx, self.f * p[..., 1] / p[..., 2] + self.cy], axis=-1
+        )
 
 
 @dataclass(frozen=True)
@@ -163,8 +176,17 @@ class Pose:
         return np.asarray(p, float) @ self.R.T + self.t
 
 
-def pose_from_motion(camera: Camera, distance: float, yaw=0.0, pitch=0.0, roll=0.0,
-                     dx=0.0, dy=0.0, scale=1.0, anchor=(0.0, 0.0, 0.0)) -> Pose:
+def pose_from_motion(
+    camera: Camera,
+    distance: float,
+    yaw=0.0,
+    pitch=0.0,
+    roll=0.0,
+    dx=0.0,
+    dy=0.0,
+    scale=1.0,
+    anchor=(0.0, 0.0, 0.0),
+) -> Pose:
     """The pose that rotates the head and puts its ``anchor`` point where the motion says.
 
     In the calibration pose the head centre (head-frame origin) sits on the
@@ -243,7 +265,7 @@ def ray_hits(camera: Camera, pose: Pose, u, v, newton: int = 1):
     u = np.asarray(u, float)
     v = np.asarray(v, float)
     R = pose.R
-    o = -R.T @ pose.t                       # camera centre in the head frame
+    o = -R.T @ pose.t  # camera centre in the head frame
     # Ray directions R.T @ ((u - cx) / f, (v - cy) / f, 1), for every pixel.
     du, dv = (u - camera.cx) / camera.f, (v - camera.cy) / camera.f
     d = du[..., None] * R[0] + dv[..., None] * R[1] + R[2]
@@ -252,17 +274,17 @@ def ray_hits(camera: Camera, pose: Pose, u, v, newton: int = 1):
     A = np.sum(md * md, -1)
     B = md @ mo
     C = mo @ mo - 1.0
-    qmin = C + 1.0 - B * B / A              # squared scaled distance of the ray from the centre
+    qmin = C + 1.0 - B * B / A  # squared scaled distance of the ray from the centre
     inside = qmin < 1.0
     t = np.where(inside, (-B - np.sqrt(np.maximum(B * B - A * C, 0.0))) / A, -B / A)
     grad = None
-    for k in range(newton):                 # refine onto the bumped surface
+    for k in range(newton):  # refine onto the bumped surface
         p = o + t[..., None] * d
         x, y, z = p[..., 0], p[..., 1], p[..., 2]
         bt, bx, by = beta_and_grad(x, y)
-        grad = np.stack([2 * x / HEAD_A ** 2 - bx, 2 * y / HEAD_B ** 2 - by, 2 * z / HEAD_C ** 2], -1)
+        grad = np.stack([2 * x / HEAD_A**2 - bx, 2 * y / HEAD_B**2 - by, 2 * z / HEAD_C**2], -1)
         if k == newton - 1 and newton > 1:
-            break                           # keep the last gradient for the normal only
+            break  # keep the last gradient for the normal only
         g = (x / HEAD_A) ** 2 + (y / HEAD_B) ** 2 + (z / HEAD_C) ** 2 - 1.0 - bt
         dg = np.sum(grad * d, -1)
         step = np.where(inside & (np.abs(dg) > 1e-9), g / np.where(dg == 0, 1, dg), 0.0)
@@ -292,7 +314,7 @@ class FaceModel:
         self.neutral_pose = pose_from_motion(self.camera, self.distance)  # head centre on axis
         self.neutral_xy = BEAD_SKIN_XY.copy()
         self.radii = BEAD_RADII.copy()
-        self.neutral_centres = bead_centres(self.neutral_xy, self.radii)      # (14, 3) head frame
+        self.neutral_centres = bead_centres(self.neutral_xy, self.radii)  # (14, 3) head frame
         # The face centre that HeadPose x, y and scale describe: the centroid of the
         # four reference bead centres (rigid: reference beads carry no expression).
         self.face_centre = self.neutral_centres[list(REFERENCE)].mean(axis=0)
@@ -309,10 +331,11 @@ class FaceModel:
         that 3-D centroid as anchor and is corrected for perspective (the mean
         of projections is not the projection of the mean) to 1e-9 px.
         """
-        pose = pose_from_motion(self.camera, self.distance, yaw, pitch, roll, dx, dy, scale,
-                                anchor=self.face_centre)
+        pose = pose_from_motion(
+            self.camera, self.distance, yaw, pitch, roll, dx, dy, scale, anchor=self.face_centre
+        )
         if (yaw, pitch, roll, dx, dy, scale) == (0.0, 0.0, 0.0, 0.0, 0.0, 1.0):
-            return self.neutral_pose          # bit-identical calibration frames
+            return self.neutral_pose  # bit-identical calibration frames
         ref = self.neutral_centres[list(REFERENCE)]
         want = self._quad_centre0 + (dx, dy)
         t = pose.t.copy()

@@ -62,54 +62,111 @@ class Scenario:
     description: str
     size: tuple[int, int] = (640, 480)
     n_frames: int | None = 300
-    neutral_hold: float = 2.0            # s of neutral, frontal, unlit-drift start
-    yaw: float = 5.0                     # deg amplitudes
+    neutral_hold: float = 2.0  # s of neutral, frontal, unlit-drift start
+    yaw: float = 5.0  # deg amplitudes
     pitch: float = 5.0
     roll: float = 5.0
-    shift: tuple[float, float] = (12.0, 8.0)   # px amplitudes at `size`
-    scale: float = 0.03                  # apparent size amplitude (ratio - 1)
-    light: float = 0.08                  # brightness gain amplitude
+    shift: tuple[float, float] = (12.0, 8.0)  # px amplitudes at `size`
+    scale: float = 0.03  # apparent size amplitude (ratio - 1)
+    light: float = 0.08  # brightness gain amplitude
     motion_hz: tuple[float, float] = (0.12, 0.3)
-    noise: float = 2.0                   # sensor noise sigma, grey levels
-    blur: float = 0.0                    # exposure as a fraction of the frame time (0: none)
-    jpeg: int | None = None              # JPEG round-trip quality
-    distractor: bool = False             # a bead-coloured ball on the wall
+    noise: float = 2.0  # sensor noise sigma, grey levels
+    blur: float = 0.0  # exposure as a fraction of the frame time (0: none)
+    jpeg: int | None = None  # JPEG round-trip quality
+    distractor: bool = False  # a bead-coloured ball on the wall
     hand: tuple[int, int] | None = None  # (first frame, frame count) of a hand passing over the face
     bead_hsv: tuple[int, int, int] = (62, 215, 235)
     hsv_low: tuple[int, int, int] = (50, 120, 70)
     hsv_high: tuple[int, int, int] = (74, 255, 255)
     expression_kinds: tuple[str, ...] = SEGMENTS
     expression_intensity: float = 1.0
-    loop: float | None = None            # demo: seconds after which script and motion repeat
-    brow_offset: float = 0.0             # mm the brows lie below the brow beads (0: centred under them)
-    brow_tone: float = 1.0               # brow colour scale (below 1: darker hair)
+    loop: float | None = None  # demo: seconds after which script and motion repeat
+    brow_offset: float = 0.0  # mm the brows lie below the brow beads (0: centred under them)
+    brow_tone: float = 1.0  # brow colour scale (below 1: darker hair)
 
 
-SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
-    Scenario("calm", "frontal face, +/-5 deg head motion, mild noise"),
-    Scenario("turns", "+/-25 deg yaw, +/-12 pitch and roll, +/-70 px shift, +/-15 % scale, "
-             "+/-30 % lighting",
-             yaw=25.0, pitch=12.0, roll=12.0, shift=(70.0, 45.0), scale=0.15, light=0.30,
-             noise=3.0),
-    Scenario("hard", "320x240, motion blur, strong noise, a bead-coloured ball on the wall, a hand "
-             "passing over the face, JPEG",
-             size=(320, 240), yaw=14.0, pitch=8.0, roll=8.0, shift=(22.0, 14.0), scale=0.08,
-             light=0.2, motion_hz=(0.3, 0.6), noise=9.0, blur=1.0, jpeg=55, distractor=True,
-             hand=(150, 12)),
-    Scenario("colour", "like calm with red beads; the hue range wraps through 0",
-             bead_hsv=(176, 215, 230), hsv_low=(168, 140, 70), hsv_high=(8, 255, 255)),
-    # Held out: evaluated with seeds the tracker was not tuned on (scripts/eval_tracker.py);
-    # beads on the brows' upper edge, over darker hair, as beads are stuck on real brows.
-    Scenario("brows", "like calm with the brow beads on the upper edge of darker brows",
-             brow_offset=2.4, brow_tone=0.6),
-    Scenario("hard_brows", "like hard with the brow beads on the upper edge of darker brows",
-             size=(320, 240), yaw=14.0, pitch=8.0, roll=8.0, shift=(22.0, 14.0), scale=0.08,
-             light=0.2, motion_hz=(0.3, 0.6), noise=9.0, blur=1.0, jpeg=55, distractor=True,
-             hand=(150, 12), brow_offset=2.4, brow_tone=0.6),
-    Scenario("demo", "endless live source: moderate motion and expressions, looping",
-             n_frames=None, yaw=12.0, pitch=8.0, roll=6.0, shift=(40.0, 25.0), scale=0.08,
-             light=0.1, noise=2.5, loop=120.0),
-)}
+SCENARIOS: dict[str, Scenario] = {
+    s.name: s
+    for s in (
+        Scenario("calm", "frontal face, +/-5 deg head motion, mild noise"),
+        Scenario(
+            "turns",
+            "+/-25 deg yaw, +/-12 pitch and roll, +/-70 px shift, +/-15 % scale, +/-30 % lighting",
+            yaw=25.0,
+            pitch=12.0,
+            roll=12.0,
+            shift=(70.0, 45.0),
+            scale=0.15,
+            light=0.30,
+            noise=3.0,
+        ),
+        Scenario(
+            "hard",
+            "320x240, motion blur, strong noise, a bead-coloured ball on the wall, a hand "
+            "passing over the face, JPEG",
+            size=(320, 240),
+            yaw=14.0,
+            pitch=8.0,
+            roll=8.0,
+            shift=(22.0, 14.0),
+            scale=0.08,
+            light=0.2,
+            motion_hz=(0.3, 0.6),
+            noise=9.0,
+            blur=1.0,
+            jpeg=55,
+            distractor=True,
+            hand=(150, 12),
+        ),
+        Scenario(
+            "colour",
+            "like calm with red beads; the hue range wraps through 0",
+            bead_hsv=(176, 215, 230),
+            hsv_low=(168, 140, 70),
+            hsv_high=(8, 255, 255),
+        ),
+        # Held out: evaluated with seeds the tracker was not tuned on (scripts/eval_tracker.py);
+        # beads on the brows' upper edge, over darker hair, as beads are stuck on real brows.
+        Scenario(
+            "brows",
+            "like calm with the brow beads on the upper edge of darker brows",
+            brow_offset=2.4,
+            brow_tone=0.6,
+        ),
+        Scenario(
+            "hard_brows",
+            "like hard with the brow beads on the upper edge of darker brows",
+            size=(320, 240),
+            yaw=14.0,
+            pitch=8.0,
+            roll=8.0,
+            shift=(22.0, 14.0),
+            scale=0.08,
+            light=0.2,
+            motion_hz=(0.3, 0.6),
+            noise=9.0,
+            blur=1.0,
+            jpeg=55,
+            distractor=True,
+            hand=(150, 12),
+            brow_offset=2.4,
+            brow_tone=0.6,
+        ),
+        Scenario(
+            "demo",
+            "endless live source: moderate motion and expressions, looping",
+            n_frames=None,
+            yaw=12.0,
+            pitch=8.0,
+            roll=6.0,
+            shift=(40.0, 25.0),
+            scale=0.08,
+            light=0.1,
+            noise=2.5,
+            loop=120.0,
+        ),
+    )
+}
 
 
 @dataclass(frozen=True)
@@ -118,20 +175,20 @@ class SyntheticFrame:
 
     index: int
     t_us: int
-    image: np.ndarray        # (h, w, 3) uint8 BGR
-    markers: np.ndarray      # (14, 2) projected bead centres (x, y) px
-    visible: np.ndarray      # (14,) bool: whole bead inside the image and not under the hand
-    params: np.ndarray       # (14, 2) ground-truth parameters, NaN reference rows
-    head_pose: HeadPose      # relative to frame 0
-    occluded: bool           # the hand overlaps the face
-    radii: np.ndarray | None = None          # (14,) projected bead radii px
+    image: np.ndarray  # (h, w, 3) uint8 BGR
+    markers: np.ndarray  # (14, 2) projected bead centres (x, y) px
+    visible: np.ndarray  # (14,) bool: whole bead inside the image and not under the hand
+    params: np.ndarray  # (14, 2) ground-truth parameters, NaN reference rows
+    head_pose: HeadPose  # relative to frame 0
+    occluded: bool  # the hand overlaps the face
+    radii: np.ndarray | None = None  # (14,) projected bead radii px
 
 
 @dataclass(frozen=True)
 class _Scene:
     t: float
     params: np.ndarray
-    motion: tuple            # yaw, pitch, roll, dx, dy, scale
+    motion: tuple  # yaw, pitch, roll, dx, dy, scale
     light: float
     pose: sf.Pose
     skin_xy: np.ndarray
@@ -174,8 +231,7 @@ class SyntheticPerformer:
         elif scenario in SCENARIOS:
             spec = SCENARIOS[scenario]
         else:
-            raise ValueError(f"unknown synthetic scenario {scenario!r}; choose one of "
-                             f"{', '.join(SCENARIOS)}")
+            raise ValueError(f"unknown synthetic scenario {scenario!r}; choose one of {', '.join(SCENARIOS)}")
         if size is None:
             size = spec.size
         try:
@@ -198,7 +254,7 @@ class SyntheticPerformer:
         self.n_frames = None if n_frames is None else int(n_frames)
         self.hsv_low = tuple(int(v) for v in spec.hsv_low)
         self.hsv_high = tuple(int(v) for v in spec.hsv_high)
-        self._px = w / spec.size[0]          # scenario pixel amounts -> this size
+        self._px = w / spec.size[0]  # scenario pixel amounts -> this size
         self.model = sf.FaceModel(self.size)
         self.neutral = self.model.neutral.copy()
         self.neutral.setflags(write=False)
@@ -208,11 +264,14 @@ class SyntheticPerformer:
             duration = spec.neutral_hold + spec.loop + 10.0
         else:
             duration = max(60.0, (self.n_frames or 0) / self.fps + 5.0)
-        self.script = ExpressionScript(seed=self.seed, neutral_hold=spec.neutral_hold,
-                                       duration=duration,
-                                       kinds=spec.expression_kinds,
-                                       intensity=spec.expression_intensity)
-        self._loop: float | None = None   # script seconds after the neutral hold that repeat
+        self.script = ExpressionScript(
+            seed=self.seed,
+            neutral_hold=spec.neutral_hold,
+            duration=duration,
+            kinds=spec.expression_kinds,
+            intensity=spec.expression_intensity,
+        )
+        self._loop: float | None = None  # script seconds after the neutral hold that repeat
         if spec.loop:
             # Loop at a segment boundary (envelope zero there) so the repeat is seamless.
             starts = [s.start for s in self.script.segments if s.start >= spec.neutral_hold + spec.loop]
@@ -220,11 +279,17 @@ class SyntheticPerformer:
         rng = np.random.default_rng([self.seed, 2])
         lo, hi = spec.motion_hz
         # Per degree of freedom: two sinusoids (frequencies, phases) mixed 3:1.
-        self._waves = [(rng.uniform(lo, hi), rng.uniform(2 * lo, 2 * hi),
-                        rng.uniform(0, 2 * np.pi), rng.uniform(0, 2 * np.pi)) for _ in range(7)]
+        self._waves = [
+            (
+                rng.uniform(lo, hi),
+                rng.uniform(2 * lo, 2 * hi),
+                rng.uniform(0, 2 * np.pi),
+                rng.uniform(0, 2 * np.pi),
+            )
+            for _ in range(7)
+        ]
         self._bead_bgr = sr._hsv_to_bgr(spec.bead_hsv)
-        self._bank = (sr.noise_bank(self.size, float(spec.noise), self.seed)
-                      if spec.noise > 0 else None)
+        self._bank = sr.noise_bank(self.size, float(spec.noise), self.seed) if spec.noise > 0 else None
 
     # --- script -------------------------------------------------------------------------
     def _script_time(self, t):
@@ -247,8 +312,14 @@ class SyntheticPerformer:
         env = _ease(tau / 1.0)
         v = [env * self._wave(k, tau) for k in range(7)]
         sx, sy = s.shift
-        motion = (s.yaw * v[0], s.pitch * v[1], s.roll * v[2], sx * self._px * v[3],
-                  sy * self._px * v[4], 1.0 + s.scale * v[5])
+        motion = (
+            s.yaw * v[0],
+            s.pitch * v[1],
+            s.roll * v[2],
+            sx * self._px * v[3],
+            sy * self._px * v[4],
+            1.0 + s.scale * v[5],
+        )
         return motion, 1.0 + s.light * v[6]
 
     def _scene(self, t) -> _Scene:
@@ -290,9 +361,16 @@ class SyntheticPerformer:
 
     # --- frames --------------------------------------------------------------------------
     def _check_index(self, i):
-        if not isinstance(i, (int, np.integer)) or i < 0 or (self.n_frames is not None and i >= self.n_frames):
-            raise IndexError(f"frame index {i!r} out of range for {self.n_frames} frames"
-                             if self.n_frames is not None else f"frame index {i!r} must be >= 0")
+        if (
+            not isinstance(i, (int, np.integer))
+            or i < 0
+            or (self.n_frames is not None and i >= self.n_frames)
+        ):
+            raise IndexError(
+                f"frame index {i!r} out of range for {self.n_frames} frames"
+                if self.n_frames is not None
+                else f"frame index {i!r} must be >= 0"
+            )
         return int(i)
 
     def truth(self, i):
@@ -343,9 +421,17 @@ class SyntheticPerformer:
             img = sr.jpeg_round_trip(img, spec.jpeg)
         for a in (img, sc.markers, visible, sc.params, sc.radii):
             a.setflags(write=False)
-        return SyntheticFrame(index=i, t_us=int(round(t * 1e6)), image=img, markers=sc.markers,
-                              visible=visible, params=sc.params, head_pose=HeadPose(*map(float, sc.motion)),
-                              occluded=occluded, radii=sc.radii)
+        return SyntheticFrame(
+            index=i,
+            t_us=int(round(t * 1e6)),
+            image=img,
+            markers=sc.markers,
+            visible=visible,
+            params=sc.params,
+            head_pose=HeadPose(*map(float, sc.motion)),
+            occluded=occluded,
+            radii=sc.radii,
+        )
 
     def __iter__(self):
         i = 0
@@ -379,8 +465,9 @@ def write_video(performer: SyntheticPerformer, path, codec="FFV1", n_frames=None
     # FFmpeg stores PNG-in-AVI under the tag MPNG; asking for it directly avoids its warning.
     for fourcc in dict.fromkeys([codec, "FFV1", "MPNG"]):
         fourcc = "MPNG" if fourcc.strip() == "PNG" else fourcc
-        writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*fourcc[:4].ljust(4)),
-                                 performer.fps, (w, h), True)
+        writer = cv2.VideoWriter(
+            str(path), cv2.VideoWriter.fourcc(*fourcc[:4].ljust(4)), performer.fps, (w, h), True
+        )
         if writer.isOpened():
             break
         tried.append(fourcc.strip())
@@ -396,23 +483,31 @@ def write_video(performer: SyntheticPerformer, path, codec="FFV1", n_frames=None
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m tracker_server.synthetic",
-                                description="Render a synthetic beaded-face video (lossless AVI).")
+    p = argparse.ArgumentParser(
+        prog="python -m tracker_server.synthetic",
+        description="Render a synthetic beaded-face video (lossless AVI).",
+    )
     p.add_argument("scenario", help=f"one of {', '.join(SCENARIOS)}")
     p.add_argument("out", help="output .avi path")
     p.add_argument("--frames", type=int, default=None, help="frame count (default: the scenario's)")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
     try:
-        perf = SyntheticPerformer(args.scenario, seed=args.seed,
-                                  n_frames=args.frames if args.frames is not None
-                                  else (SCENARIOS.get(args.scenario, SCENARIOS["calm"]).n_frames or 300))
+        perf = SyntheticPerformer(
+            args.scenario,
+            seed=args.seed,
+            n_frames=args.frames
+            if args.frames is not None
+            else (SCENARIOS.get(args.scenario, SCENARIOS["calm"]).n_frames or 300),
+        )
         out = write_video(perf, args.out)
     except (ValueError, OSError) as e:
         print(f"synthetic: error: {e}", file=sys.stderr)
         return 2
-    print(f"wrote {perf.n_frames} frames of {perf.scenario!r} ({perf.size[0]}x{perf.size[1]}) to {out}; "
-          f"bead HSV bounds {list(perf.hsv_low)}..{list(perf.hsv_high)}")
+    print(
+        f"wrote {perf.n_frames} frames of {perf.scenario!r} ({perf.size[0]}x{perf.size[1]}) to {out}; "
+        f"bead HSV bounds {list(perf.hsv_low)}..{list(perf.hsv_high)}"
+    )
     return 0
 
 

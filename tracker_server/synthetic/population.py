@@ -33,8 +33,7 @@ BEAD_COLOURS = {
     "blue": ((112, 210, 225), (100, 120, 70), (124, 255, 255)),
 }
 # Skin tones (BGR), pale to dark; lips are a redder, darker skin.
-SKIN_TONES = ((172, 196, 235), (150, 180, 225), (118, 152, 205), (92, 124, 176), (62, 88, 134),
-              (44, 62, 96))
+SKIN_TONES = ((172, 196, 235), (150, 180, 225), (118, 152, 205), (92, 124, 176), (62, 88, 134), (44, 62, 96))
 SHIFT = 4  # cv2 drawing in 1/16 px
 
 
@@ -126,12 +125,39 @@ def _plain_face(img, centre, width, skin):
     cv2.ellipse(img, _pt((cx, cy)), _pt((0.75 * width, 1.0 * width)), 0, 0, 360, skin, -1, cv2.LINE_AA, SHIFT)
     dark = tuple(int(c * 0.35) for c in skin)
     for sx in (-1, 1):
-        cv2.line(img, _pt((cx + sx * 0.1 * width, cy - 0.35 * width)), _pt((cx + sx * 0.45 * width, cy - 0.38 * width)),
-                 dark, max(1, int(0.05 * width)), cv2.LINE_AA, SHIFT)
-        cv2.ellipse(img, _pt((cx + sx * 0.25 * width, cy - 0.2 * width)), _pt((0.09 * width, 0.04 * width)), 0, 0, 360,
-                    dark, -1, cv2.LINE_AA, SHIFT)
-    cv2.ellipse(img, _pt((cx, cy + 0.45 * width)), _pt((0.22 * width, 0.05 * width)), 0, 0, 360,
-                tuple(int(c * 0.7) for c in skin), -1, cv2.LINE_AA, SHIFT)
+        cv2.line(
+            img,
+            _pt((cx + sx * 0.1 * width, cy - 0.35 * width)),
+            _pt((cx + sx * 0.45 * width, cy - 0.38 * width)),
+            dark,
+            max(1, int(0.05 * width)),
+            cv2.LINE_AA,
+            SHIFT,
+        )
+        cv2.ellipse(
+            img,
+            _pt((cx + sx * 0.25 * width, cy - 0.2 * width)),
+            _pt((0.09 * width, 0.04 * width)),
+            0,
+            0,
+            360,
+            dark,
+            -1,
+            cv2.LINE_AA,
+            SHIFT,
+        )
+    cv2.ellipse(
+        img,
+        _pt((cx, cy + 0.45 * width)),
+        _pt((0.22 * width, 0.05 * width)),
+        0,
+        0,
+        360,
+        tuple(int(c * 0.7) for c in skin),
+        -1,
+        cv2.LINE_AA,
+        SHIFT,
+    )
 
 
 def _face(img, f: PopulationFace, rng):
@@ -143,12 +169,24 @@ def _face(img, f: PopulationFace, rng):
     # neck and shirt below, hair behind the top of the head
     chin = outline[len(outline) // 4]
     shirt = tuple(int(v) for v in rng.uniform(40, 200, 3))
-    cv2.rectangle(img, (int(chin[0] - 1.2 * W), int(chin[1] + 0.25 * W)), (int(chin[0] + 1.2 * W), img.shape[0]),
-                  shirt, -1)
-    cv2.rectangle(img, (int(chin[0] - 0.35 * W), int(chin[1] - 0.3 * W)), (int(chin[0] + 0.35 * W), int(chin[1] + 0.3 * W)),
-                  tuple(int(c * 0.85) for c in skin), -1)
+    cv2.rectangle(
+        img,
+        (int(chin[0] - 1.2 * W), int(chin[1] + 0.25 * W)),
+        (int(chin[0] + 1.2 * W), img.shape[0]),
+        shirt,
+        -1,
+    )
+    cv2.rectangle(
+        img,
+        (int(chin[0] - 0.35 * W), int(chin[1] - 0.3 * W)),
+        (int(chin[0] + 0.35 * W), int(chin[1] + 0.3 * W)),
+        tuple(int(c * 0.85) for c in skin),
+        -1,
+    )
     top = outline[3 * len(outline) // 4]
-    cv2.circle(img, _pt(top + (m[[2, 7]].mean(0) - top) * 0.15), int(0.8 * W * 16), hair, -1, cv2.LINE_AA, SHIFT)
+    cv2.circle(
+        img, _pt(top + (m[[2, 7]].mean(0) - top) * 0.15), int(0.8 * W * 16), hair, -1, cv2.LINE_AA, SHIFT
+    )
     cv2.fillPoly(img, [np.round(outline * 16).astype(np.int32)], skin, cv2.LINE_AA, SHIFT)
     # eyebrows through the brow beads: fair to black
     brow = tuple(int(c * (1 - f.brow_darkness)) for c in skin)
@@ -160,8 +198,18 @@ def _face(img, f: PopulationFace, rng):
     eye = (40, 40, 45)
     for a, b, c in ((2, 4, 8), (7, 5, 9)):
         e = 0.5 * (m[a] + m[b]) * 0.7 + 0.3 * m[c]
-        cv2.ellipse(img, _pt(e), _pt((0.11 * W, 0.04 * W)), float(f.pose[2]), 0, 360, (235, 235, 235), -1,
-                    cv2.LINE_AA, SHIFT)
+        cv2.ellipse(
+            img,
+            _pt(e),
+            _pt((0.11 * W, 0.04 * W)),
+            float(f.pose[2]),
+            0,
+            360,
+            (235, 235, 235),
+            -1,
+            cv2.LINE_AA,
+            SHIFT,
+        )
         cv2.circle(img, _pt(e), int(0.035 * W * 16), eye, -1, cv2.LINE_AA, SHIFT)
     # lips: a darker, redder skin around the mouth beads; the mouth opening between them
     lip = (int(skin[0] * 0.72), int(skin[1] * 0.7), int(min(255, skin[2] * 0.95)))
@@ -169,8 +217,14 @@ def _face(img, f: PopulationFace, rng):
     cv2.fillPoly(img, [np.round(mouth * 16).astype(np.int32)], lip, cv2.LINE_AA, SHIFT)
     gap = f.expression[1]
     if gap > 0.2:
-        inner = np.array([m[10] * 0.8 + m[11] * 0.2, m[12] * 0.6 + m[13] * 0.4,
-                          m[11] * 0.8 + m[10] * 0.2, m[13] * 0.6 + m[12] * 0.4])
+        inner = np.array(
+            [
+                m[10] * 0.8 + m[11] * 0.2,
+                m[12] * 0.6 + m[13] * 0.4,
+                m[11] * 0.8 + m[10] * 0.2,
+                m[13] * 0.6 + m[12] * 0.4,
+            ]
+        )
         cv2.fillPoly(img, [np.round(inner * 16).astype(np.int32)], (40, 35, 60), cv2.LINE_AA, SHIFT)
 
 
@@ -192,7 +246,7 @@ def face(index: int, seed: int = 0, size=(320, 240), distractors: int | None = N
     rng = np.random.default_rng([seed, index])
     faces = anthropometry.sample(rng, 1)
     w, h = size
-    W = rng.uniform(0.18, 0.3) * w                       # brow-outer width, px
+    W = rng.uniform(0.18, 0.3) * w  # brow-outer width, px
     proj = anthropometry.project(faces)[0]
     centre = np.array([w / 2, h / 2]) + rng.uniform(-0.15, 0.15, 2) * [w, h] - [0, 0.25 * W]
     markers = proj * W + centre - proj.mean(0) * W
@@ -207,7 +261,7 @@ def face(index: int, seed: int = 0, size=(320, 240), distractors: int | None = N
         sx = 0.12 * w if markers[:, 0].mean() > w / 2 else 0.88 * w
         second = (sx, rng.uniform(0.3, 0.6) * h, rng.uniform(0.5, 0.9) * W)
     nd = int(rng.integers(0, 4)) if distractors is None else distractors
-    extra: list[tuple[float, float, float]] = []   # distractor beads (x, y, radius)
+    extra: list[tuple[float, float, float]] = []  # distractor beads (x, y, radius)
     tries = 0
     while len(extra) < nd and tries < 200:
         tries += 1
@@ -220,9 +274,22 @@ def face(index: int, seed: int = 0, size=(320, 240), distractors: int | None = N
     colour = "green" if rng.uniform() < 0.6 else "blue"
     skin_a = np.array(SKIN_TONES[int(rng.integers(len(SKIN_TONES)))], float)
     skin = tuple(int(v) for v in np.clip(skin_a * rng.uniform(0.9, 1.1), 0, 255))
-    return PopulationFace(index, seed, markers, radius, np.array(extra, float).reshape(-1, 3), faces.pose[0],
-                          faces.expression[0], colour, tuple(size), skin, float(rng.uniform(0.25, 0.8)),
-                          second, float(W), outline)
+    return PopulationFace(
+        index,
+        seed,
+        markers,
+        radius,
+        np.array(extra, float).reshape(-1, 3),
+        faces.pose[0],
+        faces.expression[0],
+        colour,
+        tuple(size),
+        skin,
+        float(rng.uniform(0.25, 0.8)),
+        second,
+        float(W),
+        outline,
+    )
 
 
 def population(n: int, seed: int = 0, size=(320, 240)):

@@ -16,17 +16,17 @@ import numpy as np
 
 from tracker_server.synthetic import face as sf
 
-GRID = 10                     # coarse ray-casting step, px
-TEX_PPM = 2.0                 # texture pixels per mm
+GRID = 10  # coarse ray-casting step, px
+TEX_PPM = 2.0  # texture pixels per mm
 # Palette: every surface but the beads stays below S ~ 75 (OpenCV HSV), so even
 # red beads (hue next to skin's) separate by saturation with a margin for a
 # tracker's looser region-growing bounds.
-SKIN_BGR = (158, 183, 222)    # H 12, S 74
-HAIR_BGR = (36, 40, 50)       # S 71
-BROW_BGR = (44, 49, 62)       # S 74
-LIP_BGR = (128, 124, 176)     # S 75
-MOUTH_BGR = (40, 38, 52)      # S 69
-HAND_BGR = (150, 172, 212)    # H 11, S 74
+SKIN_BGR = (158, 183, 222)  # H 12, S 74
+HAIR_BGR = (36, 40, 50)  # S 71
+BROW_BGR = (44, 49, 62)  # S 74
+LIP_BGR = (128, 124, 176)  # S 75
+MOUTH_BGR = (40, 38, 52)  # S 69
+HAND_BGR = (150, 172, 212)  # H 11, S 74
 SHIRT_BGR = (120, 100, 88)
 
 
@@ -82,8 +82,7 @@ def skin_texture() -> np.ndarray:
         cv2.circle(m, pt(30 * s, -18), int(2.2 * TEX_PPM * 16), 1, -1, cv2.LINE_AA, 4)
         blend(soft(m, 0.3), (12, 12, 15))
         m[:] = 0
-        cv2.ellipse(m, pt(30 * s, -18.5), axes(12.5, 5.8), 0, 180, 360, 1,
-                    int(1.6 * TEX_PPM), cv2.LINE_AA, 0)
+        cv2.ellipse(m, pt(30 * s, -18.5), axes(12.5, 5.8), 0, 180, 360, 1, int(1.6 * TEX_PPM), cv2.LINE_AA, 0)
         blend(soft(m, 0.4), (32, 35, 44))
         # Nostrils and the shadowed sides of the nose.
         m[:] = 0
@@ -120,11 +119,17 @@ def _draw_body(img, model: sf.FaceModel, pose: sf.Pose):
     t = pose.t
     pts = np.array([[-38, 40, 20], [38, 40, 20], [42, 150, 20], [-42, 150, 20]], float) + t
     neck = cam.project(pts)
-    sh = np.array([[-60, 125, 30], [60, 125, 30], [200, 185, 30], [200, 600, 30],
-                   [-200, 600, 30], [-200, 185, 30]], float) + t
+    sh = (
+        np.array(
+            [[-60, 125, 30], [60, 125, 30], [200, 185, 30], [200, 600, 30], [-200, 600, 30], [-200, 185, 30]],
+            float,
+        )
+        + t
+    )
     sh_px = cam.project(sh)
-    cv2.fillPoly(img, [np.round(neck * 16).astype(np.int32)],
-                 tuple(int(c * 0.8) for c in SKIN_BGR), cv2.LINE_AA, 4)
+    cv2.fillPoly(
+        img, [np.round(neck * 16).astype(np.int32)], tuple(int(c * 0.8) for c in SKIN_BGR), cv2.LINE_AA, 4
+    )
     cv2.fillPoly(img, [np.round(sh_px * 16).astype(np.int32)], SHIRT_BGR, cv2.LINE_AA, 4)
 
 
@@ -172,9 +177,14 @@ def render_head(img, model: sf.FaceModel, pose: sf.Pose):
     M = np.array([[1.0 / GRID, 0, 0], [0, 1.0 / GRID, 0]], np.float32)
 
     def up(a):
-        return cv2.warpAffine(np.ascontiguousarray(a, np.float32), M, (bw, bh),
-                              flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                              borderMode=cv2.BORDER_REPLICATE)
+        return cv2.warpAffine(
+            np.ascontiguousarray(a, np.float32),
+            M,
+            (bw, bh),
+            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+            borderMode=cv2.BORDER_REPLICATE,
+        )
+
     texture = skin_texture()
     th, tw = texture.shape[:2]
     # Clamped into the texture (out-of-range lookups take OpenCV's slow border path),
@@ -241,8 +251,9 @@ def draw_features(img, model: sf.FaceModel, pose: sf.Pose, skin_xy, brow_offset=
     lower_inner = _curve(ml, lo + [0, -3.0], mr)
     polys.append(np.concatenate([_curve(ml, up + [0, -4.0], mr), _curve(ml, lo + [0, 4.5], mr)[::-1]]))
     is_open = lower_inner[4, 1] - upper_inner[4, 1] > 0.6
-    polys.append(np.concatenate([upper_inner, lower_inner[::-1]]) if is_open
-                 else (upper_inner + lower_inner) / 2)
+    polys.append(
+        np.concatenate([upper_inner, lower_inner[::-1]]) if is_open else (upper_inner + lower_inner) / 2
+    )
     # One projection for every outline point, and one Lambert value per feature
     # (shaded like the skin under it).
     sizes = [len(q) for q in polys]
@@ -256,8 +267,7 @@ def draw_features(img, model: sf.FaceModel, pose: sf.Pose, skin_xy, brow_offset=
     if is_open:
         cv2.fillPoly(img, [px[3]], MOUTH_BGR, cv2.LINE_AA, 4)
     else:
-        cv2.polylines(img, [px[3]], False, tuple(float(c * k[2] * 0.6) for c in LIP_BGR), 1,
-                      cv2.LINE_AA, 4)
+        cv2.polylines(img, [px[3]], False, tuple(float(c * k[2] * 0.6) for c in LIP_BGR), 1, cv2.LINE_AA, 4)
 
 
 def _sphere_patch(dx, dy, r, base_bgr):
@@ -283,9 +293,8 @@ def _sphere_patch(dx, dy, r, base_bgr):
     c4 = (c * c) ** 2
     c8 = c4 * c4
     c16 = c8 * c8
-    spec = c16 * c16 * c16 * c8 * c4          # cos^60: a tight Phong lobe (pow() is slow)
-    col = (np.asarray(base_bgr, np.float32) * (0.62 + 0.38 * lam)[..., None]
-           + (255.0 * 0.85 * spec)[..., None])
+    spec = c16 * c16 * c16 * c8 * c4  # cos^60: a tight Phong lobe (pow() is slow)
+    col = np.asarray(base_bgr, np.float32) * (0.62 + 0.38 * lam)[..., None] + (255.0 * 0.85 * spec)[..., None]
     return np.minimum(col, 255.0), cov
 
 
@@ -300,18 +309,18 @@ def draw_spheres(img, centres, radii, base_bgr):
     r = np.asarray(radii, np.float64)
     inside = (c[:, 0] - r >= 0) & (c[:, 1] - r >= 0) & (c[:, 0] + r <= wid - 1) & (c[:, 1] + r <= hgt - 1)
     S = 2 * int(np.ceil(r.max() + 1.5)) + 1 if len(r) else 0
-    o = np.floor(c).astype(int) - S // 2                   # patch origins (x, y)
+    o = np.floor(c).astype(int) - S // 2  # patch origins (x, y)
     fits = (o[:, 0] >= 0) & (o[:, 1] >= 0) & (o[:, 0] + S <= wid) & (o[:, 1] + S <= hgt)
     for i in np.nonzero(~fits)[0]:
         draw_sphere(img, c[i], r[i], base_bgr)
     k = np.nonzero(fits)[0]
     if len(k):
         j = np.arange(S)
-        dx = (o[k, 0, None] + j - c[k, 0, None]).astype(np.float32)[:, None, :]   # (n, 1, S)
-        dy = (o[k, 1, None] + j - c[k, 1, None]).astype(np.float32)[:, :, None]   # (n, S, 1)
+        dx = (o[k, 0, None] + j - c[k, 0, None]).astype(np.float32)[:, None, :]  # (n, 1, S)
+        dy = (o[k, 1, None] + j - c[k, 1, None]).astype(np.float32)[:, :, None]  # (n, S, 1)
         col, cov = _sphere_patch(dx, dy, r[k].astype(np.float32)[:, None, None], base_bgr)
-        rows = o[k, 1, None, None] + j[None, :, None]                              # (n, S, 1)
-        cols = o[k, 0, None, None] + j[None, None, :]                              # (n, 1, S)
+        rows = o[k, 1, None, None] + j[None, :, None]  # (n, S, 1)
+        cols = o[k, 0, None, None] + j[None, None, :]  # (n, 1, S)
         bg = img[rows, cols].astype(np.float32)
         img[rows, cols] = (bg + (col - bg) * cov[..., None] + 0.5).astype(np.uint8)
     return inside
@@ -372,8 +381,18 @@ def hand_mask(size, centre, span, angle_deg=0.0) -> np.ndarray:
 
     cv2.ellipse(m, at(0, 0), ax(0.5, 0.58), angle_deg, 0, 360, 255, -1, cv2.LINE_AA, 4)
     for k, (u, length) in enumerate(((-0.36, 0.5), (-0.12, 0.6), (0.12, 0.58), (0.34, 0.48))):
-        cv2.ellipse(m, at(u, -0.55 - length / 2), ax(0.11, length / 2 + 0.1),
-                    angle_deg + (k - 1.5) * 4, 0, 360, 255, -1, cv2.LINE_AA, 4)
+        cv2.ellipse(
+            m,
+            at(u, -0.55 - length / 2),
+            ax(0.11, length / 2 + 0.1),
+            angle_deg + (k - 1.5) * 4,
+            0,
+            360,
+            255,
+            -1,
+            cv2.LINE_AA,
+            4,
+        )
     cv2.ellipse(m, at(-0.6, 0.05), ax(0.13, 0.34), angle_deg - 40, 0, 360, 255, -1, cv2.LINE_AA, 4)
     return m.astype(np.float32) / 255.0
 
@@ -402,7 +421,7 @@ def motion_blur(img, velocity, exposure=0.6):
     ker = np.zeros((k, k), np.float32)
     c = (k - 1) / 2
     n = max(3, int(length * 4))
-    for s in np.linspace(-0.5, 0.5, n):   # splat samples bilinearly: symmetric about the centre
+    for s in np.linspace(-0.5, 0.5, n):  # splat samples bilinearly: symmetric about the centre
         x, y = c + s * vx, c + s * vy
         ix, iy = int(np.floor(x)), int(np.floor(y))
         fx, fy = x - ix, y - iy
@@ -419,8 +438,10 @@ def noise_bank(size, sigma: float, seed: int, n: int = 3, pad: int = 64):
     """``n`` fields of Gaussian noise, uint8 centred on 128, each (h + pad, w + pad, 3)."""
     w, h = size
     rng = np.random.default_rng([seed, 0x5EED])
-    return tuple(np.clip(128 + sigma * rng.standard_normal((h + pad, w + pad, 3), np.float32),
-                         0, 255).astype(np.uint8) for _ in range(n))
+    return tuple(
+        np.clip(128 + sigma * rng.standard_normal((h + pad, w + pad, 3), np.float32), 0, 255).astype(np.uint8)
+        for _ in range(n)
+    )
 
 
 def light_and_noise(img, gain, bank, rng, pad=64):
@@ -432,7 +453,7 @@ def light_and_noise(img, gain, bank, rng, pad=64):
         return cv2.convertScaleAbs(img, alpha=gain)
     field = bank[int(rng.integers(len(bank)))]
     ox, oy = int(rng.integers(pad)), int(rng.integers(pad))
-    return cv2.addWeighted(img, gain, field[oy:oy + h, ox:ox + w], 1.0, -128.0)
+    return cv2.addWeighted(img, gain, field[oy : oy + h, ox : ox + w], 1.0, -128.0)
 
 
 def jpeg_round_trip(img, quality: int):

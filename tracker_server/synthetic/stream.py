@@ -22,9 +22,16 @@ from tracker_server.synthetic.expressions import ExpressionScript
 NEUTRAL = STANDARD_NEUTRAL
 
 
-def generate(out: BinaryIO, seconds: float, fps: float, seed: int, realtime: bool,
-             head_pose: bool, start_us: int | None = None,
-             session_id: bytes | None = None) -> int:
+def generate(
+    out: BinaryIO,
+    seconds: float,
+    fps: float,
+    seed: int,
+    realtime: bool,
+    head_pose: bool,
+    start_us: int | None = None,
+    session_id: bytes | None = None,
+) -> int:
     """Write a calibration and ``seconds * fps`` frames of a scripted expression to ``out``.
 
     Parameters
@@ -52,8 +59,8 @@ def generate(out: BinaryIO, seconds: float, fps: float, seed: int, realtime: boo
     sid = session_id or os.urandom(8)
     t0 = start_us if start_us is not None else time.time_ns() // 1000
     cal = protocol.CalibrationPacket.from_neutral(
-        sid, 0, (640, 480), NEUTRAL, tracker="synthetic-stream", tracker_version="1",
-        time_base_us=t0)
+        sid, 0, (640, 480), NEUTRAL, tracker="synthetic-stream", tracker_version="1", time_base_us=t0
+    )
     writer = protocol.StreamWriter(out, flush_each=realtime)
     writer.write(protocol.encode(cal), t0)
     n = int(seconds * fps)
@@ -65,9 +72,14 @@ def generate(out: BinaryIO, seconds: float, fps: float, seed: int, realtime: boo
         params = script.params(t)
         pose = None
         if head_pose:
-            pose = HeadPose(yaw=6 * np.sin(0.4 * t), pitch=3 * np.sin(0.27 * t + 1),
-                            roll=2 * np.sin(0.31 * t + 2), x=10 * np.sin(0.2 * t), y=0.0,
-                            scale=1.0 + 0.03 * np.sin(0.15 * t))
+            pose = HeadPose(
+                yaw=6 * np.sin(0.4 * t),
+                pitch=3 * np.sin(0.27 * t + 1),
+                roll=2 * np.sin(0.31 * t + 2),
+                x=10 * np.sin(0.2 * t),
+                y=0.0,
+                scale=1.0 + 0.03 * np.sin(0.15 * t),
+            )
         predicted = rng.random(14) < 0.01
         pkt = protocol.FramePacket.from_params(i, t_us, 0, params, predicted, pose)
         if realtime:

@@ -31,30 +31,30 @@ from protocol.layout import N_MARKERS
 # the population spread across adults of all groups, not one group's.
 TRUNCATE = 2.5
 PROPORTIONS = {
-    "brow_inner_x": (0.135, 0.03),      # half the inter-brow distance (brow heads 20-34 mm apart)
-    "brow_inner_y": (-0.06, 0.03),      # brow heads above the line through the brow tails
-    "brow_middle_f": (0.52, 0.07),      # middle bead's place from head (0) to tail (1)
-    "brow_middle_y": (-0.10, 0.03),     # the arch
+    "brow_inner_x": (0.135, 0.03),  # half the inter-brow distance (brow heads 20-34 mm apart)
+    "brow_inner_y": (-0.06, 0.03),  # brow heads above the line through the brow tails
+    "brow_middle_f": (0.52, 0.07),  # middle bead's place from head (0) to tail (1)
+    "brow_middle_y": (-0.10, 0.03),  # the arch
     "forehead_x": (0.29, 0.045),
-    "forehead_gap": (0.22, 0.035),      # forehead beads 13-31 mm above the brow middles
+    "forehead_gap": (0.22, 0.035),  # forehead beads 13-31 mm above the brow middles
     "cheek_x": (0.46, 0.04),
-    "cheek_y": (0.32, 0.08),            # cheekbones 0.12-0.52 W below the brows
-    "mouth_x": (0.245, 0.03),           # half the mouth width (ch-ch 42-62 mm)
-    "mouth_y": (0.77, 0.075),           # brow line to mouth corners (n-sto + brow height)
-    "lip_top": (0.065, 0.016),          # top lip bead above the corners' line
-    "lip_bottom": (0.09, 0.02),         # bottom lip bead below it
+    "cheek_y": (0.32, 0.08),  # cheekbones 0.12-0.52 W below the brows
+    "mouth_x": (0.245, 0.03),  # half the mouth width (ch-ch 42-62 mm)
+    "mouth_y": (0.77, 0.075),  # brow line to mouth corners (n-sto + brow height)
+    "lip_top": (0.065, 0.016),  # top lip bead above the corners' line
+    "lip_bottom": (0.09, 0.02),  # bottom lip bead below it
 }
 # Protrusion towards the camera (units of W) of each site against the brow tails.
 DEPTH = np.array([0.10, 0.10, 0.0, 0.06, 0.12, 0.12, 0.06, 0.0, 0.08, 0.08, 0.10, 0.10, 0.24, 0.22])
 DEPTH_SD = 0.03
 
 # A mildly expressive neutral: amounts in [0, 1] (brow raise in [-0.5, 1]).
-SMILE = (0.05, 0.05)        # corners out, up (W) at full smile
-OPEN = (0.07, 0.16, 0.03)   # top lip up, bottom lip down, corners in (W) at fully open
-RAISE = 0.05                # brows up (W) at full raise, forehead a third of it
+SMILE = (0.05, 0.05)  # corners out, up (W) at full smile
+OPEN = (0.07, 0.16, 0.03)  # top lip up, bottom lip down, corners in (W) at fully open
+RAISE = 0.05  # brows up (W) at full raise, forehead a third of it
 
-MIN_GAP = 0.075             # beads (about 0.06 W across) never touch
-PLACEMENT = 0.027           # beads up to 2 % of the face's full width (1.35 W) off their sites
+MIN_GAP = 0.075  # beads (about 0.06 W across) never touch
+PLACEMENT = 0.027  # beads up to 2 % of the face's full width (1.35 W) off their sites
 
 
 @dataclass(frozen=True)
@@ -98,8 +98,13 @@ def _truncnorm(rng, mean, sd, n):
     return mean + sd * z
 
 
-def sample(rng: np.random.Generator, n: int, poses: PoseRange = PoseRange(),
-           expressive: float = 1.0, placement: float = PLACEMENT) -> Faces:
+def sample(
+    rng: np.random.Generator,
+    n: int,
+    poses: PoseRange = PoseRange(),
+    expressive: float = 1.0,
+    placement: float = PLACEMENT,
+) -> Faces:
     """Draw ``n`` faces (seeded by ``rng``: deterministic)."""
     P = {k: _truncnorm(rng, m, s, n) for k, (m, s) in PROPORTIONS.items()}
     x = np.zeros((n, N_MARKERS))
@@ -146,7 +151,7 @@ def sample(rng: np.random.Generator, n: int, poses: PoseRange = PoseRange(),
         r = placement * np.sqrt(rng.uniform(0, 1, k))
         a = rng.uniform(0, 2 * np.pi, k)
         ox[todo], oy[todo] = r * np.cos(a), r * np.sin(a)
-        rows = rows[todo[rows].any(1)]              # only faces with a bead drawn again
+        rows = rows[todo[rows].any(1)]  # only faces with a bead drawn again
         px, py = x[rows] + ox[rows], y[rows] + oy[rows]
         d = np.hypot(px[:, :, None] - px[:, None, :], py[:, :, None] - py[:, None, :])
         d[:, eye] = np.inf
@@ -154,8 +159,14 @@ def sample(rng: np.random.Generator, n: int, poses: PoseRange = PoseRange(),
         todo[rows] = d.min(axis=2) < MIN_GAP
     x += ox
     y += oy
-    pose = np.stack([rng.uniform(-poses.yaw, poses.yaw, n), rng.uniform(-poses.pitch, poses.pitch, n),
-                     rng.uniform(-poses.roll, poses.roll, n)], 1)
+    pose = np.stack(
+        [
+            rng.uniform(-poses.yaw, poses.yaw, n),
+            rng.uniform(-poses.pitch, poses.pitch, n),
+            rng.uniform(-poses.roll, poses.roll, n),
+        ],
+        1,
+    )
     return Faces(np.stack([x, y, z], -1), pose, np.stack([smile, opened, raised], 1))
 
 
@@ -168,8 +179,10 @@ def rotation(yaw, pitch, roll) -> np.ndarray:
     """
     yw, p, r = (np.radians(np.asarray(v, float)) for v in (yaw, pitch, roll))
     n = yw.shape[0]
+
     def mat(rows):
         return np.stack([np.stack(r_, -1) for r_ in rows], -2)
+
     one, zero = np.ones(n), np.zeros(n)
     ry = mat([[np.cos(yw), zero, np.sin(yw)], [zero, one, zero], [-np.sin(yw), zero, np.cos(yw)]])
     rx = mat([[one, zero, zero], [zero, np.cos(p), np.sin(p)], [zero, -np.sin(p), np.cos(p)]])

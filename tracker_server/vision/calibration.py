@@ -82,8 +82,9 @@ def _similarities(src_a, src_b, dst_a, dst_b):
     return a, b
 
 
-def label_layout(points, template=TEMPLATE, *, max_roll_deg=40.0, scale_range=(0.0, np.inf),
-                 tol=0.12) -> Labelling:
+def label_layout(
+    points, template=TEMPLATE, *, max_roll_deg=40.0, scale_range=(0.0, np.inf), tol=0.12
+) -> Labelling:
     """Assign candidate points to the 14 layout markers.
 
     Parameters
@@ -118,8 +119,8 @@ def label_layout(points, template=TEMPLATE, *, max_roll_deg=40.0, scale_range=(0
         if not ok.any():
             continue
         a, b, sc = a[ok], b[ok], sc[ok]
-        proj = a[:, None] * zt[None, :] + b[:, None]           # (h, 14)
-        d = np.abs(proj[:, :, None] - zp[None, None, :])       # (h, 14, n)
+        proj = a[:, None] * zt[None, :] + b[:, None]  # (h, 14)
+        d = np.abs(proj[:, :, None] - zp[None, None, :])  # (h, 14, n)
         dmin = d.min(axis=2) / (sc[:, None] * width)
         inl = dmin < tol
         score = inl.sum(axis=1) - np.where(inl, dmin, tol).sum(axis=1) / tol * 0.5
@@ -177,8 +178,18 @@ class Calibration:
     metrics: FaceMetrics
 
 
-def search_image(image, bounds: ColourBounds, rect=None, *, strides=(8, 4, 2, 1), window=None,
-                 want=N_MARKERS, min_area=2.0, step=1, consistent=True):
+def search_image(
+    image,
+    bounds: ColourBounds,
+    rect=None,
+    *,
+    strides=(8, 4, 2, 1),
+    window=None,
+    want=N_MARKERS,
+    min_area=2.0,
+    step=1,
+    consistent=True,
+):
     """Sampled search of a rectangle (whole image by default) for bead-like blobs.
 
     Passes get denser until ``want`` good blobs are found (the pass is finished).
@@ -203,15 +214,20 @@ def search_image(image, bounds: ColourBounds, rect=None, *, strides=(8, 4, 2, 1)
         first = False
         if len(found) and len(hits):
             b = found.box
-            inside = ((hits[:, None, 0] >= b[None, :, 0] - 1) & (hits[:, None, 0] <= b[None, :, 2])
-                      & (hits[:, None, 1] >= b[None, :, 1] - 1) & (hits[:, None, 1] <= b[None, :, 3])).any(1)
+            inside = (
+                (hits[:, None, 0] >= b[None, :, 0] - 1)
+                & (hits[:, None, 0] <= b[None, :, 2])
+                & (hits[:, None, 1] >= b[None, :, 1] - 1)
+                & (hits[:, None, 1] <= b[None, :, 3])
+            ).any(1)
             hits = hits[~inside]
         if len(hits):
             blobs, _ = grow(image, bounds, hits, window, step)
             if blobs.clipped.any():  # regrow from the centre; still clipped means too large
                 c = blobs.clipped
-                again, _ = grow(image, bounds, np.round(blobs.centre[c]).astype(int).clip(0, [w - 1, h - 1]),
-                                window, step)
+                again, _ = grow(
+                    image, bounds, np.round(blobs.centre[c]).astype(int).clip(0, [w - 1, h - 1]), window, step
+                )
                 again = again.take(~again.clipped)
                 blobs = Blobs.concat([blobs.take(~c), again])
             found = dedupe(Blobs.concat([found, blobs]))
@@ -275,7 +291,8 @@ def calibrate(image, bounds: ColourBounds, *, model=None, require_face: bool = T
     if len(found) < 3:
         raise CalibrationFailed(
             f"found {len(found)} of {N_MARKERS} markers; check the bead colour bounds "
-            f"(hsv_low {list(bounds.low)}, hsv_high {list(bounds.high)}) and the lighting")
+            f"(hsv_low {list(bounds.low)}, hsv_high {list(bounds.high)}) and the lighting"
+        )
     # First without blobs far from the median blob's size (patches of skin or lips, specks);
     # if that fails, with all: a bead-coloured shirt's fragments can outnumber the beads
     # and move the median, and the labelled beads' own sizes are checked below anyway.

@@ -58,7 +58,7 @@ def learn_bounds(image, centres, extents, margin=(8, 15, 20)) -> ColourBounds:
     for (x, y), (ew, eh) in zip(centres, extents):
         r = max(1, int(0.3 * min(ew, eh)))
         xi, yi = int(round(x)), int(round(y))
-        bead = image[max(0, yi - r):min(h, yi + r + 1), max(0, xi - r):min(w, xi + r + 1)].reshape(-1, 3)
+        bead = image[max(0, yi - r) : min(h, yi + r + 1), max(0, xi - r) : min(w, xi + r + 1)].reshape(-1, 3)
         px.append(bead)
         b = cv2.cvtColor(bead.reshape(1, -1, 3), cv2.COLOR_BGR2HSV)[0].astype(float)
         hue = np.angle(np.exp(1j * b[:, 0] * (2 * np.pi / 180)).mean()) * 180 / (2 * np.pi) % 180
@@ -131,8 +131,8 @@ def centre_axis(image, centres, extent) -> tuple[np.ndarray, float]:
 
 # A colour is told from skin when bounds exist that keep most of the beads' own
 # pixels and almost none of the skin, brows and lips around them.
-MAX_SKIN_PASS = 0.002      # fraction of the surroundings a bead colour may also cover
-MIN_BEAD_KEEP = 0.6        # fraction of the beads' pixels the tight bounds must keep
+MAX_SKIN_PASS = 0.002  # fraction of the surroundings a bead colour may also cover
+MIN_BEAD_KEEP = 0.6  # fraction of the beads' pixels the tight bounds must keep
 
 
 class IndistinctColour(ValueError):
@@ -155,7 +155,7 @@ def _pixels(image, centres, radii):
         yy, xx = np.mgrid[y0:y1, x0:x1]
         d = np.hypot(xx - x, yy - y)
         far = np.ones(d.shape, bool)
-        for (x2, y2), r2 in zip(c, r):   # no pixel of any bead (or its rim) in the surroundings
+        for (x2, y2), r2 in zip(c, r):  # no pixel of any bead (or its rim) in the surroundings
             far &= np.hypot(xx - x2, yy - y2) > r2 + 3
         patch = image[y0:y1, x0:x1]
         inner.append(patch[d <= 0.6 * rk])
@@ -199,7 +199,7 @@ def tighten(image, centres, radii, bounds: ColourBounds, missing: int = 0) -> Co
     r = np.asarray(radii, float)
     # a bead merged with lips must not widen the sample: no radius over twice the median
     bead, ring = _pixels(image, centres, np.minimum(r, 2 * float(np.median(r))))
-    bead = bead[bead[:, 1] >= 40]                  # highlights have no reliable hue
+    bead = bead[bead[:, 1] >= 40]  # highlights have no reliable hue
     if len(bead) < 20 or len(ring) < 20:
         return bounds
     ang = bead[:, 0] * (np.pi / 90)
@@ -231,6 +231,8 @@ def tighten(image, centres, radii, bounds: ColourBounds, missing: int = 0) -> Co
         raise IndistinctColour(
             f"bead colour: hue {mean} cannot be told from the skin or lips around the beads "
             f"(any bounds that keep most of each bead also pass about {worth:.1f} beads' worth "
-            f"of skin); use green or blue beads")
-    return ColourBounds(((mean + lo) % 180, s_lo, vlo), ((mean + hi) % 180, bounds.high[1], bounds.high[2]),
-                        grow_v=1.0)
+            f"of skin); use green or blue beads"
+        )
+    return ColourBounds(
+        ((mean + lo) % 180, s_lo, vlo), ((mean + hi) % 180, bounds.high[1], bounds.high[2]), grow_v=1.0
+    )

@@ -17,10 +17,10 @@ import cv2
 import numpy as np
 
 # OpenCV HSV (H 0..179): skin hues wrap through red.
-SKIN_HUE = (158, 30)        # H >= 158 or H <= 30
+SKIN_HUE = (158, 30)  # H >= 158 or H <= 30
 SKIN_S = (18, 215)
 SKIN_V_MIN = 40
-MIN_SKIN_PATCHES = 3        # of 5
+MIN_SKIN_PATCHES = 3  # of 5
 
 
 def patch_centres(markers) -> np.ndarray:
@@ -28,13 +28,15 @@ def patch_centres(markers) -> np.ndarray:
     m = np.asarray(markers, float)
     brows = 0.5 * (m[4] + m[5])
     cheeks = 0.5 * (m[8] + m[9])
-    return np.array([
-        0.5 * (m[0] + m[1]) * 0.6 + brows * 0.4,    # forehead
-        0.5 * (0.5 * (m[0] + m[1]) + brows) * 0.3 + brows * 0.7,   # glabella
-        0.5 * (m[8] + m[10]),                        # left cheek
-        0.5 * (m[9] + m[11]),                        # right cheek
-        0.5 * (brows + cheeks),                      # bridge of the nose
-    ])
+    return np.array(
+        [
+            0.5 * (m[0] + m[1]) * 0.6 + brows * 0.4,  # forehead
+            0.5 * (0.5 * (m[0] + m[1]) + brows) * 0.3 + brows * 0.7,  # glabella
+            0.5 * (m[8] + m[10]),  # left cheek
+            0.5 * (m[9] + m[11]),  # right cheek
+            0.5 * (brows + cheeks),  # bridge of the nose
+        ]
+    )
 
 
 def skin_patches(image, markers) -> np.ndarray:
@@ -93,8 +95,10 @@ def face_present(image, markers) -> tuple[bool, str]:
         return True, ""
     if haar_face_near(image, markers):
         return True, ""
-    return False, (f"the beads are not on a face (skin under {int(skin.sum())} of {len(skin)} "
-                   "sample points and no face found); face the camera")
+    return False, (
+        f"the beads are not on a face (skin under {int(skin.sum())} of {len(skin)} "
+        "sample points and no face found); face the camera"
+    )
 
 
 _CASCADE = None

@@ -45,30 +45,65 @@ EXPR = np.array(EXPRESSION)
 # (x, y, depth) mm of the average face's left half and midline (image axes, depth away
 # from the camera; the nose tip is nearest). Eye sockets are left out: no bead sits there
 # and their hollows would only bend the interpolated surface.
-_HALF_FACE = np.array([
-    # midline: forehead, glabella, nasal bridge, nose tip, lips, chin
-    [0.0, -82.6, -44.8], [0.0, -65.5, -50.3], [0.0, -48.9, -53.9], [0.0, -40.2, -52.8],
-    [0.0, -24.7, -57.9], [0.0, -3.7, -72.4], [0.0, 4.6, -75.9], [0.0, 11.3, -74.8],
-    [0.0, 34.1, -59.8], [0.0, 37.1, -58.6], [0.0, 45.4, -54.0], [0.0, 53.7, -55.4],
-    [0.0, 61.5, -50.7], [0.0, 94.0, -42.6],
-    # forehead
-    [-35.2, -80.1, -37.3], [-18.9, -82.4, -42.7], [-30.6, -65.7, -45.3],
-    [-16.2, -66.0, -49.2], [-45.4, -63.2, -36.8], [-51.3, -74.9, -26.6],
-    # brows (upper and lower edge, outer to inner)
-    [-57.2, -42.5, -28.3], [-49.9, -48.0, -37.5], [-39.9, -51.1, -44.7],
-    [-27.6, -51.0, -50.2], [-14.0, -50.1, -53.2], [-52.5, -38.8, -33.6],
-    [-45.9, -43.0, -40.5], [-37.3, -45.1, -45.5], [-26.4, -45.2, -49.2],
-    [-12.2, -41.4, -51.1],
-    # cheekbones and cheeks
-    [-64.7, -9.4, -16.9], [-52.6, -9.5, -29.7], [-44.3, -7.2, -35.2],
-    [-33.0, -8.6, -38.7], [-63.4, 5.3, -18.8], [-47.7, 7.0, -35.3],
-    [-33.3, -1.0, -41.1], [-28.4, 7.2, -44.3], [-62.3, 19.4, -16.6],
-    # mouth, lips and chin
-    [-24.6, 43.4, -42.8], [-23.7, 31.1, -48.7], [-31.0, 43.5, -41.0],
-    [-26.5, 50.0, -41.9], [-21.7, 54.4, -44.6], [-14.3, 35.0, -55.0],
-    [-7.1, 33.3, -58.8], [-7.0, 52.9, -54.5], [-22.7, 74.3, -43.9],
-    [-12.9, 93.0, -40.9], [-32.1, 85.3, -28.0],
-])
+_HALF_FACE = np.array(
+    [
+        # midline: forehead, glabella, nasal bridge, nose tip, lips, chin
+        [0.0, -82.6, -44.8],
+        [0.0, -65.5, -50.3],
+        [0.0, -48.9, -53.9],
+        [0.0, -40.2, -52.8],
+        [0.0, -24.7, -57.9],
+        [0.0, -3.7, -72.4],
+        [0.0, 4.6, -75.9],
+        [0.0, 11.3, -74.8],
+        [0.0, 34.1, -59.8],
+        [0.0, 37.1, -58.6],
+        [0.0, 45.4, -54.0],
+        [0.0, 53.7, -55.4],
+        [0.0, 61.5, -50.7],
+        [0.0, 94.0, -42.6],
+        # forehead
+        [-35.2, -80.1, -37.3],
+        [-18.9, -82.4, -42.7],
+        [-30.6, -65.7, -45.3],
+        [-16.2, -66.0, -49.2],
+        [-45.4, -63.2, -36.8],
+        [-51.3, -74.9, -26.6],
+        # brows (upper and lower edge, outer to inner)
+        [-57.2, -42.5, -28.3],
+        [-49.9, -48.0, -37.5],
+        [-39.9, -51.1, -44.7],
+        [-27.6, -51.0, -50.2],
+        [-14.0, -50.1, -53.2],
+        [-52.5, -38.8, -33.6],
+        [-45.9, -43.0, -40.5],
+        [-37.3, -45.1, -45.5],
+        [-26.4, -45.2, -49.2],
+        [-12.2, -41.4, -51.1],
+        # cheekbones and cheeks
+        [-64.7, -9.4, -16.9],
+        [-52.6, -9.5, -29.7],
+        [-44.3, -7.2, -35.2],
+        [-33.0, -8.6, -38.7],
+        [-63.4, 5.3, -18.8],
+        [-47.7, 7.0, -35.3],
+        [-33.3, -1.0, -41.1],
+        [-28.4, 7.2, -44.3],
+        [-62.3, 19.4, -16.6],
+        # mouth, lips and chin
+        [-24.6, 43.4, -42.8],
+        [-23.7, 31.1, -48.7],
+        [-31.0, 43.5, -41.0],
+        [-26.5, 50.0, -41.9],
+        [-21.7, 54.4, -44.6],
+        [-14.3, 35.0, -55.0],
+        [-7.1, 33.3, -58.8],
+        [-7.0, 52.9, -54.5],
+        [-22.7, 74.3, -43.9],
+        [-12.9, 93.0, -40.9],
+        [-32.1, 85.3, -28.0],
+    ]
+)
 
 
 def _mirror(half):
@@ -80,14 +115,24 @@ AVERAGE_FACE = _mirror(_HALF_FACE)
 AVERAGE_FACE.setflags(write=False)
 
 # The 14 bead sites of the layout on the average face, (x, y) mm, layout order.
-AVERAGE_SITES = np.array([
-    [-28.0, -66.0], [28.0, -66.0],                      # m0 m1 forehead above the brows
-    [-49.0, -43.0], [-33.0, -48.0], [-16.0, -46.0],     # m2 m3 m4 left brow outer..inner
-    [16.0, -46.0], [33.0, -48.0], [49.0, -43.0],        # m5 m6 m7 right brow inner..outer
-    [-46.0, 0.0], [46.0, 0.0],                          # m8 m9 cheekbones
-    [-25.0, 43.0], [25.0, 43.0],                        # m10 m11 mouth corners
-    [0.0, 36.0], [0.0, 52.0],                           # m12 m13 top, bottom lip
-])
+AVERAGE_SITES = np.array(
+    [
+        [-28.0, -66.0],
+        [28.0, -66.0],  # m0 m1 forehead above the brows
+        [-49.0, -43.0],
+        [-33.0, -48.0],
+        [-16.0, -46.0],  # m2 m3 m4 left brow outer..inner
+        [16.0, -46.0],
+        [33.0, -48.0],
+        [49.0, -43.0],  # m5 m6 m7 right brow inner..outer
+        [-46.0, 0.0],
+        [46.0, 0.0],  # m8 m9 cheekbones
+        [-25.0, 43.0],
+        [25.0, 43.0],  # m10 m11 mouth corners
+        [0.0, 36.0],
+        [0.0, 52.0],  # m12 m13 top, bottom lip
+    ]
+)
 AVERAGE_SITES.setflags(write=False)
 
 
@@ -177,8 +222,13 @@ class Camera:
             return self
         sx = size[0] / calibrated_size[0]
         sy = size[1] / calibrated_size[1]
-        return replace(self, fx=self.fx * sx, fy=self.fy * sy,
-                       cx=(self.cx + 0.5) * sx - 0.5, cy=(self.cy + 0.5) * sy - 0.5)
+        return replace(
+            self,
+            fx=self.fx * sx,
+            fy=self.fy * sy,
+            cx=(self.cx + 0.5) * sx - 0.5,
+            cy=(self.cy + 0.5) * sy - 0.5,
+        )
 
     def undistort(self, points) -> np.ndarray:
         """Image points (n, 2) as an ideal pinhole camera with these fx, fy, cx, cy sees them."""
@@ -186,24 +236,28 @@ class Camera:
         if not self.distortion:
             return p
         import cv2
+
         ok = np.isfinite(p).all(axis=1)
         out = p.copy()
         if ok.any():
-            out[ok] = cv2.undistortPoints(p[ok].reshape(-1, 1, 2), self.K, np.array(self.distortion),
-                                          P=self.K).reshape(-1, 2)
+            out[ok] = cv2.undistortPoints(
+                p[ok].reshape(-1, 1, 2), self.K, np.array(self.distortion), P=self.K
+            ).reshape(-1, 2)
         return out
 
     def rays(self, points) -> np.ndarray:
         """Unit-depth rays (n, 3) (z = 1) through undistorted image points (n, 2)."""
         p = np.asarray(points, float)
-        return np.stack([(p[:, 0] - self.cx) / self.fx, (p[:, 1] - self.cy) / self.fy,
-                         np.ones(len(p))], axis=1)
+        return np.stack(
+            [(p[:, 0] - self.cx) / self.fx, (p[:, 1] - self.cy) / self.fy, np.ones(len(p))], axis=1
+        )
 
     def project(self, X) -> np.ndarray:
         """Ideal (undistorted) image points (n, 2) of camera-frame points (n, 3)."""
         X = np.asarray(X, float)
-        return np.stack([self.fx * X[:, 0] / X[:, 2] + self.cx,
-                         self.fy * X[:, 1] / X[:, 2] + self.cy], axis=1)
+        return np.stack(
+            [self.fx * X[:, 0] / X[:, 2] + self.cx, self.fy * X[:, 1] / X[:, 2] + self.cy], axis=1
+        )
 
 
 @dataclass
@@ -267,8 +321,10 @@ class HeadModel:
             For a model built without them (refining it needs both).
         """
         if self.image_points is None or self.average_depth is None:
-            raise ValueError("this head model has no calibration points and average depths: "
-                             "make it with fit_average to refine it")
+            raise ValueError(
+                "this head model has no calibration points and average depths: "
+                "make it with fit_average to refine it"
+            )
         return self.image_points, self.average_depth
 
     def with_focal_scale(self, s) -> HeadModel:
@@ -277,8 +333,14 @@ class HeadModel:
         image_points, average_depth = self.fitted()
         cam = replace(self.camera, fx=self.camera.fx * s, fy=self.camera.fy * s)
         rays = cam.rays(image_points)
-        return replace(self, camera=cam, rays=rays, points=rays * (self.depth * s)[:, None],
-                       mm_per_px=self.mm_per_px, average_depth=average_depth * s)
+        return replace(
+            self,
+            camera=cam,
+            rays=rays,
+            points=rays * (self.depth * s)[:, None],
+            mm_per_px=self.mm_per_px,
+            average_depth=average_depth * s,
+        )
 
 
 def fit_average(neutral, camera: Camera, calibrated: bool = False) -> HeadModel:
@@ -326,5 +388,6 @@ def fit_average(neutral, camera: Camera, calibrated: bool = False) -> HeadModel:
     dist = f * mm_per_px
     depth = dist + (dz - dz[REF].mean())
     rays = camera.rays(p)
-    return HeadModel(camera, rays * depth[:, None], n, rays, mm_per_px, False, depth.copy(), p.copy(),
-                     calibrated)
+    return HeadModel(
+        camera, rays * depth[:, None], n, rays, mm_per_px, False, depth.copy(), p.copy(), calibrated
+    )

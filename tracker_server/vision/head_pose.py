@@ -38,9 +38,17 @@ def estimate(current, neutral, H_cal_to_cur=None) -> HeadPose:
     sxx = sxy = syy = 0.0
     pxx = pxy = pyx = pyy = 0.0
     for (cx, cy), (px, py) in zip(c, p):
-        cx -= cmx; cy -= cmy; px -= pmx; py -= pmy  # noqa: E702
-        sxx += cx * cx; sxy += cx * cy; syy += cy * cy  # noqa: E702
-        pxx += px * cx; pxy += px * cy; pyx += py * cx; pyy += py * cy  # noqa: E702
+        cx -= cmx
+        cy -= cmy
+        px -= pmx
+        py -= pmy  # noqa: E702
+        sxx += cx * cx
+        sxy += cx * cy
+        syy += cy * cy  # noqa: E702
+        pxx += px * cx
+        pxy += px * cy
+        pyx += py * cx
+        pyy += py * cy  # noqa: E702
     det = sxx * syy - sxy * sxy
     if det <= 1e-12:
         return HeadPose(x=pmx - cmx, y=pmy - cmy)
@@ -49,7 +57,7 @@ def estimate(current, neutral, H_cal_to_cur=None) -> HeadPose:
     a10, a11 = pyx * i00 + pyy * i01, pyx * i01 + pyy * i11
     roll = math.atan2(a10 - a01, a00 + a11)
     cr, sr = math.cos(roll), math.sin(roll)
-    b00 = cr * a00 + sr * a10            # roll removed: R(-roll) @ A
+    b00 = cr * a00 + sr * a10  # roll removed: R(-roll) @ A
     b11 = -sr * a01 + cr * a11
     # largest singular value of A: the scale of the axis that is not foreshortened
     e = (a00 * a00 + a01 * a01 + a10 * a10 + a11 * a11) / 2
@@ -122,11 +130,11 @@ class ModelPose:
     model : HeadModel
     """
 
-    extrapolate = True      # start from the last pose moved by its last change
-    steps = 0               # Gauss-Newton steps taken so far (for the figures)
-    R: np.ndarray           # (3, 3) the current rotation
-    tvec: np.ndarray        # (3,) where the face centre is now, camera frame, mm
-    C: np.ndarray           # (3,) the face centre at calibration, mm
+    extrapolate = True  # start from the last pose moved by its last change
+    steps = 0  # Gauss-Newton steps taken so far (for the figures)
+    R: np.ndarray  # (3, 3) the current rotation
+    tvec: np.ndarray  # (3,) where the face centre is now, camera frame, mm
+    C: np.ndarray  # (3,) the face centre at calibration, mm
 
     def __init__(self, model: HeadModel):
         self.set_model(model)
@@ -196,8 +204,7 @@ class ModelPose:
             obj = self.obj[m]
         if self.prev is None and self.fresh and every:
             # no recent pose (start, after a loss): a global solution to start from
-            ok, rv, tv = cv2.solvePnP(self.obj, obs.reshape(-1, 1, 2), self.K, None,
-                                      flags=cv2.SOLVEPNP_SQPNP)
+            ok, rv, tv = cv2.solvePnP(self.obj, obs.reshape(-1, 1, 2), self.K, None, flags=cv2.SOLVEPNP_SQPNP)
             if ok:
                 self.R, self.tvec = cv2.Rodrigues(rv)[0], tv.ravel()
         if iterations is None:
@@ -207,7 +214,7 @@ class ModelPose:
             # quite the performer's, Gauss-Newton overshoots along the face's flat direction
             # (a nod against a vertical shift) and a plain last-change extrapolation would
             # swing ever wider
-            w, v = self.prev                       # the last frame's change
+            w, v = self.prev  # the last frame's change
             if self._vel is not None:
                 w, v = 0.5 * (w + self._vel[0]), 0.5 * (v + self._vel[1])
             vel = (w, v)
@@ -218,7 +225,7 @@ class ModelPose:
             vel = None
         fx, fy, cx, cy = self._fc
         n = len(obj)
-        J = np.zeros((2 * n, 6))                  # (columns 4 of the u rows, 3 of the v rows: 0)
+        J = np.zeros((2 * n, 6))  # (columns 4 of the u rows, 3 of the v rows: 0)
         ox, oy = obs[:, 0] - cx, obs[:, 1] - cy
         acc = np.zeros(6)
         # prior towards the constant-velocity start, as squared px per unit: 3 degrees or
@@ -227,7 +234,7 @@ class ModelPose:
         W2 = _W2_ALL if every else _W2_THREE
         W2d = _W2D_ALL if every else _W2D_THREE
         for _ in range(iterations):
-            P = obj @ R.T                         # turned about the face centre
+            P = obj @ R.T  # turned about the face centre
             Y = P + T
             iz = 1.0 / Y[:, 2]
             a = fx * iz
@@ -256,7 +263,7 @@ class ModelPose:
             self.steps += 1
             if abs(dx[0]) + abs(dx[1]) + abs(dx[2]) < 1e-5 and abs(dx[3]) + abs(dx[4]) + abs(dx[5]) < 1e-3:
                 break
-        rms = math.sqrt(float(r @ r) / len(r))   # of the last step's start: converged by then
+        rms = math.sqrt(float(r @ r) / len(r))  # of the last step's start: converged by then
         if commit:
             # this frame's change (small turns add up as rotation vectors)
             self.prev = (acc[:3], acc[3:]) if vel is None else (vel[0] + acc[:3], vel[1] + acc[3:])
@@ -319,8 +326,8 @@ class PoseSmoother:
         self.reset()
 
     def reset(self):
-        self.x: tuple[float, ...] | list[float] | None = None   # yaw, pitch, roll, x, y, scale
-        self.v: tuple[float, ...] | list[float] | None = None   # their change per frame
+        self.x: tuple[float, ...] | list[float] | None = None  # yaw, pitch, roll, x, y, scale
+        self.v: tuple[float, ...] | list[float] | None = None  # their change per frame
 
     def __call__(self, pose: HeadPose) -> HeadPose:
         z = (pose.yaw, pose.pitch, pose.roll, pose.x, pose.y, pose.scale)
@@ -329,7 +336,7 @@ class PoseSmoother:
             return pose
         a, b = self.alpha, self.beta
         x, v = [], []
-        for zi, xi, vi in zip(z, self.x, self.v):   # six numbers: plain floats are quickest
+        for zi, xi, vi in zip(z, self.x, self.v):  # six numbers: plain floats are quickest
             pred = xi + vi
             r = zi - pred
             x.append(pred + a * r)

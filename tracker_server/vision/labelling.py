@@ -48,27 +48,39 @@ from tracker_server.vision import anthropometry
 ANCHORS = ((2, 7), (4, 5), (3, 6), (0, 1), (8, 9), (10, 11))
 MODEL_SEED = 20011
 MODEL_FACES = 10000
-D2_QUANTILE = 0.999       # accepted whole-shape distance: this quantile of the population
+D2_QUANTILE = 0.999  # accepted whole-shape distance: this quantile of the population
 D2_SLACK = 1.1
-OUTLIER_QUANTILE = 0.995   # faces of the population that pass the leave-one/two-out tests
+OUTLIER_QUANTILE = 0.995  # faces of the population that pass the leave-one/two-out tests
 OUTLIER_SLACK = 1.0
-MAX_INSIDE = 2          # other blobs allowed among a face's beads
-MARGIN = 8.0            # d^2 by which the best labelling must beat any other (likelihood ratio e^4)
+MAX_INSIDE = 2  # other blobs allowed among a face's beads
+MARGIN = 8.0  # d^2 by which the best labelling must beat any other (likelihood ratio e^4)
 # Beads of a symmetric pair differ in radius by less than this; the brow-outer width is
 # this many bead radii (population 17-40; blur and small beads widen it).
 PAIR_SIZE_RATIO = 1.8
 FACE_IN_RADII = (10.0, 80.0)
-GATE_WIDE = 60.0       # the same, for completing a labelling that misses a few markers
-GATE = 16.0             # per-marker Mahalanobis^2 for assignment (chi^2, 2 dof: p = 3e-4)
-MEASUREMENT_PX = 0.6    # centroid noise of a detected bead, px
-N_REFINE = 12           # distinct hypotheses refined
+GATE_WIDE = 60.0  # the same, for completing a labelling that misses a few markers
+GATE = 16.0  # per-marker Mahalanobis^2 for assignment (chi^2, 2 dof: p = 3e-4)
+MEASUREMENT_PX = 0.6  # centroid noise of a detected bead, px
+N_REFINE = 12  # distinct hypotheses refined
 # What messages call each bead: the performer's own left and right (protocol.layout).
 NAMES = tuple(f"bead at {name}" for name in PERFORMER_NAMES)
 # (a, b): marker a lies left of marker b / above marker b, in the aligned model frame.
-LEFT_OF = ((2, 3), (3, 4), (4, 5), (5, 6), (6, 7), (0, 1), (8, 9), (10, 12), (12, 11), (10, 13),
-           (13, 11))
-ABOVE = ((0, 3), (1, 6), (0, 8), (1, 9), (2, 8), (7, 9), (4, 12), (5, 12), (8, 10), (9, 11),
-         (12, 13), (3, 12), (6, 12))
+LEFT_OF = ((2, 3), (3, 4), (4, 5), (5, 6), (6, 7), (0, 1), (8, 9), (10, 12), (12, 11), (10, 13), (13, 11))
+ABOVE = (
+    (0, 3),
+    (1, 6),
+    (0, 8),
+    (1, 9),
+    (2, 8),
+    (7, 9),
+    (4, 12),
+    (5, 12),
+    (8, 10),
+    (9, 11),
+    (12, 13),
+    (3, 12),
+    (6, 12),
+)
 
 
 def _affine_fit(src, dst, w=None):
@@ -134,7 +146,7 @@ class ShapeModel:
         R = (_apply(A, X) - mu).reshape(len(X), -1)
         cov = np.cov(R, rowvar=False)
         # thresholds at the measurement noise of a 100 px face (as label_face adds it)
-        icov = np.linalg.inv(cov + np.eye(2 * N_MARKERS) * (1e-5 + 0.006 ** 2))
+        icov = np.linalg.inv(cov + np.eye(2 * N_MARKERS) * (1e-5 + 0.006**2))
         d2 = np.einsum("ni,ij,nj->n", R, icov, R)
         sv = np.linalg.svd(A[:, :, :2], compute_uv=False)
         aniso = np.log(sv[:, 0] / sv[:, 1])
@@ -154,8 +166,16 @@ class ShapeModel:
         q1, q2 = np.quantile(loo, 0.99, axis=0), np.quantile(l2o, 0.99, axis=0)
         z = np.maximum((loo / q1).max(1), (l2o / q2).max(1))
         zmax = float(np.quantile(z, OUTLIER_QUANTILE)) * OUTLIER_SLACK
-        return cls(mu, cov, float(np.quantile(d2, D2_QUANTILE) * D2_SLACK), float(aniso.max() * 1.1),
-                   q1 * zmax, q2 * zmax, structure, gates)
+        return cls(
+            mu,
+            cov,
+            float(np.quantile(d2, D2_QUANTILE) * D2_SLACK),
+            float(aniso.max() * 1.1),
+            q1 * zmax,
+            q2 * zmax,
+            structure,
+            gates,
+        )
 
     def icov(self, noise: float) -> np.ndarray:
         """Inverse covariance with isotropic measurement ``noise`` (model units) added."""
@@ -173,15 +193,29 @@ def _leave_one_out(r, lam):
     r : (..., 28) residuals; returns (..., 14).
     """
     u = (r @ lam).reshape(r.shape[:-1] + (N_MARKERS, 2))
-    blocks = np.stack([lam[2 * k:2 * k + 2, 2 * k:2 * k + 2] for k in range(N_MARKERS)])
+    blocks = np.stack([lam[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] for k in range(N_MARKERS)])
     return np.einsum("...ki,kij,...kj->...k", u, np.linalg.inv(blocks), u)
 
 
 # Local structure: marker c in the frame of the segment a -> b (along, across), each within
 # the population's range. Similarity-invariant, so no fit can hide a bead in the wrong place.
-TRIPLES = ((2, 4, 3), (7, 5, 6), (10, 11, 12), (10, 11, 13), (2, 3, 0), (7, 6, 1), (2, 10, 8),
-           (7, 11, 9), (8, 9, 10), (8, 9, 11), (4, 5, 12), (12, 13, 10), (12, 13, 11), (3, 6, 0),
-           (3, 6, 1))
+TRIPLES = (
+    (2, 4, 3),
+    (7, 5, 6),
+    (10, 11, 12),
+    (10, 11, 13),
+    (2, 3, 0),
+    (7, 6, 1),
+    (2, 10, 8),
+    (7, 11, 9),
+    (8, 9, 10),
+    (8, 9, 11),
+    (4, 5, 12),
+    (12, 13, 10),
+    (12, 13, 11),
+    (3, 6, 0),
+    (3, 6, 1),
+)
 _TA, _TB, _TC = (np.array(t) for t in zip(*TRIPLES))
 
 
@@ -189,7 +223,7 @@ def _structure(x):
     """(along, across) of each triple's c on a -> b, for shapes (..., 14, 2) -> (..., k, 2)."""
     a, b, c = x[..., _TA, :], x[..., _TB, :], x[..., _TC, :]
     ab, ac = b - a, c - a
-    n2 = (ab ** 2).sum(-1)
+    n2 = (ab**2).sum(-1)
     along = (ab * ac).sum(-1) / n2
     across = (ab[..., 0] * ac[..., 1] - ab[..., 1] * ac[..., 0]) / n2
     return np.stack([along, across], -1)
@@ -206,8 +240,8 @@ def _leave_two_out(r, lam):
     r : (..., 28); returns (..., 91) in the order of ``_PAIRS``.
     """
     u = r @ lam
-    uu = u[..., _PAIR_DIMS]                                            # (..., 91, 4)
-    blocks = lam[_PAIR_DIMS[:, :, None], _PAIR_DIMS[:, None, :]]        # (91, 4, 4)
+    uu = u[..., _PAIR_DIMS]  # (..., 91, 4)
+    blocks = lam[_PAIR_DIMS[:, :, None], _PAIR_DIMS[:, None, :]]  # (91, 4, 4)
     return np.einsum("...pi,pij,...pj->...p", uu, np.linalg.inv(blocks), uu)
 
 
@@ -302,8 +336,15 @@ class _Fit:
         self.index, self.A, self.d2, self.cost = index, A, d2, cost
 
 
-def label_face(points, radii=None, *, model: ShapeModel | None = None, max_roll_deg: float = 45.0,
-               min_face_px: float = 20.0, measurement_px: float = MEASUREMENT_PX) -> FaceLabelling:
+def label_face(
+    points,
+    radii=None,
+    *,
+    model: ShapeModel | None = None,
+    max_roll_deg: float = 45.0,
+    min_face_px: float = 20.0,
+    measurement_px: float = MEASUREMENT_PX,
+) -> FaceLabelling:
     """Label candidate bead centres as the 14 markers of an adult face, or refuse.
 
     Parameters
@@ -367,16 +408,23 @@ def label_face(points, radii=None, *, model: ShapeModel | None = None, max_roll_
     # substitution away (the search also moves to any of them that fits better).
     best, rival = _local_search(p, m, best, measurement_px, max_roll_deg)
     key = tuple(best.index.tolist())
-    others = [f.d2 for f in complete if tuple(f.index.tolist()) != key
-              and not _implausible(p, m, f, max_roll_deg)]
+    others = [
+        f.d2 for f in complete if tuple(f.index.tolist()) != key and not _implausible(p, m, f, max_roll_deg)
+    ]
     others.append(rival)
     margin = min(others) - best.d2
     if margin < MARGIN:
-        return FaceLabelling(empty, n, False,
-                             "ambiguous: more than one way to label the beads fits a face "
-                             f"({n - N_MARKERS} bead-coloured blob{'s' if n - N_MARKERS != 1 else ''} "
-                             "besides the 14 beads); move bead-coloured things out of view",
-                             d2=best.d2, margin=margin, partial=best.index)
+        return FaceLabelling(
+            empty,
+            n,
+            False,
+            "ambiguous: more than one way to label the beads fits a face "
+            f"({n - N_MARKERS} bead-coloured blob{'s' if n - N_MARKERS != 1 else ''} "
+            "besides the 14 beads); move bead-coloured things out of view",
+            d2=best.d2,
+            margin=margin,
+            partial=best.index,
+        )
     return FaceLabelling(best.index.copy(), n, True, "", d2=best.d2, margin=margin, partial=best.index)
 
 
@@ -398,20 +446,23 @@ def _hypotheses(p, m: ShapeModel, max_roll_deg, min_face_px, radii=None):
         if radii is not None:
             ri, rj = radii[ii], radii[jj]
             rm = 0.5 * (ri + rj)
-            ok &= (np.maximum(ri, rj) <= PAIR_SIZE_RATIO * np.minimum(ri, rj)) & \
-                  (scale >= FACE_IN_RADII[0] * rm) & (scale <= FACE_IN_RADII[1] * rm)
+            ok &= (
+                (np.maximum(ri, rj) <= PAIR_SIZE_RATIO * np.minimum(ri, rj))
+                & (scale >= FACE_IN_RADII[0] * rm)
+                & (scale <= FACE_IN_RADII[1] * rm)
+            )
         if not ok.any():
             continue
         pair = np.stack([p[ii[ok]], p[jj[ok]]], 1)
-        T = _similarity_batch(mu[[a, b]], pair)                                  # model -> image
-        pred = _apply(T, mu[None])                                               # (h, 14, 2)
-        dist, _ = tree.query(pred.reshape(-1, 2))                                # nearest candidate, px
+        T = _similarity_batch(mu[[a, b]], pair)  # model -> image
+        pred = _apply(T, mu[None])  # (h, 14, 2)
+        dist, _ = tree.query(pred.reshape(-1, 2))  # nearest candidate, px
         g = m.gates[(a, b)]
         rmin = dist.reshape(len(pair), N_MARKERS) / scale[ok][:, None] / g[None, :]
         inl = rmin < 1
         score = inl.sum(1) - 0.5 * np.where(inl, rmin, 1).sum(1)
         top = np.argsort(-score)[:N_REFINE]
-        S = _similarity_batch(pair[top], mu[[a, b]])                             # image -> model
+        S = _similarity_batch(pair[top], mu[[a, b]])  # image -> model
         out.append([(S[k], g) for k in range(len(top))])
     # round-robin over the anchor pairs: each pair's best hypotheses get refined
     return [h for rank in itertools.zip_longest(*out) for h in rank if h is not None]
@@ -438,7 +489,7 @@ def _marginals(m: ShapeModel, noise):
 
 def _marginals_of(m: ShapeModel, noise):
     C = m.cov + np.eye(2 * N_MARKERS) * (1e-5 + noise * noise)
-    blocks = np.stack([C[2 * k:2 * k + 2, 2 * k:2 * k + 2] for k in range(N_MARKERS)])
+    blocks = np.stack([C[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] for k in range(N_MARKERS)])
     return np.linalg.inv(blocks)
 
 
@@ -454,11 +505,11 @@ def _refine(p, m: ShapeModel, S, gate, measurement_px) -> _Fit:
         ok = idx >= 0
         if ok.sum() < 4:
             break
-        A = _affine_fit(p[idx[ok]], mu[ok])                         # image -> model
+        A = _affine_fit(p[idx[ok]], mu[ok])  # image -> model
         scale = np.sqrt(abs(np.linalg.det(A[:, :2])))
         noise = measurement_px * scale
         Minv = _marginals(m, noise)
-        r = _apply(A, p)[None] - mu[:, None]                        # (14, n, 2)
+        r = _apply(A, p)[None] - mu[:, None]  # (14, n, 2)
         d2 = np.einsum("kni,kij,knj->kn", r, Minv, r)
         idx, cost = _assign(d2, GATE)
         key = tuple(idx.tolist())
@@ -500,29 +551,37 @@ def _implausible(p, m: ShapeModel, f: _Fit, max_roll_deg) -> str:
     """Why a complete labelling is not a face ("" if it is)."""
     idx = f.index
     if not np.isfinite(f.d2) or f.d2 > m.d2_max:
-        return ("the beads do not form a face (the 14 found fit no adult face's proportions); "
-                "face the camera with a relaxed face")
+        return (
+            "the beads do not form a face (the 14 found fit no adult face's proportions); "
+            "face the camera with a relaxed face"
+        )
     Af = _affine_fit(p[idx], m.mean)
     noise = MEASUREMENT_PX * np.sqrt(abs(np.linalg.det(Af[:, :2])))
     r = (_apply(Af, p[idx]) - m.mean).ravel()
     loo = _leave_one_out(r, _icov_cached(m, round(noise, 4)))
     worst = int(np.argmax(loo / m.loo_max))
     if loo[worst] > m.loo_max[worst]:
-        return (f"the {NAMES[worst]} is not where the other beads put it; is that bead "
-                "missing and something bead-coloured near it?")
+        return (
+            f"the {NAMES[worst]} is not where the other beads put it; is that bead "
+            "missing and something bead-coloured near it?"
+        )
     l2o = _leave_two_out(r, _icov_cached(m, round(noise, 4)))
     worst = int(np.argmax(l2o / m.l2o_max))
     if l2o[worst] > m.l2o_max[worst]:
         a, b = _PAIRS[worst]
-        return (f"the {NAMES[a]} and the {NAMES[b]} are not where the other beads put them; "
-                "is a bead missing and something bead-coloured near it?")
+        return (
+            f"the {NAMES[a]} and the {NAMES[b]} are not where the other beads put them; "
+            "is a bead missing and something bead-coloured near it?"
+        )
     st = _structure(p[idx])
     bad = np.flatnonzero(((st < m.structure[0]) | (st > m.structure[1])).any(-1))
     if len(bad):
         a, b, c = TRIPLES[bad[0]]
-        return (f"the beads are not in a face's order (the {NAMES[c]} is out of place against "
-                f"the {NAMES[a]} and the {NAMES[b]})")
-    A = _affine_fit(m.mean, p[idx])   # model -> image
+        return (
+            f"the beads are not in a face's order (the {NAMES[c]} is out of place against "
+            f"the {NAMES[a]} and the {NAMES[b]})"
+        )
+    A = _affine_fit(m.mean, p[idx])  # model -> image
     L = A[:, :2]
     if np.linalg.det(L) <= 0:
         return "the beads form a mirrored face"
@@ -552,8 +611,10 @@ def _crowded(p, idx) -> str:
     hull = cv2.convexHull(p[idx].astype(np.float32))
     inside = sum(cv2.pointPolygonTest(hull, (float(x), float(y)), False) >= 0 for x, y in p[others])
     if inside > MAX_INSIDE:
-        return (f"{inside} other bead-coloured blobs lie among the beads; the beads cannot be told "
-                "apart from them (move bead-coloured things away from the face)")
+        return (
+            f"{inside} other bead-coloured blobs lie among the beads; the beads cannot be told "
+            "apart from them (move bead-coloured things away from the face)"
+        )
     return ""
 
 
@@ -576,7 +637,7 @@ def _neighbours(idx, n):
 
 
 def _batch_d2(p, m: ShapeModel, idx, icov):
-    src = p[idx]                                                   # (k, 14, 2)
+    src = p[idx]  # (k, 14, 2)
     A = _affine_fit(src, np.broadcast_to(m.mean, src.shape))
     r = (_apply(A, src) - m.mean).reshape(len(idx), -1)
     return np.einsum("ki,ij,kj->k", r, icov, r)

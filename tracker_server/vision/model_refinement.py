@@ -74,10 +74,11 @@ class Refiner:
 
     STAGES = (4, 6, 8, 10, 13, 16, 20, 24, 32, 40)
     FOCAL_SPAN = 12.0
-    FOCAL_SIGMA = 0.03      # largest standard deviation of log focal scale accepted
+    FOCAL_SIGMA = 0.03  # largest standard deviation of log focal scale accepted
 
-    def __init__(self, model: HeadModel, fps=30.0, *, spacing=0.5, min_turn=0.5, prior_mm=20.0,
-                 max_seconds=30.0):
+    def __init__(
+        self, model: HeadModel, fps=30.0, *, spacing=0.5, min_turn=0.5, prior_mm=20.0, max_seconds=30.0
+    ):
         self.base = model
         self.model = model
         self.fps = fps
@@ -89,7 +90,7 @@ class Refiner:
         self._Rk9 = self._Rk.reshape(-1, 9)
         image_points, _ = model.fitted()
         self._width = float(np.linalg.norm(image_points[8] - image_points[9]))
-        self._jitter2 = 0.5 ** 2       # px^2: start wary; it settles within a second or two
+        self._jitter2 = 0.5**2  # px^2: start wary; it settles within a second or two
         self.prior_mm = prior_mm
         self.max_frames = int(max_seconds * fps)
         self.frames = 0
@@ -131,12 +132,12 @@ class Refiner:
         # angles between rotations: acos((trace(R^T Rk) - 1) / 2)
         turn = math.acos(min(1.0, max(-1.0, (float(R.trace()) - 1) / 2)))
         if turn < min_turn:
-            return None     # near the calibration pose: mostly measurement noise
+            return None  # near the calibration pose: mostly measurement noise
         if self.keys:
-            tr = self._Rk9[:len(self.keys)] @ R.ravel()
-            if (tr.max() - 1) / 2 > math.cos(spacing):    # nearer a key frame than the spacing
+            tr = self._Rk9[: len(self.keys)] @ R.ravel()
+            if (tr.max() - 1) / 2 > math.cos(spacing):  # nearer a key frame than the spacing
                 return None
-        T = np.asarray(tvec, float) - R @ self.model.centre     # X_now = R X + T
+        T = np.asarray(tvec, float) - R @ self.model.centre  # X_now = R X + T
         self._Rk[len(self.keys)] = R
         self.keys.append((np.array(markers, float), np.array(predicted, bool), R.copy(), T, turn))
         n = len(self.keys)
@@ -153,9 +154,9 @@ class Refiner:
         """Bundle adjustment over the key frames; the refined model."""
         base = self.base
         image_points, average_depth = base.fitted()
-        px = image_points[REF]                        # calibration positions (4, 2)
-        d0 = average_depth[REF]                       # prior depths
-        obs = np.array([k[0][REF] for k in self.keys])        # (K, 4, 2)
+        px = image_points[REF]  # calibration positions (4, 2)
+        d0 = average_depth[REF]  # prior depths
+        obs = np.array([k[0][REF] for k in self.keys])  # (K, 4, 2)
         # the focal length shows only in how turns foreshorten the face: learn it (when the
         # camera is not calibrated) once the key frames span a turn of FOCAL_SPAN degrees
         span = np.degrees(max(k[4] for k in self.keys))
@@ -166,14 +167,36 @@ class Refiner:
         if free_f:
             # how well would the key frames pin the focal length down (linearised at the
             # start)? If not well, keep the one we had
-            sig = adjust(base.camera, px, obs, g, R, T, d0, prior_mm=self.prior_mm, focal_sigma=0.4,
-                         sigma_px=self.noise_px, iterations=0, return_sigma=True)[3]
+            sig = adjust(
+                base.camera,
+                px,
+                obs,
+                g,
+                R,
+                T,
+                d0,
+                prior_mm=self.prior_mm,
+                focal_sigma=0.4,
+                sigma_px=self.noise_px,
+                iterations=0,
+                return_sigma=True,
+            )[3]
             free_f = sig <= self.FOCAL_SIGMA
         # later stages start from the last solution: fewer steps keep each stage short (the
         # focal length, along its shallow valley, needs more)
-        g, R, T = adjust(base.camera, px, obs, g, R, T, d0, prior_mm=self.prior_mm,
-                         focal_sigma=0.4 if free_f else 0.0, sigma_px=self.noise_px,
-                         iterations=30 if self.solves == 0 or free_f else 12)
+        g, R, T = adjust(
+            base.camera,
+            px,
+            obs,
+            g,
+            R,
+            T,
+            d0,
+            prior_mm=self.prior_mm,
+            focal_sigma=0.4 if free_f else 0.0,
+            sigma_px=self.noise_px,
+            iterations=30 if self.solves == 0 or free_f else 12,
+        )
         self._solved = (R, T)
         s = float(np.exp(g[0]))
         scaled = base.with_focal_scale(s) if free_f else base
@@ -196,6 +219,7 @@ class Refiner:
         wins, counted in units of the measurement noise plus the prior.
         """
         import cv2
+
         cam = self.base.camera
         Kc = cam.K.copy()
         Kc[0, 0] *= s
@@ -213,8 +237,9 @@ class Refiner:
             d = self.model.depth[REF]
             P = r * d[:, None]
             Y = np.einsum("kij,nj->kni", np.array(Rs), P) + np.array(Ts)[:, None, :]
-            img = np.stack([Kc[0, 0] * Y[..., 0] / Y[..., 2] + Kc[0, 2],
-                            Kc[1, 1] * Y[..., 1] / Y[..., 2] + Kc[1, 2]], -1)
+            img = np.stack(
+                [Kc[0, 0] * Y[..., 0] / Y[..., 2] + Kc[0, 2], Kc[1, 1] * Y[..., 1] / Y[..., 2] + Kc[1, 2]], -1
+            )
             e = ((img - obs) ** 2).sum(axis=(1, 2))
             fits.append((float(e.sum()), float(np.median(e)), d, Rs, Ts))
             offsets: tuple[float, ...] | np.ndarray = (-30.0, 30.0)
@@ -232,55 +257,72 @@ class Refiner:
                 Ts.append(tv.ravel())
             if len(Rs) == len(obs):
                 Y = np.einsum("kij,nj->kni", np.array(Rs), P) + np.array(Ts)[:, None, :]
-                img = np.stack([Kc[0, 0] * Y[..., 0] / Y[..., 2] + Kc[0, 2],
-                                Kc[1, 1] * Y[..., 1] / Y[..., 2] + Kc[1, 2]], -1)
+                img = np.stack(
+                    [
+                        Kc[0, 0] * Y[..., 0] / Y[..., 2] + Kc[0, 2],
+                        Kc[1, 1] * Y[..., 1] / Y[..., 2] + Kc[1, 2],
+                    ],
+                    -1,
+                )
                 e = ((img - obs) ** 2).sum(axis=(1, 2))
                 fits.append((float(e.sum()), float(np.median(e)), d, Rs, Ts))
         # in units of the measurement noise (each key frame leaves 2 of its 8 residuals to the
         # shape): a hypothesis far from the average must explain the key frames clearly
         # better, not just fit their noise
-        noise2 = max(min(f[1] for f in fits) / 2, 0.3 ** 2)
+        noise2 = max(min(f[1] for f in fits) / 2, 0.3**2)
         self.noise_px = float(np.sqrt(noise2))
-        best = min(fits, key=lambda f: f[0] / noise2 + float(
-            ((((f[2] - f[2].mean()) - (d0 - d0.mean())) / self.prior_mm) ** 2).sum()))
+        best = min(
+            fits,
+            key=lambda f: (
+                f[0] / noise2
+                + float(((((f[2] - f[2].mean()) - (d0 - d0.mean())) / self.prior_mm) ** 2).sum())
+            ),
+        )
         return best[2], np.array(best[3]), np.array(best[4])
 
     def _expression_depths(self, model, R, T):
         """Depth of each expression bead (along its calibration ray) that keeps it, rectified,
         nearest its neutral position over the key frames (robust: Cauchy weights)."""
         cam = model.camera
-        obs = np.array([k[0][EXPR] for k in self.keys])       # (K, 10, 2)
+        obs = np.array([k[0][EXPR] for k in self.keys])  # (K, 10, 2)
         pred = np.array([k[1][EXPR] for k in self.keys])
-        rays = model.rays[EXPR]                       # (10, 3)
+        rays = model.rays[EXPR]  # (10, 3)
         nrm = model.normals[EXPR]
-        neutral = cam.project(model.points[EXPR])     # (10, 2)
+        neutral = cam.project(model.points[EXPR])  # (10, 2)
         base = model.fitted()[1][EXPR]
-        offsets = np.arange(-30.0, 30.5, 1.0)         # mm along the ray
-        d = base[None, :] + offsets[:, None]          # (m, 10)
-        X = rays[None] * d[..., None]                 # (m, 10, 3)
+        offsets = np.arange(-30.0, 30.5, 1.0)  # mm along the ray
+        d = base[None, :] + offsets[:, None]  # (m, 10)
+        X = rays[None] * d[..., None]  # (m, 10, 3)
         # current rays of the observations
-        q = np.concatenate([(obs[..., 0:1] - cam.cx) / cam.fx, (obs[..., 1:2] - cam.cy) / cam.fy,
-                            np.ones(obs.shape[:2] + (1,))], axis=-1)        # (K, 10, 3)
+        q = np.concatenate(
+            [
+                (obs[..., 0:1] - cam.cx) / cam.fx,
+                (obs[..., 1:2] - cam.cy) / cam.fy,
+                np.ones(obs.shape[:2] + (1,)),
+            ],
+            axis=-1,
+        )  # (K, 10, 3)
         # in the head frame: camera centre o_k = -R^T T, ray direction R^T q
-        o = -np.einsum("kji,kj->ki", R, T)                                  # (K, 3)
-        qd = np.einsum("kji,knj->kni", R, q)                                # (K, 10, 3)
+        o = -np.einsum("kji,kj->ki", R, T)  # (K, 3)
+        qd = np.einsum("kji,knj->kni", R, q)  # (K, 10, 3)
         # plane through X (m, 10) with normal nrm (10): o + s qd with n.(o + s qd - X) = 0
-        num = (nrm[None] * X).sum(-1)[None] - (o @ nrm.T)[:, None, :]       # (K, m, 10)
-        den = (qd * nrm[None]).sum(-1)[:, None, :]                          # (K, 1, 10)
+        num = (nrm[None] * X).sum(-1)[None] - (o @ nrm.T)[:, None, :]  # (K, m, 10)
+        den = (qd * nrm[None]).sum(-1)[:, None, :]  # (K, 1, 10)
         s = num / den
-        Y = o[:, None, None, :] + s[..., None] * qd[:, None, :, :]           # (K, m, 10, 3)
-        img = np.stack([cam.fx * Y[..., 0] / Y[..., 2] + cam.cx,
-                        cam.fy * Y[..., 1] / Y[..., 2] + cam.cy], axis=-1)
+        Y = o[:, None, None, :] + s[..., None] * qd[:, None, :, :]  # (K, m, 10, 3)
+        img = np.stack(
+            [cam.fx * Y[..., 0] / Y[..., 2] + cam.cx, cam.fy * Y[..., 1] / Y[..., 2] + cam.cy], axis=-1
+        )
         e = np.where(pred[:, None, :, None], np.nan, img - neutral[None, None])  # (K, m, 10, 2)
         # an expression held through the key frames is not parallax: only how the rectified
         # position varies with the head's turn speaks for a depth (the key frames of the first
         # seconds may well all turn one way)
         e = e - np.nanmedian(e, axis=0, keepdims=True)
-        e2 = (e ** 2).sum(-1)                                               # (K, m, 10)
+        e2 = (e**2).sum(-1)  # (K, m, 10)
         # robust cost: Cauchy with a scale of a third of the bead's typical motion (px)
-        c2 = np.nanmedian(e2[:, len(offsets) // 2], axis=0) + 1.0            # (10,)
-        cost = np.nansum(np.log1p(e2 / c2[None, None]), axis=0)            # (m, 10)
-        cost += (offsets[:, None] / 10.0) ** 2 * 0.5      # expression beads: within ~10 mm
+        c2 = np.nanmedian(e2[:, len(offsets) // 2], axis=0) + 1.0  # (10,)
+        cost = np.nansum(np.log1p(e2 / c2[None, None]), axis=0)  # (m, 10)
+        cost += (offsets[:, None] / 10.0) ** 2 * 0.5  # expression beads: within ~10 mm
         # mirror pairs (brows, mouth corners) share one correction of the average depth: a
         # face is nearly symmetric, and the pair's evidence is twice a bead's
         for a, b in _PAIRS:
@@ -303,13 +345,33 @@ _PAIRS = [(EXPR.index(a), EXPR.index(b)) for a, b in ((2, 7), (3, 6), (4, 5), (1
 def _skew(v):
     """Cross-product matrices (..., 3, 3) of vectors (..., 3)."""
     z = np.zeros(v.shape[:-1])
-    return np.stack([np.stack([z, -v[..., 2], v[..., 1]], -1),
-                     np.stack([v[..., 2], z, -v[..., 0]], -1),
-                     np.stack([-v[..., 1], v[..., 0], z], -1)], -2)
+    return np.stack(
+        [
+            np.stack([z, -v[..., 2], v[..., 1]], -1),
+            np.stack([v[..., 2], z, -v[..., 0]], -1),
+            np.stack([-v[..., 1], v[..., 0], z], -1),
+        ],
+        -2,
+    )
 
 
-def adjust(cam, px, obs, g, R, T, d0, *, prior_mm=20.0, focal_sigma=0.4, sigma_px=0.5,
-           iterations=30, huber_px=2.0, return_sigma=False, sym_mm=3.0):
+def adjust(
+    cam,
+    px,
+    obs,
+    g,
+    R,
+    T,
+    d0,
+    *,
+    prior_mm=20.0,
+    focal_sigma=0.4,
+    sigma_px=0.5,
+    iterations=30,
+    huber_px=2.0,
+    return_sigma=False,
+    sym_mm=3.0,
+):
     """Bundle adjustment of four beads on their calibration rays and K rigid motions.
 
     Levenberg-Marquardt with the key frames' poses eliminated (Schur complement:
@@ -370,28 +432,32 @@ def adjust(cam, px, obs, g, R, T, d0, *, prior_mm=20.0, focal_sigma=0.4, sigma_p
     def evaluate(q, R, Tt):
         s = np.exp(q[0])
         m = q[1:]
-        P = np.stack([rx * m, ry * m, s * m], axis=1)                # (4, 3)
-        RP = np.einsum("kij,nj->kni", R, P)                           # (K, 4, 3)
+        P = np.stack([rx * m, ry * m, s * m], axis=1)  # (4, 3)
+        RP = np.einsum("kij,nj->kni", R, P)  # (K, 4, 3)
         Y = RP + (Tt * (1.0, 1.0, s))[:, None, :]
         u = s * fx * Y[..., 0] / Y[..., 2] + cam.cx
         v = s * fy * Y[..., 1] / Y[..., 2] + cam.cy
-        r = np.stack([u, v], -1) - obs                                 # (K, 4, 2)
-        prior = np.concatenate([w_shape * (C @ m - shape0), [w_mean * (m.mean() - mean0),
-                                                             w_focal * q[0]],
-                                w_sym * (Dsym @ m - sym0)])
+        r = np.stack([u, v], -1) - obs  # (K, 4, 2)
+        prior = np.concatenate(
+            [
+                w_shape * (C @ m - shape0),
+                [w_mean * (m.mean() - mean0), w_focal * q[0]],
+                w_sym * (Dsym @ m - sym0),
+            ]
+        )
         return s, m, P, RP, Y, r, prior
 
     def cost(r, prior):
         a = np.abs(r)
         rho = np.where(a <= huber_px, 0.5 * a * a, huber_px * (a - 0.5 * huber_px))
-        return float(rho.sum() + 0.5 * (prior ** 2).sum())
+        return float(rho.sum() + 0.5 * (prior**2).sum())
 
     s, m, P, RP, Y, r, prior = evaluate(q, R, Tt)
     c = cost(r, prior)
     lam = 1e-3
     for _ in range(max(iterations, 1)):
         iz = 1.0 / Y[..., 2]
-        Jy = np.zeros(Y.shape[:2] + (2, 3))                           # d(u, v) / dY
+        Jy = np.zeros(Y.shape[:2] + (2, 3))  # d(u, v) / dY
         Jy[..., 0, 0] = s * fx * iz
         Jy[..., 0, 2] = -s * fx * Y[..., 0] * iz * iz
         Jy[..., 1, 1] = s * fy * iz
@@ -399,16 +465,18 @@ def adjust(cam, px, obs, g, R, T, d0, *, prior_mm=20.0, focal_sigma=0.4, sigma_p
         centre = P.mean(axis=0)
         c_rel = RP - (R @ centre)[:, None, :]
         Jt = Jy.copy()
-        Jt[..., 2] *= s                                               # dY / dTz~ = s
-        Jp = np.concatenate([-Jy @ _skew(c_rel), Jt], axis=-1)        # (K, 4, 2, 6)
+        Jt[..., 2] *= s  # dY / dTz~ = s
+        Jp = np.concatenate([-Jy @ _skew(c_rel), Jt], axis=-1)  # (K, 4, 2, 6)
         Jg = np.zeros(Y.shape[:2] + (2, 5))
         # log s: through P's z and T's z, and the explicit focal factor
-        dY_ds = (np.stack([np.zeros(4), np.zeros(4), s * m], 1) @ R.transpose(0, 2, 1)
-                 + np.stack([np.zeros(K), np.zeros(K), s * Tt[:, 2]], 1)[:, None, :])
+        dY_ds = (
+            np.stack([np.zeros(4), np.zeros(4), s * m], 1) @ R.transpose(0, 2, 1)
+            + np.stack([np.zeros(K), np.zeros(K), s * Tt[:, 2]], 1)[:, None, :]
+        )
         Jg[..., 0] = (Jy @ dY_ds[..., None])[..., 0]
         Jg[..., 0, 0] += s * fx * Y[..., 0] * iz
         Jg[..., 1, 0] += s * fy * Y[..., 1] * iz
-        dP_dm = np.stack([rx, ry, np.full(4, s)], axis=1)             # dP_n / dm_n
+        dP_dm = np.stack([rx, ry, np.full(4, s)], axis=1)  # dP_n / dm_n
         Jd = (Jy @ (dP_dm @ R.transpose(0, 2, 1))[..., None])[..., 0]  # (K, 4, 2)
         for n in range(4):
             Jg[:, n, :, 1 + n] = Jd[:, n]
@@ -418,7 +486,7 @@ def adjust(cam, px, obs, g, R, T, d0, *, prior_mm=20.0, focal_sigma=0.4, sigma_p
         Jg2 = Jg.reshape(K, 8, 5)
         r2 = r.reshape(K, 8)
         w2 = w.reshape(K, 8)
-        Jpw = Jp2.transpose(0, 2, 1) * w2[:, None, :]                 # (K, 6, 8)
+        Jpw = Jp2.transpose(0, 2, 1) * w2[:, None, :]  # (K, 6, 8)
         Jgw = Jg2.transpose(0, 2, 1) * w2[:, None, :]
         Hpp = Jpw @ Jp2
         Hpg = Jpw @ Jg2
@@ -430,7 +498,7 @@ def adjust(cam, px, obs, g, R, T, d0, *, prior_mm=20.0, focal_sigma=0.4, sigma_p
         Jpr[4, 1:] = w_mean / 4
         Jpr[5, 0] = w_focal
         Jpr[6:, 1:] = w_sym * Dsym
-        if not free_f:                  # the focal length held: its row and column drop out
+        if not free_f:  # the focal length held: its row and column drop out
             Jg2 = Jg2.copy()
             Jg2[..., 0] = 0.0
             Hpg[..., 0] = 0.0
@@ -446,8 +514,8 @@ def adjust(cam, px, obs, g, R, T, d0, *, prior_mm=20.0, focal_sigma=0.4, sigma_p
         while True:
             Hpp_l = Hpp + lam * (np.einsum("kaa->ka", Hpp)[..., None] * np.eye(6) + 1e-9 * np.eye(6))
             Hgg_l = Hgg + lam * (np.diag(np.diag(Hgg)) + 1e-9 * np.eye(5))
-            inv = np.linalg.inv(Hpp_l)                                # (K, 6, 6)
-            HgpI = Hpg.transpose(0, 2, 1) @ inv                       # (K, 5, 6)
+            inv = np.linalg.inv(Hpp_l)  # (K, 6, 6)
+            HgpI = Hpg.transpose(0, 2, 1) @ inv  # (K, 5, 6)
             S = Hgg_l - (HgpI @ Hpg).sum(axis=0)
             rhs = -bg + (HgpI @ bp[..., None])[..., 0].sum(axis=0)
             dg = np.linalg.solve(S, rhs)

@@ -19,8 +19,9 @@ from tracker_server.vision.face_presence import find_face
 from tracker_server.vision.segmentation import ColourBounds
 
 
-def reacquire(image, bounds: ColourBounds, cal: Calibration, window: int, step: int = 1,
-              min_labelled=10) -> tuple[np.ndarray | None, str]:
+def reacquire(
+    image, bounds: ColourBounds, cal: Calibration, window: int, step: int = 1, min_labelled=10
+) -> tuple[np.ndarray | None, str]:
     """Find and label the markers again.
 
     Returns
@@ -31,7 +32,7 @@ def reacquire(image, bounds: ColourBounds, cal: Calibration, window: int, step: 
         Why it failed ("" on success).
     """
     h, w = image.shape[:2]
-    rects: list[tuple[int, int, int, int] | None] = []   # around the face found, then the whole image
+    rects: list[tuple[int, int, int, int] | None] = []  # around the face found, then the whole image
     face = find_face(image)
     if face is not None:
         x0, y0, x1, y1 = face

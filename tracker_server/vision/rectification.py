@@ -38,7 +38,7 @@ def check_quad(quad, reference) -> None:
     quad, reference : ndarray, shape (4, 2)
         Corners in REFERENCE_QUAD order.
     """
-    q = [(float(x), float(y)) for x, y in quad]   # four points: plain floats are quickest
+    q = [(float(x), float(y)) for x, y in quad]  # four points: plain floats are quickest
     if not all(math.isfinite(v) for p in q for v in p):
         raise DegenerateQuad("reference quad has unknown corners")
     ref_area = quad_area(np.asarray(reference, float))
@@ -123,7 +123,7 @@ def model_rectify(model, R, t, points) -> np.ndarray:
     # rays (x, y, 1) through the image points
     rx = (p[:, 0] - cam.cx) / cam.fx
     ry = (p[:, 1] - cam.cy) / cam.fy
-    Xn = model.turned @ R.T                      # beads (about C) and normals, turned
+    Xn = model.turned @ R.T  # beads (about C) and normals, turned
     n = Xn[N_MARKERS:]
     X = Xn[:N_MARKERS] + Ct
     with np.errstate(invalid="ignore", divide="ignore"):

@@ -12,8 +12,13 @@ from __future__ import annotations
 
 # (name, markers) in the order they are searched: the reference markers first.
 FEATURES: tuple[tuple[str, tuple[int, ...]], ...] = (
-    ("forehead_l", (0,)), ("forehead_r", (1,)), ("cheek_l", (8,)), ("cheek_r", (9,)),
-    ("brow_l", (2, 3, 4)), ("brow_r", (5, 6, 7)), ("mouth", (10, 11, 12, 13)),
+    ("forehead_l", (0,)),
+    ("forehead_r", (1,)),
+    ("cheek_l", (8,)),
+    ("cheek_r", (9,)),
+    ("brow_l", (2, 3, 4)),
+    ("brow_r", (5, 6, 7)),
+    ("mouth", (10, 11, 12, 13)),
 )
 
 

@@ -66,8 +66,11 @@ class ColourBounds:
             h0, h1 = 0, 179
         else:
             h0, h1 = (lo[0] - dh) % 180, (hi[0] + dh) % 180
-        return ColourBounds((h0, int(lo[1] * GROW_SLACK[1]), min(lo[2], max(40, int(lo[2] * self.grow_v)))),
-                            (h1, hi[1], hi[2]), 1.0)
+        return ColourBounds(
+            (h0, int(lo[1] * GROW_SLACK[1]), min(lo[2], max(40, int(lo[2] * self.grow_v)))),
+            (h1, hi[1], hi[2]),
+            1.0,
+        )
 
 
 @dataclass
@@ -106,8 +109,12 @@ class Blobs:
         parts = [p for p in parts if len(p)]
         if not parts:
             return Blobs.empty()
-        return Blobs(np.concatenate([p.centre for p in parts]), np.concatenate([p.area for p in parts]),
-                     np.concatenate([p.box for p in parts]), np.concatenate([p.clipped for p in parts]))
+        return Blobs(
+            np.concatenate([p.centre for p in parts]),
+            np.concatenate([p.area for p in parts]),
+            np.concatenate([p.box for p in parts]),
+            np.concatenate([p.clipped for p in parts]),
+        )
 
     def size(self) -> np.ndarray:
         """Width and height of the bounding boxes, shape (n, 2)."""
@@ -163,13 +170,13 @@ def sample_pass(image, bounds: ColourBounds, rects, stride: int, first: bool):
     canvas = np.zeros((int(row0[-1]), width, 3), np.uint8)
     n_samples = 0
     for v, r in zip(views, row0[:-1].tolist()):
-        canvas[r:r + v.shape[0], :v.shape[1]] = v
+        canvas[r : r + v.shape[0], : v.shape[1]] = v
         n_samples += v.shape[0] * v.shape[1]
     mask = bounds.mask_bgr(canvas)
     if bounds.low[1] == 0 and bounds.low[2] == 0:  # black passes: blank out the padding
         valid = np.zeros(mask.shape, bool)
         for v, r in zip(views, row0[:-1].tolist()):
-            valid[r:r + v.shape[0], :v.shape[1]] = True
+            valid[r : r + v.shape[0], : v.shape[1]] = True
         mask[~valid] = 0
     n, lab, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
     if n <= 1:
@@ -180,7 +187,7 @@ def sample_pass(image, bounds: ColourBounds, rects, stride: int, first: bool):
     bad = np.flatnonzero(lab[cy, cx] != labels)
     for i in bad.tolist():  # a ring or a crescent: take any sample of the cluster
         x, y, w, h = stats[i + 1, :4]
-        ys, xs = np.nonzero(lab[y:y + h, x:x + w] == i + 1)
+        ys, xs = np.nonzero(lab[y : y + h, x : x + w] == i + 1)
         k = int(np.argmin((ys + y - cents[i + 1, 1]) ** 2 + (xs + x - cents[i + 1, 0]) ** 2))
         cx[i], cy[i] = xs[k] + x, ys[k] + y
     piece = np.searchsorted(row0, cy, side="right") - 1
@@ -191,11 +198,13 @@ def sample_pass(image, bounds: ColourBounds, rects, stride: int, first: bool):
 
 _KERNEL = np.ones((3, 3), np.uint8)
 _KERNEL5 = np.ones((5, 5), np.uint8)
-MIN_STRENGTH = 12   # grey levels along the colour axis: less is no bead to weigh by
-_REP = cv2.BORDER_REPLICATE   # morphology at window edges: replicate (cheaper than the default)
+MIN_STRENGTH = 12  # grey levels along the colour axis: less is no bead to weigh by
+_REP = cv2.BORDER_REPLICATE  # morphology at window edges: replicate (cheaper than the default)
 
 
-def grow(image, bounds: ColourBounds, seeds: np.ndarray, window: int, step: int = 1) -> tuple[Blobs, np.ndarray]:
+def grow(
+    image, bounds: ColourBounds, seeds: np.ndarray, window: int, step: int = 1
+) -> tuple[Blobs, np.ndarray]:
     """Grow the connected region of passing pixels around each seed.
 
     Parameters
@@ -275,8 +284,14 @@ def grow(image, bounds: ColourBounds, seeds: np.ndarray, window: int, step: int 
     return Blobs(centre[first], area[first], box[first], clipped[first]), seed_blob
 
 
-def quality(blobs: Blobs, expected_area=None, expected_at=None, sigma=None,
-            min_area: float = 2.0, max_area: float = np.inf) -> np.ndarray:
+def quality(
+    blobs: Blobs,
+    expected_area=None,
+    expected_at=None,
+    sigma=None,
+    min_area: float = 2.0,
+    max_area: float = np.inf,
+) -> np.ndarray:
     """Quality of match in [0, 1] of each blob as a bead.
 
     The product of four scores: size (near ``expected_area``, or inside
@@ -336,9 +351,15 @@ def dedupe(blobs: Blobs) -> Blobs:
     if len(blobs) <= 1:
         return blobs
     c, b, a = blobs.centre, blobs.box, blobs.area
-    inside = ((c[:, None, 0] >= b[None, :, 0]) & (c[:, None, 0] < b[None, :, 2])
-              & (c[:, None, 1] >= b[None, :, 1]) & (c[:, None, 1] < b[None, :, 3]))
-    bigger = (a[None, :] > a[:, None]) | ((a[None, :] == a[:, None]) & (np.arange(len(a))[None, :] < np.arange(len(a))[:, None]))
+    inside = (
+        (c[:, None, 0] >= b[None, :, 0])
+        & (c[:, None, 0] < b[None, :, 2])
+        & (c[:, None, 1] >= b[None, :, 1])
+        & (c[:, None, 1] < b[None, :, 3])
+    )
+    bigger = (a[None, :] > a[:, None]) | (
+        (a[None, :] == a[:, None]) & (np.arange(len(a))[None, :] < np.arange(len(a))[:, None])
+    )
     drop = (inside & bigger).any(axis=1)
     return blobs.take(~drop)
 
@@ -400,13 +421,13 @@ def colour_axis(bead_bgr, background_bgr, around=None) -> tuple[np.ndarray, floa
             return n.astype(np.float32), float((b - mean) @ n)
     grey = _GREY.astype(np.float64)
     gp = g - (g @ grey) * grey
-    bc = b - (b @ grey) * grey                     # the bead's chroma
+    bc = b - (b @ grey) * grey  # the bead's chroma
     n = bc.copy()
     if np.linalg.norm(gp) > 1e-6:
         e2 = gp / np.linalg.norm(gp)
         n = bc - (bc @ e2) * e2
     if np.linalg.norm(n) < 0.35 * max(float(np.linalg.norm(bc)), 1e-6):
-        n = bc - gp                                # in the skin plane: chroma difference
+        n = bc - gp  # in the skin plane: chroma difference
     norm = np.linalg.norm(n)
     if norm < 1e-6:
         return np.zeros(3, np.float32), 0.0
@@ -426,17 +447,17 @@ def colour_share(pix, axis, n):
     less the same, so the background next to a rim does not normalise itself to 1);
     shares 0.15..0.85 map to 0..200.
     """
-    m = np.empty((1, 4), np.float32)    # projection halved and offset to fit uint8 (|axis| = 1)
+    m = np.empty((1, 4), np.float32)  # projection halved and offset to fit uint8 (|axis| = 1)
     m[0, :3] = axis
     m[0, :3] *= 0.5
     m[0, 3] = 128.0
-    c = cv2.transform(pix, m)                         # (n rows, cols) uint8
+    c = cv2.transform(pix, m)  # (n rows, cols) uint8
     top = cv2.dilate(c, _KERNEL, borderType=_REP)
     low = cv2.erode(cv2.blur(c, (3, 3), borderType=_REP), _KERNEL5, borderType=_REP)
     rows, cols = c.shape
     peak = top.reshape(n, -1).max(axis=1)
     # over half the bead's contrast against this pixel's surroundings at least
-    floor = ((peak[:, None] - low.reshape(n, -1)) >> 1).reshape(rows, cols)   # peak >= low
+    floor = ((peak[:, None] - low.reshape(n, -1)) >> 1).reshape(rows, cols)  # peak >= low
     den = cv2.max(cv2.max(cv2.subtract(top, low), floor), 1.0)
     # 0.15 -> 0 and 0.85 -> 200
     # (a scalar operand, which OpenCV takes and its type stubs do not list)
@@ -477,8 +498,12 @@ def refine_centres(image, centres, radii, axis, step: int = 1) -> np.ndarray:
         out (:data:`MIN_STRENGTH`), or one at the image border, keeps its first estimate.
     """
     if step > 1:
-        out = refine_centres(image[::step, ::step], np.asarray(centres, np.float64) / step,
-                             np.asarray(radii, np.float32) / step, axis)
+        out = refine_centres(
+            image[::step, ::step],
+            np.asarray(centres, np.float64) / step,
+            np.asarray(radii, np.float32) / step,
+            axis,
+        )
         return out * step
     c0 = np.asarray(centres, np.float64)
     n = len(c0)
@@ -493,22 +518,22 @@ def refine_centres(image, centres, radii, axis, step: int = 1) -> np.ndarray:
     if K + 1 >= min(h, w):
         return c0.copy()
     ci = np.rint(c0).astype(int)
-    o = ci - R                                        # window origins (x, y)
+    o = ci - R  # window origins (x, y)
     inside = ((o >= 0) & (o + K <= (w, h))).all(axis=1)
     if not inside.all():
         o = np.minimum(np.maximum(o, 0), (w - K, h - K))
     s0, s1, s2 = image.strides
     shape = (h - K + 1, w - K + 1, K, K, 3)
-    if image.flags.c_contiguous:   # the cheap way to make the same view
+    if image.flags.c_contiguous:  # the cheap way to make the same view
         view = np.ndarray(shape, np.uint8, image, 0, (s0, s1, s0, s1, s2))
     else:
         view = np.lib.stride_tricks.as_strided(image, shape, (s0, s1, s0, s1, s2), writeable=False)
-    win = view[o[:, 1], o[:, 0]].reshape(n * K, K, 3)              # windows stacked
+    win = view[o[:, 1], o[:, 0]].reshape(n * K, K, 3)  # windows stacked
     share, strength = colour_share(win, axis, n)
     share = share.reshape(n, K, K)
     j = np.arange(-R, R + 1, dtype=np.float32)
-    d = (o + R - c0).astype(np.float32)               # window centre - estimate
-    dx = j + d[:, 0, None]                            # (n, K): x - estimate
+    d = (o + R - c0).astype(np.float32)  # window centre - estimate
+    dx = j + d[:, 0, None]  # (n, K): x - estimate
     dy = j + d[:, 1, None]
     d2 = dy[:, :, None] ** 2 + dx[:, None, :] ** 2
     # weights: 1 well inside (highlights), the share in the rim, 0 outside the support
@@ -518,16 +543,14 @@ def refine_centres(image, centres, radii, axis, step: int = 1) -> np.ndarray:
     outer *= outer
     wgt = np.where(d2 <= inner[:, None, None], np.uint8(200), share)
     np.multiply(wgt, d2 <= outer[:, None, None], out=wgt)
-    sx = wgt.sum(axis=1, dtype=np.float32)            # (n, K) column sums
+    sx = wgt.sum(axis=1, dtype=np.float32)  # (n, K) column sums
     sy = wgt.sum(axis=2, dtype=np.float32)
     s = sx.sum(axis=1)
     ok = inside & (s > 200.0) & (strength >= MIN_STRENGTH)
-    shift = np.empty((n, 2))                          # (x, y) centroid - estimate
+    shift = np.empty((n, 2))  # (x, y) centroid - estimate
     shift[:, 0] = np.einsum("ij,ij->i", sx, dx)
     shift[:, 1] = np.einsum("ij,ij->i", sy, dy)
     shift /= np.maximum(s, 1.0)[:, None]
     np.clip(shift, -1.5, 1.5, out=shift)
     shift[~ok] = 0.0
     return c0 + shift
-
-

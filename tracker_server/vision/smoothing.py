@@ -48,8 +48,8 @@ class HalfGaussian:
     def __call__(self, x, keep=None):
         x = np.array(x, float)
         self.history.insert(0, x)
-        del self.history[len(self.weights):]
-        stack = np.stack(self.history)                      # (k, n, 2)
+        del self.history[len(self.weights) :]
+        stack = np.stack(self.history)  # (k, n, 2)
         w = self.weights[: len(stack), None, None] * np.isfinite(stack)
         num = np.nansum(stack * w, axis=0)
         den = w.sum(axis=0)
@@ -75,8 +75,8 @@ class OneEuro:
 
     def __init__(self, rate=30.0, min_cutoff=3.0, beta=30.0, d_cutoff=1.0):
         self.rate, self.min_cutoff, self.beta, self.d_cutoff = rate, min_cutoff, beta, d_cutoff
-        self.x: np.ndarray | None = None      # (n, 2) last output, NaN where restarting
-        self.dx: np.ndarray | None = None     # (n, 2) smoothed speed
+        self.x: np.ndarray | None = None  # (n, 2) last output, NaN where restarting
+        self.dx: np.ndarray | None = None  # (n, 2) smoothed speed
 
     def _alpha(self, cutoff):
         tau = 1.0 / (2 * math.pi * cutoff)
@@ -113,8 +113,9 @@ class OneEuro:
 Smoother = NoSmoothing | HalfGaussian | OneEuro
 
 
-def make_smoother(name: str, rate: float = 30.0, *, min_cutoff: float = 3.0, beta: float = 30.0,
-                  sigma: float = 1.0) -> Smoother:
+def make_smoother(
+    name: str, rate: float = 30.0, *, min_cutoff: float = 3.0, beta: float = 30.0, sigma: float = 1.0
+) -> Smoother:
     """The smoother called ``name`` (``none``, ``half_gaussian`` or ``one_euro``) at ``rate``
     frames per second; ValueError for another name."""
     if name == "none":

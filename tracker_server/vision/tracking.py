@@ -46,9 +46,17 @@ MAX_REF_RESIDUAL = 0.3
 # (a, b, axis, margin): in the calibration frame, b - a along axis stays above margin
 # times its neutral value: brows left to right, mouth corners outside the lips, the top
 # lip above the bottom lip
-_ORDER_PAIRS = ((2, 3, 0, 0.35), (3, 4, 0, 0.35), (5, 6, 0, 0.35), (6, 7, 0, 0.35),
-                (10, 12, 0, 0.2), (12, 11, 0, 0.2), (10, 13, 0, 0.2), (13, 11, 0, 0.2),
-                (12, 13, 1, 0.4))
+_ORDER_PAIRS = (
+    (2, 3, 0, 0.35),
+    (3, 4, 0, 0.35),
+    (5, 6, 0, 0.35),
+    (6, 7, 0, 0.35),
+    (10, 12, 0, 0.2),
+    (12, 11, 0, 0.2),
+    (10, 13, 0, 0.2),
+    (13, 11, 0, 0.2),
+    (12, 13, 1, 0.4),
+)
 _PA, _PB, _PX = (np.array([p[i] for p in _ORDER_PAIRS]) for i in range(3))
 _PM = np.array([p[3] for p in _ORDER_PAIRS])
 _NONE = np.zeros(0, int)
@@ -58,12 +66,12 @@ def layout_residual(neutral, current) -> np.ndarray:
     """Misfit of each point (k,) to the least-squares similarity from ``neutral`` (k, 2) to
     ``current`` (k, 2) fitted to the other points (so one wrong point cannot hide by pulling
     the fit), in units of the mapped distance between the first two points."""
-    zs = [complex(x, y) for x, y in neutral.tolist()]   # a handful of points: plain Python
+    zs = [complex(x, y) for x, y in neutral.tolist()]  # a handful of points: plain Python
     zd = [complex(x, y) for x, y in current.tolist()]
     k = len(zs)
     out = []
     for i in range(k):
-        s_, d_ = zs[:i] + zs[i + 1:], zd[:i] + zd[i + 1:]
+        s_, d_ = zs[:i] + zs[i + 1 :], zd[:i] + zd[i + 1 :]
         ms, md = sum(s_) / (k - 1), sum(d_) / (k - 1)
         num = sum((s - ms).conjugate() * (d - md) for s, d in zip(s_, d_))
         den = sum(abs(s - ms) ** 2 for s in s_)
@@ -71,6 +79,7 @@ def layout_residual(neutral, current) -> np.ndarray:
         scale = max(abs(a) * abs(zs[0] - zs[1]), 1e-9)
         out.append(abs(a * (zs[i] - ms) + md - zd[i]) / scale)
     return np.array(out)
+
 
 _BROW = [False] * 4 + [True, True, False]  # search-region order of FEATURES
 _NEED = [len(ms) for _, ms in FEATURES]
@@ -149,13 +158,13 @@ class MarkerTracker:
     def __init__(self, cal: Calibration, bounds: ColourBounds, size, min_quality=0.25, axis=None):
         self.cal = cal
         self.axis = None if axis is None else np.asarray(axis, np.float32)
-        self.radii = bead_radii(cal.extent).astype(np.float32)    # px
+        self.radii = bead_radii(cal.extent).astype(np.float32)  # px
         self.bounds = bounds
         self.size = tuple(size)
         self.min_quality = min_quality
         ext = cal.extent.max(axis=1)
-        self._ref_jump = 0.5 * float(ext[REF].min())    # px off the predicted motion: check the layout
-        self.diameter = ext                              # (14,) bead size, px
+        self._ref_jump = 0.5 * float(ext[REF].min())  # px off the predicted motion: check the layout
+        self.diameter = ext  # (14,) bead size, px
         dmax = float(ext.max())
         self.step = max(1, int(math.ceil(dmax / 20.0)))
         self.strides = pass_strides(float(ext.min()))
@@ -164,12 +173,14 @@ class MarkerTracker:
         self.window = int(math.ceil(dmax / self.step) + math.ceil(self.strides[0] / self.step) + 3) | 1
         # whole-image searches (re-acquisition) seed anywhere in a bead: twice its size
         self.search_window = int(2 * math.ceil(dmax / self.step) + 5) | 1
-        self.maxima = np.nan_to_num(cal.metrics.maxima())   # (14, 2), 0 for reference markers
+        self.maxima = np.nan_to_num(cal.metrics.maxima())  # (14, 2), 0 for reference markers
         self._half2 = np.concatenate([ext, ext])[:, None] / 2
         self._feature_diameter = np.array([ext[list(ms)].max() for _, ms in FEATURES[4:]])
-        self._areas = np.array([cal.area[m] for m in REFERENCE]
-                               + [float(np.median(cal.area[list(ms)])) for _, ms in FEATURES[4:]])
-        self.searched: list = []   # every rectangle searched in the last frame (partial decoding)
+        self._areas = np.array(
+            [cal.area[m] for m in REFERENCE]
+            + [float(np.median(cal.area[list(ms)])) for _, ms in FEATURES[4:]]
+        )
+        self.searched: list = []  # every rectangle searched in the last frame (partial decoding)
         # optional ``f(markers (14, 2), k) -> (x, y) or None``: where lost reference bead k is
         # (the head model's prediction from the other three); None drops such frames
         self.predict_reference: Callable[[np.ndarray, int], np.ndarray | None] | None = None
@@ -226,7 +237,9 @@ class MarkerTracker:
         brow = np.asarray(brow, bool)
         need = np.asarray(need)
         blobs, own, q = Blobs.empty(), np.zeros(0, int), np.zeros(0)
-        active = np.array([i for i in range(n) if rects[i][2] > rects[i][0] and rects[i][3] > rects[i][1]], int)
+        active = np.array(
+            [i for i in range(n) if rects[i][2] > rects[i][0] and rects[i][3] > rects[i][1]], int
+        )
         first = True
         minq = self.min_quality
         for s in self.strides:
@@ -245,9 +258,12 @@ class MarkerTracker:
             if len(blobs):  # never seed inside what is found; brows: not in its columns either
                 b = blobs.box
                 hx, hy = hits[:, 0, None], hits[:, 1, None]
-                inside = ((hx >= b[:, 0]) & (hx < b[:, 2])
-                          & (brow[own][None, :] | ((hy >= b[:, 1]) & (hy < b[:, 3])))
-                          & (o[:, None] == own[None, :])).any(axis=1)
+                inside = (
+                    (hx >= b[:, 0])
+                    & (hx < b[:, 2])
+                    & (brow[own][None, :] | ((hy >= b[:, 1]) & (hy < b[:, 3])))
+                    & (o[:, None] == own[None, :])
+                ).any(axis=1)
                 hits, o = hits[~inside], o[~inside]
                 if not len(hits):
                     continue
@@ -261,8 +277,12 @@ class MarkerTracker:
             if len(blobs):  # the same bead reached again from a later pass
                 c = nb.centre
                 b = blobs.box
-                keep &= ~((c[:, None, 0] >= b[:, 0]) & (c[:, None, 0] < b[:, 2])
-                          & (c[:, None, 1] >= b[:, 1]) & (c[:, None, 1] < b[:, 3])).any(axis=1)
+                keep &= ~(
+                    (c[:, None, 0] >= b[:, 0])
+                    & (c[:, None, 0] < b[:, 2])
+                    & (c[:, None, 1] >= b[:, 1])
+                    & (c[:, None, 1] < b[:, 3])
+                ).any(axis=1)
             if not keep.all():
                 nb, bown = nb.take(keep), bown[keep]
             if not len(nb):
@@ -290,8 +310,9 @@ class MarkerTracker:
         rect_vel: float | np.ndarray = 0.0
         if self.prev_rect is not None:
             # no velocity from or to a prediction: it is not a measured movement
-            rect_vel = np.where((self.last_pred | self.prev_pred)[:, None], 0.0,
-                                self.last_rect - self.prev_rect)
+            rect_vel = np.where(
+                (self.last_pred | self.prev_pred)[:, None], 0.0, self.last_rect - self.prev_rect
+            )
         ahead = self.last_rect + rect_vel
         # where every marker was and where it is heading, moved by the head motion
         pts = to_img(np.concatenate([self.last_rect, ahead]))
@@ -321,11 +342,13 @@ class MarkerTracker:
         w, h = self.size
         lo_i = np.floor(lo_f - margin[:, None]).astype(int)
         hi_i = np.ceil(hi_f + margin[:, None]).astype(int) + 1
-        rects = [[max(0, a), max(0, b), min(w, c), min(h, e)] for (a, b), (c, e) in
-                 zip(lo_i.tolist(), hi_i.tolist())]
+        rects = [
+            [max(0, a), max(0, b), min(w, c), min(h, e)]
+            for (a, b), (c, e) in zip(lo_i.tolist(), hi_i.tolist())
+        ]
         src = expect_img
         src[REF] = ref_at
-        expected = np.full((7, 4, 2), 1e9)             # (feature, slot, xy); unused slots far away
+        expected = np.full((7, 4, 2), 1e9)  # (feature, slot, xy); unused slots far away
         expected[_SLOT_F, _SLOT_K] = src
         sigmas = np.empty(7)
         sigmas[:4] = margin[:4]
@@ -381,14 +404,15 @@ class MarkerTracker:
         shift = vel.mean(axis=0)
         Hinv_last = self.last_Hinv
         rects, expected, sigmas, ahead = self._plan(
-            lambda p: rectification.apply(Hinv_last, p) + shift, pred_ref, speed, slack)
+            lambda p: rectification.apply(Hinv_last, p) + shift, pred_ref, speed, slack
+        )
         rects = separate(rects)
         # 2. one batched search; the reference markers are decided first
         blobs, own, q = self._search(image, rects, expected, _NEED, self._areas, sigmas, _BROW)
         markers = np.full((N_MARKERS, 2), np.nan)
         good = q >= self.min_quality
         if len(q):
-            Q = np.where(good & (own == _K4[:, None]), q, -1.0)     # (4, n) best per reference
+            Q = np.where(good & (own == _K4[:, None]), q, -1.0)  # (4, n) best per reference
             j = Q.argmax(axis=1)
             found = Q[_K4, j] >= 0
         else:
@@ -405,17 +429,27 @@ class MarkerTracker:
                 predicted[lost[0]] = True
                 lost = []
         if lost:
-            return self._drop(markers, predicted, rects,
-                              "lost reference marker" + ("s " if len(lost) > 1 else " ")
-                              + ", ".join(f"m{m} ({NAMES[m]})" for m in lost))
+            return self._drop(
+                markers,
+                predicted,
+                rects,
+                "lost reference marker"
+                + ("s " if len(lost) > 1 else " ")
+                + ", ".join(f"m{m} ({NAMES[m]})" for m in lost),
+            )
         dev = np.abs(markers[REF] - (last[REF] + shift)).max()
         if dev > self._ref_jump or self.prev_ref is None:
             # a reference bead not where the head's motion puts it: is it still the face's?
             off = layout_residual(self.cal.neutral[REF], markers[REF])
             if off.max() > MAX_REF_RESIDUAL:
                 k = int(REF[off.argmax()])
-                return self._drop(markers, predicted, rects, f"reference marker m{k} ({NAMES[k]}) is "
-                                  "out of the face's layout (a hand, a distractor or another bead?)")
+                return self._drop(
+                    markers,
+                    predicted,
+                    rects,
+                    f"reference marker m{k} ({NAMES[k]}) is "
+                    "out of the face's layout (a hand, a distractor or another bead?)",
+                )
         try:
             H = rectification.homography(markers, self.cal.neutral)
         except DegenerateQuad as e:
@@ -424,14 +458,16 @@ class MarkerTracker:
         if dev > 0.3 * (0.5 * self._feature_diameter.min() + 3):
             # the head did not move as predicted: search the features again where the
             # measured head motion puts them (the reference regions stay as searched)
-            rx, expected, sx, ahead = self._plan(lambda p: rectification.apply(Hinv, p),
-                                                 markers[REF], speed, slack)
+            rx, expected, sx, ahead = self._plan(
+                lambda p: rectification.apply(Hinv, p), markers[REF], speed, slack
+            )
             # the reference beads are found: only their own boxes are off limits now
             rects = separate(ref_boxes + rx[4:], fixed=(0, 1, 2, 3))
             sigmas[4:] = sx[4:]
             keep = own < 4
-            b2, o2, q2 = self._search(image, rects[4:], expected[4:], _NEED[4:], self._areas[4:],
-                                      sigmas[4:], _BROW[4:])
+            b2, o2, q2 = self._search(
+                image, rects[4:], expected[4:], _NEED[4:], self._areas[4:], sigmas[4:], _BROW[4:]
+            )
             blobs = Blobs.concat([blobs.take(keep), b2])
             own = np.concatenate([own[keep], o2 + 4])
             q = np.concatenate([q[keep], q2])
@@ -440,7 +476,7 @@ class MarkerTracker:
         sel = good & (own >= 4)
         if sel.any():
             cand, cown, logq = blobs.centre[sel], own[sel], np.log(q[sel])
-            at = rectification.apply(Hinv, ahead[_EXPR])                   # (10, 2)
+            at = rectification.apply(Hinv, ahead[_EXPR])  # (10, 2)
             dist = np.sqrt(((at[:, None, :] - cand[None, :, :]) ** 2).sum(-1))  # (10, n)
             sig = sigmas[_EXPR_FEAT] / 2
             cost = dist / sig[:, None] - logq[None, :]
@@ -457,7 +493,9 @@ class MarkerTracker:
                 # nearer to another marker's expected position than to its own
                 wide = 1.2 * np.hypot(*self.maxima[_EXPR[lp]].T) + 2
                 nearest = np.where(mine, dist, np.inf).argmin(axis=0)
-                ok[lp] = mine[lp] & (dist[lp] <= wide[:, None]) & (nearest[None, :] == np.flatnonzero(lp)[:, None])
+                ok[lp] = (
+                    mine[lp] & (dist[lp] <= wide[:, None]) & (nearest[None, :] == np.flatnonzero(lp)[:, None])
+                )
             cost = np.where(ok, cost, 1e6)
             r, c = linear_sum_assignment(cost)
             keep = cost[r, c] < 1e6
@@ -467,7 +505,7 @@ class MarkerTracker:
             # sub-pixel centres from the beads' own colour, then the head motion again
             meas = np.flatnonzero(~np.isnan(markers[:, 0]))
             markers[meas] = refine_centres(image, markers[meas], self.radii[meas], self.axis, self.step)
-            try:   # the quad was checked before refinement moved it by a pixel at most
+            try:  # the quad was checked before refinement moved it by a pixel at most
                 H = rectification.homography(markers, self.cal.neutral, check=False)
                 Hinv = rectification.invert(H)
             except DegenerateQuad:
@@ -513,7 +551,7 @@ class MarkerTracker:
         d = np.abs(rect[_EXPR] - n[_EXPR])
         far = (d > 1.5 * self.maxima[_EXPR] + 2.0).any(axis=1)
         meas = ~np.isnan(rect[:, 0])
-        at = np.where(meas[:, None], rect, n)       # a lost marker stands at its neutral place
+        at = np.where(meas[:, None], rect, n)  # a lost marker stands at its neutral place
         gap = at[_PB, _PX] - at[_PA, _PX]
         broken = (gap < _PM * (n[_PB, _PX] - n[_PA, _PX])) & (meas[_PA] | meas[_PB])
         if not far.any() and not broken.any():
