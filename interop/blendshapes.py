@@ -35,6 +35,7 @@ import numpy as np
 from facecast_common.errors import ConfigError
 from facecast_common.files import UserFile
 from facecast_common.tables import check_table, check_value, require_table, shown
+from interop.vts_table import vts_table_from_dict
 from protocol.frame import HeadPose
 
 # How much the mouth corners drop per unit of bottom-lip drop when the jaw opens
@@ -449,9 +450,7 @@ def mapping_from_dict(doc: dict, source: str = "<mapping>") -> Mapping:
     if "ifacialmocap" in doc:
         kw.update(_ifm_options(doc["ifacialmocap"], source))
     if "vts" in doc:
-        from .vtube_studio import vts_table_from_dict  # its table format lives with its output
-
-        kw["vts"] = vts_table_from_dict(doc["vts"], source)
+        kw["vts"] = vts_table_from_dict(doc["vts"], source, SHAPES)
     kw.update(check_table(doc.get("options", {}), _OPTION_KEYS, source, "options"))
     head = check_table(doc.get("head", {}), _HEAD_KEYS, source, "head")
     gains = list(DEFAULT_MAPPING.head_gain)

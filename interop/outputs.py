@@ -29,6 +29,7 @@ from typing import Protocol
 
 import numpy as np
 
+from facecast_common.rate_limit import RateLimitedWarning
 from protocol.frame import HeadPose
 
 from .blendshapes import DEFAULT_MAPPING, Mapping
@@ -36,7 +37,6 @@ from .blendshapes import DEFAULT_MAPPING, Mapping
 log = logging.getLogger("interop.outputs")
 
 QUEUE_FRAMES = 2
-WARN_INTERVAL = 10.0
 
 
 @dataclass(frozen=True)
@@ -58,32 +58,6 @@ class OutputFrame:
     head_pose: HeadPose | None
     t: float
     image_size: tuple[int, int] | None = None
-
-
-class RateLimitedWarning:
-    """``warn(text)`` logs one line at most every ``interval`` s, saying how many were held back."""
-
-    def __init__(
-        self, logger: logging.Logger, prefix: str, interval: float = WARN_INTERVAL, clock=time.monotonic
-    ):
-        self.logger, self.prefix, self.interval, self.clock = logger, prefix, interval, clock
-        self._last = -math.inf
-        self.suppressed = 0
-        self.count = 0
-
-    def __call__(self, text: str) -> None:
-        self.count += 1
-        now = self.clock()
-        if now - self._last < self.interval:
-            self.suppressed += 1
-            return
-        more = f" ({self.suppressed} more like it since the last report)" if self.suppressed else ""
-        self.logger.warning("%s: %s%s", self.prefix, text, more)
-        self._last, self.suppressed = now, 0
-
-    def reset(self) -> None:
-        """The problem went away: the next one is reported at once."""
-        self._last, self.suppressed = -math.inf, 0
 
 
 class VmcEncoder:

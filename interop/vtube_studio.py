@@ -24,7 +24,7 @@ data for default or custom parameters"):
    model back to VTS's own tracking.
 
 Which VTS parameter gets which facecast quantity is a table
-(:data:`DEFAULT_TABLE`, docs/interop.md), tunable per parameter in the
+(:data:`interop.vts_table.DEFAULT_TABLE`, docs/interop.md), tunable per parameter in the
 mapping TOML file's ``[vts.parameters.ID]`` tables.
 
 :class:`VtsSession` is the protocol without I/O (messages in, messages and
@@ -44,7 +44,6 @@ import os
 import re
 import sys
 import threading
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -54,10 +53,18 @@ if TYPE_CHECKING:
 
 import numpy as np
 
-from facecast_common.tables import check_keys, check_table, require_table, shown
+from facecast_common.rate_limit import RateLimitedWarning
 from protocol.layout import EXPRESSION
 
-from .blendshapes import SHAPES, ConfigError, Mapping, performer_angles, weights
+from .blendshapes import SHAPES, Mapping, performer_angles, weights
+from .vts_table import (
+    DEFAULT_TABLE,
+    VALUE_LIMIT,
+    VTS_DEFAULT_PARAMETERS,
+    VtsParam,
+    sources,
+    vts_table_from_dict,
+)
 
 log = logging.getLogger("interop.vts")
 
@@ -67,7 +74,6 @@ DEFAULT_PORT = 8001
 PLUGIN_NAME = "facecast"  # 3..32 characters (API)
 PLUGIN_DEVELOPER = "facecast project"
 MAX_IN_FLIGHT = 4  # injections awaiting an answer before frames are skipped
-VALUE_LIMIT = 1_000_000  # |value| the API accepts
 
 # APIError errorIDs used here (VTS Files/ErrorID.cs).
 ERR_API_ACCESS_DEACTIVATED = 1
@@ -75,134 +81,8 @@ ERR_REQUIRES_AUTHENTICATION = 8
 ERR_TOKEN_REQUEST_DENIED = 50
 ERR_TOKEN_REQUEST_ONGOING = 51
 
-# VTS default input parameters (VTS manual, "default tracking parameters").
-VTS_DEFAULT_PARAMETERS = (
-    "FacePositionX",
-    "FacePositionY",
-    "FacePositionZ",
-    "FaceAngleX",
-    "FaceAngleY",
-    "FaceAngleZ",
-    "MouthSmile",
-    "MouthOpen",
-    "Brows",
-    "TongueOut",
-    "EyeOpenLeft",
-    "EyeOpenRight",
-    "EyeLeftX",
-    "EyeLeftY",
-    "EyeRightX",
-    "EyeRightY",
-    "CheekPuff",
-    "FaceAngry",
-    "BrowLeftY",
-    "BrowRightY",
-    "MouthX",
-)
 
-
-# --------------------------------------------------------------------------- the table
-
-
-def _brow(w, side):
-    return max(w["browOuterUp" + side], w["browInnerUp"]) - w["browDown" + side]
-
-
-# Named facecast quantities a VTS parameter can follow. ``w``: tuned shape weights (0..1),
-# ``a``: (turn to the performer's left, chin down, tilt to the left shoulder) in degrees after
-# the [head] gains, ``p``: (shift to the performer's left, up, closer) in half-image units.
-SOURCES: dict[str, tuple[str, Callable]] = {
-    "head_turn": ("head turned to the performer's left, degrees", lambda w, a, p: a[0]),
-    "head_nod": ("chin down, degrees", lambda w, a, p: a[1]),
-    "head_tilt": ("head tilted to the performer's left shoulder, degrees", lambda w, a, p: a[2]),
-    "head_x": ("head shifted to the performer's left, in half image widths", lambda w, a, p: p[0]),
-    "head_y": ("head shifted up, in half image heights", lambda w, a, p: p[1]),
-    "head_z": ("head closer to the camera: scale - 1", lambda w, a, p: p[2]),
-    "smile_frown": (
-        "mean smile minus mean frown, -1..1",
-        lambda w, a, p: (
-            (w["mouthSmileLeft"] + w["mouthSmileRight"] - w["mouthFrownLeft"] - w["mouthFrownRight"]) / 2
-        ),
-    ),
-    "mouth_left": ("mouthLeft - mouthRight, -1..1", lambda w, a, p: w["mouthLeft"] - w["mouthRight"]),
-    "brow_left": (
-        "left brow up (max of outer up, inner up) minus down, -1..1",
-        lambda w, a, p: _brow(w, "Left"),
-    ),
-    "brow_right": ("right brow up minus down, -1..1", lambda w, a, p: _brow(w, "Right")),
-    "brows": ("mean of brow_left and brow_right", lambda w, a, p: (_brow(w, "Left") + _brow(w, "Right")) / 2),
-}
-for _name in SHAPES:
-    SOURCES.setdefault(_name, (f"the {_name} weight, 0..1", lambda w, a, p, n=_name: w[n]))
-
-
-@dataclass(frozen=True)
-class VtsParam:
-    """One VTS input parameter: ``value = clamp(offset + gain * source, min, max)``."""
-
-    id: str
-    source: str
-    gain: float = 1.0
-    offset: float = 0.0
-    min: float = -VALUE_LIMIT
-    max: float = VALUE_LIMIT
-    enabled: bool = True
-
-    def value(self, raw: float) -> float:
-        return min(max(self.offset + self.gain * raw, self.min), self.max)
-
-
-DEFAULT_TABLE: tuple[VtsParam, ...] = (
-    VtsParam("FaceAngleX", "head_turn", 1.0, 0.0, -90.0, 90.0),
-    VtsParam("FaceAngleY", "head_nod", -1.0, 0.0, -90.0, 90.0),
-    VtsParam("FaceAngleZ", "head_tilt", 1.0, 0.0, -90.0, 90.0),
-    VtsParam("FacePositionX", "head_x", 10.0, 0.0, -10.0, 10.0),
-    VtsParam("FacePositionY", "head_y", 10.0, 0.0, -10.0, 10.0),
-    VtsParam("FacePositionZ", "head_z", 10.0, 0.0, -10.0, 10.0),
-    VtsParam("MouthOpen", "jawOpen", 1.0, 0.0, 0.0, 1.0),
-    VtsParam("MouthSmile", "smile_frown", 0.5, 0.5, 0.0, 1.0),
-    VtsParam("MouthX", "mouth_left", 1.0, 0.0, -1.0, 1.0),
-    VtsParam("Brows", "brows", 0.5, 0.5, 0.0, 1.0),
-    VtsParam("BrowLeftY", "brow_left", 0.5, 0.5, 0.0, 1.0),
-    VtsParam("BrowRightY", "brow_right", 0.5, 0.5, 0.0, 1.0),
-)
-
-_PARAM_KEYS = {"source": str, "gain": float, "offset": float, "min": float, "max": float, "enabled": bool}
-
-
-def vts_table_from_dict(doc, source: str = "<mapping>") -> tuple[VtsParam, ...]:
-    """``[vts.parameters.ID]`` tables over :data:`DEFAULT_TABLE`; :class:`ConfigError` names a bad key."""
-    doc = require_table(doc, source, "vts", "with [vts.parameters.ID] tables")
-    check_keys(doc, ("parameters",), source, "vts", expected="expected [vts.parameters.ID] tables")
-    table = {p.id: p for p in DEFAULT_TABLE}
-    params = require_table(
-        doc.get("parameters", {}), source, "vts.parameters", "of [vts.parameters.ID] tables"
-    )
-    lower = {n.lower(): n for n in VTS_DEFAULT_PARAMETERS}
-    for pid, t in params.items():
-        where = f"{source}: vts.parameters.{shown(pid)}"
-        if pid not in VTS_DEFAULT_PARAMETERS:
-            hint = f" (did you mean {lower[pid.lower()]}?)" if pid.lower() in lower else ""
-            raise ConfigError(
-                f"{where}: not a VTube Studio default input parameter{hint}; known: "
-                + ", ".join(VTS_DEFAULT_PARAMETERS)
-            )
-        base = table.get(pid) or VtsParam(pid, "", enabled=True)
-        vals = {k: getattr(base, k) for k in _PARAM_KEYS}
-        given = check_table(t, _PARAM_KEYS, source, f"vts.parameters.{pid}")
-        for k, v in given.items():
-            if _PARAM_KEYS[k] is float and abs(v) > VALUE_LIMIT:
-                raise ConfigError(f"{where}.{k} must be a number within ±{VALUE_LIMIT}, got {v!r}")
-        vals.update(given)
-        if vals["source"] not in SOURCES:
-            raise ConfigError(
-                f"{where}.source {vals['source']!r} is not a facecast quantity; choose "
-                "one of " + ", ".join(SOURCES)
-            )
-        if not vals["min"] < vals["max"]:
-            raise ConfigError(f"{where} needs min < max, got {vals['min']} and {vals['max']}")
-        table[pid] = VtsParam(pid, **vals)
-    return tuple(table.values())
+SOURCES = sources(SHAPES)
 
 
 def parameter_values(params, head_pose, mapping: Mapping, image_size=None) -> list[dict]:
@@ -503,7 +383,6 @@ class VtsOutput:
         warn=None,
     ):
         from .blendshapes import DEFAULT_MAPPING
-        from .outputs import RateLimitedWarning
 
         try:
             import websockets  # noqa: F401
@@ -741,3 +620,17 @@ class VtsOutput:
 def _why(e: BaseException) -> str:
     s = getattr(e, "strerror", None) or str(e) or type(e).__name__
     return re.sub(r"\s+", " ", s)[:120]
+
+
+__all__ = [
+    "DEFAULT_PORT",
+    "DEFAULT_TABLE",
+    "SOURCES",
+    "VALUE_LIMIT",
+    "VTS_DEFAULT_PARAMETERS",
+    "VtsOutput",
+    "VtsParam",
+    "VtsSession",
+    "parameter_values",
+    "vts_table_from_dict",
+]

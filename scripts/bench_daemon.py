@@ -37,26 +37,24 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-
-from processes import wait_listening  # noqa: E402
-
-from protocol import FrameReceiver, ProtocolError  # noqa: E402
+from facecast_common.processes import wait_listening
+from protocol import FrameReceiver, ProtocolError
 from protocol.connection import (
     CalibrationReceived,
     ClientSession,
-    ErrorReceived,  # noqa: E402
+    ErrorReceived,
     Failed,
     Ready,
     StatusReceived,
 )
 
+# This checkout first for the child processes (a worktree beside the installed one).
+ROOT = Path(__file__).resolve().parent.parent
+
 FAKE_DAEMON = r"""
 import asyncio, sys
-sys.path[:0] = [{root!r}, {tests!r}]
 sys.setswitchinterval(0.0005)
-from daemon_support import make_daemon
+from tracker_server.daemon.network_only import make_daemon
 from tracker_server.cli.serve import serve
 from tracker_server.daemon.session_server import Limits
 d = make_daemon(fps=30.0, limits=Limits(max_clients=256, max_pending=256),
@@ -68,7 +66,7 @@ asyncio.run(serve(d))
 def start_daemon(args) -> tuple[subprocess.Popen, int]:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     if args.network_only:
-        code = FAKE_DAEMON.format(root=str(ROOT), tests=str(ROOT / "tests"), delay=args.send_delay)
+        code = FAKE_DAEMON.format(delay=args.send_delay)
         cmd = [sys.executable, "-c", code]
     else:
         cmd = [

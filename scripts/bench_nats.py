@@ -43,18 +43,18 @@ from pathlib import Path
 
 import numpy as np
 
+from facecast_common.processes import wait_listening
+
+# This checkout first for the child processes (a worktree beside the installed one).
 ROOT = Path(__file__).resolve().parent.parent
-sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
-from facecast_common.processes import wait_listening  # noqa: E402
 
 FRAME = struct.Struct("<3xBHI")  # flags/epoch, seq, capture time (protocol.md, frame offsets 3..9)
 KEY = b"bench key"
 
 PUBLISHER = r"""
 import asyncio, sys
-sys.path[:0] = [{root!r}, {tests!r}]
 sys.setswitchinterval(0.0005)
-from daemon_support import make_daemon
+from tracker_server.daemon.network_only import make_daemon
 from protocol import rooms
 from tracker_server.daemon.room_publisher import RoomPublisher
 from tracker_server.cli.serve import serve
@@ -171,8 +171,9 @@ class DirectClient(asyncio.DatagramProtocol):
 
 
 def start_publisher(url: str, fps: float) -> tuple[subprocess.Popen, int]:
-    code = PUBLISHER.format(root=str(ROOT), tests=str(ROOT / "tests"), fps=fps, key=KEY, url=url)
-    p = subprocess.Popen([sys.executable, "-c", code], stderr=subprocess.PIPE, text=True)
+    code = PUBLISHER.format(fps=fps, key=KEY, url=url)
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    p = subprocess.Popen([sys.executable, "-c", code], env=env, stderr=subprocess.PIPE, text=True)
     port = wait_listening(p, 30)
     if port is not None:
         return p, port
@@ -261,7 +262,7 @@ async def run_one(servers, fps: float, subs: int, procs: int, seconds: float) ->
 
 
 async def main_async(args) -> None:
-    from nats_support import NatsServer, start_cluster
+    from facecast_common.nats_server import NatsServer, start_cluster
 
     print(
         f"bench_nats: {args.seconds:g} s per run, subscriptions over up to {args.procs} "

@@ -1,9 +1,9 @@
-"""Test doubles and a loopback test client for the daemon's network tests.
+"""A loopback test client for the daemon's network tests, beside the stand-in daemon.
 
-The network tests are about sessions and fan-out, so they use a tiny
-deterministic source (8x8 images, controllable failures) and a stand-in
-pipeline with the real Pipeline's surface; the end-to-end test runs the real
-``serve`` path on the synthetic performer.
+The network tests are about sessions and fan-out, so they run the daemon of
+:mod:`tracker_server.daemon.network_only` (a tiny deterministic source and a
+stand-in pipeline); the end-to-end tests run the real ``serve`` path on the
+synthetic performer.
 """
 
 from __future__ import annotations
@@ -11,136 +11,13 @@ from __future__ import annotations
 import asyncio
 import os
 import socket
-import threading
-from dataclasses import dataclass
-
-import numpy as np
 
 import protocol
 from protocol import CalibrationPacket, FrameReceiver, MessageReader, ProtocolError, frame_message
 from protocol.connection import ClientSession, Failed
-from protocol.layout import STANDARD_NEUTRAL
-from tracker_server.capture.sources import CaptureThread, FrameClock, Source, SourceError, _Pacer
-from tracker_server.daemon.service import Daemon
-from tracker_server.daemon.session_server import Limits
-from tracker_server.synthetic.expressions import ExpressionScript
+from tracker_server.daemon.network_only import NEUTRAL, FakePipeline, FakeResult, FakeSource, make_daemon
 
-NEUTRAL = STANDARD_NEUTRAL
-
-
-class FakeSource(Source):
-    """8x8 frames paced at ``fps``; ``broken`` (shared Event) makes reads and re-opens fail."""
-
-    def __init__(self, fps: float = 60.0, broken: threading.Event | None = None):
-        self.description = "fake:test"
-        self.fps = fps
-        self.broken = broken or threading.Event()
-        self._pacer = _Pacer(fps)
-        self._i = 0
-
-    def read(self):
-        if self.broken.is_set():
-            raise SourceError("fake:test stopped delivering frames (unplugged)")
-        img = np.full((8, 8, 3), self._i % 256, np.uint8)
-        self._i += 1
-        return img, self._pacer.wait()
-
-
-@dataclass(frozen=True)
-class FakeResult:
-    index: int
-    status: str
-    markers: np.ndarray
-    predicted: np.ndarray
-    params: np.ndarray | None
-    packet: protocol.FramePacket | None
-    new_calibration: CalibrationPacket | None
-    reason: str = ""
-
-
-class FakePipeline:
-    """Calibrates on the first frame and on request (epoch + 1); then scripted parameters."""
-
-    def __init__(self, session_id: bytes, *, delay: float = 0.0):
-        self.session_id = session_id
-        self.calibration: CalibrationPacket | None = None
-        self._recal = True
-        self._epoch = -1
-        self._i = 0
-        self._seq = 0
-        self.script = ExpressionScript(seed=1, duration=600)
-        self.delay = delay
-        self.t0: int | None = None
-
-    def request_recalibration(self):
-        self._recal = True
-
-    def process(self, image, t_us):
-        if self.delay:
-            import time
-
-            time.sleep(self.delay)
-        i, self._i = self._i, self._i + 1
-        new = None
-        status = "tracked"
-        if self._recal:
-            self._recal = False
-            self._epoch += 1
-            self.t0 = t_us
-            new = self.calibration = CalibrationPacket.from_neutral(
-                self.session_id,
-                self._epoch,
-                (image.shape[1], image.shape[0]),
-                NEUTRAL,
-                tracker="fake",
-                tracker_version="1",
-                time_base_us=t_us,
-            )
-            status = "calibrated"
-        params = self.script.params((t_us - self.t0) / 1e6)
-        pkt = protocol.FramePacket.from_params(self._seq, t_us, self._epoch, params)
-        self._seq += 1
-        return FakeResult(i, status, NEUTRAL.copy(), np.zeros(14, bool), params, pkt, new)
-
-
-def make_daemon(
-    *,
-    psk=None,
-    fps=60.0,
-    max_clients=32,
-    broken=None,
-    limits=None,
-    record=None,
-    backoff=(0.05, 0.2),
-    send_delay_ms=0.0,
-    pipeline_delay=0.0,
-    recalibrate_countdown_s=0.0,
-) -> Daemon:
-    sid = os.urandom(8)
-    broken = broken or threading.Event()
-    clock = FrameClock()
-    src = FakeSource(fps, broken)
-
-    def reopen():
-        if broken.is_set():
-            raise SourceError("fake:test is not there")
-        return FakeSource(fps, broken)
-
-    cap = CaptureThread(src, reopen, clock=clock, backoff=backoff)
-    lim = limits or Limits(
-        max_clients=max_clients, handshake_timeout=1.0, message_timeout=1.0, close_grace=0.5
-    )
-    return Daemon(
-        cap,
-        FakePipeline(sid, delay=pipeline_delay),
-        session_id=sid,
-        psk=psk,
-        limits=lim,
-        record=record,
-        record_name="test.stream" if record else "",
-        send_delay_ms=send_delay_ms,
-        recalibrate_countdown_s=recalibrate_countdown_s,
-    )
+__all__ = ["NEUTRAL", "FakePipeline", "FakeResult", "FakeSource", "TestClient", "make_daemon"]
 
 
 class _Datagrams(asyncio.DatagramProtocol):
