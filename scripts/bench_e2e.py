@@ -14,7 +14,7 @@ input, decoder, jitter buffer, cartoon and morph faces on an offscreen EGL
 surface, drawn at 60 Hz) with timing hooks. Each camera rate is played twice
 in the same run, in alternating short runs: with the adaptive jitter buffer
 and, as the baseline, with a fixed 33 ms buffer (``--jitter-ms 33``); then both again through the
-impairment relay (protocol/impairment.py, in a process of its own: 20 % loss,
+impairment relay (facecast_common/impairment.py, in a process of its own: 20 % loss,
 0-50 ms uniform jitter, so frames also overtake each other).
 
 * capture -> applied: the client's wall clock when the decoder hands a frame to
@@ -297,7 +297,7 @@ def serve_relay(target_port: int, loss: float, jitter: float, seed: int) -> int:
     """Run the impairment relay in front of ``127.0.0.1:target_port`` until stdin closes."""
     import asyncio
 
-    from protocol.impairment import Impairment, TcpRelay, UdpImpairmentRelay
+    from facecast_common.impairment import Impairment, TcpRelay, UdpImpairmentRelay
 
     async def main():
         udp = await UdpImpairmentRelay(
