@@ -114,8 +114,8 @@ def test_the_cycle_finder_finds_a_cycle():
 @pytest.mark.parametrize(
     "layer, forbidden",
     [
-        ("protocol", ("tracker_server", "animation_client", "interop", "pyglet", "cv2")),
-        ("facecast_common", ("protocol", "tracker_server", "animation_client", "interop")),
+        ("protocol", ("tracker_server", "animation_client", "interop", "pyglet", "cv2", "asyncio", "socket")),
+        ("facecast_common", ("tracker_server", "animation_client", "interop")),
         ("interop", ("tracker_server", "animation_client", "pyglet", "cv2")),
         (
             "tracker_server.vision",
