@@ -443,7 +443,10 @@ def paced_runs(a, fps: float, rec: Path | None) -> tuple[list[str], dict | None,
                     ts[0].write_arrivals(
                         a.record_arrivals / f"arrivals_{fps:g}fps_{network}_{buffer.split()[0]}.csv"
                     )
-                cat = lambda f: np.concatenate([f(t) for t in ts])  # noqa: E731
+
+                def cat(f, ts=ts):
+                    return np.concatenate([f(t) for t in ts])
+
                 drawn = cat(lambda t: t.latencies_ms(t.drawn))
                 jumps = cat(lambda t: t.jumps())
                 gc_ms = [g for t in ts for g in t.gc_ms]

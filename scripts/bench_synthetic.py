@@ -49,7 +49,7 @@ def main(argv=None) -> int:
         perf = SyntheticPerformer(name)
         perf.frame(0)  # warm caches (texture, background, noise)
         start = 70  # past the neutral hold: everything moving
-        wall, cpu = _measure(lambda i: perf.frame(start + i), args.frames)
+        wall, cpu = _measure(lambda i, perf=perf, start=start: perf.frame(start + i), args.frames)
         w, h = perf.size
         print(f"{name:8} {w:>4}x{h:<3} {wall:8.2f} {cpu:8.2f} {wall / b_wall:7.1f}")
     return 0

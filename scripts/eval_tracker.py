@@ -169,14 +169,14 @@ class Score:
 def pose_figures(out, truth):
     """Head pose RMS error (3,), jitter (3,) (RMS frame-to-frame change of the error, /sqrt 2)
     and the sub-frame delay (frames) that best aligns the output with the truth."""
-    O, T = np.array(out, float), np.array(truth, float)
-    rms = np.sqrt(np.nanmean((O - T) ** 2, axis=0))
-    jitter = np.sqrt(np.nanmean(np.diff(O - T, axis=0) ** 2, axis=0) / 2)
+    Y, T = np.array(out, float), np.array(truth, float)
+    rms = np.sqrt(np.nanmean((Y - T) ** 2, axis=0))
+    jitter = np.sqrt(np.nanmean(np.diff(Y - T, axis=0) ** 2, axis=0) / 2)
     best = (np.inf, 0.0)
     for lag in np.arange(0.0, 3.01, 0.1):
         k, w = int(lag), lag - int(lag)
         b = (1 - w) * T[1 : len(T) - k] + w * T[: len(T) - k - 1]
-        e = float(np.sqrt(np.nanmean((O[k + 1 :] - b) ** 2)))
+        e = float(np.sqrt(np.nanmean((Y[k + 1 :] - b) ** 2)))
         if e < best[0]:
             best = (e, float(lag))
     return rms, jitter, best[1]
@@ -191,11 +191,11 @@ def smoothing_figures(out, ref):
     noise), lag the sub-frame delay that best aligns output and reference.
     """
     ok = [i for i, o in enumerate(out) if o is not None]
-    O = np.array([out[i][EXPR] for i in ok])
+    Y = np.array([out[i][EXPR] for i in ok])
     T = np.array([ref[i][EXPR] for i in ok])
     idx = np.array(ok)
     cons = np.diff(idx) == 1
-    d = O - T
+    d = Y - T
     jitter = float(np.sqrt(np.nanmean(np.diff(d, axis=0)[cons] ** 2) / 2))
     best = (np.inf, 0.0)
     for lag in np.arange(0.0, 3.01, 0.1):  # reference delayed by `lag` frames (linear interpolation)
@@ -203,7 +203,7 @@ def smoothing_figures(out, ref):
         if k + 1 >= len(T):
             break
         # output at frame t against reference at t - lag
-        a = O[k + 1 :]
+        a = Y[k + 1 :]
         b = (1 - w) * T[1 : len(T) - k] + w * T[: len(T) - k - 1]
         e = float(np.sqrt(np.nanmean((a - b) ** 2)))
         if e < best[0]:

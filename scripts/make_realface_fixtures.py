@@ -76,7 +76,7 @@ def make(src, name, frames, box=None, crop=True):
     open(OUT + name + ".toml", "w").write(cfg)
     # verify lossless
     cap = cv2.VideoCapture(path)
-    for j, k in enumerate(frames):
+    for k in frames:
         ok, img = cap.read()
         assert ok and (img == imgs[k][by0 : by0 + bh, bx0 : bx0 + bw]).all()
     print(name, (bw, bh), os.path.getsize(path))

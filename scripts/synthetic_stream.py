@@ -42,11 +42,10 @@ def main(argv=None) -> int:
         else:
             generate(sys.stdout.buffer, a.seconds, a.fps, a.seed, a.realtime, not a.no_head_pose)
     except (BrokenPipeError, KeyboardInterrupt):
-        # The reader went away (e.g. a client closed): not an error for a generator.
-        try:
-            sys.stdout = None
-        finally:
-            return 0
+        # The reader went away (e.g. a client closed): not an error for a generator. Dropping
+        # sys.stdout keeps the interpreter's flush at exit from failing on the closed pipe.
+        sys.stdout = None
+        return 0
     return 0
 
 

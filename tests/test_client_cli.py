@@ -65,7 +65,7 @@ def test_stream_file_dump_is_every_frame_as_decoded(tmp_path, stream):
     out = tmp_path / "d.jsonl"
     r = run_client("--stream", s, "--no-window", "--fast", "--dump-jsonl", out)
     assert r.returncode == 0, r.stderr
-    rows = [json.loads(l) for l in out.read_text().splitlines()]
+    rows = [json.loads(line) for line in out.read_text().splitlines()]
     assert [r["seq"] for r in rows] == list(range(n))
     assert rows[0]["t_us"] == 1_000_000 and rows[1]["t_us"] == 1_033_333
     assert rows[-1]["params"][13] == [0.0, round(0.8 * 127) / 127]
@@ -139,7 +139,7 @@ def test_sigterm_leaves_a_complete_dump(tmp_path):
     assert rc == 0, cli.stderr.read()
     text = out.read_text()
     assert text.endswith("\n")
-    rows = [json.loads(l) for l in text.splitlines()]
+    rows = [json.loads(line) for line in text.splitlines()]
     assert len(rows) >= 15
     assert [r["seq"] for r in rows] == list(range(len(rows)))
 

@@ -44,9 +44,10 @@ def check(r, tool):
         assert len(errors[0]) < 600
 
 
-def timed(fn):
+def timed(fn, *args, **kwargs):
+    """fn(*args, **kwargs), asserting it returned within TIME_BOUND."""
     t0 = time.monotonic()
-    r = fn()
+    r = fn(*args, **kwargs)
     assert time.monotonic() - t0 < TIME_BOUND
     return r
 
@@ -90,18 +91,17 @@ def test_mutated_stream_files_through_the_client_and_to_fap(good, tmp_path):
         f = tmp_path / f"m{i}.stream"
         f.write_bytes(data)
         check(
-            timed(lambda: run_client("--stream", f, "--no-window", "--fast", timeout=TIME_BOUND)),
+            timed(run_client, "--stream", f, "--no-window", "--fast", timeout=TIME_BOUND),
             "animation-client",
         )
         check(
             timed(
-                lambda: subprocess.run(
-                    [PY, "-m", "tracker_server", "to-fap", str(f), str(tmp_path / f"m{i}.fap")],
-                    cwd=ROOT,
-                    capture_output=True,
-                    text=True,
-                    timeout=TIME_BOUND,
-                )
+                subprocess.run,
+                [PY, "-m", "tracker_server", "to-fap", str(f), str(tmp_path / f"m{i}.fap")],
+                cwd=ROOT,
+                capture_output=True,
+                text=True,
+                timeout=TIME_BOUND,
             ),
             "tracker-server",
         )
@@ -112,7 +112,7 @@ def test_mutated_fap_files_through_the_client(good, tmp_path):
         f = tmp_path / f"m{i}.fap"
         f.write_bytes(data)
         check(
-            timed(lambda: run_client("--fap", f, "--no-window", "--fast", timeout=TIME_BOUND)),
+            timed(run_client, "--fap", f, "--no-window", "--fast", timeout=TIME_BOUND),
             "animation-client",
         )
 
@@ -123,21 +123,20 @@ def test_mutated_points_files_through_the_client(good, tmp_path):
         f.write_bytes(data)
         check(
             timed(
-                lambda: run_client(
-                    "--stream",
-                    good / "s.stream",
-                    "--headless",
-                    "--fast",
-                    "--frames",
-                    2,
-                    "--face",
-                    "morph",
-                    "--points",
-                    f,
-                    "--size",
-                    64,
-                    timeout=TIME_BOUND,
-                )
+                run_client,
+                "--stream",
+                good / "s.stream",
+                "--headless",
+                "--fast",
+                "--frames",
+                2,
+                "--face",
+                "morph",
+                "--points",
+                f,
+                "--size",
+                64,
+                timeout=TIME_BOUND,
             ),
             "animation-client",
         )
@@ -149,23 +148,22 @@ def test_mutated_configs_through_track(good, tmp_path):
         f.write_bytes(data)
         check(
             timed(
-                lambda: subprocess.run(
-                    [
-                        PY,
-                        "-m",
-                        "tracker_server",
-                        "track",
-                        str(good / "v.avi"),
-                        "--config",
-                        str(f),
-                        "--jsonl",
-                        str(tmp_path / "o.jsonl"),
-                    ],
-                    cwd=ROOT,
-                    capture_output=True,
-                    text=True,
-                    timeout=TIME_BOUND,
-                )
+                subprocess.run,
+                [
+                    PY,
+                    "-m",
+                    "tracker_server",
+                    "track",
+                    str(good / "v.avi"),
+                    "--config",
+                    str(f),
+                    "--jsonl",
+                    str(tmp_path / "o.jsonl"),
+                ],
+                cwd=ROOT,
+                capture_output=True,
+                text=True,
+                timeout=TIME_BOUND,
             ),
             "tracker-server",
         )

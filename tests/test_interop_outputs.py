@@ -187,7 +187,7 @@ def test_outputs_never_slow_the_tracker_even_when_a_receiver_hangs():
     sink.close()
     assert processed >= 50  # ~60 fps while the output managed 2-3 frames
     assert Hanging.calls <= 4 and slow.stats.dropped >= 40
-    assert status["outputs"]["test 127.0.0.1:%d" % slow.address[1]]["dropped"] >= 40
+    assert status["outputs"][f"test 127.0.0.1:{slow.address[1]}"]["dropped"] >= 40
 
 
 def test_a_dead_receiver_costs_nothing_and_failing_sends_are_reported_once(caplog):

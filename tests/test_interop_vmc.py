@@ -159,7 +159,7 @@ def test_recorded_stream_arrives_one_bundle_per_frame_with_expected_names_and_va
         assert st.frames == len(sent) == 90
         assert rec.wait_for(len(sent)) == len(sent)
     assert all(OscBundle.dgram_is_bundle(d) for d in rec.datagrams)
-    for i, ((t_us, pkt), dgram) in enumerate(zip(sent, rec.datagrams)):
+    for (t_us, pkt), dgram in zip(sent, rec.datagrams):
         msgs = contents(dgram)
         want = bs.output_weights(pkt.params_array())
         n = len(want)

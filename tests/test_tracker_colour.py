@@ -70,7 +70,10 @@ def test_tight_colour_from_the_labelled_beads_excludes_skin_and_lips():
     img = red_face()
     tight = colour_calibration.tighten(img, N0, np.full(14, 2.6), LOOSE_RED)
     assert tight.low[1] > LOOSE_RED.low[1]  # saturation raised above the lips'
-    hsv = lambda bgr: cv2.cvtColor(np.uint8([[bgr]]), cv2.COLOR_BGR2HSV)
+
+    def hsv(bgr):
+        return cv2.cvtColor(np.uint8([[bgr]]), cv2.COLOR_BGR2HSV)
+
     assert tight.mask_hsv(hsv(RED_BEAD)).all()
     assert not tight.mask_hsv(hsv(RED_LIPS)).any() and not tight.mask_hsv(hsv(WARM_SKIN)).any()
     cands = search_image(img, tight)

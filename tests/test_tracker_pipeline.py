@@ -42,7 +42,6 @@ def test_tracking_follows_head_motion_and_measures_expressions():
     # the frames are a flat drawing moved in 2-D: exactly what the homography removes
     pl = pipeline(rectification="homography")
     pl.process(frame(N0), 0)
-    rng = np.random.default_rng(3)
     errs, perr = [], []
     for i in range(1, 30):
         par = zero_params()

@@ -432,6 +432,14 @@ def install_stop_signals(loop: asyncio.AbstractEventLoop, stop: Callable[[], obj
     def put_back(sig: signal.Signals, old: Any) -> Callable[[], object]:
         return lambda: signal.signal(sig, old)
 
+    def wake_twice_a_second() -> Callable[[], object]:
+        def tick() -> None:
+            nonlocal handle
+            handle = loop.call_later(0.5, tick)
+
+        handle = loop.call_later(0.5, tick)
+        return lambda: handle.cancel()
+
     for sig in (signal.SIGINT, signal.SIGTERM):
         try:
             loop.add_signal_handler(sig, stop)
@@ -450,11 +458,7 @@ def install_stop_signals(loop: asyncio.AbstractEventLoop, stop: Callable[[], obj
             # Python runs a signal handler only when the main thread gets to run bytecode;
             # a Windows select() sleeping with no timeout would hold Ctrl+C back, so wake
             # the loop twice a second.
-            def tick() -> None:
-                handle[0] = loop.call_later(0.5, tick)
-
-            handle = [loop.call_later(0.5, tick)]
-            undo.append(lambda: handle[0].cancel())
+            undo.append(wake_twice_a_second())
 
     def restore() -> None:
         for u in undo:
