@@ -173,7 +173,7 @@ def read_pixels(width: int, height: int) -> np.ndarray:
     buf = (gl.GLubyte * (width * height * 4))()
     gl.glPixelStorei(gl.GL_PACK_ALIGNMENT, 1)
     gl.glReadPixels(0, 0, width, height, gl.GL_RGBA, gl.GL_UNSIGNED_BYTE, buf)
-    return np.frombuffer(buf, np.uint8).reshape(height, width, 4)[::-1].copy()
+    return np.frombuffer(memoryview(buf), np.uint8).reshape(height, width, 4)[::-1].copy()
 
 
 def begin_frame(background=(0.12, 0.12, 0.14, 1.0)) -> None:

@@ -22,11 +22,15 @@ import os
 import queue
 import threading
 import time
+from typing import TYPE_CHECKING
 
 import protocol
 from animation_client.input.events import Fatal, Packet, Session, State, Warning
 from protocol import rooms
 from protocol.auth import derive_stream_key
+
+if TYPE_CHECKING:
+    from nats.aio.client import Client
 
 REQUEST_TIMEOUT = 2.0
 REPRIME_GAP = 1 << 15  # a longer gap than this cannot be bridged by 16-bit sequence numbers
@@ -139,13 +143,13 @@ class RoomSource:
         self.ignored: set[str] = set()  # performers with no place: their frames are not kept
         self._perf: dict[str, _Performer] = {}
         self._loop = asyncio.new_event_loop()
-        self._nc = None
+        self._nc: Client | None = None
         self._connected = threading.Event()
         self._settled = threading.Event()  # connected, or given up
         self._stopping: asyncio.Event | None = None
         self.frames = 0
         self.reconnects = 0
-        self._last_error: BaseException | None = None
+        self._last_error: Exception | None = None  # what nats-py reported (its error_cb gets Exceptions)
         self._thread = threading.Thread(target=self._run, name="room-input", daemon=True)
         self._thread.start()
 
@@ -317,7 +321,7 @@ class RoomSource:
             room, perf = self.url.room, self.url.performer
             await self._nc.subscribe(rooms.frame_subject(room, perf or "*"), cb=self._on_frame)
             await self._nc.subscribe(rooms.push_subject(room, perf or "*"), cb=self._on_push)
-            await self._nc.flush(self.connect_timeout)
+            await self._nc.flush(self.connect_timeout)  # type: ignore[arg-type]  # nats-py says int; wait_for takes float
             self._connected.set()
             self._settled.set()
             self._room(State(f"connected to {where}"))
@@ -344,7 +348,7 @@ class RoomSource:
             except Exception:
                 pass
 
-    async def _on_error(self, e) -> None:
+    async def _on_error(self, e: Exception) -> None:
         text = rooms.describe_connect_error(e)
         # A refused login is the news, not the connection reset that follows it.
         if self._last_error is None or "credentials" not in rooms.describe_connect_error(self._last_error):
@@ -406,6 +410,7 @@ class RoomSource:
     async def _request(self, p: _Performer) -> None:
         from nats import errors as nerr
 
+        assert self._stopping is not None  # made by _main before anything is asked
         subject = rooms.request_subject(self.url.room, p.name)
         delay = 0.25
         while self._nc is not None and not self._stopping.is_set():

@@ -15,6 +15,7 @@ at once; both are reported once as a warning.
 
 from __future__ import annotations
 
+import enum
 import queue
 import sys
 import threading
@@ -23,9 +24,18 @@ from pathlib import Path
 import protocol
 from animation_client.input.events import End, Fatal, Packet, State, Warning
 
-_EOF = object()
+
+class _Eof(enum.Enum):
+    # An enum member rather than a bare object(): ``item is _EOF`` then narrows the type.
+    EOF = enum.auto()
+
+
+_EOF = _Eof.EOF
 MAX_GAP_S = 5.0  # the longest wait between two records, in recorded seconds
 MAX_PREFETCH_BYTES = 8 << 20  # records (up to 64 KiB each) read ahead of playback
+
+# What the reader thread hands to playback: a record, a problem it met, or the end.
+_Queued = protocol.StreamRecord | Warning | Fatal | _Eof
 
 
 class StreamOpenError(Exception):
@@ -75,12 +85,12 @@ class StreamSource:
         self.block = block
         self.path = path
         self.speed = speed
-        self._q: queue.Queue = queue.Queue(maxsize=prefetch)
+        self._q: queue.Queue[_Queued] = queue.Queue(maxsize=prefetch)
         # Bytes of records read ahead = read - released; each counter has one writer thread.
         self._bytes_read = self._bytes_released = 0
-        self._head = None
-        self._t0_rec: int | None = None  # time of the previous record released
-        self._t0_clock: float | None = None  # clock time it was due
+        self._head: _Queued | None = None
+        # (time of the previous record released, clock time it was due)
+        self._t0: tuple[int, float] | None = None
         self._gap_warned = False
         self.finished = False
         self.records = 0
@@ -88,7 +98,7 @@ class StreamSource:
         self._thread = threading.Thread(target=self._read, name="stream-reader", daemon=True)
         self._thread.start()
 
-    def _put(self, item) -> bool:
+    def _put(self, item: _Queued) -> bool:
         size = len(getattr(item, "data", b""))
         while self._bytes_read - self._bytes_released + size > MAX_PREFETCH_BYTES and not self._stop.is_set():
             self._stop.wait(0.01)  # a file of large records must not fill the memory
@@ -131,9 +141,9 @@ class StreamSource:
         finally:
             f.close()
 
-    def poll(self, now: float) -> list:
+    def poll(self, now: float) -> list[Packet | State | Warning | Fatal | End]:
         """Events due at clock time ``now`` (seconds)."""
-        out = []
+        out: list[Packet | State | Warning | Fatal | End] = []
         while not self.finished:
             if self._head is None:
                 try:
@@ -151,11 +161,12 @@ class StreamSource:
                 if isinstance(item, Fatal):
                     self.finished = True
                 continue
-            if self._t0_rec is None:
-                self._t0_rec, self._t0_clock = item.t_us, now
+            if self._t0 is None:
+                self._t0 = (item.t_us, now)
                 name = "standard input" if self.path == "-" else self.path
                 out.append(State(f"playing {name}" + (f" at {self.speed:g}x" if self.speed != 1 else "")))
-            gap = (item.t_us - self._t0_rec) / 1e6
+            t0_rec, t0_clock = self._t0
+            gap = (item.t_us - t0_rec) / 1e6
             if not 0 <= gap <= MAX_GAP_S and not self._gap_warned:
                 self._gap_warned = True
                 name = "standard input" if self.path == "-" else self.path
@@ -166,10 +177,10 @@ class StreamSource:
                         "(recorded times are never waited on beyond that)"
                     )
                 )
-            due = self._t0_clock + min(max(gap, 0.0), MAX_GAP_S) / self.speed
+            due = t0_clock + min(max(gap, 0.0), MAX_GAP_S) / self.speed
             if due > now + 1e-9:
                 break
-            self._t0_rec, self._t0_clock = item.t_us, due
+            self._t0 = (item.t_us, due)
             self._head = None
             self._bytes_released += len(item.data)
             self.records += 1
