@@ -413,6 +413,7 @@ def test_standalone_command_plays_a_fap_file(tmp_path):
     [
         (["--stream", "{missing}", "--vmc-out", "127.0.0.1:9"], "cannot read .*missing"),
         (["--stream", "{good}", "--vmc-out", "127.0.0.1:0"], "bad port"),
+        (["--stream", "{good}", "--vmc-out", ""], "--vmc-out is empty"),
         (["--stream", "{good}", "--vmc-out", "no-such-host.invalid:9"], "cannot resolve"),
         (["--stream", "{good}", "--vmc-out", "127.0.0.1:9", "--map", "{badmap}"], "invalid TOML"),
         (["--stream", "{cut}", "--vmc-out", "127.0.0.1:9"], r"stream truncated .*sent 14 frames"),

@@ -130,13 +130,13 @@ class OutputSetSink:
         self.outputs.close()
 
 
-def make_output_sinks(args) -> list:
+def make_output_sinks(args) -> list[VmcSink | OutputSetSink]:
     """Sinks for ``--vmc-out``, ``--ifm-out`` and ``--vts``; ValueError/ConfigError for bad input."""
     import types
 
     from interop.outputs import outputs_from_args
 
-    sinks = []
+    sinks: list[VmcSink | OutputSetSink] = []
     vmc = make_vmc_sink(args)
     if vmc is not None:
         sinks.append(vmc)
@@ -242,6 +242,12 @@ def main(argv=None) -> int:
         sink = make_vmc_sink(a)
     except (ValueError, ConfigError) as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
+        return 2
+    if sink is None:  # an empty --vmc-out passes argparse's required check
+        print(
+            f"{prog}: error: --vmc-out is empty: give HOST[:PORT] (default port {DEFAULT_PORT})",
+            file=sys.stderr,
+        )
         return 2
     sender = sink.sender
     import protocol

@@ -433,6 +433,8 @@ def install_stop_signals(loop: asyncio.AbstractEventLoop, stop: Callable[[], obj
         return lambda: signal.signal(sig, old)
 
     def wake_twice_a_second() -> Callable[[], object]:
+        handle: asyncio.TimerHandle  # the next tick's, so that undoing cancels that one
+
         def tick() -> None:
             nonlocal handle
             handle = loop.call_later(0.5, tick)
