@@ -170,10 +170,12 @@ def _pos(x: float) -> float:
     return max(x, 0.0) if x == x else x
 
 
-def _side_pair(base, formula, fn, full, deadzone=0.02):
+def _side_pair(
+    base: str, formula: str, fn: Callable[[dict, str], float], full: float, deadzone: float = 0.02
+) -> list[ShapeDef]:
     return [
-        ShapeDef(base + "Left", formula.replace("S", "L"), lambda f, fn=fn: fn(f, "L"), full, deadzone),
-        ShapeDef(base + "Right", formula.replace("S", "R"), lambda f, fn=fn: fn(f, "R"), full, deadzone),
+        ShapeDef(base + "Left", formula.replace("S", "L"), lambda f: fn(f, "L"), full, deadzone),
+        ShapeDef(base + "Right", formula.replace("S", "R"), lambda f: fn(f, "R"), full, deadzone),
     ]
 
 

@@ -142,10 +142,10 @@ class FrameReceiver:
             self.rejected[e.reason] = self.rejected.get(e.reason, 0) + 1
             raise
 
-    def _plausible(self, index: int, newest: int) -> bool:
-        """Apply the plausible-gap rule to a verified frame past the newest accepted one."""
-        ref = newest if newest >= 0 else (None if self._floor is None else self._floor - 1)
-        if ref is None or index - ref <= self.max_gap:
+    def _plausible(self, index: int, ref: int) -> bool:
+        """Apply the plausible-gap rule to a verified frame past ``ref``, the newest accepted
+        one (or the one before the floor)."""
+        if index - ref <= self.max_gap:
             return True
         held = self._jump
         if held is not None and 0 < index - held[0] <= self.confirm_gap:
@@ -174,8 +174,10 @@ class FrameReceiver:
         floor = self._floor
         if floor is not None and index < floor:
             raise StaleFrame(index, floor - 1)
-        if not self._plausible(index, newest):
-            raise ImplausibleJump(index, newest if newest >= 0 else floor - 1)
+        # The jump is measured from the newest accepted frame, or from the floor before any.
+        ref = newest if newest >= 0 else (None if floor is None else floor - 1)
+        if ref is not None and not self._plausible(index, ref):
+            raise ImplausibleJump(index, ref)
         self._window.accept(index)
         self._ext.commit(index)
         lost = index - newest - 1 if newest >= 0 else 0

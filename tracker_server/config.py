@@ -187,7 +187,8 @@ def _check_camera(cam):
     missing = [k for k in ("fx", "fy", "cx", "cy") if k not in cam]
     if missing:
         raise ConfigError(f"[camera] needs fx, fy, cx and cy (px); missing {', '.join(missing)}")
-    out = {}
+    # fx, fy, cx, cy: float; distortion: tuple of floats; image_size: (width, height) ints
+    out: dict[str, float | tuple[float, ...] | tuple[int, int]] = {}
     for k in ("fx", "fy", "cx", "cy"):
         v = cam[k]
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
