@@ -247,7 +247,7 @@ def _window_class():
             super().__init__(w, h, caption="facecast preview", resizable=False)
             self.capture, self.state, self.args = capture, state, args
             self.t0 = time.monotonic()
-            self.image = None
+            self.image: pyglet.image.ImageData | None = None
             self._show(state.step(first[0], first[1], 0.0))
 
         def _show(self, bgr):

@@ -217,7 +217,7 @@ def _track(args, video, cap, config, fps, total, pending) -> int:
                 if writer is None:
                     h, w = frame.shape[:2]
                     writer = cv2.VideoWriter(
-                        str(pending["--debug-video"].temp), cv2.VideoWriter_fourcc(*"FFV1"), fps, (w, h)
+                        str(pending["--debug-video"].temp), cv2.VideoWriter.fourcc(*"FFV1"), fps, (w, h)
                     )
                     if not writer.isOpened():
                         raise UserError(
@@ -237,6 +237,7 @@ def _track(args, video, cap, config, fps, total, pending) -> int:
             out.close()
         if fap is not None:
             fap.close()  # also on interruption: the frames tracked so far make a valid file
+        if fap_out is not None:
             fap_out.close()
         if writer is not None:
             writer.release()
