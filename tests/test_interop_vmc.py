@@ -159,7 +159,7 @@ def test_recorded_stream_arrives_one_bundle_per_frame_with_expected_names_and_va
         assert st.frames == len(sent) == 90
         assert rec.wait_for(len(sent)) == len(sent)
     assert all(OscBundle.dgram_is_bundle(d) for d in rec.datagrams)
-    for i, ((t_us, pkt), dgram) in enumerate(zip(sent, rec.datagrams)):
+    for (t_us, pkt), dgram in zip(sent, rec.datagrams):
         msgs = contents(dgram)
         want = bs.output_weights(pkt.params_array())
         n = len(want)
@@ -413,6 +413,7 @@ def test_standalone_command_plays_a_fap_file(tmp_path):
     [
         (["--stream", "{missing}", "--vmc-out", "127.0.0.1:9"], "cannot read .*missing"),
         (["--stream", "{good}", "--vmc-out", "127.0.0.1:0"], "bad port"),
+        (["--stream", "{good}", "--vmc-out", ""], "--vmc-out is empty"),
         (["--stream", "{good}", "--vmc-out", "no-such-host.invalid:9"], "cannot resolve"),
         (["--stream", "{good}", "--vmc-out", "127.0.0.1:9", "--map", "{badmap}"], "invalid TOML"),
         (["--stream", "{cut}", "--vmc-out", "127.0.0.1:9"], r"stream truncated .*sent 14 frames"),
