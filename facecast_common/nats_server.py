@@ -15,6 +15,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 LISTEN_RE = re.compile(
@@ -41,7 +42,7 @@ class NatsServer:
         *,
         port: int = -1,
         cluster_port: int | None = None,
-        routes: list[str] = (),
+        routes: Sequence[str] = (),
         conf: str = "",
         name: str = "n1",
     ):
@@ -76,15 +77,17 @@ class NatsServer:
             )
         conf = Path(self._dir.name) / "server.conf"
         conf.write_text("\n".join(text) + "\n")
-        self.proc = subprocess.Popen(
+        self.proc = proc = subprocess.Popen(
             [server_binary(), "-c", str(conf)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
         )
+        assert proc.stderr is not None  # asked for above
+        stderr = proc.stderr
         want = {"client", "http"} | ({"route"} if self.cluster_port is not None else set())
         got: dict[str, int] = {}
         ready = threading.Event()
 
         def read():
-            for line in self.proc.stderr:
+            for line in stderr:
                 self.log_lines.append(line.rstrip())
                 m = LISTEN_RE.search(line)
                 if m:
