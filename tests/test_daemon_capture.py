@@ -253,7 +253,7 @@ def fake_device(monkeypatch, **kw):
 
 def test_a_camera_is_asked_for_size_rate_and_mjpg_and_what_it_gave_is_logged(monkeypatch, caplog):
     made = fake_device(monkeypatch, frames=2)
-    caplog.set_level("INFO", logger="tracker_server.capture.sources")
+    caplog.set_level("INFO", logger="tracker_server.capture")
     src = open_source(parse_source("webcam:0"), size=(1280, 720), fps=60)
     cap = made[0]
     assert cap.target == 0 and cap.api == cv2.CAP_V4L2

@@ -242,7 +242,7 @@ def test_damaged_frames_in_a_motion_jpeg_file_are_skipped_and_logged(tmp_path, p
     for data in (good, b"\x00\x01junk, not a jpeg" * 4, good):
         w.write(np.frombuffer(data, np.uint8).reshape(1, -1))
     w.release()
-    caplog.set_level("WARNING", logger="tracker_server.capture.sources")
+    caplog.set_level("WARNING", logger="tracker_server.capture")
     src = FileSource(str(path), fast=True)
     assert src.read()[0].data == good and src.read()[0].data == good
     assert src.damaged == 1 and "bad.avi: damaged frame skipped (1 so far)" in caplog.text

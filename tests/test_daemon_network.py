@@ -484,7 +484,7 @@ async def test_while_calibration_waits_the_daemon_says_why_on_stderr_and_in_stat
     d = make_daemon()
     why = "looking for beads: found 11 of 14 markers; none near your mouth corners; face the camera"
     r = FakeResult(0, "searching", np.full((14, 2), np.nan), np.zeros(14, bool), None, None, None, why)
-    with caplog.at_level(logging.WARNING, logger="tracker_server.daemon.service"):
+    with caplog.at_level(logging.WARNING, logger="tracker_server.daemon"):
         for _ in range(30):  # a second of frames that all wait
             d._on_result(None, r, None, 1000)
     said = [rec.getMessage() for rec in caplog.records if "looking for beads" in rec.getMessage()]

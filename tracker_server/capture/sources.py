@@ -36,7 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-log = logging.getLogger("tracker_server.capture.sources")
+log = logging.getLogger("tracker_server.capture")
 
 
 # The largest frame the daemon and `track` accept (pixels per side). Tracking needs a

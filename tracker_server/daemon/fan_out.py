@@ -33,7 +33,7 @@ if TYPE_CHECKING:
     from interop.outputs import OutputSet
     from tracker_server.daemon.room_publisher import RoomPublisher
 
-log = logging.getLogger("tracker_server.daemon.service")  # one log name for the daemon
+log = logging.getLogger("tracker_server.daemon")  # one log name for the daemon
 
 WINDOW = 1024  # frames kept for the send latency/jitter percentiles in the status
 

@@ -29,7 +29,7 @@ if TYPE_CHECKING:
     from tracker_server.capture.recorder import VideoRecorder
     from tracker_server.safe_output import PendingOutput
 
-log = logging.getLogger("tracker_server.daemon.service")  # one log name for the daemon
+log = logging.getLogger("tracker_server.daemon")  # one log name for the daemon
 
 FLUSH_INTERVAL_S = 1.0  # the stream file is flushed about this often
 

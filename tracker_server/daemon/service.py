@@ -64,7 +64,7 @@ if TYPE_CHECKING:
     from tracker_server.daemon.room_publisher import RoomPublisher
     from tracker_server.safe_output import PendingOutput
 
-log = logging.getLogger("tracker_server.daemon.service")
+log = logging.getLogger("tracker_server.daemon")
 
 
 class Daemon:

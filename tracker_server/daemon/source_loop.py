@@ -29,7 +29,7 @@ from tracker_server.capture.sources import CapturedFrame, CaptureThread
 from tracker_server.daemon.recalibration import Countdown
 from tracker_server.vision.waiting import Notice
 
-log = logging.getLogger("tracker_server.daemon.service")
+log = logging.getLogger("tracker_server.daemon")
 
 WINDOW = 1024  # frames kept for the per-frame time percentiles in the status
 RECALIBRATE_INTERVAL_S = 2.0  # re-calibrations honoured at most this often, from anyone
