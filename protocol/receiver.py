@@ -32,6 +32,8 @@ CONFIRM_GAP = 4  # how closely they must follow (loss allowed in between)
 
 
 class StaleFrame(ProtocolError):
+    """A frame at or behind the newest accepted index (a replay or a late duplicate)."""
+
     reason = "stale"
 
     def __init__(self, index: int, newest: int):
@@ -40,6 +42,8 @@ class StaleFrame(ProtocolError):
 
 
 class NotAFrame(ProtocolError):
+    """A datagram that is a valid packet but not a frame (frames are the only UDP traffic)."""
+
     reason = "not_frame"
 
     def __init__(self, kind: str):
@@ -62,6 +66,8 @@ class ImplausibleJump(ProtocolError):
 
 @dataclass(frozen=True, slots=True)
 class AcceptedFrame:
+    """A frame the receiver took: the packet, its full index and capture time."""
+
     packet: FramePacket
     index: int  # extended sequence number
     t_us: int  # unwrapped capture time, microseconds
@@ -127,6 +133,7 @@ class FrameReceiver:
         self._last_t = cal.time_base_us if cal is not None and cal.session_id == session_id else None
 
     def set_calibration(self, cal: CalibrationPacket) -> None:
+        """Hold ``cal``: frames of its epoch count as calibrated; another session starts afresh."""
         # A calibration of the session already started keeps its sequence state
         # (frames may have been accepted before the calibration push arrived).
         if cal.session_id != self.session_id:
@@ -136,6 +143,7 @@ class FrameReceiver:
             self._last_t = cal.time_base_us
 
     def receive(self, data: bytes) -> AcceptedFrame:
+        """Decode, check and accept one datagram; a ProtocolError says why not (and is counted)."""
         try:
             return self._receive(data)
         except ProtocolError as e:

@@ -184,3 +184,40 @@ def test_no_code_edits_sys_path():
             ):
                 bad.append(f"{path.relative_to(ROOT)}:{node.lineno}")
     assert bad == []
+
+
+def _documented_methods(tree: ast.Module) -> set[str]:
+    """Names of the methods with a docstring in any class of the module (the base's counts)."""
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ClassDef):
+            for m in node.body:
+                if isinstance(m, ast.FunctionDef | ast.AsyncFunctionDef) and ast.get_docstring(m):
+                    out.add(m.name)
+    return out
+
+
+def test_every_public_name_of_protocol_has_a_docstring():
+    missing = []
+    for path in _python_files("protocol"):
+        tree = ast.parse(path.read_text(), str(path))
+        if not ast.get_docstring(tree):
+            missing.append(f"{path.name} (module)")
+        inherited = _documented_methods(tree)
+        for node in tree.body:
+            if not isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef):
+                continue
+            if node.name.startswith("_"):
+                continue
+            if not ast.get_docstring(node):
+                missing.append(f"{path.name}: {node.name}")
+            if isinstance(node, ast.ClassDef):
+                for m in node.body:
+                    if (
+                        isinstance(m, ast.FunctionDef | ast.AsyncFunctionDef)
+                        and not m.name.startswith("_")
+                        and not ast.get_docstring(m)
+                        and m.name not in inherited
+                    ):
+                        missing.append(f"{path.name}: {node.name}.{m.name}")
+    assert missing == []
