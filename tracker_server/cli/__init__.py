@@ -26,6 +26,10 @@ COMMANDS = {
         "tracker_server.cli.preview",
         "show what the tracker sees (beads, labels, what it waits for) without serving",
     ),
+    "recalibrate": (
+        "tracker_server.cli.recalibrate",
+        "ask a running daemon to calibrate again (a countdown, then a new epoch for every client)",
+    ),
     "cameras": ("tracker_server.cli.cameras", "list the cameras and the --source that opens each"),
 }
 

@@ -359,10 +359,20 @@ class Daemon:
     def request_recalibration(self, conn: ClientConnection) -> None:
         """Any established client may ask (with a key: only those who proved it); honoured
         at most every ``source_loop.RECALIBRATE_INTERVAL_S``, so no client can keep the face re-calibrating."""
+        if self.recalibrate():
+            conn.log(logging.INFO, "client %s:%d asked for re-calibration", *conn.peer)
+
+    def recalibrate(self) -> bool:
+        """Ask for a new calibration (on the loop: a client's RECALIBRATE, the preview's R).
+
+        False when ignored (within ``RECALIBRATE_INTERVAL_S`` of the last one honoured,
+        counted ``recalibrate_ignored``). The next STATUS shows the request.
+        """
         if not self.source.request_recalibration(time.monotonic()):
             self.count("recalibrate_ignored")
-            return
-        conn.log(logging.INFO, "client %s:%d asked for re-calibration", *conn.peer)
+            return False
+        self._status.invalidate()
+        return True
 
     def status_message(self) -> bytes:
         """The framed STATUS answer, computed at most every ``status.STATUS_CACHE_S``."""

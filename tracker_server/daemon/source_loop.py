@@ -12,6 +12,11 @@ the recorder and the fan-out without another thread hand-off.
 Tracking state (status, reason, counters) is written here on the tracker
 thread and only read elsewhere; a tracker bug is counted and logged, never
 allowed to end the loop.
+
+A viewer (``serve --preview``) watches through a :class:`NewestView`: the
+tracker thread drops each (frame, result) into it and goes on; the viewer takes
+the newest when it draws, so a slow or stalled window costs pictures, never
+the tracker a wait.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 from protocol import CalibrationPacket, FramePacket
@@ -53,6 +59,48 @@ class Tracker(Protocol):
 
     def process(self, image: Any, t_us: int) -> TrackResult: ...
     def request_recalibration(self) -> None: ...
+
+
+@dataclass(frozen=True)
+class TrackedView:
+    """One tracked frame as a viewer gets it.
+
+    Attributes
+    ----------
+    frame : CapturedFrame
+        The camera frame (its ``image`` an array or a camera frame decoded on demand).
+    result : TrackResult
+        The pipeline's result for it.
+    countdown : str
+        The recalibration countdown to show ("" when none is running).
+    """
+
+    frame: CapturedFrame
+    result: Any
+    countdown: str
+
+
+class NewestView:
+    """A one-item mailbox from the tracker thread to a viewer: ``put`` overwrites, ``take``
+    returns the newest item not taken yet, or None. Neither side ever waits for the other."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()  # held for two assignments, never across a call
+        self._item: TrackedView | None = None
+        self.put_count = 0
+        self.dropped = 0  # items overwritten before the viewer took them
+
+    def put(self, item: TrackedView) -> None:
+        with self._lock:
+            if self._item is not None:
+                self.dropped += 1
+            self._item = item
+            self.put_count += 1
+
+    def take(self) -> TrackedView | None:
+        with self._lock:
+            item, self._item = self._item, None
+        return item
 
 
 class TrackedSink(Protocol):
@@ -104,6 +152,10 @@ class SourceLoop:
         self._countdown = Countdown(recalibrate_countdown_s) if recalibrate_countdown_s > 0 else None
         self.recalibration = threading.Event()  # set: re-calibrate (or count down) next frame
         self._last_recal = -RECALIBRATE_INTERVAL_S
+        # "idle", "requested" (the tracker thread has not taken it yet), "counting down",
+        # "calibrating" (waiting for a frame that calibrates); for the STATUS
+        self.recalibration_state = "idle"
+        self.view: NewestView | None = None  # set before start to let a viewer watch
         self._stop = threading.Event()
         self._worker: threading.Thread | None = None
         self.calibration: CalibrationPacket | None = None
@@ -151,8 +203,16 @@ class SourceLoop:
         if now - self._last_recal < RECALIBRATE_INTERVAL_S:
             return False
         self._last_recal = now
+        self.recalibration_state = "requested"
         self.recalibration.set()
         return True
+
+    def recalibration_fields(self, now: float) -> dict[str, Any]:
+        """The STATUS ``recalibration`` map: its state, the countdown's length, and how
+        long until another request would be honoured (seconds)."""
+        seconds = self._countdown.seconds if self._countdown is not None else 0.0
+        retry = max(0.0, RECALIBRATE_INTERVAL_S - (now - self._last_recal))
+        return {"state": self.recalibration_state, "countdown_s": seconds, "retry_in_s": round(retry, 3)}
 
     # ------------------------------------------------------------------ figures (any thread)
 
@@ -178,10 +238,13 @@ class SourceLoop:
             if self.recalibration.is_set():
                 self.recalibration.clear()
                 if self._countdown is None:
+                    self.recalibration_state = "calibrating"
                     self.pipeline.request_recalibration()
                 else:
+                    self.recalibration_state = "counting down"
                     self._countdown.start(time.monotonic())
             if self._countdown is not None and self._countdown.poll(time.monotonic()):
+                self.recalibration_state = "calibrating"
                 self.pipeline.request_recalibration()
             t0 = time.perf_counter_ns()
             result: TrackResult | None
@@ -226,9 +289,13 @@ class SourceLoop:
             )
             self.tracking = result.status
         self.tracking_reason = result.reason
+        countdown = ""
         if self._countdown is not None and self._countdown.running:
             # what the performer should do now, for every client's overlay (STATUS)
-            self.tracking_reason = self._countdown.text(time.monotonic())
+            countdown = self.tracking_reason = self._countdown.text(time.monotonic())
+        view = self.view
+        if view is not None and frame is not None:
+            view.put(TrackedView(frame, result, countdown))
         if result.status == "searching" and result.reason.startswith("looking for"):
             line = self._waiting.update(result.reason, time.monotonic())
             if line:
@@ -238,6 +305,8 @@ class SourceLoop:
             # get it over TCP from the loop (frames that overtake it are flagged uncalibrated
             # by their receiver until it arrives).
             new = self.calibration = result.new_calibration
+            if self.recalibration_state == "calibrating":
+                self.recalibration_state = "idle"
             log.info("calibrated: epoch %d, image %dx%d", new.epoch, *new.image_size)
             self._sink.on_calibration(new)
         cal = self.calibration

@@ -96,6 +96,7 @@ class DaemonStatus:
             "tracking_reason": src.tracking_reason,
             "calibrated": cal is not None,
             "epoch": cal.epoch if cal is not None else -1,
+            "recalibration": src.recalibration_fields(now),
             "fps": round(src.fps, 2),
             "frames": {
                 "captured": capture.captured,

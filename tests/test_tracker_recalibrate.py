@@ -1,0 +1,106 @@
+"""``tracker-server recalibrate HOST:PORT`` against a real daemon on loopback (the stand-in tracker)."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+
+import pytest
+from daemon_support import TestClient, make_daemon
+
+import protocol
+from tracker_server import cli
+
+pytestmark = pytest.mark.asyncio
+
+
+async def recalibrate(*args) -> int:
+    # The command runs its own event loop: off this one, which serves the daemon.
+    return await asyncio.to_thread(cli.main, ["recalibrate", *map(str, args)])
+
+
+def one_line_error(capsys, *words) -> str:
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    for w in words:
+        assert w in err, err
+    return err
+
+
+async def test_recalibrate_gives_every_client_a_new_epoch_after_the_countdown(tmp_path, capsys):
+    psk = b"a key of thirty-two bytes or so.."
+    key = tmp_path / "key"
+    key.write_bytes(psk + b"\n")
+    d = make_daemon(psk=psk, recalibrate_countdown_s=0.3)
+    await d.start()
+    try:
+        other = await TestClient(psk).connect(d.tcp_address)
+        assert isinstance(await other.handshake(), protocol.Welcome)
+        assert (await other.expect(protocol.CalibrationPacket)).epoch == 0
+        await other.subscribe()
+        await other.wait_frames(5)
+        assert await recalibrate(d.tcp_address[0] + f":{d.port}", "--psk-file", key, "--timeout", 5) == 0
+        out = capsys.readouterr().out
+        assert out == "recalibrating: hold a relaxed face (0.3 s) ... recalibrated: epoch 1\n"
+        # The other client got the new calibration too, and frames of it follow.
+        assert (await other.expect(protocol.CalibrationPacket)).epoch == 1
+        n = len(other.frames)
+        await other.wait_frames(n + 5)
+        assert other.frames[-1].packet.epoch == 1 and other.frames[-1].calibrated
+        # Asked again at once: the daemon ignores it (one recalibration per 2 s) and says so.
+        assert await recalibrate(f"127.0.0.1:{d.port}", "--psk-file", key, "--timeout", 5) == 2
+        one_line_error(capsys, "busy", "try again in")
+        assert d.counters["recalibrate_ignored"] == 1
+        await other.close()
+    finally:
+        await d.close()
+
+
+async def test_a_wrong_key_is_one_line(tmp_path, capsys):
+    key = tmp_path / "key"
+    key.write_text("not the daemon's key\n")
+    d = make_daemon(psk=b"the daemon's own key, quite long")
+    await d.start()
+    try:
+        assert await recalibrate(f"127.0.0.1:{d.port}", "--psk-file", key, "--timeout", 3) == 2
+        one_line_error(capsys, "key")
+        assert d.source.recalibration_state == "idle" and d.source.calibration.epoch == 0
+    finally:
+        await d.close()
+
+
+async def test_nothing_listening_is_one_line(capsys):
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()  # nobody listens there now
+    assert await recalibrate(f"127.0.0.1:{port}") == 2
+    one_line_error(capsys, "connection refused", "tracker-server serve")
+
+
+async def test_a_silent_peer_times_out_in_one_line(capsys):
+    async def silent(reader, writer):
+        await reader.read()  # accepts, never answers
+        writer.close()
+
+    server = await asyncio.start_server(silent, "127.0.0.1", 0)
+    port = server.sockets[0].getsockname()[1]
+    try:
+        assert await recalibrate(f"127.0.0.1:{port}", "--timeout", 0.4) == 2
+        one_line_error(capsys, "0.4 s")
+    finally:
+        server.close()
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["7370"], "HOST:PORT"),
+        (["127.0.0.1:99999"], "1..65535"),
+        (["127.0.0.1:7370", "--timeout", "nan"], "--timeout"),
+        (["127.0.0.1:7370", "--psk-file", "/nonexistent/key"], "/nonexistent/key"),
+    ],
+)
+async def test_bad_arguments_are_one_line(args, words, capsys):
+    assert await recalibrate(*args) == 2
+    one_line_error(capsys, words)
