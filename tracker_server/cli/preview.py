@@ -12,7 +12,6 @@ from __future__ import annotations
 import logging
 import math
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -202,12 +201,31 @@ def _report(state: PreviewState) -> None:
     print(f"preview: {state.frames} frames; last: {text}", file=sys.stderr)
 
 
-def _run_window(args, source, state: PreviewState) -> int:
-    import os
+class _CaptureFeed:
+    """The window's pictures: the capture thread's newest frame, tracked on the window's thread."""
 
-    if sys.platform.startswith("linux") and not (
-        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
-    ):
+    def __init__(self, capture, state: PreviewState, frames: int | None):
+        self.capture, self.state, self.frames = capture, state, frames
+
+    def picture(self, now: float) -> np.ndarray | None:
+        frame = self.capture.slot.take(timeout=0)
+        if frame is None:
+            return None
+        return self.state.step(frame.image, frame.t_us, now)
+
+    def press_recalibrate(self, now: float) -> None:
+        self.state.press_recalibrate(now)
+
+    @property
+    def ended(self) -> bool:
+        done = self.frames is not None and self.state.frames >= self.frames
+        return done or self.capture.state == "ended"
+
+
+def _run_window(args, source, state: PreviewState) -> int:
+    from tracker_server.cli.preview_window import has_display, run_window
+
+    if not has_display():
         raise UserError(
             "no display (DISPLAY is not set): use --headless --frames N "
             "--screenshot-dir DIR, or run under Xvfb with DISPLAY set"
@@ -220,68 +238,10 @@ def _run_window(args, source, state: PreviewState) -> int:
 
     capture = CaptureThread(source, lambda: _open(args), clock=FrameClock())
     capture.start()
-    import pyglet
-
     try:
-        window = PreviewWindow(capture, state, first, args)
-    except pyglet.window.NoSuchConfigException as e:
-        capture.stop()
-        raise UserError(f"no OpenGL configuration for a window: {e}") from None
-    pyglet.clock.schedule_interval(window.update, 1.0 / (2 * args.fps))
-    try:
-        pyglet.app.run(1.0 / 60)
+        picture = state.step(first[0], first[1], 0.0)
+        run_window(_CaptureFeed(capture, state, args.frames), picture, interval=1.0 / (2 * args.fps))
     finally:
         capture.stop()
     _report(state)
     return 0
-
-
-def _window_class():
-    import pyglet
-
-    class _PreviewWindow(pyglet.window.Window):
-        """The preview window: the newest tracker picture, redrawn on the display's clock."""
-
-        def __init__(self, capture, state: PreviewState, first, args):
-            h, w = first[0].shape[:2]
-            super().__init__(w, h, caption="facecast preview", resizable=False)
-            self.capture, self.state, self.args = capture, state, args
-            self.t0 = time.monotonic()
-            self.image: pyglet.image.ImageData | None = None
-            self._show(state.step(first[0], first[1], 0.0))
-
-        def _show(self, bgr):
-            rgb = np.ascontiguousarray(bgr[::-1, :, ::-1])  # GL rows run bottom-up
-            h, w = rgb.shape[:2]
-            self.image = pyglet.image.ImageData(w, h, "RGB", rgb.tobytes(), pitch=w * 3)
-
-        def update(self, dt):
-            frame = self.capture.slot.take(timeout=0)
-            if frame is None:
-                if self.capture.state == "ended":
-                    pyglet.app.exit()
-                return
-            self._show(self.state.step(frame.image, frame.t_us, time.monotonic() - self.t0))
-            if self.args.frames is not None and self.state.frames >= self.args.frames:
-                pyglet.app.exit()
-
-        def on_draw(self):
-            self.clear()
-            if self.image is not None:
-                self.image.blit(0, 0)
-
-        def on_key_press(self, symbol, modifiers):
-            from pyglet.window import key
-
-            if symbol == key.R:
-                self.state.press_recalibrate(time.monotonic() - self.t0)
-            elif symbol in (key.Q, key.ESCAPE):
-                pyglet.app.exit()
-                return pyglet.event.EVENT_HANDLED
-
-    return _PreviewWindow
-
-
-def PreviewWindow(capture, state, first, args):  # noqa: N802 - a class made on first use
-    """Make the window (pyglet is imported only when a window is wanted)."""
-    return _window_class()(capture, state, first, args)

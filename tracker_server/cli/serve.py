@@ -94,6 +94,26 @@ def add_arguments(p) -> None:
         "tracker settings to this TOML file (use it later with --config)",
     )
     p.add_argument(
+        "--preview",
+        action="store_true",
+        help="while serving, show what the tracker sees in a window (beads, labels, what it "
+        "waits for; R recalibrates, closing it stops the daemon); drawn offscreen when "
+        "there is no display",
+    )
+    p.add_argument(
+        "--screenshot-dir",
+        type=Path,
+        metavar="DIR",
+        help="with --preview: keep the preview's pictures here as PNG files",
+    )
+    p.add_argument(
+        "--screenshot-every",
+        type=int,
+        default=1,
+        metavar="K",
+        help="with --screenshot-dir: every K-th picture (default 1)",
+    )
+    p.add_argument(
         "--max-clients",
         type=int,
         default=32,
@@ -225,6 +245,13 @@ def run(args) -> int:
         raise UserError(f"--fps must be a frame rate in (0, 1000], got {args.fps}")
     if args.seed is not None and args.seed < 0:
         raise UserError(f"--seed must be a non-negative whole number, got {args.seed}")
+    if args.screenshot_dir is not None:
+        if not args.preview:
+            raise UserError("--screenshot-dir needs --preview")
+        if not args.screenshot_dir.is_dir():
+            raise UserError(f"--screenshot-dir {args.screenshot_dir}: no such directory")
+    if args.screenshot_every < 1:
+        raise UserError("--screenshot-every must be at least 1")
     psk = read_psk(args.psk_file) if args.psk_file else None
     from tracker_server.daemon.room_publisher import room_from_args
 
@@ -347,6 +374,12 @@ def _run(args, host, port, psk, spec, outputs, room) -> int:
     )
     # Short GIL slices: the loop thread sends frames while the tracker thread computes.
     sys.setswitchinterval(0.0005)
+    if args.preview:
+        from tracker_server.cli.serve_preview import run_with_preview
+
+        return run_with_preview(
+            daemon, fps=args.fps, shots_dir=args.screenshot_dir, shots_every=args.screenshot_every
+        )
     return run_loop(serve(daemon))
 
 

@@ -374,6 +374,24 @@ class Daemon:
         self._status.invalidate()
         return True
 
+    def recalibrate_threadsafe(self, who: str) -> None:
+        """:meth:`recalibrate` asked for from another thread (the preview window's R key);
+        ``who`` names the asker in the log."""
+        loop = self._loop
+        if loop is None or self.state in ("shutting down", "closed"):
+            return
+
+        def ask() -> None:
+            if self.recalibrate():
+                log.info("%s asked for re-calibration", who)
+            else:
+                log.info("%s asked for re-calibration: ignored, the last was moments ago", who)
+
+        try:
+            loop.call_soon_threadsafe(ask)
+        except RuntimeError:  # the loop has closed: shutting down
+            pass
+
     def status_message(self) -> bytes:
         """The framed STATUS answer, computed at most every ``status.STATUS_CACHE_S``."""
         return self._status.message(self.status)
