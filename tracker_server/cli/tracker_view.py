@@ -88,7 +88,10 @@ def draw_tracker_view(
     reason = result.reason
     if reason.startswith("calibration: "):
         reason = reason[len("calibration: ") :]
-    text = f"{head}{state}" + (f": {reason}" if reason else "")
+    if reason.startswith(state):  # "looking for beads: found 3 of 14" says it already
+        text = f"{head}{reason}"
+    else:
+        text = f"{head}{state}" + (f": {reason}" if reason else "")
     width_chars = max(30, int(w / (scale * 19)))
     lines = textwrap.wrap(text, width_chars)[:3]
     colour = STATUS_BGR.get(result.status, WAIT_BGR)
