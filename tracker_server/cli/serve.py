@@ -378,7 +378,12 @@ def _run(args, host, port, psk, spec, outputs, room) -> int:
         from tracker_server.cli.serve_preview import run_with_preview
 
         return run_with_preview(
-            daemon, fps=args.fps, shots_dir=args.screenshot_dir, shots_every=args.screenshot_every
+            daemon,
+            serve,
+            run_loop,
+            fps=args.fps,
+            shots_dir=args.screenshot_dir,
+            shots_every=args.screenshot_every,
         )
     return run_loop(serve(daemon))
 

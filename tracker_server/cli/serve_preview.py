@@ -20,6 +20,7 @@ import logging
 import signal
 import threading
 import time
+from collections.abc import Callable, Coroutine
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -33,6 +34,8 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("tracker_server.serve")
 KEYS = "R recalibrate   Q quit (stops the daemon)"
+Serve = Callable[["Daemon", asyncio.Event], Coroutine[Any, Any, int]]
+RunLoop = Callable[[Coroutine[Any, Any, int]], int]
 DISPLAY_INTERVAL_S = 1.0 / 60  # how often the window looks for a new picture
 
 
@@ -72,8 +75,9 @@ class DaemonFeed:
 class _DaemonThread:
     """``serve(daemon)`` on its own event loop in a thread; :meth:`stop` ends it like SIGINT."""
 
-    def __init__(self, daemon: Daemon, feed: DaemonFeed):
+    def __init__(self, daemon: Daemon, feed: DaemonFeed, serve: Serve, run_loop: RunLoop):
         self.daemon, self.feed = daemon, feed
+        self._serve, self._run_loop = serve, run_loop
         self.loop: asyncio.AbstractEventLoop | None = None
         self._stop: asyncio.Event | None = None
         self._stopping = threading.Event()
@@ -82,17 +86,15 @@ class _DaemonThread:
         self.thread = threading.Thread(target=self._main, name="daemon", daemon=True)
 
     def _main(self) -> None:
-        from tracker_server.cli.serve import run_loop, serve
-
         async def main() -> int:
             self.loop = asyncio.get_running_loop()
             self._stop = asyncio.Event()
             if self._stopping.is_set():
                 self._stop.set()
-            return await serve(self.daemon, self._stop)
+            return await self._serve(self.daemon, self._stop)
 
         try:
-            self.result = run_loop(main())
+            self.result = self._run_loop(main())
         except BaseException as e:  # handed to the main thread, which reports it
             self.error = e
         finally:
@@ -108,10 +110,23 @@ class _DaemonThread:
                 pass
 
 
-def run_with_preview(daemon: Daemon, *, fps: float, shots_dir=None, shots_every: int = 1) -> int:
-    """Serve ``daemon`` until the window closes, SIGINT/SIGTERM or the end of the source."""
+def run_with_preview(
+    daemon: Daemon,
+    serve: Serve,
+    run_loop: RunLoop,
+    *,
+    fps: float,
+    shots_dir=None,
+    shots_every: int = 1,
+) -> int:
+    """Serve ``daemon`` until the window closes, SIGINT/SIGTERM or the end of the source.
+
+    ``serve(daemon, stop)`` is the daemon's run until ``stop`` is set, run by
+    ``run_loop(coroutine)`` on the daemon's thread (``serve``'s own, passed in so the
+    daemon runs exactly as it does without a preview).
+    """
     feed = DaemonFeed(daemon)
-    runner = _DaemonThread(daemon, feed)
+    runner = _DaemonThread(daemon, feed, serve, run_loop)
     stop = threading.Event()
     shots = Screenshots(shots_dir, shots_every)
 
