@@ -104,3 +104,21 @@ async def test_a_silent_peer_times_out_in_one_line(capsys):
 async def test_bad_arguments_are_one_line(args, words, capsys):
     assert await recalibrate(*args) == 2
     one_line_error(capsys, words)
+
+
+def test_a_calibration_made_during_the_countdown_is_not_the_answer():
+    from tracker_server.cli.recalibrate import Watch
+
+    def status(epoch, state):
+        return {"epoch": epoch, "recalibration": {"state": state, "countdown_s": 3.0, "retry_in_s": 2.0}}
+
+    w = Watch()
+    w.asked_at = 0.0  # an uncalibrated daemon: no calibration pushed on connecting
+    w.on_status(status(-1, "counting down"), 0.01)
+    assert w.countdown_s == 3.0 and w.new_epoch is None
+    w.calibration(0)  # a face came into view during the countdown
+    w.on_status(status(0, "counting down"), 1.0)
+    assert w.new_epoch is None and not w.busy
+    w.on_status(status(0, "calibrating"), 3.1)
+    w.calibration(1)  # the one asked for
+    assert w.new_epoch == 1

@@ -72,8 +72,11 @@ def parse_address(text: str) -> tuple[str, int]:
 class Watch:
     """What the daemon said since RECALIBRATE was sent, and what that means (sans-I/O).
 
-    ``epoch`` is the newest epoch known before the request; a calibration or a
-    STATUS with a higher one is the answer.
+    ``epoch`` is the newest epoch known before the request. The answer is a
+    higher one that came after the countdown: a calibration made during it (a
+    face that just came into view) is not the one asked for, so while the
+    daemon's STATUS says the request is still ``requested`` or ``counting
+    down`` a new epoch only counts once a later STATUS shows the request done.
     """
 
     epoch: int = -1
@@ -82,6 +85,7 @@ class Watch:
     new_epoch: int | None = None
     reason: str = ""  # the daemon's last tracking reason
     busy: str = ""  # set when the daemon ignored the request
+    state: str | None = None  # the request's state in the last STATUS (None: not said)
     status: dict[str, Any] = field(default_factory=dict)
 
     def calibration(self, epoch: int) -> None:
@@ -89,20 +93,23 @@ class Watch:
             # Before the answer to RECALIBRATE: the current calibration, pushed on connecting
             # (the daemon answers the request with a STATUS before any calibration it causes).
             self.epoch = max(self.epoch, epoch)
-        elif epoch > self.epoch:
+        elif epoch > self.epoch and self.state not in ("requested", "counting down"):
             self.new_epoch = epoch
 
     def on_status(self, fields: dict[str, Any], now: float) -> None:
         self.status = fields
         self.reason = str(fields.get("tracking_reason", "") or "")
-        epoch = fields.get("epoch")
-        if isinstance(epoch, int) and epoch > self.epoch and self.asked_at is not None:
-            self.new_epoch = epoch
+        if self.asked_at is None:
             return
         recal = fields.get("recalibration")
-        if not isinstance(recal, dict) or self.asked_at is None:
+        state = recal.get("state") if isinstance(recal, dict) else None
+        self.state = state if isinstance(state, str) else None
+        epoch = fields.get("epoch")
+        if isinstance(epoch, int) and epoch > self.epoch and self.state not in PENDING:
+            self.new_epoch = epoch  # done (or an older daemon that does not say)
+            return
+        if not isinstance(recal, dict):
             return  # an older daemon says nothing of it: wait for the calibration
-        state = recal.get("state")
         if state in PENDING:
             if self.countdown_s is None:
                 cd = recal.get("countdown_s")
