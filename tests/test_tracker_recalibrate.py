@@ -11,9 +11,6 @@ from daemon_support import TestClient, make_daemon
 import protocol
 from tracker_server import cli
 
-pytestmark = pytest.mark.asyncio
-
-
 async def recalibrate(*args) -> int:
     # The command runs its own event loop: off this one, which serves the daemon.
     return await asyncio.to_thread(cli.main, ["recalibrate", *map(str, args)])
@@ -27,6 +24,7 @@ def one_line_error(capsys, *words) -> str:
     return err
 
 
+@pytest.mark.asyncio
 async def test_recalibrate_gives_every_client_a_new_epoch_after_the_countdown(tmp_path, capsys):
     psk = b"a key of thirty-two bytes or so.."
     key = tmp_path / "key"
@@ -56,6 +54,7 @@ async def test_recalibrate_gives_every_client_a_new_epoch_after_the_countdown(tm
         await d.close()
 
 
+@pytest.mark.asyncio
 async def test_a_wrong_key_is_one_line(tmp_path, capsys):
     key = tmp_path / "key"
     key.write_text("not the daemon's key\n")
@@ -69,6 +68,7 @@ async def test_a_wrong_key_is_one_line(tmp_path, capsys):
         await d.close()
 
 
+@pytest.mark.asyncio
 async def test_nothing_listening_is_one_line(capsys):
     s = socket.socket()
     s.bind(("127.0.0.1", 0))
@@ -78,6 +78,7 @@ async def test_nothing_listening_is_one_line(capsys):
     one_line_error(capsys, "connection refused", "tracker-server serve")
 
 
+@pytest.mark.asyncio
 async def test_a_silent_peer_times_out_in_one_line(capsys):
     async def silent(reader, writer):
         await reader.read()  # accepts, never answers
@@ -92,6 +93,7 @@ async def test_a_silent_peer_times_out_in_one_line(capsys):
         server.close()
 
 
+@pytest.mark.asyncio
 @pytest.mark.parametrize(
     "args, words",
     [
