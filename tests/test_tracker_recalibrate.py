@@ -11,6 +11,7 @@ from daemon_support import TestClient, make_daemon
 import protocol
 from tracker_server import cli
 
+
 async def recalibrate(*args) -> int:
     # The command runs its own event loop: off this one, which serves the daemon.
     return await asyncio.to_thread(cli.main, ["recalibrate", *map(str, args)])
