@@ -359,10 +359,38 @@ class Daemon:
     def request_recalibration(self, conn: ClientConnection) -> None:
         """Any established client may ask (with a key: only those who proved it); honoured
         at most every ``source_loop.RECALIBRATE_INTERVAL_S``, so no client can keep the face re-calibrating."""
+        if self.recalibrate():
+            conn.log(logging.INFO, "client %s:%d asked for re-calibration", *conn.peer)
+
+    def recalibrate(self) -> bool:
+        """Ask for a new calibration (on the loop: a client's RECALIBRATE, the preview's R).
+
+        False when ignored (within ``RECALIBRATE_INTERVAL_S`` of the last one honoured,
+        counted ``recalibrate_ignored``). The next STATUS shows the request.
+        """
         if not self.source.request_recalibration(time.monotonic()):
             self.count("recalibrate_ignored")
+            return False
+        self._status.invalidate()
+        return True
+
+    def recalibrate_threadsafe(self, who: str) -> None:
+        """:meth:`recalibrate` asked for from another thread (the preview window's R key);
+        ``who`` names the asker in the log."""
+        loop = self._loop
+        if loop is None or self.state in ("shutting down", "closed"):
             return
-        conn.log(logging.INFO, "client %s:%d asked for re-calibration", *conn.peer)
+
+        def ask() -> None:
+            if self.recalibrate():
+                log.info("%s asked for re-calibration", who)
+            else:
+                log.info("%s asked for re-calibration: ignored, the last was moments ago", who)
+
+        try:
+            loop.call_soon_threadsafe(ask)
+        except RuntimeError:  # the loop has closed: shutting down
+            pass
 
     def status_message(self) -> bytes:
         """The framed STATUS answer, computed at most every ``status.STATUS_CACHE_S``."""
