@@ -270,12 +270,11 @@ def run(options: ClientOptions) -> int:
             stop.install()
             status = _loop_no_window(options, player, stop)
         else:
-            views = _face_specs(options, player, morph_assets)
             if display.headless:
                 stop.install()
             else:
                 stop.install((signal.SIGTERM,))  # Ctrl-C: KeyboardInterrupt, status 130
-            status = _loop_window(options, player, views, stop)
+            status = _loop_window(options, player, morph_assets, stop)
         if player.fatal:
             raise UserError(player.fatal)
         info(summary(player))
@@ -334,28 +333,50 @@ def _client_window_class() -> type:
     return ClientWindow
 
 
-def _loop_window(options: ClientOptions, player: Any, specs: list[tuple[str, Any, Any]], stop: _Stop) -> int:
-    """The faces in a window (interactive) or on an offscreen surface (--headless)."""
+def open_faces_window(
+    options: ClientOptions,
+    player: Any,
+    morph_assets: tuple[np.ndarray, Conformation] | None = None,
+    should_stop: Any = lambda: False,
+    say_warn: Any = warn,
+    say_info: Any = info,
+) -> Any:
+    """The client's window (offscreen with ``--headless``) showing ``player``'s faces.
+
+    For a caller that steps it itself (``update(dt)`` then ``render_frame(dt)``);
+    ``morph_assets`` are :func:`load_morph`'s, needed when the morph face is shown.
+    """
     from animation_client.gl.view import NoDisplay, open_window
 
-    headless = options.display.headless
+    specs = _face_specs(options, player, morph_assets)
     size = options.faces.size
     try:
-        win = open_window(
+        return open_window(
             size * len(specs),
             size,
-            headless,
+            options.display.headless,
             window_class=_client_window_class,
             player=player,
             views=_make_views(specs, options.faces.head_motion),
             options=options,
-            should_stop=stop,
-            warn=warn,
-            info=info,
+            should_stop=should_stop,
+            warn=say_warn,
+            info=say_info,
             canvas=CANVAS,
         )
     except NoDisplay as e:
         raise UserError(str(e)) from None
+
+
+def _loop_window(
+    options: ClientOptions,
+    player: Any,
+    morph_assets: tuple[np.ndarray, Conformation] | None,
+    stop: _Stop,
+) -> int:
+    """The faces in a window (interactive) or on an offscreen surface (--headless)."""
+    headless = options.display.headless
+    win = open_faces_window(options, player, morph_assets, should_stop=stop)
     prepare_realtime()
     if headless:
         win.run_stepped()

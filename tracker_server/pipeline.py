@@ -383,7 +383,13 @@ class Pipeline:
         pos, reason = reacquire(img, self.bounds, cal, tracker.search_window, tracker.step)
         if pos is None:
             return self._result(i, "searching", reason=reason)
-        H = rectification.homography(np.nan_to_num(pos), cal.neutral)
+        try:
+            H = rectification.homography(np.nan_to_num(pos), cal.neutral)
+        except rectification.DegenerateQuad as e:
+            # Labels that fold the reference beads are a wrong match, not the face: keep searching.
+            return self._result(
+                i, "searching", reason=f"searching: beads found but not in a face's shape ({e})"
+            )
         miss = ~np.isfinite(pos[:, 0])
         pos[miss] = rectification.apply(np.linalg.inv(H), cal.neutral[miss])
         tracker.reset(pos, H, miss)

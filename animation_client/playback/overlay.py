@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import textwrap
 from typing import Any
 
 from animation_client.playback.timeline import PlaybackSample
@@ -13,6 +14,17 @@ KEYS_LINE = "keys: O overlay  R recalibrate  E edit points  S save  Tab next  Es
 
 def _fit(text: str, n: int) -> str:
     return text if len(text) <= n else text[: n - 3] + "..."
+
+
+def _tracker_lines(text: str, width: int = 66) -> list[str]:
+    """The daemon's state and reason on at most two lines (what the performer must do
+    is usually in the reason, so it is wrapped rather than cut at the first line)."""
+    if not text:
+        return []
+    lines = textwrap.wrap(f"tracker: {text}", width, subsequent_indent="  ")
+    if len(lines) > 2:
+        lines = [lines[0], "  " + _fit(" ".join(ln.strip() for ln in lines[1:]), width - 2)]
+    return lines
 
 
 def overlay_lines(
@@ -41,7 +53,7 @@ def overlay_lines(
     )
     return [
         f"stream: {state}   playback: {sample.state if sample else '-'}",
-        *([f"tracker: {_fit(s.tracker_state, 60)}"] if s.tracker_state else []),
+        *_tracker_lines(s.tracker_state),
         f"frames: {s.frame_rate:.0f}/s   applied {s.received}   dropped {s.dropped}   "
         f"loss {100 * s.loss:.1f}%   buffered {sample.buffered if sample else 0}",
         f"{lat}   display: {display_fps:.0f} fps",

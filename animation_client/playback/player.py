@@ -17,13 +17,29 @@ from animation_client.playback.decoder import AppliedFrame, Decoder
 from animation_client.playback.pacing import FrameRateMeter
 from animation_client.playback.timeline import Playback, PlaybackSample, pose_rows
 
+# The daemon words its reasons for its own log ("searching: ...", "looking for beads: ..."):
+# after the state word those openings say the same thing twice.
+_REASON_OPENINGS = ("calibration: ", "searching: ", "looking for beads: ")
+
+
+def tracker_text(state: str, reason: str) -> str:
+    """The daemon's tracking state and reason in one line for a person.
+
+    >>> tracker_text("searching", "looking for beads: found 11 of 14 markers")
+    'searching — found 11 of 14 markers'
+    """
+    for opening in _REASON_OPENINGS:
+        if reason.startswith(opening):
+            reason = reason[len(opening) :]
+    return state + (f" — {reason}" if reason else "")
+
 
 @dataclass
 class Stats:
     """Figures for the overlay."""
 
     source_state: str = "starting"
-    tracker_state: str = ""  # the daemon's "tracked", "searching: looking for beads ..."
+    tracker_state: str = ""  # the daemon's "tracked", "searching — found 11 of 14 markers; ..."
     frame_rate: float = 0.0
     latency_ms: float | None = None
     loss: float = 0.0
@@ -118,7 +134,7 @@ class Player:
                 if self.info is not None and (self._connected_once or not ev.text.startswith("connecting")):
                     self.info(ev.text)
             elif isinstance(ev, TrackerState):
-                text = ev.state + (f": {ev.reason}" if ev.reason else "")
+                text = tracker_text(ev.state, ev.reason)
                 if text != self.stats.tracker_state and ev.state == "searching" and self.info:
                     self.info(f"tracker: {text}")  # what the performer must do, in the log too
                 self.stats.tracker_state = text

@@ -51,8 +51,9 @@ def draw_tracker_view(
 
     Parameters
     ----------
-    image : ndarray, shape (h, w, 3), uint8
-        The BGR camera frame.
+    image : ndarray, shape (h, w, 3), uint8, or a camera frame
+        The BGR camera frame; a frame of :mod:`tracker_server.capture.frames`
+        (a webcam's or a video file's Motion JPEG) is decoded whole.
     result : tracker_server.pipeline.FrameResult
         The pipeline's output for that frame (markers ``(14, 2)`` as ``(x, y)``
         px with NaN where unknown, ``predicted``, ``regions``, ``status``, ``reason``).
@@ -67,6 +68,8 @@ def draw_tracker_view(
     -------
     ndarray, shape (h, w, 3), uint8
     """
+    if not isinstance(image, np.ndarray):
+        image = image.full()  # the pipeline decoded only around the beads
     out = np.array(image, dtype=np.uint8, copy=True)
     h, w = out.shape[:2]
     scale = max(0.35, min(0.7, w / 1400))
@@ -86,8 +89,11 @@ def draw_tracker_view(
     state = STATE_WORDS.get(result.status, result.status)
     head = f"{result.index} " if frame_number else ""
     reason = result.reason
-    if reason.startswith("calibration: "):
-        reason = reason[len("calibration: ") :]
+    # The reasons come worded for a log line ("searching: ...", "looking for beads: ..."):
+    # the state word already heads the band, so it is not said twice.
+    for prefix in ("calibration: ", "searching: ", f"{state}: "):
+        if reason.startswith(prefix):
+            reason = reason[len(prefix) :]
     text = f"{head}{state}" + (f": {reason}" if reason else "")
     width_chars = max(30, int(w / (scale * 19)))
     lines = textwrap.wrap(text, width_chars)[:3]

@@ -30,6 +30,7 @@ key frames (and never after ``max_seconds``): 1-80 ms each.
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 
@@ -317,10 +318,14 @@ class Refiner:
         # an expression held through the key frames is not parallax: only how the rectified
         # position varies with the head's turn speaks for a depth (the key frames of the first
         # seconds may well all turn one way)
-        e = e - np.nanmedian(e, axis=0, keepdims=True)
-        e2 = (e**2).sum(-1)  # (K, m, 10)
-        # robust cost: Cauchy with a scale of a third of the bead's typical motion (px)
-        c2 = np.nanmedian(e2[:, len(offsets) // 2], axis=0) + 1.0  # (10,)
+        # A bead predicted in every key frame has no evidence: its medians are NaN, its cost
+        # below is the offset prior alone, and numpy's warning about it is not the user's news.
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            e = e - np.nanmedian(e, axis=0, keepdims=True)
+            e2 = (e**2).sum(-1)  # (K, m, 10)
+            # robust cost: Cauchy with a scale of a third of the bead's typical motion (px)
+            c2 = np.nanmedian(e2[:, len(offsets) // 2], axis=0) + 1.0  # (10,)
         cost = np.nansum(np.log1p(e2 / c2[None, None]), axis=0)  # (m, 10)
         cost += (offsets[:, None] / 10.0) ** 2 * 0.5  # expression beads: within ~10 mm
         # mirror pairs (brows, mouth corners) share one correction of the average depth: a
