@@ -31,22 +31,33 @@ fi
 
 PY=""
 for c in python3.13 python3.12 python3.11 python3; do
-  if command -v "$c" >/dev/null 2>&1 && "$c" -c 'import sys; sys.exit(sys.version_info < (3, 11))'; then
+  # A version manager's shim may exist for a version that is not selected: it prints a
+  # page of advice on stderr, which is not the user's concern while probing.
+  if command -v "$c" >/dev/null 2>&1 && "$c" -c 'import sys; sys.exit(sys.version_info < (3, 11))' 2>/dev/null; then
     PY="$c"; break
   fi
 done
 [ -n "$PY" ] || { log "facecast needs Python 3.11 or newer; none found on PATH"; exit 1; }
 
 if [ ! -x "$VENV/bin/python" ]; then
-  log "creating virtual environment $VENV"
-  "$PY" -m venv "$VENV"
+  log "creating virtual environment $VENV ($("$PY" -c 'import sys; print("Python %d.%d" % sys.version_info[:2])'))"
+  "$PY" -m venv "$VENV" || { log "could not create $VENV with $PY (on Debian: apt-get install python3-venv)"; exit 1; }
 fi
 stamp="$VENV/.facecast-installed"
 want="$(cat "$ROOT/pyproject.toml" | sha256sum | cut -d' ' -f1) $ROOT"
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
-  log "installing facecast and its dependencies into $VENV"
-  "$VENV/bin/python" -m pip install -q --disable-pip-version-check -e "$ROOT[test,plot,vmc]"
+  # pip's progress and warnings go to a log in the venv; only a failure shows its end.
+  pip_log="$VENV/facecast-install.log"
+  log "installing facecast and its dependencies into $VENV (log: $pip_log)"
+  if ! "$VENV/bin/python" -m pip install --disable-pip-version-check --no-input \
+      -e "$ROOT[test,plot,vmc]" >"$pip_log" 2>&1; then
+    log "installing failed; the end of $pip_log:"
+    grep -v "^WARNING: Location .* is ignored" "$pip_log" | tail -n 15 | sed 's/^/    /' >&2
+    log "check the network or the package index (pip config list), then run this again"
+    exit 1
+  fi
   echo "$want" > "$stamp"
+  log "installed; the commands are in $VENV/bin"
 fi
 export PATH="$VENV/bin:$PATH"
 export FACECAST_PYTHON="$VENV/bin/python"
