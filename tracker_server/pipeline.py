@@ -82,6 +82,11 @@ class FrameResult:
     head_pose: HeadPose | None = None
 
 
+def _labelled(e: CalibrationFailed) -> int:
+    """How many beads a refused calibration did label."""
+    return 0 if e.partial is None else len(e.partial[0])
+
+
 class Pipeline:
     """Stateful tracker over a sequence of frames.
 
@@ -305,31 +310,8 @@ class Pipeline:
         none fit, from the frame's saturated hues) and keep the learned bounds when they
         calibrate too."""
         if not self.config.auto_colour:
-            bounds = self.bounds
-            err: CalibrationFailed | None = None
-            for attempt in range(3):  # each narrowing may uncover beads the skin or lips hid
-                try:
-                    cal = self._label(img, bounds)
-                    return cal, (bounds if bounds == self.bounds else self._learned(bounds))
-                except CalibrationFailed as e:
-                    err = err or e
-                    if attempt == 2 or e.partial is None or len(e.partial[0]) < 8:
-                        raise err from None
-                    try:
-                        tight = colour_calibration.tighten(
-                            img,
-                            e.partial[0],
-                            bead_radii(e.partial[1]),
-                            bounds,
-                            missing=N_MARKERS - len(e.partial[0]),
-                        )
-                    except colour_calibration.IndistinctColour:
-                        # a partial labelling may hold wrong beads: only a complete one
-                        # may say the colour cannot be told from skin
-                        raise err from None
-                    if tight == bounds:
-                        raise err from None
-                    bounds = tight
+            cal, bounds = self._label_narrowing(img, self.bounds)
+            return cal, (bounds if bounds == self.bounds else self._learned(bounds))
         try:
             cal = self._label(img, self.bounds)
         except CalibrationFailed as e:
@@ -350,17 +332,50 @@ class Pipeline:
                 return self._label(img, learned), self._learned(learned)
             except CalibrationFailed:
                 pass
+        best = first  # what to tell the user: the attempt that labelled the most beads
         for guess in colour_calibration.guess_bounds(img):
+            # A guess from the frame's hues is wide (red beads' takes in the lips too):
+            # narrowed to the beads it did label, it often labels all 14.
             try:
-                cal = self._label(img, guess)
-            except CalibrationFailed:
+                cal, guess = self._label_narrowing(img, guess)
+            except CalibrationFailed as e:
+                if _labelled(e) > _labelled(best):
+                    best = e
                 continue
             learned = colour_calibration.learn_bounds(img, cal.neutral, cal.extent)
             try:
                 return self._label(img, learned), self._learned(learned)
             except CalibrationFailed:
                 return cal, self._learned(guess)
-        raise first
+        raise best
+
+    def _label_narrowing(self, img: np.ndarray, bounds: ColourBounds) -> tuple[Calibration, ColourBounds]:
+        """Label under ``bounds``, narrowed to the beads labelled while the skin or lips hide
+        some (each narrowing may uncover more); the first refusal is raised when none passes."""
+        err: CalibrationFailed | None = None
+        for attempt in range(3):
+            try:
+                return self._label(img, bounds), bounds
+            except CalibrationFailed as e:
+                err = err or e
+                if attempt == 2 or e.partial is None or len(e.partial[0]) < 8:
+                    raise err from None
+                try:
+                    tight = colour_calibration.tighten(
+                        img,
+                        e.partial[0],
+                        bead_radii(e.partial[1]),
+                        bounds,
+                        missing=N_MARKERS - len(e.partial[0]),
+                    )
+                except colour_calibration.IndistinctColour:
+                    # a partial labelling may hold wrong beads: only a complete one
+                    # may say the colour cannot be told from skin
+                    raise err from None
+                if tight == bounds:
+                    raise err from None
+                bounds = tight
+        raise AssertionError("unreachable")  # the loop returns or raises on its last attempt
 
     def _label(self, img: np.ndarray, bounds: ColourBounds) -> Calibration:
         """Find and label the 14 beads under ``bounds`` (raises CalibrationFailed)."""
