@@ -49,9 +49,16 @@ $Hash = (Get-FileHash (Join-Path $Root "pyproject.toml") -Algorithm SHA256).Hash
 $Want = "$Hash $Root $Extras"
 $Stamp = Join-Path $Venv ".facecast-installed"
 if (-not (Test-Path $Stamp) -or ((Get-Content $Stamp -Raw).Trim() -ne $Want)) {
-    Say "installing facecast and its dependencies into $Venv"
-    & $VenvPython -m pip install -q --disable-pip-version-check -e "$Root$Extras"
-    if ($LASTEXITCODE -ne 0) { Say "pip install failed (see above)"; exit 1 }
+    # pip's progress and warnings go to a log in the venv; only a failure shows its end.
+    $Log = Join-Path $Venv "facecast-install.log"
+    Say "installing facecast and its dependencies into $Venv (log: $Log)"
+    & $VenvPython -m pip install --disable-pip-version-check --no-input -e "$Root$Extras" *> $Log
+    if ($LASTEXITCODE -ne 0) {
+        Say "installing failed; the end of ${Log}:"
+        Get-Content $Log -Tail 15 | ForEach-Object { Write-Host "    $_" }
+        Say "check the network or the package index (pip config list), then run this again"
+        exit 1
+    }
     Set-Content -Path $Stamp -Value $Want
 }
 
