@@ -226,7 +226,7 @@ class Pipeline:
         except CalibrationFailed as e:
             return self._result(i, "searching", reason=waiting_message(str(e)))
         self._recalibrate = False
-        if bounds is self.learned_bounds and bounds != self.bounds:
+        if bounds is self.learned_bounds and (bounds.low, bounds.high) != (self.bounds.low, self.bounds.high):
             log.info(
                 "learned bead colour: hsv_low = %s, hsv_high = %s (keep these in the "
                 "[markers] section of a config, or use serve --write-config FILE)",
@@ -311,7 +311,10 @@ class Pipeline:
         calibrate too."""
         if not self.config.auto_colour:
             cal, bounds = self._label_narrowing(img, self.bounds)
-            return cal, (bounds if bounds == self.bounds else self._learned(bounds))
+            # narrowing may keep the configured numbers and only stop growing regions
+            # darker: that is not a colour learned worth telling the user about
+            same = (bounds.low, bounds.high) == (self.bounds.low, self.bounds.high)
+            return cal, (bounds if same else self._learned(bounds))
         try:
             cal = self._label(img, self.bounds)
         except CalibrationFailed as e:

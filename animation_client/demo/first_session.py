@@ -110,8 +110,9 @@ def client_pictures(
 
     A ``tracker-server serve --source file:CLIP --loop`` child (its log in
     ``work_dir``) and the client's window on it (offscreen unless ``window``), stepped at 30 frames a second;
-    the first picture is taken when the overlay shows the daemon's reason for
-    not tracking (or, if it tracks at once, its state), then R is pressed and
+    the first picture is taken a second after the overlay shows the daemon's
+    reason for not tracking (the clip's start, or where the face leaves it),
+    then R is pressed and
     the second is taken while the overlay shows the countdown.
 
     Returns
@@ -150,7 +151,7 @@ def client_pictures(
             win.update(dt)
             win.render_frame(dt)
             text = player.stats.tracker_state
-            if "reason" not in out and text and (" — " in text or text.startswith("tracked")):
+            if "reason" not in out and " — " in text:
                 # a second more, so the latency and rate lines have figures in them
                 pressed_at = pressed_at or time.monotonic() + 1.0
                 if time.monotonic() >= pressed_at:
