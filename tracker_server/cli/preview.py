@@ -197,7 +197,10 @@ def _report(state: PreviewState) -> None:
     if last is None:
         print("preview: no frames", file=sys.stderr)
         return
-    text = last.status + (f": {last.reason}" if last.reason else "")
+    reason = last.reason
+    if reason.startswith(f"{last.status}: "):  # reasons come worded for a log line already
+        reason = reason[len(last.status) + 2 :]
+    text = last.status + (f": {reason}" if reason else "")
     print(f"preview: {state.frames} frames; last: {text}", file=sys.stderr)
 
 
