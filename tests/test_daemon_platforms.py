@@ -165,9 +165,11 @@ def test_bad_webcam_specs_are_one_line_errors(text, msg):
 
 
 def test_camera_list_per_platform_and_the_cameras_command(on, capsys):
+    # Webcams 0 and 2 open (through their own backends) and report their current mode; 1 is busy.
+    cv2 = FakeCv2(works={(0, FakeCv2.CAP_DSHOW), (2, FakeCv2.CAP_MSMF)})
     on(
         "win32",
-        FakeCv2(),
+        cv2,
         cameras={
             FakeCv2.CAP_DSHOW: [(0, "Integrated Camera"), (1, "USB Video")],
             FakeCv2.CAP_MSMF: [(0, "Integrated Camera"), (2, "Depth Cam")],
@@ -178,7 +180,16 @@ def test_camera_list_per_platform_and_the_cameras_command(on, capsys):
     assert cameras_command.run(types.SimpleNamespace(json=False)) == 0
     out = capsys.readouterr().out.splitlines()
     assert out[0].split() == ["webcam:0", "Integrated", "Camera", "(DirectShow)"]
-    assert out[2].startswith("webcam:2:msmf") and "Media Foundation" in out[2]
+    assert out[1] == (
+        "  current mode: 640x480 @ 30 fps (the mode it opens in; the sizes and rates a camera "
+        "offers are listed on Linux only)"
+    )
+    assert (
+        out[3].startswith("  (modes unknown: ") and "camera 1 did not open (tried DirectShow, Media" in out[3]
+    )
+    assert out[4].startswith("webcam:2:msmf") and "Media Foundation" in out[4]
+    assert out[5].startswith("  current mode: 640x480 @ 30 fps") and len(out) == 6  # no mark, no legend
+    assert (2, FakeCv2.CAP_DSHOW) not in cv2.opened  # webcam:2:msmf is asked through its own backend
     on("darwin", FakeCv2(), cameras={FakeCv2.CAP_AVFOUNDATION: [(0, "FaceTime HD Camera")]})
     assert capture_backend.list_cameras() == [
         {"index": 0, "name": "FaceTime HD Camera", "api": "AVFoundation", "source": "webcam:0"}
@@ -272,3 +283,156 @@ def test_webcam_name_sources_resolve_through_the_camera_list(monkeypatch):
     with pytest.raises(SourceError, match="no camera has that name"):
         parse_source("webcam:Logitech")
     assert parse_source("webcam:1") == capture.SourceSpec("webcam", "1")  # numbers as before
+
+
+MJPG, YUYV = (int.from_bytes(t, "little") for t in (b"MJPG", b"YUYV"))
+
+
+@pytest.fixture
+def fake_linuxpy(monkeypatch):
+    """Stands in for linuxpy.video.device: ``{node: {fourcc: {(w, h): [fps]}}}`` or an exception."""
+    import enum
+    from fractions import Fraction
+
+    def install(devices):
+        kinds = enum.Enum("Kinds", "DISCRETE CONTINUOUS STEPWISE")
+        ns = types.SimpleNamespace
+
+        class Info:
+            def __init__(self, formats):
+                self.formats = formats
+
+            def buffer_formats(self, buffer_type):
+                assert buffer_type == "capture"
+                return [ns(pixel_format=f, description="") for f in self.formats]
+
+            def format_frame_sizes(self, fmt):
+                return [ns(type=kinds.DISCRETE, info=ns(width=w, height=h)) for w, h in self.formats[fmt]]
+
+            def fps_intervals(self, fmt, w, h):
+                return [
+                    ns(type=kinds.DISCRETE, min_fps=Fraction(r), max_fps=Fraction(r))
+                    for r in self.formats[fmt][(w, h)]
+                ]
+
+        class Device:
+            def __init__(self, node):
+                self.node = node
+
+            def __enter__(self):
+                found = devices.get(self.node, FileNotFoundError(2, "No such file or directory"))
+                if isinstance(found, Exception):
+                    raise found
+                self.info = Info(found)
+                return self
+
+            def __exit__(self, *exc):
+                return False
+
+        device = types.ModuleType("linuxpy.video.device")
+        device.Device, device.FrameSizeType, device.FrameIntervalType = Device, kinds, kinds
+        device.BufferType = ns(VIDEO_CAPTURE="capture")
+        video = types.ModuleType("linuxpy.video")
+        video.device = device
+        for name, mod in (("linuxpy", types.ModuleType("linuxpy")), ("linuxpy.video", video)):
+            monkeypatch.setitem(sys.modules, name, mod)
+        monkeypatch.setitem(sys.modules, "linuxpy.video.device", device)
+
+    return install
+
+
+def test_linux_cameras_list_their_modes_grouped_and_the_one_serve_gets(on, fake_linuxpy, capsys):
+    import errno
+    import json
+
+    cv2 = FakeCv2(works={(2, FakeCv2.CAP_V4L2)})
+    on(
+        "linux",
+        cv2,
+        cameras={
+            FakeCv2.CAP_V4L2: [
+                (0, "Integrated Camera"),
+                (1, "Integrated Camera"),
+                (2, "Capture"),
+                (3, "Locked"),
+            ]
+        },
+    )
+    fake_linuxpy(
+        {
+            "/dev/video0": {
+                MJPG: {(640, 480): [30, 60], (1920, 1080): [30], (1280, 720): [30]},
+                YUYV: {(640, 480): ["30000/1001"], (1280, 720): [10]},
+            },
+            "/dev/video1": {},  # the camera's metadata node
+            "/dev/video2": OSError(errno.EBUSY, "Device or resource busy"),
+            "/dev/video3": PermissionError(errno.EACCES, "Permission denied"),
+        }
+    )
+    assert cameras_command.run(types.SimpleNamespace(json=False)) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[:3] == [
+        "webcam:0  Integrated Camera (V4L2)",
+        "  MJPG 1920x1080 1280x720 @ 30 fps; 640x480* @ 30, 60 fps",
+        "  YUYV 1280x720 @ 10 fps; 640x480 @ 29.97 fps",
+    ]
+    assert out[4].startswith("  (modes unknown: /dev/video1 offers no video capture formats")
+    assert out[6] == (
+        "  current mode: 640x480 @ 30 fps (the mode it opens in; /dev/video2 could not be asked "
+        "for its modes: Device or resource busy)"
+    )
+    assert out[8].startswith(
+        "  (modes unknown: /dev/video3 could not be asked for its modes: Permission denied (add"
+    )
+    assert "camera 3 did not open (tried V4L2)" in out[8]
+    assert out[9].startswith(
+        "* the mode tracker-server serve opens with its defaults (MJPG near 640x480 at 30 fps"
+    )
+
+    assert cameras_command.run(types.SimpleNamespace(json=True)) == 0
+    cams = json.loads(capsys.readouterr().out)
+    assert {"index", "name", "api", "source", "modes"} <= set(cams[0])
+    assert cams[0]["modes_kind"] == "offered" and len(cams[0]["modes"]) == 5
+    assert {"format": "YUYV", "width": 640, "height": 480, "fps": [29.97]} in cams[0]["modes"]
+    assert {"format": "MJPG", "width": 640, "height": 480, "fps": [30, 60]} in cams[0]["modes"]
+    assert cams[0]["tracking_mode"] == {"format": "MJPG", "width": 640, "height": 480, "fps": 30}
+    assert [c["modes_kind"] for c in cams[1:]] == ["unknown", "current", "unknown"]
+    assert cams[2]["modes"] == [{"format": None, "width": 640, "height": 480, "fps": [30]}]
+    assert cams[2]["tracking_mode"] is None and "busy" in cams[2]["modes_note"]
+
+
+def test_without_linuxpy_a_linux_camera_says_its_current_mode(on, monkeypatch):
+    on("linux", FakeCv2(works={(0, FakeCv2.CAP_V4L2)}))
+    monkeypatch.setitem(sys.modules, "linuxpy", None)  # import fails as when it is not installed
+    got = capture_backend.camera_modes({"index": 0, "name": "Cam", "api": "V4L2", "source": "webcam:0"})
+    assert got["modes_kind"] == "current" and got["modes"][0]["width"] == 640
+    assert "linuxpy is not installed" in got["modes_note"]
+
+
+def test_the_mode_serve_gets_is_the_drivers_nearest():
+    def modes(fmt, *sizes):
+        return [{"format": fmt, "width": w, "height": h, "fps": [15, 30]} for w, h in sizes]
+
+    pick = capture_backend.tracking_mode
+    # Nearest size by the area the two rectangles do not share (as UVC drivers choose).
+    assert pick(modes("MJPG", (1280, 720), (320, 240))) == {
+        "format": "MJPG",
+        "width": 320,
+        "height": 240,
+        "fps": 30,
+    }
+    assert pick(modes("MJPG", (1280, 720), (320, 240)), size=(1280, 720), fps=25)["fps"] == 30
+    both = modes("YUYV", (640, 480)) + modes("MJPG", (1920, 1080))
+    assert pick(both)["format"] == "MJPG"
+    assert pick(both, mjpg=False)["format"] == "YUYV"  # what OpenCV opens without the MJPG request
+    assert pick(modes("H264", (640, 480))) is None  # nothing the tracker reads directly
+
+
+def test_the_marked_mode_is_what_serve_asks_for_by_default():
+    import argparse
+
+    p = argparse.ArgumentParser()
+    serve_command.add_arguments(p)
+    args = p.parse_args([])
+    assert serve_command.parse_size(args.size) == cameras_command.SERVE_SIZE
+    assert (args.fps, not args.no_mjpg) == (cameras_command.SERVE_FPS, cameras_command.SERVE_MJPG)

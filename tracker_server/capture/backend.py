@@ -20,7 +20,10 @@ other      OpenCV's choice (CAP_ANY)
 
 Camera names come from ``cv2-enumerate-cameras`` where it is installed (it
 asks DirectShow/Media Foundation, AVFoundation or V4L2), and from
-``/sys/class/video4linux`` on Linux without it.
+``/sys/class/video4linux`` on Linux without it. The formats, sizes and frame
+rates a camera offers come from V4L2 through ``linuxpy`` on Linux; elsewhere,
+and for a device ``linuxpy`` cannot open, only the mode OpenCV opens it in is
+known (:func:`camera_modes` says which).
 
 Everything takes the platform and the ``cv2`` module as arguments (defaults:
 this machine's), so the choices for every platform run in the tests here.
@@ -229,3 +232,183 @@ def cameras_hint(platform: str | None = None, **kw) -> str:
     if not cams:
         return "no cameras were found (is one plugged in, and not in use by another program?)"
     return "cameras present: " + ", ".join(f"{c['source']} ({c['name']})" for c in cams)
+
+
+# --------------------------------------------------------------------------- modes
+
+# The formats the tracker reads without a conversion: Motion JPEG (decoded only where it looks)
+# and YUYV (its luma plane is the grey image).
+TRACKING_FORMATS = ("MJPG", "YUYV")
+
+
+def camera_modes(cam: dict, platform: str | None = None, cv2=None, v4l2=None) -> dict:
+    """What capture modes ``cam`` (a :func:`list_cameras` entry) has; never raises.
+
+    Returns ``{"modes": [...], "modes_kind": KIND, "modes_note": TEXT or None}``, each mode
+    ``{"format": "MJPG", "width": w, "height": h, "fps": [30, 60]}`` (``fps`` ascending; empty
+    when the driver gives no rates; ``"fps_continuous": True`` when any rate between the two is
+    offered). ``KIND`` is
+
+    - ``"offered"``: every format, size and rate the device offers, from V4L2 through
+      ``linuxpy`` (``v4l2`` is ``linuxpy.video.device`` or a stand-in);
+    - ``"current"``: only the mode the camera opens in, through OpenCV (other platforms, and
+      Linux devices ``linuxpy`` cannot open); the note says why;
+    - ``"unknown"``: nothing could be asked; the note says why.
+    """
+    platform = platform or current_platform()
+    node = _v4l2_node(cam, platform)
+    why = "the sizes and rates a camera offers are listed on Linux only"
+    if node is not None:
+        try:
+            if v4l2 is None:
+                from linuxpy.video import device
+
+                v4l2 = device
+            modes = v4l2_modes(node, v4l2)
+        except ImportError:
+            why = "linuxpy is not installed, so the sizes and rates it offers are not listed"
+        except Exception as e:  # a node that vanished, is busy, refuses us or is no V4L2 device
+            why = f"{node} could not be asked for its modes: {_reason(e)}"
+        else:
+            if modes:
+                return {"modes": modes, "modes_kind": "offered", "modes_note": None}
+            return {
+                "modes": [],
+                "modes_kind": "unknown",
+                "modes_note": f"{node} offers no video capture formats (most likely a camera's "
+                "metadata node; its other /dev/video node is the one to use)",
+            }
+    try:
+        mode = current_mode(cam, platform, cv2)
+    except Exception as e:
+        failed = _reason(e) if node is None else f"{why}; through OpenCV, {_reason(e)}"
+        return {"modes": [], "modes_kind": "unknown", "modes_note": failed}
+    return {"modes": [mode], "modes_kind": "current", "modes_note": why}
+
+
+def v4l2_modes(node: str, v4l2) -> list[dict]:
+    """Every capture format, frame size and frame rate of the V4L2 device ``node``.
+
+    ``v4l2`` is ``linuxpy.video.device`` (or a stand-in with its ``Device``, ``BufferType``,
+    ``FrameSizeType`` and ``FrameIntervalType``). A stepwise or continuous size range is given
+    by its two ends. Raises what opening or asking the device raises.
+    """
+    out: list[dict] = []
+    with v4l2.Device(node) as dev:
+        info = dev.info
+        for fmt in info.buffer_formats(v4l2.BufferType.VIDEO_CAPTURE):
+            fourcc = fourcc_text(int(fmt.pixel_format))
+            for size in info.format_frame_sizes(fmt.pixel_format):
+                s = size.info
+                if size.type == v4l2.FrameSizeType.DISCRETE:
+                    dims = [(s.width, s.height)]
+                else:
+                    dims = list(dict.fromkeys([(s.max_width, s.max_height), (s.min_width, s.min_height)]))
+                for w, h in dims:
+                    mode: dict = {"format": fourcc, "width": int(w), "height": int(h), "fps": []}
+                    rates: set[float] = set()
+                    for iv in info.fps_intervals(fmt.pixel_format, w, h):
+                        if iv.type != v4l2.FrameIntervalType.DISCRETE:
+                            mode["fps_continuous"] = True
+                        rates.update(_fps(r) for r in (iv.min_fps, iv.max_fps) if r)
+                    mode["fps"] = sorted(rates)
+                    out.append(mode)
+    return out
+
+
+def current_mode(cam: dict, platform: str | None = None, cv2=None) -> dict:
+    """The mode ``cam`` opens in through OpenCV, as a mode of :func:`camera_modes`.
+
+    ``format`` is None when the backend does not say (AVFoundation often does not). Raises
+    RuntimeError when the camera does not open.
+    """
+    if cv2 is None:
+        import cv2
+    try:  # OpenCV prints its own warning for every failed open; ours says it better
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
+    except AttributeError:
+        pass
+    kind, _, target = cam["source"].partition(":")
+    if kind == "v4l2":
+        cap = cv2.VideoCapture(target, cv2.CAP_V4L2)
+        if not cap.isOpened():
+            cap.release()
+            raise RuntimeError(f"{target} did not open (busy, or not a capture device)")
+    else:
+        index, api = parse_webcam(target)
+        cap, tried = open_camera(cv2, index, api, platform)
+        if cap is None:
+            raise RuntimeError(
+                f"camera {index} did not open (tried {', '.join(tried)}){permission_hint(platform)}"
+            )
+    try:
+        fcc = int(cap.get(cv2.CAP_PROP_FOURCC))
+        fps = float(cap.get(cv2.CAP_PROP_FPS) or 0)
+        return {
+            "format": fourcc_text(fcc) if fcc > 0 else None,
+            "width": int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)),
+            "height": int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)),
+            "fps": [_fps(fps)] if 0 < fps <= 1000 else [],
+        }
+    finally:
+        cap.release()
+
+
+def tracking_mode(
+    modes: list[dict], size: tuple[int, int] = (640, 480), fps: float = 30.0, mjpg: bool = True
+) -> dict | None:
+    """The mode a camera with ``modes`` gives when asked for MJPG (``mjpg``), ``size`` and ``fps``.
+
+    This is the choice a UVC driver makes: the asked format when offered, else YUYV (the
+    format OpenCV falls back to, and the other one the tracker reads directly); then the
+    frame size nearest the asked one (least area in one rectangle but not the other); then
+    the nearest rate. ``{"format", "width", "height", "fps"}`` with one ``fps``, or None when
+    the camera offers neither MJPG nor YUYV.
+    """
+    order = TRACKING_FORMATS if mjpg else TRACKING_FORMATS[::-1]
+    offered = {m["format"] for m in modes}
+    fmt = next((f for f in order if f in offered), None)
+    if fmt is None:
+        return None
+    aw, ah = size
+
+    def mismatch(m):
+        overlap = min(m["width"], aw) * min(m["height"], ah)
+        return m["width"] * m["height"] + aw * ah - 2 * overlap
+
+    best = min((m for m in modes if m["format"] == fmt), key=mismatch)
+    rates = best["fps"]
+    rate = min(rates, key=lambda r: abs(r - fps)) if rates else None
+    if rate is not None and best.get("fps_continuous") and rates[0] <= fps <= rates[-1]:
+        rate = _fps(fps)
+    return {"format": fmt, "width": best["width"], "height": best["height"], "fps": rate}
+
+
+def fourcc_text(code: int) -> str:
+    """``0x47504A4D`` -> ``"MJPG"``: a FOURCC code's four characters (little-endian)."""
+    text = (code & 0xFFFFFFFF).to_bytes(4, "little").decode("latin-1").strip("\0 ")
+    return "".join(c if " " <= c <= "~" else "?" for c in text) or "?"
+
+
+def _fps(rate) -> float | int:
+    # Rates are fractions (30000/1001); two decimals say them, and whole ones print as 30.
+    r = round(float(rate), 2)
+    return int(r) if r.is_integer() else r
+
+
+def _v4l2_node(cam: dict, platform: str) -> str | None:
+    kind, _, target = cam["source"].partition(":")
+    if kind == "v4l2":
+        return target
+    if kind == "webcam" and cam.get("api") == LABELS["v4l2"]:
+        return device_path(int(cam["index"]), platform)
+    return None
+
+
+def _reason(e: BaseException) -> str:
+    if isinstance(e, OSError) and e.strerror:
+        hint = (
+            " (add yourself to the video group, then log in again)" if isinstance(e, PermissionError) else ""
+        )
+        return e.strerror + hint
+    return str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
