@@ -30,7 +30,10 @@ COMMANDS = {
         "tracker_server.cli.recalibrate",
         "ask a running daemon to calibrate again (a countdown, then a new epoch for every client)",
     ),
-    "cameras": ("tracker_server.cli.cameras", "list the cameras and the --source that opens each"),
+    "cameras": (
+        "tracker_server.cli.cameras",
+        "list the cameras, their sizes and frame rates, and the --source that opens each",
+    ),
 }
 
 
