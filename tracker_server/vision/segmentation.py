@@ -23,6 +23,10 @@ import numpy as np
 # How much looser region growing is than the seed test: hue +/- 0 (red beads sit some 15 hue
 # steps from skin and red lips, whose saturation is close to theirs), S as it is, V x 0.7.
 GROW_SLACK = (0, 1.0, 0.7)
+# Images narrower than this (px) and no larger than _FLAT_MAX pixels are converted as one
+# row; larger ones keep their rows, which OpenCV may share between threads
+_NARROW = 256
+_FLAT_MAX = 1 << 16
 
 
 @dataclass(frozen=True)
@@ -53,6 +57,12 @@ class ColourBounds:
 
     def mask_bgr(self, bgr: np.ndarray) -> np.ndarray:
         """uint8 mask of BGR pixels, shape (h, w, 3) -> (h, w): converts only these pixels."""
+        h, w = bgr.shape[:2]
+        if w < _NARROW and h * w <= _FLAT_MAX:
+            # cvtColor pays about 0.2 us per row: a tall, narrow mosaic of search windows
+            # costs ten times its pixels' worth, so convert its pixels as one row
+            flat = bgr.reshape(1, h * w, 3)
+            return self.mask_hsv(cv2.cvtColor(flat, cv2.COLOR_BGR2HSV)).reshape(h, w)
         return self.mask_hsv(cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV))
 
     @cached_property
@@ -199,6 +209,7 @@ def sample_pass(image, bounds: ColourBounds, rects, stride: int, first: bool):
 _KERNEL = np.ones((3, 3), np.uint8)
 _KERNEL5 = np.ones((5, 5), np.uint8)
 MIN_STRENGTH = 12  # grey levels along the colour axis: less is no bead to weigh by
+_UNTRANSPOSE = [1, 0, 3, 2, 4]  # stats (x, y, w, h, area) of a transposed image
 _REP = cv2.BORDER_REPLICATE  # morphology at window edges: replicate (cheaper than the default)
 
 
@@ -243,23 +254,27 @@ def grow(
     else:
         view = np.lib.stride_tricks.as_strided(img, shape, (s0, s1, s0, s1, s2))
     rows_per = k + 2
-    mos = bounds.growing.mask_bgr(view[oy, ox].reshape(n * rows_per, k + 1, 3))
-    m3 = mos.reshape(n, rows_per, k + 1)
+    # the windows side by side (each transposed: x down, y across): OpenCV's filters pay
+    # per row, and the closing, the flood and the labelling do not care which way a
+    # window lies (symmetric kernels, replicated borders)
+    mask = bounds.growing.mask_bgr(view[oy, ox].reshape(n * rows_per, k + 1, 3))
+    mos = np.ascontiguousarray(mask.reshape(n, rows_per, k + 1).transpose(2, 0, 1)).reshape(k + 1, -1)
+    m3 = mos.reshape(k + 1, n, rows_per)
     # close one-pixel gaps in a bead's rim (noise, a highlight reaching the edge) so the
     # hole it encloses is filled; closing leaves a disc's outline as it was. The
     # separators (still holding image pixels) are blanked afterwards.
     cv2.morphologyEx(mos, cv2.MORPH_CLOSE, _KERNEL, dst=mos, borderType=cv2.BORDER_REPLICATE)
-    m3[:, 0] = 0
-    m3[:, -1] = 0
+    m3[:, :, 0] = 0
     m3[:, :, -1] = 0
+    m3[-1] = 0
     # fill holes (specular highlights): the outside is what a flood from a separator reaches
     cv2.floodFill(mos, None, (0, 0), 128, flags=4)
     filled = cv2.compare(mos, 128, cv2.CMP_NE)  # type: ignore[call-overload]  # scalar operand: see colour_share
     _, lab, stats, cents = cv2.connectedComponentsWithStats(filled, connectivity=8)
     top = np.arange(n) * rows_per
-    sl = lab[top + (sy - oy), sx - ox]
-    st = stats[sl]
-    ce = cents[sl]
+    sl = lab[sx - ox, top + (sy - oy)]
+    st = stats[sl][:, _UNTRANSPOSE]
+    ce = cents[sl][:, ::-1]
     ly = st[:, 1] - top
     clipped = (st[:, 0] == 0) | (st[:, 0] + st[:, 2] >= k) | (ly <= 1) | (ly + st[:, 3] >= k + 1)
     x0 = (ox + st[:, 0]) * step
