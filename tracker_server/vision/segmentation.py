@@ -466,18 +466,22 @@ def colour_share(pix, axis, n):
     m[0, :3] = axis
     m[0, :3] *= 0.5
     m[0, 3] = 128.0
-    c = cv2.transform(pix, m)  # (n rows, cols) uint8
+    rows, cols = pix.shape[:2]
+    # the windows side by side, each transposed: OpenCV's filters pay per row, and these
+    # (symmetric kernels, replicated borders) give the transpose of the stacked result
+    c = np.ascontiguousarray(cv2.transform(pix, m).T)  # (cols, n * rows) uint8
     top = cv2.dilate(c, _KERNEL, borderType=_REP)
     low = cv2.erode(cv2.blur(c, (3, 3), borderType=_REP), _KERNEL5, borderType=_REP)
-    rows, cols = c.shape
-    peak = top.reshape(n, -1).max(axis=1)
+    low3 = low.reshape(cols, n, -1)
+    peak = top.reshape(cols, n, -1).max(axis=0).max(axis=1)  # (quicker than axis=(0, 2))
     # over half the bead's contrast against this pixel's surroundings at least
-    floor = ((peak[:, None] - low.reshape(n, -1)) >> 1).reshape(rows, cols)  # peak >= low
+    floor = ((peak[:, None] - low3) >> 1).reshape(cols, -1)  # peak >= low
     den = cv2.max(cv2.max(cv2.subtract(top, low), floor), 1.0)
     # 0.15 -> 0 and 0.85 -> 200
     # (a scalar operand, which OpenCV takes and its type stubs do not list)
     share = cv2.subtract(cv2.divide(cv2.subtract(c, low), den, scale=200.0 / 0.7), 43)  # type: ignore[call-overload]
-    return cv2.min(share, 200), 2 * (peak.astype(np.int32) - low.reshape(n, -1).min(axis=1))
+    share = np.ascontiguousarray(cv2.min(share, 200).T)
+    return share, 2 * (peak.astype(np.int32) - low3.min(axis=0).min(axis=1))
 
 
 def refine_centres(image, centres, radii, axis, step: int = 1) -> np.ndarray:
