@@ -554,16 +554,17 @@ def refine_centres(image, centres, radii, axis, step: int = 1) -> np.ndarray:
     d = (o + R - c0).astype(np.float32)  # window centre - estimate
     dx = j + d[:, 0, None]  # (n, K): x - estimate
     dy = j + d[:, 1, None]
-    d2 = dy[:, :, None] ** 2 + dx[:, None, :] ** 2
+    d2 = (dy * dy)[:, :, None] + (dx * dx)[:, None, :]
     # weights: 1 well inside (highlights), the share in the rim, 0 outside the support
     inner = np.maximum(rad - 1.25, 0.0)
     inner *= inner
     outer = rad + 2.0
     outer *= outer
-    wgt = np.where(d2 <= inner[:, None, None], np.uint8(200), share)
-    np.multiply(wgt, d2 <= outer[:, None, None], out=wgt)
-    sx = wgt.sum(axis=1, dtype=np.float32)  # (n, K) column sums
-    sy = wgt.sum(axis=2, dtype=np.float32)
+    # (shares never exceed 200, and the interior lies inside the support)
+    wgt = np.maximum(share * (d2 <= outer[:, None, None]), (d2 <= inner[:, None, None]) * np.uint8(200))
+    wf = wgt.astype(np.float32)  # sums of at most 200 K^2: exact in float32
+    sx = wf.sum(axis=1)  # (n, K) column sums
+    sy = wf.sum(axis=2)
     s = sx.sum(axis=1)
     ok = inside & (s > 200.0) & (strength >= MIN_STRENGTH)
     shift = np.empty((n, 2))  # (x, y) centroid - estimate
