@@ -22,6 +22,7 @@ class DegenerateQuad(ValueError):
 
 
 _NEXT = [1, 2, 3, 0]
+_QUAD = np.array(REFERENCE_QUAD)
 
 
 def quad_area(q) -> float:
@@ -38,10 +39,11 @@ def check_quad(quad, reference) -> None:
     quad, reference : ndarray, shape (4, 2)
         Corners in REFERENCE_QUAD order.
     """
-    q = [(float(x), float(y)) for x, y in quad]  # four points: plain floats are quickest
+    q = np.asarray(quad, float).tolist()  # four points: plain floats are quickest
     if not all(math.isfinite(v) for p in q for v in p):
         raise DegenerateQuad("reference quad has unknown corners")
-    ref_area = quad_area(np.asarray(reference, float))
+    r = np.asarray(reference, float).tolist()
+    ref_area = 0.5 * sum(r[i][0] * r[(i + 1) % 4][1] - r[i][1] * r[(i + 1) % 4][0] for i in range(4))
     e = [(q[(i + 1) % 4][0] - q[i][0], q[(i + 1) % 4][1] - q[i][1]) for i in range(4)]
     area = 0.5 * sum(q[i][0] * q[(i + 1) % 4][1] - q[i][1] * q[(i + 1) % 4][0] for i in range(4))
     turns = [e[i][0] * e[(i + 1) % 4][1] - e[i][1] * e[(i + 1) % 4][0] for i in range(4)]
@@ -71,13 +73,12 @@ def homography(current, neutral, check=True) -> np.ndarray:
     ------
     DegenerateQuad
     """
-    idx = list(REFERENCE_QUAD)
-    src = np.asarray(current, float)[idx]
-    dst = np.asarray(neutral, float)[idx]
+    src = np.asarray(current, float)[_QUAD]
+    dst = np.asarray(neutral, float)[_QUAD]
     if check:
         check_quad(src, dst)
     H = cv2.getPerspectiveTransform(src.astype(np.float32), dst.astype(np.float32))
-    if not np.isfinite(H).all():
+    if not math.isfinite(H.sum()):
         raise DegenerateQuad("reference quad gives a singular homography")
     return H
 

@@ -180,6 +180,13 @@ class MarkerTracker:
             [cal.area[m] for m in REFERENCE]
             + [float(np.median(cal.area[list(ms)])) for _, ms in FEATURES[4:]]
         )
+        # per-frame constants of the calibration: search margins at slack 1, the layout gates
+        self._ref_margin = 0.6 * ext[REF] + 3
+        self._feat_margin = 0.5 * self._feature_diameter + 3
+        self._replan_dev = 0.3 * float(self._feat_margin.min())
+        self._neutral_expr = cal.neutral[_EXPR]
+        self._far = 1.5 * self.maxima[_EXPR] + 2.0
+        self._order_min = _PM * (cal.neutral[_PB, _PX] - cal.neutral[_PA, _PX])
         self.searched: list = []  # every rectangle searched in the last frame (partial decoding)
         # optional ``f(markers (14, 2), k) -> (x, y) or None``: where lost reference bead k is
         # (the head model's prediction from the other three); None drops such frames
@@ -306,7 +313,6 @@ class MarkerTracker:
         ``to_img`` maps rectified (head-free) positions into this frame under the
         head motion assumed; ``ref_at`` (4, 2) is where the reference markers are expected.
         """
-        d = self.diameter
         rect_vel: float | np.ndarray = 0.0
         if self.prev_rect is not None:
             # no velocity from or to a prediction: it is not a measured movement
@@ -336,9 +342,10 @@ class MarkerTracker:
         hi_f = np.maximum.reduceat((both + half)[_ORDER], _STARTS)
         move = np.abs(ahead_img - now_img).max(axis=1)
         margin = np.empty(7)
-        margin[:4] = (0.6 * d[REF] + 3 + speed) * slack
-        fd = self._feature_diameter
-        margin[4:] = (0.5 * fd + 3) * slack
+        margin[:4] = self._ref_margin + speed
+        margin[4:] = self._feat_margin
+        if slack != 1.0:
+            margin *= slack
         w, h = self.size
         lo_i = np.floor(lo_f - margin[:, None]).astype(int)
         hi_i = np.ceil(hi_f + margin[:, None]).astype(int) + 1
@@ -352,7 +359,7 @@ class MarkerTracker:
         expected[_SLOT_F, _SLOT_K] = src
         sigmas = np.empty(7)
         sigmas[:4] = margin[:4]
-        sigmas[4:] = 2 * (0.5 * fd + 3 + np.maximum.reduceat(move[_EXPR], _EXPR_STARTS)) * slack
+        sigmas[4:] = 2 * (self._feat_margin + np.maximum.reduceat(move[_EXPR], _EXPR_STARTS)) * slack
         return rects, expected, sigmas, ahead
 
     def track(self, image) -> TrackResult:
@@ -455,7 +462,7 @@ class MarkerTracker:
         except DegenerateQuad as e:
             return self._drop(markers, predicted, rects, str(e))
         Hinv = rectification.invert(H)
-        if dev > 0.3 * (0.5 * self._feature_diameter.min() + 3):
+        if dev > self._replan_dev:
             # the head did not move as predicted: search the features again where the
             # measured head motion puts them (the reference regions stay as searched)
             rx, expected, sx, ahead = self._plan(
@@ -548,12 +555,11 @@ class MarkerTracker:
         the one that moved more since the last frame goes.
         """
         n = self.cal.neutral
-        d = np.abs(rect[_EXPR] - n[_EXPR])
-        far = (d > 1.5 * self.maxima[_EXPR] + 2.0).any(axis=1)
+        far = (np.abs(rect[_EXPR] - self._neutral_expr) > self._far).any(axis=1)
         meas = ~np.isnan(rect[:, 0])
         at = np.where(meas[:, None], rect, n)  # a lost marker stands at its neutral place
         gap = at[_PB, _PX] - at[_PA, _PX]
-        broken = (gap < _PM * (n[_PB, _PX] - n[_PA, _PX])) & (meas[_PA] | meas[_PB])
+        broken = (gap < self._order_min) & (meas[_PA] | meas[_PB])
         if not far.any() and not broken.any():
             return _NONE
         bad = set(_EXPR[far].tolist())
