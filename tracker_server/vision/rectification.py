@@ -121,20 +121,20 @@ def model_rectify(model, R, t, points) -> np.ndarray:
     C = model.centre
     Ct = C + t
     p = cam.undistort(points) if cam.distortion else points
+    f = np.array((cam.fx, cam.fy))
+    c = np.array((cam.cx, cam.cy))
     # rays (x, y, 1) through the image points
-    rx = (p[:, 0] - cam.cx) / cam.fx
-    ry = (p[:, 1] - cam.cy) / cam.fy
+    ray = np.ones((len(p), 3))
+    ray[:, :2] = (p - c) / f
     Xn = model.turned @ R.T  # beads (about C) and normals, turned
     n = Xn[N_MARKERS:]
     X = Xn[:N_MARKERS] + Ct
     with np.errstate(invalid="ignore", divide="ignore"):
-        lam = (n * X).sum(axis=1) / (n[:, 0] * rx + n[:, 1] * ry + n[:, 2])
-    Y = np.stack([rx * lam, ry * lam, lam], axis=1)
-    back = (Y - Ct) @ R + C
+        lam = (n * X).sum(axis=1) / (n * ray).sum(axis=1)
+    back = (ray * lam[:, None] - Ct) @ R + C
     if cam.distortion:
         return _project(cam, back)
-    iz = 1.0 / back[:, 2]
-    return np.stack([cam.fx * back[:, 0] * iz + cam.cx, cam.fy * back[:, 1] * iz + cam.cy], axis=1)
+    return f * back[:, :2] * (1.0 / back[:, 2:]) + c
 
 
 def _project(cam, X):

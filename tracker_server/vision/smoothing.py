@@ -105,6 +105,9 @@ class OneEuro:
         a = 1.0 / (1.0 + tau * self.rate)
         out = a * x + (1 - a) * prev
         ok = np.isfinite(x)
+        if ok.all():  # the usual frame: nothing restarts
+            self.x, self.dx = out, edx
+            return out.copy()
         self.x = np.where(ok, out, np.nan)
         self.dx = np.where(ok, edx, 0.0)
         return np.where(ok, out, np.nan)
