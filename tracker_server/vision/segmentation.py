@@ -161,7 +161,8 @@ def sample_pass(image, bounds: ColourBounds, rects, stride: int, first: bool):
     """
     offsets = ((0, 0),) if first else ((stride, 0), (0, stride), (stride, stride))
     step = stride if first else 2 * stride
-    views, meta = [], []
+    views, meta, row0 = [], [], [0]
+    width = n_samples = 0
     for r, (x0, y0, x1, y1) in enumerate(rects):
         for ox, oy in offsets:
             # first lattice point >= x0 with x = ox (mod step)
@@ -170,40 +171,41 @@ def sample_pass(image, bounds: ColourBounds, rects, stride: int, first: bool):
             if sx >= x1 or sy >= y1:
                 continue
             v = image[sy:y1:step, sx:x1:step]
+            hh, ww = v.shape[:2]
             views.append(v)
             meta.append((r, sx, sy))
+            row0.append(row0[-1] + hh + 1)  # a blank row after each piece
+            width = max(width, ww)
+            n_samples += hh * ww
     if not views:
         return np.zeros((0, 2), int), np.zeros(0, int), 0
-    heights = [v.shape[0] for v in views]
-    width = max(v.shape[1] for v in views)
-    row0 = np.cumsum([0] + [hh + 1 for hh in heights])  # a blank row after each piece
-    canvas = np.zeros((int(row0[-1]), width, 3), np.uint8)
-    n_samples = 0
-    for v, r in zip(views, row0[:-1].tolist()):
+    canvas = np.zeros((row0[-1], width, 3), np.uint8)
+    for v, r in zip(views, row0):
         canvas[r : r + v.shape[0], : v.shape[1]] = v
-        n_samples += v.shape[0] * v.shape[1]
     mask = bounds.mask_bgr(canvas)
     if bounds.low[1] == 0 and bounds.low[2] == 0:  # black passes: blank out the padding
         valid = np.zeros(mask.shape, bool)
-        for v, r in zip(views, row0[:-1].tolist()):
+        for v, r in zip(views, row0):
             valid[r : r + v.shape[0], : v.shape[1]] = True
         mask[~valid] = 0
     n, lab, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
     if n <= 1:
         return np.zeros((0, 2), int), np.zeros(0, int), n_samples
-    labels = np.arange(1, n)
-    cx = np.rint(cents[1:, 0]).astype(int)
-    cy = np.rint(cents[1:, 1]).astype(int)
-    bad = np.flatnonzero(lab[cy, cx] != labels)
+    cxy = np.rint(cents[1:]).astype(int)
+    cx, cy = cxy[:, 0], cxy[:, 1]
+    bad = np.flatnonzero(lab[cy, cx] != np.arange(1, n))
     for i in bad.tolist():  # a ring or a crescent: take any sample of the cluster
         x, y, w, h = stats[i + 1, :4]
         ys, xs = np.nonzero(lab[y : y + h, x : x + w] == i + 1)
         k = int(np.argmin((ys + y - cents[i + 1, 1]) ** 2 + (xs + x - cents[i + 1, 0]) ** 2))
         cx[i], cy[i] = xs[k] + x, ys[k] + y
-    piece = np.searchsorted(row0, cy, side="right") - 1
-    m = np.asarray(meta)[piece]
-    seeds = np.array([m[:, 1] + cx * step, m[:, 2] + (cy - row0[piece]) * step]).T
-    return seeds, m[:, 0], n_samples
+    r0 = np.array(row0)
+    piece = np.searchsorted(r0, cy, side="right") - 1
+    m = np.array(meta)[piece]
+    cxy[:, 1] -= r0[piece]
+    # (x, y): the piece's first sample plus the lattice steps to this one
+    m[:, 1:] += cxy * step
+    return m[:, 1:], m[:, 0], n_samples
 
 
 _KERNEL = np.ones((3, 3), np.uint8)
