@@ -211,7 +211,6 @@ def sample_pass(image, bounds: ColourBounds, rects, stride: int, first: bool):
 _KERNEL = np.ones((3, 3), np.uint8)
 _KERNEL5 = np.ones((5, 5), np.uint8)
 MIN_STRENGTH = 12  # grey levels along the colour axis: less is no bead to weigh by
-_UNTRANSPOSE = [1, 0, 3, 2, 4]  # stats (x, y, w, h, area) of a transposed image
 _REP = cv2.BORDER_REPLICATE  # morphology at window edges: replicate (cheaper than the default)
 
 
@@ -275,14 +274,24 @@ def grow(
     _, lab, stats, cents = cv2.connectedComponentsWithStats(filled, connectivity=8)
     top = np.arange(n) * rows_per
     sl = lab[sx - ox, top + (sy - oy)]
-    st = stats[sl][:, _UNTRANSPOSE]
-    ce = cents[sl][:, ::-1]
-    ly = st[:, 1] - top
-    clipped = (st[:, 0] == 0) | (st[:, 0] + st[:, 2] >= k) | (ly <= 1) | (ly + st[:, 3] >= k + 1)
-    x0 = (ox + st[:, 0]) * step
-    y0 = (oy + ly) * step
-    box = np.array([x0, y0, x0 + st[:, 2] * step, y0 + st[:, 3] * step]).T
-    centre = np.array([ox + ce[:, 0], oy + ce[:, 1] - top]).T * step
+    st = stats[sl]  # of the transposed windows: (y, x, h, w, area), y counted from the top
+    ly = st[:, 0] - top
+    lx = st[:, 1]
+    w, h = st[:, 3], st[:, 2]
+    clipped = (lx == 0) | (lx + w >= k) | (ly <= 1) | (ly + h >= k + 1)
+    box = np.empty((n, 4), st.dtype)
+    box[:, 0] = ox + lx
+    box[:, 1] = oy + ly
+    box[:, 2] = box[:, 0] + w
+    box[:, 3] = box[:, 1] + h
+    if step > 1:
+        box *= step
+    ce = cents[sl]
+    centre = np.empty((n, 2))
+    centre[:, 0] = ox + ce[:, 1]
+    centre[:, 1] = oy + ce[:, 0] - top
+    if step > 1:
+        centre *= step
     area = st[:, 4] * float(step * step)
     ok = sl > 0
     seed_blob = np.full(n, -1)
