@@ -88,6 +88,7 @@ _K4 = np.arange(4)
 _EXPR = np.array([m for _, ms in FEATURES[4:] for m in ms])
 _EXPR_FEAT = np.array([f for f, (_, ms) in enumerate(FEATURES) if f >= 4 for _ in ms])
 _SAME_FEAT = (_EXPR_FEAT[:, None] == _EXPR_FEAT[None, :]) & ~np.eye(len(_EXPR), dtype=bool)
+_OTHER_FEAT = ~_SAME_FEAT
 _EXPR_STARTS = np.cumsum([0] + [len(ms) for _, ms in FEATURES[4:]])[:-1]
 # (feature, slot) of every marker, layout order
 _SLOT_F = np.empty(N_MARKERS, int)
@@ -321,8 +322,8 @@ class MarkerTracker:
             )
         ahead = self.last_rect + rect_vel
         # where every marker was and where it is heading, moved by the head motion
-        pts = to_img(np.concatenate([self.last_rect, ahead]))
-        now_img, ahead_img = pts[:N_MARKERS], pts[N_MARKERS:]
+        both = to_img(np.concatenate([self.last_rect, ahead]))
+        now_img, ahead_img = both[:N_MARKERS], both[N_MARKERS:]  # views of both
         expect_img = ahead_img
         if self.last_pred.any():
             # a marker lost last frame may be anywhere its expression can take it
@@ -330,13 +331,10 @@ class MarkerTracker:
             n = self.cal.neutral[lp]
             mx = self.maxima[lp]
             expect_img = ahead_img.copy()
-            now_img = now_img.copy()
-            ahead_img = ahead_img.copy()
             now_img[lp] = to_img(n - mx)
             ahead_img[lp] = to_img(n + mx)
         now_img[REF] = ref_at
         ahead_img[REF] = ref_at
-        both = np.concatenate([now_img, ahead_img])
         half = self._half2
         lo_f = np.minimum.reduceat((both - half)[_ORDER], _STARTS)
         hi_f = np.maximum.reduceat((both + half)[_ORDER], _STARTS)
@@ -491,7 +489,7 @@ class MarkerTracker:
             # never take a neighbour's bead: a candidate must be nearer to this marker's
             # expected position than half the distance to the nearest other marker's
             sp = np.sqrt(((at[:, None, :] - at[None, :, :]) ** 2).sum(-1))
-            sp[~_SAME_FEAT] = np.inf
+            sp[_OTHER_FEAT] = np.inf
             gate = np.minimum(3 * sig, 0.5 * sp.min(axis=1))
             ok = mine & (dist <= gate[:, None])
             lp = self.last_pred[_EXPR]
