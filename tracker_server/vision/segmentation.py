@@ -131,6 +131,17 @@ class Blobs:
         return self.box[:, 2:] - self.box[:, :2]
 
 
+def components(mask: np.ndarray):
+    """``cv2.connectedComponentsWithStats`` of a uint8 mask (h, w), 8-connectivity.
+
+    A mask of fewer than 65536 pixels cannot have more labels than 16 bits hold, and
+    OpenCV labels it twice as fast with 16-bit labels (the same algorithm, the same
+    labels, stats and centroids).
+    """
+    ltype = cv2.CV_16U if mask.size < 65536 else cv2.CV_32S
+    return cv2.connectedComponentsWithStats(mask, connectivity=8, ltype=ltype)
+
+
 def sample_pass(image, bounds: ColourBounds, rects, stride: int, first: bool):
     """Threshold one sampling pass over rectangles; one seed per cluster of passing samples.
 
@@ -188,7 +199,7 @@ def sample_pass(image, bounds: ColourBounds, rects, stride: int, first: bool):
         for v, r in zip(views, row0):
             valid[r : r + v.shape[0], : v.shape[1]] = True
         mask[~valid] = 0
-    n, lab, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    n, lab, stats, cents = components(mask)
     if n <= 1:
         return np.zeros((0, 2), int), np.zeros(0, int), n_samples
     cxy = np.rint(cents[1:]).astype(int)
@@ -271,7 +282,7 @@ def grow(
     # fill holes (specular highlights): the outside is what a flood from a separator reaches
     cv2.floodFill(mos, None, (0, 0), 128, flags=4)
     filled = cv2.compare(mos, 128, cv2.CMP_NE)  # type: ignore[call-overload]  # scalar operand: see colour_share
-    _, lab, stats, cents = cv2.connectedComponentsWithStats(filled, connectivity=8)
+    _, lab, stats, cents = components(filled)
     top = np.arange(n) * rows_per
     sl = lab[sx - ox, top + (sy - oy)]
     st = stats[sl]  # of the transposed windows: (y, x, h, w, area), y counted from the top
