@@ -491,7 +491,10 @@ def colour_share(pix, axis, n):
     rows, cols = pix.shape[:2]
     # the windows side by side, each transposed: OpenCV's filters pay per row, and these
     # (symmetric kernels, replicated borders) give the transpose of the stacked result
-    c = np.ascontiguousarray(cv2.transform(pix, m).T)  # (cols, n * rows) uint8
+    # (OpenCV projects float pixels several times faster than uint8 ones onto one channel;
+    # rounded and saturated to uint8 the same way)
+    proj = cv2.add(cv2.transform(pix.astype(np.float32), m), 0.0, dtype=cv2.CV_8U)
+    c = np.ascontiguousarray(proj.T)  # (cols, n * rows) uint8
     top = cv2.dilate(c, _KERNEL, borderType=_REP)
     low = cv2.erode(cv2.blur(c, (3, 3), borderType=_REP), _KERNEL5, borderType=_REP)
     low3 = low.reshape(cols, n, -1)
