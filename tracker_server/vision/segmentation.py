@@ -593,7 +593,7 @@ def refine_centres(image, centres, radii, axis, step: int = 1) -> np.ndarray:
     s = mom[:, 0]
     ok = inside & (s > 200.0) & (strength >= MIN_STRENGTH)
     shift = mom[:, 1:] / np.maximum(s, 1.0)[:, None] + d  # (x, y) centroid - estimate
-    np.clip(shift, -1.5, 1.5, out=shift)
+    np.minimum(np.maximum(shift, -1.5, out=shift), 1.5, out=shift)
     shift[~ok] = 0.0
     return c0 + shift
 

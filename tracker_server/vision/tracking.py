@@ -406,7 +406,7 @@ class MarkerTracker:
         vel = np.zeros((4, 2)) if self.prev_ref is None else last[REF] - self.prev_ref
         pred_ref = last[REF] + vel
         speed = np.sqrt((vel * vel).sum(axis=1))
-        shift = vel.mean(axis=0)
+        shift = vel.sum(axis=0) / 4  # (the mean; np.mean costs microseconds more)
         Hinv_last = self.last_Hinv
         rects, expected, sigmas, ahead = self._plan(
             lambda p: rectification.apply(Hinv_last, p) + shift, pred_ref, speed, slack
@@ -515,7 +515,8 @@ class MarkerTracker:
                 Hinv = rectification.invert(H)
             except DegenerateQuad:
                 pass
-        wrong = self._implausible(rectification.apply(H, markers))
+        rectified = rectification.apply(H, markers)
+        wrong = self._implausible(rectified)
         if len(wrong):
             # a bead where this marker cannot be, or out of order with its neighbours:
             # another bead, the lips or a distractor; lost rather than wrong
@@ -527,7 +528,7 @@ class MarkerTracker:
             # neutral), moved by the current head motion
             markers[missing] = rectification.apply(Hinv, self.last_rect[missing])
             predicted[missing] = True
-        rectified = rectification.apply(H, markers)
+        # (only the missing markers changed since, and they take their last rectified place)
         rectified[missing] = self.last_rect[missing]
         rectified[REF] = self.cal.neutral[REF]
         self.prev_ref = last[REF]
