@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import cached_property, lru_cache
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -576,10 +576,9 @@ def refine_centres(image, centres, radii, axis, step: int = 1) -> np.ndarray:
     share, strength = colour_share(win, axis, n)
     share = share.reshape(n, K, K)
     j = np.arange(-R, R + 1, dtype=np.float32)
-    d = o + R - c0  # window centre - estimate, (x, y)
-    d32 = d.astype(np.float32)
-    dx = j + d32[:, 0, None]  # (n, K): x - estimate
-    dy = j + d32[:, 1, None]
+    d = (o + R - c0).astype(np.float32)  # window centre - estimate
+    dx = j + d[:, 0, None]  # (n, K): x - estimate
+    dy = j + d[:, 1, None]
     d2 = (dy * dy)[:, :, None] + (dx * dx)[:, None, :]
     # weights: 1 well inside (highlights), the share in the rim, 0 outside the support
     inner = np.maximum(rad - 1.25, 0.0)
@@ -588,23 +587,15 @@ def refine_centres(image, centres, radii, axis, step: int = 1) -> np.ndarray:
     outer *= outer
     # (shares never exceed 200, and the interior lies inside the support)
     wgt = np.maximum(share * (d2 <= outer[:, None, None]), (d2 <= inner[:, None, None]) * np.uint8(200))
-    # the weights' sum and first moments about the window centres, in one product
-    mom = wgt.reshape(n, K * K) @ _moment_grid(R)  # (n, 3)
-    s = mom[:, 0]
+    wf = wgt.astype(np.float32)  # sums of at most 200 K^2: exact in float32
+    sx = wf.sum(axis=1)  # (n, K) column sums
+    sy = wf.sum(axis=2)
+    s = sx.sum(axis=1)
     ok = inside & (s > 200.0) & (strength >= MIN_STRENGTH)
-    shift = mom[:, 1:] / np.maximum(s, 1.0)[:, None] + d  # (x, y) centroid - estimate
+    shift = np.empty((n, 2))  # (x, y) centroid - estimate
+    shift[:, 0] = np.einsum("ij,ij->i", sx, dx)
+    shift[:, 1] = np.einsum("ij,ij->i", sy, dy)
+    shift /= np.maximum(s, 1.0)[:, None]
     np.minimum(np.maximum(shift, -1.5, out=shift), 1.5, out=shift)
     shift[~ok] = 0.0
     return c0 + shift
-
-
-@lru_cache(maxsize=16)
-def _moment_grid(R: int) -> np.ndarray:
-    """(K * K, 3) for a (K, K) window, K = 2 R + 1, flattened row by row: 1, x and y
-    relative to the window centre."""
-    j = np.arange(-R, R + 1, dtype=np.float64)
-    g = np.ones(((2 * R + 1) ** 2, 3))
-    g[:, 1] = np.tile(j, 2 * R + 1)
-    g[:, 2] = np.repeat(j, 2 * R + 1)
-    g.flags.writeable = False
-    return g
