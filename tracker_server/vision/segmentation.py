@@ -23,6 +23,10 @@ import numpy as np
 # How much looser region growing is than the seed test: hue +/- 0 (red beads sit some 15 hue
 # steps from skin and red lips, whose saturation is close to theirs), S as it is, V x 0.7.
 GROW_SLACK = (0, 1.0, 0.7)
+# Images narrower than this (px) and no larger than _FLAT_MAX pixels are converted as one
+# row; larger ones keep their rows, which OpenCV may share between threads
+_NARROW = 256
+_FLAT_MAX = 1 << 16
 
 
 @dataclass(frozen=True)
@@ -53,6 +57,12 @@ class ColourBounds:
 
     def mask_bgr(self, bgr: np.ndarray) -> np.ndarray:
         """uint8 mask of BGR pixels, shape (h, w, 3) -> (h, w): converts only these pixels."""
+        h, w = bgr.shape[:2]
+        if w < _NARROW and h * w <= _FLAT_MAX:
+            # cvtColor pays about 0.2 us per row: a tall, narrow mosaic of search windows
+            # costs ten times its pixels' worth, so convert its pixels as one row
+            flat = bgr.reshape(1, h * w, 3)
+            return self.mask_hsv(cv2.cvtColor(flat, cv2.COLOR_BGR2HSV)).reshape(h, w)
         return self.mask_hsv(cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV))
 
     @cached_property
@@ -121,6 +131,17 @@ class Blobs:
         return self.box[:, 2:] - self.box[:, :2]
 
 
+def components(mask: np.ndarray):
+    """``cv2.connectedComponentsWithStats`` of a uint8 mask (h, w), 8-connectivity.
+
+    A mask of fewer than 65536 pixels cannot have more labels than 16 bits hold, and
+    OpenCV labels it twice as fast with 16-bit labels (the same algorithm, the same
+    labels, stats and centroids).
+    """
+    ltype = cv2.CV_16U if mask.size < 65536 else cv2.CV_32S
+    return cv2.connectedComponentsWithStats(mask, connectivity=8, ltype=ltype)
+
+
 def sample_pass(image, bounds: ColourBounds, rects, stride: int, first: bool):
     """Threshold one sampling pass over rectangles; one seed per cluster of passing samples.
 
@@ -151,7 +172,8 @@ def sample_pass(image, bounds: ColourBounds, rects, stride: int, first: bool):
     """
     offsets = ((0, 0),) if first else ((stride, 0), (0, stride), (stride, stride))
     step = stride if first else 2 * stride
-    views, meta = [], []
+    views, meta, row0 = [], [], [0]
+    width = n_samples = 0
     for r, (x0, y0, x1, y1) in enumerate(rects):
         for ox, oy in offsets:
             # first lattice point >= x0 with x = ox (mod step)
@@ -160,40 +182,41 @@ def sample_pass(image, bounds: ColourBounds, rects, stride: int, first: bool):
             if sx >= x1 or sy >= y1:
                 continue
             v = image[sy:y1:step, sx:x1:step]
+            hh, ww = v.shape[:2]
             views.append(v)
             meta.append((r, sx, sy))
+            row0.append(row0[-1] + hh + 1)  # a blank row after each piece
+            width = max(width, ww)
+            n_samples += hh * ww
     if not views:
         return np.zeros((0, 2), int), np.zeros(0, int), 0
-    heights = [v.shape[0] for v in views]
-    width = max(v.shape[1] for v in views)
-    row0 = np.cumsum([0] + [hh + 1 for hh in heights])  # a blank row after each piece
-    canvas = np.zeros((int(row0[-1]), width, 3), np.uint8)
-    n_samples = 0
-    for v, r in zip(views, row0[:-1].tolist()):
+    canvas = np.zeros((row0[-1], width, 3), np.uint8)
+    for v, r in zip(views, row0):
         canvas[r : r + v.shape[0], : v.shape[1]] = v
-        n_samples += v.shape[0] * v.shape[1]
     mask = bounds.mask_bgr(canvas)
     if bounds.low[1] == 0 and bounds.low[2] == 0:  # black passes: blank out the padding
         valid = np.zeros(mask.shape, bool)
-        for v, r in zip(views, row0[:-1].tolist()):
+        for v, r in zip(views, row0):
             valid[r : r + v.shape[0], : v.shape[1]] = True
         mask[~valid] = 0
-    n, lab, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    n, lab, stats, cents = components(mask)
     if n <= 1:
         return np.zeros((0, 2), int), np.zeros(0, int), n_samples
-    labels = np.arange(1, n)
-    cx = np.rint(cents[1:, 0]).astype(int)
-    cy = np.rint(cents[1:, 1]).astype(int)
-    bad = np.flatnonzero(lab[cy, cx] != labels)
+    cxy = np.rint(cents[1:]).astype(int)
+    cx, cy = cxy[:, 0], cxy[:, 1]
+    bad = np.flatnonzero(lab[cy, cx] != np.arange(1, n))
     for i in bad.tolist():  # a ring or a crescent: take any sample of the cluster
         x, y, w, h = stats[i + 1, :4]
         ys, xs = np.nonzero(lab[y : y + h, x : x + w] == i + 1)
         k = int(np.argmin((ys + y - cents[i + 1, 1]) ** 2 + (xs + x - cents[i + 1, 0]) ** 2))
         cx[i], cy[i] = xs[k] + x, ys[k] + y
-    piece = np.searchsorted(row0, cy, side="right") - 1
-    m = np.asarray(meta)[piece]
-    seeds = np.array([m[:, 1] + cx * step, m[:, 2] + (cy - row0[piece]) * step]).T
-    return seeds, m[:, 0], n_samples
+    r0 = np.array(row0)
+    piece = np.searchsorted(r0, cy, side="right") - 1
+    m = np.array(meta)[piece]
+    cxy[:, 1] -= r0[piece]
+    # (x, y): the piece's first sample plus the lattice steps to this one
+    m[:, 1:] += cxy * step
+    return m[:, 1:], m[:, 0], n_samples
 
 
 _KERNEL = np.ones((3, 3), np.uint8)
@@ -243,29 +266,43 @@ def grow(
     else:
         view = np.lib.stride_tricks.as_strided(img, shape, (s0, s1, s0, s1, s2))
     rows_per = k + 2
-    mos = bounds.growing.mask_bgr(view[oy, ox].reshape(n * rows_per, k + 1, 3))
-    m3 = mos.reshape(n, rows_per, k + 1)
+    # the windows side by side (each transposed: x down, y across): OpenCV's filters pay
+    # per row, and the closing, the flood and the labelling do not care which way a
+    # window lies (symmetric kernels, replicated borders)
+    mask = bounds.growing.mask_bgr(view[oy, ox].reshape(n * rows_per, k + 1, 3))
+    mos = np.ascontiguousarray(mask.reshape(n, rows_per, k + 1).transpose(2, 0, 1)).reshape(k + 1, -1)
+    m3 = mos.reshape(k + 1, n, rows_per)
     # close one-pixel gaps in a bead's rim (noise, a highlight reaching the edge) so the
     # hole it encloses is filled; closing leaves a disc's outline as it was. The
     # separators (still holding image pixels) are blanked afterwards.
     cv2.morphologyEx(mos, cv2.MORPH_CLOSE, _KERNEL, dst=mos, borderType=cv2.BORDER_REPLICATE)
-    m3[:, 0] = 0
-    m3[:, -1] = 0
+    m3[:, :, 0] = 0
     m3[:, :, -1] = 0
+    m3[-1] = 0
     # fill holes (specular highlights): the outside is what a flood from a separator reaches
     cv2.floodFill(mos, None, (0, 0), 128, flags=4)
     filled = cv2.compare(mos, 128, cv2.CMP_NE)  # type: ignore[call-overload]  # scalar operand: see colour_share
-    _, lab, stats, cents = cv2.connectedComponentsWithStats(filled, connectivity=8)
+    _, lab, stats, cents = components(filled)
     top = np.arange(n) * rows_per
-    sl = lab[top + (sy - oy), sx - ox]
-    st = stats[sl]
+    sl = lab[sx - ox, top + (sy - oy)]
+    st = stats[sl]  # of the transposed windows: (y, x, h, w, area), y counted from the top
+    ly = st[:, 0] - top
+    lx = st[:, 1]
+    w, h = st[:, 3], st[:, 2]
+    clipped = (lx == 0) | (lx + w >= k) | (ly <= 1) | (ly + h >= k + 1)
+    box = np.empty((n, 4), st.dtype)
+    box[:, 0] = ox + lx
+    box[:, 1] = oy + ly
+    box[:, 2] = box[:, 0] + w
+    box[:, 3] = box[:, 1] + h
+    if step > 1:
+        box *= step
     ce = cents[sl]
-    ly = st[:, 1] - top
-    clipped = (st[:, 0] == 0) | (st[:, 0] + st[:, 2] >= k) | (ly <= 1) | (ly + st[:, 3] >= k + 1)
-    x0 = (ox + st[:, 0]) * step
-    y0 = (oy + ly) * step
-    box = np.array([x0, y0, x0 + st[:, 2] * step, y0 + st[:, 3] * step]).T
-    centre = np.array([ox + ce[:, 0], oy + ce[:, 1] - top]).T * step
+    centre = np.empty((n, 2))
+    centre[:, 0] = ox + ce[:, 1]
+    centre[:, 1] = oy + ce[:, 0] - top
+    if step > 1:
+        centre *= step
     area = st[:, 4] * float(step * step)
     ok = sl > 0
     seed_blob = np.full(n, -1)
@@ -451,18 +488,25 @@ def colour_share(pix, axis, n):
     m[0, :3] = axis
     m[0, :3] *= 0.5
     m[0, 3] = 128.0
-    c = cv2.transform(pix, m)  # (n rows, cols) uint8
+    rows, cols = pix.shape[:2]
+    # the windows side by side, each transposed: OpenCV's filters pay per row, and these
+    # (symmetric kernels, replicated borders) give the transpose of the stacked result
+    # (OpenCV projects float pixels several times faster than uint8 ones onto one channel;
+    # rounded and saturated to uint8 the same way)
+    proj = cv2.add(cv2.transform(pix.astype(np.float32), m), 0.0, dtype=cv2.CV_8U)
+    c = np.ascontiguousarray(proj.T)  # (cols, n * rows) uint8
     top = cv2.dilate(c, _KERNEL, borderType=_REP)
     low = cv2.erode(cv2.blur(c, (3, 3), borderType=_REP), _KERNEL5, borderType=_REP)
-    rows, cols = c.shape
-    peak = top.reshape(n, -1).max(axis=1)
+    low3 = low.reshape(cols, n, -1)
+    peak = top.reshape(cols, n, -1).max(axis=0).max(axis=1)  # (quicker than axis=(0, 2))
     # over half the bead's contrast against this pixel's surroundings at least
-    floor = ((peak[:, None] - low.reshape(n, -1)) >> 1).reshape(rows, cols)  # peak >= low
+    floor = ((peak[:, None] - low3) >> 1).reshape(cols, -1)  # peak >= low
     den = cv2.max(cv2.max(cv2.subtract(top, low), floor), 1.0)
     # 0.15 -> 0 and 0.85 -> 200
     # (a scalar operand, which OpenCV takes and its type stubs do not list)
     share = cv2.subtract(cv2.divide(cv2.subtract(c, low), den, scale=200.0 / 0.7), 43)  # type: ignore[call-overload]
-    return cv2.min(share, 200), 2 * (peak.astype(np.int32) - low.reshape(n, -1).min(axis=1))
+    share = np.ascontiguousarray(cv2.min(share, 200).T)
+    return share, 2 * (peak.astype(np.int32) - low3.min(axis=0).min(axis=1))
 
 
 def refine_centres(image, centres, radii, axis, step: int = 1) -> np.ndarray:
@@ -535,22 +579,23 @@ def refine_centres(image, centres, radii, axis, step: int = 1) -> np.ndarray:
     d = (o + R - c0).astype(np.float32)  # window centre - estimate
     dx = j + d[:, 0, None]  # (n, K): x - estimate
     dy = j + d[:, 1, None]
-    d2 = dy[:, :, None] ** 2 + dx[:, None, :] ** 2
+    d2 = (dy * dy)[:, :, None] + (dx * dx)[:, None, :]
     # weights: 1 well inside (highlights), the share in the rim, 0 outside the support
     inner = np.maximum(rad - 1.25, 0.0)
     inner *= inner
     outer = rad + 2.0
     outer *= outer
-    wgt = np.where(d2 <= inner[:, None, None], np.uint8(200), share)
-    np.multiply(wgt, d2 <= outer[:, None, None], out=wgt)
-    sx = wgt.sum(axis=1, dtype=np.float32)  # (n, K) column sums
-    sy = wgt.sum(axis=2, dtype=np.float32)
+    # (shares never exceed 200, and the interior lies inside the support)
+    wgt = np.maximum(share * (d2 <= outer[:, None, None]), (d2 <= inner[:, None, None]) * np.uint8(200))
+    wf = wgt.astype(np.float32)  # sums of at most 200 K^2: exact in float32
+    sx = wf.sum(axis=1)  # (n, K) column sums
+    sy = wf.sum(axis=2)
     s = sx.sum(axis=1)
     ok = inside & (s > 200.0) & (strength >= MIN_STRENGTH)
     shift = np.empty((n, 2))  # (x, y) centroid - estimate
     shift[:, 0] = np.einsum("ij,ij->i", sx, dx)
     shift[:, 1] = np.einsum("ij,ij->i", sy, dy)
     shift /= np.maximum(s, 1.0)[:, None]
-    np.clip(shift, -1.5, 1.5, out=shift)
+    np.minimum(np.maximum(shift, -1.5, out=shift), 1.5, out=shift)
     shift[~ok] = 0.0
     return c0 + shift

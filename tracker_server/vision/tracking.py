@@ -88,6 +88,7 @@ _K4 = np.arange(4)
 _EXPR = np.array([m for _, ms in FEATURES[4:] for m in ms])
 _EXPR_FEAT = np.array([f for f, (_, ms) in enumerate(FEATURES) if f >= 4 for _ in ms])
 _SAME_FEAT = (_EXPR_FEAT[:, None] == _EXPR_FEAT[None, :]) & ~np.eye(len(_EXPR), dtype=bool)
+_OTHER_FEAT = ~_SAME_FEAT
 _EXPR_STARTS = np.cumsum([0] + [len(ms) for _, ms in FEATURES[4:]])[:-1]
 # (feature, slot) of every marker, layout order
 _SLOT_F = np.empty(N_MARKERS, int)
@@ -180,6 +181,13 @@ class MarkerTracker:
             [cal.area[m] for m in REFERENCE]
             + [float(np.median(cal.area[list(ms)])) for _, ms in FEATURES[4:]]
         )
+        # per-frame constants of the calibration: search margins at slack 1, the layout gates
+        self._ref_margin = 0.6 * ext[REF] + 3
+        self._feat_margin = 0.5 * self._feature_diameter + 3
+        self._replan_dev = 0.3 * float(self._feat_margin.min())
+        self._neutral_expr = cal.neutral[_EXPR]
+        self._far = 1.5 * self.maxima[_EXPR] + 2.0
+        self._order_min = _PM * (cal.neutral[_PB, _PX] - cal.neutral[_PA, _PX])
         self.searched: list = []  # every rectangle searched in the last frame (partial decoding)
         # optional ``f(markers (14, 2), k) -> (x, y) or None``: where lost reference bead k is
         # (the head model's prediction from the other three); None drops such frames
@@ -306,7 +314,6 @@ class MarkerTracker:
         ``to_img`` maps rectified (head-free) positions into this frame under the
         head motion assumed; ``ref_at`` (4, 2) is where the reference markers are expected.
         """
-        d = self.diameter
         rect_vel: float | np.ndarray = 0.0
         if self.prev_rect is not None:
             # no velocity from or to a prediction: it is not a measured movement
@@ -315,8 +322,8 @@ class MarkerTracker:
             )
         ahead = self.last_rect + rect_vel
         # where every marker was and where it is heading, moved by the head motion
-        pts = to_img(np.concatenate([self.last_rect, ahead]))
-        now_img, ahead_img = pts[:N_MARKERS], pts[N_MARKERS:]
+        both = to_img(np.concatenate([self.last_rect, ahead]))
+        now_img, ahead_img = both[:N_MARKERS], both[N_MARKERS:]  # views of both
         expect_img = ahead_img
         if self.last_pred.any():
             # a marker lost last frame may be anywhere its expression can take it
@@ -324,21 +331,19 @@ class MarkerTracker:
             n = self.cal.neutral[lp]
             mx = self.maxima[lp]
             expect_img = ahead_img.copy()
-            now_img = now_img.copy()
-            ahead_img = ahead_img.copy()
             now_img[lp] = to_img(n - mx)
             ahead_img[lp] = to_img(n + mx)
         now_img[REF] = ref_at
         ahead_img[REF] = ref_at
-        both = np.concatenate([now_img, ahead_img])
         half = self._half2
         lo_f = np.minimum.reduceat((both - half)[_ORDER], _STARTS)
         hi_f = np.maximum.reduceat((both + half)[_ORDER], _STARTS)
         move = np.abs(ahead_img - now_img).max(axis=1)
         margin = np.empty(7)
-        margin[:4] = (0.6 * d[REF] + 3 + speed) * slack
-        fd = self._feature_diameter
-        margin[4:] = (0.5 * fd + 3) * slack
+        margin[:4] = self._ref_margin + speed
+        margin[4:] = self._feat_margin
+        if slack != 1.0:
+            margin *= slack
         w, h = self.size
         lo_i = np.floor(lo_f - margin[:, None]).astype(int)
         hi_i = np.ceil(hi_f + margin[:, None]).astype(int) + 1
@@ -352,7 +357,7 @@ class MarkerTracker:
         expected[_SLOT_F, _SLOT_K] = src
         sigmas = np.empty(7)
         sigmas[:4] = margin[:4]
-        sigmas[4:] = 2 * (0.5 * fd + 3 + np.maximum.reduceat(move[_EXPR], _EXPR_STARTS)) * slack
+        sigmas[4:] = 2 * (self._feat_margin + np.maximum.reduceat(move[_EXPR], _EXPR_STARTS)) * slack
         return rects, expected, sigmas, ahead
 
     def track(self, image) -> TrackResult:
@@ -401,7 +406,7 @@ class MarkerTracker:
         vel = np.zeros((4, 2)) if self.prev_ref is None else last[REF] - self.prev_ref
         pred_ref = last[REF] + vel
         speed = np.sqrt((vel * vel).sum(axis=1))
-        shift = vel.mean(axis=0)
+        shift = vel.sum(axis=0) / 4  # (the mean; np.mean costs microseconds more)
         Hinv_last = self.last_Hinv
         rects, expected, sigmas, ahead = self._plan(
             lambda p: rectification.apply(Hinv_last, p) + shift, pred_ref, speed, slack
@@ -455,7 +460,7 @@ class MarkerTracker:
         except DegenerateQuad as e:
             return self._drop(markers, predicted, rects, str(e))
         Hinv = rectification.invert(H)
-        if dev > 0.3 * (0.5 * self._feature_diameter.min() + 3):
+        if dev > self._replan_dev:
             # the head did not move as predicted: search the features again where the
             # measured head motion puts them (the reference regions stay as searched)
             rx, expected, sx, ahead = self._plan(
@@ -484,7 +489,7 @@ class MarkerTracker:
             # never take a neighbour's bead: a candidate must be nearer to this marker's
             # expected position than half the distance to the nearest other marker's
             sp = np.sqrt(((at[:, None, :] - at[None, :, :]) ** 2).sum(-1))
-            sp[~_SAME_FEAT] = np.inf
+            sp[_OTHER_FEAT] = np.inf
             gate = np.minimum(3 * sig, 0.5 * sp.min(axis=1))
             ok = mine & (dist <= gate[:, None])
             lp = self.last_pred[_EXPR]
@@ -510,7 +515,8 @@ class MarkerTracker:
                 Hinv = rectification.invert(H)
             except DegenerateQuad:
                 pass
-        wrong = self._implausible(rectification.apply(H, markers))
+        rectified = rectification.apply(H, markers)
+        wrong = self._implausible(rectified)
         if len(wrong):
             # a bead where this marker cannot be, or out of order with its neighbours:
             # another bead, the lips or a distractor; lost rather than wrong
@@ -522,7 +528,7 @@ class MarkerTracker:
             # neutral), moved by the current head motion
             markers[missing] = rectification.apply(Hinv, self.last_rect[missing])
             predicted[missing] = True
-        rectified = rectification.apply(H, markers)
+        # (only the missing markers changed since, and they take their last rectified place)
         rectified[missing] = self.last_rect[missing]
         rectified[REF] = self.cal.neutral[REF]
         self.prev_ref = last[REF]
@@ -548,12 +554,11 @@ class MarkerTracker:
         the one that moved more since the last frame goes.
         """
         n = self.cal.neutral
-        d = np.abs(rect[_EXPR] - n[_EXPR])
-        far = (d > 1.5 * self.maxima[_EXPR] + 2.0).any(axis=1)
+        far = (np.abs(rect[_EXPR] - self._neutral_expr) > self._far).any(axis=1)
         meas = ~np.isnan(rect[:, 0])
         at = np.where(meas[:, None], rect, n)  # a lost marker stands at its neutral place
         gap = at[_PB, _PX] - at[_PA, _PX]
-        broken = (gap < _PM * (n[_PB, _PX] - n[_PA, _PX])) & (meas[_PA] | meas[_PB])
+        broken = (gap < self._order_min) & (meas[_PA] | meas[_PB])
         if not far.any() and not broken.any():
             return _NONE
         bad = set(_EXPR[far].tolist())
