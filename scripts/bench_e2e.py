@@ -45,14 +45,14 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+import wire_formats  # scripts/wire_formats.py, beside this script
+
+import protocol
+from animation_client.demo.media import read_frames
+from facecast_common import processes
+
 ROOT = Path(__file__).resolve().parent.parent
-
-import numpy as np  # noqa: E402
-import processes  # noqa: E402
-import wire_formats  # noqa: E402
-
-import protocol  # noqa: E402
-from animation_client.demo.media import read_frames  # noqa: E402
 
 OUT = ROOT / "out" / "bench_e2e"
 
