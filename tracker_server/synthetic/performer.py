@@ -36,7 +36,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
@@ -85,6 +85,27 @@ class Scenario:
     brow_tone: float = 1.0  # brow colour scale (below 1: darker hair)
 
 
+# hard_brows is hard with the brows of brows: built from it so the two cannot drift apart.
+_HARD = Scenario(
+    "hard",
+    "320x240, motion blur, strong noise, a bead-coloured ball on the wall, a hand "
+    "passing over the face, JPEG",
+    size=(320, 240),
+    yaw=14.0,
+    pitch=8.0,
+    roll=8.0,
+    shift=(22.0, 14.0),
+    scale=0.08,
+    light=0.2,
+    motion_hz=(0.3, 0.6),
+    noise=9.0,
+    blur=1.0,
+    jpeg=55,
+    distractor=True,
+    hand=(150, 12),
+)
+
+
 SCENARIOS: dict[str, Scenario] = {
     s.name: s
     for s in (
@@ -100,24 +121,7 @@ SCENARIOS: dict[str, Scenario] = {
             light=0.30,
             noise=3.0,
         ),
-        Scenario(
-            "hard",
-            "320x240, motion blur, strong noise, a bead-coloured ball on the wall, a hand "
-            "passing over the face, JPEG",
-            size=(320, 240),
-            yaw=14.0,
-            pitch=8.0,
-            roll=8.0,
-            shift=(22.0, 14.0),
-            scale=0.08,
-            light=0.2,
-            motion_hz=(0.3, 0.6),
-            noise=9.0,
-            blur=1.0,
-            jpeg=55,
-            distractor=True,
-            hand=(150, 12),
-        ),
+        _HARD,
         Scenario(
             "colour",
             "like calm with red beads; the hue range wraps through 0",
@@ -133,22 +137,10 @@ SCENARIOS: dict[str, Scenario] = {
             brow_offset=2.4,
             brow_tone=0.6,
         ),
-        Scenario(
-            "hard_brows",
-            "like hard with the brow beads on the upper edge of darker brows",
-            size=(320, 240),
-            yaw=14.0,
-            pitch=8.0,
-            roll=8.0,
-            shift=(22.0, 14.0),
-            scale=0.08,
-            light=0.2,
-            motion_hz=(0.3, 0.6),
-            noise=9.0,
-            blur=1.0,
-            jpeg=55,
-            distractor=True,
-            hand=(150, 12),
+        replace(
+            _HARD,
+            name="hard_brows",
+            description="like hard with the brow beads on the upper edge of darker brows",
             brow_offset=2.4,
             brow_tone=0.6,
         ),
