@@ -20,6 +20,8 @@ from functools import cached_property
 import cv2
 import numpy as np
 
+from tracker_server.vision import kernels
+
 # How much looser region growing is than the seed test: hue +/- 0 (red beads sit some 15 hue
 # steps from skin and red lips, whose saturation is close to theirs), S as it is, V x 0.7.
 GROW_SLACK = (0, 1.0, 0.7)
@@ -509,7 +511,7 @@ def colour_share(pix, axis, n):
     return share, 2 * (peak.astype(np.int32) - low3.min(axis=0).min(axis=1))
 
 
-def refine_centres(image, centres, radii, axis, step: int = 1) -> np.ndarray:
+def refine_centres(image, centres, radii, axis, step: int = 1, compiled: bool | None = None) -> np.ndarray:
     """Sub-pixel bead centres from the bead's own colour, not from a threshold.
 
     Each pixel within ``radius + 2`` of the first estimate is weighted by the
@@ -534,6 +536,9 @@ def refine_centres(image, centres, radii, axis, step: int = 1) -> np.ndarray:
     step : int
         Work on every ``step``-th pixel (large beads in large images, so the cost
         does not grow with resolution).
+    compiled : bool, optional
+        Use the compiled kernel (:func:`kernels.refine`, the same weights in one
+        call); None: whenever numba is there.
 
     Returns
     -------
@@ -541,14 +546,26 @@ def refine_centres(image, centres, radii, axis, step: int = 1) -> np.ndarray:
         Refined ``(x, y)``; a bead whose weights vanish or whose colour barely stands
         out (:data:`MIN_STRENGTH`), or one at the image border, keeps its first estimate.
     """
+    if compiled is None:
+        compiled = kernels.AVAILABLE
     if step > 1:
         out = refine_centres(
             image[::step, ::step],
             np.asarray(centres, np.float64) / step,
             np.asarray(radii, np.float32) / step,
             axis,
+            compiled=compiled,
         )
         return out * step
+    if compiled:
+        rad = np.broadcast_to(np.asarray(radii, np.float32), (len(centres),))
+        return kernels.refine(
+            image,
+            np.asarray(centres, np.float64).reshape(-1, 2),
+            np.ascontiguousarray(rad),
+            np.asarray(axis, np.float32),
+            MIN_STRENGTH,
+        )
     c0 = np.asarray(centres, np.float64)
     n = len(c0)
     if n == 0:

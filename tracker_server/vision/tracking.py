@@ -22,13 +22,14 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from protocol.layout import N_MARKERS, REFERENCE
+from protocol.layout import N_MARKERS, REFERENCE, REFERENCE_QUAD
 from protocol.layout import PERFORMER_NAMES as NAMES
-from tracker_server.vision import rectification
+from tracker_server.vision import kernels, rectification
 from tracker_server.vision.calibration import Calibration
 from tracker_server.vision.rectification import DegenerateQuad
 from tracker_server.vision.search_regions import FEATURES, separate
 from tracker_server.vision.segmentation import (
+    MIN_STRENGTH,
     Blobs,
     ColourBounds,
     bead_radii,
@@ -189,6 +190,12 @@ class MarkerTracker:
         self._far = 1.5 * self.maxima[_EXPR] + 2.0
         self._order_min = _PM * (cal.neutral[_PB, _PX] - cal.neutral[_PA, _PX])
         self.searched: list = []  # every rectangle searched in the last frame (partial decoding)
+        # the compiled search and refinement (kernels.py), when numba is there
+        self.compiled = kernels.AVAILABLE
+        self._strides = np.array(self.strides, np.int64)
+        self._packed = kernels.pack_bounds(bounds)
+        self._packed_grow = kernels.pack_bounds(bounds.growing)
+        self._steady: tuple | None = None  # kernels.track_steady's constants, made on first use
         # optional ``f(markers (14, 2), k) -> (x, y) or None``: where lost reference bead k is
         # (the head model's prediction from the other three); None drops such frames
         self.predict_reference: Callable[[np.ndarray, int], np.ndarray | None] | None = None
@@ -238,6 +245,10 @@ class MarkerTracker:
             Quality of match, distance to the expected position included.
         """
         self.searched.extend(rects)
+        if self.compiled:
+            found = self._search_compiled(image, rects, expected, need, areas, sigmas, brow)
+            if found is not None:
+                return found
         n = len(rects)
         exp_pts = expected
         areas = np.asarray(areas, float)
@@ -305,6 +316,28 @@ class MarkerTracker:
             else:
                 blobs, own, q = nb, bown, qn
         return blobs, own, q
+
+    def _search_compiled(self, image, rects, expected, need, areas, sigmas, brow):
+        """:meth:`_search` in one compiled call (:func:`kernels.search`); None when the
+        regions hold more candidates than it keeps (the array version has no limit)."""
+        n, centre, area, box, clipped, owner, q = kernels.search(
+            image,
+            np.array(rects, np.int64).reshape(-1, 4),
+            np.asarray(need, np.int64),
+            self._strides,
+            self._packed,
+            self._packed_grow,
+            self.window,
+            self.step,
+            np.asarray(brow, np.bool_),
+            np.asarray(areas, np.float64),
+            np.asarray(expected, np.float64),
+            np.asarray(sigmas, np.float64),
+            float(self.min_quality),
+        )
+        if n < 0:
+            return None
+        return Blobs(centre[:n], area[:n], box[:n], clipped[:n]), owner[:n], q[:n]
 
     # -- per frame -----------------------------------------------------------------
 
@@ -400,6 +433,10 @@ class MarkerTracker:
             the consecutive drops (the search regions grow with them).
         """
         self.searched = []
+        if self.compiled and self.drops == 0 and self.prev_ref is not None and not self.last_pred.any():
+            steady = self._track_steady(image)
+            if steady is not None:
+                return steady
         slack = 1.0 + self.drops
         last = self.last
         # 1. head motion predicted from the reference markers' own motion
@@ -509,7 +546,9 @@ class MarkerTracker:
         if self.axis is not None:
             # sub-pixel centres from the beads' own colour, then the head motion again
             meas = np.flatnonzero(~np.isnan(markers[:, 0]))
-            markers[meas] = refine_centres(image, markers[meas], self.radii[meas], self.axis, self.step)
+            markers[meas] = refine_centres(
+                image, markers[meas], self.radii[meas], self.axis, self.step, compiled=self.compiled
+            )
             try:  # the quad was checked before refinement moved it by a pixel at most
                 H = rectification.homography(markers, self.cal.neutral, check=False)
                 Hinv = rectification.invert(H)
@@ -541,6 +580,91 @@ class MarkerTracker:
         self.last_pred = predicted
         self.drops = 0
         return TrackResult("tracked", markers, predicted, rectified, H, "", rects)
+
+    def _track_steady(self, image) -> TrackResult | None:
+        """:meth:`track` in one compiled call (:func:`kernels.track_steady`) for a frame in
+        which nothing unusual happens; None (nothing changed) for any other frame."""
+        if self._steady is None:
+            self._steady = self._steady_constants()
+        geo, look, label, layout, refine_by = self._steady
+        has_prev = self.prev_rect is not None
+        state = (
+            self.last,
+            self.prev_ref,
+            self.last_rect,
+            self.prev_rect if has_prev else self.last_rect,
+            has_prev,
+            self.last_pred,
+            self.prev_pred,
+            np.ascontiguousarray(self.last_Hinv, np.float64),
+        )
+        status, markers, predicted, rectified, H, Hinv, rects, searched = kernels.track_steady(
+            np.ascontiguousarray(image), state, geo, look, label, layout, refine_by
+        )
+        if status != kernels.STEADY:
+            return None
+        self.searched = searched.tolist()
+        self.prev_ref = self.last[REF]
+        self.prev_rect = self.last_rect
+        self.prev_pred = self.last_pred
+        self.last = markers.copy()
+        self.last_rect = rectified.copy()
+        self.last_H = H
+        self.last_Hinv = Hinv
+        self.last_pred = predicted
+        self.drops = 0
+        return TrackResult("tracked", markers, predicted, rectified, H, "", rects.tolist())
+
+    def _steady_constants(self):
+        """The calibration's constants as :func:`kernels.track_steady` takes them."""
+        i64 = np.int64
+        geo = (
+            np.ascontiguousarray(self._half2[:, 0], np.float64),
+            _ORDER.astype(i64),
+            _STARTS.astype(i64),
+            np.asarray(self._ref_margin, np.float64),
+            np.asarray(self._feat_margin, np.float64),
+            _SLOT_F.astype(i64),
+            _SLOT_K.astype(i64),
+            REF.astype(i64),
+            _EXPR.astype(i64),
+            _EXPR_STARTS.astype(i64),
+        )
+        look = (
+            self._strides,
+            self._packed,
+            self._packed_grow,
+            int(self.window),
+            int(self.step),
+            np.array(_NEED, i64),
+            np.asarray(self._areas, np.float64),
+            np.array(_BROW, np.bool_),
+            float(self.min_quality),
+        )
+        label = (
+            np.ascontiguousarray(self.cal.neutral, np.float64),
+            float(self._ref_jump),
+            float(self._replan_dev),
+            _EXPR_FEAT.astype(i64),
+            np.ascontiguousarray(_OTHER_FEAT),
+            np.array(REFERENCE_QUAD, i64),
+        )
+        layout = (
+            np.ascontiguousarray(self._far, np.float64),
+            np.ascontiguousarray(self._neutral_expr, np.float64),
+            _PA.astype(i64),
+            _PB.astype(i64),
+            _PX.astype(i64),
+            np.asarray(self._order_min, np.float64),
+        )
+        use = self.axis is not None
+        refine_by = (
+            use,
+            np.ascontiguousarray(self.radii, np.float32),
+            self.axis if use else np.zeros(3, np.float32),
+            int(MIN_STRENGTH),
+        )
+        return geo, look, label, layout, refine_by
 
     def _implausible(self, rect) -> np.ndarray:
         """Measured expression markers (indices) that the face's layout rules out.

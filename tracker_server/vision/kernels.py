@@ -1,0 +1,1098 @@
+"""Compiled per-pixel kernels of frame-to-frame tracking (numba).
+
+Tracking a frame touches a few thousand pixels, but the array version of it
+(:func:`segmentation.sample_pass`, :func:`segmentation.grow`,
+:func:`segmentation.refine_centres`) pays for them in some two hundred small
+numpy and OpenCV calls a frame, each costing microseconds whatever its size:
+that overhead, not the pixels, was most of the tracker's cost. These kernels do
+the same work in one compiled call per search and one per refinement.
+
+The colour test reproduces OpenCV's 8-bit BGR -> HSV conversion exactly (its
+fixed-point division tables, 12 fractional bits: the same H, S and V for every
+one of the 2^24 colours), so a pixel passes here exactly when it passes
+:meth:`segmentation.ColourBounds.mask_bgr`.
+
+Compiled once per machine and cached beside this module (or in numba's
+per-user cache where that is not writable); :func:`warm` compiles, or loads, at
+start-up so the first tracked frame does not wait. Without numba (no wheel for
+the platform), or with ``FACECAST_KERNELS=numpy`` in the environment,
+:data:`AVAILABLE` is False and the tracker uses the array version.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+try:  # pragma: no cover - numba ships wheels for the supported platforms
+    if os.environ.get("FACECAST_KERNELS", "").lower() == "numpy":
+        raise ImportError("array version asked for")
+    from numba import njit
+
+    AVAILABLE = True
+except ImportError:  # pragma: no cover
+    AVAILABLE = False
+
+    def njit(*args, **kwargs):  # type: ignore[no-redef]
+        """Leaves the function as Python: never called on the array path."""
+        if args and callable(args[0]):
+            return args[0]
+        return lambda f: f
+
+
+_SHIFT = 12
+_HALF = 1 << (_SHIFT - 1)
+_i = np.arange(256, dtype=np.float64)
+# OpenCV's tables: round(255 * 2^12 / v) and round(180 * 2^12 / (6 * diff)), 0 at 0
+_SDIV = np.zeros(256, np.int64)
+_SDIV[1:] = np.rint((255 << _SHIFT) / _i[1:])
+_HDIV = np.zeros(256, np.int64)
+_HDIV[1:] = np.rint((180 << _SHIFT) / (6.0 * _i[1:]))
+del _i
+
+# bit b of these masks is set where bit b of the bit's index is: a row's sum of set-bit
+# indices is the sum over b of 2^b times the set bits under mask b
+_PLANES = np.array([sum(1 << x for x in range(64) if (x >> b) & 1) for b in range(6)], np.uint64)
+
+# capacity of one search's results: a frame whose regions hold more candidates than
+# this is no face's (the caller falls back to the array version, which has no limit)
+MAX_BLOBS = 256
+_MAX_SEEDS = 1024
+
+
+def pack_bounds(bounds) -> np.ndarray:
+    """A :class:`segmentation.ColourBounds` as the kernels take it: int64 (7,) of
+    low H, S, V, high H, S, V and 1 when the hue wraps."""
+    lo, hi = bounds.low, bounds.high
+    return np.array([lo[0], lo[1], lo[2], hi[0], hi[1], hi[2], int(lo[0] > hi[0])], np.int64)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _passes(b, g, r, cb):
+    """Does the BGR pixel pass the packed HSV bounds ``cb``? (OpenCV's arithmetic.)"""
+    v = max(b, g, r)
+    diff = v - min(b, g, r)
+    if v < cb[2] or v > cb[5]:
+        return False
+    s = (diff * _SDIV[v] + _HALF) >> _SHIFT
+    if s < cb[1] or s > cb[4]:
+        return False
+    if v == r:
+        h = g - b
+    elif v == g:
+        h = b - r + 2 * diff
+    else:
+        h = r - g + 4 * diff
+    h = (h * _HDIV[diff] + _HALF) >> _SHIFT
+    if h < 0:
+        h += 180
+    if cb[6]:
+        return h >= cb[0] or h <= cb[3]
+    return cb[0] <= h <= cb[3]
+
+
+@njit(cache=True, nogil=True)
+def colour_mask(image, cb):
+    """uint8 mask (h, w) of a BGR image (h, w, 3): 255 where the pixel passes ``cb``."""
+    h, w = image.shape[0], image.shape[1]
+    out = np.zeros((h, w), np.uint8)
+    for y in range(h):
+        for x in range(w):
+            if _passes(np.int64(image[y, x, 0]), np.int64(image[y, x, 1]), np.int64(image[y, x, 2]), cb):
+                out[y, x] = 255
+    return out
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _popcount(x):
+    """Set bits of a uint64 (the SWAR sum of bit counts)."""
+    x = x - ((x >> np.uint64(1)) & np.uint64(0x5555555555555555))
+    x = (x & np.uint64(0x3333333333333333)) + ((x >> np.uint64(2)) & np.uint64(0x3333333333333333))
+    x = (x + (x >> np.uint64(4))) & np.uint64(0x0F0F0F0F0F0F0F0F)
+    return int((x * np.uint64(0x0101010101010101)) >> np.uint64(56))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _smear_down(x):
+    """Every bit below the highest set bit of a uint64 set too."""
+    for sh in (1, 2, 4, 8, 16, 32):
+        x |= x >> np.uint64(sh)
+    return x
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _run_fill(seed, through):
+    """The bits of ``through`` in the runs (of consecutive set bits) that hold a bit of
+    ``seed``: both ways along the row, by doubling shifts (six steps a way)."""
+    g = seed & through
+    p = through
+    for sh in (1, 2, 4, 8, 16, 32):
+        u = np.uint64(sh)
+        g |= p & (g << u)
+        p &= p << u
+    up = g
+    g = seed & through
+    p = through
+    for sh in (1, 2, 4, 8, 16, 32):
+        u = np.uint64(sh)
+        g |= p & (g >> u)
+        p &= p >> u
+    return up | g
+
+
+@njit(cache=True, nogil=True)
+def _flood_rows(seed_rows, through, out, k, eight):
+    """Flood ``out`` (k,) uint64 rows from ``seed_rows`` through the set bits of
+    ``through``: 4- or (``eight``) 8-connected, by sweeps down and up until stable."""
+    one = np.uint64(1)
+    for y in range(k):
+        out[y] = _run_fill(seed_rows[y], through[y])
+    changed = True
+    while changed:
+        changed = False
+        for y in range(1, k):
+            v = out[y - 1]
+            if eight:
+                v = v | (v << one) | (v >> one)
+            v = _run_fill(v | out[y], through[y])
+            if v != out[y]:
+                out[y] = v
+                changed = True
+        for y in range(k - 2, -1, -1):
+            v = out[y + 1]
+            if eight:
+                v = v | (v << one) | (v >> one)
+            v = _run_fill(v | out[y], through[y])
+            if v != out[y]:
+                out[y] = v
+                changed = True
+
+
+@njit(cache=True, nogil=True)
+def _grow_one(image, gb, gx, gy, k, ws, hs, step, rows):
+    """Grow the bead around sample (gx, gy) of the ``step`` lattice in its k x k window
+    (k + 4 <= 64: each row of the window is one uint64, bit x for column x).
+
+    Returns (ok, x0, y0, x1, y1, count, sum_x, sum_y, clipped) in lattice units; the
+    scratch rows (6, k + 4) are overwritten.
+    """
+    one = np.uint64(1)
+    ox = min(max(gx - k // 2, 0), ws - k - 1)
+    oy = min(max(gy - k // 2, 1), hs - k - 1)
+    p, d, m, z, o, c = rows[0], rows[1], rows[2], rows[3], rows[4], rows[5]
+    # the window's mask with two pixels of the image around it (replicated at the
+    # image's edges): the closing of the window's own pixels sees what lies beyond
+    for y in range(k + 4):
+        iy = min(max(oy + y - 2, 0), hs - 1) * step
+        v = np.uint64(0)
+        for x in range(k + 4):
+            ix = min(max(ox + x - 2, 0), ws - 1) * step
+            if _passes(
+                np.int64(image[iy, ix, 0]), np.int64(image[iy, ix, 1]), np.int64(image[iy, ix, 2]), gb
+            ):
+                v |= one << np.uint64(x)
+        p[y] = v
+    # close one-pixel gaps in the rim (3x3 dilation then erosion): a highlight reaching
+    # the bead's edge must not open the hole it makes
+    for y in range(k + 4):
+        v = p[y]
+        z[y] = v | (v << one) | (v >> one)
+    for y in range(1, k + 3):
+        d[y] = z[y - 1] | z[y] | z[y + 1]
+    full = (one << np.uint64(k)) - one
+    for y in range(1, k + 3):
+        v = d[y]
+        z[y] = v & (v << one) & (v >> one)
+    for y in range(k):
+        m[y] = ((z[y + 1] & z[y + 2] & z[y + 3]) >> np.uint64(2)) & full
+    sx, sy = gx - ox, gy - oy
+    sbit = one << np.uint64(sx)
+    if not (m[sy] & sbit):
+        return False, 0, 0, 0, 0, 0, 0.0, 0.0, False
+    # fill holes (specular highlights): the outside is what a 4-connected flood through
+    # the unset pixels reaches from the window's border
+    edge = one | (one << np.uint64(k - 1))
+    for y in range(k):
+        z[y] = ~m[y] & full
+        d[y] = z[y] if (y == 0 or y == k - 1) else (z[y] & edge)
+    _flood_rows(d, z, o, k, False)
+    # the seed's 8-connected region of the filled mask
+    for y in range(k):
+        z[y] = ~o[y] & full
+        d[y] = np.uint64(0)
+    d[sy] = sbit
+    _flood_rows(d, z, c, k, True)
+    n = 0
+    sumx = sumy = 0.0
+    x0, y0, x1, y1 = k, k, -1, -1
+    for y in range(k):
+        v = c[y]
+        if not v:
+            continue
+        cnt = _popcount(v)
+        n += cnt
+        sumy += cnt * y
+        y0 = min(y0, y)
+        y1 = y
+        x0 = min(x0, _popcount((v & (~v + one)) - one))
+        x1 = max(x1, _popcount(_smear_down(v)) - 1)
+        for b in range(6):  # the sum of the set bits' indices, bit plane by bit plane
+            sumx += _popcount(v & _PLANES[b]) << b
+    clipped = x0 == 0 or y0 == 0 or x1 == k - 1 or y1 == k - 1
+    return True, ox + x0, oy + y0, ox + x1 + 1, oy + y1 + 1, n, ox * n + sumx, oy * n + sumy, clipped
+
+
+@njit(cache=True, nogil=True)
+def search(image, rects, need, strides, cb, gb, window, step, brow, areas, expected, sigmas, min_quality):
+    """Sampled search of several regions for beads; see :meth:`MarkerTracker._search`.
+
+    Each pass of ``strides`` (coarsest first) samples the lattice of its stride in
+    the regions still short of ``need`` good matches (quality >= ``min_quality``);
+    a later pass samples only the points that are not on the coarser lattice. The
+    passing samples that touch on a lattice are one cluster; its seed, the sample
+    nearest its middle, is grown (unless it lies inside a bead already found by
+    its region: a brow's found bead rules out its columns) into a bead in a
+    ``window`` of lattice ``step``; a bead found again by a later pass is kept once.
+
+    Parameters
+    ----------
+    image : ndarray, shape (h, w, 3), uint8 BGR
+    rects : ndarray, shape (n, 4), int64
+        ``(x0, y0, x1, y1)`` clipped to the image.
+    need : ndarray, shape (n,), int64
+    strides : ndarray, shape (p,), int64
+    cb, gb : ndarray, shape (7,), int64
+        Seed and growing bounds (:func:`pack_bounds`).
+    brow : ndarray, shape (n,), bool
+    areas, sigmas : ndarray, shape (n,)
+        Expected bead area and distance tolerance of each region.
+    expected : ndarray, shape (n, k, 2)
+        Where each region's markers are expected ``(x, y)`` (unused slots far away).
+
+    Returns
+    -------
+    count : int
+        Beads found, or -1 when there were more than :data:`MAX_BLOBS` (or seeds for
+        more than ``_MAX_SEEDS``: no face's regions hold that many), or when a window
+        is wider than 60 samples.
+    centre (MAX_BLOBS, 2), area (MAX_BLOBS,), box (MAX_BLOBS, 4) int64, clipped (MAX_BLOBS,)
+    bool, owner (MAX_BLOBS,) int64, q (MAX_BLOBS,)
+        The first ``count`` rows are the beads, in the order found.
+    """
+    h, w = image.shape[0], image.shape[1]
+    hs = (h + step - 1) // step
+    ws = (w + step - 1) // step
+    k = min(window, hs - 2, ws - 1)
+    n_reg = rects.shape[0]
+    centre = np.zeros((MAX_BLOBS, 2))
+    area = np.zeros(MAX_BLOBS)
+    box = np.zeros((MAX_BLOBS, 4), np.int64)
+    clipped = np.zeros(MAX_BLOBS, np.bool_)
+    owner = np.zeros(MAX_BLOBS, np.int64)
+    q = np.zeros(MAX_BLOBS)
+    count = 0
+    good = np.zeros(n_reg, np.int64)
+    if k < 3:
+        return 0, centre, area, box, clipped, owner, q
+    if k + 4 > 64:  # a window row must fit one uint64
+        return -1, centre, area, box, clipped, owner, q
+    rows = np.zeros((6, k + 4), np.uint64)
+    seeds = np.zeros((_MAX_SEEDS, 3), np.int64)  # x, y, region
+    for p in range(strides.shape[0]):
+        s = strides[p]
+        first = p == 0
+        step_l = s if first else 2 * s
+        n_seeds = 0
+        for i in range(n_reg):
+            x0, y0, x1, y1 = rects[i, 0], rects[i, 1], rects[i, 2], rects[i, 3]
+            if x1 <= x0 or y1 <= y0 or good[i] >= need[i]:
+                continue
+            for o in range(1 if first else 3):
+                if first:
+                    offx, offy = 0, 0
+                elif o == 0:
+                    offx, offy = s, 0
+                elif o == 1:
+                    offx, offy = 0, s
+                else:
+                    offx, offy = s, s
+                sx = x0 + (offx - x0) % step_l
+                sy = y0 + (offy - y0) % step_l
+                if sx >= x1 or sy >= y1:
+                    continue
+                gw = (x1 - sx + step_l - 1) // step_l
+                gh = (y1 - sy + step_l - 1) // step_l
+                grid = np.zeros((gh, gw), np.int64)  # 0 fails, -1 passes, >0 its cluster
+                gstack = np.empty((gh * gw, 2), np.int64)
+                for gy in range(gh):
+                    iy = sy + gy * step_l
+                    for gx in range(gw):
+                        ix = sx + gx * step_l
+                        if _passes(
+                            np.int64(image[iy, ix, 0]),
+                            np.int64(image[iy, ix, 1]),
+                            np.int64(image[iy, ix, 2]),
+                            cb,
+                        ):
+                            grid[gy, gx] = -1
+                lab = 0
+                for gy in range(gh):
+                    for gx in range(gw):
+                        if grid[gy, gx] != -1:
+                            continue
+                        lab += 1
+                        grid[gy, gx] = lab
+                        gstack[0, 0], gstack[0, 1] = gy, gx
+                        top = 1
+                        cnt = 0
+                        ax = ay = 0.0
+                        bx0, by0, bx1, by1 = gw, gh, -1, -1
+                        while top:
+                            top -= 1
+                            y, x = gstack[top, 0], gstack[top, 1]
+                            cnt += 1
+                            ax += x
+                            ay += y
+                            bx0, bx1 = min(bx0, x), max(bx1, x)
+                            by0, by1 = min(by0, y), max(by1, y)
+                            for yy in range(max(y - 1, 0), min(y + 2, gh)):
+                                for xx in range(max(x - 1, 0), min(x + 2, gw)):
+                                    if grid[yy, xx] == -1:
+                                        grid[yy, xx] = lab
+                                        gstack[top, 0] = yy
+                                        gstack[top, 1] = xx
+                                        top += 1
+                        # the seed: the sample at the cluster's middle, or (a ring, a
+                        # crescent) the cluster's sample nearest it
+                        mx, my = ax / cnt, ay / cnt
+                        cx, cy = int(np.rint(mx)), int(np.rint(my))
+                        if not (0 <= cx < gw and 0 <= cy < gh and grid[cy, cx] == lab):
+                            best = 1e18
+                            for yy in range(by0, by1 + 1):
+                                for xx in range(bx0, bx1 + 1):
+                                    if grid[yy, xx] == lab:
+                                        d = (yy - my) ** 2 + (xx - mx) ** 2
+                                        if d < best:
+                                            best, cx, cy = d, xx, yy
+                        if n_seeds == _MAX_SEEDS:
+                            return -1, centre, area, box, clipped, owner, q
+                        seeds[n_seeds, 0] = sx + cx * step_l
+                        seeds[n_seeds, 1] = sy + cy * step_l
+                        seeds[n_seeds, 2] = i
+                        n_seeds += 1
+        before = count
+        for j in range(n_seeds):
+            px, py, i = seeds[j, 0], seeds[j, 1], seeds[j, 2]
+            # never seed inside what is found (a brow's bead: not in its columns either)
+            skip = False
+            for b in range(before):
+                if owner[b] == i and box[b, 0] <= px < box[b, 2] and (brow[i] or box[b, 1] <= py < box[b, 3]):
+                    skip = True
+                    break
+            if skip:
+                continue
+            ok, bx0, by0, bx1, by1, n, smx, smy, clip = _grow_one(
+                image, gb, px // step, py // step, k, ws, hs, step, rows
+            )
+            if not ok:
+                continue
+            bx0, by0, bx1, by1 = bx0 * step, by0 * step, bx1 * step, by1 * step
+            # the same bead grown from another seed of this pass, or found by a coarser one
+            again = False
+            for b in range(before, count):
+                if box[b, 0] == bx0 and box[b, 1] == by0:
+                    again = True
+                    break
+            if again:
+                continue
+            cxf, cyf = smx / n * step, smy / n * step
+            for b in range(before):
+                if box[b, 0] <= cxf < box[b, 2] and box[b, 1] <= cyf < box[b, 3]:
+                    again = True
+                    break
+            if again:
+                continue
+            if count >= MAX_BLOBS:
+                return -1, centre, area, box, clipped, owner, q
+            a = n * float(step * step)
+            bw, bh = bx1 - bx0, by1 - by0
+            # quality: the area near the region's, round, filling a disc's share of its box
+            lr = np.log(max(a, 0.5) / max(areas[i], 1.0))
+            qq = np.exp(lr * lr * (-0.5 / 0.49)) if a >= 1.0 else 0.0
+            if a > 4:
+                r = min(bw, bh) / max(max(bw, bh), 1)
+                qq *= min(max((r - 0.3) * (1 / 0.35), 0.0), 1.0)
+            qq *= min(max((a / max(bw * bh, 1) - 0.4) * 4.0, 0.0), 1.0)
+            if clip:
+                qq *= 0.5
+            d2 = 1e300
+            for sl in range(expected.shape[1]):
+                dx = cxf - expected[i, sl, 0]
+                dy = cyf - expected[i, sl, 1]
+                d2 = min(d2, dx * dx + dy * dy)
+            qq *= np.exp(-0.5 * d2 / (sigmas[i] * sigmas[i]))
+            centre[count, 0], centre[count, 1] = cxf, cyf
+            area[count] = a
+            box[count, 0], box[count, 1], box[count, 2], box[count, 3] = bx0, by0, bx1, by1
+            clipped[count] = clip
+            owner[count] = i
+            q[count] = qq
+            count += 1
+        for b in range(before, count):
+            if q[b] >= min_quality:
+                good[owner[b]] += 1
+    return count, centre, area, box, clipped, owner, q
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _replicate_edge(a, e):
+    """Fill the outer ``e`` rows and columns of ``a`` with its inner edge's values."""
+    hh, ww = a.shape
+    for y in range(e, hh - e):
+        for x in range(e):
+            a[y, x] = a[y, e]
+            a[y, ww - 1 - x] = a[y, ww - 1 - e]
+    for y in range(e):
+        for x in range(ww):
+            a[y, x] = a[e, x]
+            a[hh - 1 - y, x] = a[hh - 1 - e, x]
+
+
+@njit(cache=True, nogil=True)
+def refine(image, centres, radii, axis, min_strength):
+    """Sub-pixel bead centres from the bead's own colour: see
+    :func:`segmentation.refine_centres` (this is its ``step`` 1 case).
+
+    Parameters
+    ----------
+    image : ndarray, shape (h, w, 3), uint8 BGR (a strided view is fine)
+    centres : ndarray, shape (n, 2), float64, ``(x, y)``
+    radii : ndarray, shape (n,), float32
+    axis : ndarray, shape (3,), float32
+    min_strength : int
+
+    Returns
+    -------
+    ndarray, shape (n, 2)
+    """
+    n = centres.shape[0]
+    out = centres.copy()
+    h, w = image.shape[0], image.shape[1]
+    if n == 0:
+        return out
+    R = int(np.ceil(float(radii.max()) + 2.5))
+    K = 2 * R + 1
+    if K + 1 >= min(h, w):
+        return out
+    a0, a1, a2 = np.float32(0.5) * axis[0], np.float32(0.5) * axis[1], np.float32(0.5) * axis[2]
+    # the window's projection with a replicated edge of 1, its 3x3 mean with one of 2
+    # (what OpenCV's filters with replicated borders read), and the filters' rows
+    cp = np.zeros((K + 2, K + 2), np.int32)
+    bp = np.zeros((K + 4, K + 4), np.int32)
+    hm = np.zeros((K + 4, K), np.int32)
+    hs = np.zeros((K + 4, K), np.int32)
+    top = np.zeros((K, K), np.int32)
+    low = np.zeros((K, K), np.int32)
+    col = np.zeros(K, np.int64)
+    row = np.zeros(K, np.int64)
+    for i in range(n):
+        ox = int(np.rint(centres[i, 0])) - R
+        oy = int(np.rint(centres[i, 1])) - R
+        if ox < 0 or oy < 0 or ox + K > w or oy + K > h:
+            continue  # at the border: the first estimate stands
+        # the projection on the axis, halved and offset to fit a byte
+        peak = 0
+        for y in range(K):
+            for x in range(K):
+                v = (
+                    a0 * np.float32(image[oy + y, ox + x, 0])
+                    + a1 * np.float32(image[oy + y, ox + x, 1])
+                    + a2 * np.float32(image[oy + y, ox + x, 2])
+                    + np.float32(128.0)
+                )
+                q = min(max(int(np.rint(v)), 0), 255)
+                cp[y + 1, x + 1] = q
+                peak = max(peak, q)
+        _replicate_edge(cp, 1)
+        # top: the 3x3 maximum; the 3x3 mean, rounded (sums of 9 never end in a half)
+        for y in range(K + 2):
+            for x in range(K):
+                hm[y, x] = max(cp[y, x], cp[y, x + 1], cp[y, x + 2])
+                hs[y, x] = cp[y, x] + cp[y, x + 1] + cp[y, x + 2]
+        lowest = 255
+        for y in range(K):
+            for x in range(K):
+                top[y, x] = max(hm[y, x], hm[y + 1, x], hm[y + 2, x])
+                b9 = (2 * (hs[y, x] + hs[y + 1, x] + hs[y + 2, x]) + 9) // 18
+                bp[y + 2, x + 2] = b9
+                lowest = min(lowest, b9)
+        if 2 * (peak - lowest) < min_strength:
+            continue
+        # low: the 5x5 minimum of the mean
+        _replicate_edge(bp, 2)
+        for y in range(K + 4):
+            for x in range(K):
+                hm[y, x] = min(bp[y, x], bp[y, x + 1], bp[y, x + 2], bp[y, x + 3], bp[y, x + 4])
+        for y in range(K):
+            for x in range(K):
+                low[y, x] = min(hm[y, x], hm[y + 1, x], hm[y + 2, x], hm[y + 3, x], hm[y + 4, x])
+        c = cp[1 : K + 1, 1 : K + 1]
+        rad = radii[i]
+        inner = max(rad - np.float32(1.25), np.float32(0.0))
+        inner *= inner
+        outer = rad + np.float32(2.0)
+        outer *= outer
+        ddx = np.float32(ox + R - centres[i, 0])
+        ddy = np.float32(oy + R - centres[i, 1])
+        col[:] = 0  # weight sums (integers, so exact) of each column and row
+        row[:] = 0
+        for y in range(K):
+            dy = np.float32(y - R) + ddy
+            for x in range(K):
+                dx = np.float32(x - R) + ddx
+                d2 = dy * dy + dx * dx
+                if d2 <= inner:
+                    wgt = 200
+                elif d2 <= outer:
+                    lo = low[y, x]
+                    # over half the bead's contrast against this pixel's surroundings at least
+                    den = max(max(top[y, x] - lo, (peak - lo) >> 1), 1)
+                    sh = int(np.rint(max(c[y, x] - lo, 0) * (200.0 / 0.7) / den))
+                    wgt = min(max(min(sh, 255) - 43, 0), 200)
+                else:
+                    continue
+                col[x] += wgt
+                row[y] += wgt
+        s = col.sum()
+        if s <= 200:
+            continue
+        sx = 0.0
+        sy = 0.0
+        for j in range(K):
+            sx += col[j] * float(np.float32(j - R) + ddx)
+            sy += row[j] * float(np.float32(j - R) + ddy)
+        out[i, 0] = centres[i, 0] + min(max(sx / s, -1.5), 1.5)
+        out[i, 1] = centres[i, 1] + min(max(sy / s, -1.5), 1.5)
+    return out
+
+
+def warm() -> None:
+    """Compile (or load from the cache) every kernel now, on a tiny frame, so the first
+    tracked frame does not wait for it."""
+    if not AVAILABLE:
+        return
+    img = np.zeros((32, 32, 3), np.uint8)
+    img[10:15, 10:15] = (0, 0, 255)
+    cb = np.array([0, 50, 50, 10, 255, 255, 0], np.int64)
+    rects = np.array([[0, 0, 32, 32]], np.int64)
+    search(
+        img,
+        rects,
+        np.ones(1, np.int64),
+        np.array([2, 1], np.int64),
+        cb,
+        cb,
+        9,
+        1,
+        np.zeros(1, np.bool_),
+        np.full(1, 25.0),
+        np.full((1, 1, 2), 12.0),
+        np.full(1, 5.0),
+        0.25,
+    )
+    refine(img, np.array([[12.0, 12.0]]), np.full(1, 2.5, np.float32), np.ones(3, np.float32), 12)
+    colour_mask(img, cb)
+
+
+# -- the steady frame ------------------------------------------------------------------
+# What MarkerTracker.track does with a frame in which nothing unusual happens (every
+# reference bead found near where the head's motion puts it, no marker lost last frame,
+# no marker out of the face's layout), in one compiled call. Anything unusual is left to
+# the general code: the kernel says so before it has changed anything.
+
+STEADY, UNUSUAL = 0, 1
+_MAX_FEATURE_CANDIDATES = 8  # more: the general assignment solves it
+
+
+@njit(cache=True, nogil=True)
+def _apply(H, p, shift_x, shift_y):
+    """Points (n, 2) through homography H (3, 3), plus a shift."""
+    n = p.shape[0]
+    out = np.empty((n, 2))
+    for i in range(n):
+        x, y = p[i, 0], p[i, 1]
+        hx = x * H[0, 0] + y * H[0, 1] + H[0, 2]
+        hy = x * H[1, 0] + y * H[1, 1] + H[1, 2]
+        hw = x * H[2, 0] + y * H[2, 1] + H[2, 2]
+        out[i, 0] = hx / hw + shift_x
+        out[i, 1] = hy / hw + shift_y
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _quad_ok(q, r):
+    """:func:`rectification.check_quad`: a convex quad (4, 2) wound like ``r``, of a
+    sane area, without collapsed sides."""
+    for i in range(4):
+        if not (np.isfinite(q[i, 0]) and np.isfinite(q[i, 1])):
+            return False
+    ref_area = 0.0
+    area = 0.0
+    for i in range(4):
+        j = (i + 1) % 4
+        ref_area += r[i, 0] * r[j, 1] - r[i, 1] * r[j, 0]
+        area += q[i, 0] * q[j, 1] - q[i, 1] * q[j, 0]
+    ref_area *= 0.5
+    area *= 0.5
+    sign = 1.0 if ref_area > 0 else -1.0
+    if area * sign <= 0:
+        return False
+    smin, smax = np.inf, 0.0
+    for i in range(4):
+        j, k = (i + 1) % 4, (i + 2) % 4
+        ex, ey = q[j, 0] - q[i, 0], q[j, 1] - q[i, 1]
+        fx, fy = q[k, 0] - q[j, 0], q[k, 1] - q[j, 1]
+        if (ex * fy - ey * fx) * sign <= 0:
+            return False
+        s = ex * ex + ey * ey
+        smin, smax = min(smin, s), max(smax, s)
+    ratio = abs(area) / abs(ref_area)
+    return 0.1 <= ratio <= 10.0 and smin >= 0.0064 * smax
+
+
+@njit(cache=True, nogil=True)
+def _homography(src, dst):
+    """The homography (3, 3) taking 4 points ``src`` (4, 2) onto ``dst`` (4, 2), from
+    their float32 roundings (as cv2.getPerspectiveTransform takes them): the 8x8 linear
+    system with h22 = 1, by elimination with partial pivoting. NaN when singular."""
+    A = np.zeros((8, 9))
+    for i in range(4):
+        x, y = float(np.float32(src[i, 0])), float(np.float32(src[i, 1]))
+        u, v = float(np.float32(dst[i, 0])), float(np.float32(dst[i, 1]))
+        A[i, 0], A[i, 1], A[i, 2] = x, y, 1.0
+        A[i, 6], A[i, 7], A[i, 8] = -x * u, -y * u, u
+        A[i + 4, 3], A[i + 4, 4], A[i + 4, 5] = x, y, 1.0
+        A[i + 4, 6], A[i + 4, 7], A[i + 4, 8] = -x * v, -y * v, v
+    for c in range(8):
+        p = c
+        for r in range(c + 1, 8):
+            if abs(A[r, c]) > abs(A[p, c]):
+                p = r
+        if abs(A[p, c]) < 1e-300:
+            return np.full((3, 3), np.nan)
+        if p != c:
+            for j in range(9):
+                A[c, j], A[p, j] = A[p, j], A[c, j]
+        for r in range(c + 1, 8):
+            f = A[r, c] / A[c, c]
+            if f != 0.0:
+                for j in range(c, 9):
+                    A[r, j] -= f * A[c, j]
+    h = np.zeros(9)
+    h[8] = 1.0
+    for c in range(7, -1, -1):
+        s = A[c, 8]
+        for j in range(c + 1, 8):
+            s -= A[c, j] * h[j]
+        h[c] = s / A[c, c]
+    return h.reshape(3, 3)
+
+
+@njit(cache=True, nogil=True)
+def _invert3(H):
+    """Inverse of a 3x3 matrix by its adjugate (NaN when singular)."""
+    a, b, c = H[0, 0], H[0, 1], H[0, 2]
+    d, e, f = H[1, 0], H[1, 1], H[1, 2]
+    g, h, i = H[2, 0], H[2, 1], H[2, 2]
+    co0, co1, co2 = e * i - f * h, f * g - d * i, d * h - e * g
+    det = a * co0 + b * co1 + c * co2
+    out = np.empty((3, 3))
+    if det == 0.0:
+        out[:, :] = np.nan
+        return out
+    r = 1.0 / det
+    out[0, 0], out[0, 1], out[0, 2] = co0 * r, (c * h - b * i) * r, (b * f - c * e) * r
+    out[1, 0], out[1, 1], out[1, 2] = co1 * r, (a * i - c * g) * r, (c * d - a * f) * r
+    out[2, 0], out[2, 1], out[2, 2] = co2 * r, (b * g - a * h) * r, (a * e - b * d) * r
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _separate(rects, n_fixed):
+    """:func:`search_regions.separate` in place on rects (n, 4); the first ``n_fixed``
+    are not cut."""
+    n = rects.shape[0]
+    for i in range(n):
+        for j in range(i + 1, n):
+            ox = min(rects[i, 2], rects[j, 2]) - max(rects[i, 0], rects[j, 0])
+            oy = min(rects[i, 3], rects[j, 3]) - max(rects[i, 1], rects[j, 1])
+            if ox <= 0 or oy <= 0:
+                continue
+            lo = 0 if ox <= oy else 1
+            hi = lo + 2
+            if rects[i, lo] + rects[i, hi] <= rects[j, lo] + rects[j, hi]:
+                fi, si = i, j
+            else:
+                fi, si = j, i
+            cut = (max(rects[i, lo], rects[j, lo]) + min(rects[i, hi], rects[j, hi])) // 2
+            ffix, sfix = fi < n_fixed, si < n_fixed
+            if ffix and sfix:
+                continue
+            if ffix:
+                rects[si, lo] = rects[fi, hi]
+            elif sfix:
+                rects[fi, hi] = rects[si, lo]
+            else:
+                rects[fi, hi] = cut
+                rects[si, lo] = cut
+
+
+@njit(cache=True, nogil=True)
+def _plan(
+    H, shift_x, shift_y, ref_at, speed, last_rect, prev_rect, has_prev, last_pred, prev_pred, geo, w, h
+):
+    """:meth:`MarkerTracker._plan` at slack 1 with no marker lost last frame: the 7
+    search rectangles (7, 4), the expected positions (7, 4, 2), the distance tolerances
+    (7,) and where each marker is heading in rectified coordinates (14, 2)."""
+    half, order, starts, ref_margin, feat_margin, slot_f, slot_k, ref, expr, expr_starts = geo
+    ahead = last_rect.copy()
+    if has_prev:
+        for m in range(14):
+            if not (last_pred[m] or prev_pred[m]):
+                ahead[m, 0] = last_rect[m, 0] + (last_rect[m, 0] - prev_rect[m, 0])
+                ahead[m, 1] = last_rect[m, 1] + (last_rect[m, 1] - prev_rect[m, 1])
+    pts = np.empty((28, 2))
+    pts[:14] = last_rect
+    pts[14:] = ahead
+    both = _apply(H, pts, shift_x, shift_y)
+    for k in range(4):
+        both[ref[k]] = ref_at[k]
+        both[14 + ref[k]] = ref_at[k]
+    margin = np.empty(7)
+    for k in range(4):
+        margin[k] = ref_margin[k] + speed[k]
+    for f in range(3):
+        margin[4 + f] = feat_margin[f]
+    rects = np.empty((7, 4), np.int64)
+    for f in range(7):
+        end = starts[f + 1] if f < 6 else order.shape[0]
+        lx = ly = np.inf
+        hx = hy = -np.inf
+        for r in range(starts[f], end):
+            p = order[r]
+            lx = min(lx, both[p, 0] - half[p])
+            ly = min(ly, both[p, 1] - half[p])
+            hx = max(hx, both[p, 0] + half[p])
+            hy = max(hy, both[p, 1] + half[p])
+        rects[f, 0] = max(0, int(np.floor(lx - margin[f])))
+        rects[f, 1] = max(0, int(np.floor(ly - margin[f])))
+        rects[f, 2] = min(w, int(np.ceil(hx + margin[f])) + 1)
+        rects[f, 3] = min(h, int(np.ceil(hy + margin[f])) + 1)
+    expected = np.full((7, 4, 2), 1e9)
+    move = np.empty(14)
+    for m in range(14):
+        expected[slot_f[m], slot_k[m]] = both[14 + m]
+        move[m] = max(abs(both[14 + m, 0] - both[m, 0]), abs(both[14 + m, 1] - both[m, 1]))
+    sigmas = np.empty(7)
+    for k in range(4):
+        sigmas[k] = margin[k]
+    for f in range(3):
+        end = expr_starts[f + 1] if f < 2 else expr.shape[0]
+        mv = -np.inf
+        for e in range(expr_starts[f], end):
+            mv = max(mv, move[expr[e]])
+        sigmas[4 + f] = 2 * (feat_margin[f] + mv)
+    return rects, expected, sigmas, ahead
+
+
+@njit(cache=True, nogil=True)
+def _assign(cost, ok, rows, cols):
+    """The best assignment of markers ``rows`` to candidates ``cols``: the most allowed
+    pairs (``ok``), then the least total cost; by trying every one (a feature has at
+    most 4 markers and here at most 8 candidates). Returns the candidate of each row
+    (-1: none)."""
+    m, c = rows.shape[0], cols.shape[0]
+    best = np.full(m, -1, np.int64)
+    cur = np.full(m, -1, np.int64)
+    used = np.zeros(c, np.bool_)
+    best_n, best_cost = -1, np.inf
+    # depth-first over rows; choice index c means "none"
+    choice = np.full(m, -1, np.int64)
+    d = 0
+    n_now, cost_now = 0, 0.0
+    while d >= 0:
+        if d == m:
+            if n_now > best_n or (n_now == best_n and cost_now < best_cost):
+                best_n, best_cost = n_now, cost_now
+                best[:] = cur
+            d -= 1
+            continue
+        # undo this row's previous choice
+        if cur[d] >= 0:
+            used[cur[d]] = False
+            n_now -= 1
+            cost_now -= cost[rows[d], cols[cur[d]]]
+            cur[d] = -1
+        choice[d] += 1
+        while choice[d] < c and (used[choice[d]] or not ok[rows[d], cols[choice[d]]]):
+            choice[d] += 1
+        if choice[d] > c:
+            choice[d] = -1
+            d -= 1
+            continue
+        if choice[d] < c:
+            cur[d] = choice[d]
+            used[choice[d]] = True
+            n_now += 1
+            cost_now += cost[rows[d], cols[choice[d]]]
+        d += 1
+        if d < m:
+            choice[d] = -1
+    return best
+
+
+@njit(cache=True, nogil=True)
+def track_steady(image, state, geo, look, label, layout, refine_by):
+    """One frame of :meth:`MarkerTracker.track` when nothing unusual happens in it.
+
+    Parameters
+    ----------
+    image : ndarray, shape (h, w, 3), uint8 BGR
+    state : tuple
+        ``(last (14, 2), prev_ref (4, 2), last_rect (14, 2), prev_rect (14, 2),
+        has_prev_rect, last_pred (14,), prev_pred (14,), last_Hinv (3, 3))``.
+    geo : tuple
+        The search plan's constants (:meth:`MarkerTracker._steady_constants`).
+    look : tuple
+        The search's: strides, seed and growing bounds, window, step, need, areas,
+        brow, min_quality.
+    label : tuple
+        ``(neutral (14, 2), ref_jump, replan_dev, expr_feat (10,), other_feat (10, 10),
+        quad (4,))``.
+    layout : tuple
+        ``(far (10, 2), neutral_expr (10, 2), pa, pb, px, order_min)``.
+    refine_by : tuple
+        ``(use, radii (14,) float32, axis (3,) float32, min_strength)``.
+
+    Returns
+    -------
+    status : int
+        :data:`STEADY`, or :data:`UNUSUAL` (nothing was decided: track it the general way).
+    markers (14, 2), predicted (14,), rectified (14, 2), H (3, 3), Hinv (3, 3),
+    rects (7, 4) the regions of the result, searched (m, 4) every rectangle searched.
+    """
+    last, prev_ref, last_rect, prev_rect, has_prev, last_pred, prev_pred, last_Hinv = state
+    ref, expr = geo[7], geo[8]
+    strides, cb, gb, window, step, need, areas, brow, min_quality = look
+    neutral, ref_jump, replan_dev, expr_feat, other_feat, quad = label
+    far, neutral_expr, pa, pb, px, order_min = layout
+    use_axis, radii, axis, min_strength = refine_by
+    h, w = image.shape[0], image.shape[1]
+    markers = np.full((14, 2), np.nan)
+    predicted = np.zeros(14, np.bool_)
+    nothing = np.zeros((0, 4), np.int64)
+    eye = np.eye(3)
+    # 1. head motion predicted from the reference markers' own motion
+    pred_ref = np.empty((4, 2))
+    speed = np.empty(4)
+    sx = sy = 0.0
+    for k in range(4):
+        vx = last[ref[k], 0] - prev_ref[k, 0]
+        vy = last[ref[k], 1] - prev_ref[k, 1]
+        pred_ref[k, 0] = last[ref[k], 0] + vx
+        pred_ref[k, 1] = last[ref[k], 1] + vy
+        speed[k] = np.sqrt(vx * vx + vy * vy)
+        sx += vx
+        sy += vy
+    sx /= 4
+    sy /= 4
+    rects, expected, sigmas, ahead = _plan(
+        last_Hinv, sx, sy, pred_ref, speed, last_rect, prev_rect, has_prev, last_pred, prev_pred, geo, w, h
+    )
+    _separate(rects, 0)
+    searched = rects.copy()
+    # 2. one search; the reference markers are decided first
+    n, centre, area, box, clipped, owner, q = search(
+        image, rects, need, strides, cb, gb, window, step, brow, areas, expected, sigmas, min_quality
+    )
+    if n < 0:
+        return UNUSUAL, markers, predicted, markers, eye, eye, nothing, nothing
+    ref_box = np.empty((4, 4), np.int64)
+    dev = 0.0
+    for k in range(4):
+        j, best = -1, -1.0
+        for b in range(n):
+            if owner[b] == k and q[b] >= min_quality and q[b] > best:
+                j, best = b, q[b]
+        if j < 0:  # a lost reference bead
+            return UNUSUAL, markers, predicted, markers, eye, eye, nothing, nothing
+        markers[ref[k], 0], markers[ref[k], 1] = centre[j, 0], centre[j, 1]
+        ref_box[k] = box[j]
+        dev = max(dev, abs(centre[j, 0] - (last[ref[k], 0] + sx)), abs(centre[j, 1] - (last[ref[k], 1] + sy)))
+    if dev > ref_jump:  # off the predicted motion: the layout check decides
+        return UNUSUAL, markers, predicted, markers, eye, eye, nothing, nothing
+    qs = np.empty((4, 2))
+    qn = np.empty((4, 2))
+    for k in range(4):
+        qs[k] = markers[quad[k]]
+        qn[k] = neutral[quad[k]]
+    if not _quad_ok(qs, qn):
+        return UNUSUAL, markers, predicted, markers, eye, eye, nothing, nothing
+    H = _homography(qs, qn)
+    if not np.isfinite(H.sum()):
+        return UNUSUAL, markers, predicted, markers, eye, eye, nothing, nothing
+    Hinv = _invert3(H)
+    keep_n = n
+    if dev > replan_dev:
+        # the head did not move as predicted: search the features again where the measured
+        # head motion puts them (the reference beads' own boxes are off limits now)
+        measured = np.empty((4, 2))
+        for k in range(4):
+            measured[k] = markers[ref[k]]
+        rx, ex, sgx, ahead = _plan(
+            Hinv, 0.0, 0.0, measured, speed, last_rect, prev_rect, has_prev, last_pred, prev_pred, geo, w, h
+        )
+        for k in range(4):
+            rx[k] = ref_box[k]
+        _separate(rx, 4)
+        for f in range(4, 7):
+            sigmas[f] = sgx[f]
+        n2, c2, a2, b2, cl2, o2, q2 = search(
+            image,
+            rx[4:].copy(),
+            need[4:],
+            strides,
+            cb,
+            gb,
+            window,
+            step,
+            brow[4:],
+            areas[4:],
+            ex[4:].copy(),
+            sigmas[4:].copy(),
+            min_quality,
+        )
+        if n2 < 0:
+            return UNUSUAL, markers, predicted, markers, eye, eye, nothing, nothing
+        all_s = np.empty((10, 4), np.int64)
+        all_s[:7] = searched
+        all_s[7:] = rx[4:]
+        searched = all_s
+        rects = rx
+        # the reference regions' beads, then the new search's
+        keep_n = 0
+        for b in range(n):
+            if owner[b] < 4:
+                centre[keep_n], owner[keep_n], q[keep_n] = centre[b], owner[b], q[b]
+                keep_n += 1
+        if keep_n + n2 > centre.shape[0]:
+            return UNUSUAL, markers, predicted, markers, eye, eye, nothing, nothing
+        for b in range(n2):
+            centre[keep_n], owner[keep_n], q[keep_n] = c2[b], o2[b] + 4, q2[b]
+            keep_n += 1
+    # 3. label the features' candidates against where their markers should be now
+    cand_idx = np.empty(keep_n, np.int64)
+    nc = 0
+    for b in range(keep_n):
+        if owner[b] >= 4 and q[b] >= min_quality:
+            cand_idx[nc] = b
+            nc += 1
+    if nc:
+        ae = np.empty((10, 2))
+        for e in range(10):
+            ae[e] = ahead[expr[e]]
+        at = _apply(Hinv, ae, 0.0, 0.0)
+        dist = np.empty((10, nc))
+        cost = np.empty((10, nc))
+        ok = np.zeros((10, nc), np.bool_)
+        for e in range(10):
+            sig = sigmas[expr_feat[e]] / 2
+            nearest = np.inf
+            for e2 in range(10):
+                if e2 != e and not other_feat[e, e2]:
+                    dx, dy = at[e, 0] - at[e2, 0], at[e, 1] - at[e2, 1]
+                    nearest = min(nearest, np.sqrt(dx * dx + dy * dy))
+            gate = min(3 * sig, 0.5 * nearest)
+            for c in range(nc):
+                b = cand_idx[c]
+                dx, dy = at[e, 0] - centre[b, 0], at[e, 1] - centre[b, 1]
+                dist[e, c] = np.sqrt(dx * dx + dy * dy)
+                cost[e, c] = dist[e, c] / sig - np.log(q[b])
+                # never a neighbour's bead: nearer its marker than half the way to the next
+                ok[e, c] = owner[b] == expr_feat[e] and dist[e, c] <= gate
+        e0 = 0
+        for f in range(4, 7):
+            e1 = e0
+            while e1 < 10 and expr_feat[e1] == f:
+                e1 += 1
+            cols = np.empty(nc, np.int64)
+            ncf = 0
+            for c in range(nc):
+                if owner[cand_idx[c]] == f:
+                    cols[ncf] = c
+                    ncf += 1
+            if ncf > _MAX_FEATURE_CANDIDATES:
+                return UNUSUAL, markers, predicted, markers, eye, eye, nothing, nothing
+            rows = np.arange(e0, e1)
+            pick = _assign(cost, ok, rows, cols[:ncf])
+            for r in range(e1 - e0):
+                if pick[r] >= 0:
+                    b = cand_idx[cols[pick[r]]]
+                    markers[expr[e0 + r], 0] = centre[b, 0]
+                    markers[expr[e0 + r], 1] = centre[b, 1]
+            e0 = e1
+    if use_axis:
+        # sub-pixel centres from the beads' own colour, then the head motion again
+        nm = 0
+        idx = np.empty(14, np.int64)
+        for m in range(14):
+            if not np.isnan(markers[m, 0]):
+                idx[nm] = m
+                nm += 1
+        cm = np.empty((nm, 2))
+        rm = np.empty(nm, np.float32)
+        for j in range(nm):
+            cm[j] = markers[idx[j]]
+            rm[j] = radii[idx[j]]
+        if step > 1:
+            sub = image[::step, ::step]
+            got = refine(sub, cm / step, rm / np.float32(step), axis, min_strength) * step
+        else:
+            got = refine(image, cm, rm, axis, min_strength)
+        for j in range(nm):
+            markers[idx[j]] = got[j]
+        for k in range(4):
+            qs[k] = markers[quad[k]]
+        H2 = _homography(qs, qn)
+        if np.isfinite(H2.sum()):
+            H = H2
+            Hinv = _invert3(H)
+    rectified = _apply(H, markers, 0.0, 0.0)
+    # a marker out of the face's layout: the general code decides what is lost
+    for e in range(10):
+        m = expr[e]
+        if (
+            abs(rectified[m, 0] - neutral_expr[e, 0]) > far[e, 0]
+            or abs(rectified[m, 1] - neutral_expr[e, 1]) > far[e, 1]
+        ):
+            return UNUSUAL, markers, predicted, markers, eye, eye, nothing, nothing
+    for i in range(pa.shape[0]):
+        a, b, ax = pa[i], pb[i], px[i]
+        ma, mb = not np.isnan(rectified[a, 0]), not np.isnan(rectified[b, 0])
+        if not (ma or mb):
+            continue
+        va = rectified[a, ax] if ma else neutral[a, ax]
+        vb = rectified[b, ax] if mb else neutral[b, ax]
+        if vb - va < order_min[i]:
+            return UNUSUAL, markers, predicted, markers, eye, eye, nothing, nothing
+    # a lost expression marker keeps its last rectified position, moved by the head motion
+    for m in range(14):
+        if np.isnan(markers[m, 0]):
+            p = _apply(Hinv, last_rect[m : m + 1], 0.0, 0.0)
+            markers[m] = p[0]
+            predicted[m] = True
+            rectified[m] = last_rect[m]
+    for k in range(4):
+        rectified[ref[k]] = neutral[ref[k]]
+    return STEADY, markers, predicted, rectified, H, Hinv, rects, searched
