@@ -59,6 +59,11 @@ if (-not (Test-Path $Stamp) -or ((Get-Content $Stamp -Raw).Trim() -ne $Want)) {
         Say "check the network or the package index (pip config list), then run this again"
         exit 1
     }
+    # the tracker's compiled kernels, once, now rather than on the first tracked frame
+    & $VenvPython -c "from tracker_server.vision import kernels; kernels.warm()" *>> $Log
+    if ($LASTEXITCODE -ne 0) {
+        Say "could not compile the tracker's kernels now (see $Log); the tracker compiles them when it first runs"
+    }
     Set-Content -Path $Stamp -Value $Want
 }
 

@@ -159,7 +159,12 @@ def _track_all(scenario, steady: bool, centres="colour", n=80, jolt=False):
 
 @pytest.mark.parametrize(
     "scenario, centres, jolt",
-    [("calm", "colour", False), ("hard", "colour", False), ("turns", "threshold", False), ("calm", "colour", True)],
+    [
+        ("calm", "colour", False),
+        ("hard", "colour", False),
+        ("turns", "threshold", False),
+        ("calm", "colour", True),
+    ],
 )
 def test_steady_frames_are_tracked_as_the_general_code_tracks_them(scenario, centres, jolt):
     fast, taken, replans = _track_all(scenario, True, centres, jolt=jolt)

@@ -23,7 +23,7 @@ from protocol.layout import EXPRESSION, N_MARKERS, REFERENCE, DegenerateFace, Fa
 from tracker_server import TRACKER_NAME, __version__
 from tracker_server.capture.frames import CameraFrame, RegionDecoder
 from tracker_server.config import TrackerConfig
-from tracker_server.vision import colour_calibration, rectification
+from tracker_server.vision import colour_calibration, kernels, rectification
 from tracker_server.vision.calibration import Calibration, CalibrationFailed, calibrate
 from tracker_server.vision.head_model import Camera, HeadModel, fit_average
 from tracker_server.vision.head_pose import ModelPose, PoseSmoother
@@ -129,6 +129,7 @@ class Pipeline:
         self.smoother = self._new_smoother()
         self.regions = RegionDecoder()  # camera frames: decode around the search regions only
         population_model()  # learned once per process, here rather than on the first frame
+        kernels.warm()  # compiled or loaded once per process, here too
         # set by each calibration: the head model, the pose tracked with it, its refinement
         self.model: HeadModel | None = None
         self.pose: ModelPose | None = None

@@ -61,6 +61,14 @@ MAX_BLOBS = 256
 _MAX_SEEDS = 1024
 
 
+def frozen(image: np.ndarray) -> np.ndarray:
+    """A read-only view of ``image``: the kernels are compiled for read-only images (camera
+    and video frames often are), and a writable one would make numba compile them again."""
+    v = image.view()
+    v.flags.writeable = False
+    return v
+
+
 def pack_bounds(bounds) -> np.ndarray:
     """A :class:`segmentation.ColourBounds` as the kernels take it: int64 (7,) of
     low H, S, V, high H, S, V and 1 when the hue wraps."""
@@ -68,7 +76,7 @@ def pack_bounds(bounds) -> np.ndarray:
     return np.array([lo[0], lo[1], lo[2], hi[0], hi[1], hi[2], int(lo[0] > hi[0])], np.int64)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _passes(b, g, r, cb):
     """Does the BGR pixel pass the packed HSV bounds ``cb``? (OpenCV's arithmetic.)"""
     v = max(b, g, r)
@@ -92,7 +100,7 @@ def _passes(b, g, r, cb):
     return cb[0] <= h <= cb[3]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def colour_mask(image, cb):
     """uint8 mask (h, w) of a BGR image (h, w, 3): 255 where the pixel passes ``cb``."""
     h, w = image.shape[0], image.shape[1]
@@ -104,7 +112,7 @@ def colour_mask(image, cb):
     return out
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _popcount(x):
     """Set bits of a uint64 (the SWAR sum of bit counts)."""
     x = x - ((x >> np.uint64(1)) & np.uint64(0x5555555555555555))
@@ -113,7 +121,7 @@ def _popcount(x):
     return int((x * np.uint64(0x0101010101010101)) >> np.uint64(56))
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _smear_down(x):
     """Every bit below the highest set bit of a uint64 set too."""
     for sh in (1, 2, 4, 8, 16, 32):
@@ -121,7 +129,7 @@ def _smear_down(x):
     return x
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _run_fill(seed, through):
     """The bits of ``through`` in the runs (of consecutive set bits) that hold a bit of
     ``seed``: both ways along the row, by doubling shifts (six steps a way)."""
@@ -141,7 +149,7 @@ def _run_fill(seed, through):
     return up | g
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _flood_rows(seed_rows, through, out, k, eight):
     """Flood ``out`` (k,) uint64 rows from ``seed_rows`` through the set bits of
     ``through``: 4- or (``eight``) 8-connected, by sweeps down and up until stable."""
@@ -169,7 +177,7 @@ def _flood_rows(seed_rows, through, out, k, eight):
                 changed = True
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _grow_one(image, gb, gx, gy, k, ws, hs, step, rows):
     """Grow the bead around sample (gx, gy) of the ``step`` lattice in its k x k window
     (k + 4 <= 64: each row of the window is one uint64, bit x for column x).
@@ -243,7 +251,7 @@ def _grow_one(image, gb, gx, gy, k, ws, hs, step, rows):
     return True, ox + x0, oy + y0, ox + x1 + 1, oy + y1 + 1, n, ox * n + sumx, oy * n + sumy, clipped
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def search(image, rects, need, strides, cb, gb, window, step, brow, areas, expected, sigmas, min_quality):
     """Sampled search of several regions for beads; see :meth:`MarkerTracker._search`.
 
@@ -445,7 +453,7 @@ def search(image, rects, need, strides, cb, gb, window, step, brow, areas, expec
     return count, centre, area, box, clipped, owner, q
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _replicate_edge(a, e):
     """Fill the outer ``e`` rows and columns of ``a`` with its inner edge's values."""
     hh, ww = a.shape
@@ -459,7 +467,7 @@ def _replicate_edge(a, e):
             a[hh - 1 - y, x] = a[hh - 1 - e, x]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def refine(image, centres, radii, axis, min_strength):
     """Sub-pixel bead centres from the bead's own colour: see
     :func:`segmentation.refine_centres` (this is its ``step`` 1 case).
@@ -577,34 +585,6 @@ def refine(image, centres, radii, axis, min_strength):
     return out
 
 
-def warm() -> None:
-    """Compile (or load from the cache) every kernel now, on a tiny frame, so the first
-    tracked frame does not wait for it."""
-    if not AVAILABLE:
-        return
-    img = np.zeros((32, 32, 3), np.uint8)
-    img[10:15, 10:15] = (0, 0, 255)
-    cb = np.array([0, 50, 50, 10, 255, 255, 0], np.int64)
-    rects = np.array([[0, 0, 32, 32]], np.int64)
-    search(
-        img,
-        rects,
-        np.ones(1, np.int64),
-        np.array([2, 1], np.int64),
-        cb,
-        cb,
-        9,
-        1,
-        np.zeros(1, np.bool_),
-        np.full(1, 25.0),
-        np.full((1, 1, 2), 12.0),
-        np.full(1, 5.0),
-        0.25,
-    )
-    refine(img, np.array([[12.0, 12.0]]), np.full(1, 2.5, np.float32), np.ones(3, np.float32), 12)
-    colour_mask(img, cb)
-
-
 # -- the steady frame ------------------------------------------------------------------
 # What MarkerTracker.track does with a frame in which nothing unusual happens (every
 # reference bead found near where the head's motion puts it, no marker lost last frame,
@@ -615,7 +595,7 @@ STEADY, UNUSUAL = 0, 1
 _MAX_FEATURE_CANDIDATES = 8  # more: the general assignment solves it
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _apply(H, p, shift_x, shift_y):
     """Points (n, 2) through homography H (3, 3), plus a shift."""
     n = p.shape[0]
@@ -630,7 +610,7 @@ def _apply(H, p, shift_x, shift_y):
     return out
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _quad_ok(q, r):
     """:func:`rectification.check_quad`: a convex quad (4, 2) wound like ``r``, of a
     sane area, without collapsed sides."""
@@ -661,7 +641,7 @@ def _quad_ok(q, r):
     return 0.1 <= ratio <= 10.0 and smin >= 0.0064 * smax
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _homography(src, dst):
     """The homography (3, 3) taking 4 points ``src`` (4, 2) onto ``dst`` (4, 2), from
     their float32 roundings (as cv2.getPerspectiveTransform takes them): the 8x8 linear
@@ -699,7 +679,7 @@ def _homography(src, dst):
     return h.reshape(3, 3)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _invert3(H):
     """Inverse of a 3x3 matrix by its adjugate (NaN when singular)."""
     a, b, c = H[0, 0], H[0, 1], H[0, 2]
@@ -718,7 +698,7 @@ def _invert3(H):
     return out
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _separate(rects, n_fixed):
     """:func:`search_regions.separate` in place on rects (n, 4); the first ``n_fixed``
     are not cut."""
@@ -748,7 +728,7 @@ def _separate(rects, n_fixed):
                 rects[si, lo] = cut
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _plan(
     H, shift_x, shift_y, ref_at, speed, last_rect, prev_rect, has_prev, last_pred, prev_pred, geo, w, h
 ):
@@ -806,7 +786,7 @@ def _plan(
     return rects, expected, sigmas, ahead
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _assign(cost, ok, rows, cols):
     """The best assignment of markers ``rows`` to candidates ``cols``: the most allowed
     pairs (``ok``), then the least total cost; by trying every one (a feature has at
@@ -852,7 +832,7 @@ def _assign(cost, ok, rows, cols):
     return best
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def track_steady(image, state, geo, look, label, layout, refine_by):
     """One frame of :meth:`MarkerTracker.track` when nothing unusual happens in it.
 
@@ -1096,3 +1076,77 @@ def track_steady(image, state, geo, look, label, layout, refine_by):
     for k in range(4):
         rectified[ref[k]] = neutral[ref[k]]
     return STEADY, markers, predicted, rectified, H, Hinv, rects, searched
+
+
+_warm = False
+
+
+def warm() -> None:
+    """Compile (or load from the cache) every kernel now, on a tiny frame, so the first
+    tracked frame does not wait for it. Once per process."""
+    global _warm
+    if not AVAILABLE or _warm:
+        return
+    _warm = True
+    img = np.zeros((32, 32, 3), np.uint8)
+    img[10:15, 10:15] = (0, 0, 255)
+    img = frozen(img)
+    cb = np.array([0, 50, 50, 10, 255, 255, 0], np.int64)
+    rects = np.array([[0, 0, 32, 32]], np.int64)
+    search(
+        img,
+        rects,
+        np.ones(1, np.int64),
+        np.array([2, 1], np.int64),
+        cb,
+        cb,
+        9,
+        1,
+        np.zeros(1, np.bool_),
+        np.full(1, 25.0),
+        np.full((1, 1, 2), 12.0),
+        np.full(1, 5.0),
+        0.25,
+    )
+    refine(img, np.array([[12.0, 12.0]]), np.full(1, 2.5, np.float32), np.ones(3, np.float32), 12)
+    refine(img[::2, ::2], np.array([[6.0, 6.0]]), np.full(1, 1.5, np.float32), np.ones(3, np.float32), 12)
+    colour_mask(img, cb)
+    # the steady frame, with the argument types MarkerTracker passes (the values are a
+    # blank frame's: nothing is found)
+    i64, f64 = np.int64, np.float64
+    pts = np.zeros((14, 2))
+    state = (pts, np.zeros((4, 2)), pts, pts, True, np.zeros(14, np.bool_), np.zeros(14, np.bool_), np.eye(3))
+    geo = (
+        np.ones(28),
+        np.arange(28, dtype=i64),
+        np.arange(7, dtype=i64),
+        np.ones(4),
+        np.ones(3),
+        np.zeros(14, i64),
+        np.zeros(14, i64),
+        np.arange(4, dtype=i64),
+        np.arange(10, dtype=i64),
+        np.zeros(3, i64),
+    )
+    look = (
+        np.array([2, 1], i64),
+        cb,
+        cb,
+        9,
+        1,
+        np.ones(7, i64),
+        np.ones(7, f64),
+        np.zeros(7, np.bool_),
+        0.25,
+    )
+    label = (pts, 1.0, 1.0, np.zeros(10, i64), np.zeros((10, 10), np.bool_), np.arange(4, dtype=i64))
+    layout = (
+        np.ones((10, 2)),
+        np.zeros((10, 2)),
+        np.zeros(9, i64),
+        np.zeros(9, i64),
+        np.zeros(9, i64),
+        np.zeros(9),
+    )
+    refine_by = (True, np.ones(14, np.float32), np.ones(3, np.float32), 12)
+    track_steady(frozen(np.zeros((64, 64, 3), np.uint8)), state, geo, look, label, layout, refine_by)

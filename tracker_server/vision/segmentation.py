@@ -558,9 +558,9 @@ def refine_centres(image, centres, radii, axis, step: int = 1, compiled: bool | 
         )
         return out * step
     if compiled:
-        rad = np.broadcast_to(np.asarray(radii, np.float32), (len(centres),))
+        rad = np.array(np.broadcast_to(np.asarray(radii, np.float32), (len(centres),)))
         return kernels.refine(
-            image,
+            kernels.frozen(image),
             np.asarray(centres, np.float64).reshape(-1, 2),
             np.ascontiguousarray(rad),
             np.asarray(axis, np.float32),

@@ -321,7 +321,7 @@ class MarkerTracker:
         """:meth:`_search` in one compiled call (:func:`kernels.search`); None when the
         regions hold more candidates than it keeps (the array version has no limit)."""
         n, centre, area, box, clipped, owner, q = kernels.search(
-            image,
+            kernels.frozen(np.ascontiguousarray(image)),
             np.array(rects, np.int64).reshape(-1, 4),
             np.asarray(need, np.int64),
             self._strides,
@@ -599,7 +599,7 @@ class MarkerTracker:
             np.ascontiguousarray(self.last_Hinv, np.float64),
         )
         status, markers, predicted, rectified, H, Hinv, rects, searched = kernels.track_steady(
-            np.ascontiguousarray(image), state, geo, look, label, layout, refine_by
+            kernels.frozen(np.ascontiguousarray(image)), state, geo, look, label, layout, refine_by
         )
         if status != kernels.STEADY:
             return None
