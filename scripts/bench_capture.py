@@ -11,7 +11,9 @@ frame packets is timed per frame in process CPU time (OpenCV limited to one
 thread), in alternating blocks so that the machine's other load hits them all:
 
 * baseline: ``cv2.imdecode`` of the whole frame, then ``Pipeline.process``
-  (what the daemon did before frames were decoded where tracked);
+  (what the daemon did before frames were decoded where tracked), with the
+  tracker's compiled kernels and, as the tracker was before them, without
+  (:mod:`tracker_server.vision.kernels`);
 * the daemon now: ``Pipeline.process`` on a :mod:`tracker_server.capture.frames` frame,
   which decodes only around the search regions where the JPEG's restart
   markers allow it (the whole frame otherwise, with simplejpeg when installed);
@@ -58,6 +60,10 @@ def bgr_to_yuyv(img: np.ndarray) -> np.ndarray:
     return out
 
 
+# the tracker as it was before its compiled kernels, in the same run
+ARRAY = "cv2.imdecode + the array-version tracker (no compiled kernels)"
+
+
 class Size:
     def __init__(self, size, n):
         perf = SyntheticPerformer("calm", size=size, n_frames=n)
@@ -77,11 +83,10 @@ class Size:
         self.yuyv = [bgr_to_yuyv(im) for im in images]
         self.decoded = [cv2.imdecode(np.frombuffer(d, np.uint8), cv2.IMREAD_COLOR) for d in enc["MJPG"]]
         # (label, frame maker); the frame maker turns frame i into what Pipeline.process takes
+        whole = lambda i: cv2.imdecode(np.frombuffer(self.jpeg["MJPG"][i], np.uint8), cv2.IMREAD_COLOR)  # noqa: E731
         self.methods = [
-            (
-                "baseline: cv2.imdecode + tracker",
-                lambda i: cv2.imdecode(np.frombuffer(self.jpeg["MJPG"][i], np.uint8), cv2.IMREAD_COLOR),
-            ),
+            ("baseline: cv2.imdecode + tracker", whole),
+            (ARRAY, whole),
         ]
         for name in enc:
             self.methods.append(
@@ -97,6 +102,8 @@ class Size:
             pipe = Pipeline(self.cfg, session_id=b"benchcap")
             r = pipe.process(make(0), 0)
             assert r.status == "calibrated", (label, r.reason)
+            if label == ARRAY:
+                pipe._calibrated()[1].compiled = False
             self.pipes[label] = pipe
         self.cpu = {label: [] for label, _ in self.methods}
         self.markers = {label: {} for label, _ in self.methods}
@@ -146,12 +153,13 @@ def main(argv=None) -> int:
     )
     print()
     print(
-        "| size | path | bytes per frame | CPU ms per frame (median) | x baseline | "
+        "| size | path | bytes per frame | CPU ms per frame (median) | x baseline | x the array version | "
         "largest marker difference from a whole decode, px | frames decoded in part / whole / again |"
     )
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|")
     for run in runs:
         base = float(np.median(run.cpu[run.methods[0][0]]))
+        base_array = float(np.median(run.cpu[ARRAY]))
         for label, _ in run.methods:
             # the same pixels, decoded whole, are the reference: the JPEG's or the YUYV's
             ref = run.markers["YUYV: converted whole" if label.startswith("YUYV") else run.methods[0][0]]
@@ -164,14 +172,14 @@ def main(argv=None) -> int:
                 else f"{run.size[0] * run.size[1] * 2:,}"
                 if name == "YUYV"
                 else f"{np.mean([len(d) for d in run.jpeg['MJPG']]):,.0f}"
-                if "baseline" in label
+                if "baseline" in label or label == ARRAY
                 else "-"
             )
             rd = run.pipes[label].regions
             counts = f"{rd.partial} / {rd.whole} / {rd.retried}"
             print(
                 f"| {run.size[0]}x{run.size[1]} | {label} | {nbytes} | {ms:.2f} | "
-                f"{ms / (base * 1e3):.2f} | {diff:.3f} | {counts} |"
+                f"{ms / (base * 1e3):.2f} | {ms / (base_array * 1e3):.2f} | {diff:.3f} | {counts} |"
             )
         bad = {lab: st for lab, st in run.statuses.items() if set(st) != {"tracked"}}
         if bad:

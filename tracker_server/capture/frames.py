@@ -338,7 +338,7 @@ class JpegFrame:
 
         ``rects`` is one (x0, y0, x1, y1) or a list of them; ``out`` a (h, w, 3)
         uint8 buffer to decode into (reused between frames), whose pixels outside
-        the returned rectangles are left as they were.
+        the returned rectangles are undefined.
         """
         rects = _as_rects(rects)
         lay = self.layout
@@ -372,6 +372,19 @@ class JpegFrame:
         valid = []
         for box in sorted(boxes, key=lambda b: b[2]):
             piece, (px, py, pw, ph) = splice_region(self.data, lay, box, self._starts)
+            if pw == w and simplejpeg is not None:
+                # a band of whole rows (webcams' one interval per row): decoded in place, no
+                # copy; boxes never overlap once merged, so its margin rows spoil no neighbour
+                try:
+                    part = simplejpeg.decode_jpeg(piece, "BGR", strict=False, buffer=out[py : py + ph])
+                except ValueError as e:
+                    raise FrameError(f"cannot decode the JPEG: {e}") from None
+                if part.shape[:2] != (ph, pw):
+                    raise FrameError(
+                        f"partial JPEG decoded to {part.shape[1]}x{part.shape[0]}, expected {pw}x{ph}"
+                    )
+                valid.append((0, py + (EDGE if py > 0 else 0), w, py + ph - (EDGE if py + ph < h else 0)))
+                continue
             part = decode_jpeg(piece)
             if part.shape[:2] != (ph, pw):
                 raise FrameError(
