@@ -19,6 +19,10 @@ Each centre estimator of ``--centres`` (config key ``centres``) tracks the same
 frames in its own pipeline, in alternating blocks too, so their costs compare
 within one run.
 
+The same frames are also tracked, in the same blocks, by the tracker without
+its compiled kernels (``tracker_server/vision/kernels.py``): the array version,
+what the tracker cost before them.
+
 The head model's share (6-DoF pose, 3-D rectification, key-frame bookkeeping,
 pose filter) is measured in the same run against the pipeline as it was
 before it: a pipeline without the head model (homography rectification, no
@@ -88,6 +92,14 @@ class Size:
         )
         self.plain.process(self.frames[0], 0)
         self.plain_cpu = []
+        # the same tracker without its compiled kernels (kernels.py): the array version
+        self.array = Pipeline(
+            TrackerConfig(hsv_low=perf.hsv_low, hsv_high=perf.hsv_high, centres=centres),
+            session_id=b"benchmrk",
+        )
+        assert self.array.process(self.frames[0], 0).status == "calibrated"
+        self.array._calibrated()[1].compiled = False
+        self.array_cpu = []
         self.wall, self.cpu, self.base, self.base_cpu = [], [], [], []
         self.statuses: dict[str, int] = {}
         self.t_us = 0
@@ -113,6 +125,9 @@ class Size:
             FramePacket.from_params(0, self.t_us, 0, plain.params, plain.predicted, None)
             c3 = time.process_time()
             self.plain_cpu.append((c1 - c0) + (c2 - c1) - (c3 - c2))
+            c0 = time.process_time()
+            self.array.process(self.frames[i], self.t_us)
+            self.array_cpu.append(time.process_time() - c0)
 
     def baseline_block(self, order):
         for i in order:
@@ -162,7 +177,7 @@ def main(argv=None):
     for r in runs.values():  # one untimed pass each: steady state, not first-call costs
         r.track_block(order)
         r.baseline_block(order)
-        r.wall, r.cpu, r.base, r.base_cpu, r.statuses, r.plain_cpu = [], [], [], [], {}, []
+        r.wall, r.cpu, r.base, r.base_cpu, r.statuses, r.plain_cpu, r.array_cpu = [], [], [], [], {}, [], []
     for _ in range(a.repeat):
         for r in runs.values():
             r.track_block(order)
@@ -186,6 +201,15 @@ def main(argv=None):
         print(
             f"| {size[0]}x{size[1]} | {m} | {ms(r.cpu):.3f} | {ms(r.plain_cpu):.3f} "
             f"| {ms(r.cpu) - ms(r.plain_cpu):+.3f} |"
+        )
+    print(
+        "\n| size | centres | tracking median ms (CPU) | the array version median ms (CPU) | array / compiled |"
+    )
+    print("|---|---|---|---|---|")
+    for (size, m), r in runs.items():
+        print(
+            f"| {size[0]}x{size[1]} | {m} | {ms(r.cpu):.3f} | {ms(r.array_cpu):.3f} "
+            f"| {ms(r.array_cpu) / ms(r.cpu):.2f}x |"
         )
     print()
     for m in modes:

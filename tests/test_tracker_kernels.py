@@ -131,21 +131,28 @@ def _jolted(frames):
 
 
 def _track_all(scenario, steady: bool, centres="colour", n=80, jolt=False):
-    perf, frames = _performer(scenario, n=n)
+    if scenario == "hard":  # at its own 320x240, with the hand and the noise of its later frames
+        perf = SyntheticPerformer(scenario, n_frames=200)
+        frames = [perf.frame(i) for i in range(200)]
+    else:
+        perf, frames = _performer(scenario, n=n)
     images = _jolted(frames) if jolt else [f.image for f in frames]
     p = Pipeline(
         TrackerConfig(hsv_low=perf.hsv_low, hsv_high=perf.hsv_high, centres=centres), session_id=b"kernels0"
     )
     taken = [0]
     replans = [0]
+    after_loss = [0]  # steady frames after a frame with a marker lost
     orig = tracking.MarkerTracker._track_steady
     orig_search = kernels.search
 
     def counted(self, image):
+        had_lost = bool(self.last_pred.any())
         r = orig(self, image) if steady else None
         taken[0] += r is not None
         if r is not None:
             replans[0] += len(self.searched) > 7  # the features searched again
+            after_loss[0] += had_lost
         return r
 
     tracking.MarkerTracker._track_steady = counted
@@ -154,7 +161,7 @@ def _track_all(scenario, steady: bool, centres="colour", n=80, jolt=False):
     finally:
         tracking.MarkerTracker._track_steady = orig
         assert kernels.search is orig_search
-    return out, taken[0], replans[0]
+    return out, taken[0], replans[0], after_loss[0]
 
 
 @pytest.mark.parametrize(
@@ -167,9 +174,11 @@ def _track_all(scenario, steady: bool, centres="colour", n=80, jolt=False):
     ],
 )
 def test_steady_frames_are_tracked_as_the_general_code_tracks_them(scenario, centres, jolt):
-    fast, taken, replans = _track_all(scenario, True, centres, jolt=jolt)
-    slow, none, _ = _track_all(scenario, False, centres, jolt=jolt)
-    assert none == 0 and taken >= 0.7 * len(fast)
+    fast, taken, replans, after_loss = _track_all(scenario, True, centres, jolt=jolt)
+    slow, none, _, _ = _track_all(scenario, False, centres, jolt=jolt)
+    assert none == 0 and taken >= 0.7 * sum(r.status == "tracked" for r in fast)
+    if scenario == "hard":
+        assert after_loss >= 5  # markers lost under the hand and noise, searched for again
     if jolt:
         assert replans >= 4  # the camera's knocks were searched for again in the steady path
     for a, b in zip(fast, slow):

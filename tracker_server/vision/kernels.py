@@ -587,8 +587,8 @@ def refine(image, centres, radii, axis, min_strength):
 
 # -- the steady frame ------------------------------------------------------------------
 # What MarkerTracker.track does with a frame in which nothing unusual happens (every
-# reference bead found near where the head's motion puts it, no marker lost last frame,
-# no marker out of the face's layout), in one compiled call. Anything unusual is left to
+# reference bead found near where the head's motion puts it, no marker out of the face's
+# layout), in one compiled call. Anything unusual is left to
 # the general code: the kernel says so before it has changed anything.
 
 STEADY, UNUSUAL = 0, 1
@@ -730,11 +730,25 @@ def _separate(rects, n_fixed):
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _plan(
-    H, shift_x, shift_y, ref_at, speed, last_rect, prev_rect, has_prev, last_pred, prev_pred, geo, w, h
+    H,
+    shift_x,
+    shift_y,
+    ref_at,
+    speed,
+    last_rect,
+    prev_rect,
+    has_prev,
+    last_pred,
+    prev_pred,
+    geo,
+    w,
+    h,
+    range_,
 ):
-    """:meth:`MarkerTracker._plan` at slack 1 with no marker lost last frame: the 7
-    search rectangles (7, 4), the expected positions (7, 4, 2), the distance tolerances
-    (7,) and where each marker is heading in rectified coordinates (14, 2)."""
+    """:meth:`MarkerTracker._plan` at slack 1: the 7 search rectangles (7, 4), the
+    expected positions (7, 4, 2), the distance tolerances (7,) and where each marker is
+    heading in rectified coordinates (14, 2). ``range_`` is ``(neutral, maxima)`` (14, 2)
+    each: a marker lost last frame may be anywhere its expression can take it."""
     half, order, starts, ref_margin, feat_margin, slot_f, slot_k, ref, expr, expr_starts = geo
     ahead = last_rect.copy()
     if has_prev:
@@ -746,9 +760,30 @@ def _plan(
     pts[:14] = last_rect
     pts[14:] = ahead
     both = _apply(H, pts, shift_x, shift_y)
+    expect = both[14:].copy()
+    n_lost = 0
+    for m in range(14):
+        n_lost += last_pred[m]
+    if n_lost:
+        neutral, maxima = range_
+        span = np.empty((2 * n_lost, 2))
+        j = 0
+        for m in range(14):
+            if last_pred[m]:
+                span[j] = neutral[m] - maxima[m]
+                span[n_lost + j] = neutral[m] + maxima[m]
+                j += 1
+        at = _apply(H, span, shift_x, shift_y)
+        j = 0
+        for m in range(14):
+            if last_pred[m]:
+                both[m] = at[j]
+                both[14 + m] = at[n_lost + j]
+                j += 1
     for k in range(4):
         both[ref[k]] = ref_at[k]
         both[14 + ref[k]] = ref_at[k]
+        expect[ref[k]] = ref_at[k]
     margin = np.empty(7)
     for k in range(4):
         margin[k] = ref_margin[k] + speed[k]
@@ -772,7 +807,7 @@ def _plan(
     expected = np.full((7, 4, 2), 1e9)
     move = np.empty(14)
     for m in range(14):
-        expected[slot_f[m], slot_k[m]] = both[14 + m]
+        expected[slot_f[m], slot_k[m]] = expect[m]
         move[m] = max(abs(both[14 + m, 0] - both[m, 0]), abs(both[14 + m, 1] - both[m, 1]))
     sigmas = np.empty(7)
     for k in range(4):
@@ -849,7 +884,7 @@ def track_steady(image, state, geo, look, label, layout, refine_by):
         brow, min_quality.
     label : tuple
         ``(neutral (14, 2), ref_jump, replan_dev, expr_feat (10,), other_feat (10, 10),
-        quad (4,))``.
+        quad (4,), maxima (14, 2))``.
     layout : tuple
         ``(far (10, 2), neutral_expr (10, 2), pa, pb, px, order_min)``.
     refine_by : tuple
@@ -865,7 +900,8 @@ def track_steady(image, state, geo, look, label, layout, refine_by):
     last, prev_ref, last_rect, prev_rect, has_prev, last_pred, prev_pred, last_Hinv = state
     ref, expr = geo[7], geo[8]
     strides, cb, gb, window, step, need, areas, brow, min_quality = look
-    neutral, ref_jump, replan_dev, expr_feat, other_feat, quad = label
+    neutral, ref_jump, replan_dev, expr_feat, other_feat, quad, maxima = label
+    span = (neutral, maxima)
     far, neutral_expr, pa, pb, px, order_min = layout
     use_axis, radii, axis, min_strength = refine_by
     h, w = image.shape[0], image.shape[1]
@@ -888,7 +924,20 @@ def track_steady(image, state, geo, look, label, layout, refine_by):
     sx /= 4
     sy /= 4
     rects, expected, sigmas, ahead = _plan(
-        last_Hinv, sx, sy, pred_ref, speed, last_rect, prev_rect, has_prev, last_pred, prev_pred, geo, w, h
+        last_Hinv,
+        sx,
+        sy,
+        pred_ref,
+        speed,
+        last_rect,
+        prev_rect,
+        has_prev,
+        last_pred,
+        prev_pred,
+        geo,
+        w,
+        h,
+        span,
     )
     _separate(rects, 0)
     searched = rects.copy()
@@ -931,7 +980,20 @@ def track_steady(image, state, geo, look, label, layout, refine_by):
         for k in range(4):
             measured[k] = markers[ref[k]]
         rx, ex, sgx, ahead = _plan(
-            Hinv, 0.0, 0.0, measured, speed, last_rect, prev_rect, has_prev, last_pred, prev_pred, geo, w, h
+            Hinv,
+            0.0,
+            0.0,
+            measured,
+            speed,
+            last_rect,
+            prev_rect,
+            has_prev,
+            last_pred,
+            prev_pred,
+            geo,
+            w,
+            h,
+            span,
         )
         for k in range(4):
             rx[k] = ref_box[k]
@@ -972,6 +1034,9 @@ def track_steady(image, state, geo, look, label, layout, refine_by):
             centre[keep_n], owner[keep_n], q[keep_n] = c2[b], o2[b] + 4, q2[b]
             keep_n += 1
     # 3. label the features' candidates against where their markers should be now
+    lost_expr = False
+    for e in range(10):
+        lost_expr |= last_pred[expr[e]]
     cand_idx = np.empty(keep_n, np.int64)
     nc = 0
     for b in range(keep_n):
@@ -1001,6 +1066,20 @@ def track_steady(image, state, geo, look, label, layout, refine_by):
                 cost[e, c] = dist[e, c] / sig - np.log(q[b])
                 # never a neighbour's bead: nearer its marker than half the way to the next
                 ok[e, c] = owner[b] == expr_feat[e] and dist[e, c] <= gate
+        if lost_expr:
+            # lost last frame: wherever its expression can take it, but never a bead nearer
+            # to another marker's expected position than to its own
+            for c in range(nc):
+                b = cand_idx[c]
+                near, near_d = 0, np.inf
+                for e in range(10):
+                    if owner[b] == expr_feat[e] and dist[e, c] < near_d:
+                        near, near_d = e, dist[e, c]
+                for e in range(10):
+                    if last_pred[expr[e]]:
+                        mx, my = maxima[expr[e], 0], maxima[expr[e], 1]
+                        wide = 1.2 * np.sqrt(mx * mx + my * my) + 2
+                        ok[e, c] = owner[b] == expr_feat[e] and dist[e, c] <= wide and near == e
         e0 = 0
         for f in range(4, 7):
             e1 = e0
@@ -1139,7 +1218,7 @@ def warm() -> None:
         np.zeros(7, np.bool_),
         0.25,
     )
-    label = (pts, 1.0, 1.0, np.zeros(10, i64), np.zeros((10, 10), np.bool_), np.arange(4, dtype=i64))
+    label = (pts, 1.0, 1.0, np.zeros(10, i64), np.zeros((10, 10), np.bool_), np.arange(4, dtype=i64), pts)
     layout = (
         np.ones((10, 2)),
         np.zeros((10, 2)),

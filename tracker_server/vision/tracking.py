@@ -433,7 +433,7 @@ class MarkerTracker:
             the consecutive drops (the search regions grow with them).
         """
         self.searched = []
-        if self.compiled and self.drops == 0 and self.prev_ref is not None and not self.last_pred.any():
+        if self.compiled and self.drops == 0 and self.prev_ref is not None:
             steady = self._track_steady(image)
             if steady is not None:
                 return steady
@@ -648,6 +648,7 @@ class MarkerTracker:
             _EXPR_FEAT.astype(i64),
             np.ascontiguousarray(_OTHER_FEAT),
             np.array(REFERENCE_QUAD, i64),
+            np.ascontiguousarray(self.maxima, np.float64),
         )
         layout = (
             np.ascontiguousarray(self._far, np.float64),
