@@ -19,8 +19,8 @@ Each centre estimator of ``--centres`` (config key ``centres``) tracks the same
 frames in its own pipeline, in alternating blocks too, so their costs compare
 within one run.
 
-The same frames are also tracked, in the same blocks, by the tracker without
-its compiled kernels (``tracker_server/vision/kernels.py``): the array version,
+The same frames are also tracked, in blocks of their own between the others, by
+the tracker without its compiled kernels (``tracker_server/vision/kernels.py``): the array version,
 what the tracker cost before them.
 
 The head model's share (6-DoF pose, 3-D rectification, key-frame bookkeeping,
@@ -100,6 +100,7 @@ class Size:
         assert self.array.process(self.frames[0], 0).status == "calibrated"
         self.array._calibrated()[1].compiled = False
         self.array_cpu = []
+        self.array_t_us = 0
         self.wall, self.cpu, self.base, self.base_cpu = [], [], [], []
         self.statuses: dict[str, int] = {}
         self.t_us = 0
@@ -125,8 +126,12 @@ class Size:
             FramePacket.from_params(0, self.t_us, 0, plain.params, plain.predicted, None)
             c3 = time.process_time()
             self.plain_cpu.append((c1 - c0) + (c2 - c1) - (c3 - c2))
+
+    def array_block(self, order):
+        for i in order:
+            self.array_t_us += 33333
             c0 = time.process_time()
-            self.array.process(self.frames[i], self.t_us)
+            self.array.process(self.frames[i], self.array_t_us)
             self.array_cpu.append(time.process_time() - c0)
 
     def baseline_block(self, order):
@@ -177,11 +182,13 @@ def main(argv=None):
     for r in runs.values():  # one untimed pass each: steady state, not first-call costs
         r.track_block(order)
         r.baseline_block(order)
+        r.array_block(order)
         r.wall, r.cpu, r.base, r.base_cpu, r.statuses, r.plain_cpu, r.array_cpu = [], [], [], [], {}, [], []
     for _ in range(a.repeat):
         for r in runs.values():
             r.track_block(order)
             r.baseline_block(order)
+            r.array_block(order)
     print(
         "| size | centres | tracking median ms (wall) | tracking median ms (CPU) | baseline median ms (wall) "
         "| baseline median ms (CPU) | baseline / tracking (CPU) | calibration median ms | frames |"
