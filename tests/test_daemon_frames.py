@@ -11,6 +11,7 @@ from tracker_server.capture.sources import EndOfSource, FileSource, SourceError
 from tracker_server.config import TrackerConfig
 from tracker_server.pipeline import Pipeline
 from tracker_server.synthetic.performer import SyntheticPerformer
+from tracker_server.vision import kernels
 
 
 def encode(img, rst=0, sampling=cv2.IMWRITE_JPEG_SAMPLING_FACTOR_420, quality=85):
@@ -174,22 +175,29 @@ def test_the_tracker_gives_the_same_markers_from_partial_decoding(performer, rst
         assert a.packet == b.packet
 
 
-def test_a_search_outside_the_decoded_area_is_tracked_again_on_the_whole_frame(performer):
+@pytest.mark.parametrize("compiled", [True, False])
+def test_a_search_outside_the_decoded_area_is_tracked_again_on_the_whole_frame(performer, compiled):
+    if compiled and not kernels.AVAILABLE:
+        pytest.skip("numba is not installed")
     perf, images = performer
     cfg = TrackerConfig(hsv_low=perf.hsv_low, hsv_high=perf.hsv_high)
     data = [encode(im, 4) for im in images]
     pipe, _ = track_all([JpegFrame(d) for d in data[:4]], cfg)
     tracker = pipe.tracker
+    tracker.compiled = compiled
     before = dict(tracker.__dict__)
     real_track = type(tracker).track
     seen = []
 
     def track(self, image):
-        # the first attempt claims to have searched a corner the area does not cover
+        # the first attempt reads (compiled: says it read) a corner the area does not cover
         result = real_track(self, image)
         seen.append(image)
         if len(seen) == 1:
-            self.searched = list(self.searched) + [[0, 0, 8, 8]]
+            if compiled:
+                self._outside[0] = True
+            else:
+                self.searched = list(self.searched) + [[0, 0, 8, 8]]
             self.drops = 99  # state the retry must undo
         return result
 
@@ -332,3 +340,27 @@ def test_an_unpaced_source_is_read_as_fast_as_frames_are_taken_not_faster():
     finally:
         cap.stop()
     assert got == list(range(50)) and cap.slot.dropped == 0
+
+
+@pytest.mark.skipif(not kernels.AVAILABLE, reason="numba is not installed")
+def test_the_compiled_tracker_tells_when_it_read_beyond_what_was_decoded(performer):
+    perf, images = performer
+    cfg = TrackerConfig(hsv_low=perf.hsv_low, hsv_high=perf.hsv_high)
+    pipe, _ = track_all(images[:4], cfg)
+    tracker = pipe.tracker
+    state = dict(tracker.__dict__)
+    h, w = images[4].shape[:2]
+    for decoded, beyond in (
+        (np.array([[0, 0, w, h]]), False),
+        (np.array([[0, 0, w, h // 2]]), True),  # the mouth's region lies in the lower half
+        (np.array([[0, 0, w, h // 2], [0, h // 2, w, h]]), True),  # a window across the cut
+    ):
+        tracker.__dict__.update(state)
+        tracker.decoded = decoded.astype(np.int64)
+        tracker.track(images[4])
+        assert tracker.read_outside is beyond
+    tracker.__dict__.update(state)
+    tracker.decoded = tracker.whole
+    tracker.compiled = False
+    tracker.track(images[4])
+    assert not tracker.read_outside

@@ -482,11 +482,14 @@ class RegionDecoder:
 
     The area is where the tracker searched last frame (its ``searched``
     rectangles), grown by how far region growing reads past a seed and by the
-    head's recent motion. After tracking, every rectangle the tracker really
-    searched, with the same reach, must lie inside the decoded area; if one
-    does not (a sudden movement), the tracker's state is put back and the frame
-    is tracked again on the whole decoded image, so the result is always the
-    one a full decode gives.
+    head's recent motion. After tracking, everything the tracker read must lie
+    inside the decoded area; if it does not (a sudden movement), the tracker's
+    state is put back and the frame is tracked again on the whole decoded image,
+    so the result is always the one a full decode gives. The compiled tracker
+    checks each pixel window it reads against the decoded rectangles, so the
+    area need only hold what it usually reads (:meth:`usual_reach`); without
+    it, every searched rectangle with the farthest a window may reach
+    (:meth:`reach`) must lie inside.
     """
 
     def __init__(self):
@@ -500,12 +503,21 @@ class RegionDecoder:
         """Pixels beyond a searched rectangle that region growing may read."""
         return (tracker.window // 2 + 2) * tracker.step
 
+    @staticmethod
+    def usual_reach(tracker) -> int:
+        """Pixels beyond a searched rectangle that region growing usually reads: a bead lies
+        inside its region with a margin, so a window grown from its seed seldom reaches as
+        far as one grown from a seed on the region's edge would. The compiled tracker says
+        when a frame read beyond what was decoded, and it is tracked again."""
+        return (tracker.window // 4 + 2) * tracker.step
+
     def areas(self, tracker, size) -> list[Rect]:
         rects = [r for r in getattr(tracker, "searched", ()) if r[2] > r[0] and r[3] > r[1]]
         speed = 0.0
         if tracker.prev_ref is not None:
             speed = float(np.abs(tracker.last[[0, 1, 8, 9]] - tracker.prev_ref).max())
-        m = self.reach(tracker) + 2 + 2 * speed
+        checked = getattr(tracker, "compiled", False)
+        m = (self.usual_reach(tracker) if checked else self.reach(tracker)) + 2 + 2 * speed
         return [_clip((x0 - m, y0 - m, x1 + m, y1 + m), *size) for x0, y0, x1, y1 in rects]
 
     def covered(self, tracker, valid: list[Rect], size) -> bool:
@@ -538,8 +550,15 @@ class RegionDecoder:
                 self.whole += 1
                 return tracker.track(img)
             state = dict(tracker.__dict__)
-            result = tracker.track(img)
-            if self.covered(tracker, valid, size):
+            checked = getattr(tracker, "compiled", False)
+            if checked:  # the kernels check every read against what was decoded
+                tracker.decoded = np.array(valid, np.int64).reshape(-1, 4)
+            try:
+                result = tracker.track(img)
+            finally:
+                if checked:
+                    tracker.decoded = tracker.whole
+            if not tracker.read_outside if checked else self.covered(tracker, valid, size):
                 self.partial += 1
                 return result
             tracker.__dict__.clear()

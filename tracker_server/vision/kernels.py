@@ -251,8 +251,33 @@ def _grow_one(image, gb, gx, gy, k, ws, hs, step, rows):
     return True, ox + x0, oy + y0, ox + x1 + 1, oy + y1 + 1, n, ox * n + sumx, oy * n + sumy, clipped
 
 
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _covered(x0, y0, x1, y1, decoded):
+    """Is the rectangle [x0, x1) x [y0, y1) inside one of ``decoded`` (m, 4)?"""
+    for j in range(decoded.shape[0]):
+        if decoded[j, 0] <= x0 and decoded[j, 1] <= y0 and x1 <= decoded[j, 2] and y1 <= decoded[j, 3]:
+            return True
+    return False
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
-def search(image, rects, need, strides, cb, gb, window, step, brow, areas, expected, sigmas, min_quality):
+def search(
+    image,
+    rects,
+    need,
+    strides,
+    cb,
+    gb,
+    window,
+    step,
+    brow,
+    areas,
+    expected,
+    sigmas,
+    min_quality,
+    decoded,
+    outside,
+):
     """Sampled search of several regions for beads; see :meth:`MarkerTracker._search`.
 
     Each pass of ``strides`` (coarsest first) samples the lattice of its stride in
@@ -277,6 +302,9 @@ def search(image, rects, need, strides, cb, gb, window, step, brow, areas, expec
         Expected bead area and distance tolerance of each region.
     expected : ndarray, shape (n, k, 2)
         Where each region's markers are expected ``(x, y)`` (unused slots far away).
+    decoded : ndarray, shape (m, 4), int64
+        Rectangles ``(x0, y0, x1, y1)`` of the image known to be right (a frame decoded in
+        part); ``outside`` (1,) bool is set when a pixel outside them was read.
 
     Returns
     -------
@@ -316,6 +344,8 @@ def search(image, rects, need, strides, cb, gb, window, step, brow, areas, expec
             x0, y0, x1, y1 = rects[i, 0], rects[i, 1], rects[i, 2], rects[i, 3]
             if x1 <= x0 or y1 <= y0 or good[i] >= need[i]:
                 continue
+            if not _covered(x0, y0, x1, y1, decoded):
+                outside[0] = True
             for o in range(1 if first else 3):
                 if first:
                     offx, offy = 0, 0
@@ -400,9 +430,19 @@ def search(image, rects, need, strides, cb, gb, window, step, brow, areas, expec
                     break
             if skip:
                 continue
-            ok, bx0, by0, bx1, by1, n, smx, smy, clip = _grow_one(
-                image, gb, px // step, py // step, k, ws, hs, step, rows
-            )
+            gx, gy = px // step, py // step
+            # what growing reads: the window and two samples around it, within the image
+            wx = min(max(gx - k // 2, 0), ws - k - 1)
+            wy = min(max(gy - k // 2, 1), hs - k - 1)
+            if not _covered(
+                max(wx - 2, 0) * step,
+                max(wy - 2, 0) * step,
+                (min(wx + k + 2, ws) - 1) * step + 1,
+                (min(wy + k + 2, hs) - 1) * step + 1,
+                decoded,
+            ):
+                outside[0] = True
+            ok, bx0, by0, bx1, by1, n, smx, smy, clip = _grow_one(image, gb, gx, gy, k, ws, hs, step, rows)
             if not ok:
                 continue
             bx0, by0, bx1, by1 = bx0 * step, by0 * step, bx1 * step, by1 * step
@@ -468,7 +508,7 @@ def _replicate_edge(a, e):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def refine(image, centres, radii, axis, min_strength):
+def refine(image, centres, radii, axis, min_strength, scale, decoded, outside):
     """Sub-pixel bead centres from the bead's own colour: see
     :func:`segmentation.refine_centres` (this is its ``step`` 1 case).
 
@@ -479,6 +519,10 @@ def refine(image, centres, radii, axis, min_strength):
     radii : ndarray, shape (n,), float32
     axis : ndarray, shape (3,), float32
     min_strength : int
+    scale : int
+        Image pixels per pixel of ``image`` (``image`` is every ``scale``-th pixel of a
+        frame): ``decoded`` (m, 4) are in the frame's pixels, and ``outside`` (1,) bool is
+        set when a window reaches beyond them.
 
     Returns
     -------
@@ -509,6 +553,8 @@ def refine(image, centres, radii, axis, min_strength):
         oy = int(np.rint(centres[i, 1])) - R
         if ox < 0 or oy < 0 or ox + K > w or oy + K > h:
             continue  # at the border: the first estimate stands
+        if not _covered(ox * scale, oy * scale, (ox + K - 1) * scale + 1, (oy + K - 1) * scale + 1, decoded):
+            outside[0] = True
         # the projection on the axis, halved and offset to fit a byte
         peak = 0
         for y in range(K):
@@ -868,7 +914,7 @@ def _assign(cost, ok, rows, cols):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def track_steady(image, state, geo, look, label, layout, refine_by):
+def track_steady(image, state, geo, look, label, layout, refine_by, decoded, outside):
     """One frame of :meth:`MarkerTracker.track` when nothing unusual happens in it.
 
     Parameters
@@ -889,6 +935,8 @@ def track_steady(image, state, geo, look, label, layout, refine_by):
         ``(far (10, 2), neutral_expr (10, 2), pa, pb, px, order_min)``.
     refine_by : tuple
         ``(use, radii (14,) float32, axis (3,) float32, min_strength)``.
+    decoded, outside
+        As :func:`search`.
 
     Returns
     -------
@@ -943,7 +991,21 @@ def track_steady(image, state, geo, look, label, layout, refine_by):
     searched = rects.copy()
     # 2. one search; the reference markers are decided first
     n, centre, area, box, clipped, owner, q = search(
-        image, rects, need, strides, cb, gb, window, step, brow, areas, expected, sigmas, min_quality
+        image,
+        rects,
+        need,
+        strides,
+        cb,
+        gb,
+        window,
+        step,
+        brow,
+        areas,
+        expected,
+        sigmas,
+        min_quality,
+        decoded,
+        outside,
     )
     if n < 0:
         return UNUSUAL, markers, predicted, markers, eye, eye, nothing, nothing
@@ -1014,6 +1076,8 @@ def track_steady(image, state, geo, look, label, layout, refine_by):
             ex[4:].copy(),
             sigmas[4:].copy(),
             min_quality,
+            decoded,
+            outside,
         )
         if n2 < 0:
             return UNUSUAL, markers, predicted, markers, eye, eye, nothing, nothing
@@ -1116,9 +1180,12 @@ def track_steady(image, state, geo, look, label, layout, refine_by):
             rm[j] = radii[idx[j]]
         if step > 1:
             sub = image[::step, ::step]
-            got = refine(sub, cm / step, rm / np.float32(step), axis, min_strength) * step
+            got = (
+                refine(sub, cm / step, rm / np.float32(step), axis, min_strength, step, decoded, outside)
+                * step
+            )
         else:
-            got = refine(image, cm, rm, axis, min_strength)
+            got = refine(image, cm, rm, axis, min_strength, 1, decoded, outside)
         for j in range(nm):
             markers[idx[j]] = got[j]
         for k in range(4):
@@ -1172,6 +1239,8 @@ def warm() -> None:
     img = frozen(img)
     cb = np.array([0, 50, 50, 10, 255, 255, 0], np.int64)
     rects = np.array([[0, 0, 32, 32]], np.int64)
+    whole = np.array([[0, 0, 32, 32]], np.int64)
+    flag = np.zeros(1, np.bool_)
     search(
         img,
         rects,
@@ -1186,9 +1255,16 @@ def warm() -> None:
         np.full((1, 1, 2), 12.0),
         np.full(1, 5.0),
         0.25,
+        whole,
+        flag,
     )
-    refine(img, np.array([[12.0, 12.0]]), np.full(1, 2.5, np.float32), np.ones(3, np.float32), 12)
-    refine(img[::2, ::2], np.array([[6.0, 6.0]]), np.full(1, 1.5, np.float32), np.ones(3, np.float32), 12)
+    refine(
+        img, np.array([[12.0, 12.0]]), np.full(1, 2.5, np.float32), np.ones(3, np.float32), 12, 1, whole, flag
+    )
+    sub = img[::2, ::2]
+    refine(
+        sub, np.array([[6.0, 6.0]]), np.full(1, 1.5, np.float32), np.ones(3, np.float32), 12, 2, whole, flag
+    )
     colour_mask(img, cb)
     # the steady frame, with the argument types MarkerTracker passes (the values are a
     # blank frame's: nothing is found)
@@ -1228,4 +1304,6 @@ def warm() -> None:
         np.zeros(9),
     )
     refine_by = (True, np.ones(14, np.float32), np.ones(3, np.float32), 12)
-    track_steady(frozen(np.zeros((64, 64, 3), np.uint8)), state, geo, look, label, layout, refine_by)
+    track_steady(
+        frozen(np.zeros((64, 64, 3), np.uint8)), state, geo, look, label, layout, refine_by, whole, flag
+    )

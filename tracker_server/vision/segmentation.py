@@ -511,7 +511,9 @@ def colour_share(pix, axis, n):
     return share, 2 * (peak.astype(np.int32) - low3.min(axis=0).min(axis=1))
 
 
-def refine_centres(image, centres, radii, axis, step: int = 1, compiled: bool | None = None) -> np.ndarray:
+def refine_centres(
+    image, centres, radii, axis, step: int = 1, compiled: bool | None = None, decoded=None, outside=None
+) -> np.ndarray:
     """Sub-pixel bead centres from the bead's own colour, not from a threshold.
 
     Each pixel within ``radius + 2`` of the first estimate is weighted by the
@@ -539,6 +541,9 @@ def refine_centres(image, centres, radii, axis, step: int = 1, compiled: bool | 
     compiled : bool, optional
         Use the compiled kernel (:func:`kernels.refine`, the same weights in one
         call); None: whenever numba is there.
+    decoded, outside : ndarray, optional
+        With the kernel: the rectangles (m, 4) of ``image`` that are right, and a (1,)
+        bool set when a window reaches beyond them (:func:`kernels.search`).
 
     Returns
     -------
@@ -548,24 +553,28 @@ def refine_centres(image, centres, radii, axis, step: int = 1, compiled: bool | 
     """
     if compiled is None:
         compiled = kernels.AVAILABLE
+    if compiled:
+        rad = np.array(np.broadcast_to(np.asarray(radii, np.float32), (len(centres),)))
+        c = np.asarray(centres, np.float64).reshape(-1, 2)
+        if decoded is None:
+            decoded = np.array([[0, 0, image.shape[1], image.shape[0]]], np.int64)
+        if outside is None:
+            outside = np.zeros(1, np.bool_)
+        sub = image[::step, ::step] if step > 1 else image
+        out = kernels.refine(
+            kernels.frozen(sub), c / step, rad / np.float32(step), np.asarray(axis, np.float32), MIN_STRENGTH,
+            step, decoded, outside,
+        )  # fmt: skip
+        return out * step if step > 1 else out
     if step > 1:
         out = refine_centres(
             image[::step, ::step],
             np.asarray(centres, np.float64) / step,
             np.asarray(radii, np.float32) / step,
             axis,
-            compiled=compiled,
+            compiled=False,
         )
         return out * step
-    if compiled:
-        rad = np.array(np.broadcast_to(np.asarray(radii, np.float32), (len(centres),)))
-        return kernels.refine(
-            kernels.frozen(image),
-            np.asarray(centres, np.float64).reshape(-1, 2),
-            np.ascontiguousarray(rad),
-            np.asarray(axis, np.float32),
-            MIN_STRENGTH,
-        )
     c0 = np.asarray(centres, np.float64)
     n = len(c0)
     if n == 0:

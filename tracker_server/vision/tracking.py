@@ -196,6 +196,11 @@ class MarkerTracker:
         self._packed = kernels.pack_bounds(bounds)
         self._packed_grow = kernels.pack_bounds(bounds.growing)
         self._steady: tuple | None = None  # kernels.track_steady's constants, made on first use
+        # the compiled kernels note whether they read a pixel outside ``decoded`` (the
+        # rectangles of a frame decoded in part that are right; the whole image otherwise)
+        self.whole = np.array([[0, 0, self.size[0], self.size[1]]], np.int64)
+        self.decoded = self.whole
+        self._outside = np.zeros(1, np.bool_)
         # optional ``f(markers (14, 2), k) -> (x, y) or None``: where lost reference bead k is
         # (the head model's prediction from the other three); None drops such frames
         self.predict_reference: Callable[[np.ndarray, int], np.ndarray | None] | None = None
@@ -334,8 +339,11 @@ class MarkerTracker:
             np.asarray(expected, np.float64),
             np.asarray(sigmas, np.float64),
             float(self.min_quality),
+            self.decoded,
+            self._outside,
         )
         if n < 0:
+            self._outside[0] = True  # the array version's reads are not checked
             return None
         return Blobs(centre[:n], area[:n], box[:n], clipped[:n]), owner[:n], q[:n]
 
@@ -433,6 +441,7 @@ class MarkerTracker:
             the consecutive drops (the search regions grow with them).
         """
         self.searched = []
+        self._outside[0] = False
         if self.compiled and self.drops == 0 and self.prev_ref is not None:
             steady = self._track_steady(image)
             if steady is not None:
@@ -547,7 +556,14 @@ class MarkerTracker:
             # sub-pixel centres from the beads' own colour, then the head motion again
             meas = np.flatnonzero(~np.isnan(markers[:, 0]))
             markers[meas] = refine_centres(
-                image, markers[meas], self.radii[meas], self.axis, self.step, compiled=self.compiled
+                image,
+                markers[meas],
+                self.radii[meas],
+                self.axis,
+                self.step,
+                compiled=self.compiled,
+                decoded=self.decoded,
+                outside=self._outside,
             )
             try:  # the quad was checked before refinement moved it by a pixel at most
                 H = rectification.homography(markers, self.cal.neutral, check=False)
@@ -599,7 +615,15 @@ class MarkerTracker:
             np.ascontiguousarray(self.last_Hinv, np.float64),
         )
         status, markers, predicted, rectified, H, Hinv, rects, searched = kernels.track_steady(
-            kernels.frozen(np.ascontiguousarray(image)), state, geo, look, label, layout, refine_by
+            kernels.frozen(np.ascontiguousarray(image)),
+            state,
+            geo,
+            look,
+            label,
+            layout,
+            refine_by,
+            self.decoded,
+            self._outside,
         )
         if status != kernels.STEADY:
             return None
@@ -614,6 +638,12 @@ class MarkerTracker:
         self.last_pred = predicted
         self.drops = 0
         return TrackResult("tracked", markers, predicted, rectified, H, "", rects.tolist())
+
+    @property
+    def read_outside(self) -> bool:
+        """Did tracking the last frame read a pixel outside :attr:`decoded`? (Known only with
+        the compiled kernels, :attr:`compiled`.)"""
+        return bool(self._outside[0])
 
     def _steady_constants(self):
         """The calibration's constants as :func:`kernels.track_steady` takes them."""
