@@ -59,12 +59,15 @@ if (-not (Test-Path $Stamp) -or ((Get-Content $Stamp -Raw).Trim() -ne $Want)) {
         Say "check the network or the package index (pip config list), then run this again"
         exit 1
     }
-    # the tracker's compiled kernels, once, now rather than on the first tracked frame
-    & $VenvPython -c "from tracker_server.vision import kernels; kernels.warm()" *>> $Log
-    if ($LASTEXITCODE -ne 0) {
-        Say "could not compile the tracker's kernels now (see $Log); the tracker compiles them when it first runs"
-    }
     Set-Content -Path $Stamp -Value $Want
+}
+# The tracker's compiled kernels: compiled now (some 20 s after an install or a change to
+# them) rather than when a daemon tracks its first frame; loaded from numba's cache, this
+# takes a fraction of a second.
+$KernelLog = Join-Path $Venv "facecast-kernels.log"
+& $VenvPython -c "from tracker_server.vision import kernels; kernels.warm()" *> $KernelLog
+if ($LASTEXITCODE -ne 0) {
+    Say "could not compile the tracker's kernels now (see $KernelLog); the tracker compiles them when it first runs"
 }
 
 Say "done. Run the commands from $Venv\Scripts, e.g.:"

@@ -56,12 +56,15 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
     log "check the network or the package index (pip config list), then run this again"
     exit 1
   fi
-  # the tracker's compiled kernels, once, now rather than on the first tracked frame
-  if ! "$VENV/bin/python" -c "from tracker_server.vision import kernels; kernels.warm()" >>"$pip_log" 2>&1; then
-    log "could not compile the tracker's kernels now (see $pip_log); the tracker compiles them when it first runs"
-  fi
   echo "$want" > "$stamp"
   log "installed; the commands are in $VENV/bin"
+fi
+# The tracker's compiled kernels: compiled now (some 20 s after an install or a change to
+# them) rather than when a daemon tracks its first frame; loaded from numba's cache, this
+# takes a fraction of a second.
+kernel_log="$VENV/facecast-kernels.log"
+if ! "$VENV/bin/python" -c "from tracker_server.vision import kernels; kernels.warm()" >"$kernel_log" 2>&1; then
+  log "could not compile the tracker's kernels now (see $kernel_log); the tracker compiles them when it first runs"
 fi
 export PATH="$VENV/bin:$PATH"
 export FACECAST_PYTHON="$VENV/bin/python"
