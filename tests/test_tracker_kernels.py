@@ -266,3 +266,24 @@ def test_the_array_version_tracks_without_numba():
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert int(out.stdout.strip()) >= 18
+
+
+def test_a_kernel_compiles_without_a_writable_cache():
+    # numba refuses cache=True at decoration where no cache directory can be written (a
+    # read-only install and no writable home): the kernel is compiled uncached instead
+    import numba
+
+    asked = []
+
+    def jit(cache, **opts):
+        asked.append(cache)
+        if cache:
+            raise RuntimeError("cannot cache function 'twice': no locator available for file '<ro>'")
+        return numba.njit(cache=False, **opts)
+
+    def twice(x):
+        return 2 * x
+
+    k = kernels._kernel(jit=jit)(twice)
+    assert asked == [True, False]
+    assert k(21) == 42 and isinstance(k, numba.core.registry.CPUDispatcher)

@@ -22,23 +22,38 @@ the platform), or with ``FACECAST_KERNELS=numpy`` in the environment,
 from __future__ import annotations
 
 import os
+import warnings
 
 import numpy as np
 
 try:  # pragma: no cover - numba ships wheels for the supported platforms
     if os.environ.get("FACECAST_KERNELS", "").lower() == "numpy":
         raise ImportError("array version asked for")
-    from numba import njit
+    import numba
 
     AVAILABLE = True
 except ImportError:  # pragma: no cover
+    numba = None  # type: ignore[assignment]
     AVAILABLE = False
 
-    def njit(*args, **kwargs):  # type: ignore[no-redef]
-        """Leaves the function as Python: never called on the array path."""
-        if args and callable(args[0]):
-            return args[0]
-        return lambda f: f
+
+def _kernel(inline: bool = False, jit=None):
+    """Compile a function with numba: no GIL, numpy's rules for division (inf and NaN,
+    not exceptions), cached on disk. Where no cache directory can be written (a
+    read-only install with no writable home) it is compiled in each process instead
+    of failing the import. Without numba the function stays Python (never called)."""
+    jit = jit if jit is not None else (numba.njit if numba is not None else None)
+
+    def wrap(f):
+        if jit is None:
+            return f
+        opts = dict(nogil=True, error_model="numpy", inline="always" if inline else "never")
+        try:
+            return jit(cache=True, **opts)(f)
+        except RuntimeError:  # numba: "cannot cache function ...: no locator available"
+            return jit(cache=False, **opts)(f)
+
+    return wrap
 
 
 _SHIFT = 12
@@ -76,7 +91,7 @@ def pack_bounds(bounds) -> np.ndarray:
     return np.array([lo[0], lo[1], lo[2], hi[0], hi[1], hi[2], int(lo[0] > hi[0])], np.int64)
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@_kernel(inline=True)
 def _passes(b, g, r, cb):
     """Does the BGR pixel pass the packed HSV bounds ``cb``? (OpenCV's arithmetic.)"""
     v = max(b, g, r)
@@ -100,7 +115,7 @@ def _passes(b, g, r, cb):
     return cb[0] <= h <= cb[3]
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@_kernel()
 def colour_mask(image, cb):
     """uint8 mask (h, w) of a BGR image (h, w, 3): 255 where the pixel passes ``cb``."""
     h, w = image.shape[0], image.shape[1]
@@ -112,7 +127,7 @@ def colour_mask(image, cb):
     return out
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@_kernel(inline=True)
 def _popcount(x):
     """Set bits of a uint64 (the SWAR sum of bit counts)."""
     x = x - ((x >> np.uint64(1)) & np.uint64(0x5555555555555555))
@@ -121,7 +136,7 @@ def _popcount(x):
     return int((x * np.uint64(0x0101010101010101)) >> np.uint64(56))
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@_kernel(inline=True)
 def _smear_down(x):
     """Every bit below the highest set bit of a uint64 set too."""
     for sh in (1, 2, 4, 8, 16, 32):
@@ -129,7 +144,7 @@ def _smear_down(x):
     return x
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@_kernel(inline=True)
 def _run_fill(seed, through):
     """The bits of ``through`` in the runs (of consecutive set bits) that hold a bit of
     ``seed``: both ways along the row, by doubling shifts (six steps a way)."""
@@ -149,7 +164,7 @@ def _run_fill(seed, through):
     return up | g
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@_kernel()
 def _flood_rows(seed_rows, through, out, k, eight):
     """Flood ``out`` (k,) uint64 rows from ``seed_rows`` through the set bits of
     ``through``: 4- or (``eight``) 8-connected, by sweeps down and up until stable."""
@@ -177,7 +192,7 @@ def _flood_rows(seed_rows, through, out, k, eight):
                 changed = True
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@_kernel()
 def _grow_one(image, gb, gx, gy, k, ws, hs, step, rows):
     """Grow the bead around sample (gx, gy) of the ``step`` lattice in its k x k window
     (k + 4 <= 64: each row of the window is one uint64, bit x for column x).
@@ -251,7 +266,7 @@ def _grow_one(image, gb, gx, gy, k, ws, hs, step, rows):
     return True, ox + x0, oy + y0, ox + x1 + 1, oy + y1 + 1, n, ox * n + sumx, oy * n + sumy, clipped
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@_kernel(inline=True)
 def _covered(x0, y0, x1, y1, decoded):
     """Is the rectangle [x0, x1) x [y0, y1) inside one of ``decoded`` (m, 4)?"""
     for j in range(decoded.shape[0]):
@@ -260,7 +275,7 @@ def _covered(x0, y0, x1, y1, decoded):
     return False
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@_kernel()
 def search(
     image,
     rects,
@@ -493,7 +508,7 @@ def search(
     return count, centre, area, box, clipped, owner, q
 
 
-@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+@_kernel(inline=True)
 def _replicate_edge(a, e):
     """Fill the outer ``e`` rows and columns of ``a`` with its inner edge's values."""
     hh, ww = a.shape
@@ -507,7 +522,7 @@ def _replicate_edge(a, e):
             a[hh - 1 - y, x] = a[hh - 1 - e, x]
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@_kernel()
 def refine(image, centres, radii, axis, min_strength, scale, decoded, outside):
     """Sub-pixel bead centres from the bead's own colour: see
     :func:`segmentation.refine_centres` (this is its ``step`` 1 case).
@@ -641,7 +656,7 @@ STEADY, UNUSUAL = 0, 1
 _MAX_FEATURE_CANDIDATES = 8  # more: the general assignment solves it
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@_kernel()
 def _apply(H, p, shift_x, shift_y):
     """Points (n, 2) through homography H (3, 3), plus a shift."""
     n = p.shape[0]
@@ -656,7 +671,7 @@ def _apply(H, p, shift_x, shift_y):
     return out
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@_kernel()
 def _quad_ok(q, r):
     """:func:`rectification.check_quad`: a convex quad (4, 2) wound like ``r``, of a
     sane area, without collapsed sides."""
@@ -687,7 +702,7 @@ def _quad_ok(q, r):
     return 0.1 <= ratio <= 10.0 and smin >= 0.0064 * smax
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@_kernel()
 def _homography(src, dst):
     """The homography (3, 3) taking 4 points ``src`` (4, 2) onto ``dst`` (4, 2), from
     their float32 roundings (as cv2.getPerspectiveTransform takes them): the 8x8 linear
@@ -725,7 +740,7 @@ def _homography(src, dst):
     return h.reshape(3, 3)
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@_kernel()
 def _invert3(H):
     """Inverse of a 3x3 matrix by its adjugate (NaN when singular)."""
     a, b, c = H[0, 0], H[0, 1], H[0, 2]
@@ -744,7 +759,7 @@ def _invert3(H):
     return out
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@_kernel()
 def _separate(rects, n_fixed):
     """:func:`search_regions.separate` in place on rects (n, 4); the first ``n_fixed``
     are not cut."""
@@ -774,7 +789,7 @@ def _separate(rects, n_fixed):
                 rects[si, lo] = cut
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@_kernel()
 def _plan(
     H,
     shift_x,
@@ -867,7 +882,7 @@ def _plan(
     return rects, expected, sigmas, ahead
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@_kernel()
 def _assign(cost, ok, rows, cols):
     """The best assignment of markers ``rows`` to candidates ``cols``: the most allowed
     pairs (``ok``), then the least total cost; by trying every one (a feature has at
@@ -913,7 +928,7 @@ def _assign(cost, ok, rows, cols):
     return best
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@_kernel()
 def track_steady(image, state, geo, look, label, layout, refine_by, decoded, outside):
     """One frame of :meth:`MarkerTracker.track` when nothing unusual happens in it.
 
@@ -1234,6 +1249,13 @@ def warm() -> None:
     if not AVAILABLE or _warm:
         return
     _warm = True
+    with warnings.catch_warnings():
+        # a cache numba cannot write is its concern, not the performer's: it compiles anyway
+        warnings.simplefilter("ignore", numba.NumbaWarning)
+        _compile_all()
+
+
+def _compile_all() -> None:
     img = np.zeros((32, 32, 3), np.uint8)
     img[10:15, 10:15] = (0, 0, 255)
     img = frozen(img)
