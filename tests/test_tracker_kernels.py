@@ -287,3 +287,38 @@ def test_a_kernel_compiles_without_a_writable_cache():
     k = kernels._kernel(jit=jit)(twice)
     assert asked == [True, False]
     assert k(21) == 42 and isinstance(k, numba.core.registry.CPUDispatcher)
+
+
+def _turns_pipeline(n=60):
+    perf, frames = _performer("turns", n=n)
+    p = Pipeline(TrackerConfig(hsv_low=perf.hsv_low, hsv_high=perf.hsv_high), session_id=b"kernels0")
+    for i, f in enumerate(frames[:40]):
+        p.process(f.image, i)
+    return p, frames
+
+
+def test_the_pose_step_and_the_3d_rectification_are_the_array_versions(monkeypatch):
+    import copy
+
+    p, frames = _turns_pipeline()
+    model, pose = p.model, p.pose
+    rng = np.random.default_rng(5)
+    worst_pose = worst_rect = 0.0
+    for f in frames[40:]:
+        ref = f.markers[list(tracking.REF)] + rng.normal(0, 0.3, (4, 2))
+        results = []
+        for available in (True, False):
+            monkeypatch.setattr(kernels, "AVAILABLE", available)
+            trial = copy.deepcopy(pose)
+            R, t, rms = trial.estimate(ref)
+            rect = rectification.model_rectify(model, R, t, f.markers)
+            results.append((R, t, rms, rect, trial.prev))
+        (R1, t1, rms1, rect1, prev1), (R0, t0, rms0, rect0, prev0) = results
+        worst_pose = max(
+            worst_pose, float(np.abs(R1 - R0).max()), float(np.abs(t1 - t0).max()), abs(rms1 - rms0)
+        )
+        worst_rect = max(worst_rect, float(np.nanmax(np.abs(rect1 - rect0))))
+        assert np.allclose(prev1[0], prev0[0], atol=1e-12) and np.allclose(prev1[1], prev0[1], atol=1e-9)
+        monkeypatch.setattr(kernels, "AVAILABLE", True)
+        pose.estimate(f.markers[list(tracking.REF)])  # the pose goes on frame to frame
+    assert worst_pose < 1e-9 and worst_rect < 1e-9

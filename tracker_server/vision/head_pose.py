@@ -19,6 +19,7 @@ import numpy as np
 
 from protocol.frame import HeadPose
 from protocol.layout import REFERENCE, REFERENCE_QUAD
+from tracker_server.vision import kernels
 from tracker_server.vision.head_model import HeadModel
 
 
@@ -150,6 +151,7 @@ class ModelPose:
         self.K = model.camera.K
         cam = model.camera
         self._fc = (cam.fx, cam.fy, cam.cx, cam.cy)
+        self._fca = np.array(self._fc, np.float64)
         self.C = model.centre
         self.obj = model.points[list(REFERENCE)] - self.C
         self._cal = tuple(model.camera.project(model.points[list(REFERENCE)]).mean(axis=0).tolist())
@@ -223,6 +225,16 @@ class ModelPose:
         else:
             R, T = self.R, self.tvec
             vel = None
+        if iterations == 1 and every and kernels.AVAILABLE:
+            # the usual frame: one step, in one compiled call (the same arithmetic)
+            R, T, acc, rms = kernels.pose_step(R, T, obj, obs, self._fca, _W2_ALL)
+            self.steps += 1
+            if commit:
+                self.prev = (acc[:3], acc[3:]) if vel is None else (vel[0] + acc[:3], vel[1] + acc[3:])
+                self.R, self.tvec = R, T
+                self._vel = vel
+                self.fresh = False
+            return R, T - self.C, float(rms)
         fx, fy, cx, cy = self._fc
         n = len(obj)
         J = np.zeros((2 * n, 6))  # (columns 4 of the u rows, 3 of the v rows: 0)

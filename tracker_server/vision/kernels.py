@@ -1239,6 +1239,126 @@ def track_steady(image, state, geo, look, label, layout, refine_by, decoded, out
     return STEADY, markers, predicted, rectified, H, Hinv, rects, searched
 
 
+# -- the head model's per-frame work --------------------------------------------------
+
+
+@_kernel()
+def rodrigues(r):
+    """The rotation matrix (3, 3) of a rotation vector (3,) (OpenCV's formula)."""
+    theta = np.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
+    out = np.eye(3)
+    if theta < 2.220446049250313e-16:
+        return out
+    c, s = np.cos(theta), np.sin(theta)
+    c1 = 1.0 - c
+    x, y, z = r[0] / theta, r[1] / theta, r[2] / theta
+    out[0, 0] = c + c1 * x * x
+    out[0, 1] = c1 * x * y - s * z
+    out[0, 2] = c1 * x * z + s * y
+    out[1, 0] = c1 * x * y + s * z
+    out[1, 1] = c + c1 * y * y
+    out[1, 2] = c1 * y * z - s * x
+    out[2, 0] = c1 * x * z - s * y
+    out[2, 1] = c1 * y * z + s * x
+    out[2, 2] = c + c1 * z * z
+    return out
+
+
+@_kernel()
+def pose_step(R, T, obj, obs, fc, w2):
+    """One Gauss-Newton step of :meth:`head_pose.ModelPose.estimate` with all four
+    reference beads: from the start ``R`` (3, 3), ``T`` (3,), the model's reference
+    points about the face centre ``obj`` (4, 3), their image positions ``obs`` (4, 2),
+    the camera ``fc`` = (fx, fy, cx, cy) and the prior's weights ``w2`` (6,) on the
+    step. Returns the new R, T, the step (6,) and the reprojection RMS at the start, px."""
+    fx, fy, cx, cy = fc[0], fc[1], fc[2], fc[3]
+    n = obj.shape[0]
+    J = np.zeros((2 * n, 6))
+    r = np.empty(2 * n)
+    for i in range(n):
+        px = obj[i, 0] * R[0, 0] + obj[i, 1] * R[0, 1] + obj[i, 2] * R[0, 2]
+        py = obj[i, 0] * R[1, 0] + obj[i, 1] * R[1, 1] + obj[i, 2] * R[1, 2]
+        pz = obj[i, 0] * R[2, 0] + obj[i, 1] * R[2, 1] + obj[i, 2] * R[2, 2]
+        yx, yy, yz = px + T[0], py + T[1], pz + T[2]
+        iz = 1.0 / yz
+        a = fx * iz
+        b = -a * yx * iz
+        c = fy * iz
+        d = -c * yy * iz
+        r[i] = a * yx - (obs[i, 0] - cx)
+        r[n + i] = c * yy - (obs[i, 1] - cy)
+        J[i, 0] = b * py
+        J[i, 1] = a * pz - b * px
+        J[i, 2] = -a * py
+        J[i, 3] = a
+        J[i, 5] = b
+        J[n + i, 0] = -c * pz + d * py
+        J[n + i, 1] = -d * px
+        J[n + i, 2] = c * px
+        J[n + i, 4] = c
+        J[n + i, 5] = d
+    A = J.T @ J
+    g = -(J.T @ r)
+    for k in range(6):
+        A[k, k] += w2[k]
+    # Cholesky, A = L L^T, then the two triangular solves
+    L = np.zeros((6, 6))
+    for i in range(6):
+        for j in range(i + 1):
+            acc = A[i, j]
+            for k in range(j):
+                acc -= L[i, k] * L[j, k]
+            if i == j:
+                L[i, i] = np.sqrt(acc)
+            else:
+                L[i, j] = acc / L[j, j]
+    y = np.empty(6)
+    for i in range(6):
+        acc = g[i]
+        for k in range(i):
+            acc -= L[i, k] * y[k]
+        y[i] = acc / L[i, i]
+    dx = np.empty(6)
+    for i in range(5, -1, -1):
+        acc = y[i]
+        for k in range(i + 1, 6):
+            acc -= L[k, i] * dx[k]
+        dx[i] = acc / L[i, i]
+    R2 = rodrigues(dx[:3]) @ R
+    T2 = T + dx[3:]
+    rms = np.sqrt((r @ r) / (2 * n))
+    return R2, T2, dx, rms
+
+
+@_kernel()
+def model_rectify(turned, centre, R, t, points, fc):
+    """:func:`rectification.model_rectify` for a camera without distortion: ``turned``
+    (28, 3) the model's beads about the face centre then their normals, ``centre`` (3,),
+    the pose ``R`` (3, 3), ``t`` (3,), image ``points`` (14, 2), ``fc`` (fx, fy, cx, cy).
+    Returns (14, 2); NaN rows stay NaN."""
+    fx, fy, cx, cy = fc[0], fc[1], fc[2], fc[3]
+    m = points.shape[0]
+    out = np.empty((m, 2))
+    X = np.empty(3)
+    N = np.empty(3)
+    for i in range(m):
+        rx, ry = (points[i, 0] - cx) / fx, (points[i, 1] - cy) / fy
+        # the bead (moved with the face) and its normal, turned
+        for k in range(3):
+            X[k] = turned[i, 0] * R[k, 0] + turned[i, 1] * R[k, 1] + turned[i, 2] * R[k, 2] + centre[k] + t[k]
+            N[k] = turned[m + i, 0] * R[k, 0] + turned[m + i, 1] * R[k, 1] + turned[m + i, 2] * R[k, 2]
+        lam = (N[0] * X[0] + N[1] * X[1] + N[2] * X[2]) / (N[0] * rx + N[1] * ry + N[2])
+        q0 = rx * lam - centre[0] - t[0]
+        q1 = ry * lam - centre[1] - t[1]
+        q2 = lam - centre[2] - t[2]
+        b0 = q0 * R[0, 0] + q1 * R[1, 0] + q2 * R[2, 0] + centre[0]
+        b1 = q0 * R[0, 1] + q1 * R[1, 1] + q2 * R[2, 1] + centre[1]
+        b2 = q0 * R[0, 2] + q1 * R[1, 2] + q2 * R[2, 2] + centre[2]
+        out[i, 0] = fx * b0 * (1.0 / b2) + cx
+        out[i, 1] = fy * b1 * (1.0 / b2) + cy
+    return out
+
+
 _warm = False
 
 
@@ -1329,3 +1449,7 @@ def _compile_all() -> None:
     track_steady(
         frozen(np.zeros((64, 64, 3), np.uint8)), state, geo, look, label, layout, refine_by, whole, flag
     )
+    R = np.eye(3)
+    fc = np.array([500.0, 500.0, 16.0, 16.0])
+    pose_step(R, np.array([0.0, 0.0, 500.0]), np.ones((4, 3)), np.ones((4, 2)), fc, np.ones(6))
+    model_rectify(np.ones((28, 3)), np.zeros(3), R, np.zeros(3), np.ones((14, 2)), fc)

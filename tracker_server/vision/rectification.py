@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from protocol.layout import N_MARKERS, REFERENCE_QUAD
+from tracker_server.vision import kernels
 
 
 class DegenerateQuad(ValueError):
@@ -119,6 +120,12 @@ def model_rectify(model, R, t, points) -> np.ndarray:
     """
     cam = model.camera
     C = model.centre
+    if not cam.distortion and kernels.AVAILABLE:  # the usual camera: one compiled call
+        fc = np.array((cam.fx, cam.fy, cam.cx, cam.cy))
+        return kernels.model_rectify(
+            model.turned, np.asarray(C, np.float64), np.ascontiguousarray(R, np.float64),
+            np.asarray(t, np.float64), np.ascontiguousarray(points, np.float64), fc,
+        )  # fmt: skip
     Ct = C + t
     p = cam.undistort(points) if cam.distortion else points
     f = np.array((cam.fx, cam.fy))
