@@ -44,6 +44,8 @@ class FrameFlag(IntFlag):
 
 KNOWN_FLAGS = int(FrameFlag.HEAD_POSE | FrameFlag.AUTH)
 N_EXPRESSION = len(EXPRESSION)
+_EXPRESSION_ROWS = np.array(EXPRESSION)
+_BITS = 1 << np.arange(N_EXPRESSION)  # bit i of a mask: EXPRESSION[i]
 SEQ_MOD = 1 << 16
 TIME_MOD = 1 << 32
 EPOCH_MOD = 16
@@ -187,14 +189,14 @@ class FramePacket(NamedTuple):
         p = np.asarray(params, dtype=float)
         if p.shape != (N_MARKERS, 2):
             raise ValueError(f"params must have shape (14, 2), got {p.shape}")
-        e = p[list(EXPRESSION)]
+        e = p[_EXPRESSION_ROWS]
         ok = ~np.isnan(e).any(axis=1)
         q = quantise_array(np.where(ok[:, None], e, 0.0))
-        valid = int(np.dot(ok, 1 << np.arange(N_EXPRESSION)))
+        valid = int(_BITS @ ok)
         pred = 0
         if predicted is not None:
-            pr = np.asarray(predicted, dtype=bool)[list(EXPRESSION)] & ok
-            pred = int(np.dot(pr, 1 << np.arange(N_EXPRESSION)))
+            pr = np.asarray(predicted, dtype=bool)[_EXPRESSION_ROWS] & ok
+            pred = int(_BITS @ pr)
         return cls(seq % SEQ_MOD, t_us % TIME_MOD, epoch % EPOCH_MOD, valid, pred, q.tobytes(), head_pose)
 
     @property
@@ -213,8 +215,8 @@ class FramePacket(NamedTuple):
         """Parameters as a (14, 2) float array, NaN where missing or reference."""
         out = np.full((N_MARKERS, 2), np.nan)
         e = np.frombuffer(self.q, dtype=np.int8).reshape(N_EXPRESSION, 2) / SCALE
-        mask = (self.valid >> np.arange(N_EXPRESSION)) & 1 == 1
-        out[np.asarray(EXPRESSION)[mask]] = e[mask]
+        mask = (self.valid & _BITS) != 0
+        out[_EXPRESSION_ROWS[mask]] = e[mask]
         return out
 
     def predicted_flags(self) -> list[bool]:
