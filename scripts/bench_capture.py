@@ -99,11 +99,9 @@ class Size:
         self.methods.append(("tracking alone (decoded beforehand)", lambda i: self.decoded[i]))
         self.pipes = {}
         for label, make in self.methods:
-            pipe = Pipeline(self.cfg, session_id=b"benchcap")
+            pipe = Pipeline(self.cfg, session_id=b"benchcap", compiled=label != ARRAY)
             r = pipe.process(make(0), 0)
             assert r.status == "calibrated", (label, r.reason)
-            if label == ARRAY:
-                pipe._calibrated()[1].compiled = False
             self.pipes[label] = pipe
         self.cpu = {label: [] for label, _ in self.methods}
         self.markers = {label: {} for label, _ in self.methods}

@@ -96,9 +96,9 @@ class Size:
         self.array = Pipeline(
             TrackerConfig(hsv_low=perf.hsv_low, hsv_high=perf.hsv_high, centres=centres),
             session_id=b"benchmrk",
+            compiled=False,
         )
         assert self.array.process(self.frames[0], 0).status == "calibrated"
-        self.array._calibrated()[1].compiled = False
         self.array_cpu = []
         self.array_t_us = 0
         self.wall, self.cpu, self.base, self.base_cpu = [], [], [], []

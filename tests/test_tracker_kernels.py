@@ -297,7 +297,7 @@ def _turns_pipeline(n=60):
     return p, frames
 
 
-def test_the_pose_step_and_the_3d_rectification_are_the_array_versions(monkeypatch):
+def test_the_pose_step_and_the_3d_rectification_are_the_array_versions():
     import copy
 
     p, frames = _turns_pipeline()
@@ -307,11 +307,11 @@ def test_the_pose_step_and_the_3d_rectification_are_the_array_versions(monkeypat
     for f in frames[40:]:
         ref = f.markers[list(tracking.REF)] + rng.normal(0, 0.3, (4, 2))
         results = []
-        for available in (True, False):
-            monkeypatch.setattr(kernels, "AVAILABLE", available)
+        for compiled in (True, False):
             trial = copy.deepcopy(pose)
+            trial.compiled = compiled
             R, t, rms = trial.estimate(ref)
-            rect = rectification.model_rectify(model, R, t, f.markers)
+            rect = rectification.model_rectify(model, R, t, f.markers, compiled=compiled)
             results.append((R, t, rms, rect, trial.prev))
         (R1, t1, rms1, rect1, prev1), (R0, t0, rms0, rect0, prev0) = results
         worst_pose = max(
@@ -319,6 +319,20 @@ def test_the_pose_step_and_the_3d_rectification_are_the_array_versions(monkeypat
         )
         worst_rect = max(worst_rect, float(np.nanmax(np.abs(rect1 - rect0))))
         assert np.allclose(prev1[0], prev0[0], atol=1e-12) and np.allclose(prev1[1], prev0[1], atol=1e-9)
-        monkeypatch.setattr(kernels, "AVAILABLE", True)
         pose.estimate(f.markers[list(tracking.REF)])  # the pose goes on frame to frame
     assert worst_pose < 1e-9 and worst_rect < 1e-9
+
+
+def test_a_pipeline_can_run_the_array_version_throughout():
+    perf, frames = _performer(n=40)
+    cfg = TrackerConfig(hsv_low=perf.hsv_low, hsv_high=perf.hsv_high)
+    fast = Pipeline(cfg, session_id=b"kernels0")
+    slow = Pipeline(cfg, session_id=b"kernels0", compiled=False)
+    worst = 0.0
+    for i, f in enumerate(frames):
+        a, b = fast.process(f.image, i), slow.process(f.image, i)
+        assert a.status == b.status
+        worst = max(worst, float(np.nanmax(np.abs(a.markers - b.markers), initial=0.0)))
+    assert fast.tracker.compiled and fast.pose.compiled
+    assert not slow.tracker.compiled and not slow.pose.compiled
+    assert worst < 0.05  # the compiled search and refinement differ only at windows' edges

@@ -110,8 +110,12 @@ class Pipeline:
         session_id: bytes | None = None,
         head_pose: bool = True,
         fps: float = 30.0,
+        compiled: bool | None = None,
     ):
         self.config = config or TrackerConfig()
+        # the compiled kernels (vision/kernels.py) whenever numba is there; False: the
+        # array version throughout (what the benchmarks compare against)
+        self.compiled = kernels.AVAILABLE if compiled is None else compiled and kernels.AVAILABLE
         self.session_id = session_id or os.urandom(8)
         self.with_head_pose = head_pose
         self.fps = fps
@@ -240,7 +244,9 @@ class Pipeline:
             if contrast < MIN_CENTRE_CONTRAST:
                 axis = None  # too faint to weigh pixels by: keep the threshold centroids
             else:
-                neutral = refine_centres(img, cal.neutral, bead_radii(cal.extent), axis)
+                neutral = refine_centres(
+                    img, cal.neutral, bead_radii(cal.extent), axis, compiled=self.compiled
+                )
                 try:
                     cal = replace(cal, neutral=neutral, metrics=FaceMetrics.from_neutral(neutral))
                 except DegenerateFace:
@@ -256,9 +262,12 @@ class Pipeline:
             tracker_version=__version__,
             time_base_us=int(t_us),
         )
-        self.tracker = MarkerTracker(cal, bounds, (w, h), self.config.min_quality, axis=axis)
+        self.tracker = MarkerTracker(
+            cal, bounds, (w, h), self.config.min_quality, axis=axis, compiled=self.compiled
+        )
         self.model = fit_average(cal.neutral, self.camera((w, h)), bool(self.config.camera))
         self.pose = ModelPose(self.model)
+        self.pose.compiled = self.compiled
         self.refiner = Refiner(self.model, self.fps) if self.config.refine_model else None
         self.pose_smoother.reset()
         self._use_model = self.with_head_pose or self.config.rectification == "model"
@@ -447,7 +456,7 @@ class Pipeline:
         measured = ~r.predicted[_REF_A]
         R, t, _ = model_pose.estimate(ref, measured)
         if self.config.rectification == "model":
-            rectified = rectification.model_rectify(model, R, t, r.markers)
+            rectified = rectification.model_rectify(model, R, t, r.markers, compiled=self.compiled)
             keep = r.predicted | _IS_REF
             rectified[keep] = cal.neutral[keep]
         if self.refiner is not None and not self.refiner.done:

@@ -132,6 +132,7 @@ class ModelPose:
     """
 
     extrapolate = True  # start from the last pose moved by its last change
+    compiled = kernels.AVAILABLE  # the usual step in one compiled call (kernels.pose_step)
     steps = 0  # Gauss-Newton steps taken so far (for the figures)
     R: np.ndarray  # (3, 3) the current rotation
     tvec: np.ndarray  # (3,) where the face centre is now, camera frame, mm
@@ -225,7 +226,7 @@ class ModelPose:
         else:
             R, T = self.R, self.tvec
             vel = None
-        if iterations == 1 and every and kernels.AVAILABLE:
+        if iterations == 1 and every and self.compiled:
             # the usual frame: one step, in one compiled call (the same arithmetic)
             R, T, acc, rms = kernels.pose_step(R, T, obj, obs, self._fca, _W2_ALL)
             self.steps += 1

@@ -96,7 +96,7 @@ def apply(H, points) -> np.ndarray:
     return h[:, :2] / h[:, 2:]
 
 
-def model_rectify(model, R, t, points) -> np.ndarray:
+def model_rectify(model, R, t, points, compiled: bool | None = None) -> np.ndarray:
     """Rectification in 3-D: where each bead would be seen from the calibration view.
 
     The ray through the bead's (undistorted) image position is cut with the plane
@@ -113,6 +113,9 @@ def model_rectify(model, R, t, points) -> np.ndarray:
         Pose since calibration: ``X_now = R (X - C) + C + t``, ``C = model.centre``.
     points : ndarray, shape (n, 2) with n = 14
         Image positions (x, y) px, layout order; NaN rows stay NaN.
+    compiled : bool, optional
+        One compiled call (:func:`kernels.model_rectify`) for a camera without
+        distortion; None: whenever numba is there.
 
     Returns
     -------
@@ -120,7 +123,9 @@ def model_rectify(model, R, t, points) -> np.ndarray:
     """
     cam = model.camera
     C = model.centre
-    if not cam.distortion and kernels.AVAILABLE:  # the usual camera: one compiled call
+    if compiled is None:
+        compiled = kernels.AVAILABLE
+    if not cam.distortion and compiled:  # the usual camera: one compiled call
         fc = np.array((cam.fx, cam.fy, cam.cx, cam.cy))
         return kernels.model_rectify(
             model.turned, np.asarray(C, np.float64), np.ascontiguousarray(R, np.float64),

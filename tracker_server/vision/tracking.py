@@ -155,9 +155,13 @@ class MarkerTracker:
     axis : ndarray (3,), optional
         Colour axis of the beads (:func:`segmentation.colour_axis`): measured
         centres are refined from the beads' own colour. None: threshold centroids.
+    compiled : bool, optional
+        Use the compiled kernels (:mod:`kernels`); None: whenever numba is there.
     """
 
-    def __init__(self, cal: Calibration, bounds: ColourBounds, size, min_quality=0.25, axis=None):
+    def __init__(
+        self, cal: Calibration, bounds: ColourBounds, size, min_quality=0.25, axis=None, compiled=None
+    ):
         self.cal = cal
         self.axis = None if axis is None else np.asarray(axis, np.float32)
         self.radii = bead_radii(cal.extent).astype(np.float32)  # px
@@ -191,7 +195,7 @@ class MarkerTracker:
         self._order_min = _PM * (cal.neutral[_PB, _PX] - cal.neutral[_PA, _PX])
         self.searched: list = []  # every rectangle searched in the last frame (partial decoding)
         # the compiled search and refinement (kernels.py), when numba is there
-        self.compiled = kernels.AVAILABLE
+        self.compiled = kernels.AVAILABLE if compiled is None else compiled and kernels.AVAILABLE
         self._strides = np.array(self.strides, np.int64)
         self._packed = kernels.pack_bounds(bounds)
         self._packed_grow = kernels.pack_bounds(bounds.growing)
