@@ -590,7 +590,11 @@ class MarkerTracker:
         # (only the missing markers changed since, and they take their last rectified place)
         rectified[missing] = self.last_rect[missing]
         rectified[REF] = self.cal.neutral[REF]
-        self.prev_ref = last[REF]
+        return self._tracked(markers, predicted, rectified, H, Hinv, rects)
+
+    def _tracked(self, markers, predicted, rectified, H, Hinv, rects) -> TrackResult:
+        """Keep a tracked frame's result as the state the next frame starts from."""
+        self.prev_ref = self.last[REF]
         self.prev_rect = self.last_rect
         self.prev_pred = self.last_pred
         self.last = markers.copy()
@@ -632,16 +636,7 @@ class MarkerTracker:
         if status != kernels.STEADY:
             return None
         self.searched = searched.tolist()
-        self.prev_ref = self.last[REF]
-        self.prev_rect = self.last_rect
-        self.prev_pred = self.last_pred
-        self.last = markers.copy()
-        self.last_rect = rectified.copy()
-        self.last_H = H
-        self.last_Hinv = Hinv
-        self.last_pred = predicted
-        self.drops = 0
-        return TrackResult("tracked", markers, predicted, rectified, H, "", rects.tolist())
+        return self._tracked(markers, predicted, rectified, H, Hinv, rects.tolist())
 
     @property
     def read_outside(self) -> bool:
