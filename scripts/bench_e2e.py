@@ -204,6 +204,7 @@ def run_client(
     from animation_client.app import RenderLead, prepare_realtime
     from animation_client.input.network import NetSource
     from animation_client.playback.decoder import Decoder
+    from animation_client.playback.pacing import DisplayClock
     from animation_client.playback.player import Player
     from animation_client.playback.timeline import Playback, PlaybackConfig
 
@@ -230,13 +231,12 @@ def run_client(
         win = open_window(512 * 2, 512, headless=True)
         fw = FaceWindow(win, views, 512, overlay=False)
     lead = RenderLead()
+    clock = DisplayClock(1.0 / fps, start=time.monotonic() - t0)
     prepare_realtime()
     gc_timer = _GcTimer(timings.gc_ms)
     started = None
     measuring = False
     display_frames = 0
-    dt = 1.0 / fps
-    i = 0
     measure_from = 0.0
     try:
         while True:
@@ -267,8 +267,13 @@ def run_client(
                     timings.drew(sample.index, time.time())
                     timings.shown.append(sample.params.ravel().copy())
                     display_frames += 1
-            i += 1
-            time.sleep(max(0.0, t0 + i * dt - time.monotonic()) if draw else 0.0005)
+            if draw:  # ClientWindow.run_stepped's clock
+                for t in player.ready:
+                    clock.ready(t)
+                start = clock.advance(time.monotonic() - t0)
+                time.sleep(max(0.0, start - (time.monotonic() - t0)))
+            else:
+                time.sleep(0.0005)
     finally:
         if gc_timer in gc.callbacks:
             gc.callbacks.remove(gc_timer)

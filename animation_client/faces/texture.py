@@ -329,3 +329,35 @@ def fit_texture(texture: np.ndarray, max_side: int) -> tuple[np.ndarray, str | N
 if __name__ == "__main__":
     for f in write_assets():
         print(f, f.stat().st_size, "bytes")
+
+
+def opaque_triangles(texture: np.ndarray, texcoords: np.ndarray, triangles: np.ndarray, margin: int = 2):
+    """Which triangles of a textured mesh sample only fully opaque texels, shape (T,) bool.
+
+    Those can be drawn without blending and look exactly the same (an opaque
+    fragment replaces what is under it either way), which saves a software
+    rasteriser reading back every pixel it covers. Each triangle's texel bounding
+    box, grown by ``margin`` texels for the linear filter's reach, must hold no
+    texel with alpha below 255.
+
+    Parameters
+    ----------
+    texture : ndarray, shape (h, w, 4), uint8
+        RGBA, row 0 at the top.
+    texcoords : ndarray, shape (N, 2)
+        Per-node (u, v) in [0, 1], v down (row 0 at v = 0).
+    triangles : ndarray, shape (T, 3)
+        Node indices.
+    """
+    h, w = texture.shape[:2]
+    clear = (texture[..., 3] < 255).astype(np.int32)
+    # summed-area table: clear texels in any box at four look-ups
+    sat = np.zeros((h + 1, w + 1), np.int64)
+    sat[1:, 1:] = clear.cumsum(axis=0).cumsum(axis=1)
+    uv = np.asarray(texcoords, float)[np.asarray(triangles)]  # (T, 3, 2)
+    x0 = np.clip(np.floor(uv[..., 0].min(axis=1) * w).astype(int) - margin, 0, w)
+    x1 = np.clip(np.ceil(uv[..., 0].max(axis=1) * w).astype(int) + margin, 0, w)
+    y0 = np.clip(np.floor(uv[..., 1].min(axis=1) * h).astype(int) - margin, 0, h)
+    y1 = np.clip(np.ceil(uv[..., 1].max(axis=1) * h).astype(int) + margin, 0, h)
+    n_clear = sat[y1, x1] - sat[y0, x1] - sat[y1, x0] + sat[y0, x0]
+    return n_clear == 0

@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import ctypes
 import sys
+from itertools import groupby
 
 import numpy as np
 from pyglet import gl
 from pyglet.graphics.shader import Shader, ShaderProgram
 
-from animation_client.faces.texture import fit_texture
+from animation_client.faces.texture import fit_texture, opaque_triangles
 
 FLAT_VS = """#version 330 core
 layout(location = 0) in vec2 position;
@@ -95,7 +96,17 @@ class FlatLayer:
             self._capacity = data.nbytes * 2
             gl.glBufferData(gl.GL_ARRAY_BUFFER, self._capacity, None, gl.GL_DYNAMIC_DRAW)
         gl.glBufferSubData(gl.GL_ARRAY_BUFFER, 0, data.nbytes, data.ctypes.data)
-        gl.glDrawArrays(gl.GL_TRIANGLES, 0, len(data))
+        # Runs of opaque parts are drawn without blending: the same pixels, and a software
+        # rasteriser then need not read back what it covers.
+        start = 0
+        for opaque, run in groupby(zip(parts, counts), key=lambda pc: pc[0].colour[3] >= 255):
+            n = sum(c for _, c in run)
+            if opaque:
+                gl.glDisable(gl.GL_BLEND)
+            gl.glDrawArrays(gl.GL_TRIANGLES, start, n)
+            if opaque:
+                gl.glEnable(gl.GL_BLEND)
+            start += n
         gl.glBindVertexArray(0)
         self.program.stop()
 
@@ -148,8 +159,15 @@ class GridLayer:
         self.uv = _buffer(np.ascontiguousarray(texcoords, np.float32), usage=gl.GL_STATIC_DRAW)
         gl.glEnableVertexAttribArray(1)
         gl.glVertexAttribPointer(1, 2, gl.GL_FLOAT, gl.GL_FALSE, 0, 0)
-        idx = np.ascontiguousarray(triangles, np.uint32)
+        # The triangles over opaque texels first, drawn without blending (the same pixels,
+        # cheaper for a software rasteriser), then those over the mouth slit and any
+        # other transparency, blended. Grid triangles never overlap (the fold guard), so
+        # the order of drawing them does not show.
+        tri = np.asarray(triangles)
+        opaque = opaque_triangles(texture, texcoords, tri)
+        idx = np.ascontiguousarray(np.concatenate([tri[opaque], tri[~opaque]]), np.uint32)
         self.n_indices = idx.size
+        self.n_opaque = int(opaque.sum()) * 3
         self.ebo = _buffer(idx, gl.GL_ELEMENT_ARRAY_BUFFER, gl.GL_STATIC_DRAW)
         gl.glBindVertexArray(0)
 
@@ -163,7 +181,14 @@ class GridLayer:
         gl.glBindVertexArray(self.vao)
         gl.glBindBuffer(gl.GL_ARRAY_BUFFER, self.pos)
         gl.glBufferSubData(gl.GL_ARRAY_BUFFER, 0, data.nbytes, data.ctypes.data)
-        gl.glDrawElements(gl.GL_TRIANGLES, self.n_indices, gl.GL_UNSIGNED_INT, 0)
+        if self.n_opaque:
+            gl.glDisable(gl.GL_BLEND)
+            gl.glDrawElements(gl.GL_TRIANGLES, self.n_opaque, gl.GL_UNSIGNED_INT, 0)
+            gl.glEnable(gl.GL_BLEND)
+        if self.n_indices > self.n_opaque:
+            gl.glDrawElements(
+                gl.GL_TRIANGLES, self.n_indices - self.n_opaque, gl.GL_UNSIGNED_INT, self.n_opaque * 4
+            )
         gl.glBindVertexArray(0)
         self.program.stop()
 

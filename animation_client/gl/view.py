@@ -43,6 +43,14 @@ def open_window(
     import os
     import sys
 
+    # Where there is no GPU, Mesa's software rasteriser (llvmpipe) starts a thread per core
+    # and keeps them all busy while it draws: on a 2-core PC that also runs the tracker
+    # (or a game), every display frame then stalls everything else. A core fewer costs
+    # drawing the faces little (one 1024x512 frame: 10.7 ms against 9.1 ms on 2 cores,
+    # and capture -> received fell from 5.6 to 2.5 ms in bench_e2e). Read when the driver
+    # loads, so before any context; the user's own setting wins.
+    os.environ.setdefault("LP_NUM_THREADS", str(max(1, (os.cpu_count() or 2) - 1)))
+
     import pyglet
 
     if headless:

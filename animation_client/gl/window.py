@@ -29,7 +29,7 @@ from animation_client.faces.points import PointsError
 from animation_client.gl.view import FaceWindow, MorphView
 from animation_client.options import ClientOptions
 from animation_client.playback.overlay import overlay_lines
-from animation_client.playback.pacing import FrameRateMeter, RenderLead
+from animation_client.playback.pacing import DisplayClock, FrameRateMeter, RenderLead
 from animation_client.playback.timeline import PlaybackSample
 
 __all__ = ["ClientWindow", "recalibrate"]
@@ -234,10 +234,14 @@ class ClientWindow(pyglet.window.Window):
         self.flip()
 
     def run_stepped(self) -> None:
-        """Offscreen: step the loop by hand at the display rate (--fast: as fast as it renders)."""
+        """Offscreen: step the loop by hand at the display rate (--fast: as fast as it renders).
+
+        Nothing ties an offscreen surface to a refresh, so its frames start at the
+        phase that shows the stream's frames soonest (:class:`DisplayClock`).
+        """
         dt = 1.0 / self.options.playback.fps
         fast = self.options.source.fast
-        t0 = time.monotonic()
+        clock = DisplayClock(dt, start=time.monotonic() - self.t0)
         i = 0
         try:
             while not self.finished():
@@ -248,6 +252,9 @@ class ClientWindow(pyglet.window.Window):
                 self.dispatch_events()
                 i += 1
                 if not fast:
-                    time.sleep(max(0.0, t0 + i * dt - time.monotonic()))
+                    for t in getattr(self.player, "ready", ()):
+                        clock.ready(t)
+                    start = clock.advance(time.monotonic() - self.t0)
+                    time.sleep(max(0.0, start - (time.monotonic() - self.t0)))
         finally:
             self.close()

@@ -89,6 +89,11 @@ class Player:
         self._arrivals = FrameRateMeter()  # frames applied in the last second
         self._status_requested_at: float | None = None
         self.last_sample: PlaybackSample | None = None
+        # Local times from which the frames applied in the last tick can be shown (frames
+        # stamped off a socket only: a paced reader's frames come on the loop's own ticks)
+        self.ready: list[float] = []
+        self._fresh: list[tuple[float, int]] = []  # (arrival, capture us) applied this tick
+        self._stamped = False
         decoder.sinks.insert(0, self._to_playback)
 
     def _to_playback(self, frame: AppliedFrame, calibration) -> None:
@@ -100,6 +105,8 @@ class Player:
             pose = pose_rows(hp.roll, hp.scale, hp.x / fw, hp.y / fw, hp.yaw, hp.pitch)
         self.playback.push(frame.index, frame.t_us, frame.params_array(), frame.arrival, pose)
         self._arrivals.add(frame.arrival)
+        if self._stamped:
+            self._fresh.append((frame.arrival, frame.t_us))
         # Capture times of a recording are in the past: no meaningful latency then. Nor
         # before a calibration ties the capture clock to the wall clock, or from a capture
         # time that is not on it at all (the line would read "1797302079474 ms").
@@ -112,11 +119,15 @@ class Player:
 
         ``display_at`` is when the frame being drawn will be seen (``now`` plus the
         time it takes to render): the face shows the stream as it will be then.
+        Afterwards :attr:`ready` holds, for each frame applied, the earliest start
+        of a display frame that shows it: its arrival, or later if the jitter
+        buffer holds it (for a :class:`~animation_client.playback.pacing.DisplayClock`).
         """
         mono = None
         for ev in self.source.poll(now):
             if isinstance(ev, Packet):
                 arrival = now
+                self._stamped = ev.received_ns is not None
                 if ev.received_ns is not None:
                     # When it really arrived, on the loop's clock (which runs at wall rate
                     # for live sources): the playback measures network jitter, not polling.
@@ -145,6 +156,14 @@ class Player:
             elif isinstance(ev, End):
                 self.ended = True
                 self.stats.source_state = ev.text
+        self._stamped = False
+        lead = 0.0 if display_at is None else max(0.0, display_at - now)
+        self.ready = []
+        for arrival, t_us in self._fresh:
+            due = self.playback.due(t_us)
+            if due is not None:
+                self.ready.append(max(arrival, due - lead))
+        self._fresh.clear()
         d = self.decoder
         if d.fatal is not None and self.fatal is None:
             self.fatal = d.fatal  # a sink failed (e.g. --dump-jsonl on a full disk)

@@ -106,6 +106,7 @@ class RoomStage:
         self.fatal: str | None = None
         self.ended = False
         self._connected_once = False
+        self.ready: list[float] = []  # every place's Player.ready of the last tick
         for i, name in enumerate(list(names)[:places]):
             self.names[i] = name
 
@@ -156,6 +157,7 @@ class RoomStage:
                 if p.fatal and self.fatal is None:
                     self.fatal = p.fatal
         self._sum_stats()
+        self.ready = [r for p in self.players if p is not None for r in p.ready]
         return RoomSample(samples)
 
     def _sum_stats(self) -> None:

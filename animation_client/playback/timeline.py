@@ -315,6 +315,13 @@ class Playback:
             extrapolated=guessed,
         )
 
+    def due(self, t_us: int) -> float | None:
+        """Local time at which the play clock reaches capture time ``t_us`` (seconds; None
+        before the first frame): the display time from which a frame captured then is shown."""
+        if self._play_offset is None:
+            return None
+        return t_us / 1e6 + self._play_offset
+
     @property
     def offset(self) -> float | None:
         """Local time minus capture time of the least delayed recent frame, seconds."""
