@@ -111,6 +111,48 @@ def test_recorded_arrival_patterns(name, least, most):
     assert covered >= 0.85
 
 
+def relay_arrivals(fps, seconds, seed):
+    """(capture s, arrival s) through the impairment relay's model: 20 % loss, 0-50 ms
+    uniform extra delay, and the frames that were overtaken dropped (as the receiver does)."""
+    rng = np.random.default_rng(seed)
+    n = int(seconds * fps)
+    t = 1.0 + np.arange(n) / fps
+    keep = rng.random(n) >= 0.2
+    a = t + 0.003 + rng.uniform(0.0, 0.050, n)
+    t, a = t[keep], a[keep]
+    order = np.argsort(a)
+    t, a = t[order], a[order]
+    first = t >= np.maximum.accumulate(t)
+    return t[first], a[first]
+
+
+def test_under_relay_jitter_the_hold_waits_for_most_frames_and_guesses_the_rest():
+    # 0-50 ms uniform jitter: waiting for 90 % of the frames holds ~43 ms. The default
+    # waits for fewer, about as long as a fixed 33 ms buffer, and the frames it no longer
+    # waits for are bridged by the bounded guess and its fading correction, so the face
+    # moves about as smoothly (the jaw opening and closing twice a second).
+    t, a = relay_arrivals(30.0, 20.0, seed=0)
+
+    def play(cfg, lead=0.010):
+        pb, k, shown, holds = Playback(cfg), 0, [], []
+        for tick in np.arange(a[0], a[-1], 1 / 60):
+            while k < len(a) and a[k] <= tick:
+                ph = (t[k] - 1.0) % 0.5
+                pb.push(
+                    k, round(t[k] * 1e6), jaw(0.8 * min(1.0, ph / 0.12, max(0.0, (0.4 - ph) / 0.12))), a[k]
+                )
+                k += 1
+            shown.append(pb.sample(tick + lead).params[13, 1])
+            holds.append(pb.delay)
+        return np.mean(holds[120:]), np.percentile(np.abs(np.diff(shown[120:])), 99)
+
+    hold, step = play(PlaybackConfig())
+    hold90, step90 = play(PlaybackConfig(quantile=0.9))
+    assert hold < hold90 - 0.005
+    assert hold == pytest.approx(0.033, abs=0.005)
+    assert step < 1.2 * step90
+
+
 def ramp_playback(cfg, n=20, fps=30.0, slope=0.5, t0=1.0, transit=0.005):
     """Frames of a ramp (bottom lip, ``slope`` per second) pushed as they arrive."""
     pb = Playback(cfg)

@@ -58,9 +58,7 @@ print(d.max(), (d > 0).sum(), int(views[1].grid.n_opaque), int(views[1].grid.n_i
 
 
 def test_drawing_opaque_layers_unblended_changes_no_pixel():
-    r = subprocess.run(
-        [sys.executable, "-c", CHILD], cwd=ROOT, capture_output=True, text=True, timeout=120
-    )
+    r = subprocess.run([sys.executable, "-c", CHILD], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     most, differing, n_opaque, n_indices = map(int, r.stdout.split())
     assert 0 < n_opaque < n_indices  # both kinds drawn: the slit's triangles are blended

@@ -96,7 +96,7 @@ class PlaybackConfig:
     resync_s: float = 2.0  # a capture-time jump larger than this restarts the buffer
     slew: float = 0.1  # the play clock runs at most 10% fast or slow to follow
     window_s: float = 2.0  # transits of this long decide the adaptive delay
-    quantile: float = 0.9  # share of frames the adaptive delay waits for
+    quantile: float = 0.7  # share of frames the adaptive delay waits for (the rest are guessed)
     max_delay_s: float = 0.25  # upper bound of the adaptive delay
     extrapolate_s: float = 0.1  # longest guess past the newest frame
     extrapolate_tau_s: float = 0.06  # the guessed velocity decays with this time constant
