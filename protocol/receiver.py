@@ -18,7 +18,7 @@ every genuine frame as old. The rule is the same with and without a key.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from .auth import ReplayWindow, SequenceExtender, derive_stream_key, verify_frame
 from .calibration import CalibrationPacket
@@ -73,6 +73,7 @@ class AcceptedFrame:
     t_us: int  # unwrapped capture time, microseconds
     calibrated: bool  # epoch matches the held calibration
     lost: int  # frames skipped since the previous accepted one
+    anchored: bool = True  # False: accepted before any time base, t_us is the wrapped 32-bit time
 
 
 class FrameReceiver:
@@ -106,6 +107,7 @@ class FrameReceiver:
         self._window = ReplayWindow()
         self._jump: tuple[int, int] | None = None  # (last index, frames seen) of a held jump
         self._last_t: int | None = None
+        self._anchored = False  # _last_t is placed against a time base
         self.accepted = 0
         self.lost = 0
         self.rejected: dict[str, int] = {}
@@ -131,6 +133,7 @@ class FrameReceiver:
         self._jump = None
         cal = self.calibration
         self._last_t = cal.time_base_us if cal is not None and cal.session_id == session_id else None
+        self._anchored = self._last_t is not None
 
     def set_calibration(self, cal: CalibrationPacket) -> None:
         """Hold ``cal``: frames of its epoch count as calibrated; another session starts afresh."""
@@ -139,8 +142,20 @@ class FrameReceiver:
         if cal.session_id != self.session_id:
             self.set_session(cal.session_id, version=cal.version)
         self.calibration = cal
-        if cal.time_base_us is not None and self._last_t is None:
-            self._last_t = cal.time_base_us
+        if cal.time_base_us is not None and not self._anchored:
+            # Frames may have come before the calibration push (UDP overtakes TCP): their
+            # times were only the wrapped 32-bit ones. Place the newest next to the time
+            # base, so the frames after it get their full capture times, not wrapped ones.
+            last = self._last_t
+            self._last_t = cal.time_base_us if last is None else unwrap(last, cal.time_base_us, TIME_MOD)
+            self._anchored = True
+
+    def anchor(self, frame: AcceptedFrame) -> AcceptedFrame:
+        """``frame`` with its full capture time if it was accepted before any time base
+        (a frame held for its calibration) and one is known now; else ``frame`` itself."""
+        if frame.anchored or not self._anchored or self._last_t is None:
+            return frame
+        return replace(frame, t_us=unwrap(frame.packet.t_us, self._last_t, TIME_MOD), anchored=True)
 
     def receive(self, data: bytes) -> AcceptedFrame:
         """Decode, check and accept one datagram; a ProtocolError says why not (and is counted)."""
@@ -195,4 +210,4 @@ class FrameReceiver:
         self._last_t = t
         cal = self.calibration
         calibrated = cal is not None and cal.epoch % EPOCH_MOD == packet.epoch
-        return AcceptedFrame(packet, index, t, calibrated, lost)
+        return AcceptedFrame(packet, index, t, calibrated, lost, self._anchored)

@@ -146,14 +146,16 @@ def test_frames_of_a_new_epoch_wait_for_their_calibration():
     assert got[-1] == (3, 1)
 
 
-def test_frames_before_any_calibration_wait():
+def test_frames_before_any_calibration_wait_and_keep_their_full_capture_time():
+    base = 1_797_000_000_000_000
     d = Decoder()
     got = []
-    d.sinks.append(lambda f, cal: got.append(f.index))
-    d.feed(frame_bytes(0), 0.0)
+    d.sinks.append(lambda f, cal: got.append((f.index, f.t_us)))
+    d.feed(protocol.encode(protocol.FramePacket.from_params(0, (base + 40_000) % 2**32, 0, jaw(0.2))), 0.0)
     assert got == []
-    d.feed(protocol.encode(calibration()), 0.1)
-    assert got == [0]
+    d.feed(protocol.encode(calibration(t0=base)), 0.1)
+    d.feed(protocol.encode(protocol.FramePacket.from_params(1, (base + 73_333) % 2**32, 0, jaw(0.2))), 0.2)
+    assert got == [(0, base + 40_000), (1, base + 73_333)]
 
 
 def test_malformed_packets_are_counted_not_raised():

@@ -133,6 +133,22 @@ def test_receiver_unwraps_time_and_checks_epoch():
     assert t0.calibrated and not r.receive(p.encode(_frame(2, 60, 3))).calibrated
 
 
+def test_frames_before_the_calibration_push_get_full_capture_times():
+    # UDP frames can overtake the calibration pushed over TCP: accepted then, they have only
+    # the wrapped 32-bit time. Once the time base is known, the held ones are placed against
+    # it and the ones after it unwrap to full times (not to the wrapped value, for good).
+    base = 1_797_000_000_000_000
+    r = p.FrameReceiver()
+    r.set_session(SID)
+    early = [r.receive(p.encode(_frame(s, (base + 5_000_000 + s * 33_333) % 2**32, 17))) for s in (0, 1)]
+    assert not early[0].anchored
+    r.set_calibration(p.CalibrationPacket.from_neutral(SID, 17, (640, 480), NEUTRAL, time_base_us=base))
+    held = [r.anchor(f).t_us for f in early]
+    later = r.receive(p.encode(_frame(2, (base + 5_066_666) % 2**32, 17)))
+    assert held + [later.t_us] == [base + 5_000_000, base + 5_033_333, base + 5_066_666]
+    assert later.anchored and r.anchor(later) is later
+
+
 def test_receiver_with_key_rejects_unsigned_and_forged():
     r = _receiver(b"psk")
     key = p.derive_stream_key(b"psk", SID)  # a stream file's frames (no live session)

@@ -123,7 +123,7 @@ class Decoder:
         epoch = cal.epoch % EPOCH_MOD
         for acc, arrival in self._pending:
             if acc.packet.epoch == epoch:
-                out.append(self._apply(acc, arrival, cal))
+                out.append(self._apply(self.receiver.anchor(acc), arrival, cal))
             else:
                 self._drop("epoch")
         self._pending.clear()
