@@ -11,7 +11,8 @@ restart interval per MCU row, as webcams commonly write them) by
 ``tracker-server serve --source file:VIDEO --loop`` (a separate process); this
 process is the client, built from animation_client's own classes (network
 input, decoder, jitter buffer, cartoon and morph faces on an offscreen EGL
-surface, drawn at 60 Hz) with timing hooks. Each camera rate is played twice
+surface, drawn at 60 Hz on the offscreen loop's clock, whose phase follows the
+stream: animation_client.playback.pacing.DisplayClock) with timing hooks. Each camera rate is played twice
 in the same run, in alternating short runs: with the adaptive jitter buffer
 and, as the baseline, with a fixed 33 ms buffer (``--jitter-ms 33``); then both again through the
 impairment relay (facecast_common/impairment.py, in a process of its own: 20 % loss,
