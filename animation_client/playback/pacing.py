@@ -113,7 +113,8 @@ class DisplayClock:
             raise ValueError(f"the display period must be positive, got {period}")
         self.period, self.window_s, self.slack_s, self.slew = period, window_s, slack_s, slew
         self.next = start
-        self._ready: deque[float] = deque()
+        # (bounded, so that a room of many performers costs no more than a few streams)
+        self._ready: deque[float] = deque(maxlen=128)
 
     def ready(self, t: float) -> None:
         """A stream frame can be shown by a display frame that starts at ``t`` or later."""
