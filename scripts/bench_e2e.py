@@ -11,7 +11,8 @@ restart interval per MCU row, as webcams commonly write them) by
 ``tracker-server serve --source file:VIDEO --loop`` (a separate process); this
 process is the client, built from animation_client's own classes (network
 input, decoder, jitter buffer, cartoon and morph faces on an offscreen EGL
-surface, drawn at 60 Hz) with timing hooks. Each camera rate is played twice
+surface, drawn at 60 Hz on the offscreen loop's clock, whose phase follows the
+stream: animation_client.playback.pacing.DisplayClock) with timing hooks. Each camera rate is played twice
 in the same run, in alternating short runs: with the adaptive jitter buffer
 and, as the baseline, with a fixed 33 ms buffer (``--jitter-ms 33``); then both again through the
 impairment relay (facecast_common/impairment.py, in a process of its own: 20 % loss,
@@ -204,6 +205,7 @@ def run_client(
     from animation_client.app import RenderLead, prepare_realtime
     from animation_client.input.network import NetSource
     from animation_client.playback.decoder import Decoder
+    from animation_client.playback.pacing import DisplayClock
     from animation_client.playback.player import Player
     from animation_client.playback.timeline import Playback, PlaybackConfig
 
@@ -230,13 +232,12 @@ def run_client(
         win = open_window(512 * 2, 512, headless=True)
         fw = FaceWindow(win, views, 512, overlay=False)
     lead = RenderLead()
+    clock = DisplayClock(1.0 / fps, start=time.monotonic() - t0)
     prepare_realtime()
     gc_timer = _GcTimer(timings.gc_ms)
     started = None
     measuring = False
     display_frames = 0
-    dt = 1.0 / fps
-    i = 0
     measure_from = 0.0
     try:
         while True:
@@ -267,8 +268,13 @@ def run_client(
                     timings.drew(sample.index, time.time())
                     timings.shown.append(sample.params.ravel().copy())
                     display_frames += 1
-            i += 1
-            time.sleep(max(0.0, t0 + i * dt - time.monotonic()) if draw else 0.0005)
+            if draw:  # ClientWindow.run_stepped's clock
+                for t in player.ready:
+                    clock.ready(t)
+                start = clock.advance(time.monotonic() - t0)
+                time.sleep(max(0.0, start - (time.monotonic() - t0)))
+            else:
+                time.sleep(0.0005)
     finally:
         if gc_timer in gc.callbacks:
             gc.callbacks.remove(gc_timer)
