@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import time
 
 import cv2
 import numpy as np
@@ -336,3 +337,19 @@ def test_a_pipeline_can_run_the_array_version_throughout():
     assert fast.tracker.compiled and fast.pose.compiled
     assert not slow.tracker.compiled and not slow.pose.compiled
     assert worst < 0.05  # the compiled search and refinement differ only at windows' edges
+
+
+def test_a_slow_first_compile_is_announced_and_a_quick_load_is_not(monkeypatch):
+    said = []
+    monkeypatch.setattr(kernels, "_warm", False)
+    monkeypatch.setattr(kernels, "_compile_all", lambda: time.sleep(0.6))
+    kernels.warm(announce=said.append, after_s=0.1)
+    assert len(said) == 1 and "compiling the tracker's kernels" in said[0]
+    said.clear()
+    monkeypatch.setattr(kernels, "_warm", False)
+    monkeypatch.setattr(kernels, "_compile_all", lambda: None)
+    kernels.warm(announce=said.append, after_s=0.3)
+    time.sleep(0.4)
+    assert said == []
+    kernels.warm(announce=said.append)  # once per process
+    assert said == []

@@ -133,7 +133,7 @@ class Pipeline:
         self.smoother = self._new_smoother()
         self.regions = RegionDecoder()  # camera frames: decode around the search regions only
         population_model()  # learned once per process, here rather than on the first frame
-        kernels.warm()  # compiled or loaded once per process, here too
+        kernels.warm(announce=log.warning)  # compiled or loaded once per process, here too
         # set by each calibration: the head model, the pose tracked with it, its refinement
         self.model: HeadModel | None = None
         self.pose: ModelPose | None = None

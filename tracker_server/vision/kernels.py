@@ -22,7 +22,9 @@ the platform), or with ``FACECAST_KERNELS=numpy`` in the environment,
 from __future__ import annotations
 
 import os
+import threading
 import warnings
+from collections.abc import Callable
 
 import numpy as np
 
@@ -1362,17 +1364,36 @@ def model_rectify(turned, centre, R, t, points, fc):
 _warm = False
 
 
-def warm() -> None:
+def warm(announce: Callable[[str], None] | None = None, after_s: float = 1.0) -> None:
     """Compile (or load from the cache) every kernel now, on a tiny frame, so the first
-    tracked frame does not wait for it. Once per process."""
+    tracked frame does not wait for it. Once per process.
+
+    Loading takes a fraction of a second; compiling (a first run, or after the kernels
+    changed and set-up was not run) some 20-30 s: when it is still at it after
+    ``after_s``, ``announce`` is told why the start is slow.
+    """
     global _warm
     if not AVAILABLE or _warm:
         return
     _warm = True
-    with warnings.catch_warnings():
-        # a cache numba cannot write is its concern, not the performer's: it compiles anyway
-        warnings.simplefilter("ignore", numba.NumbaWarning)
-        _compile_all()
+    done = threading.Event()
+    if announce is not None:
+
+        def tell():
+            if not done.wait(after_s):
+                announce(
+                    "compiling the tracker's kernels for this machine (once: some 20-30 s; "
+                    "scripts/setup.sh does it ahead of time)"
+                )
+
+        threading.Thread(target=tell, name="kernels-warm", daemon=True).start()
+    try:
+        with warnings.catch_warnings():
+            # a cache numba cannot write is its concern, not the performer's: it compiles anyway
+            warnings.simplefilter("ignore", numba.NumbaWarning)
+            _compile_all()
+    finally:
+        done.set()
 
 
 def _compile_all() -> None:
