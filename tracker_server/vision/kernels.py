@@ -278,23 +278,7 @@ def _covered(x0, y0, x1, y1, decoded):
 
 
 @_kernel()
-def search(
-    image,
-    rects,
-    need,
-    strides,
-    cb,
-    gb,
-    window,
-    step,
-    brow,
-    areas,
-    expected,
-    sigmas,
-    min_quality,
-    decoded,
-    outside,
-):
+def search(image, rects, expected, need, areas, sigmas, brow, lattice, decoded, outside):
     """Sampled search of several regions for beads; see :meth:`MarkerTracker._search`.
 
     Each pass of ``strides`` (coarsest first) samples the lattice of its stride in
@@ -310,15 +294,15 @@ def search(
     image : ndarray, shape (h, w, 3), uint8 BGR
     rects : ndarray, shape (n, 4), int64
         ``(x0, y0, x1, y1)`` clipped to the image.
-    need : ndarray, shape (n,), int64
-    strides : ndarray, shape (p,), int64
-    cb, gb : ndarray, shape (7,), int64
-        Seed and growing bounds (:func:`pack_bounds`).
-    brow : ndarray, shape (n,), bool
-    areas, sigmas : ndarray, shape (n,)
-        Expected bead area and distance tolerance of each region.
     expected : ndarray, shape (n, k, 2)
         Where each region's markers are expected ``(x, y)`` (unused slots far away).
+    need : ndarray, shape (n,), int64
+    areas, sigmas : ndarray, shape (n,)
+        Expected bead area and distance tolerance of each region.
+    brow : ndarray, shape (n,), bool
+    lattice : tuple
+        The calibration's ``(strides (p,) int64, seed bounds, growing bounds (7,) int64
+        each (:func:`pack_bounds`), window, step, min_quality)``.
     decoded : ndarray, shape (m, 4), int64
         Rectangles ``(x0, y0, x1, y1)`` of the image known to be right (a frame decoded in
         part); ``outside`` (1,) bool is set when a pixel outside them was read.
@@ -333,6 +317,7 @@ def search(
     bool, owner (MAX_BLOBS,) int64, q (MAX_BLOBS,)
         The first ``count`` rows are the beads, in the order found.
     """
+    strides, cb, gb, window, step, min_quality = lattice
     h, w = image.shape[0], image.shape[1]
     hs = (h + step - 1) // step
     ws = (w + step - 1) // step
@@ -943,8 +928,7 @@ def track_steady(image, state, geo, look, label, layout, refine_by, decoded, out
     geo : tuple
         The search plan's constants (:meth:`MarkerTracker._steady_constants`).
     look : tuple
-        The search's: strides, seed and growing bounds, window, step, need, areas,
-        brow, min_quality.
+        The search's ``(lattice, need, areas, brow)`` (:func:`search`).
     label : tuple
         ``(neutral (14, 2), ref_jump, replan_dev, expr_feat (10,), other_feat (10, 10),
         quad (4,), maxima (14, 2))``.
@@ -964,7 +948,8 @@ def track_steady(image, state, geo, look, label, layout, refine_by, decoded, out
     """
     last, prev_ref, last_rect, prev_rect, has_prev, last_pred, prev_pred, last_Hinv = state
     ref, expr = geo[7], geo[8]
-    strides, cb, gb, window, step, need, areas, brow, min_quality = look
+    lattice, need, areas, brow = look
+    step, min_quality = lattice[4], lattice[5]
     neutral, ref_jump, replan_dev, expr_feat, other_feat, quad, maxima = label
     span = (neutral, maxima)
     far, neutral_expr, pa, pb, px, order_min = layout
@@ -1008,21 +993,7 @@ def track_steady(image, state, geo, look, label, layout, refine_by, decoded, out
     searched = rects.copy()
     # 2. one search; the reference markers are decided first
     n, centre, area, box, clipped, owner, q = search(
-        image,
-        rects,
-        need,
-        strides,
-        cb,
-        gb,
-        window,
-        step,
-        brow,
-        areas,
-        expected,
-        sigmas,
-        min_quality,
-        decoded,
-        outside,
+        image, rects, expected, need, areas, sigmas, brow, lattice, decoded, outside
     )
     if n < 0:
         return UNUSUAL, markers, predicted, markers, eye, eye, nothing, nothing
@@ -1080,22 +1051,9 @@ def track_steady(image, state, geo, look, label, layout, refine_by, decoded, out
         for f in range(4, 7):
             sigmas[f] = sgx[f]
         n2, c2, a2, b2, cl2, o2, q2 = search(
-            image,
-            rx[4:].copy(),
-            need[4:],
-            strides,
-            cb,
-            gb,
-            window,
-            step,
-            brow[4:],
-            areas[4:],
-            ex[4:].copy(),
-            sigmas[4:].copy(),
-            min_quality,
-            decoded,
-            outside,
-        )
+            image, rx[4:].copy(), ex[4:].copy(), need[4:], areas[4:], sigmas[4:].copy(), brow[4:], lattice,
+            decoded, outside,
+        )  # fmt: skip
         if n2 < 0:
             return UNUSUAL, markers, predicted, markers, eye, eye, nothing, nothing
         all_s = np.empty((10, 4), np.int64)
@@ -1404,23 +1362,10 @@ def _compile_all() -> None:
     rects = np.array([[0, 0, 32, 32]], np.int64)
     whole = np.array([[0, 0, 32, 32]], np.int64)
     flag = np.zeros(1, np.bool_)
-    search(
-        img,
-        rects,
-        np.ones(1, np.int64),
-        np.array([2, 1], np.int64),
-        cb,
-        cb,
-        9,
-        1,
-        np.zeros(1, np.bool_),
-        np.full(1, 25.0),
-        np.full((1, 1, 2), 12.0),
-        np.full(1, 5.0),
-        0.25,
-        whole,
-        flag,
-    )
+    lattice = (np.array([2, 1], np.int64), cb, cb, 9, 1, 0.25)
+    one = np.ones(1, np.int64)
+    search(img, rects, np.full((1, 1, 2), 12.0), one, np.full(1, 25.0), np.full(1, 5.0), np.zeros(1, np.bool_),
+           lattice, whole, flag)  # fmt: skip
     refine(
         img, np.array([[12.0, 12.0]]), np.full(1, 2.5, np.float32), np.ones(3, np.float32), 12, 1, whole, flag
     )
@@ -1446,17 +1391,7 @@ def _compile_all() -> None:
         np.arange(10, dtype=i64),
         np.zeros(3, i64),
     )
-    look = (
-        np.array([2, 1], i64),
-        cb,
-        cb,
-        9,
-        1,
-        np.ones(7, i64),
-        np.ones(7, f64),
-        np.zeros(7, np.bool_),
-        0.25,
-    )
+    look = (lattice, np.ones(7, i64), np.ones(7, f64), np.zeros(7, np.bool_))
     label = (pts, 1.0, 1.0, np.zeros(10, i64), np.zeros((10, 10), np.bool_), np.arange(4, dtype=i64), pts)
     layout = (
         np.ones((10, 2)),

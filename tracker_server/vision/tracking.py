@@ -196,9 +196,15 @@ class MarkerTracker:
         self.searched: list = []  # every rectangle searched in the last frame (partial decoding)
         # the compiled search and refinement (kernels.py), when numba is there
         self.compiled = kernels.AVAILABLE if compiled is None else compiled and kernels.AVAILABLE
-        self._strides = np.array(self.strides, np.int64)
-        self._packed = kernels.pack_bounds(bounds)
-        self._packed_grow = kernels.pack_bounds(bounds.growing)
+        # the search's constants of this calibration (kernels.search's lattice)
+        self._lattice = (
+            np.array(self.strides, np.int64),
+            kernels.pack_bounds(bounds),
+            kernels.pack_bounds(bounds.growing),
+            int(self.window),
+            int(self.step),
+            float(min_quality),
+        )
         self._steady: tuple | None = None  # kernels.track_steady's constants, made on first use
         # the compiled kernels note whether they read a pixel outside ``decoded`` (the
         # rectangles of a frame decoded in part that are right; the whole image otherwise)
@@ -332,17 +338,12 @@ class MarkerTracker:
         n, centre, area, box, clipped, owner, q = kernels.search(
             kernels.frozen(np.ascontiguousarray(image)),
             np.array(rects, np.int64).reshape(-1, 4),
-            np.asarray(need, np.int64),
-            self._strides,
-            self._packed,
-            self._packed_grow,
-            self.window,
-            self.step,
-            np.asarray(brow, np.bool_),
-            np.asarray(areas, np.float64),
             np.asarray(expected, np.float64),
+            np.asarray(need, np.int64),
+            np.asarray(areas, np.float64),
             np.asarray(sigmas, np.float64),
-            float(self.min_quality),
+            np.asarray(brow, np.bool_),
+            self._lattice,
             self.decoded,
             self._outside,
         )
@@ -660,15 +661,10 @@ class MarkerTracker:
             _EXPR_STARTS.astype(i64),
         )
         look = (
-            self._strides,
-            self._packed,
-            self._packed_grow,
-            int(self.window),
-            int(self.step),
+            self._lattice,
             np.array(_NEED, i64),
             np.asarray(self._areas, np.float64),
             np.array(_BROW, np.bool_),
-            float(self.min_quality),
         )
         label = (
             np.ascontiguousarray(self.cal.neutral, np.float64),
