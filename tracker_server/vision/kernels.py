@@ -170,28 +170,30 @@ def _run_fill(seed, through):
 def _flood_rows(seed_rows, through, out, k, eight):
     """Flood ``out`` (k,) uint64 rows from ``seed_rows`` through the set bits of
     ``through``: 4- or (``eight``) 8-connected, by sweeps down and up until stable."""
-    one = np.uint64(1)
     for y in range(k):
         out[y] = _run_fill(seed_rows[y], through[y])
     changed = True
     while changed:
         changed = False
         for y in range(1, k):
-            v = out[y - 1]
-            if eight:
-                v = v | (v << one) | (v >> one)
-            v = _run_fill(v | out[y], through[y])
-            if v != out[y]:
-                out[y] = v
-                changed = True
+            changed |= _spread_row(out, through, y, y - 1, eight)
         for y in range(k - 2, -1, -1):
-            v = out[y + 1]
-            if eight:
-                v = v | (v << one) | (v >> one)
-            v = _run_fill(v | out[y], through[y])
-            if v != out[y]:
-                out[y] = v
-                changed = True
+            changed |= _spread_row(out, through, y, y + 1, eight)
+
+
+@_kernel(inline=True)
+def _spread_row(out, through, y, src, eight):
+    """Grow row ``y`` of ``out`` by what touches row ``src`` (diagonally too when
+    ``eight``), through ``through``; True when it grew."""
+    one = np.uint64(1)
+    v = out[src]
+    if eight:
+        v = v | (v << one) | (v >> one)
+    v = _run_fill(v | out[y], through[y])
+    if v == out[y]:
+        return False
+    out[y] = v
+    return True
 
 
 @_kernel()
@@ -777,26 +779,14 @@ def _separate(rects, n_fixed):
 
 
 @_kernel()
-def _plan(
-    H,
-    shift_x,
-    shift_y,
-    ref_at,
-    speed,
-    last_rect,
-    prev_rect,
-    has_prev,
-    last_pred,
-    prev_pred,
-    geo,
-    w,
-    h,
-    range_,
-):
+def _plan(H, shift_x, shift_y, ref_at, past, geo, w, h, range_):
     """:meth:`MarkerTracker._plan` at slack 1: the 7 search rectangles (7, 4), the
     expected positions (7, 4, 2), the distance tolerances (7,) and where each marker is
-    heading in rectified coordinates (14, 2). ``range_`` is ``(neutral, maxima)`` (14, 2)
+    heading in rectified coordinates (14, 2). ``past`` is ``(speed (4,),
+    last_rect, prev_rect (14, 2), has_prev, last_pred, prev_pred (14,))``; ``range_`` is
+    ``(neutral, maxima)`` (14, 2)
     each: a marker lost last frame may be anywhere its expression can take it."""
+    speed, last_rect, prev_rect, has_prev, last_pred, prev_pred = past
     half, order, starts, ref_margin, feat_margin, slot_f, slot_k, ref, expr, expr_starts = geo
     ahead = last_rect.copy()
     if has_prev:
@@ -973,22 +963,8 @@ def track_steady(image, state, geo, look, label, layout, refine_by, decoded, out
         sy += vy
     sx /= 4
     sy /= 4
-    rects, expected, sigmas, ahead = _plan(
-        last_Hinv,
-        sx,
-        sy,
-        pred_ref,
-        speed,
-        last_rect,
-        prev_rect,
-        has_prev,
-        last_pred,
-        prev_pred,
-        geo,
-        w,
-        h,
-        span,
-    )
+    past = (speed, last_rect, prev_rect, has_prev, last_pred, prev_pred)
+    rects, expected, sigmas, ahead = _plan(last_Hinv, sx, sy, pred_ref, past, geo, w, h, span)
     _separate(rects, 0)
     searched = rects.copy()
     # 2. one search; the reference markers are decided first
@@ -1029,22 +1005,7 @@ def track_steady(image, state, geo, look, label, layout, refine_by, decoded, out
         measured = np.empty((4, 2))
         for k in range(4):
             measured[k] = markers[ref[k]]
-        rx, ex, sgx, ahead = _plan(
-            Hinv,
-            0.0,
-            0.0,
-            measured,
-            speed,
-            last_rect,
-            prev_rect,
-            has_prev,
-            last_pred,
-            prev_pred,
-            geo,
-            w,
-            h,
-            span,
-        )
+        rx, ex, sgx, ahead = _plan(Hinv, 0.0, 0.0, measured, past, geo, w, h, span)
         for k in range(4):
             rx[k] = ref_box[k]
         _separate(rx, 4)
