@@ -265,11 +265,42 @@ class OutputSet:
 # --------------------------------------------------------------------------- command line
 
 
+def add_app_arguments(g, also: bool = False) -> None:
+    """``--ifm-out``, ``--vts`` and ``--vts-token`` on the argument group ``g``: the
+    avatar-app outputs the daemon and the client take alike (``also``: the client's
+    wording, where they come on top of its own display)."""
+    from .ifacialmocap import DEFAULT_PORT as IFM_PORT
+    from .vtube_studio import DEFAULT_PORT as VTS_PORT
+
+    first = "also send" if also else "send"
+    g.add_argument(
+        "--ifm-out",
+        action="append",
+        default=[],
+        metavar="HOST[:PORT]",
+        help=f"{first} iFacialMocap frames (VSeeFace, VNyan, Warudo, VMagicMirror, "
+        f"VRCFaceTracking) to HOST, port {IFM_PORT} unless given" + ("; may be repeated" if also else ""),
+    )
+    g.add_argument(
+        "--vts",
+        action="append",
+        default=[],
+        nargs="?",
+        const=f"127.0.0.1:{VTS_PORT}",
+        metavar="HOST[:PORT]",
+        help=f"{'also ' if also else ''}drive VTube Studio as a plugin over its API (default 127.0.0.1:{VTS_PORT})",
+    )
+    g.add_argument(
+        "--vts-token",
+        metavar="FILE",
+        help="where the VTube Studio plugin token is kept (default: facecast's folder in "
+        "your user configuration folder)",
+    )
+
+
 def add_output_arguments(parser) -> None:
     """``--vmc-out``, ``--ifm-out``, ``--vts``, ``--vts-token`` and ``--map`` (one TOML for all)."""
-    from .ifacialmocap import DEFAULT_PORT as IFM_PORT
     from .vmc import DEFAULT_PORT as VMC_PORT
-    from .vtube_studio import DEFAULT_PORT as VTS_PORT
 
     g = parser.add_argument_group("avatar app outputs (docs/interop.md); each may be given several times")
     g.add_argument(
@@ -279,29 +310,7 @@ def add_output_arguments(parser) -> None:
         metavar="HOST[:PORT]",
         help=f"send VMC protocol (VSeeFace, VNyan, Warudo, ...) to HOST, port {VMC_PORT} unless given",
     )
-    g.add_argument(
-        "--ifm-out",
-        action="append",
-        default=[],
-        metavar="HOST[:PORT]",
-        help=f"send iFacialMocap frames (VSeeFace, VNyan, Warudo, VMagicMirror, "
-        f"VRCFaceTracking) to HOST, port {IFM_PORT} unless given",
-    )
-    g.add_argument(
-        "--vts",
-        action="append",
-        default=[],
-        nargs="?",
-        const=f"127.0.0.1:{VTS_PORT}",
-        metavar="HOST[:PORT]",
-        help=f"drive VTube Studio as a plugin over its API (default 127.0.0.1:{VTS_PORT})",
-    )
-    g.add_argument(
-        "--vts-token",
-        metavar="FILE",
-        help="where the VTube Studio plugin token is kept (default: facecast's folder in "
-        "your user configuration folder)",
-    )
+    add_app_arguments(g)
     g.add_argument(
         "--map",
         "--vmc-map",

@@ -16,6 +16,7 @@ import time
 from dataclasses import dataclass, field
 
 from interop.blendshapes import DEFAULT_MAPPING, ConfigError, load_mapping
+from interop.outputs import add_app_arguments
 from interop.vmc import DEFAULT_PORT, VmcSender, _osc, parse_host_port
 from protocol.frame import TIME_MOD, unwrap
 
@@ -89,27 +90,7 @@ def add_vmc_arguments(parser: argparse.ArgumentParser, *, standalone: bool = Fal
     )
     if standalone:
         return
-    from interop.ifacialmocap import DEFAULT_PORT as IFM_PORT
-    from interop.vtube_studio import DEFAULT_PORT as VTS_PORT
-
-    g.add_argument(
-        "--ifm-out",
-        action="append",
-        default=[],
-        metavar="HOST[:PORT]",
-        help=f"also send iFacialMocap frames (VSeeFace, VMagicMirror, VRCFaceTracking, ...) "
-        f"to HOST, port {IFM_PORT} unless given; may be repeated",
-    )
-    g.add_argument(
-        "--vts",
-        action="append",
-        default=[],
-        nargs="?",
-        const=f"127.0.0.1:{VTS_PORT}",
-        metavar="HOST[:PORT]",
-        help=f"also drive VTube Studio as a plugin (default 127.0.0.1:{VTS_PORT})",
-    )
-    g.add_argument("--vts-token", metavar="FILE", help="where the VTube Studio token is kept")
+    add_app_arguments(g, also=True)
 
 
 class OutputSetSink:
