@@ -274,6 +274,6 @@ class TcpRelay:
             if isinstance(m, Subscribe) and self.udp_relay is not None:
                 self.subscribes += 1
                 self.udp_relay.target = (host, m.udp_port)
-                pkt = protocol.encode(Subscribe(self.udp_relay.port))
+                pkt = protocol.encode(Subscribe(self.udp_relay.port, m.ext))
             out += frame_message(pkt)
         return bytes(out)

@@ -30,7 +30,7 @@ from .errors import (
     UnsupportedVersion,
     VersionMismatch,
 )
-from .frame import FrameFlag, FramePacket, HeadPose, unwrap
+from .frame import Eyes, EyeState, FrameFlag, FramePacket, HeadPose, unwrap
 from .layout import EXPRESSION, N_MARKERS, REFERENCE, FaceMetrics, Marker
 from .packets import decode, encode
 from .receiver import AcceptedFrame, FrameReceiver, ImplausibleJump, NotAFrame, StaleFrame
@@ -82,6 +82,8 @@ __all__ = [
     "UnknownPacketType",
     "UnsupportedVersion",
     "VersionMismatch",
+    "EyeState",
+    "Eyes",
     "FrameFlag",
     "FramePacket",
     "HeadPose",

@@ -34,6 +34,7 @@ from typing import Any
 from .auth import derive_connection_key, handshake_proof, verify_proof
 from .calibration import CalibrationPacket
 from .errors import MessageTooLarge, ProtocolError, VersionMismatch, shorten
+from .frame import EXTENSIONS, extension_bits
 from .packets import decode, encode
 from .session import (
     MAX_MESSAGE_SIZE,
@@ -91,9 +92,14 @@ class Established:
 
 @dataclass(frozen=True, slots=True)
 class SubscribeTo:
-    """Send frames over UDP to the client's address at ``udp_port``."""
+    """Send frames over UDP to the client's address at ``udp_port``.
+
+    ``extensions`` are the FrameFlag bits of the optional frame parts the client
+    asked for by name and this protocol knows (the others are left out of its frames).
+    """
 
     udp_port: int
+    extensions: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -247,8 +253,8 @@ class ServerSession:
         if self.phase == AUTH:
             return self._on_auth(msg)
         match msg:
-            case Subscribe(udp_port=port):
-                return [SubscribeTo(port)]
+            case Subscribe(udp_port=port, ext=ext):
+                return [SubscribeTo(port, extension_bits(ext))]
             case Unsubscribe():
                 return [UnsubscribeAll(), StatusRequested()]
             case Recalibrate():
@@ -546,9 +552,10 @@ class ClientSession:
         if self.handshake_timeout is not None:
             self.deadline = now + self.handshake_timeout
 
-    def subscribe(self, udp_port: int) -> bool:
-        """Ask for frames over UDP to ``udp_port``; False (nothing sent) before the handshake."""
-        return self._request(Subscribe(udp_port))
+    def subscribe(self, udp_port: int, ext: tuple[str, ...] = tuple(EXTENSIONS)) -> bool:
+        """Ask for frames over UDP to ``udp_port``, with the optional parts named in ``ext``
+        (by default every one this protocol decodes); False (nothing sent) before the handshake."""
+        return self._request(Subscribe(udp_port, ext))
 
     def unsubscribe(self) -> bool:
         """Stop the frames; False (nothing sent) before the handshake."""

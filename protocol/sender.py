@@ -3,8 +3,9 @@
 The mirror of :mod:`protocol.receiver`. ``FrameSender.frame`` gives a tracked
 frame the next index of the session's frame counter, writes that index's low
 16 bits as the wire sequence number (receivers extend it back, SRTP style),
-keeps the packet's optional blocks (head pose) as they are, and encodes the
-bytes before the tag once. The result, an :class:`OutgoingFrame`, is then
+keeps the packet's optional blocks (head pose, eyes) as they are, and encodes
+the bytes before the tag once (and once more for each set of negotiated parts a
+receiver left out). The result, an :class:`OutgoingFrame`, is then
 signed per destination:
 
 - live sessions: each connection's key (``derive_connection_key``, from both
@@ -20,7 +21,7 @@ a key the frames carry no tag and every destination gets the same bytes.
 from __future__ import annotations
 
 from .auth import FrameSigner, derive_stream_key
-from .frame import SEQ_MOD, FramePacket, encode_frame
+from .frame import ALL_EXTENSIONS, SEQ_MOD, FramePacket, encode_frame
 
 
 class OutgoingFrame:
@@ -37,26 +38,48 @@ class OutgoingFrame:
         True when frames are signed.
     """
 
-    __slots__ = ("_stream", "_stream_signer", "body", "index", "keyed")
+    __slots__ = ("_bodies", "_packet", "_stream", "_stream_signer", "body", "index", "keyed")
 
-    def __init__(self, index: int, body: bytes, stream_signer: FrameSigner | None):
+    def __init__(
+        self, index: int, body: bytes, stream_signer: FrameSigner | None, packet: FramePacket | None = None
+    ):
         self.index = index
         self.body = body
         self.keyed = stream_signer is not None
         self._stream_signer = stream_signer
         self._stream: bytes | None = None
+        self._packet = packet  # to encode the variants without optional parts
+        self._bodies: dict[int, bytes] | None = None
 
-    def for_connection(self, signer: FrameSigner | None) -> bytes | None:
+    def body_for(self, extensions: int) -> bytes:
+        """The bytes before the tag for a receiver that decodes the optional parts in
+        ``extensions`` (FrameFlag bits); each variant is encoded once."""
+        p = self._packet
+        if p is None or not p.flags() & ALL_EXTENSIONS & ~extensions:
+            return self.body
+        missing = ALL_EXTENSIONS & ~extensions
+        bodies = self._bodies
+        if bodies is None:
+            bodies = self._bodies = {}
+        body = bodies.get(missing)
+        if body is None:
+            body = bodies[missing] = encode_frame(p.without(missing), with_tag=self._stream_signer is None)
+        return body
+
+    def for_connection(self, signer: FrameSigner | None, extensions: int = ALL_EXTENSIONS) -> bytes | None:
         """The datagram for one live connection, signed with its key.
 
-        ``signer`` is the connection's (None for one without a key). Returns None when
-        frames are signed but the connection has no key yet: it must not be sent one.
+        ``signer`` is the connection's (None for one without a key); ``extensions`` the
+        optional parts it asked for in its SUBSCRIBE (the others are left out). Returns
+        None when frames are signed but the connection has no key yet: it must not be
+        sent one.
         """
+        body = self.body_for(extensions)
         if self._stream_signer is None:
-            return self.body
+            return body
         if signer is None:
             return None
-        return signer.sign(self.index, self.body)
+        return signer.sign(self.index, body)
 
     def for_stream(self) -> bytes:
         """The bytes for a stream file or a room: signed with the session's stream key
@@ -117,7 +140,6 @@ class FrameSender:
         index = self._next
         self._next = index + 1
         self.sent += 1
-        body = encode_frame(
-            packet._replace(seq=index % SEQ_MOD, tag=None), with_tag=self._stream_signer is None
-        )
-        return OutgoingFrame(index, body, self._stream_signer)
+        packet = packet._replace(seq=index % SEQ_MOD, tag=None)
+        body = encode_frame(packet, with_tag=self._stream_signer is None)
+        return OutgoingFrame(index, body, self._stream_signer, packet)

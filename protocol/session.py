@@ -224,18 +224,44 @@ class AuthOk(SessionMessage):
 @register
 @dataclass(frozen=True, slots=True)
 class Subscribe(SessionMessage):
-    """SUBSCRIBE: send frames over UDP to the client's address at ``udp_port``."""
+    """SUBSCRIBE: send frames over UDP to the client's address at ``udp_port``.
+
+    ``ext`` names the optional frame parts this client decodes (``"eyes"``,
+    ``"pose_unsure"``: :data:`protocol.frame.EXTENSIONS`). The key is left out
+    when empty, so a client that knows none sends what clients always sent;
+    names the daemon does not know are ignored, so clients may ask for parts
+    that later versions add.
+    """
 
     ptype: ClassVar[PacketType] = PacketType.SUBSCRIBE
     udp_port: int
+    ext: tuple[str, ...] = ()
 
     def body(self) -> dict[str, Any]:
         _check_port("udp_port", self.udp_port)
-        return {"port": self.udp_port}
+        _check_ext(self.ext)
+        out: dict[str, Any] = {"port": self.udp_port}
+        if self.ext:
+            out["ext"] = list(self.ext)
+        return out
 
     @classmethod
     def from_fields(cls, f: Fields) -> Subscribe:
-        return cls(f.int("port", 1, 65535))
+        port = f.int("port", 1, 65535)
+        ext = f.list("ext", optional=True)
+        if ext is None:
+            return cls(port)
+        _check_ext(ext)
+        return cls(port, tuple(ext))
+
+
+MAX_EXT = 16
+MAX_EXT_NAME = 32
+
+
+def _check_ext(ext) -> None:
+    if len(ext) > MAX_EXT or not all(isinstance(e, str) and 0 < len(e) <= MAX_EXT_NAME for e in ext):
+        raise FieldOutOfRange("ext", ext, f"at most {MAX_EXT} names of 1 to {MAX_EXT_NAME} characters")
 
 
 @register

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 import protocol as p
-from protocol.frame import HeadPose
+from protocol.frame import Eyes, EyeState, HeadPose
 from protocol.layout import STANDARD_NEUTRAL
 
 NEUTRAL = STANDARD_NEUTRAL
@@ -41,6 +41,23 @@ def cases() -> dict[str, object]:
             7, 1_000_000, 1, params, None, HeadPose(-12.5, 3.25, 0.5, 14.2, -7.1, 1.0625)
         ),
         "frame_auth": p.FramePacket.from_params(9, 2_000_000, 2, params)._replace(tag=bytes(range(8))),
+        "frame_eyes": p.FramePacket.from_params(
+            11,
+            3_000_000,
+            4,
+            params,
+            eyes=Eyes(EyeState(0.875, (-12.5, 4.0)), EyeState(0.05, None)),
+        ),
+        "frame_pose_unsure_eyes_auth": p.FramePacket.from_params(
+            12,
+            3_033_333,
+            4,
+            part,
+            predicted,
+            HeadPose(21.0, -8.5, 2.25, -3.3, 1.5, 0.95),
+            eyes=Eyes(None, EyeState(1.0, (63.5, -63.5))),
+            pose_unsure=True,
+        )._replace(tag=bytes(range(8, 16))),
         "calibration": p.CalibrationPacket.from_neutral(
             SID,
             4,
@@ -57,6 +74,7 @@ def cases() -> dict[str, object]:
         "auth": p.Auth(bytes(range(32))),
         "auth_ok": p.AuthOk(bytes(range(32, 64))),
         "subscribe": p.Subscribe(40404),
+        "subscribe_ext": p.Subscribe(40405, ("eyes", "pose_unsure")),
         "unsubscribe": p.Unsubscribe(),
         "recalibrate": p.Recalibrate(),
         "status_request": p.StatusRequest(),

@@ -17,7 +17,7 @@ import msgpack
 import numpy as np
 
 import protocol as p
-from protocol.frame import HeadPose
+from protocol.frame import Eyes, EyeState, HeadPose
 
 
 def rate(fn, seconds: float, repeats: int = 5) -> float:
@@ -47,6 +47,8 @@ def main(argv=None) -> int:
     pose = HeadPose(5.5, -2.0, 1.25, 12.3, -4.5, 1.02)
     frame = p.FramePacket.from_params(1234, 987_654_321, 3, params)
     framep = p.FramePacket.from_params(1234, 987_654_321, 3, params, head_pose=pose)
+    eyes = Eyes(EyeState(0.82, (-6.5, 3.0)), EyeState(0.79, (-5.5, 3.0)))
+    framee = p.FramePacket.from_params(1234, 987_654_321, 3, params, head_pose=pose, eyes=eyes)
     key = p.derive_connection_key(b"pre-shared key", b"\x01" * 8, bytes(16), bytes(16))
     signed = p.sign_frame(key, 1234, frame)
 
@@ -67,12 +69,14 @@ def main(argv=None) -> int:
     print(f"  facecast v2 + head pose       {len(p.encode(framep)):5d}")
     print(f"  facecast v2 + auth tag        {len(signed):5d}")
     print(f"  facecast v2 + pose + auth     {len(p.sign_frame(key, 1, framep)):5d}")
+    print(f"  facecast v2 + pose + eyes + auth {len(p.sign_frame(key, 1, framee)):2d}")
     print(f"  json (same fields)            {len(as_json):5d}")
     print(f"  msgpack (same fields)         {len(as_msgpack):5d}")
 
     dec, enc = p.decode, p.encode
     ours = rate(lambda: dec(enc(frame)), a.seconds)
     ours_pose = rate(lambda: dec(enc(framep)), a.seconds)
+    ours_eyes = rate(lambda: dec(enc(framee)), a.seconds)
     ours_full = rate(lambda: dec(enc(frame)).params, a.seconds)
     j = rate(lambda: json.loads(json.dumps(as_dict)), a.seconds)
     m = rate(lambda: msgpack.unpackb(msgpack.packb(as_dict)), a.seconds)
@@ -81,6 +85,7 @@ def main(argv=None) -> int:
     print("\nencode+decode round trips per second (one core, median of 5)")
     print(f"  facecast v2                   {ours:10,.0f}")
     print(f"  facecast v2 + head pose       {ours_pose:10,.0f}")
+    print(f"  facecast v2 + pose + eyes     {ours_eyes:10,.0f}")
     print(f"  facecast v2 + floats (.params){ours_full:10,.0f}")
     print(f"  json                          {j:10,.0f}   facecast is {ours / j:5.1f}x faster")
     print(f"  msgpack                       {m:10,.0f}   facecast is {ours / m:5.1f}x faster")

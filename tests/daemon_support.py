@@ -123,14 +123,19 @@ class TestClient:
         self.receiver.set_session(w.session_id, key=session.frame_key, first_index=w.first_index)
         return w
 
-    async def subscribe(self, rcvbuf=1 << 20):
+    async def subscribe(self, rcvbuf=1 << 20, ext=None):
         loop = asyncio.get_running_loop()
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
         sock.bind(("127.0.0.1", 0))
         self.udp, _ = await loop.create_datagram_endpoint(lambda: _Datagrams(self), sock=sock)
         self.udp_port = sock.getsockname()[1]
-        assert self.session is not None and self.session.subscribe(self.udp_port)
+        assert self.session is not None
+        assert (
+            self.session.subscribe(self.udp_port)
+            if ext is None
+            else self.session.subscribe(self.udp_port, ext)
+        )
         self.send_raw(self.session.data_to_send())
 
     def _on_datagram(self, data, addr):

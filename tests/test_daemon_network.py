@@ -366,6 +366,49 @@ async def test_shutdown_says_bye_and_the_recording_holds_every_packet_sent():
     await c.close()
 
 
+async def test_each_client_gets_the_frame_parts_it_asked_for_and_the_recording_all():
+    """Eyes and the pose-unsure flag go only to clients that named them in SUBSCRIBE:
+    a client of an earlier version gets the frames it always got, which it decodes, and
+    both clients' frames verify under their own keys; the recording keeps every part."""
+    buf = io.BytesIO()
+    buf.close = lambda: None
+    psk = b"k" * 32
+    d = make_daemon(record=buf, extras=True, psk=psk)
+    await d.start()
+    try:
+        new = await subscribed(d, psk)
+        old = await TestClient(psk).connect(d.tcp_address)
+        await old.handshake()
+        await old.expect(protocol.CalibrationPacket)
+        await old.subscribe(ext=())
+        await new.wait_frames(20)
+        await old.wait_frames(20)
+        for c in (new, old):
+            assert c.rejected_from(d.udp_address) == [], c.rejected_data
+        assert all(f.packet.eyes is not None for f in new.frames)
+        assert any(f.packet.pose_unsure for f in new.frames)
+        assert not any(f.packet.pose_unsure or f.packet.eyes is not None for f in old.frames)
+        assert all(f.packet.head_pose is not None for f in old.frames)
+        # the same frame, with and without the negotiated parts
+        common = {f.index for f in new.frames} & {f.index for f in old.frames}
+        i = max(common)
+        a = next(f.packet for f in new.frames if f.index == i)
+        b = next(f.packet for f in old.frames if f.index == i)
+        assert a.without(protocol.frame.ALL_EXTENSIONS)._replace(tag=None) == b._replace(tag=None)
+        await old.close()
+        await new.close()
+    finally:
+        await d.close("done")
+    buf.seek(0)
+    frames = [
+        p
+        for p in (protocol.decode(x) for x in protocol.iter_stream(buf))
+        if isinstance(p, protocol.FramePacket)
+    ]
+    assert frames and all(f.eyes is not None for f in frames)
+    assert any(f.pose_unsure for f in frames)
+
+
 async def test_a_slow_tracker_drops_frames_instead_of_falling_behind():
     d = make_daemon(fps=60.0, pipeline_delay=0.05)  # 50 ms per frame against a 16.7 ms clock
     await d.start()

@@ -30,6 +30,7 @@ from protocol.connection import (
     SubscribeTo,
     UnsubscribeAll,
 )
+from protocol.frame import ALL_EXTENSIONS, FrameFlag
 from protocol.layout import STANDARD_NEUTRAL
 
 SID = b"S" * 8
@@ -137,7 +138,7 @@ def test_requests_before_the_handshake_are_not_sent_then_flow_after():
     assert p.client.unsubscribe()
     p.pump()
     kinds = [type(a) for a in p.actions]
-    assert SubscribeTo(4000) in p.actions
+    assert SubscribeTo(4000, ALL_EXTENSIONS) in p.actions
     assert kinds.count(StatusRequested) == 3 and RecalibrationRequested in kinds
     assert UnsubscribeAll in kinds
 
@@ -274,3 +275,16 @@ def test_random_bytes_never_raise():
         for k in range(0, len(data), 7):  # in pieces, as TCP may deliver them
             events += c.receive_data(bytes(data[k : k + 7]))
         assert sum(isinstance(e, Failed) for e in events) <= 1
+
+
+def test_subscribe_passes_the_named_frame_parts_to_the_daemon():
+    """A client names the optional frame parts it decodes; the daemon learns their bits
+    (names it does not know ask for nothing), and a client that names none gets none."""
+    p = Pair()
+    p.handshake()
+    p.actions.clear()
+    assert p.client.subscribe(4000, ("eyes", "from_a_later_version"))
+    assert p.client.subscribe(4001, ())
+    p.pump()
+    assert SubscribeTo(4000, int(FrameFlag.EYES)) in p.actions
+    assert SubscribeTo(4001, 0) in p.actions

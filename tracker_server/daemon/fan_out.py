@@ -69,9 +69,10 @@ class FanOut:
         self.outputs = outputs
         self.room = room
         self.connections: set[ClientConnection] = set()
-        self._targets: dict[ClientConnection, tuple[str, int]] = {}
-        # ((conn, addr), ...): the tracker thread's snapshot of the subscribers
-        self._fanout: tuple[tuple[ClientConnection, tuple[str, int]], ...] = ()
+        # conn -> (UDP address, the optional frame parts it asked for as FrameFlag bits)
+        self._targets: dict[ClientConnection, tuple[tuple[str, int], int]] = {}
+        # ((conn, (addr, extensions)), ...): the tracker thread's snapshot of the subscribers
+        self._fanout: tuple[tuple[ClientConnection, tuple[tuple[str, int], int]], ...] = ()
         self._udp: FrameSocket | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self.latency: collections.deque[int] = collections.deque(maxlen=WINDOW)  # ns, to last
@@ -142,14 +143,16 @@ class FanOut:
         if calibration is not None:
             conn.send(calibration)
 
-    def subscribe(self, conn: ClientConnection, udp_port: int) -> bool:
-        """Send frames to ``(peer IP, udp_port)``; False for a connection that is going."""
+    def subscribe(self, conn: ClientConnection, udp_port: int, extensions: int = 0) -> bool:
+        """Send frames to ``(peer IP, udp_port)``, with the optional parts in ``extensions``
+        (FrameFlag bits the client asked for); False for a connection that is going."""
         if conn.closing or conn not in self.connections:
             return False
         addr = (conn.peer[0], udp_port)
-        if self._targets.get(conn) != addr:
+        old = self._targets.get(conn)
+        if old is None or old[0] != addr:
             conn.log(logging.INFO, "client %s:%d subscribed: frames to udp %s:%d", *conn.peer, *addr)
-        self._targets[conn] = addr
+        self._targets[conn] = (addr, extensions)
         self._fanout = tuple(self._targets.items())
         return True
 
@@ -211,8 +214,8 @@ class FanOut:
         udp = self._udp
         first = None
         if udp is not None:
-            for conn, addr in self._fanout:
-                data = out.for_connection(conn.signer)
+            for conn, (addr, extensions) in self._fanout:
+                data = out.for_connection(conn.signer, extensions)
                 if data is None:  # keyed, and this connection has no key yet
                     continue
                 udp.sendto(data, addr)

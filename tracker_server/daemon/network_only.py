@@ -60,8 +60,11 @@ class FakeResult:
 class FakePipeline:
     """Calibrates on the first frame and on request (epoch + 1); then scripted parameters."""
 
-    def __init__(self, session_id: bytes, *, delay: float = 0.0):
+    def __init__(self, session_id: bytes, *, delay: float = 0.0, extras: bool = False):
         self.session_id = session_id
+        # extras: every frame also carries a head pose, eyes and, on odd frames, the
+        # pose-unsure flag, for the tests of the negotiated frame parts
+        self.extras = extras
         self.calibration: CalibrationPacket | None = None
         self._recal = True
         self._epoch = -1
@@ -95,7 +98,18 @@ class FakePipeline:
             )
             status = "calibrated"
         params = self.script.params((t_us - self.t0) / 1e6)
-        pkt = protocol.FramePacket.from_params(self._seq, t_us, self._epoch, params)
+        if self.extras:
+            pkt = protocol.FramePacket.from_params(
+                self._seq,
+                t_us,
+                self._epoch,
+                params,
+                head_pose=protocol.HeadPose(yaw=(i % 20) - 10.0),
+                eyes=protocol.Eyes(protocol.EyeState(0.8, (i % 10 - 5.0, 2.0)), protocol.EyeState(0.1)),
+                pose_unsure=bool(i % 2),
+            )
+        else:
+            pkt = protocol.FramePacket.from_params(self._seq, t_us, self._epoch, params)
         self._seq += 1
         return FakeResult(i, status, NEUTRAL.copy(), np.zeros(14, bool), params, pkt, new)
 
@@ -112,6 +126,7 @@ def make_daemon(
     send_delay_ms=0.0,
     pipeline_delay=0.0,
     recalibrate_countdown_s=0.0,
+    extras=False,
 ) -> Daemon:
     sid = os.urandom(8)
     broken = broken or threading.Event()
@@ -129,7 +144,7 @@ def make_daemon(
     )
     return Daemon(
         cap,
-        FakePipeline(sid, delay=pipeline_delay),
+        FakePipeline(sid, delay=pipeline_delay, extras=extras),
         session_id=sid,
         psk=psk,
         limits=lim,

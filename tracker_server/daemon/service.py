@@ -343,9 +343,10 @@ class Daemon:
         """The handshake completed: the client gets the current calibration."""
         self.fan_out.established(conn, self.source.calibration)
 
-    def subscribe(self, conn: ClientConnection, udp_port: int) -> None:
-        """Send frames to the peer's ``udp_port``; the answer is a STATUS."""
-        if self.fan_out.subscribe(conn, udp_port):
+    def subscribe(self, conn: ClientConnection, udp_port: int, extensions: int = 0) -> None:
+        """Send frames to the peer's ``udp_port`` (with the optional parts in ``extensions``);
+        the answer is a STATUS."""
+        if self.fan_out.subscribe(conn, udp_port, extensions):
             conn.send_framed(self.status_message())
 
     def unsubscribe(self, conn: ClientConnection) -> None:

@@ -151,8 +151,8 @@ class Hub(Protocol):
     def established(self, conn: ClientConnection) -> None:
         """The handshake completed."""
 
-    def subscribe(self, conn: ClientConnection, udp_port: int) -> None:
-        """Send frames to the peer's ``udp_port``."""
+    def subscribe(self, conn: ClientConnection, udp_port: int, extensions: int = 0) -> None:
+        """Send frames to the peer's ``udp_port``, with the optional parts in ``extensions``."""
 
     def unsubscribe(self, conn: ClientConnection) -> None:
         """Stop sending frames to ``conn``."""
@@ -262,8 +262,8 @@ class ClientConnection(asyncio.Protocol):
                     if key is not None:
                         self.signer = protocol.FrameSigner(key)
                     self.hub.established(self)
-                case SubscribeTo(udp_port=port):
-                    self.hub.subscribe(self, port)
+                case SubscribeTo(udp_port=port, extensions=ext):
+                    self.hub.subscribe(self, port, ext)
                 case UnsubscribeAll():
                     self.hub.unsubscribe(self)
                 case RecalibrationRequested():
