@@ -13,6 +13,7 @@ A config file looks like::
     auto_reinit = true           # find the face and re-label by itself after a loss
     rectification = "model"      # model (3-D head model) | homography (reference quad)
     refine_model = true          # learn the bead depths from the first seconds of motion
+    eyes = true                  # measure the eyes (openness, gaze) from the same frames
 
     [camera]                     # optional: a calibrated camera (default: focal = width)
     fx = 800.0                   # px, at image_size
@@ -94,6 +95,8 @@ class TrackerConfig:
         ``"homography"``: map the reference quad onto its calibration position.
     refine_model : bool
         Refine the head model's depths from the first seconds of head motion.
+    eyes : bool
+        Measure both eyes' openness and gaze (vision/eyes.py) and send them.
     camera : dict or None
         Calibrated intrinsics ``fx, fy, cx, cy`` px, optional ``distortion``
         (OpenCV coefficients) and ``image_size`` (w, h) they were measured at;
@@ -113,6 +116,7 @@ class TrackerConfig:
     centres: str = "colour"
     rectification: str = "model"
     refine_model: bool = True
+    eyes: bool = True
     camera: dict | None = None
 
     def __post_init__(self):
@@ -237,6 +241,7 @@ _TRACKER_KEYS: dict[str, type] = {
     "centres": object,
     "rectification": object,
     "refine_model": bool,
+    "eyes": bool,
 }
 assert set(_MARKER_KEYS) | set(_TRACKER_KEYS) | {"camera"} == {f.name for f in fields(TrackerConfig)}
 

@@ -1,9 +1,10 @@
 """The tracker pipeline: BGR frames in, frame and calibration packets out.
 
-    calibrate (whole image, label by layout; fit the head model) -> track (search
-    regions, reference markers first) -> head pose (head model) -> rectify (in 3-D
-    with the pose, or the homography onto the calibration quad) -> smooth (causal)
-    -> normalise (design.md) -> quantise -> protocol.FramePacket
+    calibrate (whole image, label by layout; fit the head model; find the eyes) ->
+    track (search regions, reference markers first) -> head pose (head model) ->
+    rectify (in 3-D with the pose, or the homography onto the calibration quad) ->
+    smooth (causal) -> normalise (design.md) -> quantise -> protocol.FramePacket;
+    the eyes measured where the head's motion puts them (vision/eyes.py)
 
 Pure: no clocks, sockets or windows; the caller passes each frame's timestamp.
 """
@@ -18,13 +19,14 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 import protocol
-from protocol.frame import FramePacket, HeadPose
+from protocol.frame import GAZE_MAX, Eyes, EyeState, FramePacket, HeadPose
 from protocol.layout import EXPRESSION, N_MARKERS, REFERENCE, DegenerateFace, FaceMetrics, normalise
 from tracker_server import TRACKER_NAME, __version__
 from tracker_server.capture.frames import CameraFrame, RegionDecoder
 from tracker_server.config import TrackerConfig
 from tracker_server.vision import colour_calibration, kernels, rectification
 from tracker_server.vision.calibration import Calibration, CalibrationFailed, calibrate
+from tracker_server.vision.eyes import EyeReading, EyesUnavailable, EyeTracker, calibrate_eyes
 from tracker_server.vision.head_model import Camera, HeadModel, fit_average
 from tracker_server.vision.head_pose import ModelPose, PoseSmoother
 from tracker_server.vision.labelling import population_model
@@ -68,6 +70,10 @@ class FrameResult:
     regions : tuple
         Search regions used (debug drawing), may be empty.
     head_pose : protocol.HeadPose or None
+    eyes : tuple or None
+        ``(right, left)`` :class:`vision.eyes.EyeReading` (None for an eye not measured
+        this frame), or None when the eyes are not measured at all (no face tracked,
+        or none found at calibration: :attr:`Pipeline.eyes_reason` says why).
     """
 
     index: int
@@ -80,6 +86,7 @@ class FrameResult:
     reason: str
     regions: tuple = ()
     head_pose: HeadPose | None = None
+    eyes: tuple[EyeReading | None, EyeReading | None] | None = None
 
 
 def _labelled(e: CalibrationFailed) -> int:
@@ -141,6 +148,9 @@ class Pipeline:
         self._use_model = False
         self._maxima = np.zeros((N_MARKERS, 2))
         self.pose_smoother = PoseSmoother()
+        # set by each calibration: the eyes' tracker, or None and why they are not measured
+        self.eyes: EyeTracker | None = None
+        self.eyes_reason = "not calibrated yet"
 
     def camera(self, size: tuple[int, int]) -> Camera:
         """The camera intrinsics for frames of ``size`` (w, h): the config's, or the default."""
@@ -253,6 +263,7 @@ class Pipeline:
                     axis = None
         self.cal, self.bounds = cal, bounds
         self.epoch += 1
+        self._find_eyes(img, cal)
         self.calibration = protocol.CalibrationPacket.from_neutral(
             self.session_id,
             self.epoch,
@@ -290,7 +301,32 @@ class Pipeline:
             t_us,
             pose,
             new_calibration=self.calibration,
+            eyes=self._measure_eyes(img, np.eye(3)),
         )
+
+    def _find_eyes(self, img: np.ndarray, cal: Calibration) -> None:
+        """The eyes of this calibration (config ``eyes``), or why there are none."""
+        self.eyes = None
+        if not self.config.eyes:
+            self.eyes_reason = "off in the config"
+            return
+        try:
+            self.eyes = EyeTracker(
+                calibrate_eyes(img, cal.neutral, bead_radii(cal.extent)), compiled=self.compiled
+            )
+            self.eyes_reason = ""
+        except EyesUnavailable as e:
+            self.eyes_reason = str(e)
+            log.warning("the eyes are not measured this session: %s", e)
+
+    def _measure_eyes(self, img, Hinv: np.ndarray) -> tuple[EyeReading | None, EyeReading | None] | None:
+        """Both eyes where the head's motion ``Hinv`` (calibration -> this frame) puts them;
+        ``img`` an image, or a camera frame decoded in part (the eyes' areas are added)."""
+        if self.eyes is None:
+            return None
+        if not isinstance(img, np.ndarray):
+            img = self.regions.pixels(img, self.eyes.boxes(Hinv))
+        return self.eyes.measure(kernels.frozen(img) if self.compiled else img, Hinv)
 
     def _find_calibration(self, img: np.ndarray) -> tuple[Calibration, ColourBounds]:
         """Calibrate, then tighten the colour to the labelled beads' own (so that skin and
@@ -429,6 +465,10 @@ class Pipeline:
 
     def _track(self, img: np.ndarray | CameraFrame, t_us: int, i: int) -> FrameResult:
         cal, tracker, model, model_pose = self._calibrated()
+        if not isinstance(img, np.ndarray):
+            # the eyes where they were, grown by the head's last move, decoded with the search
+            grow = 2.0 + 0.05 * (img.size or (0, 0))[1]
+            self.regions.extra = self.eyes.boxes(tracker.last_Hinv, grow) if self.eyes else []
         r: TrackResult = (
             tracker.track(img) if isinstance(img, np.ndarray) else self.regions.track(tracker, img)
         )
@@ -448,7 +488,15 @@ class Pipeline:
             rect = self._smooth(rectified, r.predicted)
             params = normalise(rect, cal.neutral, self._maxima)
             return self._emit(
-                i, "tracked", r.markers, r.predicted, params, t_us, None, regions=tuple(r.regions)
+                i,
+                "tracked",
+                r.markers,
+                r.predicted,
+                params,
+                t_us,
+                None,
+                regions=tuple(r.regions),
+                eyes=self._track_eyes(img, r),
             )
         cam = model.camera
         und = cam.undistort(r.markers) if cam.distortion else r.markers
@@ -467,7 +515,22 @@ class Pipeline:
         rect = self._smooth(rectified, r.predicted)
         params = normalise(rect, cal.neutral, self._maxima)
         pose = self.pose_smoother(model_pose.head_pose(R, t, ref, measured)) if self.with_head_pose else None
-        return self._emit(i, "tracked", r.markers, r.predicted, params, t_us, pose, regions=tuple(r.regions))
+        return self._emit(
+            i,
+            "tracked",
+            r.markers,
+            r.predicted,
+            params,
+            t_us,
+            pose,
+            regions=tuple(r.regions),
+            eyes=self._track_eyes(img, r),
+        )
+
+    def _track_eyes(self, img, r: TrackResult) -> tuple[EyeReading | None, EyeReading | None] | None:
+        if self.eyes is None or r.H is None:
+            return None
+        return self._measure_eyes(img, rectification.invert(r.H))
 
     def _predict_reference(self, markers: np.ndarray, k: int) -> np.ndarray | None:
         """Where the lost reference bead ``k`` is, (x, y) image px, from the other three and
@@ -514,11 +577,28 @@ class Pipeline:
     ) -> FrameResult:
         if pose is not None:
             pose = _clamp_pose(pose)
-        pkt = FramePacket.from_params(self.seq, int(t_us), self.epoch, params, predicted, pose)
+        eyes = kw.get("eyes")
+        pkt = FramePacket.from_params(
+            self.seq, int(t_us), self.epoch, params, predicted, pose, eyes=_wire_eyes(eyes)
+        )
         self.seq += 1
         return self._result(
             i, status, markers, predicted, params=pkt.params_array(), packet=pkt, head_pose=pose, **kw
         )
+
+
+def _wire_eyes(eyes) -> Eyes | None:
+    """The frame packet's eyes block of ``(right, left)`` readings: None (no block) when
+    neither eye was measured."""
+    if eyes is None or (eyes[0] is None and eyes[1] is None):
+        return None
+    return Eyes(*(None if e is None else EyeState(e.openness, _wire_gaze(e.gaze)) for e in eyes))
+
+
+def _wire_gaze(gaze):
+    if gaze is None:
+        return None
+    return tuple(min(max(float(a), -GAZE_MAX), GAZE_MAX) for a in gaze)
 
 
 def _hsv(value: Sequence[int]) -> tuple[int, int, int]:

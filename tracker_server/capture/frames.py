@@ -477,6 +477,10 @@ def from_capture(buf) -> np.ndarray | JpegFrame | YuyvFrame:
 # --------------------------------------------------------------------------- the tracker's side
 
 
+def _inside(r: Rect, v: Rect) -> bool:
+    return v[0] <= r[0] and v[1] <= r[1] and r[2] <= v[2] and r[3] <= v[3]
+
+
 class RegionDecoder:
     """Decodes for the marker tracker only the area it is about to search.
 
@@ -497,6 +501,29 @@ class RegionDecoder:
         self.partial = 0  # frames tracked from a partial decode
         self.whole = 0  # frames tracked from a whole decode (no area known, or no DRI)
         self.retried = 0  # partial decodes that did not cover the search: tracked again
+        # rectangles decoded besides the tracker's (the eyes, where they were last frame)
+        self.extra: list[Rect] = []
+        # the last frame's decoded image and the rectangles of it that are right
+        self.image: np.ndarray | None = None
+        self.valid: list[Rect] = []
+
+    def pixels(self, frame: CameraFrame, rects: list[Rect]) -> np.ndarray:
+        """An image of ``frame`` that is right inside ``rects``: the last decode when it
+        covers them, else those rectangles decoded too (the rest as it was)."""
+        size = frame.size
+        if self.image is not None and size is not None:
+            wanted = [_clip(r, *size) for r in rects]
+            if all(any(_inside(r, v) for v in self.valid) for r in wanted):
+                return self.image
+        if isinstance(frame, BgrFrame) or size is None or self._canvas is None:
+            return frame.full()
+        try:
+            img, valid = frame.partial(rects, self._canvas)
+        except FrameError:
+            return frame.full()
+        self.valid = self.valid + valid
+        self.image = img
+        return img
 
     @staticmethod
     def reach(tracker) -> int:
@@ -532,22 +559,26 @@ class RegionDecoder:
         return True
 
     def track(self, tracker, frame: CameraFrame):
-        """``tracker.track`` on as little of ``frame`` as gives the same result."""
+        """``tracker.track`` on as little of ``frame`` as gives the same result (and the
+        :attr:`extra` rectangles decoded with it); :attr:`image` and :attr:`valid` are
+        what was decoded."""
         size = frame.size
+        self.image, self.valid = None, []
         if size is None:  # a JPEG whose header does not give its size: nothing to cut
-            self.whole += 1
-            return tracker.track(frame.full())
+            return self._whole(tracker, frame)
         areas = self.areas(tracker, size)
+        if areas and self.extra:
+            areas = areas + [_clip(r, *size) for r in self.extra]
         if areas and not isinstance(frame, BgrFrame):
             if self._canvas is None or self._canvas.shape[:2] != (size[1], size[0]):
                 self._canvas = np.zeros((size[1], size[0], 3), np.uint8)
             try:
                 img, valid = frame.partial(areas, self._canvas)
             except FrameError:  # a damaged scan: what a whole decode makes of it is the answer
-                self.whole += 1
-                return tracker.track(frame.full())
+                return self._whole(tracker, frame)
             if valid == [(0, 0, size[0], size[1])]:
                 self.whole += 1
+                self.image, self.valid = img, valid
                 return tracker.track(img)
             state = dict(tracker.__dict__)
             checked = getattr(tracker, "compiled", False)
@@ -560,10 +591,16 @@ class RegionDecoder:
                     tracker.decoded = tracker.whole
             if not tracker.read_outside if checked else self.covered(tracker, valid, size):
                 self.partial += 1
+                self.image, self.valid = img, valid
                 return result
             tracker.__dict__.clear()
             tracker.__dict__.update(state)
             self.retried += 1
-        else:
-            self.whole += 1
-        return tracker.track(frame.full())
+            return self._whole(tracker, frame, count=False)
+        return self._whole(tracker, frame)
+
+    def _whole(self, tracker, frame: CameraFrame, count: bool = True):
+        self.whole += count
+        img = frame.full()
+        self.image, self.valid = img, [(0, 0, img.shape[1], img.shape[0])]
+        return tracker.track(img)

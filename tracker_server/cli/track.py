@@ -6,7 +6,15 @@ output")::
 
     {"frame": 0, "status": "calibrated" | "tracked" | "dropped" | "searching",
      "markers": [[x, y] or null, ... 14], "predicted": [false, ... 14],
-     "params": [[h, v] or null, ... 14] or null}
+     "params": [[h, v] or null, ... 14] or null,
+     "head_pose": {...} or null,
+     "eyes": {"right": {"openness", "iris": [x, y] or null, "gaze": [yaw, pitch] or null,
+              "quality"} or null, "left": ...} or null}
+
+``eyes`` (docs/design.md): openness and gaze as the frame packet carries them (1/200,
+0.5 degree), the iris in the eye's own frame (half corner-to-corner distances), null
+for an eye not measured this frame, and null for the whole field while no face is
+tracked or when the eyes were not found at calibration.
 
 Without ``--config`` the default green bounds are tried first and the bead
 colour is learned from the calibration frame if they do not fit; learned bounds
@@ -77,6 +85,26 @@ def _point(xy):
     return [round(x, 3), round(y, 3)]
 
 
+def _eye(reading, sent) -> dict | None:
+    if reading is None or sent is None:
+        return None
+    return {
+        "openness": round(sent.openness, 3),
+        "iris": None if reading.iris is None else [round(v, 3) for v in reading.iris],
+        "gaze": None if sent.gaze is None else [round(v, 1) for v in sent.gaze],
+        "quality": round(reading.quality, 3),
+    }
+
+
+def eyes_record(result) -> dict | None:
+    """The ``eyes`` field of one FrameResult: what the packet carries, and the iris."""
+    eyes = result.eyes if result.status in ("calibrated", "tracked") else None
+    wire = None if result.packet is None else result.packet.eyes
+    if eyes is None or wire is None:
+        return None
+    return {"right": _eye(eyes[0], wire.right), "left": _eye(eyes[1], wire.left)}
+
+
 def record(result) -> dict:
     """The JSON object of one FrameResult (design.md schema)."""
     params = None
@@ -99,6 +127,7 @@ def record(result) -> dict:
             "y": round(pose.y, 2),
             "scale": round(pose.scale, 5),
         },
+        "eyes": eyes_record(result),
     }
 
 

@@ -1280,6 +1280,264 @@ def model_rectify(turned, centre, R, t, points, fc):
     return out
 
 
+# ----------------------------------------------------------------------------- the eyes
+
+
+@_kernel()
+def _ncc_column(big, t, x0, y0, margin):
+    """Normalised correlation (TM_CCOEFF_NORMED) of template ``t`` (s, s) with ``big`` at
+    columns x0.., rows y0 - margin .. y0 + margin: (2 margin + 1,)."""
+    s = t.shape[0]
+    n = s * s
+    tm = 0.0
+    for a in range(s):
+        for b in range(s):
+            tm += t[a, b]
+    tm /= n
+    tt = 0.0
+    for a in range(s):
+        for b in range(s):
+            d = t[a, b] - tm
+            tt += d * d
+    out = np.zeros(2 * margin + 1)
+    for k in range(2 * margin + 1):
+        y = y0 - margin + k
+        im = 0.0
+        for a in range(s):
+            for b in range(s):
+                im += big[y + a, x0 + b]
+        im /= n
+        num = 0.0
+        ii = 0.0
+        for a in range(s):
+            for b in range(s):
+                d = big[y + a, x0 + b] - im
+                num += (t[a, b] - tm) * d
+                ii += d * d
+        den = np.sqrt(tt * ii)
+        out[k] = num / den if den > 1e-6 else 0.0
+    return out
+
+
+@_kernel(inline=True)
+def _vertex(a, b, c):
+    d = a - 2.0 * b + c
+    if not d < 0.0:
+        return 0.0
+    return min(max(0.5 * (a - c) / d, -0.5), 0.5)
+
+
+@_kernel(inline=True)
+def _ring(gx, gy, i, j, tdx, tdy, taps, reach):
+    """The mean outward gradient on the iris ring around pixel (i, j) (edges replicated)."""
+    ph, pw = gx.shape
+    acc = 0.0
+    if j - reach >= 0 and j + reach < ph and i - reach >= 0 and i + reach < pw:
+        for q in range(tdx.shape[0]):
+            acc += taps[q, 2] * gx[j + tdy[q], i + tdx[q]] + taps[q, 3] * gy[j + tdy[q], i + tdx[q]]
+    else:
+        for q in range(tdx.shape[0]):
+            y = min(max(j + tdy[q], 0), ph - 1)
+            x = min(max(i + tdx[q], 0), pw - 1)
+            acc += taps[q, 2] * gx[y, x] + taps[q, 3] * gy[y, x]
+    return acc
+
+
+@_kernel()
+def eye_measure(image, A, offset, corners, corner_at, refs, taps, gauss, geo, limits):
+    """One eye of one frame, as eyes.measure_patch measures it (the array version).
+
+    ``image`` (h, w, 3) uint8 BGR; ``A`` (2, 3) the patch's affine (eyes.patch_affine,
+    with the margin rows); ``offset`` the eye's vertical offset so far (patch px);
+    ``corners`` (2, s, s) float32 and ``corner_at`` (2, 2) its corner templates;
+    ``refs`` (row_ref, dark, iris_contrast); ``taps`` (n, 4) float32 of the iris ring
+    (dx, dy, weight x, weight y); ``gauss`` (5,) the blur before the gradients;
+    ``geo`` (PW, PH, MARGIN, N, X0, Y0, RY0, RY1, RX0, RX1, IY0, IY1, IX0, IX1) and
+    ``limits`` (DARK_SHARE, ROW_LOW, ROW_HIGH, GLARE_LEVEL, MIN_MATCH, SURE_MATCH).
+
+    Returns ``(inside, offset, height, iris x, iris y, iris strength, glare share)``;
+    ``inside`` False (and the rest zeros) when the patch leaves the image.
+    """
+    pw, ph, margin, n_hw, x0c, y0c, ry0, ry1, rx0, rx1, iy0, iy1, ix0, ix1 = geo
+    dark_share, row_low, row_high, glare_level, min_match, sure_match = limits
+    h, w = image.shape[0], image.shape[1]
+    bh = ph + 2 * margin
+    for j in (0, bh - 1):
+        for i in (0, pw - 1):
+            x = A[0, 0] * i + A[0, 1] * j + A[0, 2]
+            y = A[1, 0] * i + A[1, 1] * j + A[1, 2]
+            if not (0.0 <= x <= w - 1 and 0.0 <= y <= h - 1):
+                return False, offset, 0.0, 0.0, 0.0, 0.0, 0.0
+    # the patch, bilinear, grey (OpenCV's BGR -> grey weights)
+    big = np.empty((bh, pw), np.float32)
+    for j in range(bh):
+        for i in range(pw):
+            x = A[0, 0] * i + A[0, 1] * j + A[0, 2]
+            y = A[1, 0] * i + A[1, 1] * j + A[1, 2]
+            xi = min(int(x), w - 2)
+            yi = min(int(y), h - 2)
+            fx = x - xi
+            fy = y - yi
+            w00 = (1.0 - fx) * (1.0 - fy)
+            w01 = fx * (1.0 - fy)
+            w10 = (1.0 - fx) * fy
+            w11 = fx * fy
+            p00 = 0.114 * image[yi, xi, 0] + 0.587 * image[yi, xi, 1] + 0.299 * image[yi, xi, 2]
+            p01 = 0.114 * image[yi, xi + 1, 0] + 0.587 * image[yi, xi + 1, 1] + 0.299 * image[yi, xi + 1, 2]
+            p10 = 0.114 * image[yi + 1, xi, 0] + 0.587 * image[yi + 1, xi, 1] + 0.299 * image[yi + 1, xi, 2]
+            p11 = (
+                0.114 * image[yi + 1, xi + 1, 0]
+                + 0.587 * image[yi + 1, xi + 1, 1]
+                + 0.299 * image[yi + 1, xi + 1, 2]
+            )
+            big[j, i] = w00 * p00 + w01 * p01 + w10 * p10 + w11 * p11
+    # found again up and down by the skin at the corners
+    n_found = 0
+    f_at = np.zeros(2)
+    f_score = np.zeros(2)
+    for k in range(2):
+        R = _ncc_column(big, corners[k], corner_at[k, 0], corner_at[k, 1], margin)
+        j = 0
+        for q in range(R.shape[0]):
+            if R[q] > R[j]:
+                j = q
+        if R[j] >= min_match:
+            dy = _vertex(R[j - 1], R[j], R[j + 1]) if 0 < j < R.shape[0] - 1 else 0.0
+            f_at[n_found] = j + dy - margin
+            f_score[n_found] = R[j]
+            n_found += 1
+    found = False
+    at = 0.0
+    if n_found == 2:
+        if abs(f_at[0] - f_at[1]) <= 0.25 * n_hw:
+            found = True
+            at = 0.5 * (f_at[0] + f_at[1])
+        else:
+            b = 0 if f_score[0] >= f_score[1] else 1
+            f_at[0], f_score[0] = f_at[b], f_score[b]
+            n_found = 1
+    if n_found == 1 and f_score[0] >= sure_match:
+        found = True
+        at = f_at[0]
+    if found:
+        offset += 0.5 * (at - offset)
+    offset = min(max(offset, -margin + 0.5), margin - 0.5)
+    iy = int(np.rint(offset))
+    g = big[margin + iy : margin + iy + ph].copy()
+    # glare and the skin's level
+    n_glare = 0
+    for j in range(ry0, ry1):
+        for i in range(rx0, rx1):
+            if g[j, i] >= glare_level:
+                n_glare += 1
+    glare = n_glare / ((ry1 - ry0) * (rx1 - rx0))
+    edge = np.empty(6 * pw, np.float32)
+    for q in range(3):
+        edge[q * pw : (q + 1) * pw] = g[q]
+        edge[(3 + q) * pw : (4 + q) * pw] = g[ph - 3 + q]
+    skin = max(np.median(edge), 8.0)
+    for j in range(ph):
+        for i in range(pw):
+            if g[j, i] >= glare_level:
+                g[j, i] = skin
+    # the open rows
+    row_ref, dark, iris_contrast = refs
+    cut = skin * (1.0 - dark_share * dark)
+    height = 0.0
+    for j in range(ry0, ry1):
+        acc = 0.0
+        for i in range(rx0, rx1 - 1):
+            a = g[j, i]
+            b = g[j, i + 1]
+            if min(a, b) < cut:
+                acc += abs(b - a)
+        r = acc / (rx1 - rx0 - 1) / skin
+        t = (r / row_ref - row_low) / (row_high - row_low)
+        height += min(max(t, 0.0), 1.0)
+    height /= n_hw
+    # the iris: gradients after the blur, then the ring's outward gradient
+    reach = 0
+    for q in range(taps.shape[0]):
+        reach = max(reach, abs(int(taps[q, 0])), abs(int(taps[q, 1])))
+    # only where the ring reaches from the positions searched (the edges replicated as
+    # a whole-patch filter replicates them: rows and columns beyond are the edge's)
+    ga, gb = max(iy0 - reach, 0), min(iy1 + reach, ph)
+    gc, gd = max(ix0 - reach, 0), min(ix1 + reach, pw)
+    tmp = np.empty((ph, pw), np.float32)
+    bl = np.empty((ph, pw), np.float32)
+    for j in range(max(ga - 3, 0), min(gb + 3, ph)):
+        for i in range(max(gc - 3, 0), min(gd + 3, pw)):
+            acc = 0.0
+            for q in range(5):
+                acc += gauss[q] * g[j, min(max(i + q - 2, 0), pw - 1)]
+            tmp[j, i] = acc
+    for j in range(max(ga - 1, 0), min(gb + 1, ph)):
+        for i in range(max(gc - 3, 0), min(gd + 3, pw)):
+            acc = 0.0
+            for q in range(5):
+                acc += gauss[q] * tmp[min(max(j + q - 2, 0), ph - 1), i]
+            bl[j, i] = acc
+    gx = np.zeros((ph, pw), np.float32)
+    gy = np.zeros((ph, pw), np.float32)
+    for j in range(ga, gb):
+        ju = max(j - 1, 0)
+        jd = min(j + 1, ph - 1)
+        for i in range(gc, gd):
+            il = max(i - 1, 0)
+            ir = min(i + 1, pw - 1)
+            gx[j, i] = 0.125 * (
+                (bl[ju, ir] - bl[ju, il]) + 2.0 * (bl[j, ir] - bl[j, il]) + (bl[jd, ir] - bl[jd, il])
+            )
+            gy[j, i] = 0.125 * (
+                (bl[jd, il] - bl[ju, il]) + 2.0 * (bl[jd, i] - bl[ju, i]) + (bl[jd, ir] - bl[ju, ir])
+            )
+    nt = taps.shape[0]
+    tdx = np.empty(nt, np.int64)
+    tdy = np.empty(nt, np.int64)
+    for q in range(nt):
+        tdx[q] = int(taps[q, 0])
+        tdy[q] = int(taps[q, 1])
+    # every other position first, then the best one's neighbours (the score is smooth
+    # over the ring's size, several px)
+    score = np.full((iy1 - iy0, ix1 - ix0), -np.inf)
+    best = -np.inf
+    bi = ix0
+    bj = iy0
+    for j in range(iy0, iy1, 2):
+        for i in range(ix0, ix1, 2):
+            acc = _ring(gx, gy, i, j, tdx, tdy, taps, reach)
+            score[j - iy0, i - ix0] = acc
+            if acc > best:
+                best = acc
+                bi = i
+                bj = j
+    ci, cj = bi, bj
+    for j in range(max(cj - 1, iy0), min(cj + 2, iy1)):
+        for i in range(max(ci - 1, ix0), min(ci + 2, ix1)):
+            if score[j - iy0, i - ix0] == -np.inf:
+                acc = _ring(gx, gy, i, j, tdx, tdy, taps, reach)
+                score[j - iy0, i - ix0] = acc
+                if acc > best:
+                    best = acc
+                    bi = i
+                    bj = j
+    # the neighbours the sub-pixel vertex needs
+    for j, i in ((bj, bi - 1), (bj, bi + 1), (bj - 1, bi), (bj + 1, bi)):
+        if iy0 <= j < iy1 and ix0 <= i < ix1 and score[j - iy0, i - ix0] == -np.inf:
+            score[j - iy0, i - ix0] = _ring(gx, gy, i, j, tdx, tdy, taps, reach)
+    a = bi - ix0
+    b = bj - iy0
+    sx = sy = 0.0
+    if 0 < a < ix1 - ix0 - 1:
+        sx = _vertex(score[b, a - 1], score[b, a], score[b, a + 1])
+    if 0 < b < iy1 - iy0 - 1:
+        sy = _vertex(score[b - 1, a], score[b, a], score[b + 1, a])
+    ix = (bi + sx - x0c) / n_hw
+    iyy = (bj + sy + offset - iy - y0c) / n_hw
+    strength = best / skin / iris_contrast
+    return True, offset, height, ix, iyy, strength, glare
+
+
 _warm = False
 
 
