@@ -104,6 +104,8 @@ SURE_MATCH = 0.8  # ... above which one corner alone is
 OPEN_X, OPEN_Y = 0.75, 0.9
 DARK_SHARE = 0.3
 ROW_LOW, ROW_HIGH = 0.18, 0.45
+# Sclera: rows of the middle (|x| <= SCLERA_X) brighter than the skin by this share of it.
+SCLERA_X, SCLERA_SHARE = 0.5, 0.08
 # The iris's centre is looked for within |x| <= 1 - its radius, |y| <= IRIS_Y.
 IRIS_Y = 0.7
 IRIS_FAINT = 0.35  # of the calibration's iris contrast: below it the iris is not seen
@@ -404,7 +406,8 @@ def find_irises(image, markers, radii) -> dict[str, np.ndarray]:
         ph = int(0.75 * drop / scale) + 1
         origin = top - (u + v) * pad * scale
         W2, H2 = pw + 2 * pad, ph + 2 * pad
-        ends = origin + np.array([[0, 0], [W2, 0], [0, H2], [W2, H2]]) @ np.array([u, v]) * scale
+        # the search area itself must be in view (its padding may be the edge, replicated)
+        ends = top + np.array([[0, 0], [pw, 0], [0, ph], [pw, ph]]) @ np.array([u, v]) * scale
         if ends.min() < 0 or (ends[:, 0] > w - 1).any() or (ends[:, 1] > h - 1).any():
             raise EyesUnavailable(f"the {side} eye is outside the image")
         grey = _grey(_sample(image, origin, u * scale, v * scale, W2, H2))
@@ -495,7 +498,7 @@ def calibrate_eyes(image, markers, radii) -> EyesCalibration:
         row_ref = float(rows.max())
         if row_ref <= 1e-3 or contrast <= 0:
             raise EyesUnavailable(f"the {side} eye does not look open")
-        height = open_height(rows, row_ref)
+        height = open_height(rows, row_ref, bright_rows(grey, skin))
         corners, at = corner_templates(big)
         models[side] = EyeModel(frame, corners, at, row_ref, dark, contrast / skin, height)
     return EyesCalibration(models["right"], models["left"], iris_radius)
@@ -578,11 +581,34 @@ def open_rows(grey, skin, dark) -> np.ndarray:
     return (d * dark_px).mean(axis=1) / skin
 
 
-def open_height(rows, ref) -> float:
-    """How many rows (half widths) carry an open eye's contrast: each row counts from
-    ROW_LOW (nothing) to ROW_HIGH (whole) times the calibration's strongest ``ref``."""
+def open_height(rows, ref, bright=None) -> float:
+    """How many rows (half widths) the opening spans: each row counts from ROW_LOW
+    (nothing) to ROW_HIGH (whole) times the calibration's strongest ``ref``; with
+    ``bright`` (:func:`bright_rows`), the sclera's rows above and below those that
+    count whole are added whole (an iris turned up or down leaves sclera alone in rows
+    of the opening: white, without edges)."""
     t = np.clip((rows / ref - ROW_LOW) / (ROW_HIGH - ROW_LOW), 0.0, 1.0)
+    if bright is not None:
+        whole = np.flatnonzero(t >= 1.0)
+        if whole.size:
+            for j in range(int(whole[0]) - 1, -1, -1):
+                if not bright[j]:
+                    break
+                t[j] = 1.0
+            for j in range(int(whole[-1]) + 1, t.size):
+                if not bright[j]:
+                    break
+                t[j] = 1.0
     return float(t.sum()) / N
+
+
+_BX0, _BX1 = int(round(X0 - SCLERA_X * N)), int(round(X0 + SCLERA_X * N)) + 1
+
+
+def bright_rows(grey, skin) -> np.ndarray:
+    """Per row of the eye's middle (as :func:`open_rows`), whether it is sclera: brighter
+    on average than the skin by SCLERA_SHARE of the skin's level (_RY1 - _RY0,) bool."""
+    return grey[_RY0:_RY1, _BX0:_BX1].mean(axis=1) > skin * (1.0 + SCLERA_SHARE)
 
 
 _IY0, _IY1 = int(round(Y0 - IRIS_Y * N)), int(round(Y0 + IRIS_Y * N)) + 1
@@ -684,7 +710,7 @@ def measure_patch(
     skin = skin_level(grey)
     if glare.any():
         grey = np.where(glare, np.float32(skin), grey)
-    height = open_height(open_rows(grey, skin, model.dark), model.row_ref)
+    height = open_height(open_rows(grey, skin, model.dark), model.row_ref, bright_rows(grey, skin))
     x, y, v = find_iris(grey, iris_radius)
     strength = v / skin / model.iris_contrast
     return offset, height, (x - X0) / N, (y + offset - iy - Y0) / N, strength, glare_share
@@ -725,8 +751,25 @@ class EyeTracker:
         jj, ii = np.nonzero((kx != 0) | (ky != 0))
         taps = np.stack([ii - R, jj - R, kx[jj, ii], ky[jj, ii]], axis=1).astype(np.float32)
         r = int(round(self.cal.iris_radius * N))
-        geo = (PW, PH, MARGIN, N, X0, Y0, _RY0, _RY1, _RX0, _RX1, _IY0, _IY1, X0 - N + r, X0 + N - r + 1)
-        limits = (DARK_SHARE, ROW_LOW, ROW_HIGH, float(GLARE_LEVEL), MIN_MATCH, SURE_MATCH)
+        geo = (
+            PW,
+            PH,
+            MARGIN,
+            N,
+            X0,
+            Y0,
+            _RY0,
+            _RY1,
+            _RX0,
+            _RX1,
+            _IY0,
+            _IY1,
+            X0 - N + r,
+            X0 + N - r + 1,
+            _BX0,
+            _BX1,
+        )
+        limits = (DARK_SHARE, ROW_LOW, ROW_HIGH, float(GLARE_LEVEL), MIN_MATCH, SURE_MATCH, SCLERA_SHARE)
         refs = (float(m.row_ref), float(m.dark), float(m.iris_contrast))
         gauss = cv2.getGaussianKernel(5, 0.7, ktype=cv2.CV_32F).ravel()
         return (m.corners, m.corner_at, refs, taps, gauss, geo, limits)

@@ -1352,14 +1352,15 @@ def eye_measure(image, A, offset, corners, corner_at, refs, taps, gauss, geo, li
     ``corners`` (2, s, s) float32 and ``corner_at`` (2, 2) its corner templates;
     ``refs`` (row_ref, dark, iris_contrast); ``taps`` (n, 4) float32 of the iris ring
     (dx, dy, weight x, weight y); ``gauss`` (5,) the blur before the gradients;
-    ``geo`` (PW, PH, MARGIN, N, X0, Y0, RY0, RY1, RX0, RX1, IY0, IY1, IX0, IX1) and
-    ``limits`` (DARK_SHARE, ROW_LOW, ROW_HIGH, GLARE_LEVEL, MIN_MATCH, SURE_MATCH).
+    ``geo`` (PW, PH, MARGIN, N, X0, Y0, RY0, RY1, RX0, RX1, IY0, IY1, IX0, IX1, BX0, BX1)
+    and ``limits`` (DARK_SHARE, ROW_LOW, ROW_HIGH, GLARE_LEVEL, MIN_MATCH, SURE_MATCH,
+    SCLERA_SHARE).
 
     Returns ``(inside, offset, height, iris x, iris y, iris strength, glare share)``;
     ``inside`` False (and the rest zeros) when the patch leaves the image.
     """
-    pw, ph, margin, n_hw, x0c, y0c, ry0, ry1, rx0, rx1, iy0, iy1, ix0, ix1 = geo
-    dark_share, row_low, row_high, glare_level, min_match, sure_match = limits
+    pw, ph, margin, n_hw, x0c, y0c, ry0, ry1, rx0, rx1, iy0, iy1, ix0, ix1, bx0, bx1 = geo
+    dark_share, row_low, row_high, glare_level, min_match, sure_match, sclera_share = limits
     h, w = image.shape[0], image.shape[1]
     bh = ph + 2 * margin
     for j in (0, bh - 1):
@@ -1443,7 +1444,10 @@ def eye_measure(image, A, offset, corners, corner_at, refs, taps, gauss, geo, li
     # the open rows
     row_ref, dark, iris_contrast = refs
     cut = skin * (1.0 - dark_share * dark)
-    height = 0.0
+    nr = ry1 - ry0
+    t = np.empty(nr)
+    bright = np.empty(nr, np.bool_)
+    first = last = -1
     for j in range(ry0, ry1):
         acc = 0.0
         for i in range(rx0, rx1 - 1):
@@ -1452,8 +1456,28 @@ def eye_measure(image, A, offset, corners, corner_at, refs, taps, gauss, geo, li
             if min(a, b) < cut:
                 acc += abs(b - a)
         r = acc / (rx1 - rx0 - 1) / skin
-        t = (r / row_ref - row_low) / (row_high - row_low)
-        height += min(max(t, 0.0), 1.0)
+        v = min(max((r / row_ref - row_low) / (row_high - row_low), 0.0), 1.0)
+        t[j - ry0] = v
+        if v >= 1.0:
+            if first < 0:
+                first = j - ry0
+            last = j - ry0
+        acc = 0.0
+        for i in range(bx0, bx1):
+            acc += g[j, i]
+        bright[j - ry0] = acc / (bx1 - bx0) > skin * (1.0 + sclera_share)
+    if first >= 0:
+        for q in range(first - 1, -1, -1):
+            if not bright[q]:
+                break
+            t[q] = 1.0
+        for q in range(last + 1, nr):
+            if not bright[q]:
+                break
+            t[q] = 1.0
+    height = 0.0
+    for q in range(nr):
+        height += t[q]
     height /= n_hw
     # the iris: gradients after the blur, then the ring's outward gradient
     reach = 0
