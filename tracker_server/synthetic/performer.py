@@ -44,6 +44,7 @@ import numpy as np
 
 from protocol.frame import HeadPose
 from protocol.layout import N_MARKERS, FaceMetrics
+from tracker_server.synthetic import eyes as se
 from tracker_server.synthetic import face as sf
 from tracker_server.synthetic import render as sr
 from tracker_server.synthetic.expressions import SEGMENTS, ExpressionScript
@@ -83,6 +84,10 @@ class Scenario:
     loop: float | None = None  # demo: seconds after which script and motion repeat
     brow_offset: float = 0.0  # mm the brows lie below the brow beads (0: centred under them)
     brow_tone: float = 1.0  # brow colour scale (below 1: darker hair)
+    eyes: bool = True  # the eyes blink and look around (synthetic/eyes.py); False: open, ahead
+    winks: bool = True  # some eye events are one eye's
+    glasses: bool = False  # thin rims round the eyes
+    glare: float = 0.0  # a reflection on each lens, 0..1
 
 
 # hard_brows is hard with the brows of brows: built from it so the two cannot drift apart.
@@ -144,6 +149,27 @@ SCENARIOS: dict[str, Scenario] = {
             brow_offset=2.4,
             brow_tone=0.6,
         ),
+        # The eyes' own: blinks, winks and glances (every scenario's eyes move; these
+        # are long enough for many blinks and are what scripts/eval_eyes.py scores).
+        Scenario(
+            "blinks",
+            "like calm, 20 s: blinks, winks, glances aside and down, smiles",
+            n_frames=600,
+            yaw=8.0,
+            pitch=6.0,
+            roll=6.0,
+        ),
+        replace(_HARD, name="blinks_hard", description="like hard, 20 s, for the eyes", n_frames=600),
+        Scenario(
+            "glasses",
+            "like blinks, wearing thin-rimmed glasses with reflections on the lenses",
+            n_frames=600,
+            yaw=8.0,
+            pitch=6.0,
+            roll=6.0,
+            glasses=True,
+            glare=0.7,
+        ),
         Scenario(
             "demo",
             "endless live source: moderate motion and expressions, looping",
@@ -174,6 +200,7 @@ class SyntheticFrame:
     head_pose: HeadPose  # relative to frame 0
     occluded: bool  # the hand overlaps the face
     radii: np.ndarray | None = None  # (14,) projected bead radii px
+    eyes: tuple[se.EyeTruth, se.EyeTruth] | None = None  # the eyes' truth, right eye first
 
 
 @dataclass(frozen=True)
@@ -187,6 +214,7 @@ class _Scene:
     markers: np.ndarray
     radii: np.ndarray
     facing: np.ndarray
+    eyes: tuple[se.EyeState, se.EyeState]
 
 
 def _ease(x):
@@ -280,6 +308,13 @@ class SyntheticPerformer:
             )
             for _ in range(7)
         ]
+        self.eye_script = se.EyeScript(
+            seed=self.seed,
+            neutral_hold=spec.neutral_hold,
+            duration=duration if spec.eyes else 0.0,
+            fps=self.fps,
+            winks=spec.winks,
+        )
         self._bead_bgr = sr._hsv_to_bgr(spec.bead_hsv)
         self._bank = sr.noise_bank(self.size, float(spec.noise), self.seed) if spec.noise > 0 else None
 
@@ -315,7 +350,9 @@ class SyntheticPerformer:
         return motion, 1.0 + s.light * v[6]
 
     def _scene(self, t) -> _Scene:
-        params = self.script.params(self._script_time(t))
+        ts = self._script_time(t)
+        params = self.script.params(ts)
+        eyes = self.eye_script.state(ts, self.script.channels(ts)["smile"])
         motion, light = self._motion(t)
         m = self.model
         pose = m.pose(*motion)
@@ -327,7 +364,7 @@ class SyntheticPerformer:
         normals = sf.surface_normal(sf.skin_points(skin_xy)) @ pose.R.T
         view = -cam_pts / np.linalg.norm(cam_pts, axis=1, keepdims=True)
         facing = np.sum(normals * view, axis=1) > 0.1
-        return _Scene(t, params, motion, light, pose, skin_xy, markers, radii, facing)
+        return _Scene(t, params, motion, light, pose, skin_xy, markers, radii, facing, eyes)
 
     # --- hand and distractor -------------------------------------------------------------
     def _hand_cover(self, i, scene):
@@ -384,6 +421,9 @@ class SyntheticPerformer:
             sr.draw_sphere(img, c, r, self._bead_bgr)
         dist, box = sr.render_head(img, self.model, sc.pose)
         sr.draw_features(img, self.model, sc.pose, sc.skin_xy, spec.brow_offset, spec.brow_tone)
+        se.draw_eyes(img, self.model, sc.pose, sc.eyes, self._eye_shade(sc.pose))
+        if spec.glasses:
+            se.draw_glasses(img, self.model, sc.pose, spec.glare)
         visible = sr.draw_spheres(img, sc.markers, sc.radii, self._bead_bgr) & sc.facing
         occluded = False
         cover = self._hand_cover(i, sc)
@@ -423,7 +463,40 @@ class SyntheticPerformer:
             head_pose=HeadPose(*map(float, sc.motion)),
             occluded=occluded,
             radii=sc.radii,
+            eyes=se.truth(self.model, sc.pose, sc.eyes),
         )
+
+    def _eye_shade(self, pose) -> float:
+        """The key light's Lambert shading at the eyes (as the skin there is shaded)."""
+        n = sf.surface_normal(sf.skin_points(np.array([[0.0, -17.0]]))) @ pose.R.T
+        return float(sr._shade(n)[0])
+
+    def eye_truth(self, i) -> tuple[se.EyeTruth, se.EyeTruth]:
+        """The eyes' truth of frame ``i`` without rendering."""
+        i = self._check_index(i)
+        sc = self._scene(i / self.fps)
+        return se.truth(self.model, sc.pose, sc.eyes)
+
+    def eyes_truth(self, n_frames: int | None = None) -> dict:
+        """The eyes' truth of frames ``0..n_frames-1`` as the real-face set writes it (and
+        synthetic.eye_score reads): ``{"frames": [{"frame", "face", "openness": {side: o},
+        "iris": {side: [x, y] or None}, "gaze_deg": {side: [yaw, pitch]}}]}``."""
+        n = self.n_frames if n_frames is None else n_frames
+        if n is None:
+            raise ValueError("the performer is endless; give n_frames")
+        frames = []
+        for i in range(int(n)):
+            right, left = self.eye_truth(i)
+            frames.append(
+                {
+                    "frame": i,
+                    "face": True,
+                    "openness": {"right": right.openness, "left": left.openness},
+                    "iris": {"right": _xy(right.iris), "left": _xy(left.iris)},
+                    "gaze_deg": {"right": list(right.gaze), "left": list(left.gaze)},
+                }
+            )
+        return {"frames": frames}
 
     def __iter__(self):
         i = 0
@@ -435,6 +508,10 @@ class SyntheticPerformer:
         if self.n_frames is None:
             raise TypeError("an endless synthetic performer has no length")
         return self.n_frames
+
+
+def _xy(v):
+    return None if v is None else [float(v[0]), float(v[1])]
 
 
 def write_video(performer: SyntheticPerformer, path, codec="FFV1", n_frames=None) -> Path:

@@ -39,8 +39,8 @@ def _hsv_to_bgr(hsv) -> np.ndarray:
 def skin_texture() -> np.ndarray:
     """The face's albedo in head-frame ``(x, y)``: pixel ``(row, col) = ((y + b), (x + a)) * TEX_PPM``.
 
-    Static features only (eyes, nostrils, hairline, cheeks); brows and lips
-    follow the beads and are drawn per frame.
+    Static features only (eye sockets, nostrils, hairline, cheeks); brows and lips
+    follow the beads and the eyes move, and they are drawn per frame.
     """
     a, b = sf.HEAD_A, sf.HEAD_B
     w, h = int(2 * a * TEX_PPM), int(2 * b * TEX_PPM)
@@ -66,24 +66,12 @@ def skin_texture() -> np.ndarray:
     # Rosy cheeks.
     cheeks = np.exp(-0.5 * (((np.abs(x) - 40) / 14) ** 2 + ((y - 20) / 12) ** 2))
     blend(0.25 * cheeks, (140, 150, 215))
-    # Eye sockets: soft shadow, then almond eyes with iris, pupil and a dark upper lid.
+    # Eye sockets: a soft shadow (the eyes themselves, lids and irises, move: they are
+    # drawn per frame, synthetic/eyes.py).
     for s in (-1, 1):
         m = np.zeros((h, w), np.uint8)
-        cv2.ellipse(m, pt(30 * s, -19), axes(17, 10), 0, 0, 360, 1, -1, cv2.LINE_AA, 4)
-        blend(0.45 * soft(m, 3.0), (105, 115, 145))
-        m[:] = 0
-        cv2.ellipse(m, pt(30 * s, -18), axes(11.5, 5.0), 0, 0, 360, 1, -1, cv2.LINE_AA, 4)
-        sclera = soft(m, 0.4)
-        blend(0.9 * sclera, (215, 220, 228))
-        m[:] = 0
-        cv2.circle(m, pt(30 * s, -18), int(5.0 * TEX_PPM * 16), 1, -1, cv2.LINE_AA, 4)
-        blend(soft(m, 0.3) * np.minimum(1, sclera * 1.3), (45, 52, 62))
-        m[:] = 0
-        cv2.circle(m, pt(30 * s, -18), int(2.2 * TEX_PPM * 16), 1, -1, cv2.LINE_AA, 4)
-        blend(soft(m, 0.3), (12, 12, 15))
-        m[:] = 0
-        cv2.ellipse(m, pt(30 * s, -18.5), axes(12.5, 5.8), 0, 180, 360, 1, int(1.6 * TEX_PPM), cv2.LINE_AA, 0)
-        blend(soft(m, 0.4), (32, 35, 44))
+        cv2.ellipse(m, pt(30 * s, -18), axes(20, 10), 0, 0, 360, 1, -1, cv2.LINE_AA, 4)
+        blend(0.4 * soft(m, 3.0), (105, 115, 145))
         # Nostrils and the shadowed sides of the nose.
         m[:] = 0
         cv2.ellipse(m, pt(7 * s, 26), axes(4.0, 2.2), 20 * s, 0, 360, 1, -1, cv2.LINE_AA, 4)
