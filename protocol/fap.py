@@ -31,6 +31,16 @@ adult anthropometric averages (pupil to nose base about 0.55 of it, nose base
 to mouth line about 0.25, iris about 0.185 of the pupil distance). Each FAPU is
 X0 / 1024; the angle unit AU is 1e-5 rad. Because maxima and FAPU both scale
 with the metrics, the same relative movement gives the same FAP on any face.
+
+The eyes (a frame's eyes block, protocol.frame.Eyes) are FAPs 19-26. The FAP
+neutral face has its eyelids tangent to the iris, which is the performer's open
+eye; a shut eye's top lid has come down one iris diameter onto the bottom one. So
+``close_t_*_eyelid`` (19, 20: IRISD, down) is (1 - openness) x 1024, the whole
+closure on the top lid (a blink is the top lid's; the bottom lids, 21 and 22, are
+left at neutral and read back as part of the closure when a file gives them).
+``yaw_*_eyeball`` (23, 24: AU, towards the performer's left) and
+``pitch_*_eyeball`` (25, 26: AU, down) are the gaze in 1e-5 rad. An eye not
+measured, or a gaze not seen (a shut eye), is left out of the frame's mask.
 """
 
 from __future__ import annotations
@@ -41,7 +51,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import shorten
-from .frame import HeadPose
+from .frame import Eyes, EyeState, HeadPose
 from .layout import N_MARKERS, STANDARD_NEUTRAL, FaceMetrics
 
 N_FAPS = 68
@@ -144,6 +154,8 @@ OUTER_TWIN = {4: 51, 5: 52, 6: 53, 7: 54, 8: 55, 9: 56, 10: 57, 11: 58, 12: 59, 
 
 # FAPs facecast writes (the ones the beads observe).
 WRITTEN_FAPS: tuple[int, ...] = (3, 4, 5, 6, 7, 12, 13, 15, 31, 32, 33, 34, 35, 36, 37, 38, 48, 49, 50)
+# ... and those of the eyes, when a frame has them: top eyelids, eyeball yaw and pitch.
+EYE_FAPS: tuple[int, ...] = (19, 20, 23, 24, 25, 26)
 
 
 class FapFormatError(ValueError):
@@ -369,6 +381,57 @@ def _face(mirror: bool) -> _Face:
     return _Face(10, 11, (4, 3, 2), (5, 6, 7), +1.0)
 
 
+def eyes_to_faps(eyes: Eyes | None, *, mirror: bool = False) -> dict[int, float]:
+    """FAP values (integers) of a frame's eyes (module docstring): 19/20 top eyelids,
+    23/24 eyeball yaw, 25/26 eyeball pitch, for the eyes and gazes measured."""
+    out: dict[int, float] = {}
+    if eyes is None:
+        return out
+    # FAP "l" is the performer's left eye: facecast's left (image right) unless mirrored
+    left, right = (eyes.right, eyes.left) if mirror else (eyes.left, eyes.right)
+    s = -1.0 if mirror else 1.0
+    for eye, lid, yaw, pitch in ((left, 19, 23, 25), (right, 20, 24, 26)):
+        if eye is None:
+            continue
+        out[lid] = float(round((1.0 - min(max(eye.openness, 0.0), 1.0)) * 1024))
+        if eye.gaze is not None:
+            out[yaw] = float(round(math.radians(s * eye.gaze[0]) / AU))
+            out[pitch] = float(round(math.radians(eye.gaze[1]) / AU))
+    return out
+
+
+def faps_to_eyes(values: dict, *, mirror: bool = False) -> Eyes | None:
+    """The eyes of one FAP frame (inverse of :func:`eyes_to_faps`); None when it has no
+    eyelid FAP. Openness is 1 less both lids' closure, clamped to [0, 1]; gaze is
+    clamped to what a frame packet carries."""
+    from .frame import GAZE_MAX
+
+    def num(n):
+        v = values.get(n)
+        return None if v is None or isinstance(v, tuple) else float(v)
+
+    def eye(top, bottom, yaw, pitch):
+        t, b = num(top), num(bottom)
+        if t is None and b is None:
+            return None
+        openness = 1.0 - ((t or 0.0) + (b or 0.0)) / 1024.0
+        gaze = None
+        y, p = num(yaw), num(pitch)
+        if y is not None or p is not None:
+            s = -1.0 if mirror else 1.0
+
+            def deg(a):
+                return min(max(math.degrees((a or 0.0) * AU), -GAZE_MAX), GAZE_MAX)
+
+            gaze = (s * deg(y), deg(p))
+        return EyeState(min(max(openness, 0.0), 1.0), gaze)
+
+    left, right = eye(19, 21, 23, 25), eye(20, 22, 24, 26)
+    if left is None and right is None:
+        return None
+    return Eyes(left, right) if mirror else Eyes(right, left)
+
+
 def frame_to_faps(
     params, head_pose: HeadPose | None, metrics: FaceMetrics, *, mirror: bool = False
 ) -> dict[int, float]:
@@ -524,14 +587,15 @@ class FapWriter:
         if packet is None or self.calibration is None:
             self.add_missing()
             return
-        self.add_params(packet.params_array(), packet.head_pose)
+        self.add_params(packet.params_array(), packet.head_pose, packet.eyes)
 
-    def add_params(self, params, head_pose=None) -> None:
-        """Append a frame of (14, 2) parameters and an optional head pose as FAP values;
-        ValueError before the first calibration (FAP units need the face metrics)."""
+    def add_params(self, params, head_pose=None, eyes: Eyes | None = None) -> None:
+        """Append a frame of (14, 2) parameters, an optional head pose and optional eyes as
+        FAP values; ValueError before the first calibration (FAP units need the face metrics)."""
         if self.calibration is None:
             raise ValueError("no calibration yet: FAP values need the face metrics")
         vals = frame_to_faps(params, head_pose, self.calibration.metrics, mirror=self.mirror)
+        vals.update(eyes_to_faps(eyes, mirror=self.mirror))
         self.file.frames.append(FapFrame(self.count, vals))
 
     def add_missing(self) -> None:
@@ -578,8 +642,8 @@ def fap_to_stream(
     """A facecast stream file (protocol.stream) playing FAP text: a calibration, then frames.
 
     So anything that plays streams (``animation-client --stream``, the VMC
-    replay) plays FAP files. Frames are stamped at the file's frame rate;
-    frames with no FAP at all are left out (a gap, as a lost frame would be).
+    replay) plays FAP files, eyes included. Frames are stamped at the file's frame
+    rate; frames with no FAP at all are left out (a gap, as a lost frame would be).
     ``calibration`` defaults to one of :data:`STANDARD_NEUTRAL` in 640x480.
     """
     import io
@@ -605,10 +669,11 @@ def fap_to_stream(
     w.write(encode(calibration), t0_us)
     for i, fr in enumerate(f.frames):
         params, pose = faps_to_frame(fr.values, calibration.metrics, mirror=mirror)
-        if np.isnan(params).all() and pose is None:
+        eyes = faps_to_eyes(fr.values, mirror=mirror)
+        if np.isnan(params).all() and pose is None and eyes is None:
             continue
         t = t0_us + round(i * 1e6 / f.fps)
-        pkt = FramePacket.from_params(i, t, calibration.epoch, params, head_pose=pose)
+        pkt = FramePacket.from_params(i, t, calibration.epoch, params, head_pose=pose, eyes=eyes)
         w.write(encode(pkt), t)
     return buf.getvalue()
 

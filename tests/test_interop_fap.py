@@ -361,3 +361,71 @@ def test_track_wiring_recipe_with_the_real_pipeline():
             assert np.isnan(params).all()
         else:
             assert np.allclose(params[CARRIED], r.params[CARRIED], atol=0.005, equal_nan=True)
+
+
+# ------------------------------------------------------------------------------ the eyes
+
+
+def test_eyes_are_faps_19_to_26_in_their_units_and_directions():
+    """Top eyelids (IRISD, down): one iris diameter (1024) when shut, 0 when open; eyeball
+    yaw (AU, towards the performer's left) and pitch (AU, down) in 1e-5 rad. FAP "l" is the
+    performer's left eye, facecast's left (image right) from an unmirrored camera."""
+    eyes = protocol.Eyes(protocol.EyeState(0.0, None), protocol.EyeState(0.75, (10.0, -5.0)))
+    v = fap.eyes_to_faps(eyes)
+    assert v[20] == 1024 and v[19] == 256  # right shut, left a quarter closed
+    assert v[23] == round(math.radians(10.0) * 1e5) and v[25] == round(math.radians(-5.0) * 1e5)
+    assert 24 not in v and 26 not in v  # the shut eye's gaze is not seen
+    assert set(v) <= set(fap.EYE_FAPS)
+    assert [fap.FAP_UNITS[n - 1] for n in (19, 20, 23, 25)] == ["IRISD", "IRISD", "AU", "AU"]
+    m = fap.eyes_to_faps(eyes, mirror=True)  # a mirrored camera: the image-left eye is the left
+    assert m[19] == 1024 and m[24] == -v[23]
+
+
+@pytest.mark.parametrize("mirror", [False, True])
+def test_eyes_round_trip_through_faps(mirror):
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        e = [
+            None
+            if rng.random() < 0.2
+            else protocol.EyeState(
+                float(rng.uniform(0, 1)), None if rng.random() < 0.3 else tuple(rng.uniform(-40, 40, 2))
+            )
+            for _ in range(2)
+        ]
+        eyes = protocol.Eyes(*e)
+        back = fap.faps_to_eyes(fap.eyes_to_faps(eyes, mirror=mirror), mirror=mirror)
+        if e[0] is None and e[1] is None:
+            assert back is None
+            continue
+        for a, b in zip(eyes, back):
+            assert (a is None) == (b is None)
+            if a is not None:
+                assert abs(a.openness - b.openness) <= 1 / 1024 and (a.gaze is None) == (b.gaze is None)
+                if a.gaze is not None:
+                    assert np.allclose(a.gaze, b.gaze, atol=1e-3)
+
+
+def test_hostile_eye_faps_are_clamped_not_trusted():
+    e = fap.faps_to_eyes({19: 1e9, 21: 5.0, 23: -1e12, 25: 3.0, 20: -1e9})
+    assert e.left.openness == 0.0 and e.right.openness == 1.0
+    assert e.left.gaze[0] == pytest.approx(-protocol.frame.GAZE_MAX) and abs(e.left.gaze[1]) < 0.01
+    assert fap.faps_to_eyes({3: 100.0}) is None  # no eyelid FAP, no eyes
+
+
+def test_writer_and_stream_carry_the_eyes():
+    """A stream's eyes reach the FAP file, and a FAP file played back as a stream has them;
+    a frame whose eyes were not measured has none of their FAPs."""
+    cal = calibration()
+    w = fap.FapWriter(cal, 30.0, "eyes", out=io.StringIO())
+    eyes = protocol.Eyes(protocol.EyeState(0.1, None), protocol.EyeState(0.9, (-12.0, 6.0)))
+    w.add(protocol.FramePacket.from_params(0, 0, 0, np.zeros((14, 2)), eyes=eyes))
+    w.add(protocol.FramePacket.from_params(1, 33_333, 0, np.zeros((14, 2))))
+    text = w.close()
+    f = fap.parse_fap(text)
+    assert {19, 20, 23, 25} <= set(f.frames[0].values) and not set(fap.EYE_FAPS) & set(f.frames[1].values)
+    played = [p for _, p in frames(fap.fap_to_stream(text, cal))]
+    got = played[0].eyes
+    assert abs(got.right.openness - 0.1) < 0.01 and abs(got.left.openness - 0.9) < 0.01
+    assert np.allclose(got.left.gaze, (-12.0, 6.0), atol=0.5) and got.right.gaze is None
+    assert played[1].eyes is None
