@@ -244,6 +244,7 @@ async def test_status_reports_rates_counters_and_clients(daemon):
     assert s["clients"] == {"connected": 1, "established": 1, "subscribed": 1, "max": 32}
     assert s["send_latency_ms"]["p99"] >= s["send_latency_ms"]["p50"] > 0
     assert s["session_id"] == daemon.session_id.hex()
+    assert s["eyes"] == "measured"  # the synthetic performer's eyes were found at calibration
     await c.close()
 
 

@@ -27,7 +27,7 @@ from animation_client.playback.decoder import Decoder
 from protocol.fap import FapFormatError, fap_to_stream
 from protocol.vectors import cases
 from tests.client_support import calibration, jaw, run_client
-from tracker_server.config import ConfigError, load_config
+from tracker_server.config import ConfigError, TrackerConfig, load_config
 
 FUZZ = settings(
     max_examples=150,
@@ -363,6 +363,7 @@ def test_fuzz_points_files_load_or_fail_cleanly(tmp_path, data):
         ("[tracker]\nmin_quality = " + "9" * 400 + "\n", "min_quality"),
         ("x = " + "[" * 50_000 + "]" * 50_000 + "\n", "nested too deeply"),
         ("[markers]\nhsv_low = [" + "1" * 400 + ", 1, 1]\n", "hsv_low"),
+        ('[tracker]\neyes = "yes"\n', "eyes"),
     ],
 )
 def test_configs_with_absurd_values_are_one_line_errors(tmp_path, text, words):
@@ -371,6 +372,12 @@ def test_configs_with_absurd_values_are_one_line_errors(tmp_path, text, words):
     with pytest.raises(ConfigError, match=words) as e:
         load_config(f)
     assert str(f) in str(e.value) and "\n" not in str(e.value) and len(str(e.value)) < 400
+
+
+def test_the_eyes_can_be_turned_off_in_a_config(tmp_path):
+    f = tmp_path / "c.toml"
+    f.write_text("[tracker]\neyes = false\n")
+    assert load_config(f).eyes is False and TrackerConfig().eyes is True
 
 
 @FUZZ

@@ -36,6 +36,15 @@ def percentiles_ms(values: Collection[float], qs: Sequence[int] = (50, 99)) -> d
     return {f"p{q}": round(float(np.percentile(a, q)) / 1e6, 4) for q in qs}
 
 
+def _eyes_field(src: SourceLoop, cal) -> str:
+    """STATUS ``eyes``: "measured" once a calibration found them, else why they are not."""
+    pipe = getattr(src, "pipeline", None)
+    if cal is None or pipe is None:
+        return "not calibrated yet"
+    reason = getattr(pipe, "eyes_reason", "")
+    return "measured" if not reason else f"not measured: {reason}"
+
+
 class DaemonStatus:
     """Counters and STATUS fields of one daemon run.
 
@@ -97,6 +106,7 @@ class DaemonStatus:
             "calibrated": cal is not None,
             "epoch": cal.epoch if cal is not None else -1,
             "recalibration": src.recalibration_fields(now),
+            "eyes": _eyes_field(src, cal),
             "fps": round(src.fps, 2),
             "frames": {
                 "captured": capture.captured,
