@@ -2,7 +2,7 @@
 """Tracker speed on one core, against a full-frame OpenCV baseline on the same decoded frames.
 
     scripts/bench_tracker.py [--frames N] [--sizes 640x480,1280x720,1920x1080] [--repeat R]
-        [--centres colour,threshold] [--first F]
+        [--centres colour,threshold] [--first F] [--scenario NAME]
 
 Frames of the synthetic performer ("calm") are rendered and held in memory
 (decode excluded). For each size it reports the median cost per frame of
@@ -22,6 +22,11 @@ within one run.
 The same frames are also tracked, in blocks of their own between the others, by
 the tracker without its compiled kernels (``tracker_server/vision/kernels.py``): the array version,
 what the tracker cost before them.
+
+The eyes' share (vision/eyes.py: both eyes resampled, found again and measured, the
+eyes block of the packet) is measured in the same run against the same pipeline
+with ``eyes = false`` in its config, the tracker as it was before the eyes, both
+tracking every frame one after the other.
 
 The head model's share (6-DoF pose, 3-D rectification, key-frame bookkeeping,
 pose filter) is measured in the same run against the pipeline as it was
@@ -62,8 +67,8 @@ def baseline(image, low, high):
 class Size:
     """One image size: its frames, a calibrated pipeline, and the timings so far."""
 
-    def __init__(self, size, n, centres="colour", frames=None, first=0):
-        perf = SyntheticPerformer("calm", size=size, n_frames=first + n)
+    def __init__(self, size, n, centres="colour", frames=None, first=0, scenario="calm"):
+        perf = SyntheticPerformer(scenario, size=size, n_frames=first + n)
         self.size, self.low, self.high = size, perf.hsv_low, perf.hsv_high
         self.centres = centres
         self.frames = (
@@ -101,6 +106,14 @@ class Size:
         assert self.array.process(self.frames[0], 0).status == "calibrated"
         self.array_cpu = []
         self.array_t_us = 0
+        # the same pipeline without the eyes (the tracker before them)
+        self.noeyes = Pipeline(
+            TrackerConfig(hsv_low=perf.hsv_low, hsv_high=perf.hsv_high, centres=centres, eyes=False),
+            session_id=b"benchmrk",
+        )
+        assert self.noeyes.process(self.frames[0], 0).status == "calibrated"
+        assert self.pipeline.eyes is not None, self.pipeline.eyes_reason
+        self.noeyes_cpu = []
         self.wall, self.cpu, self.base, self.base_cpu = [], [], [], []
         self.statuses: dict[str, int] = {}
         self.t_us = 0
@@ -126,6 +139,9 @@ class Size:
             FramePacket.from_params(0, self.t_us, 0, plain.params, plain.predicted, None)
             c3 = time.process_time()
             self.plain_cpu.append((c1 - c0) + (c2 - c1) - (c3 - c2))
+            c0 = time.process_time()
+            self.noeyes.process(self.frames[i], self.t_us)
+            self.noeyes_cpu.append(time.process_time() - c0)
 
     def array_block(self, order):
         for i in order:
@@ -163,6 +179,7 @@ def main(argv=None):
         default=0,
         help="first tracked frame of the script (0: the neutral start; 90: the head moving)",
     )
+    ap.add_argument("--scenario", default="calm", help="the synthetic scenario (blinks: the eyes moving)")
     a = ap.parse_args(argv)
     cv2.setNumThreads(1)
     sizes = [tuple(int(v) for v in s.split("x")) for s in a.sizes.split(",")]
@@ -173,7 +190,7 @@ def main(argv=None):
     for size in sizes:
         frames = None
         for m in modes:
-            runs[size, m] = Size(size, a.frames, m, frames, a.first)
+            runs[size, m] = Size(size, a.frames, m, frames, a.first, a.scenario)
             frames = runs[size, m].frames
     order = list(range(1, a.frames)) + list(range(a.frames - 2, 0, -1))
     # alternate blocks (one pass over the frames each) of tracking and baseline, size after
@@ -184,6 +201,7 @@ def main(argv=None):
         r.baseline_block(order)
         r.array_block(order)
         r.wall, r.cpu, r.base, r.base_cpu, r.statuses, r.plain_cpu, r.array_cpu = [], [], [], [], {}, [], []
+        r.noeyes_cpu = []
     for _ in range(a.repeat):
         for r in runs.values():
             r.track_block(order)
@@ -208,6 +226,13 @@ def main(argv=None):
         print(
             f"| {size[0]}x{size[1]} | {m} | {ms(r.cpu):.3f} | {ms(r.plain_cpu):.3f} "
             f"| {ms(r.cpu) - ms(r.plain_cpu):+.3f} |"
+        )
+    print("\n| size | centres | tracking median ms (CPU) | without the eyes median ms (CPU) | the eyes ms |")
+    print("|---|---|---|---|---|")
+    for (size, m), r in runs.items():
+        print(
+            f"| {size[0]}x{size[1]} | {m} | {ms(r.cpu):.3f} | {ms(r.noeyes_cpu):.3f} "
+            f"| {ms(r.cpu) - ms(r.noeyes_cpu):+.3f} |"
         )
     print(
         "\n| size | centres | tracking median ms (CPU) | the array version median ms (CPU) | array / compiled |"

@@ -528,9 +528,9 @@ class Pipeline:
         )
 
     def _track_eyes(self, img, r: TrackResult) -> tuple[EyeReading | None, EyeReading | None] | None:
-        if self.eyes is None or r.H is None:
+        if self.eyes is None or r.H is None or self.tracker is None:
             return None
-        return self._measure_eyes(img, rectification.invert(r.H))
+        return self._measure_eyes(img, self.tracker.last_Hinv)  # this frame's, r.H inverted
 
     def _predict_reference(self, markers: np.ndarray, k: int) -> np.ndarray | None:
         """Where the lost reference bead ``k`` is, (x, y) image px, from the other three and

@@ -737,15 +737,18 @@ class EyeTracker:
         self.compiled = kernels.AVAILABLE if compiled is None else compiled and kernels.AVAILABLE
         self._points = np.concatenate([cal.right.frame.points(), cal.left.frame.points()])  # (8, 2)
         self._widths = np.array([cal.right.frame.half_width, cal.left.frame.half_width])
-        self._history = np.full((2, HISTORY), np.nan)
+        # each eye's open-rows readings: the last HISTORY measured, in a ring
+        self._history = np.zeros((2, HISTORY))
+        self._count = [0, 0]
         self._n = 0
         self.open_level = [cal.right.open_height, cal.left.open_height]
         self.closed_level = [PRIOR_FLOOR * cal.right.open_height, PRIOR_FLOOR * cal.left.open_height]
-        self._offset = [0.0, 0.0]
-        self._kernel_args = [self._constants(cal.right), self._constants(cal.left)]
+        self._offsets = np.zeros(2)
+        self._out = np.zeros((2, 9))
+        self._kernel_args = self._constants()
 
-    def _constants(self, m: EyeModel) -> tuple:
-        """eye_measure's per-eye arguments after the image, affine and offset."""
+    def _constants(self) -> tuple:
+        """kernels.eyes_measure's arguments after the image, homography, points, widths and offsets."""
         kx, ky = ring_kernels(self.cal.iris_radius * N)
         R = kx.shape[0] // 2
         jj, ii = np.nonzero((kx != 0) | (ky != 0))
@@ -770,9 +773,13 @@ class EyeTracker:
             _BX1,
         )
         limits = (DARK_SHARE, ROW_LOW, ROW_HIGH, float(GLARE_LEVEL), MIN_MATCH, SURE_MATCH, SCLERA_SHARE)
-        refs = (float(m.row_ref), float(m.dark), float(m.iris_contrast))
+        eyes = (self.cal.right, self.cal.left)
+        corners = np.ascontiguousarray(np.stack([m.corners for m in eyes]))
+        corner_at = np.ascontiguousarray(np.stack([m.corner_at for m in eyes]))
+        refs = np.array([[m.row_ref, m.dark, m.iris_contrast] for m in eyes], np.float64)
         gauss = cv2.getGaussianKernel(5, 0.7, ktype=cv2.CV_32F).ravel()
-        return (m.corners, m.corner_at, refs, taps, gauss, geo, limits)
+        limits2 = (MIN_HALF_WIDTH_PX, MIN_FORESHORTENING)
+        return (corners, corner_at, refs, taps, gauss, geo, limits, limits2)
 
     def measure(self, image, Hinv) -> tuple[EyeReading | None, EyeReading | None]:
         """Both eyes of one frame.
@@ -789,12 +796,43 @@ class EyeTracker:
             An :class:`EyeReading` each, or None for an eye that cannot be measured
             this frame.
         """
-        P = self.frame_points(Hinv)
-        out = (self._eye(image, P[:4], 0), self._eye(image, P[4:], 1))
+        out = self._out
+        if self.compiled:
+            kernels.eyes_measure(
+                image,
+                np.asarray(Hinv, np.float64),
+                self._points,
+                self._widths,
+                self._offsets,
+                *self._kernel_args,
+                out,
+            )
+        else:
+            self._measure_arrays(image, Hinv, out)
+        readings = (self._reading(out[0].tolist(), 0), self._reading(out[1].tolist(), 1))
         self._n += 1
         if self._n % UPDATE == 0:
             self._levels()
-        return out
+        return readings
+
+    def _measure_arrays(self, image, Hinv, out) -> None:
+        """What kernels.eyes_measure does, with the array version of each step."""
+        P = self.frame_points(Hinv)
+        out[:] = 0.0
+        for k in range(2):
+            points = P[4 * k : 4 * k + 4]
+            half = 0.5 * float(np.hypot(*(points[1] - points[3])))
+            fore = half / self._widths[k]
+            out[k, 7:] = half, fore
+            if half < MIN_HALF_WIDTH_PX or fore < MIN_FORESHORTENING:
+                continue
+            big = eye_patch(image, points, MARGIN)
+            if big is None:
+                continue
+            model = (self.cal.right, self.cal.left)[k]
+            offset, *rest = measure_patch(big, model, self.cal.iris_radius, float(self._offsets[k]))
+            self._offsets[k] = offset
+            out[k, :7] = (1.0, offset, *rest)
 
     def frame_points(self, Hinv) -> np.ndarray:
         """(8, 2): both eyes' frame points (:meth:`EyeFrame.points`, right eye first) in the
@@ -827,52 +865,33 @@ class EyeTracker:
 
     def _levels(self) -> None:
         for k in range(2):
-            h = self._history[k]
-            h = h[np.isfinite(h)]
+            n = min(int(self._count[k]), HISTORY)
+            if n < MIN_OPEN_FRAMES:
+                continue
+            h = self._history[k, :n]
+            # the two order statistics at once (a partition, not two sorts)
+            lo, hi = int(CLOSED_PERCENTILE / 100 * (n - 1)), int(OPEN_PERCENTILE / 100 * (n - 1))
+            part = np.partition(h, (lo, hi))
             start = (self.cal.right, self.cal.left)[k].open_height
-            if h.size >= MIN_OPEN_FRAMES:
-                self.open_level[k] = max(float(np.percentile(h, OPEN_PERCENTILE)), 0.5 * start)
-            if h.size >= MIN_CLOSED_FRAMES:
-                self.closed_level[k] = min(
-                    float(np.percentile(h, CLOSED_PERCENTILE)), MAX_FLOOR * self.open_level[k]
-                )
+            self.open_level[k] = max(float(part[hi]), 0.5 * start)
+            if n >= MIN_CLOSED_FRAMES:
+                self.closed_level[k] = min(float(part[lo]), MAX_FLOOR * self.open_level[k])
 
-    def _eye(self, image, points, k) -> EyeReading | None:
-        slot = self._n % HISTORY
-        self._history[k, slot] = np.nan
-        width = 0.5 * float(np.hypot(*(points[1] - points[3])))
-        foreshortened = width / self._widths[k]
-        if width < MIN_HALF_WIDTH_PX or foreshortened < MIN_FORESHORTENING:
+    def _reading(self, row, k) -> EyeReading | None:
+        """One eye's reading from its row of measurements (eyes_measure's ``out``)."""
+        measured, _, height, ix, iy, strength, glare, width, fore = row
+        if not measured or glare > MAX_GLARE:
             return None
-        if self.compiled:
-            A = patch_affine(points, MARGIN)
-            ok, offset, height, ix, iy, strength, glare = kernels.eye_measure(
-                image, A, self._offset[k], *self._kernel_args[k]
-            )
-            if not ok:
-                return None
-        else:
-            big = eye_patch(image, points, MARGIN)
-            if big is None:
-                return None
-            model = (self.cal.right, self.cal.left)[k]
-            offset, height, ix, iy, strength, glare = measure_patch(
-                big, model, self.cal.iris_radius, self._offset[k]
-            )
-        self._offset[k] = offset
-        if glare > MAX_GLARE:
-            return None
-        self._history[k, slot] = height
+        self._history[k, self._count[k] % HISTORY] = height
+        self._count[k] += 1
         lo, hi = self.closed_level[k], self.open_level[k]
         openness = min(max((height - lo) / max(hi - lo, 1e-6), 0.0), 1.0)
         quality = (
-            min(1.0, width / (2 * MIN_HALF_WIDTH_PX))
-            * (1.0 - glare / MAX_GLARE)
-            * min(1.0, 2 * foreshortened - 1)
+            min(1.0, width / (2 * MIN_HALF_WIDTH_PX)) * (1.0 - glare / MAX_GLARE) * min(1.0, 2 * fore - 1)
         )
         iris = gaze = None
         if openness >= IRIS_OPENNESS and strength >= IRIS_FAINT:
-            iris = (round(float(ix), 4), round(float(iy), 4))
+            iris = (round(ix, 4), round(iy, 4))
             gaze = gaze_angles(iris)
             quality *= min(1.0, strength)
         return EyeReading(round(openness, 4), iris, gaze, round(max(quality, 0.0), 3))

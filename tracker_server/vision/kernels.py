@@ -1562,6 +1562,69 @@ def eye_measure(image, A, offset, corners, corner_at, refs, taps, gauss, geo, li
     return True, offset, height, ix, iyy, strength, glare
 
 
+@_kernel()
+def eyes_measure(
+    image, H, points, widths, offsets, corners, corner_at, refs, taps, gauss, geo, limits, limits2, out
+):
+    """Both eyes of one frame in one call: each eye's frame ``points`` (8, 2) of the
+    calibration image mapped by ``H`` (calibration -> this image), then :func:`eye_measure`.
+
+    ``widths`` (2,) the calibration half widths, ``offsets`` (2,) the eyes' vertical
+    offsets (updated in place), ``corners`` (2, 2, s, s), ``corner_at`` (2, 2, 2) and
+    ``refs`` (2, 3) per eye; ``limits2`` (MIN_HALF_WIDTH_PX, MIN_FORESHORTENING).
+    ``out`` (2, 9) gets per eye: measured (1) or not (0), offset, height, iris x, iris y,
+    iris strength, glare share, half width px, foreshortening.
+    """
+    margin, n_hw, x0c, y0c = geo[2], geo[3], geo[4], geo[5]
+    min_half, min_fore = limits2
+    P = np.empty((8, 2))
+    for q in range(8):
+        x, y = points[q, 0], points[q, 1]
+        z = H[2, 0] * x + H[2, 1] * y + H[2, 2]
+        P[q, 0] = (H[0, 0] * x + H[0, 1] * y + H[0, 2]) / z
+        P[q, 1] = (H[1, 0] * x + H[1, 1] * y + H[1, 2]) / z
+    A = np.empty((2, 3))
+    for k in range(2):
+        for c in range(9):
+            out[k, c] = 0.0
+        b = 4 * k
+        half = 0.5 * np.sqrt((P[b + 1, 0] - P[b + 3, 0]) ** 2 + (P[b + 1, 1] - P[b + 3, 1]) ** 2)
+        fore = half / widths[k]
+        out[k, 7] = half
+        out[k, 8] = fore
+        if half < min_half or fore < min_fore:
+            continue
+        # the patch's affine: x along the corners, y from the origin to its y = 1 point
+        for c in range(2):
+            ex = (P[b + 1, c] - P[b + 3, c]) / (2 * n_hw)
+            ey = (P[b + 2, c] - P[b, c]) / n_hw
+            A[c, 0] = ex
+            A[c, 1] = ey
+            A[c, 2] = P[b, c] - ex * x0c - ey * (y0c + margin)
+        ok, off, height, ix, iy, strength, glare = eye_measure(
+            image,
+            A,
+            offsets[k],
+            corners[k],
+            corner_at[k],
+            (refs[k, 0], refs[k, 1], refs[k, 2]),
+            taps,
+            gauss,
+            geo,
+            limits,
+        )
+        if not ok:
+            continue
+        offsets[k] = off
+        out[k, 0] = 1.0
+        out[k, 1] = off
+        out[k, 2] = height
+        out[k, 3] = ix
+        out[k, 4] = iy
+        out[k, 5] = strength
+        out[k, 6] = glare
+
+
 _warm = False
 
 
@@ -1647,6 +1710,26 @@ def _compile_all() -> None:
     refine_by = (True, np.ones(14, np.float32), np.ones(3, np.float32), 12)
     track_steady(
         frozen(np.zeros((64, 64, 3), np.uint8)), state, geo, look, label, layout, refine_by, whole, flag
+    )
+    # the eyes, with the argument types vision/eyes.py's EyeTracker passes (a blank frame)
+    s, n = 9, 40
+    geo = (29, 27, 7, 12, 14, 13, 2, 25, 5, 24, 5, 22, 10, 19, 8, 21)
+    limits = (0.3, 0.18, 0.45, 245.0, 0.6, 0.8, 0.08)
+    eyes_measure(
+        frozen(np.zeros((64, 64, 3), np.uint8)),
+        np.eye(3),
+        np.array([[30.0, 30.0], [36.0, 30.0], [30.0, 36.0], [24.0, 30.0]] * 2),
+        np.full(2, 6.0),
+        np.zeros(2),
+        np.ones((2, 2, s, s), np.float32),
+        np.zeros((2, 2, 2), np.int64),
+        np.ones((2, 3)),
+        np.zeros((n, 4), np.float32),
+        np.ones(5, np.float32),
+        geo,
+        limits,
+        (4.0, 0.5),
+        np.zeros((2, 9)),
     )
     R = np.eye(3)
     fc = np.array([500.0, 500.0, 16.0, 16.0])
