@@ -1,10 +1,15 @@
 """facecast parameters -> named expression weights (ARKit "perfect sync" and VRM 0 presets).
 
 Pure functions: a (14, 2) parameter array (design.md: ``(h, v)`` per marker,
-h positive to image right, v positive downwards, NaN rows missing) and an
-optional :class:`protocol.HeadPose` in, a ``{name: weight}`` dict and a head
-quaternion out. docs/interop.md has the table of every formula; this module is
-that table in code (:data:`ARKIT_SHAPES`, :data:`VRM_SHAPES`).
+h positive to image right, v positive downwards, NaN rows missing), the
+measured eyes (:class:`protocol.Eyes`, or None) and an optional
+:class:`protocol.HeadPose` in, a ``{name: weight}`` dict and head and eye
+rotations out. docs/interop.md has the table of every formula; this module is
+that table in code (:data:`ARKIT_SHAPES`, :data:`VRM_SHAPES`), the one table
+every output (VMC, iFacialMocap, VTube Studio, Live Link) reads.
+
+A shape whose inputs were not measured this frame (a missing marker, an eye
+not measured) is NaN: outputs leave it out or hold it (interop.measured).
 
 Every shape is computed in two steps:
 
@@ -36,12 +41,20 @@ from facecast_common.errors import ConfigError
 from facecast_common.files import UserFile
 from facecast_common.tables import check_table, check_value, require_table, shown
 from interop.vts_table import vts_table_from_dict
-from protocol.frame import HeadPose
+from protocol.frame import Eyes, EyeState, HeadPose
 
 # How much the mouth corners drop per unit of bottom-lip drop when the jaw opens
 # (the synthetic performer's basis and real faces agree on about a quarter):
 # removing it keeps smile and frown at zero while talking.
 JAW_CORNER_DROP = 0.25
+
+# Degrees of gaze at which an eyeLook shape is fully on. The receivers are tuned for the
+# iPhone's ARKit shapes, and the iPhone's own stream gives about 40 degrees sideways and 35
+# up or down per full weight (iFacialMocap's published sample frame: eyeLookIn_R 6 % at
+# 2.4 degrees, eyeLookDown 17 % at 6.0 degrees; a Live Link Face take: eyeLookDown 0.28 at
+# 0.17 rad).
+GAZE_FULL_SIDEWAYS = 40.0
+GAZE_FULL_VERTICAL = 35.0
 
 
 # The 52 ARKit face blendshape locations (ARFaceAnchor.BlendShapeLocation) by their
@@ -120,13 +133,50 @@ def sides(mirror: bool = False) -> tuple[Side, Side]:
     return (image_left, image_right) if mirror else (image_right, image_left)
 
 
-def features(params, mirror: bool = False) -> dict[str, float]:
-    """Named raw measurements (parameter units) the shape formulas use; NaN where a marker is missing.
+def performer_eyes(eyes: Eyes | None, mirror: bool = False) -> tuple[EyeState | None, EyeState | None]:
+    """The performer's (left, right) eye, gaze as (towards the performer's left, down) in degrees.
+
+    The tracker names the eyes as an unmirrored camera shows them (the right eye
+    on the image left) and gives gaze yaw towards the image right; a mirrored
+    camera swaps both. None for an eye not measured.
+    """
+    if eyes is None:
+        return None, None
+    left, right = (eyes.right, eyes.left) if mirror else (eyes.left, eyes.right)
+    s = -1.0 if mirror else 1.0  # unmirrored, image right is the performer's left
+
+    def turn(e):
+        if e is None or e.gaze is None:
+            return e
+        return EyeState(e.openness, (s * e.gaze[0], e.gaze[1]))
+
+    return turn(left), turn(right)
+
+
+_NAN = math.nan
+
+
+def eye_features(eyes: Eyes | None, mirror: bool = False) -> dict[str, float]:
+    """``eye_open_S`` (0 shut .. 1 open), ``gaze_left_S`` and ``gaze_down_S`` (degrees) per
+    side S in L, R of the performer; NaN for an eye not measured or an iris not seen."""
+    f = {}
+    for tag, e in zip(("L", "R"), performer_eyes(eyes, mirror)):
+        f["eye_open_" + tag] = _NAN if e is None else float(e.openness)
+        g = None if e is None else e.gaze
+        f["gaze_left_" + tag] = _NAN if g is None else float(g[0])
+        f["gaze_down_" + tag] = _NAN if g is None else float(g[1])
+    return f
+
+
+def features(params, mirror: bool = False, eyes: Eyes | None = None) -> dict[str, float]:
+    """Named raw measurements the shape formulas use; NaN where a marker or an eye is missing.
 
     Parameters
     ----------
     params : array_like, shape (14, 2)
         ``(h, v)`` per marker in layout order.
+    eyes : protocol.Eyes or None
+        The measured eyes (None: not measured).
     """
     p = np.asarray(params, dtype=float)
     if p.shape != (14, 2):
@@ -152,7 +202,9 @@ def features(params, mirror: bool = False) -> dict[str, float]:
         f["brow_down_" + tag] = (v[s.brow_inner] + v[s.brow_middle]) / 2
         f["brow_outer_up_" + tag] = -v[s.brow_outer]
     f["inward"] = -(f["corner_out_L"] + f["corner_out_R"]) / 2
-    return {k: float(x) for k, x in f.items()}
+    out = {k: float(x) for k, x in f.items()}
+    out.update(eye_features(eyes, mirror))
+    return out
 
 
 @dataclass(frozen=True)
@@ -247,8 +299,38 @@ ARKIT_SHAPES: tuple[ShapeDef, ...] = tuple(
         ),
         *_side_pair("browDown", "(v(inner S) + v(middle S)) / 2", lambda f, s: f["brow_down_" + s], 0.4),
         *_side_pair("browOuterUp", "-v(outer S)", lambda f, s: f["brow_outer_up_" + s], 0.6),
+        # The eyes, from the tracker's eye measurement (not the beads).
+        ShapeDef("eyeBlinkLeft", "1 - openness of the left eye", lambda f: 1 - f["eye_open_L"], 0.8, 0.1),
+        ShapeDef("eyeBlinkRight", "1 - openness of the right eye", lambda f: 1 - f["eye_open_R"], 0.8, 0.1),
+        ShapeDef(
+            "eyeLookOutLeft",
+            "gaze_left_L: the left eye turned to the performer's left, degrees",
+            lambda f: f["gaze_left_L"],
+            GAZE_FULL_SIDEWAYS,
+            2.0,
+        ),
+        ShapeDef("eyeLookInLeft", "-gaze_left_L", lambda f: -f["gaze_left_L"], GAZE_FULL_SIDEWAYS, 2.0),
+        ShapeDef(
+            "eyeLookInRight",
+            "gaze_left_R: the right eye turned to the performer's left, degrees",
+            lambda f: f["gaze_left_R"],
+            GAZE_FULL_SIDEWAYS,
+            2.0,
+        ),
+        ShapeDef("eyeLookOutRight", "-gaze_left_R", lambda f: -f["gaze_left_R"], GAZE_FULL_SIDEWAYS, 2.0),
+        *_side_pair(
+            "eyeLookDown",
+            "gaze_down_S: the eye turned down, degrees",
+            lambda f, s: f["gaze_down_" + s],
+            GAZE_FULL_VERTICAL,
+            2.0,
+        ),
+        *_side_pair("eyeLookUp", "-gaze_down_S", lambda f, s: -f["gaze_down_" + s], GAZE_FULL_VERTICAL, 2.0),
     ]
 )
+
+EYE_SHAPES = frozenset(n for n in ARKIT_NAMES if n.startswith("eye"))
+"""The 14 ARKit eye shapes: sent only from the measured eyes, never filled in with 0."""
 
 
 def _mean(w, a, b):
@@ -267,6 +349,16 @@ def _brow_down(w):
     return _mean(w, "browDownLeft", "browDownRight")
 
 
+def _either(w, a, b):
+    # Both eyes' shapes for a preset that has one clip for both: the mean of those measured.
+    x, y = w[a], w[b]
+    if x != x:
+        return y
+    if y != y:
+        return x
+    return (x + y) / 2
+
+
 # VRM 0 presets, computed from the *tuned* ARKit weights (so raw is in [0, 1]).
 VRM_SHAPES: tuple[ShapeDef, ...] = (
     ShapeDef("A", "jawOpen * (1 - mouthPucker)", lambda w: w["jawOpen"] * (1 - w["mouthPucker"]), 1.0),
@@ -283,8 +375,42 @@ VRM_SHAPES: tuple[ShapeDef, ...] = (
         lambda w: _mean(w, "mouthFrownLeft", "mouthFrownRight") * (1 - _brow_down(w)),
         1.0,
     ),
-    # The beads do not see the eyelids; off unless a user wants facecast to hold the eyes open.
-    ShapeDef("Blink", "0 (eyelids are not observed)", lambda w: 0.0, 1.0, enabled=False),
+    ShapeDef("Blink_L", "eyeBlinkLeft", lambda w: w["eyeBlinkLeft"], 1.0),
+    ShapeDef("Blink_R", "eyeBlinkRight", lambda w: w["eyeBlinkRight"], 1.0),
+    # One clip for both eyes: off, as Blink_L and Blink_R carry each eye (both would add up).
+    ShapeDef(
+        "Blink",
+        "mean of the measured eyeBlinkLeft, eyeBlinkRight",
+        lambda w: _either(w, "eyeBlinkLeft", "eyeBlinkRight"),
+        1.0,
+        enabled=False,
+    ),
+    # VRM look presets turn the avatar's eyes to its own left, right, up, down (the
+    # performer's, unmirrored, as the Head bone turns): the mean of the eyes measured.
+    ShapeDef(
+        "LookLeft",
+        "mean of the measured eyeLookOutLeft, eyeLookInRight",
+        lambda w: _either(w, "eyeLookOutLeft", "eyeLookInRight"),
+        1.0,
+    ),
+    ShapeDef(
+        "LookRight",
+        "mean of the measured eyeLookInLeft, eyeLookOutRight",
+        lambda w: _either(w, "eyeLookInLeft", "eyeLookOutRight"),
+        1.0,
+    ),
+    ShapeDef(
+        "LookUp",
+        "mean of the measured eyeLookUpLeft, eyeLookUpRight",
+        lambda w: _either(w, "eyeLookUpLeft", "eyeLookUpRight"),
+        1.0,
+    ),
+    ShapeDef(
+        "LookDown",
+        "mean of the measured eyeLookDownLeft, eyeLookDownRight",
+        lambda w: _either(w, "eyeLookDownLeft", "eyeLookDownRight"),
+        1.0,
+    ),
 )
 
 SHAPES = {s.name: s for s in ARKIT_SHAPES + VRM_SHAPES}
@@ -315,9 +441,13 @@ class Mapping:
     head: bool = True
     head_gain: tuple[float, float, float] = (1.0, 1.0, 1.0)  # yaw, pitch, roll
     head_position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    send_predicted: bool = False  # send shapes computed from a predicted (not measured) marker
+    eye_gain: tuple[float, float] = (1.0, 1.0)  # eye rotations: sideways, up-down
+    eye_bones: bool = True  # VMC: send the LeftEye and RightEye bones
     ifm_version: int = 1  # iFacialMocap text: 1 = "name-value", 2 = "name&value"
-    ifm_unobserved: bool = True  # iFacialMocap: send the ARKit shapes the beads do not see, as 0
+    ifm_unobserved: bool = True  # iFacialMocap: send the ARKit shapes nothing observes, as 0
     vts: tuple | None = None  # VTube Studio parameter table (None: the default table)
+    livelink_gain: tuple[float, float, float] = (1.0, 1.0, 1.0)  # Live Link HeadYaw, HeadPitch, HeadRoll
 
     def __post_init__(self):
         full = {s.name: Tuning(s.full, s.deadzone, s.enabled, s.name) for s in SHAPES.values()}
@@ -328,9 +458,10 @@ class Mapping:
 DEFAULT_MAPPING = Mapping()
 
 
-def weights(params, mapping: Mapping = DEFAULT_MAPPING) -> dict[str, float]:
-    """Every shape's weight in [0, 1] keyed by its *internal* name; NaN where inputs are missing."""
-    f = features(params, mapping.mirror)
+def weights(params, mapping: Mapping = DEFAULT_MAPPING, eyes: Eyes | None = None) -> dict[str, float]:
+    """Every shape's weight in [0, 1] keyed by its *internal* name; NaN where inputs are missing
+    (a missing marker, or ``eyes`` None or without that eye)."""
+    f = features(params, mapping.mirror, eyes)
     t = mapping.tuning
     out: dict[str, float] = {}
     for s in ARKIT_SHAPES:
@@ -340,7 +471,7 @@ def weights(params, mapping: Mapping = DEFAULT_MAPPING) -> dict[str, float]:
     return out
 
 
-def output_weights(params, mapping: Mapping = DEFAULT_MAPPING) -> dict[str, float]:
+def output_weights(params, mapping: Mapping = DEFAULT_MAPPING, eyes: Eyes | None = None) -> dict[str, float]:
     """The weights to send: enabled shapes of the enabled sets, renamed, missing ones left out.
 
     Returns
@@ -348,7 +479,7 @@ def output_weights(params, mapping: Mapping = DEFAULT_MAPPING) -> dict[str, floa
     dict
         ``{receiver name: weight in [0, 1]}`` in table order (ARKit first).
     """
-    w = weights(params, mapping)
+    w = weights(params, mapping, eyes)
     t = mapping.tuning
     out = {}
     for group, on in ((ARKIT_SHAPES, mapping.arkit), (VRM_SHAPES, mapping.vrm)):
@@ -432,16 +563,32 @@ def head_rotation(pose: HeadPose, mapping: Mapping = DEFAULT_MAPPING) -> tuple[f
     return _qmul(_qmul(qz, qx), qy)
 
 
+def eye_rotation(
+    gaze: tuple[float, float], mapping: Mapping = DEFAULT_MAPPING
+) -> tuple[float, float, float, float]:
+    """Quaternion ``(qx, qy, qz, qw)`` of an avatar's eye bone (Unity axes, as :func:`head_rotation`).
+
+    ``gaze`` is (towards the performer's left, down) in degrees (:func:`performer_eyes`):
+    the eye turns to the avatar's own left (Unity -y) and down (+x), sideways first,
+    scaled by the mapping's ``[eyes]`` gains.
+    """
+    gs, gp = mapping.eye_gain
+    hx, hy = math.radians(gp * gaze[1]) / 2, math.radians(-gs * gaze[0]) / 2
+    return _qmul((math.sin(hx), 0.0, 0.0, math.cos(hx)), (0.0, math.sin(hy), 0.0, math.cos(hy)))
+
+
 # ---------------------------------------------------------------- TOML overrides
 
 _SHAPE_KEYS = {"full": float, "deadzone": float, "enabled": bool, "name": str}
-_OPTION_KEYS = {"mirror": bool, "arkit": bool, "vrm": bool, "pascal_case": bool}
+_OPTION_KEYS = {"mirror": bool, "arkit": bool, "vrm": bool, "pascal_case": bool, "send_predicted": bool}
 _HEAD_KEYS = {"enabled": bool, "yaw": float, "pitch": float, "roll": float, "position": object}
+_EYE_KEYS = {"bones": bool, "yaw": float, "pitch": float}
+_LIVELINK_KEYS = {"yaw": float, "pitch": float, "roll": float}
 
 
 def mapping_from_dict(doc: dict, source: str = "<mapping>") -> Mapping:
     """Validate a parsed TOML document into a :class:`Mapping` (see docs/interop.md for the format)."""
-    known_tables = {"options", "head", "shapes", "ifacialmocap", "vts"}
+    known_tables = {"options", "head", "eyes", "shapes", "ifacialmocap", "vts", "livelink"}
     for k in doc:
         if k not in known_tables:
             raise ConfigError(
@@ -472,6 +619,12 @@ def mapping_from_dict(doc: dict, source: str = "<mapping>") -> Mapping:
         else:
             gains[("yaw", "pitch", "roll").index(k)] = v
     kw["head_gain"] = tuple(gains)
+    eyes = check_table(doc.get("eyes", {}), _EYE_KEYS, source, "eyes")
+    if "bones" in eyes:
+        kw["eye_bones"] = eyes["bones"]
+    kw["eye_gain"] = (eyes.get("yaw", 1.0), eyes.get("pitch", 1.0))
+    ll = check_table(doc.get("livelink", {}), _LIVELINK_KEYS, source, "livelink")
+    kw["livelink_gain"] = tuple(ll.get(k, 1.0) for k in ("yaw", "pitch", "roll"))
     shapes = require_table(doc.get("shapes", {}), source, "shapes", "of [shapes.NAME] tables")
     tuning = {}
     lower = {n.lower(): n for n in SHAPES}

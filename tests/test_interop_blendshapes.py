@@ -9,6 +9,7 @@ import pytest
 
 from interop import blendshapes as bs
 from protocol import HeadPose
+from protocol.frame import Eyes, EyeState
 from tracker_server.synthetic.expressions import channels_to_params
 
 ZERO = channels_to_params({})
@@ -18,10 +19,21 @@ def on(weights, threshold=0.5):
     return {k for k, v in weights.items() if v >= threshold}
 
 
+EYES_AHEAD = Eyes(EyeState(1.0, (0.0, 0.0)), EyeState(1.0, (0.0, 0.0)))
+EYE_PRESETS = {"Blink", "Blink_L", "Blink_R", "LookLeft", "LookRight", "LookUp", "LookDown"}
+
+
 def test_neutral_face_sends_every_shape_at_zero():
-    w = bs.output_weights(ZERO)
+    w = bs.output_weights(ZERO, eyes=EYES_AHEAD)
     assert set(w) == {s.name for s in bs.ARKIT_SHAPES + bs.VRM_SHAPES if s.enabled}
     assert all(v == 0.0 for v in w.values())
+    # Eyes not measured: no eye shape at all (not a 0 that would hold the avatar's eyes open).
+    w = bs.output_weights(ZERO)
+    assert set(w) == {
+        s.name
+        for s in bs.ARKIT_SHAPES + bs.VRM_SHAPES
+        if s.enabled and s.name not in bs.EYE_SHAPES | EYE_PRESETS
+    }
 
 
 @pytest.mark.parametrize(
@@ -172,8 +184,8 @@ position = [0.0, 0.1, 0.0]
         ("[shapes.jawOpen\nfull = 1", r"map\.toml: invalid TOML"),
         ("[shapes.jawopen]\nfull = 0.5", r"unknown shape \[shapes\.jawopen\] \(did you mean jawOpen\?"),
         (
-            "[shapes.eyeBlinkLeft]\nfull = 0.5",
-            r"unknown shape \[shapes\.eyeBlinkLeft\]; known shapes: jawOpen",
+            "[shapes.cheekPuff]\nfull = 0.5",
+            r"unknown shape \[shapes\.cheekPuff\]; known shapes: jawOpen",
         ),
         ("[shapes.jawOpen]\ngain = 2", r"unknown key shapes\.jawOpen\.gain; expected one of full"),
         ('[shapes.jawOpen]\nfull = "big"', r"shapes\.jawOpen\.full must be a number"),
@@ -250,7 +262,7 @@ def test_documented_table_matches_the_code():
         assert len(row) == 1, s.name
         cells = [c.strip() for c in row[0].split("|")[1:-1]]
         assert (float(cells[2]), float(cells[3])) == (s.full, s.deadzone), s.name
-        assert cells[4] == ("yes" if s.enabled else "no"), s.name
+        assert cells[4].split(",")[0] == ("yes" if s.enabled else "no"), s.name
 
 
 def test_documented_example_mapping_file_loads(tmp_path):
@@ -300,3 +312,47 @@ def test_unity_euler_angles_turn_back_into_the_same_rotation(angles):
     q = bs.head_rotation(pose)
     back = bs.euler_to_quaternion(*bs.quaternion_to_euler(q))
     assert np.allclose(back, q, atol=1e-12) or np.allclose(back, -np.array(q), atol=1e-12)
+
+
+# ---------------------------------------------------------------- eyes
+
+
+def test_eye_shapes_sides_mirror_and_the_vrm_presets():
+    # The tracker's "right" eye is on the image left: the performer's right, unmirrored.
+    # Its gaze yaw > 0 looks to image right: the performer's left, towards the right eye's nose.
+    eyes = Eyes(EyeState(0.1, (20.0, -10.0)), None)
+    w = bs.output_weights(ZERO, eyes=eyes)
+    assert w["eyeBlinkRight"] == 1.0 and "eyeBlinkLeft" not in w
+    assert w["eyeLookInRight"] > 0.4 and w["eyeLookOutRight"] == 0.0
+    assert w["eyeLookUpRight"] > 0.2 and w["eyeLookDownRight"] == 0.0
+    # One eye measured: the VRM presets take it alone (the avatar looks to its, and the
+    # performer's, left and up).
+    assert w["Blink_R"] == 1.0 and "Blink_L" not in w
+    assert w["LookLeft"] == w["eyeLookInRight"] and w["LookRight"] == 0.0 and w["LookUp"] > 0.2
+    # A mirrored camera: the image-left eye is the performer's left and image right their right.
+    m = bs.output_weights(ZERO, bs.Mapping(mirror=True), eyes=eyes)
+    assert m["eyeBlinkLeft"] == 1.0 and "eyeBlinkRight" not in m
+    assert m["eyeLookInLeft"] == w["eyeLookInRight"] and m["LookRight"] == w["LookLeft"]
+    # An iris not seen (a shut eye): its blink is sent, its gaze is not.
+    shut = bs.output_weights(ZERO, eyes=Eyes(EyeState(0.0, None), EyeState(1.0, (0.0, 0.0))))
+    assert shut["eyeBlinkRight"] == 1.0 and "eyeLookInRight" not in shut and shut["eyeLookInLeft"] == 0.0
+    assert shut["Blink_L"] == 0.0 and shut["LookLeft"] == 0.0
+
+
+def test_eyes_and_livelink_tables_and_their_errors(tmp_path):
+    m = bs.load_mapping(
+        write(
+            tmp_path,
+            "[eyes]\nbones = false\nyaw = -1.0\n\n[livelink]\nroll = -1\n\n[options]\nsend_predicted = true\n",
+        )
+    )
+    assert not m.eye_bones and m.eye_gain == (-1.0, 1.0) and m.livelink_gain == (1.0, 1.0, -1.0)
+    assert m.send_predicted
+    for text, match in [
+        ("[eyes]\nroll = 1", r"unknown key eyes\.roll"),
+        ("[eyes]\nbones = 1", r"eyes\.bones must be a bool"),
+        ('[livelink]\nyaw = "x"', r"livelink\.yaw must be a number"),
+        ("[livelink]\nsubject = 'a'", r"unknown key livelink\.subject"),
+    ]:
+        with pytest.raises(bs.ConfigError, match=match):
+            bs.load_mapping(write(tmp_path, text))
