@@ -9,9 +9,10 @@ clients. UDP outputs keep at least ``min_interval`` between datagrams (never
 a burst into a receiver's socket buffer) and send on a non-blocking socket; a
 failed send is counted and reported as one warning line at most every 10 s.
 
-Outputs: :class:`UdpOutput` with :class:`VmcEncoder` (VMC protocol) or
-:class:`interop.ifacialmocap.IfmEncoder` (iFacialMocap), and
-:class:`interop.vtube_studio.VtsOutput` (VTube Studio plugin).
+Outputs: :class:`UdpOutput` with :class:`VmcEncoder` (VMC protocol),
+:class:`IfmFrameEncoder` (iFacialMocap), and
+:class:`interop.vtube_studio.VtsOutput` (VTube Studio plugin). Each sends only
+what was measured (:mod:`interop.measured`).
 """
 
 from __future__ import annotations
@@ -27,37 +28,16 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Protocol
 
-import numpy as np
-
 from facecast_common.rate_limit import RateLimitedWarning
-from protocol.frame import HeadPose
 
 from .blendshapes import DEFAULT_MAPPING, Mapping
+from .measured import OutputFrame
+
+__all__ = ["OutputFrame", "OutputSet", "UdpOutput", "VmcEncoder", "IfmFrameEncoder"]
 
 log = logging.getLogger("interop.outputs")
 
 QUEUE_FRAMES = 2
-
-
-@dataclass(frozen=True)
-class OutputFrame:
-    """One tracked frame as every output sees it.
-
-    Attributes
-    ----------
-    params : np.ndarray, shape (14, 2)
-        design.md parameters ``(h, v)``; NaN rows are missing markers.
-    head_pose : protocol.HeadPose or None
-    t : float
-        Seconds since the first frame handed to the outputs (monotonic).
-    image_size : (width, height) or None
-        Of the calibration.
-    """
-
-    params: np.ndarray
-    head_pose: HeadPose | None
-    t: float
-    image_size: tuple[int, int] | None = None
 
 
 class VmcEncoder:
@@ -70,10 +50,10 @@ class VmcEncoder:
 
         vmc._osc()  # python-osc missing is a start-up error, not a per-frame one
         self.mapping = mapping
-        self._datagram = vmc.frame_datagram
+        self._frames = vmc.VmcFrames(mapping)
 
     def encode(self, frame: OutputFrame) -> bytes | None:
-        return self._datagram(frame.params, frame.head_pose, frame.t, self.mapping)
+        return self._frames.encode(frame)
 
 
 class IfmFrameEncoder:
@@ -87,7 +67,14 @@ class IfmFrameEncoder:
         self._enc = IfmEncoder(mapping)
 
     def encode(self, frame: OutputFrame) -> bytes | None:
-        return self._enc.encode(frame.params, frame.head_pose)
+        return self._enc.encode(
+            frame.params,
+            frame.head_pose,
+            eyes=frame.eyes,
+            predicted=frame.predicted,
+            pose_unsure=frame.pose_unsure,
+            t=frame.t,
+        )
 
 
 @dataclass
@@ -244,7 +231,7 @@ class OutputSet:
             self._t0 = t_us
         if calibration is not None:
             self.image_size = tuple(calibration.image_size)
-        frame = OutputFrame(packet.params_array(), packet.head_pose, (t_us - self._t0) / 1e6, self.image_size)
+        frame = OutputFrame.from_packet(packet, (t_us - self._t0) / 1e6, self.image_size, t_us)
         for o in self.outputs:
             o.offer(frame)
 

@@ -5,7 +5,8 @@ Per facecast frame this module sends ONE datagram, an OSC bundle holding::
 
     /VMC/Ext/Blend/Val  (string name, float weight)   one per expression weight
     /VMC/Ext/Blend/Apply                              after all the values
-    /VMC/Ext/Bone/Pos   (string "Head", float px py pz qx qy qz qw)   when the frame has a head pose
+    /VMC/Ext/Bone/Pos   (string "Head", float px py pz qx qy qz qw)   when the head pose is measured and sure
+    /VMC/Ext/Bone/Pos   (string "LeftEye" | "RightEye", ...)          for each eye whose gaze is measured
     /VMC/Ext/OK         (int loaded=1, int calibration state, int calibration mode=0, int tracking)
     /VMC/Ext/T          (float seconds since the first frame)
 
@@ -28,6 +29,11 @@ the kernel sends it as two IP fragments (on loopback, MTU 65 536, it is one
 packet). ARKit only (``options.vrm = false``) is 1340 bytes and VRM only
 (``options.arkit = false``) 516 bytes: either fits one MTU.
 
+Only what was measured is sent (interop.measured): a shape whose marker was
+predicted or whose eye was not measured is left out, so is the Head bone while
+the tracker is unsure of the pose and an eye bone while that eye's gaze is
+unknown; the receiver keeps its own behaviour (its last value, its auto-blink).
+
 Pacing: one datagram per frame, never a burst. :class:`VmcSender` keeps at
 least ``min_interval`` (default 1/240 s) between datagrams, sleeping the
 difference when frames arrive bunched; :func:`run_vmc_out` replays a stream at
@@ -46,10 +52,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from protocol.frame import HeadPose
+from protocol.frame import Eyes, HeadPose
 from protocol.layout import EXPRESSION
 
-from .blendshapes import DEFAULT_MAPPING, Mapping, head_rotation, output_weights
+from .blendshapes import (
+    DEFAULT_MAPPING,
+    Mapping,
+    eye_rotation,
+    head_rotation,
+    output_weights,
+    performer_eyes,
+)
+from .measured import HeadHold, OutputFrame, measured_params
 
 log = logging.getLogger(__name__)
 
@@ -96,23 +110,31 @@ def _build(address, args):
 
 
 def encode_frame_python_osc(
-    weights: dict[str, float], head: tuple | None, t: float, *, calibrated: bool = True, tracking: bool = True
+    weights: dict[str, float],
+    head: tuple | None,
+    t: float,
+    *,
+    calibrated: bool = True,
+    tracking: bool = True,
+    bones: tuple = (),
 ) -> bytes:
     """The bundle of one frame built entirely with python-osc's builders (the reference encoding)."""
     _, bundles = _osc()
     bb = bundles.OscBundleBuilder(bundles.IMMEDIATELY)
-    for m in _frame_messages(weights, head, t, calibrated, tracking):
+    for m in _frame_messages(weights, head, t, calibrated, tracking, bones):
         bb.add_content(_build(*m))
     return bb.build().dgram
 
 
-def _frame_messages(weights, head, t, calibrated, tracking):
+def _frame_messages(weights, head, t, calibrated, tracking, bones=()):
     for name, w in weights.items():
         yield "/VMC/Ext/Blend/Val", (name, float(w))
     yield "/VMC/Ext/Blend/Apply", ()
     if head is not None:
         pos, q = head
         yield "/VMC/Ext/Bone/Pos", ("Head", *map(float, pos), *map(float, q))
+    for name, pos, q in bones:
+        yield "/VMC/Ext/Bone/Pos", (name, *map(float, pos), *map(float, q))
     yield "/VMC/Ext/OK", (1, CALIBRATED if calibrated else 0, 0, 1 if tracking else 0)
     yield "/VMC/Ext/T", (float(t),)
 
@@ -136,7 +158,11 @@ class _Templates:
     def __init__(self):
         self.blend: dict[str, bytes] = {}
         self.apply = _build("/VMC/Ext/Blend/Apply", ()).dgram
-        self.bone = _build("/VMC/Ext/Bone/Pos", ("Head",) + (0.0,) * 7).dgram[:-28]
+        self.bones = {
+            name: _build("/VMC/Ext/Bone/Pos", (name,) + (0.0,) * 7).dgram[:-28]
+            for name in ("Head", "LeftEye", "RightEye")
+        }
+        self.bone = self.bones["Head"]
         self.t = _build("/VMC/Ext/T", (0.0,)).dgram[:-4]
         self.ok = {(c, k): _build("/VMC/Ext/OK", (1, c, 0, k)).dgram for c in (0, CALIBRATED) for k in (0, 1)}
 
@@ -153,7 +179,13 @@ _TEMPLATES: _Templates | None = None
 
 
 def encode_frame(
-    weights: dict[str, float], head: tuple | None, t: float, *, calibrated: bool = True, tracking: bool = True
+    weights: dict[str, float],
+    head: tuple | None,
+    t: float,
+    *,
+    calibrated: bool = True,
+    tracking: bool = True,
+    bones: tuple = (),
 ) -> bytes:
     """The bundle of one frame (sans-I/O).
 
@@ -165,6 +197,8 @@ def encode_frame(
         Local position (metres) and rotation of the ``Head`` bone.
     t : float
         Sender time in seconds for ``/VMC/Ext/T``.
+    bones : sequence of (name, (px, py, pz), (qx, qy, qz, qw))
+        Further bones after the head: ``LeftEye``, ``RightEye``.
     """
     global _TEMPLATES
     tp = _TEMPLATES
@@ -175,6 +209,8 @@ def encode_frame(
     if head is not None:
         pos, q = head
         msgs.append(tp.bone + _BONE.pack(*pos, *q))
+    for name, pos, q in bones:
+        msgs.append(tp.bones[name] + _BONE.pack(*pos, *q))
     msgs.append(tp.ok[(CALIBRATED if calibrated else 0, 1 if tracking else 0)])
     msgs.append(tp.t + _F32.pack(t))
     data = _BUNDLE_HEAD + b"".join(_SIZE.pack(len(m)) + m for m in msgs)
@@ -186,6 +222,9 @@ def encode_frame(
     return data
 
 
+_EYE_POSITION = (0.0, 0.0, 0.0)
+
+
 def frame_datagram(
     params,
     head_pose: HeadPose | None,
@@ -193,15 +232,47 @@ def frame_datagram(
     mapping: Mapping = DEFAULT_MAPPING,
     *,
     calibrated: bool = True,
+    eyes: Eyes | None = None,
 ) -> bytes:
-    """Parameters (14, 2) and head pose -> the datagram :class:`VmcSender` sends."""
-    w = output_weights(params, mapping)
+    """Parameters (14, 2), head pose and eyes -> one datagram; what is given is sent.
+
+    Stateless: NaN rows (missing markers) and eyes not measured leave their shapes
+    out, a None head pose leaves the Head bone out. :class:`VmcFrames` decides
+    what was measured.
+    """
+    w = output_weights(params, mapping, eyes)
     head = None
     if mapping.head and head_pose is not None:
         head = (mapping.head_position, head_rotation(head_pose, mapping))
+    bones = []
+    if mapping.eye_bones and eyes is not None:
+        for name, e in zip(("LeftEye", "RightEye"), performer_eyes(eyes, mapping.mirror)):
+            if e is not None and e.gaze is not None:
+                bones.append((name, _EYE_POSITION, eye_rotation(e.gaze, mapping)))
     # Tracking is bad when every expression marker is lost.
     tracking = bool(np.isfinite(np.asarray(params, float)[list(EXPRESSION)]).any())
-    return encode_frame(w, head, t, calibrated=calibrated, tracking=tracking)
+    return encode_frame(w, head, t, calibrated=calibrated, tracking=tracking, bones=tuple(bones))
+
+
+class VmcFrames:
+    """Frames -> VMC datagrams with only what was measured (interop.measured).
+
+    A predicted marker's shapes and an eye not measured are left out; the Head
+    bone is left out while the pose is unsure (the receiver holds it) and eased
+    back onto the measured pose after.
+    """
+
+    def __init__(self, mapping: Mapping = DEFAULT_MAPPING):
+        self.mapping = mapping
+        self.head = HeadHold()
+
+    def encode(self, frame: OutputFrame, *, calibrated: bool = True) -> bytes:
+        m = self.mapping
+        params = measured_params(frame.params, frame.predicted, m.send_predicted)
+        pose, held = self.head.update(frame.head_pose, frame.pose_unsure, frame.t)
+        return frame_datagram(
+            params, None if held else pose, frame.t, m, calibrated=calibrated, eyes=frame.eyes
+        )
 
 
 def parse_host_port(text: str, default_port: int = DEFAULT_PORT) -> tuple[str, int]:
@@ -260,11 +331,15 @@ class VmcSender:
         self.stats = SendStats()
         self._last = -math.inf
         self._warned = False
+        self.frames = VmcFrames(mapping)
+
+    def send(self, frame: OutputFrame, *, calibrated: bool = True) -> int:
+        """Encode (only what was measured) and send one frame; returns the datagram size (0 if the send failed)."""
+        return self.send_datagram(self.frames.encode(frame, calibrated=calibrated))
 
     def send_frame(self, params, head_pose: HeadPose | None, t: float, *, calibrated: bool = True) -> int:
-        """Encode and send one frame; returns the datagram size (0 if the send failed)."""
-        data = frame_datagram(params, head_pose, t, self.mapping, calibrated=calibrated)
-        return self.send_datagram(data)
+        """Encode and send one frame of bare parameters and head pose (all taken as measured)."""
+        return self.send(OutputFrame(np.asarray(params, float), head_pose, t), calibrated=calibrated)
 
     def send_datagram(self, data: bytes) -> int:
         wait = self._last + self.min_interval - self.clock()

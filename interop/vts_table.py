@@ -47,6 +47,13 @@ def _brow(w, side):
     return max(w["browOuterUp" + side], w["browInnerUp"]) - w["browDown" + side]
 
 
+def _eye_x(w, side):
+    # Towards the performer's left: the left eye looking out, the right eye looking in.
+    if side == "Left":
+        return w["eyeLookOutLeft"] - w["eyeLookInLeft"]
+    return w["eyeLookInRight"] - w["eyeLookOutRight"]
+
+
 # Named facecast quantities a VTS parameter can follow. ``w``: tuned shape weights (0..1),
 # ``a``: (turn to the performer's left, chin down, tilt to the left shoulder) in degrees after
 # the [head] gains, ``p``: (shift to the performer's left, up, closer) in half-image units.
@@ -70,6 +77,24 @@ NAMED_SOURCES: dict[str, tuple[str, Callable]] = {
     ),
     "brow_right": ("right brow up minus down, -1..1", lambda w, a, p: _brow(w, "Right")),
     "brows": ("mean of brow_left and brow_right", lambda w, a, p: (_brow(w, "Left") + _brow(w, "Right")) / 2),
+    "eye_open_left": ("the left eye open: 1 - eyeBlinkLeft, 0..1", lambda w, a, p: 1 - w["eyeBlinkLeft"]),
+    "eye_open_right": ("the right eye open: 1 - eyeBlinkRight, 0..1", lambda w, a, p: 1 - w["eyeBlinkRight"]),
+    "eye_left_x": (
+        "the left eye turned to the performer's left: eyeLookOutLeft - eyeLookInLeft, -1..1",
+        lambda w, a, p: _eye_x(w, "Left"),
+    ),
+    "eye_left_y": (
+        "the left eye turned up: eyeLookUpLeft - eyeLookDownLeft, -1..1",
+        lambda w, a, p: w["eyeLookUpLeft"] - w["eyeLookDownLeft"],
+    ),
+    "eye_right_x": (
+        "the right eye turned to the performer's left: eyeLookInRight - eyeLookOutRight, -1..1",
+        lambda w, a, p: _eye_x(w, "Right"),
+    ),
+    "eye_right_y": (
+        "the right eye turned up: eyeLookUpRight - eyeLookDownRight, -1..1",
+        lambda w, a, p: w["eyeLookUpRight"] - w["eyeLookDownRight"],
+    ),
 }
 
 
@@ -114,6 +139,14 @@ DEFAULT_TABLE: tuple[VtsParam, ...] = (
     VtsParam("Brows", "brows", 0.5, 0.5, 0.0, 1.0),
     VtsParam("BrowLeftY", "brow_left", 0.5, 0.5, 0.0, 1.0),
     VtsParam("BrowRightY", "brow_right", 0.5, 0.5, 0.0, 1.0),
+    # The eyes, only while measured: left out otherwise, VTS's own eye tracking (or its
+    # blinking) keeps them.
+    VtsParam("EyeOpenLeft", "eye_open_left", 1.0, 0.0, 0.0, 1.0),
+    VtsParam("EyeOpenRight", "eye_open_right", 1.0, 0.0, 0.0, 1.0),
+    VtsParam("EyeLeftX", "eye_left_x", 1.0, 0.0, -1.0, 1.0),
+    VtsParam("EyeLeftY", "eye_left_y", 1.0, 0.0, -1.0, 1.0),
+    VtsParam("EyeRightX", "eye_right_x", 1.0, 0.0, -1.0, 1.0),
+    VtsParam("EyeRightY", "eye_right_y", 1.0, 0.0, -1.0, 1.0),
 )
 
 _PARAM_KEYS = {"source": str, "gain": float, "offset": float, "min": float, "max": float, "enabled": bool}

@@ -57,6 +57,7 @@ from facecast_common.rate_limit import RateLimitedWarning
 from protocol.layout import EXPRESSION
 
 from .blendshapes import SHAPES, Mapping, performer_angles, weights
+from .measured import HeadHold, measured_params
 from .vts_table import (
     DEFAULT_TABLE,
     VALUE_LIMIT,
@@ -85,7 +86,7 @@ ERR_TOKEN_REQUEST_ONGOING = 51
 SOURCES = sources(SHAPES)
 
 
-def parameter_values(params, head_pose, mapping: Mapping, image_size=None) -> list[dict]:
+def parameter_values(params, head_pose, mapping: Mapping, image_size=None, eyes=None) -> list[dict]:
     """``parameterValues`` for one frame: ``[{"id": ID, "value": v}]``; a NaN source is left out.
 
     Parameters
@@ -94,9 +95,11 @@ def parameter_values(params, head_pose, mapping: Mapping, image_size=None) -> li
     head_pose : protocol.HeadPose or None
     image_size : (width, height) or None
         Of the calibration, to express the head's image shift in half-image units.
+    eyes : protocol.Eyes or None
+        The measured eyes: the eye parameters are sent only from a measured eye.
     """
     table = mapping.vts if mapping.vts is not None else DEFAULT_TABLE
-    w = weights(params, mapping)
+    w = weights(params, mapping, eyes)
     if head_pose is not None and mapping.head:
         a = performer_angles(head_pose, mapping.mirror)
         g = mapping.head_gain
@@ -402,6 +405,7 @@ class VtsOutput:
         self.warn = warn or RateLimitedWarning(log, f"VTube Studio {self.url}")
         self.stats = VtsStats()
         self.session = VtsSession(load_token(self.token_path, self.key))
+        self._head = HeadHold()  # an unsure pose holds the model's head still
         self._frame = None
         self._lock = threading.Lock()
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -566,9 +570,13 @@ class VtsOutput:
             wake.cancel()
 
     def _injection(self, frame) -> dict | None:
-        p = np.asarray(frame.params, float)
+        # Only what was measured (interop.measured): a predicted marker's parameters and the
+        # eyes while not measured are left out (VTS keeps its own); an unsure head is held.
+        m = self.mapping
+        p = measured_params(frame.params, frame.predicted, m.send_predicted)
         face = bool(np.isfinite(p[list(EXPRESSION)]).any())
-        values = parameter_values(p, frame.head_pose, self.mapping, frame.image_size)
+        pose, _ = self._head.update(frame.head_pose, frame.pose_unsure, frame.t)
+        values = parameter_values(p, pose, m, frame.image_size, frame.eyes)
         return self.session.inject(values, face)
 
     def _handle_events(self) -> str | None:

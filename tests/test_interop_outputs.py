@@ -142,13 +142,16 @@ def test_one_serve_drives_a_vmc_and_an_ifacialmocap_receiver_at_once():
         assert "/VMC/Ext/Bone/Pos" in addresses
         vals = {m.params[0]: m.params[1] for m in b if m.address == "/VMC/Ext/Blend/Val"}
         assert all(0.0 <= v <= 1.0 for v in vals.values())
-        [bone] = [m.params for m in b if m.address == "/VMC/Ext/Bone/Pos"]
-        assert bone[0] == "Head" and abs(sum(q * q for q in bone[4:]) - 1) < 1e-4
+        [bone] = [m.params for m in b if m.address == "/VMC/Ext/Bone/Pos" and m.params[0] == "Head"]
+        assert abs(sum(q * q for q in bone[4:]) - 1) < 1e-4
         rotations.append(tuple(round(q, 4) for q in bone[4:]))
     heads = []
     for _, d in ifm_dg:
         shapes, head = read_ifm(d.decode("ascii"))
-        assert len(shapes) == 52 and "mouthSmile_L" in shapes and "mouthLeft" in shapes
+        # every ARKit shape but the eyes', which are sent only while the tracker measures them
+        names = set(ifm.IFM_NAMES.values())
+        assert {n for n in names if not n.startswith("eye")} <= set(shapes) <= names
+        assert "mouthSmile_L" in shapes and "mouthLeft" in shapes
         assert "mouthSmileLeft" not in shapes
         heads.append(tuple(head))
     # Real tracking: the performer's head moves, in both outputs (the expression stays
@@ -337,7 +340,8 @@ def test_ifm_frame_weights_head_and_versions():
     w = bs.weights(params)
     assert shapes["jawOpen"] == round(100 * w["jawOpen"])
     assert shapes["mouthSmile_L"] == round(100 * w["mouthSmileLeft"])
-    assert shapes["eyeBlink_L"] == 0 and shapes["tongueOut"] == 0  # not observed: zero
+    assert shapes["tongueOut"] == 0  # nothing observes it: zero, as the iPhone app sends
+    assert not any(n.startswith("eye") for n in shapes)  # eyes not measured: not sent at all
     # The head Euler angles are the VMC Head bone's rotation, in degrees.
     q = bs.euler_to_quaternion(*head[:3])
     assert np.allclose(q, bs.head_rotation(pose), atol=1e-4)

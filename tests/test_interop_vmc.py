@@ -21,6 +21,7 @@ import protocol
 from animation_client.output import vmc
 from interop import blendshapes as bs
 from interop import vmc as vmc_core
+from interop.measured import measured_params
 
 # ------------------------------------------------------------------ OSC bytes
 
@@ -161,7 +162,8 @@ def test_recorded_stream_arrives_one_bundle_per_frame_with_expected_names_and_va
     assert all(OscBundle.dgram_is_bundle(d) for d in rec.datagrams)
     for (t_us, pkt), dgram in zip(sent, rec.datagrams):
         msgs = contents(dgram)
-        want = bs.output_weights(pkt.params_array())
+        # a predicted (not measured) marker's shapes are left out: the receiver keeps its own
+        want = bs.output_weights(measured_params(pkt.params_array(), pkt.predicted_flags()))
         n = len(want)
         assert [m[0] for m in msgs] == ["/VMC/Ext/Blend/Val"] * n + [
             "/VMC/Ext/Blend/Apply",
@@ -177,7 +179,10 @@ def test_recorded_stream_arrives_one_bundle_per_frame_with_expected_names_and_va
         assert msgs[n + 2][1] == [1, 3, 0, 1]
         assert msgs[n + 3][1][0] == pytest.approx((t_us - sent[0][0]) / 1e6, abs=1e-6)
     # the dispatcher's own handler saw every value too
-    assert len(rec.blend) == sum(len(bs.output_weights(p.params_array())) for _, p in sent)
+    assert len(rec.blend) == sum(
+        len(bs.output_weights(measured_params(p.params_array(), p.predicted_flags()))) for _, p in sent
+    )
+    assert any(p.predicted for _, p in sent)  # the stream has some, so leaving them out was tested
     assert any(v > 0.3 for name, v in rec.blend)
 
 
@@ -238,8 +243,8 @@ def test_sink_time_survives_the_32_bit_timestamp_wrap():
     class Recorder:
         times = []
 
-        def send_frame(self, params, pose, t, calibrated=True):
-            self.times.append(t)
+        def send(self, frame, calibrated=True):
+            self.times.append(frame.t)
 
     sink = vmc.VmcSink(Recorder())
     pk = protocol.FramePacket.from_params(0, 0, 0, np.zeros((14, 2)))

@@ -16,6 +16,7 @@ import time
 from dataclasses import dataclass, field
 
 from interop.blendshapes import DEFAULT_MAPPING, ConfigError, load_mapping
+from interop.measured import OutputFrame
 from interop.outputs import add_app_arguments
 from interop.vmc import DEFAULT_PORT, VmcSender, _osc, parse_host_port
 from protocol.frame import TIME_MOD, unwrap
@@ -58,10 +59,8 @@ class VmcSink:
             # A 32-bit wire timestamp wraps every 71 minutes: keep /VMC/Ext/T monotonic.
             t_us = unwrap(t_us, self._last, TIME_MOD)
         self._last = t_us
-        self.sender.send_frame(
-            packet.params_array(),
-            packet.head_pose,
-            (t_us - self._t0) / 1e6,
+        self.sender.send(
+            OutputFrame.from_packet(packet, (t_us - self._t0) / 1e6, wall_us=t_us),
             calibrated=calibration is not None,
         )
 
@@ -198,7 +197,7 @@ def run_vmc_out(
         elif now - target > max_lag:
             wall0 = now - rel / speed  # fell behind (stalled input): resume from here, no burst
             st.reanchors += 1
-        sender.send_frame(pkt.params_array(), pkt.head_pose, rel)
+        sender.send(OutputFrame.from_packet(pkt, rel, wall_us=rec.t_us))
         st.frames += 1
     return st
 
