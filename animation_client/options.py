@@ -204,6 +204,9 @@ class OutputOptions:
     ifm_out: tuple[str, ...] = ()
     vts: tuple[str, ...] = ()
     vts_token: str | None = None
+    livelink_out: tuple[str, ...] = ()
+    livelink_subject: str | None = None
+    livelink_fps: float | None = None
 
 
 @dataclass(frozen=True)
@@ -269,6 +272,9 @@ class ClientOptions:
                 ifm_out=tuple(ns.ifm_out or ()),
                 vts=tuple(ns.vts or ()),
                 vts_token=ns.vts_token,
+                livelink_out=tuple(ns.livelink_out or ()),
+                livelink_subject=ns.livelink_subject,
+                livelink_fps=ns.livelink_fps,
             ),
             room=RoomOptions(
                 performers=ns.performers,

@@ -6,6 +6,8 @@
 - :mod:`interop.ifacialmocap`: the iFacialMocap text-over-UDP format (VSeeFace, VNyan, Warudo,
   VMagicMirror, VRCFaceTracking).
 - :mod:`interop.vtube_studio`: a VTube Studio plugin over its public WebSocket API.
+- :mod:`interop.livelink`: Live Link Face packets for Unreal Engine and MetaHumans.
+- :mod:`interop.measured`: what was measured in a frame, and what outputs do with the rest.
 - :mod:`interop.outputs`: paced, non-blocking output workers the daemon hands its frames to.
 
 Encoders are pure functions (arrays in, bytes or dicts out); the senders are thin I/O at the edge.

@@ -10,7 +10,8 @@ a burst into a receiver's socket buffer) and send on a non-blocking socket; a
 failed send is counted and reported as one warning line at most every 10 s.
 
 Outputs: :class:`UdpOutput` with :class:`VmcEncoder` (VMC protocol),
-:class:`IfmFrameEncoder` (iFacialMocap), and
+:class:`IfmFrameEncoder` (iFacialMocap) or
+:class:`interop.livelink.LiveLinkEncoder` (Live Link Face, for Unreal), and
 :class:`interop.vtube_studio.VtsOutput` (VTube Studio plugin). Each sends only
 what was measured (:mod:`interop.measured`).
 """
@@ -253,10 +254,12 @@ class OutputSet:
 
 
 def add_app_arguments(g, also: bool = False) -> None:
-    """``--ifm-out``, ``--vts`` and ``--vts-token`` on the argument group ``g``: the
-    avatar-app outputs the daemon and the client take alike (``also``: the client's
-    wording, where they come on top of its own display)."""
+    """``--ifm-out``, ``--vts``, ``--vts-token`` and the ``--livelink-*`` options on the
+    argument group ``g``: the avatar-app outputs the daemon and the client take alike
+    (``also``: the client's wording, where they come on top of its own display)."""
     from .ifacialmocap import DEFAULT_PORT as IFM_PORT
+    from .livelink import DEFAULT_FPS, DEFAULT_SUBJECT
+    from .livelink import DEFAULT_PORT as LIVELINK_PORT
     from .vtube_studio import DEFAULT_PORT as VTS_PORT
 
     first = "also send" if also else "send"
@@ -283,10 +286,32 @@ def add_app_arguments(g, also: bool = False) -> None:
         help="where the VTube Studio plugin token is kept (default: facecast's folder in "
         "your user configuration folder)",
     )
+    g.add_argument(
+        "--livelink-out",
+        action="append",
+        default=[],
+        metavar="HOST[:PORT]",
+        help=f"{first} Live Link Face packets (Unreal Engine, MetaHumans) to HOST, port "
+        f"{LIVELINK_PORT} unless given" + ("; may be repeated" if also else ""),
+    )
+    g.add_argument(
+        "--livelink-subject",
+        default=DEFAULT_SUBJECT,
+        metavar="NAME",
+        help=f"the Live Link subject name Unreal shows (default {DEFAULT_SUBJECT})",
+    )
+    g.add_argument(
+        "--livelink-fps",
+        type=float,
+        default=float(DEFAULT_FPS),
+        metavar="FPS",
+        help=f"the Live Link frame-time rate (default {DEFAULT_FPS}, as the iPhone app; 24, 25, 29.97, 30, ...)",
+    )
 
 
 def add_output_arguments(parser) -> None:
-    """``--vmc-out``, ``--ifm-out``, ``--vts``, ``--vts-token`` and ``--map`` (one TOML for all)."""
+    """``--vmc-out``, ``--ifm-out``, ``--vts``, ``--vts-token``, ``--livelink-*`` and ``--map``
+    (one TOML for all)."""
     from .vmc import DEFAULT_PORT as VMC_PORT
 
     g = parser.add_argument_group("avatar app outputs (docs/interop.md); each may be given several times")
@@ -309,14 +334,15 @@ def add_output_arguments(parser) -> None:
 
 def outputs_from_args(args) -> OutputSet | None:
     """The outputs asked for (None when none); ValueError/ConfigError with a one-line message."""
-    from . import ifacialmocap, vtube_studio
+    from . import ifacialmocap, livelink, vtube_studio
     from . import vmc as vmc_mod
     from .blendshapes import load_mapping
 
     vmc_out = getattr(args, "vmc_out", None) or []
     ifm_out = getattr(args, "ifm_out", None) or []
     vts = getattr(args, "vts", None) or []
-    if not (vmc_out or ifm_out or vts):
+    livelink_out = getattr(args, "livelink_out", None) or []
+    if not (vmc_out or ifm_out or vts or livelink_out):
         return None
     path = getattr(args, "output_map", None)
     mapping = load_mapping(path) if path else DEFAULT_MAPPING
@@ -340,6 +366,21 @@ def outputs_from_args(args) -> OutputSet | None:
         for text in ifm_out:
             host, port = target(text, ifacialmocap.DEFAULT_PORT, "--ifm-out")
             outs.append(UdpOutput(host, port, IfmFrameEncoder(mapping)))
+        given = getattr(args, "livelink_subject", None), getattr(args, "livelink_fps", None)
+        subject = livelink.DEFAULT_SUBJECT if given[0] is None else str(given[0])
+        fps = float(livelink.DEFAULT_FPS if given[1] is None else given[1])
+        if livelink_out:
+            try:
+                livelink.check_subject(subject)
+            except ValueError as e:
+                raise ValueError(f"--livelink-subject: {e}") from None
+            try:
+                livelink.frame_rate(fps)
+            except ValueError as e:
+                raise ValueError(f"--livelink-fps: {e}") from None
+        for text in livelink_out:
+            host, port = target(text, livelink.DEFAULT_PORT, "--livelink-out")
+            outs.append(UdpOutput(host, port, livelink.LiveLinkEncoder(mapping, subject, fps=fps)))
         token = getattr(args, "vts_token", None)
         if vts and token and os.path.exists(token) and not os.path.isfile(token):
             raise ValueError(

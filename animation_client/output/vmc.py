@@ -70,7 +70,7 @@ class VmcSink:
 
 def add_vmc_arguments(parser: argparse.ArgumentParser, *, standalone: bool = False) -> None:
     """Add ``--vmc-out HOST:PORT`` and ``--vmc-map FILE.toml`` (and, for the client,
-    ``--ifm-out``, ``--vts``, ``--vts-token``) to a parser."""
+    ``--ifm-out``, ``--vts``, ``--vts-token``, ``--livelink-*``) to a parser."""
     g = parser.add_argument_group(
         "avatar app outputs (VSeeFace, VNyan, Warudo, VMagicMirror, VTube Studio, ...; docs/interop.md)"
     )
@@ -111,7 +111,8 @@ class OutputSetSink:
 
 
 def make_output_sinks(args) -> list[VmcSink | OutputSetSink]:
-    """Sinks for ``--vmc-out``, ``--ifm-out`` and ``--vts``; ValueError/ConfigError for bad input."""
+    """Sinks for ``--vmc-out``, ``--ifm-out``, ``--vts`` and ``--livelink-out``; ValueError/ConfigError
+    for bad input."""
     import types
 
     from interop.outputs import outputs_from_args
@@ -124,6 +125,9 @@ def make_output_sinks(args) -> list[VmcSink | OutputSetSink]:
         ifm_out=getattr(args, "ifm_out", None) or [],
         vts=getattr(args, "vts", None) or [],
         vts_token=getattr(args, "vts_token", None),
+        livelink_out=getattr(args, "livelink_out", None) or [],
+        livelink_subject=getattr(args, "livelink_subject", None),
+        livelink_fps=getattr(args, "livelink_fps", None),
         output_map=getattr(args, "vmc_map", None),
     )
     try:
