@@ -9,7 +9,9 @@ templates (what VmcSender uses; identical bytes), FAP conversion and FAP text
 size; datagram sizes. The daemon's outputs: iFacialMocap text and VTube Studio
 injection JSON per frame (mapping included), and what the tracker thread pays
 to hand a frame to three outputs, each against the VMC path (mapping +
-template bundle) measured in the same run.
+template bundle) measured in the same run. Live Link Face: bytes and encoding
+cost per frame (mapping, holding and packing included) against the VMC bundle
+of the same frames, both with the eyes measured and without.
 """
 
 from __future__ import annotations
@@ -18,8 +20,10 @@ import argparse
 import time
 
 from interop import blendshapes as bs
-from interop import ifacialmocap, outputs, vmc, vtube_studio
+from interop import ifacialmocap, livelink, outputs, vmc, vtube_studio
+from interop.measured import OutputFrame
 from protocol import HeadPose, fap
+from protocol.frame import Eyes, EyeState
 from tracker_server.synthetic.expressions import ExpressionScript
 
 
@@ -73,6 +77,19 @@ def main(argv=None) -> int:
         protocol.FramePacket.from_params(i, i * 33_333, 0, p, head_pose=pose) for i, p in enumerate(params)
     ]
     t_offer, _ = timed(lambda k: outs.offer(k, k.t_us), [(k,) for k in packets])
+    # Live Link Face against the VMC bundle of the same frames (each output's own encoder,
+    # as the daemon's output threads run it), without and with the eyes measured.
+    eyes = Eyes(EyeState(0.8, (6.0, -3.0)), EyeState(0.75, (5.0, -3.5)))
+    rows = {}
+    for label, e in (("eyes not measured", None), ("eyes measured", eyes)):
+        fr = [
+            (OutputFrame(p, pose, i / 30, (640, 480), eyes=e, wall_us=1_700_000_000_000_000 + i * 33_333),)
+            for i, p in enumerate(params)
+        ]
+        vmc_enc, ll_enc = vmc.VmcFrames(m), livelink.LiveLinkEncoder(m)
+        t_v, dv = timed(vmc_enc.encode, fr)
+        t_l, dl = timed(ll_enc.encode, fr)
+        rows[label] = (t_v, len(dv[0]), t_l, len(dl[0]))
     print(f"frames                         {a.frames}")
     print(f"mapping params -> weights      {t_map * 1e6:8.1f} us/frame")
     print(f"VMC bundle, all python-osc     {t_osc * 1e6:8.1f} us/frame  (baseline)")
@@ -103,6 +120,12 @@ def main(argv=None) -> int:
         f"hand-over to 3 outputs         {t_offer * 1e6:8.1f} us/frame  "
         f"({t_offer / t_vmc_full:.2f}x VMC; what the tracker thread pays)"
     )
+    for label, (t_v, n_v, t_l, n_l) in rows.items():
+        print(f"VMC frame, {label:18s}  {t_v * 1e6:8.1f} us/frame, {n_v} bytes  (baseline for Live Link)")
+        print(
+            f"Live Link frame, {label:18s}{t_l * 1e6:6.1f} us/frame, {n_l} bytes  "
+            f"({t_l / t_v:.2f}x VMC's time, {n_l / n_v:.2f}x its bytes)"
+        )
     print(f"FAP frame conversion           {t_fap * 1e6:8.1f} us/frame")
     print(f"FAP parse + back to params     {t_parse * 1e6:8.1f} us/frame")
     print(
