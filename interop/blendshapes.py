@@ -182,7 +182,8 @@ def features(params, mirror: bool = False, eyes: Eyes | None = None) -> dict[str
     if p.shape != (14, 2):
         raise ValueError(f"params must have shape (14, 2), got {p.shape}")
     left, right = sides(mirror)
-    h, v = p[:, 0], p[:, 1]
+    # Python floats: a few dozen scalar operations cost several times more on numpy scalars.
+    h, v = p[:, 0].tolist(), p[:, 1].tolist()
     jaw = v[13]
     f = {
         "jaw": jaw,
@@ -190,7 +191,7 @@ def features(params, mirror: bool = False, eyes: Eyes | None = None) -> dict[str
         "upper_up": -v[12],
         "brow_inner_up": -(v[left.brow_inner] + v[right.brow_inner]) / 2,
         # The performer's left is image +x unless mirrored.
-        "shift_left": left.outward * float(np.mean(h[[10, 11, 12, 13]])),
+        "shift_left": left.outward * (h[10] + h[11] + h[12] + h[13]) / 4,
     }
     jaw_pos = max(jaw, 0.0) if jaw == jaw else math.nan
     # Corners move outward relative to the lip centre, so a sideways shift of the
@@ -202,9 +203,8 @@ def features(params, mirror: bool = False, eyes: Eyes | None = None) -> dict[str
         f["brow_down_" + tag] = (v[s.brow_inner] + v[s.brow_middle]) / 2
         f["brow_outer_up_" + tag] = -v[s.brow_outer]
     f["inward"] = -(f["corner_out_L"] + f["corner_out_R"]) / 2
-    out = {k: float(x) for k, x in f.items()}
-    out.update(eye_features(eyes, mirror))
-    return out
+    f.update(eye_features(eyes, mirror))
+    return f
 
 
 @dataclass(frozen=True)
