@@ -86,9 +86,14 @@ def main(argv=None) -> int:
             (OutputFrame(p, pose, i / 30, (640, 480), eyes=e, wall_us=1_700_000_000_000_000 + i * 33_333),)
             for i, p in enumerate(params)
         ]
-        vmc_enc, ll_enc = vmc.VmcFrames(m), livelink.LiveLinkEncoder(m)
-        t_v, dv = timed(vmc_enc.encode, fr)
-        t_l, dl = timed(ll_enc.encode, fr)
+        # Five interleaved rounds, the best of each: on a shared machine a single pass
+        # measures the neighbours as much as the code.
+        t_v = t_l = float("inf")
+        for _ in range(5):
+            vmc_enc, ll_enc = vmc.VmcFrames(m), livelink.LiveLinkEncoder(m)
+            tv, dv = timed(vmc_enc.encode, fr)
+            tl, dl = timed(ll_enc.encode, fr)
+            t_v, t_l = min(t_v, tv), min(t_l, tl)
         rows[label] = (t_v, len(dv[0]), t_l, len(dl[0]))
     print(f"frames                         {a.frames}")
     print(f"mapping params -> weights      {t_map * 1e6:8.1f} us/frame")
