@@ -265,7 +265,9 @@ class LiveLinkEncoder:
     def encode(self, frame: OutputFrame) -> bytes:
         """The datagram for a frame (every frame has one: values not measured are held or at rest)."""
         c = self.curves(frame)
-        vals = [min(max(c[n], 0.0), 1.0) for n in ARKIT_ORDER]
+        # The weights are in [0, 1] already (tuned, or held and faded between such values);
+        # only the angles can be anything a gain makes of them.
+        vals = [c[n] for n in ARKIT_ORDER]
         vals += [min(max(c[n], -_ANGLE_LIMIT), _ANGLE_LIMIT) for n in ROTATIONS]
         number, sub = self.frame_time(frame)
         r = self.rate

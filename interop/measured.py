@@ -186,4 +186,13 @@ class HoldFade:
         return v + (rest - v) * (dt / self.fade)
 
     def update(self, values: dict[str, float], t: float) -> dict[str, float]:
-        return {n: self.value(n, values.get(n, math.nan), t) for n in self.rest}
+        out = {}
+        last = self._last
+        for n in self.rest:
+            x = values.get(n, math.nan)
+            if x == x:  # measured: the common case, kept short
+                last[n] = (x, t)
+                out[n] = x
+            else:
+                out[n] = self.value(n, x, t)
+        return out
