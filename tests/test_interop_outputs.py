@@ -33,6 +33,7 @@ from interop import blendshapes as bs
 from interop import ifacialmocap as ifm
 from interop.outputs import IfmFrameEncoder, OutputFrame, OutputSet, RateLimitedWarning, UdpOutput, VmcEncoder
 from protocol import HeadPose
+from protocol.frame import Eyes, EyeState
 from protocol.layout import EXPRESSION
 from tracker_server.synthetic.expressions import ExpressionScript
 
@@ -377,6 +378,11 @@ def test_bad_ifacialmocap_tables_are_refused(doc, msg):
 finite_or_nan = st.one_of(st.floats(-3, 3), st.just(math.nan))
 
 
+eye_state = st.none() | st.builds(
+    EyeState, st.floats(0, 1), st.none() | st.tuples(st.floats(-63.5, 63.5), st.floats(-63.5, 63.5))
+)
+
+
 @settings(max_examples=150, deadline=None)
 @given(
     arrays(np.float64, (14, 2), elements=finite_or_nan),
@@ -390,15 +396,20 @@ finite_or_nan = st.one_of(st.floats(-3, 3), st.just(math.nan))
         st.floats(-3000, 3000),
         st.floats(0.01, 6),
     ),
+    st.none() | st.builds(Eyes, eye_state, eye_state),
+    st.lists(st.booleans(), min_size=14, max_size=14),
+    st.booleans(),
 )
-def test_fuzz_every_frame_encodes_to_a_receivable_datagram_or_nothing(params, pose):
-    data = ifm.IfmEncoder().encode(params, pose)
+def test_fuzz_every_frame_encodes_to_a_receivable_datagram_or_nothing(params, pose, eyes, predicted, unsure):
+    data = ifm.IfmEncoder().encode(params, pose, eyes=eyes, predicted=predicted, pose_unsure=unsure)
     if data is None:
         assert not np.isfinite(params[list(EXPRESSION)]).any()
         return
     shapes, head = read_ifm(data.decode("ascii"))
     assert all(math.isfinite(v) for v in head)
     assert len(data) < 1472  # one Ethernet MTU
+    if eyes is None:
+        assert not [n for n in shapes if n.startswith("eye")]
 
 
 def test_the_client_feeds_the_same_outputs_from_a_stream(tmp_path):
