@@ -232,6 +232,14 @@ def _side_pair(
     ]
 
 
+def _opposite_pair(pos: str, neg: str, key: str, what: str, full: float, deadzone: float = 2.0):
+    # Two shapes on either side of one measurement (an eye looking out or in).
+    return [
+        ShapeDef(pos, f"{key}: {what}", lambda f: f[key], full, deadzone),
+        ShapeDef(neg, f"-{key}", lambda f: -f[key], full, deadzone),
+    ]
+
+
 ARKIT_SHAPES: tuple[ShapeDef, ...] = tuple(
     [
         ShapeDef("jawOpen", "jaw = v13 (bottom lip down)", lambda f: f["jaw"], 0.8, 0.03),
@@ -302,22 +310,20 @@ ARKIT_SHAPES: tuple[ShapeDef, ...] = tuple(
         # The eyes, from the tracker's eye measurement (not the beads).
         ShapeDef("eyeBlinkLeft", "1 - openness of the left eye", lambda f: 1 - f["eye_open_L"], 0.8, 0.1),
         ShapeDef("eyeBlinkRight", "1 - openness of the right eye", lambda f: 1 - f["eye_open_R"], 0.8, 0.1),
-        ShapeDef(
+        *_opposite_pair(
             "eyeLookOutLeft",
-            "gaze_left_L: the left eye turned to the performer's left, degrees",
-            lambda f: f["gaze_left_L"],
+            "eyeLookInLeft",
+            "gaze_left_L",
+            "the left eye turned to the performer's left, degrees",
             GAZE_FULL_SIDEWAYS,
-            2.0,
         ),
-        ShapeDef("eyeLookInLeft", "-gaze_left_L", lambda f: -f["gaze_left_L"], GAZE_FULL_SIDEWAYS, 2.0),
-        ShapeDef(
+        *_opposite_pair(
             "eyeLookInRight",
-            "gaze_left_R: the right eye turned to the performer's left, degrees",
-            lambda f: f["gaze_left_R"],
+            "eyeLookOutRight",
+            "gaze_left_R",
+            "the right eye turned to the performer's left, degrees",
             GAZE_FULL_SIDEWAYS,
-            2.0,
         ),
-        ShapeDef("eyeLookOutRight", "-gaze_left_R", lambda f: -f["gaze_left_R"], GAZE_FULL_SIDEWAYS, 2.0),
         *_side_pair(
             "eyeLookDown",
             "gaze_down_S: the eye turned down, degrees",

@@ -263,13 +263,18 @@ def add_app_arguments(g, also: bool = False) -> None:
     from .vtube_studio import DEFAULT_PORT as VTS_PORT
 
     first = "also send" if also else "send"
-    g.add_argument(
-        "--ifm-out",
-        action="append",
-        default=[],
-        metavar="HOST[:PORT]",
-        help=f"{first} iFacialMocap frames (VSeeFace, VNyan, Warudo, VMagicMirror, "
-        f"VRCFaceTracking) to HOST, port {IFM_PORT} unless given" + ("; may be repeated" if also else ""),
+
+    def udp_target(flag: str, what: str, port: int) -> None:
+        g.add_argument(
+            flag,
+            action="append",
+            default=[],
+            metavar="HOST[:PORT]",
+            help=f"{first} {what} to HOST, port {port} unless given" + ("; may be repeated" if also else ""),
+        )
+
+    udp_target(
+        "--ifm-out", "iFacialMocap frames (VSeeFace, VNyan, Warudo, VMagicMirror, VRCFaceTracking)", IFM_PORT
     )
     g.add_argument(
         "--vts",
@@ -286,14 +291,7 @@ def add_app_arguments(g, also: bool = False) -> None:
         help="where the VTube Studio plugin token is kept (default: facecast's folder in "
         "your user configuration folder)",
     )
-    g.add_argument(
-        "--livelink-out",
-        action="append",
-        default=[],
-        metavar="HOST[:PORT]",
-        help=f"{first} Live Link Face packets (Unreal Engine, MetaHumans) to HOST, port "
-        f"{LIVELINK_PORT} unless given" + ("; may be repeated" if also else ""),
-    )
+    udp_target("--livelink-out", "Live Link Face packets (Unreal Engine, MetaHumans)", LIVELINK_PORT)
     g.add_argument(
         "--livelink-subject",
         default=DEFAULT_SUBJECT,

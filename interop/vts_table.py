@@ -54,6 +54,25 @@ def _eye_x(w, side):
     return w["eyeLookInRight"] - w["eyeLookOutRight"]
 
 
+def _eye_sources(side: str) -> dict[str, tuple[str, Callable]]:
+    s = side.lower()
+    x = "eyeLookOutLeft - eyeLookInLeft" if side == "Left" else "eyeLookInRight - eyeLookOutRight"
+    return {
+        f"eye_open_{s}": (
+            f"the {s} eye open: 1 - eyeBlink{side}, 0..1",
+            lambda w, a, p: 1 - w["eyeBlink" + side],
+        ),
+        f"eye_{s}_x": (
+            f"the {s} eye turned to the performer's left: {x}, -1..1",
+            lambda w, a, p: _eye_x(w, side),
+        ),
+        f"eye_{s}_y": (
+            f"the {s} eye turned up: eyeLookUp{side} - eyeLookDown{side}, -1..1",
+            lambda w, a, p: w["eyeLookUp" + side] - w["eyeLookDown" + side],
+        ),
+    }
+
+
 # Named facecast quantities a VTS parameter can follow. ``w``: tuned shape weights (0..1),
 # ``a``: (turn to the performer's left, chin down, tilt to the left shoulder) in degrees after
 # the [head] gains, ``p``: (shift to the performer's left, up, closer) in half-image units.
@@ -77,24 +96,8 @@ NAMED_SOURCES: dict[str, tuple[str, Callable]] = {
     ),
     "brow_right": ("right brow up minus down, -1..1", lambda w, a, p: _brow(w, "Right")),
     "brows": ("mean of brow_left and brow_right", lambda w, a, p: (_brow(w, "Left") + _brow(w, "Right")) / 2),
-    "eye_open_left": ("the left eye open: 1 - eyeBlinkLeft, 0..1", lambda w, a, p: 1 - w["eyeBlinkLeft"]),
-    "eye_open_right": ("the right eye open: 1 - eyeBlinkRight, 0..1", lambda w, a, p: 1 - w["eyeBlinkRight"]),
-    "eye_left_x": (
-        "the left eye turned to the performer's left: eyeLookOutLeft - eyeLookInLeft, -1..1",
-        lambda w, a, p: _eye_x(w, "Left"),
-    ),
-    "eye_left_y": (
-        "the left eye turned up: eyeLookUpLeft - eyeLookDownLeft, -1..1",
-        lambda w, a, p: w["eyeLookUpLeft"] - w["eyeLookDownLeft"],
-    ),
-    "eye_right_x": (
-        "the right eye turned to the performer's left: eyeLookInRight - eyeLookOutRight, -1..1",
-        lambda w, a, p: _eye_x(w, "Right"),
-    ),
-    "eye_right_y": (
-        "the right eye turned up: eyeLookUpRight - eyeLookDownRight, -1..1",
-        lambda w, a, p: w["eyeLookUpRight"] - w["eyeLookDownRight"],
-    ),
+    **_eye_sources("Left"),
+    **_eye_sources("Right"),
 }
 
 

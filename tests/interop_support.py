@@ -3,12 +3,18 @@
 from __future__ import annotations
 
 import io
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 
 import protocol
 from tracker_server.synthetic.stream import NEUTRAL, generate
 
+ROOT = Path(__file__).resolve().parent.parent
 SESSION = b"interop1"
 T0 = 1_700_000_000_000_000
 
@@ -46,3 +52,25 @@ def rewrite(data: bytes, keep) -> bytes:
 
 def calibration(neutral=NEUTRAL) -> protocol.CalibrationPacket:
     return protocol.CalibrationPacket.from_neutral(SESSION, 0, (640, 480), np.asarray(neutral, float))
+
+
+def serve(*args) -> subprocess.Popen:
+    """``tracker-server serve --listen 127.0.0.1:0 ARGS`` as a process of this checkout, stderr piped."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "tracker_server", "serve", "--listen", "127.0.0.1:0", *map(str, args)],
+        env=dict(os.environ, PYTHONPATH=str(ROOT)),
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
+
+
+def stop(p: subprocess.Popen) -> tuple[int | None, str]:
+    """Stop a ``serve`` as Ctrl-C does (killed if it is not gone in 20 s): its exit code and stderr."""
+    p.send_signal(signal.SIGINT)
+    try:
+        rc = p.wait(20)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    return rc, p.stderr.read() if p.stderr else ""

@@ -10,12 +10,8 @@ read packets with) and :func:`read_livelink` below, written from the documented 
 from __future__ import annotations
 
 import math
-import os
-import signal
 import socket
 import struct
-import subprocess
-import sys
 import threading
 import time
 from fractions import Fraction
@@ -26,8 +22,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
+from interop_support import frames as stream_frames
+from interop_support import serve, stop
 from pylivelinkface import FaceBlendShape, PyLiveLinkFace
 
+import protocol
 from interop import blendshapes as bs
 from interop import livelink as ll
 from interop.measured import FADE_S, HOLD_S, OutputFrame
@@ -289,48 +288,26 @@ def receive(rx, until, seconds=60.0):
 def test_serve_sends_a_real_face_to_unreal_as_live_link_face(tmp_path):
     # A real face from a video file, tracked by the daemon, read by pylivelinkface; every packet
     # is the daemon's own frame (its recording) through the one mapping, at its capture time.
-    from interop_support import frames as stream_frames
-
-    import protocol
-
     rx = udp_receiver()
     clip = ROOT / "tests" / "data" / "surprise.avi"
     record = tmp_path / "take.fcs"
-    p = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "tracker_server",
-            "serve",
-            "--source",
-            f"file:{clip}",
-            "--loop",
-            "--config",
-            str(clip.with_suffix(".toml")),
-            "--listen",
-            "127.0.0.1:0",
-            "--record",
-            str(record),
-            "--livelink-out",
-            f"127.0.0.1:{rx.getsockname()[1]}",
-            "--livelink-subject",
-            "Surprise",
-        ],
-        env=dict(os.environ, PYTHONPATH=str(ROOT)),
-        stderr=subprocess.PIPE,
-        text=True,
-        cwd=ROOT,
+    p = serve(
+        "--source",
+        f"file:{clip}",
+        "--loop",
+        "--config",
+        clip.with_suffix(".toml"),
+        "--record",
+        record,
+        "--livelink-out",
+        f"127.0.0.1:{rx.getsockname()[1]}",
+        "--livelink-subject",
+        "Surprise",
     )
     try:
         got = receive(rx, lambda g: len(g) >= 20)
     finally:
-        p.send_signal(signal.SIGINT)
-        try:
-            rc = p.wait(20)
-        finally:
-            if p.poll() is None:
-                p.kill()
-        err = p.stderr.read()
+        rc, err = stop(p)
         rx.close()
     assert rc == 0 and "Traceback" not in err, err
     assert len(got) >= 20, err

@@ -11,12 +11,8 @@ from __future__ import annotations
 import errno
 import logging
 import math
-import os
 import re
-import signal
 import socket
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -27,6 +23,7 @@ from daemon_support import make_daemon
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
+from interop_support import serve, stop
 from pythonosc.osc_bundle import OscBundle
 
 from interop import blendshapes as bs
@@ -88,26 +85,13 @@ def collect(socks, seconds):
 @pytest.mark.slow
 def test_one_serve_drives_a_vmc_and_an_ifacialmocap_receiver_at_once():
     vmc_rx, ifm_rx = udp_receiver(), udp_receiver()
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    p = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "tracker_server",
-            "serve",
-            "--source",
-            "synthetic:demo",
-            "--listen",
-            "127.0.0.1:0",
-            "--vmc-out",
-            f"127.0.0.1:{vmc_rx.getsockname()[1]}",
-            "--ifm-out",
-            f"127.0.0.1:{ifm_rx.getsockname()[1]}",
-        ],
-        env=env,
-        stderr=subprocess.PIPE,
-        text=True,
-        cwd=ROOT,
+    p = serve(
+        "--source",
+        "synthetic:demo",
+        "--vmc-out",
+        f"127.0.0.1:{vmc_rx.getsockname()[1]}",
+        "--ifm-out",
+        f"127.0.0.1:{ifm_rx.getsockname()[1]}",
     )
     try:
         # Wait for the first datagrams (the tracker calibrates first), then take 2 s.
@@ -119,13 +103,7 @@ def test_one_serve_drives_a_vmc_and_an_ifacialmocap_receiver_at_once():
         assert all(first.values()), "no datagrams from serve"
         got = collect([vmc_rx, ifm_rx], 2.0)
     finally:
-        p.send_signal(signal.SIGINT)
-        try:
-            rc = p.wait(20)
-        finally:
-            if p.poll() is None:
-                p.kill()
-        err = p.stderr.read()
+        rc, err = stop(p)
         vmc_rx.close()
         ifm_rx.close()
     assert rc == 0 and "Traceback" not in err
