@@ -19,7 +19,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 import protocol
-from protocol.frame import GAZE_MAX, Eyes, EyeState, FramePacket, HeadPose
+from protocol.frame import GAZE_MAX, GAZE_SCALE, OPENNESS_SCALE, Eyes, EyeState, FramePacket, HeadPose
 from protocol.layout import EXPRESSION, N_MARKERS, REFERENCE, DegenerateFace, FaceMetrics, normalise
 from tracker_server import TRACKER_NAME, __version__
 from tracker_server.capture.frames import CameraFrame, RegionDecoder
@@ -588,17 +588,25 @@ class Pipeline:
 
 
 def _wire_eyes(eyes) -> Eyes | None:
-    """The frame packet's eyes block of ``(right, left)`` readings: None (no block) when
-    neither eye was measured."""
+    """The frame packet's eyes block of ``(right, left)`` readings, in the block's steps (so
+    what outputs and recordings are given is what a client decodes): None (no block)
+    when neither eye was measured."""
     if eyes is None or (eyes[0] is None and eyes[1] is None):
         return None
-    return Eyes(*(None if e is None else EyeState(e.openness, _wire_gaze(e.gaze)) for e in eyes))
+    return Eyes(
+        *(
+            None
+            if e is None
+            else EyeState(round(e.openness * OPENNESS_SCALE) / OPENNESS_SCALE, _wire_gaze(e.gaze))
+            for e in eyes
+        )
+    )
 
 
 def _wire_gaze(gaze):
     if gaze is None:
         return None
-    return tuple(min(max(float(a), -GAZE_MAX), GAZE_MAX) for a in gaze)
+    return tuple(round(min(max(float(a), -GAZE_MAX), GAZE_MAX) * GAZE_SCALE) / GAZE_SCALE for a in gaze)
 
 
 def _hsv(value: Sequence[int]) -> tuple[int, int, int]:

@@ -116,10 +116,12 @@ MIN_HALF_WIDTH_PX = 4.0  # an eye smaller than this cannot be measured
 MIN_FORESHORTENING = 0.5  # width against calibration's below which the eye is turned away
 # The eye's usual open and closed readings: percentiles of its readings over the last
 # HISTORY frames (a minute at 30 fps), recomputed every UPDATE frames once there are
-# enough; the open one starts at the calibration frame's eye.
+# enough; the open one starts at the calibration frame's eye. Openness 1 is an eye as
+# open as its widest fifth (a reading frame to frame noisier than an eye-aspect ratio
+# puts its top tenth higher than the eye's), a blink's share of the frames is some 5 %.
 HISTORY = 1800
 UPDATE = 15
-OPEN_PERCENTILE, CLOSED_PERCENTILE = 90.0, 2.0
+OPEN_PERCENTILE, CLOSED_PERCENTILE = 80.0, 2.0
 MIN_OPEN_FRAMES, MIN_CLOSED_FRAMES = 30, 60
 MAX_FLOOR = 0.3  # the closed reading is at most this share of the open one
 # ... and, until the eye has been seen long enough to know, this share: a shut eye's
@@ -720,7 +722,7 @@ class EyeTracker:
     """Both eyes, frame after frame, for one calibration.
 
     Each eye's openness is its open-rows reading between its usual closed and open
-    readings: the 2nd and 90th percentiles of its own past minute (open starting at
+    readings: the 2nd and 80th percentiles of its own past minute (open starting at
     the calibration frame's eye, closed at a share of it), so a calibration with slightly
     narrowed eyes does not make every later frame wide open, and lashes or eyeliner
     that leave a shut eye some contrast still read shut once it has blinked.
