@@ -188,8 +188,9 @@ _POSE_RANGES = {
 class EyeState(NamedTuple):
     """One measured eye.
 
-    ``openness`` is 0 shut .. 1 as open as the performer's eye at calibration
-    (steps of 1/200 on the wire). ``gaze`` is ``(yaw, pitch)`` in degrees, eye in
+    ``openness`` is 0 shut .. 1 the performer's usual open eye (the tracker starts
+    from the calibration frame's and follows the eye's own readings; steps of 1/200
+    on the wire). ``gaze`` is ``(yaw, pitch)`` in degrees, eye in
     head: yaw > 0 looks towards the image right, pitch > 0 looks down (the head
     pose's signs), steps of 0.5 degree within +-63.5; None while the iris is not
     seen (a shut eye).

@@ -10,7 +10,8 @@ and scores each with the folder's own DIR/score_eyes.py: blink recall and
 precision, winks on the wrong eye, two-eye blinks read as one eye's, per-eye
 openness MAE, gaze error in half eye widths against a constant [0, 0], the
 correlation of the two eyes' mean x, and the share of face frames with both eyes
-measured. --jsonl-dir keeps the JSONL files.
+measured; and how often the gaze's move since calibration reads the truth's
+direction (left, centre or right; up or down). --jsonl-dir keeps the JSONL files.
 
 --synthetic SCENARIOS (comma-separated; default: blinks,blinks_hard,glasses) tracks the
 synthetic performer, whose eyes blink, wink and look around with exact truth
@@ -48,6 +49,43 @@ def load_scorer(path: Path):
     return mod
 
 
+def _truth_side(v: float) -> int | None:
+    """Left (-1), centre (0) or right (1) for an iris move of the truth: beyond 0.15 either
+    way, or within 0.05 (between them: not counted)."""
+    return -1 if v < -0.15 else 1 if v > 0.15 else 0 if abs(v) < 0.05 else None
+
+
+def directions(rows, truth_frames) -> tuple[str, str]:
+    """How often the gaze reads the truth's direction, from the iris's move since the first
+    frame both see it (the calibration's): across, left, centre or right (the truth's
+    classes by :func:`_truth_side`, the measurement's split at +-0.1), and up or down (the
+    truth's moves beyond 0.08, the measurement's sign). 'agreed/counted' each."""
+    base: dict[str, tuple] = {}
+    hits = {"x": [0, 0], "y": [0, 0]}
+    for r, f in zip(rows, truth_frames):
+        e = r.get("eyes") or {}
+        for side in SIDES:
+            mine = (e.get(side) or {}).get("iris")
+            theirs = (f.get("iris") or {}).get(side) if f.get("face") else None
+            if mine is None or theirs is None:
+                continue
+            if side not in base:
+                base[side] = (mine, theirs)
+                continue
+            m0, t0 = base[side]
+            dx, tx = mine[0] - m0[0], theirs[0] - t0[0]
+            want = _truth_side(tx)
+            if want is not None:
+                hits["x"][1] += 1
+                hits["x"][0] += int((-1 if dx < -0.1 else 1 if dx > 0.1 else 0) == want)
+            dy, ty = mine[1] - m0[1], theirs[1] - t0[1]
+            if abs(ty) > 0.08:
+                hits["y"][1] += 1
+                hits["y"][0] += int(dy * ty > 0)
+    out = [f"{a}/{n} ({100 * a / n:.0f} %)" if n else "-" for a, n in (hits["x"], hits["y"])]
+    return out[0], out[1]
+
+
 def summary(name: str, s: dict, extra: str = "") -> str:
     b, w, g, mae = s["blink"], s["wink"], s["gaze"], s["openness_mae"]
 
@@ -64,9 +102,9 @@ def summary(name: str, s: dict, extra: str = "") -> str:
 
 
 HEADER = (
-    "| clip | blinks found | detections (precision) | one-eye closures right eye | two-eye blinks read "
+    "| clip | blinks found | detections (precision) | one-eye closures on their eye | two-eye blinks read "
     "as one eye | openness MAE right / left | gaze error, half widths (a constant [0, 0]) | x corr "
-    "| eyes measured |"
+    "| eyes measured | left/centre/right agree | up/down agree |"
 )
 
 
@@ -100,7 +138,7 @@ def realface(folder: Path, compiled: bool | None, keep: Path | None) -> None:
     clips = sorted((folder / "eyes").glob("*.avi"))
     print(f"real clips: {folder / 'eyes'} (scored by {folder / 'score_eyes.py'})\n")
     print(HEADER)
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
         where = keep or Path(tmp)
         for clip in clips:
@@ -108,7 +146,11 @@ def realface(folder: Path, compiled: bool | None, keep: Path | None) -> None:
             track_clip(clip, load_config(clip.with_suffix(".toml")), out, compiled)
             with np.errstate(invalid="ignore"):
                 s = scorer.score(out, clip.with_suffix(".eyes.json"))
-            print(summary(clip.stem, s), flush=True)
+            rows = [json.loads(line) for line in out.read_text().splitlines()]
+            across, vertical = directions(
+                rows, json.loads(clip.with_suffix(".eyes.json").read_text())["frames"]
+            )
+            print(summary(clip.stem, s, f" {across} | {vertical} |"), flush=True)
     print()
 
 
@@ -120,7 +162,7 @@ def synthetic(
 
     print("synthetic performer (truth: tracker_server/synthetic/eyes.py; scored by synthetic/eye_score.py)\n")
     print(HEADER + " gaze error deg, yaw / pitch RMS |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name in names:
         perf = SyntheticPerformer(name, seed=seed, n_frames=frames)
         pipe = Pipeline(
@@ -144,7 +186,8 @@ def synthetic(
         s = eye_score.score(rows, truth)
         d = np.array(deg) if deg else np.full((1, 2), np.nan)
         rms = np.sqrt(np.nanmean(d**2, axis=0))
-        print(summary(name, s, f" {rms[0]:.1f} / {rms[1]:.1f} |"), flush=True)
+        across, vertical = directions(rows, truth["frames"])
+        print(summary(name, s, f" {across} | {vertical} | {rms[0]:.1f} / {rms[1]:.1f} |"), flush=True)
     print()
 
 

@@ -57,6 +57,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -90,8 +91,9 @@ PW = int(round(2 * X_SPAN * N)) + 1
 PH = int(round(2 * Y_SPAN * N)) + 1
 X0 = (PW - 1) // 2  # patch column of x = 0
 Y0 = (PH - 1) // 2  # patch row of y = 0
-# Found again up and down within MARGIN px; the patch is sampled that much larger.
-MARGIN = int(round(0.6 * N))
+# Found again up and down within MARGIN px (half a half width); the patch is sampled
+# that much larger.
+MARGIN = int(round(0.5 * N))
 CORNER_HALF = int(round(0.35 * N))  # the corner patches are 2 CORNER_HALF + 1 px square
 CORNER_X = 0.95  # their centres, either side
 MIN_MATCH = 0.6  # normalised correlation below which a corner is not trusted
@@ -202,8 +204,7 @@ class EyesCalibration:
         return self.right if side == "right" else self.left
 
 
-@dataclass(frozen=True)
-class EyeReading:
+class EyeReading(NamedTuple):
     """One eye measured in one frame.
 
     Attributes
@@ -280,9 +281,9 @@ def ring_kernels(radius: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def gradients(grey) -> tuple[np.ndarray, np.ndarray]:
-    """Brightness gradients (x, y) of ``grey`` (h, w) float32 after a light blur (sigma
-    0.7 px), per pixel; the image's edge is replicated."""
-    g = cv2.GaussianBlur(grey, (5, 5), 0.7, borderType=cv2.BORDER_REPLICATE)
+    """Brightness gradients (x, y) of ``grey`` (h, w) float32 after a light blur (1-2-1),
+    per pixel; the image's edge is replicated."""
+    g = cv2.GaussianBlur(grey, (3, 3), 0, borderType=cv2.BORDER_REPLICATE)
     return (
         cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3, scale=0.125, borderType=cv2.BORDER_REPLICATE),
         cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3, scale=0.125, borderType=cv2.BORDER_REPLICATE),
@@ -779,7 +780,7 @@ class EyeTracker:
         corners = np.ascontiguousarray(np.stack([m.corners for m in eyes]))
         corner_at = np.ascontiguousarray(np.stack([m.corner_at for m in eyes]))
         refs = np.array([[m.row_ref, m.dark, m.iris_contrast] for m in eyes], np.float64)
-        gauss = cv2.getGaussianKernel(5, 0.7, ktype=cv2.CV_32F).ravel()
+        gauss = np.array([0.25, 0.5, 0.25], np.float32)  # GaussianBlur's 3-tap kernel
         limits2 = (MIN_HALF_WIDTH_PX, MIN_FORESHORTENING)
         return (corners, corner_at, refs, taps, gauss, geo, limits, limits2)
 

@@ -1351,7 +1351,7 @@ def eye_measure(image, A, offset, corners, corner_at, refs, taps, gauss, geo, li
     with the margin rows); ``offset`` the eye's vertical offset so far (patch px);
     ``corners`` (2, s, s) float32 and ``corner_at`` (2, 2) its corner templates;
     ``refs`` (row_ref, dark, iris_contrast); ``taps`` (n, 4) float32 of the iris ring
-    (dx, dy, weight x, weight y); ``gauss`` (5,) the blur before the gradients;
+    (dx, dy, weight x, weight y); ``gauss`` (odd,) the blur before the gradients;
     ``geo`` (PW, PH, MARGIN, N, X0, Y0, RY0, RY1, RX0, RX1, IY0, IY1, IX0, IX1, BX0, BX1)
     and ``limits`` (DARK_SHARE, ROW_LOW, ROW_HIGH, GLARE_LEVEL, MIN_MATCH, SURE_MATCH,
     SCLERA_SHARE).
@@ -1369,29 +1369,32 @@ def eye_measure(image, A, offset, corners, corner_at, refs, taps, gauss, geo, li
             y = A[1, 0] * i + A[1, 1] * j + A[1, 2]
             if not (0.0 <= x <= w - 1 and 0.0 <= y <= h - 1):
                 return False, offset, 0.0, 0.0, 0.0, 0.0, 0.0
-    # the patch, bilinear, grey (OpenCV's BGR -> grey weights)
+    # the patch, bilinear, grey (OpenCV's BGR -> grey weights); the image read flat, the
+    # affine stepped along each row
     big = np.empty((bh, pw), np.float32)
+    flat = image.reshape(h * w * 3)
+    stride = w * 3
     for j in range(bh):
+        x = A[0, 1] * j + A[0, 2]
+        y = A[1, 1] * j + A[1, 2]
         for i in range(pw):
-            x = A[0, 0] * i + A[0, 1] * j + A[0, 2]
-            y = A[1, 0] * i + A[1, 1] * j + A[1, 2]
             xi = min(int(x), w - 2)
             yi = min(int(y), h - 2)
             fx = x - xi
             fy = y - yi
-            w00 = (1.0 - fx) * (1.0 - fy)
-            w01 = fx * (1.0 - fy)
-            w10 = (1.0 - fx) * fy
-            w11 = fx * fy
-            p00 = 0.114 * image[yi, xi, 0] + 0.587 * image[yi, xi, 1] + 0.299 * image[yi, xi, 2]
-            p01 = 0.114 * image[yi, xi + 1, 0] + 0.587 * image[yi, xi + 1, 1] + 0.299 * image[yi, xi + 1, 2]
-            p10 = 0.114 * image[yi + 1, xi, 0] + 0.587 * image[yi + 1, xi, 1] + 0.299 * image[yi + 1, xi, 2]
-            p11 = (
-                0.114 * image[yi + 1, xi + 1, 0]
-                + 0.587 * image[yi + 1, xi + 1, 1]
-                + 0.299 * image[yi + 1, xi + 1, 2]
+            o = yi * stride + xi * 3
+            b0 = flat[o] * (1.0 - fx) + flat[o + 3] * fx
+            g0 = flat[o + 1] * (1.0 - fx) + flat[o + 4] * fx
+            r0 = flat[o + 2] * (1.0 - fx) + flat[o + 5] * fx
+            o += stride
+            b1 = flat[o] * (1.0 - fx) + flat[o + 3] * fx
+            g1 = flat[o + 1] * (1.0 - fx) + flat[o + 4] * fx
+            r1 = flat[o + 2] * (1.0 - fx) + flat[o + 5] * fx
+            big[j, i] = (
+                0.114 * (b0 + (b1 - b0) * fy) + 0.587 * (g0 + (g1 - g0) * fy) + 0.299 * (r0 + (r1 - r0) * fy)
             )
-            big[j, i] = w00 * p00 + w01 * p01 + w10 * p10 + w11 * p11
+            x += A[0, 0]
+            y += A[1, 0]
     # found again up and down by the skin at the corners
     n_found = 0
     f_at = np.zeros(2)
@@ -1487,19 +1490,21 @@ def eye_measure(image, A, offset, corners, corner_at, refs, taps, gauss, geo, li
     # a whole-patch filter replicates them: rows and columns beyond are the edge's)
     ga, gb = max(iy0 - reach, 0), min(iy1 + reach, ph)
     gc, gd = max(ix0 - reach, 0), min(ix1 + reach, pw)
+    nb = gauss.shape[0]
+    hb = nb // 2
     tmp = np.empty((ph, pw), np.float32)
     bl = np.empty((ph, pw), np.float32)
     for j in range(max(ga - 3, 0), min(gb + 3, ph)):
         for i in range(max(gc - 3, 0), min(gd + 3, pw)):
             acc = 0.0
-            for q in range(5):
-                acc += gauss[q] * g[j, min(max(i + q - 2, 0), pw - 1)]
+            for q in range(nb):
+                acc += gauss[q] * g[j, min(max(i + q - hb, 0), pw - 1)]
             tmp[j, i] = acc
     for j in range(max(ga - 1, 0), min(gb + 1, ph)):
         for i in range(max(gc - 3, 0), min(gd + 3, pw)):
             acc = 0.0
-            for q in range(5):
-                acc += gauss[q] * tmp[min(max(j + q - 2, 0), ph - 1), i]
+            for q in range(nb):
+                acc += gauss[q] * tmp[min(max(j + q - hb, 0), ph - 1), i]
             bl[j, i] = acc
     gx = np.zeros((ph, pw), np.float32)
     gy = np.zeros((ph, pw), np.float32)
@@ -1725,7 +1730,7 @@ def _compile_all() -> None:
         np.zeros((2, 2, 2), np.int64),
         np.ones((2, 3)),
         np.zeros((n, 4), np.float32),
-        np.ones(5, np.float32),
+        np.ones(3, np.float32),
         geo,
         limits,
         (4.0, 0.5),
