@@ -17,6 +17,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from make_realface_fixtures import read_frames
 
 R = sys.argv[1].rstrip("/") + "/eyes/" if len(sys.argv) > 1 else sys.exit(__doc__)
 OUT = Path(__file__).resolve().parent.parent / "tests" / "data"
@@ -32,16 +33,7 @@ CLIPS = {
 def make(src, frames):
     t = json.load(open(R + src + ".truth.json"))
     e = json.load(open(R + src + ".eyes.json"))
-    cap = cv2.VideoCapture(R + src + ".avi")
-    imgs = {}
-    i = 0
-    while True:
-        ok, img = cap.read()
-        if not ok:
-            break
-        if i in frames:
-            imgs[i] = img
-        i += 1
+    imgs = read_frames(R + src + ".avi", frames)
     H, W = imgs[frames[0]].shape[:2]
     m = np.array([t["frames"][k]["markers"] for k in frames], float)[:, :10].reshape(-1, 2)
     x0, y0 = m.min(0)

@@ -17,13 +17,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-R = sys.argv[1].rstrip("/") + "/" if len(sys.argv) > 1 else sys.exit(__doc__)
+R = ""
 OUT = str(Path(__file__).resolve().parent.parent / "tests" / "data") + "/"
 
 
-def make(src, name, frames, box=None, crop=True):
-    t = json.load(open(R + src + ".truth.json"))
-    cap = cv2.VideoCapture(R + src + ".avi")
+def read_frames(path, frames) -> dict:
+    """``{index: image}`` of the frames of the video ``path`` whose indices are in ``frames``."""
+    cap = cv2.VideoCapture(str(path))
     imgs = {}
     i = 0
     while True:
@@ -33,6 +33,12 @@ def make(src, name, frames, box=None, crop=True):
         if i in frames:
             imgs[i] = img
         i += 1
+    return imgs
+
+
+def make(src, name, frames, box=None, crop=True):
+    t = json.load(open(R + src + ".truth.json"))
+    imgs = read_frames(R + src + ".avi", frames)
     H, W = imgs[frames[0]].shape[:2]
     if crop:
         allm = np.array(
@@ -82,7 +88,9 @@ def make(src, name, frames, box=None, crop=True):
     print(name, (bw, bh), os.path.getsize(path))
 
 
-make("man_smile_green", "green_smile", [0, 100])
-make("man_appears_blue", "blue_appears", [95, 96])
-make("stills/dev_multi_face_0", "multi_face", [0], crop=False)
-make("stills/dev_0-f1-su-ph_0", "surprise", [0])
+if __name__ == "__main__":
+    R = sys.argv[1].rstrip("/") + "/" if len(sys.argv) > 1 else sys.exit(__doc__)
+    make("man_smile_green", "green_smile", [0, 100])
+    make("man_appears_blue", "blue_appears", [95, 96])
+    make("stills/dev_multi_face_0", "multi_face", [0], crop=False)
+    make("stills/dev_0-f1-su-ph_0", "surprise", [0])

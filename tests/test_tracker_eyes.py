@@ -14,6 +14,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from tracker_support import read_video
 
 from protocol.frame import EYES_SIZE, FramePacket, decode_frame, encode_frame
 from tracker_server.cli.track import record
@@ -29,13 +30,7 @@ REAL = ("eyes_looks_blue", "eyes_faces_green", "eyes_glasses_green", "eyes_glanc
 
 
 def load_real(name):
-    cap = cv2.VideoCapture(str(DATA / f"{name}.avi"))
-    frames = []
-    while True:
-        ok, img = cap.read()
-        if not ok:
-            break
-        frames.append(img)
+    frames = read_video(DATA / f"{name}.avi")
     truth = json.loads((DATA / f"{name}.truth.json").read_text())["frames"]
     assert len(frames) == len(truth)
     return frames, truth

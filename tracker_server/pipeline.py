@@ -486,18 +486,7 @@ class Pipeline:
         if not self._use_model:
             # no head pose wanted and the homography rectifies: the head model is not needed
             rect = self._smooth(rectified, r.predicted)
-            params = normalise(rect, cal.neutral, self._maxima)
-            return self._emit(
-                i,
-                "tracked",
-                r.markers,
-                r.predicted,
-                params,
-                t_us,
-                None,
-                regions=tuple(r.regions),
-                eyes=self._track_eyes(img, r),
-            )
+            return self._emit_tracked(i, r, normalise(rect, cal.neutral, self._maxima), t_us, None, img)
         cam = model.camera
         und = cam.undistort(r.markers) if cam.distortion else r.markers
         ref = und[_REF_A]
@@ -515,22 +504,16 @@ class Pipeline:
         rect = self._smooth(rectified, r.predicted)
         params = normalise(rect, cal.neutral, self._maxima)
         pose = self.pose_smoother(model_pose.head_pose(R, t, ref, measured)) if self.with_head_pose else None
-        return self._emit(
-            i,
-            "tracked",
-            r.markers,
-            r.predicted,
-            params,
-            t_us,
-            pose,
-            regions=tuple(r.regions),
-            eyes=self._track_eyes(img, r),
-        )
+        return self._emit_tracked(i, r, params, t_us, pose, img)
 
-    def _track_eyes(self, img, r: TrackResult) -> tuple[EyeReading | None, EyeReading | None] | None:
-        if self.eyes is None or r.H is None or self.tracker is None:
-            return None
-        return self._measure_eyes(img, self.tracker.last_Hinv)  # this frame's, r.H inverted
+    def _emit_tracked(self, i, r: TrackResult, params, t_us, pose, img) -> FrameResult:
+        """A tracked frame's result, with its eyes measured where its head motion puts them."""
+        eyes = None
+        if self.eyes is not None and r.H is not None and self.tracker is not None:
+            eyes = self._measure_eyes(img, self.tracker.last_Hinv)  # this frame's: r.H inverted
+        return self._emit(
+            i, "tracked", r.markers, r.predicted, params, t_us, pose, regions=tuple(r.regions), eyes=eyes
+        )
 
     def _predict_reference(self, markers: np.ndarray, k: int) -> np.ndarray | None:
         """Where the lost reference bead ``k`` is, (x, y) image px, from the other three and

@@ -1343,6 +1343,23 @@ def _ring(gx, gy, i, j, tdx, tdy, taps, reach):
     return acc
 
 
+@_kernel(inline=True)
+def _scan(score, ring, j0, j1, i0, i1, step, iy0, ix0, best, bi, bj):
+    """The iris ring at the positions of rows j0..j1 and columns i0..i1 (every ``step``)
+    not yet in ``score`` (origin (iy0, ix0)), kept there; the best so far and where."""
+    gx, gy, tdx, tdy, taps, reach = ring
+    for j in range(j0, j1, step):
+        for i in range(i0, i1, step):
+            if score[j - iy0, i - ix0] == -np.inf:
+                acc = _ring(gx, gy, i, j, tdx, tdy, taps, reach)
+                score[j - iy0, i - ix0] = acc
+                if acc > best:
+                    best = acc
+                    bi = i
+                    bj = j
+    return best, bi, bj
+
+
 @_kernel()
 def eye_measure(image, A, offset, corners, corner_at, refs, taps, gauss, geo, limits):
     """One eye of one frame, as eyes.measure_patch measures it (the array version).
@@ -1529,27 +1546,23 @@ def eye_measure(image, A, offset, corners, corner_at, refs, taps, gauss, geo, li
     # every other position first, then the best one's neighbours (the score is smooth
     # over the ring's size, several px)
     score = np.full((iy1 - iy0, ix1 - ix0), -np.inf)
-    best = -np.inf
-    bi = ix0
-    bj = iy0
-    for j in range(iy0, iy1, 2):
-        for i in range(ix0, ix1, 2):
-            acc = _ring(gx, gy, i, j, tdx, tdy, taps, reach)
-            score[j - iy0, i - ix0] = acc
-            if acc > best:
-                best = acc
-                bi = i
-                bj = j
+    ring = (gx, gy, tdx, tdy, taps, reach)
+    best, bi, bj = _scan(score, ring, iy0, iy1, ix0, ix1, 2, iy0, ix0, -np.inf, ix0, iy0)
     ci, cj = bi, bj
-    for j in range(max(cj - 1, iy0), min(cj + 2, iy1)):
-        for i in range(max(ci - 1, ix0), min(ci + 2, ix1)):
-            if score[j - iy0, i - ix0] == -np.inf:
-                acc = _ring(gx, gy, i, j, tdx, tdy, taps, reach)
-                score[j - iy0, i - ix0] = acc
-                if acc > best:
-                    best = acc
-                    bi = i
-                    bj = j
+    best, bi, bj = _scan(
+        score,
+        ring,
+        max(cj - 1, iy0),
+        min(cj + 2, iy1),
+        max(ci - 1, ix0),
+        min(ci + 2, ix1),
+        1,
+        iy0,
+        ix0,
+        best,
+        bi,
+        bj,
+    )
     # the neighbours the sub-pixel vertex needs
     for j, i in ((bj, bi - 1), (bj, bi + 1), (bj - 1, bi), (bj + 1, bi)):
         if iy0 <= j < iy1 and ix0 <= i < ix1 and score[j - iy0, i - ix0] == -np.inf:
