@@ -125,3 +125,43 @@ def test_a_calibration_made_during_the_countdown_is_not_the_answer():
     w.on_status(status(0, "calibrating"), 3.1)
     w.calibration(1)  # the one asked for
     assert w.new_epoch == 1
+
+
+@pytest.mark.asyncio
+async def test_a_stream_of_requests_joins_the_countdown_instead_of_restarting_it(tmp_path, capsys, monkeypatch):
+    """Requests allowed every 0.5 s against a 1.5 s countdown: before, each one honoured
+    restarted the countdown, so a client asking every 0.3 s held calibration back for ever
+    and the performer's own ``recalibrate`` timed out; now they join the running countdown,
+    which ends on time, and the performer gets its epoch."""
+    from tracker_server.daemon import source_loop
+
+    monkeypatch.setattr(source_loop, "RECALIBRATE_INTERVAL_S", 0.5)
+    psk = b"a key of thirty-two bytes or so.."
+    key = tmp_path / "key"
+    key.write_bytes(psk + b"\n")
+    d = make_daemon(psk=psk, recalibrate_countdown_s=1.5)
+    await d.start()
+    pest = await TestClient(psk).connect(d.tcp_address)
+    stop = asyncio.Event()
+
+    async def pester():
+        while not stop.is_set():
+            pest.send(protocol.Recalibrate())
+            await asyncio.sleep(0.3)
+
+    try:
+        assert isinstance(await pest.handshake(), protocol.Welcome)
+        task = asyncio.create_task(pester())
+        await asyncio.sleep(0.4)
+        t0 = asyncio.get_running_loop().time()
+        rc = await recalibrate(f"127.0.0.1:{d.port}", "--psk-file", key, "--timeout", 4)
+        took = asyncio.get_running_loop().time() - t0
+        stop.set()
+        await task
+        assert rc == 0, capsys.readouterr()
+        assert took < 2.5  # one countdown, not one per request
+        assert d.source.calibration.epoch == 1
+    finally:
+        stop.set()
+        await pest.close()
+        await d.close()

@@ -38,7 +38,7 @@ from tracker_server.vision.waiting import Notice
 log = logging.getLogger("tracker_server.daemon")
 
 WINDOW = 1024  # frames kept for the per-frame time percentiles in the status
-RECALIBRATE_INTERVAL_S = 2.0  # re-calibrations honoured at most this often, from anyone
+RECALIBRATE_INTERVAL_S = 2.0  # after one ends, the next is honoured no sooner than this, from anyone
 
 
 class TrackResult(Protocol):
@@ -199,7 +199,14 @@ class SourceLoop:
 
     def request_recalibration(self, now: float) -> bool:
         """Ask for a new calibration; False (ignored) within RECALIBRATE_INTERVAL_S of the
-        last one honoured, so no client can keep the face re-calibrating."""
+        end of the last one, so no client can keep the face re-calibrating.
+
+        A request while one is under way (requested, counting down, calibrating) joins it:
+        True, and nothing restarts, so a stream of requests can never hold the countdown
+        back and every asker gets the calibration that ends it.
+        """
+        if self.recalibration_state != "idle":
+            return True
         if now - self._last_recal < RECALIBRATE_INTERVAL_S:
             return False
         self._last_recal = now
@@ -307,6 +314,7 @@ class SourceLoop:
             new = self.calibration = result.new_calibration
             if self.recalibration_state == "calibrating":
                 self.recalibration_state = "idle"
+                self._last_recal = time.monotonic()  # the interval runs from the end
             log.info("calibrated: epoch %d, image %dx%d", new.epoch, *new.image_size)
             self._sink.on_calibration(new)
         cal = self.calibration
