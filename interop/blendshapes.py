@@ -425,7 +425,10 @@ def head_rotation(pose: HeadPose, mapping: Mapping = DEFAULT_MAPPING) -> tuple[f
     """
     left, down, tilt = performer_angles(pose, mapping.mirror)
     gy, gp, gr = mapping.head_gain
-    hx, hy, hz = (math.radians(a) / 2 for a in (gp * down, -gy * left, gr * tilt))
+    angles = (gp * down, -gy * left, gr * tilt)
+    if not all(map(math.isfinite, angles)):
+        return (0.0, 0.0, 0.0, 1.0)  # an angle that is not a number turns nothing
+    hx, hy, hz = (math.radians(a) / 2 for a in angles)
     qx = (math.sin(hx), 0.0, 0.0, math.cos(hx))
     qy = (0.0, math.sin(hy), 0.0, math.cos(hy))
     qz = (0.0, 0.0, math.sin(hz), math.cos(hz))
@@ -437,6 +440,17 @@ def head_rotation(pose: HeadPose, mapping: Mapping = DEFAULT_MAPPING) -> tuple[f
 _SHAPE_KEYS = {"full": float, "deadzone": float, "enabled": bool, "name": str}
 _OPTION_KEYS = {"mirror": bool, "arkit": bool, "vrm": bool, "pascal_case": bool}
 _HEAD_KEYS = {"enabled": bool, "yaw": float, "pitch": float, "roll": float, "position": object}
+# Every number of a mapping file has a range, so that no value can reach an output as an
+# infinity or a NaN (a gain of 1e308 made sin() of an infinite angle in the VMC output).
+HEAD_GAIN_LIMIT = 10.0  # x10 already turns a 9 degree turn into 90
+HEAD_POSITION_LIMIT = 100.0  # metres
+SHAPE_FULL_LIMIT = 10.0  # a feature's raw value is about 1 at its fullest
+
+
+def _in_range(v: float, lo: float, hi: float, where: str, what: str) -> float:
+    if not lo <= v <= hi:
+        raise ConfigError(f"{where} must be {what} in [{lo:g}, {hi:g}], got {v!r}")
+    return v
 
 
 def mapping_from_dict(doc: dict, source: str = "<mapping>") -> Mapping:
@@ -464,13 +478,15 @@ def mapping_from_dict(doc: dict, source: str = "<mapping>") -> Mapping:
             if not isinstance(v, list) or len(v) != 3:
                 raise ConfigError(f"{where} must be [x, y, z] in metres, got {v!r}")
             pos = tuple(check_value(x, float, where) for x in v)
-            if any(abs(x) > 100 for x in pos):
+            if any(abs(x) > HEAD_POSITION_LIMIT for x in pos):
                 raise ConfigError(
                     f"{where} is in metres: expected a neck-to-head offset like [0, 0.1, 0], got {v!r}"
                 )
             kw["head_position"] = pos
         else:
-            gains[("yaw", "pitch", "roll").index(k)] = v
+            gains[("yaw", "pitch", "roll").index(k)] = _in_range(
+                v, -HEAD_GAIN_LIMIT, HEAD_GAIN_LIMIT, where, "a gain (negative inverts)"
+            )
     kw["head_gain"] = tuple(gains)
     shapes = require_table(doc.get("shapes", {}), source, "shapes", "of [shapes.NAME] tables")
     tuning = {}
@@ -488,6 +504,7 @@ def mapping_from_dict(doc: dict, source: str = "<mapping>") -> Mapping:
         d = SHAPES[name]
         vals: dict[str, Any] = {"full": d.full, "deadzone": d.deadzone, "enabled": d.enabled, "name": d.name}
         vals.update(check_table(table, _SHAPE_KEYS, source, f"shapes.{name}"))
+        _in_range(vals["full"], 0.0, SHAPE_FULL_LIMIT, f"{source}: shapes.{name}.full", "a raw value")
         if not 0.0 <= vals["deadzone"] < vals["full"]:
             raise ConfigError(
                 f"{source}: shapes.{name} needs 0 <= deadzone < full, got deadzone "

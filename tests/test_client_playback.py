@@ -202,3 +202,21 @@ def test_head_pose_rolls_shifts_and_scales_about_the_pivot():
     g = Pose.from_rows(np.array([[0.0, 1.0], [0.0, 0.0]]))  # two rows: no turn
     np.testing.assert_allclose(geo.apply(np.array([[110.0, 90.0]]), g), [[120.0, 80.0]])
     assert geo.apply(np.ones((3, 2)), Pose.from_rows(None)).sum() == 6
+
+
+def test_an_output_that_raises_costs_it_the_frame_never_the_client(caplog):
+    # an output's bug (e.g. a math domain error in an encoder) used to escape the decoder
+    # and end the client with a traceback
+    d = Decoder()
+    got = []
+
+    def broken(f, cal):
+        raise ValueError("math domain error")
+
+    d.sinks.append(broken)
+    d.sinks.append(lambda f, cal: got.append(f.index))
+    d.feed(protocol.encode(calibration()), 0.0)
+    for seq in range(3):
+        d.feed(frame_bytes(seq), 0.0)
+    assert got == [0, 1, 2] and d.sink_errors == 3 and d.fatal is None
+    assert "an output failed on frame 0" in caplog.text and caplog.text.count("output failed") == 1

@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from interop import blendshapes as bs
 from protocol import HeadPose
@@ -300,3 +302,80 @@ def test_unity_euler_angles_turn_back_into_the_same_rotation(angles):
     q = bs.head_rotation(pose)
     back = bs.euler_to_quaternion(*bs.quaternion_to_euler(q))
     assert np.allclose(back, q, atol=1e-12) or np.allclose(back, -np.array(q), atol=1e-12)
+
+
+# ---------------------------------------------------------------- the mapping file's numbers
+
+
+def test_a_head_gain_of_1e308_is_refused_in_one_line(tmp_path):
+    # accepted before, and the VMC output then raised "math domain error" on the first
+    # frame with a head pose (sin of an infinite angle) and took the client down
+    p = write(tmp_path, "[head]\nyaw = 1e308")
+    with pytest.raises(bs.ConfigError, match=r"head\.yaw must be a gain .* in \[-10, 10\]") as e:
+        bs.load_mapping(p)
+    assert str(p) in str(e.value) and "\n" not in str(e.value)
+
+
+def test_a_pose_beyond_any_angle_turns_the_vmc_head_bone_nowhere_instead_of_raising():
+    from interop.vmc import frame_datagram
+
+    huge = bs.Mapping(head_gain=(1e308, 1.0, 1.0))  # built in code, past the file's checks
+    assert bs.head_rotation(HeadPose(yaw=10.0), huge) == (0.0, 0.0, 0.0, 1.0)
+    assert frame_datagram(ZERO, HeadPose(yaw=10.0), 0.0, huge)  # raised ValueError before
+
+
+_NUMBER_KEYS = [
+    "head.yaw",
+    "head.pitch",
+    "head.roll",
+    "shapes.jawOpen.full",
+    "shapes.jawOpen.deadzone",
+    "vts.parameters.FaceAngleX.gain",
+    "vts.parameters.FaceAngleX.offset",
+    "vts.parameters.MouthOpen.max",
+]
+_numbers = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.integers(min_value=-(10**400), max_value=10**400),
+    st.sampled_from([1e308, -1e308, 5e-324, 10.0, -10.0, 10.000001, 0.0, -0.0]),
+)
+
+
+def _toml_number(v) -> str:
+    if isinstance(v, float):
+        if v != v:
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    return str(v)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.dictionaries(st.sampled_from(_NUMBER_KEYS), _numbers, min_size=1, max_size=4))
+def test_any_numbers_in_a_mapping_file_are_refused_in_one_line_or_give_finite_outputs(tmp_path_factory, values):
+    from interop.ifacialmocap import IfmEncoder
+    from interop.vmc import frame_datagram
+    from interop.vtube_studio import parameter_values
+
+    tables: dict[str, list[str]] = {}
+    for key, v in values.items():
+        table, name = key.rsplit(".", 1)
+        tables.setdefault(table, []).append(f"{name} = {_toml_number(v)}")
+    text = "\n".join(f"[{t}]\n" + "\n".join(lines) for t, lines in tables.items())
+    p = tmp_path_factory.mktemp("map") / "map.toml"
+    p.write_text(text)
+    try:
+        m = bs.load_mapping(p)
+    except bs.ConfigError as e:
+        assert "\n" not in str(e) and str(p) in str(e)
+        return
+    assert all(math.isfinite(g) and abs(g) <= bs.HEAD_GAIN_LIMIT for g in m.head_gain)
+    pose = HeadPose(yaw=40.0, pitch=-30.0, roll=25.0, x=12.0, y=-7.0, scale=1.2)
+    params = channels_to_params({"jaw": 1.0, "smile": 0.7})
+    q = bs.head_rotation(pose, m)
+    assert all(math.isfinite(c) for c in q)
+    assert frame_datagram(params, pose, 0.0, m)
+    IfmEncoder(m).encode(params, pose)
+    for pv in parameter_values(params, pose, m):
+        assert math.isfinite(pv["value"]) and abs(pv["value"]) <= 1e6

@@ -16,6 +16,7 @@ playback buffer, the ``--dump-jsonl`` writer, or a VMC sender.
 from __future__ import annotations
 
 import json
+import logging
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -26,6 +27,8 @@ import protocol
 from protocol import CalibrationPacket, FramePacket, FrameReceiver
 from protocol.frame import EPOCH_MOD
 from protocol.wire import PacketType
+
+log = logging.getLogger("animation_client.decoder")
 
 _CALIBRATION = int(PacketType.CALIBRATION)
 
@@ -61,6 +64,7 @@ class Decoder:
         self.calibrations = 0
         self.dropped: dict[str, int] = {}
         self.fatal: str | None = None  # a sink that cannot go on (e.g. a full disk)
+        self.sink_errors = 0  # frames an output failed on (a bug, a value it cannot take)
         self.live_session: bytes | None = None  # session id of a live (network) session
 
     @property
@@ -139,6 +143,16 @@ class Decoder:
             except SinkFailed as e:
                 self.sinks.remove(sink)
                 self.fatal = self.fatal or str(e)
+            except Exception as e:  # an output's bug costs it this frame, never the client
+                self.sink_errors += 1
+                if self.sink_errors == 1 or self.sink_errors % 1000 == 0:
+                    log.warning(
+                        "an output failed on frame %d (%d failures so far): %s: %s",
+                        f.index,
+                        self.sink_errors,
+                        type(e).__name__,
+                        str(e)[:120],
+                    )
         return f
 
     @property
