@@ -93,3 +93,81 @@ def test_stream_read_ahead_is_bounded_in_bytes():
         assert src._bytes_read >= MAX_PREFETCH_BYTES // 2  # it did read ahead
     finally:
         src.close()
+
+
+def _jpeg_declaring(w: int, h: int, padding: int) -> bytes:
+    """A small JPEG whose frame header, after ``padding`` bytes of APP segments, says w x h."""
+    ok, enc = cv2.imencode(".jpg", np.full((16, 16, 3), 128, np.uint8))
+    data = bytearray(enc.tobytes())
+    sof = data.find(b"\xff\xc0")
+    data[sof + 5 : sof + 9] = h.to_bytes(2, "big") + w.to_bytes(2, "big")
+    app = b""
+    while len(app) < padding:
+        n = min(65533, padding - len(app))
+        app += b"\xff\xe1" + (n + 2).to_bytes(2, "big") + b"\0" * n
+    return bytes(data[:2]) + app + bytes(data[2:])
+
+
+def test_a_texture_whose_size_lies_beyond_the_first_64_kib_is_refused_before_decoding(tmp_path):
+    # 66 kB on disk, 30000x20000 declared after 64 KiB of metadata: before, only the first
+    # 64 KiB were read, the size was not found, and decoding took 2.1 GB
+    import pytest
+
+    from animation_client.faces.texture import TextureError, image_header_size, load_texture
+
+    data = _jpeg_declaring(30_000, 20_000, 66_000)
+    assert 66_000 < len(data) < 68_000
+    f = tmp_path / "bomb.jpg"
+    f.write_bytes(data)
+    assert image_header_size(data) == (30_000, 20_000)
+    with pytest.raises(TextureError, match=r"bomb\.jpg is a JPEG of 30000x20000 pixels"):
+        load_texture(f)
+
+
+def test_a_texture_in_a_format_whose_size_is_not_checked_is_refused(tmp_path):
+    import pytest
+
+    from animation_client.faces.texture import TextureError, load_texture
+
+    ok, tif = cv2.imencode(".tiff", np.zeros((8, 8, 3), np.uint8))
+    f = tmp_path / "face.tiff"
+    f.write_bytes(tif.tobytes())
+    with pytest.raises(TextureError, match=r"face\.tiff: not a PNG, JPEG, BMP or WebP image"):
+        load_texture(f)
+    for ext in (".png", ".jpg", ".bmp", ".webp"):
+        ok, enc = cv2.imencode(ext, np.full((9, 13, 3), 200, np.uint8))
+        g = tmp_path / f"face{ext}"
+        g.write_bytes(enc.tobytes())
+        assert load_texture(g).shape == (9, 13, 4), ext
+
+
+def test_texture_headers_fuzzed_give_a_size_or_a_one_line_error(tmp_path):
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from animation_client.faces.texture import MAX_TEXTURE_PIXELS, TextureError, load_texture
+
+    seeds = [_jpeg_declaring(40, 30, 70_000)]
+    for ext in (".png", ".jpg", ".bmp", ".webp"):
+        seeds.append(cv2.imencode(ext, np.full((9, 13, 3), 90, np.uint8))[1].tobytes())
+    f = tmp_path / "fuzz.img"
+
+    @settings(max_examples=150, deadline=None)
+    @given(
+        st.sampled_from(seeds),
+        st.lists(st.tuples(st.integers(0, 80), st.integers(0, 255)), max_size=6),
+        st.integers(0, 100),
+    )
+    def check(seed, flips, cut):
+        data = bytearray(seed)
+        for at, v in flips:
+            data[at % len(data)] = v
+        f.write_bytes(bytes(data[: max(1, len(data) - cut)]))
+        try:
+            img = load_texture(f)
+        except TextureError as e:
+            assert "\n" not in str(e)
+        else:
+            assert img.ndim == 3 and img.shape[2] == 4 and img.shape[0] * img.shape[1] <= MAX_TEXTURE_PIXELS
+
+    check()

@@ -230,31 +230,104 @@ MAX_TEXTURE_PIXELS = 64 * 1024 * 1024  # 256 MiB as RGBA; a face texture needs f
 MAX_TEXTURE_BYTES = 256 << 20
 
 
-def image_header_size(head: bytes) -> tuple[int, int] | None:
-    """``(w, h)`` from a PNG or JPEG header, or None when the format is another one.
+MAX_HEADER_SEGMENTS = 4096  # JPEG segments before the frame header; real files have a dozen
 
-    Read before decoding, so an image that declares 50000x50000 pixels is refused
-    without allocating gigabytes.
+
+def image_header(f) -> tuple[int, int, int, str]:
+    """``(w, h, bytes_per_pixel, kind)`` from an image file's header, without decoding it.
+
+    ``f`` is a binary file object (read and seeked: a JPEG's frame header may lie after
+    megabytes of metadata segments, which are skipped, not read). Formats: PNG, JPEG
+    (every SOF type), BMP and WebP. ``bytes_per_pixel`` is what OpenCV decodes the image
+    into (16-bit samples take two bytes). Anything else, or a header that ends or lies,
+    is a :class:`TextureError`: an image whose size cannot be read before decoding is not
+    decoded, so that no small file can make the decoder allocate gigabytes.
     """
-    if head[:8] == b"\x89PNG\r\n\x1a\n" and len(head) >= 24 and head[12:16] == b"IHDR":
-        return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+    head = f.read(32)
+    if head[:8] == b"\x89PNG\r\n\x1a\n":
+        if len(head) < 26 or head[12:16] != b"IHDR":
+            raise TextureError("a PNG whose first chunk is not its header (IHDR)")
+        depth, colour = head[24], head[25]
+        channels = {0: 1, 2: 3, 3: 3, 4: 2, 6: 4}.get(colour, 4)
+        per = 2 if depth == 16 else 1
+        return _u32be(head, 16), _u32be(head, 20), max(channels, 3 if colour == 3 else channels) * per, "PNG"
     if head[:2] == b"\xff\xd8":
-        i = 2
-        while i + 9 < len(head):
-            if head[i] != 0xFF:
-                return None
-            marker = head[i + 1]
-            if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
-                i += 2
-                continue
-            seg = int.from_bytes(head[i + 2 : i + 4], "big")
-            if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
-                return (
-                    int.from_bytes(head[i + 7 : i + 9], "big"),
-                    int.from_bytes(head[i + 5 : i + 7], "big"),
-                )
-            i += 2 + seg
-    return None
+        return _jpeg_header(f)
+    if head[:2] == b"BM" and len(head) >= 30:
+        w = int.from_bytes(head[18:22], "little", signed=True)
+        h = int.from_bytes(head[22:26], "little", signed=True)
+        return abs(w), abs(h), 4, "BMP"
+    if head[:4] == b"RIFF" and head[8:12] == b"WEBP" and len(head) >= 30:
+        chunk = head[12:16]
+        if chunk == b"VP8X":
+            return (
+                1 + int.from_bytes(head[24:27], "little"),
+                1 + int.from_bytes(head[27:30], "little"),
+                4,
+                "WebP",
+            )
+        if chunk == b"VP8L":
+            b = int.from_bytes(head[21:25], "little")
+            return 1 + (b & 0x3FFF), 1 + ((b >> 14) & 0x3FFF), 4, "WebP"
+        if chunk == b"VP8 ":
+            return (
+                int.from_bytes(head[26:28], "little") & 0x3FFF,
+                int.from_bytes(head[28:30], "little") & 0x3FFF,
+                4,
+                "WebP",
+            )
+    raise TextureError(
+        "not a PNG, JPEG, BMP or WebP image (the formats whose size is checked before decoding)"
+    )
+
+
+def _u32be(b: bytes, at: int) -> int:
+    return int.from_bytes(b[at : at + 4], "big")
+
+
+def _jpeg_header(f) -> tuple[int, int, int, str]:
+    f.seek(2)
+    for _ in range(MAX_HEADER_SEGMENTS):
+        m = f.read(2)
+        while len(m) == 2 and m[0] == 0xFF and m[1] == 0xFF:  # fill bytes
+            m = m[1:] + f.read(1)
+        if len(m) < 2 or m[0] != 0xFF:
+            raise TextureError("a JPEG whose header is damaged or ends before its frame header")
+        marker = m[1]
+        if marker == 0x01 or 0xD0 <= marker <= 0xD7:
+            continue  # markers without a length
+        if marker in (0xD9, 0xDA):
+            raise TextureError("a JPEG without a frame header (SOF) before its image data")
+        seg = f.read(2)
+        if len(seg) < 2 or int.from_bytes(seg, "big") < 2:
+            raise TextureError("a JPEG whose header is damaged or ends before its frame header")
+        length = int.from_bytes(seg, "big")
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            sof = f.read(6)
+            if len(sof) < 6:
+                raise TextureError("a JPEG whose frame header is cut short")
+            precision, h, w, nc = (
+                sof[0],
+                int.from_bytes(sof[1:3], "big"),
+                int.from_bytes(sof[3:5], "big"),
+                sof[5],
+            )
+            if h == 0:
+                raise TextureError("a JPEG whose height is given after its image data (DNL)")
+            return w, h, max(3, nc) * (2 if precision > 8 else 1), "JPEG"
+        f.seek(length - 2, 1)
+    raise TextureError(f"a JPEG with more than {MAX_HEADER_SEGMENTS} segments before its frame header")
+
+
+def image_header_size(head: bytes) -> tuple[int, int] | None:
+    """``(w, h)`` from the bytes of a PNG, JPEG, BMP or WebP file, or None when they do not say."""
+    import io
+
+    try:
+        w, h, _, _ = image_header(io.BytesIO(head))
+    except TextureError:
+        return None
+    return w, h
 
 
 def load_texture(path: str | Path | None) -> np.ndarray:
@@ -272,18 +345,23 @@ def load_texture(path: str | Path | None) -> np.ndarray:
         raise TextureError(f"texture image {p} does not exist")
     try:
         size = p.stat().st_size
+        if size > MAX_TEXTURE_BYTES:
+            raise TextureError(
+                f"texture image {p} is {size >> 20} MiB; use an image under {MAX_TEXTURE_BYTES >> 20} MiB"
+            )
         with open(p, "rb") as f:
-            head = f.read(1 << 16)
+            w, h, per_pixel, kind = image_header(f)
     except OSError as e:
         raise TextureError(f"cannot read texture image {p}: {e.strerror}") from None
-    if size > MAX_TEXTURE_BYTES:
+    except TextureError as e:
+        if str(e).startswith("texture image"):
+            raise
+        raise TextureError(f"texture image {p}: {e}; use a PNG or JPEG") from None
+    # The decoder's buffer is w x h x per_pixel bytes (then RGBA, one byte a sample): both
+    # stay within MAX_TEXTURE_PIXELS x 4 bytes.
+    if w * h > MAX_TEXTURE_PIXELS or w * h * per_pixel > 4 * MAX_TEXTURE_PIXELS or w == 0 or h == 0:
         raise TextureError(
-            f"texture image {p} is {size >> 20} MiB; use an image under {MAX_TEXTURE_BYTES >> 20} MiB"
-        )
-    dims = image_header_size(head)
-    if dims is not None and dims[0] * dims[1] > MAX_TEXTURE_PIXELS:
-        raise TextureError(
-            f"texture image {p} is {dims[0]}x{dims[1]} pixels; use one of at "
+            f"texture image {p} is a {kind} of {w}x{h} pixels; use one of at "
             f"most {MAX_TEXTURE_PIXELS >> 20} megapixels (a face needs ~1)"
         )
     img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
@@ -294,7 +372,7 @@ def load_texture(path: str | Path | None) -> np.ndarray:
     elif img.shape[2] == 3:
         img = cv2.cvtColor(img, cv2.COLOR_BGR2BGRA)
     if img.dtype != np.uint8:
-        img = (img / 257).astype(np.uint8)
+        img = (img >> 8).astype(np.uint8)  # 16-bit samples: no float copy of a large image
     return cv2.cvtColor(img, cv2.COLOR_BGRA2RGBA)
 
 
