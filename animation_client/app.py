@@ -220,10 +220,14 @@ def _open_dump(display: DisplayOptions, source: SourceOptions, stack: ExitStack)
             f"--dump-jsonl {path} is the file being played: writing "
             "it would destroy it; choose another dump file"
         )
+    from facecast_common.safe_output import open_in_place
+
     try:
-        return stack.enter_context(open(path, "w", encoding="utf-8"))
+        return stack.enter_context(open_in_place(path))
     except OSError as e:
         raise UserError(f"cannot write {path}: {e.strerror}") from None
+    except ValueError as e:  # a directory, a link or a file of another user
+        raise UserError(f"cannot write --dump-jsonl: {e}") from None
 
 
 def run(options: ClientOptions) -> int:

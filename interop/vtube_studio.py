@@ -308,14 +308,17 @@ def load_token(path: Path, key: str) -> str | None:
 def save_token(path: Path, key: str, token: str | None) -> None:
     """Store (or, with None, remove) ``key``'s token; the file is readable by its owner only.
 
-    Written to a temporary file created with mode 0600 in the same folder and
-    moved over the old one, so a crash never leaves half a file. On Windows
-    the folder (%APPDATA%) is already private to the user.
+    Written through :func:`facecast_common.safe_output.write_atomic` (a private
+    temporary file beside it, created exclusively, moved over the old one), so a
+    crash never leaves half a file and no other local user can plant the name.
+    On Windows the folder (%APPDATA%) is already private to the user.
     """
+    from facecast_common.safe_output import write_atomic
+
     path = Path(path)
     if path.exists() and not path.is_file():
         raise OSError(f"{path} is not a regular file; give --vts-token a file path")
-    path.parent.mkdir(parents=True, exist_ok=True)
+    path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)  # ~/.config/facecast: the user's only
     try:
         doc = json.loads(path.read_text("utf-8"))
         if not isinstance(doc, dict):
@@ -326,20 +329,10 @@ def save_token(path: Path, key: str, token: str | None) -> None:
         doc.pop(key, None)
     else:
         doc[key] = token
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            json.dump(doc, f)
-        if os.name == "posix":
-            os.chmod(tmp, 0o600)  # whatever the umask
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+        write_atomic(path, json.dumps(doc), private=True)
+    except ValueError as e:  # a link or a file of another user: refused, not written
+        raise OSError(str(e)) from None
 
 
 # --------------------------------------------------------------------------- the adapter

@@ -339,13 +339,6 @@ def config_to_toml(config: TrackerConfig, bounds=None, note: str = "") -> str:
 def save_config(path, config: TrackerConfig, bounds=None, note: str = "") -> None:
     """Write :func:`config_to_toml` to ``path`` whole or not at all (an earlier file survives
     a failed write); OSError when it cannot be written."""
-    from tracker_server.safe_output import PendingOutput
+    from facecast_common.safe_output import write_atomic
 
-    out = PendingOutput(path)
-    try:
-        with open(out.temp, "w", encoding="utf-8") as f:
-            f.write(config_to_toml(config, bounds, note))
-    except OSError:
-        out.discard()
-        raise
-    out.commit()
+    write_atomic(path, config_to_toml(config, bounds, note))

@@ -155,10 +155,12 @@ def save_points(path: str | Path, conformation: Conformation) -> None:
         "points": [[round(float(x), 2), round(float(y), 2)] for x, y in c.points],
         "names": list(MARKER_NAMES),
     }
-    p = Path(path)
-    tmp = p.with_name(p.name + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
-    tmp.replace(p)
+    from facecast_common.safe_output import write_atomic
+
+    try:
+        write_atomic(Path(path), json.dumps(doc, indent=1) + "\n")
+    except ValueError as e:  # a directory, a link or a file of another user
+        raise PointsError(str(e)) from None
 
 
 class PointEditor:

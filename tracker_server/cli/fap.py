@@ -57,9 +57,13 @@ def run(args) -> int:
             src.close()
     if w.count == 0:
         raise UserError(f"{args.stream} has no frames after a calibration; nothing written")
+    from facecast_common.safe_output import write_atomic
+
     try:
-        args.out.write_text(buf.getvalue(), encoding="ascii")
+        write_atomic(args.out, buf.getvalue())
     except OSError as e:
         raise UserError(f"cannot write {args.out}: {e.strerror or e}") from None
+    except ValueError as e:  # a directory, a link or a file of another user
+        raise UserError(f"cannot write {args.out}: {e}") from None
     print(f"wrote {args.out}: {w.count} frames at {w.file.fps:g} fps", file=sys.stderr)
     return 0
