@@ -4,6 +4,8 @@ intervals, YUYV conversion in part, and the tracker's results unchanged by eithe
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from tracker_server.capture import frames
 from tracker_server.capture.frames import FrameError, JpegFrame, YuyvFrame, decode_jpeg
@@ -364,3 +366,112 @@ def test_the_compiled_tracker_tells_when_it_read_beyond_what_was_decoded(perform
     tracker.compiled = False
     tracker.track(images[4])
     assert not tracker.read_outside
+
+
+# ---------------------------------------------------------------- restart markers that lie
+
+
+def _intervals(data: bytes) -> tuple[int, list[int]]:
+    """(scan start, offsets of the restart markers) of a JPEG with restart intervals."""
+    lay = frames.jpeg_layout(data)
+    a = np.frombuffer(data, np.uint8)
+    at = np.flatnonzero((a[:-1] == 0xFF) & ((a[1:] & 0xF8) == 0xD0))
+    return lay.scan_at, [int(x) for x in at if x >= lay.scan_at]
+
+
+def _drop_interval(data: bytes, k: int) -> bytes:
+    """The JPEG with restart interval ``k`` cut out (and its marker): a camera's lost USB chunk."""
+    scan, at = _intervals(data)
+    start = scan if k == 0 else at[k - 1] + 2
+    return data[:start] + data[at[k] + 2 :]
+
+
+def _split_interval(data: bytes, k: int) -> bytes:
+    """A restart marker inserted in the middle of interval ``k``: one interval more."""
+    scan, at = _intervals(data)
+    start = scan if k == 0 else at[k - 1] + 2
+    mid = (start + at[k]) // 2
+    while data[mid - 1] == 0xFF:
+        mid += 1
+    return data[:mid] + bytes((0xFF, 0xD0 + (k & 7))) + data[mid:]
+
+
+@pytest.mark.parametrize("damage", ["drop", "split"])
+def test_a_frame_whose_restart_markers_lie_is_counted_damaged_not_tracked(performer, damage):
+    # Before: the partial decoder spliced the interval it took for the face's rows, the
+    # beads came out up to 16.8 px away (0.31 px on the intact frame) and no frame was
+    # counted damaged. Now the markers are checked against the image's size and order.
+    perf, images = performer
+    cfg = TrackerConfig(hsv_low=perf.hsv_low, hsv_high=perf.hsv_high)
+    data = [encode(im, 40) for im in images]
+    pipe = Pipeline(cfg, session_id=b"framestx")
+    ref = Pipeline(cfg, session_id=b"framestx")
+    for i, d in enumerate(data[:10]):
+        pipe.process(JpegFrame(d), i * 33_333)
+        ref.process(JpegFrame(d), i * 33_333)
+    assert pipe.regions.partial >= 6
+    bad = _drop_interval(data[10], 14) if damage == "drop" else _split_interval(data[10], 14)
+    with pytest.raises(FrameError, match="damaged JPEG"):
+        JpegFrame(bad)
+    # the same bytes handed to the pipeline as a frame that was already wrapped
+    frame = JpegFrame(data[10])
+    frame.data = bad
+    frame._starts = None
+    got = pipe.process(frame, 10 * 33_333)
+    truth = ref.process(JpegFrame(data[10]), 10 * 33_333)
+    assert truth.status == "tracked"
+    assert got.status == "dropped" and "damaged" in got.reason and pipe.damaged == 1
+    nxt = pipe.process(JpegFrame(data[11]), 11 * 33_333)
+    want = ref.process(JpegFrame(data[11]), 11 * 33_333)
+    np.testing.assert_allclose(nxt.markers, want.markers, atol=0.5)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    rst=st.sampled_from([1, 3, 8, 20, 40, 80]),
+    edits=st.lists(
+        st.tuples(st.sampled_from(["drop", "split", "renumber", "flip", "cut"]), st.integers(0, 10**6)),
+        min_size=1,
+        max_size=3,
+    ),
+)
+def test_fuzzed_restart_intervals_give_an_error_or_the_pixels_of_a_whole_decode(rst, edits):
+    img = _FUZZ_IMAGE
+    data = encode(img, rst)
+    for kind, r in edits:
+        try:
+            scan, at = _intervals(data)
+        except FrameError:
+            break
+        if not at:
+            break
+        k = r % len(at)
+        if kind == "drop":
+            data = _drop_interval(data, k)
+        elif kind == "split":
+            data = _split_interval(data, k)
+        elif kind == "renumber":
+            b = bytearray(data)
+            b[at[k] + 1] = 0xD0 + ((b[at[k] + 1] + 1 + r % 6) & 7)
+            data = bytes(b)
+        elif kind == "flip":
+            b = bytearray(data)
+            i = scan + r % (len(b) - scan - 2)
+            b[i] ^= 1 << (r % 8)
+            data = bytes(b)
+        else:
+            data = data[: scan + r % (len(data) - scan)]
+    try:
+        f = JpegFrame(data)
+        out, valid = f.partial([(20, 20, 90, 60), (100, 70, 150, 120)])
+    except FrameError:
+        return
+    ref = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if ref is None:
+        return
+    for x0, y0, x1, y1 in valid:
+        np.testing.assert_array_equal(out[y0:y1, x0:x1], ref[y0:y1, x0:x1])
+
+
+_FUZZ_IMAGE = (np.random.default_rng(3).integers(0, 255, (128, 160, 3))).astype(np.uint8)
+_FUZZ_IMAGE = cv2.GaussianBlur(_FUZZ_IMAGE, (7, 7), 2)

@@ -21,7 +21,7 @@ import protocol
 from protocol.frame import FramePacket, HeadPose
 from protocol.layout import EXPRESSION, N_MARKERS, REFERENCE, DegenerateFace, FaceMetrics, normalise
 from tracker_server import TRACKER_NAME, __version__
-from tracker_server.capture.frames import CameraFrame, RegionDecoder
+from tracker_server.capture.frames import CameraFrame, FrameError, RegionDecoder
 from tracker_server.config import TrackerConfig
 from tracker_server.vision import colour_calibration, kernels, rectification
 from tracker_server.vision.calibration import Calibration, CalibrationFailed, calibrate
@@ -132,6 +132,7 @@ class Pipeline:
         self._colour_warning: str | None = None
         self.smoother = self._new_smoother()
         self.regions = RegionDecoder()  # camera frames: decode around the search regions only
+        self.damaged = 0  # camera frames whose bytes were damaged: dropped, never tracked
         population_model()  # learned once per process, here rather than on the first frame
         kernels.warm(announce=log.warning)  # compiled or loaded once per process, here too
         # set by each calibration: the head model, the pose tracked with it, its refinement
@@ -188,10 +189,18 @@ class Pipeline:
                 or size is None
                 or tuple(self.calibration.image_size) != tuple(size)
             ):
-                return self.process(image_bgr.full(), t_us)
+                try:
+                    full = image_bgr.full()
+                except FrameError as e:
+                    return self._damaged(e)
+                return self.process(full, t_us)
             i = self.index
+            try:
+                result = self._track(image_bgr, t_us, i)
+            except FrameError as e:  # raised before the tracker saw a pixel: its state is as it was
+                return self._damaged(e)
             self.index += 1
-            return self._track(image_bgr, t_us, i)
+            return result
         img = np.ascontiguousarray(image_bgr)
         if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
             raise ValueError(f"expected an (h, w, 3) uint8 BGR image, got {img.shape} {img.dtype}")
@@ -207,6 +216,14 @@ class Pipeline:
         if self.searching:
             return self._search(img, t_us, i)
         return self._track(img, t_us, i)
+
+    def _damaged(self, e: FrameError) -> FrameResult:
+        """A camera frame whose bytes are damaged: not tracked (its pixels would move the
+        beads), counted, and reported as a dropped frame."""
+        self.damaged += 1
+        i = self.index
+        self.index += 1
+        return self._result(i, "dropped", reason=f"damaged camera frame: {e}")
 
     def _result(
         self,

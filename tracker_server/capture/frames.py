@@ -149,14 +149,17 @@ def jpeg_layout(data: bytes) -> JpegLayout:
 
 
 def decode_jpeg(data: bytes, reduce: int = 1) -> np.ndarray:
-    """Whole BGR image, optionally DCT-scaled by ``reduce`` in {1, 2, 4, 8} (size rounded up)."""
+    """Whole BGR image, optionally DCT-scaled by ``reduce`` in {1, 2, 4, 8} (size rounded up).
+
+    Strict: a scan that libjpeg finds corrupt (missing or extraneous data, a bad
+    Huffman code) is a :class:`FrameError`, not a picture of grey or shifted rows."""
     if simplejpeg is not None:
         try:
             if reduce == 1:
-                return simplejpeg.decode_jpeg(data, "BGR", strict=False)
+                return simplejpeg.decode_jpeg(data, "BGR", strict=True)
             h, w = simplejpeg.decode_jpeg_header(data)[:2]
             return simplejpeg.decode_jpeg(
-                data, "BGR", min_height=-(-h // reduce), min_width=-(-w // reduce), strict=False
+                data, "BGR", min_height=-(-h // reduce), min_width=-(-w // reduce), strict=True
             )
         except ValueError as e:
             raise FrameError(f"cannot decode the JPEG: {e}") from None
@@ -180,6 +183,39 @@ def restart_starts(data: bytes, scan_at: int, count: int, known: list[int] | Non
     at = np.flatnonzero((a[:-1] == 0xFF) & ((a[1:] & 0xF8) == 0xD0))
     starts.extend((at + (starts[-1] + 2)).tolist())
     return starts
+
+
+def check_restarts(data: bytes, lay: JpegLayout) -> list[int]:
+    """Every restart interval's start offset, after checking that the markers tell the truth.
+
+    A camera's (or an attacker's) damaged frame can have restart markers missing,
+    extra or out of order; trusting them would splice pieces of the wrong rows
+    into the area the tracker reads and move the beads. The markers must be
+    exactly as many as the image's size needs (one interval per ``restart``
+    MCUs), numbered RST0..RST7 in turn, with data in every interval; else
+    :class:`FrameError` (the frame is damaged: skipped and counted, never tracked).
+
+    Returns the list :func:`restart_starts` would build, whole.
+    """
+    total = lay.mcus[0] * lay.mcus[1]
+    want = -(-total // lay.restart)
+    end = _scan_end(data)
+    a = np.frombuffer(data, np.uint8, count=end, offset=0)[lay.scan_at :]
+    at = np.flatnonzero((a[:-1] == 0xFF) & ((a[1:] & 0xF8) == 0xD0))
+    if len(at) != want - 1:
+        raise FrameError(
+            f"damaged JPEG: {len(at)} restart markers where its {lay.width}x{lay.height} "
+            f"pixels need {want - 1}"
+        )
+    if len(at):
+        numbers = a[at + 1] & 7
+        bad = np.flatnonzero(numbers != (np.arange(len(at)) & 7))
+        if len(bad):
+            raise FrameError(f"damaged JPEG: restart marker {int(bad[0])} is out of order")
+        gaps = np.diff(np.concatenate(([-2], at, [len(a)])))
+        if (gaps <= 2).any():
+            raise FrameError("damaged JPEG: an empty restart interval")
+    return [lay.scan_at] + (at + (lay.scan_at + 2)).tolist()
 
 
 def _scan_end(data: bytes) -> int:
@@ -318,7 +354,9 @@ class JpegFrame:
             else:
                 self.size = None
         self._full: np.ndarray | None = None
-        self._starts: list[int] | None = [self.layout.scan_at] if self.layout else None
+        self._starts: list[int] | None = None
+        if self.layout is not None and self.layout.restart > 0:
+            self._starts = check_restarts(self.data, self.layout)  # FrameError: damaged
 
     def full(self) -> np.ndarray:
         if self._full is None:
@@ -369,6 +407,8 @@ class JpegFrame:
             return self.full(), whole
         if out is None or out.shape != (h, w, 3):
             out = np.zeros((h, w, 3), np.uint8)
+        if self._starts is None:
+            self._starts = check_restarts(self.data, lay)
         valid = []
         for box in sorted(boxes, key=lambda b: b[2]):
             piece, (px, py, pw, ph) = splice_region(self.data, lay, box, self._starts)
@@ -376,7 +416,7 @@ class JpegFrame:
                 # a band of whole rows (webcams' one interval per row): decoded in place, no
                 # copy; boxes never overlap once merged, so its margin rows spoil no neighbour
                 try:
-                    part = simplejpeg.decode_jpeg(piece, "BGR", strict=False, buffer=out[py : py + ph])
+                    part = simplejpeg.decode_jpeg(piece, "BGR", strict=True, buffer=out[py : py + ph])
                 except ValueError as e:
                     raise FrameError(f"cannot decode the JPEG: {e}") from None
                 if part.shape[:2] != (ph, pw):
@@ -541,11 +581,7 @@ class RegionDecoder:
         if areas and not isinstance(frame, BgrFrame):
             if self._canvas is None or self._canvas.shape[:2] != (size[1], size[0]):
                 self._canvas = np.zeros((size[1], size[0], 3), np.uint8)
-            try:
-                img, valid = frame.partial(areas, self._canvas)
-            except FrameError:  # a damaged scan: what a whole decode makes of it is the answer
-                self.whole += 1
-                return tracker.track(frame.full())
+            img, valid = frame.partial(areas, self._canvas)  # FrameError: damaged, not tracked
             if valid == [(0, 0, size[0], size[1])]:
                 self.whole += 1
                 return tracker.track(img)

@@ -630,6 +630,11 @@ class CaptureThread:
         return (len(t) - 1) * 1e9 / (t[-1] - t[0])
 
     @property
+    def damaged(self) -> int:
+        """Frames the source found damaged and skipped (camera or video file)."""
+        return int(getattr(self._source, "damaged", 0) or 0)
+
+    @property
     def dropped(self) -> int:
         skipped = getattr(getattr(self._source, "_pacer", None), "skipped", 0)
         return self.slot.dropped + self._skipped_closed + skipped

@@ -106,6 +106,9 @@ class DaemonStatus:
                 "tracker_errors": src.pipeline_errors,
                 "source_failures": capture.failures,
                 "late": src.late_frames,
+                # camera frames whose bytes were damaged: skipped by the source, or
+                # refused by the decoder (restart markers that lie, a corrupt scan)
+                "damaged": getattr(capture, "damaged", 0) + getattr(src.pipeline, "damaged", 0),
             },
             "clients": {
                 "connected": len(out.connections),
