@@ -33,7 +33,7 @@ from .errors import (
 from .frame import FrameFlag, FramePacket, HeadPose, unwrap
 from .layout import EXPRESSION, N_MARKERS, REFERENCE, FaceMetrics, Marker
 from .packets import decode, encode
-from .receiver import AcceptedFrame, FrameReceiver, ImplausibleJump, NotAFrame, StaleFrame
+from .receiver import AcceptedFrame, FrameReceiver, ImplausibleJump, ImplausibleTime, NotAFrame, StaleFrame
 from .session import (
     MAX_MESSAGE_SIZE,
     Auth,
@@ -96,6 +96,7 @@ __all__ = [
     "AcceptedFrame",
     "FrameReceiver",
     "ImplausibleJump",
+    "ImplausibleTime",
     "NotAFrame",
     "StaleFrame",
     "MAX_MESSAGE_SIZE",

@@ -14,6 +14,18 @@ accepted, until ``confirm`` further frames arrive that follow it closely
 outage confirm themselves within a few frames; one forged or replayed frame
 (or a few scattered ones) never confirms, so it cannot make the receiver drop
 every genuine frame as old. The rule is the same with and without a key.
+
+**Plausible capture times.** Playback follows capture times and never goes
+backwards, so one frame stamped far ahead would make every genuine frame
+after it look old (a forged frame 2 s ahead once cost half the display ticks
+and showed the forged face on the rest). A frame more than ``MAX_TIME_JUMP_US`` plus
+``MAX_STEP_US`` per index ahead of the newest accepted one is held like a
+jump (``time_jump``) until ``confirm`` further frames follow it closely in
+time and index: a genuine pause (the daemon lost the face, the camera
+stalled) costs the two frames that confirm it, a forged time never confirms.
+Smaller leads, and times that run backwards, are the playback's to judge
+against the arrival clock (animation_client.playback.timeline): refusing them
+here would let one accepted forgery make the genuine frames after it look old.
 """
 
 from __future__ import annotations
@@ -29,6 +41,8 @@ from .packets import decode
 MAX_GAP = 64  # frames a single frame may move the window (2 s at 30 fps)
 CONFIRM = 2  # further frames that must follow a larger jump
 CONFIRM_GAP = 4  # how closely they must follow (loss allowed in between)
+MAX_TIME_JUMP_US = 1_000_000  # a capture-time lead that no stall of a live daemon explains...
+MAX_STEP_US = 250_000  # ...plus this per index (a 4 fps floor), beyond which a frame is held
 
 
 class StaleFrame(ProtocolError):
@@ -61,6 +75,19 @@ class ImplausibleJump(ProtocolError):
         super().__init__(
             f"frame {index} is {index - newest} frames past the newest accepted "
             f"frame {newest}: held until the frames after it confirm the jump"
+        )
+
+
+class ImplausibleTime(ProtocolError):
+    """A frame whose capture time cannot follow the newest accepted one's (module docstring)."""
+
+    reason = "time_jump"
+
+    def __init__(self, index: int, dt_us: int):
+        self.value = dt_us
+        super().__init__(
+            f"frame {index}: its capture time jumps {dt_us / 1e6:.3f} s ahead of the newest "
+            "accepted frame's; held until the frames after it confirm it"
         )
 
 
@@ -106,6 +133,7 @@ class FrameReceiver:
         self._ext = SequenceExtender()
         self._window = ReplayWindow()
         self._jump: tuple[int, int] | None = None  # (last index, frames seen) of a held jump
+        self._tjump: tuple[int, int, int] | None = None  # (index, time, frames seen) of a held time
         self._last_t: int | None = None
         self._anchored = False  # _last_t is placed against a time base
         self.accepted = 0
@@ -131,6 +159,7 @@ class FrameReceiver:
         self._ext = SequenceExtender(first_index - 1 if first_index else None)
         self._window = ReplayWindow()
         self._jump = None
+        self._tjump = None
         cal = self.calibration
         self._last_t = cal.time_base_us if cal is not None and cal.session_id == session_id else None
         self._anchored = self._last_t is not None
@@ -180,6 +209,29 @@ class FrameReceiver:
             self._jump = (index, 1)
         return False
 
+    def _time_allowance(self, di: int) -> int:
+        return MAX_TIME_JUMP_US + di * MAX_STEP_US
+
+    def _plausible_time(self, index: int, t: int, di: int, dt: int) -> None:
+        """Apply the capture-time rule to a frame ``di`` indices and ``dt`` µs past the newest
+        accepted one; returns when it is plausible (or confirmed), raises otherwise."""
+        if dt <= self._time_allowance(di):  # an earlier time is the playback's to judge
+            self._tjump = None
+            return
+        held = self._tjump
+        if (
+            held is not None
+            and 0 < index - held[0] <= self.confirm_gap
+            and 0 <= t - held[1] <= self._time_allowance(index - held[0])
+        ):
+            if held[2] >= self.confirm:
+                self._tjump = None
+                return
+            self._tjump = (index, t, held[2] + 1)
+        else:
+            self._tjump = (index, t, 1)
+        raise ImplausibleTime(index, dt)
+
     def _receive(self, data: bytes) -> AcceptedFrame:
         packet = decode(data)
         if not isinstance(packet, FramePacket):
@@ -201,12 +253,14 @@ class FrameReceiver:
         ref = newest if newest >= 0 else (None if floor is None else floor - 1)
         if ref is not None and not self._plausible(index, ref):
             raise ImplausibleJump(index, ref)
+        t = packet.t_us if self._last_t is None else unwrap(packet.t_us, self._last_t, TIME_MOD)
+        if newest >= 0 and self._last_t is not None:
+            self._plausible_time(index, t, index - newest, t - self._last_t)
         self._window.accept(index)
         self._ext.commit(index)
         lost = index - newest - 1 if newest >= 0 else 0
         self.lost += lost
         self.accepted += 1
-        t = packet.t_us if self._last_t is None else unwrap(packet.t_us, self._last_t, TIME_MOD)
         self._last_t = t
         cal = self.calibration
         calibrated = cal is not None and cal.epoch % EPOCH_MOD == packet.epoch

@@ -220,3 +220,77 @@ def test_an_output_that_raises_costs_it_the_frame_never_the_client(caplog):
         d.feed(frame_bytes(seq), 0.0)
     assert got == [0, 1, 2] and d.sink_errors == 3 and d.fatal is None
     assert "an output failed on frame 0" in caplog.text and caplog.text.count("output failed") == 1
+
+
+def _play_with_forgeries(ahead_s: float, every: int = 15, seconds: float = 6.0):
+    """Genuine frames at 30 fps (jaw 0.2) and, every ``every`` frames, one forged frame taking
+    the next index with a capture time ``ahead_s`` ahead (jaw 0.9), as an attacker spoofing
+    the daemon's address without a key can send. Returns the share of 60 Hz display ticks
+    that play the stream and the share that show the forged face."""
+    d = Decoder()
+    pb = Playback()
+    d.feed(protocol.encode(calibration()), 0.0)
+    seq, t_us, now = 0, 1_000_000, 0.0
+    ticks = playing = forged = 0
+    n = int(seconds * 30)
+    for k in range(n):
+        now = k / 30
+        frames = []
+        if k % every == every - 1:
+            fake = protocol.FramePacket.from_params(seq & 0xFFFF, t_us + int(ahead_s * 1e6), 0, jaw(0.9))
+            frames += d.feed(protocol.encode(fake), now, datagram=True)
+        real = protocol.FramePacket.from_params(seq & 0xFFFF, t_us, 0, jaw(0.2))
+        frames += d.feed(protocol.encode(real), now + 0.001, datagram=True)
+        for f in frames:
+            pb.push(f.index, f.t_us, f.packet.params_array(), now + 0.001)
+        seq += 1
+        t_us += 33_333
+        for tick in (now + 0.004, now + 0.021):
+            if tick < 1.0:
+                continue  # the buffer settles in the first second
+            s = pb.sample(tick)
+            ticks += 1
+            playing += s.state == "playing"
+            forged += s.params[13, 1] > 0.6 * jaw(0.9)[13, 1]
+    return playing / ticks, forged / ticks, d, pb
+
+
+@pytest.mark.parametrize("ahead_s", [0.3, 1.0, 1.9])
+def test_a_forged_frame_timed_ahead_neither_hides_the_genuine_frames_nor_shows_itself(ahead_s):
+    # Before: the forged frame was accepted, genuine frames after it looked older and were
+    # dropped, playback held (13 % of ticks playing at 1.9 s ahead) and the forged face was
+    # what the viewer saw (91 %). Now its capture time is held as implausible, never confirmed.
+    playing, forged, d, pb = _play_with_forgeries(ahead_s)
+    assert playing > 0.97 and forged == 0.0
+    assert d.dropped.get("time_jump", 0) + pb.ahead >= 10  # the receiver's or the playback's
+
+
+def test_a_sender_whose_clock_steps_ahead_is_followed_after_two_frames():
+    pb = Playback()
+    for i in range(30):
+        pb.push(i, 1_000_000 + i * 33_333, jaw(0.2), i / 30 + 0.01)
+    t0 = 1_000_000 + 30 * 33_333 + 5_000_000  # the sender's clock stepped 5 s ahead
+    for j in range(5):
+        pb.push(30 + j, t0 + j * 33_333, jaw(0.7), (30 + j) / 30 + 0.01)
+    assert pb.ahead == 2 and pb.resyncs == 1
+    assert pb.sample(36 / 30 + 0.2).params[13, 1] == pytest.approx(jaw(0.7)[13, 1])
+    pb.push(35, t0 - 10_000_000, jaw(0.1), 35 / 30 + 0.02)  # one frame 10 s back: held, no restart
+    assert pb.ahead == 3 and pb.resyncs == 1
+
+
+def test_a_genuine_pause_in_capture_times_costs_two_frames():
+    from protocol import FrameReceiver
+
+    r = FrameReceiver()
+    r.set_calibration(calibration())
+    got = []
+    t = 1_000_000
+    for i in range(40):
+        if i == 20:
+            t += 3_000_000  # the daemon lost the face for 3 s: one index, 3 s later
+        try:
+            got.append(r.receive(protocol.encode(protocol.FramePacket.from_params(i, t, 0, jaw(0.2)))).index)
+        except protocol.ImplausibleTime as e:
+            assert e.reason == "time_jump"
+        t += 33_333
+    assert got == list(range(20)) + list(range(22, 40))

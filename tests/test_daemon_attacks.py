@@ -210,7 +210,13 @@ async def test_recalibration_requests_are_honoured_at_most_every_two_seconds():
         for _ in range(10):
             c.send(protocol.Recalibrate())
         await asyncio.sleep(0.3)
-        assert d.counters["recalibrate_ignored"] == 9
+        # one re-calibration: the others joined it while it ran (restarting nothing) or,
+        # once it had ended, came too soon
+        ignored = d.counters.get("recalibrate_ignored", 0)
+        assert d.source.calibration.epoch == 1 and d.source.recalibrations_joined + ignored == 9
+        c.send(protocol.Recalibrate())
+        await asyncio.sleep(0.1)
+        assert d.counters["recalibrate_ignored"] == ignored + 1 and d.source.calibration.epoch == 1
         await c.close()
     finally:
         await d.close()

@@ -94,6 +94,7 @@ class Player:
         self.ready: list[float] = []
         self._fresh: list[tuple[float, int]] = []  # (arrival, capture us) applied this tick
         self._stamped = False
+        self._refused_said: tuple[int, float | None] = (0, None)  # (count said, when)
         decoder.sinks.insert(0, self._to_playback)
 
     def _to_playback(self, frame: AppliedFrame, calibration) -> None:
@@ -174,6 +175,7 @@ class Player:
             if request is not None:
                 request()
             self._status_requested_at = now
+        self._say_refused(now)
         s = self.stats
         s.frame_rate = self._arrivals.rate(now)
         s.loss = d.loss_ratio()
@@ -181,6 +183,24 @@ class Player:
         s.dropped = sum(d.dropped.values())
         self.last_sample = self.playback.sample(now if display_at is None else max(now, display_at))
         return self.last_sample
+
+    # Refusals the viewer must hear of: frames that claim what the stream cannot be (another
+    # sender's, a forged capture time or index). Said when they start, then at most every 10 s.
+    SUSPECT = ("time_jump", "jump", "bad_tag", "foreign_source")
+
+    def _say_refused(self, now: float) -> None:
+        d = dict(self.decoder.dropped)
+        if getattr(self.playback, "ahead", 0):
+            d["ahead"] = self.playback.ahead  # captured "before" they could have arrived
+        n = sum(d.get(k, 0) for k in (*self.SUSPECT, "ahead"))
+        said, at = self._refused_said
+        if n > said and (at is None or now - at >= 10.0):
+            kinds = ", ".join(f"{k} {d[k]}" for k in (*self.SUSPECT, "ahead") if d.get(k))
+            self.warn(
+                f"refused {n} frames that cannot be the performer's ({kinds}): another sender "
+                "on the network, or a damaged stream; a --psk-file on both sides stops forgeries"
+            )
+            self._refused_said = (n, now)
 
     def close(self) -> None:
         self.source.close()

@@ -94,6 +94,7 @@ class PlaybackConfig:
     ease_s: float = 1.0  # then it eases to neutral over this
     resume_s: float = 0.15  # blend back into the stream when frames return
     resync_s: float = 2.0  # a capture-time jump larger than this restarts the buffer
+    ahead_s: float = 0.25  # a frame captured this much "earlier" than its arrival allows is held
     slew: float = 0.1  # the play clock runs at most 10% fast or slow to follow
     window_s: float = 2.0  # transits of this long decide the adaptive delay
     quantile: float = 0.7  # share of frames the adaptive delay waits for (the rest are guessed)
@@ -148,6 +149,8 @@ class Playback:
         self.resyncs = 0
         self.extrapolated = 0  # display ticks shown past the newest frame
         self.late = 0  # frames that arrived after their capture time was shown
+        self.ahead = 0  # frames held for a capture time ahead of their arrival (_plausible)
+        self._ahead: tuple[float, int, int] | None = None  # (transit, index, frames seen) held
 
     # -- input ---------------------------------------------------------------
     def push(self, index: int, t_us: int, params, now: float, pose=None) -> None:
@@ -176,6 +179,9 @@ class Playback:
         ex[missing] = self._known[_EXPR][missing]
         p[_EXPR] = ex
         p[list(REFERENCE)] = np.nan
+        transit = now - t
+        if not self._plausible(index, t, transit):
+            return
         self._known = p
         if self._frames:
             last = self._frames[-1].t
@@ -184,7 +190,6 @@ class Playback:
             if t <= last - cfg.resync_s or t > last + cfg.resync_s:
                 self._restart()
                 self.resyncs += 1
-        transit = now - t
         if self._stalled:
             self._resume = (now, self._shown.copy())
             self._stalled = False
@@ -212,6 +217,38 @@ class Playback:
             self._guess = None
         self._last_arrival = now
         self.pushed += 1
+
+    def _plausible(self, index: int, t: float, transit: float) -> bool:
+        """False for a frame whose capture time its arrival cannot explain.
+
+        A frame cannot arrive before it was captured plus the least transit seen
+        (the base): one whose transit is ``ahead_s`` below the base claims a capture
+        time in the future, and playing it would make the genuine frames after it
+        look old. One ``resync_s`` older than the newest frame would restart the
+        buffer. Either is held (counted ``ahead``) until two more follow it closely
+        (indices within 4, the same transit): a real change (the sender's clock
+        stepped, a file played from elsewhere) then restarts the buffer; a forged
+        frame, between genuine ones, never confirms.
+        """
+        cfg = self.config
+        base = self.estimator.base
+        early = base is not None and transit < base - cfg.ahead_s
+        old = bool(self._frames) and t <= self._frames[-1].t - cfg.resync_s
+        if not (early or old):
+            self._ahead = None
+            return True
+        held = self._ahead
+        if held is not None and 0 < index - held[1] <= 4 and abs(transit - held[0]) <= 0.05:
+            if held[2] >= 2:
+                self._ahead = None
+                self._restart()
+                self.resyncs += 1
+                return True
+            self._ahead = (transit, index, held[2] + 1)
+        else:
+            self._ahead = (transit, index, 1)
+        self.ahead += 1
+        return False
 
     def _target_offset(self) -> float:
         """Base transit plus the playout delay (called after an arrival: the base is known)."""

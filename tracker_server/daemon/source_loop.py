@@ -152,6 +152,7 @@ class SourceLoop:
         self._countdown = Countdown(recalibrate_countdown_s) if recalibrate_countdown_s > 0 else None
         self.recalibration = threading.Event()  # set: re-calibrate (or count down) next frame
         self._last_recal = -RECALIBRATE_INTERVAL_S
+        self.recalibrations_joined = 0  # requests served by the re-calibration under way
         # "idle", "requested" (the tracker thread has not taken it yet), "counting down",
         # "calibrating" (waiting for a frame that calibrates); for the STATUS
         self.recalibration_state = "idle"
@@ -206,6 +207,7 @@ class SourceLoop:
         back and every asker gets the calibration that ends it.
         """
         if self.recalibration_state != "idle":
+            self.recalibrations_joined += 1
             return True
         if now - self._last_recal < RECALIBRATE_INTERVAL_S:
             return False
