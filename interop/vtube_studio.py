@@ -74,6 +74,14 @@ DEFAULT_PORT = 8001
 PLUGIN_NAME = "facecast"  # 3..32 characters (API)
 PLUGIN_DEVELOPER = "facecast project"
 MAX_IN_FLIGHT = 4  # injections awaiting an answer before frames are skipped
+# What a VTube Studio server may send, bounded: the answers this plugin reads are a few
+# hundred bytes, one per request. A server beyond these is not VTS behaving (a bug, or a
+# hostile program on the port): its connection is closed and retried later, with back-off,
+# so it can neither end the output nor take the daemon's CPU from the tracker.
+MAX_MESSAGE = 64 * 1024  # bytes per message (websockets refuses larger ones unread)
+MAX_DEPTH = 32  # JSON nesting (the API's messages nest three deep)
+MAX_MESSAGES_PER_S = 300  # answers to at most 240 injections a second, and events
+MAX_BYTES_PER_S = 256 * 1024  # VTS answers 240 injections a second in about 50 KB
 
 # APIError errorIDs used here (VTS Files/ErrorID.cs).
 ERR_API_ACCESS_DEACTIVATED = 1
@@ -155,6 +163,37 @@ def inject_request(values: list[dict], face_found: bool, n: int) -> dict:
     )
 
 
+def check_depth(text: str, limit: int = MAX_DEPTH) -> None:
+    """ValueError when ``text`` may nest JSON deeper than ``limit`` (brackets in strings count
+    too: a bound, cheap and conservative, checked before the parser recurses)."""
+    if text.count("[") + text.count("{") <= limit:
+        return
+    depth = 0
+    for m in re.finditer(r"[\[{\]}]", text):
+        depth += 1 if m.group() in "[{" else -1
+        if depth > limit:
+            raise ValueError(f"JSON nested deeper than {limit}")
+
+
+class InboundBudget:
+    """Messages and bytes a server may send per second (sans-I/O: ``now`` in seconds).
+
+    ``take(size, now)`` is False once either budget of the current one-second window is
+    spent: the caller closes the connection."""
+
+    def __init__(self, messages: int = MAX_MESSAGES_PER_S, nbytes: int = MAX_BYTES_PER_S):
+        self.messages, self.nbytes = messages, nbytes
+        self._start = -math.inf
+        self._n = self._b = 0
+
+    def take(self, size: int, now: float) -> bool:
+        if now - self._start >= 1.0:
+            self._start, self._n, self._b = now, 0, 0
+        self._n += 1
+        self._b += size
+        return self._n <= self.messages and self._b <= self.nbytes
+
+
 class VtsSession:
     """The plugin protocol without I/O.
 
@@ -192,12 +231,17 @@ class VtsSession:
 
     def received(self, text) -> list[dict]:
         try:
+            if not isinstance(text, str):
+                raise TypeError  # the API speaks text frames only
+            if len(text) > MAX_MESSAGE:
+                raise ValueError
+            check_depth(text)
             msg = json.loads(text)
             kind = msg["messageType"]
             data = msg.get("data") or {}
             if not isinstance(kind, str) or not isinstance(data, dict):
                 raise TypeError
-        except (ValueError, TypeError, KeyError):
+        except (ValueError, TypeError, KeyError, RecursionError):
             self.events.append(("error", f"unreadable message from VTube Studio: {str(text)[:80]!r}"))
             return []
         if kind == "InjectParameterDataResponse":
@@ -346,6 +390,7 @@ class VtsStats:
     skipped: int = 0
     connects: int = 0
     errors: int = 0
+    flooded: int = 0  # connections closed for sending more than the inbound budget
     state: str = "starting"
     last_error: str = ""
     events: list = field(default_factory=list)
@@ -441,6 +486,7 @@ class VtsOutput:
             "skipped": st.skipped,
             "connects": s.connects,
             "errors": s.errors,
+            "flooded": s.flooded,
         }
 
     # -- thread
@@ -448,6 +494,7 @@ class VtsOutput:
     def _run(self) -> None:
         import asyncio
 
+        _lower_thread_priority()
         try:
             asyncio.run(self._main())
         except Exception as e:  # never take the daemon down
@@ -461,7 +508,12 @@ class VtsOutput:
         self._ready.set()
         delay = self.retry
         while not self._stop.is_set():
-            outcome = await self._connect_once()
+            try:
+                outcome = await self._connect_once()
+            except Exception as e:  # a bug of ours or the library's: retried, never the end
+                self.stats.errors += 1
+                self.warn(f"output error ({type(e).__name__}: {_why(e)}); reconnecting")
+                outcome = "failed"
             if outcome == "denied" or self._stop.is_set():
                 break
             if outcome == "served":
@@ -489,7 +541,8 @@ class VtsOutput:
                 self.url,
                 open_timeout=self.open_timeout,
                 compression=None,
-                max_size=1 << 20,
+                max_size=MAX_MESSAGE,
+                max_queue=4,  # unread messages buffered (then the socket is not read)
                 ping_interval=10,
                 ping_timeout=10,
                 close_timeout=1,
@@ -515,9 +568,16 @@ class VtsOutput:
             self.stats.errors += 1
             self.warn(f"connection lost ({_why(e)}); reconnecting")
             outcome = "served"
+        except Exception as e:  # whatever the server sent: this connection ends, the output goes on
+            self.stats.errors += 1
+            self.warn(f"connection dropped after an error ({type(e).__name__}: {_why(e)}); reconnecting")
+            outcome = "failed"
         finally:
             self.session.state = "closed"
-            await ws.close()
+            try:
+                await ws.close()
+            except Exception:
+                pass
         self.stats.state = "denied" if outcome == "denied" else "waiting for VTube Studio"
         return outcome
 
@@ -529,11 +589,22 @@ class VtsOutput:
         recv = asyncio.ensure_future(ws.recv())
         wake = asyncio.ensure_future(woken.wait())
         last_sent = -math.inf
+        budget = InboundBudget()
         try:
             while not self._stop.is_set():
                 done, _ = await asyncio.wait({recv, wake}, return_when=asyncio.FIRST_COMPLETED)
                 if recv in done:
-                    for m in self.session.received(recv.result()):
+                    text = recv.result()
+                    if not budget.take(len(text), self._loop.time()):
+                        self.stats.flooded += 1
+                        self.stats.errors += 1
+                        self.warn(
+                            f"VTube Studio sent more than {MAX_MESSAGES_PER_S} messages or "
+                            f"{MAX_BYTES_PER_S >> 10} KiB in a second; closing the connection "
+                            "so the tracker keeps its time (reconnecting later)"
+                        )
+                        return "failed"  # back off: do not reconnect into the flood at once
+                    for m in self.session.received(text):
                         await ws.send(json.dumps(m))
                     outcome = self._handle_events()
                     if outcome:
@@ -608,6 +679,15 @@ class VtsOutput:
                 self.warn(detail)
                 outcome = outcome or "failed"  # VTS refused something: back off, do not hammer
         return outcome
+
+
+def _lower_thread_priority() -> None:
+    """Give this output thread a lower priority than the tracker's (Linux: per thread)."""
+    if sys.platform.startswith("linux"):
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 10)
+        except (OSError, AttributeError):
+            pass
 
 
 def _why(e: BaseException) -> str:

@@ -255,3 +255,37 @@ async def test_listening_on_any_ipv6_address_accepts_ipv4_clients_too():
         await c.close()
     finally:
         await d.close()
+
+
+async def test_lag_watch_says_when_tracking_falls_behind_and_when_it_keeps_up_again():
+    from tracker_server.daemon.source_loop import LagWatch
+
+    w = LagWatch(window_s=2.0)
+    assert w.update(0.0, 0, 0) is None
+    assert w.update(2.0, 60, 58) is None and not w.behind  # 29 of 30: keeping up
+    line = w.update(4.0, 120, 68)  # 5 of 30 frames/s
+    assert w.behind and "falling behind its source: 5.0 of 30.0 frames/s" in line
+    assert w.update(6.0, 180, 80) is None  # still behind: said once
+    assert "keeps up" in w.update(8.0, 240, 138)
+    assert w.update(10.0, 240, 138) is None  # a source that stopped is not the tracker's lag
+
+
+async def test_a_daemon_whose_tracker_cannot_keep_up_says_so(caplog):
+    # 60 frames/s from the source, 20 ms a frame in the tracker: about 45 % are tracked.
+    # Before, nothing said so (frames were counted dropped, nothing more).
+    caplog.set_level(logging.INFO, logger="tracker_server")
+    d = make_daemon(fps=60.0, pipeline_delay=0.03)
+    await d.start()
+    try:
+        c = await subscribed(d)
+        for _ in range(60):
+            await asyncio.sleep(0.1)
+            if d.source.lag.behind:
+                break
+        assert d.source.lag.behind
+        assert any("falling behind its source" in r.getMessage() for r in caplog.records)
+        st = await c.request_status()
+        assert st["behind"] is True and st["source_fps"] > 40
+        await c.close()
+    finally:
+        await d.close()

@@ -353,7 +353,9 @@ def _toml_number(v) -> str:
 
 @settings(max_examples=300, deadline=None)
 @given(st.dictionaries(st.sampled_from(_NUMBER_KEYS), _numbers, min_size=1, max_size=4))
-def test_any_numbers_in_a_mapping_file_are_refused_in_one_line_or_give_finite_outputs(tmp_path_factory, values):
+def test_any_numbers_in_a_mapping_file_are_refused_in_one_line_or_give_finite_outputs(
+    tmp_path_factory, values
+):
     from interop.ifacialmocap import IfmEncoder
     from interop.vmc import frame_datagram
     from interop.vtube_studio import parameter_values

@@ -287,6 +287,92 @@ def test_token_request_authentication_injection_at_frame_rate_and_reconnect(tmp_
     assert not out._thread.is_alive()
 
 
+class HostileVts(StandInVts):
+    """Answers as VTS does, and after ``after`` injections sends ``attack`` (a list of text
+    messages, or a callable giving them) on every connection, then goes on answering."""
+
+    def __init__(self, attack, after=5, **kw):
+        super().__init__(**kw)
+        self.attack, self.after, self.sent_attack = attack, after, 0
+
+    async def handler(self, ws):
+        inner = super().handler(ws)
+        conn = self.connections + 1
+
+        async def pester():
+            while (
+                len([1 for c, k in self.log if c == conn and k == "InjectParameterDataRequest"]) < self.after
+            ):
+                await asyncio.sleep(0.01)
+            try:
+                for text in self.attack() if callable(self.attack) else self.attack:
+                    await ws.send(text)
+                    self.sent_attack += 1
+            except Exception:  # the plugin closed the connection: the point
+                pass
+
+        task = asyncio.ensure_future(pester())
+        try:
+            await inner
+        finally:
+            task.cancel()
+
+
+def test_one_deeply_nested_message_costs_a_message_not_the_output(tmp_path):
+    # Before: json.loads raised RecursionError, which nothing caught: the output's thread
+    # ended ("VTube Studio output stopped") and never reconnected; 0 injections after it.
+    sim = HostileVts(["[" * 50_000 + "]" * 50_000, '{"a":' * 20_000 + "1" + "}" * 20_000])
+    with ServerThread(sim) as srv:
+        out = vts.VtsOutput("127.0.0.1", srv.port, token_path=tmp_path / "t.json", retry=0.1, retry_max=0.2)
+        out.start()
+        try:
+            assert wait_for(lambda: out.session.state == "ready")
+            feed(out, 20)
+            assert wait_for(lambda: sim.sent_attack >= 1)
+            before = len(sim.injections)
+            feed(out, 20)
+            assert wait_for(lambda: len(sim.injections) >= before + 10)
+            assert out._thread.is_alive()
+        finally:
+            out.close()
+    assert sim.errors == []
+
+
+def test_a_flooding_server_is_cut_off_and_retried_with_back_off(tmp_path):
+    # Before: every message was parsed on the daemon's process as fast as it came (the
+    # tracker fell from 30 to 5 frames/s); now a server past the budget is disconnected.
+    big = json.dumps({"messageType": "Event", "data": {"x": "y" * 30_000}})
+    sim = HostileVts(lambda: [big] * 200 + ["{}"] * 5000, after=3)
+    with ServerThread(sim) as srv:
+        out = vts.VtsOutput("127.0.0.1", srv.port, token_path=tmp_path / "t.json", retry=0.2, retry_max=1.0)
+        out.start()
+        try:
+            assert wait_for(lambda: out.session.state == "ready")
+            feed(out, 30)
+            assert wait_for(lambda: out.stats.flooded >= 1)
+            assert out.status()["flooded"] >= 1
+            # what the plugin read of the flood is bounded by the budget, not by the sender
+            assert sim.connections >= 2 or wait_for(lambda: sim.connections >= 2)
+            feed(out, 10)
+        finally:
+            out.close()
+    assert out.stats.flooded <= sim.connections
+
+
+def test_the_inbound_budget_and_depth_check():
+    b = vts.InboundBudget(messages=3, nbytes=100)
+    assert [b.take(10, 0.0) for _ in range(4)] == [True, True, True, False]
+    assert b.take(10, 1.0) and not b.take(95, 1.1)
+    vts.check_depth("[[[]]]", 3)
+    with pytest.raises(ValueError):
+        vts.check_depth("[[[[]]]]", 3)
+    s = vts.VtsSession("tok")
+    s.opened()
+    assert s.received("[" * 100_000) == [] and s.events[-1][0] == "error"
+    assert s.received(b'{"messageType": "APIError"}') == []
+    assert s.received(" " * (vts.MAX_MESSAGE + 1)) == []
+
+
 def test_a_stored_token_is_used_and_a_revoked_one_is_replaced_once(tmp_path):
     sim = StandInVts(revoke_first_token=True)
     sim.tokens.append("token-0")  # VTS had granted it once; the user revoked it since

@@ -128,7 +128,9 @@ def test_a_calibration_made_during_the_countdown_is_not_the_answer():
 
 
 @pytest.mark.asyncio
-async def test_a_stream_of_requests_joins_the_countdown_instead_of_restarting_it(tmp_path, capsys, monkeypatch):
+async def test_a_stream_of_requests_joins_the_countdown_instead_of_restarting_it(
+    tmp_path, capsys, monkeypatch
+):
     """Requests allowed every 0.5 s against a 1.5 s countdown: before, each one honoured
     restarted the countdown, so a client asking every 0.3 s held calibration back for ever
     and the performer's own ``recalibrate`` timed out; now they join the running countdown,

@@ -117,6 +117,45 @@ class TrackedSink(Protocol):
         """A tracked frame's packet, due to be sent now."""
 
 
+class LagWatch:
+    """Says when tracking falls behind its source, whatever the cause (sans-I/O: ``now`` in s).
+
+    Every ``window_s`` :meth:`update` compares the frames the source delivered with
+    the frames tracked: below ``ratio`` of them (the rest were dropped at capture
+    because the tracker was busy: a slow machine, another program, an output that
+    takes the CPU) it returns one line saying so, and one when it keeps up again.
+    """
+
+    def __init__(self, window_s: float = 2.0, ratio: float = 0.8, min_rate: float = 4.0):
+        self.window_s, self.ratio, self.min_rate = window_s, ratio, min_rate
+        self.behind = False
+        self.rates = (0.0, 0.0)  # (source, tracked) frames/s over the last window
+        self._mark: tuple[float, int, int] | None = None
+
+    def update(self, now: float, captured: int, processed: int) -> str | None:
+        if self._mark is None:
+            self._mark = (now, captured, processed)
+            return None
+        t0, c0, p0 = self._mark
+        dt = now - t0
+        if dt < self.window_s:
+            return None
+        self._mark = (now, captured, processed)
+        src, done = (captured - c0) / dt, (processed - p0) / dt
+        self.rates = (src, done)
+        behind = src >= self.min_rate and done < self.ratio * src
+        if behind == self.behind:
+            return None
+        self.behind = behind
+        if behind:
+            return (
+                f"the tracker is falling behind its source: {done:.1f} of {src:.1f} frames/s "
+                "tracked, the rest dropped; something takes this machine's CPU (another "
+                "program, an output such as --vts, too large a camera mode)"
+            )
+        return f"the tracker keeps up with its source again ({done:.1f} of {src:.1f} frames/s)"
+
+
 class SourceLoop:
     """Capture and tracking threads of one daemon run.
 
@@ -168,6 +207,7 @@ class SourceLoop:
         self._waiting = Notice()  # rate-limits "looking for beads: ..." on stderr
         self.process_ns: collections.deque[int] = collections.deque(maxlen=WINDOW)
         self.processed_at: collections.deque[float] = collections.deque(maxlen=128)  # monotonic s
+        self.lag = LagWatch()
 
     # ------------------------------------------------------------------ control (event loop)
 
@@ -240,6 +280,9 @@ class SourceLoop:
         slot = self.capture.slot
         while not self._stop.is_set():
             frame = slot.take(timeout=0.25)
+            line = self.lag.update(time.monotonic(), self.capture.captured, self.processed)
+            if line:
+                (log.warning if self.lag.behind else log.info)("%s", line)
             if frame is None or self._stop.is_set():
                 if slot.closed:  # the source ended: nothing more will come
                     self._stop.wait(0.25)

@@ -98,6 +98,9 @@ class DaemonStatus:
             "epoch": cal.epoch if cal is not None else -1,
             "recalibration": src.recalibration_fields(now),
             "fps": round(src.fps, 2),
+            # the tracker's rate below 80 % of the source's over the last 2 s (LagWatch)
+            "behind": src.lag.behind,
+            "source_fps": round(src.lag.rates[0], 2),
             "frames": {
                 "captured": capture.captured,
                 "dropped": capture.dropped,
