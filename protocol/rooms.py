@@ -23,11 +23,22 @@ nonce (empty without a key). The reply's payload is the CALIBRATION packet
     Facecast-Proof   hex: calibration_proof(frame key, nonce, index, packet) (with a key)
 
 Pushes carry the same headers, with an empty nonce. The proof binds the
-calibration and the current index to the session's frame key, so a viewer
+calibration and the current index to the performer's room key, so a viewer
 knows both are the performer's; the nonce makes a reply fresh, so a broker
 cannot answer with a calibration of an earlier show. The index lets a viewer
 that joins after the 16-bit sequence number wrapped extend it correctly
 (:class:`RoomReceiver`), and frames older than it are rejected as replays.
+
+The room key (:func:`derive_room_key`) is derived from the daemon run's stream
+key, the room and the performer's name, and signs both the proofs and the
+frames published into the room: a reply or a frame relayed under another
+name, or into another room, does not verify there, so nobody without the key
+can rename or duplicate a performer or take a place on a viewer's screen.
+
+Reply subjects are inboxes (``_INBOX.`` and letters, digits, ``.-_``), never
+a room's subjects: a performer answers nowhere else, so a requester cannot
+make it publish into subjects the requester may not publish to
+(:func:`is_inbox`).
 """
 
 from __future__ import annotations
@@ -43,7 +54,9 @@ from .receiver import FrameReceiver
 
 PREFIX = "facecast"
 NONCE_SIZE = 16
-PROOF_LABEL = b"facecast v1 room calibration\0"
+PROOF_LABEL = b"facecast v2 room calibration\0"
+ROOM_KEY_LABEL = b"facecast v2 room key\0"
+INBOX_RE = re.compile(r"_INBOX\.[A-Za-z0-9_.-]{1,200}")
 HDR_INDEX = "Facecast-Index"
 HDR_PROOF = "Facecast-Proof"
 NAME_RE = re.compile(r"[A-Za-z0-9_-]{1,64}")
@@ -93,20 +106,36 @@ def performer_of(subject: str) -> str | None:
     return None
 
 
-def calibration_proof(frame_key: bytes, nonce: bytes, index: int, packet: bytes) -> bytes:
-    """HMAC-SHA256 over the label, the nonce (length-prefixed), the 64-bit index and the packet."""
+def is_inbox(subject: str | None) -> bool:
+    """True for a reply subject a performer may answer on: a NATS inbox, nothing else."""
+    return bool(subject) and INBOX_RE.fullmatch(subject) is not None and ".." not in subject
+
+
+def derive_room_key(stream_key: bytes, room: str, performer: str) -> bytes:
+    """The key of one performer's frames and proofs in one room:
+    ``HMAC-SHA256(stream_key, label + len(room) + room + len(performer) + performer)``."""
+    r, p = room.encode(), performer.encode()
+    if len(r) > 255 or len(p) > 255:
+        raise ValueError("room or performer name longer than 255 bytes")
+    msg = ROOM_KEY_LABEL + bytes([len(r)]) + r + bytes([len(p)]) + p
+    return hmac.new(stream_key, msg, hashlib.sha256).digest()
+
+
+def calibration_proof(room_key: bytes, nonce: bytes, index: int, packet: bytes) -> bytes:
+    """HMAC-SHA256 under the room key over the label, the nonce (length-prefixed), the
+    64-bit index and the packet."""
     if len(nonce) > 255:
         raise ValueError("nonce longer than 255 bytes")
     msg = PROOF_LABEL + bytes([len(nonce)]) + nonce + INDEX.pack(index) + packet
-    return hmac.new(frame_key, msg, hashlib.sha256).digest()
+    return hmac.new(room_key, msg, hashlib.sha256).digest()
 
 
-def calibration_headers(frame_key: bytes | None, nonce: bytes, index: int, packet: bytes) -> dict:
+def calibration_headers(room_key: bytes | None, nonce: bytes, index: int, packet: bytes) -> dict:
     """The NATS headers of a calibration message: its frame index and, with a key, the
     proof (:func:`calibration_proof`) of the packet for ``nonce``."""
     h = {HDR_INDEX: str(index)}
-    if frame_key is not None and packet:
-        h[HDR_PROOF] = calibration_proof(frame_key, nonce, index, packet).hex()
+    if room_key is not None and packet:
+        h[HDR_PROOF] = calibration_proof(room_key, nonce, index, packet).hex()
     return h
 
 
@@ -122,19 +151,37 @@ def read_index(headers: dict | None) -> int:
     return int(text)
 
 
-def check_proof(frame_key: bytes, nonce: bytes, index: int, packet: bytes, headers: dict | None) -> None:
+def check_proof(room_key: bytes, nonce: bytes, index: int, packet: bytes, headers: dict | None) -> None:
     """Raise :class:`BadProof` unless the message's proof is right (constant-time compare)."""
     got = (headers or {}).get(HDR_PROOF, "")
     try:
         got_b = bytes.fromhex(got)
     except ValueError:
         got_b = b""
-    want = calibration_proof(frame_key, nonce, index, packet)
+    want = calibration_proof(room_key, nonce, index, packet)
     if not hmac.compare_digest(want, got_b):
         raise BadProof(
             "calibration proof is missing or wrong: the message was not signed with "
-            "this key (wrong --psk-file, or altered on the way)"
+            "this key for this room and performer (wrong --psk-file, altered on the way, "
+            "or relayed under another name)"
         )
+
+
+class TokenBucket:
+    """At most ``rate`` events a second, ``burst`` at once (sans-I/O: ``now`` in seconds)."""
+
+    def __init__(self, rate: float, burst: float):
+        self.rate, self.burst = float(rate), float(burst)
+        self._tokens, self._at = float(burst), None
+
+    def take(self, now: float) -> bool:
+        if self._at is not None:
+            self._tokens = min(self.burst, self._tokens + (now - self._at) * self.rate)
+        self._at = now
+        if self._tokens >= 1.0:
+            self._tokens -= 1.0
+            return True
+        return False
 
 
 class RoomReceiver(FrameReceiver):

@@ -64,3 +64,28 @@ def cases() -> dict[str, object]:
         "bye": p.Bye("shutting down"),
         "error": p.Error(int(p.ErrorCode.VERSION_MISMATCH), "no version in common"),
     }
+
+
+def room_cases() -> dict[str, str]:
+    """Rooms' keys and proofs (protocol/rooms.py) from fixed inputs, in hex: what another
+    implementation of a viewer or a performer must compute the same."""
+    from .auth import derive_stream_key, sign_frame
+    from .rooms import calibration_proof, derive_room_key
+
+    psk = b"facecast room test key"
+    stream_key = derive_stream_key(psk, SID)
+    room_key = derive_room_key(stream_key, "show", "alice")
+    cal = p.encode(cases()["calibration"])
+    frame = p.FramePacket.from_params(0, 123_456_789, 3, _params())
+    return {
+        "psk": psk.hex(),
+        "session_id": SID.hex(),
+        "stream_key": stream_key.hex(),
+        "room_key_show_alice": room_key.hex(),
+        "room_key_show_bob": derive_room_key(stream_key, "show", "bob").hex(),
+        "calibration": cal.hex(),
+        "reply_nonce": NONCE_C.hex(),
+        "reply_proof_index_70000": calibration_proof(room_key, NONCE_C, 70_000, cal).hex(),
+        "push_proof_index_70000": calibration_proof(room_key, b"", 70_000, cal).hex(),
+        "frame_index_70000_room_signed": sign_frame(room_key, 70_000, frame).hex(),
+    }

@@ -15,6 +15,7 @@ from room_support import Viewer, in_order, publishing_daemon, stop_daemon
 
 import protocol
 from protocol import rooms
+from protocol.auth import derive_stream_key, frame_tag
 from protocol.frame import SEQ_MOD
 
 pytestmark = pytest.mark.asyncio
@@ -51,15 +52,23 @@ async def test_a_keyed_viewer_plays_every_frame_with_the_bytes_the_daemon_record
     assert in_order(frames)
     assert [f.index for f in frames] == list(range(frames[0].index, frames[0].index + len(frames)))
     assert all(f.packet.tag is not None for f in frames)  # signed, and verified by the receiver
-    # The broker carried the recorded packets byte for byte (same tags).
+    # The broker carried the recorded packets byte for byte, but for the tag: the room's
+    # is under the performer's room key (it binds the room and the name), the recording's
+    # under the stream key. Neither verifies under the other.
     recorded = [
         p
         for p in protocol.iter_stream(open(tmp_path / "show.stream", "rb"))
         if p[2] == protocol.PacketType.FRAME
     ]
     assert len(payloads) >= 40
-    start = recorded.index(payloads[0])
-    assert recorded[start : start + len(payloads)] == payloads
+    bodies = [r[:-8] for r in recorded]
+    start = bodies.index(payloads[0][:-8])
+    assert bodies[start : start + len(payloads)] == [pl[:-8] for pl in payloads]
+    stream_key = derive_stream_key(KEY, d.session_id)
+    room_key = rooms.derive_room_key(stream_key, "show", "alice")
+    for j, (rec_bytes, pl) in enumerate(zip(recorded[start:], payloads)):
+        index = start + j  # the recording holds every frame from index 0
+        assert pl[-8:] == frame_tag(room_key, index, pl[:-8]) != rec_bytes[-8:]
     assert any("connected to nats://" in line for line in v.info)
 
 
@@ -285,7 +294,7 @@ async def test_a_performer_whose_daemon_restarts_is_followed_into_its_new_sessio
         v.close()
     frames = v.applied["alice"]
     assert v.player.names.count("alice") == 1  # the same place, not a second one
-    assert not any("refused" in w for w in v.warnings)  # a restart is not an attack
+    assert not any("refused" in w for w in v.warnings), v.warnings  # a restart is not an attack
     assert set(v.decoders()["alice"].dropped) <= {"bad_tag"}  # old-key frames in flight at most
     assert len(frames) >= 40
 

@@ -292,14 +292,21 @@ def test_credentials_come_from_files_and_one_kind_at_a_time(tmp_path):
             rooms.connect_options(url, ns(**kw))
 
 
-def test_a_calibration_proof_binds_the_key_nonce_index_and_packet():
+def room_key(sid, room="show", performer="alice", psk=KEY):
+    return rooms.derive_room_key(derive_stream_key(psk, sid), room, performer)
+
+
+def test_a_calibration_proof_binds_the_key_room_performer_nonce_index_and_packet():
     cal = protocol.encode(calibration(sid=b"sessionA"))
-    key = derive_stream_key(KEY, b"sessionA")
+    key = room_key(b"sessionA")
     nonce = os.urandom(16)
     h = rooms.calibration_headers(key, nonce, 70000, cal)
     rooms.check_proof(key, nonce, rooms.read_index(h), cal, h)
     for args in [
-        (derive_stream_key(b"other", b"sessionA"), nonce, 70000, cal),  # key
+        (room_key(b"sessionA", psk=b"other"), nonce, 70000, cal),  # key
+        (room_key(b"sessionA", performer="bob"), nonce, 70000, cal),  # relayed as another performer
+        (room_key(b"sessionA", room="other"), nonce, 70000, cal),  # relayed into another room
+        (derive_stream_key(KEY, b"sessionA"), nonce, 70000, cal),  # the stream key (v1 proofs)
         (key, os.urandom(16), 70000, cal),  # a stale reply
         (key, nonce, 70001, cal),  # the index
         (key, nonce, 70000, cal[:-1] + bytes([cal[-1] ^ 1])),
@@ -360,7 +367,7 @@ def test_a_proved_calibration_with_junk_around_it_is_still_checked(dead_room):
     from animation_client.input.room import _Performer
 
     cal = protocol.encode(calibration(sid=b"sessionC"))
-    key = derive_stream_key(KEY, b"sessionC")
+    key = room_key(b"sessionC")
     nonce = os.urandom(16)
     good = rooms.calibration_headers(key, nonce, 42, cal)
     p = _Performer("alice")
@@ -369,7 +376,7 @@ def test_a_proved_calibration_with_junk_around_it_is_still_checked(dead_room):
     assert dead_room._accept(p, cal, good, nonce) is True and p.ready and p.index_seen == 42
     # A push (no nonce) of another session is never taken on its own word.
     other = protocol.encode(calibration(sid=b"sessionD"))
-    h = rooms.calibration_headers(derive_stream_key(KEY, b"sessionD"), b"", 50, other)
+    h = rooms.calibration_headers(room_key(b"sessionD"), b"", 50, other)
     assert dead_room._accept(p, other, h, b"") is False and p.session_id == b"sessionC"
 
 
@@ -471,3 +478,82 @@ def test_a_room_too_wide_to_render_is_refused_before_a_window_opens():
             "512",
         )
     one_line_error(r, "40 performers x 2 faces x 512 px", "--size")
+
+
+def test_the_room_golden_vectors_are_what_the_code_computes_and_what_the_docs_say():
+    import hashlib
+    import hmac
+    import json
+    from pathlib import Path
+
+    from protocol.vectors import room_cases
+
+    golden = json.loads((Path(__file__).parent / "golden" / "room_vectors.json").read_text())
+    assert golden == room_cases()
+    # docs/rooms.md, by hand: room key, then the proof under it
+    stream = bytes.fromhex(golden["stream_key"])
+    rk = hmac.new(stream, b"facecast v2 room key\0" + b"\x04show" + b"\x05alice", hashlib.sha256).digest()
+    assert rk.hex() == golden["room_key_show_alice"] != golden["room_key_show_bob"]
+    nonce, cal = bytes.fromhex(golden["reply_nonce"]), bytes.fromhex(golden["calibration"])
+    msg = b"facecast v2 room calibration\0" + bytes([16]) + nonce + (70_000).to_bytes(8, "big") + cal
+    assert hmac.new(rk, msg, hashlib.sha256).hexdigest() == golden["reply_proof_index_70000"]
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.one_of(st.text(max_size=80), st.sampled_from(["_INBOX.abc", "_INBOX.a.b-c_d", "_INBOX.", "_INBOX..x"]))
+)
+def test_only_inboxes_are_reply_subjects(subject):
+    ok = rooms.is_inbox(subject)
+    if ok:
+        assert subject.startswith("_INBOX.") and not subject.startswith("facecast.")
+        assert not any(c in subject for c in " *>\t\r\n") and ".." not in subject
+
+
+class _Msg:
+    def __init__(self, subject, data=b"", headers=None, reply=""):
+        self.subject, self.data, self.headers, self.reply = subject, data, headers, reply
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(
+        st.tuples(
+            st.sampled_from(["f", "c"]),
+            st.text(alphabet="abcxyz-_", min_size=1, max_size=6),
+            st.binary(max_size=80),
+            st.dictionaries(st.sampled_from([rooms.HDR_INDEX, rooms.HDR_PROOF, "x"]), st.text(max_size=70)),
+        ),
+        max_size=120,
+    )
+)
+def test_any_stream_of_room_messages_leaves_a_viewer_bounded(dead_room, messages):
+    import asyncio
+
+    from animation_client.input import room as room_input
+
+    async def drive():
+        for kind, name, data, headers in messages:
+            subject = f"facecast.show.{kind}.{name}"
+            await (dead_room._on_frame if kind == "f" else dead_room._on_push)(_Msg(subject, data, headers))
+
+    asyncio.run(drive())
+    unproved = [p for p in dead_room._perf.values() if not p.announced]
+    assert len(unproved) <= room_input.MAX_UNPROVED
+    assert len(dead_room._perf) <= room_input.MAX_UNPROVED + room_input.MAX_PERFORMERS
+    assert not any(p.ready for p in dead_room._perf.values())  # nothing proved without the key
+
+
+def test_the_responder_refuses_subjects_that_are_not_inboxes_and_keeps_its_rate():
+    from tracker_server.daemon.room_publisher import REPLY_BURST, RoomPublisher
+
+    pub = RoomPublisher(
+        rooms.parse_server_url("nats://127.0.0.1:4222"), "show", "alice", session_id=b"sessionE", psk=KEY
+    )
+    pub._nc = object()  # a connection, as far as the check is concerned
+    for bad in ("", "facecast.show.c.bob", "facecast.show.f.alice", "_INBOX.*", "_INBOX.>", "x.y"):
+        assert not pub._may_answer(_Msg("facecast.show.q.alice", reply=bad))
+    answered = sum(pub._may_answer(_Msg("facecast.show.q.alice", reply=f"_INBOX.v{i}")) for i in range(500))
+    assert REPLY_BURST <= answered <= REPLY_BURST + 5
+    assert pub.requests_refused == 5 + 500 - answered  # no reply subject at all: nothing to refuse
+    pub._loop.close()

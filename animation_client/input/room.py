@@ -13,11 +13,20 @@ when its frames stop verifying; frames are dropped (counted) until the
 proved reply arrived; pushes of the same session move the epoch forward.
 Broker loss and reconnects are nats-py's, reported as State lines like the
 direct session's. Subjects and proofs: protocol/rooms.py.
+
+Anyone who may publish on a room's subjects can invent performer names, so
+what a viewer keeps for names it has not seen proved is bounded: at most
+``MAX_UNPROVED`` of them at once (the least recently seen make way), asked at
+most ``UNPROVED_TRIES`` times and ``UNPROVED_ASK_RATE`` a second in all, then
+left quiet for ``QUIET_S``; they are reported as one summary line, never one
+line each. A push of another session while the performer's frames still
+verify is ignored: only a dead session makes the viewer ask again.
 """
 
 from __future__ import annotations
 
 import asyncio
+import collections
 import os
 import queue
 import threading
@@ -33,6 +42,15 @@ if TYPE_CHECKING:
     from nats.aio.client import Client
 
 REQUEST_TIMEOUT = 2.0
+MAX_UNPROVED = 32  # names seen (frames, pushes) whose calibration is not proved yet
+MAX_PERFORMERS = 256  # proved performers kept (places and those without one)
+UNPROVED_TRIES = 3  # requests to a name never proved before it is left quiet
+UNPROVED_ASK_RATE = (10.0, 20.0)  # such requests a second, and at once, for all names
+QUIET_S = 30.0  # a name that never answered: its frames ask nothing for this long
+QUIET_NAMES = 1024  # quiet names remembered (the oldest forgotten)
+LIVE_S = 2.0  # frames verified this recently: the session is alive...
+PUSH_ASK_GAP_S = 5.0  # ...and a push of another session asks again at most this often
+SUMMARY_S = 10.0  # ignored names are reported at most this often
 REPRIME_GAP = 1 << 15  # a longer gap than this cannot be bridged by 16-bit sequence numbers
 MAX_WINDOW = 16384  # pixels: the widest OpenGL surface to ask for (Mesa's limit)
 
@@ -51,11 +69,13 @@ class PerformerFeed:
         self._bad_seen = 0
         self._accepted_seen = 0
         self._asked_at = 0.0
+        self._decoder = None  # the player's (bind)
         self.owner = with_room_events  # closing this feed closes the connection
 
     def bind(self, decoder) -> None:
         """Give the decoder a receiver that can start at the performer's current index."""
         decoder.receiver = self.receiver
+        self._decoder = decoder
 
     def put(self, ev) -> None:
         self._q.put(ev)
@@ -79,10 +99,18 @@ class PerformerFeed:
             self._accepted_seen, self._bad_seen = r.accepted, bad
         elif bad - self._bad_seen >= 15 and time.monotonic() - self._asked_at > 1.0:
             self._bad_seen = bad
-            self.request_status()
+            self._ask_now()
 
     def request_status(self) -> None:
-        """Frames wait for a calibration we lack: ask the performer for its current one."""
+        """The player's once-a-second call: ask the performer for its current calibration
+        only when frames wait for one we lack (every viewer asking every second would cost
+        a show's performers one answer per viewer a second)."""
+        d = self._decoder
+        if d is not None and d.waiting_since is None:
+            return
+        self._ask_now()
+
+    def _ask_now(self) -> None:
         self._asked_at = time.monotonic()
         self.room.request_calibration(self.name)
 
@@ -106,6 +134,12 @@ class _Performer:
         self.said = ""  # the last state line given for this performer
         self.announced = False  # given to the stage (after its first accepted calibration)
         self.refused = 0  # calibration messages rejected (bad proof, malformed)
+        self.known = False  # named by the URL or the roll call (not only by its messages)
+        self.seen_at = 0.0  # loop time of its last message
+        self.tries = 0  # requests unanswered while never proved
+        self.live_mark = (0, 0.0)  # (frames its receiver had accepted, loop time) at the last look
+        self.push_asked_at = -PUSH_ASK_GAP_S  # loop time a push of another session last asked
+        self.old_sessions: collections.deque[bytes] = collections.deque(maxlen=8)  # held before
 
 
 class RoomSource:
@@ -142,6 +176,11 @@ class RoomSource:
         self.new_performers: queue.SimpleQueue = queue.SimpleQueue()
         self.ignored: set[str] = set()  # performers with no place: their frames are not kept
         self._perf: dict[str, _Performer] = {}
+        self._quiet: collections.OrderedDict[str, float] = collections.OrderedDict()  # name -> until
+        self._unproved_asks = rooms.TokenBucket(*UNPROVED_ASK_RATE)
+        self.names_ignored = 0  # messages of names not kept (over the bounds, or quiet)
+        self._ignored_said = (0, -SUMMARY_S)  # (count reported, when)
+        self.pushes_ignored = 0  # pushes of another session while ours still verifies
         self._loop = asyncio.new_event_loop()
         self._nc: Client | None = None
         self._connected = threading.Event()
@@ -182,7 +221,7 @@ class RoomSource:
 
     def request_calibration(self, name: str) -> None:
         try:
-            self._loop.call_soon_threadsafe(self._ask, name)
+            self._loop.call_soon_threadsafe(self._ask, name, name == self.url.performer)
         except RuntimeError:  # loop closed
             pass
 
@@ -243,6 +282,8 @@ class RoomSource:
                 return
             p.said = ev.text
         if isinstance(ev, (State, Warning)) and self.url.performer is None and (p is None or not p.announced):
+            if p is not None and p.seen_at and not p.known and p.refused > 1:
+                return  # a name that keeps failing its proof: the summary line covers it
             self._room(ev)  # no place (yet) to show it: the room's console line
             return
         self.feed(name).put(ev)
@@ -326,7 +367,7 @@ class RoomSource:
             self._settled.set()
             self._room(State(f"connected to {where}"))
             if perf is not None:
-                self._ask(perf)
+                self._ask(perf, known=True)
             else:
                 for name in await self._roll_call(0.3):
                     self._ask(name)
@@ -374,14 +415,64 @@ class RoomSource:
         where = f"{self.url.scheme}://{at.netloc.rsplit('@', 1)[-1]}" if at else self.url.server
         tail = f"/{self.url.performer}" if self.url.performer else ""
         self._room(State(f"connected to {where}/{self.url.room}{tail} again"))
-        for name in list(self._perf):
-            self._ask(name)
+        for name, p in list(self._perf.items()):
+            if p.announced or p.known:
+                self._ask(name)
 
-    def _state(self, name: str) -> _Performer:
+    def _state(self, name: str, known: bool = False) -> _Performer | None:
+        """The performer's state; a name not seen before gets one within the bounds (module
+        docstring), else None (its message is ignored, counted)."""
         p = self._perf.get(name)
+        now = self._loop.time()
         if p is None:
+            if not known:
+                until = self._quiet.get(name)
+                if until is not None and now < until:
+                    self._ignore()
+                    return None
+            unproved = [q for q in self._perf.values() if not q.announced]
+            if len(unproved) >= MAX_UNPROVED:
+                idle = [q for q in unproved if not q.known and (q.asking is None or q.asking.done())]
+                if not idle:
+                    self._ignore()
+                    return None
+                oldest = min(idle, key=lambda q: q.seen_at)
+                del self._perf[oldest.name]  # the least recently seen unproved name makes way
+            if len(self._perf) >= MAX_UNPROVED + MAX_PERFORMERS:
+                self._ignore()
+                return None
+            self._quiet.pop(name, None)
             p = self._perf[name] = _Performer(name)
+        p.known |= known
+        p.seen_at = now
         return p
+
+    def _ignore(self) -> None:
+        """One more message of a name not kept; said as one line at most every SUMMARY_S."""
+        self.names_ignored += 1
+        said, at = self._ignored_said
+        now = self._loop.time()
+        if now - at >= SUMMARY_S:
+            self._ignored_said = (self.names_ignored, now)
+            self._room(
+                Warning(
+                    f"room {self.url.room}: {self.names_ignored - said} messages of performer names "
+                    "that never proved a calibration were ignored (someone publishing under "
+                    "made-up names, or performers without the key)"
+                )
+            )
+
+    def _live(self, p: _Performer) -> bool:
+        """The performer's current session still verifies: frames accepted in the last LIVE_S."""
+        feed = self._feeds.get(p.name)
+        if feed is None or not p.ready:
+            return False
+        n, at = p.live_mark
+        now = self._loop.time()
+        if feed.receiver.accepted != n:
+            p.live_mark = (feed.receiver.accepted, now)
+            return True
+        return now - at < LIVE_S
 
     async def _on_frame(self, msg) -> None:
         name = rooms.performer_of(msg.subject)
@@ -390,6 +481,8 @@ class RoomSource:
         if name in self.ignored:
             return
         p = self._state(name)
+        if p is None:
+            return
         if not p.ready:
             p.early += 1
             # Frames but no session: ask (again, once a second, if the push never came).
@@ -399,11 +492,16 @@ class RoomSource:
         self.frames += 1
         self._to(name, Packet(msg.data, time.monotonic_ns()))  # stamped on arrival
 
-    def _ask(self, name: str) -> None:
-        p = self._state(name)
+    def _ask(self, name: str, known: bool = False) -> None:
         if self._loop.is_closed():  # shut down: nobody to ask
             return
+        p = self._state(name, known)
+        if p is None:
+            return
         if p.asking is None or p.asking.done():
+            if not (p.announced or p.known) and not self._unproved_asks.take(self._loop.time()):
+                self._ignore()  # its next frame asks again, when the budget allows
+                return
             p.asked_at = self._loop.time()
             p.asking = self._loop.create_task(self._request(p))
 
@@ -418,29 +516,68 @@ class RoomSource:
             try:
                 reply = await self._nc.request(subject, nonce, timeout=REQUEST_TIMEOUT)
             except (TimeoutError, nerr.NoRespondersError, nerr.TimeoutError):
+                if not (p.announced or p.known):
+                    # a name known only from its messages: asked a few times, then left quiet
+                    p.tries += 1
+                    if p.tries >= UNPROVED_TRIES:
+                        self._forget(p)
+                        return
+                    await asyncio.sleep(delay)
+                    delay = min(2.0, delay * 2)
+                    continue
                 self._to(p.name, State(f"waiting for performer {p.name} in room {self.url.room}"))
             except Exception:  # reconnecting: the reconnect asks again
                 return
             else:
                 if not reply.data:
-                    self._to(p.name, State(f"performer {p.name} is not calibrated yet"))
+                    if p.announced or p.known:
+                        self._to(p.name, State(f"performer {p.name} is not calibrated yet"))
                     return  # its push will come
                 if self._accept(p, reply.data, reply.headers, nonce):
                     return
             await asyncio.sleep(delay)
             delay = min(2.0, delay * 2)
 
+    def _forget(self, p: _Performer) -> None:
+        """A name that never answered: its state goes, and its frames ask nothing for a while."""
+        if self._perf.get(p.name) is p and not p.announced:
+            del self._perf[p.name]
+            self._quiet[p.name] = self._loop.time() + QUIET_S
+            self._quiet.move_to_end(p.name)
+            while len(self._quiet) > QUIET_NAMES:
+                self._quiet.popitem(last=False)
+
+    def _room_key(self, session_id: bytes, name: str) -> bytes | None:
+        if self.psk is None:
+            return None
+        return rooms.derive_room_key(derive_stream_key(self.psk, session_id), self.url.room, name)
+
     async def _on_push(self, msg) -> None:
         name = rooms.performer_of(msg.subject)
-        if name is None:
+        if name is None or name in self.ignored:
             return
         p = self._state(name)
+        if p is None:
+            return
         if self.psk is not None:
             try:
-                sid = protocol.decode(msg.data).session_id
-            except (protocol.ProtocolError, AttributeError):
-                sid = None
+                cal = protocol.decode(msg.data)
+                sid = cal.session_id
+                rooms.check_proof(
+                    self._room_key(sid, name), b"", rooms.read_index(msg.headers), msg.data, msg.headers
+                )
+            except (protocol.ProtocolError, AttributeError, rooms.RoomError, TypeError):
+                p.refused += 1  # a push nobody with the key made: nothing to ask about
+                return
             if not p.ready or sid != p.session_id:
+                now = self._loop.time()
+                if sid in p.old_sessions or (self._live(p) and now - p.push_asked_at < PUSH_ASK_GAP_S):
+                    # a session we held before, or ours still verifies and we asked moments
+                    # ago: a replayed push; asking again would cost the performer one answer
+                    # per viewer for every copy sent
+                    self.pushes_ignored += 1
+                    return
+                p.push_asked_at = now
                 # A new session (the daemon was restarted), or we hold none: only a fresh,
                 # proved reply starts a keyed session, never a push on its own word.
                 self._ask(name)
@@ -454,13 +591,21 @@ class RoomSource:
             if not isinstance(cal, protocol.CalibrationPacket):
                 raise rooms.RoomError(f"expected a calibration, got {type(cal).__name__}")
             index = rooms.read_index(headers)
+            other = next(
+                (q.name for q in self._perf.values() if q is not p and q.session_id == cal.session_id),
+                None,
+            )
+            if other is not None:
+                raise rooms.BadProof(f"the session of performer {other}, under another name")
             if self.psk is not None:
                 if not nonce and cal.session_id != p.session_id:
                     raise rooms.BadProof("a pushed calibration of another session")
-                rooms.check_proof(derive_stream_key(self.psk, cal.session_id), nonce, index, data, headers)
+                key = self._room_key(cal.session_id, p.name)
+                assert key is not None
+                rooms.check_proof(key, nonce, index, data, headers)
         except (protocol.ProtocolError, rooms.RoomError) as e:
             p.refused += 1
-            if nonce or self.psk is None or p.refused == 1:
+            if p.refused == 1 or (p.refused <= 5 and (p.known or p.announced)):
                 self._to(p.name, Warning(f"performer {p.name}: calibration refused: {e}"))
             if not nonce and self.psk is not None:
                 self._ask(p.name)  # ask the performer itself, with a nonce
@@ -468,8 +613,12 @@ class RoomSource:
         feed = self.feed(p.name)
         if cal.session_id != p.session_id or index > p.index_seen + REPRIME_GAP:
             feed.receiver.expect(cal.session_id, index)
+            if p.session_id is not None and p.session_id != cal.session_id:
+                p.old_sessions.append(p.session_id)
             p.session_id, p.epoch = cal.session_id, -1
-            feed.put(Session(cal.session_id))
+            p.live_mark = (feed.receiver.accepted, self._loop.time())
+            # frames in the room are signed with the performer's room key
+            feed.put(Session(cal.session_id, frame_key=self._room_key(cal.session_id, p.name)))
             self._to(p.name, State(f"performer {p.name}: session {cal.session_id.hex()}"))
         elif cal.epoch < p.epoch:
             return True  # an old calibration of this session: ours is newer
@@ -478,6 +627,7 @@ class RoomSource:
             p.epoch = cal.epoch
             feed.put(Packet(data))
         p.ready = True
+        p.tries = 0
         if not p.announced:
             # Only a performer whose calibration was accepted (proved, with a key) gets a
             # place: anyone can publish on a room's subjects if the broker lets them.
@@ -494,6 +644,8 @@ class RoomSource:
         names: set[str] = set()
 
         async def on_reply(msg):
+            if len(names) >= MAX_PERFORMERS:
+                return
             try:
                 names.add(rooms.check_name("performer", msg.data.decode()))
             except (UnicodeDecodeError, rooms.RoomError):

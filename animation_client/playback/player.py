@@ -185,7 +185,8 @@ class Player:
         return self.last_sample
 
     # Refusals the viewer must hear of: frames that claim what the stream cannot be (another
-    # sender's, a forged capture time or index). Said when they start, then at most every 10 s.
+    # sender's, a forged capture time or index). Said once five have come, then at most every
+    # 10 s.
     SUSPECT = ("time_jump", "jump", "bad_tag", "foreign_source")
 
     def _say_refused(self, now: float) -> None:
@@ -194,7 +195,8 @@ class Player:
             d["ahead"] = self.playback.ahead  # captured "before" they could have arrived
         n = sum(d.get(k, 0) for k in (*self.SUSPECT, "ahead"))
         said, at = self._refused_said
-        if n > said and (at is None or now - at >= 10.0):
+        # a few in flight over a daemon's restart are normal (old-key frames): five or more
+        if n - said >= 5 and (at is None or now - at >= 10.0):
             kinds = ", ".join(f"{k} {d[k]}" for k in (*self.SUSPECT, "ahead") if d.get(k))
             self.warn(
                 f"refused {n} frames that cannot be the performer's ({kinds}): another sender "

@@ -12,6 +12,12 @@ While the broker is unreachable frames are dropped, not queued (a live show
 wants the newest expression, not a burst of old ones), and counted; nats-py
 reconnects by itself and re-subscribes the responders, and the next frame goes
 out as usual. The direct TCP/UDP service is unaffected throughout.
+
+With a key, every frame is re-signed with the performer's room key (the tag
+alone changes: it binds the room and the name, protocol/rooms.py). The
+responders answer only on inbox reply subjects and at most ``REPLY_RATE`` a
+second (``REPLY_BURST`` at once), so no requester can make the performer
+publish into another subject or spend its time answering.
 """
 
 from __future__ import annotations
@@ -24,12 +30,15 @@ from typing import TYPE_CHECKING
 
 import protocol
 from protocol import rooms
-from protocol.auth import derive_stream_key
+from protocol.auth import FrameSigner, derive_stream_key
+from protocol.frame import TAG_SIZE
 
 if TYPE_CHECKING:
     from nats.aio.client import Client
 
 log = logging.getLogger("tracker_server.room")
+REPLY_RATE = 50.0  # calibration replies and roll-call answers a second...
+REPLY_BURST = 100.0  # ...and at once (a room's viewers reconnecting after a broker restart)
 
 
 class PublishError(Exception):
@@ -73,7 +82,11 @@ class RoomPublisher:
     ):
         self.url, self.room, self.performer = url, room, performer
         self.session_id = session_id
-        self.frame_key = derive_stream_key(psk, session_id) if psk is not None else None
+        stream_key = derive_stream_key(psk, session_id) if psk is not None else None
+        self.room_key = rooms.derive_room_key(stream_key, room, performer) if stream_key else None
+        self._signer = FrameSigner(self.room_key) if self.room_key is not None else None
+        self._replies = rooms.TokenBucket(REPLY_RATE, REPLY_BURST)
+        self.requests_refused = 0  # requests not answered: not an inbox, or over the rate
         self.options = dict(connect_options or {})
         self.connect_timeout, self.reconnect_wait = connect_timeout, reconnect_wait
         self.frame_subject = rooms.frame_subject(room, performer)
@@ -177,6 +190,7 @@ class RoomPublisher:
             "dropped_disconnected": self.dropped_disconnected,
             "publish_errors": self.publish_errors,
             "requests": self.requests_answered,
+            "requests_refused": self.requests_refused,
             "reconnects": self.reconnects,
         }
 
@@ -254,6 +268,8 @@ class RoomPublisher:
         if nc is None or not nc.is_connected:
             self.dropped_disconnected += 1
             return
+        if self._signer is not None and len(data) > TAG_SIZE:
+            data = self._signer.sign(index, data[:-TAG_SIZE])  # the room's key: binds the name
         self._spawn(nc.publish(self.frame_subject, data))
         self.published += 1
 
@@ -262,7 +278,7 @@ class RoomPublisher:
         nc = self._nc
         if nc is None or not nc.is_connected:
             return  # viewers ask for it when they are back
-        headers = rooms.calibration_headers(self.frame_key, b"", self._next_index, data)
+        headers = rooms.calibration_headers(self.room_key, b"", self._next_index, data)
         self._spawn(nc.publish(self.push_subject, data, headers=headers))
 
     def _spawn(self, coro) -> None:
@@ -280,13 +296,30 @@ class RoomPublisher:
                     rooms.describe_connect_error(task.exception()),
                 )
 
+    def _may_answer(self, msg) -> bool:
+        """An inbox to answer on, within the reply rate; else counted and left unanswered."""
+        if self._nc is None or not msg.reply:
+            return False
+        if not rooms.is_inbox(msg.reply) or not self._replies.take(self._loop.time()):
+            self.requests_refused += 1
+            if self.requests_refused == 1 or self.requests_refused % 1000 == 0:
+                log.warning(
+                    "room %s: %d requests left unanswered (a reply subject that is not an "
+                    "inbox, or more than %g a second)",
+                    self.room,
+                    self.requests_refused,
+                    REPLY_RATE,
+                )
+            return False
+        return True
+
     async def _on_request(self, msg) -> None:
         nc = self._nc
-        if not msg.reply or nc is None:
+        if nc is None or not self._may_answer(msg):
             return
         nonce = msg.data if len(msg.data) == rooms.NONCE_SIZE else b""
         data = self._calibration
-        headers = rooms.calibration_headers(self.frame_key, nonce, self._next_index, data)
+        headers = rooms.calibration_headers(self.room_key, nonce, self._next_index, data)
         self.requests_answered += 1
         try:
             await nc.publish(msg.reply, data, headers=headers)
@@ -296,7 +329,7 @@ class RoomPublisher:
 
     async def _on_roll_call(self, msg) -> None:
         nc = self._nc
-        if msg.reply and nc is not None:
+        if nc is not None and self._may_answer(msg):
             try:
                 await nc.publish(msg.reply, self.performer.encode())
             except Exception:
