@@ -566,8 +566,17 @@ class VtsOutput:
             outcome = self._handle_events() or await self._serve(ws)
         except (OSError, WebSocketException) as e:
             self.stats.errors += 1
-            self.warn(f"connection lost ({_why(e)}); reconnecting")
-            outcome = "served"
+            sent = getattr(e, "sent", None)
+            if sent is not None and getattr(sent, "code", None) == 1009:  # we closed: too big
+                self.stats.flooded += 1
+                self.warn(
+                    f"VTube Studio sent a message over {MAX_MESSAGE >> 10} KiB; closing the "
+                    "connection (reconnecting later)"
+                )
+                outcome = "failed"  # back off: a server that does this once does it again
+            else:
+                self.warn(f"connection lost ({_why(e)}); reconnecting")
+                outcome = "served"
         except Exception as e:  # whatever the server sent: this connection ends, the output goes on
             self.stats.errors += 1
             self.warn(f"connection dropped after an error ({type(e).__name__}: {_why(e)}); reconnecting")

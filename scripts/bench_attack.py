@@ -1,9 +1,14 @@
 #!/usr/bin/env python3
-"""The daemon's event loop under a message-batching attack: do fresh handshakes still complete?
+"""Attacks with figures: the daemon's handshakes under message batching, rooms, VTube Studio.
 
     python scripts/bench_attack.py                  # stand-in tracker (network path alone)
     python scripts/bench_attack.py --real           # the real daemon on the synthetic performer
     python scripts/bench_attack.py --attackers 16 --handshakes 100
+    python scripts/bench_attack.py --case names     # a room viewer and 20,000 made-up names
+    python scripts/bench_attack.py --case relay     # a keyed performer relayed under other names
+    python scripts/bench_attack.py --case vts       # the tracker while a VTS server floods it
+
+The room and VTube Studio cases are in scripts/bench_attack_rooms_vts.py.
 
 Each attacker connects, sends HELLO and then thousands of STATUS_REQUESTs in
 single 64 KiB writes, reads whatever comes back and reconnects, for the whole
@@ -145,6 +150,14 @@ async def run(port: int, args) -> int:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument(
+        "--case",
+        choices=("handshake", "names", "relay", "vts"),
+        default="handshake",
+        help="which attack (default: handshakes under message batching)",
+    )
+    ap.add_argument("--names", type=int, default=20_000, help="--case names: made-up names")
+    ap.add_argument("--seconds", type=float, default=6.0, help="--case vts: seconds per phase")
     ap.add_argument("--real", action="store_true", help="the real tracker daemon (synthetic)")
     ap.add_argument("--attackers", type=int, default=8)
     ap.add_argument("--handshakes", type=int, default=60)
@@ -154,6 +167,10 @@ def main(argv=None) -> int:
     if args.attack_port:
         asyncio.run(attack(args.attack_port, args.attackers, args.attack_seconds))
         return 0
+    if args.case != "handshake":
+        from bench_attack_rooms_vts import run_case
+
+        return run_case(args.case, args)
     dargs = argparse.Namespace(network_only=not args.real, send_delay=0.0, scenario="demo")
     proc, port = start_daemon(dargs)
     try:
