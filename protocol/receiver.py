@@ -15,6 +15,12 @@ outage confirm themselves within a few frames; one forged or replayed frame
 (or a few scattered ones) never confirms, so it cannot make the receiver drop
 every genuine frame as old. The rule is the same with and without a key.
 
+**A stream's first frame.** Without a WELCOME (a stream file) the first frame
+sets the start. If it was corrupt (its sequence number far from the rest),
+the frames after it would all be old; so when ``confirm`` + 1 frames in a
+row, following each other closely, fall behind a lone first frame, they
+start the stream instead (counted ``first_frame_outlier``).
+
 **Plausible capture times.** Playback follows capture times and never goes
 backwards, so one frame stamped far ahead would make every genuine frame
 after it look old (a forged frame 2 s ahead once cost half the display ticks
@@ -134,6 +140,7 @@ class FrameReceiver:
         self._window = ReplayWindow()
         self._jump: tuple[int, int] | None = None  # (last index, frames seen) of a held jump
         self._tjump: tuple[int, int, int] | None = None  # (index, time, frames seen) of a held time
+        self._behind_first: tuple[int, int] | None = None  # (index, run) behind a lone first frame
         self._last_t: int | None = None
         self._anchored = False  # _last_t is placed against a time base
         self.accepted = 0
@@ -160,6 +167,7 @@ class FrameReceiver:
         self._window = ReplayWindow()
         self._jump = None
         self._tjump = None
+        self._behind_first = None
         cal = self.calibration
         self._last_t = cal.time_base_us if cal is not None and cal.session_id == session_id else None
         self._anchored = self._last_t is not None
@@ -193,6 +201,17 @@ class FrameReceiver:
         except ProtocolError as e:
             self.rejected[e.reason] = self.rejected.get(e.reason, 0) + 1
             raise
+
+    def _first_contradicted(self, index: int) -> bool:
+        """``confirm`` + 1 frames in a row behind a lone first frame, each following the one
+        before within ``confirm_gap``: it is the first frame that was wrong."""
+        run = self._behind_first
+        if run is not None and 0 < index - run[0] <= self.confirm_gap:
+            run = (index, run[1] + 1)
+        else:
+            run = (index, 1)
+        self._behind_first = run
+        return run[1] > self.confirm
 
     def _plausible(self, index: int, ref: int) -> bool:
         """Apply the plausible-gap rule to a verified frame past ``ref``, the newest accepted
@@ -245,6 +264,18 @@ class FrameReceiver:
         if newest >= 0 and index <= newest:
             if self._window.seen(index):
                 raise Replay(index)  # a copy of a frame already accepted
+            if self._floor is None and self.accepted == 1 and self._first_contradicted(index):
+                # A stream's first frame, with no WELCOME to anchor it, was an outlier (a
+                # corrupt sequence number): the frames after it agree among themselves, not
+                # with it. They start the stream; the window starts again from them.
+                self._window = ReplayWindow()
+                self._ext = SequenceExtender()
+                self._jump = self._tjump = None
+                cal = self.calibration
+                base = cal.time_base_us if cal is not None and cal.session_id == self.session_id else None
+                self._last_t, self._anchored = base, base is not None
+                self.rejected["first_frame_outlier"] = self.rejected.get("first_frame_outlier", 0) + 1
+                return self._receive(data)
             raise StaleFrame(index, newest)  # late (playback never goes backwards)
         floor = self._floor
         if floor is not None and index < floor:

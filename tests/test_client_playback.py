@@ -294,3 +294,25 @@ def test_a_genuine_pause_in_capture_times_costs_two_frames():
             assert e.reason == "time_jump"
         t += 33_333
     assert got == list(range(20)) + list(range(22, 40))
+
+
+@pytest.mark.parametrize("first_seq", [30_000, 200, 40_000])
+def test_a_corrupt_first_frame_of_a_stream_file_costs_that_frame_only(first_seq):
+    # Before: with no WELCOME to anchor it, a first frame whose sequence number was
+    # corrupt set the window: every frame up to it was "stale" (30,000 frames, 17 minutes
+    # of a 30 fps file, at seq 30000). Now the frames after it, agreeing among themselves,
+    # start the stream.
+    from protocol import FrameReceiver
+
+    r = FrameReceiver()
+    r.set_calibration(calibration())
+    got = []
+    frames = [(first_seq, 1_000_000)] + [(i, 1_000_000 + i * 33_333) for i in range(1, 200)]
+    for seq, t in frames:
+        try:
+            got.append(
+                r.receive(protocol.encode(protocol.FramePacket.from_params(seq, t, 0, jaw(0.2)))).packet.seq
+            )
+        except protocol.ProtocolError:
+            pass
+    assert got[-1] == 199 and len(got) >= 196, (len(got), got[:6])

@@ -303,3 +303,20 @@ def test_record_video_keeps_the_frames_for_tracking_again(tmp_path):
 def test_record_video_into_a_missing_folder_is_one_line(tmp_path):
     with pytest.raises(UserError, match="does not exist"):
         serve_command.run(args_for("--record-video", str(tmp_path / "no" / "take.avi")))
+
+
+@pytest.mark.parametrize(
+    "host, loop",
+    [
+        ("127.0.0.1", True),
+        ("127.3.4.5", True),
+        ("::1", True),
+        ("localhost", True),
+        ("0.0.0.0", False),
+        ("::", False),
+        ("192.0.2.7", False),
+    ],
+)
+def test_listening_beyond_loopback_without_a_key_is_what_the_warning_is_for(host, loop):
+    # the daemon warns at start for every address that is not loopback when it has no key
+    assert serve_command._loopback(host) is loop

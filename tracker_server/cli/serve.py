@@ -186,6 +186,15 @@ def parse_size(text: str) -> tuple[int, int]:
     )
 
 
+def _loopback(host: str) -> bool:
+    import ipaddress
+
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return host == "localhost"
+
+
 def read_psk(path: Path) -> bytes:
     """The key file's key (protocol.auth.load_psk: the client reads key files the same way)."""
     from protocol.auth import load_psk
@@ -442,6 +451,17 @@ async def serve(daemon: Daemon, stop: asyncio.Event | None = None) -> int:
     if daemon.outputs is not None:
         daemon.outputs.start()
     print(f"tracker-server: listening on {daemon.host}:{daemon.port}", file=sys.stderr, flush=True)
+    if daemon.psk is None and not _loopback(daemon.host):
+        # docs/security.md: without a key there is no authentication, by design; say so
+        # where it matters, once: anyone who reaches the port may take every client place
+        print(
+            f"tracker-server: warning: listening on {daemon.host}:{daemon.port} without "
+            f"--psk-file: anyone who can reach this port can watch, fill the "
+            f"{daemon.limits.max_clients} client places and re-calibrate; give both sides "
+            "a --psk-file on a network you do not control",
+            file=sys.stderr,
+            flush=True,
+        )
     stopped = asyncio.ensure_future(stop.wait())
     ended = asyncio.ensure_future(daemon.wait_ended())
     done, _ = await asyncio.wait({stopped, ended}, return_when=asyncio.FIRST_COMPLETED)
