@@ -302,7 +302,7 @@ async def test_a_performer_whose_daemon_restarts_is_followed_into_its_new_sessio
 PERMISSIONS = """authorization { users: [
   { user: "alice", password: "pa", permissions: {
       publish: ["facecast.show.f.alice", "facecast.show.c.alice"],
-      subscribe: ["facecast.show.q.alice", "facecast.show.who"], allow_responses: true } },
+      subscribe: ["facecast.show.q.alice", "facecast.show.who"], allow_responses: { max: 1, expires: "5s" } } },
   { user: "viewer", password: "pv", permissions: {
       publish: ["facecast.show.q.*", "facecast.show.who"],
       subscribe: ["facecast.show.f.*", "facecast.show.c.*", "_INBOX.>"] } } ] }"""
