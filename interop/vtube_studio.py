@@ -604,7 +604,7 @@ class VtsOutput:
                 done, _ = await asyncio.wait({recv, wake}, return_when=asyncio.FIRST_COMPLETED)
                 if recv in done:
                     text = recv.result()
-                    if not budget.take(len(text), self._loop.time()):
+                    if not budget.take(len(text), asyncio.get_running_loop().time()):
                         self.stats.flooded += 1
                         self.stats.errors += 1
                         self.warn(

@@ -108,7 +108,7 @@ def performer_of(subject: str) -> str | None:
 
 def is_inbox(subject: str | None) -> bool:
     """True for a reply subject a performer may answer on: a NATS inbox, nothing else."""
-    return bool(subject) and INBOX_RE.fullmatch(subject) is not None and ".." not in subject
+    return subject is not None and INBOX_RE.fullmatch(subject) is not None and ".." not in subject
 
 
 def derive_room_key(stream_key: bytes, room: str, performer: str) -> bytes:
@@ -172,7 +172,8 @@ class TokenBucket:
 
     def __init__(self, rate: float, burst: float):
         self.rate, self.burst = float(rate), float(burst)
-        self._tokens, self._at = float(burst), None
+        self._tokens = float(burst)
+        self._at: float | None = None
 
     def take(self, now: float) -> bool:
         if self._at is not None:

@@ -160,7 +160,9 @@ def _vts_server(port_q, mode_ev, stop_ev) -> None:
     from websockets.asyncio.server import serve
 
     # costly to parse: just under the 1 MiB the plugin used to accept, as 300,000 small numbers
-    big = json.dumps({"apiName": "VTubeStudioPublicAPI", "messageType": "Event", "data": {"x": [0] * 330_000}})
+    big = json.dumps(
+        {"apiName": "VTubeStudioPublicAPI", "messageType": "Event", "data": {"x": [0] * 330_000}}
+    )
 
     async def handler(ws):
         async def flood():

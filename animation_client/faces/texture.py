@@ -372,7 +372,7 @@ def load_texture(path: str | Path | None) -> np.ndarray:
     elif img.shape[2] == 3:
         img = cv2.cvtColor(img, cv2.COLOR_BGR2BGRA)
     if img.dtype != np.uint8:
-        img = (img >> 8).astype(np.uint8)  # 16-bit samples: no float copy of a large image
+        img = (img.astype(np.uint16, copy=False) >> 8).astype(np.uint8)  # 16-bit: no float copy
     return cv2.cvtColor(img, cv2.COLOR_BGRA2RGBA)
 
 

@@ -55,6 +55,11 @@ REPRIME_GAP = 1 << 15  # a longer gap than this cannot be bridged by 16-bit sequ
 MAX_WINDOW = 16384  # pixels: the widest OpenGL surface to ask for (Mesa's limit)
 
 
+def derive_room_key_of(psk: bytes, session_id: bytes, room: str, name: str) -> bytes:
+    """The room key of ``name``'s daemon run ``session_id`` in ``room`` (protocol/rooms.py)."""
+    return rooms.derive_room_key(derive_stream_key(psk, session_id), room, name)
+
+
 class PerformerFeed:
     """One performer's events: the input-source surface the Player polls."""
 
@@ -550,7 +555,7 @@ class RoomSource:
     def _room_key(self, session_id: bytes, name: str) -> bytes | None:
         if self.psk is None:
             return None
-        return rooms.derive_room_key(derive_stream_key(self.psk, session_id), self.url.room, name)
+        return derive_room_key_of(self.psk, session_id, self.url.room, name)
 
     async def _on_push(self, msg) -> None:
         name = rooms.performer_of(msg.subject)
@@ -563,9 +568,8 @@ class RoomSource:
             try:
                 cal = protocol.decode(msg.data)
                 sid = cal.session_id
-                rooms.check_proof(
-                    self._room_key(sid, name), b"", rooms.read_index(msg.headers), msg.data, msg.headers
-                )
+                key = derive_room_key_of(self.psk, sid, self.url.room, name)
+                rooms.check_proof(key, b"", rooms.read_index(msg.headers), msg.data, msg.headers)
             except (protocol.ProtocolError, AttributeError, rooms.RoomError, TypeError):
                 p.refused += 1  # a push nobody with the key made: nothing to ask about
                 return
@@ -600,8 +604,7 @@ class RoomSource:
             if self.psk is not None:
                 if not nonce and cal.session_id != p.session_id:
                     raise rooms.BadProof("a pushed calibration of another session")
-                key = self._room_key(cal.session_id, p.name)
-                assert key is not None
+                key = derive_room_key_of(self.psk, cal.session_id, self.url.room, p.name)
                 rooms.check_proof(key, nonce, index, data, headers)
         except (protocol.ProtocolError, rooms.RoomError) as e:
             p.refused += 1
