@@ -163,13 +163,16 @@ def inject_request(values: list[dict], face_found: bool, n: int) -> dict:
     )
 
 
+_JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"')
+
+
 def check_depth(text: str, limit: int = MAX_DEPTH) -> None:
-    """ValueError when ``text`` may nest JSON deeper than ``limit`` (brackets in strings count
-    too: a bound, cheap and conservative, checked before the parser recurses)."""
+    """ValueError when ``text`` nests JSON deeper than ``limit``, checked before the parser
+    recurses (brackets inside strings do not count)."""
     if text.count("[") + text.count("{") <= limit:
         return
     depth = 0
-    for m in re.finditer(r"[\[{\]}]", text):
+    for m in re.finditer(r"[\[{\]}]", _JSON_STRING.sub("", text)):
         depth += 1 if m.group() in "[{" else -1
         if depth > limit:
             raise ValueError(f"JSON nested deeper than {limit}")

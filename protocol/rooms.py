@@ -176,6 +176,7 @@ class TokenBucket:
         self._at: float | None = None
 
     def take(self, now: float) -> bool:
+        """True (and one token spent) when an event at ``now`` is within the rate."""
         if self._at is not None:
             self._tokens = min(self.burst, self._tokens + (now - self._at) * self.rate)
         self._at = now

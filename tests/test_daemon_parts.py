@@ -62,8 +62,15 @@ def test_the_source_loop_passes_a_calibration_on_before_its_frames_and_no_frame_
     loop.on_result(_frame(4), _result(), None, 1000)
     assert sink.events == [("calibration", 0), ("frame", 1, 0), ("frame", 4, 0)]
     assert (loop.processed, loop.pipeline_errors, loop.tracking) == (5, 1, "tracked")
-    assert loop.request_recalibration(100.0) and loop.recalibration.is_set()
-    assert not loop.request_recalibration(101.0)  # within two seconds
+    t = time.monotonic()
+    assert loop.request_recalibration(t) and loop.recalibration.is_set()
+    assert loop.request_recalibration(t + 0.1) and loop.recalibrations_joined == 1  # joins it
+    loop.recalibration_state = "calibrating"  # the tracker thread took the request
+    loop.on_result(_frame(5), _result(cal=CAL, status="calibrated"), None, 1000)
+    assert loop.recalibration_state == "idle"
+    ended = time.monotonic()
+    assert not loop.request_recalibration(ended + 1.0)  # within two seconds of its end
+    assert loop.request_recalibration(ended + 2.5)
 
 
 class FakeConnection:

@@ -318,15 +318,24 @@ class HostileVts(StandInVts):
             task.cancel()
 
 
+def ready_output(srv, tmp_path, **kw):
+    """A started VtsOutput against ``srv``, authenticated (asserted)."""
+    out = vts.VtsOutput("127.0.0.1", srv.port, token_path=tmp_path / "t.json", **kw)
+    out.start()
+    if not wait_for(lambda: out.session.state == "ready"):
+        out.close()
+        raise AssertionError("the output did not authenticate")
+    return out
+
+
 def test_one_deeply_nested_message_costs_a_message_not_the_output(tmp_path):
     # Before: json.loads raised RecursionError, which nothing caught: the output's thread
     # ended ("VTube Studio output stopped") and never reconnected; 0 injections after it.
-    sim = HostileVts(["[" * 50_000 + "]" * 50_000, '{"a":' * 20_000 + "1" + "}" * 20_000])
+    # each under the 64 KiB size bound: the depth is what is wrong with them
+    sim = HostileVts(["[" * 30_000 + "]" * 30_000, '{"a":' * 10_000 + "1" + "}" * 10_000])
     with ServerThread(sim) as srv:
-        out = vts.VtsOutput("127.0.0.1", srv.port, token_path=tmp_path / "t.json", retry=0.1, retry_max=0.2)
-        out.start()
+        out = ready_output(srv, tmp_path, retry=0.1, retry_max=0.2)
         try:
-            assert wait_for(lambda: out.session.state == "ready")
             feed(out, 20)
             assert wait_for(lambda: sim.sent_attack >= 1)
             before = len(sim.injections)
@@ -344,10 +353,8 @@ def test_a_flooding_server_is_cut_off_and_retried_with_back_off(tmp_path):
     big = json.dumps({"messageType": "Event", "data": {"x": "y" * 30_000}})
     sim = HostileVts(lambda: [big] * 200 + ["{}"] * 5000, after=3)
     with ServerThread(sim) as srv:
-        out = vts.VtsOutput("127.0.0.1", srv.port, token_path=tmp_path / "t.json", retry=0.2, retry_max=1.0)
-        out.start()
+        out = ready_output(srv, tmp_path, retry=0.2, retry_max=1.0)
         try:
-            assert wait_for(lambda: out.session.state == "ready")
             feed(out, 30)
             assert wait_for(lambda: out.stats.flooded >= 1)
             assert out.status()["flooded"] >= 1
@@ -687,3 +694,33 @@ def test_the_user_is_told_to_click_allow_while_the_pop_up_shows(tmp_path, caplog
                 assert out.status()["state"] == "requesting token"
             finally:
                 out.close()
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.recursive(
+        st.one_of(st.none(), st.integers(), st.text(alphabet="[]{}ab", max_size=5)),
+        lambda inner: st.one_of(
+            st.lists(inner, max_size=3), st.dictionaries(st.text(max_size=3), inner, max_size=3)
+        ),
+        max_leaves=60,
+    ),
+    st.integers(1, 40),
+)
+def test_fuzz_nesting_is_bounded_before_parsing_and_never_raises(value, extra):
+    text = json.dumps({"messageType": "Event", "data": {"x": value}})
+    deep = "[" * extra + text + "]" * extra
+
+    def depth(v):
+        return (
+            1 + max(map(depth, v.values() if isinstance(v, dict) else v), default=0)
+            if isinstance(v, (list, dict))
+            else 0
+        )
+
+    for t, d in ((text, 2 + depth(value)), (deep, extra + 2 + depth(value))):
+        if d <= vts.MAX_DEPTH:
+            vts.check_depth(t)  # never refuses what is within the bound
+        s = vts.VtsSession("tok")
+        s.opened()
+        assert isinstance(s.received(t), list)

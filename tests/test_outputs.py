@@ -181,6 +181,16 @@ def _writers(tmp_path):
     ]
 
 
+def _shared_folder(tmp_path):
+    """A world-writable sticky folder (like /tmp), and a file of this user's outside it."""
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    os.chmod(shared, 0o1777)
+    victim = tmp_path / "victim.txt"
+    victim.write_text("the user's own file")
+    return shared, victim
+
+
 needs_root = pytest.mark.skipif(
     os.name != "posix" or os.geteuid() != 0, reason="needs root to act as another user"
 )
@@ -192,11 +202,7 @@ def test_names_planted_by_another_user_in_a_shared_folder_are_never_written_or_r
     # Before: every temporary name was fixed (.NAME.partial.EXT, NAME.tmp, .NAME.PID.tmp) and
     # opened without O_EXCL or O_NOFOLLOW: a link planted there made the program overwrite
     # the victim's file, and a file planted there became the output, still the attacker's.
-    shared = tmp_path / "shared"
-    shared.mkdir()
-    os.chmod(shared, 0o1777)
-    victim = tmp_path / "victim.txt"
-    victim.write_text("the user's own file")
+    shared, victim = _shared_folder(tmp_path)
     name, out_name, old_temps, write = next(w for w in _writers(tmp_path) if w[0] == kind)
     out = shared / out_name
     for t in old_temps:
@@ -225,11 +231,7 @@ def test_names_planted_by_another_user_in_a_shared_folder_are_never_written_or_r
 @needs_root
 @pytest.mark.parametrize("kind", ["stream", "video", "config", "token", "points"])
 def test_an_output_name_that_is_another_users_link_or_file_is_refused(tmp_path, kind):
-    shared = tmp_path / "shared"
-    shared.mkdir()
-    os.chmod(shared, 0o1777)
-    victim = tmp_path / "victim.txt"
-    victim.write_text("the user's own file")
+    shared, victim = _shared_folder(tmp_path)
     name, out_name, _, write = next(w for w in _writers(tmp_path) if w[0] == kind)
     out = shared / out_name
     out.symlink_to(victim)

@@ -9,10 +9,11 @@ import time
 
 import nats
 import pytest
+import test_rooms
 from client_support import calibration, jaw
 from nats_support import NatsServer
 from room_support import Viewer, publishing_daemon, stop_daemon
-from test_rooms import PERMISSIONS
+from test_rooms import KEY, PERMISSIONS
 
 import protocol
 from animation_client.input import room as room_input
@@ -20,14 +21,7 @@ from protocol import rooms
 from tracker_server.daemon import room_publisher
 
 pytestmark = pytest.mark.asyncio
-KEY = b"the show's pre-shared key"
-
-
-@pytest.fixture
-def broker():
-    s = NatsServer().start()
-    yield s
-    s.close()
+broker = test_rooms.broker  # the same fixture: a nats-server on a port it picks
 
 
 async def counting(nc, subject):

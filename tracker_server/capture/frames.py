@@ -201,7 +201,8 @@ def check_restarts(data: bytes, lay: JpegLayout) -> list[int]:
     want = -(-total // lay.restart)
     end = _scan_end(data)
     a = np.frombuffer(data, np.uint8, count=end, offset=0)[lay.scan_at :]
-    at = np.flatnonzero((a[:-1] == 0xFF) & ((a[1:] & 0xF8) == 0xD0))
+    ff = np.flatnonzero(a[:-1] == 0xFF)  # few: each is a stuffed 0xFF 0x00 or a marker
+    at = ff[(a[ff + 1] & 0xF8) == 0xD0]
     if len(at) != want - 1:
         raise FrameError(
             f"damaged JPEG: {len(at)} restart markers where its {lay.width}x{lay.height} "
