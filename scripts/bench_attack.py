@@ -7,8 +7,12 @@
     python scripts/bench_attack.py --case names     # a room viewer and 20,000 made-up names
     python scripts/bench_attack.py --case relay     # a keyed performer relayed under other names
     python scripts/bench_attack.py --case vts       # the tracker while a VTS server floods it
+    python scripts/bench_attack.py --case texture   # a small texture that declares gigapixels
+    python scripts/bench_attack.py --case mjpeg     # Motion JPEG restart markers that lie
+    python scripts/bench_attack.py --case times     # forged capture times without a key
 
-The room and VTube Studio cases are in scripts/bench_attack_rooms_vts.py.
+The room and VTube Studio cases are in scripts/bench_attack_rooms_vts.py, the lying inputs in
+scripts/bench_attack_inputs.py; PYTHONPATH=OTHER_CHECKOUT measures another checkout's code.
 
 Each attacker connects, sends HELLO and then thousands of STATUS_REQUESTs in
 single 64 KiB writes, reads whatever comes back and reconnects, for the whole
@@ -152,7 +156,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument(
         "--case",
-        choices=("handshake", "names", "relay", "vts"),
+        choices=("handshake", "names", "relay", "vts", "texture", "mjpeg", "times"),
         default="handshake",
         help="which attack (default: handshakes under message batching)",
     )
@@ -167,6 +171,10 @@ def main(argv=None) -> int:
     if args.attack_port:
         asyncio.run(attack(args.attack_port, args.attackers, args.attack_seconds))
         return 0
+    if args.case in ("texture", "mjpeg", "times"):
+        from bench_attack_inputs import run_case as run_input_case
+
+        return run_input_case(args.case)
     if args.case != "handshake":
         from bench_attack_rooms_vts import run_case
 
