@@ -349,7 +349,7 @@ def test_one_deeply_nested_message_costs_a_message_not_the_output(tmp_path):
 
 def test_a_flooding_server_is_cut_off_and_retried_with_back_off(tmp_path):
     # Before: every message was parsed on the daemon's process as fast as it came (the
-    # tracker fell from 30 to 5 frames/s); now a server past the budget is disconnected.
+    # tracker fell from 30.0 to 12.8 frames/s here); now a server past the budget is disconnected.
     big = json.dumps({"messageType": "Event", "data": {"x": "y" * 30_000}})
     sim = HostileVts(lambda: [big] * 200 + ["{}"] * 5000, after=3)
     with ServerThread(sim) as srv:

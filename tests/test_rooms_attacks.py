@@ -173,7 +173,7 @@ async def test_pushes_of_other_sessions_do_not_make_every_viewer_ask_the_perform
 @pytest.mark.parametrize("psk", [None, KEY])
 async def test_made_up_performer_names_keep_a_viewer_bounded(broker, psk):
     # Before: each new name got its own state, a request loop that never ended and a console
-    # line: 20,000 one-off names took a viewer from 62 to 147 MB and to thousands of requests
+    # line: 20,000 one-off names took a viewer from 42 to 109 MB and to 7,857 requests
     # a second (scripts/bench_attack.py). Now what is kept and asked for them is bounded.
     a = await publishing_daemon(broker.url, performer="alice", psk=psk)
     mallory = await nats.connect(broker.url)
