@@ -47,6 +47,32 @@ def _brow(w, side):
     return max(w["browOuterUp" + side], w["browInnerUp"]) - w["browDown" + side]
 
 
+def _eye_x(w, side):
+    # Towards the performer's left: the left eye looking out, the right eye looking in.
+    if side == "Left":
+        return w["eyeLookOutLeft"] - w["eyeLookInLeft"]
+    return w["eyeLookInRight"] - w["eyeLookOutRight"]
+
+
+def _eye_sources(side: str) -> dict[str, tuple[str, Callable]]:
+    s = side.lower()
+    x = "eyeLookOutLeft - eyeLookInLeft" if side == "Left" else "eyeLookInRight - eyeLookOutRight"
+    return {
+        f"eye_open_{s}": (
+            f"the {s} eye open: 1 - eyeBlink{side}, 0..1",
+            lambda w, a, p: 1 - w["eyeBlink" + side],
+        ),
+        f"eye_{s}_x": (
+            f"the {s} eye turned to the performer's left: {x}, -1..1",
+            lambda w, a, p: _eye_x(w, side),
+        ),
+        f"eye_{s}_y": (
+            f"the {s} eye turned up: eyeLookUp{side} - eyeLookDown{side}, -1..1",
+            lambda w, a, p: w["eyeLookUp" + side] - w["eyeLookDown" + side],
+        ),
+    }
+
+
 # Named facecast quantities a VTS parameter can follow. ``w``: tuned shape weights (0..1),
 # ``a``: (turn to the performer's left, chin down, tilt to the left shoulder) in degrees after
 # the [head] gains, ``p``: (shift to the performer's left, up, closer) in half-image units.
@@ -70,6 +96,8 @@ NAMED_SOURCES: dict[str, tuple[str, Callable]] = {
     ),
     "brow_right": ("right brow up minus down, -1..1", lambda w, a, p: _brow(w, "Right")),
     "brows": ("mean of brow_left and brow_right", lambda w, a, p: (_brow(w, "Left") + _brow(w, "Right")) / 2),
+    **_eye_sources("Left"),
+    **_eye_sources("Right"),
 }
 
 
@@ -114,6 +142,14 @@ DEFAULT_TABLE: tuple[VtsParam, ...] = (
     VtsParam("Brows", "brows", 0.5, 0.5, 0.0, 1.0),
     VtsParam("BrowLeftY", "brow_left", 0.5, 0.5, 0.0, 1.0),
     VtsParam("BrowRightY", "brow_right", 0.5, 0.5, 0.0, 1.0),
+    # The eyes, only while measured: left out otherwise, VTS's own eye tracking (or its
+    # blinking) keeps them.
+    VtsParam("EyeOpenLeft", "eye_open_left", 1.0, 0.0, 0.0, 1.0),
+    VtsParam("EyeOpenRight", "eye_open_right", 1.0, 0.0, 0.0, 1.0),
+    VtsParam("EyeLeftX", "eye_left_x", 1.0, 0.0, -1.0, 1.0),
+    VtsParam("EyeLeftY", "eye_left_y", 1.0, 0.0, -1.0, 1.0),
+    VtsParam("EyeRightX", "eye_right_x", 1.0, 0.0, -1.0, 1.0),
+    VtsParam("EyeRightY", "eye_right_y", 1.0, 0.0, -1.0, 1.0),
 )
 
 _PARAM_KEYS = {"source": str, "gain": float, "offset": float, "min": float, "max": float, "enabled": bool}
