@@ -336,3 +336,35 @@ def test_camera_frames_decoded_in_part_give_the_same_eyes():
 def test_packet_without_eyes_is_as_before():
     p = FramePacket.from_params(1, 2, 0, np.zeros((14, 2)))
     assert p.eyes is None and len(encode_frame(p)) == 32
+
+
+def test_recordings_and_fap_files_of_a_session_carry_its_eyes(blinks, tmp_path):
+    """The tracker's frames recorded as a stream file decode with the same eyes, and the
+    recording converted to FAP keeps each blink: the top eyelids near shut on its frames."""
+    import io
+
+    import protocol
+    from protocol import fap
+    from protocol.stream import StreamWriter
+
+    perf, rows, truth, packets = blinks
+    pipe = Pipeline(TrackerConfig(hsv_low=perf.hsv_low, hsv_high=perf.hsv_high), session_id=b"eyestest")
+    buf = io.BytesIO()
+    w = StreamWriter(buf, flush_each=False)
+    for i in range(150):
+        f = perf.frame(i)
+        r = pipe.process(f.image, f.t_us)
+        if r.new_calibration is not None:
+            w.write(protocol.encode(r.new_calibration), f.t_us)
+        w.write(protocol.encode(r.packet), f.t_us)
+    buf.seek(0)
+    got = [protocol.decode(x) for x in protocol.iter_stream(buf)]
+    frames = [p for p in got if isinstance(p, protocol.FramePacket)]
+    assert [p.eyes for p in frames] == [p.eyes for p in packets[:150]]
+    buf.seek(0)
+    out = io.StringIO()
+    fap.stream_to_fap(buf, out, name="blinks", fps=30.0)
+    vals = fap.parse_fap(out.getvalue()).frames
+    shut = [i for i in range(150) if truth["frames"][i]["openness"]["right"] == 0.0]
+    assert shut and all(vals[i].values[20] > 0.8 * 1024 for i in shut)  # FAP 20: the right top lid
+    assert vals[10].values[20] < 0.1 * 1024

@@ -54,7 +54,7 @@ DOWN_FOLLOW, UP_FOLLOW = 0.45, 0.8
 SMILE_SQUINT = 0.35  # share of the opening a full smile's lower lid covers
 
 SCLERA_BGR = (214, 220, 230)
-IRIS_BGR = (72, 92, 110)
+IRIS_BGR = (80, 92, 104)  # grey-brown: like every surface but the beads, saturation under 75
 PUPIL_BGR = (14, 14, 18)
 LASH_BGR = (28, 30, 38)
 RIM_BGR = (190, 190, 196)
