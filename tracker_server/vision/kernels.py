@@ -1731,8 +1731,8 @@ def _compile_all() -> None:
     )
     # the eyes, with the argument types vision/eyes.py's EyeTracker passes (a blank frame)
     s, n = 9, 40
-    geo = (29, 27, 7, 12, 14, 13, 2, 25, 5, 24, 5, 22, 10, 19, 8, 21)
-    limits = (0.3, 0.18, 0.45, 245.0, 0.6, 0.8, 0.08)
+    eye_geo = (29, 27, 7, 12, 14, 13, 2, 25, 5, 24, 5, 22, 10, 19, 8, 21)
+    eye_limits = (0.3, 0.18, 0.45, 245.0, 0.6, 0.8, 0.08)
     eyes_measure(
         frozen(np.zeros((64, 64, 3), np.uint8)),
         np.eye(3),
@@ -1744,8 +1744,8 @@ def _compile_all() -> None:
         np.ones((2, 3)),
         np.zeros((n, 4), np.float32),
         np.ones(3, np.float32),
-        geo,
-        limits,
+        eye_geo,
+        eye_limits,
         (4.0, 0.5),
         np.zeros((2, 9)),
     )
