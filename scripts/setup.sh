@@ -9,7 +9,10 @@ log() { printf 'facecast setup: %s\n' "$*" >&2; }
 
 # System libraries: OpenGL/EGL for the client (software Mesa), fonts for text, Xvfb
 # for rendering a real window without a display.
-DEB_PACKAGES=(libgl1 libegl1 libgl1-mesa-dri libglx-mesa0 libegl-mesa0 libfreetype6 libfontconfig1 xvfb xauth)
+# Chromium and its driver run the browser viewer's tests (Playwright drives Debian's
+# build: its own browser download cannot be used here).
+DEB_PACKAGES=(libgl1 libegl1 libgl1-mesa-dri libglx-mesa0 libegl-mesa0 libfreetype6 libfontconfig1 xvfb xauth
+  chromium chromium-driver)
 missing=()
 if command -v dpkg-query >/dev/null 2>&1; then
   for p in "${DEB_PACKAGES[@]}"; do
@@ -65,6 +68,26 @@ fi
 kernel_log="$VENV/facecast-kernels.log"
 if ! "$VENV/bin/python" -c "from tracker_server.vision import kernels; kernels.warm()" >"$kernel_log" 2>&1; then
   log "could not compile the tracker's kernels now (see $kernel_log); the tracker compiles them when it first runs"
+fi
+# The browser viewer (web/): its npm dependencies as pinned in web/package-lock.json,
+# bundled by esbuild into web/dist, which `tracker-server serve --web` serves. Built
+# again only when its sources or the lock file changed.
+web_stamp="$ROOT/web/dist/.facecast-built"
+web_want="$(cat "$ROOT/web/package-lock.json" "$ROOT/web/build.mjs" "$ROOT"/web/src/* "$ROOT"/web/test/* 2>/dev/null | sha256sum | cut -d' ' -f1)"
+if [ ! -f "$web_stamp" ] || [ "$(cat "$web_stamp")" != "$web_want" ]; then
+  if command -v npm >/dev/null 2>&1 && command -v node >/dev/null 2>&1; then
+    web_log="$VENV/facecast-web.log"
+    log "building the browser viewer (web/, npm ci and esbuild; log: $web_log)"
+    if (cd "$ROOT/web" && npm ci --no-audit --no-fund && node build.mjs) >"$web_log" 2>&1; then
+      echo "$web_want" > "$web_stamp"
+    else
+      log "building web/ failed; the end of $web_log:"
+      tail -n 15 "$web_log" | sed 's/^/    /' >&2
+      log "serve --web needs it: check the npm registry's reachability, then run this again"
+    fi
+  else
+    log "node and npm are missing: the browser viewer (serve --web) is not built; install nodejs and npm"
+  fi
 fi
 export PATH="$VENV/bin:$PATH"
 export FACECAST_PYTHON="$VENV/bin/python"

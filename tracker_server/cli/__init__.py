@@ -30,6 +30,10 @@ COMMANDS = {
         "tracker_server.cli.recalibrate",
         "ask a running daemon to calibrate again (a countdown, then a new epoch for every client)",
     ),
+    "web-link": (
+        "tracker_server.cli.web_link",
+        "print the link that opens the viewer page in a browser (with the key, or a room)",
+    ),
     "cameras": (
         "tracker_server.cli.cameras",
         "list the cameras, their sizes and frame rates, and the --source that opens each",

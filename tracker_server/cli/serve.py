@@ -56,6 +56,19 @@ def add_arguments(p) -> None:
         help="TCP address to listen on (default %(default)s; another address only when given here)",
     )
     p.add_argument(
+        "--web",
+        metavar="HOST:PORT",
+        help="also serve the viewer page and its WebSocket stream here, for any browser "
+        "(phone or laptop, nothing to install): 127.0.0.1:8080 for this machine, "
+        "0.0.0.0:8080 for the network; `tracker-server web-link` prints the link (docs/web.md)",
+    )
+    p.add_argument(
+        "--web-dir",
+        type=Path,
+        metavar="DIR",
+        help="with --web: the built page's folder (default: web/dist, built by scripts/setup.sh)",
+    )
+    p.add_argument(
         "--config",
         type=Path,
         metavar="FILE.toml",
@@ -156,21 +169,24 @@ def add_arguments(p) -> None:
     add_room_arguments(p)
 
 
-def parse_listen(text: str) -> tuple[str, int]:
+WEB_PORT = 8080
+
+
+def parse_listen(text: str, option: str = "--listen", default_port: int = DEFAULT_PORT) -> tuple[str, int]:
     host, sep, port = text.rpartition(":")
     if not sep:
-        host, port = text, str(DEFAULT_PORT)
+        host, port = text, str(default_port)
     host = host.strip("[]")
     try:
         ipaddress.ip_address(host)
     except ValueError:
         if host != "localhost":
             raise UserError(
-                f"--listen {text!r}: {host!r} is not an IP address; give HOST:PORT "
-                "such as 127.0.0.1:7370 or 0.0.0.0:7370"
+                f"{option} {text!r}: {host!r} is not an IP address; give HOST:PORT "
+                f"such as 127.0.0.1:{default_port} or 0.0.0.0:{default_port}"
             ) from None
     if not port.isdigit() or not 0 <= int(port) <= 65535:
-        raise UserError(f"--listen {text!r}: port must be a number in 0..65535")
+        raise UserError(f"{option} {text!r}: port must be a number in 0..65535")
     return host, int(port)
 
 
@@ -253,6 +269,18 @@ def run(args) -> int:
     if args.screenshot_every < 1:
         raise UserError("--screenshot-every must be at least 1")
     psk = read_psk(args.psk_file) if args.psk_file else None
+    web = web_files = None
+    if args.web is not None:
+        from tracker_server.daemon.web_server import WebFiles, WebPageMissing
+
+        web = parse_listen(args.web, "--web", WEB_PORT)
+        try:
+            web_files = WebFiles(args.web_dir)
+        except WebPageMissing as e:
+            raise UserError(str(e)) from None
+    elif args.web_dir is not None:
+        raise UserError("--web-dir goes with --web HOST:PORT")
+    args.web_address, args.web_files = web, web_files
     from tracker_server.daemon.room_publisher import room_from_args
 
     room = room_from_args(args)  # checked before anything is opened
@@ -371,6 +399,8 @@ def _run(args, host, port, psk, spec, outputs, room) -> int:
         write_config=args.write_config,
         video_recorder=video,
         room=room(session_id, psk) if room is not None else None,
+        web=args.web_address,
+        web_files=args.web_files,
     )
     # Short GIL slices: the loop thread sends frames while the tracker thread computes.
     sys.setswitchinterval(0.0005)
@@ -431,7 +461,7 @@ async def serve(daemon: Daemon, stop: asyncio.Event | None = None) -> int:
         import errno
 
         hint = (
-            "is another daemon running? choose another --listen port"
+            "is another daemon running? choose another --listen (or --web) port"
             if e.errno == errno.EADDRINUSE
             else "that address is not one of this machine's; give one it has (ip addr shows them)"
             if e.errno == errno.EADDRNOTAVAIL
@@ -442,6 +472,15 @@ async def serve(daemon: Daemon, stop: asyncio.Event | None = None) -> int:
     if daemon.outputs is not None:
         daemon.outputs.start()
     print(f"tracker-server: listening on {daemon.host}:{daemon.port}", file=sys.stderr, flush=True)
+    if daemon.web_address is not None:
+        host, port = daemon.web_address
+        shown = f"[{host}]" if ":" in host else host
+        print(
+            f"tracker-server: viewer page on http://{shown}:{port}/"
+            + (" (tracker-server web-link --psk-file KEY gives the link with the key)" if daemon.psk else ""),
+            file=sys.stderr,
+            flush=True,
+        )
     stopped = asyncio.ensure_future(stop.wait())
     ended = asyncio.ensure_future(daemon.wait_ended())
     done, _ = await asyncio.wait({stopped, ended}, return_when=asyncio.FIRST_COMPLETED)

@@ -73,6 +73,12 @@ class FanOut:
         self._targets: dict[ClientConnection, tuple[tuple[str, int], int]] = {}
         # ((conn, (addr, extensions)), ...): the tracker thread's snapshot of the subscribers
         self._fanout: tuple[tuple[ClientConnection, tuple[tuple[str, int], int]], ...] = ()
+        # Viewers over a WebSocket (serve --web): conn -> the optional parts it asked for;
+        # their frames are written on the loop, which the tracker thread hands each frame to.
+        self._web: dict[ClientConnection, int] = {}
+        self._web_fanout: tuple[tuple[ClientConnection, int], ...] = ()
+        self.web_latency: collections.deque[int] = collections.deque(maxlen=WINDOW)  # ns, to last
+        self.web_frames_dropped = 0  # frames not written to a viewer that was behind
         self._udp: FrameSocket | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self.latency: collections.deque[int] = collections.deque(maxlen=WINDOW)  # ns, to last
@@ -148,6 +154,12 @@ class FanOut:
         (FrameFlag bits the client asked for); False for a connection that is going."""
         if conn.closing or conn not in self.connections:
             return False
+        if getattr(conn, "web", False):  # frames go on its WebSocket, not to a UDP port
+            if conn not in self._web:
+                conn.log(logging.INFO, "web viewer %s:%d subscribed", *conn.peer)
+            self._web[conn] = extensions
+            self._web_fanout = tuple(self._web.items())
+            return True
         addr = (conn.peer[0], udp_port)
         old = self._targets.get(conn)
         if old is None or old[0] != addr:
@@ -161,6 +173,9 @@ class FanOut:
         if self._targets.pop(conn, None) is not None:
             self._fanout = tuple(self._targets.items())
             conn.log(logging.INFO, "client %s:%d unsubscribed", *conn.peer)
+        if self._web.pop(conn, None) is not None:
+            self._web_fanout = tuple(self._web.items())
+            conn.log(logging.INFO, "web viewer %s:%d unsubscribed", *conn.peer)
 
     def remove(self, conn: ClientConnection) -> None:
         """The connection is gone."""
@@ -183,10 +198,27 @@ class FanOut:
 
     @property
     def subscribed_count(self) -> int:
-        """Connections frames are sent to."""
-        return len(self._targets)
+        """Connections frames are sent to (over UDP or a WebSocket)."""
+        return len(self._targets) + len(self._web)
+
+    @property
+    def web_count(self) -> int:
+        """Viewers subscribed over a WebSocket."""
+        return len(self._web)
 
     # ------------------------------------------------------------------ tracker thread
+
+    def _write_web(self, batch, mono_ns: int) -> None:
+        """On the loop: one frame to each web viewer, now, or dropped for one that is behind."""
+        now = self._loop.time() if self._loop is not None else 0.0
+        wrote = False
+        for conn, data in batch:
+            if conn.send_frame(data, now):
+                wrote = True
+            elif not conn.closing:
+                self.web_frames_dropped += 1
+        if wrote:
+            self.web_latency.append(time.monotonic_ns() - mono_ns)
 
     def on_calibration(self, cal: CalibrationPacket) -> None:
         """A new calibration: to the room now, to the clients from the loop."""
@@ -225,6 +257,15 @@ class FanOut:
             done = time.monotonic_ns()
             self.latency.append(done - frame.mono_ns)
             self.first_latency.append(first - frame.mono_ns)
+        web = self._web_fanout
+        if web and self._loop is not None:
+            # Signed here with each viewer's key (as the UDP datagrams are), written on the
+            # loop: one hand-off per frame for all the viewers.
+            batch = [(c, d) for c, ext in web if (d := out.for_connection(c.signer, ext)) is not None]
+            try:
+                self._loop.call_soon_threadsafe(self._write_web, batch, frame.mono_ns)
+            except RuntimeError:  # loop closed: shutting down
+                pass
         if self.room is not None:
             # The recording and the room carry the frame signed with the stream key of
             # this session: any holder of the key verifies it, whoever passed it on.

@@ -60,6 +60,7 @@ from tracker_server.daemon.status import DaemonStatus
 
 if TYPE_CHECKING:
     from interop.outputs import OutputSet
+    from tracker_server.daemon.web_server import WebFiles
     from tracker_server.capture.recorder import VideoRecorder
     from tracker_server.daemon.room_publisher import RoomPublisher
     from tracker_server.safe_output import PendingOutput
@@ -109,6 +110,9 @@ class Daemon:
     room : RoomPublisher or None
         Gets every calibration and frame (``serve --publish``); started and closed by
         the caller.
+    web : (str, int) or None
+        Serve the viewer page and its WebSocket stream on this address (``serve --web``;
+        port 0 picks one), from ``web_files`` (default: the page scripts/setup.sh built).
     """
 
     def __init__(
@@ -130,6 +134,8 @@ class Daemon:
         write_config: str | os.PathLike[str] | None = None,
         video_recorder: VideoRecorder | None = None,
         room: RoomPublisher | None = None,
+        web: tuple[str, int] | None = None,
+        web_files: WebFiles | None = None,
     ):
         if len(session_id) != 8:
             raise ValueError("session_id must be 8 bytes")
@@ -164,6 +170,9 @@ class Daemon:
         self._status = DaemonStatus(
             self.source, self.fan_out, self.recorder, session_id=session_id, auth=psk is not None
         )
+        self.web_address = web
+        self._web_files = web_files
+        self._web_server: asyncio.Server | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._server: asyncio.Server | None = None
         self._ended: asyncio.Event | None = None
@@ -239,6 +248,18 @@ class Daemon:
             lambda: ClientConnection(self), sock=_listen_socket(self.host, self.port), backlog=128
         )
         self.port = self._server.sockets[0].getsockname()[1]
+        if self.web_address is not None:
+            from tracker_server.daemon.web_server import WebFiles, start_web
+
+            files = self._web_files if self._web_files is not None else WebFiles()
+            try:
+                self._web_server = await start_web(loop, self, *self.web_address, files)
+            except BaseException:
+                self._server.close()
+                raise
+            port = self._web_server.sockets[0].getsockname()[1]
+            self.web_address = (self.web_address[0], port)
+            log.info("web viewer page and stream on http://%s:%d/", *_url_host(self.web_address))
         self.state = self.source.capture.state
         self.source.start(loop, self._on_capture_state)
         log.info(
@@ -277,6 +298,8 @@ class Daemon:
         self.state = "shutting down"
         if self._server is not None:
             self._server.close()
+        if self._web_server is not None:
+            self._web_server.close()
         self.fan_out.shutdown(reason)
         self.source.stop()
         await asyncio.to_thread(self.source.join)
@@ -405,6 +428,11 @@ class Daemon:
     def status(self) -> dict[str, Any]:
         """The STATUS fields now."""
         return self._status.fields(self.state)
+
+
+def _url_host(address: tuple[str, int]) -> tuple[str, int]:
+    host, port = address
+    return (f"[{host}]" if ":" in host else host), port
 
 
 def new_session_id() -> bytes:

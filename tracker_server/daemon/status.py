@@ -36,6 +36,21 @@ def percentiles_ms(values: Collection[float], qs: Sequence[int] = (50, 99)) -> d
     return {f"p{q}": round(float(np.percentile(a, q)) / 1e6, 4) for q in qs}
 
 
+def _web_fields(out: FanOut) -> dict[str, Any]:
+    """The WebSocket viewers' figures: how many, frames dropped for ones behind, send latency."""
+    lat = out.web_latency.copy()
+    jitter: list[float] = []
+    if lat:
+        med = float(np.median(lat))
+        jitter = [abs(v - med) for v in lat]
+    return {
+        "viewers": out.web_count,
+        "frames_dropped_behind": out.web_frames_dropped,
+        "send_latency_ms": percentiles_ms(lat),
+        "send_jitter_ms": percentiles_ms(jitter),
+    }
+
+
 class DaemonStatus:
     """Counters and STATUS fields of one daemon run.
 
@@ -120,6 +135,7 @@ class DaemonStatus:
             "send_latency_ms": percentiles_ms(lat),
             "send_jitter_ms": percentiles_ms(jitter),
             "fanout_first_ms": percentiles_ms(out.first_latency.copy()),
+            **({"web": _web_fields(out)} if out.web_latency or out.web_count else {}),
             "process_ms": percentiles_ms(src.process_ns.copy()),
             "cpu_seconds": round(time.process_time(), 4),
             "uptime_s": round(now - self._started_mono, 3),

@@ -126,7 +126,10 @@ function tick() {
   for (const p of places) {
     p.draw(t, p.ctx, scale);
     const text = p.notice || (source && source.tracker ? `tracker: ${source.tracker}` : "");
-    if (p.note.textContent !== text) p.note.textContent = text;
+    if (p.note.textContent !== text) {
+      p.note.textContent = text;
+      p.note.className = p.notice ? "notice" : "info";
+    }
   }
   const s = $("stats");
   const applied = places.reduce((a, p) => a + p.applied, 0);
