@@ -104,6 +104,8 @@ if (psk !== undefined) {
       source = new RoomSource({ server: params.get("broker"), room, performer, psk, auth, makePlace, say, now });
       source.start();
     }
+  } else if (location.protocol === "file:") {
+    say("nothing to watch: open the page from a daemon (tracker-server serve --web) or give a room (#broker=...&room=...)", true);
   } else {
     const scheme = location.protocol === "https:" ? "wss:" : "ws:";
     const place = makePlace("");

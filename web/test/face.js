@@ -7,16 +7,14 @@ import { createInterface } from "node:readline";
 import { CartoonFace, PRESETS } from "../src/cartoon.js";
 import { HeadMotion } from "../src/head.js";
 
-const faces = {};
 const rl = createInterface({ input: process.stdin });
 rl.on("line", (line) => {
   const f = JSON.parse(line);
   const preset = f.preset ?? "standard";
-  let face = faces[preset];
-  if (!face) {
-    face = faces[preset] = new CartoonFace(PRESETS[preset], { random: () => 0 });
-    face.blinker.after = () => Infinity;
-  }
+  // A fresh face per frame, as the test makes a fresh Python face (the mouth latch and the
+  // blinks keep state between frames).
+  const face = new CartoonFace(PRESETS[preset], { random: () => 0 });
+  face.blinker.after = () => Infinity;
   const pose = new HeadMotion().update(f.pose ?? null, f.now ?? 0);
   const params = f.params.map((r) => (r === null ? null : r.map((x) => (x === null ? NaN : x))));
   const parts = face.frame(params, f.now ?? 0, pose, f.eyes ?? null);
