@@ -45,7 +45,7 @@ export class Place {
 
   refuse(reason, message) {
     this.dropped[reason] = (this.dropped[reason] ?? 0) + 1;
-    this.notice = `${this.name ? this.name + ": " : ""}${message}`;
+    this.notice = message; // shown under the face, beside its name
     this.onNotice(this, reason, message);
   }
 
