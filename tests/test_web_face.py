@@ -90,7 +90,6 @@ np.save(sys.argv[2], fw.read()[..., :3])
 """
 
 
-@pytest.mark.asyncio
 async def test_a_screenshot_of_the_page_matches_the_python_clients_face_for_the_same_frame(tmp_path):
     need_browser()
     p = np.full((14, 2), np.nan)

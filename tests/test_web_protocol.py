@@ -22,7 +22,6 @@ from protocol.vectors import cases
 
 VECTORS = json.loads((DIST_TEST.parent.parent / "tests" / "golden" / "vectors.json").read_text())
 
-pytestmark = pytest.mark.asyncio
 
 
 @pytest.fixture

@@ -28,7 +28,6 @@ from protocol import rooms
 from tracker_server.daemon.network_only import make_daemon
 from tracker_server.daemon.room_publisher import RoomPublisher
 
-pytestmark = pytest.mark.asyncio
 
 KEY = b"the show's pre-shared key"
 CLIP = ROOT / "tests" / "data" / "smile_clip.avi"

@@ -150,12 +150,16 @@ def host_allowed(host: str) -> bool:
 
 def origin_refusal(request: Request) -> str | None:
     """Why the stream is refused to this request, or None when it may have it."""
-    host = request.headers.get("Host", "")
+    hosts = request.headers.get_all("Host")
+    origins = request.headers.get_all("Origin")
+    if len(hosts) != 1 or len(origins) > 1:
+        return "one Host header (and at most one Origin) please"
+    host = hosts[0]
     if not host_allowed(host):
         return f"the stream is served to this daemon's own addresses only, not to host {host[:80]!r}"
-    origin = request.headers.get("Origin")
-    if origin is None:
+    if not origins:
         return None  # not a browser: served as any TCP client
+    origin = origins[0]
     scheme, _, rest = origin.partition("://")
     if scheme not in ("http", "https") or rest.lower() != host.lower():
         return f"a page from {origin[:80]!r} may not open this daemon's stream (only its own page may)"
@@ -205,7 +209,15 @@ class WebConnection(ClientConnection):
             if self.closing:
                 break
             if isinstance(event, Request):
-                self._on_request(event)
+                try:
+                    self._on_request(event)
+                except Exception as e:  # a request no browser sends: refused, never a crash
+                    self.hub.count("web_bad_request")
+                    self.log(logging.INFO, "web %s:%d: bad request (%s)", *self.peer, type(e).__name__)
+                    if self.ws.state is self.ws.state.CONNECTING:
+                        self.ws.send_response(_plain(400, "Bad Request", "a request this daemon cannot serve\n"))
+                    self._flush()
+                    self._end("web_bad_request")
             elif event.opcode is Opcode.BINARY:
                 self._on_message(bytes(event.data), event.fin, now)
             elif event.opcode is Opcode.TEXT or event.opcode is Opcode.CONT:
