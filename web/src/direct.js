@@ -16,6 +16,8 @@ export class DirectSource {
     this.statusTimer = null;
     this.received = 0;
     this.bytes = 0;
+    this.frames = 0; // frame messages and their bytes (the rest: calibrations, statuses)
+    this.frameBytes = 0;
     this.tracker = "";
   }
 
@@ -45,6 +47,8 @@ export class DirectSource {
     for (const ev of this.session.receive(data)) {
       switch (ev.kind) {
         case "frame":
+          this.frames += 1;
+          this.frameBytes += ev.data.length;
           this.place.frame(ev.data, now);
           break;
         case "calibration":

@@ -117,6 +117,7 @@ if (psk !== undefined) {
 // ------------------------------------------------------------------ the display loop
 
 const frameTimes = [];
+const drawMs = []; // script time of each display frame (sampling, geometry, drawing)
 let frozen = false;
 
 function tick() {
@@ -125,6 +126,7 @@ function tick() {
   const t = now();
   frameTimes.push(t);
   while (frameTimes.length && frameTimes[0] < t - 1) frameTimes.shift();
+  const t0 = performance.now();
   for (const p of places) {
     p.draw(t, p.ctx, scale);
     const text = p.notice || (source && source.tracker ? `tracker: ${source.tracker}` : "");
@@ -133,6 +135,8 @@ function tick() {
       p.note.className = p.notice ? "notice" : "info";
     }
   }
+  drawMs.push(performance.now() - t0);
+  if (drawMs.length > 2000) drawMs.splice(0, 1000);
   const s = $("stats");
   const applied = places.reduce((a, p) => a + p.applied, 0);
   const text = `${frameTimes.length} fps · ${applied} frames`;
@@ -148,6 +152,8 @@ window.facecast = {
     return source;
   },
   fps: () => frameTimes.length,
+  /** Script milliseconds of each display frame since the last call. */
+  takeDrawMs: () => drawMs.splice(0),
   stats: () => ({
     fps: frameTimes.length,
     state: $("state").textContent,
@@ -165,6 +171,8 @@ window.facecast = {
     })),
     received: source ? source.received ?? source.frames : 0,
     bytes: source ? source.bytes : 0,
+    frames: source ? source.frames : 0,
+    frameBytes: source ? source.frameBytes : 0,
   }),
   /** [index, capture us, drawn wall ms] of each frame's first display, per place; emptied. */
   takeDrawn: () => places.map((p) => p.drawn.splice(0)),

@@ -49,6 +49,7 @@ export class RoomSource {
     this.stopped = false;
     this.frames = 0;
     this.bytes = 0;
+    this.frameBytes = 0;
   }
 
   where() {
@@ -137,6 +138,7 @@ export class RoomSource {
     if (!p.place) return; // no place for this performer: its frames are not kept
     this.frames += 1;
     this.bytes += msg.data.length;
+    this.frameBytes += msg.data.length;
     p.place.frame(msg.data, this.now());
     // Frames that keep failing their tag: the performer started a session we missed.
     const bad = p.receiver.rejected.bad_tag ?? 0;
