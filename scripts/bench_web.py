@@ -107,7 +107,11 @@ async def browser_runs(url: str, seconds: float) -> dict:
     profile = tempfile.mkdtemp(prefix="facecast-bench-chromium-")
     async with async_playwright() as pw:
         ctx = await pw.chromium.launch_persistent_context(
-            profile, executable_path=CHROMIUM, args=ARGS, headless=True, viewport={"width": 560, "height": 600}
+            profile,
+            executable_path=CHROMIUM,
+            args=ARGS,
+            headless=True,
+            viewport={"width": 560, "height": 600},
         )
         page = await ctx.new_page()
         await page.goto(url + "#measure")
@@ -211,7 +215,9 @@ class WebViewer:
 
 async def cost_round(kind: str, n: int, seconds: float) -> dict:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    p = subprocess.Popen([sys.executable, "-c", DAEMON.format(root=str(ROOT))], env=env, stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        [sys.executable, "-c", DAEMON.format(root=str(ROOT))], env=env, stderr=subprocess.PIPE, text=True
+    )
     line = p.stderr.readline()
     if "listening" not in line:
         p.kill()
@@ -233,7 +239,10 @@ async def cost_round(kind: str, n: int, seconds: float) -> dict:
         k0 = [len(c.lat_us) for c in clients]
         await asyncio.sleep(seconds)
         s1 = await probe.status()
-        lat = np.concatenate([np.asarray(c.lat_us[k:], float) for c, k in zip(clients, k0)] or [np.zeros(0)]) / 1e3
+        lat = (
+            np.concatenate([np.asarray(c.lat_us[k:], float) for c, k in zip(clients, k0)] or [np.zeros(0)])
+            / 1e3
+        )
         frames = s1["frames"]["sent"] - s0["frames"]["sent"]
         jitter = s1["web"]["send_jitter_ms"] if kind == "web" else s1["send_jitter_ms"]
         for c in clients:
@@ -319,7 +328,11 @@ def main(argv=None) -> int:
         "|---|---|---|---|---|---|",
     ]
     base = np.mean([r["cpu_ms"] for r in rows["none"]])
-    for kind, name in (("none", "no viewer (baseline)"), ("udp", f"{a.viewers} UDP clients"), ("web", f"{a.viewers} WebSocket viewers")):
+    for kind, name in (
+        ("none", "no viewer (baseline)"),
+        ("udp", f"{a.viewers} UDP clients"),
+        ("web", f"{a.viewers} WebSocket viewers"),
+    ):
         rs = rows[kind]
         cpu = [r["cpu_ms"] for r in rs]
         per = (np.mean(cpu) - base) / a.viewers * 1e3 if kind != "none" else 0.0

@@ -84,12 +84,14 @@ class WsClient:
 async def test_the_page_is_served_with_its_policy_and_nothing_else_is(page_dir):
     d = await _daemon(page_dir)
     try:
-        base = "http://127.0.0.1:%d" % d.web_address[1]
+        base = f"http://127.0.0.1:{d.web_address[1]}"
         status, headers, body = await asyncio.to_thread(_get, base + "/")
         assert status == 200 and body.startswith(b"<!doctype html>")
         assert "default-src 'self'" in headers["Content-Security-Policy"]
         assert headers["X-Content-Type-Options"] == "nosniff"
-        assert (await asyncio.to_thread(_get, base + "/app.js"))[1]["Content-Type"].startswith("text/javascript")
+        assert (await asyncio.to_thread(_get, base + "/app.js"))[1]["Content-Type"].startswith(
+            "text/javascript"
+        )
         for path in ("/secret.key", "/../pyproject.toml", "/stream.html", "/%2e%2e/x"):
             assert (await asyncio.to_thread(_get, base + path))[0] == 404, path
         assert d.fan_out.connections == set()  # page requests are not clients
@@ -100,7 +102,7 @@ async def test_the_page_is_served_with_its_policy_and_nothing_else_is(page_dir):
 async def test_a_keyed_session_over_the_websocket_gets_frames_signed_with_its_own_key(page_dir):
     d = await _daemon(page_dir)
     try:
-        url = "ws://127.0.0.1:%d/stream" % d.web_address[1]
+        url = f"ws://127.0.0.1:{d.web_address[1]}/stream"
         async with websockets.connect(url) as a, websockets.connect(url) as b:
             ca, cb = WsClient(a, KEY), WsClient(b, KEY)
             ra, rb = await ca.handshake(), await cb.handshake()
@@ -130,7 +132,7 @@ async def test_a_keyed_session_over_the_websocket_gets_frames_signed_with_its_ow
 async def test_a_wrong_key_is_refused_as_a_tcp_client_is(page_dir):
     d = await _daemon(page_dir)
     try:
-        async with websockets.connect("ws://127.0.0.1:%d/stream" % d.web_address[1]) as ws:
+        async with websockets.connect(f"ws://127.0.0.1:{d.web_address[1]}/stream") as ws:
             r = await WsClient(ws, b"wrong").handshake()
         assert isinstance(r, Failed) and r.kind == "auth_failed"
         await asyncio.sleep(0.1)
@@ -158,7 +160,9 @@ async def test_another_sites_page_and_a_rebound_host_name_may_not_open_the_strea
             status = await asyncio.wait_for(r.readline(), 5)
             assert status.startswith(b"HTTP/1.1 403"), status
             w.close()
-        async with websockets.connect(f"ws://127.0.0.1:{port}/stream", origin=f"http://127.0.0.1:{port}") as ws:
+        async with websockets.connect(
+            f"ws://127.0.0.1:{port}/stream", origin=f"http://127.0.0.1:{port}"
+        ) as ws:
             assert isinstance(await WsClient(ws, None).handshake(), Ready)
     finally:
         await d.close()
@@ -169,7 +173,7 @@ async def test_another_sites_page_and_a_rebound_host_name_may_not_open_the_strea
 async def test_text_fragments_garbage_and_floods_end_the_session_with_an_error(page_dir):
     d = await _daemon(page_dir, psk=None)
     try:
-        url = "ws://127.0.0.1:%d/stream" % d.web_address[1]
+        url = f"ws://127.0.0.1:{d.web_address[1]}/stream"
         async with websockets.connect(url) as ws:
             await ws.send("hello as text")
             err = protocol.decode(await asyncio.wait_for(ws.recv(), 5))
@@ -211,7 +215,9 @@ class _Transport:
         self.aborted = True
 
 
-async def test_a_viewer_that_is_behind_gets_frames_dropped_not_queued_then_is_disconnected(page_dir, monkeypatch):
+async def test_a_viewer_that_is_behind_gets_frames_dropped_not_queued_then_is_disconnected(
+    page_dir, monkeypatch
+):
     d = await _daemon(page_dir, psk=None)
     try:
         conn = WebConnection(d, WebFiles(page_dir))
@@ -232,7 +238,7 @@ async def test_a_viewer_that_is_behind_gets_frames_dropped_not_queued_then_is_di
 async def test_web_viewers_count_against_max_clients(page_dir):
     d = await _daemon(page_dir, psk=None, max_clients=1)
     try:
-        url = "ws://127.0.0.1:%d/stream" % d.web_address[1]
+        url = f"ws://127.0.0.1:{d.web_address[1]}/stream"
         async with websockets.connect(url) as a:
             assert isinstance(await WsClient(a, None).handshake(), Ready)
             async with websockets.connect(url) as b:

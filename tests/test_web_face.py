@@ -17,7 +17,6 @@ import subprocess
 import sys
 
 import numpy as np
-import pytest
 from web_support import DIST_TEST, ROOT, Browser, need_browser, shot_path
 
 from animation_client.faces.cartoon import CartoonFace, preset
@@ -53,8 +52,12 @@ def test_every_vertex_of_every_layer_is_the_python_cartoons():
     if shutil.which("node") is None or not (DIST_TEST / "face.mjs").exists():
         need_browser()  # the same set-up builds both: say what is missing
     frames = _frames()
-    text = "".join(json.dumps({"params": _json_params(p), "pose": pose, "preset": pr}) + "\n" for p, pose, pr in frames)
-    r = subprocess.run(["node", str(DIST_TEST / "face.mjs")], input=text, capture_output=True, text=True, timeout=60)
+    text = "".join(
+        json.dumps({"params": _json_params(p), "pose": pose, "preset": pr}) + "\n" for p, pose, pr in frames
+    )
+    r = subprocess.run(
+        ["node", str(DIST_TEST / "face.mjs")], input=text, capture_output=True, text=True, timeout=60
+    )
     assert r.returncode == 0, r.stderr
     lines = r.stdout.splitlines()
     assert len(lines) == len(frames)

@@ -23,7 +23,6 @@ from protocol.vectors import cases
 VECTORS = json.loads((DIST_TEST.parent.parent / "tests" / "golden" / "vectors.json").read_text())
 
 
-
 @pytest.fixture
 async def page():
     need_browser()
@@ -41,7 +40,11 @@ def _fields(p) -> dict:
         if p.eyes is not None:
 
             def eye(e):
-                return None if e is None else {"openness": e.openness, "gaze": None if e.gaze is None else list(e.gaze)}
+                return (
+                    None
+                    if e is None
+                    else {"openness": e.openness, "gaze": None if e.gaze is None else list(e.gaze)}
+                )
 
             eyes = {"right": eye(p.eyes.right), "left": eye(p.eyes.left)}
         return {
@@ -51,7 +54,9 @@ def _fields(p) -> dict:
             "valid": p.valid,
             "predicted": p.predicted,
             "q": [b - 256 if b > 127 else b for b in p.q],
-            "headPose": None if hp is None else {k: getattr(hp, k) for k in ("yaw", "pitch", "roll", "x", "y", "scale")},
+            "headPose": None
+            if hp is None
+            else {k: getattr(hp, k) for k in ("yaw", "pitch", "roll", "x", "y", "scale")},
             "tag": None if p.tag is None else {"hex": p.tag.hex()},
             "eyes": eyes,
             "poseUnsure": p.pose_unsure,
@@ -81,7 +86,9 @@ def _js_body(name: str, js: dict) -> dict:
         if isinstance(v, dict) and set(v) == {"hex"}:
             v = v["hex"]
         if name.startswith("status"):
-            v = json.loads(json.dumps(v), object_hook=lambda d: d.get("float", d) if set(d) == {"float"} else d)
+            v = json.loads(
+                json.dumps(v), object_hook=lambda d: d.get("float", d) if set(d) == {"float"} else d
+            )
         out[rename.get(k, k)] = int(v) if k == "firstIndex" else v
     if "ext" in out and not out["ext"]:
         del out["ext"]
@@ -126,7 +133,9 @@ def _malformed() -> list[bytes]:
                 m[rnd.randrange(3, len(m)) if len(m) > 3 else 0] = rnd.randrange(256)
             out.append(bytes(m))
     out += [bytes(rnd.randrange(256) for _ in range(rnd.randint(0, 60))) for _ in range(300)]
-    out += [bytes([0xFC, 2, t]) + bytes(rnd.randrange(256) for _ in range(rnd.randint(0, 40))) for t in range(256)]
+    out += [
+        bytes([0xFC, 2, t]) + bytes(rnd.randrange(256) for _ in range(rnd.randint(0, 40))) for t in range(256)
+    ]
     return out
 
 

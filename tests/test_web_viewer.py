@@ -28,7 +28,6 @@ from protocol import rooms
 from tracker_server.daemon.network_only import make_daemon
 from tracker_server.daemon.room_publisher import RoomPublisher
 
-
 KEY = b"the show's pre-shared key"
 CLIP = ROOT / "tests" / "data" / "smile_clip.avi"
 
@@ -42,7 +41,14 @@ class ServeProcess:
 
     def __init__(self, tmp_path, psk: bytes | None):
         args = [sys.executable, "-m", "tracker_server", "serve", "--source", f"file:{CLIP}", "--loop"]
-        args += ["--config", str(CLIP.with_suffix(".toml")), "--listen", "127.0.0.1:0", "--web", "127.0.0.1:0"]
+        args += [
+            "--config",
+            str(CLIP.with_suffix(".toml")),
+            "--listen",
+            "127.0.0.1:0",
+            "--web",
+            "127.0.0.1:0",
+        ]
         if psk is not None:
             key = tmp_path / "show.key"
             key.write_bytes(psk)
@@ -175,9 +181,7 @@ async def room():
 
 def _room_link(server, d, key=KEY) -> str:
     host, port = d.web_address
-    return (
-        f"http://{host}:{port}/#broker={server.ws_url}&room=show&user=viewer&password=viewer-pass&key={_b64(key)}"
-    )
+    return f"http://{host}:{port}/#broker={server.ws_url}&room=show&user=viewer&password=viewer-pass&key={_b64(key)}"
 
 
 async def test_a_room_through_the_brokers_websocket_plays_two_performers_side_by_side(room):
@@ -216,14 +220,20 @@ async def test_a_cut_frame_and_a_replayed_frame_in_the_room_are_refused_visibly_
     try:
         async with Browser() as b:
             page = await b.page(_room_link(server, alice))
-            await wait_for(page, "facecast.stats().places.some(p => p.name === 'alice' && p.applied >= 10)", 30)
+            await wait_for(
+                page, "facecast.stats().places.some(p => p.name === 'alice' && p.applied >= 10)", 30
+            )
             subject = rooms.frame_subject("show", "alice")
             await nc.publish(subject, got[-1][:27])  # a frame cut short
             await nc.flush()
-            await wait_for(page, "facecast.notices.some(n => n.reason === 'truncated')", 10, "the cut frame refused")
+            await wait_for(
+                page, "facecast.notices.some(n => n.reason === 'truncated')", 10, "the cut frame refused"
+            )
             await nc.publish(subject, got[-1])  # a frame the page has already played
             await nc.flush()
-            await wait_for(page, "facecast.notices.some(n => n.reason === 'replay')", 10, "the replay refused")
+            await wait_for(
+                page, "facecast.notices.some(n => n.reason === 'replay')", 10, "the replay refused"
+            )
             shown = await page.inner_text("body")
             before = [p for p in (await stats(page))["places"] if p["name"] == "alice"][0]["applied"]
             await page.screenshot(path=str(shot_path("room_refusals.png")))
@@ -245,4 +255,3 @@ async def test_a_page_with_another_key_places_no_performer_and_says_why(room):
         s = await stats(page)
     assert s["places"] == []
     assert "proof" in s["state"]
-

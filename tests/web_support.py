@@ -133,7 +133,9 @@ class NatsWithWebSocket(NatsServer):
                     return self
             time.sleep(0.02)
         self.stop()
-        raise RuntimeError("nats-server did not open its WebSocket listener:\n" + "\n".join(self.log_lines[-20:]))
+        raise RuntimeError(
+            "nats-server did not open its WebSocket listener:\n" + "\n".join(self.log_lines[-20:])
+        )
 
     @property
     def ws_url(self) -> str:

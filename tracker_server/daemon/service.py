@@ -60,9 +60,9 @@ from tracker_server.daemon.status import DaemonStatus
 
 if TYPE_CHECKING:
     from interop.outputs import OutputSet
-    from tracker_server.daemon.web_server import WebFiles
     from tracker_server.capture.recorder import VideoRecorder
     from tracker_server.daemon.room_publisher import RoomPublisher
+    from tracker_server.daemon.web_server import WebFiles
     from tracker_server.safe_output import PendingOutput
 
 log = logging.getLogger("tracker_server.daemon")

@@ -38,7 +38,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from websockets.datastructures import Headers
-from websockets.frames import Opcode
+from websockets.frames import Frame, Opcode
 from websockets.http11 import Request, Response
 from websockets.server import ServerProtocol
 
@@ -215,9 +215,13 @@ class WebConnection(ClientConnection):
                     self.hub.count("web_bad_request")
                     self.log(logging.INFO, "web %s:%d: bad request (%s)", *self.peer, type(e).__name__)
                     if self.ws.state is self.ws.state.CONNECTING:
-                        self.ws.send_response(_plain(400, "Bad Request", "a request this daemon cannot serve\n"))
+                        self.ws.send_response(
+                            _plain(400, "Bad Request", "a request this daemon cannot serve\n")
+                        )
                     self._flush()
                     self._end("web_bad_request")
+            elif not isinstance(event, Frame):
+                continue  # (a server is never sent a response)
             elif event.opcode is Opcode.BINARY:
                 self._on_message(bytes(event.data), event.fin, now)
             elif event.opcode is Opcode.TEXT or event.opcode is Opcode.CONT:
