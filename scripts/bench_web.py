@@ -40,14 +40,12 @@ import tempfile
 import time
 from pathlib import Path
 
+import bench_daemon  # scripts/bench_daemon.py and bench_e2e.py, beside this script
+import bench_e2e
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import bench_daemon  # noqa: E402  (scripts/, beside this one)
-import bench_e2e  # noqa: E402
-
-import protocol  # noqa: E402
-from protocol.connection import ClientSession, Ready  # noqa: E402
+import protocol
+from protocol.connection import ClientSession, Ready
 
 ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "out" / "bench_web"
@@ -152,7 +150,6 @@ async def browser_runs(url: str, seconds: float) -> dict:
 
 DAEMON = r"""
 import asyncio, sys
-sys.path.insert(0, {root!r})
 from tracker_server.cli.serve import serve
 from tracker_server.daemon.network_only import make_daemon
 from tracker_server.daemon.session_server import Limits
@@ -160,7 +157,7 @@ d = make_daemon(fps=30.0, limits=Limits(max_clients=256, max_pending=256))
 d.web_address = ("127.0.0.1", 0)
 async def main():
     await d.start()
-    print(f"tracker-server: listening on 127.0.0.1:{{d.port}} web {{d.web_address[1]}}", file=sys.stderr, flush=True)
+    print(f"tracker-server: listening on 127.0.0.1:{d.port} web {d.web_address[1]}", file=sys.stderr, flush=True)
     await asyncio.Event().wait()
 asyncio.run(main())
 """

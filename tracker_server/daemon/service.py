@@ -253,7 +253,7 @@ class Daemon:
 
             files = self._web_files if self._web_files is not None else WebFiles()
             try:
-                self._web_server = await start_web(loop, self, *self.web_address, files)
+                self._web_server = await start_web(loop, self, _listen_socket(*self.web_address), files)
             except BaseException:
                 self._server.close()
                 raise

@@ -351,13 +351,9 @@ class WebConnection(ClientConnection):
                 t.write_eof()
 
 
-async def start_web(loop: asyncio.AbstractEventLoop, hub: Hub, host: str, port: int, files: WebFiles):
-    """Listen for page and stream requests on ``host:port``; returns the asyncio server."""
-    from tracker_server.daemon.service import _listen_socket
-
-    return await loop.create_server(
-        lambda: WebConnection(hub, files), sock=_listen_socket(host, port), backlog=128
-    )
+async def start_web(loop: asyncio.AbstractEventLoop, hub: Hub, sock: socket.socket, files: WebFiles):
+    """Serve page and stream requests on the listening socket ``sock``; returns the asyncio server."""
+    return await loop.create_server(lambda: WebConnection(hub, files), sock=sock, backlog=128)
 
 
 __all__ = [
