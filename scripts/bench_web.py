@@ -213,7 +213,7 @@ class WebViewer:
 async def cost_round(kind: str, n: int, seconds: float) -> dict:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     p = subprocess.Popen(
-        [sys.executable, "-c", DAEMON.format(root=str(ROOT))], env=env, stderr=subprocess.PIPE, text=True
+        [sys.executable, "-c", DAEMON], env=env, stderr=subprocess.PIPE, text=True
     )
     line = p.stderr.readline()
     if "listening" not in line:
