@@ -45,20 +45,11 @@ import bench_e2e
 import numpy as np
 
 import protocol
+from facecast_common.browser import CHROMIUM, CHROMIUM_ARGS
 from protocol.connection import ClientSession, Ready
 
 ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "out" / "bench_web"
-CHROMIUM = os.environ.get("FACECAST_CHROMIUM", "/usr/bin/chromium")
-ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
 TCP_IP_HEADERS = 52
 WS_HEADER = 2
 
@@ -107,7 +98,7 @@ async def browser_runs(url: str, seconds: float) -> dict:
         ctx = await pw.chromium.launch_persistent_context(
             profile,
             executable_path=CHROMIUM,
-            args=ARGS,
+            args=list(CHROMIUM_ARGS),
             headless=True,
             viewport={"width": 560, "height": 600},
         )
@@ -212,9 +203,7 @@ class WebViewer:
 
 async def cost_round(kind: str, n: int, seconds: float) -> dict:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    p = subprocess.Popen(
-        [sys.executable, "-c", DAEMON], env=env, stderr=subprocess.PIPE, text=True
-    )
+    p = subprocess.Popen([sys.executable, "-c", DAEMON], env=env, stderr=subprocess.PIPE, text=True)
     line = p.stderr.readline()
     if "listening" not in line:
         p.kill()

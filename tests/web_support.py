@@ -16,22 +16,13 @@ from pathlib import Path
 
 import pytest
 
+from facecast_common.browser import CHROMIUM, CHROMIUM_ARGS
 from facecast_common.nats_server import NatsServer
 
 ROOT = Path(__file__).resolve().parent.parent
 DIST = ROOT / "web" / "dist"
 DIST_TEST = ROOT / "web" / "dist-test"
 OUT = ROOT / "out" / "web"
-CHROMIUM = os.environ.get("FACECAST_CHROMIUM", "/usr/bin/chromium")
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
 
 
 def need_browser() -> None:
@@ -69,7 +60,7 @@ class Browser:
         self.context = await self._pw.chromium.launch_persistent_context(
             self._profile,
             executable_path=CHROMIUM,
-            args=CHROMIUM_ARGS,
+            args=list(CHROMIUM_ARGS),
             headless=True,
             viewport={"width": 1100, "height": 620},
             device_scale_factor=1,

@@ -195,24 +195,32 @@ class ClientConnection(asyncio.Protocol):
     # ------------------------------------------------------------------ asyncio callbacks
 
     def connection_made(self, transport):
+        self._take(transport)
+        if not self.hub.admit(self):
+            return
+        self._arm("handshake", self.limits.handshake_timeout)
+
+    def _take(self, transport) -> None:
+        """Keep the transport and the peer's address; tune the socket."""
         self.transport = transport
         peer = transport.get_extra_info("peername") or ("?", 0)
         self.peer = (peer[0], peer[1])
         sock = transport.get_extra_info("socket")
         if sock is not None:
             _tune_socket(sock)
-        if not self.hub.admit(self):
-            return
-        self._arm("handshake", self.limits.handshake_timeout)
+
+    def _read_allowed(self, now: float) -> bool:
+        """Count one read (ServerSession counts the messages in them); False past the limit."""
+        if now - self._window_start >= 1.0:
+            self._window_start, self._window_count = now, 0
+        self._window_count += 1
+        return self._window_count <= self.limits.max_reads_per_second
 
     def data_received(self, data):
         if self.closing:
             return
         now = self._loop.time()
-        if now - self._window_start >= 1.0:
-            self._window_start, self._window_count = now, 0
-        self._window_count += 1  # reads; ServerSession counts the messages in them
-        if self._window_count > self.limits.max_reads_per_second:
+        if not self._read_allowed(now):
             self._apply(
                 self.session._fail(
                     protocol.ErrorCode.BAD_MESSAGE, "too many writes per second; slow down", "flooding"

@@ -182,14 +182,7 @@ class WebConnection(ClientConnection):
     # ------------------------------------------------------------------ asyncio callbacks
 
     def connection_made(self, transport):
-        self.transport = transport
-        peer = transport.get_extra_info("peername") or ("?", 0)
-        self.peer = (peer[0], peer[1])
-        sock = transport.get_extra_info("socket")
-        if sock is not None:
-            from tracker_server.daemon.session_server import _tune_socket
-
-            _tune_socket(sock)
+        self._take(transport)
         # The request must come as promptly as a handshake; admission waits for the upgrade.
         self._arm("handshake", self.limits.handshake_timeout)
 
@@ -197,10 +190,7 @@ class WebConnection(ClientConnection):
         if self.closing:
             return
         now = self._loop.time()
-        if now - self._window_start >= 1.0:
-            self._window_start, self._window_count = now, 0
-        self._window_count += 1
-        if self._window_count > self.limits.max_reads_per_second:
+        if not self._read_allowed(now):
             self.hub.count("flooding")
             self._end("too many writes per second", abort=True)
             return
