@@ -170,7 +170,7 @@ async def test_another_sites_page_and_a_rebound_host_name_may_not_open_the_strea
     assert not host_allowed("evil.example:8080")
 
 
-async def test_text_fragments_garbage_and_floods_end_the_session_with_an_error(page_dir):
+async def test_text_and_garbage_end_the_session_with_an_error_and_a_flood_ends_it(page_dir):
     d = await _daemon(page_dir, psk=None)
     try:
         url = f"ws://127.0.0.1:{d.web_address[1]}/stream"
@@ -187,11 +187,11 @@ async def test_text_fragments_garbage_and_floods_end_the_session_with_an_error(p
             await c.handshake()
             for _ in range(150):
                 await ws.send(protocol.encode(protocol.StatusRequest()))
-            msgs = []
+            # The session ends (the ERROR may be lost with the rest when the daemon closes a
+            # socket that still holds the flood unread: TCP resets it).
             with pytest.raises(websockets.ConnectionClosed):
                 while True:
-                    msgs.append(await asyncio.wait_for(ws.recv(), 5))
-            assert any(isinstance(protocol.decode(m), protocol.Error) for m in msgs)
+                    await asyncio.wait_for(ws.recv(), 5)
         await asyncio.sleep(0.1)
         assert d.counters["flooding"] == 1 and d.counters["bad_message"] == 2
     finally:
