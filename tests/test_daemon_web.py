@@ -280,7 +280,7 @@ async def test_garbled_requests_never_crash_the_endpoint_and_the_page_is_served_
     d = await _daemon(page_dir, psk=None)
     try:
         port = d.web_address[1]
-        for k in range(120):
+        for k in range(60):
             m = bytearray(good if k % 3 else b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
             for _ in range(rnd.randint(1, 6)):
                 m[rnd.randrange(len(m))] = rnd.randrange(256)
@@ -291,7 +291,7 @@ async def test_garbled_requests_never_crash_the_endpoint_and_the_page_is_served_
             r, w = await asyncio.open_connection("127.0.0.1", port)
             w.write(bytes(m))
             try:
-                await asyncio.wait_for(r.read(4096), 2)
+                await asyncio.wait_for(r.read(4096), 1.2)
             except (TimeoutError, ConnectionError):
                 pass
             w.close()

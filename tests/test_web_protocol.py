@@ -14,6 +14,7 @@ import json
 import random
 
 import pytest
+import pytest_asyncio
 from web_support import DIST_TEST, Browser, need_browser
 
 import protocol
@@ -23,7 +24,11 @@ from protocol.vectors import cases
 VECTORS = json.loads((DIST_TEST.parent.parent / "tests" / "golden" / "vectors.json").read_text())
 
 
-@pytest.fixture
+# One browser for the module (its tests only evaluate pure functions in one blank page).
+pytestmark = pytest.mark.asyncio(loop_scope="module")
+
+
+@pytest_asyncio.fixture(scope="module", loop_scope="module")
 async def page():
     need_browser()
     async with Browser() as b:

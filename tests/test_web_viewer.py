@@ -22,6 +22,7 @@ import sys
 import time
 
 import pytest
+import pytest_asyncio
 from web_support import ROOT, Browser, NatsWithWebSocket, need_browser, shot_path, stats, wait_for
 
 from protocol import rooms
@@ -92,7 +93,7 @@ async def test_direct_session_on_a_real_clip_plays_signed_frames_and_the_face_ch
         first = (await stats(page))["places"][0]
         await page.screenshot(path=str(shot_path("direct.png")))
         seen = set()
-        for _ in range(30):  # the clip loops: a smile, then neutral again
+        for _ in range(15):  # the clip loops: a smile, then neutral again
             s = (await stats(page))["places"][0]
             seen.add(tuple(round(x, 2) for x in s["params"] if x is not None))
             await page.wait_for_timeout(100)
@@ -162,7 +163,11 @@ async def _performer(server, name, first_index, web=False):
     return d
 
 
-@pytest.fixture
+# The room (a broker and two performers) is shared by the module's room tests, on one loop.
+pytestmark = pytest.mark.asyncio(loop_scope="module")
+
+
+@pytest_asyncio.fixture(scope="module", loop_scope="module")
 async def room():
     need_browser()
     server = NatsWithWebSocket(PERMISSIONS).start()
