@@ -30,6 +30,7 @@ export class Place {
     this.canvas = canvas;
     this.onNotice = onNotice;
     this.pending = [];
+    this.liveSession = null;
     this.eyes = new Map();
     this.applied = 0;
     this.calibrations = 0;
@@ -50,6 +51,7 @@ export class Place {
   }
 
   startSession(sessionId, key, firstIndex) {
+    this.liveSession = sessionId; // its calibrations are of this session id only
     this.receiver.setSession(sessionId, { key, firstIndex });
     if (this.receiver.calibration && !sameId(this.receiver.calibration.sessionId, sessionId)) this.receiver.calibration = null;
     this.pending = [];
@@ -65,6 +67,9 @@ export class Place {
       return this.refuse(e.reason, `calibration refused: ${e.message}`);
     }
     if (cal.type !== "calibration") return this.refuse("not_calibration", `expected a calibration, got ${cal.type}`);
+    if (this.liveSession && !sameId(cal.sessionId, this.liveSession)) {
+      return this.refuse("foreign_calibration", "calibration refused: it is of another session than the daemon's");
+    }
     this.receiver.setCalibration(cal);
     this.calibrations += 1;
     const epoch = cal.epoch % EPOCH_MOD;

@@ -131,6 +131,7 @@ export class RoomSource {
     const name = performerOf(msg.subject);
     if (name === null) return;
     const p = this.state(name);
+    if (p.ignored) return;
     if (!p.ready) {
       if (!p.asking || this.now() - p.askedAt > 1) this.ask(name);
       return;
@@ -222,7 +223,10 @@ export class RoomSource {
     }
     if (!p.place) {
       p.place = this.makePlace(p.name, p.receiver);
-      if (!p.place) return true;
+      if (!p.place) {
+        p.ignored = true; // no place for it: its frames are not kept, and it is not asked again
+        return true;
+      }
     }
     if (!sameId(cal.sessionId, p.sessionId) || index > p.indexSeen + REPRIME_GAP) {
       p.receiver.expect(cal.sessionId, index);
