@@ -16,6 +16,7 @@ import time
 from dataclasses import dataclass, field
 
 from interop.blendshapes import DEFAULT_MAPPING, ConfigError, load_mapping
+from interop.measured import OutputFrame
 from interop.outputs import add_app_arguments
 from interop.vmc import DEFAULT_PORT, VmcSender, _osc, parse_host_port
 from protocol.frame import TIME_MOD, unwrap
@@ -58,10 +59,8 @@ class VmcSink:
             # A 32-bit wire timestamp wraps every 71 minutes: keep /VMC/Ext/T monotonic.
             t_us = unwrap(t_us, self._last, TIME_MOD)
         self._last = t_us
-        self.sender.send_frame(
-            packet.params_array(),
-            packet.head_pose,
-            (t_us - self._t0) / 1e6,
+        self.sender.send(
+            OutputFrame.from_packet(packet, (t_us - self._t0) / 1e6, wall_us=t_us),
             calibrated=calibration is not None,
         )
 
@@ -71,7 +70,7 @@ class VmcSink:
 
 def add_vmc_arguments(parser: argparse.ArgumentParser, *, standalone: bool = False) -> None:
     """Add ``--vmc-out HOST:PORT`` and ``--vmc-map FILE.toml`` (and, for the client,
-    ``--ifm-out``, ``--vts``, ``--vts-token``) to a parser."""
+    ``--ifm-out``, ``--vts``, ``--vts-token``, ``--livelink-*``) to a parser."""
     g = parser.add_argument_group(
         "avatar app outputs (VSeeFace, VNyan, Warudo, VMagicMirror, VTube Studio, ...; docs/interop.md)"
     )
@@ -112,7 +111,8 @@ class OutputSetSink:
 
 
 def make_output_sinks(args) -> list[VmcSink | OutputSetSink]:
-    """Sinks for ``--vmc-out``, ``--ifm-out`` and ``--vts``; ValueError/ConfigError for bad input."""
+    """Sinks for ``--vmc-out``, ``--ifm-out``, ``--vts`` and ``--livelink-out``; ValueError/ConfigError
+    for bad input."""
     import types
 
     from interop.outputs import outputs_from_args
@@ -125,6 +125,9 @@ def make_output_sinks(args) -> list[VmcSink | OutputSetSink]:
         ifm_out=getattr(args, "ifm_out", None) or [],
         vts=getattr(args, "vts", None) or [],
         vts_token=getattr(args, "vts_token", None),
+        livelink_out=getattr(args, "livelink_out", None) or [],
+        livelink_subject=getattr(args, "livelink_subject", None),
+        livelink_fps=getattr(args, "livelink_fps", None),
         output_map=getattr(args, "vmc_map", None),
     )
     try:
@@ -198,7 +201,7 @@ def run_vmc_out(
         elif now - target > max_lag:
             wall0 = now - rel / speed  # fell behind (stalled input): resume from here, no burst
             st.reanchors += 1
-        sender.send_frame(pkt.params_array(), pkt.head_pose, rel)
+        sender.send(OutputFrame.from_packet(pkt, rel, wall_us=rec.t_us))
         st.frames += 1
     return st
 
