@@ -75,6 +75,14 @@ DEFAULT_PORT = 8001
 PLUGIN_NAME = "facecast"  # 3..32 characters (API)
 PLUGIN_DEVELOPER = "facecast project"
 MAX_IN_FLIGHT = 4  # injections awaiting an answer before frames are skipped
+# What a VTube Studio server may send, bounded: the answers this plugin reads are a few
+# hundred bytes, one per request. A server beyond these is not VTS behaving (a bug, or a
+# hostile program on the port): its connection is closed and retried later, with back-off,
+# so it can neither end the output nor take the daemon's CPU from the tracker.
+MAX_MESSAGE = 64 * 1024  # bytes per message (websockets refuses larger ones unread)
+MAX_DEPTH = 32  # JSON nesting (the API's messages nest three deep)
+MAX_MESSAGES_PER_S = 300  # answers to at most 240 injections a second, and events
+MAX_BYTES_PER_S = 256 * 1024  # VTS answers 240 injections a second in about 50 KB
 
 # APIError errorIDs used here (VTS Files/ErrorID.cs).
 ERR_API_ACCESS_DEACTIVATED = 1
@@ -158,6 +166,40 @@ def inject_request(values: list[dict], face_found: bool, n: int) -> dict:
     )
 
 
+_JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"')
+
+
+def check_depth(text: str, limit: int = MAX_DEPTH) -> None:
+    """ValueError when ``text`` nests JSON deeper than ``limit``, checked before the parser
+    recurses (brackets inside strings do not count)."""
+    if text.count("[") + text.count("{") <= limit:
+        return
+    depth = 0
+    for m in re.finditer(r"[\[{\]}]", _JSON_STRING.sub("", text)):
+        depth += 1 if m.group() in "[{" else -1
+        if depth > limit:
+            raise ValueError(f"JSON nested deeper than {limit}")
+
+
+class InboundBudget:
+    """Messages and bytes a server may send per second (sans-I/O: ``now`` in seconds).
+
+    ``take(size, now)`` is False once either budget of the current one-second window is
+    spent: the caller closes the connection."""
+
+    def __init__(self, messages: int = MAX_MESSAGES_PER_S, nbytes: int = MAX_BYTES_PER_S):
+        self.messages, self.nbytes = messages, nbytes
+        self._start = -math.inf
+        self._n = self._b = 0
+
+    def take(self, size: int, now: float) -> bool:
+        if now - self._start >= 1.0:
+            self._start, self._n, self._b = now, 0, 0
+        self._n += 1
+        self._b += size
+        return self._n <= self.messages and self._b <= self.nbytes
+
+
 class VtsSession:
     """The plugin protocol without I/O.
 
@@ -195,12 +237,17 @@ class VtsSession:
 
     def received(self, text) -> list[dict]:
         try:
+            if not isinstance(text, str):
+                raise TypeError  # the API speaks text frames only
+            if len(text) > MAX_MESSAGE:
+                raise ValueError
+            check_depth(text)
             msg = json.loads(text)
             kind = msg["messageType"]
             data = msg.get("data") or {}
             if not isinstance(kind, str) or not isinstance(data, dict):
                 raise TypeError
-        except (ValueError, TypeError, KeyError):
+        except (ValueError, TypeError, KeyError, RecursionError):
             self.events.append(("error", f"unreadable message from VTube Studio: {str(text)[:80]!r}"))
             return []
         if kind == "InjectParameterDataResponse":
@@ -311,14 +358,17 @@ def load_token(path: Path, key: str) -> str | None:
 def save_token(path: Path, key: str, token: str | None) -> None:
     """Store (or, with None, remove) ``key``'s token; the file is readable by its owner only.
 
-    Written to a temporary file created with mode 0600 in the same folder and
-    moved over the old one, so a crash never leaves half a file. On Windows
-    the folder (%APPDATA%) is already private to the user.
+    Written through :func:`facecast_common.safe_output.write_atomic` (a private
+    temporary file beside it, created exclusively, moved over the old one), so a
+    crash never leaves half a file and no other local user can plant the name.
+    On Windows the folder (%APPDATA%) is already private to the user.
     """
+    from facecast_common.safe_output import write_atomic
+
     path = Path(path)
     if path.exists() and not path.is_file():
         raise OSError(f"{path} is not a regular file; give --vts-token a file path")
-    path.parent.mkdir(parents=True, exist_ok=True)
+    path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)  # ~/.config/facecast: the user's only
     try:
         doc = json.loads(path.read_text("utf-8"))
         if not isinstance(doc, dict):
@@ -329,20 +379,10 @@ def save_token(path: Path, key: str, token: str | None) -> None:
         doc.pop(key, None)
     else:
         doc[key] = token
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            json.dump(doc, f)
-        if os.name == "posix":
-            os.chmod(tmp, 0o600)  # whatever the umask
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+        write_atomic(path, json.dumps(doc), private=True)
+    except ValueError as e:  # a link or a file of another user: refused, not written
+        raise OSError(str(e)) from None
 
 
 # --------------------------------------------------------------------------- the adapter
@@ -356,6 +396,7 @@ class VtsStats:
     skipped: int = 0
     connects: int = 0
     errors: int = 0
+    flooded: int = 0  # connections closed for sending more than the inbound budget
     state: str = "starting"
     last_error: str = ""
     events: list = field(default_factory=list)
@@ -452,6 +493,7 @@ class VtsOutput:
             "skipped": st.skipped,
             "connects": s.connects,
             "errors": s.errors,
+            "flooded": s.flooded,
         }
 
     # -- thread
@@ -459,6 +501,7 @@ class VtsOutput:
     def _run(self) -> None:
         import asyncio
 
+        _lower_thread_priority()
         try:
             asyncio.run(self._main())
         except Exception as e:  # never take the daemon down
@@ -472,7 +515,12 @@ class VtsOutput:
         self._ready.set()
         delay = self.retry
         while not self._stop.is_set():
-            outcome = await self._connect_once()
+            try:
+                outcome = await self._connect_once()
+            except Exception as e:  # a bug of ours or the library's: retried, never the end
+                self.stats.errors += 1
+                self.warn(f"output error ({type(e).__name__}: {_why(e)}); reconnecting")
+                outcome = "failed"
             if outcome == "denied" or self._stop.is_set():
                 break
             if outcome == "served":
@@ -500,7 +548,8 @@ class VtsOutput:
                 self.url,
                 open_timeout=self.open_timeout,
                 compression=None,
-                max_size=1 << 20,
+                max_size=MAX_MESSAGE,
+                max_queue=4,  # unread messages buffered (then the socket is not read)
                 ping_interval=10,
                 ping_timeout=10,
                 close_timeout=1,
@@ -524,11 +573,27 @@ class VtsOutput:
             outcome = self._handle_events() or await self._serve(ws)
         except (OSError, WebSocketException) as e:
             self.stats.errors += 1
-            self.warn(f"connection lost ({_why(e)}); reconnecting")
-            outcome = "served"
+            sent = getattr(e, "sent", None)
+            if sent is not None and getattr(sent, "code", None) == 1009:  # we closed: too big
+                self.stats.flooded += 1
+                self.warn(
+                    f"VTube Studio sent a message over {MAX_MESSAGE >> 10} KiB; closing the "
+                    "connection (reconnecting later)"
+                )
+                outcome = "failed"  # back off: a server that does this once does it again
+            else:
+                self.warn(f"connection lost ({_why(e)}); reconnecting")
+                outcome = "served"
+        except Exception as e:  # whatever the server sent: this connection ends, the output goes on
+            self.stats.errors += 1
+            self.warn(f"connection dropped after an error ({type(e).__name__}: {_why(e)}); reconnecting")
+            outcome = "failed"
         finally:
             self.session.state = "closed"
-            await ws.close()
+            try:
+                await ws.close()
+            except Exception:
+                pass
         self.stats.state = "denied" if outcome == "denied" else "waiting for VTube Studio"
         return outcome
 
@@ -540,11 +605,22 @@ class VtsOutput:
         recv = asyncio.ensure_future(ws.recv())
         wake = asyncio.ensure_future(woken.wait())
         last_sent = -math.inf
+        budget = InboundBudget()
         try:
             while not self._stop.is_set():
                 done, _ = await asyncio.wait({recv, wake}, return_when=asyncio.FIRST_COMPLETED)
                 if recv in done:
-                    for m in self.session.received(recv.result()):
+                    text = recv.result()
+                    if not budget.take(len(text), asyncio.get_running_loop().time()):
+                        self.stats.flooded += 1
+                        self.stats.errors += 1
+                        self.warn(
+                            f"VTube Studio sent more than {MAX_MESSAGES_PER_S} messages or "
+                            f"{MAX_BYTES_PER_S >> 10} KiB in a second; closing the connection "
+                            "so the tracker keeps its time (reconnecting later)"
+                        )
+                        return "failed"  # back off: do not reconnect into the flood at once
+                    for m in self.session.received(text):
                         await ws.send(json.dumps(m))
                     outcome = self._handle_events()
                     if outcome:
@@ -623,6 +699,15 @@ class VtsOutput:
                 self.warn(detail)
                 outcome = outcome or "failed"  # VTS refused something: back off, do not hammer
         return outcome
+
+
+def _lower_thread_priority() -> None:
+    """Give this output thread a lower priority than the tracker's (Linux: per thread)."""
+    if sys.platform.startswith("linux"):
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 10)
+        except (OSError, AttributeError):
+            pass
 
 
 def _why(e: BaseException) -> str:

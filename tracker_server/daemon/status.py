@@ -113,6 +113,9 @@ class DaemonStatus:
             "epoch": cal.epoch if cal is not None else -1,
             "recalibration": src.recalibration_fields(now),
             "fps": round(src.fps, 2),
+            # the tracker's rate below 80 % of the source's over the last 2 s (LagWatch)
+            "behind": src.lag.behind,
+            "source_fps": round(src.lag.rates[0], 2),
             "frames": {
                 "captured": capture.captured,
                 "dropped": capture.dropped,
@@ -121,6 +124,9 @@ class DaemonStatus:
                 "tracker_errors": src.pipeline_errors,
                 "source_failures": capture.failures,
                 "late": src.late_frames,
+                # camera frames whose bytes were damaged: skipped by the source, or
+                # refused by the decoder (restart markers that lie, a corrupt scan)
+                "damaged": getattr(capture, "damaged", 0) + getattr(src.pipeline, "damaged", 0),
             },
             "clients": {
                 "connected": len(out.connections),
