@@ -75,11 +75,19 @@ export class FrameSigner {
   }
 }
 
-const ROOM_LABEL = text.encode("facecast v1 room calibration\0");
+const ROOM_LABEL = text.encode("facecast v2 room calibration\0");
+const ROOM_KEY_LABEL = text.encode("facecast v2 room key\0");
 
-/** The proof of a room calibration message (protocol/rooms.py calibration_proof). */
-export function calibrationProof(frameKey, nonce, index, packet) {
-  return mac(frameKey, ROOM_LABEL, new Uint8Array([nonce.length]), nonce, be64(index), packet);
+/** One performer's key in one room (protocol/rooms.py derive_room_key): its frames and proofs. */
+export function roomKey(streamKeyBytes, room, performer) {
+  const r = text.encode(room);
+  const p = text.encode(performer);
+  return mac(streamKeyBytes, ROOM_KEY_LABEL, new Uint8Array([r.length]), r, new Uint8Array([p.length]), p);
+}
+
+/** The proof of a room calibration message under the room key (protocol/rooms.py calibration_proof). */
+export function calibrationProof(key, nonce, index, packet) {
+  return mac(key, ROOM_LABEL, new Uint8Array([nonce.length]), nonce, be64(index), packet);
 }
 
 /** Extends 16-bit sequence numbers to 64-bit indices (RFC 3711 section 3.3.1 style). */

@@ -9,7 +9,7 @@
 
 import { createInbox, Empty, headers, wsconnect } from "@nats-io/nats-core";
 
-import { calibrationProof, randomBytes, sameBytes, streamKey } from "./auth.js";
+import { calibrationProof, randomBytes, roomKey, sameBytes, streamKey } from "./auth.js";
 import { ProtocolError } from "./errors.js";
 import { decode } from "./packets.js";
 import { RoomReceiver, sameId } from "./receiver.js";
@@ -166,6 +166,10 @@ export class RoomSource {
     this.accept(p, msg.data, msg.headers, new Uint8Array());
   }
 
+  key(sessionId, name) {
+    return roomKey(streamKey(this.psk, sessionId), this.room, name);
+  }
+
   ask(name) {
     const p = this.state(name);
     if (p.asking || this.stopped || !this.nc) return;
@@ -208,7 +212,9 @@ export class RoomSource {
       index = readIndex(hdrs);
       if (this.psk !== null) {
         if (!nonce.length && !sameId(cal.sessionId, p.sessionId)) throw new Error("a pushed calibration of another session");
-        const want = calibrationProof(streamKey(this.psk, cal.sessionId), nonce, index, data);
+        // The performer's key in this room: a reply or a frame relayed under another name,
+        // or into another room, does not verify here.
+        const want = calibrationProof(this.key(cal.sessionId, p.name), nonce, index, data);
         if (!sameBytes(want, hexBytes(hdrs ? hdrs.get("Facecast-Proof") : ""))) {
           throw new Error("calibration proof is missing or wrong: the message was not signed with this key (wrong #key=, or altered on the way)");
         }
@@ -232,7 +238,7 @@ export class RoomSource {
       p.receiver.expect(cal.sessionId, index);
       p.sessionId = cal.sessionId;
       p.epoch = -1;
-      p.place.startSession(cal.sessionId, null, null);
+      p.place.startSession(cal.sessionId, this.psk === null ? null : this.key(cal.sessionId, p.name), null);
     } else if (cal.epoch < p.epoch) {
       return true;
     }
