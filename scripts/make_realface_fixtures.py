@@ -94,3 +94,4 @@ if __name__ == "__main__":
     make("man_appears_blue", "blue_appears", [95, 96])
     make("stills/dev_multi_face_0", "multi_face", [0], crop=False)
     make("stills/dev_0-f1-su-ph_0", "surprise", [0])
+    make("man_smile_green", "smile_clip", list(range(0, 96, 8)))
