@@ -113,7 +113,11 @@ def test_one_serve_drives_a_vmc_and_an_ifacialmocap_receiver_at_once():
         assert 40 <= len(dgs) <= 70, len(dgs)
         gaps = np.diff([t for t, _ in dgs])
         assert np.median(gaps) > 0.015
-    rotations = []
+    rotations, eyed, looked = [], [], []
+
+    def bones(b):
+        return {m.params[0] for m in b if m.address == "/VMC/Ext/Bone/Pos"}
+
     for _, d in vmc_dg:
         b = OscBundle(d)
         addresses = [m.address for m in b]
@@ -124,6 +128,8 @@ def test_one_serve_drives_a_vmc_and_an_ifacialmocap_receiver_at_once():
         [bone] = [m.params for m in b if m.address == "/VMC/Ext/Bone/Pos" and m.params[0] == "Head"]
         assert abs(sum(q * q for q in bone[4:]) - 1) < 1e-4
         rotations.append(tuple(round(q, 4) for q in bone[4:]))
+        eyed.append({"Blink_L", "eyeBlinkLeft", "eyeBlinkRight"} <= set(vals))
+        looked.append({"LeftEye", "RightEye"} <= bones(b))
     heads = []
     for _, d in ifm_dg:
         shapes, head = read_ifm(d.decode("ascii"))
@@ -133,9 +139,15 @@ def test_one_serve_drives_a_vmc_and_an_ifacialmocap_receiver_at_once():
         assert "mouthSmile_L" in shapes and "mouthLeft" in shapes
         assert "mouthSmileLeft" not in shapes
         heads.append(tuple(head))
+        eyed.append({"eyeBlink_L", "eyeBlink_R"} <= set(shapes))
+        looked.append("leftEye#" in d.decode())
     # Real tracking: the performer's head moves, in both outputs (the expression stays
     # near neutral in the first seconds; the weights themselves are the unit tests').
     assert len(set(rotations)) > 3 and len(set(heads)) > 3
+    # The tracker measures the synthetic performer's eyes: both outputs carry them, the
+    # blinks on every frame whose eyes were measured, the eye bones or rotations on those
+    # whose irises were seen (not in a blink).
+    assert np.mean(eyed) > 0.9 and np.mean(looked) > 0.6, (np.mean(eyed), np.mean(looked))
 
 
 def test_outputs_never_slow_the_tracker_even_when_a_receiver_hangs():
