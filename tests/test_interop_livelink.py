@@ -328,8 +328,10 @@ def test_serve_sends_a_real_face_to_unreal_as_live_link_face(tmp_path):
         step = (m["frame"] + m["subframe"]) - (mine[0]["frame"] + mine[0]["subframe"])
         assert step == pytest.approx(dt * 60, abs=1e-2)
     assert any(abs(m["curves"]["HeadYaw"]) > 0 for m in mine)  # the real head pose, not a 0
-    # The tracker does not measure the eyes of this clip: the eye curves stay at rest.
+    # The tracker measures this clip's eyes, wide open and looking at the camera: no blink,
+    # and the eyes turned a little at most.
     assert all(m["curves"]["EyeBlinkLeft"] == 0.0 for m in mine)
+    assert all(abs(m["curves"]["LeftEyeYaw"]) < 0.35 for m in mine)
 
 
 @pytest.mark.slow

@@ -293,6 +293,30 @@ def test_an_eye_outside_the_image_or_turned_away_is_not_measured():
     assert tracker.measure(f.image, squeeze) == (None, None)
 
 
+def test_wide_eyes_outer_corners_are_not_taken_for_the_irises():
+    """A surprised face at calibration (tests/data/surprise.avi, real, wide-open eyes): the
+    dark outer corners look alike mirrored and sit where a face's eyes might; inside frames
+    built round them the real irises are elsewhere, so the frames are built round those,
+    and the eyes that look at the camera read open and looking nearly ahead (not +-60
+    degrees apart)."""
+    from tracker_server.config import load_config
+
+    frames = read_video(DATA / "surprise.avi")
+    pipe = Pipeline(load_config(DATA / "surprise.toml"), session_id=b"eyestest")
+    results = [pipe.process(frames[0], i * 33_333) for i in range(4)]
+    assert results[0].status == "calibrated" and results[-1].status == "tracked"
+    eyes = results[-1].packet.eyes
+    assert eyes is not None and eyes.right is not None and eyes.left is not None
+    for e in eyes:
+        assert e.openness > 0.9 and e.gaze is not None
+        assert abs(e.gaze[0]) < 20 and abs(e.gaze[1]) < 15, e
+    # the eyes' frames sit on the eyes: about 0.3 of the brow beads' span wide each
+    m = results[0].markers
+    span = abs(m[7, 0] - m[2, 0])
+    for model in (pipe.eyes.cal.right, pipe.eyes.cal.left):
+        assert 0.1 < model.frame.half_width / span < 0.2
+
+
 def test_calibration_refuses_what_is_not_a_face_with_a_reason():
     grey = np.full((240, 320, 3), 128, np.uint8)
     m = SyntheticPerformer("calm", size=(320, 240), n_frames=1).neutral

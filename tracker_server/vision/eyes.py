@@ -116,6 +116,10 @@ GLARE_LEVEL = 245  # grey level of reflections (glasses), not of any eye
 MAX_GLARE = 0.25  # share of the opening under glare beyond which the eye is not measured
 MIN_HALF_WIDTH_PX = 4.0  # an eye smaller than this cannot be measured
 MIN_FORESHORTENING = 0.5  # width against calibration's below which the eye is turned away
+# How far (half eye widths) an iris found at calibration may be from where its own frame's
+# search finds it again: the real irises move by 0.01-0.08 with the sampling, a wrong
+# pair by a third of a width or more.
+MAX_CALIBRATION_SHIFT = 0.12
 # The eye's usual open and closed readings: percentiles of its readings over the last
 # HISTORY frames (a minute at 30 fps), recomputed every UPDATE frames once there are
 # enough; the open one starts at the calibration frame's eye. Openness 1 is an eye as
@@ -477,7 +481,25 @@ def calibrate_eyes(image, markers, radii) -> EyesCalibration:
     """
     irises = find_irises(image, markers, radii)
     u, _ = face_axes(markers)
-    pr, pl = irises["right"], irises["left"]
+    # The frames are built round the pair found; inside its frame each iris must be found
+    # again where the frame put it. A pair that is not the irises (the outer corners of
+    # wide eyes look alike mirrored too) has the real ones elsewhere in the frames: the
+    # frames are built again round those (twice at most), and if they still disagree the
+    # eyes are not measured (a wrong gaze is worse than none).
+    for _ in range(3):
+        models, found = _eye_models(image, irises["right"], irises["left"], u)
+        off = max(float(np.hypot(*(found[s] - irises[s]))) / models[s].frame.half_width for s in SIDES)
+        if off <= MAX_CALIBRATION_SHIFT:
+            return EyesCalibration(models["right"], models["left"], IRIS_RADIUS_PER_IPD / HALF_WIDTH_PER_IPD)
+        irises = found
+    raise EyesUnavailable(
+        f"the irises are not found again where they were looked for ({off:.2f} half eye widths apart)"
+    )
+
+
+def _eye_models(image, pr, pl, u) -> tuple[dict[str, EyeModel], dict[str, np.ndarray]]:
+    """Both eyes' models round the irises ``pr``, ``pl`` (image px) looking straight ahead,
+    and where each eye's own iris search puts its iris in the image."""
     ipd = float(np.hypot(*(pl - pr)))
     axis = (pl - pr) / ipd
     if float(np.dot(axis, u)) < 0.9:  # eyes turned unlike each other: the face's axis
@@ -486,6 +508,7 @@ def calibrate_eyes(image, markers, radii) -> EyesCalibration:
     down = np.array([-axis[1], axis[0]])
     iris_radius = IRIS_RADIUS_PER_IPD / HALF_WIDTH_PER_IPD
     models = {}
+    found = {}
     for side, p in (("right", pr), ("left", pl)):
         # the iris looks straight ahead at calibration: the corners' middle is from there
         frame = EyeFrame(p - hw * (STRAIGHT_IRIS[0] * axis + STRAIGHT_IRIS[1] * down), axis, hw)
@@ -504,7 +527,8 @@ def calibrate_eyes(image, markers, radii) -> EyesCalibration:
         height = open_height(rows, row_ref, bright_rows(grey, skin))
         corners, at = corner_templates(big)
         models[side] = EyeModel(frame, corners, at, row_ref, dark, contrast / skin, height)
-    return EyesCalibration(models["right"], models["left"], iris_radius)
+        found[side] = frame.centre + hw * ((x - X0) / N * axis + (y - Y0) / N * down)
+    return models, found
 
 
 def _disc_mean(grey, x, y, radius) -> float:
