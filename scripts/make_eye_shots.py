@@ -25,22 +25,15 @@ import os
 import sys
 from pathlib import Path
 
-import cv2
-
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def tracked(clip: Path, config) -> tuple[list, list]:
     """The clip's frames and the tracker's FrameResults of them, in order."""
+    from animation_client.demo.media import read_frames
     from tracker_server.pipeline import Pipeline
 
-    cap = cv2.VideoCapture(str(clip))
-    frames = []
-    while True:
-        ok, img = cap.read()
-        if not ok:
-            break
-        frames.append(img)
+    frames = read_frames(clip)
     if not frames:
         raise SystemExit(f"make_eye_shots: no frames in {clip}: give a video file the tracker can read")
     pipe = Pipeline(config)
