@@ -72,7 +72,6 @@ def main(argv=None) -> int:
     ap.add_argument("config", type=Path, help="its tracker config (the beads' colour)")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "faces" / "eyes_real.png")
     a = ap.parse_args(argv)
-    sys.path.insert(0, str(ROOT / "scripts"))
     try:
         from make_face_shots import Faces, beside, label, rows_of, save, sheet
 
