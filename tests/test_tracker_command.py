@@ -42,7 +42,9 @@ def test_jsonl_has_one_object_per_frame_in_the_contract_schema(video, tmp_path):
     assert [r["frame"] for r in rows] == list(range(12))
     assert [r["status"] for r in rows] == ["calibrated"] + ["tracked"] * 11
     for r in rows:
-        assert set(r) == {"frame", "status", "markers", "predicted", "params", "head_pose"}
+        assert set(r) == {"frame", "status", "markers", "predicted", "params", "head_pose", "eyes"}
+        # beads drawn on a flat disc, no eyes between them: not measured, said as null
+        assert r["eyes"] is None
         assert set(r["head_pose"]) == {"yaw", "pitch", "roll", "x", "y", "scale"}
         assert len(r["markers"]) == 14 and len(r["predicted"]) == 14
         assert all(isinstance(b, bool) for b in r["predicted"])
