@@ -4,7 +4,8 @@
     scripts/eval_tracker.py [--frames N] [--scenarios calm,turns,hard,colour,brows,hard_brows]
         [--seed S] [--smoothing-study] [--one-euro MIN_CUTOFF,BETA] [--half-gaussian SIGMA]
         [--fixed-colour | --auto-colour]
-        [--population N [--population-seed S] [--population-size WxH]] [--realface DIR]
+        [--population N [--population-seed S] [--population-size WxH] [--warm]]
+        [--realface DIR [--clips GLOB,...] [--config with|without|both]] [--jpeg Q]
         [--rectification model|homography] [--no-refine] [--true-camera] [--pose-study]
 
 For each scenario the frames go through one Pipeline (the scenario's bead colour
@@ -28,11 +29,22 @@ bounds, or --auto-colour) and are compared with SyntheticFrame ground truth:
 bead centres (with centroid noise) and the bead-coloured distractors, and the
 whole calibration on the rendered frame; a labelling is right when every marker
 is its own bead, wrong otherwise, and anything else is a refusal (with the
-reasons counted). --realface DIR tracks every clip of a real-face folder
-(NAME.avi, NAME.toml, NAME.truth.json, and DIR/score.py to score them) with
-its colour config, and reports the folder's scores plus whether the calibration
-frame's labels are all right. Either alone skips the synthetic scenarios unless
---scenarios is given.
+reasons counted). With --warm the same faces are also calibrated in a warm
+scene (lipstick, red hair and clothes, dim and warm light: population.Look),
+once wearing their green or blue beads and once red or orange ones, each
+through the Pipeline's whole colour policy, with the colour's config and
+without one (the colour learned), the counts also by skin tone.
+
+--realface DIR tracks every clip of a real-face folder (NAME.avi, NAME.toml,
+NAME.truth.json, and DIR/score.py to score them; --clips picks some by glob)
+with its colour config (--config without: no config, the colour learned, as
+`track` does without --config; both: each clip both ways), and reports the
+folder's scores plus whether the calibration frame's labels are all right.
+Either alone skips the synthetic scenarios unless --scenarios is given.
+
+--jpeg Q adds a row for every population and real-clip row with each frame
+first through JPEG at quality Q with 4:2:0 chroma subsampling (what a webcam's
+Motion JPEG sends).
 
 The held-out scenarios (brows, hard_brows: beads on the upper edge of darker
 brows) run with seed S + 101, a seed the tracker was never tuned on.
@@ -212,63 +224,214 @@ def smoothing_figures(out, ref):
     return jitter, best[1], rms
 
 
-def population_report(n, seed, size_text):
-    """Calibration over ``n`` population faces: labeller alone, and rendered frames."""
-    from collections import Counter
+def jpeg(img, quality):
+    """``img`` through JPEG at ``quality`` with 4:2:0 chroma subsampling (a webcam's MJPEG)."""
+    import cv2
 
-    from tracker_server.synthetic.population import face
+    params = [
+        cv2.IMWRITE_JPEG_QUALITY,
+        int(quality),
+        cv2.IMWRITE_JPEG_SAMPLING_FACTOR,
+        cv2.IMWRITE_JPEG_SAMPLING_FACTOR_420,
+    ]
+    ok, buf = cv2.imencode(".jpg", img, params)
+    if not ok:
+        raise RuntimeError("JPEG encoding failed")
+    return cv2.imdecode(buf, cv2.IMREAD_COLOR)
+
+
+def labels_right(markers, truth) -> bool:
+    """Every marker nearer its own true bead than half the closest spacing of two beads."""
+    gt = np.asarray(truth, float)
+    spacing = np.linalg.norm(gt[:, None] - gt[None], axis=2) + np.eye(len(gt)) * 1e9
+    err = np.linalg.norm(np.asarray(markers, float) - gt, axis=1)
+    return bool((err < 0.5 * spacing.min(1)).all())
+
+
+def pipeline_calibration(img, config):
+    """One frame through a fresh Pipeline's calibration: (markers (14, 2) or None, reason)."""
+    r = Pipeline(config, session_id=b"populatn").process(img, 0)
+    return (r.markers if r.status == "calibrated" else None), r.reason
+
+
+class Tally:
+    """Right, wrong and refused calibrations, with the refusals' kinds, overall and by key."""
+
+    def __init__(self):
+        from collections import Counter
+
+        self.all = Counter()
+        self.reasons = Counter()
+        self.by = {}
+
+    def add(self, outcome, reason="", keys=()):
+        from collections import Counter
+
+        self.all[outcome] += 1
+        if outcome == "refused":
+            self.reasons[_reason_kind(reason)] += 1
+        for key in keys:
+            self.by.setdefault(key, Counter())[outcome] += 1
+
+    def row(self, name):
+        n = sum(self.all.values())
+        c = self.all
+        why = ", ".join(f"{r} {v}" for r, v in self.reasons.most_common()) or "-"
+        return (
+            f"| {name} | {n} | {c['right']} ({100 * c['right'] / max(1, n):.1f} %) | {c['wrong']} | "
+            f"{c['refused']} | {why} |"
+        )
+
+
+def population_report(n, seed, size_text, warm=False, quality=None):
+    """Calibration over ``n`` population faces: labeller alone, and rendered frames; with
+    ``warm`` the same faces in a warm scene through the Pipeline, green or blue beads
+    against red or orange ones; with ``quality`` every rendered row also through JPEG."""
+    from tracker_server.synthetic.population import SKIN_TONES, face
     from tracker_server.vision.calibration import CalibrationFailed, calibrate
     from tracker_server.vision.labelling import label_face, population_model
     from tracker_server.vision.segmentation import ColourBounds
 
     w, h = (int(v) for v in size_text.lower().split("x"))
     population_model()  # learned once, not timed
-    rows = {"labeller (true centres + distractors)": Counter(), f"rendered {w}x{h}": Counter()}
-    reasons = {k: Counter() for k in rows}
-    times = []
-    lab_key, img_key = list(rows)
+    codecs = [("", None)] + ([(f", JPEG q{quality} 4:2:0", quality)] if quality else [])
+    rows = {"labeller (true centres + distractors)": Tally()}
+    for tag, _ in codecs:
+        rows[f"rendered {w}x{h}{tag}"] = Tally()
+    variants = []
+    if warm:
+        for beads in ("green or blue", "red or orange"):
+            for cfg in ("config", "no config"):
+                for tag, q in codecs:
+                    variants.append((beads, cfg, q, f"warm scene, {beads} beads, {cfg}{tag}"))
+                    rows[variants[-1][3]] = Tally()
+    times, warm_times = [], []
+    lab_key = next(iter(rows))
     for i in range(n):
         f = face(i, seed, (w, h))
         pts, truth = f.points()
         lab = label_face(pts)
         if lab.confident:
-            rows[lab_key]["right" if np.array_equal(lab.index, truth) else "wrong"] += 1
+            rows[lab_key].add("right" if np.array_equal(lab.index, truth) else "wrong")
         else:
-            rows[lab_key]["refused"] += 1
-            reasons[lab_key][_reason_kind(lab.reason)] += 1
-        img = f.render()
-        t0 = time.process_time()
-        try:
-            cal = calibrate(img, ColourBounds(f.hsv_low, f.hsv_high))
-            err = np.linalg.norm(cal.neutral - f.markers, axis=1)
-            spacing = np.linalg.norm(f.markers[:, None] - f.markers[None], axis=2) + np.eye(14) * 1e9
-            rows[img_key]["right" if (err < 0.5 * spacing.min(1)).all() else "wrong"] += 1
-        except CalibrationFailed as e:
-            rows[img_key]["refused"] += 1
-            reasons[img_key][_reason_kind(str(e))] += 1
-        times.append(time.process_time() - t0)
+            rows[lab_key].add("refused", lab.reason)
+        rendered = f.render()
+        for tag, q in codecs:
+            img = rendered if q is None else jpeg(rendered, q)
+            t0 = time.process_time()
+            try:
+                cal = calibrate(img, ColourBounds(f.hsv_low, f.hsv_high))
+                rows[f"rendered {w}x{h}{tag}"].add(
+                    "right" if labels_right(cal.neutral, f.markers) else "wrong"
+                )
+            except CalibrationFailed as e:
+                rows[f"rendered {w}x{h}{tag}"].add("refused", str(e))
+            if q is None:
+                times.append(time.process_time() - t0)
+        if not warm:
+            continue
+        hot = face(i, seed, (w, h), warm=True)
+        scenes = {"red or orange": hot, "green or blue": hot.with_colour(f.colour)}
+        images = {k: v.render() for k, v in scenes.items()}
+        for beads, cfg, q, name in variants:
+            sf = scenes[beads]
+            img = images[beads] if q is None else jpeg(images[beads], q)
+            config = (
+                TrackerConfig(hsv_low=sf.hsv_low, hsv_high=sf.hsv_high)
+                if cfg == "config"
+                else TrackerConfig(auto_colour=True)
+            )
+            t0 = time.process_time()
+            markers, reason = pipeline_calibration(img, config)
+            warm_times.append(time.process_time() - t0)
+            outcome = (
+                "refused" if markers is None else "right" if labels_right(markers, sf.markers) else "wrong"
+            )
+            keys = [("tone", sf.tone)] + [("scene", k) for k in _scene_features(sf)]
+            rows[name].add(outcome, reason, keys)
     print(
         f"population: {n} faces, seed {seed} (proportions, pose +/-20 yaw/pitch +/-30 roll, "
         "off-site beads, expressive neutral, skin tones, distractors, second faces)"
     )
     print("| calibration | faces | right | wrong | refused | refusals |")
     print("|---|---|---|---|---|---|")
-    for k, c in rows.items():
-        why = ", ".join(f"{r} {v}" for r, v in reasons[k].most_common()) or "-"
-        print(
-            f"| {k} | {n} | {c['right']} ({100 * c['right'] / n:.1f} %) | {c['wrong']} | "
-            f"{c['refused']} | {why} |"
-        )
+    for k, tally in rows.items():
+        print(tally.row(k))
     t = np.array(times) * 1e3
     print(
         f"calibration CPU ms per rendered frame: median {np.median(t):.1f}, p95 "
         f"{np.percentile(t, 95):.1f}, max {t.max():.1f}"
     )
+    if warm:
+        t = np.array(warm_times) * 1e3
+        print(
+            f"warm scene, Pipeline calibration CPU ms per frame: median {np.median(t):.1f}, p95 "
+            f"{np.percentile(t, 95):.1f}, max {t.max():.1f}"
+        )
+        print()
+        print("right / wrong / refused by skin tone (0 palest .. 5 darkest) and by what is in the scene:")
+        print()
+        keys = [("tone", k) for k in range(len(SKIN_TONES))] + [("scene", s) for s in SCENE_FEATURES]
+        warm_rows = [name for *_, name in variants]
+        print("| | " + " | ".join(warm_rows) + " |")
+        print("|---|" + "---|" * len(warm_rows))
+        for key in keys:
+            cells = []
+            for name in warm_rows:
+                c = rows[name].by.get(key)
+                cells.append("-" if not c else f"{c['right']} / {c['wrong']} / {c['refused']}")
+            label = f"skin tone {key[1]}" if key[0] == "tone" else key[1]
+            print(f"| {label} | " + " | ".join(cells) + " |")
     print()
+
+
+SCENE_FEATURES = (
+    "natural lips",
+    "tinted lips",
+    "lipstick",
+    "lipstick of the beads' colour",
+    "red hair",
+    "curls",
+    "fringe",
+    "red clothes",
+    "dotted shirt",
+    "rosy cheeks",
+    "dim light",
+    "warm light",
+    "side light",
+)
+
+
+def _scene_features(f):
+    """Which of :data:`SCENE_FEATURES` a warm-scene face has."""
+    look = f.look
+    out = [f"{look.lips} lips" if look.lips != "lipstick" else "lipstick"]
+    if look.lips == "lipstick" and look.lip_matches_beads:
+        out.append("lipstick of the beads' colour")
+    if look.red_hair:
+        out.append("red hair")
+    if look.curls:
+        out.append("curls")
+    if look.fringe > 0:
+        out.append("fringe")
+    if look.red_shirt:
+        out.append("red clothes")
+    if look.shirt_dots is not None:
+        out.append("dotted shirt")
+    if look.blush > 0:
+        out.append("rosy cheeks")
+    if look.gain < 0.75:
+        out.append("dim light")
+    if look.tint[0] < 1.0:
+        out.append("warm light")
+    if look.side > 0:
+        out.append("side light")
+    return out
 
 
 def _reason_kind(reason):
     for key, name in (
+        ("cannot be told", "colour indistinct"),
         ("found", "beads missing"),
         ("ambiguous", "ambiguous"),
         ("not where", "outlier"),
@@ -284,11 +447,14 @@ def _reason_kind(reason):
     return "other"
 
 
-def realface_report(folder: Path):
-    """Track and score every clip of a real-face folder with its own scorer."""
+def realface_report(folder: Path, clips_glob=None, configs=("with",), quality=None):
+    """Track and score every clip of a real-face folder with its own scorer: with the clip's
+    colour config and/or without one (the colour learned), and with ``quality`` also
+    through JPEG 4:2:0; a summary counts the calibrations right, wrong and refused."""
     import importlib.util
     import json
     import tempfile
+    from collections import Counter
 
     import cv2
 
@@ -298,58 +464,89 @@ def realface_report(folder: Path):
     spec = importlib.util.spec_from_file_location("realface_score", folder / "score.py")
     scorer = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(scorer)
-    clips = sorted(folder.glob("*.avi")) + sorted(folder.glob("*/*.avi"))
+    if clips_glob:
+        clips = sorted({c for g in clips_glob.split(",") for c in folder.glob(g.strip())})
+    else:
+        clips = sorted(folder.glob("*.avi")) + sorted(folder.glob("*/*.avi"))
+    variants = [(c, q) for c in configs for q in [None] + ([quality] if quality else [])]
+    many = len(variants) > 1
     print(f"real faces: {folder}")
     print(
-        "| clip | frames | first face | first calibrated | labels at calibration | tracked "
+        "| clip | "
+        + ("config | frames | " if many else "frames | ")
+        + "first face | first calibrated | labels at calibration | tracked "
         "| marker err mean px | p95 px | swaps | phantom frames | calibration CPU ms |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|" + ("---|" if many else ""))
     never = []
+    summary = {v: Counter() for v in variants}
     with tempfile.TemporaryDirectory() as tmp:
         for clip in clips:
             truth_path = clip.with_suffix(".truth.json")
             truth = json.loads(truth_path.read_text())
             frames = truth["frames"]
             first_face = next((i for i, f in enumerate(frames) if any(f["visible"])), None)
-            pipe = Pipeline(load_config(clip.with_suffix(".toml")), session_id=b"realface")
-            out = Path(tmp) / (clip.stem + ".jsonl")
-            cap = cv2.VideoCapture(str(clip))
-            labels, cal_ms, i, last_reason = "-", float("nan"), 0, ""
-            with open(out, "w") as fh:
-                while True:
-                    ok, img = cap.read()
-                    if not ok:
-                        break
-                    t0 = time.process_time()
-                    r = pipe.process(img, round(i * 1e6 / 30))
-                    dt = time.process_time() - t0
-                    if r.status == "calibrated":
-                        cal_ms = dt * 1e3
-                        gt = np.array(frames[i]["markers"], float)
-                        sp = np.linalg.norm(gt[:, None] - gt[None], axis=2) + np.eye(14) * 1e9
-                        err = np.linalg.norm(r.markers - gt, axis=1)
-                        ok_all = bool(all(frames[i]["visible"]) and (err < 0.5 * sp.min(1)).all())
-                        labels = "all right" if ok_all else f"WRONG ({int((err >= 0.5 * sp.min(1)).sum())})"
-                    if r.status == "searching" and pipe.calibration is None:
-                        last_reason = r.reason
-                    fh.write(json.dumps(record(r), separators=(",", ":")) + "\n")
-                    i += 1
-            cap.release()
-            with np.errstate(invalid="ignore"):
-                s = scorer.score(out, truth_path)
-            name = str(clip.relative_to(folder))
-            if s["first_calibrated_frame"] is None:
-                never.append(f"- {name}: {last_reason}")
-            print(
-                f"| {name} | {s['frames']} | {first_face} | {s['first_calibrated_frame']} | {labels} "
-                f"| {100 * s['tracked_frac']:.1f} % | {s['marker_err_mean_px']:.2f} | "
-                f"{s['marker_err_p95_px']:.2f} | {s['label_swaps']} | {s['phantom_frames']} | {cal_ms:.1f} |",
-                flush=True,
-            )
+            for cfg, q in variants:
+                config = (
+                    load_config(clip.with_suffix(".toml"))
+                    if cfg == "with"
+                    else TrackerConfig(auto_colour=True)
+                )
+                pipe = Pipeline(config, session_id=b"realface")
+                out = Path(tmp) / (clip.stem + ".jsonl")
+                cap = cv2.VideoCapture(str(clip))
+                labels, cal_ms, i, last_reason = "-", float("nan"), 0, ""
+                with open(out, "w") as fh:
+                    while True:
+                        ok, img = cap.read()
+                        if not ok:
+                            break
+                        if q is not None:
+                            img = jpeg(img, q)
+                        t0 = time.process_time()
+                        r = pipe.process(img, round(i * 1e6 / 30))
+                        dt = time.process_time() - t0
+                        if r.status == "calibrated":
+                            cal_ms = dt * 1e3
+                            gt = np.array(frames[i]["markers"], float)
+                            sp = np.linalg.norm(gt[:, None] - gt[None], axis=2) + np.eye(14) * 1e9
+                            err = np.linalg.norm(r.markers - gt, axis=1)
+                            ok_all = bool(all(frames[i]["visible"]) and (err < 0.5 * sp.min(1)).all())
+                            labels = (
+                                "all right" if ok_all else f"WRONG ({int((err >= 0.5 * sp.min(1)).sum())})"
+                            )
+                        if r.status == "searching" and pipe.calibration is None:
+                            last_reason = r.reason
+                        fh.write(json.dumps(record(r), separators=(",", ":")) + "\n")
+                        i += 1
+                cap.release()
+                with np.errstate(invalid="ignore"):
+                    s = scorer.score(out, truth_path)
+                name = str(clip.relative_to(folder))
+                how = ("config" if cfg == "with" else "no config") + (
+                    "" if q is None else f", JPEG q{q} 4:2:0"
+                )
+                if s["first_calibrated_frame"] is None:
+                    never.append(f"- {name}" + (f" ({how})" if many else "") + f": {last_reason}")
+                    summary[(cfg, q)]["refused"] += 1
+                else:
+                    summary[(cfg, q)]["right" if labels == "all right" else "wrong"] += 1
+                print(
+                    f"| {name} | " + (f"{how} | " if many else "") + f"{s['frames']} | {first_face} | "
+                    f"{s['first_calibrated_frame']} | {labels} "
+                    f"| {100 * s['tracked_frac']:.1f} % | {s['marker_err_mean_px']:.2f} | "
+                    f"{s['marker_err_p95_px']:.2f} | {s['label_swaps']} | {s['phantom_frames']} | {cal_ms:.1f} |",
+                    flush=True,
+                )
     if never:
         print("\nnever calibrated (the last thing the tracker said it was waiting for):")
         print("\n".join(never))
+    if many:
+        print("\n| config | clips | calibrated right | calibrated wrong | refused |")
+        print("|---|---|---|---|---|")
+        for (cfg, q), c in summary.items():
+            how = ("config" if cfg == "with" else "no config") + ("" if q is None else f", JPEG q{q} 4:2:0")
+            print(f"| {how} | {sum(c.values())} | {c['right']} | {c['wrong']} | {c['refused']} |")
     print()
 
 
@@ -381,7 +578,20 @@ def main(argv=None):
     ap.add_argument("--population", type=int, default=0, metavar="N", help="calibrate N population faces")
     ap.add_argument("--population-seed", type=int, default=1)
     ap.add_argument("--population-size", default="640x480", metavar="WxH")
+    ap.add_argument(
+        "--warm", action="store_true", help="also the population in a warm scene, warm against green beads"
+    )
     ap.add_argument("--realface", metavar="DIR", help="track and score every clip of a real-face folder")
+    ap.add_argument("--clips", metavar="GLOB,...", help="only these clips of the real-face folder")
+    ap.add_argument(
+        "--config",
+        default="with",
+        choices=("with", "without", "both"),
+        help="real clips with their colour config, without (the colour learned), or both",
+    )
+    ap.add_argument(
+        "--jpeg", type=int, default=None, metavar="Q", help="also through JPEG at quality Q, 4:2:0"
+    )
     ap.add_argument("--rectification", default=None, choices=RECTIFICATIONS)
     ap.add_argument(
         "--pose-study",
@@ -403,9 +613,10 @@ def main(argv=None):
     explicit = any(x == "--scenarios" or x.startswith("--scenarios=") for x in (argv or sys.argv[1:]))
     if a.population or a.realface:
         if a.population:
-            population_report(a.population, a.population_seed, a.population_size)
+            population_report(a.population, a.population_seed, a.population_size, a.warm, a.jpeg)
         if a.realface:
-            realface_report(Path(a.realface))
+            configs = ("with", "without") if a.config == "both" else (a.config,)
+            realface_report(Path(a.realface), a.clips, configs, a.jpeg)
         if not explicit:
             return 0
     print(

@@ -1,5 +1,6 @@
 """Calibration over a population of synthetic faces: many people, never a wrong labelling."""
 
+import cv2
 import numpy as np
 import pytest
 
@@ -24,6 +25,26 @@ def test_population_is_deterministic_and_varied():
     assert (np.abs(pose[:, :2]).max(0) > 15).all() and np.abs(pose[:, 2]).max() > 25
     assert len({f.skin for f in faces}) > 20 and len({f.colour for f in faces}) == 2
     assert sum(len(f.distractors) > 0 for f in faces) > 20
+
+
+def test_warm_scene_is_the_same_face_with_warm_beads_and_its_confounders():
+    plain, hot = face(5, SEED, (320, 240)), face(5, SEED, (320, 240), warm=True)
+    assert np.array_equal(plain.markers, hot.markers) and plain.skin == hot.skin
+    assert hot.warm and hot.colour in ("red", "orange") and not plain.warm
+    assert np.array_equal(face(5, SEED, (320, 240), warm=True).render(), hot.render())
+    green = hot.with_colour("green")
+    assert green.look == hot.look and green.hsv_low == (50, 120, 70)
+    img, img_g = hot.render(), green.render()
+    hsv = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)[tuple(np.round(hot.markers[[0, 12]][:, ::-1]).astype(int).T)]
+    hue = hsv[:, 0].astype(int)
+    assert ((hue >= 165) | (hue <= 20)).all() and (hsv[:, 1] > 120).all()  # the beads are warm
+    assert not np.array_equal(img, img_g)
+    faces = population(200, SEED, warm=True)
+    looks = [f.look for f in faces]
+    assert {f.tone for f in faces} == set(range(6)) and {f.colour for f in faces} == {"red", "orange"}
+    assert sum(k.lips == "lipstick" for k in looks) > 30 and sum(k.lip_matches_beads for k in looks) > 3
+    assert sum(k.red_hair for k in looks) > 30 and sum(k.red_shirt for k in looks) > 40
+    assert sum(k.gain < 0.75 for k in looks) > 25 and sum(k.curls for k in looks) > 30
 
 
 def test_anthropometric_sites_keep_a_faces_order():
