@@ -48,8 +48,8 @@ class LabelledPipeline(Pipeline):
             return self._result(self.index - 1, "searching", reason="no face in view")
         return super().process(image_bgr, t_us)
 
-    def _label(self, img, bounds):
-        cands = search_image(img, bounds)
+    def _label(self, img, bounds, blobs=None):
+        cands = search_image(img, bounds) if blobs is None else blobs
         t = self.truth
         spacing = np.linalg.norm(t[:, None] - t[None], axis=2) + np.eye(len(t)) * 1e9
         if len(cands) == 0:

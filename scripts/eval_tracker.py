@@ -432,13 +432,13 @@ def _scene_features(f):
 def _reason_kind(reason):
     for key, name in (
         ("cannot be told", "colour indistinct"),
+        ("proportions", "shape"),
         ("found", "beads missing"),
         ("ambiguous", "ambiguous"),
         ("not where", "outlier"),
         ("order", "order"),
         ("not on a face", "no face"),
         ("among the beads", "crowded"),
-        ("proportions", "shape"),
         ("tilted", "roll"),
         ("turned", "turned"),
     ):

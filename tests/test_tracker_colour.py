@@ -33,11 +33,11 @@ def red_face(skin=WARM_SKIN, lips=RED_LIPS, noise=1.5, seed=0, extra=(), flushed
     cv2.ellipse(img, (int(c[0]), int(c[1])), ax, 0, 0, 360, skin, -1, cv2.LINE_AA)
     mouth = p[[10, 11, 12, 13]]
     mc = mouth.mean(axis=0)
-    # lips from corner to corner, thinner than the lip beads' spacing
+    # lips from corner to corner and from the top-lip bead to the bottom-lip bead
     cv2.ellipse(
         img,
         (int(mc[0]), int(mc[1])),
-        (int(0.5 * np.ptp(mouth[:, 0]) + 2), 1),
+        (int(0.5 * np.ptp(mouth[:, 0]) + 2), int(0.5 * np.ptp(mouth[2:, 1]) + 1)),
         0,
         0,
         360,

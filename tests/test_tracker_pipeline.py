@@ -230,7 +230,7 @@ def test_head_pose_block_reports_roll_shift_and_scale():
 
 
 def test_auto_colour_learns_red_beads_and_wrapping_bounds():
-    img = draw(N0, SIZE, colour=(30, 20, 210))  # red beads, hue near 178
+    img = draw(N0, SIZE, colour=(30, 20, 210), lips=(110, 105, 185))  # red beads, hue near 178
     pl = Pipeline(TrackerConfig(auto_colour=True))  # default green bounds to start with
     r = pl.process(img, 0)
     assert r.status == "calibrated", r.reason

@@ -34,14 +34,21 @@ def draw(
     highlight=False,
     seed=0,
     extra=(),
+    lips=None,
 ):
-    """Image (h, w, 3) uint8 with anti-aliased beads at sub-pixel ``points``."""
+    """Image (h, w, 3) uint8 with anti-aliased beads at sub-pixel ``points``; ``lips`` (BGR):
+    lips of that colour from corner to corner and from the top-lip bead to the bottom one."""
     w, h = size
     img = np.full((h, w, 3), (90, 90, 90), np.uint8)
     p = np.asarray(points, float)
     c = p.mean(axis=0)
     ax = (int(0.55 * (p[:, 0].max() - p[:, 0].min()) + 10), int(0.75 * (p[:, 1].max() - p[:, 1].min()) + 10))
     cv2.ellipse(img, (int(c[0]), int(c[1])), ax, 0, 0, 360, SKIN_BGR, -1, cv2.LINE_AA)
+    if lips is not None:
+        mouth = p[[10, 11, 12, 13]]
+        mc = mouth.mean(axis=0)
+        half = (int(0.5 * np.ptp(mouth[:, 0]) + 1), int(0.5 * np.ptp(mouth[2:, 1]) + 1))
+        cv2.ellipse(img, (int(mc[0]), int(mc[1])), half, 0, 0, 360, lips, -1, cv2.LINE_AA)
     if radius is None:
         radius = max(1.5, 2.6 * w / 320)
     rad = np.broadcast_to(np.asarray(radius, float), (len(p),))

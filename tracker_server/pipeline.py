@@ -23,14 +23,14 @@ from protocol.layout import EXPRESSION, N_MARKERS, REFERENCE, DegenerateFace, Fa
 from tracker_server import TRACKER_NAME, __version__
 from tracker_server.capture.frames import CameraFrame, RegionDecoder
 from tracker_server.config import TrackerConfig
-from tracker_server.vision import colour_calibration, kernels, rectification
-from tracker_server.vision.calibration import Calibration, CalibrationFailed, calibrate
+from tracker_server.vision import colour_calibration, colour_policy, kernels, rectification
+from tracker_server.vision.calibration import Calibration, CalibrationFailed
 from tracker_server.vision.head_model import Camera, HeadModel, fit_average
 from tracker_server.vision.head_pose import ModelPose, PoseSmoother
 from tracker_server.vision.labelling import population_model
 from tracker_server.vision.model_refinement import Refiner
 from tracker_server.vision.reacquisition import reacquire
-from tracker_server.vision.segmentation import ColourBounds, bead_radii, refine_centres
+from tracker_server.vision.segmentation import Blobs, ColourBounds, bead_radii, refine_centres
 from tracker_server.vision.smoothing import Smoother, make_smoother
 from tracker_server.vision.tracking import MarkerTracker, TrackResult
 from tracker_server.vision.waiting import waiting_message
@@ -80,11 +80,6 @@ class FrameResult:
     reason: str
     regions: tuple = ()
     head_pose: HeadPose | None = None
-
-
-def _labelled(e: CalibrationFailed) -> int:
-    """How many beads a refused calibration did label."""
-    return 0 if e.partial is None else len(e.partial[0])
 
 
 class Pipeline:
@@ -293,112 +288,29 @@ class Pipeline:
         )
 
     def _find_calibration(self, img: np.ndarray) -> tuple[Calibration, ColourBounds]:
-        """Calibrate, then tighten the colour to the labelled beads' own (so that skin and
-        lips fail it) and label again with it; refuse a colour that cannot be told from
-        the skin or lips around the beads."""
-        cal, bounds = self._find_labelled(img)
+        """Label the beads and choose the colour to track them with
+        (:func:`colour_policy.find_calibration`); a colour that cannot be told from the
+        skin or lips is said once on stderr, and every searching frame says why."""
         try:
-            tight = colour_calibration.tighten(img, cal.neutral, bead_radii(cal.extent), bounds)
-        except colour_calibration.IndistinctColour as e:
+            found = colour_policy.find_calibration(
+                img, self.bounds, auto_colour=self.config.auto_colour, label=self._label
+            )
+        except colour_policy.ColourRefused as e:
             self._warn_colour(str(e))
-            raise CalibrationFailed(str(e)) from None
-        if tight == bounds:
-            return cal, bounds
-        try:
-            return self._label(img, tight), self._learned(tight)
-        except CalibrationFailed:
-            return cal, bounds
+            raise
+        if found.learned:
+            self.learned_bounds = found.bounds
+        return found.calibration, found.bounds
 
     def _warn_colour(self, message: str) -> None:
         if message != self._colour_warning:
             log.warning("%s", message)
             self._colour_warning = message
 
-    def _find_labelled(self, img: np.ndarray) -> tuple[Calibration, ColourBounds]:
-        """Calibrate with the configured colour (narrowed to the beads labelled if the lips
-        or skin hide some); with auto_colour, learn the colour from the beads found (or, if
-        none fit, from the frame's saturated hues) and keep the learned bounds when they
-        calibrate too."""
-        if not self.config.auto_colour:
-            cal, bounds = self._label_narrowing(img, self.bounds)
-            # narrowing may keep the configured numbers and only stop growing regions
-            # darker: that is not a colour learned worth telling the user about
-            same = (bounds.low, bounds.high) == (self.bounds.low, self.bounds.high)
-            return cal, (bounds if same else self._learned(bounds))
-        try:
-            cal = self._label(img, self.bounds)
-        except CalibrationFailed as e:
-            return self._learn_colour(img, e)
-        learned = colour_calibration.learn_bounds(img, cal.neutral, cal.extent)
-        try:
-            return self._label(img, learned), self._learned(learned)
-        except CalibrationFailed:
-            return cal, self.bounds
-
-    def _learn_colour(self, img: np.ndarray, first: CalibrationFailed) -> tuple[Calibration, ColourBounds]:
-        """With auto_colour, when the configured colour does not calibrate: learn the colour
-        from the beads it did label (eight or more), else from the frame's saturated hues;
-        ``first`` is raised when neither calibrates."""
-        if first.partial is not None and len(first.partial[0]) >= 8:
-            learned = colour_calibration.learn_bounds(img, *first.partial)
-            try:
-                return self._label(img, learned), self._learned(learned)
-            except CalibrationFailed:
-                pass
-        best = first  # what to tell the user: the attempt that labelled the most beads
-        for guess in colour_calibration.guess_bounds(img):
-            # A guess from the frame's hues is wide (red beads' takes in the lips too):
-            # narrowed to the beads it did label, it often labels all 14.
-            try:
-                cal, guess = self._label_narrowing(img, guess)
-            except CalibrationFailed as e:
-                if _labelled(e) > _labelled(best):
-                    best = e
-                continue
-            learned = colour_calibration.learn_bounds(img, cal.neutral, cal.extent)
-            try:
-                return self._label(img, learned), self._learned(learned)
-            except CalibrationFailed:
-                return cal, self._learned(guess)
-        raise best
-
-    def _label_narrowing(self, img: np.ndarray, bounds: ColourBounds) -> tuple[Calibration, ColourBounds]:
-        """Label under ``bounds``, narrowed to the beads labelled while the skin or lips hide
-        some (each narrowing may uncover more); the first refusal is raised when none passes."""
-        err: CalibrationFailed | None = None
-        for attempt in range(3):
-            try:
-                return self._label(img, bounds), bounds
-            except CalibrationFailed as e:
-                err = err or e
-                if attempt == 2 or e.partial is None or len(e.partial[0]) < 8:
-                    raise err from None
-                try:
-                    tight = colour_calibration.tighten(
-                        img,
-                        e.partial[0],
-                        bead_radii(e.partial[1]),
-                        bounds,
-                        missing=N_MARKERS - len(e.partial[0]),
-                    )
-                except colour_calibration.IndistinctColour:
-                    # a partial labelling may hold wrong beads: only a complete one
-                    # may say the colour cannot be told from skin
-                    raise err from None
-                if tight == bounds:
-                    raise err from None
-                bounds = tight
-        raise AssertionError("unreachable")  # the loop returns or raises on its last attempt
-
-    def _label(self, img: np.ndarray, bounds: ColourBounds) -> Calibration:
-        """Find and label the 14 beads under ``bounds`` (raises CalibrationFailed)."""
-        return calibrate(img, bounds)
-
-    def _learned(self, bounds: ColourBounds) -> ColourBounds:
-        # Noted, and said once the calibration it belongs to has passed (a first guess and
-        # its tightening are one learned colour to the user, not two).
-        self.learned_bounds = bounds
-        return bounds
+    def _label(self, img: np.ndarray, bounds: ColourBounds, blobs: Blobs | None = None) -> Calibration:
+        """Find and label the 14 beads under ``bounds``, or label the candidates ``blobs``
+        (raises CalibrationFailed)."""
+        return colour_policy.default_label(img, bounds, blobs)
 
     def _calibrated(self) -> tuple[Calibration, MarkerTracker, HeadModel, ModelPose]:
         """The current calibration's state (there is one whenever a frame is tracked or searched)."""

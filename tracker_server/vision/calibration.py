@@ -293,6 +293,17 @@ def calibrate(image, bounds: ColourBounds, *, model=None, require_face: bool = T
             f"found {len(found)} of {N_MARKERS} markers; check the bead colour bounds "
             f"(hsv_low {list(bounds.low)}, hsv_high {list(bounds.high)}) and the lighting"
         )
+    return label_blobs(image, found, model=model, require_face=require_face)
+
+
+def label_blobs(image, found: Blobs, *, model=None, require_face: bool = True) -> Calibration:
+    """Label bead candidates found in ``image`` as the 14 markers of a face, or refuse
+    (the second half of :func:`calibrate`; whoever found the candidates).
+
+    Raises
+    ------
+    CalibrationFailed
+    """
     # First without blobs far from the median blob's size (patches of skin or lips, specks);
     # if that fails, with all: a bead-coloured shirt's fragments can outnumber the beads
     # and move the median, and the labelled beads' own sizes are checked below anyway.

@@ -168,7 +168,9 @@ def _to_hsv(patches: list[np.ndarray]) -> np.ndarray:
     return cv2.cvtColor(np.concatenate(patches).reshape(1, -1, 3), cv2.COLOR_BGR2HSV)[0].astype(int)
 
 
-def tighten(image, centres, radii, bounds: ColourBounds, missing: int = 0) -> ColourBounds:
+def tighten(
+    image, centres, radii, bounds: ColourBounds, missing: int = 0, extra=None, max_pass: float = MAX_SKIN_PASS
+) -> ColourBounds:
     """Bounds as tight as the labelled beads allow, so that skin and lips fail them.
 
     The hue range becomes the beads' own (2-98 % of their inner pixels, +/-2), the
@@ -176,6 +178,10 @@ def tighten(image, centres, radii, bounds: ColourBounds, missing: int = 0) -> Co
     :data:`MAX_SKIN_PASS` of the skin, brows and lips around the beads still pass,
     never below the given bound. Red and orange beads sit a few hue steps from
     skin and lips; what tells them apart is that they are far more saturated.
+    When that keeps too little of the beads (dark red shadows and dim lips as
+    saturated as the beads), brighter value floors and the beads' narrower hue
+    range (5-95 %, +/-1) are tried too, with the saturation floor found again for
+    each: the first, dullest floor that keeps enough of the beads is taken.
 
     Parameters
     ----------
@@ -189,6 +195,12 @@ def tighten(image, centres, radii, bounds: ColourBounds, missing: int = 0) -> Co
         Beads not labelled yet (hidden in the lips or skin): their pixels may lie
         around the labelled ones, so that many beads' area more of the surroundings
         may pass.
+    extra : ndarray, shape (m, 3), optional
+        More HSV pixels that must fail the bounds as the surroundings do (the skin
+        measured between the beads).
+    max_pass : float
+        The fraction of the surroundings the bounds may pass (default
+        :data:`MAX_SKIN_PASS`; looser bounds for colour smeared by JPEG).
 
     Raises
     ------
@@ -199,6 +211,8 @@ def tighten(image, centres, radii, bounds: ColourBounds, missing: int = 0) -> Co
     r = np.asarray(radii, float)
     # a bead merged with lips must not widen the sample: no radius over twice the median
     bead, ring = _pixels(image, centres, np.minimum(r, 2 * float(np.median(r))))
+    if extra is not None and len(extra):
+        ring = np.concatenate([ring, np.asarray(extra, int).reshape(-1, 3)])
     bead = bead[bead[:, 1] >= 40]  # highlights have no reliable hue
     if len(bead) < 20 or len(ring) < 20:
         return bounds
@@ -206,33 +220,55 @@ def tighten(image, centres, radii, bounds: ColourBounds, missing: int = 0) -> Co
     mean = int(round(np.angle(np.exp(1j * ang).mean()) * 90 / np.pi)) % 180
     rb = (bead[:, 0] - mean + 90) % 180 - 90
     rg = (ring[:, 0] - mean + 90) % 180 - 90
-    lo = int(np.floor(np.percentile(rb, 2))) - 2
-    hi = int(np.ceil(np.percentile(rb, 98))) + 2
+    allowed = max_pass + missing * 0.25 * np.pi * float(np.median(r)) ** 2 / len(ring)
     # dark red shadows (a mouth corner, a nostril) pass a red bead's hue and saturation:
     # the value may not drop below 0.6 of the dullest beads' (shading, motion)
-    vlo = int(max(bounds.low[2], 0.6 * np.percentile(bead[:, 2], 5)))
+    v0 = int(max(bounds.low[2], 0.6 * np.percentile(bead[:, 2], 5)))
+    v_top = max(v0, int(0.85 * np.percentile(bead[:, 2], 25)))
+    first = None
+    for lo, hi in (
+        (int(np.floor(np.percentile(rb, 2))) - 2, int(np.ceil(np.percentile(rb, 98))) + 2),
+        (int(np.floor(np.percentile(rb, 5))) - 1, int(np.ceil(np.percentile(rb, 95))) + 1),
+    ):
+        for vlo in [v0] + list(range(v0 + 10, v_top + 1, 10)):
+            s_lo, keep, skin = _saturation_floor(bead, ring, rb, rg, lo, hi, vlo, bounds.low[1], allowed)
+            if first is None:
+                first = (keep, skin)
+            if keep >= MIN_BEAD_KEEP:
+                return ColourBounds(
+                    ((mean + lo) % 180, s_lo, vlo),
+                    ((mean + hi) % 180, bounds.high[1], bounds.high[2]),
+                    grow_v=1.0,
+                )
+    assert first is not None
+    worth = first[1] * len(ring) / max(1.0, len(bead) / max(1, len(centres)))
+    raise IndistinctColour(
+        f"bead colour: hue {mean} cannot be told from the skin or lips around the beads "
+        f"(any bounds that keep most of each bead also pass about {worth:.1f} beads' worth "
+        f"of skin); use green or blue beads"
+    )
+
+
+def _saturation_floor(bead, ring, rb, rg, lo, hi, vlo, s_min, allowed) -> tuple[int, float, float]:
+    """For a hue range (``lo..hi`` about the beads' mean, ``rb``/``rg`` the relative hues of
+    the bead and ring pixels) and a value floor: the lowest saturation floor at which at
+    most ``allowed`` of the ring passes (plus a margin), the share of the bead pixels it
+    keeps, and the share of the ring that passes where the beads are still kept."""
     in_b = (rb >= lo) & (rb <= hi) & (bead[:, 2] >= vlo)
     in_g = (rg >= lo) & (rg <= hi) & (ring[:, 2] >= vlo)
     s_b = np.sort(bead[in_b, 1])
     s_g = np.sort(ring[in_g, 1])
-    levels = np.arange(bounds.low[1], 256)
+    levels = np.arange(s_min, 256)
     keep = (len(s_b) - np.searchsorted(s_b, levels)) / len(bead)
     skin = (len(s_g) - np.searchsorted(s_g, levels)) / len(ring)
-    allowed = MAX_SKIN_PASS + missing * 0.25 * np.pi * float(np.median(r)) ** 2 / len(ring)
     ok = np.flatnonzero(skin <= allowed)
     s_lo = int(levels[ok[0]]) if len(ok) else 256
-    if s_lo <= 255 and s_lo > bounds.low[1]:
+    if s_lo <= 255 and s_lo > s_min and len(s_b):
         # a margin above the skin's and lips' tail (noise, other frames' lighting), a
         # quarter of the way to the beads' typical saturation
-        s_lo = int(min(s_lo + 0.25 * max(0.0, np.median(bead[in_b, 1]) - s_lo), 255))
-    if s_lo > 255 or keep[min(s_lo, 255) - levels[0]] < MIN_BEAD_KEEP:
+        s_lo = int(min(s_lo + 0.25 * max(0.0, np.median(s_b) - s_lo), 255))
+    if s_lo > 255:
         at = int(np.flatnonzero(keep >= MIN_BEAD_KEEP)[-1]) if (keep >= MIN_BEAD_KEEP).any() else 0
-        worth = skin[at] * len(ring) / max(1.0, len(bead) / max(1, len(centres)))
-        raise IndistinctColour(
-            f"bead colour: hue {mean} cannot be told from the skin or lips around the beads "
-            f"(any bounds that keep most of each bead also pass about {worth:.1f} beads' worth "
-            f"of skin); use green or blue beads"
-        )
-    return ColourBounds(
-        ((mean + lo) % 180, s_lo, vlo), ((mean + hi) % 180, bounds.high[1], bounds.high[2]), grow_v=1.0
-    )
+        return 256, 0.0, float(skin[at])
+    at = int(np.flatnonzero(keep >= MIN_BEAD_KEEP)[-1]) if (keep >= MIN_BEAD_KEEP).any() else 0
+    return s_lo, float(keep[s_lo - levels[0]]), float(skin[at])
