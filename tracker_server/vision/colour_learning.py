@@ -75,6 +75,10 @@ RING_PASS = 0.1  # most a bead's best box may pass of the ring just outside it
 MIN_CONTRAST = 15
 FAMILY_HUE = 7  # beads of one sticker colour differ in hue by less (shading, JPEG)
 FAMILY_SAT = 55  # and in saturation by less (shaded, small, blurred beads are duller)
+# A labelled bead's saturation lies this near the 14 beads' median (the synthetic
+# population's faces: 8 at most in 95 % of them, 20 through JPEG); a duller blob is
+# something else taken for a bead.
+BEAD_SAT = 35
 NEARBY = 0.6  # another bead-like blob nearer a lip bead than this part of the lip gap doubts it
 
 
@@ -200,11 +204,12 @@ def level_candidates(hsv, hue: int, *, window: int = HUE_WINDOW, chroma: bool = 
     else:
         value = hsv[..., 1]
     sat = np.where(gate, value, 0).astype(np.uint8)
-    # a specular highlight is white: it takes the value of what it lies on (the bead's, or
-    # the skin's for a shiny nose), so that it neither bites into a bead nor splits it
+    # a specular highlight is white: it takes the value of what it lies in (a closing: the
+    # bead's inside a bead, the skin's on a shiny nose; pale skin beside a bead is not
+    # inside it and keeps its own), so that it neither bites into a bead nor splits it
     spec = (hsv[..., 2] >= SPECULAR[0]) & (hsv[..., 1] <= SPECULAR[1])
     if spec.any():
-        sat[spec] = cv2.dilate(sat, np.ones((5, 5), np.uint8))[spec]
+        sat[spec] = cv2.morphologyEx(sat, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))[spec]
     levels = CHROMA_LEVELS if chroma else LEVELS
     kernel = np.ones((3, 3), np.uint8)
     # per kept region: centre (2), area, box (4), level; done: merged, final; gone: absorbed
@@ -479,11 +484,10 @@ def check_beads(image, neutral, radii) -> str:
     """Why the labelled beads are not to be trusted ("" when they are).
 
     Each of the 14 must be the colour of the others (hue within
-    :data:`FAMILY_HUE`, saturation within :data:`FAMILY_SAT` of their median)
-    and stand out from the ring just outside it (:func:`ring_pass`); and the lip
-    beads must be on the lips, with lips (or the mouth) and no skin between them
-    (:func:`between_lips`): a blob above the lips taken for a top-lip bead hidden
-    in lipstick of its colour is the one mistake the layout alone cannot see.
+    :data:`FAMILY_HUE`, saturation within :data:`BEAD_SAT` of their median)
+    and stand out from the ring just outside it (:func:`ring_pass`): a lip bead
+    hidden in lipstick, and a blob of another shade or a patch of the lips taken
+    for it, is refused here (lip beads are checked first).
 
     Parameters
     ----------
@@ -507,7 +511,7 @@ def check_beads(image, neutral, radii) -> str:
             out[k] = ring_pass(inner, ring) <= RING_PASS
     hue = int(round(np.angle(np.exp(1j * colour[:, 0] * np.pi / 90).mean()) * 90 / np.pi)) % 180
     off = (hue_distance(colour[:, 0].astype(int), hue) > FAMILY_HUE) | (
-        np.abs(colour[:, 1] - np.median(colour[:, 1])) > FAMILY_SAT
+        np.abs(colour[:, 1] - np.median(colour[:, 1])) > BEAD_SAT
     )
     # lip beads first: they are the ones red lips hide
     order = [12, 13, 10, 11] + [k for k in range(N_MARKERS) if k not in (10, 11, 12, 13)]
@@ -523,62 +527,4 @@ def check_beads(image, neutral, radii) -> str:
                 f"the bead at {PERFORMER_NAMES[k]} cannot be told from the skin or lips around it; "
                 "use green or blue beads"
             )
-    if between_lips(image, m, r) > MAX_SKIN_BETWEEN:
-        return (
-            "the beads taken for your lips have skin between them: is a lip bead hidden (lips of "
-            "its colour, or lost) and something else taken for it?"
-        )
     return ""
-
-
-LIP_CONTRAST = 6.0  # Lab distance (a*, b*, L*/2) from the skin that lips or a mouth show at least
-MAX_SKIN_BETWEEN = 0.08  # most of the way between the lip beads that may look like the skin
-
-
-def between_lips(image, neutral, radii) -> float:
-    """The share of the way from the top-lip bead to the bottom-lip bead (rim to rim, half a
-    bead radius either side of the line) whose colour is the skin's, as measured between
-    the beads (within :data:`LIP_CONTRAST` in Lab, a*, b* and half L*, or 2.5 times the
-    skin's own spread): lips and an open mouth all the way on a face whose lip beads are
-    its lip beads; a stretch of skin where something above the lips was taken for the
-    top-lip bead (or below them for the bottom one).
-
-    Parameters
-    ----------
-    image : ndarray, shape (h, w, 3), uint8 BGR
-    neutral : ndarray, shape (14, 2)
-    radii : ndarray, shape (14,)
-    """
-    from tracker_server.vision.face_presence import patch_centres
-
-    m = np.asarray(neutral, float)
-    r = np.asarray(radii, float)
-    h, w = image.shape[:2]
-    a, b = m[12], m[13]
-    v = b - a
-    gap = float(np.linalg.norm(v))
-    if gap <= r[12] + r[13] + 2:
-        return 0.0
-    u = v / gap
-    lab = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_BGR2LAB).astype(np.float32)
-    lab[..., 0] *= 0.5  # lightness varies with the light across a face: weigh it half
-    rs = max(1, int(round(0.03 * abs(m[7, 0] - m[2, 0]))))
-    skin = []
-    for x, y in patch_centres(m):
-        x0, x1 = int(max(0, round(x - rs))), int(min(w, round(x + rs) + 1))
-        y0, y1 = int(max(0, round(y - rs))), int(min(h, round(y + rs) + 1))
-        skin.append(lab[y0:y1, x0:x1].reshape(-1, 3))
-    sk = np.concatenate(skin)
-    if len(sk) < 5:
-        return 0.0
-    centre = np.median(sk, axis=0)
-    limit = max(LIP_CONTRAST, 2.5 * float(np.median(np.linalg.norm(sk - centre, axis=1))))
-    t = np.arange(r[12] + 1.0, gap - r[13] - 1.0 + 1e-9, 0.5)
-    n = np.array([-u[1], u[0]])
-    half = 0.5 * float(min(r[12], r[13]))
-    pts = (a + t[:, None] * u)[:, None, :] + np.linspace(-half, half, 3)[None, :, None] * n
-    pts = pts.reshape(-1, 2)
-    xi = np.clip(np.round(pts[:, 0]).astype(int), 0, w - 1)
-    yi = np.clip(np.round(pts[:, 1]).astype(int), 0, h - 1)
-    d = np.linalg.norm(lab[yi, xi] - centre, axis=1)
-    return float((d <= limit).mean())
