@@ -70,9 +70,10 @@ SPECULAR = (220, 120)  # V at least, S at most: a highlight
 GROW_LIMIT = 3.0  # a region may grow to this many times its area down one level and stay the bead
 RING_PASS = 0.1  # most a bead's best box may pass of the ring just outside it
 # Chroma (S * V / 255) by which a bead is more colourful than the ring around it where that
-# ring has its hue (JPEG's blocks and skin's mottle make patches a few steps above their
-# surroundings; chroma, as dark brows and shadows have a high saturation and little colour)
-MIN_CONTRAST = 15
+# ring has its hue, at least, and as a share of its own chroma (JPEG's blocks and skin's
+# mottle make patches a few steps above their surroundings; chroma, as dark brows and
+# shadows have a high saturation and little colour; a share, as a dim room dims both)
+MIN_CONTRAST = (6.0, 0.2)
 FAMILY_HUE = 7  # beads of one sticker colour differ in hue by less (shading, JPEG)
 FAMILY_SAT = 55  # and in saturation by less (shaded, small, blurred beads are duller)
 # A labelled bead's saturation lies this near the 14 beads' median (the synthetic
@@ -282,8 +283,9 @@ def remeasure(hsv, hue: int, blobs: Blobs, chroma: bool = False, window: int = H
     The ladder's levels are the same for every bead; a bead whose rim is smeared into
     what surrounds it (JPEG's half-resolution colour) keeps only the core its level
     left, far smaller than the bead. Halfway between bead and surroundings is the
-    bead's own edge. A region that reaches its window's edge, or is not round, keeps
-    the ladder's.
+    bead's own edge; where that joins the bead to the lips beside it, 0.65 and 0.8
+    of the way to the bead's value are tried. A region that reaches its window's
+    edge, or is not round, at all three keeps the ladder's.
     """
     if not len(blobs):
         return blobs
@@ -325,18 +327,21 @@ def _half_contrast(hsv, hue, c, a, chroma, window, r_max):
     ring = val[annulus] * ok[annulus]
     if len(inside) < 3 or len(ring) < 3:
         return None
-    t = 0.5 * (float(np.median(inside)) + float(np.median(ring)))
-    mask = (ok & (val >= t)).astype(np.uint8)
-    _, lab, st, cen = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    j = int(lab[yi - y0, xi - x0])
-    if j == 0:
-        return None
-    bx, by, bw, bh, area = (int(v) for v in st[j])
-    if bx == 0 or by == 0 or bx + bw >= x1 - x0 or by + bh >= y1 - y0:
-        return None  # reaches the window's edge: merged with its surroundings
-    if min(bw, bh) < MIN_ROUND * max(bw, bh) or area < MIN_FILL * bw * bh:
-        return None  # not round: two beads that touch, or a bead and something else
-    return (x0 + cen[j, 0], y0 + cen[j, 1]), float(area), (x0 + bx, y0 + by, x0 + bx + bw, y0 + by + bh)
+    lo, hi = float(np.median(ring)), float(np.median(inside))
+    # halfway first; where that joins the bead to the lips beside it, nearer the bead's own
+    for share in (0.5, 0.65, 0.8):
+        mask = (ok & (val >= lo + share * (hi - lo))).astype(np.uint8)
+        _, lab, st, cen = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        j = int(lab[yi - y0, xi - x0])
+        if j == 0:
+            return None
+        bx, by, bw, bh, area = (int(v) for v in st[j])
+        if bx == 0 or by == 0 or bx + bw >= x1 - x0 or by + bh >= y1 - y0:
+            continue  # reaches the window's edge: merged with its surroundings
+        if min(bw, bh) < MIN_ROUND * max(bw, bh) or area < MIN_FILL * bw * bh:
+            continue  # not round: two beads that touch, or a bead and something else
+        return (x0 + cen[j, 0], y0 + cen[j, 1]), float(area), (x0 + bx, y0 + by, x0 + bx + bw, y0 + by + bh)
+    return None
 
 
 def _disc_pixels(hsv, centre, r_in, r0, r1, others=None):
@@ -374,7 +379,7 @@ def ring_pass(inner, ring) -> float:
     passes while keeping most of the bead: its hue range (5-95 % +/-3) with saturation
     and value floors at the bead's 10th, 20th or 30th percentile (value x 0.9). A
     candidate of the ring's own hue whose median chroma is not :data:`MIN_CONTRAST`
-    above the ring's upper quartile passes it all (1.0)."""
+    above the ring's median passes it all (1.0)."""
     if len(ring) == 0:
         return 0.0
     p = inner[inner[:, 1] >= 40]
@@ -391,7 +396,8 @@ def ring_pass(inner, ring) -> float:
     rs, rv = ring[hue_ok, 1], ring[hue_ok, 2]
     if len(rs) == 0:
         return 0.0
-    if hue_ok.mean() > 0.3 and np.median(p[:, 1] * p[:, 2]) / 255 - np.median(rs * rv) / 255 < MIN_CONTRAST:
+    chroma = float(np.median(p[:, 1] * p[:, 2])) / 255
+    if hue_ok.mean() > 0.3 and chroma - float(np.median(rs * rv)) / 255 < max(MIN_CONTRAST[0], MIN_CONTRAST[1] * chroma):
         return 1.0  # of the ring's hue and hardly more colourful: a patch of it, not a bead
     passed = (rs[None, None, :] >= s[:, None, None]) & (rv[None, None, :] >= v[None, :, None])
     return float(passed.sum(axis=2).min()) / len(ring)
