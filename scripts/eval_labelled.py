@@ -27,7 +27,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from protocol.layout import DegenerateFace, FaceMetrics
 from tracker_server.cli.track import record
 from tracker_server.config import CENTRES, TrackerConfig, load_config
 from tracker_server.pipeline import Pipeline
@@ -61,12 +60,7 @@ class LabelledPipeline(Pipeline):
             err = CalibrationFailed(f"no candidate near markers {np.flatnonzero(~ok).tolist()}")
             err.partial = (cands.centre[idx[ok]], cands.size()[idx[ok]].astype(float))
             raise err
-        chosen = cands.take(idx)
-        try:
-            metrics = FaceMetrics.from_neutral(chosen.centre)
-        except DegenerateFace as e:
-            raise CalibrationFailed(str(e)) from None
-        return Calibration(chosen.centre.copy(), chosen.area.copy(), chosen.size().astype(float), metrics)
+        return Calibration.of_blobs(cands.take(idx))
 
 
 def run_clip(video: Path, out: Path, centres: str, use_config: bool) -> Path:

@@ -6,6 +6,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from tracker_support import read_frames
 
 from tracker_server.config import load_config
 from tracker_server.pipeline import Pipeline
@@ -19,13 +20,7 @@ MIRROR = [1, 0, 7, 6, 5, 4, 3, 2, 9, 8, 11, 10, 12, 13]
 
 
 def load(name):
-    cap = cv2.VideoCapture(str(DATA / f"{name}.avi"))
-    frames = []
-    while True:
-        ok, img = cap.read()
-        if not ok:
-            break
-        frames.append(img)
+    frames = read_frames(DATA / f"{name}.avi")
     truth = json.loads((DATA / f"{name}.truth.json").read_text())["frames"]
     assert len(frames) == len(truth), name
     return frames, truth, load_config(DATA / f"{name}.toml")

@@ -9,6 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from tracker_support import read_frames
 
 from tracker_server.config import TrackerConfig, load_config
 from tracker_server.pipeline import Pipeline
@@ -174,14 +175,7 @@ def test_a_hidden_top_lip_bead_is_not_replaced_by_a_duller_blob_above_the_lips()
 
 
 def load(name):
-    cap = cv2.VideoCapture(str(DATA / f"{name}.avi"))
-    frames = []
-    while True:
-        ok, img = cap.read()
-        if not ok:
-            break
-        frames.append(img)
-    return frames, json.loads((DATA / f"{name}.truth.json").read_text())["frames"]
+    return read_frames(DATA / f"{name}.avi"), json.loads((DATA / f"{name}.truth.json").read_text())["frames"]
 
 
 @pytest.mark.parametrize("name", ["red_smile", "orange_happy"])

@@ -96,3 +96,16 @@ def zero_params():
     p = np.zeros((14, 2))
     p[[0, 1, 8, 9]] = np.nan
     return p
+
+
+def read_frames(path) -> list:
+    """Every frame of a video file, BGR."""
+    cap = cv2.VideoCapture(str(path))
+    frames = []
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            break
+        frames.append(img)
+    cap.release()
+    return frames

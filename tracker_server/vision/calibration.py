@@ -177,6 +177,16 @@ class Calibration:
     extent: np.ndarray
     metrics: FaceMetrics
 
+    @classmethod
+    def of_blobs(cls, chosen: Blobs) -> Calibration:
+        """The calibration of 14 labelled blobs (layout order); raises CalibrationFailed when
+        their metrics are degenerate."""
+        try:
+            metrics = FaceMetrics.from_neutral(chosen.centre)
+        except DegenerateFace as e:
+            raise CalibrationFailed(str(e)) from None
+        return cls(chosen.centre.copy(), chosen.area.copy(), chosen.size().astype(float), metrics)
+
 
 def search_image(
     image,
@@ -324,8 +334,4 @@ def label_blobs(image, found: Blobs, *, model=None, require_face: bool = True) -
         present, why = face_present(image, chosen.centre)
         if not present:
             raise CalibrationFailed(why)
-    try:
-        metrics = FaceMetrics.from_neutral(chosen.centre)
-    except DegenerateFace as e:
-        raise CalibrationFailed(str(e)) from None
-    return Calibration(chosen.centre.copy(), chosen.area.copy(), chosen.size().astype(float), metrics)
+    return Calibration.of_blobs(chosen)

@@ -397,7 +397,9 @@ def ring_pass(inner, ring) -> float:
     if len(rs) == 0:
         return 0.0
     chroma = float(np.median(p[:, 1] * p[:, 2])) / 255
-    if hue_ok.mean() > 0.3 and chroma - float(np.median(rs * rv)) / 255 < max(MIN_CONTRAST[0], MIN_CONTRAST[1] * chroma):
+    if hue_ok.mean() > 0.3 and chroma - float(np.median(rs * rv)) / 255 < max(
+        MIN_CONTRAST[0], MIN_CONTRAST[1] * chroma
+    ):
         return 1.0  # of the ring's hue and hardly more colourful: a patch of it, not a bead
     passed = (rs[None, None, :] >= s[:, None, None]) & (rv[None, None, :] >= v[None, :, None])
     return float(passed.sum(axis=2).min()) / len(ring)

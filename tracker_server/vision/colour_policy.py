@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from protocol.layout import N_MARKERS, PERFORMER_NAMES, DegenerateFace, FaceMetrics
+from protocol.layout import N_MARKERS, PERFORMER_NAMES
 from tracker_server.vision import colour_calibration, colour_learning
 from tracker_server.vision.calibration import (
     Calibration,
@@ -127,12 +127,18 @@ def find_calibration(
         cal = label(image, bounds, None)
     except CalibrationFailed as e:
         return _learn_colour(image, bounds, e, label)
+    return _relearned(image, cal, bounds, bounds, label)
+
+
+def _relearned(image, cal: Calibration, found_with: ColourBounds, configured: ColourBounds, label: Labeller):
+    """Learn the colour from the labelled beads and label again with it (kept when that
+    labels too), then tighten (:func:`_tightened`)."""
     learned = colour_calibration.learn_bounds(image, cal.neutral, cal.extent)
     try:
         again = label(image, learned, None)
     except CalibrationFailed:
-        return _tightened(image, cal, bounds, bounds, label)
-    return _tightened(image, again, learned, bounds, label)
+        return _tightened(image, cal, found_with, configured, label)
+    return _tightened(image, again, learned, configured, label)
 
 
 def _tightened(
@@ -182,12 +188,7 @@ def _learn_colour(image, bounds: ColourBounds, first: CalibrationFailed, label: 
             if _labelled(e) > _labelled(best):
                 best = e
             continue
-        learned = colour_calibration.learn_bounds(image, cal.neutral, cal.extent)
-        try:
-            again = label(image, learned, None)
-        except CalibrationFailed:
-            return _tightened(image, cal, guess, bounds, label)
-        return _tightened(image, again, learned, bounds, label)
+        return _relearned(image, cal, guess, bounds, label)
     refused: ColourRefused | None = first if isinstance(first, ColourRefused) else None
     tried = [colour_learning.hue_centre(bounds)] if colour_learning.near_skin(bounds) else []
     small, _ = colour_learning.working_copy(image)
@@ -368,9 +369,4 @@ def confirm(image, first: Calibration, bounds: ColourBounds) -> Calibration:
                 "the skin or lips around it; use green or blue beads"
             )
         rows.append(blobs.take([j]))
-    chosen = Blobs.concat(rows)
-    try:
-        metrics = FaceMetrics.from_neutral(chosen.centre)
-    except DegenerateFace as e:
-        raise CalibrationFailed(str(e)) from None
-    return Calibration(chosen.centre.copy(), chosen.area.copy(), chosen.size().astype(float), metrics)
+    return Calibration.of_blobs(Blobs.concat(rows))
