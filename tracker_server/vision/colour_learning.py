@@ -9,33 +9,35 @@ such a colour does not start from one box:
 1. **Hue.** The configured bounds give the hue; without them (``auto_colour``)
    the hues of small, saturated spots (:func:`bead_hues`: saturation above its
    own opening at bead scale, so broad skin, lips and clothes fall away).
-2. **Candidates at every saturation** (:func:`level_candidates`). The pixels of
-   that hue are thresholded at a ladder of saturation levels, from the
-   config's floor up to nearly full. A bead is a sticker of one colour with a
-   sharp rim: at some level it is a round region of its own, however
-   saturated the lips around it, and lower down it grows into them. Going
-   down the ladder each region keeps its largest round, bead-sized form.
+2. **Candidates at every saturation and chroma** (:func:`level_candidates`).
+   The pixels of that hue are thresholded at a ladder of saturation levels, and
+   of chroma (S x V / 255: dark brows and shadows are saturated but dull). A
+   bead is a sticker of one colour with a sharp rim: at some level it is a
+   round region of its own, however saturated the lips around it, and lower
+   down it grows into them. Going down the ladder each region keeps its largest
+   round, bead-sized form, and is measured again at half its own contrast
+   (:func:`remeasure`: JPEG smears a bead's rim).
 3. **Does it stand out?** (:func:`stands_out`). A candidate is kept only if
    some box around its own pixels' colour passes little of the ring just
-   outside it: a piece of lipstick or a curl of red hair cut out by a
-   threshold is not separated from what surrounds it, a bead is.
+   outside it, and it is clearly more colourful than that ring: a piece of
+   lipstick, a curl of red hair or a JPEG block of skin cut out by a threshold
+   is not separated from what surrounds it, a bead is.
 4. **One colour.** The 14 beads are one sticker colour: candidates of other
-   hues and saturations (:func:`colour_family`) are set aside.
+   hues and saturations (:func:`colour_family`) are set aside
+   (:func:`warm_candidates` is steps 2-4).
 5. **Label** with the population's shape model
    (:func:`tracker_server.vision.calibration.label_blobs`, never a labelling it
    is not sure of).
 6. **Learn the box** from the 14 beads against the skin, brows, lips and hair
    around them and the skin measured between them
    (:func:`tracker_server.vision.colour_calibration.tighten`: hue, saturation
-   and value floors together) and **label again** with it, as tracking will
-   see the beads: the labels must be the same beads.
-7. **Check each bead** (:func:`check_beads`): every labelled bead, and above
-   all each lip bead, is the colour of the others, round and of their size
-   under the learned box, stands out from what surrounds it, and no other
-   bead-like blob of that colour lies where it could be that bead. A
-   calibration that fails any of these waits: a wrong face is worse than
-   none.
+   and value floors together), the tightest under which tracking still sees
+   every bead whole (:func:`tracker_server.vision.colour_policy.confirm`).
+7. **Check each bead** (:func:`check_beads`): every labelled bead, lip beads
+   first, is the colour of the others and stands out from what surrounds it. A
+   calibration that fails any of these waits: a wrong face is worse than none.
 
+Steps 5-7 are :func:`tracker_server.vision.colour_policy.warm_calibration`.
 When the colour cannot be told from this performer's skin or lips, the
 refusal says so and recommends green or blue beads.
 
@@ -80,7 +82,6 @@ FAMILY_SAT = 55  # and in saturation by less (shaded, small, blurred beads are d
 # population's faces: 8 at most in 95 % of them, 20 through JPEG); a duller blob is
 # something else taken for a bead.
 BEAD_SAT = 35
-NEARBY = 0.6  # another bead-like blob nearer a lip bead than this part of the lip gap doubts it
 
 
 def near_skin(bounds: ColourBounds) -> bool:
@@ -156,14 +157,14 @@ def bead_hues(hsv, n: int = 3) -> list[int]:
 
 @dataclass
 class Candidates:
-    """Bead candidates of one hue over the saturation ladder.
+    """Bead candidates of one hue over the saturation (or chroma) ladder.
 
     Attributes
     ----------
     blobs : Blobs
         Centroid, area, box of each candidate's region at its chosen level (image px).
     level : ndarray, shape (n,), int
-        The saturation level of that region.
+        The saturation (or chroma) level of that region.
     """
 
     blobs: Blobs
