@@ -249,8 +249,12 @@ def labels_right(markers, truth) -> bool:
 
 
 def pipeline_calibration(img, config):
-    """One frame through a fresh Pipeline's calibration: (markers (14, 2) or None, reason)."""
-    r = Pipeline(config, session_id=b"populatn").process(img, 0)
+    """One frame through a fresh Pipeline's calibration: (markers (14, 2) or None, reason);
+    an exception (which would stop a daemon) is a refusal whose reason starts "crashed"."""
+    try:
+        r = Pipeline(config, session_id=b"populatn").process(img, 0)
+    except Exception as e:  # counted, not hidden: see _reason_kind
+        return None, f"crashed: {type(e).__name__}: {e}"
     return (r.markers if r.status == "calibrated" else None), r.reason
 
 
@@ -326,6 +330,8 @@ def population_report(n, seed, size_text, warm=False, quality=None):
                 )
             except CalibrationFailed as e:
                 rows[f"rendered {w}x{h}{tag}"].add("refused", str(e))
+            except Exception as e:  # a crash is counted as one
+                rows[f"rendered {w}x{h}{tag}"].add("refused", f"crashed: {type(e).__name__}")
             if q is None:
                 times.append(time.process_time() - t0)
         if not warm:
@@ -431,6 +437,7 @@ def _scene_features(f):
 
 def _reason_kind(reason):
     for key, name in (
+        ("crashed", "CRASHED"),
         ("cannot be told", "colour indistinct"),
         ("proportions", "shape"),
         ("found", "beads missing"),
@@ -504,7 +511,11 @@ def realface_report(folder: Path, clips_glob=None, configs=("with",), quality=No
                         if q is not None:
                             img = jpeg(img, q)
                         t0 = time.process_time()
-                        r = pipe.process(img, round(i * 1e6 / 30))
+                        try:
+                            r = pipe.process(img, round(i * 1e6 / 30))
+                        except Exception as e:  # a crash ends the clip, and is said
+                            last_reason = f"crashed: {type(e).__name__}: {e}"
+                            break
                         dt = time.process_time() - t0
                         if r.status == "calibrated":
                             cal_ms = dt * 1e3

@@ -84,6 +84,18 @@ def test_rendered_faces_calibrate_right_or_refuse():
     assert right >= 0.9 * n
 
 
+def test_blobs_on_one_line_are_refused_not_a_crash():
+    # a row of dots (a striped shirt), and one blob found many times: the fits are singular
+    rng = np.random.default_rng(5)
+    for k in range(20):
+        n = int(rng.integers(14, 30))
+        pts = np.column_stack([rng.uniform(0, 300, n), np.full(n, 100.0)])
+        if k % 2:
+            pts[: n // 2] = pts[0]
+        lab = labelling.label_face(pts, np.full(n, 4.0))
+        assert not lab.confident and lab.reason
+
+
 @pytest.mark.slow
 def test_random_points_are_never_a_face():
     rng = np.random.default_rng(3)

@@ -489,6 +489,17 @@ def _one_per_place(blobs: Blobs) -> np.ndarray:
 # -- checking a labelled face ---------------------------------------------------------
 
 
+def bead_colours(image, neutral, radii) -> np.ndarray:
+    """Hue, S and V (:func:`bead_colour`) of each bead, (n, 3), from its inner pixels."""
+    hsv = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_BGR2HSV)
+    out = np.zeros((len(neutral), 3))
+    for k, (c, r) in enumerate(zip(np.asarray(neutral, float), np.asarray(radii, float))):
+        inner, _ = _disc_pixels(hsv, c, max(0.6 * r, 1.0), r + 2, r + 5)
+        if len(inner):
+            out[k] = bead_colour(inner)
+    return out
+
+
 def check_beads(image, neutral, radii) -> str:
     """Why the labelled beads are not to be trusted ("" when they are).
 

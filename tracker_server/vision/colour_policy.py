@@ -48,6 +48,8 @@ Labeller = Callable[[np.ndarray, ColourBounds, "Blobs | None"], Calibration]
 # Fractions of the skin and lips around the beads that learned bounds may pass, tightest
 # first (the first whose beads are all confirmed is taken).
 LOOSER = (colour_calibration.MAX_SKIN_PASS, 0.005, 0.01)
+MIN_SAT = 120  # the lowest saturation floor of learned bounds (the default bounds' own), unless
+# the beads themselves are duller (0.6 of their median: dim light through JPEG)
 WARM_HINT = (
     "red and orange beads are hard to tell from skin and lips: if this goes on, use green or blue beads"
 )
@@ -294,8 +296,12 @@ def warm_calibration(image, hue: int, label: Labeller = default_label) -> Found:
         )
     first = label(image, ColourBounds(((hue - 12) % 180, 90, 40), ((hue + 12) % 180, 255, 255)), beads)
     radii = bead_radii(first.extent)
+    # the saturation floor starts no lower than the beads need: tracking with a floor far
+    # below the beads' own takes in their rims where they blend into the skin, unevenly
+    sat = float(np.median(colour_learning.bead_colours(image, first.neutral, radii)[:, 1]))
+    s_min = int(max(colour_learning.LEVELS[0], min(MIN_SAT, 0.6 * sat)))
     base = ColourBounds(
-        ((hue - colour_learning.HUE_WINDOW) % 180, colour_learning.LEVELS[0], colour_learning.MIN_V),
+        ((hue - colour_learning.HUE_WINDOW) % 180, s_min, colour_learning.MIN_V),
         ((hue + colour_learning.HUE_WINDOW) % 180, 255, 255),
     )
     skin = skin_between(image, first.neutral)

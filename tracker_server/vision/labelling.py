@@ -91,7 +91,12 @@ def _affine_fit(src, dst, w=None):
         dst = dst * w[..., None]
     MtM = np.swapaxes(M, -1, -2) @ M
     Mty = np.swapaxes(M, -1, -2) @ dst
-    return np.swapaxes(np.linalg.solve(MtM, Mty), -1, -2)
+    try:
+        return np.swapaxes(np.linalg.solve(MtM, Mty), -1, -2)
+    except np.linalg.LinAlgError:
+        # points on one line (a row of dots on a shirt, one blob twice): the least-norm fit,
+        # which fits no face and is refused like any other
+        return np.swapaxes(np.linalg.pinv(MtM) @ Mty, -1, -2)
 
 
 def _apply(A, p):
