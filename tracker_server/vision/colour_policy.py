@@ -193,6 +193,7 @@ def _learn_colour(image, bounds: ColourBounds, first: CalibrationFailed, label: 
         return _relearned(image, cal, guess, bounds, label)
     refused: ColourRefused | None = first if isinstance(first, ColourRefused) else None
     tried = [colour_learning.hue_centre(bounds)] if colour_learning.near_skin(bounds) else []
+    warm = bool(tried) and best is first  # the refusal to tell is one of a colour near skin
     small, _ = colour_learning.working_copy(image)
     for hue in colour_learning.bead_hues(cv2.cvtColor(small, cv2.COLOR_BGR2HSV)):
         probe = ColourBounds(((hue - 8) % 180, 120, 60), ((hue + 8) % 180, 255, 255))
@@ -207,10 +208,11 @@ def _learn_colour(image, bounds: ColourBounds, first: CalibrationFailed, label: 
             refused = refused or e
         except CalibrationFailed as e:
             if _labelled(e) > _labelled(best):
-                best = e
+                best, warm = e, True
     if refused is not None and _labelled(best) < N_MARKERS:
         raise refused
-    raise _hinted(best) if tried else best
+    # the advice to change colour only where the reason is about beads of a colour near skin
+    raise _hinted(best) if warm else best
 
 
 def _label_narrowing(image, bounds: ColourBounds, label: Labeller) -> tuple[Calibration, ColourBounds]:
