@@ -30,10 +30,10 @@ from .errors import (
     UnsupportedVersion,
     VersionMismatch,
 )
-from .frame import FrameFlag, FramePacket, HeadPose, unwrap
+from .frame import Eyes, EyeState, FrameFlag, FramePacket, HeadPose, unwrap
 from .layout import EXPRESSION, N_MARKERS, REFERENCE, FaceMetrics, Marker
 from .packets import decode, encode
-from .receiver import AcceptedFrame, FrameReceiver, ImplausibleJump, NotAFrame, StaleFrame
+from .receiver import AcceptedFrame, FrameReceiver, ImplausibleJump, ImplausibleTime, NotAFrame, StaleFrame
 from .session import (
     MAX_MESSAGE_SIZE,
     Auth,
@@ -82,6 +82,8 @@ __all__ = [
     "UnknownPacketType",
     "UnsupportedVersion",
     "VersionMismatch",
+    "EyeState",
+    "Eyes",
     "FrameFlag",
     "FramePacket",
     "HeadPose",
@@ -96,6 +98,7 @@ __all__ = [
     "AcceptedFrame",
     "FrameReceiver",
     "ImplausibleJump",
+    "ImplausibleTime",
     "NotAFrame",
     "StaleFrame",
     "MAX_MESSAGE_SIZE",
