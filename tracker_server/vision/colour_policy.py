@@ -13,10 +13,12 @@ by how near the colour is to skin:
 - **Colours near skin** (red, orange, pink, yellow:
   :func:`tracker_server.vision.colour_learning.near_skin`): the careful way of
   :mod:`tracker_server.vision.colour_learning` (candidates at every saturation
-  that stand out from what surrounds them, one colour, the box learned from the
-  labelled beads and the skin between them, labelled again with it, every bead
-  checked). With ``auto_colour`` the hues of the frame's small saturated spots
-  are tried the same way.
+  and chroma that stand out from what surrounds them, one colour, labelled; the
+  box learned from the labelled beads against what surrounds them and the skin
+  between them, the tightest under which every bead is still found whole in
+  its own region, as tracking will look for it; every bead checked). With
+  ``auto_colour`` the hues of the frame's small saturated spots are tried the
+  same way.
 
 A colour that cannot be told from this performer's skin or lips is refused
 with :class:`ColourRefused`, whose message recommends green or blue beads.
