@@ -133,6 +133,25 @@ def test_warm_faces_of_every_tone_calibrate_right_or_refuse_with_a_reason(config
     assert right >= 9, right
 
 
+def test_warm_faces_through_jpeg_without_config_calibrate_right_or_are_told_to_use_green_or_blue():
+    """A webcam's Motion JPEG (4:2:0: the colour at half resolution smears the mouth beads
+    into the lips) with the colour learned: a face is calibrated with every label right, or
+    refused with a reason that, for missing beads, points to green or blue beads."""
+    right, refused = 0, []
+    for i in range(12):
+        f = face(i, SEED, (640, 480), warm=True)
+        r = Pipeline(TrackerConfig(auto_colour=True), session_id=b"warmjpeg").process(jpeg(f.render()), 0)
+        if r.status == "calibrated":
+            assert labels_right(r.markers, f.markers), f"face {f.index} mislabelled through JPEG"
+            right += 1
+        else:
+            assert r.reason and r.packet is None
+            refused.append(r.reason)
+    assert right >= 6, (right, refused)
+    missing = [why for why in refused if "no bead at your" in why]
+    assert missing and all("green or blue" in why for why in missing), missing
+
+
 def test_lipstick_of_the_beads_colour_is_refused_and_says_to_use_green_or_blue():
     said = []
     for i in range(40):
