@@ -94,4 +94,7 @@ if __name__ == "__main__":
     make("man_appears_blue", "blue_appears", [95, 96])
     make("stills/dev_multi_face_0", "multi_face", [0], crop=False)
     make("stills/dev_0-f1-su-ph_0", "surprise", [0])
+    make("man_smile_red", "red_smile", [0, 1])
+    make("stills_warm/devwarm_0-f15-hao-ph_0", "orange_happy", [0, 1])
+    make("stills_warm/devwarm_single_face_0", "red_single", [0])
     make("man_smile_green", "smile_clip", list(range(0, 96, 8)))

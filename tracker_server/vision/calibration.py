@@ -177,6 +177,16 @@ class Calibration:
     extent: np.ndarray
     metrics: FaceMetrics
 
+    @classmethod
+    def of_blobs(cls, chosen: Blobs) -> Calibration:
+        """The calibration of 14 labelled blobs (layout order); raises CalibrationFailed when
+        their metrics are degenerate."""
+        try:
+            metrics = FaceMetrics.from_neutral(chosen.centre)
+        except DegenerateFace as e:
+            raise CalibrationFailed(str(e)) from None
+        return cls(chosen.centre.copy(), chosen.area.copy(), chosen.size().astype(float), metrics)
+
 
 def search_image(
     image,
@@ -293,6 +303,17 @@ def calibrate(image, bounds: ColourBounds, *, model=None, require_face: bool = T
             f"found {len(found)} of {N_MARKERS} markers; check the bead colour bounds "
             f"(hsv_low {list(bounds.low)}, hsv_high {list(bounds.high)}) and the lighting"
         )
+    return label_blobs(image, found, model=model, require_face=require_face)
+
+
+def label_blobs(image, found: Blobs, *, model=None, require_face: bool = True) -> Calibration:
+    """Label bead candidates found in ``image`` as the 14 markers of a face, or refuse
+    (the second half of :func:`calibrate`; whoever found the candidates).
+
+    Raises
+    ------
+    CalibrationFailed
+    """
     # First without blobs far from the median blob's size (patches of skin or lips, specks);
     # if that fails, with all: a bead-coloured shirt's fragments can outnumber the beads
     # and move the median, and the labelled beads' own sizes are checked below anyway.
@@ -313,8 +334,4 @@ def calibrate(image, bounds: ColourBounds, *, model=None, require_face: bool = T
         present, why = face_present(image, chosen.centre)
         if not present:
             raise CalibrationFailed(why)
-    try:
-        metrics = FaceMetrics.from_neutral(chosen.centre)
-    except DegenerateFace as e:
-        raise CalibrationFailed(str(e)) from None
-    return Calibration(chosen.centre.copy(), chosen.area.copy(), chosen.size().astype(float), metrics)
+    return Calibration.of_blobs(chosen)
