@@ -333,6 +333,25 @@ def _client_window_class() -> type:
     return ClientWindow
 
 
+def face_layout(options: ClientOptions, player: Any, screen: tuple[int, int] | None) -> Any:
+    """Where the faces go: one row for a stream, a grid of named blocks for a room (gl/layout.py).
+
+    ``screen`` is the screen's size (None offscreen): a window is fitted to it; an
+    offscreen stream keeps the size asked for, an offscreen room is laid out for
+    the usual desktop screen (gl.layout.DEFAULT_SCREEN), as a window would be.
+    """
+    from animation_client.gl.layout import Layout, plan_layout
+
+    faces = 2 if options.faces.face == "both" else 1
+    places = getattr(player, "players", None)
+    size = options.faces.size
+    if places is None:
+        if screen is None:
+            return Layout(size, faces)
+        return plan_layout(1, faces, size, screen)
+    return plan_layout(len(places), faces, size, screen)
+
+
 def open_faces_window(
     options: ClientOptions,
     player: Any,
@@ -349,13 +368,23 @@ def open_faces_window(
     from animation_client.gl.view import NoDisplay, open_window
 
     specs = _face_specs(options, player, morph_assets)
-    size = options.faces.size
+
+    def fit(screen):
+        layout = face_layout(options, player, screen)
+        if layout.size != options.faces.size:
+            say_info(
+                f"faces drawn at {layout.size} px (of --size {options.faces.size}) to fit "
+                f"{layout.places} x {layout.faces} faces on the screen"
+            )
+        return layout.width, layout.height, {"layout": layout}
+
     try:
         return open_window(
-            size * len(specs),
-            size,
+            0,
+            0,
             options.display.headless,
             window_class=_client_window_class,
+            fit=fit,
             player=player,
             views=_make_views(specs, options.faces.head_motion),
             options=options,

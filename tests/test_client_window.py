@@ -84,3 +84,67 @@ def test_keys_and_point_editor(tmp_path):
     assert f"saved conformation points to {points}" in out["said"]
     assert any("recalibration needs a live session" in s for s in out["said"])  # R, no daemon
     assert out["frames"] == 1
+
+
+FIT_CHILD = r"""
+import json, sys
+import pyglet
+pyglet.options["headless"] = True
+from animation_client import app
+from animation_client.cli import parse_options
+from animation_client.input.events import State, TrackerState
+from animation_client.playback.decoder import Decoder
+from animation_client.playback.player import Player
+from animation_client.playback.timeline import Playback
+
+address = "connected to 192.168.100.200:7370, session d51f0c9a77e3b2c4"
+reason = ("looking for beads: found 11 of 14 markers; none near your mouth corners: "
+          "check the light on the lower face and that both corner beads are on")
+
+class Source:
+    live = True
+    def __init__(self):
+        self.events = [State(address), TrackerState("searching", reason)]
+    def poll(self, now):
+        ev, self.events = self.events, []
+        return ev
+    def close(self):
+        pass
+
+size = int(sys.argv[1])
+options = parse_options(["--stream", "-", "--headless", "--overlay", "--size", str(size)])
+player = Player(Source(), Decoder(), Playback(), warn=print, info=lambda t: None)
+win = app.open_faces_window(options, player, app.load_morph())
+win.update(1 / 60)
+win.render_frame(1 / 60)
+labels = win.faces.labels
+print(json.dumps({
+    "width": win.width,
+    "widths": [lab.content_width for lab in labels],
+    "lines": [lab.text for lab in labels],
+    "caption": win.faces.state_label.text,
+    "caption_width": win.faces.state_label.content_width,
+}))
+win.close()
+"""
+
+
+def test_the_overlay_says_everything_in_lines_that_fit_the_window():
+    for size in (512, 200):
+        r = subprocess.run(
+            [sys.executable, "-c", FIT_CHILD, str(size)],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert r.returncode == 0, r.stderr
+        out = json.loads(r.stdout.strip().splitlines()[-1])
+        assert all(w + 12 <= out["width"] - 4 for w in out["widths"]), out
+        text = " ".join(ln.strip() for ln in out["lines"])
+        # The whole address, session and reason: nothing cut with "...".
+        assert "connected to 192.168.100.200:7370, session d51f0c9a77e3b2c4" in text
+        assert "both corner beads are on" in text and "..." not in text
+        # Connected, the tracker searching: the caption says so, not "no stream".
+        assert out["caption"].startswith("tracker: searching — found 11 of 14 markers")
+        assert out["caption_width"] <= out["width"] - 16

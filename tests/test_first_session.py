@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from animation_client.demo.first_session import preview_pictures, scaled
-from animation_client.playback.overlay import _tracker_lines
+from animation_client.playback.overlay import fit_lines
 from animation_client.playback.player import tracker_text
 from tracker_server.capture.frames import JpegFrame
 from tracker_server.cli.tracker_view import FOUND_BGR, draw_tracker_view
@@ -87,10 +87,11 @@ def test_the_daemons_reason_is_said_once_and_wrapped_not_cut():
     )
     assert tracker_text("tracked", "") == "tracked"
     long = tracker_text("searching", "found 5 of 14 markers; " + "no bead at your left eyebrow, " * 10)
-    lines = _tracker_lines(long)
-    assert len(lines) == 2 and lines[0].startswith("tracker: searching — found 5 of 14")
-    assert lines[1].endswith("...") and all(len(ln) <= 66 for ln in lines)
-    assert _tracker_lines("") == []
+    lines = fit_lines([f"tracker: {long}"], 66)
+    assert lines[0].startswith("tracker: searching — found 5 of 14")
+    assert all(len(ln) <= 66 for ln in lines) and not any("..." in ln for ln in lines)
+    # Wrapped, never cut: every word of the reason is there.
+    assert " ".join(ln.strip() for ln in lines) == f"tracker: {long}".strip()
 
 
 CLIENT_CHILD = r"""

@@ -32,6 +32,7 @@ def open_window(
     headless: bool,
     caption: str = "facecast",
     window_class: Callable[..., Any] | None = None,
+    fit: Callable[[tuple[int, int] | None], tuple[int, int, dict]] | None = None,
     **extra: Any,
 ) -> Any:
     """A pyglet window (offscreen when ``headless``) with an 8-bit RGBA, GL 3.3 context.
@@ -39,6 +40,9 @@ def open_window(
     ``window_class`` is called (after the headless choice is made, so it may import
     ``pyglet.window``) to give the ``pyglet.window.Window`` subclass to make, with
     ``extra`` passed to it; NoDisplay (one line saying what to do) when none can open.
+    ``fit``, if given, is called with the screen's ``(width, height)`` (None offscreen)
+    and gives the window's ``(width, height, more_extra)`` instead of ``width`` and
+    ``height``: a window sized to fit the screen.
     """
     import os
     import sys
@@ -78,6 +82,9 @@ def open_window(
         alpha_size=8,
         double_buffer=True,
     )
+    if fit is not None:
+        width, height, more = fit(None if headless else _screen_size())
+        extra = {**extra, **more}
     try:
         cls = pyglet.window.Window if window_class is None else window_class()
         return cls(
@@ -99,6 +106,17 @@ def open_window(
             f"cannot open a window ({e}); without a display use --headless "
             f"(offscreen), or run under Xvfb with DISPLAY set"
         ) from None
+
+
+def _screen_size() -> tuple[int, int] | None:
+    """The default screen's size in pixels, or None when the display reports none."""
+    import pyglet
+
+    try:
+        screen = pyglet.display.get_display().get_default_screen()
+        return int(screen.width), int(screen.height)
+    except Exception:  # no screen to ask: the layout's default stands in
+        return None
 
 
 class CartoonView:
@@ -172,45 +190,86 @@ class Renderer:
 
 
 class FaceWindow:
-    """Faces side by side, each in a ``size`` square; overlay and stream-state indicator on top.
+    """Faces in the squares of a :class:`~animation_client.gl.layout.Layout`, captions and overlay on top.
 
-    The overlay is one label per line (nothing wraps) on a translucent backing,
-    in the bottom left corner of the window, over the shoulders below the faces'
-    chins (:meth:`overlay_box`); the stream-state caption sits in the top left
-    corner, outside the hair, on a backing of its own.
+    One performer's faces sit side by side; a room's performers are a grid of
+    blocks, each named in its top left corner. A face that is not showing a live
+    stream gets a dot (amber holding, grey easing) and its block a caption saying
+    why (:func:`~animation_client.playback.overlay.state_caption`). The overlay is
+    one label per line on a translucent backing in the bottom left corner of the
+    window, over the shoulders below the faces' chins (:meth:`overlay_box`); its
+    lines are wrapped at word boundaries to the window's width
+    (:func:`~animation_client.playback.overlay.fit_lines`), never cut.
     """
 
     FONT_SIZE = 10
+    FONT = ["DejaVu Sans Mono", "Liberation Mono", "Menlo", "Consolas", "Courier New"]
+    PAD = 6
 
-    def __init__(self, window, views, size: int, overlay: bool):
-        from pyglet import text
+    def __init__(self, window, views, size: int, overlay: bool, layout=None, names=None):
+        from pyglet import graphics, text
+
+        from animation_client.gl.layout import Layout
 
         self.window = window
         self.views = views
-        self.size = size
+        self.layout = layout if layout is not None else Layout(size, max(1, len(views)))
+        self.size = self.layout.size
         self.overlay = overlay
+        self.names = names  # callable -> list of performer names per place (a room), or None
         self.renderer = Renderer()
-        from pyglet import graphics
-
         self._text = text
-        # Two batches, drawn in order over their own backings: the stream-state caption,
-        # then the overlay lines.
+        # Batches drawn in order over their own backings: the captions, then the overlay.
         self.state_batch = graphics.Batch()
         self.overlay_batch = graphics.Batch()
         self.labels: list[Any] = []
-        self.state_label = text.Label(
-            "", x=8, y=size - 8, anchor_y="top", font_size=11, color=HOLD_COLOUR, batch=self.state_batch
-        )
+        self.captions: list[tuple[Any, Any]] = []  # per place: (name label, state label)
+        probe = text.Label("0" * 40, font_name=self.FONT, font_size=self.FONT_SIZE)
+        self.char_px = max(1.0, probe.content_width / 40)
+        probe.delete()
+
+    @property
+    def state_label(self):
+        """The first place's state caption (a single stream has one place)."""
+        self._ensure_captions(1)
+        return self.captions[0][1]
 
     def update(self, params, now: float, pose=None) -> None:
         for v in self.views:
             v.update(params, now, pose)
 
+    def _ensure_captions(self, n: int) -> None:
+        text = self._text
+        fs = max(7, min(11, self.size // 24))
+        while len(self.captions) < n:
+            name = text.Label(
+                "", font_size=fs + 1, color=(255, 255, 255, 255), anchor_y="top", batch=self.state_batch
+            )
+            # The caption wraps within its performer's block (the daemon's reason can be long).
+            state = text.Label(
+                "",
+                font_size=fs,
+                color=HOLD_COLOUR,
+                anchor_y="top",
+                multiline=True,
+                width=max(40, self.layout.faces * self.size - 28),
+                batch=self.state_batch,
+            )
+            self.captions.append((name, state))
+
+    def overlay_chars(self) -> int:
+        """How many characters of the overlay's font fit across the window."""
+        return int((self.window.width - 8 - 2 * self.PAD) // self.char_px)
+
     def _set_lines(self, lines: list[str]) -> None:
+        from animation_client.playback.overlay import fit_lines
+
+        lines = fit_lines(lines, self.overlay_chars())
         while len(self.labels) < len(lines):
             self.labels.append(
                 self._text.Label(
                     "",
+                    font_name=self.FONT,
                     font_size=self.FONT_SIZE,
                     anchor_y="bottom",
                     color=(255, 255, 255, 255),
@@ -227,18 +286,17 @@ class FaceWindow:
     def overlay_box(self, lines: list[str]) -> tuple[float, float, float, float]:
         """Where the overlay goes, window pixels (pyglet: y up): ``(x, y, w, h)`` of the backing.
 
-        Bottom left, as tall as the lines: at the default size that is the band
-        below the chins, over the neck and shoulders.
+        Bottom left, as tall as the (wrapped) lines: at the default size that is the
+        band below the chins, over the neck and shoulders.
         """
         self._set_lines(lines)
-        pad, lead = 6, int(self.FONT_SIZE * 1.6)
+        pad, lead = self.PAD, int(self.FONT_SIZE * 1.6)
         width = max((lab.content_width for lab in self.labels), default=0) + 2 * pad
         height = lead * len(self.labels) + 2 * pad - (lead - self.FONT_SIZE * 1.3)
         return 4.0, 4.0, float(width), float(height)
 
     def _backing(self, box) -> None:
         x, y, w, h = box
-        fb_w, fb_h = self.window.get_framebuffer_size()
         ww, wh = self.window.width, self.window.height
         # Window coordinates (y up) to a canvas of the window's size (y down).
         rect = np.array(
@@ -250,7 +308,21 @@ class FaceWindow:
         )
         self.renderer.flat.draw([Part("backing", OVERLAY_BACKING, rect)], (float(ww), float(wh)))
 
-    def draw(self, sample, stats, overlay_lines: list[str]) -> None:
+    def _place_of(self, view) -> int:
+        return getattr(view, "place", None) or 0
+
+    def _place_sample(self, sample, place: int):
+        samples = getattr(sample, "samples", None)
+        if samples is not None:
+            return samples[place] if place < len(samples) else None
+        return sample
+
+    def draw(self, sample, stats, overlay_lines: list[str], place_stats=None) -> None:
+        """Draw every face, the dots and captions, and the overlay's ``overlay_lines``.
+
+        ``stats`` is the player's (a room's summed) figures; ``place_stats`` the
+        figures of each place of a room (for its caption), None for a single stream.
+        """
         from pyglet import gl
 
         from animation_client.gl.render import begin_frame
@@ -260,41 +332,83 @@ class FaceWindow:
         fb_w, fb_h = self.window.get_framebuffer_size()
         k = fb_w / self.window.width
         s = int(self.size * k)
+        lay = self.layout
         for i, v in enumerate(self.views):
-            gl.glViewport(i * s, 0, s, s)
+            x, y = lay.cell(i)
+            gl.glViewport(int(x * k), int(fb_h - (y + self.size) * k), s, s)
             v.draw(self.renderer)
-            if sample is not None and sample.state in ("holding", "easing", "neutral"):
-                colour = HOLD_COLOUR if sample.state == "holding" else EASE_COLOUR
+            own = self._place_sample(sample, self._place_of(v))
+            if own is not None and own.state in ("holding", "easing", "neutral"):
+                colour = HOLD_COLOUR if own.state == "holding" else EASE_COLOUR
                 dot = Part("indicator", colour, fan(ellipse(v.canvas - 22, 22, 10, 10, 16)))
                 self.renderer.flat.draw([dot], (v.canvas, v.canvas))
         gl.glViewport(0, 0, fb_w, fb_h)
-        if sample is not None and sample.state in ("holding", "easing", "neutral", "waiting"):
-            self.state_label.text = {
-                "holding": "stream stopped: holding",
-                "easing": "stream stopped: easing to neutral",
-                "neutral": "no stream: neutral",
-                "waiting": "waiting for the stream",
-            }[sample.state]
-            self.state_label.x, self.state_label.y = 10, self.size - 8
-            w, h = self.state_label.content_width, self.state_label.content_height
-            self._backing((4, self.size - 8 - h - 2, w + 12, h + 4))
-            self.state_batch.draw()
+        self._draw_captions(sample, stats, place_stats)
         if self.overlay and overlay_lines:
             ox, oy, ow, oh = self.overlay_box(overlay_lines)
             self._backing((ox, oy, ow, oh))
             lead = int(self.FONT_SIZE * 1.6)
             for j, lab in enumerate(reversed(self.labels)):
-                lab.x, lab.y = ox + 6, oy + 6 + j * lead
+                lab.x, lab.y = ox + self.PAD, oy + self.PAD + j * lead
             self.overlay_batch.draw()
+
+    def _draw_captions(self, sample, stats, place_stats) -> None:
+        from animation_client.playback.overlay import state_caption
+
+        names = self.names() if self.names is not None else None
+        n = self.layout.places
+        self._ensure_captions(n)
+        wh = self.window.height
+        shown = False
+        for place in range(n):
+            name_lab, state_lab = self.captions[place]
+            bx, by = self.layout.block(place)
+            own_stats = place_stats[place] if place_stats is not None and place < len(place_stats) else stats
+            caption = state_caption(self._place_sample(sample, place), own_stats)
+            name = (names[place] if place < len(names) else None) if names is not None else None
+            if names is not None and not name:
+                name = f"place {place + 1}: nobody yet"
+            top = wh - by - 6
+            x0 = bx + 8
+            boxes = []
+            name_lab.text = name or ""
+            if name:
+                name_lab.x, name_lab.y = x0 + 2, top
+                boxes.append(
+                    (
+                        x0 - 4,
+                        top - name_lab.content_height - 2,
+                        name_lab.content_width + 12,
+                        name_lab.content_height + 4,
+                    )
+                )
+                top -= name_lab.content_height + 4
+            state_lab.text = caption or ""
+            if caption:
+                state_lab.x, state_lab.y = x0 + 2, top
+                boxes.append(
+                    (
+                        x0 - 4,
+                        top - state_lab.content_height - 2,
+                        state_lab.content_width + 12,
+                        state_lab.content_height + 4,
+                    )
+                )
+            for b in boxes:
+                self._backing(b)
+            shown |= bool(boxes)
+        if shown:
+            self.state_batch.draw()
 
     def view_at(self, x: float, y: float):
         """The view under window point (x, y) (pyglet: y up), with canvas coordinates (y down)."""
-        i = int(x // self.size)
-        if not 0 <= i < len(self.views) or not 0 <= y < self.size:
+        hit = self.layout.at(x, self.window.height - y)
+        if hit is None or hit[0] >= len(self.views):
             return None, None
+        i, cx, cy = hit
         v = self.views[i]
         k = v.canvas / self.size
-        return v, np.array([(x - i * self.size) * k, (self.size - y) * k])
+        return v, np.array([cx * k, cy * k])
 
     def read(self) -> np.ndarray:
         from animation_client.gl.render import read_pixels

@@ -39,7 +39,10 @@ Say = Callable[[str], None]
 
 def recalibrate(player: Any, info: Say) -> bool:
     """Key R: ask the daemon to calibrate again (a live session only); True if asked."""
-    ask = getattr(player.source, "request_recalibration", None)
+    if hasattr(player, "players"):
+        info("recalibration is asked of a daemon: a room's performers press R in their own preview")
+        return False
+    ask = getattr(getattr(player, "source", None), "request_recalibration", None)
     if ask is None:
         info("recalibration needs a live session with the daemon (--connect)")
         return False
@@ -84,6 +87,7 @@ class ClientWindow(pyglet.window.Window):
         warn: Say,
         info: Say,
         canvas: int,
+        layout: Any = None,
         **window_args: Any,
     ):
         super().__init__(**window_args)
@@ -92,7 +96,10 @@ class ClientWindow(pyglet.window.Window):
         self.should_stop = should_stop
         self.warn, self.info = warn, info
         self.morph_canvas = canvas
-        self.faces = FaceWindow(self, views, options.faces.size, options.display.overlay_shown())
+        names = (lambda: list(player.names)) if hasattr(player, "players") else None
+        self.faces = FaceWindow(
+            self, views, options.faces.size, options.display.overlay_shown(), layout=layout, names=names
+        )
         self.morph_view: MorphView | None = next((v for v in self.faces.views if v.name == "morph"), None)
         self.sample: PlaybackSample | None = None
         self.frames = 0
@@ -143,7 +150,9 @@ class ClientWindow(pyglet.window.Window):
             if self.faces.overlay
             else []
         )
-        self.faces.draw(sample, self.player.stats, lines)
+        players = getattr(self.player, "players", None)
+        place_stats = None if players is None else [p.stats if p is not None else None for p in players]
+        self.faces.draw(sample, self.player.stats, lines, place_stats)
 
     def on_refresh(self, dt: float) -> None:
         """After drawing, before the flip: time the frame, write its screenshot if due."""
