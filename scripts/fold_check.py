@@ -9,8 +9,8 @@ every pair of them at (+-1, +-1), all at +1, all at -1, and random
 combinations of -1, 0, +1 for all 20; each with head poses: none, turned,
 tilted, rolled, shifted and scaled to beyond the limits a face follows, and
 combinations. A triangle is *flipped* when its signed area is negative and
-*collapsed* when it is below ``--min-area`` of its rest area; the grid is
-all ``2 * grid**2`` triangles of the morph face (80x80 by default).
+*collapsed* when it is below ``--min-area`` of its rest area; every triangle of
+the morph face's mesh is counted (``--grid``: its detail, 80 by default).
 
 It prints the counts, the smallest area ratio seen and the morph update time
 over the sweep. On a version of the client without head motion on the grid
@@ -44,8 +44,8 @@ def main(argv=None) -> int:
     ):
         c.add(f"{en} / {pn}", p, rows)
     print(
-        f"fold check, {a.grid}x{a.grid} grid ({len(c.tris)} triangles), "
-        f"{'with' if with_pose else 'without'} head motion on the grid:"
+        f"fold check, detail {a.grid} ({len(c.tris)} triangles), "
+        f"{'with' if with_pose else 'without'} head motion on the mesh:"
     )
     print(f"  cases: {c.cases}   cases with a bad triangle: {c.bad_cases}")
     print(f"  flipped triangles: {c.flipped}   collapsed (< {a.min_area:g} of rest area): {c.collapsed}")

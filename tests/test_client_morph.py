@@ -184,24 +184,57 @@ def test_degenerate_line_is_reported(src):
         BeierNeelyWarp(grid_nodes((SIZE, SIZE), 4), bad)
 
 
-def test_draw_triangles_cover_the_grid_and_merge_only_static_cells(src):
+def mesh_displacement(face, node_disp, px):
+    """Node displacements interpolated at points px (N, 2) as the face's mesh draws them."""
+    idx, w = face.mesh.locate(px)
+    return (node_disp[idx] * w[..., None]).sum(axis=1)
+
+
+@pytest.mark.parametrize("seed", [2, 3])
+def test_the_face_mesh_within_half_a_pixel_of_per_pixel_reference(src, seed):
     from animation_client.faces.morph_face import MorphFace
 
-    # Without head motion the cells no line reaches never move; with it, the head's
-    # band reaches the border and only the border itself stays.
-    assert len(MorphFace(load_points(None), cells=40).triangles) == 2 * 40 * 40
-    face = MorphFace(load_points(None), cells=40, head_motion=False)
-    tris = face.triangles
-    full = morph.grid_triangles(40)
-    assert len(tris) < len(full)
-    pts = face.nodes[tris]
-    u, v = pts[:, 1] - pts[:, 0], pts[:, 2] - pts[:, 0]
-    area = np.abs(u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]).sum() / 2
-    assert area == pytest.approx(SIZE * SIZE)
-    static = face.warp_grid.static_nodes()
-    big = np.abs(u).max(axis=1) > SIZE / 40 + 1e-6  # merged runs are wider than a cell
-    assert static[tris[big]].all()
-    # Whatever the expression, merged runs keep their texture mapping (their nodes stay put).
-    dst = expression_points(face.neutral, np.random.default_rng(5), 1.0)
-    moved = face.warp_grid.warp(dst)
-    np.testing.assert_allclose(moved[tris[big]], face.nodes[tris[big]], atol=1e-9)
+    conf = load_points(None)
+    scale = FaceMetrics.from_neutral(src).face_width
+    dst = expression_points(src, np.random.default_rng(seed), 1.0)
+    ys, xs = np.mgrid[0:SIZE, 0:SIZE] + 0.5
+    px = np.stack([xs.ravel(), ys.ravel()], 1)
+    ref = reference_warp(
+        px, morph.extend_points(src), morph.extend_points(src, dst), morph.DEFAULT_LINES, scale, WarpParams()
+    )
+    face = MorphFace(conf)
+    got = mesh_displacement(face, face.warp_grid.displacement(dst), px)
+    err = np.linalg.norm(got - ref, axis=1)
+    assert np.linalg.norm(ref, axis=1).max() > 20, "the expression must actually move the face"
+    assert err.mean() <= 0.5, f"mean error {err.mean():.3f} px"
+    # A coarser mesh is measurably worse: the measurement can fail.
+    coarse = MorphFace(conf, cells=20)
+    err20 = np.linalg.norm(mesh_displacement(coarse, coarse.warp_grid.displacement(dst), px) - ref, axis=1)
+    assert err20.mean() > err.mean() * 3
+
+
+def test_the_face_mesh_covers_the_picture_with_few_triangles_fine_at_the_mouth(src):
+    from animation_client.faces.fold import signed_areas
+    from animation_client.faces.morph_face import MorphFace
+
+    face = MorphFace(load_points(None))
+    mesh = face.mesh
+    area = signed_areas(mesh.nodes, mesh.triangles)
+    assert (area > 0).all()
+    assert area.sum() == pytest.approx(SIZE * SIZE)  # every texel, once
+    # Far fewer triangles than the 80 x 80 grid (12 800) that a software rasteriser pays for.
+    assert 800 < len(mesh.triangles) < 2000
+    # The slit's edges are rows of nodes joined edge to edge: the opening is bounded by them.
+    indptr, nb = mesh.neighbours
+    for row in mesh.slit:
+        for a, b in zip(row[:-1], row[1:]):
+            assert b in nb[indptr[a] : indptr[a + 1]]
+    # Triangles are smaller at the mouth than over the background.
+    cent = mesh.nodes[mesh.triangles].mean(axis=1)
+    mouth = np.hypot(*(cent - src[[12, 13]].mean(axis=0)).T) < 30
+    far = cent[:, 1] < 40
+    assert np.median(area[mouth]) * 8 < np.median(area[far])
+    # A point anywhere in the picture is found in its triangle, with weights summing to 1.
+    pts = np.random.default_rng(0).uniform(0, SIZE, (200, 2))
+    idx, w = mesh.locate(pts)
+    np.testing.assert_allclose((mesh.nodes[idx] * w[..., None]).sum(axis=1), pts, atol=1e-6)

@@ -1,4 +1,4 @@
-"""No folds in a warped grid: limit each node's displacement where a triangle would flip or collapse.
+"""No folds in a warped mesh: limit each node's displacement where a triangle would flip or collapse.
 
 A grid warped by morph lines folds where the lines ask for more than a sheet
 can do: lips pressed past each other, a mouth corner pulled through the cheek
@@ -12,8 +12,8 @@ triangle's signed area at least ``min_ratio`` times its rest area:
    quadratic in ``t``; where the target is bad, the triangle's largest safe
    ``t`` is the first root of ``area(t) = min_ratio * rest area``.
 2. Each node takes the smallest safe ``t`` of its triangles, and that
-   reduction is spread over a few nodes around (dilated, then blurred on the
-   grid) so the limited region blends into the free warp instead of creasing.
+   reduction is spread over a few nodes around (dilated along the mesh's edges,
+   then smoothed) so the limited region blends into the free warp instead of creasing.
 3. Nodes move to ``start + s (target - start)``; triangles still bad (their
    nodes were limited by different amounts) are limited again, a few rounds.
    ``s = 0`` everywhere is ``start`` itself, so the loop always ends good.
@@ -25,10 +25,7 @@ does not fold.
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
-
-_CROSS = np.array([[0, 0.25, 0], [0.25, 0, 0.25], [0, 0.25, 0]])
 
 
 def signed_areas(positions: np.ndarray, triangles: np.ndarray) -> np.ndarray:
@@ -83,21 +80,32 @@ def safe_fraction(
     return np.clip(t, 0.0, 1.0)
 
 
+def mesh_neighbours(triangles: np.ndarray, n_nodes: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(indptr, indices)``: the nodes joined to each node by a triangle edge (CSR)."""
+    t = np.asarray(triangles, np.int64)
+    e = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
+    e = np.unique(np.sort(e, axis=1), axis=0)
+    e = np.concatenate([e, e[:, ::-1]])
+    e = e[np.lexsort((e[:, 1], e[:, 0]))]
+    return np.searchsorted(e[:, 0], np.arange(n_nodes + 1)), e[:, 1].copy()
+
+
 class FoldGuard:
-    """Keeps a warped ``(ny + 1) x (nx + 1)`` grid free of flipped and collapsed triangles.
+    """Keeps a warped triangle mesh free of flipped and collapsed triangles.
 
     Parameters
     ----------
     rest : ndarray, shape (N, 2)
-        Node positions of the undeformed grid, row-major.
+        Node positions of the undeformed mesh.
     triangles : ndarray, shape (T, 3)
-        The grid's triangles (all of them, two per cell).
-    shape : (int, int)
-        Nodes per column and per row, ``(ny + 1, nx + 1)``.
+        Its triangles, each with positive area at rest.
+    neighbours : (indptr, indices), optional
+        The nodes joined to each node by an edge (CSR; :func:`mesh_neighbours` of the
+        triangles when not given).
     min_ratio : float
         Smallest allowed area as a fraction of the rest area.
     spread : int
-        Nodes around the folded triangles that are relaxed too (more each round).
+        Edge steps around the folded triangles' nodes that are relaxed too (more each round).
     rounds, iterations : int
         Rounds of relaxation (each over a wider region), smoothing steps per round.
     """
@@ -106,23 +114,25 @@ class FoldGuard:
         self,
         rest: np.ndarray,
         triangles: np.ndarray,
-        shape: tuple[int, int],
+        neighbours: tuple[np.ndarray, np.ndarray] | None = None,
         min_ratio: float = 0.1,
         spread: int = 2,
         rounds: int = 4,
         iterations: int = 12,
     ):
+        from scipy import sparse
+
         self.triangles = np.asarray(triangles, np.int64)
-        self.shape = shape
         rest = np.asarray(rest, float)
+        n = len(rest)
         self.rest_area = signed_areas(rest, self.triangles)
-        # The grid's own triangles (two per cell, in grid_triangles order) are measured by
-        # slicing, ten times faster than gathering vertices.
-        self._sliced = len(self.triangles) == 2 * (shape[0] - 1) * (shape[1] - 1) and np.allclose(
-            grid_areas(rest, shape), self.rest_area
-        )
         if not (self.rest_area > 0).all():
-            raise ValueError("rest grid triangles must all have positive area")
+            raise ValueError("rest mesh triangles must all have positive area")
+        indptr, indices = neighbours if neighbours is not None else mesh_neighbours(self.triangles, n)
+        ones = np.ones(len(indices))
+        self._adj = sparse.csr_matrix((ones, indices, indptr), shape=(n, n))
+        deg = np.maximum(np.diff(indptr), 1)
+        self._avg = sparse.csr_matrix((ones / np.repeat(deg, np.diff(indptr)), indices, indptr), shape=(n, n))
         self.min_ratio = min_ratio
         self.floor = min_ratio * self.rest_area
         self.spread = spread
@@ -136,53 +146,27 @@ class FoldGuard:
 
     def areas(self, positions: np.ndarray) -> np.ndarray:
         """Signed area of every triangle, shape (T,)."""
-        if self._sliced:
-            return grid_areas(positions, self.shape)
         return signed_areas(positions, self.triangles)
 
     def _dilate(self, mask: np.ndarray, n: int) -> np.ndarray:
-        """Nodes within ``n`` grid steps (Chebyshev) of a node in ``mask``."""
-        k = np.ones((2 * n + 1, 2 * n + 1), np.uint8)
-        return cv2.dilate(mask.reshape(self.shape).view(np.uint8), k).ravel().view(bool)
+        """Nodes within ``n`` edge steps of a node in ``mask``."""
+        m = mask.astype(float)
+        for _ in range(n):
+            m = np.maximum(m, self._adj @ m)
+        return m > 0
 
     def _relax(self, d: np.ndarray, region: np.ndarray, iterations: int) -> np.ndarray:
-        """Jacobi smoothing of the displacement over the nodes in ``region`` (the rest fixed),
-        on the region's bounding box only. Edge nodes of the grid see themselves beyond the
-        edge (no pull outwards)."""
-        ny, nx = self.shape
-        g = d.reshape(ny, nx, 2).copy()
-        m = region.reshape(ny, nx)
-        rows, cols = np.flatnonzero(m.any(axis=1)), np.flatnonzero(m.any(axis=0))
-        y0, y1 = max(rows[0] - 1, 0), min(rows[-1] + 2, ny)
-        x0, x1 = max(cols[0] - 1, 0), min(cols[-1] + 2, nx)
-        ms = np.repeat(m[y0:y1, x0:x1, None], 2, axis=2)
-        sub = np.ascontiguousarray(g[y0:y1, x0:x1])
-        avg = np.empty_like(sub)
+        """Jacobi smoothing of the displacement over the nodes in ``region`` (the rest fixed):
+        each step moves a region node's displacement to the mean of its neighbours'."""
+        d = d.copy()
+        idx = np.flatnonzero(region)
+        rows = self._avg[idx]
         for _ in range(iterations):
-            cv2.filter2D(sub, -1, _CROSS, dst=avg, borderType=cv2.BORDER_REPLICATE)
-            np.copyto(sub, avg, where=ms)
-        g[y0:y1, x0:x1] = sub
-        return g.reshape(-1, 2)
-
-    def _bad_near(self, positions: np.ndarray, region: np.ndarray) -> np.ndarray:
-        """:meth:`bad` for the triangles of the cells touching ``region`` (only those moved)."""
-        if not self._sliced:
-            return self.bad(positions)
-        ny, nx = self.shape
-        m = region.reshape(ny, nx)
-        rows, cols = np.flatnonzero(m.any(axis=1)), np.flatnonzero(m.any(axis=0))
-        y0, y1 = max(rows[0] - 1, 0), min(rows[-1] + 1, ny - 1)  # cells y0..y1-1
-        x0, x1 = max(cols[0] - 1, 0), min(cols[-1] + 1, nx - 1)
-        sub = positions.reshape(ny, nx, 2)[y0 : y1 + 1, x0 : x1 + 1].reshape(-1, 2)
-        h, w = y1 - y0, x1 - x0
-        areas = grid_areas(sub, (h + 1, w + 1))
-        r, c = np.divmod(np.arange(h * w), w)
-        cell = (r + y0) * (nx - 1) + (c + x0)
-        ids = np.concatenate([cell, cell + (ny - 1) * (nx - 1)])
-        return ids[areas < self.floor[ids]]
+            d[idx] = rows @ d
+        return d
 
     def _nodes_of(self, bad: np.ndarray) -> np.ndarray:
-        mask = np.zeros(self.shape[0] * self.shape[1], bool)
+        mask = np.zeros(self._adj.shape[0], bool)
         mask[self.triangles[bad].ravel()] = True
         return mask
 
@@ -198,13 +182,13 @@ class FoldGuard:
         d = target - start
         region = np.zeros(len(target), bool)
         current = target
-        # 1. Relax the displacement where the grid creases: each round over the nodes of
+        # 1. Relax the displacement where the mesh creases: each round over the nodes of
         #    the bad triangles and a few around them, growing while folds remain.
         for r in range(self.rounds):
             region |= self._dilate(self._nodes_of(bad), self.spread * (r + 1))
             d = self._relax(d, region, self.iterations)
             current = start + d
-            bad = self._bad_near(current, region)
+            bad = self.bad(current)
             if bad.size == 0:
                 self.limited = int(region.sum())
                 return current

@@ -5,8 +5,8 @@ of the 10 expression markers) at -1 and +1, every pair of them at (+-1, +-1),
 all at +1, all at -1, and random combinations of -1, 0, +1 for all 20; each
 with head poses: none, turned, tilted, rolled, shifted and scaled to beyond the
 limits a face follows, and combinations. :class:`Counter` counts, over the
-cases, the triangles of a morph face's full grid that are *flipped* (signed
-area negative) or *collapsed* (below ``min_area`` of their rest area).
+cases, the triangles of a morph face's mesh (all of them) that are *flipped*
+(signed area negative) or *collapsed* (below ``min_area`` of their rest area).
 ``scripts/fold_check.py`` prints the figures.
 """
 
@@ -104,7 +104,12 @@ class Counter:
         from animation_client.faces.points import load_points
 
         self.face = MorphFace(load_points(None), cells=grid)
-        self.tris = morph.grid_triangles(grid).astype(np.int64)
+        mesh = getattr(self.face, "mesh", None)  # a client before the face mesh had a grid
+        self.tris = (
+            mesh.triangles.astype(np.int64)
+            if mesh is not None
+            else morph.grid_triangles(grid).astype(np.int64)
+        )
         self.area = lambda pos: signed_areas(pos, self.tris)
         self.rest = self.area(self.face.nodes)
         self.min_area = min_area
@@ -123,8 +128,12 @@ class Counter:
         if self.takes_pose:
             self.motion._angles = None  # no smoothing between unrelated cases
             pose = self.motion.update(None if rows is None else np.asarray(rows, float), 0.0)
-            return self.face.update(params, pose) / self.face.scale
-        return self.face.update(params) / self.face.scale
+            return self._texture(self.face.update(params, pose))
+        return self._texture(self.face.update(params))
+
+    def _texture(self, positions: np.ndarray) -> np.ndarray:
+        back = getattr(self.face, "from_canvas", None)
+        return back(positions) if back is not None else positions / self.face.scale
 
     def add(self, name: str, params: np.ndarray, rows: Any) -> None:
         """Count the flipped and collapsed triangles of one case."""

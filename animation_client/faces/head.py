@@ -2,22 +2,35 @@
 
 Pure numpy; time is passed in. Both faces use it: the cartoon moves its head
 parts (not its neck and shoulders) and the morph face moves the nodes of its
-grid (not the picture frame), so the same pose looks the same on both.
+mesh (not the picture frame), so the same pose looks the same on both.
 
-The map of a head point ``p`` (canvas pixels, x right, y down) for a pose::
+The head is a relief over its ellipse (centre ``c``, radii ``rx, ry``; ``a, b``
+a point's coordinates in radii). A turn (yaw) moves each point of the head
+towards the turn in proportion to how far it stands out, as a rotation about
+an upright axis does to what is in front of it, and foreshortens it::
 
-    a, b  = (p - centre) / (rx, ry)              # the head ellipse is a = b = 1
-    h     = max(0, 1 - a**2 - b**2) + extra      # depth of a dome over the head
-    p    += (rx sin(yaw), ry sin(pitch)) * (depth * h + sway)
-    p     = pivot + scale R(roll) (p - pivot) + shift * face_width
+    x' = x + rx sin(yaw) (depth z_yaw + sway) + (x - cx) (cos(yaw) - 1) z_yaw
+    z_yaw = F(|a|; 0.3, 1) V(b),   V(b) = F(-b; 0.55, 1) above the centre, F(b; 0.6, 1.6) below
 
-The dome makes a yaw a 2.5-D turn: the middle of the face (deep) moves
-furthest towards the turn, the outline (no depth) stays, so the far side
-narrows and the near side widens; pitch does the same vertically; ``sway``
-moves the whole head a little with the turn, as a head turning about the neck
-does. The map's Jacobian determinant over the head is ``1 - 2 depth (sin(yaw) a
-+ sin(pitch) b)``; a turn and a tilt together are scaled back so that it stays
-above ``MIN_DET`` (no fold, the far side narrowed at most to a quarter). Roll is clockwise on screen for a
+and a tilt (pitch) likewise in y with ``z_pitch = F(|a|; 0.55, 1) V(b)``.
+``F(t; t0, t1)`` is 1 up to ``t0`` and falls as ``cos^2`` to 0 at ``t1``, with
+no slope at either end. The front of the face, from the forehead down past the
+chin and up to 0.3 radii either side of the middle, is a plateau that turns as
+one piece, so the features keep their shapes (the chin goes with the nose: a
+chin that lagged behind would bend the face like rubber); the relief falls off
+smoothly towards the sides and the crown, and down the neck, which bends under
+the turning chin instead of creasing below it. The outline of the crown and the
+sides stays (moved only by ``sway``, the whole head turning about the neck
+behind the face), the far side narrows and the near side widens. Parts that
+stand out further (a nose) add their own depth. Then roll and scale about a
+pivot under the jaw, and the shift::
+
+    p = pivot + scale R(roll) (p - pivot) + shift * face_width
+
+The map's Jacobian determinant over the head is at least about ``1 - depth
+|(SLOPE_YAW sin yaw, SLOPE_PITCH sin pitch)|`` (the steepest falls of the
+relief); a turn and a tilt together are scaled back so that it stays above
+``MIN_DET`` (no fold, the far side narrowed at most to a quarter). Roll is clockwise on screen for a
 positive angle, yaw turns the nose towards +x, pitch tilts the chin down
 (facecast's conventions, docs/interop.md).
 
@@ -138,6 +151,22 @@ class HeadMotion:
 
 
 MIN_DET = 0.25  # the turn never squeezes the head's far side below this (area ratio)
+# The relief (in head radii from the ellipse's centre; module docstring): the face's front
+# turns as one piece up to PLATEAU either side of the middle (a tilt: SIDES), and from the
+# crown (CROWN above the centre) down past the chin (CHIN below it), falling to nothing at
+# the sides and the top of the ellipse and NECK radii below its centre, down the neck.
+PLATEAU, SIDES = 0.3, 0.55
+CROWN, CHIN, NECK = 0.55, 0.6, 1.6
+NARROW, NECK_WIDTH = (0.75, 1.15), 0.6  # from the chin down the relief narrows to the neck
+# The steepest fall of the relief per radius, across (a turn) and up and down (a tilt).
+SLOPE_YAW = math.pi / 2 / (1.0 - PLATEAU)
+SLOPE_PITCH = math.pi / 2 / (1.0 - CROWN)
+
+
+def _fall(t: np.ndarray, t0, t1: float) -> np.ndarray:
+    """1 up to ``t0``, falling as cos^2 to 0 at ``t1`` (no slope at either end), 0 beyond."""
+    u = np.clip((t - t0) / (t1 - t0), 0.0, 1.0)
+    return np.cos(0.5 * np.pi * u) ** 2
 
 
 @dataclass(frozen=True)
@@ -155,7 +184,7 @@ class HeadGeometry:
     face_width : float
         The face's width in pixels (the unit of the shift).
     depth : float
-        Height of the dome in head radii (0: a flat turn, only shifts).
+        Height of the relief in head radii (0: a flat turn, only shifts).
     sway : float
         How far the whole head moves with a turn, in head radii per sin(angle): it
         turns about the neck, behind the face.
@@ -165,7 +194,7 @@ class HeadGeometry:
     radii: tuple[float, float]
     pivot: tuple[float, float]
     face_width: float
-    depth: float = 0.85
+    depth: float = 0.55
     sway: float = 0.15
 
     def scaled(self, sx: float, sy: float) -> HeadGeometry:
@@ -179,32 +208,49 @@ class HeadGeometry:
             face_width=self.face_width * sx,
         )
 
-    def dome(self, points: np.ndarray) -> np.ndarray:
-        """Depth of the dome at points (..., 2): 1 at the centre, 0 on and outside the ellipse."""
-        a = (points[..., 0] - self.centre[0]) / self.radii[0]
+    def relief(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(z_yaw, z_pitch)`` at points (..., 2): how far each stands out for a turn and for
+        a tilt, 1 on the face's front, falling to 0 at the sides, the crown and down the
+        neck (module docstring)."""
+        a = np.abs(points[..., 0] - self.centre[0]) / self.radii[0]
         b = (points[..., 1] - self.centre[1]) / self.radii[1]
-        return np.clip(1.0 - a * a - b * b, 0.0, 1.0)
+        v = np.where(b < 0, _fall(-b, CROWN, 1.0), _fall(b, CHIN, NECK))
+        # Below the chin the relief narrows to the front of the neck: the neck twists under
+        # the chin and its sides stay upright over the shoulders.
+        u = np.clip((b - NARROW[0]) / (NARROW[1] - NARROW[0]), 0.0, 1.0)
+        u = u * u * (3.0 - 2.0 * u)
+        width = 1.0 - (1.0 - NECK_WIDTH) * u
+        return _fall(a / width, PLATEAU * (1.0 - u), 1.0) * v, _fall(a / width, SIDES, 1.0) * v
+
+    def dome(self, points: np.ndarray) -> np.ndarray:
+        """The relief of a turn at points (..., 2) (:meth:`relief`'s first half)."""
+        return self.relief(points)[0]
 
     def apply(self, points, pose: Pose, extra_depth=0.0) -> np.ndarray:
         """Points (..., 2) moved by the head pose (see the module docstring).
 
         ``extra_depth`` (scalar or broadcastable to points[..., 0]) raises parts
-        above the dome (a nose), so they move further in a turn.
+        above the relief (a nose), so they move further in a turn.
         """
         pts = np.asarray(points, float)
         if pose.is_neutral():
             return pts
         out = pts.copy()
         if pose.yaw or pose.pitch:
-            sy, sp = math.sin(math.radians(pose.yaw)), math.sin(math.radians(pose.pitch))
-            # The dome map's Jacobian determinant is 1 - 2 depth (sy a + sp b) >= 1 - 2 depth
-            # |(sy, sp)| over the head: a turn and a tilt together are kept to MIN_DET.
-            n = 2.0 * self.depth * math.hypot(sy, sp)
+            yaw, pitch = math.radians(pose.yaw), math.radians(pose.pitch)
+            sy, sp = math.sin(yaw), math.sin(pitch)
+            # The Jacobian determinant is at least 1 - depth SLOPE |(sy, sp)| over the head:
+            # a turn and a tilt together are kept to MIN_DET.
+            n = self.depth * math.hypot(SLOPE_YAW * sy, SLOPE_PITCH * sp)
             if n > 1.0 - MIN_DET:
-                sy, sp = sy * (1.0 - MIN_DET) / n, sp * (1.0 - MIN_DET) / n
-            h = (self.dome(pts) + extra_depth) * self.depth + self.sway
-            out[..., 0] += self.radii[0] * sy * h
-            out[..., 1] += self.radii[1] * sp * h
+                k = (1.0 - MIN_DET) / n
+                sy, sp = sy * k, sp * k
+                yaw, pitch = math.asin(sy), math.asin(sp)
+            zy, zp = self.relief(pts)
+            out[..., 0] += self.radii[0] * sy * ((zy + extra_depth) * self.depth + self.sway)
+            out[..., 0] += (pts[..., 0] - self.centre[0]) * (math.cos(yaw) - 1.0) * zy
+            out[..., 1] += self.radii[1] * sp * ((zp + extra_depth) * self.depth + self.sway)
+            out[..., 1] += (pts[..., 1] - self.centre[1]) * (math.cos(pitch) - 1.0) * zp
         a = math.radians(pose.roll)
         ca, sa = math.cos(a) * pose.scale, math.sin(a) * pose.scale
         px, py = self.pivot

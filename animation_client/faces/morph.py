@@ -266,7 +266,14 @@ class BeierNeelyWarp:
         length = np.hypot(d[:, 0], d[:, 1])
         # A line collapsed to a point keeps its source direction's frame at zero size.
         n = perp(d) / np.maximum(length, 1e-9)[:, None]
-        return self._A @ np.vstack([P, d, n]) + self._rest
+        m = np.vstack([P, d, n])
+        # Two matrix-vector products, not one (N, 3L) @ (3L, 2) product: BLAS libraries
+        # thread a matrix product, and on a busy 2-core machine their threads' hand-offs
+        # cost 10-20 ms a frame; the vector products run in the calling thread.
+        out = np.empty_like(self._rest)
+        out[:, 0] = self._A @ m[:, 0]
+        out[:, 1] = self._A @ m[:, 1]
+        return out + self._rest
 
     def displacement(self, destination) -> np.ndarray:
         """``warp(destination) - points``, shape (N, 2)."""
