@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from animation_client.faces.cartoon import CartoonFace, preset
+from animation_client.faces.eyes import EyeDriver
 from animation_client.faces.morph_face import MorphFace, ensure_mouth_slit
 from animation_client.faces.points import Conformation, PointsError, load_points
 from animation_client.faces.texture import TextureError, load_texture
@@ -284,27 +285,25 @@ def run(options: ClientOptions) -> int:
 def _face_specs(
     options: ClientOptions, player: Any, morph_assets: tuple[np.ndarray, Conformation] | None
 ) -> list[tuple[str, Any, Any]]:
-    """``(kind, face, place)`` for every face to show: one set, or one per room place."""
+    """``(kind, face, place)`` for every face to show: one set, or one per room place.
+
+    The faces of one place share their eyes (faces/eyes.py): they blink together, as the
+    performer they show would."""
     faces = options.faces
     specs: list[tuple[str, Any, Any]] = []
     rng = np.random.default_rng(faces.seed)
     places = getattr(player, "players", None)  # a room: faces for every place
     for place in range(len(places)) if places else (None,):
+        eyes = EyeDriver(rng)
         if faces.cartoon:
-            specs.append(("cartoon", CartoonFace(preset(faces.cartoon_shape), rng=rng), place))
+            specs.append(("cartoon", CartoonFace(preset(faces.cartoon_shape), rng=rng, eyes=eyes), place))
         if faces.morph:
             assert morph_assets is not None
             texture, conf = morph_assets
-            specs.append(
-                (
-                    "morph",
-                    (
-                        MorphFace(conf, cells=faces.grid, canvas=CANVAS, head_motion=faces.head_motion),
-                        texture,
-                    ),
-                    place,
-                )
+            face = MorphFace(
+                conf, cells=faces.grid, canvas=CANVAS, head_motion=faces.head_motion, image=texture
             )
+            specs.append(("morph", (face, texture, eyes), place))
     return specs
 
 
@@ -317,8 +316,8 @@ def _make_views(specs: list[tuple[str, Any, Any]], head_motion: bool = True) -> 
         if kind == "cartoon":
             v = CartoonView(obj, head_motion)
         else:
-            face, texture = obj
-            v = MorphView(face, texture, CANVAS, head_motion)
+            face, texture, eyes = obj
+            v = MorphView(face, texture, CANVAS, head_motion, eyes)
         if place is not None:
             from animation_client.playback.stage import PlaceView
 

@@ -90,6 +90,16 @@ def colour_mask(img, rgb, tol=0):
     return (np.abs(img.astype(int) - np.array(rgb[:3])) <= tol).all(axis=2)
 
 
+def gradient_mask(img, c0, c1, tol=6):
+    """Pixels within ``tol`` (per channel) of the colours between ``c0`` and ``c1``: a part
+    drawn with a gradient (faces/shapes.py) from one to the other."""
+    a, b = np.array(c0[:3], float), np.array(c1[:3], float)
+    d = b - a
+    x = img[..., :3].astype(float) - a
+    t = np.clip((x @ d) / max(float(d @ d), 1e-9), 0.0, 1.0)
+    return (np.abs(x - t[..., None] * d) <= tol).all(axis=2)
+
+
 class FakeDaemon:
     """A minimal tracker daemon on 127.0.0.1, port 0: ``protocol.connection.ServerSession``
     over asyncio streams.

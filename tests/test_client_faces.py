@@ -29,7 +29,7 @@ def face():
 def test_bottom_lip_down_moves_lip_chin_and_jaw(face):
     n = face.parts(neutral_params(), 0.0)
     o = face.parts(jaw(0.8), 0.0)
-    for name in ("lip_bottom", "chin", "jaw"):
+    for name in ("lip_bottom", "chin", "face"):  # the face's outline holds the jaw
         dy = part(o, name).vertices()[:, 1].max() - part(n, name).vertices()[:, 1].max()
         assert dy > 10, name
     # The top lip and the eyes do not move with the jaw.
@@ -87,7 +87,7 @@ def test_parameters_apply_with_each_cartoons_own_maxima():
     assert dw > dn * 1.3
 
 
-def test_blinks_about_every_seven_seconds_reproducibly():
+def test_blinks_about_seventeen_times_a_minute_reproducibly():
     def blink_times(seed):
         b = Blinker(np.random.default_rng(seed))
         t = np.arange(0, 700, 1 / 60)
@@ -98,8 +98,8 @@ def test_blinks_about_every_seven_seconds_reproducibly():
     s1, c = blink_times(3)
     s2, _ = blink_times(3)
     np.testing.assert_array_equal(s1, s2)
-    assert 70 <= len(s1) <= 130  # 700 s / 7 s = 100
-    assert (np.diff(s1) >= 1.5).all()
+    assert 160 <= len(s1) <= 240  # 700 s / 3.5 s = 200: a person's resting rate
+    assert (np.diff(s1) >= 0.8).all()
     assert c.max() == 1.0 and (c == 0).mean() > 0.9
 
 

@@ -20,8 +20,16 @@ from animation_client.faces.morph_face import MorphFace, plausible
 from animation_client.faces.points import load_points
 from animation_client.playback.timeline import pose_rows
 from protocol.frame import HeadPose
-from tests.client_support import colour_mask, jaw, load_png, neutral_params, run_client, write_stream
-from tests.test_client_morph import bilinear, reference_warp
+from tests.client_support import (
+    colour_mask,
+    gradient_mask,
+    jaw,
+    load_png,
+    neutral_params,
+    run_client,
+    write_stream,
+)
+from tests.test_client_morph import reference_warp
 
 IRIS = (80, 110, 70)  # the default face's irises (texture.py)
 
@@ -47,14 +55,29 @@ def test_head_motion_limits_softly_and_smooths_the_coarse_angles():
     assert HeadMotion(enabled=False).update(pose_rows(30, 1.1, 0.2, 0.1, 20, 10), 0.0).is_neutral()
 
 
-def test_a_turn_moves_the_middle_furthest_and_narrows_the_far_side():
+def test_a_turn_moves_the_face_front_as_one_and_narrows_the_far_side():
     geo = HeadGeometry((0.0, 0.0), (100.0, 120.0), (0.0, 60.0), 150.0)
     pts = np.array([[-90.0, 0.0], [-40.0, 0.0], [0.0, 0.0], [40.0, 0.0], [90.0, 0.0]])
     out = geo.apply(pts, Pose(yaw=25.0))
     shift = out[:, 0] - pts[:, 0]
-    assert (shift > 0).all() and shift[2] == shift.max()
+    assert (shift > 0).all()
     assert out[4, 0] - out[3, 0] < 0.8 * (pts[4, 0] - pts[3, 0])  # far side narrows
     assert out[1, 0] - out[0, 0] > 1.1 * (pts[1, 0] - pts[0, 0])  # near side widens
+    # The front of the face turns as one piece, the chin with the nose (no rubbery bend):
+    # the brow, the nose and the chin on the middle line and the midpoint of the eyes
+    # (each foreshortened towards it) all move within a tenth of each other.
+    front = np.array([[0.0, -50.0], [0.0, 10.0], [0.0, 85.0], [-25.0, -20.0], [25.0, -20.0]])
+    moved = geo.apply(front, Pose(yaw=25.0))[:, 0] - front[:, 0]
+    middle = np.append(moved[:3], moved[3:].mean())
+    assert np.ptp(middle) < 0.1 * middle.mean()
+    # ... and the outline at the sides stays, moved only by the sway of the whole head.
+    side = geo.apply(np.array([[100.0, 0.0], [-100.0, 0.0]]), Pose(yaw=25.0))[:, 0] - (100.0, -100.0)
+    assert np.allclose(side, geo.radii[0] * math.sin(math.radians(25)) * geo.sway)
+    # No crease at the outline: the relief leaves it with no slope (finite differences).
+    a = np.linspace(0.8, 1.2, 81)
+    z = geo.relief(np.stack([a * 100.0, np.zeros_like(a)], 1))[0]
+    assert np.abs(np.diff(z, 2)).max() < 5 * np.abs(np.diff(z, 2)).mean() + 1e-6
+    assert z[a >= 1.0].max() < 1e-12 and np.diff(z)[-41:].max() <= 1e-12
     down = geo.apply(pts, Pose(pitch=15.0))
     assert (down[:, 1] > 0).all()
     # No fold at the limits: the map keeps its orientation on a dense grid.
@@ -75,7 +98,7 @@ def test_fold_guard_leaves_good_grids_alone_and_unfolds_bad_ones():
     cells = 20
     nodes = morph.grid_nodes((100.0, 100.0), cells)
     tris = morph.grid_triangles(cells)
-    guard = FoldGuard(nodes, tris, (cells + 1, cells + 1), min_ratio=0.1)
+    guard = FoldGuard(nodes, tris, min_ratio=0.1)
     np.testing.assert_allclose(grid_areas(nodes, (21, 21)), signed_areas(nodes, tris.astype(int)))
     smooth = nodes + 3 * np.sin(nodes / 20)
     assert guard.limit(nodes, smooth) is smooth and guard.limited == 0
@@ -137,41 +160,42 @@ def test_no_grid_triangle_flips_or_collapses_over_the_parameter_range_with_head_
 
 
 @pytest.mark.parametrize("seed,strength", [(2, 0.5), (2, 1.0), (3, 1.0)])
-def test_guarded_warp_within_half_a_pixel_of_the_reference_where_the_grid_does_not_fold(seed, strength):
+def test_guarded_warp_within_half_a_pixel_of_the_reference_where_the_mesh_does_not_fold(seed, strength):
     """The unguarded warp folds in places for most random expressions (creases where a
-    moving line meets a pinned one); pixels further than 8 cells (0.3 face widths) from
-    a cell it folds still agree with the reference: the guard's changes stay local."""
-    import cv2
-
+    moving line meets a pinned one); pixels further than 0.45 face widths (a few of the
+    mesh's triangles) from a triangle it folds still agree with the reference: the guard's
+    changes stay local."""
     from protocol.layout import FaceMetrics
 
-    size, cells, near_cells = 512, 80, 8
+    size = 512
     conf = load_points(None)
     src = conf.points
-    face = MorphFace(conf, cells=cells, canvas=size)
+    face = MorphFace(conf, canvas=size)
+    fw = FaceMetrics.from_neutral(src).face_width
     rng = np.random.default_rng(seed)
     params = rng.uniform(-strength, strength, (14, 2))
     params[[0, 1, 8, 9]] = np.nan
     params[13, 1] = strength
-    got_nodes = face.update(params) / face.scale
+    got_nodes = face.from_canvas(face.update(params))
     dst = face.destination(params)
     raw = face.warp_grid.warp(dst)
     bad = face.guard.bad(raw)
-    folded = np.zeros((cells, cells), np.uint8)
-    folded.ravel()[bad % (cells * cells)] = 1
-    near = cv2.dilate(folded, np.ones((2 * near_cells + 1,) * 2, np.uint8)).astype(bool)
     ys, xs = np.mgrid[0:size, 0:size] + 0.5
     px = np.stack([xs.ravel(), ys.ravel()], 1)
-    keep = ~near[(px[:, 1] / size * cells).astype(int), (px[:, 0] / size * cells).astype(int)]
+    keep = np.ones(len(px), bool)
+    for c in face.nodes[face.mesh.triangles[bad]].mean(axis=1):
+        keep &= np.hypot(*(px - c).T) > 0.45 * fw
     ref = reference_warp(
         px,
         morph.extend_points(src),
         morph.extend_points(src, dst),
         morph.DEFAULT_LINES,
-        FaceMetrics.from_neutral(src).face_width,
+        fw,
         morph.WarpParams(),
     )
-    err = np.linalg.norm(bilinear(got_nodes - face.nodes, cells, size, px) - ref, axis=1)
+    idx, w = face.mesh.locate(px)
+    got = ((got_nodes - face.nodes)[idx] * w[..., None]).sum(axis=1)
+    err = np.linalg.norm(got - ref, axis=1)
     assert np.linalg.norm(ref, axis=1).max() > 10 * strength
     if bad.size == 0:
         assert face.guard.limited == 0 and keep.all()
@@ -183,9 +207,11 @@ def test_guarded_warp_within_half_a_pixel_of_the_reference_where_the_grid_does_n
 # -- screenshots -------------------------------------------------------------------
 
 
-def eye_angle(img, rgb, tol):
-    """Angle (degrees, clockwise on screen) of the line from the left to the right eye."""
-    ys, xs = np.nonzero(colour_mask(img, rgb, tol))
+def eye_angle(img, rgb, tol, rgb2=None):
+    """Angle (degrees, clockwise on screen) of the line from the left to the right eye: the
+    pixels of colour ``rgb`` (or of the gradient from ``rgb2`` to it)."""
+    mask = colour_mask(img, rgb, tol) if rgb2 is None else gradient_mask(img, rgb2, rgb, tol)
+    ys, xs = np.nonzero(mask)
     assert len(xs) > 20
     mid = np.median(xs)
     left = np.array([xs[xs < mid].mean(), ys[xs < mid].mean()])
@@ -229,10 +255,10 @@ def test_a_rolled_head_pose_rolls_both_faces_by_that_angle(rolled):
     want = L.roll * math.tanh(20.0 / L.roll)  # what a face shows of a 20 degree roll
     img = rolled["on"]
     cart, morph_img = img[:, :256], img[:, 256:]
-    assert eye_angle(cart, cartoon.PUPIL, 0) == pytest.approx(want, abs=2.0)
+    assert eye_angle(cart[:150], cartoon.IRIS, 4, cartoon.IRIS_DEEP) == pytest.approx(want, abs=2.0)
     assert eye_angle(morph_img, IRIS, 14) == pytest.approx(want, abs=2.5)
     still = rolled["off"]
-    assert abs(eye_angle(still[:, :256], cartoon.PUPIL, 0)) < 1.0
+    assert abs(eye_angle(still[:150, :256], cartoon.IRIS, 4, cartoon.IRIS_DEEP)) < 1.0
     assert abs(eye_angle(still[:, 256:], IRIS, 14)) < 1.5
     # The morph's frame stays: its corners show the same backdrop either way.
     for y, x in ((2, 258), (2, 509), (253, 258), (253, 509)):

@@ -48,7 +48,7 @@ out["edit1"] = mv.edit
 sel = mv.editor.selected
 win.on_key_press(key.TAB, 0)
 out["tab_moved"] = mv.editor.selected != sel
-x, y = mv.editor.points[0] * mv.face.scale * 96 / mv.canvas
+x, y = mv.face.to_canvas(mv.editor.points[0]) * 96 / mv.canvas
 win.on_mouse_press(96 + x, 96 - y, mouse.LEFT, 0)
 out["clicked"] = mv.editor.selected
 old_face = mv.face

@@ -23,21 +23,32 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from animation_client.faces.cartoon import MOUTH_INTERIOR, TEETH, Part, strip
+from animation_client.faces.cartoon import (
+    MOUTH_DEEP,
+    MOUTH_INTERIOR,
+    TEETH,
+    TEETH_SHADE,
+    TONGUE,
+    TONGUE_LIT,
+)
 from animation_client.faces.fold import FoldGuard
 from animation_client.faces.head import HeadGeometry, Pose
-from animation_client.faces.morph import (
-    DEFAULT_LINES,
-    BeierNeelyWarp,
-    WarpParams,
-    grid_nodes,
-    grid_triangles,
-    mouth_line,
+from animation_client.faces.mesh import face_mesh
+from animation_client.faces.morph import DEFAULT_LINES, BeierNeelyWarp, WarpParams, mouth_line
+from animation_client.faces.morph_eyes import (
+    eye_regions,
+    iris_patch,
+    iris_texcoords,
+    lash_line,
+    lid_patch,
+    lid_positions,
 )
 from animation_client.faces.points import Conformation
+from animation_client.faces.shapes import Part, fan
 from protocol.layout import denormalise
 
 N_MOUTH = 17
+TEETH_LOW = (228, 220, 206, 255)  # the lower teeth, in the mouth's shadow
 
 
 def mouth_slit_edges(points: np.ndarray, n: int = N_MOUTH) -> tuple[np.ndarray, np.ndarray]:
@@ -69,44 +80,6 @@ def ensure_mouth_slit(rgba: np.ndarray, conformation: Conformation) -> np.ndarra
     cv2.fillPoly(alpha, [np.round(poly * 16).astype(np.int32)], 0, cv2.LINE_AA, shift=4)
     out[..., 3] = alpha
     return out
-
-
-def draw_triangles(cells: int, static: np.ndarray) -> np.ndarray:
-    """Triangles to draw the grid: two per cell, except that runs of cells in a row whose
-    nodes never move (beyond every line's radius) are merged into one quad.
-
-    A merged run maps the texture exactly as its cells would (its nodes sit at
-    their texture positions, and the mapping is linear), but software
-    rasterisers pay per triangle, so this halves the cost of drawing the face.
-
-    Parameters
-    ----------
-    static : ndarray of bool, shape ((cells + 1) ** 2,)
-        Nodes whose displacement is always zero.
-
-    Returns
-    -------
-    ndarray, shape (T, 3), uint32
-    """
-    n = cells + 1
-    st = static.reshape(n, n)
-    cell_static = st[:-1, :-1] & st[:-1, 1:] & st[1:, :-1] & st[1:, 1:]
-    tris = []
-    for r in range(cells):
-        c = 0
-        while c < cells:
-            if cell_static[r, c]:
-                e = c
-                while e + 1 < cells and cell_static[r, e + 1]:
-                    e += 1
-                a, b = r * n + c, r * n + e + 1
-                tris += [(a, b, b + n), (a, b + n, a + n)]
-                c = e + 1
-            else:
-                a = r * n + c
-                tris += [(a, a + 1, a + n + 1), (a, a + n + 1, a + n)]
-                c += 1
-    return np.asarray(tris, dtype=np.uint32)
 
 
 # Ordering the markers of a face keep, whatever the parameters ask: pairs
@@ -195,43 +168,71 @@ def head_weight(nodes: np.ndarray, geom: HeadGeometry, size: tuple[float, float]
     return 1.0 - u * u * (3.0 - 2.0 * u)
 
 
-def barycentric(points: np.ndarray, size: tuple[float, float], cells: int):
-    """Grid nodes and weights that place texture points on the warped grid exactly as drawn.
+def body_weight(nodes: np.ndarray, geom: HeadGeometry, size: tuple[float, float]) -> np.ndarray:
+    """How much of the head's shift and scale the neck and shoulders below it follow, shape (N,).
 
-    Returns
-    -------
-    idx : ndarray, shape (K, 3), node indices of the grid triangle holding each point
-    wts : ndarray, shape (K, 3), its barycentric weights
+    A performer who leans or moves in the frame moves the neck and shoulders
+    with the head, not the head alone on a fixed body (the neck would shear
+    into a slanted stick): below the head, within about a face width of its
+    middle, nodes follow 0.8 of the shift, less towards the picture's bottom
+    edge and its sides, where the picture's frame stays.
     """
     w, h = size
-    n = cells + 1
-    g = np.asarray(points, float) / (w, h) * cells
-    i0 = np.clip(np.floor(g).astype(int), 0, cells - 1)
-    fx, fy = (g - i0).T
-    a = i0[:, 1] * n + i0[:, 0]
-    b, c, d = a + 1, a + n, a + n + 1
-    upper = fx >= fy  # triangle (a, b, d), else (a, d, c)
-    idx = np.where(upper[:, None], np.stack([a, b, d], 1), np.stack([a, d, c], 1))
-    wts = np.where(upper[:, None], np.stack([1 - fx, fx - fy, fy], 1), np.stack([1 - fy, fx, fy - fx], 1))
-    return idx, wts
+    cx = geom.centre[0]
+    chin = geom.centre[1] + geom.radii[1]
+    fw = geom.face_width
+    across = _fall(np.abs(nodes[:, 0] - cx) / fw, 0.6, 1.7)
+    below = np.clip((nodes[:, 1] - (chin - 0.3 * fw)) / (0.3 * fw), 0.0, 1.0)
+    down = 1.0 - np.clip((nodes[:, 1] - chin) / max(h - chin, 1e-9), 0.0, 1.0) ** 2
+    edge = 1.0 - _fall(np.minimum(nodes[:, 0], w - nodes[:, 0]) / fw, 0.0, 0.5)  # the frame stays
+    return 0.8 * across * below * down * edge
+
+
+def _fall(t: np.ndarray, t0: float, t1: float) -> np.ndarray:
+    """1 up to ``t0``, falling as cos^2 to 0 at ``t1``."""
+    u = np.clip((t - t0) / (t1 - t0), 0.0, 1.0)
+    return np.cos(0.5 * np.pi * u) ** 2
+
+
+def nose_relief(nodes: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Extra depth of the nose over the head's relief at nodes, shape (N,): a bump between the
+    cheekbones and the top lip, so that in a turn the nose moves over the cheeks."""
+    fw = abs(points[2, 0] - points[7, 0])
+    tip = np.array(
+        [
+            (points[8, 0] + points[9, 0]) / 2,
+            points[8:10, 1].mean() + 0.5 * (points[12, 1] - points[8:10, 1].mean()),
+        ]
+    )
+    d2 = ((nodes - tip) ** 2).sum(axis=1) / (0.14 * fw) ** 2
+    return NOSE_DEPTH * np.exp(-0.5 * d2)
+
+
+NOSE_DEPTH = 0.22  # the nose's tip over the face's front, in the head's relief units
 
 
 class MorphFace:
-    """A face texture with conformation points, warped on a ``cells x cells`` grid.
+    """A face texture with conformation points, warped on its mesh (mesh.py).
 
     Parameters
     ----------
     conformation : Conformation
         Marker positions on the texture (texture pixels).
     cells : int
-        Grid cells per side (80 by default).
+        The mesh's detail: its finest spacing, at the mouth, is the texture's side
+        over ``cells`` (80 by default); it is coarser over the face, the head and
+        the background.
     canvas : float
-        Size in pixels of the square the face is drawn into (the texture is scaled to it).
+        Size in pixels of the square panel the face is drawn into. The texture is
+        scaled to cover it with its aspect ratio kept (a wide photo is not
+        squashed), centred on the head as far as the picture reaches.
     head_motion : bool
-        Whether :meth:`update` will be given head poses (without, more of the
-        grid is static and drawn as merged quads).
+        Whether :meth:`update` will be given head poses.
     min_area : float
-        No grid triangle gets smaller than this fraction of its rest area.
+        No mesh triangle gets smaller than this fraction of its rest area.
+    image : ndarray, shape (h, w, 3 or 4), optional
+        The texture, to find its eyes' irises (morph_eyes.py); without it the eyes
+        are placed from the conformation points alone.
     """
 
     def __init__(
@@ -243,55 +244,78 @@ class MorphFace:
         params: WarpParams = WarpParams(),
         head_motion: bool = True,
         min_area: float = 0.1,
+        image: np.ndarray | None = None,
     ):
         self.conformation = conformation
         self.cells = cells
         w, h = conformation.image_size
         self.size = (w, h)
-        self.scale = np.array([canvas / w, canvas / h])
         self.neutral = conformation.points
         self.metrics = conformation.metrics
         self.maxima = self.metrics.maxima()
-        self.nodes = grid_nodes((w, h), cells)
+        self.head = head_geometry(conformation)
+        c = float(canvas)
+        k = c / min(w, h)
+        self.scale = np.array([k, k])
+        centre = np.array(self.head.centre)
+        self.offset = np.clip(c / 2 - k * centre, [c - k * w, c - k * h], [0.0, 0.0])
+        (cx, cy), (rx, ry) = self.head.centre, self.head.radii
+        top, bot = mouth_slit_edges(self.neutral)
+        self.mesh = face_mesh((w, h), self.neutral, (cx - rx, cy - ry, cx + rx, cy + ry), (top, bot), cells)
+        self.nodes = self.mesh.nodes
         self.texcoords = self.nodes / (w, h)
-        self.grid_triangles = grid_triangles(cells)
+        self.triangles = self.mesh.triangles.astype(np.uint32)
         self.warp_grid = BeierNeelyWarp(
             self.nodes, self.neutral, lines, scale=self.metrics.face_width, params=params
         )
-        self.head = head_geometry(conformation)
         self.weight = head_weight(self.nodes, self.head, (w, h))
-        static = self.warp_grid.static_nodes()
-        if head_motion:
-            static &= self.weight == 0
-        self.triangles = draw_triangles(cells, static)
-        self.guard = FoldGuard(self.nodes, self.grid_triangles, (cells + 1, cells + 1), min_area)
-        top, bot = mouth_slit_edges(self.neutral)
-        self._slit_idx, self._slit_w = barycentric(np.concatenate([top, bot]), (w, h), cells)
+        self.shift_weight = np.maximum(self.weight, body_weight(self.nodes, self.head, (w, h)))
+        self.nose = nose_relief(self.nodes, self.neutral)
+        self.guard = FoldGuard(self.nodes, self.mesh.triangles, self.mesh.neighbours, min_area)
         self.teeth_height = 0.35 * abs(self.neutral[13, 1] - self.neutral[12, 1])
         self.neutral_gap = float(np.max(bot[:, 1] - top[:, 1]))
         self.warped = self.nodes
-        self.positions = self.nodes * self.scale
+        self.positions = self.to_canvas(self.nodes)
         self.pose_fraction = 1.0
+        # The eyes: an iris patch and a lid patch each, carried by the mesh.
+        self.eye_regions = eye_regions(self.neutral, image)
+        self.iris = [iris_patch(r) for r in self.eye_regions]
+        self.lids = [lid_patch(r) for r in self.eye_regions]
+        self._iris_at = [self.mesh.locate(p.rest) for p in self.iris]
+
+    def to_canvas(self, points: np.ndarray) -> np.ndarray:
+        """Texture pixels to panel pixels (the texture covering the panel, aspect kept)."""
+        return np.asarray(points, float) * self.scale + self.offset
+
+    def from_canvas(self, points: np.ndarray) -> np.ndarray:
+        """Panel pixels to texture pixels."""
+        return (np.asarray(points, float) - self.offset) / self.scale
 
     def destination(self, params) -> np.ndarray:
         """Marker positions on the texture for parameters (14, 2), in the face's order."""
         return plausible(denormalise(params, self.neutral, self.maxima), self.neutral)
 
+    def _posed(self, points: np.ndarray, pose: Pose) -> np.ndarray:
+        """``points`` (the mesh's nodes, rest or warped) moved by the head pose: the turn, tilt
+        and roll with the head's weight, the shift and scale with the head's and the body's."""
+        from dataclasses import replace
+
+        turned = self.head.apply(points, replace(pose, x=0.0, y=0.0, scale=1.0), self.nose)
+        moved = points + self.weight[:, None] * (turned - points)
+        shift = self.head.apply(moved, Pose(scale=pose.scale, x=pose.x, y=pose.y))
+        return moved + self.shift_weight[:, None] * (shift - moved)
+
     def head_only(self, pose: Pose) -> tuple[np.ndarray, float]:
-        """The rest grid moved by the head pose alone (texture pixels), and the fraction of the
+        """The rest mesh moved by the head pose alone (texture pixels), and the fraction of the
         pose it shows: all of it unless the room between head and border cannot take it
         without a fold, then the largest fraction that can (bisection)."""
-
-        def moved(p):
-            return self.nodes + self.weight[:, None] * (self.head.apply(self.nodes, p) - self.nodes)
-
-        y = moved(pose)
+        y = self._posed(self.nodes, pose)
         if self.guard.bad(y).size == 0:
             return y, 1.0
         lo, hi, best = 0.0, 1.0, self.nodes
         for _ in range(7):
             mid = 0.5 * (lo + hi)
-            y = moved(pose.scaled(mid))
+            y = self._posed(self.nodes, pose.scaled(mid))
             if self.guard.bad(y).size == 0:
                 lo, best = mid, y
             else:
@@ -299,7 +323,7 @@ class MorphFace:
         return best, lo
 
     def update(self, params, pose: Pose | None = None) -> np.ndarray:
-        """Warp the grid for parameters and a head pose; node positions on the canvas, (N, 2)."""
+        """Warp the mesh for parameters and a head pose; node positions on the panel, (N, 2)."""
         dst = self.destination(params)
         self._dst = dst
         warped = self.warp_grid.warp(dst)
@@ -308,21 +332,65 @@ class MorphFace:
         else:
             start, k = self.head_only(pose)
             self.pose_fraction = k
-            p = pose if k == 1.0 else pose.scaled(k)
-            target = warped + self.weight[:, None] * (self.head.apply(warped, p) - warped)
+            target = self._posed(warped, pose if k == 1.0 else pose.scaled(k))
         self.warped = self.guard.limit(start, target)
-        self.positions = self.warped * self.scale
+        self.positions = self.to_canvas(self.warped)
         return self.positions
 
-    def mouth_parts(self) -> list[Part]:
-        """The mouth interior and teeth behind the grid for the last update (canvas pixels).
+    def _carried(self, located) -> np.ndarray:
+        """Panel positions of points located in the mesh at rest, where the mesh now is."""
+        idx, wts = located
+        return (self.positions[idx] * wts[..., None]).sum(axis=1)
 
-        Its edges are the slit's edges on the warped grid, placed exactly where
-        the grid draws them (barycentric in their triangles), so the interior
-        fills the opening whatever the warp, the fold guard and the head did.
+    def eye_layers(self, looks) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """The eyes' patches for the last update and ``looks`` (eyes.py, panel left eye first):
+        ``(positions (V, 2) panel px, texcoords (V, 2) in [0, 1], triangles (T, 3))`` per
+        patch, iris then lid for each eye, to draw over the mesh with its texture."""
+        size = np.asarray(self.size, float)
+        out = []
+        for k, look in enumerate(looks):
+            region, iris, lid = self.eye_regions[k], self.iris[k], self.lids[k]
+            out.append(
+                (
+                    self._carried(self._iris_at[k]),
+                    iris_texcoords(iris, region, look.gaze) / size,
+                    iris.triangles,
+                )
+            )
+            closure = float(np.clip(look.closure, 0.0, 1.0))
+            if closure > 0.01:
+                at = lid_positions(lid, region, closure)
+                out.append((self._carried(self.mesh.locate(at)), lid.rest / size, lid.triangles))
+        return out
+
+    def lash_parts(self, looks) -> list[Part]:
+        """The lash lines of closing lids (panel px), fading in as each lid comes down."""
+        parts = []
+        for k, look in enumerate(looks):
+            closure = float(np.clip(look.closure, 0.0, 1.0))
+            if closure <= 0.05:
+                continue
+            region = self.eye_regions[k]
+            line = self._carried(self.mesh.locate(lash_line(region, closure)))
+            ry = region.radii[1] * self.scale[1]
+            u = np.linspace(0.0, np.pi, len(line))
+            thick = (0.35 + 0.65 * np.sin(u))[:, None] * max(0.8, 0.16 * ry) * (0, 1)
+            r, g, b, _ = region.lash
+            alpha = int(255 * min(1.0, 2.5 * closure))
+            parts.append(Part.of_strip("lash", (r, g, b, alpha), line - 0.4 * thick, line + 0.6 * thick))
+        return parts
+
+    def mouth_parts(self) -> list[Part]:
+        """The inside of the mouth behind the mesh for the last update (panel pixels).
+
+        Its edges are the slit's edges, nodes of the mesh, where the mesh draws them,
+        so it fills the opening whatever the warp, the fold guard and the head did:
+        a cavity darker towards the back, the upper teeth (a fixed height, lit at
+        their edge, shaded towards the gum and the corners), the tongue rising from
+        the bottom, and the lower teeth only once the mouth is wide open. Drawn a
+        little beyond the opening: the lips, opaque, cover the margin.
         """
-        m = (self.positions[self._slit_idx] * self._slit_w[..., None]).sum(axis=1)
-        top, bot = m[:N_MOUTH], m[N_MOUTH:]
+        top, bot = self.positions[self.mesh.slit[0]], self.positions[self.mesh.slit[1]]
         dv = bot - top
         gap = np.hypot(dv[:, 0], dv[:, 1])
         if gap.max() < 0.5:
@@ -331,16 +399,33 @@ class MorphFace:
         down = np.mean(dv, axis=0)
         down = down / max(np.hypot(*down), 1e-9)
         unit = np.where(gap[:, None] > 1e-6, dv / np.maximum(gap, 1e-9)[:, None], down)
-        # Teeth show only as far as the lips part beyond the neutral slit.
-        opening = np.maximum(gap - self.neutral_gap * self.scale[1], 0.0)
-        th = np.minimum(opening, self.teeth_height * self.scale[1])
-        upper = top + unit * th[:, None]
-        lower_th = np.minimum(opening * 0.5, self.teeth_height * 0.8 * self.scale[1])
-        lower = bot - unit * lower_th[:, None]
+        sy = self.scale[1]
+        opening = np.maximum(gap - self.neutral_gap * sy, 0.0)  # beyond the slit at rest
+        edge_top, edge_bot = top - 1.5 * unit, bot + 1.5 * unit
+        cavity = np.concatenate([edge_top, edge_bot[::-1]])
+        parts = [Part("mouth", MOUTH_INTERIOR, fan(cavity), "fan", MOUTH_DEEP, aa=False)]
+        if opening.max() < 1.0:
+            return parts
         inner = slice(2, -2)
-        # Drawn a little wider than the gap: the opaque lips cover the margin.
-        return [
-            Part("mouth", MOUTH_INTERIOR, strip(top - 1.5 * unit, bot + 1.5 * unit)),
-            Part("teeth", TEETH, strip(top[inner], upper[inner])),
-            Part("teeth", TEETH, strip(lower[inner], bot[inner])),
-        ]
+        mid = len(top) // 2
+        # The tongue: a mound in the lower half of the opening, clear of the corners.
+        width = np.hypot(*(top[-1] - top[0]))
+        centre = bot[mid] - unit[mid] * 0.15 * gap[mid]
+        tw, th = 0.34 * width, 0.45 * gap[mid]
+        ang = np.linspace(0.0, 2 * np.pi, 24, endpoint=False)
+        across = np.array([-unit[mid, 1], unit[mid, 0]])
+        tongue = centre + np.outer(tw * np.cos(ang), across) + np.outer(th * np.sin(ang), -unit[mid])
+        parts.append(Part.of_fan("tongue", TONGUE, tongue, TONGUE_LIT))
+        # Upper teeth: their height fixed, lit at the edge, shaded at the gum.
+        th_up = np.minimum(opening, self.teeth_height * sy)
+        upper = top + unit * th_up[:, None]
+        parts.append(Part.of_strip("teeth", TEETH_SHADE, top[inner] - 0.5 * unit[inner], upper[inner], TEETH))
+        # The lower teeth show only when the mouth is wide open, low behind the lip.
+        wide = np.clip(opening - 2.2 * self.teeth_height * sy, 0.0, 0.55 * self.teeth_height * sy)
+        if wide.max() > 0.8:
+            low = slice(4, -4)
+            lower = bot - unit * wide[:, None]
+            parts.append(
+                Part.of_strip("teeth", TEETH_SHADE, bot[low] + 0.5 * unit[low], lower[low], TEETH_LOW)
+            )
+        return parts

@@ -17,22 +17,33 @@ import numpy as np
 from pyglet import gl
 from pyglet.graphics.shader import Shader, ShaderProgram
 
+from animation_client.faces.shapes import vertex_attributes
 from animation_client.faces.texture import fit_texture, opaque_triangles
 
 FLAT_VS = """#version 330 core
 layout(location = 0) in vec2 position;
 layout(location = 1) in vec4 colour;
+layout(location = 2) in vec2 edge;
 uniform vec2 canvas;
 out vec4 v_colour;
+out vec2 v_edge;
 void main() {
     gl_Position = vec4(position.x / canvas.x * 2.0 - 1.0, 1.0 - position.y / canvas.y * 2.0, 0.0, 1.0);
     v_colour = colour;
+    v_edge = edge;
 }
 """
+# Analytic anti-aliasing (faces/shapes.py): v_edge holds the distances to the part's
+# outline, in canvas units; a pixel d pixels inside it is covered 0.5 + d.
 FLAT_FS = """#version 330 core
 in vec4 v_colour;
+in vec2 v_edge;
+uniform float px;
 out vec4 frag;
-void main() { frag = v_colour; }
+void main() {
+    float cover = clamp(0.5 + min(v_edge.x, v_edge.y) * px, 0.0, 1.0);
+    frag = vec4(v_colour.rgb, v_colour.a * cover);
+}
 """
 GRID_VS = """#version 330 core
 layout(location = 0) in vec2 position;
@@ -62,7 +73,8 @@ def _buffer(data: np.ndarray | None = None, target=gl.GL_ARRAY_BUFFER, usage=gl.
 
 
 class FlatLayer:
-    """Flat-coloured triangles, re-uploaded each frame (a few thousand vertices at most)."""
+    """Coloured triangles with analytic anti-aliased outlines and gradients (faces/shapes.py),
+    re-uploaded each frame (a few thousand vertices at most)."""
 
     def __init__(self):
         self.program = ShaderProgram(Shader(FLAT_VS, "vertex"), Shader(FLAT_FS, "fragment"))
@@ -70,26 +82,32 @@ class FlatLayer:
         gl.glGenVertexArrays(1, ctypes.byref(self.vao))
         gl.glBindVertexArray(self.vao)
         self.vbo = _buffer()
-        stride = 6 * 4
+        stride = 8 * 4
         gl.glEnableVertexAttribArray(0)
         gl.glVertexAttribPointer(0, 2, gl.GL_FLOAT, gl.GL_FALSE, stride, 0)
         gl.glEnableVertexAttribArray(1)
         gl.glVertexAttribPointer(1, 4, gl.GL_FLOAT, gl.GL_FALSE, stride, 8)
+        gl.glEnableVertexAttribArray(2)
+        gl.glVertexAttribPointer(2, 2, gl.GL_FLOAT, gl.GL_FALSE, stride, 24)
         gl.glBindVertexArray(0)
         self._capacity = 0
+        self._viewport = (gl.GLint * 4)()
 
     def draw(self, parts, canvas: tuple[float, float]) -> None:
-        """Draw parts (objects with ``colour`` and ``triangles`` (K, 3, 2)) in order."""
+        """Draw parts (:class:`~animation_client.faces.shapes.Part`) in order, into the current
+        viewport, which shows ``canvas`` (w, h) units."""
         if not parts:
             return
-        verts = np.concatenate([p.triangles.reshape(-1, 2) for p in parts])
         counts = [p.triangles.shape[0] * 3 for p in parts]
-        colours = np.repeat(np.asarray([p.colour for p in parts], np.float32) / 255.0, counts, axis=0)
-        data = np.empty((len(verts), 6), np.float32)
-        data[:, :2] = verts
-        data[:, 2:] = colours
+        pos, colour, edge = vertex_attributes(parts)
+        data = np.empty((len(pos), 8), np.float32)
+        data[:, :2] = pos
+        data[:, 2:6] = colour
+        data[:, 6:] = edge
+        gl.glGetIntegerv(gl.GL_VIEWPORT, self._viewport)
         self.program.use()
         self.program["canvas"] = canvas
+        self.program["px"] = self._viewport[2] / canvas[0]
         gl.glBindVertexArray(self.vao)
         gl.glBindBuffer(gl.GL_ARRAY_BUFFER, self.vbo)
         if data.nbytes > self._capacity:
@@ -99,7 +117,7 @@ class FlatLayer:
         # Runs of opaque parts are drawn without blending: the same pixels, and a software
         # rasteriser then need not read back what it covers.
         start = 0
-        for opaque, run in groupby(zip(parts, counts), key=lambda pc: pc[0].colour[3] >= 255):
+        for opaque, run in groupby(zip(parts, counts), key=lambda pc: pc[0].opaque):
             n = sum(c for _, c in run)
             if opaque:
                 gl.glDisable(gl.GL_BLEND)
@@ -191,6 +209,55 @@ class GridLayer:
             )
         gl.glBindVertexArray(0)
         self.program.stop()
+
+
+class PatchLayer:
+    """Small textured patches drawn over a :class:`GridLayer` with its texture and program
+    (the morph face's eyes): positions and texture coordinates change every frame."""
+
+    def __init__(self, grid: GridLayer, max_vertices: int = 512, max_indices: int = 4096):
+        self.grid = grid
+        self.vao = gl.GLuint()
+        gl.glGenVertexArrays(1, ctypes.byref(self.vao))
+        gl.glBindVertexArray(self.vao)
+        self.vbo = _buffer(np.zeros((max_vertices, 4), np.float32))
+        stride = 16
+        gl.glEnableVertexAttribArray(0)
+        gl.glVertexAttribPointer(0, 2, gl.GL_FLOAT, gl.GL_FALSE, stride, 0)
+        gl.glEnableVertexAttribArray(1)
+        gl.glVertexAttribPointer(1, 2, gl.GL_FLOAT, gl.GL_FALSE, stride, 8)
+        self.ebo = _buffer(np.zeros(max_indices, np.uint32), gl.GL_ELEMENT_ARRAY_BUFFER)
+        gl.glBindVertexArray(0)
+        self.max_vertices, self.max_indices = max_vertices, max_indices
+
+    def draw(self, patches, canvas: tuple[float, float]) -> None:
+        """Draw ``(positions (V, 2), texcoords (V, 2), triangles (T, 3))`` patches, unblended."""
+        if not patches:
+            return
+        verts, idx, base = [], [], 0
+        for pos, uv, tris in patches:
+            verts.append(np.hstack([pos, uv]))
+            idx.append(np.asarray(tris, np.uint32).ravel() + base)
+            base += len(pos)
+        data = np.ascontiguousarray(np.concatenate(verts), np.float32)[: self.max_vertices]
+        ind = np.ascontiguousarray(np.concatenate(idx), np.uint32)[: self.max_indices]
+        ind = ind[: len(ind) - len(ind) % 3]
+        g = self.grid
+        g.program.use()
+        g.program["canvas"] = canvas
+        gl.glActiveTexture(gl.GL_TEXTURE0)
+        gl.glBindTexture(gl.GL_TEXTURE_2D, g.tex)
+        g.program["face"] = 0
+        gl.glBindVertexArray(self.vao)
+        gl.glBindBuffer(gl.GL_ARRAY_BUFFER, self.vbo)
+        gl.glBufferSubData(gl.GL_ARRAY_BUFFER, 0, data.nbytes, data.ctypes.data)
+        gl.glBindBuffer(gl.GL_ELEMENT_ARRAY_BUFFER, self.ebo)
+        gl.glBufferSubData(gl.GL_ELEMENT_ARRAY_BUFFER, 0, ind.nbytes, ind.ctypes.data)
+        gl.glDisable(gl.GL_BLEND)
+        gl.glDrawElements(gl.GL_TRIANGLES, len(ind), gl.GL_UNSIGNED_INT, 0)
+        gl.glEnable(gl.GL_BLEND)
+        gl.glBindVertexArray(0)
+        g.program.stop()
 
 
 def read_pixels(width: int, height: int) -> np.ndarray:

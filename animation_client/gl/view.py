@@ -11,9 +11,10 @@ from typing import Any
 
 import numpy as np
 
-from animation_client.faces.cartoon import BACKGROUND, CartoonFace, Part, ellipse, fan
+from animation_client.faces.cartoon import BACKGROUND, BACKGROUND_TOP, CartoonFace
 from animation_client.faces.head import HeadMotion
 from animation_client.faces.morph_face import MorphFace
+from animation_client.faces.shapes import Part, ellipse, fan, strip
 
 HOLD_COLOUR = (255, 170, 0, 255)
 EASE_COLOUR = (150, 150, 150, 255)
@@ -128,12 +129,12 @@ class CartoonView:
         self.parts: list[Part] = []
         self.motion = HeadMotion(enabled=head_motion)
         c = self.canvas
-        self.background = Part(
-            "background", BACKGROUND, np.array([[[0, 0], [c, 0], [c, c]], [[0, 0], [c, c], [0, c]]], float)
-        )
+        # The backdrop: lighter at the foot of the panel, behind the shoulders.
+        top, foot = np.array([[0.0, 0.0], [c, 0.0]]), np.array([[0.0, c], [c, c]])
+        self.background = Part("background", BACKGROUND_TOP, strip(top, foot), "strip", BACKGROUND, aa=False)
 
-    def update(self, params, now: float, pose=None) -> None:
-        self.parts = self.face.frame(params, now, self.motion.update(pose, now))
+    def update(self, params, now: float, pose=None, eyes=None) -> None:
+        self.parts = self.face.frame(params, now, self.motion.update(pose, now), eyes)
 
     def draw(self, r) -> None:
         r.flat.draw([self.background] + self.parts, (self.canvas, self.canvas))
@@ -142,42 +143,54 @@ class CartoonView:
 class MorphView:
     name = "morph"
 
-    def __init__(self, face: MorphFace, texture: np.ndarray, canvas: float, head_motion: bool = True):
+    def __init__(
+        self, face: MorphFace, texture: np.ndarray, canvas: float, head_motion: bool = True, eyes=None
+    ):
+        from animation_client.faces.eyes import EyeDriver
+
         self.face = face
         self.texture = texture
         self.canvas = canvas
-        self.grid: Any = None  # the GL grid, built on first draw
+        self.grid: Any = None  # the GL mesh, built on first draw
+        self.patches: Any = None
         self._grid_face: MorphFace | None = None
         self.edit = False
         self.motion = HeadMotion(enabled=head_motion)
+        self.eyes = eyes if eyes is not None else EyeDriver()
+        self.looks: Any = None
         from animation_client.faces.points import PointEditor
 
         self.editor = PointEditor(face.conformation, pick_radius=12.0 / face.scale[0])
 
-    def update(self, params, now: float, pose=None) -> None:
+    def update(self, params, now: float, pose=None, eyes=None) -> None:
         if not self.edit:
             self.face.update(params, self.motion.update(pose, now))
+            self.looks = self.eyes.update(eyes, now)
 
     def draw(self, r) -> None:
-        from animation_client.gl.render import GridLayer
+        from animation_client.gl.render import GridLayer, PatchLayer
 
         if self.grid is None or self._grid_face is not self.face:
             # (Re)built for this face: saving edited points makes a new one.
             self.grid = GridLayer(self.texture, self.face.texcoords, self.face.triangles)
+            self.patches = PatchLayer(self.grid)
             self._grid_face = self.face
         c = (self.canvas, self.canvas)
         if self.edit:
-            self.grid.draw(self.face.nodes * self.face.scale, c)
+            self.grid.draw(self.face.to_canvas(self.face.nodes), c)
             dots = []
-            for i, (x, y) in enumerate(self.editor.points * self.face.scale):
+            for i, (x, y) in enumerate(self.face.to_canvas(self.editor.points)):
                 colour = SELECTED_COLOUR if i == self.editor.selected else POINT_COLOUR
                 dots.append(Part("point", colour, fan(ellipse(x, y, 4, 4, 12))))
             r.flat.draw(dots, c)
             return
-        # The mouth interior behind the grid; the grid (background and border fixed,
-        # the face moved by the head pose) over it.
+        # The mouth's inside behind the mesh; the mesh (background and border fixed, the
+        # face moved by the head pose) over it; the eyes' patches and lash lines on top.
         r.flat.draw(self.face.mouth_parts(), c)
         self.grid.draw(self.face.positions, c)
+        if self.looks is not None:
+            self.patches.draw(self.face.eye_layers(self.looks), c)
+            r.flat.draw(self.face.lash_parts(self.looks), c)
 
 
 class Renderer:
@@ -234,9 +247,9 @@ class FaceWindow:
         self._ensure_captions(1)
         return self.captions[0][1]
 
-    def update(self, params, now: float, pose=None) -> None:
+    def update(self, params, now: float, pose=None, eyes=None) -> None:
         for v in self.views:
-            v.update(params, now, pose)
+            v.update(params, now, pose, eyes)
 
     def _ensure_captions(self, n: int) -> None:
         text = self._text

@@ -126,7 +126,7 @@ class ClientWindow(pyglet.window.Window):
         now = self._fast_now if fast else time.monotonic() - self.t0
         assert now is not None
         self.sample = self.player.tick(now, None if fast else now + self.lead.lead)
-        self.faces.update(self.sample.params, now, self.sample.pose)
+        self.faces.update(self.sample.params, now, self.sample.pose, getattr(self.sample, "eyes", None))
         self.rate.add(time.monotonic())
 
     def finished(self) -> bool:
@@ -183,13 +183,13 @@ class ClientWindow(pyglet.window.Window):
         """Edit mode: pick the conformation point under the pointer."""
         v, c = self.faces.view_at(x, y)
         if v is self.morph_view and v is not None and v.edit and button == mouse.LEFT:
-            v.editor.click(c / v.face.scale)
+            v.editor.click(v.face.from_canvas(c))
 
     def on_mouse_drag(self, x: int, y: int, dx: int, dy: int, buttons: int, modifiers: int) -> None:
         """Edit mode: move the picked point with the pointer."""
         v, c = self.faces.view_at(x, y)
         if v is self.morph_view and v is not None and v.edit:
-            v.editor.drag(c / v.face.scale)
+            v.editor.drag(v.face.from_canvas(c))
 
     def save_points(self) -> None:
         """Key S: save the edited points (to --points, else face_points.json) and morph with them."""
@@ -205,7 +205,9 @@ class ClientWindow(pyglet.window.Window):
             return
         self.info(f"saved conformation points to {path}")
         # Rebuild the morph with the new points (the texture stays).
-        mv.face = MorphFace(conf, cells=f.grid, canvas=self.morph_canvas, head_motion=f.head_motion)
+        mv.face = MorphFace(
+            conf, cells=f.grid, canvas=self.morph_canvas, head_motion=f.head_motion, image=mv.texture
+        )
 
     # -- loops -------------------------------------------------------------------
 
