@@ -1,24 +1,38 @@
 #!/usr/bin/env python3
-"""Animation client benchmarks: morph update time per frame, and frames per second of both faces.
+#!/usr/bin/env python3
+"""Animation client benchmarks: morph update time, and the render budget of both faces on this machine's GL.
 
-    scripts/bench_client.py [--frames 300] [--size 512] [--grid 80]
+    scripts/bench_client.py [--frames 300] [--size 512] [--grid 80] [--baseline REF]
 
-1. Morph update: Beier-Neely warp of the (grid+1)^2 nodes for the default
+1. Morph update: the Beier-Neely warp of the face mesh's nodes for the default
    lines (about 20), as the client does per frame (precomputed weights), with
    the head moving (turn, tilt, roll, shift, scale) and the fold guard, against
    a baseline measured in the same run: the same warp evaluated directly,
    recomputing u, v and the weights every frame. Aim: <= 2 ms.
-2. Rendering: both faces side by side with the head moving, offscreen in the
-   OpenGL the machine has (llvmpipe software rendering in CI), glFinish per
-   frame, against a baseline of frames that only clear the window.
-   Aim: >= 60 frames/s.
+2. Render budget: both faces side by side (2 x SIZE by SIZE, 1024x512 by
+   default) with the head moving and an expression script, offscreen in the
+   OpenGL the machine has (Mesa llvmpipe in CI) with one rasteriser thread
+   (LP_NUM_THREADS=1 unless set), each frame updated, drawn and finished
+   (glFinish) back to back: per frame the wall time and the CPU time (all the
+   process's threads: what it costs the machine, less sensitive to other loads
+   than wall time), split into updating the faces and drawing them, and the
+   display rate those frames allow. Aim: <= 8 ms a frame, >= 60 frames/s.
+   ``--baseline REF`` measures the same frames, in the same run and in turns
+   with this tree, on the client of git revision REF (e.g. ``main``), exported
+   to a temporary folder; a bare cleared frame is the floor.
+
+When the display cannot keep up the client drops display frames, never stream
+frames: every frame that arrives is applied to the playback and its sinks on
+the next display tick, and the faces show the newest state (docs/client.md).
 """
 
 from __future__ import annotations
 
 import argparse
 import inspect
+import io
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -101,7 +115,11 @@ def bench_morph(grid: int, n: int):
     return ours, baseline, len(morph.DEFAULT_LINES), len(nodes), err
 
 
-def bench_render(size: int, grid: int, n: int):
+def bench_render(size: int, grid: int, n: int) -> dict:
+    """Per-frame wall and CPU milliseconds of updating and drawing both faces (see the docstring)."""
+    import os
+
+    os.environ.setdefault("LP_NUM_THREADS", "1")
     import pyglet
 
     pyglet.options["headless"] = True
@@ -115,32 +133,96 @@ def bench_render(size: int, grid: int, n: int):
 
     conf = load_points(None)
     win = open_window(2 * size, size, headless=True)
+    texture = ensure_mouth_slit(load_texture(None), conf)
     views = [
         CartoonView(CartoonFace(PRESETS["standard"], rng=np.random.default_rng(0))),
-        MorphView(MorphFace(conf, cells=grid), ensure_mouth_slit(load_texture(None), conf), 512),
+        MorphView(MorphFace(conf, cells=grid), texture, 512),
     ]
     fw = FaceWindow(win, views, size, overlay=False)
     script = ExpressionScript(seed=2, neutral_hold=0.0, duration=60)
     params = [script.params(i / 60) for i in range(n)]
+    rows = [head_rows(i / 60) for i in range(n)]
+    wall: dict[str, list[float]] = {"update": [], "draw": [], "frame": []}
+    cpu: dict[str, list[float]] = {"update": [], "draw": [], "frame": []}
 
-    def frame(i):
-        fw.update(params[i], i / 60, head_rows(i / 60))
+    def frame(i, record=True):
+        w0, c0 = time.perf_counter(), time.process_time()
+        fw.update(params[i], i / 60, rows[i])
+        w1, c1 = time.perf_counter(), time.process_time()
         fw.draw(PlaybackSample(params[i], "playing", i, 0.0, 1), None, [])
         gl.glFinish()
         win.flip()
+        w2, c2 = time.perf_counter(), time.process_time()
+        if record:
+            for d, a, b, c in ((wall, w0, w1, w2), (cpu, c0, c1, c2)):
+                d["update"].append((b - a) * 1e3)
+                d["draw"].append((c - b) * 1e3)
+                d["frame"].append((c - a) * 1e3)
 
-    def clear_only(i):
+    def clear_only():
         win.switch_to()
         gl.glClearColor(0.1, 0.1, 0.1, 1)
         gl.glClear(gl.GL_COLOR_BUFFER_BIT)
         gl.glFinish()
         win.flip()
 
-    t_faces = timeit(frame, n)
-    t_clear = timeit(clear_only, n)
+    for i in range(10):
+        frame(i, record=False)
+    t0 = time.perf_counter()
+    for i in range(n):
+        frame(i)
+    elapsed = time.perf_counter() - t0
+    c0 = time.perf_counter()
+    for _ in range(n):
+        clear_only()
+    clear = (time.perf_counter() - c0) / n * 1e3
     renderer = gl.gl_info.get_renderer()
     win.close()
-    return t_faces, t_clear, renderer
+    return {
+        "wall": wall,
+        "cpu": cpu,
+        "fps": n / elapsed,
+        "clear_ms": clear,
+        "renderer": renderer,
+        "threads": os.environ.get("LP_NUM_THREADS"),
+    }
+
+
+def export_revision(ref: str, into: Path) -> Path:
+    """The tree of git revision ``ref`` of this repository, exported into ``into``."""
+    import subprocess
+    import tarfile
+
+    root = Path(__file__).resolve().parents[1]
+    data = subprocess.run(["git", "-C", str(root), "archive", ref], capture_output=True, check=True).stdout
+    with tarfile.open(fileobj=io.BytesIO(data)) as tar:
+        tar.extractall(into, filter="data")
+    return into
+
+
+def render_in(tree: Path | None, size: int, grid: int, n: int) -> dict:
+    """:func:`bench_render` in a child process on ``tree``'s client (None: this tree's)."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ)
+    env.setdefault("LP_NUM_THREADS", "1")
+    if tree is not None:
+        env["PYTHONPATH"] = str(tree)
+    here = str(Path(__file__).parent)
+    code = (
+        f"import json, sys; sys.path.insert(0, {here!r}); import bench_client as b; "
+        f"print(json.dumps(b.bench_render({size}, {grid}, {n})))"
+    )
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def _pct(values) -> str:
+    p50, p99 = np.percentile(values, [50, 99])
+    return f"{p50:6.2f} / {p99:6.2f}"
 
 
 def main(argv=None) -> int:
@@ -148,21 +230,52 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--size", type=int, default=512, help="pixels per face")
     ap.add_argument("--grid", type=int, default=80)
+    ap.add_argument("--rounds", type=int, default=3, help="turns of the render measurement (default 3)")
+    ap.add_argument("--baseline", metavar="REF", help="also measure the client of this git revision")
     a = ap.parse_args(argv)
     ours, base, n_lines, n_nodes, err = bench_morph(a.grid, a.frames)
-    print(f"morph update, {a.grid}x{a.grid} grid ({n_nodes} nodes), {n_lines} lines:")
+    print(f"morph update, detail {a.grid} ({n_nodes} nodes), {n_lines} lines:")
     print(f"  precomputed weights (client): {ours * 1e3:7.3f} ms/frame   (aim <= 2 ms)")
     print(
         f"  direct evaluation (baseline): {base * 1e3:7.3f} ms/frame   "
         f"ratio {base / ours:5.1f}x   max difference {err:.1e} px"
     )
-    t_faces, t_clear, renderer = bench_render(a.size, a.grid, a.frames)
-    print(f"rendering both faces, {2 * a.size}x{a.size} offscreen, {renderer}:")
-    print(f"  cartoon + morph: {1 / t_faces:7.1f} frames/s ({t_faces * 1e3:.2f} ms)   (aim >= 60)")
+    import os
+    import tempfile
+
+    trees: dict[str, Path | None] = {"this tree": None}
+    tmp = None
+    if a.baseline:
+        tmp = tempfile.TemporaryDirectory(prefix="facecast-baseline-")
+        trees[f"baseline {a.baseline}"] = export_revision(a.baseline, Path(tmp.name))
+    results: dict[str, list[dict]] = {k: [] for k in trees}
+    # In turns, so that a busy spell of the shared machine falls on both alike.
+    for _ in range(a.rounds):
+        for name, tree in trees.items():
+            results[name].append(render_in(tree, a.size, a.grid, a.frames // a.rounds))
+    first = results["this tree"][0]
     print(
-        f"  clear only (baseline): {1 / t_clear:7.1f} frames/s ({t_clear * 1e3:.2f} ms)   "
-        f"faces cost {t_faces / t_clear:.1f}x a bare frame"
+        f"render budget, both faces {2 * a.size}x{a.size} offscreen, {first['renderer']}, "
+        f"LP_NUM_THREADS={first['threads']}, load average {os.getloadavg()[0]:.1f} "
+        f"({os.cpu_count()} CPUs), {a.frames} frames each in {a.rounds} turns:"
     )
+    print(
+        "  tree                  frame wall p50 / p99   frame CPU p50 / p99   update CPU p50   "
+        "draw CPU p50   display rate   (a bare cleared frame: wall ms)"
+    )
+    for name, runs in results.items():
+
+        def cat(kind, part, runs=runs):
+            return np.concatenate([r[kind][part] for r in runs])
+
+        fps = np.mean([r["fps"] for r in runs])
+        print(
+            f"  {name:20s}  {_pct(cat('wall', 'frame'))} ms    {_pct(cat('cpu', 'frame'))} ms    "
+            f"{np.median(cat('cpu', 'update')):6.2f} ms       {np.median(cat('cpu', 'draw')):6.2f} ms     "
+            f"{fps:6.1f} /s       ({np.mean([r['clear_ms'] for r in runs]):.2f})"
+        )
+    if tmp is not None:
+        tmp.cleanup()
     return 0
 
 

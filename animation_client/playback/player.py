@@ -12,10 +12,11 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
+from animation_client.faces.eyes import eye_rows
 from animation_client.input.events import End, Fatal, Packet, Session, State, TrackerState, Warning
 from animation_client.playback.decoder import AppliedFrame, Decoder
 from animation_client.playback.pacing import FrameRateMeter
-from animation_client.playback.timeline import Playback, PlaybackSample, pose_rows
+from animation_client.playback.timeline import Playback, PlaybackSample, PoseHold, pose_rows
 
 # The daemon words its reasons for its own log ("searching: ...", "looking for beads: ..."):
 # after the state word those openings say the same thing twice.
@@ -94,16 +95,28 @@ class Player:
         self.ready: list[float] = []
         self._fresh: list[tuple[float, int]] = []  # (arrival, capture us) applied this tick
         self._stamped = False
+        self.pose_hold = PoseHold()
         decoder.sinks.insert(0, self._to_playback)
 
     def _to_playback(self, frame: AppliedFrame, calibration) -> None:
         pose = None
-        hp = frame.packet.head_pose
+        packet = frame.packet
+        hp = packet.head_pose
         if self.head_pose and hp is not None and calibration is not None:
             # Shifts in the performer's face widths, so each face moves in proportion.
             fw = calibration.metrics.face_width
             pose = pose_rows(hp.roll, hp.scale, hp.x / fw, hp.y / fw, hp.yaw, hp.pitch)
-        self.playback.push(frame.index, frame.t_us, frame.params_array(), frame.arrival, pose)
+            # A pose the tracker is not sure of: the head holds still (the last sure pose).
+            pose = self.pose_hold.rows(pose, bool(getattr(packet, "pose_unsure", False)), frame.t_us / 1e6)
+        eyes = getattr(packet, "eyes", None)  # measured eyes, when the tracker sends them
+        self.playback.push(
+            frame.index,
+            frame.t_us,
+            frame.params_array(),
+            frame.arrival,
+            pose,
+            None if eyes is None else eye_rows(eyes),
+        )
         self._arrivals.add(frame.arrival)
         if self._stamped:
             self._fresh.append((frame.arrival, frame.t_us))

@@ -38,6 +38,10 @@ class RoomSample:
         return [s.pose for s in self.samples]
 
     @property
+    def eyes(self):
+        return [s.eyes for s in self.samples]
+
+    @property
     def state(self) -> str:
         states = [s.state for s in self.samples]
         for st in ("playing", "holding", "easing", "neutral"):
@@ -69,11 +73,12 @@ class PlaceView:
         else:
             setattr(self.view, item, value)
 
-    def update(self, params, now: float, pose=None) -> None:
+    def update(self, params, now: float, pose=None, eyes=None) -> None:
         if isinstance(params, list):
             params = params[self.place]
             pose = pose[self.place] if isinstance(pose, list) else None
-        self.view.update(params, now, pose)
+            eyes = eyes[self.place] if isinstance(eyes, list) else None
+        self.view.update(params, now, pose, eyes)
 
     def draw(self, r) -> None:
         self.view.draw(r)

@@ -52,16 +52,62 @@ def neutral_params() -> np.ndarray:
     return p
 
 
-# Internally a frame is 17 rows: the 14 markers, then the head pose as
+# Internally a frame is 20 rows: the 14 markers, then the head pose as
 # (roll degrees, scale - 1), (x, y) shift in face widths and (yaw, pitch)
 # degrees, so the pose is interpolated, held and eased to neutral (zero)
-# exactly like the expression.
+# exactly like the expression; then the eyes (faces/eyes.py: the lids' closures,
+# each eye's gaze), NaN where not measured, so an unmeasured eye stays unmeasured
+# (the faces blink by themselves) and a measured one eases to open, looking ahead.
 N_POSE_ROWS = 3
+N_EYE_ROWS = 3
 _POSE = slice(N_MARKERS, N_MARKERS + N_POSE_ROWS)
+_EYES = slice(N_MARKERS + N_POSE_ROWS, N_MARKERS + N_POSE_ROWS + N_EYE_ROWS)
 
 
 def _neutral_state() -> np.ndarray:
-    return np.vstack([neutral_params(), np.zeros((N_POSE_ROWS, 2))])
+    return np.vstack([neutral_params(), np.zeros((N_POSE_ROWS, 2)), np.full((N_EYE_ROWS, 2), np.nan)])
+
+
+class PoseHold:
+    """The head pose to play when the tracker flags it unsure: the last sure pose, held, then eased.
+
+    ``rows(pose, unsure, t)`` for each frame (``pose``: :func:`pose_rows` or None,
+    ``t`` its capture time, seconds): a sure pose passes; an unsure one is replaced
+    by the last sure pose (so the head holds still instead of jerking to a wrong
+    one); when sure poses resume, the head eases from the held pose to them over
+    ``ease_s`` instead of jumping.
+    """
+
+    def __init__(self, ease_s: float = 0.3):
+        self.ease_s = ease_s
+        self._sure: np.ndarray | None = None
+        self._held: np.ndarray | None = None  # the pose shown while unsure, to ease from
+        self._since: float | None = None
+        self.held = 0  # frames whose pose was held
+
+    def rows(self, pose, unsure: bool, t: float):
+        if pose is None:
+            return None
+        pose = np.asarray(pose, float)
+        if unsure:
+            self.held += 1
+            if self._sure is None:
+                return None  # nothing sure yet: keep what playback has
+            if self._held is None:
+                self._held = self._sure
+            self._since = None
+            return self._held
+        if self._held is not None:
+            if self._since is None:
+                self._since = t
+            k = ease((t - self._since) / self.ease_s) if self.ease_s > 0 else 1.0
+            out = self._held + k * (pose - self._held)
+            if k >= 1.0:
+                self._held = self._since = None
+            self._sure = pose
+            return out
+        self._sure = pose
+        return pose
 
 
 def pose_rows(
@@ -116,13 +162,14 @@ class PlaybackSample:
     neutral_weight: float = 0.0  # 0 = the stream's expression, 1 = fully eased to neutral
     pose: np.ndarray | None = None  # (3, 2): (roll, scale - 1), (x, y) face widths, (yaw, pitch)
     extrapolated: bool = False  # shown past the newest frame (a guess)
+    eyes: np.ndarray | None = None  # (3, 2) eye rows (faces/eyes.py), NaN where not measured
 
 
 @dataclass
 class _Frame:
     t: float  # capture time, seconds
     index: int
-    params: np.ndarray  # (16, 2), expression and pose rows filled, reference NaN
+    params: np.ndarray  # (20, 2): expression, pose and eye rows, reference NaN
 
 
 class Playback:
@@ -150,7 +197,7 @@ class Playback:
         self.late = 0  # frames that arrived after their capture time was shown
 
     # -- input ---------------------------------------------------------------
-    def push(self, index: int, t_us: int, params, now: float, pose=None) -> None:
+    def push(self, index: int, t_us: int, params, now: float, pose=None, eyes=None) -> None:
         """Add a frame that arrived at local time ``now``.
 
         Parameters
@@ -165,11 +212,17 @@ class Playback:
             last known value.
         pose : array_like, shape (3, 2), optional
             Head pose from :func:`pose_rows`; None keeps the last one.
+        eyes : array_like, shape (3, 2), optional
+            Eye rows (:func:`animation_client.faces.eyes.eye_rows`); None: not measured.
         """
         cfg = self.config
         t = t_us / 1e6
         p = np.vstack(
-            [np.asarray(params, dtype=float), self._known[_POSE] if pose is None else np.asarray(pose, float)]
+            [
+                np.asarray(params, dtype=float),
+                self._known[_POSE] if pose is None else np.asarray(pose, float),
+                np.full((N_EYE_ROWS, 2), np.nan) if eyes is None else np.asarray(eyes, float),
+            ]
         )
         missing = np.isnan(p[_EXPR]).any(axis=1)
         ex = p[_EXPR]
@@ -263,7 +316,15 @@ class Playback:
         # (a frame is buffered only once its arrival and the play offset are known)
         if not self._frames or self._play_offset is None or self._last_arrival is None:
             self._shown = _neutral_state()
-            return PlaybackSample(neutral_params(), "waiting", None, None, 0, pose=np.zeros((N_POSE_ROWS, 2)))
+            return PlaybackSample(
+                neutral_params(),
+                "waiting",
+                None,
+                None,
+                0,
+                pose=np.zeros((N_POSE_ROWS, 2)),
+                eyes=np.full((N_EYE_ROWS, 2), np.nan),
+            )
         if self._last_sample is not None and now > self._last_sample:
             elapsed = now - self._last_sample
             step = cfg.slew * elapsed
@@ -313,6 +374,7 @@ class Playback:
             nw,
             pose=self._shown[_POSE].copy(),
             extrapolated=guessed,
+            eyes=self._shown[_EYES].copy(),
         )
 
     def due(self, t_us: int) -> float | None:
