@@ -22,7 +22,7 @@ import numpy as np
 
 from animation_client.faces.cartoon import CartoonFace, preset
 from animation_client.faces.eyes import EyeDriver
-from animation_client.faces.morph_face import MorphFace, ensure_mouth_slit
+from animation_client.faces.morph_face import MorphFace
 from animation_client.faces.points import Conformation, PointsError, load_points
 from animation_client.faces.texture import TextureError, load_texture
 from animation_client.input.stream import StreamOpenError, StreamSource, check_stream_file
@@ -33,6 +33,7 @@ from animation_client.playback.pacing import RenderLead
 from animation_client.playback.player import Player
 from animation_client.playback.timeline import Playback
 from facecast_common.errors import UserError
+from facecast_common.face_picture import points_path as face_points_path
 from protocol import auth
 
 __all__ = ["CANVAS", "RenderLead", "load_morph", "overlay_lines", "prepare_realtime", "run"]
@@ -91,15 +92,24 @@ def load_morph(
 ) -> tuple[np.ndarray, Conformation]:
     """The morph face's texture and conformation points, checked (UserError on any problem).
 
-    Without a texture, the painted face shipped with facecast and its points;
+    Without a texture, the painted face shipped with facecast and its points. A
+    texture without ``--points`` takes the points file beside it with the same name
+    (``my_face.png`` -> ``my_face.json``: what the tracker's preview saves with S).
     ``edit_points`` with a points file that does not exist yet starts from the
-    shipped points scaled to the texture.
+    shipped points placed on the texture (scaled, its aspect kept, centred).
     """
     if texture_path and not points_path:
-        raise UserError(
-            f"--texture {texture_path} needs --points FILE: the conformation points "
-            f"of that image (create them with --edit-points --points FILE)"
-        )
+        beside = face_points_path(texture_path)
+        if beside.is_file():
+            points_path = str(beside)
+        elif not edit_points:
+            raise UserError(
+                f"--texture {texture_path} needs its conformation points: --points FILE, or "
+                f"{beside} beside it (the tracker's preview writes both with S from your "
+                "calibration frame; or place them with --edit-points --points FILE)"
+            )
+        else:
+            points_path = str(beside)
     try:
         texture = load_texture(texture_path)
     except TextureError as e:
@@ -108,7 +118,9 @@ def load_morph(
     try:
         if points_path and edit_points and not Path(points_path).exists():
             base = load_points(None)
-            pts = base.points * (w / base.image_size[0], h / base.image_size[1])
+            bw, bh = base.image_size
+            k = min(w / bw, h / bh)
+            pts = base.points * k + ((w - k * bw) / 2, (h - k * bh) / 2)
             conf = Conformation(pts, (w, h))
         else:
             conf = load_points(points_path if texture_path or points_path else None)
@@ -119,7 +131,7 @@ def load_morph(
             f"points file {points_path} is for a {conf.image_size[0]}x"
             f"{conf.image_size[1]} image but the texture is {w}x{h}"
         )
-    return ensure_mouth_slit(texture, conf), conf
+    return texture, conf
 
 
 MAX_FAP_BYTES = 512 << 20

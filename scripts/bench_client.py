@@ -125,15 +125,18 @@ def bench_render(size: int, grid: int, n: int) -> dict:
     pyglet.options["headless"] = True
     from pyglet import gl
 
+    from animation_client.faces import morph_face
     from animation_client.faces.cartoon import PRESETS, CartoonFace
-    from animation_client.faces.morph_face import ensure_mouth_slit
     from animation_client.faces.texture import load_texture
     from animation_client.gl.view import CartoonView, FaceWindow, MorphView, open_window
     from animation_client.playback.timeline import PlaybackSample
 
     conf = load_points(None)
     win = open_window(2 * size, size, headless=True)
-    texture = ensure_mouth_slit(load_texture(None), conf)
+    texture = load_texture(None)
+    slit = getattr(morph_face, "ensure_mouth_slit", None)  # a client that cut the picture's mouth
+    if slit is not None:
+        texture = slit(texture, conf)
     views = [
         CartoonView(CartoonFace(PRESETS["standard"], rng=np.random.default_rng(0))),
         MorphView(MorphFace(conf, cells=grid), texture, 512),

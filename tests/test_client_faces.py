@@ -8,7 +8,7 @@ import pytest
 
 from animation_client.faces import texture
 from animation_client.faces.cartoon import PRESETS, Blinker, CartoonFace, MouthLatch
-from animation_client.faces.morph_face import MorphFace, ensure_mouth_slit
+from animation_client.faces.morph_face import MorphFace
 from animation_client.faces.points import DEFAULT_POINTS, Conformation, PointsError, load_points, save_points
 from tests.client_support import brows, jaw, neutral_params
 
@@ -115,12 +115,13 @@ def test_lids_cover_the_eyes_during_a_blink():
     assert lids[0].vertices()[:, 1].max() >= eye[:, 1].max()
 
 
-def test_morph_mouth_interior_grows_when_the_jaw_opens():
+def test_morph_mouth_interior_fills_the_opening_and_fades_in_as_the_lips_part():
     conf = load_points(None)
-    # The interior's edges are the slit's edges as the grid draws them: on the default grid.
     m = MorphFace(conf, cells=80)
     m.update(neutral_params())
-    closed = m.mouth_parts()
+    assert m.mouth_parts() == []  # closed: the picture's own lips, nothing drawn over them
+    m.update(jaw(0.05))
+    slight = m.mouth_parts()
     m.update(jaw(0.9))
     opened = m.mouth_parts()
 
@@ -130,24 +131,23 @@ def test_morph_mouth_interior_grows_when_the_jaw_opens():
         u, v = b - a, c - a
         return np.abs(u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]).sum() / 2
 
-    # The opening is the lips' separation beyond neutral (canvas = texture pixels here).
+    # The inside's outline is the opening: the slit's nodes where the mesh has them.
+    top, bot = m.positions[m.mesh.slit[0]], m.positions[m.mesh.slit[1]]
+    poly = np.concatenate([top, bot[::-1]])
+    x, y = poly[:, 0], poly[:, 1]
+    opening = 0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+    assert area(opened) == pytest.approx(opening, rel=0.05)
     parted = (m.destination(jaw(0.9))[13, 1] - m.destination(jaw(0.9))[12, 1]) - (
         conf.points[13, 1] - conf.points[12, 1]
     )
-    grown = area(opened) - area(closed)
-    assert grown > 0.3 * parted * (conf.points[11, 0] - conf.points[10, 0])
-    teeth = [p for p in opened if p.name == "teeth"][0].vertices()
-    # Teeth keep their own height: not stretched with the opening.
-    assert np.ptp(teeth[:, 1]) < 0.5 * np.ptp([p for p in opened if p.name == "mouth"][0].vertices()[:, 1])
-
-
-def test_a_texture_without_transparency_gets_a_mouth_slit():
-    conf = load_points(None)
-    rgba = np.full((512, 512, 4), 200, np.uint8)
-    rgba[..., 3] = 255
-    out = ensure_mouth_slit(rgba, conf)
-    cx, cy = ((conf.points[12] + conf.points[13]) / 2).astype(int)
-    assert out[cy, cx, 3] < 128 and out[cy - 12, cx, 3] == 255
+    assert area(opened) > 0.3 * parted * (conf.points[11, 0] - conf.points[10, 0])
+    # It fades in over the first pixels: barely there when the lips barely part.
+    assert [p for p in slight if p.name == "mouth"][0].colour[3] < 255
+    assert [p for p in opened if p.name == "mouth"][0].colour[3] == 255
+    # Teeth one by one, each of its own height: not stretched with the opening.
+    teeth = [p for p in opened if p.name == "teeth"]
+    assert len(teeth) >= 8
+    assert max(np.ptp(t.vertices()[:, 1]) for t in teeth) < 0.5 * np.ptp(poly[:, 1])
 
 
 def test_shipped_default_face_matches_its_generator(tmp_path):

@@ -40,7 +40,7 @@ views = [CartoonView(CartoonFace(preset("standard"), rng=np.random.default_rng(0
          MorphView(MorphFace(conf, cells=40, canvas=CANVAS), texture, CANVAS)]
 fw = FaceWindow(win, views, 128, overlay=True)
 p = neutral_params()
-p[13] = (0.1, 0.9)  # the jaw open: the mouth interior shows through the slit
+p[13] = (0.1, 0.9)  # the jaw open: the mouth's inside drawn over the parted slit
 p[[2, 3, 4, 5, 6, 7], 1] = -0.5
 fw.update(p, 0.0, pose_rows(8.0, 1.04, 0.05, -0.03, 15.0, -8.0))
 
@@ -61,5 +61,7 @@ def test_drawing_opaque_layers_unblended_changes_no_pixel():
     r = subprocess.run([sys.executable, "-c", CHILD], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     most, differing, n_opaque, n_indices = map(int, r.stdout.split())
-    assert 0 < n_opaque < n_indices  # both kinds drawn: the slit's triangles are blended
+    # The painted face is opaque all over (its lips meet along a painted line): its whole
+    # mesh is drawn unblended, and so are the cartoon's backdrop and the eyes' patches.
+    assert 0 < n_opaque <= n_indices
     assert most == 0 and differing == 0

@@ -103,7 +103,7 @@ def test_headless_preview_writes_pictures_and_recalibrates(tmp_path, capsys):
     [
         (["--headless"], "--headless needs --frames N"),
         (["--frames", 0], "--frames must be at least 1"),
-        (["--screenshot-dir", "/nonexistent-dir", "--headless", "--frames", 1], "no such directory"),
+        (["--screenshot-dir", "/dev/null/shots", "--headless", "--frames", 1], "cannot create it"),
         (["--source", "camera", "--headless", "--frames", 1], "unknown source"),
         (["--size", "big", "--source", "synthetic", "--headless", "--frames", 1], "WIDTHxHEIGHT"),
         (["--countdown", "nan", "--headless", "--frames", 1], "--countdown"),

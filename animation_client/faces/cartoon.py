@@ -29,7 +29,7 @@ import numpy as np
 
 from animation_client.faces.eyes import Blinker, EyeDriver, EyeLook
 from animation_client.faces.head import HeadGeometry, Pose
-from animation_client.faces.shapes import Part, ellipse, fan, smooth_curve, strip, through
+from animation_client.faces.shapes import Part, ellipse, fan, mix, segments, smooth_curve, strip, through
 from protocol.layout import FaceMetrics, denormalise
 
 __all__ = ["PRESETS", "Blinker", "CartoonFace", "Conformation", "MouthLatch", "Part", "preset"]
@@ -57,6 +57,7 @@ MOUTH_INTERIOR = (96, 18, 36, 255)
 MOUTH_DEEP = (52, 8, 20, 255)  # the back of the mouth
 TEETH = (252, 250, 236, 255)
 TEETH_SHADE = (214, 206, 196, 255)  # teeth towards the gums and the corners
+TOOTH_DARK = (160, 140, 126, 255)  # a tooth deep in the mouth's corner
 GUM = (196, 92, 100, 255)
 LIP = (204, 72, 84, 255)
 LIP_LIT = (226, 104, 112, 255)
@@ -208,8 +209,8 @@ class CartoonFace:
     * head (moved by head.py's map): hair behind, ears, the face (one outline: the
       skull's ellipse over the jaw, whose curve follows the bottom lip), cheeks
       (a blush that rises with a smile), the chin's crease, hair in front, the
-      nose, the mouth (a line when shut; open: the cavity, the tongue, the upper
-      teeth and, when wide open, the lower ones, each shaded), the lips (the top
+      nose, the mouth (a line when shut; open: the cavity, the tongue and the upper
+      teeth, one by one, each shaded), the lips (the top
       one darker, the bottom one lit, with a shine), the eyes (whites shaded
       under the lid, irises that look where the gaze says, pupils with a glint,
       upper lids that close with the blink and carry the lash line, a lower
@@ -555,35 +556,17 @@ class CartoonFace:
                 tongue[:, 1], np.interp(tongue[:, 0], bot_inner[:, 0], bot_inner[:, 1]) + 2
             )
             parts.append(Part.of_fan("tongue", TONGUE, tongue, TONGUE_LIT))
-            # Upper teeth: their height fixed, the edge lit and the gum side shaded; darker
-            # towards the corners (the mouth's shadow).
-            teeth_h = np.minimum(depth, c.lip_thickness * 0.75)
+            # Upper teeth, one by one: their height fixed, the edge lit and the gum side
+            # shaded, darker towards the corners (the mouth's shadow, the jaw turning away).
+            teeth_h = np.minimum(depth * 0.7, c.lip_thickness * 0.75)
             inset = slice(2, -2)
             gum = top_inner[inset] - (0, 1.0)
             edge = top_inner[inset] + np.stack([np.zeros_like(teeth_h[inset]), teeth_h[inset]], 1)
-            parts.append(Part.of_strip("teeth", TEETH_SHADE, gum, edge, TEETH))
-            # The gaps between the front teeth: faint lines down from the gum.
-            for u in (0.36, 0.5, 0.64):
-                x = L[0] + u * (R[0] - L[0])
-                y0 = float(np.interp(x, top_inner[:, 0], top_inner[:, 1]))
-                y1 = y0 + float(np.interp(x, top_inner[:, 0], teeth_h)) * 0.9
-                if y1 - y0 > 2:
-                    line = np.array([[x, y0], [x, y1]])
-                    parts.append(
-                        Part.of_strip("teeth_gap", (150, 140, 130, 110), line - (0.5, 0), line + (0.5, 0))
-                    )
-            # Lower teeth only once the mouth is wide open: a narrow row behind the lower lip.
-            wide = depth.max() - 1.6 * c.lip_thickness
-            if wide > 0:
-                lh = np.minimum(np.maximum(depth - 1.6 * c.lip_thickness, 0), 0.45 * c.lip_thickness)[inset]
-                low = bot_inner[inset] + (0, 1.0)
+            for a, b, u in segments(gum, edge, 6, 0.07):
+                side = abs(2 * u - 1) ** 1.5
                 parts.append(
                     Part.of_strip(
-                        "teeth",
-                        TEETH_SHADE,
-                        low,
-                        low - np.stack([np.zeros_like(lh), lh], 1),
-                        (236, 230, 220, 255),
+                        "teeth", mix(TEETH_SHADE, TOOTH_DARK, side), a, b, mix(TEETH, TEETH_SHADE, side)
                     )
                 )
         else:

@@ -49,7 +49,9 @@ class FaceMesh:
     slit : ndarray, shape (2, K), int64
         Node indices of the slit's upper and lower edges, corner to corner.
     neighbours : tuple of ndarray
-        ``(indptr, indices)``: the nodes joined to each node by an edge (CSR).
+        ``(indptr, indices)``: the nodes joined to each node by an edge (CSR), except
+        across the slit: the lips are two sides that part, and smoothing one with the
+        other (the fold guard's relaxation) would close the mouth.
     """
 
     nodes: np.ndarray
@@ -140,8 +142,8 @@ def face_mesh(
     )
     hx0, hy0, hx1, hy1 = head_box
     # Down to where the chin's morph line reaches (morph.py: the chin 0.35 fw below the
-    # bottom lip, its line acting 0.4 fw around it).
-    head = (hx0 - 0.1 * fw, hy0 - 0.1 * fw, hx1 + 0.1 * fw, max(hy1 + 0.1 * fw, p[13, 1] + 0.8 * fw))
+    # bottom lip, its line acting 0.6 fw around it).
+    head = (hx0 - 0.1 * fw, hy0 - 0.1 * fw, hx1 + 0.1 * fw, max(hy1 + 0.1 * fw, p[13, 1] + 1.0 * fw))
     zones = [((0.0, 0.0, w, h), 8.0 * s), (head, 2.7 * s), (mouth, 1.5 * s)]
     zones = [(_clip(b, w, h), sp) for b, sp in zones]
     upper, lower = (np.asarray(e, float) for e in slit)
@@ -169,10 +171,16 @@ def face_mesh(
         [np.column_stack([xs, np.zeros_like(xs)]), np.column_stack([xs, np.full_like(xs, h)])]
         + [np.column_stack([np.zeros_like(ys), ys]), np.column_stack([np.full_like(ys, w), ys])]
     )
-    lattice = np.concatenate(parts + [border])
-    lattice = lattice[
-        (lattice[:, 0] >= 0) & (lattice[:, 0] <= w) & (lattice[:, 1] >= 0) & (lattice[:, 1] <= h)
-    ]
+    # Inner nodes keep clear of the border (a node a pixel from it makes a sliver).
+    inner = np.concatenate(parts)
+    margin = 0.45 * np.concatenate([np.full(len(g), sp) for g, (_, sp) in zip(parts, zones)])
+    clear = (
+        (inner[:, 0] >= margin)
+        & (inner[:, 0] <= w - margin)
+        & (inner[:, 1] >= margin)
+        & (inner[:, 1] <= h - margin)
+    )
+    lattice = np.concatenate([inner[clear], border])
     # Coincident nodes (zones meeting on the border) are one node.
     lattice = np.unique(np.round(lattice, 6), axis=0)
     nodes = np.concatenate([lattice, upper, lower])
@@ -187,4 +195,14 @@ def face_mesh(
     )
     flip = area < 0
     tri[flip] = tri[flip][:, [0, 2, 1]]
-    return FaceMesh(nodes, tri, slit_idx, mesh_neighbours(tri, len(nodes)), d)
+    indptr, nb = mesh_neighbours(tri, len(nodes))
+    side = np.zeros(len(nodes), np.int8)
+    side[slit_idx[0]], side[slit_idx[1]] = 1, 2
+    owner = np.repeat(np.arange(len(nodes)), np.diff(indptr))
+    keep = ~(((side[owner] == 1) & (side[nb] == 2)) | ((side[owner] == 2) & (side[nb] == 1)))
+    # (the corners' two nodes stay joined: the lips meet there)
+    corners = {int(slit_idx[0, 0]), int(slit_idx[1, 0]), int(slit_idx[0, -1]), int(slit_idx[1, -1])}
+    keep |= np.isin(owner, list(corners)) & np.isin(nb, list(corners))
+    counts = np.bincount(owner[keep], minlength=len(nodes))
+    indptr = np.concatenate([[0], np.cumsum(counts)])
+    return FaceMesh(nodes, tri, slit_idx, (indptr, nb[keep]), d)

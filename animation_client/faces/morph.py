@@ -68,27 +68,34 @@ DEFAULT_LINES: tuple[tuple[int, int, float], ...] = (
     (10, 13, 0.30),
     (13, 11, 0.30),  # bottom lip
     (13, 14, 0.40),  # lip to chin: the jaw drops
+    (14, 17, 0.40),  # chin to neck: the skin under the chin gives, less and less down the neck
     (8, 15, 0.20),
     (9, 16, 0.20),  # cheeks to jaw sides, pinned
 )
-N_DERIVED = 3
+N_DERIVED = 4
+NECK_FOLLOWS = 0.3  # of the bottom lip's drop the neck point (17) follows
 
 
 def extend_points(source: np.ndarray, destination: np.ndarray | None = None) -> np.ndarray:
-    """The 14 marker positions plus three derived points the lines also use, shape (17, 2).
+    """The 14 marker positions plus four derived points the lines also use, shape (18, 2).
 
     14, the chin, sits below the bottom lip and moves with it (rigidly, so the
     jaw drops without the swing a rotating short lip line would give); 15 and
-    16 on the jaw sides below the cheekbones never move, pinning the outline.
+    16 on the jaw sides below the cheekbones never move, pinning the outline;
+    17, on the neck 0.6 face widths below the chin, follows ``NECK_FOLLOWS`` of
+    the drop, so the line from the chin to it spreads the jaw's drop down the
+    neck evenly instead of squeezing it into a fold at the chin line's reach.
     With ``destination`` the derived points are placed for it, else for ``source``.
     """
     src = np.asarray(source, float)[:14]
     dst = src if destination is None else np.asarray(destination, float)[:14]
     fw = abs(src[2, 0] - src[7, 0])
-    chin = src[13] + (0.0, 0.35 * fw) + (dst[13] - src[13])
+    drop = dst[13] - src[13]
+    chin = src[13] + (0.0, 0.35 * fw) + drop
     jaw_l = (src[10, 0] - 0.3 * fw, src[10, 1] + 0.15 * fw)
     jaw_r = (src[11, 0] + 0.3 * fw, src[11, 1] + 0.15 * fw)
-    return np.vstack([dst, chin, jaw_l, jaw_r])
+    neck = src[13] + (0.0, 0.95 * fw) + NECK_FOLLOWS * drop
+    return np.vstack([dst, chin, jaw_l, jaw_r, neck])
 
 
 # Lines acting on one side of the mouth line only: -1 above it, +1 below it.

@@ -1,26 +1,27 @@
-"""The morph face, pure: a textured grid warped by Beier-Neely lines, and its mouth interior.
+"""The morph face, pure: a textured mesh warped by Beier-Neely lines, its mouth's inside and its eyes.
 
 Parameters are retargeted with the texture's own face metrics (from its
 conformation points), so the morph face moves in proportion to its own shape.
 
-The head moves the face, not the picture: the head pose moves the grid nodes
-over the head fully and those between the head and the texture's border less
-and less (a smooth band down to zero at the border), so the background, the
-neck and the picture frame stay where they are. A fold guard (fold.py) keeps
-every grid triangle from flipping or collapsing, whatever the parameters and
-the pose.
+The head moves the face, not the picture: the head pose turns, tilts and
+rolls the mesh nodes over the head fully and those between the head and the
+texture's border less and less (a smooth band down to zero at the border); its
+shift and scale move the neck and shoulders below the head too, less towards
+the picture's edges; so the background and the picture's frame stay where they
+are. A fold guard (fold.py) keeps every mesh triangle from flipping or
+collapsing, whatever the parameters and the pose.
 
-No stretched teeth: the texture is transparent in a thin slit where the lips
-meet (the default face is painted so; other textures get one cut along the
-line between the lip points). When the lips part, the warp widens the slit and
-what shows through is a mouth interior drawn *behind* the grid, whose inner
-lip edges are the warped positions of the slit's edges and whose teeth have a
-fixed height: nothing inside the mouth is a stretched copy of the texture.
+No stretched teeth: the mesh has a thin slit where the lips meet (its edges are
+rows of nodes, mesh.py). The lines of each lip act on their side of it only, so
+when the lips part the slit's triangles stretch instead of the lips; what shows
+there is the mouth's inside, drawn over them (:meth:`MorphFace.mouth_parts`) to
+the slit's edges exactly, fading in as the lips part beyond their rest, with
+teeth of a fixed height: nothing inside the mouth is a stretched copy of the
+picture, and a closed mouth is the picture's own.
 """
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
 from animation_client.faces.cartoon import (
@@ -29,7 +30,6 @@ from animation_client.faces.cartoon import (
     TEETH,
     TEETH_SHADE,
     TONGUE,
-    TONGUE_LIT,
 )
 from animation_client.faces.fold import FoldGuard
 from animation_client.faces.head import HeadGeometry, Pose
@@ -44,42 +44,30 @@ from animation_client.faces.morph_eyes import (
     lid_positions,
 )
 from animation_client.faces.points import Conformation
-from animation_client.faces.shapes import Part, fan
+from animation_client.faces.shapes import Part, mix, segments
 from protocol.layout import denormalise
 
 N_MOUTH = 17
 TEETH_LOW = (228, 220, 206, 255)  # the lower teeth, in the mouth's shadow
+FADE_PX = 3.0  # the mouth's inside fades in over the first pixels the lips part
+UPPER_TEETH, LOWER_TEETH = 8, 6
+TOOTH_DARK = (150, 132, 118, 255)  # a tooth deep in the mouth's corner
+TONGUE_DEEP = (164, 58, 70, 255)
 
 
 def mouth_slit_edges(points: np.ndarray, n: int = N_MOUTH) -> tuple[np.ndarray, np.ndarray]:
-    """Upper and lower edges of the transparent slit where the lips meet, shape (n, 2) each.
+    """Upper and lower edges of the slit where the lips meet, shape (n, 2) each (texture px).
 
-    About a grid cell tall in the middle (1 px + 4.5% of the mouth width each
-    side of the mouth line), 1 px at the corners: where the lips part, the
-    grid cells across the mouth line stretch, and the slit shows them as the
-    opening instead of stretched lips. The default face is painted with this
-    slit, other textures are cut with it, and the mouth interior is drawn to it.
+    Thin (0.5 px + 1.5 % of the mouth width each side of the mouth line in the
+    middle, 0.5 px at the corners): closed, it shows the picture's own line
+    between the lips; parted, its triangles stretch and the mouth's inside is
+    drawn over them to these edges (:meth:`MorphFace.mouth_parts`).
     """
     line = mouth_line(points, n)
     width = float(np.hypot(*(points[11] - points[10])))
     u = np.linspace(0.0, 1.0, n)
-    half = (1.0 + 0.045 * width * 4 * u * (1 - u))[:, None]
+    half = (0.5 + 0.015 * width * 4 * u * (1 - u))[:, None]
     return line - half * (0, 1), line + half * (0, 1)
-
-
-def ensure_mouth_slit(rgba: np.ndarray, conformation: Conformation) -> np.ndarray:
-    """A copy of ``rgba`` with a transparent slit between the lips, unless it has transparency already."""
-    if (rgba[..., 3] < 128).any():
-        return rgba
-    out = rgba.copy()
-    sx = rgba.shape[1] / conformation.image_size[0]
-    sy = rgba.shape[0] / conformation.image_size[1]
-    top, bot = mouth_slit_edges(conformation.points)
-    poly = np.concatenate([top, bot[::-1]]) * (sx, sy)
-    alpha = np.ascontiguousarray(out[..., 3])
-    cv2.fillPoly(alpha, [np.round(poly * 16).astype(np.int32)], 0, cv2.LINE_AA, shift=4)
-    out[..., 3] = alpha
-    return out
 
 
 # Ordering the markers of a face keep, whatever the parameters ask: pairs
@@ -271,7 +259,8 @@ class MorphFace:
         self.weight = head_weight(self.nodes, self.head, (w, h))
         self.shift_weight = np.maximum(self.weight, body_weight(self.nodes, self.head, (w, h)))
         self.nose = nose_relief(self.nodes, self.neutral)
-        self.guard = FoldGuard(self.nodes, self.mesh.triangles, self.mesh.neighbours, min_area)
+        # (one edge step of this mesh is about two of the 80 x 80 grid's cells: spread 1)
+        self.guard = FoldGuard(self.nodes, self.mesh.triangles, self.mesh.neighbours, min_area, spread=1)
         self.teeth_height = 0.35 * abs(self.neutral[13, 1] - self.neutral[12, 1])
         self.neutral_gap = float(np.max(bot[:, 1] - top[:, 1]))
         self.warped = self.nodes
@@ -381,51 +370,88 @@ class MorphFace:
         return parts
 
     def mouth_parts(self) -> list[Part]:
-        """The inside of the mouth behind the mesh for the last update (panel pixels).
+        """The inside of the mouth for the last update, drawn over the mesh (panel pixels).
 
-        Its edges are the slit's edges, nodes of the mesh, where the mesh draws them,
-        so it fills the opening whatever the warp, the fold guard and the head did:
-        a cavity darker towards the back, the upper teeth (a fixed height, lit at
-        their edge, shaded towards the gum and the corners), the tongue rising from
-        the bottom, and the lower teeth only once the mouth is wide open. Drawn a
-        little beyond the opening: the lips, opaque, cover the margin.
+        Its outline is the slit's edges, nodes of the mesh, where the mesh draws
+        them, so it fills the opening exactly whatever the warp, the fold guard and
+        the head did: a cavity darker towards the back, the upper teeth (a fixed
+        height, lit at their edge, shaded towards the gum), the tongue rising from
+        the bottom, and the lower teeth only once the mouth is wide open. It fades
+        in over the first pixels the lips part beyond their rest, so a closed
+        mouth is the picture's own.
         """
         top, bot = self.positions[self.mesh.slit[0]], self.positions[self.mesh.slit[1]]
         dv = bot - top
         gap = np.hypot(dv[:, 0], dv[:, 1])
-        if gap.max() < 0.5:
+        sy = self.scale[1]
+        opening = np.maximum(gap - self.neutral_gap * sy, 0.0)  # beyond the slit at rest
+        fade = float(np.clip(opening.max() / FADE_PX, 0.0, 1.0))
+        if fade <= 0.0:
             return []
         # "Down" across the mouth, along the slit's own direction (the head may roll).
         down = np.mean(dv, axis=0)
         down = down / max(np.hypot(*down), 1e-9)
         unit = np.where(gap[:, None] > 1e-6, dv / np.maximum(gap, 1e-9)[:, None], down)
-        sy = self.scale[1]
-        opening = np.maximum(gap - self.neutral_gap * sy, 0.0)  # beyond the slit at rest
-        edge_top, edge_bot = top - 1.5 * unit, bot + 1.5 * unit
-        cavity = np.concatenate([edge_top, edge_bot[::-1]])
-        parts = [Part("mouth", MOUTH_INTERIOR, fan(cavity), "fan", MOUTH_DEEP, aa=False)]
-        if opening.max() < 1.0:
-            return parts
+
+        def faded(c):
+            return c[:3] + (int(c[3] * fade),)
+
+        cavity = np.concatenate([top, bot[::-1][1:-1]])
+        parts = [Part.of_fan("mouth", faded(MOUTH_INTERIOR), cavity, faded(MOUTH_DEEP))]
         inner = slice(2, -2)
         mid = len(top) // 2
         # The tongue: a mound in the lower half of the opening, clear of the corners.
         width = np.hypot(*(top[-1] - top[0]))
         centre = bot[mid] - unit[mid] * 0.15 * gap[mid]
         tw, th = 0.34 * width, 0.45 * gap[mid]
-        ang = np.linspace(0.0, 2 * np.pi, 24, endpoint=False)
+        ang = np.linspace(0.0, 2 * np.pi, 20, endpoint=False)
         across = np.array([-unit[mid, 1], unit[mid, 0]])
         tongue = centre + np.outer(tw * np.cos(ang), across) + np.outer(th * np.sin(ang), -unit[mid])
-        parts.append(Part.of_fan("tongue", TONGUE, tongue, TONGUE_LIT))
-        # Upper teeth: their height fixed, lit at the edge, shaded at the gum.
-        th_up = np.minimum(opening, self.teeth_height * sy)
+        # (kept inside the opening: no further down than its lower edge)
+        tongue = _inside_opening(tongue, top, bot, unit[mid])
+        parts.append(Part.of_fan("tongue", faded(TONGUE_DEEP), tongue, faded(TONGUE)))
+        # Upper teeth, one by one: their height fixed, lit at the edge, shaded at the gum
+        # and more towards the corners, where the mouth's shadow and the turn of the jaw are.
+        th_up = np.minimum(0.62 * opening, self.teeth_height * sy)
         upper = top + unit * th_up[:, None]
-        parts.append(Part.of_strip("teeth", TEETH_SHADE, top[inner] - 0.5 * unit[inner], upper[inner], TEETH))
-        # The lower teeth show only when the mouth is wide open, low behind the lip.
-        wide = np.clip(opening - 2.2 * self.teeth_height * sy, 0.0, 0.55 * self.teeth_height * sy)
-        if wide.max() > 0.8:
-            low = slice(4, -4)
-            lower = bot - unit * wide[:, None]
+        for a, b, u in segments(top[inner], upper[inner], UPPER_TEETH, 0.07):
+            side = abs(2 * u - 1) ** 1.5
             parts.append(
-                Part.of_strip("teeth", TEETH_SHADE, bot[low] + 0.5 * unit[low], lower[low], TEETH_LOW)
+                Part.of_strip(
+                    "teeth",
+                    faded(mix(TEETH_SHADE, TOOTH_DARK, side)),
+                    a,
+                    b,
+                    faded(mix(TEETH, TEETH_SHADE, side)),
+                )
             )
+        # The lower teeth show only when the mouth is wide open: the tips of a row behind
+        # the lower lip, in its shadow.
+        wide = opening.max() - 2.2 * self.teeth_height * sy
+        if wide > 0.8:
+            low = slice(5, -5)
+            h = min(wide, 0.4 * self.teeth_height * sy)
+            lower = bot[low] - unit[low] * h
+            for a, b, u in segments(bot[low], lower, LOWER_TEETH, 0.12):
+                side = abs(2 * u - 1)
+                parts.append(
+                    Part.of_strip(
+                        "teeth",
+                        faded(mix(TOOTH_DARK, MOUTH_DEEP, 0.3)),
+                        a,
+                        b,
+                        faded(mix(TEETH_LOW, TOOTH_DARK, side)),
+                    )
+                )
         return parts
+
+
+def _inside_opening(points: np.ndarray, top: np.ndarray, bot: np.ndarray, down: np.ndarray) -> np.ndarray:
+    """Points moved up (along ``-down``) to the opening's lower edge where they are below it."""
+    across = np.array([-down[1], down[0]])
+    u = (points - top[0]) @ across
+    ub, vb = (bot - top[0]) @ across, (bot - top[0]) @ down
+    order = np.argsort(ub)
+    limit = np.interp(u, ub[order], vb[order])
+    v = (points - top[0]) @ down
+    return points - np.maximum(v - limit, 0.0)[:, None] * down

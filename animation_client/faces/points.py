@@ -20,12 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
+from facecast_common.face_picture import POINTS_FORMAT, POINTS_VERSION, write_points
 from facecast_common.files import UserFile
 from protocol.errors import shorten
 from protocol.layout import MARKER_NAMES, N_MARKERS, DegenerateFace, FaceMetrics
 
-FORMAT = "facecast-points"
-VERSION = 1
+FORMAT, VERSION = POINTS_FORMAT, POINTS_VERSION
 ASSETS = Path(__file__).resolve().parent.parent / "assets"
 DEFAULT_POINTS = ASSETS / "default_face.json"
 
@@ -148,17 +148,7 @@ def load_points(path: str | Path | None) -> Conformation:
 def save_points(path: str | Path, conformation: Conformation) -> None:
     """Write a points file (atomically: a crash never leaves half a file)."""
     c = validate(np.asarray(conformation.points).tolist(), conformation.image_size, str(path))
-    doc = {
-        "format": FORMAT,
-        "version": VERSION,
-        "image_size": list(c.image_size),
-        "points": [[round(float(x), 2), round(float(y), 2)] for x, y in c.points],
-        "names": list(MARKER_NAMES),
-    }
-    p = Path(path)
-    tmp = p.with_name(p.name + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
-    tmp.replace(p)
+    write_points(path, c.points, c.image_size)
 
 
 class PointEditor:

@@ -25,7 +25,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["NO_EDGE", "Part", "edge_distances", "ellipse", "fan", "smooth_curve", "strip", "through"]
+__all__ = [
+    "NO_EDGE",
+    "Part",
+    "edge_distances",
+    "ellipse",
+    "fan",
+    "mix",
+    "segments",
+    "smooth_curve",
+    "strip",
+    "through",
+]
 
 Colour = tuple[int, int, int, int]
 NO_EDGE = 1e4  # the distance given to vertices of edges that are not an outline (never faded)
@@ -95,6 +106,32 @@ def strip(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     out[:k, 2] = out[k:, 1] = b[1:]
     out[k:, 2] = b[:-1]
     return out
+
+
+def segments(a: np.ndarray, b: np.ndarray, count: int, gap: float = 0.08, points: int = 4):
+    """The band between polylines ``a`` and ``b`` (N, 2 each) cut across into ``count`` pieces.
+
+    Each piece is ``(a_i, b_i, u)``: its stretch of both polylines resampled to ``points``
+    points, ``gap`` of a piece's length left open between pieces, and ``u`` in [0, 1]
+    where the piece's middle lies along the band (a row of teeth from a lip's line).
+    """
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    n = len(a)
+    t = np.linspace(0.0, 1.0, n)
+    out = []
+    for k in range(count):
+        lo, hi = (k + 0.5 * gap) / count, (k + 1 - 0.5 * gap) / count
+        ts = np.linspace(lo, hi, points)
+        ai = np.stack([np.interp(ts, t, a[:, 0]), np.interp(ts, t, a[:, 1])], 1)
+        bi = np.stack([np.interp(ts, t, b[:, 0]), np.interp(ts, t, b[:, 1])], 1)
+        out.append((ai, bi, (k + 0.5) / count))
+    return out
+
+
+def mix(c0, c1, t: float) -> tuple[int, int, int, int]:
+    """The colour ``t`` of the way from ``c0`` to ``c1`` (RGBA)."""
+    t = min(max(float(t), 0.0), 1.0)
+    return tuple(int(round(x + (y - x) * t)) for x, y in zip(c0, c1))  # type: ignore[return-value]
 
 
 _CIRCLES: dict[int, np.ndarray] = {}

@@ -2,9 +2,9 @@
 
 The painting is deterministic, so the shipped PNG and points JSON can be
 regenerated (``python -m animation_client.faces.texture``) and a test checks that
-the shipped files match. The mouth slit between the lips is transparent
-(alpha 0): when the lips part, the morph stretches the slit and the mouth
-interior layer drawn behind the grid shows through, instead of stretched lips.
+the shipped files match. The lips meet along a dark line, as a photographed
+mouth does; when they part, the morph draws the mouth's inside there
+(morph_face.py).
 """
 
 from __future__ import annotations
@@ -76,7 +76,7 @@ def paint_face(size: int = SIZE) -> np.ndarray:
     Returns
     -------
     ndarray, shape (size, size, 4), uint8
-        RGBA, row 0 at the top; alpha 0 only in the mouth slit.
+        RGBA, row 0 at the top, opaque.
     """
     D = DESIGN
     ox, oy = OFFSET
@@ -199,14 +199,6 @@ def paint_face(size: int = SIZE) -> np.ndarray:
     rgba = cv2.resize(
         np.dstack([out, np.full((D, D), 255, np.uint8)]), (SIZE, SIZE), interpolation=cv2.INTER_AREA
     )
-    # The slit is cut at the final size, as the morph face expects it (morph_face.py).
-    from animation_client.faces.morph_face import mouth_slit_edges
-
-    top, bot = mouth_slit_edges(POINTS, 33)
-    slit = np.concatenate([top, bot[::-1]])
-    alpha = np.ascontiguousarray(rgba[..., 3])
-    _poly(alpha, slit, 0)
-    rgba[..., 3] = alpha
     if size != SIZE:
         rgba = cv2.resize(rgba, (size, size), interpolation=cv2.INTER_AREA)
     return rgba

@@ -184,10 +184,10 @@ class MorphView:
                 dots.append(Part("point", colour, fan(ellipse(x, y, 4, 4, 12))))
             r.flat.draw(dots, c)
             return
-        # The mouth's inside behind the mesh; the mesh (background and border fixed, the
-        # face moved by the head pose) over it; the eyes' patches and lash lines on top.
-        r.flat.draw(self.face.mouth_parts(), c)
+        # The mesh (background and border fixed, the face moved by the head pose), the
+        # mouth's inside over its parted slit, the eyes' patches and lash lines on top.
         self.grid.draw(self.face.positions, c)
+        r.flat.draw(self.face.mouth_parts(), c)
         if self.looks is not None:
             self.patches.draw(self.face.eye_layers(self.looks), c)
             r.flat.draw(self.face.lash_parts(self.looks), c)

@@ -3,7 +3,9 @@
 A window shows the camera image with the beads found, their numbers, the
 search regions, the calibration state and what the tracker is waiting for
 ("looking for beads: found 11 of 14, none near your mouth corners"). R starts
-a recalibration countdown, Q or Esc quits. ``--headless`` renders offscreen
+a recalibration countdown, S saves the calibration frame as your own face for
+the client's morph (``--face-out``, beads painted out, points beside it), Q or
+Esc quits. ``--headless`` renders offscreen
 and writes screenshots (for a machine with no display, and for the tests).
 """
 
@@ -17,12 +19,13 @@ from pathlib import Path
 import numpy as np
 
 from tracker_server.cli import UserError
+from tracker_server.cli.preview_window import FACE_OUT, FaceKeeper
 from tracker_server.cli.tracker_view import draw_tracker_view
 from tracker_server.config import ConfigError, TrackerConfig, load_config
 from tracker_server.daemon.recalibration import Countdown
 
 log = logging.getLogger(__name__)
-KEYS = "R recalibrate   Q quit"
+KEYS = "R recalibrate   S save my face   Q quit"
 
 
 def add_arguments(p) -> None:
@@ -66,6 +69,20 @@ def add_arguments(p) -> None:
         help="with --screenshot-dir: every K-th frame (default 1)",
     )
     p.add_argument(
+        "--face-out",
+        default=FACE_OUT,
+        metavar="FILE.png",
+        help=f"where S saves your face for the morph (default {FACE_OUT}; its points go beside it, .json)",
+    )
+    p.add_argument(
+        "--save-face-at",
+        type=int,
+        action="append",
+        default=[],
+        metavar="FRAME",
+        help="press S at this frame (headless runs and scripted checks)",
+    )
+    p.add_argument(
         "--recalibrate-at",
         type=int,
         action="append",
@@ -84,9 +101,10 @@ class PreviewState:
     countdown : Countdown
     """
 
-    def __init__(self, pipeline, countdown: Countdown):
+    def __init__(self, pipeline, countdown: Countdown, face: FaceKeeper | None = None):
         self.pipeline = pipeline
         self.countdown = countdown
+        self.face = face or FaceKeeper()
         self.last = None
         self.picture: np.ndarray | None = None
         self.frames = 0
@@ -94,11 +112,15 @@ class PreviewState:
     def press_recalibrate(self, now: float) -> None:
         self.countdown.start(now)
 
+    def press_save(self, now: float) -> None:
+        self.face.save()
+
     def step(self, image: np.ndarray, t_us: int, now: float) -> np.ndarray:
         """Track ``image`` and return the picture to show, ``(h, w, 3)`` uint8 BGR."""
         if self.countdown.poll(now):
             self.pipeline.request_recalibration()
         self.last = self.pipeline.process(image, t_us)
+        self.face.offer(image, self.last)
         self.frames += 1
         self.picture = draw_tracker_view(image, self.last, countdown=self.countdown.text(now), keys=KEYS)
         return self.picture
@@ -126,8 +148,12 @@ def _check(args) -> None:
     if args.screenshot_dir:
         if not args.headless:
             raise UserError("--screenshot-dir needs --headless")
-        if not Path(args.screenshot_dir).is_dir():
-            raise UserError(f"--screenshot-dir {args.screenshot_dir}: no such directory")
+        try:
+            Path(args.screenshot_dir).mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise UserError(
+                f"--screenshot-dir {args.screenshot_dir}: cannot create it: {e.strerror}"
+            ) from None
     if args.headless and args.frames is None:
         raise UserError("--headless needs --frames N (there is nobody to close the window)")
 
@@ -151,7 +177,7 @@ def run(args) -> int:
     from tracker_server.pipeline import Pipeline
 
     source = _open(args)
-    state = PreviewState(Pipeline(config, fps=args.fps), Countdown(args.countdown))
+    state = PreviewState(Pipeline(config, fps=args.fps), Countdown(args.countdown), FaceKeeper(args.face_out))
     try:
         if args.headless:
             return _run_headless(args, source, state)
@@ -176,7 +202,7 @@ def _run_headless(args, source, state: PreviewState) -> int:
     import cv2
 
     shots = Path(args.screenshot_dir) if args.screenshot_dir else None
-    presses = set(args.recalibrate_at)
+    presses, saves = set(args.recalibrate_at), set(args.save_face_at)
     dt = 1.0 / args.fps
     for i in range(args.frames):
         got = _read(source)
@@ -186,6 +212,8 @@ def _run_headless(args, source, state: PreviewState) -> int:
         if i in presses:
             state.press_recalibrate(now)
         picture = state.step(got[0], got[1], now)
+        if i in saves:
+            state.press_save(now)
         if shots is not None and i % args.screenshot_every == 0:
             cv2.imwrite(str(shots / f"preview_{i:05d}.png"), picture)
     _report(state)
@@ -218,6 +246,9 @@ class _CaptureFeed:
 
     def press_recalibrate(self, now: float) -> None:
         self.state.press_recalibrate(now)
+
+    def press_save(self, now: float) -> None:
+        self.state.press_save(now)
 
     @property
     def ended(self) -> bool:

@@ -32,9 +32,57 @@ class PictureFeed(Protocol):
     def press_recalibrate(self, now: float) -> None:
         """The viewer pressed R."""
 
+    def press_save(self, now: float) -> None:
+        """The viewer pressed S: keep the calibration frame as the morph's face (:class:`FaceKeeper`)."""
+
     @property
     def ended(self) -> bool:
         """True when no more pictures will come (the window closes)."""
+
+
+FACE_OUT = "my_face.png"  # where S keeps the performer's face for the morph (and .json beside it)
+
+
+class FaceKeeper:
+    """The performer's own face for the client's morph: the newest calibration frame, kept.
+
+    ``offer(image, result)`` for every tracked frame (a pipeline's FrameResult):
+    a frame that calibrated is kept, with its bead centres. ``save()`` (key S)
+    writes it with the beads painted out as ``path`` and its points beside it
+    (facecast_common.face_picture), and says so, or why not, through ``say``.
+    """
+
+    def __init__(self, path: str | os.PathLike[str] = FACE_OUT, say: Callable[[str], None] | None = None):
+        self.path = Path(path)
+        self.say = say or (lambda text: print(f"preview: {text}", file=sys.stderr, flush=True))
+        self.frame: tuple[np.ndarray, np.ndarray] | None = None
+
+    def offer(self, image, result) -> None:
+        if getattr(result, "new_calibration", None) is not None and image is not None:
+            markers = np.asarray(result.markers, float)
+            if np.isfinite(markers).all():
+                self.frame = (np.array(image, copy=True), markers.copy())
+
+    def save(self) -> Path | None:
+        """Write the face picture and its points; the picture's path, or None (said why)."""
+        from facecast_common.face_picture import FacePictureError, face_picture, write_face_picture
+
+        if self.frame is None:
+            self.say("no calibration yet: face the camera with a relaxed face, then press S")
+            return None
+        try:
+            rgb, points = face_picture(*self.frame)
+            png, js = write_face_picture(self.path, rgb, points)
+        except FacePictureError as e:
+            self.say(f"face not saved: {e}")
+            return None
+        except OSError as e:
+            self.say(f"face not saved: cannot write {self.path}: {e.strerror or e}")
+            return None
+        self.say(
+            f"saved your face for the morph to {png} (points {js}); show it with: animation-client --texture {png}"
+        )
+        return png
 
 
 def has_display() -> bool:
@@ -145,6 +193,8 @@ def _window_class():
 
             if symbol == key.R:
                 self.feed.press_recalibrate(time.monotonic() - self.t0)
+            elif symbol == key.S and hasattr(self.feed, "press_save"):
+                self.feed.press_save(time.monotonic() - self.t0)
             elif symbol in (key.Q, key.ESCAPE):
                 pyglet.app.exit()
                 return pyglet.event.EVENT_HANDLED

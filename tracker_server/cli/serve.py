@@ -248,8 +248,12 @@ def run(args) -> int:
     if args.screenshot_dir is not None:
         if not args.preview:
             raise UserError("--screenshot-dir needs --preview")
-        if not args.screenshot_dir.is_dir():
-            raise UserError(f"--screenshot-dir {args.screenshot_dir}: no such directory")
+        try:
+            args.screenshot_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise UserError(
+                f"--screenshot-dir {args.screenshot_dir}: cannot create it: {e.strerror}"
+            ) from None
     if args.screenshot_every < 1:
         raise UserError("--screenshot-every must be at least 1")
     psk = read_psk(args.psk_file) if args.psk_file else None

@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from tracker_server.cli.preview_window import Screenshots, has_display, run_offscreen, run_window
+from tracker_server.cli.preview_window import FaceKeeper, Screenshots, has_display, run_offscreen, run_window
 from tracker_server.cli.tracker_view import draw_tracker_view
 from tracker_server.daemon.source_loop import NewestView
 
@@ -33,7 +33,7 @@ if TYPE_CHECKING:
     from tracker_server.daemon.service import Daemon
 
 log = logging.getLogger("tracker_server.serve")
-KEYS = "R recalibrate   Q quit (stops the daemon)"
+KEYS = "R recalibrate   S save my face   Q quit (stops the daemon)"
 Serve = Callable[["Daemon", asyncio.Event], Coroutine[Any, Any, int]]
 RunLoop = Callable[[Coroutine[Any, Any, int]], int]
 DISPLAY_INTERVAL_S = 1.0 / 60  # how often the window looks for a new picture
@@ -48,11 +48,12 @@ class DaemonFeed:
         Not started yet: the feed attaches its hand-off to the source loop.
     """
 
-    def __init__(self, daemon: Daemon):
+    def __init__(self, daemon: Daemon, face: FaceKeeper | None = None):
         self.daemon = daemon
         self.view = daemon.source.view = NewestView()
         self.done = threading.Event()  # the daemon has stopped
         self.shown = 0
+        self.face = face or FaceKeeper(say=lambda text: log.info("%s", text))
 
     def picture(self, now: float) -> np.ndarray | None:
         item = self.view.take()
@@ -62,10 +63,14 @@ class DaemonFeed:
         if not isinstance(image, np.ndarray):  # a camera frame decoded only where tracked
             image = image.full()
         self.shown += 1
+        self.face.offer(image, item.result)
         return draw_tracker_view(image, item.result, countdown=item.countdown, keys=KEYS)
 
     def press_recalibrate(self, now: float) -> None:
         self.daemon.recalibrate_threadsafe("the preview")
+
+    def press_save(self, now: float) -> None:
+        self.face.save()
 
     @property
     def ended(self) -> bool:
