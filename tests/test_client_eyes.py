@@ -3,8 +3,6 @@ blink by themselves, and a head pose the tracker flags unsure holds the head sti
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import pytest
 
@@ -16,19 +14,16 @@ from animation_client.faces.points import load_points
 from animation_client.playback.decoder import AppliedFrame
 from animation_client.playback.player import Player
 from animation_client.playback.timeline import Playback, PlaybackConfig, PoseHold, pose_rows
-from tests.client_support import calibration, neutral_params
-
-
-@dataclass
-class Eye:  # protocol.frame.EyeState's fields
-    openness: float
-    gaze: tuple[float, float] | None
-
-
-@dataclass
-class Eyes:  # protocol.frame.Eyes' fields: the performer's right eye first
-    right: Eye | None
-    left: Eye | None
+from protocol.frame import Eyes
+from protocol.frame import EyeState as Eye
+from tests.client_support import (
+    calibration,
+    colour_mask,
+    gradient_mask,
+    load_png,
+    neutral_params,
+    run_client,
+)
 
 
 def test_measured_openness_and_gaze_become_lids_and_irises():
@@ -135,64 +130,121 @@ def test_the_morph_face_closes_a_photographed_lid_and_moves_its_iris():
     assert moved[:, 0].mean() > opened[0][0][:, 0].mean() + 5
 
 
-class _Frames:
-    """A live source handing over the given events on its first poll."""
-
-    live = True
-
-    def __init__(self, events=()):
-        self.events = list(events)
-
-    def poll(self, now):
-        ev, self.events = self.events, []
-        return ev
-
-    def close(self):
-        pass
-
-
-@dataclass
-class _Packet:  # the fields of a decoded FramePacket the player reads
-    head_pose: object
-    eyes: object = None
-    pose_unsure: bool = False
-
-    def params_array(self):
-        return neutral_params()
-
-
-@dataclass
-class _Pose:
-    roll: float = 0.0
-    scale: float = 1.0
-    x: float = 0.0
-    y: float = 0.0
-    yaw: float = 0.0
-    pitch: float = 0.0
-
-
 def test_the_player_takes_measured_eyes_from_the_frames_and_holds_an_unsure_pose():
+    import protocol
     from animation_client.playback.decoder import Decoder
+    from protocol.frame import HeadPose
 
-    player = Player(_Frames(), Decoder(), Playback(PlaybackConfig(delay_s=0.0)), warn=lambda m: None)
+    player = Player(_NoInput(), Decoder(), Playback(PlaybackConfig(delay_s=0.0)), warn=lambda m: None)
     cal = calibration()
     sink = player.decoder.sinks[0]
     yaws = [0.0, 4.0, 8.0, 40.0, 45.0, 10.0] + [12.0] * 14
     unsure = [False, False, False, True, True, False] + [False] * 14
     eyes = Eyes(Eye(0.1, None), Eye(0.1, None))
     for i, (yaw, u) in enumerate(zip(yaws, unsure)):
-        pkt = _Packet(_Pose(yaw=yaw), eyes if i >= 2 else None, u)
+        pkt = protocol.FramePacket.from_params(
+            i,
+            1_000_000 + i * 33_333,
+            0,
+            neutral_params(),
+            head_pose=HeadPose(yaw=yaw),
+            eyes=eyes if i >= 2 else None,
+            pose_unsure=u,
+        )
+        pkt = protocol.decode(protocol.encode(pkt))  # as it comes off the wire
         sink(AppliedFrame(pkt, i, 1_000_000 + i * 33_333, 0, i * 0.0333), cal)
     shown = player.playback._frames
     got = [f.params[16, 0] for f in shown]  # the yaw row as pushed
-    assert got[:3] == [0.0, 4.0, 8.0]
-    assert got[3] == got[4] == 8.0  # unsure: the last sure pose, not 40 or 45
+    assert got[:3] == pytest.approx([0.0, 4.0, 8.0], abs=0.05)
+    assert got[3] == got[4] == got[2]  # unsure: the last sure pose, not 40 or 45
     # Then eased to the sure poses (over 0.3 s from the first of them), not jumped.
-    assert got[5] == 8.0 and 8.0 < got[6] < 12.0 and got[-1] == 12.0
+    assert got[5] == got[2] and got[2] < got[6] < 12.0 and got[-1] == pytest.approx(12.0, abs=0.05)
     assert np.isnan(shown[0].params[17]).all()  # no eyes block: unmeasured
     assert shown[-1].params[17].tolist() == [1.0, 1.0]  # both measured shut
     sample = player.playback.sample(1.0)
     assert sample.eyes is not None and sample.eyes[0].tolist() == [1.0, 1.0]
+
+
+class _NoInput:
+    live = True
+
+    def poll(self, now):
+        return []
+
+    def close(self):
+        pass
+
+
+def _eye_stream(path):
+    """A stream file: measured eyes open looking ahead, then shut, then looking right; then a
+    stretch whose head poses are wild and flagged unsure."""
+    import protocol
+    from protocol.frame import HeadPose
+
+    with open(path, "wb") as f:
+        w = protocol.StreamWriter(f, flush_each=False)
+        t0 = 1_000_000
+        w.write(protocol.encode(calibration(t0=t0)), t0)
+        plan = (
+            [(Eyes(Eye(0.85, (0.0, 0.0)), Eye(0.85, (0.0, 0.0))), HeadPose(), False)] * 30
+            + [(Eyes(Eye(0.05, None), Eye(0.05, None)), HeadPose(), False)] * 30
+            + [(Eyes(Eye(0.85, (28.0, 0.0)), Eye(0.85, (28.0, 0.0))), HeadPose(), False)] * 30
+            + [(Eyes(Eye(0.85, (0.0, 0.0)), Eye(0.85, (0.0, 0.0))), HeadPose(yaw=35.0, roll=25.0), True)] * 30
+        )
+        for i, (eyes, pose, unsure) in enumerate(plan):
+            t = t0 + round(i / 30 * 1e6)
+            pkt = protocol.FramePacket.from_params(
+                i, t, 0, neutral_params(), head_pose=pose, eyes=eyes, pose_unsure=unsure
+            )
+            w.write(protocol.encode(pkt), t)
+
+
+def test_a_stream_with_measured_eyes_shuts_turns_and_holds_both_faces(tmp_path):
+    from animation_client.faces import cartoon
+
+    _eye_stream(tmp_path / "eyes.fcs")
+    r = run_client(
+        "--stream",
+        tmp_path / "eyes.fcs",
+        "--headless",
+        "--fast",
+        "--frames",
+        "236",
+        "--size",
+        "256",
+        "--screenshot-dir",
+        tmp_path / "shots",
+        "--screenshot-every",
+        "5",
+        "--seed",
+        "3",
+    )
+    assert r.returncode == 0, r.stderr
+
+    def shot(k):
+        return load_png(tmp_path / "shots" / f"frame_{k:05d}.png")
+
+    def whites(img):  # the cartoon's eye whites
+        return int(gradient_mask(img[:128, :256], cartoon.EYE_SHADE, cartoon.EYE_WHITE, 3).sum())
+
+    def iris_x(img):
+        ys, xs = np.nonzero(gradient_mask(img[:128, :256], cartoon.IRIS_DEEP, cartoon.IRIS, 4))
+        return xs.mean()
+
+    ahead, shut, right, unsure = shot(40), shot(100), shot(160), shot(220)
+    assert whites(ahead) > 40 and whites(shut) < 0.2 * whites(ahead)  # measured shut: lids down
+    assert iris_x(right) > iris_x(ahead) + 2  # measured gaze: the irises look right
+    # The morph's eyes follow too: the whites of its painted eyes are covered when they shut.
+    eye_band = (slice(95, 120), slice(256 + 80, 256 + 176))
+
+    def morph_whites(img):
+        return int((img[eye_band].min(axis=2) > 215).sum())
+
+    assert morph_whites(ahead) > 30 and morph_whites(shut) < 0.1 * morph_whites(ahead)
+    # The wild, unsure poses are held: the faces stay as they were, level and ahead.
+    ahead_again = np.abs(unsure.astype(int) - ahead.astype(int)).max(axis=2)
+    assert (ahead_again > 40).mean() < 0.01
+    assert not colour_mask(unsure, (0, 0, 0)).any()
 
 
 def test_pose_hold_eases_back_over_its_time():

@@ -107,8 +107,8 @@ class Player:
             fw = calibration.metrics.face_width
             pose = pose_rows(hp.roll, hp.scale, hp.x / fw, hp.y / fw, hp.yaw, hp.pitch)
             # A pose the tracker is not sure of: the head holds still (the last sure pose).
-            pose = self.pose_hold.rows(pose, bool(getattr(packet, "pose_unsure", False)), frame.t_us / 1e6)
-        eyes = getattr(packet, "eyes", None)  # measured eyes, when the tracker sends them
+            pose = self.pose_hold.rows(pose, packet.pose_unsure, frame.t_us / 1e6)
+        eyes = packet.eyes  # measured eyes, when the tracker sends them (None: not measured)
         self.playback.push(
             frame.index,
             frame.t_us,
