@@ -1,7 +1,8 @@
 """A VTube Studio plugin: facecast drives a Live2D model's default input parameters over VTS's public API.
 
 VTube Studio (VTS) runs a WebSocket server (``ws://localhost:8001`` by
-default; "Allow Plugin API access" must be on in its settings). Every message
+default; its settings' toggle "Start API (allow plugins)", :data:`API_TOGGLE`,
+must be on). Every message
 is a JSON text frame::
 
     {"apiName": "VTubeStudioPublicAPI", "apiVersion": "1.0", "requestID": "...",
@@ -69,6 +70,7 @@ from .vts_table import (
 log = logging.getLogger("interop.vts")
 
 API_NAME = "VTubeStudioPublicAPI"
+API_TOGGLE = "Start API (allow plugins)"  # the settings' switch, as VTube Studio names it
 API_VERSION = "1.0"
 DEFAULT_PORT = 8001
 PLUGIN_NAME = "facecast"  # 3..32 characters (API)
@@ -251,8 +253,7 @@ class VtsSession:
             self.events.append(
                 (
                     "close",
-                    "the plugin API is off in VTube Studio: turn on "
-                    "'Allow Plugin API access' in its settings",
+                    f"the plugin API is off in VTube Studio: turn on '{API_TOGGLE}' in its settings",
                 )
             )
         else:
@@ -505,8 +506,8 @@ class VtsOutput:
             self.stats.errors += 1
             self.stats.state = "waiting for VTube Studio"
             self.warn(
-                f"cannot connect ({_why(e)}); is VTube Studio running with 'Allow Plugin API "
-                "access' on and this port? retrying"
+                f"cannot connect ({_why(e)}); is VTube Studio running with '{API_TOGGLE}' "
+                "on and this port? retrying"
             )
             return "failed"
         self.stats.connects += 1

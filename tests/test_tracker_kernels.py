@@ -339,13 +339,21 @@ def test_a_pipeline_can_run_the_array_version_throughout():
     assert worst < 0.05  # the compiled search and refinement differ only at windows' edges
 
 
-def test_a_slow_first_compile_is_announced_and_a_quick_load_is_not(monkeypatch):
+def test_a_slow_first_compile_is_announced_and_a_load_from_the_cache_is_not(monkeypatch):
     said = []
     monkeypatch.setattr(kernels, "_warm", False)
+    monkeypatch.setattr(kernels, "cached", lambda: False)
     monkeypatch.setattr(kernels, "_compile_all", lambda: time.sleep(0.6))
     kernels.warm(announce=said.append, after_s=0.1)
     assert len(said) == 1 and "compiling the tracker's kernels" in said[0]
     said.clear()
+    # Kernels in the cache only load: not announced, even when a busy machine takes its time.
+    monkeypatch.setattr(kernels, "_warm", False)
+    monkeypatch.setattr(kernels, "cached", lambda: True)
+    kernels.warm(announce=said.append, after_s=0.1)
+    time.sleep(0.2)
+    assert said == []
+    monkeypatch.setattr(kernels, "cached", lambda: False)
     monkeypatch.setattr(kernels, "_warm", False)
     monkeypatch.setattr(kernels, "_compile_all", lambda: None)
     kernels.warm(announce=said.append, after_s=0.3)

@@ -77,6 +77,15 @@ class _Udp(asyncio.DatagramProtocol):
         self.put(Packet(data, datagram=True, received_ns=time.monotonic_ns()))
 
 
+REASON_LIMIT = 1000  # characters of the daemon's tracking reason shown (its longest is ~400)
+
+
+def _printable(text: str, limit: int) -> str:
+    """``text`` with control characters replaced, cut at ``limit`` characters."""
+    text = "".join(c if c.isprintable() else "?" for c in text)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 class NetSource:
     """Events from a tracker daemon at ``host:port``.
 
@@ -87,7 +96,8 @@ class NetSource:
     wait : bool
         Retry the first connection too, instead of reporting it as fatal.
     backoff : (float, float)
-        First and largest retry delay, seconds (doubling in between).
+        First and largest retry delay, seconds (doubling in between): at most 2 s, so a
+        client waiting for its daemon (--wait) connects within 2 s of it coming up.
     rcvbuf : int
         UDP receive buffer to ask for (bursts after a stall must not overrun it).
     """
@@ -100,7 +110,7 @@ class NetSource:
         port: int,
         psk: bytes | None = None,
         wait: bool = False,
-        backoff: tuple[float, float] = (0.5, 8.0),
+        backoff: tuple[float, float] = (0.5, 2.0),
         connect_timeout: float = 5.0,
         rcvbuf: int = 1 << 20,
         peer: str = "facecast-animation-client",
@@ -310,9 +320,12 @@ class NetSource:
             self._put(Packet(ev.data))
         elif isinstance(ev, StatusReceived):
             self.last_status = ev.fields
+            # The reason is what the performer must do: kept whole (the overlay wraps it),
+            # bounded only against a hostile daemon.
             self._put(
                 TrackerState(
-                    said(str(ev.fields.get("tracking", ""))), said(str(ev.fields.get("tracking_reason", "")))
+                    said(str(ev.fields.get("tracking", ""))),
+                    _printable(str(ev.fields.get("tracking_reason", "")), REASON_LIMIT),
                 )
             )
         elif isinstance(ev, ByeReceived):

@@ -308,7 +308,7 @@ class RoomSource:
                         )
                     )
                     return
-                delay = min(8.0, 0.5 * 2**attempt)
+                delay = min(2.0, 0.5 * 2**attempt)  # a waiting viewer joins soon after the broker is up
                 attempt += 1
                 self._room(State(f"{detail}; reconnecting in {delay:.1f} s"))
                 try:

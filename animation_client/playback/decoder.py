@@ -61,6 +61,7 @@ class Decoder:
         self.calibrations = 0
         self.dropped: dict[str, int] = {}
         self.fatal: str | None = None  # a sink that cannot go on (e.g. a full disk)
+        self.unverified = 0  # frames signed by their sender, applied without a key to check them
         self.live_session: bytes | None = None  # session id of a live (network) session
 
     @property
@@ -133,6 +134,8 @@ class Decoder:
     def _apply(self, acc: protocol.AcceptedFrame, arrival: float, cal: CalibrationPacket) -> AppliedFrame:
         f = AppliedFrame(acc.packet, acc.index, acc.t_us, acc.lost, arrival)
         self.applied += 1
+        if acc.packet.tag is not None and self.receiver.psk is None:
+            self.unverified += 1
         for sink in list(self.sinks):
             try:
                 sink(f, cal)

@@ -96,6 +96,7 @@ class Player:
         self._fresh: list[tuple[float, int]] = []  # (arrival, capture us) applied this tick
         self._stamped = False
         self.pose_hold = PoseHold()
+        self._said_unverified = False
         decoder.sinks.insert(0, self._to_playback)
 
     def _to_playback(self, frame: AppliedFrame, calibration) -> None:
@@ -178,6 +179,14 @@ class Player:
                 self.ready.append(max(arrival, due - lead))
         self._fresh.clear()
         d = self.decoder
+        if d.unverified and not self._said_unverified and getattr(self.source, "live", True):
+            self._said_unverified = True
+            who = getattr(self.source, "name", None)
+            self.warn(
+                f"{'performer ' + who if who else 'the stream'} signs its frames, but this viewer has "
+                "no key to check them (--psk-file): they are played unverified, and anyone who can "
+                "publish to the room could put words in its mouth"
+            )
         if d.fatal is not None and self.fatal is None:
             self.fatal = d.fatal  # a sink failed (e.g. --dump-jsonl on a full disk)
         # The daemon's state for the overlay, and a calibration for frames of an epoch we

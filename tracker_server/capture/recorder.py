@@ -6,7 +6,10 @@ re-run the take with other settings, and a short clip can be shared when asking
 for help. Frames are handed over from the tracker thread without waiting; a
 thread of its own decodes (when the camera's bytes were kept undecoded) and
 encodes them, so a slow disk never holds up tracking. When it falls behind,
-frames are dropped and counted, never queued without bound.
+frames are dropped and counted, never queued without bound; and the frames a
+busy tracker never took from the camera (the gaps in the capture count: the
+camera's newest frame overwrote them) are counted as dropped too, since the
+video lacks them just the same.
 
 The file is Motion JPEG in AVI (OpenCV's MJPG, quality 95): about 30 kB a
 640x480 frame, a megabyte a second at 30 fps, and readable by every player and
@@ -52,14 +55,21 @@ class VideoRecorder:
         self.pending.open("wb").close()  # created owner-only; the encoder writes over it
         self.fps = float(fps)
         self.written = 0
-        self.dropped = 0
+        self.dropped = 0  # frames captured while recording that are not in the video
+        self._last_index: int | None = None
         self.error: str | None = None
         self._q: queue.Queue = queue.Queue(maxsize=QUEUE_FRAMES)
         self._thread = threading.Thread(target=self._run, name="video recorder", daemon=True)
         self._thread.start()
 
-    def put(self, frame) -> None:
-        """Hand over one captured frame (tracker thread; never blocks)."""
+    def put(self, frame, index: int | None = None) -> None:
+        """Hand over one captured frame (tracker thread; never blocks). ``index``: its
+        capture count; the frames between it and the last one were captured, never
+        taken by the tracker, and are missing from the video."""
+        if index is not None:
+            if self._last_index is not None and index > self._last_index + 1:
+                self.dropped += index - self._last_index - 1
+            self._last_index = index
         if self.error is not None:
             return
         try:

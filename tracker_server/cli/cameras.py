@@ -9,7 +9,9 @@ webcam:0  Integrated Camera (V4L2)
 On Linux the modes are every format, size and rate the device offers (V4L2,
 through linuxpy); elsewhere only the mode the camera opens in is known, and
 the line says "current mode". A camera that cannot be asked says
-"(modes unknown: why)" and the others are still listed.
+"(modes unknown: why)" and the others are still listed. With no camera at all
+the exit status is 1, the list printed or not: ``--json`` prints ``[]`` and says
+why on stderr, so a script sees the same answer as a person.
 """
 
 from __future__ import annotations
@@ -52,7 +54,6 @@ def run(args) -> int:
         import json
 
         print(json.dumps(cams, indent=2))
-        return 0
     if not cams:
         apis = ", ".join(LABELS[a] for a in platform_apis())
         print(
@@ -61,6 +62,8 @@ def run(args) -> int:
             file=sys.stderr,
         )
         return 1
+    if args.json:
+        return 0
     width = max(len(c["source"]) for c in cams)
     for c in cams:
         print(f"{c['source']:<{width}}  {c['name']} ({c['api']})")

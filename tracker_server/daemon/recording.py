@@ -92,10 +92,11 @@ class Recorder:
 
     # ------------------------------------------------------------------ tracker thread
 
-    def on_image(self, image: Any) -> None:
-        """One captured image, for the video (never waits: a slow disk drops frames)."""
+    def on_image(self, image: Any, index: int | None = None) -> None:
+        """One captured image, for the video (never waits: a slow disk drops frames);
+        ``index`` its capture count, whose gaps are frames the tracker never took."""
         if self.video is not None:
-            self.video.put(image)
+            self.video.put(image, index)
 
     def on_calibration(self, cal: CalibrationPacket, pipeline: object) -> None:
         """A new calibration: the config file (from ``pipeline``'s settings), then the stream."""

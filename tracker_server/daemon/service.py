@@ -308,7 +308,7 @@ class Daemon:
 
     def on_image(self, frame: CapturedFrame) -> None:
         """A captured image: to the video recording."""
-        self.recorder.on_image(frame.image)
+        self.recorder.on_image(frame.image, frame.index)
 
     def on_calibration(self, cal: CalibrationPacket) -> None:
         """A new calibration: the recording gets it before any frame of it, then the clients."""

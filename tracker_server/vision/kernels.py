@@ -1288,15 +1288,17 @@ def warm(announce: Callable[[str], None] | None = None, after_s: float = 1.0) ->
     tracked frame does not wait for it. Once per process.
 
     Loading takes a fraction of a second; compiling (a first run, or after the kernels
-    changed and set-up was not run) some 20-30 s: when it is still at it after
-    ``after_s``, ``announce`` is told why the start is slow.
+    changed and set-up was not run) some 20-30 s: when numba's cache does not hold
+    them (:func:`cached`) and it is still at it after ``after_s``, ``announce`` is told
+    why the start is slow. Kernels that only load are never announced, however long a
+    busy machine takes to load them.
     """
     global _warm
     if not AVAILABLE or _warm:
         return
     _warm = True
     done = threading.Event()
-    if announce is not None:
+    if announce is not None and not cached():
 
         def tell():
             if not done.wait(after_s):
@@ -1313,6 +1315,21 @@ def warm(announce: Callable[[str], None] | None = None, after_s: float = 1.0) ->
             _compile_all()
     finally:
         done.set()
+
+
+def cached() -> bool:
+    """Whether numba's cache holds every kernel for this version of their source (warming
+    then only loads them); False when it cannot tell. The kernels are the public compiled
+    functions (the helpers they call are compiled into them, never cached on their own)."""
+    kernels = [
+        v
+        for k, v in globals().items()
+        if not k.startswith("_") and hasattr(v, "_cache") and hasattr(v, "py_func")
+    ]
+    try:
+        return bool(kernels) and all(len(k._cache._cache_file._load_index()) > 0 for k in kernels)
+    except Exception:  # numba's cache layout is its own: not knowing means "maybe compiling"
+        return False
 
 
 def _compile_all() -> None:
