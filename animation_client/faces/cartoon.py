@@ -269,7 +269,7 @@ class CartoonFace:
             s: ((0.8 + 2.4 * (u if s > 0 else 1 - u) ** 1.5)[:, None] * (0, 1)) for s in (-1, 1)
         }
         self._flick = {s: np.array([[0.0, -1.5], [s * 6.0, -4.5]]) for s in (-1, 1)}
-        a = np.linspace(np.arccos(0.85), np.pi - np.arccos(0.85), 10)[::-1]
+        a = np.linspace(np.arccos(0.85), np.pi - np.arccos(0.85), 8)[::-1]
         self._low_lid = np.stack([np.cos(a), np.sin(a)], 1)
 
     def place(self, points) -> np.ndarray:
@@ -327,7 +327,7 @@ class CartoonFace:
                 (cx + size * 0.40, shoulder_y + 26),
                 (cx + size * 0.62, size + 4),
             ],
-            28,
+            20,
         )
         base = np.stack([sh[:, 0], np.full(len(sh), size + 40)], 1)
         parts = [Part.of_strip("shoulders", SHIRT, sh, base, SHIRT_SHADE)]
@@ -424,12 +424,12 @@ class CartoonFace:
         ear_h = 0.42 * (c.mouth_y - c.eye_y)
         for sx in (-1, 1):
             ex = cx + sx * hw * 0.98
-            parts.append(Part.of_fan("ear", EAR, ellipse(ex, ear_y, hw * 0.13, ear_h / 2, 20), SKIN_SHADE))
+            parts.append(Part.of_fan("ear", EAR, ellipse(ex, ear_y, hw * 0.13, ear_h / 2, 14), SKIN_SHADE))
             parts.append(
                 Part.of_fan(
                     "ear",
                     SKIN_SHADE[:3] + (0,),
-                    ellipse(ex + sx * hw * 0.02, ear_y, hw * 0.06, ear_h * 0.3, 14),
+                    ellipse(ex + sx * hw * 0.02, ear_y, hw * 0.06, ear_h * 0.3, 10),
                     (190, 130, 100, 170),
                 )
             )
@@ -478,7 +478,7 @@ class CartoonFace:
                 (cx + 10, c.eye_y + 50),
                 (cx + 3, c.eye_y + 8),
             ],
-            28,
+            20,
         )
         parts.append(Part.of_fan("nose", NOSE[:3] + (0,), nose, NOSE))
         side = smooth_curve([(cx + 2, c.eye_y + 24), (cx + 10, c.eye_y + 60), (cx + 17, c.eye_y + 84)], 10)
@@ -492,10 +492,10 @@ class CartoonFace:
                 aa=False,
             )
         )
-        tip = ellipse(cx, c.eye_y + 80, 12, 8, 16)
+        tip = ellipse(cx, c.eye_y + 80, 12, 8, 12)
         parts.append(Part.of_fan("nose", (240, 196, 160, 0), tip, (252, 218, 186, 160)))
         for sx in (-1, 1):
-            parts.append(Part.of_fan("nostril", LIP_LINE, ellipse(cx + sx * 8, c.eye_y + 84, 4.5, 2.6, 12)))
+            parts.append(Part.of_fan("nostril", LIP_LINE, ellipse(cx + sx * 8, c.eye_y + 84, 4.5, 2.6, 8)))
 
         return back, parts
 
@@ -583,7 +583,7 @@ class CartoonFace:
             Part(
                 "lip_shine",
                 LIP_SHINE[:3] + (0,),
-                fan(ellipse(m[0], m[1], 0.16 * (R[0] - L[0]), 0.3 * t, 16)),
+                fan(ellipse(m[0], m[1], 0.16 * (R[0] - L[0]), 0.3 * t, 10)),
                 "fan",
                 LIP_SHINE,
                 aa=False,
@@ -597,7 +597,7 @@ class CartoonFace:
         rx, ry0 = c.eye_width / 2, c.eye_height / 2
         ry = ry0 * float(np.clip(1 + 0.3 * raise_ - 0.25 * min(look.closure, 0.0), 0.6, 1.35))
         lower = ey + ry * (1 - 0.45 * squint)  # a smile pushes the lower lid up
-        white = ellipse(ex, ey, rx, ry, 26)
+        white = ellipse(ex, ey, rx, ry, 20)
         np.minimum(white[:, 1], lower, out=white[:, 1])
         parts = [Part.of_fan("eye_white", EYE_SHADE, white, EYE_WHITE)]
         # The iris looks where the gaze says, kept inside the white: the iris, pupil, its
@@ -610,16 +610,16 @@ class CartoonFace:
         ix, iy = ex + gx, ey + 1 + gy
         rings = np.concatenate(
             [
-                ellipse(ix, iy, ri, ri, 20),
-                ellipse(ix, iy, ri * 0.5, ri * 0.5, 14),
-                ellipse(ix - 0.32 * ri, iy - 0.36 * ri, 0.2 * ri, 0.2 * ri, 8),
+                ellipse(ix, iy, ri, ri, 16),
+                ellipse(ix, iy, ri * 0.5, ri * 0.5, 12),
+                ellipse(ix - 0.32 * ri, iy - 0.36 * ri, 0.2 * ri, 0.2 * ri, 6),
             ]
         )
         d = (rings - (ex, ey)) / (rx, ry)
         r = np.hypot(d[:, 0], d[:, 1])
         rings = (ex, ey) + (rings - (ex, ey)) * np.minimum(1.0, 0.97 / np.maximum(r, 1e-9))[:, None]
         np.minimum(rings[:, 1], lower, out=rings[:, 1])
-        iris, pupil, glint = rings[:20], rings[20:34], rings[34:]
+        iris, pupil, glint = rings[:16], rings[16:28], rings[28:]
         parts += [
             Part.of_fan("iris", IRIS_DEEP, iris, IRIS),
             Part.of_fan("pupil", PUPIL, pupil, PUPIL_DARK),
@@ -704,7 +704,7 @@ class CartoonFace:
                 c.mouth_y - 40 + lift,
                 0.10 * c.head_width,
                 0.045 * c.head_height,
-                20,
+                14,
             )
             parts.append(Part("cheek", CHEEK, fan(blush), "fan", CHEEK_GLOW, aa=False))
         # The chin: a soft crease under the bottom lip.
@@ -731,8 +731,8 @@ class CartoonFace:
         # tapering to the outer end.
         bt = c.brow_thickness
         for a, b, d in ((2, 3, 4), (7, 6, 5)):  # outer, middle, inner
-            mid = through(p[a], p[b], p[d], 16)
-            w = bt * (0.25 + 0.75 * np.sin(np.linspace(0.35, 2.2, 16)))[:, None]
+            mid = through(p[a], p[b], p[d], 12)
+            w = bt * (0.25 + 0.75 * np.sin(np.linspace(0.35, 2.2, 12)))[:, None]
             parts.append(
                 Part.of_strip(
                     "brow", BROW, mid + np.hstack([0 * w, -0.55 * w]), mid + np.hstack([0 * w, 0.45 * w])

@@ -32,8 +32,8 @@ import numpy as np
 
 __all__ = ["EyePatch", "EyeRegion", "eye_regions", "lid_patch", "iris_patch"]
 
-RINGS = (0.0, 0.22, 0.45, 0.68, 0.88, 1.0, 1.18)  # the iris patch's rings, in eye radii
-SPOKES = 20
+RINGS = (0.0, 0.3, 0.6, 0.85, 1.0, 1.18)  # the iris patch's rings, in eye radii
+SPOKES = 16
 COLUMNS, ROWS = 15, 4  # the lid patch
 HALF_WIDTH, HALF_HEIGHT = 0.122, 0.06  # an eye's opening in face widths (the default face's)
 LID_BAND = 1.0  # the lid's skin above the eye, in eye half-heights

@@ -334,7 +334,8 @@ class MorphFace:
     def eye_layers(self, looks) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """The eyes' patches for the last update and ``looks`` (eyes.py, panel left eye first):
         ``(positions (V, 2) panel px, texcoords (V, 2) in [0, 1], triangles (T, 3))`` per
-        patch, iris then lid for each eye, to draw over the mesh with its texture."""
+        patch, iris then lid for each eye, to draw over the mesh with its texture (an eye
+        looking ahead needs no iris patch, an open one no lid)."""
         size = np.asarray(self.size, float)
         out = []
         for k, look in enumerate(looks):

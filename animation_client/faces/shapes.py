@@ -116,16 +116,13 @@ def segments(a: np.ndarray, b: np.ndarray, count: int, gap: float = 0.08, points
     where the piece's middle lies along the band (a row of teeth from a lip's line).
     """
     a, b = np.asarray(a, float), np.asarray(b, float)
-    n = len(a)
-    t = np.linspace(0.0, 1.0, n)
-    out = []
-    for k in range(count):
-        lo, hi = (k + 0.5 * gap) / count, (k + 1 - 0.5 * gap) / count
-        ts = np.linspace(lo, hi, points)
-        ai = np.stack([np.interp(ts, t, a[:, 0]), np.interp(ts, t, a[:, 1])], 1)
-        bi = np.stack([np.interp(ts, t, b[:, 0]), np.interp(ts, t, b[:, 1])], 1)
-        out.append((ai, bi, (k + 0.5) / count))
-    return out
+    t = np.linspace(0.0, 1.0, len(a))
+    k = np.arange(count)[:, None]
+    ts = ((k + 0.5 * gap) + np.linspace(0.0, 1.0 - gap, points)[None, :]) / count  # (count, points)
+    flat = ts.ravel()
+    both = np.stack([np.interp(flat, t, c) for c in (a[:, 0], a[:, 1], b[:, 0], b[:, 1])], 1)
+    both = both.reshape(count, points, 4)
+    return [(both[i, :, :2], both[i, :, 2:], (i + 0.5) / count) for i in range(count)]
 
 
 def mix(c0, c1, t: float) -> tuple[int, int, int, int]:
@@ -184,51 +181,75 @@ def _line_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.where(n > 1e-9, np.abs(cross) / np.maximum(n, 1e-9), NO_EDGE)
 
 
+class _Layout:
+    """Where each kind of vertex of a list of parts lies, for one sequence of part shapes."""
+
+    def __init__(self, parts: list[Part]):
+        fans: list[np.ndarray] = []
+        ups: list[np.ndarray] = []
+        downs: list[np.ndarray] = []
+        i = 0
+        for j, p in enumerate(parts):
+            k = len(p.triangles)
+            if p.edges == "fan":
+                if p.aa:
+                    fans.append(np.arange(i, i + k))
+            elif p.edges == "strip":
+                h = k // 2
+                if p.aa:
+                    ups.append(np.arange(i, i + h))
+                    downs.append(np.arange(i + h, i + 2 * h))
+            i += k
+        self.n = i
+        self.counts = np.array([len(p.triangles) for p in parts])
+        cat = np.concatenate
+        self.fans = cat(fans) if fans else np.zeros(0, int)
+        self.ups = cat(ups) if ups else np.zeros(0, int)
+        self.downs = cat(downs) if downs else np.zeros(0, int)
+
+
+_LAYOUTS: dict[tuple, _Layout] = {}
+
+
 def vertex_attributes(parts: list[Part]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every vertex of ``parts``, in order: positions (V, 2), RGBA in 0..1 (V, 4) and the
-    distances to its outline (V, 2) (:func:`edge_distances`), computed for all parts at once."""
+    distances to its outline (V, 2) (:func:`edge_distances`), computed for all parts at once
+    (the layout of a sequence of part shapes is worked out once and kept)."""
+    key = tuple((p.edges, p.aa, len(p.triangles)) for p in parts)
+    lay = _LAYOUTS.get(key)
+    if lay is None:
+        if len(_LAYOUTS) > 256:
+            _LAYOUTS.clear()
+        lay = _LAYOUTS[key] = _Layout(parts)
     tris = np.concatenate([p.triangles for p in parts]).reshape(-1, 3, 2)
-    n = len(tris)
-    colour = np.empty((n, 3, 4), np.float32)
-    edge = np.full((n, 3, 2), NO_EDGE)
-    fans, ups, downs, i = [], [], [], 0
-    for p in parts:
-        k = len(p.triangles)
-        c = np.asarray(p.colour, np.float32) / 255.0
-        colour[i : i + k] = c
-        if p.edges == "fan":
-            if p.inner is not None:
-                colour[i : i + k, 0] = np.asarray(p.inner, np.float32) / 255.0
-            if p.aa:
-                fans.append(np.arange(i, i + k))
-        elif p.edges == "strip":
-            h = k // 2
-            if p.inner is not None:
-                inner = np.asarray(p.inner, np.float32) / 255.0
+    base = np.asarray([p.colour for p in parts], np.float32) / 255.0
+    colour = np.repeat(base, lay.counts, axis=0)[:, None, :].repeat(3, axis=1)
+    i = 0
+    for p, k in zip(parts, lay.counts):
+        if p.inner is not None:
+            inner = np.asarray(p.inner, np.float32) / 255.0
+            if p.edges == "strip":
+                h = k // 2
                 colour[i : i + h, 2] = inner
                 colour[i + h : i + k, 1:] = inner
-            if p.aa:
-                ups.append(np.arange(i, i + h))
-                downs.append(np.arange(i + h, i + 2 * h))
-        elif p.inner is not None:
-            colour[i : i + k, 0] = np.asarray(p.inner, np.float32) / 255.0
+            else:
+                colour[i : i + k, 0] = inner
         i += k
-    if fans:
-        f = np.concatenate(fans)
-        t = tris[f]
-        edge[f, 0, :] = _line_distance(t[:, 0], t[:, 1], t[:, 2])[:, None]
-        edge[f, 1:, :] = 0.0
-    if ups:
-        u, d = np.concatenate(ups), np.concatenate(downs)
-        up, down = tris[u], tris[d]
+    edge = np.full((lay.n, 3, 2), NO_EDGE)
+    if len(lay.fans):
+        t = tris[lay.fans]
+        edge[lay.fans, 0, :] = _line_distance(t[:, 0], t[:, 1], t[:, 2])[:, None]
+        edge[lay.fans, 1:, :] = 0.0
+    if len(lay.ups):
+        up, down = tris[lay.ups], tris[lay.downs]
         a0, a1, b1, b0 = up[:, 0], up[:, 1], up[:, 2], down[:, 2]
         da_b1, da_b0 = _line_distance(b1, a0, a1), _line_distance(b0, a0, a1)
         db_a0, db_a1 = _line_distance(a0, b0, b1), _line_distance(a1, b0, b1)
-        z = np.zeros(len(u))
-        edge[u, :, 0] = np.stack([z, z, da_b1], 1)
-        edge[u, :, 1] = np.stack([db_a0, db_a1, z], 1)
-        edge[d, :, 0] = np.stack([z, da_b1, da_b0], 1)
-        edge[d, :, 1] = np.stack([db_a0, z, z], 1)
+        z = np.zeros(len(lay.ups))
+        edge[lay.ups, :, 0] = np.stack([z, z, da_b1], 1)
+        edge[lay.ups, :, 1] = np.stack([db_a0, db_a1, z], 1)
+        edge[lay.downs, :, 0] = np.stack([z, da_b1, da_b0], 1)
+        edge[lay.downs, :, 1] = np.stack([db_a0, z, z], 1)
     return tris.reshape(-1, 2), colour.reshape(-1, 4), edge.reshape(-1, 2)
 
 

@@ -268,8 +268,10 @@ def read_pixels(width: int, height: int) -> np.ndarray:
     return np.frombuffer(memoryview(buf), np.uint8).reshape(height, width, 4)[::-1].copy()
 
 
-def begin_frame(background=(0.12, 0.12, 0.14, 1.0)) -> None:
-    gl.glClearColor(*background)
-    gl.glClear(gl.GL_COLOR_BUFFER_BIT)
+def begin_frame(background=(0.12, 0.12, 0.14, 1.0), clear: bool = True) -> None:
+    """Start a frame: blending on; the window cleared unless the faces cover all of it."""
+    if clear:
+        gl.glClearColor(*background)
+        gl.glClear(gl.GL_COLOR_BUFFER_BIT)
     gl.glEnable(gl.GL_BLEND)
     gl.glBlendFunc(gl.GL_SRC_ALPHA, gl.GL_ONE_MINUS_SRC_ALPHA)

@@ -122,6 +122,7 @@ def _screen_size() -> tuple[int, int] | None:
 
 class CartoonView:
     name = "cartoon"
+    covers = True  # its backdrop fills the square
 
     def __init__(self, face: CartoonFace, head_motion: bool = True):
         self.face = face
@@ -158,6 +159,8 @@ class MorphView:
         self.motion = HeadMotion(enabled=head_motion)
         self.eyes = eyes if eyes is not None else EyeDriver()
         self.looks: Any = None
+        # The texture covers the square; opaque all over, nothing of an earlier frame shows.
+        self.covers = bool(texture.shape[2] < 4 or texture[..., 3].min() == 255)
         from animation_client.faces.points import PointEditor
 
         self.editor = PointEditor(face.conformation, pick_radius=12.0 / face.scale[0])
@@ -341,11 +344,18 @@ class FaceWindow:
         from animation_client.gl.render import begin_frame
 
         self.window.switch_to()
-        begin_frame()
+        lay = self.layout
+        # Each face paints its whole square opaquely: when they fill the window, nothing to
+        # clear (a full-window pass a software rasteriser is spared).
+        full = (
+            len(self.views) >= lay.places * lay.faces
+            and (lay.width, lay.height) == (self.window.width, self.window.height)
+            and all(getattr(v, "covers", False) for v in self.views)
+        )
+        begin_frame(clear=not full)
         fb_w, fb_h = self.window.get_framebuffer_size()
         k = fb_w / self.window.width
         s = int(self.size * k)
-        lay = self.layout
         for i, v in enumerate(self.views):
             x, y = lay.cell(i)
             gl.glViewport(int(x * k), int(fb_h - (y + self.size) * k), s, s)
