@@ -21,7 +21,8 @@ R = sys.argv[1].rstrip("/") + "/" if len(sys.argv) > 1 else sys.exit(__doc__)
 OUT = str(Path(__file__).resolve().parent.parent / "tests" / "data") + "/"
 
 
-def make(src, name, frames, box=None, crop=True):
+def make(src, name, frames, box=None, crop=True, margin=(0.3, 0.35, 0.3, 0.3)):
+    """``margin``: the crop beyond the beads, in face widths: left, top, right, bottom."""
     t = json.load(open(R + src + ".truth.json"))
     cap = cv2.VideoCapture(R + src + ".avi")
     imgs = {}
@@ -42,10 +43,11 @@ def make(src, name, frames, box=None, crop=True):
         x0, y0 = allm.min(0)
         x1, y1 = allm.max(0)
         fw = x1 - x0
-        bx0 = int(max(0, x0 - 0.3 * fw)) // 8 * 8
-        by0 = int(max(0, y0 - 0.35 * fw)) // 8 * 8
-        bx1 = int(min(W, x1 + 0.3 * fw))
-        by1 = int(min(H, y1 + 0.3 * fw))
+        ml, mt, mr, mb = margin
+        bx0 = int(max(0, x0 - ml * fw)) // 8 * 8
+        by0 = int(max(0, y0 - mt * fw)) // 8 * 8
+        bx1 = int(min(W, x1 + mr * fw))
+        by1 = int(min(H, y1 + mb * fw))
         bw = (bx1 - bx0) // 8 * 8
         bh = (by1 - by0) // 8 * 8
     else:
@@ -86,3 +88,6 @@ make("man_smile_green", "green_smile", [0, 100])
 make("man_appears_blue", "blue_appears", [95, 96])
 make("stills/dev_multi_face_0", "multi_face", [0], crop=False)
 make("stills/dev_0-f1-su-ph_0", "surprise", [0])
+# The calibration frame and the broadest smile, with room for the hair, neck and shoulders
+# (the own-face morph and the faces' pictures in docs/client.md).
+make("man_smile_green", "broad_smile", [0, 43], margin=(0.55, 0.75, 0.55, 1.0))
