@@ -106,7 +106,13 @@ def label(img, text):
     return out
 
 
-def sheet(rows, scale=0.5):
+def save(path: Path, img) -> Path:
+    """A picture for the docs: PNG, compressed as far as it goes."""
+    cv2.imwrite(str(path), img, [cv2.IMWRITE_PNG_COMPRESSION, 9])
+    return path
+
+
+def sheet(rows, scale=0.42):
     width = max(r.shape[1] for r in rows)
     rows = [np.pad(r, ((0, 0), (0, width - r.shape[1]), (0, 0))) for r in rows]
     img = np.vstack(rows)
@@ -126,21 +132,14 @@ def turns(window, out: Path) -> Path:
     # The frames of the scenario where the tracker reads the head furthest each way.
     yaws = [(r.head_pose.yaw if r.head_pose else 0.0) for r in results]
     pitches = [(r.head_pose.pitch if r.head_pose else 0.0) for r in results]
-    picks = [
-        (int(np.argmax(yaws)), "yaw"),
-        (int(np.argmin(yaws)), "yaw"),
-        (int(np.argmax(pitches)), "pitch"),
-        (int(np.argmin(pitches)), "pitch"),
-    ]
-    for k, what in picks:
+    picks = [int(np.argmax(yaws)), int(np.argmin(yaws)), int(np.argmax(pitches)), int(np.argmin(pitches))]
+    for k in picks:
         r = results[k]
         params, pose = rows_of(r, cal)
         hp = r.head_pose
         text = f"synthetic turns, frame {k}: tracked yaw {hp.yaw:+.0f}, pitch {hp.pitch:+.0f}, roll {hp.roll:+.0f}"
         rows.append(label(beside(frames[k], faces.show(params, pose)), text))
-    path = out / "turns.png"
-    cv2.imwrite(str(path), sheet(rows))
-    return path
+    return save(out / "turns.png", sheet(rows))
 
 
 def real(window, out: Path) -> tuple[Path, Path]:
@@ -166,8 +165,7 @@ def real(window, out: Path) -> tuple[Path, Path]:
         params, pose = rows_of(results[k], cal)
         row = np.hstack([both.show(params, pose), mine.show(params, pose)[:, :SIZE]])
         rows.append(label(beside(frames[k], row), text + " (cartoon, painted morph, your own face)"))
-    smile = out / "smile.png"
-    cv2.imwrite(str(smile), sheet(rows))
+    smile = save(out / "smile.png", sheet(rows))
     # The own face itself, and the morph of it at rest and smiling.
     pic = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR).copy()
     for x, y in points:
@@ -202,9 +200,7 @@ def eyes(window, out: Path) -> Path:
     ):
         e = np.array([[closure, closure], list(gaze), list(gaze)])
         rows.append(label(faces.show(neutral_params(), pose_rows(0, 1, 0, 0, 0, 0), e, settle=8), text))
-    path = out / "eyes.png"
-    cv2.imwrite(str(path), sheet(rows))
-    return path
+    return save(out / "eyes.png", sheet(rows))
 
 
 def room(out: Path) -> Path:
@@ -255,9 +251,7 @@ def room(out: Path) -> Path:
         finally:
             for d in daemons:
                 d.stop()
-    path = out / "room.png"
-    cv2.imwrite(str(path), img)
-    return path
+    return save(out / "room.png", img)
 
 
 def main(argv=None) -> int:

@@ -189,7 +189,7 @@ class _Layout:
         ups: list[np.ndarray] = []
         downs: list[np.ndarray] = []
         i = 0
-        for j, p in enumerate(parts):
+        for p in parts:
             k = len(p.triangles)
             if p.edges == "fan":
                 if p.aa:
