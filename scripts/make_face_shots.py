@@ -205,13 +205,14 @@ def eyes(window, out: Path) -> Path:
 
 def room(out: Path) -> Path:
     """Two performers through a NATS broker in the client's window (a display is needed)."""
+    import tempfile
+
     from animation_client import app
     from animation_client.cli import parse_options
     from facecast_common import processes
     from facecast_common.nats_server import NatsServer
 
-    logs = out / ".room-logs"
-    logs.mkdir(exist_ok=True)
+    logs = Path(tempfile.mkdtemp(prefix="facecast-room-shot-"))  # the daemons' logs, if one fails
     daemons = []
     with NatsServer().start() as srv:
         try:
