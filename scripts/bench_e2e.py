@@ -257,7 +257,7 @@ def run_client(
             if player.fatal:
                 raise RuntimeError(player.fatal)
             if fw is not None:
-                fw.update(sample.params, now, sample.pose)
+                fw.update(sample.params, now, sample.pose, sample.eyes)
                 fw.draw(sample, player.stats, [])
                 fw.read()  # waits for the GPU: the frame is really drawn
                 win.flip()

@@ -202,3 +202,40 @@ def test_head_pose_rolls_shifts_and_scales_about_the_pivot():
     g = Pose.from_rows(np.array([[0.0, 1.0], [0.0, 0.0]]))  # two rows: no turn
     np.testing.assert_allclose(geo.apply(np.array([[110.0, 90.0]]), g), [[120.0, 80.0]])
     assert geo.apply(np.ones((3, 2)), Pose.from_rows(None)).sum() == 6
+
+
+def test_a_display_that_cannot_keep_up_drops_display_frames_never_stream_frames():
+    """Display ticks far slower than the stream (a software rasteriser on a busy PC): every
+    stream frame still reaches the sinks, in order, and each tick shows the newest state."""
+    from animation_client.input.events import Packet
+    from animation_client.playback.player import Player
+
+    class Source:
+        live = True
+
+        def __init__(self):
+            self.pending = [Packet(protocol.encode(calibration(t0=1_000_000)))]
+
+        def add(self, i):
+            f = protocol.FramePacket.from_params(i, 1_000_000 + i * 16_667, 0, ramp(i))
+            self.pending.append(Packet(protocol.encode(f)))
+
+        def poll(self, now):
+            out, self.pending = self.pending, []
+            return out
+
+        def close(self):
+            pass
+
+    src = Source()
+    seen = []
+    decoder = Decoder()
+    decoder.sinks.append(lambda f, cal: seen.append(f.index))
+    player = Player(src, decoder, Playback(PlaybackConfig(delay_s=0.0)), warn=lambda m: None)
+    shown = []
+    for tick in range(30):  # 10 display frames a second, 60 stream frames a second
+        for i in range(tick * 6, tick * 6 + 6):
+            src.add(i)
+        shown.append(player.tick(tick / 10 + 0.1).index)
+    assert seen == list(range(180))  # every stream frame applied, none skipped
+    assert shown[-1] >= 170 and shown == sorted(shown)  # the display shows the newest

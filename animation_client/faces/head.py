@@ -165,8 +165,10 @@ SLOPE_PITCH = math.pi / 2 / (1.0 - CROWN)
 
 def _fall(t: np.ndarray, t0, t1: float) -> np.ndarray:
     """1 up to ``t0``, falling as cos^2 to 0 at ``t1`` (no slope at either end), 0 beyond."""
-    u = np.clip((t - t0) / (t1 - t0), 0.0, 1.0)
-    return np.cos(0.5 * np.pi * u) ** 2
+    # (minimum/maximum: np.clip's dispatch costs more than the work on a face's few points)
+    u = np.minimum(np.maximum((t - t0) / (t1 - t0), 0.0), 1.0)
+    c = np.cos(0.5 * np.pi * u)
+    return c * c
 
 
 @dataclass(frozen=True)
@@ -217,7 +219,7 @@ class HeadGeometry:
         v = np.where(b < 0, _fall(-b, CROWN, 1.0), _fall(b, CHIN, NECK))
         # Below the chin the relief narrows to the front of the neck: the neck twists under
         # the chin and its sides stay upright over the shoulders.
-        u = np.clip((b - NARROW[0]) / (NARROW[1] - NARROW[0]), 0.0, 1.0)
+        u = np.minimum(np.maximum((b - NARROW[0]) / (NARROW[1] - NARROW[0]), 0.0), 1.0)
         u = u * u * (3.0 - 2.0 * u)
         width = 1.0 - (1.0 - NECK_WIDTH) * u
         return _fall(a / width, PLATEAU * (1.0 - u), 1.0) * v, _fall(a / width, SIDES, 1.0) * v

@@ -189,16 +189,20 @@ class GridLayer:
         self.ebo = _buffer(idx, gl.GL_ELEMENT_ARRAY_BUFFER, gl.GL_STATIC_DRAW)
         gl.glBindVertexArray(0)
 
-    def draw(self, positions: np.ndarray, canvas: tuple[float, float]) -> None:
-        data = np.ascontiguousarray(positions, dtype=np.float32)
+    def bind(self, canvas: tuple[float, float], vao, vbo, data: np.ndarray) -> None:
+        """Use the textured program and texture for ``canvas``; upload ``data`` into ``vbo``."""
         self.program.use()
         self.program["canvas"] = canvas
         gl.glActiveTexture(gl.GL_TEXTURE0)
         gl.glBindTexture(gl.GL_TEXTURE_2D, self.tex)
         self.program["face"] = 0
-        gl.glBindVertexArray(self.vao)
-        gl.glBindBuffer(gl.GL_ARRAY_BUFFER, self.pos)
+        gl.glBindVertexArray(vao)
+        gl.glBindBuffer(gl.GL_ARRAY_BUFFER, vbo)
         gl.glBufferSubData(gl.GL_ARRAY_BUFFER, 0, data.nbytes, data.ctypes.data)
+
+    def draw(self, positions: np.ndarray, canvas: tuple[float, float]) -> None:
+        data = np.ascontiguousarray(positions, dtype=np.float32)
+        self.bind(canvas, self.vao, self.pos, data)
         if self.n_opaque:
             gl.glDisable(gl.GL_BLEND)
             gl.glDrawElements(gl.GL_TRIANGLES, self.n_opaque, gl.GL_UNSIGNED_INT, 0)
@@ -243,14 +247,7 @@ class PatchLayer:
         ind = np.ascontiguousarray(np.concatenate(idx), np.uint32)[: self.max_indices]
         ind = ind[: len(ind) - len(ind) % 3]
         g = self.grid
-        g.program.use()
-        g.program["canvas"] = canvas
-        gl.glActiveTexture(gl.GL_TEXTURE0)
-        gl.glBindTexture(gl.GL_TEXTURE_2D, g.tex)
-        g.program["face"] = 0
-        gl.glBindVertexArray(self.vao)
-        gl.glBindBuffer(gl.GL_ARRAY_BUFFER, self.vbo)
-        gl.glBufferSubData(gl.GL_ARRAY_BUFFER, 0, data.nbytes, data.ctypes.data)
+        g.bind(canvas, self.vao, self.vbo, data)
         gl.glBindBuffer(gl.GL_ELEMENT_ARRAY_BUFFER, self.ebo)
         gl.glBufferSubData(gl.GL_ELEMENT_ARRAY_BUFFER, 0, ind.nbytes, ind.ctypes.data)
         gl.glDisable(gl.GL_BLEND)

@@ -394,29 +394,14 @@ class FaceWindow:
             top = wh - by - 6
             x0 = bx + 8
             boxes = []
-            name_lab.text = name or ""
-            if name:
-                name_lab.x, name_lab.y = x0 + 2, top
-                boxes.append(
-                    (
-                        x0 - 4,
-                        top - name_lab.content_height - 2,
-                        name_lab.content_width + 12,
-                        name_lab.content_height + 4,
-                    )
-                )
-                top -= name_lab.content_height + 4
-            state_lab.text = caption or ""
-            if caption:
-                state_lab.x, state_lab.y = x0 + 2, top
-                boxes.append(
-                    (
-                        x0 - 4,
-                        top - state_lab.content_height - 2,
-                        state_lab.content_width + 12,
-                        state_lab.content_height + 4,
-                    )
-                )
+            for lab, text in ((name_lab, name), (state_lab, caption)):
+                lab.text = text or ""
+                if not text:
+                    continue
+                lab.x, lab.y = x0 + 2, top
+                h = lab.content_height
+                boxes.append((x0 - 4, top - h - 2, lab.content_width + 12, h + 4))
+                top -= h + 4
             for b in boxes:
                 self._backing(b)
             shown |= bool(boxes)
