@@ -156,25 +156,29 @@ def points_document(points: np.ndarray, image_size: tuple[int, int]) -> dict:
 
 
 def write_points(path: str | Path, points: np.ndarray, image_size: tuple[int, int]) -> Path:
-    """Write a points file atomically (a crash never leaves half a file)."""
+    """Write a points file atomically (a crash never leaves half a file; a link or a file of
+    another user in the way is refused, facecast_common.safe_output: ValueError)."""
+    from facecast_common.safe_output import write_atomic
+
     p = Path(path)
-    tmp = p.with_name(p.name + ".tmp")
-    tmp.write_text(json.dumps(points_document(points, image_size), indent=1) + "\n", encoding="utf-8")
-    tmp.replace(p)
+    write_atomic(p, json.dumps(points_document(points, image_size), indent=1) + "\n")
     return p
 
 
 def write_face_picture(path: str | Path, rgb: np.ndarray, points: np.ndarray) -> tuple[Path, Path]:
     """Save a face picture (PNG) and its points beside it; returns both paths.
 
-    Raises OSError (with its ``strerror``) when they cannot be written.
+    Raises OSError (with its ``strerror``) when they cannot be written, ValueError when
+    something of another user's or a link is in the way (facecast_common.safe_output).
     """
+    from facecast_common.safe_output import write_atomic
+
     p = Path(path)
     if p.suffix.lower() != ".png":
         p = p.with_suffix(".png")
-    tmp = p.with_name(p.stem + ".tmp.png")
-    if not cv2.imwrite(str(tmp), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)):
-        raise OSError(5, "the picture could not be written", str(p))
-    tmp.replace(p)
+    ok, data = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise OSError(5, "the picture could not be encoded", str(p))
+    write_atomic(p, data.tobytes())
     h, w = rgb.shape[:2]
     return p, write_points(points_path(p), points, (w, h))

@@ -287,6 +287,99 @@ def test_token_request_authentication_injection_at_frame_rate_and_reconnect(tmp_
     assert not out._thread.is_alive()
 
 
+class HostileVts(StandInVts):
+    """Answers as VTS does, and after ``after`` injections sends ``attack`` (a list of text
+    messages, or a callable giving them) on every connection, then goes on answering."""
+
+    def __init__(self, attack, after=5, **kw):
+        super().__init__(**kw)
+        self.attack, self.after, self.sent_attack = attack, after, 0
+
+    async def handler(self, ws):
+        inner = super().handler(ws)
+        conn = self.connections + 1
+
+        async def pester():
+            while (
+                len([1 for c, k in self.log if c == conn and k == "InjectParameterDataRequest"]) < self.after
+            ):
+                await asyncio.sleep(0.01)
+            try:
+                for text in self.attack() if callable(self.attack) else self.attack:
+                    await ws.send(text)
+                    self.sent_attack += 1
+            except Exception:  # the plugin closed the connection: the point
+                pass
+
+        task = asyncio.ensure_future(pester())
+        try:
+            await inner
+        finally:
+            task.cancel()
+
+
+def ready_output(srv, tmp_path, **kw):
+    """A started VtsOutput against ``srv``, authenticated (asserted)."""
+    out = vts.VtsOutput("127.0.0.1", srv.port, token_path=tmp_path / "t.json", **kw)
+    out.start()
+    if not wait_for(lambda: out.session.state == "ready"):
+        out.close()
+        raise AssertionError("the output did not authenticate")
+    return out
+
+
+def test_one_deeply_nested_message_costs_a_message_not_the_output(tmp_path):
+    # Before: json.loads raised RecursionError, which nothing caught: the output's thread
+    # ended ("VTube Studio output stopped") and never reconnected; 0 injections after it.
+    # each under the 64 KiB size bound: the depth is what is wrong with them
+    sim = HostileVts(["[" * 30_000 + "]" * 30_000, '{"a":' * 10_000 + "1" + "}" * 10_000])
+    with ServerThread(sim) as srv:
+        out = ready_output(srv, tmp_path, retry=0.1, retry_max=0.2)
+        try:
+            feed(out, 20)
+            assert wait_for(lambda: sim.sent_attack >= 1)
+            before = len(sim.injections)
+            feed(out, 20)
+            assert wait_for(lambda: len(sim.injections) >= before + 10)
+            assert out._thread.is_alive()
+        finally:
+            out.close()
+    assert sim.errors == []
+
+
+def test_a_flooding_server_is_cut_off_and_retried_with_back_off(tmp_path):
+    # Before: every message was parsed on the daemon's process as fast as it came (the
+    # tracker fell from 30.0 to 12.8 frames/s here); now a server past the budget is disconnected.
+    big = json.dumps({"messageType": "Event", "data": {"x": "y" * 30_000}})
+    sim = HostileVts(lambda: [big] * 200 + ["{}"] * 5000, after=3)
+    with ServerThread(sim) as srv:
+        out = ready_output(srv, tmp_path, retry=0.2, retry_max=1.0)
+        try:
+            feed(out, 30)
+            assert wait_for(lambda: out.stats.flooded >= 1)
+            assert out.status()["flooded"] >= 1
+            # what the plugin read of the flood is bounded by the budget, not by the sender
+            assert sim.connections >= 2 or wait_for(lambda: sim.connections >= 2)
+            feed(out, 10)
+        finally:
+            out.close()
+    assert out.stats.flooded <= sim.connections
+
+
+def test_the_inbound_budget_and_depth_check():
+    b = vts.InboundBudget(messages=3, nbytes=100)
+    assert [b.take(10, 0.0) for _ in range(4)] == [True, True, True, False]
+    assert b.take(10, 1.0) and not b.take(95, 1.1)
+    vts.check_depth("[[[]]]", 3)
+    with pytest.raises(ValueError):
+        vts.check_depth("[[[[]]]]", 3)
+    s = vts.VtsSession("tok")
+    s.opened()
+    assert s.received("[" * 100_000) == [] and s.events[-1][0] == "error"
+    assert s.received(b'{"messageType": "APIError"}') == []
+    assert s.received(" " * (vts.MAX_MESSAGE + 1)) == []
+
+
 def test_a_stored_token_is_used_and_a_revoked_one_is_replaced_once(tmp_path):
     sim = StandInVts(revoke_first_token=True)
     sim.tokens.append("token-0")  # VTS had granted it once; the user revoked it since
@@ -601,3 +694,33 @@ def test_the_user_is_told_to_click_allow_while_the_pop_up_shows(tmp_path, caplog
                 assert out.status()["state"] == "requesting token"
             finally:
                 out.close()
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.recursive(
+        st.one_of(st.none(), st.integers(), st.text(alphabet="[]{}ab", max_size=5)),
+        lambda inner: st.one_of(
+            st.lists(inner, max_size=3), st.dictionaries(st.text(max_size=3), inner, max_size=3)
+        ),
+        max_leaves=60,
+    ),
+    st.integers(1, 40),
+)
+def test_fuzz_nesting_is_bounded_before_parsing_and_never_raises(value, extra):
+    text = json.dumps({"messageType": "Event", "data": {"x": value}})
+    deep = "[" * extra + text + "]" * extra
+
+    def depth(v):
+        return (
+            1 + max(map(depth, v.values() if isinstance(v, dict) else v), default=0)
+            if isinstance(v, (list, dict))
+            else 0
+        )
+
+    for t, d in ((text, 2 + depth(value)), (deep, extra + 2 + depth(value))):
+        if d <= vts.MAX_DEPTH:
+            vts.check_depth(t)  # never refuses what is within the bound
+        s = vts.VtsSession("tok")
+        s.opened()
+        assert isinstance(s.received(t), list)

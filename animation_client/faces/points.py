@@ -148,7 +148,10 @@ def load_points(path: str | Path | None) -> Conformation:
 def save_points(path: str | Path, conformation: Conformation) -> None:
     """Write a points file (atomically: a crash never leaves half a file)."""
     c = validate(np.asarray(conformation.points).tolist(), conformation.image_size, str(path))
-    write_points(path, c.points, c.image_size)
+    try:
+        write_points(path, c.points, c.image_size)
+    except ValueError as e:  # a directory, a link or a file of another user
+        raise PointsError(str(e)) from None
 
 
 class PointEditor:
