@@ -140,3 +140,17 @@ def test_a_face_picture_that_cannot_be_written_is_said(tmp_path, frame):
         write_face_picture(tmp_path / "missing" / "face.png", rgb, points)
     png, js = write_face_picture(tmp_path / "face", rgb, points)
     assert png.suffix == ".png" and js == tmp_path / "face.json"
+
+
+def test_a_wide_photo_keeps_its_aspect_and_covers_the_panel_around_the_head():
+    from animation_client.faces.morph_face import MorphFace
+    from animation_client.faces.points import Conformation, load_points
+
+    base = load_points(None)
+    pts = base.points * (540 / 512) + (300, 0)  # a face a little right of the middle of 960x540
+    face = MorphFace(Conformation(pts, (960, 540)), canvas=512)
+    assert face.scale[0] == face.scale[1]  # not squashed into the square
+    corners = face.to_canvas(np.array([[0.0, 0.0], [960.0, 540.0]]))
+    assert corners[0, 0] <= 0 and corners[0, 1] <= 0 and corners[1, 0] >= 512 and corners[1, 1] >= 512
+    head = face.to_canvas(np.array([face.head.centre]))[0]
+    assert abs(head[0] - 256) < 1 and abs(head[1] - 256) < 60  # the head in the middle
