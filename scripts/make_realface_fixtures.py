@@ -88,6 +88,7 @@ make("man_smile_green", "green_smile", [0, 100])
 make("man_appears_blue", "blue_appears", [95, 96])
 make("stills/dev_multi_face_0", "multi_face", [0], crop=False)
 make("stills/dev_0-f1-su-ph_0", "surprise", [0])
+make("man_smile_green", "smile_clip", list(range(0, 96, 8)))
 # The calibration frame and the broadest smile, with room for the hair, neck and shoulders
 # (the own-face morph and the faces' pictures in docs/client.md).
 make("man_smile_green", "broad_smile", [0, 43], margin=(0.55, 0.75, 0.55, 1.0))
