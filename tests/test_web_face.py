@@ -20,7 +20,9 @@ import numpy as np
 from web_support import DIST_TEST, ROOT, Browser, need_browser, shot_path
 
 from animation_client.faces.cartoon import CartoonFace, preset
+from animation_client.faces.eyes import eye_rows
 from animation_client.faces.head import HeadMotion
+from protocol.frame import Eyes, EyeState
 
 
 def _frames():
@@ -40,8 +42,23 @@ def _frames():
                 [float(rng.uniform(-0.4, 0.4)), float(rng.uniform(-0.3, 0.3))],
                 [float(rng.uniform(-50, 50)), float(rng.uniform(-30, 30))],
             ]
-        out.append((p, pose, ("standard", "narrow", "wide")[k % 3]))
+        eyes = None
+        if k in (6, 7):  # measured eyes: one half shut and looking aside, then one eye standing for both
+            eyes = {"right": {"openness": 0.35, "gaze": [12.0, -6.0]}, "left": None}
+            if k == 6:
+                eyes["left"] = {"openness": 0.95, "gaze": None}
+        out.append((p, pose, ("standard", "narrow", "wide")[k % 3], eyes))
     return out
+
+
+def _eye_rows(eyes):
+    if eyes is None:
+        return None
+    state = {
+        side: None if e is None else EyeState(e["openness"], None if e["gaze"] is None else tuple(e["gaze"]))
+        for side, e in eyes.items()
+    }
+    return eye_rows(Eyes(state["right"], state["left"]))
 
 
 def _json_params(p):
@@ -53,7 +70,8 @@ def test_every_vertex_of_every_layer_is_the_python_cartoons():
         need_browser()  # the same set-up builds both: say what is missing
     frames = _frames()
     text = "".join(
-        json.dumps({"params": _json_params(p), "pose": pose, "preset": pr}) + "\n" for p, pose, pr in frames
+        json.dumps({"params": _json_params(p), "pose": pose, "preset": pr, "eyes": e}) + "\n"
+        for p, pose, pr, e in frames
     )
     r = subprocess.run(
         ["node", str(DIST_TEST / "face.mjs")], input=text, capture_output=True, text=True, timeout=60
@@ -61,19 +79,22 @@ def test_every_vertex_of_every_layer_is_the_python_cartoons():
     assert r.returncode == 0, r.stderr
     lines = r.stdout.splitlines()
     assert len(lines) == len(frames)
-    opened = 0
-    for (p, pose, pr), line in zip(frames, lines):
+    opened = lidded = 0
+    for (p, pose, pr, eyes), line in zip(frames, lines):
         js = json.loads(line)
         face = CartoonFace(preset(pr), rng=np.random.default_rng(0))
-        py = face.frame(p, 0.0, HeadMotion().update(pose, 0.0))
+        py = face.frame(p, 0.0, HeadMotion().update(pose, 0.0), _eye_rows(eyes))
         assert [q.name for q in py] == [q["name"] for q in js]
         opened += "teeth" in [q.name for q in py]
+        lidded += eyes is not None and "lid" in [q.name for q in py]
         for a, b in zip(py, js):
             assert list(a.colour[:3]) == b["colour"], a.name
+            assert a.colour[3] == b["alpha"] and (a.inner is None) == (b["inner"] is None), a.name
+            assert a.inner is None or list(a.inner) == b["inner"], a.name
             ta, tb = a.triangles.ravel(), np.asarray(b["tris"], float)
             assert ta.shape == tb.shape, a.name
             np.testing.assert_allclose(tb, ta, atol=1e-6, err_msg=f"{pr} {a.name}")
-    assert opened >= 1
+    assert opened >= 1 and lidded == 2
 
 
 PY_RENDER = r"""
@@ -123,11 +144,16 @@ async def test_a_screenshot_of_the_page_matches_the_python_clients_face_for_the_
     cv2.imwrite(str(shot_path("face_match_python.png")), py[..., ::-1].astype(np.uint8))
     assert web.shape == py.shape == (512, 512, 3)
     d = np.abs(web - py).max(axis=2)
-    # Edges differ by their anti-aliasing (Canvas smooths them, the client's GL does not):
-    # a pixel-wide band, never a misplaced part.
+    # Edges differ by their anti-aliasing (Canvas's coverage, the client's analytic edges) and
+    # the gradients by their rounding: a pixel-wide band, never a misplaced part.
     far = (d > 48).mean()
     assert far < 0.01, f"{100 * far:.2f} % of the pixels differ by more than 48 levels"
     assert d.mean() < 2.5
-    # and the picture is the face: the mouth is open (its interior colour is there in both)
-    interior = (np.abs(py - (96, 18, 36)).max(axis=2) < 4).sum()
-    assert interior > 200 and (np.abs(web - (96, 18, 36)).max(axis=2) < 4).sum() > 0.8 * interior
+    # and the picture is the face: the mouth is open (its cavity, shaded from the back of the
+    # mouth to its interior colour, is there in both)
+    def cavity(img):
+        lo, hi = np.array((48, 4, 16)), np.array((100, 22, 40))
+        return ((img >= lo) & (img <= hi)).all(axis=2).sum()
+
+    interior = cavity(py)
+    assert interior > 200 and cavity(web) > 0.8 * interior

@@ -18,5 +18,5 @@ rl.on("line", (line) => {
   const pose = new HeadMotion().update(f.pose ?? null, f.now ?? 0);
   const params = f.params.map((r) => (r === null ? null : r.map((x) => (x === null ? NaN : x))));
   const parts = face.frame(params, f.now ?? 0, pose, f.eyes ?? null);
-  process.stdout.write(JSON.stringify(parts.map((p) => ({ name: p.name, colour: p.colour, tris: Array.from(p.tris) }))) + "\n");
+  process.stdout.write(JSON.stringify(parts.map((p) => ({ name: p.name, colour: p.colour, alpha: p.alpha, inner: p.inner, tris: Array.from(p.tris) }))) + "\n");
 });
