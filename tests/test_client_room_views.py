@@ -61,6 +61,8 @@ win.on_key_press(key.O, 0)
 win.on_key_press(key.R, 0)
 run(5)
 result["names"] = list(stage.names)
+from animation_client.playback.overlay import overlay_lines
+result["lines"] = overlay_lines(stage, None, 60.0)
 result["applied"] = [p.decoder.applied for p in stage.players if p is not None]
 result["said"] = said
 win.close()
@@ -113,6 +115,11 @@ async def test_a_room_in_a_window_with_the_overlay_toggled(tmp_path, overlay):
     assert res["overlay0"] is (overlay == "--overlay") and res["overlay1"] is (overlay != "--overlay")
     assert sorted(res["names"]) == ["alice", "bob"] and all(n > 10 for n in res["applied"])
     assert any("press R in their own preview" in s for s in res["said"])
+    # The overlay: the broker and room on the room's line, each performer's session on its own.
+    lines = res["lines"]
+    assert lines[0].startswith("room: connected to nats://") and "/show" in lines[0], lines
+    for name in ("alice", "bob"):
+        assert any(ln.strip().startswith(f"performer {name}: session ") for ln in lines), lines
     # Two performers of two faces at 128 px fit a 1280 px screen side by side.
     assert res["size"] == [4 * 128, 128]
     a, b = cv2.imread(shot + "_a.png"), cv2.imread(shot + "_b.png")

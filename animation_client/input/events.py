@@ -29,9 +29,13 @@ class Session:
 
 @dataclass(frozen=True, slots=True)
 class State:
-    """Connection state for the overlay: connecting, connected, reconnecting in N s, ..."""
+    """Connection state for the overlay: connecting, connected, reconnecting in N s, ...
+
+    ``performer``: a room's performer the state is about, said on the room's line
+    while that performer has no place yet (None: the source's own connection)."""
 
     text: str
+    performer: str | None = None
 
 
 @dataclass(frozen=True, slots=True)

@@ -289,7 +289,8 @@ class RoomSource:
         if isinstance(ev, (State, Warning)) and self.url.performer is None and (p is None or not p.announced):
             if p is not None and p.seen_at and not p.known and p.refused > 1:
                 return  # a name that keeps failing its proof: the summary line covers it
-            self._room(ev)  # no place (yet) to show it: the room's console line
+            # No place (yet) to show it: the room's console line, not its connection state.
+            self._room(State(ev.text, name) if isinstance(ev, State) else ev)
             return
         self.feed(name).put(ev)
 
@@ -622,7 +623,11 @@ class RoomSource:
             p.live_mark = (feed.receiver.accepted, self._loop.time())
             # frames in the room are signed with the performer's room key
             feed.put(Session(cal.session_id, frame_key=self._room_key(cal.session_id, p.name)))
-            self._to(p.name, State(f"performer {p.name}: session {cal.session_id.hex()}"))
+            text = f"performer {p.name}: session {cal.session_id.hex()}"
+            p.said = text
+            feed.put(State(text))  # its place's line shows the session, even one made later
+            if self.url.performer is None and not p.announced:
+                self._room(State(text, p.name))  # the console says it before the place exists
         elif cal.epoch < p.epoch:
             return True  # an old calibration of this session: ours is newer
         p.index_seen = max(p.index_seen, index)

@@ -93,8 +93,10 @@ def _room_lines(stage: Any, sample: Any, display_fps: float, jitter_ms: float | 
             f"{who}: {state}   frames {s.frame_rate:.0f}/s   applied {s.received}   "
             f"dropped {s.dropped}   loss {100 * s.loss:.1f}%   {_latency(p, jitter_ms)}"
         )
-        if s.tracker_state:
-            lines.append(f"  tracker: {s.tracker_state}")
+        # The performer's session (its source's state) and what its tracker is doing.
+        detail = [t for t in (s.source_state, s.tracker_state and f"tracker: {s.tracker_state}") if t]
+        if detail:
+            lines.append("  " + "   ".join(detail))
     lines.append(ROOM_KEYS_LINE)
     return lines
 

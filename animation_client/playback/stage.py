@@ -142,8 +142,9 @@ class RoomStage:
         """Take every place's input due at ``now``; sample each for ``display_at`` (Player.tick)."""
         for ev in self.room.poll_room():
             if isinstance(ev, State):
-                self.stats.source_state = ev.text
-                self._connected_once |= ev.text.startswith("connected")
+                if ev.performer is None:  # the broker's connection, not a performer's news
+                    self.stats.source_state = ev.text
+                    self._connected_once |= ev.text.startswith("connected")
                 if self.info is not None and (self._connected_once or not ev.text.startswith("connecting")):
                     self.info(ev.text)
             elif isinstance(ev, Warning):
