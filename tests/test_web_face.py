@@ -149,6 +149,7 @@ async def test_a_screenshot_of_the_page_matches_the_python_clients_face_for_the_
     far = (d > 48).mean()
     assert far < 0.01, f"{100 * far:.2f} % of the pixels differ by more than 48 levels"
     assert d.mean() < 2.5
+
     # and the picture is the face: the mouth is open (its cavity, shaded from the back of the
     # mouth to its interior colour, is there in both)
     def cavity(img):
