@@ -62,19 +62,20 @@ print(json.dumps(out))
 """
 
 
+def _child_result(code: str, *args) -> dict:
+    """Run a client script in a child process; its last line of output, as JSON."""
+    r = subprocess.run(
+        [sys.executable, "-c", code, *map(str, args)], cwd=ROOT, capture_output=True, text=True, timeout=120
+    )
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
 def test_keys_and_point_editor(tmp_path):
     stream = tmp_path / "s.fcs"
     write_stream(stream, [(0.2, neutral_params()), (0.2, jaw(0.5))])
     points = tmp_path / "points.json"
-    r = subprocess.run(
-        [sys.executable, "-c", CHILD, str(stream), str(points)],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert r.returncode == 0, r.stderr
-    out = json.loads(r.stdout.strip().splitlines()[-1])
+    out = _child_result(CHILD, stream, points)
     assert out["overlay0"] is False and out["overlay1"] is True  # O, headless: off, then on
     assert out["edit0"] is False and out["edit1"] is True  # E enters edit mode
     assert out["tab_moved"]  # Tab: the next point
@@ -131,15 +132,7 @@ win.close()
 
 def test_the_overlay_says_everything_in_lines_that_fit_the_window():
     for size in (512, 200):
-        r = subprocess.run(
-            [sys.executable, "-c", FIT_CHILD, str(size)],
-            cwd=ROOT,
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
-        assert r.returncode == 0, r.stderr
-        out = json.loads(r.stdout.strip().splitlines()[-1])
+        out = _child_result(FIT_CHILD, size)
         assert all(w + 12 <= out["width"] - 4 for w in out["widths"]), out
         text = " ".join(ln.strip() for ln in out["lines"])
         # The whole address, session and reason: nothing cut with "...".
