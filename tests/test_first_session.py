@@ -92,6 +92,12 @@ def test_the_daemons_reason_is_said_once_and_wrapped_not_cut():
     assert all(len(ln) <= 66 for ln in lines) and not any("..." in ln for ln in lines)
     # Wrapped, never cut: every word of the reason is there.
     assert " ".join(ln.strip() for ln in lines) == f"tracker: {long}".strip()
+    # A figure keeps its unit on its line wherever the line breaks.
+    latency = "alice: playing   frames 30/s   latency from capture: 31 ms (+16 ms buffer, jitter 6.6 ms)"
+    for width in range(40, len(latency)):
+        wrapped = fit_lines([latency], width)
+        assert not any(ln.strip().startswith(("ms", "ms)")) for ln in wrapped[1:]), (width, wrapped)
+        assert " ".join(ln.strip() for ln in wrapped) == latency
 
 
 CLIENT_CHILD = r"""

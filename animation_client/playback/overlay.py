@@ -9,6 +9,7 @@ addresses and the daemon's reasons included, so every line is read in full.
 
 from __future__ import annotations
 
+import re
 import textwrap
 from typing import Any
 
@@ -32,10 +33,17 @@ def fit_lines(lines: list[str], width: int, indent: str = "  ") -> list[str]:
         if len(line) <= width:
             out.append(line)
             continue
-        out += textwrap.wrap(
-            line, width, subsequent_indent=indent, break_on_hyphens=False, drop_whitespace=True
-        ) or [""]
+        # A figure and its unit stay together ("31 ms", never "31" at one line's end and
+        # "ms" starting the next): a no-break space, which textwrap does not split at.
+        kept = _WITH_UNIT.sub("\\1\u00a0\\2", line)
+        wrapped = textwrap.wrap(
+            kept, width, subsequent_indent=indent, break_on_hyphens=False, drop_whitespace=True
+        )
+        out += [w.replace("\u00a0", " ") for w in wrapped] or [""]
     return out
+
+
+_WITH_UNIT = re.compile(r"(\d) (ms|fps|s|kB/s|px)\b")
 
 
 def _tracker_line(text: str) -> list[str]:
