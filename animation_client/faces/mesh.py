@@ -8,11 +8,11 @@ elsewhere, in three nested zones laid out from the conformation points (sizes in
 face widths ``fw``; ``detail`` scales every spacing):
 
     mouth      corners +- 0.25 fw, top lip - 0.16 fw .. bottom lip + 0.34 fw   2 s
-    head       the head ellipse and 0.1 fw around it, down to the chin's reach 3 s
+    head       the head ellipse and 0.1 fw around it, down to the chin's reach 2.7 s
     picture    everything, and the border                                   10 s
 
 where ``s = picture side / detail`` (6.4 px for the default 512 px face at the
-default detail of 80): about 1 100 triangles. The head's zone is as fine as the face's: a turn moves
+default detail of 80): about 1 200 triangles. The head's zone is as fine as the face's: a turn moves
 the head's outline and cheeks the most unevenly (head.py's relief falls off
 there), and coarser triangles would show as kinks in the jaw line. Each zone is a square lattice of nodes; a
 coarser zone's nodes closer than half its spacing to a finer zone are left out,
@@ -144,7 +144,7 @@ def face_mesh(
     # Down to where the chin's morph line reaches (morph.py: the chin 0.35 fw below the
     # bottom lip, its line acting 0.6 fw around it).
     head = (hx0 - 0.1 * fw, hy0 - 0.1 * fw, hx1 + 0.1 * fw, max(hy1 + 0.1 * fw, p[13, 1] + 1.0 * fw))
-    zones = [((0.0, 0.0, w, h), 10.0 * s), (head, 3.0 * s), (mouth, 2.0 * s)]
+    zones = [((0.0, 0.0, w, h), 10.0 * s), (head, 2.7 * s), (mouth, 2.0 * s)]
     zones = [(_clip(b, w, h), sp) for b, sp in zones]
     upper, lower = (np.asarray(e, float) for e in slit)
     parts = []
