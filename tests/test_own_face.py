@@ -136,8 +136,16 @@ def test_a_texture_without_its_points_is_one_line_saying_where_they_go(tmp_path)
 def test_a_face_picture_that_cannot_be_written_is_said(tmp_path, frame):
     img, markers = frame
     rgb, points = face_picture(img, markers, size=64)
-    with pytest.raises(OSError):
+    with pytest.raises(ValueError, match="does not exist"):
         write_face_picture(tmp_path / "missing" / "face.png", rgb, points)
+    # The preview's S says it in one line and goes on.
+    from tracker_server.cli.preview_window import FaceKeeper
+
+    said: list[str] = []
+    keeper = FaceKeeper(tmp_path / "missing" / "face.png", say=said.append)
+    keeper.frame = (img, markers)
+    assert keeper.save() is None
+    assert len(said) == 1 and said[0].startswith("face not saved: ") and "does not exist" in said[0]
     png, js = write_face_picture(tmp_path / "face", rgb, points)
     assert png.suffix == ".png" and js == tmp_path / "face.json"
 

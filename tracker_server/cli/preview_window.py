@@ -79,6 +79,9 @@ class FaceKeeper:
         except OSError as e:
             self.say(f"face not saved: cannot write {self.path}: {e.strerror or e}")
             return None
+        except ValueError as e:  # a missing folder, or a link or another user's file in the way
+            self.say(f"face not saved: {e}")
+            return None
         self.say(
             f"saved your face for the morph to {png} (points {js}); show it with: animation-client --texture {png}"
         )
