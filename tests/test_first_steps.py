@@ -38,11 +38,15 @@ def _blocks(markdown: str) -> list[str]:
 def test_a_config_is_written_before_any_command_reads_it(doc):
     text = (ROOT / doc).read_text()
     written: set[str] = set()
-    for line in "\n".join(_blocks(text)).splitlines():
-        for name in re.findall(r"--write-config\s+(\S+)", line):
-            written.add(Path(name).name)
-        for name in re.findall(r"--config\s+(\S+\.toml)", line):
-            assert Path(name).name in written or "mine" in name or "my" in name, (doc, line)
+    for block in _blocks(text):
+        # A clip's own config, shipped beside it (the real-face set's NAME.avi and NAME.toml).
+        shipped = {Path(v).stem for v in re.findall(r"--source\s+file:(\S+)", block)}
+        for line in block.splitlines():
+            for name in re.findall(r"--write-config\s+(\S+)", line):
+                written.add(Path(name).name)
+            for name in re.findall(r"--config\s+(\S+\.toml)", line):
+                ok = Path(name).name in written or Path(name).stem in shipped
+                assert ok or "mine" in name or "my" in name, (doc, line)
 
 
 def test_the_quick_start_learns_the_colour_it_later_reads():
