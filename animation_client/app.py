@@ -21,7 +21,8 @@ from typing import Any
 import numpy as np
 
 from animation_client.faces.cartoon import CartoonFace, preset
-from animation_client.faces.morph_face import MorphFace, ensure_mouth_slit
+from animation_client.faces.eyes import EyeDriver
+from animation_client.faces.morph_face import MorphFace
 from animation_client.faces.points import Conformation, PointsError, load_points
 from animation_client.faces.texture import TextureError, load_texture
 from animation_client.input.stream import StreamOpenError, StreamSource, check_stream_file
@@ -32,6 +33,7 @@ from animation_client.playback.pacing import RenderLead
 from animation_client.playback.player import Player
 from animation_client.playback.timeline import Playback
 from facecast_common.errors import UserError
+from facecast_common.face_picture import points_path as face_points_path
 from protocol import auth
 
 __all__ = ["CANVAS", "RenderLead", "load_morph", "overlay_lines", "prepare_realtime", "run"]
@@ -90,15 +92,24 @@ def load_morph(
 ) -> tuple[np.ndarray, Conformation]:
     """The morph face's texture and conformation points, checked (UserError on any problem).
 
-    Without a texture, the painted face shipped with facecast and its points;
+    Without a texture, the painted face shipped with facecast and its points. A
+    texture without ``--points`` takes the points file beside it with the same name
+    (``my_face.png`` -> ``my_face.json``: what the tracker's preview saves with S).
     ``edit_points`` with a points file that does not exist yet starts from the
-    shipped points scaled to the texture.
+    shipped points placed on the texture (scaled, its aspect kept, centred).
     """
     if texture_path and not points_path:
-        raise UserError(
-            f"--texture {texture_path} needs --points FILE: the conformation points "
-            f"of that image (create them with --edit-points --points FILE)"
-        )
+        beside = face_points_path(texture_path)
+        if beside.is_file():
+            points_path = str(beside)
+        elif not edit_points:
+            raise UserError(
+                f"--texture {texture_path} needs its conformation points: --points FILE, or "
+                f"{beside} beside it (the tracker's preview writes both with S from your "
+                "calibration frame; or place them with --edit-points --points FILE)"
+            )
+        else:
+            points_path = str(beside)
     try:
         texture = load_texture(texture_path)
     except TextureError as e:
@@ -107,7 +118,9 @@ def load_morph(
     try:
         if points_path and edit_points and not Path(points_path).exists():
             base = load_points(None)
-            pts = base.points * (w / base.image_size[0], h / base.image_size[1])
+            bw, bh = base.image_size
+            k = min(w / bw, h / bh)
+            pts = base.points * k + ((w - k * bw) / 2, (h - k * bh) / 2)
             conf = Conformation(pts, (w, h))
         else:
             conf = load_points(points_path if texture_path or points_path else None)
@@ -118,7 +131,7 @@ def load_morph(
             f"points file {points_path} is for a {conf.image_size[0]}x"
             f"{conf.image_size[1]} image but the texture is {w}x{h}"
         )
-    return ensure_mouth_slit(texture, conf), conf
+    return texture, conf
 
 
 MAX_FAP_BYTES = 512 << 20
@@ -288,27 +301,25 @@ def run(options: ClientOptions) -> int:
 def _face_specs(
     options: ClientOptions, player: Any, morph_assets: tuple[np.ndarray, Conformation] | None
 ) -> list[tuple[str, Any, Any]]:
-    """``(kind, face, place)`` for every face to show: one set, or one per room place."""
+    """``(kind, face, place)`` for every face to show: one set, or one per room place.
+
+    The faces of one place share their eyes (faces/eyes.py): they blink together, as the
+    performer they show would."""
     faces = options.faces
     specs: list[tuple[str, Any, Any]] = []
     rng = np.random.default_rng(faces.seed)
     places = getattr(player, "players", None)  # a room: faces for every place
     for place in range(len(places)) if places else (None,):
+        eyes = EyeDriver(rng)
         if faces.cartoon:
-            specs.append(("cartoon", CartoonFace(preset(faces.cartoon_shape), rng=rng), place))
+            specs.append(("cartoon", CartoonFace(preset(faces.cartoon_shape), rng=rng, eyes=eyes), place))
         if faces.morph:
             assert morph_assets is not None
             texture, conf = morph_assets
-            specs.append(
-                (
-                    "morph",
-                    (
-                        MorphFace(conf, cells=faces.grid, canvas=CANVAS, head_motion=faces.head_motion),
-                        texture,
-                    ),
-                    place,
-                )
+            face = MorphFace(
+                conf, cells=faces.grid, canvas=CANVAS, head_motion=faces.head_motion, image=texture
             )
+            specs.append(("morph", (face, texture, eyes), place))
     return specs
 
 
@@ -321,8 +332,8 @@ def _make_views(specs: list[tuple[str, Any, Any]], head_motion: bool = True) -> 
         if kind == "cartoon":
             v = CartoonView(obj, head_motion)
         else:
-            face, texture = obj
-            v = MorphView(face, texture, CANVAS, head_motion)
+            face, texture, eyes = obj
+            v = MorphView(face, texture, CANVAS, head_motion, eyes)
         if place is not None:
             from animation_client.playback.stage import PlaceView
 
@@ -335,6 +346,25 @@ def _client_window_class() -> type:
     from animation_client.gl.window import ClientWindow
 
     return ClientWindow
+
+
+def face_layout(options: ClientOptions, player: Any, screen: tuple[int, int] | None) -> Any:
+    """Where the faces go: one row for a stream, a grid of named blocks for a room (gl/layout.py).
+
+    ``screen`` is the screen's size (None offscreen): a window is fitted to it; an
+    offscreen stream keeps the size asked for, an offscreen room is laid out for
+    the usual desktop screen (gl.layout.DEFAULT_SCREEN), as a window would be.
+    """
+    from animation_client.gl.layout import Layout, plan_layout
+
+    faces = 2 if options.faces.face == "both" else 1
+    places = getattr(player, "players", None)
+    size = options.faces.size
+    if places is None:
+        if screen is None:
+            return Layout(size, faces)
+        return plan_layout(1, faces, size, screen)
+    return plan_layout(len(places), faces, size, screen)
 
 
 def open_faces_window(
@@ -353,13 +383,23 @@ def open_faces_window(
     from animation_client.gl.view import NoDisplay, open_window
 
     specs = _face_specs(options, player, morph_assets)
-    size = options.faces.size
+
+    def fit(screen):
+        layout = face_layout(options, player, screen)
+        if layout.size != options.faces.size:
+            say_info(
+                f"faces drawn at {layout.size} px (of --size {options.faces.size}) to fit "
+                f"{layout.places} x {layout.faces} faces on the screen"
+            )
+        return layout.width, layout.height, {"layout": layout}
+
     try:
         return open_window(
-            size * len(specs),
-            size,
+            0,
+            0,
             options.display.headless,
             window_class=_client_window_class,
+            fit=fit,
             player=player,
             views=_make_views(specs, options.faces.head_motion),
             options=options,

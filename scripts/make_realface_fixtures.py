@@ -36,7 +36,8 @@ def read_frames(path, frames) -> dict:
     return imgs
 
 
-def make(src, name, frames, box=None, crop=True):
+def make(src, name, frames, box=None, crop=True, margin=(0.3, 0.35, 0.3, 0.3)):
+    """``margin``: the crop beyond the beads, in face widths: left, top, right, bottom."""
     t = json.load(open(R + src + ".truth.json"))
     imgs = read_frames(R + src + ".avi", frames)
     H, W = imgs[frames[0]].shape[:2]
@@ -48,10 +49,11 @@ def make(src, name, frames, box=None, crop=True):
         x0, y0 = allm.min(0)
         x1, y1 = allm.max(0)
         fw = x1 - x0
-        bx0 = int(max(0, x0 - 0.3 * fw)) // 8 * 8
-        by0 = int(max(0, y0 - 0.35 * fw)) // 8 * 8
-        bx1 = int(min(W, x1 + 0.3 * fw))
-        by1 = int(min(H, y1 + 0.3 * fw))
+        ml, mt, mr, mb = margin
+        bx0 = int(max(0, x0 - ml * fw)) // 8 * 8
+        by0 = int(max(0, y0 - mt * fw)) // 8 * 8
+        bx1 = int(min(W, x1 + mr * fw))
+        by1 = int(min(H, y1 + mb * fw))
         bw = (bx1 - bx0) // 8 * 8
         bh = (by1 - by0) // 8 * 8
     else:
@@ -98,3 +100,6 @@ if __name__ == "__main__":
     make("stills_warm/devwarm_0-f15-hao-ph_0", "orange_happy", [0, 1])
     make("stills_warm/devwarm_single_face_0", "red_single", [0])
     make("man_smile_green", "smile_clip", list(range(0, 96, 8)))
+    # The calibration frame and the broadest smile, with room for the hair, neck and shoulders
+    # (the own-face morph and the faces' pictures in docs/client.md).
+    make("man_smile_green", "broad_smile", [0, 43], margin=(0.55, 0.75, 0.55, 1.0))

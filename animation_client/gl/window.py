@@ -39,7 +39,10 @@ Say = Callable[[str], None]
 
 def recalibrate(player: Any, info: Say) -> bool:
     """Key R: ask the daemon to calibrate again (a live session only); True if asked."""
-    ask = getattr(player.source, "request_recalibration", None)
+    if hasattr(player, "players"):
+        info("recalibration is asked of a daemon: a room's performers press R in their own preview")
+        return False
+    ask = getattr(getattr(player, "source", None), "request_recalibration", None)
     if ask is None:
         info("recalibration needs a live session with the daemon (--connect)")
         return False
@@ -84,6 +87,7 @@ class ClientWindow(pyglet.window.Window):
         warn: Say,
         info: Say,
         canvas: int,
+        layout: Any = None,
         **window_args: Any,
     ):
         super().__init__(**window_args)
@@ -92,7 +96,10 @@ class ClientWindow(pyglet.window.Window):
         self.should_stop = should_stop
         self.warn, self.info = warn, info
         self.morph_canvas = canvas
-        self.faces = FaceWindow(self, views, options.faces.size, options.display.overlay_shown())
+        names = (lambda: list(player.names)) if hasattr(player, "players") else None
+        self.faces = FaceWindow(
+            self, views, options.faces.size, options.display.overlay_shown(), layout=layout, names=names
+        )
         self.morph_view: MorphView | None = next((v for v in self.faces.views if v.name == "morph"), None)
         self.sample: PlaybackSample | None = None
         self.frames = 0
@@ -119,7 +126,7 @@ class ClientWindow(pyglet.window.Window):
         now = self._fast_now if fast else time.monotonic() - self.t0
         assert now is not None
         self.sample = self.player.tick(now, None if fast else now + self.lead.lead)
-        self.faces.update(self.sample.params, now, self.sample.pose)
+        self.faces.update(self.sample.params, now, self.sample.pose, getattr(self.sample, "eyes", None))
         self.rate.add(time.monotonic())
 
     def finished(self) -> bool:
@@ -143,7 +150,9 @@ class ClientWindow(pyglet.window.Window):
             if self.faces.overlay
             else []
         )
-        self.faces.draw(sample, self.player.stats, lines)
+        players = getattr(self.player, "players", None)
+        place_stats = None if players is None else [p.stats if p is not None else None for p in players]
+        self.faces.draw(sample, self.player.stats, lines, place_stats)
 
     def on_refresh(self, dt: float) -> None:
         """After drawing, before the flip: time the frame, write its screenshot if due."""
@@ -174,13 +183,13 @@ class ClientWindow(pyglet.window.Window):
         """Edit mode: pick the conformation point under the pointer."""
         v, c = self.faces.view_at(x, y)
         if v is self.morph_view and v is not None and v.edit and button == mouse.LEFT:
-            v.editor.click(c / v.face.scale)
+            v.editor.click(v.face.from_canvas(c))
 
     def on_mouse_drag(self, x: int, y: int, dx: int, dy: int, buttons: int, modifiers: int) -> None:
         """Edit mode: move the picked point with the pointer."""
         v, c = self.faces.view_at(x, y)
         if v is self.morph_view and v is not None and v.edit:
-            v.editor.drag(c / v.face.scale)
+            v.editor.drag(v.face.from_canvas(c))
 
     def save_points(self) -> None:
         """Key S: save the edited points (to --points, else face_points.json) and morph with them."""
@@ -196,7 +205,9 @@ class ClientWindow(pyglet.window.Window):
             return
         self.info(f"saved conformation points to {path}")
         # Rebuild the morph with the new points (the texture stays).
-        mv.face = MorphFace(conf, cells=f.grid, canvas=self.morph_canvas, head_motion=f.head_motion)
+        mv.face = MorphFace(
+            conf, cells=f.grid, canvas=self.morph_canvas, head_motion=f.head_motion, image=mv.texture
+        )
 
     # -- loops -------------------------------------------------------------------
 

@@ -38,6 +38,10 @@ class RoomSample:
         return [s.pose for s in self.samples]
 
     @property
+    def eyes(self):
+        return [s.eyes for s in self.samples]
+
+    @property
     def state(self) -> str:
         states = [s.state for s in self.samples]
         for st in ("playing", "holding", "easing", "neutral"):
@@ -69,11 +73,12 @@ class PlaceView:
         else:
             setattr(self.view, item, value)
 
-    def update(self, params, now: float, pose=None) -> None:
+    def update(self, params, now: float, pose=None, eyes=None) -> None:
         if isinstance(params, list):
             params = params[self.place]
             pose = pose[self.place] if isinstance(pose, list) else None
-        self.view.update(params, now, pose)
+            eyes = eyes[self.place] if isinstance(eyes, list) else None
+        self.view.update(params, now, pose, eyes)
 
     def draw(self, r) -> None:
         self.view.draw(r)
@@ -137,8 +142,9 @@ class RoomStage:
         """Take every place's input due at ``now``; sample each for ``display_at`` (Player.tick)."""
         for ev in self.room.poll_room():
             if isinstance(ev, State):
-                self.stats.source_state = ev.text
-                self._connected_once |= ev.text.startswith("connected")
+                if ev.performer is None:  # the broker's connection, not a performer's news
+                    self.stats.source_state = ev.text
+                    self._connected_once |= ev.text.startswith("connected")
                 if self.info is not None and (self._connected_once or not ev.text.startswith("connecting")):
                     self.info(ev.text)
             elif isinstance(ev, Warning):
