@@ -42,8 +42,9 @@ def test_jsonl_has_one_object_per_frame_in_the_contract_schema(video, tmp_path):
     assert [r["frame"] for r in rows] == list(range(12))
     assert [r["status"] for r in rows] == ["calibrated"] + ["tracked"] * 11
     for r in rows:
-        assert set(r) == {"frame", "status", "markers", "predicted", "params", "head_pose"}
+        assert set(r) == {"frame", "status", "markers", "predicted", "params", "head_pose", "pose_quality"}
         assert set(r["head_pose"]) == {"yaw", "pitch", "roll", "x", "y", "scale"}
+        assert 0.0 <= r["pose_quality"] <= 1.0
         assert len(r["markers"]) == 14 and len(r["predicted"]) == 14
         assert all(isinstance(b, bool) for b in r["predicted"])
         if r["status"] == "dropped":

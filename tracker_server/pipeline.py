@@ -26,9 +26,9 @@ from tracker_server.config import TrackerConfig
 from tracker_server.vision import colour_calibration, kernels, rectification
 from tracker_server.vision.calibration import Calibration, CalibrationFailed, calibrate
 from tracker_server.vision.head_model import Camera, HeadModel, fit_average
-from tracker_server.vision.head_pose import ModelPose, PoseSmoother
+from tracker_server.vision.head_pose import ModelPose, PoseQuality, PoseSmoother
 from tracker_server.vision.labelling import population_model
-from tracker_server.vision.model_refinement import Refiner
+from tracker_server.vision.model_refinement import BackgroundRefinement, Refiner
 from tracker_server.vision.reacquisition import reacquire
 from tracker_server.vision.segmentation import ColourBounds, bead_radii, refine_centres
 from tracker_server.vision.smoothing import Smoother, make_smoother
@@ -68,6 +68,11 @@ class FrameResult:
     regions : tuple
         Search regions used (debug drawing), may be empty.
     head_pose : protocol.HeadPose or None
+    pose_quality : float or None
+        How far the head pose can be trusted, 0..1 (docs/tracker.md); None without a pose.
+    pose_unsure : bool
+        The pose is not to be followed (a reference bead predicted too long, an implausible
+        fit): receivers hold the head still.
     """
 
     index: int
@@ -80,6 +85,8 @@ class FrameResult:
     reason: str
     regions: tuple = ()
     head_pose: HeadPose | None = None
+    pose_quality: float | None = None
+    pose_unsure: bool = False
 
 
 def _labelled(e: CalibrationFailed) -> int:
@@ -101,6 +108,10 @@ class Pipeline:
         lost reference bead drops the frame instead of being predicted).
     fps : float
         Nominal frame rate (the smoother's time constant).
+    realtime : bool
+        Live frames: the head model's refinement, solved on its own thread, is taken up as
+        soon as it is ready after its due frame instead of being waited for there (offline,
+        the default, the same video always gives the same output).
     """
 
     def __init__(
@@ -111,6 +122,7 @@ class Pipeline:
         head_pose: bool = True,
         fps: float = 30.0,
         compiled: bool | None = None,
+        realtime: bool = False,
     ):
         self.config = config or TrackerConfig()
         # the compiled kernels (vision/kernels.py) whenever numba is there; False: the
@@ -119,6 +131,7 @@ class Pipeline:
         self.session_id = session_id or os.urandom(8)
         self.with_head_pose = head_pose
         self.fps = fps
+        self.realtime = realtime
         self.bounds = ColourBounds(_hsv(self.config.hsv_low), _hsv(self.config.hsv_high))
         self.learned_bounds: ColourBounds | None = None
         self.calibration: protocol.CalibrationPacket | None = None
@@ -137,7 +150,8 @@ class Pipeline:
         # set by each calibration: the head model, the pose tracked with it, its refinement
         self.model: HeadModel | None = None
         self.pose: ModelPose | None = None
-        self.refiner: Refiner | None = None
+        self.refiner: BackgroundRefinement | None = None
+        self.pose_quality = PoseQuality(fps)
         self._use_model = False
         self._maxima = np.zeros((N_MARKERS, 2))
         self.pose_smoother = PoseSmoother()
@@ -268,8 +282,13 @@ class Pipeline:
         self.model = fit_average(cal.neutral, self.camera((w, h)), bool(self.config.camera))
         self.pose = ModelPose(self.model)
         self.pose.compiled = self.compiled
-        self.refiner = Refiner(self.model, self.fps) if self.config.refine_model else None
+        self.refiner = (
+            BackgroundRefinement(Refiner(self.model, self.fps), self.fps, realtime=self.realtime)
+            if self.config.refine_model
+            else None
+        )
         self.pose_smoother.reset()
+        self.pose_quality.reset(cal.metrics.face_width)
         self._use_model = self.with_head_pose or self.config.rectification == "model"
         # one lost reference bead is placed by the head model (which needs the pose every frame)
         self.tracker.predict_reference = self._predict_reference if self._use_model else None
@@ -290,6 +309,7 @@ class Pipeline:
             t_us,
             pose,
             new_calibration=self.calibration,
+            pose_quality=1.0 if pose is not None else None,
         )
 
     def _find_calibration(self, img: np.ndarray) -> tuple[Calibration, ColourBounds]:
@@ -434,6 +454,7 @@ class Pipeline:
         )
         if r.status == "dropped":
             model_pose.lost()
+            self.pose_quality.lost()
             if tracker.drops > self.config.max_dropped:
                 if self.config.auto_reinit:
                     self.searching = True
@@ -454,20 +475,35 @@ class Pipeline:
         und = cam.undistort(r.markers) if cam.distortion else r.markers
         ref = und[_REF_A]
         measured = ~r.predicted[_REF_A]
-        R, t, _ = model_pose.estimate(ref, measured)
+        R, t, fit_rms = model_pose.estimate(ref, measured)
         if self.config.rectification == "model":
             rectified = rectification.model_rectify(model, R, t, r.markers, compiled=self.compiled)
             keep = r.predicted | _IS_REF
             rectified[keep] = cal.neutral[keep]
         if self.refiner is not None and not self.refiner.done:
-            refined = self.refiner.add(und, r.predicted, model_pose.R, model_pose.tvec)
+            refined = self.refiner.step(und, r.predicted, model_pose.R, model_pose.tvec, model_pose.C)
             if refined is not None:
                 self.model = refined
                 model_pose.set_model(refined)
         rect = self._smooth(rectified, r.predicted)
         params = normalise(rect, cal.neutral, self._maxima)
-        pose = self.pose_smoother(model_pose.head_pose(R, t, ref, measured)) if self.with_head_pose else None
-        return self._emit(i, "tracked", r.markers, r.predicted, params, t_us, pose, regions=tuple(r.regions))
+        if not self.with_head_pose:
+            return self._emit(i, "tracked", r.markers, r.predicted, params, t_us, None, regions=tuple(r.regions))
+        raw = model_pose.head_pose(R, t, ref, measured)
+        quality, unsure = self.pose_quality(raw, measured, fit_rms)
+        pose = self.pose_smoother(raw)
+        return self._emit(
+            i,
+            "tracked",
+            r.markers,
+            r.predicted,
+            params,
+            t_us,
+            pose,
+            regions=tuple(r.regions),
+            pose_quality=quality,
+            pose_unsure=unsure,
+        )
 
     def _predict_reference(self, markers: np.ndarray, k: int) -> np.ndarray | None:
         """Where the lost reference bead ``k`` is, (x, y) image px, from the other three and

@@ -151,7 +151,7 @@ def run(args) -> int:
     from tracker_server.pipeline import Pipeline
 
     source = _open(args)
-    state = PreviewState(Pipeline(config, fps=args.fps), Countdown(args.countdown))
+    state = PreviewState(Pipeline(config, fps=args.fps, realtime=True), Countdown(args.countdown))
     try:
         if args.headless:
             return _run_headless(args, source, state)

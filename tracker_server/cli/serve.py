@@ -211,7 +211,7 @@ def build_pipeline(args, session_id: bytes, fps: float = 30.0):
         from tracker_server.config import TrackerConfig
 
         config = TrackerConfig(auto_colour=True)
-    return Pipeline(config, session_id=session_id, head_pose=not args.no_head_pose, fps=fps)
+    return Pipeline(config, session_id=session_id, head_pose=not args.no_head_pose, fps=fps, realtime=True)
 
 
 def _synthetic_config(args):

@@ -99,6 +99,7 @@ def record(result) -> dict:
             "y": round(pose.y, 2),
             "scale": round(pose.scale, 5),
         },
+        "pose_quality": None if pose is None or result.pose_quality is None else result.pose_quality,
     }
 
 

@@ -164,6 +164,8 @@ class SourceLoop:
         self.late_frames = 0
         self.tracking = "none"
         self.tracking_reason = ""
+        self.pose_quality: float | None = None  # the last frame's (STATUS)
+        self.pose_unsure = False
         self._waiting = Notice()  # rate-limits "looking for beads: ..." on stderr
         self.process_ns: collections.deque[int] = collections.deque(maxlen=WINDOW)
         self.processed_at: collections.deque[float] = collections.deque(maxlen=128)  # monotonic s
@@ -289,6 +291,8 @@ class SourceLoop:
             )
             self.tracking = result.status
         self.tracking_reason = result.reason
+        self.pose_quality = result.pose_quality
+        self.pose_unsure = result.pose_unsure
         countdown = ""
         if self._countdown is not None and self._countdown.running:
             # what the performer should do now, for every client's overlay (STATUS)

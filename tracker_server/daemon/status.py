@@ -94,6 +94,8 @@ class DaemonStatus:
             "source_detail": capture.detail if state != "running" else "",
             "tracking": src.tracking,
             "tracking_reason": src.tracking_reason,
+            "pose_quality": src.pose_quality,
+            "pose_unsure": src.pose_unsure,
             "calibrated": cal is not None,
             "epoch": cal.epoch if cal is not None else -1,
             "recalibration": src.recalibration_fields(now),

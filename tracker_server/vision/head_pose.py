@@ -356,3 +356,58 @@ class PoseSmoother:
             v.append(vi + b * r)
         self.x, self.v = x, v
         return HeadPose(*x)
+
+
+class PoseQuality:
+    """How far each frame's head pose can be trusted, 0..1, and when it cannot at all.
+
+    - **Predicted reference beads.** A lost reference bead is placed from the other three
+      (six equations for six unknowns: nothing checks the fit, and noise and expression
+      are no longer averaged), so the longer it stays predicted, the less the pose says.
+      The quality is at most 0.5 while one is predicted and falls to 0 when it has been
+      predicted for ``max_predicted_s``; from then on the pose is *unsure*.
+    - **Fit.** With four beads measured the pose leaves two equations over; their
+      reprojection RMS, against ``fit_scale`` of the face width (an expression or a wrong
+      bead that a rigid head cannot explain), lowers the quality as 1 / (1 + (rms / s)^2).
+    - **Plausibility.** A yaw or pitch beyond ``max_turn`` degrees, or a roll beyond
+      ``max_roll``, lies outside what tracking follows (the layout gates allow turns of
+      about 25 degrees; calibration, 20): unsure.
+
+    An unsure pose is sent flagged (and its quality 0) so that receivers hold the head
+    still rather than follow a confident wrong angle.
+    """
+
+    UNSURE = 0.2  # below this the pose is flagged unsure
+
+    def __init__(self, fps=30.0, *, max_predicted_s=0.5, fit_scale=0.015, max_turn=45.0, max_roll=60.0):
+        self.limit = max(1, int(round(max_predicted_s * fps)))
+        self.fit_scale = fit_scale
+        self.max_turn, self.max_roll = max_turn, max_roll
+        self.reset(1.0)
+
+    def reset(self, face_width_px: float) -> None:
+        """A new calibration, whose face is ``face_width_px`` wide."""
+        self.face_width = max(float(face_width_px), 1.0)
+        self.run = np.zeros(4, int)  # frames each reference bead has been predicted in a row
+
+    def lost(self) -> None:
+        """A dropped frame: the beads that were predicted stay so (their run goes on)."""
+        self.run[self.run > 0] += 1
+
+    def __call__(self, pose: HeadPose, measured, rms_px: float) -> tuple[float, bool]:
+        """``(quality, unsure)`` of this frame's ``pose``, with ``measured`` (4,) the
+        reference beads measured (not predicted) and ``rms_px`` the fit's reprojection RMS."""
+        m = np.asarray(measured, bool)
+        self.run = np.where(m, 0, self.run + 1)
+        worst = int(self.run.max())
+        q = 1.0 if worst == 0 else 0.5 * max(0.0, 1.0 - worst / self.limit)
+        if m.all() and math.isfinite(rms_px):
+            q /= 1.0 + (rms_px / (self.fit_scale * self.face_width)) ** 2
+        implausible = (
+            not all(math.isfinite(v) for v in (pose.yaw, pose.pitch, pose.roll))
+            or abs(pose.yaw) > self.max_turn
+            or abs(pose.pitch) > self.max_turn
+            or abs(pose.roll) > self.max_roll
+        )
+        unsure = implausible or worst >= self.limit or q < self.UNSURE
+        return (0.0 if unsure else round(q, 3)), unsure

@@ -30,7 +30,10 @@ key frames (and never after ``max_seconds``): 1-80 ms each.
 from __future__ import annotations
 
 import math
+import threading
 import warnings
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 
@@ -97,6 +100,7 @@ class Refiner:
         self.frames = 0
         # key frames: markers (14, 2), predicted (14,), R (3, 3), T (3,), turn from calibration (rad)
         self.keys: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]] = []
+        self._keys = self.keys  # the key frames of the stage being solved
         self.solves = 0
         self.done = False
         self.focal_scale = 1.0
@@ -104,7 +108,15 @@ class Refiner:
     def add(self, markers, predicted, R, tvec):
         """Offer one tracked frame: undistorted ``markers`` (14, 2), ``predicted`` (14,),
         its pose (rotation matrix and translation as in ModelPose). Returns a refined model
-        when this frame completed a stage, else None."""
+        when this frame completed a stage (solved here, on the caller's thread), else None."""
+        n = self.offer(markers, predicted, R, tvec)
+        return None if n is None else self.solve(n)
+
+    def offer(self, markers, predicted, R, tvec, centre=None) -> int | None:
+        """Offer one tracked frame as :meth:`add` does, without solving: the number of key
+        frames a stage is due on (give it to :meth:`solve`, on any thread), else None.
+        ``centre`` (3,) is the face centre of the model the pose was made with (default:
+        this refiner's current model's)."""
         if self.done:
             return None
         self.frames += 1
@@ -138,29 +150,36 @@ class Refiner:
             tr = self._Rk9[: len(self.keys)] @ R.ravel()
             if (tr.max() - 1) / 2 > math.cos(spacing):  # nearer a key frame than the spacing
                 return None
-        T = np.asarray(tvec, float) - R @ self.model.centre  # X_now = R X + T
+        c = self.model.centre if centre is None else np.asarray(centre, float)
+        T = np.asarray(tvec, float) - R @ c  # X_now = R X + T
         self._Rk[len(self.keys)] = R
         self.keys.append((np.array(markers, float), np.array(predicted, bool), R.copy(), T, turn))
         n = len(self.keys)
         if n in self.STAGES:
-            self.model = self.solve()
             if n == self.STAGES[-1]:
                 self.done = True
-            return self.model
+            return n
         return None
 
     # ------------------------------------------------------------------------------
 
-    def solve(self) -> HeadModel:
-        """Bundle adjustment over the key frames; the refined model."""
+    def solve(self, n: int | None = None) -> HeadModel:
+        """Bundle adjustment over the first ``n`` key frames (default: all); the refined
+        model, also kept as :attr:`model`. Stages must be solved in order (each starts from
+        the last); the key frames offered meanwhile are left for the next stage."""
+        self._keys = self.keys[: len(self.keys) if n is None else n]
+        self.model = self._solve()
+        return self.model
+
+    def _solve(self) -> HeadModel:
         base = self.base
         image_points, average_depth = base.fitted()
         px = image_points[REF]  # calibration positions (4, 2)
         d0 = average_depth[REF]  # prior depths
-        obs = np.array([k[0][REF] for k in self.keys])  # (K, 4, 2)
+        obs = np.array([k[0][REF] for k in self._keys])  # (K, 4, 2)
         # the focal length shows only in how turns foreshorten the face: learn it (when the
         # camera is not calibrated) once the key frames span a turn of FOCAL_SPAN degrees
-        span = np.degrees(max(k[4] for k in self.keys))
+        span = np.degrees(max(k[4] for k in self._keys))
         free_f = not base.calibrated_camera and span >= self.FOCAL_SPAN
         s0 = self.focal_scale
         d, R, T = self._start(base.rays[REF], d0, obs, s0)
@@ -231,8 +250,8 @@ class Refiner:
         if self.solves:
             # the current model: the last solve's poses for its key frames, and the tracked
             # poses (made with the current model) for the key frames since
-            Rs = [k[2] for k in self.keys]
-            Ts = [k[3] for k in self.keys]
+            Rs = [k[2] for k in self._keys]
+            Ts = [k[3] for k in self._keys]
             n = len(self._solved[0])
             Rs[:n], Ts[:n] = list(self._solved[0]), list(self._solved[1])
             d = self.model.depth[REF]
@@ -285,8 +304,8 @@ class Refiner:
         """Depth of each expression bead (along its calibration ray) that keeps it, rectified,
         nearest its neutral position over the key frames (robust: Cauchy weights)."""
         cam = model.camera
-        obs = np.array([k[0][EXPR] for k in self.keys])  # (K, 10, 2)
-        pred = np.array([k[1][EXPR] for k in self.keys])
+        obs = np.array([k[0][EXPR] for k in self._keys])  # (K, 10, 2)
+        pred = np.array([k[1][EXPR] for k in self._keys])
         rays = model.rays[EXPR]  # (10, 3)
         nrm = model.normals[EXPR]
         neutral = cam.project(model.points[EXPR])  # (10, 2)
@@ -340,6 +359,70 @@ class Refiner:
         den2 = c0 - 2 * c1 + c2_
         frac = np.where(den2 > 1e-12, 0.5 * (c0 - c2_) / np.where(den2 > 1e-12, den2, 1), 0.0)
         return base + offsets[jj] + np.clip(frac, -1, 1)
+
+
+_EXECUTOR: ThreadPoolExecutor | None = None
+_EXECUTOR_LOCK = threading.Lock()
+
+
+def _executor() -> ThreadPoolExecutor:
+    """The process's one refinement thread (stages of every pipeline, solved in order)."""
+    global _EXECUTOR
+    with _EXECUTOR_LOCK:
+        if _EXECUTOR is None:
+            _EXECUTOR = ThreadPoolExecutor(max_workers=1, thread_name_prefix="facecast-refinement")
+        return _EXECUTOR
+
+
+class BackgroundRefinement:
+    """A :class:`Refiner` whose stages are solved off the tracking thread.
+
+    Each tracked frame is offered as to :meth:`Refiner.add`; a stage that falls due is
+    handed to the refinement thread and its model is taken up ``lag`` tracked frames
+    later, so no frame waits for a bundle adjustment. Offline (``realtime`` False) the
+    tracker waits for a stage at that frame if it is not solved yet, so the same video
+    always takes up the same models at the same frames; live (``realtime``), it takes
+    the model up at the first frame after that at which it is ready, never waiting. A
+    stage costs 1-80 ms, well within the default lag of a quarter of a second, so live
+    and offline agree unless the machine is badly overloaded.
+
+    Parameters
+    ----------
+    refiner : Refiner
+    fps : float
+    realtime : bool
+    lag_s : float
+        Seconds of tracked frames between a stage falling due and its model being used.
+    """
+
+    def __init__(self, refiner: Refiner, fps=30.0, *, realtime=False, lag_s=0.25):
+        self.refiner = refiner
+        self.realtime = realtime
+        self.lag = max(1, int(round(lag_s * fps)))
+        self.frame = 0
+        self._pending: deque[tuple[int, Future]] = deque()
+
+    @property
+    def done(self) -> bool:
+        """No key frames wanted and no stage left to take up."""
+        return self.refiner.done and not self._pending
+
+    def step(self, markers, predicted, R, tvec, centre) -> HeadModel | None:
+        """Offer one tracked frame (as :meth:`Refiner.offer`); the refined model to use from
+        this frame on, or None."""
+        self.frame += 1
+        if not self.refiner.done:
+            n = self.refiner.offer(markers, predicted, R, tvec, centre)
+            if n is not None:
+                self._pending.append((self.frame + self.lag, _executor().submit(self.refiner.solve, n)))
+        model = None
+        while self._pending:
+            due, job = self._pending[0]
+            if self.frame < due or (self.realtime and not job.done()):
+                break
+            self._pending.popleft()
+            model = job.result()  # a stage that failed fails here, on the tracking thread
+        return model
 
 
 # mirror pairs among the expression beads, as indices into EXPRESSION (m2-m7, m3-m6, m4-m5,
