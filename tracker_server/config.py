@@ -13,6 +13,7 @@ A config file looks like::
     auto_reinit = true           # find the face and re-label by itself after a loss
     rectification = "model"      # model (3-D head model) | homography (reference quad)
     refine_model = true          # learn the bead depths from the first seconds of motion
+    pose_texture = false         # experimental: the nose's rigid texture for yaw and pitch
 
     [camera]                     # optional: a calibrated camera (default: focal = width)
     fx = 800.0                   # px, at image_size
@@ -94,6 +95,9 @@ class TrackerConfig:
         ``"homography"``: map the reference quad onto its calibration position.
     refine_model : bool
         Refine the head model's depths from the first seconds of head motion.
+    pose_texture : bool
+        Track the rigid texture of the nose and between the eyes (optical flow) for the
+        head pose, so that a smile's cheek raise or a brow raise does not read as a nod.
     camera : dict or None
         Calibrated intrinsics ``fx, fy, cx, cy`` px, optional ``distortion``
         (OpenCV coefficients) and ``image_size`` (w, h) they were measured at;
@@ -113,6 +117,7 @@ class TrackerConfig:
     centres: str = "colour"
     rectification: str = "model"
     refine_model: bool = True
+    pose_texture: bool = False
     camera: dict | None = None
 
     def __post_init__(self):
@@ -237,6 +242,7 @@ _TRACKER_KEYS: dict[str, type] = {
     "centres": object,
     "rectification": object,
     "refine_model": bool,
+    "pose_texture": bool,
 }
 assert set(_MARKER_KEYS) | set(_TRACKER_KEYS) | {"camera"} == {f.name for f in fields(TrackerConfig)}
 

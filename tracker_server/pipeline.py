@@ -30,6 +30,7 @@ from tracker_server.vision.head_pose import ModelPose, PoseQuality, PoseSmoother
 from tracker_server.vision.labelling import population_model
 from tracker_server.vision.model_refinement import BackgroundRefinement, Refiner
 from tracker_server.vision.reacquisition import reacquire
+from tracker_server.vision.rigid_texture import MIN_POINTS, RigidTexture
 from tracker_server.vision.segmentation import ColourBounds, bead_radii, refine_centres
 from tracker_server.vision.smoothing import Smoother, make_smoother
 from tracker_server.vision.tracking import MarkerTracker, TrackResult
@@ -152,6 +153,7 @@ class Pipeline:
         self.pose: ModelPose | None = None
         self.refiner: BackgroundRefinement | None = None
         self.pose_quality = PoseQuality(fps)
+        self.texture: RigidTexture | None = None  # the nose's rigid texture, for the pose
         self._use_model = False
         self._maxima = np.zeros((N_MARKERS, 2))
         self.pose_smoother = PoseSmoother()
@@ -280,6 +282,10 @@ class Pipeline:
             cal, bounds, (w, h), self.config.min_quality, axis=axis, compiled=self.compiled
         )
         self.model = fit_average(cal.neutral, self.camera((w, h)), bool(self.config.camera))
+        self.texture = None
+        if self._texture_wanted():
+            texture = RigidTexture(img, cal.neutral, self.model)
+            self.texture = texture if texture.usable else None
         self.pose = ModelPose(self.model)
         self.pose.compiled = self.compiled
         self.refiner = (
@@ -311,6 +317,9 @@ class Pipeline:
             new_calibration=self.calibration,
             pose_quality=1.0 if pose is not None else None,
         )
+
+    def _texture_wanted(self) -> bool:
+        return self.config.pose_texture and (self.with_head_pose or self.config.rectification == "model")
 
     def _find_calibration(self, img: np.ndarray) -> tuple[Calibration, ColourBounds]:
         """Calibrate, then tighten the colour to the labelled beads' own (so that skin and
@@ -449,9 +458,17 @@ class Pipeline:
 
     def _track(self, img: np.ndarray | CameraFrame, t_us: int, i: int) -> FrameResult:
         cal, tracker, model, model_pose = self._calibrated()
-        r: TrackResult = (
-            tracker.track(img) if isinstance(img, np.ndarray) else self.regions.track(tracker, img)
-        )
+        tex = self.texture
+        guess = None
+        if tex is not None and model_pose.prev is not None:
+            guess = model_pose.predict(model_pose.R, model_pose.tvec - model_pose.C, None, tex.points)
+        if isinstance(img, np.ndarray):
+            r: TrackResult = tracker.track(img)
+            frame_img: np.ndarray | None = img
+        else:
+            extra = () if guess is None or tex is None else (tex.area(guess),)
+            r = self.regions.track(tracker, img, extra)
+            frame_img = self.regions.image
         if r.status == "dropped":
             model_pose.lost()
             self.pose_quality.lost()
@@ -475,7 +492,12 @@ class Pipeline:
         und = cam.undistort(r.markers) if cam.distortion else r.markers
         ref = und[_REF_A]
         measured = ~r.predicted[_REF_A]
-        R, t, fit_rms = model_pose.estimate(ref, measured)
+        texture = None
+        if guess is not None and tex is not None and frame_img is not None and measured.sum() >= 3:
+            pts, found = tex.track(frame_img, guess)
+            if found.sum() >= MIN_POINTS:
+                texture = (tex.points[found], cam.undistort(pts[found]) if cam.distortion else pts[found])
+        R, t, fit_rms = model_pose.estimate(ref, measured, texture=texture)
         if self.config.rectification == "model":
             rectified = rectification.model_rectify(model, R, t, r.markers, compiled=self.compiled)
             keep = r.predicted | _IS_REF

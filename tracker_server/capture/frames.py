@@ -38,6 +38,7 @@ as OpenCV's decoder here, a little faster), else ``cv2.imdecode``.
 from __future__ import annotations
 
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -497,6 +498,7 @@ class RegionDecoder:
         self.partial = 0  # frames tracked from a partial decode
         self.whole = 0  # frames tracked from a whole decode (no area known, or no DRI)
         self.retried = 0  # partial decodes that did not cover the search: tracked again
+        self.image: np.ndarray | None = None  # the last frame's decoded image
 
     @staticmethod
     def reach(tracker) -> int:
@@ -531,13 +533,18 @@ class RegionDecoder:
                 return False
         return True
 
-    def track(self, tracker, frame: CameraFrame):
-        """``tracker.track`` on as little of ``frame`` as gives the same result."""
+    def track(self, tracker, frame: CameraFrame, extra: Sequence[Rect] = ()):
+        """``tracker.track`` on as little of ``frame`` as gives the same result; ``extra``
+        rectangles are decoded too (the head pose's rigid texture), and the image tracked
+        is left in :attr:`image` (only the decoded areas hold pixels)."""
         size = frame.size
         if size is None:  # a JPEG whose header does not give its size: nothing to cut
             self.whole += 1
-            return tracker.track(frame.full())
+            self.image = frame.full()
+            return tracker.track(self.image)
         areas = self.areas(tracker, size)
+        if areas and extra:
+            areas = areas + [_clip(r, *size) for r in extra]
         if areas and not isinstance(frame, BgrFrame):
             if self._canvas is None or self._canvas.shape[:2] != (size[1], size[0]):
                 self._canvas = np.zeros((size[1], size[0], 3), np.uint8)
@@ -545,7 +552,9 @@ class RegionDecoder:
                 img, valid = frame.partial(areas, self._canvas)
             except FrameError:  # a damaged scan: what a whole decode makes of it is the answer
                 self.whole += 1
-                return tracker.track(frame.full())
+                self.image = frame.full()
+                return tracker.track(self.image)
+            self.image = img
             if valid == [(0, 0, size[0], size[1])]:
                 self.whole += 1
                 return tracker.track(img)
@@ -566,4 +575,5 @@ class RegionDecoder:
             self.retried += 1
         else:
             self.whole += 1
-        return tracker.track(frame.full())
+        self.image = frame.full()
+        return tracker.track(self.image)

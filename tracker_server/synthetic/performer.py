@@ -83,6 +83,13 @@ class Scenario:
     loop: float | None = None  # demo: seconds after which script and motion repeat
     brow_offset: float = 0.0  # mm the brows lie below the brow beads (0: centred under them)
     brow_tone: float = 1.0  # brow colour scale (below 1: darker hair)
+    # How far the reference beads' skin moves with expression, mm at full strength (0: rigid
+    # reference beads). A broad smile's cheek raiser lifts the skin over the cheekbone by
+    # about 3-6 mm (and pushes it a little out towards the camera); frontalis lifts the
+    # forehead 13-31 mm above the brows by about half the brows' own rise, and the frown
+    # (corrugator, procerus) draws it a little down.
+    cheek_raise_mm: float = 0.0
+    forehead_raise_mm: float = 0.0
 
 
 # hard_brows is hard with the brows of brows: built from it so the two cannot drift apart.
@@ -143,6 +150,21 @@ SCENARIOS: dict[str, Scenario] = {
             description="like hard with the brow beads on the upper edge of darker brows",
             brow_offset=2.4,
             brow_tone=0.6,
+        ),
+        # Real faces' reference beads are not rigid: a still head that smiles broadly and
+        # raises its brows (what a bead-only head pose reads as a nod).
+        Scenario(
+            "smiles",
+            "a still head (+/-1 deg) smiling broadly and raising its brows; cheekbones rise "
+            "4.5 mm with a smile, the forehead 4 mm with raised brows",
+            yaw=1.0,
+            pitch=1.0,
+            roll=1.0,
+            shift=(4.0, 3.0),
+            scale=0.01,
+            expression_kinds=("smile", "brows", "smile_talk", "surprise", "neutral"),
+            cheek_raise_mm=4.5,
+            forehead_raise_mm=4.0,
         ),
         Scenario(
             "demo",
@@ -315,11 +337,19 @@ class SyntheticPerformer:
         return motion, 1.0 + s.light * v[6]
 
     def _scene(self, t) -> _Scene:
-        params = self.script.params(self._script_time(t))
+        ts = self._script_time(t)
+        params = self.script.params(ts)
         motion, light = self._motion(t)
         m = self.model
         pose = m.pose(*motion)
         skin_xy = m.expression_skin_xy(params * self.maxima)
+        if self.spec.cheek_raise_mm or self.spec.forehead_raise_mm:
+            # the reference beads' skin moves with expression too (image up is -y)
+            ch = self.script.channels(ts)
+            skin_xy[[8, 9], 1] -= self.spec.cheek_raise_mm * ch["smile"]
+            lift = self.spec.forehead_raise_mm
+            skin_xy[0, 1] -= lift * (ch["brow_l"] - 0.3 * ch["frown"])
+            skin_xy[1, 1] -= lift * (ch["brow_r"] - 0.3 * ch["frown"])
         centres = sf.bead_centres(skin_xy, m.radii)
         cam_pts = pose.to_camera(centres)
         markers = m.camera.project(cam_pts)

@@ -85,6 +85,16 @@ _W2_ALL = np.array([400.0, 400.0, 400.0, 0.04, 0.04, 0.04]) * 1e-3
 _W2_THREE = np.array([400.0, 400.0, 400.0, 0.04, 0.04, 0.04])
 _W2D_ALL = np.diag(_W2_ALL)
 _W2D_THREE = np.diag(_W2_THREE)
+# How much each reference bead's (x, y) counts when rigid texture is tracked too, as
+# information (1 / variance) against a texture point's 1: the cheekbone beads rise with
+# every smile (the cheek raiser lifts the skin over the zygoma by up to a tenth of the
+# face's width in a broad smile) and the forehead beads with every brow raise (frontalis,
+# less: the forehead's skin is tied down nearer the hairline), while sideways both move
+# little. A bead's centre is measured about twice as well as a texture point (0.1-0.2 px
+# against 0.2-0.4 px), hence 2 sideways; 0.04 is a standard deviation 5 times a texture
+# point's: a smile's rise is then a few pixels of slack, not a nod.
+BEAD_WEIGHTS = np.array([[2.0, 0.6], [2.0, 0.6], [2.0, 0.04], [2.0, 0.04]])
+HUBER_PX = 1.5  # px: beyond it a residual counts linearly (a texture point that slipped)
 
 
 def rotation(yaw: float, pitch: float, roll: float) -> np.ndarray:
@@ -170,7 +180,7 @@ class ModelPose:
         self._vel = None
         self.fresh = False
 
-    def estimate(self, ref_px, measured=None, iterations=None, commit=True):
+    def estimate(self, ref_px, measured=None, iterations=None, commit=True, texture=None):
         """Pose from the reference beads' image positions.
 
         Parameters
@@ -185,6 +195,11 @@ class ModelPose:
             goes on from here), three otherwise.
         commit : bool
             Keep the result as the current pose (False: only look).
+        texture : tuple, optional
+            ``(points (n, 3) head frame mm, image (n, 2) px undistorted)`` of rigid texture
+            (:mod:`tracker_server.vision.rigid_texture`) found in this frame. With it the
+            beads' vertical positions weigh little (:data:`BEAD_WEIGHTS`): the texture
+            gives yaw and pitch, the beads the roll, shift and scale.
 
         Returns
         -------
@@ -210,6 +225,16 @@ class ModelPose:
             ok, rv, tv = cv2.solvePnP(self.obj, obs.reshape(-1, 1, 2), self.K, None, flags=cv2.SOLVEPNP_SQPNP)
             if ok:
                 self.R, self.tvec = cv2.Rodrigues(rv)[0], tv.ravel()
+        weights = None
+        if texture is not None:
+            # the rigid texture joins the beads, which then count by how rigid they are
+            tp, tq = texture
+            weights = np.concatenate(
+                [BEAD_WEIGHTS[:, 0] if every else BEAD_WEIGHTS[m, 0], np.ones(len(tp))]
+                + [BEAD_WEIGHTS[:, 1] if every else BEAD_WEIGHTS[m, 1], np.ones(len(tp))]
+            )
+            obj = np.concatenate([obj, np.asarray(tp, float) - self.C])
+            obs = np.concatenate([obs, np.asarray(tq, float)])
         if iterations is None:
             iterations = 1 if every and self.prev is not None else 3
         if self.prev is not None and self.extrapolate:
@@ -226,7 +251,7 @@ class ModelPose:
         else:
             R, T = self.R, self.tvec
             vel = None
-        if iterations == 1 and every and self.compiled:
+        if iterations == 1 and every and self.compiled and weights is None:
             # the usual frame: one step, in one compiled call (the same arithmetic)
             R, T, acc, rms = kernels.pose_step(R, T, obj, obs, self._fca, _W2_ALL)
             self.steps += 1
@@ -255,6 +280,10 @@ class ModelPose:
             c = fy * iz
             d = -c * Y[:, 1] * iz
             r = np.concatenate((a * Y[:, 0] - ox, c * Y[:, 1] - oy))
+            if weights is not None:
+                # Huber on the texture and beads alike (a texture point that slipped)
+                ar = np.abs(r)
+                wr = weights * np.where(ar <= HUBER_PX, 1.0, HUBER_PX / np.maximum(ar, 1e-12))
             px, py, pz = P[:, 0], P[:, 1], P[:, 2]
             # d(u, v) / d(turn, shift): a turn dw moves P by dw x P
             J[:n, 0] = b * py
@@ -267,8 +296,9 @@ class ModelPose:
             J[n:, 2] = c * px
             J[n:, 4] = c
             J[n:, 5] = d
-            A = J.T @ J + W2d
-            ok, dx = cv2.solve(A, -(J.T @ r + W2 * acc)[:, None], flags=cv2.DECOMP_CHOLESKY)
+            Jw = J.T if weights is None else J.T * wr
+            A = Jw @ J + W2d
+            ok, dx = cv2.solve(A, -(Jw @ r + W2 * acc)[:, None], flags=cv2.DECOMP_CHOLESKY)
             dx = dx.ravel()
             acc += dx
             R = cv2.Rodrigues(dx[:3])[0] @ R
@@ -301,9 +331,11 @@ class ModelPose:
         self._vel = None
         self.fresh = True
 
-    def predict(self, R, t, which):
-        """Image positions (k, 2) of model beads ``which`` under the pose (R, t)."""
-        X = (self.model.points[which] - self.C) @ R.T + self.C + t
+    def predict(self, R, t, which, points=None):
+        """Image positions (k, 2) of model beads ``which`` under the pose (R, t) (or of
+        head-frame ``points`` (k, 3), mm)."""
+        P = self.model.points[which] if points is None else points
+        X = (P - self.C) @ R.T + self.C + t
         return self.model.camera.project(X)
 
     def head_pose(self, R, t, ref_px=None, measured=None) -> HeadPose:

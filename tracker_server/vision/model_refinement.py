@@ -383,7 +383,7 @@ class BackgroundRefinement:
     tracker waits for a stage at that frame if it is not solved yet, so the same video
     always takes up the same models at the same frames; live (``realtime``), it takes
     the model up at the first frame after that at which it is ready, never waiting. A
-    stage costs 1-80 ms, well within the default lag of a quarter of a second, so live
+    stage costs 1-80 ms, within the default lag of a tenth of a second, so live
     and offline agree unless the machine is badly overloaded.
 
     Parameters
@@ -395,7 +395,7 @@ class BackgroundRefinement:
         Seconds of tracked frames between a stage falling due and its model being used.
     """
 
-    def __init__(self, refiner: Refiner, fps=30.0, *, realtime=False, lag_s=0.25):
+    def __init__(self, refiner: Refiner, fps=30.0, *, realtime=False, lag_s=0.1):
         self.refiner = refiner
         self.realtime = realtime
         self.lag = max(1, int(round(lag_s * fps)))
