@@ -1,0 +1,159 @@
+"""How far the head pose can be trusted, the refinement off the tracking thread, the rigid
+texture for the pose, and the synthetic performer's non-rigid reference beads."""
+
+from pathlib import Path
+
+import cv2
+import json
+import numpy as np
+import pytest
+
+from protocol.frame import HeadPose
+from protocol.layout import REFERENCE
+from tracker_server.config import TrackerConfig
+from tracker_server.pipeline import Pipeline
+from tracker_server.synthetic import face as sf
+from tracker_server.synthetic.performer import SyntheticPerformer
+from tracker_server.vision.head_model import Camera, fit_average
+from tracker_server.vision.head_pose import ModelPose, PoseQuality
+from tracker_server.vision.model_refinement import BackgroundRefinement, Refiner
+from tracker_server.vision.rigid_texture import RigidTexture
+
+DATA = Path(__file__).parent / "data"
+REF = list(REFERENCE)
+
+
+def test_pose_quality_falls_while_a_reference_bead_is_predicted_and_is_unsure_at_the_limit():
+    q = PoseQuality(30.0, max_predicted_s=0.5)
+    q.reset(200.0)
+    still = HeadPose()
+    good, unsure = q(still, np.ones(4, bool), 0.3)
+    assert good > 0.95 and not unsure
+    # a fit the rigid head cannot explain is worth less than a tight one
+    loose, _ = q(still, np.ones(4, bool), 6.0)
+    assert loose < 0.5 * good
+    seen = []
+    for _ in range(15):
+        seen.append(q(still, np.array([True, True, False, True]), np.nan))
+    values = [s[0] for s in seen]
+    assert values[0] <= 0.5 and all(a >= b for a, b in zip(values, values[1:]))
+    assert not seen[0][1] and seen[-1] == (0.0, True)  # half a second predicted: unsure
+    # the bead is back: trusted again at once
+    assert q(still, np.ones(4, bool), 0.3)[0] > 0.95
+    # a pose no tracking follows is unsure however well it fits
+    assert q(HeadPose(yaw=70.0), np.ones(4, bool), 0.1) == (0.0, True)
+
+
+def _hide(img, centre, radius, colour):
+    out = img.copy()
+    cv2.circle(out, (int(round(centre[0])), int(round(centre[1]))), int(radius + 3), colour, -1)
+    return out
+
+
+def test_pipeline_says_the_pose_is_unsure_when_a_reference_bead_stays_hidden():
+    perf = SyntheticPerformer("calm", n_frames=90)
+    spec = perf.spec
+    pipe = Pipeline(TrackerConfig(hsv_low=spec.hsv_low, hsv_high=spec.hsv_high), fps=perf.fps)
+    out = []
+    for i in range(90):
+        f = perf.frame(i)
+        img = f.image
+        if i >= 40:
+            # m9 (right cheekbone) covered by skin-coloured paint from beside it
+            x, y = f.markers[9]
+            skin = img[int(y), int(x + 3 * f.radii[9])].tolist()
+            img = _hide(img, f.markers[9], f.radii[9], skin)
+        out.append(pipe.process(img, f.t_us))
+    before = [r for r in out[10:40] if r.status == "tracked"]
+    assert before and all(r.pose_quality > 0.8 and not r.pose_unsure for r in before)
+    hidden = [r for r in out[41:90] if r.status == "tracked"]
+    assert hidden and all(r.predicted[9] for r in hidden)
+    q = [r.pose_quality for r in hidden]
+    assert max(q) <= 0.5 and q[-1] == 0.0 and hidden[-1].pose_unsure
+    # unsure only after the limit (half a second at 30 fps), not at the first predicted frame
+    assert not hidden[0].pose_unsure and sum(r.pose_unsure for r in hidden) >= len(hidden) - 16
+
+
+def test_background_refinement_takes_up_each_stage_lag_frames_later_as_solved_inline():
+    turns = SyntheticPerformer("turns", n_frames=240)
+    c = turns.model.camera
+    cam = Camera(c.f, c.f, c.cx, c.cy)
+    avg = fit_average(turns.neutral, cam)
+    rng = np.random.default_rng(3)
+    frames = [turns.truth(i)[0] + rng.normal(0, 0.1, (14, 2)) for i in range(240)]
+    pose_a, inline = ModelPose(avg), Refiner(avg, 30.0)
+    due = []
+    for k, obs in enumerate(frames):
+        pose_a.estimate(obs[REF])
+        n = inline.offer(obs, np.zeros(14, bool), pose_a.R, pose_a.tvec, pose_a.C)
+        if n is not None:
+            due.append((k, inline.solve(n)))
+    assert len(due) >= 3
+    # the same frames and poses (the poses only see the models when they are taken up, so
+    # feed the inline run's poses to both: the key frames are then the same)
+    pose_b, bg = ModelPose(avg), BackgroundRefinement(Refiner(avg, 30.0), 30.0, lag_s=0.1)
+    taken = []
+    for k, obs in enumerate(frames):
+        pose_b.estimate(obs[REF])
+        model = bg.step(obs, np.zeros(14, bool), pose_b.R, pose_b.tvec, pose_b.C)
+        if model is not None:
+            taken.append((k, model))
+    assert [k for k, _ in taken] == [k + bg.lag for k, _ in due if k + bg.lag < len(frames)]
+    for (_, a), (_, b) in zip(due, taken):
+        assert np.allclose(a.depth, b.depth)
+
+
+def _green_smile():
+    truth = json.loads((DATA / "green_smile.truth.json").read_text())
+    cap = cv2.VideoCapture(str(DATA / "green_smile.avi"))
+    ok, img = cap.read()
+    cap.release()
+    assert ok
+    return img, np.array(truth["frames"][0]["markers"], float)
+
+
+def test_rigid_texture_is_found_on_a_real_nose_and_follows_a_sub_pixel_turn_of_the_view():
+    img, neutral = _green_smile()
+    h, w = img.shape[:2]
+    model = fit_average(neutral, Camera.default((w, h)))
+    tex = RigidTexture(img, neutral, model)
+    assert tex.usable and len(tex.image_points) >= 6
+    fw = np.linalg.norm(neutral[8] - neutral[9])
+    # between the inner brows, above the nostrils: none on a bead
+    assert np.all(np.abs(tex.image_points[:, 0] - neutral[[4, 5], 0].mean()) <= 0.13 * fw)
+    assert np.all(np.linalg.norm(tex.image_points[:, None] - neutral[None], axis=2) > 0.03 * fw)
+    # the texture stands in front of the reference beads (the nose)
+    assert np.median(tex.points[:, 2]) < model.points[REF, 2].mean() - 5
+    # a view moved by (2.4, -1.6) px, warped as a small turn of the image would be
+    shift = np.array([2.4, -1.6])
+    M = np.float32([[1, 0, shift[0]], [0, 1, shift[1]]])
+    moved = cv2.warpAffine(img, M, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    pts, found = tex.track(moved, tex.image_points + 0.5 * shift)
+    assert found.sum() >= 0.8 * len(found)
+    err = pts[found] - (tex.image_points[found] + shift)
+    assert np.median(np.abs(err)) < 0.15
+
+
+def test_the_synthetic_smiles_raise_the_cheekbones_and_brows_raise_the_forehead():
+    perf = SyntheticPerformer("smiles", n_frames=300)
+    still = SyntheticPerformer("calm", n_frames=300)
+    rise = []
+    for i in range(0, 300, 5):
+        markers, _, _, pose = perf.truth(i)
+        ch = perf.script.channels(perf._script_time(i / perf.fps))
+        rise.append((ch["smile"], ch["brow_l"], markers[[8, 9], 1].mean(), markers[0, 1], pose.pitch))
+    a = np.array(rise)
+    px_per_mm = perf.model.camera.f / perf.model.distance
+    neutral = a[(a[:, 0] < 0.02) & (a[:, 1] < 0.02)]
+    k = int(np.argmax(a[:, 0]))
+    assert len(neutral) and a[k, 0] > 0.5
+    # up by about 4.5 mm at full strength (image up is -y), the head within a degree of still
+    lift = (neutral[:, 2].mean() - a[k, 2]) / a[k, 0]
+    assert 0.6 * 4.5 * px_per_mm < lift < 1.4 * 4.5 * px_per_mm
+    assert np.abs(a[:, 4]).max() <= 1.0
+    j = int(np.argmax(a[:, 1]))
+    assert a[j, 1] > 0.5
+    assert (neutral[:, 3].mean() - a[j, 3]) / a[j, 1] > 0.5 * 4.0 * px_per_mm
+    # the other scenarios keep their reference beads rigid
+    assert still.spec.cheek_raise_mm == 0 and still.spec.forehead_raise_mm == 0
+    assert sf.BEAD_SKIN_XY[8, 1] == 10.0
