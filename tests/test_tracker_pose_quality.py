@@ -1,12 +1,11 @@
 """How far the head pose can be trusted, the refinement off the tracking thread, the rigid
 texture for the pose, and the synthetic performer's non-rigid reference beads."""
 
+import json
 from pathlib import Path
 
 import cv2
-import json
 import numpy as np
-import pytest
 
 from protocol.frame import HeadPose
 from protocol.layout import REFERENCE

@@ -510,7 +510,9 @@ class Pipeline:
         rect = self._smooth(rectified, r.predicted)
         params = normalise(rect, cal.neutral, self._maxima)
         if not self.with_head_pose:
-            return self._emit(i, "tracked", r.markers, r.predicted, params, t_us, None, regions=tuple(r.regions))
+            return self._emit(
+                i, "tracked", r.markers, r.predicted, params, t_us, None, regions=tuple(r.regions)
+            )
         raw = model_pose.head_pose(R, t, ref, measured)
         quality, unsure = self.pose_quality(raw, measured, fit_rms)
         pose = self.pose_smoother(raw)

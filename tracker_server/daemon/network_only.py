@@ -55,6 +55,8 @@ class FakeResult:
     packet: protocol.FramePacket | None
     new_calibration: CalibrationPacket | None
     reason: str = ""
+    pose_quality: float | None = None
+    pose_unsure: bool = False
 
 
 class FakePipeline:

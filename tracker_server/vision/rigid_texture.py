@@ -115,7 +115,9 @@ class RigidTexture:
         a = np.vdot(zp, zs) / float(np.vdot(zp, zp).real)  # px -> mm similarity
 
         def mm(q):
-            z = a * ((q[:, 0] - und[:, 0].mean()) + 1j * (q[:, 1] - und[:, 1].mean())) + complex(*s.mean(axis=0))
+            z = a * ((q[:, 0] - und[:, 0].mean()) + 1j * (q[:, 1] - und[:, 1].mean())) + complex(
+                *s.mean(axis=0)
+            )
             return np.stack([z.real, z.imag], axis=1)
 
         ref = [0, 1, 8, 9]
@@ -151,8 +153,8 @@ class RigidTexture:
         # the last view and this frame's crop are matched in their own coordinates (optical
         # flow compares images of one size): the flow is the points' image motion
         px0, py0 = self._prev_origin
-        prev = (self.last - np.float32([px0, py0])).reshape(-1, 1, 2)
-        start = (g - np.float32([x0, y0])).reshape(-1, 1, 2)
+        prev = (self.last - np.array([px0, py0], np.float32)).reshape(-1, 1, 2)
+        start = (g - np.array([x0, y0], np.float32)).reshape(-1, 1, 2)
         nxt, st, _ = cv2.calcOpticalFlowPyrLK(
             self._prev,
             crop,
