@@ -379,12 +379,15 @@ class BackgroundRefinement:
 
     Each tracked frame is offered as to :meth:`Refiner.add`; a stage that falls due is
     handed to the refinement thread and its model is taken up ``lag`` tracked frames
-    later, so no frame waits for a bundle adjustment. Offline (``realtime`` False) the
-    tracker waits for a stage at that frame if it is not solved yet, so the same video
-    always takes up the same models at the same frames; live (``realtime``), it takes
-    the model up at the first frame after that at which it is ready, never waiting. A
-    stage costs 1-80 ms, within the default lag of a tenth of a second, so live
-    and offline agree unless the machine is badly overloaded.
+    later (by default the next one), so no frame waits for a bundle adjustment while it
+    is tracked. Offline (``realtime`` False) the tracker waits for a stage at that frame
+    if it is not solved yet, so the same video always takes up the same models at the
+    same frames; live (``realtime``), it takes the model up at the first frame after that
+    at which it is ready, never waiting. A stage costs 1-80 ms: live takes up the early
+    stages at the same frame as offline, a late one a frame or two later. A longer lag
+    would make them agree more often, but the pose is measured to be worse for every
+    frame a model waits (turns 1.04/0.95 degrees RMS with 0.1 s against 0.97/0.91 with
+    the next frame; more on the real clips, docs/tracker.md).
 
     Parameters
     ----------
@@ -392,10 +395,11 @@ class BackgroundRefinement:
     fps : float
     realtime : bool
     lag_s : float
-        Seconds of tracked frames between a stage falling due and its model being used.
+        Seconds of tracked frames between a stage falling due and its model being used
+        (at least one frame).
     """
 
-    def __init__(self, refiner: Refiner, fps=30.0, *, realtime=False, lag_s=0.1):
+    def __init__(self, refiner: Refiner, fps=30.0, *, realtime=False, lag_s=0.0):
         self.refiner = refiner
         self.realtime = realtime
         self.lag = max(1, int(round(lag_s * fps)))
