@@ -69,6 +69,9 @@ def test_pipeline_says_the_pose_is_unsure_when_a_reference_bead_stays_hidden():
     assert hidden and all(r.predicted[9] for r in hidden)
     q = [r.pose_quality for r in hidden]
     assert max(q) <= 0.5 and q[-1] == 0.0 and hidden[-1].pose_unsure
+    # and so says the wire: the flag with the pose, set exactly on the unsure frames
+    assert all(r.packet.pose_unsure == r.pose_unsure for r in out if r.packet is not None)
+    assert hidden[-1].packet.head_pose is not None
     # unsure only after the limit (half a second at 30 fps), not at the first predicted frame
     assert not hidden[0].pose_unsure and sum(r.pose_unsure for r in hidden) >= len(hidden) - 16
 

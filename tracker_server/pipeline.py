@@ -574,7 +574,11 @@ class Pipeline:
     ) -> FrameResult:
         if pose is not None:
             pose = _clamp_pose(pose)
-        pkt = FramePacket.from_params(self.seq, int(t_us), self.epoch, params, predicted, pose)
+        # an unsure pose is still sent, flagged (POSE_UNSURE): receivers hold the head still
+        unsure = pose is not None and bool(kw.get("pose_unsure", False))
+        pkt = FramePacket.from_params(
+            self.seq, int(t_us), self.epoch, params, predicted, pose, pose_unsure=unsure
+        )
         self.seq += 1
         return self._result(
             i, status, markers, predicted, params=pkt.params_array(), packet=pkt, head_pose=pose, **kw
