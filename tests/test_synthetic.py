@@ -107,10 +107,13 @@ def test_displacement_identity_in_frame0_pose(calm):
     assert checked > 20
 
 
-def test_face_is_not_flat(calm):
+def test_face_is_not_flat_and_is_shaped_like_a_face(calm):
     z = calm.model.neutral_centres[:, 2]  # negative = towards the camera
     assert z.max() - z.min() > 15.0
-    assert z[8] < z[0] - 10 and z[12] < z[0] - 10  # cheekbone and lip forward of forehead
+    # as on measured faces (head_model.AVERAGE_FACE): the forehead beads in front of the
+    # cheekbones, the lips in front of both, the brows deeper at their outer ends
+    assert z[0] < z[8] - 5 and z[12] < z[0] - 5
+    assert z[2] > z[4] + 10 and z[7] > z[5] + 10
 
 
 def test_head_pose_matches_projection():

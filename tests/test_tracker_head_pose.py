@@ -1,5 +1,7 @@
 """Head model, 6-DoF head pose, its refinement from motion and rectification in 3-D."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -95,12 +97,21 @@ def test_one_predicted_reference_bead_is_placed_from_the_other_three(turns):
         pose.estimate(markers[REF], np.array([True, False, False, True]))
 
 
+def _unlike(model, forehead_mm):
+    """``model`` with its forehead beads ``forehead_mm`` further back and its cheekbones as
+    much nearer: a face far from the average (for the refinement to learn from)."""
+    d = model.average_depth.copy()
+    d[[0, 1]] += forehead_mm
+    d[[8, 9]] -= forehead_mm
+    return dataclasses.replace(model.with_depths(d, refined=False), average_depth=d)
+
+
 def test_refinement_learns_the_performers_depths_from_head_motion(turns):
     cam = exact_model(turns).camera
-    avg = fit_average(turns.neutral, cam)
+    avg = _unlike(fit_average(turns.neutral, cam), 8.0)
     truth = exact_model(turns).depth
     rel = lambda d: d[REF] - d[REF].mean()  # noqa: E731
-    assert np.abs(rel(avg.depth) - rel(truth)).max() > 10  # the average face is not this one
+    assert np.abs(rel(avg.depth) - rel(truth)).max() > 7  # the model to start from is not this face
     rng = np.random.default_rng(1)
     pose, ref = ModelPose(avg), Refiner(avg, 30.0)
     model = avg

@@ -114,26 +114,33 @@ def _green_smile():
     return img, np.array(truth["frames"][0]["markers"], float)
 
 
-def test_rigid_texture_is_found_on_a_real_nose_and_follows_a_sub_pixel_turn_of_the_view():
+def test_nose_anchors_sit_on_a_real_nose_and_follow_a_sub_pixel_shift_of_the_view():
     img, neutral = _green_smile()
     h, w = img.shape[:2]
     model = fit_average(neutral, Camera.default((w, h)))
     tex = RigidTexture(img, neutral, model)
-    assert tex.usable and len(tex.image_points) >= 6
-    fw = np.linalg.norm(neutral[8] - neutral[9])
-    # between the inner brows, above the nostrils: none on a bead
-    assert np.all(np.abs(tex.image_points[:, 0] - neutral[[4, 5], 0].mean()) <= 0.13 * fw)
-    assert np.all(np.linalg.norm(tex.image_points[:, None] - neutral[None], axis=2) > 0.03 * fw)
-    # the texture stands in front of the reference beads (the nose)
-    assert np.median(tex.points[:, 2]) < model.points[REF, 2].mean() - 5
-    # a view moved by (2.4, -1.6) px, warped as a small turn of the image would be
+    assert tex.usable and len(tex.image_points) == 5
+    fw = abs(neutral[2, 0] - neutral[7, 0])
+    # on the nose: between the inner brows' line and the top lip, near the midline
+    mid = neutral[[4, 5, 12], 0].mean()
+    assert np.all(np.abs(tex.image_points[:, 0] - mid) <= 0.1 * fw)
+    assert np.all(tex.image_points[:, 1] > neutral[[3, 6], 1].mean())
+    assert np.all(tex.image_points[:, 1] < neutral[12, 1])
+    # they stand in front of the reference beads (the nose), the tip most
+    assert np.all(tex.points[:, 2] < model.points[REF, 2].mean() - 10)
+    assert tex.points[2, 2] < tex.points[0, 2]
+    # a view moved by (2.4, -1.6) px, found from a start half way
     shift = np.array([2.4, -1.6])
     M = np.float32([[1, 0, shift[0]], [0, 1, shift[1]]])
     moved = cv2.warpAffine(img, M, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     pts, found = tex.track(moved, tex.image_points + 0.5 * shift)
-    assert found.sum() >= 0.8 * len(found)
-    err = pts[found] - (tex.image_points[found] + shift)
-    assert np.median(np.abs(err)) < 0.15
+    assert found.all()
+    err = pts - (tex.image_points + shift)
+    assert np.abs(err).max() < 0.25
+    # a view where the nose is not (another face's picture): not found, not guessed
+    blank = np.full_like(img, 128)
+    _, found = tex.track(blank, tex.image_points)
+    assert not found.any()
 
 
 def test_the_synthetic_smiles_raise_the_cheekbones_and_brows_raise_the_forehead():

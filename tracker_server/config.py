@@ -117,7 +117,7 @@ class TrackerConfig:
     centres: str = "colour"
     rectification: str = "model"
     refine_model: bool = True
-    pose_texture: bool = False
+    pose_texture: bool = True
     camera: dict | None = None
 
     def __post_init__(self):

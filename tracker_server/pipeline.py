@@ -26,11 +26,11 @@ from tracker_server.config import TrackerConfig
 from tracker_server.vision import colour_calibration, kernels, rectification
 from tracker_server.vision.calibration import Calibration, CalibrationFailed, calibrate
 from tracker_server.vision.head_model import Camera, HeadModel, fit_average
-from tracker_server.vision.head_pose import ModelPose, PoseQuality, PoseSmoother
+from tracker_server.vision.head_pose import POSE_POINTS, POSE_WEIGHTS, ModelPose, PoseQuality, PoseSmoother
 from tracker_server.vision.labelling import population_model
 from tracker_server.vision.model_refinement import BackgroundRefinement, Refiner
 from tracker_server.vision.reacquisition import reacquire
-from tracker_server.vision.rigid_texture import MIN_POINTS, RigidTexture
+from tracker_server.vision.rigid_texture import MIN_ANCHORS, RigidTexture
 from tracker_server.vision.segmentation import ColourBounds, bead_radii, refine_centres
 from tracker_server.vision.smoothing import Smoother, make_smoother
 from tracker_server.vision.tracking import MarkerTracker, TrackResult
@@ -45,6 +45,7 @@ MIN_CENTRE_CONTRAST = 20.0
 _REF = list(REFERENCE)
 _REF_A = np.array(REFERENCE)
 _IS_REF = np.isin(np.arange(N_MARKERS), REFERENCE)
+_BROWS = np.array([2, 3, 4, 5, 6, 7])
 
 
 @dataclass(frozen=True)
@@ -157,6 +158,8 @@ class Pipeline:
         self._use_model = False
         self._maxima = np.zeros((N_MARKERS, 2))
         self.pose_smoother = PoseSmoother()
+        self._held_pose: HeadPose | None = None  # the last sure pose, sent while unsure
+        self._sure_state: tuple[np.ndarray, np.ndarray] = (np.eye(3), np.zeros(3))  # its R, tvec
 
     def camera(self, size: tuple[int, int]) -> Camera:
         """The camera intrinsics for frames of ``size`` (w, h): the config's, or the default."""
@@ -289,11 +292,16 @@ class Pipeline:
         self.pose = ModelPose(self.model)
         self.pose.compiled = self.compiled
         self.refiner = (
-            BackgroundRefinement(Refiner(self.model, self.fps), self.fps, realtime=self.realtime)
+            BackgroundRefinement(
+                Refiner(self.model, self.fps, points=POSE_POINTS, weights=POSE_WEIGHTS),
+                self.fps,
+                realtime=self.realtime,
+            )
             if self.config.refine_model
             else None
         )
         self.pose_smoother.reset()
+        self._held_pose = None
         self.pose_quality.reset(cal.metrics.face_width)
         self._use_model = self.with_head_pose or self.config.rectification == "model"
         # one lost reference bead is placed by the head model (which needs the pose every frame)
@@ -460,7 +468,7 @@ class Pipeline:
         cal, tracker, model, model_pose = self._calibrated()
         tex = self.texture
         guess = None
-        if tex is not None and model_pose.prev is not None:
+        if tex is not None:
             guess = model_pose.predict(model_pose.R, model_pose.tvec - model_pose.C, None, tex.points)
         if isinstance(img, np.ndarray):
             r: TrackResult = tracker.track(img)
@@ -495,18 +503,28 @@ class Pipeline:
         texture = None
         if guess is not None and tex is not None and frame_img is not None and measured.sum() >= 3:
             pts, found = tex.track(frame_img, guess)
-            if found.sum() >= MIN_POINTS:
+            if found.sum() >= MIN_ANCHORS:
                 texture = (tex.points[found], cam.undistort(pts[found]) if cam.distortion else pts[found])
-        R, t, fit_rms = model_pose.estimate(ref, measured, texture=texture)
+        brow_ok = ~r.predicted[_BROWS] & np.isfinite(und[_BROWS]).all(axis=1)
+        brows = (und[_BROWS], brow_ok)
+        R, t, fit_rms = model_pose.estimate(ref, measured, texture=texture, brows=brows)
         if self.config.rectification == "model":
             rectified = rectification.model_rectify(model, R, t, r.markers, compiled=self.compiled)
             keep = r.predicted | _IS_REF
             rectified[keep] = cal.neutral[keep]
         if self.refiner is not None and not self.refiner.done:
-            refined = self.refiner.step(und, r.predicted, model_pose.R, model_pose.tvec, model_pose.C)
+            # how far the face is from neutral: a key frame that holds an expression would
+            # teach the model that motion as rigid
+            e = normalise(rectified, cal.neutral, self._maxima)
+            expression = float(np.nanmax(np.abs(e))) if np.isfinite(e).any() else 0.0
+            refined = self.refiner.step(
+                und, r.predicted, model_pose.R, model_pose.tvec, model_pose.C, expression
+            )
             if refined is not None:
                 self.model = refined
                 model_pose.set_model(refined)
+        # the expression this frame, for the next frame's pose: how much to trust each bead
+        model_pose.expression_px = np.where(r.predicted[:, None], np.nan, rectified - cal.neutral)
         rect = self._smooth(rectified, r.predicted)
         params = normalise(rect, cal.neutral, self._maxima)
         if not self.with_head_pose:
@@ -515,7 +533,17 @@ class Pipeline:
             )
         raw = model_pose.head_pose(R, t, ref, measured)
         quality, unsure = self.pose_quality(raw, measured, fit_rms)
-        pose = self.pose_smoother(raw)
+        if unsure and self._held_pose is not None:
+            # an angle the tracker doubts is not sent as if it were sure: the last sure pose,
+            # flagged, and the filter keeps its state for when the pose is sure again. The
+            # next frame's pose starts from the last sure one too, not from where a wrong
+            # bead pulled this one.
+            pose = self._held_pose
+            model_pose.R, model_pose.tvec = self._sure_state[0].copy(), self._sure_state[1].copy()
+            model_pose.lost()
+        else:
+            pose = self._held_pose = self.pose_smoother(raw)
+            self._sure_state = (model_pose.R.copy(), model_pose.tvec.copy())
         return self._emit(
             i,
             "tracked",

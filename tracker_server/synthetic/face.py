@@ -37,9 +37,14 @@ _BUMPS = np.array(
     [
         (0.0, 4.0, 7.0, 17.0, 0.30),  # nose
         (0.0, 22.0, 9.0, 5.0, 0.10),  # nose tip / nostril wings
-        (-44.0, 8.0, 15.0, 12.0, 0.16),  # left cheekbone
-        (44.0, 8.0, 15.0, 12.0, 0.16),  # right cheekbone
-        (0.0, 50.0, 24.0, 14.0, 0.14),  # mouth / muzzle
+        (-44.0, 8.0, 15.0, 12.0, 0.02),  # left cheekbone
+        (44.0, 8.0, 15.0, 12.0, 0.02),  # right cheekbone
+        (0.0, 50.0, 24.0, 14.0, 0.30),  # mouth / muzzle
+        # the forehead: an ellipsoid this tall curves back above the brows far more than a
+        # head does; this bump brings the forehead forward so that, as on measured faces
+        # (head_model.AVERAGE_FACE), the forehead beads sit about 10 mm nearer the camera
+        # than the cheekbone beads, and the lips 15-20 mm in front of the face's plane
+        (0.0, -64.0, 34.0, 16.0, 0.50),
         (-28.0, -32.0, 18.0, 6.0, 0.05),  # left brow ridge
         (28.0, -32.0, 18.0, 6.0, 0.05),  # right brow ridge
         (0.0, 78.0, 16.0, 9.0, 0.06),  # chin

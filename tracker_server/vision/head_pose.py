@@ -85,15 +85,31 @@ _W2_ALL = np.array([400.0, 400.0, 400.0, 0.04, 0.04, 0.04]) * 1e-3
 _W2_THREE = np.array([400.0, 400.0, 400.0, 0.04, 0.04, 0.04])
 _W2D_ALL = np.diag(_W2_ALL)
 _W2D_THREE = np.diag(_W2_THREE)
-# How much each reference bead's (x, y) counts when rigid texture is tracked too, as
-# information (1 / variance) against a texture point's 1: the cheekbone beads rise with
-# every smile (the cheek raiser lifts the skin over the zygoma by up to a tenth of the
-# face's width in a broad smile) and the forehead beads with every brow raise (frontalis,
-# less: the forehead's skin is tied down nearer the hairline), while sideways both move
-# little. A bead's centre is measured about twice as well as a texture point (0.1-0.2 px
-# against 0.2-0.4 px), hence 2 sideways; 0.04 is a standard deviation 5 times a texture
-# point's: a smile's rise is then a few pixels of slack, not a nod.
-BEAD_WEIGHTS = np.array([[2.0, 0.6], [2.0, 0.6], [2.0, 0.04], [2.0, 0.04]])
+BROWS = (2, 3, 4, 5, 6, 7)
+# Each bead's image x and y count in the pose by 1 / their standard deviation (px). A bead
+# centre is measured to a fraction of a pixel (SIGMA_BEAD, with room for the colour
+# refinement's bias), but the skin under it moves with the expression (ModelPose.weights):
+# the cheek raiser lifts the cheekbone beads by about a sixth of what the mouth corners move
+# in a smile; frontalis lifts the forehead beads by about a third of what the brows move (its
+# skin is tied down nearer the hairline); the inner brows move sideways in a frown. The brows
+# count only sideways: they rise and fall with every expression, but sit 14-25 mm deeper at
+# their outer ends than at the inner (head_model.AVERAGE_FACE), the strongest yaw cue the
+# beads have.
+SIGMA_BEAD = 0.5
+_BROW_ROWS = list(BROWS)
+_MOUTH_ROWS = [10, 11]
+K_FOREHEAD = 0.33
+K_CHEEK = 0.17
+K_BROW_SIDE = 0.15
+# The beads the refinement learns depths for, with their weights in a neutral key frame (it
+# takes no key frame that holds an expression): the pose's points, so the depths it learns
+# are the ones the pose needs.
+POSE_POINTS = tuple(REFERENCE) + BROWS
+POSE_WEIGHTS = np.array([[1 / SIGMA_BEAD, 1 / SIGMA_BEAD]] * 4 + [[1 / SIGMA_BEAD, 0.0]] * 6)
+# The nose's anchors (rigid_texture): a patch of shading tells height far better than it
+# tells side (a turn moves the light across the nose), so sideways they count for little;
+# up and down about as a bead a third as precise.
+TEXTURE_WEIGHTS = (0.2, 0.67)
 HUBER_PX = 1.5  # px: beyond it a residual counts linearly (a texture point that slipped)
 
 
@@ -165,12 +181,43 @@ class ModelPose:
         self._fca = np.array(self._fc, np.float64)
         self.C = model.centre
         self.obj = model.points[list(REFERENCE)] - self.C
+        self.brows = model.points[list(BROWS)] - self.C
         self._cal = tuple(model.camera.project(model.points[list(REFERENCE)]).mean(axis=0).tolist())
         self._cz = float(self.C[2])
         if t is not None:
             self.tvec = self.C + t
             self.prev = None
             self._vel = None
+
+    expression_px: np.ndarray | None = None  # (14, 2) each bead's last rectified offset, px
+
+    def weights(self) -> tuple[np.ndarray, np.ndarray]:
+        """How much the reference beads' (4, 2) and the brows' (6, 2) image x and y count
+        in this frame's pose, as 1 / standard deviation (px^-1).
+
+        A bead is measured to a fraction of a pixel, but the skin under it moves with the
+        expression: the cheekbones rise with a smile by about a sixth of what the mouth
+        corners move, the forehead with a brow raise by about a third of what the brows
+        move, and the inner brows move sideways in a frown. So each standard deviation is
+        the measurement's plus that share of how far the expression that drives it is from
+        neutral (the last frame's rectified offsets, :attr:`expression_px`).
+        """
+        e = self.expression_px
+        s0 = SIGMA_BEAD
+        brow = mouth = 0.0
+        if e is not None:
+            b = np.abs(e[_BROW_ROWS, 1])
+            b = b[np.isfinite(b)]
+            c = np.hypot(e[_MOUTH_ROWS, 0], e[_MOUTH_ROWS, 1])
+            c = c[np.isfinite(c)]
+            brow = float(b.mean()) if len(b) else 0.0
+            mouth = float(c.mean()) if len(c) else 0.0
+        fore = s0 + K_FOREHEAD * brow
+        cheek = s0 + K_CHEEK * mouth
+        side = s0 + K_BROW_SIDE * brow
+        rw = np.array([[1 / s0, 1 / fore], [1 / s0, 1 / fore], [1 / s0, 1 / cheek], [1 / s0, 1 / cheek]])
+        bw = np.tile([1 / side, 0.0], (len(BROWS), 1))
+        return rw, bw
 
     def reset(self):
         """Back to the calibration pose (identity)."""
@@ -180,7 +227,7 @@ class ModelPose:
         self._vel = None
         self.fresh = False
 
-    def estimate(self, ref_px, measured=None, iterations=None, commit=True, texture=None):
+    def estimate(self, ref_px, measured=None, iterations=None, commit=True, texture=None, brows=None):
         """Pose from the reference beads' image positions.
 
         Parameters
@@ -196,10 +243,12 @@ class ModelPose:
         commit : bool
             Keep the result as the current pose (False: only look).
         texture : tuple, optional
-            ``(points (n, 3) head frame mm, image (n, 2) px undistorted)`` of rigid texture
-            (:mod:`tracker_server.vision.rigid_texture`) found in this frame. With it the
-            beads' vertical positions weigh little (:data:`BEAD_WEIGHTS`): the texture
-            gives yaw and pitch, the beads the roll, shift and scale.
+            ``(points (n, 3) head frame mm, image (n, 2) px undistorted)`` of the nose's
+            anchors (:mod:`tracker_server.vision.rigid_texture`) found in this frame,
+            counted by :data:`TEXTURE_WEIGHTS`.
+        brows : tuple, optional
+            ``(image (6, 2) px undistorted, measured (6,) bool)`` of the brow beads m2-m7,
+            whose sideways positions count too (:meth:`weights`).
 
         Returns
         -------
@@ -207,7 +256,8 @@ class ModelPose:
         t : ndarray (3,)
             Motion of the face centre since calibration, mm.
         rms : float
-            Reprojection RMS of the measured beads, px.
+            Reprojection RMS of the points, each in units of its own standard deviation
+            times a bead's (:data:`SIGMA_BEAD`), px.
         """
         if measured is None or measured.all():
             m, every = None, True
@@ -225,16 +275,26 @@ class ModelPose:
             ok, rv, tv = cv2.solvePnP(self.obj, obs.reshape(-1, 1, 2), self.K, None, flags=cv2.SOLVEPNP_SQPNP)
             if ok:
                 self.R, self.tvec = cv2.Rodrigues(rv)[0], tv.ravel()
-        weights = None
+        # every bead by how rigid it is this frame (weights): the reference beads, the brows'
+        # sideways positions, the nose's anchors
+        rw, bw = self.weights()
+        wu = rw[:, 0] if every else rw[m, 0]
+        wv = rw[:, 1] if every else rw[m, 1]
+        if brows is not None:
+            bq, bok = brows
+            bok = np.asarray(bok, bool)
+            if bok.any():
+                obj = np.concatenate([obj, self.brows[bok]])
+                obs = np.concatenate([obs, np.asarray(bq, float)[bok]])
+                wu = np.concatenate([wu, bw[bok, 0]])
+                wv = np.concatenate([wv, bw[bok, 1]])
         if texture is not None:
-            # the rigid texture joins the beads, which then count by how rigid they are
             tp, tq = texture
-            weights = np.concatenate(
-                [BEAD_WEIGHTS[:, 0] if every else BEAD_WEIGHTS[m, 0], np.ones(len(tp))]
-                + [BEAD_WEIGHTS[:, 1] if every else BEAD_WEIGHTS[m, 1], np.ones(len(tp))]
-            )
             obj = np.concatenate([obj, np.asarray(tp, float) - self.C])
             obs = np.concatenate([obs, np.asarray(tq, float)])
+            wu = np.concatenate([wu, np.full(len(tp), TEXTURE_WEIGHTS[0])])
+            wv = np.concatenate([wv, np.full(len(tp), TEXTURE_WEIGHTS[1])])
+        weights: np.ndarray | None = np.concatenate([wu, wv]) ** 2
         if iterations is None:
             iterations = 1 if every and self.prev is not None else 3
         if self.prev is not None and self.extrapolate:
@@ -306,7 +366,12 @@ class ModelPose:
             self.steps += 1
             if abs(dx[0]) + abs(dx[1]) + abs(dx[2]) < 1e-5 and abs(dx[3]) + abs(dx[4]) + abs(dx[5]) < 1e-3:
                 break
-        rms = math.sqrt(float(r @ r) / len(r))  # of the last step's start: converged by then
+        # of the last step's start (converged by then); with weights, each residual in units
+        # of its own standard deviation, times the beads' measurement one (px)
+        if weights is None:
+            rms = math.sqrt(float(r @ r) / len(r))
+        else:
+            rms = SIGMA_BEAD * math.sqrt(float(weights @ (r * r)) / max(1, int((weights > 0).sum())))
         if commit:
             # this frame's change (small turns add up as rotation vectors)
             self.prev = (acc[:3], acc[3:]) if vel is None else (vel[0] + acc[:3], vel[1] + acc[3:])
@@ -403,7 +468,9 @@ class PoseQuality:
       bead that a rigid head cannot explain), lowers the quality as 1 / (1 + (rms / s)^2).
     - **Plausibility.** A yaw or pitch beyond ``max_turn`` degrees, or a roll beyond
       ``max_roll``, lies outside what tracking follows (the layout gates allow turns of
-      about 25 degrees; calibration, 20): unsure.
+      about 25 degrees; calibration, 20): unsure. So is a turn faster than
+      ``max_rate`` degrees a second from the last frame (a shake of the head peaks at
+      about 300; a pose that jumps further has been pulled by a wrong bead).
 
     An unsure pose is sent flagged (and its quality 0) so that receivers hold the head
     still rather than follow a confident wrong angle.
@@ -411,8 +478,18 @@ class PoseQuality:
 
     UNSURE = 0.2  # below this the pose is flagged unsure
 
-    def __init__(self, fps=30.0, *, max_predicted_s=0.5, fit_scale=0.015, max_turn=45.0, max_roll=60.0):
+    def __init__(
+        self,
+        fps=30.0,
+        *,
+        max_predicted_s=0.5,
+        fit_scale=0.015,
+        max_turn=45.0,
+        max_roll=60.0,
+        max_rate=300.0,
+    ):
         self.limit = max(1, int(round(max_predicted_s * fps)))
+        self.max_step = max_rate / fps
         self.fit_scale = fit_scale
         self.max_turn, self.max_roll = max_turn, max_roll
         self.reset(1.0)
@@ -421,10 +498,12 @@ class PoseQuality:
         """A new calibration, whose face is ``face_width_px`` wide."""
         self.face_width = max(float(face_width_px), 1.0)
         self.run = np.zeros(4, int)  # frames each reference bead has been predicted in a row
+        self.last: tuple[float, float, float] | None = None  # the last frame's angles
 
     def lost(self) -> None:
         """A dropped frame: the beads that were predicted stay so (their run goes on)."""
         self.run[self.run > 0] += 1
+        self.last = None
 
     def __call__(self, pose: HeadPose, measured, rms_px: float) -> tuple[float, bool]:
         """``(quality, unsure)`` of this frame's ``pose``, with ``measured`` (4,) the
@@ -435,11 +514,15 @@ class PoseQuality:
         q = 1.0 if worst == 0 else 0.5 * max(0.0, 1.0 - worst / self.limit)
         if m.all() and math.isfinite(rms_px):
             q /= 1.0 + (rms_px / (self.fit_scale * self.face_width)) ** 2
+        angles_now = (pose.yaw, pose.pitch, pose.roll)
+        step = 0.0 if self.last is None else max(abs(a - b) for a, b in zip(angles_now, self.last))
+        self.last = angles_now
         implausible = (
-            not all(math.isfinite(v) for v in (pose.yaw, pose.pitch, pose.roll))
+            not all(math.isfinite(v) for v in angles_now)
             or abs(pose.yaw) > self.max_turn
             or abs(pose.pitch) > self.max_turn
             or abs(pose.roll) > self.max_roll
+            or step > self.max_step
         )
         unsure = implausible or worst >= self.limit or q < self.UNSURE
         return (0.0 if unsure else round(q, 3)), unsure

@@ -42,6 +42,15 @@ from tracker_server.vision.head_model import HeadModel
 
 REF = list(REFERENCE)
 EXPR = list(EXPRESSION)
+# A key frame must be near neutral: no expression parameter beyond this (a tenth of the way
+# to a broad smile's 0.6-1.0). A held expression would otherwise be learned as rigid shape.
+EXPRESSION_LIMIT = 0.3
+# The learned shape is taken only when it explains the key frames this much better than the
+# average head (an F ratio, below): real faces are near the average, and what the average
+# leaves unexplained on them is mostly expression, structured and not noise, so the usual
+# few units of F are met by chance; a face far from the average turned through clear motion
+# scores in the hundreds.
+SELECTION_F = 50.0
 
 
 def _rodrigues(r):
@@ -81,8 +90,23 @@ class Refiner:
     FOCAL_SIGMA = 0.03  # largest standard deviation of log focal scale accepted
 
     def __init__(
-        self, model: HeadModel, fps=30.0, *, spacing=0.5, min_turn=0.5, prior_mm=20.0, max_seconds=30.0
+        self,
+        model: HeadModel,
+        fps=30.0,
+        *,
+        spacing=0.5,
+        min_turn=0.5,
+        prior_mm=20.0,
+        max_seconds=30.0,
+        points=None,
+        weights=None,
     ):
+        # the beads the pose is solved from, and how much each one's x and y count there
+        # (head_pose.POSE_POINTS, POSE_WEIGHTS): the adjustment sees the key frames as the
+        # pose did, so the depths it learns are the ones that pose needs
+        self.points = list(REF) if points is None else list(points)
+        self.weights = np.ones((len(self.points), 2)) if weights is None else np.asarray(weights, float)
+        self._pairs = _mirror_pairs(self.points)
         self.base = model
         self.model = model
         self.fps = fps
@@ -112,7 +136,7 @@ class Refiner:
         n = self.offer(markers, predicted, R, tvec)
         return None if n is None else self.solve(n)
 
-    def offer(self, markers, predicted, R, tvec, centre=None) -> int | None:
+    def offer(self, markers, predicted, R, tvec, centre=None, expression=0.0) -> int | None:
         """Offer one tracked frame as :meth:`add` does, without solving: the number of key
         frames a stage is due on (give it to :meth:`solve`, on any thread), else None.
         ``centre`` (3,) is the face centre of the model the pose was made with (default:
@@ -124,7 +148,7 @@ class Refiner:
             self.done = True
             return None
         ref = markers[REF]
-        if predicted[REF].any():
+        if predicted[REF].any() or expression > EXPRESSION_LIMIT:
             self._recent = []
             return None
         # the measurement's trembling, from the reference beads' second differences (a moving
@@ -174,15 +198,27 @@ class Refiner:
     def _solve(self) -> HeadModel:
         base = self.base
         image_points, average_depth = base.fitted()
-        px = image_points[REF]  # calibration positions (4, 2)
-        d0 = average_depth[REF]  # prior depths
-        obs = np.array([k[0][REF] for k in self._keys])  # (K, 4, 2)
+        idx = self.points
+        px = image_points[idx]  # calibration positions (n, 2)
+        d0 = average_depth[idx]  # prior depths
+        obs = np.array([k[0][idx] for k in self._keys])  # (K, n, 2)
+        # a bead predicted in a key frame does not count there (the reference beads never are)
+        W = self.weights[None] * (~np.array([k[1][idx] for k in self._keys]))[..., None]
+        obs = np.where(W > 0, obs, 0.0)
         # the focal length shows only in how turns foreshorten the face: learn it (when the
         # camera is not calibrated) once the key frames span a turn of FOCAL_SPAN degrees
         span = np.degrees(max(k[4] for k in self._keys))
         free_f = not base.calibrated_camera and span >= self.FOCAL_SPAN
         s0 = self.focal_scale
-        d, R, T = self._start(base.rays[REF], d0, obs, s0)
+        ref = [idx.index(k) for k in REF]
+        others = [i for i in range(len(idx)) if i not in ref]
+        d_ref, R, T = self._start(base.rays[REF], d0[ref], np.ascontiguousarray(obs[:, ref]), s0)
+        d = np.empty(len(idx))
+        d[ref] = d_ref
+        if self.solves:
+            d[others] = self.model.depth[[idx[i] for i in others]]
+        else:  # the other beads follow the reference beads' start as the average head does
+            d[others] = d0[others] * s0 + (d_ref.mean() - d0[ref].mean() * s0)
         g = np.concatenate([[np.log(s0)], d])
         if free_f:
             # how well would the key frames pin the focal length down (linearised at the
@@ -200,6 +236,8 @@ class Refiner:
                 sigma_px=self.noise_px,
                 iterations=0,
                 return_sigma=True,
+                weights=W,
+                pairs=self._pairs,
             )[3]
             free_f = sig <= self.FOCAL_SIGMA
         # later stages start from the last solution: fewer steps keep each stage short (the
@@ -216,14 +254,49 @@ class Refiner:
             focal_sigma=0.4 if free_f else 0.0,
             sigma_px=self.noise_px,
             iterations=30 if self.solves == 0 or free_f else 12,
+            weights=W,
+            pairs=self._pairs,
         )
+        # model selection: the learned shape must explain the key frames clearly better
+        # than the average head does with the poses free. Real faces are near the average and
+        # move a little, and what the average leaves unexplained there is mostly expression,
+        # which a learned shape would only absorb as rigid; a face far from the average turned
+        # through clear motion shows it at once.
+        if True:
+            g_avg = np.concatenate([[np.log(s0)], d0 * s0])
+            ga, Ra, Ta = adjust(
+                base.camera,
+                px,
+                obs,
+                g_avg,
+                R,
+                T,
+                d0,
+                prior_mm=0.05,
+                focal_sigma=0.0,
+                sigma_px=self.noise_px,
+                iterations=12,
+                weights=W,
+                pairs=self._pairs,
+            )
+            rss_avg, used = _weighted_rss(base.camera, px, obs, ga, Ra, Ta, W)
+            rss_new, _ = _weighted_rss(base.camera, px, obs, g, R, T, W)
+            p = len(idx) - 1 + int(free_f)  # the shape's free numbers (the mean depth is held)
+            dof = used - 6 * len(self._keys) - p
+            f = ((rss_avg - rss_new) / p) / max(rss_new / max(dof, 1), 1e-12) if dof > 0 else 0.0
+            self.selection_f = f
+            if f < SELECTION_F:
+                g, R, T = ga, Ra, Ta
+                free_f = False
         self._solved = (R, T)
         s = float(np.exp(g[0]))
         scaled = base.with_focal_scale(s) if free_f else base
         depth = scaled.fitted()[1].copy()
-        depth[REF] = g[1:]
+        depth[idx] = g[1:]
         model = scaled.with_depths(depth)
-        depth[EXPR] = self._expression_depths(model, R, T)
+        expr = self._expression_depths(model, R, T)
+        solved = np.isin(EXPR, idx)  # beads the adjustment placed keep its depths
+        depth[np.array(EXPR)[~solved]] = expr[~solved]
         self.solves += 1
         self.focal_scale = s
         return scaled.with_depths(depth)
@@ -361,6 +434,20 @@ class Refiner:
         return base + offsets[jj] + np.clip(frac, -1, 1)
 
 
+def _weighted_rss(cam, px, obs, g, R, T, W) -> tuple[float, int]:
+    """Sum of squared weighted reprojection residuals (px^2) of beads at depths ``g[1:]``
+    (focal scale ``exp(g[0])``) under key-frame poses (R, T), as :func:`adjust` counts
+    them, and the number of residuals that count."""
+    s = float(np.exp(g[0]))
+    d = np.asarray(g[1:], float)
+    fx, fy = cam.fx * s, cam.fy * s
+    P = np.stack([(px[:, 0] - cam.cx) / fx * d, (px[:, 1] - cam.cy) / fy * d, d], axis=1)
+    Y = np.einsum("kij,nj->kni", R, P) + T[:, None, :]
+    uv = np.stack([fx * Y[..., 0] / Y[..., 2] + cam.cx, fy * Y[..., 1] / Y[..., 2] + cam.cy], -1)
+    r = W * (uv - obs)
+    return float((r**2).sum()), int((W > 0).sum())
+
+
 _EXECUTOR: ThreadPoolExecutor | None = None
 _EXECUTOR_LOCK = threading.Lock()
 
@@ -411,12 +498,12 @@ class BackgroundRefinement:
         """No key frames wanted and no stage left to take up."""
         return self.refiner.done and not self._pending
 
-    def step(self, markers, predicted, R, tvec, centre) -> HeadModel | None:
+    def step(self, markers, predicted, R, tvec, centre, expression=0.0) -> HeadModel | None:
         """Offer one tracked frame (as :meth:`Refiner.offer`); the refined model to use from
         this frame on, or None."""
         self.frame += 1
         if not self.refiner.done:
-            n = self.refiner.offer(markers, predicted, R, tvec, centre)
+            n = self.refiner.offer(markers, predicted, R, tvec, centre, expression)
             if n is not None:
                 self._pending.append((self.frame + self.lag, _executor().submit(self.refiner.solve, n)))
         model = None
@@ -427,6 +514,15 @@ class BackgroundRefinement:
             self._pending.popleft()
             model = job.result()  # a stage that failed fails here, on the tracking thread
         return model
+
+
+_MIRROR = {0: 1, 8: 9, 2: 7, 3: 6, 4: 5, 10: 11}
+
+
+def _mirror_pairs(points):
+    """Mirror pairs among ``points`` (bead indices), as index pairs into that list."""
+    pos = {b: i for i, b in enumerate(points)}
+    return tuple((pos[a], pos[b]) for a, b in _MIRROR.items() if a in pos and b in pos)
 
 
 # mirror pairs among the expression beads, as indices into EXPRESSION (m2-m7, m3-m6, m4-m5,
@@ -463,8 +559,10 @@ def adjust(
     huber_px=2.0,
     return_sigma=False,
     sym_mm=3.0,
+    weights=None,
+    pairs=((0, 1), (2, 3)),
 ):
-    """Bundle adjustment of four beads on their calibration rays and K rigid motions.
+    """Bundle adjustment of n beads on their calibration rays and K rigid motions.
 
     Levenberg-Marquardt with the key frames' poses eliminated (Schur complement:
     each pose touches only its own frame's residuals), Huber-weighted
@@ -485,22 +583,29 @@ def adjust(
     ----------
     cam : Camera
         The starting intrinsics (focal length scaled by ``exp(g[0])``).
-    px : ndarray (4, 2)
-        Calibration image positions (undistorted).
-    obs : ndarray (K, 4, 2)
+    px : ndarray (n, 2)
+        Calibration image positions (undistorted), (x, y) px.
+    obs : ndarray (K, n, 2)
         Key-frame image positions.
-    g : ndarray (5,)
-        ``[log focal scale, depth of m0, m1, m8, m9]`` (mm, at that focal scale).
+    g : ndarray (1 + n,)
+        ``[log focal scale, depth of each bead]`` (mm, at that focal scale).
     R, T : ndarray (K, 3, 3), (K, 3)
         Key-frame poses, ``X_now = R X + T``.
-    d0 : ndarray (4,)
+    d0 : ndarray (n,)
         The average head's depths (at focal scale 1).
+    weights : ndarray (n, 2) or (K, n, 2), optional
+        How much each bead's x and y count (the pose's :data:`head_pose.POSE_WEIGHTS`;
+        0 for a coordinate not used, such as a brow's height or a predicted bead);
+        default 1 everywhere.
+    pairs : sequence of (a, b)
+        Mirror pairs among the n beads (the symmetry prior).
 
     Returns
     -------
     g, R, T
     """
-    K = len(obs)
+    K, n = obs.shape[:2]
+    W = np.broadcast_to(np.ones((n, 2)) if weights is None else np.asarray(weights, float), (K, n, 2))
     fx, fy = cam.fx, cam.fy
     rx = (px[:, 0] - cam.cx) / fx
     ry = (px[:, 1] - cam.cy) / fy
@@ -510,10 +615,12 @@ def adjust(
     w_mean = 100.0
     free_f = focal_sigma > 0
     w_focal = sigma_px / focal_sigma if free_f else 0.0
-    C = np.eye(4) - 0.25
+    C = np.eye(n) - 1.0 / n
     # faces are nearly mirror-symmetric: the left and right beads of a pair sit at about the
     # same depth (as in the average head), a prior that keeps noise from tilting the face
-    Dsym = np.array([[1.0, -1.0, 0.0, 0.0], [0.0, 0.0, 1.0, -1.0]])
+    Dsym = np.zeros((len(pairs), n))
+    for k, (a, b) in enumerate(pairs):
+        Dsym[k, a], Dsym[k, b] = 1.0, -1.0
     sym0 = Dsym @ d0
     w_sym = sigma_px / sym_mm
     s_in = np.exp(g[0])
@@ -524,12 +631,12 @@ def adjust(
     def evaluate(q, R, Tt):
         s = np.exp(q[0])
         m = q[1:]
-        P = np.stack([rx * m, ry * m, s * m], axis=1)  # (4, 3)
-        RP = np.einsum("kij,nj->kni", R, P)  # (K, 4, 3)
+        P = np.stack([rx * m, ry * m, s * m], axis=1)  # (n, 3)
+        RP = np.einsum("kij,nj->kni", R, P)  # (K, n, 3)
         Y = RP + (Tt * (1.0, 1.0, s))[:, None, :]
         u = s * fx * Y[..., 0] / Y[..., 2] + cam.cx
         v = s * fy * Y[..., 1] / Y[..., 2] + cam.cy
-        r = np.stack([u, v], -1) - obs  # (K, 4, 2)
+        r = W * (np.stack([u, v], -1) - obs)  # (K, n, 2), weighted
         prior = np.concatenate(
             [
                 w_shape * (C @ m - shape0),
@@ -558,26 +665,28 @@ def adjust(
         c_rel = RP - (R @ centre)[:, None, :]
         Jt = Jy.copy()
         Jt[..., 2] *= s  # dY / dTz~ = s
-        Jp = np.concatenate([-Jy @ _skew(c_rel), Jt], axis=-1)  # (K, 4, 2, 6)
-        Jg = np.zeros(Y.shape[:2] + (2, 5))
+        Jp = np.concatenate([-Jy @ _skew(c_rel), Jt], axis=-1)  # (K, n, 2, 6)
+        Jg = np.zeros(Y.shape[:2] + (2, 1 + n))
         # log s: through P's z and T's z, and the explicit focal factor
         dY_ds = (
-            np.stack([np.zeros(4), np.zeros(4), s * m], 1) @ R.transpose(0, 2, 1)
+            np.stack([np.zeros(n), np.zeros(n), s * m], 1) @ R.transpose(0, 2, 1)
             + np.stack([np.zeros(K), np.zeros(K), s * Tt[:, 2]], 1)[:, None, :]
         )
         Jg[..., 0] = (Jy @ dY_ds[..., None])[..., 0]
         Jg[..., 0, 0] += s * fx * Y[..., 0] * iz
         Jg[..., 1, 0] += s * fy * Y[..., 1] * iz
-        dP_dm = np.stack([rx, ry, np.full(4, s)], axis=1)  # dP_n / dm_n
-        Jd = (Jy @ (dP_dm @ R.transpose(0, 2, 1))[..., None])[..., 0]  # (K, 4, 2)
-        for n in range(4):
-            Jg[:, n, :, 1 + n] = Jd[:, n]
+        dP_dm = np.stack([rx, ry, np.full(n, s)], axis=1)  # dP_i / dm_i
+        Jd = (Jy @ (dP_dm @ R.transpose(0, 2, 1))[..., None])[..., 0]  # (K, n, 2)
+        for i in range(n):
+            Jg[:, i, :, 1 + i] = Jd[:, i]
+        Jp = Jp * W[..., None]  # the residuals are weighted, so are their derivatives
+        Jg = Jg * W[..., None]
         a = np.abs(r)
         w = np.where(a <= huber_px, 1.0, huber_px / np.maximum(a, 1e-12))
-        Jp2 = Jp.reshape(K, 8, 6)
-        Jg2 = Jg.reshape(K, 8, 5)
-        r2 = r.reshape(K, 8)
-        w2 = w.reshape(K, 8)
+        Jp2 = Jp.reshape(K, 2 * n, 6)
+        Jg2 = Jg.reshape(K, 2 * n, 1 + n)
+        r2 = r.reshape(K, 2 * n)
+        w2 = w.reshape(K, 2 * n)
         Jpw = Jp2.transpose(0, 2, 1) * w2[:, None, :]  # (K, 6, 8)
         Jgw = Jg2.transpose(0, 2, 1) * w2[:, None, :]
         Hpp = Jpw @ Jp2
@@ -585,11 +694,11 @@ def adjust(
         Hgg = (Jgw @ Jg2).sum(axis=0)
         bp = (Jpw @ r2[..., None])[..., 0]
         bg = (Jgw @ r2[..., None])[..., 0].sum(axis=0)
-        Jpr = np.zeros((8, 5))
-        Jpr[:4, 1:] = w_shape * C
-        Jpr[4, 1:] = w_mean / 4
-        Jpr[5, 0] = w_focal
-        Jpr[6:, 1:] = w_sym * Dsym
+        Jpr = np.zeros((n + 2 + len(pairs), 1 + n))
+        Jpr[:n, 1:] = w_shape * C
+        Jpr[n, 1:] = w_mean / n
+        Jpr[n + 1, 0] = w_focal
+        Jpr[n + 2 :, 1:] = w_sym * Dsym
         if not free_f:  # the focal length held: its row and column drop out
             Jg2 = Jg2.copy()
             Jg2[..., 0] = 0.0
@@ -605,7 +714,7 @@ def adjust(
             break
         while True:
             Hpp_l = Hpp + lam * (np.einsum("kaa->ka", Hpp)[..., None] * np.eye(6) + 1e-9 * np.eye(6))
-            Hgg_l = Hgg + lam * (np.diag(np.diag(Hgg)) + 1e-9 * np.eye(5))
+            Hgg_l = Hgg + lam * (np.diag(np.diag(Hgg)) + 1e-9 * np.eye(1 + n))
             inv = np.linalg.inv(Hpp_l)  # (K, 6, 6)
             HgpI = Hpg.transpose(0, 2, 1) @ inv  # (K, 5, 6)
             S = Hgg_l - (HgpI @ Hpg).sum(axis=0)
@@ -639,9 +748,9 @@ def adjust(
     if return_sigma:
         # standard deviation of the log focal scale: the Schur complement's inverse, times
         # the residuals' variance
-        Hgg, Hpg, Hpp, rss, n = info
+        Hgg, Hpg, Hpp, rss, nres = info
         S = Hgg - (Hpg.transpose(0, 2, 1) @ np.linalg.inv(Hpp + 1e-9 * np.eye(6)) @ Hpg).sum(axis=0)
-        var = rss / max(1, n - 6 * K - 5)
+        var = rss / max(1, nres - 6 * K - 1 - n)
         try:
             sig = float(np.sqrt(max(np.linalg.inv(S)[0, 0] * var, 0.0))) if free_f else 0.0
         except np.linalg.LinAlgError:

@@ -1,19 +1,35 @@
-"""Rigid skin texture for the head pose: the nose bridge and the skin between the eyes.
+"""The nose as a rigid cue for the head pose: a few patches along it, tracked against calibration.
 
-The four reference beads lie close to one plane, so a turn or a nod moves them almost
-as a shift does, and the cheekbone pair rises with every smile (the cheek raiser) and
-the forehead pair with every brow raise (frontalis): from the beads alone a broad smile
-reads as a nod. The nose stands 10-35 mm out of the face's plane, over bone and
-cartilage that no mimetic muscle moves much, so its texture (the bridge, its sides, the
-inner corners of the eye sockets) shifts against the beads by about a pixel per degree
-of yaw or pitch at webcam distances. It is found at calibration (Shi-Tomasi corners in
-a box the beads place: between the inner brow beads, from just below them down to a
-little below the cheekbone line, which keeps the nostril wings and the upper lip out, as
-they rise with a smile) and tracked in every frame by pyramidal Lucas-Kanade optical
-flow from frame to frame, starting where the last pose puts it (a template from the
-calibration frame drifts less but loses the nose as its view changes in a turn). Each point is given a depth from
-the average face (:mod:`tracker_server.vision.head_model`), relative to the reference
-beads' mean, on its calibration ray.
+Why the nose
+------------
+The four reference beads lie close to one plane, so a nod moves them almost as a
+vertical shift does, and the cheekbone pair rises with every smile (the cheek
+raiser) and the forehead pair with every brow raise (frontalis): from the beads
+alone a broad smile reads as a nod. The nose stands 15-35 mm out of that plane
+(the average face: bridge 16 mm, tip 35 mm in front of the reference beads' mean),
+over bone and cartilage that no mimetic muscle moves much, so a nod of one degree
+shifts it against the beads by about half a pixel on a face 200 px wide.
+
+What is tracked
+---------------
+Five *anchors* placed from the beads, in face widths (``fw``, the outer brow beads'
+distance) across and in fractions of the brow-to-top-lip height down: the bridge,
+the middle of the nose and its tip on the midline, and the two sides of the tip
+(:data:`ANCHORS`). Skin over a nose has little texture of its own that a corner
+detector would find on every face, but a patch a fifth of a face width across holds
+the nose's shading, its sides against the cheeks and the nostrils, and
+Lucas-Kanade on a patch that size follows it to a fraction of a pixel. Each patch
+is matched against its view in the calibration frame (no drift), starting where
+it was found in the last frame, and kept only when matching back from this frame
+lands where it started (forward-backward check) and it is where the last pose
+puts it, give or take what a head moves between frames. Glasses change nothing:
+their bridge and rims move with the head too.
+
+Each anchor gets a depth from the average face (:mod:`tracker_server.vision.head_model`)
+relative to the reference beads' mean, on its calibration ray. The pose weighs the
+anchors mainly up and down (:data:`head_pose.TEXTURE_WEIGHTS`): for a turn the
+brow beads, 15-25 mm deep from inner to outer end, are the better cue, and a smile
+pulls the nostrils sideways.
 
 Points are image (x, y) px throughout.
 """
@@ -25,26 +41,21 @@ import numpy as np
 
 from tracker_server.vision.head_model import AVERAGE_SITES, HeadModel, average_depths
 
-# The box, in face widths (the cheekbone beads' distance) about the inner brow beads'
-# midpoint: its half width, how far below the inner brows it starts, how far below the
-# cheekbone line it ends. The nose's width at the bridge is about a quarter of the
-# cheekbone width on adult faces; the nasal tip sits a tenth to a fifth of it below the
-# cheekbone line, and the nostril wings lower still.
-BOX_HALF_WIDTH = 0.12
-BOX_TOP = 0.05
-BOX_BOTTOM = 0.1
-MAX_POINTS = 12
-MIN_POINTS = 4  # fewer: no texture cue (a plain or shaded nose, too small a face)
-# Lucas-Kanade: a 15 px window over two pyramid levels follows a face 150-400 px wide
-# through the turns tracking follows; a point whose match error is high or that strays
-# more than this fraction of the face width from where the pose puts it is not used.
-LK_WINDOW = 15
-LK_LEVELS = 2
-MAX_STRAY = 0.03
+# (across, down): across in face widths from the midline (the mean x of the inner brow
+# beads and the top lip bead), down as a fraction of the way from the brows' middle beads
+# to the top lip bead. The bridge sits about a sixth of the way down, the tip a little
+# past half way, its sides two thirds of the way and a tenth of a face width out.
+ANCHORS = ((0.0, 0.15), (0.0, 0.35), (0.0, 0.55), (-0.09, 0.68), (0.09, 0.68))
+WINDOW = 0.22  # patch side, face widths
+LEVELS = 2  # pyramid levels above the patch's own (it follows a face moving ~8 px a frame)
+HALF = True  # matched at half resolution: a patch of 40+ px loses nothing by it, and costs a quarter
+BACK_CHECK = 0.015  # forward-backward mismatch allowed, face widths
+STRAY = 0.12  # how far from where the last pose puts it an anchor may be, face widths
+MIN_ANCHORS = 3  # fewer: no nose cue this frame
 
 
 class RigidTexture:
-    """Rigid texture points found at calibration and tracked against it.
+    """Anchors on the nose found at calibration and tracked against it.
 
     Parameters
     ----------
@@ -58,54 +69,55 @@ class RigidTexture:
     Attributes
     ----------
     points : ndarray, shape (n, 3)
-        The texture points in the head frame at calibration, mm.
+        The anchors in the head frame at calibration, mm.
     image_points : ndarray, shape (n, 2)
         Their calibration positions, px.
     usable : bool
-        Enough texture was found (at least :data:`MIN_POINTS`).
+        Whether the nose can be tracked (the anchors and their patches are in the frame,
+        and the patches are not flat).
     """
 
     def __init__(self, image_bgr: np.ndarray, neutral: np.ndarray, model: HeadModel):
         h, w = image_bgr.shape[:2]
         neutral = np.asarray(neutral, float)
-        fw = float(np.linalg.norm(neutral[8] - neutral[9]))
+        fw = float(abs(neutral[2, 0] - neutral[7, 0]))
         self.face_width = fw
-        cx = 0.5 * (neutral[4, 0] + neutral[5, 0])
-        y0 = 0.5 * (neutral[4, 1] + neutral[5, 1]) + BOX_TOP * fw
-        y1 = 0.5 * (neutral[8, 1] + neutral[9, 1]) + BOX_BOTTOM * fw
-        x0, x1 = cx - BOX_HALF_WIDTH * fw, cx + BOX_HALF_WIDTH * fw
-        # the template: the box grown by the LK window and the turns it should follow
-        m = int(LK_WINDOW * (1 << LK_LEVELS) // 2 + 0.15 * fw)
-        self.origin = (max(0, int(x0) - m), max(0, int(y0) - m))
-        self._end = (min(w, int(x1) + m + 1), min(h, int(y1) + m + 1))
-        self.margin = m
-        gray = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2GRAY)
-        ox, oy = self.origin
-        ex, ey = self._end
-        self.template = np.ascontiguousarray(gray[oy:ey, ox:ex])
-        mask = np.zeros_like(self.template)
-        bx0, by0 = max(0, int(x0) - ox), max(0, int(y0) - oy)
-        bx1, by1 = max(0, int(x1) - ox), max(0, int(y1) - oy)
-        mask[by0:by1, bx0:bx1] = 255
-        pts = None
-        if mask.any() and self.template.size:
-            pts = cv2.goodFeaturesToTrack(
-                self.template, MAX_POINTS, 0.01, max(2.0, 0.04 * fw), mask=mask, blockSize=7
-            )
-        p = np.zeros((0, 2)) if pts is None else pts.reshape(-1, 2).astype(float) + self.origin
+        mx = (neutral[4, 0] + neutral[5, 0] + neutral[12, 0]) / 3.0
+        brow = 0.5 * (neutral[3, 1] + neutral[6, 1])
+        lip = float(neutral[12, 1])
+        p = np.array([[mx + a * fw, brow + d * (lip - brow)] for a, d in ANCHORS], float)
         self.image_points = p
-        self.usable = len(p) >= MIN_POINTS
+        self.scale = 0.5 if HALF else 1.0
+        win = max(7, int(WINDOW * fw * self.scale)) | 1
+        self.win = (win, win)
+        # the template: the anchors' box grown by a patch and the reach of the pyramid
+        m = int(win / self.scale * (1 << LEVELS) // 2 + 0.1 * fw)
+        self.margin = m
+        x0, y0 = np.floor(p.min(axis=0)).astype(int) - m
+        x1, y1 = np.ceil(p.max(axis=0)).astype(int) + m + 1
+        self.usable = bool(x0 >= 0 and y0 >= 0 and x1 <= w and y1 <= h and fw > 20 and lip > brow)
+        self.origin = (int(x0), int(y0))
+        self.size = (int(x1 - x0), int(y1 - y0))
         self.points = self._depths(p, neutral, model)
         self.last = p.astype(np.float32).copy()
-        self.alive = np.ones(len(p), bool)
-        self._prev, self._prev_origin = self.template, self.origin
         self._criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03)
+        if self.usable:
+            crop = image_bgr[y0:y1, x0:x1]
+            self.template = self._gray(crop)
+            # a flat patch (a face lit from the front with no shading at all) gives nothing
+            self.usable = float(self.template.std()) > 2.0
+        else:
+            self.template = np.zeros((1, 1), np.uint8)
+
+    def _gray(self, crop: np.ndarray) -> np.ndarray:
+        g = cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY)
+        if self.scale != 1.0:
+            g = cv2.resize(g, None, fx=self.scale, fy=self.scale, interpolation=cv2.INTER_AREA)
+        return g
 
     @staticmethod
     def _depths(p, neutral, model):
         """Head-frame points (n, 3) of image points ``p`` (n, 2) on the average face."""
-        if not len(p):
-            return np.zeros((0, 3))
         cam = model.camera
         und = cam.undistort(neutral)
         s = AVERAGE_SITES
@@ -123,52 +135,61 @@ class RigidTexture:
         ref = [0, 1, 8, 9]
         dz = average_depths(mm(cam.undistort(p)))[0]
         dz_ref = average_depths(mm(und[ref]))[0].mean()
-        # the model's reference beads' mean depth, the texture in front of it as on the average face
+        # the model's reference beads' mean depth, the nose in front of it as on the average face
         depth = float(model.points[ref, 2].mean()) + (dz - dz_ref)
         return cam.rays(cam.undistort(p)) * depth[:, None]
 
     def area(self, guess: np.ndarray) -> tuple[int, int, int, int]:
         """The image rectangle (x0, y0, x1, y1) px that :meth:`track` reads for ``guess``."""
-        th, tw = self.template.shape
         shift = np.round((np.asarray(guess, float) - self.image_points).mean(axis=0))
         x0, y0 = int(self.origin[0] + shift[0]), int(self.origin[1] + shift[1])
-        return x0, y0, x0 + tw, y0 + th
+        return x0, y0, x0 + self.size[0], y0 + self.size[1]
 
     def track(self, image_bgr: np.ndarray, guess: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Texture points in ``image_bgr`` (h, w, 3), starting from ``guess`` (n, 2) px
-        (where the last pose puts them), matched against the last frame's view of them.
-        Returns ``(points (n, 2), found (n,) bool)``; a point once lost stays lost until
-        the next calibration."""
+        """The anchors in ``image_bgr`` (h, w, 3), near ``guess`` (n, 2) px (where the last
+        pose puts them). Returns ``(points (n, 2), found (n,) bool)``."""
         n = len(self.image_points)
-        g = np.asarray(guess, np.float32)
-        if not n or not self.alive.any():
-            return g.astype(float), np.zeros(n, bool)
+        g = np.asarray(guess, float)
+        none = np.zeros(n, bool)
+        if not self.usable:
+            return g, none
         h, w = image_bgr.shape[:2]
-        th, tw = self.template.shape
-        x0, y0, _, _ = self.area(g)
-        x0, y0 = min(max(x0, 0), w - tw), min(max(y0, 0), h - th)
-        if x0 < 0 or y0 < 0:
-            return g.astype(float), np.zeros(n, bool)
-        crop = cv2.cvtColor(image_bgr[y0 : y0 + th, x0 : x0 + tw], cv2.COLOR_BGR2GRAY)
-        # the last view and this frame's crop are matched in their own coordinates (optical
-        # flow compares images of one size): the flow is the points' image motion
-        px0, py0 = self._prev_origin
-        prev = (self.last - np.array([px0, py0], np.float32)).reshape(-1, 1, 2)
-        start = (g - np.array([x0, y0], np.float32)).reshape(-1, 1, 2)
-        nxt, st, _ = cv2.calcOpticalFlowPyrLK(
-            self._prev,
+        x0, y0, x1, y1 = self.area(g)
+        x0, y0 = max(x0, 0), max(y0, 0)
+        x1, y1 = min(x1, w), min(y1, h)
+        if x1 - x0 < self.size[0] // 2 or y1 - y0 < self.size[1] // 2:
+            return g, none
+        crop = self._gray(image_bgr[y0:y1, x0:x1])
+        s = self.scale
+        o_t = np.array(self.origin, float)
+        o_c = np.array([x0, y0], float)
+        tmpl = ((self.image_points - o_t) * s).astype(np.float32).reshape(-1, 1, 2)
+        # start where each anchor was last found, unless the pose now puts it far from there
+        start = np.where((np.hypot(*(self.last - g).T) < STRAY * self.face_width)[:, None], self.last, g)
+        st0 = ((start - o_c) * s).astype(np.float32).reshape(-1, 1, 2)
+        fwd, ok1, _ = cv2.calcOpticalFlowPyrLK(
+            self.template,
             crop,
-            prev,
-            start,
-            winSize=(LK_WINDOW, LK_WINDOW),
-            maxLevel=LK_LEVELS,
+            tmpl,
+            st0,
+            winSize=self.win,
+            maxLevel=LEVELS,
             criteria=self._criteria,
             flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
         )
-        out = nxt.reshape(-1, 2).astype(float) + (x0, y0)
-        found = self.alive & (st.ravel() == 1) & np.isfinite(out).all(axis=1)
-        found &= np.hypot(*(out - g).T) <= MAX_STRAY * self.face_width + 1.0
-        self.alive = found
+        back, ok2, _ = cv2.calcOpticalFlowPyrLK(
+            crop,
+            self.template,
+            fwd,
+            tmpl.copy(),
+            winSize=self.win,
+            maxLevel=LEVELS,
+            criteria=self._criteria,
+            flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+        )
+        out = fwd.reshape(-1, 2).astype(float) / s + o_c
+        found = (ok1.ravel() == 1) & (ok2.ravel() == 1) & np.isfinite(out).all(axis=1)
+        found &= np.hypot(*((back - tmpl).reshape(-1, 2) / s).T) <= BACK_CHECK * self.face_width
+        found &= np.hypot(*(out - g).T) <= STRAY * self.face_width
         self.last = np.where(found[:, None], out, g).astype(np.float32)
-        self._prev, self._prev_origin = crop, (x0, y0)
         return out, found
