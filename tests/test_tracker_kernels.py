@@ -298,29 +298,54 @@ def _turns_pipeline(n=60):
     return p, frames
 
 
-def test_the_pose_step_and_the_3d_rectification_are_the_array_versions():
+def test_the_pose_solve_and_the_3d_rectification_are_the_array_versions():
     import copy
 
     p, frames = _turns_pipeline()
     model, pose = p.model, p.pose
+    assert p.texture is not None
+    tex_pts = p.texture.points
     rng = np.random.default_rng(5)
     worst_pose = worst_rect = 0.0
-    for f in frames[40:]:
+    kinds = set()
+    for j, f in enumerate(frames[40:]):
         ref = f.markers[list(tracking.REF)] + rng.normal(0, 0.3, (4, 2))
+        measured = np.ones(4, bool)
+        if j % 5 == 3:  # a reference bead predicted: three beads, three steps, the stronger prior
+            measured[j % 4] = False
+            ref[~measured] = np.nan
+        brows = f.markers[2:8] + rng.normal(0, 0.3, (6, 2))
+        brow_ok = rng.random(6) > 0.2
+        brows[~brow_ok] = np.nan
+        # the anchors where the pose puts them, some off by more than the Huber threshold
+        tex_px = pose.predict(pose.R, pose.tvec - pose.C, None, tex_pts) + rng.normal(
+            0, 1.5, (len(tex_pts), 2)
+        )
+        found = rng.random(len(tex_pts)) > 0.2
+        # an expression since the last frame, or none yet; a predicted bead's offset unknown
+        expr = None if j % 4 == 0 else rng.normal(0, 4, (14, 2))
+        if expr is not None:
+            expr[rng.random(14) < 0.2] = np.nan
+        kinds.add((bool(measured.all()), expr is None))
         results = []
         for compiled in (True, False):
             trial = copy.deepcopy(pose)
             trial.compiled = compiled
-            R, t, rms = trial.estimate(ref)
+            trial.expression_px = expr
+            R, t, rms = trial.estimate(
+                ref, measured, texture=(tex_pts, tex_px, found), brows=(brows, brow_ok)
+            )
             rect = rectification.model_rectify(model, R, t, f.markers, compiled=compiled)
-            results.append((R, t, rms, rect, trial.prev))
-        (R1, t1, rms1, rect1, prev1), (R0, t0, rms0, rect0, prev0) = results
+            results.append((R, t, rms, rect, trial.prev, trial.steps))
+        (R1, t1, rms1, rect1, prev1, k1), (R0, t0, rms0, rect0, prev0, k0) = results
+        assert k1 == k0  # the same number of steps
         worst_pose = max(
             worst_pose, float(np.abs(R1 - R0).max()), float(np.abs(t1 - t0).max()), abs(rms1 - rms0)
         )
         worst_rect = max(worst_rect, float(np.nanmax(np.abs(rect1 - rect0))))
         assert np.allclose(prev1[0], prev0[0], atol=1e-12) and np.allclose(prev1[1], prev0[1], atol=1e-9)
         pose.estimate(f.markers[list(tracking.REF)])  # the pose goes on frame to frame
+    assert len(kinds) == 4  # four beads and three, with and without an expression
     assert worst_pose < 1e-9 and worst_rect < 1e-9
 
 
@@ -353,3 +378,42 @@ def test_a_slow_first_compile_is_announced_and_a_quick_load_is_not(monkeypatch):
     assert said == []
     kernels.warm(announce=said.append)  # once per process
     assert said == []
+
+
+def test_the_compiled_nose_anchors_are_opencvs_lucas_kanade_on_a_real_head_turn():
+    # the real turn fixture: each frame's anchors by the compiled Lucas-Kanade and by
+    # calcOpticalFlowPyrLK from the same guess (where the bead pose puts them) agree
+    import json
+    from pathlib import Path
+
+    from tracker_server.vision.head_model import Camera, fit_average
+    from tracker_server.vision.rigid_texture import RigidTexture
+
+    data = Path(__file__).parent / "data"
+    truth = json.loads((data / "glasses_turn.truth.json").read_text())["frames"]
+    cap = cv2.VideoCapture(str(data / "glasses_turn.avi"))
+    frames = []
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            break
+        frames.append(img)
+    neutral = np.array(truth[0]["markers"], float)
+    h, w = frames[0].shape[:2]
+    model = fit_average(neutral, Camera.default((w, h)))
+    texs = [RigidTexture(frames[0], neutral, model, compiled=c) for c in (True, False)]
+    assert all(t.usable for t in texs) and texs[0].compiled and not texs[1].compiled
+    worst, agree, shifted = 0.0, 0, 0.0
+    for k, img in enumerate(frames[1:], 1):
+        # the guess: the calibration's anchors moved as the reference beads moved
+        move = (np.array(truth[k]["markers"], float) - neutral)[list(tracking.REF)].mean(axis=0)
+        guess = texs[0].image_points + move
+        (p1, f1), (p0, f0) = (t.track(img, guess) for t in texs)
+        agree += int((f1 == f0).all())
+        both = f1 & f0
+        if both.any():
+            worst = max(worst, float(np.abs(p1[both] - p0[both]).max()))
+            shifted = max(shifted, float(np.abs(p1[both] - texs[0].image_points[both]).max()))
+    assert agree >= len(frames) - 2  # found alike (a borderline check may differ)
+    assert shifted > 10  # the head turned: the anchors moved far from calibration
+    assert worst < 0.05, worst  # OpenCV's fixed point against floating point

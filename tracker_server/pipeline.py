@@ -287,7 +287,7 @@ class Pipeline:
         self.model = fit_average(cal.neutral, self.camera((w, h)), bool(self.config.camera))
         self.texture = None
         if self._texture_wanted():
-            texture = RigidTexture(img, cal.neutral, self.model)
+            texture = RigidTexture(img, cal.neutral, self.model, compiled=self.compiled)
             self.texture = texture if texture.usable else None
         self.pose = ModelPose(self.model)
         self.pose.compiled = self.compiled
@@ -469,7 +469,7 @@ class Pipeline:
         tex = self.texture
         guess = None
         if tex is not None:
-            guess = model_pose.predict(model_pose.R, model_pose.tvec - model_pose.C, None, tex.points)
+            guess = model_pose.project_points(tex.points)
         if isinstance(img, np.ndarray):
             r: TrackResult = tracker.track(img)
             frame_img: np.ndarray | None = img
@@ -504,19 +504,20 @@ class Pipeline:
         if guess is not None and tex is not None and frame_img is not None and measured.sum() >= 3:
             pts, found = tex.track(frame_img, guess)
             if found.sum() >= MIN_ANCHORS:
-                texture = (tex.points[found], cam.undistort(pts[found]) if cam.distortion else pts[found])
-        brow_ok = ~r.predicted[_BROWS] & np.isfinite(und[_BROWS]).all(axis=1)
-        brows = (und[_BROWS], brow_ok)
+                texture = (tex.points, cam.undistort(pts) if cam.distortion else pts, found)
+        brows = (und[_BROWS], ~r.predicted[_BROWS])
         R, t, fit_rms = model_pose.estimate(ref, measured, texture=texture, brows=brows)
         if self.config.rectification == "model":
             rectified = rectification.model_rectify(model, R, t, r.markers, compiled=self.compiled)
             keep = r.predicted | _IS_REF
             rectified[keep] = cal.neutral[keep]
         if self.refiner is not None and not self.refiner.done:
-            # how far the face is from neutral: a key frame that holds an expression would
-            # teach the model that motion as rigid
-            e = normalise(rectified, cal.neutral, self._maxima)
-            expression = float(np.nanmax(np.abs(e))) if np.isfinite(e).any() else 0.0
+            expression = 0.0
+            if self.refiner.wants_frames:
+                # how far the face is from neutral: a key frame that holds an expression
+                # would teach the model that motion as rigid
+                e = normalise(rectified, cal.neutral, self._maxima)
+                expression = float(np.nanmax(np.abs(e))) if np.isfinite(e).any() else 0.0
             refined = self.refiner.step(
                 und, r.predicted, model_pose.R, model_pose.tvec, model_pose.C, expression
             )
@@ -524,7 +525,9 @@ class Pipeline:
                 self.model = refined
                 model_pose.set_model(refined)
         # the expression this frame, for the next frame's pose: how much to trust each bead
-        model_pose.expression_px = np.where(r.predicted[:, None], np.nan, rectified - cal.neutral)
+        e = rectified - cal.neutral
+        e[r.predicted] = np.nan
+        model_pose.expression_px = e
         rect = self._smooth(rectified, r.predicted)
         params = normalise(rect, cal.neutral, self._maxima)
         if not self.with_head_pose:

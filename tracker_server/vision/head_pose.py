@@ -111,6 +111,11 @@ POSE_WEIGHTS = np.array([[1 / SIGMA_BEAD, 1 / SIGMA_BEAD]] * 4 + [[1 / SIGMA_BEA
 # up and down about as a bead a third as precise.
 TEXTURE_WEIGHTS = (0.2, 0.67)
 HUBER_PX = 1.5  # px: beyond it a residual counts linearly (a texture point that slipped)
+_CONSTS = np.array([SIGMA_BEAD, K_FOREHEAD, K_CHEEK, K_BROW_SIDE, *TEXTURE_WEIGHTS, HUBER_PX])
+_ALL4 = np.ones(4, np.bool_)
+_NO_BROWS = (np.zeros((6, 2)), np.zeros(6, np.bool_))
+_NO_TEXTURE = (np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0, np.bool_))
+_NO_EXPRESSION = np.zeros((0, 2))
 
 
 def rotation(yaw: float, pitch: float, roll: float) -> np.ndarray:
@@ -158,7 +163,7 @@ class ModelPose:
     """
 
     extrapolate = True  # start from the last pose moved by its last change
-    compiled = kernels.AVAILABLE  # the usual step in one compiled call (kernels.pose_step)
+    compiled = kernels.AVAILABLE  # each frame's solve in one compiled call (kernels.pose_frame)
     steps = 0  # Gauss-Newton steps taken so far (for the figures)
     R: np.ndarray  # (3, 3) the current rotation
     tvec: np.ndarray  # (3,) where the face centre is now, camera frame, mm
@@ -182,6 +187,7 @@ class ModelPose:
         self.C = model.centre
         self.obj = model.points[list(REFERENCE)] - self.C
         self.brows = model.points[list(BROWS)] - self.C
+        self._beads = np.ascontiguousarray(np.concatenate([self.obj, self.brows]))
         self._cal = tuple(model.camera.project(model.points[list(REFERENCE)]).mean(axis=0).tolist())
         self._cz = float(self.C[2])
         if t is not None:
@@ -243,12 +249,13 @@ class ModelPose:
         commit : bool
             Keep the result as the current pose (False: only look).
         texture : tuple, optional
-            ``(points (n, 3) head frame mm, image (n, 2) px undistorted)`` of the nose's
-            anchors (:mod:`tracker_server.vision.rigid_texture`) found in this frame,
-            counted by :data:`TEXTURE_WEIGHTS`.
+            ``(points (n, 3) head frame mm, image (n, 2) px undistorted[, found (n,) bool])``
+            of the nose's anchors (:mod:`tracker_server.vision.rigid_texture`) in this frame
+            (those found, or all found), counted by :data:`TEXTURE_WEIGHTS`.
         brows : tuple, optional
             ``(image (6, 2) px undistorted, measured (6,) bool)`` of the brow beads m2-m7,
-            whose sideways positions count too (:meth:`weights`).
+            whose sideways positions count too (:meth:`weights`); a row that is not finite
+            is not used either.
 
         Returns
         -------
@@ -275,26 +282,6 @@ class ModelPose:
             ok, rv, tv = cv2.solvePnP(self.obj, obs.reshape(-1, 1, 2), self.K, None, flags=cv2.SOLVEPNP_SQPNP)
             if ok:
                 self.R, self.tvec = cv2.Rodrigues(rv)[0], tv.ravel()
-        # every bead by how rigid it is this frame (weights): the reference beads, the brows'
-        # sideways positions, the nose's anchors
-        rw, bw = self.weights()
-        wu = rw[:, 0] if every else rw[m, 0]
-        wv = rw[:, 1] if every else rw[m, 1]
-        if brows is not None:
-            bq, bok = brows
-            bok = np.asarray(bok, bool)
-            if bok.any():
-                obj = np.concatenate([obj, self.brows[bok]])
-                obs = np.concatenate([obs, np.asarray(bq, float)[bok]])
-                wu = np.concatenate([wu, bw[bok, 0]])
-                wv = np.concatenate([wv, bw[bok, 1]])
-        if texture is not None:
-            tp, tq = texture
-            obj = np.concatenate([obj, np.asarray(tp, float) - self.C])
-            obs = np.concatenate([obs, np.asarray(tq, float)])
-            wu = np.concatenate([wu, np.full(len(tp), TEXTURE_WEIGHTS[0])])
-            wv = np.concatenate([wv, np.full(len(tp), TEXTURE_WEIGHTS[1])])
-        weights: np.ndarray | None = np.concatenate([wu, wv]) ** 2
         if iterations is None:
             iterations = 1 if every and self.prev is not None else 3
         if self.prev is not None and self.extrapolate:
@@ -311,16 +298,67 @@ class ModelPose:
         else:
             R, T = self.R, self.tvec
             vel = None
-        if iterations == 1 and every and self.compiled and weights is None:
-            # the usual frame: one step, in one compiled call (the same arithmetic)
-            R, T, acc, rms = kernels.pose_step(R, T, obj, obs, self._fca, _W2_ALL)
-            self.steps += 1
+        if self.compiled:
+            # the same arithmetic in one compiled call (kernels.pose_frame)
+            if texture is None:
+                tp, tq, tok = _NO_TEXTURE
+            else:
+                tp, tq = texture[0], texture[1]
+                tok = texture[2] if len(texture) > 2 else np.ones(len(tp), np.bool_)
+            if brows is None:
+                bq, bok = _NO_BROWS
+            else:
+                bq, bok = brows
+            e = self.expression_px
+            R, T, acc, k, wsum, count = kernels.pose_frame(
+                R,
+                T,
+                self._beads,
+                np.asarray(ref_px, np.float64),
+                _ALL4 if m is None else m,
+                np.asarray(bq, np.float64),
+                np.asarray(bok, np.bool_),
+                np.asarray(tp, np.float64),
+                np.asarray(tq, np.float64),
+                np.asarray(tok, np.bool_),
+                self.C,
+                _NO_EXPRESSION if e is None else e,
+                _CONSTS,
+                self._fca,
+                _W2_ALL if every else _W2_THREE,
+                iterations,
+            )
+            self.steps += k
+            rms = SIGMA_BEAD * math.sqrt(wsum / max(1, count))
             if commit:
                 self.prev = (acc[:3], acc[3:]) if vel is None else (vel[0] + acc[:3], vel[1] + acc[3:])
                 self.R, self.tvec = R, T
                 self._vel = vel
                 self.fresh = False
-            return R, T - self.C, float(rms)
+            return R, T - self.C, rms
+        # every bead by how rigid it is this frame (weights): the reference beads, the brows'
+        # sideways positions, the nose's anchors
+        rw, bw = self.weights()
+        wu = rw[:, 0] if every else rw[m, 0]
+        wv = rw[:, 1] if every else rw[m, 1]
+        if brows is not None:
+            bq, bok = brows
+            bok = np.asarray(bok, bool) & np.isfinite(bq).all(axis=1)
+            if bok.any():
+                obj = np.concatenate([obj, self.brows[bok]])
+                obs = np.concatenate([obs, np.asarray(bq, float)[bok]])
+                wu = np.concatenate([wu, bw[bok, 0]])
+                wv = np.concatenate([wv, bw[bok, 1]])
+        if texture is not None:
+            tp, tq = np.asarray(texture[0], float), np.asarray(texture[1], float)
+            if len(texture) > 2:
+                tok = np.asarray(texture[2], bool)
+                tp, tq = tp[tok], tq[tok]
+            obj = np.concatenate([obj, tp - self.C])
+            obs = np.concatenate([obs, tq])
+            wu = np.concatenate([wu, np.full(len(tp), TEXTURE_WEIGHTS[0])])
+            wv = np.concatenate([wv, np.full(len(tp), TEXTURE_WEIGHTS[1])])
+        weights = np.concatenate([wu, wv]) ** 2
         fx, fy, cx, cy = self._fc
         n = len(obj)
         J = np.zeros((2 * n, 6))  # (columns 4 of the u rows, 3 of the v rows: 0)
@@ -340,10 +378,9 @@ class ModelPose:
             c = fy * iz
             d = -c * Y[:, 1] * iz
             r = np.concatenate((a * Y[:, 0] - ox, c * Y[:, 1] - oy))
-            if weights is not None:
-                # Huber on the texture and beads alike (a texture point that slipped)
-                ar = np.abs(r)
-                wr = weights * np.where(ar <= HUBER_PX, 1.0, HUBER_PX / np.maximum(ar, 1e-12))
+            # Huber on the texture and beads alike (a texture point that slipped)
+            ar = np.abs(r)
+            wr = weights * np.where(ar <= HUBER_PX, 1.0, HUBER_PX / np.maximum(ar, 1e-12))
             px, py, pz = P[:, 0], P[:, 1], P[:, 2]
             # d(u, v) / d(turn, shift): a turn dw moves P by dw x P
             J[:n, 0] = b * py
@@ -356,7 +393,7 @@ class ModelPose:
             J[n:, 2] = c * px
             J[n:, 4] = c
             J[n:, 5] = d
-            Jw = J.T if weights is None else J.T * wr
+            Jw = J.T * wr
             A = Jw @ J + W2d
             ok, dx = cv2.solve(A, -(Jw @ r + W2 * acc)[:, None], flags=cv2.DECOMP_CHOLESKY)
             dx = dx.ravel()
@@ -366,12 +403,12 @@ class ModelPose:
             self.steps += 1
             if abs(dx[0]) + abs(dx[1]) + abs(dx[2]) < 1e-5 and abs(dx[3]) + abs(dx[4]) + abs(dx[5]) < 1e-3:
                 break
-        # of the last step's start (converged by then); with weights, each residual in units
-        # of its own standard deviation, times the beads' measurement one (px)
-        if weights is None:
-            rms = math.sqrt(float(r @ r) / len(r))
-        else:
-            rms = SIGMA_BEAD * math.sqrt(float(weights @ (r * r)) / max(1, int((weights > 0).sum())))
+        # at the solution (not at the last step's start: a quick turn starts far from it,
+        # and one step a frame closes most of that): each residual in units of its own
+        # standard deviation, times the beads' measurement one (px)
+        Y = obj @ R.T + T
+        r = np.concatenate((fx * Y[:, 0] / Y[:, 2] - ox, fy * Y[:, 1] / Y[:, 2] - oy))
+        rms = SIGMA_BEAD * math.sqrt(float(weights @ (r * r)) / max(1, int((weights > 0).sum())))
         if commit:
             # this frame's change (small turns add up as rotation vectors)
             self.prev = (acc[:3], acc[3:]) if vel is None else (vel[0] + acc[:3], vel[1] + acc[3:])
@@ -395,6 +432,13 @@ class ModelPose:
         self.prev = None
         self._vel = None
         self.fresh = True
+
+    def project_points(self, points) -> np.ndarray:
+        """Image positions (n, 2) px (undistorted) of head-frame ``points`` (n, 3) mm under
+        the current pose."""
+        if self.compiled:
+            return kernels.project(self.R, self.tvec, self.C, points, self._fca)
+        return self.predict(self.R, self.tvec - self.C, None, points)
 
     def predict(self, R, t, which, points=None):
         """Image positions (k, 2) of model beads ``which`` under the pose (R, t) (or of
@@ -497,25 +541,27 @@ class PoseQuality:
     def reset(self, face_width_px: float) -> None:
         """A new calibration, whose face is ``face_width_px`` wide."""
         self.face_width = max(float(face_width_px), 1.0)
-        self.run = np.zeros(4, int)  # frames each reference bead has been predicted in a row
+        self.run = [0, 0, 0, 0]  # frames each reference bead has been predicted in a row
         self.last: tuple[float, float, float] | None = None  # the last frame's angles
 
     def lost(self) -> None:
         """A dropped frame: the beads that were predicted stay so (their run goes on)."""
-        self.run[self.run > 0] += 1
+        self.run = [r + 1 if r > 0 else 0 for r in self.run]
         self.last = None
 
     def __call__(self, pose: HeadPose, measured, rms_px: float) -> tuple[float, bool]:
         """``(quality, unsure)`` of this frame's ``pose``, with ``measured`` (4,) the
         reference beads measured (not predicted) and ``rms_px`` the fit's reprojection RMS."""
-        m = np.asarray(measured, bool)
-        self.run = np.where(m, 0, self.run + 1)
-        worst = int(self.run.max())
+        # (four beads and three angles: plain Python is quicker than arrays here)
+        m = [bool(v) for v in measured]
+        self.run = run = [0 if mi else ri + 1 for mi, ri in zip(m, self.run)]
+        worst = max(run)
         q = 1.0 if worst == 0 else 0.5 * max(0.0, 1.0 - worst / self.limit)
-        if m.all() and math.isfinite(rms_px):
+        if worst == 0 and math.isfinite(rms_px):
             q /= 1.0 + (rms_px / (self.fit_scale * self.face_width)) ** 2
         angles_now = (pose.yaw, pose.pitch, pose.roll)
-        step = 0.0 if self.last is None else max(abs(a - b) for a, b in zip(angles_now, self.last))
+        last = self.last
+        step = 0.0 if last is None else max(abs(angles_now[k] - last[k]) for k in range(3))
         self.last = angles_now
         implausible = (
             not all(math.isfinite(v) for v in angles_now)

@@ -1186,69 +1186,467 @@ def rodrigues(r):
 
 
 @_kernel()
-def pose_step(R, T, obj, obs, fc, w2):
-    """One Gauss-Newton step of :meth:`head_pose.ModelPose.estimate` with all four
-    reference beads: from the start ``R`` (3, 3), ``T`` (3,), the model's reference
-    points about the face centre ``obj`` (4, 3), their image positions ``obs`` (4, 2),
-    the camera ``fc`` = (fx, fy, cx, cy) and the prior's weights ``w2`` (6,) on the
-    step. Returns the new R, T, the step (6,) and the reprojection RMS at the start, px."""
-    fx, fy, cx, cy = fc[0], fc[1], fc[2], fc[3]
-    n = obj.shape[0]
-    J = np.zeros((2 * n, 6))
-    r = np.empty(2 * n)
+def project(R, tvec, centre, points, fc):
+    """Image positions (n, 2) of head-frame ``points`` (n, 3) under the pose ``R`` (3, 3),
+    ``tvec`` (3,) (the face centre now; ``centre`` (3,) at calibration):
+    :meth:`head_pose.ModelPose.project_points`."""
+    n = points.shape[0]
+    out = np.empty((n, 2))
     for i in range(n):
-        px = obj[i, 0] * R[0, 0] + obj[i, 1] * R[0, 1] + obj[i, 2] * R[0, 2]
-        py = obj[i, 0] * R[1, 0] + obj[i, 1] * R[1, 1] + obj[i, 2] * R[1, 2]
-        pz = obj[i, 0] * R[2, 0] + obj[i, 1] * R[2, 1] + obj[i, 2] * R[2, 2]
-        yx, yy, yz = px + T[0], py + T[1], pz + T[2]
-        iz = 1.0 / yz
-        a = fx * iz
-        b = -a * yx * iz
-        c = fy * iz
-        d = -c * yy * iz
-        r[i] = a * yx - (obs[i, 0] - cx)
-        r[n + i] = c * yy - (obs[i, 1] - cy)
-        J[i, 0] = b * py
-        J[i, 1] = a * pz - b * px
-        J[i, 2] = -a * py
-        J[i, 3] = a
-        J[i, 5] = b
-        J[n + i, 0] = -c * pz + d * py
-        J[n + i, 1] = -d * px
-        J[n + i, 2] = c * px
-        J[n + i, 4] = c
-        J[n + i, 5] = d
-    A = J.T @ J
-    g = -(J.T @ r)
-    for k in range(6):
-        A[k, k] += w2[k]
-    # Cholesky, A = L L^T, then the two triangular solves
+        q0, q1, q2 = points[i, 0] - centre[0], points[i, 1] - centre[1], points[i, 2] - centre[2]
+        x = R[0, 0] * q0 + R[0, 1] * q1 + R[0, 2] * q2 + tvec[0]
+        y = R[1, 0] * q0 + R[1, 1] * q1 + R[1, 2] * q2 + tvec[1]
+        z = R[2, 0] * q0 + R[2, 1] * q1 + R[2, 2] * q2 + tvec[2]
+        out[i, 0] = fc[0] * x / z + fc[2]
+        out[i, 1] = fc[1] * y / z + fc[3]
+    return out
+
+
+@_kernel()
+def pose_solve(R, T, obj, obs, wt, fc, w2, iterations, huber):
+    """The weighted Gauss-Newton of :meth:`head_pose.ModelPose.estimate`: from the start
+    ``R`` (3, 3), ``T`` (3,), the model points about the face centre ``obj`` (m, 3), their
+    image positions ``obs`` (m, 2), each coordinate's weight ``wt`` (m, 2) (1 / standard
+    deviation, px^-1; a row weighted 0 in both is not used, its ``obs`` may be NaN), the
+    camera ``fc`` = (fx, fy, cx, cy), the prior's weights ``w2`` (6,) on the step from the
+    start, at most ``iterations`` steps and the Huber threshold ``huber`` px. Returns the
+    new R, T, the summed step (6,), the steps taken and the weighted residual at the new
+    pose: (sum of w^2 r^2, the number of weighted coordinates)."""
+    fx, fy, cx, cy = fc[0], fc[1], fc[2], fc[3]
+    m = obj.shape[0]
+    acc = np.zeros(6)
+    A = np.empty((6, 6))
+    g = np.empty(6)
     L = np.zeros((6, 6))
-    for i in range(6):
-        for j in range(i + 1):
-            acc = A[i, j]
-            for k in range(j):
-                acc -= L[i, k] * L[j, k]
-            if i == j:
-                L[i, i] = np.sqrt(acc)
-            else:
-                L[i, j] = acc / L[j, j]
     y = np.empty(6)
-    for i in range(6):
-        acc = g[i]
-        for k in range(i):
-            acc -= L[i, k] * y[k]
-        y[i] = acc / L[i, i]
     dx = np.empty(6)
-    for i in range(5, -1, -1):
-        acc = y[i]
-        for k in range(i + 1, 6):
-            acc -= L[k, i] * dx[k]
-        dx[i] = acc / L[i, i]
-    R2 = rodrigues(dx[:3]) @ R
-    T2 = T + dx[3:]
-    rms = np.sqrt((r @ r) / (2 * n))
-    return R2, T2, dx, rms
+    ju = np.empty(6)
+    jv = np.empty(6)
+    R = R.copy()
+    T = T.copy()
+    steps = 0
+    for _ in range(iterations):
+        for i in range(6):
+            g[i] = -w2[i] * acc[i]
+            for j in range(6):
+                A[i, j] = 0.0
+            A[i, i] = w2[i]
+        for i in range(m):
+            wu, wv = wt[i, 0], wt[i, 1]
+            if wu == 0.0 and wv == 0.0:
+                continue
+            px = obj[i, 0] * R[0, 0] + obj[i, 1] * R[0, 1] + obj[i, 2] * R[0, 2]
+            py = obj[i, 0] * R[1, 0] + obj[i, 1] * R[1, 1] + obj[i, 2] * R[1, 2]
+            pz = obj[i, 0] * R[2, 0] + obj[i, 1] * R[2, 1] + obj[i, 2] * R[2, 2]
+            yx, yy, yz = px + T[0], py + T[1], pz + T[2]
+            iz = 1.0 / yz
+            a = fx * iz
+            b = -a * yx * iz
+            c = fy * iz
+            d = -c * yy * iz
+            ru = a * yx - (obs[i, 0] - cx)
+            rv = c * yy - (obs[i, 1] - cy)
+            ju[0], ju[1], ju[2], ju[3], ju[4], ju[5] = b * py, a * pz - b * px, -a * py, a, 0.0, b
+            jv[0], jv[1], jv[2], jv[3], jv[4], jv[5] = -c * pz + d * py, -d * px, c * px, 0.0, c, d
+            for k in range(2):
+                w = wu * wu if k == 0 else wv * wv
+                if w == 0.0:
+                    continue
+                r = ru if k == 0 else rv
+                jr = ju if k == 0 else jv
+                ar = abs(r)
+                # Huber: beyond ``huber`` px a residual counts linearly (a point that slipped)
+                wr = w if ar <= huber else w * (huber / max(ar, 1e-12))
+                for p in range(6):
+                    wj = wr * jr[p]
+                    g[p] -= wj * r
+                    for q in range(p + 1):
+                        A[p, q] += wj * jr[q]
+        for p in range(6):
+            for q in range(p + 1, 6):
+                A[p, q] = A[q, p]
+        # Cholesky, A = L L^T, then the two triangular solves
+        for i in range(6):
+            for j in range(i + 1):
+                s = A[i, j]
+                for k in range(j):
+                    s -= L[i, k] * L[j, k]
+                if i == j:
+                    L[i, i] = np.sqrt(s)
+                else:
+                    L[i, j] = s / L[j, j]
+        for i in range(6):
+            s = g[i]
+            for k in range(i):
+                s -= L[i, k] * y[k]
+            y[i] = s / L[i, i]
+        for i in range(5, -1, -1):
+            s = y[i]
+            for k in range(i + 1, 6):
+                s -= L[k, i] * dx[k]
+            dx[i] = s / L[i, i]
+        for i in range(6):
+            acc[i] += dx[i]
+        R = rodrigues(dx[:3]) @ R
+        for i in range(3):
+            T[i] += dx[3 + i]
+        steps += 1
+        if abs(dx[0]) + abs(dx[1]) + abs(dx[2]) < 1e-5 and abs(dx[3]) + abs(dx[4]) + abs(dx[5]) < 1e-3:
+            break
+    # the fit's residual at the solution (not at the last step's start: a quick turn starts
+    # far from it, and one step a frame closes most of that)
+    wsum = 0.0
+    count = 0
+    for i in range(m):
+        wu, wv = wt[i, 0], wt[i, 1]
+        if wu == 0.0 and wv == 0.0:
+            continue
+        px = obj[i, 0] * R[0, 0] + obj[i, 1] * R[0, 1] + obj[i, 2] * R[0, 2] + T[0]
+        py = obj[i, 0] * R[1, 0] + obj[i, 1] * R[1, 1] + obj[i, 2] * R[1, 2] + T[1]
+        pz = obj[i, 0] * R[2, 0] + obj[i, 1] * R[2, 1] + obj[i, 2] * R[2, 2] + T[2]
+        if wu != 0.0:
+            ru = fx * px / pz - (obs[i, 0] - cx)
+            wsum += wu * wu * ru * ru
+            count += 1
+        if wv != 0.0:
+            rv = fy * py / pz - (obs[i, 1] - cy)
+            wsum += wv * wv * rv * rv
+            count += 1
+    return R, T, acc, steps, wsum, count
+
+
+@_kernel()
+def pose_frame(
+    R,
+    T,
+    beads,
+    ref_px,
+    measured,
+    brow_px,
+    brow_ok,
+    tex_pts,
+    tex_px,
+    tex_ok,
+    centre,
+    expr,
+    consts,
+    fc,
+    w2,
+    iterations,
+):
+    """:meth:`head_pose.ModelPose.estimate` in one call: each point's weights
+    (:meth:`head_pose.ModelPose.weights` from the last frame's rectified offsets ``expr``
+    (14, 2), NaN where predicted, or (0, 2) for none), then :func:`pose_solve` over the
+    reference beads ``ref_px`` (4, 2) where ``measured`` (4,), the brows ``brow_px`` (6, 2)
+    where ``brow_ok`` (6,) and the nose's anchors ``tex_px`` (n, 2) where ``tex_ok`` (n,).
+    ``beads`` (10, 3) are the model's reference beads then brows about the face centre,
+    ``tex_pts`` (n, 3) the anchors in the head frame, ``centre`` (3,) the face centre;
+    ``consts`` = (SIGMA_BEAD, K_FOREHEAD, K_CHEEK, K_BROW_SIDE, TEXTURE_WEIGHTS, HUBER_PX).
+    Returns what :func:`pose_solve` does."""
+    s0, kf, kc, kb = consts[0], consts[1], consts[2], consts[3]
+    brow = 0.0
+    mouth = 0.0
+    if expr.shape[0] == 14:
+        nb = 0
+        for i in range(2, 8):
+            v = abs(expr[i, 1])
+            if np.isfinite(v):
+                brow += v
+                nb += 1
+        brow = brow / nb if nb else 0.0
+        nm = 0
+        for i in range(10, 12):
+            v = np.sqrt(expr[i, 0] * expr[i, 0] + expr[i, 1] * expr[i, 1])
+            if np.isfinite(v):
+                mouth += v
+                nm += 1
+        mouth = mouth / nm if nm else 0.0
+    fore = 1.0 / (s0 + kf * brow)
+    cheek = 1.0 / (s0 + kc * mouth)
+    side = 1.0 / (s0 + kb * brow)
+    n = tex_pts.shape[0]
+    m = 10 + n
+    obj = np.empty((m, 3))
+    obs = np.empty((m, 2))
+    wt = np.zeros((m, 2))
+    for i in range(10):
+        for k in range(3):
+            obj[i, k] = beads[i, k]
+    for i in range(4):
+        obs[i, 0], obs[i, 1] = ref_px[i, 0], ref_px[i, 1]
+        if measured[i]:
+            wt[i, 0] = 1.0 / s0
+            wt[i, 1] = fore if i < 2 else cheek
+    for i in range(6):
+        obs[4 + i, 0], obs[4 + i, 1] = brow_px[i, 0], brow_px[i, 1]
+        if brow_ok[i] and np.isfinite(brow_px[i, 0]) and np.isfinite(brow_px[i, 1]):
+            wt[4 + i, 0] = side
+    for i in range(n):
+        for k in range(3):
+            obj[10 + i, k] = tex_pts[i, k] - centre[k]
+        obs[10 + i, 0], obs[10 + i, 1] = tex_px[i, 0], tex_px[i, 1]
+        if tex_ok[i]:
+            wt[10 + i, 0], wt[10 + i, 1] = consts[4], consts[5]
+    return pose_solve(R, T, obj, obs, wt, fc, w2, iterations, consts[6])
+
+
+# -- the nose's anchors (rigid_texture): pyramidal Lucas-Kanade on a few patches ------
+#
+# Bouguet's pyramidal Lucas-Kanade as OpenCV's calcOpticalFlowPyrLK does it (the same
+# window placement, Scharr gradients, stopping rules and flat-patch test), in floating
+# point, on pyramids the caller built once: the calibration's once per calibration, this
+# frame's once for both directions (OpenCV's Python binding builds both again for each).
+
+
+_FLT_EPS_1024 = 1.1920928955078125e-07 * 1024.0 * 1024.0
+
+
+@_kernel(inline=True)
+def _reflect(i, n):
+    # BORDER_REFLECT_101, the border OpenCV pads its pyramids with
+    if n == 1:
+        return 0
+    while i < 0 or i >= n:
+        if i < 0:
+            i = -i
+        if i >= n:
+            i = 2 * n - 2 - i
+    return i
+
+
+@_kernel()
+def _lk_patch(img, x, y, win, S, Iw, Ix, Iy):
+    """The window of ``img`` (h, w) whose top left is at (x, y) px, bilinearly sampled into
+    ``Iw`` (win, win), with its Scharr gradients ``Ix``, ``Iy`` (intensity per px; ``S``
+    (win + 2, win + 2) scratch). Returns (A11, A12, A22, inside): the gradients' moments and
+    whether the window lies within a window of the image (OpenCV's bounds)."""
+    h, w = img.shape
+    ix, iy = int(np.floor(x)), int(np.floor(y))
+    if ix < -win or ix >= w or iy < -win or iy >= h:
+        return 0.0, 0.0, 0.0, False
+    a, b = x - ix, y - iy
+    w00, w01, w10, w11 = (1 - a) * (1 - b), a * (1 - b), (1 - a) * b, a * b
+    if ix >= 1 and iy >= 1 and ix + win + 1 < w and iy + win + 1 < h:
+        for j in range(win + 2):
+            r0 = iy - 1 + j
+            for i in range(win + 2):
+                c0 = ix - 1 + i
+                S[j, i] = (
+                    w00 * img[r0, c0]
+                    + w01 * img[r0, c0 + 1]
+                    + w10 * img[r0 + 1, c0]
+                    + w11 * img[r0 + 1, c0 + 1]
+                )
+    else:
+        for j in range(win + 2):
+            r0 = _reflect(iy - 1 + j, h)
+            r1 = _reflect(iy + j, h)
+            for i in range(win + 2):
+                c0 = _reflect(ix - 1 + i, w)
+                c1 = _reflect(ix + i, w)
+                S[j, i] = w00 * img[r0, c0] + w01 * img[r0, c1] + w10 * img[r1, c0] + w11 * img[r1, c1]
+    a11 = a12 = a22 = 0.0
+    for j in range(win):
+        for i in range(win):
+            gx = (
+                3.0 * (S[j, i + 2] - S[j, i])
+                + 10.0 * (S[j + 1, i + 2] - S[j + 1, i])
+                + 3.0 * (S[j + 2, i + 2] - S[j + 2, i])
+            ) / 32.0
+            gy = (
+                3.0 * (S[j + 2, i] - S[j, i])
+                + 10.0 * (S[j + 2, i + 1] - S[j, i + 1])
+                + 3.0 * (S[j + 2, i + 2] - S[j, i + 2])
+            ) / 32.0
+            Iw[j, i] = S[j + 1, i + 1]
+            Ix[j, i] = gx
+            Iy[j, i] = gy
+            a11 += gx * gx
+            a12 += gx * gy
+            a22 += gy * gy
+    return a11, a12, a22, True
+
+
+@_kernel()
+def _lk_iterate(J, x, y, win, Iw, Ix, Iy, a11, a12, a22, max_iter, eps2):
+    """Lucas-Kanade steps of the window ``Iw`` (its gradients, their moments) in ``J`` from
+    the top left (x, y). Returns (x, y, found, moved): moved False when it stopped before
+    its first step (outside ``J``), as OpenCV leaves the point where it was."""
+    h, w = J.shape
+    d = 1.0 / (a11 * a22 - a12 * a12)
+    px = py = 0.0
+    moved = False
+    for it in range(max_iter):
+        ix, iy = int(np.floor(x)), int(np.floor(y))
+        if ix < -win or ix >= w or iy < -win or iy >= h:
+            return x, y, False, moved
+        a, b = x - ix, y - iy
+        w00, w01, w10, w11 = (1 - a) * (1 - b), a * (1 - b), (1 - a) * b, a * b
+        b1 = b2 = 0.0
+        if ix >= 0 and iy >= 0 and ix + win < w and iy + win < h:
+            for j in range(win):
+                r0 = iy + j
+                for i in range(win):
+                    c0 = ix + i
+                    diff = (
+                        w00 * J[r0, c0]
+                        + w01 * J[r0, c0 + 1]
+                        + w10 * J[r0 + 1, c0]
+                        + w11 * J[r0 + 1, c0 + 1]
+                        - Iw[j, i]
+                    )
+                    b1 += diff * Ix[j, i]
+                    b2 += diff * Iy[j, i]
+        else:
+            for j in range(win):
+                r0 = _reflect(iy + j, h)
+                r1 = _reflect(iy + j + 1, h)
+                for i in range(win):
+                    c0 = _reflect(ix + i, w)
+                    c1 = _reflect(ix + i + 1, w)
+                    diff = w00 * J[r0, c0] + w01 * J[r0, c1] + w10 * J[r1, c0] + w11 * J[r1, c1] - Iw[j, i]
+                    b1 += diff * Ix[j, i]
+                    b2 += diff * Iy[j, i]
+        dx = (a12 * b2 - a22 * b1) * d
+        dy = (a12 * b1 - a11 * b2) * d
+        x += dx
+        y += dy
+        moved = True
+        if dx * dx + dy * dy <= eps2:
+            break
+        if it > 0 and abs(dx + px) < 0.01 and abs(dy + py) < 0.01:
+            # swinging to and fro: halfway
+            x -= 0.5 * dx
+            y -= 0.5 * dy
+            break
+        px, py = dx, dy
+    return x, y, True, moved
+
+
+@_kernel()
+def lk_patches_into(levels, nl, pts, win, min_eig, Iw, Ix, Iy, G, ok, S):
+    """The windows of ``pts`` (n, 2) (level-0 px, window centres) in the first ``nl`` images
+    of the pyramid ``levels``: intensities and gradients into ``Iw``, ``Ix``, ``Iy``
+    (n, L, win, win), their moments into ``G`` (n, L, 3) and whether each can be tracked into
+    ``ok`` (n, L) (inside the image, not flat: the smaller eigenvalue of the moments per
+    pixel at least ``min_eig``, OpenCV's minEigThreshold, in its units); ``S`` scratch."""
+    n = pts.shape[0]
+    hw = (win - 1) * 0.5
+    for lv in range(nl):
+        img = levels[lv]
+        f = 1.0 / (1 << lv)
+        for k in range(n):
+            a11, a12, a22, inside = _lk_patch(
+                img, pts[k, 0] * f - hw, pts[k, 1] * f - hw, win, S, Iw[k, lv], Ix[k, lv], Iy[k, lv]
+            )
+            G[k, lv, 0], G[k, lv, 1], G[k, lv, 2] = a11, a12, a22
+            eig = (a22 + a11 - np.sqrt((a11 - a22) * (a11 - a22) + 4.0 * a12 * a12)) / (2.0 * win * win)
+            det = a11 * a22 - a12 * a12
+            # (OpenCV's tests, in its fixed-point units: 1024 of them to an intensity per px)
+            ok[k, lv] = inside and eig >= min_eig * 1024.0 and det >= _FLT_EPS_1024
+
+
+@_kernel()
+def lk_patches(levels, pts, win, min_eig):
+    """:func:`lk_patches_into` on every level, into new arrays: (Iw, Ix, Iy, G, ok)."""
+    n, nl = pts.shape[0], len(levels)
+    Iw = np.zeros((n, nl, win, win))
+    Ix = np.zeros((n, nl, win, win))
+    Iy = np.zeros((n, nl, win, win))
+    G = np.zeros((n, nl, 3))
+    ok = np.zeros((n, nl), np.bool_)
+    lk_patches_into(levels, nl, pts, win, min_eig, Iw, Ix, Iy, G, ok, np.empty((win + 2, win + 2)))
+    return Iw, Ix, Iy, G, ok
+
+
+@_kernel()
+def _lk_track(levels, nl, start, win, Iw, Ix, Iy, G, ok, max_iter, eps2, out, found):
+    # one point at a time, from the top level down (as calcOpticalFlowPyrLK)
+    hw = (win - 1) * 0.5
+    for k in range(start.shape[0]):
+        sx, sy = start[k, 0], start[k, 1]
+        found[k] = True
+        for lv in range(nl - 1, -1, -1):
+            if lv == nl - 1:
+                f = 1.0 / (1 << lv)
+                x, y = sx * f - hw, sy * f - hw
+            else:
+                x, y = sx * 2.0 - hw, sy * 2.0 - hw
+            if not ok[k, lv]:
+                if lv == 0:
+                    found[k] = False
+                continue
+            x, y, inside, moved = _lk_iterate(
+                levels[lv],
+                x,
+                y,
+                win,
+                Iw[k, lv],
+                Ix[k, lv],
+                Iy[k, lv],
+                G[k, lv, 0],
+                G[k, lv, 1],
+                G[k, lv, 2],
+                max_iter,
+                eps2,
+            )
+            if not inside and lv == 0:
+                found[k] = False
+            if moved:
+                sx, sy = x + hw, y + hw
+        out[k, 0], out[k, 1] = sx, sy
+
+
+@_kernel()
+def lk_anchors(tmpl_levels, crop_levels, nl, tmpl_pts, patches, work, guess, last, origin, scale, track_by):
+    """The nose's anchors (:meth:`rigid_texture.RigidTexture.track`): tracked from the
+    calibration's pyramid ``tmpl_levels`` into this frame's ``crop_levels`` (the first
+    ``nl`` of each), then back (the forward-backward check). ``tmpl_pts`` (n, 2) are their
+    calibration positions in the calibration's level 0 px, ``patches`` its windows
+    (:func:`lk_patches`), ``work`` scratch of the same shapes and a (win + 2, win + 2);
+    ``guess`` (n, 2) where the last pose puts them and ``last`` (n, 2) where they were last
+    found, image px (``last`` is updated); the crop's level 0 is image px ``origin`` (2,)
+    times ``scale``. ``track_by`` = (win, min_eig, max_iter, eps, back_px, stray_px).
+    Returns (points (n, 2) image px, found (n,))."""
+    win, min_eig, max_iter, eps = int(track_by[0]), track_by[1], int(track_by[2]), track_by[3]
+    back_px, stray_px = track_by[4], track_by[5]
+    n = guess.shape[0]
+    Iw, Ix, Iy, G, ok = patches
+    bIw, bIx, bIy, bG, bok, S = work
+    # start where each anchor was last found, unless the pose now puts it far from there
+    start = np.empty((n, 2))
+    for k in range(n):
+        dx, dy = last[k, 0] - guess[k, 0], last[k, 1] - guess[k, 1]
+        src = last if dx * dx + dy * dy < stray_px * stray_px else guess
+        start[k, 0] = (src[k, 0] - origin[0]) * scale
+        start[k, 1] = (src[k, 1] - origin[1]) * scale
+    fwd = np.empty((n, 2))
+    found = np.zeros(n, np.bool_)
+    _lk_track(crop_levels, nl, start, win, Iw, Ix, Iy, G, ok, max_iter, eps * eps, fwd, found)
+    # back: this frame's windows at the forward result, into the calibration's pyramid
+    lk_patches_into(crop_levels, nl, fwd, win, min_eig, bIw, bIx, bIy, bG, bok, S)
+    back = np.empty((n, 2))
+    bfound = np.zeros(n, np.bool_)
+    _lk_track(tmpl_levels, nl, tmpl_pts, win, bIw, bIx, bIy, bG, bok, max_iter, eps * eps, back, bfound)
+    out = np.empty((n, 2))
+    for k in range(n):
+        ox, oy = fwd[k, 0] / scale + origin[0], fwd[k, 1] / scale + origin[1]
+        out[k, 0], out[k, 1] = ox, oy
+        bx, by = (back[k, 0] - tmpl_pts[k, 0]) / scale, (back[k, 1] - tmpl_pts[k, 1]) / scale
+        gx, gy = ox - guess[k, 0], oy - guess[k, 1]
+        found[k] = (
+            found[k]
+            and bfound[k]
+            and np.isfinite(ox)
+            and np.isfinite(oy)
+            and np.sqrt(bx * bx + by * by) <= back_px
+            and np.sqrt(gx * gx + gy * gy) <= stray_px
+        )
+        if found[k]:
+            last[k, 0], last[k, 1] = ox, oy
+        else:
+            last[k, 0], last[k, 1] = guess[k, 0], guess[k, 1]
+    return out, found
 
 
 @_kernel()
@@ -1368,5 +1766,21 @@ def _compile_all() -> None:
     )
     R = np.eye(3)
     fc = np.array([500.0, 500.0, 16.0, 16.0])
-    pose_step(R, np.array([0.0, 0.0, 500.0]), np.ones((4, 3)), np.ones((4, 2)), fc, np.ones(6))
+    T = np.array([0.0, 0.0, 500.0])
+    ok4, ok6 = np.ones(4, np.bool_), np.ones(6, np.bool_)
+    tex = (np.ones((5, 3)), np.ones((5, 2)), np.ones(5, np.bool_))
+    consts = np.array([0.5, 0.33, 0.17, 0.15, 0.2, 0.67, 1.5])
+    project(R, T, np.zeros(3), np.ones((5, 3)), fc)
+    from tracker_server.vision import rigid_texture  # (the anchors' pyramid depth)
+
+    g = np.zeros((40, 40), np.uint8)
+    levels = (g,) * (rigid_texture.LEVELS + 1)
+    pts = np.full((5, 2), 20.0)
+    patches = lk_patches(levels, pts, 7, 1e-4)
+    work = tuple(np.zeros_like(a) for a in patches) + (np.empty((9, 9)),)
+    lk_anchors(levels, levels, 1, pts, patches, work, pts, pts.copy(), np.zeros(2), 0.5,
+               np.array([7, 1e-4, 20, 0.03, 2.0, 10.0]))  # fmt: skip
+    for expr in (np.zeros((14, 2)), np.zeros((0, 2))):
+        pose_frame(R, T, np.ones((10, 3)), np.ones((4, 2)), ok4, np.ones((6, 2)), ok6, *tex, np.zeros(3), expr, consts,
+                   fc, np.ones(6), 1)  # fmt: skip
     model_rectify(np.ones((28, 3)), np.zeros(3), R, np.zeros(3), np.ones((14, 2)), fc)

@@ -39,6 +39,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from tracker_server.vision import kernels
 from tracker_server.vision.head_model import AVERAGE_SITES, HeadModel, average_depths
 
 # (across, down): across in face widths from the midline (the mean x of the inner brow
@@ -52,6 +53,8 @@ HALF = True  # matched at half resolution: a patch of 40+ px loses nothing by it
 BACK_CHECK = 0.015  # forward-backward mismatch allowed, face widths
 STRAY = 0.12  # how far from where the last pose puts it an anchor may be, face widths
 MIN_ANCHORS = 3  # fewer: no nose cue this frame
+MAX_ITER, EPS = 20, 0.03  # Lucas-Kanade steps at most per level, and the step that ends it (px)
+MIN_EIG = 1e-4  # OpenCV's flat-patch test (minEigThreshold)
 
 
 class RigidTexture:
@@ -75,9 +78,16 @@ class RigidTexture:
     usable : bool
         Whether the nose can be tracked (the anchors and their patches are in the frame,
         and the patches are not flat).
+    compiled : bool
+        Track with the compiled Lucas-Kanade (:func:`kernels.lk_anchors`: the calibration's
+        pyramid and windows made once, this frame's pyramid once for both directions);
+        False: OpenCV's ``calcOpticalFlowPyrLK`` (the array version, without numba).
     """
 
-    def __init__(self, image_bgr: np.ndarray, neutral: np.ndarray, model: HeadModel):
+    def __init__(
+        self, image_bgr: np.ndarray, neutral: np.ndarray, model: HeadModel, compiled: bool | None = None
+    ):
+        self.compiled = kernels.AVAILABLE if compiled is None else bool(compiled and kernels.AVAILABLE)
         h, w = image_bgr.shape[:2]
         neutral = np.asarray(neutral, float)
         fw = float(abs(neutral[2, 0] - neutral[7, 0]))
@@ -99,8 +109,9 @@ class RigidTexture:
         self.origin = (int(x0), int(y0))
         self.size = (int(x1 - x0), int(y1 - y0))
         self.points = self._depths(p, neutral, model)
-        self.last = p.astype(np.float32).copy()
-        self._criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03)
+        self.last = p.copy()  # where each anchor was last found (else put), px
+        self._criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, MAX_ITER, EPS)
+        self._tmpl_pts = (self.image_points - np.array(self.origin, float)) * self.scale
         if self.usable:
             crop = image_bgr[y0:y1, x0:x1]
             self.template = self._gray(crop)
@@ -108,6 +119,30 @@ class RigidTexture:
             self.usable = float(self.template.std()) > 2.0
         else:
             self.template = np.zeros((1, 1), np.uint8)
+        if self.usable and self.compiled:
+            # the calibration's side of every frame's match, made once
+            self._levels, self._nl = self._levels_of(self.template)
+            self._patches = kernels.lk_patches(self._levels, self._tmpl_pts, win, MIN_EIG)
+            self._work = tuple(np.zeros_like(a) for a in self._patches) + (np.empty((win + 2, win + 2)),)
+            self._track_by = np.array([win, MIN_EIG, MAX_ITER, EPS, BACK_CHECK * fw, STRAY * fw], np.float64)
+
+    def _pyramid(self, g: np.ndarray) -> tuple:
+        """``g`` and up to :data:`LEVELS` halvings (cv2.pyrDown), while a level stays wider
+        and taller than the window (as calcOpticalFlowPyrLK builds its pyramids)."""
+        levels = [g]
+        for _ in range(LEVELS):
+            h, w = levels[-1].shape
+            if (w + 1) // 2 <= self.win[0] or (h + 1) // 2 <= self.win[1]:
+                break
+            levels.append(cv2.pyrDown(levels[-1]))
+        return tuple(levels)
+
+    def _levels_of(self, g: np.ndarray) -> tuple[tuple, int]:
+        """:meth:`_pyramid` of ``g`` as the compiled tracker takes it: always LEVELS + 1
+        images (the last repeated; one compiled version for every face size), and how many
+        are real."""
+        levels = self._pyramid(g)
+        return levels + (levels[-1],) * (LEVELS + 1 - len(levels)), len(levels)
 
     def _gray(self, crop: np.ndarray) -> np.ndarray:
         g = cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY)
@@ -148,22 +183,26 @@ class RigidTexture:
     def track(self, image_bgr: np.ndarray, guess: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The anchors in ``image_bgr`` (h, w, 3), near ``guess`` (n, 2) px (where the last
         pose puts them). Returns ``(points (n, 2), found (n,) bool)``."""
-        n = len(self.image_points)
         g = np.asarray(guess, float)
-        none = np.zeros(n, bool)
         if not self.usable:
-            return g, none
+            return g, np.zeros(len(g), bool)
         h, w = image_bgr.shape[:2]
         x0, y0, x1, y1 = self.area(g)
         x0, y0 = max(x0, 0), max(y0, 0)
         x1, y1 = min(x1, w), min(y1, h)
         if x1 - x0 < self.size[0] // 2 or y1 - y0 < self.size[1] // 2:
-            return g, none
+            return g, np.zeros(len(g), bool)
         crop = self._gray(image_bgr[y0:y1, x0:x1])
         s = self.scale
-        o_t = np.array(self.origin, float)
+        if self.compiled:
+            levels, nl = self._levels_of(crop)
+            nl = min(nl, self._nl)
+            return kernels.lk_anchors(
+                self._levels, levels, nl, self._tmpl_pts, self._patches, self._work, g, self.last,
+                np.array([x0, y0], np.float64), s, self._track_by,
+            )  # fmt: skip
         o_c = np.array([x0, y0], float)
-        tmpl = ((self.image_points - o_t) * s).astype(np.float32).reshape(-1, 1, 2)
+        tmpl = self._tmpl_pts.astype(np.float32).reshape(-1, 1, 2)
         # start where each anchor was last found, unless the pose now puts it far from there
         start = np.where((np.hypot(*(self.last - g).T) < STRAY * self.face_width)[:, None], self.last, g)
         st0 = ((start - o_c) * s).astype(np.float32).reshape(-1, 1, 2)
@@ -189,7 +228,7 @@ class RigidTexture:
         )
         out = fwd.reshape(-1, 2).astype(float) / s + o_c
         found = (ok1.ravel() == 1) & (ok2.ravel() == 1) & np.isfinite(out).all(axis=1)
-        found &= np.hypot(*((back - tmpl).reshape(-1, 2) / s).T) <= BACK_CHECK * self.face_width
+        found &= np.hypot(*((back.reshape(-1, 2) - self._tmpl_pts) / s).T) <= BACK_CHECK * self.face_width
         found &= np.hypot(*(out - g).T) <= STRAY * self.face_width
-        self.last = np.where(found[:, None], out, g).astype(np.float32)
+        self.last = np.where(found[:, None], out, g)
         return out, found
