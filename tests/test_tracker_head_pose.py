@@ -11,10 +11,10 @@ from protocol.layout import EXPRESSION, REFERENCE, normalise
 from tracker_server.config import ConfigError, TrackerConfig, load_config
 from tracker_server.synthetic import face as sf
 from tracker_server.synthetic.performer import SyntheticPerformer
-from tracker_server.vision import rectification
+from tracker_server.vision import head_pose, rectification
 from tracker_server.vision.head_model import Camera, HeadModel, fit_average
 from tracker_server.vision.head_pose import ModelPose, angles, rotation
-from tracker_server.vision.model_refinement import Refiner
+from tracker_server.vision.model_refinement import SELECTION_F, Refiner
 
 REF = list(REFERENCE)
 EXPR = list(EXPRESSION)
@@ -132,6 +132,44 @@ def test_refinement_learns_the_performers_depths_from_head_motion(turns):
         hp = pose.head_pose(R, t)
         errs.append([hp.yaw - gt.yaw, hp.pitch - gt.pitch, hp.roll - gt.roll])
     assert np.sqrt(np.mean(np.square(errs), axis=0)).max() < 1.0
+
+
+@pytest.mark.parametrize("far_mm", [0.0, 8.0])
+def test_the_refinement_keeps_the_average_head_for_a_face_near_it_and_learns_one_far_from_it(turns, far_mm):
+    # the pose's own points and weights (the brows sideways), as the tracker refines them;
+    # the face turns as the synthetic head does, and is either the average head itself (0:
+    # what the average leaves unexplained is noise) or the synthetic head seen from a model
+    # 8 mm unlike it
+    exact = exact_model(turns)
+    avg = fit_average(turns.neutral, exact.camera)
+    start = _unlike(avg, far_mm)
+    truth = avg.depth if far_mm == 0.0 else exact.depth
+    rel = lambda d: d[REF] - d[REF].mean()  # noqa: E731
+    rng = np.random.default_rng(2)
+    follow, seen = ModelPose(exact), ModelPose(avg)
+    pose = ModelPose(start)
+    ref = Refiner(start, 30.0, points=head_pose.POSE_POINTS, weights=head_pose.POSE_WEIGHTS)
+    model = start
+    for i in range(0, 240):
+        markers, _, _, _ = turns.truth(i)
+        if far_mm == 0.0:
+            R, t, _ = follow.estimate(markers[REF], iterations=3)
+            markers = seen.predict(R, t, list(range(14)))
+        obs = markers + rng.normal(0, 0.1, markers.shape)
+        pose.estimate(obs[REF], brows=(obs[2:8], np.ones(6, bool)))
+        new = ref.add(obs, np.zeros(14, bool), pose.R, pose.tvec)
+        if new is not None:
+            model = new
+            pose.set_model(new)
+    assert ref.solves >= 3
+    if far_mm == 0.0:
+        # the learned shape does not explain the key frames clearly better: the average stays
+        assert ref.selection_f < SELECTION_F
+        assert np.abs(rel(model.depth) - rel(truth)).max() < 0.5
+    else:
+        assert ref.selection_f > SELECTION_F
+        assert np.abs(rel(start.depth) - rel(truth)).max() > 7
+        assert np.abs(rel(model.depth) - rel(truth)).max() < 1.5
 
 
 def test_rectification_in_3d_removes_the_parallax_a_homography_leaves(turns):

@@ -126,6 +126,7 @@ class Refiner:
         self.keys: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]] = []
         self._keys = self.keys  # the key frames of the stage being solved
         self.solves = 0
+        self.selection_f = 0.0  # the last stage's F ratio against the average head (SELECTION_F)
         self.done = False
         self.focal_scale = 1.0
 
@@ -262,32 +263,31 @@ class Refiner:
         # move a little, and what the average leaves unexplained there is mostly expression,
         # which a learned shape would only absorb as rigid; a face far from the average turned
         # through clear motion shows it at once.
-        if True:
-            g_avg = np.concatenate([[np.log(s0)], d0 * s0])
-            ga, Ra, Ta = adjust(
-                base.camera,
-                px,
-                obs,
-                g_avg,
-                R,
-                T,
-                d0,
-                prior_mm=0.05,
-                focal_sigma=0.0,
-                sigma_px=self.noise_px,
-                iterations=12,
-                weights=W,
-                pairs=self._pairs,
-            )
-            rss_avg, used = _weighted_rss(base.camera, px, obs, ga, Ra, Ta, W)
-            rss_new, _ = _weighted_rss(base.camera, px, obs, g, R, T, W)
-            p = len(idx) - 1 + int(free_f)  # the shape's free numbers (the mean depth is held)
-            dof = used - 6 * len(self._keys) - p
-            f = ((rss_avg - rss_new) / p) / max(rss_new / max(dof, 1), 1e-12) if dof > 0 else 0.0
-            self.selection_f = f
-            if f < SELECTION_F:
-                g, R, T = ga, Ra, Ta
-                free_f = False
+        g_avg = np.concatenate([[np.log(s0)], d0 * s0])
+        ga, Ra, Ta = adjust(
+            base.camera,
+            px,
+            obs,
+            g_avg,
+            R,
+            T,
+            d0,
+            prior_mm=0.05,
+            focal_sigma=0.0,
+            sigma_px=self.noise_px,
+            iterations=12,
+            weights=W,
+            pairs=self._pairs,
+        )
+        rss_avg, used = _weighted_rss(base.camera, px, obs, ga, Ra, Ta, W)
+        rss_new, _ = _weighted_rss(base.camera, px, obs, g, R, T, W)
+        p = len(idx) - 1 + int(free_f)  # the shape's free numbers (the mean depth is held)
+        dof = used - 6 * len(self._keys) - p
+        f = ((rss_avg - rss_new) / p) / max(rss_new / max(dof, 1), 1e-12) if dof > 0 else 0.0
+        self.selection_f = f
+        if f < SELECTION_F:
+            g, R, T = ga, Ra, Ta
+            free_f = False
         self._solved = (R, T)
         s = float(np.exp(g[0]))
         scaled = base.with_focal_scale(s) if free_f else base
@@ -497,6 +497,11 @@ class BackgroundRefinement:
     def done(self) -> bool:
         """No key frames wanted and no stage left to take up."""
         return self.refiner.done and not self._pending
+
+    @property
+    def wants_frames(self) -> bool:
+        """Key frames are still being taken (what :meth:`step`'s ``expression`` is for)."""
+        return not self.refiner.done
 
     def step(self, markers, predicted, R, tvec, centre, expression=0.0) -> HeadModel | None:
         """Offer one tracked frame (as :meth:`Refiner.offer`); the refined model to use from
