@@ -74,6 +74,13 @@ def make(src, name, frames, box=None, crop=True):
     json.dump(truth, open(OUT + name + ".truth.json", "w"), separators=(",", ":"))
     cfg = open(R + src + ".toml").read()
     open(OUT + name + ".toml", "w").write(cfg)
+    if os.path.exists(R + src + ".rigidpose.json"):
+        # the rigid head-pose reference of the same frames (relative to the clip's first
+        # face frame, as the source gives it)
+        ref = json.load(open(R + src + ".rigidpose.json"))
+        ref["source"] = f"{src}.rigidpose.json frames {frames}"
+        ref["frames"] = [ref["frames"][k] for k in frames]
+        json.dump(ref, open(OUT + name + ".rigidpose.json", "w"), separators=(",", ":"))
     # verify lossless
     cap = cv2.VideoCapture(path)
     for k in frames:
@@ -86,3 +93,4 @@ make("man_smile_green", "green_smile", [0, 100])
 make("man_appears_blue", "blue_appears", [95, 96])
 make("stills/dev_multi_face_0", "multi_face", [0], crop=False)
 make("stills/dev_0-f1-su-ph_0", "surprise", [0])
+make("eyes/eyes_glasses_green", "glasses_turn", list(range(0, 41, 2)))

@@ -9,10 +9,11 @@ import numpy as np
 
 from protocol.frame import HeadPose
 from protocol.layout import REFERENCE
-from tracker_server.config import TrackerConfig
+from tracker_server.config import TrackerConfig, load_config
 from tracker_server.pipeline import Pipeline
 from tracker_server.synthetic import face as sf
 from tracker_server.synthetic.performer import SyntheticPerformer
+from tracker_server.vision import head_pose
 from tracker_server.vision.head_model import Camera, fit_average
 from tracker_server.vision.head_pose import ModelPose, PoseQuality
 from tracker_server.vision.model_refinement import BackgroundRefinement, Refiner
@@ -166,3 +167,138 @@ def test_the_synthetic_smiles_raise_the_cheekbones_and_brows_raise_the_forehead(
     # the other scenarios keep their reference beads rigid
     assert still.spec.cheek_raise_mm == 0 and still.spec.forehead_raise_mm == 0
     assert sf.BEAD_SKIN_XY[8, 1] == 10.0
+
+
+def _relative(pose, cal):
+    """A synthetic frame's true pose relative to the calibration frame's (yaw, pitch, roll)."""
+    R = (
+        head_pose.rotation(pose.yaw, pose.pitch, pose.roll)
+        @ head_pose.rotation(cal.yaw, cal.pitch, cal.roll).T
+    )
+    return head_pose.angles(R)
+
+
+def test_a_smile_that_raises_the_cheekbones_does_not_move_the_pose():
+    # a still head (+/-1 degree) smiling broadly: the cheekbone beads rise 4.5 mm with the
+    # smile, the forehead beads 4 mm with raised brows (what the beads alone read as a nod)
+    # (neutral, raised brows from frame 130, a broad smile from frame 240)
+    perf = SyntheticPerformer("smiles", n_frames=300)
+    spec = perf.spec
+    pipe = Pipeline(TrackerConfig(hsv_low=spec.hsv_low, hsv_high=spec.hsv_high), fps=perf.fps)
+    cal = None
+    errs, smiling = [], []
+    for i in range(300):
+        f = perf.frame(i)
+        r = pipe.process(f.image, f.t_us)
+        if r.status == "calibrated":
+            cal = f.head_pose
+        if r.status != "tracked" or cal is None:
+            continue
+        gt = _relative(f.head_pose, cal)
+        hp = r.head_pose
+        errs.append([hp.yaw - gt[0], hp.pitch - gt[1], hp.roll - gt[2]])
+        smiling.append(float(np.abs(f.params[[10, 11]]).max()))  # the mouth corners' params
+    errs, smiling = np.array(errs), np.array(smiling)
+    smile = smiling > 0.5 * smiling.max()
+    assert len(errs) > 280 and smile.sum() > 30  # the smile was tracked throughout
+    # through the smile the pitch stays within 2 degrees of the truth
+    assert np.abs(errs[smile, 1]).max() < 2.0
+    # and the whole clip (raised brows too) follows the head to a degree
+    assert np.sqrt(np.mean(errs**2, axis=0)).max() < 1.0
+
+
+def _glasses_turn():
+    cap = cv2.VideoCapture(str(DATA / "glasses_turn.avi"))
+    frames = []
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            break
+        frames.append(img)
+    ref = json.loads((DATA / "glasses_turn.rigidpose.json").read_text())["frames"]
+    assert len(frames) == len(ref)
+    return frames, ref, load_config(DATA / "glasses_turn.toml")
+
+
+def test_a_real_head_turn_is_followed_by_the_yaw():
+    # a real man in glasses turning his head through about 26 degrees and back (every second
+    # frame: twice the motion per frame of the video), against the rigid face-mesh reference
+    frames, ref, cfg = _glasses_turn()
+    pipe = Pipeline(cfg, fps=15.0)
+    yaw, want = [], []
+    for i, img in enumerate(frames):
+        r = pipe.process(img, i * 66_667)
+        if r.status == "calibrated":
+            first = i
+        if r.status == "tracked" and not r.pose_unsure:
+            yaw.append(r.head_pose.yaw)
+            want.append(ref[i][0] - ref[first][0])
+    yaw, want = np.array(yaw), np.array(want)
+    assert len(yaw) >= len(frames) - 2 and np.ptp(want) > 20
+    # matched by sign, as the real-clip scorer does (the reference's axes are its own)
+    corr = float(np.corrcoef(yaw, want)[0, 1])
+    assert abs(corr) >= 0.9, corr
+    # the tracker's yaw per degree of the reference: the reference's scale is right only to
+    # about a third, and these 21 frames end before the refinement has learnt the head's
+    # depths (the average head reads this turn about 0.56 as large; docs/tracker.md)
+    scale = float(np.sign(corr) * yaw @ want / (want @ want))
+    assert 0.5 <= scale <= 1.5, scale
+
+
+def test_an_unsure_pose_is_sent_held_and_flagged():
+    perf = SyntheticPerformer("turns", n_frames=100)
+    spec = perf.spec
+    pipe = Pipeline(TrackerConfig(hsv_low=spec.hsv_low, hsv_high=spec.hsv_high), fps=perf.fps)
+    out = []
+    for i in range(100):
+        f = perf.frame(i)
+        img = f.image
+        if i >= 50:
+            x, y = f.markers[9]  # m9 hidden from frame 50 on while the head turns
+            img = _hide(img, f.markers[9], f.radii[9], img[int(y), int(x + 3 * f.radii[9])].tolist())
+        out.append(pipe.process(img, f.t_us))
+    unsure = [k for k, r in enumerate(out) if r.pose_unsure]
+    assert unsure and unsure[0] > 50 and all(out[k].pose_quality == 0.0 for k in unsure)
+    last_sure = out[unsure[0] - 1]
+    assert not last_sure.pose_unsure
+    for k in unsure:
+        # the last sure pose, held (not the drifting angle), and flagged on the wire
+        assert out[k].head_pose == last_sure.head_pose
+        assert out[k].packet.pose_unsure and out[k].packet.head_pose is not None
+    # while the head went on turning: holding it is not what the truth did
+    turned = [_relative(perf.frame(k).head_pose, perf.frame(0).head_pose)[0] for k in (unsure[0], unsure[-1])]
+    assert abs(turned[1] - turned[0]) > 2.0
+
+
+def test_the_brows_and_the_forehead_count_less_while_the_brows_are_raised():
+    perf = SyntheticPerformer("calm", n_frames=2)
+    model = fit_average(perf.neutral, Camera.default(perf.size))
+    markers, _, _, _ = perf.truth(0)
+    und = model.camera.undistort(markers)
+    raised = np.zeros((14, 2))
+    raised[2:8, 1] = -8.0  # the brows 8 px up
+    smile = np.zeros((14, 2))
+    smile[[10, 11]] = [[-6.0, -4.0], [6.0, -4.0]]
+    pose = ModelPose(model)
+    base_r, base_b = pose.weights()
+    pose.expression_px = raised
+    up_r, up_b = pose.weights()
+    assert (up_b[:, 0] < 0.7 * base_b[:, 0]).all() and (up_b[:, 1] == 0).all()  # brows: sideways only
+    assert (up_r[:2, 1] < 0.5 * base_r[:2, 1]).all()  # the forehead beads' height
+    assert (up_r[2:] == base_r[2:]).all() and (up_r[:, 0] == base_r[:, 0]).all()
+    pose.expression_px = smile
+    sm_r, _ = pose.weights()
+    assert (sm_r[2:, 1] < 0.7 * base_r[2:, 1]).all() and (sm_r[:2] == base_r[:2]).all()  # the cheekbones'
+    # and so the pose: the forehead beads lifted 3 px (frontalis) nod the head less when the
+    # last frame's expression says the brows are up, compiled and not alike
+    lifted = und.copy()
+    lifted[[0, 1], 1] -= 3.0
+    for compiled in (True, False):
+        pitch = []
+        for expr in (None, raised):
+            p = ModelPose(model)
+            p.compiled = compiled and p.compiled
+            p.expression_px = expr
+            R, _, _ = p.estimate(lifted[REF], iterations=5, brows=(und[2:8], np.ones(6, bool)))
+            pitch.append(abs(head_pose.angles(R)[1]))
+        assert pitch[1] < 0.6 * pitch[0], pitch
