@@ -11,12 +11,8 @@ from __future__ import annotations
 import errno
 import logging
 import math
-import os
 import re
-import signal
 import socket
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -27,12 +23,14 @@ from daemon_support import make_daemon
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
+from interop_support import serve, stop
 from pythonosc.osc_bundle import OscBundle
 
 from interop import blendshapes as bs
 from interop import ifacialmocap as ifm
 from interop.outputs import IfmFrameEncoder, OutputFrame, OutputSet, RateLimitedWarning, UdpOutput, VmcEncoder
 from protocol import HeadPose
+from protocol.frame import Eyes, EyeState
 from protocol.layout import EXPRESSION
 from tracker_server.synthetic.expressions import ExpressionScript
 
@@ -87,26 +85,13 @@ def collect(socks, seconds):
 @pytest.mark.slow
 def test_one_serve_drives_a_vmc_and_an_ifacialmocap_receiver_at_once():
     vmc_rx, ifm_rx = udp_receiver(), udp_receiver()
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    p = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "tracker_server",
-            "serve",
-            "--source",
-            "synthetic:demo",
-            "--listen",
-            "127.0.0.1:0",
-            "--vmc-out",
-            f"127.0.0.1:{vmc_rx.getsockname()[1]}",
-            "--ifm-out",
-            f"127.0.0.1:{ifm_rx.getsockname()[1]}",
-        ],
-        env=env,
-        stderr=subprocess.PIPE,
-        text=True,
-        cwd=ROOT,
+    p = serve(
+        "--source",
+        "synthetic:demo",
+        "--vmc-out",
+        f"127.0.0.1:{vmc_rx.getsockname()[1]}",
+        "--ifm-out",
+        f"127.0.0.1:{ifm_rx.getsockname()[1]}",
     )
     try:
         # Wait for the first datagrams (the tracker calibrates first), then take 2 s.
@@ -118,13 +103,7 @@ def test_one_serve_drives_a_vmc_and_an_ifacialmocap_receiver_at_once():
         assert all(first.values()), "no datagrams from serve"
         got = collect([vmc_rx, ifm_rx], 2.0)
     finally:
-        p.send_signal(signal.SIGINT)
-        try:
-            rc = p.wait(20)
-        finally:
-            if p.poll() is None:
-                p.kill()
-        err = p.stderr.read()
+        rc, err = stop(p)
         vmc_rx.close()
         ifm_rx.close()
     assert rc == 0 and "Traceback" not in err
@@ -142,13 +121,16 @@ def test_one_serve_drives_a_vmc_and_an_ifacialmocap_receiver_at_once():
         assert "/VMC/Ext/Bone/Pos" in addresses
         vals = {m.params[0]: m.params[1] for m in b if m.address == "/VMC/Ext/Blend/Val"}
         assert all(0.0 <= v <= 1.0 for v in vals.values())
-        [bone] = [m.params for m in b if m.address == "/VMC/Ext/Bone/Pos"]
-        assert bone[0] == "Head" and abs(sum(q * q for q in bone[4:]) - 1) < 1e-4
+        [bone] = [m.params for m in b if m.address == "/VMC/Ext/Bone/Pos" and m.params[0] == "Head"]
+        assert abs(sum(q * q for q in bone[4:]) - 1) < 1e-4
         rotations.append(tuple(round(q, 4) for q in bone[4:]))
     heads = []
     for _, d in ifm_dg:
         shapes, head = read_ifm(d.decode("ascii"))
-        assert len(shapes) == 52 and "mouthSmile_L" in shapes and "mouthLeft" in shapes
+        # every ARKit shape but the eyes', which are sent only while the tracker measures them
+        names = set(ifm.IFM_NAMES.values())
+        assert {n for n in names if not n.startswith("eye")} <= set(shapes) <= names
+        assert "mouthSmile_L" in shapes and "mouthLeft" in shapes
         assert "mouthSmileLeft" not in shapes
         heads.append(tuple(head))
     # Real tracking: the performer's head moves, in both outputs (the expression stays
@@ -337,7 +319,8 @@ def test_ifm_frame_weights_head_and_versions():
     w = bs.weights(params)
     assert shapes["jawOpen"] == round(100 * w["jawOpen"])
     assert shapes["mouthSmile_L"] == round(100 * w["mouthSmileLeft"])
-    assert shapes["eyeBlink_L"] == 0 and shapes["tongueOut"] == 0  # not observed: zero
+    assert shapes["tongueOut"] == 0  # nothing observes it: zero, as the iPhone app sends
+    assert not any(n.startswith("eye") for n in shapes)  # eyes not measured: not sent at all
     # The head Euler angles are the VMC Head bone's rotation, in degrees.
     q = bs.euler_to_quaternion(*head[:3])
     assert np.allclose(q, bs.head_rotation(pose), atol=1e-4)
@@ -373,6 +356,11 @@ def test_bad_ifacialmocap_tables_are_refused(doc, msg):
 finite_or_nan = st.one_of(st.floats(-3, 3), st.just(math.nan))
 
 
+eye_state = st.none() | st.builds(
+    EyeState, st.floats(0, 1), st.none() | st.tuples(st.floats(-63.5, 63.5), st.floats(-63.5, 63.5))
+)
+
+
 @settings(max_examples=150, deadline=None)
 @given(
     arrays(np.float64, (14, 2), elements=finite_or_nan),
@@ -386,15 +374,20 @@ finite_or_nan = st.one_of(st.floats(-3, 3), st.just(math.nan))
         st.floats(-3000, 3000),
         st.floats(0.01, 6),
     ),
+    st.none() | st.builds(Eyes, eye_state, eye_state),
+    st.lists(st.booleans(), min_size=14, max_size=14),
+    st.booleans(),
 )
-def test_fuzz_every_frame_encodes_to_a_receivable_datagram_or_nothing(params, pose):
-    data = ifm.IfmEncoder().encode(params, pose)
+def test_fuzz_every_frame_encodes_to_a_receivable_datagram_or_nothing(params, pose, eyes, predicted, unsure):
+    data = ifm.IfmEncoder().encode(params, pose, eyes=eyes, predicted=predicted, pose_unsure=unsure)
     if data is None:
         assert not np.isfinite(params[list(EXPRESSION)]).any()
         return
     shapes, head = read_ifm(data.decode("ascii"))
     assert all(math.isfinite(v) for v in head)
     assert len(data) < 1472  # one Ethernet MTU
+    if eyes is None:
+        assert not [n for n in shapes if n.startswith("eye")]
 
 
 def test_the_client_feeds_the_same_outputs_from_a_stream(tmp_path):
