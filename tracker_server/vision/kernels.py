@@ -1399,6 +1399,9 @@ def pose_frame(
 
 
 _FLT_EPS_1024 = 1.1920928955078125e-07 * 1024.0 * 1024.0
+# pyramid levels above the patch's own (rigid_texture.LEVELS): the pyramids are passed as
+# tuples of this many + 1 images, one compiled version for every face size
+LK_LEVELS = 2
 
 
 @_kernel(inline=True)
@@ -1771,10 +1774,8 @@ def _compile_all() -> None:
     tex = (np.ones((5, 3)), np.ones((5, 2)), np.ones(5, np.bool_))
     consts = np.array([0.5, 0.33, 0.17, 0.15, 0.2, 0.67, 1.5])
     project(R, T, np.zeros(3), np.ones((5, 3)), fc)
-    from tracker_server.vision import rigid_texture  # (the anchors' pyramid depth)
-
     g = np.zeros((40, 40), np.uint8)
-    levels = (g,) * (rigid_texture.LEVELS + 1)
+    levels = (g,) * (LK_LEVELS + 1)
     pts = np.full((5, 2), 20.0)
     patches = lk_patches(levels, pts, 7, 1e-4)
     work = tuple(np.zeros_like(a) for a in patches) + (np.empty((9, 9)),)

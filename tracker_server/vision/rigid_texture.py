@@ -48,7 +48,7 @@ from tracker_server.vision.head_model import AVERAGE_SITES, HeadModel, average_d
 # past half way, its sides two thirds of the way and a tenth of a face width out.
 ANCHORS = ((0.0, 0.15), (0.0, 0.35), (0.0, 0.55), (-0.09, 0.68), (0.09, 0.68))
 WINDOW = 0.22  # patch side, face widths
-LEVELS = 2  # pyramid levels above the patch's own (it follows a face moving ~8 px a frame)
+LEVELS = kernels.LK_LEVELS  # pyramid levels above the patch's own (it follows a face moving ~8 px a frame)
 HALF = True  # matched at half resolution: a patch of 40+ px loses nothing by it, and costs a quarter
 BACK_CHECK = 0.015  # forward-backward mismatch allowed, face widths
 STRAY = 0.12  # how far from where the last pose puts it an anchor may be, face widths
