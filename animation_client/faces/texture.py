@@ -364,7 +364,10 @@ def load_texture(path: str | Path | None) -> np.ndarray:
             f"texture image {p} is a {kind} of {w}x{h} pixels; use one of at "
             f"most {MAX_TEXTURE_PIXELS >> 20} megapixels (a face needs ~1)"
         )
-    img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    try:
+        img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    except cv2.error:  # a header OpenCV refuses (e.g. a side beyond its own limit)
+        img = None
     if img is None:
         raise TextureError(f"texture image {p} is not an image OpenCV can read (use PNG or JPEG)")
     if img.ndim == 2:
