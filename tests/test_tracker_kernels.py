@@ -383,21 +383,12 @@ def test_a_slow_first_compile_is_announced_and_a_quick_load_is_not(monkeypatch):
 def test_the_compiled_nose_anchors_are_opencvs_lucas_kanade_on_a_real_head_turn():
     # the real turn fixture: each frame's anchors by the compiled Lucas-Kanade and by
     # calcOpticalFlowPyrLK from the same guess (where the bead pose puts them) agree
-    import json
-    from pathlib import Path
+    from test_tracker_realface import load as load_fixture
 
     from tracker_server.vision.head_model import Camera, fit_average
     from tracker_server.vision.rigid_texture import RigidTexture
 
-    data = Path(__file__).parent / "data"
-    truth = json.loads((data / "glasses_turn.truth.json").read_text())["frames"]
-    cap = cv2.VideoCapture(str(data / "glasses_turn.avi"))
-    frames = []
-    while True:
-        ok, img = cap.read()
-        if not ok:
-            break
-        frames.append(img)
+    frames, truth, _ = load_fixture("glasses_turn")
     neutral = np.array(truth[0]["markers"], float)
     h, w = frames[0].shape[:2]
     model = fit_average(neutral, Camera.default((w, h)))

@@ -6,10 +6,11 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from test_tracker_realface import load as load_fixture
 
 from protocol.frame import HeadPose
 from protocol.layout import REFERENCE
-from tracker_server.config import TrackerConfig, load_config
+from tracker_server.config import TrackerConfig
 from tracker_server.pipeline import Pipeline
 from tracker_server.synthetic import face as sf
 from tracker_server.synthetic.performer import SyntheticPerformer
@@ -208,16 +209,10 @@ def test_a_smile_that_raises_the_cheekbones_does_not_move_the_pose():
 
 
 def _glasses_turn():
-    cap = cv2.VideoCapture(str(DATA / "glasses_turn.avi"))
-    frames = []
-    while True:
-        ok, img = cap.read()
-        if not ok:
-            break
-        frames.append(img)
+    frames, _, cfg = load_fixture("glasses_turn")
     ref = json.loads((DATA / "glasses_turn.rigidpose.json").read_text())["frames"]
     assert len(frames) == len(ref)
-    return frames, ref, load_config(DATA / "glasses_turn.toml")
+    return frames, ref, cfg
 
 
 def test_a_real_head_turn_is_followed_by_the_yaw():
