@@ -13,7 +13,7 @@ A config file looks like::
     auto_reinit = true           # find the face and re-label by itself after a loss
     rectification = "model"      # model (3-D head model) | homography (reference quad)
     refine_model = true          # learn the bead depths from the first seconds of motion
-    pose_texture = false         # experimental: the nose's rigid texture for yaw and pitch
+    pose_texture = true          # the nose's rigid texture for yaw and pitch (false: the beads alone)
 
     [camera]                     # optional: a calibrated camera (default: focal = width)
     fx = 800.0                   # px, at image_size
