@@ -82,6 +82,13 @@ def make(src, name, frames, box=None, crop=True, margin=(0.3, 0.35, 0.3, 0.3)):
     json.dump(truth, open(OUT + name + ".truth.json", "w"), separators=(",", ":"))
     cfg = open(R + src + ".toml").read()
     open(OUT + name + ".toml", "w").write(cfg)
+    if os.path.exists(R + src + ".rigidpose.json"):
+        # the rigid head-pose reference of the same frames (relative to the clip's first
+        # face frame, as the source gives it)
+        ref = json.load(open(R + src + ".rigidpose.json"))
+        ref["source"] = f"{src}.rigidpose.json frames {frames}"
+        ref["frames"] = [ref["frames"][k] for k in frames]
+        json.dump(ref, open(OUT + name + ".rigidpose.json", "w"), separators=(",", ":"))
     # verify lossless
     cap = cv2.VideoCapture(path)
     for k in frames:
@@ -103,3 +110,4 @@ if __name__ == "__main__":
     # The calibration frame and the broadest smile, with room for the hair, neck and shoulders
     # (the own-face morph and the faces' pictures in docs/client.md).
     make("man_smile_green", "broad_smile", [0, 43], margin=(0.55, 0.75, 0.55, 1.0))
+    make("eyes/eyes_glasses_green", "glasses_turn", list(range(0, 41, 2)))

@@ -14,6 +14,7 @@ A config file looks like::
     rectification = "model"      # model (3-D head model) | homography (reference quad)
     refine_model = true          # learn the bead depths from the first seconds of motion
     eyes = true                  # measure the eyes (openness, gaze) from the same frames
+    pose_texture = true          # the nose's rigid texture for yaw and pitch (false: the beads alone)
 
     [camera]                     # optional: a calibrated camera (default: focal = width)
     fx = 800.0                   # px, at image_size
@@ -97,6 +98,9 @@ class TrackerConfig:
         Refine the head model's depths from the first seconds of head motion.
     eyes : bool
         Measure both eyes' openness and gaze (vision/eyes.py) and send them.
+    pose_texture : bool
+        Track the rigid texture of the nose and between the eyes (optical flow) for the
+        head pose, so that a smile's cheek raise or a brow raise does not read as a nod.
     camera : dict or None
         Calibrated intrinsics ``fx, fy, cx, cy`` px, optional ``distortion``
         (OpenCV coefficients) and ``image_size`` (w, h) they were measured at;
@@ -117,6 +121,7 @@ class TrackerConfig:
     rectification: str = "model"
     refine_model: bool = True
     eyes: bool = True
+    pose_texture: bool = True
     camera: dict | None = None
 
     def __post_init__(self):
@@ -242,6 +247,7 @@ _TRACKER_KEYS: dict[str, type] = {
     "rectification": object,
     "refine_model": bool,
     "eyes": bool,
+    "pose_texture": bool,
 }
 assert set(_MARKER_KEYS) | set(_TRACKER_KEYS) | {"camera"} == {f.name for f in fields(TrackerConfig)}
 

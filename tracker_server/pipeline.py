@@ -28,10 +28,11 @@ from tracker_server.vision import colour_calibration, colour_policy, kernels, re
 from tracker_server.vision.calibration import Calibration, CalibrationFailed
 from tracker_server.vision.eyes import EyeReading, EyesUnavailable, EyeTracker, calibrate_eyes
 from tracker_server.vision.head_model import Camera, HeadModel, fit_average
-from tracker_server.vision.head_pose import ModelPose, PoseSmoother
+from tracker_server.vision.head_pose import POSE_POINTS, POSE_WEIGHTS, ModelPose, PoseQuality, PoseSmoother
 from tracker_server.vision.labelling import population_model
-from tracker_server.vision.model_refinement import Refiner
+from tracker_server.vision.model_refinement import BackgroundRefinement, Refiner
 from tracker_server.vision.reacquisition import reacquire
+from tracker_server.vision.rigid_texture import MIN_ANCHORS, RigidTexture
 from tracker_server.vision.segmentation import Blobs, ColourBounds, bead_radii, refine_centres
 from tracker_server.vision.smoothing import Smoother, make_smoother
 from tracker_server.vision.tracking import MarkerTracker, TrackResult
@@ -46,6 +47,7 @@ MIN_CENTRE_CONTRAST = 20.0
 _REF = list(REFERENCE)
 _REF_A = np.array(REFERENCE)
 _IS_REF = np.isin(np.arange(N_MARKERS), REFERENCE)
+_BROWS = np.array([2, 3, 4, 5, 6, 7])
 
 
 @dataclass(frozen=True)
@@ -74,6 +76,11 @@ class FrameResult:
         ``(right, left)`` :class:`vision.eyes.EyeReading` (None for an eye not measured
         this frame), or None when the eyes are not measured at all (no face tracked,
         or none found at calibration: :attr:`Pipeline.eyes_reason` says why).
+    pose_quality : float or None
+        How far the head pose can be trusted, 0..1 (docs/tracker.md); None without a pose.
+    pose_unsure : bool
+        The pose is not to be followed (a reference bead predicted too long, an implausible
+        fit): receivers hold the head still.
     """
 
     index: int
@@ -87,6 +94,8 @@ class FrameResult:
     regions: tuple = ()
     head_pose: HeadPose | None = None
     eyes: tuple[EyeReading | None, EyeReading | None] | None = None
+    pose_quality: float | None = None
+    pose_unsure: bool = False
 
 
 class Pipeline:
@@ -103,6 +112,10 @@ class Pipeline:
         lost reference bead drops the frame instead of being predicted).
     fps : float
         Nominal frame rate (the smoother's time constant).
+    realtime : bool
+        Live frames: the head model's refinement, solved on its own thread, is taken up as
+        soon as it is ready after its due frame instead of being waited for there (offline,
+        the default, the same video always gives the same output).
     """
 
     def __init__(
@@ -113,6 +126,7 @@ class Pipeline:
         head_pose: bool = True,
         fps: float = 30.0,
         compiled: bool | None = None,
+        realtime: bool = False,
     ):
         self.config = config or TrackerConfig()
         # the compiled kernels (vision/kernels.py) whenever numba is there; False: the
@@ -121,6 +135,7 @@ class Pipeline:
         self.session_id = session_id or os.urandom(8)
         self.with_head_pose = head_pose
         self.fps = fps
+        self.realtime = realtime
         self.bounds = ColourBounds(_hsv(self.config.hsv_low), _hsv(self.config.hsv_high))
         self.learned_bounds: ColourBounds | None = None
         self.calibration: protocol.CalibrationPacket | None = None
@@ -140,13 +155,17 @@ class Pipeline:
         # set by each calibration: the head model, the pose tracked with it, its refinement
         self.model: HeadModel | None = None
         self.pose: ModelPose | None = None
-        self.refiner: Refiner | None = None
+        self.refiner: BackgroundRefinement | None = None
+        self.pose_quality = PoseQuality(fps)
+        self.texture: RigidTexture | None = None  # the nose's rigid texture, for the pose
         self._use_model = False
         self._maxima = np.zeros((N_MARKERS, 2))
         self.pose_smoother = PoseSmoother()
         # set by each calibration: the eyes' tracker, or None and why they are not measured
         self.eyes: EyeTracker | None = None
         self.eyes_reason = "not calibrated yet"
+        self._held_pose: HeadPose | None = None  # the last sure pose, sent while unsure
+        self._sure_state: tuple[np.ndarray, np.ndarray] = (np.eye(3), np.zeros(3))  # its R, tvec
 
     def camera(self, size: tuple[int, int]) -> Camera:
         """The camera intrinsics for frames of ``size`` (w, h): the config's, or the default."""
@@ -289,10 +308,24 @@ class Pipeline:
             cal, bounds, (w, h), self.config.min_quality, axis=axis, compiled=self.compiled
         )
         self.model = fit_average(cal.neutral, self.camera((w, h)), bool(self.config.camera))
+        self.texture = None
+        if self._texture_wanted():
+            texture = RigidTexture(img, cal.neutral, self.model, compiled=self.compiled)
+            self.texture = texture if texture.usable else None
         self.pose = ModelPose(self.model)
         self.pose.compiled = self.compiled
-        self.refiner = Refiner(self.model, self.fps) if self.config.refine_model else None
+        self.refiner = (
+            BackgroundRefinement(
+                Refiner(self.model, self.fps, points=POSE_POINTS, weights=POSE_WEIGHTS),
+                self.fps,
+                realtime=self.realtime,
+            )
+            if self.config.refine_model
+            else None
+        )
         self.pose_smoother.reset()
+        self._held_pose = None
+        self.pose_quality.reset(cal.metrics.face_width)
         self._use_model = self.with_head_pose or self.config.rectification == "model"
         # one lost reference bead is placed by the head model (which needs the pose every frame)
         self.tracker.predict_reference = self._predict_reference if self._use_model else None
@@ -314,6 +347,7 @@ class Pipeline:
             pose,
             new_calibration=self.calibration,
             eyes=self._measure_eyes(img, np.eye(3)),
+            pose_quality=1.0 if pose is not None else None,
         )
 
     def _find_eyes(self, img: np.ndarray, cal: Calibration) -> None:
@@ -339,6 +373,9 @@ class Pipeline:
         if not isinstance(img, np.ndarray):
             img = self.regions.pixels(img, self.eyes.boxes(Hinv))
         return self.eyes.measure(kernels.frozen(img) if self.compiled else img, Hinv)
+
+    def _texture_wanted(self) -> bool:
+        return self.config.pose_texture and (self.with_head_pose or self.config.rectification == "model")
 
     def _find_calibration(self, img: np.ndarray) -> tuple[Calibration, ColourBounds]:
         """Label the beads and choose the colour to track them with
@@ -394,15 +431,23 @@ class Pipeline:
 
     def _track(self, img: np.ndarray | CameraFrame, t_us: int, i: int) -> FrameResult:
         cal, tracker, model, model_pose = self._calibrated()
-        if not isinstance(img, np.ndarray):
+        tex = self.texture
+        guess = None
+        if tex is not None:
+            guess = model_pose.project_points(tex.points)
+        if isinstance(img, np.ndarray):
+            r: TrackResult = tracker.track(img)
+            frame_img: np.ndarray | None = img
+        else:
             # the eyes where they were, grown by the head's last move, decoded with the search
             grow = 2.0 + 0.05 * (img.size or (0, 0))[1]
             self.regions.extra = self.eyes.boxes(tracker.last_Hinv, grow) if self.eyes else []
-        r: TrackResult = (
-            tracker.track(img) if isinstance(img, np.ndarray) else self.regions.track(tracker, img)
-        )
+            extra = () if guess is None or tex is None else (tex.area(guess),)
+            r = self.regions.track(tracker, img, extra)
+            frame_img = self.regions.image
         if r.status == "dropped":
             model_pose.lost()
+            self.pose_quality.lost()
             if tracker.drops > self.config.max_dropped:
                 if self.config.auto_reinit:
                     self.searching = True
@@ -420,28 +465,60 @@ class Pipeline:
         und = cam.undistort(r.markers) if cam.distortion else r.markers
         ref = und[_REF_A]
         measured = ~r.predicted[_REF_A]
-        R, t, _ = model_pose.estimate(ref, measured)
+        texture = None
+        if guess is not None and tex is not None and frame_img is not None and measured.sum() >= 3:
+            pts, found = tex.track(frame_img, guess)
+            if found.sum() >= MIN_ANCHORS:
+                texture = (tex.points, cam.undistort(pts) if cam.distortion else pts, found)
+        brows = (und[_BROWS], ~r.predicted[_BROWS])
+        R, t, fit_rms = model_pose.estimate(ref, measured, texture=texture, brows=brows)
         if self.config.rectification == "model":
             rectified = rectification.model_rectify(model, R, t, r.markers, compiled=self.compiled)
             keep = r.predicted | _IS_REF
             rectified[keep] = cal.neutral[keep]
         if self.refiner is not None and not self.refiner.done:
-            refined = self.refiner.add(und, r.predicted, model_pose.R, model_pose.tvec)
+            expression = 0.0
+            if self.refiner.wants_frames:
+                # how far the face is from neutral: a key frame that holds an expression
+                # would teach the model that motion as rigid
+                e = normalise(rectified, cal.neutral, self._maxima)
+                expression = float(np.nanmax(np.abs(e))) if np.isfinite(e).any() else 0.0
+            refined = self.refiner.step(
+                und, r.predicted, model_pose.R, model_pose.tvec, model_pose.C, expression
+            )
             if refined is not None:
                 self.model = refined
                 model_pose.set_model(refined)
+        # the expression this frame, for the next frame's pose: how much to trust each bead
+        e = rectified - cal.neutral
+        e[r.predicted] = np.nan
+        model_pose.expression_px = e
         rect = self._smooth(rectified, r.predicted)
         params = normalise(rect, cal.neutral, self._maxima)
-        pose = self.pose_smoother(model_pose.head_pose(R, t, ref, measured)) if self.with_head_pose else None
-        return self._emit_tracked(i, r, params, t_us, pose, img)
+        if not self.with_head_pose:
+            return self._emit_tracked(i, r, params, t_us, None, img)
+        raw = model_pose.head_pose(R, t, ref, measured)
+        quality, unsure = self.pose_quality(raw, measured, fit_rms)
+        if unsure and self._held_pose is not None:
+            # an angle the tracker doubts is not sent as if it were sure: the last sure pose,
+            # flagged, and the filter keeps its state for when the pose is sure again. The
+            # next frame's pose starts from the last sure one too, not from where a wrong
+            # bead pulled this one.
+            pose = self._held_pose
+            model_pose.R, model_pose.tvec = self._sure_state[0].copy(), self._sure_state[1].copy()
+            model_pose.lost()
+        else:
+            pose = self._held_pose = self.pose_smoother(raw)
+            self._sure_state = (model_pose.R.copy(), model_pose.tvec.copy())
+        return self._emit_tracked(i, r, params, t_us, pose, img, pose_quality=quality, pose_unsure=unsure)
 
-    def _emit_tracked(self, i, r: TrackResult, params, t_us, pose, img) -> FrameResult:
+    def _emit_tracked(self, i, r: TrackResult, params, t_us, pose, img, **kw) -> FrameResult:
         """A tracked frame's result, with its eyes measured where its head motion puts them."""
         eyes = None
         if self.eyes is not None and r.H is not None and self.tracker is not None:
             eyes = self._measure_eyes(img, self.tracker.last_Hinv)  # this frame's: r.H inverted
         return self._emit(
-            i, "tracked", r.markers, r.predicted, params, t_us, pose, regions=tuple(r.regions), eyes=eyes
+            i, "tracked", r.markers, r.predicted, params, t_us, pose, regions=tuple(r.regions), eyes=eyes, **kw
         )
 
     def _predict_reference(self, markers: np.ndarray, k: int) -> np.ndarray | None:
@@ -490,8 +567,10 @@ class Pipeline:
         if pose is not None:
             pose = _clamp_pose(pose)
         eyes = kw.get("eyes")
+        # an unsure pose is still sent, flagged (POSE_UNSURE): receivers hold the head still
+        unsure = pose is not None and bool(kw.get("pose_unsure", False))
         pkt = FramePacket.from_params(
-            self.seq, int(t_us), self.epoch, params, predicted, pose, eyes=_wire_eyes(eyes)
+            self.seq, int(t_us), self.epoch, params, predicted, pose, eyes=_wire_eyes(eyes), pose_unsure=unsure
         )
         self.seq += 1
         return self._result(

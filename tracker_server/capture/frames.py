@@ -38,6 +38,7 @@ as OpenCV's decoder here, a little faster), else ``cv2.imdecode``.
 from __future__ import annotations
 
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -596,21 +597,23 @@ class RegionDecoder:
                 return False
         return True
 
-    def track(self, tracker, frame: CameraFrame):
-        """``tracker.track`` on as little of ``frame`` as gives the same result (and the
-        :attr:`extra` rectangles decoded with it); :attr:`image` and :attr:`valid` are
-        what was decoded."""
+    def track(self, tracker, frame: CameraFrame, extra: Sequence[Rect] = ()):
+        """``tracker.track`` on as little of ``frame`` as gives the same result, with the
+        :attr:`extra` rectangles (the eyes) and ``extra`` (the head pose's rigid texture)
+        decoded too; :attr:`image` and :attr:`valid` are what was decoded (only the
+        decoded areas hold pixels)."""
         size = frame.size
         self.image, self.valid = None, []
         if size is None:  # a JPEG whose header does not give its size: nothing to cut
             return self._whole(tracker, frame)
         areas = self.areas(tracker, size)
-        if areas and self.extra:
-            areas = areas + [_clip(r, *size) for r in self.extra]
+        if areas and (self.extra or extra):
+            areas = areas + [_clip(r, *size) for r in (*self.extra, *extra)]
         if areas and not isinstance(frame, BgrFrame):
             if self._canvas is None or self._canvas.shape[:2] != (size[1], size[0]):
                 self._canvas = np.zeros((size[1], size[0], 3), np.uint8)
             img, valid = frame.partial(areas, self._canvas)  # FrameError: damaged, not tracked
+            self.image = img
             if valid == [(0, 0, size[0], size[1])]:
                 self.whole += 1
                 self.image, self.valid = img, valid

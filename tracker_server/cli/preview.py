@@ -177,7 +177,9 @@ def run(args) -> int:
     from tracker_server.pipeline import Pipeline
 
     source = _open(args)
-    state = PreviewState(Pipeline(config, fps=args.fps), Countdown(args.countdown), FaceKeeper(args.face_out))
+    state = PreviewState(
+        Pipeline(config, fps=args.fps, realtime=True), Countdown(args.countdown), FaceKeeper(args.face_out)
+    )
     try:
         if args.headless:
             return _run_headless(args, source, state)

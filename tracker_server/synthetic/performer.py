@@ -88,6 +88,13 @@ class Scenario:
     winks: bool = True  # some eye events are one eye's
     glasses: bool = False  # thin rims round the eyes
     glare: float = 0.0  # a reflection on each lens, 0..1
+    # How far the reference beads' skin moves with expression, mm at full strength (0: rigid
+    # reference beads). A broad smile's cheek raiser lifts the skin over the cheekbone by
+    # about 3-6 mm (and pushes it a little out towards the camera); frontalis lifts the
+    # forehead 13-31 mm above the brows by about half the brows' own rise, and the frown
+    # (corrugator, procerus) draws it a little down.
+    cheek_raise_mm: float = 0.0
+    forehead_raise_mm: float = 0.0
 
 
 # hard_brows is hard with the brows of brows: built from it so the two cannot drift apart.
@@ -169,6 +176,21 @@ SCENARIOS: dict[str, Scenario] = {
             roll=6.0,
             glasses=True,
             glare=0.7,
+        ),
+        # Real faces' reference beads are not rigid: a still head that smiles broadly and
+        # raises its brows (what a bead-only head pose reads as a nod).
+        Scenario(
+            "smiles",
+            "a still head (+/-1 deg) smiling broadly and raising its brows; cheekbones rise "
+            "4.5 mm with a smile, the forehead 4 mm with raised brows",
+            yaw=1.0,
+            pitch=1.0,
+            roll=1.0,
+            shift=(4.0, 3.0),
+            scale=0.01,
+            expression_kinds=("smile", "brows", "smile_talk", "surprise", "neutral"),
+            cheek_raise_mm=4.5,
+            forehead_raise_mm=4.0,
         ),
         Scenario(
             "demo",
@@ -357,6 +379,13 @@ class SyntheticPerformer:
         m = self.model
         pose = m.pose(*motion)
         skin_xy = m.expression_skin_xy(params * self.maxima)
+        if self.spec.cheek_raise_mm or self.spec.forehead_raise_mm:
+            # the reference beads' skin moves with expression too (image up is -y)
+            ch = self.script.channels(ts)
+            skin_xy[[8, 9], 1] -= self.spec.cheek_raise_mm * ch["smile"]
+            lift = self.spec.forehead_raise_mm
+            skin_xy[0, 1] -= lift * (ch["brow_l"] - 0.3 * ch["frown"])
+            skin_xy[1, 1] -= lift * (ch["brow_r"] - 0.3 * ch["frown"])
         centres = sf.bead_centres(skin_xy, m.radii)
         cam_pts = pose.to_camera(centres)
         markers = m.camera.project(cam_pts)

@@ -85,6 +85,37 @@ _W2_ALL = np.array([400.0, 400.0, 400.0, 0.04, 0.04, 0.04]) * 1e-3
 _W2_THREE = np.array([400.0, 400.0, 400.0, 0.04, 0.04, 0.04])
 _W2D_ALL = np.diag(_W2_ALL)
 _W2D_THREE = np.diag(_W2_THREE)
+BROWS = (2, 3, 4, 5, 6, 7)
+# Each bead's image x and y count in the pose by 1 / their standard deviation (px). A bead
+# centre is measured to a fraction of a pixel (SIGMA_BEAD, with room for the colour
+# refinement's bias), but the skin under it moves with the expression (ModelPose.weights):
+# the cheek raiser lifts the cheekbone beads by about a sixth of what the mouth corners move
+# in a smile; frontalis lifts the forehead beads by about a third of what the brows move (its
+# skin is tied down nearer the hairline); the inner brows move sideways in a frown. The brows
+# count only sideways: they rise and fall with every expression, but sit 14-25 mm deeper at
+# their outer ends than at the inner (head_model.AVERAGE_FACE), the strongest yaw cue the
+# beads have.
+SIGMA_BEAD = 0.5
+_BROW_ROWS = list(BROWS)
+_MOUTH_ROWS = [10, 11]
+K_FOREHEAD = 0.33
+K_CHEEK = 0.17
+K_BROW_SIDE = 0.15
+# The beads the refinement learns depths for, with their weights in a neutral key frame (it
+# takes no key frame that holds an expression): the pose's points, so the depths it learns
+# are the ones the pose needs.
+POSE_POINTS = tuple(REFERENCE) + BROWS
+POSE_WEIGHTS = np.array([[1 / SIGMA_BEAD, 1 / SIGMA_BEAD]] * 4 + [[1 / SIGMA_BEAD, 0.0]] * 6)
+# The nose's anchors (rigid_texture): a patch of shading tells height far better than it
+# tells side (a turn moves the light across the nose), so sideways they count for little;
+# up and down about as a bead a third as precise.
+TEXTURE_WEIGHTS = (0.2, 0.67)
+HUBER_PX = 1.5  # px: beyond it a residual counts linearly (a texture point that slipped)
+_CONSTS = np.array([SIGMA_BEAD, K_FOREHEAD, K_CHEEK, K_BROW_SIDE, *TEXTURE_WEIGHTS, HUBER_PX])
+_ALL4 = np.ones(4, np.bool_)
+_NO_BROWS = (np.zeros((6, 2)), np.zeros(6, np.bool_))
+_NO_TEXTURE = (np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0, np.bool_))
+_NO_EXPRESSION = np.zeros((0, 2))
 
 
 def rotation(yaw: float, pitch: float, roll: float) -> np.ndarray:
@@ -132,7 +163,7 @@ class ModelPose:
     """
 
     extrapolate = True  # start from the last pose moved by its last change
-    compiled = kernels.AVAILABLE  # the usual step in one compiled call (kernels.pose_step)
+    compiled = kernels.AVAILABLE  # each frame's solve in one compiled call (kernels.pose_frame)
     steps = 0  # Gauss-Newton steps taken so far (for the figures)
     R: np.ndarray  # (3, 3) the current rotation
     tvec: np.ndarray  # (3,) where the face centre is now, camera frame, mm
@@ -155,12 +186,44 @@ class ModelPose:
         self._fca = np.array(self._fc, np.float64)
         self.C = model.centre
         self.obj = model.points[list(REFERENCE)] - self.C
+        self.brows = model.points[list(BROWS)] - self.C
+        self._beads = np.ascontiguousarray(np.concatenate([self.obj, self.brows]))
         self._cal = tuple(model.camera.project(model.points[list(REFERENCE)]).mean(axis=0).tolist())
         self._cz = float(self.C[2])
         if t is not None:
             self.tvec = self.C + t
             self.prev = None
             self._vel = None
+
+    expression_px: np.ndarray | None = None  # (14, 2) each bead's last rectified offset, px
+
+    def weights(self) -> tuple[np.ndarray, np.ndarray]:
+        """How much the reference beads' (4, 2) and the brows' (6, 2) image x and y count
+        in this frame's pose, as 1 / standard deviation (px^-1).
+
+        A bead is measured to a fraction of a pixel, but the skin under it moves with the
+        expression: the cheekbones rise with a smile by about a sixth of what the mouth
+        corners move, the forehead with a brow raise by about a third of what the brows
+        move, and the inner brows move sideways in a frown. So each standard deviation is
+        the measurement's plus that share of how far the expression that drives it is from
+        neutral (the last frame's rectified offsets, :attr:`expression_px`).
+        """
+        e = self.expression_px
+        s0 = SIGMA_BEAD
+        brow = mouth = 0.0
+        if e is not None:
+            b = np.abs(e[_BROW_ROWS, 1])
+            b = b[np.isfinite(b)]
+            c = np.hypot(e[_MOUTH_ROWS, 0], e[_MOUTH_ROWS, 1])
+            c = c[np.isfinite(c)]
+            brow = float(b.mean()) if len(b) else 0.0
+            mouth = float(c.mean()) if len(c) else 0.0
+        fore = s0 + K_FOREHEAD * brow
+        cheek = s0 + K_CHEEK * mouth
+        side = s0 + K_BROW_SIDE * brow
+        rw = np.array([[1 / s0, 1 / fore], [1 / s0, 1 / fore], [1 / s0, 1 / cheek], [1 / s0, 1 / cheek]])
+        bw = np.tile([1 / side, 0.0], (len(BROWS), 1))
+        return rw, bw
 
     def reset(self):
         """Back to the calibration pose (identity)."""
@@ -170,7 +233,7 @@ class ModelPose:
         self._vel = None
         self.fresh = False
 
-    def estimate(self, ref_px, measured=None, iterations=None, commit=True):
+    def estimate(self, ref_px, measured=None, iterations=None, commit=True, texture=None, brows=None):
         """Pose from the reference beads' image positions.
 
         Parameters
@@ -185,6 +248,14 @@ class ModelPose:
             goes on from here), three otherwise.
         commit : bool
             Keep the result as the current pose (False: only look).
+        texture : tuple, optional
+            ``(points (n, 3) head frame mm, image (n, 2) px undistorted[, found (n,) bool])``
+            of the nose's anchors (:mod:`tracker_server.vision.rigid_texture`) in this frame
+            (those found, or all found), counted by :data:`TEXTURE_WEIGHTS`.
+        brows : tuple, optional
+            ``(image (6, 2) px undistorted, measured (6,) bool)`` of the brow beads m2-m7,
+            whose sideways positions count too (:meth:`weights`); a row that is not finite
+            is not used either.
 
         Returns
         -------
@@ -192,7 +263,8 @@ class ModelPose:
         t : ndarray (3,)
             Motion of the face centre since calibration, mm.
         rms : float
-            Reprojection RMS of the measured beads, px.
+            Reprojection RMS of the points, each in units of its own standard deviation
+            times a bead's (:data:`SIGMA_BEAD`), px.
         """
         if measured is None or measured.all():
             m, every = None, True
@@ -226,16 +298,67 @@ class ModelPose:
         else:
             R, T = self.R, self.tvec
             vel = None
-        if iterations == 1 and every and self.compiled:
-            # the usual frame: one step, in one compiled call (the same arithmetic)
-            R, T, acc, rms = kernels.pose_step(R, T, obj, obs, self._fca, _W2_ALL)
-            self.steps += 1
+        if self.compiled:
+            # the same arithmetic in one compiled call (kernels.pose_frame)
+            if texture is None:
+                tp, tq, tok = _NO_TEXTURE
+            else:
+                tp, tq = texture[0], texture[1]
+                tok = texture[2] if len(texture) > 2 else np.ones(len(tp), np.bool_)
+            if brows is None:
+                bq, bok = _NO_BROWS
+            else:
+                bq, bok = brows
+            e = self.expression_px
+            R, T, acc, k, wsum, count = kernels.pose_frame(
+                R,
+                T,
+                self._beads,
+                np.asarray(ref_px, np.float64),
+                _ALL4 if m is None else m,
+                np.asarray(bq, np.float64),
+                np.asarray(bok, np.bool_),
+                np.asarray(tp, np.float64),
+                np.asarray(tq, np.float64),
+                np.asarray(tok, np.bool_),
+                self.C,
+                _NO_EXPRESSION if e is None else e,
+                _CONSTS,
+                self._fca,
+                _W2_ALL if every else _W2_THREE,
+                iterations,
+            )
+            self.steps += k
+            rms = SIGMA_BEAD * math.sqrt(wsum / max(1, count))
             if commit:
                 self.prev = (acc[:3], acc[3:]) if vel is None else (vel[0] + acc[:3], vel[1] + acc[3:])
                 self.R, self.tvec = R, T
                 self._vel = vel
                 self.fresh = False
-            return R, T - self.C, float(rms)
+            return R, T - self.C, rms
+        # every bead by how rigid it is this frame (weights): the reference beads, the brows'
+        # sideways positions, the nose's anchors
+        rw, bw = self.weights()
+        wu = rw[:, 0] if every else rw[m, 0]
+        wv = rw[:, 1] if every else rw[m, 1]
+        if brows is not None:
+            bq, bok = brows
+            bok = np.asarray(bok, bool) & np.isfinite(bq).all(axis=1)
+            if bok.any():
+                obj = np.concatenate([obj, self.brows[bok]])
+                obs = np.concatenate([obs, np.asarray(bq, float)[bok]])
+                wu = np.concatenate([wu, bw[bok, 0]])
+                wv = np.concatenate([wv, bw[bok, 1]])
+        if texture is not None:
+            tp, tq = np.asarray(texture[0], float), np.asarray(texture[1], float)
+            if len(texture) > 2:
+                tok = np.asarray(texture[2], bool)
+                tp, tq = tp[tok], tq[tok]
+            obj = np.concatenate([obj, tp - self.C])
+            obs = np.concatenate([obs, tq])
+            wu = np.concatenate([wu, np.full(len(tp), TEXTURE_WEIGHTS[0])])
+            wv = np.concatenate([wv, np.full(len(tp), TEXTURE_WEIGHTS[1])])
+        weights = np.concatenate([wu, wv]) ** 2
         fx, fy, cx, cy = self._fc
         n = len(obj)
         J = np.zeros((2 * n, 6))  # (columns 4 of the u rows, 3 of the v rows: 0)
@@ -255,6 +378,9 @@ class ModelPose:
             c = fy * iz
             d = -c * Y[:, 1] * iz
             r = np.concatenate((a * Y[:, 0] - ox, c * Y[:, 1] - oy))
+            # Huber on the texture and beads alike (a texture point that slipped)
+            ar = np.abs(r)
+            wr = weights * np.where(ar <= HUBER_PX, 1.0, HUBER_PX / np.maximum(ar, 1e-12))
             px, py, pz = P[:, 0], P[:, 1], P[:, 2]
             # d(u, v) / d(turn, shift): a turn dw moves P by dw x P
             J[:n, 0] = b * py
@@ -267,8 +393,9 @@ class ModelPose:
             J[n:, 2] = c * px
             J[n:, 4] = c
             J[n:, 5] = d
-            A = J.T @ J + W2d
-            ok, dx = cv2.solve(A, -(J.T @ r + W2 * acc)[:, None], flags=cv2.DECOMP_CHOLESKY)
+            Jw = J.T * wr
+            A = Jw @ J + W2d
+            ok, dx = cv2.solve(A, -(Jw @ r + W2 * acc)[:, None], flags=cv2.DECOMP_CHOLESKY)
             dx = dx.ravel()
             acc += dx
             R = cv2.Rodrigues(dx[:3])[0] @ R
@@ -276,7 +403,12 @@ class ModelPose:
             self.steps += 1
             if abs(dx[0]) + abs(dx[1]) + abs(dx[2]) < 1e-5 and abs(dx[3]) + abs(dx[4]) + abs(dx[5]) < 1e-3:
                 break
-        rms = math.sqrt(float(r @ r) / len(r))  # of the last step's start: converged by then
+        # at the solution (not at the last step's start: a quick turn starts far from it,
+        # and one step a frame closes most of that): each residual in units of its own
+        # standard deviation, times the beads' measurement one (px)
+        Y = obj @ R.T + T
+        r = np.concatenate((fx * Y[:, 0] / Y[:, 2] - ox, fy * Y[:, 1] / Y[:, 2] - oy))
+        rms = SIGMA_BEAD * math.sqrt(float(weights @ (r * r)) / max(1, int((weights > 0).sum())))
         if commit:
             # this frame's change (small turns add up as rotation vectors)
             self.prev = (acc[:3], acc[3:]) if vel is None else (vel[0] + acc[:3], vel[1] + acc[3:])
@@ -301,9 +433,18 @@ class ModelPose:
         self._vel = None
         self.fresh = True
 
-    def predict(self, R, t, which):
-        """Image positions (k, 2) of model beads ``which`` under the pose (R, t)."""
-        X = (self.model.points[which] - self.C) @ R.T + self.C + t
+    def project_points(self, points) -> np.ndarray:
+        """Image positions (n, 2) px (undistorted) of head-frame ``points`` (n, 3) mm under
+        the current pose."""
+        if self.compiled:
+            return kernels.project(self.R, self.tvec, self.C, points, self._fca)
+        return self.predict(self.R, self.tvec - self.C, None, points)
+
+    def predict(self, R, t, which, points=None):
+        """Image positions (k, 2) of model beads ``which`` under the pose (R, t) (or of
+        head-frame ``points`` (k, 3), mm)."""
+        P = self.model.points[which] if points is None else points
+        X = (P - self.C) @ R.T + self.C + t
         return self.model.camera.project(X)
 
     def head_pose(self, R, t, ref_px=None, measured=None) -> HeadPose:
@@ -356,3 +497,78 @@ class PoseSmoother:
             v.append(vi + b * r)
         self.x, self.v = x, v
         return HeadPose(*x)
+
+
+class PoseQuality:
+    """How far each frame's head pose can be trusted, 0..1, and when it cannot at all.
+
+    - **Predicted reference beads.** A lost reference bead is placed from the other three
+      (six equations for six unknowns: nothing checks the fit, and noise and expression
+      are no longer averaged), so the longer it stays predicted, the less the pose says.
+      The quality is at most 0.5 while one is predicted and falls to 0 when it has been
+      predicted for ``max_predicted_s``; from then on the pose is *unsure*.
+    - **Fit.** With four beads measured the pose leaves two equations over; their
+      reprojection RMS, against ``fit_scale`` of the face width (an expression or a wrong
+      bead that a rigid head cannot explain), lowers the quality as 1 / (1 + (rms / s)^2).
+    - **Plausibility.** A yaw or pitch beyond ``max_turn`` degrees, or a roll beyond
+      ``max_roll``, lies outside what tracking follows (the layout gates allow turns of
+      about 25 degrees; calibration, 20): unsure. So is a turn faster than
+      ``max_rate`` degrees a second from the last frame (a shake of the head peaks at
+      about 300; a pose that jumps further has been pulled by a wrong bead).
+
+    An unsure pose is sent flagged (and its quality 0) so that receivers hold the head
+    still rather than follow a confident wrong angle.
+    """
+
+    UNSURE = 0.2  # below this the pose is flagged unsure
+
+    def __init__(
+        self,
+        fps=30.0,
+        *,
+        max_predicted_s=0.5,
+        fit_scale=0.015,
+        max_turn=45.0,
+        max_roll=60.0,
+        max_rate=300.0,
+    ):
+        self.limit = max(1, int(round(max_predicted_s * fps)))
+        self.max_step = max_rate / fps
+        self.fit_scale = fit_scale
+        self.max_turn, self.max_roll = max_turn, max_roll
+        self.reset(1.0)
+
+    def reset(self, face_width_px: float) -> None:
+        """A new calibration, whose face is ``face_width_px`` wide."""
+        self.face_width = max(float(face_width_px), 1.0)
+        self.run = [0, 0, 0, 0]  # frames each reference bead has been predicted in a row
+        self.last: tuple[float, float, float] | None = None  # the last frame's angles
+
+    def lost(self) -> None:
+        """A dropped frame: the beads that were predicted stay so (their run goes on)."""
+        self.run = [r + 1 if r > 0 else 0 for r in self.run]
+        self.last = None
+
+    def __call__(self, pose: HeadPose, measured, rms_px: float) -> tuple[float, bool]:
+        """``(quality, unsure)`` of this frame's ``pose``, with ``measured`` (4,) the
+        reference beads measured (not predicted) and ``rms_px`` the fit's reprojection RMS."""
+        # (four beads and three angles: plain Python is quicker than arrays here)
+        m = [bool(v) for v in measured]
+        self.run = run = [0 if mi else ri + 1 for mi, ri in zip(m, self.run)]
+        worst = max(run)
+        q = 1.0 if worst == 0 else 0.5 * max(0.0, 1.0 - worst / self.limit)
+        if worst == 0 and math.isfinite(rms_px):
+            q /= 1.0 + (rms_px / (self.fit_scale * self.face_width)) ** 2
+        angles_now = (pose.yaw, pose.pitch, pose.roll)
+        last = self.last
+        step = 0.0 if last is None else max(abs(angles_now[k] - last[k]) for k in range(3))
+        self.last = angles_now
+        implausible = (
+            not all(math.isfinite(v) for v in angles_now)
+            or abs(pose.yaw) > self.max_turn
+            or abs(pose.pitch) > self.max_turn
+            or abs(pose.roll) > self.max_roll
+            or step > self.max_step
+        )
+        unsure = implausible or worst >= self.limit or q < self.UNSURE
+        return (0.0 if unsure else round(q, 3)), unsure
