@@ -42,7 +42,16 @@ def test_jsonl_has_one_object_per_frame_in_the_contract_schema(video, tmp_path):
     assert [r["frame"] for r in rows] == list(range(12))
     assert [r["status"] for r in rows] == ["calibrated"] + ["tracked"] * 11
     for r in rows:
-        assert set(r) == {"frame", "status", "markers", "predicted", "params", "head_pose", "pose_quality", "eyes"}
+        assert set(r) == {
+            "frame",
+            "status",
+            "markers",
+            "predicted",
+            "params",
+            "head_pose",
+            "pose_quality",
+            "eyes",
+        }
         # beads drawn on a flat disc, no eyes between them: not measured, said as null
         assert r["eyes"] is None
         assert set(r["head_pose"]) == {"yaw", "pitch", "roll", "x", "y", "scale"}

@@ -518,7 +518,16 @@ class Pipeline:
         if self.eyes is not None and r.H is not None and self.tracker is not None:
             eyes = self._measure_eyes(img, self.tracker.last_Hinv)  # this frame's: r.H inverted
         return self._emit(
-            i, "tracked", r.markers, r.predicted, params, t_us, pose, regions=tuple(r.regions), eyes=eyes, **kw
+            i,
+            "tracked",
+            r.markers,
+            r.predicted,
+            params,
+            t_us,
+            pose,
+            regions=tuple(r.regions),
+            eyes=eyes,
+            **kw,
         )
 
     def _predict_reference(self, markers: np.ndarray, k: int) -> np.ndarray | None:
@@ -570,7 +579,14 @@ class Pipeline:
         # an unsure pose is still sent, flagged (POSE_UNSURE): receivers hold the head still
         unsure = pose is not None and bool(kw.get("pose_unsure", False))
         pkt = FramePacket.from_params(
-            self.seq, int(t_us), self.epoch, params, predicted, pose, eyes=_wire_eyes(eyes), pose_unsure=unsure
+            self.seq,
+            int(t_us),
+            self.epoch,
+            params,
+            predicted,
+            pose,
+            eyes=_wire_eyes(eyes),
+            pose_unsure=unsure,
         )
         self.seq += 1
         return self._result(
