@@ -35,11 +35,13 @@ async def frames_per_second(port: int, seconds: float) -> float:
 
 
 def check_picture(path) -> None:
-    """A preview picture: the camera image under a status band that says "tracking"."""
+    """A preview picture: the camera image under a status band that says "tracking" (or
+    "calibrated": a preview that drew its first frame as the daemon calibrated on it)."""
     pic = cv2.imread(str(path))
     assert pic is not None and pic.shape == (480, 640, 3)
     band = pic[:24]
-    assert np.all(band == STATUS_BGR["tracked"], axis=2).sum() > 20  # the status line's text
+    # the status line's text, in the colour of the state it names
+    assert max(np.all(band == STATUS_BGR[s], axis=2).sum() for s in ("tracked", "calibrated")) > 20
     face = pic[120:360, 220:420]
     assert face.std() > 20  # the performer's face, not a blank frame
 
