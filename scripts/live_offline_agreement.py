@@ -6,13 +6,20 @@
 Tracks VIDEO with ``tracker-server track --jsonl`` (offline: every frame, the head model's
 refinement waited for), then serves it live with ``tracker-server serve --source
 file:VIDEO --record X.stream`` (paced at the video's frame rate, the refinement solved on
-its own thread and taken up when ready) and decodes the recording. Each live frame packet
-is matched to its video frame by its time since the calibration packet (the file source's
-frames are one frame period apart; frames the live tracker skipped are simply absent), and
-the quantised expression values (the packet's 14 x 2 params, in steps of 1 / SCALE) of the frames both
-tracked are compared. Prints the frames matched, the share of values within ``--steps``
-quantisation steps, the largest difference, and the same share for the head pose angles
-within 1 degree.
+its own thread) and decodes the recording. Each live frame packet is matched to its video
+frame exactly, not by rounding its time: the file source reads every frame of the video in
+turn and stamps it with its pacer's tick, which is a whole number of frame periods after
+the last one unless the source stalled and re-anchored its clock. So between two packets
+whose capture times differ by a whole number m of periods the video moved on m frames;
+across a re-anchor it moved on one frame plus the frames the tracker never took, which
+the daemon counts and logs at exit ("N not tracked"). Frames the tracker did not take
+that no whole-period gap explains are shared among the re-anchor gaps only when there is
+one such gap; otherwise the packets after the first uncertain gap are left out (counted
+as ``unmatched``). The quantised expression values (the packet's 14 x 2 params, in
+steps of 1 / SCALE) of the frames both tracked are compared. Prints the frames matched,
+the share of values within ``--steps`` quantisation steps, the largest difference, the
+same share for the head pose angles within 1 degree, the live head model stages taken
+up late, and the load.
 """
 
 from __future__ import annotations
@@ -20,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -53,12 +61,14 @@ def offline(video: Path, config: Path | None, out: Path) -> list[dict]:
     return [json.loads(line) for line in out.read_text().splitlines() if line.strip()]
 
 
-def live(video: Path, config: Path | None, out: Path, n_frames: int, fps: float) -> list[tuple[int, object]]:
+def live(video: Path, config: Path | None, out: Path, n_frames: int, fps: float) -> tuple[list, dict]:
+    """The recording's (record time, packet) pairs and the daemon's closing counts."""
     cmd = [str(BIN), "serve", "--source", f"file:{video}", "--record", str(out)]
     cmd += ["--listen", f"127.0.0.1:{_free_port()}"]
     if config is not None:
         cmd += ["--config", str(config)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    log = out.with_suffix(".log").open("w+b")  # a file, not a pipe nobody drains while it runs
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=log, start_new_session=True)
     try:
         # the video plays once at its own rate; then the recording stops growing
         deadline = time.monotonic() + 120 + 3 * n_frames / fps
@@ -77,8 +87,43 @@ def live(video: Path, config: Path | None, out: Path, n_frames: int, fps: float)
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+    log.seek(0)
+    err = log.read().decode(errors="replace")
+    log.close()
+    m = re.search(
+        r"(\d+) frames captured, (\d+) tracked, (\d+) not tracked .*?, (\d+) head model stages", err
+    )
+    if m is None:
+        raise SystemExit("the daemon did not log its closing counts:\n" + err[-2000:])
+    counts = dict(zip(("captured", "tracked", "not_tracked", "late_stages"), map(int, m.groups())))
     with open(out, "rb") as f:
-        return [(r.t_us, decode(r.data)) for r in iter_records(f)]
+        return [(r.t_us, decode(r.data)) for r in iter_records(f)], counts
+
+
+def video_frames(packets: list[FramePacket], first: int, fps: float, not_tracked: int) -> list[int | None]:
+    """The video frame of each live packet (None where it cannot be told exactly).
+
+    ``packets`` in order from the calibration frame's, which is video frame ``first``;
+    ``not_tracked`` the frames the daemon captured but never tracked."""
+    period_us = 1e6 / fps
+    gaps, uncertain = [], []
+    for a, b in zip(packets, packets[1:]):
+        dt = (b.t_us - a.t_us) % 2**32  # wire times wrap
+        m = round(dt / period_us)
+        if m >= 1 and abs(dt - m * period_us) <= 2.0:  # on the pacer's grid: m frames on
+            gaps.append(m)
+        else:  # the source re-anchored its clock: one frame on, and frames never tracked
+            gaps.append(1)
+            uncertain.append(len(gaps) - 1)
+    unexplained = not_tracked - sum(g - 1 for g in gaps)
+    if unexplained > 0 and len(uncertain) == 1:
+        gaps[uncertain[0]] += unexplained
+        uncertain = []
+    out: list[int | None] = [first]
+    for i, g in enumerate(gaps):
+        stop = unexplained > 0 and i >= uncertain[0] if uncertain else False
+        out.append(None if stop or out[-1] is None else out[-1] + g)
+    return out
 
 
 def main(argv=None) -> int:
@@ -92,15 +137,15 @@ def main(argv=None) -> int:
     cap.release()
     with tempfile.TemporaryDirectory() as tmp:
         off = offline(a.video, a.config, Path(tmp) / "off.jsonl")
-        records = live(a.video, a.config, Path(tmp) / "live.stream", len(off), fps)
+        records, counts = live(a.video, a.config, Path(tmp) / "live.stream", len(off), fps)
     cal_frame = next(r["frame"] for r in off if r["status"] == "calibrated")
     by_frame = {r["frame"]: r for r in off}
-    t_cal = next(t for t, p in records if isinstance(p, CalibrationPacket))
-    period = 1e6 / fps
+    i_cal = next(i for i, (_, p) in enumerate(records) if isinstance(p, CalibrationPacket))
+    packets = [p for _, p in records[i_cal:] if isinstance(p, FramePacket)]
     live_frames = {}
-    for t, p in records:
-        if isinstance(p, FramePacket) and t >= t_cal:
-            live_frames[cal_frame + int(round((t - t_cal) / period))] = p
+    for k, p in zip(video_frames(packets, cal_frame, fps, counts["not_tracked"]), packets):
+        if k is not None:
+            live_frames[k] = p
     diffs, pose_d = [], []
     for k, p in live_frames.items():
         o = by_frame.get(k)
@@ -124,7 +169,10 @@ def main(argv=None) -> int:
             {
                 "video": a.video.name,
                 "offline_tracked": sum(r["status"] == "tracked" for r in off),
-                "live_frames": len(live_frames),
+                "live_packets": len(packets),
+                "live_frames_matched": len(live_frames),
+                "unmatched": len(packets) - len(live_frames),
+                "daemon": counts,
                 "values": int(len(d)),
                 f"within_{a.steps}_steps": round(within, 4),
                 "max_steps": int(d.max()),

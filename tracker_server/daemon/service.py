@@ -303,6 +303,18 @@ class Daemon:
         self.fan_out.shutdown(reason)
         self.source.stop()
         await asyncio.to_thread(self.source.join)
+        cap = self.source.capture
+        # what a run's output can be checked against: the source's frames that were never
+        # tracked (the tracker was busy) and the head model stages taken up late
+        log.info(
+            "source %s: %d frames captured, %d tracked, %d not tracked (the tracker was busy), "
+            "%d head model stages taken up late",
+            cap.description,
+            cap.captured,
+            self.source.processed,
+            cap.slot.dropped,
+            getattr(self.source.pipeline, "refinement_late", 0),
+        )
         # Give the byes a moment to leave; connections abort themselves after their grace.
         deadline = time.monotonic() + self.limits.close_grace + 0.5
         while self.connections and time.monotonic() < deadline:
