@@ -2,6 +2,8 @@
 texture for the pose, and the synthetic performer's non-rigid reference beads."""
 
 import json
+import threading
+import time
 from pathlib import Path
 
 import cv2
@@ -297,3 +299,64 @@ def test_the_brows_and_the_forehead_count_less_while_the_brows_are_raised():
             R, _, _ = p.estimate(lifted[REF], iterations=5, brows=(und[2:8], np.ones(6, bool)))
             pitch.append(abs(head_pose.angles(R)[1]))
         assert pitch[1] < 0.6 * pitch[0], pitch
+
+
+def test_a_live_pipeline_whose_refinement_is_slow_gives_the_params_of_an_offline_one():
+    # Live frames come one frame period apart and the refinement thread takes longer than a
+    # period per stage: the models must still be taken up at the frames offline takes them
+    # up, so the same video gives the same expression values and pose served live and tracked.
+    turns = SyntheticPerformer("turns", n_frames=130)
+    spec = turns.spec
+    frames = [turns.frame(i) for i in range(130)]
+    config = TrackerConfig(hsv_low=spec.hsv_low, hsv_high=spec.hsv_high)
+    offline = Pipeline(config, fps=turns.fps)
+    tracked = [offline.process(f.image, f.t_us) for f in frames]
+    live = Pipeline(config, fps=turns.fps, realtime=True)
+    served, stages = [], []
+    for f in frames:
+        if live.refiner is not None and not hasattr(live.refiner.refiner.solve, "slow"):
+            solve = live.refiner.refiner.solve
+
+            def slow(n, solve=solve):
+                time.sleep(0.035)  # on top of the solve: longer than a frame period
+                stages.append(n)
+                return solve(n)
+
+            slow.slow = True  # type: ignore[attr-defined]
+            live.refiner.refiner.solve = slow
+        t0 = time.perf_counter()
+        served.append(live.process(f.image, f.t_us))
+        time.sleep(max(0.0, 1 / turns.fps - (time.perf_counter() - t0)))  # paced as live frames are
+    assert len(stages) >= 3  # refinements were solved while frames went on being tracked
+    assert live.refiner is not None and live.refiner.late == 0 and live.refinement_late == 0
+    for a, b in zip(tracked, served):
+        assert a.status == b.status
+        if a.packet is not None:
+            assert np.array_equal(a.packet.params_array(), b.packet.params_array(), equal_nan=True)
+            assert a.packet.head_pose == b.packet.head_pose
+
+
+def test_a_live_stage_solved_too_late_is_taken_up_when_ready_and_counted():
+    turns = SyntheticPerformer("turns", n_frames=240)
+    c = turns.model.camera
+    avg = fit_average(turns.neutral, Camera(c.f, c.f, c.cx, c.cy))
+    frames = [turns.truth(i)[0] for i in range(240)]
+    refiner = Refiner(avg, 30.0)
+    gate = threading.Event()
+    solve = refiner.solve
+    refiner.solve = lambda n: gate.wait(10) and solve(n)  # type: ignore[method-assign]
+    pose, bg = ModelPose(avg), BackgroundRefinement(refiner, 30.0, realtime=True)
+    due = taken = None
+    for k, obs in enumerate(frames):
+        pose.estimate(obs[REF])
+        model = bg.step(obs, np.zeros(14, bool), pose.R, pose.tvec, pose.C)
+        if due is None and bg._pending:
+            due = bg._pending[0][0]
+        if due is not None and bg.frame == due + 2:
+            gate.set()  # solved after the second frame past its due frame
+            time.sleep(0.2)
+        if model is not None:
+            taken = bg.frame
+            break
+    assert due is not None and taken is not None
+    assert taken == due + 3 and bg.late == 1  # the frame after it was ready; counted once

@@ -113,9 +113,10 @@ class Pipeline:
     fps : float
         Nominal frame rate (the smoother's time constant).
     realtime : bool
-        Live frames: the head model's refinement, solved on its own thread, is taken up as
-        soon as it is ready after its due frame instead of being waited for there (offline,
-        the default, the same video always gives the same output).
+        Live frames: the head model's refinement, solved on its own thread, is taken up a
+        fixed number of frames after its key frames as offline, but never waited for: a
+        stage not solved by then (a starved CPU) is taken up when ready, counted and logged.
+        Offline (the default) waits there, so the same video always gives the same output.
     """
 
     def __init__(
@@ -150,6 +151,7 @@ class Pipeline:
         self.smoother = self._new_smoother()
         self.regions = RegionDecoder()  # camera frames: decode around the search regions only
         self.damaged = 0  # camera frames whose bytes were damaged: dropped, never tracked
+        self.refinement_late = 0  # live head model stages not solved by their frame
         population_model()  # learned once per process, here rather than on the first frame
         kernels.warm(announce=log.warning)  # compiled or loaded once per process, here too
         # set by each calibration: the head model, the pose tracked with it, its refinement
@@ -483,9 +485,19 @@ class Pipeline:
                 # would teach the model that motion as rigid
                 e = normalise(rectified, cal.neutral, self._maxima)
                 expression = float(np.nanmax(np.abs(e))) if np.isfinite(e).any() else 0.0
+            late = self.refiner.late
             refined = self.refiner.step(
                 und, r.predicted, model_pose.R, model_pose.tvec, model_pose.C, expression
             )
+            if self.refiner.late > late:
+                self.refinement_late += 1
+                log.warning(
+                    "head model refinement: a stage was not solved %d frames after its key frames "
+                    "(%d so far); it is taken up when ready, so from here this run differs from "
+                    "an offline track of the same video (something takes this machine's CPU)",
+                    self.refiner.lag,
+                    self.refiner.late,
+                )
             if refined is not None:
                 self.model = refined
                 model_pose.set_model(refined)

@@ -461,20 +461,26 @@ def _executor() -> ThreadPoolExecutor:
         return _EXECUTOR
 
 
+# Seconds of tracked frames between a stage being handed over and its model being taken up:
+# a stage costs 1-80 ms on one core, so at 30 fps 0.2 s (6 frames) leaves the refinement
+# thread more than twice its slowest stage even when other programs share the CPU.
+REFINEMENT_LAG_S = 0.2
+
+
 class BackgroundRefinement:
     """A :class:`Refiner` whose stages are solved off the tracking thread.
 
     Each tracked frame is offered as to :meth:`Refiner.add`; a stage that falls due is
-    handed to the refinement thread and its model is taken up ``lag`` tracked frames
-    later (by default the next one), so no frame waits for a bundle adjustment while it
-    is tracked. Offline (``realtime`` False) the tracker waits for a stage at that frame
-    if it is not solved yet, so the same video always takes up the same models at the
-    same frames; live (``realtime``), it takes the model up at the first frame after that
-    at which it is ready, never waiting. A stage costs 1-80 ms: live takes up the early
-    stages at the same frame as offline, a late one a frame or two later. A longer lag
-    would make them agree more often, but the pose is measured to be worse for every
-    frame a model waits (turns 1.04/0.95 degrees RMS with 0.1 s against 0.97/0.91 with
-    the next frame; more on the real clips, docs/tracker.md).
+    handed to the refinement thread and its model is taken up a fixed ``lag`` of tracked
+    frames after the frame that handed its key frames over, so no frame waits for a bundle
+    adjustment while it is tracked, and live and offline take up the same models at the
+    same frames. Offline (``realtime`` False) the tracker waits for a stage at that frame
+    if it is not solved yet, so the same video always gives the same output. Live
+    (``realtime``) it never waits: the model is taken up at that frame if it is ready,
+    and only a stage that is genuinely late (a starved CPU) is taken up at the first frame
+    after it is ready, counted in :attr:`late` (the pipeline logs it), because from then on live and
+    offline differ. The lag (``REFINEMENT_LAG_S``, 6 frames at 30 fps) costs the pose
+    little: the model changes by a few millimetres per stage.
 
     Parameters
     ----------
@@ -486,12 +492,14 @@ class BackgroundRefinement:
         (at least one frame).
     """
 
-    def __init__(self, refiner: Refiner, fps=30.0, *, realtime=False, lag_s=0.0):
+    def __init__(self, refiner: Refiner, fps=30.0, *, realtime=False, lag_s=REFINEMENT_LAG_S):
         self.refiner = refiner
         self.realtime = realtime
         self.lag = max(1, int(round(lag_s * fps)))
         self.frame = 0
+        self.late = 0  # live stages not solved by their frame (taken up later than offline)
         self._pending: deque[tuple[int, Future]] = deque()
+        self._late_due: int | None = None  # the due frame of the stage counted late
 
     @property
     def done(self) -> bool:
@@ -514,7 +522,12 @@ class BackgroundRefinement:
         model = None
         while self._pending:
             due, job = self._pending[0]
-            if self.frame < due or (self.realtime and not job.done()):
+            if self.frame < due:
+                break
+            if self.realtime and not job.done():
+                if self._late_due != due:
+                    self._late_due = due
+                    self.late += 1
                 break
             self._pending.popleft()
             model = job.result()  # a stage that failed fails here, on the tracking thread
