@@ -218,13 +218,13 @@ class Pipeline:
                 try:
                     full = image_bgr.full()
                 except FrameError as e:
-                    return self._damaged(e)
+                    return self.damaged_frame(e)
                 return self.process(full, t_us)
             i = self.index
             try:
                 result = self._track(image_bgr, t_us, i)
             except FrameError as e:  # raised before the tracker saw a pixel: its state is as it was
-                return self._damaged(e)
+                return self.damaged_frame(e)
             self.index += 1
             return result
         img = np.ascontiguousarray(image_bgr)
@@ -243,7 +243,7 @@ class Pipeline:
             return self._search(img, t_us, i)
         return self._track(img, t_us, i)
 
-    def _damaged(self, e: FrameError) -> FrameResult:
+    def damaged_frame(self, e: FrameError) -> FrameResult:
         """A camera frame whose bytes are damaged: not tracked (its pixels would move the
         beads), counted, and reported as a dropped frame."""
         self.damaged += 1

@@ -33,7 +33,8 @@ from pathlib import Path
 import cv2
 
 from protocol.fap import fap_writer_for
-from tracker_server.capture.sources import MAX_FRAME_SIDE, SourceError, check_frame_size
+from tracker_server.capture.frames import FrameError, JpegFrame
+from tracker_server.capture.sources import MAX_FRAME_SIDE, SourceError, _open_raw_jpeg, check_frame_size
 from tracker_server.cli import UserError
 from tracker_server.cli.tracker_view import draw_tracker_view
 from tracker_server.config import ConfigError, TrackerConfig, load_config
@@ -202,27 +203,50 @@ def _track(args, video, cap, config, fps, total, pending) -> int:
     fap_out = _open_output(pending["--fap"], encoding="ascii") if "--fap" in pending else None
     fap = fap_writer_for(None, fps, video.stem, out=fap_out) if fap_out else None
     pipeline = Pipeline(config, fps=fps)
+    # A Motion JPEG video is read as the live file source reads it: its frames undecoded,
+    # decoded by the tracker (libjpeg-turbo, around the search regions). FFmpeg's decoder
+    # upsamples the chroma otherwise (up to 45 levels apart on real clips), and tracking its
+    # pixels gave other bead centres than serving the same video live.
+    raw = _open_raw_jpeg(cv2, str(video))
     writer = None
     show_progress = args.progress or total > 300
     counts: dict[str, int] = {}
     t_start = last_report = time.monotonic()
     n = 0
+    frame = None
     learned_reported = False
     waiting = Notice()
     try:
         while args.max_frames is None or n < args.max_frames:
-            ok, frame = cap.read()
-            if not ok:
-                break
-            if n == 0 and (frame is None or frame.ndim != 3):
-                raise UserError(f"{video}: frames are not 3-channel colour images")
-            if frame.shape[0] > MAX_FRAME_SIDE or frame.shape[1] > MAX_FRAME_SIDE:
-                raise UserError(
-                    f"{video}: frame {n} is {frame.shape[1]}x{frame.shape[0]}, more "
-                    f"than {MAX_FRAME_SIDE} pixels per side"
-                )
             t_us = round(n * 1e6 / fps)
-            result = pipeline.process(frame, t_us)
+            jpeg = None
+            if raw is not None:
+                ok, data = raw.read()
+                if not ok or data is None:
+                    break
+                try:
+                    jpeg = JpegFrame(data)
+                except FrameError as e:
+                    result = pipeline.damaged_frame(e)
+                else:
+                    if jpeg.size is not None and max(jpeg.size) > MAX_FRAME_SIDE:
+                        raise UserError(
+                            f"{video}: frame {n} is {jpeg.size[0]}x{jpeg.size[1]}, more "
+                            f"than {MAX_FRAME_SIDE} pixels per side"
+                        )
+                    result = pipeline.process(jpeg, t_us)
+            else:
+                ok, frame = cap.read()
+                if not ok:
+                    break
+                if n == 0 and (frame is None or frame.ndim != 3):
+                    raise UserError(f"{video}: frames are not 3-channel colour images")
+                if frame.shape[0] > MAX_FRAME_SIDE or frame.shape[1] > MAX_FRAME_SIDE:
+                    raise UserError(
+                        f"{video}: frame {n} is {frame.shape[1]}x{frame.shape[0]}, more "
+                        f"than {MAX_FRAME_SIDE} pixels per side"
+                    )
+                result = pipeline.process(frame, t_us)
             if out is not None:
                 out.write(json.dumps(record(result), separators=(",", ":")) + "\n")
             if fap is not None:
@@ -243,7 +267,12 @@ def _track(args, video, cap, config, fps, total, pending) -> int:
                 line = waiting.update(result.reason, n / fps)  # video time: same lines every run
                 if line:
                     print(f"track: frame {n}: {line}", file=sys.stderr)
-            if args.debug_video:
+            if args.debug_video and jpeg is not None:
+                try:
+                    frame = jpeg.full()
+                except FrameError:
+                    frame = None
+            if args.debug_video and frame is not None:
                 if writer is None:
                     h, w = frame.shape[:2]
                     writer = cv2.VideoWriter(
@@ -263,6 +292,8 @@ def _track(args, video, cap, config, fps, total, pending) -> int:
     except KeyboardInterrupt:
         print(f"track: interrupted after {n} frames; keeping what was tracked", file=sys.stderr)
     finally:
+        if raw is not None:
+            raw.release()
         if out is not None:
             out.close()
         if fap is not None:
