@@ -273,3 +273,31 @@ def test_videos_with_frames_beyond_the_documented_size_are_refused(tmp_path, cap
     assert f"at most {MAX_FRAME_SIDE} pixels per side" in err and len(err.splitlines()) == 1
     with pytest.raises(SourceError, match="pixels per side"):
         FileSource(str(path))
+
+
+def test_a_motion_jpeg_video_is_tracked_on_the_pixels_the_live_file_source_gives(tmp_path):
+    # the same video served live and tracked offline must see the same pixels: FFmpeg's
+    # decoder upsamples the chroma otherwise than the live file source's decoder
+    from tracker_server.capture.sources import FileSource
+    from tracker_server.pipeline import Pipeline
+
+    path = tmp_path / "face_mjpg.avi"
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 30.0, SIZE)
+    assert w.isOpened()
+    n0 = face_points(SIZE)
+    for i in range(6):
+        w.write(draw(posed(n0, shift=(i * 0.7, 0)), SIZE, noise=1.0, seed=i))
+    w.release()
+    out = tmp_path / "out.jsonl"
+    assert run(path, "--jsonl", out) == 0
+    rows = [json.loads(line) for line in out.read_text().splitlines()]
+    src = FileSource(str(path), fast=True)
+    assert src.encoded  # the live source hands the tracker the JPEG bytes
+    pipe = Pipeline(TrackerConfig(), fps=30.0)
+    live = [pipe.process(src.read()[0], round(k * 1e6 / 30.0)) for k in range(len(rows))]
+    src.close()
+    assert [r["status"] for r in rows] == [r.status for r in live]
+    assert sum(r.status == "tracked" for r in live) >= 4
+    for row, r in zip(rows, live):
+        got = np.array([[np.nan, np.nan] if p is None else p for p in row["markers"]], float)
+        assert np.allclose(got, r.markers, atol=1e-3, equal_nan=True)
