@@ -302,9 +302,11 @@ def test_the_brows_and_the_forehead_count_less_while_the_brows_are_raised():
 
 
 def test_a_live_pipeline_whose_refinement_is_slow_gives_the_params_of_an_offline_one():
-    # Live frames come one frame period apart and the refinement thread takes longer than a
-    # period per stage: the models must still be taken up at the frames offline takes them
-    # up, so the same video gives the same expression values and pose served live and tracked.
+    # Live frames come one frame period apart and each stage of the refinement takes longer
+    # than a period (here: it cannot finish before the frame after its key frames is
+    # tracked) but less than the lag: the models must still be taken up at the frames
+    # offline takes them up, so the same video gives the same expression values and pose
+    # served live and tracked.
     turns = SyntheticPerformer("turns", n_frames=130)
     spec = turns.spec
     frames = [turns.frame(i) for i in range(130)]
@@ -314,19 +316,32 @@ def test_a_live_pipeline_whose_refinement_is_slow_gives_the_params_of_an_offline
     live = Pipeline(config, fps=turns.fps, realtime=True)
     served, stages = [], []
     for f in frames:
-        if live.refiner is not None and not hasattr(live.refiner.refiner.solve, "slow"):
-            solve = live.refiner.refiner.solve
+        bg = live.refiner
+        if bg is not None and not hasattr(bg.refiner.solve, "slow"):
+            solve, offer, handed = bg.refiner.solve, bg.refiner.offer, {}
 
-            def slow(n, solve=solve):
-                time.sleep(0.035)  # on top of the solve: longer than a frame period
+            def offered(*a, offer=offer, bg=bg, handed=handed, **kw):
+                n = offer(*a, **kw)
+                if n is not None:
+                    handed[n] = bg.frame  # the frame that hands the stage's key frames over
+                return n
+
+            def slow(n, solve=solve, bg=bg, handed=handed):
+                deadline = time.monotonic() + 10
+                while bg.frame <= handed[n] and time.monotonic() < deadline:
+                    time.sleep(0.001)  # still solving when the next frame is tracked
+                model = solve(n)
                 stages.append(n)
-                return solve(n)
+                return model
 
             slow.slow = True  # type: ignore[attr-defined]
-            live.refiner.refiner.solve = slow
-        t0 = time.perf_counter()
+            bg.refiner.solve, bg.refiner.offer = slow, offered
+            bg.handed = handed  # type: ignore[attr-defined]
+        for n, frame in list(getattr(bg, "handed", {}).items()):
+            deadline = time.monotonic() + 10
+            while bg.frame + 1 >= frame + 2 and n not in stages and time.monotonic() < deadline:
+                time.sleep(0.001)  # two frame periods after its key frames, a stage is solved
         served.append(live.process(f.image, f.t_us))
-        time.sleep(max(0.0, 1 / turns.fps - (time.perf_counter() - t0)))  # paced as live frames are
     assert len(stages) >= 3  # refinements were solved while frames went on being tracked
     assert live.refiner is not None and live.refiner.late == 0 and live.refinement_late == 0
     for a, b in zip(tracked, served):
@@ -347,7 +362,7 @@ def test_a_live_stage_solved_too_late_is_taken_up_when_ready_and_counted():
     refiner.solve = lambda n: gate.wait(10) and solve(n)  # type: ignore[method-assign]
     pose, bg = ModelPose(avg), BackgroundRefinement(refiner, 30.0, realtime=True)
     due = taken = None
-    for k, obs in enumerate(frames):
+    for obs in frames:
         pose.estimate(obs[REF])
         model = bg.step(obs, np.zeros(14, bool), pose.R, pose.tvec, pose.C)
         if due is None and bg._pending:

@@ -462,9 +462,12 @@ def _executor() -> ThreadPoolExecutor:
 
 
 # Seconds of tracked frames between a stage being handed over and its model being taken up:
-# a stage costs 1-80 ms on one core, so at 30 fps 0.2 s (6 frames) leaves the refinement
-# thread more than twice its slowest stage even when other programs share the CPU.
-REFINEMENT_LAG_S = 0.2
+# 2 frames at 30 fps, 67 ms, against a stage's 1-80 ms on one core (the last, longest stages
+# come when the frames are far apart). A longer lag would make a late stage rarer still,
+# but the key frames offered meanwhile are posed with the older model, and the learnt head
+# then varies from one lag to the next: the synthetic turns' params are 0.28-0.29 of the
+# homography floor with 1-2 frames, 1.30 with 3-6, 0.53 with 9 (scripts/eval_tracker.py).
+REFINEMENT_LAG_S = 1 / 15
 
 
 class BackgroundRefinement:
@@ -479,8 +482,7 @@ class BackgroundRefinement:
     (``realtime``) it never waits: the model is taken up at that frame if it is ready,
     and only a stage that is genuinely late (a starved CPU) is taken up at the first frame
     after it is ready, counted in :attr:`late` (the pipeline logs it), because from then on live and
-    offline differ. The lag (``REFINEMENT_LAG_S``, 6 frames at 30 fps) costs the pose
-    little: the model changes by a few millimetres per stage.
+    offline differ. The lag is ``REFINEMENT_LAG_S`` (2 frames at 30 fps).
 
     Parameters
     ----------
