@@ -434,11 +434,16 @@ def find_irises(image, markers, radii) -> dict[str, np.ndarray]:
         ok &= ~cv2.dilate(bead.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
         score = np.where(ok, score, -np.inf).astype(np.float32)
         cands[side] = []
-        for _ in range(3):  # the three best, each apart from the others
+        for _ in range(5):  # the three best, each apart from the others
             x, y, val = _peak(score)
-            if not np.isfinite(val) or val <= 0:
+            if not np.isfinite(val) or val <= 0 or len(cands[side]) == 3:
                 break
-            cands[side].append((origin + (x * u + y * v) * scale, val, grey, (x, y)))
+            # A best score on the search area's edge is a ramp that goes on rising beyond
+            # it (a shadow or an edge there), not a dark disc inside: an iris under the
+            # brow peaks within the area, so that is no iris.
+            inside = pad + 1 <= x <= pad + pw - 2 and pad + 1 <= y <= pad + ph - 2
+            if inside:
+                cands[side].append((origin + (x * u + y * v) * scale, val, grey, (x, y)))
             cv2.circle(score, (int(round(x)), int(round(y))), int(2 * r) + 1, -np.inf, -1)
         if not cands[side]:
             raise EyesUnavailable(f"no iris in the {side} eye region")
