@@ -7,6 +7,10 @@
 * ``turns.png``: the synthetic performer's head turns (yaw near +25 and -25
   degrees, pitch near +12 and -12), tracked by the tracker, on the cartoon and
   the morph, the performer's frame beside them;
+* ``turns_real.png``: a real performer's head turns (tests/data/glasses_turn.avi,
+  a man in glasses turning about 26 degrees and back), tracked: the frames of the
+  largest yaw each way (and of the largest pitch each way, where the head pitches
+  at all) on both faces, the performer's frame beside them;
 * ``smile.png``: a real clip (tests/data/broad_smile.avi: the calibration frame
   and a broad smile), tracked, on the cartoon, the painted morph and the
   performer's own face made from the calibration frame;
@@ -17,8 +21,8 @@
   daemons publishing the synthetic performer into a NATS broker) in the
   client's window.
 
-Everything is made from the repository alone: the real clip is one of the
-tests' fixtures (tests/data/README.md gives its source and licence).
+Everything is made from the repository alone: the real clips are the tests'
+fixtures (tests/data/README.md gives its source and licence).
 """
 
 from __future__ import annotations
@@ -37,12 +41,12 @@ DATA = ROOT / "tests" / "data"
 SIZE = 512
 
 
-def track(frames, config) -> list:
-    """FrameResults of the tracker over ``frames`` (BGR images), in order."""
+def track(frames, config, fps=30.0) -> list:
+    """FrameResults of the tracker over ``frames`` (BGR images, ``fps`` a second), in order."""
     from tracker_server.pipeline import Pipeline
 
-    pipe = Pipeline(config)
-    return [pipe.process(img, round(i * 1e6 / 30)) for i, img in enumerate(frames)]
+    pipe = Pipeline(config, fps=fps)
+    return [pipe.process(img, round(i * 1e6 / fps)) for i, img in enumerate(frames)]
 
 
 def rows_of(result, calibration):
@@ -140,6 +144,59 @@ def turns(window, out: Path) -> Path:
         text = f"synthetic turns, frame {k}: tracked yaw {hp.yaw:+.0f}, pitch {hp.pitch:+.0f}, roll {hp.roll:+.0f}"
         rows.append(label(beside(frames[k], faces.show(params, pose)), text))
     return save(out / "turns.png", sheet(rows))
+
+
+# A head that pitches less than this either way is shown by its yaw alone: a
+# "largest pitch" of a degree or two is the tracker's noise, not a nod.
+MIN_PITCH = 4.0
+
+
+def extremes(results) -> list[int]:
+    """Indices of the frames of the largest tracked yaw each way, then the largest pitch each way.
+
+    Only sure poses count (an unsure one is a held angle, not the head's). The pitch
+    frames are left out where the head pitches less than ``MIN_PITCH`` degrees that way
+    or where the frame is already one of the yaw's.
+    """
+    sure = [k for k, r in enumerate(results) if r.head_pose is not None and not r.pose_unsure]
+    if not sure:
+        raise SystemExit("make_face_shots: the tracker gave no sure head pose on the clip")
+    yaw = np.array([results[k].head_pose.yaw for k in sure])
+    pitch = np.array([results[k].head_pose.pitch for k in sure])
+    picks = [sure[int(np.argmax(yaw))], sure[int(np.argmin(yaw))]]
+    for k, value in ((int(np.argmax(pitch)), pitch.max()), (int(np.argmin(pitch)), -pitch.min())):
+        if value >= MIN_PITCH and sure[k] not in picks:
+            picks.append(sure[k])
+    return picks
+
+
+def real_turns(window, out: Path) -> Path:
+    from tracker_server.config import load_config
+
+    cap = cv2.VideoCapture(str(DATA / "glasses_turn.avi"))
+    frames = []
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            break
+        frames.append(img)
+    cap.release()
+    if not frames:
+        raise SystemExit(f"make_face_shots: no frames in {DATA / 'glasses_turn.avi'}")
+    # every second frame of a 30 fps video: 15 a second, as the pose tests track it
+    results = track(frames, load_config(DATA / "glasses_turn.toml"), fps=15.0)
+    cal = next((r.new_calibration for r in results if r.new_calibration is not None), None)
+    if cal is None:
+        raise SystemExit("make_face_shots: the tracker did not calibrate on glasses_turn.avi")
+    faces = Faces(window)
+    rows = []
+    for k in extremes(results):
+        r = results[k]
+        hp = r.head_pose
+        yaw, pitch, roll = (round(v) + 0 for v in (hp.yaw, hp.pitch, hp.roll))  # +0, never -0
+        text = f"a real turn, frame {k}: tracked yaw {yaw:+d}, pitch {pitch:+d}, roll {roll:+d}"
+        rows.append(label(beside(frames[k], faces.show(*rows_of(r, cal))), text))
+    return save(out / "turns_real.png", sheet(rows))
 
 
 def real(window, out: Path) -> tuple[Path, Path]:
@@ -272,7 +329,7 @@ def main(argv=None) -> int:
     from animation_client.gl.view import open_window
 
     window = open_window(2 * SIZE, SIZE, headless=True)
-    written = [turns(window, a.out), *real(window, a.out), eyes(window, a.out)]
+    written = [turns(window, a.out), real_turns(window, a.out), *real(window, a.out), eyes(window, a.out)]
     window.close()
     if a.room:
         if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
