@@ -113,9 +113,10 @@ class Pipeline:
     fps : float
         Nominal frame rate (the smoother's time constant).
     realtime : bool
-        Live frames: the head model's refinement, solved on its own thread, is taken up as
-        soon as it is ready after its due frame instead of being waited for there (offline,
-        the default, the same video always gives the same output).
+        Live frames: the head model's refinement, solved on its own thread, is taken up a
+        fixed number of frames after its key frames as offline, but never waited for: a
+        stage not solved by then (a starved CPU) is taken up when ready, counted and logged.
+        Offline (the default) waits there, so the same video always gives the same output.
     """
 
     def __init__(
@@ -150,6 +151,7 @@ class Pipeline:
         self.smoother = self._new_smoother()
         self.regions = RegionDecoder()  # camera frames: decode around the search regions only
         self.damaged = 0  # camera frames whose bytes were damaged: dropped, never tracked
+        self.refinement_late = 0  # live head model stages not solved by their frame
         population_model()  # learned once per process, here rather than on the first frame
         kernels.warm(announce=log.warning)  # compiled or loaded once per process, here too
         # set by each calibration: the head model, the pose tracked with it, its refinement
@@ -216,13 +218,13 @@ class Pipeline:
                 try:
                     full = image_bgr.full()
                 except FrameError as e:
-                    return self._damaged(e)
+                    return self.damaged_frame(e)
                 return self.process(full, t_us)
             i = self.index
             try:
                 result = self._track(image_bgr, t_us, i)
             except FrameError as e:  # raised before the tracker saw a pixel: its state is as it was
-                return self._damaged(e)
+                return self.damaged_frame(e)
             self.index += 1
             return result
         img = np.ascontiguousarray(image_bgr)
@@ -241,7 +243,7 @@ class Pipeline:
             return self._search(img, t_us, i)
         return self._track(img, t_us, i)
 
-    def _damaged(self, e: FrameError) -> FrameResult:
+    def damaged_frame(self, e: FrameError) -> FrameResult:
         """A camera frame whose bytes are damaged: not tracked (its pixels would move the
         beads), counted, and reported as a dropped frame."""
         self.damaged += 1
@@ -483,9 +485,19 @@ class Pipeline:
                 # would teach the model that motion as rigid
                 e = normalise(rectified, cal.neutral, self._maxima)
                 expression = float(np.nanmax(np.abs(e))) if np.isfinite(e).any() else 0.0
+            late = self.refiner.late
             refined = self.refiner.step(
                 und, r.predicted, model_pose.R, model_pose.tvec, model_pose.C, expression
             )
+            if self.refiner.late > late:
+                self.refinement_late += 1
+                log.warning(
+                    "head model refinement: a stage was not solved %d frames after its key frames "
+                    "(%d so far); it is taken up when ready, so from here this run differs from "
+                    "an offline track of the same video (something takes this machine's CPU)",
+                    self.refiner.lag,
+                    self.refiner.late,
+                )
             if refined is not None:
                 self.model = refined
                 model_pose.set_model(refined)
