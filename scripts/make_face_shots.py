@@ -171,16 +171,10 @@ def extremes(results) -> list[int]:
 
 
 def real_turns(window, out: Path) -> Path:
+    from animation_client.demo.media import read_frames
     from tracker_server.config import load_config
 
-    cap = cv2.VideoCapture(str(DATA / "glasses_turn.avi"))
-    frames = []
-    while True:
-        ok, img = cap.read()
-        if not ok:
-            break
-        frames.append(img)
-    cap.release()
+    frames = read_frames(DATA / "glasses_turn.avi")
     if not frames:
         raise SystemExit(f"make_face_shots: no frames in {DATA / 'glasses_turn.avi'}")
     # every second frame of a 30 fps video: 15 a second, as the pose tests track it
