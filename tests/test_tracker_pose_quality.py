@@ -53,20 +53,25 @@ def _hide(img, centre, radius, colour):
     return out
 
 
-def test_pipeline_says_the_pose_is_unsure_when_a_reference_bead_stays_hidden():
-    perf = SyntheticPerformer("calm", n_frames=90)
+def _track_hiding_m9(scenario: str, n: int, start: int) -> list:
+    """Track ``n`` frames of ``scenario`` with m9 (right cheekbone) covered from frame
+    ``start`` on by skin-coloured paint from beside it: the pipeline's results."""
+    perf = SyntheticPerformer(scenario, n_frames=n)
     spec = perf.spec
     pipe = Pipeline(TrackerConfig(hsv_low=spec.hsv_low, hsv_high=spec.hsv_high), fps=perf.fps)
     out = []
-    for i in range(90):
+    for i in range(n):
         f = perf.frame(i)
         img = f.image
-        if i >= 40:
-            # m9 (right cheekbone) covered by skin-coloured paint from beside it
+        if i >= start:
             x, y = f.markers[9]
-            skin = img[int(y), int(x + 3 * f.radii[9])].tolist()
-            img = _hide(img, f.markers[9], f.radii[9], skin)
+            img = _hide(img, f.markers[9], f.radii[9], img[int(y), int(x + 3 * f.radii[9])].tolist())
         out.append(pipe.process(img, f.t_us))
+    return out
+
+
+def test_pipeline_says_the_pose_is_unsure_when_a_reference_bead_stays_hidden():
+    out = _track_hiding_m9("calm", 90, 40)
     before = [r for r in out[10:40] if r.status == "tracked"]
     assert before and all(r.pose_quality > 0.8 and not r.pose_unsure for r in before)
     hidden = [r for r in out[41:90] if r.status == "tracked"]
@@ -243,17 +248,8 @@ def test_a_real_head_turn_is_followed_by_the_yaw():
 
 
 def test_an_unsure_pose_is_sent_held_and_flagged():
+    out = _track_hiding_m9("turns", 100, 50)  # m9 hidden from frame 50 on while the head turns
     perf = SyntheticPerformer("turns", n_frames=100)
-    spec = perf.spec
-    pipe = Pipeline(TrackerConfig(hsv_low=spec.hsv_low, hsv_high=spec.hsv_high), fps=perf.fps)
-    out = []
-    for i in range(100):
-        f = perf.frame(i)
-        img = f.image
-        if i >= 50:
-            x, y = f.markers[9]  # m9 hidden from frame 50 on while the head turns
-            img = _hide(img, f.markers[9], f.radii[9], img[int(y), int(x + 3 * f.radii[9])].tolist())
-        out.append(pipe.process(img, f.t_us))
     unsure = [k for k, r in enumerate(out) if r.pose_unsure]
     assert unsure and unsure[0] > 50 and all(out[k].pose_quality == 0.0 for k in unsure)
     last_sure = out[unsure[0] - 1]
