@@ -111,6 +111,10 @@ def test_the_cycle_finder_finds_a_cycle():
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
 
 
+# The one module of a sans-I/O layer that runs it on an event loop (like aioquic's asyncio/).
+LOOP_ADAPTERS = ("protocol.session_asyncio",)
+
+
 @pytest.mark.parametrize(
     "layer, forbidden",
     [
@@ -144,6 +148,8 @@ def test_lower_layers_do_not_import_higher_ones(layer, forbidden):
         if name != layer and not name.startswith(layer + "."):
             continue
         for imported in _imports(path, name):
+            if name in LOOP_ADAPTERS and imported == "asyncio":
+                continue
             if any(imported == f or imported.startswith(f + ".") for f in forbidden):
                 bad.append(f"{name} imports {imported}")
     assert bad == []
