@@ -47,6 +47,7 @@ from protocol.connection import (
     Ready,
     StatusReceived,
 )
+from protocol.session_asyncio import Closed, SessionStream
 
 # This checkout first for the child processes (a worktree beside the installed one).
 ROOT = Path(__file__).resolve().parent.parent
@@ -116,10 +117,9 @@ class Client(asyncio.DatagramProtocol):
 
     async def open(self, port):
         loop = asyncio.get_running_loop()
-        self.reader, self.writer = await asyncio.open_connection("127.0.0.1", port)
-        self.session = ClientSession(os.urandom(16), peer="bench-daemon")
-        self.session.start(loop.time())
-        self.writer.write(self.session.data_to_send())
+        self.stream = await SessionStream.open(
+            "127.0.0.1", port, ClientSession(os.urandom(16), peer="bench-daemon")
+        )
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 256 * 1024)
         sock.bind(("127.0.0.1", 0))
@@ -130,37 +130,34 @@ class Client(asyncio.DatagramProtocol):
     async def read_tcp(self):
         """Run the session: subscribe once it is established, keep calibrations and statuses."""
         try:
-            while True:
-                data = await self.reader.read(65536)
-                if not data:
-                    return
-                for ev in self.session.receive_data(data):
-                    if isinstance(ev, Ready):
-                        self.receiver.set_session(ev.session_id, key=ev.frame_key, first_index=ev.first_index)
-                        self.session.subscribe(self.udp_port)
-                    elif isinstance(ev, CalibrationReceived):
-                        self.receiver.set_calibration(ev.packet())
-                    elif isinstance(ev, StatusReceived):
-                        await self.statuses.put(ev.fields)
-                    elif isinstance(ev, Failed):
-                        self.error = ev
-                        print(f"bench client refused: {ev.message}", file=sys.stderr)
-                    elif isinstance(ev, ErrorReceived):
-                        print(f"bench client: daemon error {ev.code}: {ev.reason}", file=sys.stderr)
-                self.writer.write(self.session.data_to_send())
-        except (ConnectionError, ProtocolError) as e:
+            async for ev in self.stream:
+                if isinstance(ev, Ready):
+                    self.receiver.set_session(ev.session_id, key=ev.frame_key, first_index=ev.first_index)
+                    self.stream.session.subscribe(self.udp_port)
+                elif isinstance(ev, CalibrationReceived):
+                    self.receiver.set_calibration(ev.packet())
+                elif isinstance(ev, StatusReceived):
+                    await self.statuses.put(ev.fields)
+                elif isinstance(ev, Failed):
+                    self.error = ev
+                    print(f"bench client refused: {ev.message}", file=sys.stderr)
+                elif isinstance(ev, ErrorReceived):
+                    print(f"bench client: daemon error {ev.code}: {ev.reason}", file=sys.stderr)
+                elif isinstance(ev, Closed) and ev.error is not None:
+                    self.error = ev.error
+        except ProtocolError as e:  # a calibration push that does not decode
             self.error = e
 
     async def status(self):
         while not self.statuses.empty():
             self.statuses.get_nowait()
-        self.session.request_status()
-        self.writer.write(self.session.data_to_send())
+        self.stream.session.request_status()
+        self.stream.flush()
         return await asyncio.wait_for(self.statuses.get(), 5)
 
     def close(self):
         self.udp.close()
-        self.writer.close()
+        self.stream.writer.close()
         self.task.cancel()
 
 

@@ -134,31 +134,32 @@ class DirectClient(asyncio.DatagramProtocol):
             self.rec.append((seq, (now - t) % (1 << 32)))
 
     async def open(self, port: int):
-        from protocol.connection import ClientSession, Failed
+        from protocol.connection import ClientSession, Failed, Ready
+        from protocol.session_asyncio import SessionStream
 
-        r, self.w = await asyncio.open_connection("127.0.0.1", port)
-        session = ClientSession(os.urandom(16), psk=KEY, peer="bench-nats")
-        session.start()
-        self.w.write(session.data_to_send())
-        while not session.established:
-            data = await asyncio.wait_for(r.read(65536), 10)
-            failed = [e for e in session.receive_data(data) if isinstance(e, Failed)]
-            if failed or not data:
-                raise SystemExit(
-                    f"the direct client's session failed: "
-                    f"{failed[0].message if failed else 'connection closed'}"
-                )
-            self.w.write(session.data_to_send())
+        stream = await SessionStream.open(
+            "127.0.0.1", port, ClientSession(os.urandom(16), psk=KEY, peer="bench-nats", handshake_timeout=10)
+        )
+        self.w = stream.writer
+        ready = None
+        async for ev in stream:
+            if isinstance(ev, Failed):
+                raise SystemExit(f"the direct client's session failed: {ev.message}")
+            if isinstance(ev, Ready):
+                ready = ev
+                break
+        if ready is None:
+            raise SystemExit("the direct client's session failed: connection closed")
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         sock.bind(("127.0.0.1", 0))
         self.udp, _ = await asyncio.get_running_loop().create_datagram_endpoint(lambda: self, sock=sock)
-        session.subscribe(sock.getsockname()[1])
-        self.w.write(session.data_to_send())
-        self._drain = asyncio.create_task(self._read(r))
+        stream.session.subscribe(sock.getsockname()[1])
+        stream.flush()
+        self._drain = asyncio.create_task(self._read(stream))
 
-    async def _read(self, r):
-        while await r.read(65536):
+    async def _read(self, stream):
+        async for _ in stream:  # what the daemon pushes is not measured here
             pass
 
     def close(self):

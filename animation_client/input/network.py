@@ -35,6 +35,7 @@ from protocol.connection import (
     StatusReceived,
     said,
 )
+from protocol.session_asyncio import Closed, SessionStream
 
 WARN_MALFORMED = 5  # malformed messages and daemon errors printed per client run
 MAX_QUEUED = 4096  # events waiting for the display thread (~2 s of frames at 30 fps, x60)
@@ -119,8 +120,7 @@ class NetSource:
         self.backoff, self.connect_timeout, self.rcvbuf, self.peer = backoff, connect_timeout, rcvbuf, peer
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._loop = asyncio.new_event_loop()
-        self._writer: asyncio.StreamWriter | None = None
-        self._client: ClientSession | None = None  # the current connection's session
+        self._stream: SessionStream | None = None  # the current connection
         self._stopping: asyncio.Event | None = None
         self.sessions = 0
         self.foreign = 0  # datagrams dropped because they came from elsewhere than the daemon
@@ -166,23 +166,14 @@ class NetSource:
     def _request(self, ask) -> None:
         # ClientSession sends requests only in an established session: one in the middle
         # of the handshake (before AUTH) would be refused by the daemon as unauthenticated.
-        if self._client is not None:
-            ask(self._client)
-            self._flush()
-
-    def _flush(self) -> None:
-        """Write what the session queued for the daemon."""
-        w, c = self._writer, self._client
-        if c is None:
-            return
-        data = c.data_to_send()
-        if data and w is not None and not w.is_closing():
-            w.write(data)
+        if self._stream is not None:
+            ask(self._stream.session)
+            self._stream.flush()
 
     def _shutdown(self) -> None:
-        if self._client is not None and self._writer is not None and not self._writer.is_closing():
-            self._client.close("client closing")
-            self._flush()
+        if self._stream is not None and not self._stream.writer.is_closing():
+            self._stream.session.close("client closing")
+            self._stream.flush()
         if self._stopping is not None:
             self._stopping.set()
 
@@ -250,50 +241,33 @@ class NetSource:
 
     async def _session(self) -> bool:
         """One connection; returns True if the handshake completed before it ended."""
-        reader, writer = await asyncio.wait_for(
-            asyncio.open_connection(self.host, self.port), timeout=self.connect_timeout
-        )
-        loop = asyncio.get_running_loop()
         session = ClientSession(
             os.urandom(protocol.session.NONCE_SIZE),
             psk=self.psk,
             peer=self.peer,
             handshake_timeout=self.connect_timeout,
         )
-        self._writer, self._client = writer, session
+        stream = await SessionStream.open(self.host, self.port, session, timeout=self.connect_timeout)
+        self._stream = stream
         udp = None
         try:
-            session.start(loop.time())
-            self._flush()
-            while True:
-                timeout = None
-                if not session.established and session.deadline is not None:
-                    timeout = max(session.deadline - loop.time(), 0.0)
-                try:
-                    chunk = await asyncio.wait_for(reader.read(65536), timeout)
-                except TimeoutError:
-                    events = session.check_timeout(loop.time())
-                else:
-                    if not chunk:
-                        if session.established:
-                            return True
-                        raise ConnectionResetError(0, "the daemon closed the connection")
-                    events = session.receive_data(chunk, loop.time())
-                self._flush()
-                for ev in events:
-                    if isinstance(ev, Ready):
-                        udp = await self._established_session(ev, writer)
-                    elif self._on_event(ev):
+            async for ev in stream:
+                if isinstance(ev, Ready):
+                    udp = await self._established_session(ev, stream.writer)
+                elif isinstance(ev, Closed):
+                    if ev.error is not None:
+                        raise ev.error
+                    if ev.established:
                         return True
+                    raise ConnectionResetError(0, "the daemon closed the connection")
+                elif self._on_event(ev):
+                    return True
+            return True
         finally:
             if udp is not None:
                 udp.close()
-            self._writer = self._client = None
-            writer.close()
-            try:
-                await writer.wait_closed()
-            except Exception:
-                pass
+            self._stream = None
+            await stream.aclose(wait=None)
 
     async def _established_session(self, ev: Ready, writer: asyncio.StreamWriter):
         """The handshake completed: report the session, open the UDP socket, subscribe."""
@@ -308,9 +282,9 @@ class NetSource:
         udp, _ = await asyncio.get_running_loop().create_datagram_endpoint(
             lambda: _Udp(self._put, peer_ip, ev.udp_port, self), sock=sock
         )
-        if self._client is not None:
-            self._client.subscribe(sock.getsockname()[1])
-            self._flush()
+        if self._stream is not None:
+            self._stream.session.subscribe(sock.getsockname()[1])
+            self._stream.flush()
         self._put(State(f"connected to {self.host}:{self.port}, session {ev.session_id.hex()}"))
         return udp
 

@@ -31,6 +31,7 @@ from protocol.connection import (
     said,
 )
 from protocol.session import ErrorCode
+from protocol.session_asyncio import Closed, SessionStream, Tick
 from tracker_server import TRACKER_NAME, __version__
 from tracker_server.cli import UserError
 
@@ -129,12 +130,11 @@ async def recalibrate(host: str, port: int, psk: bytes | None, timeout: float, s
     start = loop.time()
     deadline = start + timeout
     where = f"{host}:{port}"
-
-    def left() -> float:
-        return max(0.0, deadline - loop.time())
-
+    session = ClientSession(
+        os.urandom(16), psk=psk, peer=f"{TRACKER_NAME} {__version__} recalibrate", handshake_timeout=timeout
+    )
     try:
-        reader, writer = await asyncio.wait_for(asyncio.open_connection(host, port), left())
+        stream = await SessionStream.open(host, port, session, timeout=timeout)
     except TimeoutError:
         raise UserError(f"cannot connect to {where}: timed out after {timeout:g} s") from None
     except OSError as e:
@@ -143,58 +143,42 @@ async def recalibrate(host: str, port: int, psk: bytes | None, timeout: float, s
             f"cannot connect to {where}: {why}; is `tracker-server serve` running there "
             "(its --listen address)?"
         ) from None
-    session = ClientSession(
-        os.urandom(16), psk=psk, peer=f"{TRACKER_NAME} {__version__} recalibrate", handshake_timeout=timeout
-    )
     watch = Watch()
     announced = False
-    session.start(loop.time())
     try:
-        writer.write(session.data_to_send())
-        next_poll = None
-        while True:
-            now = loop.time()
-            if now >= deadline:
-                break
-            wait = left() if next_poll is None else max(0.0, min(left(), next_poll - now))
-            try:
-                data = await asyncio.wait_for(reader.read(65536), wait)
-            except TimeoutError:
-                data = None
-            except OSError as e:
-                raise UserError(f"{where}: the connection broke ({e.strerror or e})") from None
-            if data == b"":
-                raise UserError(f"{where} closed the connection{_reason_hint(watch)}")
-            now = loop.time()
-            for ev in session.receive_data(data, now) if data else session.check_timeout(now):
-                match ev:
-                    case Failed(kind=kind, message=message, error=error):
-                        if (
-                            kind == "refused"
-                            and error is not None
-                            and error.code == ErrorCode.TOO_MANY_CLIENTS
-                        ):
-                            raise UserError(f"{where}: the daemon is busy: {said(error.reason)}")
-                        if kind == "timeout":
-                            raise UserError(f"{where}: no answer to the handshake within {timeout:g} s")
-                        raise UserError(f"{where}: {message}")
-                    case Ready():
-                        session.recalibrate()
-                        watch.asked_at = now
-                        next_poll = now + STATUS_POLL_S
-                    case CalibrationReceived():
-                        try:
-                            watch.calibration(ev.packet().epoch)
-                        except (ValueError, TypeError):
-                            pass  # a malformed push says nothing about the epoch
-                    case StatusReceived(fields=fields):
-                        watch.on_status(fields, now)
-                    case ErrorReceived(reason=reason):
-                        raise UserError(f"{where}: the daemon refused: {said(reason)}")
-                    case ByeReceived(reason=reason):
-                        raise UserError(
-                            f"{where}: the daemon closed the session ({said(reason) or 'no reason'})"
-                        )
+        next_poll: float | None = None
+        stream.wake_at(deadline)
+        async for ev in stream:
+            now = stream.now
+            match ev:
+                case Tick():
+                    if now >= deadline:
+                        break
+                case Closed(error=None):
+                    raise UserError(f"{where} closed the connection{_reason_hint(watch)}")
+                case Closed(error=OSError() as broke):
+                    raise UserError(f"{where}: the connection broke ({broke.strerror or broke})")
+                case Failed(kind=kind, message=message, error=error):
+                    if kind == "refused" and error is not None and error.code == ErrorCode.TOO_MANY_CLIENTS:
+                        raise UserError(f"{where}: the daemon is busy: {said(error.reason)}")
+                    if kind == "timeout":
+                        raise UserError(f"{where}: no answer to the handshake within {timeout:g} s")
+                    raise UserError(f"{where}: {message}")
+                case Ready():
+                    session.recalibrate()
+                    watch.asked_at = now
+                    next_poll = now + STATUS_POLL_S
+                case CalibrationReceived():
+                    try:
+                        watch.calibration(ev.packet().epoch)
+                    except (ValueError, TypeError):
+                        pass  # a malformed push says nothing about the epoch
+                case StatusReceived(fields=fields):
+                    watch.on_status(fields, now)
+                case ErrorReceived(reason=reason):
+                    raise UserError(f"{where}: the daemon refused: {said(reason)}")
+                case ByeReceived(reason=reason):
+                    raise UserError(f"{where}: the daemon closed the session ({said(reason) or 'no reason'})")
             if watch.new_epoch is not None:
                 break
             if watch.busy:
@@ -204,9 +188,9 @@ async def recalibrate(host: str, port: int, psk: bytes | None, timeout: float, s
                 wait_s = f" ({watch.countdown_s:g} s)" if watch.countdown_s > 0 else ""
                 say(f"recalibrating: hold a relaxed face{wait_s} ...", end=" ", flush=True)
             if next_poll is not None and loop.time() >= next_poll:
-                session.request_status()
+                session.request_status()  # sent before the next read
                 next_poll = loop.time() + STATUS_POLL_S
-            writer.write(session.data_to_send())
+            stream.wake_at(deadline if next_poll is None else min(deadline, next_poll))
         if watch.new_epoch is None:
             raise UserError(
                 f"{where}: no new calibration within {timeout:g} s{_reason_hint(watch)}; "
@@ -220,13 +204,7 @@ async def recalibrate(host: str, port: int, psk: bytes | None, timeout: float, s
     finally:
         if announced:  # the line said "recalibrating ..."; end it before the error
             say("")
-        session.close("recalibrated")
-        try:
-            writer.write(session.data_to_send())
-            writer.close()
-            await asyncio.wait_for(writer.wait_closed(), 1.0)
-        except (TimeoutError, OSError):
-            pass
+        await stream.aclose("recalibrated")
 
 
 def _reason_hint(watch: Watch) -> str:
