@@ -137,7 +137,7 @@ def test_the_player_takes_measured_eyes_from_the_frames_and_holds_an_unsure_pose
 
     player = Player(_NoInput(), Decoder(), Playback(PlaybackConfig(delay_s=0.0)), warn=lambda m: None)
     cal = calibration()
-    sink = player.decoder.sinks[0]
+    sink = player.play_frame  # what tick() does with each frame the decoder returns
     yaws = [0.0, 4.0, 8.0, 40.0, 45.0, 10.0] + [12.0] * 14
     unsure = [False, False, False, True, True, False] + [False] * 14
     eyes = Eyes(Eye(0.1, None), Eye(0.1, None))

@@ -1,9 +1,10 @@
 """The playback core of the client, without any window: source -> decoder -> playback and sinks.
 
 One :meth:`Player.tick` per display frame: it takes the events due from the
-input source, feeds packets to the decoder (which applies frames to its sinks:
-the playback buffer, a JSONL dump, a VMC sender...) and samples the playback
-buffer for the faces. Time is passed in, so the same core runs under a window,
+input source, feeds packets to the decoder (which hands each applied frame to
+its output sinks: a JSONL dump, a VMC sender...), pushes the frames the decoder
+returns into the playback buffer and samples it for the faces. Data goes one
+way: the decoder knows nothing of the player. Time is passed in, so the same core runs under a window,
 offscreen, or with no window at all.
 """
 
@@ -17,6 +18,7 @@ from animation_client.input.events import End, Fatal, Packet, Session, State, Tr
 from animation_client.playback.decoder import AppliedFrame, Decoder
 from animation_client.playback.pacing import FrameRateMeter
 from animation_client.playback.timeline import Playback, PlaybackSample, PoseHold, pose_rows
+from protocol import CalibrationPacket
 
 # The daemon words its reasons for its own log ("searching: ...", "looking for beads: ..."):
 # after the state word those openings say the same thing twice.
@@ -98,9 +100,9 @@ class Player:
         self.pose_hold = PoseHold()
         self._said_unverified = False
         self._refused_said: tuple[int, float | None] = (0, None)  # (count said, when)
-        decoder.sinks.insert(0, self._to_playback)
 
-    def _to_playback(self, frame: AppliedFrame, calibration) -> None:
+    def play_frame(self, frame: AppliedFrame, calibration: CalibrationPacket | None) -> None:
+        """Push one applied frame (with the calibration it was applied under) into the playback."""
         pose = None
         packet = frame.packet
         hp = packet.head_pose
@@ -149,7 +151,8 @@ class Player:
                     if mono is None:
                         mono = self.mono_ns()
                     arrival = now - max(0, mono - ev.received_ns) / 1e9
-                self.decoder.feed(ev.data, arrival, datagram=ev.datagram)
+                for frame in self.decoder.feed(ev.data, arrival, datagram=ev.datagram):
+                    self.play_frame(frame, self.decoder.calibration)
             elif isinstance(ev, Session):
                 self.decoder.start_session(ev.session_id, ev.frame_key, ev.first_index)
             elif isinstance(ev, State):
