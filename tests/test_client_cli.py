@@ -154,6 +154,7 @@ class LiveSource:
     """A live source that hands over the given events on its first poll."""
 
     live = True
+    name = None
 
     def __init__(self, events):
         self.events = list(events)
@@ -161,6 +162,9 @@ class LiveSource:
     def poll(self, now):
         ev, self.events = self.events, []
         return ev
+
+    def request_status(self):
+        pass
 
     def close(self):
         pass

@@ -167,9 +167,13 @@ def test_the_player_takes_measured_eyes_from_the_frames_and_holds_an_unsure_pose
 
 class _NoInput:
     live = True
+    name = None
 
     def poll(self, now):
         return []
+
+    def request_status(self):
+        pass
 
     def close(self):
         pass

@@ -230,13 +230,14 @@ def test_player_places_frames_at_their_socket_arrival_not_the_poll():
     # are what the playback measures (else the tick rate would look like network jitter).
     import protocol
     from animation_client.input.events import Packet
+    from animation_client.input.source import QuietSource
     from animation_client.playback.decoder import Decoder
     from animation_client.playback.player import Player
     from tests.client_support import calibration
 
     mono = [10_000_000_000]
 
-    class Source:
+    class Source(QuietSource):
         live = True
         events = [Packet(protocol.encode(calibration(t0=0)))]
         for seq, ns in ((0, 9_970_000_000), (1, 9_995_000_000)):

@@ -81,6 +81,7 @@ def test_held_frames_are_ready_when_the_buffer_releases_them_not_on_arrival():
     # less the time a display frame takes to draw.
     import protocol
     from animation_client.input.events import Packet
+    from animation_client.input.source import QuietSource
     from animation_client.playback.decoder import Decoder
     from animation_client.playback.player import Player
     from tests.client_support import calibration
@@ -88,7 +89,7 @@ def test_held_frames_are_ready_when_the_buffer_releases_them_not_on_arrival():
     def ready_times(delay_s, stamped):
         mono = 20_000_000_000
 
-        class Source:
+        class Source(QuietSource):
             live = True
             events = [Packet(protocol.encode(calibration(t0=0)))]
 

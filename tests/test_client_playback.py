@@ -208,9 +208,10 @@ def test_a_display_that_cannot_keep_up_drops_display_frames_never_stream_frames(
     """Display ticks far slower than the stream (a software rasteriser on a busy PC): every
     stream frame still reaches the sinks, in order, and each tick shows the newest state."""
     from animation_client.input.events import Packet
+    from animation_client.input.source import QuietSource
     from animation_client.playback.player import Player
 
-    class Source:
+    class Source(QuietSource):
         live = True
 
         def __init__(self):

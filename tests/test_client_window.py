@@ -104,11 +104,14 @@ reason = ("looking for beads: found 11 of 14 markers; none near your mouth corne
 
 class Source:
     live = True
+    name = None
     def __init__(self):
         self.events = [State(address), TrackerState("searching", reason)]
     def poll(self, now):
         ev, self.events = self.events, []
         return ev
+    def request_status(self):
+        pass
     def close(self):
         pass
 

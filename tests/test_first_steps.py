@@ -161,6 +161,9 @@ def test_a_viewer_without_the_key_is_told_the_frames_are_unverified():
             ev, self.events = self.events, []
             return ev
 
+        def request_status(self):
+            pass
+
         def close(self):
             pass
 

@@ -24,6 +24,7 @@ import time
 
 import protocol
 from animation_client.input.events import Fatal, Packet, Session, State, TrackerState, Warning
+from animation_client.input.source import InputEvent, QuietSource
 from protocol.connection import (
     ByeReceived,
     CalibrationReceived,
@@ -87,7 +88,7 @@ def _printable(text: str, limit: int) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
-class NetSource:
+class NetSource(QuietSource):
     """Events from a tracker daemon at ``host:port``.
 
     Parameters
@@ -132,13 +133,22 @@ class NetSource:
         self._thread.start()
 
     # -- display-thread side --------------------------------------------------
-    def poll(self, now: float) -> list:
-        out = []
+    def poll(self, now: float) -> list[InputEvent]:
+        out: list[InputEvent] = []
         while True:
             try:
                 out.append(self._q.get_nowait())
             except queue.Empty:
                 return out
+
+    def rejected(self) -> dict[str, int]:
+        """Datagrams and session messages dropped before the decoder, by reason."""
+        counts = {
+            "foreign_source": self.foreign,  # not from the daemon's address and port
+            "queue_overflow": self.overflow,  # beyond the bounded queue
+            "malformed_message": self.malformed,  # session messages that did not decode
+        }
+        return {k: n for k, n in counts.items() if n}
 
     def request_status(self) -> None:
         """Ask the daemon for its status (answered by a TrackerState event)."""

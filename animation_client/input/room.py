@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING
 
 import protocol
 from animation_client.input.events import Fatal, Packet, Session, State, Warning
+from animation_client.input.source import InputEvent, QuietSource
 from protocol import rooms
 from protocol.auth import derive_stream_key
 
@@ -60,10 +61,11 @@ def derive_room_key_of(psk: bytes, session_id: bytes, room: str, name: str) -> b
     return rooms.derive_room_key(derive_stream_key(psk, session_id), room, name)
 
 
-class PerformerFeed:
+class PerformerFeed(QuietSource):
     """One performer's events: the input-source surface the Player polls."""
 
     live = True
+    name: str
 
     def __init__(self, room: RoomSource, name: str, with_room_events: bool):
         self.room, self.name = room, name
@@ -85,8 +87,8 @@ class PerformerFeed:
     def put(self, ev) -> None:
         self._q.put(ev)
 
-    def poll(self, now: float) -> list:
-        out = self.room.poll_room() if self._with_room else []
+    def poll(self, now: float) -> list[InputEvent]:
+        out: list[InputEvent] = self.room.poll_room() if self._with_room else []
         while True:
             try:
                 out.append(self._q.get_nowait())

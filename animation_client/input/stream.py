@@ -23,6 +23,7 @@ from pathlib import Path
 
 import protocol
 from animation_client.input.events import End, Fatal, Packet, State, Warning
+from animation_client.input.source import InputEvent, QuietSource
 
 
 class _Eof(enum.Enum):
@@ -61,7 +62,7 @@ def check_stream_file(path: str) -> None:
         )
 
 
-class StreamSource:
+class StreamSource(QuietSource):
     """Records of a stream file (``"-"`` = stdin) released by their timestamps.
 
     Parameters
@@ -141,9 +142,9 @@ class StreamSource:
         finally:
             f.close()
 
-    def poll(self, now: float) -> list[Packet | State | Warning | Fatal | End]:
+    def poll(self, now: float) -> list[InputEvent]:
         """Events due at clock time ``now`` (seconds)."""
-        out: list[Packet | State | Warning | Fatal | End] = []
+        out: list[InputEvent] = []
         while not self.finished:
             if self._head is None:
                 try:

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 from animation_client.faces.eyes import eye_rows
 from animation_client.input.events import End, Fatal, Packet, Session, State, TrackerState, Warning
+from animation_client.input.source import Source
 from animation_client.playback.decoder import AppliedFrame, Decoder
 from animation_client.playback.pacing import FrameRateMeter
 from animation_client.playback.timeline import Playback, PlaybackSample, PoseHold, pose_rows
@@ -58,7 +59,8 @@ class Player:
 
     Parameters
     ----------
-    source : object with ``poll(now) -> list of events`` and ``close()``
+    source : Source
+        The input (animation_client.input.source): a stream, a daemon, a room performer...
     decoder : Decoder
     playback : Playback
     warn : callable(str)
@@ -72,7 +74,7 @@ class Player:
 
     def __init__(
         self,
-        source,
+        source: Source,
         decoder: Decoder,
         playback: Playback,
         warn=print,
@@ -127,7 +129,7 @@ class Player:
         # Capture times of a recording are in the past: no meaningful latency then. Nor
         # before a calibration ties the capture clock to the wall clock, or from a capture
         # time that is not on it at all (the line would read "1797302079474 ms").
-        if getattr(self.source, "live", True) and calibration is not None:
+        if self.source.live and calibration is not None:
             lat = (self.wall() - frame.t_us / 1e6) * 1e3
             self.stats.latency_ms = lat if -1e3 < lat < MAX_PLAUSIBLE_LATENCY_MS else None
 
@@ -183,9 +185,9 @@ class Player:
                 self.ready.append(max(arrival, due - lead))
         self._fresh.clear()
         d = self.decoder
-        if d.unverified and not self._said_unverified and getattr(self.source, "live", True):
+        if d.unverified and not self._said_unverified and self.source.live:
             self._said_unverified = True
-            who = getattr(self.source, "name", None)
+            who = self.source.name
             self.warn(
                 f"{'performer ' + who if who else 'the stream'} signs its frames, but this viewer has "
                 "no key to check them (--psk-file): they are played unverified, and anyone who can "
@@ -196,9 +198,7 @@ class Player:
         # The daemon's state for the overlay, and a calibration for frames of an epoch we
         # lack (the daemon pushes them, but ask): one STATUS request a second.
         if self._status_requested_at is None or now - self._status_requested_at > 1.0:
-            request = getattr(self.source, "request_status", None)
-            if request is not None:
-                request()
+            self.source.request_status()
             self._status_requested_at = now
         self._say_refused(now)
         s = self.stats
