@@ -14,24 +14,28 @@ from __future__ import annotations
 import signal
 import sys
 import time
+from collections.abc import Callable, Sequence
 from contextlib import ExitStack
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 
+from animation_client.composition import player_for, room_stage
 from animation_client.faces.cartoon import CartoonFace, preset
 from animation_client.faces.eyes import EyeDriver
 from animation_client.faces.morph_face import MorphFace
 from animation_client.faces.points import Conformation, PointsError, load_points
 from animation_client.faces.texture import TextureError, load_texture
+from animation_client.input.room import RoomSource
+from animation_client.input.source import Source
 from animation_client.input.stream import StreamOpenError, StreamSource, check_stream_file
 from animation_client.options import ClientOptions, DisplayOptions, OutputOptions, SourceOptions
 from animation_client.playback.decoder import Decoder, JsonlDump
 from animation_client.playback.overlay import overlay_lines
 from animation_client.playback.pacing import RenderLead
 from animation_client.playback.player import Player
-from animation_client.playback.timeline import Playback
+from animation_client.playback.stage import RoomStage
 from facecast_common.errors import UserError
 from facecast_common.face_picture import points_path as face_points_path
 from protocol import auth
@@ -51,18 +55,13 @@ def info(text: str) -> None:
     print(f"animation-client: {text}", file=sys.stderr, flush=True)
 
 
-def summary(player: Any) -> str:
+def summary(player: Player | RoomStage) -> str:
     """One line of counters for the log at exit: applied, lost and rejected (by reason)."""
-    if hasattr(player, "summary_line"):  # a room of several performers
-        return str(player.summary_line())
+    if isinstance(player, RoomStage):  # a room of several performers
+        return player.summary_line()
     d = player.decoder
     dropped = dict(d.dropped)
-    if getattr(player.source, "foreign", 0):  # datagrams not from the daemon's address/port
-        dropped["foreign_source"] = player.source.foreign
-    if getattr(player.source, "overflow", 0):  # datagrams beyond the bounded queue
-        dropped["queue_overflow"] = player.source.overflow
-    if getattr(player.source, "malformed", 0):  # session messages that did not decode
-        dropped["malformed_message"] = player.source.malformed
+    dropped.update(player.source.rejected())  # what the input dropped before the decoder
     rejected = ", ".join(f"{k} {v}" for k, v in sorted(dropped.items())) or "none"
     return (
         f"applied {d.applied} frames, lost {d.receiver.lost}, rejected {sum(dropped.values())} ({rejected})"
@@ -162,7 +161,7 @@ def fap_source(source: SourceOptions) -> StreamSource:
     return StreamSource(path, speed=source.speed, block=source.fast, fileobj=io.BytesIO(data))
 
 
-def make_source(options: ClientOptions, psk: bytes | None) -> Any:
+def make_source(options: ClientOptions, psk: bytes | None) -> Source | RoomSource:
     """The input asked for: a FAP file, a stream file or pipe, a daemon or a room."""
     src = options.source
     if src.fap is not None:
@@ -223,7 +222,7 @@ class _Stop:
         return self.flag
 
 
-def _open_dump(display: DisplayOptions, source: SourceOptions, stack: ExitStack) -> Any:
+def _open_dump(display: DisplayOptions, source: SourceOptions, stack: ExitStack) -> IO[str] | None:
     """The --dump-jsonl file, opened (None without one); never the file being played."""
     path = display.dump_jsonl
     if not path:
@@ -268,20 +267,11 @@ def run(options: ClientOptions) -> int:
                 stack.callback(sink.close)
         source = make_source(options, psk)
         stack.callback(source.close)
-        player: Any
-        if hasattr(source, "make_stage"):  # a whole room: a player per performer
-            player = source.make_stage(options, psk, dump, warn, info)
+        player: Player | RoomStage
+        if isinstance(source, RoomSource):  # a whole room: a player per performer
+            player = room_stage(source, options, psk, dump, warn, info)
         else:
-            if hasattr(source, "bind"):  # a room performer: its receiver starts mid-show
-                source.bind(decoder)
-            player = Player(
-                source,
-                decoder,
-                Playback(options.playback.config()),
-                warn=warn,
-                info=info,
-                head_pose=faces.head_motion,
-            )
+            player = player_for(source, decoder, options, warn, info)
         stop = _Stop()
         if display.no_window:
             stop.install()
@@ -299,17 +289,17 @@ def run(options: ClientOptions) -> int:
 
 
 def _face_specs(
-    options: ClientOptions, player: Any, morph_assets: tuple[np.ndarray, Conformation] | None
-) -> list[tuple[str, Any, Any]]:
+    options: ClientOptions, player: Player | RoomStage, morph_assets: tuple[np.ndarray, Conformation] | None
+) -> list[tuple[str, Any, int | None]]:
     """``(kind, face, place)`` for every face to show: one set, or one per room place.
 
     The faces of one place share their eyes (faces/eyes.py): they blink together, as the
     performer they show would."""
     faces = options.faces
-    specs: list[tuple[str, Any, Any]] = []
+    specs: list[tuple[str, Any, int | None]] = []
     rng = np.random.default_rng(faces.seed)
-    places = getattr(player, "players", None)  # a room: faces for every place
-    for place in range(len(places)) if places else (None,):
+    places: Sequence[int | None] = range(len(player.players)) if isinstance(player, RoomStage) else (None,)
+    for place in places:  # a room: faces for every place
         eyes = EyeDriver(rng)
         if faces.cartoon:
             specs.append(("cartoon", CartoonFace(preset(faces.cartoon_shape), rng=rng, eyes=eyes), place))
@@ -323,7 +313,7 @@ def _face_specs(
     return specs
 
 
-def _make_views(specs: list[tuple[str, Any, Any]], head_motion: bool = True) -> list[Any]:
+def _make_views(specs: list[tuple[str, Any, int | None]], head_motion: bool = True) -> list[Any]:
     from animation_client.gl.view import CartoonView, MorphView
 
     out: list[Any] = []
@@ -348,7 +338,7 @@ def _client_window_class() -> type:
     return ClientWindow
 
 
-def face_layout(options: ClientOptions, player: Any, screen: tuple[int, int] | None) -> Any:
+def face_layout(options: ClientOptions, player: Player | RoomStage, screen: tuple[int, int] | None) -> Any:
     """Where the faces go: one row for a stream, a grid of named blocks for a room (gl/layout.py).
 
     ``screen`` is the screen's size (None offscreen): a window is fitted to it; an
@@ -358,22 +348,21 @@ def face_layout(options: ClientOptions, player: Any, screen: tuple[int, int] | N
     from animation_client.gl.layout import Layout, plan_layout
 
     faces = 2 if options.faces.face == "both" else 1
-    places = getattr(player, "players", None)
     size = options.faces.size
-    if places is None:
+    if not isinstance(player, RoomStage):
         if screen is None:
             return Layout(size, faces)
         return plan_layout(1, faces, size, screen)
-    return plan_layout(len(places), faces, size, screen)
+    return plan_layout(len(player.players), faces, size, screen)
 
 
 def open_faces_window(
     options: ClientOptions,
-    player: Any,
+    player: Player | RoomStage,
     morph_assets: tuple[np.ndarray, Conformation] | None = None,
-    should_stop: Any = lambda: False,
-    say_warn: Any = warn,
-    say_info: Any = info,
+    should_stop: Callable[[], bool] = lambda: False,
+    say_warn: Callable[[str], None] = warn,
+    say_info: Callable[[str], None] = info,
 ) -> Any:
     """The client's window (offscreen with ``--headless``) showing ``player``'s faces.
 
@@ -414,7 +403,7 @@ def open_faces_window(
 
 def _loop_window(
     options: ClientOptions,
-    player: Any,
+    player: Player | RoomStage,
     morph_assets: tuple[np.ndarray, Conformation] | None,
     stop: _Stop,
 ) -> int:
@@ -429,7 +418,7 @@ def _loop_window(
     return 0
 
 
-def _loop_no_window(options: ClientOptions, player: Any, stop: _Stop) -> int:
+def _loop_no_window(options: ClientOptions, player: Player | RoomStage, stop: _Stop) -> int:
     prepare_realtime()
     dt = 1.0 / options.playback.fps
     fast, frames = options.source.fast, options.display.frames

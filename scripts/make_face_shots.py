@@ -209,6 +209,8 @@ def room(out: Path) -> Path:
 
     from animation_client import app
     from animation_client.cli import parse_options
+    from animation_client.composition import room_stage
+    from animation_client.input.room import RoomSource
     from facecast_common import processes
     from facecast_common.nats_server import NatsServer
 
@@ -233,7 +235,8 @@ def room(out: Path) -> Path:
                 daemons.append(d)
             options = parse_options(["--connect", f"{srv.url}/show", "--size", "384", "--performers", "2"])
             source = app.make_source(options, None)
-            stage = source.make_stage(options, None, None, print, print)
+            assert isinstance(source, RoomSource)
+            stage = room_stage(source, options, None, None, print, print)
             win = app.open_faces_window(options, stage, app.load_morph())
             t0 = time.monotonic()
             while time.monotonic() - t0 < 20 and not all(stage.players):

@@ -38,7 +38,8 @@ options = parse_options(["--connect", url, "--psk-file", keyfile, "--size", "128
 said = []
 psk = app.read_psk(keyfile)
 source = app.make_source(options, psk)
-stage = source.make_stage(options, psk, None, said.append, said.append)
+from animation_client.composition import room_stage
+stage = room_stage(source, options, psk, None, said.append, said.append)
 win = app.open_faces_window(options, stage, app.load_morph(), say_warn=said.append, say_info=said.append)
 import time, cv2
 result = {"overlay0": win.faces.overlay, "size": [win.width, win.height]}

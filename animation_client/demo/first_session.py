@@ -122,6 +122,7 @@ def client_pictures(
     """
     from animation_client import app
     from animation_client.cli import parse_options
+    from animation_client.input.network import NetSource
     from animation_client.playback.decoder import Decoder
     from animation_client.playback.player import Player
     from animation_client.playback.timeline import Playback
@@ -137,6 +138,7 @@ def client_pictures(
         shown = [] if window else ["--headless"]  # window: on $DISPLAY (Xvfb's, say)
         options = parse_options(["--connect", f"127.0.0.1:{port}", *shown, "--overlay", "--size", str(size)])
         source = app.make_source(options, None)
+        assert isinstance(source, NetSource)  # --connect HOST:PORT: a daemon, not a room
         player = Player(source, Decoder(), Playback(options.playback.config()), warn=say, info=say)
         win = app.open_faces_window(
             options, player, app.load_morph(None, None, False), say_warn=say, say_info=say

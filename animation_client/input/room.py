@@ -53,7 +53,6 @@ LIVE_S = 2.0  # frames verified this recently: the session is alive...
 PUSH_ASK_GAP_S = 5.0  # ...and a push of another session asks again at most this often
 SUMMARY_S = 10.0  # ignored names are reported at most this often
 REPRIME_GAP = 1 << 15  # a longer gap than this cannot be bridged by 16-bit sequence numbers
-MAX_WINDOW = 16384  # pixels: the widest OpenGL surface to ask for (Mesa's limit)
 
 
 def derive_room_key_of(psk: bytes, session_id: bytes, room: str, name: str) -> bytes:
@@ -239,44 +238,6 @@ class RoomSource:
             except RuntimeError:
                 pass
             self._thread.join(timeout=3.0)
-
-    def make_stage(self, options, psk, dump, warn, info):
-        """A RoomStage for every performer of the room (``options``: the app's ClientOptions)."""
-        from animation_client.playback.decoder import Decoder
-        from animation_client.playback.player import Player
-        from animation_client.playback.stage import MAX_PLACES, RoomStage
-        from animation_client.playback.timeline import Playback
-
-        cfg = options.playback.config()  # jitter delay None: adaptive
-        names = self.discover(0.5)
-        places = options.room.performers or min(MAX_PLACES, max(1, len(names)))
-        faces = 1 if options.faces.face != "both" else 2
-        size = options.faces.size
-        if not options.display.no_window and places * faces * size > MAX_WINDOW:
-            from facecast_common.errors import UserError
-
-            raise UserError(
-                f"{places} performers x {faces} faces x {size} px is wider than "
-                f"{MAX_WINDOW} px: give a smaller --size, --face cartoon or morph, "
-                "or fewer --performers"
-            )
-
-        def make_player(name):
-            decoder = Decoder(psk)
-            if dump is not None:
-                decoder.sinks.append(_PerformerDump(dump, name))
-            feed = self.feed(name)
-            feed.bind(decoder)
-            return Player(
-                feed,
-                decoder,
-                Playback(cfg),
-                warn=warn,
-                info=(lambda text: info(text)) if info else None,
-                head_pose=options.faces.head_motion,
-            )
-
-        return RoomStage(self, make_player, places, names, warn=warn, info=info, playback_config=cfg)
 
     # -- network thread -------------------------------------------------------
     def _room(self, ev) -> None:
@@ -708,22 +669,3 @@ def open_room(url, psk, room, *, wait=False, vmc_out=None):
     if url.performer is not None:
         return source.feed(url.performer, with_room_events=True)
     return source
-
-
-class _PerformerDump:
-    """``--dump-jsonl`` for a room: every line names its performer."""
-
-    def __init__(self, f, name: str):
-        import json
-
-        self.f, self.name, self._json = f, name, json
-
-    def __call__(self, frame, calibration) -> None:
-        self.f.write(
-            self._json.dumps(
-                {"performer": self.name, "seq": frame.index, "t_us": frame.t_us, "params": frame.params},
-                separators=(",", ":"),
-            )
-            + "\n"
-        )
-        self.f.flush()

@@ -198,3 +198,20 @@ class JsonlDump:
                 f"cannot write {self.name}: {e.strerror or e} (after {self.lines} lines)"
             ) from None
         self.lines += 1
+
+
+class PerformerDump:
+    """``--dump-jsonl`` for a room: every line names its performer."""
+
+    def __init__(self, f, name: str):
+        self.f, self.name = f, name
+
+    def __call__(self, frame: AppliedFrame, calibration) -> None:
+        self.f.write(
+            json.dumps(
+                {"performer": self.name, "seq": frame.index, "t_us": frame.t_us, "params": frame.params},
+                separators=(",", ":"),
+            )
+            + "\n"
+        )
+        self.f.flush()
