@@ -111,6 +111,18 @@ def test_the_cycle_finder_finds_a_cycle():
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
 
 
+def test_the_clients_inputs_build_none_of_its_playback():
+    """Data flows one way: inputs bring events, animation_client.composition builds players."""
+    bad = [
+        f"{name} imports {imported}"
+        for name, path in _sources("animation_client").items()
+        if name.startswith("animation_client.input")
+        for imported in _imports(path, name)
+        if imported.startswith(("animation_client.playback", "animation_client.composition"))
+    ]
+    assert bad == []
+
+
 # The one module of a sans-I/O layer that runs it on an event loop (like aioquic's asyncio/).
 LOOP_ADAPTERS = ("protocol.session_asyncio",)
 
