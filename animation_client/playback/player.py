@@ -1,9 +1,10 @@
 """The playback core of the client, without any window: source -> decoder -> playback and sinks.
 
 One :meth:`Player.tick` per display frame: it takes the events due from the
-input source, feeds packets to the decoder (which applies frames to its sinks:
-the playback buffer, a JSONL dump, a VMC sender...) and samples the playback
-buffer for the faces. Time is passed in, so the same core runs under a window,
+input source, feeds packets to the decoder (which hands each applied frame to
+its output sinks: a JSONL dump, a VMC sender...), pushes the frames the decoder
+returns into the playback buffer and samples it for the faces. Data goes one
+way: the decoder knows nothing of the player. Time is passed in, so the same core runs under a window,
 offscreen, or with no window at all.
 """
 
@@ -14,9 +15,11 @@ from dataclasses import dataclass
 
 from animation_client.faces.eyes import eye_rows
 from animation_client.input.events import End, Fatal, Packet, Session, State, TrackerState, Warning
+from animation_client.input.source import Source
 from animation_client.playback.decoder import AppliedFrame, Decoder
 from animation_client.playback.pacing import FrameRateMeter
 from animation_client.playback.timeline import Playback, PlaybackSample, PoseHold, pose_rows
+from protocol import CalibrationPacket
 
 # The daemon words its reasons for its own log ("searching: ...", "looking for beads: ..."):
 # after the state word those openings say the same thing twice.
@@ -56,7 +59,8 @@ class Player:
 
     Parameters
     ----------
-    source : object with ``poll(now) -> list of events`` and ``close()``
+    source : Source
+        The input (animation_client.input.source): a stream, a daemon, a room performer...
     decoder : Decoder
     playback : Playback
     warn : callable(str)
@@ -70,7 +74,7 @@ class Player:
 
     def __init__(
         self,
-        source,
+        source: Source,
         decoder: Decoder,
         playback: Playback,
         warn=print,
@@ -98,9 +102,9 @@ class Player:
         self.pose_hold = PoseHold()
         self._said_unverified = False
         self._refused_said: tuple[int, float | None] = (0, None)  # (count said, when)
-        decoder.sinks.insert(0, self._to_playback)
 
-    def _to_playback(self, frame: AppliedFrame, calibration) -> None:
+    def play_frame(self, frame: AppliedFrame, calibration: CalibrationPacket | None) -> None:
+        """Push one applied frame (with the calibration it was applied under) into the playback."""
         pose = None
         packet = frame.packet
         hp = packet.head_pose
@@ -125,7 +129,7 @@ class Player:
         # Capture times of a recording are in the past: no meaningful latency then. Nor
         # before a calibration ties the capture clock to the wall clock, or from a capture
         # time that is not on it at all (the line would read "1797302079474 ms").
-        if getattr(self.source, "live", True) and calibration is not None:
+        if self.source.live and calibration is not None:
             lat = (self.wall() - frame.t_us / 1e6) * 1e3
             self.stats.latency_ms = lat if -1e3 < lat < MAX_PLAUSIBLE_LATENCY_MS else None
 
@@ -149,7 +153,8 @@ class Player:
                     if mono is None:
                         mono = self.mono_ns()
                     arrival = now - max(0, mono - ev.received_ns) / 1e9
-                self.decoder.feed(ev.data, arrival, datagram=ev.datagram)
+                for frame in self.decoder.feed(ev.data, arrival, datagram=ev.datagram):
+                    self.play_frame(frame, self.decoder.calibration)
             elif isinstance(ev, Session):
                 self.decoder.start_session(ev.session_id, ev.frame_key, ev.first_index)
             elif isinstance(ev, State):
@@ -180,9 +185,9 @@ class Player:
                 self.ready.append(max(arrival, due - lead))
         self._fresh.clear()
         d = self.decoder
-        if d.unverified and not self._said_unverified and getattr(self.source, "live", True):
+        if d.unverified and not self._said_unverified and self.source.live:
             self._said_unverified = True
-            who = getattr(self.source, "name", None)
+            who = self.source.name
             self.warn(
                 f"{'performer ' + who if who else 'the stream'} signs its frames, but this viewer has "
                 "no key to check them (--psk-file): they are played unverified, and anyone who can "
@@ -193,9 +198,7 @@ class Player:
         # The daemon's state for the overlay, and a calibration for frames of an epoch we
         # lack (the daemon pushes them, but ask): one STATUS request a second.
         if self._status_requested_at is None or now - self._status_requested_at > 1.0:
-            request = getattr(self.source, "request_status", None)
-            if request is not None:
-                request()
+            self.source.request_status()
             self._status_requested_at = now
         self._say_refused(now)
         s = self.stats
