@@ -79,7 +79,7 @@ def build_sinks(outputs: OutputOptions) -> list[Any]:
 
     Each gets every applied frame; ``close()`` is called on those that have it at exit.
     """
-    from animation_client.output.vmc import make_output_sinks
+    from animation_client.output.avatar_sinks import make_output_sinks
 
     try:
         return list(make_output_sinks(outputs))

@@ -23,7 +23,7 @@ from animation_client.options import (
 )
 from facecast_common.errors import UserError
 
-__all__ = ["UserError", "build_parser", "main", "parse_options"]
+__all__ = ["UserError", "build_parser", "main", "parse_options", "replay_vmc_main"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -147,13 +147,51 @@ def build_parser() -> argparse.ArgumentParser:
         help="show the stream overlay (key O toggles it)",
     )
     ov.add_argument("--no-overlay", dest="overlay", action="store_false")
-    from animation_client.output.vmc import add_vmc_arguments
-
     add_vmc_arguments(p)
-    from animation_client.input.room import add_room_arguments
-
     add_room_arguments(p)
     return p
+
+
+def add_vmc_arguments(parser: argparse.ArgumentParser, *, standalone: bool = False) -> None:
+    """Add ``--vmc-out HOST:PORT`` and ``--vmc-map FILE.toml`` (and, for the client,
+    ``--ifm-out``, ``--vts``, ``--vts-token``, ``--livelink-*``) to a parser."""
+    from interop.cli import add_app_arguments
+    from interop.vmc import DEFAULT_PORT
+
+    g = parser.add_argument_group(
+        "avatar app outputs (VSeeFace, VNyan, Warudo, VMagicMirror, VTube Studio, ...; docs/interop.md)"
+    )
+    g.add_argument(
+        "--vmc-out",
+        metavar="HOST:PORT",
+        required=standalone,
+        help=f"send expression weights and head rotation to a VMC receiver (default port {DEFAULT_PORT})",
+    )
+    names = ("--vmc-map", "--map") if standalone else ("--vmc-map",)
+    g.add_argument(
+        *names,
+        dest="vmc_map",
+        metavar="FILE.toml",
+        help="blendshape mapping overrides for every output (docs/interop.md)",
+    )
+    if standalone:
+        return
+    add_app_arguments(g, also=True)
+
+
+def add_room_arguments(p: argparse.ArgumentParser) -> None:
+    """The room options of ``--connect nats://HOST:4222/ROOM[/PERFORMER]``."""
+    from facecast_common.cli import add_nats_arguments
+
+    g = p.add_argument_group("rooms (--connect nats://HOST:4222/ROOM[/PERFORMER])")
+    g.add_argument(
+        "--performers",
+        type=int,
+        metavar="N",
+        help="a whole room: places for N performers side by side (default: as many "
+        "as are in the room at start, at least 1, at most 8)",
+    )
+    add_nats_arguments(p)
 
 
 def parse_options(argv: list[str] | None = None) -> ClientOptions:
@@ -165,15 +203,102 @@ def parse_options(argv: list[str] | None = None) -> ClientOptions:
         parser.error(str(e))
 
 
+def with_room_credentials(options: ClientOptions) -> ClientOptions:
+    """``options`` with the broker credential files of a room URL read (UserError if one is wrong)."""
+    import dataclasses
+
+    from facecast_common.cli import nats_credentials_of
+    from protocol.rooms import RoomError, RoomUrl
+
+    url = options.source.connect
+    if not isinstance(url, RoomUrl):
+        return options
+    try:
+        credentials = nats_credentials_of(url, options.room)
+    except RoomError as e:
+        raise UserError(str(e)) from None
+    return dataclasses.replace(options, room=dataclasses.replace(options.room, credentials=credentials))
+
+
 def main(argv: list[str] | None = None) -> int:
     """``animation-client``: run the client; exit status 2 for an error the user can fix."""
     options = parse_options(argv)
     from animation_client.app import run
 
     try:
-        return run(options)
+        return run(with_room_credentials(options))
     except UserError as e:
         print(f"animation-client: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130
+
+
+def replay_vmc_main(argv=None) -> int:
+    """``python -m animation_client.vmc --stream FILE|- --vmc-out HOST:PORT [--map FILE.toml]``."""
+    import logging
+
+    from animation_client.output.avatar_sinks import ConfigError, make_vmc_sink, play_fap, run_vmc_out
+    from interop.vmc import DEFAULT_PORT
+
+    ap = argparse.ArgumentParser(
+        prog="python -m animation_client.vmc", description="Replay a facecast stream file to a VMC receiver."
+    )
+    src = ap.add_mutually_exclusive_group(required=True)
+    src.add_argument("--stream", metavar="FILE", help="stream file, or - for stdin")
+    src.add_argument("--fap", metavar="FILE.fap", help="play an MPEG-4 FAP file instead")
+    ap.add_argument("--speed", type=float, default=1.0, help="playback speed factor (default 1)")
+    add_vmc_arguments(ap, standalone=True)
+    a = ap.parse_args(argv)
+    prog = "animation-client vmc"
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr, format=f"{prog}: %(message)s")
+    if not a.speed > 0:
+        print(f"{prog}: error: --speed must be positive, got {a.speed}", file=sys.stderr)
+        return 2
+    try:
+        sink = make_vmc_sink(a.vmc_out, a.vmc_map)
+    except (ValueError, ConfigError) as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 2
+    if sink is None:  # an empty --vmc-out passes argparse's required check
+        print(
+            f"{prog}: error: --vmc-out is empty: give HOST[:PORT] (default port {DEFAULT_PORT})",
+            file=sys.stderr,
+        )
+        return 2
+    sender = sink.sender
+    import protocol
+
+    try:
+        if a.fap:
+            st = play_fap(a.fap, sender, a.speed)
+        else:
+            f = sys.stdin.buffer if a.stream == "-" else open(a.stream, "rb")
+            with f:
+                st = run_vmc_out(f, sender, speed=a.speed)
+    except OSError as e:
+        print(f"{prog}: error: cannot read {a.stream or a.fap}: {e.strerror or e}", file=sys.stderr)
+        return 2
+    except protocol.ProtocolError as e:
+        print(f"{prog}: error: {a.stream}: {e} (sent {sender.stats.sent} frames before it)", file=sys.stderr)
+        return 2
+    except ValueError as e:  # FapFormatError
+        print(f"{prog}: error: {a.fap}: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    finally:
+        sender.close()
+    s = sender.stats
+    print(
+        f"{prog}: sent {s.sent} frames to {a.vmc_out} (largest datagram {s.largest} bytes"
+        + (f"; {st.bad_packets} bad packets skipped" if st.bad_packets else "")
+        + (
+            f"; {st.before_calibration} frames before any calibration skipped"
+            if st.before_calibration
+            else ""
+        )
+        + ")",
+        file=sys.stderr,
+    )
+    return 0

@@ -24,7 +24,7 @@ from facecast_common.errors import UserError
 
 if TYPE_CHECKING:
     from animation_client.playback.timeline import PlaybackConfig
-    from protocol.rooms import RoomUrl
+    from protocol.rooms import NatsCredentials, RoomUrl
 
 __all__ = [
     "ClientOptions",
@@ -197,7 +197,7 @@ class DisplayOptions:
 
 @dataclass(frozen=True)
 class OutputOptions:
-    """Avatar-app outputs (names as :mod:`animation_client.output.vmc` reads them)."""
+    """Avatar-app outputs (:mod:`animation_client.output.avatar_sinks` builds them)."""
 
     vmc_out: str | None = None
     vmc_map: str | None = None
@@ -211,9 +211,11 @@ class OutputOptions:
 
 @dataclass(frozen=True)
 class RoomOptions:
-    """A NATS room: places and broker credentials (names as protocol.rooms reads them)."""
+    """A NATS room: places and broker credentials (the files as given, and ``credentials``
+    as read from them by the command line before the room is joined)."""
 
     performers: int | None = None
+    credentials: NatsCredentials | None = None
     nats_user: str | None = None
     nats_password_file: str | None = None
     nats_token_file: str | None = None

@@ -27,6 +27,7 @@ import threading
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Protocol
 
 from facecast_common.rate_limit import RateLimitedWarning
@@ -34,7 +35,15 @@ from facecast_common.rate_limit import RateLimitedWarning
 from .blendshapes import DEFAULT_MAPPING, Mapping
 from .measured import OutputFrame
 
-__all__ = ["OutputFrame", "OutputSet", "UdpOutput", "VmcEncoder", "IfmFrameEncoder"]
+__all__ = [
+    "OutputFrame",
+    "OutputSet",
+    "OutputSpec",
+    "UdpOutput",
+    "VmcEncoder",
+    "IfmFrameEncoder",
+    "outputs_from_spec",
+]
 
 log = logging.getLogger("interop.outputs")
 
@@ -250,99 +259,41 @@ class OutputSet:
         return len(self.outputs)
 
 
-# --------------------------------------------------------------------------- command line
+# --------------------------------------------------------------------------- what was asked for
 
 
-def add_app_arguments(g, also: bool = False) -> None:
-    """``--ifm-out``, ``--vts``, ``--vts-token`` and the ``--livelink-*`` options on the
-    argument group ``g``: the avatar-app outputs the daemon and the client take alike
-    (``also``: the client's wording, where they come on top of its own display)."""
-    from .ifacialmocap import DEFAULT_PORT as IFM_PORT
-    from .livelink import DEFAULT_FPS, DEFAULT_SUBJECT
-    from .livelink import DEFAULT_PORT as LIVELINK_PORT
-    from .vtube_studio import DEFAULT_PORT as VTS_PORT
+@dataclass(frozen=True)
+class OutputSpec:
+    """The avatar-app outputs asked for: receivers as typed (``HOST[:PORT]``), and their options.
 
-    first = "also send" if also else "send"
+    The command lines fill it (interop.cli); :func:`outputs_from_spec` checks and opens it.
+    ``livelink_subject`` and ``livelink_fps`` None mean the Live Link defaults.
+    """
 
-    def udp_target(flag: str, what: str, port: int) -> None:
-        g.add_argument(
-            flag,
-            action="append",
-            default=[],
-            metavar="HOST[:PORT]",
-            help=f"{first} {what} to HOST, port {port} unless given" + ("; may be repeated" if also else ""),
-        )
+    vmc_out: tuple[str, ...] = ()
+    ifm_out: tuple[str, ...] = ()
+    vts: tuple[str, ...] = ()
+    vts_token: str | None = None
+    livelink_out: tuple[str, ...] = ()
+    livelink_subject: str | None = None
+    livelink_fps: float | None = None
+    output_map: str | None = None
 
-    udp_target(
-        "--ifm-out", "iFacialMocap frames (VSeeFace, VNyan, Warudo, VMagicMirror, VRCFaceTracking)", IFM_PORT
-    )
-    g.add_argument(
-        "--vts",
-        action="append",
-        default=[],
-        nargs="?",
-        const=f"127.0.0.1:{VTS_PORT}",
-        metavar="HOST[:PORT]",
-        help=f"{'also ' if also else ''}drive VTube Studio as a plugin over its API (default 127.0.0.1:{VTS_PORT})",
-    )
-    g.add_argument(
-        "--vts-token",
-        metavar="FILE",
-        help="where the VTube Studio plugin token is kept (default: facecast's folder in "
-        "your user configuration folder)",
-    )
-    udp_target("--livelink-out", "Live Link Face packets (Unreal Engine, MetaHumans)", LIVELINK_PORT)
-    g.add_argument(
-        "--livelink-subject",
-        default=DEFAULT_SUBJECT,
-        metavar="NAME",
-        help=f"the Live Link subject name Unreal shows (default {DEFAULT_SUBJECT})",
-    )
-    g.add_argument(
-        "--livelink-fps",
-        type=float,
-        default=float(DEFAULT_FPS),
-        metavar="FPS",
-        help=f"the Live Link frame-time rate (default {DEFAULT_FPS}, as the iPhone app; 24, 25, 29.97, 30, ...)",
-    )
+    def __bool__(self) -> bool:
+        return bool(self.vmc_out or self.ifm_out or self.vts or self.livelink_out)
 
 
-def add_output_arguments(parser) -> None:
-    """``--vmc-out``, ``--ifm-out``, ``--vts``, ``--vts-token``, ``--livelink-*`` and ``--map``
-    (one TOML for all)."""
-    from .vmc import DEFAULT_PORT as VMC_PORT
-
-    g = parser.add_argument_group("avatar app outputs (docs/interop.md); each may be given several times")
-    g.add_argument(
-        "--vmc-out",
-        action="append",
-        default=[],
-        metavar="HOST[:PORT]",
-        help=f"send VMC protocol (VSeeFace, VNyan, Warudo, ...) to HOST, port {VMC_PORT} unless given",
-    )
-    add_app_arguments(g)
-    g.add_argument(
-        "--map",
-        "--vmc-map",
-        dest="output_map",
-        metavar="FILE.toml",
-        help="mapping overrides for every output (docs/interop.md)",
-    )
-
-
-def outputs_from_args(args) -> OutputSet | None:
-    """The outputs asked for (None when none); ValueError/ConfigError with a one-line message."""
+def outputs_from_spec(spec: OutputSpec) -> OutputSet | None:
+    """The outputs asked for (None when none); ValueError/ConfigError with a one-line message
+    naming the flag."""
     from . import ifacialmocap, livelink, vtube_studio
     from . import vmc as vmc_mod
     from .blendshapes import load_mapping
 
-    vmc_out = getattr(args, "vmc_out", None) or []
-    ifm_out = getattr(args, "ifm_out", None) or []
-    vts = getattr(args, "vts", None) or []
-    livelink_out = getattr(args, "livelink_out", None) or []
-    if not (vmc_out or ifm_out or vts or livelink_out):
+    vmc_out, ifm_out, vts, livelink_out = spec.vmc_out, spec.ifm_out, spec.vts, spec.livelink_out
+    if not spec:
         return None
-    path = getattr(args, "output_map", None)
+    path = spec.output_map
     mapping = load_mapping(path) if path else DEFAULT_MAPPING
     seen = set()
     outs: list[Output] = []
@@ -364,7 +315,7 @@ def outputs_from_args(args) -> OutputSet | None:
         for text in ifm_out:
             host, port = target(text, ifacialmocap.DEFAULT_PORT, "--ifm-out")
             outs.append(UdpOutput(host, port, IfmFrameEncoder(mapping)))
-        given = getattr(args, "livelink_subject", None), getattr(args, "livelink_fps", None)
+        given = spec.livelink_subject, spec.livelink_fps
         subject = livelink.DEFAULT_SUBJECT if given[0] is None else str(given[0])
         fps = float(livelink.DEFAULT_FPS if given[1] is None else given[1])
         if livelink_out:
@@ -379,7 +330,7 @@ def outputs_from_args(args) -> OutputSet | None:
         for text in livelink_out:
             host, port = target(text, livelink.DEFAULT_PORT, "--livelink-out")
             outs.append(UdpOutput(host, port, livelink.LiveLinkEncoder(mapping, subject, fps=fps)))
-        token = getattr(args, "vts_token", None)
+        token = spec.vts_token
         if vts and token and os.path.exists(token) and not os.path.isfile(token):
             raise ValueError(
                 f"--vts-token {token}: not a regular file; give the path of a file "
@@ -388,7 +339,7 @@ def outputs_from_args(args) -> OutputSet | None:
         for text in vts:
             host, port = target(text, vtube_studio.DEFAULT_PORT, "--vts")
             outs.append(
-                vtube_studio.VtsOutput(host, port, mapping, token_path=getattr(args, "vts_token", None))
+                vtube_studio.VtsOutput(host, port, mapping, token_path=Path(token) if token else None)
             )
     except BaseException:
         for o in outs:

@@ -300,91 +300,41 @@ def _safe(text: str) -> str:
 
 
 # ---------------------------------------------------------------------------- broker credentials
-# Shared by both command lines. Secrets come from files (never from the command line,
-# where every local user can read them in the process list), or from the URL's
-# user:password part for quick tests.
 
 
-def add_nats_arguments(parser) -> None:
-    """Add the broker credential options (user, password, token, creds files) to ``parser``."""
-    g = parser.add_argument_group("NATS broker credentials (docs/security.md)")
-    g.add_argument(
-        "--nats-user", metavar="USER", help="broker user name (password from --nats-password-file)"
-    )
-    g.add_argument("--nats-password-file", metavar="FILE", help="file holding the broker password")
-    g.add_argument("--nats-token-file", metavar="FILE", help="file holding a broker token")
-    g.add_argument(
-        "--nats-creds",
-        metavar="FILE",
-        help="NATS credentials file (user JWT and nkey seed, as written by nsc)",
-    )
-    g.add_argument("--nats-nkey", metavar="FILE", help="file holding a user nkey seed (SU...)")
+@dataclass(frozen=True)
+class NatsCredentials:
+    """Broker credentials, already read and checked: at most one kind is set.
+
+    The command lines read them from files (never from the command line, where
+    every local user can read them in the process list): facecast_common.cli.
+    ``creds_file`` is the path of a checked nsc credentials file, which nats-py
+    reads itself.
+    """
+
+    user: str | None = None
+    password: str | None = None
+    token: str | None = None
+    creds_file: str | None = None
+    nkey_seed: str | None = None
 
 
-def _read_secret(option: str, path: str) -> str:
-    try:
-        with open(path, "rb") as f:
-            data = f.read(65537)
-    except OSError as e:
-        raise RoomError(f"{option} {path}: cannot read it ({e.strerror})") from None
-    try:
-        text = data.decode("utf-8").strip()
-    except UnicodeDecodeError:
-        raise RoomError(f"{option} {path}: not a text file") from None
-    if not text or len(data) > 65536:
-        raise RoomError(
-            f"{option} {path}: {'empty' if not text else 'too large'}; put the secret in it on one line"
-        )
-    return text
-
-
-def connect_options(url: RoomUrl, args) -> dict:
-    """``nats.connect`` keyword arguments for the credentials given (checked, files read)."""
-    opts: dict = {}
-    user = getattr(args, "nats_user", None)
-    pw_file = getattr(args, "nats_password_file", None)
-    token_file = getattr(args, "nats_token_file", None)
-    creds = getattr(args, "nats_creds", None)
-    nkey = getattr(args, "nats_nkey", None)
-    given = [
-        n
-        for n, v in (
-            ("--nats-user", user or pw_file),
-            ("--nats-token-file", token_file),
-            ("--nats-creds", creds),
-            ("--nats-nkey", nkey),
-        )
-        if v
-    ]
-    if url.user and given:
-        raise RoomError(f"the URL names a user and {given[0]} was given too: use one of them")
-    if len(given) > 1:
-        raise RoomError(f"{given[0]} and {given[1]} exclude each other: give one kind of broker credential")
+def connect_options(url: RoomUrl, credentials: NatsCredentials | None = None) -> dict:
+    """``nats.connect`` keyword arguments for the URL's ``user:password@`` part or ``credentials``."""
     if url.user is not None:
         if url.password is not None:
-            opts["user"], opts["password"] = url.user, url.password
-        else:
-            opts["token"] = url.user  # nats://TOKEN@host, as the NATS tools read it
-    elif user or pw_file:
-        if not (user and pw_file):
-            raise RoomError("--nats-user and --nats-password-file go together")
-        opts["user"], opts["password"] = user, _read_secret("--nats-password-file", pw_file)
-    elif token_file:
-        opts["token"] = _read_secret("--nats-token-file", token_file)
-    elif creds:
-        text = _read_secret("--nats-creds", creds)
-        if "BEGIN NATS USER JWT" not in text or "BEGIN USER NKEY SEED" not in text:
-            raise RoomError(
-                f"--nats-creds {creds}: not a NATS credentials file (it needs the "
-                "user JWT and the nkey seed blocks nsc writes)"
-            )
-        opts["user_credentials"] = creds
-    elif nkey:
-        seed = _read_secret("--nats-nkey", nkey)
-        if not seed.startswith("SU"):
-            raise RoomError(f"--nats-nkey {nkey}: not a user nkey seed (it starts with SU)")
-        opts["nkeys_seed_str"] = seed
-    return opts
+            return {"user": url.user, "password": url.password}
+        return {"token": url.user}  # nats://TOKEN@host, as the NATS tools read it
+    c = credentials or NatsCredentials()
+    if c.user is not None:
+        return {"user": c.user, "password": c.password}
+    if c.token is not None:
+        return {"token": c.token}
+    if c.creds_file is not None:
+        return {"user_credentials": c.creds_file}
+    if c.nkey_seed is not None:
+        return {"nkeys_seed_str": c.nkey_seed}
+    return {}
 
 
 def describe_connect_error(e: BaseException) -> str:

@@ -221,7 +221,8 @@ def test_bad_subject_or_rate_is_one_line(subject, fps, match):
 def test_command_line_options_and_their_errors():
     import argparse
 
-    from interop.outputs import add_output_arguments, outputs_from_args
+    from interop.cli import add_output_arguments, output_spec
+    from interop.outputs import outputs_from_spec
 
     p = argparse.ArgumentParser()
     add_output_arguments(p)
@@ -232,9 +233,10 @@ def test_command_line_options_and_their_errors():
         (["--livelink-out", "127.0.0.1", "--livelink-fps", "0"], "--livelink-fps"),
     ]:
         with pytest.raises(ValueError, match=msg) as e:
-            outputs_from_args(p.parse_args(argv))
+            outputs_from_spec(output_spec(p.parse_args(argv)))
         assert "\n" not in str(e.value)
-    outs = outputs_from_args(p.parse_args(["--livelink-out", "127.0.0.1", "--livelink-subject", "Face1"]))
+    argv = ["--livelink-out", "127.0.0.1", "--livelink-subject", "Face1"]
+    outs = outputs_from_spec(output_spec(p.parse_args(argv)))
     try:
         [o] = outs.outputs
         assert o.describe() == "Live Link 127.0.0.1:11111" and o.encoder.subject == "Face1"

@@ -281,11 +281,12 @@ def test_output_command_line_errors_are_one_line(tmp_path, monkeypatch):
 
     monkeypatch.setattr(socket, "getaddrinfo", resolve)
 
-    from interop.outputs import add_output_arguments, outputs_from_args
+    from interop.cli import add_output_arguments, output_spec
+    from interop.outputs import outputs_from_spec
 
     p = argparse.ArgumentParser()
     add_output_arguments(p)
-    assert outputs_from_args(p.parse_args([])) is None
+    assert outputs_from_spec(output_spec(p.parse_args([]))) is None
     for argv, msg in [
         (["--vmc-out", "127.0.0.1:0"], "bad port"),
         (["--ifm-out", ":49983"], "no host"),
@@ -296,10 +297,10 @@ def test_output_command_line_errors_are_one_line(tmp_path, monkeypatch):
         (["--vts", "--vts-token", str(tmp_path)], "not a regular file"),
     ]:
         with pytest.raises(ValueError, match=msg) as e:
-            outputs_from_args(p.parse_args(argv))
+            outputs_from_spec(output_spec(p.parse_args(argv)))
         assert "\n" not in str(e.value)
     a = p.parse_args(["--vmc-out", "127.0.0.1", "--ifm-out", "127.0.0.1", "--vts"])
-    outs = outputs_from_args(a)
+    outs = outputs_from_spec(output_spec(a))
     try:
         assert [o.describe() for o in outs.outputs] == [
             "VMC 127.0.0.1:39539",

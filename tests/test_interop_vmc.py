@@ -18,7 +18,8 @@ from pythonosc.dispatcher import Dispatcher
 from pythonosc.osc_bundle import OscBundle
 
 import protocol
-from animation_client.output import vmc
+from animation_client import cli as client_cli
+from animation_client.output import avatar_sinks as vmc
 from interop import blendshapes as bs
 from interop import vmc as vmc_core
 from interop.measured import measured_params
@@ -186,14 +187,19 @@ def test_recorded_stream_arrives_one_bundle_per_frame_with_expected_names_and_va
     assert any(v > 0.3 for name, v in rec.blend)
 
 
+def _sink(parser, argv):
+    a = parser.parse_args(argv)
+    return vmc.make_vmc_sink(a.vmc_out, a.vmc_map)
+
+
 def test_sink_for_the_client_cli():
     ap = argparse.ArgumentParser()
-    vmc.add_vmc_arguments(ap)
-    assert vmc.make_vmc_sink(ap.parse_args([])) is None
+    client_cli.add_vmc_arguments(ap)
+    assert _sink(ap, []) is None
     cal = calibration()
     pk = [p for _, p in frames(stream_bytes(0.2, head_pose=False))]
     with receiver() as (port, rec):
-        sink = vmc.make_vmc_sink(ap.parse_args(["--vmc-out", f"127.0.0.1:{port}"]))
+        sink = _sink(ap, ["--vmc-out", f"127.0.0.1:{port}"])
         for k, p in enumerate(pk[:3]):
             sink(p, cal, 5_000_000 + k * 33_333)
         sink.close()
@@ -266,13 +272,13 @@ def test_tracking_flag_follows_the_markers():
 
 def test_sink_rejects_bad_arguments(tmp_path):
     ap = argparse.ArgumentParser()
-    vmc.add_vmc_arguments(ap)
+    client_cli.add_vmc_arguments(ap)
     with pytest.raises(ValueError, match="bad port"):
-        vmc.make_vmc_sink(ap.parse_args(["--vmc-out", "127.0.0.1:99999"]))
+        _sink(ap, ["--vmc-out", "127.0.0.1:99999"])
     bad = tmp_path / "m.toml"
     bad.write_text("[shapes.nope]\n")
     with pytest.raises(bs.ConfigError, match="unknown shape"):
-        vmc.make_vmc_sink(ap.parse_args(["--vmc-out", "127.0.0.1:39539", "--vmc-map", str(bad)]))
+        _sink(ap, ["--vmc-out", "127.0.0.1:39539", "--vmc-map", str(bad)])
 
 
 @pytest.mark.parametrize(
@@ -394,7 +400,12 @@ def test_standalone_command_replays_a_file(tmp_path, capsys):
     path = tmp_path / "s.fcs"
     path.write_bytes(stream_bytes(1.0))
     with receiver() as (port, rec):
-        assert vmc.main(["--stream", str(path), "--vmc-out", f"127.0.0.1:{port}", "--speed", "10"]) == 0
+        assert (
+            client_cli.replay_vmc_main(
+                ["--stream", str(path), "--vmc-out", f"127.0.0.1:{port}", "--speed", "10"]
+            )
+            == 0
+        )
         assert rec.wait_for(30) == 30
     assert "sent 30 frames" in capsys.readouterr().err
 
@@ -407,7 +418,10 @@ def test_standalone_command_plays_a_fap_file(tmp_path):
     p = tmp_path / "t.fap"
     p.write_text(out.getvalue())
     with receiver() as (port, rec):
-        assert vmc.main(["--fap", str(p), "--vmc-out", f"127.0.0.1:{port}", "--speed", "10"]) == 0
+        assert (
+            client_cli.replay_vmc_main(["--fap", str(p), "--vmc-out", f"127.0.0.1:{port}", "--speed", "10"])
+            == 0
+        )
         assert rec.wait_for(30) == 30
     names = [m[0] for m in contents(rec.datagrams[-1])]
     assert "/VMC/Ext/Bone/Pos" in names
@@ -442,7 +456,7 @@ def test_standalone_command_errors_are_one_line(tmp_path, capsys, argv, match):
     files["notstream"].write_bytes(b"hello, this is not a stream")
     files["badfap"].write_text("2.1 x 25 1\n0 0 1\n0 5\n")
     argv = [a.format(**files) for a in argv]
-    assert vmc.main(argv) == 2
+    assert client_cli.replay_vmc_main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "Traceback" not in err
     import re
@@ -457,9 +471,9 @@ def test_without_python_osc_the_cli_still_parses_and_says_what_to_install(monkey
         monkeypatch.delitem(sys.modules, name)
     monkeypatch.setitem(sys.modules, "pythonosc", None)  # import pythonosc -> ImportError
     ap = argparse.ArgumentParser()
-    vmc.add_vmc_arguments(ap)
+    client_cli.add_vmc_arguments(ap)
     args = ap.parse_args(["--vmc-out", "127.0.0.1:39539"])
     with pytest.raises(vmc_core.MissingPythonOsc, match=r"pip install 'facecast\[vmc\]'"):
-        vmc.make_vmc_sink(args)
-    assert vmc.main(["--stream", "-", "--vmc-out", "127.0.0.1:39539"]) == 2
+        vmc.make_vmc_sink(args.vmc_out, args.vmc_map)
+    assert client_cli.replay_vmc_main(["--stream", "-", "--vmc-out", "127.0.0.1:39539"]) == 2
     assert "needs python-osc" in capsys.readouterr().err

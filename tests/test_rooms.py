@@ -14,6 +14,7 @@ from nats_support import NatsServer, TamperingRelay, start_cluster
 from room_support import Viewer, in_order, publishing_daemon, stop_daemon
 
 import protocol
+from facecast_common.cli import nats_credentials_of
 from protocol import rooms
 from protocol.auth import derive_stream_key, frame_tag
 from protocol.frame import SEQ_MOD
@@ -241,9 +242,12 @@ async def test_broker_credentials_are_used_and_wrong_ones_are_refused_in_one_lin
         good.nats_nkey, bad.nats_nkey = str(tmp_path / "seed"), str(tmp_path / "bad")
     with NatsServer(conf=conf).start() as srv:
         url = rooms.parse_server_url(srv.url)
-        d = await publishing_daemon(srv.url, options=rooms.connect_options(url, good), psk=KEY)
-        v = Viewer(srv.url + "/show/alice", KEY, options=rooms.connect_options(url, good))
-        w = Viewer(srv.url + "/show/alice", KEY, options=rooms.connect_options(url, bad))
+        good_options = rooms.connect_options(url, nats_credentials_of(url, good))
+        d = await publishing_daemon(srv.url, options=good_options, psk=KEY)
+        v = Viewer(srv.url + "/show/alice", KEY, options=good_options)
+        w = Viewer(
+            srv.url + "/show/alice", KEY, options=rooms.connect_options(url, nats_credentials_of(url, bad))
+        )
         try:
             await v.frames("alice", 10)
             for _ in range(300):

@@ -259,6 +259,13 @@ def ns(**kw):
     return argparse.Namespace(**base)
 
 
+def credentials_of(url, flags):
+    """The ``nats.connect`` options of the credential flags, their files read."""
+    from facecast_common.cli import nats_credentials_of
+
+    return rooms.connect_options(url, nats_credentials_of(url, flags))
+
+
 def test_credentials_come_from_files_and_one_kind_at_a_time(tmp_path):
     url = rooms.parse_server_url("nats://127.0.0.1:4222")
     (tmp_path / "pw").write_text("s3cret\n")
@@ -269,17 +276,18 @@ def test_credentials_come_from_files_and_one_kind_at_a_time(tmp_path):
         "-----BEGIN NATS USER JWT-----\nx\n------END NATS USER JWT------\n"
         "-----BEGIN USER NKEY SEED-----\ny\n------END USER NKEY SEED------\n"
     )
-    assert rooms.connect_options(url, ns()) == {}
-    assert rooms.connect_options(url, ns(nats_user="v", nats_password_file=str(tmp_path / "pw"))) == {
+    assert credentials_of(url, ns()) == {}
+    assert credentials_of(url, ns(nats_user="v", nats_password_file=str(tmp_path / "pw"))) == {
         "user": "v",
         "password": "s3cret",
     }
-    assert rooms.connect_options(url, ns(nats_token_file=str(tmp_path / "tok"))) == {"token": "abc"}
-    assert rooms.connect_options(url, ns(nats_nkey=str(tmp_path / "seed")))["nkeys_seed_str"].startswith("SU")
-    assert rooms.connect_options(url, ns(nats_creds=str(tmp_path / "creds"))) == {
+    assert credentials_of(url, ns(nats_token_file=str(tmp_path / "tok"))) == {"token": "abc"}
+    assert credentials_of(url, ns(nats_nkey=str(tmp_path / "seed")))["nkeys_seed_str"].startswith("SU")
+    assert credentials_of(url, ns(nats_creds=str(tmp_path / "creds"))) == {
         "user_credentials": str(tmp_path / "creds")
     }
-    assert rooms.connect_options(rooms.parse_server_url("nats://tok@h"), ns()) == {"token": "tok"}
+    tok = rooms.parse_server_url("nats://tok@h")
+    assert credentials_of(tok, ns()) == {"token": "tok"}
     for kw, msg in [
         (dict(nats_user="v"), "go together"),
         (dict(nats_token_file=str(tmp_path / "empty")), "empty"),
@@ -289,7 +297,7 @@ def test_credentials_come_from_files_and_one_kind_at_a_time(tmp_path):
         (dict(nats_creds=str(tmp_path)), "cannot read it"),
     ]:
         with pytest.raises(rooms.RoomError, match=msg):
-            rooms.connect_options(url, ns(**kw))
+            credentials_of(url, ns(**kw))
 
 
 def room_key(sid, room="show", performer="alice", psk=KEY):

@@ -671,30 +671,15 @@ class RoomSource:
 # ---------------------------------------------------------------------------- command line
 
 
-def add_room_arguments(p) -> None:
-    g = p.add_argument_group("rooms (--connect nats://HOST:4222/ROOM[/PERFORMER])")
-    g.add_argument(
-        "--performers",
-        type=int,
-        metavar="N",
-        help="a whole room: places for N performers side by side (default: as many "
-        "as are in the room at start, at least 1, at most 8)",
-    )
-    rooms.add_nats_arguments(p)
-
-
 def open_room(url, psk, room, *, wait=False, vmc_out=None):
     """The input for a room URL: a PerformerFeed (one performer) or the RoomSource (all).
 
-    ``room`` holds the places and broker credentials (the app's RoomOptions);
+    ``room`` holds the places and broker credentials, read (the app's RoomOptions);
     ``wait`` keeps retrying the first connection; ``vmc_out`` is the --vmc-out target if any.
     """
     from facecast_common.errors import UserError
 
-    try:
-        options = rooms.connect_options(url, room)
-    except rooms.RoomError as e:
-        raise UserError(str(e)) from None
+    options = rooms.connect_options(url, room.credentials)
     n = room.performers
     if n is not None and not 1 <= n <= 64:
         raise UserError(f"--performers {n}: give 1..64 places")

@@ -1,36 +1,39 @@
-"""The animation client's VMC output: a decoder sink and a stream/FAP replayer.
+"""The animation client's avatar-app outputs: decoder sinks and a stream/FAP replayer.
 
 The mapping, the OSC encoding and the paced sender live in :mod:`interop.vmc`
-and :mod:`interop.blendshapes`, shared with the tracker daemon's
-``--vmc-out``; this module adapts them to the client (``--vmc-out`` on
-``animation-client``) and to ``python -m animation_client.vmc``, which replays
-a recorded stream or an MPEG-4 FAP file to a receiver at its recorded pace.
+and :mod:`interop.blendshapes`, and the other apps' outputs in
+:mod:`interop.outputs`, shared with the tracker daemon; this module adapts them
+to the client (``--vmc-out``, ``--ifm-out``, ``--vts``, ``--livelink-out`` on
+``animation-client``; the flags are declared in :mod:`animation_client.cli`)
+and to ``python -m animation_client.vmc``, which replays a recorded stream or
+an MPEG-4 FAP file to a receiver at its recorded pace.
 """
 
 from __future__ import annotations
 
-import argparse
 import logging
-import sys
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from interop.blendshapes import DEFAULT_MAPPING, ConfigError, load_mapping
 from interop.measured import OutputFrame
-from interop.outputs import add_app_arguments
-from interop.vmc import DEFAULT_PORT, VmcSender, _osc, parse_host_port
+from interop.outputs import OutputSpec
+from interop.vmc import VmcSender, _osc, parse_host_port
 from protocol.frame import TIME_MOD, unwrap
+
+if TYPE_CHECKING:
+    from animation_client.options import OutputOptions
 
 log = logging.getLogger(__name__)
 
 __all__ = [
     "VmcSink",
     "OutputSetSink",
-    "add_vmc_arguments",
     "make_vmc_sink",
     "make_output_sinks",
     "run_vmc_out",
-    "main",
+    "play_fap",
     "ConfigError",
 ]
 
@@ -68,30 +71,6 @@ class VmcSink:
         self.sender.close()
 
 
-def add_vmc_arguments(parser: argparse.ArgumentParser, *, standalone: bool = False) -> None:
-    """Add ``--vmc-out HOST:PORT`` and ``--vmc-map FILE.toml`` (and, for the client,
-    ``--ifm-out``, ``--vts``, ``--vts-token``, ``--livelink-*``) to a parser."""
-    g = parser.add_argument_group(
-        "avatar app outputs (VSeeFace, VNyan, Warudo, VMagicMirror, VTube Studio, ...; docs/interop.md)"
-    )
-    g.add_argument(
-        "--vmc-out",
-        metavar="HOST:PORT",
-        required=standalone,
-        help=f"send expression weights and head rotation to a VMC receiver (default port {DEFAULT_PORT})",
-    )
-    names = ("--vmc-map", "--map") if standalone else ("--vmc-map",)
-    g.add_argument(
-        *names,
-        dest="vmc_map",
-        metavar="FILE.toml",
-        help="blendshape mapping overrides for every output (docs/interop.md)",
-    )
-    if standalone:
-        return
-    add_app_arguments(g, also=True)
-
-
 class OutputSetSink:
     """Decoder sink feeding the daemon's output threads (interop.outputs) from the client.
 
@@ -110,28 +89,26 @@ class OutputSetSink:
         self.outputs.close()
 
 
-def make_output_sinks(args) -> list[VmcSink | OutputSetSink]:
+def make_output_sinks(outputs: OutputOptions) -> list[VmcSink | OutputSetSink]:
     """Sinks for ``--vmc-out``, ``--ifm-out``, ``--vts`` and ``--livelink-out``; ValueError/ConfigError
     for bad input."""
-    import types
-
-    from interop.outputs import outputs_from_args
+    from interop.outputs import outputs_from_spec
 
     sinks: list[VmcSink | OutputSetSink] = []
-    vmc = make_vmc_sink(args)
+    vmc = make_vmc_sink(outputs.vmc_out, outputs.vmc_map)
     if vmc is not None:
         sinks.append(vmc)
-    rest = types.SimpleNamespace(
-        ifm_out=getattr(args, "ifm_out", None) or [],
-        vts=getattr(args, "vts", None) or [],
-        vts_token=getattr(args, "vts_token", None),
-        livelink_out=getattr(args, "livelink_out", None) or [],
-        livelink_subject=getattr(args, "livelink_subject", None),
-        livelink_fps=getattr(args, "livelink_fps", None),
-        output_map=getattr(args, "vmc_map", None),
+    rest = OutputSpec(
+        ifm_out=tuple(outputs.ifm_out or ()),
+        vts=tuple(outputs.vts or ()),
+        vts_token=outputs.vts_token,
+        livelink_out=tuple(outputs.livelink_out or ()),
+        livelink_subject=outputs.livelink_subject,
+        livelink_fps=outputs.livelink_fps,
+        output_map=outputs.vmc_map,
     )
     try:
-        outs = outputs_from_args(rest)
+        outs = outputs_from_spec(rest)
     except BaseException:
         for k in sinks:
             k.close()
@@ -141,13 +118,13 @@ def make_output_sinks(args) -> list[VmcSink | OutputSetSink]:
     return sinks
 
 
-def make_vmc_sink(args) -> VmcSink | None:
+def make_vmc_sink(vmc_out: str | None, vmc_map: str | None = None) -> VmcSink | None:
     """The sink for ``--vmc-out`` (None when it is not given); ValueError/ConfigError for bad input."""
-    if not getattr(args, "vmc_out", None):
+    if not vmc_out:
         return None
-    host, port = parse_host_port(args.vmc_out)
+    host, port = parse_host_port(vmc_out)
     _osc()
-    mapping = load_mapping(args.vmc_map) if getattr(args, "vmc_map", None) else DEFAULT_MAPPING
+    mapping = load_mapping(vmc_map) if vmc_map else DEFAULT_MAPPING
     return VmcSink(VmcSender(host, port, mapping))
 
 
@@ -206,72 +183,8 @@ def run_vmc_out(
     return st
 
 
-def main(argv=None) -> int:
-    """``python -m animation_client.vmc --stream FILE|- --vmc-out HOST:PORT [--map FILE.toml]``."""
-    ap = argparse.ArgumentParser(
-        prog="python -m animation_client.vmc", description="Replay a facecast stream file to a VMC receiver."
-    )
-    src = ap.add_mutually_exclusive_group(required=True)
-    src.add_argument("--stream", metavar="FILE", help="stream file, or - for stdin")
-    src.add_argument("--fap", metavar="FILE.fap", help="play an MPEG-4 FAP file instead")
-    ap.add_argument("--speed", type=float, default=1.0, help="playback speed factor (default 1)")
-    add_vmc_arguments(ap, standalone=True)
-    a = ap.parse_args(argv)
-    prog = "animation-client vmc"
-    logging.basicConfig(level=logging.INFO, stream=sys.stderr, format=f"{prog}: %(message)s")
-    if not a.speed > 0:
-        print(f"{prog}: error: --speed must be positive, got {a.speed}", file=sys.stderr)
-        return 2
-    try:
-        sink = make_vmc_sink(a)
-    except (ValueError, ConfigError) as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
-        return 2
-    if sink is None:  # an empty --vmc-out passes argparse's required check
-        print(
-            f"{prog}: error: --vmc-out is empty: give HOST[:PORT] (default port {DEFAULT_PORT})",
-            file=sys.stderr,
-        )
-        return 2
-    sender = sink.sender
-    import protocol
-
-    try:
-        if a.fap:
-            st = _play_fap(a.fap, sender, a.speed)
-        else:
-            f = sys.stdin.buffer if a.stream == "-" else open(a.stream, "rb")
-            with f:
-                st = run_vmc_out(f, sender, speed=a.speed)
-    except OSError as e:
-        print(f"{prog}: error: cannot read {a.stream or a.fap}: {e.strerror or e}", file=sys.stderr)
-        return 2
-    except protocol.ProtocolError as e:
-        print(f"{prog}: error: {a.stream}: {e} (sent {sender.stats.sent} frames before it)", file=sys.stderr)
-        return 2
-    except ValueError as e:  # FapFormatError
-        print(f"{prog}: error: {a.fap}: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        return 130
-    finally:
-        sender.close()
-    s = sender.stats
-    print(
-        f"{prog}: sent {s.sent} frames to {a.vmc_out} (largest datagram {s.largest} bytes"
-        + (f"; {st.bad_packets} bad packets skipped" if st.bad_packets else "")
-        + (
-            f"; {st.before_calibration} frames before any calibration skipped"
-            if st.before_calibration
-            else ""
-        )
-        + ")",
-        file=sys.stderr,
-    )
-    return 0
-
-
-def _play_fap(path, sender: VmcSender, speed: float) -> ReplayStats:
+def play_fap(path, sender: VmcSender, speed: float) -> ReplayStats:
+    """Replay an MPEG-4 FAP file to a VMC receiver at its frame rate (as :func:`run_vmc_out`)."""
     import io
 
     from protocol.fap import fap_to_stream
@@ -281,7 +194,3 @@ def _play_fap(path, sender: VmcSender, speed: float) -> ReplayStats:
     return run_vmc_out(
         io.BytesIO(fap_to_stream(text)), sender, speed=speed, clock=sender.clock, sleep=sender.sleep
     )
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

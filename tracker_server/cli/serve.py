@@ -26,10 +26,12 @@ from tracker_server.capture.sources import (
     parse_source,
 )
 from tracker_server.cli import UserError
+from tracker_server.cli.serve_options import ServeOptions
 from tracker_server.daemon.session_server import Limits
 from tracker_server.safe_output import PendingOutput, check_distinct
 
 if TYPE_CHECKING:
+    from interop.outputs import OutputSpec
     from tracker_server.daemon.service import Daemon
 
 log = logging.getLogger("tracker_server.serve")
@@ -161,11 +163,10 @@ def add_arguments(p) -> None:
         "instead of as soon as it is tracked: steadier sends for a fixed latency "
         "(default 0: as soon as tracked)",
     )
-    from interop.outputs import add_output_arguments
+    from interop.cli import add_output_arguments
+    from tracker_server.cli.publishing import add_room_arguments
 
     add_output_arguments(p)
-    from tracker_server.daemon.room_publisher import add_room_arguments
-
     add_room_arguments(p)
 
 
@@ -218,36 +219,36 @@ def read_psk(path: Path) -> bytes:
     return load_psk(path)
 
 
-def build_pipeline(args, session_id: bytes, fps: float = 30.0):
+def build_pipeline(options: ServeOptions, session_id: bytes, fps: float = 30.0):
     from tracker_server.config import load_config
     from tracker_server.pipeline import Pipeline
 
     config = None
-    if args.config is not None:
+    if options.config is not None:
         try:
-            config = load_config(args.config)
+            config = load_config(options.config)
         except ValueError as e:  # ConfigError names file, key and fix
             raise UserError(str(e)) from None
         except OSError as e:
-            raise UserError(f"--config {args.config}: cannot read it ({e.strerror})") from None
-    elif args.source.startswith("synthetic"):
-        config = _synthetic_config(args)
+            raise UserError(f"--config {options.config}: cannot read it ({e.strerror})") from None
+    elif options.source.startswith("synthetic"):
+        config = _synthetic_config(options)
     else:  # a real performer and no config: learn the bead colour at calibration, as track does
         from tracker_server.config import TrackerConfig
 
         config = TrackerConfig(auto_colour=True)
-    return Pipeline(config, session_id=session_id, head_pose=not args.no_head_pose, fps=fps, realtime=True)
+    return Pipeline(config, session_id=session_id, head_pose=not options.no_head_pose, fps=fps, realtime=True)
 
 
-def _synthetic_config(args):
+def _synthetic_config(options: ServeOptions):
     """Marker colours of the synthetic scenario, so ``serve`` with no options just works."""
     from tracker_server.config import TrackerConfig
     from tracker_server.synthetic import performer as synthetic
 
-    scenario = parse_source(args.source).target
+    scenario = parse_source(options.source).target
     if scenario not in synthetic.SCENARIOS:
         return None  # open_source reports the unknown scenario
-    perf = synthetic.SyntheticPerformer(scenario, seed=args.seed, fps=args.fps)
+    perf = synthetic.SyntheticPerformer(scenario, seed=options.seed, fps=options.fps)
     base = TrackerConfig()
     return _replace(base, hsv_low=tuple(perf.hsv_low), hsv_high=tuple(perf.hsv_high))
 
@@ -259,102 +260,107 @@ def _replace(cfg, **kw):
 
 
 def run(args) -> int:
-    host, port = parse_listen(args.listen)
-    if not 0 <= args.send_delay <= 1000:
+    """``serve`` for a parsed command line."""
+    return serve_with(ServeOptions.from_namespace(args))
+
+
+def serve_with(options: ServeOptions) -> int:
+    """Check ``options``, build the daemon and serve until it stops (UserError when one is wrong)."""
+    host, port = parse_listen(options.listen)
+    if not 0 <= options.send_delay <= 1000:
         raise UserError("--send-delay must be between 0 and 1000 milliseconds")
-    if args.max_clients < 1:
+    if options.max_clients < 1:
         raise UserError("--max-clients must be at least 1")
-    if not 0 <= args.recalibrate_countdown <= 60:  # also rejects NaN
+    if not 0 <= options.recalibrate_countdown <= 60:  # also rejects NaN
         raise UserError("--recalibrate-countdown must be between 0 and 60 seconds")
-    if not 0 < args.fps <= 1000:  # also rejects NaN
-        raise UserError(f"--fps must be a frame rate in (0, 1000], got {args.fps}")
-    if args.seed is not None and args.seed < 0:
-        raise UserError(f"--seed must be a non-negative whole number, got {args.seed}")
-    if args.screenshot_dir is not None:
-        if not args.preview:
+    if not 0 < options.fps <= 1000:  # also rejects NaN
+        raise UserError(f"--fps must be a frame rate in (0, 1000], got {options.fps}")
+    if options.seed is not None and options.seed < 0:
+        raise UserError(f"--seed must be a non-negative whole number, got {options.seed}")
+    if options.screenshot_dir is not None:
+        if not options.preview:
             raise UserError("--screenshot-dir needs --preview")
         try:
-            args.screenshot_dir.mkdir(parents=True, exist_ok=True)
+            options.screenshot_dir.mkdir(parents=True, exist_ok=True)
         except OSError as e:
             raise UserError(
-                f"--screenshot-dir {args.screenshot_dir}: cannot create it: {e.strerror}"
+                f"--screenshot-dir {options.screenshot_dir}: cannot create it: {e.strerror}"
             ) from None
-    if args.screenshot_every < 1:
+    if options.screenshot_every < 1:
         raise UserError("--screenshot-every must be at least 1")
-    psk = read_psk(args.psk_file) if args.psk_file else None
+    psk = read_psk(options.psk_file) if options.psk_file else None
     web = web_files = None
-    if args.web is not None:
+    if options.web is not None:
         from tracker_server.daemon.web_server import WebFiles, WebPageMissing
 
-        web = parse_listen(args.web, "--web", WEB_PORT)
+        web = parse_listen(options.web, "--web", WEB_PORT)
         try:
-            web_files = WebFiles(args.web_dir)
+            web_files = WebFiles(options.web_dir)
         except WebPageMissing as e:
             raise UserError(str(e)) from None
-    elif args.web_dir is not None:
+    elif options.web_dir is not None:
         raise UserError("--web-dir goes with --web HOST:PORT")
-    args.web_address, args.web_files = web, web_files
-    from tracker_server.daemon.room_publisher import room_from_args
+    from tracker_server.cli.publishing import room_from_flags
 
-    room = room_from_args(args)  # checked before anything is opened
+    room = room_from_flags(options.room)  # checked before anything is opened
     try:
-        spec = parse_source(args.source)
+        spec = parse_source(options.source)
     except SourceError as e:
         raise UserError(str(e)) from None
-    outputs = build_outputs(args)
+    outputs = build_outputs(options.outputs)
     try:
-        return _run(args, host, port, psk, spec, outputs, room)
+        return _run(options, host, port, psk, spec, outputs, room, web, web_files)
     finally:
         if outputs is not None:
             outputs.close()
 
 
-def build_outputs(args):
+def build_outputs(spec: OutputSpec):
     """The avatar-app outputs asked for on the command line, or None; UserError when one is wrong."""
     from interop.blendshapes import ConfigError
-    from interop.outputs import outputs_from_args
+    from interop.outputs import outputs_from_spec
 
     try:
-        return outputs_from_args(args)
+        return outputs_from_spec(spec)
     except (ValueError, ConfigError) as e:
         raise UserError(str(e)) from None
 
 
-def _run(args, host, port, psk, spec, outputs, room) -> int:
+def _run(options: ServeOptions, host, port, psk, spec, outputs, room, web, web_files) -> int:
     from tracker_server.daemon.service import Daemon, new_session_id
 
     outputs_named = {
         k: v
         for k, v in (
-            ("--record", args.record),
-            ("--record-video", args.record_video),
-            ("--write-config", args.write_config),
+            ("--record", options.record),
+            ("--record-video", options.record_video),
+            ("--write-config", options.write_config),
         )
         if v is not None
     }
     inputs = {"file source": Path(spec.target)} if spec.kind == "file" else {}
-    if args.config is not None:
-        inputs["--config"] = Path(args.config)
+    if options.config is not None:
+        inputs["--config"] = Path(options.config)
     try:
         check_distinct(inputs, outputs_named)
-        for out in (args.write_config, args.record_video):
+        for out in (options.write_config, options.record_video):
             if out is not None:
                 PendingOutput(out)  # a directory, or one that does not exist: said now
     except ValueError as e:
         raise UserError(str(e)) from None
     session_id = new_session_id()
     clock = FrameClock()
-    size = parse_size(args.size)
+    size = parse_size(options.size)
 
     def opener():
         return open_source(
             spec,
             size=size,
-            fps=args.fps,
-            mjpg=not args.no_mjpg,
-            fast=args.as_fast_as_possible,
-            loop=args.loop,
-            seed=args.seed,
+            fps=options.fps,
+            mjpg=not options.no_mjpg,
+            fast=options.as_fast_as_possible,
+            loop=options.loop,
+            seed=options.seed,
         )
 
     try:
@@ -362,37 +368,37 @@ def _run(args, host, port, psk, spec, outputs, room) -> int:
     except SourceError as e:
         raise UserError(str(e)) from None
     try:
-        pipeline = build_pipeline(args, session_id, source.fps or args.fps)
+        pipeline = build_pipeline(options, session_id, source.fps or options.fps)
     except BaseException:
         source.close()
         raise
     record = pending = None
-    if args.record is not None:
+    if options.record is not None:
         # Written under a temporary name until the daemon is listening, so a start that
         # fails (busy port, bad address) leaves an earlier recording of that name intact.
         try:
-            pending = PendingOutput(args.record, private=True)
+            pending = PendingOutput(options.record, private=True)
             record = pending.open("wb")
             if pending.note:
                 log.info("--record: %s", pending.note)
         except (ValueError, OSError) as e:
             source.close()
             raise UserError(
-                f"--record {args.record}: cannot write it ({getattr(e, 'strerror', None) or e})"
+                f"--record {options.record}: cannot write it ({getattr(e, 'strerror', None) or e})"
             ) from None
     video = None
-    if args.record_video is not None:
+    if options.record_video is not None:
         from tracker_server.capture.recorder import VideoRecorder
 
         try:
-            video = VideoRecorder(args.record_video, source.fps or args.fps)
+            video = VideoRecorder(options.record_video, source.fps or options.fps)
         except (ValueError, OSError) as e:
             source.close()
             if record is not None and pending is not None:  # no half-made recording left
                 record.close()
                 pending.discard()
             raise UserError(
-                f"--record-video {args.record_video}: cannot write it ({getattr(e, 'strerror', None) or e})"
+                f"--record-video {options.record_video}: cannot write it ({getattr(e, 'strerror', None) or e})"
             ) from None
     capture = CaptureThread(source, opener, clock=clock)
     daemon = Daemon(
@@ -402,31 +408,31 @@ def _run(args, host, port, psk, spec, outputs, room) -> int:
         host=host,
         port=port,
         psk=psk,
-        limits=Limits(max_clients=args.max_clients, max_pending=max(64, args.max_clients)),
+        limits=Limits(max_clients=options.max_clients, max_pending=max(64, options.max_clients)),
         record=record,
-        record_name=str(args.record or ""),
+        record_name=str(options.record or ""),
         record_pending=pending,
-        send_delay_ms=args.send_delay,
+        send_delay_ms=options.send_delay,
         outputs=outputs,
-        recalibrate_countdown_s=args.recalibrate_countdown,
-        write_config=args.write_config,
+        recalibrate_countdown_s=options.recalibrate_countdown,
+        write_config=options.write_config,
         video_recorder=video,
         room=room(session_id, psk) if room is not None else None,
-        web=args.web_address,
-        web_files=args.web_files,
+        web=web,
+        web_files=web_files,
     )
     # Short GIL slices: the loop thread sends frames while the tracker thread computes.
     sys.setswitchinterval(0.0005)
-    if args.preview:
+    if options.preview:
         from tracker_server.cli.serve_preview import run_with_preview
 
         return run_with_preview(
             daemon,
             serve,
             run_loop,
-            fps=args.fps,
-            shots_dir=args.screenshot_dir,
-            shots_every=args.screenshot_every,
+            fps=options.fps,
+            shots_dir=options.screenshot_dir,
+            shots_every=options.screenshot_every,
         )
     return run_loop(serve(daemon))
 

@@ -38,6 +38,7 @@ def add_arguments(p) -> None:
 
 def link(args) -> str:
     """The page URL with its fragment (checked: a one-line UserError for anything wrong)."""
+    from facecast_common.cli import nats_credentials_of
     from protocol import rooms
     from protocol.auth import KeyFileError, load_psk
 
@@ -58,7 +59,8 @@ def link(args) -> str:
             rooms.check_name("room", args.room)
             if args.performer is not None:
                 rooms.check_name("performer", args.performer)
-            opts = rooms.connect_options(rooms.parse_room_url(f"nats://{b.hostname}/{args.room}"), args)
+            url = rooms.parse_room_url(f"nats://{b.hostname}/{args.room}")
+            opts = rooms.connect_options(url, nats_credentials_of(url, args))
         except rooms.RoomError as e:
             raise UserError(str(e)) from None
         if "nkeys_seed_str" in opts or "user_credentials" in opts:
