@@ -221,3 +221,102 @@ def test_every_public_name_of_protocol_has_a_docstring():
                     ):
                         missing.append(f"{path.name}: {node.name}.{m.name}")
     assert missing == []
+
+
+# ---------------------------------------------------------------------------- the command line
+# argparse, flag declarations and reads of a parsed command line belong to the
+# command-line layers; below them everything takes typed values (ServeOptions,
+# ClientOptions, OutputSpec, NatsCredentials, ...), and nothing imports a cli module.
+
+FLAG_CALLS = {"add_argument", "add_argument_group", "add_mutually_exclusive_group", "add_subparsers"}
+NAMESPACE_NAMES = {"args", "ns", "namespace"}
+# The demo composes both applications from above their command lines.
+ABOVE_CLI = ("animation_client.demo", "demo")
+
+
+def _is_cli_layer(name: str) -> bool:
+    """A command-line module: in a ``cli`` package or named ``cli``, an ``options`` module
+    (a parsed command line made into frozen options) or a ``__main__``."""
+    parts = name.split(".")
+    return "cli" in parts or parts[-1] in ("options", "__main__")
+
+
+def _is_entry_point(tree: ast.Module) -> bool:
+    """A ``python -m`` shim: nothing but a docstring, imports and the ``__main__`` guard."""
+    for node in tree.body:
+        if isinstance(node, ast.Import | ast.ImportFrom):
+            continue
+        if isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant):
+            continue
+        if isinstance(node, ast.Raise):  # raise SystemExit(main())
+            continue
+        if isinstance(node, ast.If) and "__name__" in ast.unparse(node.test):
+            continue
+        return False
+    return True
+
+
+def _command_line_uses(tree: ast.Module) -> list[tuple[int, str]]:
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import) and any(a.name == "argparse" for a in node.names):
+            found.append((node.lineno, "imports argparse"))
+        elif isinstance(node, ast.ImportFrom) and node.module == "argparse":
+            found.append((node.lineno, "imports argparse"))
+        elif isinstance(node, ast.Call):
+            f = node.func
+            if isinstance(f, ast.Attribute) and f.attr in FLAG_CALLS:
+                found.append((node.lineno, f"declares a flag ({f.attr})"))
+            elif (
+                isinstance(f, ast.Name)
+                and f.id == "getattr"
+                and node.args
+                and isinstance(node.args[0], ast.Name)
+                and node.args[0].id in NAMESPACE_NAMES
+            ):
+                found.append((node.lineno, f"reads getattr({node.args[0].id}, ...)"))
+        elif (
+            isinstance(node, ast.Attribute)
+            and isinstance(node.value, ast.Name)
+            and node.value.id in NAMESPACE_NAMES
+        ):
+            found.append((node.lineno, f"reads {node.value.id}.{node.attr}"))
+    return found
+
+
+def test_the_command_line_is_parsed_only_in_the_cli_layers():
+    bad = []
+    for name, path in _sources(*PACKAGES).items():
+        if _is_cli_layer(name) or name.startswith(ABOVE_CLI):
+            continue
+        tree = ast.parse(path.read_text(), str(path))
+        bad += [f"{name}:{line} {what}" for line, what in _command_line_uses(tree)]
+    assert bad == []
+
+
+def test_the_command_line_finder_finds_flags_and_namespace_reads():
+    tree = ast.parse(
+        "import argparse\n"
+        "def f(p, args):\n"
+        "    p.add_argument('--x')\n"
+        "    return getattr(args, 'x', None) or args.y\n"
+    )
+    assert sorted(w for _, w in _command_line_uses(tree)) == [
+        "declares a flag (add_argument)",
+        "imports argparse",
+        "reads args.y",
+        "reads getattr(args, ...)",
+    ]
+
+
+def test_no_layer_below_the_command_line_imports_a_cli_module():
+    mods = _sources(*PACKAGES)
+    cli_modules = {m for m in mods if "cli" in m.split(".")}
+    bad = []
+    for name, path in mods.items():
+        if _is_cli_layer(name) or name.startswith(ABOVE_CLI):
+            continue
+        if _is_entry_point(ast.parse(path.read_text(), str(path))):
+            continue
+        bad += [f"{name} imports {m}" for m in sorted(_imports(path, name) & cli_modules)]
+    assert bad == []
