@@ -34,7 +34,7 @@ from animation_client.playback.player import Player
 from animation_client.playback.timeline import Playback
 from facecast_common.errors import UserError
 from facecast_common.face_picture import points_path as face_points_path
-from protocol import auth
+from facecast_common.key_files import load_psk
 
 __all__ = ["CANVAS", "RenderLead", "load_morph", "overlay_lines", "prepare_realtime", "run"]
 
@@ -70,8 +70,8 @@ def summary(player: Any) -> str:
 
 
 def read_psk(path: str | None) -> bytes | None:
-    """The key of ``--psk-file`` (protocol.auth.load_psk: the daemon reads it the same way)."""
-    return None if path is None else auth.load_psk(path)
+    """The key of ``--psk-file`` (facecast_common.key_files.load_psk: the daemon reads it the same way)."""
+    return None if path is None else load_psk(path)
 
 
 def build_sinks(outputs: OutputOptions) -> list[Any]:

@@ -50,33 +50,20 @@ class KeyFileTooLarge(KeyFileError):
     """A key file larger than :data:`MAX_KEY_FILE` (a video or a device given by mistake)."""
 
 
-def read_key_file(path: str | os.PathLike[str]) -> bytes:
-    """A key file's raw bytes, read with a bound.
+def key_from_file(path: str | os.PathLike[str], data: bytes) -> bytes:
+    """The pre-shared key in the bytes of the key file ``path``: without a trailing newline.
 
-    ``/dev/zero`` or a video given by mistake must not hang the program or fill its
-    memory. Raises :class:`KeyFileTooLarge` beyond :data:`MAX_KEY_FILE` bytes, OSError
-    as from ``open``.
-    """
-    with open(path, "rb") as f:
-        data = f.read(MAX_KEY_FILE + 1)
-    if len(data) > MAX_KEY_FILE:
-        raise KeyFileTooLarge(
-            f"PSK file {path} is larger than {MAX_KEY_FILE} bytes: not a key "
-            f"file (a key is a few dozen bytes, e.g. `{KEYGEN_HINT}`)"
-        )
-    return data
-
-
-def load_psk(path: str | os.PathLike[str]) -> bytes:
-    """The pre-shared key in a key file: its bytes without a trailing newline.
-
-    The one loader of every command that takes ``--psk-file`` (daemon, client, room
-    publisher and viewer), so they accept and refuse the same files.
+    The caller reads the file (at most :data:`MAX_KEY_FILE` + 1 bytes, so ``/dev/zero``
+    or a video given by mistake neither hangs nor fills memory:
+    facecast_common.key_files.load_psk, the one loader of every command that takes
+    ``--psk-file``); this checks what was read, so they all accept and refuse the same files.
 
     Parameters
     ----------
     path : str or path-like
-        The key file.
+        The key file, for the messages.
+    data : bytes
+        What was read from it.
 
     Returns
     -------
@@ -86,17 +73,14 @@ def load_psk(path: str | os.PathLike[str]) -> bytes:
     Raises
     ------
     KeyFileError
-        A one-line message naming the file and what to do: the file is missing or
-        unreadable, larger than :data:`MAX_KEY_FILE` bytes, empty or only whitespace.
+        A one-line message naming the file and what to do: the file is larger than
+        :data:`MAX_KEY_FILE` bytes (:class:`KeyFileTooLarge`), empty or only whitespace.
     """
-    try:
-        data = read_key_file(path)
-    except KeyFileError:
-        raise
-    except OSError as e:
-        raise KeyFileError(
-            f"PSK file {path}: cannot read it ({e.strerror or e}); create it with e.g. `{KEYGEN_HINT}`"
-        ) from None
+    if len(data) > MAX_KEY_FILE:
+        raise KeyFileTooLarge(
+            f"PSK file {path} is larger than {MAX_KEY_FILE} bytes: not a key "
+            f"file (a key is a few dozen bytes, e.g. `{KEYGEN_HINT}`)"
+        )
     key = data.rstrip(b"\r\n")
     if not key.strip():
         what = "is empty" if not data else "is empty (only whitespace)"

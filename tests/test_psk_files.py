@@ -8,7 +8,8 @@ import sys
 import pytest
 
 from facecast_common.errors import UserError
-from protocol.auth import MAX_KEY_FILE, KeyFileError, load_psk
+from facecast_common.key_files import load_psk
+from protocol.auth import MAX_KEY_FILE, KeyFileError
 from tests.client_support import ROOT, closed_port
 
 

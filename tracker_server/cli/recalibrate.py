@@ -239,7 +239,7 @@ def run(args) -> int:
         raise UserError(f"--timeout {args.timeout}: give 0 < seconds <= 3600")
     psk = None
     if args.psk_file is not None:
-        from protocol.auth import load_psk
+        from facecast_common.key_files import load_psk
 
         psk = load_psk(args.psk_file)
     asyncio.run(recalibrate(host, port, psk, args.timeout))

@@ -213,8 +213,8 @@ def _loopback(host: str) -> bool:
 
 
 def read_psk(path: Path) -> bytes:
-    """The key file's key (protocol.auth.load_psk: the client reads key files the same way)."""
-    from protocol.auth import load_psk
+    """The key file's key (facecast_common.key_files.load_psk: the client reads key files the same way)."""
+    from facecast_common.key_files import load_psk
 
     return load_psk(path)
 

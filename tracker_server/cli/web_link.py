@@ -39,8 +39,8 @@ def add_arguments(p) -> None:
 def link(args) -> str:
     """The page URL with its fragment (checked: a one-line UserError for anything wrong)."""
     from facecast_common.cli import nats_credentials_of
+    from facecast_common.key_files import KeyFileError, load_psk
     from protocol import rooms
-    from protocol.auth import KeyFileError, load_psk
 
     page = urlsplit(args.page)
     if page.scheme not in ("http", "https") or not page.hostname or page.fragment:
