@@ -320,3 +320,20 @@ def test_no_layer_below_the_command_line_imports_a_cli_module():
             continue
         bad += [f"{name} imports {m}" for m in sorted(_imports(path, name) & cli_modules)]
     assert bad == []
+
+
+FILE_READS = {"open", "read_bytes", "read_text", "write_bytes", "write_text"}
+
+
+def test_protocol_reads_no_files():
+    # Key and credential files are the caller's to read (facecast_common.key_files,
+    # facecast_common.cli): the protocol takes bytes, sans-I/O.
+    bad = []
+    for path in _python_files("protocol"):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Call):
+                f = node.func
+                called = f.id if isinstance(f, ast.Name) else f.attr if isinstance(f, ast.Attribute) else ""
+                if called in FILE_READS:
+                    bad.append(f"{path.name}:{node.lineno} calls {called}")
+    assert bad == []
