@@ -10,7 +10,7 @@ Per facecast frame this module sends ONE datagram, an OSC bundle holding::
     /VMC/Ext/OK         (int loaded=1, int calibration state, int calibration mode=0, int tracking)
     /VMC/Ext/T          (float seconds since the first frame)
 
-Shared by the animation client (``animation_client.output.vmc``) and the tracker
+Shared by the animation client (``animation_client.output.avatar_sinks``) and the tracker
 daemon (``tracker-server serve --vmc-out``), so both send the same bytes from
 the same mapping and TOML file.
 
