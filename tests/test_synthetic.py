@@ -11,11 +11,11 @@ import pytest
 from protocol.frame import HeadPose
 from protocol.layout import EXPRESSION, REFERENCE, FaceMetrics
 from tracker_server.synthetic import face as sf
+from tracker_server.synthetic.__main__ import main
 from tracker_server.synthetic.performer import (
     SCENARIOS,
     SyntheticFrame,
     SyntheticPerformer,
-    main,
     write_video,
 )
 
