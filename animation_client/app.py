@@ -38,7 +38,7 @@ from animation_client.playback.player import Player
 from animation_client.playback.stage import RoomStage
 from facecast_common.errors import UserError
 from facecast_common.face_picture import points_path as face_points_path
-from protocol import auth
+from facecast_common.key_files import load_psk
 
 __all__ = ["CANVAS", "RenderLead", "load_morph", "overlay_lines", "prepare_realtime", "run"]
 
@@ -69,8 +69,8 @@ def summary(player: Player | RoomStage) -> str:
 
 
 def read_psk(path: str | None) -> bytes | None:
-    """The key of ``--psk-file`` (protocol.auth.load_psk: the daemon reads it the same way)."""
-    return None if path is None else auth.load_psk(path)
+    """The key of ``--psk-file`` (facecast_common.key_files.load_psk: the daemon reads it the same way)."""
+    return None if path is None else load_psk(path)
 
 
 def build_sinks(outputs: OutputOptions) -> list[Any]:
@@ -78,7 +78,7 @@ def build_sinks(outputs: OutputOptions) -> list[Any]:
 
     Each gets every applied frame; ``close()`` is called on those that have it at exit.
     """
-    from animation_client.output.vmc import make_output_sinks
+    from animation_client.output.avatar_sinks import make_output_sinks
 
     try:
         return list(make_output_sinks(outputs))
