@@ -8,9 +8,9 @@ import stat
 import threading
 
 import pytest
+from client_support import jaw, neutral_params, run_client, write_stream
 
-from tests.client_support import jaw, neutral_params, run_client, write_stream
-from tracker_server.safe_output import PendingOutput, check_distinct
+from facecast_common.safe_output import PendingOutput, check_distinct
 
 
 def _write(p: PendingOutput, data: bytes) -> None:
