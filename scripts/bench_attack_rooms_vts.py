@@ -33,7 +33,7 @@ async def _names(n_names: int, settle: float) -> dict:
     import nats
 
     from animation_client.input.room import RoomSource
-    from facecast_common.nats_server import NatsServer
+    from facecast_devtools.nats_server import NatsServer
     from protocol import FramePacket, encode, rooms
     from tracker_server.synthetic.expressions import channels_to_params
 
@@ -84,7 +84,7 @@ async def _relay(places: int) -> dict:
     import nats
 
     from animation_client.input.room import RoomSource
-    from facecast_common.nats_server import NatsServer
+    from facecast_devtools.nats_server import NatsServer
     from protocol import rooms
     from tracker_server.daemon.network_only import make_daemon
     from tracker_server.daemon.room_publisher import RoomPublisher

@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from facecast_common.processes import wait_listening
+from facecast_devtools.processes import wait_listening
 from protocol import FrameReceiver, ProtocolError
 from protocol.connection import (
     CalibrationReceived,

@@ -15,7 +15,7 @@ surface, drawn at 60 Hz on the offscreen loop's clock, whose phase follows the
 stream: animation_client.playback.pacing.DisplayClock) with timing hooks. Each camera rate is played twice
 in the same run, in alternating short runs: with the adaptive jitter buffer
 and, as the baseline, with a fixed 33 ms buffer (``--jitter-ms 33``); then both again through the
-impairment relay (facecast_common/impairment.py, in a process of its own: 20 % loss,
+impairment relay (facecast_devtools/impairment.py, in a process of its own: 20 % loss,
 0-50 ms uniform jitter, so frames also overtake each other).
 
 * capture -> applied: the client's wall clock when the decoder hands a frame to
@@ -50,8 +50,8 @@ import numpy as np
 import wire_formats  # scripts/wire_formats.py, beside this script
 
 import protocol
-from animation_client.demo.media import read_frames
-from facecast_common import processes
+from facecast_demo.media import read_frames
+from facecast_devtools import processes
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -303,7 +303,7 @@ def serve_relay(target_port: int, loss: float, jitter: float, seed: int) -> int:
     """Run the impairment relay in front of ``127.0.0.1:target_port`` until stdin closes."""
     import asyncio
 
-    from facecast_common.impairment import Impairment, TcpRelay, UdpImpairmentRelay
+    from facecast_devtools.impairment import Impairment, TcpRelay, UdpImpairmentRelay
 
     async def main():
         udp = await UdpImpairmentRelay(

@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from facecast_common.processes import wait_listening
+from facecast_devtools.processes import wait_listening
 
 # This checkout first for the child processes (a worktree beside the installed one).
 ROOT = Path(__file__).resolve().parent.parent
@@ -262,7 +262,7 @@ async def run_one(servers, fps: float, subs: int, procs: int, seconds: float) ->
 
 
 async def main_async(args) -> None:
-    from facecast_common.nats_server import NatsServer, start_cluster
+    from facecast_devtools.nats_server import NatsServer, start_cluster
 
     print(
         f"bench_nats: {args.seconds:g} s per run, subscriptions over up to {args.procs} "

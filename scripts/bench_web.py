@@ -45,7 +45,7 @@ import bench_e2e
 import numpy as np
 
 import protocol
-from facecast_common.browser import CHROMIUM, CHROMIUM_ARGS
+from facecast_devtools.browser import CHROMIUM, CHROMIUM_ARGS
 from protocol.connection import ClientSession, Ready
 
 ROOT = Path(__file__).resolve().parent.parent

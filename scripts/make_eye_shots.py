@@ -30,7 +30,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def tracked(clip: Path, config) -> tuple[list, list]:
     """The clip's frames and the tracker's FrameResults of them, in order."""
-    from animation_client.demo.media import read_frames
+    from facecast_demo.media import read_frames
     from tracker_server.pipeline import Pipeline
 
     frames = read_frames(clip)

@@ -209,8 +209,8 @@ def room(out: Path) -> Path:
 
     from animation_client import app
     from animation_client.cli import parse_options
-    from facecast_common import processes
-    from facecast_common.nats_server import NatsServer
+    from facecast_devtools import processes
+    from facecast_devtools.nats_server import NatsServer
 
     logs = Path(tempfile.mkdtemp(prefix="facecast-room-shot-"))  # the daemons' logs, if one fails
     daemons = []

@@ -3,7 +3,7 @@
 
 The preview while it looks for the beads and while it tracks them, and the
 client's overlay showing the daemon's reason and the recalibration countdown
-after R (a real daemon serving the clip; see animation_client.demo.first_session).
+after R (a real daemon serving the clip; see facecast_demo.first_session).
 
     python scripts/make_first_session_shots.py                      # the fixtures in tests/data
     python scripts/make_first_session_shots.py DIR --clip man_smile_red.avi --out docs/first-session
@@ -21,7 +21,7 @@ from pathlib import Path
 
 import cv2
 
-from animation_client.demo.first_session import client_pictures, preview_pictures, scaled
+from facecast_demo.first_session import client_pictures, preview_pictures, scaled
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_CLIPS = ("blue_appears.avi", "man_smile_red.avi", "green_smile.avi")

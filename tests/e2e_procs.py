@@ -13,8 +13,8 @@ import sys
 import time
 from pathlib import Path
 
-from facecast_common import processes
-from facecast_common.processes import Proc, read_dump  # noqa: F401  (read_dump: for the tests)
+from facecast_devtools import processes
+from facecast_devtools.processes import Proc, read_dump  # noqa: F401  (read_dump: for the tests)
 from protocol.connection import CalibrationReceived, ClientSession, Failed, StatusReceived
 
 

@@ -1,7 +1,7 @@
 """Test support for the end-to-end suite: process helpers and malformed input.
 
 The impairment relays (``Impairment``, ``UdpImpairmentRelay``, ``TcpRelay``) live in
-:mod:`facecast_common.impairment`, shared with the benchmarks; they are re-exported here.
+:mod:`facecast_devtools.impairment`, shared with the benchmarks; they are re-exported here.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 import protocol
-from facecast_common.impairment import Impairment, RelayStats, TcpRelay, UdpImpairmentRelay  # noqa: F401
+from facecast_devtools.impairment import Impairment, RelayStats, TcpRelay, UdpImpairmentRelay  # noqa: F401
 
 ROOT = Path(__file__).resolve().parent.parent
 LOOPBACK = "127.0.0.1"

@@ -1,11 +1,11 @@
-"""The room tests' NATS helpers: brokers (facecast_common.nats_server) and a tampering relay."""
+"""The room tests' NATS helpers: brokers (facecast_devtools.nats_server) and a tampering relay."""
 
 from __future__ import annotations
 
 import socket
 import threading
 
-from facecast_common.nats_server import NatsServer, server_binary, start_cluster, wait_routes
+from facecast_devtools.nats_server import NatsServer, server_binary, start_cluster, wait_routes
 
 __all__ = ["NatsServer", "TamperingRelay", "server_binary", "start_cluster", "wait_routes"]
 

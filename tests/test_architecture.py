@@ -14,6 +14,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("protocol", "facecast_common", "interop", "tracker_server", "animation_client")
+# What only the tests, the scripts and the demo use: no runtime package imports these.
+TOOLING = ("facecast_devtools", "facecast_demo")
 
 
 def _module_name(path: Path) -> str:
@@ -53,7 +55,7 @@ def _imports(path: Path, name: str) -> set[str]:
 
 
 def _graph() -> dict[str, set[str]]:
-    mods = _sources(*PACKAGES)
+    mods = _sources(*PACKAGES, *(t for t in TOOLING if (ROOT / t).is_dir()))
     graph = {}
     for name, path in mods.items():
         graph[name] = {m for m in _imports(path, name) if m in mods and m != name}
@@ -115,7 +117,7 @@ def test_the_cycle_finder_finds_a_cycle():
     "layer, forbidden",
     [
         ("protocol", ("tracker_server", "animation_client", "interop", "pyglet", "cv2", "asyncio", "socket")),
-        ("facecast_common", ("tracker_server", "animation_client", "interop")),
+        ("facecast_common", ("tracker_server", "animation_client", "interop", *TOOLING)),
         ("interop", ("tracker_server", "animation_client", "pyglet", "cv2")),
         (
             "tracker_server.vision",
@@ -135,6 +137,9 @@ def test_the_cycle_finder_finds_a_cycle():
             ("pyglet", "asyncio", "socket", "animation_client.gl", "animation_client.input"),
         ),
         ("animation_client.playback", ("pyglet", "asyncio", "socket", "animation_client.gl")),
+        # a client-only install has no tracker (nor numba): the demo composes the two outside
+        ("animation_client", ("tracker_server", *TOOLING)),
+        ("tracker_server", TOOLING),
     ],
 )
 def test_lower_layers_do_not_import_higher_ones(layer, forbidden):
@@ -147,6 +152,27 @@ def test_lower_layers_do_not_import_higher_ones(layer, forbidden):
             if any(imported == f or imported.startswith(f + ".") for f in forbidden):
                 bad.append(f"{name} imports {imported}")
     assert bad == []
+
+
+def test_only_the_clients_gl_layer_imports_pyglets_gl():
+    bad = [
+        f"{name} imports {m}"
+        for name, path in _sources("animation_client").items()
+        if name != "animation_client.gl" and not name.startswith("animation_client.gl.")
+        for m in _imports(path, name)
+        if m == "pyglet.gl" or m.startswith("pyglet.gl.")
+    ]
+    assert bad == []
+
+
+def test_every_shared_module_is_used_at_run_time():
+    """facecast_common holds what the applications run; the tools of tests and benchmarks live apart."""
+    used = set()
+    for top in ("protocol", "interop", "tracker_server", "animation_client"):
+        for name, path in _sources(top).items():
+            used |= _imports(path, name)
+    shared = {name for name in _sources("facecast_common") if name != "facecast_common"}
+    assert sorted(shared - used) == []
 
 
 def _python_files(*tops: str) -> list[Path]:

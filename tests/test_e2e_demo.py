@@ -7,9 +7,9 @@ import sys
 
 import cv2
 import numpy as np
+from e2e_support import ROOT, python_env
 
-from animation_client.demo.media import read_frames
-from tests.e2e_support import ROOT, python_env
+from facecast_demo.media import read_frames
 
 
 def test_headless_demo_writes_video_and_contact_sheet(tmp_path):

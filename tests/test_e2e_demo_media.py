@@ -6,7 +6,7 @@ import socket
 
 import numpy as np
 
-from animation_client.demo import media as demo_media
+from facecast_demo import media as demo_media
 
 
 def test_side_by_side_scales_panels_to_one_height_in_order():
@@ -95,7 +95,7 @@ def _row(seq, frame, t_frame):
 
 
 def test_performer_indices_follow_drops_and_stalls():
-    from animation_client.demo import performer as demo
+    from facecast_demo import performer as demo
 
     rows = [_row(s, s + 3, s + 3) for s in range(0, 10)]  # 3 frames before calibration
     rows += [_row(10, 15, 15)]  # frames 13, 14 captured, not sent

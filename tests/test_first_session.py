@@ -12,9 +12,9 @@ import cv2
 import numpy as np
 import pytest
 
-from animation_client.demo.first_session import preview_pictures, scaled
 from animation_client.playback.overlay import fit_lines
 from animation_client.playback.player import tracker_text
+from facecast_demo.first_session import preview_pictures, scaled
 from tracker_server.capture.frames import JpegFrame
 from tracker_server.cli.tracker_view import FOUND_BGR, draw_tracker_view
 from tracker_server.config import TrackerConfig
@@ -104,7 +104,7 @@ CLIENT_CHILD = r"""
 import json, sys
 from pathlib import Path
 import cv2
-from animation_client.demo.first_session import client_pictures
+from facecast_demo.first_session import client_pictures
 clip, out = Path(sys.argv[1]), Path(sys.argv[2])
 shots = client_pictures(clip, out, size=128, timeout=60)
 for name, pic in shots.items():

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import pytest
 
-from facecast_common.browser import CHROMIUM, CHROMIUM_ARGS
-from facecast_common.nats_server import NatsServer
+from facecast_devtools.browser import CHROMIUM, CHROMIUM_ARGS
+from facecast_devtools.nats_server import NatsServer
 
 ROOT = Path(__file__).resolve().parent.parent
 DIST = ROOT / "web" / "dist"

@@ -12,8 +12,7 @@ rewrites the client's SUBSCRIBE so the daemon sends frames to the UDP relay
 rather than to the client directly: the client does not need to know it is
 being impaired.
 
-Both bind to 127.0.0.1 on port 0 only. This is the one asyncio module of
-:mod:`protocol`; the codec modules do no I/O.
+Both bind to 127.0.0.1 on port 0 only.
 """
 
 from __future__ import annotations

@@ -125,7 +125,7 @@ def client_pictures(
     from animation_client.playback.decoder import Decoder
     from animation_client.playback.player import Player
     from animation_client.playback.timeline import Playback
-    from facecast_common.processes import start_daemon
+    from facecast_devtools.processes import start_daemon
 
     args = ["--source", f"file:{clip}", "--loop", "--recalibrate-countdown", "3"]
     if config is not None:

@@ -7,9 +7,9 @@ from typing import Any
 
 import numpy as np
 
-from animation_client.demo.media import VideoOut, pick_evenly, side_by_side
-from animation_client.demo.options import DemoOptions
-from animation_client.demo.report import finish, log
+from facecast_demo.media import VideoOut, pick_evenly, side_by_side
+from facecast_demo.options import DemoOptions
+from facecast_demo.report import finish, log
 
 __all__ = ["draw_markers", "param_bars", "run_tracker_only"]
 

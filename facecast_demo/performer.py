@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from animation_client.demo.media import pick_evenly
+from facecast_demo.media import pick_evenly
 
 __all__ = [
     "activity",

@@ -1,4 +1,4 @@
-"""The demo's command line (``python -m animation_client.demo``, ``scripts/demo``)."""
+"""The demo's command line (``python -m facecast_demo``, ``scripts/demo``)."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import importlib.util
 import sys
 from pathlib import Path
 
-from animation_client.demo import __doc__ as DOC
-from animation_client.demo.options import DemoOptions
-from animation_client.demo.report import OUT, DemoError
+from facecast_demo import __doc__ as DOC
+from facecast_demo.options import DemoOptions
+from facecast_demo.report import OUT, DemoError
 
 __all__ = ["build_parser", "have", "main"]
 
@@ -57,10 +57,10 @@ def main(argv: list[str] | None = None) -> int:
         if options.tracker_only or not (
             have("tracker_server.cli.serve") and have("animation_client.input.network")
         ):
-            from animation_client.demo.tracker_only import run_tracker_only
+            from facecast_demo.tracker_only import run_tracker_only
 
             return run_tracker_only(options)
-        from animation_client.demo.live import run_live
+        from facecast_demo.live import run_live
 
         return run_live(options)
     except DemoError as e:

@@ -1,4 +1,4 @@
-"""The demo's options, parsed once (:mod:`animation_client.demo.cli`) and frozen."""
+"""The demo's options, parsed once (:mod:`facecast_demo.cli`) and frozen."""
 
 from __future__ import annotations
 

@@ -8,10 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
-from animation_client.demo.media import VideoOut, contact_sheet
-from animation_client.demo.options import DemoOptions
 from facecast_common.errors import UserError
-from facecast_common.processes import ROOT
+from facecast_demo.media import VideoOut, contact_sheet
+from facecast_demo.options import DemoOptions
+from facecast_devtools.processes import ROOT
 
 __all__ = ["DemoError", "OUT", "finish", "log"]
 

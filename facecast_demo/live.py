@@ -16,18 +16,18 @@ from typing import Any
 
 import numpy as np
 
-from animation_client.demo.media import VideoOut, display_available, pick_expressive, side_by_side
-from animation_client.demo.options import DemoOptions
-from animation_client.demo.performer import (
+from facecast_demo.media import VideoOut, display_available, pick_expressive, side_by_side
+from facecast_demo.options import DemoOptions
+from facecast_demo.performer import (
     activity,
     init_worker,
     performer_indices,
     recorded_poses,
     worker_image,
 )
-from animation_client.demo.report import DemoError, finish, log
-from facecast_common import processes
-from facecast_common.processes import Proc, read_dump
+from facecast_demo.report import DemoError, finish, log
+from facecast_devtools import processes
+from facecast_devtools.processes import Proc, read_dump
 
 __all__ = ["count_lines", "lost_frames", "render_session", "run_live", "start_daemon"]
 
@@ -100,7 +100,7 @@ def run_live(a: DemoOptions) -> int:
             return time.monotonic() < end
 
         if window and not a.webcam:
-            from animation_client.demo import window as performer_window
+            from facecast_demo import window as performer_window
 
             performer_window.run(dump, a.scenario, a.seed, keep_going)
         last_report = time.monotonic()

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import pyglet
 
-from animation_client.demo.performer import init_worker, worker_frame, worker_offset
+from facecast_demo.performer import init_worker, worker_frame, worker_offset
 
 
 class DumpTail:
@@ -52,7 +52,7 @@ class PerformerWindow(pyglet.window.Window):
     """The newest performer frame rendered, with its number; ``update`` fetches and submits.
 
     ``pool`` is a one-worker ProcessPoolExecutor initialised with
-    :func:`animation_client.demo.performer.init_worker`.
+    :func:`facecast_demo.performer.init_worker`.
     """
 
     def __init__(

@@ -1,3 +1,0 @@
-from animation_client.demo.cli import main
-
-raise SystemExit(main())

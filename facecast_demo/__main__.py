@@ -1,0 +1,3 @@
+from facecast_demo.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,9 @@
+"""The tools of facecast's tests, benchmarks and demo, which neither application runs.
+
+Child processes with their logs (:mod:`~facecast_devtools.processes`), real NATS
+brokers on loopback (:mod:`~facecast_devtools.nats_server`), a lossy, jittery
+network relay (:mod:`~facecast_devtools.impairment`) and the test browser's
+command line (:mod:`~facecast_devtools.browser`). Nothing under ``protocol``,
+``facecast_common``, ``interop``, ``tracker_server`` or ``animation_client``
+imports it (tests/test_architecture.py checks).
+"""
