@@ -198,6 +198,18 @@ def test_scripts_and_tests_do_not_import_each_other():
     assert bad == []
 
 
+def test_tests_import_their_helpers_by_bare_name():
+    # pytest puts tests/ (no __init__.py) on the path, from a fresh clone as from the suite's
+    # command; ``tests.x`` would load a second copy of a helper module imported bare elsewhere.
+    bad = [
+        f"{path.name} imports {m}"
+        for path in _python_files("tests")
+        for m in _imports(path, "tests." + path.stem)
+        if m == "tests" or m.startswith("tests.")
+    ]
+    assert bad == []
+
+
 def test_no_code_edits_sys_path():
     bad = []
     for path in _python_files(*PACKAGES, "scripts", "tests"):

@@ -5,9 +5,9 @@ import sys
 
 import numpy as np
 import pytest
+from e2e_support import ROOT, python_env
 
 from protocol.layout import LEFT_BROW, MARKER_NAMES, N_MARKERS, PERFORMER_NAMES, performer_name
-from tests.e2e_support import ROOT, python_env
 from tracker_server.synthetic import bead_guide as make_bead_guide
 
 

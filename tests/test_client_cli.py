@@ -7,9 +7,8 @@ import subprocess
 import time
 
 import pytest
-
-from tests.client_support import PY, ROOT, closed_port, jaw, neutral_params, run_client, write_stream
-from tests.xvfb_support import virtual_display
+from client_support import PY, ROOT, closed_port, jaw, neutral_params, run_client, write_stream
+from xvfb_support import virtual_display
 
 
 def one_line_error(r, *words):
@@ -167,13 +166,14 @@ class LiveSource:
 
 
 def test_overlay_lines_show_state_rate_latency_and_loss():
+    from client_support import calibration
+
     import protocol
     from animation_client.app import overlay_lines
     from animation_client.input.events import Packet, State
     from animation_client.playback.decoder import Decoder
     from animation_client.playback.player import Player
     from animation_client.playback.timeline import Playback
-    from tests.client_support import calibration
 
     events = [State("connected to 127.0.0.1:7370, session 00"), Packet(protocol.encode(calibration(t0=0)))]
     for seq in (0, 1, 2, 4, 5):  # one lost
@@ -203,13 +203,14 @@ def test_overlay_lines_show_state_rate_latency_and_loss():
 def test_the_latency_line_is_never_a_capture_time_off_the_wall_clock(with_calibration):
     # Frames whose capture times are not on the wall clock (before any calibration, or a
     # daemon whose clock is elsewhere): "n/a", not "1797302079474 ms".
+    from client_support import calibration
+
     import protocol
     from animation_client.app import overlay_lines
     from animation_client.input.events import Packet
     from animation_client.playback.decoder import Decoder
     from animation_client.playback.player import Player
     from animation_client.playback.timeline import Playback
-    from tests.client_support import calibration
 
     events = [Packet(protocol.encode(calibration(t0=0)))] if with_calibration else []
     for seq in range(3):

@@ -5,6 +5,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from client_support import (
+    calibration,
+    colour_mask,
+    gradient_mask,
+    load_png,
+    neutral_params,
+    run_client,
+)
 
 from animation_client.faces.cartoon import PRESETS, CartoonFace
 from animation_client.faces.eyes import Blinker, EyeDriver, EyeLook, closure_of, eye_rows
@@ -16,14 +24,6 @@ from animation_client.playback.player import Player
 from animation_client.playback.timeline import Playback, PlaybackConfig, PoseHold, pose_rows
 from protocol.frame import Eyes
 from protocol.frame import EyeState as Eye
-from tests.client_support import (
-    calibration,
-    colour_mask,
-    gradient_mask,
-    load_png,
-    neutral_params,
-    run_client,
-)
 
 
 def test_measured_openness_and_gaze_become_lids_and_irises():

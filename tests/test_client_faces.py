@@ -5,12 +5,12 @@ import json
 
 import numpy as np
 import pytest
+from client_support import brows, jaw, neutral_params
 
 from animation_client.faces import texture
 from animation_client.faces.cartoon import PRESETS, Blinker, CartoonFace, MouthLatch
 from animation_client.faces.morph_face import MorphFace
 from animation_client.faces.points import DEFAULT_POINTS, Conformation, PointsError, load_points, save_points
-from tests.client_support import brows, jaw, neutral_params
 
 
 def part(parts, name, k=0):

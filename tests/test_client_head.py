@@ -11,6 +11,16 @@ import math
 
 import numpy as np
 import pytest
+from client_support import (
+    colour_mask,
+    gradient_mask,
+    jaw,
+    load_png,
+    neutral_params,
+    run_client,
+    write_stream,
+)
+from test_client_morph import reference_warp
 
 from animation_client.faces import cartoon, morph
 from animation_client.faces import fold_sweep as fold_check
@@ -20,16 +30,6 @@ from animation_client.faces.morph_face import MorphFace, plausible
 from animation_client.faces.points import load_points
 from animation_client.playback.timeline import pose_rows
 from protocol.frame import HeadPose
-from tests.client_support import (
-    colour_mask,
-    gradient_mask,
-    jaw,
-    load_png,
-    neutral_params,
-    run_client,
-    write_stream,
-)
-from tests.test_client_morph import reference_warp
 
 IRIS = (80, 110, 70)  # the default face's irises (texture.py)
 

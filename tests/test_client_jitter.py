@@ -5,10 +5,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from client_support import jaw
 
 from animation_client.playback.jitter import InterarrivalJitter, PlayoutDelay
 from animation_client.playback.timeline import Playback, PlaybackConfig, guess_reach
-from tests.client_support import jaw
 
 GOLDEN = Path(__file__).parent / "golden"
 
@@ -228,11 +228,12 @@ def test_adaptive_buffer_on_loopback_shows_the_newest_frame():
 def test_player_places_frames_at_their_socket_arrival_not_the_poll():
     # Two frames polled together at a display tick: their arrival stamps, not the tick,
     # are what the playback measures (else the tick rate would look like network jitter).
+    from client_support import calibration
+
     import protocol
     from animation_client.input.events import Packet
     from animation_client.playback.decoder import Decoder
     from animation_client.playback.player import Player
-    from tests.client_support import calibration
 
     mono = [10_000_000_000]
 

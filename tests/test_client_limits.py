@@ -6,10 +6,10 @@ import json
 
 import cv2
 import numpy as np
+from client_support import jaw, neutral_params, run_client, write_stream
 
 from animation_client.faces.points import load_points
 from animation_client.faces.texture import fit_texture
-from tests.client_support import jaw, neutral_params, run_client, write_stream
 
 
 def test_fit_texture_scales_down_keeping_the_aspect_and_says_so():

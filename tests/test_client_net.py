@@ -2,12 +2,13 @@
 
 import time
 
+from client_support import FakeDaemon, calibration, closed_port, jaw
+
 import protocol
 from animation_client.input.network import NetSource
 from animation_client.playback.decoder import Decoder
 from animation_client.playback.player import Player
 from animation_client.playback.timeline import Playback
-from tests.client_support import FakeDaemon, calibration, closed_port, jaw
 
 
 def frames(seqs, epoch=0, t0=1_000_000):

@@ -4,10 +4,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from client_support import jaw
 
 from animation_client.playback.pacing import DisplayClock
 from animation_client.playback.timeline import Playback, PlaybackConfig
-from tests.client_support import jaw
 
 GOLDEN = Path(__file__).parent / "golden"
 P = 1 / 60
@@ -79,11 +79,12 @@ def test_held_frames_are_ready_when_the_buffer_releases_them_not_on_arrival():
     # Player.ready: a frame straight off the socket is ready when it arrives on loopback
     # (no buffer), but behind a fixed 50 ms buffer only when the play clock reaches it,
     # less the time a display frame takes to draw.
+    from client_support import calibration
+
     import protocol
     from animation_client.input.events import Packet
     from animation_client.playback.decoder import Decoder
     from animation_client.playback.player import Player
-    from tests.client_support import calibration
 
     def ready_times(delay_s, stamped):
         mono = 20_000_000_000

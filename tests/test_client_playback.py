@@ -2,11 +2,11 @@
 
 import numpy as np
 import pytest
+from client_support import calibration, jaw, neutral_params
 
 import protocol
 from animation_client.playback.decoder import Decoder, JsonlDump
 from animation_client.playback.timeline import Playback, PlaybackConfig
-from tests.client_support import calibration, jaw, neutral_params
 
 
 def ramp(i):

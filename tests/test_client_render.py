@@ -6,9 +6,9 @@ import subprocess
 import sys
 
 import numpy as np
+from client_support import ROOT
 
 from animation_client.faces.texture import opaque_triangles
-from tests.client_support import ROOT
 
 
 def test_opaque_triangles_are_those_clear_of_transparency_by_the_margin():

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 from nats_support import NatsServer
 from room_support import publishing_daemon, stop_daemon
+from xvfb_support import virtual_display
 
 from animation_client.gl.layout import Layout, plan_layout
-from tests.xvfb_support import virtual_display
 
 ROOT = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent

@@ -7,10 +7,7 @@ the stream at k/60 s (minus the one-frame jitter buffer).
 
 import numpy as np
 import pytest
-
-from animation_client.faces import cartoon
-from animation_client.faces.texture import BROW as TEX_BROW
-from tests.client_support import (
+from client_support import (
     brows,
     colour_mask,
     gradient_mask,
@@ -20,6 +17,9 @@ from tests.client_support import (
     run_client,
     write_stream,
 )
+
+from animation_client.faces import cartoon
+from animation_client.faces.texture import BROW as TEX_BROW
 
 EVERY = 3
 NEUTRAL_F, JAW_F, AFTER_F, BROW_F = 30, 96, 156, 216  # 0.5 s, 1.6 s, 2.6 s, 3.6 s

@@ -10,7 +10,7 @@ import json
 import subprocess
 import sys
 
-from tests.client_support import ROOT, jaw, neutral_params, write_stream
+from client_support import ROOT, jaw, neutral_params, write_stream
 
 CHILD = r"""
 import json, sys

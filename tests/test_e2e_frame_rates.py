@@ -8,8 +8,8 @@ import re
 import cv2
 import numpy as np
 import pytest
+from e2e_procs import read_dump, start_client, start_daemon, wait_rows
 
-from tests.e2e_procs import read_dump, start_client, start_daemon, wait_rows
 from tracker_server.synthetic.performer import SyntheticPerformer
 
 

@@ -16,16 +16,16 @@ import random
 import re
 
 import pytest
-
-import protocol
-from tests.e2e_procs import Session, read_dump, start_client, start_daemon, wait_rows
-from tests.e2e_support import (
+from e2e_procs import Session, read_dump, start_client, start_daemon, wait_rows
+from e2e_support import (
     fuzz_tcp,
     fuzz_udp,
     malformed_datagrams,
     malformed_tcp_payloads,
     udp_kernel_drops,
 )
+
+import protocol
 
 N_CLIENT_UDP = 60_000
 N_DAEMON_UDP = 25_000
@@ -130,8 +130,9 @@ N_CLIENT_TCP = 5_000
 
 async def test_client_ignores_and_counts_malformed_messages_on_its_session(tmp_path):
     """A hostile or broken daemon side: junk messages injected into a live session."""
+    from e2e_support import TcpRelay, malformed_messages
+
     from protocol.session import Status
-    from tests.e2e_support import TcpRelay, malformed_messages
 
     daemon, port = start_daemon(tmp_path)
     relay = await TcpRelay(("127.0.0.1", port)).start()

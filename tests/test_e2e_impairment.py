@@ -12,9 +12,8 @@ from __future__ import annotations
 import asyncio
 
 import pytest
-
-from tests.e2e_procs import Session, read_dump, start_client, start_daemon, wait_rows
-from tests.e2e_support import Impairment, TcpRelay, UdpImpairmentRelay
+from e2e_procs import Session, read_dump, start_client, start_daemon, wait_rows
+from e2e_support import Impairment, TcpRelay, UdpImpairmentRelay
 
 # every test here runs the daemon and the client as real processes for seconds
 pytestmark = pytest.mark.slow

@@ -9,12 +9,12 @@ import sys
 
 import numpy as np
 import pytest
+from e2e_support import ROOT, python_env
 
 import protocol
 from animation_client.playback import session_log
 from animation_client.playback import session_plot as plot_session
 from protocol.layout import STANDARD_NEUTRAL
-from tests.e2e_support import ROOT, python_env
 
 
 def _stream(path, n=90, skip=(), predicted_at=()):

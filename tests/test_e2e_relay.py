@@ -12,10 +12,10 @@ import time
 
 import numpy as np
 import pytest
+from e2e_support import Impairment, TcpRelay, UdpImpairmentRelay
 
 import protocol
 from protocol.session import MessageReader, Subscribe, frame_message
-from tests.e2e_support import Impairment, TcpRelay, UdpImpairmentRelay
 
 N = 600
 

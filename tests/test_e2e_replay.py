@@ -6,9 +6,8 @@ import subprocess
 import sys
 
 import pytest
-
-from tests.e2e_procs import read_dump, start_client, start_daemon, wait_rows
-from tests.e2e_support import ROOT, python_env
+from e2e_procs import read_dump, start_client, start_daemon, wait_rows
+from e2e_support import ROOT, python_env
 
 # every test here runs the daemon and the client as real processes for seconds
 pytestmark = pytest.mark.slow

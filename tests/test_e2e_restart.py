@@ -9,8 +9,7 @@ from __future__ import annotations
 import asyncio
 
 import pytest
-
-from tests.e2e_procs import Session, read_dump, start_client, start_daemon, wait_rows
+from e2e_procs import Session, read_dump, start_client, start_daemon, wait_rows
 
 # every test here runs the daemon and the client as real processes for seconds
 pytestmark = pytest.mark.slow

@@ -16,6 +16,7 @@ import time
 import msgpack
 import numpy as np
 import pytest
+from client_support import calibration, jaw, run_client
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -26,7 +27,6 @@ from animation_client.input.stream import MAX_GAP_S, StreamSource
 from animation_client.playback.decoder import Decoder
 from protocol.fap import FapFormatError, fap_to_stream
 from protocol.vectors import cases
-from tests.client_support import calibration, jaw, run_client
 from tracker_server.config import ConfigError, TrackerConfig, load_config
 
 FUZZ = settings(

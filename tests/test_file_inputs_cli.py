@@ -11,8 +11,7 @@ import time
 import cv2
 import numpy as np
 import pytest
-
-from tests.client_support import PY, ROOT, jaw, neutral_params, run_client, write_stream
+from client_support import PY, ROOT, jaw, neutral_params, run_client, write_stream
 
 N_PER_FORMAT = 3
 TIME_BOUND = 60.0

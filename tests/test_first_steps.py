@@ -141,12 +141,13 @@ def test_a_recorded_take_counts_the_frames_the_tracker_never_took(tmp_path, capl
 
 
 def test_a_viewer_without_the_key_is_told_the_frames_are_unverified():
+    from client_support import calibration, neutral_params
+
     import protocol
     from animation_client.playback.decoder import Decoder
     from animation_client.playback.player import Player
     from animation_client.playback.timeline import Playback
     from protocol import auth
-    from tests.client_support import calibration, neutral_params
 
     said: list[str] = []
 
@@ -188,8 +189,9 @@ def test_a_viewer_without_the_key_is_told_the_frames_are_unverified():
 
 
 def test_a_waiting_client_tries_again_at_most_every_two_seconds():
+    from client_support import closed_port
+
     from animation_client.input.network import NetSource
-    from tests.client_support import closed_port
 
     src = NetSource("127.0.0.1", closed_port(), wait=True)
     try:

@@ -10,6 +10,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from client_support import jaw, load_png, run_client, write_stream
 
 from facecast_common.face_picture import (
     FacePictureError,
@@ -18,7 +19,6 @@ from facecast_common.face_picture import (
     points_path,
     write_face_picture,
 )
-from tests.client_support import jaw, load_png, run_client, write_stream
 
 ROOT = Path(__file__).resolve().parent.parent
 DATA = ROOT / "tests" / "data"

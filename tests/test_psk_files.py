@@ -6,10 +6,10 @@ import subprocess
 import sys
 
 import pytest
+from client_support import ROOT, closed_port
 
 from facecast_common.errors import UserError
 from protocol.auth import MAX_KEY_FILE, KeyFileError, load_psk
-from tests.client_support import ROOT, closed_port
 
 
 def bad_key_files(tmp_path):

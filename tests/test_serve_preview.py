@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from daemon_support import TestClient, make_daemon
 from e2e_procs import start_daemon
+from xvfb_support import virtual_display
 
 import protocol
-from tests.xvfb_support import virtual_display
 from tracker_server.cli.serve_preview import DaemonFeed
 from tracker_server.cli.tracker_view import STATUS_BGR
 

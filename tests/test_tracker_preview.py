@@ -5,8 +5,8 @@ import sys
 
 import numpy as np
 import pytest
+from xvfb_support import virtual_display
 
-from tests.xvfb_support import virtual_display
 from tracker_server import cli
 from tracker_server.cli.preview import PreviewState
 from tracker_server.cli.tracker_view import FOUND_BGR, draw_tracker_view
