@@ -44,7 +44,7 @@ if (-not (Test-Path $VenvPython)) {
     if ($LASTEXITCODE -ne 0) { Say "could not create $Venv"; exit 1 }
 }
 
-$Extras = if ($Dev) { "[test]" } else { "" }
+$Extras = if ($Dev) { "[tracker,client,test]" } else { "[tracker,client]" }
 $Hash = (Get-FileHash (Join-Path $Root "pyproject.toml") -Algorithm SHA256).Hash
 $Want = "$Hash $Root $Extras"
 $Stamp = Join-Path $Venv ".facecast-installed"

@@ -53,7 +53,7 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   pip_log="$VENV/facecast-install.log"
   log "installing facecast and its dependencies into $VENV (log: $pip_log)"
   if ! "$VENV/bin/python" -m pip install --disable-pip-version-check --no-input \
-      -e "$ROOT[test,plot,vmc]" >"$pip_log" 2>&1; then
+      -e "$ROOT[tracker,client,test,plot,vmc]" >"$pip_log" 2>&1; then
     log "installing failed; the end of $pip_log:"
     grep -v "^WARNING: Location .* is ignored" "$pip_log" | tail -n 15 | sed 's/^/    /' >&2
     log "check the network or the package index (pip config list), then run this again"

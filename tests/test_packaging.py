@@ -23,16 +23,28 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from packaging.requirements import Requirement
 from tracker_support import draw, face_points, posed
 
 ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = ("protocol", "facecast_common", "interop", "tracker_server", "animation_client")
+PACKAGES = (
+    "protocol",
+    "facecast_common",
+    "interop",
+    "tracker_server",
+    "animation_client",
+    "facecast_devtools",
+    "facecast_demo",
+)
+# What a client-only install must run: the client and what it stands on.
+CLIENT = ("animation_client", "protocol", "interop", "facecast_common")
 
 pytestmark = pytest.mark.slow
 
 
-def run(cmd, **kw):
+def run(cmd, env_extra=None, **kw):
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME")}
+    env.update(env_extra or {})
     p = subprocess.run([str(c) for c in cmd], capture_output=True, text=True, timeout=300, env=env, **kw)
     assert p.returncode == 0, f"{cmd} failed ({p.returncode}):\n{p.stdout[-2000:]}\n{p.stderr[-3000:]}"
     return p
@@ -130,3 +142,80 @@ def test_the_installed_wheel_runs_its_commands_and_tracks_a_video(built, tmp_pat
     rows = [json.loads(line) for line in (work / "out.jsonl").read_text().splitlines()]
     assert [r["frame"] for r in rows] == list(range(8))
     assert rows[0]["status"] == "calibrated" and all(r["status"] == "tracked" for r in rows[1:])
+
+
+def _needed_distributions(requires: list[str]) -> set[str]:
+    """Every distribution a wheel's base requirements pull in, walked through this environment
+    (markers evaluated here, extras followed only where a requirement names them)."""
+    from importlib import metadata
+
+    seen: set[str] = set()
+    todo = [(Requirement(r), "") for r in requires]
+    while todo:
+        req, extra = todo.pop()
+        if req.marker is not None and not req.marker.evaluate({"extra": extra}):
+            continue
+        name = req.name.lower().replace("_", "-")
+        key = name + "[" + ",".join(sorted(req.extras)) + "]"
+        if key in seen:
+            continue
+        seen.add(key)
+        for sub in metadata.requires(req.name) or []:
+            for e in sorted(req.extras) or [""]:
+                todo.append((Requirement(sub), e))
+    return {k.split("[")[0] for k in seen}
+
+
+def _link_distributions(names: set[str], site: Path) -> None:
+    """Symlink each installed distribution's top-level files into ``site`` (no copies)."""
+    from importlib import metadata
+
+    for name in sorted(names):
+        dist = metadata.distribution(name)
+        tops = {Path(f).parts[0] for f in dist.files or [] if not str(f).startswith("..")}
+        for top in sorted(tops):
+            target = site / top
+            if not target.exists() and top != "__pycache__":
+                target.symlink_to(Path(str(dist.locate_file(top))))
+
+
+@pytest.mark.skipif(os.name == "nt", reason="links the dependencies with symlinks")
+def test_the_client_installs_and_runs_without_the_tracker_dependencies(built, tmp_path):
+    """The wheel's base requirements alone run the client: no numba, no camera libraries."""
+    wheel, _ = built
+    [meta] = [n for n in zipfile.ZipFile(wheel).namelist() if n.endswith("METADATA")]
+    lines = zipfile.ZipFile(wheel).read(meta).decode().splitlines()
+    requires = [ln.split(":", 1)[1].strip() for ln in lines if ln.startswith("Requires-Dist:")]
+    needed = _needed_distributions(requires)
+    assert "numba" not in needed and "simplejpeg" not in needed and "pyglet" in needed
+    venv = tmp_path / "client"
+    run([sys.executable, "-m", "venv", "--without-pip", venv])
+    py = venv / "bin/python"
+    site = Path(run([py, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"]).stdout.strip())
+    _link_distributions(needed, site)
+    run([sys.executable, "-m", "pip", "--python", py, "install", "--no-deps", "--no-index", "-q", wheel])
+    work = tmp_path / "elsewhere"
+    work.mkdir()
+    modules = sorted(
+        ".".join(p.relative_to(ROOT).with_suffix("").parts).removesuffix(".__init__")
+        for p in (ROOT / "animation_client").rglob("*.py")
+        if "__pycache__" not in p.parts and p.name != "__main__.py"
+    )
+    probe = (
+        "import importlib, json, sys\n"
+        "for m in json.loads(sys.argv[1]):\n"
+        "    importlib.import_module(m)\n"
+        "for m in ('numba', 'simplejpeg'):\n"
+        "    try:\n"
+        "        importlib.import_module(m)\n"
+        "    except ImportError:\n"
+        "        pass\n"
+        "    else:\n"
+        "        raise SystemExit(m + ' is importable in a client-only install')\n"
+        "import animation_client\n"
+        "print(animation_client.__file__)\n"
+    )
+    env = {"PYGLET_HEADLESS": "1"}
+    out = run([py, "-c", probe, json.dumps(modules)], cwd=work, env_extra=env).stdout
+    assert Path(out.strip()).is_relative_to(venv)  # from the wheel, not the source tree
+    assert "usage:" in run([venv / "bin/animation-client", "--help"], cwd=work).stdout
