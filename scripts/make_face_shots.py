@@ -171,7 +171,7 @@ def extremes(results) -> list[int]:
 
 
 def real_turns(window, out: Path) -> Path:
-    from animation_client.demo.media import read_frames
+    from facecast_demo.media import read_frames
     from tracker_server.config import load_config
 
     frames = read_frames(DATA / "glasses_turn.avi")
