@@ -235,14 +235,14 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def replay_vmc_main(argv=None) -> int:
-    """``python -m animation_client.vmc --stream FILE|- --vmc-out HOST:PORT [--map FILE.toml]``."""
+    """``python -m animation_client.vmc_replay --stream FILE|- --vmc-out HOST:PORT [--map FILE.toml]``."""
     import logging
 
     from animation_client.output.avatar_sinks import ConfigError, make_vmc_sink, play_fap, run_vmc_out
     from interop.vmc import DEFAULT_PORT
 
     ap = argparse.ArgumentParser(
-        prog="python -m animation_client.vmc", description="Replay a facecast stream file to a VMC receiver."
+        prog="python -m animation_client.vmc_replay", description="Replay a facecast stream file to a VMC receiver."
     )
     src = ap.add_mutually_exclusive_group(required=True)
     src.add_argument("--stream", metavar="FILE", help="stream file, or - for stdin")

@@ -171,7 +171,7 @@ def extremes(results) -> list[int]:
 
 
 def real_turns(window, out: Path) -> Path:
-    from animation_client.demo.media import read_frames
+    from facecast_demo.media import read_frames
     from tracker_server.config import load_config
 
     frames = read_frames(DATA / "glasses_turn.avi")
@@ -262,8 +262,8 @@ def room(out: Path) -> Path:
     from animation_client.cli import parse_options
     from animation_client.composition import room_stage
     from animation_client.input.room import RoomSource
-    from facecast_common import processes
-    from facecast_common.nats_server import NatsServer
+    from facecast_devtools import processes
+    from facecast_devtools.nats_server import NatsServer
 
     logs = Path(tempfile.mkdtemp(prefix="facecast-room-shot-"))  # the daemons' logs, if one fails
     daemons = []

@@ -6,11 +6,11 @@ import subprocess
 import sys
 
 import pytest
+from client_support import ROOT, closed_port
 
 from facecast_common.errors import UserError
 from facecast_common.key_files import load_psk
 from protocol.auth import MAX_KEY_FILE, KeyFileError
-from tests.client_support import ROOT, closed_port
 
 
 def bad_key_files(tmp_path):

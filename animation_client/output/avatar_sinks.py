@@ -5,7 +5,7 @@ and :mod:`interop.blendshapes`, and the other apps' outputs in
 :mod:`interop.outputs`, shared with the tracker daemon; this module adapts them
 to the client (``--vmc-out``, ``--ifm-out``, ``--vts``, ``--livelink-out`` on
 ``animation-client``; the flags are declared in :mod:`animation_client.cli`)
-and to ``python -m animation_client.vmc``, which replays a recorded stream or
+and to ``python -m animation_client.vmc_replay``, which replays a recorded stream or
 an MPEG-4 FAP file to a receiver at its recorded pace.
 """
 
