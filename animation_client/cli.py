@@ -242,7 +242,8 @@ def replay_vmc_main(argv=None) -> int:
     from interop.vmc import DEFAULT_PORT
 
     ap = argparse.ArgumentParser(
-        prog="python -m animation_client.vmc_replay", description="Replay a facecast stream file to a VMC receiver."
+        prog="python -m animation_client.vmc_replay",
+        description="Replay a facecast stream file to a VMC receiver.",
     )
     src = ap.add_mutually_exclusive_group(required=True)
     src.add_argument("--stream", metavar="FILE", help="stream file, or - for stdin")
