@@ -221,3 +221,46 @@ def test_every_public_name_of_protocol_has_a_docstring():
                     ):
                         missing.append(f"{path.name}: {node.name}.{m.name}")
     assert missing == []
+
+
+# The tracking state belongs to vision: capture decodes what the tracker asks for, and reads
+# none of the tracker's attributes.
+_TRACKING_STATE = {"searched", "prev_ref", "last", "window", "step", "compiled", "decoded", "read_outside"}
+
+
+def _attribute_reads(path: Path) -> list[tuple[int, str]]:
+    """(line, name) of every attribute read in ``path``: ``x.name`` and ``getattr(x, "name")``."""
+    out = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Attribute):
+            out.append((node.lineno, node.attr))
+        elif (
+            isinstance(node, ast.Call)
+            and isinstance(node.func, ast.Name)
+            and node.func.id in ("getattr", "hasattr", "setattr")
+            and len(node.args) >= 2
+            and isinstance(node.args[1], ast.Constant)
+            and isinstance(node.args[1].value, str)
+        ):
+            out.append((node.lineno, node.args[1].value))
+    return out
+
+
+def test_capture_reads_none_of_the_trackers_state():
+    bad = [
+        f"{path.relative_to(ROOT)}:{line} reads .{name}"
+        for path in _python_files("tracker_server/capture")
+        for line, name in _attribute_reads(path)
+        if name in _TRACKING_STATE
+    ]
+    assert bad == []
+
+
+def test_no_module_of_the_tracker_reaches_into_an_objects_dict():
+    bad = [
+        f"{path.relative_to(ROOT)}:{line}"
+        for path in _python_files("tracker_server")
+        for line, name in _attribute_reads(path)
+        if name == "__dict__"
+    ]
+    assert bad == []

@@ -187,7 +187,7 @@ def test_a_search_outside_the_decoded_area_is_tracked_again_on_the_whole_frame(p
     pipe, _ = track_all([JpegFrame(d) for d in data[:4]], cfg)
     tracker = pipe.tracker
     tracker.compiled = compiled
-    before = dict(tracker.__dict__)
+    before = tracker.snapshot()
     real_track = type(tracker).track
     seen = []
 
@@ -204,7 +204,7 @@ def test_a_search_outside_the_decoded_area_is_tracked_again_on_the_whole_frame(p
         return result
 
     tracker.track = track.__get__(tracker)
-    r = pipe.regions.track(tracker, JpegFrame(data[4]))
+    r = pipe.process(JpegFrame(data[4]), 4 * 33_333)
     assert pipe.regions.retried == 1 and len(seen) == 2
     np.testing.assert_array_equal(seen[1], decode_jpeg(data[4]))
     assert tracker.drops == 0 and r.status == "tracked"
@@ -350,18 +350,18 @@ def test_the_compiled_tracker_tells_when_it_read_beyond_what_was_decoded(perform
     cfg = TrackerConfig(hsv_low=perf.hsv_low, hsv_high=perf.hsv_high)
     pipe, _ = track_all(images[:4], cfg)
     tracker = pipe.tracker
-    state = dict(tracker.__dict__)
+    state = tracker.snapshot()
     h, w = images[4].shape[:2]
     for decoded, beyond in (
         (np.array([[0, 0, w, h]]), False),
         (np.array([[0, 0, w, h // 2]]), True),  # the mouth's region lies in the lower half
         (np.array([[0, 0, w, h // 2], [0, h // 2, w, h]]), True),  # a window across the cut
     ):
-        tracker.__dict__.update(state)
+        tracker.restore(state)
         tracker.decoded = decoded.astype(np.int64)
         tracker.track(images[4])
         assert tracker.read_outside is beyond
-    tracker.__dict__.update(state)
+    tracker.restore(state)
     tracker.decoded = tracker.whole
     tracker.compiled = False
     tracker.track(images[4])

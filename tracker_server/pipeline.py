@@ -445,8 +445,7 @@ class Pipeline:
             grow = 2.0 + 0.05 * (img.size or (0, 0))[1]
             self.regions.extra = self.eyes.boxes(tracker.last_Hinv, grow) if self.eyes else []
             extra = () if guess is None or tex is None else (tex.area(guess),)
-            r = self.regions.track(tracker, img, extra)
-            frame_img = self.regions.image
+            r, frame_img = self._track_in_part(tracker, img, extra)
         if r.status == "dropped":
             model_pose.lost()
             self.pose_quality.lost()
@@ -523,6 +522,20 @@ class Pipeline:
             pose = self._held_pose = self.pose_smoother(raw)
             self._sure_state = (model_pose.R.copy(), model_pose.tvec.copy())
         return self._emit_tracked(i, r, params, t_us, pose, img, pose_quality=quality, pose_unsure=unsure)
+
+    def _track_in_part(
+        self, tracker: MarkerTracker, frame: CameraFrame, extra: Sequence[tuple[int, int, int, int]]
+    ) -> tuple[TrackResult, np.ndarray]:
+        """Track a camera frame decoded only where the tracker asks (and ``extra``); tracked
+        again on the whole frame when it read beyond that. Returns the result and the image."""
+        image, valid = self.regions.decode(frame, tracker.region_request().areas, extra)
+        if valid is None:
+            return tracker.track(image), image
+        r = tracker.track_decoded(image, valid)
+        if r is None:  # the tracker put its state back
+            image = self.regions.retry(frame)
+            r = tracker.track(image)
+        return r, image
 
     def _emit_tracked(self, i, r: TrackResult, params, t_us, pose, img, **kw) -> FrameResult:
         """A tracked frame's result, with its eyes measured where its head motion puts them."""

@@ -524,18 +524,15 @@ def _inside(r: Rect, v: Rect) -> bool:
 
 
 class RegionDecoder:
-    """Decodes for the marker tracker only the area it is about to search.
+    """Decodes a camera frame only inside the rectangles the tracker is about to read.
 
-    The area is where the tracker searched last frame (its ``searched``
-    rectangles), grown by how far region growing reads past a seed and by the
-    head's recent motion. After tracking, everything the tracker read must lie
-    inside the decoded area; if it does not (a sudden movement), the tracker's
-    state is put back and the frame is tracked again on the whole decoded image,
-    so the result is always the one a full decode gives. The compiled tracker
-    checks each pixel window it reads against the decoded rectangles, so the
-    area need only hold what it usually reads (:meth:`usual_reach`); without
-    it, every searched rectangle with the farthest a window may reach
-    (:meth:`reach`) must lie inside.
+    The tracker says where (its ``RegionRequest``: where it searched last frame,
+    grown by how far region growing reads and by the head's recent motion); the
+    :attr:`extra` rectangles (the eyes, where they were last frame) and those a
+    caller adds (the head pose's rigid texture) are decoded with them. If the
+    tracker then read outside what was decoded (a sudden movement), it puts its
+    own state back and the frame is decoded whole with :meth:`retry`, so the
+    result is always the one a full decode gives.
     """
 
     def __init__(self):
@@ -564,81 +561,44 @@ class RegionDecoder:
         self.image = img
         return img
 
-    @staticmethod
-    def reach(tracker) -> int:
-        """Pixels beyond a searched rectangle that region growing may read."""
-        return (tracker.window // 2 + 2) * tracker.step
+    def decode(
+        self, frame: CameraFrame, areas: Sequence[Rect], extra: Sequence[Rect] = ()
+    ) -> tuple[np.ndarray, list[Rect] | None]:
+        """``frame`` decoded inside ``areas`` (x0, y0, x1, y1), with the :attr:`extra`
+        rectangles and ``extra`` too when there are areas at all.
 
-    @staticmethod
-    def usual_reach(tracker) -> int:
-        """Pixels beyond a searched rectangle that region growing usually reads: a bead lies
-        inside its region with a margin, so a window grown from its seed seldom reaches as
-        far as one grown from a seed on the region's edge would. The compiled tracker says
-        when a frame read beyond what was decoded, and it is tracked again."""
-        return (tracker.window // 4 + 2) * tracker.step
-
-    def areas(self, tracker, size) -> list[Rect]:
-        rects = [r for r in getattr(tracker, "searched", ()) if r[2] > r[0] and r[3] > r[1]]
-        speed = 0.0
-        if tracker.prev_ref is not None:
-            speed = float(np.abs(tracker.last[[0, 1, 8, 9]] - tracker.prev_ref).max())
-        checked = getattr(tracker, "compiled", False)
-        m = (self.usual_reach(tracker) if checked else self.reach(tracker)) + 2 + 2 * speed
-        return [_clip((x0 - m, y0 - m, x1 + m, y1 + m), *size) for x0, y0, x1, y1 in rects]
-
-    def covered(self, tracker, valid: list[Rect], size) -> bool:
-        w, h = size
-        r = self.reach(tracker)
-        for x0, y0, x1, y1 in getattr(tracker, "searched", ()):
-            if x1 <= x0 or y1 <= y0:
-                continue
-            a0, b0, a1, b1 = max(0, x0 - r), max(0, y0 - r), min(w, x1 + r), min(h, y1 + r)
-            if not any(v[0] <= a0 and v[1] <= b0 and a1 <= v[2] and b1 <= v[3] for v in valid):
-                return False
-        return True
-
-    def track(self, tracker, frame: CameraFrame, extra: Sequence[Rect] = ()):
-        """``tracker.track`` on as little of ``frame`` as gives the same result, with the
-        :attr:`extra` rectangles (the eyes) and ``extra`` (the head pose's rigid texture)
-        decoded too; :attr:`image` and :attr:`valid` are what was decoded (only the
-        decoded areas hold pixels)."""
+        Returns the image and the rectangles of it that are right, or None for those when
+        the image is whole (no areas, a frame that cannot be cut, or one whose cut would
+        cost as much as all of it). :attr:`image` and :attr:`valid` are what was decoded.
+        Raises :class:`FrameError` for a damaged frame (before anything is tracked).
+        """
         size = frame.size
         self.image, self.valid = None, []
-        if size is None:  # a JPEG whose header does not give its size: nothing to cut
-            return self._whole(tracker, frame)
-        areas = self.areas(tracker, size)
-        if areas and (self.extra or extra):
-            areas = areas + [_clip(r, *size) for r in (*self.extra, *extra)]
-        if areas and not isinstance(frame, BgrFrame):
-            if self._canvas is None or self._canvas.shape[:2] != (size[1], size[0]):
-                self._canvas = np.zeros((size[1], size[0], 3), np.uint8)
-            img, valid = frame.partial(areas, self._canvas)  # FrameError: damaged, not tracked
-            self.image = img
-            if valid == [(0, 0, size[0], size[1])]:
-                self.whole += 1
-                self.image, self.valid = img, valid
-                return tracker.track(img)
-            state = dict(tracker.__dict__)
-            checked = getattr(tracker, "compiled", False)
-            if checked:  # the kernels check every read against what was decoded
-                tracker.decoded = np.array(valid, np.int64).reshape(-1, 4)
-            try:
-                result = tracker.track(img)
-            finally:
-                if checked:
-                    tracker.decoded = tracker.whole
-            if not tracker.read_outside if checked else self.covered(tracker, valid, size):
-                self.partial += 1
-                self.image, self.valid = img, valid
-                return result
-            tracker.__dict__.clear()
-            tracker.__dict__.update(state)
-            self.retried += 1
-            return self._whole(tracker, frame, count=False)
-        return self._whole(tracker, frame)
+        if size is None or not areas or isinstance(frame, BgrFrame):
+            # no size in the header, no area known yet, or already decoded: nothing to cut
+            self.whole += 1
+            return self._full(frame), None
+        rects = list(areas)
+        if self.extra or extra:
+            rects += [_clip(r, *size) for r in (*self.extra, *extra)]
+        if self._canvas is None or self._canvas.shape[:2] != (size[1], size[0]):
+            self._canvas = np.zeros((size[1], size[0], 3), np.uint8)
+        img, valid = frame.partial(rects, self._canvas)  # FrameError: damaged, not tracked
+        self.image, self.valid = img, valid
+        if valid == [(0, 0, size[0], size[1])]:
+            self.whole += 1
+            return img, None
+        self.partial += 1
+        return img, valid
 
-    def _whole(self, tracker, frame: CameraFrame, count: bool = True):
-        self.whole += count
+    def retry(self, frame: CameraFrame) -> np.ndarray:
+        """The whole of ``frame``, after tracking read beyond its partial :meth:`decode`
+        (counted as retried, not as partial)."""
+        self.partial -= 1
+        self.retried += 1
+        return self._full(frame)
+
+    def _full(self, frame: CameraFrame) -> np.ndarray:
         img = frame.full()
         self.image, self.valid = img, [(0, 0, img.shape[1], img.shape[0])]
-        return tracker.track(img)
+        return img

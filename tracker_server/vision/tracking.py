@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -100,6 +101,36 @@ for _f, (_, _ms) in enumerate(FEATURES):
 # (now, ahead) point rows of each feature, for one reduceat over all features
 _ORDER = np.concatenate([np.r_[list(ms), [m + N_MARKERS for m in ms]] for _, ms in FEATURES])
 _STARTS = np.cumsum([0] + [2 * len(ms) for _, ms in FEATURES])[:-1]
+# what tracking a frame changes, which :meth:`MarkerTracker.snapshot` keeps
+_STATE = (
+    "last",
+    "prev_ref",
+    "last_rect",
+    "prev_rect",
+    "last_H",
+    "last_Hinv",
+    "last_pred",
+    "prev_pred",
+    "drops",
+    "searched",
+)
+
+Rect = tuple[int, int, int, int]
+
+
+@dataclass(frozen=True)
+class RegionRequest:
+    """The parts of the next frame the tracker will read, for a decoder that decodes only those.
+
+    Attributes
+    ----------
+    areas : tuple of (x0, y0, x1, y1)
+        Image px, clipped to the frame: the last frame's searched rectangles grown by how
+        far region growing reads past a seed and by the head's recent motion. Empty when
+        no search is known yet (decode the whole frame).
+    """
+
+    areas: tuple[Rect, ...]
 
 
 @dataclass
@@ -215,6 +246,77 @@ class MarkerTracker:
         # (the head model's prediction from the other three); None drops such frames
         self.predict_reference: Callable[[np.ndarray, int], np.ndarray | None] | None = None
         self.reset(cal.neutral)
+
+    # -- what a frame decoded in part must hold --------------------------------------
+
+    def reach(self) -> int:
+        """Pixels beyond a searched rectangle that region growing may read."""
+        return (self.window // 2 + 2) * self.step
+
+    def usual_reach(self) -> int:
+        """Pixels beyond a searched rectangle that region growing usually reads: a bead lies
+        inside its region with a margin, so a window grown from its seed seldom reaches as
+        far as one grown from a seed on the region's edge would. The compiled tracker says
+        when a frame read beyond what was decoded (:attr:`read_outside`)."""
+        return (self.window // 4 + 2) * self.step
+
+    def region_request(self) -> RegionRequest:
+        """Where the next frame will be read: where the last one was searched, grown by the
+        reach of region growing and the head's recent motion. The compiled tracker checks
+        each pixel window it reads against what was decoded, so the areas need only hold
+        what it usually reads (:meth:`usual_reach`); the array version's must hold the
+        farthest a window may reach (:meth:`reach`)."""
+        speed = 0.0
+        if self.prev_ref is not None:
+            speed = float(np.abs(self.last[REF] - self.prev_ref).max())
+        m = (self.usual_reach() if self.compiled else self.reach()) + 2 + 2 * speed
+        w, h = self.size
+        return RegionRequest(
+            tuple(
+                (max(0, int(x0 - m)), max(0, int(y0 - m)), min(w, int(x1 + m)), min(h, int(y1 + m)))
+                for x0, y0, x1, y1 in self.searched
+                if x1 > x0 and y1 > y0
+            )
+        )
+
+    def track_decoded(self, image, valid: list[Rect]) -> TrackResult | None:
+        """:meth:`track` on a frame whose pixels are right only inside the rectangles
+        ``valid`` (x0, y0, x1, y1); None, with the state as it was, when tracking read
+        beyond them (then track the whole frame: the result is always a full decode's)."""
+        state = self.snapshot()
+        checked = self.compiled
+        if checked:  # the kernels check every read against what was decoded
+            self.decoded = np.array(valid, np.int64).reshape(-1, 4)
+        try:
+            result = self.track(image)
+        finally:
+            if checked:
+                self.decoded = self.whole
+        if not self.read_outside if checked else self._covered(valid):
+            return result
+        self.restore(state)
+        return None
+
+    def _covered(self, valid: list[Rect]) -> bool:
+        """Does ``valid`` hold every searched rectangle with the farthest region growing reads?"""
+        w, h = self.size
+        r = self.reach()
+        for x0, y0, x1, y1 in self.searched:
+            if x1 <= x0 or y1 <= y0:
+                continue
+            a0, b0, a1, b1 = max(0, x0 - r), max(0, y0 - r), min(w, x1 + r), min(h, y1 + r)
+            if not any(v[0] <= a0 and v[1] <= b0 and a1 <= v[2] and b1 <= v[3] for v in valid):
+                return False
+        return True
+
+    def snapshot(self) -> dict[str, Any]:
+        """The state tracking a frame changes, for :meth:`restore`."""
+        return {k: getattr(self, k) for k in _STATE}
+
+    def restore(self, state: dict[str, Any]) -> None:
+        """Go back to a :meth:`snapshot` (the frame since is as if never tracked)."""
+        for k in _STATE:
+            setattr(self, k, state[k])
 
     def reset(self, positions, H=None, predicted=None):
         """Restart from known image positions (14, 2) (calibration or re-acquisition);
