@@ -223,8 +223,9 @@ def test_every_public_name_of_protocol_has_a_docstring():
     assert missing == []
 
 
-# The tracking state belongs to vision: capture decodes what the tracker asks for, and reads
-# none of the tracker's attributes.
+# The tracking state belongs to vision: capture decodes what the tracker asks for and reads
+# none of its attributes; the daemon is handed the bead colour (Pipeline.bead_colour()),
+# it does not read the pipeline's colour bounds.
 _TRACKING_STATE = {"searched", "prev_ref", "last", "window", "step", "compiled", "decoded", "read_outside"}
 
 
@@ -262,5 +263,15 @@ def test_no_module_of_the_tracker_reaches_into_an_objects_dict():
         for path in _python_files("tracker_server")
         for line, name in _attribute_reads(path)
         if name == "__dict__"
+    ]
+    assert bad == []
+
+
+def test_the_daemon_is_handed_the_bead_colour_not_fishing_for_it():
+    bad = [
+        f"{path.relative_to(ROOT)}:{line} reads .{name}"
+        for path in _python_files("tracker_server/daemon")
+        for line, name in _attribute_reads(path)
+        if name in ("bounds", "learned_bounds")
     ]
     assert bad == []

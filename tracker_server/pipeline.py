@@ -191,6 +191,12 @@ class Pipeline:
         """Re-calibrate on the next frame (the performer is neutral and frontal); epoch + 1."""
         self._recalibrate = True
 
+    def bead_colour(self) -> ColourBounds:
+        """The bead colour the pipeline tracks with: the config's bounds until a calibration
+        learns others from its frame (:attr:`learned_bounds`), then those. What a config
+        written at calibration keeps (``serve --write-config``)."""
+        return self.bounds
+
     # ------------------------------------------------------------------------------
 
     def process(self, image_bgr: np.ndarray | CameraFrame, t_us: int) -> FrameResult:

@@ -123,16 +123,16 @@ class Recorder:
 
     def _write_config(self, cal: CalibrationPacket, pipeline: object) -> None:
         """Keep the settings and the bead colour this calibration used."""
-        from tracker_server.config import TrackerConfig, save_config
+        from tracker_server.config import save_config
+        from tracker_server.pipeline import Pipeline
 
-        config = getattr(pipeline, "config", None)
-        if not isinstance(config, TrackerConfig):
+        if not isinstance(pipeline, Pipeline):  # a stand-in for the pipeline has no settings
             return
         try:
             save_config(
                 self.write_config,
-                config,
-                getattr(pipeline, "bounds", None),
+                pipeline.config,
+                pipeline.bead_colour(),
                 note=f"written by tracker-server serve at calibration (epoch "
                 f"{cal.epoch}); use it with --config",
             )
