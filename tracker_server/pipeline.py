@@ -33,7 +33,7 @@ from tracker_server.vision.labelling import population_model
 from tracker_server.vision.model_refinement import BackgroundRefinement, Refiner
 from tracker_server.vision.reacquisition import reacquire
 from tracker_server.vision.rigid_texture import MIN_ANCHORS, RigidTexture
-from tracker_server.vision.segmentation import Blobs, ColourBounds, bead_radii, refine_centres
+from tracker_server.vision.segmentation import ColourBounds, bead_radii, refine_centres
 from tracker_server.vision.smoothing import Smoother, make_smoother
 from tracker_server.vision.tracking import MarkerTracker, TrackResult
 from tracker_server.vision.waiting import waiting_message
@@ -276,11 +276,12 @@ class Pipeline:
     def _calibrate(self, img: np.ndarray, t_us: int, i: int) -> FrameResult:
         h, w = img.shape[:2]
         try:
-            cal, bounds = self._find_calibration(img)
+            found = self._find_calibration(img)
         except CalibrationFailed as e:
             return self._result(i, "searching", reason=waiting_message(str(e)))
         self._recalibrate = False
-        if bounds is self.learned_bounds and (bounds.low, bounds.high) != (self.bounds.low, self.bounds.high):
+        cal, bounds = found.calibration, found.bounds
+        if found.learned and (bounds.low, bounds.high) != (self.bounds.low, self.bounds.high):
             log.info(
                 "learned bead colour: hsv_low = %s, hsv_high = %s (keep these in the "
                 "[markers] section of a config, or use serve --write-config FILE)",
@@ -385,30 +386,23 @@ class Pipeline:
     def _texture_wanted(self) -> bool:
         return self.config.pose_texture and (self.with_head_pose or self.config.rectification == "model")
 
-    def _find_calibration(self, img: np.ndarray) -> tuple[Calibration, ColourBounds]:
+    def _find_calibration(self, img: np.ndarray) -> colour_policy.Found:
         """Label the beads and choose the colour to track them with
         (:func:`colour_policy.find_calibration`); a colour that cannot be told from the
         skin or lips is said once on stderr, and every searching frame says why."""
         try:
-            found = colour_policy.find_calibration(
-                img, self.bounds, auto_colour=self.config.auto_colour, label=self._label
-            )
+            found = colour_policy.find_calibration(img, self.bounds, auto_colour=self.config.auto_colour)
         except colour_policy.ColourRefused as e:
             self._warn_colour(str(e))
             raise
         if found.learned:
             self.learned_bounds = found.bounds
-        return found.calibration, found.bounds
+        return found
 
     def _warn_colour(self, message: str) -> None:
         if message != self._colour_warning:
             log.warning("%s", message)
             self._colour_warning = message
-
-    def _label(self, img: np.ndarray, bounds: ColourBounds, blobs: Blobs | None = None) -> Calibration:
-        """Find and label the 14 beads under ``bounds``, or label the candidates ``blobs``
-        (raises CalibrationFailed)."""
-        return colour_policy.default_label(img, bounds, blobs)
 
     def _calibrated(self) -> tuple[Calibration, MarkerTracker, HeadModel, ModelPose]:
         """The current calibration's state (there is one whenever a frame is tracked or searched)."""
