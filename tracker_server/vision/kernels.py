@@ -25,6 +25,7 @@ import os
 import threading
 import warnings
 from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 
@@ -76,6 +77,17 @@ _PLANES = np.array([sum(1 << x for x in range(64) if (x >> b) & 1) for b in rang
 # this is no face's (the caller falls back to the array version, which has no limit)
 MAX_BLOBS = 256
 _MAX_SEEDS = 1024
+
+
+class Lattice(NamedTuple):
+    """The sampled search's constants of a calibration (:func:`search`)."""
+
+    strides: np.ndarray  # (p,) int64, the passes' strides, coarsest first
+    seed: np.ndarray  # (7,) int64, the seeds' colour bounds (:func:`pack_bounds`)
+    growing: np.ndarray  # (7,) int64, the looser bounds region growing takes
+    window: int  # a seed's window, samples a side (odd)
+    step: int  # px between samples
+    min_quality: float
 
 
 def frozen(image: np.ndarray) -> np.ndarray:
@@ -302,9 +314,8 @@ def search(image, rects, expected, need, areas, sigmas, brow, lattice, decoded, 
     areas, sigmas : ndarray, shape (n,)
         Expected bead area and distance tolerance of each region.
     brow : ndarray, shape (n,), bool
-    lattice : tuple
-        The calibration's ``(strides (p,) int64, seed bounds, growing bounds (7,) int64
-        each (:func:`pack_bounds`), window, step, min_quality)``.
+    lattice : Lattice
+        The calibration's strides, colour bounds, window, step and least quality.
     decoded : ndarray, shape (m, 4), int64
         Rectangles ``(x0, y0, x1, y1)`` of the image known to be right (a frame decoded in
         part); ``outside`` (1,) bool is set when a pixel outside them was read.
@@ -319,7 +330,8 @@ def search(image, rects, expected, need, areas, sigmas, brow, lattice, decoded, 
     bool, owner (MAX_BLOBS,) int64, q (MAX_BLOBS,)
         The first ``count`` rows are the beads, in the order found.
     """
-    strides, cb, gb, window, step, min_quality = lattice
+    strides, cb, gb = lattice.strides, lattice.seed, lattice.growing
+    window, step, min_quality = lattice.window, lattice.step, lattice.min_quality
     h, w = image.shape[0], image.shape[1]
     hs = (h + step - 1) // step
     ws = (w + step - 1) // step
@@ -645,6 +657,79 @@ STEADY, UNUSUAL = 0, 1
 _MAX_FEATURE_CANDIDATES = 8  # more: the general assignment solves it
 
 
+class SteadyState(NamedTuple):
+    """Where the last frames left the tracker, as :func:`track_steady` reads it."""
+
+    last: np.ndarray  # (14, 2) image px of the last frame
+    prev_ref: np.ndarray  # (4, 2) the reference markers the frame before
+    last_rect: np.ndarray  # (14, 2) the last frame's rectified positions
+    prev_rect: np.ndarray  # (14, 2) the frame before's (last_rect when unknown)
+    has_prev: bool  # prev_rect is known
+    last_pred: np.ndarray  # (14,) bool, predicted in the last frame
+    prev_pred: np.ndarray  # (14,) bool, predicted the frame before
+    last_Hinv: np.ndarray  # (3, 3) calibration -> last frame
+
+
+class PlanGeometry(NamedTuple):
+    """The search plan's constants of a calibration (:meth:`MarkerTracker._plan`)."""
+
+    half: np.ndarray  # (28,) half a bead's size, now and ahead rows
+    order: np.ndarray  # (28,) int64, the (now, ahead) rows of each feature in turn
+    starts: np.ndarray  # (7,) int64, where each feature's rows start in ``order``
+    ref_margin: np.ndarray  # (4,) the reference regions' margins at slack 1
+    feat_margin: np.ndarray  # (3,) the features' margins at slack 1
+    slot_f: np.ndarray  # (14,) int64, each marker's feature
+    slot_k: np.ndarray  # (14,) int64, its slot in the feature
+    ref: np.ndarray  # (4,) int64, the reference markers
+    expr: np.ndarray  # (10,) int64, the expression markers in feature order
+    expr_starts: np.ndarray  # (3,) int64, where each feature starts in ``expr``
+
+
+class Look(NamedTuple):
+    """What the steady frame's searches take besides the regions (:func:`search`)."""
+
+    lattice: Lattice
+    need: np.ndarray  # (7,) int64, good matches wanted per region
+    areas: np.ndarray  # (7,) expected bead area per region
+    brow: np.ndarray  # (7,) bool, the region's beads exclude their columns
+
+
+class Labelling(NamedTuple):
+    """The constants that decide and label the steady frame's beads."""
+
+    neutral: np.ndarray  # (14, 2) the calibration's positions
+    ref_jump: float  # px off the predicted motion that needs the layout check
+    replan_dev: float  # px off it that has the features searched again
+    expr_feat: np.ndarray  # (10,) int64, each expression marker's feature
+    other_feat: np.ndarray  # (10, 10) bool, markers of different features
+    quad: np.ndarray  # (4,) int64, the reference quad's markers in order
+    maxima: np.ndarray  # (14, 2) each marker's range of expression
+
+
+class LayoutGates(NamedTuple):
+    """The face's layout rules (:meth:`MarkerTracker._implausible`)."""
+
+    far: np.ndarray  # (10, 2) farthest an expression marker goes from neutral
+    neutral_expr: np.ndarray  # (10, 2)
+    pa: np.ndarray  # (9,) int64, the ordered pairs' first markers
+    pb: np.ndarray  # (9,) int64, their second markers
+    px: np.ndarray  # (9,) int64, their axes
+    order_min: np.ndarray  # (9,) the least gap each pair keeps
+
+
+class RefineBy(NamedTuple):
+    """Sub-pixel centres from the beads' own colour (:func:`refine`)."""
+
+    use: bool  # refine at all (a colour axis is known)
+    radii: np.ndarray  # (14,) float32 bead radii, px
+    axis: np.ndarray  # (3,) float32 the beads' colour axis
+    min_strength: int
+
+
+# what a calibration gives track_steady besides the frame and the state, made once
+SteadyConstants = tuple[PlanGeometry, Look, Labelling, LayoutGates, RefineBy]
+
+
 @_kernel()
 def _apply(H, p, shift_x, shift_y):
     """Points (n, 2) through homography H (3, 3), plus a shift."""
@@ -787,7 +872,9 @@ def _plan(H, shift_x, shift_y, ref_at, past, geo, w, h, range_):
     ``(neutral, maxima)`` (14, 2)
     each: a marker lost last frame may be anywhere its expression can take it."""
     speed, last_rect, prev_rect, has_prev, last_pred, prev_pred = past
-    half, order, starts, ref_margin, feat_margin, slot_f, slot_k, ref, expr, expr_starts = geo
+    half, order, starts, slot_f, slot_k = geo.half, geo.order, geo.starts, geo.slot_f, geo.slot_k
+    ref_margin, feat_margin = geo.ref_margin, geo.feat_margin
+    ref, expr, expr_starts = geo.ref, geo.expr, geo.expr_starts
     ahead = last_rect.copy()
     if has_prev:
         for m in range(14):
@@ -912,20 +999,18 @@ def track_steady(image, state, geo, look, label, layout, refine_by, decoded, out
     Parameters
     ----------
     image : ndarray, shape (h, w, 3), uint8 BGR
-    state : tuple
-        ``(last (14, 2), prev_ref (4, 2), last_rect (14, 2), prev_rect (14, 2),
-        has_prev_rect, last_pred (14,), prev_pred (14,), last_Hinv (3, 3))``.
-    geo : tuple
+    state : SteadyState
+        Where the last frames left the tracker.
+    geo : PlanGeometry
         The search plan's constants (:meth:`MarkerTracker._steady_constants`).
-    look : tuple
-        The search's ``(lattice, need, areas, brow)`` (:func:`search`).
-    label : tuple
-        ``(neutral (14, 2), ref_jump, replan_dev, expr_feat (10,), other_feat (10, 10),
-        quad (4,), maxima (14, 2))``.
-    layout : tuple
-        ``(far (10, 2), neutral_expr (10, 2), pa, pb, px, order_min)``.
-    refine_by : tuple
-        ``(use, radii (14,) float32, axis (3,) float32, min_strength)``.
+    look : Look
+        The searches' lattice, wanted matches, bead areas and brow flags (:func:`search`).
+    label : Labelling
+        The constants that decide the reference beads and label the others.
+    layout : LayoutGates
+        The face's layout rules.
+    refine_by : RefineBy
+        Whether and how centres are refined from the beads' colour.
     decoded, outside
         As :func:`search`.
 
@@ -936,14 +1021,24 @@ def track_steady(image, state, geo, look, label, layout, refine_by, decoded, out
     markers (14, 2), predicted (14,), rectified (14, 2), H (3, 3), Hinv (3, 3),
     rects (7, 4) the regions of the result, searched (m, 4) every rectangle searched.
     """
-    last, prev_ref, last_rect, prev_rect, has_prev, last_pred, prev_pred, last_Hinv = state
-    ref, expr = geo[7], geo[8]
-    lattice, need, areas, brow = look
-    step, min_quality = lattice[4], lattice[5]
-    neutral, ref_jump, replan_dev, expr_feat, other_feat, quad, maxima = label
+    last, prev_ref, last_Hinv = state.last, state.prev_ref, state.last_Hinv
+    last_rect, prev_rect, has_prev = state.last_rect, state.prev_rect, state.has_prev
+    last_pred, prev_pred = state.last_pred, state.prev_pred
+    ref, expr = geo.ref, geo.expr
+    lattice, need, areas, brow = look.lattice, look.need, look.areas, look.brow
+    step, min_quality = lattice.step, lattice.min_quality
+    neutral, maxima, quad = label.neutral, label.maxima, label.quad
+    ref_jump, replan_dev = label.ref_jump, label.replan_dev
+    expr_feat, other_feat = label.expr_feat, label.other_feat
     span = (neutral, maxima)
-    far, neutral_expr, pa, pb, px, order_min = layout
-    use_axis, radii, axis, min_strength = refine_by
+    far, neutral_expr, order_min = layout.far, layout.neutral_expr, layout.order_min
+    pa, pb, px = layout.pa, layout.pb, layout.px
+    use_axis, radii, axis, min_strength = (
+        refine_by.use,
+        refine_by.radii,
+        refine_by.axis,
+        refine_by.min_strength,
+    )
     h, w = image.shape[0], image.shape[1]
     markers = np.full((14, 2), np.nan)
     predicted = np.zeros(14, np.bool_)
@@ -2104,7 +2199,7 @@ def _compile_all() -> None:
     rects = np.array([[0, 0, 32, 32]], np.int64)
     whole = np.array([[0, 0, 32, 32]], np.int64)
     flag = np.zeros(1, np.bool_)
-    lattice = (np.array([2, 1], np.int64), cb, cb, 9, 1, 0.25)
+    lattice = Lattice(np.array([2, 1], np.int64), cb, cb, 9, 1, 0.25)
     one = np.ones(1, np.int64)
     search(img, rects, np.full((1, 1, 2), 12.0), one, np.full(1, 25.0), np.full(1, 5.0), np.zeros(1, np.bool_),
            lattice, whole, flag)  # fmt: skip
@@ -2120,8 +2215,10 @@ def _compile_all() -> None:
     # blank frame's: nothing is found)
     i64, f64 = np.int64, np.float64
     pts = np.zeros((14, 2))
-    state = (pts, np.zeros((4, 2)), pts, pts, True, np.zeros(14, np.bool_), np.zeros(14, np.bool_), np.eye(3))
-    geo = (
+    state = SteadyState(
+        pts, np.zeros((4, 2)), pts, pts, True, np.zeros(14, np.bool_), np.zeros(14, np.bool_), np.eye(3)
+    )
+    geo = PlanGeometry(
         np.ones(28),
         np.arange(28, dtype=i64),
         np.arange(7, dtype=i64),
@@ -2133,9 +2230,11 @@ def _compile_all() -> None:
         np.arange(10, dtype=i64),
         np.zeros(3, i64),
     )
-    look = (lattice, np.ones(7, i64), np.ones(7, f64), np.zeros(7, np.bool_))
-    label = (pts, 1.0, 1.0, np.zeros(10, i64), np.zeros((10, 10), np.bool_), np.arange(4, dtype=i64), pts)
-    layout = (
+    look = Look(lattice, np.ones(7, i64), np.ones(7, f64), np.zeros(7, np.bool_))
+    label = Labelling(
+        pts, 1.0, 1.0, np.zeros(10, i64), np.zeros((10, 10), np.bool_), np.arange(4, dtype=i64), pts
+    )
+    layout = LayoutGates(
         np.ones((10, 2)),
         np.zeros((10, 2)),
         np.zeros(9, i64),
@@ -2143,7 +2242,7 @@ def _compile_all() -> None:
         np.zeros(9, i64),
         np.zeros(9),
     )
-    refine_by = (True, np.ones(14, np.float32), np.ones(3, np.float32), 12)
+    refine_by = RefineBy(True, np.ones(14, np.float32), np.ones(3, np.float32), 12)
     track_steady(
         frozen(np.zeros((64, 64, 3), np.uint8)), state, geo, look, label, layout, refine_by, whole, flag
     )

@@ -228,7 +228,7 @@ class MarkerTracker:
         # the compiled search and refinement (kernels.py), when numba is there
         self.compiled = kernels.AVAILABLE if compiled is None else compiled and kernels.AVAILABLE
         # the search's constants of this calibration (kernels.search's lattice)
-        self._lattice = (
+        self._lattice = kernels.Lattice(
             np.array(self.strides, np.int64),
             kernels.pack_bounds(bounds),
             kernels.pack_bounds(bounds.growing),
@@ -236,7 +236,7 @@ class MarkerTracker:
             int(self.step),
             float(min_quality),
         )
-        self._steady: tuple | None = None  # kernels.track_steady's constants, made on first use
+        self._steady: kernels.SteadyConstants | None = None  # kernels.track_steady's, made on first use
         # the compiled kernels note whether they read a pixel outside ``decoded`` (the
         # rectangles of a frame decoded in part that are right; the whole image otherwise)
         self.whole = np.array([[0, 0, self.size[0], self.size[1]]], np.int64)
@@ -714,13 +714,14 @@ class MarkerTracker:
         if self._steady is None:
             self._steady = self._steady_constants()
         geo, look, label, layout, refine_by = self._steady
-        has_prev = self.prev_rect is not None
-        state = (
+        prev_ref, prev_rect = self.prev_ref, self.prev_rect
+        assert prev_ref is not None, "a steady frame follows a tracked one"
+        state = kernels.SteadyState(
             self.last,
-            self.prev_ref,
+            prev_ref,
             self.last_rect,
-            self.prev_rect if has_prev else self.last_rect,
-            has_prev,
+            prev_rect if prev_rect is not None else self.last_rect,
+            prev_rect is not None,
             self.last_pred,
             self.prev_pred,
             np.ascontiguousarray(self.last_Hinv, np.float64),
@@ -747,10 +748,10 @@ class MarkerTracker:
         the compiled kernels, :attr:`compiled`.)"""
         return bool(self._outside[0])
 
-    def _steady_constants(self):
+    def _steady_constants(self) -> kernels.SteadyConstants:
         """The calibration's constants as :func:`kernels.track_steady` takes them."""
         i64 = np.int64
-        geo = (
+        geo = kernels.PlanGeometry(
             np.ascontiguousarray(self._half2[:, 0], np.float64),
             _ORDER.astype(i64),
             _STARTS.astype(i64),
@@ -762,13 +763,13 @@ class MarkerTracker:
             _EXPR.astype(i64),
             _EXPR_STARTS.astype(i64),
         )
-        look = (
+        look = kernels.Look(
             self._lattice,
             np.array(_NEED, i64),
             np.asarray(self._areas, np.float64),
             np.array(_BROW, np.bool_),
         )
-        label = (
+        label = kernels.Labelling(
             np.ascontiguousarray(self.cal.neutral, np.float64),
             float(self._ref_jump),
             float(self._replan_dev),
@@ -777,7 +778,7 @@ class MarkerTracker:
             np.array(REFERENCE_QUAD, i64),
             np.ascontiguousarray(self.maxima, np.float64),
         )
-        layout = (
+        layout = kernels.LayoutGates(
             np.ascontiguousarray(self._far, np.float64),
             np.ascontiguousarray(self._neutral_expr, np.float64),
             _PA.astype(i64),
@@ -785,11 +786,11 @@ class MarkerTracker:
             _PX.astype(i64),
             np.asarray(self._order_min, np.float64),
         )
-        use = self.axis is not None
-        refine_by = (
-            use,
+        axis = self.axis
+        refine_by = kernels.RefineBy(
+            axis is not None,
             np.ascontiguousarray(self.radii, np.float32),
-            self.axis if use else np.zeros(3, np.float32),
+            axis if axis is not None else np.zeros(3, np.float32),
             int(MIN_STRENGTH),
         )
         return geo, look, label, layout, refine_by
