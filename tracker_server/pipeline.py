@@ -33,7 +33,7 @@ from tracker_server.vision.labelling import population_model
 from tracker_server.vision.model_refinement import BackgroundRefinement, Refiner
 from tracker_server.vision.reacquisition import reacquire
 from tracker_server.vision.rigid_texture import MIN_ANCHORS, RigidTexture
-from tracker_server.vision.segmentation import Blobs, ColourBounds, bead_radii, refine_centres
+from tracker_server.vision.segmentation import ColourBounds, bead_radii, refine_centres
 from tracker_server.vision.smoothing import Smoother, make_smoother
 from tracker_server.vision.tracking import MarkerTracker, TrackResult
 from tracker_server.vision.waiting import waiting_message
@@ -191,6 +191,12 @@ class Pipeline:
         """Re-calibrate on the next frame (the performer is neutral and frontal); epoch + 1."""
         self._recalibrate = True
 
+    def bead_colour(self) -> ColourBounds:
+        """The bead colour the pipeline tracks with: the config's bounds until a calibration
+        learns others from its frame (:attr:`learned_bounds`), then those. What a config
+        written at calibration keeps (``serve --write-config``)."""
+        return self.bounds
+
     # ------------------------------------------------------------------------------
 
     def process(self, image_bgr: np.ndarray | CameraFrame, t_us: int) -> FrameResult:
@@ -270,11 +276,12 @@ class Pipeline:
     def _calibrate(self, img: np.ndarray, t_us: int, i: int) -> FrameResult:
         h, w = img.shape[:2]
         try:
-            cal, bounds = self._find_calibration(img)
+            found = self._find_calibration(img)
         except CalibrationFailed as e:
             return self._result(i, "searching", reason=waiting_message(str(e)))
         self._recalibrate = False
-        if bounds is self.learned_bounds and (bounds.low, bounds.high) != (self.bounds.low, self.bounds.high):
+        cal, bounds = found.calibration, found.bounds
+        if found.learned and (bounds.low, bounds.high) != (self.bounds.low, self.bounds.high):
             log.info(
                 "learned bead colour: hsv_low = %s, hsv_high = %s (keep these in the "
                 "[markers] section of a config, or use serve --write-config FILE)",
@@ -379,30 +386,23 @@ class Pipeline:
     def _texture_wanted(self) -> bool:
         return self.config.pose_texture and (self.with_head_pose or self.config.rectification == "model")
 
-    def _find_calibration(self, img: np.ndarray) -> tuple[Calibration, ColourBounds]:
+    def _find_calibration(self, img: np.ndarray) -> colour_policy.Found:
         """Label the beads and choose the colour to track them with
         (:func:`colour_policy.find_calibration`); a colour that cannot be told from the
         skin or lips is said once on stderr, and every searching frame says why."""
         try:
-            found = colour_policy.find_calibration(
-                img, self.bounds, auto_colour=self.config.auto_colour, label=self._label
-            )
+            found = colour_policy.find_calibration(img, self.bounds, auto_colour=self.config.auto_colour)
         except colour_policy.ColourRefused as e:
             self._warn_colour(str(e))
             raise
         if found.learned:
             self.learned_bounds = found.bounds
-        return found.calibration, found.bounds
+        return found
 
     def _warn_colour(self, message: str) -> None:
         if message != self._colour_warning:
             log.warning("%s", message)
             self._colour_warning = message
-
-    def _label(self, img: np.ndarray, bounds: ColourBounds, blobs: Blobs | None = None) -> Calibration:
-        """Find and label the 14 beads under ``bounds``, or label the candidates ``blobs``
-        (raises CalibrationFailed)."""
-        return colour_policy.default_label(img, bounds, blobs)
 
     def _calibrated(self) -> tuple[Calibration, MarkerTracker, HeadModel, ModelPose]:
         """The current calibration's state (there is one whenever a frame is tracked or searched)."""
@@ -445,8 +445,7 @@ class Pipeline:
             grow = 2.0 + 0.05 * (img.size or (0, 0))[1]
             self.regions.extra = self.eyes.boxes(tracker.last_Hinv, grow) if self.eyes else []
             extra = () if guess is None or tex is None else (tex.area(guess),)
-            r = self.regions.track(tracker, img, extra)
-            frame_img = self.regions.image
+            r, frame_img = self._track_in_part(tracker, img, extra)
         if r.status == "dropped":
             model_pose.lost()
             self.pose_quality.lost()
@@ -523,6 +522,20 @@ class Pipeline:
             pose = self._held_pose = self.pose_smoother(raw)
             self._sure_state = (model_pose.R.copy(), model_pose.tvec.copy())
         return self._emit_tracked(i, r, params, t_us, pose, img, pose_quality=quality, pose_unsure=unsure)
+
+    def _track_in_part(
+        self, tracker: MarkerTracker, frame: CameraFrame, extra: Sequence[tuple[int, int, int, int]]
+    ) -> tuple[TrackResult, np.ndarray]:
+        """Track a camera frame decoded only where the tracker asks (and ``extra``); tracked
+        again on the whole frame when it read beyond that. Returns the result and the image."""
+        image, valid = self.regions.decode(frame, tracker.region_request().areas, extra)
+        if valid is None:
+            return tracker.track(image), image
+        r = tracker.track_decoded(image, valid)
+        if r is None:  # the tracker put its state back
+            image = self.regions.retry(frame)
+            r = tracker.track(image)
+        return r, image
 
     def _emit_tracked(self, i, r: TrackResult, params, t_us, pose, img, **kw) -> FrameResult:
         """A tracked frame's result, with its eyes measured where its head motion puts them."""

@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -100,6 +101,36 @@ for _f, (_, _ms) in enumerate(FEATURES):
 # (now, ahead) point rows of each feature, for one reduceat over all features
 _ORDER = np.concatenate([np.r_[list(ms), [m + N_MARKERS for m in ms]] for _, ms in FEATURES])
 _STARTS = np.cumsum([0] + [2 * len(ms) for _, ms in FEATURES])[:-1]
+# what tracking a frame changes, which :meth:`MarkerTracker.snapshot` keeps
+_STATE = (
+    "last",
+    "prev_ref",
+    "last_rect",
+    "prev_rect",
+    "last_H",
+    "last_Hinv",
+    "last_pred",
+    "prev_pred",
+    "drops",
+    "searched",
+)
+
+Rect = tuple[int, int, int, int]
+
+
+@dataclass(frozen=True)
+class RegionRequest:
+    """The parts of the next frame the tracker will read, for a decoder that decodes only those.
+
+    Attributes
+    ----------
+    areas : tuple of (x0, y0, x1, y1)
+        Image px, clipped to the frame: the last frame's searched rectangles grown by how
+        far region growing reads past a seed and by the head's recent motion. Empty when
+        no search is known yet (decode the whole frame).
+    """
+
+    areas: tuple[Rect, ...]
 
 
 @dataclass
@@ -197,7 +228,7 @@ class MarkerTracker:
         # the compiled search and refinement (kernels.py), when numba is there
         self.compiled = kernels.AVAILABLE if compiled is None else compiled and kernels.AVAILABLE
         # the search's constants of this calibration (kernels.search's lattice)
-        self._lattice = (
+        self._lattice = kernels.Lattice(
             np.array(self.strides, np.int64),
             kernels.pack_bounds(bounds),
             kernels.pack_bounds(bounds.growing),
@@ -205,7 +236,7 @@ class MarkerTracker:
             int(self.step),
             float(min_quality),
         )
-        self._steady: tuple | None = None  # kernels.track_steady's constants, made on first use
+        self._steady: kernels.SteadyConstants | None = None  # kernels.track_steady's, made on first use
         # the compiled kernels note whether they read a pixel outside ``decoded`` (the
         # rectangles of a frame decoded in part that are right; the whole image otherwise)
         self.whole = np.array([[0, 0, self.size[0], self.size[1]]], np.int64)
@@ -215,6 +246,77 @@ class MarkerTracker:
         # (the head model's prediction from the other three); None drops such frames
         self.predict_reference: Callable[[np.ndarray, int], np.ndarray | None] | None = None
         self.reset(cal.neutral)
+
+    # -- what a frame decoded in part must hold --------------------------------------
+
+    def reach(self) -> int:
+        """Pixels beyond a searched rectangle that region growing may read."""
+        return (self.window // 2 + 2) * self.step
+
+    def usual_reach(self) -> int:
+        """Pixels beyond a searched rectangle that region growing usually reads: a bead lies
+        inside its region with a margin, so a window grown from its seed seldom reaches as
+        far as one grown from a seed on the region's edge would. The compiled tracker says
+        when a frame read beyond what was decoded (:attr:`read_outside`)."""
+        return (self.window // 4 + 2) * self.step
+
+    def region_request(self) -> RegionRequest:
+        """Where the next frame will be read: where the last one was searched, grown by the
+        reach of region growing and the head's recent motion. The compiled tracker checks
+        each pixel window it reads against what was decoded, so the areas need only hold
+        what it usually reads (:meth:`usual_reach`); the array version's must hold the
+        farthest a window may reach (:meth:`reach`)."""
+        speed = 0.0
+        if self.prev_ref is not None:
+            speed = float(np.abs(self.last[REF] - self.prev_ref).max())
+        m = (self.usual_reach() if self.compiled else self.reach()) + 2 + 2 * speed
+        w, h = self.size
+        return RegionRequest(
+            tuple(
+                (max(0, int(x0 - m)), max(0, int(y0 - m)), min(w, int(x1 + m)), min(h, int(y1 + m)))
+                for x0, y0, x1, y1 in self.searched
+                if x1 > x0 and y1 > y0
+            )
+        )
+
+    def track_decoded(self, image, valid: list[Rect]) -> TrackResult | None:
+        """:meth:`track` on a frame whose pixels are right only inside the rectangles
+        ``valid`` (x0, y0, x1, y1); None, with the state as it was, when tracking read
+        beyond them (then track the whole frame: the result is always a full decode's)."""
+        state = self.snapshot()
+        checked = self.compiled
+        if checked:  # the kernels check every read against what was decoded
+            self.decoded = np.array(valid, np.int64).reshape(-1, 4)
+        try:
+            result = self.track(image)
+        finally:
+            if checked:
+                self.decoded = self.whole
+        if not self.read_outside if checked else self._covered(valid):
+            return result
+        self.restore(state)
+        return None
+
+    def _covered(self, valid: list[Rect]) -> bool:
+        """Does ``valid`` hold every searched rectangle with the farthest region growing reads?"""
+        w, h = self.size
+        r = self.reach()
+        for x0, y0, x1, y1 in self.searched:
+            if x1 <= x0 or y1 <= y0:
+                continue
+            a0, b0, a1, b1 = max(0, x0 - r), max(0, y0 - r), min(w, x1 + r), min(h, y1 + r)
+            if not any(v[0] <= a0 and v[1] <= b0 and a1 <= v[2] and b1 <= v[3] for v in valid):
+                return False
+        return True
+
+    def snapshot(self) -> dict[str, Any]:
+        """The state tracking a frame changes, for :meth:`restore`."""
+        return {k: getattr(self, k) for k in _STATE}
+
+    def restore(self, state: dict[str, Any]) -> None:
+        """Go back to a :meth:`snapshot` (the frame since is as if never tracked)."""
+        for k in _STATE:
+            setattr(self, k, state[k])
 
     def reset(self, positions, H=None, predicted=None):
         """Restart from known image positions (14, 2) (calibration or re-acquisition);
@@ -612,13 +714,14 @@ class MarkerTracker:
         if self._steady is None:
             self._steady = self._steady_constants()
         geo, look, label, layout, refine_by = self._steady
-        has_prev = self.prev_rect is not None
-        state = (
+        prev_ref, prev_rect = self.prev_ref, self.prev_rect
+        assert prev_ref is not None, "a steady frame follows a tracked one"
+        state = kernels.SteadyState(
             self.last,
-            self.prev_ref,
+            prev_ref,
             self.last_rect,
-            self.prev_rect if has_prev else self.last_rect,
-            has_prev,
+            prev_rect if prev_rect is not None else self.last_rect,
+            prev_rect is not None,
             self.last_pred,
             self.prev_pred,
             np.ascontiguousarray(self.last_Hinv, np.float64),
@@ -645,10 +748,10 @@ class MarkerTracker:
         the compiled kernels, :attr:`compiled`.)"""
         return bool(self._outside[0])
 
-    def _steady_constants(self):
+    def _steady_constants(self) -> kernels.SteadyConstants:
         """The calibration's constants as :func:`kernels.track_steady` takes them."""
         i64 = np.int64
-        geo = (
+        geo = kernels.PlanGeometry(
             np.ascontiguousarray(self._half2[:, 0], np.float64),
             _ORDER.astype(i64),
             _STARTS.astype(i64),
@@ -660,13 +763,13 @@ class MarkerTracker:
             _EXPR.astype(i64),
             _EXPR_STARTS.astype(i64),
         )
-        look = (
+        look = kernels.Look(
             self._lattice,
             np.array(_NEED, i64),
             np.asarray(self._areas, np.float64),
             np.array(_BROW, np.bool_),
         )
-        label = (
+        label = kernels.Labelling(
             np.ascontiguousarray(self.cal.neutral, np.float64),
             float(self._ref_jump),
             float(self._replan_dev),
@@ -675,7 +778,7 @@ class MarkerTracker:
             np.array(REFERENCE_QUAD, i64),
             np.ascontiguousarray(self.maxima, np.float64),
         )
-        layout = (
+        layout = kernels.LayoutGates(
             np.ascontiguousarray(self._far, np.float64),
             np.ascontiguousarray(self._neutral_expr, np.float64),
             _PA.astype(i64),
@@ -683,11 +786,11 @@ class MarkerTracker:
             _PX.astype(i64),
             np.asarray(self._order_min, np.float64),
         )
-        use = self.axis is not None
-        refine_by = (
-            use,
+        axis = self.axis
+        refine_by = kernels.RefineBy(
+            axis is not None,
             np.ascontiguousarray(self.radii, np.float32),
-            self.axis if use else np.zeros(3, np.float32),
+            axis if axis is not None else np.zeros(3, np.float32),
             int(MIN_STRENGTH),
         )
         return geo, look, label, layout, refine_by
