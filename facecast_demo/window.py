@@ -106,18 +106,9 @@ def run(
     dump: Path, scenario: str, seed: int, keep_going: Callable[[], bool], size: tuple[int, int] = (480, 360)
 ) -> None:
     """Show performer frames until ``keep_going()`` is false or the window is closed."""
-    from pyglet import gl
+    from animation_client.gl.view import window_config
 
-    config = gl.Config(
-        major_version=3,
-        minor_version=3,
-        forward_compatible=True,  # type: ignore[abstract]
-        red_size=8,
-        green_size=8,
-        blue_size=8,
-        alpha_size=8,
-        double_buffer=True,
-    )
+    config = window_config()
     dt = 1 / 60
     with ProcessPoolExecutor(max_workers=1, initializer=init_worker, initargs=(scenario, seed)) as pool:
         win = PerformerWindow(

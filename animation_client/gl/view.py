@@ -67,22 +67,12 @@ def open_window(
             "no display (DISPLAY is not set): use --headless to render offscreen, "
             "--no-window to only decode, or run under Xvfb with DISPLAY set"
         )
-    from pyglet import gl
 
     try:
         import pyglet.window
     except Exception as e:  # the shadow window needs a display
         raise NoDisplay(f"cannot open a window ({e}); use --headless to render offscreen") from None
-    config = gl.Config(
-        major_version=3,
-        minor_version=3,
-        forward_compatible=True,  # type: ignore[abstract]
-        red_size=8,
-        green_size=8,
-        blue_size=8,
-        alpha_size=8,
-        double_buffer=True,
-    )
+    config = window_config()
     if fit is not None:
         width, height, more = fit(None if headless else _screen_size())
         extra = {**extra, **more}
@@ -107,6 +97,23 @@ def open_window(
             f"cannot open a window ({e}); without a display use --headless "
             f"(offscreen), or run under Xvfb with DISPLAY set"
         ) from None
+
+
+def window_config() -> Any:
+    """The GL config every facecast window asks for: 8-bit RGBA, GL 3.3 forward-compatible,
+    double-buffered (what llvmpipe, EGL offscreen and desktop drivers all give)."""
+    from pyglet import gl
+
+    return gl.Config(
+        major_version=3,
+        minor_version=3,
+        forward_compatible=True,  # type: ignore[abstract]
+        red_size=8,
+        green_size=8,
+        blue_size=8,
+        alpha_size=8,
+        double_buffer=True,
+    )
 
 
 def _screen_size() -> tuple[int, int] | None:
