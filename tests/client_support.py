@@ -227,3 +227,27 @@ def closed_port():
     port = s.getsockname()[1]
     s.close()
     return port
+
+
+class LiveSource:
+    """A live client input (animation_client.input.source.Source) that hands over the
+    given events on its first poll, then none; ``name`` as a room performer's feed has."""
+
+    live = True
+
+    def __init__(self, events, name: str | None = None):
+        self.events = list(events)
+        self.name = name
+
+    def poll(self, now):
+        ev, self.events = self.events, []
+        return ev
+
+    def request_status(self):
+        pass
+
+    def rejected(self) -> dict[str, int]:
+        return {}
+
+    def close(self):
+        pass

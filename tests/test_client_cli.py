@@ -7,7 +7,7 @@ import subprocess
 import time
 
 import pytest
-from client_support import PY, ROOT, closed_port, jaw, neutral_params, run_client, write_stream
+from client_support import PY, ROOT, LiveSource, closed_port, jaw, neutral_params, run_client, write_stream
 from xvfb_support import virtual_display
 
 
@@ -147,26 +147,6 @@ def test_a_window_without_a_display_says_use_headless(stream):
     s, _ = stream
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     one_line_error(run_client("--stream", s, "--frames", "1", env=env), "--headless")
-
-
-class LiveSource:
-    """A live source that hands over the given events on its first poll."""
-
-    live = True
-    name = None
-
-    def __init__(self, events):
-        self.events = list(events)
-
-    def poll(self, now):
-        ev, self.events = self.events, []
-        return ev
-
-    def request_status(self):
-        pass
-
-    def close(self):
-        pass
 
 
 def test_overlay_lines_show_state_rate_latency_and_loss():

@@ -141,7 +141,7 @@ def test_a_recorded_take_counts_the_frames_the_tracker_never_took(tmp_path, capl
 
 
 def test_a_viewer_without_the_key_is_told_the_frames_are_unverified():
-    from client_support import calibration, neutral_params
+    from client_support import LiveSource, calibration, neutral_params
 
     import protocol
     from animation_client.playback.decoder import Decoder
@@ -150,23 +150,6 @@ def test_a_viewer_without_the_key_is_told_the_frames_are_unverified():
     from protocol import auth
 
     said: list[str] = []
-
-    class Feed:  # a room performer's feed, as the room input gives it
-        live = True
-        name = "alice"
-
-        def __init__(self, events):
-            self.events = events
-
-        def poll(self, now):
-            ev, self.events = self.events, []
-            return ev
-
-        def request_status(self):
-            pass
-
-        def close(self):
-            pass
 
     from animation_client.input.events import Packet, Session
 
@@ -180,7 +163,9 @@ def test_a_viewer_without_the_key_is_told_the_frames_are_unverified():
         for i in range(3)
     ]
     player = Player(
-        Feed([Session(b"testsid1"), Packet(protocol.encode(calibration())), *frames]),
+        LiveSource(
+            [Session(b"testsid1"), Packet(protocol.encode(calibration())), *frames], name="alice"
+        ),  # a room performer's feed
         Decoder(None),
         Playback(),
         warn=said.append,
