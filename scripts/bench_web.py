@@ -34,6 +34,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -94,46 +95,49 @@ async def browser_runs(url: str, seconds: float) -> dict:
 
     out: dict = {}
     profile = tempfile.mkdtemp(prefix="facecast-bench-chromium-")
-    async with async_playwright() as pw:
-        ctx = await pw.chromium.launch_persistent_context(
-            profile,
-            executable_path=CHROMIUM,
-            args=list(CHROMIUM_ARGS),
-            headless=True,
-            viewport={"width": 560, "height": 600},
-        )
-        page = await ctx.new_page()
-        await page.goto(url + "#measure")
-        deadline = time.monotonic() + 60
-        while not await page.evaluate("facecast.stats().places[0]?.applied > 30"):
-            if time.monotonic() > deadline:
-                raise SystemExit("the page got no frames within a minute")
-            await page.wait_for_timeout(100)
-        cdp = await ctx.new_cdp_session(page)
-        for rate in (1, 4):
-            await cdp.send("Emulation.setCPUThrottlingRate", {"rate": rate})
-            await page.wait_for_timeout(1500)  # settle
-            await page.evaluate("facecast.takeDrawn()")
-            await page.evaluate("facecast.takeDrawMs()")
-            s0 = await page.evaluate("facecast.stats()")
-            fps = []
-            t_end = time.monotonic() + seconds
-            while time.monotonic() < t_end:
-                await page.wait_for_timeout(500)
-                fps.append(await page.evaluate("facecast.fps()"))
-            drawn = (await page.evaluate("facecast.takeDrawn()"))[0]
-            draw_ms = await page.evaluate("facecast.takeDrawMs()")
-            s1 = await page.evaluate("facecast.stats()")
-            lat = [wall - cap / 1e3 for _, cap, wall in drawn]
-            out[rate] = {
-                "drawn_ms": lat,
-                "fps": fps,
-                "frames": s1["places"][0]["applied"] - s0["places"][0]["applied"],
-                "draw_ms": draw_ms,
-                "bytes": (s1["frameBytes"] - s0["frameBytes"]) / max(1, s1["frames"] - s0["frames"]),
-                "dropped": s1["places"][0]["dropped"],
-            }
-        await ctx.close()
+    try:
+        async with async_playwright() as pw:
+            ctx = await pw.chromium.launch_persistent_context(
+                profile,
+                executable_path=CHROMIUM,
+                args=list(CHROMIUM_ARGS),
+                headless=True,
+                viewport={"width": 560, "height": 600},
+            )
+            page = await ctx.new_page()
+            await page.goto(url + "#measure")
+            deadline = time.monotonic() + 60
+            while not await page.evaluate("facecast.stats().places[0]?.applied > 30"):
+                if time.monotonic() > deadline:
+                    raise SystemExit("the page got no frames within a minute")
+                await page.wait_for_timeout(100)
+            cdp = await ctx.new_cdp_session(page)
+            for rate in (1, 4):
+                await cdp.send("Emulation.setCPUThrottlingRate", {"rate": rate})
+                await page.wait_for_timeout(1500)  # settle
+                await page.evaluate("facecast.takeDrawn()")
+                await page.evaluate("facecast.takeDrawMs()")
+                s0 = await page.evaluate("facecast.stats()")
+                fps = []
+                t_end = time.monotonic() + seconds
+                while time.monotonic() < t_end:
+                    await page.wait_for_timeout(500)
+                    fps.append(await page.evaluate("facecast.fps()"))
+                drawn = (await page.evaluate("facecast.takeDrawn()"))[0]
+                draw_ms = await page.evaluate("facecast.takeDrawMs()")
+                s1 = await page.evaluate("facecast.stats()")
+                lat = [wall - cap / 1e3 for _, cap, wall in drawn]
+                out[rate] = {
+                    "drawn_ms": lat,
+                    "fps": fps,
+                    "frames": s1["places"][0]["applied"] - s0["places"][0]["applied"],
+                    "draw_ms": draw_ms,
+                    "bytes": (s1["frameBytes"] - s0["frameBytes"]) / max(1, s1["frames"] - s0["frames"]),
+                    "dropped": s1["places"][0]["dropped"],
+                }
+            await ctx.close()
+    finally:
+        shutil.rmtree(profile, ignore_errors=True)  # the browser profile is this run's alone
     return out
 
 
