@@ -10,6 +10,7 @@ from client_support import jaw, neutral_params, run_client, write_stream
 
 from animation_client.faces.points import load_points
 from animation_client.faces.texture import fit_texture
+from facecast_devtools.hostile_files import jpeg_declaring
 
 
 def test_fit_texture_scales_down_keeping_the_aspect_and_says_so():
@@ -95,19 +96,6 @@ def test_stream_read_ahead_is_bounded_in_bytes():
         src.close()
 
 
-def _jpeg_declaring(w: int, h: int, padding: int) -> bytes:
-    """A small JPEG whose frame header, after ``padding`` bytes of APP segments, says w x h."""
-    ok, enc = cv2.imencode(".jpg", np.full((16, 16, 3), 128, np.uint8))
-    data = bytearray(enc.tobytes())
-    sof = data.find(b"\xff\xc0")
-    data[sof + 5 : sof + 9] = h.to_bytes(2, "big") + w.to_bytes(2, "big")
-    app = b""
-    while len(app) < padding:
-        n = min(65533, padding - len(app))
-        app += b"\xff\xe1" + (n + 2).to_bytes(2, "big") + b"\0" * n
-    return bytes(data[:2]) + app + bytes(data[2:])
-
-
 def test_a_texture_whose_size_lies_beyond_the_first_64_kib_is_refused_before_decoding(tmp_path):
     # 66 kB on disk, 30000x20000 declared after 64 KiB of metadata: before, only the first
     # 64 KiB were read, the size was not found, and decoding took 2.1 GB
@@ -115,7 +103,7 @@ def test_a_texture_whose_size_lies_beyond_the_first_64_kib_is_refused_before_dec
 
     from animation_client.faces.texture import TextureError, image_header_size, load_texture
 
-    data = _jpeg_declaring(30_000, 20_000, 66_000)
+    data = jpeg_declaring(30_000, 20_000, 66_000)
     assert 66_000 < len(data) < 68_000
     f = tmp_path / "bomb.jpg"
     f.write_bytes(data)
@@ -147,7 +135,7 @@ def test_texture_headers_fuzzed_give_a_size_or_a_one_line_error(tmp_path):
 
     from animation_client.faces.texture import MAX_TEXTURE_PIXELS, TextureError, load_texture
 
-    seeds = [_jpeg_declaring(40, 30, 70_000)]
+    seeds = [jpeg_declaring(40, 30, 70_000)]
     for ext in (".png", ".jpg", ".bmp", ".webp"):
         seeds.append(cv2.imencode(ext, np.full((9, 13, 3), 90, np.uint8))[1].tobytes())
     f = tmp_path / "fuzz.img"
