@@ -441,10 +441,12 @@ class Pipeline:
             r: TrackResult = tracker.track(img)
             frame_img: np.ndarray | None = img
         else:
-            # the eyes where they were, grown by the head's last move, decoded with the search
+            # decoded with the search: the eyes where they were, grown by the head's last
+            # move, and the nose's texture where the head model puts it
             grow = 2.0 + 0.05 * (img.size or (0, 0))[1]
-            self.regions.extra = self.eyes.boxes(tracker.last_Hinv, grow) if self.eyes else []
-            extra = () if guess is None or tex is None else (tex.area(guess),)
+            extra = list(self.eyes.boxes(tracker.last_Hinv, grow)) if self.eyes else []
+            if guess is not None and tex is not None:
+                extra.append(tex.area(guess))
             r, frame_img = self._track_in_part(tracker, img, extra)
         if r.status == "dropped":
             model_pose.lost()

@@ -528,8 +528,8 @@ class RegionDecoder:
 
     The tracker says where (its ``RegionRequest``: where it searched last frame,
     grown by how far region growing reads and by the head's recent motion); the
-    :attr:`extra` rectangles (the eyes, where they were last frame) and those a
-    caller adds (the head pose's rigid texture) are decoded with them. If the
+    rectangles a caller adds (the eyes where they were last frame, the head pose's
+    rigid texture) are decoded with them. If the
     tracker then read outside what was decoded (a sudden movement), it puts its
     own state back and the frame is decoded whole with :meth:`retry`, so the
     result is always the one a full decode gives.
@@ -540,8 +540,6 @@ class RegionDecoder:
         self.partial = 0  # frames tracked from a partial decode
         self.whole = 0  # frames tracked from a whole decode (no area known, or no DRI)
         self.retried = 0  # partial decodes that did not cover the search: tracked again
-        # rectangles decoded besides the tracker's (the eyes, where they were last frame)
-        self.extra: list[Rect] = []
         # the last frame's decoded image and the rectangles of it that are right
         self.image: np.ndarray | None = None
         self.valid: list[Rect] = []
@@ -564,8 +562,8 @@ class RegionDecoder:
     def decode(
         self, frame: CameraFrame, areas: Sequence[Rect], extra: Sequence[Rect] = ()
     ) -> tuple[np.ndarray, list[Rect] | None]:
-        """``frame`` decoded inside ``areas`` (x0, y0, x1, y1), with the :attr:`extra`
-        rectangles and ``extra`` too when there are areas at all.
+        """``frame`` decoded inside ``areas`` (x0, y0, x1, y1), with the ``extra``
+        rectangles too (the eyes, the nose's texture) when there are areas at all.
 
         Returns the image and the rectangles of it that are right, or None for those when
         the image is whole (no areas, a frame that cannot be cut, or one whose cut would
@@ -579,8 +577,7 @@ class RegionDecoder:
             self.whole += 1
             return self._full(frame), None
         rects = list(areas)
-        if self.extra or extra:
-            rects += [_clip(r, *size) for r in (*self.extra, *extra)]
+        rects += [_clip(r, *size) for r in extra]
         if self._canvas is None or self._canvas.shape[:2] != (size[1], size[0]):
             self._canvas = np.zeros((size[1], size[0], 3), np.uint8)
         img, valid = frame.partial(rects, self._canvas)  # FrameError: damaged, not tracked
