@@ -1782,7 +1782,10 @@ def model_rectify(turned, centre, R, t, points, fc):
 @_kernel()
 def _ncc_column(big, t, x0, y0, margin):
     """Normalised correlation (TM_CCOEFF_NORMED) of template ``t`` (s, s) with ``big`` at
-    columns x0.., rows y0 - margin .. y0 + margin: (2 margin + 1,)."""
+    columns x0.., rows y0 - margin .. y0 + margin: (2 margin + 1,).
+
+    The template less its mean sums to zero, so the window's mean drops out of the
+    numerator; the window's sum and sum of squares come from running row sums."""
     s = t.shape[0]
     n = s * s
     tm = 0.0
@@ -1790,28 +1793,43 @@ def _ncc_column(big, t, x0, y0, margin):
         for b in range(s):
             tm += t[a, b]
     tm /= n
+    tc = np.empty((s, s))
     tt = 0.0
     for a in range(s):
         for b in range(s):
             d = t[a, b] - tm
+            tc[a, b] = d
             tt += d * d
+    nr = 2 * margin + s
+    rs = np.empty(nr)
+    rq = np.empty(nr)
+    for r in range(nr):
+        u = 0.0
+        v = 0.0
+        for b in range(s):
+            p = big[y0 - margin + r, x0 + b]
+            u += p
+            v += p * p
+        rs[r] = u
+        rq[r] = v
     out = np.zeros(2 * margin + 1)
     for k in range(2 * margin + 1):
         y = y0 - margin + k
-        im = 0.0
+        sm = 0.0
+        sq = 0.0
         for a in range(s):
-            for b in range(s):
-                im += big[y + a, x0 + b]
-        im /= n
+            sm += rs[k + a]
+            sq += rq[k + a]
         num = 0.0
-        ii = 0.0
+        num2 = 0.0  # two sums: half the wait on each add
         for a in range(s):
-            for b in range(s):
-                d = big[y + a, x0 + b] - im
-                num += (t[a, b] - tm) * d
-                ii += d * d
-        den = np.sqrt(tt * ii)
-        out[k] = num / den if den > 1e-6 else 0.0
+            for b in range(0, s - 1, 2):
+                num += tc[a, b] * big[y + a, x0 + b]
+                num2 += tc[a, b + 1] * big[y + a, x0 + b + 1]
+            if s % 2:
+                num += tc[a, s - 1] * big[y + a, x0 + s - 1]
+        den = np.sqrt(tt * max(sq - sm * sm / n, 0.0))
+        out[k] = (num + num2) / den if den > 1e-6 else 0.0
     return out
 
 
@@ -1824,36 +1842,71 @@ def _vertex(a, b, c):
 
 
 @_kernel(inline=True)
-def _ring(gx, gy, i, j, tdx, tdy, taps, reach):
-    """The mean outward gradient on the iris ring around pixel (i, j) (edges replicated)."""
+def _ring(gx, gy, i, j, tdx, tdy, taps, reach, toff, gxf, gyf):
+    """The mean outward gradient on the iris ring around pixel (i, j) (edges replicated);
+    ``toff`` the taps' offsets in the flattened ``gxf``, ``gyf``."""
     ph, pw = gx.shape
-    acc = 0.0
+    ax = 0.0
+    ay = 0.0  # two sums, not one: each tap's add need not wait for the other's
     if j - reach >= 0 and j + reach < ph and i - reach >= 0 and i + reach < pw:
+        base = j * pw + i
         for q in range(tdx.shape[0]):
-            acc += taps[q, 2] * gx[j + tdy[q], i + tdx[q]] + taps[q, 3] * gy[j + tdy[q], i + tdx[q]]
+            o = base + toff[q]
+            ax += taps[q, 2] * gxf[o]
+            ay += taps[q, 3] * gyf[o]
     else:
         for q in range(tdx.shape[0]):
             y = min(max(j + tdy[q], 0), ph - 1)
             x = min(max(i + tdx[q], 0), pw - 1)
-            acc += taps[q, 2] * gx[y, x] + taps[q, 3] * gy[y, x]
-    return acc
+            ax += taps[q, 2] * gx[y, x]
+            ay += taps[q, 3] * gy[y, x]
+    return ax + ay
 
 
 @_kernel(inline=True)
 def _scan(score, ring, j0, j1, i0, i1, step, iy0, ix0, best, bi, bj):
     """The iris ring at the positions of rows j0..j1 and columns i0..i1 (every ``step``)
     not yet in ``score`` (origin (iy0, ix0)), kept there; the best so far and where."""
-    gx, gy, tdx, tdy, taps, reach = ring
+    gx, gy, tdx, tdy, taps, reach, toff, gxf, gyf = ring
     for j in range(j0, j1, step):
         for i in range(i0, i1, step):
             if score[j - iy0, i - ix0] == -np.inf:
-                acc = _ring(gx, gy, i, j, tdx, tdy, taps, reach)
+                acc = _ring(gx, gy, i, j, tdx, tdy, taps, reach, toff, gxf, gyf)
                 score[j - iy0, i - ix0] = acc
                 if acc > best:
                     best = acc
                     bi = i
                     bj = j
     return best, bi, bj
+
+
+@_kernel(inline=True)
+def _sample_grey(flat, w, h, A, big, j, i0, i1):
+    """Columns i0..i1 of row ``j`` of the patch ``big``: the image (h, w, 3) BGR read
+    ``flat``, bilinear at the patch's affine ``A``, grey by OpenCV's fixed-point weights
+    (each neighbour made grey first: the weights are linear, so it is the same grey,
+    for a third of the conversions)."""
+    stride = w * 3
+    ax, ay = A[0, 0], A[1, 0]
+    x = ax * i0 + A[0, 1] * j + A[0, 2]
+    y = ay * i0 + A[1, 1] * j + A[1, 2]
+    wl, hl = w - 2, h - 2
+    row = big[j]
+    for i in range(i0, i1):
+        xi = min(int(x), wl)
+        yi = min(int(y), hl)
+        fx = x - xi
+        fy = y - yi
+        o = yi * stride + xi * 3
+        a = 1868 * np.int32(flat[o]) + 9617 * np.int32(flat[o + 1]) + 4899 * np.int32(flat[o + 2])
+        b = 1868 * np.int32(flat[o + 3]) + 9617 * np.int32(flat[o + 4]) + 4899 * np.int32(flat[o + 5])
+        o += stride
+        c = 1868 * np.int32(flat[o]) + 9617 * np.int32(flat[o + 1]) + 4899 * np.int32(flat[o + 2])
+        d = 1868 * np.int32(flat[o + 3]) + 9617 * np.int32(flat[o + 4]) + 4899 * np.int32(flat[o + 5])
+        top = a + (b - a) * fx
+        row[i] = (top + (c + (d - c) * fx - top) * fy) * (1.0 / 16384.0)
+        x += ax
+        y += ay
 
 
 @_kernel()
@@ -1882,32 +1935,16 @@ def eye_measure(image, A, offset, corners, corner_at, refs, taps, gauss, geo, li
             y = A[1, 0] * i + A[1, 1] * j + A[1, 2]
             if not (0.0 <= x <= w - 1 and 0.0 <= y <= h - 1):
                 return False, offset, 0.0, 0.0, 0.0, 0.0, 0.0
-    # the patch, bilinear, grey (OpenCV's BGR -> grey weights); the image read flat, the
-    # affine stepped along each row
+    # the patch, bilinear, grey: first only the corners' columns on every row they are
+    # matched in, then, once the eye's offset is known, only the rows it is measured in
+    # (a third of the margin rows are never read)
     big = np.empty((bh, pw), np.float32)
     flat = image.reshape(h * w * 3)
-    stride = w * 3
-    for j in range(bh):
-        x = A[0, 1] * j + A[0, 2]
-        y = A[1, 1] * j + A[1, 2]
-        for i in range(pw):
-            xi = min(int(x), w - 2)
-            yi = min(int(y), h - 2)
-            fx = x - xi
-            fy = y - yi
-            o = yi * stride + xi * 3
-            b0 = flat[o] * (1.0 - fx) + flat[o + 3] * fx
-            g0 = flat[o + 1] * (1.0 - fx) + flat[o + 4] * fx
-            r0 = flat[o + 2] * (1.0 - fx) + flat[o + 5] * fx
-            o += stride
-            b1 = flat[o] * (1.0 - fx) + flat[o + 3] * fx
-            g1 = flat[o + 1] * (1.0 - fx) + flat[o + 4] * fx
-            r1 = flat[o + 2] * (1.0 - fx) + flat[o + 5] * fx
-            big[j, i] = (
-                0.114 * (b0 + (b1 - b0) * fy) + 0.587 * (g0 + (g1 - g0) * fy) + 0.299 * (r0 + (r1 - r0) * fy)
-            )
-            x += A[0, 0]
-            y += A[1, 0]
+    s = corners.shape[1]
+    for k in range(2):
+        cx, cy = corner_at[k, 0], corner_at[k, 1]
+        for j in range(cy - margin, cy + s + margin):
+            _sample_grey(flat, w, h, A, big, j, cx, cx + s)
     # found again up and down by the skin at the corners
     n_found = 0
     f_at = np.zeros(2)
@@ -1940,6 +1977,14 @@ def eye_measure(image, A, offset, corners, corner_at, refs, taps, gauss, geo, li
         offset += 0.5 * (at - offset)
     offset = min(max(offset, -margin + 0.5), margin - 0.5)
     iy = int(np.rint(offset))
+    for j in range(margin + iy, margin + iy + ph):
+        c = 0
+        for k in range(2):  # the corners' windows, image-left first, are sampled already
+            cx, cy = corner_at[k, 0], corner_at[k, 1]
+            if cy - margin <= j < cy + s + margin:
+                _sample_grey(flat, w, h, A, big, j, c, cx)
+                c = cx + s
+        _sample_grey(flat, w, h, A, big, j, c, pw)
     g = big[margin + iy : margin + iy + ph].copy()
     # glare and the skin's level
     n_glare = 0
@@ -2007,18 +2052,32 @@ def eye_measure(image, A, offset, corners, corner_at, refs, taps, gauss, geo, li
     hb = nb // 2
     tmp = np.empty((ph, pw), np.float32)
     bl = np.empty((ph, pw), np.float32)
-    for j in range(max(ga - 3, 0), min(gb + 3, ph)):
-        for i in range(max(gc - 3, 0), min(gd + 3, pw)):
+    # only the rows and columns the gradients read (one beyond theirs), the edge
+    # replicated only where a tap reaches past it
+    c0, c1 = max(gc - 1, 0), min(gd + 1, pw)
+    for j in range(max(ga - 1 - hb, 0), min(gb + 1 + hb, ph)):
+        for i in range(c0, c1):
             acc = 0.0
-            for q in range(nb):
-                acc += gauss[q] * g[j, min(max(i + q - hb, 0), pw - 1)]
+            if hb <= i < pw - hb:
+                for q in range(nb):
+                    acc += gauss[q] * g[j, i + q - hb]
+            else:
+                for q in range(nb):
+                    acc += gauss[q] * g[j, min(max(i + q - hb, 0), pw - 1)]
             tmp[j, i] = acc
     for j in range(max(ga - 1, 0), min(gb + 1, ph)):
-        for i in range(max(gc - 3, 0), min(gd + 3, pw)):
-            acc = 0.0
-            for q in range(nb):
-                acc += gauss[q] * tmp[min(max(j + q - hb, 0), ph - 1), i]
-            bl[j, i] = acc
+        if hb <= j < ph - hb:
+            for i in range(c0, c1):
+                acc = 0.0
+                for q in range(nb):
+                    acc += gauss[q] * tmp[j + q - hb, i]
+                bl[j, i] = acc
+        else:
+            for i in range(c0, c1):
+                acc = 0.0
+                for q in range(nb):
+                    acc += gauss[q] * tmp[min(max(j + q - hb, 0), ph - 1), i]
+                bl[j, i] = acc
     gx = np.zeros((ph, pw), np.float32)
     gy = np.zeros((ph, pw), np.float32)
     for j in range(ga, gb):
@@ -2036,13 +2095,15 @@ def eye_measure(image, A, offset, corners, corner_at, refs, taps, gauss, geo, li
     nt = taps.shape[0]
     tdx = np.empty(nt, np.int64)
     tdy = np.empty(nt, np.int64)
+    toff = np.empty(nt, np.int64)
     for q in range(nt):
         tdx[q] = int(taps[q, 0])
         tdy[q] = int(taps[q, 1])
+        toff[q] = tdy[q] * pw + tdx[q]
     # every other position first, then the best one's neighbours (the score is smooth
     # over the ring's size, several px)
     score = np.full((iy1 - iy0, ix1 - ix0), -np.inf)
-    ring = (gx, gy, tdx, tdy, taps, reach)
+    ring = (gx, gy, tdx, tdy, taps, reach, toff, gx.reshape(ph * pw), gy.reshape(ph * pw))
     best, bi, bj = _scan(score, ring, iy0, iy1, ix0, ix1, 2, iy0, ix0, -np.inf, ix0, iy0)
     ci, cj = bi, bj
     best, bi, bj = _scan(
@@ -2062,7 +2123,7 @@ def eye_measure(image, A, offset, corners, corner_at, refs, taps, gauss, geo, li
     # the neighbours the sub-pixel vertex needs
     for j, i in ((bj, bi - 1), (bj, bi + 1), (bj - 1, bi), (bj + 1, bi)):
         if iy0 <= j < iy1 and ix0 <= i < ix1 and score[j - iy0, i - ix0] == -np.inf:
-            score[j - iy0, i - ix0] = _ring(gx, gy, i, j, tdx, tdy, taps, reach)
+            score[j - iy0, i - ix0] = _ring(gx, gy, i, j, tdx, tdy, taps, reach, toff, ring[7], ring[8])
     a = bi - ix0
     b = bj - iy0
     sx = sy = 0.0
