@@ -625,22 +625,27 @@ def _wire_eyes(eyes) -> Eyes | None:
     """The frame packet's eyes block of ``(right, left)`` readings, in the block's steps (so
     what outputs and recordings are given is what a client decodes): None (no block)
     when neither eye was measured."""
-    if eyes is None or (eyes[0] is None and eyes[1] is None):
+    if eyes is None:
         return None
-    return Eyes(
-        *(
-            None
-            if e is None
-            else EyeState(round(e.openness * OPENNESS_SCALE) / OPENNESS_SCALE, _wire_gaze(e.gaze))
-            for e in eyes
-        )
+    right, left = eyes
+    if right is None and left is None:
+        return None
+    return Eyes(_wire_eye(right), _wire_eye(left))
+
+
+def _wire_eye(e: EyeReading | None) -> EyeState | None:
+    if e is None:
+        return None
+    g = e.gaze
+    return EyeState(
+        round(e.openness * OPENNESS_SCALE) / OPENNESS_SCALE,
+        None if g is None else (_wire_angle(g[0]), _wire_angle(g[1])),
     )
 
 
-def _wire_gaze(gaze):
-    if gaze is None:
-        return None
-    return tuple(round(min(max(float(a), -GAZE_MAX), GAZE_MAX) * GAZE_SCALE) / GAZE_SCALE for a in gaze)
+def _wire_angle(a: float) -> float:
+    a = -GAZE_MAX if a < -GAZE_MAX else GAZE_MAX if a > GAZE_MAX else float(a)
+    return round(a * GAZE_SCALE) / GAZE_SCALE
 
 
 def _hsv(value: Sequence[int]) -> tuple[int, int, int]:

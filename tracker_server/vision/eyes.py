@@ -771,6 +771,7 @@ class EyeTracker:
         self._widths = np.array([cal.right.frame.half_width, cal.left.frame.half_width])
         # each eye's open-rows readings: the last HISTORY measured, in a ring
         self._history = np.zeros((2, HISTORY))
+        self._hist_rows = (self._history[0], self._history[1])  # (rows indexed without a tuple)
         self._count = [0, 0]
         self._n = 0
         self.open_level = [cal.right.open_height, cal.left.open_height]
@@ -910,14 +911,19 @@ class EyeTracker:
                 self.closed_level[k] = min(float(part[lo]), MAX_FLOOR * self.open_level[k])
 
     def _reading(self, row, k) -> EyeReading | None:
-        """One eye's reading from its row of measurements (eyes_measure's ``out``)."""
+        """One eye's reading from its row of measurements (eyes_measure's ``out``).
+
+        Called twice a frame: plain floats and ``math``, no numpy scalars."""
         measured, _, height, ix, iy, strength, glare, width, fore = row
         if not measured or glare > MAX_GLARE:
             return None
-        self._history[k, self._count[k] % HISTORY] = height
-        self._count[k] += 1
-        lo, hi = self.closed_level[k], self.open_level[k]
-        openness = min(max((height - lo) / max(hi - lo, 1e-6), 0.0), 1.0)
+        n = self._count[k]
+        self._hist_rows[k][n % HISTORY] = height
+        self._count[k] = n + 1
+        lo = self.closed_level[k]
+        span = self.open_level[k] - lo
+        openness = (height - lo) / (span if span > 1e-6 else 1e-6)
+        openness = 0.0 if openness < 0.0 else 1.0 if openness > 1.0 else openness
         quality = (
             min(1.0, width / (2 * MIN_HALF_WIDTH_PX)) * (1.0 - glare / MAX_GLARE) * min(1.0, 2 * fore - 1)
         )
@@ -925,5 +931,6 @@ class EyeTracker:
         if openness >= IRIS_OPENNESS and strength >= IRIS_FAINT:
             iris = (round(ix, 4), round(iy, 4))
             gaze = gaze_angles(iris)
-            quality *= min(1.0, strength)
-        return EyeReading(round(openness, 4), iris, gaze, round(max(quality, 0.0), 3))
+            if strength < 1.0:
+                quality *= strength
+        return EyeReading(round(openness, 4), iris, gaze, round(quality if quality > 0.0 else 0.0, 3))
