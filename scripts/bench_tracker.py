@@ -26,7 +26,8 @@ what the tracker cost before them.
 The eyes' share (vision/eyes.py: both eyes resampled, found again and measured, the
 eyes block of the packet) is measured in the same run against the same pipeline
 with ``eyes = false`` in its config, the tracker as it was before the eyes, both
-tracking every frame one after the other.
+tracking every frame one after the other, each of the two reading the frame first
+on every other frame (the first to read a frame pays its cache misses).
 
 The head model's share (6-DoF pose, 3-D rectification, key-frame bookkeeping,
 pose filter) is measured in the same run against the pipeline as it was
@@ -119,8 +120,12 @@ class Size:
         self.t_us = 0
 
     def track_block(self, order):
-        for i in order:
+        for n, i in enumerate(order):
             self.t_us += 33333
+            # the pipeline without the eyes takes turns at touching the frame first: the first
+            # to read a frame pays its cache misses, and that is no cost of the eyes
+            if n % 2:
+                self._noeyes(i)
             c0, t0 = time.process_time(), time.perf_counter()
             res = self.pipeline.process(self.frames[i], self.t_us)
             t1, c1 = time.perf_counter(), time.process_time()
@@ -139,9 +144,13 @@ class Size:
             FramePacket.from_params(0, self.t_us, 0, plain.params, plain.predicted, None)
             c3 = time.process_time()
             self.plain_cpu.append((c1 - c0) + (c2 - c1) - (c3 - c2))
-            c0 = time.process_time()
-            self.noeyes.process(self.frames[i], self.t_us)
-            self.noeyes_cpu.append(time.process_time() - c0)
+            if not n % 2:
+                self._noeyes(i)
+
+    def _noeyes(self, i):
+        c0 = time.process_time()
+        self.noeyes.process(self.frames[i], self.t_us)
+        self.noeyes_cpu.append(time.process_time() - c0)
 
     def array_block(self, order):
         for i in order:

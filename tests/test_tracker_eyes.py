@@ -228,12 +228,23 @@ def glasses_blinks():
     perf = SyntheticPerformer("glasses", n_frames=330)
     pipe = Pipeline(TrackerConfig(hsv_low=perf.hsv_low, hsv_high=perf.hsv_high), session_id=b"eyestest")
     rows = [record(pipe.process(f.image, f.t_us)) for f in perf]
-    return eye_score.score(rows, perf.eyes_truth())["blink"]
+    return eye_score.score(rows, perf.eyes_truth())
 
 
 def test_synthetic_glasses_do_not_hide_blinks(glasses_blinks):
-    assert glasses_blinks["truth_events"] >= 3
-    assert glasses_blinks["recall"] >= 0.95, glasses_blinks
+    b = glasses_blinks["blink"]
+    assert b["truth_events"] >= 3
+    assert b["recall"] >= 0.95, b
+
+
+def test_synthetic_glasses_keep_a_wink_beside_a_reflection(glasses_blinks):
+    """The open eye of the wink has a lens's reflection over its iris (a ring as weak as a
+    shut eye's): the glare explains it, and the wink stays one eye's; no blink of both
+    eyes reads as one eye's."""
+    w = glasses_blinks["wink"]
+    assert w["truth_one_eye_events"] >= 1
+    assert w["correct_eye"] == w["truth_one_eye_events"] and w["wrong_eye"] == 0, w
+    assert glasses_blinks["false_winks"] == 0
 
 
 @pytest.mark.xfail(
@@ -243,7 +254,37 @@ def test_synthetic_glasses_do_not_hide_blinks(glasses_blinks):
     "the lash line",
 )
 def test_synthetic_glasses_make_no_blink_of_a_narrowed_look_down(glasses_blinks):
-    assert glasses_blinks["precision"] >= 0.95, glasses_blinks
+    assert glasses_blinks["blink"]["precision"] >= 0.95, glasses_blinks["blink"]
+
+
+def _reading(openness):
+    iris = (0.0, -0.08) if openness >= E.IRIS_OPENNESS else None
+    return E.EyeReading(openness, iris, E.gaze_angles(iris) if iris else None, 0.9)
+
+
+@pytest.mark.parametrize("shut", [0, 1])
+def test_one_eye_shut_and_the_other_without_a_clear_iris_is_a_blink_of_both(shut):
+    """The half-open reading of an eye whose iris ring is no stronger than a shut eye's (a
+    lens, lashes) follows the shut eye: a receiver sees a blink, not a wink."""
+    eyes = [_reading(0.1), _reading(0.6)]
+    if shut:
+        eyes.reverse()
+    weak = [shut == 1, shut == 0]  # the half-open eye's ring is weak
+    out = E.binocular(*eyes, *weak)
+    assert out[shut] == eyes[shut]
+    other = out[1 - shut]
+    assert other.openness == eyes[shut].openness and other.iris is None and other.gaze is None
+    assert other.quality <= eyes[1 - shut].quality
+
+
+def test_a_wink_with_the_other_iris_clearly_seen_stays_a_wink():
+    shut, opened = _reading(0.1), _reading(0.6)
+    assert E.binocular(shut, opened, False, False) == (shut, opened)
+    # both shut, both open, or one eye not measured: nothing to couple
+    assert E.binocular(_reading(0.1), _reading(0.2), True, True) == (_reading(0.1), _reading(0.2))
+    assert E.binocular(_reading(0.8), _reading(0.6), True, True) == (_reading(0.8), _reading(0.6))
+    assert E.binocular(None, opened, False, True) == (None, opened)
+    assert E.binocular(shut, None, True, True) == (shut, None)
 
 
 def test_synthetic_truth_is_what_is_drawn():

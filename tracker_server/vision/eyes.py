@@ -112,6 +112,11 @@ SCLERA_X, SCLERA_SHARE = 0.5, 0.08
 IRIS_Y = 0.7
 IRIS_FAINT = 0.35  # of the calibration's iris contrast: below it the iris is not seen
 IRIS_OPENNESS = 0.3  # below it the eye is shut and no iris is reported
+# An iris ring weaker than this share of the eye's usual open one is no more than a shut
+# eye's lid and lashes give (0.45-0.7 of it on the development set's shut eyes, half-open
+# ones 0.6-0.85): such an eye cannot say it is open while the other is shut.
+CLEAR_IRIS = 0.7
+GLARE_FREE = 0.01  # share of the opening under glare from which glare may hide the iris
 GLARE_LEVEL = 245  # grey level of reflections (glasses), not of any eye
 MAX_GLARE = 0.25  # share of the opening under glare beyond which the eye is not measured
 MIN_HALF_WIDTH_PX = 4.0  # an eye smaller than this cannot be measured
@@ -709,6 +714,41 @@ def gaze_angles(iris) -> tuple[float, float]:
     )
 
 
+def binocular(
+    right: EyeReading | None, left: EyeReading | None, weak_right: bool, weak_left: bool
+) -> tuple[EyeReading | None, EyeReading | None]:
+    """Both eyes' readings, a blink made both eyes' where one eye is shut and the other
+    does not clearly show its iris.
+
+    Real blinks are nearly always both eyes at once; a wink is one eye shut while the
+    other is clearly open. An eye behind a lens or heavy lashes can read half open
+    while it is shut (its rows keep the rim's and the lashes' contrast), but its iris
+    ring then stays as weak as a shut eye's (``weak_*``: below :data:`CLEAR_IRIS` of
+    the eye's usual open ring, with no glare on it to explain it). When the other eye
+    reads shut (below :data:`IRIS_OPENNESS`), such an eye takes the shut eye's
+    openness, no iris, and the weaker quality of the two: a receiver shows a blink, not
+    a wink. An eye whose iris is clearly seen, or hidden by glare, keeps its own
+    reading, so a wink stays a wink.
+
+    Parameters
+    ----------
+    right, left : EyeReading or None
+    weak_right, weak_left : bool
+        Whether each eye's iris ring is no stronger than a shut eye's.
+    """
+    if right is None or left is None:
+        return right, left
+    if weak_left and right.openness < IRIS_OPENNESS < left.openness:
+        return right, _as_shut(left, right)
+    if weak_right and left.openness < IRIS_OPENNESS < right.openness:
+        return _as_shut(right, left), left
+    return right, left
+
+
+def _as_shut(eye: EyeReading, shut: EyeReading) -> EyeReading:
+    return EyeReading(shut.openness, None, None, min(eye.quality, shut.quality))
+
+
 def measure_patch(
     big, model: EyeModel, iris_radius, offset
 ) -> tuple[float, float, float, float, float, float]:
@@ -772,6 +812,11 @@ class EyeTracker:
         # each eye's open-rows readings: the last HISTORY measured, in a ring
         self._history = np.zeros((2, HISTORY))
         self._hist_rows = (self._history[0], self._history[1])  # (rows indexed without a tuple)
+        # ... and their iris rings' strengths (against the calibration's), and the usual
+        # open eye's: a lens or glare weakens an eye's ring for the whole session
+        self._strengths = np.zeros((2, HISTORY))
+        self._strength_rows = (self._strengths[0], self._strengths[1])
+        self.open_strength = [1.0, 1.0]
         self._count = [0, 0]
         self._n = 0
         self.open_level = [cal.right.open_height, cal.left.open_height]
@@ -842,7 +887,9 @@ class EyeTracker:
             )
         else:
             self._measure_arrays(image, Hinv, out)
-        readings = (self._reading(out[0].tolist(), 0), self._reading(out[1].tolist(), 1))
+        readings = binocular(
+            self._reading(out[0].tolist(), 0), self._reading(out[1].tolist(), 1), self._weak(0), self._weak(1)
+        )
         self._n += 1
         if self._n % UPDATE == 0:
             self._levels()
@@ -896,6 +943,12 @@ class EyeTracker:
             )
         return out
 
+    def _weak(self, k) -> bool:
+        """Whether eye ``k``'s iris ring this frame is no stronger than a shut eye's, with no
+        glare over the eye to explain it (:func:`binocular`)."""
+        o = self._out[k]
+        return bool(o[0]) and o[5] < CLEAR_IRIS * self.open_strength[k] and o[6] < GLARE_FREE
+
     def _levels(self) -> None:
         for k in range(2):
             n = min(int(self._count[k]), HISTORY)
@@ -909,6 +962,9 @@ class EyeTracker:
             self.open_level[k] = max(float(part[hi]), 0.5 * start)
             if n >= MIN_CLOSED_FRAMES:
                 self.closed_level[k] = min(float(part[lo]), MAX_FLOOR * self.open_level[k])
+            # the ring's usual open strength, as the open reading's (never below a shut eye's)
+            s = np.partition(self._strengths[k, :n], hi)[hi]
+            self.open_strength[k] = max(float(s), CLEAR_IRIS)
 
     def _reading(self, row, k) -> EyeReading | None:
         """One eye's reading from its row of measurements (eyes_measure's ``out``).
@@ -919,6 +975,7 @@ class EyeTracker:
             return None
         n = self._count[k]
         self._hist_rows[k][n % HISTORY] = height
+        self._strength_rows[k][n % HISTORY] = strength
         self._count[k] = n + 1
         lo = self.closed_level[k]
         span = self.open_level[k] - lo
