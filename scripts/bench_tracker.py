@@ -2,7 +2,7 @@
 """Tracker speed on one core, against a full-frame OpenCV baseline on the same decoded frames.
 
     scripts/bench_tracker.py [--frames N] [--sizes 640x480,1280x720,1920x1080] [--repeat R]
-        [--centres colour,threshold] [--first F] [--scenario NAME]
+        [--centres colour,threshold] [--first F] [--scenario NAME] [--fresh]
 
 Frames of the synthetic performer ("calm") are rendered and held in memory
 (decode excluded). For each size it reports the median cost per frame of
@@ -27,7 +27,11 @@ The eyes' share (vision/eyes.py: both eyes resampled, found again and measured, 
 eyes block of the packet) is measured in the same run against the same pipeline
 with ``eyes = false`` in its config, the tracker as it was before the eyes, both
 tracking every frame one after the other, each of the two reading the frame first
-on every other frame (the first to read a frame pays its cache misses).
+on every other frame (the first to read a frame pays its cache misses). The frames
+are held in memory, and 40 frames of 640x480 do not fit the caches: each tracker
+reads its frame's pixels from memory. A camera frame is read just after its decoder
+wrote it: ``--fresh`` gives every pipeline its frame so (a copy, made before the
+clock starts).
 
 The head model's share (6-DoF pose, 3-D rectification, key-frame bookkeeping,
 pose filter) is measured in the same run against the pipeline as it was
@@ -68,7 +72,8 @@ def baseline(image, low, high):
 class Size:
     """One image size: its frames, a calibrated pipeline, and the timings so far."""
 
-    def __init__(self, size, n, centres="colour", frames=None, first=0, scenario="calm"):
+    def __init__(self, size, n, centres="colour", frames=None, first=0, scenario="calm", fresh=False):
+        self.fresh = fresh
         perf = SyntheticPerformer(scenario, size=size, n_frames=first + n)
         self.size, self.low, self.high = size, perf.hsv_low, perf.hsv_high
         self.centres = centres
@@ -126,14 +131,16 @@ class Size:
             # to read a frame pays its cache misses, and that is no cost of the eyes
             if n % 2:
                 self._noeyes(i)
+            f = self._frame(i)
             c0, t0 = time.process_time(), time.perf_counter()
-            res = self.pipeline.process(self.frames[i], self.t_us)
+            res = self.pipeline.process(f, self.t_us)
             t1, c1 = time.perf_counter(), time.process_time()
             self.wall.append(t1 - t0)
             self.cpu.append(c1 - c0)
             self.statuses[res.status] = self.statuses.get(res.status, 0) + 1
+            f = self._frame(i)
             c0 = time.process_time()
-            plain = self.plain.process(self.frames[i], self.t_us)
+            plain = self.plain.process(f, self.t_us)
             c1 = time.process_time()
             # what the weak-perspective head pose cost on top
             pose = _clamp_pose(
@@ -148,9 +155,16 @@ class Size:
                 self._noeyes(i)
 
     def _noeyes(self, i):
+        f = self._frame(i)
         c0 = time.process_time()
-        self.noeyes.process(self.frames[i], self.t_us)
+        self.noeyes.process(f, self.t_us)
         self.noeyes_cpu.append(time.process_time() - c0)
+
+    def _frame(self, i):
+        """Frame ``i`` as the tracker is given it: with --fresh just written (a copy, made
+        before the clock starts), as a camera frame is when its decoder has just left it;
+        else as held in memory, often out of the caches (40 frames do not fit them)."""
+        return self.frames[i].copy() if self.fresh else self.frames[i]
 
     def array_block(self, order):
         for i in order:
@@ -189,6 +203,12 @@ def main(argv=None):
         help="first tracked frame of the script (0: the neutral start; 90: the head moving)",
     )
     ap.add_argument("--scenario", default="calm", help="the synthetic scenario (blinks: the eyes moving)")
+    ap.add_argument(
+        "--fresh",
+        action="store_true",
+        help="give each pipeline its frame just written (a copy made untimed), as a camera's "
+        "decoder leaves it, rather than as held in memory",
+    )
     a = ap.parse_args(argv)
     cv2.setNumThreads(1)
     sizes = [tuple(int(v) for v in s.split("x")) for s in a.sizes.split(",")]
@@ -199,7 +219,7 @@ def main(argv=None):
     for size in sizes:
         frames = None
         for m in modes:
-            runs[size, m] = Size(size, a.frames, m, frames, a.first, a.scenario)
+            runs[size, m] = Size(size, a.frames, m, frames, a.first, a.scenario, a.fresh)
             frames = runs[size, m].frames
     order = list(range(1, a.frames)) + list(range(a.frames - 2, 0, -1))
     # alternate blocks (one pass over the frames each) of tracking and baseline, size after

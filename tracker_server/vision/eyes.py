@@ -817,6 +817,7 @@ class EyeTracker:
         self._strengths = np.zeros((2, HISTORY))
         self._strength_rows = (self._strengths[0], self._strengths[1])
         self.open_strength = [1.0, 1.0]
+        self._weak = [False, False]
         self._count = [0, 0]
         self._n = 0
         self.open_level = [cal.right.open_height, cal.left.open_height]
@@ -888,7 +889,7 @@ class EyeTracker:
         else:
             self._measure_arrays(image, Hinv, out)
         readings = binocular(
-            self._reading(out[0].tolist(), 0), self._reading(out[1].tolist(), 1), self._weak(0), self._weak(1)
+            self._reading(out[0].tolist(), 0), self._reading(out[1].tolist(), 1), *self._weak
         )
         self._n += 1
         if self._n % UPDATE == 0:
@@ -943,12 +944,6 @@ class EyeTracker:
             )
         return out
 
-    def _weak(self, k) -> bool:
-        """Whether eye ``k``'s iris ring this frame is no stronger than a shut eye's, with no
-        glare over the eye to explain it (:func:`binocular`)."""
-        o = self._out[k]
-        return bool(o[0]) and o[5] < CLEAR_IRIS * self.open_strength[k] and o[6] < GLARE_FREE
-
     def _levels(self) -> None:
         for k in range(2):
             n = min(int(self._count[k]), HISTORY)
@@ -971,6 +966,11 @@ class EyeTracker:
 
         Called twice a frame: plain floats and ``math``, no numpy scalars."""
         measured, _, height, ix, iy, strength, glare, width, fore = row
+        # whether the iris ring is no stronger than a shut eye's, with no glare over the eye
+        # to explain it (:func:`binocular`)
+        self._weak[k] = (
+            bool(measured) and strength < CLEAR_IRIS * self.open_strength[k] and glare < GLARE_FREE
+        )
         if not measured or glare > MAX_GLARE:
             return None
         n = self._count[k]
