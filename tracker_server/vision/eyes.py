@@ -809,22 +809,21 @@ class EyeTracker:
         self.compiled = kernels.AVAILABLE if compiled is None else compiled and kernels.AVAILABLE
         self._points = np.concatenate([cal.right.frame.points(), cal.left.frame.points()])  # (8, 2)
         self._widths = np.array([cal.right.frame.half_width, cal.left.frame.half_width])
-        # each eye's open-rows readings: the last HISTORY measured, in a ring
-        self._history = np.zeros((2, HISTORY))
-        self._hist_rows = (self._history[0], self._history[1])  # (rows indexed without a tuple)
-        # ... and their iris rings' strengths (against the calibration's), and the usual
-        # open eye's: a lens or glare weakens an eye's ring for the whole session
-        self._strengths = np.zeros((2, HISTORY))
-        self._strength_rows = (self._strengths[0], self._strengths[1])
-        self.open_strength = [1.0, 1.0]
-        self._weak = [False, False]
-        self._count = [0, 0]
+        # each eye's open-rows readings and its iris ring's strengths (against the
+        # calibration's): the last HISTORY measured, in a ring
+        self._history = np.zeros((2, 2, HISTORY))
+        self._count = np.zeros(2, np.int64)
         self._n = 0
-        self.open_level = [cal.right.open_height, cal.left.open_height]
-        self.closed_level = [PRIOR_FLOOR * cal.right.open_height, PRIOR_FLOOR * cal.left.open_height]
+        # per eye its usual closed and open readings and its usual open ring's strength
+        # (a lens or glare weakens an eye's ring for the whole session)
+        self.levels = np.array(
+            [[PRIOR_FLOOR * m.open_height, m.open_height, 1.0] for m in (cal.right, cal.left)], np.float64
+        )
         self._offsets = np.zeros(2)
-        self._out = np.zeros((2, 9))
+        self._out = np.zeros((2, 12))
         self._kernel_args = self._constants()
+        # kernels.eyes_measure's arguments after ``out`` (arrays it updates in place)
+        self._reading_state = (self.levels, self._history, self._count, _READING_LIMITS)
 
     def _constants(self) -> tuple:
         """kernels.eyes_measure's arguments after the image, homography, points, widths and offsets."""
@@ -885,12 +884,14 @@ class EyeTracker:
                 self._offsets,
                 *self._kernel_args,
                 out,
+                *self._reading_state,
             )
         else:
             self._measure_arrays(image, Hinv, out)
-        readings = binocular(
-            self._reading(out[0].tolist(), 0), self._reading(out[1].tolist(), 1), *self._weak
-        )
+            for k in range(2):
+                self._read_arrays(out[k], k)
+        right, left = out.tolist()
+        readings = binocular(_reading(right), _reading(left), right[11] >= 2.0, left[11] >= 2.0)
         self._n += 1
         if self._n % UPDATE == 0:
             self._levels()
@@ -904,7 +905,7 @@ class EyeTracker:
             points = P[4 * k : 4 * k + 4]
             half = 0.5 * float(np.hypot(*(points[1] - points[3])))
             fore = half / self._widths[k]
-            out[k, 7:] = half, fore
+            out[k, 7:9] = half, fore
             if half < MIN_HALF_WIDTH_PX or fore < MIN_FORESHORTENING:
                 continue
             big = eye_patch(image, points, MARGIN)
@@ -949,45 +950,51 @@ class EyeTracker:
             n = min(int(self._count[k]), HISTORY)
             if n < MIN_OPEN_FRAMES:
                 continue
-            h = self._history[k, :n]
+            heights, rings = self._history[k, 0, :n], self._history[k, 1, :n]
             # the two order statistics at once (a partition, not two sorts)
             lo, hi = int(CLOSED_PERCENTILE / 100 * (n - 1)), int(OPEN_PERCENTILE / 100 * (n - 1))
-            part = np.partition(h, (lo, hi))
+            part = np.partition(heights, (lo, hi))
             start = (self.cal.right, self.cal.left)[k].open_height
-            self.open_level[k] = max(float(part[hi]), 0.5 * start)
+            opened = max(float(part[hi]), 0.5 * start)
+            self.levels[k, 1] = opened
             if n >= MIN_CLOSED_FRAMES:
-                self.closed_level[k] = min(float(part[lo]), MAX_FLOOR * self.open_level[k])
+                self.levels[k, 0] = min(float(part[lo]), MAX_FLOOR * opened)
             # the ring's usual open strength, as the open reading's (never below a shut eye's)
-            s = np.partition(self._strengths[k, :n], hi)[hi]
-            self.open_strength[k] = max(float(s), CLEAR_IRIS)
+            self.levels[k, 2] = max(float(np.partition(rings, hi)[hi]), CLEAR_IRIS)
 
-    def _reading(self, row, k) -> EyeReading | None:
-        """One eye's reading from its row of measurements (eyes_measure's ``out``).
-
-        Called twice a frame: plain floats and ``math``, no numpy scalars."""
-        measured, _, height, ix, iy, strength, glare, width, fore = row
-        # whether the iris ring is no stronger than a shut eye's, with no glare over the eye
-        # to explain it (:func:`binocular`)
-        self._weak[k] = (
-            bool(measured) and strength < CLEAR_IRIS * self.open_strength[k] and glare < GLARE_FREE
-        )
+    def _read_arrays(self, row, k) -> None:
+        """kernels.eye_reading's arithmetic: eye ``k``'s reading from its measurements in
+        ``row`` (12,) (the first 9 filled), into its last 3: openness, quality, flags (1 iris
+        seen, 2 iris ring no stronger than a shut eye's with no glare to explain it)."""
+        measured, _, height, ix, iy, strength, glare, width, fore = row[:9].tolist()
+        closed, opened, ring = self.levels[k].tolist()
+        flags = 2.0 if measured and strength < CLEAR_IRIS * ring and glare < GLARE_FREE else 0.0
+        row[9:] = 0.0, 0.0, flags
         if not measured or glare > MAX_GLARE:
-            return None
-        n = self._count[k]
-        self._hist_rows[k][n % HISTORY] = height
-        self._strength_rows[k][n % HISTORY] = strength
+            return
+        n = int(self._count[k])
+        self._history[k, :, n % HISTORY] = height, strength
         self._count[k] = n + 1
-        lo = self.closed_level[k]
-        span = self.open_level[k] - lo
-        openness = (height - lo) / (span if span > 1e-6 else 1e-6)
-        openness = 0.0 if openness < 0.0 else 1.0 if openness > 1.0 else openness
+        span = opened - closed
+        openness = min(max((height - closed) / (span if span > 1e-6 else 1e-6), 0.0), 1.0)
         quality = (
             min(1.0, width / (2 * MIN_HALF_WIDTH_PX)) * (1.0 - glare / MAX_GLARE) * min(1.0, 2 * fore - 1)
         )
-        iris = gaze = None
         if openness >= IRIS_OPENNESS and strength >= IRIS_FAINT:
-            iris = (round(ix, 4), round(iy, 4))
-            gaze = gaze_angles(iris)
-            if strength < 1.0:
-                quality *= strength
-        return EyeReading(round(openness, 4), iris, gaze, round(quality if quality > 0.0 else 0.0, 3))
+            flags += 1.0
+            quality *= min(1.0, strength)
+        row[9:] = openness, max(quality, 0.0), flags
+
+
+_READING_LIMITS = (MAX_GLARE, MIN_HALF_WIDTH_PX, IRIS_OPENNESS, IRIS_FAINT, CLEAR_IRIS, GLARE_FREE)
+
+
+def _reading(row) -> EyeReading | None:
+    """One eye's :class:`EyeReading` from its row of eyes_measure's ``out`` (a list of 12)."""
+    if not row[0] or row[6] > MAX_GLARE:
+        return None
+    iris = gaze = None
+    if row[11] % 2.0 >= 1.0:
+        iris = (round(row[3], 4), round(row[4], 4))
+        gaze = gaze_angles(iris)
+    return EyeReading(round(row[9], 4), iris, gaze, round(row[10], 3))

@@ -2139,7 +2139,24 @@ def eye_measure(image, A, offset, corners, corner_at, refs, taps, gauss, geo, li
 
 @_kernel()
 def eyes_measure(
-    image, H, points, widths, offsets, corners, corner_at, refs, taps, gauss, geo, limits, limits2, out
+    image,
+    H,
+    points,
+    widths,
+    offsets,
+    corners,
+    corner_at,
+    refs,
+    taps,
+    gauss,
+    geo,
+    limits,
+    limits2,
+    out,
+    levels,
+    history,
+    counts,
+    limits3,
 ):
     """Both eyes of one frame in one call: each eye's frame ``points`` (8, 2) of the
     calibration image mapped by ``H`` (calibration -> this image), then :func:`eye_measure`.
@@ -2147,8 +2164,9 @@ def eyes_measure(
     ``widths`` (2,) the calibration half widths, ``offsets`` (2,) the eyes' vertical
     offsets (updated in place), ``corners`` (2, 2, s, s), ``corner_at`` (2, 2, 2) and
     ``refs`` (2, 3) per eye; ``limits2`` (MIN_HALF_WIDTH_PX, MIN_FORESHORTENING).
-    ``out`` (2, 9) gets per eye: measured (1) or not (0), offset, height, iris x, iris y,
-    iris strength, glare share, half width px, foreshortening.
+    ``out`` (2, 12) gets per eye: measured (1) or not (0), offset, height, iris x, iris y,
+    iris strength, glare share, half width px, foreshortening, then the reading
+    (:func:`eye_reading`): openness, quality, flags.
     """
     margin, n_hw, x0c, y0c = geo[2], geo[3], geo[4], geo[5]
     min_half, min_fore = limits2
@@ -2198,6 +2216,47 @@ def eyes_measure(
         out[k, 4] = iy
         out[k, 5] = strength
         out[k, 6] = glare
+    for k in range(2):
+        eye_reading(out[k], levels[k], history[k], counts, k, limits3)
+
+
+@_kernel(inline=True)
+def eye_reading(row, level, history, counts, k, limits3):
+    """One eye's reading from its measurements, as eyes.EyeTracker's array version reads it.
+
+    ``row`` (12,) eyes_measure's ``out`` row (its first 9 filled, the last 3 set here:
+    openness, quality, flags 1 iris seen + 2 iris ring weak); ``level`` (3,) the eye's
+    closed and open readings and its open ring's strength; ``history`` (2, HISTORY) its
+    past readings and ring strengths, ``counts`` (2,) int64 how many each eye has had
+    (eye ``k``'s advanced when it is read); ``limits3`` (MAX_GLARE, MIN_HALF_WIDTH_PX,
+    IRIS_OPENNESS, IRIS_FAINT, CLEAR_IRIS, GLARE_FREE).
+    """
+    max_glare, min_half, iris_open, iris_faint, clear_iris, glare_free = limits3
+    measured, height, strength, glare = row[0], row[2], row[5], row[6]
+    flags = 0.0
+    if measured > 0.0 and strength < clear_iris * level[2] and glare < glare_free:
+        flags += 2.0
+    row[9] = 0.0
+    row[10] = 0.0
+    row[11] = flags
+    if measured == 0.0 or glare > max_glare:
+        return
+    n = counts[k]
+    size = history.shape[1]
+    history[0, n % size] = height
+    history[1, n % size] = strength
+    counts[k] = n + 1
+    lo = level[0]
+    span = level[1] - lo
+    openness = min(max((height - lo) / (span if span > 1e-6 else 1e-6), 0.0), 1.0)
+    quality = min(1.0, row[7] / (2 * min_half)) * (1.0 - glare / max_glare) * min(1.0, 2 * row[8] - 1)
+    if openness >= iris_open and strength >= iris_faint:
+        flags += 1.0
+        if strength < 1.0:
+            quality *= strength
+    row[9] = openness
+    row[10] = max(quality, 0.0)
+    row[11] = flags
 
 
 _warm = False
@@ -2325,7 +2384,11 @@ def _compile_all() -> None:
         eye_geo,
         eye_limits,
         (4.0, 0.5),
-        np.zeros((2, 9)),
+        np.zeros((2, 12)),
+        np.ones((2, 3)),
+        np.zeros((2, 2, 30)),
+        np.zeros(2, np.int64),
+        (0.25, 4.0, 0.3, 0.35, 0.7, 0.01),
     )
     R = np.eye(3)
     fc = np.array([500.0, 500.0, 16.0, 16.0])
