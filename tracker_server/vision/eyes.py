@@ -36,6 +36,9 @@ canthal tendons hold the corners to the bone), and measured there:
 - **gaze**: the iris offset from where a straight-ahead iris sits, as eye-in-head
   angles: the frame moves and foreshortens with the head, so the offset is the
   eye's turn in the head.
+- **both eyes**: a blink is both eyes' when one eye reads shut and the other's iris
+  ring is no stronger than a shut eye's, with no glare to explain it (a lens or
+  heavy lashes can leave a shut eye's rows half their contrast): :func:`binocular`.
 - **quality**: 0..1 from the eye's size in pixels, glare and the iris's contrast;
   the eye is not measured (None) when it is outside the image, smaller than
   :data:`MIN_HALF_WIDTH_PX`, turned away (foreshortened below half its width) or
@@ -49,8 +52,9 @@ development set's eye truth. ``right`` and ``left`` are the performer's own eyes
 the right eye is on the image left.
 
 Pure: arrays in, numbers out; the caller passes each frame's head motion. The
-per-frame measurement has a compiled version in :mod:`tracker_server.vision.kernels`
-(``compiled=True``), the same arithmetic as the array version here.
+per-frame measurement and reading have a compiled version in
+:mod:`tracker_server.vision.kernels` (``compiled=True``), the same arithmetic as the
+array version here.
 """
 
 from __future__ import annotations
