@@ -2055,18 +2055,21 @@ def eye_measure(image, A, offset, corners, corner_at, refs, taps, gauss, geo, li
     # only the rows and columns the gradients read (one beyond theirs), the edge
     # replicated only where a tap reaches past it
     c0, c1 = max(gc - 1, 0), min(gd + 1, pw)
+    w0, w1, w2 = gauss[0], gauss[1], gauss[2 % nb]  # a 3-tap blur's weights, unrolled below
     for j in range(max(ga - 1 - hb, 0), min(gb + 1 + hb, ph)):
         for i in range(c0, c1):
-            acc = 0.0
-            if hb <= i < pw - hb:
-                for q in range(nb):
-                    acc += gauss[q] * g[j, i + q - hb]
+            if nb == 3 and 1 <= i < pw - 1:
+                tmp[j, i] = w0 * g[j, i - 1] + w1 * g[j, i] + w2 * g[j, i + 1]
             else:
+                acc = 0.0
                 for q in range(nb):
                     acc += gauss[q] * g[j, min(max(i + q - hb, 0), pw - 1)]
-            tmp[j, i] = acc
+                tmp[j, i] = acc
     for j in range(max(ga - 1, 0), min(gb + 1, ph)):
-        if hb <= j < ph - hb:
+        if nb == 3 and 1 <= j < ph - 1:
+            for i in range(c0, c1):
+                bl[j, i] = w0 * tmp[j - 1, i] + w1 * tmp[j, i] + w2 * tmp[j + 1, i]
+        elif hb <= j < ph - hb:
             for i in range(c0, c1):
                 acc = 0.0
                 for q in range(nb):
