@@ -55,11 +55,13 @@ void main() {
     v_tex = texcoord;
 }
 """
+# The texture has no mipmaps: sampling its base level directly spares the rasteriser the
+# per-pixel level-of-detail derivatives (the same pixels).
 GRID_FS = """#version 330 core
 in vec2 v_tex;
 uniform sampler2D face;
 out vec4 frag;
-void main() { frag = texture(face, v_tex); }
+void main() { frag = textureLod(face, v_tex, 0.0); }
 """
 
 
@@ -152,13 +154,15 @@ class GridLayer:
         if note:
             print(f"animation-client: warning: {note}", file=sys.stderr, flush=True)
         h, w = texture.shape[:2]
-        tex = np.ascontiguousarray(texture, dtype=np.uint8)
+        # Uploaded as BGRA, the layout of the framebuffer itself, so a software rasteriser
+        # keeps the texels as they are instead of swizzling each sample (the same pixels).
+        tex = np.ascontiguousarray(texture[..., [2, 1, 0, 3]], dtype=np.uint8)
         self.tex = gl.GLuint()
         gl.glGenTextures(1, ctypes.byref(self.tex))
         gl.glBindTexture(gl.GL_TEXTURE_2D, self.tex)
         gl.glPixelStorei(gl.GL_UNPACK_ALIGNMENT, 1)
         gl.glTexImage2D(
-            gl.GL_TEXTURE_2D, 0, gl.GL_RGBA8, w, h, 0, gl.GL_RGBA, gl.GL_UNSIGNED_BYTE, tex.ctypes.data
+            gl.GL_TEXTURE_2D, 0, gl.GL_RGBA8, w, h, 0, gl.GL_BGRA, gl.GL_UNSIGNED_BYTE, tex.ctypes.data
         )
         for k, v in (
             (gl.GL_TEXTURE_MIN_FILTER, gl.GL_LINEAR),
