@@ -223,3 +223,47 @@ def test_point_editor_selects_places_drags_and_saves(tmp_path):
     with pytest.raises(PointsError):
         ed.save(tmp_path / "bad.json")
     assert not (tmp_path / "bad.json").exists()
+
+
+def test_views_remake_a_face_only_when_its_inputs_change():
+    """A held or neutral stream gives the same parameters frame after frame: the views keep
+    the last frame's geometry instead of recomputing it, and recompute at once when the
+    parameters, the pose or the eyes change."""
+    from animation_client.gl.view import CartoonView, MorphView
+
+    cartoon = CartoonView(CartoonFace(PRESETS["standard"], rng=np.random.default_rng(0)))
+    morph = MorphView(MorphFace(load_points(None), cells=40), texture.load_texture(None), 512.0)
+    made = {"cartoon": 0, "morph": 0}
+    frame, warp = cartoon.face.frame, morph.face.update
+
+    def counted(name, fn):
+        def call(*a, **k):
+            made[name] += 1
+            return fn(*a, **k)
+
+        return call
+
+    cartoon.face.frame = counted("cartoon", frame)
+    morph.face.update = counted("morph", warp)
+    still = np.zeros((3, 2))  # a head pose at rest
+    eyes = np.array([[0.8, 0.8], [0.0, 0.0], [0.0, 0.0]])  # measured, open, ahead: no blinks
+    for k in range(5):
+        for v in (cartoon, morph):
+            v.update(neutral_params(), k / 60, still, eyes)
+    assert made == {"cartoon": 1, "morph": 1}
+    first = cartoon.parts
+    for v in (cartoon, morph):
+        v.update(jaw(0.5), 5 / 60, still, eyes)
+    assert made == {"cartoon": 2, "morph": 2}
+    assert (
+        part(cartoon.parts, "lip_bottom").vertices()[:, 1].max()
+        > part(first, "lip_bottom").vertices()[:, 1].max()
+    )
+    shut = np.array([[0.0, 0.0], [0.0, 0.0], [0.0, 0.0]])  # the same face, eyes closing
+    for v in (cartoon, morph):
+        v.update(jaw(0.5), 6 / 60, still, shut)
+    assert made == {"cartoon": 3, "morph": 2}  # the morph's mesh is the same; its lids move
+    turned = np.array([[0.0, 0.0], [0.0, 0.0], [15.0, 0.0]])
+    for v in (cartoon, morph):
+        v.update(jaw(0.5), 7 / 60, turned, shut)
+    assert made == {"cartoon": 4, "morph": 3}

@@ -125,6 +125,7 @@ class FoldGuard:
         self.triangles = np.asarray(triangles, np.int64)
         rest = np.asarray(rest, float)
         n = len(rest)
+        self._corners = tuple(np.ascontiguousarray(self.triangles[:, k]) for k in range(3))
         self.rest_area = signed_areas(rest, self.triangles)
         if not (self.rest_area > 0).all():
             raise ValueError("rest mesh triangles must all have positive area")
@@ -146,7 +147,12 @@ class FoldGuard:
 
     def areas(self, positions: np.ndarray) -> np.ndarray:
         """Signed area of every triangle, shape (T,)."""
-        return signed_areas(positions, self.triangles)
+        # :func:`signed_areas` from the corners' coordinates gathered one column at a time:
+        # checked several times a frame, and six flat gathers cost a third of one (T, 3, 2).
+        x, y = positions[:, 0], positions[:, 1]
+        a, b, c = self._corners
+        ax, ay = x[a], y[a]
+        return 0.5 * ((x[b] - ax) * (y[c] - ay) - (y[b] - ay) * (x[c] - ax))
 
     def _dilate(self, mask: np.ndarray, n: int) -> np.ndarray:
         """Nodes within ``n`` edge steps of a node in ``mask``."""

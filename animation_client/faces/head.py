@@ -228,11 +228,13 @@ class HeadGeometry:
         """The relief of a turn at points (..., 2) (:meth:`relief`'s first half)."""
         return self.relief(points)[0]
 
-    def apply(self, points, pose: Pose, extra_depth=0.0) -> np.ndarray:
+    def apply(self, points, pose: Pose, extra_depth=0.0, relief=None) -> np.ndarray:
         """Points (..., 2) moved by the head pose (see the module docstring).
 
         ``extra_depth`` (scalar or broadcastable to points[..., 0]) raises parts
-        above the relief (a nose), so they move further in a turn.
+        above the relief (a nose), so they move further in a turn. ``relief`` is
+        :meth:`relief` of ``points`` when the caller has it already (points that do
+        not move between frames: it depends on the points alone).
         """
         pts = np.asarray(points, float)
         if pose.is_neutral():
@@ -248,7 +250,7 @@ class HeadGeometry:
                 k = (1.0 - MIN_DET) / n
                 sy, sp = sy * k, sp * k
                 yaw, pitch = math.asin(sy), math.asin(sp)
-            zy, zp = self.relief(pts)
+            zy, zp = self.relief(pts) if relief is None else relief
             out[..., 0] += self.radii[0] * sy * ((zy + extra_depth) * self.depth + self.sway)
             out[..., 0] += (pts[..., 0] - self.centre[0]) * (math.cos(yaw) - 1.0) * zy
             out[..., 1] += self.radii[1] * sp * ((zp + extra_depth) * self.depth + self.sway)

@@ -259,6 +259,7 @@ class MorphFace:
         self.weight = head_weight(self.nodes, self.head, (w, h))
         self.shift_weight = np.maximum(self.weight, body_weight(self.nodes, self.head, (w, h)))
         self.nose = nose_relief(self.nodes, self.neutral)
+        self._rest_relief = self.head.relief(self.nodes)  # (the rest mesh's, every frame)
         # (one edge step of this mesh is about two of the 80 x 80 grid's cells: spread 1)
         self.guard = FoldGuard(self.nodes, self.mesh.triangles, self.mesh.neighbours, min_area, spread=1)
         self.teeth_height = 0.35 * abs(self.neutral[13, 1] - self.neutral[12, 1])
@@ -284,12 +285,13 @@ class MorphFace:
         """Marker positions on the texture for parameters (14, 2), in the face's order."""
         return plausible(denormalise(params, self.neutral, self.maxima), self.neutral)
 
-    def _posed(self, points: np.ndarray, pose: Pose) -> np.ndarray:
+    def _posed(self, points: np.ndarray, pose: Pose, relief=None) -> np.ndarray:
         """``points`` (the mesh's nodes, rest or warped) moved by the head pose: the turn, tilt
-        and roll with the head's weight, the shift and scale with the head's and the body's."""
+        and roll with the head's weight, the shift and scale with the head's and the body's
+        (``relief``: the head's relief at ``points``, when known)."""
         from dataclasses import replace
 
-        turned = self.head.apply(points, replace(pose, x=0.0, y=0.0, scale=1.0), self.nose)
+        turned = self.head.apply(points, replace(pose, x=0.0, y=0.0, scale=1.0), self.nose, relief)
         moved = points + self.weight[:, None] * (turned - points)
         shift = self.head.apply(moved, Pose(scale=pose.scale, x=pose.x, y=pose.y))
         return moved + self.shift_weight[:, None] * (shift - moved)
@@ -298,13 +300,13 @@ class MorphFace:
         """The rest mesh moved by the head pose alone (texture pixels), and the fraction of the
         pose it shows: all of it unless the room between head and border cannot take it
         without a fold, then the largest fraction that can (bisection)."""
-        y = self._posed(self.nodes, pose)
+        y = self._posed(self.nodes, pose, self._rest_relief)
         if self.guard.bad(y).size == 0:
             return y, 1.0
         lo, hi, best = 0.0, 1.0, self.nodes
         for _ in range(7):
             mid = 0.5 * (lo + hi)
-            y = self._posed(self.nodes, pose.scaled(mid))
+            y = self._posed(self.nodes, pose.scaled(mid), self._rest_relief)
             if self.guard.bad(y).size == 0:
                 lo, best = mid, y
             else:

@@ -127,6 +127,11 @@ def _screen_size() -> tuple[int, int] | None:
         return None
 
 
+def _key(params) -> bytes:
+    """Parameters (14, 2) as bytes, to tell whether a frame's are the last one's."""
+    return np.ascontiguousarray(params, float).tobytes()
+
+
 class CartoonView:
     name = "cartoon"
     covers = True  # its backdrop fills the square
@@ -136,13 +141,20 @@ class CartoonView:
         self.canvas = float(face.conformation.size)
         self.parts: list[Part] = []
         self.motion = HeadMotion(enabled=head_motion)
+        self._key: tuple | None = None  # what the parts were made from
         c = self.canvas
         # The backdrop: lighter at the foot of the panel, behind the shoulders.
         top, foot = np.array([[0.0, 0.0], [c, 0.0]]), np.array([[0.0, c], [c, c]])
         self.background = Part("background", BACKGROUND_TOP, strip(top, foot), "strip", BACKGROUND, aa=False)
 
     def update(self, params, now: float, pose=None, eyes=None) -> None:
-        self.parts = self.face.frame(params, now, self.motion.update(pose, now), eyes)
+        """The cartoon's parts for this frame; the last frame's when nothing it depends on
+        changed (a held or neutral stream: the same parameters, pose and eyes)."""
+        posed = self.motion.update(pose, now)
+        key = (_key(params), posed, self.face.eyes.update(eyes, now))
+        if key != self._key:
+            self.parts = self.face.frame(params, now, posed, eyes)
+            self._key = key
 
     def draw(self, r) -> None:
         r.flat.draw([self.background] + self.parts, (self.canvas, self.canvas))
@@ -166,6 +178,7 @@ class MorphView:
         self.motion = HeadMotion(enabled=head_motion)
         self.eyes = eyes if eyes is not None else EyeDriver()
         self.looks: Any = None
+        self._key: tuple | None = None  # what the mesh was warped for
         # The texture covers the square; opaque all over, nothing of an earlier frame shows.
         self.covers = bool(texture.shape[2] < 4 or texture[..., 3].min() == 255)
         from animation_client.faces.points import PointEditor
@@ -173,8 +186,14 @@ class MorphView:
         self.editor = PointEditor(face.conformation, pick_radius=12.0 / face.scale[0])
 
     def update(self, params, now: float, pose=None, eyes=None) -> None:
+        """Warp the mesh for this frame (unless the parameters and the pose are the last
+        frame's: a held or neutral stream) and move the eyes."""
         if not self.edit:
-            self.face.update(params, self.motion.update(pose, now))
+            posed = self.motion.update(pose, now)
+            key = (_key(params), posed, self.face)
+            if key != self._key:
+                self.face.update(params, posed)
+                self._key = key
             self.looks = self.eyes.update(eyes, now)
 
     def draw(self, r) -> None:
