@@ -206,6 +206,32 @@ class _Layout:
         self.fans = cat(fans) if fans else np.zeros(0, int)
         self.ups = cat(ups) if ups else np.zeros(0, int)
         self.downs = cat(downs) if downs else np.zeros(0, int)
+        self._colour_key: tuple | None = None
+        self._colour = np.zeros((0, 3, 4), np.float32)
+
+    def colours(self, parts: list[Part]) -> np.ndarray:
+        """Per vertex RGBA in 0..1, shape (n, 3, 4) (:func:`vertex_colours` of every part),
+        kept while the parts' colours stay those of the last call: most layers keep theirs
+        from frame to frame, only the fading ones change."""
+        key = tuple((p.colour, p.inner) for p in parts)
+        if key == self._colour_key:
+            return self._colour
+        base = np.asarray([p.colour for p in parts], np.float32) / 255.0
+        colour = np.repeat(base, self.counts, axis=0)[:, None, :].repeat(3, axis=1)
+        i = 0
+        for p, k in zip(parts, self.counts):
+            if p.inner is not None:
+                inner = np.asarray(p.inner, np.float32) / 255.0
+                if p.edges == "strip":
+                    h = k // 2
+                    colour[i : i + h, 2] = inner
+                    colour[i + h : i + k, 1:] = inner
+                else:
+                    colour[i : i + k, 0] = inner
+            i += k
+        colour.flags.writeable = False  # shared by the calls that find it kept
+        self._colour_key, self._colour = key, colour
+        return colour
 
 
 _LAYOUTS: dict[tuple, _Layout] = {}
@@ -222,19 +248,7 @@ def vertex_attributes(parts: list[Part]) -> tuple[np.ndarray, np.ndarray, np.nda
             _LAYOUTS.clear()
         lay = _LAYOUTS[key] = _Layout(parts)
     tris = np.concatenate([p.triangles for p in parts]).reshape(-1, 3, 2)
-    base = np.asarray([p.colour for p in parts], np.float32) / 255.0
-    colour = np.repeat(base, lay.counts, axis=0)[:, None, :].repeat(3, axis=1)
-    i = 0
-    for p, k in zip(parts, lay.counts):
-        if p.inner is not None:
-            inner = np.asarray(p.inner, np.float32) / 255.0
-            if p.edges == "strip":
-                h = k // 2
-                colour[i : i + h, 2] = inner
-                colour[i + h : i + k, 1:] = inner
-            else:
-                colour[i : i + k, 0] = inner
-        i += k
+    colour = lay.colours(parts)
     edge = np.full((lay.n, 3, 2), NO_EDGE)
     if len(lay.fans):
         t = tris[lay.fans]
