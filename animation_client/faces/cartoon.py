@@ -34,6 +34,18 @@ from protocol.layout import FaceMetrics, denormalise
 
 __all__ = ["PRESETS", "Blinker", "CartoonFace", "Conformation", "MouthLatch", "Part", "preset"]
 
+# Shapes of the strokes made every frame, computed once: half a sine wave (a stroke
+# thickest in its middle) over n points, and the brows' taper.
+_ARCH = {n: np.sin(np.linspace(0, np.pi, n)) for n in (10, 14)}
+_BROW_TAPER = (0.25 + 0.75 * np.sin(np.linspace(0.35, 2.2, 12)))[:, None]
+_K30 = 1.0 / np.sin(np.radians(30))  # a gaze of 30 degrees reaches the iris's full travel
+
+
+def _clamp(x, lo: float, hi: float) -> float:
+    """``x`` limited to [lo, hi], as a float (np.clip's dispatch costs more on a scalar)."""
+    return float(min(max(x, lo), hi))
+
+
 # Colours (RGBA). Parts with a gradient go from ``colour`` on their outline to ``inner``.
 SKIN = (240, 196, 150, 255)
 SKIN_LIT = (250, 212, 170, 255)  # the middle of the face, where the light falls
@@ -575,7 +587,7 @@ class CartoonFace:
         parts.append(Part.of_strip("lip_top", LIP_TOP, top_outer, top_inner, LIP))
         parts.append(Part.of_strip("lip_bottom", LIP, bot_inner, bot_outer, LIP_LIT))
         if not is_open:  # where the lips meet: a line, thickest in the middle
-            half = (0.5 + 1.1 * np.sin(np.linspace(0, np.pi, 14)))[:, None] * (0, 1)
+            half = (0.5 + 1.1 * _ARCH[14])[:, None] * (0, 1)
             parts.append(Part.of_strip("mouth_line", LIP_LINE, meet - half, meet + half))
         # A soft shine on the bottom lip.
         m = (p[13] + (0, 0.3 * t)) * 0.8 + 0.2 * (L + R) / 2
@@ -595,7 +607,7 @@ class CartoonFace:
         """One eye at (ex, ey) (conformation coordinates): white, iris, pupil, glint, lids."""
         c = self.conformation
         rx, ry0 = c.eye_width / 2, c.eye_height / 2
-        ry = ry0 * float(np.clip(1 + 0.3 * raise_ - 0.25 * min(look.closure, 0.0), 0.6, 1.35))
+        ry = ry0 * _clamp(1 + 0.3 * raise_ - 0.25 * min(look.closure, 0.0), 0.6, 1.35)
         lower = ey + ry * (1 - 0.45 * squint)  # a smile pushes the lower lid up
         white = ellipse(ex, ey, rx, ry, 20)
         np.minimum(white[:, 1], lower, out=white[:, 1])
@@ -603,9 +615,9 @@ class CartoonFace:
         # The iris looks where the gaze says, kept inside the white: the iris, pupil, its
         # dark middle and the glint, each pulled in to the white's outline where it leaves it.
         yaw, pitch = look.gaze
-        k30 = 1.0 / np.sin(np.radians(30))
-        gx = float(np.clip(rx * 0.62 * np.sin(np.radians(yaw)) * k30, -0.55 * rx, 0.55 * rx))
-        gy = float(np.clip(ry0 * 0.55 * np.sin(np.radians(pitch)) * k30, -0.5 * ry, 0.5 * ry))
+        k30 = _K30
+        gx = _clamp(rx * 0.62 * np.sin(np.radians(yaw)) * k30, -0.55 * rx, 0.55 * rx)
+        gy = _clamp(ry0 * 0.55 * np.sin(np.radians(pitch)) * k30, -0.5 * ry, 0.5 * ry)
         ri = 0.62 * ry0
         ix, iy = ex + gx, ey + 1 + gy
         rings = np.concatenate(
@@ -626,7 +638,7 @@ class CartoonFace:
             Part.of_fan("glint", GLINT, glint),
         ]
         # The upper lid: down from above the eye to its line, which sags with the closure.
-        closure = float(np.clip(look.closure, 0.0, 1.0))
+        closure = _clamp(look.closure, 0.0, 1.0)
         lid_y = (ey - ry) + closure * (lower - (ey - ry) + 1.5)
         line = through((ex - rx - 1.5, ey), (ex, lid_y), (ex + rx + 1.5, ey), LID_POINTS)
         if closure > 0.02:
@@ -710,7 +722,7 @@ class CartoonFace:
         # The chin: a soft crease under the bottom lip.
         crease = through((cx - 0.11 * c.jaw_width, 0), (cx, 4), (cx + 0.11 * c.jaw_width, 0), 10)
         crease = crease + (0, p[13, 1] + t + 0.35 * (self.chin_y - c.mouth_y)) + (drop[0], 0)
-        w = (1.6 * np.sin(np.linspace(0, np.pi, 10)))[:, None] * (0, 1)
+        w = (1.6 * _ARCH[10])[:, None] * (0, 1)
         parts.append(Part.of_strip("chin", CHIN, crease - w, crease + w))
 
         parts += self._front
@@ -724,7 +736,7 @@ class CartoonFace:
             ((cx - c.eye_spacing / 2, (2, 3, 4), 10), (cx + c.eye_spacing / 2, (5, 6, 7), 11))
         ):
             raise_ = -float(q[list(brow), 1].mean())
-            squint = float(np.clip(-q[corner, 1], 0, 1))
+            squint = _clamp(-float(q[corner, 1]), 0.0, 1.0)
             parts += self._eye(ex, c.eye_y, self.looks[k], raise_, squint)
 
         # Eyebrows: through the three brow markers, thickest over the middle and
@@ -732,7 +744,7 @@ class CartoonFace:
         bt = c.brow_thickness
         for a, b, d in ((2, 3, 4), (7, 6, 5)):  # outer, middle, inner
             mid = through(p[a], p[b], p[d], 12)
-            w = bt * (0.25 + 0.75 * np.sin(np.linspace(0.35, 2.2, 12)))[:, None]
+            w = bt * _BROW_TAPER
             parts.append(
                 Part.of_strip(
                     "brow", BROW, mid + np.hstack([0 * w, -0.55 * w]), mid + np.hstack([0 * w, 0.45 * w])

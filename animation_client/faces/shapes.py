@@ -89,7 +89,7 @@ def fan(poly: np.ndarray) -> np.ndarray:
     """Triangles of a star-shaped polygon (N, 2) as a fan from its centroid, shape (N, 3, 2)."""
     poly = np.asarray(poly, float)
     out = np.empty((len(poly), 3, 2))
-    out[:, 0] = poly.mean(axis=0)
+    out[:, 0] = np.add.reduce(poly, axis=0) / len(poly)  # the mean, without its dispatch
     out[:, 1] = poly
     out[:-1, 2] = poly[1:]
     out[-1, 2] = poly[0]
