@@ -20,6 +20,11 @@
    ``--baseline REF`` measures the same frames, in the same run and in turns
    with this tree, on the client of git revision REF (e.g. ``main``), exported
    to a temporary folder; a bare cleared frame is the floor.
+3. ``--layers``: where a frame's drawing goes, face by face: each view drawn
+   and finished on its own, the CPU of the calling thread (making the layers,
+   the GL calls, llvmpipe's vertex work and binning) apart from that of all
+   threads (with the rasteriser's fill), and the same views drawn into a
+   viewport of 8x8 pixels (everything but the fill).
 
 When the display cannot keep up the client drops display frames, never stream
 frames: every frame that arrives is applied to the playback and its sinks on
@@ -191,6 +196,60 @@ def bench_render(size: int, grid: int, n: int) -> dict:
     }
 
 
+def bench_layers(size: int, grid: int, n: int) -> list[tuple[str, float, float, float]]:
+    """Per view: median ms of CPU drawing it, of the calling thread and of all threads, and of
+    all threads into an 8x8 viewport (see the docstring, 3)."""
+    import os
+
+    os.environ.setdefault("LP_NUM_THREADS", "1")
+    import pyglet
+
+    pyglet.options["headless"] = True
+    from pyglet import gl
+
+    from animation_client.faces.cartoon import PRESETS, CartoonFace
+    from animation_client.faces.eyes import EyeDriver
+    from animation_client.faces.texture import load_texture
+    from animation_client.gl.render import begin_frame
+    from animation_client.gl.view import CartoonView, MorphView, Renderer, open_window
+
+    win = open_window(2 * size, size, headless=True)
+    views = [
+        CartoonView(CartoonFace(PRESETS["standard"], rng=np.random.default_rng(0))),
+        MorphView(
+            MorphFace(load_points(None), cells=grid),
+            load_texture(None),
+            512,
+            eyes=EyeDriver(np.random.default_rng(0)),
+        ),
+    ]
+    renderer = Renderer()
+    script = ExpressionScript(seed=2, neutral_hold=0.0, duration=60)
+    times: dict[tuple[str, str], list[float]] = {}
+    for i in range(n + 10):
+        t = i / 60
+        for v in views:
+            v.update(script.params(t), t, head_rows(t))
+        win.switch_to()
+        begin_frame(clear=False)
+        for side, vp in (("full", size), ("tiny", 8)):
+            for k, v in enumerate(views):
+                gl.glViewport(k * size, 0, vp, vp)
+                gl.glFinish()
+                c0, t0 = time.process_time(), time.thread_time()
+                v.draw(renderer)
+                gl.glFinish()
+                c1, t1 = time.process_time(), time.thread_time()
+                if i >= 10:
+                    times.setdefault((v.name, side), []).append((c1 - c0) * 1e3)
+                    if side == "full":
+                        times.setdefault((v.name, "thread"), []).append((t1 - t0) * 1e3)
+        win.flip()
+    win.close()
+    med = {k: float(np.median(x)) for k, x in times.items()}
+    return [(v.name, med[(v.name, "thread")], med[(v.name, "full")], med[(v.name, "tiny")]) for v in views]
+
+
 def export_revision(ref: str, into: Path) -> Path:
     """The tree of git revision ``ref`` of this repository, exported into ``into``."""
     import subprocess
@@ -235,7 +294,20 @@ def main(argv=None) -> int:
     ap.add_argument("--grid", type=int, default=80)
     ap.add_argument("--rounds", type=int, default=3, help="turns of the render measurement (default 3)")
     ap.add_argument("--baseline", metavar="REF", help="also measure the client of this git revision")
+    ap.add_argument("--layers", action="store_true", help="only: where each face's drawing goes (3.)")
     a = ap.parse_args(argv)
+    if a.layers:
+        import os
+
+        rows = bench_layers(a.size, a.grid, a.frames)
+        print(
+            f"drawing each face, {a.size}x{a.size}, LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS')}, "
+            f"load average {os.getloadavg()[0]:.1f}, {a.frames} frames, CPU ms p50:"
+        )
+        print("  face      calling thread   all threads   all threads, 8x8 viewport (no fill)")
+        for name, thread, full, tiny in rows:
+            print(f"  {name:8s}  {thread:8.2f}         {full:8.2f}      {tiny:8.2f}")
+        return 0
     ours, base, n_lines, n_nodes, err = bench_morph(a.grid, a.frames)
     print(f"morph update, detail {a.grid} ({n_nodes} nodes), {n_lines} lines:")
     print(f"  precomputed weights (client): {ours * 1e3:7.3f} ms/frame   (aim <= 2 ms)")
