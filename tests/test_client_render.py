@@ -1,4 +1,5 @@
-"""Drawing the faces: opaque layers go without blending, and that changes no pixel."""
+"""Drawing the faces: opaque layers go without blending, and that changes no pixel; the morph
+face at rest shows its picture texel for texel."""
 
 from __future__ import annotations
 
@@ -65,3 +66,46 @@ def test_drawing_opaque_layers_unblended_changes_no_pixel():
     # mesh is drawn unblended, and so are the cartoon's backdrop and the eyes' patches.
     assert 0 < n_opaque <= n_indices
     assert most == 0 and differing == 0
+
+
+REST = r"""
+import numpy as np
+import pyglet
+pyglet.options["headless"] = True
+from animation_client.faces.eyes import EyeDriver
+from animation_client.faces.morph_face import MorphFace
+from animation_client.faces.points import load_points
+from animation_client.faces.texture import load_texture
+from animation_client.gl.view import FaceWindow, MorphView, open_window
+from animation_client.playback.timeline import neutral_params
+
+texture, conf = load_texture(None), load_points(None)
+win = open_window(512, 512, headless=True)
+view = MorphView(MorphFace(conf, cells=40, canvas=512.0), texture, 512.0, eyes=EyeDriver(np.random.default_rng(0)))
+fw = FaceWindow(win, [view], 512, overlay=False)
+fw.update(neutral_params(), 0.0, None, np.array([[0.8, 0.8], [0.0, 0.0], [0.0, 0.0]]))
+fw.draw(None, None, [])
+np.save(__import__("sys").argv[1], np.stack([fw.read()[..., :3], texture[..., :3]]))
+for r in view.face.eye_regions:
+    print(*r.centre, *r.radii)
+"""
+
+
+def test_the_morph_face_at_rest_shows_its_picture_texel_for_texel(tmp_path):
+    """A 512 px picture on a 512 px panel, neutral and still: every pixel is its texel (the
+    texture's upload, channel order and sampling), but for the eyes' own patches."""
+    out = tmp_path / "rest.npy"
+    r = subprocess.run(
+        [sys.executable, "-c", REST, str(out)], cwd=ROOT, capture_output=True, text=True, timeout=120
+    )
+    assert r.returncode == 0, r.stderr
+    shown, picture = np.load(out).astype(int)
+    keep = np.ones(shown.shape[:2], bool)
+    for line in r.stdout.split("\n"):
+        if line.strip():
+            cx, cy, rx, ry = map(float, line.split())
+            keep[int(cy - 2 * ry) : int(cy + 2 * ry) + 1, int(cx - 2 * rx) : int(cx + 2 * rx) + 1] = False
+    assert keep.mean() > 0.9
+    assert np.abs(shown - picture)[keep].max() == 0
+    # (the picture's red and blue differ: the comparison would see them swapped)
+    assert np.abs(shown - picture[..., ::-1])[keep].max() > 50
