@@ -11,6 +11,7 @@ from animation_client.faces import texture
 from animation_client.faces.cartoon import PRESETS, Blinker, CartoonFace, MouthLatch
 from animation_client.faces.morph_face import MorphFace
 from animation_client.faces.points import DEFAULT_POINTS, Conformation, PointsError, load_points, save_points
+from animation_client.faces.shapes import Part
 
 
 def part(parts, name, k=0):
@@ -267,3 +268,27 @@ def test_views_remake_a_face_only_when_its_inputs_change():
     for v in (cartoon, morph):
         v.update(jaw(0.5), 7 / 60, turned, shut)
     assert made == {"cartoon": 4, "morph": 3}
+
+
+def test_vertex_colours_follow_a_fading_part_of_an_unchanged_layout():
+    """The vertex colours of a list of parts are kept while its colours stay the same; a part
+    that fades (same shape, another alpha) gets its new colour at once."""
+    from animation_client.faces.shapes import ellipse, vertex_attributes
+
+    def parts(alpha):
+        return [
+            Part.of_fan("face", (200, 150, 100, 255), ellipse(50, 50, 30, 40, 12), (250, 200, 150, 255)),
+            Part.of_fan("mouth", (90, 20, 30, alpha), ellipse(50, 70, 10, 4, 10)),
+        ]
+
+    _, shown, _ = vertex_attributes(parts(255))
+    _, again, _ = vertex_attributes(parts(255))
+    _, faded, _ = vertex_attributes(parts(64))
+    np.testing.assert_array_equal(again, shown)
+    face = 12 * 3
+    np.testing.assert_array_equal(faded[:face], shown[:face])
+    np.testing.assert_allclose(faded[face:, 3], 64 / 255)
+    np.testing.assert_allclose(shown[face:, 3], 1.0)
+    np.testing.assert_allclose(
+        shown[0], np.array([250, 200, 150, 255]) / 255, rtol=1e-6
+    )  # a fan centre: inner
