@@ -11,6 +11,7 @@ from animation_client.faces import texture
 from animation_client.faces.cartoon import PRESETS, Blinker, CartoonFace, MouthLatch
 from animation_client.faces.morph_face import MorphFace
 from animation_client.faces.points import DEFAULT_POINTS, Conformation, PointsError, load_points, save_points
+from animation_client.faces.shapes import Part
 
 
 def part(parts, name, k=0):
@@ -223,3 +224,71 @@ def test_point_editor_selects_places_drags_and_saves(tmp_path):
     with pytest.raises(PointsError):
         ed.save(tmp_path / "bad.json")
     assert not (tmp_path / "bad.json").exists()
+
+
+def test_views_remake_a_face_only_when_its_inputs_change():
+    """A held or neutral stream gives the same parameters frame after frame: the views keep
+    the last frame's geometry instead of recomputing it, and recompute at once when the
+    parameters, the pose or the eyes change."""
+    from animation_client.gl.view import CartoonView, MorphView
+
+    cartoon = CartoonView(CartoonFace(PRESETS["standard"], rng=np.random.default_rng(0)))
+    morph = MorphView(MorphFace(load_points(None), cells=40), texture.load_texture(None), 512.0)
+    made = {"cartoon": 0, "morph": 0}
+    frame, warp = cartoon.face.frame, morph.face.update
+
+    def counted(name, fn):
+        def call(*a, **k):
+            made[name] += 1
+            return fn(*a, **k)
+
+        return call
+
+    cartoon.face.frame = counted("cartoon", frame)
+    morph.face.update = counted("morph", warp)
+    still = np.zeros((3, 2))  # a head pose at rest
+    eyes = np.array([[0.8, 0.8], [0.0, 0.0], [0.0, 0.0]])  # measured, open, ahead: no blinks
+    for k in range(5):
+        for v in (cartoon, morph):
+            v.update(neutral_params(), k / 60, still, eyes)
+    assert made == {"cartoon": 1, "morph": 1}
+    first = cartoon.parts
+    for v in (cartoon, morph):
+        v.update(jaw(0.5), 5 / 60, still, eyes)
+    assert made == {"cartoon": 2, "morph": 2}
+    assert (
+        part(cartoon.parts, "lip_bottom").vertices()[:, 1].max()
+        > part(first, "lip_bottom").vertices()[:, 1].max()
+    )
+    shut = np.array([[0.0, 0.0], [0.0, 0.0], [0.0, 0.0]])  # the same face, eyes closing
+    for v in (cartoon, morph):
+        v.update(jaw(0.5), 6 / 60, still, shut)
+    assert made == {"cartoon": 3, "morph": 2}  # the morph's mesh is the same; its lids move
+    turned = np.array([[0.0, 0.0], [0.0, 0.0], [15.0, 0.0]])
+    for v in (cartoon, morph):
+        v.update(jaw(0.5), 7 / 60, turned, shut)
+    assert made == {"cartoon": 4, "morph": 3}
+
+
+def test_vertex_colours_follow_a_fading_part_of_an_unchanged_layout():
+    """The vertex colours of a list of parts are kept while its colours stay the same; a part
+    that fades (same shape, another alpha) gets its new colour at once."""
+    from animation_client.faces.shapes import ellipse, vertex_attributes
+
+    def parts(alpha):
+        return [
+            Part.of_fan("face", (200, 150, 100, 255), ellipse(50, 50, 30, 40, 12), (250, 200, 150, 255)),
+            Part.of_fan("mouth", (90, 20, 30, alpha), ellipse(50, 70, 10, 4, 10)),
+        ]
+
+    _, shown, _ = vertex_attributes(parts(255))
+    _, again, _ = vertex_attributes(parts(255))
+    _, faded, _ = vertex_attributes(parts(64))
+    np.testing.assert_array_equal(again, shown)
+    face = 12 * 3
+    np.testing.assert_array_equal(faded[:face], shown[:face])
+    np.testing.assert_allclose(faded[face:, 3], 64 / 255)
+    np.testing.assert_allclose(shown[face:, 3], 1.0)
+    np.testing.assert_allclose(
+        shown[0], np.array([250, 200, 150, 255]) / 255, rtol=1e-6
+    )  # a fan centre: inner
