@@ -1496,7 +1496,7 @@ def pose_frame(
 _FLT_EPS_1024 = 1.1920928955078125e-07 * 1024.0 * 1024.0
 # pyramid levels above the patch's own (rigid_texture.LEVELS): the pyramids are passed as
 # tuples of this many + 1 images, one compiled version for every face size
-LK_LEVELS = 2
+LK_LEVELS = 1
 
 
 @_kernel(inline=True)

@@ -48,7 +48,12 @@ from tracker_server.vision.head_model import AVERAGE_SITES, HeadModel, average_d
 # past half way, its sides two thirds of the way and a tenth of a face width out.
 ANCHORS = ((0.0, 0.15), (0.0, 0.35), (0.0, 0.55), (-0.09, 0.68), (0.09, 0.68))
 WINDOW = 0.22  # patch side, face widths
-LEVELS = kernels.LK_LEVELS  # pyramid levels above the patch's own (it follows a face moving ~8 px a frame)
+# Pyramid levels above the patch's own: one. Each search starts where the anchor was last
+# found (or where the pose puts it), so it only has to cover one frame's motion; Lucas-Kanade
+# captures about half a window at its coarsest level, here 0.22 face widths (30-40 px on a face
+# 150 px wide, a face crossing the image in a second), and a second level, twice that, only
+# grew the crop that is converted to grey and the pyramid built each frame.
+LEVELS = kernels.LK_LEVELS
 HALF = True  # matched at half resolution: a patch of 40+ px loses nothing by it, and costs a quarter
 BACK_CHECK = 0.015  # forward-backward mismatch allowed, face widths
 STRAY = 0.12  # how far from where the last pose puts it an anchor may be, face widths
