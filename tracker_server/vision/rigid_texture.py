@@ -102,6 +102,7 @@ class RigidTexture:
         lip = float(neutral[12, 1])
         p = np.array([[mx + a * fw, brow + d * (lip - brow)] for a, d in ANCHORS], float)
         self.image_points = p
+        self._centre = tuple(p.mean(axis=0).tolist())  # the anchors' mean at calibration, px
         self.scale = 0.5 if HALF else 1.0
         win = max(7, int(WINDOW * fw * self.scale)) | 1
         self.win = (win, win)
@@ -181,8 +182,10 @@ class RigidTexture:
 
     def area(self, guess: np.ndarray) -> tuple[int, int, int, int]:
         """The image rectangle (x0, y0, x1, y1) px that :meth:`track` reads for ``guess``."""
-        shift = np.round((np.asarray(guess, float) - self.image_points).mean(axis=0))
-        x0, y0 = int(self.origin[0] + shift[0]), int(self.origin[1] + shift[1])
+        # (two numbers: plain floats, once per frame for the decoder and once to track)
+        mx, my = np.asarray(guess, float).mean(axis=0).tolist()
+        x0 = self.origin[0] + round(mx - self._centre[0])
+        y0 = self.origin[1] + round(my - self._centre[1])
         return x0, y0, x0 + self.size[0], y0 + self.size[1]
 
     def track(self, image_bgr: np.ndarray, guess: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
