@@ -327,13 +327,16 @@ def test_the_pose_solve_and_the_3d_rectification_are_the_array_versions():
         if expr is not None:
             expr[rng.random(14) < 0.2] = np.nan
         kinds.add((bool(measured.all()), expr is None))
+        # the eyes still, or moved (the anchors beside them loosened)
+        moved = 0.0 if j % 3 == 0 else float(rng.uniform(0, 0.5))
         results = []
         for compiled in (True, False):
             trial = copy.deepcopy(pose)
             trial.compiled = compiled
             trial.expression_px = expr
+            trial.eyes_moved = moved
             R, t, rms = trial.estimate(
-                ref, measured, texture=(tex_pts, tex_px, found), brows=(brows, brow_ok)
+                ref, measured, texture=(tex_pts, tex_px, found, p.texture.near_eyes), brows=(brows, brow_ok)
             )
             rect = rectification.model_rectify(model, R, t, f.markers, compiled=compiled)
             results.append((R, t, rms, rect, trial.prev, trial.steps))

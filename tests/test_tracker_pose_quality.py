@@ -152,6 +152,58 @@ def test_nose_anchors_sit_on_a_real_nose_and_follow_a_sub_pixel_shift_of_the_vie
     assert not found.any()
 
 
+def test_the_bridge_anchor_beside_the_eyes_counts_less_while_the_eyes_move():
+    # the bridge's patch holds the inner eye corners: lids that close or follow a glance
+    # drag it (here 3 px down, the other anchors and the beads still); a pose that counts
+    # it fully reads a nod, one told the eyes have moved hardly does
+    img, neutral = _green_smile()
+    h, w = img.shape[:2]
+    model = fit_average(neutral, Camera.default((w, h)))
+    tex = RigidTexture(img, neutral, model)
+    assert tex.near_eyes.tolist() == [True, False, False, False, False]
+    assert np.all(tex.image_points[tex.near_eyes, 1] < tex.image_points[~tex.near_eyes, 1].min())
+    seen = tex.image_points.copy()
+    seen[tex.near_eyes, 1] += 3.0
+    brows = (neutral[2:8], np.ones(6, bool))
+    pitches = {}
+    for moved in (0.0, 0.05, 0.4):
+        pose = ModelPose(model)
+        pose.eyes_moved = moved
+        R, _, _ = pose.estimate(neutral[REF], texture=(tex.points, seen, np.ones(5, bool), tex.near_eyes),
+                                brows=brows, iterations=20)  # fmt: skip
+        pitches[moved] = abs(head_pose.angles(R)[1])
+    assert pitches[0.0] > 0.05  # the dragged bridge tilts the head
+    assert pitches[0.05] < pitches[0.0]  # (a glance of a twentieth: 0.8 of its weight)
+    assert pitches[0.4] < 0.1 * pitches[0.0]
+    # without the flags every anchor counts fully, eyes moved or not
+    pose = ModelPose(model)
+    pose.eyes_moved = 0.4
+    R, _, _ = pose.estimate(
+        neutral[REF], texture=(tex.points, seen, np.ones(5, bool)), brows=brows, iterations=20
+    )
+    assert abs(abs(head_pose.angles(R)[1]) - pitches[0.0]) < 1e-6
+
+
+def test_how_far_the_eyes_moved_is_the_largest_glance_or_closing_since_calibration():
+    from tracker_server.pipeline import _eyes_moved
+    from tracker_server.vision.eyes import EyeReading
+
+    cal = (EyeReading(0.9, (0.1, -0.1), (5.0, -5.0), 1.0), EyeReading(0.8, (-0.1, -0.1), (-5.0, -5.0), 1.0))
+    assert _eyes_moved(cal, cal) == 0.0
+    glance = (
+        EyeReading(0.9, (0.4, -0.1), (30.0, -5.0), 1.0),
+        EyeReading(0.8, (0.2, -0.1), (20.0, -5.0), 1.0),
+    )
+    assert abs(_eyes_moved(glance, cal) - 0.3) < 1e-9
+    shut = (EyeReading(0.1, None, None, 1.0), cal[1])  # an eye shut: no iris, its opening lost
+    assert abs(_eyes_moved(shut, cal) - 0.8) < 1e-9
+    wider = (EyeReading(1.0, (0.1, -0.1), (5.0, -5.0), 1.0), cal[1])  # opening wider is no closing
+    assert _eyes_moved(wider, cal) == 0.0
+    # nothing known is no move: the eyes not measured now, or not at calibration, or one eye lost
+    assert _eyes_moved(None, cal) == 0.0 and _eyes_moved(glance, None) == 0.0
+    assert abs(_eyes_moved((None, glance[1]), cal) - 0.3) < 1e-9
+
+
 def test_the_synthetic_smiles_raise_the_cheekbones_and_brows_raise_the_forehead():
     perf = SyntheticPerformer("smiles", n_frames=300)
     still = SyntheticPerformer("calm", n_frames=300)

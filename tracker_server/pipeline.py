@@ -12,6 +12,7 @@ Pure: no clocks, sockets or windows; the caller passes each frame's timestamp.
 from __future__ import annotations
 
 import logging
+import math
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
@@ -166,6 +167,7 @@ class Pipeline:
         # set by each calibration: the eyes' tracker, or None and why they are not measured
         self.eyes: EyeTracker | None = None
         self.eyes_reason = "not calibrated yet"
+        self._eyes_cal: tuple[EyeReading | None, EyeReading | None] | None = None
         self._held_pose: HeadPose | None = None  # the last sure pose, sent while unsure
         self._sure_state: tuple[np.ndarray, np.ndarray] = (np.eye(3), np.zeros(3))  # its R, tvec
 
@@ -355,9 +357,16 @@ class Pipeline:
             t_us,
             pose,
             new_calibration=self.calibration,
-            eyes=self._measure_eyes(img, np.eye(3)),
+            eyes=self._eyes_at_calibration(img),
             pose_quality=1.0 if pose is not None else None,
         )
+
+    def _eyes_at_calibration(self, img: np.ndarray) -> tuple[EyeReading | None, EyeReading | None] | None:
+        """The eyes measured in the calibration frame, kept as their look at calibration (how
+        far they move from it loosens the nose's bridge anchor in the pose)."""
+        eyes = self._measure_eyes(img, np.eye(3))
+        self._eyes_cal = eyes
+        return eyes
 
     def _find_eyes(self, img: np.ndarray, cal: Calibration) -> None:
         """The eyes of this calibration (config ``eyes``), or why there are none."""
@@ -472,7 +481,7 @@ class Pipeline:
         if guess is not None and tex is not None and frame_img is not None and measured.sum() >= 3:
             pts, found = tex.track(frame_img, guess)
             if found.sum() >= MIN_ANCHORS:
-                texture = (tex.points, cam.undistort(pts) if cam.distortion else pts, found)
+                texture = (tex.points, cam.undistort(pts) if cam.distortion else pts, found, tex.near_eyes)
         brows = (und[_BROWS], ~r.predicted[_BROWS])
         R, t, fit_rms = model_pose.estimate(ref, measured, texture=texture, brows=brows)
         if self.config.rectification == "model":
@@ -544,6 +553,8 @@ class Pipeline:
         eyes = None
         if self.eyes is not None and r.H is not None and self.tracker is not None:
             eyes = self._measure_eyes(img, self.tracker.last_Hinv)  # this frame's: r.H inverted
+        if self.pose is not None:
+            self.pose.eyes_moved = _eyes_moved(eyes, self._eyes_cal)
         return self._emit(
             i,
             "tracked",
@@ -647,6 +658,22 @@ def _hsv(value: Sequence[int]) -> tuple[int, int, int]:
     """An OpenCV HSV triple (H, S, V) from the config's list or tuple."""
     h, s, v = value
     return (h, s, v)
+
+
+def _eyes_moved(eyes, at_calibration) -> float:
+    """How far the eyes look and open unlike at calibration: the largest of each eye's iris
+    displacement (half eye widths) and its closing (openness lost), over the eyes measured
+    both now and then; 0 when none is (nothing known is not a move)."""
+    if not eyes or not at_calibration:
+        return 0.0
+    m = 0.0
+    for now, then in zip(eyes, at_calibration):
+        if now is None or then is None:
+            continue
+        m = max(m, then.openness - now.openness)
+        if now.iris is not None and then.iris is not None:
+            m = max(m, math.hypot(now.iris[0] - then.iris[0], now.iris[1] - then.iris[1]))
+    return m
 
 
 def _clamp_pose(p: HeadPose) -> HeadPose:

@@ -110,11 +110,17 @@ POSE_WEIGHTS = np.array([[1 / SIGMA_BEAD, 1 / SIGMA_BEAD]] * 4 + [[1 / SIGMA_BEA
 # tells side (a turn moves the light across the nose), so sideways they count for little;
 # up and down about as a bead a third as precise.
 TEXTURE_WEIGHTS = (0.2, 0.67)
+# An anchor beside the eyes (rigid_texture.NEAR_EYES: the bridge, whose patch holds the inner
+# eye corners) counts by 1 / (1 + (m / EYES_MOVED)^2), m how far the eyes have moved from
+# their look at calibration (ModelPose.eyes_moved: the iris in half eye widths, or the lids'
+# closing in openness): the lids' inner ends move with every glance and blink, and a glance
+# of a tenth of the eye's half width (about a millimetre of iris) already moves them.
+EYES_MOVED = 0.1
 HUBER_PX = 1.5  # px: beyond it a residual counts linearly (a texture point that slipped)
 _CONSTS = np.array([SIGMA_BEAD, K_FOREHEAD, K_CHEEK, K_BROW_SIDE, *TEXTURE_WEIGHTS, HUBER_PX])
 _ALL4 = np.ones(4, np.bool_)
 _NO_BROWS = (np.zeros((6, 2)), np.zeros(6, np.bool_))
-_NO_TEXTURE = (np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0, np.bool_))
+_NO_TEXTURE = (np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0, np.bool_), np.zeros(0))
 _NO_EXPRESSION = np.zeros((0, 2))
 
 
@@ -196,6 +202,15 @@ class ModelPose:
             self._vel = None
 
     expression_px: np.ndarray | None = None  # (14, 2) each bead's last rectified offset, px
+    eyes_moved = 0.0  # how far the eyes last looked and opened unlike at calibration (EYES_MOVED)
+
+    def texture_gains(self, near_eyes, n: int) -> np.ndarray:
+        """Each of ``n`` anchors' weight factor this frame (n,): 1, or for those ``near_eyes``
+        (n,) bool, 1 / (1 + (:attr:`eyes_moved` / :data:`EYES_MOVED`)^2)."""
+        g = np.ones(n)
+        if near_eyes is not None and self.eyes_moved > 0.0:
+            g[np.asarray(near_eyes, bool)] = 1.0 / (1.0 + (self.eyes_moved / EYES_MOVED) ** 2)
+        return g
 
     def weights(self) -> tuple[np.ndarray, np.ndarray]:
         """How much the reference beads' (4, 2) and the brows' (6, 2) image x and y count
@@ -249,9 +264,11 @@ class ModelPose:
         commit : bool
             Keep the result as the current pose (False: only look).
         texture : tuple, optional
-            ``(points (n, 3) head frame mm, image (n, 2) px undistorted[, found (n,) bool])``
-            of the nose's anchors (:mod:`tracker_server.vision.rigid_texture`) in this frame
-            (those found, or all found), counted by :data:`TEXTURE_WEIGHTS`.
+            ``(points (n, 3) head frame mm, image (n, 2) px undistorted[, found (n,) bool[,
+            near_eyes (n,) bool]])`` of the nose's anchors
+            (:mod:`tracker_server.vision.rigid_texture`) in this frame (those found, or all
+            found), counted by :data:`TEXTURE_WEIGHTS`, those ``near_eyes`` less while the
+            eyes have moved (:meth:`texture_gains`).
         brows : tuple, optional
             ``(image (6, 2) px undistorted, measured (6,) bool)`` of the brow beads m2-m7,
             whose sideways positions count too (:meth:`weights`); a row that is not finite
@@ -301,10 +318,11 @@ class ModelPose:
         if self.compiled:
             # the same arithmetic in one compiled call (kernels.pose_frame)
             if texture is None:
-                tp, tq, tok = _NO_TEXTURE
+                tp, tq, tok, tg = _NO_TEXTURE
             else:
                 tp, tq = texture[0], texture[1]
                 tok = texture[2] if len(texture) > 2 else np.ones(len(tp), np.bool_)
+                tg = self.texture_gains(texture[3] if len(texture) > 3 else None, len(tp))
             if brows is None:
                 bq, bok = _NO_BROWS
             else:
@@ -321,6 +339,7 @@ class ModelPose:
                 np.asarray(tp, np.float64),
                 np.asarray(tq, np.float64),
                 np.asarray(tok, np.bool_),
+                tg,
                 self.C,
                 _NO_EXPRESSION if e is None else e,
                 _CONSTS,
@@ -351,13 +370,14 @@ class ModelPose:
                 wv = np.concatenate([wv, bw[bok, 1]])
         if texture is not None:
             tp, tq = np.asarray(texture[0], float), np.asarray(texture[1], float)
+            tg = self.texture_gains(texture[3] if len(texture) > 3 else None, len(tp))
             if len(texture) > 2:
                 tok = np.asarray(texture[2], bool)
-                tp, tq = tp[tok], tq[tok]
+                tp, tq, tg = tp[tok], tq[tok], tg[tok]
             obj = np.concatenate([obj, tp - self.C])
             obs = np.concatenate([obs, tq])
-            wu = np.concatenate([wu, np.full(len(tp), TEXTURE_WEIGHTS[0])])
-            wv = np.concatenate([wv, np.full(len(tp), TEXTURE_WEIGHTS[1])])
+            wu = np.concatenate([wu, TEXTURE_WEIGHTS[0] * tg])
+            wv = np.concatenate([wv, TEXTURE_WEIGHTS[1] * tg])
         weights = np.concatenate([wu, wv]) ** 2
         fx, fy, cx, cy = self._fc
         n = len(obj)

@@ -1422,6 +1422,7 @@ def pose_frame(
     tex_pts,
     tex_px,
     tex_ok,
+    tex_gain,
     centre,
     expr,
     consts,
@@ -1433,7 +1434,8 @@ def pose_frame(
     (:meth:`head_pose.ModelPose.weights` from the last frame's rectified offsets ``expr``
     (14, 2), NaN where predicted, or (0, 2) for none), then :func:`pose_solve` over the
     reference beads ``ref_px`` (4, 2) where ``measured`` (4,), the brows ``brow_px`` (6, 2)
-    where ``brow_ok`` (6,) and the nose's anchors ``tex_px`` (n, 2) where ``tex_ok`` (n,).
+    where ``brow_ok`` (6,) and the nose's anchors ``tex_px`` (n, 2) where ``tex_ok`` (n,),
+    each anchor's weights times ``tex_gain`` (n,).
     ``beads`` (10, 3) are the model's reference beads then brows about the face centre,
     ``tex_pts`` (n, 3) the anchors in the head frame, ``centre`` (3,) the face centre;
     ``consts`` = (SIGMA_BEAD, K_FOREHEAD, K_CHEEK, K_BROW_SIDE, TEXTURE_WEIGHTS, HUBER_PX).
@@ -1481,7 +1483,7 @@ def pose_frame(
             obj[10 + i, k] = tex_pts[i, k] - centre[k]
         obs[10 + i, 0], obs[10 + i, 1] = tex_px[i, 0], tex_px[i, 1]
         if tex_ok[i]:
-            wt[10 + i, 0], wt[10 + i, 1] = consts[4], consts[5]
+            wt[10 + i, 0], wt[10 + i, 1] = consts[4] * tex_gain[i], consts[5] * tex_gain[i]
     return pose_solve(R, T, obj, obs, wt, fc, w2, iterations, consts[6])
 
 
@@ -2270,7 +2272,7 @@ def _compile_all() -> None:
     fc = np.array([500.0, 500.0, 16.0, 16.0])
     T = np.array([0.0, 0.0, 500.0])
     ok4, ok6 = np.ones(4, np.bool_), np.ones(6, np.bool_)
-    tex = (np.ones((5, 3)), np.ones((5, 2)), np.ones(5, np.bool_))
+    tex = (np.ones((5, 3)), np.ones((5, 2)), np.ones(5, np.bool_), np.ones(5))
     consts = np.array([0.5, 0.33, 0.17, 0.15, 0.2, 0.67, 1.5])
     project(R, T, np.zeros(3), np.ones((5, 3)), fc)
     g = np.zeros((40, 40), np.uint8)

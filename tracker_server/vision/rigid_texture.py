@@ -47,6 +47,12 @@ from tracker_server.vision.head_model import AVERAGE_SITES, HeadModel, average_d
 # to the top lip bead. The bridge sits about a sixth of the way down, the tip a little
 # past half way, its sides two thirds of the way and a tenth of a face width out.
 ANCHORS = ((0.0, 0.15), (0.0, 0.35), (0.0, 0.55), (-0.09, 0.68), (0.09, 0.68))
+# The anchors whose patch holds parts of the eyes: the bridge's. On the development faces
+# the inner eye corners lie 11-39 px below it and within a few px of its patch's sides (0.22
+# face widths, 40-46 px across), so the lids' inner ends are in the patch (and wholly in its
+# coarser level) and move it with every glance and blink; the pose counts it less while the
+# eyes move (head_pose.EYES_MOVED).
+NEAR_EYES = (True, False, False, False, False)
 WINDOW = 0.22  # patch side, face widths
 # Pyramid levels above the patch's own: one. Each search starts where the anchor was last
 # found (or where the pose puts it), so it only has to cover one frame's motion; Lucas-Kanade
@@ -78,6 +84,8 @@ class RigidTexture:
     ----------
     points : ndarray, shape (n, 3)
         The anchors in the head frame at calibration, mm.
+    near_eyes : ndarray of bool, shape (n,)
+        The anchors whose patch holds parts of the eyes (:data:`NEAR_EYES`).
     image_points : ndarray, shape (n, 2)
         Their calibration positions, px.
     usable : bool
@@ -102,6 +110,7 @@ class RigidTexture:
         lip = float(neutral[12, 1])
         p = np.array([[mx + a * fw, brow + d * (lip - brow)] for a, d in ANCHORS], float)
         self.image_points = p
+        self.near_eyes = np.array(NEAR_EYES, bool)
         self._centre = tuple(p.mean(axis=0).tolist())  # the anchors' mean at calibration, px
         self.scale = 0.5 if HALF else 1.0
         win = max(7, int(WINDOW * fw * self.scale)) | 1
