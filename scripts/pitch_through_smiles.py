@@ -26,6 +26,8 @@ import sys
 
 import numpy as np
 
+from facecast_devtools.pose_reference import add_pose_arguments, pose_pairs
+
 _REF = [0, 1, 8, 9]
 _MOUTH = [10, 11]
 
@@ -71,29 +73,20 @@ def measure(ours, ref, smile) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("jsonl", help="a `tracker-server track --jsonl` output")
-    ap.add_argument("rigidpose", help="NAME.rigidpose.json, the rigid head pose reference")
+    add_pose_arguments(ap)
     ap.add_argument("truth", help="NAME.truth.json, the true bead centres")
     a = ap.parse_args(argv)
     try:
-        ref = json.load(open(a.rigidpose))
-        ref = ref["frames"] if isinstance(ref, dict) else ref
         truth = json.load(open(a.truth))
         neutral = np.array(truth["neutral_px"], float)
         frames = {f["frame"]: f for f in truth["frames"]}
         ours, theirs, smile = [], [], []
-        for line in open(a.jsonl):
-            if not line.strip():
-                continue
-            r = json.loads(line)
-            i, hp = r["frame"], r.get("head_pose")
+        for i, hp, ref in pose_pairs(a.jsonl, a.rigidpose):
             f = frames.get(i)
-            if not hp or i >= len(ref) or ref[i] is None or f is None:
-                continue
-            if f.get("occluded_by_hand") or not all(f["visible"]):
+            if f is None or f.get("occluded_by_hand") or not all(f["visible"]):
                 continue
             ours.append(hp["pitch"])
-            theirs.append(ref[i][1])
+            theirs.append(ref[1])
             smile.append(smile_share(np.array(f["markers"], float), neutral))
     except (OSError, ValueError, KeyError, TypeError, IndexError) as e:
         print(f"pitch_through_smiles: cannot read the inputs ({e}); give a track --jsonl output, "

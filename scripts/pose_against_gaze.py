@@ -22,6 +22,8 @@ import sys
 
 import numpy as np
 
+from facecast_devtools.pose_reference import add_pose_arguments, pose_pairs
+
 
 def split(ours, ref, gaze) -> dict:
     """``ours``, ``ref`` (n,) degrees and ``gaze`` (n,) of the same frames: the figures of
@@ -42,26 +44,19 @@ def split(ours, ref, gaze) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("jsonl", help="a `tracker-server track --jsonl` output")
-    ap.add_argument("rigidpose", help="NAME.rigidpose.json, the rigid head pose reference")
+    add_pose_arguments(ap)
     ap.add_argument("eyes", help="NAME.eyes.json, the irises per frame")
     a = ap.parse_args(argv)
     try:
-        ref = json.load(open(a.rigidpose))
-        ref = ref["frames"] if isinstance(ref, dict) else ref
         irises = {f["frame"]: f.get("iris") for f in json.load(open(a.eyes))["frames"]}
         rows = []
-        for line in open(a.jsonl):
-            if not line.strip():
-                continue
-            r = json.loads(line)
-            i, hp = r["frame"], r.get("head_pose")
+        for i, hp, ref in pose_pairs(a.jsonl, a.rigidpose):
             iris = irises.get(i) or {}
             right, left = iris.get("right"), iris.get("left")
-            if not hp or i >= len(ref) or ref[i] is None or right is None or left is None:
+            if right is None or left is None:
                 continue
             gx, gy = 0.5 * (right[0] + left[0]), 0.5 * (right[1] + left[1])
-            rows.append((hp["yaw"], ref[i][0], gx, hp["pitch"], ref[i][1], gy))
+            rows.append((hp["yaw"], ref[0], gx, hp["pitch"], ref[1], gy))
     except (OSError, ValueError, KeyError, TypeError, IndexError, AttributeError) as e:
         print(f"pose_against_gaze: cannot read the inputs ({e}); give a track --jsonl output, "
               "a rigidpose.json and an eyes.json of the same clip", file=sys.stderr)  # fmt: skip
