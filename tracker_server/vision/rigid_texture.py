@@ -47,8 +47,19 @@ from tracker_server.vision.head_model import AVERAGE_SITES, HeadModel, average_d
 # to the top lip bead. The bridge sits about a sixth of the way down, the tip a little
 # past half way, its sides two thirds of the way and a tenth of a face width out.
 ANCHORS = ((0.0, 0.15), (0.0, 0.35), (0.0, 0.55), (-0.09, 0.68), (0.09, 0.68))
+# The anchors whose patch holds parts of the eyes: the bridge's. On the development faces
+# the inner eye corners lie 11-39 px below it and within a few px of its patch's sides (0.22
+# face widths, 40-46 px across), so the lids' inner ends are in the patch (and wholly in its
+# coarser level) and move it with every glance and blink; the pose counts it less while the
+# eyes move (head_pose.EYES_MOVED).
+NEAR_EYES = (True, False, False, False, False)
 WINDOW = 0.22  # patch side, face widths
-LEVELS = kernels.LK_LEVELS  # pyramid levels above the patch's own (it follows a face moving ~8 px a frame)
+# Pyramid levels above the patch's own: one. Each search starts where the anchor was last
+# found (or where the pose puts it), so it only has to cover one frame's motion; Lucas-Kanade
+# captures about half a window at its coarsest level, here 0.22 face widths (30-40 px on a face
+# 150 px wide, a face crossing the image in a second), and a second level, twice that, only
+# grew the crop that is converted to grey and the pyramid built each frame.
+LEVELS = kernels.LK_LEVELS
 HALF = True  # matched at half resolution: a patch of 40+ px loses nothing by it, and costs a quarter
 BACK_CHECK = 0.015  # forward-backward mismatch allowed, face widths
 STRAY = 0.12  # how far from where the last pose puts it an anchor may be, face widths
@@ -73,6 +84,8 @@ class RigidTexture:
     ----------
     points : ndarray, shape (n, 3)
         The anchors in the head frame at calibration, mm.
+    near_eyes : ndarray of bool, shape (n,)
+        The anchors whose patch holds parts of the eyes (:data:`NEAR_EYES`).
     image_points : ndarray, shape (n, 2)
         Their calibration positions, px.
     usable : bool
@@ -97,6 +110,8 @@ class RigidTexture:
         lip = float(neutral[12, 1])
         p = np.array([[mx + a * fw, brow + d * (lip - brow)] for a, d in ANCHORS], float)
         self.image_points = p
+        self.near_eyes = np.array(NEAR_EYES, bool)
+        self._centre = tuple(p.mean(axis=0).tolist())  # the anchors' mean at calibration, px
         self.scale = 0.5 if HALF else 1.0
         win = max(7, int(WINDOW * fw * self.scale)) | 1
         self.win = (win, win)
@@ -176,8 +191,10 @@ class RigidTexture:
 
     def area(self, guess: np.ndarray) -> tuple[int, int, int, int]:
         """The image rectangle (x0, y0, x1, y1) px that :meth:`track` reads for ``guess``."""
-        shift = np.round((np.asarray(guess, float) - self.image_points).mean(axis=0))
-        x0, y0 = int(self.origin[0] + shift[0]), int(self.origin[1] + shift[1])
+        # (two numbers: plain floats, once per frame for the decoder and once to track)
+        mx, my = np.asarray(guess, float).mean(axis=0).tolist()
+        x0 = self.origin[0] + round(mx - self._centre[0])
+        y0 = self.origin[1] + round(my - self._centre[1])
         return x0, y0, x0 + self.size[0], y0 + self.size[1]
 
     def track(self, image_bgr: np.ndarray, guess: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
