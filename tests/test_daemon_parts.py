@@ -140,6 +140,30 @@ def test_the_fan_out_signs_for_each_subscriber_with_its_key_and_only_for_subscri
             s.close()
 
 
+def test_a_client_gets_each_calibration_once_when_its_handshake_meets_the_push():
+    """A calibration reached the clients by two roads: the handshake's current calibration, and
+    the push the tracker thread queued on the loop. A client established in between gets it once;
+    the next calibration reaches everyone, and a client that left is forgotten."""
+    fan = FanOut(SID, PSK, Limits(max_clients=4))
+    early, late = FakeConnection(1, None), FakeConnection(2, None)
+    assert fan.admit(early) and fan.admit(late)
+    fan.established(early, None)  # before the first calibration
+    fan.established(late, CAL)  # the calibration is current, and its push still queued
+    fan.push(CAL)
+    assert early.sent == [CAL] and late.sent == [CAL]
+    status = protocol.Status({"state": "tracking"})
+    fan.push(status)
+    fan.push(status)  # anything but a calibration goes as often as it is pushed
+    assert late.sent == [CAL, status, status]
+    again = protocol.CalibrationPacket.from_neutral(
+        SID, 1, (8, 8), STANDARD_NEUTRAL, tracker="t", tracker_version="1", time_base_us=1_000_000
+    )
+    fan.push(again)
+    assert early.sent[-1] == again and late.sent[-1] == again
+    fan.remove(late)
+    assert late not in fan._calibrated
+
+
 def test_the_recording_holds_the_calibration_then_the_frames(tmp_path):
     path = tmp_path / "take.stream"
     rec = Recorder(FrameClock(), record=open(path, "wb"), record_name=str(path))

@@ -69,6 +69,9 @@ class FanOut:
         self.outputs = outputs
         self.room = room
         self.connections: set[ClientConnection] = set()
+        # conn -> the calibration it was last given: a client whose handshake completes while
+        # a new calibration's push is queued on the loop gets that calibration once, not twice.
+        self._calibrated: dict[ClientConnection, CalibrationPacket] = {}
         # conn -> (UDP address, the optional frame parts it asked for as FrameFlag bits)
         self._targets: dict[ClientConnection, tuple[tuple[str, int], int]] = {}
         # ((conn, (addr, extensions)), ...): the tracker thread's snapshot of the subscribers
@@ -148,6 +151,7 @@ class FanOut:
         )
         if calibration is not None:
             conn.send(calibration)
+            self._calibrated[conn] = calibration
 
     def subscribe(self, conn: ClientConnection, udp_port: int, extensions: int = 0) -> bool:
         """Send frames to ``(peer IP, udp_port)``, with the optional parts in ``extensions``
@@ -180,6 +184,7 @@ class FanOut:
     def remove(self, conn: ClientConnection) -> None:
         """The connection is gone."""
         self.unsubscribe(conn)
+        self._calibrated.pop(conn, None)
         if conn in self.connections:
             self.connections.discard(conn)
             if conn.session.established:
@@ -187,8 +192,13 @@ class FanOut:
 
     def push(self, message: Any) -> None:
         """Send one message (calibration, status) to every established client."""
+        calibration = isinstance(message, CalibrationPacket)
         for c in list(self.connections):
             if c.session.established and not c.closing:
+                if calibration:
+                    if self._calibrated.get(c) == message:
+                        continue
+                    self._calibrated[c] = message
                 c.send(message)
 
     @property
