@@ -36,6 +36,9 @@ canthal tendons hold the corners to the bone), and measured there:
 - **gaze**: the iris offset from where a straight-ahead iris sits, as eye-in-head
   angles: the frame moves and foreshortens with the head, so the offset is the
   eye's turn in the head.
+- **both eyes**: a blink is both eyes' when one eye reads shut and the other's iris
+  ring is no stronger than a shut eye's, with no glare to explain it (a lens or
+  heavy lashes can leave a shut eye's rows half their contrast): :func:`binocular`.
 - **quality**: 0..1 from the eye's size in pixels, glare and the iris's contrast;
   the eye is not measured (None) when it is outside the image, smaller than
   :data:`MIN_HALF_WIDTH_PX`, turned away (foreshortened below half its width) or
@@ -49,8 +52,9 @@ development set's eye truth. ``right`` and ``left`` are the performer's own eyes
 the right eye is on the image left.
 
 Pure: arrays in, numbers out; the caller passes each frame's head motion. The
-per-frame measurement has a compiled version in :mod:`tracker_server.vision.kernels`
-(``compiled=True``), the same arithmetic as the array version here.
+per-frame measurement and reading have a compiled version in
+:mod:`tracker_server.vision.kernels` (``compiled=True``), the same arithmetic as the
+array version here.
 """
 
 from __future__ import annotations
@@ -112,6 +116,11 @@ SCLERA_X, SCLERA_SHARE = 0.5, 0.08
 IRIS_Y = 0.7
 IRIS_FAINT = 0.35  # of the calibration's iris contrast: below it the iris is not seen
 IRIS_OPENNESS = 0.3  # below it the eye is shut and no iris is reported
+# An iris ring weaker than this share of the eye's usual open one is no more than a shut
+# eye's lid and lashes give (0.45-0.7 of it on the development set's shut eyes, half-open
+# ones 0.6-0.85): such an eye cannot say it is open while the other is shut.
+CLEAR_IRIS = 0.7
+GLARE_FREE = 0.01  # share of the opening under glare from which glare may hide the iris
 GLARE_LEVEL = 245  # grey level of reflections (glasses), not of any eye
 MAX_GLARE = 0.25  # share of the opening under glare beyond which the eye is not measured
 MIN_HALF_WIDTH_PX = 4.0  # an eye smaller than this cannot be measured
@@ -709,6 +718,41 @@ def gaze_angles(iris) -> tuple[float, float]:
     )
 
 
+def binocular(
+    right: EyeReading | None, left: EyeReading | None, weak_right: bool, weak_left: bool
+) -> tuple[EyeReading | None, EyeReading | None]:
+    """Both eyes' readings, a blink made both eyes' where one eye is shut and the other
+    does not clearly show its iris.
+
+    Real blinks are nearly always both eyes at once; a wink is one eye shut while the
+    other is clearly open. An eye behind a lens or heavy lashes can read half open
+    while it is shut (its rows keep the rim's and the lashes' contrast), but its iris
+    ring then stays as weak as a shut eye's (``weak_*``: below :data:`CLEAR_IRIS` of
+    the eye's usual open ring, with no glare on it to explain it). When the other eye
+    reads shut (below :data:`IRIS_OPENNESS`), such an eye takes the shut eye's
+    openness, no iris, and the weaker quality of the two: a receiver shows a blink, not
+    a wink. An eye whose iris is clearly seen, or hidden by glare, keeps its own
+    reading, so a wink stays a wink.
+
+    Parameters
+    ----------
+    right, left : EyeReading or None
+    weak_right, weak_left : bool
+        Whether each eye's iris ring is no stronger than a shut eye's.
+    """
+    if right is None or left is None:
+        return right, left
+    if weak_left and right.openness < IRIS_OPENNESS < left.openness:
+        return right, _as_shut(left, right)
+    if weak_right and left.openness < IRIS_OPENNESS < right.openness:
+        return _as_shut(right, left), left
+    return right, left
+
+
+def _as_shut(eye: EyeReading, shut: EyeReading) -> EyeReading:
+    return EyeReading(shut.openness, None, None, min(eye.quality, shut.quality))
+
+
 def measure_patch(
     big, model: EyeModel, iris_radius, offset
 ) -> tuple[float, float, float, float, float, float]:
@@ -769,15 +813,21 @@ class EyeTracker:
         self.compiled = kernels.AVAILABLE if compiled is None else compiled and kernels.AVAILABLE
         self._points = np.concatenate([cal.right.frame.points(), cal.left.frame.points()])  # (8, 2)
         self._widths = np.array([cal.right.frame.half_width, cal.left.frame.half_width])
-        # each eye's open-rows readings: the last HISTORY measured, in a ring
-        self._history = np.zeros((2, HISTORY))
-        self._count = [0, 0]
+        # each eye's open-rows readings and its iris ring's strengths (against the
+        # calibration's): the last HISTORY measured, in a ring
+        self._history = np.zeros((2, 2, HISTORY))
+        self._count = np.zeros(2, np.int64)
         self._n = 0
-        self.open_level = [cal.right.open_height, cal.left.open_height]
-        self.closed_level = [PRIOR_FLOOR * cal.right.open_height, PRIOR_FLOOR * cal.left.open_height]
+        # per eye its usual closed and open readings and its usual open ring's strength
+        # (a lens or glare weakens an eye's ring for the whole session)
+        self.levels = np.array(
+            [[PRIOR_FLOOR * m.open_height, m.open_height, 1.0] for m in (cal.right, cal.left)], np.float64
+        )
         self._offsets = np.zeros(2)
-        self._out = np.zeros((2, 9))
+        self._out = np.zeros((2, 12))
         self._kernel_args = self._constants()
+        # kernels.eyes_measure's arguments after ``out`` (arrays it updates in place)
+        self._reading_state = (self.levels, self._history, self._count, _READING_LIMITS)
 
     def _constants(self) -> tuple:
         """kernels.eyes_measure's arguments after the image, homography, points, widths and offsets."""
@@ -838,10 +888,14 @@ class EyeTracker:
                 self._offsets,
                 *self._kernel_args,
                 out,
+                *self._reading_state,
             )
         else:
             self._measure_arrays(image, Hinv, out)
-        readings = (self._reading(out[0].tolist(), 0), self._reading(out[1].tolist(), 1))
+            for k in range(2):
+                self._read_arrays(out[k], k)
+        right, left = out.tolist()
+        readings = binocular(_reading(right), _reading(left), right[11] >= 2.0, left[11] >= 2.0)
         self._n += 1
         if self._n % UPDATE == 0:
             self._levels()
@@ -855,7 +909,7 @@ class EyeTracker:
             points = P[4 * k : 4 * k + 4]
             half = 0.5 * float(np.hypot(*(points[1] - points[3])))
             fore = half / self._widths[k]
-            out[k, 7:] = half, fore
+            out[k, 7:9] = half, fore
             if half < MIN_HALF_WIDTH_PX or fore < MIN_FORESHORTENING:
                 continue
             big = eye_patch(image, points, MARGIN)
@@ -900,30 +954,51 @@ class EyeTracker:
             n = min(int(self._count[k]), HISTORY)
             if n < MIN_OPEN_FRAMES:
                 continue
-            h = self._history[k, :n]
+            heights, rings = self._history[k, 0, :n], self._history[k, 1, :n]
             # the two order statistics at once (a partition, not two sorts)
             lo, hi = int(CLOSED_PERCENTILE / 100 * (n - 1)), int(OPEN_PERCENTILE / 100 * (n - 1))
-            part = np.partition(h, (lo, hi))
+            part = np.partition(heights, (lo, hi))
             start = (self.cal.right, self.cal.left)[k].open_height
-            self.open_level[k] = max(float(part[hi]), 0.5 * start)
+            opened = max(float(part[hi]), 0.5 * start)
+            self.levels[k, 1] = opened
             if n >= MIN_CLOSED_FRAMES:
-                self.closed_level[k] = min(float(part[lo]), MAX_FLOOR * self.open_level[k])
+                self.levels[k, 0] = min(float(part[lo]), MAX_FLOOR * opened)
+            # the ring's usual open strength, as the open reading's (never below a shut eye's)
+            self.levels[k, 2] = max(float(np.partition(rings, hi)[hi]), CLEAR_IRIS)
 
-    def _reading(self, row, k) -> EyeReading | None:
-        """One eye's reading from its row of measurements (eyes_measure's ``out``)."""
-        measured, _, height, ix, iy, strength, glare, width, fore = row
+    def _read_arrays(self, row, k) -> None:
+        """kernels.eye_reading's arithmetic: eye ``k``'s reading from its measurements in
+        ``row`` (12,) (the first 9 filled), into its last 3: openness, quality, flags (1 iris
+        seen, 2 iris ring no stronger than a shut eye's with no glare to explain it)."""
+        measured, _, height, ix, iy, strength, glare, width, fore = row[:9].tolist()
+        closed, opened, ring = self.levels[k].tolist()
+        flags = 2.0 if measured and strength < CLEAR_IRIS * ring and glare < GLARE_FREE else 0.0
+        row[9:] = 0.0, 0.0, flags
         if not measured or glare > MAX_GLARE:
-            return None
-        self._history[k, self._count[k] % HISTORY] = height
-        self._count[k] += 1
-        lo, hi = self.closed_level[k], self.open_level[k]
-        openness = min(max((height - lo) / max(hi - lo, 1e-6), 0.0), 1.0)
+            return
+        n = int(self._count[k])
+        self._history[k, :, n % HISTORY] = height, strength
+        self._count[k] = n + 1
+        span = opened - closed
+        openness = min(max((height - closed) / (span if span > 1e-6 else 1e-6), 0.0), 1.0)
         quality = (
             min(1.0, width / (2 * MIN_HALF_WIDTH_PX)) * (1.0 - glare / MAX_GLARE) * min(1.0, 2 * fore - 1)
         )
-        iris = gaze = None
         if openness >= IRIS_OPENNESS and strength >= IRIS_FAINT:
-            iris = (round(ix, 4), round(iy, 4))
-            gaze = gaze_angles(iris)
+            flags += 1.0
             quality *= min(1.0, strength)
-        return EyeReading(round(openness, 4), iris, gaze, round(max(quality, 0.0), 3))
+        row[9:] = openness, max(quality, 0.0), flags
+
+
+_READING_LIMITS = (MAX_GLARE, MIN_HALF_WIDTH_PX, IRIS_OPENNESS, IRIS_FAINT, CLEAR_IRIS, GLARE_FREE)
+
+
+def _reading(row) -> EyeReading | None:
+    """One eye's :class:`EyeReading` from its row of eyes_measure's ``out`` (a list of 12)."""
+    if not row[0] or row[6] > MAX_GLARE:
+        return None
+    iris = gaze = None
+    if row[11] % 2.0 >= 1.0:
+        iris = (round(row[3], 4), round(row[4], 4))
+        gaze = gaze_angles(iris)
+    return EyeReading(round(row[9], 4), iris, gaze, round(row[10], 3))
