@@ -30,7 +30,7 @@ from animation_client.faces.texture import TextureError, load_texture
 from animation_client.input.room import RoomSource
 from animation_client.input.source import Source
 from animation_client.input.stream import StreamOpenError, StreamSource, check_stream_file
-from animation_client.options import ClientOptions, DisplayOptions, OutputOptions, SourceOptions
+from animation_client.options import ClientOptions, DisplayOptions, SourceOptions
 from animation_client.playback.decoder import Decoder, JsonlDump
 from animation_client.playback.overlay import overlay_lines
 from animation_client.playback.pacing import RenderLead
@@ -39,6 +39,7 @@ from animation_client.playback.stage import RoomStage
 from facecast_common.errors import UserError
 from facecast_common.face_picture import points_path as face_points_path
 from facecast_common.key_files import load_psk
+from interop.outputs import OutputSpec
 
 __all__ = ["CANVAS", "RenderLead", "load_morph", "overlay_lines", "prepare_realtime", "run"]
 
@@ -73,7 +74,7 @@ def read_psk(path: str | None) -> bytes | None:
     return None if path is None else load_psk(path)
 
 
-def build_sinks(outputs: OutputOptions) -> list[Any]:
+def build_sinks(outputs: OutputSpec) -> list[Any]:
     """Extra frame sinks for the avatar-app outputs: callables ``sink(frame, calibration)``.
 
     Each gets every applied frame; ``close()`` is called on those that have it at exit.

@@ -7,7 +7,7 @@
 part of it that it needs: the input (:class:`SourceOptions`), the faces
 (:class:`FaceOptions`), the playback (:class:`PlaybackOptions`), the display
 and files written (:class:`DisplayOptions`), the avatar-app outputs
-(:class:`OutputOptions`) and a NATS room's settings (:class:`RoomOptions`).
+(:class:`interop.outputs.OutputSpec`, as the daemon's) and a NATS room's settings (:class:`RoomOptions`).
 
 The small argparse ``type=`` parsers of the command line live here too, so a
 value is checked where its field is defined.
@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Literal, Union
 
 from facecast_common.errors import UserError
+from interop.outputs import OutputSpec
 
 if TYPE_CHECKING:
     from animation_client.playback.timeline import PlaybackConfig
@@ -30,7 +31,6 @@ __all__ = [
     "ClientOptions",
     "DisplayOptions",
     "FaceOptions",
-    "OutputOptions",
     "PlaybackOptions",
     "RoomOptions",
     "SourceOptions",
@@ -196,20 +196,6 @@ class DisplayOptions:
 
 
 @dataclass(frozen=True)
-class OutputOptions:
-    """Avatar-app outputs (:mod:`animation_client.output.avatar_sinks` builds them)."""
-
-    vmc_out: str | None = None
-    vmc_map: str | None = None
-    ifm_out: tuple[str, ...] = ()
-    vts: tuple[str, ...] = ()
-    vts_token: str | None = None
-    livelink_out: tuple[str, ...] = ()
-    livelink_subject: str | None = None
-    livelink_fps: float | None = None
-
-
-@dataclass(frozen=True)
 class RoomOptions:
     """A NATS room: places and broker credentials (the files as given, and ``credentials``
     as read from them by the command line before the room is joined)."""
@@ -231,7 +217,7 @@ class ClientOptions:
     faces: FaceOptions = field(default_factory=FaceOptions)
     playback: PlaybackOptions = field(default_factory=PlaybackOptions)
     display: DisplayOptions = field(default_factory=DisplayOptions)
-    outputs: OutputOptions = field(default_factory=OutputOptions)
+    outputs: OutputSpec = field(default_factory=OutputSpec)
     room: RoomOptions = field(default_factory=RoomOptions)
 
     @classmethod
@@ -268,15 +254,15 @@ class ClientOptions:
                 dump_jsonl=ns.dump_jsonl,
                 overlay=ns.overlay,
             ),
-            outputs=OutputOptions(
-                vmc_out=ns.vmc_out,
-                vmc_map=ns.vmc_map,
+            outputs=OutputSpec(
+                vmc_out=(ns.vmc_out,) if ns.vmc_out else (),
                 ifm_out=tuple(ns.ifm_out or ()),
                 vts=tuple(ns.vts or ()),
                 vts_token=ns.vts_token,
                 livelink_out=tuple(ns.livelink_out or ()),
                 livelink_subject=ns.livelink_subject,
                 livelink_fps=ns.livelink_fps,
+                output_map=ns.vmc_map,
             ),
             room=RoomOptions(
                 performers=ns.performers,

@@ -638,7 +638,7 @@ def open_room(url, psk, room, *, wait=False, vmc_out=None):
     """The input for a room URL: a PerformerFeed (one performer) or the RoomSource (all).
 
     ``room`` holds the places and broker credentials, read (the app's RoomOptions);
-    ``wait`` keeps retrying the first connection; ``vmc_out`` is the --vmc-out target if any.
+    ``wait`` keeps retrying the first connection; ``vmc_out`` the --vmc-out targets (none: empty).
     """
     from facecast_common.errors import UserError
 

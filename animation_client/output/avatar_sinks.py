@@ -13,17 +13,13 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from dataclasses import dataclass, field, replace
 
 from interop.blendshapes import DEFAULT_MAPPING, ConfigError, load_mapping
 from interop.measured import OutputFrame
 from interop.outputs import OutputSpec
 from interop.vmc import VmcSender, _osc, parse_host_port
 from protocol.frame import TIME_MOD, unwrap
-
-if TYPE_CHECKING:
-    from animation_client.options import OutputOptions
 
 log = logging.getLogger(__name__)
 
@@ -89,26 +85,22 @@ class OutputSetSink:
         self.outputs.close()
 
 
-def make_output_sinks(outputs: OutputOptions) -> list[VmcSink | OutputSetSink]:
+def make_output_sinks(spec: OutputSpec) -> list[VmcSink | OutputSetSink]:
     """Sinks for ``--vmc-out``, ``--ifm-out``, ``--vts`` and ``--livelink-out``; ValueError/ConfigError
-    for bad input."""
+    for bad input.
+
+    VMC goes through the client's own :class:`VmcSink` (its /VMC/Ext/T follows the stream's
+    capture times); the other apps through :mod:`interop.outputs`, as from the daemon.
+    """
     from interop.outputs import outputs_from_spec
 
     sinks: list[VmcSink | OutputSetSink] = []
-    vmc = make_vmc_sink(outputs.vmc_out, outputs.vmc_map)
-    if vmc is not None:
-        sinks.append(vmc)
-    rest = OutputSpec(
-        ifm_out=tuple(outputs.ifm_out or ()),
-        vts=tuple(outputs.vts or ()),
-        vts_token=outputs.vts_token,
-        livelink_out=tuple(outputs.livelink_out or ()),
-        livelink_subject=outputs.livelink_subject,
-        livelink_fps=outputs.livelink_fps,
-        output_map=outputs.vmc_map,
-    )
     try:
-        outs = outputs_from_spec(rest)
+        for target in spec.vmc_out:
+            vmc = make_vmc_sink(target, spec.output_map)
+            if vmc is not None:
+                sinks.append(vmc)
+        outs = outputs_from_spec(replace(spec, vmc_out=()))
     except BaseException:
         for k in sinks:
             k.close()
